@@ -1,0 +1,54 @@
+"""Gains by pole placement from (ωn, ζ) on the linearized models the paper names (§V).
+
+- position (per axis, after feedforward linearization, eq. 11): ë = v - ξ̇°, a double
+  integrator; PD places s² + 2ζωn s + ωn²; with integral action the third pole sits at
+  s = -ratio·ωn: (s² + 2ζωn s + ωn²)(s + ratio·ωn) = s³ + kd s² + kp s + ki.
+- attitude (§IV-C): σ̇ = ω/4 and J ω̇ = u, with u = -Kp σ - Kd σ̇ per axis:
+  σ̈ + Kd/(4J) σ̇ + Kp/(4J) σ = 0, so Kp = 4 J ωn², Kd = 8 J ζ ωn.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class PoleSpec:
+    """A second-order pole pair: natural frequency (Hz) and damping ratio."""
+
+    natural_frequency_hz: float
+    damping: float
+
+    @property
+    def omega_n_rad_s(self) -> float:
+        """ωn in rad/s."""
+        return 2.0 * math.pi * self.natural_frequency_hz
+
+
+@dataclass(frozen=True)
+class AxisGains:
+    """PID gains of one position axis: v = kp e + kd ė + ki ∫e (m/s² per m, per m/s, per m s)."""
+
+    kp: float
+    kd: float
+    ki: float
+
+
+def position_gains(spec: PoleSpec, integral: bool, integral_pole_ratio: float = 1.0) -> AxisGains:
+    """Extended-PID gains of one position axis (eqs. 8-9 loop, linearized)."""
+    wn, z = spec.omega_n_rad_s, spec.damping
+    if not integral:
+        return AxisGains(kp=wn * wn, kd=2.0 * z * wn, ki=0.0)
+    a = integral_pole_ratio * wn
+    return AxisGains(kp=wn * wn + 2.0 * z * wn * a, kd=2.0 * z * wn + a, ki=wn * wn * a)
+
+
+def attitude_gains(
+    spec: PoleSpec, inertia_kg_m2: tuple[float, float, float]
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """MRP PD gains (Kp, Kd) per body axis for Theorem 1's law, from the inertia estimates."""
+    wn, z = spec.omega_n_rad_s, spec.damping
+    kp = tuple(4.0 * j * wn * wn for j in inertia_kg_m2)
+    kd = tuple(8.0 * j * z * wn for j in inertia_kg_m2)
+    return kp, kd  # type: ignore[return-value]

@@ -1,0 +1,97 @@
+"""Position loop: feedforward linearization (eqs. 8-9), extended PID, yaw compensator (12-13).
+
+Paper E-frame (z up). Per axis i the PID output is
+
+    w_i = ξ̇°_{i,2} + kp e_{i,1} + kd e_{i,2} + ki e_{i,0}      (v_i = ξ̇° + Λ_i(e), §IV-A)
+
+with e_{i,1} = ξ°_{i,1} - ξ_{i,1} (position), e_{i,2} the velocity error and e_{i,0} = ∫e_{i,1}.
+The yaw compensator rotates it into the yaw frame, v = Rz(-ψ) w (eq. 13; the paper's w is
+the v* of eq. 12), and eq. 9 gives U1, φ°, θ°.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from qfsitl.control.gains import AxisGains
+
+Vec3 = tuple[float, float, float]
+
+
+class PositionOutput(NamedTuple):
+    """Thrust and the attitude reference, plus the virtual inputs for logging."""
+
+    u1_n: float
+    phi_ref_rad: float
+    theta_ref_rad: float
+    v_m_s2: Vec3  # after the yaw compensator (eq. 13)
+    w_m_s2: Vec3  # PID output v* in the E-frame (eq. 12)
+
+
+def flatness_inverse(v: Vec3, mass_kg: float, g_m_s2: float) -> tuple[float, float, float]:
+    """Eq. 9: (U1, φ°, θ°) that realise the virtual input v in the yaw frame."""
+    v1, v2, v3 = v
+    n = math.sqrt(v1 * v1 + v2 * v2 + (v3 + g_m_s2) ** 2)
+    s = -v2 / n
+    phi = math.asin(1.0 if s > 1.0 else -1.0 if s < -1.0 else s)
+    theta = math.atan2(v1, v3 + g_m_s2)  # eq. 9's arctan, quadrant-safe
+    return mass_kg * n, phi, theta
+
+
+def yaw_compensate(w: Vec3, psi_rad: float) -> Vec3:
+    """Eq. 13: v = Rz(-ψ) w."""
+    c, s = math.cos(psi_rad), math.sin(psi_rad)
+    return (w[0] * c + w[1] * s, -w[0] * s + w[1] * c, w[2])
+
+
+class PositionController:
+    """Feedforward linearization + extended PID per axis; integral switchable per axis."""
+
+    def __init__(
+        self,
+        gains: tuple[AxisGains, AxisGains, AxisGains],
+        mass_kg: float,
+        gravity_m_s2: float,
+        *,
+        yaw_compensation: bool = True,
+        integral_limit_m_s: float = 10.0,
+    ) -> None:
+        self.gains = gains
+        self.mass_kg = mass_kg
+        self.g = gravity_m_s2
+        self.yaw_compensation = yaw_compensation
+        self.integral_limit = integral_limit_m_s
+        self._kp = tuple(gn.kp for gn in gains)
+        self._kd = tuple(gn.kd for gn in gains)
+        self._ki = tuple(gn.ki for gn in gains)
+        self._int = [0.0, 0.0, 0.0]
+
+    def reset(self) -> None:
+        """Clear the integrators (e_{i,0})."""
+        self._int = [0.0, 0.0, 0.0]
+
+    def update(
+        self,
+        dt_s: float,
+        pos_ref_m: Vec3,
+        vel_ref_m_s: Vec3,
+        acc_ref_m_s2: Vec3,
+        pos_m: Vec3,
+        vel_m_s: Vec3,
+        psi_rad: float,
+    ) -> PositionOutput:
+        """One control period; ``psi_rad`` is the measured yaw (the one that rotates thrust)."""
+        kp, kd, ki, integ, lim = self._kp, self._kd, self._ki, self._int, self.integral_limit
+        w = [0.0, 0.0, 0.0]
+        for i in range(3):
+            e1 = pos_ref_m[i] - pos_m[i]
+            e2 = vel_ref_m_s[i] - vel_m_s[i]
+            if ki[i] != 0.0:
+                x = integ[i] + e1 * dt_s  # e_{i,0} = ∫ e_{i,1} dτ
+                integ[i] = lim if x > lim else -lim if x < -lim else x
+            w[i] = acc_ref_m_s2[i] + kp[i] * e1 + kd[i] * e2 + ki[i] * integ[i]
+        wv = (w[0], w[1], w[2])
+        v = yaw_compensate(wv, psi_rad) if self.yaw_compensation else wv  # eq. 13
+        u1, phi, theta = flatness_inverse(v, self.mass_kg, self.g)  # eq. 9
+        return PositionOutput(u1, phi, theta, v, wv)

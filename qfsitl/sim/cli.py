@@ -1,0 +1,49 @@
+"""``qfsitl simulate``: the in-process closed loop from the command line."""
+
+from __future__ import annotations
+
+import argparse
+
+from qfsitl.analysis.metrics import check_tolerances
+from qfsitl.mission import MissionError, load_mission
+from qfsitl.sim.closed_loop import simulate
+from qfsitl.sim.output import print_summary, write_results
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``simulate`` subcommand."""
+    p = sub.add_parser("simulate", help="fly a mission in one process (fast, deterministic)")
+    p.add_argument("--mission", required=True, help="mission YAML file")
+    p.add_argument("--out", default="out/simulate", help="output directory (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=None, help="override the mission's seed")
+    p.add_argument("--compare", metavar="MISSION", default=None,
+                   help="also fly this mission and draw it dash-dotted (e.g. Fig. 2 without "
+                        "the yaw compensator)")
+    p.add_argument("--check", action="store_true",
+                   help="exit 1 when the mission's tolerances fail")
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.set_defaults(func=run_simulate)
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    """Run, write the results, print the summary; exit status per ``--check``."""
+    try:
+        mission = load_mission(args.mission)
+        other = load_mission(args.compare) if args.compare else None
+    except MissionError as exc:
+        print(f"error: {exc}")
+        return 2
+    if args.seed is not None:
+        mission = mission.model_copy(update={"seed": args.seed})
+    result = simulate(mission, progress=not args.quiet)
+    others = {}
+    if other is not None:
+        others[other.name] = simulate(other, progress=not args.quiet).columns
+    c = mission.check
+    failures = check_tolerances(result.metrics, c.axes, c.rms_fraction, c.max_fraction)
+    result.metrics["check"] = {"axes": list(c.axes), "rms_fraction": c.rms_fraction,
+                               "max_fraction": c.max_fraction, "failures": failures}
+    paths = write_results(args.out, result.columns, result.metrics, title=mission.name,
+                          others=others)
+    print_summary(result.metrics, paths, failures)
+    return 1 if (args.check and failures) else 0

@@ -1,0 +1,135 @@
+"""Sensor model: what the controller (and a flight stack's estimator) sees.
+
+Two outputs from the true state:
+
+- ``Measurement``: the estimator's view that the controller consumes (position, velocity,
+  Euler angles, body rates), the truth plus seeded white noise (switchable);
+- ``ImuSample``: raw IMU, barometer and magnetometer (FRD/NED are for the MAVLink adapter;
+  here body FLU), for ``HIL_SENSOR``.
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from qfsitl.math.rotations import quat_conj, quat_rotate, quat_to_euler
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Noise standard deviations; ``noise=False`` gives the truth."""
+
+    noise: bool = True
+    position_std_m: float = 0.002
+    velocity_std_m_s: float = 0.005
+    attitude_std_rad: float = 0.001
+    rate_std_rad_s: float = 0.002
+    accel_std_m_s2: float = 0.05
+    baro_std_pa: float = 1.0
+    mag_std_gauss: float = 0.002
+
+
+class Measurement(NamedTuple):
+    """Controller input, paper E-frame (NWU, z up) and body FLU."""
+
+    t_s: float
+    pos_m: Vec3
+    vel_m_s: Vec3
+    euler_rad: Vec3  # φ, θ, ψ
+    omega_body_rad_s: Vec3
+
+
+class ImuSample(NamedTuple):
+    """Raw sensors, body FLU: specific force, rates, field; barometric pressure."""
+
+    t_s: float
+    accel_flu_m_s2: Vec3
+    gyro_flu_rad_s: Vec3
+    mag_flu_gauss: Vec3
+    pressure_hpa: float
+    pressure_alt_m: float
+    temperature_c: float
+
+
+# Earth field at the default home (NWU, gauss), roughly Zurich: 0.21 N, 0.0 E, 0.43 down
+MAG_WORLD_NWU_GAUSS: Vec3 = (0.21, 0.0, -0.43)
+
+
+NOISE_BLOCK = 4096  # rows of pre-drawn noise per refill
+
+
+class SensorModel:
+    """Seeded noise on the true state. Pure: state in, sample out.
+
+    The measurement noise is drawn from ``numpy.random.default_rng(seed)`` in blocks (one
+    row of 12 standard normals per sample), so a seed fixes every run.
+    """
+
+    def __init__(self, config: SensorConfig, seed: int = 0) -> None:
+        self.config = config
+        self._rng = random.Random(seed)
+        self._np_rng = np.random.default_rng(seed)
+        on = config.noise
+        self._scale = np.array(
+            [config.position_std_m] * 3 + [config.velocity_std_m_s] * 3
+            + [config.attitude_std_rad] * 3 + [config.rate_std_rad_s] * 3
+        ) * (1.0 if on else 0.0)
+        self._noisy = on and bool(self._scale.any())
+        self._block: list[list[float]] = []
+        self._i = NOISE_BLOCK
+
+    def _noise_row(self) -> list[float]:
+        if self._i >= len(self._block):
+            draw = self._np_rng.standard_normal((NOISE_BLOCK, 12)) * self._scale
+            self._block = draw.tolist()
+            self._i = 0
+        row = self._block[self._i]
+        self._i += 1
+        return row
+
+    def measure(self, t_s: float, y: list[float]) -> Measurement:
+        """Measurement of the state list ``y`` (layout of ``sim_vehicle.dynamics``)."""
+        phi, theta, psi = quat_to_euler((y[6], y[7], y[8], y[9]))
+        if not self._noisy:
+            return Measurement(
+                t_s, (y[0], y[1], y[2]), (y[3], y[4], y[5]), (phi, theta, psi),
+                (y[10], y[11], y[12]),
+            )
+        n = self._noise_row()
+        return Measurement(
+            t_s,
+            (y[0] + n[0], y[1] + n[1], y[2] + n[2]),
+            (y[3] + n[3], y[4] + n[4], y[5] + n[5]),
+            (phi + n[6], theta + n[7], psi + n[8]),
+            (y[10] + n[9], y[11] + n[10], y[12] + n[11]),
+        )
+    def imu(self, t_s: float, y: list[float], accel_world_m_s2: Vec3, gravity_m_s2: float
+            ) -> ImuSample:
+        """Raw IMU/baro/mag sample; ``accel_world_m_s2`` is the true acceleration."""
+        c = self.config
+        n = 1.0 if c.noise else 0.0
+        gauss = self._rng.gauss
+        q_inv = quat_conj((y[6], y[7], y[8], y[9]))
+        ax, ay, az = accel_world_m_s2
+        f = quat_rotate(q_inv, (ax, ay, az + gravity_m_s2))  # specific force, body
+        mag = quat_rotate(q_inv, MAG_WORLD_NWU_GAUSS)
+        alt = y[2]
+        pressure_pa = 101325.0 * (1.0 - 2.25577e-5 * alt) ** 5.25588 + n * gauss(0.0, c.baro_std_pa)
+        return ImuSample(
+            t_s,
+            tuple(v + n * gauss(0.0, c.accel_std_m_s2) for v in f),  # type: ignore[arg-type]
+            tuple(y[10 + i] + n * gauss(0.0, c.rate_std_rad_s) for i in range(3)),  # type: ignore[arg-type]
+            tuple(v + n * gauss(0.0, c.mag_std_gauss) for v in mag),  # type: ignore[arg-type]
+            pressure_pa / 100.0,
+            (1.0 - (pressure_pa / 101325.0) ** (1.0 / 5.25588)) / 2.25577e-5,
+            15.0,
+        )
+
+
+__all__ = ["ImuSample", "Measurement", "SensorConfig", "SensorModel"]

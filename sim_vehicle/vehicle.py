@@ -1,0 +1,124 @@
+"""The simulated vehicle as one block: rotor commands in, true state and sensor samples out.
+
+No sockets and no clocks: the caller advances simulated time (``advance``). The same object
+runs inside ``qfsitl simulate`` and inside the ``qfsitl vehicle`` process.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from qfsitl.math.rotations import euler_to_quat, quat_to_euler
+from sim_vehicle import dynamics
+from sim_vehicle.params import VehicleParams
+from sim_vehicle.sensors import ImuSample, Measurement, SensorConfig, SensorModel
+from sim_vehicle.wind import NO_WIND, WindConfig
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """True state, paper E-frame (NWU, z up), body FLU."""
+
+    t_s: float
+    pos_m: Vec3
+    vel_m_s: Vec3
+    quat_wxyz: tuple[float, float, float, float]
+    euler_rad: Vec3
+    omega_body_rad_s: Vec3
+    rotor_rad_s: tuple[float, float, float, float]
+    accel_m_s2: Vec3
+    on_ground: bool
+
+
+class Vehicle:
+    """Rigid body + motors + ground contact + wind + sensors, fixed-step RK4."""
+
+    def __init__(
+        self,
+        params: VehicleParams,
+        *,
+        physics_rate_hz: float = 1000.0,
+        sensors: SensorConfig | None = None,
+        wind: WindConfig | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.params = params
+        self.dt_s = 1.0 / physics_rate_hz
+        self._p = dynamics.param_vector(params)
+        self._wind = wind.vector() if wind is not None else NO_WIND.copy()
+        self._sensors = SensorModel(sensors or SensorConfig(), seed)
+        self._y = np.zeros(dynamics.STATE_SIZE)
+        self._cmd = np.zeros(4)
+        self._lo, self._hi = params.omega_min_rad_s, params.omega_max_rad_s
+        self.t_s = 0.0
+        self._steps = 0
+        self._touched = False
+        self._accel_buf = np.zeros(3)
+        self.reset()
+        self.advance((0.0, 0.0, 0.0, 0.0), 0)  # compile (or load the cached kernel) now
+
+    def reset(
+        self, pos_m: Vec3 = (0.0, 0.0, 0.0), psi_rad: float = 0.0, *, hover: bool | None = None
+    ) -> None:
+        """Place the vehicle at rest at ``pos_m`` with heading ``psi_rad``.
+
+        Rotors start at hover speed when in the air (``hover`` defaults to z > 0).
+        """
+        y = self._y
+        y[:] = 0.0
+        y[0:3] = pos_m
+        y[6:10] = euler_to_quat(0.0, 0.0, psi_rad)
+        airborne = pos_m[2] > 0.0 if hover is None else hover
+        y[13:17] = self.params.hover_omega_rad_s if airborne else 0.0
+        self._cmd[:] = y[13:17]
+        self.t_s = 0.0
+        self._steps = 0
+        self._touched = not airborne
+        self._accel_buf[:] = 0.0
+
+    def advance(self, omega_cmd_rad_s: tuple[float, float, float, float], n_steps: int) -> None:
+        """Hold the rotor commands (a 4-tuple of floats) for ``n_steps`` physics steps (ZOH)."""
+        self._touched = dynamics.advance(
+            self._y, self._cmd, omega_cmd_rad_s, self._lo, self._hi, self._accel_buf, self._p,
+            self._wind, self.t_s, self.dt_s, n_steps,
+        ) != 0  # NaN/inf commands are refused inside: the last command holds
+        self._steps += n_steps
+        self.t_s = self._steps * self.dt_s
+
+    @property
+    def y(self) -> list[float]:
+        """The state as a list (layout in ``sim_vehicle.dynamics``)."""
+        return self._y.tolist()
+
+    @property
+    def accel_m_s2(self) -> Vec3:
+        """Mean acceleration over the last ``advance`` (world frame)."""
+        a = self._accel_buf
+        return (float(a[0]), float(a[1]), float(a[2]))
+
+    @property
+    def on_ground(self) -> bool:
+        """Touching the ground during the last ``advance``."""
+        return self._touched
+
+    def measure(self) -> Measurement:
+        """What the controller sees now."""
+        return self._sensors.measure(self.t_s, self._y.tolist())
+
+    def imu(self) -> ImuSample:
+        """Raw IMU, baro and magnetometer now."""
+        return self._sensors.imu(self.t_s, self._y.tolist(), self.accel_m_s2,
+                                 self.params.gravity_m_s2)
+
+    def state(self) -> VehicleState:
+        """True state now."""
+        y = self._y.tolist()
+        q = (y[6], y[7], y[8], y[9])
+        return VehicleState(
+            self.t_s, (y[0], y[1], y[2]), (y[3], y[4], y[5]), q, quat_to_euler(q),
+            (y[10], y[11], y[12]), (y[13], y[14], y[15], y[16]), self.accel_m_s2, self._touched,
+        )
