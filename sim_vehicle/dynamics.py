@@ -120,7 +120,7 @@ def rk4_steps(y, omega_cmd, p, wind, t0, dt, n):  # noqa: ANN001, ANN201 - numba
 
     Ground contact after each step: the vehicle rests on z = 0 and never sinks (velocity
     and rates zeroed, attitude levelled keeping yaw) while thrust does not lift it.
-    Returns 1 if the vehicle touched the ground during these steps, else 0.
+    Returns 1 if the vehicle rests on the ground after the last step, else 0.
     """
     if p[9] <= 0.0:
         for i in range(4):
@@ -145,6 +145,7 @@ def rk4_steps(y, omega_cmd, p, wind, t0, dt, n):  # noqa: ANN001, ANN201 - numba
         derivative(tmp, k4, omega_cmd, p, wind, t + dt)
         for i in range(17):
             y[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        touched = 0
         qn = math.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])
         for i in range(6, 10):
             y[i] /= qn

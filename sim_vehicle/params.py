@@ -29,7 +29,7 @@ class VehicleParams:
     thrust_factor_n_s2: float = 7.2e-5  # Table I, b
     arm_length_m: float = 0.25  # Table I, l
     gravity_m_s2: float = 9.81
-    motor_time_constant_s: float = 0.01  # first-order rotor-speed lag (not in the paper)
+    motor_time_constant_s: float = 0.005  # rotor-speed lag, ≪ loop time constants (§II)
     omega_min_rad_s: float = 0.0  # rotor speed floor when armed
     omega_max_rad_s: float = 300.0  # rotor speed ceiling: ~5.3x hover thrust
 

@@ -102,7 +102,7 @@ class Vehicle:
 
     @property
     def on_ground(self) -> bool:
-        """Touching the ground during the last ``advance``."""
+        """Resting on the ground at the end of the last ``advance``."""
         return self._touched
 
     def measure(self) -> Measurement:

@@ -68,7 +68,7 @@ class FlatnessController:
             self.gains, estimates.mass_kg, estimates.gravity_m_s2,
             yaw_compensation=config.yaw_compensation,
         )
-        kp, kd = attitude_gains(config.attitude, estimates.inertia_kg_m2)
+        kp, kd = attitude_gains(config.attitude, estimates.inertia_kg_m2, self.dt_s)
         self.attitude = MrpAttitudeController(kp, kd)
         self.mixer = Mixer(estimates)
 

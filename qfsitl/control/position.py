@@ -29,13 +29,24 @@ class PositionOutput(NamedTuple):
     w_m_s2: Vec3  # PID output v* in the E-frame (eq. 12)
 
 
+MIN_LIFT_FRACTION = 0.1  # rotors only push: the vertical demand v3 + g is kept >= 0.1 g
+
+
 def flatness_inverse(v: Vec3, mass_kg: float, g_m_s2: float) -> tuple[float, float, float]:
-    """Eq. 9: (U1, φ°, θ°) that realise the virtual input v in the yaw frame."""
+    """Eq. 9: (U1, φ°, θ°) that realise the virtual input v in the yaw frame.
+
+    A quadrotor cannot accelerate down faster than g: v3 + g is floored at
+    ``MIN_LIFT_FRACTION`` g (the vehicle falls as fast as it can and stays upright instead of
+    flipping over to push downwards).
+    """
     v1, v2, v3 = v
-    n = math.sqrt(v1 * v1 + v2 * v2 + (v3 + g_m_s2) ** 2)
+    lift = v3 + g_m_s2
+    if lift < MIN_LIFT_FRACTION * g_m_s2:
+        lift = MIN_LIFT_FRACTION * g_m_s2
+    n = math.sqrt(v1 * v1 + v2 * v2 + lift * lift)
     s = -v2 / n
     phi = math.asin(1.0 if s > 1.0 else -1.0 if s < -1.0 else s)
-    theta = math.atan2(v1, v3 + g_m_s2)  # eq. 9's arctan, quadrant-safe
+    theta = math.atan(v1 / lift)  # eq. 9
     return mass_kg * n, phi, theta
 
 

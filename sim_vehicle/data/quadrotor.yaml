@@ -10,6 +10,6 @@ drag_factor_n_m_s2: 1.1e-5   # d
 thrust_factor_n_s2: 7.2e-5   # b
 arm_length_m: 0.25           # l
 gravity_m_s2: 9.81
-motor_time_constant_s: 0.01  # first-order lag of rotor speed to its command
+motor_time_constant_s: 0.005 # first-order lag of rotor speed to its command
 omega_min_rad_s: 0.0         # rotor speed floor
 omega_max_rad_s: 300.0       # rotor speed ceiling (hover is 130.5 rad/s)

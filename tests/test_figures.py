@@ -1,0 +1,95 @@
+"""The paper's Figs. 2-5 as acceptance tests of the in-process closed loop (``simulate``).
+
+Tolerances: Fig. 2 as the issue states (RMS ≤ 2 %, max ≤ 8 % of the step); Fig. 5 from the
+error equation of §V: with PD the altitude settles g(m/m̂ - 1)/kp below the reference.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from qfsitl.control.controller import POSITION_DESIGN
+from qfsitl.control.gains import position_gains
+from qfsitl.mission import load_mission
+from qfsitl.sim.closed_loop import simulate
+from tests.conftest import MISSIONS
+
+
+def horizontal_rms(cols) -> float:
+    return float(np.sqrt(np.mean((cols["x"] - cols["x_ideal"]) ** 2
+                                 + (cols["y"] - cols["y_ideal"]) ** 2)))
+
+
+@pytest.mark.parametrize("axis", ["x", "y", "z"])
+def test_fig2_actual_follows_ideal(fly, axis):
+    m = fly("steps").metrics["axes"][axis]
+    assert m["amplitude_m"] == pytest.approx(1.0)
+    assert m["rms_fraction"] <= 0.02
+    assert m["max_fraction"] <= 0.08
+
+
+def test_fig2_yaw_reaches_sixty_degrees(fly):
+    cols = fly("steps").columns
+    late = cols["t"] > 8.0
+    assert np.allclose(cols["psi"][late & (cols["t"] < 10)], math.radians(60), atol=0.01)
+
+
+def test_fig2_without_yaw_compensator_is_ten_times_worse(fly):
+    with_comp = horizontal_rms(fly("steps").columns)
+    without = horizontal_rms(fly("steps_no_yaw_compensation").columns)
+    assert without >= 10.0 * with_comp
+
+
+def test_fig3_responses_scale_with_amplitude(fly):
+    small, large = fly("steps_small").columns, fly("steps_large").columns
+    assert np.array_equal(small["t"], large["t"])
+    for axis, a_small, a_large in (("x", 0.5, 5.0), ("y", 0.5, 5.0), ("z", 0.5, 5.0)):
+        ns = (small[axis] - small[axis][0]) / a_small
+        nl = (large[axis] - large[axis][0]) / a_large
+        assert np.max(np.abs(ns - nl)) <= 0.03, axis
+    for name in ("steps_small", "steps_large"):
+        for axis in "xyz":
+            assert fly(name).metrics["axes"][axis]["max_fraction"] <= 0.08
+
+
+def test_fig4_inertia_overestimated_three_times(fly):
+    metrics = fly("inertia_x3").metrics
+    for axis in "xyz":
+        assert metrics["axes"][axis]["rms_fraction"] <= 0.04
+    cols = fly("inertia_x3").columns
+    assert np.max(np.abs(cols["phi"])) < 0.5 and np.max(np.abs(cols["theta"])) < 0.5  # stable
+
+
+def test_fig5_pd_offset_matches_the_error_equation(fly):
+    mission = load_mission(MISSIONS / "mass_low_pd.yaml")
+    scale = mission.controller.estimates.mass_scale  # m̂ = scale · m
+    kp = position_gains(POSITION_DESIGN, integral=False).kp
+    expected = 9.81 * (1.0 / scale - 1.0) / kp  # g (m/m̂ - 1) / kp ≈ 0.85 m
+    assert expected == pytest.approx(0.85, abs=0.01)
+    sse = fly("mass_low_pd").metrics["axes"]["z"]["steady_state_error_m"]
+    assert sse == pytest.approx(expected, rel=0.05)
+
+
+def test_fig5_integral_removes_the_offset(fly):
+    sse = fly("mass_low_pid").metrics["axes"]["z"]["steady_state_error_m"]
+    assert abs(sse) <= 1e-3
+
+
+def test_smooth_trajectory_is_tracked_with_feedforward(fly):
+    metrics = fly("figure8").metrics
+    for axis in "xyz":
+        assert metrics["axes"][axis]["amplitude_m"] > 0.5
+        assert metrics["axes"][axis]["rms_fraction"] <= 0.02
+    assert metrics["yaw"]["max_rad"] < math.radians(5)
+
+
+def test_same_seed_same_run_other_seed_other_noise():
+    mission = load_mission(MISSIONS / "mass_low_pid.yaml").model_copy(update={"duration_s": 5.0})
+    a = simulate(mission, progress=False).columns
+    b = simulate(mission, progress=False).columns
+    c = simulate(mission.model_copy(update={"seed": 99}), progress=False).columns
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    assert not np.array_equal(a["x"], c["x"])
