@@ -6,13 +6,13 @@
 # +60 deg on the first lobe and -60 deg on the second, descend back to the start point and
 # hover (t = 30-35 s), then 5 s more to settle.
 # Waypoints every 2.5 s, sampled from x = sin(phi), y = 0.6 sin(2 phi), psi = 60 sin(phi) deg
-# with phi advancing slowly at the ends. The spline should be clamped (zero velocity at the
-# first and last waypoint) so the trajectory starts and ends at rest; peak speed ~0.5 m/s,
+# with phi advancing slowly at the ends. The quintic spline is clamped (zero velocity and
+# acceleration at the ends) so the trajectory starts and ends at rest; peak speed ~0.5 m/s,
 # peak acceleration ~0.35 m/s^2, peak yaw rate ~20 deg/s.
 # What should be seen: x, y, z and psi follow the reference with errors of a few cm / deg.
 
 name: figure8
-description: "Figure-eight of 2 m x 1.2 m at z = 2 m with yaw +-60 deg, cubic spline"
+description: "Figure-eight of 2 m x 1.2 m at z = 2 m with yaw +-60 deg, quintic spline"
 duration_s: 40                              # last waypoint + 5 s
 seed: 0
 
