@@ -103,15 +103,19 @@ def test_step_missions_follow_the_design_rules(stem: str, amplitude: float) -> N
     steps = mission.reference.steps
     assert steps is not None
     times = _step_times(mission)
-    assert times == [2, 10, 18, 26, 34, 42, 50]
+    # Fig. 3 missions have no z step down (a 5 m one asks for more than free fall)
+    fig3 = stem != "steps"
+    assert times == [2, 10, 18, 26, 34, 42] + ([] if fig3 else [50])
     assert all(b - a >= 8 for a, b in itertools.pairwise(times))
     assert mission.duration_s >= times[-1] + 8
     assert steps[0].psi_deg == 60 and steps[0].x is None  # yaw first, while hovering
     for step in steps[1:]:
         assert step.psi_deg is None  # horizontal steps at 60 deg
-    assert [s.x for s in steps[1:]] == [amplitude, None, None, 0, None, None]
-    assert [s.y for s in steps[1:]] == [None, amplitude, None, None, 0, None]
-    assert [s.z for s in steps[1:]] == [None, None, 1 + amplitude, None, None, 1]
+    tail = [] if fig3 else [None]
+    assert [s.x for s in steps[1:]] == [amplitude, None, None, 0, None] + tail
+    assert [s.y for s in steps[1:]] == [None, amplitude, None, None, 0] + tail
+    assert [s.z for s in steps[1:]] == [None, None, 1 + amplitude, None, None] + (
+        [] if fig3 else [1])
     assert mission.controller.yaw_compensation
     assert not any(vars(mission.controller.integral).values())
 
