@@ -9,6 +9,8 @@ import sys
 # modules with a ``register(subparsers)`` function, in the order shown by --help
 COMMAND_MODULES = (
     "qfsitl.sim.cli",
+    "sim_vehicle.cli",
+    "qfsitl.offboard.cli",
 )
 
 

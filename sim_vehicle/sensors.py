@@ -93,14 +93,19 @@ class SensorModel:
         self._i += 1
         return row
 
+    @staticmethod
+    def truth(t_s: float, y: list[float]) -> Measurement:
+        """The state itself as a measurement (draws no noise)."""
+        return Measurement(
+            t_s, (y[0], y[1], y[2]), (y[3], y[4], y[5]), quat_to_euler((y[6], y[7], y[8], y[9])),
+            (y[10], y[11], y[12]),
+        )
+
     def measure(self, t_s: float, y: list[float]) -> Measurement:
         """Measurement of the state list ``y`` (layout of ``sim_vehicle.dynamics``)."""
-        phi, theta, psi = quat_to_euler((y[6], y[7], y[8], y[9]))
         if not self._noisy:
-            return Measurement(
-                t_s, (y[0], y[1], y[2]), (y[3], y[4], y[5]), (phi, theta, psi),
-                (y[10], y[11], y[12]),
-            )
+            return self.truth(t_s, y)
+        phi, theta, psi = quat_to_euler((y[6], y[7], y[8], y[9]))
         n = self._noise_row()
         return Measurement(
             t_s,

@@ -109,6 +109,16 @@ class Vehicle:
         """What the controller sees now."""
         return self._sensors.measure(self.t_s, self._y.tolist())
 
+    def measure_truth(self) -> Measurement:
+        """The true state in the measurement's form (no noise drawn)."""
+        return self._sensors.truth(self.t_s, self._y.tolist())
+
+    def set_params(self, params: VehicleParams) -> None:
+        """Change the physical parameters in flight (e.g. from a MAVLink PARAM_SET)."""
+        self.params = params
+        self._p = dynamics.param_vector(params)
+        self._lo, self._hi = params.omega_min_rad_s, params.omega_max_rad_s
+
     def imu(self) -> ImuSample:
         """Raw IMU, baro and magnetometer now."""
         return self._sensors.imu(self.t_s, self._y.tolist(), self.accel_m_s2,

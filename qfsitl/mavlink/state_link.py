@@ -1,0 +1,175 @@
+"""The vehicle <-> offboard hot path: one datagram of state out, one command back, per period.
+
+State datagram (vehicle -> offboard), all stamped ``time_usec`` = simulated time:
+
+- ``HIL_STATE_QUATERNION``: the true state as PX4's simulators send it (quantized by its
+  integer fields: degE7, mm, cm/s);
+- ``ODOMETRY`` with ``estimator_type = MAV_ESTIMATOR_TYPE_AUTOPILOT``: the vehicle's estimate,
+  i.e. what the controller sees (sensor model output), float precision;
+- ``ODOMETRY`` with ``estimator_type = MAV_ESTIMATOR_TYPE_MOCAP``: the true state at float
+  precision (the motion-capture ground truth of a lab), for logs and metrics.
+
+ODOMETRY frames: position and velocity in ``MAV_FRAME_LOCAL_NED`` (both ``frame_id`` and
+``child_frame_id``), quaternion NED <- FRD, rates FRD. Covariances unknown (NaN).
+
+Commands (offboard -> vehicle):
+
+- ``HIL_ACTUATOR_CONTROLS``: ``controls[i] = Ω_i / Ω_max`` for rotor i+1 (0..1), others 0;
+  ``mode`` carries ``MAV_MODE_FLAG_SAFETY_ARMED`` when the sender wants the motors armed;
+  ``time_usec`` echoes the state it answers;
+- ``SET_ATTITUDE_TARGET``: quaternion NED <- FRD, body rates FRD, ``thrust = U1 / U1_max``
+  with U1_max = 4 b Ω_max² (0..1); ``time_boot_ms`` echoes the state; ``type_mask`` honoured.
+
+Messages are preconstructed and refilled in place: nothing is allocated per period that
+can be hoisted.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from qfsitl.mavlink.frames import DEFAULT_HOME, Home, nwu_to_geodetic
+
+_NAN21 = [math.nan] * 21
+MOCAP = mavlink.MAV_ESTIMATOR_TYPE_MOCAP
+AUTOPILOT = mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT
+ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+MSG_HIL_STATE = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+MSG_ODOMETRY = mavlink.MAVLINK_MSG_ID_ODOMETRY
+MSG_ACTUATORS = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+MSG_ATTITUDE_TARGET = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
+ONE_G = 9.80665
+
+# SET_ATTITUDE_TARGET type_mask bits
+IGNORE_ROLL_RATE = mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+IGNORE_PITCH_RATE = mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+IGNORE_YAW_RATE = mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+IGNORE_THRUST = mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+IGNORE_ATTITUDE = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+
+
+class StateSample(NamedTuple):
+    """One state of the vehicle in the paper's frames (NWU, FLU)."""
+
+    pos_m: tuple[float, float, float]
+    vel_m_s: tuple[float, float, float]
+    quat_wxyz: tuple[float, float, float, float]
+    omega_body_rad_s: tuple[float, float, float]
+
+
+class StateEncoder:
+    """Packs the state datagram (three frames) with preconstructed messages."""
+
+    def __init__(self, mav: mavlink.MAVLink, home: Home = DEFAULT_HOME) -> None:
+        self.mav = mav
+        self.home = home
+        self._hil = mavlink.MAVLink_hil_state_quaternion_message(
+            0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        self._est = mavlink.MAVLink_odometry_message(
+            0, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED, 0.0, 0.0, 0.0,
+            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _NAN21, _NAN21, 0, AUTOPILOT, 100)
+        self._true = mavlink.MAVLink_odometry_message(
+            0, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED, 0.0, 0.0, 0.0,
+            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _NAN21, _NAN21, 0, MOCAP, 100)
+
+    @staticmethod
+    def _fill_odometry(msg: mavlink.MAVLink_odometry_message, t_us: int, s: StateSample
+                       ) -> None:
+        # NWU/FLU -> NED/FRD: flip y and z (vectors), quaternion (w, x, -y, -z)
+        msg.time_usec = t_us
+        msg.x, msg.y, msg.z = s.pos_m[0], -s.pos_m[1], -s.pos_m[2]
+        q = s.quat_wxyz
+        msg.q = [q[0], q[1], -q[2], -q[3]]
+        msg.vx, msg.vy, msg.vz = s.vel_m_s[0], -s.vel_m_s[1], -s.vel_m_s[2]
+        w = s.omega_body_rad_s
+        msg.rollspeed, msg.pitchspeed, msg.yawspeed = w[0], -w[1], -w[2]
+
+    def encode(self, t_s: float, truth: StateSample, estimate: StateSample,
+               specific_force_flu_m_s2: tuple[float, float, float]) -> bytes:
+        """The state datagram for simulated time ``t_s``."""
+        t_us = round(t_s * 1e6)
+        mav = self.mav
+        h = self._hil
+        h.time_usec = t_us
+        q = truth.quat_wxyz
+        h.attitude_quaternion = [q[0], q[1], -q[2], -q[3]]
+        w = truth.omega_body_rad_s
+        h.rollspeed, h.pitchspeed, h.yawspeed = w[0], -w[1], -w[2]
+        lat, lon, alt = nwu_to_geodetic(truth.pos_m, self.home)
+        h.lat, h.lon, h.alt = round(lat * 1e7), round(lon * 1e7), round(alt * 1000.0)
+        v = truth.vel_m_s
+        vn, ve, vd = v[0], -v[1], -v[2]
+        h.vx, h.vy, h.vz = _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0)
+        spd = min(int(math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0), 65535)
+        h.ind_airspeed = h.true_airspeed = spd
+        f = specific_force_flu_m_s2
+        k = 1000.0 / ONE_G  # mG; FLU -> FRD
+        h.xacc, h.yacc, h.zacc = _i16(f[0] * k), _i16(-f[1] * k), _i16(-f[2] * k)
+        self._fill_odometry(self._est, t_us, estimate)
+        self._fill_odometry(self._true, t_us, truth)
+        return _pack(mav, h) + _pack(mav, self._est) + _pack(mav, self._true)
+
+
+def _pack(mav: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
+    """One frame with the link's running sequence number."""
+    buf = msg.pack(mav)
+    mav.seq = (mav.seq + 1) & 0xFF
+    return buf
+
+
+def _i16(x: float) -> int:
+    return -32768 if x < -32768 else 32767 if x > 32767 else int(x)
+
+
+def state_from_odometry(msg: mavlink.MAVLink_odometry_message) -> StateSample:
+    """The paper-frame state of an ODOMETRY message (NED/FRD -> NWU/FLU)."""
+    q = msg.q
+    return StateSample(
+        (msg.x, -msg.y, -msg.z), (msg.vx, -msg.vy, -msg.vz), (q[0], q[1], -q[2], -q[3]),
+        (msg.rollspeed, -msg.pitchspeed, -msg.yawspeed),
+    )
+
+
+class ActuatorEncoder:
+    """Packs HIL_ACTUATOR_CONTROLS for rotor speed commands."""
+
+    def __init__(self, mav: mavlink.MAVLink, omega_max_rad_s: float) -> None:
+        self.mav = mav
+        self.scale = 1.0 / omega_max_rad_s
+        self._msg = mavlink.MAVLink_hil_actuator_controls_message(0, [0.0] * 16, 0, 0)
+
+    def encode(self, t_us: int, omega_cmd_rad_s: tuple[float, ...], armed: bool) -> bytes:
+        """The command answering the state stamped ``t_us``."""
+        m = self._msg
+        m.time_usec = t_us
+        k = self.scale
+        c = m.controls
+        c[0], c[1], c[2], c[3] = (omega_cmd_rad_s[0] * k, omega_cmd_rad_s[1] * k,
+                                  omega_cmd_rad_s[2] * k, omega_cmd_rad_s[3] * k)
+        m.mode = ARMED_FLAG if armed else 0
+        return _pack(self.mav, m)
+
+
+class AttitudeTargetEncoder:
+    """Packs SET_ATTITUDE_TARGET from the position loop's output (paper frames in)."""
+
+    def __init__(self, mav: mavlink.MAVLink, u1_max_n: float, target_system: int = 1,
+                 target_component: int = 1) -> None:
+        self.mav = mav
+        self.scale = 1.0 / u1_max_n
+        self._msg = mavlink.MAVLink_set_attitude_target_message(
+            0, target_system, target_component,
+            IGNORE_ROLL_RATE | IGNORE_PITCH_RATE | IGNORE_YAW_RATE, [1.0, 0.0, 0.0, 0.0],
+            0.0, 0.0, 0.0, 0.0)
+
+    def encode(self, t_us: int, q_nwu_flu: tuple[float, float, float, float], u1_n: float
+               ) -> bytes:
+        """Attitude (body FLU -> NWU) and thrust U1 (N) for the state stamped ``t_us``."""
+        m = self._msg
+        m.time_boot_ms = t_us // 1000
+        m.q = [q_nwu_flu[0], q_nwu_flu[1], -q_nwu_flu[2], -q_nwu_flu[3]]
+        m.thrust = u1_n * self.scale
+        return _pack(self.mav, m)

@@ -1,0 +1,336 @@
+"""``qfsitl offboard``: the paper's controller as a MAVLink companion process.
+
+Sequence, like a PX4 offboard companion: listen on 127.0.0.1:14540 (+instance), wait for the
+vehicle's heartbeat, answer every state datagram with a setpoint (the stream PX4 requires
+before OFFBOARD), switch to OFFBOARD, arm, then fly the mission: one answer per state
+message, on the vehicle's clock. ``output="actuators"`` runs the full loop of Fig. 1 and
+sends HIL_ACTUATOR_CONTROLS; ``output="attitude"`` runs the position loop only and sends
+SET_ATTITUDE_TARGET (the vehicle's flight stack closes attitude).
+
+At the end it writes the same files and prints the same summary as ``qfsitl simulate``.
+The vehicle is switched to AUTO.LOITER (hold) at the end of the mission and to AUTO.LAND when
+interrupted, so it is never left flying without a controller.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import socket
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from qfsitl.analysis.metrics import check_tolerances, compute_metrics
+from qfsitl.analysis.timeseries import rows_to_columns
+from qfsitl.control.controller import ControlOutput
+from qfsitl.math.rotations import quat_to_euler
+from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.flightstack import AutoSubMode, MainMode
+from qfsitl.mavlink.state_link import (
+    MOCAP,
+    MSG_ODOMETRY,
+    ActuatorEncoder,
+    AttitudeTargetEncoder,
+    state_from_odometry,
+)
+from qfsitl.mission import Mission
+from qfsitl.progress import Progress
+from qfsitl.sim import setup
+from qfsitl.sim.output import print_summary, write_results
+
+LOOPBACK = "127.0.0.1"
+LISTEN_PORT = 14540
+VEHICLE_PORT = 14580
+OFFBOARD_SYSID = 1
+OFFBOARD_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+
+EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_VEHICLE_LOST, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+NAN4 = (math.nan, math.nan, math.nan, math.nan)
+
+
+@dataclass
+class OffboardOptions:
+    """Everything ``qfsitl offboard`` can be told. Ports before adding the instance."""
+
+    mission: Mission
+    out_dir: Path
+    instance: int = 0
+    listen_port: int = LISTEN_PORT
+    vehicle_port: int = VEHICLE_PORT
+    output: str = "actuators"  # or "attitude"
+    check: bool = False
+    connect_timeout_s: float = 30.0  # wall time to find the vehicle
+    lost_timeout_s: float = 5.0  # wall time without state before the vehicle counts as lost
+    stream_before_mode_s: float = 1.2  # simulated time of setpoint streaming before OFFBOARD
+    progress: bool = True
+    target_system: int = 1
+
+
+class OffboardApp:
+    """Connect, arm, fly, report. ``run()`` returns the exit status."""
+
+    def __init__(self, opts: OffboardOptions, telemetry: Any = None) -> None:
+        self.opts = opts
+        self.telemetry = telemetry
+        m = opts.mission
+        self.params = setup.vehicle_params(m)
+        self.side = setup.build_control_side(m, self.params)
+        est = self.side.controller.estimates
+        self.codec = MavCodec(OFFBOARD_SYSID, OFFBOARD_COMPID)
+        self.actuators = ActuatorEncoder(self.codec.mav, est.omega_max_rad_s)
+        u1_max = 4.0 * est.thrust_factor_n_s2 * est.omega_max_rad_s**2
+        self.attitude = AttitudeTargetEncoder(self.codec.mav, u1_max, opts.target_system)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock.bind((LOOPBACK, opts.listen_port + opts.instance))
+        self.vehicle_addr = (LOOPBACK, opts.vehicle_port + opts.instance)
+        self.rows: list[tuple[float, ...]] = []
+        self.acks: dict[int, int] = {}
+        self.statustexts: list[str] = []
+        self._stop = False
+        self._timeout_s: float | None = None
+        self.wall_fly_s = 0.0
+
+    # --- plumbing ------------------------------------------------------------------------
+
+    def set_stop(self, *_args: Any) -> None:
+        """Ask the loop to end (signal handler)."""
+        self._stop = True
+
+    def _send(self, msg: Any) -> None:
+        self.sock.sendto(self.codec.pack(msg), self.vehicle_addr)
+
+    def _command(self, command: int, *params: float) -> None:
+        p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
+        self._send(mavlink.MAVLink_command_long_message(self.opts.target_system, 1, command, 0,
+                                                        *p))
+
+    def _set_mode(self, main: int, sub: int = 0) -> None:
+        self._command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                      float(main), float(sub))
+
+    def _recv(self, timeout_s: float) -> list[Any]:
+        """The messages of the next datagram, or [] if none arrives within ``timeout_s``."""
+        sock = self.sock
+        if timeout_s != self._timeout_s:
+            sock.settimeout(timeout_s)
+            self._timeout_s = timeout_s
+        try:
+            data = sock.recv(65535)
+        except (TimeoutError, InterruptedError, BlockingIOError):
+            return []
+        return self.codec.decode(data)
+
+    def _note(self, msgs: list[Any]) -> None:
+        for m in msgs:
+            t = m.get_type()
+            if t == "COMMAND_ACK":
+                self.acks[m.command] = m.result
+            elif t == "STATUSTEXT":
+                self.statustexts.append(m.text)
+
+    # --- state handling ------------------------------------------------------------------
+
+    @staticmethod
+    def _split_state(msgs: list[Any]) -> tuple[Any, Any] | None:
+        """(estimate, truth) ODOMETRY pair of a state datagram, if it is one."""
+        est = truth = None
+        for m in msgs:
+            if m.get_msgId() == MSG_ODOMETRY:
+                if m.estimator_type == MOCAP:
+                    truth = m
+                else:
+                    est = m
+        return (est, truth) if est is not None and truth is not None else None
+
+    def _answer(self, t_us: int, out: ControlOutput, armed: bool) -> None:
+        if self.opts.output == "attitude":
+            buf = self.attitude.encode(t_us, out.target.q_ref_wxyz, out.target.position.u1_n)
+        else:
+            buf = self.actuators.encode(t_us, out.omega_cmd_rad_s, armed)
+        self.sock.sendto(buf, self.vehicle_addr)
+
+    def _control(self, k: int, est: Any) -> tuple[ControlOutput, tuple, tuple]:
+        s = state_from_odometry(est)
+        euler = quat_to_euler(s.quat_wxyz)
+        if self.opts.output == "attitude":
+            pos, vel, acc, psi = self.side.rows[k]
+            tgt = self.side.controller.attitude_target(pos, vel, acc, psi, s.pos_m, s.vel_m_s,
+                                                       euler[2])
+            ideal = self.side.ideal.pos_m
+            self.side.ideal.step(pos, vel, acc)
+            u = (tgt.position.u1_n, math.nan, math.nan, math.nan)
+            return ControlOutput(NAN4, u, tgt), (*pos, psi), ideal
+        return setup.control_step(self.side, k, s.pos_m, s.vel_m_s, euler, s.omega_body_rad_s)
+
+    # --- phases --------------------------------------------------------------------------
+
+    def _connect(self) -> bool:
+        """Wait for the vehicle's heartbeat (or any of its messages)."""
+        limit = time.monotonic() + self.opts.connect_timeout_s
+        while not self._stop and time.monotonic() < limit:
+            msgs = self._recv(0.2)
+            if msgs:
+                self._note(msgs)
+                return True
+        return False
+
+    def _preflight(self) -> list[Any] | None:
+        """Stream setpoints, switch to OFFBOARD, arm. Returns the messages holding the first
+        armed state (the mission's t = 0), or None if the vehicle went quiet or we stopped."""
+        k0 = 0
+        stream_t0_us: int | None = None
+        mode_sent = arm_sent = False
+        last_rx = time.monotonic()
+        resend = 0.0
+        self.side.controller.reset()
+        while not self._stop:
+            msgs = self._recv(0.2)
+            now = time.monotonic()
+            if not msgs:
+                if now - last_rx > self.opts.lost_timeout_s:
+                    return None
+                continue
+            last_rx = now
+            self._note(msgs)
+            pair = self._split_state(msgs)
+            if pair is None:
+                continue
+            est, _ = pair
+            t_us = est.time_usec
+            if arm_sent and self.acks.get(mavlink.MAV_CMD_COMPONENT_ARM_DISARM) == 0:
+                return msgs
+            # a setpoint for every state: the stream the vehicle wants before OFFBOARD
+            out, _, _ = self._control(k0, est)
+            self.side.controller.reset()
+            self._answer(t_us, out, armed=False)
+            if stream_t0_us is None:
+                stream_t0_us = t_us
+            streamed_s = (t_us - stream_t0_us) * 1e-6
+            mode_ok = self.acks.get(mavlink.MAV_CMD_DO_SET_MODE) == 0
+            if not mode_sent and streamed_s >= self.opts.stream_before_mode_s:
+                self.acks.pop(mavlink.MAV_CMD_DO_SET_MODE, None)
+                self._set_mode(MainMode.OFFBOARD)
+                mode_sent, resend = True, now + 1.0
+            elif mode_ok and not arm_sent:
+                self.acks.pop(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, None)
+                self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+                arm_sent, resend = True, now + 1.0
+            elif now > resend and (mode_sent or arm_sent):  # no (good) ack: try again
+                mode_sent = arm_sent = False
+                stream_t0_us = t_us - round(self.opts.stream_before_mode_s * 1e6)
+        return None
+
+    def _fly(self, first: list[Any]) -> int:
+        """The mission, one answer per state message, from the state in ``first``."""
+        side = self.side
+        n = side.n_steps
+        dt = side.dt_s
+        bar = Progress(self.opts.mission.duration_s, f"offboard {self.opts.mission.name}",
+                       enabled=self.opts.progress)
+        rows = self.rows
+        last_rx = time.monotonic()
+        k_done = -1
+        side.controller.reset()
+        pair0 = self._split_state(first)
+        assert pair0 is not None
+        t0_us = pair0[0].time_usec
+        wall0 = time.perf_counter()
+        status = EXIT_OK
+        msgs = first
+        while not self._stop:
+            if msgs is None:
+                msgs = self._recv(0.25)
+            if not msgs:
+                msgs = None
+                if time.monotonic() - last_rx > self.opts.lost_timeout_s:
+                    status = EXIT_VEHICLE_LOST
+                    break
+                continue
+            last_rx = time.monotonic()
+            pair = self._split_state(msgs)
+            if len(msgs) > 3 or pair is None:
+                self._note(msgs)
+            msgs = None
+            if pair is None:
+                continue
+            est, truth = pair
+            t_us = est.time_usec
+            k = round((t_us - t0_us) * 1e-6 / dt)
+            if k <= k_done:  # a state we have answered already
+                continue
+            if k >= n:
+                break
+            out, ref, ideal = self._control(k, est)
+            self._answer(t_us, out, armed=True)
+            k_done = k
+            tr = state_from_odometry(truth)
+            y = (*tr.pos_m, *tr.vel_m_s, *tr.quat_wxyz, *tr.omega_body_rad_s, *NAN4)
+            rows.append(setup.log_row(k * dt, y, quat_to_euler(tr.quat_wxyz), ref, ideal, out))
+            if k % 250 == 0:
+                bar.update(k * dt)
+        self.wall_fly_s = time.perf_counter() - wall0
+        bar.close()
+        return EXIT_INTERRUPTED if self._stop else status
+
+    def _leave_safe(self, land: bool) -> None:
+        """Hand the vehicle to its flight stack: hold at the end, land when interrupted."""
+        sub = AutoSubMode.LAND if land else AutoSubMode.LOITER
+        for _ in range(3):
+            self.acks.pop(mavlink.MAV_CMD_DO_SET_MODE, None)
+            self._set_mode(MainMode.AUTO, sub)
+            limit = time.monotonic() + 0.3
+            while time.monotonic() < limit:
+                self._note(self._recv(0.05))
+                if mavlink.MAV_CMD_DO_SET_MODE in self.acks:
+                    return
+
+    # --- main ----------------------------------------------------------------------------
+
+    def run(self) -> int:
+        """Connect, fly, write results; the exit status."""
+        mission = self.opts.mission
+        if not self._connect():
+            print(f"error: no vehicle heard on udp {LOOPBACK}:{self.sock.getsockname()[1]} "
+                  f"within {self.opts.connect_timeout_s:g} s")
+            return EXIT_VEHICLE_LOST
+        first = self._preflight()
+        if first is None:
+            print("error: the vehicle went quiet before it was armed"
+                  + ("" if not self.statustexts else f" (last: {self.statustexts[-1]})"))
+            return EXIT_INTERRUPTED if self._stop else EXIT_VEHICLE_LOST
+        status = self._fly(first)
+        self._leave_safe(land=status != EXIT_OK)
+        if not self.rows:
+            print("error: no state received in flight")
+            return status if status != EXIT_OK else EXIT_VEHICLE_LOST
+        cols = rows_to_columns(self.rows)
+        metrics = compute_metrics(cols, wall_time_s=self.wall_fly_s, extra={
+            "mission": mission.name, "seed": mission.seed, "mode": f"offboard-{self.opts.output}",
+            "complete": status == EXIT_OK, "codec": dict(self.codec.counters)})
+        c = mission.check
+        failures = check_tolerances(metrics, c.axes, c.rms_fraction, c.max_fraction)
+        metrics["check"] = {"axes": list(c.axes), "rms_fraction": c.rms_fraction,
+                            "max_fraction": c.max_fraction, "failures": failures}
+        paths = write_results(self.opts.out_dir, cols, metrics, title=mission.name)
+        print_summary(metrics, paths, failures)
+        if status == EXIT_VEHICLE_LOST:
+            print("error: vehicle lost (no state for "
+                  f"{self.opts.lost_timeout_s:g} s); results are partial")
+        if status == EXIT_OK and self.opts.check and failures:
+            return EXIT_CHECK_FAILED
+        return status
+
+    def close(self) -> None:
+        """Release the socket."""
+        self.sock.close()
+
+
+def install_signal_handlers(app: OffboardApp) -> None:
+    """SIGINT and SIGTERM end the flight cleanly (vehicle told to land, files written)."""
+    signal.signal(signal.SIGINT, app.set_stop)
+    signal.signal(signal.SIGTERM, app.set_stop)

@@ -1,0 +1,55 @@
+"""Telemetry for the apps: command-line options and opening the publisher (zenoh glue).
+
+Every app publishes under ``qfsitl/<name>/…`` (``--name``, default ``quad<instance>``) on the
+loopback port scheme of ``qfsitl.telemetry.session`` unless ``--zenoh-config`` says
+otherwise; ``--no-telemetry`` switches publishing off (the same calls become no-ops).
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from qfsitl.telemetry.publisher import TelemetryPublisher
+from qfsitl.telemetry.session import add_zenoh_args, session_from_args
+
+
+def add_telemetry_args(parser: argparse.ArgumentParser) -> None:
+    """``--name``, ``--no-telemetry`` and the zenoh session options."""
+    parser.add_argument("--name", default=None,
+                        help="vehicle name in the telemetry topics (default quad<instance>)")
+    parser.add_argument("--no-telemetry", action="store_true",
+                        help="do not open a zenoh session or publish telemetry")
+    add_zenoh_args(parser)
+
+
+def vehicle_name(args: argparse.Namespace) -> str:
+    """The vehicle's name in topic keys."""
+    return args.name or f"quad{getattr(args, 'instance', 0)}"
+
+
+class AppTelemetry:
+    """A publisher that owns its zenoh session (closing one closes both)."""
+
+    def __init__(self, session: Any, name: str, source: str) -> None:
+        self.session = session
+        self.publisher = TelemetryPublisher(session, name, source)
+        self.publish = self.publisher.publish
+        self.event = self.publisher.event
+
+    def close(self, timeout_s: float = 5.0) -> bool:
+        """Flush what is queued, then close the session."""
+        ok = self.publisher.close(timeout_s)
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        return ok
+
+
+def open_telemetry(args: argparse.Namespace, role: str, source: str) -> AppTelemetry:
+    """The app's telemetry as the options say (a no-op publisher with ``--no-telemetry``)."""
+    name = vehicle_name(args)
+    if args.no_telemetry:
+        return AppTelemetry(None, name, source)
+    session = session_from_args(args, role, getattr(args, "instance", 0))
+    return AppTelemetry(session, name, source)

@@ -1,0 +1,85 @@
+"""The vehicle's own flight-stack loops, for when no offboard actuator commands fly it.
+
+- ``attitude``: the ``SET_ATTITUDE_TARGET`` path: the same MRP attitude PD (Theorem 1) and
+  mixer as the offboard controller, run on board with the vehicle's nominal parameters;
+- ``level`` / ``descend``: the failsafe: level attitude at the current heading and a
+  vertical-speed loop (hold altitude, then descend at ``descend_speed_m_s``, slower near the
+  ground);
+- ``hold``: position hold (AUTO.LOITER) with the flatness position loop on a fixed point.
+
+Pure: measurements in, rotor speed commands out.
+"""
+
+from __future__ import annotations
+
+import math
+
+from qfsitl.control.attitude import MrpAttitudeController
+from qfsitl.control.controller import ATTITUDE_DESIGN, ControllerConfig, FlatnessController
+from qfsitl.control.estimates import Estimates
+from qfsitl.control.gains import PoleSpec, attitude_gains
+from qfsitl.control.mixer import Mixer
+from qfsitl.math.rotations import Quat, Vec3, euler_to_quat
+
+Omega4 = tuple[float, float, float, float]
+
+
+class OnboardAutopilot:
+    """Attitude, failsafe and hold loops of the simulated flight stack."""
+
+    def __init__(self, estimates: Estimates, rate_hz: float, *,
+                 attitude_spec: PoleSpec = ATTITUDE_DESIGN, descend_speed_m_s: float = 0.7,
+                 vertical_gain_1_s: float = 2.0) -> None:
+        self.est = estimates
+        self.dt_s = 1.0 / rate_hz
+        kp, kd = attitude_gains(attitude_spec, estimates.inertia_kg_m2, self.dt_s)
+        self.attitude_loop = MrpAttitudeController(kp, kd)
+        self.mixer = Mixer(estimates)
+        self.descend_speed_m_s = descend_speed_m_s
+        self.kv = vertical_gain_1_s
+        self.u1_max_n = 4.0 * estimates.thrust_factor_n_s2 * estimates.omega_max_rad_s**2
+        self._hold = FlatnessController(ControllerConfig(rate_hz=rate_hz), estimates)
+        self._hold_point: tuple[Vec3, float] | None = None
+
+    def attitude(self, q_ref: Quat, omega_ref_body_rad_s: Vec3, u1_n: float,
+                 euler_rad: Vec3, omega_body_rad_s: Vec3) -> Omega4:
+        """Close attitude on board: torques from the MRP PD, then the mixer."""
+        u2, u3, u4 = self.attitude_loop.update(euler_to_quat(*euler_rad), omega_body_rad_s,
+                                               q_ref, omega_ref_body_rad_s)
+        m = self.mixer.mix(u1_n, u2, u3, u4)
+        return (m[0], m[1], m[2], m[3])
+
+    def _vertical(self, vz_ref_m_s: float, euler_rad: Vec3, vz_m_s: float,
+                  omega_body_rad_s: Vec3) -> Omega4:
+        phi, theta, psi = euler_rad
+        tilt = max(math.cos(phi) * math.cos(theta), 0.5)
+        u1 = self.est.mass_kg * (self.est.gravity_m_s2 + self.kv * (vz_ref_m_s - vz_m_s)) / tilt
+        return self.attitude(euler_to_quat(0.0, 0.0, psi), (0.0, 0.0, 0.0), max(u1, 0.0),
+                             euler_rad, omega_body_rad_s)
+
+    def level(self, euler_rad: Vec3, vel_m_s: Vec3, omega_body_rad_s: Vec3) -> Omega4:
+        """Failsafe, first phase: level the vehicle and stop climbing or sinking."""
+        self._hold_point = None
+        return self._vertical(0.0, euler_rad, vel_m_s[2], omega_body_rad_s)
+
+    def descend(self, pos_m: Vec3, euler_rad: Vec3, vel_m_s: Vec3, omega_body_rad_s: Vec3
+                ) -> Omega4:
+        """Failsafe, second phase (and AUTO.LAND): descend level, slower below 1 m."""
+        self._hold_point = None
+        speed = self.descend_speed_m_s if pos_m[2] > 1.0 else 0.4 * self.descend_speed_m_s
+        return self._vertical(-speed, euler_rad, vel_m_s[2], omega_body_rad_s)
+
+    def hold(self, pos_m: Vec3, vel_m_s: Vec3, euler_rad: Vec3, omega_body_rad_s: Vec3
+             ) -> Omega4:
+        """Position hold at the point where hold began."""
+        if self._hold_point is None:
+            self._hold_point = (pos_m, euler_rad[2])
+            self._hold.reset()
+        p, psi = self._hold_point
+        zero = (0.0, 0.0, 0.0)
+        out = self._hold.update(p, zero, zero, psi, pos_m, vel_m_s, euler_rad, omega_body_rad_s)
+        return out.omega_cmd_rad_s
+
+    def release_hold(self) -> None:
+        """Forget the hold point (the next ``hold`` captures a new one)."""
+        self._hold_point = None
