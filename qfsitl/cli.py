@@ -11,6 +11,8 @@ COMMAND_MODULES = (
     "qfsitl.sim.cli",
     "sim_vehicle.cli",
     "qfsitl.offboard.cli",
+    "qfsitl.sim.launcher",
+    "qfsitl.telemetry.cli",
 )
 
 

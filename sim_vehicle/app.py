@@ -56,6 +56,7 @@ from qfsitl.mavlink.state_link import (
 )
 from qfsitl.mavlink.streams import StreamScheduler
 from qfsitl.sim.setup import nominal_estimates
+from qfsitl.sim.telemetry import NullTelemetry
 from sim_vehicle.autopilot import OnboardAutopilot
 from sim_vehicle.params import VehicleParams
 from sim_vehicle.sensors import SensorConfig
@@ -63,10 +64,15 @@ from sim_vehicle.vehicle import Vehicle
 from sim_vehicle.wind import WindConfig
 
 LOOPBACK = "127.0.0.1"
+SPIN_S = 300e-6  # busy-poll this long for the lockstep answer before sleeping
 OFFBOARD_LISTEN_PORT = 14580
 OFFBOARD_PEER_PORT = 14540
 GCS_LISTEN_PORT = 18570
 GCS_PEER_PORT = 14550
+#: flight-stack event kinds -> telemetry event kinds (qfsitl.telemetry.topics.EVENT_KINDS)
+EVENT_KIND = {"armed": "arm", "disarmed": "disarm", "mode": "mode", "rejected": "warning",
+              "failsafe": "failsafe", "failsafe_phase": "failsafe",
+              "failsafe_cleared": "info", "emergency": "error"}
 ACTUATOR_RANGE = (-1e-3, 1.0 + 1e-3)  # accepted normalized command range
 
 
@@ -101,19 +107,6 @@ class VehicleOptions:
         return base + self.instance
 
 
-class _NullTelemetry:
-    """Telemetry switched off: the same calls, nothing done."""
-
-    def publish(self, topic: str, t_sim_s: float, **fields: Any) -> bool:
-        return False
-
-    def event(self, t_sim_s: float, kind: str, text: str = "") -> bool:
-        return False
-
-    def close(self, timeout_s: float = 5.0) -> bool:
-        return True
-
-
 def _udp(port: int) -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
@@ -126,7 +119,7 @@ class VehicleApp:
 
     def __init__(self, opts: VehicleOptions, telemetry: Any = None) -> None:
         self.opts = opts
-        self.telemetry = telemetry or _NullTelemetry()
+        self.telemetry = telemetry if telemetry is not None else NullTelemetry()
         p = opts.params
         self.vehicle = Vehicle(p, physics_rate_hz=opts.physics_rate_hz, sensors=opts.sensors,
                                wind=opts.wind, seed=opts.seed)
@@ -205,7 +198,7 @@ class VehicleApp:
 
     def _announce(self, events: list) -> None:
         for ev in events:
-            self.telemetry.event(self.t_s, ev.kind, ev.text)
+            self.telemetry.event(self.t_s, EVENT_KIND.get(ev.kind, "info"), ev.text)
         msgs = [ev.statustext() for ev in events]
         self._send_offb(msgs)
         self._send_gcs(msgs)
@@ -294,7 +287,7 @@ class VehicleApp:
                                                self.flight.landed_state(), self.vehicle.imu())
             send(replies)
             for ev in outcome.events:
-                self.telemetry.event(self.t_s, ev.kind, ev.text)
+                self.telemetry.event(self.t_s, EVENT_KIND.get(ev.kind, "info"), ev.text)
             if outcome.events:  # the other link hears of arming and mode changes too
                 (self._send_offb if from_gcs else self._send_gcs)(
                     [ev.statustext() for ev in outcome.events])
@@ -332,6 +325,19 @@ class VehicleApp:
             else:
                 self._drain(s, self.gcs_codec, True)
 
+    def _spin(self, t_us: int) -> None:
+        """Poll without sleeping for a moment: the answer usually comes within it, and a
+        sleeping (halted) CPU of a virtual machine wakes up slowly."""
+        socks = [self.offb_sock, self.gcs_sock]
+        end = time.perf_counter() + SPIN_S
+        while self._answered_us < t_us and time.perf_counter() < end:
+            ready, _, _ = select.select(socks, [], [], 0.0)
+            for s in ready:
+                if s is self.offb_sock:
+                    self._drain(s, self.offb_codec, False)
+                else:
+                    self._drain(s, self.gcs_codec, True)
+
     # --- state ---------------------------------------------------------------------------
 
     def snapshot(self) -> VehicleSnapshot:
@@ -367,7 +373,14 @@ class VehicleApp:
         return (0.0, 0.0, 0.0, 0.0)  # IDLE (disarmed) and LANDED
 
     def run(self) -> int:
-        """Loop until stopped (signal, ``duration_s``); returns the exit status."""
+        """Loop until stopped (signal, ``duration_s``); returns the exit status.
+
+        One iteration is one control period k: (1) the estimate goes out (the offboard's
+        critical path), (2) the truth and everything that can wait (flight-stack update,
+        telemetry, ground-station streams) is done while the offboard computes, (3) the
+        answer is awaited (lockstep) or the wall clock (real time), (4) the command in force
+        drives the physics to t_{k+1}.
+        """
         opts = self.opts
         veh = self.vehicle
         dt = self.dt_s
@@ -376,9 +389,11 @@ class VehicleApp:
         gcs_next = 0.0
         wall0 = time.monotonic()
         deadline = wall0
-        encode = self.state_encoder.encode
-        offb_send = self.offb_sock.sendto
+        enc = self.state_encoder
+        send = self.offb_sock.sendto
         peer = self.offb_peer
+        publish = self.telemetry.publish
+        g = veh.params.gravity_m_s2
         for s in (self.offb_sock, self.gcs_sock):
             s.setblocking(False)
         while not self._stop:
@@ -387,28 +402,50 @@ class VehicleApp:
                 break
             if self._held and self.flight.armed:
                 self._held = False  # first armed period: the mission's t = 0
+            # (1) what the controller sees, on the critical path
             y = veh.y
-            truth = StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), (y[6], y[7], y[8], y[9]),
-                                (y[10], y[11], y[12]))
-            if self._held:
-                meas = veh.measure_truth()
-            else:
-                meas = veh.measure()
-            est = StateSample(meas.pos_m, meas.vel_m_s, euler_to_quat(*meas.euler_rad),
-                              meas.omega_body_rad_s)
-            q = truth.quat_wxyz
+            meas = veh.measure_truth() if self._held else veh.measure()
+            send(enc.encode_estimate(t, StateSample(meas.pos_m, meas.vel_m_s,
+                                                    euler_to_quat(*meas.euler_rad),
+                                                    meas.omega_body_rad_s)), peer)
+            # (2) the truth and the bookkeeping, while the offboard computes
+            q = (y[6], y[7], y[8], y[9])
+            truth = StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q, (y[10], y[11], y[12]))
             a = veh.accel_m_s2
-            g = veh.params.gravity_m_s2
-            f = quat_rotate(quat_conj(q), (a[0], a[1], a[2] + g))
+            send(enc.encode_truth(t, truth, quat_rotate(quat_conj(q), (a[0], a[1], a[2] + g))),
+                 peer)
             t_us = round(t * 1e6)
-            offb_send(encode(t, truth, est, f), peer)
             if opts.hil_sensor:
                 self._send_offb([self.builder.build(mavlink.MAVLINK_MSG_ID_HIL_SENSOR,
                                                     self.snapshot(), self.flight.heartbeat_fields(),
                                                     0, veh.imu())])
-            # wait for the answer (lockstep) or for the next wall-clock period
+            events = self.flight.update(t, veh.on_ground)
+            if events:
+                self._announce(events)
+            publish("state", t, pos_m=truth.pos_m, vel_m_s=truth.vel_m_s, quat_wxyz=q,
+                    euler_rad=quat_to_euler(q), omega_body_rad_s=truth.omega_body_rad_s,
+                    rotor_rad_s=(y[13], y[14], y[15], y[16]), on_ground=veh.on_ground)
+            publish("sensors", t, pos_m=meas.pos_m, vel_m_s=meas.vel_m_s,
+                    euler_rad=meas.euler_rad, omega_body_rad_s=meas.omega_body_rad_s)
+            now = time.monotonic()
+            if now >= hb_next:  # heartbeat and status on the wall clock
+                hb_next = now + 1.0
+                self._send_offb([self.builder.build(mavlink.MAVLINK_MSG_ID_HEARTBEAT,
+                                                    self.snapshot(),
+                                                    self.flight.heartbeat_fields(), 0)])
+                self.telemetry.publish_status(
+                    t, counters=dict(self.counters),
+                    link={"offboard": dict(self.offb_codec.counters),
+                          "gcs": dict(self.gcs_codec.counters), "lockstep": self._peer_alive})
+            if now >= gcs_next:  # ground-station streams on the wall clock
+                gcs_next = now + 0.01
+                due = self.streams.due(now - wall0)
+                if due:
+                    self._send_gcs_streams(due)
+            # (3) the answer (lockstep) or the next wall-clock period
             if opts.lockstep and self._peer_alive:
                 limit = time.monotonic() + opts.lockstep_timeout_s
+                self._spin(t_us)
                 while self._answered_us < t_us and not self._stop:
                     left = limit - time.monotonic()
                     if left <= 0.0:
@@ -425,39 +462,11 @@ class VehicleApp:
                 self._poll(max(deadline - now, 0.0))
                 if self._answered_us >= t_us and opts.lockstep:
                     self._peer_alive = True  # an offboard answers again: back to lockstep
-            # what flies the vehicle now
-            events = self.flight.update(t, veh.on_ground)
-            if events:
-                self._announce(events)
-            motion = self.flight.motion
+            # (4) the command in force drives the physics to t_{k+1}
             if not self._held:
-                veh.advance(self._command(motion, meas), self.n_sub)
+                veh.advance(self._command(self.flight.motion, meas), self.n_sub)
             self._k += 1
             self.counters["periods"] += 1
-            self.telemetry.publish("state", t, pos_m=truth.pos_m, vel_m_s=truth.vel_m_s,
-                                   quat_wxyz=truth.quat_wxyz,
-                                   euler_rad=quat_to_euler(truth.quat_wxyz),
-                                   omega_body_rad_s=truth.omega_body_rad_s,
-                                   rotor_rad_s=(y[13], y[14], y[15], y[16]),
-                                   on_ground=veh.on_ground)
-            self.telemetry.publish("sensors", t, pos_m=meas.pos_m, vel_m_s=meas.vel_m_s,
-                                   euler_rad=meas.euler_rad,
-                                   omega_body_rad_s=meas.omega_body_rad_s)
-            # heartbeat and ground-station streams on the wall clock
-            now = time.monotonic()
-            if now >= hb_next:
-                hb_next = now + 1.0
-                self._send_offb([self.builder.build(mavlink.MAVLINK_MSG_ID_HEARTBEAT,
-                                                    self.snapshot(),
-                                                    self.flight.heartbeat_fields(), 0)])
-                self.telemetry.publish("status", t, counters=dict(self.counters),
-                                       link={"offboard": self.offb_codec.counters,
-                                             "gcs": self.gcs_codec.counters})
-            if now >= gcs_next:
-                gcs_next = now + 0.01
-                due = self.streams.due(now - wall0)
-                if due:
-                    self._send_gcs_streams(due)
         self.close()
         return 0
 

@@ -112,8 +112,8 @@ def test_step_missions_follow_the_design_rules(stem: str, amplitude: float) -> N
     for step in steps[1:]:
         assert step.psi_deg is None  # horizontal steps at 60 deg
     tail = [] if fig3 else [None]
-    assert [s.x for s in steps[1:]] == [amplitude, None, None, 0, None] + tail
-    assert [s.y for s in steps[1:]] == [None, amplitude, None, None, 0] + tail
+    assert [s.x for s in steps[1:]] == [amplitude, None, None, 0, None, *tail]
+    assert [s.y for s in steps[1:]] == [None, amplitude, None, None, 0, *tail]
     assert [s.z for s in steps[1:]] == [None, None, 1 + amplitude, None, None] + (
         [] if fig3 else [1])
     assert mission.controller.yaw_compensation

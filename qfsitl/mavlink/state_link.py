@@ -1,13 +1,16 @@
 """The vehicle <-> offboard hot path: one datagram of state out, one command back, per period.
 
-State datagram (vehicle -> offboard), all stamped ``time_usec`` = simulated time:
+State (vehicle -> offboard), two datagrams per period, all stamped ``time_usec`` =
+simulated time:
 
-- ``HIL_STATE_QUATERNION``: the true state as PX4's simulators send it (quantized by its
-  integer fields: degE7, mm, cm/s);
-- ``ODOMETRY`` with ``estimator_type = MAV_ESTIMATOR_TYPE_AUTOPILOT``: the vehicle's estimate,
-  i.e. what the controller sees (sensor model output), float precision;
-- ``ODOMETRY`` with ``estimator_type = MAV_ESTIMATOR_TYPE_MOCAP``: the true state at float
-  precision (the motion-capture ground truth of a lab), for logs and metrics.
+1. ``ODOMETRY`` with ``estimator_type = MAV_ESTIMATOR_TYPE_AUTOPILOT``: the vehicle's
+   estimate, i.e. what the controller sees (sensor model output), float precision. The
+   offboard answers this one; it alone is on the lockstep's critical path.
+2. ``HIL_STATE_QUATERNION``, the true state as PX4's simulators send it (quantized by its
+   integer fields: degE7, mm, cm/s), and ``ODOMETRY`` with ``estimator_type =
+   MAV_ESTIMATOR_TYPE_MOCAP``: the true state at float precision (a lab's motion-capture
+   ground truth), for logs and metrics. Sent right after the first; both sides handle it
+   while the other one works.
 
 ODOMETRY frames: position and velocity in ``MAV_FRAME_LOCAL_NED`` (both ``frame_id`` and
 ``child_frame_id``), quaternion NED <- FRD, rates FRD. Covariances unknown (NaN).
@@ -33,7 +36,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home, nwu_to_geodetic
 
-_NAN21 = [math.nan] * 21
+_UNKNOWN_COV = [math.nan] + [0.0] * 20  # MAVLink: NaN first element = unknown
 MOCAP = mavlink.MAV_ESTIMATOR_TYPE_MOCAP
 AUTOPILOT = mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT
 ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
@@ -60,6 +63,13 @@ class StateSample(NamedTuple):
     omega_body_rad_s: tuple[float, float, float]
 
 
+def _odometry(estimator_type: int) -> mavlink.MAVLink_odometry_message:
+    ned = mavlink.MAV_FRAME_LOCAL_NED
+    return mavlink.MAVLink_odometry_message(
+        0, ned, ned, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        _UNKNOWN_COV, _UNKNOWN_COV, 0, estimator_type, 100)
+
+
 class StateEncoder:
     """Packs the state datagram (three frames) with preconstructed messages."""
 
@@ -68,12 +78,8 @@ class StateEncoder:
         self.home = home
         self._hil = mavlink.MAVLink_hil_state_quaternion_message(
             0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
-        self._est = mavlink.MAVLink_odometry_message(
-            0, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED, 0.0, 0.0, 0.0,
-            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _NAN21, _NAN21, 0, AUTOPILOT, 100)
-        self._true = mavlink.MAVLink_odometry_message(
-            0, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED, 0.0, 0.0, 0.0,
-            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _NAN21, _NAN21, 0, MOCAP, 100)
+        self._est = _odometry(AUTOPILOT)
+        self._true = _odometry(MOCAP)
 
     @staticmethod
     def _fill_odometry(msg: mavlink.MAVLink_odometry_message, t_us: int, s: StateSample
@@ -87,9 +93,14 @@ class StateEncoder:
         w = s.omega_body_rad_s
         msg.rollspeed, msg.pitchspeed, msg.yawspeed = w[0], -w[1], -w[2]
 
-    def encode(self, t_s: float, truth: StateSample, estimate: StateSample,
-               specific_force_flu_m_s2: tuple[float, float, float]) -> bytes:
-        """The state datagram for simulated time ``t_s``."""
+    def encode_estimate(self, t_s: float, estimate: StateSample) -> bytes:
+        """Datagram 1: what the controller sees at simulated time ``t_s``."""
+        self._fill_odometry(self._est, round(t_s * 1e6), estimate)
+        return _pack(self.mav, self._est)
+
+    def encode_truth(self, t_s: float, truth: StateSample,
+                     specific_force_flu_m_s2: tuple[float, float, float]) -> bytes:
+        """Datagram 2: the true state at simulated time ``t_s``."""
         t_us = round(t_s * 1e6)
         mav = self.mav
         h = self._hil
@@ -108,9 +119,8 @@ class StateEncoder:
         f = specific_force_flu_m_s2
         k = 1000.0 / ONE_G  # mG; FLU -> FRD
         h.xacc, h.yacc, h.zacc = _i16(f[0] * k), _i16(-f[1] * k), _i16(-f[2] * k)
-        self._fill_odometry(self._est, t_us, estimate)
         self._fill_odometry(self._true, t_us, truth)
-        return _pack(mav, h) + _pack(mav, self._est) + _pack(mav, self._true)
+        return _pack(mav, h) + _pack(mav, self._true)
 
 
 def _pack(mav: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:

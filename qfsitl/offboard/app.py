@@ -15,6 +15,7 @@ interrupted, so it is never left flying without a controller.
 from __future__ import annotations
 
 import math
+import select
 import signal
 import socket
 import time
@@ -32,6 +33,7 @@ from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.flightstack import AutoSubMode, MainMode
 from qfsitl.mavlink.state_link import (
     MOCAP,
+    MSG_HIL_STATE,
     MSG_ODOMETRY,
     ActuatorEncoder,
     AttitudeTargetEncoder,
@@ -41,8 +43,10 @@ from qfsitl.mission import Mission
 from qfsitl.progress import Progress
 from qfsitl.sim import setup
 from qfsitl.sim.output import print_summary, write_results
+from qfsitl.sim.telemetry import NullTelemetry
 
 LOOPBACK = "127.0.0.1"
+SPIN_S = 300e-6
 LISTEN_PORT = 14540
 VEHICLE_PORT = 14580
 OFFBOARD_SYSID = 1
@@ -75,7 +79,7 @@ class OffboardApp:
 
     def __init__(self, opts: OffboardOptions, telemetry: Any = None) -> None:
         self.opts = opts
-        self.telemetry = telemetry
+        self.telemetry = telemetry if telemetry is not None else NullTelemetry()
         m = opts.mission
         self.params = setup.vehicle_params(m)
         self.side = setup.build_control_side(m, self.params)
@@ -116,6 +120,11 @@ class OffboardApp:
     def _recv(self, timeout_s: float) -> list[Any]:
         """The messages of the next datagram, or [] if none arrives within ``timeout_s``."""
         sock = self.sock
+        end = time.perf_counter() + SPIN_S  # busy-poll a moment: see the vehicle's _spin
+        rlist = [sock]
+        while time.perf_counter() < end:
+            if select.select(rlist, [], [], 0.0)[0]:
+                break
         if timeout_s != self._timeout_s:
             sock.settimeout(timeout_s)
             self._timeout_s = timeout_s
@@ -136,16 +145,19 @@ class OffboardApp:
     # --- state handling ------------------------------------------------------------------
 
     @staticmethod
-    def _split_state(msgs: list[Any]) -> tuple[Any, Any] | None:
-        """(estimate, truth) ODOMETRY pair of a state datagram, if it is one."""
+    def _classify(msgs: list[Any]) -> tuple[Any, Any, bool]:
+        """(estimate ODOMETRY or None, truth ODOMETRY or None, any other message?)."""
         est = truth = None
+        other = False
         for m in msgs:
             if m.get_msgId() == MSG_ODOMETRY:
                 if m.estimator_type == MOCAP:
                     truth = m
                 else:
                     est = m
-        return (est, truth) if est is not None and truth is not None else None
+            elif m.get_msgId() != MSG_HIL_STATE:
+                other = True
+        return est, truth, other
 
     def _answer(self, t_us: int, out: ControlOutput, armed: bool) -> None:
         if self.opts.output == "attitude":
@@ -197,10 +209,9 @@ class OffboardApp:
                 continue
             last_rx = now
             self._note(msgs)
-            pair = self._split_state(msgs)
-            if pair is None:
+            est = self._classify(msgs)[0]
+            if est is None:
                 continue
-            est, _ = pair
             t_us = est.time_usec
             if arm_sent and self.acks.get(mavlink.MAV_CMD_COMPONENT_ARM_DISARM) == 0:
                 return msgs
@@ -226,22 +237,29 @@ class OffboardApp:
         return None
 
     def _fly(self, first: list[Any]) -> int:
-        """The mission, one answer per state message, from the state in ``first``."""
+        """The mission, one answer per estimate, from the one in ``first``.
+
+        The answer goes out as soon as the estimate is in (the lockstep's critical path);
+        logging, telemetry and the truth datagram are handled while the vehicle computes.
+        """
         side = self.side
         n = side.n_steps
         dt = side.dt_s
         bar = Progress(self.opts.mission.duration_s, f"offboard {self.opts.mission.name}",
                        enabled=self.opts.progress)
         rows = self.rows
+        publish = self.telemetry.publish
+        samples = side.samples
+        psi_rate, psi_acc = samples.psi_rate_rad_s.tolist(), samples.psi_acc_rad_s2.tolist()
         last_rx = time.monotonic()
-        k_done = -1
         side.controller.reset()
-        pair0 = self._split_state(first)
-        assert pair0 is not None
-        t0_us = pair0[0].time_usec
+        t0_us = self._classify(first)[0].time_usec
+        self.telemetry.event(0.0, "mission_start", self.opts.mission.name)
+        pending: tuple | None = None  # (t_us, k, out, ref, ideal) waiting for its truth
+        k_done = -1
         wall0 = time.perf_counter()
         status = EXIT_OK
-        msgs = first
+        msgs: list[Any] | None = first
         while not self._stop:
             if msgs is None:
                 msgs = self._recv(0.25)
@@ -252,29 +270,43 @@ class OffboardApp:
                     break
                 continue
             last_rx = time.monotonic()
-            pair = self._split_state(msgs)
-            if len(msgs) > 3 or pair is None:
+            est, truth, other = self._classify(msgs)
+            if other:
                 self._note(msgs)
             msgs = None
-            if pair is None:
-                continue
-            est, truth = pair
-            t_us = est.time_usec
-            k = round((t_us - t0_us) * 1e-6 / dt)
-            if k <= k_done:  # a state we have answered already
-                continue
-            if k >= n:
-                break
-            out, ref, ideal = self._control(k, est)
-            self._answer(t_us, out, armed=True)
-            k_done = k
-            tr = state_from_odometry(truth)
-            y = (*tr.pos_m, *tr.vel_m_s, *tr.quat_wxyz, *tr.omega_body_rad_s, *NAN4)
-            rows.append(setup.log_row(k * dt, y, quat_to_euler(tr.quat_wxyz), ref, ideal, out))
-            if k % 250 == 0:
-                bar.update(k * dt)
+            if est is not None:
+                t_us = est.time_usec
+                k = round((t_us - t0_us) * 1e-6 / dt)
+                if k <= k_done:  # an estimate answered already
+                    continue
+                if k >= n:
+                    break
+                out, ref, ideal = self._control(k, est)
+                self._answer(t_us, out, armed=True)  # critical path ends here
+                k_done = k
+                pending = (t_us, k, out, ref, ideal)
+                tgt = out.target
+                t = k * dt
+                pos, vel, acc, psi = side.rows[k]
+                publish("reference", t, pos_m=pos, vel_m_s=vel, acc_m_s2=acc, psi_rad=psi,
+                        psi_rate_rad_s=psi_rate[k], psi_acc_rad_s2=psi_acc[k])
+                publish("ideal", t, pos_m=ideal)
+                publish("control", t, v_m_s2=tgt.position.v_m_s2, u=out.u,
+                        omega_cmd_rad_s=out.omega_cmd_rad_s,
+                        attitude_target_euler_rad=tgt.euler_ref_rad, thrust_n=tgt.position.u1_n)
+                if k % 250 == 0:
+                    bar.update(t)
+            elif truth is not None and pending is not None and truth.time_usec == pending[0]:
+                _, k, out, ref, ideal = pending
+                pending = None
+                tr = state_from_odometry(truth)
+                y = (*tr.pos_m, *tr.vel_m_s, *tr.quat_wxyz, *tr.omega_body_rad_s, *NAN4)
+                rows.append(setup.log_row(k * dt, y, quat_to_euler(tr.quat_wxyz), ref, ideal,
+                                          out))
         self.wall_fly_s = time.perf_counter() - wall0
         bar.close()
+        self.telemetry.event(k_done * dt, "mission_end", "complete" if status == EXIT_OK and
+                             not self._stop else "aborted")
         return EXIT_INTERRUPTED if self._stop else status
 
     def _leave_safe(self, land: bool) -> None:

@@ -28,6 +28,26 @@ def vehicle_name(args: argparse.Namespace) -> str:
     return args.name or f"quad{getattr(args, 'instance', 0)}"
 
 
+class NullTelemetry:
+    """Telemetry switched off: the same calls, nothing done."""
+
+    def publish(self, topic: str, t_sim_s: float, **fields: Any) -> bool:
+        """Drop the sample."""
+        return False
+
+    def event(self, t_sim_s: float, kind: str, text: str = "") -> bool:
+        """Drop the event."""
+        return False
+
+    def publish_status(self, t_sim_s: float, counters: Any = None, link: Any = None) -> bool:
+        """Drop the status."""
+        return False
+
+    def close(self, timeout_s: float = 5.0) -> bool:
+        """Nothing to close."""
+        return True
+
+
 class AppTelemetry:
     """A publisher that owns its zenoh session (closing one closes both)."""
 
@@ -36,6 +56,7 @@ class AppTelemetry:
         self.publisher = TelemetryPublisher(session, name, source)
         self.publish = self.publisher.publish
         self.event = self.publisher.event
+        self.publish_status = self.publisher.publish_status
 
     def close(self, timeout_s: float = 5.0) -> bool:
         """Flush what is queued, then close the session."""

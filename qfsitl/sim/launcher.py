@@ -1,0 +1,152 @@
+"""``qfsitl run``: vehicle and offboard as two processes, like ArduPilot's sim_vehicle.py.
+
+Starts ``qfsitl vehicle`` (lockstep by default) and, once it is up, ``qfsitl offboard`` with
+matching options; forwards Ctrl-C (SIGINT) and SIGTERM to the offboard, which hands the
+vehicle to its failsafe and writes its files; always stops both by their process ids; returns
+the offboard's exit status.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+
+from qfsitl.offboard.cli import add_offboard_args
+
+READY_TIMEOUT_S = 60.0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``run`` subcommand."""
+    p = sub.add_parser("run", help="start vehicle and offboard together, fly a mission")
+    add_offboard_args(p)
+    p.add_argument("--realtime", action="store_true",
+                   help="vehicle in real time instead of lockstep")
+    p.add_argument("--speed", type=float, default=1.0,
+                   help="real-time factor with --realtime (default 1)")
+    p.add_argument("--vehicle-arg", action="append", default=[], metavar="ARG",
+                   help="extra argument for qfsitl vehicle (repeatable), "
+                        "e.g. --vehicle-arg=--hil-sensor")
+    p.set_defaults(func=run_both)
+
+
+def _pump(stream, prefix: str) -> None:  # noqa: ANN001 - a text stream
+    for line in stream:
+        sys.stdout.write(prefix + line)
+        sys.stdout.flush()
+
+
+def _telemetry_args(args: argparse.Namespace) -> list[str]:
+    out = []
+    if args.no_telemetry:
+        out.append("--no-telemetry")
+    if args.name:
+        out += ["--name", args.name]
+    if args.zenoh_config:
+        out += ["--zenoh-config", args.zenoh_config]
+    return out
+
+
+def vehicle_command(args: argparse.Namespace) -> list[str]:
+    """The ``qfsitl vehicle`` command line for these options."""
+    cmd = [sys.executable, "-m", "qfsitl", "vehicle", "--mission", args.mission,
+           "--instance", str(args.instance), "--offboard-port", str(args.vehicle_port),
+           "--offboard-peer-port", str(args.port)]
+    cmd += ["--speed", str(args.speed)] if args.realtime else ["--lockstep"]
+    return cmd + _telemetry_args(args) + list(args.vehicle_arg)
+
+
+def offboard_command(args: argparse.Namespace) -> list[str]:
+    """The ``qfsitl offboard`` command line for these options."""
+    cmd = [sys.executable, "-m", "qfsitl", "offboard", "--mission", args.mission,
+           "--instance", str(args.instance), "--port", str(args.port),
+           "--vehicle-port", str(args.vehicle_port), "--output", args.output,
+           "--connect-timeout", str(args.connect_timeout),
+           "--lost-timeout", str(args.lost_timeout)]
+    if args.out:
+        cmd += ["--out", args.out]
+    if args.check:
+        cmd.append("--check")
+    if args.quiet:
+        cmd.append("--quiet")
+    return cmd + _telemetry_args(args)
+
+
+def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout_s: float = 5.0) -> int:
+    """Stop one child by its pid: ``sig``, then SIGKILL after ``timeout_s``."""
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(proc.pid, sig)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(proc.pid, signal.SIGKILL)
+            proc.wait()
+    return proc.returncode
+
+
+@contextlib.contextmanager
+def _forwarding(target: list[subprocess.Popen]) -> Iterator[list[int]]:
+    """While inside: SIGINT/SIGTERM go to ``target[0]`` (the offboard) instead of us."""
+    received: list[int] = []
+
+    def handler(signum: int, _frame: object) -> None:
+        received.append(signum)
+        if target and target[0].poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(target[0].pid, signal.SIGINT)
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield received
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def run_both(args: argparse.Namespace) -> int:
+    """Start both, wait for the offboard, stop both; the offboard's exit status."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    vehicle = subprocess.Popen(vehicle_command(args), stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True, env=env,
+                               start_new_session=True)
+    offboard_box: list[subprocess.Popen] = []
+    try:
+        with _forwarding(offboard_box) as received:
+            ready = False
+            limit = time.monotonic() + READY_TIMEOUT_S
+            assert vehicle.stdout is not None
+            while time.monotonic() < limit and not received:
+                line = vehicle.stdout.readline()
+                if not line:
+                    break
+                sys.stdout.write("[vehicle] " + line)
+                if line.startswith("qfsitl vehicle"):
+                    ready = True
+                    break
+            if not ready:
+                print("error: the vehicle did not start" + (" (interrupted)" if received else ""))
+                return 130 if received else 3
+            threading.Thread(target=_pump, args=(vehicle.stdout, "[vehicle] "),
+                             daemon=True).start()
+            offboard = subprocess.Popen(offboard_command(args), env=env, start_new_session=True)
+            offboard_box.append(offboard)
+            while True:
+                try:
+                    rc = offboard.wait()
+                    break
+                except InterruptedError:
+                    continue
+            return rc
+    finally:
+        for p in offboard_box:
+            stop(p, signal.SIGINT, 15.0)
+        stop(vehicle)

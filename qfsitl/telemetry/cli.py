@@ -1,0 +1,63 @@
+"""Telemetry subcommands (``record``, ``monitor``, ``router``) for the ``qfsitl`` CLI.
+
+The main CLI calls :func:`register` with its subparsers; each subcommand sets
+``func(args) -> int`` (exit status). ``python -m qfsitl.telemetry.cli`` runs them standalone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from qfsitl.telemetry import monitor, recorder, router
+
+COMMANDS = ("record", "monitor", "router")
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``record``, ``monitor`` and ``router`` subcommands to argparse ``subparsers``.
+
+    ``subparsers`` is what ``ArgumentParser.add_subparsers()`` returned.
+    """
+    p = subparsers.add_parser(
+        "record",
+        help="record telemetry to MCAP (and CSV)",
+        description="Record qfsitl/** telemetry to an MCAP file until Ctrl-C or SIGTERM.",
+    )
+    recorder.add_record_args(p)
+    p.set_defaults(func=recorder.cmd_record)
+
+    p = subparsers.add_parser(
+        "monitor",
+        help="live terminal view of telemetry",
+        description="Live view of the vehicles heard on qfsitl/** (Ctrl-C to quit).",
+    )
+    monitor.add_monitor_args(p)
+    p.set_defaults(func=monitor.cmd_monitor)
+
+    p = subparsers.add_parser(
+        "router",
+        help="run a zenoh router on 127.0.0.1",
+        description="Run a zenoh router (mode router) on tcp/127.0.0.1:PORT until Ctrl-C.",
+    )
+    router.add_router_args(p)
+    p.set_defaults(func=router.cmd_router)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Standalone parser holding only the telemetry subcommands."""
+    parser = argparse.ArgumentParser(prog="python -m qfsitl.telemetry.cli")
+    sub = parser.add_subparsers(dest="command", required=True)
+    register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse ``argv`` and run the chosen telemetry subcommand; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,263 @@
+"""Non-blocking telemetry publisher: the caller enqueues, a background thread sends.
+
+``publish()`` does a dictionary build and a ``SimpleQueue.put`` on the caller's thread, nothing
+else: serialization (JSON, see :mod:`codec`) and the zenoh ``put`` (congestion control BLOCK,
+so zenoh itself never drops) happen on a background thread. If the bounded queue is full the
+sample is dropped and counted (its ``seq`` is consumed, so subscribers see the gap).
+
+``publish()`` may be called from several threads (a lock keeps ``seq`` consistent).
+Fields are captured when ``publish()`` is called: numpy arrays are converted to lists there;
+lists and dicts are captured by reference, so do not mutate them after passing them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import zenoh
+
+from qfsitl.telemetry import topics
+from qfsitl.telemetry.codec import encode
+
+DEFAULT_QUEUE_SIZE = 100_000
+"""Samples the publisher buffers before it drops (about 30 MB of small payloads)."""
+
+_STOP = object()
+_log = logging.getLogger("qfsitl.telemetry")
+
+
+def _to_jsonable(value: Any) -> Any:
+    tolist = getattr(value, "tolist", None)  # numpy arrays and scalars
+    return tolist() if tolist is not None else value
+
+
+def _matching(publisher: Any) -> bool:
+    status = publisher.matching_status
+    return bool(getattr(status, "matching", status))
+
+
+class TelemetryPublisher:
+    """Publishes telemetry samples of one process under ``qfsitl/<vehicle>/<topic>``.
+
+    :param session: an open zenoh session, or None for a disabled (no-op) publisher.
+    :param vehicle: vehicle name (key expression segment).
+    :param source: name of the publishing process, e.g. ``vehicle`` or ``offboard``.
+    :param queue_size: samples buffered before dropping.
+    :param decimate: per-topic factor N: publish one call in N (e.g. ``{"state": 10}``).
+    :param clock: wall clock in seconds (Unix epoch), for ``t_wall_s``.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session | None,
+        vehicle: str,
+        source: str,
+        *,
+        queue_size: int = DEFAULT_QUEUE_SIZE,
+        decimate: Mapping[str, int] | None = None,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self.vehicle = vehicle
+        self.source = source
+        self._session = session
+        self._clock = clock
+        self._max = int(queue_size)
+        self._decimate = {t: max(1, int(n)) for t, n in (decimate or {}).items()}
+        self._keys = {t: topics.key(vehicle, t) for t in topics.TOPICS}
+        self._calls: dict[str, int] = dict.fromkeys(topics.TOPICS, 0)
+        self._seq: dict[str, int] = dict.fromkeys(topics.TOPICS, 0)
+        self._sent: dict[str, int] = dict.fromkeys(topics.TOPICS, 0)
+        self._dropped: dict[str, int] = dict.fromkeys(topics.TOPICS, 0)
+        self._errors = 0
+        self._warned: set[str] = set()
+        self._enqueued = 0
+        self._done = 0
+        self._high_water = 0
+        self._last_status: tuple[float, dict[str, int]] | None = None
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._lock = threading.Lock()
+        self._closed = session is None
+        self._thread: threading.Thread | None = None
+        if session is not None:
+            self._publishers = {
+                t: session.declare_publisher(
+                    k,
+                    encoding=zenoh.Encoding.APPLICATION_JSON,
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                    reliability=zenoh.Reliability.RELIABLE,
+                )
+                for t, k in self._keys.items()
+            }
+            self._thread = threading.Thread(
+                target=self._run, name=f"telemetry-{source}", daemon=True
+            )
+            self._thread.start()
+
+    @property
+    def enabled(self) -> bool:
+        """True when samples go out (a session was given and close() not called)."""
+        return not self._closed
+
+    def publish(self, topic: str, t_sim_s: float, **fields: Any) -> bool:
+        """Queue one sample of ``topic`` at simulated time ``t_sim_s`` [s]; never blocks.
+
+        Returns True if queued; False if disabled, decimated away or dropped (queue full).
+        Raises KeyError for an unknown topic.
+        """
+        if self._closed:
+            if topic not in self._calls:
+                raise KeyError(topic)
+            return False
+        for name, value in fields.items():
+            if hasattr(value, "tolist"):
+                fields[name] = _to_jsonable(value)
+        with self._lock:
+            n = self._calls[topic]
+            self._calls[topic] = n + 1
+            if n % self._decimate.get(topic, 1):
+                return False
+            seq = self._seq[topic]
+            self._seq[topic] = seq + 1
+            depth = self._enqueued - self._done
+            if depth >= self._max:
+                self._dropped[topic] += 1
+                return False
+            if depth >= self._high_water:
+                self._high_water = depth + 1
+            self._enqueued += 1
+            self._queue.put((topic, seq, t_sim_s, self._clock(), fields))
+        return True
+
+    def event(self, t_sim_s: float, kind: str, text: str = "") -> bool:
+        """Publish an ``events`` sample; ``kind`` is one of :data:`topics.EVENT_KINDS`."""
+        return self.publish("events", t_sim_s, kind=kind, text=text)
+
+    def publish_status(
+        self,
+        t_sim_s: float,
+        counters: Mapping[str, int] | None = None,
+        link: Mapping[str, Any] | None = None,
+    ) -> bool:
+        """Publish a ``status`` sample: this publisher's rates and counters, plus extras.
+
+        Rates [Hz] are samples published per topic per wall second since the previous call.
+        """
+        now = self._clock()
+        sent = self.counts()
+        rates: dict[str, float] = {}
+        if self._last_status is not None:
+            t0, sent0 = self._last_status
+            dt = max(now - t0, 1e-9)
+            rates = {t: (sent[t] - sent0.get(t, 0)) / dt for t in sent}
+        self._last_status = (now, sent)
+        all_counters = {f"published.{t}": n for t, n in sent.items()}
+        all_counters.update({f"dropped.{t}": n for t, n in self._dropped.items() if n})
+        all_counters["queue_high_water"] = self._high_water
+        all_counters.update(counters or {})
+        return self.publish(
+            "status", t_sim_s, rates_hz=rates, counters=all_counters, link=dict(link or {})
+        )
+
+    def counts(self) -> dict[str, int]:
+        """Samples handed to zenoh per topic (every topic listed)."""
+        return dict(self._sent)
+
+    def dropped(self) -> dict[str, int]:
+        """Samples dropped per topic because the queue was full."""
+        return dict(self._dropped)
+
+    def stats(self) -> dict[str, Any]:
+        """Counters: sent, dropped, decimated-away calls, queue depth and high water, errors."""
+        decimated = {
+            t: self._calls[t] - self._seq[t] for t in self._calls if self._calls[t] - self._seq[t]
+        }
+        return {
+            "sent": self.counts(),
+            "dropped": self.dropped(),
+            "decimated": decimated,
+            "queue_depth": self._enqueued - self._done,
+            "queue_high_water": self._high_water,
+            "queue_size": self._max,
+            "errors": self._errors,
+        }
+
+    def wait_for_subscribers(self, timeout_s: float, topic_names: list[str] | None = None) -> bool:
+        """Wait up to ``timeout_s`` [s] until every topic has a matching subscriber."""
+        if self._session is None:
+            return False
+        names = list(topic_names or topics.TOPICS)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            # The stub says bool, but zenoh 1.10 returns a MatchingStatus (always truthy).
+            if all(_matching(self._publishers[t]) for t in names):
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+
+    def flush(self, timeout_s: float = 5.0) -> bool:
+        """Wait up to ``timeout_s`` [s] until every queued sample went to zenoh."""
+        deadline = time.monotonic() + timeout_s
+        while self._done < self._enqueued:
+            if time.monotonic() >= deadline or self._thread is None:
+                return False
+            time.sleep(0.001)
+        return True
+
+    def close(self, timeout_s: float = 5.0) -> bool:
+        """Flush (up to ``timeout_s`` [s]), stop the thread, undeclare. The session stays open.
+
+        Returns True if everything queued was sent.
+        """
+        if self._thread is None:
+            self._closed = True
+            return True
+        flushed = self.flush(timeout_s)
+        self._closed = True
+        self._queue.put(_STOP)
+        self._thread.join(timeout_s)
+        for pub in self._publishers.values():
+            with contextlib.suppress(zenoh.ZError):
+                pub.undeclare()
+        self._thread = None
+        return flushed
+
+    def __enter__(self) -> TelemetryPublisher:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def _run(self) -> None:
+        get = self._queue.get
+        while True:
+            item = get()
+            if item is _STOP:
+                return
+            topic, seq, t_sim_s, t_wall_s, fields = item
+            t = topics.TOPICS[topic]
+            payload = {
+                "schema": t.schema,
+                "version": t.version,
+                "seq": seq,
+                "t_sim_s": t_sim_s,
+                "t_wall_s": t_wall_s,
+                "vehicle": self.vehicle,
+                "source": self.source,
+            }
+            payload.update(fields)
+            try:
+                self._publishers[topic].put(encode(payload))
+                self._sent[topic] += 1
+            except (zenoh.ZError, TypeError, ValueError) as exc:
+                self._errors += 1
+                if topic not in self._warned:
+                    self._warned.add(topic)
+                    _log.warning("telemetry %s/%s not sent: %s", self.vehicle, topic, exc)
+            self._done += 1

@@ -1,0 +1,149 @@
+"""docker/: compose.yaml is well-formed and its zenoh configs open on loopback.
+
+No docker daemon is needed: the compose file is parsed with PyYAML and each zenoh config is
+opened with its endpoints rewritten to tcp/127.0.0.1 on free ports.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import socket
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+import zenoh
+
+from qfsitl.telemetry import cli
+
+DOCKER = Path(__file__).resolve().parents[1] / "docker"
+CONFIGS = sorted(DOCKER.glob("*.json5"))
+
+# TODO(lead): vehicle/offboard subcommands come from the lead's qfsitl/cli.py. Once it
+# registers qfsitl.telemetry.cli too, drop this list: every command is then parsed by the real
+# parser (see real_parser below), which already happens for the subcommands it knows.
+LEAD_SUBCOMMANDS = ["vehicle", "offboard", "run", "simulate"]
+
+
+def real_parser() -> argparse.ArgumentParser | None:
+    """The project's own ``qfsitl`` parser, if it can be built yet."""
+    try:
+        from qfsitl.cli import build_parser
+    except ImportError:
+        return None
+    try:
+        return build_parser()
+    except Exception:  # the lead's CLI is work in progress
+        return None
+
+
+def subcommands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return dict(action.choices)
+    return {}
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def compose() -> dict:
+    return yaml.safe_load((DOCKER / "compose.yaml").read_text())
+
+
+def telemetry_subcommands() -> set[str]:
+    sub = argparse.ArgumentParser().add_subparsers()
+    cli.register(sub)
+    return set(sub.choices)
+
+
+def test_compose_services_and_commands() -> None:
+    services = compose()["services"]
+    assert {"router", "vehicle", "offboard", "recorder"} <= set(services)
+    ours = telemetry_subcommands()
+    real = real_parser()
+    known = subcommands(real) if real is not None else {}
+    for name, svc in services.items():
+        cmd = svc["command"]
+        words = cmd.split() if isinstance(cmd, str) else [str(w) for w in cmd]
+        assert words[0] == "qfsitl", f"{name}: command must start with qfsitl: {words}"
+        assert words[1] in ours or words[1] in LEAD_SUBCOMMANDS, f"{name}: {words[1]}"
+        if words[1] in ours:  # our options must parse
+            parser = argparse.ArgumentParser()
+            sp = parser.add_subparsers()
+            cli.register(sp)
+            parser.parse_args(words[1:])
+        elif words[1] in known:  # the lead's subcommand exists: its options must parse
+            assert real is not None
+            real.parse_args(words[1:])
+        if "--zenoh-config" in words:
+            path = words[words.index("--zenoh-config") + 1]
+            assert (DOCKER / Path(path).name).exists(), f"{name}: {path} not in docker/"
+
+
+def test_docker_files_stay_on_loopback() -> None:
+    for path in [*DOCKER.iterdir()]:
+        if path.is_file():
+            text = path.read_text()
+            assert "0.0.0.0" not in text and "[::]" not in text, path
+            assert "224.0.0." not in text, path
+            ips = set(re.findall(r"\b\d{1,3}\.\d{1,3}\.\d{1,3}\.\d{1,3}\b", text))
+            assert ips <= {"127.0.0.1"}, (path, ips)
+    # The services share the router's network namespace, so 127.0.0.1 reaches them all.
+    for name, svc in compose()["services"].items():
+        if name != "router":
+            assert svc.get("network_mode") == "service:router", name
+        assert "ports" not in svc, f"{name} publishes ports to the host"
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.name for p in CONFIGS])
+def test_config_disables_scouting(path: Path) -> None:
+    config = zenoh.Config.from_file(str(path))
+    assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(config.get_json("scouting/gossip/enabled")) is False
+    for key in ("listen/endpoints", "connect/endpoints"):
+        endpoints = json.loads(config.get_json(key))
+        assert isinstance(endpoints, list), f"{path.name}: {key} must be explicit"
+        assert all(e.startswith("tcp/127.0.0.1:") for e in endpoints), endpoints
+
+
+def _load_on_port(name: str, port: int) -> zenoh.Config:
+    """A docker/ config with every endpoint moved to tcp/127.0.0.1:``port``."""
+    config = zenoh.Config.from_file(str(DOCKER / name))
+    for key in ("listen/endpoints", "connect/endpoints"):
+        if json.loads(config.get_json(key)):
+            config.insert_json5(key, json.dumps([f"tcp/127.0.0.1:{port}"]))
+    if json.loads(config.get_json("mode")) == "client":
+        config.insert_json5("connect/timeout_ms", "10000")  # never wait forever in a test
+    return config
+
+
+def test_configs_open_and_relay_on_loopback() -> None:
+    port = free_port()
+    router = zenoh.open(_load_on_port("zenoh-router.json5", port))
+    try:
+        a = zenoh.open(_load_on_port("zenoh-client.json5", port))
+        b = zenoh.open(_load_on_port("zenoh-client.json5", port))
+        got: list[bytes] = []
+        try:
+            sub = b.declare_subscriber("qfsitl/**", lambda s: got.append(s.payload.to_bytes()))
+            pub = a.declare_publisher("qfsitl/docker/events")
+            deadline = time.monotonic() + 10
+            while not pub.matching_status.matching and time.monotonic() < deadline:  # type: ignore[attr-defined]
+                time.sleep(0.02)
+            pub.put(b"{}")
+            while not got and time.monotonic() < deadline:
+                time.sleep(0.02)
+            sub.undeclare()
+        finally:
+            a.close()
+            b.close()
+    finally:
+        router.close()
+    assert got == [b"{}"]

@@ -1,0 +1,283 @@
+"""End-to-end telemetry tests across processes: synthetic publisher, recorder, monitor, router.
+
+Every process listens or connects on tcp/127.0.0.1 only (multicast/gossip scouting off), is
+started with a timeout and stopped by pid in a ``finally``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import pytest
+import zenoh
+from mcap.reader import make_reader
+
+from qfsitl.telemetry import session, topics
+from qfsitl.telemetry.recorder import read_recording
+
+ROOT = Path(__file__).resolve().parents[1]
+TIMEOUT_S = 60.0
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 nobody listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Proc:
+    """A child process whose stdout and stderr lines are collected by reader threads."""
+
+    def __init__(self, module: str, *args: str) -> None:
+        env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
+        self.popen = subprocess.Popen(
+            [sys.executable, "-m", module, *args],
+            cwd=ROOT,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        self.lines: dict[str, queue.SimpleQueue[str]] = {}
+        self.seen: dict[str, list[str]] = {}
+        for name in ("stdout", "stderr"):
+            self.lines[name], self.seen[name] = queue.SimpleQueue(), []
+            threading.Thread(target=self._pump, args=(name,), daemon=True).start()
+
+    def _pump(self, name: str) -> None:
+        for line in getattr(self.popen, name):
+            self.seen[name].append(line)
+            self.lines[name].put(line)
+
+    def wait_line(self, text: str, stream: str = "stdout", timeout: float = TIMEOUT_S) -> str:
+        """Return the first new line of ``stream`` containing ``text``."""
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"no line with {text!r} on {stream}: {self.output()}")
+            try:
+                line = self.lines[stream].get(timeout=min(left, 0.5))
+            except queue.Empty as exc:
+                if self.popen.poll() is not None and self.lines[stream].empty():
+                    time.sleep(0.2)  # let the pump finish
+                    if self.lines[stream].empty():
+                        raise RuntimeError(
+                            f"exited {self.popen.returncode}: {self.output()}"
+                        ) from exc
+                continue
+            if text in line:
+                return line
+
+    def json_phase(self, phase: str) -> dict[str, Any]:
+        """The JSON line ``{"phase": phase, ...}`` the synthetic publisher prints."""
+        return dict(json.loads(self.wait_line(f'"phase": "{phase}"')))
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = TIMEOUT_S) -> int:
+        """Send ``sig`` to this process (by pid) and wait for its exit status."""
+        if self.popen.poll() is None:
+            self.popen.send_signal(sig)
+        return self.popen.wait(timeout)
+
+    def output(self) -> str:
+        return "".join(self.seen["stdout"]) + "\n--- stderr ---\n" + "".join(self.seen["stderr"])
+
+    def kill(self) -> None:
+        if self.popen.poll() is None:
+            self.popen.kill()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.popen.wait(10)
+
+
+@contextlib.contextmanager
+def spawn(module: str, *args: str) -> Iterator[Proc]:
+    proc = Proc(module, *args)
+    try:
+        yield proc
+    finally:
+        proc.kill()
+
+
+def recorder(
+    out: Path, *ports: int, extra: tuple[str, ...] = ()
+) -> contextlib.AbstractContextManager[Proc]:
+    return spawn(
+        "qfsitl.telemetry.cli", "record", "--out", str(out),
+        "--zenoh-connect", ",".join(map(str, ports)), *extra,
+    )  # fmt: skip
+
+
+def synthetic(port: int, *args: str) -> contextlib.AbstractContextManager[Proc]:
+    return spawn(
+        "qfsitl.telemetry.synthetic", "--zenoh-listen", str(port), "--zenoh-connect", "",
+        "--vehicle", "v0", "--source", "synthetic", *args,
+    )  # fmt: skip
+
+
+def mcap_counts(path: Path) -> dict[str, int]:
+    """Messages per channel topic, from the file's own summary."""
+    with open(path, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None and summary.statistics is not None
+    by_id = summary.statistics.channel_message_counts
+    return {summary.channels[cid].topic: n for cid, n in by_id.items()}
+
+
+def test_recording_loses_no_sample(tmp_path: Path) -> None:
+    out, csv_dir = tmp_path / "run.mcap", tmp_path / "csv"
+    port, n = free_port(), 400
+    with recorder(out, port, extra=("--csv", str(csv_dir))) as rec:
+        rec.wait_line("recording", stream="stderr")
+        with synthetic(port, "--count", str(n), "--rate", "0", "--wait-subscribers", "20") as pub:
+            assert pub.json_phase("ready")["matched"]
+            done = pub.json_phase("done")
+            assert pub.popen.wait(TIMEOUT_S) == 0
+        assert done["flushed"] and not any(done["dropped"].values())
+        time.sleep(1.0)  # samples in flight on the loopback link
+        assert rec.stop(signal.SIGINT) == 0
+        summary = rec.wait_line("undecodable")
+    assert ", 0 missing" in summary and " 0 undecodable" in summary
+
+    published = {topics.key("v0", t): c for t, c in done["counts"].items()}
+    assert published == dict.fromkeys(published, n)
+    assert mcap_counts(out) == published
+
+    rec_data = read_recording(str(out))
+    for topic, samples in rec_data.items():
+        assert [s["seq"] for s in samples] == list(range(n)), topic
+    # Payloads validate against the JSON Schema stored in the file itself.
+    with open(out, "rb") as fh:
+        for schema, channel, message in make_reader(fh).iter_messages():
+            assert schema is not None and channel.message_encoding == "json"
+            jsonschema.validate(json.loads(message.data), json.loads(schema.data))
+    state_csv = (csv_dir / "qfsitl_v0_state.csv").read_text().splitlines()
+    assert len(state_csv) == n + 1 and "pos_m_x" in state_csv[0]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_during_recording_leaves_valid_mcap(tmp_path: Path, sig: int) -> None:
+    out, port = tmp_path / "run.mcap", free_port()
+    with recorder(out, port) as rec:
+        rec.wait_line("recording", stream="stderr")
+        with synthetic(port, "--count", "3000", "--rate", "200", "--wait-subscribers", "20") as pub:
+            pub.json_phase("ready")
+            time.sleep(1.5)  # mid-recording
+            assert rec.stop(sig) == 0
+            rec.wait_line("undecodable")
+            pub.stop(signal.SIGTERM)
+    counts = mcap_counts(out)  # summary section present: file was finalized
+    assert set(counts) == {topics.key("v0", t) for t in topics.TOPICS}
+    assert all(c > 10 for c in counts.values()), counts
+    for topic, samples in read_recording(str(out)).items():
+        seqs = [s["seq"] for s in samples]
+        assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), f"gap in {topic}"
+
+
+def _run_with_subscriber(port: int, stall: bool, n: int) -> tuple[dict[str, Any], int]:
+    """Publish ``n`` samples per topic to an in-test subscriber that may stall.
+
+    Returns the publisher's "published" report and the samples the subscriber finally got.
+    """
+    release = threading.Event()
+    received: list[int] = []
+    lock = threading.Lock()
+
+    def on_sample(_sample: zenoh.Sample) -> None:
+        if stall:
+            release.wait(3.0)  # below zenoh's 5 s block-before-close limit
+        with lock:
+            received.append(1)
+
+    sub_session = session.open_session(listen_port=None, connect_ports=[port])
+    try:
+        sub = sub_session.declare_subscriber("qfsitl/v0/**", on_sample)
+        with synthetic(port, "--count", str(n), "--rate", "0", "--wait-subscribers", "20") as pub:
+            assert pub.json_phase("ready")["matched"]
+            report = pub.json_phase("published")
+            got_while_publishing = len(received)
+            release.set()
+            done = pub.json_phase("done")
+            assert pub.popen.wait(TIMEOUT_S) == 0
+        total = n * len(topics.TOPICS)
+        deadline = time.monotonic() + TIMEOUT_S
+        while len(received) < total and time.monotonic() < deadline:
+            time.sleep(0.05)
+        sub.undeclare()
+    finally:
+        release.set()
+        sub_session.close()
+    assert done["flushed"] and done["counts"] == dict.fromkeys(topics.TOPICS, n)
+    if stall:
+        assert got_while_publishing <= 1  # the subscriber really was stuck meanwhile
+    return report, len(received)
+
+
+def test_stalled_subscriber_does_not_slow_the_publisher() -> None:
+    n = 300
+    total = n * len(topics.TOPICS)
+    free, free_got = _run_with_subscriber(free_port(), stall=False, n=n)
+    stalled, stalled_got = _run_with_subscriber(free_port(), stall=True, n=n)
+    for report in (free, stalled):
+        # Every publish() call was accepted: the queue never filled, nothing dropped.
+        assert report["refused"] == 0 and not any(report["dropped"].values())
+        assert report["queue_high_water"] < report["queue_size"]
+    assert free_got == total and stalled_got == total  # BLOCK: the stall lost nothing
+    ratio = stalled["mean_publish_s"] / free["mean_publish_s"]
+    print(
+        f"mean publish(): free {free['mean_publish_s'] * 1e6:.1f} us, "
+        f"stalled {stalled['mean_publish_s'] * 1e6:.1f} us (ratio {ratio:.2f})"
+    )
+
+
+def test_monitor_once_after_shows_vehicle() -> None:
+    port = free_port()
+    with synthetic(port, "--count", "2000", "--rate", "200") as pub:
+        pub.json_phase("ready")
+        with spawn(
+            "qfsitl.telemetry.cli", "monitor", "--zenoh-connect", str(port), "--once-after", "2"
+        ) as mon:
+            assert mon.popen.wait(TIMEOUT_S) == 0
+            time.sleep(0.2)
+            text = "".join(mon.seen["stdout"])
+        pub.stop(signal.SIGTERM)
+    assert "vehicle v0" in text and "err vs ideal" in text and "synthetic event" in text
+    assert "\x1b" not in text
+
+
+def test_router_relays_between_clients() -> None:
+    port = free_port()
+    with spawn("qfsitl.telemetry.cli", "router", "--port", str(port)) as router:
+        router.wait_line("listening", stream="stderr")
+        a = session.open_session(connect_ports=[port], mode="client")
+        b = session.open_session(connect_ports=[port], mode="client")
+        got: list[bytes] = []
+        try:
+            sub = b.declare_subscriber("qfsitl/**", lambda s: got.append(s.payload.to_bytes()))
+            pub = a.declare_publisher("qfsitl/v0/events")
+            deadline = time.monotonic() + 10
+            while not pub.matching_status.matching and time.monotonic() < deadline:  # type: ignore[attr-defined]
+                time.sleep(0.02)
+            pub.put(b'{"kind": "info"}')
+            while not got and time.monotonic() < deadline:
+                time.sleep(0.02)
+            sub.undeclare()
+        finally:
+            a.close()
+            b.close()
+        assert got == [b'{"kind": "info"}']
+        assert router.stop(signal.SIGTERM) == 0

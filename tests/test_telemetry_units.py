@@ -1,0 +1,395 @@
+"""Unit tests of the telemetry layer: topics, publisher, session config, monitor, CLI.
+
+Network: loopback only (tcp/127.0.0.1, multicast and gossip scouting off).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import jsonschema
+import numpy as np
+import pytest
+import zenoh
+
+from qfsitl.telemetry import cli, codec, monitor, recorder, session, topics
+from qfsitl.telemetry.publisher import TelemetryPublisher
+from qfsitl.telemetry.synthetic import synthetic_fields
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 nobody listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def session_pair() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
+    """Two peers on loopback: ``a`` listens, ``b`` connects to it."""
+    port = free_port()
+    a = session.open_session(listen_port=port, connect_ports=[])
+    try:
+        b = session.open_session(listen_port=None, connect_ports=[port])
+        try:
+            yield a, b
+        finally:
+            b.close()
+    finally:
+        a.close()
+
+
+def payload(topic: str, **over: Any) -> dict[str, Any]:
+    t = topics.TOPICS[topic]
+    p: dict[str, Any] = {
+        "schema": t.schema,
+        "version": t.version,
+        "seq": 0,
+        "t_sim_s": 0.0,
+        "t_wall_s": 1.0,
+        "vehicle": "v",
+        "source": "s",
+    }
+    p.update(synthetic_fields(topic, 1.0))
+    p.update(over)
+    return p
+
+
+# --- topics -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("topic", list(topics.TOPICS))
+def test_schema_is_valid_and_accepts_synthetic_payload(topic: str) -> None:
+    schema = topics.json_schema(topic)
+    jsonschema.Draft202012Validator.check_schema(schema)
+    jsonschema.validate(payload(topic), schema)
+    assert topics.validate(payload(topic)) == []
+
+
+def test_schema_rejects_bad_payloads() -> None:
+    schema = topics.json_schema("state")
+    bad = payload("state")
+    del bad["pos_m"]
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad, schema)
+    assert any("pos_m" in p for p in topics.validate(bad))
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(payload("state", quat_wxyz=[1.0, 0.0, 0.0]), schema)
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(payload("state", version=99), schema)
+    assert topics.validate({"schema": "nope"}) == ["unknown schema 'nope'"]
+
+
+def test_topic_table_matches_spec() -> None:
+    assert set(topics.TOPICS) == {
+        "state", "sensors", "reference", "ideal", "control", "events", "status",
+    }  # fmt: skip
+    state = {f.name: f for f in topics.TOPICS["state"].fields}
+    assert state["quat_wxyz"].length == 4 and state["rotor_rad_s"].length == 4
+    assert state["on_ground"].kind == "boolean"
+    control = {f.name: f for f in topics.TOPICS["control"].fields}
+    assert control["u"].labels == ("U1", "U2", "U3", "U4")
+
+
+def test_markdown_lists_every_topic_and_field() -> None:
+    md = topics.topics_markdown()
+    for t in topics.TOPICS.values():
+        assert f"`{t.name}`" in md and t.schema in md
+        for f in t.fields:
+            assert f"`{f.name}`" in md
+    assert "| `seq` |" in md
+
+
+def test_keys_and_csv_columns() -> None:
+    assert topics.key("v0", "state") == "qfsitl/v0/state"
+    assert topics.parse_key("qfsitl/v0/state") == ("v0", "state")
+    with pytest.raises(ValueError):
+        topics.parse_key("other/v0/state")
+    with pytest.raises(ValueError):
+        topics.key("a/b", "state")
+    cols = topics.csv_columns("state")
+    assert "pos_m_z" in cols and "quat_wxyz_w" in cols and "seq" in cols
+    row = topics.flatten("state", payload("state"))
+    assert set(row) == set(cols)
+
+
+# --- publisher ----------------------------------------------------------------------------
+
+
+def test_disabled_publisher_is_a_noop() -> None:
+    pub = TelemetryPublisher(None, "v", "test")
+    assert not pub.enabled
+    assert pub.publish("state", 0.0, **synthetic_fields("state", 0.0)) is False
+    assert pub.event(0.0, "arm") is False
+    assert sum(pub.counts().values()) == 0
+    assert pub.flush(0.1) and pub.close()
+    with pytest.raises(KeyError):
+        pub.publish("no_such_topic", 0.0)
+
+
+class _BlockingPublisher:
+    """Stands in for a zenoh publisher whose put blocks until released."""
+
+    def __init__(self, release: threading.Event, sink: list[bytes]) -> None:
+        self.release, self.sink = release, sink
+        self.matching_status = True
+
+    def put(self, data: bytes) -> None:
+        self.release.wait(30)
+        self.sink.append(data)
+
+    def undeclare(self) -> None:
+        pass
+
+
+class _FakeSession:
+    def __init__(self) -> None:
+        self.release = threading.Event()
+        self.sink: list[bytes] = []
+
+    def declare_publisher(self, _key: str, **_kw: Any) -> _BlockingPublisher:
+        return _BlockingPublisher(self.release, self.sink)
+
+
+def test_publish_never_blocks_and_counts_drops() -> None:
+    """With zenoh's put blocked, publish() still returns at once; overflow is counted."""
+    fake = _FakeSession()
+    pub = TelemetryPublisher(fake, "v", "test", queue_size=10)  # type: ignore[arg-type]
+    try:
+        results = [pub.publish("ideal", i * 0.01, pos_m=[0.0, 0.0, i]) for i in range(50)]
+        # We got here while put() is blocked: publish() did not wait for it.
+        assert results.count(True) == 10
+        assert pub.dropped()["ideal"] == 40
+        assert pub.stats()["queue_high_water"] == 10
+    finally:
+        fake.release.set()
+        assert pub.close(10)
+    assert pub.counts()["ideal"] == 10
+    seqs = [json.loads(d)["seq"] for d in fake.sink]
+    assert seqs == list(range(10))  # dropped samples consumed seq 10..49: subscribers see it
+
+
+def test_decimate_numpy_and_nan(session_pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    a, b = session_pair
+    got: list[dict[str, Any]] = []
+    sub = a.declare_subscriber("qfsitl/**", lambda s: got.append(json.loads(s.payload.to_bytes())))
+    pub = TelemetryPublisher(b, "v", "test", decimate={"state": 10})
+    try:
+        assert pub.wait_for_subscribers(10)
+        f = synthetic_fields("state", 0.0)
+        for i in range(100):
+            f["pos_m"] = np.array([i, 0.0, math.nan])
+            pub.publish("state", i * 0.01, **f)
+        assert pub.flush(10)
+        deadline = time.monotonic() + 10
+        while len(got) < 10 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        pub.close()
+        sub.undeclare()
+    assert pub.counts()["state"] == 10 and pub.stats()["decimated"] == {"state": 90}
+    assert [p["seq"] for p in got] == list(range(10))
+    assert got[1]["pos_m"] == [10.0, 0.0, None]  # numpy converted, NaN -> null
+    jsonschema.validate(got[1], topics.json_schema("state"))
+
+
+def test_status_reports_rates_and_counters() -> None:
+    sent: list[bytes] = []
+    fake = _FakeSession()
+    fake.release.set()
+    fake.sink = sent
+    clock = iter([100.0, 100.0, 101.0, 101.0, 102.0])
+    pub = TelemetryPublisher(fake, "v", "test", clock=lambda: next(clock))  # type: ignore[arg-type]
+    pub.publish_status(0.0)
+    pub.flush(5)
+    pub.publish_status(1.0, counters={"mav_rx": 3}, link={"lockstep": True})
+    pub.close(5)
+    status = json.loads(sent[-1])
+    assert status["counters"]["mav_rx"] == 3 and status["link"] == {"lockstep": True}
+    assert status["counters"]["published.status"] == 1
+    assert status["rates_hz"]["status"] == pytest.approx(1.0)
+
+
+def test_unserializable_field_is_counted_and_logged(caplog: pytest.LogCaptureFixture) -> None:
+    fake = _FakeSession()
+    fake.release.set()
+    pub = TelemetryPublisher(fake, "v", "test")  # type: ignore[arg-type]
+    with caplog.at_level("WARNING", logger="qfsitl.telemetry"):
+        pub.publish("events", 0.0, kind="info", text=object())
+        pub.publish("events", 0.0, kind="info", text="fine")
+        assert pub.close(5)
+    assert pub.stats()["errors"] == 1 and pub.counts()["events"] == 1
+    assert "v/events not sent" in caplog.text
+
+
+@pytest.mark.parametrize("fast", [True, False], ids=["orjson", "stdlib"])
+def test_codec_round_trip(fast: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    if not fast:
+        monkeypatch.setattr(codec, "orjson", None)
+    elif codec.orjson is None:
+        pytest.skip("orjson not installed")
+    data = codec.encode(
+        {"a": [1.0, math.nan], "b": {"c": math.inf}, "n": (np.float32(2.5), np.bool_(True))}
+    )
+    assert codec.decode(data) == {"a": [1.0, None], "b": {"c": None}, "n": [2.5, True]}
+    assert codec.decode(b'{"x": NaN}')["x"] != 0  # tolerant of stdlib-style NaN tokens
+    with pytest.raises(ValueError):
+        codec.decode(b"not json")
+
+
+# --- session ------------------------------------------------------------------------------
+
+
+def test_loopback_config_keys() -> None:
+    c = session.loopback_config(7450, [7460, 7447])
+    get = lambda k: json.loads(c.get_json(k))  # noqa: E731
+    assert get("mode") == "peer"
+    assert get("scouting/multicast/enabled") is False
+    assert get("scouting/gossip/enabled") is False
+    assert get("listen/endpoints") == ["tcp/127.0.0.1:7450"]
+    assert get("connect/endpoints") == ["tcp/127.0.0.1:7460", "tcp/127.0.0.1:7447"]
+    assert get("connect/exit_on_failure") is False
+    assert json.loads(session.loopback_config(None, []).get_json("listen/endpoints")) == []
+    with pytest.raises(ValueError):
+        session.endpoint(0)
+    with pytest.raises(ValueError):
+        session.loopback_config(None, [], mode="bogus")
+
+
+def test_default_port_scheme() -> None:
+    assert session.default_ports("vehicle", 1) == (7451, [7461, 7447])
+    assert session.default_ports("offboard", 0) == (7460, [7450, 7447])
+    listen, connect = session.default_ports("tool")
+    assert listen is None and {7447, 7450, 7453, 7460, 7463} <= set(connect)
+
+
+def test_config_file_gets_loopback_safe_defaults(tmp_path: Any) -> None:
+    f = tmp_path / "min.json5"
+    f.write_text('{mode: "peer", connect: {endpoints: ["tcp/127.0.0.1:1"]}}')
+    c = session.load_config(str(f))
+    assert json.loads(c.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(c.get_json("scouting/gossip/enabled")) is False
+    assert json.loads(c.get_json("listen/endpoints")) == []
+
+
+def test_open_does_not_fail_when_nobody_listens() -> None:
+    s = session.open_session(listen_port=None, connect_ports=[free_port(), free_port()])
+    s.close()
+
+
+def test_session_from_args() -> None:
+    parser = argparse.ArgumentParser()
+    session.add_zenoh_args(parser)
+    port = free_port()
+    args = parser.parse_args(["--zenoh-listen", str(port), "--zenoh-connect", ""])
+    s = session.session_from_args(args, "vehicle")
+    try:
+        peer = session.open_session(connect_ports=[port])
+        got: list[str] = []
+        sub = s.declare_subscriber("qfsitl/**", lambda smp: got.append(str(smp.key_expr)))
+        time.sleep(0.5)
+        peer.put("qfsitl/v/events", b"{}")
+        deadline = time.monotonic() + 5
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.01)
+        sub.undeclare()
+        peer.close()
+    finally:
+        s.close()
+    assert got == ["qfsitl/v/events"]
+
+
+# --- monitor ------------------------------------------------------------------------------
+
+
+def _feed(model: monitor.MonitorModel, veh: str, topic: str, now: float, **over: Any) -> None:
+    p = payload(topic, vehicle=veh, **over)
+    model.on_sample(topics.key(veh, topic), json.dumps(p).encode(), now)
+
+
+def test_render_is_a_pure_function_of_the_model() -> None:
+    model = monitor.MonitorModel()
+    assert "waiting for telemetry" in monitor.render(model)
+    model.tick(100.0)
+    for i in range(10):
+        _feed(model, "v0", "state", 100.0 + 0.1 * i, pos_m=[1.0, 2.0, 3.0], t_sim_s=5.0)
+    _feed(model, "v0", "ideal", 100.5, pos_m=[1.0, 2.0, 2.0])
+    _feed(model, "v0", "events", 100.5, kind="arm", text="armed by test", t_sim_s=0.5)
+    model.on_sample("qfsitl/v0/state", b"not json", 100.9)
+    _feed(model, "v0", "state", 100.9, pos_m=[1.0, 2.0, 3.0], t_sim_s=5.0)
+    model.tick(101.0)
+    text = monitor.render(model)
+    assert text == monitor.render(model)  # pure: same model, same text
+    assert "vehicle v0" in text and "t_sim 5.000 s" in text
+    assert "|e| 1.000 m" in text
+    assert "armed by test" in text and "arm" in text
+    assert "state 12" in text  # 12 samples (one undecodable) in 1 s
+    assert "\x1b" not in text
+    model.tick(104.0)
+    assert "silent for" in monitor.render(model)
+
+
+def test_monitor_filters_vehicle() -> None:
+    model = monitor.MonitorModel(vehicle="v1")
+    _feed(model, "v0", "state", 1.0)
+    _feed(model, "v1", "state", 1.0)
+    model.tick(2.0)
+    assert list(model.vehicles) == ["v1"]
+
+
+# --- CLI ----------------------------------------------------------------------------------
+
+
+def test_register_adds_subcommands() -> None:
+    parser = argparse.ArgumentParser(prog="qfsitl")
+    sub = parser.add_subparsers(dest="command", required=True)
+    cli.register(sub)
+    assert set(sub.choices) == set(cli.COMMANDS)
+    args = parser.parse_args(["record", "--out", "x.mcap", "--zenoh-connect", "7450,7460"])
+    assert args.func is not None and args.zenoh_connect == [7450, 7460] and args.csv is None
+    args = parser.parse_args(["monitor", "--vehicle", "v0", "--once-after", "1"])
+    assert args.once_after == 1.0 and callable(args.func)
+    args = parser.parse_args(["router", "--port", "7448"])
+    assert args.port == 7448 and callable(args.func)
+
+
+# --- recorder (in process) ----------------------------------------------------------------
+
+
+def test_recorder_vehicles_gaps_and_reader(
+    session_pair: tuple[zenoh.Session, zenoh.Session], tmp_path: Any
+) -> None:
+    a, b = session_pair
+    out = str(tmp_path / "r.mcap")
+    rec = recorder.Recorder(a, out)
+    try:
+        pubs = [TelemetryPublisher(b, v, "test") for v in ("v0", "v1")]
+        assert all(p.wait_for_subscribers(10, ["state"]) for p in pubs)
+        for p in pubs:
+            for i in range(5):
+                p.publish("state", 0.1 * i, **synthetic_fields("state", 0.1 * i))
+            p.close()
+        for seq in (0, 1, 5):  # a publisher that lost seq 2..4
+            b.put("qfsitl/v2/ideal", codec.encode(payload("ideal", seq=seq, vehicle="v2")))
+        b.put("qfsitl/v2/ideal", b"garbage")
+        deadline = time.monotonic() + 10
+        while sum(rec.counts().values()) < 13 and time.monotonic() < deadline:
+            time.sleep(0.02)
+    finally:
+        summary = rec.stop()
+    assert summary.counts() == {"qfsitl/v0/state": 5, "qfsitl/v1/state": 5, "qfsitl/v2/ideal": 3}
+    assert summary.keys["qfsitl/v2/ideal"].missing == 3 and summary.invalid == 1
+    assert "qfsitl/v2/ideal" in summary.format()
+    assert recorder.recording_vehicles(out) == ["v0", "v1", "v2"]
+    with pytest.raises(ValueError, match="v0"):
+        recorder.read_recording(out)
+    v1 = recorder.read_recording(out, "v1")
+    assert [s["seq"] for s in v1["state"]] == list(range(5))
+    assert v1["state"][0]["vehicle"] == "v1"
