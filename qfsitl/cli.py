@@ -13,6 +13,7 @@ COMMAND_MODULES = (
     "qfsitl.offboard.cli",
     "qfsitl.sim.launcher",
     "qfsitl.telemetry.cli",
+    "qfsitl.analysis.cli",
 )
 
 

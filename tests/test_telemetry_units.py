@@ -264,10 +264,11 @@ def test_loopback_config_keys() -> None:
 
 
 def test_default_port_scheme() -> None:
-    assert session.default_ports("vehicle", 1) == (7451, [7461, 7447])
-    assert session.default_ports("offboard", 0) == (7460, [7450, 7447])
+    tools = [7440, 7441, 7442, 7443]
+    assert session.default_ports("vehicle", 1) == (7451, [7461, 7447, *tools])
+    assert session.default_ports("offboard", 0) == (7460, [7450, 7447, *tools])
     listen, connect = session.default_ports("tool")
-    assert listen is None and {7447, 7450, 7453, 7460, 7463} <= set(connect)
+    assert listen in tools and {7447, 7450, 7453, 7460, 7463} <= set(connect)
 
 
 def test_config_file_gets_loopback_safe_defaults(tmp_path: Any) -> None:

@@ -8,6 +8,7 @@ otherwise; ``--no-telemetry`` switches publishing off (the same calls become no-
 from __future__ import annotations
 
 import argparse
+import json
 from typing import Any
 
 from qfsitl.telemetry.publisher import TelemetryPublisher
@@ -53,17 +54,22 @@ class AppTelemetry:
 
     def __init__(self, session: Any, name: str, source: str) -> None:
         self.session = session
+        self.source = source
         self.publisher = TelemetryPublisher(session, name, source)
         self.publish = self.publisher.publish
         self.event = self.publisher.event
         self.publish_status = self.publisher.publish_status
 
     def close(self, timeout_s: float = 5.0) -> bool:
-        """Flush what is queued, then close the session."""
+        """Flush what is queued, close the session, print what was published (one line of
+        JSON after ``telemetry <source>:``, which tests compare with a recording)."""
+        if self.session is None:
+            return True
         ok = self.publisher.close(timeout_s)
-        if self.session is not None:
-            self.session.close()
-            self.session = None
+        self.session.close()
+        self.session = None
+        report = {"published": self.publisher.counts(), "dropped": self.publisher.dropped()}
+        print(f"telemetry {self.source}: {json.dumps(report, sort_keys=True)}", flush=True)
         return ok
 
 

@@ -6,9 +6,11 @@ Port scheme (all TCP on 127.0.0.1; instance ``N`` adds ``N``, like PX4's SITL po
 process        listens on                  connects to
 =============  ==========================  ===============================================
 router         7447 (``ROUTER_PORT``)      nothing
-vehicle N      7450 + N                    offboard N (7460 + N), router 7447
-offboard N     7460 + N                    vehicle N (7450 + N), router 7447
-tools          nothing                     router 7447, vehicles 7450..7453,
+vehicle N      7450 + N                    offboard N (7460 + N), router 7447, tools
+                                           7440..7443
+offboard N     7460 + N                    vehicle N (7450 + N), router 7447, tools
+                                           7440..7443
+tools          first free of 7440..7443    router 7447, vehicles 7450..7453,
 (record,                                   offboards 7460..7463
 monitor)
 =============  ==========================  ===============================================
@@ -34,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import socket
 from collections.abc import Sequence
 from typing import Any
 
@@ -45,6 +48,11 @@ VEHICLE_PORT_BASE = 7450
 OFFBOARD_PORT_BASE = 7460
 TOOL_INSTANCES = 4
 """Tools connect to this many vehicle and offboard instances (0..3)."""
+TOOL_PORT_BASE = 7440
+TOOL_PORTS = 4
+"""Tools listen on the first free port of 7440..7443; vehicle and offboard connect to all
+four, so a recorder started first is connected the moment an app opens its session and
+sees its first sample (a tool that only connected would miss up to a retry period)."""
 
 RETRY_PERIOD_MAX_MS = 1000
 """Upper bound of the background reconnect period, in ms (zenoh's default is 4000)."""
@@ -79,17 +87,33 @@ def tool_connect_ports(instances: int = TOOL_INSTANCES) -> list[int]:
     )
 
 
+def tool_ports() -> list[int]:
+    """The ports tools listen on (apps connect to all of them)."""
+    return [TOOL_PORT_BASE + i for i in range(TOOL_PORTS)]
+
+
+def _free_tool_port() -> int | None:
+    for port in tool_ports():
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind((LOOPBACK, port))
+            except OSError:
+                continue
+            return port
+    return None
+
+
 def default_ports(role: str, instance: int = 0) -> tuple[int | None, list[int]]:
     """Return ``(listen_port, connect_ports)`` of the default scheme for a process role.
 
     ``role`` is one of ``vehicle``, ``offboard``, ``tool``, ``router``.
     """
     if role == "vehicle":
-        return vehicle_port(instance), [offboard_port(instance), ROUTER_PORT]
+        return vehicle_port(instance), [offboard_port(instance), ROUTER_PORT, *tool_ports()]
     if role == "offboard":
-        return offboard_port(instance), [vehicle_port(instance), ROUTER_PORT]
+        return offboard_port(instance), [vehicle_port(instance), ROUTER_PORT, *tool_ports()]
     if role == "tool":
-        return None, tool_connect_ports()
+        return _free_tool_port(), tool_connect_ports()
     if role == "router":
         return ROUTER_PORT, []
     raise ValueError(f"unknown role {role!r}, expected one of {ROLES}")

@@ -1,0 +1,74 @@
+"""A recording (MCAP from ``qfsitl record``) as run-log columns, for plots and reports.
+
+Joins, per control period, the vehicle's ``state`` (the truth) with the offboard's
+``reference``, ``ideal`` and ``control`` samples by their simulated time (µs), and puts
+t = 0 at the offboard's ``mission_start`` event, so the columns are those of
+``qfsitl.analysis.timeseries`` and the metrics are computed by the same code as a run's.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from qfsitl.analysis.timeseries import COLUMNS
+from qfsitl.telemetry.recorder import read_recording
+
+NAN = math.nan
+
+
+def _us(t_s: float) -> int:
+    return round(t_s * 1e6)
+
+
+def mission_info(samples: dict[str, list[dict[str, Any]]]) -> tuple[str, float | None]:
+    """(mission name, start time in simulated s) of the last mission in the recording."""
+    name, start = "", None
+    for ev in samples.get("events", []):
+        if ev.get("kind") == "mission_start":
+            name, start = ev.get("text", ""), float(ev["t_sim_s"])
+    return name, start
+
+
+def columns_from_samples(samples: dict[str, list[dict[str, Any]]]
+                         ) -> tuple[dict[str, np.ndarray], str]:
+    """Run-log columns of one vehicle's samples; (columns, mission name)."""
+    name, start = mission_info(samples)
+    refs = {_us(s["t_sim_s"]): s for s in samples.get("reference", [])}
+    if not refs:
+        raise ValueError("the recording holds no reference samples (was an offboard flying?)")
+    if start is None:
+        start = min(refs) * 1e-6
+    ideals = {_us(s["t_sim_s"]): s for s in samples.get("ideal", [])}
+    controls = {_us(s["t_sim_s"]): s for s in samples.get("control", [])}
+    states = {_us(s["t_sim_s"]): s for s in samples.get("state", [])}
+    t0 = _us(start)
+    rows = []
+    for t_us in sorted(k for k in refs if k >= t0):
+        st = states.get(t_us)
+        if st is None:
+            continue
+        r, i, c = refs[t_us], ideals.get(t_us), controls.get(t_us)
+        ideal = i["pos_m"] if i else (NAN, NAN, NAN)
+        euler_ref = c["attitude_target_euler_rad"] if c else (NAN, NAN, NAN)
+        v = c["v_m_s2"] if c else (NAN, NAN, NAN)
+        u = [NAN if x is None else x for x in (c["u"] if c else (NAN,) * 4)]
+        w_cmd = [NAN if x is None else x for x in (c["omega_cmd_rad_s"] if c else (NAN,) * 4)]
+        rows.append((
+            (t_us - t0) * 1e-6, *st["pos_m"], *st["vel_m_s"], *st["euler_rad"],
+            *st["omega_body_rad_s"], *r["pos_m"], r["psi_rad"], *ideal, euler_ref[0],
+            euler_ref[1], *v, *u, *st["rotor_rad_s"], *w_cmd,
+        ))
+    if not rows:
+        raise ValueError("no period has both the vehicle's state and the offboard's reference")
+    data = np.asarray(rows, dtype=float)
+    return {c: data[:, j] for j, c in enumerate(COLUMNS)}, name
+
+
+def columns_from_recording(path: str | Path, vehicle: str | None = None
+                           ) -> tuple[dict[str, np.ndarray], str]:
+    """Run-log columns of ``vehicle`` (the only one if None) in the MCAP file."""
+    return columns_from_samples(read_recording(str(path), vehicle))

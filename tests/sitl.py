@@ -1,0 +1,122 @@
+"""Process fixtures for the SITL integration tests: real processes, real UDP on 127.0.0.1.
+
+Every process is started in its own session and stopped by its pid at the end (SIGTERM,
+then SIGKILL), even when the test fails. Each test takes its own ``--instance`` so ports
+never collide with each other or with a SITL the developer has running (instance 0).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSIONS = ROOT / "missions"
+_next_instance = itertools.count(20 + (os.getpid() % 20) * 7)
+
+# per instance N: 14540+N, 14580+N (offboard link), 18570+N, 14550+N (ground station)
+BASE_PORTS = (14540, 14580, 18570, 14550)
+
+
+def _udp_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_instance() -> int:
+    """An instance number whose four UDP ports are free now."""
+    for n in _next_instance:
+        if all(_udp_free(b + n) for b in BASE_PORTS):
+            return n
+    raise RuntimeError("no free instance")
+
+
+def qfsitl(*args: str) -> list[str]:
+    """The command line of ``qfsitl ARGS`` with this interpreter."""
+    return [sys.executable, "-m", "qfsitl", *args]
+
+
+def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout_s: float = 10.0) -> None:
+    """Stop ``proc`` by its pid: ``sig``, then SIGKILL."""
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(proc.pid, sig)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+
+
+def wait_for_text(log: Path, text: str, timeout_s: float, proc: subprocess.Popen | None = None
+                  ) -> None:
+    """Wait until ``text`` appears in ``log`` (fail early if ``proc`` dies)."""
+    limit = time.monotonic() + timeout_s
+    while time.monotonic() < limit:
+        if log.exists() and text in log.read_text(errors="replace"):
+            return
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"process exited ({proc.returncode}) before {text!r}:\n"
+                                 + log.read_text(errors="replace"))
+        time.sleep(0.05)
+    raise AssertionError(f"{text!r} not seen in {log} within {timeout_s} s:\n"
+                         + (log.read_text(errors="replace") if log.exists() else ""))
+
+
+@contextlib.contextmanager
+def process(args: list[str], log: Path, ready: str | None = None, ready_timeout_s: float = 60.0
+            ) -> Iterator[subprocess.Popen]:
+    """Run ``args`` with output to ``log``; wait for ``ready``; always stop it at the end."""
+    fh = open(log, "w")  # noqa: SIM115 - closed below
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT, env=env,
+                            start_new_session=True)
+    try:
+        if ready is not None:
+            wait_for_text(log, ready, ready_timeout_s, proc)
+        yield proc
+    finally:
+        stop(proc)
+        fh.close()
+
+
+@contextlib.contextmanager
+def vehicle(tmp_path: Path, instance: int, *extra: str, mission: str | None = "steps.yaml",
+            lockstep: bool = True, name: str = "vehicle") -> Iterator[subprocess.Popen]:
+    """``qfsitl vehicle`` on ``instance`` (telemetry off), ready when its banner is out."""
+    args = ["vehicle", "--instance", str(instance), "--no-telemetry"]
+    if mission:
+        args += ["--mission", str(MISSIONS / mission)]
+    if lockstep:
+        args.append("--lockstep")
+    with process(qfsitl(*args, *extra), tmp_path / f"{name}.log", ready="qfsitl vehicle") as p:
+        yield p
+
+
+def run_offboard(tmp_path: Path, instance: int, mission: str, *extra: str,
+                 timeout_s: float = 300.0, name: str = "offboard") -> tuple[int, str, Path]:
+    """Run ``qfsitl offboard`` to its end; (exit status, output, out dir)."""
+    out = tmp_path / f"{name}_out"
+    args = qfsitl("offboard", "--mission", str(MISSIONS / mission), "--instance", str(instance),
+                  "--out", str(out), "--no-telemetry", "--quiet", *extra)
+    log = tmp_path / f"{name}.log"
+    with process(args, log) as p:
+        try:
+            rc = p.wait(timeout_s)
+        except subprocess.TimeoutExpired as exc:
+            raise AssertionError(f"offboard still running after {timeout_s} s:\n"
+                                 + log.read_text(errors="replace")) from exc
+    return rc, log.read_text(errors="replace"), out
