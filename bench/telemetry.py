@@ -5,7 +5,9 @@
 Starts a recorder process (``qfsitl record``) and a synthetic publisher process
 (``python -m qfsitl.telemetry.synthetic``) on tcp/127.0.0.1 (free ports, multicast off),
 publishes ``--count`` samples of every topic, stops the recorder with SIGINT and reads the
-MCAP file back. Both processes are stopped by pid, with timeouts.
+MCAP file back. Then flies missions/steps.yaml in lockstep three times, side by side:
+telemetry off, telemetry on, telemetry recorded, and prints the real-time factors, the
+recorder's cost and the samples lost. Every process is stopped by pid, with timeouts.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -116,15 +119,80 @@ def throughput(count: int = 5000, rate_hz: float = 0.0) -> dict[str, dict[str, A
     return result
 
 
-def lockstep_rtf(with_recorder: bool, duration_s: float = 30.0) -> float:
-    """Real-time factor of a lockstep vehicle+offboard run, with or without a recorder.
+RTF_RE = re.compile(r"\(([0-9.]+)x real time\)")
+REPORT_RE = re.compile(r"^telemetry (vehicle|offboard): (.*)$", re.MULTILINE)
 
-    TODO(lead): implement once ``qfsitl vehicle --lockstep`` and ``qfsitl offboard`` exist:
-    start both (and ``qfsitl record`` when ``with_recorder``), run ``duration_s`` of simulated
-    time, return simulated seconds per wall second. The telemetry layer must not change it
-    measurably (publish() only enqueues).
-    """
-    raise NotImplementedError("needs the vehicle and offboard processes")
+
+def _udp_instance() -> int:
+    """An instance (< 10, so the default zenoh ports stay distinct) with free UDP ports."""
+    for n in range(9, 0, -1):
+        ok = True
+        for base in (14540, 14580, 18570, 14550):
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                try:
+                    s.bind(("127.0.0.1", base + n))
+                except OSError:
+                    ok = False
+        if ok:
+            return n
+    raise RuntimeError("no free SITL instance")
+
+
+def lockstep_rtf(mode: str, mission: str = "missions/steps.yaml") -> dict[str, Any]:
+    """One lockstep vehicle + offboard flight of ``mission``; ``mode`` is ``off`` (no
+    telemetry), ``on`` (telemetry published, nobody listening) or ``recorded`` (a recorder
+    attached). Returns the real-time factor and, when recorded, loss per topic."""
+    n = _udp_instance()
+    tel = ["--no-telemetry"] if mode == "off" else []
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run.mcap"
+        rec = None
+        if mode == "recorded":
+            rec = _start("qfsitl", "record", "--out", str(out), "--vehicle", f"quad{n}")
+            assert rec.stderr is not None
+            while "recording" not in rec.stderr.readline():
+                if rec.poll() is not None:
+                    raise RuntimeError("recorder exited early")
+        veh = _start("qfsitl", "vehicle", "--lockstep", "--mission", mission, "--instance",
+                     str(n), *tel)
+        try:
+            assert veh.stdout is not None
+            while "qfsitl vehicle" not in veh.stdout.readline():
+                if veh.poll() is not None:
+                    raise RuntimeError("vehicle exited early")
+            off = _start("qfsitl", "offboard", "--mission", mission, "--instance", str(n),
+                         "--out", str(Path(tmp) / "out"), "--quiet", *tel)
+            try:
+                off_out, off_err = off.communicate(timeout=TIMEOUT_S)
+            finally:
+                _stop(off)
+            veh.send_signal(signal.SIGTERM)
+            veh_out, _ = veh.communicate(timeout=30)
+        finally:
+            _stop(veh)
+        m = RTF_RE.search(off_out)
+        if m is None:
+            raise RuntimeError(f"offboard failed: {off_out}{off_err}")
+        result: dict[str, Any] = {"rtf": float(m.group(1))}
+        if rec is not None:
+            try:
+                time.sleep(0.5)
+                rec.send_signal(signal.SIGINT)
+                rec.communicate(timeout=TIMEOUT_S)
+            finally:
+                _stop(rec)
+            published: dict[str, int] = {}
+            for _src, text in REPORT_RE.findall(veh_out + off_out):
+                for topic, c in json.loads(text)["published"].items():
+                    published[topic] = published.get(topic, 0) + c
+            recorded: dict[str, int] = {}
+            with open(out, "rb") as fh:
+                for _s, channel, _m in make_reader(fh).iter_messages(log_time_order=False):
+                    topic = topics.parse_key(channel.topic)[1]
+                    recorded[topic] = recorded.get(topic, 0) + 1
+            result["loss"] = {t: c - recorded.get(t, 0) for t, c in published.items() if c}
+            result["recorded"] = recorded
+    return result
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,6 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--count", type=int, default=5000, help="samples per topic")
     p.add_argument("--rate", type=float, default=0.0, help="publish loops per second; 0: max")
+    p.add_argument("--no-lockstep", action="store_true", help="skip the lockstep flights")
     args = p.parse_args(argv)
     print(f"publishing {args.count} samples x {len(topics.TOPICS)} topics ...", flush=True)
     res = throughput(args.count, args.rate)
@@ -150,6 +219,18 @@ def main(argv: list[str] | None = None) -> int:
         f"{pubstats['max_publish_us']:.1f} us, queue high water "
         f"{pubstats['queue_high_water']}, dropped {pubstats['dropped']}"
     )
+    if args.no_lockstep:
+        return 0
+    print("lockstep vehicle + offboard on missions/steps.yaml, side by side:", flush=True)
+    runs = {mode: lockstep_rtf(mode) for mode in ("off", "on", "recorded")}
+    base = runs["on"]["rtf"]
+    for mode, r in runs.items():
+        print(f"  telemetry {mode:<9} {r['rtf']:6.1f}x real time  ({r['rtf'] / base:.2f} of "
+              "telemetry-on)")
+    cost = 1.0 - runs["recorded"]["rtf"] / base
+    lost = runs["recorded"]["loss"]
+    print(f"recorder cost: {cost * 100:.0f} % of the lockstep real-time factor (target <= 10 %); "
+          f"samples lost: {sum(lost.values())} {lost}")
     return 0
 
 

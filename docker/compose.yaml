@@ -2,6 +2,9 @@
 #   docker compose -f docker/compose.yaml up --build
 #   docker compose -f docker/compose.yaml stop   # SIGTERM: the recorder finalizes the MCAP
 # The recording lands in docker/data/run.mcap.
+# A ground station on the host: add the host-network override, which puts every service on
+# the host's loopback (Linux), so the vehicle's UDP 14550 stream reaches QGroundControl:
+#   docker compose -f docker/compose.yaml -f docker/compose.host.yaml up --build
 #
 # Network: loopback only. vehicle, offboard and recorder join the router's network
 # namespace (network_mode: service:router), so zenoh (tcp/127.0.0.1:7447) and the MAVLink
@@ -31,6 +34,8 @@ services:
       - qfsitl
       - vehicle
       - --lockstep
+      - --mission
+      - missions/steps.yaml
       - --zenoh-config
       - /etc/qfsitl/zenoh-client.json5
 

@@ -80,7 +80,7 @@ def wait_for_text(log: Path, text: str, timeout_s: float, proc: subprocess.Popen
 def process(args: list[str], log: Path, ready: str | None = None, ready_timeout_s: float = 60.0
             ) -> Iterator[subprocess.Popen]:
     """Run ``args`` with output to ``log``; wait for ``ready``; always stop it at the end."""
-    fh = open(log, "w")  # noqa: SIM115 - closed below
+    fh = open(log, "w")  # closed below
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT, env=env,
                             start_new_session=True)

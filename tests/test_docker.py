@@ -17,28 +17,10 @@ import pytest
 import yaml
 import zenoh
 
-from qfsitl.telemetry import cli
+from qfsitl.cli import build_parser
 
 DOCKER = Path(__file__).resolve().parents[1] / "docker"
 CONFIGS = sorted(DOCKER.glob("*.json5"))
-
-# TODO(lead): vehicle/offboard subcommands come from the lead's qfsitl/cli.py. Once it
-# registers qfsitl.telemetry.cli too, drop this list: every command is then parsed by the real
-# parser (see real_parser below), which already happens for the subcommands it knows.
-LEAD_SUBCOMMANDS = ["vehicle", "offboard", "run", "simulate"]
-
-
-def real_parser() -> argparse.ArgumentParser | None:
-    """The project's own ``qfsitl`` parser, if it can be built yet."""
-    try:
-        from qfsitl.cli import build_parser
-    except ImportError:
-        return None
-    try:
-        return build_parser()
-    except Exception:  # the lead's CLI is work in progress
-        return None
-
 
 def subcommands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
     for action in parser._actions:
@@ -57,34 +39,35 @@ def compose() -> dict:
     return yaml.safe_load((DOCKER / "compose.yaml").read_text())
 
 
-def telemetry_subcommands() -> set[str]:
-    sub = argparse.ArgumentParser().add_subparsers()
-    cli.register(sub)
-    return set(sub.choices)
+def compose_files() -> list[Path]:
+    return sorted(DOCKER.glob("compose*.yaml"))
 
 
 def test_compose_services_and_commands() -> None:
     services = compose()["services"]
     assert {"router", "vehicle", "offboard", "recorder"} <= set(services)
-    ours = telemetry_subcommands()
-    real = real_parser()
-    known = subcommands(real) if real is not None else {}
+    parser = build_parser()
+    known = subcommands(parser)
     for name, svc in services.items():
         cmd = svc["command"]
         words = cmd.split() if isinstance(cmd, str) else [str(w) for w in cmd]
         assert words[0] == "qfsitl", f"{name}: command must start with qfsitl: {words}"
-        assert words[1] in ours or words[1] in LEAD_SUBCOMMANDS, f"{name}: {words[1]}"
-        if words[1] in ours:  # our options must parse
-            parser = argparse.ArgumentParser()
-            sp = parser.add_subparsers()
-            cli.register(sp)
-            parser.parse_args(words[1:])
-        elif words[1] in known:  # the lead's subcommand exists: its options must parse
-            assert real is not None
-            real.parse_args(words[1:])
+        assert words[1] in known, f"{name}: {words[1]} is not a qfsitl command"
+        args = parser.parse_args(words[1:])  # every option must parse (exits on error)
+        assert callable(args.func)
         if "--zenoh-config" in words:
             path = words[words.index("--zenoh-config") + 1]
             assert (DOCKER / Path(path).name).exists(), f"{name}: {path} not in docker/"
+        if "--mission" in words:
+            path = words[words.index("--mission") + 1]
+            assert (DOCKER.parent / path).exists(), f"{name}: {path} missing"
+
+
+def test_host_network_override_parses() -> None:
+    override = yaml.safe_load((DOCKER / "compose.host.yaml").read_text())
+    assert set(override["services"]) <= set(compose()["services"])
+    for svc in override["services"].values():
+        assert svc["network_mode"] == "host"
 
 
 def test_docker_files_stay_on_loopback() -> None:

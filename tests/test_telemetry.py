@@ -25,7 +25,7 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from qfsitl.telemetry import session, topics
+from qfsitl.telemetry import codec, session, topics
 from qfsitl.telemetry.recorder import read_recording
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -197,11 +197,11 @@ def _run_with_subscriber(port: int, stall: bool, n: int) -> tuple[dict[str, Any]
     received: list[int] = []
     lock = threading.Lock()
 
-    def on_sample(_sample: zenoh.Sample) -> None:
+    def on_sample(sample: zenoh.Sample) -> None:
         if stall:
             release.wait(3.0)  # below zenoh's 5 s block-before-close limit
         with lock:
-            received.append(1)
+            received.extend([1] * len(codec.decode_samples(sample.payload.to_bytes())))
 
     sub_session = session.open_session(listen_port=None, connect_ports=[port])
     try:

@@ -59,7 +59,7 @@ def fly_recorded(tmp_path, extra_subscriber: list[str] | None = None):
     record_args = qfsitl("record", "--out", str(mcap), "--vehicle", name,
                          "--zenoh-listen", str(rec_port), "--zenoh-connect", "")
     with process(record_args, tmp_path / "record.log", ready="recording") as rec:
-        extra = (process(extra_subscriber + [str(sub_port)], tmp_path / "sub.log", ready="ready")
+        extra = (process([*extra_subscriber, str(sub_port)], tmp_path / "sub.log", ready="ready")
                  if extra_subscriber else None)
         try:
             if extra:
@@ -123,8 +123,7 @@ while True:
 def test_a_stalled_subscriber_does_not_disturb_the_lockstep_loop(tmp_path):
     import sys
 
-    counts, mcap, out, name = fly_recorded(
-        tmp_path, [sys.executable, "-c", STALLED_SUBSCRIBER])
+    counts, _, out, _ = fly_recorded(tmp_path, [sys.executable, "-c", STALLED_SUBSCRIBER])
     # the flight is the same as without any subscriber: the Fig. 2 result, complete
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["complete"] and metrics["check"]["failures"] == []

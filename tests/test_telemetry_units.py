@@ -172,14 +172,15 @@ def test_publish_never_blocks_and_counts_drops() -> None:
         fake.release.set()
         assert pub.close(10)
     assert pub.counts()["ideal"] == 10
-    seqs = [json.loads(d)["seq"] for d in fake.sink]
+    seqs = [sample["seq"] for d in fake.sink for sample in codec.decode_samples(d)]
     assert seqs == list(range(10))  # dropped samples consumed seq 10..49: subscribers see it
 
 
 def test_decimate_numpy_and_nan(session_pair: tuple[zenoh.Session, zenoh.Session]) -> None:
     a, b = session_pair
     got: list[dict[str, Any]] = []
-    sub = a.declare_subscriber("qfsitl/**", lambda s: got.append(json.loads(s.payload.to_bytes())))
+    sub = a.declare_subscriber(
+        "qfsitl/**", lambda s: got.extend(codec.decode_samples(s.payload.to_bytes())))
     pub = TelemetryPublisher(b, "v", "test", decimate={"state": 10})
     try:
         assert pub.wait_for_subscribers(10)
@@ -211,7 +212,7 @@ def test_status_reports_rates_and_counters() -> None:
     pub.flush(5)
     pub.publish_status(1.0, counters={"mav_rx": 3}, link={"lockstep": True})
     pub.close(5)
-    status = json.loads(sent[-1])
+    status = codec.decode_samples(sent[-1])[-1]
     assert status["counters"]["mav_rx"] == 3 and status["link"] == {"lockstep": True}
     assert status["counters"]["published.status"] == 1
     assert status["rates_hz"]["status"] == pytest.approx(1.0)
@@ -331,7 +332,7 @@ def test_render_is_a_pure_function_of_the_model() -> None:
     assert "vehicle v0" in text and "t_sim 5.000 s" in text
     assert "|e| 1.000 m" in text
     assert "armed by test" in text and "arm" in text
-    assert "state 12" in text  # 12 samples (one undecodable) in 1 s
+    assert "state 11" in text and model.invalid == 1  # 11 samples in 1 s, one undecodable
     assert "\x1b" not in text
     model.tick(104.0)
     assert "silent for" in monitor.render(model)

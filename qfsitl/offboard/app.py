@@ -254,7 +254,8 @@ class OffboardApp:
         last_rx = time.monotonic()
         side.controller.reset()
         t0_us = self._classify(first)[0].time_usec
-        self.telemetry.event(0.0, "mission_start", self.opts.mission.name)
+        # the mission's t = 0 on the vehicle's clock: recordings are aligned on this event
+        self.telemetry.event(t0_us * 1e-6, "mission_start", self.opts.mission.name)
         pending: tuple | None = None  # (t_us, k, out, ref, ideal) waiting for its truth
         k_done = -1
         wall0 = time.perf_counter()
@@ -286,7 +287,7 @@ class OffboardApp:
                 k_done = k
                 pending = (t_us, k, out, ref, ideal)
                 tgt = out.target
-                t = k * dt
+                t = t_us * 1e-6  # telemetry carries the vehicle's clock
                 pos, vel, acc, psi = side.rows[k]
                 publish("reference", t, pos_m=pos, vel_m_s=vel, acc_m_s2=acc, psi_rad=psi,
                         psi_rate_rad_s=psi_rate[k], psi_acc_rad_s2=psi_acc[k])
@@ -295,7 +296,7 @@ class OffboardApp:
                         omega_cmd_rad_s=out.omega_cmd_rad_s,
                         attitude_target_euler_rad=tgt.euler_ref_rad, thrust_n=tgt.position.u1_n)
                 if k % 250 == 0:
-                    bar.update(t)
+                    bar.update(k * dt)
             elif truth is not None and pending is not None and truth.time_usec == pending[0]:
                 _, k, out, ref, ideal = pending
                 pending = None
@@ -305,8 +306,8 @@ class OffboardApp:
                                           out))
         self.wall_fly_s = time.perf_counter() - wall0
         bar.close()
-        self.telemetry.event(k_done * dt, "mission_end", "complete" if status == EXIT_OK and
-                             not self._stop else "aborted")
+        done = "complete" if status == EXIT_OK and not self._stop else "aborted"
+        self.telemetry.event(t0_us * 1e-6 + k_done * dt, "mission_end", done)
         return EXIT_INTERRUPTED if self._stop else status
 
     def _leave_safe(self, land: bool) -> None:

@@ -18,6 +18,8 @@ import threading
 import time
 from collections.abc import Iterator
 
+from qfsitl.mission import MissionError, load_mission
+from qfsitl.offboard.app import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_VEHICLE_LOST
 from qfsitl.offboard.cli import add_offboard_args
 
 READY_TIMEOUT_S = 60.0
@@ -114,6 +116,11 @@ def _forwarding(target: list[subprocess.Popen]) -> Iterator[list[int]]:
 
 def run_both(args: argparse.Namespace) -> int:
     """Start both, wait for the offboard, stop both; the offboard's exit status."""
+    try:  # a bad mission stops before anything starts, with the file:line:field message
+        load_mission(args.mission)
+    except MissionError as exc:
+        print(f"error: {exc}")
+        return EXIT_BAD_INPUT
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     vehicle = subprocess.Popen(vehicle_command(args), stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True, env=env,
@@ -134,7 +141,7 @@ def run_both(args: argparse.Namespace) -> int:
                     break
             if not ready:
                 print("error: the vehicle did not start" + (" (interrupted)" if received else ""))
-                return 130 if received else 3
+                return EXIT_INTERRUPTED if received else EXIT_VEHICLE_LOST
             threading.Thread(target=_pump, args=(vehicle.stdout, "[vehicle] "),
                              daemon=True).start()
             offboard = subprocess.Popen(offboard_command(args), env=env, start_new_session=True)

@@ -33,7 +33,9 @@ def print_summary(metrics: Mapping[str, Any], paths: list[Path], failures: list[
     """The short summary a person reads at the end of a run."""
     print(summary(metrics))
     print(f"wrote {paths[0].parent}/: " + ", ".join(p.name for p in paths))
-    if failures:
+    if not metrics.get("complete", True):
+        print("flight incomplete: the tolerances were not checked")
+    elif failures:
         print("CHECK FAILED: " + "; ".join(failures))
     elif "check" in metrics:
         print("check passed")

@@ -58,3 +58,17 @@ def decode(data: bytes) -> Any:
         except orjson.JSONDecodeError:
             pass
     return json.loads(data)
+
+
+def encode_batch(encoded_samples: list[bytes]) -> bytes:
+    """One zenoh payload for several encoded samples of one topic: a JSON array."""
+    return b"[" + b",".join(encoded_samples) + b"]"
+
+
+def decode_samples(data: bytes) -> list[Any]:
+    """The samples of a payload: a JSON array (a batch) or one JSON object. ValueError if bad.
+
+    Each element is a full, self-describing sample (``schema``, ``version``, ``seq`` …).
+    """
+    value = decode(data)
+    return value if isinstance(value, list) else [value]

@@ -1,7 +1,8 @@
 """Live terminal monitor of the vehicles heard on ``qfsitl/**``.
 
-The zenoh callback only stores the latest raw payload and counts samples per key (events are
-kept in full); :meth:`MonitorModel.tick` decodes the latest samples and computes rates, and
+The zenoh callback decodes the payload (a sample or a batch), keeps the latest sample and
+counts samples per key (events are kept in full); :meth:`MonitorModel.tick` takes the latest
+samples and computes rates, and
 :func:`render` is a pure function of the model, so the view is testable without a terminal.
 """
 
@@ -19,7 +20,7 @@ from typing import Any
 import zenoh
 
 from qfsitl.telemetry import lifecycle, session, topics
-from qfsitl.telemetry.codec import decode
+from qfsitl.telemetry.codec import decode_samples
 
 EVENTS_KEPT = 5
 STALE_AFTER_S = 2.0
@@ -45,13 +46,13 @@ class MonitorModel:
     vehicles: dict[str, VehicleView] = field(default_factory=dict)
     now_wall_s: float = 0.0
     invalid: int = 0
-    _raw: dict[tuple[str, str], bytes] = field(default_factory=dict)
+    _raw: dict[tuple[str, str], Any] = field(default_factory=dict)
     _counts_at_tick: dict[tuple[str, str], int] = field(default_factory=dict)
     _tick_wall_s: float | None = None
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def on_sample(self, key_expr: str, data: bytes, now_wall_s: float) -> None:
-        """Account one received sample (cheap: no decoding except for events)."""
+        """Account one received payload (one sample or a batch of them)."""
         try:
             veh, topic = topics.parse_key(key_expr)
         except ValueError:
@@ -62,25 +63,24 @@ class MonitorModel:
             view = self.vehicles.get(veh)
             if view is None:
                 view = self.vehicles[veh] = VehicleView(veh)
-            view.counts[topic] = view.counts.get(topic, 0) + 1
+            try:
+                samples = decode_samples(data)
+            except ValueError:
+                self.invalid += 1
+                return
+            view.counts[topic] = view.counts.get(topic, 0) + len(samples)
             view.last_heard_wall_s = now_wall_s
-            self._raw[(veh, topic)] = data
+            self._raw[(veh, topic)] = samples[-1]
             if topic == "events":
-                try:
-                    view.events.append(decode(data))
-                except ValueError:
-                    self.invalid += 1
+                view.events.extend(samples)
 
     def tick(self, now_wall_s: float) -> None:
         """Decode the latest samples and update rates over the time since the last tick."""
         with self._lock:
             dt = None if self._tick_wall_s is None else now_wall_s - self._tick_wall_s
-            for (veh, topic), data in self._raw.items():
+            for (veh, topic), latest in self._raw.items():
                 view = self.vehicles[veh]
-                try:
-                    view.latest[topic] = decode(data)
-                except ValueError:
-                    self.invalid += 1
+                view.latest[topic] = latest
                 n = view.counts.get(topic, 0)
                 if dt is not None and dt > 0:
                     view.rates_hz[topic] = (n - self._counts_at_tick.get((veh, topic), 0)) / dt

@@ -5,6 +5,13 @@ else: serialization (JSON, see :mod:`codec`) and the zenoh ``put`` (congestion c
 so zenoh itself never drops) happen on a background thread. If the bounded queue is full the
 sample is dropped and counted (its ``seq`` is consumed, so subscribers see the gap).
 
+Samples are batched per topic: the thread sends what a topic gathered once its oldest sample
+is ``batch_period_s`` old (20 ms wall by default) or ``max_batch`` samples are waiting, as one
+zenoh payload holding a JSON array of complete, self-describing samples
+(:func:`codec.decode_samples` reads either form). At 30x real time the lockstep SITL makes
+~40k samples/s; one zenoh put and one subscriber callback per batch instead of per sample is
+what lets a recorder keep up without slowing the loop.
+
 ``publish()`` may be called from several threads (a lock keeps ``seq`` consistent).
 Fields are captured when ``publish()`` is called: numpy arrays are converted to lists there;
 lists and dicts are captured by reference, so do not mutate them after passing them.
@@ -23,8 +30,10 @@ from typing import Any
 import zenoh
 
 from qfsitl.telemetry import topics
-from qfsitl.telemetry.codec import encode
+from qfsitl.telemetry.codec import encode, encode_batch
 
+DEFAULT_BATCH_PERIOD_S = 0.02
+DEFAULT_MAX_BATCH = 500
 DEFAULT_QUEUE_SIZE = 100_000
 """Samples the publisher buffers before it drops (about 30 MB of small payloads)."""
 
@@ -51,6 +60,8 @@ class TelemetryPublisher:
     :param queue_size: samples buffered before dropping.
     :param decimate: per-topic factor N: publish one call in N (e.g. ``{"state": 10}``).
     :param clock: wall clock in seconds (Unix epoch), for ``t_wall_s``.
+    :param batch_period_s: a topic's samples wait at most this long [s] to share a payload.
+    :param max_batch: at most this many samples in one payload.
     """
 
     def __init__(
@@ -62,9 +73,13 @@ class TelemetryPublisher:
         queue_size: int = DEFAULT_QUEUE_SIZE,
         decimate: Mapping[str, int] | None = None,
         clock: Callable[[], float] = time.time,
+        batch_period_s: float = DEFAULT_BATCH_PERIOD_S,
+        max_batch: int = DEFAULT_MAX_BATCH,
     ) -> None:
         self.vehicle = vehicle
         self.source = source
+        self.batch_period_s = batch_period_s
+        self.max_batch = max(1, int(max_batch))
         self._session = session
         self._clock = clock
         self._max = int(queue_size)
@@ -234,30 +249,62 @@ class TelemetryPublisher:
     def __exit__(self, *_exc: object) -> None:
         self.close()
 
+    def _send(self, topic: str, encoded: list[bytes]) -> None:
+        data = encoded[0] if len(encoded) == 1 else encode_batch(encoded)
+        try:
+            self._publishers[topic].put(data)
+            self._sent[topic] += len(encoded)
+        except (zenoh.ZError, TypeError, ValueError) as exc:
+            self._errors += len(encoded)
+            if topic not in self._warned:
+                self._warned.add(topic)
+                _log.warning("telemetry %s/%s not sent: %s", self.vehicle, topic, exc)
+        self._done += len(encoded)
+
     def _run(self) -> None:
         get = self._queue.get
-        while True:
-            item = get()
-            if item is _STOP:
-                return
-            topic, seq, t_sim_s, t_wall_s, fields = item
-            t = topics.TOPICS[topic]
-            payload = {
-                "schema": t.schema,
-                "version": t.version,
-                "seq": seq,
-                "t_sim_s": t_sim_s,
-                "t_wall_s": t_wall_s,
-                "vehicle": self.vehicle,
-                "source": self.source,
-            }
-            payload.update(fields)
+        pending: dict[str, list[bytes]] = {}
+        oldest = 0.0  # monotonic time of the oldest pending sample
+        period, max_batch = self.batch_period_s, self.max_batch
+        stop = False
+        while not stop:
+            timeout = None if not pending else max(oldest + period - time.monotonic(), 0.0)
             try:
-                self._publishers[topic].put(encode(payload))
-                self._sent[topic] += 1
-            except (zenoh.ZError, TypeError, ValueError) as exc:
-                self._errors += 1
-                if topic not in self._warned:
-                    self._warned.add(topic)
+                item = get(timeout=timeout)
+            except queue.Empty:
+                item = None
+            if item is _STOP:
+                stop = True
+            elif item is not None:
+                topic, seq, t_sim_s, t_wall_s, fields = item
+                t = topics.TOPICS[topic]
+                payload = {
+                    "schema": t.schema,
+                    "version": t.version,
+                    "seq": seq,
+                    "t_sim_s": t_sim_s,
+                    "t_wall_s": t_wall_s,
+                    "vehicle": self.vehicle,
+                    "source": self.source,
+                }
+                payload.update(fields)
+                try:
+                    data = encode(payload)
+                except (TypeError, ValueError) as exc:
+                    self._errors += 1
+                    self._done += 1
                     _log.warning("telemetry %s/%s not sent: %s", self.vehicle, topic, exc)
-            self._done += 1
+                    continue
+                batch = pending.get(topic)
+                if batch is None:
+                    if not pending:
+                        oldest = time.monotonic()
+                    batch = pending[topic] = []
+                batch.append(data)
+                if len(batch) >= max_batch:
+                    self._send(topic, pending.pop(topic))
+                    continue
+            if pending and (stop or time.monotonic() >= oldest + period):
+                for topic, batch in pending.items():
+                    self._send(topic, batch)
+                pending = {}

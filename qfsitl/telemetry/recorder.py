@@ -28,7 +28,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import Writer
 
 from qfsitl.telemetry import lifecycle, session, topics
-from qfsitl.telemetry.codec import decode
+from qfsitl.telemetry.codec import decode, decode_samples, encode
 
 _STOP = object()
 
@@ -217,10 +217,9 @@ class Recorder:
         return channel
 
     def _write(self, key: str, data: bytes, recv_ns: int) -> None:
+        """One MCAP message per sample (a payload may hold a batch of them)."""
         try:
-            payload = decode(data)
-            if not isinstance(payload, dict):
-                raise ValueError("payload is not a JSON object")
+            samples = decode_samples(data)
         except ValueError:
             self._invalid += 1
             return
@@ -228,19 +227,30 @@ class Recorder:
             topic: str | None = topics.parse_key(key)[1]
         except ValueError:
             topic = None
-        t_sim = payload.get("t_sim_s")
-        seq = payload.get("seq")
-        publish_ns = int(t_sim * 1e9) if isinstance(t_sim, int | float) and t_sim >= 0 else 0
-        self._writer.add_message(
-            self._channel(key, topic),
-            log_time=recv_ns,
-            data=data,
-            publish_time=publish_ns,
-            sequence=seq if isinstance(seq, int) and 0 <= seq < 2**32 else 0,
-        )
-        self._stats.setdefault(key, KeyStats()).add(str(payload.get("source", "")), seq)
-        if self._csv is not None:
-            self._csv.write(key, topic, payload)
+        channel = self._channel(key, topic)
+        stats = self._stats.setdefault(key, KeyStats())
+        single = len(samples) == 1
+        for payload in samples:
+            if not isinstance(payload, dict):
+                self._invalid += 1
+                continue
+            t_sim = payload.get("t_sim_s")
+            t_wall = payload.get("t_wall_s")
+            seq = payload.get("seq")
+            publish_ns = int(t_sim * 1e9) if isinstance(t_sim, int | float) and t_sim >= 0 else 0
+            # log time: when the sample was published (wall clock), else when it arrived
+            wall_ok = isinstance(t_wall, int | float) and t_wall > 0
+            log_ns = int(t_wall * 1e9) if wall_ok else recv_ns
+            self._writer.add_message(
+                channel,
+                log_time=log_ns,
+                data=data if single else encode(payload),
+                publish_time=publish_ns,
+                sequence=seq if isinstance(seq, int) and 0 <= seq < 2**32 else 0,
+            )
+            stats.add(str(payload.get("source", "")), seq)
+            if self._csv is not None:
+                self._csv.write(key, topic, payload)
 
     def _run(self) -> None:
         get = self._queue.get

@@ -1,0 +1,338 @@
+"""Benchmark of the SITL in lockstep: ``qfsitl vehicle --lockstep`` + ``qfsitl offboard`` over
+UDP (127.0.0.1) on missions/steps.yaml (250 Hz control, 1 kHz physics).
+
+Prints, side by side in one run:
+- the real-time factor of the two processes (the offboard's own figure: simulated time over
+  the wall time of the flight), telemetry off (``--no-telemetry``) and on (the default: an
+  embedded zenoh peer per process on tcp/127.0.0.1), best of ``--repeat`` runs each;
+- the wall time per control period (one lockstep round trip: state out, command back,
+  physics), and the in-process ``simulate`` figure with the ratio of the two;
+- a split of the period: the vehicle's work (sensors and estimate frame; command decode and
+  physics) and the offboard's work (decode, controller, command frame), both timed in this
+  process on the same code and frames, each on the lockstep's critical path and alongside
+  it (the vehicle's truth frames while the offboard computes; the offboard's truth decode
+  and log row while the vehicle integrates), and the transport: a UDP ping-pong of the same
+  datagrams between two processes, waiting the way the apps do (300 us busy-poll, then a
+  blocking wait). The rest of the period is the flight stack, streams and the waits.
+
+Target: >= 20x real time for the two processes. Nothing here fails on time. Every process
+started here is stopped by its pid.
+
+Run: .venv/bin/python bench/sitl_lockstep.py [--repeat 2] [--pings 5000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSION = ROOT / "missions" / "steps.yaml"
+TARGET_RTF = 20.0
+SPIN_S = 300e-6  # the apps' busy-poll before a blocking wait (sim_vehicle/app.py, offboard)
+UDP_BASES = (14540, 14580, 18570, 14550)  # per instance N: + N (PX4 SITL scheme)
+TCP_BASES = (7450, 7460)  # telemetry: vehicle and offboard zenoh listeners, + N
+INSTANCES = range(1, 10)  # below 10: vehicle N+10 and offboard N share a telemetry port
+READY_TIMEOUT_S = 60.0
+RUN_TIMEOUT_S = 300.0
+
+
+# --- processes -------------------------------------------------------------------------
+
+
+def _free(kind: int, port: int) -> bool:
+    with socket.socket(socket.AF_INET, kind) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_instance() -> int:
+    """An instance whose UDP ports and telemetry TCP ports are all free now."""
+    for n in INSTANCES:
+        if (all(_free(socket.SOCK_DGRAM, b + n) for b in UDP_BASES)
+                and all(_free(socket.SOCK_STREAM, b + n) for b in TCP_BASES)):
+            return n
+    raise RuntimeError(f"no free SITL instance in {INSTANCES.start}..{INSTANCES.stop - 1}")
+
+
+def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout_s: float = 10.0) -> None:
+    """Stop ``proc`` by its pid: ``sig``, then SIGKILL."""
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(proc.pid, sig)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+
+
+def _popen(args: list[str], log: Path) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    with open(log, "w") as fh:  # the child keeps its own descriptor
+        return subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT, env=env,
+                                start_new_session=True)
+
+
+def _wait_text(log: Path, text: str, proc: subprocess.Popen) -> None:
+    limit = time.monotonic() + READY_TIMEOUT_S
+    while time.monotonic() < limit:
+        if text in log.read_text(errors="replace"):
+            return
+        if proc.poll() is not None:
+            raise RuntimeError(f"exited ({proc.returncode}):\n{log.read_text(errors='replace')}")
+        time.sleep(0.05)
+    raise RuntimeError(f"{text!r} not seen in {log}")
+
+
+def fly_sitl(tmp: Path, telemetry: bool) -> dict:
+    """One lockstep flight of steps.yaml by two processes; the offboard's metrics.json."""
+    n = free_instance()
+    tele = [] if telemetry else ["--no-telemetry"]
+    qfsitl = [sys.executable, "-m", "qfsitl"]
+    vlog, olog, out = tmp / "vehicle.log", tmp / "offboard.log", tmp / "out"
+    veh = _popen([*qfsitl, "vehicle", "--mission", str(MISSION), "--instance", str(n),
+                  "--lockstep", *tele], vlog)
+    try:
+        _wait_text(vlog, "qfsitl vehicle", veh)
+        off = _popen([*qfsitl, "offboard", "--mission", str(MISSION), "--instance", str(n),
+                      "--out", str(out), "--quiet", *tele], olog)
+        try:
+            rc = off.wait(RUN_TIMEOUT_S)
+        finally:
+            stop(off, signal.SIGINT)
+        if rc != 0:
+            raise RuntimeError(f"offboard exited {rc}:\n{olog.read_text(errors='replace')}")
+        return json.loads((out / "metrics.json").read_text())
+    finally:
+        stop(veh)
+
+
+# --- transport: a UDP ping-pong of the same datagrams -----------------------------------
+
+
+def _wait_readable(sock: socket.socket, timeout_s: float) -> bool:
+    """The apps' wait: busy-poll ``SPIN_S``, then block up to ``timeout_s``."""
+    end = time.perf_counter() + SPIN_S
+    rlist = [sock]
+    while time.perf_counter() < end:
+        if select.select(rlist, [], [], 0.0)[0]:
+            return True
+    return bool(select.select(rlist, [], [], timeout_s)[0])
+
+
+def echo(listen_port: int, peer_port: int, reply_hex: str) -> None:
+    """The offboard's side of the ping-pong: answer every estimate datagram at once."""
+    reply = bytes.fromhex(reply_hex)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", listen_port))
+    peer = ("127.0.0.1", peer_port)
+    n_est = 0
+    while True:
+        if not _wait_readable(sock, 5.0):
+            return  # the bench is gone
+        data = sock.recv(65535)
+        if data == b"quit":
+            return
+        if len(data) != n_est and n_est:  # the truth datagram: read, not answered
+            continue
+        n_est = len(data)
+        sock.sendto(reply, peer)
+
+
+def frames() -> tuple[bytes, bytes, bytes]:
+    """The period's datagrams as the apps pack them: estimate, truth, actuator command."""
+    from qfsitl.mavlink.codec import MavCodec
+    from qfsitl.mavlink.state_link import ActuatorEncoder, StateEncoder, StateSample
+
+    enc = StateEncoder(MavCodec(1).mav)
+    s = StateSample((0.1, 0.2, 1.0), (0.01, 0.02, 0.03), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    est = enc.encode_estimate(1.0, s)
+    truth = enc.encode_truth(1.0, s, (0.0, 0.0, 9.81))
+    cmd = ActuatorEncoder(MavCodec(1, 191).mav, 300.0).encode(1_000_000, (130.0,) * 4, True)
+    return est, truth, cmd
+
+
+def ping_pong(n_pings: int) -> float:
+    """Mean round trip (s) of estimate + truth out, command back, between two processes."""
+    est, truth, cmd = frames()
+    n = free_instance()
+    vehicle_port, offboard_port = 14580 + n, 14540 + n
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", vehicle_port))
+    peer = ("127.0.0.1", offboard_port)
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); from bench.sitl_lockstep import echo; "
+            "echo(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(ROOT), str(offboard_port),
+                             str(vehicle_port), cmd.hex()], cwd=ROOT, start_new_session=True)
+    try:
+        limit = time.monotonic() + READY_TIMEOUT_S
+        while True:  # until the echo answers
+            sock.sendto(est, peer)
+            if _wait_readable(sock, 0.1):
+                sock.recv(65535)
+                break
+            if time.monotonic() > limit or proc.poll() is not None:
+                raise RuntimeError("the echo process did not answer")
+        best = float("inf")
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for _ in range(n_pings):
+                sock.sendto(est, peer)
+                sock.sendto(truth, peer)
+                if not _wait_readable(sock, 1.0):
+                    raise RuntimeError("ping lost")
+                sock.recv(65535)
+            best = min(best, (time.perf_counter() - t0) / n_pings)
+        sock.sendto(b"quit", peer)
+        return best
+    finally:
+        stop(proc)
+        sock.close()
+
+
+# --- work per period, timed in this process ---------------------------------------------
+
+
+def work_split() -> dict[str, float]:
+    """Work per period (s) of each side, on the lockstep's critical path and alongside it:
+    the apps' code without sockets, closed in one process (the vehicle's frames decoded by
+    the offboard's code and its command decoded back)."""
+    from qfsitl.math.rotations import euler_to_quat, quat_conj, quat_rotate, quat_to_euler
+    from qfsitl.mavlink.codec import MavCodec
+    from qfsitl.mavlink.state_link import (
+        MOCAP,
+        MSG_ODOMETRY,
+        ActuatorEncoder,
+        StateEncoder,
+        StateSample,
+        state_from_odometry,
+    )
+    from qfsitl.mission import load_mission
+    from qfsitl.sim import setup
+    from qfsitl.sim.closed_loop import build_vehicle
+
+    mission = load_mission(MISSION)
+    veh = build_vehicle(mission)
+    side = setup.build_control_side(mission, veh.params)
+    n_sub = setup.physics_substeps(mission)
+    vcodec, ocodec = MavCodec(1), MavCodec(1, 191)
+    enc = StateEncoder(vcodec.mav)
+    act = ActuatorEncoder(ocodec.mav, side.controller.estimates.omega_max_rad_s)
+    omega_max = veh.params.omega_max_rad_s
+    g = veh.params.gravity_m_s2
+    dt = side.dt_s
+    clock = time.perf_counter
+    acc = dict.fromkeys(("veh_path", "veh_side", "off_path", "off_side"), 0.0)
+    rows = []
+    for k in range(side.n_steps):
+        t0 = clock()  # vehicle, critical: the estimate out
+        t = k * dt
+        y = veh.y
+        meas = veh.measure()
+        b_est = enc.encode_estimate(t, StateSample(meas.pos_m, meas.vel_m_s,
+                                                   euler_to_quat(*meas.euler_rad),
+                                                   meas.omega_body_rad_s))
+        t1 = clock()  # offboard, critical: estimate in, command out
+        est = ocodec.decode(b_est)[0]
+        s = state_from_odometry(est)
+        out, ref, ideal = setup.control_step(side, k, s.pos_m, s.vel_m_s,
+                                             quat_to_euler(s.quat_wxyz), s.omega_body_rad_s)
+        b_cmd = act.encode(est.time_usec, out.omega_cmd_rad_s, True)
+        t2 = clock()  # vehicle, alongside the offboard's work: the truth frames
+        q = (y[6], y[7], y[8], y[9])
+        a = veh.accel_m_s2
+        b_truth = enc.encode_truth(t, StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q,
+                                                  (y[10], y[11], y[12])),
+                                   quat_rotate(quat_conj(q), (a[0], a[1], a[2] + g)))
+        t3 = clock()  # vehicle, critical: command in, physics to t_{k+1}
+        c = vcodec.decode(b_cmd)[0].controls
+        veh.advance((c[0] * omega_max, c[1] * omega_max, c[2] * omega_max, c[3] * omega_max),
+                    n_sub)
+        t4 = clock()  # offboard, alongside the vehicle's physics: truth in, log row
+        for m in ocodec.decode(b_truth):
+            if m.get_msgId() == MSG_ODOMETRY and m.estimator_type == MOCAP:
+                tr = state_from_odometry(m)
+                yl = [*tr.pos_m, *tr.vel_m_s, *tr.quat_wxyz, *tr.omega_body_rad_s, 0, 0, 0, 0]
+                rows.append(setup.log_row(t, yl, quat_to_euler(tr.quat_wxyz), ref, ideal, out))
+        t5 = clock()
+        acc["veh_path"] += (t1 - t0) + (t4 - t3)
+        acc["off_path"] += t2 - t1
+        acc["veh_side"] += t3 - t2
+        acc["off_side"] += t5 - t4
+    return {key: v / side.n_steps for key, v in acc.items()}
+
+
+# --- main ------------------------------------------------------------------------------
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=2, help="SITL flights per setting (best)")
+    ap.add_argument("--pings", type=int, default=5000, help="round trips per ping-pong run")
+    args = ap.parse_args()
+    from qfsitl.mission import load_mission
+    from qfsitl.sim.closed_loop import simulate
+
+    mission = load_mission(MISSION)
+    rate = mission.controller.rate_hz
+    print(f"in-process simulate, {mission.name} ...", flush=True)
+    simulate(mission, progress=False)  # warm-up: numba cache, imports
+    sim_rtf = max(simulate(mission, progress=False).metrics["real_time_factor"]
+                  for _ in range(2))
+    results: dict[str, list[dict]] = {"off": [], "on": []}
+    with tempfile.TemporaryDirectory(prefix="qfsitl-bench-") as tmp:
+        for i in range(args.repeat):
+            for name, tele in (("off", False), ("on", True)):
+                run_dir = Path(tmp) / f"{name}{i}"
+                run_dir.mkdir()
+                print(f"SITL lockstep, telemetry {name}, flight {i + 1}/{args.repeat} ...",
+                      flush=True)
+                results[name].append(fly_sitl(run_dir, tele))
+    print("UDP ping-pong of the same datagrams ...", flush=True)
+    rtt = ping_pong(args.pings)
+    print("vehicle and offboard work, timed in process ...", flush=True)
+    work = work_split()
+    print()
+    print(f"SITL lockstep, {mission.name}: vehicle + offboard processes over UDP, "
+          f"{rate:.0f} Hz control, {mission.vehicle.physics_rate_hz:.0f} Hz physics")
+    print(f"{'':24}{'telemetry off':>16}{'telemetry on':>16}")
+    best = {k: max(v, key=lambda m: m["real_time_factor"]) for k, v in results.items()}
+    rtf = {k: m["real_time_factor"] for k, m in best.items()}
+    period = {k: m["wall_time_s"] / (m["sim_time_s"] * rate) for k, m in best.items()}
+    runs = {k: ", ".join(f"{m['real_time_factor']:.0f}" for m in v) for k, v in results.items()}
+    print(f"{'real-time factor':24}{rtf['off']:>15.1f}x{rtf['on']:>15.1f}x"
+          f"   (target {TARGET_RTF:.0f}x; runs {runs['off']} / {runs['on']})")
+    us = {k: v * 1e6 for k, v in period.items()}
+    print(f"{'wall time per period':24}{us['off']:>13.0f} us{us['on']:>13.0f} us"
+          f"   (budget at {TARGET_RTF:.0f}x: {1e6 / (rate * TARGET_RTF):.0f} us)")
+    print(f"{'simulate / SITL':24}{sim_rtf / rtf['off']:>15.1f}x{sim_rtf / rtf['on']:>15.1f}x"
+          f"   (in-process simulate: {sim_rtf:.0f}x real time)")
+    p = period["off"]
+    path = work["veh_path"] + work["off_path"] + rtt
+    print("one period (telemetry off), split:")
+    print(f"  {'':28}{'critical path':>14}{'alongside':>12}")
+    for label, a, b in (("vehicle work", work["veh_path"], work["veh_side"]),
+                        ("offboard work", work["off_path"], work["off_side"]),
+                        ("transport (UDP ping-pong)", rtt, 0.0)):
+        print(f"  {label:28}{a * 1e6:>8.0f} us{a / p:>5.0%}{b * 1e6:>8.0f} us")
+    print(f"  {'sum on the critical path':28}{path * 1e6:>8.0f} us{path / p:>5.0%}   rest "
+          f"(flight stack, streams, waits): {(p - path) * 1e6:.0f} us")
+    print(f"  telemetry on adds {(period['on'] - p) * 1e6:.0f} us per period")
+
+if __name__ == "__main__":
+    main()
