@@ -6,7 +6,7 @@ Links, like PX4 SITL (instance N adds N to every port):
   (1 Hz), the state datagram every control period (``qfsitl.mavlink.state_link``), acks
   and STATUSTEXT. In: HIL_ACTUATOR_CONTROLS or SET_ATTITUDE_TARGET, commands.
 - ground-station link: listens on 127.0.0.1:18570, sends to 127.0.0.1:14550 (or to the
-  address a ground station last wrote from). Out: the telemetry streams of
+  address a ground station last sent a valid frame from). Out: the telemetry streams of
   ``qfsitl.mavlink.streams`` at their rates (wall clock), parameters, missions, acks.
 
 Clocks: ``lockstep`` (the default of ``qfsitl run``): while an offboard answers, simulated
@@ -21,12 +21,14 @@ mission's t = 0, as in ``qfsitl simulate``.
 Bad input never stops it: undecodable datagrams are counted by the codec; NaN, infinite or
 out-of-range commands are refused (the last good command holds), counted, and reported by
 STATUSTEXT (at most once a second) and in SYS_STATUS (errors_comm = undecodable,
-errors_count1 = refused commands).
+errors_count1 = refused commands). On exit it prints every counter, the vehicle's and both
+links' codec counters, as one JSON line: ``qfsitl vehicle N counters: {...}``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import select
 import signal
@@ -204,6 +206,8 @@ class VehicleApp:
         self._send_gcs(msgs)
 
     def _refuse(self, why: str) -> None:
+        """Count a refused command; report it (``why`` <= 26 characters: the STATUSTEXT
+        field holds 50, and the count must fit up to 999999)."""
         self.counters["refused_commands"] += 1
         now = time.monotonic()
         if now - self._last_refusal_note >= 1.0:
@@ -223,7 +227,7 @@ class VehicleApp:
         for i in range(4):
             v = c[i]
             if not (lo <= v <= hi):  # NaN fails both comparisons
-                self._refuse("actuator command out of range or NaN")
+                self._refuse("actuators NaN/out of range")
                 return
         k = self.omega_max
         self._cmd_omega = (max(c[0], 0.0) * k, max(c[1], 0.0) * k, max(c[2], 0.0) * k,
@@ -240,18 +244,18 @@ class VehicleApp:
             q = m.q
             n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
             if not (0.9 <= n <= 1.1):  # NaN fails too
-                self._refuse("attitude target with a bad quaternion")
+                self._refuse("attitude: bad quaternion")
                 return
             q_nwu = (q[0] / n, q[1] / n, -q[2] / n, -q[3] / n)  # NED/FRD -> NWU/FLU
         else:
             q_nwu = self._att_q
         rates = (m.body_roll_rate, -m.body_pitch_rate, -m.body_yaw_rate)
         if not all(math.isfinite(r) and abs(r) < 50.0 for r in rates):
-            self._refuse("attitude target with bad body rates")
+            self._refuse("attitude: bad body rates")
             return
         if not mask & IGNORE_THRUST:
             if not (0.0 <= m.thrust <= 1.0):
-                self._refuse("attitude target with thrust out of [0, 1] or NaN")
+                self._refuse("attitude: bad thrust")
                 return
             self._att_u1 = m.thrust * self.u1_max_n
         self._att_q = q_nwu
@@ -309,9 +313,10 @@ class VehicleApp:
                 return
             except OSError:
                 return
-            if from_gcs:
+            msgs = codec.decode(data)
+            if from_gcs and msgs:  # a ground station wrote (junk does not redirect the link)
                 self.gcs_peer = addr
-            self._dispatch(codec.decode(data), from_gcs)
+            self._dispatch(msgs, from_gcs)
 
     def _poll(self, timeout_s: float) -> None:
         """Wait up to ``timeout_s`` for input on either link and handle all of it."""
@@ -460,6 +465,11 @@ class VehicleApp:
                 if deadline < now - 0.1:  # far behind: do not try to catch up
                     deadline = now
                 self._poll(max(deadline - now, 0.0))
+                while not self._stop:  # input came early: keep handling it until the deadline
+                    left = deadline - time.monotonic()
+                    if left <= 0.0:
+                        break
+                    self._poll(left)
                 if self._answered_us >= t_us and opts.lockstep:
                     self._peer_alive = True  # an offboard answers again: back to lockstep
             # (4) the command in force drives the physics to t_{k+1}
@@ -480,8 +490,15 @@ class VehicleApp:
                 m.errors_count1 = min(self.counters["refused_commands"], 65535)
         self._send_gcs(msgs)
 
+    def counters_report(self) -> dict[str, Any]:
+        """The vehicle's counters and both links' codec counters (``close`` prints them)."""
+        return {**self.counters, "offboard_link": dict(self.offb_codec.counters),
+                "gcs_link": dict(self.gcs_codec.counters)}
+
     def close(self) -> None:
-        """Release the sockets and the telemetry session."""
+        """Print the counters as one JSON line, release the sockets and the telemetry."""
+        print(f"qfsitl vehicle {self.opts.instance} counters: "
+              f"{json.dumps(self.counters_report())}", flush=True)
         for s in (self.offb_sock, self.gcs_sock):
             try:
                 s.close()

@@ -10,13 +10,14 @@ from __future__ import annotations
 import contextlib
 import itertools
 import os
-import signal
 import socket
 import subprocess
 import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+
+from qfsitl.sim.launcher import stop
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
@@ -46,19 +47,6 @@ def free_instance() -> int:
 def qfsitl(*args: str) -> list[str]:
     """The command line of ``qfsitl ARGS`` with this interpreter."""
     return [sys.executable, "-m", "qfsitl", *args]
-
-
-def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout_s: float = 10.0) -> None:
-    """Stop ``proc`` by its pid: ``sig``, then SIGKILL."""
-    if proc.poll() is None:
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(proc.pid, sig)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(10)
 
 
 def wait_for_text(log: Path, text: str, timeout_s: float, proc: subprocess.Popen | None = None

@@ -1,0 +1,159 @@
+"""Clients for the SITL integration tests: a ground station and a background offboard.
+
+``GroundStation`` is pymavlink's ``mavutil`` on udp 127.0.0.1:14550+N (system 255, component
+190, as QGroundControl), sending its HEARTBEAT at 1 Hz while it listens, like QGC does. It
+keeps every message of the vehicle (system 1) with its wall-clock arrival time.
+
+``offboard`` runs ``qfsitl offboard`` in the background (``tests.sitl.process``: stopped by
+its pid at the end, whatever happens).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import subprocess
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+import qfsitl.mavlink  # sets MAVLINK20=1, read by mavutil when a connection sets its dialect
+from tests.sitl import MISSIONS, process, qfsitl
+
+GCS_SYSID = 255
+GCS_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190, what QGroundControl uses
+VEHICLE_SYSID = 1
+VEHICLE_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
+OFFBOARD_MODE = 6 << 16  # PX4 custom_mode of OFFBOARD (main mode 6 in byte 2)
+TEST_MISSIONS = Path(__file__).resolve().parent / "missions"
+
+Predicate = Callable[[Any], bool]
+
+
+class GroundStation:
+    """A QGroundControl-like MAVLink 2 client of the vehicle's ground-station link."""
+
+    def __init__(self, instance: int, heartbeat_hz: float = 1.0) -> None:
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{14550 + instance}", source_system=GCS_SYSID,
+            source_component=GCS_COMPID, dialect="common")
+        self.mav = self.conn.mav
+        self.received: list[tuple[float, Any]] = []  # (wall arrival time, message)
+        self._hb_period_s = 1.0 / heartbeat_hz
+        self._hb_next = 0.0
+
+    def close(self) -> None:
+        """Release the socket."""
+        self.conn.close()
+
+    def __enter__(self) -> GroundStation:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    # --- receiving -----------------------------------------------------------------------
+
+    def _heartbeat(self) -> None:
+        now = time.monotonic()
+        if now >= self._hb_next and self._peer_known():
+            self._hb_next = now + self._hb_period_s
+            self.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                    mavlink.MAV_STATE_ACTIVE)
+
+    def _peer_known(self) -> bool:
+        """True once the vehicle has written to us (mavutil's udpin then replies to it)."""
+        return bool(getattr(self.conn, "clients", None) or getattr(self.conn, "last_address",
+                                                                       None))
+
+    def recv(self, timeout_s: float) -> Any | None:
+        """The vehicle's next message (None if none within ``timeout_s``); heartbeats go
+        out meanwhile."""
+        limit = time.monotonic() + timeout_s
+        while True:
+            self._heartbeat()
+            left = limit - time.monotonic()
+            if left <= 0.0:
+                return None
+            m = self.conn.recv_match(blocking=True, timeout=min(left, 0.1))
+            if m is None or m.get_type() == "BAD_DATA":
+                continue
+            if m.get_srcSystem() != VEHICLE_SYSID:
+                continue
+            self.received.append((time.monotonic(), m))
+            return m
+
+    def wait_for(self, mtype: str, pred: Predicate | None = None, timeout_s: float = 10.0
+                 ) -> Any:
+        """The next message of type ``mtype`` (matching ``pred``); AssertionError if none."""
+        limit = time.monotonic() + timeout_s
+        while (left := limit - time.monotonic()) > 0.0:
+            m = self.recv(left)
+            if m is not None and m.get_type() == mtype and (pred is None or pred(m)):
+                return m
+        seen = sorted({m.get_type() for _, m in self.received[-200:]})
+        raise AssertionError(f"no {mtype} (matching) from the vehicle within {timeout_s} s; "
+                             f"recently seen: {seen}")
+
+    def collect(self, duration_s: float) -> list[Any]:
+        """Every message of the vehicle during the next ``duration_s`` seconds."""
+        start = len(self.received)
+        limit = time.monotonic() + duration_s
+        while (left := limit - time.monotonic()) > 0.0:
+            self.recv(left)
+        return [m for _, m in self.received[start:]]
+
+    def set_rate(self, msg_id: int, rate_hz: float) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for one stream; asserts it is accepted."""
+        ack = self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz)
+        assert ack.result == mavlink.MAV_RESULT_ACCEPTED, ack
+
+    def texts(self) -> list[str]:
+        """Every STATUSTEXT received so far."""
+        return [m.text for _, m in self.received if m.get_type() == "STATUSTEXT"]
+
+    # --- sending -------------------------------------------------------------------------
+
+    def command(self, command: int, *params: float, timeout_s: float = 5.0) -> Any:
+        """COMMAND_LONG to the autopilot; its COMMAND_ACK (sent again each second, as QGC
+        retries, until acked)."""
+        p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
+        limit = time.monotonic() + timeout_s
+        confirmation = 0
+        while time.monotonic() < limit:
+            self.mav.command_long_send(VEHICLE_SYSID, VEHICLE_COMPID, command, confirmation, *p)
+            confirmation += 1
+            with contextlib.suppress(AssertionError):
+                return self.wait_for("COMMAND_ACK", lambda m: m.command == command,
+                                     min(1.0, max(limit - time.monotonic(), 0.01)))
+        raise AssertionError(f"command {command} not acked within {timeout_s} s")
+
+
+def mission_path(name: str) -> str:
+    """A mission file: a test mission (tests/missions) or a shipped one (missions/)."""
+    test = TEST_MISSIONS / name
+    return str(test if test.exists() else MISSIONS / name)
+
+
+@contextlib.contextmanager
+def offboard(tmp_path: Path, instance: int, mission: str, *extra: str, name: str = "offboard"
+             ) -> Iterator[tuple[subprocess.Popen, Path, Path]]:
+    """``qfsitl offboard`` in the background: (process, out dir, log); stopped at the end."""
+    out = tmp_path / f"{name}_out"
+    log = tmp_path / f"{name}.log"
+    args = qfsitl("offboard", "--mission", mission_path(mission), "--instance", str(instance),
+                  "--out", str(out), "--no-telemetry", "--quiet", *extra)
+    with process(args, log) as p:
+        yield p, out, log
+
+
+def vehicle_counters(log: Path) -> dict[str, Any]:
+    """The counters the vehicle printed on exit (its ``counters:`` JSON line)."""
+    for line in log.read_text(errors="replace").splitlines():
+        if line.startswith("qfsitl vehicle") and " counters: " in line:
+            return json.loads(line.split(" counters: ", 1)[1])
+    raise AssertionError(f"no counters line in {log}:\n" + log.read_text(errors="replace"))

@@ -1,0 +1,214 @@
+"""The offboard dies in flight: the vehicle fails safe, lands, disarms, and is flown again.
+
+Processes on 127.0.0.1: ``qfsitl vehicle --lockstep``, ``qfsitl offboard`` hovering at 1 m
+(tests/missions/hold_1m.yaml), killed with SIGKILL after 3 simulated seconds of flight, a
+ground station (tests.gcs), then a new ``qfsitl offboard`` taking off from where the vehicle
+landed (tests/missions/takeoff_1m.yaml).
+
+In lockstep the vehicle's time stands still while it waits for the dead offboard: only its
+wall-clock lockstep timeout (0.5 s) lets it run on, in real time, until the setpoints are
+COM_OF_LOSS_T (0.5 s) of simulated time old and the failsafe lands it.
+
+Once the offboard is dead, the test listens on the offboard's port itself: the vehicle sends
+its state there every period (simulated time stamps) and its STATUSTEXTs in the same stream,
+so the failsafe's moment and the descent are measured on the simulated clock, to the period.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from qfsitl.analysis.timeseries import read_csv
+from qfsitl.math.rotations import quat_to_euler
+from qfsitl.mavlink.codec import MavCodec
+from tests.gcs import OFFBOARD_MODE, GroundStation, mission_path, offboard, vehicle_counters
+from tests.sitl import free_instance, stop, vehicle
+
+M = mavlink
+DT_S = 1.0 / 250.0  # control period of the missions
+SETPOINT_TIMEOUT_S = 0.5  # COM_OF_LOSS_T, the vehicle's --failsafe-timeout default
+LEVEL_PHASE_S = 0.5  # QFS_FS_LEVEL_T: level first, then descend
+DESCEND_SPEED_M_S = 0.7  # sim_vehicle.autopilot.OnboardAutopilot default (0.28 below 1 m)
+FLOWN_BEFORE_KILL_S = 3.0
+LEVEL_TOL_RAD = 0.02  # as test_sitl_gcs: hover keeps |roll|, |pitch| < 2 mrad
+# Before the failsafe the vehicle holds the dead offboard's last rotor speeds, open loop, for
+# COM_OF_LOSS_T. The torque of one hover command held 0.5 s tilts it by ~0.2 rad typically,
+# 0.7 rad at most over an in-process hover (estimated from U2, U3, p, q of hold_1m.yaml).
+MAX_TILT_AT_FAILSAFE_RAD = 1.0
+AUTO_LAND_MODE = (4 << 16) | (6 << 24)  # PX4 custom_mode of AUTO.LAND
+FAILSAFE_TEXTS = ("Failsafe: offboard signal lost, landing", "Failsafe: descending",
+                  "Failsafe: landed", "Landing detected: disarmed")
+
+
+class OffboardPortListener(threading.Thread):
+    """Receives what the vehicle sends to the offboard's port: states and texts, in order."""
+
+    def __init__(self, port: int) -> None:
+        super().__init__(daemon=True)
+        self.sock = _bind_when_free(port)
+        self.codec = MavCodec(255)
+        self.events: list[tuple[str, Any]] = []  # ("est", t_s) | ("truth", m) | ("text", s)
+        self._done = threading.Event()
+
+    def run(self) -> None:
+        self.sock.settimeout(0.05)
+        while not self._done.is_set():
+            try:
+                data = self.sock.recv(65535)
+            except TimeoutError:
+                continue
+            for m in self.codec.decode(data):
+                if m.get_type() == "ODOMETRY":
+                    if m.estimator_type == M.MAV_ESTIMATOR_TYPE_MOCAP:
+                        self.events.append(("truth", m))
+                    else:
+                        self.events.append(("est", m.time_usec * 1e-6))
+                elif m.get_type() == "STATUSTEXT":
+                    self.events.append(("text", m.text))
+
+    def close(self) -> None:
+        self._done.set()
+        self.join(5.0)
+        self.sock.close()
+
+
+def _bind_when_free(port: int) -> socket.socket:
+    limit = time.monotonic() + 10.0
+    while True:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        try:
+            s.bind(("127.0.0.1", port))
+            return s
+        except OSError:
+            s.close()
+            if time.monotonic() > limit:
+                raise
+            time.sleep(0.005)
+
+
+def _flying(m) -> bool:
+    return bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED) and m.custom_mode == OFFBOARD_MODE
+
+
+def _armed(m) -> bool:
+    return bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+def test_offboard_killed_in_flight_vehicle_fails_safe_lands_and_is_flown_again(tmp_path):
+    n = free_instance()
+    with (vehicle(tmp_path, n, mission=mission_path("hold_1m.yaml")) as veh,
+          GroundStation(n) as gcs):
+        # lockstep runs tens of times faster than real time: faster streams than QGC's
+        # defaults, so that the short wall-clock moments of the flight are seen
+        gcs.wait_for("HEARTBEAT", timeout_s=30.0)
+        gcs.set_rate(M.MAVLINK_MSG_ID_HEARTBEAT, 20.0)
+        gcs.set_rate(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 20.0)
+        gcs.set_rate(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50.0)
+
+        # --- fly a few seconds, then kill the offboard -----------------------------------
+        with offboard(tmp_path, n, "hold_1m.yaml") as (offb, _, _):
+            gcs.wait_for("HEARTBEAT", _flying, timeout_s=60.0)
+            t_armed_ms = gcs.wait_for("LOCAL_POSITION_NED").time_boot_ms
+            gcs.wait_for("LOCAL_POSITION_NED",
+                         lambda m: m.time_boot_ms >= t_armed_ms + FLOWN_BEFORE_KILL_S * 1e3,
+                         timeout_s=30.0)
+            os.kill(offb.pid, signal.SIGKILL)
+            offb.wait(10.0)
+        listener = OffboardPortListener(14540 + n)
+        listener.start()
+        killed_from = len(gcs.received)
+        try:
+            # --- the failsafe, as the ground station sees it ------------------------------
+            gcs.wait_for("STATUSTEXT", lambda m: m.text == FAILSAFE_TEXTS[0], timeout_s=10.0)
+            hb = gcs.wait_for("HEARTBEAT", timeout_s=5.0)
+            assert hb.system_status == M.MAV_STATE_CRITICAL and _armed(hb), hb
+            assert hb.custom_mode == AUTO_LAND_MODE, hb  # reported as AUTO.LAND, like PX4
+            gcs.wait_for("EXTENDED_SYS_STATE",
+                         lambda m: m.landed_state == M.MAV_LANDED_STATE_LANDING, timeout_s=10.0)
+            gcs.wait_for("HEARTBEAT", lambda m: not _armed(m), timeout_s=30.0)
+            ext = gcs.wait_for("EXTENDED_SYS_STATE", timeout_s=5.0)
+            assert ext.landed_state == M.MAV_LANDED_STATE_ON_GROUND
+            pos = gcs.wait_for("LOCAL_POSITION_NED", timeout_s=5.0)
+            assert abs(pos.z) <= 1e-3 and abs(pos.vz) <= 1e-3, pos
+            hb = gcs.wait_for("HEARTBEAT", timeout_s=5.0)
+            assert hb.system_status == M.MAV_STATE_STANDBY, hb  # failsafe over with the disarm
+        finally:
+            listener.close()
+        texts = [m.text for _, m in gcs.received[killed_from:] if m.get_type() == "STATUSTEXT"]
+        assert [t for t in texts if t in FAILSAFE_TEXTS] == list(FAILSAFE_TEXTS), texts
+
+        # --- the failsafe on the simulated clock (the offboard link, every period) --------
+        ev = listener.events
+        t_first = next(e[1] for e in ev if e[0] == "est")  # ~ last answered period + 2 dt
+        i_fs = next(i for i, e in enumerate(ev) if e == ("text", FAILSAFE_TEXTS[0]))
+        t_fs = max(e[1] for e in ev[:i_fs] if e[0] == "est")
+        assert 0.0 < t_fs - t_first <= SETPOINT_TIMEOUT_S + DT_S, (t_first, t_fs)
+        truth = [e[1] for e in ev if e[0] == "truth"]
+        t = np.array([m.time_usec * 1e-6 for m in truth])
+        z_up = -np.array([m.z for m in truth])
+        vz_up = -np.array([m.vz for m in truth])
+        euler = np.array([quat_to_euler((m.q[0], m.q[1], -m.q[2], -m.q[3])) for m in truth])
+        after = t >= t_fs
+        descending = t >= t_fs + LEVEL_PHASE_S
+        # Until the failsafe the vehicle held the dead offboard's last rotor speeds (see
+        # MAX_TILT_AT_FAILSAFE_RAD): it tilts and drifts; the failsafe levels it within its
+        # LEVEL phase and descends level, drifting on with the velocity it had.
+        tilt = np.hypot(euler[:, 0], euler[:, 1])
+        assert np.max(tilt[after]) <= MAX_TILT_AT_FAILSAFE_RAD, np.max(tilt[after])
+        assert np.all(tilt[descending] <= LEVEL_TOL_RAD), np.max(tilt[descending])
+        assert np.all(vz_up[descending] >= -DESCEND_SPEED_M_S * 1.1), np.min(vz_up[descending])
+        assert np.all(np.diff(z_up[descending]) <= 1e-4), "climbs during the descent"
+        assert z_up[after][0] >= 0.9 and z_up[-1] == 0.0, (z_up[after][0], z_up[-1])
+        landed_at = (truth[-1].x, -truth[-1].y)  # paper frame (NWU), m
+        offset_m = math.hypot(*landed_at)
+
+        # --- a new offboard takes the vehicle again: arms, takes off, flies ---------------
+        reacquired_from = len(gcs.received)
+        with offboard(tmp_path, n, "takeoff_1m.yaml", "--check", name="offboard2") as (
+                offb2, out2, log2):
+            limit = time.monotonic() + 120.0
+            while offb2.poll() is None and time.monotonic() < limit:
+                gcs.recv(0.1)
+            assert offb2.poll() == 0, log2.read_text()
+        again = [m for _, m in gcs.received[reacquired_from:]]
+        assert any(m.get_type() == "HEARTBEAT" and _flying(m)
+                   and m.system_status == M.MAV_STATE_ACTIVE for m in again)
+        assert max(m.relative_alt for m in again if m.get_type() == "GLOBAL_POSITION_INT") >= 900
+        stop(veh)
+        assert veh.returncode == 0
+
+    # The takeoff starts on the ground, but where the failsafe landed the vehicle (it drifts
+    # with the velocity it had when levelled), not at the reference's start (0, 0, 0). So the
+    # early flight is a transient no tolerance of the paper applies to; what must hold: the
+    # whole mission flown (exit 0, complete), bounded (no overshoot above 10 %, never tipped
+    # over, never further from the reference's axis than where it started: the transient's
+    # tilt grows with the distance, 33 deg from 2.6 m and 46 deg from 4 m in-process), and
+    # at the reference (0, 0, 1 m) after the position loop's settling: within 2 cm (the
+    # Fig. 2 RMS tolerance of a 1 m step) from t = 8 s. In-process runs of takeoff_1m.yaml
+    # from 0.5 m, 2.6 m and 4 m off are within 1 mm by then.
+    metrics = json.loads((out2 / "metrics.json").read_text())
+    assert metrics["complete"] and metrics["check"]["failures"] == []
+    cols = read_csv(out2 / "timeseries.csv")
+    assert cols["z"][0] == 0.0  # on the ground at the mission's t = 0
+    assert np.max(cols["z"]) <= 1.1
+    assert np.max(np.hypot(cols["phi"], cols["theta"])) <= math.radians(80.0)
+    assert np.max(np.hypot(cols["x"], cols["y"])) <= offset_m + 0.05, offset_m
+    late = cols["t"] >= 8.0
+    err = np.hypot(np.hypot(cols["x"][late], cols["y"][late]), cols["z"][late] - 1.0)
+    assert np.max(err) <= 0.02, (np.max(err), offset_m)
+
+    counters = vehicle_counters(tmp_path / "vehicle.log")
+    # one lockstep timeout per offboard gone: the killed one, and the second at its end
+    assert counters["lockstep_timeouts"] == 2, counters
+    assert counters["refused_commands"] == 0, counters
