@@ -28,6 +28,7 @@ links' codec counters, as one JSON line: ``qfsitl vehicle N counters: {...}``.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import math
 import select
@@ -75,6 +76,7 @@ GCS_PEER_PORT = 14550
 EVENT_KIND = {"armed": "arm", "disarmed": "disarm", "mode": "mode", "rejected": "warning",
               "failsafe": "failsafe", "failsafe_phase": "failsafe",
               "failsafe_cleared": "info", "emergency": "error"}
+STALE_ACTUATORS_S = 0.05  # rotor commands older than this are not flown (simulated s)
 ACTUATOR_RANGE = (-1e-3, 1.0 + 1e-3)  # accepted normalized command range
 
 
@@ -366,7 +368,11 @@ class VehicleApp:
                 return ap.attitude(self._att_q, self._att_rates, self._att_u1,
                                    meas.euler_rad, meas.omega_body_rad_s)
             if self._ext_kind == "actuators" and self._cmd_armed:
-                return self._cmd_omega
+                if self.flight.setpoint_age_s(self.t_s) <= STALE_ACTUATORS_S:
+                    return self._cmd_omega
+                # rotor speeds are open loop: held any longer they would tip the vehicle
+                # over before the failsafe acts, so the flight stack levels it meanwhile
+                return ap.level(meas.euler_rad, meas.vel_m_s, meas.omega_body_rad_s)
             return ap.hold(meas.pos_m, meas.vel_m_s, meas.euler_rad, meas.omega_body_rad_s)
         if motion is Motion.LEVEL:
             return ap.level(meas.euler_rad, meas.vel_m_s, meas.omega_body_rad_s)
@@ -399,6 +405,7 @@ class VehicleApp:
         peer = self.offb_peer
         publish = self.telemetry.publish
         g = veh.params.gravity_m_s2
+        gc.freeze()  # what exists now (numba, scipy, zenoh…) leaves the collector's scans
         for s in (self.offb_sock, self.gcs_sock):
             s.setblocking(False)
         while not self._stop:

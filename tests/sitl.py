@@ -37,9 +37,10 @@ def _udp_free(port: int) -> bool:
 
 
 def free_instance() -> int:
-    """An instance number whose four UDP ports are free now."""
+    """An instance number whose four UDP ports are free now, and those of instances N ± 10
+    too (14550 + N is 14540 + (N + 10): neighbours ten apart share ports)."""
     for n in _next_instance:
-        if all(_udp_free(b + n) for b in BASE_PORTS):
+        if all(_udp_free(b + m) for b in BASE_PORTS for m in (n - 10, n, n + 10)):
             return n
     raise RuntimeError("no free instance")
 

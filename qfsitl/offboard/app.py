@@ -14,6 +14,7 @@ interrupted, so it is never left flying without a controller.
 
 from __future__ import annotations
 
+import gc
 import math
 import select
 import signal
@@ -258,6 +259,7 @@ class OffboardApp:
         self.telemetry.event(t0_us * 1e-6, "mission_start", self.opts.mission.name)
         pending: tuple | None = None  # (t_us, k, out, ref, ideal) waiting for its truth
         k_done = -1
+        gc.freeze()  # what exists now (numba, scipy, zenoh…) leaves the collector's scans
         wall0 = time.perf_counter()
         status = EXIT_OK
         msgs: list[Any] | None = first
