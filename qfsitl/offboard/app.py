@@ -297,8 +297,10 @@ class OffboardApp:
                 publish("control", t, v_m_s2=tgt.position.v_m_s2, u=out.u,
                         omega_cmd_rad_s=out.omega_cmd_rad_s,
                         attitude_target_euler_rad=tgt.euler_ref_rad, thrust_n=tgt.position.u1_n)
-                if k % 250 == 0:
+                if k % 250 == 0:  # once a simulated second: progress and link health
                     bar.update(k * dt)
+                    self.telemetry.publish_status(t, counters={"periods": k + 1},
+                                                  link={"mavlink": dict(self.codec.counters)})
             elif truth is not None and pending is not None and truth.time_usec == pending[0]:
                 _, k, out, ref, ideal = pending
                 pending = None
