@@ -24,7 +24,6 @@ Run: .venv/bin/python bench/sitl_lockstep.py [--repeat 2] [--pings 5000]
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import select
@@ -36,11 +35,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from qfsitl.sim import ports
+from qfsitl.sim.launcher import stop
+
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "missions" / "steps.yaml"
 TARGET_RTF = 20.0
 SPIN_S = 300e-6  # the apps' busy-poll before a blocking wait (sim_vehicle/app.py, offboard)
-UDP_BASES = (14540, 14580, 18570, 14550)  # per instance N: + N (PX4 SITL scheme)
 TCP_BASES = (7450, 7460)  # telemetry: vehicle and offboard zenoh listeners, + N
 INSTANCES = range(1, 10)  # below 10: vehicle N+10 and offboard N share a telemetry port
 READY_TIMEOUT_S = 60.0
@@ -50,35 +51,9 @@ RUN_TIMEOUT_S = 300.0
 # --- processes -------------------------------------------------------------------------
 
 
-def _free(kind: int, port: int) -> bool:
-    with socket.socket(socket.AF_INET, kind) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
 def free_instance() -> int:
     """An instance whose UDP ports and telemetry TCP ports are all free now."""
-    for n in INSTANCES:
-        if (all(_free(socket.SOCK_DGRAM, b + n) for b in UDP_BASES)
-                and all(_free(socket.SOCK_STREAM, b + n) for b in TCP_BASES)):
-            return n
-    raise RuntimeError(f"no free SITL instance in {INSTANCES.start}..{INSTANCES.stop - 1}")
-
-
-def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout_s: float = 10.0) -> None:
-    """Stop ``proc`` by its pid: ``sig``, then SIGKILL."""
-    if proc.poll() is None:
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(proc.pid, sig)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(10)
+    return ports.free_instance(INSTANCES, TCP_BASES)
 
 
 def _popen(args: list[str], log: Path) -> subprocess.Popen:

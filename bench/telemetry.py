@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from mcap.reader import make_reader  # noqa: E402
 
+from qfsitl.sim import ports  # noqa: E402
 from qfsitl.telemetry import topics  # noqa: E402
 
 TIMEOUT_S = 300.0
@@ -125,17 +126,7 @@ REPORT_RE = re.compile(r"^telemetry (vehicle|offboard): (.*)$", re.MULTILINE)
 
 def _udp_instance() -> int:
     """An instance (< 10, so the default zenoh ports stay distinct) with free UDP ports."""
-    for n in range(9, 0, -1):
-        ok = True
-        for base in (14540, 14580, 18570, 14550):
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-                try:
-                    s.bind(("127.0.0.1", base + n))
-                except OSError:
-                    ok = False
-        if ok:
-            return n
-    raise RuntimeError("no free SITL instance")
+    return ports.free_instance(range(9, 0, -1))
 
 
 def lockstep_rtf(mode: str, mission: str = "missions/steps.yaml") -> dict[str, Any]:

@@ -10,39 +10,22 @@ from __future__ import annotations
 import contextlib
 import itertools
 import os
-import socket
 import subprocess
 import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from qfsitl.sim import ports
 from qfsitl.sim.launcher import stop
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
 _next_instance = itertools.count(20 + (os.getpid() % 20) * 7)
 
-# per instance N: 14540+N, 14580+N (offboard link), 18570+N, 14550+N (ground station)
-BASE_PORTS = (14540, 14580, 18570, 14550)
-
-
-def _udp_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
 def free_instance() -> int:
-    """An instance number whose four UDP ports are free now, and those of instances N ± 10
-    too (14550 + N is 14540 + (N + 10): neighbours ten apart share ports)."""
-    for n in _next_instance:
-        if all(_udp_free(b + m) for b in BASE_PORTS for m in (n - 10, n, n + 10)):
-            return n
-    raise RuntimeError("no free instance")
+    """An instance whose ports (and its neighbours', see ``qfsitl.sim.ports``) are free."""
+    return ports.free_instance(_next_instance)
 
 
 def qfsitl(*args: str) -> list[str]:

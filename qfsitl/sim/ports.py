@@ -1,0 +1,46 @@
+"""Which loopback ports are free: for tests and benchmarks that start SITL processes.
+
+A SITL instance N uses UDP 14540+N, 14580+N (offboard link), 18570+N and 14550+N (ground
+station). Instances ten apart overlap (14550 + N is 14540 + (N + 10)), so an instance is
+free only if its neighbours' ports are free too.
+"""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Iterable
+
+LOOPBACK = "127.0.0.1"
+SITL_UDP_BASES = (14540, 14580, 18570, 14550)
+
+
+def port_free(port: int, kind: int = socket.SOCK_DGRAM) -> bool:
+    """True when ``port`` on 127.0.0.1 can be bound now (UDP by default)."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        try:
+            s.bind((LOOPBACK, port))
+        except OSError:
+            return False
+    return True
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that the kernel says is free now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((LOOPBACK, 0))
+        return int(s.getsockname()[1])
+
+
+def instance_free(n: int, tcp_bases: Iterable[int] = ()) -> bool:
+    """True when SITL instance ``n`` (and ``n`` ± 10) can start without a port clash."""
+    udp_ok = all(port_free(b + m) for b in SITL_UDP_BASES for m in (n - 10, n, n + 10) if m >= 0)
+    return udp_ok and all(port_free(b + n, socket.SOCK_STREAM) for b in tcp_bases)
+
+
+def free_instance(candidates: Iterable[int], tcp_bases: Iterable[int] = ()) -> int:
+    """The first free instance among ``candidates``."""
+    bases = tuple(tcp_bases)
+    for n in candidates:
+        if instance_free(n, bases):
+            return n
+    raise RuntimeError("no free SITL instance")
