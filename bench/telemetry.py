@@ -158,7 +158,7 @@ def lockstep_rtf(mode: str, mission: str = "missions/steps.yaml") -> dict[str, A
             finally:
                 _stop(off)
             veh.send_signal(signal.SIGTERM)
-            veh_out, _ = veh.communicate(timeout=30)
+            veh_out, veh_err = veh.communicate(timeout=30)
         finally:
             _stop(veh)
         m = RTF_RE.search(off_out)
@@ -173,7 +173,7 @@ def lockstep_rtf(mode: str, mission: str = "missions/steps.yaml") -> dict[str, A
             finally:
                 _stop(rec)
             published: dict[str, int] = {}
-            for _src, text in REPORT_RE.findall(veh_out + off_out):
+            for _src, text in REPORT_RE.findall(veh_out + veh_err + off_out + off_err):
                 for topic, c in json.loads(text)["published"].items():
                     published[topic] = published.get(topic, 0) + c
             recorded: dict[str, int] = {}

@@ -34,6 +34,7 @@ import math
 import select
 import signal
 import socket
+import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -505,7 +506,7 @@ class VehicleApp:
     def close(self) -> None:
         """Print the counters as one JSON line, release the sockets and the telemetry."""
         print(f"qfsitl vehicle {self.opts.instance} counters: "
-              f"{json.dumps(self.counters_report())}", flush=True)
+              f"{json.dumps(self.counters_report())}", file=sys.stderr, flush=True)
         for s in (self.offb_sock, self.gcs_sock):
             try:
                 s.close()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from qfsitl.analysis.metrics import check_tolerances
 from qfsitl.mission import MissionError, load_mission
@@ -14,7 +15,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``simulate`` subcommand."""
     p = sub.add_parser("simulate", help="fly a mission in one process (fast, deterministic)")
     p.add_argument("--mission", required=True, help="mission YAML file")
-    p.add_argument("--out", default="out/simulate", help="output directory (default: %(default)s)")
+    p.add_argument("--out", default=None, help="output directory (default out/<mission>)")
     p.add_argument("--seed", type=int, default=None, help="override the mission's seed")
     p.add_argument("--compare", metavar="MISSION", default=None,
                    help="also fly this mission and draw it dash-dotted (e.g. Fig. 2 without "
@@ -43,7 +44,8 @@ def run_simulate(args: argparse.Namespace) -> int:
     failures = check_tolerances(result.metrics, c.axes, c.rms_fraction, c.max_fraction)
     result.metrics["check"] = {"axes": list(c.axes), "rms_fraction": c.rms_fraction,
                                "max_fraction": c.max_fraction, "failures": failures}
-    paths = write_results(args.out, result.columns, result.metrics, title=mission.name,
+    out = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
+    paths = write_results(out, result.columns, result.metrics, title=mission.name,
                           others=others)
     print_summary(result.metrics, paths, failures)
     return 1 if (args.check and failures) else 0

@@ -1,9 +1,10 @@
 """``qfsitl run``: vehicle and offboard as two processes, like ArduPilot's sim_vehicle.py.
 
 Starts ``qfsitl vehicle`` (lockstep by default) and, once it is up, ``qfsitl offboard`` with
-matching options; forwards Ctrl-C (SIGINT) and SIGTERM to the offboard, which hands the
-vehicle to its failsafe and writes its files; always stops both by their process ids; returns
-the offboard's exit status.
+matching options (the vehicle's output after its banner goes to ``<out>/vehicle.log``);
+forwards Ctrl-C (SIGINT) and SIGTERM to the offboard, which hands the vehicle to its failsafe
+and writes its files; always stops both by their process ids; returns the offboard's exit
+status.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.offboard.app import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_VEHICLE_LOST
@@ -39,10 +41,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_both)
 
 
-def _pump(stream, prefix: str) -> None:  # noqa: ANN001 - a text stream
-    for line in stream:
-        sys.stdout.write(prefix + line)
-        sys.stdout.flush()
+def _pump(stream, log_path: Path) -> None:  # noqa: ANN001 - a text stream
+    with open(log_path, "a", encoding="utf-8") as log:
+        for line in stream:
+            log.write(line)
+            log.flush()
 
 
 def _telemetry_args(args: argparse.Namespace) -> list[str]:
@@ -126,6 +129,7 @@ def run_both(args: argparse.Namespace) -> int:
                                stderr=subprocess.STDOUT, text=True, env=env,
                                start_new_session=True)
     offboard_box: list[subprocess.Popen] = []
+    pump: threading.Thread | None = None
     try:
         with _forwarding(offboard_box) as received:
             ready = False
@@ -142,8 +146,13 @@ def run_both(args: argparse.Namespace) -> int:
             if not ready:
                 print("error: the vehicle did not start" + (" (interrupted)" if received else ""))
                 return EXIT_INTERRUPTED if received else EXIT_VEHICLE_LOST
-            threading.Thread(target=_pump, args=(vehicle.stdout, "[vehicle] "),
-                             daemon=True).start()
+            out_dir = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
+            out_dir.mkdir(parents=True, exist_ok=True)
+            vehicle_log = out_dir / "vehicle.log"
+            vehicle_log.write_text(line)
+            pump = threading.Thread(target=_pump, args=(vehicle.stdout, vehicle_log),
+                                    daemon=True)
+            pump.start()
             offboard = subprocess.Popen(offboard_command(args), env=env, start_new_session=True)
             offboard_box.append(offboard)
             while True:
@@ -157,3 +166,6 @@ def run_both(args: argparse.Namespace) -> int:
         for p in offboard_box:
             stop(p, signal.SIGINT, 15.0)
         stop(vehicle)
+        if pump is not None:
+            pump.join(5.0)
+            print(f"vehicle output: {vehicle_log}")

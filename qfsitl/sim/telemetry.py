@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import Any
 
 from qfsitl.telemetry.publisher import TelemetryPublisher
@@ -62,14 +63,15 @@ class AppTelemetry:
 
     def close(self, timeout_s: float = 5.0) -> bool:
         """Flush what is queued, close the session, print what was published (one line of
-        JSON after ``telemetry <source>:``, which tests compare with a recording)."""
+        JSON after ``telemetry <source>:`` on stderr, which tests compare with a recording)."""
         if self.session is None:
             return True
         ok = self.publisher.close(timeout_s)
         self.session.close()
         self.session = None
         report = {"published": self.publisher.counts(), "dropped": self.publisher.dropped()}
-        print(f"telemetry {self.source}: {json.dumps(report, sort_keys=True)}", flush=True)
+        print(f"telemetry {self.source}: {json.dumps(report, sort_keys=True)}", file=sys.stderr,
+              flush=True)
         return ok
 
 
