@@ -1,27 +1,24 @@
-"""Non-blocking telemetry publisher: the caller enqueues, a background thread sends.
+"""Non-blocking telemetry publisher: the caller encodes and appends, a thread sends.
 
-``publish()`` does a dictionary build and a ``SimpleQueue.put`` on the caller's thread, nothing
-else: serialization (JSON, see :mod:`codec`) and the zenoh ``put`` (congestion control BLOCK,
-so zenoh itself never drops) happen on a background thread. If the bounded queue is full the
-sample is dropped and counted (its ``seq`` is consumed, so subscribers see the gap).
+``publish()`` builds the self-describing payload, encodes it to JSON bytes (orjson, ~1 µs)
+and appends them to its topic's pending list, on the caller's thread; every
+``batch_period_s`` (20 ms wall by default) a background thread takes the pending lists and
+sends each topic's samples (at most ``max_batch`` at a time) as one zenoh payload holding a
+JSON array of complete samples (:func:`codec.decode_samples` reads either form), with
+congestion control BLOCK, so zenoh itself never drops. The thread thus wakes 50 times a
+second whatever the sample rate: at lockstep speed (~40k samples/s) a thread woken per sample
+would take the GIL from the control loop thousands of times a second.
 
-Samples are batched per topic: the thread sends what a topic gathered once its oldest sample
-is ``batch_period_s`` old (20 ms wall by default) or ``max_batch`` samples are waiting, as one
-zenoh payload holding a JSON array of complete, self-describing samples
-(:func:`codec.decode_samples` reads either form). At 30x real time the lockstep SITL makes
-~40k samples/s; one zenoh put and one subscriber callback per batch instead of per sample is
-what lets a recorder keep up without slowing the loop.
-
-``publish()`` may be called from several threads (a lock keeps ``seq`` consistent).
-Fields are captured when ``publish()`` is called: numpy arrays are converted to lists there;
-lists and dicts are captured by reference, so do not mutate them after passing them.
+If ``queue_size`` samples are pending or in flight the sample is dropped and counted (its
+``seq`` is consumed, so subscribers see the gap). ``publish()`` may be called from several
+threads (a lock keeps ``seq`` and order consistent). Fields are encoded when ``publish()`` is
+called: numpy arrays are converted there.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
-import queue
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -37,7 +34,6 @@ DEFAULT_MAX_BATCH = 500
 DEFAULT_QUEUE_SIZE = 100_000
 """Samples the publisher buffers before it drops (about 30 MB of small payloads)."""
 
-_STOP = object()
 _log = logging.getLogger("qfsitl.telemetry")
 
 
@@ -95,7 +91,9 @@ class TelemetryPublisher:
         self._done = 0
         self._high_water = 0
         self._last_status: tuple[float, dict[str, int]] | None = None
-        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._pending: dict[str, list[bytes]] = {t: [] for t in topics.TOPICS}
+        self._wake = threading.Event()
+        self._stopping = False
         self._lock = threading.Lock()
         self._closed = session is None
         self._thread: threading.Thread | None = None
@@ -132,6 +130,7 @@ class TelemetryPublisher:
         for name, value in fields.items():
             if hasattr(value, "tolist"):
                 fields[name] = _to_jsonable(value)
+        t = topics.TOPICS[topic]
         with self._lock:
             n = self._calls[topic]
             self._calls[topic] = n + 1
@@ -143,10 +142,28 @@ class TelemetryPublisher:
             if depth >= self._max:
                 self._dropped[topic] += 1
                 return False
+            payload = {
+                "schema": t.schema,
+                "version": t.version,
+                "seq": seq,
+                "t_sim_s": t_sim_s,
+                "t_wall_s": self._clock(),
+                "vehicle": self.vehicle,
+                "source": self.source,
+            }
+            payload.update(fields)
+            try:
+                data = encode(payload)
+            except (TypeError, ValueError) as exc:
+                self._errors += 1
+                if topic not in self._warned:
+                    self._warned.add(topic)
+                    _log.warning("telemetry %s/%s not sent: %s", self.vehicle, topic, exc)
+                return False
             if depth >= self._high_water:
                 self._high_water = depth + 1
             self._enqueued += 1
-            self._queue.put((topic, seq, t_sim_s, self._clock(), fields))
+            self._pending[topic].append(data)
         return True
 
     def event(self, t_sim_s: float, kind: str, text: str = "") -> bool:
@@ -235,7 +252,8 @@ class TelemetryPublisher:
             return True
         flushed = self.flush(timeout_s)
         self._closed = True
-        self._queue.put(_STOP)
+        self._stopping = True
+        self._wake.set()
         self._thread.join(timeout_s)
         for pub in self._publishers.values():
             with contextlib.suppress(zenoh.ZError):
@@ -262,49 +280,17 @@ class TelemetryPublisher:
         self._done += len(encoded)
 
     def _run(self) -> None:
-        get = self._queue.get
-        pending: dict[str, list[bytes]] = {}
-        oldest = 0.0  # monotonic time of the oldest pending sample
-        period, max_batch = self.batch_period_s, self.max_batch
-        stop = False
-        while not stop:
-            timeout = None if not pending else max(oldest + period - time.monotonic(), 0.0)
-            try:
-                item = get(timeout=timeout)
-            except queue.Empty:
-                item = None
-            if item is _STOP:
-                stop = True
-            elif item is not None:
-                topic, seq, t_sim_s, t_wall_s, fields = item
-                t = topics.TOPICS[topic]
-                payload = {
-                    "schema": t.schema,
-                    "version": t.version,
-                    "seq": seq,
-                    "t_sim_s": t_sim_s,
-                    "t_wall_s": t_wall_s,
-                    "vehicle": self.vehicle,
-                    "source": self.source,
-                }
-                payload.update(fields)
-                try:
-                    data = encode(payload)
-                except (TypeError, ValueError) as exc:
-                    self._errors += 1
-                    self._done += 1
-                    _log.warning("telemetry %s/%s not sent: %s", self.vehicle, topic, exc)
-                    continue
-                batch = pending.get(topic)
-                if batch is None:
-                    if not pending:
-                        oldest = time.monotonic()
-                    batch = pending[topic] = []
-                batch.append(data)
-                if len(batch) >= max_batch:
-                    self._send(topic, pending.pop(topic))
-                    continue
-            if pending and (stop or time.monotonic() >= oldest + period):
-                for topic, batch in pending.items():
-                    self._send(topic, batch)
-                pending = {}
+        """Every ``batch_period_s``: take the pending samples, one put per topic and batch."""
+        max_batch = self.max_batch
+        while True:
+            self._wake.wait(self.batch_period_s)
+            stopping = self._stopping
+            with self._lock:
+                taken = {t: b for t, b in self._pending.items() if b}
+                for t in taken:
+                    self._pending[t] = []
+            for topic, batch in taken.items():
+                for i in range(0, len(batch), max_batch):
+                    self._send(topic, batch[i:i + max_batch])
+            if stopping:
+                return
