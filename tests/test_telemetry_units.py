@@ -395,3 +395,76 @@ def test_recorder_vehicles_gaps_and_reader(
     v1 = recorder.read_recording(out, "v1")
     assert [s["seq"] for s in v1["state"]] == list(range(5))
     assert v1["state"][0]["vehicle"] == "v1"
+
+
+# --- recorder write policy ----------------------------------------------------------------
+
+
+class _CaptureSession:
+    """Hands the recorder's subscriber callback to the test."""
+
+    def __init__(self) -> None:
+        self.callback: Any = None
+
+    def declare_subscriber(self, _key: str, callback: Any) -> Any:
+        self.callback = callback
+
+        class _Sub:
+            def undeclare(self) -> None:
+                pass
+
+        return _Sub()
+
+
+class _Sample:
+    def __init__(self, key: str, data: bytes) -> None:
+        self.key_expr = key
+
+        class _Payload:
+            def to_bytes(self) -> bytes:
+                return data
+
+        self.payload = _Payload()
+
+
+def _feed_recorder(rec_session: _CaptureSession, n: int, pause_s: float) -> None:
+    for i in range(n):
+        p = payload("ideal", seq=i, t_sim_s=i * 0.004)
+        rec_session.callback(_Sample("qfsitl/v0/ideal", codec.encode(p)))
+        time.sleep(pause_s)
+
+
+def test_recorder_writes_a_slow_stream_as_it_arrives(tmp_path: Any) -> None:
+    s = _CaptureSession()
+    rec = recorder.Recorder(s, str(tmp_path / "slow.mcap"))  # type: ignore[arg-type]
+    try:
+        _feed_recorder(s, 20, 0.03)  # ~30 samples/s: far below the deferral rate
+        deadline = time.monotonic() + 5
+        while rec.counts().get("qfsitl/v0/ideal", 0) < 20 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert rec.counts()["qfsitl/v0/ideal"] == 20  # written before stop was asked for
+    finally:
+        summary = rec.stop(quiet_s=0.05)
+    assert summary.keys["qfsitl/v0/ideal"].count == 20
+
+
+def test_recorder_holds_a_fast_stream_in_memory_and_writes_all_at_stop(tmp_path: Any) -> None:
+    s = _CaptureSession()
+    rec = recorder.Recorder(s, str(tmp_path / "fast.mcap"))  # type: ignore[arg-type]
+    big = {"pos_m": [0.0, 0.0, 0.0], "pad": "x" * 50000}  # ~50 kB a sample
+    n = 0
+    start = time.monotonic()
+    # for a second (400 samples at most): >= 20 MB/s even at 2 ms per iteration, 10x the
+    # rate above which writing waits
+    while time.monotonic() - start < 1.0 and n < 400:
+        p = payload("ideal", seq=n, t_sim_s=n * 0.004)
+        p.update(big)
+        s.callback(_Sample("qfsitl/v0/ideal", codec.encode(p)))
+        n += 1
+        time.sleep(0.0005)
+    written_meanwhile = rec.counts().get("qfsitl/v0/ideal", 0)
+    summary = rec.stop(quiet_s=0.05)
+    assert written_meanwhile < n  # the burst waited in memory
+    stats = summary.keys["qfsitl/v0/ideal"]
+    assert stats.count == n and stats.missing == 0
+    assert len(recorder.read_recording(str(tmp_path / "fast.mcap"))["ideal"]) == n

@@ -31,6 +31,9 @@ from qfsitl.telemetry import lifecycle, session, topics
 from qfsitl.telemetry.codec import decode, decode_samples, encode
 
 _STOP = object()
+RATE_WINDOW_S = 0.25  # arrival rate measured over this window
+DEFER_ABOVE_BYTES_S = 2e6  # above this arrival rate, writing waits (see Recorder._run)
+DEFAULT_MAX_BUFFER_BYTES = 512 * 2**20
 
 
 @dataclass
@@ -120,6 +123,7 @@ class Recorder:
     :param out: MCAP file path.
     :param vehicle: record only this vehicle (None: all).
     :param csv_dir: also write one CSV per key expression into this directory.
+    :param max_buffer_bytes: payload bytes held in memory at most while writing is deferred.
     """
 
     def __init__(
@@ -129,8 +133,10 @@ class Recorder:
         *,
         vehicle: str | None = None,
         csv_dir: str | None = None,
+        max_buffer_bytes: int = DEFAULT_MAX_BUFFER_BYTES,
     ) -> None:
         self.path = out
+        self.max_buffer_bytes = max_buffer_bytes
         self._session = zsession
         self._sub_key = topics.subscription(vehicle)
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
@@ -253,12 +259,43 @@ class Recorder:
                 self._csv.write(key, topic, payload)
 
     def _run(self) -> None:
+        """Write what arrives, unless it arrives fast: then keep it in memory for later.
+
+        Writing MCAP costs ~6 µs a sample of Python; at lockstep speed (~40k samples/s) that
+        is CPU the simulation needs (measured: it halves a lockstep run on two cores). So
+        while more than ``DEFER_ABOVE_BYTES_S`` arrive, payloads wait in memory (as they came:
+        ~300 B a sample) and are written once the rate drops (a lockstep burst ended), when
+        ``max_buffer_bytes`` are waiting, or when :meth:`stop` is called. A real-time run
+        (~0.5 MB/s) is written as it arrives.
+        """
         get = self._queue.get
+        backlog: list[tuple[str, bytes, int]] = []
+        backlog_bytes = 0
+        window_start = time.monotonic()
+        window_bytes = 0
+        rate = 0.0
         while True:
-            item = get()
+            try:
+                item = get(timeout=RATE_WINDOW_S)
+            except queue.Empty:
+                item = None
             if item is _STOP:
+                for waiting in backlog:
+                    self._write(*waiting)
                 return
-            self._write(*item)
+            now = time.monotonic()
+            if item is not None:
+                backlog.append(item)
+                backlog_bytes += len(item[1])
+                window_bytes += len(item[1])
+            if now - window_start >= RATE_WINDOW_S:
+                rate = window_bytes / (now - window_start)
+                window_start, window_bytes = now, 0
+            if rate <= DEFER_ABOVE_BYTES_S or backlog_bytes >= self.max_buffer_bytes:
+                for waiting in backlog:
+                    self._write(*waiting)
+                backlog.clear()
+                backlog_bytes = 0
 
 
 def read_recording(path: str, vehicle: str | None = None) -> dict[str, list[dict[str, Any]]]:
