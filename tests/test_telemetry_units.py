@@ -454,9 +454,9 @@ def test_recorder_holds_a_fast_stream_in_memory_and_writes_all_at_stop(tmp_path:
     big = {"pos_m": [0.0, 0.0, 0.0], "pad": "x" * 50000}  # ~50 kB a sample
     n = 0
     start = time.monotonic()
-    # for a second (400 samples at most): >= 20 MB/s even at 2 ms per iteration, 10x the
-    # rate above which writing waits
-    while time.monotonic() - start < 1.0 and n < 400:
+    # for a second (4 rate windows; 2000 samples at most): >= 20 MB/s even at 2 ms per
+    # iteration, 10x the rate above which writing waits
+    while time.monotonic() - start < 1.0 and n < 2000:
         p = payload("ideal", seq=n, t_sim_s=n * 0.004)
         p.update(big)
         s.callback(_Sample("qfsitl/v0/ideal", codec.encode(p)))
