@@ -17,7 +17,6 @@ import json
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -36,10 +35,6 @@ from qfsitl.telemetry import topics  # noqa: E402
 TIMEOUT_S = 300.0
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _start(*args: str) -> subprocess.Popen[str]:
@@ -67,7 +62,7 @@ def throughput(count: int = 5000, rate_hz: float = 0.0) -> dict[str, dict[str, A
     Returns per topic: published, recorded, lost, and the recorded rate [samples/s] over the
     span of receive times.
     """
-    port = _free_port()
+    port = ports.free_tcp_port()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.mcap"
         rec = _start("qfsitl.telemetry.cli", "record", "--out", str(out), "--zenoh-connect",

@@ -59,8 +59,8 @@ from qfsitl.mavlink.state_link import (
     StateSample,
 )
 from qfsitl.mavlink.streams import StreamScheduler
+from qfsitl.sim import telemetry as app_telemetry
 from qfsitl.sim.setup import nominal_estimates
-from qfsitl.sim.telemetry import NullTelemetry
 from sim_vehicle.autopilot import OnboardAutopilot
 from sim_vehicle.params import VehicleParams
 from sim_vehicle.sensors import SensorConfig
@@ -124,7 +124,7 @@ class VehicleApp:
 
     def __init__(self, opts: VehicleOptions, telemetry: Any = None) -> None:
         self.opts = opts
-        self.telemetry = telemetry if telemetry is not None else NullTelemetry()
+        self.telemetry = telemetry if telemetry is not None else app_telemetry.disabled("vehicle")
         p = opts.params
         self.vehicle = Vehicle(p, physics_rate_hz=opts.physics_rate_hz, sensors=opts.sensors,
                                wind=opts.wind, seed=opts.seed)
@@ -417,7 +417,7 @@ class VehicleApp:
                 self._held = False  # first armed period: the mission's t = 0
             # (1) what the controller sees, on the critical path
             y = veh.y
-            meas = veh.measure_truth() if self._held else veh.measure()
+            meas = veh.measure_truth(y) if self._held else veh.measure(y)
             send(enc.encode_estimate(t, StateSample(meas.pos_m, meas.vel_m_s,
                                                     euler_to_quat(*meas.euler_rad),
                                                     meas.omega_body_rad_s)), peer)

@@ -105,13 +105,13 @@ class Vehicle:
         """Resting on the ground at the end of the last ``advance``."""
         return self._touched
 
-    def measure(self) -> Measurement:
-        """What the controller sees now."""
-        return self._sensors.measure(self.t_s, self._y.tolist())
+    def measure(self, y: list[float] | None = None) -> Measurement:
+        """What the controller sees now (``y``: the state list, if the caller has it)."""
+        return self._sensors.measure(self.t_s, self._y.tolist() if y is None else y)
 
-    def measure_truth(self) -> Measurement:
+    def measure_truth(self, y: list[float] | None = None) -> Measurement:
         """The true state in the measurement's form (no noise drawn)."""
-        return self._sensors.truth(self.t_s, self._y.tolist())
+        return self._sensors.truth(self.t_s, self._y.tolist() if y is None else y)
 
     def set_params(self, params: VehicleParams) -> None:
         """Change the physical parameters in flight (e.g. from a MAVLink PARAM_SET)."""

@@ -16,12 +16,30 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import pytest
+
 from qfsitl.sim import ports
 from qfsitl.sim.launcher import stop
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
 _next_instance = itertools.count(20 + (os.getpid() % 20) * 7)
+
+# MAVLink carries the estimate and the commands as float32 (relative resolution 6e-8), so a
+# lockstep flight and the in-process run of the same mission differ by rounding only.
+MAVLINK_METRIC_TOLERANCE_M = 1e-6
+METRIC_KEYS = ("rms_m", "max_m", "steady_state_error_m")
+
+
+def assert_same_metrics(metrics: dict, reference: dict,
+                        tolerance_m: float = MAVLINK_METRIC_TOLERANCE_M,
+                        keys: tuple[str, ...] = METRIC_KEYS) -> None:
+    """Every axis metric of ``metrics`` equals ``reference``'s within ``tolerance_m``."""
+    for axis in "xyz":
+        for key in keys:
+            assert metrics["axes"][axis][key] == pytest.approx(
+                reference["axes"][axis][key], abs=tolerance_m), (axis, key)
+
 
 def free_instance() -> int:
     """An instance whose ports (and its neighbours', see ``qfsitl.sim.ports``) are free."""

@@ -9,8 +9,6 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import socket
-import time
 from pathlib import Path
 
 import pytest
@@ -18,6 +16,8 @@ import yaml
 import zenoh
 
 from qfsitl.cli import build_parser
+from qfsitl.sim.ports import free_tcp_port as free_port
+from tests.zenoh_relay import relay_once
 
 DOCKER = Path(__file__).resolve().parents[1] / "docker"
 CONFIGS = sorted(DOCKER.glob("*.json5"))
@@ -29,18 +29,10 @@ def subcommands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentP
     return {}
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def compose() -> dict:
     return yaml.safe_load((DOCKER / "compose.yaml").read_text())
-
-
-def compose_files() -> list[Path]:
-    return sorted(DOCKER.glob("compose*.yaml"))
 
 
 def test_compose_services_and_commands() -> None:
@@ -114,17 +106,8 @@ def test_configs_open_and_relay_on_loopback() -> None:
     try:
         a = zenoh.open(_load_on_port("zenoh-client.json5", port))
         b = zenoh.open(_load_on_port("zenoh-client.json5", port))
-        got: list[bytes] = []
         try:
-            sub = b.declare_subscriber("qfsitl/**", lambda s: got.append(s.payload.to_bytes()))
-            pub = a.declare_publisher("qfsitl/docker/events")
-            deadline = time.monotonic() + 10
-            while not pub.matching_status.matching and time.monotonic() < deadline:  # type: ignore[attr-defined]
-                time.sleep(0.02)
-            pub.put(b"{}")
-            while not got and time.monotonic() < deadline:
-                time.sleep(0.02)
-            sub.undeclare()
+            got = relay_once(a, b, "qfsitl/docker/events", b"{}")
         finally:
             a.close()
             b.close()

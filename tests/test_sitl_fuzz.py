@@ -46,7 +46,7 @@ from qfsitl.mavlink.state_link import IGNORE_ATTITUDE, IGNORE_THRUST
 from sim_vehicle.app import ACTUATOR_RANGE
 from tests.conftest import flown
 from tests.gcs import OFFBOARD_MODE, offboard, vehicle_counters
-from tests.sitl import free_instance, stop, vehicle
+from tests.sitl import assert_same_metrics, free_instance, stop, vehicle
 
 M = mavlink
 SEED = 20240611
@@ -54,7 +54,6 @@ N_DATAGRAMS = 10_000
 FUZZ_TIME_LIMIT_S = 120.0  # the sending is bounded in time too (it takes ~1-3 s)
 CHUNK = 20  # datagrams between looks at the vehicle's receive queues
 MAX_RX_QUEUE_BYTES = 256 * 1024  # of the vehicle's 2 MB receive buffers
-METRIC_TOLERANCE_M = 1e-6  # as tests/test_sitl_lockstep.py: float32 rounding only
 FUZZ_SYSID = 66
 ERROR_COUNTERS = ("bad_crc", "malformed", "unknown", "truncated", "empty")
 REPORT = re.compile(r"Refused [^()]+ \(\d+ so far\)")  # the vehicle's refusal STATUSTEXT
@@ -359,10 +358,7 @@ def test_fuzz_both_ports_during_a_lockstep_flight(tmp_path: Path):
     assert counters["lockstep_timeouts"] == 1, counters  # only when the mission ended
     sitl = json.loads((out / "metrics.json").read_text())
     ref = flown("steps").metrics
-    for axis in "xyz":
-        for key in ("rms_m", "max_m", "steady_state_error_m"):
-            assert sitl["axes"][axis][key] == pytest.approx(ref["axes"][axis][key],
-                                                            abs=METRIC_TOLERANCE_M), (axis, key)
+    assert_same_metrics(sitl, ref)
     assert sitl["complete"] and sitl["check"]["failures"] == []
 
 
@@ -415,7 +411,4 @@ def test_nan_commands_are_refused_reported_and_the_flight_goes_on(tmp_path: Path
     assert counters["lockstep_timeouts"] == 1, counters
     sitl = json.loads((out / "metrics.json").read_text())
     ref = simulate(load_mission(mission_path("hold_1m.yaml")), progress=False).metrics
-    for axis in "xyz":
-        for key in ("rms_m", "max_m", "steady_state_error_m"):
-            assert sitl["axes"][axis][key] == pytest.approx(ref["axes"][axis][key],
-                                                            abs=METRIC_TOLERANCE_M), (axis, key)
+    assert_same_metrics(sitl, ref)

@@ -4,14 +4,8 @@ from __future__ import annotations
 
 import json
 
-import pytest
-
 from tests.conftest import flown
-from tests.sitl import free_instance, run_offboard, vehicle
-
-# MAVLink carries the estimate and the commands as float32 (relative resolution 6e-8), so
-# the two runs differ by rounding only: metrics agree to 1e-6 m.
-METRIC_TOLERANCE_M = 1e-6
+from tests.sitl import assert_same_metrics, free_instance, run_offboard, vehicle
 
 
 def test_lockstep_steps_equals_simulate(tmp_path):
@@ -21,10 +15,8 @@ def test_lockstep_steps_equals_simulate(tmp_path):
     assert rc == 0, output
     sitl = json.loads((out / "metrics.json").read_text())
     ref = flown("steps").metrics
+    assert_same_metrics(sitl, ref)
     for axis in "xyz":
-        for key in ("rms_m", "max_m", "steady_state_error_m"):
-            assert sitl["axes"][axis][key] == pytest.approx(ref["axes"][axis][key],
-                                                            abs=METRIC_TOLERANCE_M), (axis, key)
         assert sitl["axes"][axis]["rms_fraction"] <= 0.02
         assert sitl["axes"][axis]["max_fraction"] <= 0.08
     assert sitl["complete"] and sitl["check"]["failures"] == []

@@ -24,13 +24,11 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import flown
-from tests.sitl import free_instance, run_offboard, vehicle
+from tests.sitl import assert_same_metrics, free_instance, run_offboard, vehicle
 
 FIG2_RMS, FIG2_MAX = 0.02, 0.08  # missions/steps.yaml: fractions of the 1 m step
 REALTIME_RMS, REALTIME_MAX = 2 * FIG2_RMS, 2 * FIG2_MAX  # one period late: doubled
 STEP_M = 1.0  # every step of steps.yaml and steps_short.yaml is 1 m
-# MAVLink carries the attitude target as float32 (relative resolution 6e-8): rounding only
-METRIC_TOLERANCE_M = 1e-6
 # wall-clock pacing: the vehicle never runs ahead of real time (it may fall behind on a slow
 # machine, which this bound allows); 10 % covers the start-up of the offboard's clock
 MAX_REALTIME_FACTOR = 1.1
@@ -90,9 +88,7 @@ def test_attitude_output_fig2_steps(tmp_path: Path) -> None:
         a = m["axes"][axis]
         assert a["rms_fraction"] <= FIG2_RMS, (axis, a)
         assert a["max_fraction"] <= FIG2_MAX, (axis, a)
-        for key in ("rms_m", "max_m", "steady_state_error_m"):
-            assert a[key] == pytest.approx(ref["axes"][axis][key], abs=METRIC_TOLERANCE_M), (
-                axis, key)
+    assert_same_metrics(m, ref)
     assert m["yaw"]["rms_rad"] == pytest.approx(ref["yaw"]["rms_rad"], abs=1e-5)
     rows = _csv_rows(out / "timeseries.csv")
     assert len(rows) == round(60.0 * 250)

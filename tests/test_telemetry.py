@@ -11,7 +11,6 @@ import json
 import os
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -25,18 +24,15 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
+from qfsitl.sim.ports import free_tcp_port as free_port
 from qfsitl.telemetry import codec, session, topics
 from qfsitl.telemetry.recorder import read_recording
+from tests.zenoh_relay import relay_once
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT_S = 60.0
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 nobody listens on right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Proc:
@@ -265,17 +261,8 @@ def test_router_relays_between_clients() -> None:
         router.wait_line("listening", stream="stderr")
         a = session.open_session(connect_ports=[port], mode="client")
         b = session.open_session(connect_ports=[port], mode="client")
-        got: list[bytes] = []
         try:
-            sub = b.declare_subscriber("qfsitl/**", lambda s: got.append(s.payload.to_bytes()))
-            pub = a.declare_publisher("qfsitl/v0/events")
-            deadline = time.monotonic() + 10
-            while not pub.matching_status.matching and time.monotonic() < deadline:  # type: ignore[attr-defined]
-                time.sleep(0.02)
-            pub.put(b'{"kind": "info"}')
-            while not got and time.monotonic() < deadline:
-                time.sleep(0.02)
-            sub.undeclare()
+            got = relay_once(a, b, "qfsitl/v0/events", b'{"kind": "info"}')
         finally:
             a.close()
             b.close()

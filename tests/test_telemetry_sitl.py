@@ -9,29 +9,28 @@ from __future__ import annotations
 import json
 import re
 import signal
-import socket
 import subprocess
 
 import pytest
 
 from qfsitl.analysis.metrics import compute_metrics
 from qfsitl.analysis.recording import columns_from_recording
+from qfsitl.sim.ports import free_tcp_ports
 from qfsitl.telemetry.recorder import read_recording
-from tests.sitl import MISSIONS, free_instance, process, qfsitl, stop
+from tests.sitl import (
+    METRIC_KEYS,
+    MISSIONS,
+    assert_same_metrics,
+    free_instance,
+    process,
+    qfsitl,
+    stop,
+)
 
 # the recording carries the truth as float64 JSON, the offboard's log as float32 ODOMETRY
 RECORDING_METRIC_TOLERANCE_M = 1e-5
 
 
-def free_tcp_ports(n: int) -> list[int]:
-    socks = [socket.socket() for _ in range(n)]
-    try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 def published(log_text: str, source: str) -> dict[str, int]:
@@ -92,10 +91,8 @@ def test_recorded_lockstep_flight_loses_nothing_and_reports_the_same_metrics(tmp
     assert mission == "fig2-steps"
     rec_metrics = compute_metrics(cols)
     run_metrics = json.loads((out / "metrics.json").read_text())
-    for axis in "xyz":
-        for key in ("rms_m", "max_m", "steady_state_error_m", "amplitude_m"):
-            assert rec_metrics["axes"][axis][key] == pytest.approx(
-                run_metrics["axes"][axis][key], abs=RECORDING_METRIC_TOLERANCE_M), (axis, key)
+    assert_same_metrics(rec_metrics, run_metrics, RECORDING_METRIC_TOLERANCE_M,
+                        (*METRIC_KEYS, "amplitude_m"))
     report = subprocess.run(qfsitl("report", str(mcap), "--json"), capture_output=True,
                             text=True, timeout=120, check=True)
     assert json.loads(report.stdout)["axes"]["x"]["rms_m"] == pytest.approx(
@@ -129,7 +126,5 @@ def test_a_stalled_subscriber_does_not_disturb_the_lockstep_loop(tmp_path):
     assert metrics["complete"] and metrics["check"]["failures"] == []
     from tests.conftest import flown
     ref = flown("steps").metrics
-    for axis in "xyz":
-        assert metrics["axes"][axis]["rms_m"] == pytest.approx(ref["axes"][axis]["rms_m"],
-                                                               abs=1e-6)
+    assert_same_metrics(metrics, ref)
     assert counts["reference"] == 15000

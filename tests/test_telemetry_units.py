@@ -8,7 +8,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -19,16 +18,10 @@ import numpy as np
 import pytest
 import zenoh
 
+from qfsitl.sim.ports import free_tcp_port as free_port
 from qfsitl.telemetry import cli, codec, monitor, recorder, session, topics
 from qfsitl.telemetry.publisher import TelemetryPublisher
 from qfsitl.telemetry.synthetic import synthetic_fields
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 nobody listens on right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @pytest.fixture

@@ -43,8 +43,8 @@ from qfsitl.mavlink.state_link import (
 from qfsitl.mission import Mission
 from qfsitl.progress import Progress
 from qfsitl.sim import setup
+from qfsitl.sim import telemetry as app_telemetry
 from qfsitl.sim.output import print_summary, write_results
-from qfsitl.sim.telemetry import NullTelemetry
 
 LOOPBACK = "127.0.0.1"
 SPIN_S = 300e-6
@@ -80,7 +80,7 @@ class OffboardApp:
 
     def __init__(self, opts: OffboardOptions, telemetry: Any = None) -> None:
         self.opts = opts
-        self.telemetry = telemetry if telemetry is not None else NullTelemetry()
+        self.telemetry = telemetry if telemetry is not None else app_telemetry.disabled("offboard")
         m = opts.mission
         self.params = setup.vehicle_params(m)
         self.side = setup.build_control_side(m, self.params)

@@ -57,7 +57,7 @@ def simulate(mission: Mission, *, progress: bool = True) -> RunResult:
     wall0 = time.perf_counter()
     for k in range(side.n_steps):
         y = vehicle.y
-        m = measure()
+        m = measure(y)
         out, ref, ideal = step(side, k, m.pos_m, m.vel_m_s, m.euler_rad, m.omega_body_rad_s)
         append(row(k * dt, y, quat_to_euler((y[6], y[7], y[8], y[9])), ref, ideal, out))
         advance(out.omega_cmd_rad_s, n_sub)

@@ -24,11 +24,21 @@ def port_free(port: int, kind: int = socket.SOCK_DGRAM) -> bool:
     return True
 
 
+def free_tcp_ports(n: int) -> list[int]:
+    """``n`` distinct TCP ports on 127.0.0.1 that the kernel says are free now."""
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_STREAM) for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind((LOOPBACK, 0))
+        return [int(s.getsockname()[1]) for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
 def free_tcp_port() -> int:
     """A TCP port on 127.0.0.1 that the kernel says is free now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((LOOPBACK, 0))
-        return int(s.getsockname()[1])
+    return free_tcp_ports(1)[0]
 
 
 def instance_free(n: int, tcp_bases: Iterable[int] = ()) -> bool:

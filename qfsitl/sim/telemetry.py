@@ -30,28 +30,9 @@ def vehicle_name(args: argparse.Namespace) -> str:
     return args.name or f"quad{getattr(args, 'instance', 0)}"
 
 
-class NullTelemetry:
-    """Telemetry switched off: the same calls, nothing done."""
-
-    def publish(self, topic: str, t_sim_s: float, **fields: Any) -> bool:
-        """Drop the sample."""
-        return False
-
-    def event(self, t_sim_s: float, kind: str, text: str = "") -> bool:
-        """Drop the event."""
-        return False
-
-    def publish_status(self, t_sim_s: float, counters: Any = None, link: Any = None) -> bool:
-        """Drop the status."""
-        return False
-
-    def close(self, timeout_s: float = 5.0) -> bool:
-        """Nothing to close."""
-        return True
-
-
 class AppTelemetry:
-    """A publisher that owns its zenoh session (closing one closes both)."""
+    """A publisher that owns its zenoh session (closing one closes both). Without a session
+    (``--no-telemetry``) every call is a no-op: see ``disabled``."""
 
     def __init__(self, session: Any, name: str, source: str) -> None:
         self.session = session
@@ -75,10 +56,15 @@ class AppTelemetry:
         return ok
 
 
+def disabled(source: str) -> AppTelemetry:
+    """Telemetry switched off: the same calls, nothing sent."""
+    return AppTelemetry(None, "none", source)
+
+
 def open_telemetry(args: argparse.Namespace, role: str, source: str) -> AppTelemetry:
     """The app's telemetry as the options say (a no-op publisher with ``--no-telemetry``)."""
     name = vehicle_name(args)
     if args.no_telemetry:
-        return AppTelemetry(None, name, source)
+        return disabled(source)
     session = session_from_args(args, role, getattr(args, "instance", 0))
     return AppTelemetry(session, name, source)
