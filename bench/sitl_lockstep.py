@@ -2,9 +2,10 @@
 UDP (127.0.0.1) on missions/steps.yaml (250 Hz control, 1 kHz physics).
 
 Prints, side by side in one run:
-- the real-time factor of the two processes (the offboard's own figure: simulated time over
-  the wall time of the flight), telemetry off (``--no-telemetry``) and on (the default: an
-  embedded zenoh peer per process on tcp/127.0.0.1), best of ``--repeat`` runs each;
+- the real-time factor of the two processes (a CPU each, as ``qfsitl run`` places them; the
+  offboard's own figure: simulated time over the wall time of the flight), telemetry off
+  (``--no-telemetry``) and on (the default: an embedded zenoh peer per process on
+  tcp/127.0.0.1), best of ``--repeat`` runs each;
 - the wall time per control period (one lockstep round trip: state out, command back,
   physics), and the in-process ``simulate`` figure with the ratio of the two;
 - a split of the period: the vehicle's work (sensors and estimate frame; command decode and
@@ -35,7 +36,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from qfsitl.sim import ports
+from qfsitl.sim import placement, ports
 from qfsitl.sim.launcher import stop
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -78,14 +79,15 @@ def fly_sitl(tmp: Path, telemetry: bool) -> dict:
     """One lockstep flight of steps.yaml by two processes; the offboard's metrics.json."""
     n = free_instance()
     tele = [] if telemetry else ["--no-telemetry"]
+    veh_cpu, off_cpu = placement.cpu_options(n)  # a CPU each, as qfsitl run places them
     qfsitl = [sys.executable, "-m", "qfsitl"]
     vlog, olog, out = tmp / "vehicle.log", tmp / "offboard.log", tmp / "out"
     veh = _popen([*qfsitl, "vehicle", "--mission", str(MISSION), "--instance", str(n),
-                  "--lockstep", *tele], vlog)
+                  "--lockstep", *veh_cpu, *tele], vlog)
     try:
         _wait_text(vlog, "qfsitl vehicle", veh)
         off = _popen([*qfsitl, "offboard", "--mission", str(MISSION), "--instance", str(n),
-                      "--out", str(out), "--quiet", *tele], olog)
+                      "--out", str(out), "--quiet", *off_cpu, *tele], olog)
         try:
             rc = off.wait(RUN_TIMEOUT_S)
         finally:

@@ -1,13 +1,16 @@
 """Telemetry throughput: publisher -> zenoh -> recorder, samples per second and loss per topic.
 
-    python bench/telemetry.py [--count 5000] [--rate 0]
+    python bench/telemetry.py [--count 5000] [--rate 0] [--repeat 5] [--no-lockstep]
 
 Starts a recorder process (``qfsitl record``) and a synthetic publisher process
 (``python -m qfsitl.telemetry.synthetic``) on tcp/127.0.0.1 (free ports, multicast off),
 publishes ``--count`` samples of every topic, stops the recorder with SIGINT and reads the
-MCAP file back. Then flies missions/steps.yaml in lockstep three times, side by side:
-telemetry off, telemetry on, telemetry recorded, and prints the real-time factors, the
-recorder's cost and the samples lost. Every process is stopped by pid, with timeouts.
+MCAP file back. Then flies missions/steps.yaml in lockstep in ``--repeat`` rounds (5) of
+three flights, interleaved: telemetry off, telemetry on, telemetry recorded, and prints each
+real-time factor, the medians and the best, the recorder's cost from both, its CPU time and the
+samples lost; first with vehicle and offboard on a core each (``--cpu``, what ``qfsitl run``
+does), then placed by the OS.
+Every process is stopped by pid, with timeouts.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import json
 import os
 import re
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -29,12 +33,10 @@ sys.path.insert(0, str(ROOT))
 
 from mcap.reader import make_reader  # noqa: E402
 
-from qfsitl.sim import ports  # noqa: E402
+from qfsitl.sim import placement, ports  # noqa: E402
 from qfsitl.telemetry import topics  # noqa: E402
 
 TIMEOUT_S = 300.0
-
-
 
 
 def _start(*args: str) -> subprocess.Popen[str]:
@@ -124,12 +126,28 @@ def _udp_instance() -> int:
     return ports.free_instance(range(9, 0, -1))
 
 
-def lockstep_rtf(mode: str, mission: str = "missions/steps.yaml") -> dict[str, Any]:
+def _cpu_s(proc: subprocess.Popen[str] | None) -> float:
+    """CPU time [s] (user + system) a running process used so far; 0 without /proc."""
+    if proc is None:
+        return 0.0
+    try:
+        fields = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def lockstep_rtf(
+    mode: str, pinned: bool = True, mission: str = "missions/steps.yaml"
+) -> dict[str, Any]:
     """One lockstep vehicle + offboard flight of ``mission``; ``mode`` is ``off`` (no
     telemetry), ``on`` (telemetry published, nobody listening) or ``recorded`` (a recorder
-    attached). Returns the real-time factor and, when recorded, loss per topic."""
+    attached); ``pinned``: vehicle and offboard on a core each, as ``qfsitl run`` places them
+    (else the OS places them). Returns the real-time factor and, when recorded, loss per
+    topic and the recorder's CPU time during the flight."""
     n = _udp_instance()
     tel = ["--no-telemetry"] if mode == "off" else []
+    veh_cpu, off_cpu = placement.cpu_options(n) if pinned else ([], [])
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run.mcap"
         rec = None
@@ -140,18 +158,21 @@ def lockstep_rtf(mode: str, mission: str = "missions/steps.yaml") -> dict[str, A
                 if rec.poll() is not None:
                     raise RuntimeError("recorder exited early")
         veh = _start("qfsitl", "vehicle", "--lockstep", "--mission", mission, "--instance",
-                     str(n), *tel)
+                     str(n), *veh_cpu, *tel)
         try:
             assert veh.stdout is not None
             while "qfsitl vehicle" not in veh.stdout.readline():
                 if veh.poll() is not None:
                     raise RuntimeError("vehicle exited early")
             off = _start("qfsitl", "offboard", "--mission", mission, "--instance", str(n),
-                         "--out", str(Path(tmp) / "out"), "--quiet", *tel)
+                         "--out", str(Path(tmp) / "out"), "--quiet", *off_cpu, *tel)
+            rec_cpu0, wall0 = _cpu_s(rec), time.perf_counter()
             try:
                 off_out, off_err = off.communicate(timeout=TIMEOUT_S)
             finally:
                 _stop(off)
+            flight_s = time.perf_counter() - wall0
+            rec_cpu_s = _cpu_s(rec) - rec_cpu0
             veh.send_signal(signal.SIGTERM)
             veh_out, veh_err = veh.communicate(timeout=30)
         finally:
@@ -159,7 +180,9 @@ def lockstep_rtf(mode: str, mission: str = "missions/steps.yaml") -> dict[str, A
         m = RTF_RE.search(off_out)
         if m is None:
             raise RuntimeError(f"offboard failed: {off_out}{off_err}")
-        result: dict[str, Any] = {"rtf": float(m.group(1))}
+        result: dict[str, Any] = {"rtf": float(m.group(1)), "flight_s": flight_s}
+        if rec is not None:
+            result["recorder_cpu_s"] = rec_cpu_s
         if rec is not None:
             try:
                 time.sleep(0.5)
@@ -187,6 +210,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--count", type=int, default=5000, help="samples per topic")
     p.add_argument("--rate", type=float, default=0.0, help="publish loops per second; 0: max")
     p.add_argument("--no-lockstep", action="store_true", help="skip the lockstep flights")
+    p.add_argument("--repeat", type=int, default=5,
+                   help="lockstep rounds per placement (median and best reported)")
     args = p.parse_args(argv)
     print(f"publishing {args.count} samples x {len(topics.TOPICS)} topics ...", flush=True)
     res = throughput(args.count, args.rate)
@@ -207,17 +232,58 @@ def main(argv: list[str] | None = None) -> int:
     )
     if args.no_lockstep:
         return 0
-    print("lockstep vehicle + offboard on missions/steps.yaml, side by side:", flush=True)
-    runs = {mode: lockstep_rtf(mode) for mode in ("off", "on", "recorded")}
-    base = runs["on"]["rtf"]
-    for mode, r in runs.items():
-        print(f"  telemetry {mode:<9} {r['rtf']:6.1f}x real time  ({r['rtf'] / base:.2f} of "
-              "telemetry-on)")
-    cost = 1.0 - runs["recorded"]["rtf"] / base
-    lost = runs["recorded"]["loss"]
-    print(f"recorder cost: {cost * 100:.0f} % of the lockstep real-time factor (target <= 10 %); "
-          f"samples lost: {sum(lost.values())} {lost}")
+    for pinned in (True, False):
+        where = ("a core each (as qfsitl run places them)" if pinned
+                 else "placed by the OS (--no-pin)")
+        print(f"lockstep vehicle + offboard on missions/steps.yaml, {where}; {args.repeat} "
+              "rounds of off/on/recorded interleaved:", flush=True)
+        _print_lockstep(lockstep_rounds(args.repeat, pinned))
     return 0
+
+
+MODES = ("off", "on", "recorded")
+
+
+def lockstep_rounds(repeat: int, pinned: bool) -> dict[str, list[dict[str, Any]]]:
+    """``repeat`` rounds of one flight per mode, the order rotated each round so that a
+    slow spell of the machine does not fall on one mode only."""
+    runs: dict[str, list[dict[str, Any]]] = {m: [] for m in MODES}
+    for i in range(repeat):
+        order = MODES[i % 3:] + MODES[:i % 3]
+        for mode in order:
+            r = lockstep_rtf(mode, pinned)
+            runs[mode].append(r)
+            print(f"  round {i + 1}/{repeat}: telemetry {mode:<9} {r['rtf']:6.1f}x", flush=True)
+    return runs
+
+
+def _print_lockstep(runs: dict[str, list[dict[str, Any]]]) -> None:
+    """Per mode: the median and the best real-time factor. The machine's noise only ever
+    slows a flight (other work, a CPU that wakes late), so the best of N is the closest to
+    what the code itself costs (the reason ``timeit`` reports the minimum); the median says
+    what a run typically gets."""
+    med = {m: statistics.median(r["rtf"] for r in rs) for m, rs in runs.items()}
+    best = {m: max(r["rtf"] for r in rs) for m, rs in runs.items()}
+    for mode, rs in runs.items():
+        each = " ".join(f"{r['rtf']:.1f}" for r in rs)
+        print(f"  telemetry {mode:<9} median {med[mode]:5.1f}x, best {best[mode]:5.1f}x real "
+              f"time ({med[mode] / med['on']:.2f} / {best[mode] / best['on']:.2f} of "
+              f"telemetry-on; runs {each})")
+    lost: dict[str, int] = {}
+    recorded = 0
+    for r in runs["recorded"]:
+        recorded += sum(r["recorded"].values())
+        for t, n in r["loss"].items():
+            lost[t] = lost.get(t, 0) + n
+    cpu = sum(r["recorder_cpu_s"] for r in runs["recorded"])
+    flight = sum(r["flight_s"] for r in runs["recorded"])
+    print(f"  recorder process CPU during the flights: {cpu:.2f} s in {flight:.1f} s "
+          f"({cpu / flight * 100:.0f} % of one core)")
+    cost_med = 1.0 - med["recorded"] / med["on"]
+    cost_best = 1.0 - best["recorded"] / best["on"]
+    print(f"  recorder cost: {cost_med * 100:.0f} % (medians), {cost_best * 100:.0f} % (best) of "
+          f"the lockstep real-time factor (target <= 10 %); samples recorded {recorded}, lost "
+          f"{sum(lost.values())} {lost}", flush=True)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ import math
 
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mission import MissionError, load_mission
-from qfsitl.sim import setup
+from qfsitl.sim import placement, setup
 from qfsitl.sim.telemetry import add_telemetry_args, open_telemetry
 from sim_vehicle.app import (
     GCS_LISTEN_PORT,
@@ -58,6 +58,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also send HIL_SENSOR every period on the offboard link")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after this much simulated time")
+    p.add_argument("--cpu", type=int, default=None, metavar="N",
+                   help="run on CPU N only (lockstep: give vehicle and offboard a core each)")
     add_telemetry_args(p)
     p.set_defaults(func=run_vehicle)
 
@@ -101,6 +103,8 @@ def run_vehicle(args: argparse.Namespace) -> int:
     """Run the vehicle until SIGINT/SIGTERM (or ``--duration``)."""
     try:
         opts = options_from_args(args)
+        if args.cpu is not None:
+            placement.pin_process(args.cpu)
     except (MissionError, ValueError) as exc:
         print(f"error: {exc}")
         return 2

@@ -194,6 +194,60 @@ def test_decimate_numpy_and_nan(session_pair: tuple[zenoh.Session, zenoh.Session
     jsonschema.validate(got[1], topics.json_schema("state"))
 
 
+class _TimedPublisher:
+    """Stands in for a zenoh publisher: keeps (wall time, samples) of every put."""
+
+    def __init__(self, puts: list[tuple[float, int]]) -> None:
+        self.puts = puts
+        self.matching_status = True
+
+    def put(self, data: bytes) -> None:
+        self.puts.append((time.monotonic(), len(codec.decode_samples(data))))
+
+    def undeclare(self) -> None:
+        pass
+
+
+class _TimedSession:
+    def __init__(self) -> None:
+        self.puts: list[tuple[float, int]] = []
+
+    def declare_publisher(self, _key: str, **_kw: Any) -> _TimedPublisher:
+        return _TimedPublisher(self.puts)
+
+
+def _publish_paced(pub: TelemetryPublisher, rate_hz: float, duration_s: float) -> int:
+    """Publish ``ideal`` samples at about ``rate_hz`` for ``duration_s``, in 10 ms chunks."""
+    n = 0
+    start = time.monotonic()
+    while (elapsed := time.monotonic() - start) < duration_s:
+        while n < rate_hz * elapsed:
+            pub.publish("ideal", n * 1e-3, pos_m=[0.0, 0.0, 1.0])
+            n += 1
+        time.sleep(0.01)
+    return n
+
+
+def test_publisher_flushes_often_when_quiet_and_seldom_when_busy() -> None:
+    """Below ``busy_rate_hz`` a flush every ``batch_period_s`` (live latency); above, every
+    ``busy_batch_period_s`` (few wakeups: what keeps a lockstep run fast)."""
+    quiet, busy = _TimedSession(), _TimedSession()
+    pub = TelemetryPublisher(quiet, "v", "test", batch_period_s=0.02,  # type: ignore[arg-type]
+                             busy_batch_period_s=0.25, busy_rate_hz=5000)
+    n_quiet = _publish_paced(pub, 100.0, 1.0)
+    assert pub.close(5)
+    pub = TelemetryPublisher(busy, "v", "test", batch_period_s=0.02,  # type: ignore[arg-type]
+                             busy_batch_period_s=0.25, busy_rate_hz=5000)
+    n_busy = _publish_paced(pub, 20000.0, 1.0)
+    assert pub.close(5)
+    assert sum(k for _t, k in quiet.puts) == n_quiet and sum(k for _t, k in busy.puts) == n_busy
+    # quiet: 100 Hz x 20 ms = 2 samples a flush (a 250 ms period would give 25)
+    assert n_quiet / len(quiet.puts) < 8
+    # busy: 1 s / 250 ms = 4 flushes, + the first (20 ms) and the last (close); 20 ms
+    # flushes would be 50
+    assert len(busy.puts) <= 12, busy.puts
+
+
 def test_status_reports_rates_and_counters() -> None:
     sent: list[bytes] = []
     fake = _FakeSession()
@@ -447,8 +501,8 @@ def test_recorder_holds_a_fast_stream_in_memory_and_writes_all_at_stop(tmp_path:
     big = {"pos_m": [0.0, 0.0, 0.0], "pad": "x" * 50000}  # ~50 kB a sample
     n = 0
     start = time.monotonic()
-    # for a second (4 rate windows; 2000 samples at most): >= 20 MB/s even at 2 ms per
-    # iteration, 10x the rate above which writing waits
+    # for a second (the rate window; 2000 samples at most): >= 20 MB/s even at 2 ms per
+    # iteration, 20x the rate above which writing waits
     while time.monotonic() - start < 1.0 and n < 2000:
         p = payload("ideal", seq=n, t_sim_s=n * 0.004)
         p.update(big)

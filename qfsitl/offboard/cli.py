@@ -14,6 +14,7 @@ from qfsitl.offboard.app import (
     OffboardOptions,
     install_signal_handlers,
 )
+from qfsitl.sim import placement
 from qfsitl.sim.telemetry import add_telemetry_args, open_telemetry
 
 
@@ -21,6 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``offboard`` subcommand."""
     p = sub.add_parser("offboard", help="fly a mission with the paper's controller over MAVLink")
     add_offboard_args(p)
+    p.add_argument("--cpu", type=int, default=None, metavar="N",
+                   help="run on CPU N only (lockstep: give vehicle and offboard a core each)")
     p.set_defaults(func=run_offboard)
 
 
@@ -50,7 +53,9 @@ def run_offboard(args: argparse.Namespace) -> int:
     """Fly; the exit status says how it went (see ``qfsitl.offboard.app``)."""
     try:
         mission = load_mission(args.mission)
-    except MissionError as exc:
+        if args.cpu is not None:
+            placement.pin_process(args.cpu)
+    except (MissionError, ValueError) as exc:
         print(f"error: {exc}")
         return EXIT_BAD_INPUT
     out = Path(args.out) if args.out else Path("out") / Path(args.mission).stem

@@ -1,6 +1,7 @@
 """``qfsitl run``: vehicle and offboard as two processes, like ArduPilot's sim_vehicle.py.
 
-Starts ``qfsitl vehicle`` (lockstep by default) and, once it is up, ``qfsitl offboard`` with
+Starts ``qfsitl vehicle`` (lockstep by default, each process pinned to a core of its own:
+:mod:`qfsitl.sim.placement`) and, once it is up, ``qfsitl offboard`` with
 matching options (the vehicle's output after its banner goes to ``<out>/vehicle.log``);
 forwards Ctrl-C (SIGINT) and SIGTERM to the offboard, which hands the vehicle to its failsafe
 and writes its files; always stops both by their process ids; returns the offboard's exit
@@ -23,6 +24,7 @@ from pathlib import Path
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.offboard.app import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_VEHICLE_LOST
 from qfsitl.offboard.cli import add_offboard_args
+from qfsitl.sim import placement
 
 READY_TIMEOUT_S = 60.0
 
@@ -35,6 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="vehicle in real time instead of lockstep")
     p.add_argument("--speed", type=float, default=1.0,
                    help="real-time factor with --realtime (default 1)")
+    p.add_argument("--no-pin", action="store_true",
+                   help="lockstep: let the OS place vehicle and offboard (default: a core "
+                        "each, see qfsitl.sim.placement)")
     p.add_argument("--vehicle-arg", action="append", default=[], metavar="ARG",
                    help="extra argument for qfsitl vehicle (repeatable), "
                         "e.g. --vehicle-arg=--hil-sensor")
@@ -59,13 +64,20 @@ def _telemetry_args(args: argparse.Namespace) -> list[str]:
     return out
 
 
+def _cpu_args(args: argparse.Namespace, which: int) -> list[str]:
+    """``--cpu N`` for the vehicle (``which`` 0) or the offboard (1) in lockstep."""
+    if args.realtime or args.no_pin:
+        return []
+    return placement.cpu_options(args.instance)[which]
+
+
 def vehicle_command(args: argparse.Namespace) -> list[str]:
     """The ``qfsitl vehicle`` command line for these options."""
     cmd = [sys.executable, "-m", "qfsitl", "vehicle", "--mission", args.mission,
            "--instance", str(args.instance), "--offboard-port", str(args.vehicle_port),
            "--offboard-peer-port", str(args.port)]
     cmd += ["--speed", str(args.speed)] if args.realtime else ["--lockstep"]
-    return cmd + _telemetry_args(args) + list(args.vehicle_arg)
+    return cmd + _cpu_args(args, 0) + _telemetry_args(args) + list(args.vehicle_arg)
 
 
 def offboard_command(args: argparse.Namespace) -> list[str]:
@@ -81,7 +93,7 @@ def offboard_command(args: argparse.Namespace) -> list[str]:
         cmd.append("--check")
     if args.quiet:
         cmd.append("--quiet")
-    return cmd + _telemetry_args(args)
+    return cmd + _cpu_args(args, 1) + _telemetry_args(args)
 
 
 def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout_s: float = 5.0) -> int:

@@ -1,13 +1,18 @@
 """Non-blocking telemetry publisher: the caller encodes and appends, a thread sends.
 
 ``publish()`` builds the self-describing payload, encodes it to JSON bytes (orjson, ~1 µs)
-and appends them to its topic's pending list, on the caller's thread; every
-``batch_period_s`` (20 ms wall by default) a background thread takes the pending lists and
-sends each topic's samples (at most ``max_batch`` at a time) as one zenoh payload holding a
-JSON array of complete samples (:func:`codec.decode_samples` reads either form), with
-congestion control BLOCK, so zenoh itself never drops. The thread thus wakes 50 times a
-second whatever the sample rate: at lockstep speed (~40k samples/s) a thread woken per sample
-would take the GIL from the control loop thousands of times a second.
+and appends them to its topic's pending list, on the caller's thread; a background thread
+periodically takes the pending lists and sends each topic's samples (at most ``max_batch`` at
+a time) as one zenoh payload holding a JSON array of complete samples
+(:func:`codec.decode_samples` reads either form), with congestion control BLOCK, so zenoh
+itself never drops.
+
+The period adapts to the load: ``batch_period_s`` (20 ms) while samples come slower than
+``busy_rate_hz`` (a real-time run: ~1k samples/s, so a live monitor lags ≤ 20 ms),
+``busy_batch_period_s`` (250 ms) when faster (a lockstep run: ~20k samples/s a process). Every flush
+wakes the thread, takes the GIL from the control loop and makes zenoh's own threads (and each
+subscriber's) wake: measured on two cores, a recorder attached to a lockstep run cost 15–20 %
+of its real-time factor with 20–100 ms flushes and ≈ 5 % with 250 ms (``bench/telemetry.py``).
 
 If ``queue_size`` samples are pending or in flight the sample is dropped and counted (its
 ``seq`` is consumed, so subscribers see the gap). ``publish()`` may be called from several
@@ -30,7 +35,13 @@ from qfsitl.telemetry import topics
 from qfsitl.telemetry.codec import encode, encode_batch
 
 DEFAULT_BATCH_PERIOD_S = 0.02
-DEFAULT_MAX_BATCH = 500
+"""Flush period [s] at low sample rates (live latency)."""
+DEFAULT_BUSY_BATCH_PERIOD_S = 0.25
+"""Flush period [s] while samples come at ``DEFAULT_BUSY_RATE_HZ`` or faster (lockstep)."""
+DEFAULT_BUSY_RATE_HZ = 5000.0
+"""Samples per wall second (all topics) from which the publisher counts as busy."""
+DEFAULT_MAX_BATCH = 5000
+"""Samples of one topic in one zenoh payload at most (~3 MB of state samples)."""
 DEFAULT_QUEUE_SIZE = 100_000
 """Samples the publisher buffers before it drops (about 30 MB of small payloads)."""
 
@@ -56,7 +67,10 @@ class TelemetryPublisher:
     :param queue_size: samples buffered before dropping.
     :param decimate: per-topic factor N: publish one call in N (e.g. ``{"state": 10}``).
     :param clock: wall clock in seconds (Unix epoch), for ``t_wall_s``.
-    :param batch_period_s: a topic's samples wait at most this long [s] to share a payload.
+    :param batch_period_s: samples wait at most this long [s] to share a payload, while the
+        publisher is not busy.
+    :param busy_batch_period_s: the same, while samples come at ``busy_rate_hz`` or faster.
+    :param busy_rate_hz: samples per wall second (all topics) from which the publisher is busy.
     :param max_batch: at most this many samples in one payload.
     """
 
@@ -70,11 +84,15 @@ class TelemetryPublisher:
         decimate: Mapping[str, int] | None = None,
         clock: Callable[[], float] = time.time,
         batch_period_s: float = DEFAULT_BATCH_PERIOD_S,
+        busy_batch_period_s: float = DEFAULT_BUSY_BATCH_PERIOD_S,
+        busy_rate_hz: float = DEFAULT_BUSY_RATE_HZ,
         max_batch: int = DEFAULT_MAX_BATCH,
     ) -> None:
         self.vehicle = vehicle
         self.source = source
         self.batch_period_s = batch_period_s
+        self.busy_batch_period_s = max(batch_period_s, busy_batch_period_s)
+        self.busy_rate_hz = busy_rate_hz
         self.max_batch = max(1, int(max_batch))
         self._session = session
         self._clock = clock
@@ -234,9 +252,11 @@ class TelemetryPublisher:
             time.sleep(0.01)
 
     def flush(self, timeout_s: float = 5.0) -> bool:
-        """Wait up to ``timeout_s`` [s] until every queued sample went to zenoh."""
+        """Send what is pending now; wait up to ``timeout_s`` [s] until it went to zenoh."""
         deadline = time.monotonic() + timeout_s
-        while self._done < self._enqueued:
+        target = self._enqueued
+        self._wake.set()
+        while self._done < target:
             if time.monotonic() >= deadline or self._thread is None:
                 return False
             time.sleep(0.001)
@@ -280,15 +300,25 @@ class TelemetryPublisher:
         self._done += len(encoded)
 
     def _run(self) -> None:
-        """Every ``batch_period_s``: take the pending samples, one put per topic and batch."""
+        """Each period (or when :meth:`flush` asks): take the pending samples, one put per
+        topic and batch; the next period is ``busy_batch_period_s`` if samples came at
+        ``busy_rate_hz`` or faster since the previous flush, else ``batch_period_s``."""
         max_batch = self.max_batch
+        period = self.batch_period_s
+        last = time.monotonic()
         while True:
-            self._wake.wait(self.batch_period_s)
+            self._wake.wait(period)
+            self._wake.clear()
             stopping = self._stopping
             with self._lock:
                 taken = {t: b for t, b in self._pending.items() if b}
                 for t in taken:
                     self._pending[t] = []
+            now = time.monotonic()
+            rate_hz = sum(len(b) for b in taken.values()) / max(now - last, 1e-6)
+            last = now
+            busy = rate_hz >= self.busy_rate_hz
+            period = self.busy_batch_period_s if busy else self.batch_period_s
             for topic, batch in taken.items():
                 for i in range(0, len(batch), max_batch):
                     self._send(topic, batch[i:i + max_batch])

@@ -11,6 +11,7 @@ file, so whatever arrived is written.
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
 import csv
 import json
@@ -31,8 +32,9 @@ from qfsitl.telemetry import lifecycle, session, topics
 from qfsitl.telemetry.codec import decode, decode_samples, encode
 
 _STOP = object()
-RATE_WINDOW_S = 0.25  # arrival rate measured over this window
-DEFER_ABOVE_BYTES_S = 2e6  # above this arrival rate, writing waits (see Recorder._run)
+RATE_WINDOW_S = 1.0  # arrival rate measured over the last second (sliding)
+DEFER_ABOVE_BYTES_S = 1e6  # above this arrival rate, writing waits (see Recorder._run)
+_POLL_S = 0.1  # the writer re-checks the rate at least this often
 DEFAULT_MAX_BUFFER_BYTES = 512 * 2**20
 
 
@@ -263,20 +265,21 @@ class Recorder:
 
         Writing MCAP costs ~6 µs a sample of Python; at lockstep speed (~40k samples/s) that
         is CPU the simulation needs (measured: it halves a lockstep run on two cores). So
-        while more than ``DEFER_ABOVE_BYTES_S`` arrive, payloads wait in memory (as they came:
-        ~300 B a sample) and are written once the rate drops (a lockstep burst ended), when
-        ``max_buffer_bytes`` are waiting, or when :meth:`stop` is called. A real-time run
-        (~0.5 MB/s) is written as it arrives.
+        while more than ``DEFER_ABOVE_BYTES_S`` arrived over the last ``RATE_WINDOW_S``,
+        payloads wait in memory (as they came: ~300 B a sample) and are written once the rate
+        drops (a lockstep burst ended), when ``max_buffer_bytes`` are waiting, or when
+        :meth:`stop` is called. A real-time run (~0.5 MB/s) is written as it arrives. The
+        window slides, so a burst of large batched payloads (publishers flush every 250 ms
+        under load) does not look like a pause.
         """
         get = self._queue.get
         backlog: list[tuple[str, bytes, int]] = []
         backlog_bytes = 0
-        window_start = time.monotonic()
+        arrivals: collections.deque[tuple[float, int]] = collections.deque()
         window_bytes = 0
-        rate = 0.0
         while True:
             try:
-                item = get(timeout=RATE_WINDOW_S)
+                item = get(timeout=_POLL_S)
             except queue.Empty:
                 item = None
             if item is _STOP:
@@ -287,10 +290,11 @@ class Recorder:
             if item is not None:
                 backlog.append(item)
                 backlog_bytes += len(item[1])
+                arrivals.append((now, len(item[1])))
                 window_bytes += len(item[1])
-            if now - window_start >= RATE_WINDOW_S:
-                rate = window_bytes / (now - window_start)
-                window_start, window_bytes = now, 0
+            while arrivals and arrivals[0][0] < now - RATE_WINDOW_S:
+                window_bytes -= arrivals.popleft()[1]
+            rate = window_bytes / RATE_WINDOW_S
             if rate <= DEFER_ABOVE_BYTES_S or backlog_bytes >= self.max_buffer_bytes:
                 for waiting in backlog:
                     self._write(*waiting)
