@@ -248,6 +248,20 @@ def test_publisher_flushes_often_when_quiet_and_seldom_when_busy() -> None:
     assert len(busy.puts) <= 12, busy.puts
 
 
+def test_numpy_views_orjson_refuses_are_sent_as_lists() -> None:
+    fake = _FakeSession()
+    fake.release.set()
+    pub = TelemetryPublisher(fake, "v", "test")  # type: ignore[arg-type]
+    strided = np.arange(6.0)[::2]  # not C-contiguous
+    big_endian = np.array([1.0, 2.0, 3.0], dtype=">f8")
+    assert pub.publish("ideal", 0.0, pos_m=strided)
+    assert pub.publish("ideal", 0.1, pos_m=big_endian)
+    assert pub.close(5)
+    got = [p for d in fake.sink for p in codec.decode_samples(d)]
+    assert [p["pos_m"] for p in got] == [[0.0, 2.0, 4.0], [1.0, 2.0, 3.0]]
+    assert pub.stats()["errors"] == 0
+
+
 def test_status_reports_rates_and_counters() -> None:
     sent: list[bytes] = []
     fake = _FakeSession()

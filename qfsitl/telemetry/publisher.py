@@ -17,7 +17,7 @@ of its real-time factor with 20–100 ms flushes and ≈ 5 % with 250 ms (``benc
 If ``queue_size`` samples are pending or in flight the sample is dropped and counted (its
 ``seq`` is consumed, so subscribers see the gap). ``publish()`` may be called from several
 threads (a lock keeps ``seq`` and order consistent). Fields are encoded when ``publish()`` is
-called: numpy arrays are converted there.
+called (numpy arrays as they are, by orjson; others as lists).
 """
 
 from __future__ import annotations
@@ -97,7 +97,8 @@ class TelemetryPublisher:
         self._session = session
         self._clock = clock
         self._max = int(queue_size)
-        self._decimate = {t: max(1, int(n)) for t, n in (decimate or {}).items()}
+        self._decimate = {t: max(1, int(n)) for t, n in (decimate or {}).items() if int(n) > 1}
+        self._schemas = {name: (t.schema, t.version) for name, t in topics.TOPICS.items()}
         self._keys = {t: topics.key(vehicle, t) for t in topics.TOPICS}
         self._calls: dict[str, int] = dict.fromkeys(topics.TOPICS, 0)
         self._seq: dict[str, int] = dict.fromkeys(topics.TOPICS, 0)
@@ -145,14 +146,12 @@ class TelemetryPublisher:
             if topic not in self._calls:
                 raise KeyError(topic)
             return False
-        for name, value in fields.items():
-            if hasattr(value, "tolist"):
-                fields[name] = _to_jsonable(value)
-        t = topics.TOPICS[topic]
+        schema, version = self._schemas[topic]
         with self._lock:
             n = self._calls[topic]
             self._calls[topic] = n + 1
-            if n % self._decimate.get(topic, 1):
+            every = self._decimate.get(topic)
+            if every is not None and n % every:
                 return False
             seq = self._seq[topic]
             self._seq[topic] = seq + 1
@@ -161,23 +160,26 @@ class TelemetryPublisher:
                 self._dropped[topic] += 1
                 return False
             payload = {
-                "schema": t.schema,
-                "version": t.version,
+                "schema": schema,
+                "version": version,
                 "seq": seq,
                 "t_sim_s": t_sim_s,
                 "t_wall_s": self._clock(),
                 "vehicle": self.vehicle,
                 "source": self.source,
+                **fields,
             }
-            payload.update(fields)
             try:
                 data = encode(payload)
-            except (TypeError, ValueError) as exc:
-                self._errors += 1
-                if topic not in self._warned:
-                    self._warned.add(topic)
-                    _log.warning("telemetry %s/%s not sent: %s", self.vehicle, topic, exc)
-                return False
+            except (TypeError, ValueError):
+                try:  # e.g. a numpy view orjson will not take as it is: plain lists
+                    data = encode({k: _to_jsonable(v) for k, v in payload.items()})
+                except (TypeError, ValueError) as exc:
+                    self._errors += 1
+                    if topic not in self._warned:
+                        self._warned.add(topic)
+                        _log.warning("telemetry %s/%s not sent: %s", self.vehicle, topic, exc)
+                    return False
             if depth >= self._high_water:
                 self._high_water = depth + 1
             self._enqueued += 1
