@@ -9,10 +9,11 @@ itself never drops.
 
 The period adapts to the load: ``batch_period_s`` (20 ms) while samples come slower than
 ``busy_rate_hz`` (a real-time run: ~1k samples/s, so a live monitor lags ≤ 20 ms),
-``busy_batch_period_s`` (250 ms) when faster (a lockstep run: ~20k samples/s a process). Every flush
-wakes the thread, takes the GIL from the control loop and makes zenoh's own threads (and each
-subscriber's) wake: measured on two cores, a recorder attached to a lockstep run cost 15–20 %
-of its real-time factor with 20–100 ms flushes and ≈ 5 % with 250 ms (``bench/telemetry.py``).
+``busy_batch_period_s`` (250 ms) when faster (a lockstep run: 15–20k samples/s a process).
+Every flush wakes the thread, takes the GIL from the control loop and makes zenoh's own
+threads (and each subscriber's) wake: measured on two cores, a recorder attached to a
+lockstep run cost 15–20 % of its real-time factor with 20–100 ms flushes, and −4…8 % (noise
+included) with 250 ms (``bench/telemetry.py``).
 
 If ``queue_size`` samples are pending or in flight the sample is dropped and counted (its
 ``seq`` is consumed, so subscribers see the gap). ``publish()`` may be called from several
@@ -307,7 +308,7 @@ class TelemetryPublisher:
         ``busy_rate_hz`` or faster since the previous flush, else ``batch_period_s``."""
         max_batch = self.max_batch
         period = self.batch_period_s
-        last = time.monotonic()
+        since, counted = time.monotonic(), 0  # the rate is judged over >= half a period
         while True:
             self._wake.wait(period)
             self._wake.clear()
@@ -316,11 +317,12 @@ class TelemetryPublisher:
                 taken = {t: b for t, b in self._pending.items() if b}
                 for t in taken:
                     self._pending[t] = []
+            counted += sum(len(b) for b in taken.values())
             now = time.monotonic()
-            rate_hz = sum(len(b) for b in taken.values()) / max(now - last, 1e-6)
-            last = now
-            busy = rate_hz >= self.busy_rate_hz
-            period = self.busy_batch_period_s if busy else self.batch_period_s
+            if now - since >= 0.5 * self.batch_period_s:  # not after an early flush()
+                busy = counted / (now - since) >= self.busy_rate_hz
+                period = self.busy_batch_period_s if busy else self.batch_period_s
+                since, counted = now, 0
             for topic, batch in taken.items():
                 for i in range(0, len(batch), max_batch):
                     self._send(topic, batch[i:i + max_batch])
