@@ -16,6 +16,7 @@ Every process is stopped by pid, with timeouts.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
@@ -148,11 +149,12 @@ def lockstep_rtf(
     n = _udp_instance()
     tel = ["--no-telemetry"] if mode == "off" else []
     veh_cpu, off_cpu = placement.cpu_options(n) if pinned else ([], [])
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
         out = Path(tmp) / "run.mcap"
         rec = None
         if mode == "recorded":
             rec = _start("qfsitl", "record", "--out", str(out), "--vehicle", f"quad{n}")
+            stack.callback(_stop, rec)  # stopped by pid whatever happens below
             assert rec.stderr is not None
             while "recording" not in rec.stderr.readline():
                 if rec.poll() is not None:
@@ -183,13 +185,9 @@ def lockstep_rtf(
         result: dict[str, Any] = {"rtf": float(m.group(1)), "flight_s": flight_s}
         if rec is not None:
             result["recorder_cpu_s"] = rec_cpu_s
-        if rec is not None:
-            try:
-                time.sleep(0.5)
-                rec.send_signal(signal.SIGINT)
-                rec.communicate(timeout=TIMEOUT_S)
-            finally:
-                _stop(rec)
+            time.sleep(0.5)
+            rec.send_signal(signal.SIGINT)
+            rec.communicate(timeout=TIMEOUT_S)
             published: dict[str, int] = {}
             for _src, text in REPORT_RE.findall(veh_out + veh_err + off_out + off_err):
                 for topic, c in json.loads(text)["published"].items():
