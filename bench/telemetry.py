@@ -247,7 +247,8 @@ def lockstep_rounds(repeat: int, pinned: bool) -> dict[str, list[dict[str, Any]]
     slow spell of the machine does not fall on one mode only."""
     runs: dict[str, list[dict[str, Any]]] = {m: [] for m in MODES}
     for i in range(repeat):
-        order = MODES[i % 3:] + MODES[:i % 3]
+        k = i % len(MODES)
+        order = MODES[k:] + MODES[:k]
         for mode in order:
             r = lockstep_rtf(mode, pinned)
             runs[mode].append(r)

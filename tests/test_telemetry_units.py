@@ -194,28 +194,6 @@ def test_decimate_numpy_and_nan(session_pair: tuple[zenoh.Session, zenoh.Session
     jsonschema.validate(got[1], topics.json_schema("state"))
 
 
-class _TimedPublisher:
-    """Stands in for a zenoh publisher: keeps (wall time, samples) of every put."""
-
-    def __init__(self, puts: list[tuple[float, int]]) -> None:
-        self.puts = puts
-        self.matching_status = True
-
-    def put(self, data: bytes) -> None:
-        self.puts.append((time.monotonic(), len(codec.decode_samples(data))))
-
-    def undeclare(self) -> None:
-        pass
-
-
-class _TimedSession:
-    def __init__(self) -> None:
-        self.puts: list[tuple[float, int]] = []
-
-    def declare_publisher(self, _key: str, **_kw: Any) -> _TimedPublisher:
-        return _TimedPublisher(self.puts)
-
-
 def _publish_paced(pub: TelemetryPublisher, rate_hz: float, duration_s: float) -> int:
     """Publish ``ideal`` samples at about ``rate_hz`` for ``duration_s``, in 10 ms chunks."""
     n = 0
@@ -231,7 +209,9 @@ def _publish_paced(pub: TelemetryPublisher, rate_hz: float, duration_s: float) -
 def test_publisher_flushes_often_when_quiet_and_seldom_when_busy() -> None:
     """Below ``busy_rate_hz`` a flush every ``batch_period_s`` (live latency); above, every
     ``busy_batch_period_s`` (few wakeups: what keeps a lockstep run fast)."""
-    quiet, busy = _TimedSession(), _TimedSession()
+    quiet, busy = _FakeSession(), _FakeSession()
+    quiet.release.set()
+    busy.release.set()
     pub = TelemetryPublisher(quiet, "v", "test", batch_period_s=0.02,  # type: ignore[arg-type]
                              busy_batch_period_s=0.25, busy_rate_hz=5000)
     n_quiet = _publish_paced(pub, 100.0, 1.0)
@@ -240,12 +220,14 @@ def test_publisher_flushes_often_when_quiet_and_seldom_when_busy() -> None:
                              busy_batch_period_s=0.25, busy_rate_hz=5000)
     n_busy = _publish_paced(pub, 20000.0, 1.0)
     assert pub.close(5)
-    assert sum(k for _t, k in quiet.puts) == n_quiet and sum(k for _t, k in busy.puts) == n_busy
+    per_put = {name: [len(codec.decode_samples(d)) for d in fake.sink]
+               for name, fake in (("quiet", quiet), ("busy", busy))}
+    assert sum(per_put["quiet"]) == n_quiet and sum(per_put["busy"]) == n_busy
     # quiet: 100 Hz x 20 ms = 2 samples a flush (a 250 ms period would give 25)
-    assert n_quiet / len(quiet.puts) < 8
+    assert n_quiet / len(per_put["quiet"]) < 8
     # busy: 1 s / 250 ms = 4 flushes, + the first (20 ms) and the last (close); 20 ms
     # flushes would be 50
-    assert len(busy.puts) <= 12, busy.puts
+    assert len(per_put["busy"]) <= 12, per_put["busy"]
 
 
 def test_numpy_views_orjson_refuses_are_sent_as_lists() -> None:
