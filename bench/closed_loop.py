@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from qfsitl.compose import blocks as setup
+from qfsitl.compose.closed_loop import build_vehicle, simulate
 from qfsitl.mission import load_mission
-from qfsitl.sim import setup
-from qfsitl.sim.closed_loop import build_vehicle, simulate
 from sim_vehicle import dynamics
 from sim_vehicle.wind import NO_WIND
 
@@ -67,7 +67,7 @@ def main() -> None:
             vehicle.measure()
 
     t_control = best_of(3, control_periods) / k_max
-    sub = setup.physics_substeps(mission)
+    sub = mission.physics_steps_per_control
     rate = mission.controller.rate_hz
     print(f"closed loop, {mission.name}: {rtf:8.1f}x real time  (target {TARGET_RTF:.0f}x: "
           f"{rtf / TARGET_RTF:.2f} of it; runs {', '.join(f'{r:.0f}' for r in rtfs)})")

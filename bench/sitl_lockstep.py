@@ -36,8 +36,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from qfsitl.sim import placement, ports
-from qfsitl.sim.launcher import stop
+from qfsitl.apps.run import stop
+from qfsitl.runtime import placement, ports
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "missions" / "steps.yaml"
@@ -189,6 +189,8 @@ def work_split() -> dict[str, float]:
     """Work per period (s) of each side, on the lockstep's critical path and alongside it:
     the apps' code without sockets, closed in one process (the vehicle's frames decoded by
     the offboard's code and its command decoded back)."""
+    from qfsitl.compose import blocks as setup
+    from qfsitl.compose.closed_loop import build_vehicle
     from qfsitl.math.rotations import euler_to_quat, quat_conj, quat_rotate, quat_to_euler
     from qfsitl.mavlink.codec import MavCodec
     from qfsitl.mavlink.state_link import (
@@ -200,13 +202,11 @@ def work_split() -> dict[str, float]:
         state_from_odometry,
     )
     from qfsitl.mission import load_mission
-    from qfsitl.sim import setup
-    from qfsitl.sim.closed_loop import build_vehicle
 
     mission = load_mission(MISSION)
     veh = build_vehicle(mission)
     side = setup.build_control_side(mission, veh.params)
-    n_sub = setup.physics_substeps(mission)
+    n_sub = mission.physics_steps_per_control
     vcodec, ocodec = MavCodec(1), MavCodec(1, 191)
     enc = StateEncoder(vcodec.mav)
     act = ActuatorEncoder(ocodec.mav, side.controller.estimates.omega_max_rad_s)
@@ -262,8 +262,8 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=2, help="SITL flights per setting (best)")
     ap.add_argument("--pings", type=int, default=5000, help="round trips per ping-pong run")
     args = ap.parse_args()
+    from qfsitl.compose.closed_loop import simulate
     from qfsitl.mission import load_mission
-    from qfsitl.sim.closed_loop import simulate
 
     mission = load_mission(MISSION)
     rate = mission.controller.rate_hz

@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT))
 
 from mcap.reader import make_reader  # noqa: E402
 
-from qfsitl.sim import placement, ports  # noqa: E402
+from qfsitl.runtime import placement, ports  # noqa: E402
 from qfsitl.telemetry import topics  # noqa: E402
 
 TIMEOUT_S = 300.0
@@ -68,7 +68,7 @@ def throughput(count: int = 5000, rate_hz: float = 0.0) -> dict[str, dict[str, A
     port = ports.free_tcp_port()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.mcap"
-        rec = _start("qfsitl.telemetry.cli", "record", "--out", str(out), "--zenoh-connect",
+        rec = _start("qfsitl.apps.telemetry_tools", "record", "--out", str(out), "--zenoh-connect",
                      str(port))  # fmt: skip
         try:
             assert rec.stderr is not None

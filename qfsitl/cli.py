@@ -8,12 +8,12 @@ import sys
 
 # modules with a ``register(subparsers)`` function, in the order shown by --help
 COMMAND_MODULES = (
-    "qfsitl.sim.cli",
-    "sim_vehicle.cli",
-    "qfsitl.offboard.cli",
-    "qfsitl.sim.launcher",
-    "qfsitl.telemetry.cli",
-    "qfsitl.analysis.cli",
+    "qfsitl.apps.simulate",
+    "qfsitl.apps.vehicle",
+    "qfsitl.apps.offboard.cli",
+    "qfsitl.apps.run",
+    "qfsitl.apps.telemetry_tools",
+    "qfsitl.apps.analysis_tools",
 )
 
 

@@ -16,23 +16,28 @@ from typing import NamedTuple
 
 import numpy as np
 
-from qfsitl.math.rotations import quat_conj, quat_rotate, quat_to_euler
+from qfsitl.math.rotations import quat_conj, quat_rotate, quat_to_euler, specific_force_body
 
 Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True)
 class SensorConfig:
-    """Noise standard deviations; ``noise=False`` gives the truth."""
+    """Noise standard deviations; ``noise=False`` gives the truth. The defaults are the
+    mission schema's (``qfsitl.mission.schema.Sensors``); ``NO_NOISE`` reports the truth."""
 
-    noise: bool = True
-    position_std_m: float = 0.002
-    velocity_std_m_s: float = 0.005
-    attitude_std_rad: float = 0.001
-    rate_std_rad_s: float = 0.002
-    accel_std_m_s2: float = 0.05
-    baro_std_pa: float = 1.0
-    mag_std_gauss: float = 0.002
+    noise: bool
+    position_std_m: float
+    velocity_std_m_s: float
+    attitude_std_rad: float
+    rate_std_rad_s: float
+    accel_std_m_s2: float
+    baro_std_pa: float
+    mag_std_gauss: float
+
+
+#: Sensors that report the true state.
+NO_NOISE = SensorConfig(False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 class Measurement(NamedTuple):
@@ -120,10 +125,9 @@ class SensorModel:
         c = self.config
         n = 1.0 if c.noise else 0.0
         gauss = self._rng.gauss
-        q_inv = quat_conj((y[6], y[7], y[8], y[9]))
-        ax, ay, az = accel_world_m_s2
-        f = quat_rotate(q_inv, (ax, ay, az + gravity_m_s2))  # specific force, body
-        mag = quat_rotate(q_inv, MAG_WORLD_NWU_GAUSS)
+        q = (y[6], y[7], y[8], y[9])
+        f = specific_force_body(q, accel_world_m_s2, gravity_m_s2)
+        mag = quat_rotate(quat_conj(q), MAG_WORLD_NWU_GAUSS)
         alt = y[2]
         pressure_pa = 101325.0 * (1.0 - 2.25577e-5 * alt) ** 5.25588 + n * gauss(0.0, c.baro_std_pa)
         return ImuSample(
@@ -137,4 +141,4 @@ class SensorModel:
         )
 
 
-__all__ = ["ImuSample", "Measurement", "SensorConfig", "SensorModel"]
+__all__ = ["NO_NOISE", "ImuSample", "Measurement", "SensorConfig", "SensorModel"]

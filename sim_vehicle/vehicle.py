@@ -13,7 +13,7 @@ import numpy as np
 from qfsitl.math.rotations import euler_to_quat, quat_to_euler
 from sim_vehicle import dynamics
 from sim_vehicle.params import VehicleParams
-from sim_vehicle.sensors import ImuSample, Measurement, SensorConfig, SensorModel
+from sim_vehicle.sensors import NO_NOISE, ImuSample, Measurement, SensorConfig, SensorModel
 from sim_vehicle.wind import NO_WIND, WindConfig
 
 Vec3 = tuple[float, float, float]
@@ -42,7 +42,7 @@ class Vehicle:
         params: VehicleParams,
         *,
         physics_rate_hz: float = 1000.0,
-        sensors: SensorConfig | None = None,
+        sensors: SensorConfig | None = None,  # None: the truth
         wind: WindConfig | None = None,
         seed: int = 0,
     ) -> None:
@@ -50,7 +50,7 @@ class Vehicle:
         self.dt_s = 1.0 / physics_rate_hz
         self._p = dynamics.param_vector(params)
         self._wind = wind.vector() if wind is not None else NO_WIND.copy()
-        self._sensors = SensorModel(sensors or SensorConfig(), seed)
+        self._sensors = SensorModel(sensors or NO_NOISE, seed)
         self._y = np.zeros(dynamics.STATE_SIZE)
         self._cmd = np.zeros(4)
         self._lo, self._hi = params.omega_min_rad_s, params.omega_max_rad_s

@@ -11,12 +11,14 @@ Vec3 = tuple[float, float, float]
 
 @dataclass(frozen=True)
 class WindConfig:
-    """F_drag = c (w(t) - v), w(t) = mean + gust · sin(2π t / period); paper E-frame (NWU)."""
+    """F_drag = c (w(t) - v), w(t) = mean + gust · sin(2π t / period); paper E-frame (NWU).
 
-    velocity_m_s: Vec3 = (0.0, 0.0, 0.0)
-    gust_amplitude_m_s: Vec3 = (0.0, 0.0, 0.0)
-    gust_period_s: float = 5.0
-    drag_coefficient_n_s_m: float = 0.1
+    The defaults are the mission schema's (``qfsitl.mission.schema.Wind``)."""
+
+    velocity_m_s: Vec3
+    gust_amplitude_m_s: Vec3
+    gust_period_s: float
+    drag_coefficient_n_s_m: float
 
     def vector(self) -> np.ndarray:
         """The layout ``sim_vehicle.dynamics`` reads (drag 0 switches the model off)."""

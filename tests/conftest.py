@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from qfsitl.compose.closed_loop import RunResult, simulate
 from qfsitl.mission import load_mission
-from qfsitl.sim.closed_loop import RunResult, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from qfsitl.sim import ports
-from qfsitl.sim.launcher import stop
+from qfsitl.apps.run import stop
+from qfsitl.runtime import ports
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
@@ -42,7 +42,7 @@ def assert_same_metrics(metrics: dict, reference: dict,
 
 
 def free_instance() -> int:
-    """An instance whose ports (and its neighbours', see ``qfsitl.sim.ports``) are free."""
+    """An instance whose ports (and its neighbours', see ``qfsitl.runtime.ports``) are free."""
     return ports.free_instance(_next_instance)
 
 

@@ -16,7 +16,7 @@ import yaml
 import zenoh
 
 from qfsitl.cli import build_parser
-from qfsitl.sim.ports import free_tcp_port as free_port
+from qfsitl.runtime.ports import free_tcp_port as free_port
 from tests.zenoh_relay import relay_once
 
 DOCKER = Path(__file__).resolve().parents[1] / "docker"

@@ -6,14 +6,16 @@ import math
 
 import numpy as np
 
+from qfsitl.compose.vehicle import sensor_config
 from qfsitl.math.rotations import euler_to_quat
+from qfsitl.mission.schema import Sensors
 from sim_vehicle import dynamics
 from sim_vehicle.params import VehicleParams, load_params
-from sim_vehicle.sensors import SensorConfig
+from sim_vehicle.sensors import NO_NOISE
 from sim_vehicle.vehicle import Vehicle
 from sim_vehicle.wind import NO_WIND, WindConfig
 
-P = VehicleParams()
+P = VehicleParams.default()
 
 
 def state(euler=(0.0, 0.0, 0.0), omega=(0.0, 0.0, 0.0), rotors=(0.0,) * 4, z=5.0):
@@ -60,7 +62,7 @@ def test_derivative_is_eqs_1_to_3():
 
 
 def test_hover_is_an_equilibrium():
-    v = Vehicle(P, sensors=SensorConfig(noise=False))
+    v = Vehicle(P, sensors=NO_NOISE)
     v.reset((0.0, 0.0, 2.0), 0.3)
     w = P.hover_omega_rad_s
     for _ in range(1000):
@@ -71,7 +73,7 @@ def test_hover_is_an_equilibrium():
 
 
 def test_free_fall_lands_and_never_sinks():
-    v = Vehicle(P, sensors=SensorConfig(noise=False))
+    v = Vehicle(P, sensors=NO_NOISE)
     v.reset((0.0, 0.0, 1.0), 0.0)
     v.advance((0.0,) * 4, 200)  # 0.2 s of free fall: z = 1 - g t²/2 (motors spin down)
     assert v.state().pos_m[2] < 1.0 - 0.5 * 9.81 * 0.19**2
@@ -83,7 +85,7 @@ def test_free_fall_lands_and_never_sinks():
 
 
 def test_resting_on_ground_then_takeoff():
-    v = Vehicle(P, sensors=SensorConfig(noise=False))
+    v = Vehicle(P, sensors=NO_NOISE)
     v.reset((0.0, 0.0, 0.0), 0.0)
     v.advance((100.0,) * 4, 500)  # below hover: stays down
     assert v.state().pos_m[2] == 0.0 and v.on_ground
@@ -102,7 +104,7 @@ def test_gyroscopic_term_couples_roll_into_pitch():
 
 
 def test_motor_lag_is_first_order():
-    v = Vehicle(P, sensors=SensorConfig(noise=False))
+    v = Vehicle(P, sensors=NO_NOISE)
     v.reset((0.0, 0.0, 50.0), 0.0)
     w0 = P.hover_omega_rad_s
     tau = P.motor_time_constant_s
@@ -112,7 +114,7 @@ def test_motor_lag_is_first_order():
 
 
 def test_nan_and_inf_commands_are_refused():
-    v = Vehicle(P, sensors=SensorConfig(noise=False))
+    v = Vehicle(P, sensors=NO_NOISE)
     v.reset((0.0, 0.0, 2.0), 0.0)
     w = P.hover_omega_rad_s
     v.advance((w, w, w, w), 4)
@@ -123,8 +125,8 @@ def test_nan_and_inf_commands_are_refused():
 
 
 def test_constant_wind_pushes_with_drag():
-    wind = WindConfig(velocity_m_s=(2.0, 0.0, 0.0), drag_coefficient_n_s_m=0.1)
-    v = Vehicle(P, sensors=SensorConfig(noise=False), wind=wind)
+    wind = WindConfig((2.0, 0.0, 0.0), (0.0, 0.0, 0.0), 5.0, 0.1)
+    v = Vehicle(P, sensors=NO_NOISE, wind=wind)
     v.reset((0.0, 0.0, 5.0), 0.0)
     w = P.hover_omega_rad_s
     v.advance((w, w, w, w), 10)
@@ -133,19 +135,19 @@ def test_constant_wind_pushes_with_drag():
 
 def test_sensors_are_seeded_and_switchable():
     def samples(seed, noise=True):
-        v = Vehicle(P, sensors=SensorConfig(noise=noise), seed=seed)
+        v = Vehicle(P, sensors=sensor_config(Sensors(noise=noise)), seed=seed)
         v.reset((0.0, 0.0, 2.0), 0.0)
         return np.array([v.measure().pos_m for _ in range(2000)])
 
     a, b, c = samples(1), samples(1), samples(2)
     assert np.array_equal(a, b) and not np.array_equal(a, c)
     std = (a - [0.0, 0.0, 2.0]).std(axis=0)
-    assert np.allclose(std, SensorConfig().position_std_m, rtol=0.1)
+    assert np.allclose(std, Sensors().position_std_m, rtol=0.1)
     assert np.array_equal(samples(1, noise=False), np.tile([0.0, 0.0, 2.0], (2000, 1)))
 
 
 def test_imu_reads_gravity_at_rest():
-    v = Vehicle(P, sensors=SensorConfig(noise=False))
+    v = Vehicle(P, sensors=NO_NOISE)
     v.reset((0.0, 0.0, 2.0), 0.0)
     w = P.hover_omega_rad_s
     v.advance((w, w, w, w), 4)
@@ -155,9 +157,11 @@ def test_imu_reads_gravity_at_rest():
 
 
 def test_parameter_file_defaults_are_table_one(tmp_path):
-    assert load_params(None) == VehicleParams()
-    from sim_vehicle.params import DEFAULT_PARAMS_FILE
-    assert load_params(DEFAULT_PARAMS_FILE) == VehicleParams()
+    assert load_params(None) == VehicleParams.default()
+    p = VehicleParams.default()  # the paper's Table I
+    assert (p.mass_kg, p.ixx_kg_m2, p.iyy_kg_m2, p.izz_kg_m2) == (0.5, 5e-3, 5e-3, 9e-3)
+    assert (p.jm_kg_m2, p.drag_factor_n_m_s2, p.thrust_factor_n_s2, p.arm_length_m) == (
+        3.4e-5, 1.1e-5, 7.2e-5, 0.25)
     f = tmp_path / "p.yaml"
     f.write_text("mass_kg: 0.6\n")
     assert load_params(f).mass_kg == 0.6

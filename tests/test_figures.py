@@ -11,10 +11,11 @@ import math
 import numpy as np
 import pytest
 
-from qfsitl.control.controller import POSITION_DESIGN
+from qfsitl.compose.blocks import controller_config
+from qfsitl.compose.closed_loop import simulate
 from qfsitl.control.gains import position_gains
 from qfsitl.mission import load_mission
-from qfsitl.sim.closed_loop import simulate
+from qfsitl.mission.schema import Controller
 from tests.conftest import MISSIONS
 
 
@@ -66,7 +67,7 @@ def test_fig4_inertia_overestimated_three_times(fly):
 def test_fig5_pd_offset_matches_the_error_equation(fly):
     mission = load_mission(MISSIONS / "mass_low_pd.yaml")
     scale = mission.controller.estimates.mass_scale  # m̂ = scale · m
-    kp = position_gains(POSITION_DESIGN, integral=False).kp
+    kp = position_gains(controller_config(Controller()).position, integral=False).kp
     expected = 9.81 * (1.0 / scale - 1.0) / kp  # g (m/m̂ - 1) / kp ≈ 0.85 m
     assert expected == pytest.approx(0.85, abs=0.01)
     sse = fly("mass_low_pd").metrics["axes"]["z"]["steady_state_error_m"]

@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 
 from qfsitl.analysis.identify import fit_second_order, unit_step_response
-from qfsitl.control.controller import ControllerConfig, FlatnessController
+from qfsitl.compose.blocks import controller_config, nominal_estimates
+from qfsitl.control.controller import FlatnessController
 from qfsitl.math.rotations import euler_to_quat
-from qfsitl.sim.setup import nominal_estimates
+from qfsitl.mission.schema import Controller
 from sim_vehicle.params import VehicleParams
-from sim_vehicle.sensors import SensorConfig
+from sim_vehicle.sensors import NO_NOISE
 from sim_vehicle.vehicle import Vehicle
 
 
@@ -28,9 +29,9 @@ def test_fit_recovers_a_known_system():
 
 def attitude_step(axis: int, amplitude_rad: float, params: VehicleParams):
     """The attitude loop alone: MRP PD + mixer on the nonlinear vehicle, thrust = weight."""
-    veh = Vehicle(params, sensors=SensorConfig(noise=False))
+    veh = Vehicle(params, sensors=NO_NOISE)
     veh.reset((0.0, 0.0, 20.0), 0.0)
-    cfg = ControllerConfig()
+    cfg = controller_config(Controller())
     ctrl = FlatnessController(cfg, nominal_estimates(params))
     euler = [0.0, 0.0, 0.0]
     euler[axis] = amplitude_rad
@@ -49,7 +50,7 @@ def attitude_step(axis: int, amplitude_rad: float, params: VehicleParams):
 
 @pytest.mark.parametrize("axis,amp", [(0, 0.1), (1, -0.1), (2, 0.02)])
 def test_attitude_loop_identifies_as_designed(axis, amp):
-    t, y = attitude_step(axis, amp, VehicleParams())  # default motors (5 ms lag) included
+    t, y = attitude_step(axis, amp, VehicleParams.default())  # default motors (5 ms lag) included
     wn_hz, zeta = fit_second_order(t, y, 0.0, amp, guess=(3.0, 0.7))
     assert wn_hz == pytest.approx(4.24, rel=0.05)
     assert zeta == pytest.approx(1.0, rel=0.05)
@@ -58,7 +59,7 @@ def test_attitude_loop_identifies_as_designed(axis, amp):
 def test_attitude_loop_with_ideal_motors_is_the_design_to_one_percent():
     # the gains are placed on the sampled linearized model, so without motor lag the
     # nonlinear loop at 250 Hz must realise the design almost exactly
-    t, y = attitude_step(0, 0.05, VehicleParams(motor_time_constant_s=0.0))
+    t, y = attitude_step(0, 0.05, VehicleParams.default().replace(motor_time_constant_s=0.0))
     wn_hz, zeta = fit_second_order(t, y, 0.0, 0.05, guess=(3.0, 0.7))
     assert wn_hz == pytest.approx(4.24, rel=0.01)
     assert zeta == pytest.approx(1.0, rel=0.01)

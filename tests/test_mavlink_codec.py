@@ -6,7 +6,8 @@ import random
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.mavlink.codec import COUNTER_NAMES, MavCodec, bench_codec, mutate
+from qfsitl.mavlink.codec import COUNTER_NAMES, MavCodec
+from tests.fuzzing import mutate
 
 _OUTCOMES = ("decoded", "bad_crc", "malformed", "unknown", "truncated", "empty")
 
@@ -124,11 +125,3 @@ def test_fuzz_10000_random_and_mutated_datagrams() -> None:
     assert set(c) == set(COUNTER_NAMES)
     assert c["decoded"] > 0 and c["bad_crc"] > 0 and c["malformed"] > 0 and c["truncated"] > 0
     assert [m.get_type() for m in rx.decode(good[0])] == ["HEARTBEAT"]
-
-
-def test_bench_reports_microseconds() -> None:
-    lines: list[str] = []
-    r = bench_codec(400, out=lines.append)
-    assert set(r) == {"pack_us", "parse_us", "parse2_us"}
-    assert all(0.0 < v < 1000.0 for v in r.values())
-    assert lines and "us/frame" in lines[0]

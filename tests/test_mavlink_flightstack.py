@@ -5,19 +5,19 @@ from __future__ import annotations
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import MavCodec
-from qfsitl.mavlink.flightstack import (
+from sim_vehicle.flightstack.commander import (
     FORCE_MAGIC,
     AutoSubMode,
+    Commander,
+    CommanderConfig,
     FailsafePhase,
-    FlightStack,
-    FlightStackConfig,
     MainMode,
     Motion,
     decode_custom_mode,
     encode_custom_mode,
     mode_name,
 )
-from qfsitl.mavlink.streams import StreamScheduler
+from sim_vehicle.flightstack.streams import StreamScheduler
 
 GCS = MavCodec(sysid=255, compid=190)
 VEHICLE = MavCodec(sysid=1, compid=1)
@@ -44,7 +44,7 @@ def set_mode_cmd(main: int, sub: int = 0) -> object:
     return cmd(mavlink.MAV_CMD_DO_SET_MODE, CUSTOM, float(main), float(sub))
 
 
-def stream(fs: FlightStack, t0: float, t1: float, rate_hz: float = 10.0) -> float:
+def stream(fs: Commander, t0: float, t1: float, rate_hz: float = 10.0) -> float:
     """Feed setpoints from t0 to t1 inclusive; returns the last time."""
     t, dt = t0, 1.0 / rate_hz
     while t <= t1 + 1e-9:
@@ -53,7 +53,7 @@ def stream(fs: FlightStack, t0: float, t1: float, rate_hz: float = 10.0) -> floa
     return t - dt
 
 
-def offboard_armed(fs: FlightStack) -> float:
+def offboard_armed(fs: Commander) -> float:
     """Stream, switch to OFFBOARD, arm, take off; returns the time."""
     t = stream(fs, 0.0, 1.2)
     assert fs.handle(set_mode_cmd(MainMode.OFFBOARD), t).ack.result == 0
@@ -72,7 +72,7 @@ def test_custom_mode_encoding_is_px4() -> None:
 
 
 def test_heartbeat_fields() -> None:
-    fs = FlightStack()
+    fs = Commander()
     hb = fs.heartbeat_fields()
     assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -86,7 +86,7 @@ def test_heartbeat_fields() -> None:
 
 
 def test_arm_disarm_acks_go_to_the_sender() -> None:
-    fs = FlightStack()
+    fs = Commander()
     out = fs.handle(arm_cmd(), 0.0)
     ack = out.ack
     assert (ack.command, ack.result) == (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
@@ -97,7 +97,7 @@ def test_arm_disarm_acks_go_to_the_sender() -> None:
 
 
 def test_disarm_in_air_needs_force() -> None:
-    fs = FlightStack()
+    fs = Commander()
     fs.handle(arm_cmd(), 0.0)
     fs.update(0.1, on_ground=False)
     out = fs.handle(arm_cmd(False), 0.2)
@@ -107,7 +107,7 @@ def test_disarm_in_air_needs_force() -> None:
 
 
 def test_offboard_refused_without_stream() -> None:
-    fs = FlightStack()
+    fs = Commander()
     out = fs.handle(set_mode_cmd(MainMode.OFFBOARD), 5.0)
     assert out.ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
     assert out.events[0].kind == "rejected"
@@ -116,10 +116,10 @@ def test_offboard_refused_without_stream() -> None:
 
 
 def test_offboard_needs_one_second_of_stream_faster_than_2hz() -> None:
-    fs = FlightStack()
+    fs = Commander()
     t = stream(fs, 0.0, 0.6)  # too short
     assert fs.handle(set_mode_cmd(MainMode.OFFBOARD), t).ack.result == 1
-    slow = FlightStack()
+    slow = Commander()
     t = stream(slow, 0.0, 3.0, rate_hz=1.5)  # long enough but gaps > 0.5 s
     assert slow.handle(set_mode_cmd(MainMode.OFFBOARD), t).ack.result == 1
     t = stream(fs, 0.7, 1.3)
@@ -131,7 +131,7 @@ def test_offboard_needs_one_second_of_stream_faster_than_2hz() -> None:
 
 
 def test_arming_in_offboard_needs_the_stream() -> None:
-    fs = FlightStack()
+    fs = Commander()
     t = stream(fs, 0.0, 1.2)
     fs.handle(set_mode_cmd(MainMode.OFFBOARD), t)
     out = fs.handle(arm_cmd(), t + 2.0)  # stream stopped
@@ -140,7 +140,7 @@ def test_arming_in_offboard_needs_the_stream() -> None:
 
 
 def test_manual_modes_refused_like_px4_without_rc() -> None:
-    fs = FlightStack()
+    fs = Commander()
     out = fs.handle(set_mode_cmd(MainMode.POSCTL), 0.0)
     assert out.ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
     assert "manual control" in out.events[0].text
@@ -152,7 +152,7 @@ def test_manual_modes_refused_like_px4_without_rc() -> None:
 
 
 def test_unknown_command_unsupported_and_foreign_target_ignored() -> None:
-    fs = FlightStack()
+    fs = Commander()
     out = fs.handle(cmd(mavlink.MAV_CMD_NAV_TAKEOFF), 0.0)
     assert out.ack.result == mavlink.MAV_RESULT_UNSUPPORTED
     assert out.ack.command == mavlink.MAV_CMD_NAV_TAKEOFF
@@ -164,7 +164,7 @@ def test_unknown_command_unsupported_and_foreign_target_ignored() -> None:
 
 
 def test_request_message_and_capabilities() -> None:
-    fs = FlightStack()
+    fs = Commander()
     out = fs.handle(cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, 148.0), 0.0)
     assert out.ack.result == 0 and out.send_now == [148]
     out = fs.handle(cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, 300.0), 0.0)  # PROTOCOL_VERSION
@@ -175,7 +175,7 @@ def test_request_message_and_capabilities() -> None:
 
 def test_message_interval_commands() -> None:
     streams = StreamScheduler()
-    fs = FlightStack(streams=streams)
+    fs = Commander(streams=streams)
     att = mavlink.MAVLINK_MSG_ID_ATTITUDE
     out = fs.handle(cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(att), 100_000.0), 0.0)
     assert out.ack.result == 0 and streams.interval_us(att) == 100_000
@@ -186,13 +186,13 @@ def test_message_interval_commands() -> None:
     assert out.ack.result == 0 and streams.interval_s(att) is None
     out = fs.handle(cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 9999.0, 1000.0), 0.0)
     assert out.ack.result == mavlink.MAV_RESULT_DENIED
-    no_streams = FlightStack()
+    no_streams = Commander()
     out = no_streams.handle(cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(att), 0.0), 0.0)
     assert out.ack.result == mavlink.MAV_RESULT_UNSUPPORTED
 
 
 def test_command_int_and_set_mode_message() -> None:
-    fs = FlightStack()
+    fs = Commander()
     ci = wire(
         mavlink.MAVLink_command_int_message(
             1, 1, 0, mavlink.MAV_CMD_DO_SET_MODE, 0, 0, CUSTOM, 4.0, 6.0, 0.0, 0, 0, 0.0
@@ -205,7 +205,7 @@ def test_command_int_and_set_mode_message() -> None:
 
 
 def test_failsafe_level_descend_land_disarm() -> None:
-    fs = FlightStack()
+    fs = Commander()
     t_last = offboard_armed(fs)
     assert fs.motion is Motion.EXTERNAL
     assert fs.update(t_last + 0.4, on_ground=False) == []  # within the 0.5 s timeout
@@ -231,7 +231,7 @@ def test_failsafe_level_descend_land_disarm() -> None:
 
 
 def test_offboard_reentry_clears_failsafe() -> None:
-    fs = FlightStack()
+    fs = Commander()
     t = offboard_armed(fs)
     fs.update(t + 0.6, on_ground=False)
     assert fs.in_failsafe
@@ -244,7 +244,7 @@ def test_offboard_reentry_clears_failsafe() -> None:
 
 
 def test_configurable_timeout_and_param_hook() -> None:
-    fs = FlightStack(FlightStackConfig(setpoint_timeout_s=2.0))
+    fs = Commander(CommanderConfig(setpoint_timeout_s=2.0))
     t = offboard_armed(fs)
     assert fs.update(t + 1.5, on_ground=False) == []
     assert fs.apply_param("COM_OF_LOSS_T", 1.0) and fs.config.setpoint_timeout_s == 1.0
@@ -253,7 +253,7 @@ def test_configurable_timeout_and_param_hook() -> None:
 
 
 def test_auto_disarm_preflight_and_after_landing() -> None:
-    fs = FlightStack()
+    fs = Commander()
     fs.handle(arm_cmd(), 0.0)
     assert fs.update(9.9, on_ground=True) == []
     assert [e.kind for e in fs.update(10.0, on_ground=True)] == ["disarmed"]
@@ -265,7 +265,7 @@ def test_auto_disarm_preflight_and_after_landing() -> None:
 
 
 def test_land_command_and_landed_state() -> None:
-    fs = FlightStack()
+    fs = Commander()
     fs.handle(arm_cmd(), 0.0)
     fs.update(0.5, on_ground=False)
     assert fs.landed_state() == mavlink.MAV_LANDED_STATE_IN_AIR and fs.motion is Motion.HOLD
@@ -278,7 +278,7 @@ def test_land_command_and_landed_state() -> None:
 
 
 def test_emergency_status() -> None:
-    fs = FlightStack()
+    fs = Commander()
     fs.handle(arm_cmd(), 0.0)
     (ev,) = fs.trigger_emergency(0.1, "state diverged")
     assert ev.severity == mavlink.MAV_SEVERITY_EMERGENCY

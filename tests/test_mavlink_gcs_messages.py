@@ -9,8 +9,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink import gcs_messages as gm
 from qfsitl.mavlink.codec import MavCodec
-from qfsitl.mavlink.flightstack import FlightStack
 from qfsitl.mavlink.frames import DEFAULT_HOME, euler_zyx_to_quat
+from sim_vehicle.flightstack.commander import Commander
 
 VEHICLE = MavCodec()
 GCS = MavCodec(sysid=255, compid=190)
@@ -112,7 +112,7 @@ def test_autopilot_version_capabilities() -> None:
 
 
 def test_heartbeat_sys_status_extended_home() -> None:
-    fs = FlightStack()
+    fs = Commander()
     hb = over_the_wire(gm.heartbeat(fs.heartbeat_fields()))
     assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4)
     assert hb.custom_mode == fs.custom_mode and hb.mavlink_version == 3
@@ -127,7 +127,7 @@ def test_heartbeat_sys_status_extended_home() -> None:
 
 
 def test_builder_covers_every_buildable_id_and_all_pack() -> None:
-    fs = FlightStack()
+    fs = Commander()
     b = gm.GcsMessageBuilder()
     snap = gm.VehicleSnapshot(
         t_s=3.0, pos_nwu_m=(1.0, -2.0, 4.0), vel_nwu_m_s=(100.0, -400.0, 50.0),  # saturates
@@ -152,12 +152,12 @@ def test_statustext_is_cut_to_50_bytes() -> None:
 
 def test_gcs_connection_sequence_through_all_services() -> None:
     """What QGroundControl/MAVSDK do on connect, dispatched the way the vehicle app will."""
-    from qfsitl.mavlink.missions import EmptyMissionServer
-    from qfsitl.mavlink.params import ParameterServer
-    from qfsitl.mavlink.streams import StreamScheduler
+    from sim_vehicle.flightstack.missions import EmptyMissionServer
+    from sim_vehicle.flightstack.parameters import ParameterServer
+    from sim_vehicle.flightstack.streams import StreamScheduler
 
     streams = StreamScheduler()
-    fs = FlightStack(streams=streams)
+    fs = Commander(streams=streams)
     params, missions, builder = ParameterServer(), EmptyMissionServer(), gm.GcsMessageBuilder()
     snap = gm.VehicleSnapshot(t_s=1.0)
 

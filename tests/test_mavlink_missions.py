@@ -6,7 +6,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import MavCodec
-from qfsitl.mavlink.missions import EmptyMissionServer
+from sim_vehicle.flightstack.missions import EmptyMissionServer
 
 GCS = MavCodec(sysid=255, compid=190)
 VEHICLE = MavCodec()

@@ -9,17 +9,21 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import MavCodec
-from qfsitl.mavlink.params import (
+from qfsitl.mavlink.param_codec import (
     INT32,
     REAL32,
-    SIM_PARAM_FIELDS,
-    ParameterServer,
-    ParamSpec,
     decode_param_value,
-    default_param_specs,
     encode_param_value,
     int32_wire_safe,
 )
+from sim_vehicle.flightstack.commander import PARAM_FIELDS, CommanderConfig
+from sim_vehicle.flightstack.parameters import (
+    SIM_PARAM_FIELDS,
+    ParameterServer,
+    ParamSpec,
+    vehicle_param_specs,
+)
+from sim_vehicle.params import PARAM_NAMES, VehicleParams, param_table
 
 GCS = MavCodec(sysid=255, compid=190)
 VEHICLE = MavCodec()
@@ -65,7 +69,7 @@ def test_signalling_nan_ints_are_flagged() -> None:
 
 
 def test_default_table() -> None:
-    specs = default_param_specs()
+    specs = vehicle_param_specs()
     names = [s.name for s in specs]
     assert len(set(names)) == len(names) and all(len(n) <= 16 for n in names)
     for n in ("SIM_MASS", "SIM_IXX", "SIM_IYY", "SIM_IZZ", "COM_OF_LOSS_T", "MAV_SYS_ID"):
@@ -77,10 +81,29 @@ def test_default_table() -> None:
         ParamSpec("THIS_NAME_IS_TOO_LONG", 1.0)
 
 
+def test_table_defaults_come_from_their_one_definition() -> None:
+    """SIM_* defaults are the data file's (they once drifted: SIM_MOT_TAU 0.01 vs 0.005),
+    COM_*/QFS_* are the commander's; every physical parameter is on the table."""
+    by_name = {s.name: s for s in vehicle_param_specs()}
+    p = VehicleParams.default()
+    assert sorted(SIM_PARAM_FIELDS.values()) == sorted(PARAM_NAMES)
+    for info in param_table():
+        spec = by_name[info.param]
+        assert spec.default == getattr(p, info.name)
+        assert (spec.min_value, spec.max_value) == (info.min_value, info.max_value)
+    assert by_name["SIM_MOT_TAU"].default == p.motor_time_constant_s
+    cfg = CommanderConfig()
+    for name, fld in PARAM_FIELDS.items():
+        assert by_name[name].default == getattr(cfg, fld)
+    changed = vehicle_param_specs(p.replace(mass_kg=0.7), CommanderConfig(setpoint_timeout_s=2.0))
+    values = {s.name: s.default for s in changed}
+    assert values["SIM_MASS"] == 0.7 and values["COM_OF_LOSS_T"] == 2.0
+
+
 def test_request_list_streams_everything_with_count_and_index() -> None:
     server = ParameterServer()
     out = server.handle(wire(mavlink.MAVLink_param_request_list_message(1, 1)))
-    assert len(out) == len(server) == len(default_param_specs())
+    assert len(out) == len(server) == len(vehicle_param_specs())
     got = [back(m) for m in out]
     assert [m.param_index for m in got] == list(range(len(server)))
     assert all(m.param_count == len(server) for m in got)

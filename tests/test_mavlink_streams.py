@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.mavlink.streams import DEFAULT_GCS_RATES_HZ, StreamScheduler
+from sim_vehicle.flightstack.streams import DEFAULT_GCS_RATES_HZ, StreamScheduler
 
 HB = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 ATT = mavlink.MAVLINK_MSG_ID_ATTITUDE

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
+from qfsitl.compose.blocks import nominal_estimates
 from qfsitl.control.mixer import Mixer
-from qfsitl.sim.setup import nominal_estimates
 from sim_vehicle.params import VehicleParams
 
-P = VehicleParams()
+P = VehicleParams.default()
 MIXER = Mixer(nominal_estimates(P))
 
 

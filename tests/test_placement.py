@@ -1,4 +1,4 @@
-"""CPU placement of the lockstep processes (qfsitl.sim.placement, --cpu, qfsitl run)."""
+"""CPU placement of the lockstep processes (qfsitl.runtime.placement, --cpu, qfsitl run)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,9 @@ import sys
 
 import pytest
 
-from qfsitl.offboard.app import EXIT_BAD_INPUT
-from qfsitl.sim import launcher, placement
+from qfsitl.apps import run as launcher
+from qfsitl.runtime import placement
+from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT
 
 linux_only = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux only")
 
@@ -40,7 +41,7 @@ def test_pin_process_rejects_a_cpu_it_may_not_use() -> None:
 
 PIN_CHILD = """
 import os, threading, time
-from qfsitl.sim import placement
+from qfsitl.runtime import placement
 stop = threading.Event()
 before = threading.Thread(target=stop.wait)
 before.start()

@@ -38,7 +38,7 @@ M = mavlink
 DT_S = 1.0 / 250.0  # control period of the missions
 SETPOINT_TIMEOUT_S = 0.5  # COM_OF_LOSS_T, the vehicle's --failsafe-timeout default
 LEVEL_PHASE_S = 0.5  # QFS_FS_LEVEL_T: level first, then descend
-DESCEND_SPEED_M_S = 0.7  # sim_vehicle.autopilot.OnboardAutopilot default (0.28 below 1 m)
+DESCEND_SPEED_M_S = 0.7  # qfsitl.control.onboard.OnboardAutopilot default (0.28 below 1 m)
 FLOWN_BEFORE_KILL_S = 3.0
 LEVEL_TOL_RAD = 0.02  # as test_sitl_gcs: hover keeps |roll|, |pitch| < 2 mrad
 # Before the failsafe the vehicle holds the dead offboard's last rotor speeds, open loop, for

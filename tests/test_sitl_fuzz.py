@@ -41,10 +41,11 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.mavlink.codec import COUNTER_NAMES, MavCodec, mutate
+from qfsitl.mavlink.codec import COUNTER_NAMES, MavCodec
 from qfsitl.mavlink.state_link import IGNORE_ATTITUDE, IGNORE_THRUST
-from sim_vehicle.app import ACTUATOR_RANGE
+from sim_vehicle.links.mavlink_link import ACTUATOR_RANGE
 from tests.conftest import flown
+from tests.fuzzing import mutate
 from tests.gcs import OFFBOARD_MODE, offboard, vehicle_counters
 from tests.sitl import assert_same_metrics, free_instance, stop, vehicle
 
@@ -371,8 +372,8 @@ def test_nan_commands_are_refused_reported_and_the_flight_goes_on(tmp_path: Path
     SET_ATTITUDE_TARGET with a NaN quaternion from the ground station. Each is refused and
     counted (SYS_STATUS errors_count1, the exit counters), the first is reported at once by
     STATUSTEXT, and the flight is exactly the in-process one."""
+    from qfsitl.compose.closed_loop import simulate
     from qfsitl.mission import load_mission
-    from qfsitl.sim.closed_loop import simulate
     from tests.gcs import GroundStation, mission_path
 
     n = free_instance()

@@ -1,6 +1,6 @@
 """``qfsitl run``: vehicle and offboard as two child processes, their exit statuses and cleanup.
 
-Exit statuses (``qfsitl.offboard.app``): 0 success, 1 ``--check`` failed, 2 bad mission file,
+Exit statuses (``qfsitl.apps.offboard.app``): 0 success, 1 ``--check`` failed, 2 bad mission file,
 3 vehicle lost, 130 interrupted. Tolerances are Fig. 2's, as missions/steps.yaml states them
 (RMS <= 2 %, max <= 8 % of the 1 m step; lockstep, so nothing is late).
 

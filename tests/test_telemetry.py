@@ -24,7 +24,7 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from qfsitl.sim.ports import free_tcp_port as free_port
+from qfsitl.runtime.ports import free_tcp_port as free_port
 from qfsitl.telemetry import codec, session, topics
 from qfsitl.telemetry.recorder import read_recording
 from tests.zenoh_relay import relay_once
@@ -113,7 +113,7 @@ def recorder(
     out: Path, *ports: int, extra: tuple[str, ...] = ()
 ) -> contextlib.AbstractContextManager[Proc]:
     return spawn(
-        "qfsitl.telemetry.cli", "record", "--out", str(out),
+        "qfsitl.apps.telemetry_tools", "record", "--out", str(out),
         "--zenoh-connect", ",".join(map(str, ports)), *extra,
     )  # fmt: skip
 
@@ -244,9 +244,8 @@ def test_monitor_once_after_shows_vehicle() -> None:
     port = free_port()
     with synthetic(port, "--count", "2000", "--rate", "200") as pub:
         pub.json_phase("ready")
-        with spawn(
-            "qfsitl.telemetry.cli", "monitor", "--zenoh-connect", str(port), "--once-after", "2"
-        ) as mon:
+        with spawn("qfsitl.apps.telemetry_tools", "monitor", "--zenoh-connect", str(port),
+                   "--once-after", "2") as mon:
             assert mon.popen.wait(TIMEOUT_S) == 0
             time.sleep(0.2)
             text = "".join(mon.seen["stdout"])
@@ -257,7 +256,7 @@ def test_monitor_once_after_shows_vehicle() -> None:
 
 def test_router_relays_between_clients() -> None:
     port = free_port()
-    with spawn("qfsitl.telemetry.cli", "router", "--port", str(port)) as router:
+    with spawn("qfsitl.apps.telemetry_tools", "router", "--port", str(port)) as router:
         router.wait_line("listening", stream="stderr")
         a = session.open_session(connect_ports=[port], mode="client")
         b = session.open_session(connect_ports=[port], mode="client")

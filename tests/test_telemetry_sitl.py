@@ -15,7 +15,7 @@ import pytest
 
 from qfsitl.analysis.metrics import compute_metrics
 from qfsitl.analysis.recording import columns_from_recording
-from qfsitl.sim.ports import free_tcp_ports
+from qfsitl.runtime.ports import free_tcp_ports
 from qfsitl.telemetry.recorder import read_recording
 from tests.sitl import (
     METRIC_KEYS,

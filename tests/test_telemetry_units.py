@@ -18,8 +18,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from qfsitl.sim.ports import free_tcp_port as free_port
-from qfsitl.telemetry import cli, codec, monitor, recorder, session, topics
+from qfsitl.apps import telemetry_tools as cli
+from qfsitl.runtime.ports import free_tcp_port as free_port
+from qfsitl.telemetry import codec, monitor, recorder, session, topics
 from qfsitl.telemetry.publisher import TelemetryPublisher
 from qfsitl.telemetry.synthetic import synthetic_fields
 

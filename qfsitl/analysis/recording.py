@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from qfsitl.analysis.timeseries import COLUMNS
+from qfsitl.analysis.timeseries import COLUMNS, log_row
 from qfsitl.telemetry.recorder import read_recording
 
 NAN = math.nan
@@ -57,10 +57,10 @@ def columns_from_samples(samples: dict[str, list[dict[str, Any]]]
         v = c["v_m_s2"] if c else (NAN, NAN, NAN)
         u = [NAN if x is None else x for x in (c["u"] if c else (NAN,) * 4)]
         w_cmd = [NAN if x is None else x for x in (c["omega_cmd_rad_s"] if c else (NAN,) * 4)]
-        rows.append((
-            (t_us - t0) * 1e-6, *st["pos_m"], *st["vel_m_s"], *st["euler_rad"],
-            *st["omega_body_rad_s"], *r["pos_m"], r["psi_rad"], *ideal, euler_ref[0],
-            euler_ref[1], *v, *u, *st["rotor_rad_s"], *w_cmd,
+        rows.append(log_row(
+            (t_us - t0) * 1e-6, st["pos_m"], st["vel_m_s"], st["euler_rad"],
+            st["omega_body_rad_s"], (*r["pos_m"], r["psi_rad"]), ideal, euler_ref[:2], v, u,
+            st["rotor_rad_s"], w_cmd,
         ))
     if not rows:
         raise ValueError("no period has both the vehicle's state and the offboard's reference")

@@ -25,13 +25,36 @@ from pathlib import Path
 
 import numpy as np
 
-COLUMNS: tuple[str, ...] = (
-    "t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r",
-    "x_ref", "y_ref", "z_ref", "psi_ref", "x_ideal", "y_ideal", "z_ideal",
-    "phi_ref", "theta_ref", "v1", "v2", "v3", "U1", "U2", "U3", "U4",
-    "omega1", "omega2", "omega3", "omega4",
-    "omega_cmd1", "omega_cmd2", "omega_cmd3", "omega_cmd4",
+#: The run log's columns, in groups: the one definition used by ``simulate``, the offboard,
+#: recordings (``qfsitl.analysis.recording``) and the CSV. ``log_row`` takes one argument per
+#: group, in this order.
+LOG_GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("t_s", ("t",)),
+    ("pos_m", ("x", "y", "z")),
+    ("vel_m_s", ("vx", "vy", "vz")),
+    ("euler_rad", ("phi", "theta", "psi")),
+    ("omega_body_rad_s", ("p", "q", "r")),
+    ("reference", ("x_ref", "y_ref", "z_ref", "psi_ref")),
+    ("ideal_m", ("x_ideal", "y_ideal", "z_ideal")),
+    ("attitude_ref_rad", ("phi_ref", "theta_ref")),
+    ("v_m_s2", ("v1", "v2", "v3")),
+    ("u", ("U1", "U2", "U3", "U4")),
+    ("rotor_rad_s", ("omega1", "omega2", "omega3", "omega4")),
+    ("rotor_cmd_rad_s", ("omega_cmd1", "omega_cmd2", "omega_cmd3", "omega_cmd4")),
 )
+
+COLUMNS: tuple[str, ...] = tuple(c for _, cols in LOG_GROUPS for c in cols)
+
+Vec = tuple[float, ...] | list[float]
+
+
+def log_row(t_s: float, pos_m: Vec, vel_m_s: Vec, euler_rad: Vec, omega_body_rad_s: Vec,
+            reference: Vec, ideal_m: Vec, attitude_ref_rad: Vec, v_m_s2: Vec, u: Vec,
+            rotor_rad_s: Vec, rotor_cmd_rad_s: Vec) -> tuple[float, ...]:
+    """One row laid out as ``COLUMNS``: one argument per group of ``LOG_GROUPS``."""
+    return (t_s, *pos_m, *vel_m_s, *euler_rad, *omega_body_rad_s, *reference, *ideal_m,
+            *attitude_ref_rad, *v_m_s2, *u, *rotor_rad_s, *rotor_cmd_rad_s)
+
 
 Columns = Mapping[str, np.ndarray]
 

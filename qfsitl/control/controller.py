@@ -18,20 +18,19 @@ from qfsitl.control.mixer import Mixer
 from qfsitl.control.position import PositionController, PositionOutput
 from qfsitl.math.rotations import Quat, Vec3, euler_to_quat
 
-ATTITUDE_DESIGN = PoleSpec(4.24, 1.0)  # §V: 4.24 Hz, unit damping
-POSITION_DESIGN = PoleSpec(0.27, 0.86)  # §V: 0.27 Hz, damping 0.86
-
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """Design choices of the controller (§V defaults)."""
+    """Design choices of the controller. The defaults (§V: attitude 4.24 Hz / ζ 1, position
+    0.27 Hz / ζ 0.86, 250 Hz) are the mission schema's (``qfsitl.mission.schema.Controller``),
+    turned into this by ``qfsitl.compose.blocks.controller_config``."""
 
-    rate_hz: float = 250.0
-    attitude: PoleSpec = ATTITUDE_DESIGN
-    position: PoleSpec = POSITION_DESIGN
-    integral: tuple[bool, bool, bool] = (False, False, False)
-    integral_pole_ratio: float = 1.0
-    yaw_compensation: bool = True
+    rate_hz: float
+    attitude: PoleSpec
+    position: PoleSpec
+    integral: tuple[bool, bool, bool]
+    integral_pole_ratio: float
+    yaw_compensation: bool
 
     def position_axis_gains(self) -> tuple[AxisGains, AxisGains, AxisGains]:
         """Pole-placement gains per axis (x, y, z)."""

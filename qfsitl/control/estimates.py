@@ -21,6 +21,11 @@ class Estimates:
     omega_min_rad_s: float
     omega_max_rad_s: float
 
+    @property
+    def u1_max_n(self) -> float:
+        """Largest total thrust the controller believes in: 4 b̂ Ω_max² (§II)."""
+        return 4.0 * self.thrust_factor_n_s2 * self.omega_max_rad_s**2
+
     @classmethod
     def scaled(
         cls,

@@ -115,6 +115,13 @@ def mrp_rate(sigma: Vec3, omega_rad_s: Vec3) -> Vec3:
     )
 
 
+def specific_force_body(q: Quat, accel_world_m_s2: Vec3, gravity_m_s2: float) -> Vec3:
+    """What an accelerometer reads: R(q)ᵀ (a + g e_z), world z up (the paper's E-frame), in
+    body axes. ``q`` rotates body -> world; at rest it is (0, 0, g) in body FLU."""
+    ax, ay, az = accel_world_m_s2
+    return quat_rotate(quat_conj(q), (ax, ay, az + gravity_m_s2))
+
+
 def wrap_pi(angle_rad: float) -> float:
     """Angle wrapped to [-π, π)."""
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi

@@ -13,14 +13,12 @@ Counters (all ints): ``received`` datagrams, ``bytes``, ``decoded`` messages (re
 the ``common`` dialect), ``truncated`` (datagram ended inside a frame), ``empty`` datagrams.
 Every datagram increments ``received`` and at least one outcome counter.
 
-Run ``python -m qfsitl.mavlink.codec`` for the pack/parse cost per frame.
+``bench/codec.py`` measures the pack/parse cost per frame.
 """
 
 from __future__ import annotations
 
-import random
-import time
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -128,81 +126,3 @@ class MavCodec:
         """Sum of all dropped-frame counters."""
         c = self.counters
         return c["bad_crc"] + c["malformed"] + c["unknown"] + c["truncated"] + c["empty"]
-
-
-# --- bench -------------------------------------------------------------------------------
-
-
-def _sample_messages() -> list[MAVLinkMessage]:
-    """The two hot-path messages of the vehicle <-> offboard link."""
-    hil_state = mavlink.MAVLink_hil_state_quaternion_message(
-        1_234_567, [0.99, 0.01, -0.02, 0.1], 0.1, -0.2, 0.3,
-        473977420, 85455940, 498000, 120, -35, -10, 0, 125, 12, -3, -1000,
-    )  # fmt: skip
-    actuators = mavlink.MAVLink_hil_actuator_controls_message(
-        1_234_567, [0.51, 0.52, 0.49, 0.5] + [0.0] * 12, 0, 0
-    )
-    return [hil_state, actuators]
-
-
-def bench_codec(n: int = 5000, out: Callable[[str], None] | None = print) -> dict[str, float]:
-    """Measure pack and parse cost per frame [us] for the hot-path messages.
-
-    Returns ``{"pack_us": ..., "parse_us": ..., "parse2_us": ...}`` where ``parse2_us`` is the
-    cost per frame when two frames share a datagram. Prints a line unless ``out`` is None.
-    """
-    codec = MavCodec()
-    msgs = _sample_messages()
-    t0 = time.perf_counter()
-    frames: list[bytes] = []
-    for i in range(n):
-        frames.append(codec.pack(msgs[i & 1]))
-    pack_us = (time.perf_counter() - t0) / n * 1e6
-    rx = MavCodec()
-    t0 = time.perf_counter()
-    for f in frames:
-        rx.decode(f)
-    parse_us = (time.perf_counter() - t0) / n * 1e6
-    pairs = [frames[i] + frames[i + 1] for i in range(0, n - 1, 2)]
-    t0 = time.perf_counter()
-    for p in pairs:
-        rx.decode(p)
-    parse2_us = (time.perf_counter() - t0) / (2 * len(pairs)) * 1e6
-    if rx.counters["decoded"] != n + 2 * len(pairs):
-        raise RuntimeError(f"bench decode lost frames: {rx.counters}")
-    result = {"pack_us": pack_us, "parse_us": parse_us, "parse2_us": parse2_us}
-    if out is not None:
-        out(
-            f"pymavlink codec, {n} frames: pack {pack_us:.1f} us/frame, "
-            f"parse {parse_us:.1f} us/frame (1 per datagram), "
-            f"{parse2_us:.1f} us/frame (2 per datagram)"
-        )
-    return result
-
-
-def mutate(datagram: bytes, rng: random.Random) -> bytes:
-    """A randomly damaged copy of a datagram (bit flips, truncation, junk, splices).
-
-    Used by the fuzz tests; deterministic for a seeded ``rng``.
-    """
-    b = bytearray(datagram)
-    kind = rng.randrange(6)
-    if kind == 0 and b:
-        for _ in range(rng.randint(1, 4)):
-            i = rng.randrange(len(b))
-            b[i] ^= 1 << rng.randrange(8)
-    elif kind == 1 and b:
-        del b[rng.randrange(len(b)) :]
-    elif kind == 2:
-        b[0:0] = bytes(rng.randrange(256) for _ in range(rng.randint(1, 8)))
-    elif kind == 3:
-        b += bytes(rng.randrange(256) for _ in range(rng.randint(1, 40)))
-    elif kind == 4 and len(b) > 3:
-        b[1] = rng.randrange(256)  # payload length
-    else:
-        b = bytearray(rng.randrange(256) for _ in range(rng.randint(0, 300)))
-    return bytes(b)
-
-
-if __name__ == "__main__":
-    bench_codec()

@@ -34,6 +34,10 @@ from qfsitl.math.rotations import (
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
+#: Standard gravity of MAVLink's milli-g fields [m/s^2] (PX4's CONSTANTS_ONE_G). Not the
+#: simulated vehicle's gravity (``gravity_m_s2`` of its parameters, the paper's 9.81).
+ONE_G_M_S2 = 9.80665
+
 #: Mean earth radius used by the flat-earth projection [m] (PX4's CONSTANTS_RADIUS_OF_EARTH).
 EARTH_RADIUS_M = 6371000.0
 

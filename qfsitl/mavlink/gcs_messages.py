@@ -16,24 +16,22 @@ from typing import Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from qfsitl.math.rotations import specific_force_body
 from qfsitl.mavlink import DEFAULT_SYSID
 from qfsitl.mavlink.frames import (
     DEFAULT_HOME,
+    ONE_G_M_S2,
     Home,
     Quat,
     Vec3,
     nwu_to_geodetic,
     quat_nwu_flu_to_ned_frd,
     quat_to_euler_zyx,
-    rotate_world_to_body,
     vec_flu_to_frd,
     vec_nwu_to_ned,
 )
 
 MAVLinkMessage = mavlink.MAVLink_message
-
-#: Standard gravity used for the milli-g fields [m/s^2] (PX4's CONSTANTS_ONE_G).
-ONE_G_M_S2 = 9.80665
 
 #: AUTOPILOT_VERSION.capabilities: what this vehicle actually implements.
 CAPABILITIES: int = (
@@ -147,8 +145,9 @@ class HeartbeatLike(Protocol):
 # --- scalar helpers ----------------------------------------------------------------------
 
 
-def _i16(x: float) -> int:
-    return max(-32768, min(32767, round(x)))
+def clamp_i16(x: float) -> int:
+    """Round to the nearest int16 (saturating)."""
+    return -32768 if x < -32768 else 32767 if x > 32767 else round(x)
 
 
 def _u16(x: float) -> int:
@@ -157,6 +156,8 @@ def _u16(x: float) -> int:
 
 def _i32(x: float) -> int:
     return max(-(2**31), min(2**31 - 1, round(x)))
+
+
 
 
 def time_boot_ms(t_s: float) -> int:
@@ -176,16 +177,15 @@ def _cdeg_0_360(angle_rad: float) -> int:
 
 def specific_force_frd_m_s2(snap: VehicleSnapshot) -> Vec3:
     """Accelerometer reading (specific force) in body FRD [m/s^2]: R^T (a - g), g down."""
-    ax, ay, az = snap.accel_nwu_m_s2
-    f_flu = rotate_world_to_body(snap.quat_nwu_flu_wxyz, (ax, ay, az + snap.gravity_m_s2))
-    return vec_flu_to_frd(f_flu)
+    return vec_flu_to_frd(specific_force_body(snap.quat_nwu_flu_wxyz, snap.accel_nwu_m_s2,
+                                              snap.gravity_m_s2))
 
 
 # --- builders ----------------------------------------------------------------------------
 
 
 def heartbeat(hb: HeartbeatLike) -> MAVLinkMessage:
-    """HEARTBEAT from the flight stack's fields (``FlightStack.heartbeat_fields()``)."""
+    """HEARTBEAT from the flight stack's fields (``Commander.heartbeat_fields()``)."""
     return mavlink.MAVLink_heartbeat_message(
         hb.type, hb.autopilot, hb.base_mode, hb.custom_mode, hb.system_status, hb.mavlink_version
     )
@@ -193,7 +193,7 @@ def heartbeat(hb: HeartbeatLike) -> MAVLinkMessage:
 
 def sys_status(snap: VehicleSnapshot, load_frac: float = 0.0) -> MAVLinkMessage:
     """SYS_STATUS: all simulated sensors present, enabled and healthy; battery."""
-    current_ca = -1 if snap.battery_current_a is None else _i16(snap.battery_current_a * 100.0)
+    current_ca = -1 if snap.battery_current_a is None else clamp_i16(snap.battery_current_a * 100.0)
     remaining = (
         -1
         if snap.battery_remaining_frac is None
@@ -238,7 +238,7 @@ def global_position_int(snap: VehicleSnapshot, home: Home = DEFAULT_HOME) -> MAV
         time_boot_ms(snap.t_s),
         _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000.0),
         _i32(snap.pos_nwu_m[2] * 1000.0),
-        _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0),
+        clamp_i16(vn * 100.0), clamp_i16(ve * 100.0), clamp_i16(vd * 100.0),
         _cdeg_0_360(yaw_ned),
     )  # fmt: skip
 
@@ -301,26 +301,45 @@ def autopilot_version(
     )  # fmt: skip
 
 
-def hil_state_quaternion(snap: VehicleSnapshot, home: Home = DEFAULT_HOME) -> MAVLinkMessage:
-    """HIL_STATE_QUATERNION: the true state for the offboard controller.
+def fill_hil_state_quaternion(
+    msg: mavlink.MAVLink_hil_state_quaternion_message, t_us: int, pos_nwu_m: Vec3,
+    vel_nwu_m_s: Vec3, quat_nwu_flu_wxyz: Quat, omega_flu_rad_s: Vec3,
+    specific_force_flu_m_s2: Vec3, home: Home = DEFAULT_HOME,
+) -> None:
+    """Fill HIL_STATE_QUATERNION in place (the one encoder, used per period on the hot path
+    and by ``hil_state_quaternion``).
 
     time_usec = simulated time [us]; q FRD -> NED; FRD rates [rad/s]; degE7 and alt AMSL [mm];
     NED velocity [cm/s]; airspeeds = ground speed (no wind) [cm/s]; specific force in body
     FRD [mG] (what PX4 reads as the accelerometer: about -1000 on z at rest).
     """
-    q_ned_frd = quat_nwu_flu_to_ned_frd(snap.quat_nwu_flu_wxyz)
-    p, q, r = vec_flu_to_frd(snap.omega_flu_rad_s)
-    lat, lon, alt = nwu_to_geodetic(snap.pos_nwu_m, home)
-    vn, ve, vd = vec_nwu_to_ned(snap.vel_nwu_m_s)
-    speed_cm_s = _u16(math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0)
-    fx, fy, fz = specific_force_frd_m_s2(snap)
+    msg.time_usec = t_us
+    msg.attitude_quaternion = list(quat_nwu_flu_to_ned_frd(quat_nwu_flu_wxyz))
+    msg.rollspeed, msg.pitchspeed, msg.yawspeed = vec_flu_to_frd(omega_flu_rad_s)
+    lat, lon, alt = nwu_to_geodetic(pos_nwu_m, home)
+    msg.lat, msg.lon, msg.alt = _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000.0)
+    vn, ve, vd = vec_nwu_to_ned(vel_nwu_m_s)
+    msg.vx, msg.vy, msg.vz = clamp_i16(vn * 100.0), clamp_i16(ve * 100.0), clamp_i16(vd * 100.0)
+    msg.ind_airspeed = msg.true_airspeed = _u16(math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0)
+    fx, fy, fz = vec_flu_to_frd(specific_force_flu_m_s2)
     k = 1000.0 / ONE_G_M_S2
+    msg.xacc, msg.yacc, msg.zacc = clamp_i16(fx * k), clamp_i16(fy * k), clamp_i16(fz * k)
+
+
+def empty_hil_state_quaternion() -> mavlink.MAVLink_hil_state_quaternion_message:
+    """A HIL_STATE_QUATERNION to fill with ``fill_hil_state_quaternion``."""
     return mavlink.MAVLink_hil_state_quaternion_message(
-        time_usec(snap.t_s), list(q_ned_frd), p, q, r,
-        _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000.0),
-        _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0),
-        speed_cm_s, speed_cm_s, _i16(fx * k), _i16(fy * k), _i16(fz * k),
-    )  # fmt: skip
+        0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+
+
+def hil_state_quaternion(snap: VehicleSnapshot, home: Home = DEFAULT_HOME) -> MAVLinkMessage:
+    """HIL_STATE_QUATERNION: the true state (see ``fill_hil_state_quaternion``)."""
+    msg = empty_hil_state_quaternion()
+    fill_hil_state_quaternion(
+        msg, time_usec(snap.t_s), snap.pos_nwu_m, snap.vel_nwu_m_s, snap.quat_nwu_flu_wxyz,
+        snap.omega_flu_rad_s, specific_force_body(snap.quat_nwu_flu_wxyz, snap.accel_nwu_m_s2,
+                                                  snap.gravity_m_s2), home)
+    return msg
 
 
 def hil_sensor(sample: ImuSampleLike, sensor_id: int = 0) -> MAVLinkMessage:

@@ -34,7 +34,19 @@ from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.mavlink.frames import DEFAULT_HOME, Home, nwu_to_geodetic
+from qfsitl.mavlink.frames import (
+    DEFAULT_HOME,
+    Home,
+    pos_ned_to_nwu,
+    pos_nwu_to_ned,
+    quat_ned_frd_to_nwu_flu,
+    quat_nwu_flu_to_ned_frd,
+    rates_flu_to_frd,
+    rates_frd_to_flu,
+    vel_ned_to_nwu,
+    vel_nwu_to_ned,
+)
+from qfsitl.mavlink.gcs_messages import empty_hil_state_quaternion, fill_hil_state_quaternion
 
 _UNKNOWN_COV = [math.nan] + [0.0] * 20  # MAVLink: NaN first element = unknown
 MOCAP = mavlink.MAV_ESTIMATOR_TYPE_MOCAP
@@ -44,7 +56,6 @@ MSG_HIL_STATE = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
 MSG_ODOMETRY = mavlink.MAVLINK_MSG_ID_ODOMETRY
 MSG_ACTUATORS = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
 MSG_ATTITUDE_TARGET = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
-ONE_G = 9.80665
 
 # SET_ATTITUDE_TARGET type_mask bits
 IGNORE_ROLL_RATE = mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
@@ -76,22 +87,18 @@ class StateEncoder:
     def __init__(self, mav: mavlink.MAVLink, home: Home = DEFAULT_HOME) -> None:
         self.mav = mav
         self.home = home
-        self._hil = mavlink.MAVLink_hil_state_quaternion_message(
-            0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        self._hil = empty_hil_state_quaternion()
         self._est = _odometry(AUTOPILOT)
         self._true = _odometry(MOCAP)
 
     @staticmethod
     def _fill_odometry(msg: mavlink.MAVLink_odometry_message, t_us: int, s: StateSample
                        ) -> None:
-        # NWU/FLU -> NED/FRD: flip y and z (vectors), quaternion (w, x, -y, -z)
         msg.time_usec = t_us
-        msg.x, msg.y, msg.z = s.pos_m[0], -s.pos_m[1], -s.pos_m[2]
-        q = s.quat_wxyz
-        msg.q = [q[0], q[1], -q[2], -q[3]]
-        msg.vx, msg.vy, msg.vz = s.vel_m_s[0], -s.vel_m_s[1], -s.vel_m_s[2]
-        w = s.omega_body_rad_s
-        msg.rollspeed, msg.pitchspeed, msg.yawspeed = w[0], -w[1], -w[2]
+        msg.x, msg.y, msg.z = pos_nwu_to_ned(s.pos_m)
+        msg.q = list(quat_nwu_flu_to_ned_frd(s.quat_wxyz))
+        msg.vx, msg.vy, msg.vz = vel_nwu_to_ned(s.vel_m_s)
+        msg.rollspeed, msg.pitchspeed, msg.yawspeed = rates_flu_to_frd(s.omega_body_rad_s)
 
     def encode_estimate(self, t_s: float, estimate: StateSample) -> bytes:
         """Datagram 1: what the controller sees at simulated time ``t_s``."""
@@ -104,21 +111,8 @@ class StateEncoder:
         t_us = round(t_s * 1e6)
         mav = self.mav
         h = self._hil
-        h.time_usec = t_us
-        q = truth.quat_wxyz
-        h.attitude_quaternion = [q[0], q[1], -q[2], -q[3]]
-        w = truth.omega_body_rad_s
-        h.rollspeed, h.pitchspeed, h.yawspeed = w[0], -w[1], -w[2]
-        lat, lon, alt = nwu_to_geodetic(truth.pos_m, self.home)
-        h.lat, h.lon, h.alt = round(lat * 1e7), round(lon * 1e7), round(alt * 1000.0)
-        v = truth.vel_m_s
-        vn, ve, vd = v[0], -v[1], -v[2]
-        h.vx, h.vy, h.vz = _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0)
-        spd = min(int(math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0), 65535)
-        h.ind_airspeed = h.true_airspeed = spd
-        f = specific_force_flu_m_s2
-        k = 1000.0 / ONE_G  # mG; FLU -> FRD
-        h.xacc, h.yacc, h.zacc = _i16(f[0] * k), _i16(-f[1] * k), _i16(-f[2] * k)
+        fill_hil_state_quaternion(h, t_us, truth.pos_m, truth.vel_m_s, truth.quat_wxyz,
+                                  truth.omega_body_rad_s, specific_force_flu_m_s2, self.home)
         self._fill_odometry(self._true, t_us, truth)
         return _pack(mav, h) + _pack(mav, self._true)
 
@@ -130,16 +124,13 @@ def _pack(mav: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
     return buf
 
 
-def _i16(x: float) -> int:
-    return -32768 if x < -32768 else 32767 if x > 32767 else int(x)
-
-
 def state_from_odometry(msg: mavlink.MAVLink_odometry_message) -> StateSample:
     """The paper-frame state of an ODOMETRY message (NED/FRD -> NWU/FLU)."""
     q = msg.q
     return StateSample(
-        (msg.x, -msg.y, -msg.z), (msg.vx, -msg.vy, -msg.vz), (q[0], q[1], -q[2], -q[3]),
-        (msg.rollspeed, -msg.pitchspeed, -msg.yawspeed),
+        pos_ned_to_nwu((msg.x, msg.y, msg.z)), vel_ned_to_nwu((msg.vx, msg.vy, msg.vz)),
+        quat_ned_frd_to_nwu_flu((q[0], q[1], q[2], q[3])),
+        rates_frd_to_flu((msg.rollspeed, msg.pitchspeed, msg.yawspeed)),
     )
 
 
@@ -180,6 +171,6 @@ class AttitudeTargetEncoder:
         """Attitude (body FLU -> NWU) and thrust U1 (N) for the state stamped ``t_us``."""
         m = self._msg
         m.time_boot_ms = t_us // 1000
-        m.q = [q_nwu_flu[0], q_nwu_flu[1], -q_nwu_flu[2], -q_nwu_flu[3]]
+        m.q = list(quat_nwu_flu_to_ned_frd(q_nwu_flu))
         m.thrust = u1_n * self.scale
         return _pack(self.mav, m)

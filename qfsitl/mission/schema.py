@@ -289,6 +289,9 @@ class Sensors(_Model):
     velocity_std_m_s: NonNegativeFloat = 0.005
     attitude_std_rad: NonNegativeFloat = 0.001
     rate_std_rad_s: NonNegativeFloat = 0.002
+    accel_std_m_s2: NonNegativeFloat = 0.05
+    baro_std_pa: NonNegativeFloat = 1.0
+    mag_std_gauss: NonNegativeFloat = 0.002
 
 
 class Wind(_Model):

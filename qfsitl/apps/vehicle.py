@@ -3,23 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 
+from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mission import MissionError, load_mission
-from qfsitl.sim import placement, setup
-from qfsitl.sim.telemetry import add_telemetry_args, open_telemetry
-from sim_vehicle.app import (
-    GCS_LISTEN_PORT,
-    GCS_PEER_PORT,
-    OFFBOARD_LISTEN_PORT,
-    OFFBOARD_PEER_PORT,
-    VehicleApp,
-    VehicleOptions,
-    install_signal_handlers,
-)
+from qfsitl.runtime import placement
+from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_OK
+from qfsitl.runtime.telemetry import add_telemetry_args, open_telemetry
+from sim_vehicle.flightstack.commander import CommanderConfig
+from sim_vehicle.links import gcs, offboard
 from sim_vehicle.params import load_params
-from sim_vehicle.sensors import SensorConfig
+from sim_vehicle.process import VehicleOptions, install_signal_handlers
+from sim_vehicle.sensors import NO_NOISE
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,21 +34,23 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="real-time factor when not in lockstep (default 1)")
     p.add_argument("--rate", type=float, default=None, help="control rate, Hz (default 250)")
     p.add_argument("--physics-rate", type=float, default=None, help="physics rate, Hz")
-    p.add_argument("--offboard-port", type=int, default=OFFBOARD_LISTEN_PORT,
+    p.add_argument("--offboard-port", type=int, default=offboard.LISTEN_PORT,
                    help="offboard link: listen port (default %(default)s)")
-    p.add_argument("--offboard-peer-port", type=int, default=OFFBOARD_PEER_PORT,
+    p.add_argument("--offboard-peer-port", type=int, default=offboard.PEER_PORT,
                    help="offboard link: send-to port (default %(default)s)")
-    p.add_argument("--gcs-port", type=int, default=GCS_LISTEN_PORT,
+    p.add_argument("--gcs-port", type=int, default=gcs.LISTEN_PORT,
                    help="ground-station link: listen port (default %(default)s)")
-    p.add_argument("--gcs-peer-port", type=int, default=GCS_PEER_PORT,
+    p.add_argument("--gcs-peer-port", type=int, default=gcs.PEER_PORT,
                    help="ground-station link: send-to port (default %(default)s)")
     p.add_argument("--home", nargs=3, type=float, metavar=("LAT", "LON", "ALT"),
                    default=(DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg, DEFAULT_HOME.alt_amsl_m),
                    help="home position: degrees, degrees, m AMSL (default PX4's Zurich)")
     p.add_argument("--start", nargs=4, type=float, metavar=("X", "Y", "Z", "PSI_DEG"),
                    help="start pose in the paper's frame (z up); default: on the ground at home")
-    p.add_argument("--failsafe-timeout", type=float, default=0.5, metavar="S",
-                   help="simulated seconds without commands before the failsafe lands")
+    p.add_argument("--failsafe-timeout", type=float,
+                   default=CommanderConfig().setpoint_timeout_s, metavar="S",
+                   help="simulated seconds without commands before the failsafe lands "
+                        "(COM_OF_LOSS_T, default %(default)s)")
     p.add_argument("--seed", type=int, default=None, help="sensor noise seed")
     p.add_argument("--no-noise", action="store_true", help="sensors report the truth")
     p.add_argument("--hil-sensor", action="store_true",
@@ -64,61 +63,56 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_vehicle)
 
 
-def options_from_args(args: argparse.Namespace) -> VehicleOptions:
-    """Vehicle options from the command line (a mission supplies the defaults)."""
+def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, VehicleSetup]:
+    """Process options and the vehicle's setup (a mission supplies the defaults)."""
     opts = VehicleOptions(
         instance=args.instance, offboard_listen_port=args.offboard_port,
         offboard_peer_port=args.offboard_peer_port, gcs_listen_port=args.gcs_port,
         gcs_peer_port=args.gcs_peer_port, home=Home(*args.home), lockstep=args.lockstep,
-        lockstep_timeout_s=args.lockstep_timeout, speed=args.speed,
-        failsafe_timeout_s=args.failsafe_timeout, duration_s=args.duration,
+        lockstep_timeout_s=args.lockstep_timeout, speed=args.speed, duration_s=args.duration,
         hil_sensor=args.hil_sensor,
     )
-    if args.mission:
-        m = load_mission(args.mission)
-        opts.params = setup.vehicle_params(m)
-        opts.sensors = setup.sensor_config(m)
-        opts.wind = setup.wind_config(m)
-        opts.seed = m.seed
-        opts.control_rate_hz = m.controller.rate_hz
-        opts.physics_rate_hz = m.vehicle.physics_rate_hz
-        opts.start_pos_m, opts.start_psi_rad = setup.start_pose(m)
+    setup = VehicleSetup.from_mission(load_mission(args.mission)) if args.mission else \
+        VehicleSetup()
+    setup.commander = dataclasses.replace(setup.commander,
+                                          setpoint_timeout_s=args.failsafe_timeout)
     if args.params:
-        opts.params = load_params(args.params)
+        setup.params = load_params(args.params)
     if args.rate:
-        opts.control_rate_hz = args.rate
+        setup.control_rate_hz = args.rate
     if args.physics_rate:
-        opts.physics_rate_hz = args.physics_rate
+        setup.physics_rate_hz = args.physics_rate
     if args.start:
         x, y, z, psi = args.start
-        opts.start_pos_m, opts.start_psi_rad = (x, y, z), math.radians(psi)
+        setup.start_pos_m, setup.start_psi_rad = (x, y, z), math.radians(psi)
     if args.seed is not None:
-        opts.seed = args.seed
+        setup.seed = args.seed
     if args.no_noise:
-        opts.sensors = SensorConfig(noise=False)
-    return opts
+        setup.sensors = NO_NOISE
+    return opts, setup
 
 
 def run_vehicle(args: argparse.Namespace) -> int:
     """Run the vehicle until SIGINT/SIGTERM (or ``--duration``)."""
     try:
-        opts = options_from_args(args)
+        opts, setup = options_from_args(args)
         if args.cpu is not None:
             placement.pin_process(args.cpu)
     except (MissionError, ValueError) as exc:
         print(f"error: {exc}")
-        return 2
+        return EXIT_BAD_INPUT
     telemetry = open_telemetry(args, role="vehicle", source="vehicle")
     try:
-        app = VehicleApp(opts, telemetry)
+        proc = setup.build_process(opts, telemetry)
     except OSError as exc:
         telemetry.close()
         print(f"error: cannot open the vehicle's UDP ports: {exc}")
-        return 2
-    install_signal_handlers(app)
+        return EXIT_BAD_INPUT
+    install_signal_handlers(proc)
     print(f"qfsitl vehicle {opts.instance}: offboard link udp 127.0.0.1:"
           f"{opts.port(opts.offboard_listen_port)} -> {opts.port(opts.offboard_peer_port)}, "
           f"ground station udp 127.0.0.1:{opts.port(opts.gcs_listen_port)} -> "
           f"{opts.port(opts.gcs_peer_port)}, {'lockstep' if opts.lockstep else 'real time'}",
           flush=True)
-    return app.run()
+    proc.run()
+    return EXIT_OK

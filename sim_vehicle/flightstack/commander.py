@@ -1,9 +1,9 @@
-"""A pure PX4-like commander: arming, flight modes, commands and the offboard failsafe.
+"""The vehicle's commander (PX4-like, pure): arming, modes, commands, the offboard failsafe.
 
-No sockets, no clocks: every call takes the simulated time ``t_s`` [s]. The flight stack
-decides *what* the vehicle should do (``FlightStack.motion``); the vehicle app implements the
-motion (follow offboard commands, hold, level, descend) and reports ground contact through
-``update(t_s, on_ground)``.
+No sockets, no clocks: every call takes the simulated time ``t_s`` [s]. The commander
+decides *what* the vehicle should do (``Commander.motion``: follow the offboard, hold, level,
+descend); the pilot (``sim_vehicle.flightstack.pilot``) turns it into rotor commands; the
+vehicle process reports ground contact through ``update(t_s, on_ground)``.
 
 PX4 conventions reproduced (so QGroundControl, MAVSDK and MAVProxy decode the modes):
 
@@ -38,7 +38,7 @@ import dataclasses
 import math
 from collections.abc import Collection
 from dataclasses import dataclass, field
-from enum import Enum, IntEnum
+from enum import Enum
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -49,41 +49,20 @@ from qfsitl.mavlink.gcs_messages import (
     message_interval,
     statustext,
 )
+from qfsitl.mavlink.px4_modes import (
+    FORCE_MAGIC,
+    MANUAL_MODES,
+    MODE_FLAGS,
+    AutoSubMode,
+    MainMode,
+    decode_custom_mode,
+    encode_custom_mode,
+    mode_name,
+)
 from qfsitl.mavlink.routing import addressed_to, sender_of
-from qfsitl.mavlink.streams import StreamScheduler
+from sim_vehicle.flightstack.streams import StreamScheduler
 
 MAVLinkMessage = mavlink.MAVLink_message
-
-#: MAV_CMD_COMPONENT_ARM_DISARM param2 magic that forces arming/disarming (PX4, ArduPilot).
-FORCE_MAGIC = 21196
-
-
-class MainMode(IntEnum):
-    """PX4_CUSTOM_MAIN_MODE."""
-
-    MANUAL = 1
-    ALTCTL = 2
-    POSCTL = 3
-    AUTO = 4
-    ACRO = 5
-    OFFBOARD = 6
-    STABILIZED = 7
-    RATTITUDE = 8
-
-
-class AutoSubMode(IntEnum):
-    """PX4_CUSTOM_SUB_MODE_AUTO."""
-
-    READY = 1
-    TAKEOFF = 2
-    LOITER = 3
-    MISSION = 4
-    RTL = 5
-    LAND = 6
-    RTGS = 7
-    FOLLOW_TARGET = 8
-    PRECLAND = 9
-
 
 class FailsafePhase(Enum):
     """Offboard-loss failsafe phase; the vehicle app implements the motion of each."""
@@ -105,59 +84,6 @@ class Motion(Enum):
     LANDED = "landed"  # on the ground in a landing: motors idle until the disarm
 
 
-def encode_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
-    """PX4 custom_mode (uint32) from main and sub mode (``px4_custom_mode`` union)."""
-    return ((main_mode & 0xFF) << 16) | ((sub_mode & 0xFF) << 24)
-
-
-def decode_custom_mode(custom_mode: int) -> tuple[int, int]:
-    """(main mode, sub mode) from a PX4 custom_mode."""
-    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-
-
-def mode_name(main_mode: int, sub_mode: int = 0) -> str:
-    """Human name like PX4's: ``OFFBOARD``, ``AUTO.LAND``; ``MODE(9.0)`` if unknown."""
-    try:
-        main = MainMode(main_mode)
-    except ValueError:
-        return f"MODE({main_mode}.{sub_mode})"
-    if main is MainMode.AUTO:
-        try:
-            return f"AUTO.{AutoSubMode(sub_mode).name}"
-        except ValueError:
-            return f"AUTO.{sub_mode}"
-    return main.name
-
-
-_F = mavlink
-_MODE_FLAGS: dict[int, int] = {  # base_mode flags PX4 sets per main mode (multicopter)
-    MainMode.MANUAL: _F.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | _F.MAV_MODE_FLAG_STABILIZE_ENABLED,
-    MainMode.ALTCTL: _F.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | _F.MAV_MODE_FLAG_STABILIZE_ENABLED,
-    MainMode.POSCTL: _F.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-    | _F.MAV_MODE_FLAG_STABILIZE_ENABLED
-    | _F.MAV_MODE_FLAG_GUIDED_ENABLED,
-    MainMode.AUTO: _F.MAV_MODE_FLAG_AUTO_ENABLED
-    | _F.MAV_MODE_FLAG_STABILIZE_ENABLED
-    | _F.MAV_MODE_FLAG_GUIDED_ENABLED,
-    MainMode.ACRO: _F.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
-    MainMode.OFFBOARD: _F.MAV_MODE_FLAG_AUTO_ENABLED
-    | _F.MAV_MODE_FLAG_STABILIZE_ENABLED
-    | _F.MAV_MODE_FLAG_GUIDED_ENABLED,
-    MainMode.STABILIZED: _F.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | _F.MAV_MODE_FLAG_STABILIZE_ENABLED,
-    MainMode.RATTITUDE: _F.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | _F.MAV_MODE_FLAG_STABILIZE_ENABLED,
-}
-
-_MANUAL_MODES = frozenset(
-    {
-        MainMode.MANUAL,
-        MainMode.ALTCTL,
-        MainMode.POSCTL,
-        MainMode.ACRO,
-        MainMode.STABILIZED,
-        MainMode.RATTITUDE,
-    }
-)
-
 #: (main, sub) modes the vehicle app implements.
 SUPPORTED_MODES: frozenset[tuple[int, int]] = frozenset(
     {
@@ -169,7 +95,7 @@ SUPPORTED_MODES: frozenset[tuple[int, int]] = frozenset(
 
 
 @dataclass
-class FlightStackConfig:
+class CommanderConfig:
     """Commander settings; times in simulated seconds. Param names in brackets."""
 
     sysid: int = DEFAULT_SYSID
@@ -184,7 +110,7 @@ class FlightStackConfig:
     supported_modes: frozenset[tuple[int, int]] = SUPPORTED_MODES
 
 
-#: Parameter name -> FlightStackConfig field, for ``FlightStack.apply_param``.
+#: Parameter name -> CommanderConfig field, for ``Commander.apply_param``.
 PARAM_FIELDS: dict[str, str] = {
     "COM_OF_LOSS_T": "setpoint_timeout_s",
     "COM_DISARM_LAND": "disarm_land_s",
@@ -247,16 +173,16 @@ def _as_int(x: float, default: int = -1) -> int:
         return default
 
 
-class FlightStack:
+class Commander:
     """PX4-like commander state machine (see the module docstring for the rules)."""
 
     def __init__(
         self,
-        config: FlightStackConfig | None = None,
+        config: CommanderConfig | None = None,
         streams: StreamScheduler | None = None,
         requestable_ids: Collection[int] = BUILDABLE_MSG_IDS,
     ) -> None:
-        self.config = config if config is not None else FlightStackConfig()
+        self.config = config if config is not None else CommanderConfig()
         self.streams = streams
         self.requestable_ids = frozenset(requestable_ids)
         self._armed = False
@@ -337,7 +263,7 @@ class FlightStack:
 
     def heartbeat_fields(self) -> HeartbeatFields:
         """HEARTBEAT content for the current state."""
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | _MODE_FLAGS.get(self._main, 0)
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MODE_FLAGS.get(self._main, 0)
         if self._armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         return HeartbeatFields(
@@ -436,7 +362,7 @@ class FlightStack:
         name = mode_name(main_mode, sub_mode)
         warn = mavlink.MAV_SEVERITY_WARNING
         if (main_mode, sub_mode) not in self.config.supported_modes:
-            if main_mode in _MANUAL_MODES:
+            if main_mode in MANUAL_MODES:
                 text = f"Switching to {name} not possible: no manual control input"
                 return mavlink.MAV_RESULT_TEMPORARILY_REJECTED, [
                     self._event(t_s, "rejected", text, warn)

@@ -1,7 +1,7 @@
 """``qfsitl run``: vehicle and offboard as two processes, like ArduPilot's sim_vehicle.py.
 
 Starts ``qfsitl vehicle`` (lockstep by default, each process pinned to a core of its own:
-:mod:`qfsitl.sim.placement`) and, once it is up, ``qfsitl offboard`` with
+:mod:`qfsitl.runtime.placement`) and, once it is up, ``qfsitl offboard`` with
 matching options (the vehicle's output after its banner goes to ``<out>/vehicle.log``);
 forwards Ctrl-C (SIGINT) and SIGTERM to the offboard, which hands the vehicle to its failsafe
 and writes its files; always stops both by their process ids; returns the offboard's exit
@@ -22,9 +22,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from qfsitl.mission import MissionError, load_mission
-from qfsitl.offboard.app import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_VEHICLE_LOST
-from qfsitl.offboard.cli import add_offboard_args
-from qfsitl.sim import placement
+from qfsitl.runtime import placement
+from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_VEHICLE_LOST
+from qfsitl.runtime.options import add_offboard_args
 
 READY_TIMEOUT_S = 60.0
 
@@ -39,7 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="real-time factor with --realtime (default 1)")
     p.add_argument("--no-pin", action="store_true",
                    help="lockstep: let the OS place vehicle and offboard (default: a core "
-                        "each, see qfsitl.sim.placement)")
+                        "each, see qfsitl.runtime.placement)")
     p.add_argument("--vehicle-arg", action="append", default=[], metavar="ARG",
                    help="extra argument for qfsitl vehicle (repeatable), "
                         "e.g. --vehicle-arg=--hil-sensor")

@@ -1,7 +1,12 @@
-"""The vehicle's own flight-stack loops, for when no offboard actuator commands fly it.
+"""The simulated vehicle's own flight-stack loops, for when no offboard actuator commands fly it.
+
+Built from the paper's blocks by the composition (``qfsitl.compose``) and handed to the
+vehicle core, which knows them only through ``sim_vehicle.flightstack.pilot.OnboardLoops``
+(the vehicle never imports the controller).
 
 - ``attitude``: the ``SET_ATTITUDE_TARGET`` path: the same MRP attitude PD (Theorem 1) and
-  mixer as the offboard controller, run on board with the vehicle's nominal parameters;
+  mixer as the offboard controller, with the mission's attitude design, run on board with the
+  vehicle's nominal parameters;
 - ``level`` / ``descend``: the failsafe: level attitude at the current heading and a
   vertical-speed loop (hold altitude, then descend at ``descend_speed_m_s``, slower near the
   ground);
@@ -15,9 +20,9 @@ from __future__ import annotations
 import math
 
 from qfsitl.control.attitude import MrpAttitudeController
-from qfsitl.control.controller import ATTITUDE_DESIGN, ControllerConfig, FlatnessController
+from qfsitl.control.controller import ControllerConfig, FlatnessController
 from qfsitl.control.estimates import Estimates
-from qfsitl.control.gains import PoleSpec, attitude_gains
+from qfsitl.control.gains import attitude_gains
 from qfsitl.control.mixer import Mixer
 from qfsitl.math.rotations import Quat, Vec3, euler_to_quat
 
@@ -27,18 +32,18 @@ Omega4 = tuple[float, float, float, float]
 class OnboardAutopilot:
     """Attitude, failsafe and hold loops of the simulated flight stack."""
 
-    def __init__(self, estimates: Estimates, rate_hz: float, *,
-                 attitude_spec: PoleSpec = ATTITUDE_DESIGN, descend_speed_m_s: float = 0.7,
-                 vertical_gain_1_s: float = 2.0) -> None:
+    def __init__(self, estimates: Estimates, config: ControllerConfig, *,
+                 descend_speed_m_s: float = 0.7, vertical_gain_1_s: float = 2.0) -> None:
         self.est = estimates
-        self.dt_s = 1.0 / rate_hz
-        kp, kd = attitude_gains(attitude_spec, estimates.inertia_kg_m2, self.dt_s)
+        self.config = config
+        self.dt_s = 1.0 / config.rate_hz
+        kp, kd = attitude_gains(config.attitude, estimates.inertia_kg_m2, self.dt_s)
         self.attitude_loop = MrpAttitudeController(kp, kd)
         self.mixer = Mixer(estimates)
         self.descend_speed_m_s = descend_speed_m_s
         self.kv = vertical_gain_1_s
-        self.u1_max_n = 4.0 * estimates.thrust_factor_n_s2 * estimates.omega_max_rad_s**2
-        self._hold = FlatnessController(ControllerConfig(rate_hz=rate_hz), estimates)
+        self.u1_max_n = estimates.u1_max_n
+        self._hold = FlatnessController(config, estimates)
         self._hold_point: tuple[Vec3, float] | None = None
 
     def attitude(self, q_ref: Quat, omega_ref_body_rad_s: Vec3, u1_n: float,

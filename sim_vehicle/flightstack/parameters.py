@@ -1,26 +1,21 @@
-"""Parameter microservice (mavlink.io/en/services/parameter.html), pure: messages in, out.
+"""The vehicle's parameter table and the parameter microservice (mavlink.io/en/services/
+parameter.html), pure: messages in, messages out.
 
-``ParameterServer`` holds a table of named parameters (names <= 16 chars, PX4 style) of type
-REAL32 or INT32 and answers PARAM_REQUEST_LIST (every PARAM_VALUE with param_count and
-param_index), PARAM_REQUEST_READ (by id, or by index when param_index >= 0) and PARAM_SET
-(type and range checked; the PARAM_VALUE echo always carries the value now held, accepted or
-not, as the protocol requires; a rejection also yields a STATUSTEXT).
+``ParameterServer`` holds named parameters (names <= 16 chars, PX4 style) of type REAL32 or
+INT32 and answers PARAM_REQUEST_LIST (every PARAM_VALUE with param_count and param_index),
+PARAM_REQUEST_READ (by id, or by index when param_index >= 0) and PARAM_SET (type and range
+checked; the PARAM_VALUE echo always carries the value now held, accepted or not, as the
+protocol requires; a rejection also yields a STATUSTEXT). Values travel in PX4's bytewise
+encoding (``qfsitl.mavlink.param_codec``).
 
-Encoding of the 4-byte ``param_value`` float field: PX4 (and QGroundControl talking to it,
-and pymavlink's ``mavparm``) use the **bytewise** encoding (MAV_PROTOCOL_CAPABILITY_
-PARAM_ENCODE_BYTEWISE): an INT32 parameter's bytes are copied into the float field, so the
-int 5 travels as the float with bit pattern 0x00000005 (7.0e-45), not as 5.0. ArduPilot
-instead C-casts. ``encode_param_value``/``decode_param_value`` implement both.
-
-Limit: Python's float conversion quiets signalling NaNs, so an INT32 whose bit pattern is a
-signalling-NaN float (-8388607..-4194305 and 2139095041..2143289343) cannot cross pymavlink's
-float field intact; ``int32_wire_safe`` tells, and the server refuses to hold such values.
+The table itself (``vehicle_param_specs``) is derived, not typed: the ``SIM_*`` physical
+parameters from ``sim_vehicle/data/quadrotor.yaml`` (through ``sim_vehicle.params``), the
+commander's ``COM_*``/``QFS_*`` settings from ``CommanderConfig``'s fields.
 """
 
 from __future__ import annotations
 
 import math
-import struct
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
@@ -28,60 +23,21 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID
 from qfsitl.mavlink.gcs_messages import statustext
+from qfsitl.mavlink.param_codec import (
+    INT32,
+    REAL32,
+    ParamValue,
+    decode_param_value,
+    encode_param_value,
+    int32_wire_safe,
+    to_f32,
+)
 from qfsitl.mavlink.routing import addressed_to
+from sim_vehicle.flightstack.commander import PARAM_FIELDS, CommanderConfig
+from sim_vehicle.params import VehicleParams, param_table
 
 MAVLinkMessage = mavlink.MAVLink_message
-
-REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
-INT32 = mavlink.MAV_PARAM_TYPE_INT32
-
-ParamValue = float | int
 OnChange = Callable[[str, ParamValue], None]
-
-_I32 = struct.Struct("<i")
-_F32 = struct.Struct("<f")
-
-
-def _to_f32(x: float) -> float:
-    return float(_F32.unpack(_F32.pack(x))[0])
-
-
-def int32_wire_safe(value: int) -> bool:
-    """True if this INT32 survives the bytewise float field through pymavlink unchanged."""
-    if not -(2**31) <= value < 2**31:
-        return False
-    f = _F32.unpack(_I32.pack(value))[0]
-    return _I32.unpack(_F32.pack(f))[0] == value
-
-
-def encode_param_value(value: ParamValue, param_type: int, bytewise: bool = True) -> float:
-    """Value -> the float to put in PARAM_VALUE/PARAM_SET.param_value.
-
-    REAL32: the value itself. INT32 bytewise (PX4): the int's bytes reinterpreted as float;
-    ``bytewise=False``: C cast (ArduPilot).
-    """
-    if param_type == REAL32:
-        return float(value)
-    if param_type != INT32:
-        raise ValueError(f"unsupported param type {param_type}")
-    iv = int(value)
-    if not bytewise:
-        return float(iv)
-    return float(_F32.unpack(_I32.pack(iv))[0])
-
-
-def decode_param_value(wire: float, param_type: int, bytewise: bool = True) -> ParamValue:
-    """Inverse of ``encode_param_value``: the float field -> the parameter's value."""
-    if param_type == REAL32:
-        return float(wire)
-    if param_type != INT32:
-        raise ValueError(f"unsupported param type {param_type}")
-    if not bytewise:
-        if not math.isfinite(wire):
-            raise ValueError("non-finite C-cast int value")
-        return round(wire)
-    return int(_I32.unpack(_F32.pack(wire))[0])
-
 
 @dataclass(frozen=True)
 class ParamSpec:
@@ -104,48 +60,39 @@ class ParamSpec:
             raise ValueError(f"{self.name}: default {self.default} outside range")
 
 
-def default_param_specs() -> list[ParamSpec]:
-    """The vehicle's table: SIM_* physics (paper Table I), commander COM_*, identity.
+#: The commander's settings on the parameter table: name -> (unit, range, description).
+#: Their defaults are ``CommanderConfig``'s (``PARAM_FIELDS`` names the field).
+_COMMANDER_PARAMS: dict[str, tuple[str, float, float, str]] = {
+    "COM_DISARM_LAND": ("s", -1.0, 20.0, "Landed time before disarm"),
+    "COM_DISARM_PRFLT": ("s", -1.0, 60.0, "Disarm if no takeoff"),
+    "COM_OF_LOSS_T": ("s", 0.0, 60.0, "Offboard loss timeout"),
+    "QFS_FS_LEVEL_T": ("s", 0.0, 10.0, "Failsafe level phase"),
+    "QFS_OF_STREAM_T": ("s", 0.0, 10.0, "Offboard stream age to enter"),
+}
 
-    SIM_* are the simulated vehicle's true values (``SIM_PARAM_FIELDS`` maps them to
-    ``sim_vehicle.params.VehicleParams`` fields); QFS_* are qfsitl's own settings.
+#: SIM_* parameter -> ``VehicleParams`` field name (from the data file).
+SIM_PARAM_FIELDS: dict[str, str] = {p.param: p.name for p in param_table()}
+
+
+def vehicle_param_specs(params: VehicleParams | None = None,
+                        config: CommanderConfig | None = None) -> list[ParamSpec]:
+    """The vehicle's table, sorted by name: SIM_* physics with the values of ``params``
+    (default: the data file's), the commander's COM_*/QFS_* with ``config``'s, and identity.
     """
-    f, i = REAL32, INT32
-    return [
-        ParamSpec("COM_DISARM_LAND", 2.0, f, -1.0, 20.0, "s", "Landed time before disarm"),
-        ParamSpec("COM_DISARM_PRFLT", 10.0, f, -1.0, 60.0, "s", "Disarm if no takeoff"),
-        ParamSpec("COM_OF_LOSS_T", 0.5, f, 0.0, 60.0, "s", "Offboard loss timeout"),
-        ParamSpec("MAV_SYS_ID", 1, i, 1, 250, "", "MAVLink system id"),
+    p = params if params is not None else VehicleParams.default()
+    cfg = config if config is not None else CommanderConfig()
+    specs = [ParamSpec(i.param, float(getattr(p, i.name)), REAL32, i.min_value, i.max_value,
+                       i.unit, i.description) for i in param_table()]
+    for name, (unit, lo, hi, text) in _COMMANDER_PARAMS.items():
+        specs.append(ParamSpec(name, float(getattr(cfg, PARAM_FIELDS[name])), REAL32, lo, hi,
+                               unit, text))
+    i = INT32
+    specs += [
+        ParamSpec("MAV_SYS_ID", cfg.sysid, i, 1, 250, "", "MAVLink system id"),
         ParamSpec("MAV_TYPE", mavlink.MAV_TYPE_QUADROTOR, i, 0, 50, "", "MAV_TYPE"),
-        ParamSpec("QFS_FS_LEVEL_T", 0.5, f, 0.0, 10.0, "s", "Failsafe level phase"),
-        ParamSpec("QFS_OF_STREAM_T", 1.0, f, 0.0, 10.0, "s", "Offboard stream age to enter"),
-        ParamSpec("SIM_ARM_L", 0.25, f, 0.01, 5.0, "m", "Centre-propeller distance l"),
-        ParamSpec("SIM_DRAG_D", 1.1e-5, f, 0.0, 1.0, "N m s^2", "Rotor drag factor d"),
-        ParamSpec("SIM_IXX", 5e-3, f, 1e-6, 10.0, "kg m^2", "Inertia x"),
-        ParamSpec("SIM_IYY", 5e-3, f, 1e-6, 10.0, "kg m^2", "Inertia y"),
-        ParamSpec("SIM_IZZ", 9e-3, f, 1e-6, 10.0, "kg m^2", "Inertia z"),
-        ParamSpec("SIM_JM", 3.4e-5, f, 0.0, 1.0, "kg m^2", "Motor inertia Jm"),
-        ParamSpec("SIM_MASS", 0.5, f, 0.01, 100.0, "kg", "Vehicle mass m"),
-        ParamSpec("SIM_MOT_TAU", 0.01, f, 0.0, 1.0, "s", "Motor time constant"),
-        ParamSpec("SIM_OMEGA_MAX", 300.0, f, 1.0, 10000.0, "rad/s", "Rotor speed limit"),
-        ParamSpec("SIM_THRUST_B", 7.2e-5, f, 0.0, 1.0, "N s^2", "Rotor thrust factor b"),
         ParamSpec("SYS_AUTOSTART", 4001, i, 0, 9_999_999, "", "Airframe (4001 generic quad)"),
     ]
-
-
-#: SIM_* parameter -> ``sim_vehicle.params.VehicleParams`` field name.
-SIM_PARAM_FIELDS: dict[str, str] = {
-    "SIM_MASS": "mass_kg",
-    "SIM_IXX": "ixx_kg_m2",
-    "SIM_IYY": "iyy_kg_m2",
-    "SIM_IZZ": "izz_kg_m2",
-    "SIM_JM": "jm_kg_m2",
-    "SIM_DRAG_D": "drag_factor_n_m_s2",
-    "SIM_THRUST_B": "thrust_factor_n_s2",
-    "SIM_ARM_L": "arm_length_m",
-    "SIM_MOT_TAU": "motor_time_constant_s",
-    "SIM_OMEGA_MAX": "omega_max_rad_s",
-}
+    return sorted(specs, key=lambda s: s.name)
 
 
 class ParameterServer:
@@ -159,7 +106,7 @@ class ParameterServer:
         compid: int = DEFAULT_COMPID,
         bytewise: bool = True,
     ) -> None:
-        spec_list = list(default_param_specs() if specs is None else specs)
+        spec_list = list(vehicle_param_specs() if specs is None else specs)
         self._specs: dict[str, ParamSpec] = {}
         for s in spec_list:
             if s.name in self._specs:
@@ -205,7 +152,7 @@ class ParameterServer:
     def _coerce(spec: ParamSpec, value: ParamValue) -> ParamValue:
         if spec.param_type == INT32:
             return int(value)
-        return _to_f32(float(value))
+        return to_f32(float(value))
 
     def check(self, name: str, value: ParamValue) -> str | None:
         """Why ``value`` cannot be set (None if it can)."""

@@ -1,7 +1,7 @@
-"""Build the blocks of a run from a mission: reference, controller, ideal loop, vehicle.
+"""The controller side of a run from a mission: reference, controller, ideal loop, and the
+wiring of one control period (the one place the loop of Fig. 1 is put together).
 
-The one place where mission fields become block arguments, shared by ``simulate``, the
-vehicle process and the offboard process, so that all three fly the same thing.
+Shared by ``simulate``, the offboard process and the benches, so that all fly the same thing.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from qfsitl.analysis.timeseries import log_row as _log_row
 from qfsitl.control.controller import ControllerConfig, ControlOutput, FlatnessController
 from qfsitl.control.estimates import Estimates
 from qfsitl.control.gains import PoleSpec
@@ -22,10 +23,9 @@ from qfsitl.control.reference import (
     SplineReference,
     StepReference,
 )
-from qfsitl.mission import Mission
+from qfsitl.math.rotations import Vec3
+from qfsitl.mission import Mission, schema
 from sim_vehicle.params import VehicleParams, load_params
-from sim_vehicle.sensors import SensorConfig
-from sim_vehicle.wind import WindConfig
 
 
 def build_reference(mission: Mission) -> FlatReference:
@@ -44,9 +44,9 @@ def build_reference(mission: Mission) -> FlatReference:
     return SplineReference(wps) if r.kind == "spline" else MinJerkReference(wps)
 
 
-def controller_config(mission: Mission) -> ControllerConfig:
-    """The controller's design settings."""
-    c = mission.controller
+def controller_config(c: schema.Controller) -> ControllerConfig:
+    """The controller's design settings from the mission's ``controller`` section (the
+    schema's defaults: ``schema.Controller()``)."""
     return ControllerConfig(
         rate_hz=c.rate_hz,
         attitude=PoleSpec(c.attitude.natural_frequency_hz, c.attitude.damping),
@@ -82,29 +82,6 @@ def estimates(mission: Mission, p: VehicleParams) -> Estimates:
     )
 
 
-def sensor_config(mission: Mission) -> SensorConfig:
-    """Sensor noise settings."""
-    s = mission.sensors
-    return SensorConfig(noise=s.noise, position_std_m=s.position_std_m,
-                        velocity_std_m_s=s.velocity_std_m_s, attitude_std_rad=s.attitude_std_rad,
-                        rate_std_rad_s=s.rate_std_rad_s)
-
-
-def wind_config(mission: Mission) -> WindConfig | None:
-    """Wind disturbance, if any."""
-    w = mission.wind
-    if w is None:
-        return None
-    return WindConfig(tuple(w.velocity_m_s), tuple(w.gust_amplitude_m_s),  # type: ignore[arg-type]
-                      w.gust_period_s, w.drag_coefficient_n_s_m)
-
-
-def start_pose(mission: Mission) -> tuple[tuple[float, float, float], float]:
-    """Initial vehicle position (m) and yaw (rad)."""
-    s = mission.vehicle.start or mission.reference.start
-    return (s.x, s.y, s.z), math.radians(s.psi_deg)
-
-
 @dataclass
 class ControlSide:
     """Everything the controller side of a run needs (no physics)."""
@@ -129,7 +106,7 @@ class ControlSide:
 def build_control_side(mission: Mission, params: VehicleParams | None = None) -> ControlSide:
     """Reference sampled on the control grid, controller from estimates, ideal loop."""
     p = params or vehicle_params(mission)
-    cfg = controller_config(mission)
+    cfg = controller_config(mission.controller)
     ctrl = FlatnessController(cfg, estimates(mission, p))
     n = round(mission.duration_s * cfg.rate_hz)
     t = np.arange(n) / cfg.rate_hz
@@ -138,17 +115,10 @@ def build_control_side(mission: Mission, params: VehicleParams | None = None) ->
     return ControlSide(mission, cfg, ctrl, ideal, samples, n)
 
 
-def physics_substeps(mission: Mission) -> int:
-    """Physics steps per control period."""
-    return round(mission.vehicle.physics_rate_hz / mission.controller.rate_hz)
-
-
-def control_step(side: ControlSide, k: int, meas_pos_m: tuple[float, float, float],
-                 meas_vel_m_s: tuple[float, float, float],
-                 meas_euler_rad: tuple[float, float, float],
-                 meas_omega_rad_s: tuple[float, float, float]
-                 ) -> tuple[ControlOutput, tuple[float, ...], tuple[float, float, float]]:
-    """Control period k: controller output, reference row (x, y, z, ψ), ideal position."""
+def control_step(side: ControlSide, k: int, meas_pos_m: Vec3, meas_vel_m_s: Vec3,
+                 meas_euler_rad: Vec3, meas_omega_rad_s: Vec3
+                 ) -> tuple[ControlOutput, tuple[float, ...], Vec3]:
+    """Control period k, full loop: controller output, reference row (x, y, z, ψ), ideal."""
     pos, vel, acc, psi = side.rows[k]
     out = side.controller.update(pos, vel, acc, psi, meas_pos_m, meas_vel_m_s,
                                  meas_euler_rad, meas_omega_rad_s)
@@ -157,13 +127,27 @@ def control_step(side: ControlSide, k: int, meas_pos_m: tuple[float, float, floa
     return out, (*pos, psi), ideal
 
 
-def log_row(t_s: float, y: list[float], euler_rad: tuple[float, float, float],
-            ref: tuple[float, ...], ideal: tuple[float, float, float], out: ControlOutput
-            ) -> tuple[float, ...]:
-    """One row of ``qfsitl.analysis.timeseries.COLUMNS`` from the true state list ``y``."""
+NAN4 = (math.nan, math.nan, math.nan, math.nan)
+
+
+def attitude_step(side: ControlSide, k: int, meas_pos_m: Vec3, meas_vel_m_s: Vec3,
+                  meas_psi_rad: float) -> tuple[ControlOutput, tuple[float, ...], Vec3]:
+    """Control period k, position loop only (a flight stack closes attitude): U1 and the
+    attitude target; torques and rotor commands are NaN (not computed here)."""
+    pos, vel, acc, psi = side.rows[k]
+    tgt = side.controller.attitude_target(pos, vel, acc, psi, meas_pos_m, meas_vel_m_s,
+                                          meas_psi_rad)
+    ideal = side.ideal.pos_m
+    side.ideal.step(pos, vel, acc)  # type: ignore[arg-type]
+    u = (tgt.position.u1_n, math.nan, math.nan, math.nan)
+    return ControlOutput(NAN4, u, tgt), (*pos, psi), ideal
+
+
+def log_row(t_s: float, y: list[float] | tuple[float, ...], euler_rad: Vec3,
+            ref: tuple[float, ...], ideal: Vec3, out: ControlOutput) -> tuple[float, ...]:
+    """One run-log row (``qfsitl.analysis.timeseries.COLUMNS``) from the true state list
+    ``y`` (layout of ``sim_vehicle.dynamics``) and the period's controller output."""
     tgt = out.target
-    return (
-        t_s, y[0], y[1], y[2], y[3], y[4], y[5], *euler_rad, y[10], y[11], y[12],
-        *ref, *ideal, tgt.euler_ref_rad[0], tgt.euler_ref_rad[1], *tgt.position.v_m_s2,
-        *out.u, y[13], y[14], y[15], y[16], *out.omega_cmd_rad_s,
-    )
+    return _log_row(t_s, y[0:3], y[3:6], euler_rad, y[10:13], ref, ideal,
+                    tgt.euler_ref_rad[:2], tgt.position.v_m_s2, out.u, y[13:17],
+                    out.omega_cmd_rad_s)

@@ -1,4 +1,4 @@
-"""``qfsitl simulate``: the closed loop of Fig. 1 in one process, deterministic for a seed.
+"""The closed loop of ``qfsitl simulate``: Fig. 1 in one process, deterministic for a seed.
 
 Per control period k (t_k = k/rate): sensors sample the vehicle, the controller computes rotor
 commands, the vehicle holds them for ``physics_rate/rate`` RK4 steps.
@@ -14,11 +14,11 @@ import numpy as np
 
 from qfsitl.analysis.metrics import compute_metrics
 from qfsitl.analysis.timeseries import rows_to_columns
+from qfsitl.compose import blocks as setup
+from qfsitl.compose.vehicle import build_vehicle
 from qfsitl.math.rotations import quat_to_euler
 from qfsitl.mission import Mission
-from qfsitl.progress import Progress
-from qfsitl.sim import setup
-from sim_vehicle.vehicle import Vehicle
+from qfsitl.runtime.progress import Progress
 
 
 @dataclass
@@ -29,25 +29,11 @@ class RunResult:
     metrics: dict[str, Any]
 
 
-def build_vehicle(mission: Mission) -> Vehicle:
-    """The mission's vehicle, placed at its start pose."""
-    v = Vehicle(
-        setup.vehicle_params(mission),
-        physics_rate_hz=mission.vehicle.physics_rate_hz,
-        sensors=setup.sensor_config(mission),
-        wind=setup.wind_config(mission),
-        seed=mission.seed,
-    )
-    pos, psi = setup.start_pose(mission)
-    v.reset(pos, psi)
-    return v
-
-
 def simulate(mission: Mission, *, progress: bool = True) -> RunResult:
     """Fly the mission in one process; returns the log and metrics."""
     vehicle = build_vehicle(mission)
     side = setup.build_control_side(mission, vehicle.params)
-    n_sub = setup.physics_substeps(mission)
+    n_sub = mission.physics_steps_per_control
     dt = side.dt_s
     bar = Progress(mission.duration_s, f"simulate {mission.name}", enabled=progress)
     rows: list[tuple[float, ...]] = []

@@ -6,9 +6,9 @@ import argparse
 from pathlib import Path
 
 from qfsitl.analysis.metrics import check_tolerances
+from qfsitl.compose.closed_loop import simulate
 from qfsitl.mission import MissionError, load_mission
-from qfsitl.sim.closed_loop import simulate
-from qfsitl.sim.output import print_summary, write_results
+from qfsitl.runtime.output import print_summary, write_results
 
 
 def register(sub: argparse._SubParsersAction) -> None:

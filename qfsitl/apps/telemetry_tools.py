@@ -1,7 +1,7 @@
 """Telemetry subcommands (``record``, ``monitor``, ``router``) for the ``qfsitl`` CLI.
 
 The main CLI calls :func:`register` with its subparsers; each subcommand sets
-``func(args) -> int`` (exit status). ``python -m qfsitl.telemetry.cli`` runs them standalone.
+``func(args) -> int`` (exit status). ``python -m qfsitl.apps.telemetry_tools`` runs them standalone.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def register(subparsers: Any) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """Standalone parser holding only the telemetry subcommands."""
-    parser = argparse.ArgumentParser(prog="python -m qfsitl.telemetry.cli")
+    parser = argparse.ArgumentParser(prog="python -m qfsitl.apps.telemetry_tools")
     sub = parser.add_subparsers(dest="command", required=True)
     register(sub)
     return parser

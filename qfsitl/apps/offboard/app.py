@@ -15,7 +15,6 @@ interrupted, so it is never left flying without a controller.
 from __future__ import annotations
 
 import gc
-import math
 import select
 import signal
 import socket
@@ -28,10 +27,11 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.analysis.metrics import check_tolerances, compute_metrics
 from qfsitl.analysis.timeseries import rows_to_columns
+from qfsitl.compose import blocks as setup
 from qfsitl.control.controller import ControlOutput
 from qfsitl.math.rotations import quat_to_euler
 from qfsitl.mavlink.codec import MavCodec
-from qfsitl.mavlink.flightstack import AutoSubMode, MainMode
+from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from qfsitl.mavlink.state_link import (
     MOCAP,
     MSG_HIL_STATE,
@@ -41,20 +41,22 @@ from qfsitl.mavlink.state_link import (
     state_from_odometry,
 )
 from qfsitl.mission import Mission
-from qfsitl.progress import Progress
-from qfsitl.sim import setup
-from qfsitl.sim import telemetry as app_telemetry
-from qfsitl.sim.output import print_summary, write_results
+from qfsitl.runtime import telemetry as app_telemetry
+from qfsitl.runtime.exit_codes import (
+    EXIT_CHECK_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_VEHICLE_LOST,
+)
+from qfsitl.runtime.options import OFFBOARD_LISTEN_PORT, VEHICLE_PORT
+from qfsitl.runtime.output import print_summary, write_results
+from qfsitl.runtime.progress import Progress
 
 LOOPBACK = "127.0.0.1"
 SPIN_S = 300e-6
-LISTEN_PORT = 14540
-VEHICLE_PORT = 14580
 OFFBOARD_SYSID = 1
 OFFBOARD_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 
-EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_VEHICLE_LOST, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
-NAN4 = (math.nan, math.nan, math.nan, math.nan)
 
 
 @dataclass
@@ -64,7 +66,7 @@ class OffboardOptions:
     mission: Mission
     out_dir: Path
     instance: int = 0
-    listen_port: int = LISTEN_PORT
+    listen_port: int = OFFBOARD_LISTEN_PORT
     vehicle_port: int = VEHICLE_PORT
     output: str = "actuators"  # or "attitude"
     check: bool = False
@@ -87,8 +89,7 @@ class OffboardApp:
         est = self.side.controller.estimates
         self.codec = MavCodec(OFFBOARD_SYSID, OFFBOARD_COMPID)
         self.actuators = ActuatorEncoder(self.codec.mav, est.omega_max_rad_s)
-        u1_max = 4.0 * est.thrust_factor_n_s2 * est.omega_max_rad_s**2
-        self.attitude = AttitudeTargetEncoder(self.codec.mav, u1_max, opts.target_system)
+        self.attitude = AttitudeTargetEncoder(self.codec.mav, est.u1_max_n, opts.target_system)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind((LOOPBACK, opts.listen_port + opts.instance))
@@ -171,13 +172,7 @@ class OffboardApp:
         s = state_from_odometry(est)
         euler = quat_to_euler(s.quat_wxyz)
         if self.opts.output == "attitude":
-            pos, vel, acc, psi = self.side.rows[k]
-            tgt = self.side.controller.attitude_target(pos, vel, acc, psi, s.pos_m, s.vel_m_s,
-                                                       euler[2])
-            ideal = self.side.ideal.pos_m
-            self.side.ideal.step(pos, vel, acc)
-            u = (tgt.position.u1_n, math.nan, math.nan, math.nan)
-            return ControlOutput(NAN4, u, tgt), (*pos, psi), ideal
+            return setup.attitude_step(self.side, k, s.pos_m, s.vel_m_s, euler[2])
         return setup.control_step(self.side, k, s.pos_m, s.vel_m_s, euler, s.omega_body_rad_s)
 
     # --- phases --------------------------------------------------------------------------
@@ -305,7 +300,7 @@ class OffboardApp:
                 _, k, out, ref, ideal = pending
                 pending = None
                 tr = state_from_odometry(truth)
-                y = (*tr.pos_m, *tr.vel_m_s, *tr.quat_wxyz, *tr.omega_body_rad_s, *NAN4)
+                y = (*tr.pos_m, *tr.vel_m_s, *tr.quat_wxyz, *tr.omega_body_rad_s, *setup.NAN4)
                 rows.append(setup.log_row(k * dt, y, quat_to_euler(tr.quat_wxyz), ref, ideal,
                                           out))
         self.wall_fly_s = time.perf_counter() - wall0

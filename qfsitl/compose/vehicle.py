@@ -1,0 +1,103 @@
+"""The vehicle side of a run from a mission: the simulated vehicle, its sensors and wind,
+its flight stack (with onboard loops built from the paper's blocks) and its process."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from qfsitl.compose.blocks import controller_config, nominal_estimates, vehicle_params
+from qfsitl.control.onboard import OnboardAutopilot
+from qfsitl.mission import Mission, schema
+from sim_vehicle.flightstack.commander import CommanderConfig
+from sim_vehicle.flightstack.pilot import OnboardFactory
+from sim_vehicle.flightstack.stack import OnboardFlightStack
+from sim_vehicle.params import VehicleParams
+from sim_vehicle.process import VehicleOptions, VehicleProcess
+from sim_vehicle.sensors import SensorConfig
+from sim_vehicle.vehicle import Vehicle
+from sim_vehicle.wind import WindConfig
+
+Vec3 = tuple[float, float, float]
+
+
+def sensor_config(s: schema.Sensors) -> SensorConfig:
+    """Sensor noise settings from the mission's ``sensors`` section."""
+    return SensorConfig(noise=s.noise, position_std_m=s.position_std_m,
+                        velocity_std_m_s=s.velocity_std_m_s, attitude_std_rad=s.attitude_std_rad,
+                        rate_std_rad_s=s.rate_std_rad_s, accel_std_m_s2=s.accel_std_m_s2,
+                        baro_std_pa=s.baro_std_pa, mag_std_gauss=s.mag_std_gauss)
+
+
+def wind_config(w: schema.Wind | None) -> WindConfig | None:
+    """Wind disturbance, if any."""
+    if w is None:
+        return None
+    return WindConfig(tuple(w.velocity_m_s), tuple(w.gust_amplitude_m_s),  # type: ignore[arg-type]
+                      w.gust_period_s, w.drag_coefficient_n_s_m)
+
+
+def start_pose(mission: Mission) -> tuple[Vec3, float]:
+    """Initial vehicle position (m) and yaw (rad)."""
+    s = mission.vehicle.start or mission.reference.start
+    return (s.x, s.y, s.z), math.radians(s.psi_deg)
+
+
+def onboard_factory(controller: schema.Controller) -> OnboardFactory:
+    """The vehicle's onboard loops for given vehicle parameters: the mission's controller
+    design (attitude and position poles, rate) on the nominal parameters."""
+    cfg = controller_config(controller)
+
+    def build(params: VehicleParams) -> OnboardAutopilot:
+        return OnboardAutopilot(nominal_estimates(params), cfg)
+
+    return build
+
+
+@dataclass
+class VehicleSetup:
+    """Everything the vehicle process is built from; ``from_mission`` fills it."""
+
+    params: VehicleParams = field(default_factory=VehicleParams.default)
+    sensors: SensorConfig = field(default_factory=lambda: sensor_config(schema.Sensors()))
+    wind: WindConfig | None = None
+    seed: int = 0
+    control_rate_hz: float = schema.Controller().rate_hz
+    physics_rate_hz: float = schema.Vehicle().physics_rate_hz
+    start_pos_m: Vec3 = (0.0, 0.0, 0.0)
+    start_psi_rad: float = 0.0
+    controller: schema.Controller = field(default_factory=schema.Controller)
+    commander: CommanderConfig = field(default_factory=CommanderConfig)
+
+    @classmethod
+    def from_mission(cls, mission: Mission) -> VehicleSetup:
+        """The mission's vehicle, sensors, wind, seed, rates, start pose and controller."""
+        pos, psi = start_pose(mission)
+        return cls(params=vehicle_params(mission), sensors=sensor_config(mission.sensors),
+                   wind=wind_config(mission.wind), seed=mission.seed,
+                   control_rate_hz=mission.controller.rate_hz,
+                   physics_rate_hz=mission.vehicle.physics_rate_hz, start_pos_m=pos,
+                   start_psi_rad=psi, controller=mission.controller)
+
+    def build_vehicle(self) -> Vehicle:
+        """The simulated vehicle at its start pose."""
+        v = Vehicle(self.params, physics_rate_hz=self.physics_rate_hz, sensors=self.sensors,
+                    wind=self.wind, seed=self.seed)
+        v.reset(self.start_pos_m, self.start_psi_rad)
+        return v
+
+    def build_flight_stack(self, vehicle: Vehicle) -> OnboardFlightStack:
+        """The vehicle's flight stack with the mission's onboard loops."""
+        return OnboardFlightStack(vehicle, onboard_factory(self.controller), self.commander)
+
+    def build_process(self, opts: VehicleOptions, telemetry: Any) -> VehicleProcess:
+        """The vehicle process: vehicle + flight stack + links."""
+        vehicle = self.build_vehicle()
+        return VehicleProcess(opts, vehicle, self.build_flight_stack(vehicle),
+                              self.control_rate_hz, telemetry)
+
+
+def build_vehicle(mission: Mission) -> Vehicle:
+    """The mission's vehicle, placed at its start pose."""
+    return VehicleSetup.from_mission(mission).build_vehicle()

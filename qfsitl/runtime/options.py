@@ -1,0 +1,33 @@
+"""Command-line options that several apps share (``offboard`` and ``run``)."""
+
+from __future__ import annotations
+
+import argparse
+
+from qfsitl.runtime.telemetry import add_telemetry_args
+
+#: The offboard's ports (PX4 SITL's API link): it listens on 14540+N, the vehicle on 14580+N.
+OFFBOARD_LISTEN_PORT = 14540
+VEHICLE_PORT = 14580
+
+
+def add_offboard_args(p: argparse.ArgumentParser) -> None:
+    """Options shared by ``offboard`` and ``run``."""
+    p.add_argument("--mission", required=True, help="mission YAML file")
+    p.add_argument("--out", default=None, help="output directory (default out/<mission>)")
+    p.add_argument("--output", choices=("actuators", "attitude"), default="actuators",
+                   help="actuators: full loop, HIL_ACTUATOR_CONTROLS (default); attitude: "
+                        "position loop only, SET_ATTITUDE_TARGET")
+    p.add_argument("--instance", type=int, default=0, help="adds N to every port (default 0)")
+    p.add_argument("--port", type=int, default=OFFBOARD_LISTEN_PORT,
+                   help="listen port (default %(default)s)")
+    p.add_argument("--vehicle-port", type=int, default=VEHICLE_PORT,
+                   help="the vehicle's port (default %(default)s)")
+    p.add_argument("--check", action="store_true",
+                   help="exit 1 when the mission's tolerances fail")
+    p.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
+                   help="wall seconds to wait for the vehicle (default %(default)s)")
+    p.add_argument("--lost-timeout", type=float, default=5.0, metavar="S",
+                   help="wall seconds without state before the vehicle counts as lost")
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+    add_telemetry_args(p)

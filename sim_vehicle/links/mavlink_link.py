@@ -1,0 +1,143 @@
+"""What the two MAVLink links share: a UDP endpoint, a codec, command intake and services.
+
+Commands: HIL_ACTUATOR_CONTROLS (rotor speeds, ``controls[i] = Ω_i/Ω_max``) or
+SET_ATTITUDE_TARGET (closed on board) go to the pilot; one that is NaN, infinite or out of
+range is refused and counted, and the last good one holds. A service message (command,
+parameter, mission) goes to the flight stack; its replies go back on the link it came from,
+messages it asks for are built right away from the vehicle's snapshot, and flight events are
+announced on every link (STATUSTEXT) and in telemetry.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.frames import quat_ned_frd_to_nwu_flu, rates_frd_to_flu
+from qfsitl.mavlink.state_link import (
+    ARMED_FLAG,
+    IGNORE_ATTITUDE,
+    IGNORE_PITCH_RATE,
+    IGNORE_ROLL_RATE,
+    IGNORE_THRUST,
+    IGNORE_YAW_RATE,
+)
+from sim_vehicle.links.udp import UdpEndpoint
+
+if TYPE_CHECKING:
+    from sim_vehicle.process import VehicleProcess
+
+ACTUATOR_RANGE = (-1e-3, 1.0 + 1e-3)  # accepted normalized command range
+MAX_BODY_RATE_RAD_S = 50.0  # attitude targets with faster body rates are refused
+
+_ACTUATORS = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+_ATTITUDE = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
+_HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+
+
+class MavlinkLink:
+    """A MAVLink link of the vehicle process (subclasses dispatch what they receive)."""
+
+    name = "mavlink"
+
+    def __init__(self, proc: VehicleProcess, listen_port: int, peer_port: int) -> None:
+        self.proc = proc
+        self.codec = MavCodec(proc.sysid)
+        self.endpoint = UdpEndpoint(listen_port, ("127.0.0.1", peer_port))
+        self.ignored = 0
+        self.commands = 0
+
+    @property
+    def sock(self) -> Any:
+        """The socket to wait on."""
+        return self.endpoint.sock
+
+    def send(self, msgs: list[Any]) -> None:
+        """Pack and send MAVLink messages in one datagram."""
+        if msgs:
+            self.endpoint.send(self.codec.pack_many(msgs))
+
+    def dispatch(self, m: Any) -> None:
+        """One received message: a command, a heartbeat (nothing to do) or a service."""
+        mid = m.get_msgId()
+        if mid == _ACTUATORS:
+            self._take_actuators(m)
+        elif mid == _ATTITUDE:
+            if m.target_system in (0, self.proc.sysid):
+                self._take_attitude(m)
+        elif mid != _HEARTBEAT:
+            self.serve(m)
+
+    def _accepted(self, answered_us: int) -> None:
+        proc = self.proc
+        proc.flight.pilot.external.answered_us = answered_us
+        self.commands += 1
+        proc.flight.commander.note_setpoint(proc.t_s)
+
+    def _take_actuators(self, m: Any) -> None:
+        c = m.controls
+        lo, hi = ACTUATOR_RANGE
+        for i in range(4):
+            if not (lo <= c[i] <= hi):  # NaN fails both comparisons
+                self.proc.refuse("actuators NaN/out of range")
+                return
+        k = self.proc.vehicle.params.omega_max_rad_s
+        ext = self.proc.flight.pilot.external
+        ext.omega_rad_s = (max(c[0], 0.0) * k, max(c[1], 0.0) * k, max(c[2], 0.0) * k,
+                           max(c[3], 0.0) * k)
+        ext.armed = bool(m.mode & ARMED_FLAG)
+        ext.kind = "actuators"
+        self._accepted(m.time_usec)
+
+    def _take_attitude(self, m: Any) -> None:
+        ext = self.proc.flight.pilot.external
+        mask = m.type_mask
+        q_ref = ext.q_ref
+        if not mask & IGNORE_ATTITUDE:
+            q = m.q
+            n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+            if not (0.9 <= n <= 1.1):  # NaN fails too
+                self.proc.refuse("attitude: bad quaternion")
+                return
+            q_ref = quat_ned_frd_to_nwu_flu((q[0] / n, q[1] / n, q[2] / n, q[3] / n))
+        rates = rates_frd_to_flu((m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate))
+        if not all(math.isfinite(r) and abs(r) < MAX_BODY_RATE_RAD_S for r in rates):
+            self.proc.refuse("attitude: bad body rates")
+            return
+        if not mask & IGNORE_THRUST:
+            if not (0.0 <= m.thrust <= 1.0):
+                self.proc.refuse("attitude: bad thrust")
+                return
+            ext.u1_n = m.thrust * self.proc.vehicle.params.u1_max_n
+        ext.q_ref = q_ref
+        ext.omega_ref_body_rad_s = (0.0 if mask & IGNORE_ROLL_RATE else rates[0],
+                                    0.0 if mask & IGNORE_PITCH_RATE else rates[1],
+                                    0.0 if mask & IGNORE_YAW_RATE else rates[2])
+        ext.kind = "attitude"
+        self._accepted(m.time_boot_ms * 1000)
+
+    def serve(self, msg: Any) -> None:
+        """A service message: to the flight stack; answer here; announce its events."""
+        proc = self.proc
+        reply = proc.flight.handle(msg, proc.t_s)
+        if reply is None:
+            self.ignored += 1
+            return
+        msgs = reply.messages
+        if reply.send_now:
+            msgs += proc.build(reply.send_now)
+        self.send(msgs)
+        if reply.events:
+            proc.announce(reply.events, skip=self)
+
+    def counters(self) -> dict[str, int]:
+        """Codec counters, accepted commands and ignored messages."""
+        return {**self.codec.counters, "commands": self.commands,
+                "ignored_messages": self.ignored}
+
+    def close(self) -> None:
+        """Release the socket."""
+        self.endpoint.close()

@@ -1,0 +1,307 @@
+"""The vehicle process: the vehicle block + its flight stack + its links, and the clock.
+
+``qfsitl vehicle`` builds one (``qfsitl.compose``) and runs it. Links (one module each in
+``sim_vehicle.links``): the offboard link (listens 14580+N, sends to 14540+N) and the
+ground-station link (listens 18570+N, sends to 14550).
+
+Clocks: ``lockstep`` (the default of ``qfsitl run``): while an offboard answers, simulated
+time advances one control period per answer; when answers stop for ``lockstep_timeout_s``
+of wall time the vehicle runs on in real time (and fails safe), until answers resume.
+Real time (no lockstep): wall-clock paced at ``speed`` × real time, the last command held.
+
+Before the first arming an airborne start pose is held (the vehicle waits "on the rail" at
+its start state, rotors at hover speed), so the offboard's first armed period is the
+mission's t = 0, as in ``qfsitl simulate``.
+
+Bad input never stops it: undecodable datagrams are counted by the links' codecs; NaN,
+infinite or out-of-range commands are refused (the last good command holds), counted, and
+reported by STATUSTEXT (at most once a second) and in SYS_STATUS (errors_comm = undecodable,
+errors_count1 = refused commands). If the physics ever produces a non-finite state the
+flight stack declares an emergency (system status EMERGENCY) and the vehicle is put back at
+its start pose, disarmed. On exit it prints every counter as one JSON line:
+``qfsitl vehicle N counters: {...}``.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import math
+import select
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from qfsitl.math.rotations import euler_to_quat, quat_to_euler, specific_force_body
+from qfsitl.mavlink.frames import DEFAULT_HOME, Home
+from qfsitl.mavlink.gcs_messages import GcsMessageBuilder, VehicleSnapshot, statustext
+from qfsitl.mavlink.state_link import StateSample
+from sim_vehicle.flightstack.commander import FlightEvent
+from sim_vehicle.flightstack.stack import OnboardFlightStack
+from sim_vehicle.links import gcs, offboard
+from sim_vehicle.links.gcs import GcsLink
+from sim_vehicle.links.offboard import OffboardLink
+from sim_vehicle.vehicle import Vehicle
+
+SPIN_S = 300e-6  # busy-poll this long for the lockstep answer before sleeping
+#: flight-stack event kinds -> telemetry event kinds (qfsitl.telemetry.topics.EVENT_KINDS)
+EVENT_KIND = {"armed": "arm", "disarmed": "disarm", "mode": "mode", "rejected": "warning",
+              "failsafe": "failsafe", "failsafe_phase": "failsafe",
+              "failsafe_cleared": "info", "emergency": "error"}
+
+
+@dataclass
+class VehicleOptions:
+    """How the process runs (ports before adding the instance)."""
+
+    instance: int = 0
+    offboard_listen_port: int = offboard.LISTEN_PORT
+    offboard_peer_port: int = offboard.PEER_PORT
+    gcs_listen_port: int = gcs.LISTEN_PORT
+    gcs_peer_port: int = gcs.PEER_PORT
+    home: Home = DEFAULT_HOME
+    lockstep: bool = False
+    lockstep_timeout_s: float = 0.5  # wall time without an answer before running on
+    speed: float = 1.0  # real-time factor when not in lockstep
+    duration_s: float | None = None  # stop after this much simulated time (None: run on)
+    hil_sensor: bool = False  # also send HIL_SENSOR every period on the offboard link
+
+    def port(self, base: int) -> int:
+        """A port with the instance offset."""
+        return base + self.instance
+
+
+class VehicleProcess:
+    """The vehicle process. ``run()`` loops; the links call back into it."""
+
+    def __init__(self, opts: VehicleOptions, vehicle: Vehicle, flight: OnboardFlightStack,
+                 control_rate_hz: float, telemetry: Any) -> None:
+        self.opts = opts
+        self.vehicle = vehicle
+        self.flight = flight
+        self.telemetry = telemetry  # publish(topic, t_s, **fields), event(), publish_status()
+        self.sysid = flight.commander.config.sysid
+        self.home = opts.home
+        self.dt_s = 1.0 / control_rate_hz
+        self.n_sub = round(1.0 / (control_rate_hz * vehicle.dt_s))
+        self._start = (vehicle.state().pos_m, vehicle.state().euler_rad[2])
+        self.builder = GcsMessageBuilder(opts.home, self.sysid)
+        self.offboard = OffboardLink(self, opts.port(opts.offboard_listen_port),
+                                     opts.port(opts.offboard_peer_port))
+        self.gcs = GcsLink(self, opts.port(opts.gcs_listen_port), opts.port(opts.gcs_peer_port))
+        self.links: list[Any] = [self.offboard, self.gcs]
+        self.counters = {"periods": 0, "refused_commands": 0, "lockstep_timeouts": 0,
+                         "emergencies": 0}
+        self._peer_alive = False
+        self._held = self._start[0][2] > 0.0  # waiting "on the rail" until first armed
+        self._last_refusal_note = -math.inf
+        self._stop = False
+        self.t_s = 0.0
+        self._k = 0
+
+    # --- services for the links -----------------------------------------------------------
+
+    def snapshot(self) -> VehicleSnapshot:
+        """The true state for the ground-station messages."""
+        s = self.vehicle.state()
+        return VehicleSnapshot(
+            self.t_s, s.pos_m, s.vel_m_s, s.quat_wxyz, s.omega_body_rad_s, s.accel_m_s2,
+            s.on_ground, gravity_m_s2=self.vehicle.params.gravity_m_s2,
+        )
+
+    def build(self, msg_ids: list[int]) -> list[Any]:
+        """Build these messages for the vehicle as it is now."""
+        c = self.flight.commander
+        return self.builder.build_many(msg_ids, self.snapshot(), c.heartbeat_fields(),
+                                       c.landed_state(), self.vehicle.imu())
+
+    def announce(self, events: list[FlightEvent], skip: Any = None) -> None:
+        """Flight events: telemetry, and a STATUSTEXT on every link (but ``skip``, which sent
+        them already with its reply)."""
+        for ev in events:
+            self.telemetry.event(self.t_s, EVENT_KIND.get(ev.kind, "info"), ev.text)
+        msgs = [ev.statustext() for ev in events]
+        for link in self.links:
+            if link is not skip:
+                link.send(msgs)
+
+    def refuse(self, why: str) -> None:
+        """Count a refused command; report it (``why`` <= 26 characters: the STATUSTEXT
+        field holds 50, and the count must fit up to 999999)."""
+        self.counters["refused_commands"] += 1
+        now = time.monotonic()
+        if now - self._last_refusal_note >= 1.0:
+            self._last_refusal_note = now
+            n = self.counters["refused_commands"]
+            text = f"Refused {why} ({n} so far)"
+            self.telemetry.event(self.t_s, "refused_input", text)
+            msg = [statustext(text, mavlink.MAV_SEVERITY_WARNING)]
+            for link in self.links:
+                link.send(msg)
+
+    def undecodable(self) -> int:
+        """Datagrams no link could decode, all links together."""
+        return sum(link.codec.error_count() for link in self.links)
+
+    def set_stop(self, *_args: Any) -> None:
+        """Ask the loop to end (signal handler)."""
+        self._stop = True
+
+    # --- waiting -------------------------------------------------------------------------
+
+    def _poll(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for input on any link and handle all of it."""
+        socks = [link.sock for link in self.links]
+        try:
+            ready, _, _ = select.select(socks, [], [], timeout_s)
+        except (InterruptedError, ValueError, OSError):
+            return
+        for link in self.links:
+            if link.sock in ready:
+                link.receive()
+
+    def _answered(self, t_us: int) -> bool:
+        return self.flight.pilot.external.answered_us >= t_us
+
+    def _spin(self, t_us: int) -> None:
+        """Poll without sleeping for a moment: the answer usually comes within it, and a
+        sleeping (halted) CPU of a virtual machine wakes up slowly."""
+        end = time.perf_counter() + SPIN_S
+        while not self._answered(t_us) and time.perf_counter() < end:
+            self._poll(0.0)
+
+    def _emergency(self) -> None:
+        """The physics diverged: emergency, disarm, back to the start pose."""
+        self.counters["emergencies"] += 1
+        c = self.flight.commander
+        events = c.trigger_emergency(self.t_s, "physics diverged, vehicle reset")
+        events += c.disarm(self.t_s, force=True, reason="Disarmed: emergency")[1]
+        pos, psi = self._start
+        self.vehicle.reset(pos, psi)
+        self.announce(events)
+
+    # --- the loop ------------------------------------------------------------------------
+
+    def run(self) -> int:
+        """Loop until stopped (signal, ``duration_s``); returns the exit status.
+
+        One iteration is one control period k: (1) the estimate goes out (the offboard's
+        critical path), (2) the truth and everything that can wait (flight-stack update,
+        telemetry, ground-station streams) is done while the offboard computes, (3) the
+        answer is awaited (lockstep) or the wall clock (real time), (4) the command in force
+        drives the physics to t_{k+1}.
+        """
+        opts = self.opts
+        veh = self.vehicle
+        flight = self.flight
+        link = self.offboard
+        dt = self.dt_s
+        period_wall = dt / max(opts.speed, 1e-6)
+        hb_next = 0.0
+        gcs_next = 0.0
+        wall0 = time.monotonic()
+        deadline = wall0
+        publish = self.telemetry.publish
+        isfinite = math.isfinite
+        gc.freeze()  # what exists now (numba, scipy, zenoh…) leaves the collector's scans
+        while not self._stop:
+            t = self.t_s = self._k * dt
+            if opts.duration_s is not None and t >= opts.duration_s:
+                break
+            if self._held and flight.commander.armed:
+                self._held = False  # first armed period: the mission's t = 0
+            # (1) what the controller sees, on the critical path
+            y = veh.y
+            if not isfinite(y[0] + y[1] + y[2] + y[6]):
+                self._emergency()
+                y = veh.y
+            meas = veh.measure_truth(y) if self._held else veh.measure(y)
+            link.send_estimate(t, StateSample(meas.pos_m, meas.vel_m_s,
+                                              euler_to_quat(*meas.euler_rad),
+                                              meas.omega_body_rad_s))
+            # (2) the truth and the bookkeeping, while the offboard computes
+            q = (y[6], y[7], y[8], y[9])
+            truth = StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q, (y[10], y[11], y[12]))
+            link.send_truth(t, truth, specific_force_body(q, veh.accel_m_s2,
+                                                          veh.params.gravity_m_s2))
+            t_us = round(t * 1e6)
+            if opts.hil_sensor:
+                link.send(self.build([mavlink.MAVLINK_MSG_ID_HIL_SENSOR]))
+            events = flight.update(t, veh.on_ground)
+            if events:
+                self.announce(events)
+            publish("state", t, pos_m=truth.pos_m, vel_m_s=truth.vel_m_s, quat_wxyz=q,
+                    euler_rad=quat_to_euler(q), omega_body_rad_s=truth.omega_body_rad_s,
+                    rotor_rad_s=(y[13], y[14], y[15], y[16]), on_ground=veh.on_ground)
+            publish("sensors", t, pos_m=meas.pos_m, vel_m_s=meas.vel_m_s,
+                    euler_rad=meas.euler_rad, omega_body_rad_s=meas.omega_body_rad_s)
+            now = time.monotonic()
+            if now >= hb_next:  # heartbeat and status on the wall clock
+                hb_next = now + 1.0
+                link.send(self.build([mavlink.MAVLINK_MSG_ID_HEARTBEAT]))
+                self.telemetry.publish_status(
+                    t, counters=dict(self.counters),
+                    link={"offboard": dict(link.codec.counters),
+                          "gcs": dict(self.gcs.codec.counters), "lockstep": self._peer_alive})
+            if now >= gcs_next:  # ground-station streams on the wall clock
+                gcs_next = now + 0.01
+                self.gcs.send_streams(now - wall0)
+            # (3) the answer (lockstep) or the next wall-clock period
+            if opts.lockstep and self._peer_alive:
+                limit = time.monotonic() + opts.lockstep_timeout_s
+                self._spin(t_us)
+                while not self._answered(t_us) and not self._stop:
+                    left = limit - time.monotonic()
+                    if left <= 0.0:
+                        self._peer_alive = False
+                        self.counters["lockstep_timeouts"] += 1
+                        break
+                    self._poll(left)
+                deadline = time.monotonic()
+            else:
+                deadline += period_wall
+                now = time.monotonic()
+                if deadline < now - 0.1:  # far behind: do not try to catch up
+                    deadline = now
+                self._poll(max(deadline - now, 0.0))
+                while not self._stop:  # input came early: keep handling it until the deadline
+                    left = deadline - time.monotonic()
+                    if left <= 0.0:
+                        break
+                    self._poll(left)
+                if opts.lockstep and self._answered(t_us):
+                    self._peer_alive = True  # an offboard answers again: back to lockstep
+            # (4) the command in force drives the physics to t_{k+1}
+            if not self._held:
+                veh.advance(flight.command(meas, t), self.n_sub)
+            self._k += 1
+            self.counters["periods"] += 1
+        self.close()
+        return 0
+
+    def counters_report(self) -> dict[str, Any]:
+        """The process's counters and each link's (``close`` prints them)."""
+        report: dict[str, Any] = dict(self.counters)
+        report["commands"] = self.offboard.commands + self.gcs.commands
+        report["ignored_messages"] = self.offboard.ignored + self.gcs.ignored
+        report["offboard_link"] = dict(self.offboard.codec.counters)
+        report["gcs_link"] = dict(self.gcs.codec.counters)
+        return report
+
+    def close(self) -> None:
+        """Print the counters as one JSON line, release the links and the telemetry."""
+        print(f"qfsitl vehicle {self.opts.instance} counters: "
+              f"{json.dumps(self.counters_report())}", file=sys.stderr, flush=True)
+        for link in self.links:
+            link.close()
+        self.telemetry.close()
+
+
+def install_signal_handlers(proc: VehicleProcess) -> None:
+    """SIGINT and SIGTERM end the loop cleanly."""
+    signal.signal(signal.SIGINT, proc.set_stop)
+    signal.signal(signal.SIGTERM, proc.set_stop)
