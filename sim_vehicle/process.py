@@ -17,8 +17,8 @@ Bad input never stops it: undecodable datagrams are counted by the links' codecs
 infinite or out-of-range commands are refused (the last good command holds), counted, and
 reported by STATUSTEXT (at most once a second) and in SYS_STATUS (errors_comm = undecodable,
 errors_count1 = refused commands). If the physics ever produces a non-finite state the
-flight stack declares an emergency (system status EMERGENCY) and the vehicle is put back at
-its start pose, disarmed. On exit it prints every counter as one JSON line:
+flight stack disarms, puts the vehicle back at its start pose and reports EMERGENCY (system
+status) until a forced arm clears it. On exit it prints every counter as one JSON line:
 ``qfsitl vehicle N counters: {...}``.
 """
 
@@ -175,11 +175,12 @@ class VehicleProcess:
             self._poll(0.0)
 
     def _emergency(self) -> None:
-        """The physics diverged: emergency, disarm, back to the start pose."""
+        """The physics diverged: disarm, back to the start pose, EMERGENCY until a forced
+        arm (PX4's 21196) clears it."""
         self.counters["emergencies"] += 1
         c = self.flight.commander
-        events = c.trigger_emergency(self.t_s, "physics diverged, vehicle reset")
-        events += c.disarm(self.t_s, force=True, reason="Disarmed: emergency")[1]
+        events = c.disarm(self.t_s, force=True, reason="Disarmed: emergency")[1]
+        events += c.trigger_emergency(self.t_s, "physics diverged, vehicle reset")
         pos, psi = self._start
         self.vehicle.reset(pos, psi)
         self.announce(events)

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
+import signal
+import sys
+import threading
 
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
@@ -12,11 +16,17 @@ from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime import placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_OK
 from qfsitl.runtime.telemetry import add_telemetry_args, open_telemetry
+from sim_vehicle.bridge import ardupilot_json, px4_hil
+from sim_vehicle.bridge.environment import Environment
 from sim_vehicle.flightstack.commander import CommanderConfig
 from sim_vehicle.links import gcs, offboard
 from sim_vehicle.params import load_params
 from sim_vehicle.process import VehicleOptions, install_signal_handlers
 from sim_vehicle.sensors import NO_NOISE
+
+BRIDGES = ("px4", "ardupilot")
+#: ArduPilot sends servo frames at SIM_RATE_HZ (1200 by default): one physics step each.
+ARDUPILOT_PHYSICS_RATE_HZ = 1200.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -59,6 +69,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="stop after this much simulated time")
     p.add_argument("--cpu", type=int, default=None, metavar="N",
                    help="run on CPU N only (lockstep: give vehicle and offboard a core each)")
+    p.add_argument("--bridge", choices=BRIDGES, default=None,
+                   help="be the physics of a real flight stack instead of a MAVLink vehicle: "
+                        "px4 (simulator_mavlink, TCP server on 4560+N) or ardupilot (SIM_JSON, "
+                        "UDP 9002+10N); the stack is the clock and the flight stack")
     add_telemetry_args(p)
     p.set_defaults(func=run_vehicle)
 
@@ -92,6 +106,39 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, Vehicle
     return opts, setup
 
 
+def run_bridge(args: argparse.Namespace, opts: VehicleOptions, setup: VehicleSetup) -> int:
+    """The vehicle as a flight stack's physics until SIGINT/SIGTERM."""
+    if args.bridge == "ardupilot" and not args.physics_rate:
+        setup.physics_rate_hz = ARDUPILOT_PHYSICS_RATE_HZ  # one step per servo frame
+    vehicle = setup.build_vehicle()
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    telemetry = open_telemetry(args, role="vehicle", source="vehicle")
+    try:
+        if args.bridge == "px4":
+            cfg = px4_hil.Px4HilConfig(instance=opts.instance, home=opts.home)
+            env = Environment(opts.home, seed=setup.seed, gravity_m_s2=setup.params.gravity_m_s2)
+            print(f"qfsitl vehicle {opts.instance}: PX4 bridge, simulator_mavlink on tcp "
+                  f"127.0.0.1:{cfg.port} (PX4 connects)", flush=True)
+            counters = px4_hil.serve(vehicle, config=cfg, environment=env, stop=stop,
+                                     telemetry=telemetry, speed=opts.speed)
+        else:
+            acfg = ardupilot_json.ArduPilotJsonConfig(instance=opts.instance)
+            print(f"qfsitl vehicle {opts.instance}: ArduPilot bridge, JSON physics on udp "
+                  f"127.0.0.1:{acfg.port}", flush=True)
+            counters = ardupilot_json.serve(vehicle, config=acfg, stop=stop,
+                                            telemetry=telemetry)
+    except OSError as exc:
+        print(f"error: cannot open the bridge's port: {exc}")
+        return EXIT_BAD_INPUT
+    finally:
+        telemetry.close()
+    print(f"qfsitl vehicle {opts.instance} counters: {json.dumps(counters)}", file=sys.stderr,
+          flush=True)
+    return EXIT_OK
+
+
 def run_vehicle(args: argparse.Namespace) -> int:
     """Run the vehicle until SIGINT/SIGTERM (or ``--duration``)."""
     try:
@@ -101,6 +148,8 @@ def run_vehicle(args: argparse.Namespace) -> int:
     except (MissionError, ValueError) as exc:
         print(f"error: {exc}")
         return EXIT_BAD_INPUT
+    if args.bridge:
+        return run_bridge(args, opts, setup)
     telemetry = open_telemetry(args, role="vehicle", source="vehicle")
     try:
         proc = setup.build_process(opts, telemetry)

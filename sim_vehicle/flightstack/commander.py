@@ -329,6 +329,7 @@ class Commander:
                 ev = self._event(t_s, "rejected", reason, mavlink.MAV_SEVERITY_CRITICAL)
                 return mavlink.MAV_RESULT_DENIED, [ev]
         self._armed = True
+        self._emergency = False  # only a forced arm gets here during an emergency
         self._armed_t_s = t_s
         self._has_flown = not self._on_ground
         self._landed_since_t_s = t_s if self._on_ground else None

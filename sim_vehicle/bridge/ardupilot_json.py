@@ -1,0 +1,307 @@
+"""ArduPilot's JSON physics backend (``--model JSON``): the paper's quadrotor as SITL's physics.
+
+Checked against ArduPilot master ``46ae78597c`` ``libraries/SITL/SIM_JSON.{h,cpp}`` and
+``libraries/AP_HAL_SITL/SITL_cmdline.cpp``:
+
+- **port**: SITL sends servo packets to 127.0.0.1:9002 + 10·instance (``SIM_OUT_PORT`` 9002,
+  ``simulator_port_out += _instance * 10``); we bind there and reply to the sender's address.
+- **servo packet** (little-endian, ``struct servo_packet_16/32``): ``<HHI16H`` 40 B magic
+  18458, or with 32 channels ``<HHI32H`` 72 B magic 29569: magic, ``frame_rate`` (Hz,
+  SIM_RATE_HZ, 1200 by default), ``frame_count``, ``pwm[]`` µs. ``pwm[n]`` is SERVO(n+1),
+  which defaults to motor n+1 (``AP_Motors::add_motor_num`` → ``set_aux_channel_default``).
+  PWM 0 = channel not driven (rotor command 0); otherwise command c = (pwm − PWM_MIN) /
+  (PWM_MAX − PWM_MIN) clamped to [0, 1], with ``PWM_MIN_US``/``PWM_MAX_US`` = the
+  ``MOT_PWM_MIN``/``MOT_PWM_MAX`` shipped in ``sim_vehicle/data/ardupilot/qfsitl_plus.parm``
+  (a test keeps them equal).
+- **step**: ``round(1 / (frame_rate · dt))`` ≥ 1 physics steps of the vehicle's ``dt_s`` per
+  packet (exactly 1/frame_rate when the physics rate is a multiple of it, e.g. 1200 Hz for
+  the default SIM_RATE_HZ); ``timestamp`` reports the time actually simulated, and SITL
+  adapts its frame time to it (``adjust_frame_time(1.0 / deltat)``).
+- **reply**: one compact JSON line per packet (``parse_sensors``): ``timestamp`` s,
+  ``imu.gyro`` rad/s body FRD, ``imu.accel_body`` specific force m/s² body FRD (≈ [0, 0,
+  −9.81] at rest), ``position`` m NED from the origin, ``velocity`` m/s NED,
+  ``quaternion`` [w, x, y, z] FRD → NED. The parser finds each key with ``strstr`` from the
+  start of the line (``""`` section) and reads the value 2 characters after the key (``":``),
+  so the JSON is compact (no spaces) and no key we send contains another key of its table
+  (no ``velocity_wind``, no ``attitude``/``altitude`` substrings). ``recv_fdm`` turns every
+  ``\\n`` into NUL and parses the text between the last two NULs, so a reply is framed
+  ``"\\n" + json + "\\n"``: with only a trailing newline the very first reply has no NUL
+  before it and is skipped until the next one arrives.
+- **frame_count**: SITL increments it only after an applied reply. Lower than the last one
+  ⇒ SITL restarted: physics reset (the vehicle back to its start pose, time to 0; SITL
+  prints "Detected physics reset"). Equal ⇒ SITL resent the packet (no reply reached it):
+  the last reply is sent again without stepping. Wrong size, magic or a zero frame rate ⇒
+  counted and dropped, never an exception.
+- SITL synthesizes GPS, baro and compass from this state itself, and adds its own sensor
+  noise (``SIM_*`` parameters): the reply is the true state.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from qfsitl.math.rotations import quat_to_euler
+from qfsitl.mavlink.frames import (
+    quat_nwu_flu_to_ned_frd,
+    rotate_world_to_body,
+    vec_flu_to_frd,
+    vec_nwu_to_ned,
+)
+from sim_vehicle.bridge._common import (
+    LOOPBACK,
+    NullTelemetry,
+    StopFlag,
+    TelemetryLike,
+    state_fields,
+    stop_requested,
+)
+from sim_vehicle.bridge.geometry import (
+    AP_PLUSREV,
+    PAPER_PLUS,
+    RotorGeometry,
+    outputs_to_rotor_commands,
+    rotor_map,
+)
+from sim_vehicle.vehicle import Vehicle
+
+#: Where ArduPilot SITL instance 0 sends servo packets (SITL_cmdline.cpp SIM_OUT_PORT).
+AP_JSON_BASE_PORT = 9002
+#: Port offset per SITL instance (``simulator_port_out += _instance * 10``).
+AP_INSTANCE_PORT_STEP = 10
+
+SERVO16 = struct.Struct("<HHI16H")
+SERVO32 = struct.Struct("<HHI32H")
+MAGIC16 = 18458
+MAGIC32 = 29569
+
+#: PWM range of a motor output [µs]: MOT_PWM_MIN / MOT_PWM_MAX of the shipped .parm file.
+PWM_MIN_US = 1000
+PWM_MAX_US = 2000
+
+COUNTER_NAMES: tuple[str, ...] = (
+    "packets", "steps", "replies", "duplicates", "resets", "malformed", "frames_skipped",
+)
+
+
+@dataclass(frozen=True)
+class ServoPacket:
+    """A decoded servo packet: frame rate [Hz], frame count, PWM [µs] per channel."""
+
+    magic: int
+    frame_rate_hz: int
+    frame_count: int
+    pwm_us: tuple[int, ...]
+
+
+def decode_servo_packet(data: bytes) -> ServoPacket | None:
+    """The packet, or None if its size or magic is wrong (16 or 32 channels)."""
+    if len(data) == SERVO16.size:
+        fields_ = SERVO16.unpack(data)
+        if fields_[0] != MAGIC16:
+            return None
+    elif len(data) == SERVO32.size:
+        fields_ = SERVO32.unpack(data)
+        if fields_[0] != MAGIC32:
+            return None
+    else:
+        return None
+    return ServoPacket(fields_[0], fields_[1], fields_[2], tuple(fields_[3:]))
+
+
+def encode_servo_packet(frame_rate_hz: int, frame_count: int, pwm_us: list[int] | tuple[int, ...]
+                        ) -> bytes:
+    """A servo packet as SITL sends it (16 channels, or 32 when ``pwm_us`` has more than 16)."""
+    if len(pwm_us) <= 16:
+        return SERVO16.pack(MAGIC16, frame_rate_hz, frame_count,
+                            *(list(pwm_us) + [0] * (16 - len(pwm_us))))
+    return SERVO32.pack(MAGIC32, frame_rate_hz, frame_count,
+                        *(list(pwm_us) + [0] * (32 - len(pwm_us))))
+
+
+def pwm_to_command(pwm_us: int, pwm_min_us: int = PWM_MIN_US, pwm_max_us: int = PWM_MAX_US
+                   ) -> float:
+    """Motor command in [0, 1] from a PWM [µs]; 0 µs (not driven) gives 0."""
+    if pwm_us <= 0:
+        return 0.0
+    c = (pwm_us - pwm_min_us) / (pwm_max_us - pwm_min_us)
+    return 0.0 if c < 0.0 else 1.0 if c > 1.0 else c
+
+
+@dataclass(frozen=True)
+class ArduPilotJsonConfig:
+    """Instance, geometry and PWM range of the ArduPilot link."""
+
+    instance: int = 0
+    geometry: RotorGeometry = AP_PLUSREV
+    pwm_min_us: int = PWM_MIN_US
+    pwm_max_us: int = PWM_MAX_US
+    telemetry_every: int = 1  # publish the state topic every N steps
+
+    @property
+    def port(self) -> int:
+        """UDP port we bind (9002 + 10 · instance)."""
+        return AP_JSON_BASE_PORT + AP_INSTANCE_PORT_STEP * self.instance
+
+
+def _finite(v: tuple[float, ...] | list[float]) -> list[float]:
+    return [x if math.isfinite(x) else 0.0 for x in v]
+
+
+def state_json(t_s: float, y: list[float], accel_nwu_m_s2: tuple[float, float, float],
+               gravity_m_s2: float) -> str:
+    """The compact JSON line (no newline) SITL's ``parse_sensors`` reads, NED / FRD."""
+    q = (y[6], y[7], y[8], y[9])
+    ax, ay, az = accel_nwu_m_s2
+    accel_frd = vec_flu_to_frd(rotate_world_to_body(q, (ax, ay, az + gravity_m_s2)))
+    doc = {
+        "timestamp": t_s,
+        "imu": {
+            "gyro": _finite(vec_flu_to_frd((y[10], y[11], y[12]))),
+            "accel_body": _finite(accel_frd),
+        },
+        "position": _finite(vec_nwu_to_ned((y[0], y[1], y[2]))),
+        "velocity": _finite(vec_nwu_to_ned((y[3], y[4], y[5]))),
+        "quaternion": _finite(quat_nwu_flu_to_ned_frd(q)),
+    }
+    return json.dumps(doc, separators=(",", ":"), allow_nan=False)
+
+
+@dataclass
+class ArduPilotJsonLink:
+    """The pure JSON physics side: servo packet in -> physics step -> reply bytes. No sockets."""
+
+    vehicle: Vehicle
+    config: ArduPilotJsonConfig = field(default_factory=ArduPilotJsonConfig)
+    telemetry: TelemetryLike | None = None
+
+    def __post_init__(self) -> None:
+        self.mapping = rotor_map(self.config.geometry, PAPER_PLUS)
+        self.counters: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
+        y = self.vehicle.y
+        self.start_pos_m = (y[0], y[1], y[2])
+        self.start_psi_rad = quat_to_euler((y[6], y[7], y[8], y[9]))[2]
+        self.last_frame_count: int | None = None
+        self.last_reply: bytes | None = None
+        self.omega_cmd_rad_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+        self._tm: TelemetryLike = self.telemetry or NullTelemetry()
+
+    def handle(self, data: bytes) -> bytes | None:
+        """One datagram from SITL -> the reply to send back (None: dropped)."""
+        c = self.counters
+        c["packets"] += 1
+        pkt = decode_servo_packet(data)
+        if pkt is None or pkt.frame_rate_hz <= 0:
+            c["malformed"] += 1
+            return None
+        last = self.last_frame_count
+        if last is not None:
+            if pkt.frame_count == last:
+                c["duplicates"] += 1
+                return self.last_reply
+            if pkt.frame_count < last:
+                c["resets"] += 1
+                self.vehicle.reset(self.start_pos_m, self.start_psi_rad)
+                self._tm.event(self.vehicle.t_s, "info",
+                               f"ArduPilot frame_count {pkt.frame_count} < {last}: physics reset")
+            elif pkt.frame_count > last + 1:
+                c["frames_skipped"] += pkt.frame_count - last - 1
+        self.last_frame_count = pkt.frame_count
+        cfg = self.config
+        outputs = [pwm_to_command(p, cfg.pwm_min_us, cfg.pwm_max_us)
+                   for p in pkt.pwm_us[: len(self.mapping)]]
+        v = self.vehicle
+        self.omega_cmd_rad_s = outputs_to_rotor_commands(outputs, self.mapping,
+                                                         v.params.omega_max_rad_s)
+        n = max(1, round(1.0 / (pkt.frame_rate_hz * v.dt_s)))
+        v.advance(self.omega_cmd_rad_s, n)
+        c["steps"] += 1
+        y = v.y
+        line = state_json(v.t_s, y, v.accel_m_s2, v.params.gravity_m_s2)
+        self.last_reply = ("\n" + line + "\n").encode("ascii")
+        c["replies"] += 1
+        if c["steps"] % cfg.telemetry_every == 0:
+            self._tm.publish("state", v.t_s, **state_fields(y, v.on_ground))
+        return self.last_reply
+
+
+class ArduPilotJsonServer:
+    """The thin UDP transport: bind 127.0.0.1:9002+10N, reply to each packet's sender."""
+
+    def __init__(self, link: ArduPilotJsonLink, host: str = LOOPBACK, port: int | None = None
+                 ) -> None:
+        self.link = link
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, link.config.port if port is None else port))
+        self.sock.settimeout(0.1)
+        self.address: tuple[str, int] = self.sock.getsockname()
+
+    def close(self) -> None:
+        """Close the socket."""
+        self.sock.close()
+
+    def poll(self) -> bool:
+        """Handle one datagram if one arrives within 0.1 s; True if one was handled."""
+        try:
+            data, addr = self.sock.recvfrom(2048)
+        except TimeoutError:
+            return False
+        except OSError:
+            return False
+        reply = self.link.handle(data)
+        if reply is not None:
+            try:
+                self.sock.sendto(reply, addr)
+            except OSError:
+                pass
+        return True
+
+
+def serve(
+    vehicle: Vehicle,
+    *,
+    config: ArduPilotJsonConfig | None = None,
+    stop: StopFlag = None,
+    telemetry: TelemetryLike | None = None,
+    host: str = LOOPBACK,
+    port: int | None = None,
+    on_listening: Callable[[tuple[str, int]], None] | None = None,
+) -> dict[str, int]:
+    """Serve ArduPilot SITL on UDP ``host``:9002+10·instance until ``stop``; returns counters.
+
+    ``on_listening(address)`` is called once the socket is bound (tests pass ``port=0``).
+    """
+    link = ArduPilotJsonLink(vehicle, config or ArduPilotJsonConfig(), telemetry)
+    server = ArduPilotJsonServer(link, host, port)
+    if on_listening is not None:
+        on_listening(server.address)
+    try:
+        while not stop_requested(stop):
+            server.poll()
+    finally:
+        server.close()
+    return dict(link.counters)
+
+
+__all__ = [
+    "AP_JSON_BASE_PORT",
+    "MAGIC16",
+    "MAGIC32",
+    "PWM_MAX_US",
+    "PWM_MIN_US",
+    "SERVO16",
+    "SERVO32",
+    "ArduPilotJsonConfig",
+    "ArduPilotJsonLink",
+    "ArduPilotJsonServer",
+    "ServoPacket",
+    "decode_servo_packet",
+    "encode_servo_packet",
+    "pwm_to_command",
+    "serve",
+    "state_json",
+]

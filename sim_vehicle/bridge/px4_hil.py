@@ -1,0 +1,437 @@
+"""PX4's external simulator (``simulator_mavlink``): the paper's quadrotor as PX4's physics.
+
+PX4 connects as a TCP client to 127.0.0.1:4560+N (we listen); MAVLink 2 both ways.
+Checked against PX4 main ``0d4ae424`` ``src/modules/simulation/simulator_mavlink/
+SimulatorMavlink.cpp``:
+
+- **out** (per IMU period of simulated time, 250 Hz: ``time_usec`` += 4000):
+  ``HIL_SENSOR`` id 0 (drives PX4's lockstep clock: ``px4_clock_settime(time_usec)``),
+  ``fields_updated`` 7167 = ACCEL 0b111 | GYRO 0b111000 | MAG 0b111000000 | BARO
+  0b1101000000000 (``SensorSource`` in SimulatorMavlink.hpp; no diff-pressure bit: no
+  airspeed sensor); accel = specific force m/s² FRD, gyro rad/s FRD, mag gauss FRD,
+  ``abs_pressure`` hPa, ``pressure_alt`` m, ``temperature`` °C. ``HIL_GPS`` at 10 Hz (fix 3,
+  eph/epv cm, vn/ve/vd cm/s, cog cdeg, alt mm MSL). ``HIL_STATE_QUATERNION`` (ground truth)
+  only at the interval PX4 asks for with ``MAV_CMD_SET_MESSAGE_INTERVAL`` (it asks 5000 µs on
+  connect). ``HEARTBEAT`` at 1 Hz.
+- **in**: ``HIL_ACTUATOR_CONTROLS``: ``controls[i]`` = ``actuator_outputs_sim.output[i]``
+  (motors 0..1, PWMSim.cpp), all zero and no ``mode`` bit 128 while disarmed;
+  ``time_usec`` = PX4's clock = the newest HIL_SENSOR time it has processed.
+
+Clock: **freewheel** until the first HIL_ACTUATOR_CONTROLS (the transport calls
+``freewheel_step`` paced by the wall clock; rotors stopped), then **lockstep**: exactly one
+physics advance of one IMU period per HIL_ACTUATOR_CONTROLS that answers the newest
+HIL_SENSOR, so no sensor message is ever sent ahead of its answer. Answers to older sensor
+messages (the freewheel backlog at the hand-over) update the command without stepping
+(counted ``stale_answers``). If PX4 does not answer within ``lockstep_timeout_s`` of wall
+time the transport steps once anyway (``lockstep_timeouts``), so a lost answer never
+deadlocks both sides.
+
+Commands: ``controls[i]`` of stack output i drives the vehicle rotor ``rotor_map(geometry)[i]``
+at Ω = c Ω_max; not armed ⇒ all rotors commanded 0. Non-finite or out-of-range ([-1, 1])
+controls are refused (the last command holds) and counted; nothing raises on bad input.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.frames import DEFAULT_HOME, Home
+from qfsitl.mavlink.gcs_messages import VehicleSnapshot, hil_state_quaternion
+from sim_vehicle.bridge._common import (
+    LOOPBACK,
+    NullTelemetry,
+    StopFlag,
+    TelemetryLike,
+    state_fields,
+    stop_requested,
+)
+from sim_vehicle.bridge.environment import Environment, GpsFix
+from sim_vehicle.bridge.geometry import (
+    PAPER_PLUS,
+    PX4_PLUS_QFSITL,
+    RotorGeometry,
+    outputs_to_rotor_commands,
+    rotor_map,
+)
+from sim_vehicle.vehicle import Vehicle
+
+#: PX4's simulator port for instance 0 (``simulator_mavlink -t 4560 + N``).
+PX4_SIM_BASE_PORT = 4560
+#: HIL_SENSOR.fields_updated: accel | gyro | mag | baro (SensorSource of SimulatorMavlink.hpp).
+HIL_SENSOR_FIELDS = 0b111 | 0b111000 | 0b111000000 | 0b1101000000000  # = 7167
+#: HIL_ACTUATOR_CONTROLS.mode bit: armed (MAV_MODE_FLAG_SAFETY_ARMED; PX4's mode_flag_armed).
+ARMED_FLAG = 128
+
+COUNTER_NAMES: tuple[str, ...] = (
+    "steps", "freewheel_steps", "lockstep_steps", "lockstep_timeouts", "actuator_msgs",
+    "stale_answers", "refused_controls", "disarmed_msgs", "hil_sensor_sent", "hil_gps_sent",
+    "hil_state_quaternion_sent", "heartbeat_sent", "commands", "messages_in", "bad_frames",
+    "connections",
+)
+
+
+@dataclass(frozen=True)
+class Px4HilConfig:
+    """Rates, timeouts and geometry of the PX4 link (rates in simulated time)."""
+
+    instance: int = 0
+    imu_rate_hz: float = 250.0
+    gps_rate_hz: float = 10.0
+    heartbeat_rate_hz: float = 1.0
+    lockstep_timeout_s: float = 0.25  # wall time without an answer before stepping anyway
+    geometry: RotorGeometry = PX4_PLUS_QFSITL
+    home: Home = DEFAULT_HOME
+    start_time_usec: int = 0  # first HIL_SENSOR carries start + one period
+    sysid: int = 1  # sender ids of our frames (PX4's simulator_mavlink does not check them)
+    compid: int = 1
+    telemetry_every: int = 1  # publish the state topic every N steps
+    physics_steps_per_period: int | None = None  # None: round(period / vehicle.dt_s)
+
+    @property
+    def port(self) -> int:
+        """TCP port we listen on (4560 + instance)."""
+        return PX4_SIM_BASE_PORT + self.instance
+
+
+@dataclass
+class _Schedule:
+    next_gps_usec: int = 0
+    next_hb_usec: int = 0
+    next_hsq_usec: int = 0
+    hsq_interval_usec: int | None = None  # None: not requested (not sent)
+    gps_interval_usec: int = 100_000
+
+
+@dataclass
+class Px4HilLink:
+    """The pure PX4 simulator side: bytes in -> physics steps -> bytes out. No sockets.
+
+    ``feed(data)`` takes whatever the TCP stream delivered (frames may be split anywhere)
+    and returns the bytes to send back; ``freewheel_step()`` and ``timeout_step()`` are
+    called by the transport on wall-clock deadlines (``next_deadline``).
+    """
+
+    vehicle: Vehicle
+    config: Px4HilConfig = field(default_factory=Px4HilConfig)
+    environment: Environment | None = None
+    telemetry: TelemetryLike | None = None
+
+    def __post_init__(self) -> None:
+        cfg = self.config
+        if self.environment is None:
+            self.environment = Environment(cfg.home, gravity_m_s2=self.vehicle.params.gravity_m_s2)
+        self.mapping = rotor_map(cfg.geometry, PAPER_PLUS)
+        self.period_usec = round(1e6 / cfg.imu_rate_hz)
+        n = cfg.physics_steps_per_period
+        self.physics_steps = n if n is not None else max(
+            1, round(self.period_usec * 1e-6 / self.vehicle.dt_s))
+        self.codec = MavCodec(cfg.sysid, cfg.compid)
+        self._rx = mavlink.MAVLink(None)
+        self._rx.robust_parsing = True
+        self.counters: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
+        self.time_usec = cfg.start_time_usec
+        self.omega_cmd_rad_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+        self.armed = False
+        self.lockstep = False
+        self.first_sensor_usec: int | None = None
+        self.last_sensor_usec: int | None = None
+        self._sched = _Schedule(gps_interval_usec=round(1e6 / cfg.gps_rate_hz))
+        self._hb_interval_usec = round(1e6 / cfg.heartbeat_rate_hz)
+        self._tm: TelemetryLike = self.telemetry or NullTelemetry()
+        self._last_refusal_event_usec = -(10**12)
+        self._next_status_usec = 0
+
+    # --- inputs ------------------------------------------------------------------------
+
+    def connected(self) -> None:
+        """A (new) PX4 connection: back to freewheel with the rotors stopped."""
+        self.counters["connections"] += 1
+        self.lockstep = False
+        self.armed = False
+        self.omega_cmd_rad_s = (0.0, 0.0, 0.0, 0.0)
+        self._rx = mavlink.MAVLink(None)
+        self._rx.robust_parsing = True
+        self.first_sensor_usec = self.last_sensor_usec = None
+        self._tm.event(self.t_s, "info", "PX4 connected: freewheel until its first actuators")
+
+    def disconnected(self) -> None:
+        """PX4 went away: no commands any more."""
+        self.lockstep = False
+        self.armed = False
+        self.omega_cmd_rad_s = (0.0, 0.0, 0.0, 0.0)
+        self._tm.event(self.t_s, "warning", "PX4 disconnected")
+
+    def feed(self, data: bytes) -> bytes:
+        """Parse a chunk of the stream from PX4; return what to send back (maybe b"")."""
+        try:
+            msgs = self._rx.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some garbage even in robust mode
+            self.counters["bad_frames"] += 1
+            self._rx = mavlink.MAVLink(None)
+            self._rx.robust_parsing = True
+            return b""
+        out: list[bytes] = []
+        for m in msgs:
+            if isinstance(m, (mavlink.MAVLink_bad_data, mavlink.MAVLink_unknown)):
+                self.counters["bad_frames"] += 1
+                continue
+            self.counters["messages_in"] += 1
+            mid = m.get_msgId()
+            if mid == mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+                out.append(self._on_actuators(m))
+            elif mid == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
+                out.append(self._on_command(m))
+        return b"".join(out)
+
+    def _on_actuators(self, m: Any) -> bytes:
+        c = self.counters
+        c["actuator_msgs"] += 1
+        armed = bool(m.mode & ARMED_FLAG)
+        if armed != self.armed:
+            self.armed = armed
+            self._tm.event(self.t_s, "arm" if armed else "disarm",
+                           "PX4 armed" if armed else "PX4 disarmed: rotors stop")
+        n = len(self.mapping)
+        controls = list(m.controls[:n])
+        if not armed:
+            c["disarmed_msgs"] += 1
+            self.omega_cmd_rad_s = (0.0, 0.0, 0.0, 0.0)
+        elif all(math.isfinite(x) and -1.0 <= x <= 1.0 for x in controls):
+            self.omega_cmd_rad_s = outputs_to_rotor_commands(
+                controls, self.mapping, self.vehicle.params.omega_max_rad_s)
+        else:
+            c["refused_controls"] += 1
+            if self.time_usec - self._last_refusal_event_usec >= 1_000_000:
+                self._last_refusal_event_usec = self.time_usec
+                self._tm.event(self.t_s, "refused_input",
+                               f"PX4 controls refused (non-finite or outside [-1, 1]): {controls}")
+        if not self.lockstep:
+            self.lockstep = True
+            self._tm.event(self.t_s, "info",
+                           f"lockstep with PX4 from t = {self.t_s:.3f} s "
+                           f"({c['freewheel_steps']} freewheel steps)")
+            return self._step("lockstep_steps")
+        if self._is_stale(int(m.time_usec)):
+            c["stale_answers"] += 1
+            return b""
+        return self._step("lockstep_steps")
+
+    def _is_stale(self, t_usec: int) -> bool:
+        """An answer stamped with one of our older sensor times (not the newest)."""
+        first, last = self.first_sensor_usec, self.last_sensor_usec
+        return first is not None and last is not None and first <= t_usec < last
+
+    def _on_command(self, m: Any) -> bytes:
+        self.counters["commands"] += 1
+        result = mavlink.MAV_RESULT_UNSUPPORTED
+        if m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id, interval = int(m.param1), m.param2
+            s = self._sched
+            if msg_id == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+                if interval < 0:
+                    s.hsq_interval_usec = None
+                else:
+                    s.hsq_interval_usec = max(self.period_usec, round(interval)) if interval > 0 \
+                        else self.period_usec
+                    s.next_hsq_usec = self.time_usec
+                result = mavlink.MAV_RESULT_ACCEPTED
+            elif msg_id == mavlink.MAVLINK_MSG_ID_HIL_GPS and interval > 0:
+                s.gps_interval_usec = max(self.period_usec, round(interval))
+                result = mavlink.MAV_RESULT_ACCEPTED
+        ack = mavlink.MAVLink_command_ack_message(m.command, result, 0, 0, m.get_srcSystem(),
+                                                  m.get_srcComponent())
+        return self.codec.pack(ack)
+
+    # --- clock -------------------------------------------------------------------------
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time of the newest sensor sample [s]."""
+        return self.time_usec * 1e-6
+
+    def freewheel_step(self) -> bytes:
+        """One IMU period before lockstep (wall-clock paced by the transport)."""
+        return self._step("freewheel_steps")
+
+    def timeout_step(self) -> bytes:
+        """One IMU period in lockstep when PX4 did not answer in time."""
+        return self._step("lockstep_timeouts")
+
+    def _step(self, kind: str) -> bytes:
+        c = self.counters
+        c[kind] += 1
+        c["steps"] += 1
+        v = self.vehicle
+        v.advance(self.omega_cmd_rad_s, self.physics_steps)
+        self.time_usec += round(self.physics_steps * v.dt_s * 1e6)
+        return self._messages()
+
+    def _messages(self) -> bytes:
+        """HIL_SENSOR (+ HIL_GPS, HIL_STATE_QUATERNION, HEARTBEAT when due) at ``time_usec``."""
+        v, env, c, s, t = self.vehicle, self.environment, self.counters, self._sched, self.time_usec
+        assert env is not None
+        y = v.y
+        accel = v.accel_m_s2
+        imu = env.imu(y, accel)
+        (ax, ay, az), (gx, gy, gz), (mx, my, mz) = (imu.accel_frd_m_s2, imu.gyro_frd_rad_s,
+                                                    imu.mag_frd_gauss)
+        pack = self.codec.pack
+        frames = [pack(mavlink.MAVLink_hil_sensor_message(
+            t, ax, ay, az, gx, gy, gz, mx, my, mz, imu.pressure_hpa, 0.0, imu.pressure_alt_m,
+            imu.temperature_c, HIL_SENSOR_FIELDS, 0))]
+        c["hil_sensor_sent"] += 1
+        if self.first_sensor_usec is None:
+            self.first_sensor_usec = t
+        self.last_sensor_usec = t
+        if t >= s.next_gps_usec:
+            s.next_gps_usec = t + s.gps_interval_usec
+            frames.append(pack(hil_gps(t, env.gps(y))))
+            c["hil_gps_sent"] += 1
+        if s.hsq_interval_usec is not None and t >= s.next_hsq_usec:
+            s.next_hsq_usec = t + s.hsq_interval_usec
+            snap = VehicleSnapshot(
+                t_s=t * 1e-6, pos_nwu_m=(y[0], y[1], y[2]), vel_nwu_m_s=(y[3], y[4], y[5]),
+                quat_nwu_flu_wxyz=(y[6], y[7], y[8], y[9]), omega_flu_rad_s=(y[10], y[11], y[12]),
+                accel_nwu_m_s2=accel, on_ground=v.on_ground, gravity_m_s2=v.params.gravity_m_s2)
+            frames.append(pack(hil_state_quaternion(snap, self.config.home)))
+            c["hil_state_quaternion_sent"] += 1
+        if t >= s.next_hb_usec:
+            s.next_hb_usec = t + self._hb_interval_usec
+            frames.append(pack(mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                mavlink.MAV_STATE_ACTIVE, 3)))
+            c["heartbeat_sent"] += 1
+        if c["steps"] % self.config.telemetry_every == 0:
+            self._tm.publish("state", t * 1e-6, **state_fields(y, v.on_ground))
+        if t >= self._next_status_usec:
+            self._next_status_usec = t + 1_000_000
+            self._tm.publish("status", t * 1e-6, rates_hz={}, counters=dict(c),
+                             link={"lockstep": self.lockstep, "armed": self.armed})
+        return b"".join(frames)
+
+
+def hil_gps(time_usec: int, fix: GpsFix) -> mavlink.MAVLink_hil_gps_message:
+    """HIL_GPS from a ``GpsFix``: degE7, alt mm MSL, eph/epv cm, NED cm/s, cog cdeg."""
+    vn, ve, vd = fix.vel_ned_m_s
+    ground = math.hypot(vn, ve)
+    cog = round(math.degrees(math.atan2(ve, vn)) * 100.0) % 36000 if ground > 0.1 else 65535
+
+    def i16(x: float) -> int:
+        return max(-32768, min(32767, round(x)))
+
+    return mavlink.MAVLink_hil_gps_message(
+        time_usec, fix.fix_type, round(fix.lat_deg * 1e7), round(fix.lon_deg * 1e7),
+        round(fix.alt_amsl_m * 1000.0), min(65535, round(fix.eph_m * 100.0)),
+        min(65535, round(fix.epv_m * 100.0)), min(65535, round(ground * 100.0)),
+        i16(vn * 100.0), i16(ve * 100.0), i16(vd * 100.0), cog, fix.satellites, 0, 0)
+
+
+class Px4HilServer:
+    """The thin TCP transport: listen on 127.0.0.1:4560+N, one PX4 at a time."""
+
+    def __init__(self, link: Px4HilLink, host: str = LOOPBACK, port: int | None = None,
+                 speed: float = 1.0) -> None:
+        self.link = link
+        self.speed = speed
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind((host, link.config.port if port is None else port))
+        self.sock.listen(1)
+        self.address: tuple[str, int] = self.sock.getsockname()
+
+    def close(self) -> None:
+        """Stop listening."""
+        self.sock.close()
+
+    def serve_connection(self, conn: socket.socket, stop: StopFlag) -> None:
+        """Run one PX4 connection until it closes or ``stop``."""
+        link = self.link
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        link.connected()
+        period_s = link.period_usec * 1e-6 / self.speed
+        next_wall = time.monotonic()
+        last_sent_wall = next_wall
+        try:
+            while not stop_requested(stop):
+                now = time.monotonic()
+                if link.lockstep:
+                    deadline = last_sent_wall + link.config.lockstep_timeout_s
+                else:
+                    deadline = next_wall
+                if now >= deadline:
+                    out = link.timeout_step() if link.lockstep else link.freewheel_step()
+                    conn.sendall(out)
+                    last_sent_wall = now
+                    next_wall = max(next_wall + period_s, now - 10 * period_s)
+                    continue
+                r, _, _ = select.select([conn], [], [], min(deadline - now, 0.1))
+                if not r:
+                    continue
+                data = conn.recv(65536)
+                if not data:
+                    break
+                out = link.feed(data)
+                if out:
+                    conn.sendall(out)
+                    last_sent_wall = time.monotonic()
+        except OSError:
+            pass
+        finally:
+            conn.close()
+            link.disconnected()
+
+
+def serve(
+    vehicle: Vehicle,
+    *,
+    config: Px4HilConfig | None = None,
+    environment: Environment | None = None,
+    stop: StopFlag = None,
+    telemetry: TelemetryLike | None = None,
+    host: str = LOOPBACK,
+    port: int | None = None,
+    speed: float = 1.0,
+    on_listening: Callable[[tuple[str, int]], None] | None = None,
+) -> dict[str, int]:
+    """Serve PX4 on TCP ``host``:4560+instance until ``stop``; reconnects; returns counters.
+
+    ``speed`` scales the freewheel pacing (1 = real time). ``on_listening(address)`` is
+    called once the socket listens (tests pass ``port=0`` and read the port from it).
+    """
+    link = Px4HilLink(vehicle, config or Px4HilConfig(), environment, telemetry)
+    server = Px4HilServer(link, host, port, speed)
+    if on_listening is not None:
+        on_listening(server.address)
+    server.sock.settimeout(0.1)
+    try:
+        while not stop_requested(stop):
+            try:
+                conn, _ = server.sock.accept()
+            except TimeoutError:
+                continue
+            conn.settimeout(None)
+            server.serve_connection(conn, stop)
+    finally:
+        server.close()
+    return dict(link.counters)
+
+
+__all__ = [
+    "ARMED_FLAG",
+    "HIL_SENSOR_FIELDS",
+    "PX4_SIM_BASE_PORT",
+    "Px4HilConfig",
+    "Px4HilLink",
+    "Px4HilServer",
+    "hil_gps",
+    "serve",
+]

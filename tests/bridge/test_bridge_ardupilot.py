@@ -1,0 +1,263 @@
+"""ArduPilot JSON backend: servo packets, replies parsed by SIM_JSON.cpp's rules, resets."""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import threading
+
+import pytest
+
+from sim_vehicle.bridge import ardupilot_json as apj
+from sim_vehicle.bridge.paramfiles import ARDUPILOT_PARM_FILE, read_param_file
+from sim_vehicle.params import load_params
+from sim_vehicle.vehicle import Vehicle
+
+PARAMS = load_params()
+
+# libraries/SITL/SIM_JSON.h keytable: (section, key, type, required), in its order
+KEYTABLE = [
+    ("", "timestamp", "double", True), ("", "latitude", "double", False),
+    ("", "longitude", "double", False), ("", "altitude", "double", False),
+    ("imu", "gyro", "vec3", True), ("imu", "accel_body", "vec3", True),
+    ("", "position", "vec3", False), ("", "attitude", "vec3", False),
+    ("", "quaternion", "quat", False), ("", "velocity", "vec3", True),
+    *[("", f"rng_{i}", "float", False) for i in range(1, 7)],
+    ("", "velocity_wind", "vec3", False), ("windvane", "direction", "float", False),
+    ("windvane", "speed", "float", False), ("", "airspeed", "float", False),
+    ("", "no_time_sync", "bool", False), ("", "no_lockstep", "bool", False),
+    *[("rc", f"rc_{i}", "float", False) for i in range(1, 13)],
+    ("battery", "voltage", "float", False), ("battery", "current", "float", False),
+]
+
+
+def strtod(s):
+    """C strtod on the start of ``s`` (0.0 when nothing parses)."""
+    best = 0.0
+    for n in range(1, min(len(s), 40) + 1):
+        try:
+            best = float(s[:n])
+        except ValueError:
+            continue
+    return best
+
+
+def parse_array(p, count):
+    """SIM_JSON.cpp parse_array: skip to a digit or '-', strtod, expect ',' between numbers."""
+    out, i = [], 0
+    for k in range(count):
+        while i < len(p) and p[i] != "-" and not p[i].isdigit():
+            i += 1
+        if i >= len(p):
+            return None
+        out.append(strtod(p[i:]))
+        while i < len(p) and p[i] not in ",]":
+            i += 1
+        if k < count - 1:
+            if i >= len(p) or p[i] != ",":
+                return None
+            i += 1
+    return out
+
+
+def parse_sensors(line):
+    """SIM_JSON::parse_sensors: strstr for the section, then for the key, value at key + 2."""
+    got = {}
+    for section, key, kind, required in KEYTABLE:
+        p = line.find(section)
+        if p < 0:
+            if required:
+                return None
+            continue
+        p += len(section) + 1
+        q = line.find(key, p)
+        if q < 0:
+            if required:
+                return None
+            continue
+        v = line[q + len(key) + 2:]
+        if kind in ("double", "float"):
+            got[key] = strtod(v.lstrip())
+        elif kind == "vec3":
+            got[key] = parse_array(v, 3)
+        elif kind == "quat":
+            got[key] = parse_array(v, 4)
+        else:
+            got[key] = v[:4].lower() == "true" or (v[:5].lower() != "false" and strtod(v) != 0)
+    return got
+
+
+class SitlBuffer:
+    """recv_fdm's framing: every '\\n' -> NUL, parse between the last two NULs."""
+
+    def __init__(self):
+        self.buf = b""
+
+    def receive(self, data):
+        self.buf += data.replace(b"\n", b"\0")
+        p2 = self.buf.rfind(b"\0")
+        if p2 <= 0:
+            return None
+        p1 = self.buf.rfind(b"\0", 0, p2)
+        if p1 < 0:
+            return None
+        line = self.buf[p1 + 1:p2].decode()
+        self.buf = self.buf[p2:]
+        return parse_sensors(line)
+
+
+def make_link(rate_hz=1200.0):
+    return apj.ArduPilotJsonLink(Vehicle(PARAMS, physics_rate_hz=rate_hz))
+
+
+def pwm_for(c):
+    return round(apj.PWM_MIN_US + c * (apj.PWM_MAX_US - apj.PWM_MIN_US))
+
+
+def test_servo_packet_sizes_and_magics():
+    assert apj.SERVO16.size == 40 and apj.SERVO32.size == 72
+    p16 = apj.encode_servo_packet(1200, 7, [1500] * 4)
+    p32 = apj.encode_servo_packet(1200, 7, [1500] * 20)
+    assert len(p16) == 40 and struct.unpack_from("<H", p16)[0] == 18458
+    assert len(p32) == 72 and struct.unpack_from("<H", p32)[0] == 29569
+    assert apj.decode_servo_packet(p16).pwm_us[:4] == (1500,) * 4
+    d32 = apj.decode_servo_packet(p32)
+    assert d32.frame_count == 7 and len(d32.pwm_us) == 32 and d32.frame_rate_hz == 1200
+
+
+def test_reply_parses_by_sitl_rules_at_rest():
+    link, sitl = make_link(), SitlBuffer()
+    reply = link.handle(apj.encode_servo_packet(1200, 0, [1000] * 4))
+    assert reply.startswith(b"\n") and reply.endswith(b"\n") and reply.count(b"\n") == 2
+    assert b": " not in reply and b", " not in reply  # compact: `": true` would parse false
+    s = sitl.receive(reply)  # the very first reply is parsed (leading newline)
+    assert s is not None
+    assert s["timestamp"] == pytest.approx(1 / 1200)
+    assert s["accel_body"] == pytest.approx([0.0, 0.0, -9.81], abs=1e-9)
+    assert s["gyro"] == pytest.approx([0.0, 0.0, 0.0])
+    assert s["quaternion"] == pytest.approx([1.0, 0.0, 0.0, 0.0])
+    assert s["position"] == pytest.approx([0.0, 0.0, 0.0])
+    assert s["velocity"] == pytest.approx([0.0, 0.0, 0.0])
+    for absent in ("velocity_wind", "attitude", "latitude", "altitude", "no_lockstep"):
+        assert absent not in s  # no key is a prefix trap for another
+
+
+def test_trailing_newline_only_would_lose_the_first_reply():
+    sitl = SitlBuffer()
+    line = make_link().handle(apj.encode_servo_packet(1200, 0, [1000] * 4)).strip(b"\n")
+    assert sitl.receive(line + b"\n") is None  # why the bridge also sends a leading "\n"
+
+
+def test_keys_are_found_where_we_wrote_them():
+    link = make_link()
+    link.vehicle.reset((1.0, 2.0, 3.0), 0.3)
+    line = link.handle(apj.encode_servo_packet(1200, 0, [1000] * 4)).decode().strip()
+    for section, key, _, _ in KEYTABLE:
+        start = line.find(section) + len(section) + 1 if section else 1
+        q = line.find(key, start)
+        if q >= 0:
+            assert line[q - 1] == '"' and line[q + len(key):q + len(key) + 2] == '":', key
+    s = parse_sensors(line)
+    assert s["position"] == pytest.approx([1.0, -2.0, -3.0], abs=1e-3)  # NED from NWU
+    w, _, _, z = s["quaternion"]
+    assert 2 * math.atan2(z, w) == pytest.approx(-0.3, abs=1e-6)  # NED yaw = -NWU yaw
+
+
+def test_motor_order_and_pwm_mapping():
+    assert apj.pwm_to_command(0) == 0.0  # not driven
+    assert apj.pwm_to_command(900) == 0.0
+    assert apj.pwm_to_command(1500) == pytest.approx(0.5)
+    assert apj.pwm_to_command(2300) == 1.0
+    link = make_link()
+    link.handle(apj.encode_servo_packet(1200, 0, [1000, 1000, 1800, 0]))  # M3 only
+    # PLUSREV M3 = front CCW = the paper's rotor 1 (index 0)
+    assert link.omega_cmd_rad_s == pytest.approx((0.8 * 300.0, 0.0, 0.0, 0.0))
+
+
+def test_frame_count_reset_duplicate_and_skips():
+    link, sitl = make_link(), SitlBuffer()
+    for fc in range(600):  # 0.5 s at full thrust: climbs
+        last = link.handle(apj.encode_servo_packet(1200, fc, [2000] * 4))
+    s = sitl.receive(last)
+    assert s["position"][2] < -1.0
+    # duplicate frame_count: the same reply again, no step
+    steps = link.counters["steps"]
+    assert link.handle(apj.encode_servo_packet(1200, 599, [1000] * 4)) == last
+    assert link.counters["steps"] == steps and link.counters["duplicates"] == 1
+    # SITL restarted: frame_count back to 0 -> the vehicle is back at its start pose
+    s = sitl.receive(link.handle(apj.encode_servo_packet(1200, 0, [1000] * 4)))
+    assert link.counters["resets"] == 1
+    assert s["timestamp"] == pytest.approx(1 / 1200)  # backwards: SITL's "physics reset"
+    assert s["position"] == pytest.approx([0.0, 0.0, 0.0]) and s["velocity"] == [0.0] * 3
+    link.handle(apj.encode_servo_packet(1200, 5, [1000] * 4))
+    assert link.counters["frames_skipped"] == 4
+
+
+def test_malformed_packets_are_counted_and_dropped():
+    link = make_link()
+    good = apj.encode_servo_packet(1200, 0, [1500] * 4)
+    bad = [
+        good[:-1], good + b"\0", b"", b"x" * 100,
+        struct.pack("<H", 1234) + good[2:],  # wrong magic, right size
+        struct.pack("<H", apj.MAGIC16) + apj.encode_servo_packet(1200, 0, [0] * 20)[2:],
+        apj.encode_servo_packet(0, 0, [1500] * 4),  # zero frame rate
+    ]
+    for b in bad:
+        assert link.handle(b) is None
+    assert link.counters["malformed"] == len(bad)
+    assert link.counters["steps"] == 0
+    assert link.handle(good) is not None
+
+
+def test_step_length_follows_frame_rate():
+    link = make_link(rate_hz=1200.0)
+    link.handle(apj.encode_servo_packet(400, 0, [1000] * 4))  # 3 physics steps
+    assert link.vehicle.t_s == pytest.approx(3 / 1200)
+
+
+def test_hover_pwm_from_the_parm_file_holds_altitude():
+    values = read_param_file(ARDUPILOT_PARM_FILE)
+    assert values["MOT_THST_EXPO"] == 1.0 and values["MOT_SPIN_MIN"] == 0.0
+    c = math.sqrt(values["MOT_THST_HOVER"])  # thrust_to_actuator with expo 1
+
+    def fly(cmd):
+        link = make_link()
+        link.vehicle.reset((0.0, 0.0, 2.0), 0.0)
+        link.start_pos_m = (0.0, 0.0, 2.0)
+        for fc in range(2400):  # 2 s
+            link.handle(apj.encode_servo_packet(1200, fc, [pwm_for(cmd)] * 4))
+        return link.vehicle.y[2]
+
+    assert fly(c) == pytest.approx(2.0, abs=0.15)  # 1 µs PWM resolution: < 0.5 % thrust
+    assert fly(c * 1.05) > 3.0
+    assert fly(c * 0.95) < 1.0
+
+
+def test_over_udp():
+    vehicle = Vehicle(PARAMS, physics_rate_hz=1200.0)
+    stop, ready, addr, out = threading.Event(), threading.Event(), [], {}
+
+    def run():
+        out["c"] = apj.serve(vehicle, port=0, stop=stop,
+                             on_listening=lambda a: (addr.append(a), ready.set()))
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    assert ready.wait(5.0)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(2.0)
+    sitl = SitlBuffer()
+    for fc in range(10):
+        sock.sendto(apj.encode_servo_packet(1200, fc, [1000] * 4), addr[0])
+        s = sitl.receive(sock.recvfrom(4096)[0])
+        assert s["timestamp"] == pytest.approx((fc + 1) / 1200)
+    sock.sendto(b"junk", addr[0])
+    sock.sendto(apj.encode_servo_packet(1200, 10, [1000] * 4), addr[0])
+    assert sitl.receive(sock.recvfrom(4096)[0]) is not None
+    stop.set()
+    th.join(5.0)
+    sock.close()
+    assert out["c"]["malformed"] == 1 and out["c"]["replies"] == 11
+    assert apj.ArduPilotJsonConfig(instance=2).port == 9022

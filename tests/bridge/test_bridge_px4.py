@@ -1,0 +1,262 @@
+"""PX4 simulator_mavlink peer: messages, units, flags, freewheel -> lockstep, disarm, bad input."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import select
+import socket
+import threading
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from sim_vehicle.bridge import px4_hil
+from sim_vehicle.bridge.environment import Environment, isa_pressure_pa
+from sim_vehicle.bridge.paramfiles import PX4_PARAMS_FILE, read_param_file
+from sim_vehicle.bridge.tuning import hover_command
+from sim_vehicle.params import load_params
+from sim_vehicle.vehicle import Vehicle
+
+PARAMS = load_params()
+
+
+def make_link(z_m=0.0, **cfg):
+    v = Vehicle(PARAMS)
+    if z_m:
+        v.reset((0.0, 0.0, z_m), 0.0)
+    return px4_hil.Px4HilLink(v, px4_hil.Px4HilConfig(**cfg), Environment(seed=1))
+
+
+class Px4Side:
+    """PX4's end of the stream: packs our frames, parses the simulator's."""
+
+    def __init__(self):
+        self.tx = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.rx = mavlink.MAVLink(None)
+
+    def parse(self, data):
+        return self.rx.parse_buffer(data) or []
+
+    def actuators(self, time_usec, controls, armed=True):
+        c = list(controls) + [0.0] * (16 - len(controls))
+        mode = 1 | (px4_hil.ARMED_FLAG if armed else 0)
+        return mavlink.MAVLink_hil_actuator_controls_message(time_usec, c, mode, 1).pack(self.tx)
+
+    def set_interval(self, msg_id, interval_us):
+        return mavlink.MAVLink_command_long_message(
+            1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, interval_us, 0, 0, 0, 0, 0
+        ).pack(self.tx)
+
+
+def of_type(msgs, name):
+    return [m for m in msgs if m.get_type() == name]
+
+
+def test_hil_sensor_fields_units_and_flags():
+    link, px4 = make_link(), Px4Side()
+    msgs = px4.parse(link.freewheel_step()) + px4.parse(link.freewheel_step())
+    s = of_type(msgs, "HIL_SENSOR")
+    assert [m.time_usec for m in s] == [4000, 8000]  # 250 Hz of simulated time
+    m = s[1]
+    assert m.id == 0
+    assert m.fields_updated == 7167 == 0b1101111111111
+    assert m.fields_updated & 0b10000000000 == 0  # no differential pressure (no airspeed)
+    assert (m.xacc, m.yacc, m.zacc) == pytest.approx((0.0, 0.0, -9.81), abs=0.05)  # FRD, at rest
+    assert (m.xgyro, m.ygyro, m.zgyro) == pytest.approx((0.0, 0.0, 0.0), abs=0.005)
+    field = link.environment.mag_ned_gauss  # nose north, level: body FRD = NED
+    assert (m.xmag, m.ymag, m.zmag) == pytest.approx(field, abs=0.003)
+    assert m.abs_pressure == pytest.approx(isa_pressure_pa(488.0) / 100.0, abs=0.03)  # hPa
+    assert m.pressure_alt == pytest.approx(488.0, abs=0.5)
+    assert m.temperature == pytest.approx(11.83, abs=0.01)
+    assert m.diff_pressure == 0.0
+
+
+def test_hil_gps_heartbeat_rates_and_fields():
+    link, px4 = make_link(z_m=10.0), Px4Side()
+    msgs = []
+    for _ in range(250):  # one simulated second
+        msgs += px4.parse(link.freewheel_step())
+    gps = of_type(msgs, "HIL_GPS")
+    assert len(gps) == 10
+    assert [g.time_usec for g in gps[:2]] == [4000, 104000]
+    g = gps[0]
+    assert g.fix_type == 3 and g.satellites_visible >= 10
+    assert g.eph == 100 and g.epv == 100
+    assert g.lat == pytest.approx(473977420, abs=20) and g.lon == pytest.approx(85455940, abs=30)
+    assert len(of_type(msgs, "HEARTBEAT")) == 1
+    assert not of_type(msgs, "HIL_STATE_QUATERNION")  # not requested yet
+    # the vehicle falls in freewheel (rotors stopped): GPS altitude and vd follow (mm, cm/s)
+    last = gps[-1]
+    assert last.alt < 498000 - 1000
+    assert last.vd > 500
+
+
+def test_hil_state_quaternion_honours_set_message_interval():
+    link, px4 = make_link(), Px4Side()
+    reply = px4.parse(link.feed(px4.set_interval(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+                                                  5000)))
+    assert reply[0].get_type() == "COMMAND_ACK" and reply[0].result == mavlink.MAV_RESULT_ACCEPTED
+    msgs = []
+    for _ in range(250):
+        msgs += px4.parse(link.freewheel_step())
+    hsq = of_type(msgs, "HIL_STATE_QUATERNION")
+    assert len(hsq) == 125  # 5000 us asked, 4000 us steps: every second step (>= interval)
+    assert hsq[0].attitude_quaternion[0] == pytest.approx(1.0)
+    link.feed(px4.set_interval(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, -1))
+    assert not of_type(px4.parse(link.freewheel_step()), "HIL_STATE_QUATERNION")
+
+
+def test_hand_over_in_process_and_stale_answers():
+    link, px4 = make_link(), Px4Side()
+    sent = []
+    for _ in range(5):
+        sent += of_type(px4.parse(link.freewheel_step()), "HIL_SENSOR")
+    assert not link.lockstep
+    hover = [hover_command(PARAMS)] * 4
+    # PX4 answers the first freewheel sample: lockstep starts, one step
+    out = of_type(px4.parse(link.feed(px4.actuators(sent[0].time_usec, hover))), "HIL_SENSOR")
+    assert link.lockstep and [m.time_usec for m in out] == [24000]
+    # answers to the older samples update the command but do not step
+    for m in sent[1:]:
+        assert link.feed(px4.actuators(m.time_usec, hover)) == b""
+    assert link.counters["stale_answers"] == 4
+    # an answer to the newest one steps exactly once
+    out = of_type(px4.parse(link.feed(px4.actuators(24000, hover))), "HIL_SENSOR")
+    assert [m.time_usec for m in out] == [28000]
+
+
+def test_disarm_stops_the_rotors():
+    link, px4 = make_link(z_m=5.0), Px4Side()
+    t = 0
+    for _ in range(50):
+        out = of_type(px4.parse(link.feed(px4.actuators(t, [0.6] * 4))), "HIL_SENSOR")
+        t = out[0].time_usec
+    assert link.vehicle.y[13:17] == pytest.approx([0.6 * 300.0] * 4, rel=1e-3)
+    for _ in range(25):  # disarmed: nonzero controls are ignored too
+        out = of_type(px4.parse(link.feed(px4.actuators(t, [0.6] * 4, armed=False))),
+                      "HIL_SENSOR")
+        t = out[0].time_usec
+    assert link.omega_cmd_rad_s == (0.0, 0.0, 0.0, 0.0)
+    assert max(link.vehicle.y[13:17]) < 1.0  # 0.1 s = 20 motor time constants
+    assert link.counters["disarmed_msgs"] == 25
+
+
+def test_bad_controls_and_garbage_are_refused_and_counted():
+    link, px4 = make_link(z_m=5.0), Px4Side()
+    link.feed(px4.actuators(0, [0.5] * 4))
+    before = link.omega_cmd_rad_s
+    t = link.last_sensor_usec
+    out = px4.parse(link.feed(px4.actuators(t, [math.nan, 0.5, 0.5, 0.5])))
+    assert of_type(out, "HIL_SENSOR")  # still an answer: lockstep goes on
+    out = px4.parse(link.feed(px4.actuators(link.last_sensor_usec, [5.0, 0.5, 0.5, 0.5])))
+    assert of_type(out, "HIL_SENSOR")
+    assert link.omega_cmd_rad_s == before
+    assert link.counters["refused_controls"] == 2
+    assert link.feed(b"\xfd\x05garbage\x00\x01\x02" * 5) == b""
+    assert link.feed(bytes(range(256))) == b""
+    assert link.counters["bad_frames"] >= 1
+
+
+def test_split_frames_are_reassembled():
+    link, px4 = make_link(), Px4Side()
+    frame = px4.actuators(0, [0.1] * 4)
+    assert link.feed(frame[:7]) == b""
+    assert of_type(px4.parse(link.feed(frame[7:])), "HIL_SENSOR")
+
+
+def test_hover_command_from_the_param_file_holds_altitude():
+    """With PX4's hover thrust (THR_MDL_FAC 1 => output = sqrt(thrust)) the vehicle holds z."""
+    values = read_param_file(PX4_PARAMS_FILE)
+    assert values["THR_MDL_FAC"] == 1.0
+    c = math.sqrt(values["MPC_THR_HOVER"])
+
+    def fly(cmd):
+        link, px4 = make_link(z_m=2.0), Px4Side()
+        t = 0
+        for _ in range(500):  # 2 s
+            out = of_type(px4.parse(link.feed(px4.actuators(t, [cmd] * 4))), "HIL_SENSOR")
+            t = out[0].time_usec
+        return link.vehicle.y[2]
+
+    assert fly(c) == pytest.approx(2.0, abs=0.02)
+    assert fly(c * 1.05) > 2.5  # 10 % more thrust climbs: the check can fail
+    assert fly(c * 0.95) < 1.5
+
+
+# --- over a real loopback TCP socket, with PX4's side played by pymavlink ------------------
+
+
+@pytest.fixture
+def served():
+    vehicle = Vehicle(PARAMS)
+    stop = threading.Event()
+    addr = []
+    ready = threading.Event()
+    result = {}
+
+    def run():
+        result["counters"] = px4_hil.serve(
+            vehicle, config=px4_hil.Px4HilConfig(lockstep_timeout_s=0.5), port=0, stop=stop,
+            on_listening=lambda a: (addr.append(a), ready.set()))
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    assert ready.wait(5.0)
+    yield vehicle, addr[0], result
+    stop.set()
+    th.join(5.0)
+    assert not th.is_alive()
+    c = result["counters"]
+    assert c["connections"] == 2 and c["lockstep_timeouts"] >= 1
+
+
+def read_sensors(sock, px4, wait_s):
+    """HIL_SENSOR messages that arrive within ``wait_s``."""
+    out = []
+    end = time.monotonic() + wait_s
+    while True:
+        left = end - time.monotonic()
+        if left <= 0:
+            return out
+        r, _, _ = select.select([sock], [], [], left)
+        if r:
+            data = sock.recv(65536)
+            if not data:
+                return out
+            out += of_type(px4.parse(data), "HIL_SENSOR")
+
+
+def test_freewheel_to_lockstep_over_tcp_and_reconnect(served):
+    vehicle, addr, _ = served
+    px4 = Px4Side()
+    sock = socket.create_connection(addr, timeout=5.0)
+    # freewheel: real-time paced sensor stream without any answer (~25 in 0.1 s)
+    free = read_sensors(sock, px4, 0.2)
+    assert 20 <= len(free) <= 80
+    assert all(b.time_usec - a.time_usec == 4000 for a, b in itertools.pairwise(free))
+    # first answer: lockstep. From now on exactly one sensor message per answer, none ahead
+    hover = [hover_command(PARAMS)] * 4
+    sock.sendall(px4.actuators(free[-1].time_usec, hover))
+    got = read_sensors(sock, px4, 0.1)
+    newest = got[-1].time_usec if got else free[-1].time_usec
+    # the backlog of freewheel samples sent meanwhile is answered as stale: no extra steps
+    for _ in range(100):
+        sock.sendall(px4.actuators(newest, hover))
+        got = read_sensors(sock, px4, 0.02)
+        assert len(got) == 1, len(got)
+        assert got[0].time_usec == newest + 4000
+        newest = got[0].time_usec
+    # silence: nothing is sent ahead of an answer until the 0.5 s lockstep timeout
+    assert read_sensors(sock, px4, 0.3) == []
+    assert len(read_sensors(sock, px4, 0.4)) == 1
+    assert vehicle.y[13:17] == pytest.approx([hover[0] * 300.0] * 4, rel=1e-3)
+    sock.close()
+    # PX4 restarts: accept again, freewheel again
+    time.sleep(0.2)
+    sock = socket.create_connection(addr, timeout=5.0)
+    again = read_sensors(sock, px4, 0.2)
+    assert len(again) >= 10 and again[0].time_usec > newest
+    sock.close()
+    time.sleep(0.1)
