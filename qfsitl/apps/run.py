@@ -22,7 +22,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from qfsitl.mission import MissionError, load_mission
-from qfsitl.runtime import placement
+from qfsitl.runtime import flightstacks, placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_VEHICLE_LOST
 from qfsitl.runtime.options import add_offboard_args
 
@@ -43,6 +43,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vehicle-arg", action="append", default=[], metavar="ARG",
                    help="extra argument for qfsitl vehicle (repeatable), "
                         "e.g. --vehicle-arg=--hil-sensor")
+    p.add_argument("--px4-dir", default=None, metavar="DIR",
+                   help="--stack px4: the PX4 SITL build (bin/px4, etc/; default "
+                        "$QFSITL_PX4_DIR or $QFSITL_FLIGHTSTACKS/px4)")
+    p.add_argument("--ardupilot-bin", default=None, metavar="FILE",
+                   help="--stack ardupilot: the ArduCopter SITL binary (default "
+                        "$QFSITL_ARDUPILOT_BIN or $QFSITL_FLIGHTSTACKS/ardupilot/arducopter)")
+    p.add_argument("--stack-speed", type=float, default=1.0, metavar="F",
+                   help="--stack: the stack's speed-up (ArduPilot --speedup, "
+                        "PX4_SIM_SPEED_FACTOR; default 1)")
     p.set_defaults(func=run_both)
 
 
@@ -74,8 +83,11 @@ def _cpu_args(args: argparse.Namespace, which: int) -> list[str]:
 def vehicle_command(args: argparse.Namespace) -> list[str]:
     """The ``qfsitl vehicle`` command line for these options."""
     cmd = [sys.executable, "-m", "qfsitl", "vehicle", "--mission", args.mission,
-           "--instance", str(args.instance), "--offboard-port", str(args.vehicle_port),
-           "--offboard-peer-port", str(args.port)]
+           "--instance", str(args.instance)]
+    if args.stack != "qfsitl":
+        return [*cmd, "--bridge", args.stack, "--speed", str(args.stack_speed),
+                *_telemetry_args(args), *args.vehicle_arg]
+    cmd += ["--offboard-port", str(args.vehicle_port), "--offboard-peer-port", str(args.port)]
     cmd += ["--speed", str(args.speed)] if args.realtime else ["--lockstep"]
     return cmd + _cpu_args(args, 0) + _telemetry_args(args) + list(args.vehicle_arg)
 
@@ -93,6 +105,9 @@ def offboard_command(args: argparse.Namespace) -> list[str]:
         cmd.append("--check")
     if args.quiet:
         cmd.append("--quiet")
+    if args.stack != "qfsitl":
+        cmd += ["--stack", args.stack] + (["--rate", str(args.rate)] if args.rate else [])
+        return cmd + _telemetry_args(args)
     return cmd + _cpu_args(args, 1) + _telemetry_args(args)
 
 
@@ -129,13 +144,70 @@ def _forwarding(target: list[subprocess.Popen]) -> Iterator[list[int]]:
             signal.signal(s, h)
 
 
+def _start_stack(args: argparse.Namespace, out_dir: Path) -> subprocess.Popen:
+    """The real flight stack of ``--stack``, its files in ``<out>/<stack>/``."""
+    workdir = (out_dir / args.stack).resolve()
+    workdir.mkdir(parents=True, exist_ok=True)
+    if args.stack == "px4":
+        cmd = flightstacks.px4_command(workdir, args.instance, flightstacks.px4_params(),
+                                       speed=args.stack_speed, px4=args.px4_dir)
+        where = (f"UDP 127.0.0.1:14550 (PX4 sends its GCS link there from 18570+"
+                 f"{args.instance})")
+    else:
+        cmd = flightstacks.ardupilot_command(
+            workdir, args.instance, flightstacks.ardupilot_defaults(args.ardupilot_bin),
+            speedup=args.stack_speed, ardupilot=args.ardupilot_bin)
+        where = f"TCP 127.0.0.1:{5762 + 10 * args.instance} (SERIAL1)"
+    proc = cmd.start()
+    print(f"{args.stack} started (pid {proc.pid}, log {cmd.log}); a ground station connects "
+          f"inside this network namespace on {where}, e.g. nsenter --net=/proc/{proc.pid}"
+          f"/ns/net mavproxy.py --master=...", flush=True)
+    return proc
+
+
 def run_both(args: argparse.Namespace) -> int:
-    """Start both, wait for the offboard, stop both; the offboard's exit status."""
+    """Start both (and the flight stack of ``--stack``), wait for the offboard, stop them
+    all; the offboard's exit status."""
     try:  # a bad mission stops before anything starts, with the file:line:field message
         load_mission(args.mission)
     except MissionError as exc:
         print(f"error: {exc}")
         return EXIT_BAD_INPUT
+    stack: subprocess.Popen | None = None
+    if args.stack != "qfsitl":
+        why = flightstacks.missing(args.stack, args.px4_dir, args.ardupilot_bin)
+        if why:
+            print(f"error: {why}")
+            return EXIT_BAD_INPUT
+        if not flightstacks.in_loopback_netns():
+            try:  # the stacks bind every interface: only ever in a loopback-only namespace
+                flightstacks.reexec_in_netns([sys.executable, "-m", "qfsitl", *sys.argv[1:]])
+            except (RuntimeError, OSError) as exc:
+                print(f"error: {exc}")
+                return EXIT_BAD_INPUT
+        out_dir = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
+        stack = _start_stack(args, out_dir)
+    try:
+        return _run_vehicle_and_offboard(args)
+    finally:
+        if stack is not None:
+            stop_group(stack)
+
+
+def stop_group(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
+    """Stop a child started in its own session and everything it started."""
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+def _run_vehicle_and_offboard(args: argparse.Namespace) -> int:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     vehicle = subprocess.Popen(vehicle_command(args), stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True, env=env,

@@ -5,10 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from qfsitl.analysis.metrics import check_tolerances
 from qfsitl.compose.closed_loop import simulate
 from qfsitl.mission import MissionError, load_mission
-from qfsitl.runtime.output import print_summary, write_results
+from qfsitl.runtime.output import report_run
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -40,12 +39,6 @@ def run_simulate(args: argparse.Namespace) -> int:
     others = {}
     if other is not None:
         others[other.name] = simulate(other, progress=not args.quiet).columns
-    c = mission.check
-    failures = check_tolerances(result.metrics, c.axes, c.rms_fraction, c.max_fraction)
-    result.metrics["check"] = {"axes": list(c.axes), "rms_fraction": c.rms_fraction,
-                               "max_fraction": c.max_fraction, "failures": failures}
     out = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
-    paths = write_results(out, result.columns, result.metrics, title=mission.name,
-                          others=others)
-    print_summary(result.metrics, paths, failures)
+    failures = report_run(mission, result.columns, result.metrics, out, others=others)
     return 1 if (args.check and failures) else 0

@@ -9,6 +9,10 @@ from qfsitl.runtime.telemetry import add_telemetry_args
 #: The offboard's ports (PX4 SITL's API link): it listens on 14540+N, the vehicle on 14580+N.
 OFFBOARD_LISTEN_PORT = 14540
 VEHICLE_PORT = 14580
+#: What an offboard can fly: the simulated vehicle's own stack, or a real flight stack.
+STACKS = ("qfsitl", "px4", "ardupilot")
+#: Control rate of the companion against a real stack: its estimate stream's rate [Hz].
+STACK_RATE_HZ = 50.0
 
 
 def add_offboard_args(p: argparse.ArgumentParser) -> None:
@@ -30,4 +34,10 @@ def add_offboard_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lost-timeout", type=float, default=5.0, metavar="S",
                    help="wall seconds without state before the vehicle counts as lost")
     p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.add_argument("--stack", choices=STACKS, default="qfsitl",
+                   help="what flies the vehicle: qfsitl (the simulated vehicle's own MAVLink, "
+                        "default), px4 or ardupilot (a real flight stack: the offboard is its "
+                        "companion, the stack closes attitude)")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help=f"control rate against a real stack (default {STACK_RATE_HZ:g} Hz)")
     add_telemetry_args(p)

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from qfsitl.analysis.metrics import summary
+from qfsitl.analysis.metrics import check_tolerances, summary
 from qfsitl.analysis.plots import plot_run
 from qfsitl.analysis.timeseries import write_csv
 
@@ -39,3 +39,17 @@ def print_summary(metrics: Mapping[str, Any], paths: list[Path], failures: list[
         print("CHECK FAILED: " + "; ".join(failures))
     elif "check" in metrics:
         print("check passed")
+
+
+def report_run(mission: Any, columns: Mapping[str, np.ndarray], metrics: dict[str, Any],
+               out_dir: str | Path, *,
+               others: Mapping[str, Mapping[str, np.ndarray]] | None = None) -> list[str]:
+    """Check the mission's tolerances into ``metrics``, write every file, print the summary;
+    returns the failures (empty when all hold)."""
+    c = mission.check
+    failures = check_tolerances(metrics, c.axes, c.rms_fraction, c.max_fraction)
+    metrics["check"] = {"axes": list(c.axes), "rms_fraction": c.rms_fraction,
+                        "max_fraction": c.max_fraction, "failures": failures}
+    paths = write_results(out_dir, columns, metrics, title=mission.name, others=others)
+    print_summary(metrics, paths, failures)
+    return failures

@@ -25,7 +25,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.analysis.metrics import check_tolerances, compute_metrics
+from qfsitl.analysis.metrics import compute_metrics
 from qfsitl.analysis.timeseries import rows_to_columns
 from qfsitl.compose import blocks as setup
 from qfsitl.control.controller import ControlOutput
@@ -49,7 +49,7 @@ from qfsitl.runtime.exit_codes import (
     EXIT_VEHICLE_LOST,
 )
 from qfsitl.runtime.options import OFFBOARD_LISTEN_PORT, VEHICLE_PORT
-from qfsitl.runtime.output import print_summary, write_results
+from qfsitl.runtime.output import report_run
 from qfsitl.runtime.progress import Progress
 
 LOOPBACK = "127.0.0.1"
@@ -344,12 +344,7 @@ class OffboardApp:
         metrics = compute_metrics(cols, wall_time_s=self.wall_fly_s, extra={
             "mission": mission.name, "seed": mission.seed, "mode": f"offboard-{self.opts.output}",
             "complete": status == EXIT_OK, "codec": dict(self.codec.counters)})
-        c = mission.check
-        failures = check_tolerances(metrics, c.axes, c.rms_fraction, c.max_fraction)
-        metrics["check"] = {"axes": list(c.axes), "rms_fraction": c.rms_fraction,
-                            "max_fraction": c.max_fraction, "failures": failures}
-        paths = write_results(self.opts.out_dir, cols, metrics, title=mission.name)
-        print_summary(metrics, paths, failures)
+        failures = report_run(mission, cols, metrics, self.opts.out_dir)
         if status == EXIT_VEHICLE_LOST:
             print("error: vehicle lost (no state for "
                   f"{self.opts.lost_timeout_s:g} s); results are partial")
@@ -362,7 +357,8 @@ class OffboardApp:
         self.sock.close()
 
 
-def install_signal_handlers(app: OffboardApp) -> None:
-    """SIGINT and SIGTERM end the flight cleanly (vehicle told to land, files written)."""
+def install_signal_handlers(app: Any) -> None:
+    """SIGINT and SIGTERM end the flight cleanly (vehicle told to land, files written);
+    ``app`` has ``set_stop``."""
     signal.signal(signal.SIGINT, app.set_stop)
     signal.signal(signal.SIGTERM, app.set_stop)

@@ -6,10 +6,11 @@ import argparse
 from pathlib import Path
 
 from qfsitl.apps.offboard.app import OffboardApp, OffboardOptions, install_signal_handlers
-from qfsitl.mission import MissionError, load_mission
+from qfsitl.apps.offboard.companion import CompanionOptions, StackCompanion
+from qfsitl.mission import Mission, MissionError, load_mission
 from qfsitl.runtime import placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT
-from qfsitl.runtime.options import add_offboard_args
+from qfsitl.runtime.options import STACK_RATE_HZ, add_offboard_args
 from qfsitl.runtime.telemetry import open_telemetry
 
 
@@ -22,6 +23,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_offboard)
 
 
+def run_companion(args: argparse.Namespace, mission: Mission, out: Path) -> int:
+    """Fly a real flight stack as its companion computer."""
+    opts = CompanionOptions(mission=mission, out_dir=out, stack=args.stack,
+                            instance=args.instance, check=args.check,
+                            rate_hz=args.rate or STACK_RATE_HZ,
+                            lost_timeout_s=args.lost_timeout, progress=not args.quiet)
+    telemetry = open_telemetry(args, role="offboard", source="offboard")
+    app = StackCompanion(opts, telemetry)
+    install_signal_handlers(app)
+    try:
+        return app.run()
+    finally:
+        app.close()
+        telemetry.close()
+
+
 def run_offboard(args: argparse.Namespace) -> int:
     """Fly; the exit status says how it went (see ``qfsitl.apps.offboard.app``)."""
     try:
@@ -32,6 +49,8 @@ def run_offboard(args: argparse.Namespace) -> int:
         print(f"error: {exc}")
         return EXIT_BAD_INPUT
     out = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
+    if args.stack != "qfsitl":
+        return run_companion(args, mission, out)
     opts = OffboardOptions(mission=mission, out_dir=out, instance=args.instance,
                            listen_port=args.port, vehicle_port=args.vehicle_port,
                            output=args.output, check=args.check,

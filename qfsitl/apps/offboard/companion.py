@@ -1,0 +1,383 @@
+"""``qfsitl offboard --stack px4|ardupilot``: the paper's position loop as a companion
+computer flying a real flight stack, which closes attitude (as on the real vehicle).
+
+Per control period, on the stack's own clock: the stack's estimate (LOCAL_POSITION_NED +
+ATTITUDE_QUATERNION, requested at the control rate with MAV_CMD_SET_MESSAGE_INTERVAL) goes
+through the flatness position loop and yaw compensator (eqs. 8-9, 12-13), and the attitude
+reference and thrust go back as SET_ATTITUDE_TARGET (quaternion NED <- FRD, rates ignored,
+``thrust = U1 / (4 b Ω_max²)``, the normalized thrust of the stack's thrust model — see
+``sim_vehicle/data/{px4,ardupilot}``, where the stacks' thrust curves are set to the
+vehicle's quadratic one).
+
+- PX4: the API link (PX4 sends from UDP 14580+N to 14540+N, where we listen); a GCS
+  heartbeat at 1 Hz (PX4 wants a data link to arm); the setpoint stream for a second before
+  the switch to OFFBOARD, then arming; at the end AUTO.LOITER, on Ctrl-C AUTO.LAND.
+- ArduCopter: MAVLink on TCP 5760+10N; GUIDED_NOGPS with ``GUID_OPTIONS`` bit 3 (thrust is
+  thrust) and ``ATC_ANGLE_BOOST`` 0 (the loop's U1 is the whole thrust already), both set
+  here by PARAM_SET; at the end GUIDED (position hold), on Ctrl-C LAND.
+
+Before the mission's t = 0 the vehicle takes off and settles at the reference's start pose
+under the same loop. The run log takes the stack's estimate as the vehicle's state (the
+bridged vehicle's truth is in its telemetry); rotor columns are NaN (the stack mixes).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from qfsitl.analysis.metrics import compute_metrics
+from qfsitl.analysis.timeseries import rows_to_columns
+from qfsitl.compose import blocks as setup
+from qfsitl.math.rotations import quat_to_euler
+from qfsitl.mavlink.ardupilot_modes import GUID_OPTIONS_THRUST_AS_THRUST, CopterMode
+from qfsitl.mavlink.frames import (
+    pos_ned_to_nwu,
+    quat_ned_frd_to_nwu_flu,
+    quat_nwu_flu_to_ned_frd,
+    rates_frd_to_flu,
+    vel_ned_to_nwu,
+)
+from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, encode_custom_mode
+from qfsitl.mission import Mission
+from qfsitl.runtime.exit_codes import (
+    EXIT_CHECK_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_VEHICLE_LOST,
+)
+from qfsitl.runtime.options import STACK_RATE_HZ
+from qfsitl.runtime.output import report_run
+from qfsitl.runtime.progress import Progress
+
+M = mavlink
+GCS_SYSID, GCS_COMPID = 255, M.MAV_COMP_ID_MISSIONPLANNER
+IGNORE_RATES = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+SETTLE_POS_M, SETTLE_VEL_M_S, SETTLE_S = 0.1, 0.1, 2.0
+
+
+@dataclass(frozen=True)
+class StackProfile:
+    """What differs between the stacks for a companion."""
+
+    name: str
+    autopilot: int  # MAV_AUTOPILOT of its heartbeat
+    fly_mode: int  # custom_mode flown by the companion
+    hold_mode: int
+    land_mode: int
+    params: tuple[tuple[str, float], ...]  # set by PARAM_SET before flying
+    stream_before_mode_s: float  # setpoints streamed before the mode switch
+
+    def url(self, instance: int) -> str:
+        """Where the companion connects."""
+        if self.name == "px4":
+            return f"udpin:127.0.0.1:{14540 + instance}"
+        return f"tcp:127.0.0.1:{5760 + 10 * instance}"
+
+
+PROFILES = {
+    "px4": StackProfile("px4", M.MAV_AUTOPILOT_PX4, encode_custom_mode(MainMode.OFFBOARD),
+                        encode_custom_mode(MainMode.AUTO, AutoSubMode.LOITER),
+                        encode_custom_mode(MainMode.AUTO, AutoSubMode.LAND), (), 1.0),
+    "ardupilot": StackProfile("ardupilot", M.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                              CopterMode.GUIDED_NOGPS, CopterMode.GUIDED, CopterMode.LAND,
+                              (("GUID_OPTIONS", GUID_OPTIONS_THRUST_AS_THRUST),
+                               ("ATC_ANGLE_BOOST", 0.0)), 0.0),
+}
+
+
+@dataclass
+class CompanionOptions:
+    """Everything ``qfsitl offboard --stack`` can be told."""
+
+    mission: Mission
+    out_dir: Path
+    stack: str = "px4"
+    instance: int = 0
+    check: bool = False
+    rate_hz: float = STACK_RATE_HZ
+    ready_timeout_s: float = 180.0  # wall time for the stack to be ready to arm
+    lost_timeout_s: float = 5.0
+    settle_timeout_s: float = 30.0  # stack time to settle at the start pose
+    progress: bool = True
+
+
+class StackCompanion:
+    """Connect, prepare, arm, settle, fly, report. ``run()`` returns the exit status."""
+
+    def __init__(self, opts: CompanionOptions, telemetry: Any) -> None:
+        self.opts = opts
+        self.profile = PROFILES[opts.stack]
+        self.telemetry = telemetry
+        mission = opts.mission.model_copy(deep=True)
+        mission.controller.rate_hz = opts.rate_hz
+        self.mission = mission
+        self.side = setup.build_control_side(mission)
+        self.thrust_scale = 1.0 / self.side.controller.estimates.u1_max_n
+        self.conn: Any = None
+        self.target = (1, 1)
+        self.statustexts: list[str] = []
+        self.acks: dict[int, int] = {}
+        self.mode: int | None = None
+        self.armed = False
+        self._att: Any = None
+        self._stop = False
+        self._hb_next = 0.0
+        self.rows: list[tuple[float, ...]] = []
+
+    def set_stop(self, *_args: Any) -> None:
+        """Ask the flight to end (signal handler)."""
+        self._stop = True
+
+    # --- link ----------------------------------------------------------------------------
+
+    def _heartbeat(self) -> None:
+        now = time.monotonic()
+        if now >= self._hb_next:
+            self._hb_next = now + 1.0
+            self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    def _recv(self, timeout_s: float) -> Any:
+        """The next message from the stack (notes acks, texts, mode), or None."""
+        self._heartbeat()
+        msg = self.conn.recv_match(blocking=True, timeout=timeout_s)
+        if msg is None:
+            return None
+        t = msg.get_type()
+        if t == "HEARTBEAT" and msg.autopilot == self.profile.autopilot:
+            self.mode = msg.custom_mode
+            self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        elif t == "COMMAND_ACK":
+            self.acks[msg.command] = msg.result
+        elif t == "STATUSTEXT":
+            self.statustexts.append(msg.text)
+            print(f"{self.profile.name}: {msg.text}", flush=True)
+        elif t == "ATTITUDE_QUATERNION":
+            self._att = msg
+        return msg
+
+    def _command(self, command: int, *params: float) -> None:
+        p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
+        self.acks.pop(command, None)
+        self.conn.mav.command_long_send(*self.target, command, 0, *p)
+
+    def _set_mode(self, custom_mode: int) -> None:
+        if self.profile.name == "px4":
+            main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+            self._command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+        else:
+            self._command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                          custom_mode)
+
+    def _request_streams(self) -> None:
+        interval_us = 1e6 / self.opts.rate_hz
+        for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
+            self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, interval_us)
+
+    def _send_target(self, q_nwu_flu: tuple[float, ...], u1_n: float, t_ms: int) -> None:
+        thrust = min(max(u1_n * self.thrust_scale, 0.0), 1.0)
+        q = list(quat_nwu_flu_to_ned_frd(q_nwu_flu))  # type: ignore[arg-type]
+        self.conn.mav.set_attitude_target_send(t_ms & 0xFFFFFFFF, *self.target, IGNORE_RATES,
+                                               q, 0.0, 0.0, 0.0, thrust)
+
+    def _state(self, lpn: Any) -> tuple[Any, ...] | None:
+        """(t [s], pos NWU, vel NWU, euler NWU/FLU, rates FLU) from the stack's estimate."""
+        a = self._att
+        if a is None:
+            return None
+        q = quat_ned_frd_to_nwu_flu((a.q1, a.q2, a.q3, a.q4))
+        return (lpn.time_boot_ms * 1e-3, pos_ned_to_nwu((lpn.x, lpn.y, lpn.z)),
+                vel_ned_to_nwu((lpn.vx, lpn.vy, lpn.vz)), quat_to_euler(q),
+                rates_frd_to_flu((a.rollspeed, a.pitchspeed, a.yawspeed)))
+
+    # --- phases --------------------------------------------------------------------------
+
+    def _connect(self) -> bool:
+        limit = time.monotonic() + self.opts.ready_timeout_s
+        while not self._stop and time.monotonic() < limit:
+            msg = self._recv(0.5)
+            if msg is not None and msg.get_type() == "HEARTBEAT" and \
+                    msg.autopilot == self.profile.autopilot:
+                self.target = (msg.get_srcSystem(), msg.get_srcComponent())
+                return True
+        return False
+
+    def _prepare(self) -> str | None:
+        """Parameters, streams, and the estimate flowing; why not, or None when ready."""
+        for name, value in self.profile.params:
+            self.conn.mav.param_set_send(*self.target, name.encode(), value,
+                                         M.MAV_PARAM_TYPE_REAL32)
+        limit = time.monotonic() + self.opts.ready_timeout_s
+        next_request = 0.0
+        while not self._stop and time.monotonic() < limit:
+            if time.monotonic() >= next_request:
+                self._request_streams()
+                next_request = time.monotonic() + 2.0
+            msg = self._recv(0.5)
+            if msg is not None and msg.get_type() == "LOCAL_POSITION_NED" and self._att:
+                return None
+        return "no local position estimate from the stack"
+
+    def _arm_and_settle(self) -> Any:
+        """Mode, arm, take off to the start pose and settle; the LOCAL_POSITION_NED that is
+        the mission's t = 0, or None."""
+        side, prof = self.side, self.profile
+        pos0, vel0, acc0, psi0 = side.rows[0]
+        start = time.monotonic()
+        limit = start + self.opts.ready_timeout_s
+        stream_t0: float | None = None
+        next_try = 0.0
+        settled_since: float | None = None
+        t_first_armed: float | None = None
+        side.controller.reset()
+        while not self._stop and time.monotonic() < limit:
+            msg = self._recv(0.5)
+            if msg is None or msg.get_type() != "LOCAL_POSITION_NED":
+                continue
+            st = self._state(msg)
+            if st is None:
+                continue
+            t, pos, vel, euler, _ = st
+            tgt = side.controller.attitude_target(pos0, vel0, acc0, psi0, pos, vel, euler[2])
+            u1 = tgt.position.u1_n if self.armed and self.mode == prof.fly_mode else 0.0
+            if not self.armed:
+                side.controller.reset()
+            self._send_target(tgt.q_ref_wxyz, u1, msg.time_boot_ms)
+            stream_t0 = t if stream_t0 is None else stream_t0
+            now = time.monotonic()
+            if self.armed and self.mode == prof.fly_mode:
+                t_first_armed = t if t_first_armed is None else t_first_armed
+                err = math.dist(pos, pos0)
+                speed = math.sqrt(sum(v * v for v in vel))
+                if err < SETTLE_POS_M and speed < SETTLE_VEL_M_S:
+                    settled_since = t if settled_since is None else settled_since
+                    if t - settled_since >= SETTLE_S:
+                        return msg
+                else:
+                    settled_since = None
+                if t - t_first_armed > self.opts.settle_timeout_s:
+                    print(f"error: did not settle at the start pose within "
+                          f"{self.opts.settle_timeout_s:g} s (error {err:.2f} m)")
+                    return None
+            elif now >= next_try and t - stream_t0 >= prof.stream_before_mode_s:
+                next_try = now + 1.0
+                if self.mode != prof.fly_mode:
+                    self._set_mode(prof.fly_mode)
+                else:
+                    self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        return None
+
+    def _fly(self, first: Any) -> int:
+        side, prof = self.side, self.profile
+        n, dt = side.n_steps, side.dt_s
+        bar = Progress(self.mission.duration_s, f"offboard {self.mission.name} on "
+                       f"{prof.name}", enabled=self.opts.progress)
+        publish = self.telemetry.publish
+        t0_ms = first.time_boot_ms
+        self.telemetry.event(t0_ms * 1e-3, "mission_start", self.mission.name)
+        side.controller.reset()
+        k_done = -1
+        last_rx = time.monotonic()
+        status = EXIT_OK
+        msg: Any = first
+        nan4 = setup.NAN4
+        while not self._stop:
+            if msg is None:
+                msg = self._recv(0.25)
+                if msg is None:
+                    if time.monotonic() - last_rx > self.opts.lost_timeout_s:
+                        status = EXIT_VEHICLE_LOST
+                        break
+                    continue
+            if msg.get_type() != "LOCAL_POSITION_NED":
+                msg = None
+                continue
+            last_rx = time.monotonic()
+            if self.mode != prof.fly_mode or not self.armed:
+                print(f"error: the stack left the companion's mode (mode {self.mode}, "
+                      f"armed {self.armed})")
+                status = EXIT_VEHICLE_LOST
+                break
+            st = self._state(msg)
+            k = round((msg.time_boot_ms - t0_ms) * 1e-3 / dt)
+            msg = None
+            if st is None or k <= k_done:
+                continue
+            if k >= n:
+                break
+            _, pos, vel, euler, rates = st
+            out, ref, ideal = setup.attitude_step(side, k, pos, vel, euler[2])
+            tgt = out.target
+            self._send_target(tgt.q_ref_wxyz, tgt.position.u1_n, t0_ms + round(k * dt * 1e3))
+            k_done = k
+            y = (*pos, *vel, 1.0, 0.0, 0.0, 0.0, *rates, *nan4)
+            self.rows.append(setup.log_row(k * dt, y, euler, ref, ideal, out))
+            t = t0_ms * 1e-3 + k * dt
+            publish("ideal", t, pos_m=ideal)
+            publish("control", t, v_m_s2=tgt.position.v_m_s2, u=out.u,
+                    omega_cmd_rad_s=out.omega_cmd_rad_s,
+                    attitude_target_euler_rad=tgt.euler_ref_rad, thrust_n=tgt.position.u1_n)
+            if k % round(1.0 / dt) == 0:
+                bar.update(k * dt)
+        bar.close()
+        done = "complete" if status == EXIT_OK and not self._stop else "aborted"
+        self.telemetry.event(t0_ms * 1e-3 + max(k_done, 0) * dt, "mission_end", done)
+        return EXIT_INTERRUPTED if self._stop else status
+
+    def _leave(self, land: bool) -> None:
+        mode = self.profile.land_mode if land else self.profile.hold_mode
+        for _ in range(3):
+            self._set_mode(mode)
+            limit = time.monotonic() + 0.5
+            while time.monotonic() < limit:
+                self._recv(0.1)
+                if M.MAV_CMD_DO_SET_MODE in self.acks:
+                    return
+
+    # --- main ----------------------------------------------------------------------------
+
+    def run(self) -> int:
+        """Connect, fly, write results; the exit status."""
+        prof = self.profile
+        url = prof.url(self.opts.instance)
+        self.conn = mavutil.mavlink_connection(url, source_system=GCS_SYSID,
+                                               source_component=GCS_COMPID, autoreconnect=True)
+        if not self._connect():
+            print(f"error: no {prof.name} heartbeat on {url} within "
+                  f"{self.opts.ready_timeout_s:g} s")
+            return EXIT_INTERRUPTED if self._stop else EXIT_VEHICLE_LOST
+        why = self._prepare()
+        first = None if why else self._arm_and_settle()
+        if first is None:
+            last = f" (last status: {self.statustexts[-1]})" if self.statustexts else ""
+            print(f"error: {prof.name} never got ready to fly the mission: "
+                  f"{why or 'not armed and settled in time'}{last}")
+            self._leave(land=True)
+            return EXIT_INTERRUPTED if self._stop else EXIT_VEHICLE_LOST
+        status = self._fly(first)
+        self._leave(land=status != EXIT_OK)
+        if not self.rows:
+            print("error: no state received in flight")
+            return status if status != EXIT_OK else EXIT_VEHICLE_LOST
+        cols = rows_to_columns(self.rows)
+        metrics = compute_metrics(cols, extra={
+            "mission": self.mission.name, "seed": self.mission.seed,
+            "mode": f"companion-{prof.name}", "complete": status == EXIT_OK,
+            "rate_hz": self.opts.rate_hz})
+        failures = report_run(self.mission, cols, metrics, self.opts.out_dir)
+        if status == EXIT_OK and self.opts.check and failures:
+            return EXIT_CHECK_FAILED
+        return status
+
+    def close(self) -> None:
+        """Release the connection."""
+        if self.conn is not None:
+            self.conn.close()

@@ -1,0 +1,150 @@
+"""Real flight stacks (PX4 SITL, ArduCopter SITL) started beside the bridged vehicle.
+
+The stacks are the user's own builds (see README, "Flight stacks"): PX4 at ``--px4-dir`` /
+``$QFSITL_PX4_DIR`` (a ``px4_sitl_default`` build's ``bin/`` and ``etc/``), ArduCopter at
+``--ardupilot-bin`` / ``$QFSITL_ARDUPILOT_BIN``, both defaulting to
+``$QFSITL_FLIGHTSTACKS`` (``/opt/flightstacks``) ``/px4`` and ``/ardupilot/arducopter``.
+
+Both stacks bind every network interface, so they only ever run inside a **loopback-only
+network namespace** (``unshare -n``, or ``unshare -rn`` without root), together with
+everything that talks to them: ``reexec_in_netns`` re-executes the calling command inside
+one, ``in_loopback_netns`` tells whether we are there. Nothing here builds a stack.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sim_vehicle.bridge.paramfiles import ARDUPILOT_PARM_FILE, PX4_PARAMS_FILE, read_param_file
+
+DEFAULT_ROOT = Path("/opt/flightstacks")
+NETNS_ENV = "QFSITL_IN_NETNS"
+
+
+def stacks_root() -> Path:
+    """``$QFSITL_FLIGHTSTACKS`` or ``/opt/flightstacks``."""
+    return Path(os.environ.get("QFSITL_FLIGHTSTACKS", DEFAULT_ROOT))
+
+
+def px4_dir(given: str | None = None) -> Path:
+    """The PX4 build: ``given``, ``$QFSITL_PX4_DIR`` or ``<stacks root>/px4``."""
+    return Path(given or os.environ.get("QFSITL_PX4_DIR") or stacks_root() / "px4")
+
+
+def ardupilot_bin(given: str | None = None) -> Path:
+    """The ArduCopter SITL binary: ``given``, ``$QFSITL_ARDUPILOT_BIN`` or
+    ``<stacks root>/ardupilot/arducopter``."""
+    return Path(given or os.environ.get("QFSITL_ARDUPILOT_BIN")
+                or stacks_root() / "ardupilot" / "arducopter")
+
+
+def missing(stack: str, px4: str | None = None, ardupilot: str | None = None) -> str | None:
+    """Why ``stack`` ("px4" or "ardupilot") cannot be started here, or None if it can."""
+    if stack == "px4":
+        d = px4_dir(px4)
+        for need in (d / "bin" / "px4", d / "etc" / "init.d-posix" / "rcS"):
+            if not need.exists():
+                return f"no PX4 SITL build: {need} not found (build PX4 yourself, see README)"
+        return None
+    b = ardupilot_bin(ardupilot)
+    if not (b.is_file() and os.access(b, os.X_OK)):
+        return f"no ArduCopter SITL binary: {b} not found (build it yourself, see README)"
+    return None
+
+
+def in_loopback_netns() -> bool:
+    """True inside a network namespace whose only interface is the loopback."""
+    try:
+        names = os.listdir("/sys/class/net")
+    except OSError:
+        return False
+    return names == ["lo"]
+
+
+def netns_prefix() -> list[str] | None:
+    """The command prefix that runs a command in a new loopback-only network namespace
+    (loopback up), or None if this machine allows none."""
+    unshare = shutil.which("unshare")
+    ip = shutil.which("ip")
+    if unshare is None or ip is None:
+        return None
+    for flags in (["-n"], ["-rn"]):
+        probe = subprocess.run([unshare, *flags, "true"], capture_output=True, check=False)
+        if probe.returncode == 0:
+            script = f'{ip} link set lo up && exec "$@"'
+            return [unshare, *flags, "--", "sh", "-c", script, "sh"]
+    return None
+
+
+def reexec_in_netns(argv: list[str]) -> None:
+    """Replace this process by ``argv`` inside a new loopback-only namespace (never returns);
+    raises ``RuntimeError`` if no namespace can be made."""
+    prefix = netns_prefix()
+    if prefix is None:
+        raise RuntimeError("cannot create a loopback-only network namespace (needs root or "
+                           "unprivileged user namespaces, 'unshare' and 'ip'); the flight "
+                           "stacks bind every interface, so they are not started without one")
+    env = dict(os.environ, **{NETNS_ENV: "1"})
+    os.execvpe(prefix[0], [*prefix, *argv], env)
+
+
+@dataclass
+class StackCommand:
+    """How to start a stack: argv, environment additions, working directory, log file."""
+
+    argv: list[str]
+    env: dict[str, str] = field(default_factory=dict)
+    cwd: Path = Path(".")
+    log: Path = Path("stack.log")
+
+    def start(self) -> subprocess.Popen:
+        """Start it (output to ``log``), in its own process group."""
+        self.cwd.mkdir(parents=True, exist_ok=True)
+        with open(self.log, "wb") as out:  # the child keeps its own copy
+            return subprocess.Popen(self.argv, cwd=self.cwd, env={**os.environ, **self.env},
+                                    stdout=out, stderr=subprocess.STDOUT,
+                                    stdin=subprocess.DEVNULL, start_new_session=True)
+
+
+def px4_command(workdir: Path, instance: int, params: dict[str, str], *, model: str = "none_iris",
+                speed: float = 1.0, px4: str | None = None) -> StackCommand:
+    """PX4 SITL with airframe ``model`` (an external simulator's: ``none_iris``), parameters
+    set at boot (``PX4_PARAM_<NAME>``), its state in ``workdir`` (wiped first)."""
+    d = px4_dir(px4)
+    for stale in ("parameters.bson", "parameters_backup.bson", "dataman", "eeprom"):
+        target = workdir / stale
+        if target.is_dir():
+            shutil.rmtree(target, ignore_errors=True)
+        elif target.exists():
+            target.unlink()
+    env = {"PX4_SIM_MODEL": model, "PX4_SIM_SPEED_FACTOR": f"{speed:g}"}
+    env.update({f"PX4_PARAM_{k}": v for k, v in params.items()})
+    argv = [str(d / "bin" / "px4"), "-i", str(instance), "-d", "-s", "etc/init.d-posix/rcS",
+            "-w", str(workdir), str(d / "etc")]
+    return StackCommand(argv, env, workdir, workdir / "px4.log")
+
+
+def ardupilot_command(workdir: Path, instance: int, defaults: list[Path], *, speedup: float = 1.0,
+                      ardupilot: str | None = None) -> StackCommand:
+    """ArduCopter SITL on the JSON physics backend, parameters from ``defaults`` (in order,
+    later files win), fresh EEPROM in ``workdir``."""
+    argv = [str(ardupilot_bin(ardupilot)), "-w", "--model", "JSON:127.0.0.1",
+            "--speedup", f"{speedup:g}", "--instance", str(instance),
+            "--defaults", ",".join(str(p.resolve()) for p in defaults)]
+    return StackCommand(argv, {}, workdir, workdir / "arducopter.log")
+
+
+def px4_params(path: Path = PX4_PARAMS_FILE) -> dict[str, str]:
+    """The shipped PX4 parameters for the paper's vehicle (``NAME -> value`` as written)."""
+    return {k: f"{v:g}" for k, v in read_param_file(path).items()}
+
+
+def ardupilot_defaults(ardupilot: str | None = None) -> list[Path]:
+    """ArduCopter's defaults files, in order: the build's ``copter.parm`` (beside the
+    binary, if there) and the shipped one for the paper's vehicle."""
+    copter = ardupilot_bin(ardupilot).with_name("copter.parm")
+    return [p for p in (copter, ARDUPILOT_PARM_FILE) if p.exists()]
