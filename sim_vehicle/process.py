@@ -289,6 +289,7 @@ class VehicleProcess:
         report: dict[str, Any] = dict(self.counters)
         report["commands"] = self.offboard.commands + self.gcs.commands
         report["ignored_messages"] = self.offboard.ignored + self.gcs.ignored
+        report["handler_errors"] = self.offboard.handler_errors + self.gcs.handler_errors
         report["offboard_link"] = dict(self.offboard.codec.counters)
         report["gcs_link"] = dict(self.gcs.codec.counters)
         return report

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import MavCodec
@@ -285,3 +288,34 @@ def test_emergency_status() -> None:
     assert fs.heartbeat_fields().system_status == mavlink.MAV_STATE_EMERGENCY
     fs.handle(arm_cmd(False, force=True), 0.2)
     assert fs.heartbeat_fields().system_status == mavlink.MAV_STATE_STANDBY
+
+
+NAN, INF = math.nan, math.inf
+
+
+@pytest.mark.parametrize("p2", [NAN, INF, -INF, 1e30, -5.0])
+def test_arm_with_mavsdk_style_nan_params_is_acked(p2) -> None:
+    """MAVSDK's arm() sends param2 = NaN (QGC too): it arms, never raises."""
+    fs = Commander()
+    msg = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                               1.0, p2, NAN, NAN, NAN, NAN, NAN)
+    out = fs.handle(msg, 0.0)
+    assert out.ack.result == mavlink.MAV_RESULT_ACCEPTED and fs.armed
+
+
+@pytest.mark.parametrize("p1", [70000.0, -5.0, INF, NAN, 12.5])
+def test_message_interval_requests_with_bad_ids_are_denied(p1) -> None:
+    """GET_MESSAGE_INTERVAL / REQUEST_MESSAGE(MESSAGE_INTERVAL) with an id that is not a
+    uint16 used to die packing the answer; now DENIED, and every answer packs."""
+    fs = Commander(streams=StreamScheduler())
+    codec = MavCodec()
+    get = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, 0,
+                                               p1, NAN, NAN, NAN, NAN, NAN, NAN)
+    req = mavlink.MAVLink_command_long_message(
+        1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, mavlink.MAVLINK_MSG_ID_MESSAGE_INTERVAL, p1,
+        NAN, NAN, NAN, NAN, NAN)
+    for msg in (get, req):
+        out = fs.handle(msg, 0.0)
+        assert out.ack.result == mavlink.MAV_RESULT_DENIED
+        for m in out.replies():
+            codec.pack(m)

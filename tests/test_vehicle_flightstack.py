@@ -80,3 +80,17 @@ def test_diverged_physics_is_an_emergency_and_resets_the_vehicle(proc) -> None:
     assert c.arm(1.0)[0] == mavlink.MAV_RESULT_DENIED  # "Arming denied: emergency"
     assert c.arm(1.0, force=True)[0] == mavlink.MAV_RESULT_ACCEPTED
     assert c.system_status == mavlink.MAV_STATE_ACTIVE
+
+
+def test_a_failing_handler_is_counted_and_acked_failed_not_fatal(proc, monkeypatch) -> None:
+    def broken(msg, t_s):
+        raise ValueError("a field value nobody foresaw")
+
+    sent: list = []
+    monkeypatch.setattr(proc.flight, "handle", broken)
+    monkeypatch.setattr(proc.gcs, "send", sent.extend)
+    cmd = mavlink.MAVLink_command_long_message(1, 1, 31000, 0, *([math.nan] * 7))
+    proc.gcs.serve(cmd)
+    assert proc.gcs.handler_errors == 1 and proc.counters["refused_commands"] == 1
+    acks = [m for m in sent if m.get_type() == "COMMAND_ACK"]
+    assert acks and acks[0].result == mavlink.MAV_RESULT_FAILED and acks[0].command == 31000

@@ -111,16 +111,19 @@ def offboard_command(args: argparse.Namespace) -> list[str]:
     return cmd + _cpu_args(args, 1) + _telemetry_args(args)
 
 
-def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout_s: float = 5.0) -> int:
-    """Stop one child by its pid: ``sig``, then SIGKILL after ``timeout_s``."""
+def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout_s: float = 5.0, *,
+         group: bool = False) -> int:
+    """Stop one child by its pid (``group``: its whole process group, for a child started
+    in a session of its own that starts more): ``sig``, then SIGKILL after ``timeout_s``."""
+    kill = os.killpg if group else os.kill
     if proc.poll() is None:
         with contextlib.suppress(ProcessLookupError):
-            os.kill(proc.pid, sig)
+            kill(proc.pid, sig)
         try:
             proc.wait(timeout_s)
         except subprocess.TimeoutExpired:
             with contextlib.suppress(ProcessLookupError):
-                os.kill(proc.pid, signal.SIGKILL)
+                kill(proc.pid, signal.SIGKILL)
             proc.wait()
     return proc.returncode
 
@@ -191,20 +194,7 @@ def run_both(args: argparse.Namespace) -> int:
         return _run_vehicle_and_offboard(args)
     finally:
         if stack is not None:
-            stop_group(stack)
-
-
-def stop_group(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
-    """Stop a child started in its own session and everything it started."""
-    if proc.poll() is None:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+            stop(stack, group=True)
 
 
 def _run_vehicle_and_offboard(args: argparse.Namespace) -> int:

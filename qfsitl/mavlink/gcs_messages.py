@@ -374,8 +374,9 @@ def command_ack(
 
 
 def message_interval(msg_id: int, interval_us: int) -> MAVLinkMessage:
-    """MESSAGE_INTERVAL: -1 disabled, 0 not available, > 0 interval [us]."""
-    return mavlink.MAVLink_message_interval_message(msg_id, interval_us)
+    """MESSAGE_INTERVAL: -1 disabled, 0 not available, > 0 interval [us] (saturated to the
+    int32 field; ``msg_id`` must be a uint16)."""
+    return mavlink.MAVLink_message_interval_message(msg_id, _i32(interval_us))
 
 
 #: Message ids ``GcsMessageBuilder.build`` can produce (for REQUEST_MESSAGE / intervals).

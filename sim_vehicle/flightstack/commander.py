@@ -173,6 +173,14 @@ def _as_int(x: float, default: int = -1) -> int:
         return default
 
 
+def _msg_id(x: float) -> int | None:
+    """A MAVLink message id from a command parameter (uint16 on MESSAGE_INTERVAL), or None
+    for NaN, infinite, fractional or out-of-range values (MAVSDK and QGC send NaN)."""
+    if not (math.isfinite(x) and 0 <= x <= 65535 and x == int(x)):
+        return None
+    return int(x)
+
+
 class Commander:
     """PX4-like commander state machine (see the module docstring for the rules)."""
 
@@ -493,7 +501,7 @@ class Commander:
         m = mavlink
 
         if cmd == m.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = round(p2) == FORCE_MAGIC
+            force = p2 == FORCE_MAGIC  # NaN (MAVSDK's unused param2) is not the magic
             if p1 == 1.0:
                 result, out.events = self.arm(t_s, force=force)
             elif p1 == 0.0:
@@ -508,10 +516,14 @@ class Commander:
         elif cmd == m.MAV_CMD_NAV_LAND:
             result, out.events = self.set_mode(MainMode.AUTO, AutoSubMode.LAND, t_s)
         elif cmd == m.MAV_CMD_REQUEST_MESSAGE:
-            mid = _as_int(p1)
+            mid = _msg_id(p1)
             if mid == m.MAVLINK_MSG_ID_MESSAGE_INTERVAL and self.streams is not None:
-                result = m.MAV_RESULT_ACCEPTED
-                out.messages.append(message_interval(_as_int(p2), self._interval_us(p2)))
+                asked = _msg_id(p2)
+                if asked is None:
+                    result = m.MAV_RESULT_DENIED
+                else:
+                    result = m.MAV_RESULT_ACCEPTED
+                    out.messages.append(message_interval(asked, self._interval_us(asked)))
             elif mid in self.requestable_ids:
                 result = m.MAV_RESULT_ACCEPTED
                 out.send_now.append(mid)
@@ -526,19 +538,22 @@ class Commander:
         elif cmd == m.MAV_CMD_SET_MESSAGE_INTERVAL:
             if self.streams is None:
                 result = m.MAV_RESULT_UNSUPPORTED
-            elif self.streams.set_interval(_as_int(p1), p2):
+            elif (mid := _msg_id(p1)) is not None and self.streams.set_interval(mid, p2):
                 result = m.MAV_RESULT_ACCEPTED
             else:
                 result = m.MAV_RESULT_DENIED
         elif cmd == m.MAV_CMD_GET_MESSAGE_INTERVAL:
+            asked = _msg_id(p1)
             if self.streams is None:
                 result = m.MAV_RESULT_UNSUPPORTED
+            elif asked is None:
+                result = m.MAV_RESULT_DENIED
             else:
                 result = m.MAV_RESULT_ACCEPTED
-                out.messages.append(message_interval(_as_int(p1), self._interval_us(p1)))
+                out.messages.append(message_interval(asked, self._interval_us(asked)))
 
         out.ack = command_ack(cmd, result, *sender)
         return out
 
-    def _interval_us(self, msg_id: float) -> int:
-        return 0 if self.streams is None else self.streams.interval_us(_as_int(msg_id))
+    def _interval_us(self, msg_id: int) -> int:
+        return 0 if self.streams is None else self.streams.interval_us(msg_id)

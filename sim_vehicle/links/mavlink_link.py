@@ -11,12 +11,15 @@ announced on every link (STATUSTEXT) and in telemetry.
 from __future__ import annotations
 
 import math
+import sys
 from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.frames import quat_ned_frd_to_nwu_flu, rates_frd_to_flu
+from qfsitl.mavlink.gcs_messages import command_ack
+from qfsitl.mavlink.routing import sender_of
 from qfsitl.mavlink.state_link import (
     ARMED_FLAG,
     IGNORE_ATTITUDE,
@@ -49,6 +52,7 @@ class MavlinkLink:
         self.endpoint = UdpEndpoint(listen_port, ("127.0.0.1", peer_port))
         self.ignored = 0
         self.commands = 0
+        self.handler_errors = 0
 
     @property
     def sock(self) -> Any:
@@ -120,9 +124,20 @@ class MavlinkLink:
         self._accepted(m.time_boot_ms * 1000)
 
     def serve(self, msg: Any) -> None:
-        """A service message: to the flight stack; answer here; announce its events."""
+        """A service message: to the flight stack; answer here; announce its events. A
+        handler that fails on some field value is counted and refused (COMMAND_ACK FAILED for
+        a command), never the end of the process."""
         proc = self.proc
-        reply = proc.flight.handle(msg, proc.t_s)
+        try:
+            reply = proc.flight.handle(msg, proc.t_s)
+        except Exception as exc:  # no input may end the vehicle process
+            self.handler_errors += 1
+            proc.refuse(f"{msg.get_type()[:18]} failed")
+            print(f"qfsitl vehicle: {msg.get_type()} handler failed: {exc!r}", file=sys.stderr)
+            if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
+                self.send([command_ack(int(msg.command) & 0xFFFF, mavlink.MAV_RESULT_FAILED,
+                                       *sender_of(msg))])
+            return
         if reply is None:
             self.ignored += 1
             return
@@ -136,7 +151,7 @@ class MavlinkLink:
     def counters(self) -> dict[str, int]:
         """Codec counters, accepted commands and ignored messages."""
         return {**self.codec.counters, "commands": self.commands,
-                "ignored_messages": self.ignored}
+                "ignored_messages": self.ignored, "handler_errors": self.handler_errors}
 
     def close(self) -> None:
         """Release the socket."""

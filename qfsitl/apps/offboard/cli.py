@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from qfsitl.apps.offboard.app import OffboardApp, OffboardOptions, install_signal_handlers
 from qfsitl.apps.offboard.companion import CompanionOptions, StackCompanion
@@ -30,7 +31,11 @@ def run_companion(args: argparse.Namespace, mission: Mission, out: Path) -> int:
                             rate_hz=args.rate or STACK_RATE_HZ,
                             lost_timeout_s=args.lost_timeout, progress=not args.quiet)
     telemetry = open_telemetry(args, role="offboard", source="offboard")
-    app = StackCompanion(opts, telemetry)
+    return _fly(StackCompanion(opts, telemetry), telemetry)
+
+
+def _fly(app: OffboardApp | StackCompanion, telemetry: Any) -> int:
+    """Run the app with the signal handlers; always release it and its telemetry."""
     install_signal_handlers(app)
     try:
         return app.run()
@@ -63,9 +68,4 @@ def run_offboard(args: argparse.Namespace) -> int:
         telemetry.close()
         print(f"error: cannot open udp 127.0.0.1:{args.port + args.instance}: {exc}")
         return EXIT_BAD_INPUT
-    install_signal_handlers(app)
-    try:
-        return app.run()
-    finally:
-        app.close()
-        telemetry.close()
+    return _fly(app, telemetry)
