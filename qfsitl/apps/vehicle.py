@@ -110,6 +110,8 @@ def run_bridge(args: argparse.Namespace, opts: VehicleOptions, setup: VehicleSet
     """The vehicle as a flight stack's physics until SIGINT/SIGTERM."""
     if args.bridge == "ardupilot" and not args.physics_rate:
         setup.physics_rate_hz = ARDUPILOT_PHYSICS_RATE_HZ  # one step per servo frame
+    x, y, _ = setup.start_pos_m
+    setup.start_pos_m = (x, y, 0.0)  # a flight stack boots on the ground and takes off
     vehicle = setup.build_vehicle()
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

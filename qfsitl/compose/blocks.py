@@ -7,6 +7,7 @@ Shared by ``simulate``, the offboard process and the benches, so that all fly th
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,6 +55,7 @@ def controller_config(c: schema.Controller) -> ControllerConfig:
         integral=(c.integral.x, c.integral.y, c.integral.z),
         integral_pole_ratio=c.integral_pole_ratio,
         yaw_compensation=c.yaw_compensation,
+        attitude_feedforward=c.attitude_feedforward,
     )
 
 
@@ -96,6 +98,21 @@ class ControlSide:
 
     def __post_init__(self) -> None:
         self.rows = self.samples.rows()
+        self._psi_rate = self.samples.psi_rate_rad_s.tolist()
+        self._psi_acc = self.samples.psi_acc_rad_s2.tolist()
+
+    def publish(self, publish: Callable[..., None], t_s: float, k: int, ideal: Vec3,
+                out: ControlOutput) -> None:
+        """Period k's ``reference``, ``ideal`` and ``control`` telemetry (``publish`` is a
+        telemetry publisher's ``publish(topic, t_s, **fields)``), stamped ``t_s``."""
+        pos, vel, acc, psi = self.rows[k]
+        publish("reference", t_s, pos_m=pos, vel_m_s=vel, acc_m_s2=acc, psi_rad=psi,
+                psi_rate_rad_s=self._psi_rate[k], psi_acc_rad_s2=self._psi_acc[k])
+        publish("ideal", t_s, pos_m=ideal)
+        tgt = out.target
+        publish("control", t_s, v_m_s2=tgt.position.v_m_s2, u=out.u,
+                omega_cmd_rad_s=out.omega_cmd_rad_s, attitude_target_euler_rad=tgt.euler_ref_rad,
+                thrust_n=tgt.position.u1_n)
 
     @property
     def dt_s(self) -> float:

@@ -13,9 +13,21 @@ from typing import NamedTuple
 
 from qfsitl.control.attitude import MrpAttitudeController
 from qfsitl.control.estimates import Estimates
+from qfsitl.control.feedforward import (
+    AttitudeFeedforward,
+    FiniteDifference,
+    HigherDerivatives,
+    StepCompensation,
+    attitude_feedforward,
+    body_to_world,
+    euler_derivatives,
+    thrust_direction,
+    yaw_compensate_derivatives,
+    yaw_rate_from_body,
+)
 from qfsitl.control.gains import AxisGains, PoleSpec, attitude_gains, position_gains
 from qfsitl.control.mixer import Mixer
-from qfsitl.control.position import PositionController, PositionOutput
+from qfsitl.control.position import MIN_LIFT_FRACTION, PositionController, PositionOutput
 from qfsitl.math.rotations import Quat, Vec3, euler_to_quat
 
 
@@ -31,6 +43,7 @@ class ControllerConfig:
     integral: tuple[bool, bool, bool]
     integral_pole_ratio: float
     yaw_compensation: bool
+    attitude_feedforward: bool = False
 
     def position_axis_gains(self) -> tuple[AxisGains, AxisGains, AxisGains]:
         """Pole-placement gains per axis (x, y, z)."""
@@ -70,10 +83,19 @@ class FlatnessController:
         kp, kd = attitude_gains(config.attitude, estimates.inertia_kg_m2, self.dt_s)
         self.attitude = MrpAttitudeController(kp, kd)
         self.mixer = Mixer(estimates)
+        self.differences = FiniteDifference(self.dt_s)
+        wa = config.attitude.omega_n_rad_s
+        self.steps = StepCompensation(_EXP.get("lag_factor", 1.0) * 2.0 * config.attitude.damping / wa
+                                      + _EXP.get("lag_add", 0.0),
+                                      _EXP.get("wc_factor", 1.0) * wa, self.dt_s)
+        self.last_feedforward: AttitudeFeedforward | None = None
 
     def reset(self) -> None:
-        """Clear internal state (integrators)."""
+        """Clear internal state (integrators, difference history)."""
         self.position.reset()
+        self.differences.reset()
+        self.steps.reset()
+        self.last_feedforward = None
 
     def attitude_target(self, pos_ref_m: Vec3, vel_ref_m_s: Vec3, acc_ref_m_s2: Vec3,
                         psi_ref_rad: float, pos_m: Vec3, vel_m_s: Vec3, psi_rad: float
@@ -85,12 +107,104 @@ class FlatnessController:
         return AttitudeTarget(out, euler_to_quat(*euler), euler)
 
     def update(self, pos_ref_m: Vec3, vel_ref_m_s: Vec3, acc_ref_m_s2: Vec3, psi_ref_rad: float,
-               pos_m: Vec3, vel_m_s: Vec3, euler_rad: Vec3, omega_body_rad_s: Vec3
-               ) -> ControlOutput:
-        """Full loop: rotor speed commands from reference and measurement."""
-        tgt = self.attitude_target(pos_ref_m, vel_ref_m_s, acc_ref_m_s2, psi_ref_rad,
-                                   pos_m, vel_m_s, euler_rad[2])
-        u2, u3, u4 = self.attitude.update(euler_to_quat(*euler_rad), omega_body_rad_s,
-                                          tgt.q_ref_wxyz)
+               pos_m: Vec3, vel_m_s: Vec3, euler_rad: Vec3, omega_body_rad_s: Vec3,
+               higher: HigherDerivatives | None = None) -> ControlOutput:
+        """Full loop: rotor speed commands from reference and measurement.
+
+        With ``config.attitude_feedforward`` the attitude PD gets the attitude reference's
+        rates and accelerations (``qfsitl.control.feedforward``); ``higher`` are the
+        reference's jerk, snap and yaw derivatives (without it: jerk and snap by differences
+        of ``acc_ref_m_s2``, yaw rate and acceleration of the reference zero).
+        """
+        q = euler_to_quat(*euler_rad)
+        if self.config.attitude_feedforward:
+            if higher is None:
+                higher = self.differences.update(acc_ref_m_s2)
+            kp, kd = self.position._kp, self.position._kd
+            jerk = higher.jerk_m_s3
+            w_ref = tuple(acc_ref_m_s2[i] + kp[i] * pos_ref_m[i] + kd[i] * vel_ref_m_s[i]
+                          for i in range(3))
+            w_ref_rate = tuple(jerk[i] + kp[i] * vel_ref_m_s[i] + kd[i] * acc_ref_m_s2[i]
+                               for i in range(3))
+            comp = self.steps.update(w_ref, w_ref_rate)  # type: ignore[arg-type]
+            if _EXP.get("nocomp"):
+                comp = ((0.0, 0.0, 0.0),) * 3
+            out = self.position.update(self.dt_s, pos_ref_m, vel_ref_m_s, acc_ref_m_s2,
+                                       pos_m, vel_m_s, euler_rad[2], comp[0])
+            euler = (out.phi_ref_rad, out.theta_ref_rad, psi_ref_rad)
+            tgt = AttitudeTarget(out, euler_to_quat(*euler), euler)
+            ff = self.feedforward(tgt, pos_ref_m, vel_ref_m_s, acc_ref_m_s2, higher,
+                                  pos_m, vel_m_s, euler_rad, omega_body_rad_s, comp)
+            self.last_feedforward = ff
+            u2, u3, u4 = self.attitude.update_feedforward(
+                q, omega_body_rad_s, tgt.q_ref_wxyz, ff.omega_ref_rad_s,
+                ff.omega_dot_ref_rad_s2, self.estimates.inertia_kg_m2)
+        else:
+            tgt = self.attitude_target(pos_ref_m, vel_ref_m_s, acc_ref_m_s2, psi_ref_rad,
+                                       pos_m, vel_m_s, euler_rad[2])
+            u2, u3, u4 = self.attitude.update(q, omega_body_rad_s, tgt.q_ref_wxyz)
         m = self.mixer.mix(tgt.position.u1_n, u2, u3, u4)
         return ControlOutput((m[0], m[1], m[2], m[3]), (m[4], m[5], m[6], m[7]), tgt)
+
+    def feedforward(self, tgt: AttitudeTarget, pos_ref_m: Vec3, vel_ref_m_s: Vec3,
+                    acc_ref_m_s2: Vec3, higher: HigherDerivatives, pos_m: Vec3, vel_m_s: Vec3,
+                    euler_rad: Vec3, omega_body_rad_s: Vec3,
+                    compensation: tuple[Vec3, Vec3, Vec3] | None = None) -> AttitudeFeedforward:
+        """ω° and ω̇° of the attitude reference ``tgt`` (eqs. 8-9, 12-13 differentiated).
+
+        The vehicle's acceleration and jerk come from eq. 1 with the estimated mass, the
+        measured attitude and body rates and the thrust U1 of this period.
+        """
+        g, m_hat = self.estimates.gravity_m_s2, self.estimates.mass_kg
+        pos = tgt.position
+        u1 = pos.u1_n
+        b = thrust_direction(euler_rad)
+        acc = (u1 / m_hat * b[0], u1 / m_hat * b[1], u1 / m_hat * b[2] - g)  # eq. 1
+        if _EXP.get("ideal"):
+            acc = tgt.position.w_m_s2
+        w_dot = self.position.output_rate(vel_ref_m_s, acc_ref_m_s2, higher.jerk_m_s3,
+                                          pos_m, vel_m_s, pos_ref_m, acc)
+        if compensation is not None:
+            cd = compensation[1]
+            w_dot = (w_dot[0] + cd[0], w_dot[1] + cd[1], w_dot[2] + cd[2])
+        if self.config.yaw_compensation:  # eq. 13 rotates by the measured yaw
+            psi = euler_rad[2]
+            psi_rate = yaw_rate_from_body(euler_rad, omega_body_rad_s)
+            psi_acc = higher.psi_acc_rad_s2
+        else:
+            psi = psi_rate = psi_acc = 0.0
+        w = pos.w_m_s2  # with the step compensation c
+        zero = (0.0, 0.0, 0.0)
+        v, v_dot, _ = yaw_compensate_derivatives(w, w_dot, zero, psi, psi_rate, psi_acc)
+        min_lift = MIN_LIFT_FRACTION * g
+        n_rate = euler_derivatives(v, v_dot, zero, g, min_lift)[0]  # ṅ / n
+        # x⃛ = U̇1/m̂ R e3 + U1/m̂ R (ω × e3), U̇1 = m̂ ṅ (eq. 1 differentiated)
+        wx, wy, _ = omega_body_rad_s
+        turn = body_to_world(euler_rad, (wy, -wx, 0.0))
+        k = u1 / m_hat
+        jerk = (k * (n_rate * b[0] + turn[0]), k * (n_rate * b[1] + turn[1]),
+                k * (n_rate * b[2] + turn[2]))
+        w_ddot = self.position.output_acceleration(
+            vel_ref_m_s, acc_ref_m_s2, higher.jerk_m_s3, higher.snap_m_s4, vel_m_s, acc, jerk)
+        if compensation is not None:
+            cdd = compensation[2]
+            w_ddot = (w_ddot[0] + cdd[0], w_ddot[1] + cdd[1], w_ddot[2] + cdd[2])
+        v, v_dot, v_ddot = yaw_compensate_derivatives(w, w_dot, w_ddot, psi, psi_rate, psi_acc)
+        if _EXP.get("ideal"):
+            jerk = w_dot
+            w_ddot = self.position.output_acceleration(
+                vel_ref_m_s, acc_ref_m_s2, higher.jerk_m_s3, higher.snap_m_s4, vel_m_s, acc,
+                jerk)
+            v, v_dot, v_ddot = yaw_compensate_derivatives(w, w_dot, w_ddot, psi, psi_rate,
+                                                          psi_acc)
+        ff = attitude_feedforward(v, v_dot, v_ddot, tgt.euler_ref_rad, higher.psi_rate_rad_s,
+                                  higher.psi_acc_rad_s2, g, min_lift)
+        a, r = _EXP.get("acc", 1.0), _EXP.get("rate", 1.0)
+        if a != 1.0 or r != 1.0:
+            ff = AttitudeFeedforward(tuple(r * x for x in ff.omega_ref_rad_s),
+                                     tuple(a * x for x in ff.omega_dot_ref_rad_s2),
+                                     ff.euler_rate_rad_s, ff.euler_acc_rad_s2)
+        return ff
+
+
+_EXP: dict = {}

@@ -91,8 +91,11 @@ class PositionController:
         pos_m: Vec3,
         vel_m_s: Vec3,
         psi_rad: float,
+        extra_m_s2: Vec3 | None = None,
     ) -> PositionOutput:
-        """One control period; ``psi_rad`` is the measured yaw (the one that rotates thrust)."""
+        """One control period; ``psi_rad`` is the measured yaw (the one that rotates thrust).
+        ``extra_m_s2`` is added to the PID output (the step compensation of
+        ``qfsitl.control.feedforward.StepCompensation``)."""
         kp, kd, ki, integ, lim = self._kp, self._kd, self._ki, self._int, self.integral_limit
         w = [0.0, 0.0, 0.0]
         for i in range(3):
@@ -103,6 +106,36 @@ class PositionController:
                 integ[i] = lim if x > lim else -lim if x < -lim else x
             w[i] = acc_ref_m_s2[i] + kp[i] * e1 + kd[i] * e2 + ki[i] * integ[i]
         wv = (w[0], w[1], w[2])
+        if extra_m_s2 is not None:
+            wv = (w[0] + extra_m_s2[0], w[1] + extra_m_s2[1], w[2] + extra_m_s2[2])
         v = yaw_compensate(wv, psi_rad) if self.yaw_compensation else wv  # eq. 13
         u1, phi, theta = flatness_inverse(v, self.mass_kg, self.g)  # eq. 9
         return PositionOutput(u1, phi, theta, v, wv)
+
+    def output_rate(self, vel_ref_m_s: Vec3, acc_ref_m_s2: Vec3, jerk_ref_m_s3: Vec3,
+                    pos_m: Vec3, vel_m_s: Vec3, pos_ref_m: Vec3, acc_m_s2: Vec3) -> Vec3:
+        """ẇ of the last ``update``: ẇ_i = ξ⃛°_i + kp e_{i,2} + kd (ξ̈°_i - ẍ_i) + ki e_{i,1}
+        (the PID of §IV-A differentiated; ``acc_m_s2`` the vehicle's acceleration ẍ). An
+        integrator held at its limit does not move."""
+        kp, kd, ki, integ, lim = self._kp, self._kd, self._ki, self._int, self.integral_limit
+        out = [0.0, 0.0, 0.0]
+        for i in range(3):
+            e1 = pos_ref_m[i] - pos_m[i]
+            e2 = vel_ref_m_s[i] - vel_m_s[i]
+            held = abs(integ[i]) >= lim and integ[i] * e1 > 0.0
+            out[i] = (jerk_ref_m_s3[i] + kp[i] * e2 + kd[i] * (acc_ref_m_s2[i] - acc_m_s2[i])
+                      + (0.0 if held else ki[i] * e1))
+        return (out[0], out[1], out[2])
+
+    def output_acceleration(self, vel_ref_m_s: Vec3, acc_ref_m_s2: Vec3, jerk_ref_m_s3: Vec3,
+                            snap_ref_m_s4: Vec3, vel_m_s: Vec3, acc_m_s2: Vec3,
+                            jerk_m_s3: Vec3) -> Vec3:
+        """ẅ_i = ξ⁗°_i + kp (ξ̈°_i - ẍ_i) + kd (ξ⃛°_i - x⃛_i) + ki e_{i,2} (``jerk_m_s3`` the
+        vehicle's jerk x⃛)."""
+        kp, kd, ki = self._kp, self._kd, self._ki
+        out = [0.0, 0.0, 0.0]
+        for i in range(3):
+            e2 = vel_ref_m_s[i] - vel_m_s[i]
+            out[i] = (snap_ref_m_s4[i] + kp[i] * (acc_ref_m_s2[i] - acc_m_s2[i])
+                      + kd[i] * (jerk_ref_m_s3[i] - jerk_m_s3[i]) + ki[i] * e2)
+        return (out[0], out[1], out[2])

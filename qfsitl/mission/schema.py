@@ -246,6 +246,11 @@ class Controller(_Model):
         default=1.0, description="integral pole at -ratio * omega_n (position loop)"
     )
     yaw_compensation: bool = Field(default=True, description="rotation of v, eqs. 12-13")
+    attitude_feedforward: bool = Field(
+        default=False,
+        description="feed the attitude reference's rates and accelerations (eqs. 8-9, 12-13 "
+        "differentiated) to the MRP PD (eqs. 14-15)",
+    )
     estimates: Estimates = Field(default_factory=Estimates)
 
 

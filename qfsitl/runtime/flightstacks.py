@@ -57,12 +57,15 @@ def missing(stack: str, px4: str | None = None, ardupilot: str | None = None) ->
 
 
 def in_loopback_netns() -> bool:
-    """True inside a network namespace whose only interface is the loopback."""
+    """True inside a network namespace whose only interface is the loopback.
+
+    Reads ``/proc/self/net/dev`` (per network namespace); ``/sys/class/net`` shows the
+    namespace that mounted sysfs, i.e. the host's interfaces even inside ``unshare -n``."""
     try:
-        names = os.listdir("/sys/class/net")
+        lines = Path("/proc/self/net/dev").read_text().splitlines()[2:]
     except OSError:
         return False
-    return names == ["lo"]
+    return [ln.split(":", 1)[0].strip() for ln in lines] == ["lo"]
 
 
 def netns_prefix() -> list[str] | None:

@@ -245,8 +245,6 @@ class OffboardApp:
                        enabled=self.opts.progress)
         rows = self.rows
         publish = self.telemetry.publish
-        samples = side.samples
-        psi_rate, psi_acc = samples.psi_rate_rad_s.tolist(), samples.psi_acc_rad_s2.tolist()
         last_rx = time.monotonic()
         side.controller.reset()
         t0_us = self._classify(first)[0].time_usec
@@ -283,15 +281,8 @@ class OffboardApp:
                 self._answer(t_us, out, armed=True)  # critical path ends here
                 k_done = k
                 pending = (t_us, k, out, ref, ideal)
-                tgt = out.target
                 t = t_us * 1e-6  # telemetry carries the vehicle's clock
-                pos, vel, acc, psi = side.rows[k]
-                publish("reference", t, pos_m=pos, vel_m_s=vel, acc_m_s2=acc, psi_rad=psi,
-                        psi_rate_rad_s=psi_rate[k], psi_acc_rad_s2=psi_acc[k])
-                publish("ideal", t, pos_m=ideal)
-                publish("control", t, v_m_s2=tgt.position.v_m_s2, u=out.u,
-                        omega_cmd_rad_s=out.omega_cmd_rad_s,
-                        attitude_target_euler_rad=tgt.euler_ref_rad, thrust_n=tgt.position.u1_n)
+                side.publish(publish, t, k, ideal, out)
                 if k % 250 == 0:  # once a simulated second: progress and link health
                     bar.update(k * dt)
                     self.telemetry.publish_status(t, counters={"periods": k + 1},

@@ -320,11 +320,7 @@ class StackCompanion:
             k_done = k
             y = (*pos, *vel, 1.0, 0.0, 0.0, 0.0, *rates, *nan4)
             self.rows.append(setup.log_row(k * dt, y, euler, ref, ideal, out))
-            t = t0_ms * 1e-3 + k * dt
-            publish("ideal", t, pos_m=ideal)
-            publish("control", t, v_m_s2=tgt.position.v_m_s2, u=out.u,
-                    omega_cmd_rad_s=out.omega_cmd_rad_s,
-                    attitude_target_euler_rad=tgt.euler_ref_rad, thrust_n=tgt.position.u1_n)
+            side.publish(publish, t0_ms * 1e-3 + k * dt, k, ideal, out)
             if k % round(1.0 / dt) == 0:
                 bar.update(k * dt)
         bar.close()
