@@ -1,7 +1,9 @@
 """PNG plots in the paper's style: reference dotted, ideal dashed, actual solid.
 
 One figure per flat output (x, y, z, ψ) and an overview with all four. ``others`` adds runs
-to compare (e.g. Fig. 2's run without the yaw compensator, dash-dotted).
+to compare (e.g. Fig. 2's run without the yaw compensator, dash-dotted). Under each position
+axis a small panel shows the error against the ideal response (actual − ideal) in mm, where
+the millimetres the main panel cannot show are visible.
 """
 
 from __future__ import annotations
@@ -34,6 +36,29 @@ def _draw(ax: plt.Axes, cols: Columns, name: str, scale: float,
     ax.grid(True, alpha=0.3)
 
 
+def _has_error(cols: Columns, name: str) -> bool:
+    return f"{name}_ideal" in cols
+
+
+def _draw_error(ax: plt.Axes, cols: Columns, name: str, others: Mapping[str, Columns],
+                label: str) -> None:
+    """actual − ideal in mm; the y-range follows the main run (others may leave it)."""
+    err_mm = (cols[name] - cols[f"{name}_ideal"]) * 1000.0
+    ax.axhline(0.0, color="tab:blue", lw=0.8, ls="--")
+    ax.plot(cols["t"], err_mm, "-", color="tab:red", lw=0.9, label=f"{label} − ideal")
+    for (olabel, oc), color in zip(others.items(), ("tab:green", "tab:purple", "tab:orange"),
+                                   strict=False):
+        if f"{name}_ideal" in oc:
+            ax.plot(oc["t"], (oc[name] - oc[f"{name}_ideal"]) * 1000.0, "-.", color=color,
+                    lw=0.8, label=f"{olabel} − ideal")
+    lim = float(np.max(np.abs(err_mm))) if err_mm.size else 1.0
+    lim = max(lim * 1.15, 1.0)
+    ax.set_ylim(-lim, lim)
+    ax.set_ylabel("err [mm]", fontsize=8)
+    ax.tick_params(labelsize=8)
+    ax.grid(True, alpha=0.3)
+
+
 def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
              others: Mapping[str, Columns] | None = None, label: str = "actual") -> list[Path]:
     """Write x.png, y.png, z.png, psi.png and overview.png into ``out_dir``."""
@@ -42,9 +67,15 @@ def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
     others = others or {}
     paths = []
     for name, ylabel, scale in OUTPUTS:
-        fig, ax = plt.subplots(figsize=(8, 3.2))
+        if _has_error(cols, name):
+            fig, (ax, eax) = plt.subplots(2, 1, figsize=(8, 4.2), sharex=True,
+                                          gridspec_kw={"height_ratios": [3, 1.2]})
+            _draw_error(eax, cols, name, others, label)
+            eax.set_xlabel("t [s]")
+        else:
+            fig, ax = plt.subplots(figsize=(8, 3.2))
+            ax.set_xlabel("t [s]")
         _draw(ax, cols, name, scale, others, label)
-        ax.set_xlabel("t [s]")
         ax.set_ylabel(ylabel)
         ax.set_title(f"{title} — {name}" if title else name)
         ax.legend(loc="best", fontsize=8)
@@ -53,10 +84,19 @@ def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
         fig.savefig(p, dpi=110)
         plt.close(fig)
         paths.append(p)
-    fig, axes = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
-    for ax, (name, ylabel, scale) in zip(axes, OUTPUTS, strict=True):
-        _draw(ax, cols, name, scale, others, label)
-        ax.set_ylabel(ylabel)
+    ratios: list[float] = []
+    for name, _, _ in OUTPUTS:
+        ratios += [3.0, 1.2] if _has_error(cols, name) else [3.0]
+    fig, axes = plt.subplots(len(ratios), 1, figsize=(9, 2.0 + 0.85 * sum(ratios)),
+                             sharex=True, gridspec_kw={"height_ratios": ratios})
+    i = 0
+    for name, ylabel, scale in OUTPUTS:
+        _draw(axes[i], cols, name, scale, others, label)
+        axes[i].set_ylabel(ylabel)
+        i += 1
+        if _has_error(cols, name):
+            _draw_error(axes[i], cols, name, others, label)
+            i += 1
     axes[0].legend(loc="best", fontsize=8, ncol=4)
     axes[-1].set_xlabel("t [s]")
     if title:

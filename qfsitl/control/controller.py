@@ -30,6 +30,10 @@ from qfsitl.control.mixer import Mixer
 from qfsitl.control.position import MIN_LIFT_FRACTION, PositionController, PositionOutput
 from qfsitl.math.rotations import Quat, Vec3, euler_to_quat
 
+# ωc of the step compensation's pulse as a fraction of the attitude loop's ωn (measured on
+# Fig. 2: 0.35 → max 2.7 %, 0.5 → 2.1 %, 0.7 → 1.7 %, 1.0 → 2.1 %, 2.0 → 7.3 % of the step).
+STEP_COMPENSATION_BANDWIDTH = 0.7
+
 
 @dataclass(frozen=True)
 class ControllerConfig:
@@ -85,9 +89,8 @@ class FlatnessController:
         self.mixer = Mixer(estimates)
         self.differences = FiniteDifference(self.dt_s)
         wa = config.attitude.omega_n_rad_s
-        self.steps = StepCompensation(_EXP.get("lag_factor", 1.0) * 2.0 * config.attitude.damping / wa
-                                      + _EXP.get("lag_add", 0.0),
-                                      _EXP.get("wc_factor", 1.0) * wa, self.dt_s)
+        self.steps = StepCompensation(2.0 * config.attitude.damping / wa,
+                                      STEP_COMPENSATION_BANDWIDTH * wa, self.dt_s)
         self.last_feedforward: AttitudeFeedforward | None = None
 
     def reset(self) -> None:
@@ -127,8 +130,6 @@ class FlatnessController:
             w_ref_rate = tuple(jerk[i] + kp[i] * vel_ref_m_s[i] + kd[i] * acc_ref_m_s2[i]
                                for i in range(3))
             comp = self.steps.update(w_ref, w_ref_rate)  # type: ignore[arg-type]
-            if _EXP.get("nocomp"):
-                comp = ((0.0, 0.0, 0.0),) * 3
             out = self.position.update(self.dt_s, pos_ref_m, vel_ref_m_s, acc_ref_m_s2,
                                        pos_m, vel_m_s, euler_rad[2], comp[0])
             euler = (out.phi_ref_rad, out.theta_ref_rad, psi_ref_rad)
@@ -160,8 +161,6 @@ class FlatnessController:
         u1 = pos.u1_n
         b = thrust_direction(euler_rad)
         acc = (u1 / m_hat * b[0], u1 / m_hat * b[1], u1 / m_hat * b[2] - g)  # eq. 1
-        if _EXP.get("ideal"):
-            acc = tgt.position.w_m_s2
         w_dot = self.position.output_rate(vel_ref_m_s, acc_ref_m_s2, higher.jerk_m_s3,
                                           pos_m, vel_m_s, pos_ref_m, acc)
         if compensation is not None:
@@ -190,21 +189,5 @@ class FlatnessController:
             cdd = compensation[2]
             w_ddot = (w_ddot[0] + cdd[0], w_ddot[1] + cdd[1], w_ddot[2] + cdd[2])
         v, v_dot, v_ddot = yaw_compensate_derivatives(w, w_dot, w_ddot, psi, psi_rate, psi_acc)
-        if _EXP.get("ideal"):
-            jerk = w_dot
-            w_ddot = self.position.output_acceleration(
-                vel_ref_m_s, acc_ref_m_s2, higher.jerk_m_s3, higher.snap_m_s4, vel_m_s, acc,
-                jerk)
-            v, v_dot, v_ddot = yaw_compensate_derivatives(w, w_dot, w_ddot, psi, psi_rate,
-                                                          psi_acc)
-        ff = attitude_feedforward(v, v_dot, v_ddot, tgt.euler_ref_rad, higher.psi_rate_rad_s,
-                                  higher.psi_acc_rad_s2, g, min_lift)
-        a, r = _EXP.get("acc", 1.0), _EXP.get("rate", 1.0)
-        if a != 1.0 or r != 1.0:
-            ff = AttitudeFeedforward(tuple(r * x for x in ff.omega_ref_rad_s),
-                                     tuple(a * x for x in ff.omega_dot_ref_rad_s2),
-                                     ff.euler_rate_rad_s, ff.euler_acc_rad_s2)
-        return ff
-
-
-_EXP: dict = {}
+        return attitude_feedforward(v, v_dot, v_ddot, tgt.euler_ref_rad, higher.psi_rate_rad_s,
+                                    higher.psi_acc_rad_s2, g, min_lift)

@@ -242,7 +242,9 @@ class StepCompensation:
         for age, dw in jumps:
             x = wc * age
             e = math.exp(-x) * 0.5 * gain
-            f, fd, fdd = x * x * e, (2.0 * x - x * x) * e * wc, (2.0 - 4.0 * x + x * x) * e * wc * wc
+            f = x * x * e
+            fd = (2.0 * x - x * x) * e * wc
+            fdd = (2.0 - 4.0 * x + x * x) * e * wc * wc
             for i in range(3):
                 c[i] += dw[i] * f
                 cd[i] += dw[i] * fd

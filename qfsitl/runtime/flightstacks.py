@@ -19,6 +19,7 @@ import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from qfsitl.mavlink.frames import DEFAULT_HOME
 from sim_vehicle.bridge.paramfiles import ARDUPILOT_PARM_FILE, PX4_PARAMS_FILE, read_param_file
 
 DEFAULT_ROOT = Path("/opt/flightstacks")
@@ -131,12 +132,21 @@ def px4_command(workdir: Path, instance: int, params: dict[str, str], *, model: 
     return StackCommand(argv, env, workdir, workdir / "px4.log")
 
 
+#: ArduCopter's home: PX4's default latitude/longitude, at **sea level**. ArduCopter scales
+#: its thrust output by 1/air-density-ratio (AP_Motors_Thrust_Linearization.cpp,
+#: get_compensation_gain; the ratio from the standard atmosphere at the baro's AMSL altitude,
+#: AP_Baro_atmosphere.cpp), while the paper's vehicle model has no air density: at its own
+#: default home (584 m) that is 5.8 % more thrust than commanded, a 0.18 m altitude offset
+#: under the paper's PD. At 0 m AMSL the ratio is 1.
+ARDUPILOT_HOME = f"{DEFAULT_HOME.lat_deg},{DEFAULT_HOME.lon_deg},0,0"
+
+
 def ardupilot_command(workdir: Path, instance: int, defaults: list[Path], *, speedup: float = 1.0,
-                      ardupilot: str | None = None) -> StackCommand:
+                      ardupilot: str | None = None, home: str = ARDUPILOT_HOME) -> StackCommand:
     """ArduCopter SITL on the JSON physics backend, parameters from ``defaults`` (in order,
-    later files win), fresh EEPROM in ``workdir``."""
+    later files win), fresh EEPROM in ``workdir``, ``home`` "LAT,LON,ALT,HEADING"."""
     argv = [str(ardupilot_bin(ardupilot)), "-w", "--model", "JSON:127.0.0.1",
-            "--speedup", f"{speedup:g}", "--instance", str(instance),
+            "--speedup", f"{speedup:g}", "--instance", str(instance), "--home", home,
             "--defaults", ",".join(str(p.resolve()) for p in defaults)]
     return StackCommand(argv, {}, workdir, workdir / "arducopter.log")
 

@@ -264,8 +264,10 @@ class StackCompanion:
                 else:
                     settled_since = None
                 if t - t_first_armed > self.opts.settle_timeout_s:
+                    off = ", ".join(f"{a - b:+.3f}" for a, b in zip(pos, pos0, strict=True))
                     print(f"error: did not settle at the start pose within "
-                          f"{self.opts.settle_timeout_s:g} s (error {err:.2f} m)")
+                          f"{self.opts.settle_timeout_s:g} s (position - start: {off} m, "
+                          f"speed {speed:.2f} m/s)")
                     return None
             elif now >= next_try and t - stream_t0 >= prof.stream_before_mode_s:
                 next_try = now + 1.0
