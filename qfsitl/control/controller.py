@@ -47,7 +47,7 @@ class ControllerConfig:
     integral: tuple[bool, bool, bool]
     integral_pole_ratio: float
     yaw_compensation: bool
-    attitude_feedforward: bool = False
+    attitude_feedforward: bool
 
     def position_axis_gains(self) -> tuple[AxisGains, AxisGains, AxisGains]:
         """Pole-placement gains per axis (x, y, z)."""
