@@ -1,0 +1,63 @@
+"""The paper's position loop as a companion computer flying a real flight stack, which closes
+attitude: the Fig. 2 steps (short: a 1 m x step at yaw 60° and a 1 m z step) flown by
+``qfsitl run --stack STACK`` as a user runs it (the launcher makes the loopback-only network
+namespace, starts the stack's SITL build, the bridged vehicle and the companion).
+
+Tolerances. The ideal response is the paper's designed linear loop, which assumes the paper's
+attitude loop (4.24 Hz, ζ 1). Here the stack's own attitude controller closes attitude, with
+its input shaping and rate limits: its lag costs the position loop phase, so x overshoots
+and lags the ideal (the yaw step is also flown by the stack's yaw controller). What was
+measured on this machine (README, "Flight stacks"): ArduCopter x RMS 4.0 % / max 18.3 % of
+the step, z 0.8 % / 1.7 %, y ≤ 4 cm; the bounds below are those figures with a margin of
+about 1.5 for run-to-run spread (the stacks' timing is not deterministic). z is held to
+the tight bound: vertical thrust does not go through the stack's attitude loop, so a wrong
+thrust model (e.g. ArduCopter's air-density compensation, see qfsitl/runtime/flightstacks.py)
+would show there first. The same bounds for PX4 until its own figures are measured.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.flightstacks.runner import skip_reason
+from tests.sitl import MISSIONS, qfsitl
+
+SPEEDUP = "4"
+WALL_LIMIT_S = 420.0
+#: (RMS, max) of actual - ideal, as fractions of the 1 m step, per axis; y in metres
+BOUNDS = {"x": (0.06, 0.28), "z": (0.015, 0.03)}
+Y_MAX_M = 0.08
+YAW_END_TOL_DEG = 3.0
+
+
+@pytest.mark.parametrize("stack", ["ardupilot", "px4"])
+def test_fig2_steps_through_a_real_stack(stack: str, tmp_path: Path) -> None:
+    reason = skip_reason(stack)
+    if reason:
+        pytest.skip(reason)
+    out = tmp_path / stack
+    r = subprocess.run(
+        qfsitl("run", "--stack", stack, "--stack-speed", SPEEDUP, "--mission",
+               str(MISSIONS / "steps_short.yaml"), "--out", str(out), "--no-telemetry",
+               "--quiet"),
+        capture_output=True, text=True, timeout=WALL_LIMIT_S, check=False)
+    log = r.stdout[-3000:] + r.stderr[-2000:]
+    metrics_file = out / "metrics.json"
+    assert metrics_file.exists(), log
+    m = json.loads(metrics_file.read_text())
+    assert m["complete"] and m["mode"] == f"companion-{stack}", log
+    assert m["sim_time_s"] >= 19.9, log
+    for axis, (rms, mx) in BOUNDS.items():
+        a = m["axes"][axis]
+        assert a["rms_fraction"] <= rms and a["max_fraction"] <= mx, (axis, a, log)
+    assert m["axes"]["y"]["max_m"] <= Y_MAX_M, (m["axes"]["y"], log)
+    cols = np.genfromtxt(out / "timeseries.csv", delimiter=",", names=True)
+    end = cols["t"] >= cols["t"][-1] - 2.0
+    yaw_err = np.degrees(np.abs(cols["psi"][end] - cols["psi_ref"][end]))
+    assert yaw_err.max() <= YAW_END_TOL_DEG, log
+    assert r.returncode == 0, log
