@@ -7,12 +7,12 @@ Tolerances. The ideal response is the paper's designed linear loop, which assume
 attitude loop (4.24 Hz, ζ 1). Here the stack's own attitude controller closes attitude, with
 its input shaping and rate limits: its lag costs the position loop phase, so x overshoots
 and lags the ideal (the yaw step is also flown by the stack's yaw controller). What was
-measured on this machine (README, "Flight stacks"): ArduCopter x RMS 4.0 % / max 18.3 % of
-the step, z 0.8 % / 1.7 %, y ≤ 4 cm; the bounds below are those figures with a margin of
-about 1.5 for run-to-run spread (the stacks' timing is not deterministic). z is held to
-the tight bound: vertical thrust does not go through the stack's attitude loop, so a wrong
-thrust model (e.g. ArduCopter's air-density compensation, see qfsitl/runtime/flightstacks.py)
-would show there first. The same bounds for PX4 until its own figures are measured.
+measured on this machine (README, "Flight stacks"), as fractions of the 1 m step:
+ArduCopter x RMS 4.0 % / max 18.3 %, z 0.8 % / 1.7 %, y within 4 cm; PX4 x 3.5 % / 15.7 %,
+z 0.8 % / 3.0 %, y within 2 cm. The bounds below are those figures with a margin of about 1.5
+for run-to-run spread (the stacks' timing is not deterministic). z has tight bounds: vertical
+thrust does not go through the stack's attitude loop, so a wrong thrust model (e.g.
+ArduCopter's air-density compensation, see qfsitl/runtime/flightstacks.py) shows there first.
 """
 
 from __future__ import annotations
@@ -29,9 +29,12 @@ from tests.sitl import MISSIONS, qfsitl
 
 SPEEDUP = "4"
 WALL_LIMIT_S = 420.0
-#: (RMS, max) of actual - ideal, as fractions of the 1 m step, per axis; y in metres
-BOUNDS = {"x": (0.06, 0.28), "z": (0.015, 0.03)}
-Y_MAX_M = 0.08
+#: per stack: (RMS, max) of actual - ideal as fractions of the 1 m step per axis; y in m
+BOUNDS = {
+    "ardupilot": {"x": (0.06, 0.28), "z": (0.013, 0.026)},
+    "px4": {"x": (0.053, 0.24), "z": (0.013, 0.045)},
+}
+Y_MAX_M = {"ardupilot": 0.06, "px4": 0.03}
 YAW_END_TOL_DEG = 3.0
 
 
@@ -52,10 +55,10 @@ def test_fig2_steps_through_a_real_stack(stack: str, tmp_path: Path) -> None:
     m = json.loads(metrics_file.read_text())
     assert m["complete"] and m["mode"] == f"companion-{stack}", log
     assert m["sim_time_s"] >= 19.9, log
-    for axis, (rms, mx) in BOUNDS.items():
+    for axis, (rms, mx) in BOUNDS[stack].items():
         a = m["axes"][axis]
         assert a["rms_fraction"] <= rms and a["max_fraction"] <= mx, (axis, a, log)
-    assert m["axes"]["y"]["max_m"] <= Y_MAX_M, (m["axes"]["y"], log)
+    assert m["axes"]["y"]["max_m"] <= Y_MAX_M[stack], (m["axes"]["y"], log)
     cols = np.genfromtxt(out / "timeseries.csv", delimiter=",", names=True)
     end = cols["t"] >= cols["t"][-1] - 2.0
     yaw_err = np.degrees(np.abs(cols["psi"][end] - cols["psi_ref"][end]))
