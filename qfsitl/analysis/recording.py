@@ -33,6 +33,23 @@ def mission_info(samples: dict[str, list[dict[str, Any]]]) -> tuple[str, float |
     return name, start
 
 
+#: A state sample stands for a control period whose time it is within this of [µs]: the
+#: offboard of a real flight stack stamps its periods on the stack's clock (ms resolution,
+#: its own scheduling), the bridged vehicle its states on the physics clock.
+NEAREST_STATE_US = 3000
+
+
+def _nearest(states: dict[int, dict[str, Any]], times: np.ndarray, t_us: int
+             ) -> dict[str, Any] | None:
+    i = int(np.searchsorted(times, t_us))
+    best = None
+    for j in (i - 1, i):
+        if 0 <= j < len(times) and abs(int(times[j]) - t_us) <= NEAREST_STATE_US and (
+                best is None or abs(int(times[j]) - t_us) < abs(best - t_us)):
+            best = int(times[j])
+    return None if best is None else states[best]
+
+
 def columns_from_samples(samples: dict[str, list[dict[str, Any]]]
                          ) -> tuple[dict[str, np.ndarray], str]:
     """Run-log columns of one vehicle's samples; (columns, mission name)."""
@@ -45,12 +62,15 @@ def columns_from_samples(samples: dict[str, list[dict[str, Any]]]
     ideals = {_us(s["t_sim_s"]): s for s in samples.get("ideal", [])}
     controls = {_us(s["t_sim_s"]): s for s in samples.get("control", [])}
     states = {_us(s["t_sim_s"]): s for s in samples.get("state", [])}
+    state_times = np.array(sorted(states), dtype=np.int64)
     t0 = _us(start)
     rows = []
     for t_us in sorted(k for k in refs if k >= t0):
         st = states.get(t_us)
-        if st is None:
-            continue
+        if st is None:  # a stack's clock ticks apart from the bridge's: nearest, if close
+            st = _nearest(states, state_times, t_us)
+            if st is None:
+                continue
         r, i, c = refs[t_us], ideals.get(t_us), controls.get(t_us)
         ideal = i["pos_m"] if i else (NAN, NAN, NAN)
         euler_ref = c["attitude_target_euler_rad"] if c else (NAN, NAN, NAN)

@@ -25,6 +25,7 @@ from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime import flightstacks, placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_VEHICLE_LOST
 from qfsitl.runtime.options import add_offboard_args
+from qfsitl.runtime.telemetry import vehicle_name
 
 READY_TIMEOUT_S = 60.0
 
@@ -49,6 +50,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ardupilot-bin", default=None, metavar="FILE",
                    help="--stack ardupilot: the ArduCopter SITL binary (default "
                         "$QFSITL_ARDUPILOT_BIN or $QFSITL_FLIGHTSTACKS/ardupilot/arducopter)")
+    p.add_argument("--record", default=None, metavar="FILE.mcap",
+                   help="also record the flight's telemetry (qfsitl record, started first and "
+                        "stopped last, in the same network namespace with --stack)")
     p.add_argument("--stack-speed", type=float, default=1.0, metavar="F",
                    help="--stack: the stack's speed-up (ArduPilot --speedup, "
                         "PX4_SIM_SPEED_FACTOR; default 1)")
@@ -190,11 +194,41 @@ def run_both(args: argparse.Namespace) -> int:
                 return EXIT_BAD_INPUT
         out_dir = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
         stack = _start_stack(args, out_dir)
+    recorder = _start_recorder(args) if args.record else None
     try:
+        if recorder is not None and not _wait_for(recorder, Path(f"{args.record}.log"),
+                                                  "recording"):
+            print(f"error: the recorder did not start (see {args.record}.log)")
+            return EXIT_BAD_INPUT
         return _run_vehicle_and_offboard(args)
     finally:
         if stack is not None:
             stop(stack, group=True)
+        if recorder is not None:
+            stop(recorder, signal.SIGINT, 30.0)
+            print(f"recording: {args.record}")
+
+
+def _start_recorder(args: argparse.Namespace) -> subprocess.Popen:
+    """``qfsitl record`` for this run's vehicle, its output in ``FILE.mcap.log``."""
+    cmd = [sys.executable, "-m", "qfsitl", "record", "--out", args.record, "--vehicle",
+           vehicle_name(args)]
+    if args.zenoh_config:
+        cmd += ["--zenoh-config", args.zenoh_config]
+    with open(f"{args.record}.log", "w", encoding="utf-8") as log:
+        return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+
+
+def _wait_for(proc: subprocess.Popen, log: Path, text: str,
+              timeout_s: float = READY_TIMEOUT_S) -> bool:
+    """Wait until ``text`` is in ``log``, the output of ``proc`` (False if it ends first)."""
+    limit = time.monotonic() + timeout_s
+    while time.monotonic() < limit and proc.poll() is None:
+        if log.exists() and text in log.read_text(errors="replace"):
+            return True
+        time.sleep(0.1)
+    return False
 
 
 def _run_vehicle_and_offboard(args: argparse.Namespace) -> int:

@@ -1,4 +1,4 @@
-"""MAVLink adapter of the SITL vehicle: pure building blocks, no sockets, no clocks.
+"""MAVLink adapter: encoding and decoding only — pure building blocks, no sockets, no clocks.
 
 Importing this package pins pymavlink to MAVLink 2 and the ``common`` dialect (the
 environment variables must be set before ``pymavlink`` is first imported; ``mavutil`` reads
@@ -8,12 +8,14 @@ Modules (one job each):
 
 - ``frames``: NWU/FLU (paper) <-> NED/FRD (MAVLink) and local NED <-> geodetic;
 - ``codec``: pack messages to bytes, decode whole datagrams without ever raising;
-- ``flightstack``: PX4-like commander (arming, modes, commands, offboard failsafe);
-- ``params``: parameter microservice (PX4 bytewise encoding of integer parameters);
-- ``missions``: mission microservice answering an empty mission;
-- ``streams``: message-interval scheduler (``MAV_CMD_SET_MESSAGE_INTERVAL``);
+- ``state_link``: the per-period vehicle <-> offboard messages (hot path);
 - ``gcs_messages``: ``VehicleSnapshot`` and the builders of the outgoing messages;
+- ``param_codec``: parameter values on the wire (PX4 bytewise / ArduPilot cast);
+- ``px4_modes``, ``ardupilot_modes``: the stacks' flight-mode encodings;
 - ``routing``: is an incoming message addressed to us.
+
+The vehicle's services that speak it (commander, parameters, missions, streams) live with
+its flight stack in ``sim_vehicle.flightstack``.
 
 Time is always simulated seconds passed in by the caller (``t_s``).
 """

@@ -1,7 +1,10 @@
 """The paper's position loop as a companion computer flying a real flight stack, which closes
 attitude: the Fig. 2 steps (short: a 1 m x step at yaw 60° and a 1 m z step) flown by
 ``qfsitl run --stack STACK`` as a user runs it (the launcher makes the loopback-only network
-namespace, starts the stack's SITL build, the bridged vehicle and the companion).
+namespace, starts the stack's SITL build, the bridged vehicle and the companion), with the
+telemetry recorded (``--record``): the recording of the bridged vehicle's truth, joined with
+the companion's reference by time, reports the same flight as the companion's own log (which
+holds the stack's estimate) up to the stack's estimation error.
 
 Tolerances. The ideal response is the paper's designed linear loop, which assumes the paper's
 attitude loop (4.24 Hz, ζ 1). Here the stack's own attitude controller closes attitude, with
@@ -35,6 +38,9 @@ BOUNDS = {
     "px4": {"x": (0.053, 0.24), "z": (0.013, 0.045)},
 }
 Y_MAX_M = {"ardupilot": 0.06, "px4": 0.03}
+#: truth (recording) vs the stack's estimate (companion log), RMS error per axis [m]: the
+#: stacks' EKFs were seen 1-2 cm off in height (baro) and < 1 cm horizontally
+ESTIMATE_RMS_TOL_M = 0.035
 YAW_END_TOL_DEG = 3.0
 
 
@@ -44,10 +50,11 @@ def test_fig2_steps_through_a_real_stack(stack: str, tmp_path: Path) -> None:
     if reason:
         pytest.skip(reason)
     out = tmp_path / stack
+    mcap = out / "run.mcap"
     r = subprocess.run(
         qfsitl("run", "--stack", stack, "--stack-speed", SPEEDUP, "--mission",
-               str(MISSIONS / "steps_short.yaml"), "--out", str(out), "--no-telemetry",
-               "--quiet"),
+               str(MISSIONS / "steps_short.yaml"), "--out", str(out), "--record", str(mcap),
+               "--name", f"companion-{stack}", "--quiet"),
         capture_output=True, text=True, timeout=WALL_LIMIT_S, check=False)
     log = r.stdout[-3000:] + r.stderr[-2000:]
     metrics_file = out / "metrics.json"
@@ -64,3 +71,15 @@ def test_fig2_steps_through_a_real_stack(stack: str, tmp_path: Path) -> None:
     yaw_err = np.degrees(np.abs(cols["psi"][end] - cols["psi_ref"][end]))
     assert yaw_err.max() <= YAW_END_TOL_DEG, log
     assert r.returncode == 0, log
+    # the recording: plots and a report of the truth, agreeing with the estimate's log
+    rep = subprocess.run(qfsitl("report", str(mcap), "--json"), capture_output=True, text=True,
+                         timeout=120, check=False)
+    assert rep.returncode == 0, rep.stdout + rep.stderr
+    recorded = json.loads(rep.stdout)
+    assert recorded["mission"] == m["mission"] and recorded["sim_time_s"] >= 19.0
+    for axis in "xyz":
+        diff = abs(recorded["axes"][axis]["rms_m"] - m["axes"][axis]["rms_m"])
+        assert diff <= ESTIMATE_RMS_TOL_M, (axis, recorded["axes"][axis], m["axes"][axis])
+    plots = subprocess.run(qfsitl("plot", str(mcap), "--out", str(out / "plots")),
+                           capture_output=True, text=True, timeout=120, check=False)
+    assert plots.returncode == 0 and (out / "plots" / "overview.png").stat().st_size > 10_000
