@@ -89,7 +89,8 @@ def vehicle_command(args: argparse.Namespace) -> list[str]:
     cmd = [sys.executable, "-m", "qfsitl", "vehicle", "--mission", args.mission,
            "--instance", str(args.instance)]
     if args.stack != "qfsitl":
-        return [*cmd, "--bridge", args.stack, "--speed", str(args.stack_speed),
+        pace = ["--lockstep-speed", str(args.stack_speed)] if args.stack == "px4" else []
+        return [*cmd, "--bridge", args.stack, "--speed", str(args.stack_speed), *pace,
                 *_telemetry_args(args), *args.vehicle_arg]
     cmd += ["--offboard-port", str(args.vehicle_port), "--offboard-peer-port", str(args.port)]
     cmd += ["--speed", str(args.speed)] if args.realtime else ["--lockstep"]

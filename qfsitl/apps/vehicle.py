@@ -73,6 +73,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="be the physics of a real flight stack instead of a MAVLink vehicle: "
                         "px4 (simulator_mavlink, TCP server on 4560+N) or ardupilot (SIM_JSON, "
                         "UDP 9002+10N); the stack is the clock and the flight stack")
+    p.add_argument("--lockstep-speed", type=float, default=None, metavar="F",
+                   help="--bridge px4: hold the lockstep to F x real time (default: as fast "
+                        "as PX4 answers); a companion that flies PX4 wants a pace")
     add_telemetry_args(p)
     p.set_defaults(func=run_vehicle)
 
@@ -124,7 +127,8 @@ def run_bridge(args: argparse.Namespace, opts: VehicleOptions, setup: VehicleSet
             print(f"qfsitl vehicle {opts.instance}: PX4 bridge, simulator_mavlink on tcp "
                   f"127.0.0.1:{cfg.port} (PX4 connects)", flush=True)
             counters = px4_hil.serve(vehicle, config=cfg, environment=env, stop=stop,
-                                     telemetry=telemetry, speed=opts.speed)
+                                     telemetry=telemetry, speed=opts.speed,
+                                     lockstep_speed=args.lockstep_speed)
         else:
             acfg = ardupilot_json.ArduPilotJsonConfig(instance=opts.instance)
             print(f"qfsitl vehicle {opts.instance}: ArduPilot bridge, JSON physics on udp "

@@ -30,7 +30,10 @@ import pytest
 from tests.flightstacks.runner import skip_reason
 from tests.sitl import MISSIONS, qfsitl
 
-SPEEDUP = "4"
+#: stack speed-up per stack: ArduCopter's --speedup; PX4's lockstep pace. PX4's onboard link
+#: streams many messages besides the two the companion needs, which it decodes with
+#: pymavlink: at 4x real time it fell behind (periods skipped, 35-51 % overshoot), at 1x not.
+SPEEDUP = {"ardupilot": "4", "px4": "1"}
 WALL_LIMIT_S = 420.0
 #: per stack: (RMS, max) of actual - ideal as fractions of the 1 m step per axis; y in m
 BOUNDS = {
@@ -52,7 +55,7 @@ def test_fig2_steps_through_a_real_stack(stack: str, tmp_path: Path) -> None:
     out = tmp_path / stack
     mcap = out / "run.mcap"
     r = subprocess.run(
-        qfsitl("run", "--stack", stack, "--stack-speed", SPEEDUP, "--mission",
+        qfsitl("run", "--stack", stack, "--stack-speed", SPEEDUP[stack], "--mission",
                str(MISSIONS / "steps_short.yaml"), "--out", str(out), "--record", str(mcap),
                "--name", f"companion-{stack}", "--quiet"),
         capture_output=True, text=True, timeout=WALL_LIMIT_S, check=False)
