@@ -42,7 +42,7 @@ from qfsitl.runtime import placement, ports
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "missions" / "steps.yaml"
 TARGET_RTF = 20.0
-SPIN_S = 300e-6  # the apps' busy-poll before a blocking wait (sim_vehicle/app.py, offboard)
+SPIN_S = 300e-6  # the apps' busy-poll before a blocking wait (sim_vehicle/process.py, offboard)
 TCP_BASES = (7450, 7460)  # telemetry: vehicle and offboard zenoh listeners, + N
 INSTANCES = range(1, 10)  # below 10: vehicle N+10 and offboard N share a telemetry port
 READY_TIMEOUT_S = 60.0

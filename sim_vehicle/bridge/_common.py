@@ -28,6 +28,12 @@ class NullTelemetry:
         """Drop an event."""
 
 
+def telemetry_enabled(tm: object) -> bool:
+    """False for telemetry that drops everything (``NullTelemetry``, or an app's publisher
+    without a session, ``--no-telemetry``): the links then skip building samples."""
+    return not isinstance(tm, NullTelemetry) and getattr(tm, "session", True) is not None
+
+
 StopFlag = threading.Event | Callable[[], bool] | None
 
 

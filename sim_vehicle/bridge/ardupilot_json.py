@@ -38,12 +38,13 @@ Checked against ArduPilot master ``46ae78597c`` ``libraries/SITL/SIM_JSON.{h,cpp
 
 from __future__ import annotations
 
-import json
 import math
 import socket
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
+
+import orjson
 
 from qfsitl.math.rotations import quat_to_euler
 from qfsitl.mavlink.frames import (
@@ -59,12 +60,12 @@ from sim_vehicle.bridge._common import (
     TelemetryLike,
     state_fields,
     stop_requested,
+    telemetry_enabled,
 )
 from sim_vehicle.bridge.geometry import (
     AP_PLUSREV,
     PAPER_PLUS,
     RotorGeometry,
-    outputs_to_rotor_commands,
     rotor_map,
 )
 from sim_vehicle.vehicle import Vehicle
@@ -76,6 +77,7 @@ AP_INSTANCE_PORT_STEP = 10
 
 SERVO16 = struct.Struct("<HHI16H")
 SERVO32 = struct.Struct("<HHI32H")
+_HEADER = struct.Struct("<HHI")  # magic, frame_rate, frame_count
 MAGIC16 = 18458
 MAGIC32 = 29569
 
@@ -140,7 +142,9 @@ class ArduPilotJsonConfig:
     geometry: RotorGeometry = AP_PLUSREV
     pwm_min_us: int = PWM_MIN_US
     pwm_max_us: int = PWM_MAX_US
-    telemetry_every: int = 1  # publish the state topic every N steps
+    # publish the state topic every N packets: 5 at SIM_RATE_HZ 1200 = 240 Hz, about the
+    # 250 Hz of the vehicle's own state topic (every packet cost 15 % of the link's time)
+    telemetry_every: int = 5
 
     @property
     def port(self) -> int:
@@ -148,27 +152,37 @@ class ArduPilotJsonConfig:
         return AP_JSON_BASE_PORT + AP_INSTANCE_PORT_STEP * self.instance
 
 
-def _finite(v: tuple[float, ...] | list[float]) -> list[float]:
-    return [x if math.isfinite(x) else 0.0 for x in v]
+def state_json_bytes(t_s: float, y: list[float], accel_nwu_m_s2: tuple[float, float, float],
+                     gravity_m_s2: float) -> bytes:
+    """The compact JSON line (no newline) SITL's ``parse_sensors`` reads, NED / FRD.
+
+    Encoded with ``orjson`` (compact, shortest round-trip floats, keys in insertion order):
+    ``json.dumps`` cost 5x more, and the link runs at SIM_RATE_HZ = 1200 Hz times the
+    speed-up. Non-finite values are written as 0 (JSON has no NaN; orjson would write
+    ``null``)."""
+    q = (y[6], y[7], y[8], y[9])
+    ax, ay, az = accel_nwu_m_s2
+    gyro = vec_flu_to_frd((y[10], y[11], y[12]))
+    accel = vec_flu_to_frd(rotate_world_to_body(q, (ax, ay, az + gravity_m_s2)))
+    pos = vec_nwu_to_ned((y[0], y[1], y[2]))
+    vel = vec_nwu_to_ned((y[3], y[4], y[5]))
+    quat = quat_nwu_flu_to_ned_frd(q)
+    if not math.isfinite(math.fsum((t_s, *gyro, *accel, *pos, *vel, *quat))):
+        t_s, gyro, accel, pos, vel, quat = (
+            _finite(v) for v in ((t_s,), gyro, accel, pos, vel, quat))
+        t_s = t_s[0]
+    return orjson.dumps({"timestamp": t_s, "imu": {"gyro": gyro, "accel_body": accel},
+                         "position": pos, "velocity": vel, "quaternion": quat})
+
+
+def _finite(v: tuple[float, ...]) -> tuple[float, ...]:
+    return tuple(x if math.isfinite(x) else 0.0 for x in v)
 
 
 def state_json(t_s: float, y: list[float], accel_nwu_m_s2: tuple[float, float, float],
                gravity_m_s2: float) -> str:
-    """The compact JSON line (no newline) SITL's ``parse_sensors`` reads, NED / FRD."""
-    q = (y[6], y[7], y[8], y[9])
-    ax, ay, az = accel_nwu_m_s2
-    accel_frd = vec_flu_to_frd(rotate_world_to_body(q, (ax, ay, az + gravity_m_s2)))
-    doc = {
-        "timestamp": t_s,
-        "imu": {
-            "gyro": _finite(vec_flu_to_frd((y[10], y[11], y[12]))),
-            "accel_body": _finite(accel_frd),
-        },
-        "position": _finite(vec_nwu_to_ned((y[0], y[1], y[2]))),
-        "velocity": _finite(vec_nwu_to_ned((y[3], y[4], y[5]))),
-        "quaternion": _finite(quat_nwu_flu_to_ned_frd(q)),
-    }
-    return json.dumps(doc, separators=(",", ":"), allow_nan=False)
+    """``state_json_bytes`` as text."""
+    return state_json_bytes(t_s, y, accel_nwu_m_s2, gravity_m_s2).decode("ascii")
 
 
 @dataclass
@@ -189,44 +203,62 @@ class ArduPilotJsonLink:
         self.last_reply: bytes | None = None
         self.omega_cmd_rad_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self._tm: TelemetryLike = self.telemetry or NullTelemetry()
+        self._publish = telemetry_enabled(self._tm)
+        cfg = self.config
+        self._motor_pwm = struct.Struct(f"<{len(self.mapping)}H")
+        self._pwm_min = cfg.pwm_min_us
+        self._pwm_scale = 1.0 / (cfg.pwm_max_us - cfg.pwm_min_us)
+        self._steps_per_frame: dict[int, int] = {}
 
     def handle(self, data: bytes) -> bytes | None:
-        """One datagram from SITL -> the reply to send back (None: dropped)."""
+        """One datagram from SITL -> the reply to send back (None: dropped).
+
+        The hot path of the link (SIM_RATE_HZ × speed-up calls a second): the header and
+        the motor channels are unpacked in place (what ``decode_servo_packet`` returns,
+        without building it), the step count is cached per frame rate."""
         c = self.counters
         c["packets"] += 1
-        pkt = decode_servo_packet(data)
-        if pkt is None or pkt.frame_rate_hz <= 0:
+        size = len(data)
+        magic, rate_hz, frame_count = _HEADER.unpack_from(data) if size >= 8 else (0, 0, 0)
+        if not ((size == SERVO16.size and magic == MAGIC16)
+                or (size == SERVO32.size and magic == MAGIC32)) or rate_hz <= 0:
             c["malformed"] += 1
             return None
         last = self.last_frame_count
         if last is not None:
-            if pkt.frame_count == last:
+            if frame_count == last:
                 c["duplicates"] += 1
                 return self.last_reply
-            if pkt.frame_count < last:
+            if frame_count < last:
                 c["resets"] += 1
                 self.vehicle.reset(self.start_pos_m, self.start_psi_rad)
                 self._tm.event(self.vehicle.t_s, "info",
-                               f"ArduPilot frame_count {pkt.frame_count} < {last}: physics reset")
-            elif pkt.frame_count > last + 1:
-                c["frames_skipped"] += pkt.frame_count - last - 1
-        self.last_frame_count = pkt.frame_count
-        cfg = self.config
-        outputs = [pwm_to_command(p, cfg.pwm_min_us, cfg.pwm_max_us)
-                   for p in pkt.pwm_us[: len(self.mapping)]]
+                               f"ArduPilot frame_count {frame_count} < {last}: physics reset")
+            elif frame_count > last + 1:
+                c["frames_skipped"] += frame_count - last - 1
+        self.last_frame_count = frame_count
         v = self.vehicle
-        self.omega_cmd_rad_s = outputs_to_rotor_commands(outputs, self.mapping,
-                                                         v.params.omega_max_rad_s)
-        n = max(1, round(1.0 / (pkt.frame_rate_hz * v.dt_s)))
-        v.advance(self.omega_cmd_rad_s, n)
+        pwm = self._motor_pwm.unpack_from(data, _HEADER.size)
+        pmin, scale, wmax = self._pwm_min, self._pwm_scale, v.params.omega_max_rad_s
+        omega = [0.0, 0.0, 0.0, 0.0]
+        for i, j in enumerate(self.mapping):  # outputs_to_rotor_commands(pwm_to_command(...))
+            p = pwm[i]
+            u = 0.0 if p <= 0 else (p - pmin) * scale
+            omega[j] = (0.0 if u < 0.0 else 1.0 if u > 1.0 else u) * wmax
+        self.omega_cmd_rad_s = cmd = (omega[0], omega[1], omega[2], omega[3])
+        n = self._steps_per_frame.get(rate_hz)
+        if n is None:
+            n = self._steps_per_frame[rate_hz] = max(1, round(1.0 / (rate_hz * v.dt_s)))
+        v.advance(cmd, n)
         c["steps"] += 1
         y = v.y
-        line = state_json(v.t_s, y, v.accel_m_s2, v.params.gravity_m_s2)
-        self.last_reply = ("\n" + line + "\n").encode("ascii")
+        t_s = v.t_s
+        self.last_reply = reply = (b"\n" + state_json_bytes(t_s, y, v.accel_m_s2,
+                                                             v.params.gravity_m_s2) + b"\n")
         c["replies"] += 1
-        if c["steps"] % cfg.telemetry_every == 0:
-            self._tm.publish("state", v.t_s, **state_fields(y, v.on_ground))
-        return self.last_reply
+        if self._publish and c["steps"] % self.config.telemetry_every == 0:
+            self._tm.publish("state", t_s, **state_fields(y, v.on_ground))
+        return reply
 
 
 class ArduPilotJsonServer:
@@ -237,7 +269,13 @@ class ArduPilotJsonServer:
         self.link = link
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, link.config.port if port is None else port))
-        self.sock.settimeout(0.1)
+        # a blocking socket whose receive times out in the kernel (SO_RCVTIMEO): a Python
+        # socket timeout costs a poll() before every recvfrom and sendto
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
+                                 struct.pack("ll", 0, 100_000))
+        except (OSError, struct.error):
+            self.sock.settimeout(0.1)
         self.address: tuple[str, int] = self.sock.getsockname()
 
     def close(self) -> None:
@@ -248,9 +286,7 @@ class ArduPilotJsonServer:
         """Handle one datagram if one arrives within 0.1 s; True if one was handled."""
         try:
             data, addr = self.sock.recvfrom(2048)
-        except TimeoutError:
-            return False
-        except OSError:
+        except OSError:  # BlockingIOError (SO_RCVTIMEO), TimeoutError, closed
             return False
         reply = self.link.handle(data)
         if reply is not None:
@@ -304,4 +340,5 @@ __all__ = [
     "pwm_to_command",
     "serve",
     "state_json",
+    "state_json_bytes",
 ]

@@ -18,13 +18,14 @@ SimulatorMavlink.cpp``:
   ``time_usec`` = PX4's clock = the newest HIL_SENSOR time it has processed.
 
 Clock: **freewheel** until the first HIL_ACTUATOR_CONTROLS (the transport calls
-``freewheel_step`` paced by the wall clock; rotors stopped), then **lockstep**: exactly one
-physics advance of one IMU period per HIL_ACTUATOR_CONTROLS that answers the newest
-HIL_SENSOR, so no sensor message is ever sent ahead of its answer. Answers to older sensor
-messages (the freewheel backlog at the hand-over) update the command without stepping
-(counted ``stale_answers``). If PX4 does not answer within ``lockstep_timeout_s`` of wall
-time the transport steps once anyway (``lockstep_timeouts``), so a lost answer never
-deadlocks both sides.
+``freewheel_step`` paced by the wall clock, never faster than real time: PX4 boots
+meanwhile and a flood of sensor data spoils its estimator; rotors stopped), then
+**lockstep**: exactly one physics advance of one IMU period per HIL_ACTUATOR_CONTROLS
+that answers the newest HIL_SENSOR, so no sensor message is ever sent ahead of its answer.
+Answers to older sensor messages (the freewheel backlog at the hand-over) update the
+command without stepping (counted ``stale_answers``). If PX4 does not answer within
+``lockstep_timeout_s`` of wall time the transport steps once anyway (``lockstep_timeouts``),
+so a lost answer never deadlocks both sides.
 
 Commands: ``controls[i]`` of stack output i drives the vehicle rotor ``rotor_map(geometry)[i]``
 at Ω = c Ω_max; not armed ⇒ all rotors commanded 0. Non-finite or out-of-range ([-1, 1])
@@ -53,6 +54,7 @@ from sim_vehicle.bridge._common import (
     TelemetryLike,
     state_fields,
     stop_requested,
+    telemetry_enabled,
 )
 from sim_vehicle.bridge.environment import Environment, GpsFix
 from sim_vehicle.bridge.geometry import (
@@ -66,6 +68,9 @@ from sim_vehicle.vehicle import Vehicle
 
 #: PX4's simulator port for instance 0 (``simulator_mavlink -t 4560 + N``).
 PX4_SIM_BASE_PORT = 4560
+#: The freewheel (before PX4's first answer) never runs faster than real time (see
+#: ``Px4HilServer.freewheel_speed``); lockstep then runs as fast as PX4 answers.
+MAX_FREEWHEEL_SPEED = 1.0
 #: HIL_SENSOR.fields_updated: accel | gyro | mag | baro (SensorSource of SimulatorMavlink.hpp).
 HIL_SENSOR_FIELDS = 0b111 | 0b111000 | 0b111000000 | 0b1101000000000  # = 7167
 #: HIL_ACTUATOR_CONTROLS.mode bit: armed (MAV_MODE_FLAG_SAFETY_ARMED; PX4's mode_flag_armed).
@@ -147,6 +152,7 @@ class Px4HilLink:
         self._sched = _Schedule(gps_interval_usec=round(1e6 / cfg.gps_rate_hz))
         self._hb_interval_usec = round(1e6 / cfg.heartbeat_rate_hz)
         self._tm: TelemetryLike = self.telemetry or NullTelemetry()
+        self._publish = telemetry_enabled(self._tm)
         self._last_refusal_event_usec = -(10**12)
         self._next_status_usec = 0
 
@@ -310,7 +316,7 @@ class Px4HilLink:
                 mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                 mavlink.MAV_STATE_ACTIVE, 3)))
             c["heartbeat_sent"] += 1
-        if c["steps"] % self.config.telemetry_every == 0:
+        if self._publish and c["steps"] % self.config.telemetry_every == 0:
             self._tm.publish("state", t * 1e-6, **state_fields(y, v.on_ground))
         if t >= self._next_status_usec:
             self._next_status_usec = t + 1_000_000
@@ -339,9 +345,19 @@ class Px4HilServer:
     """The thin TCP transport: listen on 127.0.0.1:4560+N, one PX4 at a time."""
 
     def __init__(self, link: Px4HilLink, host: str = LOOPBACK, port: int | None = None,
-                 speed: float = 1.0) -> None:
+                 speed: float = 1.0, lockstep_speed: float | None = None) -> None:
         self.link = link
         self.speed = speed
+        #: the freewheel's pace: ``speed``, but never faster than real time. PX4 boots while
+        #: it freewheels (rcS starts its modules after the first HIL_SENSOR) and answers
+        #: nothing until it is up; sensor data sent faster than it can take them piles up
+        #: (827 answers to stale sensor messages at 8x) and its estimator comes out of the
+        #: flood wrong: "vertical velocity unstable", "High Accelerometer Bias", home 0.4-1 m
+        #: off and a take-off to 2.4-3 m instead of 2 (PX4 main 0d4ae424). At 1x: 40
+        #: freewheel steps, no stale answer, home within 3 cm.
+        self.freewheel_speed = min(speed, MAX_FREEWHEEL_SPEED)
+        self.lockstep_speed = lockstep_speed
+        self._pace_origin: tuple[float, float] | None = None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.bind((host, link.config.port if port is None else port))
@@ -352,12 +368,32 @@ class Px4HilServer:
         """Stop listening."""
         self.sock.close()
 
+    def _pace(self) -> None:
+        """In lockstep, hold the simulated time to at most ``lockstep_speed`` × the wall
+        clock (None: as fast as PX4 answers). A companion that flies PX4 reacts on the wall
+        clock: unpaced, its latency grows with the speed-up (seen: 35 % instead of 16 %
+        overshoot on Fig. 2's x step)."""
+        speed = self.lockstep_speed
+        if speed is None:
+            return
+        sim_s = self.link.vehicle.t_s
+        now = time.monotonic()
+        if self._pace_origin is None:
+            self._pace_origin = (now, sim_s)
+            return
+        wall0, sim0 = self._pace_origin
+        ahead_s = (sim_s - sim0) / speed - (now - wall0)
+        if ahead_s > 0.0:
+            time.sleep(ahead_s)
+        elif ahead_s < -0.5:  # far behind (a slow moment): do not try to catch up
+            self._pace_origin = (now, sim_s)
+
     def serve_connection(self, conn: socket.socket, stop: StopFlag) -> None:
         """Run one PX4 connection until it closes or ``stop``."""
         link = self.link
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         link.connected()
-        period_s = link.period_usec * 1e-6 / self.speed
+        period_s = link.period_usec * 1e-6 / self.freewheel_speed
         next_wall = time.monotonic()
         last_sent_wall = next_wall
         try:
@@ -381,6 +417,7 @@ class Px4HilServer:
                     break
                 out = link.feed(data)
                 if out:
+                    self._pace()
                     conn.sendall(out)
                     last_sent_wall = time.monotonic()
         except OSError:
@@ -400,15 +437,18 @@ def serve(
     host: str = LOOPBACK,
     port: int | None = None,
     speed: float = 1.0,
+    lockstep_speed: float | None = None,
     on_listening: Callable[[tuple[str, int]], None] | None = None,
 ) -> dict[str, int]:
     """Serve PX4 on TCP ``host``:4560+instance until ``stop``; reconnects; returns counters.
 
-    ``speed`` scales the freewheel pacing (1 = real time). ``on_listening(address)`` is
+    ``speed`` scales the freewheel pacing (1 = real time), capped at real time
+    (``MAX_FREEWHEEL_SPEED``); in lockstep PX4 is the pace, held to ``lockstep_speed`` ×
+    real time when given (a companion flies it on the wall clock). ``on_listening(address)`` is
     called once the socket listens (tests pass ``port=0`` and read the port from it).
     """
     link = Px4HilLink(vehicle, config or Px4HilConfig(), environment, telemetry)
-    server = Px4HilServer(link, host, port, speed)
+    server = Px4HilServer(link, host, port, speed, lockstep_speed)
     if on_listening is not None:
         on_listening(server.address)
     server.sock.settimeout(0.1)
@@ -428,6 +468,7 @@ def serve(
 __all__ = [
     "ARMED_FLAG",
     "HIL_SENSOR_FIELDS",
+    "MAX_FREEWHEEL_SPEED",
     "PX4_SIM_BASE_PORT",
     "Px4HilConfig",
     "Px4HilLink",

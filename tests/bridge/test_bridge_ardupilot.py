@@ -261,3 +261,83 @@ def test_over_udp():
     sock.close()
     assert out["c"]["malformed"] == 1 and out["c"]["replies"] == 11
     assert apj.ArduPilotJsonConfig(instance=2).port == 9022
+
+
+def test_reply_is_json_and_the_same_as_json_dumps():
+    """The orjson reply (the link's hot path) reads back exactly as json.dumps of
+    the same values would; non-finite values are written as 0."""
+    import json
+
+    link = make_link()
+    link.vehicle.reset((1.0, -2.0, 3.0), 0.7)
+    for fc in range(50):
+        reply = link.handle(apj.encode_servo_packet(1200, fc, [1400, 1500, 1450, 1550]))
+    doc = json.loads(reply)
+    y = link.vehicle.y
+    assert doc["timestamp"] == link.vehicle.t_s
+    assert doc["position"] == [y[0], -y[1], -y[2]] and doc["velocity"] == [y[3], -y[4], -y[5]]
+    assert doc["imu"]["gyro"] == [y[10], -y[11], -y[12]]
+    assert doc["quaternion"] == [y[6], y[7], -y[8], -y[9]]
+    assert list(doc) == ["timestamp", "imu", "position", "velocity", "quaternion"]
+    bad = list(y)
+    bad[0], bad[4], bad[10] = math.nan, math.inf, -math.inf
+    doc = json.loads(apj.state_json(1.5, bad, (0.0, 0.0, 0.0), 9.81))
+    assert doc["position"][0] == 0.0 and doc["velocity"][1] == 0.0 and doc["imu"]["gyro"][0] == 0.0
+    assert doc["timestamp"] == 1.5
+
+
+class _Recorder:
+    def __init__(self, session=True):
+        self.session = session
+        self.samples = []
+
+    def publish(self, topic, t_s, **fields):
+        self.samples.append((topic, t_s))
+
+    def event(self, t_s, kind, text):
+        pass
+
+
+def test_state_telemetry_every_n_packets_and_none_when_disabled():
+    on = _Recorder()
+    link = apj.ArduPilotJsonLink(Vehicle(PARAMS, physics_rate_hz=1200.0), telemetry=on)
+    for fc in range(60):
+        link.handle(apj.encode_servo_packet(1200, fc, [1000] * 4))
+    assert [t for t, _ in on.samples] == ["state"] * (60 // link.config.telemetry_every)
+    assert 1200 / link.config.telemetry_every <= 250  # about the vehicle's own state rate
+    off = _Recorder(session=None)  # an app publisher with --no-telemetry
+    link = apj.ArduPilotJsonLink(Vehicle(PARAMS, physics_rate_hz=1200.0), telemetry=off)
+    for fc in range(60):
+        link.handle(apj.encode_servo_packet(1200, fc, [1000] * 4))
+    assert off.samples == []
+
+
+def test_udp_receive_times_out_without_a_python_socket_timeout():
+    """The server's socket blocks in the kernel (SO_RCVTIMEO) instead of a Python timeout,
+    which polls before every call; poll() still returns after about 0.1 s."""
+    import time
+
+    server = apj.ArduPilotJsonServer(make_link(), port=0)
+    try:
+        assert server.sock.gettimeout() in (None, 0.1)
+        t0 = time.monotonic()
+        assert server.poll() is False
+        assert 0.05 < time.monotonic() - t0 < 1.0
+    finally:
+        server.close()
+
+
+def test_hot_path_commands_equal_the_reference_mapping():
+    """handle() maps PWM inline; it agrees with pwm_to_command + outputs_to_rotor_commands."""
+    import random
+
+    from sim_vehicle.bridge.geometry import outputs_to_rotor_commands
+
+    rng = random.Random(3)
+    link = make_link()
+    for fc in range(300):
+        pwm = [rng.choice([0, 900, 1000, 2000, 2100, rng.randint(0, 2200)]) for _ in range(4)]
+        link.handle(apj.encode_servo_packet(1200, fc, pwm + [1500] * 10))
+        want = outputs_to_rotor_commands([apj.pwm_to_command(p) for p in pwm], link.mapping,
+                                         PARAMS.omega_max_rad_s)
+        assert link.omega_cmd_rad_s == pytest.approx(want, abs=1e-12)

@@ -260,3 +260,48 @@ def test_freewheel_to_lockstep_over_tcp_and_reconnect(served):
     assert len(again) >= 10 and again[0].time_usec > newest
     sock.close()
     time.sleep(0.1)
+
+
+def test_freewheel_never_outruns_real_time():
+    """Before PX4's first answer the sensor stream is paced at real time at most, whatever
+    the speed-up: PX4 boots meanwhile, and 8x as many sensor messages as it can take left
+    its estimator wrong (home 0.4-1 m off, "High Accelerometer Bias"). Lockstep then runs
+    as fast as PX4 answers."""
+    vehicle = Vehicle(PARAMS)
+    stop, ready, addr, result = threading.Event(), threading.Event(), [], {}
+
+    def run():
+        result["c"] = px4_hil.serve(vehicle, port=0, stop=stop, speed=8.0,
+                                    on_listening=lambda a: (addr.append(a), ready.set()))
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    try:
+        assert ready.wait(5.0)
+        px4 = Px4Side()
+        sock = socket.create_connection(addr[0], timeout=5.0)
+        t0 = time.monotonic()
+        free = read_sensors(sock, px4, 0.4)
+        wall = time.monotonic() - t0
+        sim = (free[-1].time_usec - free[0].time_usec) * 1e-6
+        assert sim <= wall + 0.02  # real time: 250 Hz, not the 2000 Hz of speed 8
+        assert len(free) >= 40
+        # lockstep after the first answer: many steps in little wall time
+        newest = free[-1].time_usec
+        sock.sendall(px4.actuators(newest, [0.0] * 4, armed=False))
+        got = read_sensors(sock, px4, 0.05)  # the step it answered (+ freewheel in flight)
+        newest = got[-1].time_usec if got else newest
+        t0 = time.monotonic()
+        steps = 0
+        while time.monotonic() - t0 < 0.3:
+            sock.sendall(px4.actuators(newest, [0.0] * 4, armed=False))
+            got = []
+            while not got and select.select([sock], [], [], 0.5)[0]:  # answered at once
+                got = of_type(px4.parse(sock.recv(65536)), "HIL_SENSOR")
+            newest = got[-1].time_usec
+            steps += len(got)
+        assert steps * 0.004 > 2 * 0.3  # lockstep: faster than real time
+        sock.close()
+    finally:
+        stop.set()
+        th.join(5.0)
