@@ -142,9 +142,10 @@ class ArduPilotJsonConfig:
     geometry: RotorGeometry = AP_PLUSREV
     pwm_min_us: int = PWM_MIN_US
     pwm_max_us: int = PWM_MAX_US
-    # publish the state topic every N packets: 5 at SIM_RATE_HZ 1200 = 240 Hz, about the
-    # 250 Hz of the vehicle's own state topic (every packet cost 15 % of the link's time)
-    telemetry_every: int = 5
+    # publish the state topic every N packets: 4 at SIM_RATE_HZ 1200 = 300 Hz, so a state
+    # sample lies within 1.7 ms of any instant (qfsitl.analysis.recording joins a stack's
+    # periods to the nearest state within 3 ms); every packet cost 15 % of the link's time
+    telemetry_every: int = 4
 
     @property
     def port(self) -> int:

@@ -25,6 +25,7 @@ from __future__ import annotations
 import functools
 import math
 import struct
+from array import array
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -152,6 +153,18 @@ class _NeverRepeat:
         self._last[i] = v
         return v
 
+    def many(self, i0: int, xs: list[float]) -> list[float]:
+        """``[self(i0 + k, x) for k, x in enumerate(xs)]``, the float32 rounding done at
+        once in C (``array('f')``): the IMU's 12 channels at 250 Hz times the speed-up."""
+        vs = array("f", xs).tolist()
+        last = self._last
+        for k, v in enumerate(vs):
+            if v == last[i0 + k]:
+                vs[k] = float(np.nextafter(np.float32(v), np.float32(math.inf)))
+                self.nudged += 1
+        last[i0:i0 + len(vs)] = vs
+        return vs
+
 
 class Environment:
     """Sensor models around one home: IMU/mag/baro and GPS samples from the true state.
@@ -208,18 +221,18 @@ class Environment:
         m = vec_flu_to_frd(rotate_world_to_body(q, self._mag_nwu))
         alt = self.home.alt_amsl_m + y[2]
         p_hpa = isa_pressure_pa(alt) / 100.0 + c.baro_std_hpa * n[9]
-        fresh = self._fresh
-        return ImuFrd(
-            (fresh(0, f[0] + c.accel_std_m_s2 * n[0]), fresh(1, f[1] + c.accel_std_m_s2 * n[1]),
-             fresh(2, f[2] + c.accel_std_m_s2 * n[2])),
-            (fresh(3, w[0] + c.gyro_std_rad_s * n[3]), fresh(4, w[1] + c.gyro_std_rad_s * n[4]),
-             fresh(5, w[2] + c.gyro_std_rad_s * n[5])),
-            (fresh(6, m[0] + c.mag_std_gauss * n[6]), fresh(7, m[1] + c.mag_std_gauss * n[7]),
-             fresh(8, m[2] + c.mag_std_gauss * n[8])),
-            fresh(9, p_hpa),
-            fresh(10, isa_altitude_m(p_hpa * 100.0)),
-            fresh(11, isa_temperature_c(alt)),
-        )
+        v = self._fresh.many(0, [
+            f[0] + c.accel_std_m_s2 * n[0], f[1] + c.accel_std_m_s2 * n[1],
+            f[2] + c.accel_std_m_s2 * n[2],
+            w[0] + c.gyro_std_rad_s * n[3], w[1] + c.gyro_std_rad_s * n[4],
+            w[2] + c.gyro_std_rad_s * n[5],
+            m[0] + c.mag_std_gauss * n[6], m[1] + c.mag_std_gauss * n[7],
+            m[2] + c.mag_std_gauss * n[8],
+            p_hpa])
+        p32 = v[9]
+        v += self._fresh.many(10, [isa_altitude_m(p32 * 100.0), isa_temperature_c(alt)])
+        return ImuFrd((v[0], v[1], v[2]), (v[3], v[4], v[5]), (v[6], v[7], v[8]), v[9], v[10],
+                      v[11])
 
     def gps(self, y: list[float]) -> GpsFix:
         """A 3D fix at the true position and velocity plus noise."""

@@ -9,6 +9,7 @@ import threading
 
 import pytest
 
+from qfsitl.analysis.recording import NEAREST_STATE_US
 from sim_vehicle.bridge import ardupilot_json as apj
 from sim_vehicle.bridge.paramfiles import ARDUPILOT_PARM_FILE, read_param_file
 from sim_vehicle.params import load_params
@@ -304,7 +305,8 @@ def test_state_telemetry_every_n_packets_and_none_when_disabled():
     for fc in range(60):
         link.handle(apj.encode_servo_packet(1200, fc, [1000] * 4))
     assert [t for t, _ in on.samples] == ["state"] * (60 // link.config.telemetry_every)
-    assert 1200 / link.config.telemetry_every <= 250  # about the vehicle's own state rate
+    spacing_us = link.config.telemetry_every / 1200 * 1e6
+    assert spacing_us / 2 + 500 <= NEAREST_STATE_US  # recordings still join (ms stamps)
     off = _Recorder(session=None)  # an app publisher with --no-telemetry
     link = apj.ArduPilotJsonLink(Vehicle(PARAMS, physics_rate_hz=1200.0), telemetry=off)
     for fc in range(60):

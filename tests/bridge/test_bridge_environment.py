@@ -107,3 +107,15 @@ def test_gps_fix_at_the_true_position():
     assert (n, e_, d) == pytest.approx((10.0, -5.0, -3.0), abs=1e-6)
     assert fix.vel_ned_m_s == pytest.approx((1.0, -2.0, 0.5))
     assert fix.fix_type == 3 and fix.satellites >= 10
+
+
+def test_never_repeat_in_batches_is_the_same_as_one_by_one():
+    """The IMU's channels go through ``_NeverRepeat.many`` (one float32 rounding in C): the
+    same values and nudges as channel by channel."""
+    from sim_vehicle.bridge.environment import _NeverRepeat
+
+    rows = [[0.1, -9.81, 3.0, 1e-7], [0.1, -9.81, 3.0000001, 1e-7], [0.2, -9.81, 3.0, 2e-7]]
+    one, many = _NeverRepeat(6), _NeverRepeat(6)
+    for row in rows:
+        assert many.many(2, row) == [one(2 + k, x) for k, x in enumerate(row)]
+    assert many.nudged == one.nudged > 0 and many._last == one._last

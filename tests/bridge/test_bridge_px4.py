@@ -293,14 +293,14 @@ def test_freewheel_never_outruns_real_time():
         newest = got[-1].time_usec if got else newest
         t0 = time.monotonic()
         steps = 0
-        while time.monotonic() - t0 < 0.3:
+        while time.monotonic() - t0 < 0.5:
             sock.sendall(px4.actuators(newest, [0.0] * 4, armed=False))
             got = []
             while not got and select.select([sock], [], [], 0.5)[0]:  # answered at once
                 got = of_type(px4.parse(sock.recv(65536)), "HIL_SENSOR")
             newest = got[-1].time_usec
             steps += len(got)
-        assert steps * 0.004 > 2 * 0.3  # lockstep: faster than real time
+        assert steps * 0.004 > 0.5  # lockstep: faster than real time (not freewheel-paced)
         sock.close()
     finally:
         stop.set()

@@ -92,6 +92,7 @@ PX4_MAIN_AUTO = 4
 PX4_SUB_TAKEOFF, PX4_SUB_LOITER, PX4_SUB_LAND = 2, 3, 6
 MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
 EKF_POS_HORIZ_ABS = 16
+EKF_POS_VERT_ABS = 32
 EKF_CONST_POS_MODE = 128
 ARMED = 128
 
@@ -230,7 +231,14 @@ def observe(seen: Seen, m: Any, stack: str) -> None:
         if m.flags != seen.ekf_flags:
             seen.changes.append((round(seen.t_s, 3), "ekf_flags", m.flags))
         seen.ekf_flags = m.flags
-        if m.flags & EKF_POS_HORIZ_ABS and not m.flags & EKF_CONST_POS_MODE:
+        # ArduPilot's CONST_POS_MODE means "no GPS"; PX4 sets it whenever it fuses its fake
+        # position on the ground at rest (ekf_helper.cpp: fake_pos || valid_fake_pos), GPS
+        # or not: there an absolute horizontal and vertical position is the sign
+        if stack == "ardupilot":
+            ok = m.flags & EKF_POS_HORIZ_ABS and not m.flags & EKF_CONST_POS_MODE
+        else:
+            ok = m.flags & EKF_POS_HORIZ_ABS and m.flags & EKF_POS_VERT_ABS
+        if ok:
             seen.first("ekf_pos_abs")
     elif kind == "EXTENDED_SYS_STATE":
         seen.landed_state = m.landed_state
@@ -422,8 +430,13 @@ def fly(gcs: Gcs, args: argparse.Namespace, result: dict[str, Any]) -> None:
     result["phase"] = "streaming"
 
     def ready() -> bool:  # pre-arm checks passed and the EKF has an absolute position
-        ekf = ("ekf_pos_abs", "ekf_using_gps") if stack == "ardupilot" else \
-            ("ekf_pos_abs", "global_position")
+        # (PX4: from ESTIMATOR_STATUS, GLOBAL_POSITION_INT only where that never comes)
+        if stack == "ardupilot":
+            ekf: tuple[str, ...] = ("ekf_pos_abs", "ekf_using_gps")
+        elif seen.counts.get("ESTIMATOR_STATUS"):
+            ekf = ("ekf_pos_abs",)
+        else:
+            ekf = ("global_position",)
         return "prearm_ok" in seen.firsts and any(k in seen.firsts for k in ekf)
 
     gcs.wait("pre-arm checks and EKF position", ready, sim_s=args.ready_timeout,

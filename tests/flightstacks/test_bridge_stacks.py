@@ -9,8 +9,10 @@ reason, where the build or a namespace is missing.
 What is measured (the issue's ±0.2 m): the **true** position of the vehicle — the bridge's
 state as the stack hands it back (ArduPilot SIM_STATE, PX4 its HIL_STATE_QUATERNION ground
 truth) — over a 10 s window of simulated time that starts when the true height first comes
-within 0.1 m of the 2 m target: |height − 2 m| ≤ 0.2 m and the horizontal distance from the
-window's first position ≤ 0.2 m. The stack's own estimate (LOCAL_POSITION_NED) is reported
+within 5 cm of the 2 m target: |height − 2 m| ≤ 0.2 m and the horizontal distance from the
+window's first position ≤ 0.2 m (measured on the 2-core machine: |dz| ≤ 6 cm, of which the
+first 5 cm are the window's opening, and ≤ 6 cm horizontally, on both stacks; see
+``bench/bridge.py``). The stack's own estimate (LOCAL_POSITION_NED) is reported
 beside it. Time limits are in simulated time; both stacks run faster than real time (the
 bridge is their clock: ArduPilot ``--speedup``, PX4 lockstep with PX4_SIM_SPEED_FACTOR).
 """
