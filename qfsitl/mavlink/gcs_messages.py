@@ -342,16 +342,28 @@ def hil_state_quaternion(snap: VehicleSnapshot, home: Home = DEFAULT_HOME) -> MA
     return msg
 
 
-def hil_sensor(sample: ImuSampleLike, sensor_id: int = 0) -> MAVLinkMessage:
-    """HIL_SENSOR: raw IMU in body FRD (m/s^2, rad/s, gauss), baro [hPa], pressure alt [m]."""
-    ax, ay, az = vec_flu_to_frd(sample.accel_flu_m_s2)
-    gx, gy, gz = vec_flu_to_frd(sample.gyro_flu_rad_s)
-    mx, my, mz = vec_flu_to_frd(sample.mag_flu_gauss)
+def hil_sensor_frd(t_us: int, accel_frd_m_s2: Vec3, gyro_frd_rad_s: Vec3,
+                   mag_frd_gauss: Vec3, pressure_hpa: float, pressure_alt_m: float,
+                   temperature_c: float, fields_updated: int = HIL_SENSOR_ALL_FIELDS,
+                   sensor_id: int = 0) -> MAVLinkMessage:
+    """HIL_SENSOR (the one encoder): raw IMU in body FRD (m/s^2, rad/s, gauss), baro [hPa],
+    pressure altitude [m], temperature [°C]; no differential pressure."""
+    ax, ay, az = accel_frd_m_s2
+    gx, gy, gz = gyro_frd_rad_s
+    mx, my, mz = mag_frd_gauss
     return mavlink.MAVLink_hil_sensor_message(
-        time_usec(sample.t_s), ax, ay, az, gx, gy, gz, mx, my, mz,
-        sample.pressure_hpa, 0.0, sample.pressure_alt_m, sample.temperature_c,
-        HIL_SENSOR_ALL_FIELDS, sensor_id,
+        t_us, ax, ay, az, gx, gy, gz, mx, my, mz, pressure_hpa, 0.0, pressure_alt_m,
+        temperature_c, fields_updated, sensor_id,
     )  # fmt: skip
+
+
+def hil_sensor(sample: ImuSampleLike, sensor_id: int = 0) -> MAVLinkMessage:
+    """HIL_SENSOR from a body-FLU sample (``sim_vehicle.sensors.ImuSample``)."""
+    return hil_sensor_frd(
+        time_usec(sample.t_s), vec_flu_to_frd(sample.accel_flu_m_s2),
+        vec_flu_to_frd(sample.gyro_flu_rad_s), vec_flu_to_frd(sample.mag_flu_gauss),
+        sample.pressure_hpa, sample.pressure_alt_m, sample.temperature_c,
+        HIL_SENSOR_ALL_FIELDS, sensor_id)
 
 
 def statustext(text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> MAVLinkMessage:

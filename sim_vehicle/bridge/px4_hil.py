@@ -46,7 +46,14 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
-from qfsitl.mavlink.gcs_messages import VehicleSnapshot, hil_state_quaternion
+from qfsitl.mavlink.gcs_messages import (
+    VehicleSnapshot,
+    command_ack,
+    heartbeat,
+    hil_sensor_frd,
+    hil_state_quaternion,
+)
+from qfsitl.mavlink.routing import sender_of
 from sim_vehicle.bridge._common import (
     LOOPBACK,
     NullTelemetry,
@@ -64,7 +71,12 @@ from sim_vehicle.bridge.geometry import (
     outputs_to_rotor_commands,
     rotor_map,
 )
+from sim_vehicle.flightstack.commander import HeartbeatFields
 from sim_vehicle.vehicle import Vehicle
+
+#: The simulator's 1 Hz HEARTBEAT (PX4's simulator_mavlink does not need one; sent for tools).
+_SIMULATOR_HEARTBEAT = HeartbeatFields(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID,
+                                       0, 0, mavlink.MAV_STATE_ACTIVE)
 
 #: PX4's simulator port for instance 0 (``simulator_mavlink -t 4560 + N``).
 PX4_SIM_BASE_PORT = 4560
@@ -240,7 +252,9 @@ class Px4HilLink:
         self.counters["commands"] += 1
         result = mavlink.MAV_RESULT_UNSUPPORTED
         if m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            msg_id, interval = int(m.param1), m.param2
+            msg_id, interval = m.param1, m.param2
+            if not (math.isfinite(msg_id) and math.isfinite(interval)):  # NaN/inf: refused
+                msg_id = -1.0
             s = self._sched
             if msg_id == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
                 if interval < 0:
@@ -253,9 +267,7 @@ class Px4HilLink:
             elif msg_id == mavlink.MAVLINK_MSG_ID_HIL_GPS and interval > 0:
                 s.gps_interval_usec = max(self.period_usec, round(interval))
                 result = mavlink.MAV_RESULT_ACCEPTED
-        ack = mavlink.MAVLink_command_ack_message(m.command, result, 0, 0, m.get_srcSystem(),
-                                                  m.get_srcComponent())
-        return self.codec.pack(ack)
+        return self.codec.pack(command_ack(m.command, result, *sender_of(m)))
 
     # --- clock -------------------------------------------------------------------------
 
@@ -288,12 +300,10 @@ class Px4HilLink:
         y = v.y
         accel = v.accel_m_s2
         imu = env.imu(y, accel)
-        (ax, ay, az), (gx, gy, gz), (mx, my, mz) = (imu.accel_frd_m_s2, imu.gyro_frd_rad_s,
-                                                    imu.mag_frd_gauss)
         pack = self.codec.pack
-        frames = [pack(mavlink.MAVLink_hil_sensor_message(
-            t, ax, ay, az, gx, gy, gz, mx, my, mz, imu.pressure_hpa, 0.0, imu.pressure_alt_m,
-            imu.temperature_c, HIL_SENSOR_FIELDS, 0))]
+        frames = [pack(hil_sensor_frd(t, imu.accel_frd_m_s2, imu.gyro_frd_rad_s,
+                                      imu.mag_frd_gauss, imu.pressure_hpa, imu.pressure_alt_m,
+                                      imu.temperature_c, HIL_SENSOR_FIELDS))]
         c["hil_sensor_sent"] += 1
         if self.first_sensor_usec is None:
             self.first_sensor_usec = t
@@ -312,9 +322,7 @@ class Px4HilLink:
             c["hil_state_quaternion_sent"] += 1
         if t >= s.next_hb_usec:
             s.next_hb_usec = t + self._hb_interval_usec
-            frames.append(pack(mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                mavlink.MAV_STATE_ACTIVE, 3)))
+            frames.append(pack(heartbeat(_SIMULATOR_HEARTBEAT)))
             c["heartbeat_sent"] += 1
         if self._publish and c["steps"] % self.config.telemetry_every == 0:
             self._tm.publish("state", t * 1e-6, **state_fields(y, v.on_ground))

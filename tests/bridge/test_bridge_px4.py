@@ -305,3 +305,14 @@ def test_freewheel_never_outruns_real_time():
     finally:
         stop.set()
         th.join(5.0)
+
+
+@pytest.mark.parametrize(("msg_id", "interval"), [
+    (math.nan, 5000.0), (math.inf, 5000.0), (mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, math.nan),
+    (mavlink.MAVLINK_MSG_ID_HIL_GPS, math.inf), (1e12, -1e12)])
+def test_set_message_interval_with_any_value_is_acked_not_fatal(msg_id, interval):
+    link, px4 = make_link(), Px4Side()
+    reply = px4.parse(link.feed(px4.set_interval(msg_id, interval)))
+    assert reply and reply[0].get_type() == "COMMAND_ACK"
+    assert reply[0].result == mavlink.MAV_RESULT_UNSUPPORTED
+    assert px4.parse(link.freewheel_step())  # still stepping
