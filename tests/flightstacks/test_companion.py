@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.flightstacks.runner import skip_reason
+from tests.flightstacks.runner import free_instance, skip_reason
 from tests.sitl import MISSIONS, qfsitl
 
 #: stack speed-up per stack: ArduCopter's --speedup; PX4's lockstep pace. PX4's onboard link
@@ -55,7 +55,8 @@ def test_fig2_steps_through_a_real_stack(stack: str, tmp_path: Path) -> None:
     out = tmp_path / stack
     mcap = out / "run.mcap"
     r = subprocess.run(
-        qfsitl("run", "--stack", stack, "--stack-speed", SPEEDUP[stack], "--mission",
+        qfsitl("run", "--stack", stack, "--instance", str(free_instance(stack, first=3)),
+               "--stack-speed", SPEEDUP[stack], "--mission",
                str(MISSIONS / "steps_short.yaml"), "--out", str(out), "--record", str(mcap),
                "--name", f"companion-{stack}", "--quiet"),
         capture_output=True, text=True, timeout=WALL_LIMIT_S, check=False)
