@@ -41,9 +41,11 @@ BOUNDS = {
     "px4": {"x": (0.053, 0.24), "z": (0.013, 0.045)},
 }
 Y_MAX_M = {"ardupilot": 0.06, "px4": 0.03}
-#: truth (recording) vs the stack's estimate (companion log), RMS error per axis [m]: the
-#: stacks' EKFs were seen 1-2 cm off in height (baro) and < 1 cm horizontally
-ESTIMATE_RMS_TOL_M = 0.035
+#: truth (recording) vs the stack's estimate (companion log), difference of the RMS errors
+#: per axis [m]: seen 0.1-1.4 cm horizontally and 0.05-4.5 cm in height (PX4's EKF height
+#: from baro and GPS wanders by centimetres on a loaded machine); a recording joined at the
+#: wrong times (a clock offset) would be off by tens of centimetres on the 1 m steps
+ESTIMATE_RMS_TOL_M = 0.10
 YAW_END_TOL_DEG = 3.0
 
 
