@@ -94,6 +94,9 @@ class VehicleProcess:
                                      opts.port(opts.offboard_peer_port))
         self.gcs = GcsLink(self, opts.port(opts.gcs_listen_port), opts.port(opts.gcs_peer_port))
         self.links: list[Any] = [self.offboard, self.gcs]
+        # built once: the lockstep's busy-poll selects on them thousands of times a second
+        self._socks = [link.sock for link in self.links]
+        self._link_of = {link.sock: link for link in self.links}
         self.counters = {"periods": 0, "refused_commands": 0, "lockstep_timeouts": 0,
                          "emergencies": 0}
         self._peer_alive = False
@@ -155,14 +158,12 @@ class VehicleProcess:
 
     def _poll(self, timeout_s: float) -> None:
         """Wait up to ``timeout_s`` for input on any link and handle all of it."""
-        socks = [link.sock for link in self.links]
         try:
-            ready, _, _ = select.select(socks, [], [], timeout_s)
+            ready, _, _ = select.select(self._socks, [], [], timeout_s)
         except (InterruptedError, ValueError, OSError):
             return
-        for link in self.links:
-            if link.sock in ready:
-                link.receive()
+        for sock in ready:
+            self._link_of[sock].receive()
 
     def _answered(self, t_us: int) -> bool:
         return self.flight.pilot.external.answered_us >= t_us
