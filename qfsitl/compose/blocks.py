@@ -40,7 +40,7 @@ def build_reference(mission: Mission) -> FlatReference:
             if s.psi_deg is not None:
                 change["psi"] = math.radians(s.psi_deg)
             steps.append((s.t_s, change))
-        return StepReference(start, steps)
+        return StepReference(start, steps, yaw_turn_s=r.yaw_turn_s)
     wps = [(w.t_s, w.x, w.y, w.z, math.radians(w.psi_deg)) for w in r.waypoints]
     return SplineReference(wps) if r.kind == "spline" else MinJerkReference(wps)
 

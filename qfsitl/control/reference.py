@@ -4,7 +4,9 @@ References are pure functions of time, sampled on an array of times in one vecto
 (the loops then read row k at control step k). Three kinds:
 
 - ``StepReference``: piecewise-constant steps like the paper's; the derivatives are zero, so
-  the ideal response is the designed second-order step response;
+  the ideal response is the designed second-order step response (optionally with each yaw
+  step smoothed into a minimum-jerk turn of a given duration, where a yaw step saturates the
+  rotors);
 - ``SplineReference``: a quintic spline through timed waypoints (C⁴, at rest at both ends);
   its velocity and acceleration feed the feedforward term ξ̇°;
 - ``MinJerkReference``: rest-to-rest minimum-jerk quintics between waypoints.
@@ -51,8 +53,16 @@ class StepReference:
     """Steps: from each time t_k on, the listed outputs jump to new values (others hold)."""
 
     def __init__(self, start: tuple[float, float, float, float],
-                 steps: list[tuple[float, dict[str, float]]]) -> None:
-        """``start`` = (x, y, z, ψ rad); ``steps`` = [(t_s, {"x"|"y"|"z"|"psi": value})]."""
+                 steps: list[tuple[float, dict[str, float]]], *,
+                 yaw_turn_s: float = 0.0) -> None:
+        """``start`` = (x, y, z, ψ rad); ``steps`` = [(t_s, {"x"|"y"|"z"|"psi": value})].
+
+        ``yaw_turn_s`` > 0 turns each yaw step into a minimum-jerk turn of that duration
+        starting at the step's time (ψ, ψ̇ and ψ̈ continuous); 0 keeps the paper's steps.
+        """
+        if not (yaw_turn_s >= 0.0 and np.isfinite(yaw_turn_s)):
+            raise ValueError(f"yaw_turn_s must be finite and >= 0, got {yaw_turn_s!r}")
+        self.yaw_turn_s = float(yaw_turn_s)
         self.times = np.array([t for t, _ in steps], dtype=float)
         values = [list(start)]
         index = {"x": 0, "y": 1, "z": 2, "psi": 3}
@@ -64,18 +74,50 @@ class StepReference:
         self.values = np.array(values, dtype=float)  # row j holds after step j-1
 
     def sample(self, t_s: np.ndarray) -> FlatSamples:
-        """Piecewise constant; derivatives zero."""
+        """Piecewise constant, derivatives zero; yaw turns smoothed when ``yaw_turn_s`` > 0."""
         t = np.asarray(t_s, dtype=float)
         seg = np.searchsorted(self.times, t, side="right")
         v = self.values[seg]
         z3 = np.zeros((t.size, 3))
-        z1 = np.zeros(t.size)
-        return FlatSamples(t, v[:, :3].copy(), z3, z3.copy(), v[:, 3].copy(), z1, z1.copy())
+        if self.yaw_turn_s <= 0.0:
+            z1 = np.zeros(t.size)
+            return FlatSamples(t, v[:, :3].copy(), z3, z3.copy(), v[:, 3].copy(), z1, z1.copy())
+        psi, rate, acc = self._smooth_yaw(t)
+        return FlatSamples(t, v[:, :3].copy(), z3, z3.copy(), psi, rate, acc)
+
+    def _smooth_yaw(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """ψ, ψ̇, ψ̈: the start value plus one minimum-jerk turn per yaw step (superposed,
+        so turns closer than ``yaw_turn_s`` still sum to the steps' values)."""
+        h = self.yaw_turn_s
+        psi = np.full(t.size, self.values[0, 3])
+        rate = np.zeros(t.size)
+        acc = np.zeros(t.size)
+        for t_k, d_psi in zip(self.times, np.diff(self.values[:, 3]), strict=True):
+            if d_psi == 0.0:
+                continue
+            s, ds, dds = min_jerk_profile((t - t_k) / h, h)
+            psi += d_psi * s
+            rate += d_psi * ds
+            acc += d_psi * dds
+        return psi, rate, acc
 
     def amplitudes(self) -> np.ndarray:
         """Largest single step per output (x, y, z, ψ): the scale of the tolerances."""
         d = np.abs(np.diff(self.values, axis=0))
         return d.max(axis=0) if d.size else np.zeros(4)
+
+
+def min_jerk_profile(tau: np.ndarray, duration_s: float | np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ for τ = (t − t0)/T clipped to [0, 1], and ds/dt, d²s/dt²
+    (zero outside the segment) for a segment of ``duration_s`` = T."""
+    raw = np.asarray(tau, dtype=float)
+    x = np.clip(raw, 0.0, 1.0)
+    inside = (raw > 0.0) & (raw < 1.0)
+    s = x**3 * (10 - 15 * x + 6 * x**2)
+    ds = np.where(inside, 30 * x**2 * (1 - x) ** 2 / duration_s, 0.0)
+    dds = np.where(inside, 60 * x * (1 - x) * (1 - 2 * x) / duration_s**2, 0.0)
+    return s, ds, dds
 
 
 def _waypoint_arrays(waypoints: list[tuple[float, float, float, float, float]]
@@ -120,10 +162,7 @@ class MinJerkReference:
         tw, q = self.t, self.q
         j = np.clip(np.searchsorted(tw, t, side="right") - 1, 0, len(tw) - 2)
         h = tw[j + 1] - tw[j]
-        tau = np.clip((t - tw[j]) / h, 0.0, 1.0)
-        s = tau**3 * (10 - 15 * tau + 6 * tau**2)
-        ds = 30 * tau**2 * (1 - tau) ** 2 / h
-        dds = 60 * tau * (1 - tau) * (1 - 2 * tau) / h**2
+        s, ds, dds = min_jerk_profile((t - tw[j]) / h, h)
         moving = ((t > tw[0]) & (t < tw[-1]))[:, None]
         dq = q[j + 1] - q[j]
         p = q[j] + dq * s[:, None]

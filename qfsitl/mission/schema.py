@@ -124,6 +124,11 @@ class Reference(_Model):
     waypoints: list[Waypoint] | None = Field(
         default=None, description="only for kinds 'spline' and 'min_jerk'"
     )
+    yaw_turn_s: float = Field(
+        default=0.0, ge=0.0,
+        description="kind 'steps': each yaw step becomes a minimum-jerk turn of this many "
+                    "seconds (0: the paper's steps)",
+    )
 
     @model_validator(mode="after")
     def _matches_kind(self) -> Reference:
@@ -139,6 +144,8 @@ class Reference(_Model):
                 raise FieldError(("steps",), "kind 'steps' needs at least one step")
             _check_increasing(self.steps, "steps")
         else:
+            if self.yaw_turn_s:
+                raise FieldError(("yaw_turn_s",), "yaw_turn_s is only for kind 'steps'")
             if self.steps is not None:
                 raise FieldError(
                     ("steps",),
