@@ -14,6 +14,7 @@ COMMAND_MODULES = (
     "qfsitl.apps.run",
     "qfsitl.apps.telemetry_tools",
     "qfsitl.apps.analysis_tools",
+    "qfsitl.apps.paper",
 )
 
 

@@ -9,14 +9,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from qfsitl.analysis.identify import fit_second_order, unit_step_response
-from qfsitl.compose.blocks import controller_config, nominal_estimates
-from qfsitl.control.controller import FlatnessController
-from qfsitl.math.rotations import euler_to_quat
-from qfsitl.mission.schema import Controller
+from qfsitl.analysis.identify import (
+    fit_second_order,
+    fit_second_order_to_input,
+    second_order_response,
+    unit_step_response,
+)
+from qfsitl.compose.identification import identify_attitude_loop
+from qfsitl.mission import load_mission
 from sim_vehicle.params import VehicleParams
-from sim_vehicle.sensors import NO_NOISE
-from sim_vehicle.vehicle import Vehicle
+from tests.conftest import MISSIONS
 
 
 def test_fit_recovers_a_known_system():
@@ -27,31 +29,13 @@ def test_fit_recovers_a_known_system():
         assert f == pytest.approx(wn_hz, rel=1e-3) and zz == pytest.approx(z, rel=1e-3)
 
 
-def attitude_step(axis: int, amplitude_rad: float, params: VehicleParams):
-    """The attitude loop alone: MRP PD + mixer on the nonlinear vehicle, thrust = weight."""
-    veh = Vehicle(params, sensors=NO_NOISE)
-    veh.reset((0.0, 0.0, 20.0), 0.0)
-    cfg = controller_config(Controller())
-    ctrl = FlatnessController(cfg, nominal_estimates(params))
-    euler = [0.0, 0.0, 0.0]
-    euler[axis] = amplitude_rad
-    q_ref = euler_to_quat(*euler)
-    weight = params.mass_kg * params.gravity_m_s2
-    n_sub = round(1000 / cfg.rate_hz)
-    t, y = [], []
-    for k in range(round(1.0 * cfg.rate_hz)):
-        m = veh.measure()
-        u = ctrl.attitude.update(euler_to_quat(*m.euler_rad), m.omega_body_rad_s, q_ref)
-        t.append(k / cfg.rate_hz)
-        y.append(m.euler_rad[axis])
-        veh.advance(ctrl.mixer.mix(weight, *u)[:4], n_sub)
-    return np.array(t), np.array(y)
+STEPS = load_mission(MISSIONS / "steps.yaml")
 
 
 @pytest.mark.parametrize("axis,amp", [(0, 0.1), (1, -0.1), (2, 0.02)])
 def test_attitude_loop_identifies_as_designed(axis, amp):
-    t, y = attitude_step(axis, amp, VehicleParams.default())  # default motors (5 ms lag) included
-    wn_hz, zeta = fit_second_order(t, y, 0.0, amp, guess=(3.0, 0.7))
+    # default motors (5 ms lag) included
+    wn_hz, zeta = identify_attitude_loop(STEPS, axis, amp, params=VehicleParams.default())
     assert wn_hz == pytest.approx(4.24, rel=0.05)
     assert zeta == pytest.approx(1.0, rel=0.05)
 
@@ -59,8 +43,8 @@ def test_attitude_loop_identifies_as_designed(axis, amp):
 def test_attitude_loop_with_ideal_motors_is_the_design_to_one_percent():
     # the gains are placed on the sampled linearized model, so without motor lag the
     # nonlinear loop at 250 Hz must realise the design almost exactly
-    t, y = attitude_step(0, 0.05, VehicleParams.default().replace(motor_time_constant_s=0.0))
-    wn_hz, zeta = fit_second_order(t, y, 0.0, 0.05, guess=(3.0, 0.7))
+    ideal_motors = VehicleParams.default().replace(motor_time_constant_s=0.0)
+    wn_hz, zeta = identify_attitude_loop(STEPS, 0, 0.05, params=ideal_motors)
     assert wn_hz == pytest.approx(4.24, rel=0.01)
     assert zeta == pytest.approx(1.0, rel=0.01)
 
@@ -73,3 +57,15 @@ def test_position_loop_identifies_as_designed(fly, axis, t0, y0):
                                    guess=(0.3, 0.7))
     assert wn_hz == pytest.approx(0.27, rel=0.05)
     assert zeta == pytest.approx(0.86, rel=0.05)
+
+
+def test_fit_to_input_recovers_a_known_loop_from_any_excitation():
+    t = np.arange(0.0, 40.0, 0.004)
+    u = 1.0 + (t > 5) - 0.5 * (t > 12) + 0.3 * np.sin(0.7 * t) * (t > 20)
+    y = second_order_response(t, u, 2 * np.pi * 0.27, 0.86)
+    f, z = fit_second_order_to_input(t, u, y, guess=(0.2, 0.6))
+    assert f == pytest.approx(0.27, rel=1e-3) and z == pytest.approx(0.86, rel=1e-3)
+    # the step response it generalises
+    step = second_order_response(t, (t > 0).astype(float), 2 * np.pi * 0.27, 0.86)
+    assert np.allclose(step[1:], unit_step_response(t[1:] - t[1], 2 * np.pi * 0.27, 0.86),
+                       atol=2e-3)

@@ -7,6 +7,7 @@ by least squares over ωn and ζ (the amplitude A is the step size, given).
 from __future__ import annotations
 
 import numpy as np
+from scipy import signal
 from scipy.optimize import least_squares
 
 
@@ -32,6 +33,32 @@ def fit_second_order(t_s: np.ndarray, y: np.ndarray, y0: float, amplitude: float
 
     def residual(x: np.ndarray) -> np.ndarray:
         return unit_step_response(t, 2.0 * np.pi * x[0], x[1]) - target
+
+    sol = least_squares(residual, x0=np.array(guess), bounds=([1e-3, 0.05], [1e3, 5.0]))
+    return float(sol.x[0]), float(sol.x[1])
+
+
+def second_order_response(t_s: np.ndarray, u: np.ndarray, omega_n_rad_s: float,
+                          zeta: float) -> np.ndarray:
+    """Output of ωn²/(s² + 2ζωn s + ωn²) driven by ``u`` (held between samples), at rest
+    at t[0] on u[0]."""
+    t = np.asarray(t_s, dtype=float)
+    x = np.asarray(u, dtype=float) - float(u[0])
+    wn, z = omega_n_rad_s, zeta
+    system = signal.lti([wn * wn], [1.0, 2.0 * z * wn, wn * wn])
+    _, y, _ = signal.lsim(system, x, t - t[0], interp=False)
+    return np.asarray(y) + float(u[0])
+
+
+def fit_second_order_to_input(t_s: np.ndarray, u: np.ndarray, y: np.ndarray,
+                              guess: tuple[float, float] = (1.0, 0.8)) -> tuple[float, float]:
+    """(ωn in Hz, ζ) of the second-order loop that best maps the logged reference ``u`` to
+    the logged output ``y`` (any excitation, e.g. a whole flight's steps)."""
+    t = np.asarray(t_s, dtype=float)
+    target = np.asarray(y, dtype=float) - float(u[0])
+
+    def residual(p: np.ndarray) -> np.ndarray:
+        return second_order_response(t, u, 2.0 * np.pi * p[0], p[1]) - float(u[0]) - target
 
     sol = least_squares(residual, x0=np.array(guess), bounds=([1e-3, 0.05], [1e3, 5.0]))
     return float(sol.x[0]), float(sol.x[1])

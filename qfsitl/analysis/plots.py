@@ -107,3 +107,36 @@ def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
     plt.close(fig)
     paths.append(p)
     return paths
+
+
+def plot_normalised(runs: Mapping[str, tuple[Columns, Mapping[str, float]]], path: str | Path,
+                    *, title: str = "") -> Path:
+    """Fig. 3's test of linearity: x, y, z of each run as (value − start) ÷ the axis's
+    amplitude (``runs``: label → (columns, amplitude in m per axis)); a linearised loop
+    draws one curve whatever the amplitude."""
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    styles = ("-", (0, (4, 2)), "-.")
+    for ax, name in zip(axes, ("x", "y", "z"), strict=True):
+        for i, (label, (cols, amps)) in enumerate(runs.items()):
+            a = amps[name] or 1.0
+            start = cols[name][0]
+            if i == 0:
+                ax.plot(cols["t"], (cols[f"{name}_ref"] - start) / a, ":", color="k", lw=1.2,
+                        label="reference")
+                ax.plot(cols["t"], (cols[f"{name}_ideal"] - start) / a, "--",
+                        color="tab:blue", lw=1.2, label="ideal")
+            ax.plot(cols["t"], (cols[name] - start) / a, linestyle=styles[i % len(styles)],
+                    color=("tab:red", "tab:green", "tab:purple")[i % 3], lw=1.0,
+                    label=f"{label} (÷ {a:g} m)")
+        ax.set_ylabel(f"{name} ÷ amplitude")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8, ncol=2)
+    axes[-1].set_xlabel("t [s]")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out

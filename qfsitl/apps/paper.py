@@ -1,0 +1,227 @@
+"""``qfsitl paper``: fly every figure of §V and write the reproduction report.
+
+Each figure's missions (``qfsitl.compose.paper.FIGURES``) are flown in ``simulate`` (default),
+with ``--sitl`` through the vehicle and offboard processes (``qfsitl run``, lockstep), or with
+``--stack px4|ardupilot`` through a real flight stack (``qfsitl run --stack``). The checks, the
+identified loops and the plots go into ``report.html`` (self-contained), ``report.md`` and
+``summary.json``; each flight's own files into ``runs/<key>/``. Exit status 0 when every check
+passed, 1 when one failed or could not be checked, 2 for bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from qfsitl.analysis.plots import plot_normalised, plot_run
+from qfsitl.analysis.report_page import verdict, write_report
+from qfsitl.analysis.timeseries import read_csv, write_csv
+from qfsitl.compose.closed_loop import simulate
+from qfsitl.compose.paper import FIGURES, Flight, PaperFigure, PaperResult, evaluate
+from qfsitl.mission import Mission, MissionError, load_mission
+from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_CHECK_FAILED, EXIT_OK
+from qfsitl.runtime.flightstacks import missing
+from qfsitl.runtime.progress import Progress
+
+#: The missions shipped with qfsitl (beside the package in a checkout).
+DEFAULT_MISSIONS = Path(__file__).resolve().parents[2] / "missions"
+STACK_NOTES = {
+    4: "Through a flight stack the stack's own attitude loop replaces the paper's, so the "
+       "inertia estimate has no effect on this flight; the attitude step experiment below is "
+       "the paper's loop in-process.",
+}
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``paper`` subcommand."""
+    p = sub.add_parser("paper", help="fly Figs. 2-5 and write the reproduction report "
+                                     "(report.html, report.md, summary.json)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--sitl", action="store_true",
+                   help="fly through the vehicle and offboard processes (qfsitl run, lockstep)")
+    p.add_argument("--stack", choices=("px4", "ardupilot"), default=None,
+                   help="fly through a real flight stack (qfsitl run --stack; implies --sitl)")
+    p.add_argument("--stack-speed", type=float, default=1.0, metavar="F",
+                   help="--stack: the stack's speed-up (default 1)")
+    p.add_argument("--figures", default="2,3,4,5", metavar="LIST",
+                   help="figures to fly, comma-separated (default 2,3,4,5)")
+    p.add_argument("--missions", default=str(DEFAULT_MISSIONS), metavar="DIR",
+                   help="where the figures' mission files are (default: qfsitl's missions/)")
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.set_defaults(func=run_paper)
+
+
+def _figures(text: str) -> tuple[PaperFigure, ...]:
+    known = {f.number: f for f in FIGURES}
+    try:
+        wanted = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        wanted = []
+    if not wanted or any(n not in known for n in wanted):
+        raise ValueError(f"--figures: a comma-separated list of {sorted(known)}, got {text!r}")
+    return tuple(known[n] for n in sorted(set(wanted)))
+
+
+def _mode(args: argparse.Namespace) -> str:
+    if args.stack:
+        return f"{args.stack} SITL through the bridge and the companion"
+    return "the vehicle and offboard processes (lockstep)" if args.sitl else "simulate"
+
+
+def fly_process(mission_file: Path, run_dir: Path, args: argparse.Namespace,
+                mission: Mission) -> Flight:
+    """One flight through ``qfsitl run`` (its output in ``run_dir/run.log``)."""
+    cmd = [sys.executable, "-m", "qfsitl", "run", "--mission", str(mission_file),
+           "--out", str(run_dir), "--quiet", "--no-telemetry"]
+    if args.stack:
+        cmd += ["--stack", args.stack, "--stack-speed", str(args.stack_speed)]
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with open(run_dir / "run.log", "w", encoding="utf-8") as log:
+        rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, check=False).returncode
+    csv, metrics = run_dir / "timeseries.csv", run_dir / "metrics.json"
+    if not (csv.exists() and metrics.exists()):
+        return Flight(mission, {}, {"complete": False, "exit_status": rc})
+    m = json.loads(metrics.read_text())
+    m.setdefault("exit_status", rc)
+    return Flight(mission, read_csv(csv), m)
+
+
+def fly_in_process(mission: Mission, run_dir: Path) -> Flight:
+    """One flight in ``simulate``; its log and metrics also written to ``run_dir``."""
+    result = simulate(mission, progress=False)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    write_csv(result.columns, run_dir / "timeseries.csv")
+    (run_dir / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
+    return Flight(mission, result.columns, result.metrics)
+
+
+def _plots(figures: tuple[PaperFigure, ...], flights: dict[str, Flight],
+           out: Path) -> dict[int, list[Path]]:
+    images: dict[int, list[Path]] = {}
+    for fig in figures:
+        fl = [(r, flights[r.key]) for r in fig.runs if flights[r.key].complete]
+        if not fl:
+            continue
+        d = out / "figures" / f"fig{fig.number}"
+        if fig.number == 3:
+            runs = {r.label: (f.columns, {a: f.metrics["axes"][a]["amplitude_m"]
+                                          for a in ("x", "y", "z")}) for r, f in fl}
+            images[3] = [plot_normalised(runs, d / "normalised.png",
+                                         title="Fig. 3 — responses ÷ step amplitude")]
+            for r, f in fl:
+                plot_run(f.columns, d / r.key, title=f"Fig. 3 — {r.label}")
+                images[3].append(d / r.key / "overview.png")
+            continue
+        (r0, f0), rest = fl[0], fl[1:]
+        plot_run(f0.columns, d, title=f"Fig. {fig.number} — {f0.mission.name}",
+                 others={r.label: f.columns for r, f in rest}, label=r0.label)
+        images[fig.number] = [d / "overview.png"]
+    return images
+
+
+def _versions(args: argparse.Namespace) -> dict[str, str]:
+    out = {"qfsitl": metadata.version("qfsitl"), "python": platform.python_version(),
+           "platform": platform.platform()}
+    for pkg in ("numpy", "scipy", "pymavlink", "numba"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    try:
+        out["git commit"] = subprocess.run(
+            ["git", "-C", str(DEFAULT_MISSIONS.parent), "rev-parse", "--short", "HEAD"],
+            capture_output=True, text=True, check=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        out["git commit"] = "unknown"
+    if args.stack:
+        out["flight stack"] = f"{args.stack} (speed-up {args.stack_speed:g})"
+    return out
+
+
+def build_summary(args: argparse.Namespace, figures: tuple[PaperFigure, ...],
+                  flights: dict[str, Flight], result: PaperResult) -> dict[str, Any]:
+    """The JSON-able content of summary.json (and of both report pages)."""
+    checks = [c.as_dict() for c in result.checks]
+    loops = [lp.as_dict() for lp in result.loops]
+    judged = checks + [lp for lp in loops if lp["passed"] is not None]
+    figs = []
+    for fig in figures:
+        figs.append({"number": fig.number, "caption": fig.caption, "shows": fig.shows,
+                     "note": STACK_NOTES.get(fig.number, "") if args.stack else "",
+                     "runs": {r.key: {"mission": flights[r.key].mission.name,
+                                      "label": r.label,
+                                      "complete": flights[r.key].complete,
+                                      "axes": flights[r.key].metrics.get("axes", {})}
+                              for r in fig.runs},
+                     "checks": [c for c in checks if c["figure"] == str(fig.number)]})
+    return {
+        "title": "qfsitl — reproduction of the paper's Figs. "
+                 + ", ".join(str(f.number) for f in figures),
+        "mode": _mode(args),
+        "intro": "Each figure of §V beside ours: the paper's caption and claim, our flight "
+                 "(reference dotted, ideal dashed, actual solid; actual − ideal in mm under "
+                 "each axis) and every tolerance with its result. The ideal response is the "
+                 "designed linear closed loop's response to the reference.",
+        "all_passed": result.all_passed,
+        "passed": sum(1 for c in judged if c["passed"] is True),
+        "total": len(judged),
+        "figures": figs, "loops": loops, "theory": result.theory,
+        "versions": _versions(args),
+        "seeds": {k: f.mission.seed for k, f in flights.items()},
+    }
+
+
+def run_paper(args: argparse.Namespace) -> int:
+    """Fly, check, plot, write; 0 when every check passed."""
+    try:
+        figures = _figures(args.figures)
+    except ValueError as exc:
+        print(f"error: {exc}")
+        return EXIT_BAD_INPUT
+    if args.stack:
+        why = missing(args.stack, None, None)
+        if why:
+            print(f"error: {why}")
+            return EXIT_BAD_INPUT
+    runs = [r for f in figures for r in f.runs]
+    missions: dict[str, tuple[Path, Mission]] = {}
+    for r in runs:
+        path = Path(args.missions) / r.mission_file
+        try:
+            missions[r.key] = (path, load_mission(path))
+        except MissionError as exc:
+            print(f"error: {exc}")
+            return EXIT_BAD_INPUT
+    out = Path(args.out)
+    bar = Progress(len(runs), "paper", unit="flights", enabled=not args.quiet, period_s=0.0)
+    flights: dict[str, Flight] = {}
+    for i, r in enumerate(runs):
+        path, mission = missions[r.key]
+        bar.label = f"paper: {r.key}"
+        bar.update(i)
+        run_dir = out / "runs" / r.key
+        flights[r.key] = (fly_process(path, run_dir, args, mission)
+                          if args.sitl or args.stack else fly_in_process(mission, run_dir))
+    bar.label = "paper: checks"
+    bar.close(len(runs))
+    result = evaluate(flights, figures)
+    images = _plots(figures, flights, out)
+    summary = build_summary(args, figures, flights, result)
+    paths = write_report(out, summary, images)
+    for c in result.checks:
+        print(f"Fig. {c.figure}  {verdict(c.passed):<11} {c.name}: {c.measured} "
+              f"(required {c.required})")
+    for lp in result.loops:
+        print(f"loop    {verdict(lp.passed) if lp.passed is not None else 'shown':<11} "
+              f"{lp.loop} ({lp.source}): {lp.identified_hz:.3f} Hz / ζ {lp.identified_zeta:.3f}"
+              f" (design {lp.design_hz:.3f} Hz / ζ {lp.design_zeta:.3f})")
+    print(f"{summary['passed']} of {summary['total']} checks pass"
+          f"{'' if result.all_passed else ' — CHECKS FAILED'}")
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return EXIT_OK if result.all_passed else EXIT_CHECK_FAILED

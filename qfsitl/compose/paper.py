@@ -1,0 +1,347 @@
+"""The paper's Figs. 2-5 as one set of checks: which missions each figure flies, what the
+paper says it shows, and the tolerance of each claim, with the theory behind it.
+
+Pure: flights come in (from ``simulate``, the SITL processes or a real flight stack), checks
+and identified loops come out. ``qfsitl paper`` flies the missions and writes the report;
+``tests/test_figures.py`` asserts the same tolerances on ``simulate``.
+
+Tolerances (one place):
+
+- each mission's own ``check`` section (RMS and max of actual − ideal, fractions of a step);
+- Fig. 2 without the yaw compensator: horizontal RMS ≥ ``NO_COMPENSATOR_FACTOR`` × with it;
+  the yaw settles on its reference within ``YAW_SETTLED_TOL_RAD``;
+- Fig. 3: responses normalised by their amplitude coincide within ``SCALING_TOL``;
+- Fig. 4: stable (tilt below ``STABLE_TILT_RAD``); with inertia estimates k × the true ones
+  the PD gains (∝ Ĵ) act on J, so the attitude loop's ωn and ζ both grow by √k;
+- Fig. 5: PD settles g(m/m̂ − 1)/kp below the reference (§V's error equation), within
+  ``OFFSET_REL_TOL``; PID within ``INTEGRAL_OFFSET_TOL_M`` of it;
+- the loops identify as designed (§V: attitude 4.24 Hz / ζ 1, position 0.27 Hz / ζ 0.86)
+  within ``IDENTIFICATION_REL_TOL``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from qfsitl.analysis.identify import fit_second_order_to_input
+from qfsitl.analysis.metrics import check_tolerances
+from qfsitl.compose.blocks import controller_config, vehicle_params
+from qfsitl.compose.identification import EULER_AXES, identify_attitude_loop
+from qfsitl.control.gains import position_gains
+from qfsitl.mission import Mission
+
+NO_COMPENSATOR_FACTOR = 10.0
+YAW_SETTLED_TOL_RAD = 0.01
+YAW_SETTLE_S = 3.0  # the attitude loop (4.24 Hz, ζ 1) settles a yaw step well within this
+SCALING_TOL = 0.03
+STABLE_TILT_RAD = 0.5
+OFFSET_REL_TOL = 0.05
+INTEGRAL_OFFSET_TOL_M = 1e-3
+IDENTIFICATION_REL_TOL = 0.05
+ATTITUDE_STEP_RAD = (0.1, 0.1, 0.02)  # roll, pitch, yaw steps of the attitude experiment
+
+
+@dataclass(frozen=True)
+class PaperRun:
+    """One flight of a figure: a key, its mission file (in ``missions/``) and its label."""
+
+    key: str
+    mission_file: str
+    label: str
+
+
+@dataclass(frozen=True)
+class PaperFigure:
+    """A figure of §V: its caption (quoted), what it must show, and its flights."""
+
+    number: int
+    caption: str
+    shows: str
+    runs: tuple[PaperRun, ...]
+
+
+FIGURES: tuple[PaperFigure, ...] = (
+    PaperFigure(2, "Step response with and without yaw-compensator: reference signal (dotted "
+                   "line), ideal response (dashed line), actual output with yaw compensator "
+                   "(solid line) and actual output without yaw compensator (dash-dotted line).",
+                "with the compensator the actual response follows the ideal one; without it "
+                "the axes couple and the error is far larger",
+                (PaperRun("steps", "steps.yaml", "with yaw compensator"),
+                 PaperRun("steps_no_yaw_compensation", "steps_no_yaw_compensation.yaml",
+                          "without yaw compensator"))),
+    PaperFigure(3, "Step response of positioning control loop for small and large reference "
+                   "variations: reference signal (dotted line), ideal response (dashed line, "
+                   "overlapped) and actual output (solid line).",
+                "the loop is linearised: responses scaled by their amplitude coincide",
+                (PaperRun("steps_small", "steps_small.yaml", "0.5 m steps"),
+                 PaperRun("steps_large", "steps_large.yaml", "5 m steps"))),
+    PaperFigure(4, "The case of overestimated inertias (3 times the real value): reference "
+                   "signal (dotted line), ideal response (dashed line) and actual output "
+                   "(solid line).",
+                "still stable and close to the ideal response",
+                (PaperRun("inertia_x3", "inertia_x3.yaml", "inertia estimates 3×"),)),
+    PaperFigure(5, "Comparison between flat control system with and without integral action in "
+                   "case of underestimated mass (20% less than the real value): reference "
+                   "signal (dotted line), ideal response (dashed line) and actual output "
+                   "signals (solid lines).",
+                "PD settles g(m/m̂ − 1)/kp below the reference; integral action removes it",
+                (PaperRun("mass_low_pd", "mass_low_pd.yaml", "PD"),
+                 PaperRun("mass_low_pid", "mass_low_pid.yaml", "PID"))),
+)
+
+
+@dataclass
+class Flight:
+    """A flown mission: its log columns and metrics (``metrics["complete"]`` False when the
+    flight did not finish)."""
+
+    mission: Mission
+    columns: Mapping[str, np.ndarray]
+    metrics: dict[str, Any]
+
+    @property
+    def complete(self) -> bool:
+        """True when the flight ran to the end of the mission."""
+        return bool(self.metrics.get("complete", True)) and len(self.columns.get("t", ())) > 1
+
+
+@dataclass
+class Check:
+    """One claim: what was measured, what is required, and whether it holds (None: not
+    checked, e.g. a flight that did not complete)."""
+
+    figure: str
+    name: str
+    measured: str
+    required: str
+    passed: bool | None
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON form."""
+        return {"figure": self.figure, "name": self.name, "measured": self.measured,
+                "required": self.required, "passed": self.passed}
+
+
+@dataclass
+class LoopId:
+    """A loop's design poles beside the identified ones."""
+
+    loop: str
+    source: str
+    design_hz: float
+    design_zeta: float
+    identified_hz: float
+    identified_zeta: float
+    checked: bool = True
+
+    @property
+    def passed(self) -> bool | None:
+        """Within ``IDENTIFICATION_REL_TOL`` of the design (None when only shown)."""
+        if not self.checked:
+            return None
+        return (_rel(self.identified_hz, self.design_hz) <= IDENTIFICATION_REL_TOL
+                and _rel(self.identified_zeta, self.design_zeta) <= IDENTIFICATION_REL_TOL)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON form."""
+        return {"loop": self.loop, "source": self.source, "design_hz": self.design_hz,
+                "design_zeta": self.design_zeta, "identified_hz": self.identified_hz,
+                "identified_zeta": self.identified_zeta, "passed": self.passed}
+
+
+@dataclass
+class PaperResult:
+    """Every check and identified loop of the figures flown."""
+
+    checks: list[Check] = field(default_factory=list)
+    loops: list[LoopId] = field(default_factory=list)
+    theory: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def all_passed(self) -> bool:
+        """True when every check and checked loop holds (not-checked counts as failed)."""
+        return (all(c.passed is True for c in self.checks)
+                and all(loop.passed is not False for loop in self.loops))
+
+
+def _rel(a: float, b: float) -> float:
+    return abs(a - b) / abs(b)
+
+
+def _pct(x: float) -> str:
+    return f"{x * 100:.2f} %"
+
+
+def _mission_checks(fig: str, key: str, flight: Flight) -> list[Check]:
+    c = flight.mission.check
+    out = []
+    for axis in c.axes:
+        m = flight.metrics["axes"][axis]
+        if m["amplitude_m"] <= 0:  # no step on this axis: no fraction to judge
+            continue
+        fails = check_tolerances(flight.metrics, [axis], c.rms_fraction, c.max_fraction)
+        out.append(Check(fig, f"{key}: {axis} actual − ideal (RMS / max of the step)",
+                         f"{_pct(m['rms_fraction'])} / {_pct(m['max_fraction'])}",
+                         f"≤ {_pct(c.rms_fraction)} / ≤ {_pct(c.max_fraction)}", not fails))
+    return out
+
+
+def horizontal_rms_m(cols: Mapping[str, np.ndarray]) -> float:
+    """RMS of the horizontal distance between actual and ideal, m."""
+    return float(np.sqrt(np.mean((cols["x"] - cols["x_ideal"]) ** 2
+                                 + (cols["y"] - cols["y_ideal"]) ** 2)))
+
+
+def yaw_settled_error_rad(cols: Mapping[str, np.ndarray]) -> float:
+    """Largest |ψ − ψ_ref| (wrapped) once ``YAW_SETTLE_S`` has passed since the last change
+    of the yaw reference."""
+    t, ref = cols["t"], cols["psi_ref"]
+    changes = t[1:][np.abs(np.diff(ref)) > 1e-9]
+    last_change = np.full(t.size, -np.inf)
+    if changes.size:
+        idx = np.searchsorted(changes, t, side="right") - 1
+        last_change = np.where(idx >= 0, changes[np.clip(idx, 0, None)], -np.inf)
+    settled = t - np.maximum(last_change, t[0]) >= YAW_SETTLE_S
+    err = np.angle(np.exp(1j * (cols["psi"] - ref)))
+    return float(np.max(np.abs(err[settled]))) if settled.any() else float("nan")
+
+
+def normalised_mismatch(small: Mapping[str, np.ndarray], a_small: float,
+                        large: Mapping[str, np.ndarray], a_large: float, axis: str) -> float:
+    """Largest difference of the two responses normalised by their amplitudes (``large``
+    interpolated onto ``small``'s times)."""
+    ns = (small[axis] - small[axis][0]) / a_small
+    nl = np.interp(small["t"], large["t"], (large[axis] - large[axis][0]) / a_large)
+    return float(np.max(np.abs(ns - nl)))
+
+
+def pd_offset_theory_m(mission: Mission) -> float:
+    """§V's error equation: with PD on z and m̂ = s·m, z settles g(1/s − 1)/kp below."""
+    cfg = controller_config(mission.controller)
+    kp = position_gains(cfg.position, integral=False).kp
+    g = vehicle_params(mission).gravity_m_s2
+    return g * (1.0 / mission.controller.estimates.mass_scale - 1.0) / kp
+
+
+def _fig2(f: Mapping[str, Flight]) -> list[Check]:
+    w, wo = f["steps"], f["steps_no_yaw_compensation"]
+    out = _mission_checks("2", "steps", w)
+    yaw = yaw_settled_error_rad(w.columns)
+    out.append(Check("2", "steps: ψ settles on its reference (60°)", f"{math.degrees(yaw):.2f}°",
+                     f"≤ {math.degrees(YAW_SETTLED_TOL_RAD):.2f}°", yaw <= YAW_SETTLED_TOL_RAD))
+    ratio = horizontal_rms_m(wo.columns) / max(horizontal_rms_m(w.columns), 1e-12)
+    out.append(Check("2", "without compensator: horizontal RMS error ÷ with it",
+                     f"{ratio:.1f}×", f"≥ {NO_COMPENSATOR_FACTOR:.0f}×",
+                     ratio >= NO_COMPENSATOR_FACTOR))
+    return out
+
+
+def _fig3(f: Mapping[str, Flight]) -> list[Check]:
+    small, large = f["steps_small"], f["steps_large"]
+    out = []
+    for axis in ("x", "y", "z"):
+        a_s = small.metrics["axes"][axis]["amplitude_m"]
+        a_l = large.metrics["axes"][axis]["amplitude_m"]
+        d = normalised_mismatch(small.columns, a_s, large.columns, a_l, axis)
+        out.append(Check("3", f"{axis}: responses ÷ amplitude ({a_s:g} m vs {a_l:g} m) differ",
+                         f"{_pct(d)}", f"≤ {_pct(SCALING_TOL)}", d <= SCALING_TOL))
+    return out + _mission_checks("3", "steps_small", small) + _mission_checks("3", "steps_large",
+                                                                              large)
+
+
+def _fig4(f: Mapping[str, Flight]) -> list[Check]:
+    x3 = f["inertia_x3"]
+    tilt = float(max(np.max(np.abs(x3.columns["phi"])), np.max(np.abs(x3.columns["theta"]))))
+    return [*_mission_checks("4", "inertia_x3", x3),
+            Check("4", "stable: largest roll/pitch", f"{math.degrees(tilt):.1f}°",
+                  f"< {math.degrees(STABLE_TILT_RAD):.1f}°", tilt < STABLE_TILT_RAD)]
+
+
+def _fig5(f: Mapping[str, Flight]) -> list[Check]:
+    pd, pid = f["mass_low_pd"], f["mass_low_pid"]
+    theory = pd_offset_theory_m(pd.mission)
+    sse = pd.metrics["axes"]["z"]["steady_state_error_m"]
+    sse_i = pid.metrics["axes"]["z"]["steady_state_error_m"]
+    return [
+        Check("5", "PD: z offset below the reference vs g(m/m̂ − 1)/kp",
+              f"{sse:.3f} m (theory {theory:.3f} m)", f"within {OFFSET_REL_TOL:.0%} of theory",
+              _rel(sse, theory) <= OFFSET_REL_TOL),
+        Check("5", "PID: z offset", f"{sse_i * 1000:.2f} mm",
+              f"|·| ≤ {INTEGRAL_OFFSET_TOL_M * 1000:.0f} mm", abs(sse_i) <= INTEGRAL_OFFSET_TOL_M),
+        *_mission_checks("5", "mass_low_pd", pd), *_mission_checks("5", "mass_low_pid", pid),
+    ]
+
+
+FIGURE_CHECKS: dict[int, Callable[[Mapping[str, Flight]], list[Check]]] = {
+    2: _fig2, 3: _fig3, 4: _fig4, 5: _fig5,
+}
+
+
+def figure_checks(figure: PaperFigure, flights: Mapping[str, Flight]) -> list[Check]:
+    """The figure's checks; all "not checked" when one of its flights is missing or did not
+    complete."""
+    broken = [r.key for r in figure.runs if r.key not in flights or not flights[r.key].complete]
+    if broken:
+        return [Check(str(figure.number), f"flight {k} did not complete", "incomplete",
+                      "a complete flight", None) for k in broken]
+    return FIGURE_CHECKS[figure.number](flights)
+
+
+def position_loops(flight: Flight) -> list[LoopId]:
+    """x, y, z identified from a whole flight: logged reference → logged output."""
+    design = flight.mission.controller.position
+    out = []
+    for axis in ("x", "y", "z"):
+        cols = flight.columns
+        hz, zeta = fit_second_order_to_input(cols["t"], cols[f"{axis}_ref"], cols[axis],
+                                             guess=(design.natural_frequency_hz * 0.8, 0.7))
+        out.append(LoopId(f"position {axis}", f"flight {flight.mission.name}",
+                          design.natural_frequency_hz, design.damping, hz, zeta))
+    return out
+
+
+def attitude_loops(mission: Mission, *, inertia_scale: float = 1.0,
+                   axes: tuple[int, ...] = (0, 1, 2)) -> list[LoopId]:
+    """The attitude loop's step experiment on the mission's controller; with inertia
+    estimates ``inertia_scale`` × the true ones the design is the √scale-shifted loop."""
+    d = mission.controller.attitude
+    k = math.sqrt(inertia_scale)
+    source = "attitude step experiment" + (f", inertia estimates {inertia_scale:g}×"
+                                           if inertia_scale != 1.0 else "")
+    out = []
+    for axis in axes:
+        hz, zeta = identify_attitude_loop(mission, axis, ATTITUDE_STEP_RAD[axis])
+        out.append(LoopId(f"attitude {EULER_AXES[axis]}", source, d.natural_frequency_hz * k,
+                          d.damping * k, hz, zeta))
+    return out
+
+
+def evaluate(flights: Mapping[str, Flight], figures: tuple[PaperFigure, ...] = FIGURES, *,
+             attitude_experiments: bool = True) -> PaperResult:
+    """Every check of ``figures`` on ``flights``, the identified loops and the theory's
+    figures."""
+    result = PaperResult()
+    for fig in figures:
+        result.checks += figure_checks(fig, flights)
+    steps = flights.get("steps")
+    if steps is not None and steps.complete:
+        result.loops += position_loops(steps)
+    if attitude_experiments and steps is not None:
+        result.loops += attitude_loops(steps.mission)
+    x3 = flights.get("inertia_x3")
+    if attitude_experiments and x3 is not None:
+        scale = x3.mission.controller.estimates.inertia_scale
+        if isinstance(scale, (int, float)):  # roll and pitch: the √k prediction holds there
+            result.loops += attitude_loops(x3.mission, inertia_scale=float(scale), axes=(0, 1))
+    pd = flights.get("mass_low_pd")
+    if pd is not None:
+        result.theory["fig5_pd_offset_m"] = pd_offset_theory_m(pd.mission)
+        if pd.complete:
+            result.theory["fig5_pd_offset_measured_m"] = (
+                pd.metrics["axes"]["z"]["steady_state_error_m"])
+    return result

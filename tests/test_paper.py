@@ -1,0 +1,135 @@
+"""``qfsitl paper``: Figs. 2-5 flown and written as report.html / report.md / summary.json,
+the page rendered in a real browser (Debian's headless Chromium, installed by scripts/test).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
+
+from qfsitl.compose.paper import FIGURES
+from tests.conftest import MISSIONS
+from tests.sitl import qfsitl
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                  "--no-first-run", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync", "--hide-scrollbars")
+
+
+def paper(out: Path, *extra: str, timeout: float = 900) -> subprocess.CompletedProcess:
+    return subprocess.run(qfsitl("paper", "--out", str(out), "--quiet", *extra),
+                          capture_output=True, text=True, timeout=timeout, check=False)
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
+    out = tmp_path_factory.mktemp("paper")
+    return out, paper(out)
+
+
+def test_every_figure_flown_checked_and_passed(report):
+    out, proc = report
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["all_passed"] is True and s["mode"] == "simulate"
+    assert [f["number"] for f in s["figures"]] == [2, 3, 4, 5]
+    for fig, spec in zip(s["figures"], FIGURES, strict=True):
+        assert set(fig["runs"]) == {r.key for r in spec.runs}
+        assert all(r["complete"] for r in fig["runs"].values())
+        assert fig["checks"] and all(c["passed"] is True for c in fig["checks"])
+        assert spec.caption in (out / "report.html").read_text(encoding="utf-8")
+    assert s["passed"] == s["total"] >= 25
+    # the theory's Fig. 5 offset beside the measured one (§V: ≈ 0.85 m for Table I)
+    assert s["theory"]["fig5_pd_offset_m"] == pytest.approx(0.85, abs=0.01)
+    assert s["theory"]["fig5_pd_offset_measured_m"] == pytest.approx(
+        s["theory"]["fig5_pd_offset_m"], rel=0.05)
+    # design beside identified: both loops of §V, and the ×3 inertia prediction
+    loops = {(lp["loop"], lp["source"]): lp for lp in s["loops"]}
+    assert loops[("position x", "flight fig2-steps")]["design_hz"] == 0.27
+    assert loops[("attitude phi", "attitude step experiment")]["design_zeta"] == 1.0
+    x3 = loops[("attitude phi", "attitude step experiment, inertia estimates 3×")]
+    assert x3["design_hz"] == pytest.approx(4.24 * 3**0.5)
+    assert all(lp["passed"] is True for lp in s["loops"])
+    assert s["seeds"]["steps"] == 0 and s["versions"]["qfsitl"]
+    assert "33 of 33 checks pass" in proc.stdout or f"{s['total']} of {s['total']}" in proc.stdout
+
+
+def test_markdown_has_every_figure_and_its_images(report):
+    out, _ = report
+    md = (out / "report.md").read_text(encoding="utf-8")
+    for spec in FIGURES:
+        assert f"## Fig. {spec.number}" in md
+    links = [line.split("](")[1].rstrip(")") for line in md.splitlines() if line.startswith("![")]
+    assert len(links) >= 4 and all((out / link).is_file() for link in links)
+
+
+def test_html_is_self_contained(report):
+    out, _ = report
+    page = (out / "report.html").read_text(encoding="utf-8")
+    assert page.count("src='data:image/png;base64,") >= 5
+    assert "src='http" not in page and "src=\"http" not in page and "<link" not in page
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no chromium (scripts/test installs Debian's "
+                                              "chromium when it runs as root with apt)")
+def test_report_renders_in_headless_chromium(report, tmp_path):
+    out, _ = report
+    url = (out / "report.html").resolve().as_uri()
+    dom = subprocess.run([CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'u1'}",
+                          "--dump-dom", url], capture_output=True, text=True, timeout=120,
+                         check=False).stdout
+    total = dom.count("<img ")
+    assert total >= 5
+    # the page's own load handler counted the images the browser decoded
+    assert f'data-loaded="{total}" data-total="{total}"' in dom, dom[:2000]
+    shot = tmp_path / "report.png"
+    subprocess.run([CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'u2'}",
+                    "--window-size=1200,2400", f"--screenshot={shot}", url],
+                   capture_output=True, timeout=120, check=False)
+    img = mpimg.imread(shot)[..., :3]
+    assert img.shape[0] == 2400 and img.shape[1] == 1200
+    ink = np.mean(np.any(img < 0.9, axis=-1))  # fraction of pixels that are not white
+    assert ink > 0.05, f"page looks blank: {ink:.1%} of pixels drawn"
+    assert np.std(img) > 0.05
+
+
+def test_a_failing_tolerance_fails_the_report(tmp_path):
+    missions = tmp_path / "missions"
+    shutil.copytree(MISSIONS, missions)
+    x3 = missions / "inertia_x3.yaml"  # 20 s: the x and y steps, with a tolerance too tight
+    text = x3.read_text().replace("rms_fraction: 0.04", "rms_fraction: 0.001")
+    x3.write_text(text.replace("duration_s: 60", "duration_s: 20"))
+    proc = paper(tmp_path / "out", "--figures", "4", "--missions", str(missions))
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    failed = [c["name"] for c in s["figures"][0]["checks"] if c["passed"] is False]
+    assert failed and all("RMS / max" in name for name in failed)
+    assert "CHECKS FAILED" in (tmp_path / "out" / "report.html").read_text(encoding="utf-8")
+
+
+def test_bad_input_exits_2(tmp_path):
+    assert paper(tmp_path / "a", "--figures", "7").returncode == 2
+    broken = tmp_path / "missions"
+    shutil.copytree(MISSIONS, broken)
+    (broken / "inertia_x3.yaml").write_text("name: x\nduration_s: -1\n")
+    proc = paper(tmp_path / "b", "--figures", "4", "--missions", str(broken))
+    assert proc.returncode == 2 and "inertia_x3.yaml" in proc.stdout
+
+
+def test_sitl_flies_through_the_processes(tmp_path):
+    proc = paper(tmp_path, "--sitl", "--figures", "5")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["mode"].startswith("the vehicle and offboard processes")
+    fig5 = s["figures"][0]
+    assert all(c["passed"] is True for c in fig5["checks"])
+    assert (tmp_path / "runs" / "mass_low_pd" / "vehicle.log").is_file()  # a real vehicle flew
+    assert s["theory"]["fig5_pd_offset_measured_m"] == pytest.approx(
+        s["theory"]["fig5_pd_offset_m"], rel=0.05)
