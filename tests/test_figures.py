@@ -1,7 +1,9 @@
 """The paper's Figs. 2-5 as acceptance tests of the in-process closed loop (``simulate``).
 
 Tolerances: Fig. 2 as the issue states (RMS ≤ 2 %, max ≤ 8 % of the step); Fig. 5 from the
-error equation of §V: with PD the altitude settles g(m/m̂ - 1)/kp below the reference.
+error equation of §V: with PD the altitude settles g(m/m̂ - 1)/kp below the reference. The
+other tolerances are the ones ``qfsitl paper`` reports (``qfsitl.compose.paper``, where each
+is explained).
 """
 
 from __future__ import annotations
@@ -13,6 +15,14 @@ import pytest
 
 from qfsitl.compose.blocks import controller_config
 from qfsitl.compose.closed_loop import simulate
+from qfsitl.compose.paper import (
+    INTEGRAL_OFFSET_TOL_M,
+    NO_COMPENSATOR_FACTOR,
+    OFFSET_REL_TOL,
+    SCALING_TOL,
+    STABLE_TILT_RAD,
+    YAW_SETTLED_TOL_RAD,
+)
 from qfsitl.control.gains import position_gains
 from qfsitl.mission import load_mission
 from qfsitl.mission.schema import Controller
@@ -35,13 +45,14 @@ def test_fig2_actual_follows_ideal(fly, axis):
 def test_fig2_yaw_reaches_sixty_degrees(fly):
     cols = fly("steps").columns
     late = cols["t"] > 8.0
-    assert np.allclose(cols["psi"][late & (cols["t"] < 10)], math.radians(60), atol=0.01)
+    assert np.allclose(cols["psi"][late & (cols["t"] < 10)], math.radians(60),
+                       atol=YAW_SETTLED_TOL_RAD)
 
 
 def test_fig2_without_yaw_compensator_is_ten_times_worse(fly):
     with_comp = horizontal_rms(fly("steps").columns)
     without = horizontal_rms(fly("steps_no_yaw_compensation").columns)
-    assert without >= 10.0 * with_comp
+    assert without >= NO_COMPENSATOR_FACTOR * with_comp
 
 
 def test_fig3_responses_scale_with_amplitude(fly):
@@ -50,7 +61,7 @@ def test_fig3_responses_scale_with_amplitude(fly):
     for axis, a_small, a_large in (("x", 0.5, 5.0), ("y", 0.5, 5.0), ("z", 0.5, 5.0)):
         ns = (small[axis] - small[axis][0]) / a_small
         nl = (large[axis] - large[axis][0]) / a_large
-        assert np.max(np.abs(ns - nl)) <= 0.03, axis
+        assert np.max(np.abs(ns - nl)) <= SCALING_TOL, axis
     for name in ("steps_small", "steps_large"):
         for axis in "xyz":
             assert fly(name).metrics["axes"][axis]["max_fraction"] <= 0.08
@@ -61,7 +72,8 @@ def test_fig4_inertia_overestimated_three_times(fly):
     for axis in "xyz":
         assert metrics["axes"][axis]["rms_fraction"] <= 0.04
     cols = fly("inertia_x3").columns
-    assert np.max(np.abs(cols["phi"])) < 0.5 and np.max(np.abs(cols["theta"])) < 0.5  # stable
+    tilt = max(np.max(np.abs(cols["phi"])), np.max(np.abs(cols["theta"])))
+    assert tilt < STABLE_TILT_RAD  # stable
 
 
 def test_fig5_pd_offset_matches_the_error_equation(fly):
@@ -71,12 +83,12 @@ def test_fig5_pd_offset_matches_the_error_equation(fly):
     expected = 9.81 * (1.0 / scale - 1.0) / kp  # g (m/m̂ - 1) / kp ≈ 0.85 m
     assert expected == pytest.approx(0.85, abs=0.01)
     sse = fly("mass_low_pd").metrics["axes"]["z"]["steady_state_error_m"]
-    assert sse == pytest.approx(expected, rel=0.05)
+    assert sse == pytest.approx(expected, rel=OFFSET_REL_TOL)
 
 
 def test_fig5_integral_removes_the_offset(fly):
     sse = fly("mass_low_pid").metrics["axes"]["z"]["steady_state_error_m"]
-    assert abs(sse) <= 1e-3
+    assert abs(sse) <= INTEGRAL_OFFSET_TOL_M
 
 
 def test_smooth_trajectory_is_tracked_with_feedforward(fly):
