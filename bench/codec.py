@@ -1,67 +1,80 @@
-"""pymavlink's pack and parse cost per frame for the hot-path messages.
+"""Pack and parse cost per frame of the lockstep's messages: pymavlink beside the lean path.
 
-Run: ``.venv/bin/python bench/codec.py [N]``.
+Run: ``.venv/bin/python bench/codec.py [N]``. Rounds alternate between the two, so a load
+on the machine hits both alike; the ratio is the figure to read.
 """
 
 from __future__ import annotations
 
+import math
+import statistics
 import sys
 import time
 from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from qfsitl.mavlink import lean
 from qfsitl.mavlink.codec import MavCodec
 
-MAVLinkMessage = mavlink.MAVLink_message
+COV = [math.nan] + [0.0] * 20
+NED = mavlink.MAV_FRAME_LOCAL_NED
 
 
-def _sample_messages() -> list[MAVLinkMessage]:
-    """The two hot-path messages of the vehicle <-> offboard link."""
-    hil_state = mavlink.MAVLink_hil_state_quaternion_message(
-        1_234_567, [0.99, 0.01, -0.02, 0.1], 0.1, -0.2, 0.3,
-        473977420, 85455940, 498000, 120, -35, -10, 0, 125, 12, -3, -1000,
-    )  # fmt: skip
-    actuators = mavlink.MAVLink_hil_actuator_controls_message(
-        1_234_567, [0.51, 0.52, 0.49, 0.5] + [0.0] * 12, 0, 0
-    )
-    return [hil_state, actuators]
+def _messages() -> dict[str, mavlink.MAVLink_message]:
+    return {
+        "ODOMETRY": mavlink.MAVLink_odometry_message(
+            1_234_567, NED, NED, 1.0, -2.0, -3.0, [0.99, 0.01, -0.02, 0.1], 0.1, 0.2, -0.3,
+            0.01, 0.02, 0.5, COV, COV, 0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100),
+        "HIL_STATE_QUATERNION": mavlink.MAVLink_hil_state_quaternion_message(
+            1_234_567, [0.99, 0.01, -0.02, 0.1], 0.1, -0.2, 0.3,
+            473977420, 85455940, 498000, 120, -35, -10, 0, 125, 12, -3, -1000),
+        "HIL_ACTUATOR_CONTROLS": mavlink.MAVLink_hil_actuator_controls_message(
+            1_234_567, [0.51, 0.52, 0.49, 0.5] + [0.0] * 12, 128, 0),
+    }
 
 
-def bench_codec(n: int = 5000, out: Callable[[str], None] | None = print) -> dict[str, float]:
-    """Measure pack and parse cost per frame [us] for the hot-path messages.
+def _time_us(fn: Callable[[], object], n: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return (time.perf_counter() - t0) / n * 1e6
 
-    Returns ``{"pack_us": ..., "parse_us": ..., "parse2_us": ...}`` where ``parse2_us`` is the
-    cost per frame when two frames share a datagram. Prints a line unless ``out`` is None.
-    """
+
+def bench_one(msg: mavlink.MAVLink_message, n: int, rounds: int) -> dict[str, float]:
+    """Median µs per frame of one message: pack and parse, pymavlink and lean."""
+    layout = lean.LAYOUTS[msg.id]
+    mav = mavlink.MAVLink(None, 1, 1)
+    frame = msg.pack(mav)
+    values = lean.message_values(layout, msg)
     codec = MavCodec()
-    msgs = _sample_messages()
-    t0 = time.perf_counter()
-    frames: list[bytes] = []
-    for i in range(n):
-        frames.append(codec.pack(msgs[i & 1]))
-    pack_us = (time.perf_counter() - t0) / n * 1e6
-    rx = MavCodec()
-    t0 = time.perf_counter()
-    for f in frames:
-        rx.decode(f)
-    parse_us = (time.perf_counter() - t0) / n * 1e6
-    pairs = [frames[i] + frames[i + 1] for i in range(0, n - 1, 2)]
-    t0 = time.perf_counter()
-    for p in pairs:
-        rx.decode(p)
-    parse2_us = (time.perf_counter() - t0) / (2 * len(pairs)) * 1e6
-    if rx.counters["decoded"] != n + 2 * len(pairs):
-        raise RuntimeError(f"bench decode lost frames: {rx.counters}")
-    result = {"pack_us": pack_us, "parse_us": parse_us, "parse2_us": parse2_us}
-    if out is not None:
-        out(
-            f"pymavlink codec, {n} frames: pack {pack_us:.1f} us/frame, "
-            f"parse {parse_us:.1f} us/frame (1 per datagram), "
-            f"{parse2_us:.1f} us/frame (2 per datagram)"
-        )
-    return result
+    cases: dict[str, Callable[[], object]] = {
+        "pack_pymavlink": lambda: msg.pack(mav),
+        "pack_lean": lambda: lean.pack(mav, layout, *values),
+        "parse_pymavlink": lambda: codec._decode_pymavlink(frame),
+        "parse_lean": lambda: codec.decode(frame),
+    }
+    samples: dict[str, list[float]] = {k: [] for k in cases}
+    for _ in range(rounds):
+        for k, fn in cases.items():
+            samples[k].append(_time_us(fn, n))
+    return {k: statistics.median(v) for k, v in samples.items()}
+
+
+def bench(n: int = 3000, rounds: int = 5) -> dict[str, dict[str, float]]:
+    """Median µs per frame, per message: pack and parse, pymavlink and lean."""
+    return {name: bench_one(msg, n, rounds) for name, msg in _messages().items()}
+
+
+def main(n: int) -> None:
+    """Print the table."""
+    print(f"{'message':<24}{'pack pymavlink':>15}{'pack lean':>11}{'ratio':>7}"
+          f"{'parse pymavlink':>17}{'parse lean':>12}{'ratio':>7}   (µs per frame, medians)")
+    for name, r in bench(n).items():
+        print(f"{name:<24}{r['pack_pymavlink']:>15.1f}{r['pack_lean']:>11.1f}"
+              f"{r['pack_pymavlink'] / r['pack_lean']:>6.1f}×{r['parse_pymavlink']:>17.1f}"
+              f"{r['parse_lean']:>12.1f}{r['parse_pymavlink'] / r['parse_lean']:>6.1f}×")
 
 
 if __name__ == "__main__":
-    bench_codec(int(sys.argv[1]) if len(sys.argv) > 1 else 5000)
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 3000)

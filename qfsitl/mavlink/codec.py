@@ -23,6 +23,7 @@ from collections.abc import Iterable
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID
+from qfsitl.mavlink.lean import parse_frames
 
 MAVLinkMessage = mavlink.MAVLink_message
 
@@ -80,17 +81,29 @@ class MavCodec:
     # --- decoding ------------------------------------------------------------------------
 
     def decode(self, datagram: bytes) -> list[MAVLinkMessage]:
-        """Parse one datagram into its valid messages; never raises, counts every outcome."""
+        """Parse one datagram into its valid messages; never raises, counts every outcome.
+
+        The lockstep's per-period ids are decoded by :mod:`qfsitl.mavlink.lean` (same
+        fields, byte-for-byte the same acceptance); every other frame by pymavlink.
+        """
         c = self.counters
         c["received"] += 1
         c["bytes"] += len(datagram)
         if not datagram:
             c["empty"] += 1
             return []
+        out = parse_frames(datagram, self._decode_pymavlink,
+                           verify_signatures=self._rx.signing.secret_key is not None)
+        c["decoded"] += len(out)
+        return out
+
+    def _decode_pymavlink(self, chunk: bytes) -> list[MAVLinkMessage]:
+        """pymavlink's parse of ``chunk`` (frames of one datagram), outcomes counted."""
+        c = self.counters
         rx = self._rx
         out: list[MAVLinkMessage] = []
         try:
-            msgs = rx.parse_buffer(datagram)
+            msgs = rx.parse_buffer(chunk)
         except Exception:
             c["malformed"] += 1
             self._reset_rx()
@@ -111,7 +124,6 @@ class MavCodec:
         if rx.buf_len() > 0:
             c["truncated"] += 1
             self._reset_rx()
-        c["decoded"] += len(out)
         return out
 
     def _reset_rx(self) -> None:

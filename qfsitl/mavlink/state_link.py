@@ -23,8 +23,8 @@ Commands (offboard -> vehicle):
 - ``SET_ATTITUDE_TARGET``: quaternion NED <- FRD, body rates FRD, ``thrust = U1 / U1_max``
   with U1_max = 4 b Ω_max² (0..1); ``time_boot_ms`` echoes the state; ``type_mask`` honoured.
 
-Messages are preconstructed and refilled in place: nothing is allocated per period that
-can be hoisted.
+Every per-period frame is packed by :mod:`qfsitl.mavlink.lean` (byte-identical to
+pymavlink's, tested against it), values given in the wire order pymavlink defines.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from qfsitl.mavlink import lean
 from qfsitl.mavlink.frames import (
     DEFAULT_HOME,
     Home,
@@ -49,6 +50,7 @@ from qfsitl.mavlink.frames import (
 from qfsitl.mavlink.gcs_messages import empty_hil_state_quaternion, fill_hil_state_quaternion
 
 _UNKNOWN_COV = [math.nan] + [0.0] * 20  # MAVLink: NaN first element = unknown
+_UNUSED_CONTROLS = (0.0,) * 12  # HIL_ACTUATOR_CONTROLS.controls[4:16]
 MOCAP = mavlink.MAV_ESTIMATOR_TYPE_MOCAP
 AUTOPILOT = mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT
 ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
@@ -74,54 +76,42 @@ class StateSample(NamedTuple):
     omega_body_rad_s: tuple[float, float, float]
 
 
-def _odometry(estimator_type: int) -> mavlink.MAVLink_odometry_message:
-    ned = mavlink.MAV_FRAME_LOCAL_NED
-    return mavlink.MAVLink_odometry_message(
-        0, ned, ned, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-        _UNKNOWN_COV, _UNKNOWN_COV, 0, estimator_type, 100)
+_NED = mavlink.MAV_FRAME_LOCAL_NED
+_QUALITY = 100  # ODOMETRY.quality: 0 = invalid, 100 = best
 
 
 class StateEncoder:
-    """Packs the state datagram (three frames) with preconstructed messages."""
+    """Packs the state datagrams (estimate; truth as two frames) for one link."""
 
     def __init__(self, mav: mavlink.MAVLink, home: Home = DEFAULT_HOME) -> None:
         self.mav = mav
         self.home = home
         self._hil = empty_hil_state_quaternion()
-        self._est = _odometry(AUTOPILOT)
-        self._true = _odometry(MOCAP)
 
-    @staticmethod
-    def _fill_odometry(msg: mavlink.MAVLink_odometry_message, t_us: int, s: StateSample
-                       ) -> None:
-        msg.time_usec = t_us
-        msg.x, msg.y, msg.z = pos_nwu_to_ned(s.pos_m)
-        msg.q = list(quat_nwu_flu_to_ned_frd(s.quat_wxyz))
-        msg.vx, msg.vy, msg.vz = vel_nwu_to_ned(s.vel_m_s)
-        msg.rollspeed, msg.pitchspeed, msg.yawspeed = rates_flu_to_frd(s.omega_body_rad_s)
+    def _odometry_frame(self, t_us: int, s: StateSample, estimator_type: int) -> bytes:
+        """ODOMETRY in wire order: time, x y z, q, vx vy vz, rates, covariances, frame ids,
+        reset counter, estimator type, quality."""
+        x, y, z = pos_nwu_to_ned(s.pos_m)
+        q = quat_nwu_flu_to_ned_frd(s.quat_wxyz)
+        vx, vy, vz = vel_nwu_to_ned(s.vel_m_s)
+        p, qr, r = rates_flu_to_frd(s.omega_body_rad_s)
+        return lean.pack(self.mav, lean.ODOMETRY, t_us, x, y, z, q[0], q[1], q[2], q[3],
+                         vx, vy, vz, p, qr, r, *_UNKNOWN_COV, *_UNKNOWN_COV, _NED, _NED, 0,
+                         estimator_type, _QUALITY)
 
     def encode_estimate(self, t_s: float, estimate: StateSample) -> bytes:
         """Datagram 1: what the controller sees at simulated time ``t_s``."""
-        self._fill_odometry(self._est, round(t_s * 1e6), estimate)
-        return _pack(self.mav, self._est)
+        return self._odometry_frame(round(t_s * 1e6), estimate, AUTOPILOT)
 
     def encode_truth(self, t_s: float, truth: StateSample,
                      specific_force_flu_m_s2: tuple[float, float, float]) -> bytes:
         """Datagram 2: the true state at simulated time ``t_s``."""
         t_us = round(t_s * 1e6)
-        mav = self.mav
         h = self._hil
         fill_hil_state_quaternion(h, t_us, truth.pos_m, truth.vel_m_s, truth.quat_wxyz,
                                   truth.omega_body_rad_s, specific_force_flu_m_s2, self.home)
-        self._fill_odometry(self._true, t_us, truth)
-        return _pack(mav, h) + _pack(mav, self._true)
-
-
-def _pack(mav: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
-    """One frame with the link's running sequence number."""
-    buf = msg.pack(mav)
-    mav.seq = (mav.seq + 1) & 0xFF
-    return buf
+        return (lean.pack_message(self.mav, lean.HIL_STATE_QUATERNION, h)
+                + self._odometry_frame(t_us, truth, MOCAP))
 
 
 def state_from_odometry(msg: mavlink.MAVLink_odometry_message) -> StateSample:
@@ -140,18 +130,15 @@ class ActuatorEncoder:
     def __init__(self, mav: mavlink.MAVLink, omega_max_rad_s: float) -> None:
         self.mav = mav
         self.scale = 1.0 / omega_max_rad_s
-        self._msg = mavlink.MAVLink_hil_actuator_controls_message(0, [0.0] * 16, 0, 0)
 
     def encode(self, t_us: int, omega_cmd_rad_s: tuple[float, ...], armed: bool) -> bytes:
         """The command answering the state stamped ``t_us``."""
-        m = self._msg
-        m.time_usec = t_us
         k = self.scale
-        c = m.controls
-        c[0], c[1], c[2], c[3] = (omega_cmd_rad_s[0] * k, omega_cmd_rad_s[1] * k,
-                                  omega_cmd_rad_s[2] * k, omega_cmd_rad_s[3] * k)
-        m.mode = ARMED_FLAG if armed else 0
-        return _pack(self.mav, m)
+        # wire order: time_usec, flags, controls[16], mode
+        return lean.pack(self.mav, lean.HIL_ACTUATOR_CONTROLS, t_us, 0,
+                         omega_cmd_rad_s[0] * k, omega_cmd_rad_s[1] * k,
+                         omega_cmd_rad_s[2] * k, omega_cmd_rad_s[3] * k, *_UNUSED_CONTROLS,
+                         ARMED_FLAG if armed else 0)
 
 
 class AttitudeTargetEncoder:
@@ -161,16 +148,15 @@ class AttitudeTargetEncoder:
                  target_component: int = 1) -> None:
         self.mav = mav
         self.scale = 1.0 / u1_max_n
-        self._msg = mavlink.MAVLink_set_attitude_target_message(
-            0, target_system, target_component,
-            IGNORE_ROLL_RATE | IGNORE_PITCH_RATE | IGNORE_YAW_RATE, [1.0, 0.0, 0.0, 0.0],
-            0.0, 0.0, 0.0, 0.0)
+        self.target_system = target_system
+        self.target_component = target_component
+        self.type_mask = IGNORE_ROLL_RATE | IGNORE_PITCH_RATE | IGNORE_YAW_RATE
 
     def encode(self, t_us: int, q_nwu_flu: tuple[float, float, float, float], u1_n: float
                ) -> bytes:
         """Attitude (body FLU -> NWU) and thrust U1 (N) for the state stamped ``t_us``."""
-        m = self._msg
-        m.time_boot_ms = t_us // 1000
-        m.q = list(quat_nwu_flu_to_ned_frd(q_nwu_flu))
-        m.thrust = u1_n * self.scale
-        return _pack(self.mav, m)
+        q = quat_nwu_flu_to_ned_frd(q_nwu_flu)
+        # wire order: time_boot_ms, q, body rates, thrust, target system/component, type_mask
+        return lean.pack(self.mav, lean.SET_ATTITUDE_TARGET, t_us // 1000, q[0], q[1], q[2],
+                         q[3], 0.0, 0.0, 0.0, u1_n * self.scale, self.target_system,
+                         self.target_component, self.type_mask)

@@ -1,0 +1,203 @@
+"""A lean MAVLink 2 path for the lockstep's per-period messages, byte-identical to pymavlink.
+
+pymavlink builds a header object, a message object and a CRC object per frame, which costs
+tens of µs per message in pure Python. The lockstep sends three messages per period
+(the estimate and the truth as ``ODOMETRY``/``HIL_STATE_QUATERNION``, the command as
+``HIL_ACTUATOR_CONTROLS`` or ``SET_ATTITUDE_TARGET``), so for those few ids this module packs
+and parses the wire format directly:
+
+- the layout of each message (field order on the wire, struct format, CRC extra, id) is
+  *derived* from pymavlink's generated class (:class:`Layout`), never written down again;
+- framing follows pymavlink's ``MAVLink_message._pack``: MAVLink 2 header, trailing zero
+  bytes of the payload truncated (at least one kept), CRC-16/MCRF4XX over header and payload
+  plus the CRC extra, and the 13-byte signature when the link signs (same key, link id and
+  timestamp handling). The sequence number and signing state are the link's own
+  ``pymavlink`` ``MAVLink`` object, so lean and pymavlink frames interleave on one link;
+- :func:`parse_frames` splits a datagram and decodes the lean ids itself. Anything else —
+  another id, a signed frame, a receiver that checks signatures, a bad CRC or length,
+  MAVLink 1 — is handed to the caller's fallback (pymavlink's codec, with its counters),
+  so the lean path never decides anything pymavlink would decide differently.
+
+``tests/test_mavlink_lean.py`` checks every frame against pymavlink both ways.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+try:  # the same CRC pymavlink uses when fastcrc is installed
+    from fastcrc import crc16 as _crc16
+
+    def crc_mcrf4xx(data: bytes) -> int:
+        """CRC-16/MCRF4XX (MAVLink's X.25) of ``data``."""
+        return _crc16.mcrf4xx(data)
+except ImportError:  # pragma: no cover - fastcrc is a dependency
+    from pymavlink.generator.mavcrc import x25crc
+
+    def crc_mcrf4xx(data: bytes) -> int:
+        """CRC-16/MCRF4XX (MAVLink's X.25) of ``data``."""
+        return x25crc(data).crc
+
+MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
+HEADER_LEN = 10
+SIGNATURE_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+IFLAG_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
+_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_SIGN_STAMP = struct.Struct("<BQ")
+
+
+class Layout:
+    """Wire layout of one message, derived from its pymavlink class."""
+
+    def __init__(self, cls: type[mavlink.MAVLink_message]) -> None:
+        self.cls = cls
+        self.msgid: int = cls.id
+        self.name: str = cls.msgname
+        self.crc_extra: int = cls.crc_extra
+        self.struct: struct.Struct = cls.unpacker
+        self.wire_fields: tuple[str, ...] = tuple(cls.ordered_fieldnames)
+        self.array_lengths: tuple[int, ...] = tuple(cls.array_lengths)
+        self.size: int = cls.unpacker.size
+        self.crc_extra_byte: bytes = bytes((cls.crc_extra,))
+
+    def fields(self, values: Sequence[Any]) -> dict[str, Any]:
+        """Field name → value (arrays as lists) of an unpacked wire tuple."""
+        out: dict[str, Any] = {}
+        i = 0
+        for name, n in zip(self.wire_fields, self.array_lengths, strict=True):
+            if n:
+                out[name] = list(values[i:i + n])
+                i += n
+            else:
+                out[name] = values[i]
+                i += 1
+        return out
+
+
+ODOMETRY = Layout(mavlink.MAVLink_odometry_message)
+HIL_STATE_QUATERNION = Layout(mavlink.MAVLink_hil_state_quaternion_message)
+HIL_ACTUATOR_CONTROLS = Layout(mavlink.MAVLink_hil_actuator_controls_message)
+SET_ATTITUDE_TARGET = Layout(mavlink.MAVLink_set_attitude_target_message)
+LAYOUTS: dict[int, Layout] = {lay.msgid: lay for lay in
+                              (ODOMETRY, HIL_STATE_QUATERNION, HIL_ACTUATOR_CONTROLS,
+                               SET_ATTITUDE_TARGET)}
+
+
+def frame(mav: mavlink.MAVLink, layout: Layout, payload: bytes) -> bytes:
+    """One MAVLink 2 frame of ``payload`` (the full wire payload of ``layout``) from the
+    link ``mav``: its ids, its sequence number (advanced) and its signing."""
+    plen = len(payload)
+    while plen > 1 and payload[plen - 1] == 0:
+        plen -= 1
+    signing = mav.signing
+    signed = signing.sign_outgoing
+    msgid = layout.msgid
+    head = _HEADER.pack(MAGIC_V2, plen, IFLAG_SIGNED if signed else 0, 0, mav.seq,
+                        mav.srcSystem, mav.srcComponent, msgid & 0xFFFF, msgid >> 16)
+    body = head[1:] + payload[:plen]
+    crc = crc_mcrf4xx(body + layout.crc_extra_byte)
+    buf = head[:1] + body + _CRC.pack(crc)
+    mav.seq = (mav.seq + 1) & 0xFF
+    if signed:
+        buf += _SIGN_STAMP.pack(signing.link_id, signing.timestamp)[:7]
+        buf += hashlib.sha256(signing.secret_key + buf).digest()[:6]
+        signing.timestamp += 1
+    return buf
+
+
+def pack(mav: mavlink.MAVLink, layout: Layout, *wire_values: Any) -> bytes:
+    """Frame of ``layout`` with its fields given flat, in wire order (arrays expanded)."""
+    return frame(mav, layout, layout.struct.pack(*wire_values))
+
+
+def message_values(layout: Layout, msg: Any) -> list[Any]:
+    """The wire-order values of a pymavlink-style message object (arrays expanded)."""
+    out: list[Any] = []
+    for name, n in zip(layout.wire_fields, layout.array_lengths, strict=True):
+        if n:
+            out += getattr(msg, name)
+        else:
+            out.append(getattr(msg, name))
+    return out
+
+
+def pack_message(mav: mavlink.MAVLink, layout: Layout, msg: Any) -> bytes:
+    """Frame of a filled message object of ``layout``'s type: what ``msg.pack(mav)`` gives."""
+    return frame(mav, layout, layout.struct.pack(*message_values(layout, msg)))
+
+
+class LeanMessage:
+    """A decoded lean frame: the pymavlink message's fields as attributes (arrays as lists)
+    and the accessors the handlers use (``get_type``, ``get_srcSystem``, …)."""
+
+    def __init__(self, layout: Layout, values: Sequence[Any], src: tuple[int, int],
+                 seq: int) -> None:
+        self._layout = layout
+        self._src = src
+        self._seq = seq
+        self.__dict__.update(layout.fields(values))
+
+    def get_type(self) -> str:
+        """The message name, as pymavlink's."""
+        return self._layout.name
+
+    def get_msgId(self) -> int:
+        """The message id."""
+        return self._layout.msgid
+
+    def get_srcSystem(self) -> int:
+        """Sender's system id."""
+        return self._src[0]
+
+    def get_srcComponent(self) -> int:
+        """Sender's component id."""
+        return self._src[1]
+
+    def get_seq(self) -> int:
+        """Sequence number of the frame."""
+        return self._seq
+
+
+def parse_frames(datagram: bytes, fallback: Callable[[bytes], list[Any]], *,
+                 verify_signatures: bool = False) -> list[Any]:
+    """Messages of one datagram: lean ids decoded here, every other frame (and anything not
+    plainly valid) passed to ``fallback`` — e.g. ``MavCodec.decode`` — as its own bytes.
+
+    With ``verify_signatures`` (the receiver checks signing) everything goes to
+    ``fallback``, whose signing policy then applies to every frame.
+    """
+    if verify_signatures:
+        return fallback(datagram)
+    out: list[Any] = []
+    n = len(datagram)
+    i = 0
+    while i < n:
+        if datagram[i] != MAGIC_V2 or n - i < HEADER_LEN + 2:
+            return out + fallback(datagram[i:])
+        _, plen, iflags, _, seq, sysid, compid, lo, hi = _HEADER.unpack_from(datagram, i)
+        end = i + HEADER_LEN + plen + 2 + (SIGNATURE_LEN if iflags & IFLAG_SIGNED else 0)
+        layout = LAYOUTS.get(lo | (hi << 16))
+        if end > n or layout is None or iflags != 0 or plen > layout.size:
+            if end > n:
+                return out + fallback(datagram[i:])
+            out += fallback(datagram[i:end])
+            i = end
+            continue
+        body_end = i + HEADER_LEN + plen
+        crc = crc_mcrf4xx(datagram[i + 1:body_end] + layout.crc_extra_byte)
+        if crc != _CRC.unpack_from(datagram, body_end)[0]:
+            out += fallback(datagram[i:end])  # counted there as a bad CRC
+            i = end
+            continue
+        payload = datagram[i + HEADER_LEN:body_end]
+        if plen < layout.size:
+            payload += bytes(layout.size - plen)
+        out.append(LeanMessage(layout, layout.struct.unpack(payload), (sysid, compid), seq))
+        i = end
+    return out

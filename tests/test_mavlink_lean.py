@@ -1,0 +1,188 @@
+"""The lean lockstep codec against pymavlink, both ways: byte-identical frames (header,
+zero-truncation, CRC extra, sequence, signing) and the same fields decoded."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from qfsitl.mavlink import lean
+from qfsitl.mavlink.codec import MavCodec
+
+KEY = bytes(range(32))
+
+
+def random_message(layout: lean.Layout, rng: random.Random) -> mavlink.MAVLink_message:
+    """A message of ``layout`` with random field values of the right types (arrays too),
+    some fields zero so that truncation matters."""
+    values = []
+    fmt = layout.struct.format.lstrip("<")
+    kinds = []
+    i = 0
+    while i < len(fmt):  # expand "4f" etc. into one kind per wire value
+        j = i
+        while fmt[j].isdigit():
+            j += 1
+        count = int(fmt[i:j]) if j > i else 1
+        kinds += [fmt[j]] * count
+        i = j + 1
+    limits = {"B": (0, 255), "b": (-128, 127), "H": (0, 65535), "h": (-32768, 32767),
+              "I": (0, 2**32 - 1), "i": (-(2**31), 2**31 - 1), "Q": (0, 2**64 - 1)}
+    for k in kinds:
+        if rng.random() < 0.3:
+            values.append(0.0 if k in "fd" else 0)
+        elif k in "fd":
+            values.append(rng.choice([rng.uniform(-1e3, 1e3), math.nan, math.inf, -0.0]))
+        else:
+            values.append(rng.randint(*limits[k]))
+    raw = layout.struct.pack(*values)
+    msg = layout.cls.__new__(layout.cls)
+    mavlink.MAVLink_message.__init__(msg, layout.msgid, layout.name)
+    for name, value in layout.fields(layout.struct.unpack(raw)).items():
+        setattr(msg, name, value)
+    return msg, values
+
+
+def link(sign: bool) -> mavlink.MAVLink:
+    mav = mavlink.MAVLink(None, srcSystem=7, srcComponent=42)
+    if sign:
+        mav.signing.secret_key = KEY
+        mav.signing.link_id = 3
+        mav.signing.timestamp = 123456789
+        mav.signing.sign_outgoing = True
+    return mav
+
+
+@pytest.mark.parametrize("sign", [False, True])
+@pytest.mark.parametrize("layout", list(lean.LAYOUTS.values()), ids=lambda lay: lay.name)
+def test_pack_is_byte_identical_to_pymavlink(layout, sign):
+    rng = random.Random(layout.msgid)
+    ours, theirs = link(sign), link(sign)
+    ours.seq = theirs.seq = 250  # the sequence wraps inside the loop
+    for _ in range(50):
+        msg, values = random_message(layout, rng)
+        expected = msg.pack(theirs)
+        theirs.seq = (theirs.seq + 1) & 0xFF
+        assert lean.pack(ours, layout, *values) == expected
+        assert ours.seq == theirs.seq
+        assert ours.signing.timestamp == theirs.signing.timestamp
+
+
+@pytest.mark.parametrize("layout", list(lean.LAYOUTS.values()), ids=lambda lay: lay.name)
+def test_parse_gives_pymavlink_fields(layout):
+    rng = random.Random(1000 + layout.msgid)
+    sender = link(False)
+    frames = []
+    for _ in range(30):
+        msg, _ = random_message(layout, rng)
+        frames.append(msg.pack(sender))
+        sender.seq = (sender.seq + 1) & 0xFF
+    datagram = b"".join(frames)
+    reference = mavlink.MAVLink(None)
+    theirs = reference.parse_buffer(datagram)
+    ours = lean.parse_frames(datagram, lambda chunk: pytest.fail("fallback used"))
+    assert len(ours) == len(theirs) == 30
+    for a, b in zip(ours, theirs, strict=True):
+        assert isinstance(a, lean.LeanMessage)
+        assert a.get_type() == b.get_type() and a.get_msgId() == b.get_msgId()
+        assert (a.get_srcSystem(), a.get_srcComponent(), a.get_seq()) == (
+            b.get_srcSystem(), b.get_srcComponent(), b.get_seq())
+        for name in layout.wire_fields:
+            va, vb = getattr(a, name), getattr(b, name)
+            assert repr(va) == repr(vb), name  # NaN == NaN by repr; -0.0 kept
+
+
+def test_other_frames_go_to_the_fallback_in_order():
+    sender = link(False)
+    hb = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(sender)
+    act = mavlink.MAVLink_hil_actuator_controls_message(5, [0.5] * 16, 128, 0).pack(sender)
+    seen = []
+
+    def fallback(chunk: bytes) -> list:
+        seen.append(chunk)
+        return mavlink.MAVLink(None).parse_buffer(chunk) or []
+
+    out = lean.parse_frames(hb + act + hb, fallback)
+    assert [m.get_type() for m in out] == ["HEARTBEAT", "HIL_ACTUATOR_CONTROLS", "HEARTBEAT"]
+    assert seen == [hb, hb] and isinstance(out[1], lean.LeanMessage)
+
+
+def test_codec_counts_bad_crc_truncated_and_signed_frames_like_pymavlink():
+    sender = link(False)
+    good = mavlink.MAVLink_hil_actuator_controls_message(5, [0.25] * 16, 128, 0).pack(sender)
+    bad = bytearray(good)
+    bad[12] ^= 0xFF  # payload byte: CRC no longer matches
+    codec = MavCodec()
+    assert codec.decode(bytes(bad)) == []
+    assert codec.counters["bad_crc"] == 1
+    assert codec.decode(good[:-3]) == [] and codec.counters["truncated"] == 1
+    assert len(codec.decode(good + good)) == 2 and codec.counters["decoded"] == 2
+    signed = mavlink.MAVLink_hil_actuator_controls_message(5, [0.25] * 16, 128, 0).pack(link(True))
+    out = codec.decode(signed)  # pymavlink decides: no key here, accepted as pymavlink does
+    assert len(out) == 1 and not isinstance(out[0], lean.LeanMessage)
+
+
+def test_a_receiver_that_checks_signatures_refuses_unsigned_lean_ids():
+    codec = MavCodec()
+    codec._rx.signing.secret_key = KEY
+    codec._rx.signing.allow_unsigned_callback = None
+    msg = mavlink.MAVLink_hil_actuator_controls_message(5, [0.25] * 16, 128, 0)
+    assert codec.decode(msg.pack(link(False))) == []
+    signed = msg.pack(link(True))
+    assert [m.get_type() for m in codec.decode(signed)] == ["HIL_ACTUATOR_CONTROLS"]
+
+
+def test_state_link_encoders_equal_pymavlink_messages():
+    from qfsitl.mavlink import frames
+    from qfsitl.mavlink.gcs_messages import (
+        empty_hil_state_quaternion,
+        fill_hil_state_quaternion,
+    )
+    from qfsitl.mavlink.state_link import (
+        ActuatorEncoder,
+        AttitudeTargetEncoder,
+        StateEncoder,
+        StateSample,
+    )
+
+    s = StateSample((1.0, -2.0, 3.0), (0.1, 0.2, -0.3), (0.9, 0.1, -0.2, 0.3),
+                    (0.01, -0.02, 0.5))
+    ours, theirs = link(True), link(True)
+    enc = StateEncoder(ours)
+    ned = mavlink.MAV_FRAME_LOCAL_NED
+    cov = [math.nan] + [0.0] * 20
+
+    def odometry(est: int) -> bytes:
+        m = mavlink.MAVLink_odometry_message(
+            1_234_000, ned, ned, *frames.pos_nwu_to_ned(s.pos_m),
+            list(frames.quat_nwu_flu_to_ned_frd(s.quat_wxyz)),
+            *frames.vel_nwu_to_ned(s.vel_m_s), *frames.rates_flu_to_frd(s.omega_body_rad_s),
+            cov, cov, 0, est, 100)
+        out = m.pack(theirs)
+        theirs.seq = (theirs.seq + 1) & 0xFF
+        return out
+
+    assert enc.encode_estimate(1.234, s) == odometry(mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT)
+    h = empty_hil_state_quaternion()
+    fill_hil_state_quaternion(h, 1_234_000, s.pos_m, s.vel_m_s, s.quat_wxyz,
+                              s.omega_body_rad_s, (0.0, 0.0, 9.8), frames.DEFAULT_HOME)
+    hil = h.pack(theirs)
+    theirs.seq = (theirs.seq + 1) & 0xFF
+    assert enc.encode_truth(1.234, s, (0.0, 0.0, 9.8)) == hil + odometry(
+        mavlink.MAV_ESTIMATOR_TYPE_MOCAP)
+
+    act = ActuatorEncoder(ours, 200.0).encode(1_234_000, (100.0, 50.0, 0.0, 200.0), True)
+    ref = mavlink.MAVLink_hil_actuator_controls_message(
+        1_234_000, [0.5, 0.25, 0.0, 1.0] + [0.0] * 12, mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 0)
+    assert act == ref.pack(theirs)
+    theirs.seq = (theirs.seq + 1) & 0xFF
+    att = AttitudeTargetEncoder(ours, 10.0, 3, 1).encode(1_234_567, s.quat_wxyz, 5.0)
+    mask = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+            | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+            | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+    ref = mavlink.MAVLink_set_attitude_target_message(
+        1234, 3, 1, mask, list(frames.quat_nwu_flu_to_ned_frd(s.quat_wxyz)), 0.0, 0.0, 0.0, 0.5)
+    assert att == ref.pack(theirs)
