@@ -9,6 +9,7 @@ from typing import Any
 
 from qfsitl.compose.blocks import controller_config, nominal_estimates, vehicle_params
 from qfsitl.control.onboard import OnboardAutopilot
+from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mission import Mission, schema
 from sim_vehicle.flightstack.commander import CommanderConfig
 from sim_vehicle.flightstack.pilot import OnboardFactory
@@ -87,14 +88,17 @@ class VehicleSetup:
         v.reset(self.start_pos_m, self.start_psi_rad)
         return v
 
-    def build_flight_stack(self, vehicle: Vehicle) -> OnboardFlightStack:
-        """The vehicle's flight stack with the mission's onboard loops."""
-        return OnboardFlightStack(vehicle, onboard_factory(self.controller), self.commander)
+    def build_flight_stack(self, vehicle: Vehicle, home: Home = DEFAULT_HOME
+                           ) -> OnboardFlightStack:
+        """The vehicle's flight stack with the mission's onboard loops, its local frame's
+        origin at ``home``."""
+        return OnboardFlightStack(vehicle, onboard_factory(self.controller), self.commander,
+                                  home=home)
 
     def build_process(self, opts: VehicleOptions, telemetry: Any) -> VehicleProcess:
         """The vehicle process: vehicle + flight stack + links."""
         vehicle = self.build_vehicle()
-        return VehicleProcess(opts, vehicle, self.build_flight_stack(vehicle),
+        return VehicleProcess(opts, vehicle, self.build_flight_stack(vehicle, opts.home),
                               self.control_rate_hz, telemetry)
 
 

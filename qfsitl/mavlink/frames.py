@@ -119,6 +119,11 @@ def euler_ned_frd_to_nwu_flu(euler_rad: Vec3) -> Vec3:
     return (wrap_pi(phi), -theta, wrap_pi(-psi))
 
 
+def yaw_ned_to_nwu(yaw_ned_rad: float) -> float:
+    """A MAVLink heading [rad] (NED: clockwise from north) -> the paper's yaw psi (NWU)."""
+    return euler_ned_frd_to_nwu_flu((0.0, 0.0, yaw_ned_rad))[2]
+
+
 quat_to_euler_zyx = quat_to_euler  # frame-agnostic: NWU/FLU in, paper angles out; NED/FRD too
 
 
@@ -152,6 +157,13 @@ def geodetic_to_ned(
     n = math.radians(lat_deg - home.lat_deg) * EARTH_RADIUS_M
     e = math.radians(lon_deg - home.lon_deg) * EARTH_RADIUS_M * math.cos(lat0)
     return (n, e, home.alt_amsl_m - alt_amsl_m)
+
+
+def geodetic_to_nwu(
+    lat_deg: float, lon_deg: float, alt_amsl_m: float, home: Home = DEFAULT_HOME
+) -> Vec3:
+    """(lat [deg], lon [deg], alt AMSL [m]) -> paper-frame position NWU [m]."""
+    return vec_ned_to_nwu(geodetic_to_ned(lat_deg, lon_deg, alt_amsl_m, home))
 
 
 def nwu_to_geodetic(pos_nwu_m: Vec3, home: Home = DEFAULT_HOME) -> tuple[float, float, float]:

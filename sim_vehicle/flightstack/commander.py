@@ -28,8 +28,10 @@ system_status CRITICAL, phases LEVEL (``failsafe_level_s``) -> DESCEND -> LANDED
 It is cleared by disarming or by any accepted mode change (OFFBOARD again only with a fresh
 stream), like PX4, which never re-enters OFFBOARD by itself.
 
-Supported modes: OFFBOARD, AUTO.LOITER (Hold), AUTO.LAND. The manual modes are refused like
-PX4 refuses them without RC ("no manual control input"); other AUTO sub modes are denied.
+Supported modes: OFFBOARD, AUTO.LOITER (Hold), AUTO.TAKEOFF, AUTO.RTL (what they fly, and the
+takeoff, return and reposition commands, is the navigator's: ``navigator.py``), AUTO.LAND.
+The manual modes are refused like PX4 refuses them without RC ("no manual control input");
+other AUTO sub modes are denied.
 """
 
 from __future__ import annotations
@@ -78,7 +80,7 @@ class Motion(Enum):
 
     IDLE = "idle"  # disarmed: motors off
     EXTERNAL = "external"  # OFFBOARD: apply the offboard commands
-    HOLD = "hold"  # AUTO.LOITER: hold position (or stay on the ground)
+    HOLD = "hold"  # AUTO.LOITER/TAKEOFF/RTL: fly the navigator's setpoint (hold, climb, go)
     LEVEL = "level"  # failsafe phase 1
     DESCEND = "descend"  # failsafe phase 2, or AUTO.LAND in the air
     LANDED = "landed"  # on the ground in a landing: motors idle until the disarm
@@ -89,6 +91,8 @@ SUPPORTED_MODES: frozenset[tuple[int, int]] = frozenset(
     {
         (MainMode.OFFBOARD, 0),
         (MainMode.AUTO, AutoSubMode.LOITER),
+        (MainMode.AUTO, AutoSubMode.TAKEOFF),
+        (MainMode.AUTO, AutoSubMode.RTL),
         (MainMode.AUTO, AutoSubMode.LAND),
     }
 )
@@ -318,6 +322,10 @@ class Commander:
 
     def _event(self, t_s: float, kind: str, text: str, severity: int) -> FlightEvent:
         return FlightEvent(t_s, kind, text, severity, self.mode_name, self._armed)
+
+    def note(self, t_s: float, text: str, severity: int) -> FlightEvent:
+        """An informational flight event (kind ``info``), e.g. the navigator's."""
+        return self._event(t_s, "info", text, severity)
 
     def arm(self, t_s: float, force: bool = False) -> tuple[int, list[FlightEvent]]:
         """Arm; returns (MAV_RESULT, events). ``force`` skips the checks (PX4 21196)."""

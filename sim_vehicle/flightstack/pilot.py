@@ -1,17 +1,18 @@
 """The pilot of the vehicle's flight stack: the commander's ``Motion`` -> rotor commands.
 
 It flies what the commander decided: the offboard's last command (rotor speeds, or an
-attitude target closed on board), position hold, the failsafe's level and descend phases,
-motors off. The loops it uses on board are handed in (``OnboardLoops``): the composition
-builds them from the paper's blocks with the mission's design, so the vehicle core never
-imports the controller. Pure: measurement and time in, rotor speeds out.
+attitude target closed on board), the navigator's position setpoint (AUTO.TAKEOFF,
+AUTO.LOITER, AUTO.RTL, reposition), the failsafe's level and descend phases, motors off.
+The loops it uses on board are handed in (``OnboardLoops``): the composition builds them
+from the paper's blocks with the mission's design, so the vehicle core never imports the
+controller. Pure: measurement and time in, rotor speeds out.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from sim_vehicle.flightstack.commander import Motion
 from sim_vehicle.params import VehicleParams
@@ -37,7 +38,21 @@ class OnboardLoops(Protocol):
                 omega_body_rad_s: Vec3) -> Omega4: ...
     def hold(self, pos_m: Vec3, vel_m_s: Vec3, euler_rad: Vec3,
              omega_body_rad_s: Vec3) -> Omega4: ...
+    def track(self, pos_ref_m: Vec3, vel_ref_m_s: Vec3, acc_ref_m_s2: Vec3, psi_ref_rad: float,
+              pos_m: Vec3, vel_m_s: Vec3, euler_rad: Vec3,
+              omega_body_rad_s: Vec3) -> Omega4: ...
+    def land(self, xy_ref_m: tuple[float, float], psi_ref_rad: float, pos_m: Vec3,
+             vel_m_s: Vec3, euler_rad: Vec3, omega_body_rad_s: Vec3) -> Omega4: ...
     def release_hold(self) -> None: ...
+
+
+class PositionSetpoint(NamedTuple):
+    """A point of the navigator's trajectory, paper frame (NWU, z up)."""
+
+    pos_m: Vec3
+    vel_m_s: Vec3
+    acc_m_s2: Vec3
+    psi_rad: float
 
 
 #: Builds the onboard loops for the vehicle's nominal parameters (rebuilt when a physical
@@ -65,11 +80,18 @@ class Pilot:
     def __init__(self, loops: OnboardLoops, hover_u1_n: float) -> None:
         self.loops = loops
         self.external = ExternalCommand(u1_n=hover_u1_n)
+        self._last_motion: Motion | None = None
 
-    def command(self, motion: Motion, meas: Measurement, setpoint_age_s: float) -> Omega4:
-        """Rotor speed commands for ``motion`` with the current measurement."""
+    def command(self, motion: Motion, meas: Measurement, setpoint_age_s: float,
+                setpoint: PositionSetpoint | None = None) -> Omega4:
+        """Rotor speed commands for ``motion`` with the current measurement; ``setpoint``
+        is the navigator's for ``Motion.HOLD`` (without one: hold where hold began) and for
+        ``Motion.DESCEND`` (descend over its point; without one: level, as AUTO.LAND)."""
         ap = self.loops
         m = meas
+        if motion is not self._last_motion:  # a new motion engages its loop afresh
+            ap.release_hold()
+            self._last_motion = motion
         if motion is Motion.EXTERNAL:
             ext = self.external
             if ext.kind == "attitude":
@@ -83,8 +105,16 @@ class Pilot:
         if motion is Motion.LEVEL:
             return ap.level(m.euler_rad, m.vel_m_s, m.omega_body_rad_s)
         if motion is Motion.DESCEND:
+            if setpoint is not None:
+                sp = setpoint
+                return ap.land((sp.pos_m[0], sp.pos_m[1]), sp.psi_rad, m.pos_m, m.vel_m_s,
+                               m.euler_rad, m.omega_body_rad_s)
             return ap.descend(m.pos_m, m.euler_rad, m.vel_m_s, m.omega_body_rad_s)
         if motion is Motion.HOLD:
+            if setpoint is not None:
+                sp = setpoint
+                return ap.track(sp.pos_m, sp.vel_m_s, sp.acc_m_s2, sp.psi_rad, m.pos_m,
+                                m.vel_m_s, m.euler_rad, m.omega_body_rad_s)
             return ap.hold(m.pos_m, m.vel_m_s, m.euler_rad, m.omega_body_rad_s)
         ap.release_hold()
         return MOTORS_OFF  # IDLE (disarmed) and LANDED

@@ -1,4 +1,5 @@
-"""``OnboardFlightStack``: commander, pilot, parameters, missions and streams of one vehicle.
+"""``OnboardFlightStack``: commander, navigator, pilot, parameters, missions and streams of
+one vehicle.
 
 The links hand it every service message (commands, parameters, missions) and send what it
 answers; the vehicle process asks it each period what to fly. A changed parameter reaches
@@ -12,15 +13,17 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_vehicle.flightstack.commander import Commander, CommanderConfig, FlightEvent
+from qfsitl.mavlink.frames import DEFAULT_HOME, Home
+from sim_vehicle.flightstack.commander import Commander, CommanderConfig, FlightEvent, Motion
 from sim_vehicle.flightstack.missions import EmptyMissionServer
+from sim_vehicle.flightstack.navigator import Navigator, NavigatorConfig
 from sim_vehicle.flightstack.parameters import (
     SIM_PARAM_FIELDS,
     ParameterServer,
     ParamValue,
     vehicle_param_specs,
 )
-from sim_vehicle.flightstack.pilot import OnboardFactory, Pilot
+from sim_vehicle.flightstack.pilot import OnboardFactory, Pilot, PositionSetpoint
 from sim_vehicle.flightstack.streams import StreamScheduler
 from sim_vehicle.sensors import Measurement
 from sim_vehicle.vehicle import Vehicle
@@ -40,22 +43,28 @@ class ServiceReply:
 
 
 class OnboardFlightStack:
-    """The vehicle's flight stack; ``vehicle`` is the block it flies (its params change)."""
+    """The vehicle's flight stack; ``vehicle`` is the block it flies (its params change);
+    ``home`` is the geodetic origin of its local frame (for the go-to commands)."""
 
     def __init__(self, vehicle: Vehicle, onboard: OnboardFactory,
-                 config: CommanderConfig) -> None:
+                 config: CommanderConfig, navigator: NavigatorConfig | None = None,
+                 home: Home = DEFAULT_HOME) -> None:
         self.vehicle = vehicle
         self.onboard = onboard
         self.streams = StreamScheduler()
         self.commander = Commander(config, streams=self.streams)
+        self.navigator = Navigator(navigator, home)
         p = vehicle.params
         self.pilot = Pilot(onboard(p), p.mass_kg * p.gravity_m_s2)
-        self.params = ParameterServer(vehicle_param_specs(p, config),
+        self.params = ParameterServer(vehicle_param_specs(p, config, self.navigator.config),
                                       on_change=self._param_changed, sysid=config.sysid)
+        self._on_ground = True
         self.missions = EmptyMissionServer(sysid=config.sysid)
 
     def _param_changed(self, name: str, value: ParamValue) -> None:
         if self.commander.apply_param(name, float(value)):
+            return
+        if self.navigator.apply_param(name, float(value)):
             return
         fld = SIM_PARAM_FIELDS.get(name)
         if fld is not None:  # a physical parameter: the vehicle and the onboard loops change
@@ -65,7 +74,9 @@ class OnboardFlightStack:
 
     def handle(self, msg: MAVLinkMessage, t_s: float) -> ServiceReply | None:
         """A command, parameter or mission message; None if no service takes it."""
-        outcome = self.commander.handle(msg, t_s)
+        outcome = self.navigator.handle(msg, t_s, self.commander)
+        if outcome is None:
+            outcome = self.commander.handle(msg, t_s)
         if outcome is not None:
             return ServiceReply(outcome.replies(), list(outcome.send_now), list(outcome.events))
         replies = self.params.handle(msg)
@@ -74,10 +85,22 @@ class OnboardFlightStack:
         return None if replies is None else ServiceReply(replies)
 
     def update(self, t_s: float, on_ground: bool) -> list[FlightEvent]:
-        """Advance the commander (failsafe, auto-disarm) to ``t_s``."""
-        return self.commander.update(t_s, on_ground)
+        """Advance the commander (failsafe, auto-disarm) and the navigator's mode changes
+        (takeoff done -> AUTO.LOITER) to ``t_s``."""
+        self._on_ground = on_ground
+        events = self.commander.update(t_s, on_ground)
+        return events + self.navigator.events(t_s, self.commander)
 
     def command(self, meas: Measurement, t_s: float) -> Omega4:
-        """Rotor speed commands for the current motion."""
+        """Rotor speed commands for the current motion (the navigator's in the AUTO modes
+        it flies)."""
         c = self.commander
-        return self.pilot.command(c.motion, meas, c.setpoint_age_s(t_s))
+        nav = self.navigator
+        nav.observe(meas.pos_m, meas.euler_rad[2])
+        motion = c.motion
+        setpoint: PositionSetpoint | None = None
+        if motion is Motion.HOLD:
+            motion, setpoint = nav.step(t_s, c.sub_mode, self._on_ground)
+        else:
+            nav.release()
+        return self.pilot.command(motion, meas, c.setpoint_age_s(t_s), setpoint)
