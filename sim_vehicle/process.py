@@ -120,7 +120,7 @@ class VehicleProcess:
         """Build these messages for the vehicle as it is now."""
         c = self.flight.commander
         return self.builder.build_many(msg_ids, self.snapshot(), c.heartbeat_fields(),
-                                       c.landed_state(), self.vehicle.imu())
+                                       self.flight.landed_state(), self.vehicle.imu())
 
     def announce(self, events: list[FlightEvent], skip: Any = None) -> None:
         """Flight events: telemetry, and a STATUSTEXT on every link (but ``skip``, which sent

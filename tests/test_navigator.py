@@ -2,19 +2,7 @@
 process by the vehicle's own loops (no offboard), with the commands as MAVSDK and MAVProxy
 send them, over a real codec (float32 fields, NaN where MAVSDK leaves a param unset).
 
-Tolerances. The onboard loops use the vehicle's nominal parameters, so the feedforward
-linearization is exact and the trajectory (trapezoidal speed, with its acceleration fed
-forward) is tracked without a steady error: what is left at rest is the sensor noise through
-the position loop. The loop's complementary sensitivity passes less than the measurement's
-own deviation (position σ_p = 2 mm, ``schema.Sensors``), so a hold point is held within
-3σ_p. A go-to target travels as lat/lon in degE7 (int32): half a unit is 5.6 mm north,
-3.8 mm east at Zurich, added to the tolerance of a go-to. "Settled" is 3 s after the
-reference arrived: the position loop (0.27 Hz, ζ 0.86) leaves e^(-ζ ω_n 3 s) < 1 % of a
-transient. Under way, the acceleration steps of the trapezoid reach the vehicle late by the
-attitude loop's lag 2ζ_a/ω_a (75 ms at 4.24 Hz, ζ_a 1): a velocity deficit a·2ζ_a/ω_a that
-the position loop takes back, the position error staying below a·2ζ_a/(ω_a·ω_p) (13 cm at
-3 m/s², ω_p = 1.70 rad/s) on any axis. Speeds: the reference never exceeds the limits; the
-vehicle follows it within 5 % of the cruise speed.
+Tolerances: ``tests/flight_tolerances.py`` (derived from the loop designs and the sensors).
 """
 
 from __future__ import annotations
@@ -29,27 +17,20 @@ from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.frames import DEFAULT_HOME, nwu_to_geodetic
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
-from qfsitl.mission.schema import AttitudeLoop, PositionLoop, Sensors
 from sim_vehicle.flightstack.navigator import NAV_PARAMS, Phase
 from sim_vehicle.flightstack.trajectory import Limits, Segment
+from tests.flight_tolerances import (
+    GOTO_TOL_M,
+    HOLD_TOL_M,
+    SETTLE_S,
+    SPEED_TOL,
+    transient_tol_m,
+)
 
 M = mavlink
 NAN = math.nan
 GCS = MavCodec(sysid=255, compid=190)
 VEHICLE = MavCodec(sysid=1, compid=1)
-SIGMA_P_M = Sensors().position_std_m
-HOLD_TOL_M = 3.0 * SIGMA_P_M
-DEG_E7_M = 0.5e-7 * math.pi / 180.0 * 6_371_000.0  # half a degE7 of latitude, m
-GOTO_TOL_M = HOLD_TOL_M + DEG_E7_M
-SETTLE_S = 3.0
-_ATT, _POS = AttitudeLoop(), PositionLoop()
-ATTITUDE_LAG_S = 2.0 * _ATT.damping / _ATT.natural_frequency_rad_s
-
-
-def transient_tol_m(acc_m_s2: float) -> float:
-    """Bound of the position error while the reference accelerates at ``acc_m_s2``."""
-    return acc_m_s2 * ATTITUDE_LAG_S / _POS.natural_frequency_rad_s
-SPEED_TOL = 0.05
 
 
 def wire(msg: mavlink.MAVLink_message) -> mavlink.MAVLink_message:
@@ -128,7 +109,10 @@ class Flight:
         ack = self.send(command_long(M.MAV_CMD_NAV_TAKEOFF))
         assert ack.result == M.MAV_RESULT_ACCEPTED
         assert self.mode == "AUTO.TAKEOFF"
-        return self.run(alt_m / self.stack.navigator.config.takeoff_speed_m_s + 2 + SETTLE_S)
+        rows = self.run(1.0)
+        assert self.stack.landed_state() == M.MAV_LANDED_STATE_TAKEOFF  # PX4's, in the climb
+        speed = self.stack.navigator.config.takeoff_speed_m_s
+        return rows + self.run(alt_m / speed + 1 + SETTLE_S)
 
 
 def _max_err(rows, target, t_from: float) -> float:
@@ -231,7 +215,9 @@ def test_rtl_climbs_returns_lands_and_disarms_at_home() -> None:
     assert f.stack.params.set("RTL_RETURN_ALT", 8.0)
     ack = f.send(command_long(M.MAV_CMD_NAV_RETURN_TO_LAUNCH, *[0.0] * 7))  # MAVProxy's rtl
     assert ack.result == M.MAV_RESULT_ACCEPTED and f.mode == "AUTO.RTL"
-    rows = f.run(35.0)
+    rows = f.run(12.0)  # climb 3 m, return 11 m: landing from 6 s on
+    assert f.stack.landed_state() == M.MAV_LANDED_STATE_LANDING
+    rows += f.run(23.0)
     peak = max(p[2] for _, p, *_ in rows)
     assert peak == pytest.approx(8.0, abs=0.05)  # climbed to RTL_RETURN_ALT first
     # straight up: the return leaves once within the arrival radius of the return altitude

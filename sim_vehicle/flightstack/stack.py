@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from sim_vehicle.flightstack.commander import Commander, CommanderConfig, FlightEvent, Motion
 from sim_vehicle.flightstack.missions import EmptyMissionServer
-from sim_vehicle.flightstack.navigator import Navigator, NavigatorConfig
+from sim_vehicle.flightstack.navigator import Navigator, NavigatorConfig, Phase
 from sim_vehicle.flightstack.parameters import (
     SIM_PARAM_FIELDS,
     ParameterServer,
@@ -90,6 +90,18 @@ class OnboardFlightStack:
         self._on_ground = on_ground
         events = self.commander.update(t_s, on_ground)
         return events + self.navigator.events(t_s, self.commander)
+
+    def landed_state(self) -> int:
+        """MAV_LANDED_STATE: the commander's, TAKEOFF while the navigator climbs off the
+        ground and LANDING while it lands (AUTO.RTL), as PX4 reports them."""
+        state = self.commander.landed_state()
+        if state == mavlink.MAV_LANDED_STATE_IN_AIR:
+            phase = self.navigator.phase
+            if phase is Phase.TAKEOFF:
+                return mavlink.MAV_LANDED_STATE_TAKEOFF
+            if phase is Phase.RTL_LAND:
+                return mavlink.MAV_LANDED_STATE_LANDING
+        return state
 
     def command(self, meas: Measurement, t_s: float) -> Omega4:
         """Rotor speed commands for the current motion (the navigator's in the AUTO modes
