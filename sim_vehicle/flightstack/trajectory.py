@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from qfsitl.math.rotations import wrap_pi
+
 Vec3 = tuple[float, float, float]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
 
@@ -39,11 +41,6 @@ def _along(unit: Vec3, xy: float, up: float, down: float) -> float:
     if abs(v) > 1e-9:
         out = min(out, (up if v > 0 else down) / abs(v))
     return out
-
-
-def wrap_pi(angle_rad: float) -> float:
-    """``angle_rad`` wrapped to [-pi, pi)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass(frozen=True)
