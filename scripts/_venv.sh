@@ -13,6 +13,8 @@ if [ ! -f "$STAMP" ] || [ "$ROOT/pyproject.toml" -nt "$STAMP" ]; then
   echo "== installing qfsitl and its dependencies into $VENV" >&2
   "$VENV/bin/python" -m pip install --quiet --upgrade pip >&2
   "$VENV/bin/python" -m pip install --quiet -e "$ROOT[dev]" >&2
+  # the ground station of the tests, headless (see pyproject.toml's dev extra)
+  "$VENV/bin/python" -m pip install --quiet --no-deps "MAVProxy==1.8.75" >&2
   touch "$STAMP"
 fi
 export PATH="$VENV/bin:$PATH"
