@@ -9,6 +9,7 @@ import sys
 # modules with a ``register(subparsers)`` function, in the order shown by --help
 COMMAND_MODULES = (
     "qfsitl.apps.simulate",
+    "qfsitl.apps.campaign",
     "qfsitl.apps.vehicle",
     "qfsitl.apps.offboard.cli",
     "qfsitl.apps.run",

@@ -7,8 +7,10 @@
 """
 
 from qfsitl.mission.loader import MissionError, format_loc, load_mission, parse_mission
+from qfsitl.mission.paths import FieldPathError, parse_path, with_fields
 from qfsitl.mission.schema import (
     AttitudeLoop,
+    Campaign,
     Check,
     Controller,
     Estimates,
@@ -27,10 +29,12 @@ from qfsitl.mission.schema import (
 
 __all__ = [
     "AttitudeLoop",
+    "Campaign",
     "Check",
     "Controller",
     "Estimates",
     "FieldError",
+    "FieldPathError",
     "IntegralAxes",
     "Mission",
     "MissionError",
@@ -45,4 +49,6 @@ __all__ = [
     "format_loc",
     "load_mission",
     "parse_mission",
+    "parse_path",
+    "with_fields",
 ]

@@ -258,6 +258,11 @@ def _describe(error: Any) -> tuple[Loc, str]:
     return loc, message
 
 
+def describe_validation_error(exc: ValidationError) -> tuple[Loc, str]:
+    """Location and one-line description of the first error of a schema validation."""
+    return _describe(exc.errors()[0])
+
+
 def _line_of(loc: Loc, lines: dict[Loc, int]) -> int | None:
     """Line of ``loc``, or of its deepest recorded parent (a missing field's mapping)."""
     for n in range(len(loc), -1, -1):

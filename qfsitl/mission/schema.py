@@ -327,6 +327,21 @@ class Check(_Model):
         return value
 
 
+class Campaign(_Model):
+    """A campaign over this mission (``qfsitl campaign``): ``runs`` flights, deterministic by
+    (``seed``, run index), each with the fields of ``vary`` drawn from their distributions.
+
+    ``vary`` maps a dotted field path of this schema (``controller.estimates.mass_scale``,
+    ``wind.velocity_m_s[0]``) to a distribution such as ``uniform(0.8, 1.2)``; the forms are
+    those of ``qfsitl.campaign.distributions``. With grid axes (``linspace``, ``grid``),
+    ``runs`` is the number of runs per grid point.
+    """
+
+    runs: int = Field(default=100, ge=1, description="runs (per grid point with grid axes)")
+    seed: int = Field(default=0, ge=0, description="campaign seed")
+    vary: dict[str, str] = Field(default_factory=dict, description="field path -> distribution")
+
+
 # --------------------------------------------------------------------------- mission
 
 
@@ -347,6 +362,7 @@ class Mission(_Model):
     sensors: Sensors = Field(default_factory=Sensors)
     wind: Wind | None = None
     check: Check = Field(default_factory=Check)
+    campaign: Campaign | None = Field(default=None, description="for qfsitl campaign only")
 
     _source_path: Path | None = PrivateAttr(default=None)
 

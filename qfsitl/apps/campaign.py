@@ -1,0 +1,98 @@
+"""``qfsitl campaign``: Monte Carlo and grid sweeps of a mission, on a Dask cluster."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from qfsitl.campaign.plan import plan_runs
+from qfsitl.campaign.report import write_report
+from qfsitl.campaign.store import RUNS_FILE, TRAJECTORIES_FILE, CampaignDirError, CampaignStore
+from qfsitl.campaign.summary import summary_text
+from qfsitl.compose.campaign import CampaignError, base_mission, campaign_spec, check_plans
+from qfsitl.compose.campaign_dask import dask_client, fly_runs, worker_count
+from qfsitl.mission import MissionError, load_mission
+from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``campaign`` subcommand."""
+    p = sub.add_parser("campaign", help="Monte Carlo / grid sweep of a mission (Dask)")
+    p.add_argument("--mission", required=True, help="mission YAML file (its campaign section, "
+                                                     "if any, is the default spec)")
+    p.add_argument("--runs", type=_positive, default=None,
+                   help="runs (per grid point with grid axes); default the mission's "
+                        "campaign.runs, else 100")
+    p.add_argument("--seed", type=int, default=None,
+                   help="campaign seed: run i is determined by (seed, i); default "
+                        "campaign.seed, else 0")
+    p.add_argument("--vary", action="append", default=[], metavar="PATH=DIST",
+                   help="vary a mission field, e.g. controller.estimates.mass_scale="
+                        "uniform(0.8,1.2), wind.velocity_m_s[0]=normal(0,1), "
+                        "controller.rate_hz=grid(100,250); repeatable")
+    p.add_argument("--out", default=None, help="output directory (default "
+                                               "out/campaign-<mission>); resumes if it holds "
+                                               "this campaign")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                   help="an existing Dask scheduler (default: a local cluster on 127.0.0.1)")
+    p.add_argument("--workers", type=_positive, default=None,
+                   help="worker processes of the local cluster (default: one per CPU)")
+    p.add_argument("--batch-size", type=_positive, default=None,
+                   help="runs per Dask task (default: ~200 s of simulated time)")
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.set_defaults(func=run_campaign)
+
+
+def run_campaign(args: argparse.Namespace) -> int:
+    """Check everything, fly the runs not done yet, write the tables, summary and plots."""
+    try:
+        mission = load_mission(args.mission)
+        spec = campaign_spec(mission, args.vary, args.runs, args.seed)
+        base = base_mission(mission)
+        plans = plan_runs(spec)
+        check_plans(base, plans)
+    except (MissionError, CampaignError) as exc:
+        print(f"error: {exc}")
+        return EXIT_BAD_INPUT
+    out = Path(args.out) if args.out else Path("out") / f"campaign-{Path(args.mission).stem}"
+    store = CampaignStore(out)
+    varied = [v.path for v in spec.varies]
+    try:
+        store.open(spec.fingerprint(base.model_dump_json()), {
+            "mission": str(args.mission), "runs": spec.runs, "seed": spec.seed,
+            "total_runs": spec.total_runs,
+            "vary": {v.path: v.distribution.text for v in spec.varies}})
+    except CampaignDirError as exc:
+        print(f"error: {exc}")
+        return EXIT_BAD_INPUT
+    done = store.done_runs()
+    pending = [p for p in plans if p.index not in done]
+    print(f"campaign {mission.name}: {spec.total_runs} runs of {mission.duration_s:g} s, "
+          f"varying {', '.join(varied) or 'nothing but the seed'}; "
+          f"{len(done)} already in {out}, {len(pending)} to fly", flush=True)
+    try:
+        if pending:
+            with dask_client(args.scheduler, args.workers) as client:
+                where = args.scheduler or "a local cluster on 127.0.0.1"
+                print(f"on {where} with {worker_count(client)} workers", flush=True)
+                fly_runs(client, base, pending, store, size=args.batch_size,
+                         total=spec.total_runs, done=len(done), progress=not args.quiet)
+    except KeyboardInterrupt:
+        print(f"interrupted: {len(store.done_runs())} of {spec.total_runs} runs are in {out}; "
+              "the same command resumes")
+        return EXIT_INTERRUPTED
+    except (OSError, TimeoutError) as exc:
+        print(f"error: cannot reach the Dask scheduler {args.scheduler}: {exc}")
+        return EXIT_BAD_INPUT
+    runs, trajectories = store.finalize()
+    summary, paths = write_report(out, runs, trajectories, varied, mission.name)
+    print(summary_text(summary))
+    print(f"wrote {out}/: {RUNS_FILE}, {TRAJECTORIES_FILE}, " + ", ".join(p.name for p in paths))
+    return EXIT_OK

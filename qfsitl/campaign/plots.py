@@ -1,0 +1,86 @@
+"""A campaign's PNG plots: percentile bands of x, y, z around the ideal, and each metric
+against each varied field (failed runs in red)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from qfsitl.analysis.metrics import AXES
+from qfsitl.campaign.table import FAILED, OK, RUN, T
+
+BANDS_FILE = "bands.png"
+SENSITIVITY_FILE = "sensitivity.png"
+BANDS = ((5, 95, 0.18), (25, 75, 0.35))  # (low, high percentile, opacity)
+SENSITIVITY_METRICS = tuple(f"{a}.rms_fraction" for a in AXES)
+
+
+def _matrix(traj: pd.DataFrame, column: str) -> tuple[np.ndarray, np.ndarray]:
+    """Times (s) and a runs x times matrix of ``column`` (NaN where a run has no sample)."""
+    wide = traj.pivot(index=RUN, columns=T, values=column)
+    return wide.columns.to_numpy(dtype=float), wide.to_numpy(dtype=float)
+
+
+def plot_bands(traj: pd.DataFrame, runs: pd.DataFrame, out: Path, title: str) -> Path:
+    """x, y, z of the runs that flew: median and 5–95 / 25–75 % bands, with the ideal."""
+    flown = traj[traj[RUN].isin(runs.loc[runs[OK], RUN])]
+    fig, axes = plt.subplots(len(AXES), 1, figsize=(9, 7.5), sharex=True)
+    for ax, axis in zip(axes, AXES, strict=True):
+        if flown.empty:
+            ax.text(0.5, 0.5, "no run flew", transform=ax.transAxes, ha="center")
+            continue
+        t, actual = _matrix(flown, axis)
+        _, ideal = _matrix(flown, f"{axis}_ideal")
+        for low, high, alpha in BANDS:
+            ax.fill_between(t, np.nanpercentile(actual, low, axis=0),
+                            np.nanpercentile(actual, high, axis=0), color="tab:red",
+                            alpha=alpha, lw=0, label=f"{low}–{high} %")
+        ax.plot(t, np.nanmedian(actual, axis=0), "-", color="tab:red", lw=1.0, label="median")
+        ax.plot(t, np.nanmedian(ideal, axis=0), "--", color="tab:blue", lw=1.2, label="ideal")
+        ax.set_ylabel(f"{axis} [m]")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(f"{title}: {int(runs[OK].sum())} of {len(runs)} runs flew")
+    fig.tight_layout()
+    path = out / BANDS_FILE
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_sensitivity(runs: pd.DataFrame, varied: Sequence[str], out: Path, title: str,
+                     metrics: Sequence[str] = SENSITIVITY_METRICS) -> Path | None:
+    """One panel per (metric, varied field): the metric of each run against the field's value."""
+    numeric = [v for v in varied if pd.api.types.is_numeric_dtype(runs[v])
+               and not pd.api.types.is_bool_dtype(runs[v])]
+    if not numeric:
+        return None
+    fig, axes = plt.subplots(len(metrics), len(numeric), squeeze=False,
+                             figsize=(3.6 * len(numeric) + 1, 2.4 * len(metrics) + 0.6))
+    good, bad = runs[~runs[FAILED]], runs[runs[FAILED]]
+    for j, field in enumerate(numeric):
+        for i, metric in enumerate(metrics):
+            ax = axes[i][j]
+            ax.plot(good[field], good[metric] * 100, ".", ms=3, color="tab:blue", label="passed")
+            ax.plot(bad[field], bad[metric] * 100, ".", ms=4, color="tab:red", label="failed")
+            ax.grid(True, alpha=0.3)
+            if j == 0:
+                ax.set_ylabel(f"{metric} [%]", fontsize=8)
+            if i == len(metrics) - 1:
+                ax.set_xlabel(field, fontsize=8)
+            ax.tick_params(labelsize=7)
+    axes[0][0].legend(fontsize=7, loc="best")
+    fig.suptitle(f"{title}: metric against each varied field")
+    fig.tight_layout()
+    path = out / SENSITIVITY_FILE
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,105 @@
+"""A campaign's runs: the spec from the mission and ``--vary``, every run's mission checked
+before any flies, and the batch of runs one worker flies (``run_batch``, what Dask ships)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from qfsitl.analysis.metrics import check_tolerances
+from qfsitl.campaign.distributions import Vary, VaryError, parse_distribution, parse_vary
+from qfsitl.campaign.plan import CampaignSpec, RunPlan
+from qfsitl.campaign.table import run_row, sample_trajectory
+from qfsitl.compose.closed_loop import simulate
+from qfsitl.mission import FieldPathError, Mission, parse_path, with_fields
+
+DEFAULT_RUNS = 100  # without --runs nor a campaign section (Campaign's own default)
+
+
+class CampaignError(ValueError):
+    """A campaign that cannot start: ``str(error)`` names the field and what is wrong."""
+
+
+def base_mission(mission: Mission) -> Mission:
+    """The mission every run starts from: without its ``campaign`` section."""
+    base = mission.model_copy(update={"campaign": None})
+    base.source_path = mission.source_path
+    return base
+
+
+def campaign_spec(mission: Mission, vary: Sequence[str] = (), runs: int | None = None,
+                  seed: int | None = None) -> CampaignSpec:
+    """The spec: the mission's ``campaign`` section, then ``--vary``/``--runs``/``--seed``.
+
+    A ``--vary`` of a field the section also varies replaces it. Raises CampaignError for a
+    malformed ``--vary``, an unknown distribution or a path the schema does not have.
+    """
+    section = mission.campaign
+    varies: dict[str, Vary] = {}
+    try:
+        if section is not None:
+            for path, text in section.vary.items():
+                try:
+                    varies[path] = Vary(path, parse_distribution(text))
+                except VaryError as exc:
+                    raise VaryError(f"campaign.vary.{path}: {exc}") from None
+        for text in vary:
+            item = parse_vary(text)
+            varies[item.path] = item
+        for item in varies.values():
+            parse_path(item.path)
+    except (VaryError, FieldPathError) as exc:
+        raise CampaignError(str(exc)) from None
+    n = runs if runs is not None else (section.runs if section is not None else DEFAULT_RUNS)
+    if n < 1:
+        raise CampaignError(f"--runs must be at least 1, got {n}")
+    s = seed if seed is not None else (section.seed if section is not None else 0)
+    if s < 0:
+        raise CampaignError(f"--seed must be >= 0, got {s}")
+    return CampaignSpec(n, s, tuple(varies.values()))
+
+
+def run_mission(base: Mission, plan: RunPlan) -> Mission:
+    """The mission of one run: ``base`` with the run's values (FieldPathError if refused)."""
+    return with_fields(base, plan.values)
+
+
+def check_plans(base: Mission, plans: Sequence[RunPlan]) -> None:
+    """Build every run's mission now, so that a value the schema refuses stops the campaign
+    before anything flies; CampaignError names the run, the field and the value."""
+    for plan in plans:
+        try:
+            run_mission(base, plan)
+        except FieldPathError as exc:
+            value = plan.values.get(exc.field, "?")
+            raise CampaignError(f"run {plan.index} draws {exc.field} = {value!r}: {exc.detail}"
+                                ) from None
+
+
+def fly(base: Mission, plan: RunPlan) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Fly one run: its ``runs.parquet`` row and its sampled trajectory.
+
+    Nothing it meets ends the campaign: a run that raises is a row with ``ok`` false and the
+    error, and no trajectory.
+    """
+    try:
+        mission = run_mission(base, plan)
+        result = simulate(mission, progress=False)
+    except Exception as exc:  # a lost run is data, not the end of the campaign
+        row = run_row(plan.index, plan.values, None, f"{type(exc).__name__}: {exc}", ())
+        return row, sample_trajectory(plan.index, {"t": []})
+    c = mission.check
+    failures = check_tolerances(result.metrics, c.axes, c.rms_fraction, c.max_fraction)
+    row = run_row(plan.index, plan.values, result.metrics, "", failures)
+    return row, sample_trajectory(plan.index, result.columns)
+
+
+def run_batch(base: Mission, plans: Sequence[RunPlan]) -> dict[str, list[dict[str, Any]]]:
+    """Fly a batch of runs (one Dask task): ``{"rows": [...], "trajectories": [...]}``."""
+    rows, trajectories = [], []
+    for plan in plans:
+        row, traj = fly(base, plan)
+        rows.append(row)
+        trajectories.append(traj)
+    return {"rows": rows, "trajectories": trajectories}
+

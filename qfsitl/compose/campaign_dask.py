@@ -1,0 +1,86 @@
+"""Fly a campaign's runs on Dask: a local cluster on 127.0.0.1 sized to the machine, or the
+cluster of ``--scheduler tcp://HOST:8786`` (dask scheduler / dask worker, Kubernetes, HPC).
+
+Runs go in batches (one task each) of about :data:`BATCH_SIM_S` of simulated time, so a task
+takes seconds and scheduling it milliseconds, but never so few batches that a worker idles.
+Each finished batch is written to the store at once; a worker lost mid-campaign has its tasks
+flown again by the scheduler on the others, so no run is lost.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+
+from dask.distributed import Client, LocalCluster, as_completed
+
+from qfsitl.campaign.plan import RunPlan, batches
+from qfsitl.campaign.store import CampaignStore
+from qfsitl.compose.campaign import run_batch
+from qfsitl.mission import Mission
+from qfsitl.runtime.progress import Progress
+
+LOOPBACK = "127.0.0.1"
+BATCH_SIM_S = 200.0  # simulated seconds per task: ~1-2 s of a worker at 100-250x real time
+BATCHES_PER_WORKER = 4  # at least this many batches per worker, for balance at the end
+CONNECT_TIMEOUT_S = 30
+
+
+def default_workers() -> int:
+    """Worker processes of the local cluster: one per CPU this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def batch_size(n_runs: int, duration_s: float, workers: int) -> int:
+    """Runs per task: ~BATCH_SIM_S of simulated time, >= BATCHES_PER_WORKER tasks per worker."""
+    by_time = max(1, math.ceil(BATCH_SIM_S / duration_s))
+    by_balance = max(1, math.ceil(n_runs / (BATCHES_PER_WORKER * max(1, workers))))
+    return min(by_time, by_balance)
+
+
+@contextmanager
+def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Client]:
+    """A client of the cluster at ``scheduler``, or of a new local one on 127.0.0.1 with
+    ``workers`` single-threaded worker processes (default: one per CPU), no dashboard."""
+    if scheduler:
+        with Client(scheduler, timeout=CONNECT_TIMEOUT_S) as client:
+            yield client
+        return
+    with LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
+                      processes=True, host=LOOPBACK, dashboard_address=None,
+                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+        yield client
+
+
+def worker_count(client: Client) -> int:
+    """Workers the cluster has now."""
+    return len(client.scheduler_info().get("workers", {}))
+
+
+def fly_runs(client: Client, base: Mission, plans: Sequence[RunPlan], store: CampaignStore, *,
+             size: int | None = None, total: int | None = None, done: int = 0,
+             progress: bool = True) -> int:
+    """Fly ``plans`` on ``client``'s cluster in batches, writing each finished batch to
+    ``store``; returns the runs flown. ``total``/``done`` are for the progress display."""
+    if not plans:
+        return 0
+    size = size or batch_size(len(plans), base.duration_s, worker_count(client))
+    futures = [client.submit(run_batch, base, batch, pure=False)
+               for batch in batches(plans, size)]
+    bar = Progress(float(total or len(plans)), "campaign", unit="runs", enabled=progress)
+    flown = 0
+    try:
+        for _future, result in as_completed(futures, with_results=True):
+            store.write_batch(result["rows"], result["trajectories"])
+            flown += len(result["rows"])
+            bar.update(float(done + flown))
+    finally:
+        client.cancel([f for f in futures if not f.done()])
+    bar.close(float(done + flown))
+    return flown
