@@ -19,7 +19,8 @@ from qfsitl.campaign.table import FAILED, OK, RUN, T
 BANDS_FILE = "bands.png"
 SENSITIVITY_FILE = "sensitivity.png"
 BANDS = ((5, 95, 0.18), (25, 75, 0.35))  # (low, high percentile, opacity)
-SENSITIVITY_METRICS = tuple(f"{a}.rms_fraction" for a in AXES)
+# (column, scale, unit) of each row of the sensitivity plot: actual - ideal, RMS, in mm
+SENSITIVITY_METRICS = tuple((f"{a}.rms_m", 1000.0, "mm") for a in AXES)
 
 
 def _matrix(traj: pd.DataFrame, column: str) -> tuple[np.ndarray, np.ndarray]:
@@ -57,7 +58,8 @@ def plot_bands(traj: pd.DataFrame, runs: pd.DataFrame, out: Path, title: str) ->
 
 
 def plot_sensitivity(runs: pd.DataFrame, varied: Sequence[str], out: Path, title: str,
-                     metrics: Sequence[str] = SENSITIVITY_METRICS) -> Path | None:
+                     metrics: Sequence[tuple[str, float, str]] = SENSITIVITY_METRICS
+                     ) -> Path | None:
     """One panel per (metric, varied field): the metric of each run against the field's value."""
     numeric = [v for v in varied if pd.api.types.is_numeric_dtype(runs[v])
                and not pd.api.types.is_bool_dtype(runs[v])]
@@ -67,13 +69,14 @@ def plot_sensitivity(runs: pd.DataFrame, varied: Sequence[str], out: Path, title
                              figsize=(3.6 * len(numeric) + 1, 2.4 * len(metrics) + 0.6))
     good, bad = runs[~runs[FAILED]], runs[runs[FAILED]]
     for j, field in enumerate(numeric):
-        for i, metric in enumerate(metrics):
+        for i, (metric, scale, unit) in enumerate(metrics):
             ax = axes[i][j]
-            ax.plot(good[field], good[metric] * 100, ".", ms=3, color="tab:blue", label="passed")
-            ax.plot(bad[field], bad[metric] * 100, ".", ms=4, color="tab:red", label="failed")
+            ax.plot(good[field], good[metric] * scale, ".", ms=3, color="tab:blue",
+                    label="check passed")
+            ax.plot(bad[field], bad[metric] * scale, ".", ms=4, color="tab:red", label="failed")
             ax.grid(True, alpha=0.3)
             if j == 0:
-                ax.set_ylabel(f"{metric} [%]", fontsize=8)
+                ax.set_ylabel(f"{metric} [{unit}]", fontsize=8)
             if i == len(metrics) - 1:
                 ax.set_xlabel(field, fontsize=8)
             ax.tick_params(labelsize=7)

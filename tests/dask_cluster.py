@@ -1,0 +1,54 @@
+"""A real Dask cluster on loopback for the campaign tests: ``dask scheduler`` and ``dask worker``
+processes, each stopped by its pid at the end (tests/sitl.py's ``process``), even on failure."""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import subprocess
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from tests.sitl import process
+
+READY_TIMEOUT_S = 120.0
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def dask(*args: str) -> list[str]:
+    """The command line of ``dask ARGS`` with this interpreter."""
+    return [sys.executable, "-m", "dask", *args]
+
+
+@dataclass
+class Cluster:
+    """The scheduler's address and the worker processes (to kill one)."""
+
+    address: str
+    workers: list[subprocess.Popen]
+
+
+@contextlib.contextmanager
+def cluster(tmp_path: Path, n_workers: int = 2) -> Iterator[Cluster]:
+    """A scheduler on 127.0.0.1 and ``n_workers`` single-threaded workers without a nanny
+    (so that killing a worker's pid removes that worker), no dashboards."""
+    port = free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(process(
+            dask("scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"),
+            tmp_path / "scheduler.log", ready="Scheduler at:", ready_timeout_s=READY_TIMEOUT_S))
+        workers = [stack.enter_context(process(
+            dask("worker", address, "--host", "127.0.0.1", "--no-dashboard", "--no-nanny",
+                 "--nthreads", "1", "--name", f"w{i}"),
+            tmp_path / f"worker{i}.log", ready="Registered to:",
+            ready_timeout_s=READY_TIMEOUT_S)) for i in range(n_workers)]
+        yield Cluster(address, workers)
