@@ -14,6 +14,9 @@ from pathlib import Path
 from tests.sitl import process
 
 READY_TIMEOUT_S = 120.0
+# no dashboard, and the HTTP server each process starts anyway (health, metrics) on loopback:
+# without --dashboard-address it listens on 0.0.0.0
+NO_DASHBOARD = ("--no-dashboard", "--dashboard-address", "127.0.0.1:0")
 
 
 def free_port() -> int:
@@ -30,9 +33,10 @@ def dask(*args: str) -> list[str]:
 
 @dataclass
 class Cluster:
-    """The scheduler's address and the worker processes (to kill one)."""
+    """The scheduler's address, its process and the worker processes (to kill one)."""
 
     address: str
+    scheduler: subprocess.Popen
     workers: list[subprocess.Popen]
 
 
@@ -43,12 +47,12 @@ def cluster(tmp_path: Path, n_workers: int = 2) -> Iterator[Cluster]:
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
     with contextlib.ExitStack() as stack:
-        stack.enter_context(process(
-            dask("scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"),
+        scheduler = stack.enter_context(process(
+            dask("scheduler", "--host", "127.0.0.1", "--port", str(port), *NO_DASHBOARD),
             tmp_path / "scheduler.log", ready="Scheduler at:", ready_timeout_s=READY_TIMEOUT_S))
         workers = [stack.enter_context(process(
-            dask("worker", address, "--host", "127.0.0.1", "--no-dashboard", "--no-nanny",
+            dask("worker", address, "--host", "127.0.0.1", *NO_DASHBOARD, "--no-nanny",
                  "--nthreads", "1", "--name", f"w{i}"),
             tmp_path / f"worker{i}.log", ready="Registered to:",
             ready_timeout_s=READY_TIMEOUT_S)) for i in range(n_workers)]
-        yield Cluster(address, workers)
+        yield Cluster(address, scheduler, workers)

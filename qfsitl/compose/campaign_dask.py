@@ -47,13 +47,18 @@ def batch_size(n_runs: int, duration_s: float, workers: int) -> int:
 @contextmanager
 def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Client]:
     """A client of the cluster at ``scheduler``, or of a new local one on 127.0.0.1 with
-    ``workers`` single-threaded worker processes (default: one per CPU), no dashboard."""
+    ``workers`` single-threaded worker processes (default: one per CPU), no dashboard.
+
+    The caller's main module must be importable without side effects (``if __name__ ==
+    "__main__":``): the local workers are spawned processes."""
     if scheduler:
         with Client(scheduler, timeout=CONNECT_TIMEOUT_S) as client:
             yield client
         return
+    # no dashboard; the scheduler's HTTP server (health, metrics) on a free loopback port
     with LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
                       processes=True, host=LOOPBACK, dashboard_address=None,
+                      scheduler_kwargs={"dashboard_address": f"{LOOPBACK}:0"},
                       silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         yield client
 
