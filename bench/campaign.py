@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import socket
 import subprocess
 import sys
@@ -27,6 +28,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from qfsitl.campaign.plan import plan_runs
+from qfsitl.campaign.report import write_report
 from qfsitl.campaign.store import CampaignStore
 from qfsitl.compose.campaign import base_mission, campaign_spec, fly, run_batch
 from qfsitl.compose.campaign_dask import (
@@ -88,8 +90,10 @@ def wait_for_workers(client, n: int) -> None:
     client.wait_for_workers(n, timeout=300)
 
 
-def timed_case(label: str, scheduler: str | None, workers: int, runs: int, base) -> dict:
-    """Start the cluster, warm every worker up, fly ``runs``; the figures of the case."""
+def timed_case(label: str, scheduler: str | None, workers: int, runs: int, base,
+               keep: Path | None = None) -> dict:
+    """Start the cluster, warm every worker up, fly ``runs``; the figures of the case.
+    ``keep``: write the campaign's tables, summary and plots there."""
     spec = campaign_spec(base, VARY, runs, seed=0)
     plans = plan_runs(spec)
     t0 = time.perf_counter()
@@ -99,12 +103,16 @@ def timed_case(label: str, scheduler: str | None, workers: int, runs: int, base)
         warm = plan_runs(campaign_spec(base, VARY, workers, seed=99))
         client.gather([client.submit(run_batch, base, [p], pure=False) for p in warm])
         with tempfile.TemporaryDirectory() as tmp:
-            store = CampaignStore(tmp)
-            store.open("bench", {})
+            store = CampaignStore(keep or tmp)
+            store.open(spec.fingerprint(base.model_dump_json()), {})
             t1 = time.perf_counter()
             fly_runs(client, base, plans, store, progress=True)
             wall = time.perf_counter() - t1
             n = worker_count(client)
+            if keep is not None:
+                runs_frame, traj = store.finalize()
+                write_report(keep, runs_frame, traj, [v.path for v in spec.varies],
+                             f"{base.name}, {DURATION_S:g} s")
     rate = runs / wall
     print(f"{label:<38} {n} workers  start {started:6.1f} s  fly {wall:7.1f} s  "
           f"{rate:6.2f} runs/s  {rate * DURATION_S:7.0f} sim s/s", flush=True)
@@ -130,12 +138,23 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=1000, help="runs of the headline case")
     parser.add_argument("--scaling-runs", type=int, default=100, help="runs per scaling case")
     parser.add_argument("--skip-headline", action="store_true")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="keep the headline campaign's tables, summary and plots here")
     args = parser.parse_args()
     base = mission()
     cpus = default_workers()
     print(f"{DURATION_S:g} s missions of Fig. 2's steps, varying {', '.join(VARY)}; "
-          f"{cpus} CPUs", flush=True)
-    base_rate = serial(max(5, args.scaling_runs // 10), base)
+          f"{cpus} CPUs, load average {os.getloadavg()[0]:.1f}", flush=True)
+    if not args.skip_headline:
+        head = timed_case(f"headline: {args.runs} runs, local cluster", None, cpus,
+                          args.runs, base, keep=args.out)
+        total = head["start"] + head["wall"]
+        print(f"headline: {args.runs} runs x {DURATION_S:g} s in {total:.0f} s wall "
+              f"(start {head['start']:.0f} s + fly {head['wall']:.0f} s); target "
+              f"<= {TARGET_S:g} s for 1000: {'met' if total <= TARGET_S else 'NOT met'}; "
+              f"1000 runs at this rate: {1000 / head['rate'] + head['start']:.0f} s; "
+              f"load average now {os.getloadavg()[0]:.1f}", flush=True)
+    base_rate = serial(max(5, args.scaling_runs // 4), base)
     one = timed_case("local cluster, 1 worker", None, 1, args.scaling_runs, base)
     two = timed_case("local cluster, 2 workers", None, 2, args.scaling_runs, base)
     with loopback_cluster(2) as address:
@@ -143,15 +162,8 @@ def main() -> None:
                             args.scaling_runs, base)
     print(f"scaling 1 -> 2 workers: x{two['rate'] / one['rate']:.2f} (local), "
           f"x{remote['rate'] / one['rate']:.2f} (loopback cluster); "
-          f"1 worker against serial: x{one['rate'] / base_rate:.2f}")
-    if not args.skip_headline:
-        head = timed_case(f"headline: {args.runs} runs, local cluster", None, cpus,
-                          args.runs, base)
-        total = head["start"] + head["wall"]
-        print(f"headline: {args.runs} runs x {DURATION_S:g} s in {total:.0f} s wall "
-              f"(start {head['start']:.0f} s + fly {head['wall']:.0f} s); target "
-              f"<= {TARGET_S:g} s: {'met' if total <= TARGET_S else 'NOT met'}")
-
+          f"1 worker against serial: x{one['rate'] / base_rate:.2f}; "
+          f"load average now {os.getloadavg()[0]:.1f}")
 
 if __name__ == "__main__":
     main()

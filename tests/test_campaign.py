@@ -166,7 +166,7 @@ def test_an_interrupted_campaign_resumes_without_redoing_runs(
     args = long_campaign(out, dask_cluster.address)
     with process(qfsitl(*args), tmp_path / "campaign.log") as proc:
         wait_for_parts(out, 2, proc)
-        os.kill(proc.pid, signal.SIGINT)
+        os.kill(proc.pid, signal.SIGTERM)  # as Ctrl-C: the app turns it into one
         rc = proc.wait(WAIT_S)
     log = (tmp_path / "campaign.log").read_text()
     assert rc == 130, log

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
+from collections.abc import Iterator
 from pathlib import Path
 
 from qfsitl.campaign.plan import plan_runs
@@ -13,6 +16,19 @@ from qfsitl.compose.campaign import CampaignError, base_mission, campaign_spec, 
 from qfsitl.compose.campaign_dask import dask_client, fly_runs, worker_count
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """While inside, SIGTERM stops the campaign as Ctrl-C does (finished batches kept)."""
+    def handler(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _positive(text: str) -> int:
@@ -79,7 +95,7 @@ def run_campaign(args: argparse.Namespace) -> int:
           f"{len(done)} already in {out}, {len(pending)} to fly", flush=True)
     try:
         if pending:
-            with dask_client(args.scheduler, args.workers) as client:
+            with _sigterm_as_interrupt(), dask_client(args.scheduler, args.workers) as client:
                 where = args.scheduler or "a local cluster on 127.0.0.1"
                 print(f"on {where} with {worker_count(client)} workers", flush=True)
                 fly_runs(client, base, pending, store, size=args.batch_size,
