@@ -15,7 +15,12 @@ from qfsitl.campaign.summary import summary_text
 from qfsitl.compose.campaign import CampaignError, base_mission, campaign_spec, check_plans
 from qfsitl.compose.campaign_dask import dask_client, fly_runs, worker_count
 from qfsitl.mission import MissionError, load_mission
-from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK
+from qfsitl.runtime.exit_codes import (
+    EXIT_BAD_INPUT,
+    EXIT_CLUSTER_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+)
 
 
 @contextlib.contextmanager
@@ -107,6 +112,11 @@ def run_campaign(args: argparse.Namespace) -> int:
     except (OSError, TimeoutError) as exc:
         print(f"error: cannot reach the Dask scheduler {args.scheduler}: {exc}")
         return EXIT_BAD_INPUT
+    except Exception as exc:  # the cluster's failure (e.g. KilledWorker), not a run's
+        print(f"error: the cluster failed: {type(exc).__name__}: {exc}; "
+              f"{len(store.done_runs())} of {spec.total_runs} runs are in {out}; "
+              "the same command resumes")
+        return EXIT_CLUSTER_FAILED
     runs, trajectories = store.finalize()
     summary, paths = write_report(out, runs, trajectories, varied, mission.name)
     print(summary_text(summary))
