@@ -151,6 +151,16 @@ def test_a_value_the_schema_refuses_names_the_field(values: dict, field: str, sa
     assert said in info.value.detail
 
 
+@pytest.mark.parametrize(("vary", "runs"), [
+    ((), 10**9),
+    (("controller.rate_hz=linspace(100, 250, 1000000000)",), 1),
+    (("vehicle.start.z=linspace(1, 2, 2000)", "vehicle.start.x=linspace(0, 1, 1000)"), 1),
+])
+def test_a_campaign_too_large_to_plan_is_refused(vary: tuple, runs: int) -> None:
+    with pytest.raises(CampaignError, match="more than the 1000000 a campaign plans"):
+        spec(*vary, runs=runs)
+
+
 def test_a_refused_draw_names_the_run_before_any_flies() -> None:
     s = spec(f"{MASS}=normal(1, 1)", runs=50)
     with pytest.raises(CampaignError, match=rf"run \d+ draws {MASS} = -.*greater than 0"):
@@ -165,6 +175,7 @@ def test_a_refused_draw_names_the_run_before_any_flies() -> None:
     ("controller.estimates.mas=uniform(0.8, 1.2)", "mas: unknown field; expected one of: mass"),
     (f"{MASS}=uniform(-1, 0.5)", "greater than 0"),
     ("wind.mean_m_s=normal(0, 1)", "expected one of: velocity_m_s"),
+    ("seed=randint(0, 100000000000000000000000)", "cannot draw from"),
 ])
 def test_a_bad_vary_stops_the_command_before_anything_runs(tmp_path: Path, capsys, vary: str,
                                                            said: str) -> None:

@@ -82,6 +82,9 @@ def run_campaign(args: argparse.Namespace) -> int:
     except (MissionError, CampaignError) as exc:
         print(f"error: {exc}")
         return EXIT_BAD_INPUT
+    except (ValueError, OverflowError) as exc:  # numpy refusing a distribution's arguments
+        print(f"error: --vary: cannot draw from {', '.join(args.vary)}: {exc}")
+        return EXIT_BAD_INPUT
     out = Path(args.out) if args.out else Path("out") / f"campaign-{Path(args.mission).stem}"
     store = CampaignStore(out)
     varied = [v.path for v in spec.varies]

@@ -41,6 +41,11 @@ class Distribution:
         """True for a grid axis (every value taken), False for a random draw per run."""
         return self.kind in ("linspace", "grid")
 
+    @property
+    def size(self) -> int:
+        """Values of a grid axis (without making them)."""
+        return int(self.args[2]) if self.kind == "linspace" else len(self.args)
+
     def grid_values(self) -> list[Value]:
         """The values of a grid axis, in order."""
         if self.kind == "linspace":

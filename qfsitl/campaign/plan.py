@@ -39,7 +39,7 @@ class CampaignSpec:
     @property
     def grid_points(self) -> int:
         """Points of the cartesian product of the grid axes (1 without any)."""
-        return math.prod(len(v.distribution.grid_values()) for v in self.grid)
+        return math.prod(v.distribution.size for v in self.grid)
 
     @property
     def total_runs(self) -> int:

@@ -14,6 +14,7 @@ from qfsitl.compose.closed_loop import simulate
 from qfsitl.mission import FieldPathError, Mission, parse_path, with_fields
 
 DEFAULT_RUNS = 100  # without --runs nor a campaign section (Campaign's own default)
+MAX_RUNS = 1_000_000  # every run is planned and checked up front: beyond this, refused
 
 
 class CampaignError(ValueError):
@@ -56,7 +57,11 @@ def campaign_spec(mission: Mission, vary: Sequence[str] = (), runs: int | None =
     s = seed if seed is not None else (section.seed if section is not None else 0)
     if s < 0:
         raise CampaignError(f"--seed must be >= 0, got {s}")
-    return CampaignSpec(n, s, tuple(varies.values()))
+    out = CampaignSpec(n, s, tuple(varies.values()))
+    if out.total_runs > MAX_RUNS:
+        raise CampaignError(f"{out.total_runs} runs ({n} x {out.grid_points} grid points) is "
+                            f"more than the {MAX_RUNS} a campaign plans up front: split it")
+    return out
 
 
 def run_mission(base: Mission, plan: RunPlan) -> Mission:
