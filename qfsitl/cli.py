@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+
+from qfsitl.runtime.exit_codes import EXIT_INTERRUPTED
 
 # modules with a ``register(subparsers)`` function, in the order shown by --help
 COMMAND_MODULES = (
@@ -29,13 +32,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_interrupts: list[int] = []  # SIGINTs that came while the apps were being imported
+
+
+def _interrupt_at_start(signum: int, _frame: object) -> None:
+    _interrupts.append(signum)
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the console script."""
-    args = build_parser().parse_args(argv)
+    """Entry point of the console script. Ctrl-C while it starts up (importing the apps takes
+    seconds) ends it with EXIT_INTERRUPTED and no traceback, even when a library swallowed the
+    KeyboardInterrupt; after that each app handles its signals itself."""
+    signal.signal(signal.SIGINT, _interrupt_at_start)
     try:
+        args = build_parser().parse_args(argv)
+        if _interrupts:
+            raise KeyboardInterrupt
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
-        return 130
+        print("qfsitl: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -2,7 +2,11 @@
 
 ``qfsitl vehicle`` builds one (``qfsitl.compose``) and runs it. Links (one module each in
 ``sim_vehicle.links``): the offboard link (listens 14580+N, sends to 14540+N) and the
-ground-station link (listens 18570+N, sends to 14550).
+ground-station link (listens 18570+N, sends to 14550 whatever the instance, as PX4 SITL does:
+one ground station hears every vehicle, told apart by their system ids).
+
+A reboot command (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, disarmed) reboots the flight stack after
+its ack has gone out; a new MAV_SYS_ID then takes effect on every link.
 
 Clocks: ``lockstep`` (the default of ``qfsitl run``): while an offboard answers, simulated
 time advances one control period per answer; when answers stop for ``lockstep_timeout_s``
@@ -84,7 +88,7 @@ class VehicleProcess:
         self.vehicle = vehicle
         self.flight = flight
         self.telemetry = telemetry  # publish(topic, t_s, **fields), event(), publish_status()
-        self.sysid = flight.commander.config.sysid
+        self.sysid = flight.sysid
         self.home = opts.home
         self.dt_s = 1.0 / control_rate_hz
         self.n_sub = round(1.0 / (control_rate_hz * vehicle.dt_s))
@@ -92,7 +96,7 @@ class VehicleProcess:
         self.builder = GcsMessageBuilder(opts.home, self.sysid)
         self.offboard = OffboardLink(self, opts.port(opts.offboard_listen_port),
                                      opts.port(opts.offboard_peer_port))
-        self.gcs = GcsLink(self, opts.port(opts.gcs_listen_port), opts.port(opts.gcs_peer_port))
+        self.gcs = GcsLink(self, opts.port(opts.gcs_listen_port), opts.gcs_peer_port)
         self.links: list[Any] = [self.offboard, self.gcs]
         # built once: the lockstep's busy-poll selects on them thousands of times a second
         self._socks = [link.sock for link in self.links]
@@ -111,9 +115,11 @@ class VehicleProcess:
     def snapshot(self) -> VehicleSnapshot:
         """The true state for the ground-station messages."""
         s = self.vehicle.state()
+        c = self.flight.commander
         return VehicleSnapshot(
             self.t_s, s.pos_m, s.vel_m_s, s.quat_wxyz, s.omega_body_rad_s, s.accel_m_s2,
             s.on_ground, gravity_m_s2=self.vehicle.params.gravity_m_s2,
+            prearm_ok=c.arm_denial(self.t_s) is None, estimate_ok=not c.in_emergency,
         )
 
     def build(self, msg_ids: list[int]) -> list[Any]:
@@ -123,14 +129,18 @@ class VehicleProcess:
                                        c.landed_state(), self.vehicle.imu())
 
     def announce(self, events: list[FlightEvent], skip: Any = None) -> None:
-        """Flight events: telemetry, and a STATUSTEXT on every link (but ``skip``, which sent
-        them already with its reply)."""
+        """Flight events: telemetry, a STATUSTEXT on every link (but ``skip``, which sent
+        them already with its reply), then a HEARTBEAT with the new state on every link."""
         for ev in events:
             self.telemetry.event(self.t_s, EVENT_KIND.get(ev.kind, "info"), ev.text)
         msgs = [ev.statustext() for ev in events]
         for link in self.links:
             if link is not skip:
                 link.send(msgs)
+        if events:  # the new state at once: an offboard notices a mode change within a period
+            hb = self.build([mavlink.MAVLINK_MSG_ID_HEARTBEAT])
+            for link in self.links:
+                link.send(hb)
 
     def refuse(self, why: str) -> None:
         """Count a refused command; report it (``why`` <= 26 characters: the STATUSTEXT
@@ -174,6 +184,16 @@ class VehicleProcess:
         end = time.perf_counter() + SPIN_S
         while not self._answered(t_us) and time.perf_counter() < end:
             self._poll(0.0)
+
+    def _reboot(self) -> None:
+        """The flight stack reboots (its ack is out): every link speaks as the system id in
+        force after it."""
+        event = self.flight.reboot(self.t_s)
+        self.sysid = self.flight.sysid
+        self.builder.sysid = self.sysid
+        for link in self.links:
+            link.codec.set_sysid(self.sysid)
+        self.announce([event])
 
     def _emergency(self) -> None:
         """The physics diverged: disarm, back to the start pose, EMERGENCY until a forced
@@ -236,6 +256,8 @@ class VehicleProcess:
             events = flight.update(t, veh.on_ground)
             if events:
                 self.announce(events)
+            if flight.reboot_requested:
+                self._reboot()
             publish("state", t, pos_m=truth.pos_m, vel_m_s=truth.vel_m_s, quat_wxyz=q,
                     euler_rad=quat_to_euler(q), omega_body_rad_s=truth.omega_body_rad_s,
                     rotor_rad_s=(y[13], y[14], y[15], y[16]), on_ground=veh.on_ground)

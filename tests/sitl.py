@@ -83,11 +83,24 @@ def process(args: list[str], log: Path, ready: str | None = None, ready_timeout_
         fh.close()
 
 
+#: What ``vehicle`` pins unless told otherwise: system 1 (the single-vehicle tests address
+#: it so) and a ground-station port of the test's own, 14550 + instance (by default every
+#: vehicle sends to 14550, where tests running side by side would hear each other).
+TEST_SYSID = 1
+GCS_TEST_BASE_PORT = 14550
+
+
 @contextlib.contextmanager
 def vehicle(tmp_path: Path, instance: int, *extra: str, mission: str | None = "steps.yaml",
-            lockstep: bool = True, name: str = "vehicle") -> Iterator[subprocess.Popen]:
-    """``qfsitl vehicle`` on ``instance`` (telemetry off), ready when its banner is out."""
-    args = ["vehicle", "--instance", str(instance), "--no-telemetry"]
+            lockstep: bool = True, name: str = "vehicle", sysid: int | None = TEST_SYSID,
+            gcs_peer_port: int | None = None) -> Iterator[subprocess.Popen]:
+    """``qfsitl vehicle`` on ``instance`` (telemetry off), ready when its banner is out;
+    ``sysid`` None leaves the vehicle's default (instance + 1); ``gcs_peer_port`` defaults to
+    ``GCS_TEST_BASE_PORT + instance``."""
+    peer = GCS_TEST_BASE_PORT + instance if gcs_peer_port is None else gcs_peer_port
+    args = ["vehicle", "--instance", str(instance), "--no-telemetry", "--gcs-peer-port", str(peer)]
+    if sysid is not None:
+        args += ["--sysid", str(sysid)]
     if mission:
         args += ["--mission", str(MISSIONS / mission)]
     if lockstep:

@@ -119,7 +119,9 @@ def test_heartbeat_sys_status_extended_home() -> None:
     ss = over_the_wire(gm.sys_status(gm.VehicleSnapshot(t_s=0.0, battery_current_a=3.2)))
     assert ss.voltage_battery == 12600 and ss.current_battery == 320
     assert ss.battery_remaining == 100
-    assert ss.onboard_control_sensors_health == ss.onboard_control_sensors_present
+    # healthy idle vehicle: everything present is healthy, and the (absent) fence is not breached
+    assert ss.onboard_control_sensors_health == (ss.onboard_control_sensors_present
+                                                 | mavlink.MAV_SYS_STATUS_GEOFENCE)
     es = gm.extended_sys_state(fs.landed_state(True))
     assert es.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
     home = over_the_wire(gm.home_position())
@@ -193,3 +195,42 @@ def test_gcs_connection_sequence_through_all_services() -> None:
     got = vehicle_rx(req(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 32.0, 20_000.0))
     assert got[0].result == mavlink.MAV_RESULT_ACCEPTED and streams.active()[32] == 50.0
     assert GCS.error_count() == 0 and VEHICLE.error_count() == 0
+
+
+M = mavlink
+PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+FENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
+AHRS = mavlink.MAV_SYS_STATUS_AHRS
+
+
+def _sys_status(**health: bool) -> mavlink.MAVLink_message:
+    return over_the_wire(gm.sys_status(gm.VehicleSnapshot(t_s=0.0, **health)))
+
+
+def test_sys_status_prearm_bit_is_what_mavsdk_reads_as_armable() -> None:
+    """MAVSDK's is_armable is the PREARM_CHECK health bit (telemetry_impl.cpp,
+    process_sys_status); PX4 reports it present and enabled."""
+    ok, refused = _sys_status(prearm_ok=True), _sys_status(prearm_ok=False)
+    for ss in (ok, refused):
+        assert ss.onboard_control_sensors_present & PREARM
+        assert ss.onboard_control_sensors_enabled & PREARM
+    assert ok.onboard_control_sensors_health & PREARM
+    assert not refused.onboard_control_sensors_health & PREARM
+
+
+def test_sys_status_fence_never_breached_and_not_present() -> None:
+    """MAVProxy prints "fence breach" when the GEOFENCE health bit is clear
+    (mavproxy_fence.py handle_sys_status), present or not: no fence here, never breached."""
+    for health in ({}, {"prearm_ok": False}, {"estimate_ok": False}):
+        ss = _sys_status(**health)
+        assert ss.onboard_control_sensors_health & FENCE
+        assert not ss.onboard_control_sensors_present & FENCE
+        assert not ss.onboard_control_sensors_enabled & FENCE
+
+
+def test_sys_status_estimate_bits_unhealthy_in_emergency() -> None:
+    ss = _sys_status(estimate_ok=False, prearm_ok=False)
+    assert ss.onboard_control_sensors_present & AHRS
+    assert not ss.onboard_control_sensors_health & AHRS
+    assert not ss.onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    assert ss.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO  # sensors ok

@@ -255,6 +255,30 @@ def test_steps_must_increase(tmp_path: Path) -> None:
     assert (err.line, err.field) == (8, "reference.steps[1].t_s")
 
 
+def test_step_after_the_end_of_the_mission(tmp_path: Path) -> None:
+    path = write(tmp_path, replaced("{t_s: 10, x: 1}", "{t_s: 500, x: 1}"))
+    err = error_of(path)
+    assert (err.line, err.field) == (8, "reference.steps[1].t_s")
+    assert "500 s is after the end of the mission (duration_s 20 s)" in err.detail
+    load_mission(write(tmp_path, replaced("{t_s: 10, x: 1}", "{t_s: 20, x: 1}"), "ok.yaml"))
+
+
+def test_waypoint_after_the_end_of_the_mission(tmp_path: Path) -> None:
+    text = replaced("""  kind: steps
+  start: {x: 0, y: 0, z: 1, psi_deg: 0}
+  steps:
+    - {t_s: 2, psi_deg: 60}
+    - {t_s: 10, x: 1}
+""", """  kind: spline
+  start: {x: 0, y: 0, z: 1, psi_deg: 0}
+  waypoints:
+    - {t_s: 0, x: 0, y: 0, z: 1, psi_deg: 0}
+    - {t_s: 21, x: 1, y: 0, z: 1, psi_deg: 0}
+""")
+    err = error_of(write(tmp_path, text))
+    assert (err.line, err.field) == (8, "reference.waypoints[1].t_s")
+
+
 def test_empty_step(tmp_path: Path) -> None:
     path = write(tmp_path, replaced("{t_s: 10, x: 1}", "{t_s: 10}"))
     err = error_of(path)

@@ -33,7 +33,7 @@ from tests.sitl import MISSIONS, free_instance, process, qfsitl, stop
 FIG2_RMS, FIG2_MAX = 0.02, 0.08
 RUN_TIMEOUT_S = 120.0  # a whole run, start-up and files included (lockstep: a few s)
 EXIT_OK, EXIT_CHECK, EXIT_BAD, EXIT_LOST, EXIT_INT = 0, 1, 2, 3, 130
-GCS_BASE_PORT = 14550  # the vehicle's ground-station peer port, + instance
+GCS_BASE_PORT = 14550  # + instance: the ground-station peer port each test's run gets
 
 
 # --- processes -------------------------------------------------------------------------
@@ -147,7 +147,8 @@ def sitl_run(tmp_path: Path, instance: int, mission: Path, *extra: str) -> Itera
     """``qfsitl run`` with output to a log; on exit it and every child it had are stopped."""
     out = tmp_path / "out"
     args = qfsitl("run", "--mission", str(mission), "--instance", str(instance), "--out",
-                  str(out), "--no-telemetry", "--quiet", *extra)
+                  str(out), "--no-telemetry", "--quiet",
+                  f"--vehicle-arg=--gcs-peer-port={GCS_BASE_PORT + instance}", *extra)
     with process(args, tmp_path / "run.log") as proc:
         kids = ChildWatcher(proc.pid)
         thread = threading.Thread(target=kids.run, daemon=True)

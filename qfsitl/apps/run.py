@@ -77,6 +77,11 @@ def _telemetry_args(args: argparse.Namespace) -> list[str]:
     return out
 
 
+def _sysid_args(args: argparse.Namespace) -> list[str]:
+    """``--sysid N`` when one was given (default: the vehicle's instance + 1)."""
+    return [] if args.sysid is None else ["--sysid", str(args.sysid)]
+
+
 def _cpu_args(args: argparse.Namespace, which: int) -> list[str]:
     """``--cpu N`` for the vehicle (``which`` 0) or the offboard (1) in lockstep."""
     if args.realtime or args.no_pin:
@@ -92,7 +97,8 @@ def vehicle_command(args: argparse.Namespace) -> list[str]:
         pace = ["--lockstep-speed", str(args.stack_speed)] if args.stack == "px4" else []
         return [*cmd, "--bridge", args.stack, "--speed", str(args.stack_speed), *pace,
                 *_telemetry_args(args), *args.vehicle_arg]
-    cmd += ["--offboard-port", str(args.vehicle_port), "--offboard-peer-port", str(args.port)]
+    cmd += ["--offboard-port", str(args.vehicle_port), "--offboard-peer-port", str(args.port),
+            *_sysid_args(args)]
     cmd += ["--speed", str(args.speed)] if args.realtime else ["--lockstep"]
     return cmd + _cpu_args(args, 0) + _telemetry_args(args) + list(args.vehicle_arg)
 
@@ -106,6 +112,8 @@ def offboard_command(args: argparse.Namespace) -> list[str]:
            "--lost-timeout", str(args.lost_timeout)]
     if args.out:
         cmd += ["--out", args.out]
+    if args.stack == "qfsitl":
+        cmd += _sysid_args(args)
     if args.check:
         cmd.append("--check")
     if args.quiet:

@@ -11,10 +11,11 @@ import sys
 import threading
 
 from qfsitl.compose.vehicle import VehicleSetup
+from qfsitl.mavlink import SYSID_RANGE, sysid_for_instance
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime import placement
-from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_OK
+from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK
 from qfsitl.runtime.telemetry import add_telemetry_args, open_telemetry
 from sim_vehicle.bridge import ardupilot_json, px4_hil
 from sim_vehicle.bridge.environment import Environment
@@ -32,7 +33,11 @@ ARDUPILOT_PHYSICS_RATE_HZ = 1200.0
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``vehicle`` subcommand."""
     p = sub.add_parser("vehicle", help="run the simulated quadrotor as a MAVLink 2 vehicle")
-    p.add_argument("--instance", type=int, default=0, help="adds N to every port (default 0)")
+    p.add_argument("--instance", type=int, default=0,
+                   help="adds N to every port but the ground station's peer (default 0)")
+    p.add_argument("--sysid", type=int, default=None, metavar="N",
+                   help="MAVLink system id (default instance + 1, as PX4 SITL; the parameter "
+                        "MAV_SYS_ID changes it at the next reboot)")
     p.add_argument("--mission", help="take vehicle, sensors, wind, rates, seed and start pose "
                                      "from this mission file")
     p.add_argument("--params", help="vehicle parameter YAML (default: Table I)")
@@ -51,7 +56,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gcs-port", type=int, default=gcs.LISTEN_PORT,
                    help="ground-station link: listen port (default %(default)s)")
     p.add_argument("--gcs-peer-port", type=int, default=gcs.PEER_PORT,
-                   help="ground-station link: send-to port (default %(default)s)")
+                   help="ground-station link: send-to port, the same for every instance "
+                        "(default %(default)s)")
     p.add_argument("--home", nargs=3, type=float, metavar=("LAT", "LON", "ALT"),
                    default=(DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg, DEFAULT_HOME.alt_amsl_m),
                    help="home position: degrees, degrees, m AMSL (default PX4's Zurich)")
@@ -91,7 +97,11 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, Vehicle
     )
     setup = VehicleSetup.from_mission(load_mission(args.mission)) if args.mission else \
         VehicleSetup()
-    setup.commander = dataclasses.replace(setup.commander,
+    sysid = sysid_for_instance(args.instance) if args.sysid is None else args.sysid
+    lo, hi = SYSID_RANGE
+    if not lo <= sysid <= hi:
+        raise ValueError(f"system id {sysid} outside {lo}..{hi} (--sysid, or --instance + 1)")
+    setup.commander = dataclasses.replace(setup.commander, sysid=sysid,
                                           setpoint_timeout_s=args.failsafe_timeout)
     if args.params:
         setup.params = load_params(args.params)
@@ -146,7 +156,11 @@ def run_bridge(args: argparse.Namespace, opts: VehicleOptions, setup: VehicleSet
 
 
 def run_vehicle(args: argparse.Namespace) -> int:
-    """Run the vehicle until SIGINT/SIGTERM (or ``--duration``)."""
+    """Run the vehicle until SIGINT/SIGTERM (or ``--duration``): EXIT_OK, its normal end, with
+    its counters printed; EXIT_INTERRUPTED if the signal comes before it is up."""
+    early: list[int] = []  # signals while it is being built: noted, acted on once it is up
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, _frame: early.append(signum))
     try:
         opts, setup = options_from_args(args)
         if args.cpu is not None:
@@ -164,10 +178,13 @@ def run_vehicle(args: argparse.Namespace) -> int:
         print(f"error: cannot open the vehicle's UDP ports: {exc}")
         return EXIT_BAD_INPUT
     install_signal_handlers(proc)
-    print(f"qfsitl vehicle {opts.instance}: offboard link udp 127.0.0.1:"
-          f"{opts.port(opts.offboard_listen_port)} -> {opts.port(opts.offboard_peer_port)}, "
-          f"ground station udp 127.0.0.1:{opts.port(opts.gcs_listen_port)} -> "
-          f"{opts.port(opts.gcs_peer_port)}, {'lockstep' if opts.lockstep else 'real time'}",
-          flush=True)
-    proc.run()
-    return EXIT_OK
+    if early:
+        proc.close()
+        print("qfsitl vehicle: interrupted while starting", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    print(f"qfsitl vehicle {opts.instance} (system {proc.sysid}): offboard link udp "
+          f"127.0.0.1:{opts.port(opts.offboard_listen_port)} -> "
+          f"{opts.port(opts.offboard_peer_port)}, ground station udp 127.0.0.1:"
+          f"{opts.port(opts.gcs_listen_port)} -> {opts.gcs_peer_port}, "
+          f"{'lockstep' if opts.lockstep else 'real time'}", flush=True)
+    return proc.run()

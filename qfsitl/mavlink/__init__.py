@@ -30,3 +30,11 @@ os.environ["MAVLINK_DIALECT"] = "common"
 #: PX4 SITL's default identity: system 1, component MAV_COMP_ID_AUTOPILOT1.
 DEFAULT_SYSID = 1
 DEFAULT_COMPID = 1
+#: Valid MAVLink system ids of a vehicle (PX4's MAV_SYS_ID range; 0 is broadcast).
+SYSID_RANGE = (1, 250)
+
+
+def sysid_for_instance(instance: int) -> int:
+    """PX4 SITL's convention: instance N is system N + 1 (``rcS``: ``param set MAV_SYS_ID
+    $((px4_instance+1))``), so several vehicles on one ground-station port stay apart."""
+    return instance + 1

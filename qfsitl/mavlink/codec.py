@@ -58,6 +58,10 @@ class MavCodec:
         """Our MAVLink system id."""
         return int(self.mav.srcSystem)
 
+    def set_sysid(self, sysid: int) -> None:
+        """Send as system ``sysid`` from now on (a reboot with a new MAV_SYS_ID)."""
+        self.mav.srcSystem = sysid
+
     @property
     def compid(self) -> int:
         """Our MAVLink component id."""

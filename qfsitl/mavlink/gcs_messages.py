@@ -54,15 +54,24 @@ _SENSORS: int = (
     | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
     | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
     | mavlink.MAV_SYS_STATUS_SENSOR_GPS
-    | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+)
+#: SYS_STATUS bits that depend on a finite state estimate (unhealthy during an emergency).
+_ESTIMATE_BITS: int = (
+    mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
     | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
     | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
     | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
     | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     | mavlink.MAV_SYS_STATUS_AHRS
-    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
 )
+#: Present and enabled: the simulated sensors, the loops and the pre-arm check (as PX4).
+SYS_STATUS_PRESENT: int = _SENSORS | _ESTIMATE_BITS | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+#: No geofence is implemented, so it is neither present nor enabled, and never breached:
+#: its health bit is set, as ArduPilot does (MAVProxy says "fence breach" whenever the bit
+#: is clear, present or not: ``mavproxy_fence.py`` ``handle_sys_status``).
+_FENCE_OK: int = mavlink.MAV_SYS_STATUS_GEOFENCE
 
 #: HIL_SENSOR.fields_updated: accel, gyro, mag, abs/diff pressure, pressure alt, temperature.
 HIL_SENSOR_ALL_FIELDS = 0x1FFF
@@ -91,6 +100,8 @@ class VehicleSnapshot:
     battery_current_a: float | None = None
     battery_remaining_frac: float | None = 1.0
     gravity_m_s2: float = 9.81
+    prearm_ok: bool = True  # the flight stack would arm now (MAV_SYS_STATUS_PREARM_CHECK)
+    estimate_ok: bool = True  # the state estimate is finite (False: emergency)
 
 
 class ImuSampleLike(Protocol):
@@ -191,8 +202,21 @@ def heartbeat(hb: HeartbeatLike) -> MAVLinkMessage:
     )
 
 
+def sys_status_health(snap: VehicleSnapshot) -> int:
+    """``onboard_control_sensors_health``: the sensors always; the loops and the AHRS while
+    the estimate is finite; the pre-arm check while arming would be accepted (MAVSDK's
+    ``is_armable``); the (absent) geofence never breached."""
+    health = _SENSORS | _FENCE_OK
+    if snap.estimate_ok:
+        health |= _ESTIMATE_BITS
+    if snap.prearm_ok:
+        health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    return health
+
+
 def sys_status(snap: VehicleSnapshot, load_frac: float = 0.0) -> MAVLinkMessage:
-    """SYS_STATUS: all simulated sensors present, enabled and healthy; battery."""
+    """SYS_STATUS: sensors, loops and pre-arm check present and enabled, health as
+    ``sys_status_health``; battery."""
     current_ca = -1 if snap.battery_current_a is None else clamp_i16(snap.battery_current_a * 100.0)
     remaining = (
         -1
@@ -200,7 +224,7 @@ def sys_status(snap: VehicleSnapshot, load_frac: float = 0.0) -> MAVLinkMessage:
         else max(0, min(100, round(snap.battery_remaining_frac * 100.0)))
     )
     return mavlink.MAVLink_sys_status_message(
-        _SENSORS, _SENSORS, _SENSORS,
+        SYS_STATUS_PRESENT, SYS_STATUS_PRESENT, sys_status_health(snap),
         _u16(load_frac * 1000.0), _u16(snap.battery_voltage_v * 1000.0), current_ca, remaining,
         0, 0, 0, 0, 0, 0,
     )  # fmt: skip

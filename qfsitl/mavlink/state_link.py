@@ -166,6 +166,10 @@ class AttitudeTargetEncoder:
             IGNORE_ROLL_RATE | IGNORE_PITCH_RATE | IGNORE_YAW_RATE, [1.0, 0.0, 0.0, 0.0],
             0.0, 0.0, 0.0, 0.0)
 
+    def set_target(self, target_system: int) -> None:
+        """Address the setpoints to system ``target_system`` from now on."""
+        self._msg.target_system = target_system
+
     def encode(self, t_us: int, q_nwu_flu: tuple[float, float, float, float], u1_n: float
                ) -> bytes:
         """Attitude (body FLU -> NWU) and thrust U1 (N) for the state stamped ``t_us``."""

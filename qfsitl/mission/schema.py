@@ -360,6 +360,15 @@ class Mission(_Model):
                 f"({self.controller.rate_hz:g} Hz), got {self.vehicle.physics_rate_hz:g} Hz "
                 f"(ratio {ratio:.4g})",
             )
+        ref = self.reference
+        for field in ("steps", "waypoints"):
+            for i, item in enumerate(getattr(ref, field) or ()):
+                if item.t_s > self.duration_s:
+                    raise FieldError(
+                        ("reference", field, i, "t_s"),
+                        f"{item.t_s:g} s is after the end of the mission (duration_s "
+                        f"{self.duration_s:g} s): it would never be flown",
+                    )
         if self.vehicle.start is None:
             self.vehicle.start = self.reference.start.model_copy()
         return self

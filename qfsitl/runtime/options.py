@@ -23,6 +23,9 @@ def add_offboard_args(p: argparse.ArgumentParser) -> None:
                    help="actuators: full loop, HIL_ACTUATOR_CONTROLS (default); attitude: "
                         "position loop only, SET_ATTITUDE_TARGET")
     p.add_argument("--instance", type=int, default=0, help="adds N to every port (default 0)")
+    p.add_argument("--sysid", type=int, default=None, metavar="N",
+                   help="the vehicle's MAVLink system id (run: given to the vehicle too; "
+                        "default: the vehicle's own, instance + 1, as the offboard hears it)")
     p.add_argument("--port", type=int, default=OFFBOARD_LISTEN_PORT,
                    help="listen port (default %(default)s)")
     p.add_argument("--vehicle-port", type=int, default=VEHICLE_PORT,

@@ -16,6 +16,9 @@ from qfsitl.analysis.metrics import check_tolerances, summary
 from qfsitl.analysis.plots import plot_run
 from qfsitl.analysis.timeseries import write_csv
 
+#: ``metrics.json`` ``check.status`` of a flight that did not complete.
+CHECK_NOT_CHECKED = "not checked"
+
 
 def write_results(out_dir: str | Path, columns: Mapping[str, np.ndarray],
                   metrics: Mapping[str, Any], *, title: str,
@@ -45,11 +48,17 @@ def report_run(mission: Any, columns: Mapping[str, np.ndarray], metrics: dict[st
                out_dir: str | Path, *,
                others: Mapping[str, Mapping[str, np.ndarray]] | None = None) -> list[str]:
     """Check the mission's tolerances into ``metrics``, write every file, print the summary;
-    returns the failures (empty when all hold)."""
+    returns the failures (empty when all hold). An incomplete flight (``complete`` false) is
+    not checked: ``check.status`` says "not checked" and ``failures`` is null, never an empty
+    list that would read as a pass."""
     c = mission.check
-    failures = check_tolerances(metrics, c.axes, c.rms_fraction, c.max_fraction)
+    checked = metrics.get("complete", True)
+    failures = check_tolerances(metrics, c.axes, c.rms_fraction, c.max_fraction) \
+        if checked else []
+    status = CHECK_NOT_CHECKED if not checked else "failed" if failures else "passed"
     metrics["check"] = {"axes": list(c.axes), "rms_fraction": c.rms_fraction,
-                        "max_fraction": c.max_fraction, "failures": failures}
+                        "max_fraction": c.max_fraction, "status": status,
+                        "failures": failures if checked else None}
     paths = write_results(out_dir, columns, metrics, title=mission.name, others=others)
     print_summary(metrics, paths, failures)
     return failures

@@ -30,6 +30,9 @@ stream), like PX4, which never re-enters OFFBOARD by itself.
 
 Supported modes: OFFBOARD, AUTO.LOITER (Hold), AUTO.LAND. The manual modes are refused like
 PX4 refuses them without RC ("no manual control input"); other AUTO sub modes are denied.
+
+MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN param1 1 (disarmed only) reboots the flight stack: settings
+PX4 applies only at reboot (MAV_SYS_ID) take effect (``OnboardFlightStack.reboot``).
 """
 
 from __future__ import annotations
@@ -157,6 +160,7 @@ class CommandOutcome:
     messages: list[MAVLinkMessage] = field(default_factory=list)
     send_now: list[int] = field(default_factory=list)  # build + send right after the ack
     events: list[FlightEvent] = field(default_factory=list)
+    reboot: bool = False  # MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN accepted: reboot after the ack
 
     def replies(self) -> list[MAVLinkMessage]:
         """Ack, extra messages and event STATUSTEXTs, in sending order (not ``send_now``)."""
@@ -319,20 +323,30 @@ class Commander:
     def _event(self, t_s: float, kind: str, text: str, severity: int) -> FlightEvent:
         return FlightEvent(t_s, kind, text, severity, self.mode_name, self._armed)
 
+    def arm_denial(self, t_s: float) -> str | None:
+        """Why arming would be refused now (None: the pre-arm checks pass). SYS_STATUS reports
+        the answer as MAV_SYS_STATUS_PREARM_CHECK, which MAVSDK reads as ``is_armable``."""
+        if self._emergency:
+            return "Arming denied: emergency"
+        if self.in_failsafe:
+            return "Arming denied: failsafe active"
+        if self._main == MainMode.AUTO and self._sub == AutoSubMode.LAND:
+            return "Arming denied: Land mode"
+        if self._main == MainMode.OFFBOARD and not self.offboard_signal_ok(t_s):
+            return "Arming denied: no offboard signal"
+        return None
+
+    @property
+    def in_emergency(self) -> bool:
+        """True from a physics divergence until a forced arm or a disarm clears it."""
+        return self._emergency
+
     def arm(self, t_s: float, force: bool = False) -> tuple[int, list[FlightEvent]]:
         """Arm; returns (MAV_RESULT, events). ``force`` skips the checks (PX4 21196)."""
         if self._armed:
             return mavlink.MAV_RESULT_ACCEPTED, []
         if not force:
-            reason = None
-            if self._emergency:
-                reason = "Arming denied: emergency"
-            elif self.in_failsafe:
-                reason = "Arming denied: failsafe active"
-            elif self._main == MainMode.AUTO and self._sub == AutoSubMode.LAND:
-                reason = "Arming denied: Land mode"
-            elif self._main == MainMode.OFFBOARD and not self.offboard_signal_ok(t_s):
-                reason = "Arming denied: no offboard signal"
+            reason = self.arm_denial(t_s)
             if reason is not None:
                 ev = self._event(t_s, "rejected", reason, mavlink.MAV_SEVERITY_CRITICAL)
                 return mavlink.MAV_RESULT_DENIED, [ev]
@@ -511,6 +525,13 @@ class Commander:
         elif cmd == m.MAV_CMD_DO_SET_MODE:
             if _as_int(p1, 0) & m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 result, out.events = self.set_mode(_as_int(p2), _as_int(p3, 0), t_s)
+            else:
+                result = m.MAV_RESULT_DENIED
+        elif cmd == m.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
+            # param1 1 = reboot the autopilot (PX4 refuses it while armed); shutdown and
+            # bootloader are refused: no input ends the process
+            if p1 == 1.0 and not self._armed:
+                result, out.reboot = m.MAV_RESULT_ACCEPTED, True
             else:
                 result = m.MAV_RESULT_DENIED
         elif cmd == m.MAV_CMD_NAV_LAND:

@@ -8,6 +8,7 @@ loops (rebuilt by the factory for the new parameters, so the mixer and thrust li
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -53,6 +54,7 @@ class OnboardFlightStack:
         self.params = ParameterServer(vehicle_param_specs(p, config),
                                       on_change=self._param_changed, sysid=config.sysid)
         self.missions = EmptyMissionServer(sysid=config.sysid)
+        self.reboot_requested = False  # a reboot command was accepted: the process reboots us
 
     def _param_changed(self, name: str, value: ParamValue) -> None:
         if self.commander.apply_param(name, float(value)):
@@ -67,11 +69,31 @@ class OnboardFlightStack:
         """A command, parameter or mission message; None if no service takes it."""
         outcome = self.commander.handle(msg, t_s)
         if outcome is not None:
+            self.reboot_requested |= outcome.reboot
             return ServiceReply(outcome.replies(), list(outcome.send_now), list(outcome.events))
         replies = self.params.handle(msg)
         if replies is None:
             replies = self.missions.handle(msg)
         return None if replies is None else ServiceReply(replies)
+
+    @property
+    def sysid(self) -> int:
+        """The MAVLink system id in force (MAV_SYS_ID as it was at the last boot)."""
+        return self.commander.config.sysid
+
+    def reboot(self, t_s: float) -> FlightEvent:
+        """Reboot (disarmed): a fresh commander and default streams; the parameters keep their
+        values and those PX4 applies only at boot take effect (MAV_SYS_ID: the new system id
+        answers every service from now on). The vehicle's physics are not touched."""
+        self.reboot_requested = False
+        sysid = int(self.params.get("MAV_SYS_ID"))
+        config = dataclasses.replace(self.commander.config, sysid=sysid)
+        self.streams = StreamScheduler()
+        self.commander = Commander(config, streams=self.streams)
+        self.params.sysid = sysid
+        self.missions.sysid = sysid
+        return FlightEvent(t_s, "info", f"Rebooted: system id {sysid}", mavlink.MAV_SEVERITY_INFO,
+                           self.commander.mode_name, False)
 
     def update(self, t_s: float, on_ground: bool) -> list[FlightEvent]:
         """Advance the commander (failsafe, auto-disarm) to ``t_s``."""

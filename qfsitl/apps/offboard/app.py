@@ -9,7 +9,11 @@ SET_ATTITUDE_TARGET (the vehicle's flight stack closes attitude).
 
 At the end it writes the same files and prints the same summary as ``qfsitl simulate``.
 The vehicle is switched to AUTO.LOITER (hold) at the end of the mission and to AUTO.LAND when
-interrupted, so it is never left flying without a controller.
+interrupted, so it is never left flying without a controller. If the vehicle leaves
+OFFBOARD (or is disarmed) mid-mission — a ground station switched its mode, or its failsafe
+took over — the offboard says so, stops commanding it (whoever took over keeps it), writes
+the partial results (``complete`` false, the check "not checked") and exits EXIT_MODE_LOST.
+The vehicle heartbeats on every state change, so this is noticed within a period.
 """
 
 from __future__ import annotations
@@ -30,8 +34,9 @@ from qfsitl.analysis.timeseries import rows_to_columns
 from qfsitl.compose import blocks as setup
 from qfsitl.control.controller import ControlOutput
 from qfsitl.math.rotations import quat_to_euler
+from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID
 from qfsitl.mavlink.codec import MavCodec
-from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
+from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, decode_custom_mode, mode_name
 from qfsitl.mavlink.state_link import (
     MOCAP,
     MSG_HIL_STATE,
@@ -45,6 +50,7 @@ from qfsitl.runtime import telemetry as app_telemetry
 from qfsitl.runtime.exit_codes import (
     EXIT_CHECK_FAILED,
     EXIT_INTERRUPTED,
+    EXIT_MODE_LOST,
     EXIT_OK,
     EXIT_VEHICLE_LOST,
 )
@@ -54,7 +60,6 @@ from qfsitl.runtime.progress import Progress
 
 LOOPBACK = "127.0.0.1"
 SPIN_S = 300e-6
-OFFBOARD_SYSID = 1
 OFFBOARD_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 
 
@@ -74,7 +79,7 @@ class OffboardOptions:
     lost_timeout_s: float = 5.0  # wall time without state before the vehicle counts as lost
     stream_before_mode_s: float = 1.2  # simulated time of setpoint streaming before OFFBOARD
     progress: bool = True
-    target_system: int = 1
+    target_system: int | None = None  # the vehicle's system id; None: the first one heard
 
 
 class OffboardApp:
@@ -87,9 +92,10 @@ class OffboardApp:
         self.params = setup.vehicle_params(m)
         self.side = setup.build_control_side(m, self.params)
         est = self.side.controller.estimates
-        self.codec = MavCodec(OFFBOARD_SYSID, OFFBOARD_COMPID)
+        self.codec = MavCodec(DEFAULT_SYSID, OFFBOARD_COMPID)
         self.actuators = ActuatorEncoder(self.codec.mav, est.omega_max_rad_s)
-        self.attitude = AttitudeTargetEncoder(self.codec.mav, est.u1_max_n, opts.target_system)
+        self.attitude = AttitudeTargetEncoder(self.codec.mav, est.u1_max_n)
+        self.target_system = opts.target_system  # learnt in _connect when not given
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind((LOOPBACK, opts.listen_port + opts.instance))
@@ -97,6 +103,9 @@ class OffboardApp:
         self.rows: list[tuple[float, ...]] = []
         self.acks: dict[int, int] = {}
         self.statustexts: list[str] = []
+        self.heard_other: set[int] = set()  # systems heard that are not the target
+        self.vehicle_mode = ""  # the mode of the vehicle's last heartbeat (PX4 name)
+        self.vehicle_flying_offboard = True  # last heartbeat: armed in OFFBOARD (in _fly)
         self._stop = False
         self._timeout_s: float | None = None
         self.wall_fly_s = 0.0
@@ -112,8 +121,8 @@ class OffboardApp:
 
     def _command(self, command: int, *params: float) -> None:
         p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
-        self._send(mavlink.MAVLink_command_long_message(self.opts.target_system, 1, command, 0,
-                                                        *p))
+        self._send(mavlink.MAVLink_command_long_message(self.target_system or 0,
+                                                        DEFAULT_COMPID, command, 0, *p))
 
     def _set_mode(self, main: int, sub: int = 0) -> None:
         self._command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
@@ -143,6 +152,12 @@ class OffboardApp:
                 self.acks[m.command] = m.result
             elif t == "STATUSTEXT":
                 self.statustexts.append(m.text)
+            elif t == "HEARTBEAT" and m.get_srcComponent() == DEFAULT_COMPID:
+                main, sub = decode_custom_mode(m.custom_mode)
+                self.vehicle_mode = mode_name(main, sub)
+                self.vehicle_flying_offboard = (
+                    main == MainMode.OFFBOARD
+                    and bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED))
 
     # --- state handling ------------------------------------------------------------------
 
@@ -178,13 +193,23 @@ class OffboardApp:
     # --- phases --------------------------------------------------------------------------
 
     def _connect(self) -> bool:
-        """Wait for the vehicle's heartbeat (or any of its messages)."""
+        """Wait for the vehicle's heartbeat (or any of its messages): from system
+        ``target_system``, or, when none was given, the first system heard, which becomes
+        the target. The offboard then speaks as a component of that system (PX4's onboard
+        computer convention)."""
         limit = time.monotonic() + self.opts.connect_timeout_s
         while not self._stop and time.monotonic() < limit:
             msgs = self._recv(0.2)
-            if msgs:
-                self._note(msgs)
-                return True
+            for m in msgs:
+                heard = m.get_srcSystem()
+                if self.target_system is None:
+                    self.target_system = heard
+                if heard == self.target_system:
+                    self.codec.set_sysid(heard)
+                    self.attitude.set_target(heard)
+                    self._note(msgs)
+                    return True
+                self.heard_other.add(heard)
         return False
 
     def _preflight(self) -> list[Any] | None:
@@ -269,6 +294,9 @@ class OffboardApp:
             est, truth, other = self._classify(msgs)
             if other:
                 self._note(msgs)
+                if not self.vehicle_flying_offboard:  # a ground station or a failsafe took over
+                    status = EXIT_MODE_LOST
+                    break
             msgs = None
             if est is not None:
                 t_us = est.time_usec
@@ -296,8 +324,15 @@ class OffboardApp:
                                           out))
         self.wall_fly_s = time.perf_counter() - wall0
         bar.close()
+        t_end = t0_us * 1e-6 + max(k_done, 0) * dt
+        if status == EXIT_MODE_LOST:
+            text = (f"offboard control lost at t = {max(k_done, 0) * dt:.2f} s: the vehicle is "
+                    f"in {self.vehicle_mode or 'another mode'}, not armed in OFFBOARD; "
+                    "not commanding it any more")
+            print(f"warning: {text}", flush=True)
+            self.telemetry.event(t_end, "warning", text)
         done = "complete" if status == EXIT_OK and not self._stop else "aborted"
-        self.telemetry.event(t0_us * 1e-6 + k_done * dt, "mission_end", done)
+        self.telemetry.event(t_end, "mission_end", done)
         return EXIT_INTERRUPTED if self._stop else status
 
     def _leave_safe(self, land: bool) -> None:
@@ -318,8 +353,13 @@ class OffboardApp:
         """Connect, fly, write results; the exit status."""
         mission = self.opts.mission
         if not self._connect():
-            print(f"error: no vehicle heard on udp {LOOPBACK}:{self.sock.getsockname()[1]} "
-                  f"within {self.opts.connect_timeout_s:g} s")
+            which = "" if self.opts.target_system is None else \
+                f" with system id {self.opts.target_system}"
+            other = "" if not self.heard_other else \
+                f" (heard system {', '.join(map(str, sorted(self.heard_other)))})"
+            print(f"error: no vehicle{which} heard on udp {LOOPBACK}:"
+                  f"{self.sock.getsockname()[1]} within {self.opts.connect_timeout_s:g} s"
+                  f"{other}")
             return EXIT_VEHICLE_LOST
         first = self._preflight()
         if first is None:
@@ -327,7 +367,8 @@ class OffboardApp:
                   + ("" if not self.statustexts else f" (last: {self.statustexts[-1]})"))
             return EXIT_INTERRUPTED if self._stop else EXIT_VEHICLE_LOST
         status = self._fly(first)
-        self._leave_safe(land=status != EXIT_OK)
+        if status != EXIT_MODE_LOST:  # else whoever took the vehicle over keeps it
+            self._leave_safe(land=status != EXIT_OK)
         if not self.rows:
             print("error: no state received in flight")
             return status if status != EXIT_OK else EXIT_VEHICLE_LOST

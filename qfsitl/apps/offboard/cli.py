@@ -60,7 +60,8 @@ def run_offboard(args: argparse.Namespace) -> int:
                            listen_port=args.port, vehicle_port=args.vehicle_port,
                            output=args.output, check=args.check,
                            connect_timeout_s=args.connect_timeout,
-                           lost_timeout_s=args.lost_timeout, progress=not args.quiet)
+                           lost_timeout_s=args.lost_timeout, progress=not args.quiet,
+                           target_system=args.sysid)
     telemetry = open_telemetry(args, role="offboard", source="offboard")
     try:
         app = OffboardApp(opts, telemetry)
