@@ -60,7 +60,8 @@ EVENT_KIND = {"armed": "arm", "disarmed": "disarm", "mode": "mode", "rejected": 
 
 @dataclass
 class VehicleOptions:
-    """How the process runs (ports before adding the instance)."""
+    """How the process runs (listen and offboard ports before adding the instance; the
+    ground station's peer port as it is, the same for every instance)."""
 
     instance: int = 0
     offboard_listen_port: int = offboard.LISTEN_PORT

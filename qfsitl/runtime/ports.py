@@ -1,8 +1,9 @@
 """Which loopback ports are free: for tests and benchmarks that start SITL processes.
 
-A SITL instance N uses UDP 14540+N, 14580+N (offboard link), 18570+N and 14550+N (ground
-station). Instances ten apart overlap (14550 + N is 14540 + (N + 10)), so an instance is
-free only if its neighbours' ports are free too.
+A SITL instance N uses UDP 14540+N, 14580+N (offboard link) and 18570+N (ground station);
+its ground-station stream goes to 14550 whatever N, and the tests give each instance its
+own, 14550+N, so that is checked too. Instances ten apart overlap (14550 + N is
+14540 + (N + 10)), so an instance is free only if its neighbours' ports are free too.
 """
 
 from __future__ import annotations

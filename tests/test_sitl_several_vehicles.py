@@ -1,0 +1,223 @@
+"""Several vehicles and honest states, seen by real clients over real UDP on 127.0.0.1.
+
+- MAVSDK (PyPI ``mavsdk``, asyncio, as a user writes it) on one port hears two vehicles as
+  two systems with distinct ids (instance + 1 each), both healthy and armable;
+- pymavlink sets MAV_SYS_ID: acknowledged at once, applied at the reboot (as PX4 does), after
+  which the vehicle speaks and answers as the new system;
+- MAVProxy (headless) connects and never reports a fence breach;
+- a ground station switches the vehicle out of OFFBOARD mid-mission: the offboard says so,
+  leaves the vehicle to it, exits EXIT_MODE_LOST with ``complete`` false and the check
+  "not checked";
+- ``qfsitl vehicle`` ends cleanly on SIGINT (exit 0, counters printed).
+
+Each vehicle streams to the test's own ground-station port (``14550 + instance`` of the first
+vehicle): tests running side by side never hear each other.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+import qfsitl.mavlink  # noqa: F401 - MAVLink 2 for mavutil
+from qfsitl.mavlink.param_codec import INT32, decode_param_value, encode_param_value
+from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, encode_custom_mode
+from qfsitl.runtime.exit_codes import EXIT_MODE_LOST
+from qfsitl.runtime.output import CHECK_NOT_CHECKED
+from tests.gcs import GroundStation, offboard
+from tests.sitl import GCS_TEST_BASE_PORT, MISSIONS, free_instance, process, stop, vehicle
+
+M = mavlink
+DISCOVERY_TIMEOUT_S = 30.0  # wall time for a client to hear a vehicle (start-up included)
+LOITER = encode_custom_mode(MainMode.AUTO, AutoSubMode.LOITER)
+OFFBOARD = encode_custom_mode(MainMode.OFFBOARD, 0)
+ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def _gcs(port: int) -> mavutil.mavfile:
+    return mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
+                                      source_component=190, dialect="common")
+
+
+def _wait(conn: mavutil.mavfile, mtype: str, pred=lambda m: True,
+          timeout_s: float = 10.0):
+    limit = time.monotonic() + timeout_s
+    while (left := limit - time.monotonic()) > 0:
+        m = conn.recv_match(type=mtype, blocking=True, timeout=min(left, 0.2))
+        if m is not None and pred(m):
+            return m
+    raise AssertionError(f"no matching {mtype} within {timeout_s} s")
+
+
+def _heartbeat_sources(conn: mavutil.mavfile, duration_s: float) -> set[int]:
+    seen: set[int] = set()
+    limit = time.monotonic() + duration_s
+    while (left := limit - time.monotonic()) > 0:
+        m = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=min(left, 0.2))
+        if m is not None:
+            seen.add(m.get_srcSystem())
+    return seen
+
+
+# --- MAVSDK: two vehicles, one port ------------------------------------------------------
+
+
+async def _mavsdk_systems(port: int, want: int) -> dict[int, object]:
+    """Listen as a ground station on ``port`` until ``want`` autopilots are heard; then
+    each one's telemetry health once SYS_STATUS and HOME_POSITION made it whole."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        limit = time.monotonic() + DISCOVERY_TIMEOUT_S
+        systems: list = []
+        while time.monotonic() < limit:
+            systems = [s for s in await sdk.get_systems() if await s.has_autopilot()]
+            if len(systems) >= want:
+                break
+            await asyncio.sleep(0.2)
+        health: dict[int, object] = {}
+        for s in systems:
+            sysid = await s.get_system_id()
+            telemetry = TelemetryAsync(s)
+            h = await telemetry.health()
+            while not (h.is_home_position_ok and h.is_armable) and time.monotonic() < limit:
+                await asyncio.sleep(0.2)  # SYS_STATUS comes at 1 Hz, HOME_POSITION on request
+                h = await telemetry.health()
+            health[sysid] = h
+        return health
+
+
+def test_mavsdk_hears_two_vehicles_on_one_port_as_two_armable_systems(tmp_path: Path) -> None:
+    a, b = free_instance(), free_instance()
+    port = GCS_TEST_BASE_PORT + a
+    with (vehicle(tmp_path, a, sysid=None, gcs_peer_port=port, lockstep=False, name="veh_a"),
+          vehicle(tmp_path, b, sysid=None, gcs_peer_port=port, lockstep=False, name="veh_b")):
+        health = asyncio.run(_mavsdk_systems(port, want=2))
+    assert sorted(health) == [a + 1, b + 1]  # two systems, PX4's instance + 1 ids
+    for sysid, h in health.items():
+        assert h.is_armable, (sysid, h)  # idle in AUTO.LOITER: it does arm
+        assert h.is_gyrometer_calibration_ok and h.is_accelerometer_calibration_ok, h
+        assert h.is_local_position_ok and h.is_global_position_ok, h
+        assert h.is_home_position_ok, h
+
+
+# --- pymavlink: MAV_SYS_ID -----------------------------------------------------------------
+
+
+def test_mav_sys_id_is_applied_at_reboot_and_the_gcs_sees_the_new_id(tmp_path: Path) -> None:
+    n = free_instance()
+    port = GCS_TEST_BASE_PORT + n
+    old, new = n + 1, n + 100
+    with vehicle(tmp_path, n, sysid=None, lockstep=False):
+        conn = _gcs(port)
+        try:
+            _wait(conn, "HEARTBEAT", lambda m: m.get_srcSystem() == old, DISCOVERY_TIMEOUT_S)
+            conn.mav.param_set_send(old, 1, b"MAV_SYS_ID", encode_param_value(new, INT32, True),
+                                    INT32)
+            echo = _wait(conn, "PARAM_VALUE", lambda m: m.param_id == "MAV_SYS_ID")
+            assert decode_param_value(echo.param_value, INT32, True) == new
+            assert _heartbeat_sources(conn, 1.5) == {old}  # PX4: @reboot_required true
+            conn.mav.command_long_send(old, 1, M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0,
+                                       1, 0, 0, 0, 0, 0, 0)
+            ack = _wait(conn, "COMMAND_ACK",
+                        lambda m: m.command == M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)
+            assert ack.result == M.MAV_RESULT_ACCEPTED and ack.get_srcSystem() == old
+            _wait(conn, "HEARTBEAT", lambda m: m.get_srcSystem() == new)
+            assert _heartbeat_sources(conn, 1.5) == {new}
+            conn.mav.param_request_read_send(new, 1, b"MAV_SYS_ID", -1)
+            value = _wait(conn, "PARAM_VALUE", lambda m: m.param_id == "MAV_SYS_ID")
+            assert value.get_srcSystem() == new
+            assert decode_param_value(value.param_value, INT32, True) == new
+        finally:
+            conn.close()
+
+
+# --- MAVProxy: no fence breach -------------------------------------------------------------
+
+
+def test_mavproxy_connects_without_a_fence_breach(tmp_path: Path) -> None:
+    n = free_instance()
+    port = GCS_TEST_BASE_PORT + n
+    mavproxy = Path(sys.executable).with_name("mavproxy.py")
+    assert mavproxy.exists(), "MAVProxy is a dev dependency (pyproject.toml)"
+    args = [sys.executable, str(mavproxy), f"--master=udpin:127.0.0.1:{port}",
+            "--non-interactive", f"--state-basedir={tmp_path}"]
+    log = tmp_path / "mavproxy.log"
+    with (vehicle(tmp_path, n, sysid=None, lockstep=False),
+          process(args, log, ready=f"online system {n + 1}", ready_timeout_s=60.0)):
+        # MAVProxy's fence module judges every SYS_STATUS (1 Hz): several of them
+        conn_limit = time.monotonic() + 4.0
+        while time.monotonic() < conn_limit:
+            time.sleep(0.1)
+    text = log.read_text(errors="replace")
+    assert "Mode LOITER" in text, text  # it decoded the vehicle's heartbeats
+    assert "fence breach" not in text, text
+
+
+# --- the offboard notices it lost OFFBOARD -------------------------------------------------
+
+
+def _long_mission(tmp_path: Path) -> Path:
+    """steps.yaml lasting 600 s: a lockstep flight a ground station can interrupt."""
+    text = (MISSIONS / "steps.yaml").read_text()
+    assert "\nduration_s: 60\n" in text
+    path = tmp_path / "steps_long.yaml"
+    path.write_text(text.replace("\nduration_s: 60\n", "\nduration_s: 600\n"))
+    return path
+
+
+def test_offboard_notices_a_ground_station_taking_the_vehicle_out_of_offboard(
+        tmp_path: Path) -> None:
+    n = free_instance()
+    mission = _long_mission(tmp_path)
+    with (vehicle(tmp_path, n) as veh, GroundStation(n) as gcs,
+          offboard(tmp_path, n, str(mission), "--check") as (offb, out, log)):
+        gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == OFFBOARD and m.base_mode & ARMED,
+                     timeout_s=120.0)
+        ack = gcs.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                          MainMode.AUTO, AutoSubMode.LOITER)
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        rc = offb.wait(60.0)
+        # the vehicle stays where the ground station put it: the offboard did not land it
+        hb = gcs.wait_for("HEARTBEAT", timeout_s=5.0)
+        gcs.collect(1.5)
+        hbs = [m for _, m in gcs.received if m.get_type() == "HEARTBEAT"][-2:]
+        assert veh.poll() is None
+    output = log.read_text(errors="replace")
+    assert rc == EXIT_MODE_LOST, output
+    assert "offboard control lost" in output and "AUTO.LOITER" in output, output
+    for m in (hb, *hbs):
+        assert m.custom_mode == LOITER and m.base_mode & ARMED, m
+    assert "Mode: AUTO.LAND" not in gcs.texts()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["complete"] is False
+    assert metrics["check"]["status"] == CHECK_NOT_CHECKED
+    assert metrics["check"]["failures"] is None
+    assert "flight incomplete: the tolerances were not checked" in output
+    assert (out / "timeseries.csv").exists()
+
+
+# --- SIGINT ------------------------------------------------------------------------------
+
+
+def test_vehicle_ends_cleanly_on_sigint(tmp_path: Path) -> None:
+    n = free_instance()
+    with vehicle(tmp_path, n, lockstep=False) as veh:
+        os.kill(veh.pid, signal.SIGINT)
+        rc = veh.wait(30.0)
+        stop(veh)
+    text = (tmp_path / "vehicle.log").read_text(errors="replace")
+    assert rc == 0, text  # a vehicle runs until stopped: that is its normal end
+    assert f"qfsitl vehicle {n} counters: " in text, text
+    assert "Traceback" not in text and "KeyboardInterrupt" not in text, text
