@@ -172,3 +172,16 @@ def test_ctrl_c_while_starting_up_is_exit_130(monkeypatch, capsys, swallowed) ->
         cli._interrupts.clear()
     assert not ran
     assert "interrupted" in capsys.readouterr().err
+
+
+def test_run_gives_sysid_to_vehicle_and_offboard() -> None:
+    from qfsitl.apps import run
+
+    parser = argparse.ArgumentParser()
+    run.register(parser.add_subparsers())
+    args = parser.parse_args(["run", "--mission", "m.yaml", "--instance", "2", "--sysid", "9"])
+    for cmd in (run.vehicle_command(args), run.offboard_command(args)):
+        assert cmd[cmd.index("--sysid") + 1] == "9", cmd
+    args = parser.parse_args(["run", "--mission", "m.yaml", "--instance", "2"])
+    for cmd in (run.vehicle_command(args), run.offboard_command(args)):
+        assert "--sysid" not in cmd  # the vehicle's default (3), which the offboard hears

@@ -8,7 +8,8 @@
 - a ground station switches the vehicle out of OFFBOARD mid-mission: the offboard says so,
   leaves the vehicle to it, exits EXIT_MODE_LOST with ``complete`` false and the check
   "not checked";
-- ``qfsitl vehicle`` ends cleanly on SIGINT (exit 0, counters printed).
+- ``qfsitl vehicle`` ends cleanly on SIGINT (exit 0, counters printed);
+- the offboard flies a vehicle whose system id is not 1, and waits in vain for a wrong one.
 
 Each vehicle streams to the test's own ground-station port (``14550 + instance`` of the first
 vehicle): tests running side by side never hear each other.
@@ -30,10 +31,18 @@ from pymavlink.dialects.v20 import common as mavlink
 import qfsitl.mavlink  # noqa: F401 - MAVLink 2 for mavutil
 from qfsitl.mavlink.param_codec import INT32, decode_param_value, encode_param_value
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, encode_custom_mode
-from qfsitl.runtime.exit_codes import EXIT_MODE_LOST
+from qfsitl.runtime.exit_codes import EXIT_MODE_LOST, EXIT_VEHICLE_LOST
 from qfsitl.runtime.output import CHECK_NOT_CHECKED
 from tests.gcs import GroundStation, offboard
-from tests.sitl import GCS_TEST_BASE_PORT, MISSIONS, free_instance, process, stop, vehicle
+from tests.sitl import (
+    GCS_TEST_BASE_PORT,
+    MISSIONS,
+    free_instance,
+    process,
+    run_offboard,
+    stop,
+    vehicle,
+)
 
 M = mavlink
 DISCOVERY_TIMEOUT_S = 30.0  # wall time for a client to hear a vehicle (start-up included)
@@ -221,3 +230,22 @@ def test_vehicle_ends_cleanly_on_sigint(tmp_path: Path) -> None:
     assert rc == 0, text  # a vehicle runs until stopped: that is its normal end
     assert f"qfsitl vehicle {n} counters: " in text, text
     assert "Traceback" not in text and "KeyboardInterrupt" not in text, text
+
+
+# --- the offboard targets the vehicle's system ---------------------------------------------
+
+
+def test_offboard_flies_a_vehicle_of_another_system_id_and_refuses_a_wrong_one(
+        tmp_path: Path) -> None:
+    """The vehicle ignores commands to other systems, so an offboard that addressed system 1
+    would never get OFFBOARD nor arm: the flight completing shows it targeted system 7."""
+    n = free_instance()
+    with vehicle(tmp_path, n, sysid=7):
+        rc, output, out = run_offboard(tmp_path, n, "steps_short.yaml", "--sysid", "9",
+                                       "--connect-timeout", "3", name="wrong")
+        assert rc == EXIT_VEHICLE_LOST, output
+        assert "no vehicle with system id 9" in output and "heard system 7" in output, output
+        rc, output, out = run_offboard(tmp_path, n, "steps_short.yaml", "--check")
+    assert rc == 0, output
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["complete"] and metrics["check"]["status"] == "passed", metrics["check"]
