@@ -105,7 +105,7 @@ class OffboardApp:
         self.statustexts: list[str] = []
         self.heard_other: set[int] = set()  # systems heard that are not the target
         self.vehicle_mode = ""  # the mode of the vehicle's last heartbeat (PX4 name)
-        self.vehicle_flying_offboard = True  # last heartbeat: armed in OFFBOARD (in _fly)
+        self.vehicle_flying_offboard = False  # the last heartbeat said: armed in OFFBOARD
         self._stop = False
         self._timeout_s: float | None = None
         self.wall_fly_s = 0.0
@@ -276,6 +276,7 @@ class OffboardApp:
         # the mission's t = 0 on the vehicle's clock: recordings are aligned on this event
         self.telemetry.event(t0_us * 1e-6, "mission_start", self.opts.mission.name)
         pending: tuple | None = None  # (t_us, k, out, ref, ideal) waiting for its truth
+        self.vehicle_flying_offboard = True  # armed in OFFBOARD (acked); heartbeats may say not
         k_done = -1
         gc.freeze()  # what exists now (numba, scipy, zenoh…) leaves the collector's scans
         wall0 = time.perf_counter()
