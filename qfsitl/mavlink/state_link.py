@@ -154,7 +154,7 @@ class AttitudeTargetEncoder:
 
     def set_target(self, target_system: int) -> None:
         """Address the setpoints to system ``target_system`` from now on."""
-        self._msg.target_system = target_system
+        self.target_system = target_system
 
     def encode(self, t_us: int, q_nwu_flu: tuple[float, float, float, float], u1_n: float
                ) -> bytes:
