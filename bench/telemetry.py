@@ -1,6 +1,7 @@
 """Telemetry throughput: publisher -> zenoh -> recorder, samples per second and loss per topic.
 
     python bench/telemetry.py [--count 5000] [--rate 0] [--repeat 5] [--no-lockstep]
+                              [--pinned-only] [--modes off,on,recorded,journal]
 
 Starts a recorder process (``qfsitl record``) and a synthetic publisher process
 (``python -m qfsitl.telemetry.synthetic``) on tcp/127.0.0.1 (free ports, multicast off),
@@ -8,8 +9,10 @@ publishes ``--count`` samples of every topic, stops the recorder with SIGINT and
 MCAP file back. Then flies missions/steps.yaml in lockstep in ``--repeat`` rounds (5) of
 three flights, interleaved: telemetry off, telemetry on, telemetry recorded, and prints each
 real-time factor, the medians and the best, the recorder's cost from both, its CPU time and the
-samples lost; first with vehicle and offboard on a core each (``--cpu``, what ``qfsitl run``
-does), then placed by the OS.
+samples lost, and the recording's size per simulated second; first with vehicle and offboard
+on a core each (``--cpu``, what ``qfsitl run`` does), then placed by the OS. Mode ``journal``
+(not run by default) records with ``--defer-above 0``: every payload journaled first, the
+recorder's crash-safe path for a lockstep burst, taken all the time.
 Every process is stopped by pid, with timeouts.
 """
 
@@ -118,6 +121,7 @@ def throughput(count: int = 5000, rate_hz: float = 0.0) -> dict[str, dict[str, A
     return result
 
 
+MISSION_S = 60.0  # duration_s of missions/steps.yaml
 RTF_RE = re.compile(r"\(([0-9.]+)x real time\)")
 REPORT_RE = re.compile(r"^telemetry (vehicle|offboard): (.*)$", re.MULTILINE)
 
@@ -142,18 +146,20 @@ def lockstep_rtf(
     mode: str, pinned: bool = True, mission: str = "missions/steps.yaml"
 ) -> dict[str, Any]:
     """One lockstep vehicle + offboard flight of ``mission``; ``mode`` is ``off`` (no
-    telemetry), ``on`` (telemetry published, nobody listening) or ``recorded`` (a recorder
-    attached); ``pinned``: vehicle and offboard on a core each, as ``qfsitl run`` places them
-    (else the OS places them). Returns the real-time factor and, when recorded, loss per
-    topic and the recorder's CPU time during the flight."""
+    telemetry), ``on`` (telemetry published, nobody listening), ``recorded`` (a recorder
+    attached) or ``journal`` (a recorder that journals every payload first); ``pinned``:
+    vehicle and offboard on a core each, as ``qfsitl run`` places them (else the OS places
+    them). Returns the real-time factor and, when recorded, loss per topic, the recorder's
+    CPU time during the flight and the file's size per simulated second."""
     n = _udp_instance()
     tel = ["--no-telemetry"] if mode == "off" else []
     veh_cpu, off_cpu = placement.cpu_options(n) if pinned else ([], [])
     with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
         out = Path(tmp) / "run.mcap"
         rec = None
-        if mode == "recorded":
-            rec = _start("qfsitl", "record", "--out", str(out), "--vehicle", f"quad{n}")
+        if mode in RECORDED:
+            defer = ["--defer-above", "0"] if mode == "journal" else []
+            rec = _start("qfsitl", "record", "--out", str(out), "--vehicle", f"quad{n}", *defer)
             stack.callback(_stop, rec)  # stopped by pid whatever happens below
             assert rec.stderr is not None
             while "recording" not in rec.stderr.readline():
@@ -199,6 +205,7 @@ def lockstep_rtf(
                     recorded[topic] = recorded.get(topic, 0) + 1
             result["loss"] = {t: c - recorded.get(t, 0) for t, c in published.items() if c}
             result["recorded"] = recorded
+            result["mb_per_sim_s"] = out.stat().st_size / 1e6 / MISSION_S
     return result
 
 
@@ -210,7 +217,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-lockstep", action="store_true", help="skip the lockstep flights")
     p.add_argument("--repeat", type=int, default=5,
                    help="lockstep rounds per placement (median and best reported)")
+    p.add_argument("--pinned-only", action="store_true",
+                   help="only the placement of qfsitl run (a core each)")
+    p.add_argument("--modes", default=",".join(MODES),
+                   help=f"lockstep modes, of {', '.join(ALL_MODES)} (on is the reference)")
     args = p.parse_args(argv)
+    modes = tuple(m for m in args.modes.split(",") if m)
+    if "on" not in modes or any(m not in ALL_MODES for m in modes):
+        p.error(f"--modes: 'on' and only {ALL_MODES}")
     print(f"publishing {args.count} samples x {len(topics.TOPICS)} topics ...", flush=True)
     res = throughput(args.count, args.rate)
     pubstats = res.pop("_publisher")
@@ -230,25 +244,28 @@ def main(argv: list[str] | None = None) -> int:
     )
     if args.no_lockstep:
         return 0
-    for pinned in (True, False):
+    for pinned in (True,) if args.pinned_only else (True, False):
         where = ("a core each (as qfsitl run places them)" if pinned
                  else "placed by the OS (--no-pin)")
         print(f"lockstep vehicle + offboard on missions/steps.yaml, {where}; {args.repeat} "
-              "rounds of off/on/recorded interleaved:", flush=True)
-        _print_lockstep(lockstep_rounds(args.repeat, pinned))
+              f"rounds of {'/'.join(modes)} interleaved:", flush=True)
+        _print_lockstep(lockstep_rounds(args.repeat, pinned, modes))
     return 0
 
 
 MODES = ("off", "on", "recorded")
+ALL_MODES = (*MODES, "journal")
+RECORDED = ("recorded", "journal")
 
 
-def lockstep_rounds(repeat: int, pinned: bool) -> dict[str, list[dict[str, Any]]]:
+def lockstep_rounds(repeat: int, pinned: bool, modes: tuple[str, ...] = MODES
+                    ) -> dict[str, list[dict[str, Any]]]:
     """``repeat`` rounds of one flight per mode, the order rotated each round so that a
     slow spell of the machine does not fall on one mode only."""
-    runs: dict[str, list[dict[str, Any]]] = {m: [] for m in MODES}
+    runs: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}
     for i in range(repeat):
-        k = i % len(MODES)
-        order = MODES[k:] + MODES[:k]
+        k = i % len(modes)
+        order = modes[k:] + modes[:k]
         for mode in order:
             r = lockstep_rtf(mode, pinned)
             runs[mode].append(r)
@@ -268,22 +285,24 @@ def _print_lockstep(runs: dict[str, list[dict[str, Any]]]) -> None:
         print(f"  telemetry {mode:<9} median {med[mode]:5.1f}x, best {best[mode]:5.1f}x real "
               f"time ({med[mode] / med['on']:.2f} / {best[mode] / best['on']:.2f} of "
               f"telemetry-on; runs {each})")
-    lost: dict[str, int] = {}
-    recorded = 0
-    for r in runs["recorded"]:
-        recorded += sum(r["recorded"].values())
-        for t, n in r["loss"].items():
-            lost[t] = lost.get(t, 0) + n
-    cpu = sum(r["recorder_cpu_s"] for r in runs["recorded"])
-    flight = sum(r["flight_s"] for r in runs["recorded"])
-    print(f"  recorder process CPU during the flights: {cpu:.2f} s in {flight:.1f} s "
-          f"({cpu / flight * 100:.0f} % of one core)")
-    cost_med = 1.0 - med["recorded"] / med["on"]
-    cost_best = 1.0 - best["recorded"] / best["on"]
-    print(f"  recorder cost: {cost_med * 100:.0f} % (medians), {cost_best * 100:.0f} % (best) of "
-          f"the lockstep real-time factor (target <= 10 %); samples recorded {recorded}, lost "
-          f"{sum(lost.values())} {lost}", flush=True)
-
+    for mode in (m for m in RECORDED if m in runs):
+        lost: dict[str, int] = {}
+        recorded = 0
+        for r in runs[mode]:
+            recorded += sum(r["recorded"].values())
+            for t, n in r["loss"].items():
+                lost[t] = lost.get(t, 0) + n
+        cpu = sum(r["recorder_cpu_s"] for r in runs[mode])
+        flight = sum(r["flight_s"] for r in runs[mode])
+        size = statistics.median(r["mb_per_sim_s"] for r in runs[mode])
+        print(f"  {mode}: recorder process CPU during the flights: {cpu:.2f} s in {flight:.1f} s "
+              f"({cpu / flight * 100:.0f} % of one core); file {size:.2f} MB per simulated s")
+        cost_med = 1.0 - med[mode] / med["on"]
+        cost_best = 1.0 - best[mode] / best["on"]
+        print(f"  {mode}: recorder cost: {cost_med * 100:.0f} % (medians), "
+              f"{cost_best * 100:.0f} % (best) of the lockstep real-time factor (target <= "
+              f"10 %); samples recorded {recorded}, lost {sum(lost.values())} {lost}",
+              flush=True)
 
 if __name__ == "__main__":
     sys.exit(main())

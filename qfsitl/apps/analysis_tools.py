@@ -1,17 +1,26 @@
-"""``qfsitl plot`` and ``qfsitl report``: the paper-style figures and the metrics of a recording.
+"""``qfsitl plot``, ``report`` and ``recover``: figures, metrics and repair of a recording.
 
-Both use the metric and plot code of ``simulate`` and ``offboard`` (one implementation).
+Plot and report use the metric and plot code of ``simulate`` and ``offboard`` (one
+implementation). All three read a recording cut short (recorder killed) as far as it goes;
+a file they cannot use gets one line on stderr and exit status 2.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from qfsitl.analysis.metrics import compute_metrics, summary
 from qfsitl.analysis.plots import plot_run
 from qfsitl.analysis.recording import columns_from_recording
+from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_OK
+from qfsitl.telemetry.recording_file import RecordingError, recover
+
+# what reading a file that is not a usable recording may raise (a sample lacking a field
+# is a KeyError, one of the wrong type a TypeError): all end in one line and exit 2
+_UNUSABLE = (OSError, ValueError, KeyError, TypeError, IndexError)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -26,13 +35,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vehicle", default=None, help="vehicle name (default: the only one)")
     p.add_argument("--json", action="store_true", help="print metrics.json-style JSON")
     p.set_defaults(func=run_report)
+    p = sub.add_parser("recover", help="rewrite a recording cut short into a complete MCAP file")
+    p.add_argument("recording", help="MCAP file written by qfsitl record (complete or not)")
+    p.add_argument("out", help="the complete MCAP file to write")
+    p.set_defaults(func=run_recover)
+
+
+def _error(path: str, exc: BaseException) -> None:
+    """One line on stderr: the file and why it cannot be used."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    if not text.startswith(str(path)):
+        text = f"{path}: {text}"
+    print(f"error: {text}", file=sys.stderr)
 
 
 def _load(args: argparse.Namespace) -> tuple[dict, str] | None:
     try:
         return columns_from_recording(args.recording, args.vehicle)
-    except (OSError, ValueError) as exc:
-        print(f"error: {args.recording}: {exc}")
+    except _UNUSABLE as exc:
+        _error(args.recording, exc)
         return None
 
 
@@ -40,19 +61,19 @@ def run_plot(args: argparse.Namespace) -> int:
     """Write x.png, y.png, z.png, psi.png and overview.png from the recording."""
     loaded = _load(args)
     if loaded is None:
-        return 2
+        return EXIT_BAD_INPUT
     cols, name = loaded
     out = Path(args.out) if args.out else Path(args.recording).with_suffix("")
     paths = plot_run(cols, out, title=name or Path(args.recording).stem)
     print(f"wrote {out}/: " + ", ".join(p.name for p in paths))
-    return 0
+    return EXIT_OK
 
 
 def run_report(args: argparse.Namespace) -> int:
     """Print the metrics of the recorded flight."""
     loaded = _load(args)
     if loaded is None:
-        return 2
+        return EXIT_BAD_INPUT
     cols, name = loaded
     metrics = compute_metrics(cols, extra={"mission": name, "recording": str(args.recording)})
     if args.json:
@@ -60,4 +81,19 @@ def run_report(args: argparse.Namespace) -> int:
     else:
         print(f"mission {name or '?'} from {args.recording}")
         print(summary(metrics))
-    return 0
+    return EXIT_OK
+
+
+def run_recover(args: argparse.Namespace) -> int:
+    """Write what the recording holds (journal included) as a complete MCAP file."""
+    if Path(args.out).resolve() == Path(args.recording).resolve():
+        print(f"error: {args.out}: the output must be another file", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        found = recover(args.recording, args.out)
+    except (RecordingError, OSError) as exc:
+        _error(args.recording, exc)
+        return EXIT_BAD_INPUT
+    print(found.describe())
+    print(f"wrote {args.out}: {len(found.messages)} messages, complete")
+    return EXIT_OK

@@ -5,7 +5,10 @@ decodes, writes MCAP (JSON message encoding, JSON Schema from :mod:`topics`, one
 key expression, ``log_time`` = receive wall time [ns], ``publish_time`` = simulated time
 [ns], ``sequence`` = the payload's ``seq``) and counts samples and ``seq`` gaps per key and
 source. :meth:`Recorder.stop` undeclares the subscriber, drains the queue and finalizes the
-file, so whatever arrived is written.
+file, so whatever arrived is written. Killed instead (SIGKILL), the recorder leaves a file
+that holds everything that arrived up to :data:`recording_file.FLUSH_INTERVAL_S` before
+(chunks flushed that often, held-back payloads journaled as they come; see
+:mod:`qfsitl.telemetry.recording_file`, which also reads such a file and recovers it).
 """
 
 from __future__ import annotations
@@ -24,17 +27,26 @@ from pathlib import Path
 from typing import IO, Any
 
 import zenoh
-from mcap.reader import make_reader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import Writer
 
 from qfsitl.telemetry import lifecycle, session, topics
-from qfsitl.telemetry.codec import decode, decode_samples, encode
+from qfsitl.telemetry.codec import decode
+from qfsitl.telemetry.recording_file import (
+    FLUSH_INTERVAL_S,
+    LIBRARY,
+    channel_schema,
+    commit_record,
+    journal_record,
+    payload_messages,
+    scan,
+)
 
 _STOP = object()
 RATE_WINDOW_S = 1.0  # arrival rate measured over the last second (sliding)
 DEFER_ABOVE_BYTES_S = 1e6  # above this arrival rate, writing waits (see Recorder._run)
-_POLL_S = 0.1  # the writer re-checks the rate at least this often
+_POLL_S = 0.1  # the writer re-checks the rate (and whether a flush is due) this often
+_DRAIN_CHECK_EVERY = 256  # while writing held-back samples, look at new arrivals this often
 DEFAULT_MAX_BUFFER_BYTES = 512 * 2**20
 
 
@@ -126,6 +138,7 @@ class Recorder:
     :param vehicle: record only this vehicle (None: all).
     :param csv_dir: also write one CSV per key expression into this directory.
     :param max_buffer_bytes: payload bytes held in memory at most while writing is deferred.
+    :param defer_above_bytes_s: arrival rate [B/s] above which writing waits (0: always).
     """
 
     def __init__(
@@ -136,20 +149,23 @@ class Recorder:
         vehicle: str | None = None,
         csv_dir: str | None = None,
         max_buffer_bytes: int = DEFAULT_MAX_BUFFER_BYTES,
+        defer_above_bytes_s: float = DEFER_ABOVE_BYTES_S,
     ) -> None:
         self.path = out
         self.max_buffer_bytes = max_buffer_bytes
+        self.defer_above_bytes_s = defer_above_bytes_s
         self._session = zsession
         self._sub_key = topics.subscription(vehicle)
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._closing = contextlib.ExitStack()
         self._fh = self._closing.enter_context(open(out, "wb"))
         self._writer = Writer(self._fh)
-        self._writer.start(profile="", library="qfsitl")
+        self._writer.start(profile="", library=LIBRARY)
         self._writer.add_metadata(
             "qfsitl.recording",
             {"subscription": self._sub_key, "started_wall_s": repr(time.time())},
         )
+        self._fh.flush()  # a valid (empty) recording on disk before the first sample
         self._csv = _CsvSink(csv_dir) if csv_dir else None
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -157,6 +173,16 @@ class Recorder:
         self._invalid = 0
         self._t0 = time.monotonic()
         self._last_arrival_ns = 0
+        # writer thread state: payloads held back (journaled) and the arrival rate
+        self._pending: collections.deque[tuple[int, tuple[str, bytes, int]]] = (
+            collections.deque())
+        self._pending_bytes = 0
+        self._journal_id = 0
+        self._arrivals: collections.deque[tuple[float, int]] = collections.deque()
+        self._window_bytes = 0
+        self._last_flush = time.monotonic()
+        self._dirty = False
+        self._stopping = False
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
         put = self._queue.put
@@ -206,20 +232,17 @@ class Recorder:
         )
         return self._summary
 
-    def _channel(self, key: str, topic: str | None) -> int:
+    def _channel(self, key: str) -> int:
         channel = self._channels.get(key)
         if channel is None:
             schema_id = 0
-            if topic in topics.TOPICS:
-                schema_id = self._schemas.get(topic, 0)
+            schema = channel_schema(key)
+            if schema is not None:
+                schema_id = self._schemas.get(schema[0], 0)
                 if not schema_id:
-                    t = topics.TOPICS[topic]
                     schema_id = self._writer.register_schema(
-                        t.schema,
-                        SchemaEncoding.JSONSchema,
-                        json.dumps(topics.json_schema(topic)).encode(),
-                    )
-                    self._schemas[topic] = schema_id
+                        schema[0], SchemaEncoding.JSONSchema, schema[1])
+                    self._schemas[schema[0]] = schema_id
             channel = self._writer.register_channel(key, MessageEncoding.JSON, schema_id)
             self._channels[key] = channel
         return channel
@@ -227,95 +250,140 @@ class Recorder:
     def _write(self, key: str, data: bytes, recv_ns: int) -> None:
         """One MCAP message per sample (a payload may hold a batch of them)."""
         try:
-            samples = decode_samples(data)
+            messages, skipped = payload_messages(key, data, recv_ns)
         except ValueError:
             self._invalid += 1
             return
+        self._invalid += skipped
         try:
             topic: str | None = topics.parse_key(key)[1]
         except ValueError:
             topic = None
-        channel = self._channel(key, topic)
+        channel = self._channel(key)
         stats = self._stats.setdefault(key, KeyStats())
-        single = len(samples) == 1
-        for payload in samples:
-            if not isinstance(payload, dict):
-                self._invalid += 1
-                continue
-            t_sim = payload.get("t_sim_s")
-            t_wall = payload.get("t_wall_s")
-            seq = payload.get("seq")
-            publish_ns = int(t_sim * 1e9) if isinstance(t_sim, int | float) and t_sim >= 0 else 0
-            # log time: when the sample was published (wall clock), else when it arrived
-            wall_ok = isinstance(t_wall, int | float) and t_wall > 0
-            log_ns = int(t_wall * 1e9) if wall_ok else recv_ns
-            self._writer.add_message(
-                channel,
-                log_time=log_ns,
-                data=data if single else encode(payload),
-                publish_time=publish_ns,
-                sequence=seq if isinstance(seq, int) and 0 <= seq < 2**32 else 0,
-            )
-            stats.add(str(payload.get("source", "")), seq)
+        for payload, m in messages:
+            self._writer.add_message(channel, log_time=m.log_time_ns, data=m.data,
+                                     publish_time=m.publish_time_ns, sequence=m.sequence)
+            stats.add(str(payload.get("source", "")), payload.get("seq"))
             if self._csv is not None:
                 self._csv.write(key, topic, payload)
+        self._dirty = True
+
+    def _deferring(self, now: float) -> bool:
+        """Whether more than ``defer_above_bytes_s`` arrived over the last ``RATE_WINDOW_S``."""
+        while self._arrivals and self._arrivals[0][0] < now - RATE_WINDOW_S:
+            self._window_bytes -= self._arrivals.popleft()[1]
+        return self._window_bytes / RATE_WINDOW_S > self.defer_above_bytes_s
+
+    def _arrive(self, item: tuple[str, bytes, int], now: float) -> None:
+        """Write one arrived payload now, or journal it and hold it back (keeping order)."""
+        self._arrivals.append((now, len(item[1])))
+        self._window_bytes += len(item[1])
+        if self._pending or self._deferring(now):
+            self._journal_id += 1
+            self._fh.write(journal_record(self._journal_id, *item))
+            self._pending.append((self._journal_id, item))
+            self._pending_bytes += len(item[1])
+            self._dirty = True
+        else:
+            self._write(*item)
+
+    def _poll_arrivals(self) -> None:
+        """Take what is queued without waiting (a stop request ends the loop after)."""
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            if item is _STOP:
+                self._stopping = True
+                return
+            self._arrive(item, time.monotonic())
+
+    def _checkpoint(self, committed_through: int | None = None) -> None:
+        """Finish the chunk, mark journaled payloads written, flush the file to the OS."""
+        self._writer.flush()
+        if committed_through is not None:
+            self._fh.write(commit_record(committed_through))
+            self._fh.flush()
+        self._last_flush = time.monotonic()
+        self._dirty = False
+
+    def _drain(self, force: bool) -> None:
+        """Write held-back payloads as messages, in arrival order, while the rate allows
+        (all of them if ``force``); arrivals meanwhile are journaled, the file checkpointed
+        every ``FLUSH_INTERVAL_S``."""
+        through = None
+        n = 0
+        while self._pending:
+            if not force and self._deferring(time.monotonic()):
+                break
+            jid, item = self._pending.popleft()
+            self._pending_bytes -= len(item[1])
+            self._write(*item)
+            through = jid
+            n += 1
+            if n % _DRAIN_CHECK_EVERY == 0:
+                self._poll_arrivals()
+                if time.monotonic() - self._last_flush >= FLUSH_INTERVAL_S:
+                    self._checkpoint(through)
+                    through = None
+        if through is not None:
+            self._checkpoint(through)
 
     def _run(self) -> None:
-        """Write what arrives, unless it arrives fast: then keep it in memory for later.
+        """Write what arrives, unless it arrives fast: then journal it and write it later.
 
         Writing MCAP costs ~6 µs a sample of Python; at lockstep speed (~40k samples/s) that
         is CPU the simulation needs (measured: it halves a lockstep run on two cores). So
-        while more than ``DEFER_ABOVE_BYTES_S`` arrived over the last ``RATE_WINDOW_S``,
-        payloads wait in memory (as they came: ~300 B a sample) and are written once the rate
-        drops (a lockstep burst ended), when ``max_buffer_bytes`` are waiting, or when
-        :meth:`stop` is called. A real-time run (~0.5 MB/s) is written as it arrives. The
-        window slides, so a burst of large batched payloads (publishers flush every 250 ms
-        under load) does not look like a pause.
+        while more than ``defer_above_bytes_s`` arrived over the last ``RATE_WINDOW_S``,
+        payloads are appended to the file as they came (one journal record per zenoh
+        payload, ~300 B a sample, no decoding) and held in memory; they are written as
+        messages once the rate drops (a lockstep burst ended), when ``max_buffer_bytes`` are
+        waiting, or when :meth:`stop` is called. A real-time run (~0.5 MB/s) is written as it
+        arrives. The window slides, so a burst of large batched payloads (publishers flush
+        every 250 ms under load) does not look like a pause. Either way the file is flushed
+        to the OS every ``FLUSH_INTERVAL_S``, so a killed recorder loses no more than that.
         """
         get = self._queue.get
-        backlog: list[tuple[str, bytes, int]] = []
-        backlog_bytes = 0
-        arrivals: collections.deque[tuple[float, int]] = collections.deque()
-        window_bytes = 0
-        while True:
+        while not self._stopping:
             try:
                 item = get(timeout=_POLL_S)
             except queue.Empty:
                 item = None
             if item is _STOP:
-                for waiting in backlog:
-                    self._write(*waiting)
-                return
+                break
             now = time.monotonic()
             if item is not None:
-                backlog.append(item)
-                backlog_bytes += len(item[1])
-                arrivals.append((now, len(item[1])))
-                window_bytes += len(item[1])
-            while arrivals and arrivals[0][0] < now - RATE_WINDOW_S:
-                window_bytes -= arrivals.popleft()[1]
-            rate = window_bytes / RATE_WINDOW_S
-            if rate <= DEFER_ABOVE_BYTES_S or backlog_bytes >= self.max_buffer_bytes:
-                for waiting in backlog:
-                    self._write(*waiting)
-                backlog.clear()
-                backlog_bytes = 0
+                self._arrive(item, now)
+            if self._pending and (self._pending_bytes >= self.max_buffer_bytes
+                                  or not self._deferring(now)):
+                self._drain(force=self._pending_bytes >= self.max_buffer_bytes)
+            if self._dirty and time.monotonic() - self._last_flush >= FLUSH_INTERVAL_S:
+                self._checkpoint()
+        self._poll_arrivals()
+        self._drain(force=True)
 
 
 def read_recording(path: str, vehicle: str | None = None) -> dict[str, list[dict[str, Any]]]:
-    """Read an MCAP recording: ``{topic: [payload, ...]}`` in arrival order, for one vehicle.
+    """Read an MCAP recording: ``{topic: [payload, ...]}`` in file order, for one vehicle.
+
+    A file cut short (recorder killed) is read as far as it goes, journaled payloads
+    included (:func:`recording_file.scan`); a message that is not a JSON object is skipped.
+    RecordingError (a ValueError) if the file is not a recording.
 
     :param vehicle: which vehicle; None means the only one in the file (ValueError if the file
         holds several, naming them).
     """
     per_vehicle: dict[str, dict[str, list[dict[str, Any]]]] = {}
-    with open(path, "rb") as fh:
-        for _schema, channel, message in make_reader(fh).iter_messages(log_time_order=False):
-            try:
-                veh, topic = topics.parse_key(channel.topic)
-            except ValueError:
-                continue
-            per_vehicle.setdefault(veh, {}).setdefault(topic, []).append(decode(message.data))
+    for m in scan(path).messages:
+        try:
+            veh, topic = topics.parse_key(m.key)
+            payload = decode(m.data)
+        except ValueError:
+            continue
+        if isinstance(payload, dict):
+            per_vehicle.setdefault(veh, {}).setdefault(topic, []).append(payload)
     if vehicle is None:
         if len(per_vehicle) > 1:
             raise ValueError(f"{path} holds vehicles {sorted(per_vehicle)}: pass vehicle=")
@@ -324,13 +392,11 @@ def read_recording(path: str, vehicle: str | None = None) -> dict[str, list[dict
 
 
 def recording_vehicles(path: str) -> list[str]:
-    """Names of the vehicles a recording holds."""
-    with open(path, "rb") as fh:
-        summary = make_reader(fh).get_summary()
+    """Names of the vehicles a recording holds (RecordingError if it is not one)."""
     names = set()
-    for channel in summary.channels.values() if summary else []:
+    for key in scan(path).schemas:
         with contextlib.suppress(ValueError):
-            names.add(topics.parse_key(channel.topic)[0])
+            names.add(topics.parse_key(key)[0])
     return sorted(names)
 
 
@@ -339,7 +405,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     zsession = session.session_from_args(args, "tool")
     try:
         with lifecycle.stop_on_signals() as stop:
-            rec = Recorder(zsession, args.out, vehicle=args.vehicle, csv_dir=args.csv)
+            rec = Recorder(zsession, args.out, vehicle=args.vehicle, csv_dir=args.csv,
+                           defer_above_bytes_s=args.defer_above * 1e6)
             try:
                 print(
                     f"qfsitl record: recording {topics.subscription(args.vehicle)} to "
@@ -361,6 +428,14 @@ def add_record_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="FILE.mcap", help="MCAP file to write")
     parser.add_argument("--vehicle", default=None, help="record only this vehicle")
     parser.add_argument("--csv", default=None, metavar="DIR", help="also write CSV per topic")
+    parser.add_argument(
+        "--defer-above",
+        type=float,
+        default=DEFER_ABOVE_BYTES_S / 1e6,
+        metavar="MB_S",
+        help="while samples arrive faster than this [MB/s], journal them and write them as "
+        "messages later (default %(default)g; 0: always)",
+    )
     parser.add_argument(
         "--duration",
         type=float,
