@@ -11,12 +11,14 @@ import math
 import numpy as np
 import pytest
 
-from qfsitl.compose.blocks import controller_config
+from qfsitl.analysis.identify import fit_second_order
+from qfsitl.compose.blocks import controller_config, estimates, vehicle_params
 from qfsitl.compose.closed_loop import simulate
 from qfsitl.control.gains import position_gains
 from qfsitl.mission import load_mission
 from qfsitl.mission.schema import Controller
 from tests.conftest import MISSIONS
+from tests.test_identification import attitude_step
 
 
 def horizontal_rms(cols) -> float:
@@ -56,12 +58,51 @@ def test_fig3_responses_scale_with_amplitude(fly):
             assert fly(name).metrics["axes"][axis]["max_fraction"] <= 0.08
 
 
+#: The nominal attitude loop, 5 ms motors included, identifies within 5 % of its design
+#: (tests/test_identification.py). What it misses, motor lag and the 250 Hz sampling, is of
+#: first order in ωn·τ and ωn·T, both √3 larger in the loop of Fig. 4: 5 % · √3 ≈ 9 %.
+FIG4_ATTITUDE_REL_TOL = 0.05 * math.sqrt(3.0)
+
+
 def test_fig4_inertia_overestimated_three_times(fly):
     metrics = fly("inertia_x3").metrics
     for axis in "xyz":
         assert metrics["axes"][axis]["rms_fraction"] <= 0.04
     cols = fly("inertia_x3").columns
     assert np.max(np.abs(cols["phi"])) < 0.5 and np.max(np.abs(cols["theta"])) < 0.5  # stable
+
+
+def _slow_pole_hz(wn_hz: float, zeta: float) -> float:
+    """The slower real pole of an overdamped second-order loop, ωn (ζ - √(ζ² - 1))."""
+    return wn_hz * (zeta - math.sqrt(max(zeta * zeta - 1.0, 0.0)))
+
+
+@pytest.mark.parametrize("axis, amplitude_rad", [(0, 0.1), (1, -0.1), (2, 0.02)])
+def test_fig4_attitude_loop_is_the_one_the_x3_gains_predict(axis, amplitude_rad):
+    """Gains designed for Ĵ = 3J act on J: Kp/J = 3 Kp/Ĵ and Kd/J = 3 Kd/Ĵ, so the real loop
+    has ωn'² = 3 ωn² and 2ζ'ωn' = 3 · 2ζωn, i.e. ωn' = √3 ωn, ζ' = √3 ζ: from the paper's
+    4.24 Hz / ζ 1 to 7.34 Hz / ζ 1.73, poles at 2.33 Hz and 23.1 Hz.
+
+    The step response of so overdamped a loop is mostly its slow pole; the fast one lies
+    near the motors' 32 Hz and the sampling, so along the curve of equal slow pole the fit
+    is weakly determined. The slow pole is asserted on every axis, ωn and ζ on roll and
+    pitch (yaw's fit lands at 8.1 Hz / ζ 1.90 on that curve: slow pole 2.31 Hz)."""
+    mission = load_mission(MISSIONS / "inertia_x3.yaml")
+    scale = mission.controller.estimates.inertia_scale
+    assert scale == 3.0
+    design = mission.controller.attitude
+    predicted_hz = design.natural_frequency_hz * math.sqrt(scale)
+    predicted_zeta = design.damping * math.sqrt(scale)
+    params = vehicle_params(mission)
+    t, y = attitude_step(axis, amplitude_rad, params, estimates(mission, params),
+                         mission.controller)
+    wn_hz, zeta = fit_second_order(t, y, 0.0, amplitude_rad,
+                                   guess=(design.natural_frequency_hz, design.damping))
+    assert _slow_pole_hz(wn_hz, zeta) == pytest.approx(
+        _slow_pole_hz(predicted_hz, predicted_zeta), rel=FIG4_ATTITUDE_REL_TOL)
+    if axis < 2:
+        assert wn_hz == pytest.approx(predicted_hz, rel=FIG4_ATTITUDE_REL_TOL)
+        assert zeta == pytest.approx(predicted_zeta, rel=FIG4_ATTITUDE_REL_TOL)
 
 
 def test_fig5_pd_offset_matches_the_error_equation(fly):

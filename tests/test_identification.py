@@ -12,6 +12,7 @@ import pytest
 from qfsitl.analysis.identify import fit_second_order, unit_step_response
 from qfsitl.compose.blocks import controller_config, nominal_estimates
 from qfsitl.control.controller import FlatnessController
+from qfsitl.control.estimates import Estimates
 from qfsitl.math.rotations import euler_to_quat
 from qfsitl.mission.schema import Controller
 from sim_vehicle.params import VehicleParams
@@ -27,12 +28,16 @@ def test_fit_recovers_a_known_system():
         assert f == pytest.approx(wn_hz, rel=1e-3) and zz == pytest.approx(z, rel=1e-3)
 
 
-def attitude_step(axis: int, amplitude_rad: float, params: VehicleParams):
-    """The attitude loop alone: MRP PD + mixer on the nonlinear vehicle, thrust = weight."""
+def attitude_step(axis: int, amplitude_rad: float, params: VehicleParams,
+                  estimates: Estimates | None = None, controller: Controller | None = None):
+    """The attitude loop alone: MRP PD + mixer on the nonlinear vehicle, thrust = weight.
+
+    ``estimates``: what the controller believes (default: the true values); ``controller``:
+    its design (default: the schema's, the paper's 4.24 Hz / ζ 1)."""
     veh = Vehicle(params, sensors=NO_NOISE)
     veh.reset((0.0, 0.0, 20.0), 0.0)
-    cfg = controller_config(Controller())
-    ctrl = FlatnessController(cfg, nominal_estimates(params))
+    cfg = controller_config(controller or Controller())
+    ctrl = FlatnessController(cfg, estimates or nominal_estimates(params))
     euler = [0.0, 0.0, 0.0]
     euler[axis] = amplitude_rad
     q_ref = euler_to_quat(*euler)

@@ -1,7 +1,8 @@
 """Identify a closed loop as a second-order system from its step response.
 
 Fits y(t) = y0 + A·s(t; ωn, ζ), with s the unit step response of ωn²/(s² + 2ζωn s + ωn²),
-by least squares over ωn and ζ (the amplitude A is the step size, given).
+by least squares over ωn and ζ (the amplitude A is the step size, given), started from
+several points around the guess.
 """
 
 from __future__ import annotations
@@ -33,5 +34,14 @@ def fit_second_order(t_s: np.ndarray, y: np.ndarray, y0: float, amplitude: float
     def residual(x: np.ndarray) -> np.ndarray:
         return unit_step_response(t, 2.0 * np.pi * x[0], x[1]) - target
 
-    sol = least_squares(residual, x0=np.array(guess), bounds=([1e-3, 0.05], [1e3, 5.0]))
-    return float(sol.x[0]), float(sol.x[1])
+    # an overdamped response is nearly that of its slow pole alone, which a whole curve of
+    # (ωn, ζ) shares: started from several points, the fit keeps the least residual
+    best = None
+    for f_scale in (0.5, 1.0, 2.0):
+        for zeta0 in (0.5 * guess[1], guess[1], 2.0 * guess[1]):
+            x0 = np.clip([guess[0] * f_scale, zeta0], [1e-3, 0.05], [1e3, 5.0])
+            sol = least_squares(residual, x0=x0, bounds=([1e-3, 0.05], [1e3, 5.0]))
+            if best is None or sol.cost < best.cost:
+                best = sol
+    assert best is not None
+    return float(best.x[0]), float(best.x[1])
