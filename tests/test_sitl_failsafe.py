@@ -16,6 +16,7 @@ so the failsafe's moment and the descent are measured on the simulated clock, to
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -29,8 +30,11 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.analysis.timeseries import read_csv
+from qfsitl.compose.blocks import vehicle_params
+from qfsitl.compose.closed_loop import simulate
 from qfsitl.math.rotations import quat_to_euler
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mission import load_mission
 from tests.gcs import OFFBOARD_MODE, GroundStation, mission_path, offboard, vehicle_counters
 from tests.sitl import free_instance, stop, vehicle
 
@@ -41,10 +45,45 @@ LEVEL_PHASE_S = 0.5  # QFS_FS_LEVEL_T: level first, then descend
 DESCEND_SPEED_M_S = 0.7  # qfsitl.control.onboard.OnboardAutopilot default (0.28 below 1 m)
 FLOWN_BEFORE_KILL_S = 3.0
 LEVEL_TOL_RAD = 0.02  # as test_sitl_gcs: hover keeps |roll|, |pitch| < 2 mrad
-# Before the failsafe the vehicle holds the dead offboard's last rotor speeds, open loop, for
-# COM_OF_LOSS_T. The torque of one hover command held 0.5 s tilts it by ~0.2 rad typically,
-# 0.7 rad at most over an in-process hover (estimated from U2, U3, p, q of hold_1m.yaml).
-MAX_TILT_AT_FAILSAFE_RAD = 1.0
+OPEN_LOOP_S = SETPOINT_TIMEOUT_S + DT_S  # the dead offboard's last command held this long
+#: The onboard loop that levels (the mission's attitude design: ζ = 1, critically damped).
+LEVEL_LOOP = load_mission(mission_path("hold_1m.yaml")).controller.attitude
+
+
+def levelled_rad(tilt_rad: float, rate_rad_s: float, t_s: float) -> float:
+    """What is left of a tilt (and its rate) ``t_s`` after a critically damped loop of
+    ``LEVEL_LOOP``'s ωn took over: |θ0 + (θ̇0 + ωn θ0) t| e^(-ωn t)."""
+    wn = LEVEL_LOOP.natural_frequency_rad_s
+    return abs(tilt_rad + (rate_rad_s + wn * tilt_rad) * t_s) * math.exp(-wn * t_s)
+
+
+@functools.cache
+def open_loop_tilt_bound() -> tuple[float, float]:
+    """(tilt [rad], rate [rad/s]) the vehicle can reach holding one command of the hover
+    open loop for OPEN_LOOP_S, and the tilt it can reach while the failsafe brakes that rate.
+
+    Per period of the in-process hover of hold_1m.yaml (before its step), per axis: the
+    angle, plus the rate times OPEN_LOOP_S, plus half the command's angular acceleration
+    U/J times OPEN_LOOP_S² (typically 0.2 rad, 0.72 rad at most); then braking from the rate
+    reached, r = |rate| + |U/J| OPEN_LOOP_S, a critically damped loop overshoots by at most
+    max_t r t e^(-ωn t) = r / (e ωn).
+    """
+    mission = load_mission(mission_path("hold_1m.yaml"))
+    cols = simulate(mission, progress=False).columns
+    params = vehicle_params(mission)
+    sel = cols["t"] < mission.reference.steps[0].t_s
+    tilt2 = np.zeros(int(np.sum(sel)))
+    rate2 = np.zeros_like(tilt2)
+    for angle, rate, torque, inertia in (("phi", "p", "U2", params.ixx_kg_m2),
+                                         ("theta", "q", "U3", params.iyy_kg_m2)):
+        acc = np.abs(cols[torque][sel]) / inertia
+        r = np.abs(cols[rate][sel]) + acc * OPEN_LOOP_S
+        th = (np.abs(cols[angle][sel]) + np.abs(cols[rate][sel]) * OPEN_LOOP_S
+              + 0.5 * acc * OPEN_LOOP_S**2)
+        th += r / (math.e * LEVEL_LOOP.natural_frequency_rad_s)
+        tilt2 += th**2
+        rate2 += r**2
+    return float(np.sqrt(tilt2.max())), float(np.sqrt(rate2.max()))
 AUTO_LAND_MODE = (4 << 16) | (6 << 24)  # PX4 custom_mode of AUTO.LAND
 FAILSAFE_TEXTS = ("Failsafe: offboard signal lost, landing", "Failsafe: descending",
                   "Failsafe: landed", "Landing detected: disarmed")
@@ -162,11 +201,15 @@ def test_offboard_killed_in_flight_vehicle_fails_safe_lands_and_is_flown_again(t
         after = t >= t_fs
         descending = t >= t_fs + LEVEL_PHASE_S
         # Until the failsafe the vehicle held the dead offboard's last rotor speeds (see
-        # MAX_TILT_AT_FAILSAFE_RAD): it tilts and drifts; the failsafe levels it within its
-        # LEVEL phase and descends level, drifting on with the velocity it had.
+        # open_loop_tilt_bound): it tilts and drifts; the failsafe levels it within its
+        # LEVEL phase (the loop's ωn·LEVEL_PHASE_S = 13: 2e-5 of the tilt is left) and
+        # descends level, as level as a hover, drifting on with the velocity it had.
         tilt = np.hypot(euler[:, 0], euler[:, 1])
-        assert np.max(tilt[after]) <= MAX_TILT_AT_FAILSAFE_RAD, np.max(tilt[after])
-        assert np.all(tilt[descending] <= LEVEL_TOL_RAD), np.max(tilt[descending])
+        max_tilt_rad, max_rate_rad_s = open_loop_tilt_bound()
+        assert np.max(tilt[after]) <= max_tilt_rad, (np.max(tilt[after]), max_tilt_rad)
+        left_rad = levelled_rad(max_tilt_rad, max_rate_rad_s, LEVEL_PHASE_S)
+        assert left_rad < 0.01 * LEVEL_TOL_RAD  # levelled: only the hover's wobble is left
+        assert np.all(tilt[descending] <= left_rad + LEVEL_TOL_RAD), np.max(tilt[descending])
         assert np.all(vz_up[descending] >= -DESCEND_SPEED_M_S * 1.1), np.min(vz_up[descending])
         assert np.all(np.diff(z_up[descending]) <= 1e-4), "climbs during the descent"
         assert z_up[after][0] >= 0.9 and z_up[-1] == 0.0, (z_up[after][0], z_up[-1])
