@@ -11,11 +11,13 @@ import re
 import signal
 import subprocess
 
+import jsonschema
 import pytest
 
 from qfsitl.analysis.metrics import compute_metrics
 from qfsitl.analysis.recording import columns_from_recording
 from qfsitl.runtime.ports import free_tcp_ports
+from qfsitl.telemetry import topics
 from qfsitl.telemetry.recorder import read_recording
 from tests.sitl import (
     METRIC_KEYS,
@@ -79,8 +81,15 @@ def fly_recorded(tmp_path, extra_subscriber: list[str] | None = None):
     return counts, mcap, tmp_path / "out", name
 
 
-def test_recorded_lockstep_flight_loses_nothing_and_reports_the_same_metrics(tmp_path):
-    counts, mcap, out, name = fly_recorded(tmp_path)
+@pytest.fixture(scope="module")
+def recorded_flight(tmp_path_factory):
+    """One recorded lockstep flight of steps.yaml, shared by the tests that only read it."""
+    return fly_recorded(tmp_path_factory.mktemp("recorded"))
+
+
+def test_recorded_lockstep_flight_loses_nothing_and_reports_the_same_metrics(recorded_flight):
+    counts, mcap, out, name = recorded_flight
+    tmp_path = mcap.parent
     samples = read_recording(str(mcap), name)
     for topic, n in counts.items():
         if n:
@@ -102,6 +111,24 @@ def test_recorded_lockstep_flight_loses_nothing_and_reports_the_same_metrics(tmp
     assert "overview.png" in plot.stdout
     for png in ("x", "y", "z", "psi", "overview"):
         assert (tmp_path / "plots" / f"{png}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_apps_real_payloads_validate_against_their_topic_schemas(recorded_flight):
+    """What the vehicle and offboard processes really publish, every sample of every topic,
+    against the JSON Schema of ``qfsitl.telemetry.topics`` (the one the recording carries)."""
+    _, mcap, _, name = recorded_flight
+    samples = read_recording(str(mcap), name)
+    assert set(samples) == set(topics.TOPICS)  # every topic was published and recorded
+    for topic, payloads in samples.items():
+        validator = jsonschema.Draft202012Validator(topics.json_schema(topic))
+        sources = set()
+        for p in payloads:
+            errors = [e.message for e in validator.iter_errors(p)]
+            assert not errors, (topic, errors[:3], p)
+            sources.add(p["source"])
+        expected = {"vehicle", "offboard"} if topic in ("events", "status") else None
+        if expected:
+            assert sources == expected, (topic, sources)
 
 
 STALLED_SUBSCRIBER = r"""
