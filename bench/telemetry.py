@@ -1,7 +1,8 @@
 """Telemetry throughput: publisher -> zenoh -> recorder, samples per second and loss per topic.
 
     python bench/telemetry.py [--count 5000] [--rate 0] [--repeat 5] [--no-lockstep]
-                              [--pinned-only] [--modes off,on,recorded,journal]
+                              [--placement both|pinned|os] [--mission FILE]
+                              [--modes off,on,recorded,journal]
 
 Starts a recorder process (``qfsitl record``) and a synthetic publisher process
 (``python -m qfsitl.telemetry.synthetic``) on tcp/127.0.0.1 (free ports, multicast off),
@@ -37,6 +38,7 @@ sys.path.insert(0, str(ROOT))
 
 from mcap.reader import make_reader  # noqa: E402
 
+from qfsitl.mission import load_mission  # noqa: E402
 from qfsitl.runtime import placement, ports  # noqa: E402
 from qfsitl.telemetry import topics  # noqa: E402
 
@@ -121,7 +123,7 @@ def throughput(count: int = 5000, rate_hz: float = 0.0) -> dict[str, dict[str, A
     return result
 
 
-MISSION_S = 60.0  # duration_s of missions/steps.yaml
+DEFAULT_MISSION = "missions/steps.yaml"
 RTF_RE = re.compile(r"\(([0-9.]+)x real time\)")
 REPORT_RE = re.compile(r"^telemetry (vehicle|offboard): (.*)$", re.MULTILINE)
 
@@ -143,7 +145,7 @@ def _cpu_s(proc: subprocess.Popen[str] | None) -> float:
 
 
 def lockstep_rtf(
-    mode: str, pinned: bool = True, mission: str = "missions/steps.yaml"
+    mode: str, pinned: bool = True, mission: str = DEFAULT_MISSION
 ) -> dict[str, Any]:
     """One lockstep vehicle + offboard flight of ``mission``; ``mode`` is ``off`` (no
     telemetry), ``on`` (telemetry published, nobody listening), ``recorded`` (a recorder
@@ -205,7 +207,8 @@ def lockstep_rtf(
                     recorded[topic] = recorded.get(topic, 0) + 1
             result["loss"] = {t: c - recorded.get(t, 0) for t, c in published.items() if c}
             result["recorded"] = recorded
-            result["mb_per_sim_s"] = out.stat().st_size / 1e6 / MISSION_S
+            duration_s = load_mission(ROOT / mission).duration_s
+            result["mb_per_sim_s"] = out.stat().st_size / 1e6 / duration_s
     return result
 
 
@@ -217,8 +220,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-lockstep", action="store_true", help="skip the lockstep flights")
     p.add_argument("--repeat", type=int, default=5,
                    help="lockstep rounds per placement (median and best reported)")
-    p.add_argument("--pinned-only", action="store_true",
-                   help="only the placement of qfsitl run (a core each)")
+    p.add_argument("--placement", choices=("both", "pinned", "os"), default="both",
+                   help="pinned: a core each (as qfsitl run); os: placed by the OS")
+    p.add_argument("--mission", default=DEFAULT_MISSION, help="the lockstep flights' mission")
     p.add_argument("--modes", default=",".join(MODES),
                    help=f"lockstep modes, of {', '.join(ALL_MODES)} (on is the reference)")
     args = p.parse_args(argv)
@@ -244,12 +248,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     if args.no_lockstep:
         return 0
-    for pinned in (True,) if args.pinned_only else (True, False):
+    placements = {"both": (True, False), "pinned": (True,), "os": (False,)}[args.placement]
+    for pinned in placements:
         where = ("a core each (as qfsitl run places them)" if pinned
                  else "placed by the OS (--no-pin)")
-        print(f"lockstep vehicle + offboard on missions/steps.yaml, {where}; {args.repeat} "
+        print(f"lockstep vehicle + offboard on {args.mission}, {where}; {args.repeat} "
               f"rounds of {'/'.join(modes)} interleaved:", flush=True)
-        _print_lockstep(lockstep_rounds(args.repeat, pinned, modes))
+        _print_lockstep(lockstep_rounds(args.repeat, pinned, modes, args.mission))
     return 0
 
 
@@ -258,8 +263,8 @@ ALL_MODES = (*MODES, "journal")
 RECORDED = ("recorded", "journal")
 
 
-def lockstep_rounds(repeat: int, pinned: bool, modes: tuple[str, ...] = MODES
-                    ) -> dict[str, list[dict[str, Any]]]:
+def lockstep_rounds(repeat: int, pinned: bool, modes: tuple[str, ...] = MODES,
+                    mission: str = DEFAULT_MISSION) -> dict[str, list[dict[str, Any]]]:
     """``repeat`` rounds of one flight per mode, the order rotated each round so that a
     slow spell of the machine does not fall on one mode only."""
     runs: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}
@@ -267,7 +272,7 @@ def lockstep_rounds(repeat: int, pinned: bool, modes: tuple[str, ...] = MODES
         k = i % len(modes)
         order = modes[k:] + modes[:k]
         for mode in order:
-            r = lockstep_rtf(mode, pinned)
+            r = lockstep_rtf(mode, pinned, mission)
             runs[mode].append(r)
             print(f"  round {i + 1}/{repeat}: telemetry {mode:<9} {r['rtf']:6.1f}x", flush=True)
     return runs

@@ -53,7 +53,7 @@ def test_worst_case_delay_is_within_the_bound():
 @pytest.mark.parametrize("defer_above_mb_s", [None, 0.0], ids=["default", "journal"])
 def test_a_recorder_killed_mid_flight_leaves_all_but_the_last_second(tmp_path,
                                                                     defer_above_mb_s):
-    """Killed at a random point of a real flight; ``journal`` holds every payload back (as a
+    """Killed 1.5 s into a real flight; ``journal`` holds every payload back (as a
     lockstep burst on a fast machine does), so the journal path is the one crossed."""
     n = free_instance()
     rec_port, veh_port, off_port = free_tcp_ports(3)
