@@ -7,7 +7,8 @@
 Starts a recorder process (``qfsitl record``) and a synthetic publisher process
 (``python -m qfsitl.telemetry.synthetic``) on tcp/127.0.0.1 (free ports, multicast off),
 publishes ``--count`` samples of every topic, stops the recorder with SIGINT and reads the
-MCAP file back. Then flies missions/steps.yaml in lockstep in ``--repeat`` rounds (5) of
+MCAP file back; prints the recorder's CPU per sample written as messages and journaled
+(in process). Then flies missions/steps.yaml in lockstep in ``--repeat`` rounds (5) of
 three flights, interleaved: telemetry off, telemetry on, telemetry recorded, and prints each
 real-time factor, the medians and the best, the recorder's cost from both, its CPU time and the
 samples lost, and the recording's size per simulated second; first with vehicle and offboard
@@ -212,6 +213,40 @@ def lockstep_rtf(
     return result
 
 
+def journal_cost(batches: int = 40, per_batch: int = 250) -> tuple[float, float]:
+    """CPU time per sample [µs] of the recorder writing a batched payload as MCAP messages,
+    and of journaling it (the path of a lockstep burst), in process, same payloads."""
+    from qfsitl.telemetry import recorder
+    from qfsitl.telemetry.codec import encode, encode_batch
+    from qfsitl.telemetry.recording_file import journal_record
+    from qfsitl.telemetry.synthetic import synthetic_fields
+
+    class _NoSession:
+        def declare_subscriber(self, _key: str, _callback: Any) -> Any:
+            return type("Sub", (), {"undeclare": lambda _self: None})()
+
+    t = topics.TOPICS["state"]
+    batch = encode_batch([encode({
+        "schema": t.schema, "version": t.version, "seq": i, "t_sim_s": i * 0.004,
+        "t_wall_s": 1.7e9 + i * 1e-4, "vehicle": "bench", "source": "vehicle",
+        **synthetic_fields("state", i * 0.004)}) for i in range(per_batch)])
+    key = topics.key("bench", "state")
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = recorder.Recorder(_NoSession(), str(Path(tmp) / "w.mcap"))  # type: ignore[arg-type]
+        t0 = time.process_time()
+        for _ in range(batches):
+            rec._write(key, batch, 0)
+        write_us = (time.process_time() - t0) / (batches * per_batch) * 1e6
+        rec.stop(quiet_s=0.0)
+        with open(Path(tmp) / "j.bin", "wb") as fh:
+            t0 = time.process_time()
+            for i in range(batches):
+                fh.write(journal_record(i, key, batch, 0))
+            fh.flush()
+            journal_us = (time.process_time() - t0) / (batches * per_batch) * 1e6
+    return write_us, journal_us
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the throughput benchmark and print a table."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
@@ -246,6 +281,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{pubstats['max_publish_us']:.1f} us, queue high water "
         f"{pubstats['queue_high_water']}, dropped {pubstats['dropped']}"
     )
+    write_us, journal_us = journal_cost()
+    print(f"recorder CPU per sample: {write_us:.1f} us written as MCAP messages, "
+          f"{journal_us:.2f} us journaled (a lockstep burst), {write_us / journal_us:.0f}x")
     if args.no_lockstep:
         return 0
     placements = {"both": (True, False), "pinned": (True,), "os": (False,)}[args.placement]
