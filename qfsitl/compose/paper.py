@@ -16,7 +16,9 @@ Tolerances (one place):
 - Fig. 5: PD settles g(m/m̂ − 1)/kp below the reference (§V's error equation), within
   ``OFFSET_REL_TOL``; PID within ``INTEGRAL_OFFSET_TOL_M`` of it;
 - the loops identify as designed (§V: attitude 4.24 Hz / ζ 1, position 0.27 Hz / ζ 0.86)
-  within ``IDENTIFICATION_REL_TOL``.
+  within ``IDENTIFICATION_REL_TOL``; the √k-shifted attitude loop within
+  ``IDENTIFICATION_REL_TOL`` · √k (the nominal loop's error comes from motor lag and
+  sampling, both relative to ωn, which is √k larger there).
 """
 
 from __future__ import annotations
@@ -138,18 +140,20 @@ class LoopId:
     identified_hz: float
     identified_zeta: float
     checked: bool = True
+    tolerance: float = IDENTIFICATION_REL_TOL
 
     @property
     def passed(self) -> bool | None:
-        """Within ``IDENTIFICATION_REL_TOL`` of the design (None when only shown)."""
+        """Within ``tolerance`` of the design (None when only shown)."""
         if not self.checked:
             return None
-        return (_rel(self.identified_hz, self.design_hz) <= IDENTIFICATION_REL_TOL
-                and _rel(self.identified_zeta, self.design_zeta) <= IDENTIFICATION_REL_TOL)
+        return (_rel(self.identified_hz, self.design_hz) <= self.tolerance
+                and _rel(self.identified_zeta, self.design_zeta) <= self.tolerance)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON form."""
-        return {"loop": self.loop, "source": self.source, "design_hz": self.design_hz,
+        return {"loop": self.loop, "source": self.source, "tolerance": self.tolerance,
+                "design_hz": self.design_hz,
                 "design_zeta": self.design_zeta, "identified_hz": self.identified_hz,
                 "identified_zeta": self.identified_zeta, "passed": self.passed}
 
@@ -317,7 +321,7 @@ def attitude_loops(mission: Mission, *, inertia_scale: float = 1.0,
     for axis in axes:
         hz, zeta = identify_attitude_loop(mission, axis, ATTITUDE_STEP_RAD[axis])
         out.append(LoopId(f"attitude {EULER_AXES[axis]}", source, d.natural_frequency_hz * k,
-                          d.damping * k, hz, zeta))
+                          d.damping * k, hz, zeta, tolerance=IDENTIFICATION_REL_TOL * k))
     return out
 
 
