@@ -45,6 +45,7 @@ from sim_vehicle.flightstack.stack import OnboardFlightStack
 from sim_vehicle.links import gcs, offboard
 from sim_vehicle.links.gcs import GcsLink
 from sim_vehicle.links.offboard import OffboardLink
+from sim_vehicle.links.udp import LOOPBACK
 from sim_vehicle.vehicle import Vehicle
 
 SPIN_S = 300e-6  # busy-poll this long for the lockstep answer before sleeping
@@ -69,10 +70,15 @@ class VehicleOptions:
     speed: float = 1.0  # real-time factor when not in lockstep
     duration_s: float | None = None  # stop after this much simulated time (None: run on)
     hil_sensor: bool = False  # also send HIL_SENSOR every period on the offboard link
+    gcs_addrs: tuple[tuple[str, int], ...] = ()  # ground stations (none: 127.0.0.1:peer+N)
 
     def port(self, base: int) -> int:
         """A port with the instance offset."""
         return base + self.instance
+
+    def ground_stations(self) -> list[tuple[str, int]]:
+        """The configured ground stations: ``gcs_addrs``, or 127.0.0.1:14550+N."""
+        return list(self.gcs_addrs) or [(LOOPBACK, self.port(self.gcs_peer_port))]
 
 
 class VehicleProcess:
@@ -92,7 +98,7 @@ class VehicleProcess:
         self.builder = GcsMessageBuilder(opts.home, self.sysid)
         self.offboard = OffboardLink(self, opts.port(opts.offboard_listen_port),
                                      opts.port(opts.offboard_peer_port))
-        self.gcs = GcsLink(self, opts.port(opts.gcs_listen_port), opts.port(opts.gcs_peer_port))
+        self.gcs = GcsLink(self, opts.port(opts.gcs_listen_port), opts.ground_stations())
         self.links: list[Any] = [self.offboard, self.gcs]
         # built once: the lockstep's busy-poll selects on them thousands of times a second
         self._socks = [link.sock for link in self.links]
@@ -104,6 +110,7 @@ class VehicleProcess:
         self._last_refusal_note = -math.inf
         self._stop = False
         self.t_s = 0.0
+        self.sent_us = -1  # time stamp of the last state sent: what an answer must echo
         self._k = 0
 
     # --- services for the links -----------------------------------------------------------
@@ -222,6 +229,7 @@ class VehicleProcess:
                 self._emergency()
                 y = veh.y
             meas = veh.measure_truth(y) if self._held else veh.measure(y)
+            t_us = self.sent_us = round(t * 1e6)
             link.send_estimate(t, StateSample(meas.pos_m, meas.vel_m_s,
                                               euler_to_quat(*meas.euler_rad),
                                               meas.omega_body_rad_s))
@@ -230,7 +238,6 @@ class VehicleProcess:
             truth = StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q, (y[10], y[11], y[12]))
             link.send_truth(t, truth, specific_force_body(q, veh.accel_m_s2,
                                                           veh.params.gravity_m_s2))
-            t_us = round(t * 1e6)
             if opts.hil_sensor:
                 link.send(self.build([mavlink.MAVLINK_MSG_ID_HIL_SENSOR]))
             events = flight.update(t, veh.on_ground)
@@ -291,8 +298,8 @@ class VehicleProcess:
         report["commands"] = self.offboard.commands + self.gcs.commands
         report["ignored_messages"] = self.offboard.ignored + self.gcs.ignored
         report["handler_errors"] = self.offboard.handler_errors + self.gcs.handler_errors
-        report["offboard_link"] = dict(self.offboard.codec.counters)
-        report["gcs_link"] = dict(self.gcs.codec.counters)
+        report["offboard_link"] = self.offboard.counters()
+        report["gcs_link"] = self.gcs.counters()
         return report
 
     def close(self) -> None:

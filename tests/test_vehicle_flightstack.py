@@ -40,6 +40,7 @@ def test_rotor_limit_change_reaches_physics_links_and_onboard_mixer(proc) -> Non
     assert loops.mixer.w2_max == pytest.approx(200.0**2)  # the onboard mixer
     assert loops.u1_max_n == pytest.approx(4 * b * 200.0**2)  # the onboard thrust limit
     # the offboard link scales normalized rotor commands with the new limit ...
+    proc.sent_us = 0  # answers to the state of t = 0
     msg = mavlink.MAVLink_hil_actuator_controls_message(0, [0.5] * 4 + [0.0] * 12, 128, 0)
     proc.offboard._take_actuators(msg)
     assert flight.pilot.external.omega_rad_s == (100.0,) * 4
@@ -89,8 +90,9 @@ def test_a_failing_handler_is_counted_and_acked_failed_not_fatal(proc, monkeypat
     sent: list = []
     monkeypatch.setattr(proc.flight, "handle", broken)
     monkeypatch.setattr(proc.gcs, "send", sent.extend)
+    monkeypatch.setattr(proc.gcs, "reply", lambda addr, msgs: sent.extend(msgs))
     cmd = mavlink.MAVLink_command_long_message(1, 1, 31000, 0, *([math.nan] * 7))
-    proc.gcs.serve(cmd)
+    proc.gcs.serve(cmd, ("127.0.0.1", 14550))
     assert proc.gcs.handler_errors == 1 and proc.counters["refused_commands"] == 1
     acks = [m for m in sent if m.get_type() == "COMMAND_ACK"]
     assert acks and acks[0].result == mavlink.MAV_RESULT_FAILED and acks[0].command == 31000

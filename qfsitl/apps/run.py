@@ -24,7 +24,7 @@ from pathlib import Path
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime import flightstacks, placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_VEHICLE_LOST
-from qfsitl.runtime.options import add_offboard_args
+from qfsitl.runtime.options import add_gcs_arg, add_offboard_args, gcs_args
 from qfsitl.runtime.telemetry import vehicle_name
 
 READY_TIMEOUT_S = 60.0
@@ -41,6 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-pin", action="store_true",
                    help="lockstep: let the OS place vehicle and offboard (default: a core "
                         "each, see qfsitl.runtime.placement)")
+    add_gcs_arg(p)
     p.add_argument("--vehicle-arg", action="append", default=[], metavar="ARG",
                    help="extra argument for qfsitl vehicle (repeatable), "
                         "e.g. --vehicle-arg=--hil-sensor")
@@ -94,7 +95,8 @@ def vehicle_command(args: argparse.Namespace) -> list[str]:
                 *_telemetry_args(args), *args.vehicle_arg]
     cmd += ["--offboard-port", str(args.vehicle_port), "--offboard-peer-port", str(args.port)]
     cmd += ["--speed", str(args.speed)] if args.realtime else ["--lockstep"]
-    return cmd + _cpu_args(args, 0) + _telemetry_args(args) + list(args.vehicle_arg)
+    return (cmd + gcs_args(args.gcs) + _cpu_args(args, 0) + _telemetry_args(args)
+            + list(args.vehicle_arg))
 
 
 def offboard_command(args: argparse.Namespace) -> list[str]:

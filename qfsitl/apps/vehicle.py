@@ -15,6 +15,7 @@ from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime import placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_OK
+from qfsitl.runtime.options import add_gcs_arg
 from qfsitl.runtime.telemetry import add_telemetry_args, open_telemetry
 from sim_vehicle.bridge import ardupilot_json, px4_hil
 from sim_vehicle.bridge.environment import Environment
@@ -51,7 +52,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gcs-port", type=int, default=gcs.LISTEN_PORT,
                    help="ground-station link: listen port (default %(default)s)")
     p.add_argument("--gcs-peer-port", type=int, default=gcs.PEER_PORT,
-                   help="ground-station link: send-to port (default %(default)s)")
+                   help="ground-station link: send-to port without --gcs (default "
+                        "%(default)s)")
+    add_gcs_arg(p)
     p.add_argument("--home", nargs=3, type=float, metavar=("LAT", "LON", "ALT"),
                    default=(DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg, DEFAULT_HOME.alt_amsl_m),
                    help="home position: degrees, degrees, m AMSL (default PX4's Zurich)")
@@ -87,7 +90,7 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, Vehicle
         offboard_peer_port=args.offboard_peer_port, gcs_listen_port=args.gcs_port,
         gcs_peer_port=args.gcs_peer_port, home=Home(*args.home), lockstep=args.lockstep,
         lockstep_timeout_s=args.lockstep_timeout, speed=args.speed, duration_s=args.duration,
-        hil_sensor=args.hil_sensor,
+        hil_sensor=args.hil_sensor, gcs_addrs=tuple(args.gcs),
     )
     setup = VehicleSetup.from_mission(load_mission(args.mission)) if args.mission else \
         VehicleSetup()
@@ -167,7 +170,8 @@ def run_vehicle(args: argparse.Namespace) -> int:
     print(f"qfsitl vehicle {opts.instance}: offboard link udp 127.0.0.1:"
           f"{opts.port(opts.offboard_listen_port)} -> {opts.port(opts.offboard_peer_port)}, "
           f"ground station udp 127.0.0.1:{opts.port(opts.gcs_listen_port)} -> "
-          f"{opts.port(opts.gcs_peer_port)}, {'lockstep' if opts.lockstep else 'real time'}",
+          f"{', '.join(str(port) for _, port in opts.ground_stations())}, "
+          f"{'lockstep' if opts.lockstep else 'real time'}",
           flush=True)
     proc.run()
     return EXIT_OK

@@ -41,3 +41,36 @@ def add_offboard_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
                    help=f"control rate against a real stack (default {STACK_RATE_HZ:g} Hz)")
     add_telemetry_args(p)
+
+
+GCS_SCHEME = "udp"
+GCS_HOST = "127.0.0.1"  # loopback only: a ground station elsewhere is not reached from here
+
+
+def gcs_address(text: str) -> tuple[str, int]:
+    """``udp:127.0.0.1:PORT`` -> ("127.0.0.1", PORT); anything else is an ``ArgumentTypeError``
+    (only loopback addresses: nothing leaves the machine)."""
+    parts = text.split(":")
+    if len(parts) != 3 or parts[0] != GCS_SCHEME or parts[1] != GCS_HOST:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected {GCS_SCHEME}:{GCS_HOST}:PORT")
+    try:
+        port = int(parts[2])
+    except ValueError:
+        port = -1
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r}: port must be 1..65535")
+    return GCS_HOST, port
+
+
+def add_gcs_arg(p: argparse.ArgumentParser) -> None:
+    """``--gcs udp:127.0.0.1:PORT`` (repeatable): the ground stations the vehicle streams to."""
+    p.add_argument("--gcs", action="append", type=gcs_address, default=[],
+                   metavar=f"{GCS_SCHEME}:{GCS_HOST}:PORT",
+                   help="a ground station the vehicle streams to, repeatable (default "
+                        f"{GCS_SCHEME}:{GCS_HOST}:14550+N); ground stations that send "
+                        "HEARTBEATs get the stream too while they do")
+
+
+def gcs_args(addrs: list[tuple[str, int]]) -> list[str]:
+    """The ``--gcs`` options that give a vehicle these ground stations."""
+    return [a for host, port in addrs for a in ("--gcs", f"{GCS_SCHEME}:{host}:{port}")]

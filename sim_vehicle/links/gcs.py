@@ -1,36 +1,58 @@
 """The ground-station link: MAVLink 2 to QGroundControl, MAVProxy, MAVSDK.
 
-Listens on 127.0.0.1:18570+N, sends to 127.0.0.1:14550 — or to the address a ground station
-last sent a valid frame from (junk does not redirect it). Out: the telemetry streams of
+Listens on 127.0.0.1:18570+N. The stream goes to every ground station of
+``sim_vehicle.links.owner.GroundStations``: the configured ones (``--gcs``, default
+127.0.0.1:14550+N) and each address a HEARTBEAT comes from, until it is silent for
+``GCS_TIMEOUT_S`` — several at once; a new sender never takes another's stream, junk
+redirects nothing. Replies to a request go to its sender only. Out: the telemetry streams of
 ``sim_vehicle.flightstack.streams`` at their rates (wall clock), with SYS_STATUS carrying the
-vehicle's error counters; in: services (commands, parameters, missions) and, as on
-the offboard link, rotor or attitude commands.
+vehicle's error counters, and the flight's STATUSTEXTs; in: services (commands, parameters,
+missions) and, as on the offboard link, rotor or attitude commands.
 """
 
 from __future__ import annotations
 
+import time
+from typing import TYPE_CHECKING, Any
+
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim_vehicle.links.mavlink_link import MavlinkLink
+from sim_vehicle.links.owner import Address, GroundStations
+
+if TYPE_CHECKING:
+    from sim_vehicle.process import VehicleProcess
 
 LISTEN_PORT = 18570
 PEER_PORT = 14550
 _SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
+_HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 
 
 class GcsLink(MavlinkLink):
-    """Streams out, services in."""
+    """Streams out to every ground station, services in."""
 
     name = "gcs"
 
-    def receive(self) -> None:
-        """Every waiting datagram; a ground station that writes gets the stream."""
-        for data, addr in self.endpoint.datagrams():
-            msgs = self.codec.decode(data)
-            if msgs:
-                self.endpoint.peer = addr
-            for m in msgs:
-                self.dispatch(m)
+    def __init__(self, proc: VehicleProcess, listen_port: int, stations: list[Address]
+                 ) -> None:
+        super().__init__(proc, listen_port, stations[0])
+        self.stations = GroundStations(stations)
+
+    def take(self, data: bytes, addr: Address) -> None:
+        """One datagram; a ground station's HEARTBEAT keeps it on the stream."""
+        dispatch = self.dispatch
+        for m in self.codec.decode(data):
+            if m.get_msgId() == _HEARTBEAT:
+                self.stations.heartbeat(addr, time.monotonic())
+            dispatch(m, addr)
+
+    def send(self, msgs: list[Any]) -> None:
+        """Pack once, send to every ground station."""
+        if msgs:
+            data = self.codec.pack_many(msgs)
+            for addr in self.stations.addresses():
+                self.endpoint.send_to(data, addr)
 
     def send_streams(self, wall_s: float) -> None:
         """The streams due at wall time ``wall_s`` (s since start)."""
@@ -38,9 +60,16 @@ class GcsLink(MavlinkLink):
         due = proc.flight.streams.due(wall_s)
         if not due:
             return
+        self.stations.prune(time.monotonic())
         msgs = proc.build(due)
         for m in msgs:
             if m.get_msgId() == _SYS_STATUS:
                 m.errors_comm = min(proc.undecodable(), 65535)
                 m.errors_count1 = min(proc.counters["refused_commands"], 65535)
         self.send(msgs)
+
+    def counters(self) -> dict[str, int]:
+        """The shared counters, and the ground stations heard."""
+        s = self.stations
+        return {**super().counters(), "gcs_heard": len(s.heard()), "gcs_expired": s.expired,
+                "gcs_turned_away": s.turned_away}

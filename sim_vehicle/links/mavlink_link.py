@@ -6,6 +6,11 @@ range is refused and counted, and the last good one holds. A service message (co
 parameter, mission) goes to the flight stack; its replies go back on the link it came from,
 messages it asks for are built right away from the vehicle's snapshot, and flight events are
 announced on every link (STATUSTEXT) and in telemetry.
+
+Lockstep: a command releases the period only if it answers the state sent last (its time
+stamp equals that state's; SET_ATTITUDE_TARGET's ``time_boot_ms`` to the millisecond). A
+stamp later than the last state sent cannot be an answer: the command is refused and counted.
+An earlier one (a late answer) is taken as the command in force but releases nothing.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from qfsitl.mavlink.state_link import (
     IGNORE_THRUST,
     IGNORE_YAW_RATE,
 )
+from sim_vehicle.links.owner import Address
 from sim_vehicle.links.udp import UdpEndpoint
 
 if TYPE_CHECKING:
@@ -46,10 +52,10 @@ class MavlinkLink:
 
     name = "mavlink"
 
-    def __init__(self, proc: VehicleProcess, listen_port: int, peer_port: int) -> None:
+    def __init__(self, proc: VehicleProcess, listen_port: int, peer: Address) -> None:
         self.proc = proc
         self.codec = MavCodec(proc.sysid)
-        self.endpoint = UdpEndpoint(listen_port, ("127.0.0.1", peer_port))
+        self.endpoint = UdpEndpoint(listen_port, peer)
         self.ignored = 0
         self.commands = 0
         self.handler_errors = 0
@@ -64,8 +70,27 @@ class MavlinkLink:
         if msgs:
             self.endpoint.send(self.codec.pack_many(msgs))
 
-    def dispatch(self, m: Any) -> None:
-        """One received message: a command, a heartbeat (nothing to do) or a service."""
+    def reply(self, addr: Address, msgs: list[Any]) -> None:
+        """Pack and send MAVLink messages in one datagram to ``addr`` (who asked)."""
+        if msgs:
+            self.endpoint.send_to(self.codec.pack_many(msgs), addr)
+
+    def receive(self) -> None:
+        """Every waiting datagram (never raises on bad input)."""
+        take = self.take
+        for data, addr in self.endpoint.datagrams():
+            take(data, addr)
+
+    def take(self, data: bytes, addr: Address) -> None:
+        """One datagram from ``addr``: decode it, handle each message (the entry point of
+        every received byte; the tests feed it directly)."""
+        dispatch = self.dispatch
+        for m in self.codec.decode(data):
+            dispatch(m, addr)
+
+    def dispatch(self, m: Any, addr: Address) -> None:
+        """One received message from ``addr``: a command, a heartbeat (nothing to do) or a
+        service."""
         mid = m.get_msgId()
         if mid == _ACTUATORS:
             self._take_actuators(m)
@@ -73,15 +98,27 @@ class MavlinkLink:
             if m.target_system in (0, self.proc.sysid):
                 self._take_attitude(m)
         elif mid != _HEARTBEAT:
-            self.serve(m)
+            self.serve(m, addr)
 
-    def _accepted(self, answered_us: int) -> None:
+    def _from_future(self, stamp: int, unit_us: int) -> bool:
+        """True (and refused) if ``stamp`` (in ``unit_us``) is later than the last state."""
+        if stamp > self.proc.sent_us // unit_us:
+            self.proc.refuse("future time stamp")
+            return True
+        return False
+
+    def _accepted(self, stamp: int, unit_us: int) -> None:
+        """A command in force; it releases the lockstep period if it answers the last state."""
         proc = self.proc
-        proc.flight.pilot.external.answered_us = answered_us
+        sent_us = proc.sent_us
+        if stamp == sent_us // unit_us:
+            proc.flight.pilot.external.answered_us = sent_us
         self.commands += 1
         proc.flight.commander.note_setpoint(proc.t_s)
 
     def _take_actuators(self, m: Any) -> None:
+        if self._from_future(m.time_usec, 1):
+            return
         c = m.controls
         lo, hi = ACTUATOR_RANGE
         for i in range(4):
@@ -94,9 +131,11 @@ class MavlinkLink:
                            max(c[3], 0.0) * k)
         ext.armed = bool(m.mode & ARMED_FLAG)
         ext.kind = "actuators"
-        self._accepted(m.time_usec)
+        self._accepted(m.time_usec, 1)
 
     def _take_attitude(self, m: Any) -> None:
+        if self._from_future(m.time_boot_ms, 1000):
+            return
         ext = self.proc.flight.pilot.external
         mask = m.type_mask
         q_ref = ext.q_ref
@@ -121,10 +160,10 @@ class MavlinkLink:
                                     0.0 if mask & IGNORE_PITCH_RATE else rates[1],
                                     0.0 if mask & IGNORE_YAW_RATE else rates[2])
         ext.kind = "attitude"
-        self._accepted(m.time_boot_ms * 1000)
+        self._accepted(m.time_boot_ms, 1000)
 
-    def serve(self, msg: Any) -> None:
-        """A service message: to the flight stack; answer here; announce its events. A
+    def serve(self, msg: Any, addr: Address) -> None:
+        """A service message: to the flight stack; answer ``addr``; announce its events. A
         handler that fails on some field value is counted and refused (COMMAND_ACK FAILED for
         a command), never the end of the process."""
         proc = self.proc
@@ -135,8 +174,8 @@ class MavlinkLink:
             proc.refuse(f"{msg.get_type()[:18]} failed")
             print(f"qfsitl vehicle: {msg.get_type()} handler failed: {exc!r}", file=sys.stderr)
             if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
-                self.send([command_ack(int(msg.command) & 0xFFFF, mavlink.MAV_RESULT_FAILED,
-                                       *sender_of(msg))])
+                self.reply(addr, [command_ack(int(msg.command) & 0xFFFF,
+                                              mavlink.MAV_RESULT_FAILED, *sender_of(msg))])
             return
         if reply is None:
             self.ignored += 1
@@ -144,7 +183,7 @@ class MavlinkLink:
         msgs = reply.messages
         if reply.send_now:
             msgs += proc.build(reply.send_now)
-        self.send(msgs)
+        self.reply(addr, msgs)
         if reply.events:
             proc.announce(reply.events, skip=self)
 

@@ -6,30 +6,45 @@ truth (HIL_STATE_QUATERNION + ODOMETRY MOCAP), layouts in ``qfsitl.mavlink.state
 HIL_ACTUATOR_CONTROLS (rotor speeds, ``controls[i] = Ω_i/Ω_max``) or SET_ATTITUDE_TARGET
 (closed on board), and services. A command that is NaN, infinite or out of range is refused
 and counted; the last good one holds.
+
+The link belongs to the system that established it (``sim_vehicle.links.owner.LinkOwner``:
+system id, component id and address of the first valid frame). Anyone else's setpoints,
+commands and services are refused and counted (a command gets COMMAND_ACK DENIED, sent to
+the stranger); its heartbeats are only counted.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+import time
+from typing import TYPE_CHECKING, Any
 
+from pymavlink.dialects.v20 import common as mavlink
+
+from qfsitl.mavlink.gcs_messages import command_ack
 from qfsitl.mavlink.state_link import StateEncoder, StateSample
 from sim_vehicle.links.mavlink_link import MavlinkLink
+from sim_vehicle.links.owner import Address, LinkOwner, Peer
+from sim_vehicle.links.udp import LOOPBACK
 
 if TYPE_CHECKING:
     from sim_vehicle.process import VehicleProcess
 
 LISTEN_PORT = 14580
 PEER_PORT = 14540
+STRANGER = "stranger on offboard link"  # the refusal's reason (STATUSTEXT, <= 26 characters)
+_COMMANDS = (mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT)
+_HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 
 
 class OffboardLink(MavlinkLink):
-    """State out, commands in; the vehicle process's lockstep partner."""
+    """State out, commands in from its owner only; the vehicle process's lockstep partner."""
 
     name = "offboard"
 
     def __init__(self, proc: VehicleProcess, listen_port: int, peer_port: int) -> None:
-        super().__init__(proc, listen_port, peer_port)
+        super().__init__(proc, listen_port, (LOOPBACK, peer_port))
         self.encoder = StateEncoder(self.codec.mav, proc.home)
+        self.owner = LinkOwner()
 
     # --- out, every period ---------------------------------------------------------------
 
@@ -44,10 +59,21 @@ class OffboardLink(MavlinkLink):
 
     # --- in ------------------------------------------------------------------------------
 
-    def receive(self) -> None:
-        """Every waiting datagram: commands to the pilot, services to the flight stack."""
-        dispatch = self.dispatch
-        for data, _addr in self.endpoint.datagrams():
-            for m in self.codec.decode(data):
-                dispatch(m)
+    def dispatch(self, m: Any, addr: Address) -> None:
+        """The owner's message is handled; a stranger's refused (heartbeats only counted)."""
+        peer = Peer(m.get_srcSystem(), m.get_srcComponent(), addr)
+        if self.owner.admit(peer, time.monotonic()):
+            super().dispatch(m, addr)
+            return
+        mid = m.get_msgId()
+        if mid == _HEARTBEAT:
+            return
+        self.proc.refuse(STRANGER)
+        if mid in _COMMANDS:
+            self.reply(addr, [command_ack(m.command, mavlink.MAV_RESULT_DENIED, peer.sysid,
+                                          peer.compid)])
 
+    def counters(self) -> dict[str, int]:
+        """The shared counters, and who owned the link how often."""
+        return {**super().counters(), "owner_claims": self.owner.claims,
+                "stranger_messages": self.owner.strangers}

@@ -21,8 +21,12 @@ class UdpEndpoint:
 
     def send(self, data: bytes) -> None:
         """One datagram to the peer (a full buffer or a closed peer drops it)."""
+        self.send_to(data, self.peer)
+
+    def send_to(self, data: bytes, addr: tuple[str, int]) -> None:
+        """One datagram to ``addr`` (a full buffer or a closed port drops it)."""
         try:
-            self.sock.sendto(data, self.peer)
+            self.sock.sendto(data, addr)
         except OSError:
             pass
 
