@@ -1,8 +1,9 @@
-"""Fuzz: 10,000 random and damaged datagrams at both ports of a vehicle flying Fig. 2.
+"""Fuzz: 100,000 random and damaged datagrams at every port of a SITL flying Fig. 2.
 
 ``qfsitl vehicle --lockstep`` flies missions/steps.yaml with ``qfsitl offboard --check``;
-meanwhile this test sends seeded junk to the vehicle's offboard port (14580+N) and its
-ground-station port (18570+N): random bytes, valid frames with flipped bits, truncated
+meanwhile this test sends seeded junk (``tests.fuzzing.fuzz_plan``) to the vehicle's offboard
+port (14580+N), its ground-station port (18570+N) and the offboard's own port (14540+N):
+random bytes, valid frames with flipped bits, truncated
 frames, valid frames of unknown message ids, MAVLink 1 and 2 HIL_ACTUATOR_CONTROLS with NaN,
 infinite or out-of-range controls and plausible time stamps, SET_ATTITUDE_TARGET with a NaN
 quaternion (or bad thrust, bad rates), junk around valid frames, several frames per datagram,
@@ -17,6 +18,11 @@ vehicle's ground-station link (STATUSTEXT "Refused ...", SYS_STATUS); B, an ephe
 sends only undecodable junk to the ground-station port and must never hear from the vehicle
 (junk does not redirect the ground-station link).
 
+On the offboard link A is a stranger: everything it sends is refused there, unread (the link
+belongs to the offboard); the offboard reads nothing that does not come from its vehicle.
+(The handlers behind the offboard link get every message id in process, from the owner:
+tests/test_any_input.py.)
+
 What must hold: the vehicle survives and exits cleanly on SIGTERM; every datagram is
 counted, its codec counters equal those of the same datagrams decoded here (the codec resets
 per datagram, so decoding is deterministic), no datagram dropped by the kernel (the sender
@@ -30,12 +36,9 @@ from __future__ import annotations
 
 import json
 import math
-import random
 import re
 import socket
-import struct
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -43,120 +46,24 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import COUNTER_NAMES, MavCodec
 from qfsitl.mavlink.state_link import IGNORE_ATTITUDE, IGNORE_THRUST
+from qfsitl.runtime.ports import udp_queues
 from sim_vehicle.links.mavlink_link import ACTUATOR_RANGE
+from sim_vehicle.links.offboard import STRANGER
 from tests.conftest import flown
-from tests.fuzzing import mutate
+from tests.fuzzing import FUZZ_SYSID, fuzz_plan
 from tests.gcs import OFFBOARD_MODE, offboard, vehicle_counters
 from tests.sitl import assert_same_metrics, free_instance, stop, vehicle
 
 M = mavlink
 SEED = 20240611
-N_DATAGRAMS = 10_000
-FUZZ_TIME_LIMIT_S = 120.0  # the sending is bounded in time too (it takes ~1-3 s)
-CHUNK = 20  # datagrams between looks at the vehicle's receive queues
-MAX_RX_QUEUE_BYTES = 256 * 1024  # of the vehicle's 2 MB receive buffers
-FUZZ_SYSID = 66
+N_DATAGRAMS = 100_000
+FUZZ_TIME_LIMIT_S = 300.0  # the sending is bounded in time too (it takes ~10-30 s)
+CHUNK = 20  # datagrams between looks at the receive queues
+MAX_RX_QUEUE_BYTES = 256 * 1024  # of the vehicle's 2 MB and the offboard's 1 MB buffers
+#: the ports fuzzed: the vehicle's offboard and ground-station links, the offboard's own
+PORTS = {"offboard": 14580, "gcs": 18570, "companion": 14540}
 ERROR_COUNTERS = ("bad_crc", "malformed", "unknown", "truncated", "empty")
 REPORT = re.compile(r"Refused [^()]+ \(\d+ so far\)")  # the vehicle's refusal STATUSTEXT
-
-# --- the fuzz ------------------------------------------------------------------------------
-
-BAD_CONTROLS = (math.nan, math.inf, -math.inf, 1.5, -0.5, 1e30, -1e-2, 1.01, 3e38)
-BAD_QUATERNIONS = ([math.nan] * 4, [math.nan, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0],
-                   [2.0, 0.0, 0.0, 0.0], [math.inf, 0.0, 0.0, 0.0], [1.0, math.nan, 0.0, 0.0])
-
-
-def _harmless(codec: MavCodec, rng: random.Random) -> bytes:
-    """A valid frame the vehicle answers or ignores without changing what it does."""
-    k = rng.randrange(7)
-    if k == 0:
-        msg = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
-    elif k == 1:  # unknown command -> COMMAND_ACK UNSUPPORTED
-        msg = M.MAVLink_command_long_message(1, 1, 31999, 0, 1, 2, 3, 4, 5, 6, 7)
-    elif k == 2:  # arming, but of another system: not for us
-        msg = M.MAVLink_command_long_message(42, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0,
-                                             0, 0, 0, 0, 0)
-    elif k == 3:  # no such parameter: no answer
-        msg = M.MAVLink_param_request_read_message(1, 1, b"NO_SUCH_PARAM", -1)
-    elif k == 4:  # -> MISSION_COUNT 0
-        msg = M.MAVLink_mission_request_list_message(1, 1, rng.randrange(3))
-    elif k == 5:  # a message the vehicle does not handle
-        msg = M.MAVLink_system_time_message(rng.randrange(1 << 50), rng.randrange(1 << 31))
-    else:  # a message id it cannot build -> COMMAND_ACK DENIED
-        msg = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, 60000, 0, 0,
-                                             0, 0, 0, 0)
-    return codec.pack(msg)
-
-
-def _bad_command(codec: MavCodec, rng: random.Random) -> bytes:
-    """A valid frame of a command the vehicle must refuse (time stamps look right)."""
-    t_us = rng.randrange(0, 70_000_000, 4000)  # a period of the flight
-    if rng.random() < 0.5:
-        controls = [rng.random() for _ in range(16)]
-        for i in rng.sample(range(4), rng.randint(1, 4)):
-            controls[i] = rng.choice(BAD_CONTROLS)
-        msg = M.MAVLink_hil_actuator_controls_message(t_us, controls, M.MAV_MODE_FLAG_SAFETY_ARMED,
-                                                      0)
-        if rng.random() < 0.25:  # MAVLink 1 frames are decoded too
-            buf = msg.pack(codec.mav, force_mavlink1=True)
-            codec.mav.seq = (codec.mav.seq + 1) & 0xFF
-            return buf
-        return codec.pack(msg)
-    q, rates, thrust, mask = [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0], 0.5, 0
-    k = rng.randrange(4)
-    if k <= 1:
-        q = list(rng.choice(BAD_QUATERNIONS))
-    elif k == 2:
-        thrust = rng.choice((math.nan, 1.5, -0.1, math.inf))
-    else:
-        rates[rng.randrange(3)] = rng.choice((math.nan, math.inf, 100.0))
-    msg = M.MAVLink_set_attitude_target_message(t_us // 1000, rng.choice((0, 1)), 1, mask, q,
-                                                *rates, thrust)
-    return codec.pack(msg)
-
-
-def _unknown_id(rng: random.Random) -> bytes:
-    """A well-formed MAVLink 2 frame of a message id the common dialect does not have."""
-    while (msgid := rng.randrange(1 << 24)) in M.mavlink_map:
-        pass
-    payload = bytes(rng.randrange(256) for _ in range(rng.randint(1, 60)))
-    header = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, rng.randrange(256),
-                         FUZZ_SYSID, 1, msgid & 0xFFFF, msgid >> 16)
-    crc = M.x25crc(header[1:] + payload)
-    crc.accumulate(bytes([rng.randrange(256)]))  # unknown crc_extra
-    return header + payload + struct.pack("<H", crc.crc)
-
-
-def _flip_bits(frame: bytes, rng: random.Random) -> bytes:
-    """1-3 flipped bits: the CRC-16 of MAVLink detects every such error."""
-    b = bytearray(frame)
-    for i in rng.sample(range(len(b) * 8), rng.randint(1, 3)):
-        b[i // 8] ^= 1 << (i % 8)
-    return bytes(b)
-
-
-def _datagram(codec: MavCodec, rng: random.Random) -> bytes:
-    k = rng.randrange(9)
-    frame = (_harmless if rng.random() < 0.5 else _bad_command)(codec, rng)
-    if k == 0:
-        return rng.randbytes(rng.randint(0, 300))
-    if k == 1:
-        return _flip_bits(frame, rng)
-    if k == 2:
-        return frame[:rng.randrange(len(frame))]
-    if k == 3:
-        return _unknown_id(rng)
-    if k in (4, 5):
-        return _bad_command(codec, rng)
-    if k == 6:
-        return mutate(frame, rng)
-    if k == 7:
-        return _harmless(codec, rng)
-    pieces = [rng.choice((_harmless, _bad_command))(codec, rng) for _ in range(rng.randint(1, 3))]
-    pieces.insert(rng.randrange(len(pieces) + 1), rng.choice(
-        (_unknown_id(rng), rng.randbytes(rng.randint(1, 20)), frame[:rng.randrange(len(frame))])))
-    return b"".join(pieces)
-
 
 def _classify(m) -> str:
     """``refused``: a command the vehicle must refuse; ``harmless``: anything else it may get.
@@ -183,33 +90,7 @@ def _classify(m) -> str:
     return "harmless"
 
 
-def fuzz_plan(seed: int, n: int) -> Iterator[tuple[str, str, bytes]]:
-    """(port "offboard"/"gcs", sender "A"/"B", datagram), n of them, deterministic."""
-    rng = random.Random(seed)
-    codec = MavCodec(FUZZ_SYSID, 1)
-    check = MavCodec(255)
-    for _ in range(n):
-        data = _datagram(codec, rng)
-        port = rng.choice(("offboard", "gcs"))
-        sender = "B" if port == "gcs" and not check.decode(data) else "A"
-        yield port, sender, data
-
-
 # --- helpers ---------------------------------------------------------------------------------
-
-
-def _udp_table(ports: tuple[int, ...]) -> dict[int, tuple[int, int]]:
-    """{port: (receive queue bytes, drops)} of the 127.0.0.1 UDP sockets on ``ports``."""
-    out = {}
-    with open("/proc/net/udp") as fh:
-        next(fh)
-        for line in fh:
-            f = line.split()
-            addr, port_hex = f[1].split(":")
-            port = int(port_hex, 16)
-            if addr == "0100007F" and port in ports:
-                out[port] = (int(f[4].split(":")[1], 16), int(f[-1]))
-    return out
 
 
 class Listener:
@@ -269,12 +150,11 @@ def _flying(m) -> bool:
 # --- the test --------------------------------------------------------------------------------
 
 
-def test_fuzz_both_ports_during_a_lockstep_flight(tmp_path: Path):
-    plan = list(fuzz_plan(SEED, N_DATAGRAMS))
+def test_fuzz_every_port_during_a_lockstep_flight(tmp_path: Path):
+    plan = list(fuzz_plan(SEED, N_DATAGRAMS, tuple(PORTS)))
     n = free_instance()
-    ports = {"offboard": 14580 + n, "gcs": 18570 + n}
+    ports = {name: base + n for name, base in PORTS.items()}
     predicted = {"offboard": MavCodec(255), "gcs": MavCodec(255)}
-    refused = 0
     sock_a = _udp_socket(14550 + n)  # the ground station's port: A hears the GCS link
     sock_b = _udp_socket()
     a = Listener(sock_a)
@@ -294,18 +174,17 @@ def test_fuzz_both_ports_during_a_lockstep_flight(tmp_path: Path):
                 # --- fuzz, while it flies ------------------------------------------------
                 limit = time.monotonic() + FUZZ_TIME_LIMIT_S
                 in_flight = 0
+                queues = tuple(ports.values())
                 for i, (port, sender, data) in enumerate(plan):
                     if i % CHUNK == 0:
                         a.pump()
-                        while max((q for q, _ in _udp_table(tuple(ports.values())).values()),
+                        while max((q for q, _ in udp_queues(queues).values()),
                                   default=0) > MAX_RX_QUEUE_BYTES:
                             assert time.monotonic() < limit, f"fuzz not sent in time ({i})"
                             time.sleep(0.0005)
                         assert veh.poll() is None, "the vehicle died"
                     (sock_a if sender == "A" else sock_b).sendto(data, ("127.0.0.1", ports[port]))
                     in_flight += offb.poll() is None
-                    for m in predicted[port].decode(data):
-                        refused += _classify(m) == "refused"
                 limit = time.monotonic() + 120.0
                 while offb.poll() is None and time.monotonic() < limit:
                     a.pump(0.05)
@@ -313,15 +192,15 @@ def test_fuzz_both_ports_during_a_lockstep_flight(tmp_path: Path):
             # --- junk from elsewhere does not take the ground-station link away from A ---
             a.pump(0.2)
             before = a.counts.get("ATTITUDE", 0)
-            for data in [d for _, s, d in plan if s == "B"][:50]:
+            junk = [d for p, s, d in plan if s == "B"][:50]
+            for data in junk:
                 sock_b.sendto(data, ("127.0.0.1", ports["gcs"]))
-                predicted["gcs"].decode(data)
             a.pump(1.0)
             assert a.counts.get("ATTITUDE", 0) - before >= 5  # 20 Hz stream still to A
             sock_b.setblocking(False)
             with pytest.raises(BlockingIOError):
                 sock_b.recv(65535)  # B never sent a valid frame: the vehicle never answered it
-            table = _udp_table(tuple(ports.values()))
+            table = udp_queues(tuple(ports.values()))
             assert veh.poll() is None, "the vehicle died"
             stop(veh)
             assert veh.returncode == 0, (tmp_path / "vehicle.log").read_text()
@@ -332,6 +211,17 @@ def test_fuzz_both_ports_during_a_lockstep_flight(tmp_path: Path):
     # nothing lost on the way: the kernel dropped no datagram
     assert all(drops == 0 for _, drops in table.values()), table
     assert in_flight == N_DATAGRAMS, f"only {in_flight} datagrams sent while it flew"
+
+    # what the vehicle must have counted and refused: the same datagrams decoded here
+    refused = 0
+    for port, _, data in plan:
+        if port in predicted:
+            for m in predicted[port].decode(data):
+                kind = _classify(m)  # nothing in the fuzz would be flown
+                # A is a stranger on the offboard link: all it says is refused there
+                refused += kind == "refused" if port == "gcs" else m.get_type() != "HEARTBEAT"
+    for data in junk:
+        predicted["gcs"].decode(data)
 
     # every datagram counted, exactly as decoding them here counts them
     counters = vehicle_counters(tmp_path / "vehicle.log")
@@ -344,10 +234,11 @@ def test_fuzz_both_ports_during_a_lockstep_flight(tmp_path: Path):
     offboard_datagrams = offb_link["received"] - expected_offb["received"]
     assert offb_link["decoded"] - expected_offb["decoded"] == offboard_datagrams  # all valid
     assert offboard_datagrams >= 15_000  # one answer per period of the 60 s flight, and more
-    assert sum(expected_gcs[k] + expected_offb[k] for k in ERROR_COUNTERS) > N_DATAGRAMS // 3
+    assert sum(expected_gcs[k] + expected_offb[k] for k in ERROR_COUNTERS) > N_DATAGRAMS // 4
+    assert offb_link["owner_claims"] == 1  # the offboard's, never A's
 
     # every bad command refused, counted and reported
-    assert refused > 1000
+    assert refused > N_DATAGRAMS // 10
     assert counters["refused_commands"] == refused, (counters, refused)
     reports = [t for t in a.texts if t.startswith("Refused ")]
     assert reports and all(REPORT.fullmatch(t) for t in reports), a.texts  # count not cut off
@@ -355,9 +246,11 @@ def test_fuzz_both_ports_during_a_lockstep_flight(tmp_path: Path):
     assert last.errors_count1 == min(refused, 65535)
     assert 0 < last.errors_comm <= sum(gcs[k] + offb_link[k] for k in ERROR_COUNTERS)
 
-    # the flight is the in-process one: no bad command released a period or was flown
+    # the flight is the in-process one: no bad command released a period or was flown, and
+    # the offboard read none of the datagrams sent to its own port (not from its vehicle)
     assert counters["lockstep_timeouts"] == 1, counters  # only when the mission ended
     sitl = json.loads((out / "metrics.json").read_text())
+    assert sitl["foreign_datagrams"] == sum(p == "companion" for p, _, _ in plan)
     ref = flown("steps").metrics
     assert_same_metrics(sitl, ref)
     assert sitl["complete"] and sitl["check"]["failures"] == []
@@ -368,10 +261,10 @@ def test_fuzz_both_ports_during_a_lockstep_flight(tmp_path: Path):
 
 def test_nan_commands_are_refused_reported_and_the_flight_goes_on(tmp_path: Path):
     """Four bad commands while the vehicle flies hold_1m.yaml in lockstep: three
-    HIL_ACTUATOR_CONTROLS (NaN, +inf, 1.5) at the offboard port from a stranger's socket, one
-    SET_ATTITUDE_TARGET with a NaN quaternion from the ground station. Each is refused and
-    counted (SYS_STATUS errors_count1, the exit counters), the first is reported at once by
-    STATUSTEXT, and the flight is exactly the in-process one."""
+    HIL_ACTUATOR_CONTROLS (NaN, +inf, 1.5) at the offboard port from a stranger's socket
+    (refused as a stranger's), one SET_ATTITUDE_TARGET with a NaN quaternion from the ground
+    station. Each is refused and counted (SYS_STATUS errors_count1, the exit counters), the
+    first is reported at once by STATUSTEXT, and the flight is exactly the in-process one."""
     from qfsitl.compose.closed_loop import simulate
     from qfsitl.mission import load_mission
     from tests.gcs import GroundStation, mission_path
@@ -395,7 +288,7 @@ def test_nan_commands_are_refused_reported_and_the_flight_goes_on(tmp_path: Path
                     stranger.sendto(codec.pack(msg), ("127.0.0.1", 14580 + n))
                 gcs.mav.set_attitude_target_send(pos.time_boot_ms, 1, 1, 0, [math.nan] * 4,
                                                  0.0, 0.0, 0.0, 0.5)
-                text = "Refused actuators NaN/out of range (1 so far)"
+                text = f"Refused {STRANGER} (1 so far)"  # a stranger: refused unread
                 gcs.wait_for("STATUSTEXT", lambda m: m.text == text, timeout_s=10.0)
                 gcs.wait_for("SYS_STATUS", lambda m: m.errors_count1 == 4, timeout_s=10.0)
                 hb = gcs.wait_for("HEARTBEAT", timeout_s=5.0)

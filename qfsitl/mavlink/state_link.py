@@ -124,6 +124,15 @@ def _pack(mav: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
     return buf
 
 
+def odometry_usable(msg: mavlink.MAVLink_odometry_message) -> bool:
+    """True if an ODOMETRY can be flown on: every field finite, a unit quaternion (±10 %)."""
+    q = msg.q
+    n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
+    total = (msg.x + msg.y + msg.z + msg.vx + msg.vy + msg.vz + msg.rollspeed
+             + msg.pitchspeed + msg.yawspeed + n2)  # NaN or inf anywhere: not finite
+    return math.isfinite(total) and 0.81 <= n2 <= 1.21
+
+
 def state_from_odometry(msg: mavlink.MAVLink_odometry_message) -> StateSample:
     """The paper-frame state of an ODOMETRY message (NED/FRD -> NWU/FLU)."""
     q = msg.q

@@ -54,3 +54,23 @@ def free_instance(candidates: Iterable[int], tcp_bases: Iterable[int] = ()) -> i
         if instance_free(n, bases):
             return n
     raise RuntimeError("no free SITL instance")
+
+
+def udp_queues(ports: Iterable[int]) -> dict[int, tuple[int, int]]:
+    """{port: (receive queue bytes, drops)} of the 127.0.0.1 UDP sockets bound to ``ports``
+    (Linux ``/proc/net/udp``; empty elsewhere): lets a fuzzer wait instead of overflowing."""
+    wanted = set(ports)
+    out: dict[int, tuple[int, int]] = {}
+    try:
+        fh = open("/proc/net/udp")
+    except OSError:
+        return out
+    with fh:
+        next(fh, None)
+        for line in fh:
+            f = line.split()
+            addr, port_hex = f[1].split(":")
+            port = int(port_hex, 16)
+            if addr == "0100007F" and port in wanted:
+                out[port] = (int(f[4].split(":")[1], 16), int(f[-1]))
+    return out

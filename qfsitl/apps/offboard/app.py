@@ -38,6 +38,7 @@ from qfsitl.mavlink.state_link import (
     MSG_ODOMETRY,
     ActuatorEncoder,
     AttitudeTargetEncoder,
+    odometry_usable,
     state_from_odometry,
 )
 from qfsitl.mission import Mission
@@ -97,6 +98,8 @@ class OffboardApp:
         self.rows: list[tuple[float, ...]] = []
         self.acks: dict[int, int] = {}
         self.statustexts: list[str] = []
+        self.foreign_datagrams = 0  # datagrams not from the vehicle's port, dropped
+        self.unusable_states = 0  # ODOMETRY with NaN/inf or no unit quaternion, dropped
         self._stop = False
         self._timeout_s: float | None = None
         self.wall_fly_s = 0.0
@@ -131,10 +134,31 @@ class OffboardApp:
             sock.settimeout(timeout_s)
             self._timeout_s = timeout_s
         try:
-            data = sock.recv(65535)
+            data, addr = sock.recvfrom(65535)
         except (TimeoutError, InterruptedError, BlockingIOError):
             return []
+        return self._accept(data, addr)
+
+    def _accept(self, data: bytes, addr: tuple[str, int]) -> list[Any]:
+        """The messages of one datagram from the vehicle's port; anyone else's are dropped
+        unread and counted (a forged state must not steer, or end, the flight)."""
+        if addr != self.vehicle_addr:
+            self.foreign_datagrams += 1
+            return []
         return self.codec.decode(data)
+
+    def take(self, data: bytes, addr: tuple[str, int], k: int) -> None:
+        """One datagram as the flight takes it (the steps of ``_fly``): accept, classify,
+        note, control period ``k`` on an estimate and answer it, decode a truth."""
+        msgs = self._accept(data, addr)
+        est, truth, other = self._classify(msgs)
+        if other:
+            self._note(msgs)
+        if est is not None:
+            out, _, _ = self._control(k, est)
+            self._answer(est.time_usec, out, armed=True)
+        if truth is not None:
+            quat_to_euler(state_from_odometry(truth).quat_wxyz)
 
     def _note(self, msgs: list[Any]) -> None:
         for m in msgs:
@@ -146,14 +170,17 @@ class OffboardApp:
 
     # --- state handling ------------------------------------------------------------------
 
-    @staticmethod
-    def _classify(msgs: list[Any]) -> tuple[Any, Any, bool]:
-        """(estimate ODOMETRY or None, truth ODOMETRY or None, any other message?)."""
+    def _classify(self, msgs: list[Any]) -> tuple[Any, Any, bool]:
+        """(estimate ODOMETRY or None, truth ODOMETRY or None, any other message?). A state
+        with a NaN, an infinity or no unit quaternion is dropped and counted: it cannot be
+        flown on, and it would poison the controller's integrators."""
         est = truth = None
         other = False
         for m in msgs:
             if m.get_msgId() == MSG_ODOMETRY:
-                if m.estimator_type == MOCAP:
+                if not odometry_usable(m):
+                    self.unusable_states += 1
+                elif m.estimator_type == MOCAP:
                     truth = m
                 else:
                     est = m
@@ -334,7 +361,9 @@ class OffboardApp:
         cols = rows_to_columns(self.rows)
         metrics = compute_metrics(cols, wall_time_s=self.wall_fly_s, extra={
             "mission": mission.name, "seed": mission.seed, "mode": f"offboard-{self.opts.output}",
-            "complete": status == EXIT_OK, "codec": dict(self.codec.counters)})
+            "complete": status == EXIT_OK, "codec": dict(self.codec.counters),
+            "foreign_datagrams": self.foreign_datagrams,
+            "unusable_states": self.unusable_states})
         failures = report_run(mission, cols, metrics, self.opts.out_dir)
         if status == EXIT_VEHICLE_LOST:
             print("error: vehicle lost (no state for "
