@@ -29,6 +29,10 @@ _next_instance = itertools.count(20 + (os.getpid() % 20) * 7)
 # lockstep flight and the in-process run of the same mission differ by rounding only.
 MAVLINK_METRIC_TOLERANCE_M = 1e-6
 METRIC_KEYS = ("rms_m", "max_m", "steady_state_error_m")
+#: vehicle options: lockstep waits 5 s of wall time for an answer (not 0.5 s), so that a
+#: loaded machine's stall does not turn a flight into a real-time one (whose numbers differ
+#: from ``simulate``'s)
+PATIENT = ("--lockstep-timeout", "5")
 
 
 def assert_same_metrics(metrics: dict, reference: dict,

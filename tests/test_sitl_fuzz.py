@@ -52,7 +52,7 @@ from sim_vehicle.links.offboard import STRANGER
 from tests.conftest import flown
 from tests.fuzzing import FUZZ_SYSID, fuzz_plan
 from tests.gcs import OFFBOARD_MODE, offboard, vehicle_counters
-from tests.sitl import assert_same_metrics, free_instance, stop, vehicle
+from tests.sitl import PATIENT, assert_same_metrics, free_instance, stop, vehicle
 
 M = mavlink
 SEED = 20240611
@@ -273,7 +273,7 @@ def test_nan_commands_are_refused_reported_and_the_flight_goes_on(tmp_path: Path
     stranger = _udp_socket()
     codec = MavCodec(FUZZ_SYSID, 1)
     try:
-        with (vehicle(tmp_path, n, mission=mission_path("hold_1m.yaml")) as veh,
+        with (vehicle(tmp_path, n, *PATIENT, mission=mission_path("hold_1m.yaml")) as veh,
               GroundStation(n) as gcs):
             gcs.wait_for("HEARTBEAT", timeout_s=30.0)
             gcs.set_rate(M.MAVLINK_MSG_ID_HEARTBEAT, 20.0)  # lockstep: a few wall seconds
