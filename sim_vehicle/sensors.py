@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from qfsitl.math.jit import kernel
 from qfsitl.math.rotations import quat_conj, quat_rotate, quat_to_euler, specific_force_body
 
 Vec3 = tuple[float, float, float]
@@ -69,6 +70,20 @@ MAG_WORLD_NWU_GAUSS: Vec3 = (0.21, 0.0, -0.43)
 NOISE_BLOCK = 4096  # rows of pre-drawn noise per refill
 
 
+def noisy_state(y, euler_rad, n):  # noqa: ANN001 - compiled too (``noisy_state_kernel``)
+    """The measured (position, velocity, Euler angles, body rates) of the state ``y`` with
+    true ``euler_rad`` and one noise row ``n`` (12 values, in that order)."""
+    return (
+        (y[0] + n[0], y[1] + n[1], y[2] + n[2]),
+        (y[3] + n[3], y[4] + n[4], y[5] + n[5]),
+        (euler_rad[0] + n[6], euler_rad[1] + n[7], euler_rad[2] + n[8]),
+        (y[10] + n[9], y[11] + n[10], y[12] + n[11]),
+    )
+
+
+noisy_state_kernel = kernel(noisy_state)
+
+
 class SensorModel:
     """Seeded noise on the true state. Pure: state in, sample out.
 
@@ -98,6 +113,13 @@ class SensorModel:
         self._i += 1
         return row
 
+    def noise_rows(self, n: int) -> np.ndarray:
+        """The next ``n`` noise rows (n × 12, zeros without noise), as ``n`` calls of
+        ``measure`` would draw them: a compiled loop applies them with ``noisy_state``."""
+        if not self._noisy:
+            return np.zeros((n, 12))
+        return np.array([self._noise_row() for _ in range(n)]).reshape(n, 12)
+
     @staticmethod
     def truth(t_s: float, y: list[float]) -> Measurement:
         """The state itself as a measurement (draws no noise)."""
@@ -110,15 +132,9 @@ class SensorModel:
         """Measurement of the state list ``y`` (layout of ``sim_vehicle.dynamics``)."""
         if not self._noisy:
             return self.truth(t_s, y)
-        phi, theta, psi = quat_to_euler((y[6], y[7], y[8], y[9]))
-        n = self._noise_row()
-        return Measurement(
-            t_s,
-            (y[0] + n[0], y[1] + n[1], y[2] + n[2]),
-            (y[3] + n[3], y[4] + n[4], y[5] + n[5]),
-            (phi + n[6], theta + n[7], psi + n[8]),
-            (y[10] + n[9], y[11] + n[10], y[12] + n[11]),
-        )
+        pos, vel, euler, omega = noisy_state(y, quat_to_euler((y[6], y[7], y[8], y[9])),
+                                             self._noise_row())
+        return Measurement(t_s, pos, vel, euler, omega)
     def imu(self, t_s: float, y: list[float], accel_world_m_s2: Vec3, gravity_m_s2: float
             ) -> ImuSample:
         """Raw IMU/baro/mag sample; ``accel_world_m_s2`` is the true acceleration."""

@@ -7,6 +7,7 @@ runs inside ``qfsitl simulate`` and inside the ``qfsitl vehicle`` process.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -32,6 +33,21 @@ class VehicleState:
     rotor_rad_s: tuple[float, float, float, float]
     accel_m_s2: Vec3
     on_ground: bool
+
+
+class VehicleArrays(NamedTuple):
+    """What ``dynamics.advance`` works on, for a compiled loop that steps the vehicle itself
+    (then ``Vehicle.stepped`` tells the vehicle)."""
+
+    y: np.ndarray
+    cmd: np.ndarray
+    accel: np.ndarray
+    p: np.ndarray
+    wind: np.ndarray
+    omega_min_rad_s: float
+    omega_max_rad_s: float
+    dt_s: float
+    steps: int
 
 
 class Vehicle:
@@ -89,6 +105,17 @@ class Vehicle:
         self._steps += n_steps
         self.t_s = self._steps * self.dt_s
 
+    def arrays(self) -> VehicleArrays:
+        """The state, command and parameter arrays ``dynamics.advance`` steps in place."""
+        return VehicleArrays(self._y, self._cmd, self._accel_buf, self._p, self._wind,
+                             self._lo, self._hi, self.dt_s, self._steps)
+
+    def stepped(self, n_steps: int, on_ground: bool) -> None:
+        """``n_steps`` physics steps were taken on ``arrays()`` outside ``advance``."""
+        self._touched = on_ground
+        self._steps += n_steps
+        self.t_s = self._steps * self.dt_s
+
     @property
     def y(self) -> list[float]:
         """The state as a list (layout in ``sim_vehicle.dynamics``)."""
@@ -108,6 +135,11 @@ class Vehicle:
     def measure(self, y: list[float] | None = None) -> Measurement:
         """What the controller sees now (``y``: the state list, if the caller has it)."""
         return self._sensors.measure(self.t_s, self._y.tolist() if y is None else y)
+
+    def noise_rows(self, n: int) -> np.ndarray:
+        """The noise of the next ``n`` measurements (n × 12), drawn now: a compiled loop
+        applies them with ``sim_vehicle.sensors.noisy_state`` instead of calling ``measure``."""
+        return self._sensors.noise_rows(n)
 
     def measure_truth(self, y: list[float] | None = None) -> Measurement:
         """The true state in the measurement's form (no noise drawn)."""

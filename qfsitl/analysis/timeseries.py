@@ -45,6 +45,11 @@ LOG_GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
 
 COLUMNS: tuple[str, ...] = tuple(c for _, cols in LOG_GROUPS for c in cols)
 
+#: Index of each group's first column in a row (for loops that fill rows of an array).
+LOG_OFFSETS: dict[str, int] = {
+    name: sum(len(c) for _, c in LOG_GROUPS[:i]) for i, (name, _) in enumerate(LOG_GROUPS)
+}
+
 Vec = tuple[float, ...] | list[float]
 
 

@@ -95,9 +95,14 @@ class ControlSide:
     samples: FlatSamples
     n_steps: int
     rows: list = field(default_factory=list)
+    #: the ideal position before each period (n_steps × 3), computed once from the reference
+    ideal_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     def __post_init__(self) -> None:
         self.rows = self.samples.rows()
+        s = self.samples
+        self.ideal_m = self.ideal.trajectory(s.pos_m, s.vel_m_s, s.acc_m_s2)
+        self.ideal_rows = list(map(tuple, self.ideal_m.tolist()))
         self._psi_rate = self.samples.psi_rate_rad_s.tolist()
         self._psi_acc = self.samples.psi_acc_rad_s2.tolist()
 
@@ -139,9 +144,7 @@ def control_step(side: ControlSide, k: int, meas_pos_m: Vec3, meas_vel_m_s: Vec3
     pos, vel, acc, psi = side.rows[k]
     out = side.controller.update(pos, vel, acc, psi, meas_pos_m, meas_vel_m_s,
                                  meas_euler_rad, meas_omega_rad_s)
-    ideal = side.ideal.pos_m
-    side.ideal.step(pos, vel, acc)  # type: ignore[arg-type]
-    return out, (*pos, psi), ideal
+    return out, (*pos, psi), side.ideal_rows[k]
 
 
 NAN4 = (math.nan, math.nan, math.nan, math.nan)
@@ -154,10 +157,8 @@ def attitude_step(side: ControlSide, k: int, meas_pos_m: Vec3, meas_vel_m_s: Vec
     pos, vel, acc, psi = side.rows[k]
     tgt = side.controller.attitude_target(pos, vel, acc, psi, meas_pos_m, meas_vel_m_s,
                                           meas_psi_rad)
-    ideal = side.ideal.pos_m
-    side.ideal.step(pos, vel, acc)  # type: ignore[arg-type]
     u = (tgt.position.u1_n, math.nan, math.nan, math.nan)
-    return ControlOutput(NAN4, u, tgt), (*pos, psi), ideal
+    return ControlOutput(NAN4, u, tgt), (*pos, psi), side.ideal_rows[k]
 
 
 def log_row(t_s: float, y: list[float] | tuple[float, ...], euler_rad: Vec3,

@@ -7,6 +7,8 @@
 
 from __future__ import annotations
 
+from qfsitl.math import jit
+from qfsitl.math.jit import kernel
 from qfsitl.math.rotations import (
     Quat,
     Vec3,
@@ -22,6 +24,26 @@ def _cross(a: Vec3, b: Vec3) -> Vec3:
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
+@kernel
+def mrp_pd(kp, kd, q_wxyz, omega_body_rad_s, q_ref_wxyz, omega_ref_body_rad_s):  # noqa: ANN001, ANN201
+    """Theorem 1's PD: torques (U2, U3, U4) that drive ``q`` to ``q_ref``."""
+    sigma = jit.quat_to_mrp(jit.quat_mul(jit.quat_conj(q_ref_wxyz), q_wxyz))  # shadow set
+    we = (
+        omega_body_rad_s[0] - omega_ref_body_rad_s[0],
+        omega_body_rad_s[1] - omega_ref_body_rad_s[1],
+        omega_body_rad_s[2] - omega_ref_body_rad_s[2],
+    )
+    sd = jit.mrp_rate(sigma, we)  # eq. 14
+    return (
+        -kp[0] * sigma[0] - kd[0] * sd[0],
+        -kp[1] * sigma[1] - kd[1] * sd[1],
+        -kp[2] * sigma[2] - kd[2] * sd[2],
+    )
+
+
+_NO_RATE = (0.0, 0.0, 0.0)
+
+
 class MrpAttitudeController:
     """Pure PD on MRPs; gains per body axis (see ``qfsitl.control.gains.attitude_gains``)."""
 
@@ -30,21 +52,10 @@ class MrpAttitudeController:
         self.kd = kd
 
     def update(self, q_wxyz: Quat, omega_body_rad_s: Vec3, q_ref_wxyz: Quat,
-               omega_ref_body_rad_s: Vec3 = (0.0, 0.0, 0.0)) -> Vec3:
+               omega_ref_body_rad_s: Vec3 = _NO_RATE) -> Vec3:
         """Torques (U2, U3, U4) that drive ``q`` to ``q_ref``."""
-        sigma = quat_to_mrp(quat_mul(quat_conj(q_ref_wxyz), q_wxyz))  # shadow set inside
-        we = (
-            omega_body_rad_s[0] - omega_ref_body_rad_s[0],
-            omega_body_rad_s[1] - omega_ref_body_rad_s[1],
-            omega_body_rad_s[2] - omega_ref_body_rad_s[2],
-        )
-        sd = mrp_rate(sigma, we)  # eq. 14
-        kp, kd = self.kp, self.kd
-        return (
-            -kp[0] * sigma[0] - kd[0] * sd[0],
-            -kp[1] * sigma[1] - kd[1] * sd[1],
-            -kp[2] * sigma[2] - kd[2] * sd[2],
-        )
+        return mrp_pd(self.kp, self.kd, q_wxyz, omega_body_rad_s, q_ref_wxyz,
+                      omega_ref_body_rad_s)
 
     def update_feedforward(self, q_wxyz: Quat, omega_body_rad_s: Vec3, q_ref_wxyz: Quat,
                            omega_ref_rad_s: Vec3, omega_dot_ref_rad_s2: Vec3,

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from qfsitl.control.attitude import MrpAttitudeController
+from qfsitl.control.attitude import MrpAttitudeController, mrp_pd
 from qfsitl.control.estimates import Estimates
 from qfsitl.control.feedforward import (
     AttitudeFeedforward,
@@ -26,8 +26,15 @@ from qfsitl.control.feedforward import (
     yaw_rate_from_body,
 )
 from qfsitl.control.gains import AxisGains, PoleSpec, attitude_gains, position_gains
-from qfsitl.control.mixer import Mixer
-from qfsitl.control.position import MIN_LIFT_FRACTION, PositionController, PositionOutput
+from qfsitl.control.mixer import Mixer, mix
+from qfsitl.control.position import (
+    MIN_LIFT_FRACTION,
+    PositionController,
+    PositionOutput,
+    position_law,
+)
+from qfsitl.math import jit
+from qfsitl.math.jit import kernel
 from qfsitl.math.rotations import Quat, Vec3, euler_to_quat
 
 # ωc of the step compensation's pulse as a fraction of the attitude loop's ωn (measured on
@@ -72,6 +79,29 @@ class ControlOutput(NamedTuple):
     target: AttitudeTarget
 
 
+_ZERO = (0.0, 0.0, 0.0)
+
+# layout of ``flatness_period``'s result
+R_OMEGA_CMD, R_U, R_POSITION, R_Q_REF, R_SIZE = 0, 4, 8, 17, 21
+
+
+@kernel
+def flatness_period(law, integ, dt_s, kp_att, kd_att, b, bl, d, w2_min, w2_max,  # noqa: ANN001, ANN201
+                    pos_ref_m, vel_ref_m_s, acc_ref_m_s2, psi_ref_rad, pos_m, vel_m_s,  # noqa: ANN001
+                    euler_rad, omega_body_rad_s):  # noqa: ANN001
+    """One period of Fig. 1 without feedforward: position loop (``position_law`` on ``law``,
+    ``integ``), attitude reference, MRP PD (gains ``kp_att``, ``kd_att``), mixer (b, b·l, d,
+    Ω² range). Returns 21 floats laid out as ``R_*``: Ω commands (4), achieved U1..U4 (4),
+    the position loop's output (U1, φ°, θ°, v, w: 9), q_ref (4)."""
+    p = position_law(law, integ, dt_s, pos_ref_m, vel_ref_m_s, acc_ref_m_s2, pos_m, vel_m_s,
+                     euler_rad[2], _ZERO, False)
+    q_ref = jit.euler_to_quat(p[1], p[2], psi_ref_rad)
+    q = jit.euler_to_quat(euler_rad[0], euler_rad[1], euler_rad[2])
+    u = mrp_pd(kp_att, kd_att, q, omega_body_rad_s, q_ref, _ZERO)
+    m = mix(b, bl, d, w2_min, w2_max, p[0], u[0], u[1], u[2])
+    return m + p + q_ref
+
+
 class FlatnessController:
     """Position loop + attitude loop + mixer, from parameter estimates only."""
 
@@ -92,6 +122,13 @@ class FlatnessController:
         self.steps = StepCompensation(2.0 * config.attitude.damping / wa,
                                       STEP_COMPENSATION_BANDWIDTH * wa, self.dt_s)
         self.last_feedforward: AttitudeFeedforward | None = None
+
+    def kernel_args(self) -> tuple:
+        """The first ten arguments of ``flatness_period`` for this controller (its constants
+        and the integrators it steps in place)."""
+        pc, att, mx = self.position, self.attitude, self.mixer
+        return (pc.law, pc.integrators, self.dt_s, att.kp, att.kd, mx.b, mx.bl, mx.d,
+                mx.w2_min, mx.w2_max)
 
     def reset(self) -> None:
         """Clear internal state (integrators, difference history)."""
@@ -119,8 +156,8 @@ class FlatnessController:
         reference's jerk, snap and yaw derivatives (without it: jerk and snap by differences
         of ``acc_ref_m_s2``, yaw rate and acceleration of the reference zero).
         """
-        q = euler_to_quat(*euler_rad)
         if self.config.attitude_feedforward:
+            q = euler_to_quat(*euler_rad)
             if higher is None:
                 higher = self.differences.update(acc_ref_m_s2)
             kp, kd = self.position._kp, self.position._kd
@@ -141,9 +178,9 @@ class FlatnessController:
                 q, omega_body_rad_s, tgt.q_ref_wxyz, ff.omega_ref_rad_s,
                 ff.omega_dot_ref_rad_s2, self.estimates.inertia_kg_m2)
         else:
-            tgt = self.attitude_target(pos_ref_m, vel_ref_m_s, acc_ref_m_s2, psi_ref_rad,
-                                       pos_m, vel_m_s, euler_rad[2])
-            u2, u3, u4 = self.attitude.update(q, omega_body_rad_s, tgt.q_ref_wxyz)
+            return control_output(flatness_period(
+                *self.kernel_args(), pos_ref_m, vel_ref_m_s, acc_ref_m_s2, psi_ref_rad,
+                pos_m, vel_m_s, euler_rad, omega_body_rad_s), psi_ref_rad)
         m = self.mixer.mix(tgt.position.u1_n, u2, u3, u4)
         return ControlOutput((m[0], m[1], m[2], m[3]), (m[4], m[5], m[6], m[7]), tgt)
 
@@ -191,3 +228,13 @@ class FlatnessController:
         v, v_dot, v_ddot = yaw_compensate_derivatives(w, w_dot, w_ddot, psi, psi_rate, psi_acc)
         return attitude_feedforward(v, v_dot, v_ddot, tgt.euler_ref_rad, higher.psi_rate_rad_s,
                                     higher.psi_acc_rad_s2, g, min_lift)
+
+
+def control_output(r: tuple[float, ...], psi_ref_rad: float) -> ControlOutput:
+    """``ControlOutput`` of a ``flatness_period`` result ``r``."""
+    c, u, p, q = R_OMEGA_CMD, R_U, R_POSITION, R_Q_REF
+    pos = PositionOutput(r[p], r[p + 1], r[p + 2], (r[p + 3], r[p + 4], r[p + 5]),
+                         (r[p + 6], r[p + 7], r[p + 8]))
+    return ControlOutput((r[c], r[c + 1], r[c + 2], r[c + 3]), (r[u], r[u + 1], r[u + 2], r[u + 3]),
+                         AttitudeTarget(pos, (r[q], r[q + 1], r[q + 2], r[q + 3]),
+                                        (r[p + 1], r[p + 2], psi_ref_rad)))

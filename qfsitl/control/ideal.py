@@ -2,7 +2,8 @@
 
 Per axis (eq. 11 with the feedback of §IV-A): ẍ = r̈ + kd(ṙ - ẋ) + kp(r - x) + ki η, η̇ = r - x.
 Discretized exactly (zero-order hold on r, ṙ, r̈ over one control period, matrix exponential)
-so it advances in lockstep with the sampled controller.
+so it advances in lockstep with the sampled controller. It depends on the reference only, so
+a run computes it once for all periods (``IdealResponse.trajectory``, compiled).
 """
 
 from __future__ import annotations
@@ -11,18 +12,44 @@ import numpy as np
 from scipy.linalg import expm
 
 from qfsitl.control.gains import AxisGains
+from qfsitl.math.jit import kernel
 
 Vec3 = tuple[float, float, float]
 
 
-def _discretize(g: AxisGains, dt_s: float) -> tuple[list[list[float]], list[list[float]]]:
+def _discretize(g: AxisGains, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     # state s = [x, ẋ, η], input u = [r, ṙ, r̈]
     a = np.array([[0.0, 1.0, 0.0], [-g.kp, -g.kd, g.ki], [-1.0, 0.0, 0.0]])
     b = np.array([[0.0, 0.0, 0.0], [g.kp, g.kd, 1.0], [1.0, 0.0, 0.0]])
     m = np.zeros((6, 6))
     m[:3, :3], m[:3, 3:] = a * dt_s, b * dt_s
     e = expm(m)
-    return e[:3, :3].tolist(), e[:3, 3:].tolist()
+    return e[:3, :3], e[:3, 3:]
+
+
+@kernel
+def ideal_step(a, b, s, pos_ref_m, vel_ref_m_s, acc_ref_m_s2):  # noqa: ANN001, ANN201
+    """Advance the states ``s`` (3 axes × [x, ẋ, η]) one period in place, reference held;
+    ``a``, ``b``: the discretized loops (3 × 3 × 3 each)."""
+    for i in range(3):
+        u0, u1, u2 = pos_ref_m[i], vel_ref_m_s[i], acc_ref_m_s2[i]
+        s0, s1, s2 = s[i, 0], s[i, 1], s[i, 2]
+        for r in range(3):
+            s[i, r] = (a[i, r, 0] * s0 + a[i, r, 1] * s1 + a[i, r, 2] * s2
+                       + b[i, r, 0] * u0 + b[i, r, 1] * u1 + b[i, r, 2] * u2)
+
+
+@kernel
+def ideal_trajectory(a, b, s, pos_ref_m, vel_ref_m_s, acc_ref_m_s2):  # noqa: ANN001, ANN201
+    """Ideal positions (N × 3) before each of N periods of the reference rows (N × 3 each),
+    from the states ``s`` (stepped in place)."""
+    n = pos_ref_m.shape[0]
+    out = np.empty((n, 3))
+    for k in range(n):
+        for i in range(3):
+            out[k, i] = s[i, 0]
+        ideal_step(a, b, s, pos_ref_m[k], vel_ref_m_s[k], acc_ref_m_s2[k])
+    return out
 
 
 class IdealResponse:
@@ -30,24 +57,29 @@ class IdealResponse:
 
     def __init__(self, gains: tuple[AxisGains, AxisGains, AxisGains], dt_s: float,
                  pos0_m: Vec3) -> None:
-        self._ab = [_discretize(g, dt_s) for g in gains]
-        self._s = [[pos0_m[i], 0.0, 0.0] for i in range(3)]
+        ab = [_discretize(g, dt_s) for g in gains]
+        self._a = np.array([m[0] for m in ab])
+        self._b = np.array([m[1] for m in ab])
+        self._s = np.zeros((3, 3))
+        self._s[:, 0] = pos0_m
 
     @property
     def pos_m(self) -> Vec3:
         """Ideal position now."""
         s = self._s
-        return (s[0][0], s[1][0], s[2][0])
+        return (float(s[0, 0]), float(s[1, 0]), float(s[2, 0]))
 
     def step(self, pos_ref_m: Vec3, vel_ref_m_s: Vec3, acc_ref_m_s2: Vec3) -> Vec3:
         """Advance one period with the reference held; returns the new ideal position."""
-        for i in range(3):
-            (a, b), s = self._ab[i], self._s[i]
-            u0, u1, u2 = pos_ref_m[i], vel_ref_m_s[i], acc_ref_m_s2[i]
-            s0, s1, s2 = s
-            a0, a1, a2 = a
-            b0, b1, b2 = b
-            s[0] = a0[0] * s0 + a0[1] * s1 + a0[2] * s2 + b0[0] * u0 + b0[1] * u1 + b0[2] * u2
-            s[1] = a1[0] * s0 + a1[1] * s1 + a1[2] * s2 + b1[0] * u0 + b1[1] * u1 + b1[2] * u2
-            s[2] = a2[0] * s0 + a2[1] * s1 + a2[2] * s2 + b2[0] * u0 + b2[1] * u1 + b2[2] * u2
+        ideal_step(self._a, self._b, self._s, np.asarray(pos_ref_m, dtype=float),
+                   np.asarray(vel_ref_m_s, dtype=float), np.asarray(acc_ref_m_s2, dtype=float))
         return self.pos_m
+
+    def trajectory(self, pos_ref_m: np.ndarray, vel_ref_m_s: np.ndarray,
+                   acc_ref_m_s2: np.ndarray) -> np.ndarray:
+        """Ideal positions (N × 3) before each of the N reference rows (N × 3 arrays), as
+        ``pos_m`` then ``step`` N times would give them, in one compiled call; the response
+        itself does not advance."""
+        return ideal_trajectory(self._a, self._b, self._s.copy(), np.ascontiguousarray(pos_ref_m),
+                                np.ascontiguousarray(vel_ref_m_s),
+                                np.ascontiguousarray(acc_ref_m_s2))

@@ -16,6 +16,43 @@ from __future__ import annotations
 import math
 
 from qfsitl.control.estimates import Estimates
+from qfsitl.math.jit import kernel
+
+
+@kernel
+def mix(b, bl, d, w2_min, w2_max, u1, u2, u3, u4):  # noqa: ANN001, ANN201
+    """Rotor speeds (rad/s) Ω1..Ω4 followed by the achieved U1..U4 (8 floats), for the
+    factors b, b·l, d and the range of Ω² [``w2_min``, ``w2_max``]."""
+    lo, hi = w2_min, w2_max
+    # thrust share per rotor, clamped to the range
+    c = u1 / (4.0 * b)
+    c = lo if c < lo else hi if c > hi else c
+    # roll/pitch: Ω² offsets ±a (rotors 2/4), ±e (rotors 1/3); fit with zero yaw
+    a = u2 / (2.0 * bl)
+    e = u3 / (2.0 * bl)
+    room = min(c - lo, hi - c)
+    m = max(abs(a), abs(e))
+    if m > room:
+        k = room / m if m > 0.0 else 0.0
+        a *= k
+        e *= k
+    # yaw: +y on rotors 2/4, -y on rotors 1/3; the largest |y| that keeps all in range
+    y = u4 / (4.0 * d)
+    if y > 0.0:
+        y_max = min(hi - (c - a), hi - (c + a), (c - e) - lo, (c + e) - lo)
+        y = min(y, max(y_max, 0.0))
+    elif y < 0.0:
+        y_min = -min((c - a) - lo, (c + a) - lo, hi - (c - e), hi - (c + e))
+        y = max(y, min(y_min, 0.0))
+    s1 = c - e - y
+    s2 = c - a + y
+    s3 = c + e - y
+    s4 = c + a + y
+    return (
+        math.sqrt(s1 if s1 > 0.0 else 0.0), math.sqrt(s2 if s2 > 0.0 else 0.0),
+        math.sqrt(s3 if s3 > 0.0 else 0.0), math.sqrt(s4 if s4 > 0.0 else 0.0),
+        4.0 * b * c, 2.0 * bl * a, 2.0 * bl * e, 4.0 * d * y,
+    )
 
 
 class Mixer:
@@ -30,37 +67,7 @@ class Mixer:
 
     def mix(self, u1: float, u2: float, u3: float, u4: float) -> tuple[float, ...]:
         """Rotor speeds (rad/s) Ω1..Ω4 followed by the achieved U1..U4."""
-        lo, hi = self.w2_min, self.w2_max
-        # thrust share per rotor, clamped to the range
-        c = u1 / (4.0 * self.b)
-        c = lo if c < lo else hi if c > hi else c
-        # roll/pitch: Ω² offsets ±a (rotors 2/4), ±e (rotors 1/3); fit with zero yaw
-        a = u2 / (2.0 * self.bl)
-        e = u3 / (2.0 * self.bl)
-        room = min(c - lo, hi - c)
-        m = max(abs(a), abs(e))
-        if m > room:
-            k = room / m if m > 0.0 else 0.0
-            a *= k
-            e *= k
-        # yaw: +y on rotors 2/4, -y on rotors 1/3; the largest |y| that keeps all in range
-        y = u4 / (4.0 * self.d)
-        if y > 0.0:
-            y_max = min(hi - (c - a), hi - (c + a), (c - e) - lo, (c + e) - lo)
-            y = min(y, max(y_max, 0.0))
-        elif y < 0.0:
-            y_min = -min((c - a) - lo, (c + a) - lo, hi - (c - e), hi - (c + e))
-            y = max(y, min(y_min, 0.0))
-        s1 = c - e - y
-        s2 = c - a + y
-        s3 = c + e - y
-        s4 = c + a + y
-        sq = math.sqrt
-        return (
-            sq(s1 if s1 > 0.0 else 0.0), sq(s2 if s2 > 0.0 else 0.0),
-            sq(s3 if s3 > 0.0 else 0.0), sq(s4 if s4 > 0.0 else 0.0),
-            4.0 * self.b * c, 2.0 * self.bl * a, 2.0 * self.bl * e, 4.0 * self.d * y,
-        )
+        return mix(self.b, self.bl, self.d, self.w2_min, self.w2_max, u1, u2, u3, u4)
 
     def forward(self, omega_rad_s: tuple[float, float, float, float]) -> tuple[float, ...]:
         """U1..U4 of rotor speeds (§II), for tests and logging."""
