@@ -102,13 +102,17 @@ class SensorModel:
         ) * (1.0 if on else 0.0)
         self._noisy = on and bool(self._scale.any())
         self._block: list[list[float]] = []
+        self._draw = np.zeros((0, 12))
         self._i = NOISE_BLOCK
+
+    def _refill(self) -> None:
+        self._draw = self._np_rng.standard_normal((NOISE_BLOCK, 12)) * self._scale
+        self._block = self._draw.tolist()
+        self._i = 0
 
     def _noise_row(self) -> list[float]:
         if self._i >= len(self._block):
-            draw = self._np_rng.standard_normal((NOISE_BLOCK, 12)) * self._scale
-            self._block = draw.tolist()
-            self._i = 0
+            self._refill()
         row = self._block[self._i]
         self._i += 1
         return row
@@ -116,9 +120,16 @@ class SensorModel:
     def noise_rows(self, n: int) -> np.ndarray:
         """The next ``n`` noise rows (n × 12, zeros without noise), as ``n`` calls of
         ``measure`` would draw them: a compiled loop applies them with ``noisy_state``."""
-        if not self._noisy:
-            return np.zeros((n, 12))
-        return np.array([self._noise_row() for _ in range(n)]).reshape(n, 12)
+        out = np.zeros((n, 12))
+        done = 0
+        while self._noisy and done < n:
+            if self._i >= len(self._block):
+                self._refill()
+            take = min(n - done, len(self._block) - self._i)
+            out[done:done + take] = self._draw[self._i:self._i + take]
+            self._i += take
+            done += take
+        return out
 
     @staticmethod
     def truth(t_s: float, y: list[float]) -> Measurement:

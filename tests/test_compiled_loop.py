@@ -56,6 +56,16 @@ def test_the_loop_and_blocks_are_compiled():
         assert isinstance(fn, CPUDispatcher), fn
 
 
+def test_a_kernel_cache_goes_stale_with_its_callees_files():
+    """numba stamps a cache with the kernel's own file only; ours carry every kernel file,
+    so an edited mixer or position loop is not served from the simulate loop's old cache."""
+    stamp = closed_loop._fly._cache._cache_file._source_stamp
+    files = {path for path, _, _ in stamp}
+    for f in ("qfsitl/control/mixer.py", "qfsitl/control/position.py",
+              "qfsitl/math/rotations.py", "sim_vehicle/dynamics.py", "sim_vehicle/sensors.py"):
+        assert f in files, f
+
+
 @pytest.mark.parametrize("name", ["steps", "mass_low_pid"])
 def test_compiled_equals_plain_python(tmp_path: Path, name: str):
     """The same mission with NUMBA_DISABLE_JIT=1 in a subprocess (the kernels as Python)."""

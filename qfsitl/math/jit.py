@@ -8,13 +8,20 @@ plain Python.
 
 The rotations below are ``qfsitl.math.rotations`` compiled, not copies: Python callers keep
 the plain functions (a call into numba costs more than their arithmetic), compiled callers
-use these. numba's cache does not see changes in a callee's file; after editing a kernel's
-callee, touch the caller's file (or clear ``__pycache__``).
+use these.
+
+numba's cache checks only the stamp of the kernel's own file, so a cached caller would keep
+the old code of a callee edited in another file. ``kernel`` therefore stamps each cache with
+every file of ``KERNEL_SOURCES`` (their kernels call each other): an edit to any of them
+recompiles the kernels once.
 """
 
 from __future__ import annotations
 
+import functools
+import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
 from numba import njit
@@ -23,11 +30,34 @@ from qfsitl.math import rotations
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+_ROOT = Path(__file__).resolve().parents[2]
+#: The files whose kernels call one another (directories: every ``.py`` in them).
+KERNEL_SOURCES = ("qfsitl/math", "qfsitl/control", "qfsitl/compose/closed_loop.py",
+                  "sim_vehicle/dynamics.py", "sim_vehicle/sensors.py")
+
+
+@functools.cache
+def sources_stamp() -> tuple[tuple[str, float, int], ...]:
+    """(path, mtime, size) of every file of ``KERNEL_SOURCES``."""
+    files: list[Path] = []
+    for rel in KERNEL_SOURCES:
+        p = _ROOT / rel
+        files += sorted(p.glob("*.py")) if p.is_dir() else [p]
+    out = []
+    for f in files:
+        st = os.stat(f)
+        out.append((str(f.relative_to(_ROOT)), st.st_mtime, st.st_size))
+    return tuple(out)
+
 
 def kernel(fn: F) -> F:
-    """``fn`` compiled by numba (cached, IEEE arithmetic); plain ``fn`` under
-    ``NUMBA_DISABLE_JIT=1``."""
-    return njit(cache=True, fastmath=False)(fn)  # type: ignore[return-value]
+    """``fn`` compiled by numba (cached, IEEE arithmetic, cache stamped with
+    ``sources_stamp``); plain ``fn`` under ``NUMBA_DISABLE_JIT=1``."""
+    compiled = njit(cache=True, fastmath=False)(fn)
+    cache_file = getattr(getattr(compiled, "_cache", None), "_cache_file", None)
+    if cache_file is not None and hasattr(cache_file, "_source_stamp"):
+        cache_file._source_stamp = sources_stamp()
+    return compiled  # type: ignore[no-any-return]
 
 
 euler_to_quat = kernel(rotations.euler_to_quat)
