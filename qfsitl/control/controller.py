@@ -81,8 +81,18 @@ class ControlOutput(NamedTuple):
 
 _ZERO = (0.0, 0.0, 0.0)
 
-# layout of ``flatness_period``'s result
-R_OMEGA_CMD, R_U, R_POSITION, R_Q_REF, R_SIZE = 0, 4, 8, 17, 21
+# layout of ``flatness_period``'s result: Ω commands, achieved U, then ``target_period``'s
+R_OMEGA_CMD, R_U, R_POSITION = 0, 4, 8
+
+
+@kernel
+def target_period(law, integ, dt_s, pos_ref_m, vel_ref_m_s, acc_ref_m_s2, psi_ref_rad,  # noqa: ANN001, ANN201
+                  pos_m, vel_m_s, psi_rad):  # noqa: ANN001
+    """The position loop's period (``position_law``) and its attitude reference: 13 floats,
+    the position loop's output (U1, φ°, θ°, v, w) then q_ref of (φ°, θ°, ψ°)."""
+    p = position_law(law, integ, dt_s, pos_ref_m, vel_ref_m_s, acc_ref_m_s2, pos_m, vel_m_s,
+                     psi_rad, _ZERO, False)
+    return p + jit.euler_to_quat(p[1], p[2], psi_ref_rad)
 
 
 @kernel
@@ -92,14 +102,13 @@ def flatness_period(law, integ, dt_s, kp_att, kd_att, b, bl, d, w2_min, w2_max, 
     """One period of Fig. 1 without feedforward: position loop (``position_law`` on ``law``,
     ``integ``), attitude reference, MRP PD (gains ``kp_att``, ``kd_att``), mixer (b, b·l, d,
     Ω² range). Returns 21 floats laid out as ``R_*``: Ω commands (4), achieved U1..U4 (4),
-    the position loop's output (U1, φ°, θ°, v, w: 9), q_ref (4)."""
-    p = position_law(law, integ, dt_s, pos_ref_m, vel_ref_m_s, acc_ref_m_s2, pos_m, vel_m_s,
-                     euler_rad[2], _ZERO, False)
-    q_ref = jit.euler_to_quat(p[1], p[2], psi_ref_rad)
+    ``target_period``'s 13."""
+    t = target_period(law, integ, dt_s, pos_ref_m, vel_ref_m_s, acc_ref_m_s2, psi_ref_rad,
+                      pos_m, vel_m_s, euler_rad[2])
     q = jit.euler_to_quat(euler_rad[0], euler_rad[1], euler_rad[2])
-    u = mrp_pd(kp_att, kd_att, q, omega_body_rad_s, q_ref, _ZERO)
-    m = mix(b, bl, d, w2_min, w2_max, p[0], u[0], u[1], u[2])
-    return m + p + q_ref
+    u = mrp_pd(kp_att, kd_att, q, omega_body_rad_s, (t[9], t[10], t[11], t[12]), _ZERO)
+    m = mix(b, bl, d, w2_min, w2_max, t[0], u[0], u[1], u[2])
+    return m + t
 
 
 class FlatnessController:
@@ -122,6 +131,19 @@ class FlatnessController:
         self.steps = StepCompensation(2.0 * config.attitude.damping / wa,
                                       STEP_COMPENSATION_BANDWIDTH * wa, self.dt_s)
         self.last_feedforward: AttitudeFeedforward | None = None
+        self.warm_up()
+
+    def warm_up(self) -> None:
+        """Load (or compile) every kernel a period calls now, with the argument types of the
+        loops' calls, so that no period waits for numba (a lockstep vehicle would fail safe)."""
+        z, q = (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)
+        flatness_period(*self.kernel_args(), z, z, z, 0.0, z, z, z, z)
+        self.attitude_target(z, z, z, 0.0, z, z, 0.0)
+        self.position.update(self.dt_s, z, z, z, z, z, 0.0)
+        self.position.update(self.dt_s, z, z, z, z, z, 0.0, z)
+        self.attitude.update(q, z, q)
+        self.mixer.mix(0.0, 0.0, 0.0, 0.0)
+        self.reset()
 
     def kernel_args(self) -> tuple:
         """The first ten arguments of ``flatness_period`` for this controller (its constants
@@ -141,10 +163,10 @@ class FlatnessController:
                         psi_ref_rad: float, pos_m: Vec3, vel_m_s: Vec3, psi_rad: float
                         ) -> AttitudeTarget:
         """Position loop only: U1 and the attitude reference (φ°, θ°, ψ°)."""
-        out = self.position.update(self.dt_s, pos_ref_m, vel_ref_m_s, acc_ref_m_s2,
-                                   pos_m, vel_m_s, psi_rad)
-        euler = (out.phi_ref_rad, out.theta_ref_rad, psi_ref_rad)
-        return AttitudeTarget(out, euler_to_quat(*euler), euler)
+        pc = self.position
+        return attitude_target(target_period(pc.law, pc.integrators, self.dt_s, pos_ref_m,
+                                             vel_ref_m_s, acc_ref_m_s2, psi_ref_rad, pos_m,
+                                             vel_m_s, psi_rad), psi_ref_rad)
 
     def update(self, pos_ref_m: Vec3, vel_ref_m_s: Vec3, acc_ref_m_s2: Vec3, psi_ref_rad: float,
                pos_m: Vec3, vel_m_s: Vec3, euler_rad: Vec3, omega_body_rad_s: Vec3,
@@ -230,11 +252,17 @@ class FlatnessController:
                                     higher.psi_acc_rad_s2, g, min_lift)
 
 
-def control_output(r: tuple[float, ...], psi_ref_rad: float) -> ControlOutput:
-    """``ControlOutput`` of a ``flatness_period`` result ``r``."""
-    c, u, p, q = R_OMEGA_CMD, R_U, R_POSITION, R_Q_REF
+def attitude_target(r: tuple[float, ...], psi_ref_rad: float, p: int = 0) -> AttitudeTarget:
+    """``AttitudeTarget`` of a ``target_period`` result ``r`` (starting at ``r[p]``)."""
     pos = PositionOutput(r[p], r[p + 1], r[p + 2], (r[p + 3], r[p + 4], r[p + 5]),
                          (r[p + 6], r[p + 7], r[p + 8]))
+    q = p + 9
+    return AttitudeTarget(pos, (r[q], r[q + 1], r[q + 2], r[q + 3]),
+                          (r[p + 1], r[p + 2], psi_ref_rad))
+
+
+def control_output(r: tuple[float, ...], psi_ref_rad: float) -> ControlOutput:
+    """``ControlOutput`` of a ``flatness_period`` result ``r``."""
+    c, u = R_OMEGA_CMD, R_U
     return ControlOutput((r[c], r[c + 1], r[c + 2], r[c + 3]), (r[u], r[u + 1], r[u + 2], r[u + 3]),
-                         AttitudeTarget(pos, (r[q], r[q + 1], r[q + 2], r[q + 3]),
-                                        (r[p + 1], r[p + 2], psi_ref_rad)))
+                         attitude_target(r, psi_ref_rad, R_POSITION))
