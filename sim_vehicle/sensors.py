@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from qfsitl.math.jit import kernel
 from qfsitl.math.rotations import quat_conj, quat_rotate, quat_to_euler, specific_force_body
 
 Vec3 = tuple[float, float, float]
@@ -69,6 +70,20 @@ MAG_WORLD_NWU_GAUSS: Vec3 = (0.21, 0.0, -0.43)
 NOISE_BLOCK = 4096  # rows of pre-drawn noise per refill
 
 
+def noisy_state(y, euler_rad, n):  # noqa: ANN001 - compiled too (``noisy_state_kernel``)
+    """The measured (position, velocity, Euler angles, body rates) of the state ``y`` with
+    true ``euler_rad`` and one noise row ``n`` (12 values, in that order)."""
+    return (
+        (y[0] + n[0], y[1] + n[1], y[2] + n[2]),
+        (y[3] + n[3], y[4] + n[4], y[5] + n[5]),
+        (euler_rad[0] + n[6], euler_rad[1] + n[7], euler_rad[2] + n[8]),
+        (y[10] + n[9], y[11] + n[10], y[12] + n[11]),
+    )
+
+
+noisy_state_kernel = kernel(noisy_state)
+
+
 class SensorModel:
     """Seeded noise on the true state. Pure: state in, sample out.
 
@@ -87,16 +102,34 @@ class SensorModel:
         ) * (1.0 if on else 0.0)
         self._noisy = on and bool(self._scale.any())
         self._block: list[list[float]] = []
+        self._draw = np.zeros((0, 12))
         self._i = NOISE_BLOCK
+
+    def _refill(self) -> None:
+        self._draw = self._np_rng.standard_normal((NOISE_BLOCK, 12)) * self._scale
+        self._block = self._draw.tolist()
+        self._i = 0
 
     def _noise_row(self) -> list[float]:
         if self._i >= len(self._block):
-            draw = self._np_rng.standard_normal((NOISE_BLOCK, 12)) * self._scale
-            self._block = draw.tolist()
-            self._i = 0
+            self._refill()
         row = self._block[self._i]
         self._i += 1
         return row
+
+    def noise_rows(self, n: int) -> np.ndarray:
+        """The next ``n`` noise rows (n × 12, zeros without noise), as ``n`` calls of
+        ``measure`` would draw them: a compiled loop applies them with ``noisy_state``."""
+        out = np.zeros((n, 12))
+        done = 0
+        while self._noisy and done < n:
+            if self._i >= len(self._block):
+                self._refill()
+            take = min(n - done, len(self._block) - self._i)
+            out[done:done + take] = self._draw[self._i:self._i + take]
+            self._i += take
+            done += take
+        return out
 
     @staticmethod
     def truth(t_s: float, y: list[float]) -> Measurement:
@@ -110,15 +143,9 @@ class SensorModel:
         """Measurement of the state list ``y`` (layout of ``sim_vehicle.dynamics``)."""
         if not self._noisy:
             return self.truth(t_s, y)
-        phi, theta, psi = quat_to_euler((y[6], y[7], y[8], y[9]))
-        n = self._noise_row()
-        return Measurement(
-            t_s,
-            (y[0] + n[0], y[1] + n[1], y[2] + n[2]),
-            (y[3] + n[3], y[4] + n[4], y[5] + n[5]),
-            (phi + n[6], theta + n[7], psi + n[8]),
-            (y[10] + n[9], y[11] + n[10], y[12] + n[11]),
-        )
+        pos, vel, euler, omega = noisy_state(y, quat_to_euler((y[6], y[7], y[8], y[9])),
+                                             self._noise_row())
+        return Measurement(t_s, pos, vel, euler, omega)
     def imu(self, t_s: float, y: list[float], accel_world_m_s2: Vec3, gravity_m_s2: float
             ) -> ImuSample:
         """Raw IMU/baro/mag sample; ``accel_world_m_s2`` is the true acceleration."""
