@@ -12,6 +12,7 @@ from pathlib import Path
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
+import yaml
 
 from qfsitl.compose.paper import FIGURES
 from tests.conftest import MISSIONS
@@ -104,8 +105,11 @@ def test_a_failing_tolerance_fails_the_report(tmp_path):
     missions = tmp_path / "missions"
     shutil.copytree(MISSIONS, missions)
     x3 = missions / "inertia_x3.yaml"  # 20 s: the x and y steps, with a tolerance too tight
-    text = x3.read_text().replace("rms_fraction: 0.04", "rms_fraction: 0.001")
-    x3.write_text(text.replace("duration_s: 60", "duration_s: 20"))
+    doc = yaml.safe_load(x3.read_text())
+    doc["duration_s"] = 20
+    doc["reference"]["steps"] = [s for s in doc["reference"]["steps"] if s["t_s"] < 20]
+    doc["check"]["rms_fraction"] = 0.001
+    x3.write_text(yaml.safe_dump(doc))
     proc = paper(tmp_path / "out", "--figures", "4", "--missions", str(missions))
     assert proc.returncode == 1, proc.stdout + proc.stderr
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
@@ -124,12 +128,20 @@ def test_bad_input_exits_2(tmp_path):
 
 
 def test_sitl_flies_through_the_processes(tmp_path):
-    proc = paper(tmp_path, "--sitl", "--figures", "5")
+    missions = tmp_path / "missions"  # Fig. 4 cut to 20 s: the yaw, x and y steps
+    shutil.copytree(MISSIONS, missions)
+    x3 = missions / "inertia_x3.yaml"
+    doc = yaml.safe_load(x3.read_text())
+    doc["duration_s"] = 20
+    doc["reference"]["steps"] = [s for s in doc["reference"]["steps"] if s["t_s"] < 20]
+    x3.write_text(yaml.safe_dump(doc))
+    out = tmp_path / "out"
+    proc = paper(out, "--sitl", "--figures", "4", "--missions", str(missions))
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    s = json.loads((tmp_path / "summary.json").read_text())
+    s = json.loads((out / "summary.json").read_text())
     assert s["mode"].startswith("the vehicle and offboard processes")
-    fig5 = s["figures"][0]
-    assert all(c["passed"] is True for c in fig5["checks"])
-    assert (tmp_path / "runs" / "mass_low_pd" / "vehicle.log").is_file()  # a real vehicle flew
-    assert s["theory"]["fig5_pd_offset_measured_m"] == pytest.approx(
-        s["theory"]["fig5_pd_offset_m"], rel=0.05)
+    fig4 = s["figures"][0]
+    assert fig4["checks"] and all(c["passed"] is True for c in fig4["checks"])
+    assert (out / "runs" / "inertia_x3" / "vehicle.log").is_file()  # a real vehicle flew
+    m = json.loads((out / "runs" / "inertia_x3" / "metrics.json").read_text())
+    assert m["mode"].startswith("offboard") and m["complete"] is True

@@ -127,7 +127,8 @@ def test_mavsdk_hears_two_vehicles_on_one_port_as_two_armable_systems(tmp_path: 
 def test_mav_sys_id_is_applied_at_reboot_and_the_gcs_sees_the_new_id(tmp_path: Path) -> None:
     n = free_instance()
     port = GCS_TEST_BASE_PORT + n
-    old, new = n + 1, n + 100
+    old = n + 1
+    new = 1 + (n + 100) % 250  # MAV_SYS_ID is 1..250, and never the old id
     with vehicle(tmp_path, n, sysid=None, lockstep=False):
         conn = _gcs(port)
         try:

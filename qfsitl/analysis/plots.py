@@ -60,13 +60,15 @@ def _draw_error(ax: plt.Axes, cols: Columns, name: str, others: Mapping[str, Col
 
 
 def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
-             others: Mapping[str, Columns] | None = None, label: str = "actual") -> list[Path]:
-    """Write x.png, y.png, z.png, psi.png and overview.png into ``out_dir``."""
+             others: Mapping[str, Columns] | None = None, label: str = "actual",
+             per_axis: bool = True) -> list[Path]:
+    """Write x.png, y.png, z.png, psi.png (unless not ``per_axis``) and overview.png into
+    ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     others = others or {}
     paths = []
-    for name, ylabel, scale in OUTPUTS:
+    for name, ylabel, scale in OUTPUTS if per_axis else ():
         if _has_error(cols, name):
             fig, (ax, eax) = plt.subplots(2, 1, figsize=(8, 4.2), sharex=True,
                                           gridspec_kw={"height_ratios": [3, 1.2]})

@@ -115,12 +115,12 @@ def _plots(figures: tuple[PaperFigure, ...], flights: dict[str, Flight],
             images[3] = [plot_normalised(runs, d / "normalised.png",
                                          title="Fig. 3 — responses ÷ step amplitude")]
             for r, f in fl:
-                plot_run(f.columns, d / r.key, title=f"Fig. 3 — {r.label}")
+                plot_run(f.columns, d / r.key, title=f"Fig. 3 — {r.label}", per_axis=False)
                 images[3].append(d / r.key / "overview.png")
             continue
         (r0, f0), rest = fl[0], fl[1:]
         plot_run(f0.columns, d, title=f"Fig. {fig.number} — {f0.mission.name}",
-                 others={r.label: f.columns for r, f in rest}, label=r0.label)
+                 others={r.label: f.columns for r, f in rest}, label=r0.label, per_axis=False)
         images[fig.number] = [d / "overview.png"]
     return images
 
