@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import socket
 import subprocess
@@ -30,6 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.sitl_lockstep import _popen, _wait_text  # noqa: E402
 from qfsitl.apps.run import stop  # noqa: E402
 from qfsitl.mavlink.codec import MavCodec  # noqa: E402
 from qfsitl.runtime import ports  # noqa: E402
@@ -44,22 +44,6 @@ READY_TIMEOUT_S = 60.0
 ARMED = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 
 
-def _popen(args: list[str], log: Path) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    with open(log, "w") as fh:  # the child keeps its own descriptor
-        return subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT, env=env,
-                                start_new_session=True)
-
-
-def _wait_text(log: Path, text: str, proc: subprocess.Popen) -> None:
-    limit = time.monotonic() + READY_TIMEOUT_S
-    while time.monotonic() < limit:
-        if text in log.read_text(errors="replace"):
-            return
-        if proc.poll() is not None:
-            raise RuntimeError(f"exited ({proc.returncode}):\n{log.read_text(errors='replace')}")
-        time.sleep(0.05)
-    raise RuntimeError(f"{text!r} not seen in {log}")
 
 
 def _wait_flying(n: int, off: subprocess.Popen) -> None:

@@ -45,6 +45,15 @@ def assert_same_metrics(metrics: dict, reference: dict,
                 reference["axes"][axis][key], abs=tolerance_m), (axis, key)
 
 
+class QuietTelemetry:
+    """Telemetry that publishes nothing: for vehicle processes built in a test."""
+
+    def publish(self, *a, **k) -> None: ...
+    def event(self, *a, **k) -> None: ...
+    def publish_status(self, *a, **k) -> None: ...
+    def close(self) -> None: ...
+
+
 def free_instance() -> int:
     """An instance whose ports (and its neighbours', see ``qfsitl.runtime.ports``) are free."""
     return ports.free_instance(_next_instance)

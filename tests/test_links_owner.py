@@ -15,7 +15,7 @@ from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from sim_vehicle.links.owner import GroundStations, LinkOwner, Peer
 from sim_vehicle.process import VehicleOptions
-from tests.sitl import free_instance
+from tests.sitl import QuietTelemetry, free_instance
 
 M = mavlink
 OWNER = ("127.0.0.1", 40001)
@@ -24,16 +24,9 @@ OWNER_IDS = (1, M.MAV_COMP_ID_ONBOARD_COMPUTER)  # the offboard app's
 ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
 
 
-class _Quiet:
-    def publish(self, *a, **k) -> None: ...
-    def event(self, *a, **k) -> None: ...
-    def publish_status(self, *a, **k) -> None: ...
-    def close(self) -> None: ...
-
-
 @pytest.fixture
 def proc():
-    p = VehicleSetup().build_process(VehicleOptions(instance=free_instance()), _Quiet())
+    p = VehicleSetup().build_process(VehicleOptions(instance=free_instance()), QuietTelemetry())
     p.sent_us = 8000  # the state of t = 8 ms went out last
     yield p
     for link in p.links:

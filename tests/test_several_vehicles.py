@@ -18,7 +18,7 @@ from qfsitl.mavlink.param_codec import INT32, encode_param_value
 from qfsitl.runtime.exit_codes import EXIT_INTERRUPTED
 from sim_vehicle.flightstack.commander import FORCE_MAGIC, Commander
 from sim_vehicle.links import gcs
-from tests.sitl import free_instance
+from tests.sitl import QuietTelemetry, free_instance
 
 GCS = MavCodec(sysid=255, compid=190)
 REBOOT = mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
@@ -41,18 +41,11 @@ def _vehicle_args(*argv: str) -> argparse.Namespace:
     return parser.parse_args(["vehicle", *argv])
 
 
-class _Quiet:
-    def publish(self, *a, **k) -> None: ...
-    def event(self, *a, **k) -> None: ...
-    def publish_status(self, *a, **k) -> None: ...
-    def close(self) -> None: ...
-
-
 @pytest.fixture
 def proc():
     opts, setup = vehicle_app.options_from_args(_vehicle_args("--instance",
                                                               str(free_instance())))
-    p = setup.build_process(opts, _Quiet())
+    p = setup.build_process(opts, QuietTelemetry())
     yield p
     for link in p.links:
         link.close()

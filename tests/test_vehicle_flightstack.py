@@ -13,19 +13,12 @@ from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.control.gains import PoleSpec, attitude_gains
 from qfsitl.mission.schema import AttitudeLoop, Controller
 from sim_vehicle.process import VehicleOptions
-from tests.sitl import free_instance
-
-
-class _Quiet:
-    def publish(self, *a, **k) -> None: ...
-    def event(self, *a, **k) -> None: ...
-    def publish_status(self, *a, **k) -> None: ...
-    def close(self) -> None: ...
+from tests.sitl import QuietTelemetry, free_instance
 
 
 @pytest.fixture
 def proc():
-    p = VehicleSetup().build_process(VehicleOptions(instance=free_instance()), _Quiet())
+    p = VehicleSetup().build_process(VehicleOptions(instance=free_instance()), QuietTelemetry())
     yield p
     for link in p.links:
         link.close()
