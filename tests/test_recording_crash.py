@@ -20,6 +20,7 @@ from qfsitl.runtime.ports import free_tcp_ports
 from qfsitl.telemetry import codec, recorder, recording_file
 from qfsitl.telemetry.publisher import DEFAULT_BUSY_BATCH_PERIOD_S
 from qfsitl.telemetry.recorder import read_recording
+from tests.fake_zenoh import CaptureSession, Sample
 from tests.sitl import ROOT, free_instance, process, qfsitl, stop
 
 TEST_MISSIONS = ROOT / "tests" / "missions"
@@ -170,28 +171,6 @@ def test_the_process_exits_2_with_one_line_for_an_empty_file(tmp_path):
 # --- every prefix of a recording reads (in process, no flight) ------------------------------
 
 
-class _CaptureSession:
-    """Hands the recorder's subscriber callback to the test (no zenoh)."""
-
-    def __init__(self) -> None:
-        self.callback = None
-
-    def declare_subscriber(self, _key, callback):
-        self.callback = callback
-
-        class _Sub:
-            def undeclare(self) -> None:
-                pass
-
-        return _Sub()
-
-
-class _Sample:
-    def __init__(self, key: str, data: bytes) -> None:
-        self.key_expr = key
-        self.payload = type("P", (), {"to_bytes": lambda _self: data})()
-
-
 def _sample(seq: int) -> bytes:
     return codec.encode({"schema": "qfsitl.ideal", "version": 1, "seq": seq,
                          "t_sim_s": seq * 0.004, "t_wall_s": 1e9 + seq, "vehicle": "v0",
@@ -200,11 +179,11 @@ def _sample(seq: int) -> bytes:
 
 def _journaled_recording(path, batches: int, per_batch: int) -> None:
     """A complete recording whose payloads all went through the journal (then committed)."""
-    s = _CaptureSession()
+    s = CaptureSession()
     rec = recorder.Recorder(s, str(path), defer_above_bytes_s=0.0)
     for b in range(batches):
         batch = [_sample(b * per_batch + i) for i in range(per_batch)]
-        s.callback(_Sample("qfsitl/v0/ideal", codec.encode_batch(batch)))
+        s.callback(Sample("qfsitl/v0/ideal", codec.encode_batch(batch)))
     rec.stop(quiet_s=0.0)
 
 

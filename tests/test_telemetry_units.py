@@ -23,6 +23,7 @@ from qfsitl.runtime.ports import free_tcp_port as free_port
 from qfsitl.telemetry import codec, monitor, recorder, session, topics
 from qfsitl.telemetry.publisher import TelemetryPublisher
 from qfsitl.telemetry.synthetic import synthetic_fields
+from tests.fake_zenoh import CaptureSession, Sample
 
 
 @pytest.fixture
@@ -444,42 +445,15 @@ def test_recorder_vehicles_gaps_and_reader(
 # --- recorder write policy ----------------------------------------------------------------
 
 
-class _CaptureSession:
-    """Hands the recorder's subscriber callback to the test."""
-
-    def __init__(self) -> None:
-        self.callback: Any = None
-
-    def declare_subscriber(self, _key: str, callback: Any) -> Any:
-        self.callback = callback
-
-        class _Sub:
-            def undeclare(self) -> None:
-                pass
-
-        return _Sub()
-
-
-class _Sample:
-    def __init__(self, key: str, data: bytes) -> None:
-        self.key_expr = key
-
-        class _Payload:
-            def to_bytes(self) -> bytes:
-                return data
-
-        self.payload = _Payload()
-
-
-def _feed_recorder(rec_session: _CaptureSession, n: int, pause_s: float) -> None:
+def _feed_recorder(rec_session: CaptureSession, n: int, pause_s: float) -> None:
     for i in range(n):
         p = payload("ideal", seq=i, t_sim_s=i * 0.004)
-        rec_session.callback(_Sample("qfsitl/v0/ideal", codec.encode(p)))
+        rec_session.callback(Sample("qfsitl/v0/ideal", codec.encode(p)))
         time.sleep(pause_s)
 
 
 def test_recorder_writes_a_slow_stream_as_it_arrives(tmp_path: Any) -> None:
-    s = _CaptureSession()
+    s = CaptureSession()
     rec = recorder.Recorder(s, str(tmp_path / "slow.mcap"))  # type: ignore[arg-type]
     try:
         _feed_recorder(s, 20, 0.03)  # ~30 samples/s: far below the deferral rate
@@ -493,7 +467,7 @@ def test_recorder_writes_a_slow_stream_as_it_arrives(tmp_path: Any) -> None:
 
 
 def test_recorder_holds_a_fast_stream_in_memory_and_writes_all_at_stop(tmp_path: Any) -> None:
-    s = _CaptureSession()
+    s = CaptureSession()
     rec = recorder.Recorder(s, str(tmp_path / "fast.mcap"))  # type: ignore[arg-type]
     big = {"pos_m": [0.0, 0.0, 0.0], "pad": "x" * 50000}  # ~50 kB a sample
     n = 0
@@ -503,7 +477,7 @@ def test_recorder_holds_a_fast_stream_in_memory_and_writes_all_at_stop(tmp_path:
     while time.monotonic() - start < 1.0 and n < 2000:
         p = payload("ideal", seq=n, t_sim_s=n * 0.004)
         p.update(big)
-        s.callback(_Sample("qfsitl/v0/ideal", codec.encode(p)))
+        s.callback(Sample("qfsitl/v0/ideal", codec.encode(p)))
         n += 1
         time.sleep(0.0005)
     written_meanwhile = rec.counts().get("qfsitl/v0/ideal", 0)
