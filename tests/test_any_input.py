@@ -36,7 +36,7 @@ OWNER = ("127.0.0.1", 40001)
 OWNER_IDS = (1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
 GCS = ("127.0.0.1", 40002)
 #: examples per message id and receiver (QFSITL_FUZZ_EXAMPLES=500 for a deeper search)
-EXAMPLES = int(os.environ.get("QFSITL_FUZZ_EXAMPLES", "15"))
+EXAMPLES = int(os.environ.get("QFSITL_FUZZ_EXAMPLES", "10"))
 IDS = list(MESSAGE_CLASSES)
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import yaml
 
+from qfsitl.cli import main
 from qfsitl.compose.paper import FIGURES
 from tests.conftest import MISSIONS
 from tests.sitl import qfsitl
@@ -27,6 +28,12 @@ CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic
 def paper(out: Path, *extra: str, timeout: float = 900) -> subprocess.CompletedProcess:
     return subprocess.run(qfsitl("paper", "--out", str(out), "--quiet", *extra),
                           capture_output=True, text=True, timeout=timeout, check=False)
+
+
+def paper_here(out: Path, *extra: str, capsys) -> tuple[int, str]:
+    """The same command line through ``qfsitl.cli.main`` in this process (no start-up)."""
+    rc = main(["paper", "--out", str(out), "--quiet", *extra])
+    return rc, capsys.readouterr().out
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +108,7 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
     assert np.std(img) > 0.05
 
 
-def test_a_failing_tolerance_fails_the_report(tmp_path):
+def test_a_failing_tolerance_fails_the_report(tmp_path, capsys):
     missions = tmp_path / "missions"
     shutil.copytree(MISSIONS, missions)
     x3 = missions / "inertia_x3.yaml"  # 20 s: the x and y steps, with a tolerance too tight
@@ -110,21 +117,23 @@ def test_a_failing_tolerance_fails_the_report(tmp_path):
     doc["reference"]["steps"] = [s for s in doc["reference"]["steps"] if s["t_s"] < 20]
     doc["check"]["rms_fraction"] = 0.001
     x3.write_text(yaml.safe_dump(doc))
-    proc = paper(tmp_path / "out", "--figures", "4", "--missions", str(missions))
-    assert proc.returncode == 1, proc.stdout + proc.stderr
+    rc, out = paper_here(tmp_path / "out", "--figures", "4", "--missions", str(missions),
+                         capsys=capsys)
+    assert rc == 1, out
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     failed = [c["name"] for c in s["figures"][0]["checks"] if c["passed"] is False]
     assert failed and all("RMS / max" in name for name in failed)
     assert "CHECKS FAILED" in (tmp_path / "out" / "report.html").read_text(encoding="utf-8")
 
 
-def test_bad_input_exits_2(tmp_path):
-    assert paper(tmp_path / "a", "--figures", "7").returncode == 2
+def test_bad_input_exits_2(tmp_path, capsys):
+    assert paper_here(tmp_path / "a", "--figures", "7", capsys=capsys)[0] == 2
     broken = tmp_path / "missions"
     shutil.copytree(MISSIONS, broken)
     (broken / "inertia_x3.yaml").write_text("name: x\nduration_s: -1\n")
-    proc = paper(tmp_path / "b", "--figures", "4", "--missions", str(broken))
-    assert proc.returncode == 2 and "inertia_x3.yaml" in proc.stdout
+    rc, out = paper_here(tmp_path / "b", "--figures", "4", "--missions", str(broken),
+                         capsys=capsys)
+    assert rc == 2 and "inertia_x3.yaml" in out
 
 
 def test_sitl_flies_through_the_processes(tmp_path):

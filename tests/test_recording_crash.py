@@ -86,7 +86,7 @@ def test_a_recorder_killed_mid_flight_leaves_all_but_the_last_second(tmp_path,
                 assert rec.wait(10) == -signal.SIGKILL
                 assert off.poll() is None  # the kill was mid-flight
                 time.sleep(LOSS_BOUND_S)  # samples published after the kill: not in the file
-                stop(off)
+                stop(off, signal.SIGKILL)  # its own files are not what is tested
             stop(veh)
 
     found = recording_file.scan(str(mcap))
