@@ -105,7 +105,9 @@ def test_a_strangers_valid_commands_are_refused_and_the_flight_is_unchanged(tmp_
     assert counters["refused_commands"] == 5, counters
     assert counters["offboard_link"]["stranger_messages"] == 5, counters
     assert counters["offboard_link"]["owner_claims"] == 1, counters
-    assert counters["lockstep_timeouts"] == 1, counters  # only when the mission ended
+    # none in flight (the flight equals simulate, below); the one after the mission's end
+    # needs PATIENT's 5 s, which the vehicle may not have waited before it was stopped
+    assert counters["lockstep_timeouts"] <= 1, counters
     sitl = json.loads((out / "metrics.json").read_text())
     ref = simulate(load_mission(mission_path("hold_1m.yaml")), progress=False).metrics
     assert_same_metrics(sitl, ref)
