@@ -4,26 +4,19 @@ processes, each stopped by its pid at the end (tests/sitl.py's ``process``), eve
 from __future__ import annotations
 
 import contextlib
-import socket
 import subprocess
 import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from qfsitl.runtime.ports import free_tcp_port
 from tests.sitl import process
 
 READY_TIMEOUT_S = 120.0
 # no dashboard, and the HTTP server each process starts anyway (health, metrics) on loopback:
-# without --dashboard-address it listens on 0.0.0.0
+# without --dashboard-address it listens on every interface
 NO_DASHBOARD = ("--no-dashboard", "--dashboard-address", "127.0.0.1:0")
-
-
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def dask(*args: str) -> list[str]:
@@ -44,7 +37,7 @@ class Cluster:
 def cluster(tmp_path: Path, n_workers: int = 2) -> Iterator[Cluster]:
     """A scheduler on 127.0.0.1 and ``n_workers`` single-threaded workers without a nanny
     (so that killing a worker's pid removes that worker), no dashboards."""
-    port = free_port()
+    port = free_tcp_port()
     address = f"tcp://127.0.0.1:{port}"
     with contextlib.ExitStack() as stack:
         scheduler = stack.enter_context(process(
