@@ -41,6 +41,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.math.rotations import euler_to_quat, quat_to_euler, specific_force_body
+from qfsitl.mavlink import signing
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mavlink.gcs_messages import GcsMessageBuilder, VehicleSnapshot, statustext
 from qfsitl.mavlink.state_link import StateSample
@@ -76,6 +77,7 @@ class VehicleOptions:
     duration_s: float | None = None  # stop after this much simulated time (None: run on)
     hil_sensor: bool = False  # also send HIL_SENSOR every period on the offboard link
     gcs_addrs: tuple[tuple[str, int], ...] = ()  # ground stations (none: 127.0.0.1:peer+N)
+    signing_key: bytes | None = None  # MAVLink 2 signing on every link (None: off)
 
     def port(self, base: int) -> int:
         """A port with the instance offset."""
@@ -106,6 +108,9 @@ class VehicleProcess:
                                      opts.port(opts.offboard_peer_port))
         self.gcs = GcsLink(self, opts.port(opts.gcs_listen_port), opts.ground_stations())
         self.links: list[Any] = [self.offboard, self.gcs]
+        self.signing_streams = signing.SigningStreams()  # shared by the links (replays)
+        if opts.signing_key is not None:
+            self.set_signing(opts.signing_key)
         # built once: the lockstep's busy-poll selects on them thousands of times a second
         self._socks = [link.sock for link in self.links]
         self._link_of = {link.sock: link for link in self.links}
@@ -164,6 +169,22 @@ class VehicleProcess:
             msg = [statustext(text, mavlink.MAV_SEVERITY_WARNING)]
             for link in self.links:
                 link.send(msg)
+
+    def set_signing(self, key: bytes | None, timestamp: int | None = None) -> None:
+        """MAVLink 2 signing with ``key`` on every link (link ids 0, 1, … in ``links``'
+        order), or off (None); ``timestamp``: the signing time stamp to start from."""
+        for link_id, link in enumerate(self.links):
+            if key is None:
+                link.codec.disable_signing()
+            else:
+                link.codec.enable_signing(key, link_id, self.signing_streams, timestamp)
+
+    def notify(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        """A STATUSTEXT on every link and an info event in telemetry."""
+        self.telemetry.event(self.t_s, "info", text)
+        msg = [statustext(text, severity)]
+        for link in self.links:
+            link.send(msg)
 
     def undecodable(self) -> int:
         """Datagrams no link could decode, all links together."""

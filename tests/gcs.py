@@ -2,7 +2,8 @@
 
 ``GroundStation`` is pymavlink's ``mavutil`` on udp 127.0.0.1:14550+N (system 255, component
 190, as QGroundControl), sending its HEARTBEAT at 1 Hz while it listens, like QGC does. It
-keeps every message of the vehicle (system 1) with its wall-clock arrival time.
+keeps every message of the vehicle (system 1) with its wall-clock arrival time; with a
+signing key it signs what it sends and checks what it receives (``mavutil.setup_signing``).
 
 ``offboard`` runs ``qfsitl offboard`` in the background (``tests.sitl.process``: stopped by
 its pid at the end, whatever happens).
@@ -37,10 +38,13 @@ Predicate = Callable[[Any], bool]
 class GroundStation:
     """A QGroundControl-like MAVLink 2 client of the vehicle's ground-station link."""
 
-    def __init__(self, instance: int, heartbeat_hz: float = 1.0) -> None:
+    def __init__(self, instance: int, heartbeat_hz: float = 1.0,
+                 signing_key: bytes | None = None) -> None:
         self.conn = mavutil.mavlink_connection(
             f"udpin:127.0.0.1:{14550 + instance}", source_system=GCS_SYSID,
             source_component=GCS_COMPID, dialect="common")
+        if signing_key is not None:  # pymavlink's own signing, as a pymavlink user sets it up
+            self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.mav = self.conn.mav
         self.received: list[tuple[float, Any]] = []  # (wall arrival time, message)
         self._hb_period_s = 1.0 / heartbeat_hz

@@ -28,6 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.px4_modes import MainMode
+from qfsitl.mavlink.signing import MAX_TIMESTAMP
 from sim_vehicle.process import VehicleOptions
 from tests.fuzzing import MESSAGE_CLASSES, frame, payloads
 from tests.sitl import MISSIONS, free_instance
@@ -85,6 +86,10 @@ def _feed(p, link, data: bytes, addr) -> None:
     link.take(data, addr)
     assert link.handler_errors == errors, "a handler raised (see the captured stderr)"
     _assert_sane(p)
+    if any(lk.codec.signing_on for lk in p.links):  # a SETUP_SIGNING took: its key is in
+        assert int.from_bytes(data[7:10], "little") == mavlink.MAVLINK_MSG_ID_SETUP_SIGNING
+        assert all(lk.codec.mav.signing.timestamp <= MAX_TIMESTAMP for lk in p.links)
+        p.set_signing(None)  # force; off again, so that every handler stays reachable
 
 
 @pytest.mark.parametrize("msg_id", IDS, ids=[MESSAGE_CLASSES[i].msgname for i in IDS])

@@ -126,13 +126,18 @@ def test_codec_counts_bad_crc_truncated_and_signed_frames_like_pymavlink():
 
 
 def test_a_receiver_that_checks_signatures_refuses_unsigned_lean_ids():
+    from qfsitl.mavlink.signing import SigningStreams
+
     codec = MavCodec()
-    codec._rx.signing.secret_key = KEY
-    codec._rx.signing.allow_unsigned_callback = None
+    codec.enable_signing(KEY, 0, SigningStreams(), timestamp=0)
     msg = mavlink.MAVLink_hil_actuator_controls_message(5, [0.25] * 16, 128, 0)
     assert codec.decode(msg.pack(link(False))) == []
+    assert codec.counters["unsigned"] == 1
     signed = msg.pack(link(True))
-    assert [m.get_type() for m in codec.decode(signed)] == ["HIL_ACTUATOR_CONTROLS"]
+    out = codec.decode(signed)
+    assert [m.get_type() for m in out] == ["HIL_ACTUATOR_CONTROLS"]
+    assert isinstance(out[0], lean.LeanMessage)  # a verified signed frame stays lean
+    assert out[0].controls == mavlink.MAVLink(None).parse_buffer(signed)[0].controls
 
 
 def test_state_link_encoders_equal_pymavlink_messages():

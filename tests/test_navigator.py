@@ -177,6 +177,19 @@ def test_takeoff_disarmed_waits_and_climbs_when_armed() -> None:
     assert rows[-1][1][2] == pytest.approx(2.5, abs=HOLD_TOL_M) and f.mode == "AUTO.LOITER"
 
 
+def test_armed_on_the_ground_in_hold_it_stays_there_and_may_be_disarmed() -> None:
+    """MAVProxy's ``arm throttle`` then ``disarm``: PX4 waits on the ground for a takeoff,
+    motors idle, and a disarm is accepted (it does not hover at ground level)."""
+    f = Flight()
+    assert f.send(command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)).result == 0
+    rows = f.run(2.0)
+    assert f.mode == "AUTO.LOITER" and all(armed for *_, armed in rows)
+    assert max(abs(p[2]) for _, p, *_ in rows) < 1e-3
+    assert f.stack.landed_state() == M.MAV_LANDED_STATE_ON_GROUND
+    assert f.send(command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)).result == 0
+    assert not f.stack.commander.armed
+
+
 def test_goto_as_mavsdk_sends_it_reaches_the_target_at_cruise_speed_and_yaw() -> None:
     f = Flight()
     f.takeoff(5.0)

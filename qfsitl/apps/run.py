@@ -24,7 +24,7 @@ from pathlib import Path
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime import flightstacks, placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_VEHICLE_LOST
-from qfsitl.runtime.options import add_gcs_arg, add_offboard_args, gcs_args
+from qfsitl.runtime.options import add_gcs_arg, add_offboard_args, gcs_args, signing_key
 from qfsitl.runtime.telemetry import vehicle_name
 
 READY_TIMEOUT_S = 60.0
@@ -83,6 +83,11 @@ def _sysid_args(args: argparse.Namespace) -> list[str]:
     return [] if args.sysid is None else ["--sysid", str(args.sysid)]
 
 
+def _signing_args(args: argparse.Namespace) -> list[str]:
+    """``--signing-key FILE`` for both processes when one was given."""
+    return [] if args.signing_key is None else ["--signing-key", args.signing_key]
+
+
 def _cpu_args(args: argparse.Namespace, which: int) -> list[str]:
     """``--cpu N`` for the vehicle (``which`` 0) or the offboard (1) in lockstep."""
     if args.realtime or args.no_pin:
@@ -99,7 +104,7 @@ def vehicle_command(args: argparse.Namespace) -> list[str]:
         return [*cmd, "--bridge", args.stack, "--speed", str(args.stack_speed), *pace,
                 *_telemetry_args(args), *args.vehicle_arg]
     cmd += ["--offboard-port", str(args.vehicle_port), "--offboard-peer-port", str(args.port),
-            *_sysid_args(args)]
+            *_sysid_args(args), *_signing_args(args)]
     cmd += ["--speed", str(args.speed)] if args.realtime else ["--lockstep"]
     return (cmd + gcs_args(args.gcs) + _cpu_args(args, 0) + _telemetry_args(args)
             + list(args.vehicle_arg))
@@ -115,7 +120,7 @@ def offboard_command(args: argparse.Namespace) -> list[str]:
     if args.out:
         cmd += ["--out", args.out]
     if args.stack == "qfsitl":
-        cmd += _sysid_args(args)
+        cmd += _sysid_args(args) + _signing_args(args)
     if args.check:
         cmd.append("--check")
     if args.quiet:
@@ -186,9 +191,10 @@ def _start_stack(args: argparse.Namespace, out_dir: Path) -> subprocess.Popen:
 def run_both(args: argparse.Namespace) -> int:
     """Start both (and the flight stack of ``--stack``), wait for the offboard, stop them
     all; the offboard's exit status."""
-    try:  # a bad mission stops before anything starts, with the file:line:field message
+    try:  # a bad mission or key stops before anything starts, with a one-line message
         load_mission(args.mission)
-    except MissionError as exc:
+        signing_key(args)
+    except (MissionError, ValueError) as exc:
         print(f"error: {exc}")
         return EXIT_BAD_INPUT
     stack: subprocess.Popen | None = None

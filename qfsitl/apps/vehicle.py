@@ -16,7 +16,7 @@ from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime import placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK
-from qfsitl.runtime.options import add_gcs_arg
+from qfsitl.runtime.options import add_gcs_arg, add_signing_arg, signing_key
 from qfsitl.runtime.telemetry import add_telemetry_args, open_telemetry
 from sim_vehicle.bridge import ardupilot_json, px4_hil
 from sim_vehicle.bridge.environment import Environment
@@ -84,6 +84,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lockstep-speed", type=float, default=None, metavar="F",
                    help="--bridge px4: hold the lockstep to F x real time (default: as fast "
                         "as PX4 answers); a companion that flies PX4 wants a pace")
+    add_signing_arg(p)
     add_telemetry_args(p)
     p.set_defaults(func=run_vehicle)
 
@@ -95,7 +96,7 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, Vehicle
         offboard_peer_port=args.offboard_peer_port, gcs_listen_port=args.gcs_port,
         gcs_peer_port=args.gcs_peer_port, home=Home(*args.home), lockstep=args.lockstep,
         lockstep_timeout_s=args.lockstep_timeout, speed=args.speed, duration_s=args.duration,
-        hil_sensor=args.hil_sensor, gcs_addrs=tuple(args.gcs),
+        hil_sensor=args.hil_sensor, gcs_addrs=tuple(args.gcs), signing_key=signing_key(args),
     )
     setup = VehicleSetup.from_mission(load_mission(args.mission)) if args.mission else \
         VehicleSetup()

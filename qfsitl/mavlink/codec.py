@@ -13,6 +13,12 @@ Counters (all ints): ``received`` datagrams, ``bytes``, ``decoded`` messages (re
 the ``common`` dialect), ``truncated`` (datagram ended inside a frame), ``empty`` datagrams.
 Every datagram increments ``received`` and at least one outcome counter.
 
+Signing (``enable_signing``, :mod:`qfsitl.mavlink.signing`): every frame sent is signed, and
+every well-formed frame received must be signed with the key and newer than its stream's
+last; the refused are dropped and counted (``unsigned``, ``bad_signature``, ``replayed``,
+also in ``error_count``), the accepted counted as ``signed`` (``accepted_unsigned``: the
+few ids accepted unsigned).
+
 ``bench/codec.py`` measures the pack/parse cost per frame.
 """
 
@@ -22,7 +28,7 @@ from collections.abc import Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID
+from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID, signing
 from qfsitl.mavlink.lean import parse_frames
 
 MAVLinkMessage = mavlink.MAVLink_message
@@ -37,6 +43,7 @@ COUNTER_NAMES: tuple[str, ...] = (
     "unknown",
     "truncated",
     "empty",
+    *signing.COUNTERS,
 )
 
 _BAD_DATA = mavlink.MAVLink_bad_data
@@ -53,6 +60,26 @@ class MavCodec:
         self._rx = mavlink.MAVLink(None)
         self._rx.robust_parsing = True
         self.counters: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
+        self.check: signing.SignatureCheck | None = None
+
+    # --- signing -------------------------------------------------------------------------
+
+    def enable_signing(self, key: bytes, link_id: int, streams: signing.SigningStreams,
+                       timestamp: int | None = None) -> None:
+        """Sign what we send and accept only frames signed with ``key`` (``streams``: the
+        process's table of accepted streams, shared by its links)."""
+        signing.enable(self.mav.signing, key, link_id, timestamp)
+        self.check = signing.SignatureCheck(self.mav.signing, streams, self.counters)
+
+    def disable_signing(self) -> None:
+        """Send unsigned and accept unsigned frames again."""
+        signing.disable(self.mav.signing)
+        self.check = None
+
+    @property
+    def signing_on(self) -> bool:
+        """True while signing is on."""
+        return self.check is not None
 
     @property
     def sysid(self) -> int:
@@ -96,8 +123,9 @@ class MavCodec:
         if not datagram:
             c["empty"] += 1
             return []
+        check = self.check
         out = parse_frames(datagram, self._decode_pymavlink,
-                           verify_signatures=self._rx.signing.secret_key is not None)
+                           check=None if check is None else check.accept)
         c["decoded"] += len(out)
         return out
 
@@ -121,6 +149,8 @@ class MavCodec:
                         c["malformed"] += 1
                 elif isinstance(m, _UNKNOWN):
                     c["unknown"] += 1
+                elif self.check is not None and not self.check.accept(m.get_msgbuf()):
+                    pass  # refused by the signature check, which counts why
                 else:
                     out.append(m)
                     if m._msgbuf[0] == _V1_MARKER:
@@ -141,4 +171,5 @@ class MavCodec:
     def error_count(self) -> int:
         """Sum of all dropped-frame counters."""
         c = self.counters
-        return c["bad_crc"] + c["malformed"] + c["unknown"] + c["truncated"] + c["empty"]
+        return (c["bad_crc"] + c["malformed"] + c["unknown"] + c["truncated"] + c["empty"]
+                + c["unsigned"] + c["bad_signature"] + c["replayed"])

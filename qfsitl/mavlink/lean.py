@@ -14,9 +14,10 @@ and parses the wire format directly:
   timestamp handling). The sequence number and signing state are the link's own
   ``pymavlink`` ``MAVLink`` object, so lean and pymavlink frames interleave on one link;
 - :func:`parse_frames` splits a datagram and decodes the lean ids itself. Anything else —
-  another id, a signed frame, a receiver that checks signatures, a bad CRC or length,
-  MAVLink 1 — is handed to the caller's fallback (pymavlink's codec, with its counters),
-  so the lean path never decides anything pymavlink would decide differently.
+  another id, a bad CRC or length, MAVLink 1, a signed frame when the receiver does not
+  check signatures — is handed to the caller's fallback (pymavlink's codec, with its
+  counters), so the lean path never decides anything pymavlink would decide differently.
+  A receiver that checks signatures passes its check, which sees every frame either way.
 
 ``tests/test_mavlink_lean.py`` checks every frame against pymavlink both ways.
 """
@@ -165,25 +166,25 @@ class LeanMessage:
 
 
 def parse_frames(datagram: bytes, fallback: Callable[[bytes], list[Any]], *,
-                 verify_signatures: bool = False) -> list[Any]:
+                 check: Callable[[bytes], bool] | None = None) -> list[Any]:
     """Messages of one datagram: lean ids decoded here, every other frame (and anything not
     plainly valid) passed to ``fallback`` — e.g. ``MavCodec.decode`` — as its own bytes.
 
-    With ``verify_signatures`` (the receiver checks signing) everything goes to
-    ``fallback``, whose signing policy then applies to every frame.
+    ``check`` (a receiver that checks signatures: :class:`qfsitl.mavlink.signing.SignatureCheck`
+    ``.accept``) sees every lean frame whose CRC is good, signed or not, and a frame it
+    refuses is dropped (it counts why); ``fallback`` applies the same policy to its frames.
     """
-    if verify_signatures:
-        return fallback(datagram)
     out: list[Any] = []
     n = len(datagram)
     i = 0
+    signed_ok = IFLAG_SIGNED if check is not None else 0
     while i < n:
         if datagram[i] != MAGIC_V2 or n - i < HEADER_LEN + 2:
             return out + fallback(datagram[i:])
         _, plen, iflags, _, seq, sysid, compid, lo, hi = _HEADER.unpack_from(datagram, i)
         end = i + HEADER_LEN + plen + 2 + (SIGNATURE_LEN if iflags & IFLAG_SIGNED else 0)
         layout = LAYOUTS.get(lo | (hi << 16))
-        if end > n or layout is None or iflags != 0 or plen > layout.size:
+        if end > n or layout is None or iflags not in (0, signed_ok) or plen > layout.size:
             if end > n:
                 return out + fallback(datagram[i:])
             out += fallback(datagram[i:end])
@@ -193,6 +194,9 @@ def parse_frames(datagram: bytes, fallback: Callable[[bytes], list[Any]], *,
         crc = crc_mcrf4xx(datagram[i + 1:body_end] + layout.crc_extra_byte)
         if crc != _CRC.unpack_from(datagram, body_end)[0]:
             out += fallback(datagram[i:end])  # counted there as a bad CRC
+            i = end
+            continue
+        if check is not None and not check(datagram[i:end]):
             i = end
             continue
         payload = datagram[i + HEADER_LEN:body_end]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from qfsitl.mavlink.signing import load_key
 from qfsitl.runtime.telemetry import add_telemetry_args
 
 #: The offboard's ports (PX4 SITL's API link): it listens on 14540+N, the vehicle on 14580+N.
@@ -43,6 +44,7 @@ def add_offboard_args(p: argparse.ArgumentParser) -> None:
                         "companion, the stack closes attitude)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
                    help=f"control rate against a real stack (default {STACK_RATE_HZ:g} Hz)")
+    add_signing_arg(p)
     add_telemetry_args(p)
 
 
@@ -77,3 +79,26 @@ def add_gcs_arg(p: argparse.ArgumentParser) -> None:
 def gcs_args(addrs: list[tuple[str, int]]) -> list[str]:
     """The ``--gcs`` options that give a vehicle these ground stations."""
     return [a for host, port in addrs for a in ("--gcs", f"{GCS_SCHEME}:{host}:{port}")]
+
+
+def add_signing_arg(p: argparse.ArgumentParser) -> None:
+    """``--signing-key FILE``: MAVLink 2 signing on every link (``vehicle``, ``offboard``,
+    ``run``)."""
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="sign every MAVLink frame sent and accept only frames signed with "
+                        "this key: the file holds 64 hex digits (the key) or one word, a "
+                        "passphrase (key = SHA-256 of it, as MAVProxy's 'signing key "
+                        "PASSPHRASE')")
+
+
+def signing_key(args: argparse.Namespace) -> bytes | None:
+    """The key of ``--signing-key`` (None without it); a ValueError (``SigningKeyError``
+    naming the file) when it holds none, or when a real flight stack's links are meant
+    (``--stack``, ``--bridge``): those the stack signs itself."""
+    if args.signing_key is None:
+        return None
+    if getattr(args, "stack", "qfsitl") != "qfsitl" or getattr(args, "bridge", None):
+        raise ValueError("--signing-key signs qfsitl's own vehicle and offboard links; a "
+                         "flight stack signs its links itself (PX4: MAV_SIGN_CFG and "
+                         "SETUP_SIGNING, ArduPilot: SETUP_SIGNING)")
+    return load_key(args.signing_key)

@@ -190,7 +190,7 @@ class Navigator:
             self._reposition = None
         self._advance(t_s)
         seg = self._segment
-        if seg is None:  # RTL on the ground
+        if seg is None:  # RTL or hold on the ground
             return (Motion.LANDED if on_ground else Motion.DESCEND), None
         p, v, a = seg.sample(t_s)
         sp = PositionSetpoint(p, v, a, seg.psi_at(t_s))
@@ -238,6 +238,8 @@ class Navigator:
             self._notes.append(("RTL: climbing", mavlink.MAV_SEVERITY_INFO))
         else:  # AUTO.LOITER (and any other AUTO mode the commander lets fly: hold)
             self.phase = Phase.HOLD
+            if on_ground and handover is None:  # armed on the ground: stay there, motors
+                return  # idle, as PX4 waits for a takeoff (and a disarm is allowed)
             point, psi = handover or (self._pos_m, self._psi_rad)
             self._segment = Segment(point, point, t_s, self.limits(), psi, psi)
 

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from qfsitl.mavlink import signing
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.frames import quat_ned_frd_to_nwu_flu, rates_frd_to_flu
 from qfsitl.mavlink.gcs_messages import command_ack
@@ -45,6 +46,7 @@ MAX_BODY_RATE_RAD_S = 50.0  # attitude targets with faster body rates are refuse
 _ACTUATORS = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
 _ATTITUDE = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 _HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+_SETUP_SIGNING = mavlink.MAVLINK_MSG_ID_SETUP_SIGNING
 
 
 class MavlinkLink:
@@ -97,8 +99,30 @@ class MavlinkLink:
         elif mid == _ATTITUDE:
             if m.target_system in (0, self.proc.sysid):
                 self._take_attitude(m)
+        elif mid == _SETUP_SIGNING:
+            self._setup_signing(m)
         elif mid != _HEARTBEAT:
             self.serve(m, addr)
+
+    def _setup_signing(self, m: Any) -> None:
+        """SETUP_SIGNING, as PX4 and ArduPilot take it: a key (and the time stamp to start
+        from) for every link; an all-zero key with time stamp 0 turns signing off. While
+        signing is on, only a frame signed with the key in force gets this far."""
+        proc = self.proc
+        if m.target_system not in (0, proc.sysid):
+            self.ignored += 1
+            return
+        key = bytes(m.secret_key)
+        ts = int(m.initial_timestamp)
+        if len(key) != signing.KEY_LEN or not 0 <= ts <= signing.MAX_TIMESTAMP:
+            proc.refuse("SETUP_SIGNING bad value")
+            return
+        if ts == 0 and not any(key):
+            proc.set_signing(None)
+            proc.notify("MAVLink signing off")
+        else:
+            proc.set_signing(key, ts)
+            proc.notify("MAVLink signing on")
 
     def _from_future(self, stamp: int, unit_us: int) -> bool:
         """True (and refused) if ``stamp`` (in ``unit_us``) is later than the last state."""

@@ -37,6 +37,7 @@ from qfsitl.math.rotations import quat_to_euler
 from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, decode_custom_mode, mode_name
+from qfsitl.mavlink.signing import SigningStreams
 from qfsitl.mavlink.state_link import (
     MOCAP,
     MSG_HIL_STATE,
@@ -62,6 +63,7 @@ from qfsitl.runtime.progress import Progress
 LOOPBACK = "127.0.0.1"
 SPIN_S = 300e-6
 OFFBOARD_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+SIGNING_LINK_ID = 0  # the offboard's one link
 
 
 
@@ -81,6 +83,7 @@ class OffboardOptions:
     stream_before_mode_s: float = 1.2  # simulated time of setpoint streaming before OFFBOARD
     progress: bool = True
     target_system: int | None = None  # the vehicle's system id; None: the first one heard
+    signing_key: bytes | None = None  # MAVLink 2 signing (None: off)
 
 
 class OffboardApp:
@@ -94,6 +97,8 @@ class OffboardApp:
         self.side = setup.build_control_side(m, self.params)
         est = self.side.controller.estimates
         self.codec = MavCodec(DEFAULT_SYSID, OFFBOARD_COMPID)
+        if opts.signing_key is not None:
+            self.codec.enable_signing(opts.signing_key, SIGNING_LINK_ID, SigningStreams())
         self.actuators = ActuatorEncoder(self.codec.mav, est.omega_max_rad_s)
         self.attitude = AttitudeTargetEncoder(self.codec.mav, est.u1_max_n)
         self.target_system = opts.target_system  # learnt in _connect when not given

@@ -11,7 +11,7 @@ from qfsitl.apps.offboard.companion import CompanionOptions, StackCompanion
 from qfsitl.mission import Mission, MissionError, load_mission
 from qfsitl.runtime import placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT
-from qfsitl.runtime.options import STACK_RATE_HZ, add_offboard_args
+from qfsitl.runtime.options import STACK_RATE_HZ, add_offboard_args, signing_key
 from qfsitl.runtime.telemetry import open_telemetry
 
 
@@ -48,6 +48,7 @@ def run_offboard(args: argparse.Namespace) -> int:
     """Fly; the exit status says how it went (see ``qfsitl.apps.offboard.app``)."""
     try:
         mission = load_mission(args.mission)
+        key = signing_key(args)
         if args.cpu is not None:
             placement.pin_process(args.cpu)
     except (MissionError, ValueError) as exc:
@@ -61,7 +62,7 @@ def run_offboard(args: argparse.Namespace) -> int:
                            output=args.output, check=args.check,
                            connect_timeout_s=args.connect_timeout,
                            lost_timeout_s=args.lost_timeout, progress=not args.quiet,
-                           target_system=args.sysid)
+                           target_system=args.sysid, signing_key=key)
     telemetry = open_telemetry(args, role="offboard", source="offboard")
     try:
         app = OffboardApp(opts, telemetry)
