@@ -1,7 +1,8 @@
-"""Pack and parse cost per frame of the lockstep's messages: pymavlink beside the lean path.
+"""Pack and parse cost per frame of the lockstep's messages: pymavlink beside the lean path,
+and the lean path signed (``--signing-key``) beside unsigned.
 
-Run: ``.venv/bin/python bench/codec.py [N]``. Rounds alternate between the two, so a load
-on the machine hits both alike; the ratio is the figure to read.
+Run: ``.venv/bin/python bench/codec.py [N]``. Rounds alternate between the cases, so a load
+on the machine hits all alike; the ratios are the figures to read.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.mavlink import lean
+from qfsitl.mavlink import lean, signing
 from qfsitl.mavlink.codec import MavCodec
 
 COV = [math.nan] + [0.0] * 20
@@ -48,11 +49,25 @@ def bench_one(msg: mavlink.MAVLink_message, n: int, rounds: int) -> dict[str, fl
     frame = msg.pack(mav)
     values = lean.message_values(layout, msg)
     codec = MavCodec()
+    key = bytes(32)
+    signer = mavlink.MAVLink(None, 1, 1)
+    signing.enable(signer.signing, key, 0)
+    signed_frame = msg.pack(signer)
+    checker = MavCodec()
+    checker.enable_signing(key, 0, signing.SigningStreams())
+    streams = checker.check.streams.last
+
+    def parse_signed() -> object:
+        streams.clear()  # the same frame each time: not a replay for the bench
+        return checker.decode(signed_frame)
+
     cases: dict[str, Callable[[], object]] = {
         "pack_pymavlink": lambda: msg.pack(mav),
         "pack_lean": lambda: lean.pack(mav, layout, *values),
         "parse_pymavlink": lambda: codec._decode_pymavlink(frame),
         "parse_lean": lambda: codec.decode(frame),
+        "pack_signed": lambda: lean.pack(signer, layout, *values),
+        "parse_signed": parse_signed,
     }
     samples: dict[str, list[float]] = {k: [] for k in cases}
     for _ in range(rounds):
@@ -70,10 +85,16 @@ def main(n: int) -> None:
     """Print the table."""
     print(f"{'message':<24}{'pack pymavlink':>15}{'pack lean':>11}{'ratio':>7}"
           f"{'parse pymavlink':>17}{'parse lean':>12}{'ratio':>7}   (µs per frame, medians)")
-    for name, r in bench(n).items():
+    results = bench(n)
+    for name, r in results.items():
         print(f"{name:<24}{r['pack_pymavlink']:>15.1f}{r['pack_lean']:>11.1f}"
               f"{r['pack_pymavlink'] / r['pack_lean']:>6.1f}×{r['parse_pymavlink']:>17.1f}"
               f"{r['parse_lean']:>12.1f}{r['parse_pymavlink'] / r['parse_lean']:>6.1f}×")
+    print(f"\n{'signed (lean)':<24}{'pack':>15}{'vs unsigned':>12}{'parse+check':>17}"
+          f"{'vs unsigned':>12}")
+    for name, r in results.items():
+        print(f"{name:<24}{r['pack_signed']:>15.1f}{r['pack_signed'] / r['pack_lean']:>11.1f}×"
+              f"{r['parse_signed']:>17.1f}{r['parse_signed'] / r['parse_lean']:>11.1f}×")
 
 
 if __name__ == "__main__":

@@ -41,7 +41,7 @@ PASSPHRASE = "qfsitl-test-passphrase"
 KEY = signing.passphrase_to_key(PASSPHRASE)
 WRONG_KEY = signing.passphrase_to_key("not-the-passphrase")
 FORGER_IDS = (255, M.MAV_COMP_ID_MISSIONPLANNER)  # the ground station's own ids
-OFFBOARD_IDS = (1, M.MAV_COMP_ID_ONBOARD_COMPUTER)  # the offboard's own ids
+ROUNDS = 20  # of each forgery, per port
 
 
 @pytest.fixture
@@ -105,13 +105,15 @@ def test_every_forged_command_is_refused_while_a_signed_flight_completes(tmp_pat
                 now = signing.timestamp_now()
                 sent = {"unsigned": 0, "bad_signature": 0, "replayed": 0}
                 for addr in ports.values():
-                    frames = _forgeries(t_us, now)
-                    for f in frames:
-                        forger.sendto(f, addr)
-                    sent["unsigned"] += len(frames) // 2
-                    sent["bad_signature"] += len(frames) // 2
-                # a recording: a frame the vehicle accepted, played back, and an older
-                # well-signed command of the same stream (signed before the accepted one)
+                    for r in range(ROUNDS):
+                        frames = _forgeries(t_us + r, now + r)
+                        for f in frames:
+                            forger.sendto(f, addr)
+                        sent["unsigned"] += len(frames) // 2
+                        sent["bad_signature"] += len(frames) // 2
+                        time.sleep(0.005)  # a receive buffer never overflows
+                # a recording: a frame the vehicle accepted, played back, and older
+                # well-signed commands of the same stream (signed before the accepted one)
                 rec = _link(FORGER_IDS, KEY, now + 1000, link_id=9)
                 older = _link(FORGER_IDS, KEY, now + 500, link_id=9)
                 accepted = M.MAVLink_param_request_read_message(1, 1, b"MAV_SYS_ID",
@@ -121,9 +123,10 @@ def test_every_forged_command_is_refused_while_a_signed_flight_completes(tmp_pat
                 reply = M.MAVLink(None).parse_buffer(forger.recv(65535))
                 assert [m.get_type() for m in reply] == ["PARAM_VALUE"]  # the key works
                 for addr in ports.values():
-                    forger.sendto(accepted, addr)
-                    forger.sendto(_land().pack(older), addr)
-                    sent["replayed"] += 2
+                    for _ in range(ROUNDS):
+                        forger.sendto(accepted, addr)
+                        forger.sendto(_land().pack(older), addr)  # older, each one newer
+                        sent["replayed"] += 2
                 time.sleep(1.0)
                 hb = gcs.wait_for("HEARTBEAT", timeout_s=5.0)
                 assert offb.poll() is None, "the flight ended before the checks"

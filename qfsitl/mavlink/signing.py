@@ -39,6 +39,7 @@ import string
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -110,8 +111,7 @@ class SigningStreams:
     last: dict[tuple[int, int, int], int] = field(default_factory=dict)
 
 
-@dataclass(frozen=True)
-class SignedFrame:
+class SignedFrame(NamedTuple):
     """The signing facts of one frame (the bytes it is checked on are the caller's)."""
 
     msgid: int
