@@ -12,7 +12,9 @@ Modules (one job each):
 - ``gcs_messages``: ``VehicleSnapshot`` and the builders of the outgoing messages;
 - ``param_codec``: parameter values on the wire (PX4 bytewise / ArduPilot cast);
 - ``px4_modes``, ``ardupilot_modes``: the stacks' flight-mode encodings;
-- ``routing``: is an incoming message addressed to us.
+- ``routing``: is an incoming message addressed to us;
+- ``lean``: the per-period messages packed and parsed without pymavlink's objects;
+- ``signing``: MAVLink 2 signing keys, time stamps and the check of received frames.
 
 The vehicle's services that speak it (commander, parameters, missions, streams) live with
 its flight stack in ``sim_vehicle.flightstack``.
