@@ -168,6 +168,15 @@ def test_the_process_exits_2_with_one_line_for_an_empty_file(tmp_path):
                                              "recording"]
 
 
+def test_a_recording_that_cannot_be_written_is_one_line_and_exit_2(tmp_path):
+    out = tmp_path / "no-such-dir" / "run.mcap"
+    r = subprocess.run(qfsitl("record", "--out", str(out), "--duration", "1"),
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip().splitlines() == [
+        f"error: {out}: cannot write the recording (No such file or directory)"]
+
+
 # --- every prefix of a recording reads (in process, no flight) ------------------------------
 
 

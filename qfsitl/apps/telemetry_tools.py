@@ -10,6 +10,7 @@ import argparse
 import sys
 from typing import Any
 
+from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT
 from qfsitl.telemetry import monitor, recorder, router
 
 COMMANDS = ("record", "monitor", "router")
@@ -26,7 +27,7 @@ def register(subparsers: Any) -> None:
         description="Record qfsitl/** telemetry to an MCAP file until Ctrl-C or SIGTERM.",
     )
     recorder.add_record_args(p)
-    p.set_defaults(func=recorder.cmd_record)
+    p.set_defaults(func=run_record)
 
     p = subparsers.add_parser(
         "monitor",
@@ -43,6 +44,17 @@ def register(subparsers: Any) -> None:
     )
     router.add_router_args(p)
     p.set_defaults(func=router.cmd_router)
+
+
+def run_record(args: argparse.Namespace) -> int:
+    """``qfsitl record``; a file or CSV directory it cannot write is one line and exit 2."""
+    try:
+        return recorder.cmd_record(args)
+    except OSError as exc:
+        where = exc.filename if exc.filename is not None else args.out
+        print(f"error: {where}: cannot write the recording ({exc.strerror or exc})",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
 
 
 def build_parser() -> argparse.ArgumentParser:
