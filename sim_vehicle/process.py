@@ -10,7 +10,12 @@ its ack has gone out; a new MAV_SYS_ID then takes effect on every link.
 
 Clocks: ``lockstep`` (the default of ``qfsitl run``): while an offboard answers, simulated
 time advances one control period per answer; when answers stop for ``lockstep_timeout_s``
-of wall time the vehicle runs on in real time (and fails safe), until answers resume.
+of wall time the vehicle runs on in real time (and fails safe), until answers resume. An
+answer that has not come within ``lockstep_resend_s`` (wall time) is asked for again: one
+datagram holding the previous period's truth, the estimate and the truth, each frame packed
+anew (a new sequence number: with signing a byte-identical copy would be a replay), every
+``lockstep_resend_s`` until answered, so a lost estimate, truth or answer costs a resend,
+not the lockstep (``lockstep_resends``).
 Real time (no lockstep): wall-clock paced at ``speed`` × real time, the last command held.
 
 Before the first arming an airborne start pose is held (the vehicle waits "on the rail" at
@@ -24,6 +29,10 @@ errors_count1 = refused commands). If the physics ever produces a non-finite sta
 flight stack disarms, puts the vehicle back at its start pose and reports EMERGENCY (system
 status) until a forced arm clears it. On exit it prints every counter as one JSON line:
 ``qfsitl vehicle N counters: {...}``.
+
+Impaired links (``link_impairment``, ``qfsitl.mavlink.impairment``): what every link sends
+is dropped, delayed, duplicated or reordered as configured; the waits wake when a delayed
+datagram is due and send it; what was done is counted (``impairment`` in the counters).
 """
 
 from __future__ import annotations
@@ -35,7 +44,7 @@ import select
 import signal
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -43,6 +52,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from qfsitl.math.rotations import euler_to_quat, quat_to_euler, specific_force_body
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mavlink.gcs_messages import GcsMessageBuilder, VehicleSnapshot, statustext
+from qfsitl.mavlink.impairment import ImpairmentConfig
 from qfsitl.mavlink.state_link import StateSample
 from sim_vehicle.flightstack.commander import FlightEvent
 from sim_vehicle.flightstack.stack import OnboardFlightStack
@@ -72,10 +82,12 @@ class VehicleOptions:
     home: Home = DEFAULT_HOME
     lockstep: bool = False
     lockstep_timeout_s: float = 0.5  # wall time without an answer before running on
+    lockstep_resend_s: float = 0.002  # wall time without an answer before asking again (0: never)
     speed: float = 1.0  # real-time factor when not in lockstep
     duration_s: float | None = None  # stop after this much simulated time (None: run on)
     hil_sensor: bool = False  # also send HIL_SENSOR every period on the offboard link
     gcs_addrs: tuple[tuple[str, int], ...] = ()  # ground stations (none: 127.0.0.1:peer+N)
+    link_impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)  # egress
 
     def port(self, base: int) -> int:
         """A port with the instance offset."""
@@ -110,7 +122,10 @@ class VehicleProcess:
         self._socks = [link.sock for link in self.links]
         self._link_of = {link.sock: link for link in self.links}
         self.counters = {"periods": 0, "refused_commands": 0, "lockstep_timeouts": 0,
-                         "emergencies": 0}
+                         "emergencies": 0, "lockstep_resends": 0, "stale_commands": 0}
+        self._egress = [link.endpoint.egress for link in self.links if link.endpoint.egress]
+        if self._egress:  # impaired: every wait also sends what is due (else as always)
+            self._poll = self._poll_impaired  # type: ignore[method-assign]
         self._peer_alive = False
         self._held = self._start[0][2] > 0.0  # waiting "on the rail" until first armed
         self._last_refusal_note = -math.inf
@@ -184,6 +199,13 @@ class VehicleProcess:
         for sock in ready:
             self._link_of[sock].receive()
 
+    def _poll_impaired(self, timeout_s: float) -> None:
+        """``_poll``, waking when a delayed datagram is due; sends what is due."""
+        next_due = min(sender.flush() for sender in self._egress)
+        VehicleProcess._poll(self, max(min(timeout_s, next_due - time.monotonic()), 0.0))
+        for sender in self._egress:
+            sender.flush()
+
     def _answered(self, t_us: int) -> bool:
         return self.flight.pilot.external.answered_us >= t_us
 
@@ -238,6 +260,8 @@ class VehicleProcess:
         deadline = wall0
         publish = self.telemetry.publish
         isfinite = math.isfinite
+        resend_s = opts.lockstep_resend_s if opts.lockstep_resend_s > 0.0 else math.inf
+        period: offboard.PeriodState | None = None  # what went out this period, the last
         gc.freeze()  # what exists now (numba, scipy, zenoh…) leaves the collector's scans
         while not self._stop:
             t = self.t_s = self._k * dt
@@ -252,14 +276,15 @@ class VehicleProcess:
                 y = veh.y
             meas = veh.measure_truth(y) if self._held else veh.measure(y)
             t_us = self.sent_us = round(t * 1e6)
-            link.send_estimate(t, StateSample(meas.pos_m, meas.vel_m_s,
-                                              euler_to_quat(*meas.euler_rad),
-                                              meas.omega_body_rad_s))
+            est = StateSample(meas.pos_m, meas.vel_m_s, euler_to_quat(*meas.euler_rad),
+                              meas.omega_body_rad_s)
+            link.send_estimate(t, est)
             # (2) the truth and the bookkeeping, while the offboard computes
             q = (y[6], y[7], y[8], y[9])
             truth = StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q, (y[10], y[11], y[12]))
-            link.send_truth(t, truth, specific_force_body(q, veh.accel_m_s2,
-                                                          veh.params.gravity_m_s2))
+            force = specific_force_body(q, veh.accel_m_s2, veh.params.gravity_m_s2)
+            link.send_truth(t, truth, force)
+            previous, period = period, (t, est, truth, force)  # for a resend
             if opts.hil_sensor:
                 link.send(self.build([mavlink.MAVLINK_MSG_ID_HIL_SENSOR]))
             events = flight.update(t, veh.on_ground)
@@ -285,15 +310,22 @@ class VehicleProcess:
                 self.gcs.send_streams(now - wall0)
             # (3) the answer (lockstep) or the next wall-clock period
             if opts.lockstep and self._peer_alive:
-                limit = time.monotonic() + opts.lockstep_timeout_s
+                now = time.monotonic()
+                limit = now + opts.lockstep_timeout_s
+                resend_at = now + resend_s
                 self._spin(t_us)
                 while not self._answered(t_us) and not self._stop:
-                    left = limit - time.monotonic()
+                    now = time.monotonic()
+                    left = limit - now
                     if left <= 0.0:
                         self._peer_alive = False
                         self.counters["lockstep_timeouts"] += 1
                         break
-                    self._poll(left)
+                    if now >= resend_at:  # estimate, truth or answer lost: ask again
+                        link.resend(previous, period)
+                        self.counters["lockstep_resends"] += 1
+                        resend_at = now + resend_s
+                    self._poll(min(left, resend_at - now))
                 deadline = time.monotonic()
             else:
                 deadline += period_wall
@@ -324,6 +356,9 @@ class VehicleProcess:
         report["handler_errors"] = self.offboard.handler_errors + self.gcs.handler_errors
         report["offboard_link"] = self.offboard.counters()
         report["gcs_link"] = self.gcs.counters()
+        if self._egress:
+            report["impairment"] = {link.name: link.endpoint.egress.counters()
+                                    for link in self.links if link.endpoint.egress}
         return report
 
     def close(self) -> None:

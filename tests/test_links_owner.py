@@ -134,5 +134,36 @@ def test_a_future_or_forged_time_stamp_releases_nothing(proc, kind: str) -> None
     assert proc.counters["refused_commands"] == refused
     link.dispatch(_decoded(msg(8000)), OWNER)  # the answer to the state sent
     assert proc._answered(8000)
+    assert proc.counters["stale_commands"] == 0
     link.dispatch(_decoded(msg(4000)), OWNER)  # a late duplicate does not take it back
     assert proc._answered(8000)
+    assert proc.counters["refused_commands"] == refused
+
+
+@pytest.mark.parametrize("kind", ["actuators", "attitude"])
+def test_a_command_older_than_the_one_in_force_is_stale_a_copy_changes_nothing(
+        proc, kind: str) -> None:
+    """Duplicated, reordered or delayed on the way, a late copy of answer k must not replace
+    answer k + 1: dropped and counted. A copy of the command in force changes nothing."""
+    link, ext = proc.offboard, proc.flight.pilot.external
+    if kind == "actuators":
+        def msg(t_us: int, level: float):
+            return _actuators(t_us, level)
+        def level() -> float:
+            return ext.omega_rad_s[0]
+    else:
+        def msg(t_us: int, level: float):
+            return _attitude(t_us // 1000, level)
+        def level() -> float:
+            return ext.u1_n
+    link.dispatch(_decoded(msg(4000, 0.3)), OWNER)  # answer to an earlier state, in force
+    in_force = level()
+    link.dispatch(_decoded(msg(8000, 0.6)), OWNER)  # the answer to the state sent
+    assert proc._answered(8000) and level() != in_force
+    in_force, commands = level(), link.commands
+    link.dispatch(_decoded(msg(4000, 0.9)), OWNER)  # older than the one in force: stale
+    assert level() == in_force and proc.counters["stale_commands"] == 1
+    link.dispatch(_decoded(msg(8000, 0.9)), OWNER)  # the same stamp again: changes nothing
+    assert level() == in_force and proc.counters["stale_commands"] == 1
+    assert link.commands == commands  # neither was taken
+    assert proc.counters["refused_commands"] == 0  # nor refused: not bad input, only late

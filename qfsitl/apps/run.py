@@ -24,7 +24,14 @@ from pathlib import Path
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime import flightstacks, placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_VEHICLE_LOST
-from qfsitl.runtime.options import add_gcs_arg, add_offboard_args, gcs_args
+from qfsitl.runtime.options import (
+    add_gcs_arg,
+    add_link_impairment_args,
+    add_offboard_args,
+    gcs_args,
+    link_impairment,
+    link_impairment_args,
+)
 from qfsitl.runtime.telemetry import vehicle_name
 
 READY_TIMEOUT_S = 60.0
@@ -42,6 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="lockstep: let the OS place vehicle and offboard (default: a core "
                         "each, see qfsitl.runtime.placement)")
     add_gcs_arg(p)
+    add_link_impairment_args(p)
     p.add_argument("--vehicle-arg", action="append", default=[], metavar="ARG",
                    help="extra argument for qfsitl vehicle (repeatable), "
                         "e.g. --vehicle-arg=--hil-sensor")
@@ -101,8 +109,8 @@ def vehicle_command(args: argparse.Namespace) -> list[str]:
     cmd += ["--offboard-port", str(args.vehicle_port), "--offboard-peer-port", str(args.port),
             *_sysid_args(args)]
     cmd += ["--speed", str(args.speed)] if args.realtime else ["--lockstep"]
-    return (cmd + gcs_args(args.gcs) + _cpu_args(args, 0) + _telemetry_args(args)
-            + list(args.vehicle_arg))
+    return (cmd + gcs_args(args.gcs) + link_impairment_args(args) + _cpu_args(args, 0)
+            + _telemetry_args(args) + list(args.vehicle_arg))
 
 
 def offboard_command(args: argparse.Namespace) -> list[str]:
@@ -123,7 +131,8 @@ def offboard_command(args: argparse.Namespace) -> list[str]:
     if args.stack != "qfsitl":
         cmd += ["--stack", args.stack] + (["--rate", str(args.rate)] if args.rate else [])
         return cmd + _telemetry_args(args)
-    return cmd + _cpu_args(args, 1) + _telemetry_args(args)
+    lockstep = [] if args.realtime else ["--lockstep"]
+    return cmd + lockstep + link_impairment_args(args) + _cpu_args(args, 1) + _telemetry_args(args)
 
 
 def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout_s: float = 5.0, *,
@@ -186,9 +195,10 @@ def _start_stack(args: argparse.Namespace, out_dir: Path) -> subprocess.Popen:
 def run_both(args: argparse.Namespace) -> int:
     """Start both (and the flight stack of ``--stack``), wait for the offboard, stop them
     all; the offboard's exit status."""
-    try:  # a bad mission stops before anything starts, with the file:line:field message
+    try:  # a bad mission or option stops before anything starts, with a one-line message
         load_mission(args.mission)
-    except MissionError as exc:
+        link_impairment(args)
+    except (MissionError, ValueError) as exc:
         print(f"error: {exc}")
         return EXIT_BAD_INPUT
     stack: subprocess.Popen | None = None

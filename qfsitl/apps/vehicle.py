@@ -16,7 +16,7 @@ from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime import placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK
-from qfsitl.runtime.options import add_gcs_arg
+from qfsitl.runtime.options import add_gcs_arg, add_link_impairment_args, link_impairment
 from qfsitl.runtime.telemetry import add_telemetry_args, open_telemetry
 from sim_vehicle.bridge import ardupilot_json, px4_hil
 from sim_vehicle.bridge.environment import Environment
@@ -46,6 +46,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="advance simulated time only when the offboard answers")
     p.add_argument("--lockstep-timeout", type=float, default=0.5, metavar="S",
                    help="wall seconds without an answer before running on in real time")
+    p.add_argument("--lockstep-resend-ms", type=float,
+                   default=VehicleOptions.lockstep_resend_s * 1e3, metavar="MS",
+                   help="lockstep: wall milliseconds without an answer before the state is "
+                        "sent again, then as often (0: never; default %(default)s)")
     p.add_argument("--speed", type=float, default=1.0,
                    help="real-time factor when not in lockstep (default 1)")
     p.add_argument("--rate", type=float, default=None, help="control rate, Hz (default 250)")
@@ -60,6 +64,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="ground-station link: send-to port without --gcs, the same for every "
                         "instance (default %(default)s)")
     add_gcs_arg(p)
+    add_link_impairment_args(p)
     p.add_argument("--home", nargs=3, type=float, metavar=("LAT", "LON", "ALT"),
                    default=(DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg, DEFAULT_HOME.alt_amsl_m),
                    help="home position: degrees, degrees, m AMSL (default PX4's Zurich)")
@@ -88,6 +93,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_vehicle)
 
 
+def _resend_s(args: argparse.Namespace) -> float:
+    """``--lockstep-resend-ms`` in s: finite, >= 0 and below ``--lockstep-timeout``."""
+    ms = args.lockstep_resend_ms
+    if not (math.isfinite(ms) and 0.0 <= ms * 1e-3 < args.lockstep_timeout):
+        raise ValueError(f"--lockstep-resend-ms {ms}: must be >= 0 and below "
+                         f"--lockstep-timeout ({args.lockstep_timeout} s)")
+    return ms * 1e-3
+
+
 def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, VehicleSetup]:
     """Process options and the vehicle's setup (a mission supplies the defaults)."""
     opts = VehicleOptions(
@@ -96,6 +110,7 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, Vehicle
         gcs_peer_port=args.gcs_peer_port, home=Home(*args.home), lockstep=args.lockstep,
         lockstep_timeout_s=args.lockstep_timeout, speed=args.speed, duration_s=args.duration,
         hil_sensor=args.hil_sensor, gcs_addrs=tuple(args.gcs),
+        lockstep_resend_s=_resend_s(args), link_impairment=link_impairment(args),
     )
     setup = VehicleSetup.from_mission(load_mission(args.mission)) if args.mission else \
         VehicleSetup()

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import fields
 
+from qfsitl.mavlink.impairment import PROBABILITIES, ImpairmentConfig, ImpairmentError
 from qfsitl.runtime.telemetry import add_telemetry_args
 
 #: The offboard's ports (PX4 SITL's API link): it listens on 14540+N, the vehicle on 14580+N.
@@ -77,3 +79,53 @@ def add_gcs_arg(p: argparse.ArgumentParser) -> None:
 def gcs_args(addrs: list[tuple[str, int]]) -> list[str]:
     """The ``--gcs`` options that give a vehicle these ground stations."""
     return [a for host, port in addrs for a in ("--gcs", f"{GCS_SCHEME}:{host}:{port}")]
+
+
+#: what each impairment option means (the option is ``--link-`` + the field, dashed)
+_IMPAIRMENT_HELP = {
+    "loss": "drop each datagram sent with probability P",
+    "delay_ms": "delay each datagram sent by MS milliseconds",
+    "jitter_ms": "vary the delay uniformly within +-MS milliseconds (clipped at 0)",
+    "duplicate": "send each datagram twice with probability P (the copy's own delay)",
+    "reorder": "hold a datagram back behind the next one with probability P",
+    "seed": "the seed of every impairment decision",
+}
+
+
+def _impairment_option(name: str) -> str:
+    return "--link-" + name.replace("_", "-")
+
+
+def add_link_impairment_args(p: argparse.ArgumentParser) -> None:
+    """``--link-loss P``, ``--link-delay-ms MS``, ``--link-jitter-ms MS``, ``--link-duplicate
+    P``, ``--link-reorder P``, ``--link-seed N``: what this process does to every datagram it
+    sends (egress; ``qfsitl.mavlink.impairment``). Defaults: nothing."""
+    g = p.add_argument_group("impaired links", "what this process does to each UDP datagram "
+                             "it sends (give both processes the options to impair both "
+                             "directions; qfsitl run gives them to both)")
+    default = ImpairmentConfig()
+    for f in fields(ImpairmentConfig):
+        is_p = f.name in PROBABILITIES
+        g.add_argument(_impairment_option(f.name), dest=f"link_{f.name}",
+                       type=int if f.name == "seed" else float, default=getattr(default, f.name),
+                       metavar="N" if f.name == "seed" else ("P" if is_p else "MS"),
+                       help=f"{_IMPAIRMENT_HELP[f.name]} (default %(default)s)")
+
+
+def link_impairment(args: argparse.Namespace) -> ImpairmentConfig:
+    """The impairment the options ask for; a ``ValueError`` naming the option if a value is
+    out of range (a probability outside 0..1, a negative or non-finite duration)."""
+    try:
+        return ImpairmentConfig(**{f.name: getattr(args, f"link_{f.name}")
+                                   for f in fields(ImpairmentConfig)})
+    except ImpairmentError as exc:
+        raise ValueError(f"{_impairment_option(exc.field)} {exc.value}: {exc.reason}") from None
+
+
+def link_impairment_args(args: argparse.Namespace) -> list[str]:
+    """The options that give another process the same impairment (none when unimpaired)."""
+    config = link_impairment(args)
+    if not config.active:
+        return []
+    return [a for f in fields(ImpairmentConfig)
+            for a in (_impairment_option(f.name), str(getattr(config, f.name)))]

@@ -72,6 +72,7 @@ class ExternalCommand:
     omega_ref_body_rad_s: Vec3 = (0.0, 0.0, 0.0)
     u1_n: float = 0.0
     answered_us: int = -1  # time stamp of the state it answers
+    stamp_us: int = -1  # its own time stamp [µs]: an older command is stale
 
 
 class Pilot:

@@ -10,7 +10,11 @@ announced on every link (STATUSTEXT) and in telemetry.
 Lockstep: a command releases the period only if it answers the state sent last (its time
 stamp equals that state's; SET_ATTITUDE_TARGET's ``time_boot_ms`` to the millisecond). A
 stamp later than the last state sent cannot be an answer: the command is refused and counted.
-An earlier one (a late answer) is taken as the command in force but releases nothing.
+An earlier one (a late answer) is taken as the command in force but releases nothing, unless
+it is older than the command in force (a late copy that a newer answer overtook: duplicated,
+reordered or delayed on the way): that one is dropped and counted (``stale_commands``). A
+copy of the command in force (an equal stamp: a duplicate, or an answer sent again) changes
+nothing.
 """
 
 from __future__ import annotations
@@ -55,7 +59,8 @@ class MavlinkLink:
     def __init__(self, proc: VehicleProcess, listen_port: int, peer: Address) -> None:
         self.proc = proc
         self.codec = MavCodec(proc.sysid)
-        self.endpoint = UdpEndpoint(listen_port, peer)
+        self.endpoint = UdpEndpoint(listen_port, peer, proc.opts.link_impairment,
+                                    stream=f"vehicle.{self.name}")
         self.ignored = 0
         self.commands = 0
         self.handler_errors = 0
@@ -100,24 +105,33 @@ class MavlinkLink:
         elif mid != _HEARTBEAT:
             self.serve(m, addr)
 
-    def _from_future(self, stamp: int, unit_us: int) -> bool:
-        """True (and refused) if ``stamp`` (in ``unit_us``) is later than the last state."""
-        if stamp > self.proc.sent_us // unit_us:
-            self.proc.refuse("future time stamp")
+    def _stale(self, stamp: int, unit_us: int) -> bool:
+        """True if a command stamped ``stamp`` (in ``unit_us``) is not to be taken: later than
+        the last state (refused), older than the command in force (dropped, counted) or a
+        copy of it (equal stamp: nothing to change)."""
+        proc = self.proc
+        if stamp > proc.sent_us // unit_us:
+            proc.refuse("future time stamp")
             return True
-        return False
+        in_force_us = proc.flight.pilot.external.stamp_us
+        stamp_us = stamp * unit_us
+        if stamp_us < in_force_us:
+            proc.counters["stale_commands"] += 1
+        return stamp_us <= in_force_us
 
     def _accepted(self, stamp: int, unit_us: int) -> None:
         """A command in force; it releases the lockstep period if it answers the last state."""
         proc = self.proc
         sent_us = proc.sent_us
+        ext = proc.flight.pilot.external
+        ext.stamp_us = stamp * unit_us
         if stamp == sent_us // unit_us:
-            proc.flight.pilot.external.answered_us = sent_us
+            ext.answered_us = sent_us
         self.commands += 1
         proc.flight.commander.note_setpoint(proc.t_s)
 
     def _take_actuators(self, m: Any) -> None:
-        if self._from_future(m.time_usec, 1):
+        if self._stale(m.time_usec, 1):
             return
         c = m.controls
         lo, hi = ACTUATOR_RANGE
@@ -134,7 +148,7 @@ class MavlinkLink:
         self._accepted(m.time_usec, 1)
 
     def _take_attitude(self, m: Any) -> None:
-        if self._from_future(m.time_boot_ms, 1000):
+        if self._stale(m.time_boot_ms, 1000):
             return
         ext = self.proc.flight.pilot.external
         mask = m.type_mask

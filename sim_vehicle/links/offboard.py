@@ -2,7 +2,8 @@
 
 Listens on 127.0.0.1:14580+N, sends to 14540+N (PX4 SITL's ports). Out every control period:
 the estimate (ODOMETRY, what the controller sees; the lockstep's critical path), then the
-truth (HIL_STATE_QUATERNION + ODOMETRY MOCAP), layouts in ``qfsitl.mavlink.state_link``. In:
+truth (HIL_STATE_QUATERNION + ODOMETRY MOCAP), layouts in ``qfsitl.mavlink.state_link``;
+when the lockstep's answer is late, one datagram asking for it again (``resend``). In:
 HIL_ACTUATOR_CONTROLS (rotor speeds, ``controls[i] = Ω_i/Ω_max``) or SET_ATTITUDE_TARGET
 (closed on board), and services. A command that is NaN, infinite or out of range is refused
 and counted; the last good one holds.
@@ -28,6 +29,9 @@ from sim_vehicle.links.udp import LOOPBACK
 
 if TYPE_CHECKING:
     from sim_vehicle.process import VehicleProcess
+
+#: what went out in one period: (t [s], estimate, truth, specific force FLU [m/s²])
+PeriodState = tuple[float, StateSample, StateSample, tuple[float, float, float]]
 
 LISTEN_PORT = 14580
 PEER_PORT = 14540
@@ -56,6 +60,17 @@ class OffboardLink(MavlinkLink):
                    ) -> None:
         """Datagram 2: the true state, for logs and metrics."""
         self.endpoint.send(self.encoder.encode_truth(t_s, truth, specific_force_flu_m_s2))
+
+    def resend(self, previous: PeriodState | None, current: PeriodState) -> None:
+        """The lockstep's answer is late: one datagram holding the previous period's truth
+        (its row may be what the offboard waits for), the estimate and the truth, every frame
+        packed anew (new sequence numbers: a byte-identical copy would be a signed replay)."""
+        enc = self.encoder
+        t, est, truth, force = current
+        data = enc.encode_estimate(t, est) + enc.encode_truth(t, truth, force)
+        if previous is not None:
+            data = enc.encode_truth(previous[0], previous[2], previous[3]) + data
+        self.endpoint.send(data)
 
     # --- in ------------------------------------------------------------------------------
 

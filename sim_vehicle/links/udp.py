@@ -1,9 +1,17 @@
-"""A UDP endpoint on loopback: bind, send to the peer, read every waiting datagram."""
+"""A UDP endpoint on loopback: bind, send to the peer, read every waiting datagram.
+
+With an active ``ImpairmentConfig`` every datagram sent goes through an
+``qfsitl.mavlink.egress.ImpairedSender`` (``egress``; the owner's waits flush it); without
+one (``egress`` None) it is sent directly, as always.
+"""
 
 from __future__ import annotations
 
 import socket
 from collections.abc import Iterator
+
+from qfsitl.mavlink.egress import ImpairedSender
+from qfsitl.mavlink.impairment import ImpairmentConfig
 
 LOOPBACK = "127.0.0.1"
 
@@ -11,13 +19,17 @@ LOOPBACK = "127.0.0.1"
 class UdpEndpoint:
     """Bound to ``127.0.0.1:listen_port``, sending to ``peer`` (non-blocking reads)."""
 
-    def __init__(self, listen_port: int, peer: tuple[str, int]) -> None:
+    def __init__(self, listen_port: int, peer: tuple[str, int],
+                 impairment: ImpairmentConfig | None = None, stream: str = "") -> None:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         s.bind((LOOPBACK, listen_port))
         s.setblocking(False)
         self.sock = s
         self.peer = peer
+        self.egress: ImpairedSender | None = None
+        if impairment is not None and impairment.active:  # else send_to stays the plain one
+            self.send_to, self.egress = ImpairedSender.for_socket(s, impairment, stream)
 
     def send(self, data: bytes) -> None:
         """One datagram to the peer (a full buffer or a closed peer drops it)."""

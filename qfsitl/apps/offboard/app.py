@@ -14,6 +14,15 @@ OFFBOARD (or is disarmed) mid-mission — a ground station switched its mode, or
 took over — the offboard says so, stops commanding it (whoever took over keeps it), writes
 the partial results (``complete`` false, the check "not checked") and exits EXIT_MODE_LOST.
 The vehicle heartbeats on every state change, so this is noticed within a period.
+
+Lossy links (``lockstep``: the vehicle runs in lockstep and resends a state whose answer is
+late, see ``sim_vehicle.process``): an estimate of the period answered last is answered
+again with the same command, packed anew (the controller runs once per period); while the
+truth of the period before is missing the answer to an estimate is withheld, so that the
+vehicle's resend, which carries that truth, fills the log: every period gets its row and a
+lossy flight's files equal a clean one's. Without ``lockstep`` a lost truth is a missing row.
+``link_impairment`` impairs what this process sends (``qfsitl.mavlink.impairment``; counted
+in ``metrics.json``).
 """
 
 from __future__ import annotations
@@ -23,7 +32,7 @@ import select
 import signal
 import socket
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +45,8 @@ from qfsitl.control.controller import ControlOutput
 from qfsitl.math.rotations import quat_to_euler
 from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.egress import ImpairedSender
+from qfsitl.mavlink.impairment import ImpairmentConfig
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, decode_custom_mode, mode_name
 from qfsitl.mavlink.state_link import (
     MOCAP,
@@ -81,6 +92,8 @@ class OffboardOptions:
     stream_before_mode_s: float = 1.2  # simulated time of setpoint streaming before OFFBOARD
     progress: bool = True
     target_system: int | None = None  # the vehicle's system id; None: the first one heard
+    lockstep: bool = False  # the vehicle runs in lockstep (and resends late states)
+    link_impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)  # egress
 
 
 class OffboardApp:
@@ -101,6 +114,12 @@ class OffboardApp:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind((LOOPBACK, opts.listen_port + opts.instance))
         self.vehicle_addr = (LOOPBACK, opts.vehicle_port + opts.instance)
+        self._sendto, self.egress = ImpairedSender.for_socket(self.sock, opts.link_impairment,
+                                                              "offboard")
+        if self.egress is not None:  # impaired: every wait also sends what is due
+            self._recv = self._recv_impaired  # type: ignore[method-assign]
+        self.withheld_answers = 0  # lockstep: answers held back until a truth came
+        self.repeated_answers = 0  # estimates answered again (the vehicle's resends)
         self.rows: list[tuple[float, ...]] = []
         self.acks: dict[int, int] = {}
         self.statustexts: list[str] = []
@@ -120,7 +139,7 @@ class OffboardApp:
         self._stop = True
 
     def _send(self, msg: Any) -> None:
-        self.sock.sendto(self.codec.pack(msg), self.vehicle_addr)
+        self._sendto(self.codec.pack(msg), self.vehicle_addr)
 
     def _command(self, command: int, *params: float) -> None:
         p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
@@ -148,6 +167,13 @@ class OffboardApp:
             return []
         return self._accept(data, addr)
 
+    def _recv_impaired(self, timeout_s: float) -> list[Any]:
+        """``_recv``, waking when a delayed datagram is due; sends what is due."""
+        next_due = self.egress.flush()
+        msgs = OffboardApp._recv(self, max(min(timeout_s, next_due - time.monotonic()), 0.0))
+        self.egress.flush()
+        return msgs
+
     def _accept(self, data: bytes, addr: tuple[str, int]) -> list[Any]:
         """The messages of one datagram from the vehicle's port; anyone else's are dropped
         unread and counted (a forged state must not steer, or end, the flight)."""
@@ -160,13 +186,13 @@ class OffboardApp:
         """One datagram as the flight takes it (the steps of ``_fly``): accept, classify,
         note, control period ``k`` on an estimate and answer it, decode a truth."""
         msgs = self._accept(data, addr)
-        est, truth, other = self._classify(msgs)
+        est, truths, other = self._classify(msgs)
         if other:
             self._note(msgs)
         if est is not None:
             out, _, _ = self._control(k, est)
             self._answer(est.time_usec, out, armed=True)
-        if truth is not None:
+        for truth in truths:
             quat_to_euler(state_from_odometry(truth).quat_wxyz)
 
     def _note(self, msgs: list[Any]) -> None:
@@ -185,30 +211,32 @@ class OffboardApp:
 
     # --- state handling ------------------------------------------------------------------
 
-    def _classify(self, msgs: list[Any]) -> tuple[Any, Any, bool]:
-        """(estimate ODOMETRY or None, truth ODOMETRY or None, any other message?). A state
+    def _classify(self, msgs: list[Any]) -> tuple[Any, list[Any], bool]:
+        """(estimate ODOMETRY or None, truth ODOMETRYs in order, any other message?). A state
         with a NaN, an infinity or no unit quaternion is dropped and counted: it cannot be
-        flown on, and it would poison the controller's integrators."""
-        est = truth = None
+        flown on, and it would poison the controller's integrators. A resend holds two truths
+        (the period before and the estimate's)."""
+        est = None
+        truths = []
         other = False
         for m in msgs:
             if m.get_msgId() == MSG_ODOMETRY:
                 if not odometry_usable(m):
                     self.unusable_states += 1
                 elif m.estimator_type == MOCAP:
-                    truth = m
+                    truths.append(m)
                 else:
                     est = m
             elif m.get_msgId() != MSG_HIL_STATE:
                 other = True
-        return est, truth, other
+        return est, truths, other
 
     def _answer(self, t_us: int, out: ControlOutput, armed: bool) -> None:
         if self.opts.output == "attitude":
             buf = self.attitude.encode(t_us, out.target.q_ref_wxyz, out.target.position.u1_n)
         else:
             buf = self.actuators.encode(t_us, out.omega_cmd_rad_s, armed)
-        self.sock.sendto(buf, self.vehicle_addr)
+        self._sendto(buf, self.vehicle_addr)
 
     def _control(self, k: int, est: Any) -> tuple[ControlOutput, tuple, tuple]:
         s = state_from_odometry(est)
@@ -241,10 +269,20 @@ class OffboardApp:
 
     def _preflight(self) -> list[Any] | None:
         """Stream setpoints, switch to OFFBOARD, arm. Returns the messages holding the first
-        armed state (the mission's t = 0), or None if the vehicle went quiet or we stopped."""
+        armed state (the mission's t = 0), or None if the vehicle went quiet or we stopped.
+
+        Armed is known from the ack or from a heartbeat armed in OFFBOARD; the first armed
+        state is the first estimate after the one the arm command followed (the vehicle
+        leaves its start pose the period after it armed). In lockstep the arm command goes
+        out in place of the answer to its estimate, which waits for the outcome: the vehicle
+        arms within that very period whatever is lost, and every copy of that estimate it
+        sends while the outcome is unknown (the command or its ack was lost) brings the
+        command again."""
+        arm = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
         k0 = 0
         stream_t0_us: int | None = None
         mode_sent = arm_sent = False
+        arm_t_us = -1  # the estimate the arm command followed
         last_rx = time.monotonic()
         resend = 0.0
         self.side.controller.reset()
@@ -261,48 +299,73 @@ class OffboardApp:
             if est is None:
                 continue
             t_us = est.time_usec
-            if arm_sent and self.acks.get(mavlink.MAV_CMD_COMPONENT_ARM_DISARM) == 0:
+            armed = self.acks.get(arm) == 0 or self.vehicle_flying_offboard
+            if arm_sent and armed and t_us > arm_t_us:
                 return msgs
-            # a setpoint for every state: the stream the vehicle wants before OFFBOARD
-            out, _, _ = self._control(k0, est)
-            self.side.controller.reset()
-            self._answer(t_us, out, armed=False)
+            if self.opts.lockstep and arm_sent and t_us == arm_t_us and not (
+                    armed or arm in self.acks):
+                self._command(arm, 1.0)  # asked again: the command or its ack was lost
+                continue
             if stream_t0_us is None:
                 stream_t0_us = t_us
             streamed_s = (t_us - stream_t0_us) * 1e-6
             mode_ok = self.acks.get(mavlink.MAV_CMD_DO_SET_MODE) == 0
+            arm_now = mode_sent and mode_ok and not arm_sent
+            if arm_now and self.opts.lockstep:  # in place of this answer
+                self.acks.pop(arm, None)
+                self._command(arm, 1.0)
+                arm_sent, resend, arm_t_us = True, now + 1.0, t_us
+                continue
+            # a setpoint for every state: the stream the vehicle wants before OFFBOARD
+            out, _, _ = self._control(k0, est)
+            self.side.controller.reset()
+            self._answer(t_us, out, armed=False)
             if not mode_sent and streamed_s >= self.opts.stream_before_mode_s:
                 self.acks.pop(mavlink.MAV_CMD_DO_SET_MODE, None)
                 self._set_mode(MainMode.OFFBOARD)
                 mode_sent, resend = True, now + 1.0
-            elif mode_ok and not arm_sent:
-                self.acks.pop(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, None)
-                self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-                arm_sent, resend = True, now + 1.0
+            elif arm_now:
+                self.acks.pop(arm, None)
+                self._command(arm, 1.0)
+                arm_sent, resend, arm_t_us = True, now + 1.0, t_us
             elif now > resend and (mode_sent or arm_sent):  # no (good) ack: try again
                 mode_sent = arm_sent = False
                 stream_t0_us = t_us - round(self.opts.stream_before_mode_s * 1e6)
         return None
+
+    def _log(self, pending: tuple, truth: Any) -> None:
+        """The row of the period ``pending`` (t_us, k, out, ref, ideal) with its truth."""
+        _, k, out, ref, ideal = pending
+        tr = state_from_odometry(truth)
+        y = (*tr.pos_m, *tr.vel_m_s, *tr.quat_wxyz, *tr.omega_body_rad_s, *setup.NAN4)
+        self.rows.append(setup.log_row(k * self.side.dt_s, y, quat_to_euler(tr.quat_wxyz), ref,
+                                       ideal, out))
 
     def _fly(self, first: list[Any]) -> int:
         """The mission, one answer per estimate, from the one in ``first``.
 
         The answer goes out as soon as the estimate is in (the lockstep's critical path);
         logging, telemetry and the truth datagram are handled while the vehicle computes.
+        An estimate answered already is answered again (the same command) if it is the last
+        one answered, else ignored; in lockstep one is withheld while the truth of the
+        period before is missing (the vehicle's resend brings it). A truth is logged when it
+        is the pending period's, kept when it came before its estimate.
         """
         side = self.side
         n = side.n_steps
         dt = side.dt_s
         bar = Progress(self.opts.mission.duration_s, f"offboard {self.opts.mission.name}",
                        enabled=self.opts.progress)
-        rows = self.rows
         publish = self.telemetry.publish
+        lockstep = self.opts.lockstep
         last_rx = time.monotonic()
         side.controller.reset()
         t0_us = self._classify(first)[0].time_usec
         # the mission's t = 0 on the vehicle's clock: recordings are aligned on this event
         self.telemetry.event(t0_us * 1e-6, "mission_start", self.opts.mission.name)
         pending: tuple | None = None  # (t_us, k, out, ref, ideal) waiting for its truth
+        early: Any = None  # the last truth that came before its estimate
+        last_out: ControlOutput | None = None  # the answer to k_done
         self.vehicle_flying_offboard = True  # armed in OFFBOARD (acked); heartbeats may say not
         k_done = -1
         gc.freeze()  # what exists now (numba, scipy, zenoh…) leaves the collector's scans
@@ -319,37 +382,46 @@ class OffboardApp:
                     break
                 continue
             last_rx = time.monotonic()
-            est, truth, other = self._classify(msgs)
+            est, truths, other = self._classify(msgs)
             if other:
                 self._note(msgs)
                 if not self.vehicle_flying_offboard:  # a ground station or a failsafe took over
                     status = EXIT_MODE_LOST
                     break
             msgs = None
-            if est is not None:
-                t_us = est.time_usec
-                k = round((t_us - t0_us) * 1e-6 / dt)
-                if k <= k_done:  # an estimate answered already
-                    continue
-                if k >= n:
-                    break
-                out, ref, ideal = self._control(k, est)
-                self._answer(t_us, out, armed=True)  # critical path ends here
-                k_done = k
-                pending = (t_us, k, out, ref, ideal)
-                t = t_us * 1e-6  # telemetry carries the vehicle's clock
-                side.publish(publish, t, k, ideal, out)
-                if k % 250 == 0:  # once a simulated second: progress and link health
-                    bar.update(k * dt)
-                    self.telemetry.publish_status(t, counters={"periods": k + 1},
-                                                  link={"mavlink": dict(self.codec.counters)})
-            elif truth is not None and pending is not None and truth.time_usec == pending[0]:
-                _, k, out, ref, ideal = pending
+            for truth in truths:  # a resend holds the truth before the estimate's
+                if pending is not None and truth.time_usec == pending[0]:
+                    self._log(pending, truth)
+                    pending = None
+                else:
+                    early = truth
+            if est is None:
+                continue
+            t_us = est.time_usec
+            k = round((t_us - t0_us) * 1e-6 / dt)
+            if k <= k_done:  # answered already: asked again (a resend), or a late copy
+                if k == k_done and last_out is not None:
+                    self._answer(t_us, last_out, armed=True)
+                    self.repeated_answers += 1
+                continue
+            if lockstep and pending is not None and k == k_done + 1:
+                self.withheld_answers += 1  # until the truth of k_done comes (a resend)
+                continue
+            if k >= n:
+                break
+            out, ref, ideal = self._control(k, est)
+            self._answer(t_us, out, armed=True)  # critical path ends here
+            k_done, last_out = k, out
+            pending = (t_us, k, out, ref, ideal)
+            if early is not None and early.time_usec == t_us:
+                self._log(pending, early)
                 pending = None
-                tr = state_from_odometry(truth)
-                y = (*tr.pos_m, *tr.vel_m_s, *tr.quat_wxyz, *tr.omega_body_rad_s, *setup.NAN4)
-                rows.append(setup.log_row(k * dt, y, quat_to_euler(tr.quat_wxyz), ref, ideal,
-                                          out))
+            t = t_us * 1e-6  # telemetry carries the vehicle's clock
+            side.publish(publish, t, k, ideal, out)
+            if k % 250 == 0:  # once a simulated second: progress and link health
+                bar.update(k * dt)
+                self.telemetry.publish_status(t, counters={"periods": k + 1},
+                                              link={"mavlink": dict(self.codec.counters)})
         self.wall_fly_s = time.perf_counter() - wall0
         bar.close()
         t_end = t0_us * 1e-6 + max(k_done, 0) * dt
@@ -405,7 +477,7 @@ class OffboardApp:
             "mission": mission.name, "seed": mission.seed, "mode": f"offboard-{self.opts.output}",
             "complete": status == EXIT_OK, "codec": dict(self.codec.counters),
             "foreign_datagrams": self.foreign_datagrams,
-            "unusable_states": self.unusable_states})
+            "unusable_states": self.unusable_states, **self._link_counters()})
         failures = report_run(mission, cols, metrics, self.opts.out_dir)
         if status == EXIT_VEHICLE_LOST:
             print("error: vehicle lost (no state for "
@@ -413,6 +485,14 @@ class OffboardApp:
         if status == EXIT_OK and self.opts.check and failures:
             return EXIT_CHECK_FAILED
         return status
+
+    def _link_counters(self) -> dict[str, Any]:
+        """What lossy links cost: answers withheld and repeated, what the impairment did."""
+        out: dict[str, Any] = {"withheld_answers": self.withheld_answers,
+                               "repeated_answers": self.repeated_answers}
+        if self.egress is not None:
+            out["impairment"] = self.egress.counters()
+        return out
 
     def close(self) -> None:
         """Release the socket."""

@@ -11,7 +11,12 @@ from qfsitl.apps.offboard.companion import CompanionOptions, StackCompanion
 from qfsitl.mission import Mission, MissionError, load_mission
 from qfsitl.runtime import placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT
-from qfsitl.runtime.options import STACK_RATE_HZ, add_offboard_args
+from qfsitl.runtime.options import (
+    STACK_RATE_HZ,
+    add_link_impairment_args,
+    add_offboard_args,
+    link_impairment,
+)
 from qfsitl.runtime.telemetry import open_telemetry
 
 
@@ -21,6 +26,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_offboard_args(p)
     p.add_argument("--cpu", type=int, default=None, metavar="N",
                    help="run on CPU N only (lockstep: give vehicle and offboard a core each)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="the vehicle runs in lockstep: an answer waits for the truth of the "
+                        "period before, which the vehicle's resend brings when it was lost "
+                        "(qfsitl run says so unless --realtime)")
+    add_link_impairment_args(p)
     p.set_defaults(func=run_offboard)
 
 
@@ -48,6 +58,7 @@ def run_offboard(args: argparse.Namespace) -> int:
     """Fly; the exit status says how it went (see ``qfsitl.apps.offboard.app``)."""
     try:
         mission = load_mission(args.mission)
+        impairment = link_impairment(args)
         if args.cpu is not None:
             placement.pin_process(args.cpu)
     except (MissionError, ValueError) as exc:
@@ -61,7 +72,8 @@ def run_offboard(args: argparse.Namespace) -> int:
                            output=args.output, check=args.check,
                            connect_timeout_s=args.connect_timeout,
                            lost_timeout_s=args.lost_timeout, progress=not args.quiet,
-                           target_system=args.sysid)
+                           target_system=args.sysid, lockstep=args.lockstep,
+                           link_impairment=impairment)
     telemetry = open_telemetry(args, role="offboard", source="offboard")
     try:
         app = OffboardApp(opts, telemetry)
