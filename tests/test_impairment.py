@@ -5,6 +5,7 @@ impaired sender's socket only when there is something to impair."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import socket
 
@@ -100,7 +101,7 @@ def test_reordering_puts_a_datagram_right_behind_the_next_one() -> None:
     order = [i for i, _, _ in out]
     assert sorted(order) == list(range(N))  # none lost, none copied
     # each reordered one comes right after the next datagram to its destination (i + 2 here)
-    swapped = [(a, b) for a, b in zip(order, order[1:], strict=False) if b < a]
+    swapped = [(a, b) for a, b in itertools.pairwise(order) if b < a]
     assert swapped and all(a == b + 2 for a, b in swapped), swapped[:5]
     assert len(swapped) == imp.counters["reordered"]
     # one held per destination at a time (the next one always overtakes): per destination a
