@@ -75,19 +75,22 @@ def _wait_text(log: Path, text: str, proc: subprocess.Popen) -> None:
     raise RuntimeError(f"{text!r} not seen in {log}")
 
 
-def fly_sitl(tmp: Path, telemetry: bool) -> dict:
-    """One lockstep flight of steps.yaml by two processes; the offboard's metrics.json."""
+def fly_sitl(tmp: Path, telemetry: bool, both: tuple[str, ...] = ()) -> dict:
+    """One lockstep flight of steps.yaml by two processes, ``both`` options given to each
+    (``--link-*``: the offboard is then told ``--lockstep``); the offboard's metrics.json
+    (the vehicle's counters are in ``tmp/vehicle.log``)."""
     n = free_instance()
     tele = [] if telemetry else ["--no-telemetry"]
     veh_cpu, off_cpu = placement.cpu_options(n)  # a CPU each, as qfsitl run places them
     qfsitl = [sys.executable, "-m", "qfsitl"]
     vlog, olog, out = tmp / "vehicle.log", tmp / "offboard.log", tmp / "out"
     veh = _popen([*qfsitl, "vehicle", "--mission", str(MISSION), "--instance", str(n),
-                  "--lockstep", *veh_cpu, *tele], vlog)
+                  "--lockstep", *veh_cpu, *tele, *both], vlog)
     try:
         _wait_text(vlog, "qfsitl vehicle", veh)
         off = _popen([*qfsitl, "offboard", "--mission", str(MISSION), "--instance", str(n),
-                      "--out", str(out), "--quiet", *off_cpu, *tele], olog)
+                      "--out", str(out), "--quiet", *off_cpu, *tele, *both,
+                      *(["--lockstep"] if both else [])], olog)
         try:
             rc = off.wait(RUN_TIMEOUT_S)
         finally:
