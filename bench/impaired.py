@@ -3,10 +3,9 @@
 processes, side by side (interleaved rounds, best of ``--repeat`` each).
 
 Prints per loss: the real-time factor of the flight and its ratio to the clean one, the
-vehicle's resends per period (and the expected count: a period's first try needs estimate,
-truth before it and answer through, (1-p)^3; a resend and its answer (1-p)^2, so
-(1 - (1-p)^3) / (1-p)^2 resends a period), the fraction dropped, and whether the metrics
-equal the clean flight's. Nothing here fails on time; every process is stopped by its pid.
+vehicle's resends per period and the expected count (``expected_resends``), the fraction
+dropped, and whether the metrics equal the clean flight's. Nothing here fails on time;
+every process is stopped by its pid.
 
 Run: .venv/bin/python bench/impaired.py [--repeat 2] [--losses 0,0.05,0.2]
 """
@@ -25,9 +24,15 @@ from tests.gcs import vehicle_counters
 
 
 def expected_resends(p: float) -> float:
-    """Resends per period at loss ``p`` each way (see the module's docstring)."""
-    q = 1.0 - p
-    return (1.0 - q ** 3) / (q * q)
+    """Resends per period at loss ``p`` each way. A period goes through at the first try if
+    its estimate and answer get through (q² with q = 1 - p) and the truth of the period
+    before is in; that truth is missing with probability r = p·s, s the probability that
+    its own period needed no resend (a resend that was answered carried it), so
+    s = q²(1 - r) = q² / (1 + p q²); a resend and its answer get through with q², so a
+    period needs (1 - s) / q² of them."""
+    q2 = (1.0 - p) ** 2
+    s = q2 / (1.0 + p * q2)
+    return (1.0 - s) / q2
 
 
 def fly(loss: float) -> tuple[dict, dict]:
