@@ -5,6 +5,7 @@ sent last."""
 
 from __future__ import annotations
 
+import math
 import socket
 
 import pytest
@@ -167,3 +168,5 @@ def test_a_command_older_than_the_one_in_force_is_stale_a_copy_changes_nothing(
     assert level() == in_force and proc.counters["stale_commands"] == 1
     assert link.commands == commands  # neither was taken
     assert proc.counters["refused_commands"] == 0  # nor refused: not bad input, only late
+    link.dispatch(_decoded(msg(4000, math.nan)), OWNER)  # bad and late: refused as bad
+    assert proc.counters["refused_commands"] == 1 and proc.counters["stale_commands"] == 1

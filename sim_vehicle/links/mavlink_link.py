@@ -14,7 +14,7 @@ An earlier one (a late answer) is taken as the command in force but releases not
 it is older than the command in force (a late copy that a newer answer overtook: duplicated,
 reordered or delayed on the way): that one is dropped and counted (``stale_commands``). A
 copy of the command in force (an equal stamp: a duplicate, or an answer sent again) changes
-nothing.
+nothing. Values are checked first: a bad command is refused whatever its stamp.
 """
 
 from __future__ import annotations
@@ -105,14 +105,18 @@ class MavlinkLink:
         elif mid != _HEARTBEAT:
             self.serve(m, addr)
 
-    def _stale(self, stamp: int, unit_us: int) -> bool:
-        """True if a command stamped ``stamp`` (in ``unit_us``) is not to be taken: later than
-        the last state (refused), older than the command in force (dropped, counted) or a
-        copy of it (equal stamp: nothing to change)."""
-        proc = self.proc
-        if stamp > proc.sent_us // unit_us:
-            proc.refuse("future time stamp")
+    def _from_future(self, stamp: int, unit_us: int) -> bool:
+        """True (and refused) if ``stamp`` (in ``unit_us``) is later than the last state."""
+        if stamp > self.proc.sent_us // unit_us:
+            self.proc.refuse("future time stamp")
             return True
+        return False
+
+    def _superseded(self, stamp: int, unit_us: int) -> bool:
+        """True if a valid command stamped ``stamp`` (in ``unit_us``) is not to be taken:
+        older than the command in force (dropped, counted) or a copy of it (equal stamp:
+        nothing to change)."""
+        proc = self.proc
         in_force_us = proc.flight.pilot.external.stamp_us
         stamp_us = stamp * unit_us
         if stamp_us < in_force_us:
@@ -131,7 +135,7 @@ class MavlinkLink:
         proc.flight.commander.note_setpoint(proc.t_s)
 
     def _take_actuators(self, m: Any) -> None:
-        if self._stale(m.time_usec, 1):
+        if self._from_future(m.time_usec, 1):
             return
         c = m.controls
         lo, hi = ACTUATOR_RANGE
@@ -139,6 +143,8 @@ class MavlinkLink:
             if not (lo <= c[i] <= hi):  # NaN fails both comparisons
                 self.proc.refuse("actuators NaN/out of range")
                 return
+        if self._superseded(m.time_usec, 1):
+            return
         k = self.proc.vehicle.params.omega_max_rad_s
         ext = self.proc.flight.pilot.external
         ext.omega_rad_s = (max(c[0], 0.0) * k, max(c[1], 0.0) * k, max(c[2], 0.0) * k,
@@ -148,7 +154,7 @@ class MavlinkLink:
         self._accepted(m.time_usec, 1)
 
     def _take_attitude(self, m: Any) -> None:
-        if self._stale(m.time_boot_ms, 1000):
+        if self._from_future(m.time_boot_ms, 1000):
             return
         ext = self.proc.flight.pilot.external
         mask = m.type_mask
@@ -164,11 +170,15 @@ class MavlinkLink:
         if not all(math.isfinite(r) and abs(r) < MAX_BODY_RATE_RAD_S for r in rates):
             self.proc.refuse("attitude: bad body rates")
             return
+        u1_n = ext.u1_n
         if not mask & IGNORE_THRUST:
             if not (0.0 <= m.thrust <= 1.0):
                 self.proc.refuse("attitude: bad thrust")
                 return
-            ext.u1_n = m.thrust * self.proc.vehicle.params.u1_max_n
+            u1_n = m.thrust * self.proc.vehicle.params.u1_max_n
+        if self._superseded(m.time_boot_ms, 1000):
+            return
+        ext.u1_n = u1_n
         ext.q_ref = q_ref
         ext.omega_ref_body_rad_s = (0.0 if mask & IGNORE_ROLL_RATE else rates[0],
                                     0.0 if mask & IGNORE_PITCH_RATE else rates[1],
