@@ -1,10 +1,11 @@
 """Impaired links between real processes (UDP on 127.0.0.1): each process impairs what it
 sends (``--link-*``), so giving both the options impairs both directions.
 
-- Lockstep survives loss by resending: Fig. 2 at 20 % loss each way gives every row of the
-  clean trajectory (``qfsitl simulate``'s, which a clean lockstep flight reproduces to
-  float32 rounding: ``MAVLINK_METRIC_TOLERANCE_M``), and so does a flight whose datagrams
-  are duplicated and reordered, where late copies of answers are dropped as stale.
+- Lockstep survives loss by resending: Fig. 2 (short: ``LOCKSTEP_MISSION``) at 20 % loss
+  each way gives every row of the clean trajectory (``qfsitl simulate``'s, which a clean
+  lockstep flight reproduces to float32 rounding: ``MAVLINK_METRIC_TOLERANCE_M``), and so
+  does a flight whose datagrams are duplicated and reordered, where late copies of answers
+  are dropped as stale.
 - Real time at 20 % loss and a delay the attitude loop tolerates (5 ms ± 2 ms each way; see
   the README's "Impaired links" for 10 and 20 ms): within twice Fig. 2's tolerances.
 - A bad value is exit 2 with one line naming the option.
@@ -36,6 +37,10 @@ from tests.test_sitl_run import sitl_run
 LOSS = 0.2
 SIGMAS = 5.0  # a binomial count within 5 sigma: fails by chance with probability 6e-7
 POSITIONS = ("x", "y", "z")
+#: Fig. 2 short (20 s: the yaw, a horizontal and a vertical step, as in Fig. 2): a resend
+#: costs 2 ms of wall time and a third of the periods need one at 20 % loss, so the full
+#: 60 s mission takes a minute or more on a loaded machine (the README has its figures)
+LOCKSTEP_MISSION = "steps_short"
 
 
 def _binomial_ok(count: int, n: int, p: float) -> bool:
@@ -50,7 +55,7 @@ def _columns(path: Path) -> dict[str, list[float]]:
 
 def _assert_clean_trajectory(out: Path) -> None:
     """Every row of the flight is the clean flight's, to float32 rounding (none missing)."""
-    ref = flown("steps").columns
+    ref = flown(LOCKSTEP_MISSION).columns
     got = _columns(out / "timeseries.csv")
     assert len(got["t"]) == len(ref["t"])
     for name in POSITIONS:
@@ -59,11 +64,12 @@ def _assert_clean_trajectory(out: Path) -> None:
 
 
 def _fly_lockstep(tmp_path: Path, *impairment: str) -> tuple[dict, dict]:
-    """steps.yaml in lockstep with ``impairment`` on both processes: (vehicle counters,
-    the offboard's metrics.json)."""
+    """``LOCKSTEP_MISSION`` in lockstep with ``impairment`` on both processes: (vehicle
+    counters, the offboard's metrics.json)."""
     n = free_instance()
-    with vehicle(tmp_path, n, *PATIENT, *impairment) as veh:
-        rc, output, out = run_offboard(tmp_path, n, "steps.yaml", "--lockstep", "--check",
+    mission = f"{LOCKSTEP_MISSION}.yaml"
+    with vehicle(tmp_path, n, *PATIENT, *impairment, mission=mission) as veh:
+        rc, output, out = run_offboard(tmp_path, n, mission, "--lockstep", "--check",
                                        *impairment)
         stop(veh)
     assert rc == 0, output
