@@ -211,3 +211,31 @@ def test_setup_signing_turns_signing_on_and_only_a_signed_one_turns_it_off(clien
     finally:
         for link in p.links:
             link.close()
+
+
+def test_a_lockstep_resend_is_signed_anew_and_none_of_its_frames_is_a_replay():
+    from qfsitl.mavlink.state_link import StateSample
+
+    n = free_instance()
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 14540 + n))  # the offboard's port
+    peer.settimeout(2.0)
+    p = VehicleSetup().build_process(VehicleOptions(instance=n, signing_key=KEY),
+                                     QuietTelemetry())
+    try:
+        s = StateSample((1.0, 2.0, 3.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0,) * 3)
+        force = (0.0, 0.0, 9.81)
+        previous, current = (0.0, s, s, force), (0.004, s, s, force)
+        p.offboard.send_estimate(0.004, s)
+        p.offboard.send_truth(0.004, s, force)
+        p.offboard.resend(previous, current)  # the answer is late: ask again
+        rx = receiver()
+        got = [m for _ in range(3) for m in rx.decode(peer.recv(65535))]
+        assert [m.get_type() for m in got] == ["ODOMETRY", "HIL_STATE_QUATERNION", "ODOMETRY",
+                                               "HIL_STATE_QUATERNION", "ODOMETRY", "ODOMETRY",
+                                               "HIL_STATE_QUATERNION", "ODOMETRY"]
+        assert rx.error_count() == 0 and rx.counters["signed"] == 8
+    finally:
+        peer.close()
+        for link in p.links:
+            link.close()

@@ -10,7 +10,11 @@ announced on every link (STATUSTEXT) and in telemetry.
 Lockstep: a command releases the period only if it answers the state sent last (its time
 stamp equals that state's; SET_ATTITUDE_TARGET's ``time_boot_ms`` to the millisecond). A
 stamp later than the last state sent cannot be an answer: the command is refused and counted.
-An earlier one (a late answer) is taken as the command in force but releases nothing.
+An earlier one (a late answer) is taken as the command in force but releases nothing, unless
+it is older than the command in force (a late copy that a newer answer overtook: duplicated,
+reordered or delayed on the way): that one is dropped and counted (``stale_commands``). A
+copy of the command in force (an equal stamp: a duplicate, or an answer sent again) changes
+nothing. Values are checked first: a bad command is refused whatever its stamp.
 """
 
 from __future__ import annotations
@@ -57,7 +61,8 @@ class MavlinkLink:
     def __init__(self, proc: VehicleProcess, listen_port: int, peer: Address) -> None:
         self.proc = proc
         self.codec = MavCodec(proc.sysid)
-        self.endpoint = UdpEndpoint(listen_port, peer)
+        self.endpoint = UdpEndpoint(listen_port, peer, proc.opts.link_impairment,
+                                    stream=f"vehicle.{self.name}")
         self.ignored = 0
         self.commands = 0
         self.handler_errors = 0
@@ -131,12 +136,25 @@ class MavlinkLink:
             return True
         return False
 
+    def _superseded(self, stamp: int, unit_us: int) -> bool:
+        """True if a valid command stamped ``stamp`` (in ``unit_us``) is not to be taken:
+        older than the command in force (dropped, counted) or a copy of it (equal stamp:
+        nothing to change)."""
+        proc = self.proc
+        in_force_us = proc.flight.pilot.external.stamp_us
+        stamp_us = stamp * unit_us
+        if stamp_us < in_force_us:
+            proc.counters["stale_commands"] += 1
+        return stamp_us <= in_force_us
+
     def _accepted(self, stamp: int, unit_us: int) -> None:
         """A command in force; it releases the lockstep period if it answers the last state."""
         proc = self.proc
         sent_us = proc.sent_us
+        ext = proc.flight.pilot.external
+        ext.stamp_us = stamp * unit_us
         if stamp == sent_us // unit_us:
-            proc.flight.pilot.external.answered_us = sent_us
+            ext.answered_us = sent_us
         self.commands += 1
         proc.flight.commander.note_setpoint(proc.t_s)
 
@@ -149,6 +167,8 @@ class MavlinkLink:
             if not (lo <= c[i] <= hi):  # NaN fails both comparisons
                 self.proc.refuse("actuators NaN/out of range")
                 return
+        if self._superseded(m.time_usec, 1):
+            return
         k = self.proc.vehicle.params.omega_max_rad_s
         ext = self.proc.flight.pilot.external
         ext.omega_rad_s = (max(c[0], 0.0) * k, max(c[1], 0.0) * k, max(c[2], 0.0) * k,
@@ -174,11 +194,15 @@ class MavlinkLink:
         if not all(math.isfinite(r) and abs(r) < MAX_BODY_RATE_RAD_S for r in rates):
             self.proc.refuse("attitude: bad body rates")
             return
+        u1_n = ext.u1_n
         if not mask & IGNORE_THRUST:
             if not (0.0 <= m.thrust <= 1.0):
                 self.proc.refuse("attitude: bad thrust")
                 return
-            ext.u1_n = m.thrust * self.proc.vehicle.params.u1_max_n
+            u1_n = m.thrust * self.proc.vehicle.params.u1_max_n
+        if self._superseded(m.time_boot_ms, 1000):
+            return
+        ext.u1_n = u1_n
         ext.q_ref = q_ref
         ext.omega_ref_body_rad_s = (0.0 if mask & IGNORE_ROLL_RATE else rates[0],
                                     0.0 if mask & IGNORE_PITCH_RATE else rates[1],
