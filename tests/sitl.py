@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -136,3 +137,21 @@ def run_offboard(tmp_path: Path, instance: int, mission: str, *extra: str,
             raise AssertionError(f"offboard still running after {timeout_s} s:\n"
                                  + log.read_text(errors="replace")) from exc
     return rc, log.read_text(errors="replace"), out
+
+
+def one_line_error(capsys: pytest.CaptureFixture[str], *args: str) -> str:
+    """Run ``qfsitl ARGS`` in this process (its bad-input path needs no new interpreter): it
+    must exit 2 with one line; that line. The signal handlers the apps install are put back."""
+    from qfsitl import cli
+
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        rc = cli.main(list(args))
+    finally:
+        for s, handler in saved.items():
+            signal.signal(s, handler)
+    out, err = capsys.readouterr()
+    text = (out + err).strip()
+    assert rc == 2, text
+    assert len(text.splitlines()) == 1, text
+    return text

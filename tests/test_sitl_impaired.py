@@ -16,7 +16,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import subprocess
 from pathlib import Path
 
 from qfsitl.mission import load_mission
@@ -27,7 +26,7 @@ from tests.sitl import (
     MISSIONS,
     PATIENT,
     free_instance,
-    qfsitl,
+    one_line_error,
     run_offboard,
     stop,
     vehicle,
@@ -128,25 +127,17 @@ def test_realtime_at_20_percent_loss_and_5_ms_delay_within_twice_fig2(tmp_path: 
     assert counters["lockstep_resends"] == 0  # real time: nothing to resend
 
 
-def _one_line_error(*args: str) -> str:
-    r = subprocess.run(qfsitl(*args), capture_output=True, text=True, timeout=120)
-    text = (r.stdout + r.stderr).strip()
-    assert r.returncode == 2, text
-    assert len(text.splitlines()) == 1, text
-    return text
-
-
-def test_a_bad_impairment_value_is_exit_2_with_one_line_naming_it(tmp_path: Path) -> None:
+def test_a_bad_impairment_value_is_exit_2_with_one_line_naming_it(capsys) -> None:
     mission = str(MISSIONS / "steps_short.yaml")
     n = str(free_instance())
-    assert "--link-loss 1.5" in _one_line_error("vehicle", "--instance", n, "--no-telemetry",
+    assert "--link-loss 1.5" in one_line_error(capsys, "vehicle", "--instance", n, "--no-telemetry",
                                                 "--link-loss", "1.5")
-    assert "--link-delay-ms nan" in _one_line_error("offboard", "--mission", mission,
+    assert "--link-delay-ms nan" in one_line_error(capsys, "offboard", "--mission", mission,
                                                     "--instance", n, "--no-telemetry",
                                                     "--link-delay-ms", "nan")
-    assert "--link-duplicate -0.1" in _one_line_error("run", "--mission", mission,
+    assert "--link-duplicate -0.1" in one_line_error(capsys, "run", "--mission", mission,
                                                       "--instance", n, "--no-telemetry",
                                                       "--link-duplicate", "-0.1")
-    assert "--lockstep-resend-ms 600" in _one_line_error("vehicle", "--instance", n,
+    assert "--lockstep-resend-ms 600" in one_line_error(capsys, "vehicle", "--instance", n,
                                                          "--no-telemetry",
                                                          "--lockstep-resend-ms", "600")

@@ -29,8 +29,7 @@ from tests.sitl import (
     PATIENT,
     assert_same_metrics,
     free_instance,
-    process,
-    qfsitl,
+    one_line_error,
     stop,
     vehicle,
 )
@@ -150,17 +149,17 @@ def test_every_forged_command_is_refused_while_a_signed_flight_completes(tmp_pat
     assert_same_metrics(metrics, ref)
 
 
-def test_a_bad_key_file_is_one_line_and_exit_2(tmp_path):
+def test_a_bad_key_file_is_one_line_and_exit_2(tmp_path, capsys):
     bad = tmp_path / "bad.key"
     bad.write_text("two words\n")
+    n = str(free_instance())
     for app in (["vehicle"], ["offboard", "--mission", mission_path("hold_1m.yaml")],
                 ["run", "--mission", mission_path("hold_1m.yaml")]):
-        log = tmp_path / "out.log"
-        with process(qfsitl(*app, "--signing-key", str(bad), "--no-telemetry"), log) as p:
-            assert p.wait(60.0) == 2
-        lines = log.read_text().strip().splitlines()
-        assert len(lines) == 1 and lines[0].startswith("error: signing key ") \
-            and str(bad) in lines[0], lines
+        line = one_line_error(capsys, *app, "--instance", n, "--signing-key", str(bad),
+                              "--no-telemetry")
+        assert line.startswith("error: signing key ") and str(bad) in line, line
+    line = one_line_error(capsys, "vehicle", "--bridge", "px4", "--signing-key", str(bad))
+    assert "a flight stack signs its links itself" in line, line
 
 
 def test_mavproxy_is_obeyed_only_with_the_key_and_removes_signing(tmp_path, key_file):
