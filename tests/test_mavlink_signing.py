@@ -5,6 +5,7 @@ and counted, replays across links, and the vehicle's links and SETUP_SIGNING."""
 from __future__ import annotations
 
 import socket
+import sys
 from pathlib import Path
 
 import pytest
@@ -21,17 +22,25 @@ from tests.sitl import QuietTelemetry, free_instance
 M = mavlink
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
-T0 = signing.timestamp_now()
+#: a signing time stamp a few seconds ago (each test's "now": a new stream is accepted if
+#: it is at most a minute behind the receiver's, and a vehicle built later starts at its now)
+T0 = 0
 
 
-def sender(key: bytes | None = KEY, link_id: int = 3, timestamp: int = T0,
+@pytest.fixture(autouse=True)
+def _now(monkeypatch) -> None:
+    monkeypatch.setattr(sys.modules[__name__], "T0", signing.timestamp_now() - 500_000)
+
+
+def sender(key: bytes | None = KEY, link_id: int = 3, timestamp: int | None = None,
            ids: tuple[int, int] = (255, 190)) -> M.MAVLink:
-    """A pymavlink link that signs as ``mavutil.setup_signing`` sets it up."""
+    """A pymavlink link that signs as ``mavutil.setup_signing`` sets it up (time stamp
+    default: ``T0``)."""
     mav = M.MAVLink(None, srcSystem=ids[0], srcComponent=ids[1])
     if key is not None:
         mav.signing.secret_key = key
         mav.signing.link_id = link_id
-        mav.signing.timestamp = timestamp
+        mav.signing.timestamp = T0 if timestamp is None else timestamp
         mav.signing.sign_outgoing = True
     return mav
 

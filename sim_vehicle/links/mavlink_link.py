@@ -13,8 +13,9 @@ stamp later than the last state sent cannot be an answer: the command is refused
 An earlier one (a late answer) is taken as the command in force but releases nothing, unless
 it is older than the command in force (a late copy that a newer answer overtook: duplicated,
 reordered or delayed on the way): that one is dropped and counted (``stale_commands``). A
-copy of the command in force (an equal stamp: a duplicate, or an answer sent again) changes
-nothing. Values are checked first: a bad command is refused whatever its stamp.
+command with the stamp of the one in force is taken (a duplicate, or an answer sent again,
+is the same command; another kind of command for the same state replaces it). Values are
+checked first: a bad command is refused whatever its stamp.
 """
 
 from __future__ import annotations
@@ -137,15 +138,13 @@ class MavlinkLink:
         return False
 
     def _superseded(self, stamp: int, unit_us: int) -> bool:
-        """True if a valid command stamped ``stamp`` (in ``unit_us``) is not to be taken:
-        older than the command in force (dropped, counted) or a copy of it (equal stamp:
-        nothing to change)."""
+        """True (and counted) if a valid command stamped ``stamp`` (in ``unit_us``) is older
+        than the command in force: a late copy that a newer answer overtook."""
         proc = self.proc
-        in_force_us = proc.flight.pilot.external.stamp_us
-        stamp_us = stamp * unit_us
-        if stamp_us < in_force_us:
+        if stamp * unit_us < proc.flight.pilot.external.stamp_us:
             proc.counters["stale_commands"] += 1
-        return stamp_us <= in_force_us
+            return True
+        return False
 
     def _accepted(self, stamp: int, unit_us: int) -> None:
         """A command in force; it releases the lockstep period if it answers the last state."""
