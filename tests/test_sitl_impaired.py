@@ -6,8 +6,10 @@ sends (``--link-*``), so giving both the options impairs both directions.
   lockstep flight reproduces to float32 rounding: ``MAVLINK_METRIC_TOLERANCE_M``), and so
   does a flight whose datagrams are duplicated and reordered, where late copies of answers
   are dropped as stale.
-- Real time at 20 % loss and a delay the attitude loop tolerates (5 ms ± 2 ms each way; see
-  the README's "Impaired links" for 10 and 20 ms): within twice Fig. 2's tolerances.
+- Real time at 20 % loss: with the whole loop over the link, at a delay its attitude loop
+  tolerates (5 ms ± 2 ms each way; see the README's "Impaired links" for 10 and 20 ms), and
+  with attitude closed on board (``--output attitude``) at 20 ms ± 2 ms each way: within
+  twice Fig. 2's tolerances.
 - A bad value is exit 2 with one line naming the option.
 """
 
@@ -17,6 +19,8 @@ import csv
 import json
 import math
 from pathlib import Path
+
+import pytest
 
 from qfsitl.mission import load_mission
 from tests.conftest import flown
@@ -103,13 +107,17 @@ def test_lockstep_with_duplicates_and_reordering_flies_the_clean_flight(tmp_path
     assert counters["refused_commands"] == 0, counters
 
 
-def test_realtime_at_20_percent_loss_and_5_ms_delay_within_twice_fig2(tmp_path: Path):
-    """steps_short.yaml (20 s of wall clock) through ``qfsitl run --realtime``."""
+@pytest.mark.parametrize(("output", "delay_ms"), [("actuators", 5), ("attitude", 20)])
+def test_realtime_at_20_percent_loss_within_twice_fig2(tmp_path: Path, output: str,
+                                                        delay_ms: int):
+    """steps_short.yaml (20 s of wall clock) through ``qfsitl run --realtime``: the full loop
+    over the link at the delay its attitude loop tolerates (5 ± 2 ms each way), and the
+    position loop over the link, attitude closed on board, at the issue's 20 ± 2 ms."""
     nominal = load_mission(MISSIONS / "steps.yaml").check  # Fig. 2's tolerances
     n = free_instance()
     with sitl_run(tmp_path, n, MISSIONS / "steps_short.yaml", "--realtime", "--check",
-                  "--link-loss", str(LOSS), "--link-delay-ms", "5", "--link-jitter-ms",
-                  "2") as run:
+                  "--output", output, "--link-loss", str(LOSS), "--link-delay-ms",
+                  str(delay_ms), "--link-jitter-ms", "2") as run:
         rc = run.wait()
         assert rc == 0, run.output()
     m = json.loads((run.out / "metrics.json").read_text())
@@ -122,7 +130,7 @@ def test_realtime_at_20_percent_loss_and_5_ms_delay_within_twice_fig2(tmp_path: 
     counters = vehicle_counters(run.out / "vehicle.log")
     for c in (counters["impairment"]["offboard"], m["impairment"]):
         assert _binomial_ok(c["dropped"], c["submitted"], LOSS), c
-        # jitter 2 ms under a 5 ms delay: every datagram kept is delayed
+        # jitter 2 ms under a longer delay: every datagram kept is delayed
         assert c["delayed"] == c["submitted"] - c["dropped"], c
     assert counters["lockstep_resends"] == 0  # real time: nothing to resend
 
