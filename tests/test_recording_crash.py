@@ -168,6 +168,16 @@ def test_the_process_exits_2_with_one_line_for_an_empty_file(tmp_path):
                                              "recording"]
 
 
+def test_the_recorder_yields_the_cpu_to_the_simulation(tmp_path):
+    """``qfsitl record`` runs DEFAULT_NICE below its parent (the lockstep pair comes first);
+    ``--nice 0`` leaves it as it was."""
+    mine = os.getpriority(os.PRIO_PROCESS, 0)
+    for extra, lower in (((), recorder.DEFAULT_NICE), (("--nice", "0"), 0)):
+        args = qfsitl("record", "--out", str(tmp_path / "r.mcap"), "--duration", "30", *extra)
+        with process(args, tmp_path / "record.log", ready="recording") as p:
+            assert os.getpriority(os.PRIO_PROCESS, p.pid) == min(mine + lower, 19)
+
+
 def test_a_recording_that_cannot_be_written_is_one_line_and_exit_2(tmp_path):
     out = tmp_path / "no-such-dir" / "run.mcap"
     r = subprocess.run(qfsitl("record", "--out", str(out), "--duration", "1"),

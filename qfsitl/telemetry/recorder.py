@@ -18,6 +18,7 @@ import collections
 import contextlib
 import csv
 import json
+import os
 import queue
 import sys
 import threading
@@ -45,6 +46,7 @@ from qfsitl.telemetry.recording_file import (
 _STOP = object()
 RATE_WINDOW_S = 1.0  # arrival rate measured over the last second (sliding)
 DEFER_ABOVE_BYTES_S = 1e6  # above this arrival rate, writing waits (see Recorder._run)
+DEFAULT_NICE = 10  # the recorder's scheduling priority below the simulation's (os.nice)
 _POLL_S = 0.1  # the writer re-checks the rate (and whether a flush is due) this often
 _DRAIN_CHECK_EVERY = 256  # while writing held-back samples, look at new arrivals this often
 DEFAULT_MAX_BUFFER_BYTES = 512 * 2**20
@@ -402,6 +404,9 @@ def recording_vehicles(path: str) -> list[str]:
 
 def cmd_record(args: argparse.Namespace) -> int:
     """``qfsitl record``: record until SIGINT/SIGTERM (or ``--duration``), print the summary."""
+    if args.nice:  # the simulation's processes come first; a recorder can wait (it buffers)
+        with contextlib.suppress(OSError):
+            os.nice(args.nice)
     zsession = session.session_from_args(args, "tool")
     try:
         with lifecycle.stop_on_signals() as stop:
@@ -442,5 +447,14 @@ def add_record_args(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="S",
         help="stop after S seconds of wall time (default: until Ctrl-C/SIGTERM)",
+    )
+    parser.add_argument(
+        "--nice",
+        type=int,
+        default=DEFAULT_NICE,
+        metavar="N",
+        help="lower the recorder's scheduling priority by N (default %(default)s: the "
+        "simulation's processes get the CPU first, the recorder journals what it cannot "
+        "write at once; 0: unchanged)",
     )
     session.add_zenoh_args(parser)
