@@ -19,6 +19,8 @@ from typing import Any
 from qfsitl.telemetry import session, topics
 from qfsitl.telemetry.publisher import TelemetryPublisher
 
+ROUTE_SETTLE_S = 0.2  # wait after the subscribers matched, before the first sample
+
 
 def synthetic_fields(topic: str, t: float) -> dict[str, Any]:
     """Plausible fields of ``topic`` at simulated time ``t`` [s] (a helix of radius 2 m)."""
@@ -100,6 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         pub = TelemetryPublisher(zs, args.vehicle, args.source, queue_size=args.queue_size)
         matched = pub.wait_for_subscribers(args.wait_subscribers, names)
+        if matched:  # zenoh may report the match before every route is in place (seen
+            time.sleep(ROUTE_SETTLE_S)  # once in CI: whole topics lost right after it)
         _emit({"phase": "ready", "matched": matched})
         period = 1.0 / args.rate if args.rate > 0 else 0.0
         fields = {t: synthetic_fields(t, 0.0) for t in names}
