@@ -179,11 +179,8 @@ class VehicleProcess:
         if now - self._last_refusal_note >= 1.0:
             self._last_refusal_note = now
             n = self.counters["refused_commands"]
-            text = f"Refused {why} ({n} so far)"
-            self.telemetry.event(self.t_s, "refused_input", text)
-            msg = [statustext(text, mavlink.MAV_SEVERITY_WARNING)]
-            for link in self.links:
-                link.send(msg)
+            self.notify(f"Refused {why} ({n} so far)", mavlink.MAV_SEVERITY_WARNING,
+                        "refused_input")
 
     def set_signing(self, key: bytes | None, timestamp: int | None = None) -> None:
         """MAVLink 2 signing with ``key`` on every link (link ids 0, 1, … in ``links``'
@@ -194,9 +191,10 @@ class VehicleProcess:
             else:
                 link.codec.enable_signing(key, link_id, self.signing_streams, timestamp)
 
-    def notify(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
-        """A STATUSTEXT on every link and an info event in telemetry."""
-        self.telemetry.event(self.t_s, "info", text)
+    def notify(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO,
+               kind: str = "info") -> None:
+        """A STATUSTEXT on every link and an event of ``kind`` in telemetry."""
+        self.telemetry.event(self.t_s, kind, text)
         msg = [statustext(text, severity)]
         for link in self.links:
             link.send(msg)

@@ -43,7 +43,8 @@ def _drive(imp: LinkImpairment, n: int, addrs: tuple = (A,)) -> list[tuple[int, 
     return [(i, i * PERIOD_S, t) for i, t in out]
 
 
-def _binomial_bound(n: int, p: float) -> float:
+def binomial_bound(n: int, p: float) -> float:
+    """How far a count of ``n`` draws of probability ``p`` may be from ``p n``: SIGMAS σ."""
     return SIGMAS * math.sqrt(n * p * (1.0 - p))
 
 
@@ -52,7 +53,7 @@ def test_loss_drops_its_fraction_and_nothing_else() -> None:
     imp = LinkImpairment(ImpairmentConfig(loss=p, seed=3))
     out = _drive(imp, N)
     dropped = N - len(out)
-    assert abs(dropped - p * N) <= _binomial_bound(N, p), dropped
+    assert abs(dropped - p * N) <= binomial_bound(N, p), dropped
     assert imp.counters["dropped"] == dropped and imp.counters["submitted"] == N
     assert [i for i, _, _ in out] == sorted({i for i, _, _ in out})  # in order, each once
     assert all(sent == t for _, sent, t in out)  # no delay asked: none added
@@ -63,7 +64,7 @@ def test_duplication_copies_its_fraction() -> None:
     imp = LinkImpairment(ImpairmentConfig(duplicate=p, seed=4))
     out = _drive(imp, N)
     copies = len(out) - N
-    assert abs(copies - p * N) <= _binomial_bound(N, p), copies
+    assert abs(copies - p * N) <= binomial_bound(N, p), copies
     assert imp.counters["duplicated"] == copies
     assert {i for i, _, _ in out} == set(range(N))  # every one arrives, copies twice at most
     assert max(sum(1 for j, _, _ in out if j == i) for i in range(0, N, 97)) <= 2
@@ -90,7 +91,7 @@ def test_jitter_larger_than_the_delay_is_clipped_at_zero() -> None:
     assert min(lags) == 0.0 and max(lags) <= 4e-3 + 1e-12
     # P(delay <= 0) = (3 - 1) / 6: a third go at once, not counted as delayed
     undelayed = sum(1 for lag in lags if lag == 0.0)
-    assert abs(undelayed - 2000 / 3) <= _binomial_bound(2000, 1 / 3)
+    assert abs(undelayed - 2000 / 3) <= binomial_bound(2000, 1 / 3)
     assert imp.counters["delayed"] == 2000 - undelayed
 
 
@@ -108,7 +109,7 @@ def test_reordering_puts_a_datagram_right_behind_the_next_one() -> None:
     # chain free -(p)-> held -(1)-> free, held a fraction p / (1 + p) of the datagrams; the
     # binomial bound is the looser one (the chain's counts vary less)
     q = p / (1 + p)
-    assert abs(len(swapped) - q * N) <= _binomial_bound(N, q), len(swapped)
+    assert abs(len(swapped) - q * N) <= binomial_bound(N, q), len(swapped)
     late = {b for _, b in swapped}
     assert all(t == (i + 2) * PERIOD_S for i, _, t in out if i in late)  # with the next one
 

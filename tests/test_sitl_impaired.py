@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 from pathlib import Path
 
 import pytest
@@ -35,10 +34,10 @@ from tests.sitl import (
     stop,
     vehicle,
 )
+from tests.test_impairment import binomial_bound
 from tests.test_sitl_run import sitl_run
 
 LOSS = 0.2
-SIGMAS = 5.0  # a binomial count within 5 sigma: fails by chance with probability 6e-7
 POSITIONS = ("x", "y", "z")
 #: Fig. 2 short (20 s: the yaw, a horizontal and a vertical step, as in Fig. 2): a resend
 #: costs 2 ms of wall time and a third of the periods need one at 20 % loss, so the full
@@ -47,7 +46,7 @@ LOCKSTEP_MISSION = "steps_short"
 
 
 def _binomial_ok(count: int, n: int, p: float) -> bool:
-    return n > 0 and abs(count - p * n) <= SIGMAS * math.sqrt(n * p * (1.0 - p))
+    return n > 0 and abs(count - p * n) <= binomial_bound(n, p)
 
 
 def _columns(path: Path) -> dict[str, list[float]]:
