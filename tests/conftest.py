@@ -9,6 +9,7 @@ import pytest
 
 from qfsitl.compose.closed_loop import RunResult, simulate
 from qfsitl.mission import load_mission
+from tests.tiers import TIERS, refuse_processes_unless_tiered, tier_of
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
@@ -24,3 +25,35 @@ def flown(name: str) -> RunResult:
 def fly():
     """Fly a mission by name; repeated names are flown once."""
     return flown
+
+
+# --- Test tiers (tests/tiers.py): `scripts/test --fast`, and the guard of the fast tier ----
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption("--fast", action="store_true",
+                     help="only the fast tier: tests marked none of " + ", ".join(TIERS))
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if config.getoption("--fast"):
+        config.hook.pytest_deselected(items=[item for item in items if tier_of(item)])
+        items[:] = [item for item in items if not tier_of(item)]
+
+
+# module- and session-scoped fixtures are set up in the setup phase of the first test that
+# needs them, so the guard covers setup and teardown as well as the call
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_setup(item: pytest.Item) -> object:
+    with refuse_processes_unless_tiered(item):
+        return (yield)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item: pytest.Item) -> object:
+    with refuse_processes_unless_tiered(item):
+        return (yield)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_teardown(item: pytest.Item, nextitem: pytest.Item | None) -> object:
+    with refuse_processes_unless_tiered(item):
+        return (yield)

@@ -10,6 +10,9 @@ from pathlib import Path
 
 import pytest
 
+#: tier (see pyproject.toml): import-linter runs as a subprocess
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 LINT = [sys.executable, "-c", "import sys; from importlinter.cli import lint_imports_command; "
         "sys.exit(lint_imports_command())", "--no-cache"]

@@ -30,6 +30,9 @@ from sim_vehicle.params import load_params
 from tests.dask_cluster import Cluster, cluster
 from tests.sitl import process, qfsitl
 
+#: tier (see pyproject.toml): Dask clusters of worker processes
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 SHORT = ROOT / "tests" / "missions" / "campaign_short.yaml"
 MASS = "controller.estimates.mass_scale"
@@ -145,6 +148,7 @@ def test_the_tables_summary_and_plots(through_cluster: Path) -> None:
         assert (through_cluster / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.sitl
 def test_a_killed_worker_loses_no_run(through_cluster: Path, tmp_path: Path) -> None:
     out = tmp_path / "killed"
     with cluster(tmp_path) as c, process(qfsitl(*long_campaign(out, c.address)),
@@ -160,6 +164,7 @@ def test_a_killed_worker_loses_no_run(through_cluster: Path, tmp_path: Path) -> 
     assert_same_first_runs(out, through_cluster)
 
 
+@pytest.mark.sitl
 def test_an_interrupted_campaign_resumes_without_redoing_runs(
         dask_cluster: Cluster, through_cluster: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "resumed"

@@ -66,6 +66,7 @@ def test_a_kernel_cache_goes_stale_with_its_callees_files():
         assert f in files, f
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["steps", "mass_low_pid"])
 def test_compiled_equals_plain_python(tmp_path: Path, name: str):
     """The same mission with NUMBA_DISABLE_JIT=1 in a subprocess (the kernels as Python)."""

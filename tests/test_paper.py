@@ -19,6 +19,9 @@ from qfsitl.compose.paper import FIGURES
 from tests.conftest import MISSIONS
 from tests.sitl import qfsitl
 
+#: tier (see pyproject.toml): every figure flown (tens of seconds)
+pytestmark = pytest.mark.slow
+
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                   "--no-first-run", "--disable-background-networking",
@@ -108,6 +111,7 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
     assert np.std(img) > 0.05
 
 
+@pytest.mark.sitl
 def test_a_failing_tolerance_fails_the_report(tmp_path, capsys):
     missions = tmp_path / "missions"
     shutil.copytree(MISSIONS, missions)
@@ -136,6 +140,7 @@ def test_bad_input_exits_2(tmp_path, capsys):
     assert rc == 2 and "inertia_x3.yaml" in out
 
 
+@pytest.mark.sitl
 def test_sitl_flies_through_the_processes(tmp_path):
     missions = tmp_path / "missions"  # Fig. 4 cut to 20 s: the yaw, x and y steps
     shutil.copytree(MISSIONS, missions)

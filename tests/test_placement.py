@@ -13,6 +13,9 @@ from qfsitl.apps import run as launcher
 from qfsitl.runtime import placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT
 
+#: tier (see pyproject.toml): real processes pinned to CPUs
+pytestmark = pytest.mark.sitl
+
 linux_only = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux only")
 
 

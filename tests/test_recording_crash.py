@@ -23,6 +23,9 @@ from qfsitl.telemetry.recorder import read_recording
 from tests.fake_zenoh import CaptureSession, Sample
 from tests.sitl import ROOT, free_instance, process, qfsitl, stop
 
+#: tier (see pyproject.toml): real recorder, vehicle and offboard processes
+pytestmark = pytest.mark.sitl
+
 TEST_MISSIONS = ROOT / "tests" / "missions"
 #: The bound asked for: a killed recorder loses at most the last second of samples.
 LOSS_BOUND_S = 1.0

@@ -27,6 +27,7 @@ import time
 from typing import Any
 
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.analysis.timeseries import read_csv
@@ -37,6 +38,9 @@ from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mission import load_mission
 from tests.gcs import OFFBOARD_MODE, GroundStation, mission_path, offboard, vehicle_counters
 from tests.sitl import free_instance, stop, vehicle
+
+#: tier (see pyproject.toml): real processes on loopback
+pytestmark = pytest.mark.sitl
 
 M = mavlink
 DT_S = 1.0 / 250.0  # control period of the missions

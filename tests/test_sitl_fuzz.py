@@ -54,6 +54,9 @@ from tests.fuzzing import FUZZ_SYSID, fuzz_plan
 from tests.gcs import OFFBOARD_MODE, offboard, vehicle_counters
 from tests.sitl import PATIENT, assert_same_metrics, free_instance, stop, vehicle
 
+#: tier (see pyproject.toml): real processes on loopback
+pytestmark = pytest.mark.sitl
+
 M = mavlink
 SEED = 20240611
 N_DATAGRAMS = 100_000

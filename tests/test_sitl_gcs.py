@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import struct
 
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.frames import DEFAULT_HOME
@@ -30,6 +31,9 @@ from tests.gcs import (
     vehicle_counters,
 )
 from tests.sitl import free_instance, stop, vehicle
+
+#: tier (see pyproject.toml): real processes on loopback
+pytestmark = pytest.mark.sitl
 
 M = mavlink
 HOVER_Z_M = 10.0

@@ -37,6 +37,9 @@ from tests.sitl import (
 from tests.test_impairment import binomial_bound
 from tests.test_sitl_run import sitl_run
 
+#: tier (see pyproject.toml): real processes on loopback
+pytestmark = pytest.mark.sitl
+
 LOSS = 0.2
 POSITIONS = ("x", "y", "z")
 #: Fig. 2 short (20 s: the yaw, a horizontal and a vertical step, as in Fig. 2): a resend

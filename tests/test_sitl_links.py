@@ -15,6 +15,7 @@ import socket
 import time
 from pathlib import Path
 
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import MavCodec
@@ -23,6 +24,9 @@ from sim_vehicle.links.offboard import STRANGER
 from sim_vehicle.links.owner import GCS_TIMEOUT_S
 from tests.gcs import OFFBOARD_MODE, GroundStation, mission_path, offboard, vehicle_counters
 from tests.sitl import PATIENT, assert_same_metrics, free_instance, stop, vehicle
+
+#: tier (see pyproject.toml): real processes on loopback
+pytestmark = pytest.mark.sitl
 
 M = mavlink
 OFFBOARD_IDS = (1, M.MAV_COMP_ID_ONBOARD_COMPUTER)  # qfsitl offboard's own ids, forged

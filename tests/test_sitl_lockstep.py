@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from tests.conftest import flown
 from tests.sitl import assert_same_metrics, free_instance, run_offboard, vehicle
+
+#: tier (see pyproject.toml): real processes on loopback
+pytestmark = pytest.mark.sitl
 
 
 def test_lockstep_steps_equals_simulate(tmp_path):

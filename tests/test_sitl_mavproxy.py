@@ -29,6 +29,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import pytest
 from pymavlink import mavutil
 
 import qfsitl.mavlink  # noqa: F401  (MAVLink 2 for mavutil)
@@ -38,6 +39,9 @@ from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, decode_custom_mode
 from sim_vehicle.flightstack.parameters import vehicle_param_specs
 from tests.flight_tolerances import GOTO_TOL_M, HOLD_TOL_M, REPORTED_TOL_M, SETTLE_S
 from tests.sitl import free_instance, vehicle, wait_for_text
+
+#: tier (see pyproject.toml): real processes on loopback
+pytestmark = pytest.mark.sitl
 
 MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
 FLIGHT_S = 60.0  # wall-clock limits: only a hung test reaches them

@@ -37,6 +37,9 @@ from qfsitl.mavlink.frames import DEFAULT_HOME, geodetic_to_nwu
 from tests.flight_tolerances import GOTO_TOL_M, HOLD_TOL_M, REPORTED_TOL_M
 from tests.sitl import free_instance, vehicle
 
+#: tier (see pyproject.toml): real processes on loopback
+pytestmark = pytest.mark.sitl
+
 CONNECT_S = 30.0  # wall-clock limits: only a hung test reaches them
 FLIGHT_S = 60.0
 POLL_S = 0.1

@@ -26,6 +26,9 @@ import pytest
 from tests.conftest import flown
 from tests.sitl import assert_same_metrics, free_instance, run_offboard, vehicle
 
+#: tier (see pyproject.toml): real processes on loopback
+pytestmark = pytest.mark.sitl
+
 FIG2_RMS, FIG2_MAX = 0.02, 0.08  # missions/steps.yaml: fractions of the 1 m step
 REALTIME_RMS, REALTIME_MAX = 2 * FIG2_RMS, 2 * FIG2_MAX  # one period late: doubled
 STEP_M = 1.0  # every step of steps.yaml and steps_short.yaml is 1 m

@@ -27,8 +27,13 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import pytest
+
 from qfsitl.mavlink.codec import MavCodec
 from tests.sitl import MISSIONS, free_instance, process, qfsitl, stop
+
+#: tier (see pyproject.toml): real processes on loopback
+pytestmark = pytest.mark.sitl
 
 FIG2_RMS, FIG2_MAX = 0.02, 0.08
 RUN_TIMEOUT_S = 120.0  # a whole run, start-up and files included (lockstep: a few s)

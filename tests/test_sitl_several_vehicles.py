@@ -25,6 +25,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -43,6 +44,9 @@ from tests.sitl import (
     stop,
     vehicle,
 )
+
+#: tier (see pyproject.toml): real processes on loopback
+pytestmark = pytest.mark.sitl
 
 M = mavlink
 DISCOVERY_TIMEOUT_S = 30.0  # wall time for a client to hear a vehicle (start-up included)

@@ -35,6 +35,9 @@ from tests.sitl import (
 )
 from tests.test_sitl_mavproxy import MAVPROXY, mavproxy
 
+#: tier (see pyproject.toml): real processes on loopback
+pytestmark = pytest.mark.sitl
+
 M = mavlink
 PASSPHRASE = "qfsitl-test-passphrase"
 KEY = signing.passphrase_to_key(PASSPHRASE)

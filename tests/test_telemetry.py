@@ -134,6 +134,7 @@ def mcap_counts(path: Path) -> dict[str, int]:
     return {summary.channels[cid].topic: n for cid, n in by_id.items()}
 
 
+@pytest.mark.sitl
 def test_recording_loses_no_sample(tmp_path: Path) -> None:
     out, csv_dir = tmp_path / "run.mcap", tmp_path / "csv"
     port, n = free_port(), 400
@@ -165,6 +166,7 @@ def test_recording_loses_no_sample(tmp_path: Path) -> None:
     assert len(state_csv) == n + 1 and "pos_m_x" in state_csv[0]
 
 
+@pytest.mark.sitl
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_signal_during_recording_leaves_valid_mcap(tmp_path: Path, sig: int) -> None:
     out, port = tmp_path / "run.mcap", free_port()
@@ -223,6 +225,7 @@ def _run_with_subscriber(port: int, stall: bool, n: int) -> tuple[dict[str, Any]
     return report, len(received)
 
 
+@pytest.mark.sitl
 def test_stalled_subscriber_does_not_slow_the_publisher() -> None:
     n = 300
     total = n * len(topics.TOPICS)
@@ -240,6 +243,7 @@ def test_stalled_subscriber_does_not_slow_the_publisher() -> None:
     )
 
 
+@pytest.mark.sitl
 def test_monitor_once_after_shows_vehicle() -> None:
     port = free_port()
     with synthetic(port, "--count", "2000", "--rate", "200") as pub:
@@ -254,6 +258,7 @@ def test_monitor_once_after_shows_vehicle() -> None:
     assert "\x1b" not in text
 
 
+@pytest.mark.sitl
 def test_router_relays_between_clients() -> None:
     port = free_port()
     with spawn("qfsitl.apps.telemetry_tools", "router", "--port", str(port)) as router:

@@ -29,6 +29,9 @@ from tests.sitl import (
     stop,
 )
 
+#: tier (see pyproject.toml): real processes publishing on zenoh
+pytestmark = pytest.mark.sitl
+
 # the recording carries the truth as float64 JSON, the offboard's log as float32 ODOMETRY
 RECORDING_METRIC_TOLERANCE_M = 1e-5
 

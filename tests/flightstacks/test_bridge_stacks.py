@@ -23,6 +23,9 @@ import pytest
 
 from tests.flightstacks.runner import run_scenario, skip_reason, summary
 
+#: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds
+pytestmark = pytest.mark.stack
+
 ALT_M = 2.0
 HOLD_S = 10.0
 HOLD_TOL_M = 0.2  # the issue's ±0.2 m, on the true position

@@ -30,6 +30,9 @@ import pytest
 from tests.flightstacks.runner import free_instance, skip_reason
 from tests.sitl import MISSIONS, qfsitl
 
+#: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds
+pytestmark = pytest.mark.stack
+
 #: stack speed-up per stack: ArduCopter's --speedup; PX4's lockstep pace. PX4's onboard link
 #: streams many messages besides the two the companion needs, which it decodes with
 #: pymavlink: at 4x real time it fell behind (periods skipped, 35-51 % overshoot), at 1x not.

@@ -15,6 +15,9 @@ import pytest
 
 from qfsitl.runtime import flightstacks as fs
 
+#: tier (see pyproject.toml): processes in a loopback-only network namespace
+pytestmark = pytest.mark.sitl
+
 ROOT = Path(__file__).resolve().parents[2]
 PROBE = ("from qfsitl.runtime.flightstacks import in_loopback_netns as f; "
          "import socket; s = socket.socket(); s.bind(('127.0.0.1', 0)); print(f())")
