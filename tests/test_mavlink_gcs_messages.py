@@ -154,13 +154,13 @@ def test_statustext_is_cut_to_50_bytes() -> None:
 
 def test_gcs_connection_sequence_through_all_services() -> None:
     """What QGroundControl/MAVSDK do on connect, dispatched the way the vehicle app will."""
-    from sim_vehicle.flightstack.missions import EmptyMissionServer
+    from sim_vehicle.flightstack.missions import PlanServer
     from sim_vehicle.flightstack.parameters import ParameterServer
     from sim_vehicle.flightstack.streams import StreamScheduler
 
     streams = StreamScheduler()
     fs = Commander(streams=streams)
-    params, missions, builder = ParameterServer(), EmptyMissionServer(), gm.GcsMessageBuilder()
+    params, missions, builder = ParameterServer(), PlanServer(), gm.GcsMessageBuilder()
     snap = gm.VehicleSnapshot(t_s=1.0)
 
     def vehicle_rx(datagram: bytes) -> list[mavlink.MAVLink_message]:

@@ -15,8 +15,9 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
+from qfsitl.mavlink.gcs_messages import statustext
 from sim_vehicle.flightstack.commander import Commander, CommanderConfig, FlightEvent, Motion
-from sim_vehicle.flightstack.missions import EmptyMissionServer
+from sim_vehicle.flightstack.missions import PlanServer
 from sim_vehicle.flightstack.navigator import Navigator, NavigatorConfig, Phase
 from sim_vehicle.flightstack.parameters import (
     SIM_PARAM_FIELDS,
@@ -60,7 +61,7 @@ class OnboardFlightStack:
         self.params = ParameterServer(vehicle_param_specs(p, config, self.navigator.config),
                                       on_change=self._param_changed, sysid=config.sysid)
         self._on_ground = True
-        self.missions = EmptyMissionServer(sysid=config.sysid)
+        self.missions = PlanServer(sysid=config.sysid, home=home)
         self.reboot_requested = False  # a reboot command was accepted: the process reboots us
 
     def _param_changed(self, name: str, value: ParamValue) -> None:
@@ -85,7 +86,17 @@ class OnboardFlightStack:
         replies = self.params.handle(msg)
         if replies is None:
             replies = self.missions.handle(msg)
+            if replies is not None:
+                replies += self._plan_notes()
         return None if replies is None else ServiceReply(replies)
+
+    def _plan_notes(self) -> list[MAVLinkMessage]:
+        return [statustext(text, sev) for text, sev in self.missions.take_notes()]
+
+    def plan_messages(self) -> list[MAVLinkMessage]:
+        """The mission protocol's periodic output (retries, MISSION_CURRENT, reached items)
+        and its STATUSTEXTs, for every ground station."""
+        return self.missions.poll() + self._plan_notes()
 
     @property
     def sysid(self) -> int:

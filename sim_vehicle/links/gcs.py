@@ -6,7 +6,8 @@ Listens on 127.0.0.1:18570+N. The stream goes to every ground station of
 ``GCS_TIMEOUT_S`` — several at once; a new sender never takes another's stream, junk
 redirects nothing. Replies to a request go to its sender only. Out: the telemetry streams of
 ``sim_vehicle.flightstack.streams`` at their rates (wall clock), with SYS_STATUS carrying the
-vehicle's error counters, and the flight's STATUSTEXTs; in: services (commands, parameters,
+vehicle's error counters, the mission protocol's periodic messages (MISSION_CURRENT,
+retries) and the flight's STATUSTEXTs; in: services (commands, parameters,
 missions) and, as on the offboard link, rotor or attitude commands.
 """
 
@@ -57,11 +58,13 @@ class GcsLink(MavlinkLink):
     def send_streams(self, wall_s: float) -> None:
         """The streams due at wall time ``wall_s`` (s since start)."""
         proc = self.proc
+        plan = proc.flight.plan_messages()
         due = proc.flight.streams.due(wall_s)
         if not due:
+            self.send(plan)
             return
         self.stations.prune(time.monotonic())
-        msgs = proc.build(due)
+        msgs = proc.build(due) + plan
         for m in msgs:
             if m.get_msgId() == _SYS_STATUS:
                 m.errors_comm = min(proc.undecodable(), 65535)
@@ -69,7 +72,8 @@ class GcsLink(MavlinkLink):
         self.send(msgs)
 
     def counters(self) -> dict[str, int]:
-        """The shared counters, and the ground stations heard."""
+        """The shared counters, the ground stations heard and the mission protocol's."""
         s = self.stations
         return {**super().counters(), "gcs_heard": len(s.heard()), "gcs_expired": s.expired,
-                "gcs_turned_away": s.turned_away}
+                "gcs_turned_away": s.turned_away,
+                **self.proc.flight.missions.counters}
