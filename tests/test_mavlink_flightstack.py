@@ -147,7 +147,7 @@ def test_manual_modes_refused_like_px4_without_rc() -> None:
     out = fs.handle(set_mode_cmd(MainMode.POSCTL), 0.0)
     assert out.ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
     assert "manual control" in out.events[0].text
-    assert fs.handle(set_mode_cmd(MainMode.AUTO, AutoSubMode.MISSION), 0.0).ack.result == 2
+    assert fs.handle(set_mode_cmd(MainMode.AUTO, AutoSubMode.FOLLOW_TARGET), 0.0).ack.result == 2
     assert fs.handle(set_mode_cmd(MainMode.AUTO, AutoSubMode.LAND), 0.0).ack.result == 0
     assert fs.mode_name == "AUTO.LAND"
     # without the custom flag: denied

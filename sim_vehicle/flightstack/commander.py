@@ -28,8 +28,10 @@ system_status CRITICAL, phases LEVEL (``failsafe_level_s``) -> DESCEND -> LANDED
 It is cleared by disarming or by any accepted mode change (OFFBOARD again only with a fresh
 stream), like PX4, which never re-enters OFFBOARD by itself.
 
-Supported modes: OFFBOARD, AUTO.LOITER (Hold), AUTO.TAKEOFF, AUTO.RTL (what they fly, and the
-takeoff, return and reposition commands, is the navigator's: ``navigator.py``), AUTO.LAND.
+Supported modes: OFFBOARD, AUTO.LOITER (Hold), AUTO.TAKEOFF, AUTO.RTL, AUTO.MISSION (what
+they fly, and the takeoff, return, reposition and mission commands, is the navigator's:
+``navigator.py``), AUTO.LAND. A mode may also be refused for the moment by ``mode_guard``
+(the stack's: AUTO.MISSION without a stored mission plan, as PX4 "no valid mission").
 The manual modes are refused like PX4 refuses them without RC ("no manual control input");
 other AUTO sub modes are denied.
 
@@ -41,7 +43,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -97,6 +99,7 @@ SUPPORTED_MODES: frozenset[tuple[int, int]] = frozenset(
         (MainMode.AUTO, AutoSubMode.TAKEOFF),
         (MainMode.AUTO, AutoSubMode.RTL),
         (MainMode.AUTO, AutoSubMode.LAND),
+        (MainMode.AUTO, AutoSubMode.MISSION),
     }
 )
 
@@ -212,6 +215,8 @@ class Commander:
         self._landed_since_t_s: float | None = 0.0
         self._last_sp_t_s: float | None = None
         self._stream_start_t_s: float | None = None
+        #: (main, sub) -> why the mode cannot be entered now, or None (set by the stack)
+        self.mode_guard: Callable[[int, int], str | None] | None = None
 
     # --- state ---------------------------------------------------------------------------
 
@@ -400,6 +405,11 @@ class Commander:
                 ]
             text = f"Mode {name} not supported"
             return mavlink.MAV_RESULT_DENIED, [self._event(t_s, "rejected", text, warn)]
+        why = None if self.mode_guard is None else self.mode_guard(main_mode, sub_mode)
+        if why is not None:
+            return mavlink.MAV_RESULT_TEMPORARILY_REJECTED, [
+                self._event(t_s, "rejected", f"Switching to {name} rejected: {why}", warn)
+            ]
         if main_mode == MainMode.OFFBOARD and not self.offboard_signal_ok(t_s):
             text = "Switching to Offboard rejected: no offboard signal"
             return mavlink.MAV_RESULT_TEMPORARILY_REJECTED, [

@@ -101,6 +101,14 @@ class PlanStore:
     version: dict[int, int] = field(default_factory=lambda: dict.fromkeys(PLAN_TYPES, 0))
     progress: MissionProgress = field(default_factory=MissionProgress)
 
+    def set_current(self, seq: int) -> bool:
+        """Make mission item ``seq`` the current one; False if it is not in the plan."""
+        if not 0 <= seq < len(self.items[MISSION]):
+            return False
+        p = self.progress
+        p.current_seq, p.finished = seq, False  # the navigator flies to it in AUTO.MISSION
+        return True
+
     def replace(self, mission_type: int, items: tuple[PlanItem, ...]) -> None:
         """Store a checked plan; the mission's progress starts again (its ``current``
         item, if one is marked, else the first)."""
@@ -334,11 +342,9 @@ class PlanServer:
     def set_current(self, seq: int) -> bool:
         """Make ``seq`` the current mission item; False if it is not in the plan (or a
         transfer is going on, as PX4 "busy")."""
-        if self._transfer is not None or not 0 <= seq < len(self.store.items[MISSION]):
+        if self._transfer is not None or not self.store.set_current(seq):
             self.counters["plan_errors"] += 1
             return False
-        p = self.store.progress
-        p.current_seq, p.finished = seq, False  # the navigator flies to it (if in AUTO.MISSION)
         return True
 
     # --- periodic -------------------------------------------------------------------------

@@ -1,5 +1,6 @@
-"""The navigator (PX4-like, pure): what the vehicle flies in AUTO.TAKEOFF, AUTO.LOITER and
-AUTO.RTL, and the ground station's takeoff, return and reposition ("go to") commands.
+"""The navigator (PX4-like, pure): what the vehicle flies in AUTO.TAKEOFF, AUTO.LOITER,
+AUTO.RTL, AUTO.MISSION (the stored plan: ``mission_flight.py``) and AUTO.LAND, and the ground
+station's takeoff, return, reposition ("go to"), mission start and set-current commands.
 
 The commander owns the modes; the navigator turns the mode in force into a position
 setpoint each period (``step``), a point of a straight-line trajectory with a trapezoidal
@@ -29,6 +30,14 @@ sends it (``action_impl.cpp``):
   ``MAX_REPOSITION_DISTANCE_M``, below the ground, above ``MAX_ALTITUDE_M``, other frames)
   are DENIED.
 
+- MAV_CMD_MISSION_START (param1: the first item, 0 keeps the current one): AUTO.MISSION;
+  MAV_CMD_DO_SET_MISSION_CURRENT (param1 seq): ACCEPTED if the item is in the plan, else
+  DENIED (PX4); in AUTO.MISSION the vehicle flies to it at once.
+- AUTO.RTL returns to the nearest (horizontally, from where RTL began) of home and the
+  stored rally points, at RTL_RETURN_ALT, and lands there.
+- AUTO.LAND (alone or a plan's NAV_LAND) descends holding the horizontal point where the
+  descent began (the onboard ``land`` loop), instead of only levelling.
+
 Entering AUTO.LOITER holds the current position (or, after a takeoff, the takeoff point);
 a new trajectory starts from rest where the vehicle is.
 """
@@ -47,7 +56,9 @@ from qfsitl.mavlink.gcs_messages import command_ack
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from qfsitl.mavlink.routing import addressed_to, sender_of
 from sim_vehicle.flightstack.commander import Commander, CommandOutcome, FlightEvent, Motion
+from sim_vehicle.flightstack.mission_flight import MissionFlight
 from sim_vehicle.flightstack.pilot import PositionSetpoint
+from sim_vehicle.flightstack.plan_items import RALLY
 from sim_vehicle.flightstack.trajectory import Limits, Segment
 
 MAVLinkMessage = mavlink.MAVLink_message
@@ -103,6 +114,8 @@ class Phase(Enum):
     RTL_CLIMB = "rtl_climb"
     RTL_RETURN = "rtl_return"
     RTL_LAND = "rtl_land"
+    MISSION = "mission"  # AUTO.MISSION: the plan (``mission_flight``)
+    LAND = "land"  # AUTO.LAND: descend over the point it began at
 
 
 @dataclass(frozen=True)
@@ -118,7 +131,8 @@ class Navigator:
     """Position setpoints for the AUTO modes (see the module docstring for the rules)."""
 
     COMMANDS = frozenset({mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
-                          mavlink.MAV_CMD_DO_REPOSITION})
+                          mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_CMD_MISSION_START,
+                          mavlink.MAV_CMD_DO_SET_MISSION_CURRENT})
 
     def __init__(self, config: NavigatorConfig | None = None, home: Home = DEFAULT_HOME) -> None:
         self.config = config if config is not None else NavigatorConfig()
@@ -133,6 +147,8 @@ class Navigator:
         self._hold_after_takeoff: tuple[Vec3, float] | None = None
         self._mode_request: tuple[int, int] | None = None  # (from sub mode, to sub mode)
         self._notes: list[tuple[str, int]] = []  # (text, MAV_SEVERITY) for STATUSTEXT
+        self.mission = MissionFlight()  # its store is the plan server's (the stack's)
+        self._rtl_xy_m: tuple[float, float] = (0.0, 0.0)
 
     # --- parameters ----------------------------------------------------------------------
 
@@ -167,6 +183,7 @@ class Navigator:
         self._segment = None
         self._reposition = None
         self._hold_after_takeoff = None
+        self.mission.leave()
 
     def take_mode_request(self) -> tuple[int, int] | None:
         """A mode change the navigator wants (takeoff done -> AUTO.LOITER): (from sub mode,
@@ -182,19 +199,19 @@ class Navigator:
     def step(self, t_s: float, sub_mode: int, on_ground: bool
              ) -> tuple[Motion, PositionSetpoint | None]:
         """The motion and setpoint for AUTO ``sub_mode`` at ``t_s`` (call while armed in
-        AUTO.TAKEOFF / LOITER / RTL)."""
+        AUTO.TAKEOFF / LOITER / RTL / MISSION, and descending in AUTO.LAND)."""
         if sub_mode != self._sub:
             self._enter(sub_mode, t_s, on_ground)
         if self._reposition is not None and self.phase is Phase.HOLD:
             self._fly_to(self._reposition, t_s)
             self._reposition = None
-        self._advance(t_s)
+        self._advance(t_s, on_ground)
         seg = self._segment
         if seg is None:  # RTL or hold on the ground
             return (Motion.LANDED if on_ground else Motion.DESCEND), None
         p, v, a = seg.sample(t_s)
         sp = PositionSetpoint(p, v, a, seg.psi_at(t_s))
-        if self.phase is Phase.RTL_LAND:  # descend over the point the return ended at
+        if self.landing:  # descend over the point the return (or the leg) ended at
             return (Motion.LANDED if on_ground else Motion.DESCEND), sp
         return Motion.HOLD, sp
 
@@ -207,8 +224,23 @@ class Navigator:
         return Segment(start, end_m, t_s, self.limits() if limits is None else limits,
                        psi0, psi0 if psi_end_rad is None else psi_end_rad)
 
+    @property
+    def landing(self) -> bool:
+        """Descending (or landed) holding a horizontal point: AUTO.LAND, RTL's landing, a
+        plan's NAV_LAND."""
+        return self.phase in (Phase.RTL_LAND, Phase.LAND) or (
+            self.phase is Phase.MISSION and self.mission.landing)
+
     def _enter(self, sub_mode: int, t_s: float, on_ground: bool) -> None:
         self._sub = sub_mode
+        if sub_mode != AutoSubMode.MISSION:
+            self.mission.leave()
+        if sub_mode == AutoSubMode.LAND:  # hold the point the descent began at
+            self.phase = Phase.LAND
+            point, psi = self._pos_m, (self._psi_rad if self._segment is None
+                                       else self._segment.psi_at(t_s))
+            self._segment = Segment(point, point, t_s, self.limits(), psi, psi)
+            return
         self._segment = None
         handover, self._hold_after_takeoff = self._hold_after_takeoff, None
         x, y, z = self._pos_m
@@ -234,8 +266,12 @@ class Navigator:
                 self.phase = Phase.RTL_LAND
                 return
             self.phase = Phase.RTL_CLIMB
+            self._rtl_xy_m = self._rtl_destination()
             self._segment = self._leg((x, y, max(z, cfg.rtl_return_alt_m)), t_s)
             self._notes.append(("RTL: climbing", mavlink.MAV_SEVERITY_INFO))
+        elif sub_mode == AutoSubMode.MISSION:
+            self.phase = Phase.MISSION
+            self.mission.enter(self, t_s, on_ground)
         else:  # AUTO.LOITER (and any other AUTO mode the commander lets fly: hold)
             self.phase = Phase.HOLD
             if on_ground and handover is None:  # armed on the ground: stay there, motors
@@ -258,8 +294,22 @@ class Navigator:
         ok_z = abs(e[2]) <= self.config.arrival_z_m
         return (ok_xy or not xy) and (ok_z or not z)
 
-    def _advance(self, t_s: float) -> None:
-        """Leg changes: takeoff -> hold there; RTL climb -> return -> land."""
+    def _rtl_destination(self) -> tuple[float, float]:
+        """Where RTL lands: the nearest (horizontally) of home and the rally points."""
+        x, y, _ = self._pos_m
+        best, best_d = (0.0, 0.0), math.hypot(x, y)
+        for it in self.mission.store.items[RALLY]:
+            px, py, _ = it.position_nwu_m(self.home)
+            d = math.hypot(px - x, py - y)
+            if d < best_d:
+                best, best_d = (px, py), d
+        return best
+
+    def _advance(self, t_s: float, on_ground: bool) -> None:
+        """Leg changes: takeoff -> hold there; RTL climb -> return -> land; the plan's."""
+        if self.phase is Phase.MISSION:
+            self.mission.advance(self, t_s, on_ground)
+            return
         seg = self._segment
         if self.phase is Phase.TAKEOFF and self._mode_request is None and self._arrived(
                 t_s, xy=False):
@@ -269,8 +319,9 @@ class Navigator:
         elif self.phase is Phase.RTL_CLIMB and self._arrived(t_s, xy=False):
             assert seg is not None
             self.phase = Phase.RTL_RETURN
-            self._segment = self._leg((0.0, 0.0, seg.end_m[2]), t_s, start_m=seg.end_m)
-            self._notes.append(("RTL: returning home", mavlink.MAV_SEVERITY_INFO))
+            self._segment = self._leg((*self._rtl_xy_m, seg.end_m[2]), t_s, start_m=seg.end_m)
+            where = "home" if self._rtl_xy_m == (0.0, 0.0) else "to rally point"
+            self._notes.append((f"RTL: returning {where}", mavlink.MAV_SEVERITY_INFO))
         elif self.phase is Phase.RTL_RETURN and self._arrived(t_s):
             self.phase = Phase.RTL_LAND  # the return's end point stays the reference
             self._notes.append(("RTL: landing", mavlink.MAV_SEVERITY_INFO))
@@ -295,10 +346,24 @@ class Navigator:
             result = self._takeoff(msg, t_s, commander, out)
         elif cmd == m.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             result = self._switch(commander, AutoSubMode.RTL, t_s, out)
+        elif cmd == m.MAV_CMD_DO_SET_MISSION_CURRENT:
+            result = self._set_current(float(msg.param1))
+        elif cmd == m.MAV_CMD_MISSION_START:
+            p1 = float(msg.param1)
+            result = m.MAV_RESULT_ACCEPTED
+            if p1 != 0.0 and not math.isnan(p1):  # param1: the first item (0: as it is)
+                result = self._set_current(p1)
+            if result == m.MAV_RESULT_ACCEPTED:
+                result = self._switch(commander, AutoSubMode.MISSION, t_s, out)
         else:
             result = self._reposition_command(msg, t_s, commander, out)
         out.ack = command_ack(cmd, result, *sender_of(msg))
         return out
+
+    def _set_current(self, seq: float) -> int:
+        """MAV_CMD_DO_SET_MISSION_CURRENT param1 (PX4: DENIED if not in the plan)."""
+        ok = math.isfinite(seq) and seq == int(seq) and self.mission.store.set_current(int(seq))
+        return mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED
 
     def _switch(self, commander: Commander, sub_mode: int, t_s: float,
                 out: CommandOutcome) -> int:

@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mavlink.gcs_messages import statustext
+from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from sim_vehicle.flightstack.commander import Commander, CommanderConfig, FlightEvent, Motion
 from sim_vehicle.flightstack.missions import PlanServer
 from sim_vehicle.flightstack.navigator import Navigator, NavigatorConfig, Phase
@@ -26,6 +27,7 @@ from sim_vehicle.flightstack.parameters import (
     vehicle_param_specs,
 )
 from sim_vehicle.flightstack.pilot import OnboardFactory, Pilot, PositionSetpoint
+from sim_vehicle.flightstack.plan_items import MISSION
 from sim_vehicle.flightstack.streams import StreamScheduler
 from sim_vehicle.sensors import Measurement
 from sim_vehicle.vehicle import Vehicle
@@ -61,8 +63,16 @@ class OnboardFlightStack:
         self.params = ParameterServer(vehicle_param_specs(p, config, self.navigator.config),
                                       on_change=self._param_changed, sysid=config.sysid)
         self._on_ground = True
-        self.missions = PlanServer(sysid=config.sysid, home=home)
+        self.missions = PlanServer(sysid=config.sysid, home=home,
+                                   store=self.navigator.mission.store)
+        self.commander.mode_guard = self._mode_guard
         self.reboot_requested = False  # a reboot command was accepted: the process reboots us
+
+    def _mode_guard(self, main_mode: int, sub_mode: int) -> str | None:
+        if (main_mode, sub_mode) == (MainMode.AUTO, AutoSubMode.MISSION) and not (
+                self.missions.store.items[MISSION]):
+            return "no mission plan"
+        return None
 
     def _param_changed(self, name: str, value: ParamValue) -> None:
         if self.commander.apply_param(name, float(value)):
@@ -112,6 +122,7 @@ class OnboardFlightStack:
         config = dataclasses.replace(self.commander.config, sysid=sysid)
         self.streams = StreamScheduler()
         self.commander = Commander(config, streams=self.streams)
+        self.commander.mode_guard = self._mode_guard
         self.params.sysid = sysid
         self.missions.sysid = sysid
         return FlightEvent(t_s, "info", f"Rebooted: system id {sysid}", mavlink.MAV_SEVERITY_INFO,
@@ -132,7 +143,7 @@ class OnboardFlightStack:
             phase = self.navigator.phase
             if phase is Phase.TAKEOFF:
                 return mavlink.MAV_LANDED_STATE_TAKEOFF
-            if phase is Phase.RTL_LAND:
+            if self.navigator.landing:
                 return mavlink.MAV_LANDED_STATE_LANDING
         return state
 
@@ -144,7 +155,8 @@ class OnboardFlightStack:
         nav.observe(meas.pos_m, meas.euler_rad[2])
         motion = c.motion
         setpoint: PositionSetpoint | None = None
-        if motion is Motion.HOLD:
+        if motion is Motion.HOLD or (motion is Motion.DESCEND and not c.in_failsafe and (
+                c.main_mode, c.sub_mode) == (MainMode.AUTO, AutoSubMode.LAND)):
             motion, setpoint = nav.step(t_s, c.sub_mode, self._on_ground)
         else:
             nav.release()

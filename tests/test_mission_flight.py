@@ -1,0 +1,190 @@
+"""AUTO.MISSION, AUTO.LAND, rally points: the vehicle's own flight of an uploaded waypoint
+plan, in process (the flight stack and the physics stepped as the vehicle process does; the
+plan goes through the real mission protocol and codec).
+
+Tolerance of a waypoint "passed": the navigator ends every leg at the waypoint, at rest, and
+takes the next item only when the reference has arrived and the vehicle is within the
+acceptance radius; so the track comes within the loop's tracking error of each waypoint:
+the transient bound of the acceleration steps (``transient_tol_m``, on each axis, so √3 of
+it in 3-D) plus the go-to tolerance (``tests/flight_tolerances.py``).
+"""
+
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from qfsitl.mavlink.frames import DEFAULT_HOME, nwu_to_geodetic
+from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
+from tests.flight_tolerances import ATTITUDE_LAG_S, GOTO_TOL_M, transient_tol_m
+from tests.test_navigator import Flight, command_long, wire
+
+M = mavlink
+NAN = math.nan
+
+
+def pass_tol_m(f: Flight) -> float:
+    c = f.stack.navigator.config
+    return math.sqrt(3.0) * transient_tol_m(max(c.acc_xy_m_s2, c.acc_z_m_s2)) + GOTO_TOL_M
+
+
+def item(seq: int, cmd: int, pos=(0.0, 0.0, 0.0), p1=0.0, p2=0.0, p4=NAN,
+         mission_type: int = 0) -> M.MAVLink_message:
+    lat, lon, _ = nwu_to_geodetic((pos[0], pos[1], 0.0), DEFAULT_HOME)
+    frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    if cmd in (M.MAV_CMD_DO_JUMP, M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_CMD_NAV_DELAY,
+               M.MAV_CMD_NAV_RETURN_TO_LAUNCH):
+        frame, lat, lon = M.MAV_FRAME_MISSION, 0.0, 0.0
+    return wire(M.MAVLink_mission_item_int_message(
+        1, 1, seq, frame, cmd, 0, 1, p1, p2, 0.0, p4, round(lat * 1e7), round(lon * 1e7),
+        pos[2], mission_type))
+
+
+def upload(f: Flight, items: list, mission_type: int = 0) -> int:
+    """Upload through the stack's mission protocol; the MISSION_ACK result."""
+    reply = f.stack.handle(wire(M.MAVLink_mission_count_message(1, 1, len(items),
+                                                                mission_type)), f.t_s)
+    for it in items:
+        reply = f.stack.handle(it, f.t_s)
+    (ack,) = [x for x in reply.messages if x.get_type() == "MISSION_ACK"]
+    return ack.type
+
+
+def start(f: Flight) -> None:
+    assert f.send(command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)).result == 0
+    ack = f.send(command_long(M.MAV_CMD_DO_SET_MODE, 1.0, MainMode.AUTO, AutoSubMode.MISSION))
+    assert ack.result == M.MAV_RESULT_ACCEPTED and f.mode == "AUTO.MISSION"
+
+
+def closest(rows, target) -> float:
+    return min(math.dist(p, target) for _, p, *_ in rows)
+
+
+WP = [(0.0, 0.0, 5.0), (20.0, 0.0, 5.0), (20.0, 15.0, 8.0), (0.0, 15.0, 8.0)]
+
+
+def test_mission_takeoff_waypoints_hold_land_passes_each_within_the_loop_error() -> None:
+    f = Flight()
+    items = [item(0, M.MAV_CMD_NAV_TAKEOFF, WP[0]), item(1, M.MAV_CMD_NAV_WAYPOINT, WP[1]),
+             item(2, M.MAV_CMD_NAV_WAYPOINT, WP[2], p1=2.0, p4=90.0),
+             item(3, M.MAV_CMD_NAV_WAYPOINT, WP[3]), item(4, M.MAV_CMD_NAV_LAND, WP[3])]
+    assert upload(f, items) == M.MAV_MISSION_ACCEPTED
+    start(f)
+    rows = f.run(75.0)
+    tol = pass_tol_m(f)
+    for wp in WP:
+        assert closest(rows, wp) <= tol, (wp, closest(rows, wp))
+    # the hold time of item 2: at least 2 s within the tolerance of it
+    near = [t for t, p, *_ in rows if math.dist(p, WP[2]) <= tol]
+    assert near[-1] - near[0] >= 2.0
+    # the plan ends with the land: on the ground at item 4's point, disarmed
+    assert not f.stack.commander.armed and f.mode == "AUTO.MISSION"
+    final = rows[-1][1]
+    assert math.hypot(final[0] - WP[3][0], final[1] - WP[3][1]) <= tol
+    p = f.stack.missions.store.progress
+    assert p.finished and p.reached_seq == 4
+    assert "Mission finished" in f.texts
+
+
+def test_pause_in_hold_resume_jump_and_change_speed() -> None:
+    f = Flight()
+    items = [item(0, M.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 4.0)),
+             item(1, M.MAV_CMD_DO_CHANGE_SPEED, p1=1.0, p2=2.0),
+             item(2, M.MAV_CMD_NAV_WAYPOINT, (10.0, 0.0, 4.0)),
+             item(3, M.MAV_CMD_NAV_WAYPOINT, (10.0, 10.0, 4.0)),
+             item(4, M.MAV_CMD_DO_JUMP, p1=2.0, p2=1.0),
+             item(5, M.MAV_CMD_NAV_LOITER_TIME, (0.0, 10.0, 4.0), p1=1.0)]
+    assert upload(f, items) == M.MAV_MISSION_ACCEPTED
+    start(f)
+    rows = f.run(6.0)  # climbed, under way to item 2 at 2 m/s
+    assert f.send(command_long(M.MAV_CMD_DO_SET_MODE, 1.0, MainMode.AUTO,
+                               AutoSubMode.LOITER)).result == 0
+    paused_at = rows[-1][1]
+    held = f.run(4.0)
+    # paused: stopped near where it was (braking from 2 m/s at 3 m/s^2: < 0.7 m + error)
+    brake_m = 2.0**2 / (2 * 3.0)
+    assert all(math.dist(p, paused_at) <= brake_m + pass_tol_m(f) for _, p, *_ in held)
+    assert f.stack.missions.store.progress.current_seq == 2
+    start_again = command_long(M.MAV_CMD_DO_SET_MODE, 1.0, MainMode.AUTO, AutoSubMode.MISSION)
+    assert f.send(start_again).result == 0
+    rows = f.run(60.0)
+    speeds = [math.hypot(v[0], v[1]) for _, _, v, *_ in rows]
+    # DO_CHANGE_SPEED 2 m/s; the vehicle's velocity lags the reference's acceleration steps
+    # by the attitude loop's lag: at most a * lag above it (tests/flight_tolerances.py)
+    acc = f.stack.navigator.config.acc_xy_m_s2
+    assert 1.9 <= max(speeds) <= 2.0 + acc * ATTITUDE_LAG_S + 0.01
+    tol = pass_tol_m(f)
+    # the jump flies 2 -> 3 twice: item 3 is approached twice (away from it in between)
+    t_near3 = [t for t, p, *_ in rows if math.dist(p, (10.0, 10.0, 4.0)) <= tol]
+    gaps = [b - a for a, b in zip(t_near3, t_near3[1:]) if b - a > 5.0]
+    assert len(gaps) == 1, gaps
+    assert closest(rows, (0.0, 10.0, 4.0)) <= tol
+    p = f.stack.missions.store.progress
+    assert p.finished and f.mode == "AUTO.MISSION" and f.stack.commander.armed
+    # the end of the plan: holding at the last item
+    end = f.run(3.0)
+    assert max(math.dist(pp, (0.0, 10.0, 4.0)) for _, pp, *_ in end) <= tol
+
+
+def test_set_current_item_flies_there_and_no_plan_refuses_mission_mode() -> None:
+    f = Flight()
+    ack = f.send(command_long(M.MAV_CMD_DO_SET_MODE, 1.0, MainMode.AUTO, AutoSubMode.MISSION))
+    assert ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert any("no mission plan" in t for t in f.texts)
+    items = [item(0, M.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 3.0)),
+             item(1, M.MAV_CMD_NAV_WAYPOINT, (8.0, 0.0, 3.0)),
+             item(2, M.MAV_CMD_NAV_LOITER_UNLIM, (0.0, 8.0, 3.0))]
+    assert upload(f, items) == M.MAV_MISSION_ACCEPTED
+    start(f)
+    f.run(2.0)  # climbing (item 0)
+    assert f.send(command_long(M.MAV_CMD_DO_SET_MISSION_CURRENT, 2.0)).result == 0
+    assert f.send(command_long(M.MAV_CMD_DO_SET_MISSION_CURRENT, 7.0)).result == (
+        M.MAV_RESULT_DENIED)
+    rows = f.run(20.0)
+    assert closest(rows, (8.0, 0.0, 3.0)) > 4.0  # item 1 skipped
+    assert closest(rows, (0.0, 8.0, 3.0)) <= pass_tol_m(f)
+    assert f.stack.missions.store.progress.reached_seq == 2  # loiter reached, and stays
+
+
+def test_unflyable_item_refused_at_upload_with_its_seq() -> None:
+    f = Flight()
+    bad = wire(M.MAVLink_mission_item_int_message(1, 1, 1, 6, 31999, 0, 1, 0, 0, 0, 0, 0, 0,
+                                                  5.0, 0))
+    assert upload(f, [item(0, M.MAV_CMD_NAV_TAKEOFF, (0, 0, 3.0)), bad]) == (
+        M.MAV_MISSION_UNSUPPORTED)
+    assert f.stack.missions.store.items[0] == ()
+
+
+def test_auto_land_holds_its_horizontal_position() -> None:
+    f = Flight()
+    f.takeoff(6.0)
+    f.stack.vehicle.y[3] = 1.5  # a push north at 1.5 m/s as the landing begins
+    x0, y0, _ = f.stack.navigator._pos_m
+    assert f.send(command_long(M.MAV_CMD_NAV_LAND)).result == 0
+    rows = f.run(15.0)
+    assert not f.stack.commander.armed
+    final = rows[-1][1]
+    # the land loop brings the push back: it ends where the descent began, within the
+    # hold tolerance plus the degE7-free in-process truth (no rounding): GOTO_TOL_M
+    assert math.hypot(final[0] - x0, final[1] - y0) <= GOTO_TOL_M + 0.05, final
+
+
+def test_rtl_goes_to_the_nearest_of_home_and_the_rally_points() -> None:
+    f = Flight()
+    rally = [item(0, M.MAV_CMD_NAV_RALLY_POINT, (40.0, 0.0, 0.0), mission_type=2),
+             item(1, M.MAV_CMD_NAV_RALLY_POINT, (12.0, 12.0, 0.0), mission_type=2)]
+    assert upload(f, rally, 2) == M.MAV_MISSION_ACCEPTED
+    assert f.stack.params.set("RTL_RETURN_ALT", 6.0)
+    f.takeoff(5.0)
+    f.send(wire(M.MAVLink_command_int_message(
+        1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_DO_REPOSITION, 0, 0, NAN, 1.0,
+        NAN, NAN, *[round(v * 1e7) for v in nwu_to_geodetic((10.0, 8.0, 0.0), DEFAULT_HOME)[:2]],
+        5.0)))
+    f.run(12.0)
+    assert f.send(command_long(M.MAV_CMD_NAV_RETURN_TO_LAUNCH)).result == 0
+    rows = f.run(40.0)
+    assert not f.stack.commander.armed
+    final = rows[-1][1]
+    assert math.hypot(final[0] - 12.0, final[1] - 12.0) <= GOTO_TOL_M + 0.05, final
+    assert "RTL: returning to rally point" in f.texts
