@@ -11,6 +11,7 @@ it in 3-D) plus the go-to tolerance (``tests/flight_tolerances.py``).
 
 from __future__ import annotations
 
+import itertools
 import math
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -117,7 +118,7 @@ def test_pause_in_hold_resume_jump_and_change_speed() -> None:
     tol = pass_tol_m(f)
     # the jump flies 2 -> 3 twice: item 3 is approached twice (away from it in between)
     t_near3 = [t for t, p, *_ in rows if math.dist(p, (10.0, 10.0, 4.0)) <= tol]
-    gaps = [b - a for a, b in zip(t_near3, t_near3[1:]) if b - a > 5.0]
+    gaps = [b - a for a, b in itertools.pairwise(t_near3) if b - a > 5.0]
     assert len(gaps) == 1, gaps
     assert closest(rows, (0.0, 10.0, 4.0)) <= tol
     p = f.stack.missions.store.progress
