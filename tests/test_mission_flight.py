@@ -189,3 +189,60 @@ def test_rtl_goes_to_the_nearest_of_home_and_the_rally_points() -> None:
     final = rows[-1][1]
     assert math.hypot(final[0] - 12.0, final[1] - 12.0) <= GOTO_TOL_M + 0.05, final
     assert "RTL: returning to rally point" in f.texts
+
+
+def goto(f: Flight, north_m: float, east_m: float, alt_m: float) -> None:
+    lat, lon, _ = nwu_to_geodetic((north_m, -east_m, 0.0), DEFAULT_HOME)
+    ack = f.send(wire(M.MAVLink_command_int_message(
+        1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_DO_REPOSITION, 0, 0, NAN, 1.0,
+        NAN, NAN, round(lat * 1e7), round(lon * 1e7), alt_m)))
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+
+
+def test_fence_circle_breach_triggers_rtl_and_sys_status_shows_it() -> None:
+    f = Flight()
+    circle = [item(0, M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, (0.0, 0.0, 0.0), p1=15.0,
+                   mission_type=1)]
+    assert upload(f, circle, 1) == M.MAV_MISSION_ACCEPTED
+    assert f.stack.params.set("GF_ACTION", 3) and f.stack.params.set("RTL_RETURN_ALT", 6.0)
+    assert f.stack.fence_status() == (True, True)
+    f.takeoff(4.0)
+    goto(f, 30.0, 0.0, 4.0)
+    rows = f.run(40.0)
+    breach = next(t for t, p, *_ in rows if math.hypot(p[0], p[1]) > 15.0)
+    modes = [(t, mode) for t, _, _, mode, _ in rows if t >= breach]
+    # the check reads the estimate the last command was computed from (a period old when the
+    # period's update runs): the mode changes within three control periods, and stays RTL
+    assert modes[3][1] == "AUTO.RTL" and all(mode == "AUTO.RTL" for _, mode in modes[3:])
+    assert any(t.startswith("Geofence breached: outside the inclusion") for t in f.texts)
+    assert f.stack.fence.breaches == 1
+    final = rows[-1][1]
+    assert not f.stack.commander.armed and math.hypot(final[0], final[1]) <= GOTO_TOL_M + 0.05
+
+
+def test_fence_exclusion_polygon_holds_and_max_distance_warns() -> None:
+    f = Flight()
+    square = [(10.0, -5.0), (20.0, -5.0), (20.0, 5.0), (10.0, 5.0)]
+    fence = [item(k, M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION, (*v, 0.0), p1=4.0,
+                  mission_type=1) for k, v in enumerate(square)]
+    assert upload(f, fence, 1) == M.MAV_MISSION_ACCEPTED  # GF_ACTION default: Hold
+    f.takeoff(4.0)
+    goto(f, 30.0, 0.0, 4.0)
+    rows = f.run(20.0)
+    assert f.mode == "AUTO.LOITER"
+    # it stopped: braking from at most cruise speed at MPC_ACC_HOR past the edge at 10 m
+    c = f.stack.navigator.config
+    brake_m = c.cruise_speed_m_s**2 / (2 * c.acc_xy_m_s2)
+    assert max(p[0] for _, p, *_ in rows) <= 10.0 + brake_m + pass_tol_m(f)
+    assert f.stack.fence_status() == (True, False)
+    # a distance limit with GF_ACTION 1: a warning only, the flight goes on
+    f.send(wire(M.MAVLink_mission_clear_all_message(1, 1, 1)))
+    assert f.stack.params.set("GF_ACTION", 1) and f.stack.params.set("GF_MAX_HOR_DIST", 25.0)
+    f.run(0.1)
+    assert f.stack.fence_status() == (True, True)
+    goto(f, 0.0, 35.0, 4.0)
+    rows = f.run(14.0)
+    assert f.mode == "AUTO.LOITER" and f.stack.fence.breaches == 2
+    assert any("from home (max 25)" in t for t in f.texts)
+    final = rows[-1][1]
+    assert math.dist(final, (0.0, -35.0, 4.0)) <= pass_tol_m(f)  # warned, went on

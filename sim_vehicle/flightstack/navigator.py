@@ -176,6 +176,11 @@ class Navigator:
         self._pos_m = pos_m
         self._psi_rad = psi_rad
 
+    @property
+    def position_m(self) -> Vec3:
+        """The last observed position (paper frame)."""
+        return self._pos_m
+
     def release(self) -> None:
         """Not navigating (another motion flies): the next ``step`` plans afresh."""
         self.phase = Phase.IDLE

@@ -11,7 +11,8 @@ encoding (``qfsitl.mavlink.param_codec``).
 The table itself (``vehicle_param_specs``) is derived, not typed: the ``SIM_*`` physical
 parameters from ``sim_vehicle/data/quadrotor.yaml`` (through ``sim_vehicle.params``), the
 commander's ``COM_*``/``QFS_*`` settings from ``CommanderConfig``'s fields, the navigator's
-``MIS_*``/``RTL_*``/``MPC_*`` from ``NavigatorConfig``'s.
+``MIS_*``/``RTL_*``/``MPC_*`` from ``NavigatorConfig``'s, the geofence's ``GF_*`` from
+``FenceConfig``'s.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from qfsitl.mavlink.param_codec import (
 )
 from qfsitl.mavlink.routing import addressed_to
 from sim_vehicle.flightstack.commander import PARAM_FIELDS, CommanderConfig
+from sim_vehicle.flightstack.geofence import FENCE_PARAMS, FenceConfig
 from sim_vehicle.flightstack.navigator import NAV_PARAMS, NavigatorConfig
 from sim_vehicle.params import VehicleParams, param_table
 
@@ -78,7 +80,8 @@ SIM_PARAM_FIELDS: dict[str, str] = {p.param: p.name for p in param_table()}
 
 def vehicle_param_specs(params: VehicleParams | None = None,
                         config: CommanderConfig | None = None,
-                        navigator: NavigatorConfig | None = None) -> list[ParamSpec]:
+                        navigator: NavigatorConfig | None = None,
+                        fence: FenceConfig | None = None) -> list[ParamSpec]:
     """The vehicle's table, sorted by name: SIM_* physics with the values of ``params``
     (default: the data file's), the commander's COM_*/QFS_* with ``config``'s, the
     navigator's with ``navigator``'s, and identity.
@@ -86,6 +89,7 @@ def vehicle_param_specs(params: VehicleParams | None = None,
     p = params if params is not None else VehicleParams.default()
     cfg = config if config is not None else CommanderConfig()
     nav = navigator if navigator is not None else NavigatorConfig()
+    gf = fence if fence is not None else FenceConfig()
     specs = [ParamSpec(i.param, float(getattr(p, i.name)), REAL32, i.min_value, i.max_value,
                        i.unit, i.description) for i in param_table()]
     for name, (unit, lo, hi, text) in _COMMANDER_PARAMS.items():
@@ -93,6 +97,10 @@ def vehicle_param_specs(params: VehicleParams | None = None,
                                unit, text))
     for name, (fld, unit, lo, hi, text) in NAV_PARAMS.items():
         specs.append(ParamSpec(name, float(getattr(nav, fld)), REAL32, lo, hi, unit, text))
+    for name, (fld, unit, lo, hi, text) in FENCE_PARAMS.items():
+        kind = INT32 if name == "GF_ACTION" else REAL32
+        value = round(getattr(gf, fld)) if kind == INT32 else float(getattr(gf, fld))
+        specs.append(ParamSpec(name, value, kind, lo, hi, unit, text))
     i = INT32
     specs += [
         ParamSpec("MAV_SYS_ID", cfg.sysid, i, 1, 250, "", "MAVLink system id"),

@@ -167,12 +167,13 @@ def check_item(item: PlanItem, mission_type: int, home: Home) -> Refusal | None:
         if math.hypot(px, py) > MAX_DISTANCE_M:
             return m.MAV_MISSION_INVALID_PARAM5_X, f"item {seq}: farther than 10 km from home"
     alt = item.alt_above_home_m(home)
-    needs_alt = cmd != m.MAV_CMD_NAV_LAND
+    needs_alt = mission_type == MISSION and cmd != m.MAV_CMD_NAV_LAND
     if needs_alt and not (math.isfinite(alt) and 0.0 <= alt <= MAX_ALTITUDE_M):
         return m.MAV_MISSION_INVALID_PARAM7, f"item {seq}: altitude {item.z} out of range"
     if not needs_alt and not math.isfinite(item.z):
         return m.MAV_MISSION_INVALID_PARAM7, f"item {seq}: altitude {item.z} invalid"
     return _check_params(item)
+
 
 
 def _check_params(item: PlanItem) -> Refusal | None:

@@ -18,6 +18,7 @@ from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mavlink.gcs_messages import statustext
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from sim_vehicle.flightstack.commander import Commander, CommanderConfig, FlightEvent, Motion
+from sim_vehicle.flightstack.geofence import GF_HOLD, GF_LAND, GF_RTL, GF_TERMINATE, Geofence
 from sim_vehicle.flightstack.missions import PlanServer
 from sim_vehicle.flightstack.navigator import Navigator, NavigatorConfig, Phase
 from sim_vehicle.flightstack.parameters import (
@@ -33,6 +34,9 @@ from sim_vehicle.sensors import Measurement
 from sim_vehicle.vehicle import Vehicle
 
 MAVLinkMessage = mavlink.MAVLink_message
+#: GF_ACTION -> the AUTO sub mode it switches to (4, terminate, is not simulated: land).
+_FENCE_MODES = {GF_HOLD: AutoSubMode.LOITER, GF_RTL: AutoSubMode.RTL,
+                GF_TERMINATE: AutoSubMode.LAND, GF_LAND: AutoSubMode.LAND}
 Omega4 = tuple[float, float, float, float]
 
 
@@ -58,9 +62,11 @@ class OnboardFlightStack:
         self.streams = StreamScheduler()
         self.commander = Commander(config, streams=self.streams)
         self.navigator = Navigator(navigator, home)
+        self.fence = Geofence(self.navigator.mission.store, home)
         p = vehicle.params
         self.pilot = Pilot(onboard(p), p.mass_kg * p.gravity_m_s2)
-        self.params = ParameterServer(vehicle_param_specs(p, config, self.navigator.config),
+        self.params = ParameterServer(vehicle_param_specs(p, config, self.navigator.config,
+                                                          self.fence.config),
                                       on_change=self._param_changed, sysid=config.sysid)
         self._on_ground = True
         self.missions = PlanServer(sysid=config.sysid, home=home,
@@ -78,6 +84,8 @@ class OnboardFlightStack:
         if self.commander.apply_param(name, float(value)):
             return
         if self.navigator.apply_param(name, float(value)):
+            return
+        if self.fence.apply_param(name, float(value)):
             return
         fld = SIM_PARAM_FIELDS.get(name)
         if fld is not None:  # a physical parameter: the vehicle and the onboard loops change
@@ -133,7 +141,27 @@ class OnboardFlightStack:
         (takeoff done -> AUTO.LOITER) to ``t_s``."""
         self._on_ground = on_ground
         events = self.commander.update(t_s, on_ground)
+        events += self._fence_check(t_s, on_ground)
         return events + self.navigator.events(t_s, self.commander)
+
+    def _fence_check(self, t_s: float, on_ground: bool) -> list[FlightEvent]:
+        """The geofence, each period: a breach's STATUSTEXT and GF_ACTION's mode change."""
+        c = self.commander
+        breach = self.fence.check(self.navigator.position_m, c.armed and not on_ground)
+        if breach is None:
+            return []
+        action, why = breach
+        events = [c.note(t_s, f"Geofence breached: {why}", mavlink.MAV_SEVERITY_CRITICAL)]
+        sub = _FENCE_MODES.get(action)
+        if sub is not None:
+            if (c.main_mode, c.sub_mode) == (MainMode.AUTO, sub):
+                self.navigator.release()  # in that mode already (a go-to in Hold): anew
+            events += c.set_mode(MainMode.AUTO, sub, t_s)[1]
+        return events
+
+    def fence_status(self) -> tuple[bool, bool]:
+        """(a geofence is set, the vehicle is inside it) for SYS_STATUS."""
+        return self.fence.enabled, not self.fence.breached
 
     def landed_state(self) -> int:
         """MAV_LANDED_STATE: the commander's, TAKEOFF while the navigator climbs off the

@@ -6,7 +6,8 @@ Listens on 127.0.0.1:18570+N. The stream goes to every ground station of
 ``GCS_TIMEOUT_S`` — several at once; a new sender never takes another's stream, junk
 redirects nothing. Replies to a request go to its sender only. Out: the telemetry streams of
 ``sim_vehicle.flightstack.streams`` at their rates (wall clock), with SYS_STATUS carrying the
-vehicle's error counters, the mission protocol's periodic messages (MISSION_CURRENT,
+vehicle's error counters and the geofence bit (present and enabled with a fence set,
+unhealthy while breached), the mission protocol's periodic messages (MISSION_CURRENT,
 retries) and the flight's STATUSTEXTs; in: services (commands, parameters,
 missions) and, as on the offboard link, rotor or attitude commands.
 """
@@ -28,6 +29,7 @@ LISTEN_PORT = 18570
 PEER_PORT = 14550
 _SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
 _HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+_FENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
 
 
 class GcsLink(MavlinkLink):
@@ -69,6 +71,12 @@ class GcsLink(MavlinkLink):
             if m.get_msgId() == _SYS_STATUS:
                 m.errors_comm = min(proc.undecodable(), 65535)
                 m.errors_count1 = min(proc.counters["refused_commands"], 65535)
+                fence_set, inside = proc.flight.fence_status()
+                if fence_set:
+                    m.onboard_control_sensors_present |= _FENCE
+                    m.onboard_control_sensors_enabled |= _FENCE
+                if not inside:
+                    m.onboard_control_sensors_health &= ~_FENCE
         self.send(msgs)
 
     def counters(self) -> dict[str, int]:
