@@ -27,6 +27,7 @@ from qfsitl.runtime.telemetry import add_telemetry_args, open_telemetry
 from sim_vehicle.bridge import ardupilot_json, px4_hil
 from sim_vehicle.bridge.environment import Environment
 from sim_vehicle.flightstack.commander import CommanderConfig
+from sim_vehicle.flightstack.qgc_plan import load_plan
 from sim_vehicle.links import gcs, offboard
 from sim_vehicle.params import load_params
 from sim_vehicle.process import VehicleOptions, install_signal_handlers
@@ -48,6 +49,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mission", help="take vehicle, sensors, wind, rates, seed and start pose "
                                      "from this mission file")
     p.add_argument("--params", help="vehicle parameter YAML (default: Table I)")
+    p.add_argument("--plan", metavar="FILE.plan",
+                   help="QGroundControl .plan: the autopilot's waypoint plan, geofence and "
+                        "rally points, stored at start (a ground station's plan; not a "
+                        "--mission file)")
     p.add_argument("--lockstep", action="store_true",
                    help="advance simulated time only when the offboard answers")
     p.add_argument("--lockstep-timeout", type=float, default=0.5, metavar="S",
@@ -187,6 +192,7 @@ def run_vehicle(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda signum, _frame: early.append(signum))
     try:
         opts, setup = options_from_args(args)
+        plans = load_plan(args.plan, opts.home) if args.plan else None
         if args.cpu is not None:
             placement.pin_process(args.cpu)
     except (MissionError, ValueError) as exc:
@@ -201,6 +207,8 @@ def run_vehicle(args: argparse.Namespace) -> int:
         telemetry.close()
         print(f"error: cannot open the vehicle's UDP ports: {exc}")
         return EXIT_BAD_INPUT
+    if plans is not None:
+        proc.flight.missions.load(plans)
     install_signal_handlers(proc)
     if early:
         proc.close()

@@ -334,6 +334,11 @@ class PlanServer:
             self.store.replace(t, ())
         return [self._ack(who, m.MAV_MISSION_ACCEPTED, mtype)]
 
+    def load(self, plans: dict[int, tuple[PlanItem, ...]]) -> None:
+        """Store checked plans by type (``qgc_plan.load_plan``: ``qfsitl vehicle --plan``)."""
+        for mission_type, items in plans.items():
+            self.store.replace(mission_type, items)
+
     def _set_current_message(self, msg: MAVLinkMessage) -> list[MAVLinkMessage]:
         if not self.set_current(int(msg.seq)):
             self._note("WPM: WP CURR CMD: Not in list")
