@@ -29,6 +29,8 @@ import pytest
 from mavsdk import ComponentType, Configuration
 from mavsdk.asyncio import Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.geofence import GeofenceAsync
+from mavsdk.asyncio.plugins.mission import MissionAsync
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
@@ -51,6 +53,8 @@ class Drone:
         self.telemetry = TelemetryAsync(system)
         self.param = ParamAsync(system)
         self.mission = MissionRawAsync(system)
+        self.plan = MissionAsync(system)  # the mission plugin (tests/test_sitl_plans_mavsdk.py)
+        self.geofence = GeofenceAsync(system)
 
     async def until(self, what: str, probe: Callable[[], Awaitable[Any]],
                     ok: Callable[[Any], bool], timeout_s: float = FLIGHT_S) -> Any:
