@@ -246,3 +246,17 @@ def test_fence_exclusion_polygon_holds_and_max_distance_warns() -> None:
     assert any("from home (max 25)" in t for t in f.texts)
     final = rows[-1][1]
     assert math.dist(final, (0.0, -35.0, 4.0)) <= pass_tol_m(f)  # warned, went on
+
+
+def test_plans_survive_a_mode_change_and_a_reboot() -> None:
+    f = Flight()
+    assert upload(f, [item(0, M.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 3.0))]) == 0
+    assert upload(f, [item(0, M.MAV_CMD_NAV_RALLY_POINT, (9.0, 9.0, 0.0), mission_type=2)],
+                  2) == 0
+    f.send(command_long(M.MAV_CMD_DO_SET_MODE, 1.0, MainMode.AUTO, AutoSubMode.LAND))
+    assert f.send(command_long(M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1.0)).result == 0
+    f.stack.reboot(f.t_s)
+    store = f.stack.missions.store
+    assert len(store.items[0]) == 1 and len(store.items[2]) == 1
+    ack = f.send(command_long(M.MAV_CMD_DO_SET_MODE, 1.0, MainMode.AUTO, AutoSubMode.MISSION))
+    assert ack.result == M.MAV_RESULT_ACCEPTED  # the rebooted commander knows the plan

@@ -18,7 +18,8 @@ As PX4 implements it (``src/modules/mavlink/mavlink_mission.cpp``):
   again (PX4 ignores it and re-requests on its retry timer);
 - retries: an item requested but not received is requested again every 0.25 s
   (MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT); no message from the partner for 5 s
-  (MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT) ends the transfer ("Operation timeout");
+  (MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT) ends the transfer ("Operation timeout"; a
+  download whose items were all sent ends silently: MAVProxy sends no final MISSION_ACK);
 - a second ground station's MISSION_COUNT during a transfer: MAV_MISSION_ERROR to it (PX4
   "busy"), the transfer goes on; a MISSION_REQUEST_LIST of another while busy is ignored with
   a STATUSTEXT;
@@ -154,7 +155,7 @@ class PlanServer:
         self.counters: dict[str, int] = {
             "plan_uploads": 0, "plan_downloads": 0, "plan_refused_items": 0,
             "plan_out_of_order": 0, "plan_retries": 0, "plan_timeouts": 0, "plan_busy": 0,
-            "plan_no_space": 0, "plan_errors": 0}
+            "plan_no_space": 0, "plan_errors": 0, "plan_downloads_unacked": 0}
 
     # --- helpers --------------------------------------------------------------------------
 
@@ -363,8 +364,11 @@ class PlanServer:
         if tr is not None:
             if now - tr.last_recv_s > TIMEOUT_S:
                 self._transfer = None
-                self.counters["plan_timeouts"] += 1
-                self._note("Operation timeout")
+                if not tr.upload and tr.seq >= tr.count:
+                    self.counters["plan_downloads_unacked"] += 1  # all sent (MAVProxy)
+                else:
+                    self.counters["plan_timeouts"] += 1
+                    self._note("Operation timeout")
             elif tr.upload and now - tr.last_sent_s > RETRY_S:
                 self.counters["plan_retries"] += 1
                 out.append(self._request(tr))
