@@ -248,12 +248,14 @@ def test_fence_exclusion_polygon_holds_and_max_distance_warns() -> None:
     assert math.dist(final, (0.0, -35.0, 4.0)) <= pass_tol_m(f)  # warned, went on
 
 
-def test_plans_survive_a_mode_change_and_a_reboot() -> None:
+def test_plans_survive_a_mode_change_preflight_storage_and_a_reboot() -> None:
     f = Flight()
     assert upload(f, [item(0, M.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 3.0))]) == 0
     assert upload(f, [item(0, M.MAV_CMD_NAV_RALLY_POINT, (9.0, 9.0, 0.0), mission_type=2)],
                   2) == 0
     f.send(command_long(M.MAV_CMD_DO_SET_MODE, 1.0, MainMode.AUTO, AutoSubMode.LAND))
+    for p1, p2, result in ((1.0, 1.0, 0), (0.0, 0.0, 0), (2.0, 0.0, M.MAV_RESULT_DENIED)):
+        assert f.send(command_long(M.MAV_CMD_PREFLIGHT_STORAGE, p1, p2)).result == result
     assert f.send(command_long(M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1.0)).result == 0
     f.stack.reboot(f.t_s)
     store = f.stack.missions.store

@@ -552,6 +552,14 @@ class Commander:
                 result, out.reboot = m.MAV_RESULT_ACCEPTED, True
             else:
                 result = m.MAV_RESULT_DENIED
+        elif cmd == m.MAV_CMD_PREFLIGHT_STORAGE:
+            # PX4 (Commander.cpp): param1 only, the parameters (0 load, 1 save, 2 reset);
+            # param2 (mission storage) is not read, plans stay as they are. Here the table
+            # lives in memory: load and save have nothing to do; reset is refused
+            if self._armed:
+                result = m.MAV_RESULT_TEMPORARILY_REJECTED
+            else:
+                result = m.MAV_RESULT_ACCEPTED if p1 in (0.0, 1.0) else m.MAV_RESULT_DENIED
         elif cmd == m.MAV_CMD_NAV_LAND:
             result, out.events = self.set_mode(MainMode.AUTO, AutoSubMode.LAND, t_s)
         elif cmd == m.MAV_CMD_REQUEST_MESSAGE:
