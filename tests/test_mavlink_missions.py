@@ -231,3 +231,14 @@ def test_other_targets_and_other_messages() -> None:
     assert ack.type == M.MAV_MISSION_INVALID
     (ack,) = s.handle(wire(wp(0)))  # no transfer
     assert ack.type == M.MAV_MISSION_ERROR
+
+
+def test_a_complete_download_without_its_ack_does_not_block_an_upload() -> None:
+    s = PlanServer()
+    upload(s, [wp(0)])
+    s.handle(wire(M.MAVLink_mission_request_list_message(1, 1, 0)))
+    s.handle(wire(M.MAVLink_mission_request_int_message(1, 1, 0, 0)))  # no ack (MAVProxy)
+    assert upload(s, [wp(0), wp(1, 5.0)]).type == M.MAV_MISSION_ACCEPTED
+    s.handle(wire(M.MAVLink_mission_request_list_message(1, 1, 0)))  # an unfinished one
+    (ack,) = s.handle(wire(M.MAVLink_mission_count_message(1, 1, 1, 0)))
+    assert ack.type == M.MAV_MISSION_ERROR and s.counters["plan_busy"] == 1

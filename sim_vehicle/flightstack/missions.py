@@ -202,9 +202,17 @@ class PlanServer:
             return self._refuse("plan_errors", sender_of(msg), m.MAV_MISSION_INVALID, mtype)
         return handler(self, msg)
 
+    def _active(self) -> _Transfer | None:
+        """The transfer going on; a download whose items were all sent counts as done (its
+        final MISSION_ACK lost, or never sent: MAVProxy), as PX4 takes a new request then."""
+        tr = self._transfer
+        if tr is not None and not tr.upload and tr.seq >= tr.count:
+            self._transfer = tr = None
+        return tr
+
     def _count(self, msg: MAVLinkMessage) -> list[MAVLinkMessage]:
         who, mtype, count = sender_of(msg), int(msg.mission_type), int(msg.count)
-        tr = self._transfer
+        tr = self._active()
         if tr is not None:
             if tr.upload and tr.partner == who and tr.seq == 0 and tr.mission_type == mtype:
                 tr.last_recv_s = self.clock()  # our first request was lost: again
@@ -228,7 +236,7 @@ class PlanServer:
         start, end = int(msg.start_index), int(msg.end_index)
         if end == -1:
             end = len(stored) - 1
-        if self._transfer is not None:
+        if self._active() is not None:
             return self._refuse("plan_busy", who, m.MAV_MISSION_ERROR, mtype,
                                 "WPM: REJ. CMD: Busy")
         if not (0 <= start <= end < len(stored)):
@@ -281,9 +289,7 @@ class PlanServer:
 
     def _request_list(self, msg: MAVLinkMessage) -> list[MAVLinkMessage]:
         who, mtype = sender_of(msg), int(msg.mission_type)
-        tr = self._transfer
-        if tr is not None and not tr.upload and tr.seq >= tr.count:
-            tr = self._transfer = None  # all sent, the GCS's ack lost: a new download
+        tr = self._active()
         if tr is not None and not (not tr.upload and tr.partner == who):
             self.counters["plan_busy"] += 1
             self._note("Mission download request ignored, already active", m.MAV_SEVERITY_INFO)
@@ -327,7 +333,7 @@ class PlanServer:
 
     def _clear(self, msg: MAVLinkMessage) -> list[MAVLinkMessage]:
         who, mtype = sender_of(msg), int(msg.mission_type)
-        if self._transfer is not None:
+        if self._active() is not None:
             self.counters["plan_busy"] += 1
             self._note("WPM: IGN CLEAR CMD: Busy")
             return []
@@ -348,7 +354,7 @@ class PlanServer:
     def set_current(self, seq: int) -> bool:
         """Make ``seq`` the current mission item; False if it is not in the plan (or a
         transfer is going on, as PX4 "busy")."""
-        if self._transfer is not None or not self.store.set_current(seq):
+        if self._active() is not None or not self.store.set_current(seq):
             self.counters["plan_errors"] += 1
             return False
         return True
