@@ -197,7 +197,9 @@ class PlanServer:
         if not self._for_us(msg):
             return []
         mtype = int(getattr(msg, "mission_type", MISSION))
-        if msg.get_type() != "MISSION_SET_CURRENT" and mtype not in PLAN_TYPES and not (
+        if msg.get_type() in ("MISSION_SET_CURRENT", "MISSION_ACK"):
+            return handler(self, msg)  # no type to check (an ACK is never answered)
+        if mtype not in PLAN_TYPES and not (
                 msg.get_type() == "MISSION_CLEAR_ALL" and mtype == m.MAV_MISSION_TYPE_ALL):
             return self._refuse("plan_errors", sender_of(msg), m.MAV_MISSION_INVALID, mtype)
         return handler(self, msg)
