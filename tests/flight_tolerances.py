@@ -40,3 +40,13 @@ ATTITUDE_LAG_S = 2.0 * _ATT.damping / _ATT.natural_frequency_rad_s
 def transient_tol_m(acc_m_s2: float) -> float:
     """Bound of the position error while the reference accelerates at ``acc_m_s2``."""
     return acc_m_s2 * ATTITUDE_LAG_S / _POS.natural_frequency_rad_s
+
+
+def stop_overshoot_m(v0_m_s: float) -> float:
+    """How far past a point the position loop (the design's ω_n, ζ) carries a vehicle that
+    is under way at ``v0_m_s`` when the reference stops there at once (a Hold, a fence's
+    action): the peak of v0/ω_d·e^(-ζω_n t)·sin(ω_d t)."""
+    wn, z = _POS.natural_frequency_rad_s, _POS.damping
+    wd = wn * math.sqrt(1.0 - z * z)
+    t = math.atan2(wd, z * wn) / wd
+    return v0_m_s / wd * math.exp(-z * wn * t) * math.sin(wd * t)

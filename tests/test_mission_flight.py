@@ -18,7 +18,12 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.frames import DEFAULT_HOME, nwu_to_geodetic
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
-from tests.flight_tolerances import ATTITUDE_LAG_S, GOTO_TOL_M, transient_tol_m
+from tests.flight_tolerances import (
+    ATTITUDE_LAG_S,
+    GOTO_TOL_M,
+    stop_overshoot_m,
+    transient_tol_m,
+)
 from tests.test_navigator import Flight, command_long, wire
 
 M = mavlink
@@ -103,9 +108,9 @@ def test_pause_in_hold_resume_jump_and_change_speed() -> None:
                                AutoSubMode.LOITER)).result == 0
     paused_at = rows[-1][1]
     held = f.run(4.0)
-    # paused: stopped near where it was (braking from 2 m/s at 3 m/s^2: < 0.7 m + error)
-    brake_m = 2.0**2 / (2 * 3.0)
-    assert all(math.dist(p, paused_at) <= brake_m + pass_tol_m(f) for _, p, *_ in held)
+    # paused: held where it was, carried past by the loop's overshoot from 2 m/s at most
+    stop_m = stop_overshoot_m(2.0) + pass_tol_m(f)
+    assert all(math.dist(p, paused_at) <= stop_m for _, p, *_ in held)
     assert f.stack.missions.store.progress.current_seq == 2
     start_again = command_long(M.MAV_CMD_DO_SET_MODE, 1.0, MainMode.AUTO, AutoSubMode.MISSION)
     assert f.send(start_again).result == 0
@@ -160,15 +165,15 @@ def test_unflyable_item_refused_at_upload_with_its_seq() -> None:
 def test_auto_land_holds_its_horizontal_position() -> None:
     f = Flight()
     f.takeoff(6.0)
-    f.stack.vehicle.y[3] = 1.5  # a push north at 1.5 m/s as the landing begins
+    f.stack.vehicle._y[3] = 1.5  # a push north at 1.5 m/s as the landing begins (the state)
     x0, y0, _ = f.stack.navigator._pos_m
     assert f.send(command_long(M.MAV_CMD_NAV_LAND)).result == 0
     rows = f.run(15.0)
     assert not f.stack.commander.armed
     final = rows[-1][1]
-    # the land loop brings the push back: it ends where the descent began, within the
-    # hold tolerance plus the degE7-free in-process truth (no rounding): GOTO_TOL_M
-    assert math.hypot(final[0] - x0, final[1] - y0) <= GOTO_TOL_M + 0.05, final
+    # the land loop brings the push back (AUTO.LAND used to only level: 15.7 m of drift):
+    # it touches down where the descent began, within the go-to tolerance
+    assert math.hypot(final[0] - x0, final[1] - y0) <= GOTO_TOL_M, final
 
 
 def test_rtl_goes_to_the_nearest_of_home_and_the_rally_points() -> None:
@@ -187,7 +192,7 @@ def test_rtl_goes_to_the_nearest_of_home_and_the_rally_points() -> None:
     rows = f.run(40.0)
     assert not f.stack.commander.armed
     final = rows[-1][1]
-    assert math.hypot(final[0] - 12.0, final[1] - 12.0) <= GOTO_TOL_M + 0.05, final
+    assert math.hypot(final[0] - 12.0, final[1] - 12.0) <= GOTO_TOL_M, final
     assert "RTL: returning to rally point" in f.texts
 
 
@@ -217,7 +222,7 @@ def test_fence_circle_breach_triggers_rtl_and_sys_status_shows_it() -> None:
     assert any(t.startswith("Geofence breached: outside the inclusion") for t in f.texts)
     assert f.stack.fence.breaches == 1
     final = rows[-1][1]
-    assert not f.stack.commander.armed and math.hypot(final[0], final[1]) <= GOTO_TOL_M + 0.05
+    assert not f.stack.commander.armed and math.hypot(final[0], final[1]) <= GOTO_TOL_M
 
 
 def test_fence_exclusion_polygon_holds_and_max_distance_warns() -> None:
@@ -230,10 +235,12 @@ def test_fence_exclusion_polygon_holds_and_max_distance_warns() -> None:
     goto(f, 30.0, 0.0, 4.0)
     rows = f.run(20.0)
     assert f.mode == "AUTO.LOITER"
-    # it stopped: braking from at most cruise speed at MPC_ACC_HOR past the edge at 10 m
+    # it stopped past the edge at 10 m by the position loop's overshoot from cruise speed
+    # at most (the breach seen within three control periods)
     c = f.stack.navigator.config
-    brake_m = c.cruise_speed_m_s**2 / (2 * c.acc_xy_m_s2)
-    assert max(p[0] for _, p, *_ in rows) <= 10.0 + brake_m + pass_tol_m(f)
+    late_m = 3 * c.cruise_speed_m_s * f.dt_s
+    far = max(p[0] for _, p, *_ in rows)
+    assert 10.0 <= far <= 10.0 + late_m + stop_overshoot_m(c.cruise_speed_m_s) + pass_tol_m(f)
     assert f.stack.fence_status() == (True, False)
     # a distance limit with GF_ACTION 1: a warning only, the flight goes on
     f.send(wire(M.MAVLink_mission_clear_all_message(1, 1, 1)))

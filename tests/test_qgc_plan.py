@@ -114,5 +114,5 @@ def test_example_flies_to_its_end_and_returns_to_the_nearest_rally_point() -> No
     rally = nwu(plans[2][0].x, plans[2][0].y, 0.0)  # (5 m N, 25 m E): nearer than home
     final = rows[-1][1]
     assert not f.stack.commander.armed
-    assert math.hypot(final[0] - rally[0], final[1] - rally[1]) <= GOTO_TOL_M + 0.05, final
+    assert math.hypot(final[0] - rally[0], final[1] - rally[1]) <= GOTO_TOL_M, final
     assert "RTL: returning to rally point" in f.texts

@@ -26,8 +26,7 @@ from mavsdk.asyncio.plugins.mission import MissionItem, MissionPlan
 from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from qfsitl.mavlink.frames import DEFAULT_HOME, nwu_to_geodetic
-from qfsitl.mission.schema import PositionLoop
-from tests.flight_tolerances import GOTO_TOL_M, REPORTED_TOL_M
+from tests.flight_tolerances import GOTO_TOL_M, REPORTED_TOL_M, stop_overshoot_m
 from tests.sitl import free_instance, vehicle
 from tests.test_mission_flight import pass_tol_m
 from tests.test_navigator import Flight
@@ -68,16 +67,6 @@ async def track(d: Drone) -> AsyncIterator[list[tuple[float, float, float]]]:
         task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await task
-
-
-def stop_overshoot_m(v0_m_s: float) -> float:
-    """How far past a rest point the position loop (ω_n, ζ of the paper's design) carries a
-    vehicle arriving at ``v0_m_s``: the peak of v0/ω_d·e^(-ζω_n t)·sin(ω_d t)."""
-    loop = PositionLoop()
-    wn, z = 2 * math.pi * loop.natural_frequency_hz, loop.damping
-    wd = wn * math.sqrt(1 - z * z)
-    t = math.atan2(wd, z * wn) / wd
-    return v0_m_s / wd * math.exp(-z * wn * t) * math.sin(wd * t)
 
 
 def closest(rows, target) -> float:
@@ -159,7 +148,7 @@ def test_mission_raw_imports_the_qgc_plan_flies_it_and_returns_to_the_nearest_ra
             rally = nwu(r.x * 1e-7, r.y * 1e-7, 0.0)
             final = rows[-1]
             assert math.hypot(final[0] - rally[0], final[1] - rally[1]) <= (
-                GOTO_TOL_M + 0.05 + REPORTED_TOL_M), (final, rally)
+                GOTO_TOL_M + REPORTED_TOL_M), (final, rally)
 
     with vehicle(tmp_path, n, "--speed", SPEED, mission=None, lockstep=False):
         _run(fly())
@@ -191,7 +180,7 @@ def test_geofence_plugin_breach_triggers_return(tmp_path: Path) -> None:
             far = max(p[0] for p in rows)
             assert 12.0 <= far <= 12.0 + late_m + stop_overshoot_m(5.0) + TOL_M, far
             final = rows[-1]
-            assert math.hypot(final[0], final[1]) <= GOTO_TOL_M + 0.05 + REPORTED_TOL_M
+            assert math.hypot(final[0], final[1]) <= GOTO_TOL_M + REPORTED_TOL_M
             await d.geofence.clear_geofence()
             assert await d.mission.download_geofence() == []
 
