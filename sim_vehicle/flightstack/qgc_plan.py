@@ -7,7 +7,8 @@ The format is QGroundControl's (JSON; ``fileType`` "Plan"): ``mission.items`` of
 ``geoFence.circles`` ({``inclusion``, ``circle`` {``center`` [lat, lon], ``radius``}}),
 ``rallyPoints.points`` ([[lat, lon, alt above home], ...]). A DO_JUMP's param1 is the
 target's ``doJumpId`` in the file, its seq on the wire (QGroundControl converts it so on
-upload; so does this loader). ``ComplexItem`` (survey, corridor scan) is refused. Every item
+upload; so does this loader). ``ComplexItem`` (survey, corridor scan) is refused;
+``plannedHomePosition`` is not read (home is the vehicle's, ``--home``). Every item
 goes through the same feasibility checks as an upload (``plan_items.check_item``).
 
 A bad file is a ``PlanFileError`` naming file, line and field ("square.plan:14: mission.
