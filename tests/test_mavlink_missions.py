@@ -242,3 +242,31 @@ def test_a_complete_download_without_its_ack_does_not_block_an_upload() -> None:
     s.handle(wire(M.MAVLink_mission_request_list_message(1, 1, 0)))  # an unfinished one
     (ack,) = s.handle(wire(M.MAVLink_mission_count_message(1, 1, 1, 0)))
     assert ack.type == M.MAV_MISSION_ERROR and s.counters["plan_busy"] == 1
+
+
+def test_plan_ids_on_the_wire_as_px4_sends_them() -> None:
+    """MISSION_ACK/COUNT opaque_id and MISSION_CURRENT's three ids: the stored plan's CRC32,
+    the same in every message, 0 for an empty plan; the frames still decode with the older
+    common dialect (the ids are MAVLink 2 extensions)."""
+    from sim_vehicle.flightstack.plan_wire import payload_ids
+
+    s = PlanServer()
+    ack = upload(s, [wp(0), wp(1, 10.0)])
+    ack_frame = VEHICLE.pack(s._ack((255, 190), 0, 0, s.store.crc[0]))
+    upload(s, [wp(0, cmd=M.MAV_CMD_NAV_RALLY_POINT, mission_type=2)], 2)
+    mission_id, rally_id = s.store.crc[0], s.store.crc[2]
+    assert mission_id != 0 and rally_id != 0 and mission_id != rally_id
+    assert ack.type == M.MAV_MISSION_ACCEPTED and payload_ids(ack_frame, 1) == (mission_id,)
+    (count,) = s.handle(wire(M.MAVLink_mission_request_list_message(1, 1, 0)))
+    assert payload_ids(VEHICLE.pack(count), 1) == (mission_id,)
+    s.handle(wire(M.MAVLink_mission_ack_message(1, 1, 0, 0)))  # the GCS ends the download
+    (cur,) = [x for x in s.poll() if x.get_type() == "MISSION_CURRENT"]
+    frame = VEHICLE.pack(cur)
+    assert payload_ids(frame, 3) == (mission_id, 0, rally_id)
+    (old,) = GCS.decode(frame)
+    assert (old.seq, old.total) == (0, 2)
+    # the same plan uploaded again has the same id; another plan another one
+    upload(s, [wp(0), wp(1, 10.0)])
+    assert s.store.crc[0] == mission_id
+    upload(s, [wp(0), wp(1, 11.0)])
+    assert s.store.crc[0] not in (0, mission_id)

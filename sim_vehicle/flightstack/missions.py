@@ -32,10 +32,10 @@ As PX4 implements it (``src/modules/mavlink/mavlink_mission.cpp``):
 Every refusal counts in ``counters``; nothing raises. Periodic output (``poll``): the retry
 and timeout above, MISSION_CURRENT at 1 Hz and on every change (seq, total (UINT16_MAX with no
 mission), mission_state as PX4 computes it), MISSION_ITEM_REACHED on a change and repeated
-with the next ten MISSION_CURRENTs (as PX4). PX4 also sends the plans' ids (CRC32) in
-MISSION_CURRENT and MISSION_ACK/COUNT (``opaque_id``); pymavlink's ``common`` dialect this
-project codes with has no such fields, so the ids (``plan_crc``) stay on board
-(``PlanStore.crc``, the counters report) and are not on the wire.
+with the next ten MISSION_CURRENTs (as PX4). The plans' ids (CRC32, ``plan_crc``) go out as
+PX4 sends them: MISSION_CURRENT ``mission_id``/``fence_id``/``rally_points_id``, the
+MISSION_ACK of an accepted upload and MISSION_COUNT ``opaque_id`` (``plan_wire``: extensions
+pymavlink's ``common`` dialect lacks).
 """
 
 from __future__ import annotations
@@ -51,13 +51,16 @@ from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mavlink.routing import sender_of
 from sim_vehicle.flightstack.plan_items import (
     CAPACITY,
+    FENCE,
     MISSION,
     PLAN_TYPES,
+    RALLY,
     PlanItem,
     check_item,
     check_plan,
     plan_crc,
 )
+from sim_vehicle.flightstack.plan_wire import MissionAck, MissionCount, MissionCurrent
 
 MAVLinkMessage = mavlink.MAVLink_message
 m = mavlink
@@ -163,8 +166,9 @@ class PlanServer:
         return (int(msg.target_system) == self.sysid and int(msg.target_component) in (
             self.compid, MISSION_PLANNER_COMPID, 0))
 
-    def _ack(self, to: tuple[int, int], result: int, mission_type: int) -> MAVLinkMessage:
-        return m.MAVLink_mission_ack_message(*to, result, mission_type)
+    def _ack(self, to: tuple[int, int], result: int, mission_type: int,
+             opaque_id: int = 0) -> MAVLinkMessage:
+        return MissionAck(*to, result, mission_type, opaque_id=opaque_id)
 
     def _note(self, text: str, severity: int = m.MAV_SEVERITY_CRITICAL) -> None:
         self._notes.append((text, severity))
@@ -227,7 +231,7 @@ class PlanServer:
         if count == 0:
             self.store.replace(mtype, ())
             self.counters["plan_uploads"] += 1
-            return [self._ack(who, m.MAV_MISSION_ACCEPTED, mtype)]
+            return [self._ack(who, m.MAV_MISSION_ACCEPTED, mtype)]  # opaque_id 0: empty
         now = self.clock()
         self._transfer = _Transfer(True, who, mtype, count, 0, count, True, now, now)
         return [self._request(self._transfer)]
@@ -287,7 +291,7 @@ class PlanServer:
                                 f"Plan refused: {refusal[1]}")
         self.store.replace(mtype, tuple(tr.items))
         self.counters["plan_uploads"] += 1
-        return [self._ack(who, m.MAV_MISSION_ACCEPTED, mtype)]
+        return [self._ack(who, m.MAV_MISSION_ACCEPTED, mtype, self.store.crc[mtype])]
 
     def _request_list(self, msg: MAVLinkMessage) -> list[MAVLinkMessage]:
         who, mtype = sender_of(msg), int(msg.mission_type)
@@ -300,7 +304,7 @@ class PlanServer:
         now = self.clock()
         self._transfer = _Transfer(False, who, mtype, count, 0, count, True, now, now)
         self.counters["plan_downloads"] += 1
-        return [m.MAVLink_mission_count_message(*who, count, mtype)]
+        return [MissionCount(*who, count, mtype, opaque_id=self.store.crc[mtype])]
 
     def _request_item(self, msg: MAVLinkMessage) -> list[MAVLinkMessage]:
         who, mtype, seq = sender_of(msg), int(msg.mission_type), int(msg.seq)
@@ -396,8 +400,10 @@ class PlanServer:
         if current != self._sent_current or periodic:
             self._sent_current = current
             self._current_next_s = now + CURRENT_PERIOD_S
-            out.append(m.MAVLink_mission_current_message(
-                p.current_seq, total if total > 0 else 0xFFFF, state, 0))
+            crc = self.store.crc
+            out.append(MissionCurrent(
+                p.current_seq, total if total > 0 else 0xFFFF, state, 0,
+                mission_id=crc[MISSION], fence_id=crc[FENCE], rally_points_id=crc[RALLY]))
             if periodic and self._sent_reached >= 0 and self._reached_repeats < REACHED_REPEATS:
                 self._reached_repeats += 1
                 out.append(m.MAVLink_mission_item_reached_message(self._sent_reached))
