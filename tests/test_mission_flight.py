@@ -14,6 +14,7 @@ from __future__ import annotations
 import itertools
 import math
 
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.frames import DEFAULT_HOME, nwu_to_geodetic
@@ -269,3 +270,24 @@ def test_plans_survive_a_mode_change_preflight_storage_and_a_reboot() -> None:
     assert len(store.items[0]) == 1 and len(store.items[2]) == 1
     ack = f.send(command_long(M.MAV_CMD_DO_SET_MODE, 1.0, MainMode.AUTO, AutoSubMode.MISSION))
     assert ack.result == M.MAV_RESULT_ACCEPTED  # the rebooted commander knows the plan
+
+
+def test_delay_then_waypoint_yaw_then_loiter_unlimited() -> None:
+    f = Flight()
+    items = [item(0, M.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 3.0)),
+             item(1, M.MAV_CMD_NAV_DELAY, p1=3.0),
+             item(2, M.MAV_CMD_NAV_WAYPOINT, (6.0, 0.0, 3.0), p4=90.0),
+             item(3, M.MAV_CMD_NAV_LOITER_UNLIM, (6.0, 0.0, 3.0))]
+    assert upload(f, items) == M.MAV_MISSION_ACCEPTED
+    start(f)
+    rows = f.run(20.0)
+    tol = pass_tol_m(f)
+    # the delay: it stays over the takeoff point at least 3 s after arriving there
+    at_top = [t for t, p, *_ in rows if math.dist(p, (0.0, 0.0, 3.0)) <= tol]
+    assert at_top[-1] - at_top[0] >= 3.0
+    # the waypoint's heading 90 deg (east; the paper's psi -90 deg, NWU), kept by the
+    # loiter over the same point; the loiter is reached and holds there
+    assert f.vehicle.state().euler_rad[2] == pytest.approx(math.radians(-90), abs=0.01)
+    assert math.dist(rows[-1][1], (6.0, 0.0, 3.0)) <= tol
+    p = f.stack.missions.store.progress
+    assert p.reached_seq == 3 and not p.finished and f.mode == "AUTO.MISSION"

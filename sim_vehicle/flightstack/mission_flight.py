@@ -208,8 +208,8 @@ class MissionFlight:
             self.stage = "land"  # the segment's end stays the horizontal reference
             nav._notes.append(("Mission: landing", m.MAV_SEVERITY_INFO))
             return
-        if cmd == m.MAV_CMD_NAV_LOITER_UNLIM:
-            self._complete(it.seq)
+        if cmd == m.MAV_CMD_NAV_LOITER_UNLIM:  # reached, and the current item for ever
+            self.store.progress.reached_seq = it.seq
             self.stage = "loiter"
             return
         hold_s = it.param1 if cmd in (m.MAV_CMD_NAV_WAYPOINT, m.MAV_CMD_NAV_LOITER_TIME) else 0.0
