@@ -1,5 +1,5 @@
-"""``OnboardFlightStack``: commander, navigator, pilot, parameters, missions and streams of
-one vehicle.
+"""``OnboardFlightStack``: commander, navigator, pilot, parameters, waypoint plans (the
+mission protocol's storage), geofence and streams of one vehicle.
 
 The links hand it every service message (commands, parameters, missions) and send what it
 answers; the vehicle process asks it each period what to fly. A changed parameter reaches
