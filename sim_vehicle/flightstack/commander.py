@@ -28,8 +28,10 @@ system_status CRITICAL, phases LEVEL (``failsafe_level_s``) -> DESCEND -> LANDED
 It is cleared by disarming or by any accepted mode change (OFFBOARD again only with a fresh
 stream), like PX4, which never re-enters OFFBOARD by itself.
 
-Supported modes: OFFBOARD, AUTO.LOITER (Hold), AUTO.TAKEOFF, AUTO.RTL (what they fly, and the
-takeoff, return and reposition commands, is the navigator's: ``navigator.py``), AUTO.LAND.
+Supported modes: OFFBOARD, AUTO.LOITER (Hold), AUTO.TAKEOFF, AUTO.RTL, AUTO.MISSION (what
+they fly, and the takeoff, return, reposition and mission commands, is the navigator's:
+``navigator.py``), AUTO.LAND. A mode may also be refused for the moment by ``mode_guard``
+(the stack's: AUTO.MISSION without a stored mission plan, as PX4 "no valid mission").
 The manual modes are refused like PX4 refuses them without RC ("no manual control input");
 other AUTO sub modes are denied.
 
@@ -41,7 +43,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -97,6 +99,7 @@ SUPPORTED_MODES: frozenset[tuple[int, int]] = frozenset(
         (MainMode.AUTO, AutoSubMode.TAKEOFF),
         (MainMode.AUTO, AutoSubMode.RTL),
         (MainMode.AUTO, AutoSubMode.LAND),
+        (MainMode.AUTO, AutoSubMode.MISSION),
     }
 )
 
@@ -212,6 +215,8 @@ class Commander:
         self._landed_since_t_s: float | None = 0.0
         self._last_sp_t_s: float | None = None
         self._stream_start_t_s: float | None = None
+        #: (main, sub) -> why the mode cannot be entered now, or None (set by the stack)
+        self.mode_guard: Callable[[int, int], str | None] | None = None
 
     # --- state ---------------------------------------------------------------------------
 
@@ -400,6 +405,11 @@ class Commander:
                 ]
             text = f"Mode {name} not supported"
             return mavlink.MAV_RESULT_DENIED, [self._event(t_s, "rejected", text, warn)]
+        why = None if self.mode_guard is None else self.mode_guard(main_mode, sub_mode)
+        if why is not None:
+            return mavlink.MAV_RESULT_TEMPORARILY_REJECTED, [
+                self._event(t_s, "rejected", f"Switching to {name} rejected: {why}", warn)
+            ]
         if main_mode == MainMode.OFFBOARD and not self.offboard_signal_ok(t_s):
             text = "Switching to Offboard rejected: no offboard signal"
             return mavlink.MAV_RESULT_TEMPORARILY_REJECTED, [
@@ -542,6 +552,14 @@ class Commander:
                 result, out.reboot = m.MAV_RESULT_ACCEPTED, True
             else:
                 result = m.MAV_RESULT_DENIED
+        elif cmd == m.MAV_CMD_PREFLIGHT_STORAGE:
+            # PX4 (Commander.cpp): param1 only, the parameters (0 load, 1 save, 2 reset);
+            # param2 (mission storage) is not read, plans stay as they are. Here the table
+            # lives in memory: load and save have nothing to do; reset is refused
+            if self._armed:
+                result = m.MAV_RESULT_TEMPORARILY_REJECTED
+            else:
+                result = m.MAV_RESULT_ACCEPTED if p1 in (0.0, 1.0) else m.MAV_RESULT_DENIED
         elif cmd == m.MAV_CMD_NAV_LAND:
             result, out.events = self.set_mode(MainMode.AUTO, AutoSubMode.LAND, t_s)
         elif cmd == m.MAV_CMD_REQUEST_MESSAGE:

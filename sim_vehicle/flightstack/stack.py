@@ -1,5 +1,5 @@
-"""``OnboardFlightStack``: commander, navigator, pilot, parameters, missions and streams of
-one vehicle.
+"""``OnboardFlightStack``: commander, navigator, pilot, parameters, waypoint plans (the
+mission protocol's storage), geofence and streams of one vehicle.
 
 The links hand it every service message (commands, parameters, missions) and send what it
 answers; the vehicle process asks it each period what to fly. A changed parameter reaches
@@ -15,8 +15,11 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
+from qfsitl.mavlink.gcs_messages import statustext
+from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from sim_vehicle.flightstack.commander import Commander, CommanderConfig, FlightEvent, Motion
-from sim_vehicle.flightstack.missions import EmptyMissionServer
+from sim_vehicle.flightstack.geofence import GF_HOLD, GF_LAND, GF_RTL, GF_TERMINATE, Geofence
+from sim_vehicle.flightstack.missions import PlanServer
 from sim_vehicle.flightstack.navigator import Navigator, NavigatorConfig, Phase
 from sim_vehicle.flightstack.parameters import (
     SIM_PARAM_FIELDS,
@@ -25,11 +28,15 @@ from sim_vehicle.flightstack.parameters import (
     vehicle_param_specs,
 )
 from sim_vehicle.flightstack.pilot import OnboardFactory, Pilot, PositionSetpoint
+from sim_vehicle.flightstack.plan_items import MISSION
 from sim_vehicle.flightstack.streams import StreamScheduler
 from sim_vehicle.sensors import Measurement
 from sim_vehicle.vehicle import Vehicle
 
 MAVLinkMessage = mavlink.MAVLink_message
+#: GF_ACTION -> the AUTO sub mode it switches to (4, terminate, is not simulated: land).
+_FENCE_MODES = {GF_HOLD: AutoSubMode.LOITER, GF_RTL: AutoSubMode.RTL,
+                GF_TERMINATE: AutoSubMode.LAND, GF_LAND: AutoSubMode.LAND}
 Omega4 = tuple[float, float, float, float]
 
 
@@ -55,18 +62,30 @@ class OnboardFlightStack:
         self.streams = StreamScheduler()
         self.commander = Commander(config, streams=self.streams)
         self.navigator = Navigator(navigator, home)
+        self.fence = Geofence(self.navigator.mission.store, home)
         p = vehicle.params
         self.pilot = Pilot(onboard(p), p.mass_kg * p.gravity_m_s2)
-        self.params = ParameterServer(vehicle_param_specs(p, config, self.navigator.config),
+        self.params = ParameterServer(vehicle_param_specs(p, config, self.navigator.config,
+                                                          self.fence.config),
                                       on_change=self._param_changed, sysid=config.sysid)
         self._on_ground = True
-        self.missions = EmptyMissionServer(sysid=config.sysid)
+        self.missions = PlanServer(sysid=config.sysid, home=home,
+                                   store=self.navigator.mission.store)
+        self.commander.mode_guard = self._mode_guard
         self.reboot_requested = False  # a reboot command was accepted: the process reboots us
+
+    def _mode_guard(self, main_mode: int, sub_mode: int) -> str | None:
+        if (main_mode, sub_mode) == (MainMode.AUTO, AutoSubMode.MISSION) and not (
+                self.missions.store.items[MISSION]):
+            return "no mission plan"
+        return None
 
     def _param_changed(self, name: str, value: ParamValue) -> None:
         if self.commander.apply_param(name, float(value)):
             return
         if self.navigator.apply_param(name, float(value)):
+            return
+        if self.fence.apply_param(name, float(value)):
             return
         fld = SIM_PARAM_FIELDS.get(name)
         if fld is not None:  # a physical parameter: the vehicle and the onboard loops change
@@ -85,7 +104,17 @@ class OnboardFlightStack:
         replies = self.params.handle(msg)
         if replies is None:
             replies = self.missions.handle(msg)
+            if replies is not None:
+                replies += self._plan_notes()
         return None if replies is None else ServiceReply(replies)
+
+    def _plan_notes(self) -> list[MAVLinkMessage]:
+        return [statustext(text, sev) for text, sev in self.missions.take_notes()]
+
+    def plan_messages(self) -> list[MAVLinkMessage]:
+        """The mission protocol's periodic output (retries, MISSION_CURRENT, reached items)
+        and its STATUSTEXTs, for every ground station."""
+        return self.missions.poll() + self._plan_notes()
 
     @property
     def sysid(self) -> int:
@@ -101,6 +130,7 @@ class OnboardFlightStack:
         config = dataclasses.replace(self.commander.config, sysid=sysid)
         self.streams = StreamScheduler()
         self.commander = Commander(config, streams=self.streams)
+        self.commander.mode_guard = self._mode_guard
         self.params.sysid = sysid
         self.missions.sysid = sysid
         return FlightEvent(t_s, "info", f"Rebooted: system id {sysid}", mavlink.MAV_SEVERITY_INFO,
@@ -111,7 +141,27 @@ class OnboardFlightStack:
         (takeoff done -> AUTO.LOITER) to ``t_s``."""
         self._on_ground = on_ground
         events = self.commander.update(t_s, on_ground)
+        events += self._fence_check(t_s, on_ground)
         return events + self.navigator.events(t_s, self.commander)
+
+    def _fence_check(self, t_s: float, on_ground: bool) -> list[FlightEvent]:
+        """The geofence, each period: a breach's STATUSTEXT and GF_ACTION's mode change."""
+        c = self.commander
+        breach = self.fence.check(self.navigator.position_m, c.armed and not on_ground)
+        if breach is None:
+            return []
+        action, why = breach
+        events = [c.note(t_s, f"Geofence breached: {why}", mavlink.MAV_SEVERITY_CRITICAL)]
+        sub = _FENCE_MODES.get(action)
+        if sub is not None:
+            if (c.main_mode, c.sub_mode) == (MainMode.AUTO, sub):
+                self.navigator.release()  # in that mode already (a go-to in Hold): anew
+            events += c.set_mode(MainMode.AUTO, sub, t_s)[1]
+        return events
+
+    def fence_status(self) -> tuple[bool, bool]:
+        """(a geofence is set, the vehicle is inside it) for SYS_STATUS."""
+        return self.fence.enabled, not self.fence.breached
 
     def landed_state(self) -> int:
         """MAV_LANDED_STATE: the commander's, TAKEOFF while the navigator climbs off the
@@ -121,7 +171,7 @@ class OnboardFlightStack:
             phase = self.navigator.phase
             if phase is Phase.TAKEOFF:
                 return mavlink.MAV_LANDED_STATE_TAKEOFF
-            if phase is Phase.RTL_LAND:
+            if self.navigator.landing:
                 return mavlink.MAV_LANDED_STATE_LANDING
         return state
 
@@ -133,7 +183,8 @@ class OnboardFlightStack:
         nav.observe(meas.pos_m, meas.euler_rad[2])
         motion = c.motion
         setpoint: PositionSetpoint | None = None
-        if motion is Motion.HOLD:
+        if motion is Motion.HOLD or (motion is Motion.DESCEND and not c.in_failsafe and (
+                c.main_mode, c.sub_mode) == (MainMode.AUTO, AutoSubMode.LAND)):
             motion, setpoint = nav.step(t_s, c.sub_mode, self._on_ground)
         else:
             nav.release()
