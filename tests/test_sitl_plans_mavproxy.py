@@ -15,6 +15,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import pytest
+
 from qfsitl.mavlink.frames import DEFAULT_HOME, geodetic_to_nwu
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from tests.flight_tolerances import REPORTED_TOL_M
@@ -22,6 +24,9 @@ from tests.sitl import free_instance, vehicle, wait_for_text
 from tests.test_mission_flight import pass_tol_m
 from tests.test_navigator import Flight
 from tests.test_sitl_mavproxy import MAVPROXY, Watcher, mavproxy
+
+#: tier (see pyproject.toml): real processes on loopback
+pytestmark = pytest.mark.sitl
 
 PLAN = Path(__file__).with_name("plans") / "box.waypoints"
 

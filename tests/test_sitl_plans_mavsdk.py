@@ -21,6 +21,7 @@ import math
 from collections.abc import AsyncIterator
 from pathlib import Path
 
+import pytest
 from mavsdk.asyncio.plugins.geofence import Circle, FenceType, GeofenceData, Point, Polygon
 from mavsdk.asyncio.plugins.mission import MissionItem, MissionPlan
 from mavsdk.asyncio.plugins.telemetry import FlightMode
@@ -32,6 +33,9 @@ from tests.test_mission_flight import pass_tol_m
 from tests.test_navigator import Flight
 from tests.test_qgc_plan import EXAMPLE, nwu
 from tests.test_sitl_mavsdk import Drone, _run, connected
+
+#: tier (see pyproject.toml): real processes on loopback
+pytestmark = pytest.mark.sitl
 
 SPEED = "2"
 NAN = math.nan

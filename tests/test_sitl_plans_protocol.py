@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -17,6 +18,9 @@ from qfsitl.mavlink.frames import DEFAULT_HOME
 from sim_vehicle.flightstack.missions import RETRY_S, TIMEOUT_S
 from tests.gcs import GroundStation, vehicle_counters
 from tests.sitl import free_instance, vehicle
+
+#: tier (see pyproject.toml): real processes on loopback
+pytestmark = pytest.mark.sitl
 
 M = mavlink
 
