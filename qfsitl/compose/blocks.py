@@ -13,7 +13,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from qfsitl.analysis.timeseries import log_row as _log_row
-from qfsitl.control.controller import ControllerConfig, ControlOutput, FlatnessController
+from qfsitl.control.controller import (
+    AttitudeTarget,
+    ControllerConfig,
+    ControlOutput,
+    FlatnessController,
+)
 from qfsitl.control.estimates import Estimates
 from qfsitl.control.gains import PoleSpec
 from qfsitl.control.ideal import IdealResponse
@@ -157,8 +162,13 @@ def attitude_step(side: ControlSide, k: int, meas_pos_m: Vec3, meas_vel_m_s: Vec
     pos, vel, acc, psi = side.rows[k]
     tgt = side.controller.attitude_target(pos, vel, acc, psi, meas_pos_m, meas_vel_m_s,
                                           meas_psi_rad)
-    u = (tgt.position.u1_n, math.nan, math.nan, math.nan)
-    return ControlOutput(NAN4, u, tgt), (*pos, psi), side.ideal_rows[k]
+    return attitude_output(tgt), (*pos, psi), side.ideal_rows[k]
+
+
+def attitude_output(tgt: AttitudeTarget) -> ControlOutput:
+    """The ``ControlOutput`` of the position loop alone: U1 and the attitude target ``tgt``;
+    torques and rotor commands NaN (a flight stack closes attitude)."""
+    return ControlOutput(NAN4, (tgt.position.u1_n, math.nan, math.nan, math.nan), tgt)
 
 
 def log_row(t_s: float, y: list[float] | tuple[float, ...], euler_rad: Vec3,

@@ -40,8 +40,15 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.analysis.metrics import compute_metrics
 from qfsitl.analysis.timeseries import rows_to_columns
+from qfsitl.apps.offboard.approach import (
+    Approach,
+    SettleRule,
+    approach_config,
+    approach_metrics,
+    at_start,
+)
 from qfsitl.compose import blocks as setup
-from qfsitl.control.controller import ControlOutput
+from qfsitl.control.controller import ControlOutput, FlatnessController
 from qfsitl.math.rotations import quat_to_euler
 from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID
 from qfsitl.mavlink.codec import MavCodec
@@ -136,6 +143,11 @@ class OffboardApp:
         self._stop = False
         self._timeout_s: float | None = None
         self.wall_fly_s = 0.0
+        # before the mission: is the vehicle at its start pose, else fly it there (approach.py)
+        self.approach_controller = FlatnessController(approach_config(self.side.config), est)
+        self.settle = SettleRule()
+        self.at_start = False  # decided when the arm command goes out
+        self.approach: dict[str, Any] = {}  # metrics.json's "approach"
 
     # --- plumbing ------------------------------------------------------------------------
 
@@ -282,7 +294,11 @@ class OffboardApp:
         out in place of the answer to its estimate, which waits for the outcome: the vehicle
         arms within that very period whatever is lost, and every copy of that estimate it
         sends while the outcome is unknown (the command or its ack was lost) brings the
-        command again."""
+        command again.
+
+        Every estimate goes through the settle rule at the mission's start pose; the arm
+        command waits until the rule says settled or not there, and ``at_start`` keeps which
+        (``_to_start`` flies the approach when not)."""
         arm = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
         k0 = 0
         stream_t0_us: int | None = None
@@ -307,6 +323,7 @@ class OffboardApp:
             armed = self.acks.get(arm) == 0 or self.vehicle_flying_offboard
             if arm_sent and armed and t_us > arm_t_us:
                 return msgs
+            psi = self._observe_start(est)
             if self.opts.lockstep and arm_sent and t_us == arm_t_us and not (
                     armed or arm in self.acks):
                 self._command(arm, 1.0)  # asked again: the command or its ack was lost
@@ -315,7 +332,12 @@ class OffboardApp:
                 stream_t0_us = t_us
             streamed_s = (t_us - stream_t0_us) * 1e-6
             mode_ok = self.acks.get(mavlink.MAV_CMD_DO_SET_MODE) == 0
-            arm_now = mode_sent and mode_ok and not arm_sent
+            # settled at the start pose or not there: known once the rule's clock is not
+            # running (a vehicle held at its start waits the rule's 2 s before it is armed)
+            known = self.settle.settled or not self.settle.within
+            arm_now = mode_sent and mode_ok and not arm_sent and known
+            if arm_now:
+                self.at_start = at_start(self.settle, psi, self._start_pose()[1])
             if arm_now and self.opts.lockstep:  # in place of this answer
                 self.acks.pop(arm, None)
                 self._command(arm, 1.0)
@@ -337,6 +359,121 @@ class OffboardApp:
                 mode_sent = arm_sent = False
                 stream_t0_us = t_us - round(self.opts.stream_before_mode_s * 1e6)
         return None
+
+    def _start_pose(self) -> tuple[tuple[float, float, float], float]:
+        """The mission's start pose: the reference's first position and yaw."""
+        pos, _, _, psi = self.side.rows[0]
+        return pos, psi
+
+    def _observe_start(self, est: Any) -> float:
+        """Feed the estimate to the settle rule at the start pose; its yaw."""
+        s = state_from_odometry(est)
+        self.settle.update(est.time_usec * 1e-6, s.pos_m, s.vel_m_s, self._start_pose()[0])
+        return quat_to_euler(s.quat_wxyz)[2]
+
+    def _say(self, t_s: float, text: str) -> None:
+        """One console line (and telemetry event) per phase."""
+        print(f"offboard: {text}", flush=True)
+        self.telemetry.event(t_s, "info", text)
+
+    def _to_start(self, first: list[Any]) -> tuple[list[Any] | None, int]:
+        """At the start pose, or flown there (``_approach``): (the messages holding the
+        estimate that is the mission's t = 0, EXIT_OK), or (None, why not)."""
+        est = self._classify(first)[0]
+        s = state_from_odometry(est)
+        t_s = est.time_usec * 1e-6
+        psi = quat_to_euler(s.quat_wxyz)[2]
+        start_m, start_psi = self._start_pose()
+        if self.at_start:
+            self.approach = approach_metrics(None, s.pos_m, psi, 0.0, s.pos_m, s.vel_m_s,
+                                             start_m, self.settle)
+            self._say(t_s, f"approach: none, the vehicle is at the start pose (settled "
+                           f"{self.settle.describe()})")
+            self._say(t_s, f"mission {self.opts.mission.name}: t = 0")
+            return first, EXIT_OK
+        plan = Approach.plan(t_s, s.pos_m, psi, start_m, start_psi)
+        self._say(t_s, f"approach: {plan.describe()}")
+        first, status, t_end_s = self._approach(plan, first)
+        if first is not None:
+            s0 = state_from_odometry(self._classify(first)[0])
+            self.approach = approach_metrics(plan, s.pos_m, psi, t_end_s - t_s, s0.pos_m,
+                                             s0.vel_m_s, start_m, self.settle)
+            self._say(t_end_s, f"settled at the start pose {t_end_s - t_s:.2f} s after the "
+                               f"approach began ({self.settle.describe()}; off by "
+                               f"{self.settle.error_m:.3f} m at {self.settle.speed_m_s:.3f} m/s)")
+            self._say(t_end_s, f"mission {self.opts.mission.name}: t = 0")
+        return first, status
+
+    def _approach(self, plan: Approach, first: list[Any]
+                  ) -> tuple[list[Any] | None, int, float]:
+        """Fly ``plan`` with the approach's loop, one answer per estimate, until the settle
+        rule holds at the start pose once the reference has arrived: (the messages holding
+        that estimate, unanswered: the mission's t = 0; EXIT_OK; its time), or (None, why
+        not, the last estimate's time). A copy of the estimate answered last is answered
+        again (a lockstep resend); a vehicle that leaves OFFBOARD ends it (EXIT_MODE_LOST)."""
+        ctrl = self.approach_controller
+        ctrl.reset()
+        start_m = plan.segment.end_m
+        self.settle.reset()
+        self.vehicle_flying_offboard = True  # armed in OFFBOARD (acked)
+        last_rx = time.monotonic()
+        t_done_us = -1
+        last_out: ControlOutput | None = None
+        t_s = plan.t0_s
+        msgs: list[Any] | None = first
+        while not self._stop:
+            if msgs is None:
+                msgs = self._recv(0.25)
+            if not msgs:
+                msgs = None
+                if time.monotonic() - last_rx > self.opts.lost_timeout_s:
+                    print(f"error: vehicle lost during the approach (no state for "
+                          f"{self.opts.lost_timeout_s:g} s)", flush=True)
+                    return None, EXIT_VEHICLE_LOST, t_s
+                continue
+            last_rx = time.monotonic()
+            got, msgs = msgs, None
+            est, _, other = self._classify(got)
+            if other:
+                self._note(got)
+                if not self.vehicle_flying_offboard:
+                    print(f"warning: offboard control lost during the approach: the vehicle "
+                          f"is in {self.vehicle_mode or 'another mode'}", flush=True)
+                    return None, EXIT_MODE_LOST, t_s
+            if est is None:
+                continue
+            t_us = est.time_usec
+            if t_us <= t_done_us:  # answered already: a resend, or a late copy
+                if t_us == t_done_us and last_out is not None:
+                    self._answer(t_us, last_out, armed=True)
+                    self.repeated_answers += 1
+                continue
+            t_s = t_us * 1e-6
+            s = state_from_odometry(est)
+            if not plan.arrived(t_s):
+                self.settle.reset()
+            elif self.settle.update(t_s, s.pos_m, s.vel_m_s, start_m):
+                return got, EXIT_OK, t_s
+            elif plan.timed_out(t_s):
+                print(f"error: not settled at the start pose {t_s - plan.t0_s:.1f} s after the "
+                      f"approach began ({self.settle.describe()}; off by "
+                      f"{self.settle.error_m:.3f} m at {self.settle.speed_m_s:.3f} m/s)",
+                      flush=True)
+                return None, EXIT_VEHICLE_LOST, t_s
+            out = self._control_on(ctrl, plan.reference(t_s), s)
+            self._answer(t_us, out, armed=True)
+            t_done_us, last_out = t_us, out
+        return None, EXIT_INTERRUPTED, t_s
+
+    def _control_on(self, ctrl: FlatnessController, ref: tuple, s: Any) -> ControlOutput:
+        """One period of ``ctrl`` on the reference row ``ref`` (pos, vel, acc, ψ) and the
+        state ``s`` (``state_from_odometry``), in the output this offboard sends."""
+        pos, vel, acc, psi = ref
+        euler = quat_to_euler(s.quat_wxyz)
+        if self.opts.output == "attitude":
+            return setup.attitude_output(ctrl.attitude_target(pos, vel, acc, psi, s.pos_m,
+                                                              s.vel_m_s, euler[2]))
+        return ctrl.update(pos, vel, acc, psi, s.pos_m, s.vel_m_s, euler, s.omega_body_rad_s)
 
     def _log(self, pending: tuple, truth: Any) -> None:
         """The row of the period ``pending`` (t_us, k, out, ref, ideal) with its truth."""
@@ -471,6 +608,11 @@ class OffboardApp:
             print("error: the vehicle went quiet before it was armed"
                   + ("" if not self.statustexts else f" (last: {self.statustexts[-1]})"))
             return EXIT_INTERRUPTED if self._stop else EXIT_VEHICLE_LOST
+        first, status = self._to_start(first)
+        if first is None:  # not at the start pose: no mission flown, no files
+            if status != EXIT_MODE_LOST:
+                self._leave_safe(land=True)
+            return status
         status = self._fly(first)
         if status != EXIT_MODE_LOST:  # else whoever took the vehicle over keeps it
             self._leave_safe(land=status != EXIT_OK)
@@ -482,7 +624,8 @@ class OffboardApp:
             "mission": mission.name, "seed": mission.seed, "mode": f"offboard-{self.opts.output}",
             "complete": status == EXIT_OK, "codec": dict(self.codec.counters),
             "foreign_datagrams": self.foreign_datagrams,
-            "unusable_states": self.unusable_states, **self._link_counters()})
+            "unusable_states": self.unusable_states, "approach": self.approach,
+            **self._link_counters()})
         failures = report_run(mission, cols, metrics, self.opts.out_dir)
         if status == EXIT_VEHICLE_LOST:
             print("error: vehicle lost (no state for "

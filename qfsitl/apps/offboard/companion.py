@@ -23,7 +23,6 @@ bridged vehicle's truth is in its telemetry); rotor columns are NaN (the stack m
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.analysis.metrics import compute_metrics
 from qfsitl.analysis.timeseries import rows_to_columns
+from qfsitl.apps.offboard.approach import SettleRule
 from qfsitl.compose import blocks as setup
 from qfsitl.math.rotations import quat_to_euler
 from qfsitl.mavlink.ardupilot_modes import GUID_OPTIONS_THRUST_AS_THRUST, CopterMode
@@ -61,7 +61,6 @@ GCS_SYSID, GCS_COMPID = 255, M.MAV_COMP_ID_MISSIONPLANNER
 IGNORE_RATES = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                 | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
                 | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
-SETTLE_POS_M, SETTLE_VEL_M_S, SETTLE_S = 0.1, 0.1, 2.0
 
 
 @dataclass(frozen=True)
@@ -227,15 +226,15 @@ class StackCompanion:
         return "no local position estimate from the stack"
 
     def _arm_and_settle(self) -> Any:
-        """Mode, arm, take off to the start pose and settle; the LOCAL_POSITION_NED that is
-        the mission's t = 0, or None."""
+        """Mode, arm, take off to the start pose and settle (``SettleRule``); the
+        LOCAL_POSITION_NED that is the mission's t = 0, or None."""
         side, prof = self.side, self.profile
         pos0, vel0, acc0, psi0 = side.rows[0]
         start = time.monotonic()
         limit = start + self.opts.ready_timeout_s
         stream_t0: float | None = None
         next_try = 0.0
-        settled_since: float | None = None
+        settle = SettleRule()
         t_first_armed: float | None = None
         side.controller.reset()
         while not self._stop and time.monotonic() < limit:
@@ -255,19 +254,13 @@ class StackCompanion:
             now = time.monotonic()
             if self.armed and self.mode == prof.fly_mode:
                 t_first_armed = t if t_first_armed is None else t_first_armed
-                err = math.dist(pos, pos0)
-                speed = math.sqrt(sum(v * v for v in vel))
-                if err < SETTLE_POS_M and speed < SETTLE_VEL_M_S:
-                    settled_since = t if settled_since is None else settled_since
-                    if t - settled_since >= SETTLE_S:
-                        return msg
-                else:
-                    settled_since = None
+                if settle.update(t, pos, vel, pos0):
+                    return msg
                 if t - t_first_armed > self.opts.settle_timeout_s:
                     off = ", ".join(f"{a - b:+.3f}" for a, b in zip(pos, pos0, strict=True))
                     print(f"error: did not settle at the start pose within "
                           f"{self.opts.settle_timeout_s:g} s (position - start: {off} m, "
-                          f"speed {speed:.2f} m/s)")
+                          f"speed {settle.speed_m_s:.2f} m/s)")
                     return None
             elif now >= next_try and t - stream_t0 >= prof.stream_before_mode_s:
                 next_try = now + 1.0
