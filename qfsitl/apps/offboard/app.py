@@ -402,6 +402,9 @@ class OffboardApp:
                                f"approach began ({self.settle.describe()}; off by "
                                f"{self.settle.error_m:.3f} m at {self.settle.speed_m_s:.3f} m/s)")
             self._say(t_end_s, f"mission {self.opts.mission.name}: t = 0")
+        elif status == EXIT_INTERRUPTED:
+            print("offboard: interrupted during the approach: the vehicle is told to land; "
+                  "no mission flown", flush=True)
         return first, status
 
     def _approach(self, plan: Approach, first: list[Any]
@@ -413,7 +416,6 @@ class OffboardApp:
         again (a lockstep resend); a vehicle that leaves OFFBOARD ends it (EXIT_MODE_LOST)."""
         ctrl = self.approach_controller
         ctrl.reset()
-        start_m = plan.segment.end_m
         self.settle.reset()
         self.vehicle_flying_offboard = True  # armed in OFFBOARD (acked)
         last_rx = time.monotonic()
@@ -450,11 +452,9 @@ class OffboardApp:
                 continue
             t_s = t_us * 1e-6
             s = state_from_odometry(est)
-            if not plan.arrived(t_s):
-                self.settle.reset()
-            elif self.settle.update(t_s, s.pos_m, s.vel_m_s, start_m):
+            if plan.settled(self.settle, t_s, s.pos_m, s.vel_m_s):
                 return got, EXIT_OK, t_s
-            elif plan.timed_out(t_s):
+            if plan.timed_out(t_s):
                 print(f"error: not settled at the start pose {t_s - plan.t0_s:.1f} s after the "
                       f"approach began ({self.settle.describe()}; off by "
                       f"{self.settle.error_m:.3f} m at {self.settle.speed_m_s:.3f} m/s)",

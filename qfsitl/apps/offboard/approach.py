@@ -137,6 +137,14 @@ class Approach:
         """The reference is at the start pose (position and yaw)."""
         return self.segment.done(t_s)
 
+    def settled(self, rule: SettleRule, t_s: float, pos_m: Vec3, vel_m_s: Vec3) -> bool:
+        """The estimate at ``t_s`` settles the approach: ``rule`` holds at the start pose,
+        its clock started no earlier than the reference's arrival."""
+        if not self.arrived(t_s):
+            rule.reset()
+            return False
+        return rule.update(t_s, pos_m, vel_m_s, self.segment.end_m)
+
     def timed_out(self, t_s: float) -> bool:
         """Not settled ``SETTLE_TIMEOUT_S`` after the reference arrived."""
         return t_s - self.t0_s > self.duration_s + SETTLE_TIMEOUT_S
