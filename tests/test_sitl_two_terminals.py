@@ -39,6 +39,9 @@ from tests.sitl import (
     vehicle,
 )
 
+#: tier (see pyproject.toml once the tiers are in): real processes on loopback
+pytestmark = pytest.mark.sitl
+
 GROUND_Z_TOL_M = 0.01  # the estimate on the ground: 5 sigma of the 2 mm position noise
 START_M = (0.0, 0.0, 1.0)  # both missions hover at z = 1 m at t = 0
 PHASES = ("offboard: approach: from (", "offboard: settled at the start pose",
