@@ -7,6 +7,10 @@ message, on the vehicle's clock. ``output="actuators"`` runs the full loop of Fi
 sends HIL_ACTUATOR_CONTROLS; ``output="attitude"`` runs the position loop only and sends
 SET_ATTITUDE_TARGET (the vehicle's flight stack closes attitude).
 
+A vehicle not settled at the mission's start pose (one started without the mission sits on
+the ground) is first flown there and settled (``qfsitl.apps.offboard.approach``); the
+mission's t = 0 is the estimate that settles it, and only the mission is logged and judged.
+
 At the end it writes the same files and prints the same summary as ``qfsitl simulate``.
 The vehicle is switched to AUTO.LOITER (hold) at the end of the mission and to AUTO.LAND when
 interrupted, so it is never left flying without a controller. If the vehicle leaves
