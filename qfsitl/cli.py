@@ -7,6 +7,7 @@ import importlib
 import signal
 import sys
 
+from qfsitl.runtime import phases
 from qfsitl.runtime.exit_codes import EXIT_INTERRUPTED
 
 # modules with a ``register(subparsers)`` function, in the order shown by --help
@@ -51,6 +52,7 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         if _interrupts:
             raise KeyboardInterrupt
+        phases.mark(args.command, "imports")
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("qfsitl: interrupted", file=sys.stderr)

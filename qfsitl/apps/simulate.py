@@ -7,6 +7,7 @@ from pathlib import Path
 
 from qfsitl.compose.closed_loop import simulate
 from qfsitl.mission import MissionError, load_mission
+from qfsitl.runtime import phases
 from qfsitl.runtime.output import report_run
 
 
@@ -41,4 +42,5 @@ def run_simulate(args: argparse.Namespace) -> int:
         others[other.name] = simulate(other, progress=not args.quiet).columns
     out = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
     failures = report_run(mission, result.columns, result.metrics, out, others=others)
+    phases.mark("simulate", "files")
     return 1 if (args.check and failures) else 0

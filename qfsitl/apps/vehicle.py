@@ -14,7 +14,7 @@ from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink import SYSID_RANGE, sysid_for_instance
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mission import MissionError, load_mission
-from qfsitl.runtime import placement
+from qfsitl.runtime import phases, placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK
 from qfsitl.runtime.options import (
     add_gcs_arg,
@@ -194,7 +194,9 @@ def run_vehicle(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     if args.bridge:
         return run_bridge(args, opts, setup)
+    phases.mark("vehicle", "imports")
     telemetry = open_telemetry(args, role="vehicle", source="vehicle")
+    phases.mark("vehicle", "zenoh")
     try:
         proc = setup.build_process(opts, telemetry)
     except OSError as exc:
@@ -212,4 +214,5 @@ def run_vehicle(args: argparse.Namespace) -> int:
           f"{opts.port(opts.gcs_listen_port)} -> "
           f"{', '.join(str(port) for _, port in opts.ground_stations())}, "
           f"{'lockstep' if opts.lockstep else 'real time'}", flush=True)
+    phases.mark("vehicle", "sockets")
     return proc.run()

@@ -28,6 +28,7 @@ from qfsitl.math import jit
 from qfsitl.math.jit import kernel
 from qfsitl.math.rotations import quat_to_euler
 from qfsitl.mission import Mission
+from qfsitl.runtime import phases
 from qfsitl.runtime.progress import Progress
 from sim_vehicle import dynamics
 from sim_vehicle.sensors import noisy_state_kernel
@@ -102,6 +103,7 @@ class _CompiledLoop:
         self.log = np.empty((side.n_steps, len(COLUMNS)))
         self.ctrl = side.controller.kernel_args()
         self._call(0, 0)  # load the cached machine code (or compile it) before any timing
+        phases.mark("simulate", "kernels")
 
     def _call(self, k0: int, k1: int) -> None:
         va, v = self.vehicle.arrays(), self.vehicle
@@ -156,7 +158,9 @@ def simulate(mission: Mission, *, progress: bool = True, compiled: bool = True) 
         cols = rows_to_columns(_fly_python(side, vehicle, n_sub, bar))
     wall = time.perf_counter() - wall0
     bar.close()
+    phases.mark("simulate", "flight")
     metrics = compute_metrics(cols, wall_time_s=wall,
                               extra={"mission": mission.name, "seed": mission.seed,
                                      "mode": "simulate"})
+    phases.mark("simulate", "metrics")
     return RunResult(cols, metrics)

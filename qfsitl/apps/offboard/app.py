@@ -59,6 +59,7 @@ from qfsitl.mavlink.state_link import (
     state_from_odometry,
 )
 from qfsitl.mission import Mission
+from qfsitl.runtime import phases
 from qfsitl.runtime import telemetry as app_telemetry
 from qfsitl.runtime.exit_codes import (
     EXIT_CHECK_FAILED,
@@ -466,14 +467,18 @@ class OffboardApp:
                   f"{self.sock.getsockname()[1]} within {self.opts.connect_timeout_s:g} s"
                   f"{other}")
             return EXIT_VEHICLE_LOST
+        phases.mark("offboard", "heartbeats")
         first = self._preflight()
+        phases.mark("offboard", "setpoints")
         if first is None:
             print("error: the vehicle went quiet before it was armed"
                   + ("" if not self.statustexts else f" (last: {self.statustexts[-1]})"))
             return EXIT_INTERRUPTED if self._stop else EXIT_VEHICLE_LOST
         status = self._fly(first)
+        phases.mark("offboard", "flight")
         if status != EXIT_MODE_LOST:  # else whoever took the vehicle over keeps it
             self._leave_safe(land=status != EXIT_OK)
+        phases.mark("offboard", "handover")
         if not self.rows:
             print("error: no state received in flight")
             return status if status != EXIT_OK else EXIT_VEHICLE_LOST
@@ -483,7 +488,9 @@ class OffboardApp:
             "complete": status == EXIT_OK, "codec": dict(self.codec.counters),
             "foreign_datagrams": self.foreign_datagrams,
             "unusable_states": self.unusable_states, **self._link_counters()})
+        phases.mark("offboard", "metrics")
         failures = report_run(mission, cols, metrics, self.opts.out_dir)
+        phases.mark("offboard", "files")
         if status == EXIT_VEHICLE_LOST:
             print("error: vehicle lost (no state for "
                   f"{self.opts.lost_timeout_s:g} s); results are partial")

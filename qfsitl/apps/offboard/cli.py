@@ -9,7 +9,7 @@ from typing import Any
 from qfsitl.apps.offboard.app import OffboardApp, OffboardOptions, install_signal_handlers
 from qfsitl.apps.offboard.companion import CompanionOptions, StackCompanion
 from qfsitl.mission import Mission, MissionError, load_mission
-from qfsitl.runtime import placement
+from qfsitl.runtime import phases, placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT
 from qfsitl.runtime.options import (
     STACK_RATE_HZ,
@@ -77,10 +77,12 @@ def run_offboard(args: argparse.Namespace) -> int:
                            target_system=args.sysid, lockstep=args.lockstep,
                            link_impairment=impairment, signing_key=key)
     telemetry = open_telemetry(args, role="offboard", source="offboard")
+    phases.mark("offboard", "zenoh")
     try:
         app = OffboardApp(opts, telemetry)
     except OSError as exc:
         telemetry.close()
         print(f"error: cannot open udp 127.0.0.1:{args.port + args.instance}: {exc}")
         return EXIT_BAD_INPUT
+    phases.mark("offboard", "sockets")
     return _fly(app, telemetry)
