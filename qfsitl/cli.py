@@ -1,4 +1,9 @@
-"""The ``qfsitl`` command: one subcommand per application."""
+"""The ``qfsitl`` command: one subcommand per application.
+
+Only the chosen subcommand's module is imported (``qfsitl simulate`` never loads Dask, nor
+``qfsitl --help`` any app): ``COMMANDS`` says which module registers each subcommand and holds
+its line in ``qfsitl --help``, which needs no app at all.
+"""
 
 from __future__ import annotations
 
@@ -10,29 +15,66 @@ import sys
 from qfsitl.runtime import phases
 from qfsitl.runtime.exit_codes import EXIT_INTERRUPTED
 
-# modules with a ``register(subparsers)`` function, in the order shown by --help
-COMMAND_MODULES = (
-    "qfsitl.apps.simulate",
-    "qfsitl.apps.campaign",
-    "qfsitl.apps.vehicle",
-    "qfsitl.apps.offboard.cli",
-    "qfsitl.apps.run",
-    "qfsitl.apps.telemetry_tools",
-    "qfsitl.apps.analysis_tools",
-    "qfsitl.apps.paper",
-)
+#: subcommand -> (the module with its ``register(subparsers)``, its line in --help), in the
+#: order shown by --help
+COMMANDS = {
+    "simulate": ("qfsitl.apps.simulate", "fly a mission in one process (fast, deterministic)"),
+    "campaign": ("qfsitl.apps.campaign", "Monte Carlo / grid sweep of a mission (Dask)"),
+    "vehicle": ("qfsitl.apps.vehicle", "run the simulated quadrotor as a MAVLink 2 vehicle"),
+    "offboard": ("qfsitl.apps.offboard.cli",
+                 "fly a mission with the paper's controller over MAVLink"),
+    "run": ("qfsitl.apps.run", "start vehicle and offboard together, fly a mission"),
+    "record": ("qfsitl.apps.telemetry_tools", "record telemetry to MCAP (and CSV)"),
+    "monitor": ("qfsitl.apps.telemetry_tools", "live terminal view of telemetry"),
+    "router": ("qfsitl.apps.telemetry_tools", "run a zenoh router on 127.0.0.1"),
+    "plot": ("qfsitl.apps.analysis_tools", "PNG plots (Figs. 2-5 style) from an MCAP recording"),
+    "report": ("qfsitl.apps.analysis_tools", "the metrics table of an MCAP recording"),
+    "recover": ("qfsitl.apps.analysis_tools",
+                "rewrite a recording cut short into a complete MCAP file"),
+    "paper": ("qfsitl.apps.paper", "fly Figs. 2-5 and write the reproduction report "
+                                   "(report.html, report.md, summary.json)"),
+}
+#: modules with a ``register(subparsers)`` function
+COMMAND_MODULES = tuple(dict.fromkeys(module for module, _ in COMMANDS.values()))
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every subcommand."""
+class _Subcommands(argparse._SubParsersAction):
+    """Subparsers whose ``add_parser`` takes a subcommand's --help line from ``COMMANDS``."""
+
+    def add_parser(self, name: str, **kwargs: object) -> argparse.ArgumentParser:
+        if name in COMMANDS:
+            kwargs.setdefault("help", COMMANDS[name][1])
+        return super().add_parser(name, **kwargs)  # type: ignore[arg-type]
+
+
+def build_parser(commands: tuple[str, ...] | None = None) -> argparse.ArgumentParser:
+    """The argument parser. The modules of ``commands`` (default: every module) are imported
+    and register their options; every other subcommand of ``COMMANDS`` is listed by name and
+    help only (``qfsitl --help`` imports no app)."""
     parser = argparse.ArgumentParser(
         prog="qfsitl",
         description="Quadrotor software-in-the-loop: flatness-based control over MAVLink 2.",
     )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in COMMAND_MODULES:
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                action=_Subcommands)
+    modules = COMMAND_MODULES if commands is None else \
+        tuple(dict.fromkeys(COMMANDS[c][0] for c in commands))
+    for name in modules:
         importlib.import_module(name).register(sub)
+    for name in COMMANDS:  # the others: listed only
+        if name not in sub.choices:
+            sub.add_parser(name)
+    order = {name: i for i, name in enumerate(COMMANDS)}
+    sub._choices_actions.sort(key=lambda a: order.get(a.dest, len(order)))
     return parser
+
+
+def _commands(argv: list[str]) -> tuple[str, ...] | None:
+    """The subcommands whose modules ``argv`` needs: its first word's when that is one of
+    ``COMMANDS``, none for ``--help`` or nothing, every module for anything else."""
+    if not argv or argv[0].startswith("-"):
+        return ()
+    return (argv[0],) if argv[0] in COMMANDS else None
 
 
 _interrupts: list[int] = []  # SIGINTs that came while the apps were being imported
@@ -44,12 +86,13 @@ def _interrupt_at_start(signum: int, _frame: object) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the console script. Ctrl-C while it starts up (importing the apps takes
-    seconds) ends it with EXIT_INTERRUPTED and no traceback, even when a library swallowed the
-    KeyboardInterrupt; after that each app handles its signals itself."""
+    """Entry point of the console script. Ctrl-C while it starts up (importing an app takes
+    a second) ends it with EXIT_INTERRUPTED and no traceback, even when a library swallowed
+    the KeyboardInterrupt; after that each app handles its signals itself."""
     signal.signal(signal.SIGINT, _interrupt_at_start)
+    argv = sys.argv[1:] if argv is None else argv
     try:
-        args = build_parser().parse_args(argv)
+        args = build_parser(_commands(argv)).parse_args(argv)
         if _interrupts:
             raise KeyboardInterrupt
         phases.mark(args.command, "imports")

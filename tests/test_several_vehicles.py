@@ -145,8 +145,8 @@ def test_ctrl_c_while_starting_up_is_exit_130(monkeypatch, capsys, swallowed) ->
     real = cli.build_parser
     ran: list[bool] = []
 
-    def interrupted_parser() -> argparse.ArgumentParser:
-        parser = real()
+    def interrupted_parser(*commands: tuple[str, ...] | None) -> argparse.ArgumentParser:
+        parser = real(*commands)
         try:
             signal.raise_signal(signal.SIGINT)
         except KeyboardInterrupt:

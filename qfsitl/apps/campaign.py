@@ -45,7 +45,7 @@ def _positive(text: str) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``campaign`` subcommand."""
-    p = sub.add_parser("campaign", help="Monte Carlo / grid sweep of a mission (Dask)")
+    p = sub.add_parser("campaign")
     p.add_argument("--mission", required=True, help="mission YAML file (its campaign section, "
                                                      "if any, is the default spec)")
     p.add_argument("--runs", type=_positive, default=None,

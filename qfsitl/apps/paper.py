@@ -40,8 +40,7 @@ STACK_NOTES = {
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``paper`` subcommand."""
-    p = sub.add_parser("paper", help="fly Figs. 2-5 and write the reproduction report "
-                                     "(report.html, report.md, summary.json)")
+    p = sub.add_parser("paper")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--sitl", action="store_true",
                    help="fly through the vehicle and offboard processes (qfsitl run, lockstep)")

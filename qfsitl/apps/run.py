@@ -40,7 +40,7 @@ READY_TIMEOUT_S = 60.0
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``run`` subcommand."""
-    p = sub.add_parser("run", help="start vehicle and offboard together, fly a mission")
+    p = sub.add_parser("run")
     add_offboard_args(p)
     p.add_argument("--realtime", action="store_true",
                    help="vehicle in real time instead of lockstep")

@@ -13,7 +13,7 @@ from qfsitl.runtime.output import report_run
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``simulate`` subcommand."""
-    p = sub.add_parser("simulate", help="fly a mission in one process (fast, deterministic)")
+    p = sub.add_parser("simulate")
     p.add_argument("--mission", required=True, help="mission YAML file")
     p.add_argument("--out", default=None, help="output directory (default out/<mission>)")
     p.add_argument("--seed", type=int, default=None, help="override the mission's seed")

@@ -23,7 +23,6 @@ def register(subparsers: Any) -> None:
     """
     p = subparsers.add_parser(
         "record",
-        help="record telemetry to MCAP (and CSV)",
         description="Record qfsitl/** telemetry to an MCAP file until Ctrl-C or SIGTERM.",
     )
     recorder.add_record_args(p)
@@ -31,7 +30,6 @@ def register(subparsers: Any) -> None:
 
     p = subparsers.add_parser(
         "monitor",
-        help="live terminal view of telemetry",
         description="Live view of the vehicles heard on qfsitl/** (Ctrl-C to quit).",
     )
     monitor.add_monitor_args(p)
@@ -39,7 +37,6 @@ def register(subparsers: Any) -> None:
 
     p = subparsers.add_parser(
         "router",
-        help="run a zenoh router on 127.0.0.1",
         description="Run a zenoh router (mode router) on tcp/127.0.0.1:PORT until Ctrl-C.",
     )
     router.add_router_args(p)

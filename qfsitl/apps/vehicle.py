@@ -39,7 +39,7 @@ ARDUPILOT_PHYSICS_RATE_HZ = 1200.0
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``vehicle`` subcommand."""
-    p = sub.add_parser("vehicle", help="run the simulated quadrotor as a MAVLink 2 vehicle")
+    p = sub.add_parser("vehicle")
     p.add_argument("--instance", type=int, default=0,
                    help="adds N to every port but the ground station's peer (default 0)")
     p.add_argument("--sysid", type=int, default=None, metavar="N",

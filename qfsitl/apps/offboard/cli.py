@@ -23,7 +23,7 @@ from qfsitl.runtime.telemetry import open_telemetry
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``offboard`` subcommand."""
-    p = sub.add_parser("offboard", help="fly a mission with the paper's controller over MAVLink")
+    p = sub.add_parser("offboard")
     add_offboard_args(p)
     p.add_argument("--cpu", type=int, default=None, metavar="N",
                    help="run on CPU N only (lockstep: give vehicle and offboard a core each)")

@@ -1,0 +1,81 @@
+"""Start-up imports only what the chosen subcommand uses (issue 17): ``qfsitl --help`` no app
+at all, the ``qfsitl run`` launcher nothing heavy; the parser still knows every subcommand.
+
+Checked on ``sys.modules`` of a fresh interpreter, never on a time."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from qfsitl import cli
+
+ROOT = Path(__file__).resolve().parents[1]
+#: what only the apps that fly, plot or distribute need
+HEAVY = ("dask", "distributed", "pandas", "matplotlib", "scipy", "numba", "pyarrow")
+#: and what no parser needs: the telemetry transport, the apps' own modules
+NOT_FOR_HELP = (*HEAVY, "zenoh", "numpy", "pydantic", "qfsitl.apps")
+
+_PROBE = """
+import json, sys
+from qfsitl import cli
+try:
+    cli.main({argv!r}) if {call_main} else cli.build_parser(cli._commands({argv!r})).parse_args({argv!r})
+except SystemExit:
+    pass
+print(json.dumps(sorted(sys.modules)))
+"""
+
+
+def loaded_after(argv: list[str], *, call_main: bool) -> set[str]:
+    """The modules loaded in a fresh interpreter after parsing ``argv`` (``call_main``: after
+    ``cli.main(argv)``, which for --help ends in the parser)."""
+    code = _PROBE.format(argv=argv, call_main=call_main)
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120, check=True).stdout
+    return set(json.loads(out.strip().splitlines()[-1]))
+
+
+def _matching(modules: set[str], prefixes: tuple[str, ...]) -> list[str]:
+    return sorted(m for m in modules if any(m == p or m.startswith(p + ".") for p in prefixes))
+
+
+def test_help_imports_no_app() -> None:
+    loaded = loaded_after(["--help"], call_main=True)
+    assert "argparse" in loaded and "qfsitl.cli" in loaded  # the probe did run the parser
+    assert _matching(loaded, NOT_FOR_HELP) == []
+
+
+def test_run_launcher_imports_nothing_heavy() -> None:
+    loaded = loaded_after(["run", "--mission", "missions/steps.yaml"], call_main=False)
+    assert "qfsitl.apps.run" in loaded
+    assert _matching(loaded, HEAVY) == []
+    # no other app either: the launcher starts them as processes of their own
+    assert _matching(loaded, ("qfsitl.apps",)) == ["qfsitl.apps", "qfsitl.apps.run"]
+
+
+def test_simulate_imports_its_app_only() -> None:
+    loaded = loaded_after(["simulate", "--mission", "missions/steps.yaml"], call_main=False)
+    assert "qfsitl.apps.simulate" in loaded
+    assert _matching(loaded, ("dask", "distributed", "qfsitl.apps.campaign",
+                              "qfsitl.apps.offboard", "qfsitl.apps.vehicle")) == []
+
+
+def test_help_lists_every_subcommand_the_modules_register() -> None:
+    full = cli.build_parser()  # every module imported, as before issue 17
+    sub = next(a for a in full._actions if isinstance(a, cli._Subcommands))
+    assert set(sub.choices) == set(cli.COMMANDS)
+    lines = {a.dest: a.help for a in sub._choices_actions}
+    assert lines == {name: text for name, (_, text) in cli.COMMANDS.items()}
+    overview = cli.build_parser(()).format_help()
+    for name, (_, text) in cli.COMMANDS.items():
+        assert name in overview and text.split()[0] in overview
+
+
+def test_a_subcommand_parses_as_with_every_module() -> None:
+    argv = ["run", "--mission", "missions/steps.yaml", "--instance", "3", "--no-pin"]
+    lazy = vars(cli.build_parser(("run",)).parse_args(argv))
+    full = vars(cli.build_parser().parse_args(argv))
+    assert lazy == full
