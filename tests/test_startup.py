@@ -21,8 +21,9 @@ NOT_FOR_HELP = (*HEAVY, "zenoh", "numpy", "pydantic", "qfsitl.apps")
 _PROBE = """
 import json, sys
 from qfsitl import cli
+argv = {argv!r}
 try:
-    cli.main({argv!r}) if {call_main} else cli.build_parser(cli._commands({argv!r})).parse_args({argv!r})
+    cli.main(argv) if {call_main} else cli.build_parser(cli._commands(argv)).parse_args(argv)
 except SystemExit:
     pass
 print(json.dumps(sorted(sys.modules)))
