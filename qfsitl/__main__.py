@@ -1,7 +1,5 @@
 """``python -m qfsitl`` is the ``qfsitl`` command."""
 
-import sys
+from qfsitl.cli import console
 
-from qfsitl.cli import main
-
-sys.exit(main())
+console()

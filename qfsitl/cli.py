@@ -8,9 +8,13 @@ its line in ``qfsitl --help``, which needs no app at all.
 from __future__ import annotations
 
 import argparse
+import atexit
 import importlib
+import os
 import signal
 import sys
+import threading
+from typing import NoReturn
 
 from qfsitl.runtime import phases
 from qfsitl.runtime.exit_codes import EXIT_INTERRUPTED
@@ -102,5 +106,37 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
 
 
+def _exit_code(code: object) -> int:
+    """The process status of ``sys.exit(code)`` (a text is printed and is 1)."""
+    if code is None:
+        return 0
+    if isinstance(code, int):
+        return code
+    print(code, file=sys.stderr)
+    return 1
+
+
+def console() -> NoReturn:
+    """The ``qfsitl`` console script: :func:`main`, then the end without the interpreter's
+    teardown of every module and object (about a second once numba, scipy and matplotlib
+    are loaded). What a normal exit does that matters still happens first: the threads that
+    are not daemons are joined, the atexit handlers run (Dask, multiprocessing, logging),
+    the standard streams are flushed."""
+    try:
+        code = _exit_code(main())
+    except SystemExit as exc:
+        code = _exit_code(exc.code)
+    for t in threading.enumerate():
+        if t is not threading.main_thread() and not t.daemon:
+            t.join()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more can be said
+            code = code or 1
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

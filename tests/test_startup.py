@@ -80,3 +80,86 @@ def test_a_subcommand_parses_as_with_every_module() -> None:
     lazy = vars(cli.build_parser(("run",)).parse_args(argv))
     full = vars(cli.build_parser().parse_args(argv))
     assert lazy == full
+
+
+# --- the end of a run -------------------------------------------------------------------
+
+
+def _qfsitl(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "qfsitl", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_console_keeps_exit_status_and_output() -> None:
+    """``console`` ends without the interpreter's teardown: statuses and output unchanged."""
+    ok = _qfsitl("--help")
+    assert ok.returncode == 0 and "simulate" in ok.stdout and ok.stdout.endswith("\n")
+    bad = _qfsitl("no-such-command")
+    assert bad.returncode == 2 and "invalid choice" in bad.stderr
+    missing = _qfsitl("simulate", "--mission", "no/such/mission.yaml")
+    assert missing.returncode == 2 and "no/such/mission.yaml" in missing.stdout
+
+
+def test_console_runs_atexit_handlers_and_joins_threads(tmp_path) -> None:
+    """What a normal exit does that matters still happens: atexit handlers, non-daemon
+    threads finished, buffered output flushed."""
+    flag = tmp_path / "atexit.txt"
+    code = f"""
+import atexit, sys, threading, time
+from pathlib import Path
+from qfsitl import cli
+atexit.register(lambda: Path({str(flag)!r}).write_text("ran"))
+def late():
+    time.sleep(0.3)
+    sys.stdout.write("thread done")
+cli.main = lambda argv=None: (threading.Thread(target=late).start(), 7)[1]
+cli.console()
+"""
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 7
+    assert p.stdout == "thread done"
+    assert flag.read_text() == "ran"
+
+
+def test_forked_work_runs_in_a_child_and_falls_back_here(tmp_path) -> None:
+    import os
+
+    from qfsitl.runtime.background import Forked
+
+    where = tmp_path / "pid.txt"
+    Forked(lambda: where.write_text(str(os.getpid()))).join()
+    assert int(where.read_text()) != os.getpid()  # done by the child, waited for
+
+    me = os.getpid()
+
+    def fails_in_a_child() -> None:
+        if os.getpid() != me:
+            raise RuntimeError("the child fails")
+        where.write_text("parent")
+
+    Forked(fails_in_a_child).join()
+    assert where.read_text() == "parent"  # the child failed: done here instead
+
+
+def test_results_print_the_metrics_before_the_files(tmp_path, monkeypatch, capsys) -> None:
+    """The result is on the screen before the plots are drawn."""
+    from qfsitl.compose.closed_loop import simulate
+    from qfsitl.mission import load_mission
+    from qfsitl.runtime import output
+
+    mission = load_mission(ROOT / "missions" / "steps_short.yaml")
+    result = simulate(mission, progress=False)
+    seen: list[str] = []
+    real = output.write_results
+
+    def spy(*args, **kwargs):
+        seen.append(capsys.readouterr().out)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(output, "write_results", spy)
+    output.report_run(mission, result.columns, result.metrics, tmp_path)
+    assert "RMS" in seen[0]  # the metrics' table was printed before any file was written
+    names = {p.name for p in tmp_path.iterdir()}
+    assert {"timeseries.csv", "metrics.json", "x.png", "y.png", "z.png", "psi.png",
+            "overview.png"} <= names

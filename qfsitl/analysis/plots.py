@@ -61,9 +61,9 @@ def _draw_error(ax: plt.Axes, cols: Columns, name: str, others: Mapping[str, Col
 
 def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
              others: Mapping[str, Columns] | None = None, label: str = "actual",
-             per_axis: bool = True) -> list[Path]:
-    """Write x.png, y.png, z.png, psi.png (unless not ``per_axis``) and overview.png into
-    ``out_dir``."""
+             per_axis: bool = True, overview: bool = True) -> list[Path]:
+    """Write x.png, y.png, z.png, psi.png (unless not ``per_axis``) and overview.png (unless
+    not ``overview``) into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     others = others or {}
@@ -86,6 +86,8 @@ def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
         fig.savefig(p, dpi=110)
         plt.close(fig)
         paths.append(p)
+    if not overview:
+        return paths
     ratios: list[float] = []
     for name, _, _ in OUTPUTS:
         ratios += [3.0, 1.2] if _has_error(cols, name) else [3.0]

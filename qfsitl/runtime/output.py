@@ -15,6 +15,7 @@ import numpy as np
 from qfsitl.analysis.metrics import check_tolerances, summary
 from qfsitl.analysis.plots import plot_run
 from qfsitl.analysis.timeseries import write_csv
+from qfsitl.runtime.background import Forked
 
 #: ``metrics.json`` ``check.status`` of a flight that did not complete.
 CHECK_NOT_CHECKED = "not checked"
@@ -23,18 +24,21 @@ CHECK_NOT_CHECKED = "not checked"
 def write_results(out_dir: str | Path, columns: Mapping[str, np.ndarray],
                   metrics: Mapping[str, Any], *, title: str,
                   others: Mapping[str, Mapping[str, np.ndarray]] | None = None) -> list[Path]:
-    """Write every output file of a run; returns the paths written."""
+    """Write every output file of a run; returns the paths written. The overview plot is
+    drawn by a forked child while this process writes the rest (two cores, half the wait)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    overview = Forked(lambda: plot_run(columns, out, title=title, others=others,
+                                       per_axis=False))
     write_csv(columns, out / "timeseries.csv")
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
-    plots = plot_run(columns, out, title=title, others=others)
-    return [out / "timeseries.csv", out / "metrics.json", *plots]
+    plots = plot_run(columns, out, title=title, others=others, overview=False)
+    overview.join()
+    return [out / "timeseries.csv", out / "metrics.json", *plots, out / "overview.png"]
 
 
-def print_summary(metrics: Mapping[str, Any], paths: list[Path], failures: list[str]) -> None:
-    """The short summary a person reads at the end of a run."""
-    print(summary(metrics))
+def print_outcome(metrics: Mapping[str, Any], paths: list[Path], failures: list[str]) -> None:
+    """What follows the metrics' summary at the end of a run: the files, the check."""
     print(f"wrote {paths[0].parent}/: " + ", ".join(p.name for p in paths))
     if not metrics.get("complete", True):
         print("flight incomplete: the tolerances were not checked")
@@ -59,6 +63,7 @@ def report_run(mission: Any, columns: Mapping[str, np.ndarray], metrics: dict[st
     metrics["check"] = {"axes": list(c.axes), "rms_fraction": c.rms_fraction,
                         "max_fraction": c.max_fraction, "status": status,
                         "failures": failures if checked else None}
+    print(summary(metrics), flush=True)  # the result first, then the files
     paths = write_results(out_dir, columns, metrics, title=mission.name, others=others)
-    print_summary(metrics, paths, failures)
+    print_outcome(metrics, paths, failures)
     return failures
