@@ -13,7 +13,7 @@ and PX4 answer each other (PX4_SIM_SPEED_FACTOR only scales its timeouts and the
 freewheel before lockstep). A stack without a build (``qfsitl.runtime.flightstacks.missing``)
 is skipped with the reason. Nothing here fails on time; every process is stopped by its pid.
 
-Run: .venv/bin/python bench/bridge.py [--speedup 8 --speedup 50] [--stack px4]
+Run: .venv/bin/python bench/bridge.py [--speedup 8 --speedup 50] [--stack px4] [--smoke]
 """
 
 from __future__ import annotations
@@ -61,9 +61,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--speedup", action="append", type=float,
                    help="speed-up(s) to fly at (default: 8, the tests', and 50)")
     p.add_argument("--timeout", type=float, default=300.0, help="wall s per flight")
+    p.add_argument("--smoke", action="store_true",
+                   help="tiny size: one flight per stack, at 50x (checks the bench runs)")
     args = p.parse_args(argv)
     stacks = args.stack or list(STACKS)
-    speedups = args.speedup or [8.0, 50.0]
+    speedups = args.speedup or ([50.0] if args.smoke else [8.0, 50.0])
     header = ["stack", "speedup", "ready s", "RTF boot", "RTF hold", "RTF all", "bridge cpu",
               "stack cpu", "hold dz m", "hold xy m", "step over m", "settle s", "sim s",
               "wall s", "result"]

@@ -1,8 +1,11 @@
-"""Benchmark of ``qfsitl campaign``: runs of Fig. 2's steps cut to 40 s, on Dask.
+"""Benchmark of ``qfsitl campaign``: runs of Fig. 5's 40 s mission (missions/mass_low_pd.yaml),
+varying the mass estimate as issue 17's figure does, on Dask.
 
 Prints, side by side:
 - the headline: ``--runs`` (default 1000) runs on the default local cluster (one worker per
-  CPU), wall time against the target of 60 s, runs/s;
+  CPU), wall time against the target of 20 s, runs/s, and the throughput as a ratio to
+  (workers x the single-run rate of the serial baseline below, measured in the same run;
+  target >= 0.5);
 - the scaling: ``--scaling-runs`` runs on a local cluster of 1 worker and of 2 workers, and
   through a loopback cluster of ``dask scheduler`` + 2 ``dask worker`` processes
   (``--scheduler``), each as runs/s and as a ratio to the 1-worker case;
@@ -11,7 +14,7 @@ Cluster start-up (spawning workers, their imports) is timed apart from the flyin
 case flies a warm-up batch per worker first (imports, numba cache loads). Nothing here
 fails on time.
 
-Run: .venv/bin/python bench/campaign.py [--runs 1000] [--scaling-runs 100]
+Run: .venv/bin/python bench/campaign.py [--runs 1000] [--scaling-runs 100] [--smoke]
 """
 
 from __future__ import annotations
@@ -37,20 +40,20 @@ from qfsitl.compose.campaign_dask import (
     fly_runs,
     worker_count,
 )
-from qfsitl.mission import load_mission, with_fields
+from qfsitl.mission import load_mission
 
 ROOT = Path(__file__).resolve().parents[1]
-DURATION_S = 40.0
-TARGET_S = 60.0
-VARY = ("controller.estimates.mass_scale=uniform(0.8, 1.2)",
-        "wind.velocity_m_s[0]=normal(0, 1)")
+MISSION = ROOT / "missions" / "mass_low_pd.yaml"
+TARGET_S = 20.0  # 1000 runs, issue 17
+TARGET_RATIO = 0.5  # of workers x the single-run rate
+VARY = ("controller.estimates.mass_scale=uniform(0.7, 1.0)",)
+SMOKE_RUNS = 4
 NO_DASHBOARD = ("--no-dashboard", "--dashboard-address", "127.0.0.1:0")
 
 
 def mission():
-    """Fig. 2's steps, 40 s (the yaw step and the x, y, z steps up and x back)."""
-    return with_fields(base_mission(load_mission(ROOT / "missions" / "steps.yaml")),
-                       {"duration_s": DURATION_S})
+    """Fig. 5's mission with the PD law, 40 s, as ``qfsitl campaign`` flies it."""
+    return base_mission(load_mission(MISSION))
 
 
 def free_port() -> int:
@@ -112,11 +115,11 @@ def timed_case(label: str, scheduler: str | None, workers: int, runs: int, base,
             if keep is not None:
                 runs_frame, traj = store.finalize()
                 write_report(keep, runs_frame, traj, [v.path for v in spec.varies],
-                             f"{base.name}, {DURATION_S:g} s")
+                             f"{base.name}, {base.duration_s:g} s")
     rate = runs / wall
     print(f"{label:<38} {n} workers  start {started:6.1f} s  fly {wall:7.1f} s  "
-          f"{rate:6.2f} runs/s  {rate * DURATION_S:7.0f} sim s/s", flush=True)
-    return {"label": label, "rate": rate, "wall": wall, "start": started}
+          f"{rate:6.2f} runs/s  {rate * base.duration_s:7.0f} sim s/s", flush=True)
+    return {"label": label, "rate": rate, "wall": wall, "start": started, "workers": n}
 
 
 def serial(runs: int, base) -> float:
@@ -128,7 +131,7 @@ def serial(runs: int, base) -> float:
         fly(base, p)
     rate = runs / (time.perf_counter() - t0)
     print(f"{'serial, this process, no Dask':<38} 1 process  {'':<14}  fly "
-          f"{runs / rate:7.1f} s  {rate:6.2f} runs/s  {rate * DURATION_S:7.0f} sim s/s",
+          f"{runs / rate:7.1f} s  {rate:6.2f} runs/s  {rate * base.duration_s:7.0f} sim s/s",
           flush=True)
     return rate
 
@@ -138,32 +141,47 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=1000, help="runs of the headline case")
     parser.add_argument("--scaling-runs", type=int, default=100, help="runs per scaling case")
     parser.add_argument("--skip-headline", action="store_true")
+    parser.add_argument("--smoke", action="store_true",
+                        help=f"tiny size: {SMOKE_RUNS} runs a case, no loopback cluster "
+                             "(checks the bench runs)")
     parser.add_argument("--out", type=Path, default=None,
                         help="keep the headline campaign's tables, summary and plots here")
     args = parser.parse_args()
+    if args.smoke:
+        args.runs = args.scaling_runs = SMOKE_RUNS
     base = mission()
     cpus = default_workers()
-    print(f"{DURATION_S:g} s missions of Fig. 2's steps, varying {', '.join(VARY)}; "
+    print(f"{base.duration_s:g} s runs of {MISSION.name}, varying {', '.join(VARY)}; "
           f"{cpus} CPUs, load average {os.getloadavg()[0]:.1f}", flush=True)
+    base_rate = serial(max(2, args.scaling_runs // 4), base)
     if not args.skip_headline:
         head = timed_case(f"headline: {args.runs} runs, local cluster", None, cpus,
                           args.runs, base, keep=args.out)
         total = head["start"] + head["wall"]
-        print(f"headline: {args.runs} runs x {DURATION_S:g} s in {total:.0f} s wall "
-              f"(start {head['start']:.0f} s + fly {head['wall']:.0f} s); target "
-              f"<= {TARGET_S:g} s for 1000: {'met' if total <= TARGET_S else 'NOT met'}; "
-              f"1000 runs at this rate: {1000 / head['rate'] + head['start']:.0f} s; "
-              f"load average now {os.getloadavg()[0]:.1f}", flush=True)
-    base_rate = serial(max(5, args.scaling_runs // 4), base)
+        print(f"headline: {args.runs} runs x {base.duration_s:g} s in {total:.1f} s wall "
+              f"(start {head['start']:.1f} s + fly {head['wall']:.1f} s); "
+              f"1000 runs at this rate: {1000 / head['rate'] + head['start']:.0f} s "
+              f"(target <= {TARGET_S:g} s: "
+              f"{'met' if 1000 / head['rate'] + head['start'] <= TARGET_S else 'NOT met'})",
+              flush=True)
+        ratio = head["rate"] / (head["workers"] * base_rate)
+        print(f"throughput ratio: {head['rate']:.2f} runs/s / ({head['workers']} workers x "
+              f"{base_rate:.2f} runs/s single-run) = {ratio:.2f} (target >= {TARGET_RATIO:g}: "
+              f"{'met' if ratio >= TARGET_RATIO else 'NOT met'}); with the start-up: "
+              f"{args.runs / total / (head['workers'] * base_rate):.2f}; load average now "
+              f"{os.getloadavg()[0]:.1f}", flush=True)
     one = timed_case("local cluster, 1 worker", None, 1, args.scaling_runs, base)
     two = timed_case("local cluster, 2 workers", None, 2, args.scaling_runs, base)
-    with loopback_cluster(2) as address:
-        remote = timed_case("--scheduler, loopback dask cluster", address, 2,
-                            args.scaling_runs, base)
-    print(f"scaling 1 -> 2 workers: x{two['rate'] / one['rate']:.2f} (local), "
-          f"x{remote['rate'] / one['rate']:.2f} (loopback cluster); "
+    remote = None
+    if not args.smoke:
+        with loopback_cluster(2) as address:
+            remote = timed_case("--scheduler, loopback dask cluster", address, 2,
+                                args.scaling_runs, base)
+    loop = "" if remote is None else f", x{remote['rate'] / one['rate']:.2f} (loopback cluster)"
+    print(f"scaling 1 -> 2 workers: x{two['rate'] / one['rate']:.2f} (local){loop}; "
           f"1 worker against serial: x{one['rate'] / base_rate:.2f}; "
           f"load average now {os.getloadavg()[0]:.1f}")
+
 
 if __name__ == "__main__":
     main()

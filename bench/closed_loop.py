@@ -12,7 +12,7 @@ Prints, side by side in one run, compiled (numba) against the same code as plain
 Absolute figures depend on the machine's load; the ratios much less. Nothing here fails on
 time.
 
-Run: .venv/bin/python bench/closed_loop.py
+Run: .venv/bin/python bench/closed_loop.py [--smoke]
 """
 
 from __future__ import annotations
@@ -37,6 +37,8 @@ from sim_vehicle.wind import NO_WIND
 ROOT = Path(__file__).resolve().parents[1]
 TARGET_RTF = 800.0
 PLAIN_FLAG = "--plain-json"
+SMOKE_FLAG = "--smoke"  # tiny size (1 s of plain Python, fewer calls): checks the bench runs
+SMOKE = SMOKE_FLAG in sys.argv
 
 
 def best_of(n: int, fn) -> float:
@@ -64,7 +66,7 @@ def measure(plain: bool) -> dict[str, float]:
     """The figures of this process (compiled, or plain Python when numba's JIT is off)."""
     mission = load_mission(ROOT / "missions" / "steps.yaml")
     if plain:  # plain Python is ~100x slower: fly the first 10 s
-        mission = mission.model_copy(update={"duration_s": 10.0})
+        mission = mission.model_copy(update={"duration_s": 1.0 if SMOKE else 10.0})
     simulate(mission, progress=False)  # warm up (numba cache, imports)
     runs, cpu_s = [], []
     for _ in range(1 if plain else 3):
@@ -80,7 +82,7 @@ def measure(plain: bool) -> dict[str, float]:
     y = np.array(vehicle.y)
     pv = dynamics.param_vector(vehicle.params)
     cmd = np.full(4, vehicle.params.hover_omega_rad_s)
-    n = 200 if plain else 10_000
+    n = 200 if plain or SMOKE else 10_000
     t_phys = best_of(3, lambda: dynamics.rk4_steps(y, cmd, pv, NO_WIND, 0.0, 1e-3, n)) / n
 
     side = setup.build_control_side(mission, vehicle.params)
@@ -88,7 +90,7 @@ def measure(plain: bool) -> dict[str, float]:
     meas = (m.pos_m, m.vel_m_s, m.euler_rad, m.omega_body_rad_s)
     pos, vel, acc, psi = side.rows[side.n_steps // 3]
     args = side.controller.kernel_args()
-    n_ctrl = 2_000 if plain else 200_000
+    n_ctrl = 2_000 if plain or SMOKE else 200_000
     _periods(1, *args, (pos, vel, acc), psi, meas)
     t_ctrl = best_of(3, lambda: _periods(n_ctrl, *args, (pos, vel, acc), psi, meas)) / n_ctrl
 
@@ -109,7 +111,8 @@ def main() -> None:
         print(json.dumps(measure(plain=True)))
         return
     env = dict(os.environ, NUMBA_DISABLE_JIT="1")
-    child = subprocess.run([sys.executable, __file__, PLAIN_FLAG], env=env, check=True,
+    child = subprocess.run([sys.executable, __file__, PLAIN_FLAG, *sys.argv[1:]], env=env,
+                           check=True,
                            capture_output=True, text=True, timeout=1800)
     plain = json.loads(child.stdout.strip().splitlines()[-1])
     fast = measure(plain=False)

@@ -1,8 +1,8 @@
 """Pack and parse cost per frame of the lockstep's messages: pymavlink beside the lean path,
 and the lean path signed (``--signing-key``) beside unsigned.
 
-Run: ``.venv/bin/python bench/codec.py [N]``. Rounds alternate between the cases, so a load
-on the machine hits all alike; the ratios are the figures to read.
+Run: ``.venv/bin/python bench/codec.py [N | --smoke]``. Rounds alternate between the cases,
+so a load on the machine hits all alike; the ratios are the figures to read.
 """
 
 from __future__ import annotations
@@ -98,4 +98,6 @@ def main(n: int) -> None:
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 3000)
+    # N frames per message (default 3000); --smoke: 50 (checks the bench runs)
+    arg = sys.argv[1] if len(sys.argv) > 1 else "3000"
+    main(50 if arg == "--smoke" else int(arg))

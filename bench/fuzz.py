@@ -11,7 +11,7 @@ Prints the datagrams/s the two processes digested (sending time, generation excl
 both survived, the offboard's exit status, and the vehicle's counters. Nothing here fails
 on time. Every process started here is stopped by its pid.
 
-Run: .venv/bin/python bench/fuzz.py [--datagrams 1000000] [--seed N]
+Run: .venv/bin/python bench/fuzz.py [--datagrams 1000000] [--seed N] [--smoke]
 """
 
 from __future__ import annotations
@@ -125,7 +125,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--datagrams", type=int, default=1_000_000)
     ap.add_argument("--seed", type=int, default=20240611)
+    ap.add_argument("--smoke", action="store_true",
+                    help="tiny size: 2000 datagrams (checks the bench runs)")
     args = ap.parse_args()
+    if args.smoke:
+        args.datagrams = 2000
     with tempfile.TemporaryDirectory() as tmp:
         r = fuzz(Path(tmp), args.datagrams, args.seed)
     c = r["counters"]

@@ -7,7 +7,7 @@ vehicle's resends per period and the expected count (``expected_resends``), the 
 dropped, and whether the metrics equal the clean flight's. Nothing here fails on time;
 every process is stopped by its pid.
 
-Run: .venv/bin/python bench/impaired.py [--repeat 2] [--losses 0,0.05,0.2]
+Run: .venv/bin/python bench/impaired.py [--repeat 2] [--losses 0,0.05,0.2] [--smoke]
 """
 
 from __future__ import annotations
@@ -48,7 +48,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--losses", default="0,0.05,0.2")
+    ap.add_argument("--smoke", action="store_true",
+                    help="tiny size: one flight at no loss and one at 20 %% (checks the bench "
+                         "runs)")
     args = ap.parse_args()
+    if args.smoke:
+        args.repeat, args.losses = 1, "0,0.2"
     losses = [float(x) for x in args.losses.split(",")]
     best: dict[float, tuple[dict, dict]] = {}
     for _ in range(args.repeat):  # interleaved: a load change hits every case alike

@@ -19,7 +19,7 @@ Prints, side by side in one run:
 Target: >= 20x real time for the two processes. Nothing here fails on time. Every process
 started here is stopped by its pid.
 
-Run: .venv/bin/python bench/sitl_lockstep.py [--repeat 2] [--pings 5000]
+Run: .venv/bin/python bench/sitl_lockstep.py [--repeat 2] [--pings 5000] [--smoke]
 """
 
 from __future__ import annotations
@@ -264,7 +264,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=2, help="SITL flights per setting (best)")
     ap.add_argument("--pings", type=int, default=5000, help="round trips per ping-pong run")
+    ap.add_argument("--smoke", action="store_true",
+                    help="tiny size: one flight each, 200 pings (checks the bench runs)")
     args = ap.parse_args()
+    if args.smoke:
+        args.repeat, args.pings = 1, 200
     from qfsitl.compose.closed_loop import simulate
     from qfsitl.mission import load_mission
 

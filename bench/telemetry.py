@@ -125,6 +125,7 @@ def throughput(count: int = 5000, rate_hz: float = 0.0) -> dict[str, dict[str, A
 
 
 DEFAULT_MISSION = "missions/steps.yaml"
+SMOKE_MISSION = "missions/steps_short.yaml"
 RTF_RE = re.compile(r"\(([0-9.]+)x real time\)")
 REPORT_RE = re.compile(r"^telemetry (vehicle|offboard): (.*)$", re.MULTILINE)
 
@@ -260,7 +261,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--mission", default=DEFAULT_MISSION, help="the lockstep flights' mission")
     p.add_argument("--modes", default=",".join(MODES),
                    help=f"lockstep modes, of {', '.join(ALL_MODES)} (on is the reference)")
+    p.add_argument("--smoke", action="store_true",
+                   help="tiny size: 200 samples, one pinned round of a 20 s mission (checks "
+                        "the bench runs)")
     args = p.parse_args(argv)
+    if args.smoke:
+        args.count, args.repeat, args.placement = 200, 1, "pinned"
+        args.mission = SMOKE_MISSION
     modes = tuple(m for m in args.modes.split(",") if m)
     if "on" not in modes or any(m not in ALL_MODES for m in modes):
         p.error(f"--modes: 'on' and only {ALL_MODES}")

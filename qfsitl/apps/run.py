@@ -1,8 +1,9 @@
 """``qfsitl run``: vehicle and offboard as two processes, like ArduPilot's sim_vehicle.py.
 
 Starts ``qfsitl vehicle`` (lockstep by default, each process pinned to a core of its own:
-:mod:`qfsitl.runtime.placement`) and, once it is up, ``qfsitl offboard`` with
-matching options (the vehicle's output after its banner goes to ``<out>/vehicle.log``);
+:mod:`qfsitl.runtime.placement`) and, at once beside it, ``qfsitl offboard`` with
+matching options, which waits for the vehicle's heartbeat (the two start up side by side; the
+vehicle's output after its banner goes to ``<out>/vehicle.log``);
 forwards Ctrl-C (SIGINT) and SIGTERM to the offboard, which hands the vehicle to its failsafe
 and writes its files; always stops both by their process ids; returns the offboard's exit
 status.
@@ -268,6 +269,10 @@ def _run_vehicle_and_offboard(args: argparse.Namespace) -> int:
     pump: threading.Thread | None = None
     try:
         with _forwarding(offboard_box) as received:
+            # the offboard starts now, not once the vehicle is up: the two start-ups (imports,
+            # kernel loads) run side by side, a core each; it waits for the vehicle's heartbeat
+            offboard = subprocess.Popen(offboard_command(args), env=env, start_new_session=True)
+            offboard_box.append(offboard)
             ready = False
             limit = time.monotonic() + READY_TIMEOUT_S
             assert vehicle.stdout is not None
@@ -289,8 +294,6 @@ def _run_vehicle_and_offboard(args: argparse.Namespace) -> int:
             pump = threading.Thread(target=_pump, args=(vehicle.stdout, vehicle_log),
                                     daemon=True)
             pump.start()
-            offboard = subprocess.Popen(offboard_command(args), env=env, start_new_session=True)
-            offboard_box.append(offboard)
             while True:
                 try:
                     rc = offboard.wait()
