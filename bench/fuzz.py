@@ -47,7 +47,8 @@ ARMED = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 
 
 def _wait_flying(n: int, off: subprocess.Popen) -> None:
-    """Until the vehicle's heartbeat (heard as its ground station, 14550+N) says armed."""
+    """Until the vehicle's heartbeat (heard as its ground station on 14550+N, where
+    ``fuzz`` tells the vehicle to send it) says armed."""
     codec = MavCodec(255)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
         gcs.bind(("127.0.0.1", 14550 + n))
@@ -77,7 +78,7 @@ def fuzz(tmp: Path, n_datagrams: int, seed: int) -> dict:
     qfsitl = [sys.executable, "-m", "qfsitl"]
     vlog, olog = tmp / "vehicle.log", tmp / "offboard.log"
     veh = _popen([*qfsitl, "vehicle", "--mission", str(MISSION), "--instance", str(n),
-                  "--lockstep", "--no-telemetry"], vlog)
+                  "--lockstep", "--no-telemetry", "--gcs-peer-port", str(14550 + n)], vlog)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 16)  # replies: never read
     sock.bind(("127.0.0.1", 0))

@@ -101,18 +101,20 @@ class SensorModel:
             + [config.attitude_std_rad] * 3 + [config.rate_std_rad_s] * 3
         ) * (1.0 if on else 0.0)
         self._noisy = on and bool(self._scale.any())
-        self._block: list[list[float]] = []
+        self._block: list[list[float]] | None = []  # _draw as lists, made when first read
         self._draw = np.zeros((0, 12))
         self._i = NOISE_BLOCK
 
     def _refill(self) -> None:
         self._draw = self._np_rng.standard_normal((NOISE_BLOCK, 12)) * self._scale
-        self._block = self._draw.tolist()
+        self._block = None  # the compiled loop reads _draw only (noise_rows)
         self._i = 0
 
     def _noise_row(self) -> list[float]:
-        if self._i >= len(self._block):
+        if self._i >= len(self._draw):
             self._refill()
+        if self._block is None:
+            self._block = self._draw.tolist()
         row = self._block[self._i]
         self._i += 1
         return row
@@ -123,9 +125,9 @@ class SensorModel:
         out = np.zeros((n, 12))
         done = 0
         while self._noisy and done < n:
-            if self._i >= len(self._block):
+            if self._i >= len(self._draw):
                 self._refill()
-            take = min(n - done, len(self._block) - self._i)
+            take = min(n - done, len(self._draw) - self._i)
             out[done:done + take] = self._draw[self._i:self._i + take]
             self._i += take
             done += take

@@ -160,6 +160,26 @@ def test_a_killed_worker_loses_no_run(through_cluster: Path, tmp_path: Path) -> 
     assert_same_first_runs(out, through_cluster)
 
 
+def test_a_failed_cluster_ends_the_campaign_with_exit_5_and_keeps_its_runs(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """README, exit statuses: 5 when the campaign's Dask cluster failed, the finished runs
+    kept. The cluster's scheduler here tolerates no worker death (``allowed-failures`` 0):
+    killing a worker while it flies a batch makes that batch fail (KilledWorker)."""
+    monkeypatch.setenv("DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES", "0")
+    out = tmp_path / "failed"
+    with cluster(tmp_path) as c, process(qfsitl(*long_campaign(out, c.address)),
+                                         tmp_path / "campaign.log") as proc:
+        wait_for_parts(out, 1, proc)
+        os.kill(c.workers[0].pid, signal.SIGKILL)
+        c.workers[0].wait(30)
+        rc = proc.wait(WAIT_S)
+    log = (tmp_path / "campaign.log").read_text()
+    assert rc == 5, log
+    assert "error: the cluster failed: KilledWorker" in log
+    assert "the same command resumes" in log
+    assert 1 <= len(parts_of(out)) < LONG_RUNS  # what was finished is kept, not the rest
+
+
 def test_an_interrupted_campaign_resumes_without_redoing_runs(
         dask_cluster: Cluster, through_cluster: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "resumed"

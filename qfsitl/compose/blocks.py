@@ -6,6 +6,7 @@ Shared by ``simulate``, the offboard process and the benches, so that all fly th
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -94,17 +95,33 @@ class ControlSide:
     ideal: IdealResponse
     samples: FlatSamples
     n_steps: int
-    rows: list = field(default_factory=list)
     #: the ideal position before each period (n_steps × 3), computed once from the reference
     ideal_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     def __post_init__(self) -> None:
-        self.rows = self.samples.rows()
         s = self.samples
         self.ideal_m = self.ideal.trajectory(s.pos_m, s.vel_m_s, s.acc_m_s2)
-        self.ideal_rows = list(map(tuple, self.ideal_m.tolist()))
-        self._psi_rate = self.samples.psi_rate_rad_s.tolist()
-        self._psi_acc = self.samples.psi_acc_rad_s2.tolist()
+
+    # The per-period rows as plain floats are for the loops that run in Python (the offboard,
+    # the feedforward); the compiled loop reads the arrays: made when first asked for.
+
+    @functools.cached_property
+    def rows(self) -> list[tuple[Vec3, Vec3, Vec3, float]]:
+        """Every period's (pos, vel, acc, ψ) of the reference, plain floats."""
+        return self.samples.rows()  # type: ignore[return-value]
+
+    @functools.cached_property
+    def ideal_rows(self) -> list[Vec3]:
+        """Every period's ideal position, plain floats."""
+        return list(map(tuple, self.ideal_m.tolist()))
+
+    @functools.cached_property
+    def _psi_rate(self) -> list[float]:
+        return self.samples.psi_rate_rad_s.tolist()
+
+    @functools.cached_property
+    def _psi_acc(self) -> list[float]:
+        return self.samples.psi_acc_rad_s2.tolist()
 
     def publish(self, publish: Callable[..., None], t_s: float, k: int, ideal: Vec3,
                 out: ControlOutput) -> None:

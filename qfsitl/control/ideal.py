@@ -8,6 +8,8 @@ a run computes it once for all periods (``IdealResponse.trajectory``, compiled).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.linalg import expm
 
@@ -17,7 +19,9 @@ from qfsitl.math.jit import kernel
 Vec3 = tuple[float, float, float]
 
 
+@functools.lru_cache(maxsize=64)  # a campaign's runs share their gains: one expm each
 def _discretize(g: AxisGains, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of the loop held over ``dt_s``; callers copy them (``IdealResponse``)."""
     # state s = [x, ẋ, η], input u = [r, ṙ, r̈]
     a = np.array([[0.0, 1.0, 0.0], [-g.kp, -g.kd, g.ki], [-1.0, 0.0, 0.0]])
     b = np.array([[0.0, 0.0, 0.0], [g.kp, g.kd, 1.0], [1.0, 0.0, 0.0]])

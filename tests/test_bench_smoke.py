@@ -1,0 +1,43 @@
+"""Benchmarks that cannot rot (issue 17): every ``bench/*.py`` runs at its tiny size
+(``--smoke``) and prints its figures. Nothing here looks at a time: a figure is only required
+to be printed, whatever its value."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCHES = sorted(p.name for p in (ROOT / "bench").glob("*.py"))
+#: a line of each bench's figures (a bench not listed must print some number)
+FIGURES = {
+    "bridge.py": "RTF all",
+    "campaign.py": "throughput ratio:",
+    "closed_loop.py": "simulate steps.yaml, x real time",
+    "codec.py": "HIL_ACTUATOR_CONTROLS",
+    "fuzz.py": "vehicle survived:",
+    "impaired.py": "same metrics",
+    "sitl_lockstep.py": "telemetry off",
+    "startup.py": "total / target",
+    "telemetry.py": "recorder CPU per sample",
+}
+SMOKE_TIMEOUT_S = 900.0
+
+
+def test_every_bench_is_listed() -> None:
+    assert set(FIGURES) <= set(BENCHES)  # a bench renamed or gone: update the list
+
+
+@pytest.mark.parametrize("bench", BENCHES)
+def test_bench_runs_at_its_smoke_size(bench: str) -> None:
+    p = subprocess.run([sys.executable, str(ROOT / "bench" / bench), "--smoke"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=SMOKE_TIMEOUT_S)
+    assert p.returncode == 0, f"{bench} --smoke: exit {p.returncode}\n{p.stdout[-3000:]}\n" \
+                              f"{p.stderr[-3000:]}"
+    assert re.search(r"\d", p.stdout), f"{bench} printed no figure:\n{p.stdout}"
+    if bench in FIGURES:
+        assert FIGURES[bench] in p.stdout, f"{bench}: no '{FIGURES[bench]}':\n{p.stdout}"
