@@ -164,6 +164,17 @@ def control_step(side: ControlSide, k: int, meas_pos_m: Vec3, meas_vel_m_s: Vec3
     return out, (*pos, psi), side.ideal_rows[k]
 
 
+def warm_up(side: ControlSide) -> None:
+    """Load the compiled code of a period and make the per-period rows now, before the first
+    period is due (in lockstep the vehicle waits for it): one period of each loop at rest
+    at the reference's start, then the controller reset."""
+    pos, _, _, psi = side.rows[0]
+    rest = (0.0, 0.0, 0.0)
+    control_step(side, 0, pos, rest, (0.0, 0.0, psi), rest)
+    attitude_step(side, 0, pos, rest, psi)
+    side.controller.reset()
+
+
 NAN4 = (math.nan, math.nan, math.nan, math.nan)
 
 

@@ -109,6 +109,7 @@ class OffboardApp:
         m = opts.mission
         self.params = setup.vehicle_params(m)
         self.side = setup.build_control_side(m, self.params)
+        setup.warm_up(self.side)  # while the vehicle starts, not in its first period
         phases.mark("offboard", "kernels")
         est = self.side.controller.estimates
         self.codec = MavCodec(DEFAULT_SYSID, OFFBOARD_COMPID)
