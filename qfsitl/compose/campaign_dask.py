@@ -24,7 +24,7 @@ from qfsitl.mission import Mission
 from qfsitl.runtime.progress import Progress
 
 LOOPBACK = "127.0.0.1"
-BATCH_SIM_S = 200.0  # simulated seconds per task: ~1-2 s of a worker at 100-250x real time
+BATCH_SIM_S = 2000.0  # simulated seconds per task: ~2-4 s of a worker at 500-1000x real time
 BATCHES_PER_WORKER = 4  # at least this many batches per worker, for balance at the end
 CONNECT_TIMEOUT_S = 30
 
