@@ -18,7 +18,6 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-from scipy.interpolate import make_interp_spline
 
 
 @dataclass(frozen=True)
@@ -137,6 +136,8 @@ class SplineReference:
         self.q0, self.q1 = q[0], q[-1]
         k = 5 if len(t) >= 6 else 3
         bc = [(1, np.zeros(4)), (2, np.zeros(4))][: (k - 1) // 2]
+        from scipy.interpolate import make_interp_spline  # a quarter second: splines only
+
         self.spline = make_interp_spline(t, q, k=k, bc_type=(bc, bc), axis=0)
 
     def sample(self, t_s: np.ndarray) -> FlatSamples:
