@@ -7,12 +7,13 @@ from pathlib import Path
 
 from qfsitl.compose.closed_loop import simulate
 from qfsitl.mission import MissionError, load_mission
+from qfsitl.runtime import phases
 from qfsitl.runtime.output import report_run
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``simulate`` subcommand."""
-    p = sub.add_parser("simulate", help="fly a mission in one process (fast, deterministic)")
+    p = sub.add_parser("simulate")
     p.add_argument("--mission", required=True, help="mission YAML file")
     p.add_argument("--out", default=None, help="output directory (default out/<mission>)")
     p.add_argument("--seed", type=int, default=None, help="override the mission's seed")
@@ -41,4 +42,5 @@ def run_simulate(args: argparse.Namespace) -> int:
         others[other.name] = simulate(other, progress=not args.quiet).columns
     out = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
     failures = report_run(mission, result.columns, result.metrics, out, others=others)
+    phases.mark("simulate", "files")
     return 1 if (args.check and failures) else 0

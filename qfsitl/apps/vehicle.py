@@ -14,7 +14,7 @@ from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink import SYSID_RANGE, sysid_for_instance
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mission import MissionError, load_mission
-from qfsitl.runtime import placement
+from qfsitl.runtime import phases, placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK
 from qfsitl.runtime.options import (
     add_gcs_arg,
@@ -40,7 +40,7 @@ ARDUPILOT_PHYSICS_RATE_HZ = 1200.0
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``vehicle`` subcommand."""
-    p = sub.add_parser("vehicle", help="run the simulated quadrotor as a MAVLink 2 vehicle")
+    p = sub.add_parser("vehicle")
     p.add_argument("--instance", type=int, default=0,
                    help="adds N to every port but the ground station's peer (default 0)")
     p.add_argument("--sysid", type=int, default=None, metavar="N",
@@ -200,7 +200,9 @@ def run_vehicle(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     if args.bridge:
         return run_bridge(args, opts, setup)
+    phases.mark("vehicle", "imports")
     telemetry = open_telemetry(args, role="vehicle", source="vehicle")
+    phases.mark("vehicle", "zenoh")
     try:
         proc = setup.build_process(opts, telemetry)
     except OSError as exc:
@@ -220,4 +222,5 @@ def run_vehicle(args: argparse.Namespace) -> int:
           f"{opts.port(opts.gcs_listen_port)} -> "
           f"{', '.join(str(port) for _, port in opts.ground_stations())}, "
           f"{'lockstep' if opts.lockstep else 'real time'}", flush=True)
+    phases.mark("vehicle", "sockets")
     return proc.run()

@@ -6,6 +6,7 @@ Shared by ``simulate``, the offboard process and the benches, so that all fly th
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -99,17 +100,33 @@ class ControlSide:
     ideal: IdealResponse
     samples: FlatSamples
     n_steps: int
-    rows: list = field(default_factory=list)
     #: the ideal position before each period (n_steps × 3), computed once from the reference
     ideal_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     def __post_init__(self) -> None:
-        self.rows = self.samples.rows()
         s = self.samples
         self.ideal_m = self.ideal.trajectory(s.pos_m, s.vel_m_s, s.acc_m_s2)
-        self.ideal_rows = list(map(tuple, self.ideal_m.tolist()))
-        self._psi_rate = self.samples.psi_rate_rad_s.tolist()
-        self._psi_acc = self.samples.psi_acc_rad_s2.tolist()
+
+    # The per-period rows as plain floats are for the loops that run in Python (the offboard,
+    # the feedforward); the compiled loop reads the arrays: made when first asked for.
+
+    @functools.cached_property
+    def rows(self) -> list[tuple[Vec3, Vec3, Vec3, float]]:
+        """Every period's (pos, vel, acc, ψ) of the reference, plain floats."""
+        return self.samples.rows()  # type: ignore[return-value]
+
+    @functools.cached_property
+    def ideal_rows(self) -> list[Vec3]:
+        """Every period's ideal position, plain floats."""
+        return list(map(tuple, self.ideal_m.tolist()))
+
+    @functools.cached_property
+    def _psi_rate(self) -> list[float]:
+        return self.samples.psi_rate_rad_s.tolist()
+
+    @functools.cached_property
+    def _psi_acc(self) -> list[float]:
+        return self.samples.psi_acc_rad_s2.tolist()
 
     def publish(self, publish: Callable[..., None], t_s: float, k: int, ideal: Vec3,
                 out: ControlOutput) -> None:
@@ -150,6 +167,17 @@ def control_step(side: ControlSide, k: int, meas_pos_m: Vec3, meas_vel_m_s: Vec3
     out = side.controller.update(pos, vel, acc, psi, meas_pos_m, meas_vel_m_s,
                                  meas_euler_rad, meas_omega_rad_s)
     return out, (*pos, psi), side.ideal_rows[k]
+
+
+def warm_up(side: ControlSide) -> None:
+    """Load the compiled code of a period and make the per-period rows now, before the first
+    period is due (in lockstep the vehicle waits for it): one period of each loop at rest
+    at the reference's start, then the controller reset."""
+    pos, _, _, psi = side.rows[0]
+    rest = (0.0, 0.0, 0.0)
+    control_step(side, 0, pos, rest, (0.0, 0.0, psi), rest)
+    attitude_step(side, 0, pos, rest, psi)
+    side.controller.reset()
 
 
 NAN4 = (math.nan, math.nan, math.nan, math.nan)

@@ -70,6 +70,7 @@ from qfsitl.mavlink.state_link import (
     state_from_odometry,
 )
 from qfsitl.mission import Mission
+from qfsitl.runtime import phases
 from qfsitl.runtime import telemetry as app_telemetry
 from qfsitl.runtime.exit_codes import (
     EXIT_CHECK_FAILED,
@@ -119,6 +120,8 @@ class OffboardApp:
         m = opts.mission
         self.params = setup.vehicle_params(m)
         self.side = setup.build_control_side(m, self.params)
+        setup.warm_up(self.side)  # while the vehicle starts, not in its first period
+        phases.mark("offboard", "kernels")
         est = self.side.controller.estimates
         self.codec = MavCodec(DEFAULT_SYSID, OFFBOARD_COMPID)
         if opts.signing_key is not None:
@@ -607,7 +610,9 @@ class OffboardApp:
                   f"{self.sock.getsockname()[1]} within {self.opts.connect_timeout_s:g} s"
                   f"{other}")
             return EXIT_VEHICLE_LOST
+        phases.mark("offboard", "heartbeats")
         first = self._preflight()
+        phases.mark("offboard", "setpoints")
         if first is None:
             print("error: the vehicle went quiet before it was armed"
                   + ("" if not self.statustexts else f" (last: {self.statustexts[-1]})"))
@@ -618,8 +623,10 @@ class OffboardApp:
                 self._leave_safe(land=True)
             return status
         status = self._fly(first)
+        phases.mark("offboard", "flight")
         if status != EXIT_MODE_LOST:  # else whoever took the vehicle over keeps it
             self._leave_safe(land=status != EXIT_OK)
+        phases.mark("offboard", "handover")
         if not self.rows:
             print("error: no state received in flight")
             return status if status != EXIT_OK else EXIT_VEHICLE_LOST
@@ -630,7 +637,9 @@ class OffboardApp:
             "foreign_datagrams": self.foreign_datagrams,
             "unusable_states": self.unusable_states, "approach": self.approach,
             **self._link_counters()})
+        phases.mark("offboard", "metrics")
         failures = report_run(mission, cols, metrics, self.opts.out_dir)
+        phases.mark("offboard", "files")
         if status == EXIT_VEHICLE_LOST:
             print("error: vehicle lost (no state for "
                   f"{self.opts.lost_timeout_s:g} s); results are partial")

@@ -9,7 +9,7 @@ from typing import Any
 from qfsitl.apps.offboard.app import OffboardApp, OffboardOptions, install_signal_handlers
 from qfsitl.apps.offboard.companion import CompanionOptions, StackCompanion
 from qfsitl.mission import Mission, MissionError, load_mission
-from qfsitl.runtime import placement
+from qfsitl.runtime import phases, placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT
 from qfsitl.runtime.options import (
     STACK_RATE_HZ,
@@ -23,7 +23,7 @@ from qfsitl.runtime.telemetry import open_telemetry
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``offboard`` subcommand."""
-    p = sub.add_parser("offboard", help="fly a mission with the paper's controller over MAVLink")
+    p = sub.add_parser("offboard")
     add_offboard_args(p)
     p.add_argument("--cpu", type=int, default=None, metavar="N",
                    help="run on CPU N only (lockstep: give vehicle and offboard a core each)")
@@ -77,10 +77,12 @@ def run_offboard(args: argparse.Namespace) -> int:
                            target_system=args.sysid, lockstep=args.lockstep,
                            link_impairment=impairment, signing_key=key)
     telemetry = open_telemetry(args, role="offboard", source="offboard")
+    phases.mark("offboard", "zenoh")
     try:
         app = OffboardApp(opts, telemetry)
     except OSError as exc:
         telemetry.close()
         print(f"error: cannot open udp 127.0.0.1:{args.port + args.instance}: {exc}")
         return EXIT_BAD_INPUT
+    phases.mark("offboard", "sockets")
     return _fly(app, telemetry)

@@ -1,0 +1,170 @@
+"""Start-up imports only what the chosen subcommand uses (issue 17): ``qfsitl --help`` no app
+at all, the ``qfsitl run`` launcher nothing heavy; the parser still knows every subcommand.
+
+Checked on ``sys.modules`` of a fresh interpreter, never on a time."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from qfsitl import cli
+
+#: tier (see pyproject.toml): fresh interpreters (subprocesses) to see what each command imports
+pytestmark = pytest.mark.slow
+
+ROOT = Path(__file__).resolve().parents[1]
+#: what only the apps that fly, plot or distribute need
+HEAVY = ("dask", "distributed", "pandas", "matplotlib", "scipy", "numba", "pyarrow")
+#: and what no parser needs: the telemetry transport, the apps' own modules
+NOT_FOR_HELP = (*HEAVY, "zenoh", "numpy", "pydantic", "qfsitl.apps")
+
+_PROBE = """
+import json, sys
+from qfsitl import cli
+argv = {argv!r}
+try:
+    cli.main(argv) if {call_main} else cli.build_parser(cli._commands(argv)).parse_args(argv)
+except SystemExit:
+    pass
+print(json.dumps(sorted(sys.modules)))
+"""
+
+
+def loaded_after(argv: list[str], *, call_main: bool) -> set[str]:
+    """The modules loaded in a fresh interpreter after parsing ``argv`` (``call_main``: after
+    ``cli.main(argv)``, which for --help ends in the parser)."""
+    code = _PROBE.format(argv=argv, call_main=call_main)
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120, check=True).stdout
+    return set(json.loads(out.strip().splitlines()[-1]))
+
+
+def _matching(modules: set[str], prefixes: tuple[str, ...]) -> list[str]:
+    return sorted(m for m in modules if any(m == p or m.startswith(p + ".") for p in prefixes))
+
+
+def test_help_imports_no_app() -> None:
+    loaded = loaded_after(["--help"], call_main=True)
+    assert "argparse" in loaded and "qfsitl.cli" in loaded  # the probe did run the parser
+    assert _matching(loaded, NOT_FOR_HELP) == []
+
+
+def test_run_launcher_imports_nothing_heavy() -> None:
+    loaded = loaded_after(["run", "--mission", "missions/steps.yaml"], call_main=False)
+    assert "qfsitl.apps.run" in loaded
+    assert _matching(loaded, HEAVY) == []
+    # no other app either: the launcher starts them as processes of their own
+    assert _matching(loaded, ("qfsitl.apps",)) == ["qfsitl.apps", "qfsitl.apps.run"]
+
+
+def test_simulate_imports_its_app_only() -> None:
+    loaded = loaded_after(["simulate", "--mission", "missions/steps.yaml"], call_main=False)
+    assert "qfsitl.apps.simulate" in loaded
+    assert _matching(loaded, ("dask", "distributed", "qfsitl.apps.campaign",
+                              "qfsitl.apps.offboard", "qfsitl.apps.vehicle")) == []
+
+
+def test_help_lists_every_subcommand_the_modules_register() -> None:
+    full = cli.build_parser()  # every module imported, as before issue 17
+    sub = next(a for a in full._actions if isinstance(a, cli._Subcommands))
+    assert set(sub.choices) == set(cli.COMMANDS)
+    lines = {a.dest: a.help for a in sub._choices_actions}
+    assert lines == {name: text for name, (_, text) in cli.COMMANDS.items()}
+    overview = cli.build_parser(()).format_help()
+    for name, (_, text) in cli.COMMANDS.items():
+        assert name in overview and text.split()[0] in overview
+
+
+def test_a_subcommand_parses_as_with_every_module() -> None:
+    argv = ["run", "--mission", "missions/steps.yaml", "--instance", "3", "--no-pin"]
+    lazy = vars(cli.build_parser(("run",)).parse_args(argv))
+    full = vars(cli.build_parser().parse_args(argv))
+    assert lazy == full
+
+
+# --- the end of a run -------------------------------------------------------------------
+
+
+def _qfsitl(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "qfsitl", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_console_keeps_exit_status_and_output() -> None:
+    """``console`` ends without the interpreter's teardown: statuses and output unchanged."""
+    ok = _qfsitl("--help")
+    assert ok.returncode == 0 and "simulate" in ok.stdout and ok.stdout.endswith("\n")
+    bad = _qfsitl("no-such-command")
+    assert bad.returncode == 2 and "invalid choice" in bad.stderr
+    missing = _qfsitl("simulate", "--mission", "no/such/mission.yaml")
+    assert missing.returncode == 2 and "no/such/mission.yaml" in missing.stdout
+
+
+def test_console_runs_atexit_handlers_and_joins_threads(tmp_path) -> None:
+    """What a normal exit does that matters still happens: atexit handlers, non-daemon
+    threads finished, buffered output flushed."""
+    flag = tmp_path / "atexit.txt"
+    code = f"""
+import atexit, sys, threading, time
+from pathlib import Path
+from qfsitl import cli
+atexit.register(lambda: Path({str(flag)!r}).write_text("ran"))
+def late():
+    time.sleep(0.3)
+    sys.stdout.write("thread done")
+cli.main = lambda argv=None: (threading.Thread(target=late).start(), 7)[1]
+cli.console()
+"""
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 7
+    assert p.stdout == "thread done"
+    assert flag.read_text() == "ran"
+
+
+def test_forked_work_runs_in_a_child_and_falls_back_here(tmp_path) -> None:
+    import os
+
+    from qfsitl.runtime.background import Forked
+
+    where = tmp_path / "pid.txt"
+    Forked(lambda: where.write_text(str(os.getpid()))).join()
+    assert int(where.read_text()) != os.getpid()  # done by the child, waited for
+
+    me = os.getpid()
+
+    def fails_in_a_child() -> None:
+        if os.getpid() != me:
+            raise RuntimeError("the child fails")
+        where.write_text("parent")
+
+    Forked(fails_in_a_child).join()
+    assert where.read_text() == "parent"  # the child failed: done here instead
+
+
+def test_results_print_the_metrics_before_the_files(tmp_path, monkeypatch, capsys) -> None:
+    """The result is on the screen before the plots are drawn."""
+    from qfsitl.compose.closed_loop import simulate
+    from qfsitl.mission import load_mission
+    from qfsitl.runtime import output
+
+    mission = load_mission(ROOT / "missions" / "steps_short.yaml")
+    result = simulate(mission, progress=False)
+    seen: list[str] = []
+    real = output.write_results
+
+    def spy(*args, **kwargs):
+        seen.append(capsys.readouterr().out)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(output, "write_results", spy)
+    output.report_run(mission, result.columns, result.metrics, tmp_path)
+    assert "RMS" in seen[0]  # the metrics' table was printed before any file was written
+    names = {p.name for p in tmp_path.iterdir()}
+    assert {"timeseries.csv", "metrics.json", "x.png", "y.png", "z.png", "psi.png",
+            "overview.png"} <= names
