@@ -17,10 +17,23 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from qfsitl.analysis.timeseries import Columns
+from qfsitl.analysis.timeseries import Columns, columns_of
 
 OUTPUTS = (("x", "x [m]", 1.0), ("y", "y [m]", 1.0), ("z", "z [m]", 1.0),
            ("psi", "ψ [deg]", 180.0 / np.pi))
+
+
+def plotted_signals(rows: np.ndarray) -> np.ndarray:
+    """Every curve ``plot_run`` draws, as columns (n × s) of rows laid out as ``COLUMNS``:
+    actual, reference, ideal and actual − ideal of each output. A long run's plots are drawn
+    from the rows holding each bucket's extremes of these (``qfsitl.analysis.decimate``)."""
+    c = columns_of(rows)
+    out = []
+    for name, _, _ in OUTPUTS:
+        out += [c[name], c[f"{name}_ref"]]
+        if f"{name}_ideal" in c:
+            out += [c[f"{name}_ideal"], c[name] - c[f"{name}_ideal"]]
+    return np.column_stack(out)
 
 
 def _draw(ax: plt.Axes, cols: Columns, name: str, scale: float,

@@ -70,14 +70,42 @@ def rows_to_columns(rows: list[tuple[float, ...]]) -> dict[str, np.ndarray]:
     return {name: data[:, i] for i, name in enumerate(COLUMNS)}
 
 
+#: The CSV's text: one header line of names, values as C's ``%.9g``, comma-separated. The
+#: definition of the file; the streamed writer (``qfsitl.analysis.log_file``) writes the
+#: same bytes with a compiled twin of this format (``qfsitl.math.printf_g``).
+CSV_FORMAT = "%.9g"
+CSV_DELIMITER = ","
+
+
 def write_csv(columns: Columns, path: str | Path) -> None:
-    """CSV with a header line of column names."""
+    """CSV with a header line of column names, the whole run at once."""
     names = [c for c in COLUMNS if c in columns]
     data = np.column_stack([columns[c] for c in names])
-    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
+    np.savetxt(path, data, delimiter=CSV_DELIMITER, header=CSV_DELIMITER.join(names),
+               comments="", fmt=CSV_FORMAT)
+
+
+def columns_of(rows: np.ndarray) -> dict[str, np.ndarray]:
+    """Column arrays (views) of a block of rows laid out as ``COLUMNS``."""
+    return {name: rows[:, i] for i, name in enumerate(COLUMNS)}
 
 
 def read_csv(path: str | Path) -> dict[str, np.ndarray]:
-    """Columns of a CSV written by ``write_csv``."""
-    data = np.genfromtxt(path, delimiter=",", names=True)
-    return {name: np.asarray(data[name], dtype=float) for name in data.dtype.names}
+    """Columns of a CSV written by ``write_csv`` or streamed (a line cut short by a killed
+    writer is left out: the file reads up to its last complete row)."""
+    import io
+
+    import pyarrow as pa
+    import pyarrow.csv as pcsv
+
+    data = Path(path).read_bytes()
+    head, _, body = data.partition(b"\n")
+    names = head.decode().strip().split(CSV_DELIMITER)
+    body = body[:body.rfind(b"\n") + 1]
+    if not body:
+        return {n: np.zeros(0) for n in names}
+    table = pcsv.read_csv(
+        io.BytesIO(body), read_options=pcsv.ReadOptions(column_names=names),
+        parse_options=pcsv.ParseOptions(delimiter=CSV_DELIMITER),
+        convert_options=pcsv.ConvertOptions(column_types={n: pa.float64() for n in names}))
+    return {n: table[n].to_numpy(zero_copy_only=False).astype(float) for n in names}

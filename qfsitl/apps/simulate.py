@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from qfsitl.compose.closed_loop import simulate
+from qfsitl.analysis.log_file import FORMATS
+from qfsitl.compose.closed_loop import fly, run_extra
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime.output import report_run
+from qfsitl.runtime.run_log import RunLog
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -21,6 +23,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "the yaw compensator)")
     p.add_argument("--check", action="store_true",
                    help="exit 1 when the mission's tolerances fail")
+    p.add_argument("--format", choices=FORMATS, default="csv",
+                   help="the timeseries file, written as the flight goes (default csv)")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=run_simulate)
 
@@ -35,10 +39,15 @@ def run_simulate(args: argparse.Namespace) -> int:
         return 2
     if args.seed is not None:
         mission = mission.model_copy(update={"seed": args.seed})
-    result = simulate(mission, progress=not args.quiet)
-    others = {}
-    if other is not None:
-        others[other.name] = simulate(other, progress=not args.quiet).columns
     out = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
-    failures = report_run(mission, result.columns, result.metrics, out, others=others)
+    log = RunLog(out, args.format)
+    wall = fly(mission, log.append, progress=not args.quiet)
+    log.close()
+    metrics = log.result(wall_time_s=wall, extra=run_extra(mission))
+    others = {}
+    if other is not None:  # only drawn: its rows kept for the plots, no file
+        other_log = RunLog(None)
+        fly(other, other_log.append, progress=not args.quiet)
+        others[other.name] = other_log.plot_columns()
+    failures = report_run(mission, log, metrics, out, others=others)
     return 1 if (args.check and failures) else 0

@@ -6,9 +6,11 @@ Shared by ``simulate``, the offboard process and the benches, so that all fly th
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -84,35 +86,112 @@ def estimates(mission: Mission, p: VehicleParams) -> Estimates:
     )
 
 
+#: Periods of reference and ideal response computed at a time: what a run holds of them,
+#: whatever its duration (10 s at the paper's 250 Hz).
+WINDOW_PERIODS = 2500
+
+RefRow = tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], float]
+
+
 @dataclass
-class ControlSide:
-    """Everything the controller side of a run needs (no physics)."""
+class _Window:
+    """Reference and ideal response of periods k0 … k1 − 1, as arrays and as plain rows."""
 
-    mission: Mission
-    config: ControllerConfig
-    controller: FlatnessController
-    ideal: IdealResponse
+    k0: int
+    k1: int
     samples: FlatSamples
-    n_steps: int
-    rows: list = field(default_factory=list)
-    #: the ideal position before each period (n_steps × 3), computed once from the reference
-    ideal_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    ideal_m: np.ndarray
+    rows: list[RefRow]
+    ideal_rows: list[tuple[float, ...]]
+    psi_rate: list[float]
+    psi_acc: list[float]
 
-    def __post_init__(self) -> None:
-        self.rows = self.samples.rows()
+
+class _WindowRows:
+    """``side.rows[k]`` / ``side.ideal_rows[k]``: period k's row, from the window holding k."""
+
+    def __init__(self, side: ControlSide, what: str) -> None:
+        self._side, self._what = side, what
+
+    def __getitem__(self, k: int) -> Any:
+        w = self._side.window_at(k)
+        return getattr(w, self._what)[k - w.k0]
+
+    def __len__(self) -> int:
+        return self._side.n_steps
+
+
+class ControlSide:
+    """Everything the controller side of a run needs (no physics). The reference and the
+    ideal response are computed a window of ``WINDOW_PERIODS`` at a time, as the run goes
+    (``window``), so that a long flight holds no more of them than a short one; windows
+    follow one another exactly as one whole-run computation would (same samples, the ideal
+    loop's state carried over)."""
+
+    def __init__(self, mission: Mission, config: ControllerConfig,
+                 controller: FlatnessController, ideal: IdealResponse,
+                 reference: FlatReference, n_steps: int) -> None:
+        self.mission, self.config, self.controller = mission, config, controller
+        self.ideal, self.reference, self.n_steps = ideal, reference, n_steps
+        self._ideal0 = ideal.state()  # at period 0
+        self._cursor = (0, ideal.state())  # (k, the ideal loops' state before period k)
+        self._current: _Window | None = None
+        self.rows = _WindowRows(self, "rows")
+        self.ideal_rows = _WindowRows(self, "ideal_rows")
+
+    def samples_of(self, k0: int, k1: int) -> FlatSamples:
+        """The reference at periods k0 … k1 − 1 (t_k = k / rate)."""
+        return self.reference.sample(np.arange(k0, k1) / self.config.rate_hz)
+
+    def window(self, k0: int, k1: int) -> tuple[FlatSamples, np.ndarray]:
+        """Reference and ideal positions (×3) of periods k0 … k1 − 1. In order (each window
+        starting where the last ended) the ideal loop's state carries over; out of order it
+        is computed again from period 0."""
+        k, state = self._cursor
+        if k0 < k:
+            k, state = 0, self._ideal0.copy()
+        while k < k0:  # skipped periods: step the ideal loops over them
+            j = min(k0, k + WINDOW_PERIODS)
+            s = self.samples_of(k, j)
+            self.ideal.trajectory(s.pos_m, s.vel_m_s, s.acc_m_s2, state)
+            k = j
+        samples = self.samples_of(k0, k1)
+        ideal = self.ideal.trajectory(samples.pos_m, samples.vel_m_s, samples.acc_m_s2, state)
+        self._cursor = (k1, state)
+        return samples, ideal
+
+    def window_at(self, k: int) -> _Window:
+        """The window of plain rows holding period k (computed when k leaves the last)."""
+        w = self._current
+        if w is None or not w.k0 <= k < w.k1:
+            k0 = k - k % WINDOW_PERIODS
+            k1 = min(k0 + WINDOW_PERIODS, max(self.n_steps, k + 1))
+            s, ideal = self.window(k0, k1)
+            w = self._current = _Window(k0, k1, s, ideal, s.rows(),
+                                        list(map(tuple, ideal.tolist())),
+                                        s.psi_rate_rad_s.tolist(), s.psi_acc_rad_s2.tolist())
+        return w
+
+    @functools.cached_property
+    def samples(self) -> FlatSamples:
+        """The whole run's reference (n_steps rows; for checks and benches: a long flight's
+        loops use ``window``)."""
+        return self.samples_of(0, self.n_steps)
+
+    @functools.cached_property
+    def ideal_m(self) -> np.ndarray:
+        """The ideal position before each period of the whole run (n_steps × 3)."""
         s = self.samples
-        self.ideal_m = self.ideal.trajectory(s.pos_m, s.vel_m_s, s.acc_m_s2)
-        self.ideal_rows = list(map(tuple, self.ideal_m.tolist()))
-        self._psi_rate = self.samples.psi_rate_rad_s.tolist()
-        self._psi_acc = self.samples.psi_acc_rad_s2.tolist()
+        return self.ideal.trajectory(s.pos_m, s.vel_m_s, s.acc_m_s2, self._ideal0.copy())
 
     def publish(self, publish: Callable[..., None], t_s: float, k: int, ideal: Vec3,
                 out: ControlOutput) -> None:
         """Period k's ``reference``, ``ideal`` and ``control`` telemetry (``publish`` is a
         telemetry publisher's ``publish(topic, t_s, **fields)``), stamped ``t_s``."""
-        pos, vel, acc, psi = self.rows[k]
+        w = self.window_at(k)
+        pos, vel, acc, psi = w.rows[k - w.k0]
         publish("reference", t_s, pos_m=pos, vel_m_s=vel, acc_m_s2=acc, psi_rad=psi,
-                psi_rate_rad_s=self._psi_rate[k], psi_acc_rad_s2=self._psi_acc[k])
+                psi_rate_rad_s=w.psi_rate[k - w.k0], psi_acc_rad_s2=w.psi_acc[k - w.k0])
         publish("ideal", t_s, pos_m=ideal)
         tgt = out.target
         publish("control", t_s, v_m_s2=tgt.position.v_m_s2, u=out.u,
@@ -126,15 +205,15 @@ class ControlSide:
 
 
 def build_control_side(mission: Mission, params: VehicleParams | None = None) -> ControlSide:
-    """Reference sampled on the control grid, controller from estimates, ideal loop."""
+    """Reference on the control grid, controller from estimates, ideal loop."""
     p = params or vehicle_params(mission)
     cfg = controller_config(mission.controller)
     ctrl = FlatnessController(cfg, estimates(mission, p))
     n = round(mission.duration_s * cfg.rate_hz)
-    t = np.arange(n) / cfg.rate_hz
-    samples = build_reference(mission).sample(t)
-    ideal = IdealResponse(ctrl.gains, ctrl.dt_s, tuple(samples.pos_m[0].tolist()))  # type: ignore[arg-type]
-    return ControlSide(mission, cfg, ctrl, ideal, samples, n)
+    reference = build_reference(mission)
+    pos0 = reference.sample(np.zeros(1)).pos_m[0]
+    ideal = IdealResponse(ctrl.gains, ctrl.dt_s, tuple(pos0.tolist()))  # type: ignore[arg-type]
+    return ControlSide(mission, cfg, ctrl, ideal, reference, n)
 
 
 def control_step(side: ControlSide, k: int, meas_pos_m: Vec3, meas_vel_m_s: Vec3,

@@ -6,21 +6,28 @@ commands, the vehicle holds them for ``physics_rate/rate`` RK4 steps.
 The loop is compiled (``_fly``): it calls the blocks' own kernels — the sensors' noise
 (``sim_vehicle.sensors.noisy_state``), one controller period
 (``qfsitl.control.controller.flatness_period``), the vehicle's RK4 (``dynamics.advance``) —
-and writes the run log into an array laid out as ``COLUMNS``; the ideal response comes
-precomputed with the control side. A mission with ``controller.attitude_feedforward`` runs
-the same periods through ``blocks.control_step`` in Python (its feedforward is not compiled).
+and writes the run log into an array laid out as ``COLUMNS``; the reference and the ideal
+response come from the control side a window at a time. A mission with
+``controller.attitude_feedforward`` runs the same periods through ``blocks.control_step`` in
+Python (its feedforward is not compiled).
+
+The run is flown in blocks of ``BLOCK_PERIODS`` (``fly``): each block's rows go to a sink
+(``qfsitl simulate`` streams them to its files) and the block's arrays are used again, so a
+long flight holds no more than a short one. The blocks are the same compiled calls on the
+same numbers as one whole-run array: the rows are equal, bit for bit, however it is cut.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from qfsitl.analysis.metrics import compute_metrics
-from qfsitl.analysis.timeseries import COLUMNS, LOG_OFFSETS, rows_to_columns
+from qfsitl.analysis.timeseries import COLUMNS, LOG_OFFSETS, columns_of
 from qfsitl.compose import blocks as setup
 from qfsitl.compose.vehicle import build_vehicle
 from qfsitl.control.controller import R_OMEGA_CMD, R_POSITION, R_U, flatness_period
@@ -42,6 +49,10 @@ _ROTOR, _CMD = LOG_OFFSETS["rotor_rad_s"], LOG_OFFSETS["rotor_cmd_rad_s"]
 _C, _RU, _P = R_OMEGA_CMD, R_U, R_POSITION
 
 PERIODS_PER_CALL = 250  # periods per compiled call (the progress bar moves in between)
+BLOCK_PERIODS = 25_000  # periods per block of the run log (100 s at 250 Hz: 7.4 MB)
+
+#: Where the blocks of rows go (n × len(COLUMNS); the array is reused after the call).
+Sink = Callable[[np.ndarray], None]
 
 
 @dataclass
@@ -53,22 +64,24 @@ class RunResult:
 
 
 @kernel
-def _fly(k0, k1, log, noise, ref_pos, ref_vel, ref_acc, ref_psi, ideal,  # noqa: ANN001
+def _fly(k0, k1, base, log, noise, ref_pos, ref_vel, ref_acc, ref_psi, ideal,  # noqa: ANN001
          law, integ, dt_s, kp_att, kd_att, b, bl, d, w2_min, w2_max,  # noqa: ANN001
          y, cmd, accel, p, wind, lo, hi, dt_phys_s, steps0, n_sub):  # noqa: ANN001
-    """Periods k0..k1-1: rows ``log[k]``, noise row ``noise[k - k0]``; the vehicle arrays
+    """Periods k0..k1-1 of a block starting at period ``base``: rows ``log[k - base]``
+    from reference and ideal rows ``[k - base]``, noise row ``noise[k - k0]``; the vehicle arrays
     (``Vehicle.arrays``, at physics step ``steps0`` when period k0 begins) and the
     controller's integrators are stepped in place. Returns the last ground-contact flag."""
     touched = 0
     for k in range(k0, k1):
         euler = jit.quat_to_euler((y[6], y[7], y[8], y[9]))
         m_pos, m_vel, m_euler, m_omega = noisy_state_kernel(y, euler, noise[k - k0])
-        rp = (ref_pos[k, 0], ref_pos[k, 1], ref_pos[k, 2])
+        j = k - base
+        rp = (ref_pos[j, 0], ref_pos[j, 1], ref_pos[j, 2])
         r = flatness_period(law, integ, dt_s, kp_att, kd_att, b, bl, d, w2_min, w2_max,
-                            rp, (ref_vel[k, 0], ref_vel[k, 1], ref_vel[k, 2]),
-                            (ref_acc[k, 0], ref_acc[k, 1], ref_acc[k, 2]), ref_psi[k],
+                            rp, (ref_vel[j, 0], ref_vel[j, 1], ref_vel[j, 2]),
+                            (ref_acc[j, 0], ref_acc[j, 1], ref_acc[j, 2]), ref_psi[j],
                             m_pos, m_vel, m_euler, m_omega)
-        row = log[k]
+        row = log[j]
         row[_T] = k * dt_s
         for i in range(3):
             row[_POS + i] = y[i]
@@ -76,9 +89,9 @@ def _fly(k0, k1, log, noise, ref_pos, ref_vel, ref_acc, ref_psi, ideal,  # noqa:
             row[_EUL + i] = euler[i]
             row[_OMEGA + i] = y[10 + i]
             row[_REF + i] = rp[i]
-            row[_IDEAL + i] = ideal[k, i]
+            row[_IDEAL + i] = ideal[j, i]
             row[_V + i] = r[_P + 3 + i]
-        row[_REF + 3] = ref_psi[k]
+        row[_REF + 3] = ref_psi[j]
         row[_ATT] = r[_P + 1]
         row[_ATT + 1] = r[_P + 2]
         for i in range(4):
@@ -92,37 +105,46 @@ def _fly(k0, k1, log, noise, ref_pos, ref_vel, ref_acc, ref_psi, ideal,  # noqa:
 
 
 class _CompiledLoop:
-    """``_fly`` over all periods, ``PERIODS_PER_CALL`` at a time, into one log array."""
+    """``_fly`` over all periods, ``PERIODS_PER_CALL`` at a time, into a block of
+    ``BLOCK_PERIODS`` rows handed to the sink when full."""
 
     def __init__(self, side: setup.ControlSide, vehicle: Vehicle, n_sub: int) -> None:
-        s = side.samples
         self.side, self.vehicle, self.n_sub = side, vehicle, n_sub
-        self.refs = (np.ascontiguousarray(s.pos_m), np.ascontiguousarray(s.vel_m_s),
-                     np.ascontiguousarray(s.acc_m_s2), np.ascontiguousarray(s.psi_rad))
-        self.log = np.empty((side.n_steps, len(COLUMNS)))
+        self.log = np.empty((min(BLOCK_PERIODS, side.n_steps), len(COLUMNS)))
         self.ctrl = side.controller.kernel_args()
-        self._call(0, 0)  # load the cached machine code (or compile it) before any timing
+        self.refs, self.ideal = self._refs(0, 0)
+        self._call(0, 0, 0)  # load the cached machine code (or compile it) before any timing
 
-    def _call(self, k0: int, k1: int) -> None:
+    def _refs(self, k0: int, k1: int) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+        s, ideal = self.side.window(k0, k1)
+        return ((np.ascontiguousarray(s.pos_m), np.ascontiguousarray(s.vel_m_s),
+                 np.ascontiguousarray(s.acc_m_s2), np.ascontiguousarray(s.psi_rad)),
+                np.ascontiguousarray(ideal))
+
+    def _call(self, k0: int, k1: int, base: int) -> None:
         va, v = self.vehicle.arrays(), self.vehicle
-        touched = _fly(k0, k1, self.log, v.noise_rows(k1 - k0), *self.refs, self.side.ideal_m,
+        touched = _fly(k0, k1, base, self.log, v.noise_rows(k1 - k0), *self.refs, self.ideal,
                        *self.ctrl, va.y, va.cmd, va.accel, va.p, va.wind, va.omega_min_rad_s,
                        va.omega_max_rad_s, va.dt_s, va.steps, self.n_sub)
         if k1 > k0:
             v.stepped((k1 - k0) * self.n_sub, touched != 0)
 
-    def run(self, bar: Progress) -> np.ndarray:
-        """Fly every period; the run log (n_steps × len(COLUMNS))."""
+    def run(self, bar: Progress, sink: Sink) -> None:
+        """Fly every period, block by block into ``sink``."""
         n = self.side.n_steps
-        for k0 in range(0, n, PERIODS_PER_CALL):
-            self._call(k0, min(k0 + PERIODS_PER_CALL, n))
-            bar.update(k0 * self.side.dt_s)
-        return self.log
+        for base in range(0, n, BLOCK_PERIODS):
+            end = min(base + BLOCK_PERIODS, n)
+            self.refs, self.ideal = self._refs(base, end)
+            for k0 in range(base, end, PERIODS_PER_CALL):
+                self._call(k0, min(k0 + PERIODS_PER_CALL, end), base)
+                bar.update(k0 * self.side.dt_s)
+            sink(self.log[:end - base])
 
 
-def _fly_python(side: setup.ControlSide, vehicle: Vehicle, n_sub: int,
-                bar: Progress) -> list[tuple[float, ...]]:
-    """All periods through ``blocks.control_step`` (the offboard's path); the log rows."""
+def _fly_python(side: setup.ControlSide, vehicle: Vehicle, n_sub: int, bar: Progress,
+                sink: Sink) -> None:
+    """All periods through ``blocks.control_step`` (the offboard's path), in blocks of rows
+    into ``sink``."""
     dt = side.dt_s
     rows: list[tuple[float, ...]] = []
     append = rows.append
@@ -136,27 +158,52 @@ def _fly_python(side: setup.ControlSide, vehicle: Vehicle, n_sub: int,
         advance(out.omega_cmd_rad_s, n_sub)
         if k % PERIODS_PER_CALL == 0:
             bar.update(k * dt)
-    return rows
+        if len(rows) == BLOCK_PERIODS or k == side.n_steps - 1:
+            sink(np.asarray(rows, dtype=float).reshape(-1, len(COLUMNS)))
+            rows.clear()
 
 
-def simulate(mission: Mission, *, progress: bool = True, compiled: bool = True) -> RunResult:
-    """Fly the mission in one process; returns the log and metrics. ``compiled=False`` runs
-    the periods through ``blocks.control_step`` instead (as the feedforward always does)."""
+def run_extra(mission: Mission) -> dict[str, Any]:
+    """The metrics.json fields that name a ``simulate`` run."""
+    return {"mission": mission.name, "seed": mission.seed, "mode": "simulate"}
+
+
+def fly(mission: Mission, sink: Sink, *, progress: bool = True, compiled: bool = True) -> float:
+    """Fly the mission in one process, handing the run log to ``sink`` a block at a time
+    (at most ``BLOCK_PERIODS`` rows; the array is reused after the call); the wall time of
+    the flight, s, without the time spent in ``sink`` (writing files is not flying).
+    ``compiled=False`` runs the periods through
+    ``blocks.control_step`` instead (as the feedforward always does)."""
     vehicle = build_vehicle(mission)
     side = setup.build_control_side(mission, vehicle.params)
     n_sub = mission.physics_steps_per_control
     bar = Progress(mission.duration_s, f"simulate {mission.name}", enabled=progress)
     loop = _CompiledLoop(side, vehicle, n_sub) if compiled and not (
         side.config.attitude_feedforward) else None
+    in_sink = [0.0]
+
+    def timed_sink(rows: np.ndarray) -> None:
+        t0 = time.perf_counter()
+        sink(rows)
+        in_sink[0] += time.perf_counter() - t0
+
     wall0 = time.perf_counter()
     if loop is not None:
-        log = loop.run(bar)
-        cols = {name: log[:, i] for i, name in enumerate(COLUMNS)}
+        loop.run(bar, timed_sink)
     else:
-        cols = rows_to_columns(_fly_python(side, vehicle, n_sub, bar))
-    wall = time.perf_counter() - wall0
+        _fly_python(side, vehicle, n_sub, bar, timed_sink)
+    wall = time.perf_counter() - wall0 - in_sink[0]
     bar.close()
-    metrics = compute_metrics(cols, wall_time_s=wall,
-                              extra={"mission": mission.name, "seed": mission.seed,
-                                     "mode": "simulate"})
+    return wall
+
+
+def simulate(mission: Mission, *, progress: bool = True, compiled: bool = True) -> RunResult:
+    """Fly the mission in one process; returns the whole log and its metrics (``fly``
+    held in memory: for the short flights of checks and campaigns)."""
+    blocks: list[np.ndarray] = []
+    wall = fly(mission, lambda rows: blocks.append(rows.copy()), progress=progress,
+               compiled=compiled)
+    log = np.concatenate(blocks) if blocks else np.zeros((0, len(COLUMNS)))
+    cols = columns_of(log)
+    metrics = compute_metrics(cols, wall_time_s=wall, extra=run_extra(mission))
     return RunResult(cols, metrics)

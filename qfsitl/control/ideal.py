@@ -3,7 +3,7 @@
 Per axis (eq. 11 with the feedback of §IV-A): ẍ = r̈ + kd(ṙ - ẋ) + kp(r - x) + ki η, η̇ = r - x.
 Discretized exactly (zero-order hold on r, ṙ, r̈ over one control period, matrix exponential)
 so it advances in lockstep with the sampled controller. It depends on the reference only, so
-a run computes it once for all periods (``IdealResponse.trajectory``, compiled).
+a run computes it ahead, a window of periods at a time (``IdealResponse.trajectory``, compiled).
 """
 
 from __future__ import annotations
@@ -75,11 +75,17 @@ class IdealResponse:
                    np.asarray(vel_ref_m_s, dtype=float), np.asarray(acc_ref_m_s2, dtype=float))
         return self.pos_m
 
+    def state(self) -> np.ndarray:
+        """A copy of the loops' states now (3 axes × [x, ẋ, η]), for ``trajectory``."""
+        return self._s.copy()
+
     def trajectory(self, pos_ref_m: np.ndarray, vel_ref_m_s: np.ndarray,
-                   acc_ref_m_s2: np.ndarray) -> np.ndarray:
+                   acc_ref_m_s2: np.ndarray, state: np.ndarray | None = None) -> np.ndarray:
         """Ideal positions (N × 3) before each of the N reference rows (N × 3 arrays), as
         ``pos_m`` then ``step`` N times would give them, in one compiled call; the response
-        itself does not advance."""
-        return ideal_trajectory(self._a, self._b, self._s.copy(), np.ascontiguousarray(pos_ref_m),
+        itself does not advance. From ``state`` (a ``state()``, stepped in place: a run
+        computed window by window continues where the last window ended) when given."""
+        s = self._s.copy() if state is None else state
+        return ideal_trajectory(self._a, self._b, s, np.ascontiguousarray(pos_ref_m),
                                 np.ascontiguousarray(vel_ref_m_s),
                                 np.ascontiguousarray(acc_ref_m_s2))

@@ -1,6 +1,8 @@
 """Write a run's results: timeseries.csv, metrics.json, PNG plots and a printed summary.
 
-Shared by ``simulate`` and ``offboard`` so both produce the same files.
+Shared by ``simulate`` and ``offboard`` so both produce the same files. The timeseries is
+streamed during the flight (``qfsitl.runtime.run_log.RunLog``); at the end come the
+metrics (from the running sums) and the plots (from the decimated rows).
 """
 
 from __future__ import annotations
@@ -14,22 +16,22 @@ import numpy as np
 
 from qfsitl.analysis.metrics import check_tolerances, summary
 from qfsitl.analysis.plots import plot_run
-from qfsitl.analysis.timeseries import write_csv
+from qfsitl.runtime.run_log import RunLog
 
 #: ``metrics.json`` ``check.status`` of a flight that did not complete.
 CHECK_NOT_CHECKED = "not checked"
 
 
-def write_results(out_dir: str | Path, columns: Mapping[str, np.ndarray],
+def write_results(out_dir: str | Path, timeseries: Path, plot_columns: Mapping[str, np.ndarray],
                   metrics: Mapping[str, Any], *, title: str,
                   others: Mapping[str, Mapping[str, np.ndarray]] | None = None) -> list[Path]:
-    """Write every output file of a run; returns the paths written."""
+    """Write the rest of a run's files beside its streamed ``timeseries``: metrics.json and
+    the plots (of ``plot_columns``); returns every path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    write_csv(columns, out / "timeseries.csv")
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
-    plots = plot_run(columns, out, title=title, others=others)
-    return [out / "timeseries.csv", out / "metrics.json", *plots]
+    plots = plot_run(plot_columns, out, title=title, others=others)
+    return [timeseries, out / "metrics.json", *plots]
 
 
 def print_summary(metrics: Mapping[str, Any], paths: list[Path], failures: list[str]) -> None:
@@ -44,10 +46,10 @@ def print_summary(metrics: Mapping[str, Any], paths: list[Path], failures: list[
         print("check passed")
 
 
-def report_run(mission: Any, columns: Mapping[str, np.ndarray], metrics: dict[str, Any],
-               out_dir: str | Path, *,
+def report_run(mission: Any, log: RunLog, metrics: dict[str, Any], out_dir: str | Path, *,
                others: Mapping[str, Mapping[str, np.ndarray]] | None = None) -> list[str]:
-    """Check the mission's tolerances into ``metrics``, write every file, print the summary;
+    """Close the run's ``log`` (streamed into ``out_dir``), check the mission's tolerances
+    into ``metrics`` (``log.result``), write the other files, print the summary;
     returns the failures (empty when all hold). An incomplete flight (``complete`` false) is
     not checked: ``check.status`` says "not checked" and ``failures`` is null, never an empty
     list that would read as a pass."""
@@ -59,6 +61,9 @@ def report_run(mission: Any, columns: Mapping[str, np.ndarray], metrics: dict[st
     metrics["check"] = {"axes": list(c.axes), "rms_fraction": c.rms_fraction,
                         "max_fraction": c.max_fraction, "status": status,
                         "failures": failures if checked else None}
-    paths = write_results(out_dir, columns, metrics, title=mission.name, others=others)
+    timeseries = log.close()
+    assert timeseries is not None, "a reported run's log is written to a directory"
+    paths = write_results(out_dir, timeseries, log.plot_columns(), metrics, title=mission.name,
+                          others=others)
     print_summary(metrics, paths, failures)
     return failures

@@ -1,0 +1,159 @@
+"""The run log written as the flight goes: ``timeseries.csv`` (or ``.parquet``), streamed.
+
+Rows (laid out as ``timeseries.COLUMNS``) come in blocks; the writer holds at most one
+flush's worth and writes them at least every ``flush_s`` of wall time, so memory does not
+grow with the flight and a process killed mid-flight leaves its log up to its last flush.
+
+- CSV: the bytes of ``timeseries.write_csv`` (the file's definition), a block at a time
+  (``qfsitl.math.printf_g`` formats them, compiled); flushed to the OS at every flush.
+  A line cut short by a kill is left out by ``timeseries.read_csv``.
+- Parquet (``--format parquet``): float64 columns, one row group per ``ROW_GROUP_ROWS``
+  rows; the values equal the CSV's before rounding to 9 digits. Parquet's index (its
+  footer) is written when the file is closed: a killed writer's Parquet file cannot be
+  read, so a flight that must survive a kill keeps the default CSV.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from qfsitl.analysis.timeseries import COLUMNS, CSV_DELIMITER, columns_of, read_csv
+from qfsitl.math.printf_g import format_rows
+
+FORMATS = ("csv", "parquet")
+FLUSH_S = 1.0  # wall time between flushes, at most
+ROW_GROUP_ROWS = 65_536  # Parquet rows per row group (≈ 19 MB of float64 columns)
+_BLOCK_ROWS = 4096  # rows kept as Python tuples before they become an array
+
+
+def timeseries_path(out_dir: str | Path, fmt: str = "csv") -> Path:
+    """Where a run's log lives in its output directory."""
+    return Path(out_dir) / f"timeseries.{fmt}"
+
+
+class TimeseriesWriter:
+    """Append rows (``append`` a block, ``append_row`` one tuple); ``close`` when done."""
+
+    def __init__(self, path: str | Path, fmt: str = "csv", *, flush_s: float = FLUSH_S) -> None:
+        if fmt not in FORMATS:
+            raise ValueError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+        self.path, self.fmt, self.flush_s = Path(path), fmt, flush_s
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.rows_written = 0
+        self._tuples: list[tuple[float, ...]] = []
+        self._blocks: list[np.ndarray] = []  # waiting for the next flush
+        self._held = 0
+        self._next_flush = time.monotonic() + flush_s
+        self._fh: IO[bytes] | None = None
+        self._pq: Any = None
+        if fmt == "csv":
+            self._fh = open(self.path, "wb")  # closed in close()
+            self._fh.write((CSV_DELIMITER.join(COLUMNS) + "\n").encode())
+            self._fh.flush()
+        else:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+
+            self._schema = pa.schema([(c, pa.float64()) for c in COLUMNS])
+            self._pq = pq.ParquetWriter(self.path, self._schema)
+
+    def append_row(self, row: tuple[float, ...]) -> None:
+        """One row (``timeseries.log_row``)."""
+        self._tuples.append(row)
+        if len(self._tuples) >= _BLOCK_ROWS:
+            self._take_tuples()
+        self._maybe_flush()
+
+    def append(self, rows: np.ndarray) -> None:
+        """A block of rows (n × len(COLUMNS)); the writer keeps its own copy until written."""
+        self._take_tuples()
+        if len(rows):
+            self._blocks.append(np.array(rows, dtype=float, copy=True))
+            self._held += len(rows)
+        self._maybe_flush()
+
+    def _take_tuples(self) -> None:
+        if self._tuples:
+            self._blocks.append(np.asarray(self._tuples, dtype=float).reshape(-1, len(COLUMNS)))
+            self._held += len(self._tuples)
+            self._tuples = []
+
+    def _maybe_flush(self) -> None:
+        if time.monotonic() >= self._next_flush or (
+                self.fmt == "parquet" and self._held >= ROW_GROUP_ROWS):
+            self.flush()
+
+    def flush(self) -> None:
+        """Write what is held (Parquet: whole row groups only, the rest at ``close``)."""
+        self._take_tuples()
+        self._next_flush = time.monotonic() + self.flush_s
+        if not self._blocks:
+            return
+        if self._fh is not None:
+            for b in self._blocks:
+                self._fh.write(format_rows(b))
+            self._fh.flush()
+            self.rows_written += self._held
+            self._blocks, self._held = [], 0
+        elif self._held >= ROW_GROUP_ROWS:
+            self._write_row_groups(final=False)
+
+    def _write_row_groups(self, final: bool) -> None:
+        import pyarrow as pa
+
+        data = np.concatenate(self._blocks)
+        n = len(data) if final else len(data) - len(data) % ROW_GROUP_ROWS
+        for i in range(0, n, ROW_GROUP_ROWS):
+            part = data[i:min(i + ROW_GROUP_ROWS, n)]
+            self._pq.write_table(pa.table({c: part[:, j] for j, c in enumerate(COLUMNS)},
+                                          schema=self._schema))
+        self.rows_written += n
+        rest = data[n:]
+        self._blocks, self._held = ([rest] if len(rest) else []), len(rest)
+
+    def close(self) -> Path:
+        """Write the rest and close the file; its path."""
+        self.flush()
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+        elif self._pq is not None:
+            if self._blocks:
+                self._write_row_groups(final=True)
+            self._pq.close()
+            self._pq = None
+        return self.path
+
+
+def read_parquet(path: str | Path) -> dict[str, np.ndarray]:
+    """Columns of a Parquet run log."""
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path)
+    return {c: table[c].to_numpy().astype(float) for c in table.column_names}
+
+
+def read_timeseries(path: str | Path) -> dict[str, np.ndarray]:
+    """A run log's columns: a ``timeseries.csv`` / ``.parquet`` file, or an output directory
+    holding one (CSV first)."""
+    p = Path(path)
+    if p.is_dir():
+        for fmt in FORMATS:
+            if timeseries_path(p, fmt).is_file():
+                return read_timeseries(timeseries_path(p, fmt))
+        raise FileNotFoundError(f"{p}: no timeseries.csv or timeseries.parquet in it")
+    return read_parquet(p) if p.suffix == ".parquet" else read_csv(p)
+
+
+def rows_of(columns: dict[str, np.ndarray]) -> np.ndarray:
+    """The rows (n × len(COLUMNS)) of whole-run columns; columns a log lacks are NaN."""
+    n = len(next(iter(columns.values()))) if columns else 0
+    return np.column_stack([columns.get(c, np.full(n, np.nan)) for c in COLUMNS])
+
+
+__all__ = ["FLUSH_S", "FORMATS", "TimeseriesWriter", "columns_of", "read_timeseries",
+           "rows_of", "timeseries_path"]
