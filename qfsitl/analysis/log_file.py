@@ -21,10 +21,11 @@ from typing import IO, Any
 
 import numpy as np
 
+from qfsitl.analysis.log_formats import LOG_FORMATS
 from qfsitl.analysis.timeseries import COLUMNS, CSV_DELIMITER, columns_of, read_csv
 from qfsitl.math.printf_g import format_rows
 
-FORMATS = ("csv", "parquet")
+FORMATS = LOG_FORMATS
 FLUSH_S = 1.0  # wall time between flushes, at most
 ROW_GROUP_ROWS = 65_536  # Parquet rows per row group (≈ 19 MB of float64 columns)
 _BLOCK_ROWS = 4096  # rows kept as Python tuples before they become an array

@@ -2,7 +2,9 @@
 
 Plot and report use the metric and plot code of ``simulate`` and ``offboard`` (one
 implementation). All three read a recording cut short (recorder killed) as far as it goes;
-a file they cannot use gets one line on stderr and exit status 2.
+plot and report also read a run's output directory (its streamed ``timeseries.csv`` or
+``.parquet``, up to its last complete row when the run was killed). A file they cannot use
+gets one line on stderr and exit status 2.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import json
 import sys
 from pathlib import Path
 
+from qfsitl.analysis.log_file import read_timeseries
 from qfsitl.analysis.metrics import compute_metrics, summary
 from qfsitl.analysis.plots import plot_run
 from qfsitl.analysis.recording import columns_from_recording
@@ -30,8 +33,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, help="output directory (default: beside the file)")
     p.add_argument("--vehicle", default=None, help="vehicle name (default: the only one)")
     p.set_defaults(func=run_plot)
-    p = sub.add_parser("report", help="the metrics table of an MCAP recording")
-    p.add_argument("recording", help="MCAP file written by qfsitl record")
+    p = sub.add_parser("report", help="the metrics table of an MCAP recording or of a run's "
+                                      "output directory")
+    p.add_argument("recording", help="MCAP file written by qfsitl record, or an output "
+                                     "directory (or its timeseries.csv / .parquet)")
     p.add_argument("--vehicle", default=None, help="vehicle name (default: the only one)")
     p.add_argument("--json", action="store_true", help="print metrics.json-style JSON")
     p.set_defaults(func=run_report)
@@ -49,8 +54,23 @@ def _error(path: str, exc: BaseException) -> None:
     print(f"error: {text}", file=sys.stderr)
 
 
-def _load(args: argparse.Namespace) -> tuple[dict, str] | None:
+def _run_name(path: Path) -> str:
+    """The mission of an output directory (its metrics.json, else the directory's name)."""
+    d = path if path.is_dir() else path.parent
     try:
+        return str(json.loads((d / "metrics.json").read_text())["mission"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return d.name
+
+
+def _load(args: argparse.Namespace) -> tuple[dict, str] | None:
+    path = Path(args.recording)
+    try:
+        if path.is_dir() or path.suffix in (".csv", ".parquet"):
+            cols = read_timeseries(path)
+            if not len(cols.get("t", ())):
+                raise ValueError(f"{path}: the timeseries holds no row")
+            return cols, _run_name(path)
         return columns_from_recording(args.recording, args.vehicle)
     except _UNUSABLE as exc:
         _error(args.recording, exc)

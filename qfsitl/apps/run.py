@@ -128,6 +128,7 @@ def offboard_command(args: argparse.Namespace) -> list[str]:
            "--lost-timeout", str(args.lost_timeout)]
     if args.out:
         cmd += ["--out", args.out]
+    cmd += ["--format", args.format]
     if args.stack == "qfsitl":
         cmd += _sysid_args(args) + _signing_args(args)
     if args.check:

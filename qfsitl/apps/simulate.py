@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from qfsitl.analysis.log_file import FORMATS
+from qfsitl.analysis.log_formats import LOG_FORMATS
 from qfsitl.compose.closed_loop import fly, run_extra
 from qfsitl.mission import MissionError, load_mission
-from qfsitl.runtime.output import report_run
+from qfsitl.runtime.output import report_log
 from qfsitl.runtime.run_log import RunLog
 
 
@@ -23,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "the yaw compensator)")
     p.add_argument("--check", action="store_true",
                    help="exit 1 when the mission's tolerances fail")
-    p.add_argument("--format", choices=FORMATS, default="csv",
+    p.add_argument("--format", choices=LOG_FORMATS, default="csv",
                    help="the timeseries file, written as the flight goes (default csv)")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=run_simulate)
@@ -42,12 +42,11 @@ def run_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
     log = RunLog(out, args.format)
     wall = fly(mission, log.append, progress=not args.quiet)
-    log.close()
-    metrics = log.result(wall_time_s=wall, extra=run_extra(mission))
     others = {}
     if other is not None:  # only drawn: its rows kept for the plots, no file
         other_log = RunLog(None)
         fly(other, other_log.append, progress=not args.quiet)
         others[other.name] = other_log.plot_columns()
-    failures = report_run(mission, log, metrics, out, others=others)
+    failures = report_log(mission, log, out, wall_time_s=wall, extra=run_extra(mission),
+                          others=others)
     return 1 if (args.check and failures) else 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import fields
 
+from qfsitl.analysis.log_formats import LOG_FORMATS
 from qfsitl.mavlink.impairment import PROBABILITIES, ImpairmentConfig, ImpairmentError
 from qfsitl.mavlink.signing import load_key
 from qfsitl.runtime.telemetry import add_telemetry_args
@@ -40,6 +41,8 @@ def add_offboard_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lost-timeout", type=float, default=5.0, metavar="S",
                    help="wall seconds without state before the vehicle counts as lost")
     p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.add_argument("--format", choices=LOG_FORMATS, default="csv",
+                   help="the timeseries file, written as the flight goes (default csv)")
     p.add_argument("--stack", choices=STACKS, default="qfsitl",
                    help="what flies the vehicle: qfsitl (the simulated vehicle's own MAVLink, "
                         "default), px4 or ardupilot (a real flight stack: the offboard is its "

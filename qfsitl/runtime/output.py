@@ -67,3 +67,16 @@ def report_run(mission: Any, log: RunLog, metrics: dict[str, Any], out_dir: str 
                           others=others)
     print_summary(metrics, paths, failures)
     return failures
+
+
+def report_log(mission: Any, log: RunLog, out_dir: str | Path, *,
+               wall_time_s: float | None = None, extra: dict[str, Any] | None = None,
+               others: Mapping[str, Mapping[str, np.ndarray]] | None = None
+               ) -> list[str] | None:
+    """``report_run`` of a streamed ``log``: closed, its metrics (``extra`` fields), every
+    file; None (nothing written, nothing printed) when it holds no row."""
+    log.close()
+    if not log.rows:
+        return None
+    metrics = log.result(wall_time_s=wall_time_s, extra=extra)
+    return report_run(mission, log, metrics, out_dir, others=others)

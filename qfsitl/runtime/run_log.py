@@ -21,13 +21,15 @@ _BLOCK_ROWS = 4096  # rows appended one by one, taken as a block at most this ma
 
 
 class RunLog:
-    """Rows in (``append`` a block, ``append_row`` one), files and figures out. With
-    ``out_dir`` None nothing is written (a compared run: metrics and plot rows only)."""
+    """Rows in (``append`` a block, ``append_row`` one), files and figures out. The file is
+    created with the first row (a flight that logged none leaves none). With ``out_dir``
+    None nothing is written (a compared run: metrics and plot rows only)."""
 
     def __init__(self, out_dir: str | Path | None, fmt: str = "csv", *,
                  flush_s: float = FLUSH_S) -> None:
-        self.writer = None if out_dir is None else TimeseriesWriter(
-            timeseries_path(out_dir, fmt), fmt, flush_s=flush_s)
+        self.path = None if out_dir is None else timeseries_path(out_dir, fmt)
+        self.fmt = fmt
+        self.writer: TimeseriesWriter | None = None
         self.metrics = RunningMetrics()
         self.decimator = Decimator(plotted_signals)
         self.flush_s = flush_s
@@ -60,6 +62,8 @@ class RunLog:
     def _add(self, rows: np.ndarray) -> None:
         if not len(rows):
             return
+        if self.writer is None and self.path is not None:
+            self.writer = TimeseriesWriter(self.path, self.fmt, flush_s=self.flush_s)
         if self.writer is not None:
             self.writer.append(rows)
         self.metrics.add(columns_of(rows))

@@ -38,8 +38,6 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.analysis.metrics import compute_metrics
-from qfsitl.analysis.timeseries import rows_to_columns
 from qfsitl.compose import blocks as setup
 from qfsitl.control.controller import ControlOutput
 from qfsitl.math.rotations import quat_to_euler
@@ -68,8 +66,9 @@ from qfsitl.runtime.exit_codes import (
     EXIT_VEHICLE_LOST,
 )
 from qfsitl.runtime.options import OFFBOARD_LISTEN_PORT, VEHICLE_PORT
-from qfsitl.runtime.output import report_run
+from qfsitl.runtime.output import report_log
 from qfsitl.runtime.progress import Progress
+from qfsitl.runtime.run_log import RunLog
 
 LOOPBACK = "127.0.0.1"
 SPIN_S = 300e-6
@@ -96,6 +95,7 @@ class OffboardOptions:
     target_system: int | None = None  # the vehicle's system id; None: the first one heard
     signing_key: bytes | None = None  # MAVLink 2 signing (None: off)
     lockstep: bool = False  # the vehicle runs in lockstep (and resends late states)
+    log_format: str = "csv"  # the timeseries file, streamed: "csv" or "parquet"
     link_impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)  # egress
 
 
@@ -125,7 +125,7 @@ class OffboardApp:
             self._recv = self._recv_impaired  # type: ignore[method-assign]
         self.withheld_answers = 0  # lockstep: answers held back until a truth came
         self.repeated_answers = 0  # estimates answered again (the vehicle's resends)
-        self.rows: list[tuple[float, ...]] = []
+        self.log = RunLog(opts.out_dir, opts.log_format)  # streamed as the flight goes
         self.acks: dict[int, int] = {}
         self.statustexts: list[str] = []
         self.heard_other: set[int] = set()  # systems heard that are not the target
@@ -343,8 +343,8 @@ class OffboardApp:
         _, k, out, ref, ideal = pending
         tr = state_from_odometry(truth)
         y = (*tr.pos_m, *tr.vel_m_s, *tr.quat_wxyz, *tr.omega_body_rad_s, *setup.NAN4)
-        self.rows.append(setup.log_row(k * self.side.dt_s, y, quat_to_euler(tr.quat_wxyz), ref,
-                                       ideal, out))
+        self.log.append_row(setup.log_row(k * self.side.dt_s, y, quat_to_euler(tr.quat_wxyz),
+                                          ref, ideal, out))
 
     def _fly(self, first: list[Any]) -> int:
         """The mission, one answer per estimate, from the one in ``first``.
@@ -474,16 +474,15 @@ class OffboardApp:
         status = self._fly(first)
         if status != EXIT_MODE_LOST:  # else whoever took the vehicle over keeps it
             self._leave_safe(land=status != EXIT_OK)
-        if not self.rows:
-            print("error: no state received in flight")
-            return status if status != EXIT_OK else EXIT_VEHICLE_LOST
-        cols = rows_to_columns(self.rows)
-        metrics = compute_metrics(cols, wall_time_s=self.wall_fly_s, extra={
+        failures = report_log(mission, self.log, self.opts.out_dir, wall_time_s=self.wall_fly_s,
+                              extra={
             "mission": mission.name, "seed": mission.seed, "mode": f"offboard-{self.opts.output}",
             "complete": status == EXIT_OK, "codec": dict(self.codec.counters),
             "foreign_datagrams": self.foreign_datagrams,
             "unusable_states": self.unusable_states, **self._link_counters()})
-        failures = report_run(mission, cols, metrics, self.opts.out_dir)
+        if failures is None:
+            print("error: no state received in flight")
+            return status if status != EXIT_OK else EXIT_VEHICLE_LOST
         if status == EXIT_VEHICLE_LOST:
             print("error: vehicle lost (no state for "
                   f"{self.opts.lost_timeout_s:g} s); results are partial")

@@ -40,7 +40,8 @@ def run_companion(args: argparse.Namespace, mission: Mission, out: Path) -> int:
     opts = CompanionOptions(mission=mission, out_dir=out, stack=args.stack,
                             instance=args.instance, check=args.check,
                             rate_hz=args.rate or STACK_RATE_HZ,
-                            lost_timeout_s=args.lost_timeout, progress=not args.quiet)
+                            lost_timeout_s=args.lost_timeout, progress=not args.quiet,
+                            log_format=args.format)
     telemetry = open_telemetry(args, role="offboard", source="offboard")
     return _fly(StackCompanion(opts, telemetry), telemetry)
 
@@ -75,7 +76,8 @@ def run_offboard(args: argparse.Namespace) -> int:
                            connect_timeout_s=args.connect_timeout,
                            lost_timeout_s=args.lost_timeout, progress=not args.quiet,
                            target_system=args.sysid, lockstep=args.lockstep,
-                           link_impairment=impairment, signing_key=key)
+                           link_impairment=impairment, signing_key=key,
+                           log_format=args.format)
     telemetry = open_telemetry(args, role="offboard", source="offboard")
     try:
         app = OffboardApp(opts, telemetry)

@@ -32,8 +32,6 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.analysis.metrics import compute_metrics
-from qfsitl.analysis.timeseries import rows_to_columns
 from qfsitl.compose import blocks as setup
 from qfsitl.math.rotations import quat_to_euler
 from qfsitl.mavlink.ardupilot_modes import GUID_OPTIONS_THRUST_AS_THRUST, CopterMode
@@ -53,8 +51,9 @@ from qfsitl.runtime.exit_codes import (
     EXIT_VEHICLE_LOST,
 )
 from qfsitl.runtime.options import STACK_RATE_HZ
-from qfsitl.runtime.output import report_run
+from qfsitl.runtime.output import report_log
 from qfsitl.runtime.progress import Progress
+from qfsitl.runtime.run_log import RunLog
 
 M = mavlink
 GCS_SYSID, GCS_COMPID = 255, M.MAV_COMP_ID_MISSIONPLANNER
@@ -108,6 +107,7 @@ class CompanionOptions:
     lost_timeout_s: float = 5.0
     settle_timeout_s: float = 30.0  # stack time to settle at the start pose
     progress: bool = True
+    log_format: str = "csv"  # the timeseries file, streamed: "csv" or "parquet"
 
 
 class StackCompanion:
@@ -131,7 +131,7 @@ class StackCompanion:
         self._att: Any = None
         self._stop = False
         self._hb_next = 0.0
-        self.rows: list[tuple[float, ...]] = []
+        self.log = RunLog(opts.out_dir, opts.log_format)  # streamed as the flight goes
 
     def set_stop(self, *_args: Any) -> None:
         """Ask the flight to end (signal handler)."""
@@ -321,7 +321,7 @@ class StackCompanion:
             self._send_target(tgt.q_ref_wxyz, tgt.position.u1_n, t0_ms + round(k * dt * 1e3))
             k_done = k
             y = (*pos, *vel, 1.0, 0.0, 0.0, 0.0, *rates, *nan4)
-            self.rows.append(setup.log_row(k * dt, y, euler, ref, ideal, out))
+            self.log.append_row(setup.log_row(k * dt, y, euler, ref, ideal, out))
             side.publish(publish, t0_ms * 1e-3 + k * dt, k, ideal, out)
             if k % round(1.0 / dt) == 0:
                 bar.update(k * dt)
@@ -362,15 +362,13 @@ class StackCompanion:
             return EXIT_INTERRUPTED if self._stop else EXIT_VEHICLE_LOST
         status = self._fly(first)
         self._leave(land=status != EXIT_OK)
-        if not self.rows:
-            print("error: no state received in flight")
-            return status if status != EXIT_OK else EXIT_VEHICLE_LOST
-        cols = rows_to_columns(self.rows)
-        metrics = compute_metrics(cols, extra={
+        failures = report_log(self.mission, self.log, self.opts.out_dir, extra={
             "mission": self.mission.name, "seed": self.mission.seed,
             "mode": f"companion-{prof.name}", "complete": status == EXIT_OK,
             "rate_hz": self.opts.rate_hz})
-        failures = report_run(self.mission, cols, metrics, self.opts.out_dir)
+        if failures is None:
+            print("error: no state received in flight")
+            return status if status != EXIT_OK else EXIT_VEHICLE_LOST
         if status == EXIT_OK and self.opts.check and failures:
             return EXIT_CHECK_FAILED
         return status
