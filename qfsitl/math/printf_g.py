@@ -57,6 +57,7 @@ def _put_g(buf, pos, x, pow10, dig):  # noqa: ANN001
     if x < 1e-290 or x >= 1e290:
         return -1
     e = math.floor((math.frexp(x)[1] - 1) * _LOG10_2)
+    found = False
     for _ in range(3):  # from the binary exponent: e or one below it
         k = 8 - e
         scaled = x * pow10[k] if k >= 0 else x / pow10[-k]
@@ -65,7 +66,10 @@ def _put_g(buf, pos, x, pow10, dig):  # noqa: ANN001
         elif scaled >= 1e9:
             e += 1
         else:
+            found = True
             break
+    if not found:  # at a power of ten the product's rounding hops across it: Python decides
+        return -1
     m = math.floor(scaled)
     frac = scaled - m
     if abs(frac - 0.5) < TIE_GUARD:
