@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
 from qfsitl.analysis.log_formats import LOG_FORMATS
@@ -42,11 +43,12 @@ def run_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
     log = RunLog(out, args.format)
     wall = fly(mission, log.append, progress=not args.quiet)
+    flight_end = time.monotonic()
     others = {}
     if other is not None:  # only drawn: its rows kept for the plots, no file
         other_log = RunLog(None)
         fly(other, other_log.append, progress=not args.quiet)
         others[other.name] = other_log.plot_columns()
     failures = report_log(mission, log, out, wall_time_s=wall, extra=run_extra(mission),
-                          others=others)
+                          others=others, flight_end_s=flight_end)
     return 1 if (args.check and failures) else 0

@@ -8,6 +8,7 @@ metrics (from the running sums) and the plots (from the decimated rows).
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,9 @@ import numpy as np
 from qfsitl.analysis.metrics import check_tolerances, summary
 from qfsitl.analysis.plots import plot_run
 from qfsitl.runtime.run_log import RunLog
+
+#: The line that says how long after the flight the files were complete (benches read it).
+FINISHED_TEXT = "files complete"
 
 #: ``metrics.json`` ``check.status`` of a flight that did not complete.
 CHECK_NOT_CHECKED = "not checked"
@@ -71,12 +75,17 @@ def report_run(mission: Any, log: RunLog, metrics: dict[str, Any], out_dir: str 
 
 def report_log(mission: Any, log: RunLog, out_dir: str | Path, *,
                wall_time_s: float | None = None, extra: dict[str, Any] | None = None,
-               others: Mapping[str, Mapping[str, np.ndarray]] | None = None
-               ) -> list[str] | None:
+               others: Mapping[str, Mapping[str, np.ndarray]] | None = None,
+               flight_end_s: float | None = None) -> list[str] | None:
     """``report_run`` of a streamed ``log``: closed, its metrics (``extra`` fields), every
-    file; None (nothing written, nothing printed) when it holds no row."""
+    file; None (nothing written, nothing printed) when it holds no row. With
+    ``flight_end_s`` (``time.monotonic()`` when the flight ended) it prints how long after
+    the flight the files were complete."""
     log.close()
     if not log.rows:
         return None
     metrics = log.result(wall_time_s=wall_time_s, extra=extra)
-    return report_run(mission, log, metrics, out_dir, others=others)
+    failures = report_run(mission, log, metrics, out_dir, others=others)
+    if flight_end_s is not None:
+        print(f"{FINISHED_TEXT} {time.monotonic() - flight_end_s:.2f} s after the flight")
+    return failures

@@ -136,6 +136,7 @@ class OffboardApp:
         self._stop = False
         self._timeout_s: float | None = None
         self.wall_fly_s = 0.0
+        self.flight_end_s: float | None = None  # time.monotonic() at the flight's end
 
     # --- plumbing ------------------------------------------------------------------------
 
@@ -428,6 +429,7 @@ class OffboardApp:
                 self.telemetry.publish_status(t, counters={"periods": k + 1},
                                               link={"mavlink": dict(self.codec.counters)})
         self.wall_fly_s = time.perf_counter() - wall0
+        self.flight_end_s = time.monotonic()
         bar.close()
         t_end = t0_us * 1e-6 + max(k_done, 0) * dt
         if status == EXIT_MODE_LOST:
@@ -474,12 +476,13 @@ class OffboardApp:
         status = self._fly(first)
         if status != EXIT_MODE_LOST:  # else whoever took the vehicle over keeps it
             self._leave_safe(land=status != EXIT_OK)
-        failures = report_log(mission, self.log, self.opts.out_dir, wall_time_s=self.wall_fly_s,
-                              extra={
+        extra = {
             "mission": mission.name, "seed": mission.seed, "mode": f"offboard-{self.opts.output}",
             "complete": status == EXIT_OK, "codec": dict(self.codec.counters),
             "foreign_datagrams": self.foreign_datagrams,
-            "unusable_states": self.unusable_states, **self._link_counters()})
+            "unusable_states": self.unusable_states, **self._link_counters()}
+        failures = report_log(mission, self.log, self.opts.out_dir, wall_time_s=self.wall_fly_s,
+                              extra=extra, flight_end_s=self.flight_end_s)
         if failures is None:
             print("error: no state received in flight")
             return status if status != EXIT_OK else EXIT_VEHICLE_LOST
