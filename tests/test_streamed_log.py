@@ -142,7 +142,9 @@ def test_the_compiled_format_is_cs_g9():
                         1e-5, 1e-4, 0.0001, 9.999999995, 999999999.5, 1e9, 1e16, 0.5, 2.5,
                         123456789.0, 1234567890.0, 1e-290, 1e290, 0.1, 1 / 3, math.pi])
     powers = np.array([10.0**k for k in range(-300, 300)] + [-(10.0**k) for k in range(-20, 20)])
-    for values in (mags, bits, ties, special, powers):
+    subnormal = rng.integers(1, 2**52, 40_000, dtype=np.uint64).view(np.float64)
+    near_tiny = rng.random(40_000) * 10.0 ** rng.integers(-308, -270, 40_000)
+    for values in (mags, bits, ties, special, powers, subnormal, near_tiny):
         data = values[: len(values) - len(values) % 8].reshape(-1, 8)
         assert format_rows(data) == _c_format(data)
 

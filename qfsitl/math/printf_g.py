@@ -4,8 +4,8 @@
 columns: 11 s for an hour's 900 000 rows). ``format_rows`` writes the same bytes in one
 compiled call: each value is scaled to nine significant digits, m = round(|x| · 10^(8 − e)),
 with the float product's error (≤ 3 ulp, far below 10⁻⁵ of a unit of m) bounded; a value
-whose fraction lies within ``TIE_GUARD`` of one half, or whose scale the power table does
-not reach (|x| < 1e-290 or ≥ 1e290), is left to Python's own ``%.9g`` (``fix_rows``): the
+whose fraction lies within ``TIE_GUARD`` of one half (or |x| ≥ 1e290, or the scale at a
+power of ten in doubt) is left to Python's own ``%.9g`` (``fix_rows``): the
 result is exact in every case, the compiled path only where its rounding is certain.
 
 The text follows C99's ``%g`` with precision P = 9: the exponent X of the rounded value
@@ -16,6 +16,7 @@ decimal point are removed; ``nan``, ``inf``, ``-inf``, ``-0``.
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 
 import numpy as np
 
@@ -25,6 +26,10 @@ PRECISION = 9
 TIE_GUARD = 1e-5  # |fraction − ½| below this: the product's error could flip the rounding
 _LOG10_2 = 0.30102999566398120
 _POW10 = np.array([10.0 ** k for k in range(309)])  # 10^0 … 10^308 (exact up to 10^22)
+#: 10^k · 2^-600, correctly rounded, for the scales of |x| < 1e-280 (k = 287 … 340)
+_TINY_K0 = 287
+_TWO_600 = 2.0**600
+_TINY10 = np.array([float(Fraction(10) ** k / Fraction(2) ** 600) for k in range(_TINY_K0, 341)])
 _MAX_ROW_BYTES = 16  # "-1.23456789e-100" is the longest field
 
 
@@ -38,7 +43,7 @@ def _put_int(buf, pos, v, width):  # noqa: ANN001
 
 
 @kernel
-def _put_g(buf, pos, x, pow10, dig):  # noqa: ANN001
+def _put_g(buf, pos, x, pow10, tiny10, dig):  # noqa: ANN001
     """``%.9g`` of ``x`` at ``buf[pos]``: the position after, or -1 when not certain
     (``dig``: room for nine digits)."""
     if x != x:
@@ -54,13 +59,19 @@ def _put_g(buf, pos, x, pow10, dig):  # noqa: ANN001
     if x == 0.0:
         buf[pos] = 48
         return pos + 1
-    if x < 1e-290 or x >= 1e290:
+    if x >= 1e290:
         return -1
+    tiny = x < 1e-280  # subnormal or near: scaled by 2^600 first (exact), then by _TINY10
     e = math.floor((math.frexp(x)[1] - 1) * _LOG10_2)
     found = False
     for _ in range(3):  # from the binary exponent: e or one below it
         k = 8 - e
-        scaled = x * pow10[k] if k >= 0 else x / pow10[-k]
+        if tiny:
+            scaled = (x * _TWO_600) * tiny10[k - _TINY_K0]
+        elif k >= 0:
+            scaled = x * pow10[k]
+        else:
+            scaled = x / pow10[-k]
         if scaled < 1e8:
             e -= 1
         elif scaled >= 1e9:
@@ -123,7 +134,7 @@ def _put_g(buf, pos, x, pow10, dig):  # noqa: ANN001
 
 
 @kernel
-def _format_rows(data, pow10, buf, row_end, uncertain):  # noqa: ANN001
+def _format_rows(data, pow10, tiny10, buf, row_end, uncertain):  # noqa: ANN001
     """Rows of ``data`` as comma-separated ``%.9g`` lines into ``buf``; ``row_end[i]`` is
     where row i ends; a row with a value not certain here is left empty, flagged."""
     pos = 0
@@ -136,7 +147,7 @@ def _format_rows(data, pow10, buf, row_end, uncertain):  # noqa: ANN001
             if j > 0:
                 buf[pos] = 44
                 pos += 1
-            pos = _put_g(buf, pos, data[i, j], pow10, dig)
+            pos = _put_g(buf, pos, data[i, j], pow10, tiny10, dig)
             if pos < 0:
                 ok = False
                 break
@@ -164,7 +175,7 @@ def format_rows(data: np.ndarray) -> bytes:
     buf = np.empty(n * m * (_MAX_ROW_BYTES + 1) + n, np.uint8)
     row_end = np.empty(n, np.int64)
     uncertain = np.zeros(n, np.bool_)
-    end = _format_rows(data, _POW10, buf, row_end, uncertain)
+    end = _format_rows(data, _POW10, _TINY10, buf, row_end, uncertain)
     if not uncertain.any():
         return buf[:end].tobytes()
     return fix_rows(data, buf, row_end, uncertain)
