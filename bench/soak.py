@@ -213,7 +213,7 @@ def report(flights: list[Flight], duration_s: float) -> None:
             slope = s.slope_mb_per_h(duration_s)
             print(f"{f.name + ' / ' + r:<22}{s.peak_mb:>12.0f}  "
                   f"{_ratio(s.peak_mb, TARGET_PEAK_MB):<16}{slope:>15.1f}  "
-                  f"{_ratio(abs(slope), TARGET_SLOPE_MB_H):<14}")
+                  f"{_ratio(max(slope, 0.0), TARGET_SLOPE_MB_H):<14}")
     print(f"\n{'flight':<10}{'wall s':>9}{'CPU s':>9}{'files after flight s':>22}  exit")
     for f in flights:
         finish = f"{f.finish_s:.2f}" if f.finish_s is not None else "n/a"

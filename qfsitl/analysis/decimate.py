@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-MAX_BUCKETS = 1000
+MAX_BUCKETS = 500  # about the plots' width in pixels: each bucket draws as a min-max bar
 
 Signals = Callable[[np.ndarray], np.ndarray]  # rows (n × m) → signals (n × s)
 
@@ -70,7 +70,7 @@ class Decimator:
         else:
             self._index = np.concatenate([self._index, idx])
             self._rows = np.concatenate([self._rows, new])
-        if len(self._rows) > 4 * self.max_buckets * self.signals(new[:1]).shape[1]:
+        if len(self._rows) > 2 * self.max_buckets * self.signals(new[:1]).shape[1]:
             self._thin()
 
     def _thin(self) -> None:

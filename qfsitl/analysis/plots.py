@@ -23,6 +23,14 @@ OUTPUTS = (("x", "x [m]", 1.0), ("y", "y [m]", 1.0), ("z", "z [m]", 1.0),
            ("psi", "ψ [deg]", 180.0 / np.pi))
 
 
+def _fixed_margins(fig: plt.Figure, top_in: float = 0.35, hspace: float = 0.12) -> None:
+    """Margins in inches instead of ``tight_layout``, which draws each figure once more to
+    measure it: half the time of the plots, the time a run's files take after its flight."""
+    h = fig.get_figheight()
+    fig.subplots_adjust(left=0.1, right=0.98, top=1.0 - top_in / h, bottom=0.5 / h,
+                        hspace=hspace)
+
+
 def plotted_signals(rows: np.ndarray) -> np.ndarray:
     """Every curve ``plot_run`` draws, as columns (n × s) of rows laid out as ``COLUMNS``:
     actual, reference, ideal and actual − ideal of each output. A long run's plots are drawn
@@ -94,7 +102,7 @@ def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
         ax.set_ylabel(ylabel)
         ax.set_title(f"{title} — {name}" if title else name)
         ax.legend(loc="best", fontsize=8)
-        fig.tight_layout()
+        _fixed_margins(fig)
         p = out / f"{name}.png"
         fig.savefig(p, dpi=110)
         plt.close(fig)
@@ -116,7 +124,7 @@ def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
     axes[-1].set_xlabel("t [s]")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    _fixed_margins(fig, top_in=0.6 if title else 0.3, hspace=0.25)
     p = out / "overview.png"
     fig.savefig(p, dpi=100)
     plt.close(fig)
