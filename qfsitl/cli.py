@@ -32,7 +32,8 @@ COMMANDS = {
     "monitor": ("qfsitl.apps.telemetry_tools", "live terminal view of telemetry"),
     "router": ("qfsitl.apps.telemetry_tools", "run a zenoh router on 127.0.0.1"),
     "plot": ("qfsitl.apps.analysis_tools", "PNG plots (Figs. 2-5 style) from an MCAP recording"),
-    "report": ("qfsitl.apps.analysis_tools", "the metrics table of an MCAP recording"),
+    "report": ("qfsitl.apps.analysis_tools", "the metrics table of an MCAP recording or of a "
+                                            "run's output directory"),
     "recover": ("qfsitl.apps.analysis_tools",
                 "rewrite a recording cut short into a complete MCAP file"),
     "paper": ("qfsitl.apps.paper", "fly Figs. 2-5 and write the reproduction report "

@@ -1,11 +1,14 @@
 """Write a run's results: timeseries.csv, metrics.json, PNG plots and a printed summary.
 
-Shared by ``simulate`` and ``offboard`` so both produce the same files.
+Shared by ``simulate`` and ``offboard`` so both produce the same files. The timeseries is
+streamed during the flight (``qfsitl.runtime.run_log.RunLog``); at the end come the
+metrics (from the running sums) and the plots (from the decimated rows).
 """
 
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -14,27 +17,30 @@ import numpy as np
 
 from qfsitl.analysis.metrics import check_tolerances, summary
 from qfsitl.analysis.plots import plot_run
-from qfsitl.analysis.timeseries import write_csv
 from qfsitl.runtime.background import Forked
+from qfsitl.runtime.run_log import RunLog
+
+#: The line that says how long after the flight the files were complete (benches read it).
+FINISHED_TEXT = "files complete"
 
 #: ``metrics.json`` ``check.status`` of a flight that did not complete.
 CHECK_NOT_CHECKED = "not checked"
 
 
-def write_results(out_dir: str | Path, columns: Mapping[str, np.ndarray],
+def write_results(out_dir: str | Path, timeseries: Path, plot_columns: Mapping[str, np.ndarray],
                   metrics: Mapping[str, Any], *, title: str,
                   others: Mapping[str, Mapping[str, np.ndarray]] | None = None) -> list[Path]:
-    """Write every output file of a run; returns the paths written. The overview plot is
-    drawn by a forked child while this process writes the rest (two cores, half the wait)."""
+    """Write the rest of a run's files beside its streamed ``timeseries``: metrics.json and
+    the plots (of ``plot_columns``); returns every path. The overview plot is drawn by a
+    forked child while this process draws the rest (two cores, half the wait)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    overview = Forked(lambda: plot_run(columns, out, title=title, others=others,
+    overview = Forked(lambda: plot_run(plot_columns, out, title=title, others=others,
                                        per_axis=False))
-    write_csv(columns, out / "timeseries.csv")
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
-    plots = plot_run(columns, out, title=title, others=others, overview=False)
+    plots = plot_run(plot_columns, out, title=title, others=others, overview=False)
     overview.join()
-    return [out / "timeseries.csv", out / "metrics.json", *plots, out / "overview.png"]
+    return [timeseries, out / "metrics.json", *plots, out / "overview.png"]
 
 
 def print_outcome(metrics: Mapping[str, Any], paths: list[Path], failures: list[str]) -> None:
@@ -48,10 +54,10 @@ def print_outcome(metrics: Mapping[str, Any], paths: list[Path], failures: list[
         print("check passed")
 
 
-def report_run(mission: Any, columns: Mapping[str, np.ndarray], metrics: dict[str, Any],
-               out_dir: str | Path, *,
+def report_run(mission: Any, log: RunLog, metrics: dict[str, Any], out_dir: str | Path, *,
                others: Mapping[str, Mapping[str, np.ndarray]] | None = None) -> list[str]:
-    """Check the mission's tolerances into ``metrics``, write every file, print the summary;
+    """Close the run's ``log`` (streamed into ``out_dir``), check the mission's tolerances
+    into ``metrics`` (``log.result``), write the other files, print the summary;
     returns the failures (empty when all hold). An incomplete flight (``complete`` false) is
     not checked: ``check.status`` says "not checked" and ``failures`` is null, never an empty
     list that would read as a pass."""
@@ -64,6 +70,27 @@ def report_run(mission: Any, columns: Mapping[str, np.ndarray], metrics: dict[st
                         "max_fraction": c.max_fraction, "status": status,
                         "failures": failures if checked else None}
     print(summary(metrics), flush=True)  # the result first, then the files
-    paths = write_results(out_dir, columns, metrics, title=mission.name, others=others)
+    timeseries = log.close()
+    assert timeseries is not None, "a reported run's log is written to a directory"
+    paths = write_results(out_dir, timeseries, log.plot_columns(), metrics, title=mission.name,
+                          others=others)
     print_outcome(metrics, paths, failures)
+    return failures
+
+
+def report_log(mission: Any, log: RunLog, out_dir: str | Path, *,
+               wall_time_s: float | None = None, extra: dict[str, Any] | None = None,
+               others: Mapping[str, Mapping[str, np.ndarray]] | None = None,
+               flight_end_s: float | None = None) -> list[str] | None:
+    """``report_run`` of a streamed ``log``: closed, its metrics (``extra`` fields), every
+    file; None (nothing written, nothing printed) when it holds no row. With
+    ``flight_end_s`` (``time.monotonic()`` when the flight ended) it prints how long after
+    the flight the files were complete."""
+    log.close()
+    if not log.rows:
+        return None
+    metrics = log.result(wall_time_s=wall_time_s, extra=extra)
+    failures = report_run(mission, log, metrics, out_dir, others=others)
+    if flight_end_s is not None:
+        print(f"{FINISHED_TEXT} {time.monotonic() - flight_end_s:.2f} s after the flight")
     return failures
