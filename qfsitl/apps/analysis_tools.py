@@ -1,4 +1,5 @@
-"""``qfsitl plot``, ``report`` and ``recover``: figures, metrics and repair of a recording.
+"""``qfsitl plot``, ``report``, ``recover`` and ``export``: figures, metrics, repair and
+PX4 ULog export of a recording.
 
 Plot and report use the metric and plot code of ``simulate`` and ``offboard`` (one
 implementation). All three read a recording cut short (recorder killed) as far as it goes;
@@ -16,7 +17,9 @@ from qfsitl.analysis.metrics import compute_metrics, summary
 from qfsitl.analysis.plots import plot_run
 from qfsitl.analysis.recording import columns_from_recording
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_OK
+from qfsitl.telemetry import ulog_export
 from qfsitl.telemetry.recording_file import RecordingError, recover
+from sim_vehicle.params import load_params, param_table
 
 # what reading a file that is not a usable recording may raise (a sample lacking a field
 # is a KeyError, one of the wrong type a TypeError): all end in one line and exit 2
@@ -39,6 +42,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("recording", help="MCAP file written by qfsitl record (complete or not)")
     p.add_argument("out", help="the complete MCAP file to write")
     p.set_defaults(func=run_recover)
+    p = sub.add_parser("export", help="a recording as a PX4 ULog file (pyulog, Flight Review)")
+    p.add_argument("recording", help="MCAP file written by qfsitl record, or a run's output "
+                   "folder holding one")
+    p.add_argument("--ulog", required=True, metavar="OUT.ulg", help="the ULog file to write")
+    p.add_argument("--vehicle", default=None, help="vehicle name (default: the only one)")
+    p.add_argument("--params", default=None, metavar="FILE.yaml",
+                   help="the vehicle's parameter file, if the flight used one (its values "
+                        "become the log's parameters)")
+    p.set_defaults(func=run_export)
 
 
 def _error(path: str, exc: BaseException) -> None:
@@ -96,4 +108,36 @@ def run_recover(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     print(found.describe())
     print(f"wrote {args.out}: {len(found.messages)} messages, complete")
+    return EXIT_OK
+
+
+def recording_in(path: str) -> str:
+    """The MCAP file ``path`` names: itself, or the only ``*.mcap`` in a run's folder."""
+    folder = Path(path)
+    if not folder.is_dir():
+        return path
+    found = sorted(folder.glob("*.mcap"))
+    if len(found) != 1:
+        raise ValueError(f"{path}: a run's folder with one recording (*.mcap) expected, found "
+                         f"{[p.name for p in found] or 'none'} (run with --record "
+                         f"{folder}/flight.mcap)")
+    return str(found[0])
+
+
+def run_export(args: argparse.Namespace) -> int:
+    """Write the recording as ULog (PX4 topics, parameters, logged events)."""
+    try:
+        recording = recording_in(args.recording)
+        params = load_params(args.params)
+        names = {p.name: p.param for p in param_table()}
+        info = ulog_export.VehicleInfo(
+            parameters={names[k]: v for k, v in vars(params).items() if k in names},
+            gravity_m_s2=params.gravity_m_s2, max_thrust_n=params.u1_max_n,
+            omega_max_rad_s=params.omega_max_rad_s)
+        done = ulog_export.export_recording(recording, args.ulog, info, args.vehicle)
+    except _UNUSABLE as exc:
+        _error(args.recording, exc)
+        return EXIT_BAD_INPUT
+    print(done.describe(), file=sys.stderr if not done.found.complete else sys.stdout)
+    print(f"wrote {args.ulog}")
     return EXIT_OK

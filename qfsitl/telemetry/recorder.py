@@ -36,6 +36,7 @@ from qfsitl.telemetry.codec import decode
 from qfsitl.telemetry.recording_file import (
     FLUSH_INTERVAL_S,
     LIBRARY,
+    Scan,
     channel_schema,
     commit_record,
     journal_record,
@@ -367,6 +368,21 @@ class Recorder:
         self._drain(force=True)
 
 
+def samples_by_vehicle(found: Scan) -> dict[str, dict[str, list[dict[str, Any]]]]:
+    """``{vehicle: {topic: [payload, ...]}}`` of what :func:`recording_file.scan` found, in
+    file order; a message that is not a JSON object is skipped."""
+    per_vehicle: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    for m in found.messages:
+        try:
+            veh, topic = topics.parse_key(m.key)
+            payload = decode(m.data)
+        except ValueError:
+            continue
+        if isinstance(payload, dict):
+            per_vehicle.setdefault(veh, {}).setdefault(topic, []).append(payload)
+    return per_vehicle
+
+
 def read_recording(path: str, vehicle: str | None = None) -> dict[str, list[dict[str, Any]]]:
     """Read an MCAP recording: ``{topic: [payload, ...]}`` in file order, for one vehicle.
 
@@ -377,15 +393,7 @@ def read_recording(path: str, vehicle: str | None = None) -> dict[str, list[dict
     :param vehicle: which vehicle; None means the only one in the file (ValueError if the file
         holds several, naming them).
     """
-    per_vehicle: dict[str, dict[str, list[dict[str, Any]]]] = {}
-    for m in scan(path).messages:
-        try:
-            veh, topic = topics.parse_key(m.key)
-            payload = decode(m.data)
-        except ValueError:
-            continue
-        if isinstance(payload, dict):
-            per_vehicle.setdefault(veh, {}).setdefault(topic, []).append(payload)
+    per_vehicle = samples_by_vehicle(scan(path))
     if vehicle is None:
         if len(per_vehicle) > 1:
             raise ValueError(f"{path} holds vehicles {sorted(per_vehicle)}: pass vehicle=")
