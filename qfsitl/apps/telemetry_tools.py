@@ -1,4 +1,4 @@
-"""Telemetry subcommands (``record``, ``monitor``, ``router``) for the ``qfsitl`` CLI.
+"""Telemetry subcommands (``record``, ``monitor``, ``router``, ``foxglove``) for the ``qfsitl`` CLI.
 
 The main CLI calls :func:`register` with its subparsers; each subcommand sets
 ``func(args) -> int`` (exit status). ``python -m qfsitl.apps.telemetry_tools`` runs them standalone.
@@ -11,9 +11,10 @@ import sys
 from typing import Any
 
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT
-from qfsitl.telemetry import monitor, recorder, router
+from qfsitl.telemetry import foxglove_server, monitor, recorder, router
+from sim_vehicle.params import load_params
 
-COMMANDS = ("record", "monitor", "router")
+COMMANDS = ("record", "monitor", "router", "foxglove")
 
 
 def register(subparsers: Any) -> None:
@@ -44,6 +45,36 @@ def register(subparsers: Any) -> None:
     )
     router.add_router_args(p)
     p.set_defaults(func=router.cmd_router)
+
+    p = subparsers.add_parser(
+        "foxglove",
+        help="live Foxglove WebSocket server on 127.0.0.1",
+        description="Relay every vehicle heard on qfsitl/** to Foxglove (ws://127.0.0.1:PORT): "
+        "each topic with its schema, and the 3D scene (transforms, vehicle, paths, events).",
+    )
+    add_geometry_arg(p)
+    p.set_defaults(func=run_foxglove)
+
+
+def add_geometry_arg(p: argparse.ArgumentParser) -> None:
+    """``--params`` (the vehicle's geometry for the scene) and the Foxglove server options."""
+    p.add_argument("--params", default=None, metavar="FILE.yaml",
+                   help="vehicle parameter file the flight uses (arm length of the drawing)")
+    foxglove_server.add_foxglove_args(p)
+
+
+def _arm_length_m(args: argparse.Namespace) -> float | None:
+    try:
+        return load_params(args.params).arm_length_m
+    except (OSError, ValueError) as exc:
+        print(f"error: {args.params}: {exc}", file=sys.stderr)
+        return None
+
+
+def run_foxglove(args: argparse.Namespace) -> int:
+    """``qfsitl foxglove``."""
+    arm = _arm_length_m(args)
+    return EXIT_BAD_INPUT if arm is None else foxglove_server.serve(args, arm)
 
 
 def run_record(args: argparse.Namespace) -> int:

@@ -169,3 +169,16 @@ def geodetic_to_nwu(
 def nwu_to_geodetic(pos_nwu_m: Vec3, home: Home = DEFAULT_HOME) -> tuple[float, float, float]:
     """Paper-frame position NWU [m] -> (lat [deg], lon [deg], alt AMSL [m])."""
     return ned_to_geodetic(vec_nwu_to_ned(pos_nwu_m), home)
+
+
+# --- Foxglove ----------------------------------------------------------------------------
+# Foxglove's 3D panel works in right-handed frames with z up and bodies x forward, z up (ROS
+# REP-103). The paper's E-frame NWU and body FLU are such frames, so Foxglove's "world" is
+# the E-frame itself: positions pass unchanged, only the quaternion's order differs.
+
+
+def quat_wxyz_to_foxglove_xyzw(q_wxyz: Quat) -> Quat:
+    """Attitude (w, x, y, z), body FLU -> world NWU, as Foxglove's (x, y, z, w)."""
+    w, x, y, z = q_wxyz
+    return (x, y, z, w)
+

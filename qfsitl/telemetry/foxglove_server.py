@@ -1,0 +1,174 @@
+"""``qfsitl foxglove``: every vehicle heard on zenoh, live, on a Foxglove WebSocket server.
+
+Built on Foxglove's official SDK (``foxglove-sdk``): its server speaks the Foxglove WebSocket
+protocol on 127.0.0.1 (``ws://127.0.0.1:8765`` by default), advertises each channel with its
+schema and sends a channel's messages only to the viewers subscribed to it. Channels:
+
+- ``qfsitl/<vehicle>/<topic>``: each telemetry topic as it is published, JSON with the
+  topic's JSON Schema (:func:`qfsitl.telemetry.topics.json_schema`);
+- ``qfsitl/<vehicle>/foxglove/{tf,pose,scene,log}``: Foxglove's well-known schemas
+  (:mod:`qfsitl.telemetry.foxglove_scene`, the same conversion the recorder writes).
+
+The flight never waits for a viewer: the zenoh callback only appends the payload to a
+bounded queue (the oldest payloads go first when the relay falls behind; counted), and the
+SDK keeps a bounded backlog per viewer (``message_backlog_size``), dropping for a slow viewer
+only. A viewer that sends garbage, subscribes to unknown channels or sends oversized frames
+is answered by the SDK's protocol status messages (or disconnected) without affecting others.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import contextlib
+import sys
+import threading
+from typing import Any
+
+import foxglove
+import zenoh
+from foxglove import channels as fox_channels
+
+from qfsitl.telemetry import lifecycle, session, topics
+from qfsitl.telemetry.codec import decode_samples
+from qfsitl.telemetry.foxglove_scene import KINDS, Scenes
+
+DEFAULT_PORT = 8765
+QUEUE_PAYLOADS = 20000  # zenoh payloads held for the relay thread at most
+BACKLOG_MESSAGES = 200_000  # messages held per viewer by the SDK at most (a lockstep burst)
+SCENE_WALL_PERIOD_S = 0.1  # live scenes at most 10 a second per vehicle
+_CHANNEL_TYPES = {
+    "tf": fox_channels.FrameTransformChannel,
+    "pose": fox_channels.PoseInFrameChannel,
+    "scene": fox_channels.SceneUpdateChannel,
+    "log": fox_channels.LogChannel,
+}
+assert set(_CHANNEL_TYPES) == set(KINDS)
+
+
+class FoxgloveRelay:
+    """A Foxglove server fed by a zenoh subscription to ``qfsitl/**``.
+
+    :param zsession: open zenoh session (not closed here).
+    :param port: TCP port on 127.0.0.1 (0: any free one; see :attr:`port`).
+    :param arm_length_m: the vehicles' arm length, to draw them.
+    """
+
+    def __init__(self, zsession: zenoh.Session, port: int = DEFAULT_PORT, *,
+                 arm_length_m: float, name: str = "qfsitl") -> None:
+        self._context = foxglove.Context()
+        self._server = foxglove.start_server(
+            name=name, host=session.LOOPBACK, port=port, context=self._context,
+            message_backlog_size=BACKLOG_MESSAGES)
+        self.port = self._server.port
+        self._scenes = Scenes(arm_length_m, SCENE_WALL_PERIOD_S)
+        self._raw: dict[str, foxglove.Channel] = {}
+        self._typed: dict[str, Any] = {}
+        self._queue: collections.deque[tuple[str, bytes]] = collections.deque(
+            maxlen=QUEUE_PAYLOADS)
+        self._wake = threading.Event()
+        self._stop = False
+        self.received = 0
+        self.dropped = 0  # payloads the relay fell behind on (queue full)
+        self.invalid = 0  # payloads that were not qfsitl JSON
+        self._thread = threading.Thread(target=self._run, name="foxglove-relay", daemon=True)
+        self._thread.start()
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if len(self._queue) == QUEUE_PAYLOADS:
+                self.dropped += 1
+            self._queue.append((str(sample.key_expr), sample.payload.to_bytes()))
+            self._wake.set()
+
+        self._subscriber = zsession.declare_subscriber(topics.subscription(), on_sample)
+
+    def close(self) -> None:
+        """Stop listening, relay what is queued, stop the server."""
+        self._subscriber.undeclare()
+        self._stop = True
+        self._wake.set()
+        self._thread.join(10.0)
+        self._server.stop()
+
+    def _raw_channel(self, key: str, topic: str) -> foxglove.Channel:
+        ch = self._raw.get(key)
+        if ch is None:
+            schema = topics.json_schema(topic) if topic in topics.TOPICS else None
+            ch = self._raw[key] = foxglove.Channel(key, schema=schema, message_encoding="json",
+                                                   context=self._context)
+        return ch
+
+    def _typed_channel(self, topic: str) -> Any:
+        ch = self._typed.get(topic)
+        if ch is None:
+            kind = topic.rsplit("/", 1)[1]
+            ch = self._typed[topic] = _CHANNEL_TYPES[kind](topic, context=self._context)
+        return ch
+
+    def relay(self, key: str, data: bytes) -> None:
+        """Relay one zenoh payload (one sample or a batch of them)."""
+        self.received += 1
+        try:
+            vehicle, topic = topics.parse_key(key)
+            samples = decode_samples(data)
+        except ValueError:
+            self.invalid += 1
+            return
+        raw = self._raw_channel(key, topic)
+        for payload in samples:
+            if not isinstance(payload, dict):
+                self.invalid += 1
+                continue
+            raw.log(payload)
+            for fox_topic, message in self._scenes.add(vehicle, topic, payload):
+                self._typed_channel(fox_topic).log(message)
+
+    def _run(self) -> None:
+        while True:
+            self._wake.wait(0.5)
+            self._wake.clear()
+            while self._queue:
+                key, data = self._queue.popleft()
+                try:
+                    self.relay(key, data)
+                except Exception as exc:  # one bad payload never ends the relay
+                    self.invalid += 1
+                    print(f"qfsitl foxglove: payload on {key} not relayed: {exc}",
+                          file=sys.stderr)
+            if self._stop:
+                return
+
+
+def add_foxglove_args(parser: argparse.ArgumentParser) -> None:
+    """Options of ``qfsitl foxglove``."""
+    parser.add_argument("--port", type=int, default=DEFAULT_PORT,
+                        help="WebSocket port on 127.0.0.1 (default %(default)s)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S seconds of wall time (default: until Ctrl-C)")
+    session.add_zenoh_args(parser)
+
+
+def serve(args: argparse.Namespace, arm_length_m: float) -> int:
+    """``qfsitl foxglove``: relay until SIGINT/SIGTERM (or ``--duration``)."""
+    zsession = session.session_from_args(args, "tool")
+    try:
+        with lifecycle.stop_on_signals() as stop:
+            try:
+                relay = FoxgloveRelay(zsession, args.port, arm_length_m=arm_length_m)
+            except RuntimeError as exc:
+                print(f"error: cannot start the Foxglove server on {session.LOOPBACK}:"
+                      f"{args.port}: {exc}", file=sys.stderr)
+                return 2
+            try:
+                print(f"qfsitl foxglove: foxglove server on ws://{session.LOOPBACK}:"
+                      f"{relay.port} relaying {topics.subscription()} (Ctrl-C to stop)",
+                      file=sys.stderr, flush=True)
+                lifecycle.wait(stop, args.duration)
+            finally:
+                relay.close()
+        print(f"qfsitl foxglove: relayed {relay.received} payloads, {relay.dropped} dropped "
+              f"(relay behind), {relay.invalid} invalid", flush=True)
+    finally:
+        with contextlib.suppress(Exception):
+            zsession.close()
+    return 0

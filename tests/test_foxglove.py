@@ -1,0 +1,114 @@
+"""``qfsitl foxglove`` watched by Foxglove's own protocol client (@foxglove/ws-protocol, run
+with Node) during a lockstep flight: advertised channels, schemas, decoded messages."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from qfsitl.analysis.timeseries import read_csv
+from qfsitl.runtime.ports import free_tcp_ports
+from qfsitl.telemetry import topics
+from qfsitl.telemetry.foxglove_scene import ROTOR_POSITIONS
+from qfsitl.telemetry.recorder import read_recording
+from tests.node_tools import install_node_packages, node_command
+from tests.sitl import process
+from tests.telemetry_flight import Flight, fly
+
+ARM_LENGTH_M = 0.25  # the default vehicle's (sim_vehicle/data/quadrotor.yaml)
+#: the viewer's positions are the published float64 JSON / protobuf doubles: exact
+POSITION_TOL_M = 1e-9
+CSV_TOL_M = 1e-6  # the CSV's 9 significant digits
+
+
+@pytest.fixture(scope="module")
+def node_path():
+    path = install_node_packages()
+    old = os.environ.get("NODE_PATH")
+    os.environ["NODE_PATH"] = path
+    yield path
+    if old is None:
+        os.environ.pop("NODE_PATH", None)
+    else:
+        os.environ["NODE_PATH"] = old
+
+
+@pytest.fixture(scope="module")
+def watched(tmp_path_factory, node_path) -> tuple[Flight, dict]:
+    tmp = tmp_path_factory.mktemp("foxglove")
+    (port,) = free_tcp_ports(1)
+    seen = tmp / "viewer.json"
+
+    def viewer():
+        return process(node_command("foxglove_viewer.cjs", f"ws://127.0.0.1:{port}", str(seen)),
+                       tmp / "viewer.log", ready="viewer ready")
+
+    flight = fly(tmp, foxglove_port=port, viewer=viewer)
+    return flight, json.loads(seen.read_text())
+
+
+def test_the_viewer_is_advertised_every_channel_with_its_schema(watched):
+    flight, seen = watched
+    channels = {c["topic"]: c for c in seen["channels"]}
+    for topic in topics.TOPICS:
+        c = channels[f"qfsitl/{flight.name}/{topic}"]
+        assert (c["encoding"], c["schemaName"], c["schemaEncoding"]) == (
+            "json", f"qfsitl.{topic}", "jsonschema")
+        assert json.loads(c["schema"]) == topics.json_schema(topic)
+    for kind, schema in (("tf", "foxglove.FrameTransform"), ("pose", "foxglove.PoseInFrame"),
+                         ("scene", "foxglove.SceneUpdate"), ("log", "foxglove.Log")):
+        c = channels[f"qfsitl/{flight.name}/foxglove/{kind}"]
+        assert (c["encoding"], c["schemaName"], c["schemaEncoding"]) == (
+            "protobuf", schema, "protobuf")
+
+
+def test_the_viewers_decoded_positions_are_the_flights(watched):
+    """Every transform the viewer decoded is the true state published at that instant, and
+    the raw state samples it decoded are the run's CSV at each control period."""
+    flight, seen = watched
+    msgs = seen["messages"]
+    states = msgs[f"qfsitl/{flight.name}/state"]["samples"]
+    assert len(states) == msgs[f"qfsitl/{flight.name}/state"]["count"] > 9000
+    by_wall = {round(s["t_wall_s"] * 1e9): s for s in states}
+    tfs = msgs[f"qfsitl/{flight.name}/foxglove/tf"]["samples"]
+    assert len(tfs) > 900  # 50 Hz of a 20 s flight
+    for tf in tfs:
+        assert (tf["parent_frame_id"], tf["child_frame_id"]) == ("world", flight.name)
+        t_ns = tf["timestamp"]["seconds"] * 10**9 + tf["timestamp"]["nanos"]
+        state = min((abs(k - t_ns), v) for k, v in by_wall.items()
+                    if abs(k - t_ns) < 2000)[1]
+        tr = tf["translation"]
+        np.testing.assert_allclose([tr["x"], tr["y"], tr["z"]], state["pos_m"],
+                                   atol=POSITION_TOL_M)
+        w, x, y, z = state["quat_wxyz"]
+        rot = tf["rotation"]
+        np.testing.assert_allclose([rot["x"], rot["y"], rot["z"], rot["w"]], [x, y, z, w],
+                                   atol=1e-9)
+    csv = read_csv(flight.out / "timeseries.csv")
+    events = read_recording(str(flight.mcap), flight.name)["events"]
+    t0 = next(e for e in events if e["kind"] == "mission_start")["t_sim_s"]
+    by_sim = {round(s["t_sim_s"] * 1e6): s["pos_m"] for s in states}
+    pos = np.array([by_sim[round((t + t0) * 1e6)] for t in csv["t"]])
+    np.testing.assert_allclose(pos, np.column_stack([csv["x"], csv["y"], csv["z"]]),
+                               atol=CSV_TOL_M)
+
+
+def test_the_scene_draws_the_vehicle_and_its_paths_and_the_events_are_logs(watched):
+    flight, seen = watched
+    msgs = seen["messages"]
+    scene = msgs[f"qfsitl/{flight.name}/foxglove/scene"]["samples"][-1]
+    entities = {e["id"]: e for e in scene["entities"]}
+    body = entities[f"{flight.name}/body"]
+    assert body["frame_id"] == flight.name and body["frame_locked"]
+    rotors = [(c["pose"]["position"]["x"], c["pose"]["position"]["y"]) for c in body["cylinders"]]
+    np.testing.assert_allclose(rotors, np.array(ROTOR_POSITIONS) * ARM_LENGTH_M, atol=1e-9)
+    for path in ("reference", "ideal", "actual"):
+        line = entities[f"{flight.name}/path/{path}"]["lines"][0]
+        zs = [p["z"] for p in line["points"]]
+        assert line and max(zs) > 1.9, path  # the step to z = 2 m is drawn
+    logs = [m["message"] for m in msgs[f"qfsitl/{flight.name}/foxglove/log"]["samples"]]
+    events = [f"[{e['kind']}] {e['text']}" for e in msgs[f"qfsitl/{flight.name}/events"]["samples"]]
+    assert logs == events and "[mission_end] complete" in logs, (logs, events)
