@@ -71,7 +71,9 @@ def test_the_viewers_decoded_positions_are_the_flights(watched):
     flight, seen = watched
     msgs = seen["messages"]
     states = msgs[f"qfsitl/{flight.name}/state"]["samples"]
-    assert len(states) == msgs[f"qfsitl/{flight.name}/state"]["count"] > 9000
+    # a lockstep flight runs ~50x real time: the SDK drops, for this viewer only, what it
+    # cannot take (bounded backlog); most of the ~10000 states arrive
+    assert len(states) == msgs[f"qfsitl/{flight.name}/state"]["count"] > 5000
     by_wall = {round(s["t_wall_s"] * 1e9): s for s in states}
     tfs = msgs[f"qfsitl/{flight.name}/foxglove/tf"]["samples"]
     assert len(tfs) > 900  # 50 Hz of a 20 s flight
@@ -91,8 +93,12 @@ def test_the_viewers_decoded_positions_are_the_flights(watched):
     events = read_recording(str(flight.mcap), flight.name)["events"]
     t0 = next(e for e in events if e["kind"] == "mission_start")["t_sim_s"]
     by_sim = {round(s["t_sim_s"] * 1e6): s["pos_m"] for s in states}
-    pos = np.array([by_sim[round((t + t0) * 1e6)] for t in csv["t"]])
-    np.testing.assert_allclose(pos, np.column_stack([csv["x"], csv["y"], csv["z"]]),
+    rows = [(i, by_sim[k]) for i, t in enumerate(csv["t"]) if (k := round((t + t0) * 1e6))
+            in by_sim]
+    assert len(rows) > len(csv["t"]) // 4
+    idx = [i for i, _ in rows]
+    np.testing.assert_allclose([p for _, p in rows],
+                               np.column_stack([csv["x"], csv["y"], csv["z"]])[idx],
                                atol=CSV_TOL_M)
 
 
@@ -112,3 +118,40 @@ def test_the_scene_draws_the_vehicle_and_its_paths_and_the_events_are_logs(watch
     logs = [m["message"] for m in msgs[f"qfsitl/{flight.name}/foxglove/log"]["samples"]]
     events = [f"[{e['kind']}] {e['text']}" for e in msgs[f"qfsitl/{flight.name}/events"]["samples"]]
     assert logs == events and "[mission_end] complete" in logs, (logs, events)
+
+
+def test_a_recordings_foxglove_channels_validate_against_foxglove_schemas(watched, tmp_path):
+    """The recorder wrote the scene channels (same conversion as the live server); each
+    message, decoded with the schema the file carries, validates against the JSON Schema
+    Foxglove publishes for it (@foxglove/schemas)."""
+    import base64
+    import subprocess
+
+    import jsonschema
+    from mcap.reader import make_reader
+
+    flight, _ = watched
+    schemas, messages, counts = {}, [], {}
+    with open(flight.mcap, "rb") as fh:
+        for schema, channel, message in make_reader(fh).iter_messages():
+            if "/foxglove/" not in channel.topic:
+                continue
+            assert (schema.encoding, channel.message_encoding) == ("protobuf", "protobuf")
+            schemas[schema.name] = base64.b64encode(schema.data).decode()
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if counts[channel.topic] <= 50 or channel.topic.endswith("log"):
+                messages.append([schema.name, base64.b64encode(message.data).decode()])
+    assert set(schemas) == {"foxglove.FrameTransform", "foxglove.PoseInFrame",
+                            "foxglove.SceneUpdate", "foxglove.Log"}
+    # the recording holds the scene by simulated time: every event, 50 Hz of poses
+    assert counts[f"qfsitl/{flight.name}/foxglove/log"] == len(
+        read_recording(str(flight.mcap), flight.name)["events"])
+    (tmp_path / "in.json").write_text(json.dumps({"schemas": schemas, "messages": messages}))
+    subprocess.run(node_command("decode_foxglove.cjs", str(tmp_path / "in.json"),
+                                str(tmp_path / "out.json")), check=True, timeout=120)
+    out = json.loads((tmp_path / "out.json").read_text())
+    validators = {n: jsonschema.Draft7Validator(s) for n, s in out["schemas"].items()}
+    for name, message in out["decoded"]:
+        errors = [e.message for e in validators[name].iter_errors(message)]
+        assert not errors, (name, errors[:3])
+    assert len(out["decoded"]) == len(messages) > 150

@@ -28,6 +28,7 @@ def register(subparsers: Any) -> None:
         description="Record qfsitl/** telemetry to an MCAP file until Ctrl-C or SIGTERM.",
     )
     recorder.add_record_args(p)
+    add_params_arg(p)
     p.set_defaults(func=run_record)
 
     p = subparsers.add_parser(
@@ -56,10 +57,16 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=run_foxglove)
 
 
-def add_geometry_arg(p: argparse.ArgumentParser) -> None:
-    """``--params`` (the vehicle's geometry for the scene) and the Foxglove server options."""
+def add_params_arg(p: argparse.ArgumentParser) -> None:
+    """``--params``: the vehicle's geometry for the Foxglove scene."""
     p.add_argument("--params", default=None, metavar="FILE.yaml",
-                   help="vehicle parameter file the flight uses (arm length of the drawing)")
+                   help="vehicle parameter file the flight uses (arm length of the Foxglove "
+                        "scene's drawing; default: the default vehicle's)")
+
+
+def add_geometry_arg(p: argparse.ArgumentParser) -> None:
+    """``--params`` and the Foxglove server options."""
+    add_params_arg(p)
     foxglove_server.add_foxglove_args(p)
 
 
@@ -79,6 +86,9 @@ def run_foxglove(args: argparse.Namespace) -> int:
 
 def run_record(args: argparse.Namespace) -> int:
     """``qfsitl record``; a file or CSV directory it cannot write is one line and exit 2."""
+    args.arm_length_m = _arm_length_m(args)
+    if args.arm_length_m is None:
+        return EXIT_BAD_INPUT
     try:
         return recorder.cmd_record(args)
     except OSError as exc:

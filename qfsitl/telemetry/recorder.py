@@ -33,9 +33,11 @@ from mcap.writer import Writer
 
 from qfsitl.telemetry import lifecycle, session, topics
 from qfsitl.telemetry.codec import decode
+from qfsitl.telemetry.foxglove_scene import Scenes
 from qfsitl.telemetry.recording_file import (
     FLUSH_INTERVAL_S,
     LIBRARY,
+    RecordedMessage,
     Scan,
     channel_schema,
     commit_record,
@@ -142,6 +144,9 @@ class Recorder:
     :param csv_dir: also write one CSV per key expression into this directory.
     :param max_buffer_bytes: payload bytes held in memory at most while writing is deferred.
     :param defer_above_bytes_s: arrival rate [B/s] above which writing waits (0: always).
+    :param arm_length_m: also write the Foxglove scene channels
+        (:mod:`qfsitl.telemetry.foxglove_scene`, the live server's conversion) of vehicles of
+        this arm length; None: only the telemetry topics.
     """
 
     def __init__(
@@ -153,6 +158,7 @@ class Recorder:
         csv_dir: str | None = None,
         max_buffer_bytes: int = DEFAULT_MAX_BUFFER_BYTES,
         defer_above_bytes_s: float = DEFER_ABOVE_BYTES_S,
+        arm_length_m: float | None = None,
     ) -> None:
         self.path = out
         self.max_buffer_bytes = max_buffer_bytes
@@ -172,6 +178,7 @@ class Recorder:
         self._csv = _CsvSink(csv_dir) if csv_dir else None
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
+        self._scenes = None if arm_length_m is None else Scenes(arm_length_m)
         self._stats: dict[str, KeyStats] = {}
         self._invalid = 0
         self._t0 = time.monotonic()
@@ -270,7 +277,26 @@ class Recorder:
             stats.add(str(payload.get("source", "")), payload.get("seq"))
             if self._csv is not None:
                 self._csv.write(key, topic, payload)
+            if self._scenes is not None and topic is not None:
+                self._write_scene(key, topic, payload, m)
         self._dirty = True
+
+    def _write_scene(self, key: str, topic: str, payload: dict[str, Any],
+                     m: RecordedMessage) -> None:
+        """The Foxglove messages of one sample, at the sample's times."""
+        vehicle = topics.parse_key(key)[0]
+        for fox_topic, message in self._scenes.add(vehicle, topic, payload):
+            channel = self._channels.get(fox_topic)
+            if channel is None:
+                schema = type(message).get_schema()
+                schema_id = self._schemas.get(schema.name, 0)
+                if not schema_id:
+                    schema_id = self._schemas[schema.name] = self._writer.register_schema(
+                        schema.name, schema.encoding, schema.data)
+                channel = self._channels[fox_topic] = self._writer.register_channel(
+                    fox_topic, MessageEncoding.Protobuf, schema_id)
+            self._writer.add_message(channel, log_time=m.log_time_ns, data=message.encode(),
+                                     publish_time=m.publish_time_ns, sequence=m.sequence)
 
     def _deferring(self, now: float) -> bool:
         """Whether more than ``defer_above_bytes_s`` arrived over the last ``RATE_WINDOW_S``."""
@@ -419,7 +445,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     try:
         with lifecycle.stop_on_signals() as stop:
             rec = Recorder(zsession, args.out, vehicle=args.vehicle, csv_dir=args.csv,
-                           defer_above_bytes_s=args.defer_above * 1e6)
+                           defer_above_bytes_s=args.defer_above * 1e6,
+                           arm_length_m=getattr(args, "arm_length_m", None))
             try:
                 print(
                     f"qfsitl record: recording {topics.subscription(args.vehicle)} to "
