@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 
 import numpy as np
 import pytest
@@ -50,6 +51,12 @@ def watched(tmp_path_factory, node_path) -> tuple[Flight, dict]:
     return flight, json.loads(seen.read_text())
 
 
+def relayed_samples(flight: Flight) -> dict[str, int]:
+    """Samples per key the server relayed (its closing line)."""
+    text = (flight.tmp / "foxglove.log").read_text()
+    return json.loads(re.search(r"; samples (\{.*\})$", text, re.MULTILINE).group(1))
+
+
 def test_the_viewer_is_advertised_every_channel_with_its_schema(watched):
     flight, seen = watched
     channels = {c["topic"]: c for c in seen["channels"]}
@@ -71,9 +78,15 @@ def test_the_viewers_decoded_positions_are_the_flights(watched):
     flight, seen = watched
     msgs = seen["messages"]
     states = msgs[f"qfsitl/{flight.name}/state"]["samples"]
-    # a lockstep flight runs ~50x real time: the SDK drops, for this viewer only, what it
-    # cannot take (bounded backlog); most of the ~10000 states arrive
-    assert len(states) == msgs[f"qfsitl/{flight.name}/state"]["count"] > 5000
+    # every state the server relayed reached the viewer, but the few sent on the vehicle's
+    # channels before the viewer's subscriptions went through (the protocol sends a channel's
+    # messages to subscribers only)
+    relayed = relayed_samples(flight)
+    assert relayed[f"qfsitl/{flight.name}/state"] > 8000
+    for key in ("state", "reference", "control", "events"):
+        got = msgs[f"qfsitl/{flight.name}/{key}"]["count"]
+        assert relayed[f"qfsitl/{flight.name}/{key}"] - 20 <= got, key
+    assert len(states) == msgs[f"qfsitl/{flight.name}/state"]["count"]
     by_wall = {round(s["t_wall_s"] * 1e9): s for s in states}
     tfs = msgs[f"qfsitl/{flight.name}/foxglove/tf"]["samples"]
     assert len(tfs) > 900  # 50 Hz of a 20 s flight
@@ -95,7 +108,7 @@ def test_the_viewers_decoded_positions_are_the_flights(watched):
     by_sim = {round(s["t_sim_s"] * 1e6): s["pos_m"] for s in states}
     rows = [(i, by_sim[k]) for i, t in enumerate(csv["t"]) if (k := round((t + t0) * 1e6))
             in by_sim]
-    assert len(rows) > len(csv["t"]) // 4
+    assert len(rows) == len(csv["t"])  # the mission's states all arrived
     idx = [i for i, _ in rows]
     np.testing.assert_allclose([p for _, p in rows],
                                np.column_stack([csv["x"], csv["y"], csv["z"]])[idx],
@@ -117,7 +130,8 @@ def test_the_scene_draws_the_vehicle_and_its_paths_and_the_events_are_logs(watch
         assert line and max(zs) > 1.9, path  # the step to z = 2 m is drawn
     logs = [m["message"] for m in msgs[f"qfsitl/{flight.name}/foxglove/log"]["samples"]]
     events = [f"[{e['kind']}] {e['text']}" for e in msgs[f"qfsitl/{flight.name}/events"]["samples"]]
-    assert logs == events and "[mission_end] complete" in logs, (logs, events)
+    assert logs == events, (logs, events)
+    assert "[mission_start] fig2-steps-short" in logs and "[mission_end] complete" in logs, logs
 
 
 def test_a_recordings_foxglove_channels_validate_against_foxglove_schemas(watched, tmp_path):

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import collections
 import contextlib
+import json
 import sys
 import threading
 from typing import Any
@@ -31,7 +32,7 @@ from foxglove import channels as fox_channels
 
 from qfsitl.telemetry import lifecycle, session, topics
 from qfsitl.telemetry.codec import decode_samples
-from qfsitl.telemetry.foxglove_scene import KINDS, Scenes
+from qfsitl.telemetry.foxglove_scene import KINDS, Scenes, topic_of
 
 DEFAULT_PORT = 8765
 QUEUE_PAYLOADS = 20000  # zenoh payloads held for the relay thread at most
@@ -64,6 +65,7 @@ class FoxgloveRelay:
         self._scenes = Scenes(arm_length_m, SCENE_WALL_PERIOD_S)
         self._raw: dict[str, foxglove.Channel] = {}
         self._typed: dict[str, Any] = {}
+        self._vehicles: set[str] = set()
         self._queue: collections.deque[tuple[str, bytes]] = collections.deque(
             maxlen=QUEUE_PAYLOADS)
         self._wake = threading.Event()
@@ -71,6 +73,7 @@ class FoxgloveRelay:
         self.received = 0
         self.dropped = 0  # payloads the relay fell behind on (queue full)
         self.invalid = 0  # payloads that were not qfsitl JSON
+        self.samples: collections.Counter[str] = collections.Counter()  # relayed, per key
         self._thread = threading.Thread(target=self._run, name="foxglove-relay", daemon=True)
         self._thread.start()
 
@@ -105,6 +108,16 @@ class FoxgloveRelay:
             ch = self._typed[topic] = _CHANNEL_TYPES[kind](topic, context=self._context)
         return ch
 
+    def _advertise_vehicle(self, vehicle: str) -> None:
+        """Every channel of a vehicle at once, on its first sample: a viewer subscribes to
+        them while the flight starts, and misses none of its first samples (a message sent
+        on a channel before a viewer subscribed is not sent to that viewer)."""
+        self._vehicles.add(vehicle)
+        for topic in topics.TOPICS:
+            self._raw_channel(topics.key(vehicle, topic), topic)
+        for kind in KINDS:
+            self._typed_channel(topic_of(vehicle, kind))
+
     def relay(self, key: str, data: bytes) -> None:
         """Relay one zenoh payload (one sample or a batch of them)."""
         self.received += 1
@@ -114,12 +127,15 @@ class FoxgloveRelay:
         except ValueError:
             self.invalid += 1
             return
+        if vehicle not in self._vehicles:
+            self._advertise_vehicle(vehicle)
         raw = self._raw_channel(key, topic)
         for payload in samples:
             if not isinstance(payload, dict):
                 self.invalid += 1
                 continue
             raw.log(payload)
+            self.samples[key] += 1
             for fox_topic, message in self._scenes.add(vehicle, topic, payload):
                 self._typed_channel(fox_topic).log(message)
 
@@ -167,7 +183,8 @@ def serve(args: argparse.Namespace, arm_length_m: float) -> int:
             finally:
                 relay.close()
         print(f"qfsitl foxglove: relayed {relay.received} payloads, {relay.dropped} dropped "
-              f"(relay behind), {relay.invalid} invalid", flush=True)
+              f"(relay behind), {relay.invalid} invalid; samples "
+              + json.dumps(dict(sorted(relay.samples.items()))), flush=True)
     finally:
         with contextlib.suppress(Exception):
             zsession.close()
