@@ -63,6 +63,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record", default=None, metavar="FILE.mcap",
                    help="also record the flight's telemetry (qfsitl record, started first and "
                         "stopped last, in the same network namespace with --stack)")
+    p.add_argument("--foxglove", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+                   help="also serve the flight live to Foxglove on ws://127.0.0.1:PORT "
+                        "(qfsitl foxglove, default port 8765; its output in <out>/foxglove.log)")
     p.add_argument("--stack-speed", type=float, default=1.0, metavar="F",
                    help="--stack: the stack's speed-up (ArduPilot --speedup, "
                         "PX4_SIM_SPEED_FACTOR; default 1)")
@@ -223,13 +226,22 @@ def run_both(args: argparse.Namespace) -> int:
         out_dir = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
         stack = _start_stack(args, out_dir)
     recorder = _start_recorder(args) if args.record else None
+    foxglove = _start_foxglove(args) if args.foxglove is not None else None
     try:
         if recorder is not None and not _wait_for(recorder, Path(f"{args.record}.log"),
                                                   "recording"):
             print(f"error: the recorder did not start (see {args.record}.log)")
             return EXIT_BAD_INPUT
+        if foxglove is not None and not _wait_for(foxglove, _foxglove_log(args),
+                                                  "foxglove server"):
+            print(f"error: the Foxglove server did not start (see {_foxglove_log(args)})")
+            return EXIT_BAD_INPUT
+        if foxglove is not None:
+            print(f"foxglove: ws://127.0.0.1:{args.foxglove} (layout docs/foxglove-layout.json)")
         return _run_vehicle_and_offboard(args)
     finally:
+        if foxglove is not None:
+            stop(foxglove, signal.SIGINT, 10.0)
         if stack is not None:
             stop(stack, group=True)
         if recorder is not None:
@@ -244,6 +256,23 @@ def _start_recorder(args: argparse.Namespace) -> subprocess.Popen:
     if args.zenoh_config:
         cmd += ["--zenoh-config", args.zenoh_config]
     with open(f"{args.record}.log", "w", encoding="utf-8") as log:
+        return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+
+
+def _foxglove_log(args: argparse.Namespace) -> Path:
+    out_dir = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
+    return out_dir / "foxglove.log"
+
+
+def _start_foxglove(args: argparse.Namespace) -> subprocess.Popen:
+    """``qfsitl foxglove --port PORT``, its output in ``<out>/foxglove.log``."""
+    cmd = [sys.executable, "-m", "qfsitl", "foxglove", "--port", str(args.foxglove)]
+    if args.zenoh_config:
+        cmd += ["--zenoh-config", args.zenoh_config]
+    log_path = _foxglove_log(args)
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(log_path, "w", encoding="utf-8") as log:
         return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                 start_new_session=True)
 
