@@ -2,7 +2,7 @@
 
     python bench/telemetry.py [--count 5000] [--rate 0] [--repeat 5] [--no-lockstep]
                               [--placement both|pinned|os] [--mission FILE]
-                              [--modes off,on,recorded,journal]
+                              [--modes off,on,recorded,journal,foxglove,viewer]
 
 Starts a recorder process (``qfsitl record``) and a synthetic publisher process
 (``python -m qfsitl.telemetry.synthetic``) on tcp/127.0.0.1 (free ports, multicast off),
@@ -14,7 +14,10 @@ real-time factor, the medians and the best, the recorder's cost from both, its C
 samples lost, and the recording's size per simulated second; first with vehicle and offboard
 on a core each (``--cpu``, what ``qfsitl run`` does), then placed by the OS. Mode ``journal``
 (not run by default) records with ``--defer-above 0``: every payload journaled first, the
-recorder's crash-safe path for a lockstep burst, taken all the time.
+recorder's crash-safe path for a lockstep burst, taken all the time. Modes ``foxglove`` (a
+``qfsitl foxglove`` server attached, no viewer) and ``viewer`` (the server and Foxglove's own
+protocol client, @foxglove/ws-protocol under Node, subscribed to every channel; needs the npm
+packages of tests/node_tools.py in .node/) measure what watching a flight live costs it.
 Every process is stopped by pid, with timeouts.
 """
 
@@ -160,6 +163,8 @@ def lockstep_rtf(
     with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
         out = Path(tmp) / "run.mcap"
         rec = None
+        if mode in WATCHED:
+            _watch(stack, mode, Path(tmp))
         if mode in RECORDED:
             defer = ["--defer-above", "0"] if mode == "journal" else []
             rec = _start("qfsitl", "record", "--out", str(out), "--vehicle", f"quad{n}", *defer)
@@ -211,6 +216,30 @@ def lockstep_rtf(
             duration_s = load_mission(ROOT / mission).duration_s
             result["mb_per_sim_s"] = out.stat().st_size / 1e6 / duration_s
     return result
+
+
+def _watch(stack: contextlib.ExitStack, mode: str, tmp: Path) -> None:
+    """A Foxglove server (and, for ``viewer``, a Node viewer subscribed to everything)."""
+    (port,) = ports.free_tcp_ports(1)
+    fox = _start("qfsitl", "foxglove", "--port", str(port))
+    stack.callback(_stop, fox)
+    assert fox.stderr is not None
+    while "foxglove server" not in fox.stderr.readline():
+        if fox.poll() is not None:
+            raise RuntimeError("foxglove server exited early")
+    if mode != "viewer":
+        return
+    from tests.node_tools import install_node_packages, node_command
+
+    env = dict(os.environ, NODE_PATH=install_node_packages())
+    viewer = subprocess.Popen(
+        node_command("foxglove_viewer.cjs", f"ws://127.0.0.1:{port}", str(tmp / "v.json")),
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    stack.callback(_stop, viewer)
+    assert viewer.stdout is not None
+    while "viewer ready" not in viewer.stdout.readline():
+        if viewer.poll() is not None:
+            raise RuntimeError("viewer exited early")
 
 
 def journal_cost(batches: int = 40, per_batch: int = 250) -> tuple[float, float]:
@@ -297,7 +326,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 MODES = ("off", "on", "recorded")
-ALL_MODES = (*MODES, "journal")
+WATCHED = ("foxglove", "viewer")
+ALL_MODES = (*MODES, "journal", *WATCHED)
 RECORDED = ("recorded", "journal")
 
 

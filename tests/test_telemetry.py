@@ -126,12 +126,14 @@ def synthetic(port: int, *args: str) -> contextlib.AbstractContextManager[Proc]:
 
 
 def mcap_counts(path: Path) -> dict[str, int]:
-    """Messages per channel topic, from the file's own summary."""
+    """Messages per telemetry channel topic, from the file's own summary (the Foxglove scene
+    channels the recorder adds, ``qfsitl/<vehicle>/foxglove/...``, left out)."""
     with open(path, "rb") as fh:
         summary = make_reader(fh).get_summary()
     assert summary is not None and summary.statistics is not None
     by_id = summary.statistics.channel_message_counts
-    return {summary.channels[cid].topic: n for cid, n in by_id.items()}
+    return {summary.channels[cid].topic: n for cid, n in by_id.items()
+            if "/foxglove/" not in summary.channels[cid].topic}
 
 
 def test_recording_loses_no_sample(tmp_path: Path) -> None:

@@ -49,9 +49,10 @@ from foxglove.messages import (
 )
 
 from qfsitl.mavlink.frames import quat_wxyz_to_foxglove_xyzw
+from qfsitl.telemetry import topics
 
 WORLD_FRAME = "world"
-SCENE_PERIOD_S = 0.1  # simulated time between scene updates
+SCENE_PERIOD_S = 0.5  # simulated time between scene updates (paths grow; the body follows tf)
 POSE_PERIOD_S = 0.02  # simulated time between transforms / poses (50 Hz of flight)
 PATH_PERIOD_S = 0.05  # simulated time between path points
 PATH_POINTS_MAX = 4000  # points kept per path (the oldest go first)
@@ -65,7 +66,7 @@ FoxMessage = FrameTransform | PoseInFrame | SceneUpdate | Log
 
 def topic_of(vehicle: str, kind: str) -> str:
     """Foxglove channel name ``qfsitl/<vehicle>/foxglove/<kind>``."""
-    return f"qfsitl/{vehicle}/foxglove/{kind}"
+    return topics.key(vehicle, topics.FOXGLOVE_PREFIX + kind)
 
 
 KINDS = {"tf": FrameTransform, "pose": PoseInFrame, "scene": SceneUpdate, "log": Log}

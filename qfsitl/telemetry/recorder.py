@@ -401,6 +401,8 @@ def samples_by_vehicle(found: Scan) -> dict[str, dict[str, list[dict[str, Any]]]
     for m in found.messages:
         try:
             veh, topic = topics.parse_key(m.key)
+            if topic.startswith(topics.FOXGLOVE_PREFIX):
+                continue  # the scene channels (protobuf), not telemetry samples
             payload = decode(m.data)
         except ValueError:
             continue

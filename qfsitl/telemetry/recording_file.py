@@ -275,14 +275,18 @@ def recover(src: str, dst: str) -> Scan:
             channel = channels.get(m.key)
             if channel is None:
                 schema = found.schemas.get(m.key) or channel_schema(m.key)
+                # the Foxglove scene channels are protobuf, the telemetry topics JSON
+                proto = f"/{topics.FOXGLOVE_PREFIX}" in m.key
                 schema_id = 0
                 if schema is not None:
                     schema_id = schema_ids.get(schema[0], 0)
                     if not schema_id:
                         schema_id = schema_ids[schema[0]] = writer.register_schema(
-                            schema[0], SchemaEncoding.JSONSchema, schema[1])
+                            schema[0], "protobuf" if proto else SchemaEncoding.JSONSchema,
+                            schema[1])
                 channel = channels[m.key] = writer.register_channel(
-                    m.key, MessageEncoding.JSON, schema_id)
+                    m.key, MessageEncoding.Protobuf if proto else MessageEncoding.JSON,
+                    schema_id)
             writer.add_message(channel, log_time=m.log_time_ns, data=m.data,
                                publish_time=m.publish_time_ns, sequence=m.sequence)
         writer.add_metadata("qfsitl.recovered", {"from": str(src), "note": found.describe()})

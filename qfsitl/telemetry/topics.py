@@ -18,6 +18,10 @@ from typing import Any
 
 ROOT = "qfsitl"
 SCHEMA_PREFIX = "qfsitl."
+FOXGLOVE_PREFIX = "foxglove/"
+"""Topics ``qfsitl/<vehicle>/foxglove/<kind>``: the Foxglove scene channels that the live
+server and the recorder derive from the topics below (protobuf, Foxglove's schemas; see
+:mod:`qfsitl.telemetry.foxglove_scene`), never published on zenoh."""
 
 
 @dataclass(frozen=True)
