@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -155,16 +155,19 @@ class SceneBuilder:
         t = payload.get("t_sim_s")
         return float(t) if isinstance(t, int | float) and math.isfinite(t) else 0.0
 
-    def add(self, topic: str, payload: Mapping[str, Any]) -> list[tuple[str, FoxMessage]]:
-        """The Foxglove messages one sample gives: ``[(channel, message), ...]``."""
+    def add(self, topic: str, payload: Mapping[str, Any],
+            wanted: Callable[[str], bool] = lambda _channel: True
+            ) -> list[tuple[str, FoxMessage]]:
+        """The Foxglove messages one sample gives: ``[(channel, message), ...]``, only those
+        of channels ``wanted`` (the paths grow all the same)."""
         if topic == "state":
-            return self._state(payload)
+            return self._state(payload, wanted)
         if topic in ("reference", "ideal"):
             p = _vec3(payload, "pos_m")
             if p is not None:
                 self.paths[topic].add(self._t(payload), p)
             return []
-        if topic == "events":
+        if topic == "events" and wanted(topic_of(self.vehicle, "log")):
             kind = str(payload.get("kind", ""))
             log = Log(timestamp=_stamp(payload), level=_LEVELS.get(kind, LogLevel.Info),
                       message=f"[{kind}] {payload.get('text', '')}", name=self.vehicle,
@@ -172,7 +175,8 @@ class SceneBuilder:
             return [(topic_of(self.vehicle, "log"), log)]
         return []
 
-    def _state(self, payload: Mapping[str, Any]) -> list[tuple[str, FoxMessage]]:
+    def _state(self, payload: Mapping[str, Any], wanted: Callable[[str], bool]
+               ) -> list[tuple[str, FoxMessage]]:
         t = self._t(payload)
         p = _vec3(payload, "pos_m")
         q = _quat(payload)
@@ -183,21 +187,24 @@ class SceneBuilder:
         if t - self._last_pose_t >= POSE_PERIOD_S or t < self._last_pose_t:
             self._last_pose_t = t
             stamp = _stamp(payload)
-            translation = Vector3(x=p[0], y=p[1], z=p[2])
-            rotation = Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])
-            out.append((topic_of(self.vehicle, "tf"), FrameTransform(
-                timestamp=stamp, parent_frame_id=WORLD_FRAME, child_frame_id=self.vehicle,
-                translation=translation, rotation=rotation)))
-            out.append((topic_of(self.vehicle, "pose"), PoseInFrame(
-                timestamp=stamp, frame_id=WORLD_FRAME,
-                pose=Pose(position=Vector3(x=p[0], y=p[1], z=p[2]),
-                          orientation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])))))
+            tf, pose = topic_of(self.vehicle, "tf"), topic_of(self.vehicle, "pose")
+            if wanted(tf):
+                out.append((tf, FrameTransform(
+                    timestamp=stamp, parent_frame_id=WORLD_FRAME, child_frame_id=self.vehicle,
+                    translation=Vector3(x=p[0], y=p[1], z=p[2]),
+                    rotation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]))))
+            if wanted(pose):
+                out.append((pose, PoseInFrame(
+                    timestamp=stamp, frame_id=WORLD_FRAME,
+                    pose=Pose(position=Vector3(x=p[0], y=p[1], z=p[2]),
+                              orientation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])))))
         now = time.monotonic()
+        scene = topic_of(self.vehicle, "scene")
         if ((t - self._last_scene_t >= SCENE_PERIOD_S or t < self._last_scene_t)
-                and now - self._last_scene_wall >= self.scene_wall_period_s):
+                and now - self._last_scene_wall >= self.scene_wall_period_s and wanted(scene)):
             self._last_scene_t = t
             self._last_scene_wall = now
-            out.append((topic_of(self.vehicle, "scene"), self.scene(_stamp(payload))))
+            out.append((scene, self.scene(_stamp(payload))))
         return out
 
     def scene(self, stamp: Timestamp) -> SceneUpdate:
@@ -229,11 +236,12 @@ class Scenes:
         self.scene_wall_period_s = scene_wall_period_s
         self._builders: dict[str, SceneBuilder] = {}
 
-    def add(self, vehicle: str, topic: str, payload: Mapping[str, Any]
+    def add(self, vehicle: str, topic: str, payload: Mapping[str, Any],
+            wanted: Callable[[str], bool] = lambda _channel: True
             ) -> list[tuple[str, FoxMessage]]:
-        """The Foxglove messages of one sample of ``vehicle``."""
+        """The Foxglove messages of one sample of ``vehicle`` (of the channels ``wanted``)."""
         builder = self._builders.get(vehicle)
         if builder is None:
             builder = self._builders[vehicle] = SceneBuilder(vehicle, self.arm_length_m,
                                                              self.scene_wall_period_s)
-        return builder.add(topic, payload)
+        return builder.add(topic, payload, wanted)

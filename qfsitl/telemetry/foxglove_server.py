@@ -31,7 +31,7 @@ import zenoh
 from foxglove import channels as fox_channels
 
 from qfsitl.telemetry import lifecycle, session, topics
-from qfsitl.telemetry.codec import decode_samples
+from qfsitl.telemetry.codec import decode_samples, encode
 from qfsitl.telemetry.foxglove_scene import KINDS, Scenes, topic_of
 
 DEFAULT_PORT = 8765
@@ -130,14 +130,21 @@ class FoxgloveRelay:
         if vehicle not in self._vehicles:
             self._advertise_vehicle(vehicle)
         raw = self._raw_channel(key, topic)
+        watched = raw.has_sinks()
+        single = len(samples) == 1
         for payload in samples:
             if not isinstance(payload, dict):
                 self.invalid += 1
                 continue
-            raw.log(payload)
+            if watched:  # a payload of one sample is relayed as it came, not re-encoded
+                raw.log(data if single else encode(payload))
             self.samples[key] += 1
-            for fox_topic, message in self._scenes.add(vehicle, topic, payload):
+            for fox_topic, message in self._scenes.add(vehicle, topic, payload, self._wanted):
                 self._typed_channel(fox_topic).log(message)
+
+    def _wanted(self, fox_topic: str) -> bool:
+        """Whether a viewer subscribed to ``fox_topic`` (else its message is not built)."""
+        return self._typed_channel(fox_topic).has_sinks()
 
     def _run(self) -> None:
         while True:
