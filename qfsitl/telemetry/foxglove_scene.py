@@ -78,22 +78,24 @@ def _stamp(payload: Mapping[str, Any]) -> Timestamp:
     return Timestamp.from_epoch_secs(float(t) if ok else 0.0)
 
 
+def _finite(value: Any, n: int) -> tuple[float, ...] | None:
+    """``value`` as n finite floats, or None (wrong type or length, NaN, infinite)."""
+    if type(value) is not list or len(value) != n:
+        return None
+    try:
+        total = math.fsum(value)  # TypeError for a non-number
+    except (TypeError, OverflowError):
+        return None
+    return tuple(map(float, value)) if math.isfinite(total) else None
+
+
 def _vec3(payload: Mapping[str, Any], name: str) -> tuple[float, float, float] | None:
-    v = payload.get(name)
-    if not isinstance(v, list) or len(v) != 3:
-        return None
-    if not all(isinstance(x, int | float) and math.isfinite(x) for x in v):
-        return None
-    return (float(v[0]), float(v[1]), float(v[2]))
+    return _finite(payload.get(name), 3)  # type: ignore[return-value]
 
 
 def _quat(payload: Mapping[str, Any]) -> tuple[float, float, float, float] | None:
-    q = payload.get("quat_wxyz")
-    if not isinstance(q, list) or len(q) != 4:
-        return None
-    if not all(isinstance(x, int | float) and math.isfinite(x) for x in q):
-        return None
-    return quat_wxyz_to_foxglove_xyzw((float(q[0]), float(q[1]), float(q[2]), float(q[3])))
+    q = _finite(payload.get("quat_wxyz"), 4)
+    return None if q is None else quat_wxyz_to_foxglove_xyzw(q)  # type: ignore[arg-type]
 
 
 def _color(rgb: tuple[float, float, float], a: float = 1.0) -> Color:
@@ -129,6 +131,7 @@ def vehicle_entities(vehicle: str, arm_length_m: float, stamp: Timestamp) -> Sce
 class _Path:
     points: list[tuple[float, float, float]] = field(default_factory=list)
     last_t_s: float = -math.inf
+    segments: int = 0  # incremental scenes: segments sent so far
 
     def add(self, t_s: float, p: tuple[float, float, float]) -> None:
         if t_s - self.last_t_s >= PATH_PERIOD_S or t_s < self.last_t_s:
@@ -141,9 +144,10 @@ class _Path:
 class SceneBuilder:
     """One vehicle's Foxglove messages from its telemetry samples (keeps the paths)."""
 
-    def __init__(self, vehicle: str, arm_length_m: float, scene_wall_period_s: float = 0.0
-                 ) -> None:
+    def __init__(self, vehicle: str, arm_length_m: float, scene_wall_period_s: float = 0.0,
+                 incremental: bool = False) -> None:
         self.vehicle = vehicle
+        self.incremental = incremental
         self.arm_length_m = arm_length_m
         self.scene_wall_period_s = scene_wall_period_s
         self.paths = {name: _Path() for name in PATH_COLORS}
@@ -208,18 +212,27 @@ class SceneBuilder:
         return out
 
     def scene(self, stamp: Timestamp) -> SceneUpdate:
-        """The vehicle and its three paths."""
+        """The vehicle and its three paths: whole (entity ``V/path/<name>``, replaced by each
+        scene), or, ``incremental``, the points since the last scene as a new segment
+        (entity ``V/path/<name>/<n>``, kept by Foxglove): linear cost in the flight's length,
+        for recordings."""
         entities = [vehicle_entities(self.vehicle, self.arm_length_m, stamp)]
         for name, path in self.paths.items():
             if len(path.points) < 2:
                 continue
+            entity_id = f"{self.vehicle}/path/{name}"
+            if self.incremental:
+                entity_id += f"/{path.segments}"
+                path.segments += 1
             entities.append(SceneEntity(
-                timestamp=stamp, frame_id=WORLD_FRAME, id=f"{self.vehicle}/path/{name}",
+                timestamp=stamp, frame_id=WORLD_FRAME, id=entity_id,
                 lines=[LinePrimitive(
                     type=LinePrimitiveLineType.LineStrip, thickness=3.0, scale_invariant=True,
                     pose=Pose(position=Vector3(), orientation=Quaternion(w=1.0)),
                     points=[Point3(x=a, y=b, z=c) for a, b, c in path.points],
                     color=_color(PATH_COLORS[name]))]))
+            if self.incremental:  # the next segment starts where this one ends
+                del path.points[:-1]
         return SceneUpdate(entities=entities)
 
 
@@ -229,11 +242,15 @@ class Scenes:
     :param scene_wall_period_s: wall time between two scenes of a vehicle at least (a live
         viewer of a lockstep flight needs no more than a few a second; 0: by simulated time
         only, as recordings are written).
+    :param incremental: paths as segments (recordings) rather than whole (live: a viewer
+        that connects late sees the whole path).
     """
 
-    def __init__(self, arm_length_m: float, scene_wall_period_s: float = 0.0) -> None:
+    def __init__(self, arm_length_m: float, scene_wall_period_s: float = 0.0,
+                 incremental: bool = False) -> None:
         self.arm_length_m = arm_length_m
         self.scene_wall_period_s = scene_wall_period_s
+        self.incremental = incremental
         self._builders: dict[str, SceneBuilder] = {}
 
     def add(self, vehicle: str, topic: str, payload: Mapping[str, Any],
@@ -242,6 +259,6 @@ class Scenes:
         """The Foxglove messages of one sample of ``vehicle`` (of the channels ``wanted``)."""
         builder = self._builders.get(vehicle)
         if builder is None:
-            builder = self._builders[vehicle] = SceneBuilder(vehicle, self.arm_length_m,
-                                                             self.scene_wall_period_s)
+            builder = self._builders[vehicle] = SceneBuilder(
+                vehicle, self.arm_length_m, self.scene_wall_period_s, self.incremental)
         return builder.add(topic, payload, wanted)

@@ -178,7 +178,7 @@ class Recorder:
         self._csv = _CsvSink(csv_dir) if csv_dir else None
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._scenes = None if arm_length_m is None else Scenes(arm_length_m)
+        self._scenes = None if arm_length_m is None else Scenes(arm_length_m, incremental=True)
         self._stats: dict[str, KeyStats] = {}
         self._invalid = 0
         self._t0 = time.monotonic()
