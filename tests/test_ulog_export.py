@@ -144,3 +144,21 @@ def test_exported_topics_carry_the_fields_of_px4s_own_log(tmp_path):
         px4 = [(f[0], f[2]) for f in theirs.message_formats[name].fields
                if not f[2].startswith("_padding")]
         assert mine == px4, name
+
+
+def test_bad_inputs_are_one_line_and_exit_2(tmp_path):
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"not a recording at all")
+    bad_params = tmp_path / "bad.yaml"
+    bad_params.write_text("mass_kg: [1\n")
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    for args, named in (((garbage, tmp_path / "a.ulg"), garbage),
+                        ((empty, tmp_path / "b.ulg"), empty),
+                        ((tmp_path / "missing.mcap", tmp_path / "c.ulg"), "missing.mcap")):
+        done = export(*args)
+        assert done.returncode == 2, done.stderr
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: ") and str(named) in lines[0]
+    done = export(garbage, tmp_path / "d.ulg", "--params", str(bad_params))
+    assert done.returncode == 2 and str(bad_params) in done.stderr

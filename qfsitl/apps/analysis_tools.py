@@ -13,6 +13,8 @@ import json
 import sys
 from pathlib import Path
 
+import yaml
+
 from qfsitl.analysis.metrics import compute_metrics, summary
 from qfsitl.analysis.plots import plot_run
 from qfsitl.analysis.recording import columns_from_recording
@@ -135,8 +137,11 @@ def run_export(args: argparse.Namespace) -> int:
             gravity_m_s2=params.gravity_m_s2, max_thrust_n=params.u1_max_n,
             omega_max_rad_s=params.omega_max_rad_s)
         done = ulog_export.export_recording(recording, args.ulog, info, args.vehicle)
-    except _UNUSABLE as exc:
-        _error(args.recording, exc)
+    except yaml.YAMLError as exc:
+        _error(args.params, exc)
+        return EXIT_BAD_INPUT
+    except _UNUSABLE as exc:  # the output it cannot write is named, else the recording
+        _error(getattr(exc, "filename", None) or args.recording, exc)
         return EXIT_BAD_INPUT
     print(done.describe(), file=sys.stderr if not done.found.complete else sys.stdout)
     print(f"wrote {args.ulog}")

@@ -10,6 +10,8 @@ import argparse
 import sys
 from typing import Any
 
+import yaml
+
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT
 from qfsitl.telemetry import foxglove_server, monitor, recorder, router
 from sim_vehicle.params import load_params
@@ -73,8 +75,9 @@ def add_geometry_arg(p: argparse.ArgumentParser) -> None:
 def _arm_length_m(args: argparse.Namespace) -> float | None:
     try:
         return load_params(args.params).arm_length_m
-    except (OSError, ValueError) as exc:
-        print(f"error: {args.params}: {exc}", file=sys.stderr)
+    except (OSError, ValueError, yaml.YAMLError) as exc:
+        text = " ".join(str(exc).split())
+        print(f"error: {args.params}: {text}", file=sys.stderr)
         return None
 
 
