@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import time
 
 import numpy as np
 import pytest
@@ -169,3 +170,40 @@ def test_a_recordings_foxglove_channels_validate_against_foxglove_schemas(watche
         errors = [e.message for e in validators[name].iter_errors(message)]
         assert not errors, (name, errors[:3])
     assert len(out["decoded"]) == len(messages) > 150
+
+
+def test_run_with_foxglove_serves_the_flight(tmp_path, node_path):
+    """``qfsitl run --foxglove PORT``: the server is up before the vehicle starts, a viewer
+    connected then sees the flight's vehicle and its scene, and the run stops the server."""
+    import socket
+    import subprocess
+
+    from tests.sitl import MISSIONS, free_instance, qfsitl, stop
+
+    n = free_instance()
+    (port,) = free_tcp_ports(1)
+    seen = tmp_path / "viewer.json"
+    run = subprocess.Popen(
+        qfsitl("run", "--mission", str(MISSIONS / "steps_short.yaml"), "--instance", str(n),
+               "--out", str(tmp_path / "out"), "--quiet", "--foxglove", str(port)),
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while True:  # the run starts its server first
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            assert time.monotonic() < deadline and run.poll() is None, "no Foxglove server"
+            time.sleep(0.1)
+        with process(node_command("foxglove_viewer.cjs", f"ws://127.0.0.1:{port}", str(seen)),
+                     tmp_path / "viewer.log", ready="viewer ready"):
+            out, _ = run.communicate(timeout=300)
+            assert run.returncode == 0, out
+    finally:
+        stop(run, group=True)
+    assert f"foxglove: ws://127.0.0.1:{port}" in out
+    msgs = json.loads(seen.read_text())["messages"]
+    assert msgs[f"qfsitl/quad{n}/foxglove/tf"]["count"] > 100
+    assert msgs[f"qfsitl/quad{n}/state"]["count"] > 1000
+    with socket.socket() as s:  # and the server is gone with the run
+        assert s.connect_ex(("127.0.0.1", port)) != 0

@@ -1,7 +1,7 @@
 // A Foxglove viewer for the tests: Foxglove's own protocol client (@foxglove/ws-protocol)
 // connects, subscribes to every channel advertised, decodes each message with the schema the
 // server advertised (JSON, or protobuf via protobufjs from the FileDescriptorSet), and on
-// SIGTERM writes what it saw as JSON.
+// SIGTERM (or when the server closes the connection) writes what it saw as JSON.
 //   node foxglove_viewer.cjs ws://127.0.0.1:PORT OUT.json
 const fs = require("fs");
 const { FoxgloveClient } = require("@foxglove/ws-protocol");
@@ -65,5 +65,6 @@ function finish() {
   fs.writeFileSync(outPath, JSON.stringify(out));
   process.exit(0);
 }
+client.on("close", finish); // the server went away: what was seen so far
 process.on("SIGTERM", finish);
 process.on("SIGINT", finish);
