@@ -83,7 +83,7 @@ def test_the_viewers_decoded_positions_are_the_flights(watched):
     # channels before the viewer's subscriptions went through (the protocol sends a channel's
     # messages to subscribers only)
     relayed = relayed_samples(flight)
-    assert relayed[f"qfsitl/{flight.name}/state"] > 8000
+    assert relayed[f"qfsitl/{flight.name}/state"] >= 5000  # 20 s of mission at 250 Hz, at least
     for key in ("state", "reference", "control", "events"):
         got = msgs[f"qfsitl/{flight.name}/{key}"]["count"]
         assert relayed[f"qfsitl/{flight.name}/{key}"] - 20 <= got, key
@@ -178,8 +178,12 @@ def test_run_with_foxglove_serves_the_flight(tmp_path, node_path):
     import socket
     import subprocess
 
+    from qfsitl.telemetry import session
     from tests.sitl import MISSIONS, free_instance, qfsitl, stop
 
+    if session.default_ports("tool")[0] is None:  # the default scheme, as a user runs it
+        pytest.skip("every zenoh tool port (7440-7443) is taken by other processes: the "
+                    "run's Foxglove server could not be reached by its vehicle")
     n = free_instance()
     (port,) = free_tcp_ports(1)
     seen = tmp_path / "viewer.json"
