@@ -20,6 +20,9 @@ from tests.node_tools import install_node_packages, node_command
 from tests.sitl import process
 from tests.telemetry_flight import Flight, fly
 
+#: tier (see pyproject.toml): a lockstep flight watched by Foxglove's client under Node
+pytestmark = pytest.mark.sitl
+
 ARM_LENGTH_M = 0.25  # the default vehicle's (sim_vehicle/data/quadrotor.yaml)
 #: the viewer's positions are the published float64 JSON / protobuf doubles: exact
 POSITION_TOL_M = 1e-9

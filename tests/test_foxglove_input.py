@@ -18,6 +18,9 @@ from qfsitl.telemetry.session import loopback_config
 from tests.node_tools import install_node_packages, node_command
 from tests.sitl import process, wait_for_text
 
+#: tier (see pyproject.toml): the Foxglove server and bad viewers as processes
+pytestmark = pytest.mark.sitl
+
 ERROR = 2  # the protocol's status level "error"
 
 

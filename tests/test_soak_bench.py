@@ -7,7 +7,12 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from tests.sitl import ROOT
+
+#: tier (see pyproject.toml): the soak bench, processes and all, at its smoke size
+pytestmark = pytest.mark.sitl
 
 
 def test_the_soak_bench_smoke_runs_and_prints_its_figures():

@@ -17,6 +17,9 @@ from qfsitl.telemetry.recorder import read_recording
 from tests.sitl import MISSIONS, qfsitl
 from tests.telemetry_flight import Flight, fly
 
+#: tier (see pyproject.toml): a recorded flight of real processes, exported
+pytestmark = pytest.mark.sitl
+
 #: float32 of ULog against the CSV's 9 significant digits, positions of a few metres
 FLOAT32_TOL_M = 1e-5
 
