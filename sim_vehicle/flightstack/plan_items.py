@@ -41,6 +41,7 @@ CAPACITY: dict[int, int] = {MISSION: 500, FENCE: 64, RALLY: 8}
 MAX_DISTANCE_M = 10_000.0  # from home; farther items are refused (the local frame is flat)
 MAX_ALTITUDE_M = 1_000.0  # above home
 MAX_SPEED_M_S = 12.0  # DO_CHANGE_SPEED above this is refused (MPC_XY_VEL_MAX)
+FLOAT32_MAX = float(struct.unpack("<f", b"\xff\xff\x7f\x7f")[0])  # params and z on the wire
 
 GLOBAL_FRAMES = frozenset({m.MAV_FRAME_GLOBAL, m.MAV_FRAME_GLOBAL_INT})
 RELATIVE_FRAMES = frozenset({m.MAV_FRAME_GLOBAL_RELATIVE_ALT,
@@ -151,6 +152,9 @@ def check_item(item: PlanItem, mission_type: int, home: Home) -> Refusal | None:
     seq, cmd = item.seq, item.command
     if cmd not in ACCEPTED_COMMANDS.get(mission_type, frozenset()):
         return m.MAV_MISSION_UNSUPPORTED, f"item {seq}: command {cmd} not supported"
+    wire = _check_wire(item)
+    if wire is not None:
+        return wire
     if cmd in COMMAND_ONLY:
         return _check_command_only(item)
     if item.frame not in POSITION_FRAMES:
@@ -174,6 +178,22 @@ def check_item(item: PlanItem, mission_type: int, home: Home) -> Refusal | None:
         return m.MAV_MISSION_INVALID_PARAM7, f"item {seq}: altitude {item.z} invalid"
     return _check_params(item)
 
+def _check_wire(item: PlanItem) -> Refusal | None:
+    """What does not fit MISSION_ITEM(_INT)'s fields (a .plan file's numbers can be any
+    size): frame uint8, params 1-4 and z float32, x/y of a frame without a position float32
+    (MISSION_ITEM); a stored item must go back out in a download."""
+    seq = item.seq
+    if not 0 <= item.frame <= 255:
+        return m.MAV_MISSION_UNSUPPORTED_FRAME, f"item {seq}: frame {item.frame} not supported"
+    values = (item.param1, item.param2, item.param3, item.param4, item.x, item.y, item.z)
+    codes = (m.MAV_MISSION_INVALID_PARAM1, m.MAV_MISSION_INVALID_PARAM2,
+             m.MAV_MISSION_INVALID_PARAM3, m.MAV_MISSION_INVALID_PARAM4,
+             m.MAV_MISSION_INVALID_PARAM5_X, m.MAV_MISSION_INVALID_PARAM6_Y,
+             m.MAV_MISSION_INVALID_PARAM7)
+    for k, (value, code) in enumerate(zip(values, codes, strict=True)):
+        if math.isfinite(value) and abs(value) > FLOAT32_MAX:
+            return code, f"item {seq}: param{k + 1} {value:g} beyond float32"
+    return None
 
 
 def _check_params(item: PlanItem) -> Refusal | None:
