@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.frames import DEFAULT_HOME, nwu_to_geodetic
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
+from qfsitl.mission.schema import PositionLoop
 from tests.flight_tolerances import (
     ATTITUDE_LAG_S,
     GOTO_TOL_M,
@@ -29,6 +30,7 @@ from tests.test_navigator import Flight, command_long, wire
 
 M = mavlink
 NAN = math.nan
+POSITION_LOOP = PositionLoop()
 
 
 def pass_tol_m(f: Flight) -> float:
@@ -291,3 +293,37 @@ def test_delay_then_waypoint_yaw_then_loiter_unlimited() -> None:
     assert math.dist(rows[-1][1], (6.0, 0.0, 3.0)) <= tol
     p = f.stack.missions.store.progress
     assert p.reached_seq == 3 and not p.finished and f.mode == "AUTO.MISSION"
+
+
+def test_a_waypoint_is_reached_only_within_its_acceptance_radius() -> None:
+    """A push west at 3 m/s, timed so that the position loop's overshoot from it
+    (``stop_overshoot_m``, 0.72 m) peaks as the reference arrives at waypoint 1: the vehicle
+    is then outside the waypoint's 0.3 m acceptance radius, and the item is reached only once
+    the loop has brought it back inside (the estimate the check reads: within the go-to
+    tolerance of the true position)."""
+    radius_m, push_m_s = 0.3, 3.0
+    wp1 = (20.0, 0.0, 5.0)
+    f = Flight()
+    items = [item(0, M.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 5.0)),
+             item(1, M.MAV_CMD_NAV_WAYPOINT, wp1, p2=radius_m),
+             item(2, M.MAV_CMD_NAV_WAYPOINT, (20.0, 15.0, 5.0))]
+    assert upload(f, items) == M.MAV_MISSION_ACCEPTED
+    start(f)
+    nav, progress = f.stack.navigator, f.stack.missions.store.progress
+    wn, zeta = POSITION_LOOP.natural_frequency_rad_s, POSITION_LOOP.damping
+    wd = wn * math.sqrt(1.0 - zeta * zeta)
+    t_peak_s = math.atan2(wd, zeta * wn) / wd  # the overshoot's peak after the push
+    pushed, off_at_arrival_m = False, None
+    while f.t_s < 60.0 and progress.reached_seq < 1:
+        seg = nav._segment
+        leg = nav.mission.seq == 1 and seg is not None and math.dist(seg.end_m, wp1) < 0.01
+        if leg and not pushed and f.t_s >= seg.t0_s + seg.duration_s - t_peak_s:
+            f.vehicle._y[4] = push_m_s
+            pushed = True
+        (_, pos, *_), = f.run(f.dt_s)
+        if pushed and off_at_arrival_m is None and seg.done(f.t_s):
+            off_at_arrival_m = math.hypot(pos[0] - wp1[0], pos[1] - wp1[1])
+    assert pushed and off_at_arrival_m is not None
+    assert off_at_arrival_m > radius_m + GOTO_TOL_M, off_at_arrival_m  # the push bit
+    assert progress.reached_seq == 1
+    assert math.hypot(pos[0] - wp1[0], pos[1] - wp1[1]) <= radius_m + GOTO_TOL_M, pos
