@@ -25,7 +25,13 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.frames import Home
 from sim_vehicle.flightstack.missions import PlanStore
-from sim_vehicle.flightstack.plan_items import CIRCLE_COMMANDS, FENCE, POLYGON_COMMANDS
+from sim_vehicle.flightstack.plan_items import (
+    CIRCLE_COMMANDS,
+    FENCE,
+    MAX_ALTITUDE_M,
+    MAX_DISTANCE_M,
+    POLYGON_COMMANDS,
+)
 
 m = mavlink
 Vec3 = tuple[float, float, float]
@@ -46,8 +52,8 @@ class FenceConfig:
 #: Parameter name -> (FenceConfig field, unit, min, max, description).
 FENCE_PARAMS: dict[str, tuple[str, str, float, float, str]] = {
     "GF_ACTION": ("action", "", 0.0, 5.0, "Geofence breach action"),
-    "GF_MAX_HOR_DIST": ("max_hor_dist_m", "m", 0.0, 10_000.0, "Max horizontal distance"),
-    "GF_MAX_VER_DIST": ("max_ver_dist_m", "m", 0.0, 1_000.0, "Max vertical distance"),
+    "GF_MAX_HOR_DIST": ("max_hor_dist_m", "m", 0.0, MAX_DISTANCE_M, "Max horizontal distance"),
+    "GF_MAX_VER_DIST": ("max_ver_dist_m", "m", 0.0, MAX_ALTITUDE_M, "Max vertical distance"),
 }
 
 

@@ -58,15 +58,13 @@ from qfsitl.mavlink.routing import addressed_to, sender_of
 from sim_vehicle.flightstack.commander import Commander, CommandOutcome, FlightEvent, Motion
 from sim_vehicle.flightstack.mission_flight import MissionFlight
 from sim_vehicle.flightstack.pilot import PositionSetpoint
-from sim_vehicle.flightstack.plan_items import RALLY
+from sim_vehicle.flightstack.plan_items import MAX_ALTITUDE_M, MAX_DISTANCE_M, MAX_SPEED_M_S, RALLY
 from sim_vehicle.flightstack.trajectory import Limits, Segment
 
 MAVLinkMessage = mavlink.MAVLink_message
 Vec3 = tuple[float, float, float]
 
-MAX_REPOSITION_DISTANCE_M = 10_000.0  # farther targets are refused (the local frame is flat)
-MAX_ALTITUDE_M = 1_000.0  # above home; higher targets are refused
-MAX_SPEED_M_S = 12.0  # a reposition's param1 above this takes the cruise speed (MPC_XY_VEL_MAX)
+MAX_REPOSITION_DISTANCE_M = MAX_DISTANCE_M  # farther targets are refused (the plans' bound)
 INT32_MAX = 2**31 - 1  # COMMAND_INT x/y "not set"
 GLOBAL_AMSL_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT})
 GLOBAL_RELATIVE_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,

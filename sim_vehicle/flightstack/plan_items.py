@@ -38,9 +38,13 @@ PLAN_TYPES = (MISSION, FENCE, RALLY)
 #: fence points and 8 rally points on its default boards).
 CAPACITY: dict[int, int] = {MISSION: 500, FENCE: 64, RALLY: 8}
 
-MAX_DISTANCE_M = 10_000.0  # from home; farther items are refused (the local frame is flat)
-MAX_ALTITUDE_M = 1_000.0  # above home
-MAX_SPEED_M_S = 12.0  # DO_CHANGE_SPEED above this is refused (MPC_XY_VEL_MAX)
+#: From home: farther items and go-to targets are refused (the local frame is flat)
+MAX_DISTANCE_M = 10_000.0
+#: Above home: higher items and go-to targets are refused
+MAX_ALTITUDE_M = 1_000.0
+#: MPC_XY_VEL_MAX: DO_CHANGE_SPEED above this is refused; a reposition's param1 above it takes
+#: the cruise speed (``navigator``), MPC_XY_CRUISE's upper bound
+MAX_SPEED_M_S = 12.0
 FLOAT32_MAX = float(struct.unpack("<f", b"\xff\xff\x7f\x7f")[0])  # params and z on the wire
 
 GLOBAL_FRAMES = frozenset({m.MAV_FRAME_GLOBAL, m.MAV_FRAME_GLOBAL_INT})
