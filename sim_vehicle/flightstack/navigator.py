@@ -58,7 +58,14 @@ from qfsitl.mavlink.routing import addressed_to, sender_of
 from sim_vehicle.flightstack.commander import Commander, CommandOutcome, FlightEvent, Motion
 from sim_vehicle.flightstack.mission_flight import MissionFlight
 from sim_vehicle.flightstack.pilot import PositionSetpoint
-from sim_vehicle.flightstack.plan_items import MAX_ALTITUDE_M, MAX_DISTANCE_M, MAX_SPEED_M_S, RALLY
+from sim_vehicle.flightstack.plan_items import (
+    GLOBAL_FRAMES,
+    MAX_ALTITUDE_M,
+    MAX_DISTANCE_M,
+    MAX_SPEED_M_S,
+    RALLY,
+    RELATIVE_FRAMES,
+)
 from sim_vehicle.flightstack.trajectory import Limits, Segment
 
 MAVLinkMessage = mavlink.MAVLink_message
@@ -66,9 +73,8 @@ Vec3 = tuple[float, float, float]
 
 MAX_REPOSITION_DISTANCE_M = MAX_DISTANCE_M  # farther targets are refused (the plans' bound)
 INT32_MAX = 2**31 - 1  # COMMAND_INT x/y "not set"
-GLOBAL_AMSL_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT})
-GLOBAL_RELATIVE_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                                    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
+GLOBAL_AMSL_FRAMES = GLOBAL_FRAMES  # the plans' frame sets (plan_items)
+GLOBAL_RELATIVE_FRAMES = RELATIVE_FRAMES
 CHANGE_MODE_FLAG = 1  # MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
 
 
