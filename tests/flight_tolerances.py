@@ -50,3 +50,10 @@ def stop_overshoot_m(v0_m_s: float) -> float:
     wd = wn * math.sqrt(1.0 - z * z)
     t = math.atan2(wd, z * wn) / wd
     return v0_m_s / wd * math.exp(-z * wn * t) * math.sin(wd * t)
+
+
+def stop_residual_m(v0_m_s: float, t_s: float) -> float:
+    """Bound of what is left, ``t_s`` after such a stop, of the motion ``stop_overshoot_m``
+    describes: its envelope v0/ω_d·e^(-ζω_n t)."""
+    wn, z = _POS.natural_frequency_rad_s, _POS.damping
+    return v0_m_s / (wn * math.sqrt(1.0 - z * z)) * math.exp(-z * wn * t_s)

@@ -27,7 +27,7 @@ from mavsdk.asyncio.plugins.mission import MissionItem, MissionPlan
 from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from qfsitl.mavlink.frames import DEFAULT_HOME, nwu_to_geodetic
-from tests.flight_tolerances import GOTO_TOL_M, REPORTED_TOL_M, stop_overshoot_m
+from tests.flight_tolerances import GOTO_TOL_M, REPORTED_TOL_M, stop_overshoot_m, stop_residual_m
 from tests.sitl import free_instance, vehicle
 from tests.test_mission_flight import pass_tol_m
 from tests.test_navigator import Flight
@@ -103,9 +103,13 @@ def test_mission_plugin_upload_download_fly_pause_resume_set_current_clear(
                 await d.until("item 1 done", d.plan.mission_progress, lambda p: p.current >= 2)
                 await d.plan.pause_mission()
                 await d.mode(FlightMode.HOLD)
-                await asyncio.sleep(1.5)  # braking (<= 4.2 m from 5 m/s at 3 m/s^2)
+                await asyncio.sleep(1.5)  # Hold stops the reference at once; 3 s simulated
                 held = await d.watch(d.position_nwu_m, 1.0)
-                assert max(math.dist(p, held[0]) for p in held) <= 2 * TOL_M, held
+                # still: what is left of the stop's transient from cruise speed after 3 s
+                # (both ends of the window), plus the pass tolerance
+                cruise_m_s = Flight().stack.navigator.config.cruise_speed_m_s
+                drift_m = 2 * stop_residual_m(cruise_m_s, 1.5 * float(SPEED))
+                assert max(math.dist(p, held[0]) for p in held) <= drift_m + TOL_M, held
                 await d.plan.set_current_mission_item(3)  # skip item 2
                 await d.plan.start_mission()
                 await d.until("mission finished", d.plan.is_mission_finished, bool)
