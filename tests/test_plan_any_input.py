@@ -14,6 +14,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -38,8 +39,12 @@ CLASSES = (M.MAVLink_mission_count_message, M.MAVLink_mission_item_int_message,
            M.MAVLink_mission_ack_message, M.MAVLink_mission_clear_all_message,
            M.MAVLink_mission_set_current_message,
            M.MAVLink_mission_write_partial_list_message)
-FUZZ = settings(max_examples=300, deadline=None, database=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+#: as tests/test_any_input.py: QFSITL_FUZZ_EXAMPLES=500 for a deeper search (1500 of each
+#: passed once by hand); the default keeps the fast tier fast
+EXAMPLES = int(os.environ.get("QFSITL_FUZZ_EXAMPLES", "10"))
+SEQUENCES = settings(max_examples=8 * EXAMPLES, deadline=None, database=None,
+                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+FILES = settings(SEQUENCES, max_examples=4 * EXAMPLES)
 
 
 class Clock:
@@ -81,7 +86,7 @@ def _download_all(server: PlanServer) -> None:
         _packs(server.handle(M.MAVLink_mission_ack_message(1, 1, 0, mtype)))
 
 
-@FUZZ
+@SEQUENCES
 @given(steps=st.lists(st.tuples(st.integers(0, 5), message(), st.floats(0.0, 6.0)),
                       min_size=1, max_size=12))
 def test_any_mission_messages_never_raise_and_every_answer_packs(steps) -> None:
@@ -128,7 +133,7 @@ DOC = json.loads(EXAMPLE.read_text())
 PATHS = [p for p in _paths(DOC) if p]
 
 
-@FUZZ
+@FILES
 @example(edits=[(("mission", "items", 2, "params", 2), 3.5e38)])  # crashed the plan's CRC
 @example(edits=[(("mission", "items", 3, "frame"), 300)])
 @given(edits=st.lists(st.tuples(st.sampled_from(PATHS), LEAVES), min_size=1, max_size=3))
