@@ -31,6 +31,7 @@ from sim_vehicle.flightstack.plan_items import (
     MAX_ALTITUDE_M,
     MAX_DISTANCE_M,
     POLYGON_COMMANDS,
+    fence_shapes,
 )
 
 m = mavlink
@@ -111,22 +112,15 @@ class Geofence:
         return self._areas
 
     def _build(self) -> list[Area]:
-        items = self.store.items[FENCE]
         out: list[Area] = []
-        i = 0
-        while i < len(items):
-            it = items[i]
+        for run in fence_shapes(self.store.items[FENCE]):
+            it = run[0]
             if it.command in POLYGON_COMMANDS:
-                n = round(it.param1)
-                run = items[i:i + n]
                 out.append(Area(it.command == m.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
                                 tuple(r.position_nwu_m(self.home)[:2] for r in run)))
-                i += n
-                continue
-            if it.command in CIRCLE_COMMANDS:
+            elif it.command in CIRCLE_COMMANDS:
                 out.append(Area(it.command == m.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
                                 centre=it.position_nwu_m(self.home)[:2], radius_m=it.param1))
-            i += 1
         return out
 
     def violation(self, pos_m: Vec3) -> str | None:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import struct
 import zlib
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -240,17 +240,22 @@ def check_plan(items: Sequence[PlanItem], mission_type: int) -> Refusal | None:
                     f"item {it.seq}: jump target {it.param1:g} not in the plan")
     if mission_type != FENCE:
         return None
+    for run in fence_shapes(items):
+        it = run[0]
+        if it.command not in POLYGON_COMMANDS:
+            continue
+        n = round(it.param1)
+        if len(run) < n or any(r.command != it.command or round(r.param1) != n for r in run):
+            return m.MAV_MISSION_INVALID_PARAM1, (
+                f"item {it.seq}: polygon of {n} vertices incomplete")
+    return None
+
+
+def fence_shapes(items: Sequence[PlanItem]) -> Iterator[Sequence[PlanItem]]:
+    """A fence plan's shapes in order: a polygon as its run of ``param1`` vertex items (fewer
+    where the plan ends first), any other item alone (a circle, or an item to skip)."""
     i = 0
     while i < len(items):
-        it = items[i]
-        if it.command in POLYGON_COMMANDS:
-            n = round(it.param1)
-            run = items[i:i + n]
-            if len(run) < n or any(r.command != it.command or round(r.param1) != n
-                                   for r in run):
-                return m.MAV_MISSION_INVALID_PARAM1, (
-                    f"item {it.seq}: polygon of {n} vertices incomplete")
-            i += n
-        else:
-            i += 1
-    return None
+        n = round(items[i].param1) if items[i].command in POLYGON_COMMANDS else 1
+        yield items[i:i + max(n, 1)]
+        i += max(n, 1)
