@@ -149,12 +149,14 @@ def test_forked_work_runs_in_a_child_and_falls_back_here(tmp_path) -> None:
 
 def test_results_print_the_metrics_before_the_files(tmp_path, monkeypatch, capsys) -> None:
     """The result is on the screen before the plots are drawn."""
-    from qfsitl.compose.closed_loop import simulate
+    from qfsitl.compose.closed_loop import fly
     from qfsitl.mission import load_mission
     from qfsitl.runtime import output
+    from qfsitl.runtime.run_log import RunLog
 
     mission = load_mission(ROOT / "missions" / "steps_short.yaml")
-    result = simulate(mission, progress=False)
+    log = RunLog(tmp_path)  # the flight streams its timeseries as simulate's does
+    fly(mission, log.append, progress=False)
     seen: list[str] = []
     real = output.write_results
 
@@ -163,7 +165,7 @@ def test_results_print_the_metrics_before_the_files(tmp_path, monkeypatch, capsy
         return real(*args, **kwargs)
 
     monkeypatch.setattr(output, "write_results", spy)
-    output.report_run(mission, result.columns, result.metrics, tmp_path)
+    output.report_log(mission, log, tmp_path)
     assert "RMS" in seen[0]  # the metrics' table was printed before any file was written
     names = {p.name for p in tmp_path.iterdir()}
     assert {"timeseries.csv", "metrics.json", "x.png", "y.png", "z.png", "psi.png",

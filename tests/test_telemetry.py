@@ -159,10 +159,15 @@ def test_recording_loses_no_sample(tmp_path: Path) -> None:
     rec_data = read_recording(str(out))
     for topic, samples in rec_data.items():
         assert [s["seq"] for s in samples] == list(range(n)), topic
-    # Payloads validate against the JSON Schema stored in the file itself.
+    # Payloads validate against the JSON Schema stored in the file itself; the Foxglove scene
+    # channels the recorder derives are protobuf (validated in tests/test_foxglove.py).
     with open(out, "rb") as fh:
         for schema, channel, message in make_reader(fh).iter_messages():
-            assert schema is not None and channel.message_encoding == "json"
+            assert schema is not None
+            if f"/{topics.FOXGLOVE_PREFIX}" in channel.topic:
+                assert channel.message_encoding == "protobuf", channel.topic
+                continue
+            assert channel.message_encoding == "json", channel.topic
             jsonschema.validate(json.loads(message.data), json.loads(schema.data))
     state_csv = (csv_dir / "qfsitl_v0_state.csv").read_text().splitlines()
     assert len(state_csv) == n + 1 and "pos_m_x" in state_csv[0]
