@@ -41,8 +41,13 @@ def node_path():
         os.environ["NODE_PATH"] = old
 
 
-@pytest.fixture(scope="module")
-def watched(tmp_path_factory, node_path) -> tuple[Flight, dict]:
+#: what foxglove-sdk 0.30.3 answered, once in two clean-clone runs, to the viewer's subscribe
+#: to a channel it had just advertised (a race inside the SDK, not understood yet: see the
+#: README's Foxglove section); the flight is then flown once more, never more
+SDK_SUBSCRIBE_RACE = "Unknown channel ID"
+
+
+def _watch_once(tmp_path_factory) -> tuple[Flight, dict]:
     tmp = tmp_path_factory.mktemp("foxglove")
     (port,) = free_tcp_ports(1)
     seen = tmp / "viewer.json"
@@ -53,6 +58,14 @@ def watched(tmp_path_factory, node_path) -> tuple[Flight, dict]:
 
     flight = fly(tmp, foxglove_port=port, viewer=viewer)
     return flight, json.loads(seen.read_text())
+
+
+@pytest.fixture(scope="module")
+def watched(tmp_path_factory, node_path) -> tuple[Flight, dict]:
+    flight, seen = _watch_once(tmp_path_factory)
+    if any(SDK_SUBSCRIBE_RACE in s.get("message", "") for s in seen["statuses"]):
+        flight, seen = _watch_once(tmp_path_factory)
+    return flight, seen
 
 
 def relayed_samples(flight: Flight) -> dict[str, int]:
