@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -40,7 +39,9 @@ from qfsitl.compose.campaign_dask import (
     fly_runs,
     worker_count,
 )
+from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mission import load_mission
+from qfsitl.runtime.ports import free_tcp_port
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "missions" / "mass_low_pd.yaml"
@@ -48,7 +49,7 @@ TARGET_S = 20.0  # 1000 runs, issue 17
 TARGET_RATIO = 0.5  # of workers x the single-run rate
 VARY = ("controller.estimates.mass_scale=uniform(0.7, 1.0)",)
 SMOKE_RUNS = 4
-NO_DASHBOARD = ("--no-dashboard", "--dashboard-address", "127.0.0.1:0")
+NO_DASHBOARD = ("--no-dashboard", "--dashboard-address", f"{LOOPBACK}:0")
 
 
 def mission():
@@ -56,26 +57,20 @@ def mission():
     return base_mission(load_mission(MISSION))
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @contextlib.contextmanager
 def loopback_cluster(n_workers: int) -> Iterator[str]:
     """``dask scheduler`` and ``n_workers`` ``dask worker`` processes on 127.0.0.1, stopped by
     their pids at the end."""
-    port = free_port()
-    address = f"tcp://127.0.0.1:{port}"
+    port = free_tcp_port()
+    address = f"tcp://{LOOPBACK}:{port}"
     procs: list[subprocess.Popen] = []
     try:
         procs.append(subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--host",
-                                       "127.0.0.1", "--port", str(port), *NO_DASHBOARD],
+                                       LOOPBACK, "--port", str(port), *NO_DASHBOARD],
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         for i in range(n_workers):
             procs.append(subprocess.Popen(
-                [sys.executable, "-m", "dask", "worker", address, "--host", "127.0.0.1",
+                [sys.executable, "-m", "dask", "worker", address, "--host", LOOPBACK,
                  *NO_DASHBOARD, "--nthreads", "1", "--name", f"bench{i}"],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         yield address

@@ -32,11 +32,11 @@ sys.path.insert(0, str(ROOT))
 from bench.sitl_lockstep import _popen, _wait_text  # noqa: E402
 from qfsitl.apps.run import stop  # noqa: E402
 from qfsitl.mavlink.codec import MavCodec  # noqa: E402
+from qfsitl.mavlink.ports import LOOPBACK, gcs_port  # noqa: E402
 from qfsitl.runtime import ports  # noqa: E402
-from tests.fuzzing import fuzz_plan  # noqa: E402
+from tests.fuzzing import TARGETS, fuzz_plan, target_ports  # noqa: E402
 
 MISSION = ROOT / "missions" / "steps.yaml"
-PORTS = {"offboard": 14580, "gcs": 18570, "companion": 14540}
 MAX_QUEUE_BYTES = 256 * 1024
 CHUNK = 50  # datagrams between looks at the queues
 BATCH = 100_000  # generated, then sent, at a time (progress line each)
@@ -51,7 +51,7 @@ def _wait_flying(n: int, off: subprocess.Popen) -> None:
     ``fuzz`` tells the vehicle to send it) says armed."""
     codec = MavCodec(255)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
-        gcs.bind(("127.0.0.1", 14550 + n))
+        gcs.bind((LOOPBACK, gcs_port(n)))
         gcs.settimeout(0.5)
         limit = time.monotonic() + READY_TIMEOUT_S
         while time.monotonic() < limit and off.poll() is None:
@@ -74,14 +74,14 @@ def _counters(log: Path) -> dict:
 def fuzz(tmp: Path, n_datagrams: int, seed: int) -> dict:
     """Fly, fuzz, stop; the figures."""
     n = ports.free_instance(range(1, 10))
-    addr = {name: ("127.0.0.1", base + n) for name, base in PORTS.items()}
+    addr = {name: (LOOPBACK, port) for name, port in target_ports(n).items()}
     qfsitl = [sys.executable, "-m", "qfsitl"]
     vlog, olog = tmp / "vehicle.log", tmp / "offboard.log"
     veh = _popen([*qfsitl, "vehicle", "--mission", str(MISSION), "--instance", str(n),
-                  "--lockstep", "--no-telemetry", "--gcs-peer-port", str(14550 + n)], vlog)
+                  "--lockstep", "--no-telemetry", "--gcs-peer-port", str(gcs_port(n))], vlog)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 16)  # replies: never read
-    sock.bind(("127.0.0.1", 0))
+    sock.bind((LOOPBACK, 0))
     off = None
     send_s = 0.0
     sent = 0
@@ -90,7 +90,7 @@ def fuzz(tmp: Path, n_datagrams: int, seed: int) -> dict:
         off = _popen([*qfsitl, "offboard", "--mission", str(MISSION), "--instance", str(n),
                       "--out", str(tmp / "out"), "--quiet", "--no-telemetry"], olog)
         _wait_flying(n, off)  # the offboard owns its link before the fuzz starts
-        plan = fuzz_plan(seed, n_datagrams, tuple(PORTS))
+        plan = fuzz_plan(seed, n_datagrams, tuple(TARGETS))
         queues = tuple(p for _, p in addr.values())
         while sent < n_datagrams:
             batch = [(addr[p], d) for p, _, d in

@@ -37,13 +37,19 @@ import time
 from pathlib import Path
 
 from qfsitl.apps.run import stop
+from qfsitl.mavlink.ports import (
+    LOOPBACK,
+    ZENOH_INSTANCE_BASES,
+    offboard_port,
+    vehicle_offboard_port,
+)
 from qfsitl.runtime import placement, ports
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "missions" / "steps.yaml"
 TARGET_RTF = 20.0
 SPIN_S = 300e-6  # the apps' busy-poll before a blocking wait (sim_vehicle/process.py, offboard)
-TCP_BASES = (7450, 7460)  # telemetry: vehicle and offboard zenoh listeners, + N
+TCP_BASES = ZENOH_INSTANCE_BASES  # telemetry: vehicle and offboard zenoh listeners, + N
 INSTANCES = range(1, 10)  # below 10: vehicle N+10 and offboard N share a telemetry port
 READY_TIMEOUT_S = 60.0
 RUN_TIMEOUT_S = 300.0
@@ -119,8 +125,8 @@ def echo(listen_port: int, peer_port: int, reply_hex: str) -> None:
     """The offboard's side of the ping-pong: answer every estimate datagram at once."""
     reply = bytes.fromhex(reply_hex)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", listen_port))
-    peer = ("127.0.0.1", peer_port)
+    sock.bind((LOOPBACK, listen_port))
+    peer = (LOOPBACK, peer_port)
     n_est = 0
     while True:
         if not _wait_readable(sock, 5.0):
@@ -151,13 +157,13 @@ def ping_pong(n_pings: int) -> float:
     """Mean round trip (s) of estimate + truth out, command back, between two processes."""
     est, truth, cmd = frames()
     n = free_instance()
-    vehicle_port, offboard_port = 14580 + n, 14540 + n
+    vehicle_port, companion_port = vehicle_offboard_port(n), offboard_port(n)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", vehicle_port))
-    peer = ("127.0.0.1", offboard_port)
+    sock.bind((LOOPBACK, vehicle_port))
+    peer = (LOOPBACK, companion_port)
     code = ("import sys; sys.path.insert(0, sys.argv[1]); from bench.sitl_lockstep import echo; "
             "echo(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])")
-    proc = subprocess.Popen([sys.executable, "-c", code, str(ROOT), str(offboard_port),
+    proc = subprocess.Popen([sys.executable, "-c", code, str(ROOT), str(companion_port),
                              str(vehicle_port), cmd.hex()], cwd=ROOT, start_new_session=True)
     try:
         limit = time.monotonic() + READY_TIMEOUT_S

@@ -28,6 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from qfsitl.mavlink.ports import ZENOH_INSTANCE_BASES
 from qfsitl.runtime import phases, ports
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,7 +37,7 @@ SMOKE_MISSION = "missions/steps_short.yaml"
 TARGETS_S = {"--help": 0.3, "simulate": 1.5, "run": 3.0}
 LAUNCHER_RSS_TARGET_MB = 80.0
 INSTANCES = range(1, 10)
-TCP_BASES = (7450, 7460)  # telemetry: vehicle and offboard zenoh listeners, + N
+TCP_BASES = ZENOH_INSTANCE_BASES  # telemetry: vehicle and offboard zenoh listeners, + N
 TIMEOUT_S = 300.0
 
 

@@ -42,6 +42,7 @@ sys.path.insert(0, str(ROOT))
 
 from mcap.reader import make_reader  # noqa: E402
 
+from qfsitl.mavlink.ports import ws_url  # noqa: E402
 from qfsitl.mission import load_mission  # noqa: E402
 from qfsitl.runtime import placement, ports  # noqa: E402
 from qfsitl.telemetry import topics  # noqa: E402
@@ -234,7 +235,7 @@ def _watch(stack: contextlib.ExitStack, mode: str, tmp: Path) -> None:
 
     env = dict(os.environ, NODE_PATH=install_node_packages())
     viewer = subprocess.Popen(
-        node_command("foxglove_viewer.cjs", f"ws://127.0.0.1:{port}", str(tmp / "v.json")),
+        node_command("foxglove_viewer.cjs", ws_url(port), str(tmp / "v.json")),
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     stack.callback(_stop, viewer)
     assert viewer.stdout is not None

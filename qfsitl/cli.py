@@ -16,6 +16,7 @@ import sys
 import threading
 from typing import NoReturn
 
+from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.runtime import phases
 from qfsitl.runtime.exit_codes import EXIT_INTERRUPTED
 
@@ -30,8 +31,8 @@ COMMANDS = {
     "run": ("qfsitl.apps.run", "start vehicle and offboard together, fly a mission"),
     "record": ("qfsitl.apps.telemetry_tools", "record telemetry to MCAP (and CSV)"),
     "monitor": ("qfsitl.apps.telemetry_tools", "live terminal view of telemetry"),
-    "router": ("qfsitl.apps.telemetry_tools", "run a zenoh router on 127.0.0.1"),
-    "foxglove": ("qfsitl.apps.telemetry_tools", "live Foxglove WebSocket server on 127.0.0.1"),
+    "router": ("qfsitl.apps.telemetry_tools", f"run a zenoh router on {LOOPBACK}"),
+    "foxglove": ("qfsitl.apps.telemetry_tools", f"live Foxglove WebSocket server on {LOOPBACK}"),
     "plot": ("qfsitl.apps.analysis_tools", "PNG plots (Figs. 2-5 style) from an MCAP recording"),
     "report": ("qfsitl.apps.analysis_tools", "the metrics table of an MCAP recording or of a "
                                             "run's output directory"),

@@ -54,13 +54,19 @@ from qfsitl.mavlink import signing
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mavlink.gcs_messages import GcsMessageBuilder, VehicleSnapshot, statustext
 from qfsitl.mavlink.impairment import ImpairmentConfig
+from qfsitl.mavlink.ports import (
+    GCS_PORT,
+    LOOPBACK,
+    OFFBOARD_PORT_BASE,
+    VEHICLE_GCS_PORT_BASE,
+    VEHICLE_OFFBOARD_PORT_BASE,
+)
 from qfsitl.mavlink.state_link import StateSample
 from sim_vehicle.flightstack.commander import FlightEvent
 from sim_vehicle.flightstack.stack import OnboardFlightStack
-from sim_vehicle.links import gcs, offboard
+from sim_vehicle.links import offboard
 from sim_vehicle.links.gcs import GcsLink
 from sim_vehicle.links.offboard import OffboardLink
-from sim_vehicle.links.udp import LOOPBACK
 from sim_vehicle.vehicle import Vehicle
 
 SPIN_S = 300e-6  # busy-poll this long for the lockstep answer before sleeping
@@ -76,10 +82,10 @@ class VehicleOptions:
     ground station's peer port as it is, the same for every instance)."""
 
     instance: int = 0
-    offboard_listen_port: int = offboard.LISTEN_PORT
-    offboard_peer_port: int = offboard.PEER_PORT
-    gcs_listen_port: int = gcs.LISTEN_PORT
-    gcs_peer_port: int = gcs.PEER_PORT
+    offboard_listen_port: int = VEHICLE_OFFBOARD_PORT_BASE
+    offboard_peer_port: int = OFFBOARD_PORT_BASE
+    gcs_listen_port: int = VEHICLE_GCS_PORT_BASE
+    gcs_peer_port: int = GCS_PORT
     home: Home = DEFAULT_HOME
     lockstep: bool = False
     lockstep_timeout_s: float = 0.5  # wall time without an answer before running on

@@ -14,7 +14,18 @@ from collections.abc import Iterator
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
+from qfsitl.mavlink import ports
 from qfsitl.mavlink.codec import MavCodec
+
+#: the ports the process-level fuzz sends to, by name, each a function of the instance: the
+#: vehicle's offboard and ground-station links, the offboard's own
+TARGETS = {"offboard": ports.vehicle_offboard_port, "gcs": ports.vehicle_gcs_port,
+           "companion": ports.offboard_port}
+
+
+def target_ports(instance: int) -> dict[str, int]:
+    """The fuzzed UDP ports of SITL ``instance``, by name (see ``TARGETS``)."""
+    return {name: port(instance) for name, port in TARGETS.items()}
 
 
 def mutate(datagram: bytes, rng: random.Random) -> bytes:

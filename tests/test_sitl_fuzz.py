@@ -45,12 +45,13 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import COUNTER_NAMES, MavCodec
+from qfsitl.mavlink.ports import LOOPBACK, gcs_port, vehicle_offboard_port
 from qfsitl.mavlink.state_link import IGNORE_ATTITUDE, IGNORE_THRUST
 from qfsitl.runtime.ports import udp_queues
 from sim_vehicle.links.mavlink_link import ACTUATOR_RANGE
 from sim_vehicle.links.offboard import STRANGER
 from tests.conftest import flown
-from tests.fuzzing import FUZZ_SYSID, fuzz_plan
+from tests.fuzzing import FUZZ_SYSID, TARGETS, fuzz_plan, target_ports
 from tests.gcs import OFFBOARD_MODE, offboard, vehicle_counters
 from tests.sitl import PATIENT, assert_same_metrics, free_instance, stop, vehicle
 
@@ -63,8 +64,6 @@ N_DATAGRAMS = 100_000
 FUZZ_TIME_LIMIT_S = 300.0  # the sending is bounded in time too (it takes ~10-30 s)
 CHUNK = 20  # datagrams between looks at the receive queues
 MAX_RX_QUEUE_BYTES = 256 * 1024  # of the vehicle's 2 MB and the offboard's 1 MB buffers
-#: the ports fuzzed: the vehicle's offboard and ground-station links, the offboard's own
-PORTS = {"offboard": 14580, "gcs": 18570, "companion": 14540}
 ERROR_COUNTERS = ("bad_crc", "malformed", "unknown", "truncated", "empty")
 REPORT = re.compile(r"Refused [^()]+ \(\d+ so far\)")  # the vehicle's refusal STATUSTEXT
 
@@ -134,7 +133,7 @@ class Listener:
 def _udp_socket(port: int = 0) -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-    s.bind(("127.0.0.1", port))
+    s.bind((LOOPBACK, port))
     return s
 
 
@@ -142,7 +141,7 @@ def _command(sock: socket.socket, port: int, codec: MavCodec, command: int, *p: 
              ) -> bytes:
     params = [*p, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
     data = codec.pack(M.MAVLink_command_long_message(1, 1, command, 0, *params))
-    sock.sendto(data, ("127.0.0.1", port))
+    sock.sendto(data, (LOOPBACK, port))
     return data
 
 
@@ -154,11 +153,11 @@ def _flying(m) -> bool:
 
 
 def test_fuzz_every_port_during_a_lockstep_flight(tmp_path: Path):
-    plan = list(fuzz_plan(SEED, N_DATAGRAMS, tuple(PORTS)))
+    plan = list(fuzz_plan(SEED, N_DATAGRAMS, tuple(TARGETS)))
     n = free_instance()
-    ports = {name: base + n for name, base in PORTS.items()}
+    ports = target_ports(n)
     predicted = {"offboard": MavCodec(255), "gcs": MavCodec(255)}
-    sock_a = _udp_socket(14550 + n)  # the ground station's port: A hears the GCS link
+    sock_a = _udp_socket(gcs_port(n))  # the ground station's port: A hears the GCS link
     sock_b = _udp_socket()
     a = Listener(sock_a)
     gcs_codec = MavCodec(255, 190)
@@ -186,7 +185,7 @@ def test_fuzz_every_port_during_a_lockstep_flight(tmp_path: Path):
                             assert time.monotonic() < limit, f"fuzz not sent in time ({i})"
                             time.sleep(0.0005)
                         assert veh.poll() is None, "the vehicle died"
-                    (sock_a if sender == "A" else sock_b).sendto(data, ("127.0.0.1", ports[port]))
+                    (sock_a if sender == "A" else sock_b).sendto(data, (LOOPBACK, ports[port]))
                     in_flight += offb.poll() is None
                 limit = time.monotonic() + 120.0
                 while offb.poll() is None and time.monotonic() < limit:
@@ -197,7 +196,7 @@ def test_fuzz_every_port_during_a_lockstep_flight(tmp_path: Path):
             before = a.counts.get("ATTITUDE", 0)
             junk = [d for p, s, d in plan if s == "B"][:50]
             for data in junk:
-                sock_b.sendto(data, ("127.0.0.1", ports["gcs"]))
+                sock_b.sendto(data, (LOOPBACK, ports["gcs"]))
             a.pump(1.0)
             assert a.counts.get("ATTITUDE", 0) - before >= 5  # 20 Hz stream still to A
             sock_b.setblocking(False)
@@ -288,7 +287,7 @@ def test_nan_commands_are_refused_reported_and_the_flight_goes_on(tmp_path: Path
                 for bad in (math.nan, math.inf, 1.5):
                     msg = M.MAVLink_hil_actuator_controls_message(
                         t_us, [0.5, bad, 0.5, 0.5] + [0.0] * 12, M.MAV_MODE_FLAG_SAFETY_ARMED, 0)
-                    stranger.sendto(codec.pack(msg), ("127.0.0.1", 14580 + n))
+                    stranger.sendto(codec.pack(msg), (LOOPBACK, vehicle_offboard_port(n)))
                 gcs.mav.set_attitude_target_send(pos.time_boot_ms, 1, 1, 0, [math.nan] * 4,
                                                  0.0, 0.0, 0.0, 0.5)
                 text = f"Refused {STRANGER} (1 so far)"  # a stranger: refused unread

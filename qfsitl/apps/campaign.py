@@ -14,6 +14,7 @@ from qfsitl.campaign.store import RUNS_FILE, TRAJECTORIES_FILE, CampaignDirError
 from qfsitl.campaign.summary import summary_text
 from qfsitl.compose.campaign import CampaignError, base_mission, campaign_spec, check_plans
 from qfsitl.compose.campaign_dask import dask_client, fly_runs, worker_count
+from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime.exit_codes import (
     EXIT_BAD_INPUT,
@@ -62,7 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                                                "out/campaign-<mission>); resumes if it holds "
                                                "this campaign")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
-                   help="an existing Dask scheduler (default: a local cluster on 127.0.0.1)")
+                   help=f"an existing Dask scheduler (default: a local cluster on {LOOPBACK})")
     p.add_argument("--workers", type=_positive, default=None,
                    help="worker processes of the local cluster (default: one per CPU)")
     p.add_argument("--batch-size", type=_positive, default=None,
@@ -104,7 +105,7 @@ def run_campaign(args: argparse.Namespace) -> int:
     try:
         if pending:
             with _sigterm_as_interrupt(), dask_client(args.scheduler, args.workers) as client:
-                where = args.scheduler or "a local cluster on 127.0.0.1"
+                where = args.scheduler or f"a local cluster on {LOOPBACK}"
                 print(f"on {where} with {worker_count(client)} workers", flush=True)
                 fly_runs(client, base, pending, store, size=args.batch_size,
                          total=spec.total_runs, done=len(done), progress=not args.quiet)

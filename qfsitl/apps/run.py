@@ -22,6 +22,14 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from qfsitl.mavlink.ports import (
+    FOXGLOVE_PORT,
+    LOOPBACK,
+    ardupilot_mavlink_port,
+    gcs_port,
+    vehicle_gcs_port,
+    ws_url,
+)
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime import flightstacks, placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_VEHICLE_LOST
@@ -64,9 +72,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record", default=None, metavar="FILE.mcap",
                    help="also record the flight's telemetry (qfsitl record, started first and "
                         "stopped last, in the same network namespace with --stack)")
-    p.add_argument("--foxglove", nargs="?", type=int, const=8765, default=None, metavar="PORT",
-                   help="also serve the flight live to Foxglove on ws://127.0.0.1:PORT "
-                        "(qfsitl foxglove, default port 8765; its output in <out>/foxglove.log)")
+    p.add_argument("--foxglove", nargs="?", type=int, const=FOXGLOVE_PORT, default=None,
+                   metavar="PORT",
+                   help=f"also serve the flight live to Foxglove on ws://{LOOPBACK}:PORT "
+                        f"(qfsitl foxglove, default port {FOXGLOVE_PORT}; its output in "
+                        "<out>/foxglove.log)")
     p.add_argument("--stack-speed", type=float, default=1.0, metavar="F",
                    help="--stack: the stack's speed-up (ArduPilot --speedup, "
                         "PX4_SIM_SPEED_FACTOR; default 1)")
@@ -189,13 +199,13 @@ def _start_stack(args: argparse.Namespace, out_dir: Path) -> subprocess.Popen:
     if args.stack == "px4":
         cmd = flightstacks.px4_command(workdir, args.instance, flightstacks.px4_params(),
                                        speed=args.stack_speed, px4=args.px4_dir)
-        where = (f"UDP 127.0.0.1:14550 (PX4 sends its GCS link there from 18570+"
-                 f"{args.instance})")
+        where = (f"UDP {LOOPBACK}:{gcs_port()} (PX4 sends its GCS link there from "
+                 f"{vehicle_gcs_port(args.instance)})")
     else:
         cmd = flightstacks.ardupilot_command(
             workdir, args.instance, flightstacks.ardupilot_defaults(args.ardupilot_bin),
             speedup=args.stack_speed, ardupilot=args.ardupilot_bin)
-        where = f"TCP 127.0.0.1:{5762 + 10 * args.instance} (SERIAL1)"
+        where = f"TCP {LOOPBACK}:{ardupilot_mavlink_port(args.instance, serial=1)} (SERIAL1)"
     proc = cmd.start()
     print(f"{args.stack} started (pid {proc.pid}, log {cmd.log}); a ground station connects "
           f"inside this network namespace on {where}, e.g. nsenter --net=/proc/{proc.pid}"
@@ -239,7 +249,7 @@ def run_both(args: argparse.Namespace) -> int:
             print(f"error: the Foxglove server did not start (see {_foxglove_log(args)})")
             return EXIT_BAD_INPUT
         if foxglove is not None:
-            print(f"foxglove: ws://127.0.0.1:{args.foxglove} (layout docs/foxglove-layout.json)")
+            print(f"foxglove: {ws_url(args.foxglove)} (layout docs/foxglove-layout.json)")
         return _run_vehicle_and_offboard(args)
     finally:
         if foxglove is not None:

@@ -12,6 +12,7 @@ from typing import Any
 
 import yaml
 
+from qfsitl.mavlink.ports import LOOPBACK, ZENOH_SCHEME
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT
 from qfsitl.telemetry import foxglove_server, monitor, recorder, router
 from sim_vehicle.params import load_params
@@ -41,14 +42,15 @@ def register(subparsers: Any) -> None:
 
     p = subparsers.add_parser(
         "router",
-        description="Run a zenoh router (mode router) on tcp/127.0.0.1:PORT until Ctrl-C.",
+        description=f"Run a zenoh router (mode router) on {ZENOH_SCHEME}/{LOOPBACK}:PORT until "
+        "Ctrl-C.",
     )
     router.add_router_args(p)
     p.set_defaults(func=router.cmd_router)
 
     p = subparsers.add_parser(
         "foxglove",
-        description="Relay every vehicle heard on qfsitl/** to Foxglove (ws://127.0.0.1:PORT): "
+        description=f"Relay every vehicle heard on qfsitl/** to Foxglove (ws://{LOOPBACK}:PORT): "
         "each topic with its schema, and the 3D scene (transforms, vehicle, paths, events).",
     )
     add_geometry_arg(p)

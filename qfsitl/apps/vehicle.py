@@ -13,6 +13,16 @@ import threading
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink import SYSID_RANGE, sysid_for_instance
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
+from qfsitl.mavlink.ports import (
+    ARDUPILOT_INSTANCE_STEP,
+    ARDUPILOT_JSON_PORT_BASE,
+    GCS_PORT,
+    LOOPBACK,
+    OFFBOARD_PORT_BASE,
+    PX4_SIM_PORT_BASE,
+    VEHICLE_GCS_PORT_BASE,
+    VEHICLE_OFFBOARD_PORT_BASE,
+)
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime import phases, placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK
@@ -28,7 +38,6 @@ from sim_vehicle.bridge import ardupilot_json, px4_hil
 from sim_vehicle.bridge.environment import Environment
 from sim_vehicle.flightstack.commander import CommanderConfig
 from sim_vehicle.flightstack.qgc_plan import load_plan
-from sim_vehicle.links import gcs, offboard
 from sim_vehicle.params import load_params
 from sim_vehicle.process import VehicleOptions, install_signal_handlers
 from sim_vehicle.sensors import NO_NOISE
@@ -65,13 +74,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="real-time factor when not in lockstep (default 1)")
     p.add_argument("--rate", type=float, default=None, help="control rate, Hz (default 250)")
     p.add_argument("--physics-rate", type=float, default=None, help="physics rate, Hz")
-    p.add_argument("--offboard-port", type=int, default=offboard.LISTEN_PORT,
+    p.add_argument("--offboard-port", type=int, default=VEHICLE_OFFBOARD_PORT_BASE,
                    help="offboard link: listen port (default %(default)s)")
-    p.add_argument("--offboard-peer-port", type=int, default=offboard.PEER_PORT,
+    p.add_argument("--offboard-peer-port", type=int, default=OFFBOARD_PORT_BASE,
                    help="offboard link: send-to port (default %(default)s)")
-    p.add_argument("--gcs-port", type=int, default=gcs.LISTEN_PORT,
+    p.add_argument("--gcs-port", type=int, default=VEHICLE_GCS_PORT_BASE,
                    help="ground-station link: listen port (default %(default)s)")
-    p.add_argument("--gcs-peer-port", type=int, default=gcs.PEER_PORT,
+    p.add_argument("--gcs-peer-port", type=int, default=GCS_PORT,
                    help="ground-station link: send-to port without --gcs, the same for every "
                         "instance (default %(default)s)")
     add_gcs_arg(p)
@@ -95,8 +104,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="run on CPU N only (lockstep: give vehicle and offboard a core each)")
     p.add_argument("--bridge", choices=BRIDGES, default=None,
                    help="be the physics of a real flight stack instead of a MAVLink vehicle: "
-                        "px4 (simulator_mavlink, TCP server on 4560+N) or ardupilot (SIM_JSON, "
-                        "UDP 9002+10N); the stack is the clock and the flight stack")
+                        f"px4 (simulator_mavlink, TCP server on {PX4_SIM_PORT_BASE}+N) or "
+                        f"ardupilot (SIM_JSON, UDP {ARDUPILOT_JSON_PORT_BASE}+"
+                        f"{ARDUPILOT_INSTANCE_STEP}N); the stack is the clock and the flight "
+                        "stack")
     p.add_argument("--lockstep-speed", type=float, default=None, metavar="F",
                    help="--bridge px4: hold the lockstep to F x real time (default: as fast "
                         "as PX4 answers); a companion that flies PX4 wants a pace")
@@ -164,14 +175,14 @@ def run_bridge(args: argparse.Namespace, opts: VehicleOptions, setup: VehicleSet
             cfg = px4_hil.Px4HilConfig(instance=opts.instance, home=opts.home)
             env = Environment(opts.home, seed=setup.seed, gravity_m_s2=setup.params.gravity_m_s2)
             print(f"qfsitl vehicle {opts.instance}: PX4 bridge, simulator_mavlink on tcp "
-                  f"127.0.0.1:{cfg.port} (PX4 connects)", flush=True)
+                  f"{LOOPBACK}:{cfg.port} (PX4 connects)", flush=True)
             counters = px4_hil.serve(vehicle, config=cfg, environment=env, stop=stop,
                                      telemetry=telemetry, speed=opts.speed,
                                      lockstep_speed=args.lockstep_speed)
         else:
             acfg = ardupilot_json.ArduPilotJsonConfig(instance=opts.instance)
             print(f"qfsitl vehicle {opts.instance}: ArduPilot bridge, JSON physics on udp "
-                  f"127.0.0.1:{acfg.port}", flush=True)
+                  f"{LOOPBACK}:{acfg.port}", flush=True)
             counters = ardupilot_json.serve(vehicle, config=acfg, stop=stop,
                                             telemetry=telemetry)
     except OSError as exc:
@@ -217,8 +228,8 @@ def run_vehicle(args: argparse.Namespace) -> int:
         print("qfsitl vehicle: interrupted while starting", file=sys.stderr)
         return EXIT_INTERRUPTED
     print(f"qfsitl vehicle {opts.instance} (system {proc.sysid}): offboard link udp "
-          f"127.0.0.1:{opts.port(opts.offboard_listen_port)} -> "
-          f"{opts.port(opts.offboard_peer_port)}, ground station udp 127.0.0.1:"
+          f"{LOOPBACK}:{opts.port(opts.offboard_listen_port)} -> "
+          f"{opts.port(opts.offboard_peer_port)}, ground station udp {LOOPBACK}:"
           f"{opts.port(opts.gcs_listen_port)} -> "
           f"{', '.join(str(port) for _, port in opts.ground_stations())}, "
           f"{'lockstep' if opts.lockstep else 'real time'}", flush=True)

@@ -20,10 +20,10 @@ from dask.distributed import Client, LocalCluster, as_completed
 from qfsitl.campaign.plan import RunPlan, batches
 from qfsitl.campaign.store import CampaignStore
 from qfsitl.compose.campaign import run_batch
+from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mission import Mission
 from qfsitl.runtime.progress import Progress
 
-LOOPBACK = "127.0.0.1"
 BATCH_SIM_S = 2000.0  # simulated seconds per task: ~2-4 s of a worker at 500-1000x real time
 BATCHES_PER_WORKER = 4  # at least this many batches per worker, for balance at the end
 CONNECT_TIMEOUT_S = 30

@@ -47,6 +47,8 @@ ARDUPILOT_JSON_PORT_BASE = 9002
 """ArduPilot SIM_JSON: SITL sends servo packets to UDP 9002 + 10·N (``SIM_OUT_PORT``)."""
 ARDUPILOT_MAVLINK_TCP_BASE = 5760
 """ArduCopter SITL serves MAVLink (SERIAL0) on TCP 5760 + 10·N."""
+ARDUPILOT_SERIAL_OFFSETS = (0, 2, 3)
+"""SERIAL0, SERIAL1, SERIAL2 of ArduPilot SITL: TCP 5760, 5762, 5763 (+ 10·N)."""
 ARDUPILOT_INSTANCE_STEP = 10
 """ArduPilot SITL steps its ports by ten per instance."""
 
@@ -55,8 +57,12 @@ ZENOH_ROUTER_PORT = 7447
 ZENOH_VEHICLE_PORT_BASE = 7450
 ZENOH_OFFBOARD_PORT_BASE = 7460
 ZENOH_TOOL_PORT_BASE = 7440
+ZENOH_INSTANCE_BASES = (ZENOH_VEHICLE_PORT_BASE, ZENOH_OFFBOARD_PORT_BASE)
+"""The TCP bases one instance's telemetry occupies (vehicle and offboard listeners, + N)."""
 ZENOH_TOOL_PORTS = 4
 """Tools listen on the first free of 7440..7443."""
+ZENOH_SCHEME = "tcp"
+"""Every zenoh endpoint is ``tcp/127.0.0.1:PORT``."""
 
 # Foxglove ----------------------------------------------------------------------------
 FOXGLOVE_PORT = 8765
@@ -93,6 +99,44 @@ def ardupilot_json_port(instance: int = 0) -> int:
     return ARDUPILOT_JSON_PORT_BASE + ARDUPILOT_INSTANCE_STEP * instance
 
 
-def ardupilot_mavlink_port(instance: int = 0) -> int:
-    """TCP port ArduCopter SITL of ``instance`` serves MAVLink on (5760 + 10·N)."""
-    return ARDUPILOT_MAVLINK_TCP_BASE + ARDUPILOT_INSTANCE_STEP * instance
+def ardupilot_mavlink_port(instance: int = 0, serial: int = 0) -> int:
+    """TCP port ArduCopter SITL of ``instance`` serves MAVLink on: SERIAL0 5760 + 10·N,
+    SERIAL1 5762 + 10·N, SERIAL2 5763 + 10·N (``serial`` 0, 1, 2)."""
+    return (ARDUPILOT_MAVLINK_TCP_BASE + ARDUPILOT_SERIAL_OFFSETS[serial]
+            + ARDUPILOT_INSTANCE_STEP * instance)
+
+
+def zenoh_vehicle_port(instance: int = 0) -> int:
+    """TCP port the vehicle of ``instance`` listens on for zenoh (7450 + N)."""
+    return ZENOH_VEHICLE_PORT_BASE + instance
+
+
+def zenoh_offboard_port(instance: int = 0) -> int:
+    """TCP port the offboard of ``instance`` listens on for zenoh (7460 + N)."""
+    return ZENOH_OFFBOARD_PORT_BASE + instance
+
+
+def zenoh_tool_ports() -> list[int]:
+    """The TCP ports zenoh tools (record, monitor, foxglove) listen on: 7440..7443."""
+    return [ZENOH_TOOL_PORT_BASE + i for i in range(ZENOH_TOOL_PORTS)]
+
+
+def zenoh_endpoint(port: int) -> str:
+    """The zenoh endpoint ``tcp/127.0.0.1:PORT`` of a loopback port."""
+    return f"{ZENOH_SCHEME}/{LOOPBACK}:{port}"
+
+
+def udp_url(port: int, listen: bool = True) -> str:
+    """pymavlink's URL of a loopback UDP port: ``udpin:127.0.0.1:PORT`` (``listen``) or
+    ``udpout:127.0.0.1:PORT``."""
+    return f"{'udpin' if listen else 'udpout'}:{LOOPBACK}:{port}"
+
+
+def tcp_url(port: int) -> str:
+    """pymavlink's URL of a loopback TCP port: ``tcp:127.0.0.1:PORT``."""
+    return f"tcp:{LOOPBACK}:{port}"
+
+
+def ws_url(port: int) -> str:
+    """The WebSocket URL of a loopback port: ``ws://127.0.0.1:PORT`` (Foxglove)."""
+    return f"ws://{LOOPBACK}:{port}"

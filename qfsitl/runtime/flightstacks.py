@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from qfsitl.mavlink.frames import DEFAULT_HOME
+from qfsitl.mavlink.ports import LOOPBACK
 from sim_vehicle.bridge.paramfiles import ARDUPILOT_PARM_FILE, PX4_PARAMS_FILE, read_param_file
 
 DEFAULT_ROOT = Path("/opt/flightstacks")
@@ -145,7 +146,7 @@ def ardupilot_command(workdir: Path, instance: int, defaults: list[Path], *, spe
                       ardupilot: str | None = None, home: str = ARDUPILOT_HOME) -> StackCommand:
     """ArduCopter SITL on the JSON physics backend, parameters from ``defaults`` (in order,
     later files win), fresh EEPROM in ``workdir``, ``home`` "LAT,LON,ALT,HEADING"."""
-    argv = [str(ardupilot_bin(ardupilot)), "-w", "--model", "JSON:127.0.0.1",
+    argv = [str(ardupilot_bin(ardupilot)), "-w", "--model", f"JSON:{LOOPBACK}",
             "--speedup", f"{speedup:g}", "--instance", str(instance), "--home", home,
             "--defaults", ",".join(str(p.resolve()) for p in defaults)]
     return StackCommand(argv, {}, workdir, workdir / "arducopter.log")

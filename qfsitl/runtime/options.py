@@ -7,12 +7,10 @@ from dataclasses import fields
 
 from qfsitl.analysis.log_formats import LOG_FORMATS
 from qfsitl.mavlink.impairment import PROBABILITIES, ImpairmentConfig, ImpairmentError
+from qfsitl.mavlink.ports import GCS_PORT, LOOPBACK, OFFBOARD_PORT_BASE, VEHICLE_OFFBOARD_PORT_BASE
 from qfsitl.mavlink.signing import load_key
 from qfsitl.runtime.telemetry import add_telemetry_args
 
-#: The offboard's ports (PX4 SITL's API link): it listens on 14540+N, the vehicle on 14580+N.
-OFFBOARD_LISTEN_PORT = 14540
-VEHICLE_PORT = 14580
 #: What an offboard can fly: the simulated vehicle's own stack, or a real flight stack.
 STACKS = ("qfsitl", "px4", "ardupilot")
 #: Control rate of the companion against a real stack: its estimate stream's rate [Hz].
@@ -30,10 +28,10 @@ def add_offboard_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sysid", type=int, default=None, metavar="N",
                    help="the vehicle's MAVLink system id (run: given to the vehicle too; "
                         "default: the vehicle's own, instance + 1, as the offboard hears it)")
-    p.add_argument("--port", type=int, default=OFFBOARD_LISTEN_PORT,
-                   help="listen port (default %(default)s)")
-    p.add_argument("--vehicle-port", type=int, default=VEHICLE_PORT,
-                   help="the vehicle's port (default %(default)s)")
+    p.add_argument("--port", type=int, default=OFFBOARD_PORT_BASE,
+                   help="listen port, + instance (default %(default)s)")
+    p.add_argument("--vehicle-port", type=int, default=VEHICLE_OFFBOARD_PORT_BASE,
+                   help="the vehicle's port, + instance (default %(default)s)")
     p.add_argument("--check", action="store_true",
                    help="exit 1 when the mission's tolerances fail")
     p.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
@@ -54,7 +52,7 @@ def add_offboard_args(p: argparse.ArgumentParser) -> None:
 
 
 GCS_SCHEME = "udp"
-GCS_HOST = "127.0.0.1"  # loopback only: a ground station elsewhere is not reached from here
+GCS_HOST = LOOPBACK  # loopback only: a ground station elsewhere is not reached from here
 
 
 def gcs_address(text: str) -> tuple[str, int]:
@@ -77,7 +75,7 @@ def add_gcs_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gcs", action="append", type=gcs_address, default=[],
                    metavar=f"{GCS_SCHEME}:{GCS_HOST}:PORT",
                    help="a ground station the vehicle streams to, repeatable (default "
-                        f"{GCS_SCHEME}:{GCS_HOST}:14550 for every instance); ground stations "
+                        f"{GCS_SCHEME}:{GCS_HOST}:{GCS_PORT} for every instance); ground stations "
                         "that send HEARTBEATs get the stream too while they do")
 
 

@@ -4,6 +4,8 @@ A SITL instance N uses UDP 14540+N, 14580+N (offboard link) and 18570+N (ground 
 its ground-station stream goes to 14550 whatever N, and the tests give each instance its
 own, 14550+N, so that is checked too. Instances ten apart overlap (14550 + N is
 14540 + (N + 10)), so an instance is free only if its neighbours' ports are free too.
+The ports and their bases are :mod:`qfsitl.mavlink.ports`'s; this module only asks the
+kernel about them.
 """
 
 from __future__ import annotations
@@ -11,8 +13,12 @@ from __future__ import annotations
 import socket
 from collections.abc import Iterable
 
-LOOPBACK = "127.0.0.1"
-SITL_UDP_BASES = (14540, 14580, 18570, 14550)
+from qfsitl.mavlink.ports import GCS_PORT, LOOPBACK, OFFBOARD_PORT_BASE, SITL_UDP_BASES
+
+OVERLAP = GCS_PORT - OFFBOARD_PORT_BASE
+"""Instances this far apart share a UDP port (the GCS port of N is the offboard's of N + 10)."""
+_LOOPBACK_HEX = socket.inet_aton(LOOPBACK)[::-1].hex().upper()
+"""The loopback address as ``/proc/net/udp`` writes it (little-endian hex, ``0100007F``)."""
 
 
 def port_free(port: int, kind: int = socket.SOCK_DGRAM) -> bool:
@@ -44,7 +50,8 @@ def free_tcp_port() -> int:
 
 def instance_free(n: int, tcp_bases: Iterable[int] = ()) -> bool:
     """True when SITL instance ``n`` (and ``n`` ± 10) can start without a port clash."""
-    udp_ok = all(port_free(b + m) for b in SITL_UDP_BASES for m in (n - 10, n, n + 10) if m >= 0)
+    near = (n - OVERLAP, n, n + OVERLAP)
+    udp_ok = all(port_free(b + m) for b in SITL_UDP_BASES for m in near if m >= 0)
     return udp_ok and all(port_free(b + n, socket.SOCK_STREAM) for b in tcp_bases)
 
 
@@ -72,6 +79,6 @@ def udp_queues(ports: Iterable[int]) -> dict[int, tuple[int, int]]:
             f = line.split()
             addr, port_hex = f[1].split(":")
             port = int(port_hex, 16)
-            if addr == "0100007F" and port in wanted:
+            if addr == _LOOPBACK_HEX and port in wanted:
                 out[port] = (int(f[4].split(":")[1], 16), int(f[-1]))
     return out

@@ -30,11 +30,11 @@ import foxglove
 import zenoh
 from foxglove import channels as fox_channels
 
+from qfsitl.mavlink.ports import FOXGLOVE_PORT, LOOPBACK, ws_url
 from qfsitl.telemetry import lifecycle, session, topics
 from qfsitl.telemetry.codec import decode_samples, encode
 from qfsitl.telemetry.foxglove_scene import KINDS, Scenes, topic_of
 
-DEFAULT_PORT = 8765
 QUEUE_PAYLOADS = 20000  # zenoh payloads held for the relay thread at most
 BACKLOG_MESSAGES = 200_000  # messages held per viewer by the SDK at most (a lockstep burst)
 SCENE_WALL_PERIOD_S = 0.1  # live scenes at most 10 a second per vehicle
@@ -55,11 +55,11 @@ class FoxgloveRelay:
     :param arm_length_m: the vehicles' arm length, to draw them.
     """
 
-    def __init__(self, zsession: zenoh.Session, port: int = DEFAULT_PORT, *,
+    def __init__(self, zsession: zenoh.Session, port: int = FOXGLOVE_PORT, *,
                  arm_length_m: float, name: str = "qfsitl") -> None:
         self._context = foxglove.Context()
         self._server = foxglove.start_server(
-            name=name, host=session.LOOPBACK, port=port, context=self._context,
+            name=name, host=LOOPBACK, port=port, context=self._context,
             message_backlog_size=BACKLOG_MESSAGES)
         self.port = self._server.port
         self._scenes = Scenes(arm_length_m, SCENE_WALL_PERIOD_S)
@@ -164,8 +164,8 @@ class FoxgloveRelay:
 
 def add_foxglove_args(parser: argparse.ArgumentParser) -> None:
     """Options of ``qfsitl foxglove``."""
-    parser.add_argument("--port", type=int, default=DEFAULT_PORT,
-                        help="WebSocket port on 127.0.0.1 (default %(default)s)")
+    parser.add_argument("--port", type=int, default=FOXGLOVE_PORT,
+                        help=f"WebSocket port on {LOOPBACK} (default %(default)s)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S seconds of wall time (default: until Ctrl-C)")
     session.add_zenoh_args(parser)
@@ -179,12 +179,12 @@ def serve(args: argparse.Namespace, arm_length_m: float) -> int:
             try:
                 relay = FoxgloveRelay(zsession, args.port, arm_length_m=arm_length_m)
             except RuntimeError as exc:
-                print(f"error: cannot start the Foxglove server on {session.LOOPBACK}:"
+                print(f"error: cannot start the Foxglove server on {LOOPBACK}:"
                       f"{args.port}: {exc}", file=sys.stderr)
                 return 2
             try:
-                print(f"qfsitl foxglove: foxglove server on ws://{session.LOOPBACK}:"
-                      f"{relay.port} relaying {topics.subscription()} (Ctrl-C to stop)",
+                print(f"qfsitl foxglove: foxglove server on {ws_url(relay.port)}"
+                      f" relaying {topics.subscription()} (Ctrl-C to stop)",
                       file=sys.stderr, flush=True)
                 lifecycle.wait(stop, args.duration)
             finally:

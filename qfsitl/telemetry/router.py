@@ -13,10 +13,11 @@ import threading
 
 import zenoh
 
+from qfsitl.mavlink.ports import LOOPBACK, ZENOH_ROUTER_PORT
 from qfsitl.telemetry import lifecycle, session
 
 
-def open_router(port: int = session.ROUTER_PORT, config_file: str | None = None) -> zenoh.Session:
+def open_router(port: int = ZENOH_ROUTER_PORT, config_file: str | None = None) -> zenoh.Session:
     """Open a router session listening on tcp/127.0.0.1:``port`` (or from ``config_file``)."""
     if config_file is not None:
         config = session.load_config(config_file)
@@ -26,7 +27,7 @@ def open_router(port: int = session.ROUTER_PORT, config_file: str | None = None)
 
 
 def run_router(
-    port: int = session.ROUTER_PORT,
+    port: int = ZENOH_ROUTER_PORT,
     config_file: str | None = None,
     stop: threading.Event | None = None,
 ) -> int:
@@ -53,8 +54,8 @@ def add_router_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--port",
         type=int,
-        default=session.ROUTER_PORT,
-        help=f"TCP port on 127.0.0.1 (default {session.ROUTER_PORT})",
+        default=ZENOH_ROUTER_PORT,
+        help=f"TCP port on {LOOPBACK} (default {ZENOH_ROUTER_PORT})",
     )
     parser.add_argument(
         "--zenoh-config",

@@ -1,11 +1,12 @@
 """Zenoh sessions on loopback only: config building, opening, and CLI options.
 
-Port scheme (all TCP on 127.0.0.1; instance ``N`` adds ``N``, like PX4's SITL ports):
+Port scheme (all TCP on 127.0.0.1; instance ``N`` adds ``N``, like PX4's SITL ports; the
+ports are :mod:`qfsitl.mavlink.ports`'s):
 
 =============  ==========================  ===============================================
 process        listens on                  connects to
 =============  ==========================  ===============================================
-router         7447 (``ROUTER_PORT``)      nothing
+router         7447                        nothing
 vehicle N      7450 + N                    offboard N (7460 + N), router 7447, tools
                                            7440..7443
 offboard N     7460 + N                    vehicle N (7450 + N), router 7447, tools
@@ -42,17 +43,20 @@ from typing import Any
 
 import zenoh
 
-LOOPBACK = "127.0.0.1"
-ROUTER_PORT = 7447
-VEHICLE_PORT_BASE = 7450
-OFFBOARD_PORT_BASE = 7460
+from qfsitl.mavlink.ports import (
+    LOOPBACK,
+    ZENOH_ROUTER_PORT,
+    zenoh_endpoint,
+    zenoh_offboard_port,
+    zenoh_tool_ports,
+    zenoh_vehicle_port,
+)
+
 TOOL_INSTANCES = 4
 """Tools connect to this many vehicle and offboard instances (0..3)."""
-TOOL_PORT_BASE = 7440
-TOOL_PORTS = 4
-"""Tools listen on the first free port of 7440..7443; vehicle and offboard connect to all
-four, so a recorder started first is connected the moment an app opens its session and
-sees its first sample (a tool that only connected would miss up to a retry period)."""
+# Tools listen on the first free of ZENOH_TOOL_PORTS ports; vehicle and offboard connect to
+# all of them, so a recorder started first is connected the moment an app opens its session
+# and sees its first sample (a tool that only connected would miss up to a retry period).
 
 RETRY_PERIOD_MAX_MS = 1000
 """Upper bound of the background reconnect period, in ms (zenoh's default is 4000)."""
@@ -65,35 +69,20 @@ def endpoint(port: int) -> str:
     """Return the zenoh TCP endpoint ``tcp/127.0.0.1:PORT`` for a loopback port."""
     if not 0 < int(port) < 65536:
         raise ValueError(f"port {port} out of range 1..65535")
-    return f"tcp/{LOOPBACK}:{int(port)}"
-
-
-def vehicle_port(instance: int = 0) -> int:
-    """TCP port the vehicle of ``instance`` listens on (7450 + instance)."""
-    return VEHICLE_PORT_BASE + instance
-
-
-def offboard_port(instance: int = 0) -> int:
-    """TCP port the offboard controller of ``instance`` listens on (7460 + instance)."""
-    return OFFBOARD_PORT_BASE + instance
+    return zenoh_endpoint(int(port))
 
 
 def tool_connect_ports(instances: int = TOOL_INSTANCES) -> list[int]:
     """Ports a tool (monitor, recorder) connects to: router, vehicles and offboards."""
     return (
-        [ROUTER_PORT]
-        + [vehicle_port(i) for i in range(instances)]
-        + [offboard_port(i) for i in range(instances)]
+        [ZENOH_ROUTER_PORT]
+        + [zenoh_vehicle_port(i) for i in range(instances)]
+        + [zenoh_offboard_port(i) for i in range(instances)]
     )
 
 
-def tool_ports() -> list[int]:
-    """The ports tools listen on (apps connect to all of them)."""
-    return [TOOL_PORT_BASE + i for i in range(TOOL_PORTS)]
-
-
 def _free_tool_port() -> int | None:
-    for port in tool_ports():
+    for port in zenoh_tool_ports():
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
             try:
                 s.bind((LOOPBACK, port))
@@ -109,13 +98,15 @@ def default_ports(role: str, instance: int = 0) -> tuple[int | None, list[int]]:
     ``role`` is one of ``vehicle``, ``offboard``, ``tool``, ``router``.
     """
     if role == "vehicle":
-        return vehicle_port(instance), [offboard_port(instance), ROUTER_PORT, *tool_ports()]
+        return zenoh_vehicle_port(instance), [zenoh_offboard_port(instance), ZENOH_ROUTER_PORT,
+                                              *zenoh_tool_ports()]
     if role == "offboard":
-        return offboard_port(instance), [vehicle_port(instance), ROUTER_PORT, *tool_ports()]
+        return zenoh_offboard_port(instance), [zenoh_vehicle_port(instance), ZENOH_ROUTER_PORT,
+                                               *zenoh_tool_ports()]
     if role == "tool":
         return _free_tool_port(), tool_connect_ports()
     if role == "router":
-        return ROUTER_PORT, []
+        return ZENOH_ROUTER_PORT, []
     raise ValueError(f"unknown role {role!r}, expected one of {ROLES}")
 
 
@@ -161,7 +152,8 @@ def sanitize_config(config: zenoh.Config) -> zenoh.Config:
     listen = json.loads(config.get_json("listen/endpoints"))
     if isinstance(listen, dict):  # zenoh's mode-dependent default: every interface
         mode = json.loads(config.get_json("mode")) or "peer"
-        _insert(config, "listen/endpoints", [endpoint(ROUTER_PORT)] if mode == "router" else [])
+        router = [endpoint(ZENOH_ROUTER_PORT)] if mode == "router" else []
+        _insert(config, "listen/endpoints", router)
     return config
 
 
@@ -211,14 +203,14 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
         metavar="PORT",
         type=int,
         default=None,
-        help="TCP port on 127.0.0.1 to listen on (default: by role, see docs)",
+        help=f"TCP port on {LOOPBACK} to listen on (default: by role, see docs)",
     )
     group.add_argument(
         "--zenoh-connect",
         metavar="PORTS",
         type=_port_list,
         default=None,
-        help="comma-separated TCP ports on 127.0.0.1 to connect to (default: by role)",
+        help=f"comma-separated TCP ports on {LOOPBACK} to connect to (default: by role)",
     )
 
 

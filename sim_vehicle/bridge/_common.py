@@ -8,8 +8,6 @@ from typing import Any, Protocol
 
 from qfsitl.math.rotations import quat_to_euler
 
-LOOPBACK = "127.0.0.1"
-
 
 class TelemetryLike(Protocol):
     """What the links call on a telemetry object (``qfsitl.telemetry`` publishers fit)."""

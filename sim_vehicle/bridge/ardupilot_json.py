@@ -53,6 +53,7 @@ from qfsitl.mavlink.frames import (
     vec_flu_to_frd,
     vec_nwu_to_ned,
 )
+from qfsitl.mavlink.ports import ardupilot_json_port
 from sim_vehicle.bridge._common import (
     LOOPBACK,
     NullTelemetry,
@@ -69,11 +70,6 @@ from sim_vehicle.bridge.geometry import (
     rotor_map,
 )
 from sim_vehicle.vehicle import Vehicle
-
-#: Where ArduPilot SITL instance 0 sends servo packets (SITL_cmdline.cpp SIM_OUT_PORT).
-AP_JSON_BASE_PORT = 9002
-#: Port offset per SITL instance (``simulator_port_out += _instance * 10``).
-AP_INSTANCE_PORT_STEP = 10
 
 SERVO16 = struct.Struct("<HHI16H")
 SERVO32 = struct.Struct("<HHI32H")
@@ -150,7 +146,7 @@ class ArduPilotJsonConfig:
     @property
     def port(self) -> int:
         """UDP port we bind (9002 + 10 · instance)."""
-        return AP_JSON_BASE_PORT + AP_INSTANCE_PORT_STEP * self.instance
+        return ardupilot_json_port(self.instance)
 
 
 def state_json_bytes(t_s: float, y: list[float], accel_nwu_m_s2: tuple[float, float, float],
@@ -325,7 +321,6 @@ def serve(
 
 
 __all__ = [
-    "AP_JSON_BASE_PORT",
     "MAGIC16",
     "MAGIC32",
     "PWM_MAX_US",

@@ -53,6 +53,7 @@ from qfsitl.mavlink.gcs_messages import (
     hil_sensor_frd,
     hil_state_quaternion,
 )
+from qfsitl.mavlink.ports import px4_sim_port
 from qfsitl.mavlink.routing import sender_of
 from sim_vehicle.bridge._common import (
     LOOPBACK,
@@ -78,8 +79,6 @@ from sim_vehicle.vehicle import Vehicle
 _SIMULATOR_HEARTBEAT = HeartbeatFields(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID,
                                        0, 0, mavlink.MAV_STATE_ACTIVE)
 
-#: PX4's simulator port for instance 0 (``simulator_mavlink -t 4560 + N``).
-PX4_SIM_BASE_PORT = 4560
 #: The freewheel (before PX4's first answer) never runs faster than real time (see
 #: ``Px4HilServer.freewheel_speed``); lockstep then runs as fast as PX4 answers.
 MAX_FREEWHEEL_SPEED = 1.0
@@ -116,7 +115,7 @@ class Px4HilConfig:
     @property
     def port(self) -> int:
         """TCP port we listen on (4560 + instance)."""
-        return PX4_SIM_BASE_PORT + self.instance
+        return px4_sim_port(self.instance)
 
 
 @dataclass
@@ -477,7 +476,6 @@ __all__ = [
     "ARMED_FLAG",
     "HIL_SENSOR_FIELDS",
     "MAX_FREEWHEEL_SPEED",
-    "PX4_SIM_BASE_PORT",
     "Px4HilConfig",
     "Px4HilLink",
     "Px4HilServer",

@@ -25,8 +25,6 @@ from sim_vehicle.links.owner import Address, GroundStations
 if TYPE_CHECKING:
     from sim_vehicle.process import VehicleProcess
 
-LISTEN_PORT = 18570
-PEER_PORT = 14550
 _SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
 _HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 _FENCE = mavlink.MAV_SYS_STATUS_GEOFENCE

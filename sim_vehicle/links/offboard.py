@@ -22,10 +22,10 @@ from typing import TYPE_CHECKING, Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.gcs_messages import command_ack
+from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mavlink.state_link import StateEncoder, StateSample
 from sim_vehicle.links.mavlink_link import MavlinkLink
 from sim_vehicle.links.owner import Address, LinkOwner, Peer
-from sim_vehicle.links.udp import LOOPBACK
 
 if TYPE_CHECKING:
     from sim_vehicle.process import VehicleProcess
@@ -33,8 +33,6 @@ if TYPE_CHECKING:
 #: what went out in one period: (t [s], estimate, truth, specific force FLU [m/s²])
 PeriodState = tuple[float, StateSample, StateSample, tuple[float, float, float]]
 
-LISTEN_PORT = 14580
-PEER_PORT = 14540
 STRANGER = "stranger on offboard link"  # the refusal's reason (STATUSTEXT, <= 26 characters)
 _COMMANDS = (mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT)
 _HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT

@@ -12,8 +12,7 @@ from collections.abc import Iterator
 
 from qfsitl.mavlink.egress import ImpairedSender
 from qfsitl.mavlink.impairment import ImpairmentConfig
-
-LOOPBACK = "127.0.0.1"
+from qfsitl.mavlink.ports import LOOPBACK
 
 
 class UdpEndpoint:

@@ -56,6 +56,7 @@ from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.egress import ImpairedSender
 from qfsitl.mavlink.impairment import ImpairmentConfig
+from qfsitl.mavlink.ports import LOOPBACK, OFFBOARD_PORT_BASE, VEHICLE_OFFBOARD_PORT_BASE
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, decode_custom_mode, mode_name
 from qfsitl.mavlink.signing import SigningStreams
 from qfsitl.mavlink.state_link import (
@@ -77,12 +78,10 @@ from qfsitl.runtime.exit_codes import (
     EXIT_OK,
     EXIT_VEHICLE_LOST,
 )
-from qfsitl.runtime.options import OFFBOARD_LISTEN_PORT, VEHICLE_PORT
 from qfsitl.runtime.output import report_log
 from qfsitl.runtime.progress import Progress
 from qfsitl.runtime.run_log import RunLog
 
-LOOPBACK = "127.0.0.1"
 SPIN_S = 300e-6
 OFFBOARD_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 SIGNING_LINK_ID = 0  # the offboard's one link
@@ -96,8 +95,8 @@ class OffboardOptions:
     mission: Mission
     out_dir: Path
     instance: int = 0
-    listen_port: int = OFFBOARD_LISTEN_PORT
-    vehicle_port: int = VEHICLE_PORT
+    listen_port: int = OFFBOARD_PORT_BASE
+    vehicle_port: int = VEHICLE_OFFBOARD_PORT_BASE
     output: str = "actuators"  # or "attitude"
     check: bool = False
     connect_timeout_s: float = 30.0  # wall time to find the vehicle

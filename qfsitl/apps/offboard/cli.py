@@ -8,6 +8,7 @@ from typing import Any
 
 from qfsitl.apps.offboard.app import OffboardApp, OffboardOptions, install_signal_handlers
 from qfsitl.apps.offboard.companion import CompanionOptions, StackCompanion
+from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mission import Mission, MissionError, load_mission
 from qfsitl.runtime import phases, placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT
@@ -84,7 +85,7 @@ def run_offboard(args: argparse.Namespace) -> int:
         app = OffboardApp(opts, telemetry)
     except OSError as exc:
         telemetry.close()
-        print(f"error: cannot open udp 127.0.0.1:{args.port + args.instance}: {exc}")
+        print(f"error: cannot open udp {LOOPBACK}:{args.port + args.instance}: {exc}")
         return EXIT_BAD_INPUT
     phases.mark("offboard", "sockets")
     return _fly(app, telemetry)

@@ -34,6 +34,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from qfsitl.apps.offboard.approach import SettleRule
 from qfsitl.compose import blocks as setup
 from qfsitl.math.rotations import quat_to_euler
+from qfsitl.mavlink import ports
 from qfsitl.mavlink.ardupilot_modes import GUID_OPTIONS_THRUST_AS_THRUST, CopterMode
 from qfsitl.mavlink.frames import (
     pos_ned_to_nwu,
@@ -77,8 +78,8 @@ class StackProfile:
     def url(self, instance: int) -> str:
         """Where the companion connects."""
         if self.name == "px4":
-            return f"udpin:127.0.0.1:{14540 + instance}"
-        return f"tcp:127.0.0.1:{5760 + 10 * instance}"
+            return ports.udp_url(ports.offboard_port(instance))
+        return ports.tcp_url(ports.ardupilot_mavlink_port(instance))
 
 
 PROFILES = {

@@ -1,0 +1,117 @@
+"""One place for every address: no port literal and no loopback address outside
+``qfsitl/mavlink/ports.py`` (issue 21, "one module per fact").
+
+The scan reads every ``*.py`` under qfsitl/, sim_vehicle/, bench/, scripts/ and tests/ with
+:mod:`ast` and looks at code only: an integer constant that is one of qfsitl's ports, or a
+string constant (f-string pieces included) that holds ``127.0.0.1`` or such a port as a
+number. Comments are not in the tree at all, and docstrings (a string that is a statement by
+itself: module, class, function and attribute docstrings) are prose that may say
+"14540 + N"; they are skipped. A port is any base of ``qfsitl.mavlink.ports`` plus the
+instances 0..9 of it, read from that module's own functions, so the list is not written
+twice.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from qfsitl.mavlink import ports
+
+ROOT = Path(__file__).resolve().parents[1]
+TREES = ("qfsitl", "sim_vehicle", "bench", "scripts", "tests")
+OWNER = ROOT / "qfsitl" / "mavlink" / "ports.py"
+INSTANCES = range(10)
+"""Instances whose ports count as literals (a base plus 0..9, or 0..90 in ArduPilot's tens)."""
+
+
+def port_literals() -> frozenset[int]:
+    """Every port number qfsitl uses, from ``qfsitl.mavlink.ports`` (bases and instances)."""
+    per_instance = (ports.offboard_port, ports.vehicle_offboard_port, ports.vehicle_gcs_port,
+                    ports.gcs_port, ports.px4_sim_port, ports.ardupilot_json_port,
+                    ports.zenoh_vehicle_port, ports.zenoh_offboard_port)
+    found = {f(n) for f in per_instance for n in INSTANCES}
+    found |= {ports.ardupilot_mavlink_port(n, serial)
+              for n in INSTANCES for serial in range(len(ports.ARDUPILOT_SERIAL_OFFSETS))}
+    return frozenset(found | {ports.ZENOH_ROUTER_PORT, ports.FOXGLOVE_PORT,
+                              *ports.zenoh_tool_ports()})
+
+
+PORTS = port_literals()
+_NUMBER = re.compile(r"(?<![\d.])\d{4,5}(?![\d.])")
+
+
+def _docstrings(tree: ast.AST) -> set[int]:
+    """ids of the string constants that are statements by themselves (docstrings)."""
+    return {id(node.value) for node in ast.walk(tree)
+            if isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant)
+            and isinstance(node.value.value, str)}
+
+
+def scan_source(source: str, name: str) -> Iterator[str]:
+    """``name:line: what`` for each port literal or loopback address in the code of
+    ``source`` (comments and docstrings aside)."""
+    tree = ast.parse(source, filename=name)
+    prose = _docstrings(tree)
+    constants = (n for n in ast.walk(tree) if isinstance(n, ast.Constant))
+    for node in sorted(constants, key=lambda n: (n.lineno, n.col_offset)):
+        if id(node) in prose:
+            continue
+        value = node.value
+        if isinstance(value, int) and not isinstance(value, bool) and value in PORTS:
+            yield f"{name}:{node.lineno}: port {value}"
+        elif isinstance(value, str):
+            if ports.LOOPBACK in value:
+                yield f"{name}:{node.lineno}: address {ports.LOOPBACK!r}"
+            for number in _NUMBER.findall(value):
+                if int(number) in PORTS:
+                    yield f"{name}:{node.lineno}: port {number} in a string"
+
+
+def tree_files() -> list[Path]:
+    """Every ``*.py`` the rule covers, the owner module aside."""
+    return sorted(p for tree in TREES for p in (ROOT / tree).rglob("*.py")
+                  if p != OWNER and ".venv" not in p.parts)
+
+
+def test_no_port_or_loopback_literal_outside_the_ports_module() -> None:
+    offences = [hit for path in tree_files()
+                for hit in scan_source(path.read_text(), str(path.relative_to(ROOT)))]
+    assert not offences, ("ports and the loopback address live in qfsitl/mavlink/ports.py; "
+                          "import them:\n"
+                          + "\n".join(offences))
+
+
+@pytest.mark.parametrize("snippet", [
+    f"PEER = {ports.OFFBOARD_PORT_BASE}\n",
+    f"addr = ('{ports.LOOPBACK}', base + n)\n",
+    f"url = f'udpin:{{host}}:{{{ports.GCS_PORT} + instance}}'\n",
+    f"def f():\n    return {ports.ardupilot_mavlink_port(1, 1)}\n",
+    f"help = 'default port {ports.FOXGLOVE_PORT}'\n",
+])
+def test_the_scan_names_a_literal_in_code(snippet: str) -> None:
+    hits = list(scan_source("import os\n" + snippet, "snippet.py"))
+    assert hits and all(h.startswith("snippet.py:") for h in hits), hits
+    assert int(hits[0].split(":")[1]) >= 2  # the line of the literal, not of the import
+
+
+def test_the_scan_leaves_prose_alone() -> None:
+    prose = (f'"""Listens on {ports.LOOPBACK}:{ports.OFFBOARD_PORT_BASE} + N."""\n'
+             f"# the vehicle sends from {ports.VEHICLE_OFFBOARD_PORT_BASE} + N\n"
+             "def f():\n"
+             f'    """Port {ports.GCS_PORT}."""\n'
+             "    return 1\n"
+             "X = 2\n"
+             f'"""Attribute docstring: {ports.PX4_SIM_PORT_BASE} + N."""\n')
+    assert list(scan_source(prose, "prose.py")) == []
+
+
+def test_the_port_list_reaches_every_base() -> None:
+    """The list the scan uses holds each base the module defines (so none escapes it)."""
+    bases = {value for key, value in vars(ports).items()
+             if key.isupper() and isinstance(value, int) and key.endswith(("_PORT", "_BASE"))}
+    assert bases and bases <= PORTS
