@@ -23,6 +23,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 import qfsitl.mavlink  # sets MAVLINK20=1, read by mavutil when a connection sets its dialect
+from qfsitl.mavlink.ports import gcs_port, udp_url
 from tests.sitl import MISSIONS, process, qfsitl
 
 GCS_SYSID = 255
@@ -41,7 +42,7 @@ class GroundStation:
     def __init__(self, instance: int, heartbeat_hz: float = 1.0,
                  signing_key: bytes | None = None) -> None:
         self.conn = mavutil.mavlink_connection(
-            f"udpin:127.0.0.1:{14550 + instance}", source_system=GCS_SYSID,
+            udp_url(gcs_port(instance)), source_system=GCS_SYSID,
             source_component=GCS_COMPID, dialect="common")
         if signing_key is not None:  # pymavlink's own signing, as a pymavlink user sets it up
             self.conn.setup_signing(signing_key, sign_outgoing=True)

@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from qfsitl.apps.run import stop
+from qfsitl.mavlink.ports import gcs_port
 from qfsitl.runtime import ports
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -98,10 +99,10 @@ def process(args: list[str], log: Path, ready: str | None = None, ready_timeout_
 
 
 #: What ``vehicle`` pins unless told otherwise: system 1 (the single-vehicle tests address
-#: it so) and a ground-station port of the test's own, 14550 + instance (by default every
-#: vehicle sends to 14550, where tests running side by side would hear each other).
+#: it so) and a ground-station port of the test's own, ``gcs_port(instance)`` = 14550 +
+#: instance (by default every vehicle sends to 14550, where tests running side by side would
+#: hear each other).
 TEST_SYSID = 1
-GCS_TEST_BASE_PORT = 14550
 
 
 @contextlib.contextmanager
@@ -110,8 +111,8 @@ def vehicle(tmp_path: Path, instance: int, *extra: str, mission: str | None = "s
             gcs_peer_port: int | None = None) -> Iterator[subprocess.Popen]:
     """``qfsitl vehicle`` on ``instance`` (telemetry off), ready when its banner is out;
     ``sysid`` None leaves the vehicle's default (instance + 1); ``gcs_peer_port`` defaults to
-    ``GCS_TEST_BASE_PORT + instance``."""
-    peer = GCS_TEST_BASE_PORT + instance if gcs_peer_port is None else gcs_peer_port
+    ``qfsitl.mavlink.ports.gcs_port(instance)``."""
+    peer = gcs_port(instance) if gcs_peer_port is None else gcs_peer_port
     args = ["vehicle", "--instance", str(instance), "--no-telemetry", "--gcs-peer-port", str(peer)]
     if sysid is not None:
         args += ["--sysid", str(sysid)]

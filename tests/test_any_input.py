@@ -27,15 +27,16 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mavlink.px4_modes import MainMode
 from qfsitl.mavlink.signing import MAX_TIMESTAMP
 from sim_vehicle.process import VehicleOptions
 from tests.fuzzing import MESSAGE_CLASSES, frame, payloads
 from tests.sitl import MISSIONS, free_instance
 
-OWNER = ("127.0.0.1", 40001)
+OWNER = (LOOPBACK, 40001)
 OWNER_IDS = (1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
-GCS = ("127.0.0.1", 40002)
+GCS = (LOOPBACK, 40002)
 #: examples per message id and receiver (QFSITL_FUZZ_EXAMPLES=500 for a deeper search)
 EXAMPLES = int(os.environ.get("QFSITL_FUZZ_EXAMPLES", "10"))
 IDS = list(MESSAGE_CLASSES)
@@ -167,7 +168,7 @@ def test_any_message_to_the_offboard(app, msg_id: int) -> None:
         data = frame(msg_id, payload, sysid, 1)
         flyable = not foreign and any(_flyable_estimate(m) for m in MavCodec(255).decode(data))
         before = app.foreign_datagrams
-        app.take(data, ("127.0.0.1", 40003) if foreign else app.vehicle_addr, k)
+        app.take(data, (LOOPBACK, 40003) if foreign else app.vehicle_addr, k)
         assert app.foreign_datagrams == before + foreign  # only the vehicle's are read
         assert len(answers()) == flyable  # answered: a flyable estimate, nothing else
         app.take(good, app.vehicle_addr, k)  # and the controller still answers sanely
@@ -197,7 +198,7 @@ def test_a_nan_estimate_is_dropped_not_answered_with_motors_off(app) -> None:
     with pytest.raises(BlockingIOError):
         app.vehicle.recv(65535)  # no answer
     assert app.unusable_states == before + 1
-    app.take(_good_state(), ("127.0.0.1", 40003), 10)  # a good state, but not from the vehicle
+    app.take(_good_state(), (LOOPBACK, 40003), 10)  # a good state, but not from the vehicle
     with pytest.raises(BlockingIOError):
         app.vehicle.recv(65535)
     assert app.foreign_datagrams == foreign + 1

@@ -25,6 +25,7 @@ from qfsitl.campaign.table import METRIC_COLUMNS, TRAJECTORY_PERIOD_S
 from qfsitl.cli import main
 from qfsitl.compose.campaign_dask import dask_client
 from qfsitl.control.gains import PoleSpec, position_gains
+from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mission import load_mission
 from sim_vehicle.params import load_params
 from tests.dask_cluster import Cluster, cluster
@@ -225,13 +226,13 @@ def listening(pids: list[int]) -> set[str]:
 
 def test_the_loopback_cluster_listens_on_loopback_only(dask_cluster: Cluster) -> None:
     pids = [dask_cluster.scheduler.pid, *(w.pid for w in dask_cluster.workers)]
-    assert listening(pids) == {"127.0.0.1"}
+    assert listening(pids) == {LOOPBACK}
 
 
 def test_the_local_cluster_listens_on_loopback_only() -> None:
     with dask_client(None, 1) as client:
-        assert client.scheduler.address.startswith("tcp://127.0.0.1:")
+        assert client.scheduler.address.startswith(f"tcp://{LOOPBACK}:")
         me = psutil.Process()
         pids = [me.pid, *(p.pid for p in me.children(recursive=True))]
         assert len(pids) >= 3  # this process (the scheduler), a nanny, its worker
-        assert listening(pids) == {"127.0.0.1"}
+        assert listening(pids) == {LOOPBACK}

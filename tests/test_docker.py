@@ -16,6 +16,7 @@ import yaml
 import zenoh
 
 from qfsitl.cli import build_parser
+from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.runtime.ports import free_tcp_port as free_port
 from tests.zenoh_relay import relay_once
 
@@ -69,7 +70,7 @@ def test_docker_files_stay_on_loopback() -> None:
             # any IPv4 address but loopback (wildcard, multicast, private...) and the IPv6
             # wildcard are refused
             ips = set(re.findall(r"\b\d{1,3}\.\d{1,3}\.\d{1,3}\.\d{1,3}\b", text))
-            assert ips <= {"127.0.0.1"}, (path, ips)
+            assert ips <= {LOOPBACK}, (path, ips)
             assert "[" + "::]" not in text, path
     # The services share the router's network namespace, so 127.0.0.1 reaches them all.
     for name, svc in compose()["services"].items():
@@ -86,7 +87,7 @@ def test_config_disables_scouting(path: Path) -> None:
     for key in ("listen/endpoints", "connect/endpoints"):
         endpoints = json.loads(config.get_json(key))
         assert isinstance(endpoints, list), f"{path.name}: {key} must be explicit"
-        assert all(e.startswith("tcp/127.0.0.1:") for e in endpoints), endpoints
+        assert all(e.startswith(f"tcp/{LOOPBACK}:") for e in endpoints), endpoints
 
 
 def _load_on_port(name: str, port: int) -> zenoh.Config:
@@ -94,7 +95,7 @@ def _load_on_port(name: str, port: int) -> zenoh.Config:
     config = zenoh.Config.from_file(str(DOCKER / name))
     for key in ("listen/endpoints", "connect/endpoints"):
         if json.loads(config.get_json(key)):
-            config.insert_json5(key, json.dumps([f"tcp/127.0.0.1:{port}"]))
+            config.insert_json5(key, json.dumps([f"tcp/{LOOPBACK}:{port}"]))
     if json.loads(config.get_json("mode")) == "client":
         config.insert_json5("connect/timeout_ms", "10000")  # never wait forever in a test
     return config

@@ -12,6 +12,7 @@ import time
 import pytest
 import zenoh
 
+from qfsitl.mavlink.ports import ws_url
 from qfsitl.runtime.ports import free_tcp_ports
 from qfsitl.telemetry.foxglove_server import FoxgloveRelay
 from qfsitl.telemetry.session import loopback_config
@@ -45,7 +46,7 @@ def relay():
 def test_bad_viewers_get_error_statuses_and_the_good_viewer_is_untouched(relay, tmp_path,
                                                                          monkeypatch):
     monkeypatch.setenv("NODE_PATH", install_node_packages())
-    url = f"ws://127.0.0.1:{relay.port}"
+    url = ws_url(relay.port)
     relay.relay("qfsitl/q/state", state(0))  # the vehicle's channels are advertised
     seen = tmp_path / "good.json"
     with process(node_command("foxglove_viewer.cjs", url, str(seen)), tmp_path / "good.log",

@@ -13,6 +13,7 @@ import sim_vehicle.process as process_module
 from qfsitl.apps.offboard.app import OffboardApp, OffboardOptions
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink.impairment import ImpairmentConfig
+from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mission import load_mission
 from sim_vehicle.process import VehicleOptions
 from tests.sitl import MISSIONS, QuietTelemetry, free_instance
@@ -24,7 +25,7 @@ LONG_S = 5.0  # the wait asked for: far longer than the delay
 
 def _listener(port: int) -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", port))
+    s.bind((LOOPBACK, port))
     s.setblocking(False)
     return s
 

@@ -18,12 +18,13 @@ from qfsitl.mavlink.impairment import (
     ImpairmentError,
     LinkImpairment,
 )
+from qfsitl.mavlink.ports import LOOPBACK
 
 N = 10_000
 SIGMAS = 5.0  # a binomial count within 5 sigma: fails by chance with probability 6e-7
 PERIOD_S = 0.004  # one datagram per control period at 250 Hz
-A = ("127.0.0.1", 40001)
-B = ("127.0.0.1", 40002)
+A = (LOOPBACK, 40001)
+B = (LOOPBACK, 40002)
 
 
 def _drive(imp: LinkImpairment, n: int, addrs: tuple = (A,)) -> list[tuple[int, float, float]]:

@@ -13,14 +13,15 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ports import GCS_PORT, LOOPBACK
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from sim_vehicle.links.owner import GroundStations, LinkOwner, Peer
 from sim_vehicle.process import VehicleOptions
 from tests.sitl import QuietTelemetry, free_instance
 
 M = mavlink
-OWNER = ("127.0.0.1", 40001)
-STRANGER_ADDR = ("127.0.0.1", 40002)
+OWNER = (LOOPBACK, 40001)
+STRANGER_ADDR = (LOOPBACK, 40002)
 OWNER_IDS = (1, M.MAV_COMP_ID_ONBOARD_COMPUTER)  # the offboard app's
 ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
 
@@ -65,17 +66,17 @@ def test_the_first_sender_owns_the_link_until_it_is_silent() -> None:
 
 
 def test_ground_stations_configured_stay_heard_expire_and_the_list_is_bounded() -> None:
-    g = GroundStations([("127.0.0.1", 14550)], timeout_s=5.0, max_heard=2)
-    g.heartbeat(("127.0.0.1", 1001), 0.0)
-    g.heartbeat(("127.0.0.1", 1002), 1.0)
-    g.heartbeat(("127.0.0.1", 1003), 1.0)  # full: turned away, nobody replaced
-    assert g.addresses() == [("127.0.0.1", 14550), ("127.0.0.1", 1001), ("127.0.0.1", 1002)]
+    g = GroundStations([(LOOPBACK, GCS_PORT)], timeout_s=5.0, max_heard=2)
+    g.heartbeat((LOOPBACK, 1001), 0.0)
+    g.heartbeat((LOOPBACK, 1002), 1.0)
+    g.heartbeat((LOOPBACK, 1003), 1.0)  # full: turned away, nobody replaced
+    assert g.addresses() == [(LOOPBACK, GCS_PORT), (LOOPBACK, 1001), (LOOPBACK, 1002)]
     assert g.turned_away == 1
-    g.heartbeat(("127.0.0.1", 1002), 4.0)
+    g.heartbeat((LOOPBACK, 1002), 4.0)
     g.prune(5.0)  # 1001 silent for 5 s; 1002 heard 1 s ago
-    assert g.addresses() == [("127.0.0.1", 14550), ("127.0.0.1", 1002)] and g.expired == 1
+    assert g.addresses() == [(LOOPBACK, GCS_PORT), (LOOPBACK, 1002)] and g.expired == 1
     g.prune(1000.0)  # the configured one never expires
-    assert g.addresses() == [("127.0.0.1", 14550)]
+    assert g.addresses() == [(LOOPBACK, GCS_PORT)]
 
 
 # --- the offboard link: a stranger's valid setpoints and commands --------------------------------
@@ -87,7 +88,7 @@ def test_a_strangers_valid_setpoints_and_commands_are_refused_and_counted(proc) 
     assert ext.omega_rad_s[0] > 0.0 and ext.answered_us == 8000
     before = (ext.omega_rad_s, ext.kind, c.custom_mode, c.armed)
     stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    stranger.bind(("127.0.0.1", 0))
+    stranger.bind((LOOPBACK, 0))
     stranger.settimeout(2.0)
     addr = stranger.getsockname()
     try:

@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink import lean, signing
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ports import LOOPBACK, offboard_port
 from qfsitl.mavlink.signing import SigningKeyError, SigningStreams
 from sim_vehicle.process import VehicleOptions
 from tests.sitl import QuietTelemetry, free_instance
@@ -157,7 +158,7 @@ def test_our_time_stamp_follows_the_newest_accepted_and_radio_status_may_be_unsi
 @pytest.fixture
 def client():
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
+    s.bind((LOOPBACK, 0))
     s.settimeout(2.0)
     yield s
     s.close()
@@ -227,7 +228,7 @@ def test_a_lockstep_resend_is_signed_anew_and_none_of_its_frames_is_a_replay():
 
     n = free_instance()
     peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    peer.bind(("127.0.0.1", 14540 + n))  # the offboard's port
+    peer.bind((LOOPBACK, offboard_port(n)))  # the offboard's port
     peer.settimeout(2.0)
     p = VehicleSetup().build_process(VehicleOptions(instance=n, signing_key=KEY),
                                      QuietTelemetry())

@@ -15,9 +15,9 @@ from qfsitl import cli
 from qfsitl.apps import vehicle as vehicle_app
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.param_codec import INT32, encode_param_value
+from qfsitl.mavlink.ports import GCS_PORT, LOOPBACK, vehicle_gcs_port
 from qfsitl.runtime.exit_codes import EXIT_INTERRUPTED
 from sim_vehicle.flightstack.commander import FORCE_MAGIC, Commander
-from sim_vehicle.links import gcs
 from tests.sitl import QuietTelemetry, free_instance
 
 GCS = MavCodec(sysid=255, compid=190)
@@ -58,8 +58,8 @@ def proc():
 def test_system_id_is_instance_plus_one_and_the_gcs_port_is_shared(instance) -> None:
     opts, setup = vehicle_app.options_from_args(_vehicle_args("--instance", str(instance)))
     assert setup.commander.sysid == instance + 1  # PX4 rcS: MAV_SYS_ID = px4_instance + 1
-    assert opts.gcs_peer_port == gcs.PEER_PORT == 14550  # every instance streams to 14550
-    assert opts.port(opts.gcs_listen_port) == 18570 + instance  # its own listen port
+    assert opts.gcs_peer_port == GCS_PORT  # every instance streams to 14550
+    assert opts.port(opts.gcs_listen_port) == vehicle_gcs_port(instance)  # its own
 
 
 def test_sysid_flag_overrides_and_is_range_checked() -> None:
@@ -75,7 +75,7 @@ def test_process_speaks_as_its_system(proc) -> None:
     assert proc.sysid == n + 1
     assert proc.flight.params.get("MAV_SYS_ID") == n + 1
     assert all(link.codec.sysid == n + 1 for link in proc.links)
-    assert proc.gcs.endpoint.peer == ("127.0.0.1", gcs.PEER_PORT)
+    assert proc.gcs.endpoint.peer == (LOOPBACK, GCS_PORT)
 
 
 # --- MAV_SYS_ID at reboot ----------------------------------------------------------------

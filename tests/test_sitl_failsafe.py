@@ -35,6 +35,7 @@ from qfsitl.compose.blocks import vehicle_params
 from qfsitl.compose.closed_loop import simulate
 from qfsitl.math.rotations import quat_to_euler
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ports import LOOPBACK, offboard_port
 from qfsitl.mission import load_mission
 from tests.gcs import OFFBOARD_MODE, GroundStation, mission_path, offboard, vehicle_counters
 from tests.sitl import free_instance, stop, vehicle
@@ -131,7 +132,7 @@ def _bind_when_free(port: int) -> socket.socket:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         try:
-            s.bind(("127.0.0.1", port))
+            s.bind((LOOPBACK, port))
             return s
         except OSError:
             s.close()
@@ -168,7 +169,7 @@ def test_offboard_killed_in_flight_vehicle_fails_safe_lands_and_is_flown_again(t
                          timeout_s=30.0)
             os.kill(offb.pid, signal.SIGKILL)
             offb.wait(10.0)
-        listener = OffboardPortListener(14540 + n)
+        listener = OffboardPortListener(offboard_port(n))
         listener.start()
         killed_from = len(gcs.received)
         try:

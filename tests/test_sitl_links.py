@@ -19,6 +19,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ports import LOOPBACK, vehicle_gcs_port, vehicle_offboard_port
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from sim_vehicle.links.offboard import STRANGER
 from sim_vehicle.links.owner import GCS_TIMEOUT_S
@@ -34,7 +35,7 @@ OFFBOARD_IDS = (1, M.MAV_COMP_ID_ONBOARD_COMPUTER)  # qfsitl offboard's own ids,
 
 def _udp(port: int = 0) -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", port))
+    s.bind((LOOPBACK, port))
     s.setblocking(False)
     return s
 
@@ -68,7 +69,7 @@ def test_a_strangers_valid_commands_are_refused_and_the_flight_is_unchanged(tmp_
     n = free_instance()
     stranger = _udp()
     codec = MavCodec(*OFFBOARD_IDS)
-    vehicle_port = ("127.0.0.1", 14580 + n)
+    vehicle_port = (LOOPBACK, vehicle_offboard_port(n))
     commands = [(M.MAV_CMD_DO_SET_MODE, (1.0, float(MainMode.AUTO), float(AutoSubMode.LAND))),
                 (M.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 21196.0)),  # forced disarm
                 (M.MAV_CMD_DO_SET_MODE, (1.0, float(MainMode.AUTO), float(AutoSubMode.LOITER)))]
@@ -121,11 +122,11 @@ def test_ground_stations_each_keep_the_stream_none_steals_a_silent_one_expires(t
     n = free_instance()
     g1, g2, g3, asker = _udp(), _udp(), _udp(), _udp()
     socks = (g1, g2, g3, asker)
-    gcs_port = ("127.0.0.1", 18570 + n)
+    gcs_port = (LOOPBACK, vehicle_gcs_port(n))
     codec = MavCodec(255, 190)
     heartbeat = codec.pack(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID,
                                                        0, 0, M.MAV_STATE_ACTIVE, 3))
-    extra = [a for s in (g1, g2) for a in ("--gcs", f"udp:127.0.0.1:{s.getsockname()[1]}")]
+    extra = [a for s in (g1, g2) for a in ("--gcs", f"udp:{LOOPBACK}:{s.getsockname()[1]}")]
     try:
         with vehicle(tmp_path, n, *extra, mission=None, lockstep=False) as veh:
             # two configured ground stations on two ports: both get the stream

@@ -35,6 +35,7 @@ from pymavlink import mavutil
 import qfsitl.mavlink  # noqa: F401  (MAVLink 2 for mavutil)
 from qfsitl.apps.run import stop
 from qfsitl.mavlink.frames import DEFAULT_HOME, geodetic_to_nwu
+from qfsitl.mavlink.ports import LOOPBACK, gcs_port, udp_url
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, decode_custom_mode
 from sim_vehicle.flightstack.parameters import vehicle_param_specs
 from tests.flight_tolerances import GOTO_TOL_M, HOLD_TOL_M, REPORTED_TOL_M, SETTLE_S
@@ -52,7 +53,7 @@ class Watcher:
     """Listens on MAVProxy's ``--out`` and keeps the vehicle's latest messages."""
 
     def __init__(self) -> None:
-        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", dialect="common")
+        self.conn = mavutil.mavlink_connection(f"udpin:{LOOPBACK}:0", dialect="common")
         self.port = self.conn.port.getsockname()[1]
         self.last: dict[str, Any] = {}
 
@@ -101,8 +102,8 @@ def mavproxy(tmp_path: Path, instance: int, out_port: int) -> Iterator[Any]:
     """``mavproxy.py`` on the vehicle's ground-station port, its stdin ours; stopped by pid."""
     log = tmp_path / "mavproxy.log"
     fh = open(log, "w")  # closed below
-    args = [sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{14550 + instance}",
-            f"--out=udp:127.0.0.1:{out_port}", "--no-state", f"--state-basedir={tmp_path}"]
+    args = [sys.executable, str(MAVPROXY), f"--master={udp_url(gcs_port(instance))}",
+            f"--out=udp:{LOOPBACK}:{out_port}", "--no-state", f"--state-basedir={tmp_path}"]
     proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=fh, stderr=subprocess.STDOUT,
                             text=True, cwd=tmp_path, start_new_session=True)
     try:

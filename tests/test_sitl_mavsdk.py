@@ -36,6 +36,7 @@ from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
 from qfsitl.mavlink.frames import DEFAULT_HOME, geodetic_to_nwu
+from qfsitl.mavlink.ports import LOOPBACK, gcs_port
 from tests.flight_tolerances import GOTO_TOL_M, HOLD_TOL_M, REPORTED_TOL_M
 from tests.sitl import free_instance, vehicle
 
@@ -105,7 +106,7 @@ async def connected(instance: int) -> AsyncIterator[Drone]:
     position known; destroyed at the end."""
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(cfg) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{14550 + instance}")
+        await sdk.add_any_connection(f"udpin://{LOOPBACK}:{gcs_port(instance)}")
         system = await sdk.first_autopilot(timeout_s=CONNECT_S)
         assert system is not None, "MAVSDK found no autopilot"
         drone = Drone(system)

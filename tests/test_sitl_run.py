@@ -30,6 +30,7 @@ from pathlib import Path
 import pytest
 
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ports import LOOPBACK, gcs_port
 from tests.sitl import MISSIONS, free_instance, process, qfsitl, stop
 
 #: tier (see pyproject.toml): real processes on loopback
@@ -38,7 +39,6 @@ pytestmark = pytest.mark.sitl
 FIG2_RMS, FIG2_MAX = 0.02, 0.08
 RUN_TIMEOUT_S = 120.0  # a whole run, start-up and files included (lockstep: a few s)
 EXIT_OK, EXIT_CHECK, EXIT_BAD, EXIT_LOST, EXIT_INT = 0, 1, 2, 3, 130
-GCS_BASE_PORT = 14550  # + instance: the ground-station peer port each test's run gets
 
 
 # --- processes -------------------------------------------------------------------------
@@ -153,7 +153,7 @@ def sitl_run(tmp_path: Path, instance: int, mission: Path, *extra: str) -> Itera
     out = tmp_path / "out"
     args = qfsitl("run", "--mission", str(mission), "--instance", str(instance), "--out",
                   str(out), "--no-telemetry", "--quiet",
-                  f"--vehicle-arg=--gcs-peer-port={GCS_BASE_PORT + instance}", *extra)
+                  f"--vehicle-arg=--gcs-peer-port={gcs_port(instance)}", *extra)
     with process(args, tmp_path / "run.log") as proc:
         kids = ChildWatcher(proc.pid)
         thread = threading.Thread(target=kids.run, daemon=True)
@@ -178,7 +178,7 @@ class GcsListener:
 
     def __init__(self, instance: int) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", GCS_BASE_PORT + instance))
+        self.sock.bind((LOOPBACK, gcs_port(instance)))
         self.sock.settimeout(0.05)
         self.codec = MavCodec(255, 190)
         self.texts: list[tuple[float, str]] = []  # (monotonic time, text)

@@ -31,12 +31,12 @@ from pymavlink.dialects.v20 import common as mavlink
 
 import qfsitl.mavlink  # noqa: F401 - MAVLink 2 for mavutil
 from qfsitl.mavlink.param_codec import INT32, decode_param_value, encode_param_value
+from qfsitl.mavlink.ports import LOOPBACK, gcs_port, udp_url
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, encode_custom_mode
 from qfsitl.runtime.exit_codes import EXIT_MODE_LOST, EXIT_VEHICLE_LOST
 from qfsitl.runtime.output import CHECK_NOT_CHECKED
 from tests.gcs import GroundStation, offboard
 from tests.sitl import (
-    GCS_TEST_BASE_PORT,
     MISSIONS,
     free_instance,
     process,
@@ -56,7 +56,7 @@ ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
 
 
 def _gcs(port: int) -> mavutil.mavfile:
-    return mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
+    return mavutil.mavlink_connection(udp_url(port), source_system=255,
                                       source_component=190, dialect="common")
 
 
@@ -91,7 +91,7 @@ async def _mavsdk_systems(port: int, want: int) -> dict[int, object]:
 
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(config) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        await sdk.add_any_connection(f"udpin://{LOOPBACK}:{port}")
         limit = time.monotonic() + DISCOVERY_TIMEOUT_S
         systems: list = []
         while time.monotonic() < limit:
@@ -113,7 +113,7 @@ async def _mavsdk_systems(port: int, want: int) -> dict[int, object]:
 
 def test_mavsdk_hears_two_vehicles_on_one_port_as_two_armable_systems(tmp_path: Path) -> None:
     a, b = free_instance(), free_instance()
-    port = GCS_TEST_BASE_PORT + a
+    port = gcs_port(a)
     with (vehicle(tmp_path, a, sysid=None, gcs_peer_port=port, lockstep=False, name="veh_a"),
           vehicle(tmp_path, b, sysid=None, gcs_peer_port=port, lockstep=False, name="veh_b")):
         health = asyncio.run(_mavsdk_systems(port, want=2))
@@ -130,7 +130,7 @@ def test_mavsdk_hears_two_vehicles_on_one_port_as_two_armable_systems(tmp_path: 
 
 def test_mav_sys_id_is_applied_at_reboot_and_the_gcs_sees_the_new_id(tmp_path: Path) -> None:
     n = free_instance()
-    port = GCS_TEST_BASE_PORT + n
+    port = gcs_port(n)
     old = n + 1
     new = 1 + (n + 100) % 250  # MAV_SYS_ID is 1..250, and never the old id
     with vehicle(tmp_path, n, sysid=None, lockstep=False):
@@ -162,10 +162,10 @@ def test_mav_sys_id_is_applied_at_reboot_and_the_gcs_sees_the_new_id(tmp_path: P
 
 def test_mavproxy_connects_without_a_fence_breach(tmp_path: Path) -> None:
     n = free_instance()
-    port = GCS_TEST_BASE_PORT + n
+    port = gcs_port(n)
     mavproxy = Path(sys.executable).with_name("mavproxy.py")
     assert mavproxy.exists(), "MAVProxy is a dev dependency (pyproject.toml)"
-    args = [sys.executable, str(mavproxy), f"--master=udpin:127.0.0.1:{port}",
+    args = [sys.executable, str(mavproxy), f"--master=udpin:{LOOPBACK}:{port}",
             "--non-interactive", f"--state-basedir={tmp_path}"]
     log = tmp_path / "mavproxy.log"
     with (vehicle(tmp_path, n, sysid=None, lockstep=False),

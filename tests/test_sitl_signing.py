@@ -23,6 +23,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink import signing
+from qfsitl.mavlink.ports import LOOPBACK, vehicle_gcs_port, vehicle_offboard_port
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from tests.gcs import OFFBOARD_MODE, GroundStation, mission_path, offboard, vehicle_counters
 from tests.sitl import (
@@ -90,9 +91,10 @@ def test_every_forged_command_is_refused_while_a_signed_flight_completes(tmp_pat
     from qfsitl.mission import load_mission
 
     n = free_instance()
-    ports = {"gcs_link": ("127.0.0.1", 18570 + n), "offboard_link": ("127.0.0.1", 14580 + n)}
+    ports = {"gcs_link": (LOOPBACK, vehicle_gcs_port(n)),
+             "offboard_link": (LOOPBACK, vehicle_offboard_port(n))}
     forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    forger.bind(("127.0.0.1", 0))
+    forger.bind((LOOPBACK, 0))
     keyed = ("--signing-key", str(key_file))
     mission = mission_path("hold_1m.yaml")
     try:
@@ -169,7 +171,7 @@ def test_mavproxy_is_obeyed_only_with_the_key_and_removes_signing(tmp_path, key_
     assert MAVPROXY.exists(), f"{MAVPROXY}: pip install MAVProxy"
     n = free_instance()
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # MAVProxy's --out, unread
-    sink.bind(("127.0.0.1", 0))
+    sink.bind((LOOPBACK, 0))
     with (contextlib.closing(sink),
           vehicle(tmp_path, n, "--signing-key", str(key_file), mission=None,
                   lockstep=False) as veh,

@@ -19,6 +19,8 @@ import pytest
 import zenoh
 
 from qfsitl.apps import telemetry_tools as cli
+from qfsitl.mavlink import ports
+from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.runtime.ports import free_tcp_port as free_port
 from qfsitl.telemetry import codec, monitor, recorder, session, topics
 from qfsitl.telemetry.publisher import TelemetryPublisher
@@ -294,13 +296,15 @@ def test_codec_round_trip(fast: bool, monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def test_loopback_config_keys() -> None:
-    c = session.loopback_config(7450, [7460, 7447])
+    listen, peer = ports.ZENOH_VEHICLE_PORT_BASE, ports.ZENOH_OFFBOARD_PORT_BASE
+    router = ports.ZENOH_ROUTER_PORT
+    c = session.loopback_config(listen, [peer, router])
     get = lambda k: json.loads(c.get_json(k))  # noqa: E731
     assert get("mode") == "peer"
     assert get("scouting/multicast/enabled") is False
     assert get("scouting/gossip/enabled") is False
-    assert get("listen/endpoints") == ["tcp/127.0.0.1:7450"]
-    assert get("connect/endpoints") == ["tcp/127.0.0.1:7460", "tcp/127.0.0.1:7447"]
+    assert get("listen/endpoints") == [f"tcp/{LOOPBACK}:{listen}"]
+    assert get("connect/endpoints") == [f"tcp/{LOOPBACK}:{peer}", f"tcp/{LOOPBACK}:{router}"]
     assert get("connect/exit_on_failure") is False
     assert json.loads(session.loopback_config(None, []).get_json("listen/endpoints")) == []
     with pytest.raises(ValueError):
@@ -310,16 +314,21 @@ def test_loopback_config_keys() -> None:
 
 
 def test_default_port_scheme() -> None:
-    tools = [7440, 7441, 7442, 7443]
-    assert session.default_ports("vehicle", 1) == (7451, [7461, 7447, *tools])
-    assert session.default_ports("offboard", 0) == (7460, [7450, 7447, *tools])
+    tools, first = ports.zenoh_tool_ports(), ports.ZENOH_TOOL_PORT_BASE
+    assert tools == list(range(first, first + ports.ZENOH_TOOL_PORTS))
+    v, o = ports.ZENOH_VEHICLE_PORT_BASE, ports.ZENOH_OFFBOARD_PORT_BASE
+    router = ports.ZENOH_ROUTER_PORT
+    assert session.default_ports("vehicle", 1) == (v + 1, [o + 1, router, *tools])
+    assert session.default_ports("offboard", 0) == (o, [v, router, *tools])
     listen, connect = session.default_ports("tool")
-    assert listen in tools and {7447, 7450, 7453, 7460, 7463} <= set(connect)
+    last = session.TOOL_INSTANCES - 1
+    assert listen in tools and {router, v, v + last, o, o + last} <= set(connect)
 
 
 def test_config_file_gets_loopback_safe_defaults(tmp_path: Any) -> None:
     f = tmp_path / "min.json5"
-    f.write_text('{mode: "peer", connect: {endpoints: ["tcp/127.0.0.1:1"]}}')
+    endpoints = json.dumps([f"tcp/{LOOPBACK}:1"])
+    f.write_text(f'{{mode: "peer", connect: {{endpoints: {endpoints}}}}}')
     c = session.load_config(str(f))
     assert json.loads(c.get_json("scouting/multicast/enabled")) is False
     assert json.loads(c.get_json("scouting/gossip/enabled")) is False
@@ -399,8 +408,9 @@ def test_register_adds_subcommands() -> None:
     sub = parser.add_subparsers(dest="command", required=True)
     cli.register(sub)
     assert set(sub.choices) == set(cli.COMMANDS)
-    args = parser.parse_args(["record", "--out", "x.mcap", "--zenoh-connect", "7450,7460"])
-    assert args.func is not None and args.zenoh_connect == [7450, 7460] and args.csv is None
+    v, o = ports.ZENOH_VEHICLE_PORT_BASE, ports.ZENOH_OFFBOARD_PORT_BASE
+    args = parser.parse_args(["record", "--out", "x.mcap", "--zenoh-connect", f"{v},{o}"])
+    assert args.func is not None and args.zenoh_connect == [v, o] and args.csv is None
     args = parser.parse_args(["monitor", "--vehicle", "v0", "--once-after", "1"])
     assert args.once_after == 1.0 and callable(args.func)
     args = parser.parse_args(["router", "--port", "7448"])

@@ -11,6 +11,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from qfsitl.compose.blocks import controller_config, nominal_estimates
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.control.gains import PoleSpec, attitude_gains
+from qfsitl.mavlink.ports import GCS_PORT, LOOPBACK
 from qfsitl.mission.schema import AttitudeLoop, Controller
 from sim_vehicle.process import VehicleOptions
 from tests.sitl import QuietTelemetry, free_instance
@@ -85,7 +86,7 @@ def test_a_failing_handler_is_counted_and_acked_failed_not_fatal(proc, monkeypat
     monkeypatch.setattr(proc.gcs, "send", sent.extend)
     monkeypatch.setattr(proc.gcs, "reply", lambda addr, msgs: sent.extend(msgs))
     cmd = mavlink.MAVLink_command_long_message(1, 1, 31000, 0, *([math.nan] * 7))
-    proc.gcs.serve(cmd, ("127.0.0.1", 14550))
+    proc.gcs.serve(cmd, (LOOPBACK, GCS_PORT))
     assert proc.gcs.handler_errors == 1 and proc.counters["refused_commands"] == 1
     acks = [m for m in sent if m.get_type() == "COMMAND_ACK"]
     assert acks and acks[0].result == mavlink.MAV_RESULT_FAILED and acks[0].command == 31000

@@ -53,9 +53,8 @@ from qfsitl.mavlink.frames import (
     vec_flu_to_frd,
     vec_nwu_to_ned,
 )
-from qfsitl.mavlink.ports import ardupilot_json_port
+from qfsitl.mavlink.ports import LOOPBACK, ardupilot_json_port
 from sim_vehicle.bridge._common import (
-    LOOPBACK,
     NullTelemetry,
     StopFlag,
     TelemetryLike,

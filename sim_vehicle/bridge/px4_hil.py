@@ -53,10 +53,9 @@ from qfsitl.mavlink.gcs_messages import (
     hil_sensor_frd,
     hil_state_quaternion,
 )
-from qfsitl.mavlink.ports import px4_sim_port
+from qfsitl.mavlink.ports import LOOPBACK, px4_sim_port
 from qfsitl.mavlink.routing import sender_of
 from sim_vehicle.bridge._common import (
-    LOOPBACK,
     NullTelemetry,
     StopFlag,
     TelemetryLike,

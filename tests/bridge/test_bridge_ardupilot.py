@@ -10,6 +10,7 @@ import threading
 import pytest
 
 from qfsitl.analysis.recording import NEAREST_STATE_US
+from qfsitl.mavlink.ports import ARDUPILOT_INSTANCE_STEP, ARDUPILOT_JSON_PORT_BASE, LOOPBACK
 from sim_vehicle.bridge import ardupilot_json as apj
 from sim_vehicle.bridge.paramfiles import ARDUPILOT_PARM_FILE, read_param_file
 from sim_vehicle.params import load_params
@@ -247,7 +248,7 @@ def test_over_udp():
     th.start()
     assert ready.wait(5.0)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
+    sock.bind((LOOPBACK, 0))
     sock.settimeout(2.0)
     sitl = SitlBuffer()
     for fc in range(10):
@@ -261,7 +262,8 @@ def test_over_udp():
     th.join(5.0)
     sock.close()
     assert out["c"]["malformed"] == 1 and out["c"]["replies"] == 11
-    assert apj.ArduPilotJsonConfig(instance=2).port == 9022
+    assert apj.ArduPilotJsonConfig(instance=2).port == (ARDUPILOT_JSON_PORT_BASE
+                                                       + 2 * ARDUPILOT_INSTANCE_STEP)
 
 
 def test_reply_is_json_and_the_same_as_json_dumps():

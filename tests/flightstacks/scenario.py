@@ -80,6 +80,15 @@ from typing import Any
 
 from pymavlink import mavutil
 
+from qfsitl.mavlink.ports import (
+    LOOPBACK,
+    ardupilot_json_port,
+    ardupilot_mavlink_port,
+    gcs_port,
+    px4_sim_port,
+    tcp_url,
+    udp_url,
+)
 from qfsitl.runtime import flightstacks as fs
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -151,7 +160,7 @@ def port_taken(kind: int, port: int) -> bool:
     """True if 127.0.0.1:``port`` (SOCK_STREAM or SOCK_DGRAM) is bound by someone else."""
     s = socket.socket(socket.AF_INET, kind)
     try:
-        s.bind(("127.0.0.1", port))
+        s.bind((LOOPBACK, port))
     except OSError:
         return True
     finally:
@@ -660,13 +669,13 @@ def connect(args: argparse.Namespace, deadline_wall: float) -> Any:
     (a superset of common; importing ``qfsitl.mavlink`` pins common for the whole process,
     which would drop ArduPilot's EKF_STATUS_REPORT)."""
     if args.stack == "px4":
-        return mavutil.mavlink_connection("udpin:127.0.0.1:14550", source_system=255,
+        return mavutil.mavlink_connection(udp_url(gcs_port()), source_system=255,
                                           source_component=190, dialect="ardupilotmega")
-    port = 5760 + 10 * args.instance
+    port = ardupilot_mavlink_port(args.instance)
     last: Exception | None = None
     while time.monotonic() < deadline_wall:
         try:
-            return mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255,
+            return mavutil.mavlink_connection(tcp_url(port), source_system=255,
                                               source_component=190, autoreconnect=False,
                                               dialect="ardupilotmega")
         except OSError as exc:  # not listening yet
@@ -704,8 +713,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         if not args.ap_model:  # ArduPilot's own physics (a baseline): no bridge
             bridge = start_process(bridge_argv, bridge_log, cwd=ROOT,
                                    env={"PYTHONUNBUFFERED": "1"})
-        kind, port = ((socket.SOCK_DGRAM, 9002 + 10 * args.instance) if args.stack == "ardupilot"
-                      else (socket.SOCK_STREAM, 4560 + args.instance))
+        kind, port = ((socket.SOCK_DGRAM, ardupilot_json_port(args.instance))
+                      if args.stack == "ardupilot"
+                      else (socket.SOCK_STREAM, px4_sim_port(args.instance)))
         while bridge is not None and not port_taken(kind, port):
             if bridge.poll() is not None or time.monotonic() > wall0 + 60:
                 raise ScenarioError(f"bridge did not bind port {port}: "
@@ -719,7 +729,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             cmd = fs.ardupilot_command(work / "ap", args.instance, defaults,
                                        speedup=args.speedup)
             if args.ap_model:  # e.g. "quad": ArduPilot's built-in SITL quad and copter.parm
-                cmd.argv[cmd.argv.index("JSON:127.0.0.1")] = args.ap_model
+                cmd.argv[cmd.argv.index(f"JSON:{LOOPBACK}")] = args.ap_model
                 cmd.argv[cmd.argv.index("--defaults") + 1] = str(defaults[0])
         else:
             params = px4_params(args.alt)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.runtime import flightstacks as fs
 
 #: tier (see pyproject.toml): processes in a loopback-only network namespace
@@ -20,7 +21,7 @@ pytestmark = pytest.mark.sitl
 
 ROOT = Path(__file__).resolve().parents[2]
 PROBE = ("from qfsitl.runtime.flightstacks import in_loopback_netns as f; "
-         "import socket; s = socket.socket(); s.bind(('127.0.0.1', 0)); print(f())")
+         f"import socket; s = socket.socket(); s.bind(({LOOPBACK!r}, 0)); print(f())")
 
 
 def test_inside_the_namespace_only_loopback_is_seen() -> None:
