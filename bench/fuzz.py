@@ -32,7 +32,9 @@ sys.path.insert(0, str(ROOT))
 from bench.sitl_lockstep import _popen, _wait_text  # noqa: E402
 from qfsitl.apps.run import stop  # noqa: E402
 from qfsitl.mavlink.codec import MavCodec  # noqa: E402
+from qfsitl.mavlink.ids import GCS_SYSID  # noqa: E402
 from qfsitl.mavlink.ports import LOOPBACK, gcs_port  # noqa: E402
+from qfsitl.mavlink.state_link import ARMED_FLAG  # noqa: E402
 from qfsitl.runtime import ports  # noqa: E402
 from tests.fuzzing import TARGETS, fuzz_plan, target_ports  # noqa: E402
 
@@ -41,7 +43,6 @@ MAX_QUEUE_BYTES = 256 * 1024
 CHUNK = 50  # datagrams between looks at the queues
 BATCH = 100_000  # generated, then sent, at a time (progress line each)
 READY_TIMEOUT_S = 60.0
-ARMED = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 
 
 
@@ -49,7 +50,7 @@ ARMED = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 def _wait_flying(n: int, off: subprocess.Popen) -> None:
     """Until the vehicle's heartbeat (heard as its ground station on 14550+N, where
     ``fuzz`` tells the vehicle to send it) says armed."""
-    codec = MavCodec(255)
+    codec = MavCodec(GCS_SYSID)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
         gcs.bind((LOOPBACK, gcs_port(n)))
         gcs.settimeout(0.5)
@@ -59,7 +60,7 @@ def _wait_flying(n: int, off: subprocess.Popen) -> None:
                 msgs = codec.decode(gcs.recv(65535))
             except TimeoutError:
                 continue
-            if any(m.get_type() == "HEARTBEAT" and m.base_mode & ARMED for m in msgs):
+            if any(m.get_type() == "HEARTBEAT" and m.base_mode & ARMED_FLAG for m in msgs):
                 return
     raise RuntimeError("the vehicle was not flown")
 

@@ -37,6 +37,7 @@ import time
 from pathlib import Path
 
 from qfsitl.apps.run import stop
+from qfsitl.mavlink.ids import DEFAULT_SYSID, OFFBOARD_COMPID
 from qfsitl.mavlink.ports import (
     LOOPBACK,
     ZENOH_INSTANCE_BASES,
@@ -149,7 +150,8 @@ def frames() -> tuple[bytes, bytes, bytes]:
     s = StateSample((0.1, 0.2, 1.0), (0.01, 0.02, 0.03), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     est = enc.encode_estimate(1.0, s)
     truth = enc.encode_truth(1.0, s, (0.0, 0.0, 9.81))
-    cmd = ActuatorEncoder(MavCodec(1, 191).mav, 300.0).encode(1_000_000, (130.0,) * 4, True)
+    offboard = MavCodec(DEFAULT_SYSID, OFFBOARD_COMPID).mav
+    cmd = ActuatorEncoder(offboard, 300.0).encode(1_000_000, (130.0,) * 4, True)
     return est, truth, cmd
 
 
@@ -216,7 +218,7 @@ def work_split() -> dict[str, float]:
     veh = build_vehicle(mission)
     side = setup.build_control_side(mission, veh.params)
     n_sub = mission.physics_steps_per_control
-    vcodec, ocodec = MavCodec(1), MavCodec(1, 191)
+    vcodec, ocodec = MavCodec(1), MavCodec(DEFAULT_SYSID, OFFBOARD_COMPID)
     enc = StateEncoder(vcodec.mav)
     act = ActuatorEncoder(ocodec.mav, side.controller.estimates.omega_max_rad_s)
     omega_max = veh.params.omega_max_rad_s

@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink import ports
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ids import GCS_SYSID
 
 #: the ports the process-level fuzz sends to, by name, each a function of the instance: the
 #: vehicle's offboard and ground-station links, the offboard's own
@@ -252,7 +253,7 @@ def fuzz_plan(seed: int, n: int, ports: tuple[str, ...] = ("offboard", "gcs")
     not decode to the "gcs" port (it must never be answered); A sends everything else."""
     rng = random.Random(seed)
     codec = MavCodec(FUZZ_SYSID, 1)
-    check = MavCodec(255)
+    check = MavCodec(GCS_SYSID)
     for _ in range(n):
         data = _datagram(codec, rng)
         port = rng.choice(ports)

@@ -23,14 +23,13 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 import qfsitl.mavlink  # sets MAVLINK20=1, read by mavutil when a connection sets its dialect
+from qfsitl.mavlink.ids import DEFAULT_COMPID, GCS_COMPID, GCS_SYSID
 from qfsitl.mavlink.ports import gcs_port, udp_url
-from tests.sitl import MISSIONS, process, qfsitl
+from qfsitl.mavlink.px4_modes import MainMode, encode_custom_mode
+from tests.sitl import MISSIONS, TEST_SYSID, process, qfsitl
 
-GCS_SYSID = 255
-GCS_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190, what QGroundControl uses
-VEHICLE_SYSID = 1
-VEHICLE_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
-OFFBOARD_MODE = 6 << 16  # PX4 custom_mode of OFFBOARD (main mode 6 in byte 2)
+VEHICLE_SYSID = TEST_SYSID  # the system tests.sitl.vehicle pins
+OFFBOARD_MODE = encode_custom_mode(MainMode.OFFBOARD)  # PX4 custom_mode of OFFBOARD
 TEST_MISSIONS = Path(__file__).resolve().parent / "missions"
 
 Predicate = Callable[[Any], bool]
@@ -130,7 +129,7 @@ class GroundStation:
         limit = time.monotonic() + timeout_s
         confirmation = 0
         while time.monotonic() < limit:
-            self.mav.command_long_send(VEHICLE_SYSID, VEHICLE_COMPID, command, confirmation, *p)
+            self.mav.command_long_send(VEHICLE_SYSID, DEFAULT_COMPID, command, confirmation, *p)
             confirmation += 1
             with contextlib.suppress(AssertionError):
                 return self.wait_for("COMMAND_ACK", lambda m: m.command == command,

@@ -27,6 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mavlink.px4_modes import MainMode
 from qfsitl.mavlink.signing import MAX_TIMESTAMP
@@ -104,7 +105,7 @@ def test_any_message_to_the_vehicle_links(proc, msg_id: int) -> None:
         proc.sent_us = stamp  # the state sent last (lockstep's reference)
         v1 = v1 and msg_id < 256 and len(payload) <= 255
         _feed(proc, proc.offboard, frame(msg_id, payload, *OWNER_IDS, seq, v1), OWNER)
-        _feed(proc, proc.gcs, frame(msg_id, payload, 255, 190, seq, v1), GCS)
+        _feed(proc, proc.gcs, frame(msg_id, payload, GCS_SYSID, GCS_COMPID, seq, v1), GCS)
 
     check()
 
@@ -152,7 +153,7 @@ def _good_state() -> bytes:
 def test_any_message_to_the_offboard(app, msg_id: int) -> None:
     cls = MESSAGE_CLASSES[msg_id]
     good = _good_state()
-    reader = MavCodec(255)
+    reader = MavCodec(GCS_SYSID)
 
     def answers() -> list:
         out: list = []
@@ -166,7 +167,8 @@ def test_any_message_to_the_offboard(app, msg_id: int) -> None:
            sysid=st.sampled_from((1, 2, 255)), foreign=st.booleans())
     def check(payload: bytes, k: int, sysid: int, foreign: bool) -> None:
         data = frame(msg_id, payload, sysid, 1)
-        flyable = not foreign and any(_flyable_estimate(m) for m in MavCodec(255).decode(data))
+        decoded = MavCodec(GCS_SYSID).decode(data)
+        flyable = not foreign and any(_flyable_estimate(m) for m in decoded)
         before = app.foreign_datagrams
         app.take(data, (LOOPBACK, 40003) if foreign else app.vehicle_addr, k)
         assert app.foreign_datagrams == before + foreign  # only the vehicle's are read

@@ -13,6 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ids import GCS_SYSID
 from qfsitl.mavlink.ports import GCS_PORT, LOOPBACK
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from sim_vehicle.links.owner import GroundStations, LinkOwner, Peer
@@ -38,7 +39,7 @@ def proc():
 def _decoded(msg, ids: tuple[int, int] = OWNER_IDS):
     """``msg`` as the vehicle's codec decodes it from a sender with these ids."""
     frame = MavCodec(*ids).pack(msg)
-    (m,) = MavCodec(255).decode(frame)
+    (m,) = MavCodec(GCS_SYSID).decode(frame)
     return m
 
 
@@ -100,7 +101,7 @@ def test_a_strangers_valid_setpoints_and_commands_are_refused_and_counted(proc) 
                                                   float(MainMode.AUTO),
                                                   float(AutoSubMode.LAND), 0, 0, 0, 0)
             link.dispatch(_decoded(land, ids), addr)
-            ack = MavCodec(255).decode(stranger.recv(65535))[0]
+            ack = MavCodec(GCS_SYSID).decode(stranger.recv(65535))[0]
             assert (ack.get_type(), ack.command, ack.result) == (
                 "COMMAND_ACK", M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_DENIED)
             assert (ack.target_system, ack.target_component) == ids

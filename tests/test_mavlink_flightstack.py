@@ -8,6 +8,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from sim_vehicle.flightstack.commander import (
     FORCE_MAGIC,
     AutoSubMode,
@@ -22,7 +23,7 @@ from sim_vehicle.flightstack.commander import (
 )
 from sim_vehicle.flightstack.streams import StreamScheduler
 
-GCS = MavCodec(sysid=255, compid=190)
+GCS = MavCodec(GCS_SYSID, GCS_COMPID)
 VEHICLE = MavCodec(sysid=1, compid=1)
 CUSTOM = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
 
@@ -93,7 +94,7 @@ def test_arm_disarm_acks_go_to_the_sender() -> None:
     out = fs.handle(arm_cmd(), 0.0)
     ack = out.ack
     assert (ack.command, ack.result) == (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
-    assert (ack.target_system, ack.target_component) == (255, 190)
+    assert (ack.target_system, ack.target_component) == (GCS_SYSID, GCS_COMPID)
     assert fs.armed and [e.kind for e in out.events] == ["armed"]
     assert [m.get_type() for m in out.replies()] == ["COMMAND_ACK", "STATUSTEXT"]
     assert fs.handle(arm_cmd(False), 0.1).ack.result == 0 and not fs.armed

@@ -10,10 +10,11 @@ from pymavlink.dialects.v20 import common as mavlink
 from qfsitl.mavlink import gcs_messages as gm
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.frames import DEFAULT_HOME, euler_zyx_to_quat
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from sim_vehicle.flightstack.commander import Commander
 
 VEHICLE = MavCodec()
-GCS = MavCodec(sysid=255, compid=190)
+GCS = MavCodec(GCS_SYSID, GCS_COMPID)
 
 
 def over_the_wire(msg: mavlink.MAVLink_message) -> mavlink.MAVLink_message:

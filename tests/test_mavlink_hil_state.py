@@ -19,6 +19,7 @@ from qfsitl.math.rotations import euler_to_quat, quat_rotate, specific_force_bod
 from qfsitl.mavlink import gcs_messages as gm
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.frames import DEFAULT_HOME, EARTH_RADIUS_M, ONE_G_M_S2
+from qfsitl.mavlink.ids import GCS_SYSID
 
 G = ONE_G_M_S2
 PITCH_DOWN_RAD = math.radians(10.0)
@@ -37,7 +38,7 @@ def _encode(quat, accel_nwu_m_s2=(0.0, 0.0, 0.0), omega=OMEGA_FLU_RAD_S):
     gm.fill_hil_state_quaternion(
         msg, T_US, POS_NWU_M, VEL_NWU_M_S, quat, omega,
         specific_force_body(quat, accel_nwu_m_s2, G))
-    (wire,) = MavCodec(255).decode(MavCodec().pack(msg))  # and it survives the wire
+    (wire,) = MavCodec(GCS_SYSID).decode(MavCodec().pack(msg))  # and it survives the wire
     assert wire.get_type() == "HIL_STATE_QUATERNION"
     return wire
 

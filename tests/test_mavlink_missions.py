@@ -9,12 +9,13 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.frames import DEFAULT_HOME
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from sim_vehicle.flightstack.missions import RETRY_S, TIMEOUT_S, PlanServer
 from sim_vehicle.flightstack.plan_items import CAPACITY
 
 M = mavlink
-GCS = MavCodec(sysid=255, compid=190)
-GCS2 = MavCodec(sysid=254, compid=190)
+GCS = MavCodec(GCS_SYSID, GCS_COMPID)
+GCS2 = MavCodec(sysid=254, compid=GCS_COMPID)  # a second ground station
 VEHICLE = MavCodec()
 TYPES = (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_FENCE, M.MAV_MISSION_TYPE_RALLY)
 LAT, LON = DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg
@@ -80,7 +81,7 @@ def test_upload_download_roundtrip_int_and_legacy() -> None:
     s = PlanServer()
     ack = upload(s, [wp(0, alt_m=5.0, cmd=M.MAV_CMD_NAV_TAKEOFF), wp(1, 20.0), wp(2, 40.0)])
     assert (ack.type, ack.mission_type) == (M.MAV_MISSION_ACCEPTED, 0)
-    assert (ack.target_system, ack.target_component) == (255, 190)
+    assert (ack.target_system, ack.target_component) == (GCS_SYSID, GCS_COMPID)
     items = download(s)
     assert [i.command for i in items] == [22, 16, 16]
     assert [i.seq for i in items] == [0, 1, 2] and items[0].current == 1
@@ -252,7 +253,7 @@ def test_plan_ids_on_the_wire_as_px4_sends_them() -> None:
 
     s = PlanServer()
     ack = upload(s, [wp(0), wp(1, 10.0)])
-    ack_frame = VEHICLE.pack(s._ack((255, 190), 0, 0, s.store.crc[0]))
+    ack_frame = VEHICLE.pack(s._ack((GCS_SYSID, GCS_COMPID), 0, 0, s.store.crc[0]))
     upload(s, [wp(0, cmd=M.MAV_CMD_NAV_RALLY_POINT, mission_type=2)], 2)
     mission_id, rally_id = s.store.crc[0], s.store.crc[2]
     assert mission_id != 0 and rally_id != 0 and mission_id != rally_id

@@ -9,6 +9,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from qfsitl.mavlink.param_codec import (
     INT32,
     REAL32,
@@ -25,7 +26,7 @@ from sim_vehicle.flightstack.parameters import (
 )
 from sim_vehicle.params import PARAM_NAMES, VehicleParams, param_table
 
-GCS = MavCodec(sysid=255, compid=190)
+GCS = MavCodec(GCS_SYSID, GCS_COMPID)
 VEHICLE = MavCodec()
 
 

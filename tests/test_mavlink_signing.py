@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink import lean, signing
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from qfsitl.mavlink.ports import LOOPBACK, offboard_port
 from qfsitl.mavlink.signing import SigningKeyError, SigningStreams
 from sim_vehicle.process import VehicleOptions
@@ -34,7 +35,7 @@ def _now(monkeypatch) -> None:
 
 
 def sender(key: bytes | None = KEY, link_id: int = 3, timestamp: int | None = None,
-           ids: tuple[int, int] = (255, 190)) -> M.MAVLink:
+           ids: tuple[int, int] = (GCS_SYSID, GCS_COMPID)) -> M.MAVLink:
     """A pymavlink link that signs as ``mavutil.setup_signing`` sets it up (time stamp
     default: ``T0``)."""
     mav = M.MAVLink(None, srcSystem=ids[0], srcComponent=ids[1])

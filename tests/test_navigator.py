@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.frames import DEFAULT_HOME, nwu_to_geodetic
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from sim_vehicle.flightstack.navigator import NAV_PARAMS, Phase
 from sim_vehicle.flightstack.trajectory import Limits, Segment
@@ -29,7 +30,7 @@ from tests.flight_tolerances import (
 
 M = mavlink
 NAN = math.nan
-GCS = MavCodec(sysid=255, compid=190)
+GCS = MavCodec(GCS_SYSID, GCS_COMPID)
 VEHICLE = MavCodec(sysid=1, compid=1)
 
 

@@ -1,5 +1,6 @@
 """One place for every address: no port literal and no loopback address outside
-``qfsitl/mavlink/ports.py`` (issue 21, "one module per fact").
+``qfsitl/mavlink/ports.py``, no ground-station or companion id outside
+``qfsitl/mavlink/ids.py`` (issue 21, "one module per fact").
 
 The scan reads every ``*.py`` under qfsitl/, sim_vehicle/, bench/, scripts/ and tests/ with
 :mod:`ast` and looks at code only: an integer constant that is one of qfsitl's ports, or a
@@ -8,7 +9,8 @@ number. Comments are not in the tree at all, and docstrings (a string that is a 
 itself: module, class, function and attribute docstrings) are prose that may say
 "14540 + N"; they are skipped. A port is any base of ``qfsitl.mavlink.ports`` plus the
 instances 0..9 of it, read from that module's own functions, so the list is not written
-twice.
+twice. The ids are checked where they are given: a constant 255, 190 or 191 passed to
+``MavCodec(...)`` or as ``source_system=`` / ``source_component=``.
 """
 
 from __future__ import annotations
@@ -20,11 +22,12 @@ from pathlib import Path
 
 import pytest
 
-from qfsitl.mavlink import ports
+from qfsitl.mavlink import ids, ports
 
 ROOT = Path(__file__).resolve().parents[1]
 TREES = ("qfsitl", "sim_vehicle", "bench", "scripts", "tests")
 OWNER = ROOT / "qfsitl" / "mavlink" / "ports.py"
+IDS_OWNER = ROOT / "qfsitl" / "mavlink" / "ids.py"
 INSTANCES = range(10)
 """Instances whose ports count as literals (a base plus 0..9, or 0..90 in ArduPilot's tens)."""
 
@@ -72,6 +75,29 @@ def scan_source(source: str, name: str) -> Iterator[str]:
                     yield f"{name}:{node.lineno}: port {number} in a string"
 
 
+IDS = frozenset({ids.GCS_SYSID, ids.GCS_COMPID, ids.OFFBOARD_COMPID})
+ID_CALLS = frozenset({"MavCodec"})
+ID_KEYWORDS = frozenset({"sysid", "compid", "source_system", "source_component"})
+
+
+def _call_name(call: ast.Call) -> str:
+    f = call.func
+    return f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else ""
+
+
+def scan_ids(source: str, name: str) -> Iterator[str]:
+    """``name:line: what`` for each ground-station or companion id written as a number where
+    an id is given (``MavCodec(255, 190)``, ``source_system=255``)."""
+    for node in ast.walk(ast.parse(source, filename=name)):
+        if not isinstance(node, ast.Call):
+            continue
+        given = [*node.args] if _call_name(node) in ID_CALLS else []
+        given += [k.value for k in node.keywords if k.arg in ID_KEYWORDS]
+        for arg in given:
+            if isinstance(arg, ast.Constant) and arg.value in IDS:
+                yield f"{name}:{arg.lineno}: id {arg.value}"
+
+
 def tree_files() -> list[Path]:
     """Every ``*.py`` the rule covers, the owner module aside."""
     return sorted(p for tree in TREES for p in (ROOT / tree).rglob("*.py")
@@ -108,6 +134,27 @@ def test_the_scan_leaves_prose_alone() -> None:
              "X = 2\n"
              f'"""Attribute docstring: {ports.PX4_SIM_PORT_BASE} + N."""\n')
     assert list(scan_source(prose, "prose.py")) == []
+
+
+def test_no_ground_station_or_companion_id_outside_the_ids_module() -> None:
+    offences = [hit for path in tree_files() if path != IDS_OWNER
+                for hit in scan_ids(path.read_text(), str(path.relative_to(ROOT)))]
+    assert not offences, ("system and component ids live in qfsitl/mavlink/ids.py; import "
+                          "them:\n" + "\n".join(offences))
+
+
+@pytest.mark.parametrize("snippet", [
+    f"codec = MavCodec({ids.GCS_SYSID}, {ids.GCS_COMPID})\n",
+    f"c = mavutil.mavlink_connection(url, source_system={ids.GCS_SYSID})\n",
+    f"codec = MavCodec(sysid=1, compid={ids.OFFBOARD_COMPID})\n",
+])
+def test_the_id_scan_names_an_id_given_as_a_number(snippet: str) -> None:
+    hits = list(scan_ids("import os\n" + snippet, "snippet.py"))
+    assert hits and hits[0].startswith("snippet.py:2:"), hits
+
+
+def test_the_id_scan_leaves_other_numbers_alone() -> None:
+    assert list(scan_ids("codec = MavCodec(1, 1)\nx = f(255)\n", "ok.py")) == []
 
 
 def test_the_port_list_reaches_every_base() -> None:

@@ -24,13 +24,14 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.frames import DEFAULT_HOME
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from sim_vehicle.flightstack.missions import PlanServer
 from sim_vehicle.flightstack.plan_items import PLAN_TYPES
 from sim_vehicle.flightstack.qgc_plan import PlanFileError, load_plan
 from tests.fuzzing import frame, payloads
 
 M = mavlink
-GCS = MavCodec(sysid=255, compid=190)
+GCS = MavCodec(GCS_SYSID, GCS_COMPID)
 VEHICLE = MavCodec()
 EXAMPLE = Path(__file__).resolve().parents[1] / "missions" / "plans" / "square.plan"
 CLASSES = (M.MAVLink_mission_count_message, M.MAVLink_mission_item_int_message,
@@ -59,7 +60,7 @@ class Clock:
 def message(draw: st.DrawFn) -> M.MAVLink_message | None:
     """A mission-protocol message with any fields, aimed at the vehicle more often than not."""
     cls = draw(st.sampled_from(CLASSES))
-    decoded = VEHICLE.decode(frame(cls.id, draw(payloads(cls)), 255, 190))
+    decoded = VEHICLE.decode(frame(cls.id, draw(payloads(cls)), GCS_SYSID, GCS_COMPID))
     if not decoded:
         return None
     (msg,) = decoded

@@ -14,13 +14,14 @@ from pymavlink.dialects.v20 import common as mavlink
 from qfsitl import cli
 from qfsitl.apps import vehicle as vehicle_app
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from qfsitl.mavlink.param_codec import INT32, encode_param_value
 from qfsitl.mavlink.ports import GCS_PORT, LOOPBACK, vehicle_gcs_port
 from qfsitl.runtime.exit_codes import EXIT_INTERRUPTED
 from sim_vehicle.flightstack.commander import FORCE_MAGIC, Commander
 from tests.sitl import QuietTelemetry, free_instance
 
-GCS = MavCodec(sysid=255, compid=190)
+GCS = MavCodec(GCS_SYSID, GCS_COMPID)
 REBOOT = mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 

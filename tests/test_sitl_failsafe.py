@@ -35,7 +35,9 @@ from qfsitl.compose.blocks import vehicle_params
 from qfsitl.compose.closed_loop import simulate
 from qfsitl.math.rotations import quat_to_euler
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ids import GCS_SYSID
 from qfsitl.mavlink.ports import LOOPBACK, offboard_port
+from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, encode_custom_mode
 from qfsitl.mission import load_mission
 from tests.gcs import OFFBOARD_MODE, GroundStation, mission_path, offboard, vehicle_counters
 from tests.sitl import free_instance, stop, vehicle
@@ -89,7 +91,7 @@ def open_loop_tilt_bound() -> tuple[float, float]:
         tilt2 += th**2
         rate2 += r**2
     return float(np.sqrt(tilt2.max())), float(np.sqrt(rate2.max()))
-AUTO_LAND_MODE = (4 << 16) | (6 << 24)  # PX4 custom_mode of AUTO.LAND
+AUTO_LAND_MODE = encode_custom_mode(MainMode.AUTO, AutoSubMode.LAND)  # PX4's AUTO.LAND
 FAILSAFE_TEXTS = ("Failsafe: offboard signal lost, landing", "Failsafe: descending",
                   "Failsafe: landed", "Landing detected: disarmed")
 
@@ -100,7 +102,7 @@ class OffboardPortListener(threading.Thread):
     def __init__(self, port: int) -> None:
         super().__init__(daemon=True)
         self.sock = _bind_when_free(port)
-        self.codec = MavCodec(255)
+        self.codec = MavCodec(GCS_SYSID)
         self.events: list[tuple[str, Any]] = []  # ("est", t_s) | ("truth", m) | ("text", s)
         self._done = threading.Event()
 

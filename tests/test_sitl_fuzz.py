@@ -45,6 +45,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import COUNTER_NAMES, MavCodec
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from qfsitl.mavlink.ports import LOOPBACK, gcs_port, vehicle_offboard_port
 from qfsitl.mavlink.state_link import IGNORE_ATTITUDE, IGNORE_THRUST
 from qfsitl.runtime.ports import udp_queues
@@ -100,7 +101,7 @@ class Listener:
 
     def __init__(self, sock: socket.socket) -> None:
         self.sock = sock
-        self.codec = MavCodec(255)
+        self.codec = MavCodec(GCS_SYSID)
         self.texts: list[str] = []
         self.sys_status: list = []
         self.heartbeats: list = []
@@ -156,11 +157,11 @@ def test_fuzz_every_port_during_a_lockstep_flight(tmp_path: Path):
     plan = list(fuzz_plan(SEED, N_DATAGRAMS, tuple(TARGETS)))
     n = free_instance()
     ports = target_ports(n)
-    predicted = {"offboard": MavCodec(255), "gcs": MavCodec(255)}
+    predicted = {"offboard": MavCodec(GCS_SYSID), "gcs": MavCodec(GCS_SYSID)}
     sock_a = _udp_socket(gcs_port(n))  # the ground station's port: A hears the GCS link
     sock_b = _udp_socket()
     a = Listener(sock_a)
-    gcs_codec = MavCodec(255, 190)
+    gcs_codec = MavCodec(GCS_SYSID, GCS_COMPID)
     try:
         with vehicle(tmp_path, n, mission="steps.yaml") as veh:
             # heartbeats at 50 Hz: lockstep flies Fig. 2 in a couple of wall seconds

@@ -21,9 +21,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.frames import DEFAULT_HOME
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from tests.gcs import (
-    GCS_COMPID,
-    GCS_SYSID,
     OFFBOARD_MODE,
     GroundStation,
     mission_path,

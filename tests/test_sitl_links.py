@@ -19,6 +19,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from qfsitl.mavlink.ports import LOOPBACK, vehicle_gcs_port, vehicle_offboard_port
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from sim_vehicle.links.offboard import STRANGER
@@ -42,7 +43,7 @@ def _udp(port: int = 0) -> socket.socket:
 
 def _drain(sock: socket.socket, duration_s: float = 0.0) -> list:
     """Every message that reaches ``sock`` within ``duration_s`` (0: what is there now)."""
-    codec = MavCodec(255)
+    codec = MavCodec(GCS_SYSID)
     out: list = []
     limit = time.monotonic() + duration_s
     while True:
@@ -123,7 +124,7 @@ def test_ground_stations_each_keep_the_stream_none_steals_a_silent_one_expires(t
     g1, g2, g3, asker = _udp(), _udp(), _udp(), _udp()
     socks = (g1, g2, g3, asker)
     gcs_port = (LOOPBACK, vehicle_gcs_port(n))
-    codec = MavCodec(255, 190)
+    codec = MavCodec(GCS_SYSID, GCS_COMPID)
     heartbeat = codec.pack(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID,
                                                        0, 0, M.MAV_STATE_ACTIVE, 3))
     extra = [a for s in (g1, g2) for a in ("--gcs", f"udp:{LOOPBACK}:{s.getsockname()[1]}")]

@@ -15,6 +15,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.frames import DEFAULT_HOME
+from qfsitl.mavlink.ids import GCS_COMPID
 from qfsitl.mavlink.ports import udp_url, vehicle_gcs_port
 from sim_vehicle.flightstack.missions import RETRY_S, TIMEOUT_S
 from tests.gcs import GroundStation, vehicle_counters
@@ -41,7 +42,7 @@ def test_busy_second_station_abandoned_upload_timeout_and_fence_status(tmp_path:
     with vehicle(tmp_path, n, mission=None, lockstep=False), GroundStation(n) as gcs:
         gcs.wait_for("HEARTBEAT", timeout_s=30.0)
         other = mavutil.mavlink_connection(udp_url(vehicle_gcs_port(n), listen=False),
-                                           source_system=254, source_component=190,
+                                           source_system=254, source_component=GCS_COMPID,
                                            dialect="common")
         try:
             gcs.mav.send(M.MAVLink_mission_count_message(1, 1, 2, 0))

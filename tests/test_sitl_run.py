@@ -30,6 +30,7 @@ from pathlib import Path
 import pytest
 
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from qfsitl.mavlink.ports import LOOPBACK, gcs_port
 from tests.sitl import MISSIONS, free_instance, process, qfsitl, stop
 
@@ -180,7 +181,7 @@ class GcsListener:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((LOOPBACK, gcs_port(instance)))
         self.sock.settimeout(0.05)
-        self.codec = MavCodec(255, 190)
+        self.codec = MavCodec(GCS_SYSID, GCS_COMPID)
         self.texts: list[tuple[float, str]] = []  # (monotonic time, text)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)

@@ -30,6 +30,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 import qfsitl.mavlink  # noqa: F401 - MAVLink 2 for mavutil
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from qfsitl.mavlink.param_codec import INT32, decode_param_value, encode_param_value
 from qfsitl.mavlink.ports import LOOPBACK, gcs_port, udp_url
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, encode_custom_mode
@@ -56,8 +57,8 @@ ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
 
 
 def _gcs(port: int) -> mavutil.mavfile:
-    return mavutil.mavlink_connection(udp_url(port), source_system=255,
-                                      source_component=190, dialect="common")
+    return mavutil.mavlink_connection(udp_url(port), source_system=GCS_SYSID,
+                                      source_component=GCS_COMPID, dialect="common")
 
 
 def _wait(conn: mavutil.mavfile, mtype: str, pred=lambda m: True,

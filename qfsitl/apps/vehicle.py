@@ -11,8 +11,8 @@ import sys
 import threading
 
 from qfsitl.compose.vehicle import VehicleSetup
-from qfsitl.mavlink import SYSID_RANGE, sysid_for_instance
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
+from qfsitl.mavlink.ids import SYSID_RANGE, sysid_for_instance, valid_sysid
 from qfsitl.mavlink.ports import (
     ARDUPILOT_INSTANCE_STEP,
     ARDUPILOT_JSON_PORT_BASE,
@@ -138,8 +138,8 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, Vehicle
     setup = VehicleSetup.from_mission(load_mission(args.mission)) if args.mission else \
         VehicleSetup()
     sysid = sysid_for_instance(args.instance) if args.sysid is None else args.sysid
-    lo, hi = SYSID_RANGE
-    if not lo <= sysid <= hi:
+    if not valid_sysid(sysid):
+        lo, hi = SYSID_RANGE
         raise ValueError(f"system id {sysid} outside {lo}..{hi} (--sysid, or --instance + 1)")
     setup.commander = dataclasses.replace(setup.commander, sysid=sysid,
                                           setpoint_timeout_s=args.failsafe_timeout)

@@ -13,6 +13,8 @@ Modules (one job each):
 - ``param_codec``: parameter values on the wire (PX4 bytewise / ArduPilot cast);
 - ``px4_modes``, ``ardupilot_modes``: the stacks' flight-mode encodings;
 - ``routing``: is an incoming message addressed to us;
+- ``ids``: every system and component id (vehicle, offboard, ground station);
+- ``ports``: loopback and every port with its base;
 - ``lean``: the per-period messages packed and parsed without pymavlink's objects;
 - ``signing``: MAVLink 2 signing keys, time stamps and the check of received frames.
 
@@ -28,15 +30,3 @@ import os
 
 os.environ["MAVLINK20"] = "1"
 os.environ["MAVLINK_DIALECT"] = "common"
-
-#: PX4 SITL's default identity: system 1, component MAV_COMP_ID_AUTOPILOT1.
-DEFAULT_SYSID = 1
-DEFAULT_COMPID = 1
-#: Valid MAVLink system ids of a vehicle (PX4's MAV_SYS_ID range; 0 is broadcast).
-SYSID_RANGE = (1, 250)
-
-
-def sysid_for_instance(instance: int) -> int:
-    """PX4 SITL's convention: instance N is system N + 1 (``rcS``: ``param set MAV_SYS_ID
-    $((px4_instance+1))``), so several vehicles on one ground-station port stay apart."""
-    return instance + 1

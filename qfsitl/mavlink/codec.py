@@ -28,7 +28,8 @@ from collections.abc import Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID, signing
+from qfsitl.mavlink import signing
+from qfsitl.mavlink.ids import DEFAULT_COMPID, DEFAULT_SYSID
 from qfsitl.mavlink.lean import parse_frames
 
 MAVLinkMessage = mavlink.MAVLink_message

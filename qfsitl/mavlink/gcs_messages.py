@@ -17,7 +17,6 @@ from typing import Protocol
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.math.rotations import specific_force_body
-from qfsitl.mavlink import DEFAULT_SYSID
 from qfsitl.mavlink.frames import (
     DEFAULT_HOME,
     ONE_G_M_S2,
@@ -30,6 +29,7 @@ from qfsitl.mavlink.frames import (
     vec_flu_to_frd,
     vec_nwu_to_ned,
 )
+from qfsitl.mavlink.ids import DEFAULT_SYSID
 
 MAVLinkMessage = mavlink.MAVLink_message
 

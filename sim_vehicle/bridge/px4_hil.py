@@ -84,7 +84,7 @@ MAX_FREEWHEEL_SPEED = 1.0
 #: HIL_SENSOR.fields_updated: accel | gyro | mag | baro (SensorSource of SimulatorMavlink.hpp).
 HIL_SENSOR_FIELDS = 0b111 | 0b111000 | 0b111000000 | 0b1101000000000  # = 7167
 #: HIL_ACTUATOR_CONTROLS.mode bit: armed (MAV_MODE_FLAG_SAFETY_ARMED; PX4's mode_flag_armed).
-ARMED_FLAG = 128
+ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 COUNTER_NAMES: tuple[str, ...] = (
     "steps", "freewheel_steps", "lockstep_steps", "lockstep_timeouts", "actuator_msgs",

@@ -49,13 +49,13 @@ from enum import Enum
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID
 from qfsitl.mavlink.gcs_messages import (
     BUILDABLE_MSG_IDS,
     command_ack,
     message_interval,
     statustext,
 )
+from qfsitl.mavlink.ids import DEFAULT_COMPID, DEFAULT_SYSID
 from qfsitl.mavlink.px4_modes import (
     FORCE_MAGIC,
     MANUAL_MODES,

@@ -46,8 +46,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
+from qfsitl.mavlink.ids import DEFAULT_COMPID, DEFAULT_SYSID, GCS_COMPID
 from qfsitl.mavlink.routing import sender_of
 from sim_vehicle.flightstack.plan_items import (
     CAPACITY,
@@ -69,7 +69,6 @@ RETRY_S = 0.25  # PX4 MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT
 TIMEOUT_S = 5.0  # PX4 MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT
 CURRENT_PERIOD_S = 1.0  # MISSION_CURRENT (PX4's slow rate limiter)
 REACHED_REPEATS = 10
-MISSION_PLANNER_COMPID = m.MAV_COMP_ID_MISSIONPLANNER
 
 
 @dataclass
@@ -164,7 +163,7 @@ class PlanServer:
 
     def _for_us(self, msg: MAVLinkMessage) -> bool:
         return (int(msg.target_system) == self.sysid and int(msg.target_component) in (
-            self.compid, MISSION_PLANNER_COMPID, 0))
+            self.compid, GCS_COMPID, 0))
 
     def _ack(self, to: tuple[int, int], result: int, mission_type: int,
              opaque_id: int = 0) -> MAVLinkMessage:

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID
 from qfsitl.mavlink.gcs_messages import statustext
+from qfsitl.mavlink.ids import DEFAULT_COMPID, DEFAULT_SYSID, SYSID_RANGE
 from qfsitl.mavlink.param_codec import (
     INT32,
     REAL32,
@@ -103,7 +103,7 @@ def vehicle_param_specs(params: VehicleParams | None = None,
         specs.append(ParamSpec(name, value, kind, lo, hi, unit, text))
     i = INT32
     specs += [
-        ParamSpec("MAV_SYS_ID", cfg.sysid, i, 1, 250, "", "MAVLink system id"),
+        ParamSpec("MAV_SYS_ID", cfg.sysid, i, *SYSID_RANGE, "", "MAVLink system id"),
         ParamSpec("MAV_TYPE", mavlink.MAV_TYPE_QUADROTOR, i, 0, 50, "", "MAV_TYPE"),
         ParamSpec("SYS_AUTOSTART", 4001, i, 0, 9_999_999, "", "Airframe (4001 generic quad)"),
     ]

@@ -80,6 +80,8 @@ from typing import Any
 
 from pymavlink import mavutil
 
+from qfsitl.mavlink.ardupilot_modes import CopterMode
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from qfsitl.mavlink.ports import (
     LOOPBACK,
     ardupilot_json_port,
@@ -89,21 +91,18 @@ from qfsitl.mavlink.ports import (
     tcp_url,
     udp_url,
 )
+from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, decode_custom_mode
+from qfsitl.mavlink.state_link import ARMED_FLAG
 from qfsitl.runtime import flightstacks as fs
 
 ROOT = Path(__file__).resolve().parents[2]
 EARTH_RADIUS_M = 6_371_000.0
 RESULT_PREFIX = "SCENARIO_RESULT "
 
-# ArduCopter custom modes; PX4 main/sub modes (px4_custom_mode.h)
-AP_GUIDED, AP_LAND = 4, 9
-PX4_MAIN_AUTO = 4
-PX4_SUB_TAKEOFF, PX4_SUB_LOITER, PX4_SUB_LAND = 2, 3, 6
 MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
 EKF_POS_HORIZ_ABS = 16
 EKF_POS_VERT_ABS = 32
 EKF_CONST_POS_MODE = 128
-ARMED = 128
 
 
 class ScenarioError(Exception):
@@ -230,7 +229,7 @@ def observe(seen: Seen, m: Any, stack: str) -> None:
         seen.t_s = max(seen.t_s, tb * 1e-3)
     if kind == "HEARTBEAT":
         seen.heartbeat = m
-        seen.armed = bool(m.base_mode & ARMED)
+        seen.armed = bool(m.base_mode & ARMED_FLAG)
         seen.custom_mode = m.custom_mode
     elif kind == "SYS_STATUS":
         seen.health = m.onboard_control_sensors_health
@@ -458,8 +457,8 @@ def fly(gcs: Gcs, args: argparse.Namespace, result: dict[str, Any]) -> None:
         result["px4_ekf2_status"] = px4_tool(args, "ekf2", "status")
 
     if stack == "ardupilot":
-        gcs.wait("GUIDED mode", lambda: seen.custom_mode == AP_GUIDED, sim_s=20.0,
-                 every=lambda: gcs.command(mav.MAV_CMD_DO_SET_MODE, 1, AP_GUIDED),
+        gcs.wait("GUIDED mode", lambda: seen.custom_mode == CopterMode.GUIDED, sim_s=20.0,
+                 every=lambda: gcs.command(mav.MAV_CMD_DO_SET_MODE, 1, CopterMode.GUIDED),
                  every_sim_s=2.0)
         result["phase"] = "guided"
     t_arm_cmd = seen.t_s
@@ -492,7 +491,7 @@ def fly(gcs: Gcs, args: argparse.Namespace, result: dict[str, Any]) -> None:
 
     mark("hold_start")
     hold = Hold(t_start=seen.t_s, start_truth=seen.truth, start_est=seen.est)
-    hold_mode = AP_GUIDED if stack == "ardupilot" else None
+    hold_mode = CopterMode.GUIDED if stack == "ardupilot" else None
     modes: set[int] = set()
 
     def sample(s: Seen, kind: str) -> None:
@@ -547,8 +546,8 @@ def fly(gcs: Gcs, args: argparse.Namespace, result: dict[str, Any]) -> None:
         if hold.dz else None,
     }
     if stack == "px4":
-        result["hold"]["loiter"] = all((m >> 16) & 0xFF == PX4_MAIN_AUTO
-                                       and (m >> 24) & 0xFF == PX4_SUB_LOITER for m in modes)
+        loiter = (MainMode.AUTO, AutoSubMode.LOITER)
+        result["hold"]["loiter"] = all(decode_custom_mode(m) == loiter for m in modes)
     else:
         result["hold"]["guided"] = modes == {hold_mode}
     result["phase"] = "held"
@@ -569,8 +568,8 @@ def fly(gcs: Gcs, args: argparse.Namespace, result: dict[str, Any]) -> None:
         result["phase"] = "stepped"
 
     if stack == "ardupilot":
-        gcs.wait("LAND mode", lambda: seen.custom_mode == AP_LAND, sim_s=10.0,
-                 every=lambda: gcs.command(mav.MAV_CMD_DO_SET_MODE, 1, AP_LAND),
+        gcs.wait("LAND mode", lambda: seen.custom_mode == CopterMode.LAND, sim_s=10.0,
+                 every=lambda: gcs.command(mav.MAV_CMD_DO_SET_MODE, 1, CopterMode.LAND),
                  every_sim_s=2.0)
     else:
         gcs.command_acked("land", mav.MAV_CMD_NAV_LAND, 0, 0, 0, float("nan"), float("nan"),
@@ -669,14 +668,14 @@ def connect(args: argparse.Namespace, deadline_wall: float) -> Any:
     (a superset of common; importing ``qfsitl.mavlink`` pins common for the whole process,
     which would drop ArduPilot's EKF_STATUS_REPORT)."""
     if args.stack == "px4":
-        return mavutil.mavlink_connection(udp_url(gcs_port()), source_system=255,
-                                          source_component=190, dialect="ardupilotmega")
+        return mavutil.mavlink_connection(udp_url(gcs_port()), source_system=GCS_SYSID,
+                                          source_component=GCS_COMPID, dialect="ardupilotmega")
     port = ardupilot_mavlink_port(args.instance)
     last: Exception | None = None
     while time.monotonic() < deadline_wall:
         try:
-            return mavutil.mavlink_connection(tcp_url(port), source_system=255,
-                                              source_component=190, autoreconnect=False,
+            return mavutil.mavlink_connection(tcp_url(port), source_system=GCS_SYSID,
+                                              source_component=GCS_COMPID, autoreconnect=False,
                                               dialect="ardupilotmega")
         except OSError as exc:  # not listening yet
             last = exc

@@ -52,9 +52,9 @@ from qfsitl.apps.offboard.approach import (
 from qfsitl.compose import blocks as setup
 from qfsitl.control.controller import ControlOutput, FlatnessController
 from qfsitl.math.rotations import quat_to_euler
-from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.egress import ImpairedSender
+from qfsitl.mavlink.ids import DEFAULT_COMPID, DEFAULT_SYSID, OFFBOARD_COMPID
 from qfsitl.mavlink.impairment import ImpairmentConfig
 from qfsitl.mavlink.ports import LOOPBACK, OFFBOARD_PORT_BASE, VEHICLE_OFFBOARD_PORT_BASE
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, decode_custom_mode, mode_name
@@ -83,7 +83,6 @@ from qfsitl.runtime.progress import Progress
 from qfsitl.runtime.run_log import RunLog
 
 SPIN_S = 300e-6
-OFFBOARD_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 SIGNING_LINK_ID = 0  # the offboard's one link
 
 

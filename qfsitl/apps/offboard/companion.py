@@ -43,7 +43,8 @@ from qfsitl.mavlink.frames import (
     rates_frd_to_flu,
     vel_ned_to_nwu,
 )
-from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, encode_custom_mode
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
+from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, decode_custom_mode, encode_custom_mode
 from qfsitl.mission import Mission
 from qfsitl.runtime.exit_codes import (
     EXIT_CHECK_FAILED,
@@ -57,7 +58,6 @@ from qfsitl.runtime.progress import Progress
 from qfsitl.runtime.run_log import RunLog
 
 M = mavlink
-GCS_SYSID, GCS_COMPID = 255, M.MAV_COMP_ID_MISSIONPLANNER
 IGNORE_RATES = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                 | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
                 | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
@@ -171,7 +171,7 @@ class StackCompanion:
 
     def _set_mode(self, custom_mode: int) -> None:
         if self.profile.name == "px4":
-            main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+            main, sub = decode_custom_mode(custom_mode)
             self._command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
         else:
             self._command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
