@@ -35,7 +35,7 @@ from qfsitl.runtime.options import (
 )
 from qfsitl.runtime.telemetry import add_telemetry_args, open_telemetry
 from sim_vehicle.bridge import ardupilot_json, px4_hil
-from sim_vehicle.bridge.environment import Environment
+from sim_vehicle.bridge.environment import Environment, NoiseConfig
 from sim_vehicle.flightstack.commander import CommanderConfig
 from sim_vehicle.flightstack.qgc_plan import load_plan
 from sim_vehicle.params import load_params
@@ -159,6 +159,13 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, Vehicle
     return opts, setup
 
 
+def bridge_environment(opts: VehicleOptions, setup: VehicleSetup) -> Environment:
+    """The flight stack's sensors around ``opts.home``: the noise of the mission's ``sensors``
+    (the truth with ``--no-noise``), seeded with the mission's seed (``--seed``)."""
+    return Environment(opts.home, noise=NoiseConfig.from_sensors(setup.sensors), seed=setup.seed,
+                       gravity_m_s2=setup.params.gravity_m_s2)
+
+
 def run_bridge(args: argparse.Namespace, opts: VehicleOptions, setup: VehicleSetup) -> int:
     """The vehicle as a flight stack's physics until SIGINT/SIGTERM."""
     if args.bridge == "ardupilot" and not args.physics_rate:
@@ -173,7 +180,7 @@ def run_bridge(args: argparse.Namespace, opts: VehicleOptions, setup: VehicleSet
     try:
         if args.bridge == "px4":
             cfg = px4_hil.Px4HilConfig(instance=opts.instance, home=opts.home)
-            env = Environment(opts.home, seed=setup.seed, gravity_m_s2=setup.params.gravity_m_s2)
+            env = bridge_environment(opts, setup)
             print(f"qfsitl vehicle {opts.instance}: PX4 bridge, simulator_mavlink on tcp "
                   f"{LOOPBACK}:{cfg.port} (PX4 connects)", flush=True)
             counters = px4_hil.serve(vehicle, config=cfg, environment=env, stop=stop,

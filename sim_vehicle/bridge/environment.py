@@ -13,7 +13,8 @@
 - **GPS** from ``qfsitl.mavlink.frames.ned_to_geodetic`` (flat earth around home).
 - **Noise**: seeded white noise on every channel, and every channel is guaranteed to change
   from one sample to the next at float32 (the wire format): PX4 marks a sensor whose value
-  repeats bit for bit as stale (``BARO #0 failed: STALE!``).
+  repeats bit for bit as stale (``BARO #0 failed: STALE!``). The standard deviations are the
+  mission's ``sensors`` (:meth:`NoiseConfig.from_sensors`); this module has none of its own.
 
 Frames: world NED / body FRD on the output side (what MAVLink carries); the state list comes
 from ``sim_vehicle.vehicle.Vehicle.y`` (NWU / FLU) and is converted through
@@ -40,6 +41,7 @@ from qfsitl.mavlink.frames import (
     vec_ned_to_nwu,
     vec_nwu_to_ned,
 )
+from sim_vehicle.sensors import SensorConfig
 
 Vec3 = tuple[float, float, float]
 
@@ -53,6 +55,7 @@ _ISA_EXP = ISA_G0_M_S2 / (ISA_R_J_KG_K * ISA_LAPSE_K_M)  # 5.25588
 
 #: Decimal year at which the field is evaluated (fixed: runs are reproducible).
 DEFAULT_DECIMAL_YEAR = 2025.0
+PA_PER_HPA = 100.0
 
 
 def isa_pressure_pa(alt_amsl_m: float) -> float:
@@ -89,15 +92,32 @@ def _wmm() -> Any:
 
 @dataclass(frozen=True)
 class NoiseConfig:
-    """Standard deviations of the white noise on each sensor (0 disables one)."""
+    """Standard deviations of the white noise on each sensor (0 disables one); no defaults:
+    a flight stack's sensors are the mission's (:meth:`from_sensors`)."""
 
-    accel_std_m_s2: float = 0.01
-    gyro_std_rad_s: float = 0.001
-    mag_std_gauss: float = 0.0005
-    baro_std_hpa: float = 0.005
-    gps_pos_std_m: float = 0.02
-    gps_alt_std_m: float = 0.03
-    gps_vel_std_m_s: float = 0.02
+    accel_std_m_s2: float
+    gyro_std_rad_s: float
+    mag_std_gauss: float
+    baro_std_hpa: float
+    gps_pos_std_m: float
+    gps_alt_std_m: float
+    gps_vel_std_m_s: float
+
+    @classmethod
+    def from_sensors(cls, sensors: SensorConfig) -> NoiseConfig | None:
+        """The flight stack's sensors from the vehicle's (the mission's ``sensors``): the
+        accelerometer, gyro (``rate_std_rad_s``), magnetometer and barometer (Pa -> hPa) as
+        they are; the GPS, the stack's position sensor, with the position noise on
+        horizontal position and altitude and the velocity noise on velocity. The attitude
+        noise has no channel here (the stack estimates its attitude). None (the truth) when
+        ``sensors.noise`` is off."""
+        if not sensors.noise:
+            return None
+        return cls(accel_std_m_s2=sensors.accel_std_m_s2, gyro_std_rad_s=sensors.rate_std_rad_s,
+                   mag_std_gauss=sensors.mag_std_gauss,
+                   baro_std_hpa=sensors.baro_std_pa / PA_PER_HPA,
+                   gps_pos_std_m=sensors.position_std_m, gps_alt_std_m=sensors.position_std_m,
+                   gps_vel_std_m_s=sensors.velocity_std_m_s)
 
 
 @dataclass(frozen=True)
@@ -171,14 +191,15 @@ class Environment:
 
     ``y`` is the state list of ``sim_vehicle.vehicle.Vehicle.y`` (NWU / FLU);
     ``accel_nwu_m_s2`` is the true kinematic acceleration (``Vehicle.accel_m_s2``).
-    ``noise=None`` gives the truth (still never repeating bit for bit).
+    ``noise`` must be given: the mission's (``NoiseConfig.from_sensors``), or None for the
+    truth (still never repeating bit for bit).
     """
 
     def __init__(
         self,
         home: Home = DEFAULT_HOME,
         *,
-        noise: NoiseConfig | None = NoiseConfig(),
+        noise: NoiseConfig | None,
         gps: GpsConfig = GpsConfig(),
         seed: int = 0,
         decimal_year: float = DEFAULT_DECIMAL_YEAR,
@@ -220,7 +241,7 @@ class Environment:
         w = vec_flu_to_frd((y[10], y[11], y[12]))
         m = vec_flu_to_frd(rotate_world_to_body(q, self._mag_nwu))
         alt = self.home.alt_amsl_m + y[2]
-        p_hpa = isa_pressure_pa(alt) / 100.0 + c.baro_std_hpa * n[9]
+        p_hpa = isa_pressure_pa(alt) / PA_PER_HPA + c.baro_std_hpa * n[9]
         v = self._fresh.many(0, [
             f[0] + c.accel_std_m_s2 * n[0], f[1] + c.accel_std_m_s2 * n[1],
             f[2] + c.accel_std_m_s2 * n[2],
@@ -230,7 +251,7 @@ class Environment:
             m[2] + c.mag_std_gauss * n[8],
             p_hpa])
         p32 = v[9]
-        v += self._fresh.many(10, [isa_altitude_m(p32 * 100.0), isa_temperature_c(alt)])
+        v += self._fresh.many(10, [isa_altitude_m(p32 * PA_PER_HPA), isa_temperature_c(alt)])
         return ImuFrd((v[0], v[1], v[2]), (v[3], v[4], v[5]), (v[6], v[7], v[8]), v[9], v[10],
                       v[11])
 

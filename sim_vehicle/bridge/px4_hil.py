@@ -143,7 +143,8 @@ class Px4HilLink:
     def __post_init__(self) -> None:
         cfg = self.config
         if self.environment is None:
-            self.environment = Environment(cfg.home, gravity_m_s2=self.vehicle.params.gravity_m_s2)
+            self.environment = Environment(cfg.home, noise=None,  # the truth: no mission given
+                                           gravity_m_s2=self.vehicle.params.gravity_m_s2)
         self.mapping = rotor_map(cfg.geometry, PAPER_PLUS)
         self.period_usec = round(1e6 / cfg.imu_rate_hz)
         n = cfg.physics_steps_per_period

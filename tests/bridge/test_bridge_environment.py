@@ -2,19 +2,31 @@
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import math
+import statistics
 import struct
+from pathlib import Path
 
 import pytest
+import yaml
 
+from qfsitl.apps import vehicle as vehicle_app
+from qfsitl.compose.vehicle import sensor_config
 from qfsitl.math.rotations import euler_to_quat
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home, geodetic_to_ned
+from qfsitl.mission import Sensors, load_mission
 from sim_vehicle.bridge import environment as env
+from sim_vehicle.sensors import SensorConfig
+from tests.sitl import MISSIONS
 
 # PX4's own table (src/lib/world_magnetic_model/geo_magnetic_tables.hpp, WMM-2020 for
 # 2024.41, bilinear lookup of geo_mag_declination.cpp) at its default home 47.397742,
 # 8.545594: declination 3.406°, inclination 63.157°, strength 48 239 nT.
 PX4_TABLE_HOME = (3.406, 63.157, 0.48239)
+#: the noise a flight stack gets from the default mission's ``sensors``
+MISSION_NOISE = env.NoiseConfig.from_sensors(sensor_config(Sensors()))
 
 
 def rest_state(pos=(0.0, 0.0, 0.0), psi=0.0):
@@ -70,7 +82,7 @@ def f32(x):
     return struct.pack("<f", x)
 
 
-@pytest.mark.parametrize("noise", [None, env.NoiseConfig()])
+@pytest.mark.parametrize("noise", [None, MISSION_NOISE])
 def test_values_never_repeat_bit_for_bit(noise):
     e = env.Environment(noise=noise, seed=3)
     y = rest_state()
@@ -89,12 +101,12 @@ def test_values_never_repeat_bit_for_bit(noise):
 
 def test_noise_is_seeded():
     y = rest_state()
-    a = env.Environment(seed=7).imu(y, (0.0, 0.0, 0.0))
-    b = env.Environment(seed=7).imu(y, (0.0, 0.0, 0.0))
-    c = env.Environment(seed=8).imu(y, (0.0, 0.0, 0.0))
+    a = env.Environment(seed=7, noise=MISSION_NOISE).imu(y, (0.0, 0.0, 0.0))
+    b = env.Environment(seed=7, noise=MISSION_NOISE).imu(y, (0.0, 0.0, 0.0))
+    c = env.Environment(seed=8, noise=MISSION_NOISE).imu(y, (0.0, 0.0, 0.0))
     assert a == b
     assert a != c
-    assert a.accel_frd_m_s2[2] == pytest.approx(-9.81, abs=0.05)
+    assert a.accel_frd_m_s2[2] == pytest.approx(-9.81, abs=5 * MISSION_NOISE.accel_std_m_s2)
 
 
 def test_gps_fix_at_the_true_position():
@@ -119,3 +131,61 @@ def test_never_repeat_in_batches_is_the_same_as_one_by_one():
     for row in rows:
         assert many.many(2, row) == [one(2 + k, x) for k, x in enumerate(row)]
     assert many.nudged == one.nudged > 0 and many._last == one._last
+
+
+# --- the noise is the mission's --------------------------------------------------------------
+
+
+def test_each_channel_takes_its_noise_from_the_sensors():
+    s = SensorConfig(True, position_std_m=0.11, velocity_std_m_s=0.22, attitude_std_rad=0.33,
+                     rate_std_rad_s=0.44, accel_std_m_s2=0.55, baro_std_pa=66.0,
+                     mag_std_gauss=0.77)
+    assert env.NoiseConfig.from_sensors(s) == env.NoiseConfig(
+        accel_std_m_s2=0.55, gyro_std_rad_s=0.44, mag_std_gauss=0.77,
+        baro_std_hpa=66.0 / env.PA_PER_HPA, gps_pos_std_m=0.11, gps_alt_std_m=0.11,
+        gps_vel_std_m_s=0.22)
+    assert env.NoiseConfig.from_sensors(dataclasses.replace(s, noise=False)) is None
+
+
+def _mission_with_sensors(tmp_path: Path, **sensors: float) -> Path:
+    doc = yaml.safe_load((MISSIONS / "steps.yaml").read_text())
+    doc["sensors"] = {**doc.get("sensors", {}), **sensors}
+    path = tmp_path / "noisy.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def _bridge(*argv: str) -> env.Environment:
+    parser = argparse.ArgumentParser()
+    vehicle_app.register(parser.add_subparsers())
+    opts, setup = vehicle_app.options_from_args(parser.parse_args(["vehicle", *argv]))
+    return vehicle_app.bridge_environment(opts, setup)
+
+
+def test_vehicle_bridge_gets_the_missions_sensor_noise(tmp_path):
+    path = _mission_with_sensors(tmp_path, accel_std_m_s2=0.07, rate_std_rad_s=0.003,
+                                 mag_std_gauss=0.004, baro_std_pa=2.5, position_std_m=0.03,
+                                 velocity_std_m_s=0.04)
+    mission = load_mission(path)
+    e = _bridge("--bridge", "px4", "--mission", str(path))
+    assert e.noise == env.NoiseConfig.from_sensors(sensor_config(mission.sensors))
+    assert e.noise.accel_std_m_s2 == mission.sensors.accel_std_m_s2
+    quiet = _bridge("--bridge", "px4", "--mission", str(path), "--no-noise")
+    assert quiet.noise == env.NoiseConfig(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # the truth
+
+
+def test_the_bridges_samples_spread_as_the_mission_says(tmp_path):
+    """The sample standard deviation of the accelerometer and gyro at rest is the mission's,
+    within five standard errors (a sample std of N normal draws has a relative standard
+    error of 1 / sqrt(2 (N - 1)))."""
+    path = _mission_with_sensors(tmp_path, accel_std_m_s2=0.08, rate_std_rad_s=0.006)
+    mission = load_mission(path)
+    e = _bridge("--bridge", "px4", "--mission", str(path))
+    n = 4000
+    samples = [e.imu(rest_state(), (0.0, 0.0, 0.0)) for _ in range(n)]
+    tolerance = 5.0 / math.sqrt(2 * (n - 1))
+    for axis in range(3):
+        accel = statistics.stdev(s.accel_frd_m_s2[axis] for s in samples)
+        gyro = statistics.stdev(s.gyro_frd_rad_s[axis] for s in samples)
+        assert accel == pytest.approx(mission.sensors.accel_std_m_s2, rel=tolerance)
+        assert gyro == pytest.approx(mission.sensors.rate_std_rad_s, rel=tolerance)

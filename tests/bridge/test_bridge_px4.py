@@ -12,21 +12,31 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from qfsitl.compose.vehicle import sensor_config
+from qfsitl.mission import Sensors
 from sim_vehicle.bridge import px4_hil
-from sim_vehicle.bridge.environment import Environment, isa_pressure_pa
+from sim_vehicle.bridge.environment import (
+    PA_PER_HPA,
+    Environment,
+    NoiseConfig,
+    isa_altitude_m,
+    isa_pressure_pa,
+)
 from sim_vehicle.bridge.paramfiles import PX4_PARAMS_FILE, read_param_file
 from sim_vehicle.bridge.tuning import hover_command
 from sim_vehicle.params import load_params
 from sim_vehicle.vehicle import Vehicle
 
 PARAMS = load_params()
+MISSION_NOISE = NoiseConfig.from_sensors(sensor_config(Sensors()))  # the default mission's
 
 
 def make_link(z_m=0.0, **cfg):
     v = Vehicle(PARAMS)
     if z_m:
         v.reset((0.0, 0.0, z_m), 0.0)
-    return px4_hil.Px4HilLink(v, px4_hil.Px4HilConfig(**cfg), Environment(seed=1))
+    env = Environment(seed=1, noise=MISSION_NOISE)
+    return px4_hil.Px4HilLink(v, px4_hil.Px4HilConfig(**cfg), env)
 
 
 class Px4Side:
@@ -63,12 +73,17 @@ def test_hil_sensor_fields_units_and_flags():
     assert m.id == 0
     assert m.fields_updated == 7167 == 0b1101111111111
     assert m.fields_updated & 0b10000000000 == 0  # no differential pressure (no airspeed)
-    assert (m.xacc, m.yacc, m.zacc) == pytest.approx((0.0, 0.0, -9.81), abs=0.05)  # FRD, at rest
-    assert (m.xgyro, m.ygyro, m.zgyro) == pytest.approx((0.0, 0.0, 0.0), abs=0.005)
+    noise, k = MISSION_NOISE, 5.0  # within five standard deviations of the mission's noise
+    assert (m.xacc, m.yacc, m.zacc) == pytest.approx((0.0, 0.0, -9.81),
+                                                     abs=k * noise.accel_std_m_s2)  # FRD, at rest
+    assert (m.xgyro, m.ygyro, m.zgyro) == pytest.approx((0.0, 0.0, 0.0),
+                                                        abs=k * noise.gyro_std_rad_s)
     field = link.environment.mag_ned_gauss  # nose north, level: body FRD = NED
-    assert (m.xmag, m.ymag, m.zmag) == pytest.approx(field, abs=0.003)
-    assert m.abs_pressure == pytest.approx(isa_pressure_pa(488.0) / 100.0, abs=0.03)  # hPa
-    assert m.pressure_alt == pytest.approx(488.0, abs=0.5)
+    assert (m.xmag, m.ymag, m.zmag) == pytest.approx(field, abs=k * noise.mag_std_gauss)
+    p_hpa = isa_pressure_pa(488.0) / PA_PER_HPA
+    assert m.abs_pressure == pytest.approx(p_hpa, abs=k * noise.baro_std_hpa)  # hPa
+    alt_tol = isa_altitude_m((p_hpa - k * noise.baro_std_hpa) * PA_PER_HPA) - 488.0
+    assert m.pressure_alt == pytest.approx(488.0, abs=alt_tol)
     assert m.temperature == pytest.approx(11.83, abs=0.01)
     assert m.diff_pressure == 0.0
 
