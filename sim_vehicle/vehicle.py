@@ -57,7 +57,7 @@ class Vehicle:
         self,
         params: VehicleParams,
         *,
-        physics_rate_hz: float = 1000.0,
+        physics_rate_hz: float,  # the mission's vehicle.physics_rate_hz: no default here
         sensors: SensorConfig | None = None,  # None: the truth
         wind: WindConfig | None = None,
         seed: int = 0,

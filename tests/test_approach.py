@@ -30,7 +30,7 @@ from qfsitl.mission import load_mission
 from sim_vehicle.flightstack.navigator import NavigatorConfig
 from tests.conftest import MISSIONS
 
-DT_S = 1.0 / 250.0
+DT_S = 1.0 / load_mission(MISSIONS / "steps.yaml").controller.rate_hz  # a control period
 START_M = (0.0, 0.0, 1.0)
 ZERO = (0.0, 0.0, 0.0)
 

@@ -76,7 +76,7 @@ def test_compiled_equals_plain_python(tmp_path: Path, name: str):
                     str(out)], cwd=ROOT, env=env, check=True, timeout=900)
     plain = dict(np.load(out))
     compiled = simulate(_short(name), progress=False).columns
-    assert len(compiled["t"]) == round(SHORT_S * 250)
+    assert len(compiled["t"]) == round(SHORT_S * _short(name).controller.rate_hz)
     assert max(np.ptp(compiled[a]) for a in "xyz") > 0.5  # a step was flown, not a hover
     assert _max_diff(compiled, plain) <= TOL
 

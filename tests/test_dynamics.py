@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from qfsitl.compose.vehicle import sensor_config
+from qfsitl.compose.vehicle import VehicleSetup, sensor_config
 from qfsitl.math.rotations import euler_to_quat
 from qfsitl.mission.schema import Sensors
 from sim_vehicle import dynamics
@@ -16,6 +16,7 @@ from sim_vehicle.vehicle import Vehicle
 from sim_vehicle.wind import NO_WIND, WindConfig
 
 P = VehicleParams.default()
+PHYSICS_RATE_HZ = VehicleSetup.physics_rate_hz  # the mission's default
 
 
 def state(euler=(0.0, 0.0, 0.0), omega=(0.0, 0.0, 0.0), rotors=(0.0,) * 4, z=5.0):
@@ -62,7 +63,7 @@ def test_derivative_is_eqs_1_to_3():
 
 
 def test_hover_is_an_equilibrium():
-    v = Vehicle(P, sensors=NO_NOISE)
+    v = Vehicle(P, physics_rate_hz=PHYSICS_RATE_HZ, sensors=NO_NOISE)
     v.reset((0.0, 0.0, 2.0), 0.3)
     w = P.hover_omega_rad_s
     for _ in range(1000):
@@ -73,7 +74,7 @@ def test_hover_is_an_equilibrium():
 
 
 def test_free_fall_lands_and_never_sinks():
-    v = Vehicle(P, sensors=NO_NOISE)
+    v = Vehicle(P, physics_rate_hz=PHYSICS_RATE_HZ, sensors=NO_NOISE)
     v.reset((0.0, 0.0, 1.0), 0.0)
     v.advance((0.0,) * 4, 200)  # 0.2 s of free fall: z = 1 - g t²/2 (motors spin down)
     assert v.state().pos_m[2] < 1.0 - 0.5 * 9.81 * 0.19**2
@@ -85,7 +86,7 @@ def test_free_fall_lands_and_never_sinks():
 
 
 def test_resting_on_ground_then_takeoff():
-    v = Vehicle(P, sensors=NO_NOISE)
+    v = Vehicle(P, physics_rate_hz=PHYSICS_RATE_HZ, sensors=NO_NOISE)
     v.reset((0.0, 0.0, 0.0), 0.0)
     v.advance((100.0,) * 4, 500)  # below hover: stays down
     assert v.state().pos_m[2] == 0.0 and v.on_ground
@@ -104,7 +105,7 @@ def test_gyroscopic_term_couples_roll_into_pitch():
 
 
 def test_motor_lag_is_first_order():
-    v = Vehicle(P, sensors=NO_NOISE)
+    v = Vehicle(P, physics_rate_hz=PHYSICS_RATE_HZ, sensors=NO_NOISE)
     v.reset((0.0, 0.0, 50.0), 0.0)
     w0 = P.hover_omega_rad_s
     tau = P.motor_time_constant_s
@@ -114,7 +115,7 @@ def test_motor_lag_is_first_order():
 
 
 def test_nan_and_inf_commands_are_refused():
-    v = Vehicle(P, sensors=NO_NOISE)
+    v = Vehicle(P, physics_rate_hz=PHYSICS_RATE_HZ, sensors=NO_NOISE)
     v.reset((0.0, 0.0, 2.0), 0.0)
     w = P.hover_omega_rad_s
     v.advance((w, w, w, w), 4)
@@ -126,7 +127,7 @@ def test_nan_and_inf_commands_are_refused():
 
 def test_constant_wind_pushes_with_drag():
     wind = WindConfig((2.0, 0.0, 0.0), (0.0, 0.0, 0.0), 5.0, 0.1)
-    v = Vehicle(P, sensors=NO_NOISE, wind=wind)
+    v = Vehicle(P, physics_rate_hz=PHYSICS_RATE_HZ, sensors=NO_NOISE, wind=wind)
     v.reset((0.0, 0.0, 5.0), 0.0)
     w = P.hover_omega_rad_s
     v.advance((w, w, w, w), 10)
@@ -135,7 +136,8 @@ def test_constant_wind_pushes_with_drag():
 
 def test_sensors_are_seeded_and_switchable():
     def samples(seed, noise=True):
-        v = Vehicle(P, sensors=sensor_config(Sensors(noise=noise)), seed=seed)
+        v = Vehicle(P, physics_rate_hz=PHYSICS_RATE_HZ, sensors=sensor_config(Sensors(noise=noise)),
+                    seed=seed)
         v.reset((0.0, 0.0, 2.0), 0.0)
         return np.array([v.measure().pos_m for _ in range(2000)])
 
@@ -147,7 +149,7 @@ def test_sensors_are_seeded_and_switchable():
 
 
 def test_imu_reads_gravity_at_rest():
-    v = Vehicle(P, sensors=NO_NOISE)
+    v = Vehicle(P, physics_rate_hz=PHYSICS_RATE_HZ, sensors=NO_NOISE)
     v.reset((0.0, 0.0, 2.0), 0.0)
     w = P.hover_omega_rad_s
     v.advance((w, w, w, w), 4)

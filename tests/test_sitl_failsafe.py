@@ -46,7 +46,8 @@ from tests.sitl import free_instance, stop, vehicle
 pytestmark = pytest.mark.sitl
 
 M = mavlink
-DT_S = 1.0 / 250.0  # control period of the missions
+HOLD = load_mission(mission_path("hold_1m.yaml"))  # the mission flown here
+DT_S = 1.0 / HOLD.controller.rate_hz  # its control period
 SETPOINT_TIMEOUT_S = 0.5  # COM_OF_LOSS_T, the vehicle's --failsafe-timeout default
 LEVEL_PHASE_S = 0.5  # QFS_FS_LEVEL_T: level first, then descend
 DESCEND_SPEED_M_S = 0.7  # qfsitl.control.onboard.OnboardAutopilot default (0.28 below 1 m)
@@ -54,7 +55,7 @@ FLOWN_BEFORE_KILL_S = 3.0
 LEVEL_TOL_RAD = 0.02  # as test_sitl_gcs: hover keeps |roll|, |pitch| < 2 mrad
 OPEN_LOOP_S = SETPOINT_TIMEOUT_S + DT_S  # the dead offboard's last command held this long
 #: The onboard loop that levels (the mission's attitude design: ζ = 1, critically damped).
-LEVEL_LOOP = load_mission(mission_path("hold_1m.yaml")).controller.attitude
+LEVEL_LOOP = HOLD.controller.attitude
 
 
 def levelled_rad(tilt_rad: float, rate_rad_s: float, t_s: float) -> float:

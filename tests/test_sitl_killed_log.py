@@ -15,13 +15,14 @@ import numpy as np
 import pytest
 
 from qfsitl.analysis.timeseries import COLUMNS, read_csv
+from qfsitl.mission import load_mission
 from tests.sitl import PATIENT, ROOT, free_instance, process, qfsitl, stop, vehicle
 
 #: tier (see pyproject.toml): real processes on loopback
 pytestmark = pytest.mark.sitl
 
 MISSION = ROOT / "tests" / "missions" / "hold_1m.yaml"  # 120 s: tens of wall seconds
-DT_S = 1.0 / 250.0
+DT_S = 1.0 / load_mission(MISSION).controller.rate_hz  # its control period
 KILL_AT_S = 3.0  # simulated seconds on disk before the kill
 
 

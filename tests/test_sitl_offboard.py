@@ -23,8 +23,9 @@ from pathlib import Path
 
 import pytest
 
+from qfsitl.mission import load_mission
 from tests.conftest import flown
-from tests.sitl import assert_same_metrics, free_instance, run_offboard, vehicle
+from tests.sitl import MISSIONS, assert_same_metrics, free_instance, run_offboard, vehicle
 
 #: tier (see pyproject.toml): real processes on loopback
 pytestmark = pytest.mark.sitl
@@ -35,6 +36,11 @@ STEP_M = 1.0  # every step of steps.yaml and steps_short.yaml is 1 m
 # wall-clock pacing: the vehicle never runs ahead of real time (it may fall behind on a slow
 # machine, which this bound allows); 10 % covers the start-up of the offboard's clock
 MAX_REALTIME_FACTOR = 1.1
+
+
+def _rate_hz(mission: str) -> float:
+    """The control rate of a shipped mission: one log row per period."""
+    return load_mission(MISSIONS / mission).controller.rate_hz
 
 
 def _csv_rows(path: Path) -> list[dict[str, float]]:
@@ -72,7 +78,7 @@ def test_realtime_short_steps_within_doubled_fig2(tmp_path: Path) -> None:
     # real time, not lockstep: the flight took (at least about) its simulated duration
     assert m["real_time_factor"] <= MAX_REALTIME_FACTOR, m["real_time_factor"]
     rows = _csv_rows(out / "timeseries.csv")
-    assert len(rows) == round(20.0 * 250)
+    assert len(rows) == round(20.0 * _rate_hz("steps_short.yaml"))
     assert all(math.isfinite(r["x"]) and math.isfinite(r["z"]) for r in rows)
 
 
@@ -94,6 +100,6 @@ def test_attitude_output_fig2_steps(tmp_path: Path) -> None:
     assert_same_metrics(m, ref)
     assert m["yaw"]["rms_rad"] == pytest.approx(ref["yaw"]["rms_rad"], abs=1e-5)
     rows = _csv_rows(out / "timeseries.csv")
-    assert len(rows) == round(60.0 * 250)
+    assert len(rows) == round(60.0 * _rate_hz("steps.yaml"))
     # the position loop alone ran here: rotor commands are the vehicle's, logged as NaN
     assert all(math.isnan(r["U2"]) for r in rows[:10])

@@ -32,6 +32,7 @@ import pytest
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from qfsitl.mavlink.ports import LOOPBACK, gcs_port
+from qfsitl.mission import load_mission
 from tests.sitl import MISSIONS, free_instance, process, qfsitl, stop
 
 #: tier (see pyproject.toml): real processes on loopback
@@ -246,7 +247,8 @@ def _assert_partial_results(out: Path) -> dict:
             values = [float(v) for v in row]
             ts.append(values[0])
     assert ts and ts[0] == 0.0 and all(b > a for a, b in itertools.pairwise(ts))
-    assert 0.0 < ts[-1] < 600.0 and math.isclose(m["sim_time_s"], ts[-1] + 0.004, abs_tol=1e-6)
+    dt_s = 1.0 / load_mission(MISSIONS / "steps.yaml").controller.rate_hz  # _long_mission's
+    assert 0.0 < ts[-1] < 600.0 and math.isclose(m["sim_time_s"], ts[-1] + dt_s, abs_tol=1e-6)
     for name in ("x.png", "z.png", "overview.png"):
         assert (out / name).stat().st_size > 0
     return m

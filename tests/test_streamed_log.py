@@ -247,4 +247,5 @@ def test_report_reads_an_output_directory(tmp_path, capsys):
     assert reported["mission"] == written["mission"]
     for a in "xyz":  # parquet: full precision, the same numbers
         assert reported["axes"][a] == written["axes"][a]
-    assert read_timeseries(out)["t"].size == round(written["sim_time_s"] * 250)
+    rate_hz = load_mission(ROOT / "missions" / "steps_short.yaml").controller.rate_hz
+    assert read_timeseries(out)["t"].size == round(written["sim_time_s"] * rate_hz)

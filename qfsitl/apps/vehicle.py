@@ -72,8 +72,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "sent again, then as often (0: never; default %(default)s)")
     p.add_argument("--speed", type=float, default=1.0,
                    help="real-time factor when not in lockstep (default 1)")
-    p.add_argument("--rate", type=float, default=None, help="control rate, Hz (default 250)")
-    p.add_argument("--physics-rate", type=float, default=None, help="physics rate, Hz")
+    p.add_argument("--rate", type=float, default=None,
+                   help="control rate, Hz (default: the mission's, "
+                        f"{VehicleSetup.control_rate_hz:g} without one)")
+    p.add_argument("--physics-rate", type=float, default=None,
+                   help="physics rate, Hz (default: the mission's, "
+                        f"{VehicleSetup.physics_rate_hz:g} without one)")
     p.add_argument("--offboard-port", type=int, default=VEHICLE_OFFBOARD_PORT_BASE,
                    help="offboard link: listen port (default %(default)s)")
     p.add_argument("--offboard-peer-port", type=int, default=OFFBOARD_PORT_BASE,

@@ -208,6 +208,12 @@ class ControlSide:
         """Control period, s."""
         return self.controller.dt_s
 
+    @property
+    def periods_per_s(self) -> int:
+        """Control periods in one simulated second (the control rate, rounded; at least 1):
+        the cadence of once-a-second work such as progress and link status."""
+        return max(1, round(1.0 / self.dt_s))
+
 
 def build_control_side(mission: Mission, params: VehicleParams | None = None) -> ControlSide:
     """Reference on the control grid, controller from estimates, ideal loop."""

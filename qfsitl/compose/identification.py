@@ -30,7 +30,7 @@ def attitude_step_response(mission: Mission, axis: int, amplitude_rad: float, *,
     """(t in s, Euler angle ``axis`` in rad) after a step of ``amplitude_rad`` at t = 0,
     hovering 20 m up; ``params`` replaces the mission's true vehicle parameters."""
     p = params if params is not None else vehicle_params(mission)
-    veh = Vehicle(p, sensors=NO_NOISE)
+    veh = Vehicle(p, physics_rate_hz=mission.vehicle.physics_rate_hz, sensors=NO_NOISE)
     veh.reset((0.0, 0.0, 20.0), 0.0)
     cfg = controller_config(mission.controller)
     ctrl = FlatnessController(cfg, estimates(mission, p))

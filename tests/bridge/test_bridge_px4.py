@@ -12,7 +12,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.compose.vehicle import sensor_config
+from qfsitl.compose.vehicle import VehicleSetup, sensor_config
 from qfsitl.mission import Sensors
 from sim_vehicle.bridge import px4_hil
 from sim_vehicle.bridge.environment import (
@@ -28,11 +28,12 @@ from sim_vehicle.params import load_params
 from sim_vehicle.vehicle import Vehicle
 
 PARAMS = load_params()
+PHYSICS_RATE_HZ = VehicleSetup.physics_rate_hz  # the mission's default
 MISSION_NOISE = NoiseConfig.from_sensors(sensor_config(Sensors()))  # the default mission's
 
 
 def make_link(z_m=0.0, **cfg):
-    v = Vehicle(PARAMS)
+    v = Vehicle(PARAMS, physics_rate_hz=PHYSICS_RATE_HZ)
     if z_m:
         v.reset((0.0, 0.0, z_m), 0.0)
     env = Environment(seed=1, noise=MISSION_NOISE)
@@ -205,7 +206,7 @@ def test_hover_command_from_the_param_file_holds_altitude():
 
 @pytest.fixture
 def served():
-    vehicle = Vehicle(PARAMS)
+    vehicle = Vehicle(PARAMS, physics_rate_hz=PHYSICS_RATE_HZ)
     stop = threading.Event()
     addr = []
     ready = threading.Event()
@@ -282,7 +283,7 @@ def test_freewheel_never_outruns_real_time():
     the speed-up: PX4 boots meanwhile, and 8x as many sensor messages as it can take left
     its estimator wrong (home 0.4-1 m off, "High Accelerometer Bias"). Lockstep then runs
     as fast as PX4 answers."""
-    vehicle = Vehicle(PARAMS)
+    vehicle = Vehicle(PARAMS, physics_rate_hz=PHYSICS_RATE_HZ)
     stop, ready, addr, result = threading.Event(), threading.Event(), [], {}
 
     def run():

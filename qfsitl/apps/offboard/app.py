@@ -566,7 +566,7 @@ class OffboardApp:
                 pending = None
             t = t_us * 1e-6  # telemetry carries the vehicle's clock
             side.publish(publish, t, k, ideal, out)
-            if k % 250 == 0:  # once a simulated second: progress and link health
+            if k % side.periods_per_s == 0:  # once a simulated second: progress, link
                 bar.update(k * dt)
                 self.telemetry.publish_status(t, counters={"periods": k + 1},
                                               link={"mavlink": dict(self.codec.counters)})

@@ -317,7 +317,7 @@ class StackCompanion:
             y = (*pos, *vel, 1.0, 0.0, 0.0, 0.0, *rates, *nan4)
             self.log.append_row(setup.log_row(k * dt, y, euler, ref, ideal, out))
             side.publish(publish, t0_ms * 1e-3 + k * dt, k, ideal, out)
-            if k % round(1.0 / dt) == 0:
+            if k % side.periods_per_s == 0:  # once a simulated second
                 bar.update(k * dt)
         bar.close()
         done = "complete" if status == EXIT_OK and not self._stop else "aborted"
