@@ -78,7 +78,8 @@ def derivative(y, dy, omega_cmd, p, wind, t):  # noqa: ANN001, ANN201 - numba ke
     dy[7] = 0.5 * (qw * pr + qy * rr - qz * qr)
     dy[8] = 0.5 * (qw * qr - qx * rr + qz * pr)
     dy[9] = 0.5 * (qw * rr + qx * qr - qy * pr)
-    # eq. 2 with the gyroscopic term; U4 already contains d (design.md)
+    # eq. 2 with the gyroscopic term; U4 already contains d (docs/design.md, "The paper's
+    # rough edges")
     dy[10] = (iy - iz) / ix * qr * rr + u2 / ix - jm / ix * qr * omega_r
     dy[11] = (iz - ix) / iy * pr * rr + u3 / iy + jm / iy * pr * omega_r
     dy[12] = (ix - iy) / iz * pr * qr + u4 / iz

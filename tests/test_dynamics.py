@@ -48,9 +48,10 @@ def test_derivative_is_eqs_1_to_3():
                                   math.sin(theta), math.cos(psi), math.sin(psi))
         eq1 = [u1 * (cp * cf * st + sp * sf) / m, u1 * (sp * cf * st - sf * cp) / m,
                u1 * ct * cf / m - g]
+        # U4 already holds d (docs/design.md, "The paper's rough edges")
         eq2 = [(iy - iz) / ix * q * r + u2 / ix - jm / ix * q * wr,
                (iz - ix) / iy * p * r + u3 / iy + jm / iy * p * wr,
-               (ix - iy) / iz * p * q + u4 / iz]  # U4 already holds d (design.md)
+               (ix - iy) / iz * p * q + u4 / iz]
         assert np.allclose(dy[3:6], eq1, rtol=1e-12, atol=1e-12)
         assert np.allclose(dy[10:13], eq2, rtol=1e-12, atol=1e-12)
         # eq. 3: the quaternion rate is the Euler-rate kinematics in another chart

@@ -8,7 +8,7 @@ Inverse of the paper's input map (b, l, d are the controller's estimates)::
 When the rotors cannot deliver: thrust is clamped to what four rotors give, then roll/pitch
 torque is scaled down only if it does not fit even with zero yaw, and yaw torque is shed
 first (clamped to what fits around thrust and roll/pitch). Large yaw steps therefore
-saturate yaw only (d is small), as design.md asks.
+saturate yaw only (d is small), as docs/design.md asks ("The paper's rough edges").
 """
 
 from __future__ import annotations
