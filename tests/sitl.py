@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from qfsitl.apps.run import stop
+from qfsitl.mavlink.ids import DEFAULT_SYSID
 from qfsitl.mavlink.ports import gcs_port
 from qfsitl.runtime import ports
 
@@ -102,7 +103,7 @@ def process(args: list[str], log: Path, ready: str | None = None, ready_timeout_
 #: it so) and a ground-station port of the test's own, ``gcs_port(instance)`` = 14550 +
 #: instance (by default every vehicle sends to 14550, where tests running side by side would
 #: hear each other).
-TEST_SYSID = 1
+TEST_SYSID = DEFAULT_SYSID
 
 
 @contextlib.contextmanager

@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink.codec import MavCodec
-from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
+from qfsitl.mavlink.ids import DEFAULT_SYSID, GCS_COMPID, GCS_SYSID, OFFBOARD_COMPID
 from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mavlink.px4_modes import MainMode
 from qfsitl.mavlink.signing import MAX_TIMESTAMP
@@ -36,7 +36,7 @@ from tests.fuzzing import MESSAGE_CLASSES, frame, payloads
 from tests.sitl import MISSIONS, free_instance
 
 OWNER = (LOOPBACK, 40001)
-OWNER_IDS = (1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
+OWNER_IDS = (DEFAULT_SYSID, OFFBOARD_COMPID)
 GCS = (LOOPBACK, 40002)
 #: examples per message id and receiver (QFSITL_FUZZ_EXAMPLES=500 for a deeper search)
 EXAMPLES = int(os.environ.get("QFSITL_FUZZ_EXAMPLES", "10"))

@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink.codec import MavCodec
-from qfsitl.mavlink.ids import GCS_SYSID
+from qfsitl.mavlink.ids import DEFAULT_SYSID, GCS_SYSID, OFFBOARD_COMPID
 from qfsitl.mavlink.ports import GCS_PORT, LOOPBACK
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from sim_vehicle.links.owner import GroundStations, LinkOwner, Peer
@@ -23,7 +23,7 @@ from tests.sitl import QuietTelemetry, free_instance
 M = mavlink
 OWNER = (LOOPBACK, 40001)
 STRANGER_ADDR = (LOOPBACK, 40002)
-OWNER_IDS = (1, M.MAV_COMP_ID_ONBOARD_COMPUTER)  # the offboard app's
+OWNER_IDS = (DEFAULT_SYSID, OFFBOARD_COMPID)  # the offboard app's
 ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
 
 

@@ -19,7 +19,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import MavCodec
-from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
+from qfsitl.mavlink.ids import DEFAULT_SYSID, GCS_COMPID, GCS_SYSID, OFFBOARD_COMPID
 from qfsitl.mavlink.ports import LOOPBACK, vehicle_gcs_port, vehicle_offboard_port
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from sim_vehicle.links.offboard import STRANGER
@@ -31,7 +31,7 @@ from tests.sitl import PATIENT, assert_same_metrics, free_instance, stop, vehicl
 pytestmark = pytest.mark.sitl
 
 M = mavlink
-OFFBOARD_IDS = (1, M.MAV_COMP_ID_ONBOARD_COMPUTER)  # qfsitl offboard's own ids, forged
+OFFBOARD_IDS = (DEFAULT_SYSID, OFFBOARD_COMPID)  # qfsitl offboard's own ids, forged
 
 
 def _udp(port: int = 0) -> socket.socket:

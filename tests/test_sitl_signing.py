@@ -23,6 +23,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink import signing
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from qfsitl.mavlink.ports import LOOPBACK, vehicle_gcs_port, vehicle_offboard_port
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from tests.gcs import OFFBOARD_MODE, GroundStation, mission_path, offboard, vehicle_counters
@@ -43,7 +44,7 @@ M = mavlink
 PASSPHRASE = "qfsitl-test-passphrase"
 KEY = signing.passphrase_to_key(PASSPHRASE)
 WRONG_KEY = signing.passphrase_to_key("not-the-passphrase")
-FORGER_IDS = (255, M.MAV_COMP_ID_MISSIONPLANNER)  # the ground station's own ids
+FORGER_IDS = (GCS_SYSID, GCS_COMPID)  # the ground station's own ids
 ROUNDS = 20  # of each forgery, per port
 
 
