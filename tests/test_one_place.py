@@ -16,6 +16,7 @@ twice. The ids are checked where they are given: a constant 255, 190 or 191 pass
 from __future__ import annotations
 
 import ast
+import functools
 import re
 from collections.abc import Iterator
 from pathlib import Path
@@ -58,7 +59,11 @@ def _docstrings(tree: ast.AST) -> set[int]:
 def scan_source(source: str, name: str) -> Iterator[str]:
     """``name:line: what`` for each port literal or loopback address in the code of
     ``source`` (comments and docstrings aside)."""
-    tree = ast.parse(source, filename=name)
+    return scan_tree(ast.parse(source, filename=name), name)
+
+
+def scan_tree(tree: ast.AST, name: str) -> Iterator[str]:
+    """:func:`scan_source` of a parsed module."""
     prose = _docstrings(tree)
     constants = (n for n in ast.walk(tree) if isinstance(n, ast.Constant))
     for node in sorted(constants, key=lambda n: (n.lineno, n.col_offset)):
@@ -88,7 +93,12 @@ def _call_name(call: ast.Call) -> str:
 def scan_ids(source: str, name: str) -> Iterator[str]:
     """``name:line: what`` for each ground-station or companion id written as a number where
     an id is given (``MavCodec(255, 190)``, ``source_system=255``)."""
-    for node in ast.walk(ast.parse(source, filename=name)):
+    return scan_ids_tree(ast.parse(source, filename=name), name)
+
+
+def scan_ids_tree(tree: ast.AST, name: str) -> Iterator[str]:
+    """:func:`scan_ids` of a parsed module."""
+    for node in ast.walk(tree):
         if not isinstance(node, ast.Call):
             continue
         given = [*node.args] if _call_name(node) in ID_CALLS else []
@@ -98,15 +108,17 @@ def scan_ids(source: str, name: str) -> Iterator[str]:
                 yield f"{name}:{arg.lineno}: id {arg.value}"
 
 
-def tree_files() -> list[Path]:
-    """Every ``*.py`` the rule covers, the owner module aside."""
-    return sorted(p for tree in TREES for p in (ROOT / tree).rglob("*.py")
-                  if p != OWNER and ".venv" not in p.parts)
+@functools.cache
+def parsed_tree() -> tuple[tuple[Path, ast.Module], ...]:
+    """Every ``*.py`` the rules cover, parsed once for all the scans."""
+    paths = sorted(p for tree in TREES for p in (ROOT / tree).rglob("*.py")
+                   if ".venv" not in p.parts)
+    return tuple((p, ast.parse(p.read_text(), filename=str(p))) for p in paths)
 
 
 def test_no_port_or_loopback_literal_outside_the_ports_module() -> None:
-    offences = [hit for path in tree_files()
-                for hit in scan_source(path.read_text(), str(path.relative_to(ROOT)))]
+    offences = [hit for path, tree in parsed_tree() if path != OWNER
+                for hit in scan_tree(tree, str(path.relative_to(ROOT)))]
     assert not offences, ("ports and the loopback address live in qfsitl/mavlink/ports.py; "
                           "import them:\n"
                           + "\n".join(offences))
@@ -137,8 +149,8 @@ def test_the_scan_leaves_prose_alone() -> None:
 
 
 def test_no_ground_station_or_companion_id_outside_the_ids_module() -> None:
-    offences = [hit for path in tree_files() if path != IDS_OWNER
-                for hit in scan_ids(path.read_text(), str(path.relative_to(ROOT)))]
+    offences = [hit for path, tree in parsed_tree() if path != IDS_OWNER
+                for hit in scan_ids_tree(tree, str(path.relative_to(ROOT)))]
     assert not offences, ("system and component ids live in qfsitl/mavlink/ids.py; import "
                           "them:\n" + "\n".join(offences))
 
