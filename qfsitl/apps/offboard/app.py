@@ -36,6 +36,7 @@ import select
 import signal
 import socket
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -87,6 +88,13 @@ SPIN_S = 300e-6
 OFFBOARD_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 SIGNING_LINK_ID = 0  # the offboard's one link
 
+
+
+@dataclass
+class _Ending:
+    """How a stream of batches ended (``OffboardApp._batches``): an exit status."""
+
+    status: int = EXIT_INTERRUPTED
 
 
 @dataclass
@@ -426,30 +434,11 @@ class OffboardApp:
         ctrl.reset()
         self.settle.reset()
         self.vehicle_flying_offboard = True  # armed in OFFBOARD (acked)
-        last_rx = time.monotonic()
         t_done_us = -1
         last_out: ControlOutput | None = None
         t_s = plan.t0_s
-        msgs: list[Any] | None = first
-        while not self._stop:
-            if msgs is None:
-                msgs = self._recv(0.25)
-            if not msgs:
-                msgs = None
-                if time.monotonic() - last_rx > self.opts.lost_timeout_s:
-                    print(f"error: vehicle lost during the approach (no state for "
-                          f"{self.opts.lost_timeout_s:g} s)", flush=True)
-                    return None, EXIT_VEHICLE_LOST, t_s
-                continue
-            last_rx = time.monotonic()
-            got, msgs = msgs, None
-            est, _, other = self._classify(got)
-            if other:
-                self._note(got)
-                if not self.vehicle_flying_offboard:
-                    print(f"warning: offboard control lost during the approach: the vehicle "
-                          f"is in {self.vehicle_mode or 'another mode'}", flush=True)
-                    return None, EXIT_MODE_LOST, t_s
+        ending = _Ending()
+        for got, est, _ in self._batches(first, ending):
             if est is None:
                 continue
             t_us = est.time_usec
@@ -471,7 +460,40 @@ class OffboardApp:
             out = self._control_on(ctrl, plan.reference(t_s), s)
             self._answer(t_us, out, armed=True)
             t_done_us, last_out = t_us, out
-        return None, EXIT_INTERRUPTED, t_s
+        if ending.status == EXIT_VEHICLE_LOST:
+            print(f"error: vehicle lost during the approach (no state for "
+                  f"{self.opts.lost_timeout_s:g} s)", flush=True)
+        elif ending.status == EXIT_MODE_LOST:
+            print(f"warning: offboard control lost during the approach: the vehicle "
+                  f"is in {self.vehicle_mode or 'another mode'}", flush=True)
+        return None, ending.status, t_s
+
+    def _batches(self, first: list[Any] | None, ending: _Ending
+                 ) -> Iterator[tuple[list[Any], Any, list[Any]]]:
+        """The messages as they come, from ``first``, classified: (the batch, its estimate
+        or None, its truths). Ends on a stop (``ending.status`` EXIT_INTERRUPTED), after
+        ``lost_timeout_s`` of silence (EXIT_VEHICLE_LOST), or when a ground station or a
+        failsafe took the vehicle out of OFFBOARD (EXIT_MODE_LOST)."""
+        last_rx = time.monotonic()
+        msgs = first
+        while not self._stop:
+            if msgs is None:
+                msgs = self._recv(0.25)
+            if not msgs:
+                msgs = None
+                if time.monotonic() - last_rx > self.opts.lost_timeout_s:
+                    ending.status = EXIT_VEHICLE_LOST
+                    return
+                continue
+            last_rx = time.monotonic()
+            got, msgs = msgs, None
+            est, truths, other = self._classify(got)
+            if other:
+                self._note(got)
+                if not self.vehicle_flying_offboard:
+                    ending.status = EXIT_MODE_LOST
+                    return
+            yield got, est, truths
 
     def _control_on(self, ctrl: FlatnessController, ref: tuple, s: Any) -> ControlOutput:
         """One period of ``ctrl`` on the reference row ``ref`` (pos, vel, acc, ψ) and the
@@ -508,7 +530,6 @@ class OffboardApp:
                        enabled=self.opts.progress)
         publish = self.telemetry.publish
         lockstep = self.opts.lockstep
-        last_rx = time.monotonic()
         side.controller.reset()
         t0_us = self._classify(first)[0].time_usec
         # the mission's t = 0 on the vehicle's clock: recordings are aligned on this event
@@ -520,25 +541,8 @@ class OffboardApp:
         k_done = -1
         gc.freeze()  # what exists now (numba, scipy, zenoh…) leaves the collector's scans
         wall0 = time.perf_counter()
-        status = EXIT_OK
-        msgs: list[Any] | None = first
-        while not self._stop:
-            if msgs is None:
-                msgs = self._recv(0.25)
-            if not msgs:
-                msgs = None
-                if time.monotonic() - last_rx > self.opts.lost_timeout_s:
-                    status = EXIT_VEHICLE_LOST
-                    break
-                continue
-            last_rx = time.monotonic()
-            est, truths, other = self._classify(msgs)
-            if other:
-                self._note(msgs)
-                if not self.vehicle_flying_offboard:  # a ground station or a failsafe took over
-                    status = EXIT_MODE_LOST
-                    break
-            msgs = None
+        ending = _Ending(EXIT_OK)  # the mission flown to its end, unless the batches end
+        for _, est, truths in self._batches(first, ending):
             for truth in truths:  # a resend holds the truth before the estimate's
                 if pending is not None and truth.time_usec == pending[0]:
                     self._log(pending, truth)
@@ -572,6 +576,7 @@ class OffboardApp:
                 bar.update(k * dt)
                 self.telemetry.publish_status(t, counters={"periods": k + 1},
                                               link={"mavlink": dict(self.codec.counters)})
+        status = ending.status
         self.wall_fly_s = time.perf_counter() - wall0
         self.flight_end_s = time.monotonic()
         bar.close()
