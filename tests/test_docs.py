@@ -9,8 +9,10 @@ exists. In process, no subprocess: the fast tier.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import io
+import itertools
 import re
 import shlex
 from functools import cache
@@ -33,6 +35,11 @@ PLACEHOLDER = re.compile(r"<[A-Za-z][\w .-]*>")
 #: an argument that names a file of the repository
 REPO_PATH = re.compile(r"^(missions|docs|bench|scripts|tests|docker|sim_vehicle|qfsitl)/")
 #: shell words that end one command and start another
+#: an inline code span that shows a qfsitl command, and an option named in it
+INLINE_QFSITL = re.compile(r"`(qfsitl [^`]+)`")
+OPTION = re.compile(r"(?<![\w-])--[a-z][\w-]*")
+#: the languages of a fenced block whose lines are shell commands
+SHELL_FENCES = {"", "sh", "bash", "shell", "console"}
 SHELL_OPERATORS = {"&&", "||", ";", "|", "&", ";;"}
 
 
@@ -49,16 +56,30 @@ def prose_lines(text: str) -> list[tuple[int, str]]:
 
 
 def code_lines(text: str) -> list[tuple[int, str]]:
-    """(line number, line) of the code shown in ``text``: fenced blocks, and indented lines
-    (4 spaces or a tab) that start a ``qfsitl`` command; ``\\`` continuations joined."""
+    """(line number, line) of the shell code shown in ``text``: fenced blocks marked ``sh``,
+    ``bash``, ``shell``, ``console`` or nothing (not ``text``, ``python``, ``yaml`` …: output
+    and other languages), only the ``$ `` lines of a block that has such prompts, and
+    indented lines (4 spaces or a tab) that start a ``qfsitl`` command; ``\\``
+    continuations joined."""
     out: list[tuple[int, str]] = []
-    fenced, pending, start = False, "", 0
-    for number, line in enumerate(text.splitlines(), 1):
-        if FENCE.match(line):
-            fenced = not fenced
+    lines = text.splitlines()
+    fence: str | None = None  # the open block's language, None outside a block
+    prompts = False
+    pending, start = "", 0
+    for number, line in enumerate(lines, 1):
+        match = FENCE.match(line)
+        if match:
+            if fence is None:
+                fence = line.strip()[3:].strip().split(" ")[0].lower()
+                block = itertools.takewhile(lambda b: not FENCE.match(b), lines[number:])
+                prompts = any(b.lstrip().startswith("$ ") for b in block)
+            else:
+                fence = None
             continue
-        indented = (line.startswith(("    ", "\t")) and line.strip().startswith("qfsitl "))
-        if not (fenced or indented or pending):
+        shell = fence in SHELL_FENCES and (not prompts or line.lstrip().startswith("$ "))
+        indented = fence is None and line.startswith(("    ", "\t")) and \
+            line.strip().startswith("qfsitl ")
+        if not (shell or indented or pending):
             continue
         if not pending:
             start = number
@@ -134,7 +155,7 @@ def shell_commands(line: str) -> list[list[str]]:
 
 
 @cache
-def parser_for(command: str):  # noqa: ANN201 - argparse.ArgumentParser
+def parser_for(command: str) -> argparse.ArgumentParser:
     """The real parser, with only ``command``'s module imported."""
     return build_parser((command,))
 
@@ -164,7 +185,7 @@ def command_problems(path: Path, text: str, root: Path) -> list[str]:
         for words in shell_commands(line):
             where = f"{path.name}:{number}: {' '.join(words)}"
             program = Path(words[0]).name
-            if program == "qfsitl":
+            if words[0] == "qfsitl" or words[0].endswith("/qfsitl"):
                 problem = parse_problem(words[1:])
                 if problem:
                     problems.append(f"{where}: {problem}")
@@ -181,6 +202,33 @@ def command_problems(path: Path, text: str, root: Path) -> list[str]:
     return problems
 
 
+def options_of(command: str) -> set[str]:
+    """Every option string of ``qfsitl command`` (its own and the shared ones)."""
+    top = parser_for(command)
+    sub = next(a for a in top._actions if isinstance(a, argparse._SubParsersAction))
+    return set(sub.choices[command]._option_string_actions)
+
+
+def inline_problems(path: Path, text: str) -> list[str]:
+    """Each ``qfsitl …`` span of inline code in the prose of ``text`` (a synopsis such as
+    ``qfsitl run --mission FILE [--out DIR]`` or a fragment such as ``qfsitl record --nice N``)
+    whose subcommand does not exist or that names an option its subcommand does not have."""
+    problems = []
+    for number, line in prose_lines(text):
+        for span in INLINE_QFSITL.findall(line):
+            words = span.split()
+            where = f"{path.name}:{number}: `{span}`"
+            if words[1] in ("--help", "-h", "…", "..."):
+                continue
+            if words[1] not in COMMANDS:
+                problems.append(f"{where}: {words[1]!r} is not a qfsitl command")
+                continue
+            known = options_of(words[1])
+            problems += [f"{where}: qfsitl {words[1]} has no option {option}"
+                         for option in OPTION.findall(span) if option not in known]
+    return problems
+
+
 @pytest.mark.parametrize("page", DOCS, ids=lambda p: p.relative_to(ROOT).as_posix())
 def test_every_relative_link_resolves(page: Path) -> None:
     assert link_problems(page, page.read_text(), ROOT) == []
@@ -189,6 +237,11 @@ def test_every_relative_link_resolves(page: Path) -> None:
 @pytest.mark.parametrize("page", DOCS, ids=lambda p: p.relative_to(ROOT).as_posix())
 def test_every_command_shown_parses(page: Path) -> None:
     assert command_problems(page, page.read_text(), ROOT) == []
+
+
+@pytest.mark.parametrize("page", DOCS, ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_every_option_named_in_the_prose_exists(page: Path) -> None:
+    assert inline_problems(page, page.read_text()) == []
 
 
 def test_the_pages_of_the_manual_are_there_and_the_readme_is_a_front_door() -> None:
@@ -218,7 +271,8 @@ SNIPPET = """# A page
 ## Some section
 
 See [the section](#some-section), [another page](other.md#its-heading) and
-[the readme](../README.md). `[not a link](nowhere.md)` is code.
+[the readme](../README.md). `[not a link](nowhere.md)` is code; so is
+`qfsitl record --out FILE.mcap [--nice N] [--defer-above MB_S]`, a synopsis.
 
 ```sh
 qfsitl simulate --mission missions/steps.yaml --out <out>   # a comment
@@ -228,6 +282,15 @@ scripts/test --fast
 ```
 
     qfsitl vehicle --lockstep
+
+```text
+qfsitl vehicle 0 (system 1): offboard link udp 127.0.0.1:14580 -> 14540, real time
+```
+
+```
+$ qfsitl campaign --mission missions/steps.yaml --vary 'wind.velocity_m_s[0]=normal(0,1)'
+error: what the command printed, not a command
+```
 """
 
 
@@ -244,6 +307,7 @@ def test_a_good_snippet_has_no_problems(tmp_path: Path) -> None:
     page, text, root = _snippet(tmp_path)
     assert link_problems(page, text, root) == []
     assert command_problems(page, text, ROOT) == []
+    assert inline_problems(page, text) == []
 
 
 @pytest.mark.parametrize("link, expected", [
@@ -268,11 +332,22 @@ def test_a_broken_link_is_found(tmp_path: Path, link: str, expected: str) -> Non
     ("python bench/nope.py --smoke", "no such file bench/nope.py"),
     ("scripts/nope --fast", "no such file scripts/nope"),
     ("$ qfsitl vehicle && qfsitl monitor --bogus", "unrecognized arguments: --bogus"),
-    ("qfsitl campaign --mission missions/steps.yaml \\\n    --runs lots", "invalid int value"),
+    ("qfsitl campaign --mission missions/steps.yaml \\\n    --runs lots", "--runs: invalid"),
 ])
 def test_a_wrong_command_is_found(tmp_path: Path, line: str, expected: str) -> None:
     page, text, _ = _snippet(tmp_path, f"\n```sh\n{line}\n```\n")
     problems = command_problems(page, text, ROOT)
+    assert len(problems) == 1 and expected in problems[0], problems
+
+
+@pytest.mark.parametrize("span, expected", [
+    ("`qfsitl record --out FILE.mcap [--nice N] [--defer-abov MB_S]`",
+     "qfsitl record has no option --defer-abov"),
+    ("`qfsitl flyaway --mission FILE`", "'flyaway' is not a qfsitl command"),
+])
+def test_a_wrong_option_in_the_prose_is_found(tmp_path: Path, span: str, expected: str) -> None:
+    page, text, _ = _snippet(tmp_path, f"\nThe option {span} does it.\n")
+    problems = inline_problems(page, text)
     assert len(problems) == 1 and expected in problems[0], problems
 
 
