@@ -1,7 +1,7 @@
 """Fly a QGroundControl .plan in process and plot the track over its waypoints, geofence and
 rally points: ``.venv/bin/python scripts/plot_plan.py [FILE.plan] [OUT.png]`` (default the
-README's example, ``missions/plans/square.plan`` -> ``docs/plan_square.png``). Prints what it
-measured: each waypoint's closest approach, the flight time, where it landed."""
+example of docs/ground-stations.md, ``missions/plans/square.plan`` -> ``docs/plan_square.png``).
+Prints what it measured: each waypoint's closest approach, the flight time, where it landed."""
 
 from __future__ import annotations
 

@@ -167,7 +167,7 @@ def test_a_killed_worker_loses_no_run(through_cluster: Path, tmp_path: Path) -> 
 @pytest.mark.sitl
 def test_a_failed_cluster_ends_the_campaign_with_exit_5_and_keeps_its_runs(
         monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    """README, exit statuses: 5 when the campaign's Dask cluster failed, the finished runs
+    """docs/cli.md, exit statuses: 5 when the campaign's Dask cluster failed, the finished runs
     kept. The cluster's scheduler here tolerates no worker death (``allowed-failures`` 0):
     killing a worker while it flies a batch makes that batch fail (KilledWorker)."""
     monkeypatch.setenv("DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES", "0")

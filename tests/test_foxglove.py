@@ -43,7 +43,7 @@ def node_path():
 
 #: what foxglove-sdk 0.30.3 answered, once in two clean-clone runs, to the viewer's subscribe
 #: to a channel it had just advertised (a race inside the SDK, not understood yet: see the
-#: README's Foxglove section); the flight is then flown once more, never more
+#: docs/telemetry.md's Foxglove section); the flight is then flown once more, never more
 SDK_SUBSCRIBE_RACE = "Unknown channel ID"
 
 

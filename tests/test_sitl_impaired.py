@@ -7,7 +7,7 @@ sends (``--link-*``), so giving both the options impairs both directions.
   does a flight whose datagrams are duplicated and reordered, where late copies of answers
   are dropped as stale.
 - Real time at 20 % loss: with the whole loop over the link, at a delay its attitude loop
-  tolerates (5 ms ± 2 ms each way; see the README's "Impaired links" for 10 and 20 ms), and
+  tolerates (5 ms ± 2 ms each way; see docs/reliability.md, "Impaired links" for 10 and 20 ms), and
   with attitude closed on board (``--output attitude``) at 20 ms ± 2 ms each way: within
   twice Fig. 2's tolerances.
 - A bad value is exit 2 with one line naming the option.
@@ -44,7 +44,7 @@ LOSS = 0.2
 POSITIONS = ("x", "y", "z")
 #: Fig. 2 short (20 s: the yaw, a horizontal and a vertical step, as in Fig. 2): a resend
 #: costs 2 ms of wall time and a third of the periods need one at 20 % loss, so the full
-#: 60 s mission takes a minute or more on a loaded machine (the README has its figures)
+#: 60 s mission takes a minute or more on a loaded machine (docs/reliability.md has its figures)
 LOCKSTEP_MISSION = "steps_short"
 
 

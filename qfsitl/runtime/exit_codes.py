@@ -1,4 +1,4 @@
-"""Exit status of every app (README, "Command line")."""
+"""Exit status of every app (docs/cli.md, "Command line")."""
 
 EXIT_OK = 0
 EXIT_CHECK_FAILED = 1  # --check: a tolerance failed

@@ -1,6 +1,6 @@
 """Real flight stacks (PX4 SITL, ArduCopter SITL) started beside the bridged vehicle.
 
-The stacks are the user's own builds (see README, "Flight stacks"): PX4 at ``--px4-dir`` /
+The stacks are the user's own builds (see docs/flight-stacks.md): PX4 at ``--px4-dir`` /
 ``$QFSITL_PX4_DIR`` (a ``px4_sitl_default`` build's ``bin/`` and ``etc/``), ArduCopter at
 ``--ardupilot-bin`` / ``$QFSITL_ARDUPILOT_BIN``, both defaulting to
 ``$QFSITL_FLIGHTSTACKS`` (``/opt/flightstacks``) ``/px4`` and ``/ardupilot/arducopter``.
@@ -49,11 +49,13 @@ def missing(stack: str, px4: str | None = None, ardupilot: str | None = None) ->
         d = px4_dir(px4)
         for need in (d / "bin" / "px4", d / "etc" / "init.d-posix" / "rcS"):
             if not need.exists():
-                return f"no PX4 SITL build: {need} not found (build PX4 yourself, see README)"
+                return (f"no PX4 SITL build: {need} not found (build PX4 yourself, see "
+                        "docs/flight-stacks.md)")
         return None
     b = ardupilot_bin(ardupilot)
     if not (b.is_file() and os.access(b, os.X_OK)):
-        return f"no ArduCopter SITL binary: {b} not found (build it yourself, see README)"
+        return (f"no ArduCopter SITL binary: {b} not found (build it yourself, see "
+                "docs/flight-stacks.md)")
     return None
 
 

@@ -32,7 +32,8 @@ HOLD_TOL_M = 0.2  # the issue's ±0.2 m, on the true position
 # speed-ups that the 2-core CI machine sustains (stack, bridge and GCS share its cores)
 AP_SPEEDUP = 8.0
 PX4_SPEEDUP = 8.0
-# wall-clock limit per flight: generous against the ~30-60 s they take (README, bench/bridge.py)
+# wall-clock limit per flight: generous against the ~30-60 s they take
+# (docs/flight-stacks.md, bench/bridge.py)
 WALL_LIMIT_S = 180.0
 
 

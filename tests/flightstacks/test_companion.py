@@ -10,7 +10,7 @@ Tolerances. The ideal response is the paper's designed linear loop, which assume
 attitude loop (4.24 Hz, ζ 1). Here the stack's own attitude controller closes attitude, with
 its input shaping and rate limits: its lag costs the position loop phase, so x overshoots
 and lags the ideal (the yaw step is also flown by the stack's yaw controller). What was
-measured on this machine (README, "Flight stacks"), as fractions of the 1 m step:
+measured on this machine (docs/flight-stacks.md), as fractions of the 1 m step:
 ArduCopter x RMS 4.0 % / max 18.3 %, z 0.8 % / 1.7 %, y within 4 cm; PX4 x 3.5 % / 15.7 %,
 z 0.8 % / 3.0 %, y within 2 cm. The bounds below are those figures with a margin of about 1.5
 for run-to-run spread (the stacks' timing is not deterministic). z has tight bounds: vertical
