@@ -30,8 +30,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID, signing
 from qfsitl.mavlink.lean import parse_frames
-
-MAVLinkMessage = mavlink.MAVLink_message
+from qfsitl.mavlink.message import MAVLinkMessage
 
 COUNTER_NAMES: tuple[str, ...] = (
     "received",

@@ -30,8 +30,7 @@ from qfsitl.mavlink.frames import (
     vec_flu_to_frd,
     vec_nwu_to_ned,
 )
-
-MAVLinkMessage = mavlink.MAVLink_message
+from qfsitl.mavlink.message import MAVLinkMessage
 
 #: AUTOPILOT_VERSION.capabilities: what this vehicle actually implements.
 CAPABILITIES: int = (

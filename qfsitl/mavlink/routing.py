@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from pymavlink.dialects.v20 import common as mavlink
+from qfsitl.mavlink.message import MAVLinkMessage
 
 
-def addressed_to(msg: mavlink.MAVLink_message, sysid: int, compid: int) -> bool:
+def addressed_to(msg: MAVLinkMessage, sysid: int, compid: int) -> bool:
     """True if ``msg`` targets us or is broadcast (target id 0); messages without targets pass.
 
     Follows the MAVLink routing rules: ``target_system`` 0 is every system,
@@ -18,7 +18,7 @@ def addressed_to(msg: mavlink.MAVLink_message, sysid: int, compid: int) -> bool:
     return tc in (0, compid)
 
 
-def sender_of(msg: mavlink.MAVLink_message) -> tuple[int, int]:
+def sender_of(msg: MAVLinkMessage) -> tuple[int, int]:
     """(system id, component id) of a decoded message's sender; (0, 0) if unknown."""
     try:
         return int(msg.get_srcSystem()), int(msg.get_srcComponent())

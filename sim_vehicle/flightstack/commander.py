@@ -56,6 +56,7 @@ from qfsitl.mavlink.gcs_messages import (
     message_interval,
     statustext,
 )
+from qfsitl.mavlink.message import MAVLinkMessage
 from qfsitl.mavlink.px4_modes import (
     FORCE_MAGIC,
     MANUAL_MODES,
@@ -69,7 +70,6 @@ from qfsitl.mavlink.px4_modes import (
 from qfsitl.mavlink.routing import addressed_to, sender_of
 from sim_vehicle.flightstack.streams import StreamScheduler
 
-MAVLinkMessage = mavlink.MAVLink_message
 
 class FailsafePhase(Enum):
     """Offboard-loss failsafe phase; the vehicle app implements the motion of each."""

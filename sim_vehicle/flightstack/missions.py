@@ -48,6 +48,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
+from qfsitl.mavlink.message import MAVLinkMessage
 from qfsitl.mavlink.routing import sender_of
 from sim_vehicle.flightstack.plan_items import (
     CAPACITY,
@@ -62,7 +63,6 @@ from sim_vehicle.flightstack.plan_items import (
 )
 from sim_vehicle.flightstack.plan_wire import MissionAck, MissionCount, MissionCurrent
 
-MAVLinkMessage = mavlink.MAVLink_message
 m = mavlink
 
 RETRY_S = 0.25  # PX4 MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT

@@ -53,6 +53,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home, geodetic_to_nwu, yaw_ned_to_nwu
 from qfsitl.mavlink.gcs_messages import command_ack
+from qfsitl.mavlink.message import MAVLinkMessage
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from qfsitl.mavlink.routing import addressed_to, sender_of
 from sim_vehicle.flightstack.commander import Commander, CommandOutcome, FlightEvent, Motion
@@ -68,7 +69,6 @@ from sim_vehicle.flightstack.plan_items import (
 )
 from sim_vehicle.flightstack.trajectory import Limits, Segment
 
-MAVLinkMessage = mavlink.MAVLink_message
 Vec3 = tuple[float, float, float]
 
 MAX_REPOSITION_DISTANCE_M = MAX_DISTANCE_M  # farther targets are refused (the plans' bound)

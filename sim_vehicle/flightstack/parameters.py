@@ -25,6 +25,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID
 from qfsitl.mavlink.gcs_messages import statustext
+from qfsitl.mavlink.message import MAVLinkMessage
 from qfsitl.mavlink.param_codec import (
     INT32,
     REAL32,
@@ -40,7 +41,6 @@ from sim_vehicle.flightstack.geofence import FENCE_PARAMS, FenceConfig
 from sim_vehicle.flightstack.navigator import NAV_PARAMS, NavigatorConfig
 from sim_vehicle.params import VehicleParams, param_table
 
-MAVLinkMessage = mavlink.MAVLink_message
 OnChange = Callable[[str, ParamValue], None]
 
 @dataclass(frozen=True)

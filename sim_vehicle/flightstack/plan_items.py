@@ -25,8 +25,8 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.frames import Home, geodetic_to_nwu
+from qfsitl.mavlink.message import MAVLinkMessage
 
-MAVLinkMessage = mavlink.MAVLink_message
 m = mavlink
 
 MISSION = m.MAV_MISSION_TYPE_MISSION

@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mavlink.gcs_messages import statustext
+from qfsitl.mavlink.message import MAVLinkMessage
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from sim_vehicle.flightstack.commander import Commander, CommanderConfig, FlightEvent, Motion
 from sim_vehicle.flightstack.geofence import GF_HOLD, GF_LAND, GF_RTL, GF_TERMINATE, Geofence
@@ -33,7 +34,6 @@ from sim_vehicle.flightstack.streams import StreamScheduler
 from sim_vehicle.sensors import Measurement
 from sim_vehicle.vehicle import Vehicle
 
-MAVLinkMessage = mavlink.MAVLink_message
 #: GF_ACTION -> the AUTO sub mode it switches to (4, terminate, is not simulated: land).
 _FENCE_MODES = {GF_HOLD: AutoSubMode.LOITER, GF_RTL: AutoSubMode.RTL,
                 GF_TERMINATE: AutoSubMode.LAND, GF_LAND: AutoSubMode.LAND}
