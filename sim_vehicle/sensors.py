@@ -17,7 +17,13 @@ from typing import NamedTuple
 import numpy as np
 
 from qfsitl.math.jit import kernel
-from qfsitl.math.rotations import quat_conj, quat_rotate, quat_to_euler, specific_force_body
+from qfsitl.math.rotations import (
+    as_vec3,
+    quat_conj,
+    quat_rotate,
+    quat_to_euler,
+    specific_force_body,
+)
 
 Vec3 = tuple[float, float, float]
 
@@ -161,9 +167,9 @@ class SensorModel:
         pressure_pa = 101325.0 * (1.0 - 2.25577e-5 * alt) ** 5.25588 + n * gauss(0.0, c.baro_std_pa)
         return ImuSample(
             t_s,
-            tuple(v + n * gauss(0.0, c.accel_std_m_s2) for v in f),  # type: ignore[arg-type]
-            tuple(y[10 + i] + n * gauss(0.0, c.rate_std_rad_s) for i in range(3)),  # type: ignore[arg-type]
-            tuple(v + n * gauss(0.0, c.mag_std_gauss) for v in mag),  # type: ignore[arg-type]
+            as_vec3(v + n * gauss(0.0, c.accel_std_m_s2) for v in f),
+            as_vec3(y[10 + i] + n * gauss(0.0, c.rate_std_rad_s) for i in range(3)),
+            as_vec3(v + n * gauss(0.0, c.mag_std_gauss) for v in mag),
             pressure_pa / 100.0,
             (1.0 - (pressure_pa / 101325.0) ** (1.0 / 5.25588)) / 2.25577e-5,
             15.0,

@@ -105,6 +105,11 @@ def _fly(k0, k1, base, log, noise, ref_pos, ref_vel, ref_acc, ref_psi, ideal,  #
     return touched
 
 
+#: The reference samples of a window (``ControlSide.window``): position [m], velocity [m/s],
+#: acceleration [m/s²] (NWU) and yaw ψ [rad].
+_Refs = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
 class _CompiledLoop:
     """``_fly`` over all periods, ``PERIODS_PER_CALL`` at a time, into a block of
     ``BLOCK_PERIODS`` rows handed to the sink when full."""
@@ -117,7 +122,7 @@ class _CompiledLoop:
         self._call(0, 0, 0)  # load the cached machine code (or compile it) before any timing
         phases.mark("simulate", "kernels")
 
-    def _refs(self, k0: int, k1: int) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+    def _refs(self, k0: int, k1: int) -> tuple[_Refs, np.ndarray]:
         s, ideal = self.side.window(k0, k1)
         return ((np.ascontiguousarray(s.pos_m), np.ascontiguousarray(s.vel_m_s),
                  np.ascontiguousarray(s.acc_m_s2), np.ascontiguousarray(s.psi_rad)),

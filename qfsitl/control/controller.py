@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numpy as np
+
 from qfsitl.control.attitude import MrpAttitudeController, mrp_pd
 from qfsitl.control.estimates import Estimates
 from qfsitl.control.feedforward import (
@@ -35,7 +37,7 @@ from qfsitl.control.position import (
 )
 from qfsitl.math import jit
 from qfsitl.math.jit import kernel
-from qfsitl.math.rotations import Quat, Vec3, euler_to_quat
+from qfsitl.math.rotations import Quat, Vec3, as_vec3, euler_to_quat
 
 # ωc of the step compensation's pulse as a fraction of the attitude loop's ωn (measured on
 # Fig. 2: 0.35 → max 2.7 %, 0.5 → 2.1 %, 0.7 → 1.7 %, 1.0 → 2.1 %, 2.0 → 7.3 % of the step).
@@ -58,9 +60,10 @@ class ControllerConfig:
 
     def position_axis_gains(self) -> tuple[AxisGains, AxisGains, AxisGains]:
         """Pole-placement gains per axis (x, y, z)."""
-        return tuple(  # type: ignore[return-value]
-            position_gains(self.position, on, self.integral_pole_ratio) for on in self.integral
-        )
+        ix, iy, iz = self.integral
+        r = self.integral_pole_ratio
+        return (position_gains(self.position, ix, r), position_gains(self.position, iy, r),
+                position_gains(self.position, iz, r))
 
 
 class AttitudeTarget(NamedTuple):
@@ -83,6 +86,10 @@ _ZERO = (0.0, 0.0, 0.0)
 
 # layout of ``flatness_period``'s result: Ω commands, achieved U, then ``target_period``'s
 R_OMEGA_CMD, R_U, R_POSITION = 0, 4, 8
+#: ``flatness_period``'s first ten arguments (``FlatnessController.kernel_args``): position
+#: law constants, its integrators, dt [s], attitude kp, kd, then the mixer's b, b·l, d,
+#: Ω²_min, Ω²_max.
+KernelArgs = tuple[np.ndarray, np.ndarray, float, Vec3, Vec3, float, float, float, float, float]
 
 
 @kernel
@@ -145,7 +152,7 @@ class FlatnessController:
         self.mixer.mix(0.0, 0.0, 0.0, 0.0)
         self.reset()
 
-    def kernel_args(self) -> tuple:
+    def kernel_args(self) -> KernelArgs:
         """The first ten arguments of ``flatness_period`` for this controller (its constants
         and the integrators it steps in place)."""
         pc, att, mx = self.position, self.attitude, self.mixer
@@ -184,11 +191,11 @@ class FlatnessController:
                 higher = self.differences.update(acc_ref_m_s2)
             kp, kd = self.position._kp, self.position._kd
             jerk = higher.jerk_m_s3
-            w_ref = tuple(acc_ref_m_s2[i] + kp[i] * pos_ref_m[i] + kd[i] * vel_ref_m_s[i]
-                          for i in range(3))
-            w_ref_rate = tuple(jerk[i] + kp[i] * vel_ref_m_s[i] + kd[i] * acc_ref_m_s2[i]
-                               for i in range(3))
-            comp = self.steps.update(w_ref, w_ref_rate)  # type: ignore[arg-type]
+            w_ref = as_vec3(acc_ref_m_s2[i] + kp[i] * pos_ref_m[i] + kd[i] * vel_ref_m_s[i]
+                            for i in range(3))
+            w_ref_rate = as_vec3(jerk[i] + kp[i] * vel_ref_m_s[i] + kd[i] * acc_ref_m_s2[i]
+                                 for i in range(3))
+            comp = self.steps.update(w_ref, w_ref_rate)
             out = self.position.update(self.dt_s, pos_ref_m, vel_ref_m_s, acc_ref_m_s2,
                                        pos_m, vel_m_s, euler_rad[2], comp[0])
             euler = (out.phi_ref_rad, out.theta_ref_rad, psi_ref_rad)

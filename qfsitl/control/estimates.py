@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from qfsitl.math.rotations import as_vec3
+
 
 @dataclass(frozen=True)
 class Estimates:
@@ -40,7 +42,7 @@ class Estimates:
         s = (inertia_scale,) * 3 if isinstance(inertia_scale, (int, float)) else inertia_scale
         return cls(
             mass_kg=nominal.mass_kg * mass_scale,
-            inertia_kg_m2=tuple(j * k for j, k in zip(nominal.inertia_kg_m2, s, strict=True)),  # type: ignore[arg-type]
+            inertia_kg_m2=as_vec3(j * k for j, k in zip(nominal.inertia_kg_m2, s, strict=True)),
             thrust_factor_n_s2=nominal.thrust_factor_n_s2 * thrust_factor_scale,
             drag_factor_n_m_s2=nominal.drag_factor_n_m_s2 * drag_factor_scale,
             arm_length_m=nominal.arm_length_m,

@@ -24,6 +24,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+from qfsitl.math.rotations import as_vec3
+
 Vec3 = tuple[float, float, float]
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
 
@@ -183,10 +185,10 @@ class FiniteDifference:
         if prev is None:
             return HigherDerivatives()
         k = 1.0 / self.dt_s
-        jerk = tuple((a - b) * k for a, b in zip(acc_ref_m_s2, prev, strict=True))
-        snap = tuple((a - b) * k for a, b in zip(jerk, self._jerk, strict=True))
-        self._jerk = jerk  # type: ignore[assignment]
-        return HigherDerivatives(jerk, snap)  # type: ignore[arg-type]
+        jerk = as_vec3((a - b) * k for a, b in zip(acc_ref_m_s2, prev, strict=True))
+        snap = as_vec3((a - b) * k for a, b in zip(jerk, self._jerk, strict=True))
+        self._jerk = jerk
+        return HigherDerivatives(jerk, snap)
 
 
 class StepCompensation:
@@ -232,7 +234,7 @@ class StepCompensation:
                                                           strict=True))
             dw = (dw[0], dw[1], 0.0)  # U1 follows w3 without the attitude loop
             if max(abs(x) for x in dw) > self.threshold:
-                jumps.append((0.0, dw))  # type: ignore[arg-type]
+                jumps.append((0.0, dw))
         self._jumps = jumps
         c = [0.0, 0.0, 0.0]
         cd = [0.0, 0.0, 0.0]

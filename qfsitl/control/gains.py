@@ -15,6 +15,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from qfsitl.math.rotations import as_vec3
+
 
 @dataclass(frozen=True)
 class PoleSpec:
@@ -70,11 +72,11 @@ def attitude_gains(
     """
     if dt_s is None:
         wn, z = spec.omega_n_rad_s, spec.damping
-        kp = tuple(4.0 * j * wn * wn for j in inertia_kg_m2)
-        kd = tuple(8.0 * j * z * wn for j in inertia_kg_m2)
-        return kp, kd  # type: ignore[return-value]
+        kp = as_vec3(4.0 * j * wn * wn for j in inertia_kg_m2)
+        kd = as_vec3(8.0 * j * z * wn for j in inertia_kg_m2)
+        return kp, kd
     a1, a0 = _discrete_pole_coefficients(spec, dt_s)
     t = dt_s
-    kp = tuple(4.0 * j * (1.0 + a0 - a1) / (t * t) for j in inertia_kg_m2)
-    kd = tuple(4.0 * j * (3.0 - a1 - a0) / (2.0 * t) for j in inertia_kg_m2)
-    return kp, kd  # type: ignore[return-value]
+    kp = as_vec3(4.0 * j * (1.0 + a0 - a1) / (t * t) for j in inertia_kg_m2)
+    kd = as_vec3(4.0 * j * (3.0 - a1 - a0) / (2.0 * t) for j in inertia_kg_m2)
+    return kp, kd

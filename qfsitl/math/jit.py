@@ -22,7 +22,7 @@ import functools
 import os
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 from numba import njit
 
@@ -57,7 +57,8 @@ def kernel(fn: F) -> F:
     cache_file = getattr(getattr(compiled, "_cache", None), "_cache_file", None)
     if cache_file is not None and hasattr(cache_file, "_source_stamp"):
         cache_file._source_stamp = sources_stamp()
-    return compiled  # type: ignore[no-any-return]
+    # numba's Dispatcher is called as ``fn`` is (under NUMBA_DISABLE_JIT it is ``fn``)
+    return cast(F, compiled)
 
 
 euler_to_quat = kernel(rotations.euler_to_quat)

@@ -11,9 +11,22 @@ small numpy arrays cost more than the arithmetic. Conventions:
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 
 Quat = tuple[float, float, float, float]
 Vec3 = tuple[float, float, float]
+
+
+def as_vec3(values: Iterable[float]) -> Vec3:
+    """The three values of ``values`` as a ``Vec3`` (ValueError unless there are three)."""
+    x, y, z = values
+    return (x, y, z)
+
+
+def as_quat(values: Iterable[float]) -> Quat:
+    """The four values of ``values`` (w, x, y, z) as a ``Quat`` (ValueError unless four)."""
+    w, x, y, z = values
+    return (w, x, y, z)
 
 
 def euler_to_quat(phi_rad: float, theta_rad: float, psi_rad: float) -> Quat:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from qfsitl.math.rotations import wrap_pi
+from qfsitl.math.rotations import as_vec3, wrap_pi
 
 Vec3 = tuple[float, float, float]
 ZERO: Vec3 = (0.0, 0.0, 0.0)
@@ -65,15 +65,15 @@ class Segment:
         d = self.length_m
         if d < 1e-9:
             return ZERO, 0.0, 0.0, 0.0, 0.0
-        unit = tuple((e - s) / d for s, e in zip(self.start_m, self.end_m, strict=True))
+        unit = as_vec3((e - s) / d for s, e in zip(self.start_m, self.end_m, strict=True))
         lim = self.limits
-        v = _along(unit, lim.speed_xy_m_s, lim.speed_up_m_s, lim.speed_down_m_s)  # type: ignore[arg-type]
-        a = _along(unit, lim.acc_xy_m_s2, lim.acc_z_m_s2, lim.acc_z_m_s2)  # type: ignore[arg-type]
+        v = _along(unit, lim.speed_xy_m_s, lim.speed_up_m_s, lim.speed_down_m_s)
+        a = _along(unit, lim.acc_xy_m_s2, lim.acc_z_m_s2, lim.acc_z_m_s2)
         if v * v / a > d:  # triangle: the peak speed is never reached
             v = math.sqrt(a * d)
         ta = v / a
         total = 2.0 * ta + (d - v * ta) / v
-        return unit, v, a, ta, total  # type: ignore[return-value]
+        return unit, v, a, ta, total
 
     @property
     def duration_s(self) -> float:
@@ -107,8 +107,8 @@ class Segment:
         else:
             r = total - tau
             s, sd, sdd = d - 0.5 * a * r * r, a * r, -a
-        p = tuple(s0 + s * u for s0, u in zip(self.start_m, unit, strict=True))
-        return (p, tuple(sd * u for u in unit), tuple(sdd * u for u in unit))  # type: ignore[return-value]
+        p = as_vec3(s0 + s * u for s0, u in zip(self.start_m, unit, strict=True))
+        return (p, as_vec3(sd * u for u in unit), as_vec3(sdd * u for u in unit))
 
     def done(self, t_s: float) -> bool:
         """True once the reference has arrived (position and yaw)."""
