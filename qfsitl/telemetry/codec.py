@@ -9,12 +9,14 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping
+from types import ModuleType
 from typing import Any
 
+orjson: ModuleType | None  # the module, or None when it is not installed
 try:
     import orjson
 except ImportError:  # pragma: no cover - optional speed-up
-    orjson = None  # type: ignore[assignment]
+    orjson = None
 
 _ORJSON_OPTIONS = 0 if orjson is None else orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
 

@@ -48,6 +48,7 @@ from foxglove.messages import (
     Vector3,
 )
 
+from qfsitl.math.rotations import Quat, Vec3, as_quat, as_vec3
 from qfsitl.mavlink.frames import quat_wxyz_to_foxglove_xyzw
 from qfsitl.telemetry import topics
 
@@ -74,8 +75,9 @@ KINDS = {"tf": FrameTransform, "pose": PoseInFrame, "scene": SceneUpdate, "log":
 
 def _stamp(payload: Mapping[str, Any]) -> Timestamp:
     t = payload.get("t_wall_s")
-    ok = isinstance(t, int | float) and math.isfinite(t) and 0 <= t < 2**32
-    return Timestamp.from_epoch_secs(float(t) if ok else 0.0)
+    if isinstance(t, int | float) and math.isfinite(t) and 0 <= t < 2**32:
+        return Timestamp.from_epoch_secs(float(t))
+    return Timestamp.from_epoch_secs(0.0)
 
 
 def _finite(value: Any, n: int) -> tuple[float, ...] | None:
@@ -89,13 +91,14 @@ def _finite(value: Any, n: int) -> tuple[float, ...] | None:
     return tuple(map(float, value)) if math.isfinite(total) else None
 
 
-def _vec3(payload: Mapping[str, Any], name: str) -> tuple[float, float, float] | None:
-    return _finite(payload.get(name), 3)  # type: ignore[return-value]
+def _vec3(payload: Mapping[str, Any], name: str) -> Vec3 | None:
+    v = _finite(payload.get(name), 3)
+    return None if v is None else as_vec3(v)
 
 
-def _quat(payload: Mapping[str, Any]) -> tuple[float, float, float, float] | None:
+def _quat(payload: Mapping[str, Any]) -> Quat | None:
     q = _finite(payload.get("quat_wxyz"), 4)
-    return None if q is None else quat_wxyz_to_foxglove_xyzw(q)  # type: ignore[arg-type]
+    return None if q is None else quat_wxyz_to_foxglove_xyzw(as_quat(q))
 
 
 def _color(rgb: tuple[float, float, float], a: float = 1.0) -> Color:

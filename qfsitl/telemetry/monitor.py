@@ -100,8 +100,10 @@ def _fmt_vec(values: Any, scale: float = 1.0, width: int = 8, digits: int = 2) -
 
 
 def _error(state: dict[str, Any] | None, ideal: dict[str, Any] | None) -> str:
+    if state is None or ideal is None:
+        return "-"
     try:
-        err = [a - b for a, b in zip(state["pos_m"], ideal["pos_m"], strict=True)]  # type: ignore[index]
+        err = [a - b for a, b in zip(state["pos_m"], ideal["pos_m"], strict=True)]
     except (TypeError, KeyError, ValueError):
         return "-"
     return f"{_fmt_vec(err)}   |e| {math.sqrt(sum(e * e for e in err)):.3f} m"

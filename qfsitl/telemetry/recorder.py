@@ -278,14 +278,14 @@ class Recorder:
             if self._csv is not None:
                 self._csv.write(key, topic, payload)
             if self._scenes is not None and topic is not None:
-                self._write_scene(key, topic, payload, m)
+                self._write_scene(self._scenes, key, topic, payload, m)
         self._dirty = True
 
-    def _write_scene(self, key: str, topic: str, payload: dict[str, Any],
+    def _write_scene(self, scenes: Scenes, key: str, topic: str, payload: dict[str, Any],
                      m: RecordedMessage) -> None:
         """The Foxglove messages of one sample, at the sample's times."""
         vehicle = topics.parse_key(key)[0]
-        for fox_topic, message in self._scenes.add(vehicle, topic, payload):
+        for fox_topic, message in scenes.add(vehicle, topic, payload):
             channel = self._channels.get(fox_topic)
             if channel is None:
                 schema = type(message).get_schema()

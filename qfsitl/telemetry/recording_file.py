@@ -72,11 +72,10 @@ def message_fields(payload: dict[str, Any], recv_ns: int) -> tuple[int, int, int
     t_sim = payload.get("t_sim_s")
     t_wall = payload.get("t_wall_s")
     seq = payload.get("seq")
-    sim_ok = isinstance(t_sim, int | float) and 0 <= t_sim < 2**63 / 1e9
-    wall_ok = isinstance(t_wall, int | float) and 0 < t_wall < 2**63 / 1e9
     return (
-        int(t_wall * 1e9) if wall_ok else recv_ns,
-        int(t_sim * 1e9) if sim_ok else 0,
+        int(t_wall * 1e9) if isinstance(t_wall, int | float) and 0 < t_wall < 2**63 / 1e9
+        else recv_ns,
+        int(t_sim * 1e9) if isinstance(t_sim, int | float) and 0 <= t_sim < 2**63 / 1e9 else 0,
         seq if isinstance(seq, int) and 0 <= seq < 2**32 else 0,
     )
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Sequence
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 from qfsitl.telemetry.px4_msgs import MsgField, ulog_fields
 
@@ -43,11 +43,12 @@ LEVEL_INFO = 6
 Value = float | int | bool | Sequence[float | int | bool]
 
 
-def _cell(code: str, value: object) -> object:
-    """A value that packs with ``code``: ints clamped to the type, bad numbers to NaN/0."""
+def _cell(code: str, value: Any) -> object:
+    """A value that packs with ``code``: ints clamped to the type, bad numbers to NaN/0
+    (``value`` is anything a payload holds: ``float()``/``int()`` decide)."""
     if code == "f" or code == "d":
         try:
-            return float(value)  # type: ignore[arg-type]
+            return float(value)
         except (TypeError, ValueError):
             return math.nan
     if code == "?":
@@ -55,7 +56,7 @@ def _cell(code: str, value: object) -> object:
     if code == "c":
         return bytes([int(value) & 0xFF]) if isinstance(value, int) else b"\0"
     try:
-        number = int(value)  # type: ignore[call-overload]
+        number = int(value)
     except (TypeError, ValueError, OverflowError):
         number = 0
     limit = _INT_LIMITS[code]

@@ -28,7 +28,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, BinaryIO
 
-from qfsitl.math.rotations import specific_force_body
+from qfsitl.math.rotations import Quat, Vec3, as_quat, as_vec3, specific_force_body
 from qfsitl.mavlink.frames import (
     euler_nwu_flu_to_ned_frd,
     euler_zyx_to_quat,
@@ -88,19 +88,26 @@ def _vec(sample: Mapping[str, Any], name: str, n: int = 3) -> tuple[float, ...]:
     return tuple(float(x) if isinstance(x, int | float) else NAN for x in v)
 
 
+def _vec3(sample: Mapping[str, Any], name: str) -> Vec3:
+    return as_vec3(_vec(sample, name, 3))
+
+
+def _quat(sample: Mapping[str, Any], name: str) -> Quat:
+    return as_quat(_vec(sample, name, 4))
+
+
 def _num(sample: Mapping[str, Any], name: str) -> float:
     v = sample.get(name)
     return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else NAN
 
 
-def local_position(state: Mapping[str, Any], accel_nwu_m_s2: tuple[float, ...]
-                   ) -> dict[str, Any]:
+def local_position(state: Mapping[str, Any], accel_nwu_m_s2: Vec3) -> dict[str, Any]:
     """``vehicle_local_position`` fields of one ``state`` sample (NWU -> NED)."""
     t = _us(state)
-    x, y, z = vec_nwu_to_ned(_vec(state, "pos_m"))
-    vx, vy, vz = vec_nwu_to_ned(_vec(state, "vel_m_s"))
+    x, y, z = vec_nwu_to_ned(_vec3(state, "pos_m"))
+    vx, vy, vz = vec_nwu_to_ned(_vec3(state, "vel_m_s"))
     ax, ay, az = vec_nwu_to_ned(accel_nwu_m_s2)
-    heading = euler_nwu_flu_to_ned_frd(_vec(state, "euler_rad"))[2]
+    heading = euler_nwu_flu_to_ned_frd(_vec3(state, "euler_rad"))[2]
     return {
         "timestamp": t, "timestamp_sample": t, "xy_valid": True, "z_valid": True,
         "v_xy_valid": True, "v_z_valid": True, "x": x, "y": y, "z": z, "vx": vx, "vy": vy,
@@ -115,32 +122,31 @@ def local_position(state: Mapping[str, Any], accel_nwu_m_s2: tuple[float, ...]
 def attitude(state: Mapping[str, Any]) -> dict[str, Any]:
     """``vehicle_attitude`` fields of one ``state`` sample (FLU->NWU to FRD->NED)."""
     t = _us(state)
-    q = quat_nwu_flu_to_ned_frd(_vec(state, "quat_wxyz", 4))  # type: ignore[arg-type]
+    q = quat_nwu_flu_to_ned_frd(_quat(state, "quat_wxyz"))
     return {"timestamp": t, "timestamp_sample": t, "q": list(q), "delta_q_reset": [0] * 4}
 
 
-def sensor_combined(sensors: Mapping[str, Any], specific_force_flu: tuple[float, ...]
-                    ) -> dict[str, Any]:
+def sensor_combined(sensors: Mapping[str, Any], specific_force_flu: Vec3) -> dict[str, Any]:
     """``sensor_combined`` fields: measured rates and the accelerometer, body FRD."""
     return {"timestamp": _us(sensors),
-            "gyro_rad": list(rates_flu_to_frd(_vec(sensors, "omega_body_rad_s"))),
+            "gyro_rad": list(rates_flu_to_frd(_vec3(sensors, "omega_body_rad_s"))),
             "accelerometer_m_s2": list(vec_flu_to_frd(specific_force_flu))}
 
 
 def position_setpoint(ref: Mapping[str, Any]) -> dict[str, Any]:
     """``vehicle_local_position_setpoint`` fields of one ``reference`` sample."""
-    x, y, z = vec_nwu_to_ned(_vec(ref, "pos_m"))
-    vx, vy, vz = vec_nwu_to_ned(_vec(ref, "vel_m_s"))
+    x, y, z = vec_nwu_to_ned(_vec3(ref, "pos_m"))
+    vx, vy, vz = vec_nwu_to_ned(_vec3(ref, "vel_m_s"))
     yaw = euler_nwu_flu_to_ned_frd((0.0, 0.0, _num(ref, "psi_rad")))[2]
     return {"timestamp": _us(ref), "x": x, "y": y, "z": z, "yaw": yaw,
             "yawspeed": -_num(ref, "psi_rate_rad_s"), "vx": vx, "vy": vy, "vz": vz,
-            "acceleration": list(vec_nwu_to_ned(_vec(ref, "acc_m_s2"))),
+            "acceleration": list(vec_nwu_to_ned(_vec3(ref, "acc_m_s2"))),
             "jerk": [NAN] * 3, "thrust": [NAN] * 3}
 
 
 def attitude_setpoint(control: Mapping[str, Any], info: VehicleInfo) -> dict[str, Any]:
     """``vehicle_attitude_setpoint`` fields of one ``control`` sample."""
-    euler_ned = euler_nwu_flu_to_ned_frd(_vec(control, "attitude_target_euler_rad"))
+    euler_ned = euler_nwu_flu_to_ned_frd(_vec3(control, "attitude_target_euler_rad"))
     return {"timestamp": _us(control), "roll_body": euler_ned[0], "pitch_body": euler_ned[1],
             "yaw_body": euler_ned[2], "yaw_sp_move_rate": NAN,
             "q_d": list(euler_zyx_to_quat(euler_ned)),
@@ -192,14 +198,14 @@ class _Status:
         return {**v, "timestamp": t}
 
 
-def _accelerations(states: list[dict[str, Any]]) -> list[tuple[float, ...]]:
+def _accelerations(states: list[dict[str, Any]]) -> list[Vec3]:
     """Acceleration [m/s^2, NWU] at each state: central difference of the velocity."""
-    out = []
+    out: list[Vec3] = []
     for i in range(len(states)):
         a, b = states[max(i - 1, 0)], states[min(i + 1, len(states) - 1)]
         dt = (_us(b) - _us(a)) * 1e-6
-        va, vb = _vec(a, "vel_m_s"), _vec(b, "vel_m_s")
-        out.append(tuple((q - p) / dt for p, q in zip(va, vb, strict=True)) if dt > 0
+        va, vb = _vec3(a, "vel_m_s"), _vec3(b, "vel_m_s")
+        out.append(as_vec3((q - p) / dt for p, q in zip(va, vb, strict=True)) if dt > 0
                    else (0.0, 0.0, 0.0))
     return out
 
@@ -223,8 +229,8 @@ def _records(samples: Mapping[str, list[dict[str, Any]]], info: VehicleInfo, sys
         t = _us(sens)
         while j + 1 < len(times) and times[j + 1] <= t:
             j += 1
-        force = (specific_force_body(_vec(states[j], "quat_wxyz", 4), accel[j],  # type: ignore[arg-type]
-                                     info.gravity_m_s2) if states else (NAN,) * 3)
+        force = (specific_force_body(_quat(states[j], "quat_wxyz"), accel[j],
+                                     info.gravity_m_s2) if states else (NAN, NAN, NAN))
         out.append((t, "sensor_combined", sensor_combined(sens, force)))
     for ref in samples.get("reference", []):
         out.append((_us(ref), "vehicle_local_position_setpoint", position_setpoint(ref)))
