@@ -57,11 +57,11 @@ class Distribution:
         """One draw of a random distribution from ``rng``."""
         a = self.args
         if self.kind == "uniform":
-            return float(rng.uniform(a[0], a[1]))
+            return float(rng.uniform(float(a[0]), float(a[1])))
         if self.kind == "normal":
-            return float(rng.normal(a[0], a[1]))
+            return float(rng.normal(float(a[0]), float(a[1])))
         if self.kind == "lognormal":
-            return float(rng.lognormal(a[0], a[1]))
+            return float(rng.lognormal(float(a[0]), float(a[1])))
         if self.kind == "randint":
             return int(rng.integers(int(a[0]), int(a[1]), endpoint=True))
         return a[int(rng.integers(len(a)))]
@@ -83,18 +83,20 @@ def _literal(node: ast.expr, text: str) -> Value:
     return value
 
 
-def _numbers(args: Sequence[Value], text: str, n: int) -> None:
-    if len(args) != n or not all(isinstance(v, int | float) and not isinstance(v, bool)
-                                 for v in args):
+def _numbers(args: Sequence[Value], text: str, n: int) -> list[int | float]:
+    """``args`` if they are ``n`` numbers (bools and strings are not), else VaryError."""
+    numbers = [v for v in args if isinstance(v, int | float) and not isinstance(v, bool)]
+    if len(args) != n or len(numbers) != n:
         raise VaryError(f"{text!r}: takes {n} numbers, got {len(args)} argument(s) {list(args)}")
+    return numbers
 
 
 def _check_two(low_high: bool, positive_second: bool) -> Callable[[tuple[Value, ...], str], None]:
     def check(args: tuple[Value, ...], text: str) -> None:
-        _numbers(args, text, 2)
-        if low_high and not args[0] <= args[1]:  # type: ignore[operator]
+        first, second = _numbers(args, text, 2)
+        if low_high and not first <= second:
             raise VaryError(f"{text!r}: low {args[0]} must not exceed high {args[1]}")
-        if positive_second and not args[1] >= 0:  # type: ignore[operator]
+        if positive_second and not second >= 0:
             raise VaryError(f"{text!r}: the spread {args[1]} must be >= 0")
     return check
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import difflib
 import math
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, TypeGuard
 
 from pydantic import (
     BaseModel,
@@ -48,7 +48,12 @@ class FieldError(ValueError):
         self.loc = loc
 
 
-def _is_number(value: object) -> bool:
+def _all_axes() -> list[Axis]:
+    """x, y and z: the default of ``Check.axes``."""
+    return ["x", "y", "z"]
+
+
+def _is_number(value: object) -> TypeGuard[int | float]:
     """True for an int or float that is not a bool."""
     return isinstance(value, int | float) and not isinstance(value, bool)
 
@@ -222,8 +227,7 @@ class Estimates(_Model):
             for i, item in enumerate(value):
                 _check_positive_factor(item, (i,))
             return [float(item) for item in value]
-        _check_positive_factor(value, ())
-        return float(value)  # type: ignore[arg-type]
+        return _check_positive_factor(value, ())
 
     @property
     def inertia_scale_xyz(self) -> tuple[float, float, float]:
@@ -234,12 +238,13 @@ class Estimates(_Model):
         return (self.inertia_scale,) * 3
 
 
-def _check_positive_factor(value: object, loc: Loc) -> None:
-    """Raise :class:`FieldError` unless ``value`` is a finite number > 0."""
+def _check_positive_factor(value: object, loc: Loc) -> float:
+    """``value`` as a float; :class:`FieldError` unless it is a finite number > 0."""
     if not _is_number(value):
         raise FieldError(loc, f"Input should be a number or a list of 3 numbers, got {value!r}")
-    if not math.isfinite(value) or value <= 0:  # type: ignore[arg-type]
+    if not math.isfinite(value) or value <= 0:
         raise FieldError(loc, f"Input should be greater than 0, got {value!r}")
+    return float(value)
 
 
 class Controller(_Model):
@@ -321,7 +326,7 @@ class Check(_Model):
     An empty ``axes`` list checks nothing.
     """
 
-    axes: list[Axis] = Field(default_factory=lambda: ["x", "y", "z"])
+    axes: list[Axis] = Field(default_factory=_all_axes)
     rms_fraction: PositiveFloat = 0.02
     max_fraction: PositiveFloat = 0.08
 
