@@ -31,7 +31,7 @@ from qfsitl.control.reference import (
     SplineReference,
     StepReference,
 )
-from qfsitl.math.rotations import Vec3
+from qfsitl.math.rotations import Vec3, as_vec3
 from qfsitl.mission import Mission, schema
 from sim_vehicle.params import VehicleParams, load_params
 
@@ -42,13 +42,13 @@ def build_reference(mission: Mission) -> FlatReference:
     if r.kind == "steps":
         start = (r.start.x, r.start.y, r.start.z, math.radians(r.start.psi_deg))
         steps = []
-        for s in r.steps:
+        for s in r.steps or ():  # never None for kind 'steps' (schema.Reference)
             change = {k: getattr(s, k) for k in ("x", "y", "z") if getattr(s, k) is not None}
             if s.psi_deg is not None:
                 change["psi"] = math.radians(s.psi_deg)
             steps.append((s.t_s, change))
         return StepReference(start, steps, yaw_turn_s=r.yaw_turn_s)
-    wps = [(w.t_s, w.x, w.y, w.z, math.radians(w.psi_deg)) for w in r.waypoints]
+    wps = [(w.t_s, w.x, w.y, w.z, math.radians(w.psi_deg)) for w in r.waypoints or ()]
     return SplineReference(wps) if r.kind == "spline" else MinJerkReference(wps)
 
 
@@ -84,9 +84,8 @@ def nominal_estimates(p: VehicleParams) -> Estimates:
 def estimates(mission: Mission, p: VehicleParams) -> Estimates:
     """The controller's estimates: the true values scaled as the mission says."""
     e = mission.controller.estimates
-    scale = e.inertia_scale if isinstance(e.inertia_scale, (int, float)) else tuple(e.inertia_scale)
     return Estimates.scaled(
-        nominal_estimates(p), mass_scale=e.mass_scale, inertia_scale=scale,
+        nominal_estimates(p), mass_scale=e.mass_scale, inertia_scale=e.inertia_scale_xyz,
         thrust_factor_scale=e.thrust_factor_scale, drag_factor_scale=e.drag_factor_scale,
     )
 
@@ -217,7 +216,7 @@ def build_control_side(mission: Mission, params: VehicleParams | None = None) ->
     n = round(mission.duration_s * cfg.rate_hz)
     reference = build_reference(mission)
     pos0 = reference.sample(np.zeros(1)).pos_m[0]
-    ideal = IdealResponse(ctrl.gains, ctrl.dt_s, tuple(pos0.tolist()))  # type: ignore[arg-type]
+    ideal = IdealResponse(ctrl.gains, ctrl.dt_s, as_vec3(pos0.tolist()))
     return ControlSide(mission, cfg, ctrl, ideal, reference, n)
 
 

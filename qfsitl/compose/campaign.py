@@ -6,6 +6,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+
 from qfsitl.analysis.metrics import check_tolerances
 from qfsitl.campaign.distributions import Vary, VaryError, parse_distribution, parse_vary
 from qfsitl.campaign.plan import CampaignSpec, RunPlan
@@ -92,7 +94,7 @@ def fly(base: Mission, plan: RunPlan) -> tuple[dict[str, Any], dict[str, Any]]:
         result = simulate(mission, progress=False)
     except Exception as exc:  # a lost run is data, not the end of the campaign
         row = run_row(plan.index, plan.values, None, f"{type(exc).__name__}: {exc}", ())
-        return row, sample_trajectory(plan.index, {"t": []})
+        return row, sample_trajectory(plan.index, {"t": np.zeros(0)})
     c = mission.check
     failures = check_tolerances(result.metrics, c.axes, c.rms_fraction, c.max_fraction)
     row = run_row(plan.index, plan.values, result.metrics, "", failures)

@@ -45,7 +45,8 @@ def attitude_step_response(mission: Mission, axis: int, amplitude_rad: float, *,
         u = ctrl.attitude.update(euler_to_quat(*m.euler_rad), m.omega_body_rad_s, q_ref)
         t.append(k / cfg.rate_hz)
         y.append(m.euler_rad[axis])
-        veh.advance(ctrl.mixer.mix(weight, *u)[:4], n_sub)
+        w = ctrl.mixer.mix(weight, *u)
+        veh.advance((w[0], w[1], w[2], w[3]), n_sub)
     return np.array(t), np.array(y)
 
 

@@ -9,6 +9,7 @@ from typing import Any
 
 from qfsitl.compose.blocks import controller_config, nominal_estimates, vehicle_params
 from qfsitl.control.onboard import OnboardAutopilot
+from qfsitl.math.rotations import as_vec3
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mission import Mission, schema
 from sim_vehicle.flightstack.commander import CommanderConfig
@@ -35,7 +36,7 @@ def wind_config(w: schema.Wind | None) -> WindConfig | None:
     """Wind disturbance, if any."""
     if w is None:
         return None
-    return WindConfig(tuple(w.velocity_m_s), tuple(w.gust_amplitude_m_s),  # type: ignore[arg-type]
+    return WindConfig(as_vec3(w.velocity_m_s), as_vec3(w.gust_amplitude_m_s),
                       w.gust_period_s, w.drag_coefficient_n_s_m)
 
 
