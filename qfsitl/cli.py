@@ -14,7 +14,7 @@ import os
 import signal
 import sys
 import threading
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from qfsitl.runtime import phases
 from qfsitl.runtime.exit_codes import EXIT_INTERRUPTED
@@ -49,10 +49,10 @@ COMMAND_MODULES = tuple(dict.fromkeys(module for module, _ in COMMANDS.values())
 class _Subcommands(argparse._SubParsersAction):
     """Subparsers whose ``add_parser`` takes a subcommand's --help line from ``COMMANDS``."""
 
-    def add_parser(self, name: str, **kwargs: object) -> argparse.ArgumentParser:
+    def add_parser(self, name: str, **kwargs: Any) -> argparse.ArgumentParser:
         if name in COMMANDS:
             kwargs.setdefault("help", COMMANDS[name][1])
-        return super().add_parser(name, **kwargs)  # type: ignore[arg-type]
+        return super().add_parser(name, **kwargs)
 
 
 def build_parser(commands: tuple[str, ...] | None = None) -> argparse.ArgumentParser:

@@ -45,11 +45,11 @@ window.addEventListener('load', function () {
 
 def verdict(passed: bool | None) -> str:
     """PASS, FAIL or "not checked"."""
-    return {True: "PASS", False: "FAIL"}.get(passed, "not checked")  # type: ignore[arg-type]
+    return "not checked" if passed is None else "PASS" if passed else "FAIL"
 
 
 def _cls(passed: bool | None) -> str:
-    return {True: "pass", False: "fail"}.get(passed, "none")  # type: ignore[arg-type]
+    return "none" if passed is None else "pass" if passed else "fail"
 
 
 def _data_uri(path: Path) -> str:

@@ -188,7 +188,7 @@ class ControlSide:
         s = self.samples
         return self.ideal.trajectory(s.pos_m, s.vel_m_s, s.acc_m_s2, self._ideal0.copy())
 
-    def publish(self, publish: Callable[..., None], t_s: float, k: int, ideal: Vec3,
+    def publish(self, publish: Callable[..., object], t_s: float, k: int, ideal: Vec3,
                 out: ControlOutput) -> None:
         """Period k's ``reference``, ``ideal`` and ``control`` telemetry (``publish`` is a
         telemetry publisher's ``publish(topic, t_s, **fields)``), stamped ``t_s``."""

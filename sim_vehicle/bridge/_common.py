@@ -14,14 +14,14 @@ LOOPBACK = "127.0.0.1"
 class TelemetryLike(Protocol):
     """What the links call on a telemetry object (``qfsitl.telemetry`` publishers fit)."""
 
-    def publish(self, topic: str, t_s: float, **fields: Any) -> Any: ...
+    def publish(self, topic: str, t_sim_s: float, **fields: Any) -> Any: ...
     def event(self, t_s: float, kind: str, text: str) -> Any: ...
 
 
 class NullTelemetry:
     """Telemetry that drops everything."""
 
-    def publish(self, topic: str, t_s: float, **fields: Any) -> None:
+    def publish(self, topic: str, t_sim_s: float, **fields: Any) -> None:
         """Drop a sample."""
 
     def event(self, t_s: float, kind: str, text: str) -> None:

@@ -136,6 +136,7 @@ class OffboardApp:
         self._sendto, self.egress = ImpairedSender.for_socket(self.sock, opts.link_impairment,
                                                               "offboard")
         if self.egress is not None:  # impaired: every wait also sends what is due
+            # chosen once per run: an instance attribute shadows the method
             self._recv = self._recv_impaired  # type: ignore[method-assign]
         self.withheld_answers = 0  # lockstep: answers held back until a truth came
         self.repeated_answers = 0  # estimates answered again (the vehicle's resends)
@@ -194,9 +195,12 @@ class OffboardApp:
 
     def _recv_impaired(self, timeout_s: float) -> list[Any]:
         """``_recv``, waking when a delayed datagram is due; sends what is due."""
-        next_due = self.egress.flush()
+        egress = self.egress
+        if egress is None:  # not impaired (then this is never installed as _recv)
+            return OffboardApp._recv(self, timeout_s)
+        next_due = egress.flush()
         msgs = OffboardApp._recv(self, max(min(timeout_s, next_due - time.monotonic()), 0.0))
-        self.egress.flush()
+        egress.flush()
         return msgs
 
     def _accept(self, data: bytes, addr: tuple[str, int]) -> list[Any]:
@@ -401,9 +405,9 @@ class OffboardApp:
             return first, EXIT_OK
         plan = Approach.plan(t_s, s.pos_m, psi, start_m, start_psi)
         self._say(t_s, f"approach: {plan.describe()}")
-        first, status, t_end_s = self._approach(plan, first)
-        if first is not None:
-            s0 = state_from_odometry(self._classify(first)[0])
+        settled, status, t_end_s = self._approach(plan, first)
+        if settled is not None:
+            s0 = state_from_odometry(self._classify(settled)[0])
             self.approach = approach_metrics(plan, s.pos_m, psi, t_end_s - t_s, s0.pos_m,
                                              s0.vel_m_s, start_m, self.settle)
             self._say(t_end_s, f"settled at the start pose {t_end_s - t_s:.2f} s after the "
@@ -413,7 +417,7 @@ class OffboardApp:
         elif status == EXIT_INTERRUPTED:
             print("offboard: interrupted during the approach: the vehicle is told to land; "
                   "no mission flown", flush=True)
-        return first, status
+        return settled, status
 
     def _approach(self, plan: Approach, first: list[Any]
                   ) -> tuple[list[Any] | None, int, float]:

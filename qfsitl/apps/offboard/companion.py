@@ -33,7 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.apps.offboard.approach import SettleRule
 from qfsitl.compose import blocks as setup
-from qfsitl.math.rotations import quat_to_euler
+from qfsitl.math.rotations import Quat, quat_to_euler
 from qfsitl.mavlink.ardupilot_modes import GUID_OPTIONS_THRUST_AS_THRUST, CopterMode
 from qfsitl.mavlink.frames import (
     pos_ned_to_nwu,
@@ -181,9 +181,9 @@ class StackCompanion:
         for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
             self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, interval_us)
 
-    def _send_target(self, q_nwu_flu: tuple[float, ...], u1_n: float, t_ms: int) -> None:
+    def _send_target(self, q_nwu_flu: Quat, u1_n: float, t_ms: int) -> None:
         thrust = min(max(u1_n * self.thrust_scale, 0.0), 1.0)
-        q = list(quat_nwu_flu_to_ned_frd(q_nwu_flu))  # type: ignore[arg-type]
+        q = list(quat_nwu_flu_to_ned_frd(q_nwu_flu))
         self.conn.mav.set_attitude_target_send(t_ms & 0xFFFFFFFF, *self.target, IGNORE_RATES,
                                                q, 0.0, 0.0, 0.0, thrust)
 
