@@ -14,9 +14,10 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 
-def _extended(base: type, names: tuple[str, ...]) -> type:
+def _extended(base: Any, names: tuple[str, ...]) -> Any:
     """``base`` (a pymavlink message class without arrays) with uint32 extensions ``names``,
-    which default to 0."""
+    which default to 0. Both are typed ``Any``: pymavlink's generated classes carry their
+    layout (``fieldnames``, ``unpacker``, ...) as class attributes it does not declare."""
     n0, n = len(base.fieldnames), len(base.fieldnames) + len(names)
     fields = [*base.ordered_fieldnames, *names]
 

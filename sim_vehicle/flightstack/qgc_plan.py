@@ -51,7 +51,9 @@ class _Lines:
     def __init__(self, text: str) -> None:
         self.lines: dict[tuple[Any, ...], int] = {}
         try:
-            self._walk(yaml.compose(text), ())
+            node = yaml.compose(text)
+            if node is not None:  # None: no document (an empty file)
+                self._walk(node, ())
         except yaml.YAMLError:
             pass  # valid JSON PyYAML cannot read (tabs): lines unknown
 
@@ -165,7 +167,7 @@ def _mission(r: _Reader, doc: dict) -> tuple[PlanItem, ...]:
             jump_ids[jid] = k
         item = PlanItem(k, r.get(obj, "frame", where, int), r.get(obj, "command", where, int),
                         int(k == 0), int(r.get(obj, "autoContinue", where, bool, True)),
-                        *p, MISSION)
+                        p[0], p[1], p[2], p[3], p[4], p[5], p[6], MISSION)
         parsed.append((item, where))
     out: list[PlanItem] = []
     for item, where in parsed:
