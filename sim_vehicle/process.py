@@ -130,7 +130,7 @@ class VehicleProcess:
                          "emergencies": 0, "lockstep_resends": 0, "stale_commands": 0}
         self._egress = [link.endpoint.egress for link in self.links if link.endpoint.egress]
         if self._egress:  # impaired: every wait also sends what is due (else as always)
-            self._poll = self._poll_impaired  # type: ignore[method-assign]
+            self._poll = self._poll_impaired  # type: ignore[method-assign]  # chosen once per run
         self._peer_alive = False
         self._held = self._start[0][2] > 0.0  # waiting "on the rail" until first armed
         self._last_refusal_note = -math.inf

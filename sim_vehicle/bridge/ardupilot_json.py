@@ -163,15 +163,14 @@ def state_json_bytes(t_s: float, y: list[float], accel_nwu_m_s2: tuple[float, fl
     ``null``)."""
     q = (y[6], y[7], y[8], y[9])
     ax, ay, az = accel_nwu_m_s2
-    gyro = vec_flu_to_frd((y[10], y[11], y[12]))
-    accel = vec_flu_to_frd(rotate_world_to_body(q, (ax, ay, az + gravity_m_s2)))
-    pos = vec_nwu_to_ned((y[0], y[1], y[2]))
-    vel = vec_nwu_to_ned((y[3], y[4], y[5]))
-    quat = quat_nwu_flu_to_ned_frd(q)
+    gyro: tuple[float, ...] = vec_flu_to_frd((y[10], y[11], y[12]))
+    accel: tuple[float, ...] = vec_flu_to_frd(rotate_world_to_body(q, (ax, ay, az + gravity_m_s2)))
+    pos: tuple[float, ...] = vec_nwu_to_ned((y[0], y[1], y[2]))
+    vel: tuple[float, ...] = vec_nwu_to_ned((y[3], y[4], y[5]))
+    quat: tuple[float, ...] = quat_nwu_flu_to_ned_frd(q)
     if not math.isfinite(math.fsum((t_s, *gyro, *accel, *pos, *vel, *quat))):
-        t_s, gyro, accel, pos, vel, quat = (
-            _finite(v) for v in ((t_s,), gyro, accel, pos, vel, quat))
-        t_s = t_s[0]
+        t_s = t_s if math.isfinite(t_s) else 0.0
+        gyro, accel, pos, vel, quat = (_finite(v) for v in (gyro, accel, pos, vel, quat))
     return orjson.dumps({"timestamp": t_s, "imu": {"gyro": gyro, "accel_body": accel},
                          "position": pos, "velocity": vel, "quaternion": quat})
 

@@ -46,6 +46,7 @@ import math
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -439,7 +440,8 @@ class Commander:
         fld = PARAM_FIELDS.get(name)
         if fld is None:
             return False
-        self.config = dataclasses.replace(self.config, **{fld: float(value)})
+        change: dict[str, Any] = {fld: float(value)}  # a float field of CommanderConfig
+        self.config = dataclasses.replace(self.config, **change)
         return True
 
     # --- periodic update -----------------------------------------------------------------

@@ -29,7 +29,9 @@ class UdpEndpoint:
         self.peer = peer
         self.egress: ImpairedSender | None = None
         if impairment is not None and impairment.active:  # else send_to stays the plain one
-            self.send_to, self.egress = ImpairedSender.for_socket(s, impairment, stream)
+            # the impaired sender's sendto shadows the method (its result, unused, is object)
+            self.send_to, self.egress = ImpairedSender.for_socket(  # type: ignore[method-assign, assignment]
+                s, impairment, stream)
 
     def send(self, data: bytes) -> None:
         """One datagram to the peer (a full buffer or a closed peer drops it)."""

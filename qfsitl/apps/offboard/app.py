@@ -136,8 +136,7 @@ class OffboardApp:
         self._sendto, self.egress = ImpairedSender.for_socket(self.sock, opts.link_impairment,
                                                               "offboard")
         if self.egress is not None:  # impaired: every wait also sends what is due
-            # chosen once per run: an instance attribute shadows the method
-            self._recv = self._recv_impaired  # type: ignore[method-assign]
+            self._recv = self._recv_impaired  # type: ignore[method-assign]  # chosen once per run
         self.withheld_answers = 0  # lockstep: answers held back until a truth came
         self.repeated_answers = 0  # estimates answered again (the vehicle's resends)
         self.log = RunLog(opts.out_dir, opts.log_format)  # streamed as the flight goes
