@@ -19,7 +19,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from qfsitl.mission import MissionError, load_mission
@@ -73,7 +73,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_both)
 
 
-def _pump(stream, log_path: Path) -> None:  # noqa: ANN001 - a text stream
+def _pump(stream: Iterable[str], log_path: Path) -> None:
     with open(log_path, "a", encoding="utf-8") as log:
         for line in stream:
             log.write(line)
