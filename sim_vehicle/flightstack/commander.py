@@ -46,6 +46,7 @@ import math
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -56,6 +57,7 @@ from qfsitl.mavlink.gcs_messages import (
     message_interval,
     statustext,
 )
+from qfsitl.mavlink.message import MAVLinkMessage
 from qfsitl.mavlink.px4_modes import (
     FORCE_MAGIC,
     MANUAL_MODES,
@@ -69,7 +71,6 @@ from qfsitl.mavlink.px4_modes import (
 from qfsitl.mavlink.routing import addressed_to, sender_of
 from sim_vehicle.flightstack.streams import StreamScheduler
 
-MAVLinkMessage = mavlink.MAVLink_message
 
 class FailsafePhase(Enum):
     """Offboard-loss failsafe phase; the vehicle app implements the motion of each."""
@@ -439,7 +440,8 @@ class Commander:
         fld = PARAM_FIELDS.get(name)
         if fld is None:
             return False
-        self.config = dataclasses.replace(self.config, **{fld: float(value)})
+        change: dict[str, Any] = {fld: float(value)}  # a float field of CommanderConfig
+        self.config = dataclasses.replace(self.config, **change)
         return True
 
     # --- periodic update -----------------------------------------------------------------
