@@ -54,13 +54,15 @@ from qfsitl.mavlink import signing
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mavlink.gcs_messages import GcsMessageBuilder, VehicleSnapshot, statustext
 from qfsitl.mavlink.impairment import ImpairmentConfig
+from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mavlink.state_link import StateSample
 from sim_vehicle.flightstack.commander import FlightEvent
 from sim_vehicle.flightstack.stack import OnboardFlightStack
+from sim_vehicle.intake import Verdict, take_setpoint
 from sim_vehicle.links import gcs, offboard
+from sim_vehicle.links.contract import Command, Link, MAVLinkMessage, Reply, SigningCommand
 from sim_vehicle.links.gcs import GcsLink
 from sim_vehicle.links.offboard import OffboardLink
-from sim_vehicle.links.udp import LOOPBACK
 from sim_vehicle.vehicle import Vehicle
 
 SPIN_S = 300e-6  # busy-poll this long for the lockstep answer before sleeping
@@ -68,6 +70,8 @@ SPIN_S = 300e-6  # busy-poll this long for the lockstep answer before sleeping
 EVENT_KIND = {"armed": "arm", "disarmed": "disarm", "mode": "mode", "rejected": "warning",
               "failsafe": "failsafe", "failsafe_phase": "failsafe",
               "failsafe_cleared": "info", "emergency": "error"}
+_SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
+_FENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
 
 
 @dataclass
@@ -102,7 +106,9 @@ class VehicleOptions:
 
 
 class VehicleProcess:
-    """The vehicle process. ``run()`` loops; the links call back into it."""
+    """The vehicle process. ``run()`` loops; it is the links' ``VehiclePort``
+    (``sim_vehicle.links.contract``): they hand it checked commands, and only it touches the
+    pilot, the commander and the counters."""
 
     def __init__(self, opts: VehicleOptions, vehicle: Vehicle, flight: OnboardFlightStack,
                  control_rate_hz: float, telemetry: Any) -> None:
@@ -117,9 +123,11 @@ class VehicleProcess:
         self._start = (vehicle.state().pos_m, vehicle.state().euler_rad[2])
         self.builder = GcsMessageBuilder(opts.home, self.sysid)
         self.offboard = OffboardLink(self, opts.port(opts.offboard_listen_port),
-                                     opts.port(opts.offboard_peer_port))
-        self.gcs = GcsLink(self, opts.port(opts.gcs_listen_port), opts.ground_stations())
-        self.links: list[Any] = [self.offboard, self.gcs]
+                                     opts.port(opts.offboard_peer_port), opts.home,
+                                     opts.link_impairment)
+        self.gcs = GcsLink(self, opts.port(opts.gcs_listen_port), opts.ground_stations(),
+                           opts.link_impairment)
+        self.links: list[Link] = [self.offboard, self.gcs]
         self.signing_streams = signing.SigningStreams()  # shared by the links (replays)
         if opts.signing_key is not None:
             self.set_signing(opts.signing_key)
@@ -128,7 +136,7 @@ class VehicleProcess:
         self._link_of = {link.sock: link for link in self.links}
         self.counters = {"periods": 0, "refused_commands": 0, "lockstep_timeouts": 0,
                          "emergencies": 0, "lockstep_resends": 0, "stale_commands": 0}
-        self._egress = [link.endpoint.egress for link in self.links if link.endpoint.egress]
+        self._egress = [link.egress for link in self.links if link.egress is not None]
         if self._egress:  # impaired: every wait also sends what is due (else as always)
             self._poll = self._poll_impaired  # type: ignore[method-assign]
         self._peer_alive = False
@@ -138,6 +146,40 @@ class VehicleProcess:
         self.t_s = 0.0
         self.sent_us = -1  # time stamp of the last state sent: what an answer must echo
         self._k = 0
+
+    # --- the links' port (sim_vehicle.links.contract.VehiclePort) ---------------------------
+
+    def accept(self, command: Command) -> bool:
+        """A link's checked command: a signing change, or a setpoint under the lockstep's
+        stamp rules (``sim_vehicle.intake``); True if it is in force now."""
+        if isinstance(command, SigningCommand):
+            self.set_signing(command.key, command.timestamp)
+            self.notify("MAVLink signing off" if command.key is None else "MAVLink signing on")
+            return True
+        verdict = take_setpoint(self.flight.pilot.external, command, self.sent_us,
+                                self.vehicle.params)
+        if verdict is Verdict.TAKEN:
+            self.flight.commander.note_setpoint(self.t_s)
+            return True
+        if verdict is Verdict.FUTURE:
+            self.refuse("future time stamp")
+        else:
+            self.counters["stale_commands"] += 1
+        return False
+
+    def service(self, msg: MAVLinkMessage, reply: Reply, origin: Link) -> bool:
+        """A service message for the flight stack: its replies (and the messages it asks
+        for, built now) to ``reply``, then its events to every link but ``origin``."""
+        answer = self.flight.handle(msg, self.t_s)
+        if answer is None:
+            return False
+        msgs = answer.messages
+        if answer.send_now:
+            msgs += self.build(answer.send_now)
+        reply(msgs)
+        if answer.events:
+            self.announce(answer.events, skip=origin)
+        return True
 
     # --- services for the links -----------------------------------------------------------
 
@@ -157,7 +199,7 @@ class VehicleProcess:
         return self.builder.build_many(msg_ids, self.snapshot(), c.heartbeat_fields(),
                                        self.flight.landed_state(), self.vehicle.imu())
 
-    def announce(self, events: list[FlightEvent], skip: Any = None) -> None:
+    def announce(self, events: list[FlightEvent], skip: Link | None = None) -> None:
         """Flight events: telemetry, a STATUSTEXT on every link (but ``skip``, which sent
         them already with its reply), then a HEARTBEAT with the new state on every link."""
         for ev in events:
@@ -202,6 +244,30 @@ class VehicleProcess:
     def undecodable(self) -> int:
         """Datagrams no link could decode, all links together."""
         return sum(link.codec.error_count() for link in self.links)
+
+    def gcs_streams(self, wall_s: float) -> None:
+        """The ground-station streams due at wall time ``wall_s`` (s since start) and the
+        mission protocol's messages, to the ground-station link. SYS_STATUS carries the
+        error counters (errors_comm: undecodable, errors_count1: refused commands) and the
+        geofence bit (present and enabled with a fence set, unhealthy while breached)."""
+        flight = self.flight
+        plan = flight.plan_messages()
+        due = flight.streams.due(wall_s)
+        if not due:
+            self.gcs.send(plan)
+            return
+        msgs = self.build(due) + plan
+        for m in msgs:
+            if m.get_msgId() == _SYS_STATUS:
+                m.errors_comm = min(self.undecodable(), 65535)
+                m.errors_count1 = min(self.counters["refused_commands"], 65535)
+                fence_set, inside = flight.fence_status()
+                if fence_set:
+                    m.onboard_control_sensors_present |= _FENCE
+                    m.onboard_control_sensors_enabled |= _FENCE
+                if not inside:
+                    m.onboard_control_sensors_health &= ~_FENCE
+        self.gcs.send_streams(msgs)
 
     def set_stop(self, *_args: Any) -> None:
         """Ask the loop to end (signal handler)."""
@@ -326,7 +392,7 @@ class VehicleProcess:
                           "gcs": dict(self.gcs.codec.counters), "lockstep": self._peer_alive})
             if now >= gcs_next:  # ground-station streams on the wall clock
                 gcs_next = now + 0.01
-                self.gcs.send_streams(now - wall0)
+                self.gcs_streams(now - wall0)
             # (3) the answer (lockstep) or the next wall-clock period
             if opts.lockstep and self._peer_alive:
                 now = time.monotonic()
@@ -374,10 +440,10 @@ class VehicleProcess:
         report["ignored_messages"] = self.offboard.ignored + self.gcs.ignored
         report["handler_errors"] = self.offboard.handler_errors + self.gcs.handler_errors
         report["offboard_link"] = self.offboard.counters()
-        report["gcs_link"] = self.gcs.counters()
+        report["gcs_link"] = {**self.gcs.counters(), **self.flight.missions.counters}
         if self._egress:
-            report["impairment"] = {link.name: link.endpoint.egress.counters()
-                                    for link in self.links if link.endpoint.egress}
+            report["impairment"] = {link.name: link.egress.counters()
+                                    for link in self.links if link.egress is not None}
         return report
 
     def close(self) -> None:

@@ -20,6 +20,7 @@ from sim_vehicle.flightstack.commander import (
     encode_custom_mode,
     mode_name,
 )
+from sim_vehicle.flightstack.stream_commands import StreamCommands
 from sim_vehicle.flightstack.streams import StreamScheduler
 
 GCS = MavCodec(sysid=255, compid=190)
@@ -166,32 +167,47 @@ def test_unknown_command_unsupported_and_foreign_target_ignored() -> None:
     assert fs.handle(wire(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)), 0.0) is None
 
 
+IDS = CommanderConfig()  # the system and component id the stream commands answer to
+
+
 def test_request_message_and_capabilities() -> None:
-    fs = Commander()
-    out = fs.handle(cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, 148.0), 0.0)
+    sc = StreamCommands()
+    out = sc.handle(cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, 148.0), IDS)
     assert out.ack.result == 0 and out.send_now == [148]
-    out = fs.handle(cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, 300.0), 0.0)  # PROTOCOL_VERSION
+    out = sc.handle(cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, 300.0), IDS)  # PROTOCOL_VERSION
     assert out.ack.result == mavlink.MAV_RESULT_DENIED and out.send_now == []
-    out = fs.handle(cmd(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1.0), 0.0)
+    out = sc.handle(cmd(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1.0), IDS)
     assert out.ack.result == 0 and out.send_now == [mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION]
+    other = sc.handle(cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, 148.0, target=(2, 1)), IDS)
+    assert other.ack is None and other.send_now == []  # another system's: no answer
+    assert sc.handle(cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0), IDS) is None
 
 
 def test_message_interval_commands() -> None:
     streams = StreamScheduler()
-    fs = Commander(streams=streams)
+    sc = StreamCommands(streams)
     att = mavlink.MAVLINK_MSG_ID_ATTITUDE
-    out = fs.handle(cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(att), 100_000.0), 0.0)
+    out = sc.handle(cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(att), 100_000.0), IDS)
     assert out.ack.result == 0 and streams.interval_us(att) == 100_000
-    out = fs.handle(cmd(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, float(att)), 0.0)
+    out = sc.handle(cmd(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, float(att)), IDS)
     (mi,) = out.messages
     assert (mi.message_id, mi.interval_us) == (att, 100_000)
-    out = fs.handle(cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(att), -1.0), 0.0)
+    out = sc.handle(cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(att), -1.0), IDS)
     assert out.ack.result == 0 and streams.interval_s(att) is None
-    out = fs.handle(cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 9999.0, 1000.0), 0.0)
+    out = sc.handle(cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 9999.0, 1000.0), IDS)
     assert out.ack.result == mavlink.MAV_RESULT_DENIED
-    no_streams = Commander()
-    out = no_streams.handle(cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(att), 0.0), 0.0)
+    no_streams = StreamCommands()
+    out = no_streams.handle(cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, float(att), 0.0), IDS)
     assert out.ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+
+
+def test_the_commander_keeps_only_the_state_machine() -> None:
+    """Stream and capability commands are ``StreamCommands``'s: the commander does not know
+    them (UNSUPPORTED), and the flight stack asks the stream commands first."""
+    fs = Commander()
+    for command in sorted(StreamCommands.COMMANDS):
+        out = fs.handle(cmd(command, float(mavlink.MAVLINK_MSG_ID_ATTITUDE)), 0.0)
+        assert out.ack.result == mavlink.MAV_RESULT_UNSUPPORTED
 
 
 def test_command_int_and_set_mode_message() -> None:
@@ -307,7 +323,7 @@ def test_arm_with_mavsdk_style_nan_params_is_acked(p2) -> None:
 def test_message_interval_requests_with_bad_ids_are_denied(p1) -> None:
     """GET_MESSAGE_INTERVAL / REQUEST_MESSAGE(MESSAGE_INTERVAL) with an id that is not a
     uint16 used to die packing the answer; now DENIED, and every answer packs."""
-    fs = Commander(streams=StreamScheduler())
+    sc = StreamCommands(StreamScheduler())
     codec = MavCodec()
     get = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, 0,
                                                p1, NAN, NAN, NAN, NAN, NAN, NAN)
@@ -315,7 +331,7 @@ def test_message_interval_requests_with_bad_ids_are_denied(p1) -> None:
         1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, mavlink.MAVLINK_MSG_ID_MESSAGE_INTERVAL, p1,
         NAN, NAN, NAN, NAN, NAN)
     for msg in (get, req):
-        out = fs.handle(msg, 0.0)
+        out = sc.handle(msg, IDS)
         assert out.ack.result == mavlink.MAV_RESULT_DENIED
         for m in out.replies():
             codec.pack(m)

@@ -156,17 +156,21 @@ def test_gcs_connection_sequence_through_all_services() -> None:
     """What QGroundControl/MAVSDK do on connect, dispatched the way the vehicle app will."""
     from sim_vehicle.flightstack.missions import PlanServer
     from sim_vehicle.flightstack.parameters import ParameterServer
+    from sim_vehicle.flightstack.stream_commands import StreamCommands
     from sim_vehicle.flightstack.streams import StreamScheduler
 
     streams = StreamScheduler()
-    fs = Commander(streams=streams)
+    fs, sc = Commander(), StreamCommands(streams)
     params, missions, builder = ParameterServer(), PlanServer(), gm.GcsMessageBuilder()
     snap = gm.VehicleSnapshot(t_s=1.0)
 
     def vehicle_rx(datagram: bytes) -> list[mavlink.MAVLink_message]:
         out: list[mavlink.MAVLink_message] = []
         for msg in VEHICLE.decode(datagram):
-            if (res := fs.handle(msg, snap.t_s)) is not None:
+            res = sc.handle(msg, fs.config)
+            if res is None:
+                res = fs.handle(msg, snap.t_s)
+            if res is not None:
                 out += res.replies()
                 out += builder.build_many(
                     res.send_now, snap, fs.heartbeat_fields(), fs.landed_state()

@@ -35,6 +35,9 @@ they fly, and the takeoff, return, reposition and mission commands, is the navig
 The manual modes are refused like PX4 refuses them without RC ("no manual control input");
 other AUTO sub modes are denied.
 
+The stream and capability commands (REQUEST_MESSAGE, SET/GET_MESSAGE_INTERVAL, …) are
+``stream_commands.StreamCommands``'s, as PX4's mavlink module answers them, not its commander.
+
 MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN param1 1 (disarmed only) reboots the flight stack: settings
 PX4 applies only at reboot (MAV_SYS_ID) take effect (``OnboardFlightStack.reboot``).
 """
@@ -43,19 +46,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Collection
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink import DEFAULT_COMPID, DEFAULT_SYSID
-from qfsitl.mavlink.gcs_messages import (
-    BUILDABLE_MSG_IDS,
-    command_ack,
-    message_interval,
-    statustext,
-)
+from qfsitl.mavlink.gcs_messages import command_ack, statustext
 from qfsitl.mavlink.px4_modes import (
     FORCE_MAGIC,
     MANUAL_MODES,
@@ -67,7 +65,6 @@ from qfsitl.mavlink.px4_modes import (
     mode_name,
 )
 from qfsitl.mavlink.routing import addressed_to, sender_of
-from sim_vehicle.flightstack.streams import StreamScheduler
 
 MAVLinkMessage = mavlink.MAVLink_message
 
@@ -184,26 +181,11 @@ def _as_int(x: float, default: int = -1) -> int:
         return default
 
 
-def _msg_id(x: float) -> int | None:
-    """A MAVLink message id from a command parameter (uint16 on MESSAGE_INTERVAL), or None
-    for NaN, infinite, fractional or out-of-range values (MAVSDK and QGC send NaN)."""
-    if not (math.isfinite(x) and 0 <= x <= 65535 and x == int(x)):
-        return None
-    return int(x)
-
-
 class Commander:
     """PX4-like commander state machine (see the module docstring for the rules)."""
 
-    def __init__(
-        self,
-        config: CommanderConfig | None = None,
-        streams: StreamScheduler | None = None,
-        requestable_ids: Collection[int] = BUILDABLE_MSG_IDS,
-    ) -> None:
+    def __init__(self, config: CommanderConfig | None = None) -> None:
         self.config = config if config is not None else CommanderConfig()
-        self.streams = streams
-        self.requestable_ids = frozenset(requestable_ids)
         self._armed = False
         self._main, self._sub = (int(v) for v in self.config.initial_mode)
         self._phase = FailsafePhase.NONE
@@ -562,45 +544,6 @@ class Commander:
                 result = m.MAV_RESULT_ACCEPTED if p1 in (0.0, 1.0) else m.MAV_RESULT_DENIED
         elif cmd == m.MAV_CMD_NAV_LAND:
             result, out.events = self.set_mode(MainMode.AUTO, AutoSubMode.LAND, t_s)
-        elif cmd == m.MAV_CMD_REQUEST_MESSAGE:
-            mid = _msg_id(p1)
-            if mid == m.MAVLINK_MSG_ID_MESSAGE_INTERVAL and self.streams is not None:
-                asked = _msg_id(p2)
-                if asked is None:
-                    result = m.MAV_RESULT_DENIED
-                else:
-                    result = m.MAV_RESULT_ACCEPTED
-                    out.messages.append(message_interval(asked, self._interval_us(asked)))
-            elif mid in self.requestable_ids:
-                result = m.MAV_RESULT_ACCEPTED
-                out.send_now.append(mid)
-            else:
-                result = m.MAV_RESULT_DENIED
-        elif cmd == m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            if p1 >= 0.5 and m.MAVLINK_MSG_ID_AUTOPILOT_VERSION in self.requestable_ids:
-                result = m.MAV_RESULT_ACCEPTED
-                out.send_now.append(m.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
-            else:
-                result = m.MAV_RESULT_DENIED
-        elif cmd == m.MAV_CMD_SET_MESSAGE_INTERVAL:
-            if self.streams is None:
-                result = m.MAV_RESULT_UNSUPPORTED
-            elif (mid := _msg_id(p1)) is not None and self.streams.set_interval(mid, p2):
-                result = m.MAV_RESULT_ACCEPTED
-            else:
-                result = m.MAV_RESULT_DENIED
-        elif cmd == m.MAV_CMD_GET_MESSAGE_INTERVAL:
-            asked = _msg_id(p1)
-            if self.streams is None:
-                result = m.MAV_RESULT_UNSUPPORTED
-            elif asked is None:
-                result = m.MAV_RESULT_DENIED
-            else:
-                result = m.MAV_RESULT_ACCEPTED
-                out.messages.append(message_interval(asked, self._interval_us(asked)))
 
         out.ack = command_ack(cmd, result, *sender)
         return out
-
-    def _interval_us(self, msg_id: int) -> int:
-        return 0 if self.streams is None else self.streams.interval_us(msg_id)

@@ -29,6 +29,7 @@ from sim_vehicle.flightstack.parameters import (
 )
 from sim_vehicle.flightstack.pilot import OnboardFactory, Pilot, PositionSetpoint
 from sim_vehicle.flightstack.plan_items import MISSION
+from sim_vehicle.flightstack.stream_commands import StreamCommands
 from sim_vehicle.flightstack.streams import StreamScheduler
 from sim_vehicle.sensors import Measurement
 from sim_vehicle.vehicle import Vehicle
@@ -60,7 +61,8 @@ class OnboardFlightStack:
         self.vehicle = vehicle
         self.onboard = onboard
         self.streams = StreamScheduler()
-        self.commander = Commander(config, streams=self.streams)
+        self.stream_commands = StreamCommands(self.streams)
+        self.commander = Commander(config)
         self.navigator = Navigator(navigator, home)
         self.fence = Geofence(self.navigator.mission.store, home)
         p = vehicle.params
@@ -97,6 +99,8 @@ class OnboardFlightStack:
         """A command, parameter or mission message; None if no service takes it."""
         outcome = self.navigator.handle(msg, t_s, self.commander)
         if outcome is None:
+            outcome = self.stream_commands.handle(msg, self.commander.config)
+        if outcome is None:
             outcome = self.commander.handle(msg, t_s)
         if outcome is not None:
             self.reboot_requested |= outcome.reboot
@@ -129,7 +133,8 @@ class OnboardFlightStack:
         sysid = int(self.params.get("MAV_SYS_ID"))
         config = dataclasses.replace(self.commander.config, sysid=sysid)
         self.streams = StreamScheduler()
-        self.commander = Commander(config, streams=self.streams)
+        self.stream_commands = StreamCommands(self.streams)
+        self.commander = Commander(config)
         self.commander.mode_guard = self._mode_guard
         self.params.sysid = sysid
         self.missions.sysid = sysid

@@ -1,35 +1,30 @@
 """What the two MAVLink links share: a UDP endpoint, a codec, command intake and services.
 
 Commands: HIL_ACTUATOR_CONTROLS (rotor speeds, ``controls[i] = Ω_i/Ω_max``) or
-SET_ATTITUDE_TARGET (closed on board) go to the pilot; one that is NaN, infinite or out of
-range is refused and counted, and the last good one holds. A service message (command,
-parameter, mission) goes to the flight stack; its replies go back on the link it came from,
-messages it asks for are built right away from the vehicle's snapshot, and flight events are
-announced on every link (STATUSTEXT) and in telemetry.
-
-Lockstep: a command releases the period only if it answers the state sent last (its time
-stamp equals that state's; SET_ATTITUDE_TARGET's ``time_boot_ms`` to the millisecond). A
-stamp later than the last state sent cannot be an answer: the command is refused and counted.
-An earlier one (a late answer) is taken as the command in force but releases nothing, unless
-it is older than the command in force (a late copy that a newer answer overtook: duplicated,
-reordered or delayed on the way): that one is dropped and counted (``stale_commands``). A
-command with the stamp of the one in force is taken (a duplicate, or an answer sent again,
-is the same command; another kind of command for the same state replaces it). Values are
-checked first: a bad command is refused whatever its stamp.
+SET_ATTITUDE_TARGET (closed on board) are checked here, values first (one that is NaN,
+infinite or out of range is refused and counted, and the last good one holds), and handed to
+the process as a ``RotorCommand`` or ``AttitudeCommand`` (``sim_vehicle.links.contract``);
+the process applies the lockstep's stamp rules (``sim_vehicle.intake``). A service message
+(command, parameter, mission) goes to the process's flight stack through the same port; its
+replies come back to the link it came from, and its flight events are announced on every
+link (STATUSTEXT) and in telemetry.
 """
 
 from __future__ import annotations
 
 import math
+import socket
 import sys
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink import signing
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.egress import ImpairedSender
 from qfsitl.mavlink.frames import quat_ned_frd_to_nwu_flu, rates_frd_to_flu
 from qfsitl.mavlink.gcs_messages import command_ack
+from qfsitl.mavlink.impairment import ImpairmentConfig
 from qfsitl.mavlink.routing import sender_of
 from qfsitl.mavlink.state_link import (
     ARMED_FLAG,
@@ -39,11 +34,15 @@ from qfsitl.mavlink.state_link import (
     IGNORE_THRUST,
     IGNORE_YAW_RATE,
 )
+from sim_vehicle.links.contract import (
+    AttitudeCommand,
+    MAVLinkMessage,
+    RotorCommand,
+    SigningCommand,
+    VehiclePort,
+)
 from sim_vehicle.links.owner import Address
 from sim_vehicle.links.udp import UdpEndpoint
-
-if TYPE_CHECKING:
-    from sim_vehicle.process import VehicleProcess
 
 ACTUATOR_RANGE = (-1e-3, 1.0 + 1e-3)  # accepted normalized command range
 MAX_BODY_RATE_RAD_S = 50.0  # attitude targets with faster body rates are refused
@@ -52,33 +51,40 @@ _ACTUATORS = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
 _ATTITUDE = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 _HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 _SETUP_SIGNING = mavlink.MAVLINK_MSG_ID_SETUP_SIGNING
+_COMMANDS = ("COMMAND_LONG", "COMMAND_INT")
 
 
 class MavlinkLink:
-    """A MAVLink link of the vehicle process (subclasses dispatch what they receive)."""
+    """A MAVLink link of the vehicle process (subclasses dispatch what they receive); it
+    reaches the process only through ``port``."""
 
     name = "mavlink"
 
-    def __init__(self, proc: VehicleProcess, listen_port: int, peer: Address) -> None:
-        self.proc = proc
-        self.codec = MavCodec(proc.sysid)
-        self.endpoint = UdpEndpoint(listen_port, peer, proc.opts.link_impairment,
-                                    stream=f"vehicle.{self.name}")
+    def __init__(self, port: VehiclePort, listen_port: int, peer: Address,
+                 impairment: ImpairmentConfig | None = None) -> None:
+        self.port = port
+        self.codec = MavCodec(port.sysid)
+        self.endpoint = UdpEndpoint(listen_port, peer, impairment, stream=f"vehicle.{self.name}")
         self.ignored = 0
         self.commands = 0
         self.handler_errors = 0
 
     @property
-    def sock(self) -> Any:
+    def sock(self) -> socket.socket:
         """The socket to wait on."""
         return self.endpoint.sock
 
-    def send(self, msgs: list[Any]) -> None:
+    @property
+    def egress(self) -> ImpairedSender | None:
+        """The impaired sender (None: unimpaired)."""
+        return self.endpoint.egress
+
+    def send(self, msgs: list[MAVLinkMessage]) -> None:
         """Pack and send MAVLink messages in one datagram."""
         if msgs:
             self.endpoint.send(self.codec.pack_many(msgs))
 
-    def reply(self, addr: Address, msgs: list[Any]) -> None:
+    def reply(self, addr: Address, msgs: list[MAVLinkMessage]) -> None:
         """Pack and send MAVLink messages in one datagram to ``addr`` (who asked)."""
         if msgs:
             self.endpoint.send_to(self.codec.pack_many(msgs), addr)
@@ -103,7 +109,7 @@ class MavlinkLink:
         if mid == _ACTUATORS:
             self._take_actuators(m)
         elif mid == _ATTITUDE:
-            if m.target_system in (0, self.proc.sysid):
+            if m.target_system in (0, self.port.sysid):
                 self._take_attitude(m)
         elif mid == _SETUP_SIGNING:
             self._setup_signing(m)
@@ -114,125 +120,76 @@ class MavlinkLink:
         """SETUP_SIGNING, as PX4 and ArduPilot take it: a key (and the time stamp to start
         from) for every link; an all-zero key with time stamp 0 turns signing off. While
         signing is on, only a frame signed with the key in force gets this far."""
-        proc = self.proc
-        if m.target_system not in (0, proc.sysid):
+        port = self.port
+        if m.target_system not in (0, port.sysid):
             self.ignored += 1
             return
         key = bytes(m.secret_key)
         ts = int(m.initial_timestamp)
         if len(key) != signing.KEY_LEN or not 0 <= ts <= signing.MAX_TIMESTAMP:
-            proc.refuse("SETUP_SIGNING bad value")
+            port.refuse("SETUP_SIGNING bad value")
             return
-        if ts == 0 and not any(key):
-            proc.set_signing(None)
-            proc.notify("MAVLink signing off")
-        else:
-            proc.set_signing(key, ts)
-            proc.notify("MAVLink signing on")
-
-    def _from_future(self, stamp: int, unit_us: int) -> bool:
-        """True (and refused) if ``stamp`` (in ``unit_us``) is later than the last state."""
-        if stamp > self.proc.sent_us // unit_us:
-            self.proc.refuse("future time stamp")
-            return True
-        return False
-
-    def _superseded(self, stamp: int, unit_us: int) -> bool:
-        """True (and counted) if a valid command stamped ``stamp`` (in ``unit_us``) is older
-        than the command in force: a late copy that a newer answer overtook."""
-        proc = self.proc
-        if stamp * unit_us < proc.flight.pilot.external.stamp_us:
-            proc.counters["stale_commands"] += 1
-            return True
-        return False
-
-    def _accepted(self, stamp: int, unit_us: int) -> None:
-        """A command in force; it releases the lockstep period if it answers the last state."""
-        proc = self.proc
-        sent_us = proc.sent_us
-        ext = proc.flight.pilot.external
-        ext.stamp_us = stamp * unit_us
-        if stamp == sent_us // unit_us:
-            ext.answered_us = sent_us
-        self.commands += 1
-        proc.flight.commander.note_setpoint(proc.t_s)
+        port.accept(SigningCommand(None) if ts == 0 and not any(key) else
+                    SigningCommand(key, ts))
 
     def _take_actuators(self, m: Any) -> None:
-        if self._from_future(m.time_usec, 1):
-            return
+        """HIL_ACTUATOR_CONTROLS: four controls in ``ACTUATOR_RANGE`` (NaN refused)."""
         c = m.controls
         lo, hi = ACTUATOR_RANGE
         for i in range(4):
             if not (lo <= c[i] <= hi):  # NaN fails both comparisons
-                self.proc.refuse("actuators NaN/out of range")
+                self.port.refuse("actuators NaN/out of range")
                 return
-        if self._superseded(m.time_usec, 1):
-            return
-        k = self.proc.vehicle.params.omega_max_rad_s
-        ext = self.proc.flight.pilot.external
-        ext.omega_rad_s = (max(c[0], 0.0) * k, max(c[1], 0.0) * k, max(c[2], 0.0) * k,
-                           max(c[3], 0.0) * k)
-        ext.armed = bool(m.mode & ARMED_FLAG)
-        ext.kind = "actuators"
-        self._accepted(m.time_usec, 1)
+        cmd = RotorCommand(m.time_usec, 1, (max(c[0], 0.0), max(c[1], 0.0), max(c[2], 0.0),
+                                             max(c[3], 0.0)), bool(m.mode & ARMED_FLAG))
+        if self.port.accept(cmd):
+            self.commands += 1
 
     def _take_attitude(self, m: Any) -> None:
-        if self._from_future(m.time_boot_ms, 1000):
-            return
-        ext = self.proc.flight.pilot.external
+        """SET_ATTITUDE_TARGET (NED/FRD): a unit quaternion (within 10 %), finite body rates
+        below ``MAX_BODY_RATE_RAD_S``, thrust in [0, 1]; what ``type_mask`` ignores is kept."""
         mask = m.type_mask
-        q_ref = ext.q_ref
+        q_ref = None
         if not mask & IGNORE_ATTITUDE:
             q = m.q
             n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
             if not (0.9 <= n <= 1.1):  # NaN fails too
-                self.proc.refuse("attitude: bad quaternion")
+                self.port.refuse("attitude: bad quaternion")
                 return
             q_ref = quat_ned_frd_to_nwu_flu((q[0] / n, q[1] / n, q[2] / n, q[3] / n))
         rates = rates_frd_to_flu((m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate))
         if not all(math.isfinite(r) and abs(r) < MAX_BODY_RATE_RAD_S for r in rates):
-            self.proc.refuse("attitude: bad body rates")
+            self.port.refuse("attitude: bad body rates")
             return
-        u1_n = ext.u1_n
+        thrust = None
         if not mask & IGNORE_THRUST:
             if not (0.0 <= m.thrust <= 1.0):
-                self.proc.refuse("attitude: bad thrust")
+                self.port.refuse("attitude: bad thrust")
                 return
-            u1_n = m.thrust * self.proc.vehicle.params.u1_max_n
-        if self._superseded(m.time_boot_ms, 1000):
-            return
-        ext.u1_n = u1_n
-        ext.q_ref = q_ref
-        ext.omega_ref_body_rad_s = (0.0 if mask & IGNORE_ROLL_RATE else rates[0],
-                                    0.0 if mask & IGNORE_PITCH_RATE else rates[1],
-                                    0.0 if mask & IGNORE_YAW_RATE else rates[2])
-        ext.kind = "attitude"
-        self._accepted(m.time_boot_ms, 1000)
+            thrust = float(m.thrust)
+        cmd = AttitudeCommand(m.time_boot_ms, 1000, q_ref,
+                              (0.0 if mask & IGNORE_ROLL_RATE else rates[0],
+                               0.0 if mask & IGNORE_PITCH_RATE else rates[1],
+                               0.0 if mask & IGNORE_YAW_RATE else rates[2]), thrust)
+        if self.port.accept(cmd):
+            self.commands += 1
 
     def serve(self, msg: Any, addr: Address) -> None:
-        """A service message: to the flight stack; answer ``addr``; announce its events. A
-        handler that fails on some field value is counted and refused (COMMAND_ACK FAILED for
-        a command), never the end of the process."""
-        proc = self.proc
+        """A service message: to the process (the flight stack answers ``addr``; the other
+        links hear its events). A handler that fails on some field value is counted and
+        refused (COMMAND_ACK FAILED for a command), never the end of the process."""
         try:
-            reply = proc.flight.handle(msg, proc.t_s)
+            taken = self.port.service(msg, lambda msgs: self.reply(addr, msgs), self)
         except Exception as exc:  # no input may end the vehicle process
             self.handler_errors += 1
-            proc.refuse(f"{msg.get_type()[:18]} failed")
+            self.port.refuse(f"{msg.get_type()[:18]} failed")
             print(f"qfsitl vehicle: {msg.get_type()} handler failed: {exc!r}", file=sys.stderr)
-            if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
+            if msg.get_type() in _COMMANDS:
                 self.reply(addr, [command_ack(int(msg.command) & 0xFFFF,
                                               mavlink.MAV_RESULT_FAILED, *sender_of(msg))])
             return
-        if reply is None:
+        if not taken:
             self.ignored += 1
-            return
-        msgs = reply.messages
-        if reply.send_now:
-            msgs += proc.build(reply.send_now)
-        self.reply(addr, msgs)
-        if reply.events:
-            proc.announce(reply.events, skip=self)
 
     def counters(self) -> dict[str, int]:
         """Codec counters, accepted commands and ignored messages."""

@@ -17,24 +17,24 @@ the stranger); its heartbeats are only counted.
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from qfsitl.mavlink.frames import Home
 from qfsitl.mavlink.gcs_messages import command_ack
+from qfsitl.mavlink.impairment import ImpairmentConfig
+from qfsitl.mavlink.ports import LOOPBACK, OFFBOARD_PORT_BASE, VEHICLE_OFFBOARD_PORT_BASE
 from qfsitl.mavlink.state_link import StateEncoder, StateSample
+from sim_vehicle.links.contract import VehiclePort
 from sim_vehicle.links.mavlink_link import MavlinkLink
 from sim_vehicle.links.owner import Address, LinkOwner, Peer
-from sim_vehicle.links.udp import LOOPBACK
-
-if TYPE_CHECKING:
-    from sim_vehicle.process import VehicleProcess
 
 #: what went out in one period: (t [s], estimate, truth, specific force FLU [m/s²])
 PeriodState = tuple[float, StateSample, StateSample, tuple[float, float, float]]
 
-LISTEN_PORT = 14580
-PEER_PORT = 14540
+LISTEN_PORT = VEHICLE_OFFBOARD_PORT_BASE
+PEER_PORT = OFFBOARD_PORT_BASE
 STRANGER = "stranger on offboard link"  # the refusal's reason (STATUSTEXT, <= 26 characters)
 _COMMANDS = (mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT)
 _HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
@@ -45,9 +45,10 @@ class OffboardLink(MavlinkLink):
 
     name = "offboard"
 
-    def __init__(self, proc: VehicleProcess, listen_port: int, peer_port: int) -> None:
-        super().__init__(proc, listen_port, (LOOPBACK, peer_port))
-        self.encoder = StateEncoder(self.codec.mav, proc.home)
+    def __init__(self, port: VehiclePort, listen_port: int, peer_port: int, home: Home,
+                 impairment: ImpairmentConfig | None = None) -> None:
+        super().__init__(port, listen_port, (LOOPBACK, peer_port), impairment)
+        self.encoder = StateEncoder(self.codec.mav, home)
         self.owner = LinkOwner()
 
     # --- out, every period ---------------------------------------------------------------
@@ -56,8 +57,8 @@ class OffboardLink(MavlinkLink):
         """Datagram 1: what the controller sees (the lockstep's critical path)."""
         self.endpoint.send(self.encoder.encode_estimate(t_s, estimate))
 
-    def send_truth(self, t_s: float, truth: StateSample, specific_force_flu_m_s2: tuple
-                   ) -> None:
+    def send_truth(self, t_s: float, truth: StateSample,
+                   specific_force_flu_m_s2: tuple[float, float, float]) -> None:
         """Datagram 2: the true state, for logs and metrics."""
         self.endpoint.send(self.encoder.encode_truth(t_s, truth, specific_force_flu_m_s2))
 
@@ -85,7 +86,7 @@ class OffboardLink(MavlinkLink):
         mid = m.get_msgId()
         if mid == _HEARTBEAT:
             return
-        self.proc.refuse(STRANGER)
+        self.port.refuse(STRANGER)
         if mid in _COMMANDS:
             self.reply(addr, [command_ack(m.command, mavlink.MAV_RESULT_DENIED, peer.sysid,
                                           peer.compid)])

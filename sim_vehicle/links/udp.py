@@ -12,8 +12,9 @@ from collections.abc import Iterator
 
 from qfsitl.mavlink.egress import ImpairedSender
 from qfsitl.mavlink.impairment import ImpairmentConfig
+from qfsitl.mavlink.ports import LOOPBACK
 
-LOOPBACK = "127.0.0.1"
+__all__ = ["LOOPBACK", "UdpEndpoint"]
 
 
 class UdpEndpoint:
