@@ -27,7 +27,7 @@ def lint(cwd: Path) -> subprocess.CompletedProcess[str]:
 def test_the_tree_keeps_every_contract() -> None:
     r = lint(ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "0 broken" in r.stdout and "4 kept" in r.stdout
+    assert "0 broken" in r.stdout and "5 kept" in r.stdout
 
 
 @pytest.mark.parametrize(("module", "line", "contract"), [
@@ -35,6 +35,13 @@ def test_the_tree_keeps_every_contract() -> None:
     ("qfsitl/control/mixer.py", "import sim_vehicle.params", "Controller:"),
     ("qfsitl/mavlink/frames.py", "import qfsitl.compose.blocks", "Layers"),
     ("qfsitl/apps/run.py", "import qfsitl.apps.offboard.app", "No app imports another"),
+    # a link knows the process only as its VehiclePort: not even a type-checking import
+    ("sim_vehicle/links/offboard.py",
+     "import typing\nif typing.TYPE_CHECKING:\n    from sim_vehicle.process import VehicleProcess",
+     "Links:"),
+    ("sim_vehicle/links/gcs.py", "import sim_vehicle.process", "Links:"),
+    ("sim_vehicle/bridge/px4_hil.py", "from sim_vehicle.process import VehicleProcess",
+     "Links:"),
 ])
 def test_a_forbidden_import_breaks_its_contract(tmp_path: Path, module: str, line: str,
                                                 contract: str) -> None:
