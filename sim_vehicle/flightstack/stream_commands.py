@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Collection
+from typing import Any, TypeAlias
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -27,7 +28,9 @@ from qfsitl.mavlink.routing import addressed_to, sender_of
 from sim_vehicle.flightstack.commander import CommanderConfig, CommandOutcome
 from sim_vehicle.flightstack.streams import StreamScheduler
 
-MAVLinkMessage = mavlink.MAVLink_message
+#: a pymavlink message, built or decoded: pymavlink has no types (its fields are read by
+#: name), so to a type checker it is Any
+MAVLinkMessage: TypeAlias = Any
 
 
 def _msg_id(x: float) -> int | None:

@@ -21,14 +21,14 @@ from __future__ import annotations
 import socket
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
-
-from pymavlink.dialects.v20 import common as mavlink
+from typing import Any, Protocol, TypeAlias
 
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.egress import ImpairedSender
 
-MAVLinkMessage = mavlink.MAVLink_message
+#: a pymavlink message, built or decoded: pymavlink has no types (its fields are read by
+#: name), so to a type checker it is Any
+MAVLinkMessage: TypeAlias = Any
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 Reply = Callable[[list[MAVLinkMessage]], None]
