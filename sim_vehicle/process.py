@@ -63,9 +63,9 @@ from sim_vehicle.links import gcs, offboard
 from sim_vehicle.links.contract import Command, Link, MAVLinkMessage, Reply, SigningCommand
 from sim_vehicle.links.gcs import GcsLink
 from sim_vehicle.links.offboard import OffboardLink
+from sim_vehicle.lockstep import SPIN_S, VEHICLE_RESEND_S, VEHICLE_TIMEOUT_S, Lockstep
 from sim_vehicle.vehicle import Vehicle
 
-SPIN_S = 300e-6  # busy-poll this long for the lockstep answer before sleeping
 #: flight-stack event kinds -> telemetry event kinds (qfsitl.telemetry.topics.EVENT_KINDS)
 EVENT_KIND = {"armed": "arm", "disarmed": "disarm", "mode": "mode", "rejected": "warning",
               "failsafe": "failsafe", "failsafe_phase": "failsafe",
@@ -86,8 +86,8 @@ class VehicleOptions:
     gcs_peer_port: int = gcs.PEER_PORT
     home: Home = DEFAULT_HOME
     lockstep: bool = False
-    lockstep_timeout_s: float = 0.5  # wall time without an answer before running on
-    lockstep_resend_s: float = 0.002  # wall time without an answer before asking again (0: never)
+    lockstep_timeout_s: float = VEHICLE_TIMEOUT_S  # wall s without an answer: run on
+    lockstep_resend_s: float = VEHICLE_RESEND_S  # wall s without an answer: ask again (0: never)
     speed: float = 1.0  # real-time factor when not in lockstep
     duration_s: float | None = None  # stop after this much simulated time (None: run on)
     hil_sensor: bool = False  # also send HIL_SENSOR every period on the offboard link
@@ -145,6 +145,9 @@ class VehicleProcess:
         self._stop = False
         self.t_s = 0.0
         self.sent_us = -1  # time stamp of the last state sent: what an answer must echo
+        #: the previous period's and this period's state, for a resend
+        self._periods: tuple[offboard.PeriodState | None, offboard.PeriodState | None] = (
+            None, None)
         self._k = 0
 
     # --- the links' port (sim_vehicle.links.contract.VehiclePort) ---------------------------
@@ -294,12 +297,19 @@ class VehicleProcess:
     def _answered(self, t_us: int) -> bool:
         return self.flight.pilot.external.answered_us >= t_us
 
-    def _spin(self, t_us: int) -> None:
-        """Poll without sleeping for a moment: the answer usually comes within it, and a
-        sleeping (halted) CPU of a virtual machine wakes up slowly."""
-        end = time.perf_counter() + SPIN_S
-        while not self._answered(t_us) and time.perf_counter() < end:
-            self._poll(0.0)
+    def _answered_last(self) -> bool:
+        """The answer to the state sent last has come."""
+        return self.flight.pilot.external.answered_us >= self.sent_us
+
+    def _stopped(self) -> bool:
+        return self._stop
+
+    def _resend(self) -> None:
+        """Estimate, truth or answer lost: ask again (``offboard.OffboardLink.resend``)."""
+        previous, current = self._periods
+        if current is not None:
+            self.offboard.resend(previous, current)
+            self.counters["lockstep_resends"] += 1
 
     def _reboot(self) -> None:
         """The flight stack reboots (its ack is out): every link speaks as the system id in
@@ -346,6 +356,7 @@ class VehicleProcess:
         publish = self.telemetry.publish
         isfinite = math.isfinite
         resend_s = opts.lockstep_resend_s if opts.lockstep_resend_s > 0.0 else math.inf
+        rule = Lockstep(opts.lockstep_timeout_s, resend_s, SPIN_S)
         period: offboard.PeriodState | None = None  # what went out this period, the last
         gc.freeze()  # what exists now (numba, scipy, zenoh…) leaves the collector's scans
         while not self._stop:
@@ -395,22 +406,10 @@ class VehicleProcess:
                 self.gcs_streams(now - wall0)
             # (3) the answer (lockstep) or the next wall-clock period
             if opts.lockstep and self._peer_alive:
-                now = time.monotonic()
-                limit = now + opts.lockstep_timeout_s
-                resend_at = now + resend_s
-                self._spin(t_us)
-                while not self._answered(t_us) and not self._stop:
-                    now = time.monotonic()
-                    left = limit - now
-                    if left <= 0.0:
-                        self._peer_alive = False
-                        self.counters["lockstep_timeouts"] += 1
-                        break
-                    if now >= resend_at:  # estimate, truth or answer lost: ask again
-                        link.resend(previous, period)
-                        self.counters["lockstep_resends"] += 1
-                        resend_at = now + resend_s
-                    self._poll(min(left, resend_at - now))
+                self._periods = (previous, period)  # for a resend
+                if not rule.wait(self._answered_last, self._poll, self._stopped, self._resend):
+                    self._peer_alive = False  # run on in real time until answers resume
+                    self.counters["lockstep_timeouts"] += 1
                 deadline = time.monotonic()
             else:
                 deadline += period_wall

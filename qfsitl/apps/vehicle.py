@@ -55,8 +55,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "--mission file)")
     p.add_argument("--lockstep", action="store_true",
                    help="advance simulated time only when the offboard answers")
-    p.add_argument("--lockstep-timeout", type=float, default=0.5, metavar="S",
-                   help="wall seconds without an answer before running on in real time")
+    p.add_argument("--lockstep-timeout", type=float, default=VehicleOptions.lockstep_timeout_s,
+                   metavar="S", help="wall seconds without an answer before running on in real "
+                                     "time (default %(default)s)")
     p.add_argument("--lockstep-resend-ms", type=float,
                    default=VehicleOptions.lockstep_resend_s * 1e3, metavar="MS",
                    help="lockstep: wall milliseconds without an answer before the state is "

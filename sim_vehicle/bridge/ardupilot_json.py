@@ -30,7 +30,9 @@ Checked against ArduPilot master ``46ae78597c`` ``libraries/SITL/SIM_JSON.{h,cpp
 - **frame_count**: SITL increments it only after an applied reply. Lower than the last one
   ⇒ SITL restarted: physics reset (the vehicle back to its start pose, time to 0; SITL
   prints "Detected physics reset"). Equal ⇒ SITL resent the packet (no reply reached it):
-  the last reply is sent again without stepping. Wrong size, magic or a zero frame rate ⇒
+  the last reply is sent again without stepping. (The lockstep rule of ``sim_vehicle.lockstep``
+  from the other side: SITL is the clock and resends what was lost; the bridge never steps
+  on its own.) Wrong size, magic or a zero frame rate ⇒
   counted and dropped, never an exception.
 - SITL synthesizes GPS, baro and compass from this state itself, and adds its own sensor
   noise (``SIM_*`` parameters): the reply is the true state.

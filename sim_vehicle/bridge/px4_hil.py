@@ -25,7 +25,8 @@ that answers the newest HIL_SENSOR, so no sensor message is ever sent ahead of i
 Answers to older sensor messages (the freewheel backlog at the hand-over) update the
 command without stepping (counted ``stale_answers``). If PX4 does not answer within
 ``lockstep_timeout_s`` of wall time the transport steps once anyway (``lockstep_timeouts``),
-so a lost answer never deadlocks both sides.
+so a lost answer never deadlocks both sides: the vehicle process's lockstep rule
+(``sim_vehicle.lockstep.Lockstep``), with stepping as its fallback.
 
 Commands: ``controls[i]`` of stack output i drives the vehicle rotor ``rotor_map(geometry)[i]``
 at Ω = c Ω_max; not armed ⇒ all rotors commanded 0. Non-finite or out-of-range ([-1, 1])
@@ -72,6 +73,7 @@ from sim_vehicle.bridge.geometry import (
     rotor_map,
 )
 from sim_vehicle.flightstack.commander import HeartbeatFields
+from sim_vehicle.lockstep import PX4_TIMEOUT_S, Lockstep
 from sim_vehicle.vehicle import Vehicle
 
 #: The simulator's 1 Hz HEARTBEAT (PX4's simulator_mavlink does not need one; sent for tools).
@@ -83,6 +85,7 @@ PX4_SIM_BASE_PORT = 4560
 #: The freewheel (before PX4's first answer) never runs faster than real time (see
 #: ``Px4HilServer.freewheel_speed``); lockstep then runs as fast as PX4 answers.
 MAX_FREEWHEEL_SPEED = 1.0
+_MAX_POLL_S = 0.1  # the longest wait for PX4's bytes: ``stop`` is seen within it
 #: HIL_SENSOR.fields_updated: accel | gyro | mag | baro (SensorSource of SimulatorMavlink.hpp).
 HIL_SENSOR_FIELDS = 0b111 | 0b111000 | 0b111000000 | 0b1101000000000  # = 7167
 #: HIL_ACTUATOR_CONTROLS.mode bit: armed (MAV_MODE_FLAG_SAFETY_ARMED; PX4's mode_flag_armed).
@@ -104,7 +107,7 @@ class Px4HilConfig:
     imu_rate_hz: float = 250.0
     gps_rate_hz: float = 10.0
     heartbeat_rate_hz: float = 1.0
-    lockstep_timeout_s: float = 0.25  # wall time without an answer before stepping anyway
+    lockstep_timeout_s: float = PX4_TIMEOUT_S  # wall s without an answer: step anyway
     geometry: RotorGeometry = PX4_PLUS_QFSITL
     home: Home = DEFAULT_HOME
     start_time_usec: int = 0  # first HIL_SENSOR carries start + one period
@@ -397,37 +400,53 @@ class Px4HilServer:
             self._pace_origin = (now, sim_s)
 
     def serve_connection(self, conn: socket.socket, stop: StopFlag) -> None:
-        """Run one PX4 connection until it closes or ``stop``."""
+        """Run one PX4 connection until it closes or ``stop``: freewheel on the wall clock
+        until PX4's first answer, then the lockstep rule (``sim_vehicle.lockstep``): wait
+        for the answer to the sensor data sent last; a timeout steps once anyway."""
         link = self.link
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         link.connected()
+        rule = Lockstep(link.config.lockstep_timeout_s, max_poll_s=_MAX_POLL_S)
         period_s = link.period_usec * 1e-6 / self.freewheel_speed
         next_wall = time.monotonic()
-        last_sent_wall = next_wall
+        counters = link.counters
+        closed = False
+        steps_sent = 0  # the step count when the sensor data awaiting an answer went out
+
+        def stopped() -> bool:
+            return closed or stop_requested(stop)
+
+        def answered() -> bool:
+            return counters["steps"] != steps_sent
+
+        def poll(timeout_s: float) -> None:
+            """Wait up to ``timeout_s`` for PX4's bytes; feed them, send what they ask."""
+            nonlocal closed
+            r, _, _ = select.select([conn], [], [], timeout_s)
+            if not r:
+                return
+            data = conn.recv(65536)
+            if not data:
+                closed = True
+                return
+            out = link.feed(data)
+            if out:
+                self._pace()
+                conn.sendall(out)
+
         try:
-            while not stop_requested(stop):
-                now = time.monotonic()
+            while not stopped():
                 if link.lockstep:
-                    deadline = last_sent_wall + link.config.lockstep_timeout_s
-                else:
-                    deadline = next_wall
-                if now >= deadline:
-                    out = link.timeout_step() if link.lockstep else link.freewheel_step()
-                    conn.sendall(out)
-                    last_sent_wall = now
+                    steps_sent = counters["steps"]
+                    if not rule.wait(answered, poll, stopped):
+                        conn.sendall(link.timeout_step())
+                    continue
+                now = time.monotonic()
+                if now >= next_wall:
+                    conn.sendall(link.freewheel_step())
                     next_wall = max(next_wall + period_s, now - 10 * period_s)
-                    continue
-                r, _, _ = select.select([conn], [], [], min(deadline - now, 0.1))
-                if not r:
-                    continue
-                data = conn.recv(65536)
-                if not data:
-                    break
-                out = link.feed(data)
-                if out:
-                    self._pace()
-                    conn.sendall(out)
-                    last_sent_wall = time.monotonic()
+                else:
+                    poll(min(next_wall - now, _MAX_POLL_S))
         except OSError:
             pass
         finally:
