@@ -1,4 +1,5 @@
-"""Small pieces both links share: the stop flag, optional telemetry, the state sample."""
+"""Small pieces both links share: the stop flag, optional telemetry, the state sample, and
+the one serving loop (``serve_bridge``)."""
 
 from __future__ import annotations
 
@@ -7,8 +8,10 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 from qfsitl.math.rotations import quat_to_euler
+from qfsitl.mavlink.ports import LOOPBACK
 
-LOOPBACK = "127.0.0.1"
+__all__ = ["LOOPBACK", "BridgeServer", "NullTelemetry", "StopFlag", "TelemetryLike",
+           "serve_bridge", "state_fields", "stop_requested", "telemetry_enabled"]
 
 
 class TelemetryLike(Protocol):
@@ -58,3 +61,39 @@ def state_fields(y: list[float], on_ground: bool) -> dict[str, Any]:
         "rotor_rad_s": [y[13], y[14], y[15], y[16]],
         "on_ground": bool(on_ground),
     }
+
+
+class BridgeServer(Protocol):
+    """A bridge's transport, as ``serve_bridge`` runs it."""
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """Where it listens (host, port)."""
+        ...
+
+    def serve_once(self, stop: StopFlag) -> None:
+        """Handle what comes within about 0.1 s of wall time (so ``stop`` is seen)."""
+        ...
+
+    def counters(self) -> dict[str, int]:
+        """The link's counters."""
+        ...
+
+    def close(self) -> None:
+        """Stop listening."""
+        ...
+
+
+def serve_bridge(server: BridgeServer, stop: StopFlag,
+                 on_listening: Callable[[tuple[str, int]], None] | None = None
+                 ) -> dict[str, int]:
+    """The bridges' one serving loop: ``server.serve_once`` until ``stop``; returns the
+    counters. ``on_listening(address)`` is called first (tests listen on port 0)."""
+    if on_listening is not None:
+        on_listening(server.address)
+    try:
+        while not stop_requested(stop):
+            server.serve_once(stop)
+    finally:
+        server.close()
+    return server.counters()

@@ -60,8 +60,8 @@ from sim_vehicle.bridge._common import (
     NullTelemetry,
     StopFlag,
     TelemetryLike,
+    serve_bridge,
     state_fields,
-    stop_requested,
     telemetry_enabled,
 )
 from sim_vehicle.bridge.geometry import (
@@ -285,6 +285,14 @@ class ArduPilotJsonServer:
         """Close the socket."""
         self.sock.close()
 
+    def counters(self) -> dict[str, int]:
+        """The link's counters (a copy)."""
+        return dict(self.link.counters)
+
+    def serve_once(self, stop: StopFlag) -> None:
+        """One datagram, if one arrives within 0.1 s (``poll``)."""
+        self.poll()
+
     def poll(self) -> bool:
         """Handle one datagram if one arrives within 0.1 s; True if one was handled."""
         try:
@@ -315,15 +323,7 @@ def serve(
     ``on_listening(address)`` is called once the socket is bound (tests pass ``port=0``).
     """
     link = ArduPilotJsonLink(vehicle, config or ArduPilotJsonConfig(), telemetry)
-    server = ArduPilotJsonServer(link, host, port)
-    if on_listening is not None:
-        on_listening(server.address)
-    try:
-        while not stop_requested(stop):
-            server.poll()
-    finally:
-        server.close()
-    return dict(link.counters)
+    return serve_bridge(ArduPilotJsonServer(link, host, port), stop, on_listening)
 
 
 __all__ = [

@@ -60,6 +60,7 @@ from sim_vehicle.bridge._common import (
     NullTelemetry,
     StopFlag,
     TelemetryLike,
+    serve_bridge,
     state_fields,
     stop_requested,
     telemetry_enabled,
@@ -373,11 +374,25 @@ class Px4HilServer:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.bind((host, link.config.port if port is None else port))
         self.sock.listen(1)
+        self.sock.settimeout(_MAX_POLL_S)  # accept: ``stop`` is seen within it
         self.address: tuple[str, int] = self.sock.getsockname()
 
     def close(self) -> None:
         """Stop listening."""
         self.sock.close()
+
+    def counters(self) -> dict[str, int]:
+        """The link's counters (a copy)."""
+        return dict(self.link.counters)
+
+    def serve_once(self, stop: StopFlag) -> None:
+        """Accept PX4 if it connects within ``_MAX_POLL_S`` and serve it until it leaves."""
+        try:
+            conn, _ = self.sock.accept()
+        except TimeoutError:
+            return
+        conn.settimeout(None)
+        self.serve_connection(conn, stop)
 
     def _pace(self) -> None:
         """In lockstep, hold the simulated time to at most ``lockstep_speed`` × the wall
@@ -475,21 +490,8 @@ def serve(
     called once the socket listens (tests pass ``port=0`` and read the port from it).
     """
     link = Px4HilLink(vehicle, config or Px4HilConfig(), environment, telemetry)
-    server = Px4HilServer(link, host, port, speed, lockstep_speed)
-    if on_listening is not None:
-        on_listening(server.address)
-    server.sock.settimeout(0.1)
-    try:
-        while not stop_requested(stop):
-            try:
-                conn, _ = server.sock.accept()
-            except TimeoutError:
-                continue
-            conn.settimeout(None)
-            server.serve_connection(conn, stop)
-    finally:
-        server.close()
-    return dict(link.counters)
+    return serve_bridge(Px4HilServer(link, host, port, speed, lockstep_speed), stop,
+                        on_listening)
 
 
 __all__ = [
