@@ -178,7 +178,7 @@ class OffboardApp:
     def _recv(self, timeout_s: float) -> list[Any]:
         """The messages of the next datagram, or [] if none arrives within ``timeout_s``."""
         sock = self.sock
-        end = time.perf_counter() + SPIN_S  # busy-poll a moment: see the vehicle's _spin
+        end = time.perf_counter() + SPIN_S  # busy-poll a moment: see sim_vehicle.lockstep
         rlist = [sock]
         while time.perf_counter() < end:
             if select.select(rlist, [], [], 0.0)[0]:
