@@ -30,7 +30,9 @@ Checked against ArduPilot master ``46ae78597c`` ``libraries/SITL/SIM_JSON.{h,cpp
 - **frame_count**: SITL increments it only after an applied reply. Lower than the last one
   ⇒ SITL restarted: physics reset (the vehicle back to its start pose, time to 0; SITL
   prints "Detected physics reset"). Equal ⇒ SITL resent the packet (no reply reached it):
-  the last reply is sent again without stepping. Wrong size, magic or a zero frame rate ⇒
+  the last reply is sent again without stepping. (The lockstep rule of ``sim_vehicle.lockstep``
+  from the other side: SITL is the clock and resends what was lost; the bridge never steps
+  on its own.) Wrong size, magic or a zero frame rate ⇒
   counted and dropped, never an exception.
 - SITL synthesizes GPS, baro and compass from this state itself, and adds its own sensor
   noise (``SIM_*`` parameters): the reply is the true state.
@@ -58,8 +60,8 @@ from sim_vehicle.bridge._common import (
     NullTelemetry,
     StopFlag,
     TelemetryLike,
+    serve_bridge,
     state_fields,
-    stop_requested,
     telemetry_enabled,
 )
 from sim_vehicle.bridge.geometry import (
@@ -282,6 +284,14 @@ class ArduPilotJsonServer:
         """Close the socket."""
         self.sock.close()
 
+    def counters(self) -> dict[str, int]:
+        """The link's counters (a copy)."""
+        return dict(self.link.counters)
+
+    def serve_once(self, stop: StopFlag) -> None:
+        """One datagram, if one arrives within 0.1 s (``poll``)."""
+        self.poll()
+
     def poll(self) -> bool:
         """Handle one datagram if one arrives within 0.1 s; True if one was handled."""
         try:
@@ -312,15 +322,7 @@ def serve(
     ``on_listening(address)`` is called once the socket is bound (tests pass ``port=0``).
     """
     link = ArduPilotJsonLink(vehicle, config or ArduPilotJsonConfig(), telemetry)
-    server = ArduPilotJsonServer(link, host, port)
-    if on_listening is not None:
-        on_listening(server.address)
-    try:
-        while not stop_requested(stop):
-            server.poll()
-    finally:
-        server.close()
-    return dict(link.counters)
+    return serve_bridge(ArduPilotJsonServer(link, host, port), stop, on_listening)
 
 
 __all__ = [
