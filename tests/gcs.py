@@ -1,9 +1,13 @@
-"""Clients for the SITL integration tests: a ground station and a background offboard.
+"""The one ground-station client of the tests, and a background offboard.
 
 ``GroundStation`` is pymavlink's ``mavutil`` on udp 127.0.0.1:14550+N (system 255, component
-190, as QGroundControl), sending its HEARTBEAT at 1 Hz while it listens, like QGC does. It
-keeps every message of the vehicle (system 1) with its wall-clock arrival time; with a
-signing key it signs what it sends and checks what it receives (``mavutil.setup_signing``).
+190, as QGroundControl), sending its HEARTBEAT at 1 Hz while it listens, like QGC does
+(``heartbeat_hz=None``: a silent listener). It keeps every message of the vehicle (system 1;
+``vehicle_sysid=None``: of any system) with its wall-clock arrival time; with a signing key it
+signs what it sends and checks what it receives (``mavutil.setup_signing``). ``listening()``
+receives in a background thread (while the test waits on a process instead). Given a
+connection of its own (``conn``), it speaks on that one: ``tests.flightstacks.stack_gcs``
+builds the flight stacks' ground station on it.
 
 ``offboard`` runs ``qfsitl offboard`` in the background (``tests.sitl.process``: stopped by
 its pid at the end, whatever happens).
@@ -14,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import json
 import subprocess
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -23,6 +28,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 import qfsitl.mavlink  # sets MAVLINK20=1, read by mavutil when a connection sets its dialect
+from qfsitl.mavlink.ports import LOOPBACK, gcs_port
 from tests.sitl import MISSIONS, process, qfsitl
 
 GCS_SYSID = 255
@@ -38,16 +44,22 @@ Predicate = Callable[[Any], bool]
 class GroundStation:
     """A QGroundControl-like MAVLink 2 client of the vehicle's ground-station link."""
 
-    def __init__(self, instance: int, heartbeat_hz: float = 1.0,
-                 signing_key: bytes | None = None) -> None:
-        self.conn = mavutil.mavlink_connection(
-            f"udpin:127.0.0.1:{14550 + instance}", source_system=GCS_SYSID,
-            source_component=GCS_COMPID, dialect="common")
+    def __init__(self, instance: int | None = None, heartbeat_hz: float | None = 1.0,
+                 signing_key: bytes | None = None, *, vehicle_sysid: int | None = VEHICLE_SYSID,
+                 conn: Any = None) -> None:
+        """Listen on ``gcs_port(instance)`` (14550 + N), or speak on ``conn``."""
+        if conn is None:
+            assert instance is not None, "an instance or a connection"
+            conn = mavutil.mavlink_connection(
+                f"udpin:{LOOPBACK}:{gcs_port(instance)}", source_system=GCS_SYSID,
+                source_component=GCS_COMPID, dialect="common")
+        self.conn = conn
         if signing_key is not None:  # pymavlink's own signing, as a pymavlink user sets it up
             self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.mav = self.conn.mav
+        self.vehicle_sysid = vehicle_sysid
         self.received: list[tuple[float, Any]] = []  # (wall arrival time, message)
-        self._hb_period_s = 1.0 / heartbeat_hz
+        self._hb_period_s = None if heartbeat_hz is None else 1.0 / heartbeat_hz
         self._hb_next = 0.0
 
     def close(self) -> None:
@@ -63,6 +75,8 @@ class GroundStation:
     # --- receiving -----------------------------------------------------------------------
 
     def _heartbeat(self) -> None:
+        if self._hb_period_s is None:
+            return
         now = time.monotonic()
         if now >= self._hb_next and self._peer_known():
             self._hb_next = now + self._hb_period_s
@@ -86,7 +100,7 @@ class GroundStation:
             m = self.conn.recv_match(blocking=True, timeout=min(left, 0.1))
             if m is None or m.get_type() == "BAD_DATA":
                 continue
-            if m.get_srcSystem() != VEHICLE_SYSID:
+            if self.vehicle_sysid is not None and m.get_srcSystem() != self.vehicle_sysid:
                 continue
             self.received.append((time.monotonic(), m))
             return m
@@ -119,6 +133,49 @@ class GroundStation:
     def texts(self) -> list[str]:
         """Every STATUSTEXT received so far."""
         return [m.text for _, m in self.received if m.get_type() == "STATUSTEXT"]
+
+    def heartbeat_sources(self, duration_s: float) -> set[int]:
+        """The systems whose HEARTBEAT arrives in the next ``duration_s`` seconds."""
+        return {m.get_srcSystem() for m in self.collect(duration_s)
+                if m.get_type() == "HEARTBEAT"}
+
+    # --- receiving in the background ----------------------------------------------------
+
+    @contextlib.contextmanager
+    def listening(self) -> Iterator[GroundStation]:
+        """Receive in a background thread while inside (the test meanwhile only reads
+        ``received``, through ``wait_text`` and ``texts_since``)."""
+        stop = threading.Event()
+
+        def pump() -> None:
+            while not stop.is_set():
+                self.recv(0.05)
+
+        thread = threading.Thread(target=pump, daemon=True)
+        thread.start()
+        try:
+            yield self
+        finally:
+            stop.set()
+            thread.join(2.0)
+
+    def wait_text(self, text: str, timeout_s: float, proc: subprocess.Popen,
+                  output: Callable[[], str] = str) -> float:
+        """While ``listening``: wait for a STATUSTEXT equal to ``text`` (failing at once if
+        ``proc`` exits, with ``output()``); its arrival time (monotonic s)."""
+        limit = time.monotonic() + timeout_s
+        while time.monotonic() < limit:
+            for t, m in list(self.received):
+                if m.get_type() == "STATUSTEXT" and m.text == text:
+                    return t
+            assert proc.poll() is None, f"process exited ({proc.returncode}):\n{output()}"
+            time.sleep(0.02)
+        raise AssertionError(f"no STATUSTEXT {text!r} in {timeout_s} s: {self.texts()}")
+
+    def texts_since(self, t0: float) -> list[str]:
+        """The STATUSTEXTs that arrived at or after ``t0`` (monotonic s)."""
+        return [m.text for t, m in list(self.received)
+                if t >= t0 and m.get_type() == "STATUSTEXT"]
 
     # --- sending -------------------------------------------------------------------------
 
@@ -161,3 +218,8 @@ def vehicle_counters(log: Path) -> dict[str, Any]:
         if line.startswith("qfsitl vehicle") and " counters: " in line:
             return json.loads(line.split(" counters: ", 1)[1])
     raise AssertionError(f"no counters line in {log}:\n" + log.read_text(errors="replace"))
+
+
+def flying(m: Any) -> bool:
+    """True for a HEARTBEAT of an armed vehicle in OFFBOARD mode (the offboard flies it)."""
+    return bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) and m.custom_mode == OFFBOARD_MODE

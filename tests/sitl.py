@@ -1,13 +1,18 @@
-"""Process fixtures for the SITL integration tests: real processes, real UDP on 127.0.0.1.
+"""The one process helper of the tests: real processes, real UDP on 127.0.0.1.
 
-Every process is started in its own session and stopped by its pid at the end (SIGTERM,
-then SIGKILL), even when the test fails. Each test takes its own ``--instance`` so ports
-never collide with each other or with a SITL the developer has running (instance 0).
+``spawn`` starts every process a test (or ``tests.flightstacks.scenario``) runs: in its own
+session, output to a log. ``process`` runs one for the length of a ``with`` block (waiting
+for its ready line) and stops it by its pid at the end (SIGTERM, then SIGKILL), even when the
+test fails; ``stop_group`` stops a process and every process of its group (a flight stack's
+helpers). ``vehicle`` and ``run_offboard`` are ``qfsitl vehicle`` / ``qfsitl offboard`` on
+it. Each test takes its own ``--instance`` so ports never collide with each other or with a
+SITL the developer has running (instance 0).
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import itertools
 import os
 import signal
@@ -20,7 +25,10 @@ from pathlib import Path
 import pytest
 
 from qfsitl.apps.run import stop
+from qfsitl.mavlink.ports import GCS_PORT, gcs_port
 from qfsitl.runtime import ports
+
+__all__ = ["stop"]  # re-exported: the tests stop what they start with qfsitl's own stop
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
@@ -80,28 +88,69 @@ def wait_for_text(log: Path, text: str, timeout_s: float, proc: subprocess.Popen
                          + (log.read_text(errors="replace") if log.exists() else ""))
 
 
+def _die_with_parent() -> None:
+    """In the child before exec: SIGKILL when this (the parent) process dies."""
+    with contextlib.suppress(Exception):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+
+
+def spawn(args: list[str], log: Path, *, cwd: Path | None = ROOT,
+          env: dict[str, str] | None = None, stdin: int | None = None, text: bool = False,
+          die_with_parent: bool = False) -> subprocess.Popen:
+    """Start ``args`` in a session of its own (process group = its pid), stdout and stderr
+    to ``log`` (its directory made), ``env`` added to ours with PYTHONUNBUFFERED=1;
+    ``die_with_parent``: SIGKILL when this process dies (PR_SET_PDEATHSIG)."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "wb") as out:  # the child holds its own copy
+        return subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, stdin=stdin,
+                                cwd=cwd, env={**os.environ, "PYTHONUNBUFFERED": "1",
+                                              **(env or {})},
+                                text=text, start_new_session=True,
+                                preexec_fn=_die_with_parent if die_with_parent else None)
+
+
+def stop_group(proc: subprocess.Popen | None, timeout_s: float = 5.0) -> int | None:
+    """SIGTERM to the process group of ``proc`` (its pid), SIGKILL after ``timeout_s``, then
+    SIGKILL to what is left of the group (a flight stack's helpers); its exit status."""
+    if proc is None:
+        return None
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    # stragglers of the group (PX4's rcS helpers) once the leader is gone
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(proc.pid, signal.SIGKILL)
+    return proc.returncode
+
+
 @contextlib.contextmanager
-def process(args: list[str], log: Path, ready: str | None = None, ready_timeout_s: float = 60.0
-            ) -> Iterator[subprocess.Popen]:
-    """Run ``args`` with output to ``log``; wait for ``ready``; always stop it at the end."""
-    fh = open(log, "w")  # closed below
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT, env=env,
-                            start_new_session=True)
+def process(args: list[str], log: Path, ready: str | None = None, ready_timeout_s: float = 60.0,
+            *, cwd: Path | None = ROOT, stdin: int | None = None, text: bool = False,
+            stop_timeout_s: float = 5.0) -> Iterator[subprocess.Popen]:
+    """Run ``args`` with output to ``log``; wait for ``ready``; always stop it at the end
+    (by its pid: SIGTERM, SIGKILL after ``stop_timeout_s``)."""
+    proc = spawn(args, log, cwd=cwd, stdin=stdin, text=text)
     try:
         if ready is not None:
             wait_for_text(log, ready, ready_timeout_s, proc)
         yield proc
     finally:
-        stop(proc)
-        fh.close()
+        stop(proc, timeout_s=stop_timeout_s)
+        if proc.stdin is not None:
+            proc.stdin.close()
 
 
 #: What ``vehicle`` pins unless told otherwise: system 1 (the single-vehicle tests address
 #: it so) and a ground-station port of the test's own, 14550 + instance (by default every
 #: vehicle sends to 14550, where tests running side by side would hear each other).
 TEST_SYSID = 1
-GCS_TEST_BASE_PORT = 14550
+GCS_TEST_BASE_PORT = GCS_PORT
 
 
 @contextlib.contextmanager
@@ -110,8 +159,8 @@ def vehicle(tmp_path: Path, instance: int, *extra: str, mission: str | None = "s
             gcs_peer_port: int | None = None) -> Iterator[subprocess.Popen]:
     """``qfsitl vehicle`` on ``instance`` (telemetry off), ready when its banner is out;
     ``sysid`` None leaves the vehicle's default (instance + 1); ``gcs_peer_port`` defaults to
-    ``GCS_TEST_BASE_PORT + instance``."""
-    peer = GCS_TEST_BASE_PORT + instance if gcs_peer_port is None else gcs_peer_port
+    ``gcs_port(instance)``, 14550 + instance."""
+    peer = gcs_port(instance) if gcs_peer_port is None else gcs_peer_port
     args = ["vehicle", "--instance", str(instance), "--no-telemetry", "--gcs-peer-port", str(peer)]
     if sysid is not None:
         args += ["--sysid", str(sysid)]
@@ -121,6 +170,16 @@ def vehicle(tmp_path: Path, instance: int, *extra: str, mission: str | None = "s
         args.append("--lockstep")
     with process(qfsitl(*args, *extra), tmp_path / f"{name}.log", ready="qfsitl vehicle") as p:
         yield p
+
+
+def long_mission(tmp_path: Path) -> Path:
+    """steps.yaml lasting 600 s instead of 60: a lockstep flight that a test interrupts (a
+    signal, a killed process, a ground station) without racing its end."""
+    text = (MISSIONS / "steps.yaml").read_text()
+    assert "\nduration_s: 60\n" in text
+    path = tmp_path / "steps_long.yaml"
+    path.write_text(text.replace("\nduration_s: 60\n", "\nduration_s: 600\n"))
+    return path
 
 
 def run_offboard(tmp_path: Path, instance: int, mission: str, *extra: str,

@@ -36,7 +36,7 @@ from qfsitl.compose.closed_loop import simulate
 from qfsitl.math.rotations import quat_to_euler
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mission import load_mission
-from tests.gcs import OFFBOARD_MODE, GroundStation, mission_path, offboard, vehicle_counters
+from tests.gcs import GroundStation, flying, mission_path, offboard, vehicle_counters
 from tests.sitl import free_instance, stop, vehicle
 
 #: tier (see pyproject.toml): real processes on loopback
@@ -140,10 +140,6 @@ def _bind_when_free(port: int) -> socket.socket:
             time.sleep(0.005)
 
 
-def _flying(m) -> bool:
-    return bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED) and m.custom_mode == OFFBOARD_MODE
-
-
 def _armed(m) -> bool:
     return bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
 
@@ -161,7 +157,7 @@ def test_offboard_killed_in_flight_vehicle_fails_safe_lands_and_is_flown_again(t
 
         # --- fly a few seconds, then kill the offboard -----------------------------------
         with offboard(tmp_path, n, "hold_1m.yaml") as (offb, _, _):
-            gcs.wait_for("HEARTBEAT", _flying, timeout_s=60.0)
+            gcs.wait_for("HEARTBEAT", flying, timeout_s=60.0)
             t_armed_ms = gcs.wait_for("LOCAL_POSITION_NED").time_boot_ms
             gcs.wait_for("LOCAL_POSITION_NED",
                          lambda m: m.time_boot_ms >= t_armed_ms + FLOWN_BEFORE_KILL_S * 1e3,
@@ -229,7 +225,7 @@ def test_offboard_killed_in_flight_vehicle_fails_safe_lands_and_is_flown_again(t
                 gcs.recv(0.1)
             assert offb2.poll() == 0, log2.read_text()
         again = [m for _, m in gcs.received[reacquired_from:]]
-        assert any(m.get_type() == "HEARTBEAT" and _flying(m)
+        assert any(m.get_type() == "HEARTBEAT" and flying(m)
                    and m.system_status == M.MAV_STATE_ACTIVE for m in again)
         assert max(m.relative_alt for m in again if m.get_type() == "GLOBAL_POSITION_INT") >= 900
         stop(veh)

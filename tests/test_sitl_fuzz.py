@@ -51,7 +51,7 @@ from sim_vehicle.links.mavlink_link import ACTUATOR_RANGE
 from sim_vehicle.links.offboard import STRANGER
 from tests.conftest import flown
 from tests.fuzzing import FUZZ_SYSID, fuzz_plan
-from tests.gcs import OFFBOARD_MODE, offboard, vehicle_counters
+from tests.gcs import flying, offboard, vehicle_counters
 from tests.sitl import PATIENT, assert_same_metrics, free_instance, stop, vehicle
 
 #: tier (see pyproject.toml): real processes on loopback
@@ -146,10 +146,6 @@ def _command(sock: socket.socket, port: int, codec: MavCodec, command: int, *p: 
     return data
 
 
-def _flying(m) -> bool:
-    return bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED) and m.custom_mode == OFFBOARD_MODE
-
-
 # --- the test --------------------------------------------------------------------------------
 
 
@@ -170,7 +166,7 @@ def test_fuzz_every_port_during_a_lockstep_flight(tmp_path: Path):
             predicted["gcs"].decode(sent)
             with offboard(tmp_path, n, "steps.yaml", "--check") as (offb, out, offb_log):
                 limit = time.monotonic() + 60.0
-                while not any(_flying(m) for m in a.heartbeats):
+                while not any(flying(m) for m in a.heartbeats):
                     assert time.monotonic() < limit, "the vehicle never flew"
                     assert offb.poll() is None, offb_log.read_text()
                     a.pump(0.05)
@@ -282,7 +278,7 @@ def test_nan_commands_are_refused_reported_and_the_flight_goes_on(tmp_path: Path
             gcs.set_rate(M.MAVLINK_MSG_ID_HEARTBEAT, 20.0)  # lockstep: a few wall seconds
             gcs.set_rate(M.MAVLINK_MSG_ID_SYS_STATUS, 20.0)
             with offboard(tmp_path, n, "hold_1m.yaml", "--check") as (offb, out, offb_log):
-                gcs.wait_for("HEARTBEAT", _flying, timeout_s=60.0)
+                gcs.wait_for("HEARTBEAT", flying, timeout_s=60.0)
                 pos = gcs.wait_for("LOCAL_POSITION_NED", timeout_s=5.0)
                 t_us = pos.time_boot_ms * 1000  # a time stamp of the flight
                 for bad in (math.nan, math.inf, 1.5):
@@ -296,7 +292,7 @@ def test_nan_commands_are_refused_reported_and_the_flight_goes_on(tmp_path: Path
                 gcs.wait_for("SYS_STATUS", lambda m: m.errors_count1 == 4, timeout_s=10.0)
                 hb = gcs.wait_for("HEARTBEAT", timeout_s=5.0)
                 assert offb.poll() is None, "the flight ended before the checks"
-                assert _flying(hb) and hb.system_status == M.MAV_STATE_ACTIVE, hb
+                assert flying(hb) and hb.system_status == M.MAV_STATE_ACTIVE, hb
                 assert offb.wait(120.0) == 0, offb_log.read_text()
             assert veh.poll() is None
             stop(veh)

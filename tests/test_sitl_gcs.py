@@ -24,8 +24,8 @@ from qfsitl.mavlink.frames import DEFAULT_HOME
 from tests.gcs import (
     GCS_COMPID,
     GCS_SYSID,
-    OFFBOARD_MODE,
     GroundStation,
+    flying,
     mission_path,
     offboard,
     vehicle_counters,
@@ -57,10 +57,6 @@ def _f32(x: float) -> float:
     return struct.unpack("<f", struct.pack("<f", x))[0]
 
 
-def _flying(m) -> bool:
-    return bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED) and m.custom_mode == OFFBOARD_MODE
-
-
 def _rate_hz(gcs: GroundStation, mtype: str) -> float:
     msgs = gcs.collect(RATE_WINDOW_S)
     return sum(m.get_type() == mtype for m in msgs) / RATE_WINDOW_S
@@ -89,7 +85,7 @@ def test_ground_station_connects_and_sees_the_vehicle_fly(tmp_path):
         assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_PX4
         assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         with offboard(tmp_path, n, "hover_10m.yaml") as (offb, _, offb_log):
-            gcs.wait_for("HEARTBEAT", _flying, timeout_s=60.0)
+            gcs.wait_for("HEARTBEAT", flying, timeout_s=60.0)
             flying_from = len(gcs.received)
 
             # --- QGC's initial connection, while the vehicle flies -----------------------
@@ -190,7 +186,7 @@ def test_ground_station_connects_and_sees_the_vehicle_fly(tmp_path):
             hbs = [m for _, m in gcs.received[flying_from:] if m.get_type() == "HEARTBEAT"]
             assert len(hbs) >= 5
             for m in hbs:
-                assert _flying(m) and m.system_status == M.MAV_STATE_ACTIVE, m
+                assert flying(m) and m.system_status == M.MAV_STATE_ACTIVE, m
             assert offb.poll() is None, offb_log.read_text()
             stop(offb)
             assert offb.returncode == 130, offb_log.read_text()  # interrupted, as documented

@@ -22,7 +22,7 @@ from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from sim_vehicle.links.offboard import STRANGER
 from sim_vehicle.links.owner import GCS_TIMEOUT_S
-from tests.gcs import OFFBOARD_MODE, GroundStation, mission_path, offboard, vehicle_counters
+from tests.gcs import GroundStation, flying, mission_path, offboard, vehicle_counters
 from tests.sitl import PATIENT, assert_same_metrics, free_instance, stop, vehicle
 
 #: tier (see pyproject.toml): real processes on loopback
@@ -57,10 +57,6 @@ def _types(msgs: list) -> set[str]:
     return {m.get_type() for m in msgs}
 
 
-def _flying(m) -> bool:
-    return bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED) and m.custom_mode == OFFBOARD_MODE
-
-
 def test_a_strangers_valid_commands_are_refused_and_the_flight_is_unchanged(tmp_path: Path):
     from qfsitl.compose.closed_loop import simulate
     from qfsitl.mission import load_mission
@@ -78,7 +74,7 @@ def test_a_strangers_valid_commands_are_refused_and_the_flight_is_unchanged(tmp_
             gcs.wait_for("HEARTBEAT", timeout_s=30.0)
             gcs.set_rate(M.MAVLINK_MSG_ID_HEARTBEAT, 20.0)  # lockstep: a few wall seconds
             with offboard(tmp_path, n, "hold_1m.yaml", "--check") as (offb, out, offb_log):
-                gcs.wait_for("HEARTBEAT", _flying, timeout_s=60.0)
+                gcs.wait_for("HEARTBEAT", flying, timeout_s=60.0)
                 pos = gcs.wait_for("LOCAL_POSITION_NED", timeout_s=5.0)
                 t_us = pos.time_boot_ms * 1000  # a time stamp of the flight
                 setpoints = [
@@ -99,7 +95,7 @@ def test_a_strangers_valid_commands_are_refused_and_the_flight_is_unchanged(tmp_
                 gcs.wait_for("STATUSTEXT", lambda m: m.text == text, timeout_s=10.0)
                 hb = gcs.wait_for("HEARTBEAT", timeout_s=5.0)
                 assert offb.poll() is None, "the flight ended before the checks"
-                assert _flying(hb), hb  # still armed, still OFFBOARD
+                assert flying(hb), hb  # still armed, still OFFBOARD
                 assert offb.wait(120.0) == 0, offb_log.read_text()
             stop(veh)
             assert veh.returncode == 0

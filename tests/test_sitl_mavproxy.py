@@ -33,12 +33,12 @@ import pytest
 from pymavlink import mavutil
 
 import qfsitl.mavlink  # noqa: F401  (MAVLink 2 for mavutil)
-from qfsitl.apps.run import stop
 from qfsitl.mavlink.frames import DEFAULT_HOME, geodetic_to_nwu
+from qfsitl.mavlink.ports import LOOPBACK, gcs_port
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, decode_custom_mode
 from sim_vehicle.flightstack.parameters import vehicle_param_specs
 from tests.flight_tolerances import GOTO_TOL_M, HOLD_TOL_M, REPORTED_TOL_M, SETTLE_S
-from tests.sitl import free_instance, vehicle, wait_for_text
+from tests.sitl import free_instance, process, vehicle, wait_for_text
 
 #: tier (see pyproject.toml): real processes on loopback
 pytestmark = pytest.mark.sitl
@@ -52,7 +52,7 @@ class Watcher:
     """Listens on MAVProxy's ``--out`` and keeps the vehicle's latest messages."""
 
     def __init__(self) -> None:
-        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", dialect="common")
+        self.conn = mavutil.mavlink_connection(f"udpin:{LOOPBACK}:0", dialect="common")
         self.port = self.conn.port.getsockname()[1]
         self.last: dict[str, Any] = {}
 
@@ -100,13 +100,10 @@ class Watcher:
 def mavproxy(tmp_path: Path, instance: int, out_port: int) -> Iterator[Any]:
     """``mavproxy.py`` on the vehicle's ground-station port, its stdin ours; stopped by pid."""
     log = tmp_path / "mavproxy.log"
-    fh = open(log, "w")  # closed below
-    args = [sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{14550 + instance}",
-            f"--out=udp:127.0.0.1:{out_port}", "--no-state", f"--state-basedir={tmp_path}"]
-    proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=fh, stderr=subprocess.STDOUT,
-                            text=True, cwd=tmp_path, start_new_session=True)
-    try:
-        wait_for_text(log, "online system 1", 60.0, proc)
+    args = [sys.executable, str(MAVPROXY), f"--master=udpin:{LOOPBACK}:{gcs_port(instance)}",
+            f"--out=udp:{LOOPBACK}:{out_port}", "--no-state", f"--state-basedir={tmp_path}"]
+    with process(args, log, ready="online system 1", cwd=tmp_path, stdin=subprocess.PIPE,
+                 text=True, stop_timeout_s=3.0) as proc:
 
         def type_(line: str, expect: str | None = None) -> None:
             assert proc.stdin is not None
@@ -117,9 +114,6 @@ def mavproxy(tmp_path: Path, instance: int, out_port: int) -> Iterator[Any]:
 
         type_.log = log  # type: ignore[attr-defined]
         yield type_
-    finally:
-        stop(proc, timeout_s=3.0)
-        fh.close()
 
 
 def test_mavproxy_takes_off_goes_to_and_returns(tmp_path: Path) -> None:

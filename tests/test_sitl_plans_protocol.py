@@ -15,6 +15,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.frames import DEFAULT_HOME
+from qfsitl.mavlink.ports import LOOPBACK, vehicle_gcs_port
 from sim_vehicle.flightstack.missions import RETRY_S, TIMEOUT_S
 from tests.gcs import GroundStation, vehicle_counters
 from tests.sitl import free_instance, vehicle
@@ -39,8 +40,9 @@ def test_busy_second_station_abandoned_upload_timeout_and_fence_status(tmp_path:
     n = free_instance()
     with vehicle(tmp_path, n, mission=None, lockstep=False), GroundStation(n) as gcs:
         gcs.wait_for("HEARTBEAT", timeout_s=30.0)
-        other = mavutil.mavlink_connection(f"udpout:127.0.0.1:{18570 + n}", source_system=254,
-                                           source_component=190, dialect="common")
+        other = mavutil.mavlink_connection(f"udpout:{LOOPBACK}:{vehicle_gcs_port(n)}",
+                                           source_system=254, source_component=190,
+                                           dialect="common")
         try:
             gcs.mav.send(M.MAVLink_mission_count_message(1, 1, 2, 0))
             gcs.wait_for("MISSION_REQUEST_INT", lambda m: m.seq == 0)

@@ -19,7 +19,6 @@ import math
 import os
 import re
 import signal
-import socket
 import subprocess
 import threading
 import time
@@ -29,8 +28,9 @@ from pathlib import Path
 
 import pytest
 
-from qfsitl.mavlink.codec import MavCodec
-from tests.sitl import MISSIONS, free_instance, process, qfsitl, stop
+from qfsitl.mavlink.ports import gcs_port
+from tests.gcs import GroundStation
+from tests.sitl import MISSIONS, free_instance, long_mission, process, qfsitl, stop
 
 #: tier (see pyproject.toml): real processes on loopback
 pytestmark = pytest.mark.sitl
@@ -38,7 +38,6 @@ pytestmark = pytest.mark.sitl
 FIG2_RMS, FIG2_MAX = 0.02, 0.08
 RUN_TIMEOUT_S = 120.0  # a whole run, start-up and files included (lockstep: a few s)
 EXIT_OK, EXIT_CHECK, EXIT_BAD, EXIT_LOST, EXIT_INT = 0, 1, 2, 3, 130
-GCS_BASE_PORT = 14550  # + instance: the ground-station peer port each test's run gets
 
 
 # --- processes -------------------------------------------------------------------------
@@ -153,7 +152,7 @@ def sitl_run(tmp_path: Path, instance: int, mission: Path, *extra: str) -> Itera
     out = tmp_path / "out"
     args = qfsitl("run", "--mission", str(mission), "--instance", str(instance), "--out",
                   str(out), "--no-telemetry", "--quiet",
-                  f"--vehicle-arg=--gcs-peer-port={GCS_BASE_PORT + instance}", *extra)
+                  f"--vehicle-arg=--gcs-peer-port={gcs_port(instance)}", *extra)
     with process(args, tmp_path / "run.log") as proc:
         kids = ChildWatcher(proc.pid)
         thread = threading.Thread(target=kids.run, daemon=True)
@@ -170,66 +169,16 @@ def sitl_run(tmp_path: Path, instance: int, mission: Path, *extra: str) -> Itera
                         os.kill(c.pid, signal.SIGKILL)
 
 
-# --- the ground station's view ---------------------------------------------------------
-
-
-class GcsListener:
-    """Listens where the vehicle sends its ground-station link; keeps STATUSTEXT texts."""
-
-    def __init__(self, instance: int) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", GCS_BASE_PORT + instance))
-        self.sock.settimeout(0.05)
-        self.codec = MavCodec(255, 190)
-        self.texts: list[tuple[float, str]] = []  # (monotonic time, text)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                data = self.sock.recv(65535)
-            except (TimeoutError, OSError):
-                continue
-            now = time.monotonic()
-            for m in self.codec.decode(data):
-                if m.get_type() == "STATUSTEXT":
-                    self.texts.append((now, m.text))
-
-    def __enter__(self) -> GcsListener:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
-        self.sock.close()
-
-    def wait_text(self, text: str, timeout_s: float, run: Run) -> float:
-        """Wait for a STATUSTEXT equal to ``text``; its arrival time."""
-        limit = time.monotonic() + timeout_s
-        while time.monotonic() < limit:
-            for t, s in list(self.texts):
-                if s == text:
-                    return t
-            assert run.proc.poll() is None, f"run exited ({run.proc.returncode}):\n{run.output()}"
-            time.sleep(0.02)
-        raise AssertionError(f"no STATUSTEXT {text!r} in {timeout_s} s: {self.texts}")
-
-    def since(self, t0: float) -> list[str]:
-        return [s for t, s in list(self.texts) if t >= t0]
+@contextlib.contextmanager
+def _listener(instance: int) -> Iterator[GroundStation]:
+    """A silent ground station on the run's ground-station port, receiving in the
+    background: the run's vehicle is system instance + 1."""
+    with GroundStation(instance, heartbeat_hz=None, vehicle_sysid=None) as gcs, \
+            gcs.listening():
+        yield gcs
 
 
 # --- outputs ---------------------------------------------------------------------------
-
-
-def _long_mission(tmp_path: Path) -> Path:
-    """steps.yaml lasting 600 s: a lockstep flight to interrupt without racing its end."""
-    text = (MISSIONS / "steps.yaml").read_text()
-    assert "\nduration_s: 60\n" in text
-    path = tmp_path / "steps_long.yaml"
-    path.write_text(text.replace("\nduration_s: 60\n", "\nduration_s: 600\n"))
-    return path
 
 
 def _assert_partial_results(out: Path) -> dict:
@@ -274,16 +223,16 @@ def test_run_steps_fig2(tmp_path: Path) -> None:
 def test_run_sigint_lands_and_writes(tmp_path: Path) -> None:
     """SIGINT mid-flight: forwarded to the offboard, AUTO.LAND, files written, exit 130."""
     n = free_instance()
-    with GcsListener(n) as gcs, sitl_run(tmp_path, n, _long_mission(tmp_path)) as run:
+    with (_listener(n) as gcs, sitl_run(tmp_path, n, long_mission(tmp_path)) as run):
         run.kids.wait_for("vehicle", "offboard")
-        gcs.wait_text("Armed", 60.0, run)
+        gcs.wait_text("Armed", 60.0, run.proc, run.output)
         time.sleep(0.5)  # some seconds of flight (lockstep: ~40x real time)
         t_int = time.monotonic()
         run.proc.send_signal(signal.SIGINT)
         rc = run.wait()
         out = run.output()
         assert rc == EXIT_INT, out
-        after = gcs.since(t_int)
+        after = gcs.texts_since(t_int)
         # the offboard handed the vehicle over itself, before the offboard-loss failsafe
         assert "Mode: AUTO.LAND" in after, (after, out)
         assert not [s for s in after if s.startswith("Failsafe")], after
@@ -294,10 +243,10 @@ def test_run_sigint_lands_and_writes(tmp_path: Path) -> None:
 def test_run_vehicle_lost_exits_3(tmp_path: Path) -> None:
     """The vehicle killed mid-flight: the offboard gives up after --lost-timeout, exit 3."""
     n = free_instance()
-    with GcsListener(n) as gcs, sitl_run(tmp_path, n, _long_mission(tmp_path),
-                                         "--lost-timeout", "1") as run:
+    with (_listener(n) as gcs,
+          sitl_run(tmp_path, n, long_mission(tmp_path), "--lost-timeout", "1") as run):
         run.kids.wait_for("vehicle", "offboard")
-        gcs.wait_text("Armed", 60.0, run)
+        gcs.wait_text("Armed", 60.0, run.proc, run.output)
         time.sleep(0.5)
         veh = run.kids.role("vehicle")
         os.kill(veh.pid, signal.SIGKILL)

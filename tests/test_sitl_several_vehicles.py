@@ -26,19 +26,18 @@ import time
 from pathlib import Path
 
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 import qfsitl.mavlink  # noqa: F401 - MAVLink 2 for mavutil
 from qfsitl.mavlink.param_codec import INT32, decode_param_value, encode_param_value
+from qfsitl.mavlink.ports import LOOPBACK, gcs_port
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, encode_custom_mode
 from qfsitl.runtime.exit_codes import EXIT_MODE_LOST, EXIT_VEHICLE_LOST
 from qfsitl.runtime.output import CHECK_NOT_CHECKED
 from tests.gcs import GroundStation, offboard
 from tests.sitl import (
-    GCS_TEST_BASE_PORT,
-    MISSIONS,
     free_instance,
+    long_mission,
     process,
     run_offboard,
     stop,
@@ -55,31 +54,6 @@ OFFBOARD = encode_custom_mode(MainMode.OFFBOARD, 0)
 ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED
 
 
-def _gcs(port: int) -> mavutil.mavfile:
-    return mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
-                                      source_component=190, dialect="common")
-
-
-def _wait(conn: mavutil.mavfile, mtype: str, pred=lambda m: True,
-          timeout_s: float = 10.0):
-    limit = time.monotonic() + timeout_s
-    while (left := limit - time.monotonic()) > 0:
-        m = conn.recv_match(type=mtype, blocking=True, timeout=min(left, 0.2))
-        if m is not None and pred(m):
-            return m
-    raise AssertionError(f"no matching {mtype} within {timeout_s} s")
-
-
-def _heartbeat_sources(conn: mavutil.mavfile, duration_s: float) -> set[int]:
-    seen: set[int] = set()
-    limit = time.monotonic() + duration_s
-    while (left := limit - time.monotonic()) > 0:
-        m = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=min(left, 0.2))
-        if m is not None:
-            seen.add(m.get_srcSystem())
-    return seen
-
-
 # --- MAVSDK: two vehicles, one port ------------------------------------------------------
 
 
@@ -91,7 +65,7 @@ async def _mavsdk_systems(port: int, want: int) -> dict[int, object]:
 
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(config) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        await sdk.add_any_connection(f"udpin://{LOOPBACK}:{port}")
         limit = time.monotonic() + DISCOVERY_TIMEOUT_S
         systems: list = []
         while time.monotonic() < limit:
@@ -113,7 +87,7 @@ async def _mavsdk_systems(port: int, want: int) -> dict[int, object]:
 
 def test_mavsdk_hears_two_vehicles_on_one_port_as_two_armable_systems(tmp_path: Path) -> None:
     a, b = free_instance(), free_instance()
-    port = GCS_TEST_BASE_PORT + a
+    port = gcs_port(a)
     with (vehicle(tmp_path, a, sysid=None, gcs_peer_port=port, lockstep=False, name="veh_a"),
           vehicle(tmp_path, b, sysid=None, gcs_peer_port=port, lockstep=False, name="veh_b")):
         health = asyncio.run(_mavsdk_systems(port, want=2))
@@ -130,31 +104,27 @@ def test_mavsdk_hears_two_vehicles_on_one_port_as_two_armable_systems(tmp_path: 
 
 def test_mav_sys_id_is_applied_at_reboot_and_the_gcs_sees_the_new_id(tmp_path: Path) -> None:
     n = free_instance()
-    port = GCS_TEST_BASE_PORT + n
     old = n + 1
     new = 1 + (n + 100) % 250  # MAV_SYS_ID is 1..250, and never the old id
-    with vehicle(tmp_path, n, sysid=None, lockstep=False):
-        conn = _gcs(port)
-        try:
-            _wait(conn, "HEARTBEAT", lambda m: m.get_srcSystem() == old, DISCOVERY_TIMEOUT_S)
-            conn.mav.param_set_send(old, 1, b"MAV_SYS_ID", encode_param_value(new, INT32, True),
-                                    INT32)
-            echo = _wait(conn, "PARAM_VALUE", lambda m: m.param_id == "MAV_SYS_ID")
-            assert decode_param_value(echo.param_value, INT32, True) == new
-            assert _heartbeat_sources(conn, 1.5) == {old}  # PX4: @reboot_required true
-            conn.mav.command_long_send(old, 1, M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0,
-                                       1, 0, 0, 0, 0, 0, 0)
-            ack = _wait(conn, "COMMAND_ACK",
-                        lambda m: m.command == M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)
-            assert ack.result == M.MAV_RESULT_ACCEPTED and ack.get_srcSystem() == old
-            _wait(conn, "HEARTBEAT", lambda m: m.get_srcSystem() == new)
-            assert _heartbeat_sources(conn, 1.5) == {new}
-            conn.mav.param_request_read_send(new, 1, b"MAV_SYS_ID", -1)
-            value = _wait(conn, "PARAM_VALUE", lambda m: m.param_id == "MAV_SYS_ID")
-            assert value.get_srcSystem() == new
-            assert decode_param_value(value.param_value, INT32, True) == new
-        finally:
-            conn.close()
+    with (vehicle(tmp_path, n, sysid=None, lockstep=False),
+          GroundStation(n, heartbeat_hz=None, vehicle_sysid=None) as gcs):
+        gcs.wait_for("HEARTBEAT", lambda m: m.get_srcSystem() == old, DISCOVERY_TIMEOUT_S)
+        gcs.mav.param_set_send(old, 1, b"MAV_SYS_ID", encode_param_value(new, INT32, True),
+                               INT32)
+        echo = gcs.wait_for("PARAM_VALUE", lambda m: m.param_id == "MAV_SYS_ID")
+        assert decode_param_value(echo.param_value, INT32, True) == new
+        assert gcs.heartbeat_sources(1.5) == {old}  # PX4: @reboot_required true
+        gcs.mav.command_long_send(old, 1, M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0,
+                                  1, 0, 0, 0, 0, 0, 0)
+        ack = gcs.wait_for("COMMAND_ACK",
+                           lambda m: m.command == M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)
+        assert ack.result == M.MAV_RESULT_ACCEPTED and ack.get_srcSystem() == old
+        gcs.wait_for("HEARTBEAT", lambda m: m.get_srcSystem() == new)
+        assert gcs.heartbeat_sources(1.5) == {new}
+        gcs.mav.param_request_read_send(new, 1, b"MAV_SYS_ID", -1)
+        value = gcs.wait_for("PARAM_VALUE", lambda m: m.param_id == "MAV_SYS_ID")
+        assert value.get_srcSystem() == new
+        assert decode_param_value(value.param_value, INT32, True) == new
 
 
 # --- MAVProxy: no fence breach -------------------------------------------------------------
@@ -162,10 +132,10 @@ def test_mav_sys_id_is_applied_at_reboot_and_the_gcs_sees_the_new_id(tmp_path: P
 
 def test_mavproxy_connects_without_a_fence_breach(tmp_path: Path) -> None:
     n = free_instance()
-    port = GCS_TEST_BASE_PORT + n
+    port = gcs_port(n)
     mavproxy = Path(sys.executable).with_name("mavproxy.py")
     assert mavproxy.exists(), "MAVProxy is a dev dependency (pyproject.toml)"
-    args = [sys.executable, str(mavproxy), f"--master=udpin:127.0.0.1:{port}",
+    args = [sys.executable, str(mavproxy), f"--master=udpin:{LOOPBACK}:{port}",
             "--non-interactive", f"--state-basedir={tmp_path}"]
     log = tmp_path / "mavproxy.log"
     with (vehicle(tmp_path, n, sysid=None, lockstep=False),
@@ -182,19 +152,10 @@ def test_mavproxy_connects_without_a_fence_breach(tmp_path: Path) -> None:
 # --- the offboard notices it lost OFFBOARD -------------------------------------------------
 
 
-def _long_mission(tmp_path: Path) -> Path:
-    """steps.yaml lasting 600 s: a lockstep flight a ground station can interrupt."""
-    text = (MISSIONS / "steps.yaml").read_text()
-    assert "\nduration_s: 60\n" in text
-    path = tmp_path / "steps_long.yaml"
-    path.write_text(text.replace("\nduration_s: 60\n", "\nduration_s: 600\n"))
-    return path
-
-
 def test_offboard_notices_a_ground_station_taking_the_vehicle_out_of_offboard(
         tmp_path: Path) -> None:
     n = free_instance()
-    mission = _long_mission(tmp_path)
+    mission = long_mission(tmp_path)
     with (vehicle(tmp_path, n) as veh, GroundStation(n) as gcs,
           offboard(tmp_path, n, str(mission), "--check") as (offb, out, log)):
         gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == OFFBOARD and m.base_mode & ARMED,

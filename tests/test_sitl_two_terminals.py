@@ -27,9 +27,9 @@ import pytest
 
 from qfsitl.analysis.timeseries import read_csv
 from qfsitl.apps.offboard.approach import SETTLE_S, SettleRule
+from qfsitl.mavlink.ports import LOOPBACK, gcs_port
 from qfsitl.mission import load_mission
 from tests.sitl import (
-    GCS_TEST_BASE_PORT,
     MISSIONS,
     PATIENT,
     free_instance,
@@ -55,7 +55,7 @@ def _qfsitl_run(tmp_path: Path, mission: str) -> Path:
     log = tmp_path / "run.log"
     args = qfsitl("run", "--mission", str(MISSIONS / mission), "--instance", str(n), "--out",
                   str(out), "--no-telemetry", "--quiet", "--gcs",
-                  f"udp:127.0.0.1:{GCS_TEST_BASE_PORT + n}")
+                  f"udp:{LOOPBACK}:{gcs_port(n)}")
     with process(args, log) as p:
         try:
             rc = p.wait(300.0)
