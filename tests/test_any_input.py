@@ -27,15 +27,16 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mavlink.px4_modes import MainMode
 from qfsitl.mavlink.signing import MAX_TIMESTAMP
 from sim_vehicle.process import VehicleOptions
 from tests.fuzzing import MESSAGE_CLASSES, frame, payloads
 from tests.sitl import MISSIONS, free_instance
 
-OWNER = ("127.0.0.1", 40001)
+OWNER = (LOOPBACK, 40001)
 OWNER_IDS = (1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
-GCS = ("127.0.0.1", 40002)
+GCS = (LOOPBACK, 40002)
 #: examples per message id and receiver (QFSITL_FUZZ_EXAMPLES=500 for a deeper search)
 EXAMPLES = int(os.environ.get("QFSITL_FUZZ_EXAMPLES", "10"))
 IDS = list(MESSAGE_CLASSES)
@@ -92,24 +93,49 @@ def _feed(p, link, data: bytes, addr) -> None:
         p.set_signing(None)  # force; off again, so that every handler stays reachable
 
 
-@pytest.mark.parametrize("msg_id", IDS, ids=[MESSAGE_CLASSES[i].msgname for i in IDS])
-def test_any_message_to_the_vehicle_links(proc, msg_id: int) -> None:
+def _fuzz(p, msg_id: int, fuzzed: set[int]) -> None:
+    """Any message ``msg_id`` (v1 and v2 frames, any sequence and lockstep stamp) to both
+    links of ``p``: no handler raises, the state stays sane; ``msg_id`` joins ``fuzzed``."""
     cls = MESSAGE_CLASSES[msg_id]
 
     @FUZZ
     @given(payload=payloads(cls), seq=st.integers(0, 255), v1=st.booleans(),
            stamp=st.sampled_from((0, 4000, 8000, 2**40)))
     def check(payload: bytes, seq: int, v1: bool, stamp: int) -> None:
-        proc.sent_us = stamp  # the state sent last (lockstep's reference)
+        p.sent_us = stamp  # the state sent last (lockstep's reference)
         v1 = v1 and msg_id < 256 and len(payload) <= 255
-        _feed(proc, proc.offboard, frame(msg_id, payload, *OWNER_IDS, seq, v1), OWNER)
-        _feed(proc, proc.gcs, frame(msg_id, payload, 255, 190, seq, v1), GCS)
+        _feed(p, p.offboard, frame(msg_id, payload, *OWNER_IDS, seq, v1), OWNER)
+        _feed(p, p.gcs, frame(msg_id, payload, 255, 190, seq, v1), GCS)
 
     check()
+    fuzzed.add(msg_id)
 
 
-def test_the_vehicle_still_runs_and_flies_after_the_fuzz(proc) -> None:
+@pytest.fixture(scope="module")
+def fuzzed_ids() -> set[int]:
+    """The message ids fed to the module's vehicle process so far."""
+    return set()
+
+
+@pytest.mark.parametrize("msg_id", IDS, ids=[MESSAGE_CLASSES[i].msgname for i in IDS])
+def test_any_message_to_the_vehicle_links(proc, fuzzed_ids: set[int], msg_id: int) -> None:
+    _fuzz(proc, msg_id, fuzzed_ids)
+
+
+@pytest.fixture(scope="module")
+def fuzzed_proc(proc, fuzzed_ids: set[int]):
+    """The module's vehicle process once every message id was fed to it: by the tests above
+    when they ran first, else here (so the test below means the same run alone)."""
+    for msg_id in IDS:
+        if msg_id not in fuzzed_ids:
+            _fuzz(proc, msg_id, fuzzed_ids)
+    assert fuzzed_ids == set(IDS)
+    return proc
+
+
+def test_the_vehicle_still_runs_and_flies_after_the_fuzz(fuzzed_proc) -> None:
     """After every message id above: the loop runs, the physics stays finite."""
+    proc = fuzzed_proc
     c = proc.flight.commander
     proc.flight.params.set("COM_OF_LOSS_T", 0.5)
     c.arm(proc.t_s, force=True)
@@ -167,7 +193,7 @@ def test_any_message_to_the_offboard(app, msg_id: int) -> None:
         data = frame(msg_id, payload, sysid, 1)
         flyable = not foreign and any(_flyable_estimate(m) for m in MavCodec(255).decode(data))
         before = app.foreign_datagrams
-        app.take(data, ("127.0.0.1", 40003) if foreign else app.vehicle_addr, k)
+        app.take(data, (LOOPBACK, 40003) if foreign else app.vehicle_addr, k)
         assert app.foreign_datagrams == before + foreign  # only the vehicle's are read
         assert len(answers()) == flyable  # answered: a flyable estimate, nothing else
         app.take(good, app.vehicle_addr, k)  # and the controller still answers sanely
@@ -197,7 +223,7 @@ def test_a_nan_estimate_is_dropped_not_answered_with_motors_off(app) -> None:
     with pytest.raises(BlockingIOError):
         app.vehicle.recv(65535)  # no answer
     assert app.unusable_states == before + 1
-    app.take(_good_state(), ("127.0.0.1", 40003), 10)  # a good state, but not from the vehicle
+    app.take(_good_state(), (LOOPBACK, 40003), 10)  # a good state, but not from the vehicle
     with pytest.raises(BlockingIOError):
         app.vehicle.recv(65535)
     assert app.foreign_datagrams == foreign + 1
