@@ -114,8 +114,9 @@ class GroundStation:
             if m is not None and m.get_type() == mtype and (pred is None or pred(m)):
                 return m
         seen = sorted({m.get_type() for _, m in self.received[-200:]})
+        last = next((m for _, m in reversed(self.received) if m.get_type() == mtype), None)
         raise AssertionError(f"no {mtype} (matching) from the vehicle within {timeout_s} s; "
-                             f"recently seen: {seen}")
+                             f"recently seen: {seen}; the last {mtype}: {last}")
 
     def collect(self, duration_s: float) -> list[Any]:
         """Every message of the vehicle during the next ``duration_s`` seconds."""

@@ -12,6 +12,10 @@ COM_OF_LOSS_T (0.5 s) of simulated time old and the failsafe lands it.
 Once the offboard is dead, the test listens on the offboard's port itself: the vehicle sends
 its state there every period (simulated time stamps) and its STATUSTEXTs in the same stream,
 so the failsafe's moment and the descent are measured on the simulated clock, to the period.
+
+One flight for the module: ``killed`` (the kill and the landing, as the ground station and
+the offboard's port saw them), ``descent`` (that landing on the simulated clock) and
+``reflown`` (the second offboard's flight, then the vehicle stopped); one test per behaviour.
 """
 
 from __future__ import annotations
@@ -24,6 +28,9 @@ import signal
 import socket
 import threading
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -35,6 +42,7 @@ from qfsitl.compose.blocks import vehicle_params
 from qfsitl.compose.closed_loop import simulate
 from qfsitl.math.rotations import quat_to_euler
 from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ports import LOOPBACK, offboard_port
 from qfsitl.mission import load_mission
 from tests.gcs import GroundStation, flying, mission_path, offboard, vehicle_counters
 from tests.sitl import free_instance, stop, vehicle
@@ -131,7 +139,7 @@ def _bind_when_free(port: int) -> socket.socket:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         try:
-            s.bind(("127.0.0.1", port))
+            s.bind((LOOPBACK, port))
             return s
         except OSError:
             s.close()
@@ -144,7 +152,66 @@ def _armed(m) -> bool:
     return bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
 
 
-def test_offboard_killed_in_flight_vehicle_fails_safe_lands_and_is_flown_again(tmp_path):
+def _index(msgs: list, start: int, mtype: str, pred: Any = None) -> int | None:
+    """The first message of ``mtype`` (matching ``pred``) at or after ``start``, or None."""
+    for i in range(start, len(msgs)):
+        if msgs[i].get_type() == mtype and (pred is None or pred(msgs[i])):
+            return i
+    return None
+
+
+#: what the ground station waits for after the kill, each after the one before: (name, type,
+#: condition) and the wall time it may take (s; only a hung vehicle reaches them)
+LANDING_SEQUENCE = (
+    ("failsafe_text", "STATUSTEXT", lambda m: m.text == FAILSAFE_TEXTS[0], 10.0),
+    ("failsafe_heartbeat", "HEARTBEAT", None, 5.0),
+    ("landing", "EXTENDED_SYS_STATE", lambda m: m.landed_state == M.MAV_LANDED_STATE_LANDING,
+     10.0),
+    ("disarmed", "HEARTBEAT", lambda m: not _armed(m), 30.0),
+    ("landed_state", "EXTENDED_SYS_STATE", None, 5.0),
+    ("landed_position", "LOCAL_POSITION_NED", None, 5.0),
+    ("landed_heartbeat", "HEARTBEAT", None, 5.0),
+)
+
+
+def landing_sequence(msgs: list) -> dict[str, Any]:
+    """The messages of ``LANDING_SEQUENCE`` found in ``msgs``, each after the one before
+    (stops at the first one missing)."""
+    found: dict[str, Any] = {}
+    at = 0
+    for name, mtype, pred, _ in LANDING_SEQUENCE:
+        i = _index(msgs, at, mtype, pred)
+        if i is None:
+            break
+        found[name] = msgs[i]
+        at = i + 1
+    return found
+
+
+@dataclass
+class Killed:
+    """The flight up to the landing after the kill."""
+
+    veh: Any
+    gcs: GroundStation
+    instance: int
+    tmp: Path
+    msgs: list  # what the ground station received since the kill
+    events: list  # what the offboard's port received since the kill (OffboardPortListener)
+
+    @property
+    def sequence(self) -> dict[str, Any]:
+        return landing_sequence(self.msgs)
+
+    def texts(self) -> list[str]:
+        return [m.text for m in self.msgs if m.get_type() == "STATUSTEXT"]
+
+
+@pytest.fixture(scope="module")
+def killed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Killed]:
+    """hold_1m.yaml flown by an offboard killed after 3 simulated seconds; yielded once the
+    ground station saw the landing sequence (or its wall time ran out), the vehicle on."""
+    tmp_path = tmp_path_factory.mktemp("failsafe")
     n = free_instance()
     with (vehicle(tmp_path, n, mission=mission_path("hold_1m.yaml")) as veh,
           GroundStation(n) as gcs):
@@ -155,7 +222,6 @@ def test_offboard_killed_in_flight_vehicle_fails_safe_lands_and_is_flown_again(t
         gcs.set_rate(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 20.0)
         gcs.set_rate(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50.0)
 
-        # --- fly a few seconds, then kill the offboard -----------------------------------
         with offboard(tmp_path, n, "hold_1m.yaml") as (offb, _, _):
             gcs.wait_for("HEARTBEAT", flying, timeout_s=60.0)
             t_armed_ms = gcs.wait_for("LOCAL_POSITION_NED").time_boot_ms
@@ -164,94 +230,207 @@ def test_offboard_killed_in_flight_vehicle_fails_safe_lands_and_is_flown_again(t
                          timeout_s=30.0)
             os.kill(offb.pid, signal.SIGKILL)
             offb.wait(10.0)
-        listener = OffboardPortListener(14540 + n)
+        listener = OffboardPortListener(offboard_port(n))
         listener.start()
         killed_from = len(gcs.received)
         try:
-            # --- the failsafe, as the ground station sees it ------------------------------
-            gcs.wait_for("STATUSTEXT", lambda m: m.text == FAILSAFE_TEXTS[0], timeout_s=10.0)
-            hb = gcs.wait_for("HEARTBEAT", timeout_s=5.0)
-            assert hb.system_status == M.MAV_STATE_CRITICAL and _armed(hb), hb
-            assert hb.custom_mode == AUTO_LAND_MODE, hb  # reported as AUTO.LAND, like PX4
-            gcs.wait_for("EXTENDED_SYS_STATE",
-                         lambda m: m.landed_state == M.MAV_LANDED_STATE_LANDING, timeout_s=10.0)
-            gcs.wait_for("HEARTBEAT", lambda m: not _armed(m), timeout_s=30.0)
-            ext = gcs.wait_for("EXTENDED_SYS_STATE", timeout_s=5.0)
-            assert ext.landed_state == M.MAV_LANDED_STATE_ON_GROUND
-            pos = gcs.wait_for("LOCAL_POSITION_NED", timeout_s=5.0)
-            assert abs(pos.z) <= 1e-3 and abs(pos.vz) <= 1e-3, pos
-            hb = gcs.wait_for("HEARTBEAT", timeout_s=5.0)
-            assert hb.system_status == M.MAV_STATE_STANDBY, hb  # failsafe over with the disarm
+            limit = time.monotonic() + sum(step[-1] for step in LANDING_SEQUENCE)
+            while time.monotonic() < limit:
+                msgs = [m for _, m in gcs.received[killed_from:]]
+                if len(landing_sequence(msgs)) == len(LANDING_SEQUENCE):
+                    break
+                gcs.recv(0.1)
         finally:
             listener.close()
-        texts = [m.text for _, m in gcs.received[killed_from:] if m.get_type() == "STATUSTEXT"]
-        assert [t for t in texts if t in FAILSAFE_TEXTS] == list(FAILSAFE_TEXTS), texts
+        yield Killed(veh, gcs, n, tmp_path, [m for _, m in gcs.received[killed_from:]],
+                     listener.events)
 
-        # --- the failsafe on the simulated clock (the offboard link, every period) --------
-        ev = listener.events
-        t_first = next(e[1] for e in ev if e[0] == "est")  # ~ last answered period + 2 dt
-        i_fs = next(i for i, e in enumerate(ev) if e == ("text", FAILSAFE_TEXTS[0]))
-        t_fs = max(e[1] for e in ev[:i_fs] if e[0] == "est")
-        assert 0.0 < t_fs - t_first <= SETPOINT_TIMEOUT_S + DT_S, (t_first, t_fs)
-        truth = [e[1] for e in ev if e[0] == "truth"]
-        t = np.array([m.time_usec * 1e-6 for m in truth])
-        z_up = -np.array([m.z for m in truth])
-        vz_up = -np.array([m.vz for m in truth])
-        euler = np.array([quat_to_euler((m.q[0], m.q[1], -m.q[2], -m.q[3])) for m in truth])
-        after = t >= t_fs
-        descending = t >= t_fs + LEVEL_PHASE_S
-        # Until the failsafe the vehicle held the dead offboard's last rotor speeds (see
-        # open_loop_tilt_bound): it tilts and drifts; the failsafe levels it within its
-        # LEVEL phase (the loop's ωn·LEVEL_PHASE_S = 13: 2e-5 of the tilt is left) and
-        # descends level, as level as a hover, drifting on with the velocity it had.
-        tilt = np.hypot(euler[:, 0], euler[:, 1])
-        max_tilt_rad, max_rate_rad_s = open_loop_tilt_bound()
-        assert np.max(tilt[after]) <= max_tilt_rad, (np.max(tilt[after]), max_tilt_rad)
-        left_rad = levelled_rad(max_tilt_rad, max_rate_rad_s, LEVEL_PHASE_S)
-        assert left_rad < 0.01 * LEVEL_TOL_RAD  # levelled: only the hover's wobble is left
-        assert np.all(tilt[descending] <= left_rad + LEVEL_TOL_RAD), np.max(tilt[descending])
-        assert np.all(vz_up[descending] >= -DESCEND_SPEED_M_S * 1.1), np.min(vz_up[descending])
-        assert np.all(np.diff(z_up[descending]) <= 1e-4), "climbs during the descent"
-        assert z_up[after][0] >= 0.9 and z_up[-1] == 0.0, (z_up[after][0], z_up[-1])
-        landed_at = (truth[-1].x, -truth[-1].y)  # paper frame (NWU), m
-        offset_m = math.hypot(*landed_at)
 
-        # --- a new offboard takes the vehicle again: arms, takes off, flies ---------------
-        reacquired_from = len(gcs.received)
-        with offboard(tmp_path, n, "takeoff_1m.yaml", "--check", name="offboard2") as (
-                offb2, out2, log2):
-            limit = time.monotonic() + 120.0
-            while offb2.poll() is None and time.monotonic() < limit:
-                gcs.recv(0.1)
-            assert offb2.poll() == 0, log2.read_text()
-        again = [m for _, m in gcs.received[reacquired_from:]]
-        assert any(m.get_type() == "HEARTBEAT" and flying(m)
-                   and m.system_status == M.MAV_STATE_ACTIVE for m in again)
-        assert max(m.relative_alt for m in again if m.get_type() == "GLOBAL_POSITION_INT") >= 900
-        stop(veh)
-        assert veh.returncode == 0
+# --- the failsafe, as the ground station sees it -------------------------------------------
 
-    # The takeoff starts on the ground, but where the failsafe landed the vehicle (it drifts
-    # with the velocity it had when levelled), not at the reference's start (0, 0, 0). So the
-    # early flight is a transient no tolerance of the paper applies to; what must hold: the
-    # whole mission flown (exit 0, complete), bounded (no overshoot above 10 %, never tipped
-    # over, never further from the reference's axis than where it started: the transient's
-    # tilt grows with the distance, 33 deg from 2.6 m and 46 deg from 4 m in-process), and
-    # at the reference (0, 0, 1 m) after the position loop's settling: within 2 cm (the
-    # Fig. 2 RMS tolerance of a 1 m step) from t = 8 s. In-process runs of takeoff_1m.yaml
-    # from 0.5 m, 2.6 m and 4 m off are within 1 mm by then.
-    metrics = json.loads((out2 / "metrics.json").read_text())
+
+def test_the_ground_station_hears_the_failsafe_texts_in_order(killed: Killed) -> None:
+    texts = killed.texts()
+    assert [t for t in texts if t in FAILSAFE_TEXTS] == list(FAILSAFE_TEXTS), texts
+
+
+def test_the_failsafe_is_reported_critical_armed_in_auto_land(killed: Killed) -> None:
+    hb = killed.sequence.get("failsafe_heartbeat")
+    assert hb is not None, killed.texts()
+    assert hb.system_status == M.MAV_STATE_CRITICAL and _armed(hb), hb
+    assert hb.custom_mode == AUTO_LAND_MODE, hb  # reported as AUTO.LAND, like PX4
+
+
+def test_the_vehicle_reports_landing_then_disarms(killed: Killed) -> None:
+    seq = killed.sequence
+    assert "landing" in seq and "disarmed" in seq, (sorted(seq), killed.texts())
+
+
+def test_once_disarmed_it_is_on_the_ground_at_rest_and_standby(killed: Killed) -> None:
+    seq = killed.sequence
+    assert "landed_heartbeat" in seq, (sorted(seq), killed.texts())
+    assert seq["landed_state"].landed_state == M.MAV_LANDED_STATE_ON_GROUND
+    pos = seq["landed_position"]
+    assert abs(pos.z) <= 1e-3 and abs(pos.vz) <= 1e-3, pos
+    hb = seq["landed_heartbeat"]
+    assert hb.system_status == M.MAV_STATE_STANDBY, hb  # failsafe over with the disarm
+
+
+# --- the failsafe on the simulated clock (the offboard link, every period) -----------------
+
+
+@dataclass
+class Descent:
+    """The vehicle's true state after the kill, on the simulated clock."""
+
+    t_first: float  # the first estimate sent to the dead offboard, s (~ last answer + 2 dt)
+    t_fs: float  # the last estimate before the failsafe's text, s
+    t: np.ndarray
+    z_up: np.ndarray
+    vz_up: np.ndarray
+    tilt: np.ndarray
+    landed_at: tuple[float, float]  # paper frame (NWU), m
+
+    @property
+    def after(self) -> np.ndarray:
+        return self.t >= self.t_fs
+
+    @property
+    def descending(self) -> np.ndarray:
+        return self.t >= self.t_fs + LEVEL_PHASE_S
+
+
+@pytest.fixture(scope="module")
+def descent(killed: Killed) -> Descent:
+    ev = killed.events
+    t_first = next(e[1] for e in ev if e[0] == "est")
+    i_fs = next(i for i, e in enumerate(ev) if e == ("text", FAILSAFE_TEXTS[0]))
+    t_fs = max(e[1] for e in ev[:i_fs] if e[0] == "est")
+    truth = [e[1] for e in ev if e[0] == "truth"]
+    euler = np.array([quat_to_euler((m.q[0], m.q[1], -m.q[2], -m.q[3])) for m in truth])
+    return Descent(t_first, t_fs, t=np.array([m.time_usec * 1e-6 for m in truth]),
+                   z_up=-np.array([m.z for m in truth]), vz_up=-np.array([m.vz for m in truth]),
+                   tilt=np.hypot(euler[:, 0], euler[:, 1]),
+                   landed_at=(truth[-1].x, -truth[-1].y))
+
+
+def test_the_failsafe_starts_within_com_of_loss_t_of_the_last_setpoint(descent: Descent) -> None:
+    d = descent
+    assert 0.0 < d.t_fs - d.t_first <= SETPOINT_TIMEOUT_S + DT_S, (d.t_first, d.t_fs)
+
+
+# Until the failsafe the vehicle held the dead offboard's last rotor speeds (see
+# open_loop_tilt_bound): it tilts and drifts; the failsafe levels it within its LEVEL phase
+# (the loop's ωn·LEVEL_PHASE_S = 13: 2e-5 of the tilt is left) and descends level, as level
+# as a hover, drifting on with the velocity it had.
+
+
+def test_the_tilt_stays_within_the_open_loop_bound(descent: Descent) -> None:
+    max_tilt_rad, _ = open_loop_tilt_bound()
+    tilt = descent.tilt[descent.after]
+    assert np.max(tilt) <= max_tilt_rad, (np.max(tilt), max_tilt_rad)
+
+
+def test_the_descent_is_level_after_the_level_phase(descent: Descent) -> None:
+    max_tilt_rad, max_rate_rad_s = open_loop_tilt_bound()
+    left_rad = levelled_rad(max_tilt_rad, max_rate_rad_s, LEVEL_PHASE_S)
+    assert left_rad < 0.01 * LEVEL_TOL_RAD  # levelled: only the hover's wobble is left
+    tilt = descent.tilt[descent.descending]
+    assert np.all(tilt <= left_rad + LEVEL_TOL_RAD), np.max(tilt)
+
+
+def test_the_descent_is_no_faster_than_the_descend_speed(descent: Descent) -> None:
+    vz_up = descent.vz_up[descent.descending]
+    assert np.all(vz_up >= -DESCEND_SPEED_M_S * 1.1), np.min(vz_up)
+
+
+def test_the_vehicle_never_climbs_while_descending(descent: Descent) -> None:
+    assert np.all(np.diff(descent.z_up[descent.descending]) <= 1e-4), "climbs during the descent"
+
+
+def test_it_descends_from_the_hover_to_the_ground(descent: Descent) -> None:
+    z_up = descent.z_up
+    assert z_up[descent.after][0] >= 0.9 and z_up[-1] == 0.0, (z_up[descent.after][0], z_up[-1])
+
+
+# --- a new offboard takes the vehicle again: arms, takes off, flies -----------------------
+
+
+@dataclass
+class Reflown:
+    """The second offboard's flight, and the vehicle stopped after it."""
+
+    again: list  # what the ground station received during it
+    rc: int | None
+    log: Path
+    out: Path
+    vehicle_rc: int
+
+
+@pytest.fixture(scope="module")
+def reflown(killed: Killed) -> Reflown:
+    gcs = killed.gcs
+    reacquired_from = len(gcs.received)
+    with offboard(killed.tmp, killed.instance, "takeoff_1m.yaml", "--check",
+                  name="offboard2") as (offb2, out2, log2):
+        limit = time.monotonic() + 120.0
+        while offb2.poll() is None and time.monotonic() < limit:
+            gcs.recv(0.1)
+        rc = offb2.poll()
+    again = [m for _, m in gcs.received[reacquired_from:]]
+    stop(killed.veh)
+    return Reflown(again, rc, log2, out2, killed.veh.returncode)
+
+
+def test_a_new_offboard_arms_and_flies_the_landed_vehicle(reflown: Reflown) -> None:
+    assert reflown.rc == 0, reflown.log.read_text()
+    again = reflown.again
+    assert any(m.get_type() == "HEARTBEAT" and flying(m)
+               and m.system_status == M.MAV_STATE_ACTIVE for m in again)
+    assert max(m.relative_alt for m in again if m.get_type() == "GLOBAL_POSITION_INT") >= 900
+
+
+def test_the_vehicle_exits_0_when_stopped(reflown: Reflown) -> None:
+    assert reflown.vehicle_rc == 0
+
+
+# The takeoff starts on the ground, but where the failsafe landed the vehicle (it drifts with
+# the velocity it had when levelled), not at the reference's start (0, 0, 0). So the early
+# flight is a transient no tolerance of the paper applies to; what must hold: the whole
+# mission flown (exit 0, complete), bounded (no overshoot above 10 %, never tipped over, never
+# further from the reference's axis than where it started: the transient's tilt grows with
+# the distance, 33 deg from 2.6 m and 46 deg from 4 m in-process), and at the reference (0, 0,
+# 1 m) after the position loop's settling: within 2 cm (the Fig. 2 RMS tolerance of a 1 m
+# step) from t = 8 s. In-process runs of takeoff_1m.yaml from 0.5 m, 2.6 m and 4 m off are
+# within 1 mm by then.
+
+
+def test_the_second_mission_is_flown_complete_and_passes_its_check(reflown: Reflown) -> None:
+    metrics = json.loads((reflown.out / "metrics.json").read_text())
     assert metrics["complete"] and metrics["check"]["failures"] == []
-    cols = read_csv(out2 / "timeseries.csv")
+
+
+def test_the_takeoff_from_where_it_landed_is_bounded(reflown: Reflown, descent: Descent
+                                                     ) -> None:
+    offset_m = math.hypot(*descent.landed_at)
+    cols = read_csv(reflown.out / "timeseries.csv")
     assert cols["z"][0] == 0.0  # on the ground at the mission's t = 0
     assert np.max(cols["z"]) <= 1.1
     assert np.max(np.hypot(cols["phi"], cols["theta"])) <= math.radians(80.0)
     assert np.max(np.hypot(cols["x"], cols["y"])) <= offset_m + 0.05, offset_m
+
+
+def test_the_takeoff_settles_at_the_reference(reflown: Reflown, descent: Descent) -> None:
+    offset_m = math.hypot(*descent.landed_at)
+    cols = read_csv(reflown.out / "timeseries.csv")
     late = cols["t"] >= 8.0
     err = np.hypot(np.hypot(cols["x"][late], cols["y"][late]), cols["z"][late] - 1.0)
     assert np.max(err) <= 0.02, (np.max(err), offset_m)
 
-    counters = vehicle_counters(tmp_path / "vehicle.log")
+
+def test_the_vehicle_counts_one_lockstep_timeout_per_offboard_gone(
+        reflown: Reflown, killed: Killed) -> None:
+    counters = vehicle_counters(killed.tmp / "vehicle.log")
     # one lockstep timeout per offboard gone: the killed one, and the second at its end
     assert counters["lockstep_timeouts"] == 2, counters
     assert counters["refused_commands"] == 0, counters
