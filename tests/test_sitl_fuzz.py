@@ -30,6 +30,9 @@ waits while the vehicle's receive queues are long); every bad command is refused
 counted, and reported; the flight is the in-process one: Fig. 2 tolerances hold and the
 metrics equal ``qfsitl simulate``'s to float32 rounding (as tests/test_sitl_lockstep.py), so
 no bad command released a lockstep period or changed a rotor speed.
+
+The fuzzed flight is one module-scoped fixture (``fuzzed``; ``predicted`` decodes the same
+datagrams here); each test checks one of those behaviours on it.
 """
 
 from __future__ import annotations
@@ -39,12 +42,23 @@ import math
 import re
 import socket
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import COUNTER_NAMES, MavCodec
+from qfsitl.mavlink.ports import (
+    LOOPBACK,
+    OFFBOARD_PORT_BASE,
+    VEHICLE_GCS_PORT_BASE,
+    VEHICLE_OFFBOARD_PORT_BASE,
+    gcs_port,
+    vehicle_offboard_port,
+)
 from qfsitl.mavlink.state_link import IGNORE_ATTITUDE, IGNORE_THRUST
 from qfsitl.runtime.ports import udp_queues
 from sim_vehicle.links.mavlink_link import ACTUATOR_RANGE
@@ -64,7 +78,8 @@ FUZZ_TIME_LIMIT_S = 300.0  # the sending is bounded in time too (it takes ~10-30
 CHUNK = 20  # datagrams between looks at the receive queues
 MAX_RX_QUEUE_BYTES = 256 * 1024  # of the vehicle's 2 MB and the offboard's 1 MB buffers
 #: the ports fuzzed: the vehicle's offboard and ground-station links, the offboard's own
-PORTS = {"offboard": 14580, "gcs": 18570, "companion": 14540}
+PORTS = {"offboard": VEHICLE_OFFBOARD_PORT_BASE, "gcs": VEHICLE_GCS_PORT_BASE,
+         "companion": OFFBOARD_PORT_BASE}
 ERROR_COUNTERS = ("bad_crc", "malformed", "unknown", "truncated", "empty")
 REPORT = re.compile(r"Refused [^()]+ \(\d+ so far\)")  # the vehicle's refusal STATUSTEXT
 
@@ -134,7 +149,7 @@ class Listener:
 def _udp_socket(port: int = 0) -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-    s.bind(("127.0.0.1", port))
+    s.bind((LOOPBACK, port))
     return s
 
 
@@ -142,28 +157,51 @@ def _command(sock: socket.socket, port: int, codec: MavCodec, command: int, *p: 
              ) -> bytes:
     params = [*p, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
     data = codec.pack(M.MAVLink_command_long_message(1, 1, command, 0, *params))
-    sock.sendto(data, ("127.0.0.1", port))
+    sock.sendto(data, (LOOPBACK, port))
     return data
 
 
-# --- the test --------------------------------------------------------------------------------
+# --- the fuzzed flight ----------------------------------------------------------------------
 
 
-def test_fuzz_every_port_during_a_lockstep_flight(tmp_path: Path):
+@dataclass
+class Fuzzed:
+    """What the fuzzed flight left."""
+
+    plan: list[tuple[str, str, bytes]]  # (port name, sender A/B, datagram)
+    sent: bytes  # A's SET_MESSAGE_INTERVAL to the ground-station link, before the fuzz
+    junk: list[bytes]  # B's junk to the ground-station port after the flight
+    vehicle_alive: bool  # at every look during the fuzz, and after the flight
+    vehicle_rc: int | None
+    offboard_rc: int | None
+    offboard_output: str
+    in_flight: int  # datagrams sent while the offboard still flew
+    attitude_after_junk: int  # ATTITUDE messages A got in the 1 s after B's junk
+    b_answered: bool  # B heard from the vehicle
+    table: dict[int, tuple[int, int]]  # receive queues: port -> (bytes queued, drops)
+    a: Listener
+    counters: dict[str, Any]
+    out: Path
+
+
+@pytest.fixture(scope="module")
+def fuzzed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fuzzed]:
+    """steps.yaml flown in lockstep with ``--check`` while the fuzz plan goes to every port,
+    then B's junk to the ground-station port; the vehicle stopped at the end."""
+    tmp_path = tmp_path_factory.mktemp("fuzz")
     plan = list(fuzz_plan(SEED, N_DATAGRAMS, tuple(PORTS)))
     n = free_instance()
     ports = {name: base + n for name, base in PORTS.items()}
-    predicted = {"offboard": MavCodec(255), "gcs": MavCodec(255)}
-    sock_a = _udp_socket(14550 + n)  # the ground station's port: A hears the GCS link
+    sock_a = _udp_socket(gcs_port(n))  # the ground station's port: A hears the GCS link
     sock_b = _udp_socket()
     a = Listener(sock_a)
     gcs_codec = MavCodec(255, 190)
+    alive = True
     try:
         with vehicle(tmp_path, n, mission="steps.yaml") as veh:
             # heartbeats at 50 Hz: lockstep flies Fig. 2 in a couple of wall seconds
             sent = _command(sock_a, ports["gcs"], gcs_codec, M.MAV_CMD_SET_MESSAGE_INTERVAL,
                             M.MAVLINK_MSG_ID_HEARTBEAT, 20_000)
-            predicted["gcs"].decode(sent)
             with offboard(tmp_path, n, "steps.yaml", "--check") as (offb, out, offb_log):
                 limit = time.monotonic() + 60.0
                 while not any(flying(m) for m in a.heartbeats):
@@ -181,75 +219,138 @@ def test_fuzz_every_port_during_a_lockstep_flight(tmp_path: Path):
                                   default=0) > MAX_RX_QUEUE_BYTES:
                             assert time.monotonic() < limit, f"fuzz not sent in time ({i})"
                             time.sleep(0.0005)
-                        assert veh.poll() is None, "the vehicle died"
-                    (sock_a if sender == "A" else sock_b).sendto(data, ("127.0.0.1", ports[port]))
+                        alive = alive and veh.poll() is None
+                    (sock_a if sender == "A" else sock_b).sendto(data, (LOOPBACK, ports[port]))
                     in_flight += offb.poll() is None
                 limit = time.monotonic() + 120.0
                 while offb.poll() is None and time.monotonic() < limit:
                     a.pump(0.05)
-                assert offb.poll() == 0, offb_log.read_text()  # Fig. 2 tolerances (--check)
+                offboard_rc = offb.poll()
+                offboard_output = offb_log.read_text()
             # --- junk from elsewhere does not take the ground-station link away from A ---
             a.pump(0.2)
             before = a.counts.get("ATTITUDE", 0)
             junk = [d for p, s, d in plan if s == "B"][:50]
             for data in junk:
-                sock_b.sendto(data, ("127.0.0.1", ports["gcs"]))
+                sock_b.sendto(data, (LOOPBACK, ports["gcs"]))
             a.pump(1.0)
-            assert a.counts.get("ATTITUDE", 0) - before >= 5  # 20 Hz stream still to A
+            attitude_after_junk = a.counts.get("ATTITUDE", 0) - before
             sock_b.setblocking(False)
-            with pytest.raises(BlockingIOError):
-                sock_b.recv(65535)  # B never sent a valid frame: the vehicle never answered it
+            try:
+                sock_b.recv(65535)
+                b_answered = True
+            except BlockingIOError:
+                b_answered = False
             table = udp_queues(tuple(ports.values()))
-            assert veh.poll() is None, "the vehicle died"
+            alive = alive and veh.poll() is None
             stop(veh)
-            assert veh.returncode == 0, (tmp_path / "vehicle.log").read_text()
     finally:
         sock_a.close()
         sock_b.close()
+    yield Fuzzed(plan, sent, junk, alive, veh.returncode, offboard_rc, offboard_output,
+                 in_flight, attitude_after_junk, b_answered, table, a,
+                 vehicle_counters(tmp_path / "vehicle.log"), out)
 
-    # nothing lost on the way: the kernel dropped no datagram
-    assert all(drops == 0 for _, drops in table.values()), table
-    assert in_flight == N_DATAGRAMS, f"only {in_flight} datagrams sent while it flew"
 
-    # what the vehicle must have counted and refused: the same datagrams decoded here
+@dataclass
+class Predicted:
+    """The same datagrams decoded here: the counters the vehicle's links must show."""
+
+    gcs: dict[str, int]
+    offboard: dict[str, int]
+    refused: int  # the commands the vehicle must have refused
+
+
+@pytest.fixture(scope="module")
+def predicted(fuzzed: Fuzzed) -> Predicted:
+    codecs = {"offboard": MavCodec(255), "gcs": MavCodec(255)}
+    codecs["gcs"].decode(fuzzed.sent)
     refused = 0
-    for port, _, data in plan:
-        if port in predicted:
-            for m in predicted[port].decode(data):
+    for port, _, data in fuzzed.plan:
+        if port in codecs:
+            for m in codecs[port].decode(data):
                 kind = _classify(m)  # nothing in the fuzz would be flown
                 # A is a stranger on the offboard link: all it says is refused there
                 refused += kind == "refused" if port == "gcs" else m.get_type() != "HEARTBEAT"
-    for data in junk:
-        predicted["gcs"].decode(data)
+    for data in fuzzed.junk:
+        codecs["gcs"].decode(data)
+    return Predicted(codecs["gcs"].counters, codecs["offboard"].counters, refused)
 
-    # every datagram counted, exactly as decoding them here counts them
-    counters = vehicle_counters(tmp_path / "vehicle.log")
-    gcs, offb_link = counters["gcs_link"], counters["offboard_link"]
-    expected_gcs = predicted["gcs"].counters
-    assert {k: gcs[k] for k in COUNTER_NAMES} == expected_gcs, (gcs, expected_gcs)
-    expected_offb = predicted["offboard"].counters
+
+def test_the_vehicle_survives_the_fuzz_and_exits_cleanly(fuzzed: Fuzzed) -> None:
+    assert fuzzed.vehicle_alive, "the vehicle died"
+    assert fuzzed.vehicle_rc == 0
+
+
+def test_the_offboard_flies_fig2_within_its_tolerances_through_the_fuzz(fuzzed: Fuzzed
+                                                                        ) -> None:
+    assert fuzzed.offboard_rc == 0, fuzzed.offboard_output  # Fig. 2 tolerances (--check)
+
+
+def test_junk_from_elsewhere_does_not_take_the_ground_station_link(fuzzed: Fuzzed) -> None:
+    assert fuzzed.attitude_after_junk >= 5  # 20 Hz stream still to A
+    assert not fuzzed.b_answered  # B never sent a valid frame: the vehicle never answered it
+
+
+def test_no_datagram_was_dropped_and_all_were_sent_while_it_flew(fuzzed: Fuzzed) -> None:
+    # nothing lost on the way: the kernel dropped no datagram
+    assert all(drops == 0 for _, drops in fuzzed.table.values()), fuzzed.table
+    assert fuzzed.in_flight == N_DATAGRAMS, f"only {fuzzed.in_flight} datagrams sent while it flew"
+
+
+def test_the_ground_station_link_counts_every_datagram_as_decoded_here(
+        fuzzed: Fuzzed, predicted: Predicted) -> None:
+    gcs = fuzzed.counters["gcs_link"]
+    assert {k: gcs[k] for k in COUNTER_NAMES} == predicted.gcs, (gcs, predicted.gcs)
+
+
+def test_the_offboard_link_counts_every_datagram_as_decoded_here(
+        fuzzed: Fuzzed, predicted: Predicted) -> None:
+    offb_link, expected_offb = fuzzed.counters["offboard_link"], predicted.offboard
     for k in (*ERROR_COUNTERS, "mavlink1"):
         assert offb_link[k] == expected_offb[k], (k, offb_link, expected_offb)
     offboard_datagrams = offb_link["received"] - expected_offb["received"]
     assert offb_link["decoded"] - expected_offb["decoded"] == offboard_datagrams  # all valid
     assert offboard_datagrams >= 15_000  # one answer per period of the 60 s flight, and more
-    assert sum(expected_gcs[k] + expected_offb[k] for k in ERROR_COUNTERS) > N_DATAGRAMS // 4
+    assert sum(predicted.gcs[k] + expected_offb[k] for k in ERROR_COUNTERS) > N_DATAGRAMS // 4
     assert offb_link["owner_claims"] == 1  # the offboard's, never A's
 
-    # every bad command refused, counted and reported
-    assert refused > N_DATAGRAMS // 10
-    assert counters["refused_commands"] == refused, (counters, refused)
-    reports = [t for t in a.texts if t.startswith("Refused ")]
-    assert reports and all(REPORT.fullmatch(t) for t in reports), a.texts  # count not cut off
-    last = a.sys_status[-1]  # sent after the fuzz (at 1 Hz, and A listened > 1 s after)
-    assert last.errors_count1 == min(refused, 65535)
+
+def test_every_bad_command_is_refused_and_counted(fuzzed: Fuzzed, predicted: Predicted
+                                                  ) -> None:
+    assert predicted.refused > N_DATAGRAMS // 10
+    assert fuzzed.counters["refused_commands"] == predicted.refused, (fuzzed.counters,
+                                                                      predicted.refused)
+
+
+def test_refusals_are_reported_with_their_count(fuzzed: Fuzzed) -> None:
+    reports = [t for t in fuzzed.a.texts if t.startswith("Refused ")]
+    assert reports and all(REPORT.fullmatch(t) for t in reports), fuzzed.a.texts  # not cut off
+
+
+def test_sys_status_counts_the_refusals_and_the_errors(fuzzed: Fuzzed, predicted: Predicted
+                                                       ) -> None:
+    gcs, offb_link = fuzzed.counters["gcs_link"], fuzzed.counters["offboard_link"]
+    last = fuzzed.a.sys_status[-1]  # sent after the fuzz (at 1 Hz, and A listened > 1 s after)
+    assert last.errors_count1 == min(predicted.refused, 65535)
     assert 0 < last.errors_comm <= sum(gcs[k] + offb_link[k] for k in ERROR_COUNTERS)
 
-    # the flight is the in-process one: no bad command released a period or was flown, and
-    # the offboard read none of the datagrams sent to its own port (not from its vehicle)
-    assert counters["lockstep_timeouts"] == 1, counters  # only when the mission ended
-    sitl = json.loads((out / "metrics.json").read_text())
-    assert sitl["foreign_datagrams"] == sum(p == "companion" for p, _, _ in plan)
+
+# the flight is the in-process one: no bad command released a period or was flown, and the
+# offboard read none of the datagrams sent to its own port (not from its vehicle)
+
+
+def test_no_bad_command_released_a_lockstep_period(fuzzed: Fuzzed) -> None:
+    assert fuzzed.counters["lockstep_timeouts"] == 1, fuzzed.counters  # only at the end
+
+
+def test_the_offboard_reads_none_of_the_datagrams_to_its_port(fuzzed: Fuzzed) -> None:
+    sitl = json.loads((fuzzed.out / "metrics.json").read_text())
+    assert sitl["foreign_datagrams"] == sum(p == "companion" for p, _, _ in fuzzed.plan)
+
+
+def test_the_fuzzed_flight_is_the_in_process_one(fuzzed: Fuzzed) -> None:
+    sitl = json.loads((fuzzed.out / "metrics.json").read_text())
     ref = flown("steps").metrics
     assert_same_metrics(sitl, ref)
     assert sitl["complete"] and sitl["check"]["failures"] == []
@@ -284,7 +385,7 @@ def test_nan_commands_are_refused_reported_and_the_flight_goes_on(tmp_path: Path
                 for bad in (math.nan, math.inf, 1.5):
                     msg = M.MAVLink_hil_actuator_controls_message(
                         t_us, [0.5, bad, 0.5, 0.5] + [0.0] * 12, M.MAV_MODE_FLAG_SAFETY_ARMED, 0)
-                    stranger.sendto(codec.pack(msg), ("127.0.0.1", 14580 + n))
+                    stranger.sendto(codec.pack(msg), (LOOPBACK, vehicle_offboard_port(n)))
                 gcs.mav.set_attitude_target_send(pos.time_boot_ms, 1, 1, 0, [math.nan] * 4,
                                                  0.0, 0.0, 0.0, 0.5)
                 text = f"Refused {STRANGER} (1 so far)"  # a stranger: refused unread
