@@ -21,6 +21,7 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -94,17 +95,25 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
-def spawn(args: list[str], log: Path, *, cwd: Path | None = ROOT,
+def spawn(args: list[str], log: Path | None, *, cwd: Path | None = ROOT,
           env: dict[str, str] | None = None, stdin: int | None = None, text: bool = False,
-          die_with_parent: bool = False) -> subprocess.Popen:
+          die_with_parent: bool = False, stdout_pipe: bool = False) -> subprocess.Popen:
     """Start ``args`` in a session of its own (process group = its pid), stdout and stderr
-    to ``log`` (its directory made), ``env`` added to ours with PYTHONUNBUFFERED=1;
+    to ``log`` (its directory made; ``stdout_pipe``: stdout a pipe, only stderr to ``log``;
+    ``log`` None: both pipes, to read), ``env`` added to ours with PYTHONUNBUFFERED=1;
     ``die_with_parent``: SIGKILL when this process dies (PR_SET_PDEATHSIG)."""
-    log.parent.mkdir(parents=True, exist_ok=True)
-    with open(log, "wb") as out:  # the child holds its own copy
-        return subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, stdin=stdin,
-                                cwd=cwd, env={**os.environ, "PYTHONUNBUFFERED": "1",
-                                              **(env or {})},
+    with contextlib.ExitStack() as files:  # the child holds its own copy of the log
+        if log is None:
+            out: Any = subprocess.PIPE
+            err: Any = subprocess.PIPE
+        else:
+            log.parent.mkdir(parents=True, exist_ok=True)
+            err = files.enter_context(open(log, "wb"))
+            out = subprocess.PIPE if stdout_pipe else err
+            if not stdout_pipe:
+                err = subprocess.STDOUT
+        return subprocess.Popen(args, stdout=out, stderr=err, stdin=stdin, cwd=cwd,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
                                 text=text, start_new_session=True,
                                 preexec_fn=_die_with_parent if die_with_parent else None)
 
@@ -132,16 +141,17 @@ def stop_group(proc: subprocess.Popen | None, timeout_s: float = 5.0) -> int | N
 @contextlib.contextmanager
 def process(args: list[str], log: Path, ready: str | None = None, ready_timeout_s: float = 60.0,
             *, cwd: Path | None = ROOT, stdin: int | None = None, text: bool = False,
-            stop_timeout_s: float = 5.0) -> Iterator[subprocess.Popen]:
+            stop_timeout_s: float = 5.0, group: bool = False) -> Iterator[subprocess.Popen]:
     """Run ``args`` with output to ``log``; wait for ``ready``; always stop it at the end
-    (by its pid: SIGTERM, SIGKILL after ``stop_timeout_s``)."""
+    (by its pid: SIGTERM, SIGKILL after ``stop_timeout_s``; ``group``: its whole process
+    group, for a process that starts more)."""
     proc = spawn(args, log, cwd=cwd, stdin=stdin, text=text)
     try:
         if ready is not None:
             wait_for_text(log, ready, ready_timeout_s, proc)
         yield proc
     finally:
-        stop(proc, timeout_s=stop_timeout_s)
+        stop(proc, timeout_s=stop_timeout_s, group=group)
         if proc.stdin is not None:
             proc.stdin.close()
 

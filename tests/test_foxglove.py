@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from qfsitl.analysis.timeseries import read_csv
+from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.runtime.ports import free_tcp_ports
 from qfsitl.telemetry import topics
 from qfsitl.telemetry.foxglove_scene import ROTOR_POSITIONS
@@ -53,7 +54,7 @@ def _watch_once(tmp_path_factory) -> tuple[Flight, dict]:
     seen = tmp / "viewer.json"
 
     def viewer():
-        return process(node_command("foxglove_viewer.cjs", f"ws://127.0.0.1:{port}", str(seen)),
+        return process(node_command("foxglove_viewer.cjs", f"ws://{LOOPBACK}:{port}", str(seen)),
                        tmp / "viewer.log", ready="viewer ready")
 
     flight = fly(tmp, foxglove_port=port, viewer=viewer)
@@ -192,10 +193,9 @@ def test_run_with_foxglove_serves_the_flight(tmp_path, node_path):
     """``qfsitl run --foxglove PORT``: the server is up before the vehicle starts, a viewer
     connected then sees the flight's vehicle and its scene, and the run stops the server."""
     import socket
-    import subprocess
 
     from qfsitl.telemetry import session
-    from tests.sitl import MISSIONS, free_instance, qfsitl, stop
+    from tests.sitl import MISSIONS, free_instance, qfsitl
 
     if session.default_ports("tool")[0] is None:  # the default scheme, as a user runs it
         pytest.skip("every zenoh tool port (7440-7443) is taken by other processes: the "
@@ -203,27 +203,25 @@ def test_run_with_foxglove_serves_the_flight(tmp_path, node_path):
     n = free_instance()
     (port,) = free_tcp_ports(1)
     seen = tmp_path / "viewer.json"
-    run = subprocess.Popen(
-        qfsitl("run", "--mission", str(MISSIONS / "steps_short.yaml"), "--instance", str(n),
-               "--out", str(tmp_path / "out"), "--quiet", "--foxglove", str(port)),
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    try:
+    log = tmp_path / "run.log"
+    with process(qfsitl("run", "--mission", str(MISSIONS / "steps_short.yaml"), "--instance",
+                        str(n), "--out", str(tmp_path / "out"), "--quiet", "--foxglove",
+                        str(port)), log, group=True) as run:
         deadline = time.monotonic() + 60
         while True:  # the run starts its server first
             with socket.socket() as s:
-                if s.connect_ex(("127.0.0.1", port)) == 0:
+                if s.connect_ex((LOOPBACK, port)) == 0:
                     break
             assert time.monotonic() < deadline and run.poll() is None, "no Foxglove server"
             time.sleep(0.1)
-        with process(node_command("foxglove_viewer.cjs", f"ws://127.0.0.1:{port}", str(seen)),
+        with process(node_command("foxglove_viewer.cjs", f"ws://{LOOPBACK}:{port}", str(seen)),
                      tmp_path / "viewer.log", ready="viewer ready"):
-            out, _ = run.communicate(timeout=300)
-            assert run.returncode == 0, out
-    finally:
-        stop(run, group=True)
-    assert f"foxglove: ws://127.0.0.1:{port}" in out
+            rc = run.wait(300)
+            out = log.read_text(errors="replace")
+            assert rc == 0, out
+    assert f"foxglove: ws://{LOOPBACK}:{port}" in out
     msgs = json.loads(seen.read_text())["messages"]
     assert msgs[f"qfsitl/quad{n}/foxglove/tf"]["count"] > 100
     assert msgs[f"qfsitl/quad{n}/state"]["count"] > 1000
     with socket.socket() as s:  # and the server is gone with the run
-        assert s.connect_ex(("127.0.0.1", port)) != 0
+        assert s.connect_ex((LOOPBACK, port)) != 0

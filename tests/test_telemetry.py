@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import queue
 import signal
 import subprocess
@@ -27,6 +26,7 @@ from mcap.reader import make_reader
 from qfsitl.runtime.ports import free_tcp_port as free_port
 from qfsitl.telemetry import codec, session, topics
 from qfsitl.telemetry.recorder import read_recording
+from tests import sitl
 from tests.zenoh_relay import relay_once
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,19 +36,13 @@ TIMEOUT_S = 60.0
 
 
 class Proc:
-    """A child process whose stdout and stderr lines are collected by reader threads."""
+    """A child process (``tests.sitl.spawn``) whose stdout and stderr lines are collected by
+    reader threads."""
 
     def __init__(self, module: str, *args: str) -> None:
-        env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
-        self.popen = subprocess.Popen(
-            [sys.executable, "-m", module, *args],
-            cwd=ROOT,
-            env=env,
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
+        self.popen = sitl.spawn([sys.executable, "-m", module, *args], None,
+                                env={"PYTHONPATH": str(ROOT)}, stdin=subprocess.DEVNULL,
+                                text=True)
         self.lines: dict[str, queue.SimpleQueue[str]] = {}
         self.seen: dict[str, list[str]] = {}
         for name in ("stdout", "stderr"):

@@ -1,9 +1,9 @@
 """Start ``tests.flightstacks.scenario`` inside a loopback-only network namespace and read its
 result (shared by ``tests/flightstacks/test_bridge_stacks.py`` and ``bench/bridge.py``).
 
-The scenario is started in its own session; on a timeout it gets SIGTERM (it then stops the
-stack and the bridge it started and still prints its result), SIGKILL 20 s later (its
-children die with it: PR_SET_PDEATHSIG).
+The scenario is started in its own session (``tests.sitl.spawn``); on a timeout it gets
+SIGTERM (it then stops the stack and the bridge it started and still prints its result),
+SIGKILL 20 s later (its children die with it: PR_SET_PDEATHSIG).
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from typing import Any
 
 from qfsitl.runtime import flightstacks as fs
 from tests.flightstacks.scenario import RESULT_PREFIX
+from tests.sitl import spawn
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -72,21 +73,18 @@ def run_scenario(stack: str, workdir: Path, *, instance: int | None = None, spee
             "--instance", str(n), "--workdir", str(workdir), "--speedup", f"{speedup:g}",
             "--timeout", f"{timeout_s:g}", *extra]
     log = workdir / "scenario.log"
-    with open(log, "wb") as err:
-        proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=err,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"},
-                                start_new_session=True)
+    proc = spawn(argv, log, stdout_pipe=True)
+    try:
+        out, _ = proc.communicate(timeout=timeout_s + 30)
+    except subprocess.TimeoutExpired:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(proc.pid, signal.SIGTERM)
         try:
-            out, _ = proc.communicate(timeout=timeout_s + 30)
+            out, _ = proc.communicate(timeout=20)
         except subprocess.TimeoutExpired:
             with contextlib.suppress(ProcessLookupError):
-                os.kill(proc.pid, signal.SIGTERM)
-            try:
-                out, _ = proc.communicate(timeout=20)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(proc.pid, signal.SIGKILL)
-                out, _ = proc.communicate()
+                os.killpg(proc.pid, signal.SIGKILL)
+            out, _ = proc.communicate()
     for line in reversed(out.decode(errors="replace").splitlines()):
         if line.startswith(RESULT_PREFIX):
             return json.loads(line[len(RESULT_PREFIX):])
