@@ -26,10 +26,8 @@ from typing import Any
 import pytest
 
 from qfsitl.apps.run import stop
-from qfsitl.mavlink.ports import GCS_PORT, gcs_port
+from qfsitl.mavlink.ports import gcs_port
 from qfsitl.runtime import ports
-
-__all__ = ["stop"]  # re-exported: the tests stop what they start with qfsitl's own stop
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
@@ -157,10 +155,10 @@ def process(args: list[str], log: Path, ready: str | None = None, ready_timeout_
 
 
 #: What ``vehicle`` pins unless told otherwise: system 1 (the single-vehicle tests address
-#: it so) and a ground-station port of the test's own, 14550 + instance (by default every
-#: vehicle sends to 14550, where tests running side by side would hear each other).
+#: it so) and a ground-station port of the test's own, ``gcs_port(instance)`` = 14550 +
+#: instance (by default every vehicle sends to 14550, where tests running side by side would
+#: hear each other).
 TEST_SYSID = 1
-GCS_TEST_BASE_PORT = GCS_PORT
 
 
 @contextlib.contextmanager
