@@ -94,24 +94,49 @@ def _feed(p, link, data: bytes, addr) -> None:
         p.set_signing(None)  # force; off again, so that every handler stays reachable
 
 
-@pytest.mark.parametrize("msg_id", IDS, ids=[MESSAGE_CLASSES[i].msgname for i in IDS])
-def test_any_message_to_the_vehicle_links(proc, msg_id: int) -> None:
+def _fuzz(p, msg_id: int, fuzzed: set[int]) -> None:
+    """Any message ``msg_id`` (v1 and v2 frames, any sequence and lockstep stamp) to both
+    links of ``p``: no handler raises, the state stays sane; ``msg_id`` joins ``fuzzed``."""
     cls = MESSAGE_CLASSES[msg_id]
 
     @FUZZ
     @given(payload=payloads(cls), seq=st.integers(0, 255), v1=st.booleans(),
            stamp=st.sampled_from((0, 4000, 8000, 2**40)))
     def check(payload: bytes, seq: int, v1: bool, stamp: int) -> None:
-        proc.sent_us = stamp  # the state sent last (lockstep's reference)
+        p.sent_us = stamp  # the state sent last (lockstep's reference)
         v1 = v1 and msg_id < 256 and len(payload) <= 255
-        _feed(proc, proc.offboard, frame(msg_id, payload, *OWNER_IDS, seq, v1), OWNER)
-        _feed(proc, proc.gcs, frame(msg_id, payload, GCS_SYSID, GCS_COMPID, seq, v1), GCS)
+        _feed(p, p.offboard, frame(msg_id, payload, *OWNER_IDS, seq, v1), OWNER)
+        _feed(p, p.gcs, frame(msg_id, payload, GCS_SYSID, GCS_COMPID, seq, v1), GCS)
 
     check()
+    fuzzed.add(msg_id)
 
 
-def test_the_vehicle_still_runs_and_flies_after_the_fuzz(proc) -> None:
+@pytest.fixture(scope="module")
+def fuzzed_ids() -> set[int]:
+    """The message ids fed to the module's vehicle process so far."""
+    return set()
+
+
+@pytest.mark.parametrize("msg_id", IDS, ids=[MESSAGE_CLASSES[i].msgname for i in IDS])
+def test_any_message_to_the_vehicle_links(proc, fuzzed_ids: set[int], msg_id: int) -> None:
+    _fuzz(proc, msg_id, fuzzed_ids)
+
+
+@pytest.fixture(scope="module")
+def fuzzed_proc(proc, fuzzed_ids: set[int]):
+    """The module's vehicle process once every message id was fed to it: by the tests above
+    when they ran first, else here (so the test below means the same run alone)."""
+    for msg_id in IDS:
+        if msg_id not in fuzzed_ids:
+            _fuzz(proc, msg_id, fuzzed_ids)
+    assert fuzzed_ids == set(IDS)
+    return proc
+
+
+def test_the_vehicle_still_runs_and_flies_after_the_fuzz(fuzzed_proc) -> None:
     """After every message id above: the loop runs, the physics stays finite."""
+    proc = fuzzed_proc
     c = proc.flight.commander
     proc.flight.params.set("COM_OF_LOSS_T", 0.5)
     c.arm(proc.t_s, force=True)

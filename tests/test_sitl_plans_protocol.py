@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.frames import DEFAULT_HOME
 from qfsitl.mavlink.ids import GCS_COMPID
-from qfsitl.mavlink.ports import udp_url, vehicle_gcs_port
+from qfsitl.mavlink.ports import LOOPBACK, vehicle_gcs_port
 from sim_vehicle.flightstack.missions import RETRY_S, TIMEOUT_S
 from tests.gcs import GroundStation, vehicle_counters
 from tests.sitl import free_instance, vehicle
@@ -41,7 +41,7 @@ def test_busy_second_station_abandoned_upload_timeout_and_fence_status(tmp_path:
     n = free_instance()
     with vehicle(tmp_path, n, mission=None, lockstep=False), GroundStation(n) as gcs:
         gcs.wait_for("HEARTBEAT", timeout_s=30.0)
-        other = mavutil.mavlink_connection(udp_url(vehicle_gcs_port(n), listen=False),
+        other = mavutil.mavlink_connection(f"udpout:{LOOPBACK}:{vehicle_gcs_port(n)}",
                                            source_system=254, source_component=GCS_COMPID,
                                            dialect="common")
         try:

@@ -30,8 +30,7 @@ from qfsitl.mavlink.frames import (
     vec_nwu_to_ned,
 )
 from qfsitl.mavlink.ids import DEFAULT_SYSID
-
-MAVLinkMessage = mavlink.MAVLink_message
+from qfsitl.mavlink.message import MAVLinkMessage
 
 #: AUTOPILOT_VERSION.capabilities: what this vehicle actually implements.
 CAPABILITIES: int = (

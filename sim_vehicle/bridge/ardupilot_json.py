@@ -30,7 +30,9 @@ Checked against ArduPilot master ``46ae78597c`` ``libraries/SITL/SIM_JSON.{h,cpp
 - **frame_count**: SITL increments it only after an applied reply. Lower than the last one
   ⇒ SITL restarted: physics reset (the vehicle back to its start pose, time to 0; SITL
   prints "Detected physics reset"). Equal ⇒ SITL resent the packet (no reply reached it):
-  the last reply is sent again without stepping. Wrong size, magic or a zero frame rate ⇒
+  the last reply is sent again without stepping. (The lockstep rule of ``sim_vehicle.lockstep``
+  from the other side: SITL is the clock and resends what was lost; the bridge never steps
+  on its own.) Wrong size, magic or a zero frame rate ⇒
   counted and dropped, never an exception.
 - SITL synthesizes GPS, baro and compass from this state itself, and adds its own sensor
   noise (``SIM_*`` parameters): the reply is the true state.
@@ -58,8 +60,8 @@ from sim_vehicle.bridge._common import (
     NullTelemetry,
     StopFlag,
     TelemetryLike,
+    serve_bridge,
     state_fields,
-    stop_requested,
     telemetry_enabled,
 )
 from sim_vehicle.bridge.geometry import (
@@ -158,15 +160,14 @@ def state_json_bytes(t_s: float, y: list[float], accel_nwu_m_s2: tuple[float, fl
     ``null``)."""
     q = (y[6], y[7], y[8], y[9])
     ax, ay, az = accel_nwu_m_s2
-    gyro = vec_flu_to_frd((y[10], y[11], y[12]))
-    accel = vec_flu_to_frd(rotate_world_to_body(q, (ax, ay, az + gravity_m_s2)))
-    pos = vec_nwu_to_ned((y[0], y[1], y[2]))
-    vel = vec_nwu_to_ned((y[3], y[4], y[5]))
-    quat = quat_nwu_flu_to_ned_frd(q)
+    gyro: tuple[float, ...] = vec_flu_to_frd((y[10], y[11], y[12]))
+    accel: tuple[float, ...] = vec_flu_to_frd(rotate_world_to_body(q, (ax, ay, az + gravity_m_s2)))
+    pos: tuple[float, ...] = vec_nwu_to_ned((y[0], y[1], y[2]))
+    vel: tuple[float, ...] = vec_nwu_to_ned((y[3], y[4], y[5]))
+    quat: tuple[float, ...] = quat_nwu_flu_to_ned_frd(q)
     if not math.isfinite(math.fsum((t_s, *gyro, *accel, *pos, *vel, *quat))):
-        t_s, gyro, accel, pos, vel, quat = (
-            _finite(v) for v in ((t_s,), gyro, accel, pos, vel, quat))
-        t_s = t_s[0]
+        t_s = t_s if math.isfinite(t_s) else 0.0
+        gyro, accel, pos, vel, quat = (_finite(v) for v in (gyro, accel, pos, vel, quat))
     return orjson.dumps({"timestamp": t_s, "imu": {"gyro": gyro, "accel_body": accel},
                          "position": pos, "velocity": vel, "quaternion": quat})
 
@@ -278,6 +279,14 @@ class ArduPilotJsonServer:
         """Close the socket."""
         self.sock.close()
 
+    def counters(self) -> dict[str, int]:
+        """The link's counters (a copy)."""
+        return dict(self.link.counters)
+
+    def serve_once(self, stop: StopFlag) -> None:
+        """One datagram, if one arrives within 0.1 s (``poll``)."""
+        self.poll()
+
     def poll(self) -> bool:
         """Handle one datagram if one arrives within 0.1 s; True if one was handled."""
         try:
@@ -308,15 +317,7 @@ def serve(
     ``on_listening(address)`` is called once the socket is bound (tests pass ``port=0``).
     """
     link = ArduPilotJsonLink(vehicle, config or ArduPilotJsonConfig(), telemetry)
-    server = ArduPilotJsonServer(link, host, port)
-    if on_listening is not None:
-        on_listening(server.address)
-    try:
-        while not stop_requested(stop):
-            server.poll()
-    finally:
-        server.close()
-    return dict(link.counters)
+    return serve_bridge(ArduPilotJsonServer(link, host, port), stop, on_listening)
 
 
 __all__ = [

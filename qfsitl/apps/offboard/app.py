@@ -36,6 +36,7 @@ import select
 import signal
 import socket
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -88,6 +89,13 @@ SIGNING_LINK_ID = 0  # the offboard's one link
 
 
 @dataclass
+class _Ending:
+    """How a stream of batches ended (``OffboardApp._batches``): an exit status."""
+
+    status: int = EXIT_INTERRUPTED
+
+
+@dataclass
 class OffboardOptions:
     """Everything ``qfsitl offboard`` can be told. Ports before adding the instance."""
 
@@ -134,7 +142,7 @@ class OffboardApp:
         self._sendto, self.egress = ImpairedSender.for_socket(self.sock, opts.link_impairment,
                                                               "offboard")
         if self.egress is not None:  # impaired: every wait also sends what is due
-            self._recv = self._recv_impaired  # type: ignore[method-assign]
+            self._recv = self._recv_impaired  # type: ignore[method-assign]  # chosen once per run
         self.withheld_answers = 0  # lockstep: answers held back until a truth came
         self.repeated_answers = 0  # estimates answered again (the vehicle's resends)
         self.log = RunLog(opts.out_dir, opts.log_format)  # streamed as the flight goes
@@ -176,7 +184,7 @@ class OffboardApp:
     def _recv(self, timeout_s: float) -> list[Any]:
         """The messages of the next datagram, or [] if none arrives within ``timeout_s``."""
         sock = self.sock
-        end = time.perf_counter() + SPIN_S  # busy-poll a moment: see the vehicle's _spin
+        end = time.perf_counter() + SPIN_S  # busy-poll a moment: see sim_vehicle.lockstep
         rlist = [sock]
         while time.perf_counter() < end:
             if select.select(rlist, [], [], 0.0)[0]:
@@ -192,9 +200,12 @@ class OffboardApp:
 
     def _recv_impaired(self, timeout_s: float) -> list[Any]:
         """``_recv``, waking when a delayed datagram is due; sends what is due."""
-        next_due = self.egress.flush()
+        egress = self.egress
+        if egress is None:  # not impaired (then this is never installed as _recv)
+            return OffboardApp._recv(self, timeout_s)
+        next_due = egress.flush()
         msgs = OffboardApp._recv(self, max(min(timeout_s, next_due - time.monotonic()), 0.0))
-        self.egress.flush()
+        egress.flush()
         return msgs
 
     def _accept(self, data: bytes, addr: tuple[str, int]) -> list[Any]:
@@ -399,9 +410,9 @@ class OffboardApp:
             return first, EXIT_OK
         plan = Approach.plan(t_s, s.pos_m, psi, start_m, start_psi)
         self._say(t_s, f"approach: {plan.describe()}")
-        first, status, t_end_s = self._approach(plan, first)
-        if first is not None:
-            s0 = state_from_odometry(self._classify(first)[0])
+        settled, status, t_end_s = self._approach(plan, first)
+        if settled is not None:
+            s0 = state_from_odometry(self._classify(settled)[0])
             self.approach = approach_metrics(plan, s.pos_m, psi, t_end_s - t_s, s0.pos_m,
                                              s0.vel_m_s, start_m, self.settle)
             self._say(t_end_s, f"settled at the start pose {t_end_s - t_s:.2f} s after the "
@@ -411,7 +422,7 @@ class OffboardApp:
         elif status == EXIT_INTERRUPTED:
             print("offboard: interrupted during the approach: the vehicle is told to land; "
                   "no mission flown", flush=True)
-        return first, status
+        return settled, status
 
     def _approach(self, plan: Approach, first: list[Any]
                   ) -> tuple[list[Any] | None, int, float]:
@@ -424,30 +435,11 @@ class OffboardApp:
         ctrl.reset()
         self.settle.reset()
         self.vehicle_flying_offboard = True  # armed in OFFBOARD (acked)
-        last_rx = time.monotonic()
         t_done_us = -1
         last_out: ControlOutput | None = None
         t_s = plan.t0_s
-        msgs: list[Any] | None = first
-        while not self._stop:
-            if msgs is None:
-                msgs = self._recv(0.25)
-            if not msgs:
-                msgs = None
-                if time.monotonic() - last_rx > self.opts.lost_timeout_s:
-                    print(f"error: vehicle lost during the approach (no state for "
-                          f"{self.opts.lost_timeout_s:g} s)", flush=True)
-                    return None, EXIT_VEHICLE_LOST, t_s
-                continue
-            last_rx = time.monotonic()
-            got, msgs = msgs, None
-            est, _, other = self._classify(got)
-            if other:
-                self._note(got)
-                if not self.vehicle_flying_offboard:
-                    print(f"warning: offboard control lost during the approach: the vehicle "
-                          f"is in {self.vehicle_mode or 'another mode'}", flush=True)
-                    return None, EXIT_MODE_LOST, t_s
+        ending = _Ending()
+        for got, est, _ in self._batches(first, ending):
             if est is None:
                 continue
             t_us = est.time_usec
@@ -469,7 +461,40 @@ class OffboardApp:
             out = self._control_on(ctrl, plan.reference(t_s), s)
             self._answer(t_us, out, armed=True)
             t_done_us, last_out = t_us, out
-        return None, EXIT_INTERRUPTED, t_s
+        if ending.status == EXIT_VEHICLE_LOST:
+            print(f"error: vehicle lost during the approach (no state for "
+                  f"{self.opts.lost_timeout_s:g} s)", flush=True)
+        elif ending.status == EXIT_MODE_LOST:
+            print(f"warning: offboard control lost during the approach: the vehicle "
+                  f"is in {self.vehicle_mode or 'another mode'}", flush=True)
+        return None, ending.status, t_s
+
+    def _batches(self, first: list[Any] | None, ending: _Ending
+                 ) -> Iterator[tuple[list[Any], Any, list[Any]]]:
+        """The messages as they come, from ``first``, classified: (the batch, its estimate
+        or None, its truths). Ends on a stop (``ending.status`` EXIT_INTERRUPTED), after
+        ``lost_timeout_s`` of silence (EXIT_VEHICLE_LOST), or when a ground station or a
+        failsafe took the vehicle out of OFFBOARD (EXIT_MODE_LOST)."""
+        last_rx = time.monotonic()
+        msgs = first
+        while not self._stop:
+            if msgs is None:
+                msgs = self._recv(0.25)
+            if not msgs:
+                msgs = None
+                if time.monotonic() - last_rx > self.opts.lost_timeout_s:
+                    ending.status = EXIT_VEHICLE_LOST
+                    return
+                continue
+            last_rx = time.monotonic()
+            got, msgs = msgs, None
+            est, truths, other = self._classify(got)
+            if other:
+                self._note(got)
+                if not self.vehicle_flying_offboard:
+                    ending.status = EXIT_MODE_LOST
+                    return
+            yield got, est, truths
 
     def _control_on(self, ctrl: FlatnessController, ref: tuple, s: Any) -> ControlOutput:
         """One period of ``ctrl`` on the reference row ``ref`` (pos, vel, acc, ψ) and the
@@ -506,7 +531,6 @@ class OffboardApp:
                        enabled=self.opts.progress)
         publish = self.telemetry.publish
         lockstep = self.opts.lockstep
-        last_rx = time.monotonic()
         side.controller.reset()
         t0_us = self._classify(first)[0].time_usec
         # the mission's t = 0 on the vehicle's clock: recordings are aligned on this event
@@ -518,25 +542,8 @@ class OffboardApp:
         k_done = -1
         gc.freeze()  # what exists now (numba, scipy, zenoh…) leaves the collector's scans
         wall0 = time.perf_counter()
-        status = EXIT_OK
-        msgs: list[Any] | None = first
-        while not self._stop:
-            if msgs is None:
-                msgs = self._recv(0.25)
-            if not msgs:
-                msgs = None
-                if time.monotonic() - last_rx > self.opts.lost_timeout_s:
-                    status = EXIT_VEHICLE_LOST
-                    break
-                continue
-            last_rx = time.monotonic()
-            est, truths, other = self._classify(msgs)
-            if other:
-                self._note(msgs)
-                if not self.vehicle_flying_offboard:  # a ground station or a failsafe took over
-                    status = EXIT_MODE_LOST
-                    break
-            msgs = None
+        ending = _Ending(EXIT_OK)  # the mission flown to its end, unless the batches end
+        for _, est, truths in self._batches(first, ending):
             for truth in truths:  # a resend holds the truth before the estimate's
                 if pending is not None and truth.time_usec == pending[0]:
                     self._log(pending, truth)
@@ -570,6 +577,7 @@ class OffboardApp:
                 bar.update(k * dt)
                 self.telemetry.publish_status(t, counters={"periods": k + 1},
                                               link={"mavlink": dict(self.codec.counters)})
+        status = ending.status
         self.wall_fly_s = time.perf_counter() - wall0
         self.flight_end_s = time.monotonic()
         bar.close()
