@@ -14,7 +14,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from qfsitl import cli
 from qfsitl.apps import vehicle as vehicle_app
 from qfsitl.mavlink.codec import MavCodec
-from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID, SYSID_RANGE
 from qfsitl.mavlink.param_codec import INT32, encode_param_value
 from qfsitl.mavlink.ports import GCS_PORT, LOOPBACK, vehicle_gcs_port
 from qfsitl.runtime.exit_codes import EXIT_INTERRUPTED
@@ -92,22 +92,24 @@ def _set_sysid(proc, value: int) -> None:
 
 def test_mav_sys_id_takes_effect_at_reboot(proc) -> None:
     old = proc.sysid
-    _set_sysid(proc, 77)
-    assert proc.flight.params.get("MAV_SYS_ID") == 77  # held (and read back) at once...
+    lo, hi = SYSID_RANGE
+    new = lo + old % hi  # the next valid id: never the old one, whatever the instance
+    _set_sysid(proc, new)
+    assert proc.flight.params.get("MAV_SYS_ID") == new  # held (and read back) at once...
     assert proc.sysid == old and proc.flight.sysid == old  # ...applied at the reboot, as PX4
     reply = proc.flight.handle(_command(old, REBOOT, 1.0), proc.t_s)
     (ack,) = [m for m in reply.messages if m.get_type() == "COMMAND_ACK"]
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED and proc.flight.reboot_requested
     proc._reboot()  # what the loop does once the ack is out
-    assert proc.sysid == proc.flight.sysid == 77 and not proc.flight.reboot_requested
-    assert all(link.codec.sysid == 77 for link in proc.links)
-    assert proc.builder.sysid == 77
+    assert proc.sysid == proc.flight.sysid == new and not proc.flight.reboot_requested
+    assert all(link.codec.sysid == new for link in proc.links)
+    assert proc.builder.sysid == new
     hb = MavCodec().decode(proc.gcs.codec.pack(proc.build([0])[0]))[0]
-    assert hb.get_srcSystem() == 77
+    assert hb.get_srcSystem() == new
     # services answer the new id only
     assert proc.flight.handle(_command(old, mavlink.MAV_CMD_REQUEST_MESSAGE, 148),
                               proc.t_s).messages == []
-    reply = proc.flight.handle(_command(77, mavlink.MAV_CMD_REQUEST_MESSAGE, 148), proc.t_s)
+    reply = proc.flight.handle(_command(new, mavlink.MAV_CMD_REQUEST_MESSAGE, 148), proc.t_s)
     assert reply.messages[0].result == mavlink.MAV_RESULT_ACCEPTED
 
 
