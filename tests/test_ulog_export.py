@@ -140,9 +140,12 @@ def test_exported_topics_carry_the_fields_of_px4s_own_log(tmp_path):
     assert done.returncode == 0, done.stderr
     ours = ULog(str(tmp_path / "ours.ulg"))
     theirs = ULog(str(px4_logs[-1]))
-    for name, fmt in ours.message_formats.items():
-        if name not in theirs.message_formats:
-            continue  # a topic PX4's logger profile did not log
+    compared = set(ours.message_formats) & set(theirs.message_formats)
+    # PX4's default logger profile (logged_topics.cpp) logs every exported topic but the
+    # ground truth ones (those only with a simulator of its own)
+    assert {t for t in ours.message_formats if not t.endswith("_groundtruth")} <= compared
+    for name in sorted(compared):
+        fmt = ours.message_formats[name]
         mine = [(f[0], f[2]) for f in fmt.fields if not f[2].startswith("_padding")]
         px4 = [(f[0], f[2]) for f in theirs.message_formats[name].fields
                if not f[2].startswith("_padding")]

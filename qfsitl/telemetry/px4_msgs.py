@@ -2,8 +2,10 @@
 
 The field lists are those of PX4-Autopilot's ``msg/*.msg`` files (type and name, in file
 order; constants and comments dropped), read from the PX4 sources: ``VehicleLocalPosition``,
-``VehicleAttitude``, ``VehicleAttitudeSetpoint``, ``VehicleLocalPositionSetpoint``,
-``ActuatorMotors``, ``SensorCombined`` and ``VehicleStatus`` of PX4's main branch.
+``VehicleAttitude``, ``VehicleAttitudeSetpoint`` and ``VehicleStatus`` (``msg/versioned/``),
+``VehicleLocalPositionSetpoint``, ``ActuatorMotors`` and ``SensorCombined`` of PX4 main
+``0d4ae424`` (2026-08-11): the build the tests compare an exported file against, field for
+field, with the ULog PX4's own logger writes in a bridged flight.
 
 PX4's logger does not write the fields in file order: its message generator
 (``Tools/msg/px_generate_uorb_topic_helper.py``) sorts them by the size of their element type,
@@ -64,9 +66,11 @@ _DEFINITIONS: dict[str, str] = {
         float64 ref_lat
         float64 ref_lon
         float32 ref_alt
+        bool dist_bottom_valid
         float32 dist_bottom
         float32 dist_bottom_var
-        bool dist_bottom_valid
+        float32 delta_dist_bottom
+        uint8 dist_bottom_reset_counter
         uint8 dist_bottom_sensor_bitfield
         float32 eph
         float32 epv
@@ -76,7 +80,8 @@ _DEFINITIONS: dict[str, str] = {
         float32 vxy_max
         float32 vz_max
         float32 hagl_min
-        float32 hagl_max
+        float32 hagl_max_z
+        float32 hagl_max_xy
     """,
     "VehicleAttitude": """
         uint64 timestamp
@@ -87,28 +92,22 @@ _DEFINITIONS: dict[str, str] = {
     """,
     "VehicleAttitudeSetpoint": """
         uint64 timestamp
-        float32 roll_body
-        float32 pitch_body
-        float32 yaw_body
         float32 yaw_sp_move_rate
         float32[4] q_d
         float32[3] thrust_body
-        bool reset_integral
-        bool fw_control_yaw_wheel
     """,
     "VehicleLocalPositionSetpoint": """
         uint64 timestamp
         float32 x
         float32 y
         float32 z
-        float32 yaw
-        float32 yawspeed
         float32 vx
         float32 vy
         float32 vz
         float32[3] acceleration
-        float32[3] jerk
         float32[3] thrust
+        float32 yaw
+        float32 yawspeed
     """,
     "ActuatorMotors": """
         uint64 timestamp
@@ -139,15 +138,15 @@ _DEFINITIONS: dict[str, str] = {
         uint8 nav_state_user_intention
         uint8 nav_state
         uint8 executor_in_charge
+        uint8 nav_state_display
+        bool accepts_offboard_setpoints
         uint32 valid_nav_states_mask
         uint32 can_set_nav_states_mask
-        uint16 failure_detector_status
         uint8 hil_state
         uint8 vehicle_type
         bool failsafe
         bool failsafe_and_user_took_over
         uint8 failsafe_defer_state
-        bool emergency_declared
         bool gcs_connection_lost
         uint8 gcs_connection_lost_counter
         bool high_latency_data_link_lost
@@ -166,8 +165,7 @@ _DEFINITIONS: dict[str, str] = {
         bool open_drone_id_system_healthy
         bool parachute_system_present
         bool parachute_system_healthy
-        bool avoidance_system_required
-        bool avoidance_system_valid
+        bool traffic_avoidance_system_present
         bool rc_calibration_in_progress
         bool calibration_enabled
         bool pre_flight_checks_pass

@@ -86,7 +86,12 @@ class TopicFormat:
         return self._struct.size
 
     def pack(self, values: dict[str, Value]) -> bytes:
-        """Pack a sample; fields missing from ``values`` are 0 (arrays: zeros)."""
+        """Pack a sample; fields missing from ``values`` are 0 (arrays: zeros). A name the
+        topic does not have is an error of the exporter (its topic definitions drifted from
+        the values it fills in), never silently dropped."""
+        unknown = values.keys() - self._defaults.keys()
+        if unknown:
+            raise ValueError(f"{self.name} has no field {', '.join(sorted(unknown))}")
         cells: list[object] = []
         for name, code, length in self._codes:
             value = values.get(name, self._defaults[name])

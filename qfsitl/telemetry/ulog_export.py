@@ -114,7 +114,8 @@ def local_position(state: Mapping[str, Any], accel_nwu_m_s2: Vec3) -> dict[str, 
         "vz": vz, "z_deriv": vz, "ax": ax, "ay": ay, "az": az, "heading": heading,
         "unaided_heading": heading, "heading_good_for_control": True,
         "dist_bottom": -z, "dist_bottom_valid": True, "eph": 0.0, "epv": 0.0, "evh": 0.0,
-        "evv": 0.0, "vxy_max": NAN, "vz_max": NAN, "hagl_min": NAN, "hagl_max": NAN,
+        "evv": 0.0, "vxy_max": NAN, "vz_max": NAN, "hagl_min": NAN, "hagl_max_z": NAN,
+        "hagl_max_xy": NAN,
         "ref_lat": NAN, "ref_lon": NAN, "ref_alt": NAN,
     }
 
@@ -141,14 +142,13 @@ def position_setpoint(ref: Mapping[str, Any]) -> dict[str, Any]:
     return {"timestamp": _us(ref), "x": x, "y": y, "z": z, "yaw": yaw,
             "yawspeed": -_num(ref, "psi_rate_rad_s"), "vx": vx, "vy": vy, "vz": vz,
             "acceleration": list(vec_nwu_to_ned(_vec3(ref, "acc_m_s2"))),
-            "jerk": [NAN] * 3, "thrust": [NAN] * 3}
+            "thrust": [NAN] * 3}
 
 
 def attitude_setpoint(control: Mapping[str, Any], info: VehicleInfo) -> dict[str, Any]:
     """``vehicle_attitude_setpoint`` fields of one ``control`` sample."""
     euler_ned = euler_nwu_flu_to_ned_frd(_vec3(control, "attitude_target_euler_rad"))
-    return {"timestamp": _us(control), "roll_body": euler_ned[0], "pitch_body": euler_ned[1],
-            "yaw_body": euler_ned[2], "yaw_sp_move_rate": NAN,
+    return {"timestamp": _us(control), "yaw_sp_move_rate": NAN,
             "q_d": list(euler_zyx_to_quat(euler_ned)),
             "thrust_body": [0.0, 0.0, -_num(control, "thrust_n") / info.max_thrust_n]}
 
