@@ -10,6 +10,12 @@
 - ``tuning`` / ``paramfiles``: the shipped stack parameter files and how their numbers
   follow from the vehicle parameters.
 
-Each link is a pure part (bytes in -> physics step -> bytes out, no sockets), a thin
-transport class and a ``serve(vehicle, *, stop=..., telemetry=...)`` loop.
+Each bridge has three parts and calls go one way: a thin transport (``*Server``: the
+socket, one turn per ``serve_once``, run by ``_common.serve_bridge``, the one serving loop)
+calls the **clock** (``Px4HilClock``, ``ArduPilotJsonClock``: the process's side, no
+sockets: it steps the physics, synthesizes the sensors, keeps the stack's clock rule and its
+fallback), which calls the **link** (``Px4HilLink``, ``ArduPilotJsonLink``: the wire only,
+no physics: it decodes the stack's outputs into typed commands — ``RotorCommand`` of
+``sim_vehicle.links.contract``, ``ServoFrame`` — and encodes the state). ``serve(vehicle,
+*, stop=..., telemetry=...)`` builds the three and runs them.
 """

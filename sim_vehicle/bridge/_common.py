@@ -72,7 +72,7 @@ class BridgeServer(Protocol):
         ...
 
     def serve_once(self, stop: StopFlag) -> None:
-        """Handle what comes within about 0.1 s of wall time (so ``stop`` is seen)."""
+        """One turn: handle what comes, seeing ``stop`` within about 0.1 s of wall time."""
         ...
 
     def counters(self) -> dict[str, int]:

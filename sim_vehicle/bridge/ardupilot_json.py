@@ -36,6 +36,11 @@ Checked against ArduPilot master ``46ae78597c`` ``libraries/SITL/SIM_JSON.{h,cpp
   counted and dropped, never an exception.
 - SITL synthesizes GPS, baro and compass from this state itself, and adds its own sensor
   noise (``SIM_*`` parameters): the reply is the true state.
+
+Three parts, calls one way: ``ArduPilotJsonServer`` (the UDP transport) calls
+``ArduPilotJsonClock`` (the process's side: frame counts, the physics step, telemetry),
+which calls ``ArduPilotJsonLink`` (the wire only: servo packet -> typed ``ServoFrame``,
+state -> reply line).
 """
 
 from __future__ import annotations
@@ -87,9 +92,13 @@ MAGIC32 = 29569
 PWM_MIN_US = 1000
 PWM_MAX_US = 2000
 
-COUNTER_NAMES: tuple[str, ...] = (
-    "packets", "steps", "replies", "duplicates", "resets", "malformed", "frames_skipped",
+#: the link's counters (``ArduPilotJsonLink``): datagrams decoded and refused
+LINK_COUNTER_NAMES: tuple[str, ...] = ("packets", "malformed")
+#: the clock's counters (``ArduPilotJsonClock``): steps, replies and SITL's clock events
+CLOCK_COUNTER_NAMES: tuple[str, ...] = (
+    "steps", "replies", "duplicates", "resets", "frames_skipped",
 )
+COUNTER_NAMES: tuple[str, ...] = LINK_COUNTER_NAMES + CLOCK_COUNTER_NAMES
 
 
 @dataclass(frozen=True)
@@ -187,37 +196,30 @@ def state_json(t_s: float, y: list[float], accel_nwu_m_s2: tuple[float, float, f
     return state_json_bytes(t_s, y, accel_nwu_m_s2, gravity_m_s2).decode("ascii")
 
 
-@dataclass
+#: A checked servo packet as the clock takes it: (frame rate [Hz] > 0, frame count, the
+#: motor commands in the paper's rotor order, Ω_i/Ω_max in [0, 1]). A plain tuple: built
+#: SIM_RATE_HZ × speed-up times a second, and a NamedTuple costs 1 µs more each.
+ServoFrame = tuple[int, int, tuple[float, float, float, float]]
+
+
 class ArduPilotJsonLink:
-    """The pure JSON physics side: servo packet in -> physics step -> reply bytes. No sockets."""
+    """ArduPilot's JSON wire, both ways: no physics, no sockets. ``decode`` a servo packet
+    into a ``ServoFrame`` (None: malformed, counted); ``encode_state`` the reply line."""
 
-    vehicle: Vehicle
-    config: ArduPilotJsonConfig = field(default_factory=ArduPilotJsonConfig)
-    telemetry: TelemetryLike | None = None
-
-    def __post_init__(self) -> None:
-        self.mapping = rotor_map(self.config.geometry, PAPER_PLUS)
-        self.counters: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
-        y = self.vehicle.y
-        self.start_pos_m = (y[0], y[1], y[2])
-        self.start_psi_rad = quat_to_euler((y[6], y[7], y[8], y[9]))[2]
-        self.last_frame_count: int | None = None
-        self.last_reply: bytes | None = None
-        self.omega_cmd_rad_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
-        self._tm: TelemetryLike = self.telemetry or NullTelemetry()
-        self._publish = telemetry_enabled(self._tm)
-        cfg = self.config
+    def __init__(self, config: ArduPilotJsonConfig) -> None:
+        self.config = config
+        self.mapping = rotor_map(config.geometry, PAPER_PLUS)
+        self.counters: dict[str, int] = dict.fromkeys(LINK_COUNTER_NAMES, 0)
         self._motor_pwm = struct.Struct(f"<{len(self.mapping)}H")
-        self._pwm_min = cfg.pwm_min_us
-        self._pwm_scale = 1.0 / (cfg.pwm_max_us - cfg.pwm_min_us)
-        self._steps_per_frame: dict[int, int] = {}
+        self._pwm_min = config.pwm_min_us
+        self._pwm_scale = 1.0 / (config.pwm_max_us - config.pwm_min_us)
 
-    def handle(self, data: bytes) -> bytes | None:
-        """One datagram from SITL -> the reply to send back (None: dropped).
+    def decode(self, data: bytes) -> ServoFrame | None:
+        """The packet as a ``ServoFrame``, or None if its size, magic or frame rate is wrong.
 
-        The hot path of the link (SIM_RATE_HZ × speed-up calls a second): the header and
-        the motor channels are unpacked in place (what ``decode_servo_packet`` returns,
-        without building it), the step count is cached per frame rate."""
+        The hot path (SIM_RATE_HZ × speed-up calls a second): the header and the motor
+        channels are unpacked in place, without building a ``ServoPacket``; the mapping is
+        ``outputs_to_rotor_commands(pwm_to_command(...))`` inline."""
         c = self.counters
         c["packets"] += 1
         size = len(data)
@@ -226,6 +228,60 @@ class ArduPilotJsonLink:
                 or (size == SERVO32.size and magic == MAGIC32)) or rate_hz <= 0:
             c["malformed"] += 1
             return None
+        pwm = self._motor_pwm.unpack_from(data, _HEADER.size)
+        pmin, scale = self._pwm_min, self._pwm_scale
+        u = [0.0, 0.0, 0.0, 0.0]
+        for i, j in enumerate(self.mapping):
+            p = pwm[i]
+            x = 0.0 if p <= 0 else (p - pmin) * scale
+            u[j] = 0.0 if x < 0.0 else 1.0 if x > 1.0 else x
+        return (rate_hz, frame_count, (u[0], u[1], u[2], u[3]))
+
+    @staticmethod
+    def encode_state(t_s: float, y: list[float], accel_nwu_m_s2: tuple[float, float, float],
+                     gravity_m_s2: float) -> bytes:
+        """The reply: ``state_json_bytes`` framed ``"\n" + json + "\n"`` (see the module)."""
+        return b"\n" + state_json_bytes(t_s, y, accel_nwu_m_s2, gravity_m_s2) + b"\n"
+
+
+@dataclass
+class ArduPilotJsonClock:
+    """ArduPilot as the vehicle's clock partner (the process's side of the JSON link): SITL
+    drives; each new servo frame steps the physics and the state goes back after the step.
+    No sockets: ``handle(datagram)`` returns the reply (None: nothing to send)."""
+
+    vehicle: Vehicle
+    config: ArduPilotJsonConfig = field(default_factory=ArduPilotJsonConfig)
+    telemetry: TelemetryLike | None = None
+
+    def __post_init__(self) -> None:
+        self.link = ArduPilotJsonLink(self.config)
+        self.mapping = self.link.mapping
+        self.clock_counters: dict[str, int] = dict.fromkeys(CLOCK_COUNTER_NAMES, 0)
+        y = self.vehicle.y
+        self.start_pos_m = (y[0], y[1], y[2])
+        self.start_psi_rad = quat_to_euler((y[6], y[7], y[8], y[9]))[2]
+        self.last_frame_count: int | None = None
+        self.last_reply: bytes | None = None
+        self.omega_cmd_rad_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+        self._tm: TelemetryLike = self.telemetry or NullTelemetry()
+        self._publish = telemetry_enabled(self._tm)
+        self._steps_per_frame: dict[int, int] = {}
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """The clock's and the link's counters, one dict (a new one each call)."""
+        return {**self.link.counters, **self.clock_counters}
+
+    def handle(self, data: bytes) -> bytes | None:
+        """One datagram from SITL -> the reply to send back (None: dropped). A repeated
+        frame count is answered with the reply sent last (no step); a lower one is SITL
+        restarting (the vehicle back at its start pose)."""
+        frame = self.link.decode(data)
+        if frame is None:
+            return None
+        c = self.clock_counters
+        rate_hz, frame_count, u = frame
         last = self.last_frame_count
         if last is not None:
             if frame_count == last:
@@ -240,14 +296,8 @@ class ArduPilotJsonLink:
                 c["frames_skipped"] += frame_count - last - 1
         self.last_frame_count = frame_count
         v = self.vehicle
-        pwm = self._motor_pwm.unpack_from(data, _HEADER.size)
-        pmin, scale, wmax = self._pwm_min, self._pwm_scale, v.params.omega_max_rad_s
-        omega = [0.0, 0.0, 0.0, 0.0]
-        for i, j in enumerate(self.mapping):  # outputs_to_rotor_commands(pwm_to_command(...))
-            p = pwm[i]
-            u = 0.0 if p <= 0 else (p - pmin) * scale
-            omega[j] = (0.0 if u < 0.0 else 1.0 if u > 1.0 else u) * wmax
-        self.omega_cmd_rad_s = cmd = (omega[0], omega[1], omega[2], omega[3])
+        k = v.params.omega_max_rad_s
+        self.omega_cmd_rad_s = cmd = (u[0] * k, u[1] * k, u[2] * k, u[3] * k)
         n = self._steps_per_frame.get(rate_hz)
         if n is None:
             n = self._steps_per_frame[rate_hz] = max(1, round(1.0 / (rate_hz * v.dt_s)))
@@ -255,8 +305,8 @@ class ArduPilotJsonLink:
         c["steps"] += 1
         y = v.y
         t_s = v.t_s
-        self.last_reply = reply = (b"\n" + state_json_bytes(t_s, y, v.accel_m_s2,
-                                                             v.params.gravity_m_s2) + b"\n")
+        self.last_reply = reply = self.link.encode_state(t_s, y, v.accel_m_s2,
+                                                         v.params.gravity_m_s2)
         c["replies"] += 1
         if self._publish and c["steps"] % self.config.telemetry_every == 0:
             self._tm.publish("state", t_s, **state_fields(y, v.on_ground))
@@ -266,11 +316,11 @@ class ArduPilotJsonLink:
 class ArduPilotJsonServer:
     """The thin UDP transport: bind 127.0.0.1:9002+10N, reply to each packet's sender."""
 
-    def __init__(self, link: ArduPilotJsonLink, host: str = LOOPBACK, port: int | None = None
-                 ) -> None:
-        self.link = link
+    def __init__(self, clock: ArduPilotJsonClock, host: str = LOOPBACK,
+                 port: int | None = None) -> None:
+        self.clock = clock
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((host, link.config.port if port is None else port))
+        self.sock.bind((host, clock.config.port if port is None else port))
         # a blocking socket whose receive times out in the kernel (SO_RCVTIMEO): a Python
         # socket timeout costs a poll() before every recvfrom and sendto
         try:
@@ -285,8 +335,8 @@ class ArduPilotJsonServer:
         self.sock.close()
 
     def counters(self) -> dict[str, int]:
-        """The link's counters (a copy)."""
-        return dict(self.link.counters)
+        """The link's and the clock's counters (a copy)."""
+        return self.clock.counters
 
     def serve_once(self, stop: StopFlag) -> None:
         """One datagram, if one arrives within 0.1 s (``poll``)."""
@@ -298,7 +348,7 @@ class ArduPilotJsonServer:
             data, addr = self.sock.recvfrom(2048)
         except OSError:  # BlockingIOError (SO_RCVTIMEO), TimeoutError, closed
             return False
-        reply = self.link.handle(data)
+        reply = self.clock.handle(data)
         if reply is not None:
             try:
                 self.sock.sendto(reply, addr)
@@ -321,8 +371,8 @@ def serve(
 
     ``on_listening(address)`` is called once the socket is bound (tests pass ``port=0``).
     """
-    link = ArduPilotJsonLink(vehicle, config or ArduPilotJsonConfig(), telemetry)
-    return serve_bridge(ArduPilotJsonServer(link, host, port), stop, on_listening)
+    clock = ArduPilotJsonClock(vehicle, config or ArduPilotJsonConfig(), telemetry)
+    return serve_bridge(ArduPilotJsonServer(clock, host, port), stop, on_listening)
 
 
 __all__ = [
@@ -333,9 +383,11 @@ __all__ = [
     "PWM_MIN_US",
     "SERVO16",
     "SERVO32",
+    "ArduPilotJsonClock",
     "ArduPilotJsonConfig",
     "ArduPilotJsonLink",
     "ArduPilotJsonServer",
+    "ServoFrame",
     "ServoPacket",
     "decode_servo_packet",
     "encode_servo_packet",

@@ -31,6 +31,11 @@ so a lost answer never deadlocks both sides: the vehicle process's lockstep rule
 Commands: ``controls[i]`` of stack output i drives the vehicle rotor ``rotor_map(geometry)[i]``
 at Ω = c Ω_max; not armed ⇒ all rotors commanded 0. Non-finite or out-of-range ([-1, 1])
 controls are refused (the last command holds) and counted; nothing raises on bad input.
+
+Three parts, calls one way: ``Px4HilServer`` (the TCP transport, one turn per
+``serve_once``) calls ``Px4HilClock`` (the process's side: the physics step, the sensor
+synthesis, the lockstep and freewheel), which calls ``Px4HilLink`` (the wire only: it
+decodes PX4's answers into typed ``RotorCommand``s and encodes the sensor data).
 """
 
 from __future__ import annotations
@@ -65,7 +70,7 @@ from sim_vehicle.bridge._common import (
     stop_requested,
     telemetry_enabled,
 )
-from sim_vehicle.bridge.environment import Environment, GpsFix
+from sim_vehicle.bridge.environment import Environment, GpsFix, ImuFrd
 from sim_vehicle.bridge.geometry import (
     PAPER_PLUS,
     PX4_PLUS_QFSITL,
@@ -74,6 +79,7 @@ from sim_vehicle.bridge.geometry import (
     rotor_map,
 )
 from sim_vehicle.flightstack.commander import HeartbeatFields
+from sim_vehicle.links.contract import RotorCommand
 from sim_vehicle.lockstep import PX4_TIMEOUT_S, Lockstep
 from sim_vehicle.vehicle import Vehicle
 
@@ -92,12 +98,17 @@ HIL_SENSOR_FIELDS = 0b111 | 0b111000 | 0b111000000 | 0b1101000000000  # = 7167
 #: HIL_ACTUATOR_CONTROLS.mode bit: armed (MAV_MODE_FLAG_SAFETY_ARMED; PX4's mode_flag_armed).
 ARMED_FLAG = 128
 
-COUNTER_NAMES: tuple[str, ...] = (
-    "steps", "freewheel_steps", "lockstep_steps", "lockstep_timeouts", "actuator_msgs",
-    "stale_answers", "refused_controls", "disarmed_msgs", "hil_sensor_sent", "hil_gps_sent",
-    "hil_state_quaternion_sent", "heartbeat_sent", "commands", "messages_in", "bad_frames",
+#: the clock's counters (``Px4HilClock``): steps and how each came about, answers, connections
+CLOCK_COUNTER_NAMES: tuple[str, ...] = (
+    "steps", "freewheel_steps", "lockstep_steps", "lockstep_timeouts", "stale_answers",
     "connections",
 )
+#: the link's counters (``Px4HilLink``): what was decoded, refused and sent
+LINK_COUNTER_NAMES: tuple[str, ...] = (
+    "actuator_msgs", "refused_controls", "disarmed_msgs", "hil_sensor_sent", "hil_gps_sent",
+    "hil_state_quaternion_sent", "heartbeat_sent", "commands", "messages_in", "bad_frames",
+)
+COUNTER_NAMES: tuple[str, ...] = CLOCK_COUNTER_NAMES + LINK_COUNTER_NAMES
 
 
 @dataclass(frozen=True)
@@ -132,75 +143,59 @@ class _Schedule:
     gps_interval_usec: int = 100_000
 
 
-@dataclass
-class Px4HilLink:
-    """The pure PX4 simulator side: bytes in -> physics steps -> bytes out. No sockets.
+@dataclass(frozen=True, slots=True)
+class RefusedControls:
+    """A HIL_ACTUATOR_CONTROLS whose controls are non-finite or outside [-1, 1]: refused
+    (the command in force holds), but still PX4's answer to the sensor data ``stamp`` [µs]."""
 
-    ``feed(data)`` takes whatever the TCP stream delivered (frames may be split anywhere)
-    and returns the bytes to send back; ``freewheel_step()`` and ``timeout_step()`` are
-    called by the transport on wall-clock deadlines (``next_deadline``).
+    stamp: int
+    armed: bool
+    why: str
+
+
+Answer = RotorCommand | RefusedControls
+
+
+class Px4HilLink:
+    """PX4's ``simulator_mavlink`` wire, both ways: no physics, no sockets.
+
+    ``decode(data)`` takes whatever the TCP stream delivered (frames may be split anywhere)
+    and returns PX4's answers as typed commands — ``RotorCommand`` (stamp = PX4's
+    ``time_usec``, unit 1 µs; controls mapped to the paper's rotors, Ω_i/Ω_max; the armed
+    bit) or ``RefusedControls`` — and the bytes to send back (COMMAND_ACKs; it keeps
+    the stream schedule SET_MESSAGE_INTERVAL asks for). ``encode_state`` packs HIL_SENSOR
+    and whatever else is due at a time stamp from the samples the clock synthesized.
     """
 
-    vehicle: Vehicle
-    config: Px4HilConfig = field(default_factory=Px4HilConfig)
-    environment: Environment | None = None
-    telemetry: TelemetryLike | None = None
+    def __init__(self, config: Px4HilConfig) -> None:
+        self.config = config
+        self.mapping = rotor_map(config.geometry, PAPER_PLUS)
+        self.period_usec = round(1e6 / config.imu_rate_hz)
+        self.codec = MavCodec(config.sysid, config.compid)
+        self._rx = self._parser()
+        self.counters: dict[str, int] = dict.fromkeys(LINK_COUNTER_NAMES, 0)
+        self._sched = _Schedule(gps_interval_usec=round(1e6 / config.gps_rate_hz))
+        self._hb_interval_usec = round(1e6 / config.heartbeat_rate_hz)
 
-    def __post_init__(self) -> None:
-        cfg = self.config
-        if self.environment is None:
-            self.environment = Environment(cfg.home, gravity_m_s2=self.vehicle.params.gravity_m_s2)
-        self.mapping = rotor_map(cfg.geometry, PAPER_PLUS)
-        self.period_usec = round(1e6 / cfg.imu_rate_hz)
-        n = cfg.physics_steps_per_period
-        self.physics_steps = n if n is not None else max(
-            1, round(self.period_usec * 1e-6 / self.vehicle.dt_s))
-        self.codec = MavCodec(cfg.sysid, cfg.compid)
-        self._rx = mavlink.MAVLink(None)
-        self._rx.robust_parsing = True
-        self.counters: dict[str, int] = dict.fromkeys(COUNTER_NAMES, 0)
-        self.time_usec = cfg.start_time_usec
-        self.omega_cmd_rad_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
-        self.armed = False
-        self.lockstep = False
-        self.first_sensor_usec: int | None = None
-        self.last_sensor_usec: int | None = None
-        self._sched = _Schedule(gps_interval_usec=round(1e6 / cfg.gps_rate_hz))
-        self._hb_interval_usec = round(1e6 / cfg.heartbeat_rate_hz)
-        self._tm: TelemetryLike = self.telemetry or NullTelemetry()
-        self._publish = telemetry_enabled(self._tm)
-        self._last_refusal_event_usec = -(10**12)
-        self._next_status_usec = 0
+    @staticmethod
+    def _parser() -> mavlink.MAVLink:
+        rx = mavlink.MAVLink(None)
+        rx.robust_parsing = True
+        return rx
 
-    # --- inputs ------------------------------------------------------------------------
+    def restart(self) -> None:
+        """A new connection: the stream's parser starts afresh."""
+        self._rx = self._parser()
 
-    def connected(self) -> None:
-        """A (new) PX4 connection: back to freewheel with the rotors stopped."""
-        self.counters["connections"] += 1
-        self.lockstep = False
-        self.armed = False
-        self.omega_cmd_rad_s = (0.0, 0.0, 0.0, 0.0)
-        self._rx = mavlink.MAVLink(None)
-        self._rx.robust_parsing = True
-        self.first_sensor_usec = self.last_sensor_usec = None
-        self._tm.event(self.t_s, "info", "PX4 connected: freewheel until its first actuators")
-
-    def disconnected(self) -> None:
-        """PX4 went away: no commands any more."""
-        self.lockstep = False
-        self.armed = False
-        self.omega_cmd_rad_s = (0.0, 0.0, 0.0, 0.0)
-        self._tm.event(self.t_s, "warning", "PX4 disconnected")
-
-    def feed(self, data: bytes) -> bytes:
-        """Parse a chunk of the stream from PX4; return what to send back (maybe b"")."""
+    def decode(self, data: bytes) -> tuple[list[Answer], bytes]:
+        """PX4's answers in a chunk of the stream, and what to send back (maybe b"")."""
         try:
             msgs = self._rx.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some garbage even in robust mode
             self.counters["bad_frames"] += 1
-            self._rx = mavlink.MAVLink(None)
-            self._rx.robust_parsing = True
-            return b""
+            self._rx = self._parser()
+            return [], b""
+        answers: list[Answer] = []
         out: list[bytes] = []
         for m in msgs:
             if isinstance(m, (mavlink.MAVLink_bad_data, mavlink.MAVLink_unknown)):
@@ -209,48 +204,26 @@ class Px4HilLink:
             self.counters["messages_in"] += 1
             mid = m.get_msgId()
             if mid == mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
-                out.append(self._on_actuators(m))
+                answers.append(self._actuators(m))
             elif mid == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
                 out.append(self._on_command(m))
-        return b"".join(out)
+        return answers, b"".join(out)
 
-    def _on_actuators(self, m: Any) -> bytes:
+    def _actuators(self, m: Any) -> Answer:
         c = self.counters
         c["actuator_msgs"] += 1
         armed = bool(m.mode & ARMED_FLAG)
-        if armed != self.armed:
-            self.armed = armed
-            self._tm.event(self.t_s, "arm" if armed else "disarm",
-                           "PX4 armed" if armed else "PX4 disarmed: rotors stop")
-        n = len(self.mapping)
-        controls = list(m.controls[:n])
+        stamp = int(m.time_usec)
         if not armed:
             c["disarmed_msgs"] += 1
-            self.omega_cmd_rad_s = (0.0, 0.0, 0.0, 0.0)
-        elif all(math.isfinite(x) and -1.0 <= x <= 1.0 for x in controls):
-            self.omega_cmd_rad_s = outputs_to_rotor_commands(
-                controls, self.mapping, self.vehicle.params.omega_max_rad_s)
-        else:
-            c["refused_controls"] += 1
-            if self.time_usec - self._last_refusal_event_usec >= 1_000_000:
-                self._last_refusal_event_usec = self.time_usec
-                self._tm.event(self.t_s, "refused_input",
-                               f"PX4 controls refused (non-finite or outside [-1, 1]): {controls}")
-        if not self.lockstep:
-            self.lockstep = True
-            self._tm.event(self.t_s, "info",
-                           f"lockstep with PX4 from t = {self.t_s:.3f} s "
-                           f"({c['freewheel_steps']} freewheel steps)")
-            return self._step("lockstep_steps")
-        if self._is_stale(int(m.time_usec)):
-            c["stale_answers"] += 1
-            return b""
-        return self._step("lockstep_steps")
-
-    def _is_stale(self, t_usec: int) -> bool:
-        """An answer stamped with one of our older sensor times (not the newest)."""
-        first, last = self.first_sensor_usec, self.last_sensor_usec
-        return first is not None and last is not None and first <= t_usec < last
+            return RotorCommand(stamp, 1, (0.0, 0.0, 0.0, 0.0), False)
+        controls = list(m.controls[:len(self.mapping)])
+        if all(math.isfinite(x) and -1.0 <= x <= 1.0 for x in controls):
+            return RotorCommand(stamp, 1, outputs_to_rotor_commands(controls, self.mapping, 1.0),
+                                True)
+        c["refused_controls"] += 1
+        return RefusedControls(
+            stamp, True, f"PX4 controls refused (non-finite or outside [-1, 1]): {controls}")
 
     def _on_command(self, m: Any) -> bytes:
         self.counters["commands"] += 1
@@ -266,14 +239,159 @@ class Px4HilLink:
                 else:
                     s.hsq_interval_usec = max(self.period_usec, round(interval)) if interval > 0 \
                         else self.period_usec
-                    s.next_hsq_usec = self.time_usec
+                    s.next_hsq_usec = -1  # from the next sensor sample on
                 result = mavlink.MAV_RESULT_ACCEPTED
             elif msg_id == mavlink.MAVLINK_MSG_ID_HIL_GPS and interval > 0:
                 s.gps_interval_usec = max(self.period_usec, round(interval))
                 result = mavlink.MAV_RESULT_ACCEPTED
         return self.codec.pack(command_ack(m.command, result, *sender_of(m)))
 
-    # --- clock -------------------------------------------------------------------------
+    def gps_due(self, t_usec: int) -> bool:
+        """HIL_GPS goes out with the sensor data at ``t_usec``."""
+        return t_usec >= self._sched.next_gps_usec
+
+    def truth_due(self, t_usec: int) -> bool:
+        """HIL_STATE_QUATERNION (asked for by PX4) goes out with the sensor data at ``t_usec``."""
+        s = self._sched
+        return s.hsq_interval_usec is not None and t_usec >= s.next_hsq_usec
+
+    def encode_state(self, t_usec: int, imu: ImuFrd, gps: GpsFix | None,
+                     truth: VehicleSnapshot | None) -> bytes:
+        """HIL_SENSOR at ``t_usec`` [µs], with HIL_GPS and HIL_STATE_QUATERNION when given
+        (``gps_due``, ``truth_due``) and the HEARTBEAT when due."""
+        c, s = self.counters, self._sched
+        pack = self.codec.pack
+        frames = [pack(hil_sensor_frd(t_usec, imu.accel_frd_m_s2, imu.gyro_frd_rad_s,
+                                      imu.mag_frd_gauss, imu.pressure_hpa, imu.pressure_alt_m,
+                                      imu.temperature_c, HIL_SENSOR_FIELDS))]
+        c["hil_sensor_sent"] += 1
+        if gps is not None:
+            s.next_gps_usec = t_usec + s.gps_interval_usec
+            frames.append(pack(hil_gps(t_usec, gps)))
+            c["hil_gps_sent"] += 1
+        if truth is not None and s.hsq_interval_usec is not None:
+            s.next_hsq_usec = t_usec + s.hsq_interval_usec
+            frames.append(pack(hil_state_quaternion(truth, self.config.home)))
+            c["hil_state_quaternion_sent"] += 1
+        if t_usec >= s.next_hb_usec:
+            s.next_hb_usec = t_usec + self._hb_interval_usec
+            frames.append(pack(heartbeat(_SIMULATOR_HEARTBEAT)))
+            c["heartbeat_sent"] += 1
+        return b"".join(frames)
+
+
+@dataclass
+class Px4HilClock:
+    """PX4 as the vehicle's clock partner (the process's side of the PX4 link): it steps
+    the physics, synthesizes the sensors and keeps the lockstep. No sockets.
+
+    ``feed(data)`` hands the link a chunk of PX4's stream and returns the bytes to send back
+    (acks, and the sensor data at the new time when an answer released a step);
+    ``freewheel_step()`` and ``timeout_step()`` are the transport's wall-clock turns.
+    """
+
+    vehicle: Vehicle
+    config: Px4HilConfig = field(default_factory=Px4HilConfig)
+    environment: Environment | None = None
+    telemetry: TelemetryLike | None = None
+
+    def __post_init__(self) -> None:
+        cfg = self.config
+        if self.environment is None:
+            self.environment = Environment(cfg.home, gravity_m_s2=self.vehicle.params.gravity_m_s2)
+        self.link = Px4HilLink(cfg)
+        self.period_usec = self.link.period_usec
+        n = cfg.physics_steps_per_period
+        self.physics_steps = n if n is not None else max(
+            1, round(self.period_usec * 1e-6 / self.vehicle.dt_s))
+        self._step_usec = round(self.physics_steps * self.vehicle.dt_s * 1e6)
+        self.clock_counters: dict[str, int] = dict.fromkeys(CLOCK_COUNTER_NAMES, 0)
+        self.time_usec = cfg.start_time_usec
+        self.omega_cmd_rad_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+        self.armed = False
+        self.lockstep = False
+        self.first_sensor_usec: int | None = None
+        self.last_sensor_usec: int | None = None
+        self._tm: TelemetryLike = self.telemetry or NullTelemetry()
+        self._publish = telemetry_enabled(self._tm)
+        self._last_refusal_event_usec = -(10**12)
+        self._next_status_usec = 0
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """The clock's and the link's counters, one dict (a new one each call)."""
+        return {**self.clock_counters, **self.link.counters}
+
+    # --- the connection -----------------------------------------------------------------
+
+    def connected(self) -> None:
+        """A (new) PX4 connection: back to freewheel with the rotors stopped."""
+        self.clock_counters["connections"] += 1
+        self.lockstep = False
+        self.armed = False
+        self.omega_cmd_rad_s = (0.0, 0.0, 0.0, 0.0)
+        self.link.restart()
+        self.first_sensor_usec = self.last_sensor_usec = None
+        self._tm.event(self.t_s, "info", "PX4 connected: freewheel until its first actuators")
+
+    def disconnected(self) -> None:
+        """PX4 went away: no commands any more."""
+        self.lockstep = False
+        self.armed = False
+        self.omega_cmd_rad_s = (0.0, 0.0, 0.0, 0.0)
+        self._tm.event(self.t_s, "warning", "PX4 disconnected")
+
+    # --- PX4's answers ------------------------------------------------------------------
+
+    def feed(self, data: bytes) -> bytes:
+        """A chunk of the stream from PX4: its answers taken (an answer to the newest sensor
+        data steps once); returns what to send back (maybe b"")."""
+        answers, reply = self.link.decode(data)
+        out = [reply] if reply else []
+        for a in answers:
+            if self.accept(a):
+                out.append(self._step("lockstep_steps"))
+        return b"".join(out)
+
+    def accept(self, answer: Answer) -> bool:
+        """PX4's answer: the command in force (a refused one holds the last); True if it
+        releases a step (the first answer of a connection, or one to the newest sensor
+        data); an answer to older sensor data only updates the command (``stale_answers``)."""
+        c = self.clock_counters
+        armed = answer.armed
+        if armed != self.armed:
+            self.armed = armed
+            self._tm.event(self.t_s, "arm" if armed else "disarm",
+                           "PX4 armed" if armed else "PX4 disarmed: rotors stop")
+        if isinstance(answer, RotorCommand):
+            k = self.vehicle.params.omega_max_rad_s
+            u = answer.controls
+            self.omega_cmd_rad_s = (u[0] * k, u[1] * k, u[2] * k, u[3] * k)
+        else:
+            self._refused(answer.why)
+        if not self.lockstep:
+            self.lockstep = True
+            self._tm.event(self.t_s, "info",
+                           f"lockstep with PX4 from t = {self.t_s:.3f} s "
+                           f"({c['freewheel_steps']} freewheel steps)")
+            return True
+        if self._is_stale(answer.stamp):
+            c["stale_answers"] += 1
+            return False
+        return True
+
+    def _refused(self, why: str) -> None:
+        """Refused controls: reported at most once a simulated second."""
+        if self.time_usec - self._last_refusal_event_usec >= 1_000_000:
+            self._last_refusal_event_usec = self.time_usec
+            self._tm.event(self.t_s, "refused_input", why)
+
+    def _is_stale(self, t_usec: int) -> bool:
+        """An answer stamped with one of our older sensor times (not the newest)."""
+        first, last = self.first_sensor_usec, self.last_sensor_usec
+        return first is not None and last is not None and first <= t_usec < last
+
+    # --- clock --------------------------------------------------------------------------
 
     @property
     def t_s(self) -> float:
@@ -285,56 +403,43 @@ class Px4HilLink:
         return self._step("freewheel_steps")
 
     def timeout_step(self) -> bytes:
-        """One IMU period in lockstep when PX4 did not answer in time."""
+        """One IMU period in lockstep when PX4 did not answer in time: the fallback."""
         return self._step("lockstep_timeouts")
 
     def _step(self, kind: str) -> bytes:
-        c = self.counters
+        """One IMU period of physics with the command in force; the sensor data at its end."""
+        c = self.clock_counters
         c[kind] += 1
         c["steps"] += 1
-        v = self.vehicle
-        v.advance(self.omega_cmd_rad_s, self.physics_steps)
-        self.time_usec += round(self.physics_steps * v.dt_s * 1e6)
-        return self._messages()
+        self.vehicle.advance(self.omega_cmd_rad_s, self.physics_steps)
+        self.time_usec += self._step_usec
+        return self._state()
 
-    def _messages(self) -> bytes:
-        """HIL_SENSOR (+ HIL_GPS, HIL_STATE_QUATERNION, HEARTBEAT when due) at ``time_usec``."""
-        v, env, c, s, t = self.vehicle, self.environment, self.counters, self._sched, self.time_usec
+    def _state(self) -> bytes:
+        """The sensors at ``time_usec`` (synthesized here, encoded by the link), telemetry."""
+        v, env, link, t = self.vehicle, self.environment, self.link, self.time_usec
         assert env is not None
         y = v.y
         accel = v.accel_m_s2
-        imu = env.imu(y, accel)
-        pack = self.codec.pack
-        frames = [pack(hil_sensor_frd(t, imu.accel_frd_m_s2, imu.gyro_frd_rad_s,
-                                      imu.mag_frd_gauss, imu.pressure_hpa, imu.pressure_alt_m,
-                                      imu.temperature_c, HIL_SENSOR_FIELDS))]
-        c["hil_sensor_sent"] += 1
+        imu = env.imu(y, accel)  # before the GPS: the noise is drawn in this order
+        gps = env.gps(y) if link.gps_due(t) else None
+        truth = VehicleSnapshot(
+            t_s=t * 1e-6, pos_nwu_m=(y[0], y[1], y[2]), vel_nwu_m_s=(y[3], y[4], y[5]),
+            quat_nwu_flu_wxyz=(y[6], y[7], y[8], y[9]), omega_flu_rad_s=(y[10], y[11], y[12]),
+            accel_nwu_m_s2=accel, on_ground=v.on_ground, gravity_m_s2=v.params.gravity_m_s2,
+        ) if link.truth_due(t) else None
+        out = link.encode_state(t, imu, gps, truth)
         if self.first_sensor_usec is None:
             self.first_sensor_usec = t
         self.last_sensor_usec = t
-        if t >= s.next_gps_usec:
-            s.next_gps_usec = t + s.gps_interval_usec
-            frames.append(pack(hil_gps(t, env.gps(y))))
-            c["hil_gps_sent"] += 1
-        if s.hsq_interval_usec is not None and t >= s.next_hsq_usec:
-            s.next_hsq_usec = t + s.hsq_interval_usec
-            snap = VehicleSnapshot(
-                t_s=t * 1e-6, pos_nwu_m=(y[0], y[1], y[2]), vel_nwu_m_s=(y[3], y[4], y[5]),
-                quat_nwu_flu_wxyz=(y[6], y[7], y[8], y[9]), omega_flu_rad_s=(y[10], y[11], y[12]),
-                accel_nwu_m_s2=accel, on_ground=v.on_ground, gravity_m_s2=v.params.gravity_m_s2)
-            frames.append(pack(hil_state_quaternion(snap, self.config.home)))
-            c["hil_state_quaternion_sent"] += 1
-        if t >= s.next_hb_usec:
-            s.next_hb_usec = t + self._hb_interval_usec
-            frames.append(pack(heartbeat(_SIMULATOR_HEARTBEAT)))
-            c["heartbeat_sent"] += 1
+        c = self.clock_counters
         if self._publish and c["steps"] % self.config.telemetry_every == 0:
             self._tm.publish("state", t * 1e-6, **state_fields(y, v.on_ground))
         if t >= self._next_status_usec:
             self._next_status_usec = t + 1_000_000
-            self._tm.publish("status", t * 1e-6, rates_hz={}, counters=dict(c),
+            self._tm.publish("status", t * 1e-6, rates_hz={}, counters=self.counters,
                              link={"lockstep": self.lockstep, "armed": self.armed})
-        return b"".join(frames)
+        return out
 
 
 def hil_gps(time_usec: int, fix: GpsFix) -> mavlink.MAVLink_hil_gps_message:
@@ -354,11 +459,16 @@ def hil_gps(time_usec: int, fix: GpsFix) -> mavlink.MAVLink_hil_gps_message:
 
 
 class Px4HilServer:
-    """The thin TCP transport: listen on 127.0.0.1:4560+N, one PX4 at a time."""
+    """The thin TCP transport: listen on 127.0.0.1:4560+N, one PX4 at a time.
 
-    def __init__(self, link: Px4HilLink, host: str = LOOPBACK, port: int | None = None,
+    One turn per ``serve_once`` (``serve_bridge`` is the loop): without a connection, wait
+    for PX4 to connect; before PX4's first answer, one freewheel step on the wall clock; in
+    lockstep, the lockstep rule (``sim_vehicle.lockstep``): wait for the answer to the sensor
+    data sent last, a timeout steps once anyway."""
+
+    def __init__(self, clock: Px4HilClock, host: str = LOOPBACK, port: int | None = None,
                  speed: float = 1.0, lockstep_speed: float | None = None) -> None:
-        self.link = link
+        self.clock = clock
         self.speed = speed
         #: the freewheel's pace: ``speed``, but never faster than real time. PX4 boots while
         #: it freewheels (rcS starts its modules after the first HIL_SENSOR) and answers
@@ -372,27 +482,95 @@ class Px4HilServer:
         self._pace_origin: tuple[float, float] | None = None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.bind((host, link.config.port if port is None else port))
+        self.sock.bind((host, clock.config.port if port is None else port))
         self.sock.listen(1)
-        self.sock.settimeout(_MAX_POLL_S)  # accept: ``stop`` is seen within it
         self.address: tuple[str, int] = self.sock.getsockname()
+        self.conn: socket.socket | None = None
+        self._rule = Lockstep(clock.config.lockstep_timeout_s, max_poll_s=_MAX_POLL_S)
+        self._period_s = clock.period_usec * 1e-6 / self.freewheel_speed
+        self._next_wall = 0.0
+        self._closed = False  # PX4 closed the connection
+        self._steps_sent = 0  # the step count when the sensor data awaiting an answer went out
+        self._stop: StopFlag = None
 
     def close(self) -> None:
-        """Stop listening."""
+        """Drop PX4's connection, stop listening."""
+        self._hang_up()
         self.sock.close()
 
     def counters(self) -> dict[str, int]:
-        """The link's counters (a copy)."""
-        return dict(self.link.counters)
+        """The clock's and the link's counters (a copy)."""
+        return self.clock.counters
 
     def serve_once(self, stop: StopFlag) -> None:
-        """Accept PX4 if it connects within ``_MAX_POLL_S`` and serve it until it leaves."""
-        try:
-            conn, _ = self.sock.accept()
-        except TimeoutError:
+        """One turn: accept PX4 if it connects within ``_MAX_POLL_S``; a freewheel step or a
+        wait for it; a lockstep wait for PX4's answer (its timeout steps once)."""
+        self._stop = stop
+        if self.conn is None:
+            self._accept()
             return
-        conn.settimeout(None)
-        self.serve_connection(conn, stop)
+        clock = self.clock
+        try:
+            if clock.lockstep:
+                self._steps_sent = clock.clock_counters["steps"]
+                if not self._rule.wait(self._answered, self._poll, self._stopped):
+                    self.conn.sendall(clock.timeout_step())
+            else:
+                now = time.monotonic()
+                if now >= self._next_wall:
+                    self.conn.sendall(clock.freewheel_step())
+                    self._next_wall = max(self._next_wall + self._period_s,
+                                          now - 10 * self._period_s)
+                else:
+                    self._poll(min(self._next_wall - now, _MAX_POLL_S))
+        except OSError:
+            self._closed = True
+        if self._closed:
+            self._hang_up()
+
+    def _accept(self) -> None:
+        """Wait up to ``_MAX_POLL_S`` for PX4 to connect: a new connection freewheels."""
+        try:
+            ready, _, _ = select.select([self.sock], [], [], _MAX_POLL_S)
+            if not ready:
+                return
+            conn, _ = self.sock.accept()
+        except OSError:
+            return
+        conn.setblocking(True)
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.conn = conn
+        self._closed = False
+        self._next_wall = time.monotonic()
+        self.clock.connected()
+
+    def _hang_up(self) -> None:
+        if self.conn is not None:
+            self.conn.close()
+            self.conn = None
+            self.clock.disconnected()
+
+    def _stopped(self) -> bool:
+        return self._closed or stop_requested(self._stop)
+
+    def _answered(self) -> bool:
+        return self.clock.clock_counters["steps"] != self._steps_sent
+
+    def _poll(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for PX4's bytes; feed them, send what they ask."""
+        conn = self.conn
+        assert conn is not None
+        r, _, _ = select.select([conn], [], [], timeout_s)
+        if not r:
+            return
+        data = conn.recv(65536)
+        if not data:
+            self._closed = True
+            return
+        out = self.clock.feed(data)
+        if out:
+            self._pace()
+            conn.sendall(out)
 
     def _pace(self) -> None:
         """In lockstep, hold the simulated time to at most ``lockstep_speed`` × the wall
@@ -402,7 +580,7 @@ class Px4HilServer:
         speed = self.lockstep_speed
         if speed is None:
             return
-        sim_s = self.link.vehicle.t_s
+        sim_s = self.clock.vehicle.t_s
         now = time.monotonic()
         if self._pace_origin is None:
             self._pace_origin = (now, sim_s)
@@ -413,60 +591,6 @@ class Px4HilServer:
             time.sleep(ahead_s)
         elif ahead_s < -0.5:  # far behind (a slow moment): do not try to catch up
             self._pace_origin = (now, sim_s)
-
-    def serve_connection(self, conn: socket.socket, stop: StopFlag) -> None:
-        """Run one PX4 connection until it closes or ``stop``: freewheel on the wall clock
-        until PX4's first answer, then the lockstep rule (``sim_vehicle.lockstep``): wait
-        for the answer to the sensor data sent last; a timeout steps once anyway."""
-        link = self.link
-        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        link.connected()
-        rule = Lockstep(link.config.lockstep_timeout_s, max_poll_s=_MAX_POLL_S)
-        period_s = link.period_usec * 1e-6 / self.freewheel_speed
-        next_wall = time.monotonic()
-        counters = link.counters
-        closed = False
-        steps_sent = 0  # the step count when the sensor data awaiting an answer went out
-
-        def stopped() -> bool:
-            return closed or stop_requested(stop)
-
-        def answered() -> bool:
-            return counters["steps"] != steps_sent
-
-        def poll(timeout_s: float) -> None:
-            """Wait up to ``timeout_s`` for PX4's bytes; feed them, send what they ask."""
-            nonlocal closed
-            r, _, _ = select.select([conn], [], [], timeout_s)
-            if not r:
-                return
-            data = conn.recv(65536)
-            if not data:
-                closed = True
-                return
-            out = link.feed(data)
-            if out:
-                self._pace()
-                conn.sendall(out)
-
-        try:
-            while not stopped():
-                if link.lockstep:
-                    steps_sent = counters["steps"]
-                    if not rule.wait(answered, poll, stopped):
-                        conn.sendall(link.timeout_step())
-                    continue
-                now = time.monotonic()
-                if now >= next_wall:
-                    conn.sendall(link.freewheel_step())
-                    next_wall = max(next_wall + period_s, now - 10 * period_s)
-                else:
-                    poll(min(next_wall - now, _MAX_POLL_S))
-        except OSError:
-            pass
-        finally:
-            conn.close()
-            link.disconnected()
 
 
 def serve(
@@ -489,8 +613,8 @@ def serve(
     real time when given (a companion flies it on the wall clock). ``on_listening(address)`` is
     called once the socket listens (tests pass ``port=0`` and read the port from it).
     """
-    link = Px4HilLink(vehicle, config or Px4HilConfig(), environment, telemetry)
-    return serve_bridge(Px4HilServer(link, host, port, speed, lockstep_speed), stop,
+    clock = Px4HilClock(vehicle, config or Px4HilConfig(), environment, telemetry)
+    return serve_bridge(Px4HilServer(clock, host, port, speed, lockstep_speed), stop,
                         on_listening)
 
 
@@ -499,9 +623,11 @@ __all__ = [
     "HIL_SENSOR_FIELDS",
     "MAX_FREEWHEEL_SPEED",
     "PX4_SIM_BASE_PORT",
+    "Px4HilClock",
     "Px4HilConfig",
     "Px4HilLink",
     "Px4HilServer",
+    "RefusedControls",
     "hil_gps",
     "serve",
 ]

@@ -109,7 +109,7 @@ class SitlBuffer:
 
 
 def make_link(rate_hz=1200.0):
-    return apj.ArduPilotJsonLink(Vehicle(PARAMS, physics_rate_hz=rate_hz))
+    return apj.ArduPilotJsonClock(Vehicle(PARAMS, physics_rate_hz=rate_hz))
 
 
 def pwm_for(c):
@@ -301,14 +301,14 @@ class _Recorder:
 
 def test_state_telemetry_every_n_packets_and_none_when_disabled():
     on = _Recorder()
-    link = apj.ArduPilotJsonLink(Vehicle(PARAMS, physics_rate_hz=1200.0), telemetry=on)
+    link = apj.ArduPilotJsonClock(Vehicle(PARAMS, physics_rate_hz=1200.0), telemetry=on)
     for fc in range(60):
         link.handle(apj.encode_servo_packet(1200, fc, [1000] * 4))
     assert [t for t, _ in on.samples] == ["state"] * (60 // link.config.telemetry_every)
     spacing_us = link.config.telemetry_every / 1200 * 1e6
     assert spacing_us / 2 + 500 <= NEAREST_STATE_US  # recordings still join (ms stamps)
     off = _Recorder(session=None)  # an app publisher with --no-telemetry
-    link = apj.ArduPilotJsonLink(Vehicle(PARAMS, physics_rate_hz=1200.0), telemetry=off)
+    link = apj.ArduPilotJsonClock(Vehicle(PARAMS, physics_rate_hz=1200.0), telemetry=off)
     for fc in range(60):
         link.handle(apj.encode_servo_packet(1200, fc, [1000] * 4))
     assert off.samples == []
@@ -343,3 +343,23 @@ def test_hot_path_commands_equal_the_reference_mapping():
         want = outputs_to_rotor_commands([apj.pwm_to_command(p) for p in pwm], link.mapping,
                                          PARAMS.omega_max_rad_s)
         assert link.omega_cmd_rad_s == pytest.approx(want, abs=1e-12)
+
+
+def test_link_decodes_servo_packets_into_typed_frames_and_never_steps():
+    """The link is the wire only: a servo packet becomes a ``ServoFrame`` (frame rate, frame
+    count, Ω_i/Ω_max in the paper's rotor order); a malformed one None, counted. It holds no
+    vehicle: the clock steps."""
+    link = apj.ArduPilotJsonLink(apj.ArduPilotJsonConfig())
+    frame = link.decode(apj.encode_servo_packet(400, 7, [1000, 1250, 1800, 0]))
+    assert frame is not None
+    rate_hz, frame_count, controls = frame
+    assert (rate_hz, frame_count) == (400, 7)
+    want = [0.0] * 4
+    for i, j in enumerate(link.mapping):
+        want[j] = apj.pwm_to_command([1000, 1250, 1800, 0][i])
+    assert controls == pytest.approx(want, abs=1e-12)
+    assert link.decode(b"junk") is None
+    assert link.counters == {"packets": 2, "malformed": 1}
+    reply = link.encode_state(0.5, list(Vehicle(PARAMS).y), (0.0, 0.0, 0.0), 9.81)
+    assert reply.startswith(b"\n") and reply.endswith(b"\n")
+    assert SitlBuffer().receive(reply)["timestamp"] == 0.5

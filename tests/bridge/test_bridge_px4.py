@@ -26,7 +26,7 @@ def make_link(z_m=0.0, **cfg):
     v = Vehicle(PARAMS)
     if z_m:
         v.reset((0.0, 0.0, z_m), 0.0)
-    return px4_hil.Px4HilLink(v, px4_hil.Px4HilConfig(**cfg), Environment(seed=1))
+    return px4_hil.Px4HilClock(v, px4_hil.Px4HilConfig(**cfg), Environment(seed=1))
 
 
 class Px4Side:
@@ -316,3 +316,30 @@ def test_set_message_interval_with_any_value_is_acked_not_fatal(msg_id, interval
     assert reply and reply[0].get_type() == "COMMAND_ACK"
     assert reply[0].result == mavlink.MAV_RESULT_UNSUPPORTED
     assert px4.parse(link.freewheel_step())  # still stepping
+
+
+def test_link_decodes_answers_into_typed_rotor_commands_and_never_steps():
+    """The link is the wire only: HIL_ACTUATOR_CONTROLS become ``RotorCommand``s in the
+    paper's rotor order (Ω_i/Ω_max, clamped to [0, 1]), bad controls a ``RefusedControls``
+    that still answers; decoding advances no physics (the clock does)."""
+    from sim_vehicle.bridge.geometry import PAPER_PLUS, PX4_PLUS_QFSITL, rotor_map
+    from sim_vehicle.links.contract import RotorCommand
+
+    cfg = px4_hil.Px4HilConfig()
+    link, px4 = px4_hil.Px4HilLink(cfg), Px4Side()
+    mapping = rotor_map(PX4_PLUS_QFSITL, PAPER_PLUS)
+    outputs = [0.1, 0.2, 0.3, -0.5]
+    answers, reply = link.decode(px4.actuators(12000, outputs)
+                                 + px4.actuators(16000, [math.inf, 0.0, 0.0, 0.0])
+                                 + px4.actuators(20000, [0.7] * 4, armed=False))
+    assert reply == b""
+    want = [0.0] * 4
+    for i, j in enumerate(mapping):
+        want[j] = max(outputs[i], 0.0)
+    cmd, bad, off = answers
+    assert isinstance(cmd, RotorCommand) and (cmd.stamp, cmd.unit_us, cmd.armed) == (12000, 1, True)
+    assert cmd.controls == pytest.approx(want)
+    assert isinstance(bad, px4_hil.RefusedControls) and bad.stamp == 16000 and bad.armed
+    assert isinstance(off, RotorCommand) and off.controls == (0.0,) * 4 and not off.armed
+    assert link.counters["refused_controls"] == 1 and link.counters["disarmed_msgs"] == 1
+    assert set(link.counters) == set(px4_hil.LINK_COUNTER_NAMES)
