@@ -1,5 +1,6 @@
 """The one lockstep rule of every loop that has a partner: the vehicle process with its
-offboard, the PX4 bridge with PX4 (``sim_vehicle.bridge.px4_hil``).
+offboard, the PX4 bridge with PX4 (``sim_vehicle.bridge.px4_hil``: its transport waits,
+``Px4HilClock.timeout_step`` is the fallback).
 
 A state goes out; simulated time advances only when the partner's answer to it has come.
 The wait polls the partner's link (busy-polling ``spin_s`` first: the answer usually comes
@@ -9,10 +10,11 @@ within it, and a sleeping CPU of a virtual machine wakes slowly), asks again eve
 its fallback — the vehicle runs on in real time (and fails safe) until answers resume; the
 PX4 bridge steps once and waits again (PX4 stalls, it never deadlocks both sides).
 
-ArduPilot's JSON backend (``sim_vehicle.bridge.ardupilot_json``) has the same rule from the
-other side: SITL is the clock, each servo packet answers the state sent last, and a lost one
-is SITL's to resend (a repeated ``frame_count``, answered with the reply sent last), so the
-bridge never steps on its own: its wait is the blocking receive of the next packet.
+ArduPilot's JSON backend (``sim_vehicle.bridge.ardupilot_json``, ``ArduPilotJsonClock``)
+has the same rule from the other side: SITL is the clock, each servo packet answers the
+state sent last, and a lost one is SITL's to resend (a repeated ``frame_count``, answered
+with the reply sent last), so the bridge never steps on its own: its wait is the blocking
+receive of the next packet.
 
 Wall times in s (``time.monotonic``); the timeouts' defaults are here, one place each.
 """

@@ -484,6 +484,7 @@ class Px4HilServer:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.bind((host, clock.config.port if port is None else port))
         self.sock.listen(1)
+        self.sock.setblocking(False)  # accept after select: a connection reset meanwhile
         self.address: tuple[str, int] = self.sock.getsockname()
         self.conn: socket.socket | None = None
         self._rule = Lockstep(clock.config.lockstep_timeout_s, max_poll_s=_MAX_POLL_S)
@@ -535,7 +536,7 @@ class Px4HilServer:
             if not ready:
                 return
             conn, _ = self.sock.accept()
-        except OSError:
+        except OSError:  # BlockingIOError: it went away between select and accept
             return
         conn.setblocking(True)
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
