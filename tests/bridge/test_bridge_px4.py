@@ -343,3 +343,34 @@ def test_link_decodes_answers_into_typed_rotor_commands_and_never_steps():
     assert isinstance(off, RotorCommand) and off.controls == (0.0,) * 4 and not off.armed
     assert link.counters["refused_controls"] == 1 and link.counters["disarmed_msgs"] == 1
     assert set(link.counters) == set(px4_hil.LINK_COUNTER_NAMES)
+
+
+def test_transport_serves_one_turn_at_a_time_and_accepts_in_its_poll():
+    """``serve_once`` is one turn, also while PX4 is connected (the serving loop, not the
+    transport, loops): a turn accepts PX4, the next one sends one freewheel step, and a turn
+    after PX4 left hangs up and goes back to accepting."""
+    clock = make_link()
+    server = px4_hil.Px4HilServer(clock, port=0)
+    px4 = Px4Side()
+
+    def turn():
+        th = threading.Thread(target=server.serve_once, args=(None,), daemon=True)
+        th.start()
+        th.join(5.0)  # a transport that looped inside would never come back
+        assert not th.is_alive()
+
+    try:
+        sock = socket.create_connection(server.address, timeout=5.0)
+        turn()
+        assert server.conn is not None and clock.counters["connections"] == 1
+        turn()
+        assert clock.counters["freewheel_steps"] == 1
+        assert [m.time_usec for m in read_sensors(sock, px4, 0.1)] == [4000]
+        sock.close()
+        for _ in range(100):  # a freewheel step or two may still go out before EOF is read
+            if server.conn is None:
+                break
+            turn()
+        assert server.conn is None and not clock.lockstep
+    finally:
+        server.close()
