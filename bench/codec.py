@@ -1,15 +1,15 @@
 """Pack and parse cost per frame of the lockstep's messages: pymavlink beside the lean path,
-and the lean path signed (``--signing-key``) beside unsigned.
+and the lean path signed (as with ``--signing-key``) beside unsigned.
 
-Run: ``.venv/bin/python bench/codec.py [N | --smoke]``. Rounds alternate between the cases,
+Run: ``.venv/bin/python bench/codec.py [--frames N | --smoke]``. Rounds alternate between the cases,
 so a load on the machine hits all alike; the ratios are the figures to read.
 """
 
 from __future__ import annotations
 
+import argparse
 import math
 import statistics
-import sys
 import time
 from collections.abc import Callable
 
@@ -98,6 +98,8 @@ def main(n: int) -> None:
 
 
 if __name__ == "__main__":
-    # N frames per message (default 3000); --smoke: 50 (checks the bench runs)
-    arg = sys.argv[1] if len(sys.argv) > 1 else "3000"
-    main(50 if arg == "--smoke" else int(arg))
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=3000, help="frames per message (3000)")
+    ap.add_argument("--smoke", action="store_true", help="50 frames: checks the bench runs")
+    args = ap.parse_args()
+    main(50 if args.smoke else max(1, args.frames))
