@@ -1,7 +1,7 @@
 """A real lockstep flight whose offboard is SIGKILLed mid-flight (issue 23): its streamed
-timeseries reads, every period from t = 0 without a gap, as far as it got, and
-``qfsitl report`` takes the output directory as it is. Every process is stopped by its pid
-at the end, also when the test fails."""
+timeseries (CSV, and Parquet: parts and a journal) reads, every period from t = 0 without
+a gap, as far as it got, and ``qfsitl report`` takes the output directory as it is. Every
+process is stopped by its pid at the end, also when the test fails."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ import time
 import numpy as np
 import pytest
 
-from qfsitl.analysis.timeseries import COLUMNS, read_csv
+from qfsitl.analysis.log_file import read_timeseries, timeseries_path
+from qfsitl.analysis.timeseries import COLUMNS
 from tests.sitl import PATIENT, ROOT, free_instance, process, qfsitl, stop, vehicle
 
 #: tier (see pyproject.toml): real processes on loopback
@@ -27,30 +28,33 @@ KILL_AT_S = 3.0  # simulated seconds on disk before the kill
 
 def _rows(path) -> int:
     try:
-        return len(read_csv(path)["t"])
+        return len(read_timeseries(path)["t"])
     except (OSError, ValueError):
         return 0
 
 
-def test_a_killed_offboard_leaves_its_log_readable_up_to_where_it_got(tmp_path):
+@pytest.mark.parametrize("fmt", ["csv", "parquet"])
+def test_a_killed_offboard_leaves_its_log_readable_up_to_where_it_got(tmp_path, fmt):
     n = free_instance()
     out = tmp_path / "out"
-    csv = out / "timeseries.csv"
+    log = timeseries_path(out, fmt)
     args = qfsitl("offboard", "--mission", str(MISSION), "--instance", str(n), "--out",
-                  str(out), "--no-telemetry", "--quiet", "--lockstep")
+                  str(out), "--no-telemetry", "--quiet", "--lockstep", "--format", fmt)
     with vehicle(tmp_path, n, *PATIENT, mission=str(MISSION)) as veh:
         with process(args, tmp_path / "offboard.log") as off:
             deadline = time.monotonic() + 180
-            while _rows(csv) * DT_S < KILL_AT_S:  # streamed: on disk while it flies
+            while _rows(log) * DT_S < KILL_AT_S:  # streamed: on disk while it flies
                 assert off.poll() is None, (tmp_path / "offboard.log").read_text()
                 assert time.monotonic() < deadline, "the log did not grow"
                 time.sleep(0.1)
-            before = _rows(csv)
+            before = _rows(log)
             os.kill(off.pid, signal.SIGKILL)
             assert off.wait(10) == -signal.SIGKILL
         stop(veh)
     assert not (out / "metrics.json").exists()  # killed: it never came to write its files
-    cols = read_csv(csv)
+    if fmt == "parquet":  # killed: no last part written, the journal holds the rest
+        assert list(log.glob("_tail-*.arrows"))
+    cols = read_timeseries(log)
     assert list(cols) == list(COLUMNS)
     t = cols["t"]
     assert len(t) >= before and len(t) * DT_S < 120.0  # what was on disk, not the whole flight

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from qfsitl import cli
-from qfsitl.analysis import log_file
+from qfsitl.analysis import log_file, parquet_log
 from qfsitl.analysis.decimate import Decimator
 from qfsitl.analysis.log_file import TimeseriesWriter, read_parquet, read_timeseries, rows_of
 from qfsitl.analysis.metrics import compute_metrics
@@ -113,16 +113,54 @@ def test_parquet_holds_the_csv_values_unrounded(tmp_path, fly):
     assert _without_wall(pq_metrics) == _without_wall(csv_metrics)
 
 
-def test_parquet_row_groups_stream(tmp_path, monkeypatch):
-    """Rows beyond a row group are written before the end; the file reads whole."""
-    monkeypatch.setattr(log_file, "ROW_GROUP_ROWS", 1000)
+def test_parquet_parts_stream(tmp_path, monkeypatch):
+    """Rows beyond a part are written as complete files before the end, the rest journaled
+    at every flush; after ``close`` only parts remain, and the directory reads whole (by
+    the log reader and by pyarrow's own dataset reader)."""
+    import pyarrow.parquet as pq
+
+    monkeypatch.setattr(parquet_log, "PART_ROWS", 1000)
     rows = np.random.default_rng(3).standard_normal((2500, len(COLUMNS)))
     w = TimeseriesWriter(tmp_path / "t.parquet", "parquet")
     w.append(rows[:1500])
     w.append(rows[1500:])
-    assert w.rows_written == 2000  # two whole row groups out, the rest held
-    w.close()
+    w.flush()
+    assert sorted(p.name for p in (tmp_path / "t.parquet").iterdir()) == [
+        "_tail-00002.arrows", "part-00000.parquet", "part-00001.parquet"]
     assert rows_of(read_parquet(tmp_path / "t.parquet")).tobytes() == rows.tobytes()
+    w.close()
+    assert sorted(p.name for p in (tmp_path / "t.parquet").iterdir()) == [
+        "part-00000.parquet", "part-00001.parquet", "part-00002.parquet"]
+    assert rows_of(read_parquet(tmp_path / "t.parquet")).tobytes() == rows.tobytes()
+    table = pq.read_table(tmp_path / "t.parquet")
+    assert table.column_names == list(COLUMNS) and table.num_rows == len(rows)
+
+
+def test_a_killed_parquet_log_reads_up_to_its_last_flush(tmp_path, monkeypatch):
+    """The writer dropped without ``close`` (what a kill leaves), its journal's last batch
+    cut short: the parts and every whole journal batch read, in order; a journal whose part
+    was already written (a kill between the part and the journal's removal) is not read
+    twice; a journal cut inside its schema reads as no rows."""
+    monkeypatch.setattr(parquet_log, "PART_ROWS", 1000)
+    rows = np.random.default_rng(4).standard_normal((2300, len(COLUMNS)))
+    folder = tmp_path / "t.parquet"
+    w = TimeseriesWriter(folder, "parquet")
+    for a, b in ((0, 1200), (1200, 1250), (1250, 1300)):
+        w.append(rows[a:b])
+        w.flush()
+    tail = folder / "_tail-00001.arrows"
+    whole = tail.read_bytes()
+    tail.write_bytes(whole[:-100])  # the kill in the middle of the last batch
+    assert rows_of(read_timeseries(folder)).tobytes() == rows[:1250].tobytes()
+    tail.write_bytes(whole)
+    assert rows_of(read_timeseries(folder)).tobytes() == rows[:1300].tobytes()
+    w.append(rows[1300:])
+    w.flush()  # part 1 written, its journal removed, part 2's journal begun
+    stale = folder / "_tail-00001.arrows"
+    stale.write_bytes(whole)  # as if killed before the removal
+    assert rows_of(read_timeseries(folder)).tobytes() == rows.tobytes()
+    (folder / "_tail-00002.arrows").write_bytes(b"\xff\xff")  # schema cut short
+    assert rows_of(read_timeseries(folder)).tobytes() == rows[:2000].tobytes()
 
 
 def _c_format(values: np.ndarray) -> bytes:

@@ -7,28 +7,29 @@ grow with the flight and a process killed mid-flight leaves its log up to its la
 - CSV: the bytes of ``timeseries.write_csv`` (the file's definition), a block at a time
   (``qfsitl.math.printf_g`` formats them, compiled); flushed to the OS at every flush.
   A line cut short by a kill is left out by ``timeseries.read_csv``.
-- Parquet (``--format parquet``): float64 columns, one row group per ``ROW_GROUP_ROWS``
-  rows; the values equal the CSV's before rounding to 9 digits. Parquet's index (its
-  footer) is written when the file is closed: a killed writer's Parquet file cannot be
-  read, so a flight that must survive a kill keeps the default CSV.
+- Parquet (``--format parquet``): float64 columns, the values the CSV has before rounding
+  to 9 digits; ``timeseries.parquet`` is a directory of complete part files and, while
+  flying, a journal of the rows since the last part, flushed at every flush
+  (``qfsitl.analysis.parquet_log``): a killed writer's log reads up to its last flush too.
 """
 
 from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import IO, Any
+from typing import IO
 
 import numpy as np
 
 from qfsitl.analysis.log_formats import LOG_FORMATS
+from qfsitl.analysis.parquet_log import ParquetLogWriter, read_parquet_log
 from qfsitl.analysis.timeseries import COLUMNS, CSV_DELIMITER, columns_of, read_csv
 from qfsitl.math.printf_g import format_rows
 
 FORMATS = LOG_FORMATS
 FLUSH_S = 1.0  # wall time between flushes, at most
-ROW_GROUP_ROWS = 65_536  # Parquet rows per row group (≈ 19 MB of float64 columns)
 _BLOCK_ROWS = 4096  # rows kept as Python tuples before they become an array
+MAX_HELD_ROWS = 65_536  # rows held before a flush comes due anyway (≈ 19 MB)
 
 
 def timeseries_path(out_dir: str | Path, fmt: str = "csv") -> Path:
@@ -50,17 +51,13 @@ class TimeseriesWriter:
         self._held = 0
         self._next_flush = time.monotonic() + flush_s
         self._fh: IO[bytes] | None = None
-        self._pq: Any = None
+        self._pq: ParquetLogWriter | None = None
         if fmt == "csv":
             self._fh = open(self.path, "wb")  # closed in close()
             self._fh.write((CSV_DELIMITER.join(COLUMNS) + "\n").encode())
             self._fh.flush()
         else:
-            import pyarrow as pa
-            import pyarrow.parquet as pq
-
-            self._schema = pa.schema([(c, pa.float64()) for c in COLUMNS])
-            self._pq = pq.ParquetWriter(self.path, self._schema)
+            self._pq = ParquetLogWriter(self.path, COLUMNS)
 
     def append_row(self, row: tuple[float, ...]) -> None:
         """One row (``timeseries.log_row``)."""
@@ -84,12 +81,12 @@ class TimeseriesWriter:
             self._tuples = []
 
     def _maybe_flush(self) -> None:
-        if time.monotonic() >= self._next_flush or (
-                self.fmt == "parquet" and self._held >= ROW_GROUP_ROWS):
+        if self._held >= MAX_HELD_ROWS or time.monotonic() >= self._next_flush:
             self.flush()
 
     def flush(self) -> None:
-        """Write what is held (Parquet: whole row groups only, the rest at ``close``)."""
+        """Write what is held and hand it to the OS (Parquet: whole parts, the rest to the
+        journal)."""
         self._take_tuples()
         self._next_flush = time.monotonic() + self.flush_s
         if not self._blocks:
@@ -99,22 +96,12 @@ class TimeseriesWriter:
                 self._fh.write(format_rows(b))
             self._fh.flush()
             self.rows_written += self._held
-            self._blocks, self._held = [], 0
-        elif self._held >= ROW_GROUP_ROWS:
-            self._write_row_groups(final=False)
-
-    def _write_row_groups(self, final: bool) -> None:
-        import pyarrow as pa
-
-        data = np.concatenate(self._blocks)
-        n = len(data) if final else len(data) - len(data) % ROW_GROUP_ROWS
-        for i in range(0, n, ROW_GROUP_ROWS):
-            part = data[i:min(i + ROW_GROUP_ROWS, n)]
-            self._pq.write_table(pa.table({c: part[:, j] for j, c in enumerate(COLUMNS)},
-                                          schema=self._schema))
-        self.rows_written += n
-        rest = data[n:]
-        self._blocks, self._held = ([rest] if len(rest) else []), len(rest)
+        elif self._pq is not None:
+            for b in self._blocks:
+                self._pq.append(b)
+            self._pq.flush()
+            self.rows_written = self._pq.rows_written + self._pq.held_rows
+        self._blocks, self._held = [], 0
 
     def close(self) -> Path:
         """Write the rest and close the file; its path."""
@@ -123,28 +110,23 @@ class TimeseriesWriter:
             self._fh.close()
             self._fh = None
         elif self._pq is not None:
-            if self._blocks:
-                self._write_row_groups(final=True)
             self._pq.close()
             self._pq = None
         return self.path
 
 
 def read_parquet(path: str | Path) -> dict[str, np.ndarray]:
-    """Columns of a Parquet run log."""
-    import pyarrow.parquet as pq
-
-    table = pq.read_table(path)
-    return {c: table[c].to_numpy().astype(float) for c in table.column_names}
+    """Columns of a Parquet run log (its directory of parts and journal, or one file)."""
+    return read_parquet_log(path)
 
 
 def read_timeseries(path: str | Path) -> dict[str, np.ndarray]:
     """A run log's columns: a ``timeseries.csv`` / ``.parquet`` file, or an output directory
     holding one (CSV first)."""
     p = Path(path)
-    if p.is_dir():
+    if p.is_dir() and p.suffix != ".parquet":
         for fmt in FORMATS:
-            if timeseries_path(p, fmt).is_file():
+            if timeseries_path(p, fmt).exists():
                 return read_timeseries(timeseries_path(p, fmt))
         raise FileNotFoundError(f"{p}: no timeseries.csv or timeseries.parquet in it")
     return read_parquet(p) if p.suffix == ".parquet" else read_csv(p)
