@@ -37,7 +37,7 @@ SHIPPED = sorted(p.stem for p in (ROOT / "missions").glob("*.yaml"))
 
 
 def _streamed(mission, out: Path, fmt: str = "csv") -> tuple[Path, dict]:
-    log = RunLog(out, fmt)
+    log = RunLog(out, fmt, background=True)  # as simulate streams it
     wall = fly(mission, log.append, progress=False)
     path = log.close()
     return path, log.result(wall_time_s=wall, extra=run_extra(mission))
@@ -286,3 +286,25 @@ def test_report_reads_an_output_directory(tmp_path, capsys):
     for a in "xyz":  # parquet: full precision, the same numbers
         assert reported["axes"][a] == written["axes"][a]
     assert read_timeseries(out)["t"].size == round(written["sim_time_s"] * 250)
+
+
+def test_a_background_log_raises_its_writers_error(tmp_path, monkeypatch):
+    """``RunLog(background=True)``: the thread's rows are the caller's (the file equals the
+    synchronous one), and an error while writing reaches the caller at ``close``."""
+    rows = np.random.default_rng(2).standard_normal((3000, len(COLUMNS)))
+    for background in (False, True):
+        log = RunLog(tmp_path / str(background), background=background)
+        for a in range(0, 3000, 700):
+            log.append(rows[a:a + 700])
+        log.close()
+    assert (tmp_path / "True" / "timeseries.csv").read_bytes() == (
+        tmp_path / "False" / "timeseries.csv").read_bytes()
+
+    def disk_full(self, rows, copy=True):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(log_file.TimeseriesWriter, "append", disk_full)
+    log = RunLog(tmp_path / "full", background=True)
+    log.append(rows)
+    with pytest.raises(OSError, match="No space"):
+        log.close()

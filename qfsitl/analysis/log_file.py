@@ -1,8 +1,9 @@
 """The run log written as the flight goes: ``timeseries.csv`` (or ``.parquet``), streamed.
 
 Rows (laid out as ``timeseries.COLUMNS``) come in blocks; the writer holds at most one
-flush's worth and writes them at least every ``flush_s`` of wall time, so memory does not
-grow with the flight and a process killed mid-flight leaves its log up to its last flush.
+flush's worth (and at most ``MAX_HELD_ROWS``) and writes them at least every ``flush_s`` of
+wall time, so memory does not grow with the flight and a process killed mid-flight leaves
+its log up to its last flush.
 
 - CSV: the bytes of ``timeseries.write_csv`` (the file's definition), a block at a time
   (``qfsitl.math.printf_g`` formats them, compiled); flushed to the OS at every flush.
@@ -24,7 +25,7 @@ import numpy as np
 from qfsitl.analysis.log_formats import LOG_FORMATS
 from qfsitl.analysis.parquet_log import ParquetLogWriter, read_parquet_log
 from qfsitl.analysis.timeseries import COLUMNS, CSV_DELIMITER, columns_of, read_csv
-from qfsitl.math.printf_g import format_rows
+from qfsitl.math.printf_g import RowFormatter
 
 FORMATS = LOG_FORMATS
 FLUSH_S = 1.0  # wall time between flushes, at most
@@ -52,6 +53,7 @@ class TimeseriesWriter:
         self._next_flush = time.monotonic() + flush_s
         self._fh: IO[bytes] | None = None
         self._pq: ParquetLogWriter | None = None
+        self._text = RowFormatter()
         if fmt == "csv":
             self._fh = open(self.path, "wb")  # closed in close()
             self._fh.write((CSV_DELIMITER.join(COLUMNS) + "\n").encode())
@@ -66,11 +68,13 @@ class TimeseriesWriter:
             self._take_tuples()
         self._maybe_flush()
 
-    def append(self, rows: np.ndarray) -> None:
-        """A block of rows (n × len(COLUMNS)); the writer keeps its own copy until written."""
+    def append(self, rows: np.ndarray, *, copy: bool = True) -> None:
+        """A block of rows (n × len(COLUMNS)); the writer keeps its own copy until written
+        (``copy=False``: the caller's array, which it no longer changes)."""
         self._take_tuples()
         if len(rows):
-            self._blocks.append(np.array(rows, dtype=float, copy=True))
+            self._blocks.append(np.array(rows, dtype=float, copy=True) if copy
+                                else np.asarray(rows, dtype=float))
             self._held += len(rows)
         self._maybe_flush()
 
@@ -91,17 +95,16 @@ class TimeseriesWriter:
         self._next_flush = time.monotonic() + self.flush_s
         if not self._blocks:
             return
+        blocks, self._blocks, self._held = self._blocks, [], 0
         if self._fh is not None:
-            for b in self._blocks:
-                self._fh.write(format_rows(b))
+            for b in blocks:
+                self._fh.write(self._text.format(b))
             self._fh.flush()
-            self.rows_written += self._held
         elif self._pq is not None:
-            for b in self._blocks:
+            for b in blocks:
                 self._pq.append(b)
             self._pq.flush()
-            self.rows_written = self._pq.rows_written + self._pq.held_rows
-        self._blocks, self._held = [], 0
+        self.rows_written += sum(len(b) for b in blocks)
 
     def close(self) -> Path:
         """Write the rest and close the file; its path."""

@@ -42,7 +42,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     if args.seed is not None:
         mission = mission.model_copy(update={"seed": args.seed})
     out = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
-    log = RunLog(out, args.format)
+    log = RunLog(out, args.format, background=True)  # written while the next rows fly
     wall = fly(mission, log.append, progress=not args.quiet)
     flight_end = time.monotonic()
     others = {}

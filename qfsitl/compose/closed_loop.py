@@ -64,7 +64,7 @@ class RunResult:
     metrics: dict[str, Any]
 
 
-@kernel
+@kernel(nogil=True)  # touches its arguments only: a RunLog thread works meanwhile
 def _fly(k0, k1, base, log, noise, ref_pos, ref_vel, ref_acc, ref_psi, ideal,  # noqa: ANN001
          law, integ, dt_s, kp_att, kd_att, b, bl, d, w2_min, w2_max,  # noqa: ANN001
          y, cmd, accel, p, wind, lo, hi, dt_phys_s, steps0, n_sub):  # noqa: ANN001

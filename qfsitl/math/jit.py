@@ -50,10 +50,14 @@ def sources_stamp() -> tuple[tuple[str, float, int], ...]:
     return tuple(out)
 
 
-def kernel(fn: F) -> F:
+def kernel(fn: F | None = None, *, nogil: bool = False, inline: str = "never") -> Any:
     """``fn`` compiled by numba (cached, IEEE arithmetic, cache stamped with
-    ``sources_stamp``); plain ``fn`` under ``NUMBA_DISABLE_JIT=1``."""
-    compiled = njit(cache=True, fastmath=False)(fn)
+    ``sources_stamp``); plain ``fn`` under ``NUMBA_DISABLE_JIT=1``. ``@kernel(nogil=True)``:
+    the call releases the GIL (a kernel that touches only its arguments, called from a
+    thread of its own); ``inline="always"``: numba inlines it into its compiled callers."""
+    if fn is None:
+        return lambda f: kernel(f, nogil=nogil, inline=inline)
+    compiled = njit(cache=True, fastmath=False, nogil=nogil, inline=inline)(fn)
     cache_file = getattr(getattr(compiled, "_cache", None), "_cache_file", None)
     if cache_file is not None and hasattr(cache_file, "_source_stamp"):
         cache_file._source_stamp = sources_stamp()

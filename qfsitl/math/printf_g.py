@@ -33,130 +33,143 @@ _TINY10 = np.array([float(Fraction(10) ** k / Fraction(2) ** 600) for k in range
 _MAX_ROW_BYTES = 16  # "-1.23456789e-100" is the longest field
 
 
-@kernel
-def _put_int(buf, pos, v, width):  # noqa: ANN001
-    """``v`` as ``width`` decimal digits at ``buf[pos]``; the position after."""
-    for i in range(width - 1, -1, -1):
-        buf[pos + i] = 48 + v % 10
-        v //= 10
-    return pos + width
+_SLACK = 16  # bytes past a field the nine digits may be written to before it is cut back
+#: "0000" … "9999": the digits of m four at a time, and how many trailing zeros each has
+_D4 = np.frombuffer("".join(f"{i:04d}" for i in range(10_000)).encode(), np.uint8).copy()
+_TZ4 = np.array([4] + [len(f"{i:04d}") - len(f"{i:04d}".rstrip("0")) for i in range(1, 10_000)],
+                np.int64)
 
 
 @kernel
-def _put_g(buf, pos, x, pow10, tiny10, dig):  # noqa: ANN001
-    """``%.9g`` of ``x`` at ``buf[pos]``: the position after, or -1 when not certain
-    (``dig``: room for nine digits)."""
-    if x != x:
-        buf[pos], buf[pos + 1], buf[pos + 2] = 110, 97, 110  # nan
-        return pos + 3
-    if x < 0.0 or (x == 0.0 and math.copysign(1.0, x) < 0.0):
-        buf[pos] = 45
-        pos += 1
-        x = -x
-    if x == math.inf:
-        buf[pos], buf[pos + 1], buf[pos + 2] = 105, 110, 102  # inf
-        return pos + 3
-    if x == 0.0:
-        buf[pos] = 48
-        return pos + 1
-    if x >= 1e290:
-        return -1
-    tiny = x < 1e-280  # subnormal or near: scaled by 2^600 first (exact), then by _TINY10
-    e = math.floor((math.frexp(x)[1] - 1) * _LOG10_2)
-    found = False
-    for _ in range(3):  # from the binary exponent: e or one below it
-        k = 8 - e
-        if tiny:
-            scaled = (x * _TWO_600) * tiny10[k - _TINY_K0]
-        elif k >= 0:
-            scaled = x * pow10[k]
-        else:
-            scaled = x / pow10[-k]
-        if scaled < 1e8:
-            e -= 1
-        elif scaled >= 1e9:
-            e += 1
-        else:
-            found = True
-            break
-    if not found:  # at a power of ten the product's rounding hops across it: Python decides
-        return -1
-    m = math.floor(scaled)
-    frac = scaled - m
-    if abs(frac - 0.5) < TIE_GUARD:
-        return -1
-    mi = int(m) + (1 if frac > 0.5 else 0)
-    if mi == 1000000000:
-        mi = 100000000
-        e += 1
-    v = np.uint32(mi)
-    for i in range(8, -1, -1):
-        q = v // np.uint32(10)
-        dig[i] = np.uint8(v - q * np.uint32(10))
-        v = q
-    last = 8  # the last digit kept (trailing zeros go)
-    while last > 0 and dig[last] == 0:
-        last -= 1
-    if -4 <= e < 9:
-        if e >= 0:
-            for i in range(e + 1):
-                buf[pos] = 48 + dig[i]
-                pos += 1
-            if last > e:
-                buf[pos] = 46
-                pos += 1
-                for i in range(e + 1, last + 1):
-                    buf[pos] = 48 + dig[i]
-                    pos += 1
-        else:
-            buf[pos], buf[pos + 1] = 48, 46  # "0."
-            pos += 2
-            for _ in range(-e - 1):
-                buf[pos] = 48
-                pos += 1
-            for i in range(last + 1):
-                buf[pos] = 48 + dig[i]
-                pos += 1
-        return pos
-    buf[pos] = 48 + dig[0]
-    pos += 1
-    if last > 0:
-        buf[pos] = 46
-        pos += 1
-        for i in range(1, last + 1):
-            buf[pos] = 48 + dig[i]
-            pos += 1
-    buf[pos] = 101  # e
-    buf[pos + 1] = 45 if e < 0 else 43
-    pos += 2
-    ae = -e if e < 0 else e
-    return _put_int(buf, pos, ae, 3 if ae >= 100 else 2)
+def _digit(q, top, mid, lo):  # noqa: ANN001
+    """Digit ``q`` (0 … 8, as an ASCII code) of m = top·10⁸ + mid·10⁴ + lo."""
+    if q == 0:
+        return 48 + top
+    if q < 5:
+        return _D4[4 * mid + q - 1]
+    return _D4[4 * lo + q - 5]
 
 
-@kernel
-def _format_rows(data, pow10, tiny10, buf, row_end, uncertain):  # noqa: ANN001
-    """Rows of ``data`` as comma-separated ``%.9g`` lines into ``buf``; ``row_end[i]`` is
-    where row i ends; a row with a value not certain here is left empty, flagged."""
+@kernel(nogil=True)
+def _format_rows(data, bits, buf, row_end, uncertain):  # noqa: ANN001
+    """Rows of ``data`` (``bits``: the same array viewed as int64) as comma-separated
+    ``%.9g`` lines into ``buf``; ``row_end[i]`` is where row i ends; a row with a value not
+    certain here is left empty, flagged in ``uncertain``; the end of the text.
+
+    One function, no call per value: numba counts a reference up and down for every array a
+    call is handed (two atomic operations each), which cost more than the formatting. Each
+    value's cases run in a ``while True`` pass that ``break`` ends."""
     pos = 0
-    dig = np.empty(9, np.uint8)
     n, m = data.shape
     for i in range(n):
         start = pos
-        ok = True
+        bad = False
         for j in range(m):
             if j > 0:
-                buf[pos] = 44
+                buf[pos] = 44  # ,
                 pos += 1
-            pos = _put_g(buf, pos, data[i, j], pow10, tiny10, dig)
-            if pos < 0:
-                ok = False
+            x = data[i, j]
+            while True:
+                if x != x:
+                    buf[pos], buf[pos + 1], buf[pos + 2] = 110, 97, 110  # nan
+                    pos += 3
+                    break
+                if x < 0.0 or (x == 0.0 and math.copysign(1.0, x) < 0.0):
+                    buf[pos] = 45  # -
+                    pos += 1
+                    x = -x
+                if x == math.inf:
+                    buf[pos], buf[pos + 1], buf[pos + 2] = 105, 110, 102  # inf
+                    pos += 3
+                    break
+                if x == 0.0:
+                    buf[pos] = 48
+                    pos += 1
+                    break
+                if x >= 1e290:
+                    bad = True
+                    break
+                tiny = x < 1e-280  # subnormal or near: scaled by 2^600 first (exact)
+                biased = (bits[i, j] >> 52) & 0x7FF  # the binary exponent (0: subnormal)
+                e2 = biased - 1023 if biased else math.frexp(x)[1] - 1
+                e = math.floor(e2 * _LOG10_2)
+                found = False
+                scaled = 0.0
+                for _ in range(3):  # from the binary exponent: e or one below it
+                    k = 8 - e
+                    if tiny:
+                        scaled = (x * _TWO_600) * _TINY10[k - _TINY_K0]
+                    elif k >= 0:
+                        scaled = x * _POW10[k]
+                    else:
+                        scaled = x / _POW10[-k]
+                    if scaled < 1e8:
+                        e -= 1
+                    elif scaled >= 1e9:
+                        e += 1
+                    else:
+                        found = True
+                        break
+                if not found:  # at a power of ten the product's rounding hops: Python decides
+                    bad = True
+                    break
+                whole = math.floor(scaled)
+                frac = scaled - whole
+                if abs(frac - 0.5) < TIE_GUARD:
+                    bad = True
+                    break
+                mi = int(whole) + (1 if frac > 0.5 else 0)
+                if mi == 1000000000:
+                    mi = 100000000
+                    e += 1
+                v = np.uint32(mi)
+                hi = v // np.uint32(10_000)
+                lo = v - hi * np.uint32(10_000)
+                top = hi // np.uint32(10_000)
+                mid = hi - top * np.uint32(10_000)
+                if lo != 0:  # the last digit kept (trailing zeros go)
+                    last = 8 - _TZ4[lo]
+                elif mid != 0:
+                    last = 4 - _TZ4[mid]
+                else:
+                    last = 0
+                if 0 <= e < 9:  # ddd.ddd: nine digits with the point after digit e, cut back
+                    for q in range(9):
+                        buf[pos + q + (1 if q > e else 0)] = _digit(q, top, mid, lo)
+                    buf[pos + e + 1] = 46
+                    pos += last + 2 if last > e else e + 1
+                    break
+                if -4 <= e < 0:  # 0.000ddd
+                    buf[pos], buf[pos + 1] = 48, 46
+                    buf[pos + 2], buf[pos + 3], buf[pos + 4] = 48, 48, 48
+                    p = pos + 1 - e
+                    for q in range(9):
+                        buf[p + q] = _digit(q, top, mid, lo)
+                    pos = p + last + 1
+                    break
+                buf[pos], buf[pos + 1] = 48 + top, 46  # d.dddde±XX
+                for q in range(1, 9):
+                    buf[pos + 1 + q] = _digit(q, top, mid, lo)
+                pos += last + 2 if last > 0 else 1
+                buf[pos] = 101
+                buf[pos + 1] = 45 if e < 0 else 43
+                ae = -e if e < 0 else e
+                if ae >= 100:
+                    buf[pos + 2] = 48 + ae // 100
+                    ae %= 100
+                    pos += 1
+                buf[pos + 2] = 48 + ae // 10
+                buf[pos + 3] = 48 + ae % 10
+                pos += 4
                 break
-        if ok:
-            buf[pos] = 10
-            pos += 1
-        else:
+            if bad:
+                break
+        if bad:
             pos = start
             uncertain[i] = True
+        else:
+            buf[pos] = 10
+            pos += 1
         row_end[i] = pos
     return pos
 
@@ -165,20 +178,35 @@ def _python_row(row: np.ndarray) -> bytes:
     return (",".join("%.9g" % v for v in row.tolist()) + "\n").encode()  # noqa: UP031
 
 
+class RowFormatter:
+    """``format_rows`` into a buffer of its own, kept from call to call (a writer that
+    formats block after block touches the same pages instead of fresh ones each time)."""
+
+    def __init__(self) -> None:
+        self._buf = np.zeros(0, np.uint8)
+
+    def format(self, data: np.ndarray) -> bytes | memoryview:
+        """The text of ``format_rows(data)``; a view valid until the next call."""
+        data = np.ascontiguousarray(data, dtype=np.float64)
+        if data.ndim != 2 or data.shape[0] == 0:
+            return b""
+        n, m = data.shape
+        size = n * m * (_MAX_ROW_BYTES + 1) + n + _SLACK
+        if len(self._buf) < size:
+            self._buf = np.empty(size, np.uint8)
+        buf = self._buf
+        row_end = np.empty(n, np.int64)
+        uncertain = np.zeros(n, np.bool_)
+        end = _format_rows(data, data.view(np.int64), buf, row_end, uncertain)
+        if not uncertain.any():
+            return memoryview(buf[:end])
+        return fix_rows(data, buf, row_end, uncertain)
+
+
 def format_rows(data: np.ndarray) -> bytes:
     """The rows of ``data`` (n × m float64) as ``np.savetxt(fmt="%.9g", delimiter=",")``
     writes them, byte for byte."""
-    data = np.ascontiguousarray(data, dtype=np.float64)
-    if data.ndim != 2 or data.shape[0] == 0:
-        return b""
-    n, m = data.shape
-    buf = np.empty(n * m * (_MAX_ROW_BYTES + 1) + n, np.uint8)
-    row_end = np.empty(n, np.int64)
-    uncertain = np.zeros(n, np.bool_)
-    end = _format_rows(data, _POW10, _TINY10, buf, row_end, uncertain)
-    if not uncertain.any():
-        return buf[:end].tobytes()
-    return fix_rows(data, buf, row_end, uncertain)
+    return bytes(RowFormatter().format(data))
 
 
 def fix_rows(data: np.ndarray, buf: np.ndarray, row_end: np.ndarray,

@@ -16,6 +16,7 @@ from qfsitl.analysis.log_file import FLUSH_S, TimeseriesWriter, timeseries_path
 from qfsitl.analysis.metrics import RunningMetrics
 from qfsitl.analysis.plots import plotted_signals
 from qfsitl.analysis.timeseries import COLUMNS, Columns, columns_of
+from qfsitl.runtime.background import Behind
 
 _BLOCK_ROWS = 4096  # rows appended one by one, taken as a block at most this many at a time
 
@@ -23,10 +24,13 @@ _BLOCK_ROWS = 4096  # rows appended one by one, taken as a block at most this ma
 class RunLog:
     """Rows in (``append`` a block, ``append_row`` one), files and figures out. The file is
     created with the first row (a flight that logged none leaves none). With ``out_dir``
-    None nothing is written (a compared run: metrics and plot rows only)."""
+    None nothing is written (a compared run: metrics and plot rows only). ``background``:
+    a thread of the log's own formats and writes the file while the caller flies on
+    (``simulate``; the metrics and plot rows are the caller's); the same bytes, complete at
+    ``close``."""
 
     def __init__(self, out_dir: str | Path | None, fmt: str = "csv", *,
-                 flush_s: float = FLUSH_S) -> None:
+                 flush_s: float = FLUSH_S, background: bool = False) -> None:
         self.path = None if out_dir is None else timeseries_path(out_dir, fmt)
         self.fmt = fmt
         self.writer: TimeseriesWriter | None = None
@@ -35,6 +39,8 @@ class RunLog:
         self.flush_s = flush_s
         self._tuples: list[tuple[float, ...]] = []
         self._next = time.monotonic() + flush_s
+        self._behind: Behind[np.ndarray] | None = Behind(
+            self._write, name="run-log") if background and self.path is not None else None
 
     @property
     def rows(self) -> int:
@@ -64,14 +70,23 @@ class RunLog:
             return
         if self.writer is None and self.path is not None:
             self.writer = TimeseriesWriter(self.path, self.fmt, flush_s=self.flush_s)
-        if self.writer is not None:
+        if self._behind is not None:
+            self._behind.put(np.array(rows, dtype=float, copy=True))
+        elif self.writer is not None:
             self.writer.append(rows)
         self.metrics.add(columns_of(rows))
         self.decimator.add(rows)
 
+    def _write(self, rows: np.ndarray) -> None:
+        """The writer's part of a block (the thread's, with ``background``)."""
+        assert self.writer is not None
+        self.writer.append(rows, copy=False)
+
     def close(self) -> Path | None:
         """Write what is held and close the file; its path (None without ``out_dir``)."""
         self._take()
+        if self._behind is not None:
+            self._behind.close()
         return None if self.writer is None else self.writer.close()
 
     def result(self, *, wall_time_s: float | None = None,
