@@ -55,9 +55,12 @@ def test_help_imports_no_app() -> None:
 
 
 def test_run_launcher_imports_nothing_heavy() -> None:
+    """Nor the telemetry transport (zenoh: ≈ 40 MB of the launcher's RSS) nor numpy: the
+    launcher parses the telemetry options and hands them to its processes (issue 23)."""
     loaded = loaded_after(["run", "--mission", "missions/steps.yaml"], call_main=False)
     assert "qfsitl.apps.run" in loaded
-    assert _matching(loaded, HEAVY) == []
+    assert "qfsitl.telemetry.session" in loaded  # the options it parses are zenoh's
+    assert _matching(loaded, (*HEAVY, "zenoh", "numpy")) == []
     # no other app either: the launcher starts them as processes of their own
     assert _matching(loaded, ("qfsitl.apps",)) == ["qfsitl.apps", "qfsitl.apps.run"]
 

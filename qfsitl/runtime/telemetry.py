@@ -12,7 +12,6 @@ import json
 import sys
 from typing import Any
 
-from qfsitl.telemetry.publisher import TelemetryPublisher
 from qfsitl.telemetry.session import add_zenoh_args, session_from_args
 
 
@@ -35,6 +34,8 @@ class AppTelemetry:
     (``--no-telemetry``) every call is a no-op: see ``disabled``."""
 
     def __init__(self, session: Any, name: str, source: str) -> None:
+        from qfsitl.telemetry.publisher import TelemetryPublisher  # zenoh: not for parsers
+
         self.session = session
         self.source = source
         self.publisher = TelemetryPublisher(session, name, source)

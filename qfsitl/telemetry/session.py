@@ -38,9 +38,10 @@ import argparse
 import json
 import socket
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import zenoh
+if TYPE_CHECKING:  # zenoh is imported where a session is made: parsers load none of it
+    import zenoh
 
 LOOPBACK = "127.0.0.1"
 ROUTER_PORT = 7447
@@ -135,6 +136,8 @@ def loopback_config(
     """
     if mode not in _MODES:
         raise ValueError(f"unknown zenoh mode {mode!r}, expected one of {_MODES}")
+    import zenoh
+
     config = zenoh.Config()
     _insert(config, "mode", mode)
     _insert(config, "scouting/multicast/enabled", False)
@@ -167,6 +170,8 @@ def sanitize_config(config: zenoh.Config) -> zenoh.Config:
 
 def load_config(config_file: str) -> zenoh.Config:
     """Load a zenoh JSON5 config file and sanitize it (see :func:`sanitize_config`)."""
+    import zenoh
+
     return sanitize_config(zenoh.Config.from_file(config_file))
 
 
@@ -184,6 +189,8 @@ def open_session(
     :param connect_ports: TCP ports on 127.0.0.1 to connect to (None: the tool ports).
     :param mode: zenoh mode of the loopback config.
     """
+    import zenoh
+
     if config_file is not None:
         return zenoh.open(load_config(config_file))
     ports = tool_connect_ports() if connect_ports is None else list(connect_ports)
