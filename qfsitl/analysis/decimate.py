@@ -12,35 +12,53 @@ than ``max_buckets`` would be needed, so what is kept stays below
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
+
+from qfsitl.math.jit import kernel
 
 MAX_BUCKETS = 500  # about the plots' width in pixels: each bucket draws as a min-max bar
 
 Signals = Callable[[np.ndarray], np.ndarray]  # rows (n × m) → signals (n × s)
 
 
+@kernel
+def _mark_extremes(index, values, bucket_rows, keep):  # noqa: ANN001
+    """``keep[r] = True`` for the first minimum and first maximum of each column in each
+    bucket (rows of equal ``index // bucket_rows``, consecutive); non-finite values skipped."""
+    n, s = values.shape
+    i = 0
+    while i < n:
+        b = index[i] // bucket_rows
+        j = i + 1
+        while j < n and index[j] // bucket_rows == b:
+            j += 1
+        for c in range(s):
+            lo = -1
+            hi = -1
+            for r in range(i, j):
+                v = values[r, c]
+                if not math.isfinite(v):
+                    continue
+                if lo < 0 or v < values[lo, c]:
+                    lo = r
+                if hi < 0 or v > values[hi, c]:
+                    hi = r
+            if lo >= 0:
+                keep[lo] = True
+                keep[hi] = True
+        i = j
+
+
 def extreme_rows(index: np.ndarray, values: np.ndarray, bucket_rows: int) -> np.ndarray:
     """Mask of the rows holding, in their bucket (``index // bucket_rows``), the first
     minimum or the first maximum of any column of ``values`` (n × s; NaN ignored)."""
-    n = len(index)
-    keep = np.zeros(n, dtype=bool)
-    if n == 0:
-        return keep
-    bucket = index // bucket_rows
-    starts = np.flatnonzero(np.r_[True, bucket[1:] != bucket[:-1]])
-    counts = np.diff(np.r_[starts, n])
-    for col in values.T:
-        finite = np.isfinite(col)
-        if not finite.any():
-            continue
-        for reduce, fill in ((np.minimum, np.inf), (np.maximum, -np.inf)):
-            v = np.where(finite, col, fill)
-            best = reduce.reduceat(v, starts)
-            hit = np.flatnonzero((v == np.repeat(best, counts)) & finite)
-            _, first = np.unique(bucket[hit], return_index=True)
-            keep[hit[first]] = True
+    keep = np.zeros(len(index), dtype=bool)
+    if len(index):
+        _mark_extremes(np.ascontiguousarray(index, dtype=np.int64),
+                       np.ascontiguousarray(values, dtype=np.float64), bucket_rows, keep)
     return keep
 
 
@@ -62,9 +80,9 @@ class Decimator:
         self.rows_seen += len(rows)
         while self.rows_seen > self.max_buckets * self.bucket_rows:
             self.bucket_rows *= 2
-        new = np.array(rows, dtype=float, copy=True)
-        keep = extreme_rows(idx, self.signals(new), self.bucket_rows)
-        idx, new = idx[keep], new[keep]
+        rows = np.asarray(rows, dtype=float)
+        keep = extreme_rows(idx, self.signals(rows), self.bucket_rows)
+        idx, new = idx[keep], rows[keep]  # a copy: the caller's array may be reused
         if self._rows is None:
             self._index, self._rows = idx, new
         else:
