@@ -63,14 +63,20 @@ def extreme_rows(index: np.ndarray, values: np.ndarray, bucket_rows: int) -> np.
 
 
 class Decimator:
-    """Feed blocks of rows (``add``), get the kept rows (``rows``) in order."""
+    """Feed blocks of rows (``add``), get the kept rows (``rows``) in order.
+
+    The kept rows live in one array allocated for the cap (and the rows of a block beyond
+    it), filled and thinned in place: a long flight does not allocate a new copy of them at
+    every block (the allocator's heap then grows in steps, never given back)."""
 
     def __init__(self, signals: Signals, max_buckets: int = MAX_BUCKETS) -> None:
         self.signals, self.max_buckets = signals, max_buckets
         self.bucket_rows = 1
         self.rows_seen = 0
-        self._index = np.zeros(0, dtype=np.int64)
+        self._index = np.zeros(0, dtype=np.int64)  # capacity-sized; the first _n are kept
         self._rows: np.ndarray | None = None
+        self._n = 0
+        self._cap = 0  # kept rows above which they are thinned: 2 × buckets × signals
 
     def add(self, rows: np.ndarray) -> None:
         """The next rows (n × m) of the run."""
@@ -81,24 +87,42 @@ class Decimator:
         while self.rows_seen > self.max_buckets * self.bucket_rows:
             self.bucket_rows *= 2
         rows = np.asarray(rows, dtype=float)
-        keep = extreme_rows(idx, self.signals(rows), self.bucket_rows)
-        idx, new = idx[keep], rows[keep]  # a copy: the caller's array may be reused
+        sig = self.signals(rows)
+        keep = extreme_rows(idx, sig, self.bucket_rows)
+        k = int(np.count_nonzero(keep))
         if self._rows is None:
-            self._index, self._rows = idx, new
-        else:
-            self._index = np.concatenate([self._index, idx])
-            self._rows = np.concatenate([self._rows, new])
-        if len(self._rows) > 2 * self.max_buckets * self.signals(new[:1]).shape[1]:
+            self._cap = 2 * self.max_buckets * sig.shape[1]
+            self._alloc(self._cap + k, rows.shape[1])
+        assert self._rows is not None
+        if self._n + k > len(self._rows):
             self._thin()
+            if self._n + k > len(self._rows):  # a block larger than the cap: room for it
+                self._alloc(self._n + k, rows.shape[1])
+        self._index[self._n:self._n + k] = idx[keep]
+        self._rows[self._n:self._n + k] = rows[keep]
+        self._n += k
+        if self._n > self._cap:
+            self._thin()
+
+    def _alloc(self, capacity: int, m: int) -> None:
+        index, rows = np.zeros(capacity, dtype=np.int64), np.zeros((capacity, m))
+        if self._rows is not None:
+            index[:self._n], rows[:self._n] = self._index[:self._n], self._rows[:self._n]
+        self._index, self._rows = index, rows
 
     def _thin(self) -> None:
         assert self._rows is not None
-        keep = extreme_rows(self._index, self.signals(self._rows), self.bucket_rows)
-        self._index, self._rows = self._index[keep], self._rows[keep]
+        n = self._n
+        keep = np.flatnonzero(extreme_rows(self._index[:n], self.signals(self._rows[:n]),
+                                           self.bucket_rows))
+        k = len(keep)  # keep[i] >= i: moved down in order, in place
+        self._index[:k] = self._index[keep]
+        self._rows[:k] = self._rows[keep]
+        self._n = k
 
     def rows(self) -> np.ndarray:
         """The kept rows, in order (n_kept × m)."""
         if self._rows is None:
             return np.zeros((0, 0))
         self._thin()
-        return self._rows
+        return self._rows[:self._n].copy()
