@@ -22,7 +22,7 @@ import functools
 import os
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TypeVar, cast
+from typing import Any, Literal, TypeVar, cast
 
 from numba import njit
 
@@ -33,6 +33,7 @@ F = TypeVar("F", bound=Callable[..., Any])
 _ROOT = Path(__file__).resolve().parents[2]
 #: The files whose kernels call one another (directories: every ``.py`` in them).
 KERNEL_SOURCES = ("qfsitl/math", "qfsitl/control", "qfsitl/compose/closed_loop.py",
+                  "qfsitl/analysis/decimate.py",
                   "sim_vehicle/dynamics.py", "sim_vehicle/sensors.py")
 
 
@@ -50,10 +51,15 @@ def sources_stamp() -> tuple[tuple[str, float, int], ...]:
     return tuple(out)
 
 
-def kernel(fn: F) -> F:
+def kernel(fn: F | None = None, *, nogil: bool = False,
+           inline: Literal["never", "always"] = "never") -> Any:
     """``fn`` compiled by numba (cached, IEEE arithmetic, cache stamped with
-    ``sources_stamp``); plain ``fn`` under ``NUMBA_DISABLE_JIT=1``."""
-    compiled = njit(cache=True, fastmath=False)(fn)
+    ``sources_stamp``); plain ``fn`` under ``NUMBA_DISABLE_JIT=1``. ``@kernel(nogil=True)``:
+    the call releases the GIL (a kernel that touches only its arguments, called from a
+    thread of its own); ``inline="always"``: numba inlines it into its compiled callers."""
+    if fn is None:
+        return lambda f: kernel(f, nogil=nogil, inline=inline)
+    compiled = njit(cache=True, fastmath=False, nogil=nogil, inline=inline)(fn)
     cache_file = getattr(getattr(compiled, "_cache", None), "_cache_file", None)
     if cache_file is not None and hasattr(cache_file, "_source_stamp"):
         cache_file._source_stamp = sources_stamp()
