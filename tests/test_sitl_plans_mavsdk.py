@@ -56,12 +56,15 @@ def waypoint(north_m: float, east_m: float, alt_m: float,
 
 @contextlib.asynccontextmanager
 async def track(d: Drone) -> AsyncIterator[list[tuple[float, float, float]]]:
-    """The positions MAVSDK reports, sampled at 20 Hz while the block runs."""
+    """The positions MAVSDK reports, sampled at 20 Hz while the block runs (from the first
+    it knows: MAVSDK answers NaN until its first LOCAL_POSITION_NED has come)."""
     rows: list[tuple[float, float, float]] = []
 
     async def sample() -> None:
         while True:
-            rows.append(await d.position_nwu_m())
+            p = await d.position_nwu_m()
+            if all(map(math.isfinite, p)):
+                rows.append(p)
             await asyncio.sleep(0.05)
 
     task = asyncio.create_task(sample())
