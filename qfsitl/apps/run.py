@@ -41,6 +41,7 @@ from qfsitl.runtime.options import (
     link_impairment,
     link_impairment_args,
     signing_key,
+    stack_instance_error,
 )
 from qfsitl.runtime.telemetry import vehicle_name
 
@@ -143,8 +144,9 @@ def offboard_command(args: argparse.Namespace) -> list[str]:
     if args.out:
         cmd += ["--out", args.out]
     cmd += ["--format", args.format]
+    cmd += _sysid_args(args)  # the vehicle's, or the stack's (a companion flies that one)
     if args.stack == "qfsitl":
-        cmd += _sysid_args(args) + _signing_args(args)
+        cmd += _signing_args(args)
     if args.check:
         cmd.append("--check")
     if args.quiet:
@@ -197,14 +199,20 @@ def _start_stack(args: argparse.Namespace, out_dir: Path) -> subprocess.Popen:
     workdir = (out_dir / args.stack).resolve()
     workdir.mkdir(parents=True, exist_ok=True)
     if args.stack == "px4":
-        cmd = flightstacks.px4_command(workdir, args.instance, flightstacks.px4_params(),
+        params = flightstacks.px4_params()
+        if args.sysid is not None:
+            params["MAV_SYS_ID"] = str(args.sysid)
+        cmd = flightstacks.px4_command(workdir, args.instance, params,
                                        speed=args.stack_speed, px4=args.px4_dir)
         where = (f"UDP {LOOPBACK}:{gcs_port()} (PX4 sends its GCS link there from "
                  f"{vehicle_gcs_port(args.instance)})")
     else:
-        cmd = flightstacks.ardupilot_command(
-            workdir, args.instance, flightstacks.ardupilot_defaults(args.ardupilot_bin),
-            speedup=args.stack_speed, ardupilot=args.ardupilot_bin)
+        defaults = flightstacks.ardupilot_defaults(args.ardupilot_bin)
+        if args.sysid is not None:
+            defaults.append(flightstacks.ardupilot_sysid_file(workdir, args.sysid))
+        cmd = flightstacks.ardupilot_command(workdir, args.instance, defaults,
+                                             speedup=args.stack_speed,
+                                             ardupilot=args.ardupilot_bin)
         where = f"TCP {LOOPBACK}:{ardupilot_mavlink_port(args.instance, serial=1)} (SERIAL1)"
     proc = cmd.start()
     print(f"{args.stack} started (pid {proc.pid}, log {cmd.log}); a ground station connects "
@@ -225,7 +233,8 @@ def run_both(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     stack: subprocess.Popen | None = None
     if args.stack != "qfsitl":
-        why = flightstacks.missing(args.stack, args.px4_dir, args.ardupilot_bin)
+        why = (stack_instance_error(args.stack, args.instance)
+               or flightstacks.missing(args.stack, args.px4_dir, args.ardupilot_bin))
         if why:
             print(f"error: {why}")
             return EXIT_BAD_INPUT

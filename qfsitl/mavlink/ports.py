@@ -41,6 +41,10 @@ SITL_UDP_BASES = (OFFBOARD_PORT_BASE, VEHICLE_OFFBOARD_PORT_BASE, VEHICLE_GCS_PO
 """The UDP bases one SITL instance occupies (the GCS port as 14550 + N in the tests)."""
 
 # Flight stacks -----------------------------------------------------------------------
+PX4_SEPARATE_API_INSTANCES = 10
+"""PX4 SITL instances 0..9 send their API link to 14540 + N; from 10 on every instance sends
+it to 14549 (``px4-rc.mavlink``: "use the same ports for more than 10 instances"), where two
+companions would collide: a companion flies PX4 instances 0..9 only."""
 PX4_SIM_PORT_BASE = 4560
 """PX4's ``simulator_mavlink -t 4560 + N``: TCP, we listen, PX4 connects."""
 ARDUPILOT_JSON_PORT_BASE = 9002

@@ -154,6 +154,13 @@ def ardupilot_command(workdir: Path, instance: int, defaults: list[Path], *, spe
     return StackCommand(argv, {}, workdir, workdir / "arducopter.log")
 
 
+def ardupilot_sysid_file(workdir: Path, sysid: int) -> Path:
+    """A defaults file setting ArduCopter's system id (``SYSID_THISMAV``), in ``workdir``."""
+    path = workdir / "sysid.parm"
+    path.write_text(f"SYSID_THISMAV {sysid}\n")
+    return path
+
+
 def px4_params(path: Path = PX4_PARAMS_FILE) -> dict[str, str]:
     """The shipped PX4 parameters for the paper's vehicle (``NAME -> value`` as written)."""
     return {k: f"{v:g}" for k, v in read_param_file(path).items()}

@@ -7,7 +7,13 @@ from dataclasses import fields
 
 from qfsitl.analysis.log_formats import LOG_FORMATS
 from qfsitl.mavlink.impairment import PROBABILITIES, ImpairmentConfig, ImpairmentError
-from qfsitl.mavlink.ports import GCS_PORT, LOOPBACK, OFFBOARD_PORT_BASE, VEHICLE_OFFBOARD_PORT_BASE
+from qfsitl.mavlink.ports import (
+    GCS_PORT,
+    LOOPBACK,
+    OFFBOARD_PORT_BASE,
+    PX4_SEPARATE_API_INSTANCES,
+    VEHICLE_OFFBOARD_PORT_BASE,
+)
 from qfsitl.mavlink.signing import load_key
 from qfsitl.runtime.telemetry import add_telemetry_args
 
@@ -15,6 +21,17 @@ from qfsitl.runtime.telemetry import add_telemetry_args
 STACKS = ("qfsitl", "px4", "ardupilot")
 #: Control rate of the companion against a real stack: its estimate stream's rate [Hz].
 STACK_RATE_HZ = 50.0
+
+
+def stack_instance_error(stack: str, instance: int) -> str | None:
+    """Why a companion cannot fly instance ``instance`` of ``stack``, or None."""
+    if instance < 0:
+        return f"instance {instance} is negative"
+    if stack == "px4" and instance >= PX4_SEPARATE_API_INSTANCES:
+        return (f"PX4 instance {instance}: a companion flies PX4 instances 0.."
+                f"{PX4_SEPARATE_API_INSTANCES - 1} (from {PX4_SEPARATE_API_INSTANCES} on, PX4 "
+                "sends every instance's API link to one port)")
+    return None
 
 
 def add_offboard_args(p: argparse.ArgumentParser) -> None:
@@ -26,8 +43,10 @@ def add_offboard_args(p: argparse.ArgumentParser) -> None:
                         "position loop only, SET_ATTITUDE_TARGET")
     p.add_argument("--instance", type=int, default=0, help="adds N to every port (default 0)")
     p.add_argument("--sysid", type=int, default=None, metavar="N",
-                   help="the vehicle's MAVLink system id (run: given to the vehicle too; "
-                        "default: the vehicle's own, instance + 1, as the offboard hears it)")
+                   help="the vehicle's MAVLink system id (run: given to the vehicle, or the "
+                        "stack, too; default: the vehicle's own, instance + 1, as the offboard "
+                        "hears it; --stack: PX4's instance + 1, ArduCopter's 1); other "
+                        "systems' messages are ignored")
     p.add_argument("--port", type=int, default=OFFBOARD_PORT_BASE,
                    help="listen port, + instance (default %(default)s)")
     p.add_argument("--vehicle-port", type=int, default=VEHICLE_OFFBOARD_PORT_BASE,

@@ -18,6 +18,7 @@ from qfsitl.runtime.options import (
     add_offboard_args,
     link_impairment,
     signing_key,
+    stack_instance_error,
 )
 from qfsitl.runtime.telemetry import open_telemetry
 
@@ -38,13 +39,23 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_companion(args: argparse.Namespace, mission: Mission, out: Path) -> int:
     """Fly a real flight stack as its companion computer."""
+    why = stack_instance_error(args.stack, args.instance)
+    if why:
+        print(f"error: {why}")
+        return EXIT_BAD_INPUT
     opts = CompanionOptions(mission=mission, out_dir=out, stack=args.stack,
-                            instance=args.instance, check=args.check,
+                            instance=args.instance, sysid=args.sysid, check=args.check,
                             rate_hz=args.rate or STACK_RATE_HZ,
                             lost_timeout_s=args.lost_timeout, progress=not args.quiet,
                             log_format=args.format)
     telemetry = open_telemetry(args, role="offboard", source="offboard")
-    return _fly(StackCompanion(opts, telemetry), telemetry)
+    try:
+        app = StackCompanion(opts, telemetry)
+    except ValueError as exc:
+        telemetry.close()
+        print(f"error: {exc}")
+        return EXIT_BAD_INPUT
+    return _fly(app, telemetry)
 
 
 def _fly(app: OffboardApp | StackCompanion, telemetry: Any) -> int:

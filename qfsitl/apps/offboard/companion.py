@@ -16,6 +16,14 @@ vehicle's quadratic one).
   thrust) and ``ATC_ANGLE_BOOST`` 0 (the loop's U1 is the whole thrust already), both set
   here by PARAM_SET; at the end GUIDED (position hold), on Ctrl-C LAND.
 
+The companion flies one system, ``--sysid`` (default: PX4 instance N is system N + 1, as PX4's
+``rcS`` sets ``MAV_SYS_ID``; ArduCopter is system 1, its ``SYSID_THISMAV``, on every
+instance): messages from any other system (ArduCopter routes its ground stations' messages to
+every link) are ignored and counted. Mid-mission it watches the stack's HEARTBEAT: when the
+stack leaves the companion's mode or disarms (a ground station switching mode, a failsafe), it
+stops commanding, warns naming the mode, records the event (telemetry ``warning``), leaves the
+vehicle to whoever took it and exits EXIT_MODE_LOST (4), as ``qfsitl offboard`` does.
+
 Before the mission's t = 0 the vehicle takes off and settles at the reference's start pose
 under the same loop. The run log takes the stack's estimate as the vehicle's state (the
 bridged vehicle's truth is in its telemetry); rotor columns are NaN (the stack mixes).
@@ -24,6 +32,8 @@ bridged vehicle's truth is in its telemetry); rotor columns are NaN (the stack m
 from __future__ import annotations
 
 import time
+from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,12 +53,25 @@ from qfsitl.mavlink.frames import (
     rates_frd_to_flu,
     vel_ned_to_nwu,
 )
-from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
-from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, decode_custom_mode, encode_custom_mode
+from qfsitl.mavlink.ids import (
+    ARDUPILOT_SYSID,
+    GCS_COMPID,
+    GCS_SYSID,
+    sysid_for_instance,
+    valid_sysid,
+)
+from qfsitl.mavlink.px4_modes import (
+    AutoSubMode,
+    MainMode,
+    decode_custom_mode,
+    encode_custom_mode,
+    mode_name,
+)
 from qfsitl.mission import Mission
 from qfsitl.runtime.exit_codes import (
     EXIT_CHECK_FAILED,
     EXIT_INTERRUPTED,
+    EXIT_MODE_LOST,
     EXIT_OK,
     EXIT_VEHICLE_LOST,
 )
@@ -58,6 +81,21 @@ from qfsitl.runtime.progress import Progress
 from qfsitl.runtime.run_log import RunLog
 
 M = mavlink
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    """PX4's name of a custom_mode: ``OFFBOARD``, ``AUTO.LOITER``."""
+    return mode_name(*decode_custom_mode(custom_mode))
+
+
+def copter_mode_name(custom_mode: int) -> str:
+    """ArduCopter's name of a custom_mode: ``GUIDED_NOGPS``, ``LAND``; ``MODE(n)`` if unknown."""
+    try:
+        return CopterMode(custom_mode).name
+    except ValueError:
+        return f"MODE({custom_mode})"
+
+
 IGNORE_RATES = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                 | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
                 | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
@@ -74,6 +112,8 @@ class StackProfile:
     land_mode: int
     params: tuple[tuple[str, float], ...]  # set by PARAM_SET before flying
     stream_before_mode_s: float  # setpoints streamed before the mode switch
+    default_sysid: Callable[[int], int]  # the stack's system id for an instance
+    name_mode: Callable[[int], str]  # custom_mode -> the stack's name for it
 
     def url(self, instance: int) -> str:
         """Where the companion connects."""
@@ -85,12 +125,37 @@ class StackProfile:
 PROFILES = {
     "px4": StackProfile("px4", M.MAV_AUTOPILOT_PX4, encode_custom_mode(MainMode.OFFBOARD),
                         encode_custom_mode(MainMode.AUTO, AutoSubMode.LOITER),
-                        encode_custom_mode(MainMode.AUTO, AutoSubMode.LAND), (), 1.0),
+                        encode_custom_mode(MainMode.AUTO, AutoSubMode.LAND), (), 1.0,
+                        sysid_for_instance, px4_mode_name),
     "ardupilot": StackProfile("ardupilot", M.MAV_AUTOPILOT_ARDUPILOTMEGA,
                               CopterMode.GUIDED_NOGPS, CopterMode.GUIDED, CopterMode.LAND,
                               (("GUID_OPTIONS", GUID_OPTIONS_THRUST_AS_THRUST),
-                               ("ATC_ANGLE_BOOST", 0.0)), 0.0),
+                               ("ATC_ANGLE_BOOST", 0.0)), 0.0,
+                              lambda _instance: ARDUPILOT_SYSID, copter_mode_name),
 }
+
+
+def mode_text(profile: StackProfile, custom_mode: int | None, armed: bool) -> str:
+    """The stack's mode as a person reads it: ``AUTO.LOITER (armed)``, ``LAND (disarmed)``."""
+    name = "no mode heard" if custom_mode is None else profile.name_mode(custom_mode)
+    return f"{name} ({'armed' if armed else 'disarmed'})"
+
+
+class SystemFilter:
+    """Which messages are the flown stack's: those of system ``sysid``; any other system's
+    are counted per system id and dropped."""
+
+    def __init__(self, sysid: int) -> None:
+        self.sysid = sysid
+        self.foreign: Counter[int] = Counter()  # system id -> messages ignored
+
+    def accept(self, msg: Any) -> bool:
+        """True for a message of the flown system; False (and counted) for any other."""
+        src = msg.get_srcSystem()
+        if src == self.sysid:
+            return True
+        self.foreign[src] += 1
+        return False
 
 
 @dataclass
@@ -101,6 +166,7 @@ class CompanionOptions:
     out_dir: Path
     stack: str = "px4"
     instance: int = 0
+    sysid: int | None = None  # the stack's system id; None: the stack's default for instance
     check: bool = False
     rate_hz: float = STACK_RATE_HZ
     ready_timeout_s: float = 180.0  # wall time for the stack to be ready to arm
@@ -123,7 +189,11 @@ class StackCompanion:
         self.side = setup.build_control_side(mission)
         self.thrust_scale = 1.0 / self.side.controller.estimates.u1_max_n
         self.conn: Any = None
-        self.target = (1, 1)
+        sysid = self.profile.default_sysid(opts.instance) if opts.sysid is None else opts.sysid
+        if not valid_sysid(sysid):
+            raise ValueError(f"system id {sysid} is not a vehicle's (--sysid)")
+        self.systems = SystemFilter(sysid)
+        self.target = (sysid, 1)
         self.statustexts: list[str] = []
         self.acks: dict[int, int] = {}
         self.mode: int | None = None
@@ -149,7 +219,7 @@ class StackCompanion:
         """The next message from the stack (notes acks, texts, mode), or None."""
         self._heartbeat()
         msg = self.conn.recv_match(blocking=True, timeout=timeout_s)
-        if msg is None:
+        if msg is None or not self.systems.accept(msg):
             return None
         t = msg.get_type()
         if t == "HEARTBEAT" and msg.autopilot == self.profile.autopilot:
@@ -205,7 +275,7 @@ class StackCompanion:
         while not self._stop and time.monotonic() < limit:
             msg = self._recv(0.5)
             if msg is not None and msg.get_type() == "HEARTBEAT" and \
-                    msg.autopilot == self.profile.autopilot:
+                    msg.autopilot == self.profile.autopilot:  # of system ``sysid`` (_recv)
                 self.target = (msg.get_srcSystem(), msg.get_srcComponent())
                 return True
         return False
@@ -298,9 +368,7 @@ class StackCompanion:
                 continue
             last_rx = time.monotonic()
             if self.mode != prof.fly_mode or not self.armed:
-                print(f"error: the stack left the companion's mode (mode {self.mode}, "
-                      f"armed {self.armed})")
-                status = EXIT_VEHICLE_LOST
+                status = EXIT_MODE_LOST  # not one more target: the stack is someone else's
                 break
             st = self._state(msg)
             k = round((msg.time_boot_ms - t0_ms) * 1e-3 / dt)
@@ -320,8 +388,15 @@ class StackCompanion:
             if k % side.periods_per_s == 0:  # once a simulated second
                 bar.update(k * dt)
         bar.close()
+        t_end = t0_ms * 1e-3 + max(k_done, 0) * dt
+        if status == EXIT_MODE_LOST:
+            text = (f"offboard control lost at t = {max(k_done, 0) * dt:.2f} s: {prof.name} "
+                    f"is in {mode_text(prof, self.mode, self.armed)}, not armed in "
+                    f"{prof.name_mode(prof.fly_mode)}; not commanding it any more")
+            print(f"warning: {text}", flush=True)
+            self.telemetry.event(t_end, "warning", text)
         done = "complete" if status == EXIT_OK and not self._stop else "aborted"
-        self.telemetry.event(t0_ms * 1e-3 + max(k_done, 0) * dt, "mission_end", done)
+        self.telemetry.event(t_end, "mission_end", done)
         return EXIT_INTERRUPTED if self._stop else status
 
     def _leave(self, land: bool) -> None:
@@ -343,8 +418,8 @@ class StackCompanion:
         self.conn = mavutil.mavlink_connection(url, source_system=GCS_SYSID,
                                                source_component=GCS_COMPID, autoreconnect=True)
         if not self._connect():
-            print(f"error: no {prof.name} heartbeat on {url} within "
-                  f"{self.opts.ready_timeout_s:g} s")
+            print(f"error: no {prof.name} heartbeat of system {self.systems.sysid} on {url} "
+                  f"within {self.opts.ready_timeout_s:g} s")
             return EXIT_INTERRUPTED if self._stop else EXIT_VEHICLE_LOST
         why = self._prepare()
         first = None if why else self._arm_and_settle()
@@ -355,11 +430,14 @@ class StackCompanion:
             self._leave(land=True)
             return EXIT_INTERRUPTED if self._stop else EXIT_VEHICLE_LOST
         status = self._fly(first)
-        self._leave(land=status != EXIT_OK)
+        if status != EXIT_MODE_LOST:  # else whoever took the vehicle over keeps it
+            self._leave(land=status != EXIT_OK)
         failures = report_log(self.mission, self.log, self.opts.out_dir, extra={
             "mission": self.mission.name, "seed": self.mission.seed,
             "mode": f"companion-{prof.name}", "complete": status == EXIT_OK,
-            "rate_hz": self.opts.rate_hz})
+            "rate_hz": self.opts.rate_hz, "sysid": self.systems.sysid,
+            "foreign_messages": {str(k): v for k, v in sorted(self.systems.foreign.items())},
+            "stack_mode_at_end": mode_text(prof, self.mode, self.armed)})
         if failures is None:
             print("error: no state received in flight")
             return status if status != EXIT_OK else EXIT_VEHICLE_LOST

@@ -1,0 +1,157 @@
+"""The stack companion in process (``qfsitl.apps.offboard.companion``), on a scripted link:
+it flies only its ``--sysid`` (another system's messages, even a HEARTBEAT in another mode,
+are counted and change nothing), and the stack leaving the companion's mode or disarming
+mid-mission ends the flight with EXIT_MODE_LOST, a warning naming the mode and not one more
+attitude target. The same against the real stacks: tests/flightstacks/test_companion_honest.py.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from qfsitl.apps.offboard.companion import (
+    PROFILES,
+    CompanionOptions,
+    StackCompanion,
+    SystemFilter,
+    mode_text,
+)
+from qfsitl.mavlink.ardupilot_modes import CopterMode
+from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, encode_custom_mode
+from qfsitl.mission import load_mission
+from qfsitl.runtime.exit_codes import EXIT_MODE_LOST, EXIT_OK
+from tests.sitl import MISSIONS
+
+M = mavlink
+ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED | M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+PX4_LOITER = encode_custom_mode(MainMode.AUTO, AutoSubMode.LOITER)
+
+
+def from_system(msg: Any, sysid: int, compid: int = 1) -> Any:
+    """``msg`` as received from system ``sysid``."""
+    msg._header = M.MAVLink_header(msg.id, srcSystem=sysid, srcComponent=compid)
+    return msg
+
+
+def lpn(t_ms: int, sysid: int) -> Any:
+    """LOCAL_POSITION_NED at the start pose (1 m up) of system ``sysid``."""
+    return from_system(M.MAVLink_local_position_ned_message(t_ms, 0.0, 0.0, -1.0, 0, 0, 0),
+                       sysid)
+
+
+def heartbeat(stack: str, custom_mode: int, armed: bool, sysid: int) -> Any:
+    """The stack's HEARTBEAT in ``custom_mode``."""
+    base = ARMED if armed else M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    return from_system(M.MAVLink_heartbeat_message(
+        M.MAV_TYPE_QUADROTOR, PROFILES[stack].autopilot, base, custom_mode,
+        M.MAV_STATE_ACTIVE, 3), sysid)
+
+
+class Link:
+    """A scripted connection: hands out ``script`` in order, counts the targets sent."""
+
+    def __init__(self, script: list[Any]) -> None:
+        self.script = deque(script)
+        self.targets: list[int] = []  # time_boot_ms of each SET_ATTITUDE_TARGET
+        self.mav = self
+
+    def recv_match(self, blocking: bool = True, timeout: float = 0.0) -> Any:
+        return self.script.popleft() if self.script else None
+
+    def set_attitude_target_send(self, t_ms: int, *_args: Any) -> None:
+        self.targets.append(t_ms)
+
+    def heartbeat_send(self, *_args: Any) -> None:
+        pass
+
+
+class Telemetry:
+    """Keeps the events; publishes nothing."""
+
+    def __init__(self) -> None:
+        self.events: list[tuple[str, str]] = []
+
+    def publish(self, *_args: Any, **_kw: Any) -> None:
+        pass
+
+    def event(self, _t_s: float, kind: str, text: str) -> None:
+        self.events.append((kind, text))
+
+
+def companion(stack: str, tmp_path: Path, sysid: int | None = None,
+              instance: int = 0) -> tuple[StackCompanion, Telemetry]:
+    """A companion of ``stack``, flying (armed in its mode, the attitude known)."""
+    tel = Telemetry()
+    opts = CompanionOptions(mission=load_mission(MISSIONS / "steps_short.yaml"),
+                            out_dir=tmp_path, stack=stack, instance=instance, sysid=sysid,
+                            progress=False, lost_timeout_s=2.0)
+    c = StackCompanion(opts, tel)
+    c.mode, c.armed = c.profile.fly_mode, True
+    c._att = from_system(M.MAVLink_attitude_quaternion_message(0, 1, 0, 0, 0, 0, 0, 0),
+                         c.systems.sysid)
+    return c, tel
+
+
+def fly(c: StackCompanion, script: list[Any]) -> tuple[int, Link]:
+    """``_fly`` from a first estimate at t = 1 s on the scripted link."""
+    c.conn = Link(script)
+    return c._fly(lpn(1000, c.systems.sysid)), c.conn
+
+
+def test_default_system_ids() -> None:
+    assert [PROFILES["px4"].default_sysid(n) for n in (0, 1, 5)] == [1, 2, 6]
+    assert [PROFILES["ardupilot"].default_sysid(n) for n in (0, 1, 5)] == [1, 1, 1]
+
+
+def test_the_filter_counts_other_systems() -> None:
+    f = SystemFilter(2)
+    got = [f.accept(lpn(0, s)) for s in (2, 1, 3, 2, 1, 255)]
+    assert got == [True, False, False, True, False, False]
+    assert dict(f.foreign) == {1: 2, 3: 1, 255: 1}
+
+
+def test_other_systems_change_nothing(tmp_path: Path) -> None:
+    """PX4 instance 1 (system 2): system 1's estimates and its HEARTBEAT in AUTO.LOITER are
+    ignored; the mission flies to its end on system 2's estimates alone."""
+    c, tel = companion("px4", tmp_path, instance=1)
+    assert c.systems.sysid == 2
+    n = c.side.n_steps
+    script = []
+    for k in range(1, n + 1):
+        t_ms = 1000 + k * 20
+        script += [lpn(t_ms + 5, 1), heartbeat("px4", PX4_LOITER, True, 1), lpn(t_ms, 2)]
+    status, link = fly(c, script)
+    assert status == EXIT_OK
+    assert len(link.targets) == n  # k = 0 .. n - 1, each once, none from system 1's clock
+    assert c.systems.foreign[1] == 2 * n
+    assert not [e for e in tel.events if e[0] == "warning"]
+
+
+@pytest.mark.parametrize(("stack", "mode", "armed", "named"), [
+    ("px4", PX4_LOITER, True, "AUTO.LOITER (armed)"),
+    ("px4", encode_custom_mode(MainMode.OFFBOARD), False, "OFFBOARD (disarmed)"),
+    ("ardupilot", CopterMode.LAND, True, "LAND (armed)"),
+    ("ardupilot", CopterMode.GUIDED_NOGPS, False, "GUIDED_NOGPS (disarmed)"),
+])
+def test_leaving_the_mode_ends_the_flight(stack: str, mode: int, armed: bool, named: str,
+                                          tmp_path: Path) -> None:
+    c, tel = companion(stack, tmp_path)
+    sysid = c.systems.sysid
+    script = [lpn(1020, sysid), lpn(1040, sysid), heartbeat(stack, mode, armed, sysid),
+              lpn(1060, sysid), lpn(1080, sysid)]
+    status, link = fly(c, script)
+    assert status == EXIT_MODE_LOST
+    assert link.targets == [1000, 1020, 1040]  # none after the heartbeat
+    warnings = [text for kind, text in tel.events if kind == "warning"]
+    assert len(warnings) == 1 and f"is in {named}" in warnings[0], warnings
+    assert ("mission_end", "aborted") in tel.events
+
+
+def test_mode_text_of_an_unknown_mode() -> None:
+    assert mode_text(PROFILES["ardupilot"], 99, True) == "MODE(99) (armed)"
+    assert mode_text(PROFILES["px4"], None, False) == "no mode heard (disarmed)"
