@@ -113,6 +113,9 @@ def test_the_filter_counts_other_systems() -> None:
     got = [f.accept(lpn(0, s)) for s in (2, 1, 3, 2, 1, 255)]
     assert got == [True, False, False, True, False, False]
     assert dict(f.foreign) == {1: 2, 3: 1, 255: 1}
+    assert not f.accept(M.MAVLink_bad_data(b"\xfd\x00", "bad")) and f.undecoded == 1
+    assert not f.accept(M.MAVLink_unknown(291, b"")) and f.undecoded == 2  # PX4's ESC_STATUS
+    assert sum(f.foreign.values()) == 4
 
 
 def test_other_systems_change_nothing(tmp_path: Path) -> None:

@@ -4,7 +4,7 @@
 who                      system     component
 =======================  =========  ==========================================================
 vehicle (instance N)     N + 1      1 (MAV_COMP_ID_AUTOPILOT1), as PX4 SITL (``rcS``)
-ArduCopter SITL          1          1 on every instance (``SYSID_THISMAV``)
+ArduCopter SITL          1          1 on every instance (``MAV_SYSID``)
 offboard / companion     vehicle's  191 (MAV_COMP_ID_ONBOARD_COMPUTER)
 stack companion          255        190: a ground station to the stack it flies
 ground station           255        190 (MAV_COMP_ID_MISSIONPLANNER), as QGroundControl
@@ -25,7 +25,7 @@ DEFAULT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
 SYSID_RANGE = (1, 250)
 """Valid system ids of a vehicle, both ends included (PX4's MAV_SYS_ID; 0 is broadcast)."""
 ARDUPILOT_SYSID = 1
-"""ArduCopter SITL's system id on every instance (``SYSID_THISMAV`` 1 unless set)."""
+"""ArduCopter SITL's system id on every instance (``MAV_SYSID`` 1 unless set)."""
 GCS_SYSID = 255
 """A ground station's system id (QGroundControl's, MAVProxy's default)."""
 GCS_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER

@@ -155,9 +155,11 @@ def ardupilot_command(workdir: Path, instance: int, defaults: list[Path], *, spe
 
 
 def ardupilot_sysid_file(workdir: Path, sysid: int) -> Path:
-    """A defaults file setting ArduCopter's system id (``SYSID_THISMAV``), in ``workdir``."""
+    """A defaults file setting ArduCopter's system id, in ``workdir``: ``MAV_SYSID`` in the
+    ArduCopter we build (GCS.cpp, ``AP_GROUPINFO("_SYSID"...)`` of the ``MAV`` group; the
+    ``SYSID_THISMAV`` of older releases is gone, ArduCopter/Parameters.cpp)."""
     path = workdir / "sysid.parm"
-    path.write_text(f"SYSID_THISMAV {sysid}\n")
+    path.write_text(f"MAV_SYSID {sysid}\n")
     return path
 
 

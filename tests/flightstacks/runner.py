@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from qfsitl.mavlink.ports import PX4_SEPARATE_API_INSTANCES
 from qfsitl.runtime import flightstacks as fs
 from tests.flightstacks.scenario import RESULT_PREFIX
 from tests.sitl import spawn
@@ -50,13 +51,15 @@ def px4_instance_free(n: int) -> bool:
     return True
 
 
-def free_instance(stack: str, first: int = 7) -> int:
-    """An instance number for ``stack``: PX4's lock file must be free; ArduPilot's ports are
-    private to the namespace, so any works (its files are in the work directory)."""
+def free_instance(stack: str, first: int = 7, count: int = 1) -> int:
+    """The first of ``count`` consecutive instance numbers for ``stack``: PX4's lock files
+    must be free, and a companion flies PX4 instances below PX4_SEPARATE_API_INSTANCES only;
+    ArduPilot's ports are private to the namespace, so any works (its files are in the work
+    directory)."""
     if stack != "px4":
         return first
-    for n in range(first, first + 20):
-        if px4_instance_free(n):
+    for n in range(first, PX4_SEPARATE_API_INSTANCES - count + 1):
+        if all(px4_instance_free(n + i) for i in range(count)):
             return n
     return first
 

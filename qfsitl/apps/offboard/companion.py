@@ -17,7 +17,7 @@ vehicle's quadratic one).
   here by PARAM_SET; at the end GUIDED (position hold), on Ctrl-C LAND.
 
 The companion flies one system, ``--sysid`` (default: PX4 instance N is system N + 1, as PX4's
-``rcS`` sets ``MAV_SYS_ID``; ArduCopter is system 1, its ``SYSID_THISMAV``, on every
+``rcS`` sets ``MAV_SYS_ID``; ArduCopter is system 1, its ``MAV_SYSID``, on every
 instance): messages from any other system (ArduCopter routes its ground stations' messages to
 every link) are ignored and counted. Mid-mission it watches the stack's HEARTBEAT: when the
 stack leaves the companion's mode or disarms (a ground station switching mode, a failsafe), it
@@ -143,14 +143,21 @@ def mode_text(profile: StackProfile, custom_mode: int | None, armed: bool) -> st
 
 class SystemFilter:
     """Which messages are the flown stack's: those of system ``sysid``; any other system's
-    are counted per system id and dropped."""
+    are counted per system id and dropped, and so are the messages pymavlink could not decode
+    (BAD_DATA, and UNKNOWN_n: ids outside its dialect such as PX4's ESC_STATUS, which its
+    parser hands out without their header: no system to tell)."""
 
     def __init__(self, sysid: int) -> None:
         self.sysid = sysid
         self.foreign: Counter[int] = Counter()  # system id -> messages ignored
+        self.undecoded = 0  # BAD_DATA, UNKNOWN_n
 
     def accept(self, msg: Any) -> bool:
         """True for a message of the flown system; False (and counted) for any other."""
+        kind = msg.get_type()
+        if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):
+            self.undecoded += 1
+            return False
         src = msg.get_srcSystem()
         if src == self.sysid:
             return True
@@ -418,8 +425,10 @@ class StackCompanion:
         self.conn = mavutil.mavlink_connection(url, source_system=GCS_SYSID,
                                                source_component=GCS_COMPID, autoreconnect=True)
         if not self._connect():
+            heard = sorted(self.systems.foreign)
             print(f"error: no {prof.name} heartbeat of system {self.systems.sysid} on {url} "
-                  f"within {self.opts.ready_timeout_s:g} s")
+                  f"within {self.opts.ready_timeout_s:g} s"
+                  + (f" (heard systems {heard}: --sysid)" if heard else ""))
             return EXIT_INTERRUPTED if self._stop else EXIT_VEHICLE_LOST
         why = self._prepare()
         first = None if why else self._arm_and_settle()
@@ -437,6 +446,7 @@ class StackCompanion:
             "mode": f"companion-{prof.name}", "complete": status == EXIT_OK,
             "rate_hz": self.opts.rate_hz, "sysid": self.systems.sysid,
             "foreign_messages": {str(k): v for k, v in sorted(self.systems.foreign.items())},
+            "undecoded_messages": self.systems.undecoded,
             "stack_mode_at_end": mode_text(prof, self.mode, self.armed)})
         if failures is None:
             print("error: no state received in flight")
