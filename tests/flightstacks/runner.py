@@ -37,15 +37,20 @@ def skip_reason(stack: str) -> str | None:
     return None
 
 
-def px4_instance_free(n: int) -> bool:
-    """True if no PX4 holds ``/tmp/px4_lock-N`` (not namespaced: shared by every run)."""
-    path = Path(f"/tmp/px4_lock-{n}")
+def px4_instance_free(n: int, lock_dir: Path = Path("/tmp")) -> bool:
+    """True if no PX4 holds ``/tmp/px4_lock-N`` (not namespaced: shared by every run).
+
+    PX4 takes a POSIX record lock on it (``fcntl(F_SETLK, F_WRLCK)``, main.cpp
+    ``set_server_running``) and a new PX4 of that instance refuses to start while it is held
+    ("PX4 server already running"). A BSD ``flock`` does not see that lock on Linux (it would
+    call every instance free): ``lockf`` takes the same kind of lock, and drops it at once."""
+    path = lock_dir / f"px4_lock-{n}"
     if not path.exists():
         return True
     try:
         with open(path, "a") as fh:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            fcntl.flock(fh, fcntl.LOCK_UN)
+            fcntl.lockf(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.lockf(fh, fcntl.LOCK_UN)
     except OSError:
         return False
     return True
