@@ -154,6 +154,15 @@ def ardupilot_command(workdir: Path, instance: int, defaults: list[Path], *, spe
     return StackCommand(argv, {}, workdir, workdir / "arducopter.log")
 
 
+def ardupilot_sysid_file(workdir: Path, sysid: int) -> Path:
+    """A defaults file setting ArduCopter's system id, in ``workdir``: ``MAV_SYSID`` in the
+    ArduCopter we build (GCS.cpp, ``AP_GROUPINFO("_SYSID"...)`` of the ``MAV`` group; the
+    ``SYSID_THISMAV`` of older releases is gone, ArduCopter/Parameters.cpp)."""
+    path = workdir / "sysid.parm"
+    path.write_text(f"MAV_SYSID {sysid}\n")
+    return path
+
+
 def px4_params(path: Path = PX4_PARAMS_FILE) -> dict[str, str]:
     """The shipped PX4 parameters for the paper's vehicle (``NAME -> value`` as written)."""
     return {k: f"{v:g}" for k, v in read_param_file(path).items()}

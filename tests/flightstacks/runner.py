@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from qfsitl.mavlink.ports import PX4_SEPARATE_API_INSTANCES
 from qfsitl.runtime import flightstacks as fs
 from tests.flightstacks.scenario import RESULT_PREFIX
 from tests.sitl import spawn
@@ -36,27 +37,34 @@ def skip_reason(stack: str) -> str | None:
     return None
 
 
-def px4_instance_free(n: int) -> bool:
-    """True if no PX4 holds ``/tmp/px4_lock-N`` (not namespaced: shared by every run)."""
-    path = Path(f"/tmp/px4_lock-{n}")
+def px4_instance_free(n: int, lock_dir: Path = Path("/tmp")) -> bool:
+    """True if no PX4 holds ``/tmp/px4_lock-N`` (not namespaced: shared by every run).
+
+    PX4 takes a POSIX record lock on it (``fcntl(F_SETLK, F_WRLCK)``, main.cpp
+    ``set_server_running``) and a new PX4 of that instance refuses to start while it is held
+    ("PX4 server already running"). A BSD ``flock`` does not see that lock on Linux (it would
+    call every instance free): ``lockf`` takes the same kind of lock, and drops it at once."""
+    path = lock_dir / f"px4_lock-{n}"
     if not path.exists():
         return True
     try:
         with open(path, "a") as fh:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            fcntl.flock(fh, fcntl.LOCK_UN)
+            fcntl.lockf(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.lockf(fh, fcntl.LOCK_UN)
     except OSError:
         return False
     return True
 
 
-def free_instance(stack: str, first: int = 7) -> int:
-    """An instance number for ``stack``: PX4's lock file must be free; ArduPilot's ports are
-    private to the namespace, so any works (its files are in the work directory)."""
+def free_instance(stack: str, first: int = 7, count: int = 1) -> int:
+    """The first of ``count`` consecutive instance numbers for ``stack``: PX4's lock files
+    must be free, and a companion flies PX4 instances below PX4_SEPARATE_API_INSTANCES only;
+    ArduPilot's ports are private to the namespace, so any works (its files are in the work
+    directory)."""
     if stack != "px4":
         return first
-    for n in range(first, first + 20):
-        if px4_instance_free(n):
+    for n in range(first, PX4_SEPARATE_API_INSTANCES - count + 1):
+        if all(px4_instance_free(n + i) for i in range(count)):
             return n
     return first
 
