@@ -16,6 +16,7 @@ from qfsitl.analysis.log_file import FLUSH_S, TimeseriesWriter, timeseries_path
 from qfsitl.analysis.metrics import RunningMetrics
 from qfsitl.analysis.plots import plotted_signals
 from qfsitl.analysis.timeseries import COLUMNS, Columns, columns_of
+from qfsitl.math.printf_g import RowFormatter
 from qfsitl.runtime.background import Behind
 
 _BLOCK_ROWS = 4096  # rows appended one by one, taken as a block at most this many at a time
@@ -98,3 +99,15 @@ class RunLog:
         """The rows kept for the plots (every extreme of the plotted signals), as columns."""
         rows = self.decimator.rows()
         return columns_of(rows) if rows.size else {c: np.zeros(0) for c in COLUMNS}
+
+
+def warm_up() -> None:
+    """Load the compiled code a log runs at its first flush (running metrics, plot rows, the
+    CSV formatter) on a throwaway row: before a flight that cannot wait for it. A companion
+    against a free-running stack stalled for seconds in its first periods on a cold numba
+    cache, while the stack flew on with its last target (the stack test's divergence)."""
+    row = np.zeros((1, len(COLUMNS)))
+    RunningMetrics().add(columns_of(row))
+    Decimator(plotted_signals).add(row)
+    RowFormatter().format(row)
+

@@ -70,7 +70,7 @@ from qfsitl.mavlink.state_link import (
     state_from_odometry,
 )
 from qfsitl.mission import Mission
-from qfsitl.runtime import phases
+from qfsitl.runtime import phases, run_log
 from qfsitl.runtime import telemetry as app_telemetry
 from qfsitl.runtime.exit_codes import (
     EXIT_CHECK_FAILED,
@@ -127,6 +127,7 @@ class OffboardApp:
         self.params = setup.vehicle_params(m)
         self.side = setup.build_control_side(m, self.params)
         setup.warm_up(self.side)  # while the vehicle starts, not in its first period
+        run_log.warm_up()  # nor at the first flush of the log (real time cannot wait)
         phases.mark("offboard", "kernels")
         est = self.side.controller.estimates
         self.codec = MavCodec(DEFAULT_SYSID, OFFBOARD_COMPID)

@@ -68,6 +68,7 @@ from qfsitl.mavlink.px4_modes import (
     mode_name,
 )
 from qfsitl.mission import Mission
+from qfsitl.runtime import run_log
 from qfsitl.runtime.exit_codes import (
     EXIT_CHECK_FAILED,
     EXIT_INTERRUPTED,
@@ -194,6 +195,8 @@ class StackCompanion:
         mission.controller.rate_hz = opts.rate_hz
         self.mission = mission
         self.side = setup.build_control_side(mission)
+        setup.warm_up(self.side)  # compiled code loaded while the stack boots: the stack
+        run_log.warm_up()  # does not wait for a companion compiling in its first periods
         self.thrust_scale = 1.0 / self.side.controller.estimates.u1_max_n
         self.conn: Any = None
         sysid = self.profile.default_sysid(opts.instance) if opts.sysid is None else opts.sysid
