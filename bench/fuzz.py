@@ -2,8 +2,9 @@
 
 ``qfsitl vehicle --lockstep`` flies missions/steps.yaml with ``qfsitl offboard``; meanwhile
 ``tests.fuzzing.fuzz_plan`` datagrams (junk, damaged and unknown frames, bad commands,
-harmless requests) go to the vehicle's offboard port (14580+N), its ground-station port
-(18570+N) and the offboard's port (14540+N), as fast as the receivers drain their queues
+harmless requests) go to the vehicle's offboard port (``vehicle_offboard_port(N)``), its
+ground-station port (``vehicle_gcs_port(N)``) and the offboard's port (``offboard_port(N)``),
+as fast as the receivers drain their queues
 (the sender waits while a queue holds more than 256 kB, so nothing is dropped). When the
 mission ends the vehicle holds (AUTO.LOITER) in real time and the fuzz goes on.
 
@@ -48,7 +49,7 @@ READY_TIMEOUT_S = 60.0
 
 
 def _wait_flying(n: int, off: subprocess.Popen) -> None:
-    """Until the vehicle's heartbeat (heard as its ground station on 14550+N, where
+    """Until the vehicle's heartbeat (heard as its ground station on ``gcs_port(N)``, where
     ``fuzz`` tells the vehicle to send it) says armed."""
     codec = MavCodec(GCS_SYSID)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:

@@ -1,8 +1,9 @@
 """The vehicle process: the vehicle block + its flight stack + its links, and the clock.
 
 ``qfsitl vehicle`` builds one (``qfsitl.compose``) and runs it. Links (one module each in
-``sim_vehicle.links``): the offboard link (listens 14580+N, sends to 14540+N) and the
-ground-station link (listens 18570+N, sends to 14550 whatever the instance, as PX4 SITL does:
+``sim_vehicle.links``): the offboard link (listens on ``vehicle_offboard_port(N)``, sends to
+``offboard_port(N)``) and the ground-station link (listens on ``vehicle_gcs_port(N)``, sends
+to ``GCS_PORT`` whatever the instance, as PX4 SITL does:
 one ground station hears every vehicle, told apart by their system ids).
 
 A reboot command (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, disarmed) reboots the flight stack after
@@ -107,7 +108,7 @@ class VehicleOptions:
 
     def ground_stations(self) -> list[tuple[str, int]]:
         """The configured ground stations: ``gcs_addrs``, or 127.0.0.1:``gcs_peer_port``
-        (14550 for every instance, as in PX4 SITL: one GCS sees every vehicle)."""
+        (``GCS_PORT`` for every instance, as in PX4 SITL: one GCS sees every vehicle)."""
         return list(self.gcs_addrs) or [(LOOPBACK, self.gcs_peer_port)]
 
 

@@ -1,9 +1,11 @@
 """Which loopback ports are free: for tests and benchmarks that start SITL processes.
 
-A SITL instance N uses UDP 14540+N, 14580+N (offboard link) and 18570+N (ground station);
-its ground-station stream goes to 14550 whatever N, and the tests give each instance its
-own, 14550+N, so that is checked too. Instances ten apart overlap (14550 + N is
-14540 + (N + 10)), so an instance is free only if its neighbours' ports are free too.
+A SITL instance N uses the UDP ports of ``qfsitl.mavlink.ports.SITL_UDP_BASES`` + N (the
+offboard's, the vehicle's offboard and ground-station links', and the ground station's:
+every vehicle streams to ``GCS_PORT``, the tests give each instance its own
+``gcs_port(N)``). The bases are ten apart or more only in part (``gcs_port(N)`` is
+``offboard_port(N + 10)``), so an instance is free only if its neighbours' ports are free
+too.
 The ports and their bases are :mod:`qfsitl.mavlink.ports`'s; this module only asks the
 kernel about them.
 """

@@ -1,8 +1,9 @@
 """The ground-station link: MAVLink 2 to QGroundControl, MAVProxy, MAVSDK.
 
-Listens on 127.0.0.1:18570+N. The stream goes to every ground station of
+Listens on ``vehicle_gcs_port(N)`` (``qfsitl/mavlink/ports.py``). The stream goes to every
+ground station of
 ``sim_vehicle.links.owner.GroundStations``: the configured ones (``--gcs``, default
-127.0.0.1:14550+N) and each address a HEARTBEAT comes from, until it is silent for
+``gcs_port(N)``) and each address a HEARTBEAT comes from, until it is silent for
 ``GCS_TIMEOUT_S`` — several at once; a new sender never takes another's stream, junk
 redirects nothing. Replies to a request go to its sender only. Out: what the process builds
 and hands it (``send_streams``): the telemetry streams of ``sim_vehicle.flightstack.streams``

@@ -1,6 +1,7 @@
 """The offboard link: native MAVLink 2 between the vehicle and its offboard controller.
 
-Listens on 127.0.0.1:14580+N, sends to 14540+N (PX4 SITL's ports). Out every control period:
+Listens on ``vehicle_offboard_port(N)``, sends to ``offboard_port(N)`` (PX4 SITL's ports,
+``qfsitl/mavlink/ports.py``). Out every control period:
 the estimate (ODOMETRY, what the controller sees; the lockstep's critical path), then the
 truth (HIL_STATE_QUATERNION + ODOMETRY MOCAP), layouts in ``qfsitl.mavlink.state_link``;
 when the lockstep's answer is late, one datagram asking for it again (``resend``). In:

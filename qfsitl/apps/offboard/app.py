@@ -1,6 +1,6 @@
 """``qfsitl offboard``: the paper's controller as a MAVLink companion process.
 
-Sequence, like a PX4 offboard companion: listen on 127.0.0.1:14540 (+instance), wait for the
+Sequence, like a PX4 offboard companion: listen on ``offboard_port(instance)``, wait for the
 vehicle's heartbeat, answer every state datagram with a setpoint (the stream PX4 requires
 before OFFBOARD), switch to OFFBOARD, arm, then fly the mission: one answer per state
 message, on the vehicle's clock. ``output="actuators"`` runs the full loop of Fig. 1 and

@@ -9,9 +9,10 @@ reference and thrust go back as SET_ATTITUDE_TARGET (quaternion NED <- FRD, rate
 ``sim_vehicle/data/{px4,ardupilot}``, where the stacks' thrust curves are set to the
 vehicle's quadratic one).
 
-- PX4: the API link (PX4 sends from UDP 14580+N to 14540+N, where we listen); a GCS
-  heartbeat at 1 Hz (PX4 wants a data link to arm); the setpoint stream for a second before
-  the switch to OFFBOARD, then arming; at the end AUTO.LOITER, on Ctrl-C AUTO.LAND.
+- PX4: the API link (PX4 sends from ``vehicle_offboard_port(N)`` to ``offboard_port(N)``,
+  where we listen); a GCS heartbeat at 1 Hz (PX4 wants a data link to arm); the setpoint
+  stream for a second before the switch to OFFBOARD, then arming; at the end AUTO.LOITER,
+  on Ctrl-C AUTO.LAND.
 - ArduCopter: MAVLink on TCP 5760+10N; GUIDED_NOGPS with ``GUID_OPTIONS`` bit 3 (thrust is
   thrust) and ``ATC_ANGLE_BOOST`` 0 (the loop's U1 is the whole thrust already), both set
   here by PARAM_SET; at the end GUIDED (position hold), on Ctrl-C LAND.
