@@ -11,6 +11,7 @@ import math
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import jsonschema
@@ -306,11 +307,39 @@ def test_loopback_config_keys() -> None:
     assert get("listen/endpoints") == [f"tcp/{LOOPBACK}:{listen}"]
     assert get("connect/endpoints") == [f"tcp/{LOOPBACK}:{peer}", f"tcp/{LOOPBACK}:{router}"]
     assert get("connect/exit_on_failure") is False
+    assert get("transport/shared_memory/enabled") is False
     assert json.loads(session.loopback_config(None, []).get_json("listen/endpoints")) == []
     with pytest.raises(ValueError):
         session.endpoint(0)
     with pytest.raises(ValueError):
         session.loopback_config(None, [], mode="bogus")
+
+
+def _zenoh_segments() -> list[str]:
+    """This process's mappings of zenoh shared-memory segments (``/dev/shm/*.zenoh``)."""
+    return [line for line in Path("/proc/self/maps").read_text().splitlines()
+            if line.endswith(".zenoh")]
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="needs Linux /proc")
+def test_big_samples_go_without_shared_memory(
+        session_pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    """zenoh's default maps a 16 MB /dev/shm pool the first time a sample of 3 kB or more
+    goes to a peer on the same host (the mid-flight memory step of issue 23): the loopback
+    config switches shared memory off, so a 100 kB sample arrives over TCP and no segment
+    is mapped."""
+    a, b = session_pair
+    got: list[int] = []
+    sub = a.declare_subscriber("qfsitl/test/big", lambda s: got.append(len(s.payload.to_bytes())))
+    try:
+        deadline = time.monotonic() + 10.0
+        while not got and time.monotonic() < deadline:
+            b.put("qfsitl/test/big", bytes(100_000))
+            time.sleep(0.05)
+    finally:
+        sub.undeclare()
+    assert got and got[0] == 100_000
+    assert _zenoh_segments() == []
 
 
 def test_default_port_scheme() -> None:

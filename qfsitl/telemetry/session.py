@@ -136,6 +136,11 @@ def loopback_config(
     _insert(config, "listen/endpoints", [] if listen_port is None else [endpoint(listen_port)])
     _insert(config, "connect/endpoints", [endpoint(p) for p in connect_ports])
     _insert(config, "connect/exit_on_failure", False)
+    # No shared memory: zenoh maps a 16 MB pool in /dev/shm (and 12 kB segments per session)
+    # the first time a sample of 3 kB or more goes to a peer on this host, so a process's
+    # memory stepped up mid-flight when a tool joined (issue 23), and a killed process
+    # leaves its segments behind. Telemetry samples are small: TCP on loopback carries them.
+    _insert(config, "transport/shared_memory/enabled", False)
     _insert(
         config,
         "connect/retry",
