@@ -1,7 +1,17 @@
-"""Bad input to ``qfsitl foxglove``: viewers sending garbage, unknown subscriptions or huge
-frames get the protocol's error status (or, for a frame over the SDK's 16 MiB limit, are
-disconnected), alone: another viewer keeps receiving every message. Bad zenoh payloads are
-counted, never relayed, never fatal."""
+"""Bad input to ``qfsitl foxglove``: what foxglove-sdk's server does with a misbehaving viewer,
+alone, while another viewer keeps receiving every message. Bad zenoh payloads are counted,
+never relayed, never fatal.
+
+The SDK (foxglove-sdk 0.30.3, the newest release; its Rust server, read in the sdist's
+``rust/foxglove/src/websocket/connected_client.rs`` ``handle_message`` and
+``connected_client/poller.rs`` ``Poller::run``) answers a message it cannot parse, or a
+subscription to an unknown channel, with an error ``status`` on that connection and keeps the
+connection open: it disconnects a client only when the client closes, the server stops, its
+backlog overflows, or the WebSocket layer fails (a message over tungstenite's 16 MiB limit).
+Neither Rust nor Python exposes a way to close one client. So a garbage viewer gets the
+protocol's error status but is not dropped (docs/telemetry.md, "Bad input from a viewer"); the
+test pins that, so that an SDK that starts dropping such viewers shows up here.
+"""
 
 from __future__ import annotations
 
@@ -23,6 +33,7 @@ from tests.sitl import process, wait_for_text
 pytestmark = pytest.mark.sitl
 
 ERROR = 2  # the protocol's status level "error"
+
 
 
 def state(i: int) -> bytes:
@@ -69,10 +80,15 @@ def test_bad_viewers_get_error_statuses_and_the_good_viewer_is_untouched(relay, 
     result = json.loads(bad.stdout)
     for case in ("garbage_text", "unknown_op", "unknown_channel", "garbage_binary"):
         statuses = result[case]["statuses"]
-        assert statuses and statuses[0]["level"] == ERROR, (case, result[case])
+        assert [s["level"] for s in statuses] == [ERROR], (case, result[case])
+        assert not result[case]["byServer"], (case, result[case])  # kept: the SDK's limit
     assert "987654" in result["unknown_channel"]["statuses"][0]["message"]
-    huge = result["huge_frame"]
-    assert huge["byServer"] and huge["openMs"] < 2000, huge  # disconnected, not waited out
+    assert "Invalid message" in result["garbage_text"]["statuses"][0]["message"]
+    # an unsubscribe of a subscription id never made: ignored, without a status
+    assert result["unknown_subscription"] == {**result["unknown_subscription"],
+                                              "statuses": [], "byServer": False}
+    huge = result["huge_frame"]  # over the WebSocket layer's limit: dropped, without a status
+    assert huge["byServer"] and huge["statuses"] == [], huge  # before the viewer gave up
     got = json.loads(seen.read_text())["messages"]["qfsitl/q/state"]["samples"]
     assert [s["pos_m"][0] for s in got] == [float(i) for i in range(1, 101)]
     assert relay.invalid == 5  # an undecodable payload, a bad key, three non-objects

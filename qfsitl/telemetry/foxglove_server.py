@@ -12,8 +12,9 @@ schema and sends a channel's messages only to the viewers subscribed to it. Chan
 The flight never waits for a viewer: the zenoh callback only appends the payload to a
 bounded queue (the oldest payloads go first when the relay falls behind; counted), and the
 SDK keeps a bounded backlog per viewer (``message_backlog_size``), dropping for a slow viewer
-only. A viewer that sends garbage, subscribes to unknown channels or sends oversized frames
-is answered by the SDK's protocol status messages (or disconnected) without affecting others.
+only. A viewer that sends garbage or subscribes to unknown channels gets the SDK's error
+``status`` on its connection, which stays open (the SDK has no way to close one client); one
+that sends a message over 16 MiB is disconnected. Other viewers are not affected.
 """
 
 from __future__ import annotations
