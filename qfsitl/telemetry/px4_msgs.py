@@ -2,7 +2,8 @@
 
 The field lists are those of PX4-Autopilot's ``msg/*.msg`` files (type and name, in file
 order; constants and comments dropped), read from the PX4 sources: ``VehicleLocalPosition``,
-``VehicleAttitude``, ``VehicleAttitudeSetpoint`` and ``VehicleStatus`` (``msg/versioned/``),
+``VehicleAttitude``, ``VehicleAttitudeSetpoint``, ``VehicleAngularVelocity`` and
+``VehicleStatus`` (``msg/versioned/``),
 ``VehicleLocalPositionSetpoint``, ``ActuatorMotors`` and ``SensorCombined`` of PX4 main
 ``0d4ae424`` (2026-08-11): the build the tests compare an exported file against, field for
 field, with the ULog PX4's own logger writes in a bridged flight.
@@ -127,6 +128,12 @@ _DEFINITIONS: dict[str, str] = {
         uint8 accel_calibration_count
         uint8 gyro_calibration_count
     """,
+    "VehicleAngularVelocity": """
+        uint64 timestamp
+        uint64 timestamp_sample
+        float32[3] xyz
+        float32[3] xyz_derivative
+    """,
     "VehicleStatus": """
         uint64 timestamp
         uint64 armed_time
@@ -183,6 +190,8 @@ TOPIC_MESSAGES: dict[str, str] = {
     "actuator_motors": "ActuatorMotors",
     "sensor_combined": "SensorCombined",
     "vehicle_status": "VehicleStatus",
+    "vehicle_angular_velocity": "VehicleAngularVelocity",
+    "vehicle_angular_velocity_groundtruth": "VehicleAngularVelocity",
 }
 
 # constants of the .msg files the exporter uses

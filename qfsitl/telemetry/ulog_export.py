@@ -7,6 +7,7 @@ timestamps are the simulated time [µs]):
 ``vehicle_local_position``          ``state`` (qfsitl has no estimator: the truth)
 ``vehicle_local_position_groundtruth`` ``state``
 ``vehicle_attitude`` (+groundtruth) ``state`` quaternion
+``vehicle_angular_velocity`` (+gt)  ``state`` body rates; their derivative: finite difference
 ``sensor_combined``                 ``sensors`` body rates; accelerometer = specific force
                                     from the ``state`` velocity's finite difference
 ``vehicle_local_position_setpoint`` ``reference`` (position, velocity, acceleration, yaw)
@@ -14,7 +15,8 @@ timestamps are the simulated time [µs]):
 ``actuator_motors``                 ``control`` rotor commands / Ω_max
 ``vehicle_status``                  ``events`` (arm, disarm, mission start/end, failsafe)
 logged messages (``L``)             every event, its kind as the level
-parameters (``P``)                  the vehicle's physical parameters, PX4-style names
+parameters (``P``)                  the vehicle's physical parameters, PX4-style names, and
+                                    ``MAV_TYPE`` (quadrotor: Flight Review names the vehicle)
 =================================== ===============================================
 
 A recording cut short is exported as far as it goes (:func:`recording_file.scan`);
@@ -127,6 +129,15 @@ def attitude(state: Mapping[str, Any]) -> dict[str, Any]:
     return {"timestamp": t, "timestamp_sample": t, "q": list(q), "delta_q_reset": [0] * 4}
 
 
+def angular_velocity(state: Mapping[str, Any], omega_dot_flu: Vec3) -> dict[str, Any]:
+    """``vehicle_angular_velocity`` fields of one ``state`` sample: the true body rates and
+    their derivative [rad/s, rad/s^2], FLU -> FRD."""
+    t = _us(state)
+    return {"timestamp": t, "timestamp_sample": t,
+            "xyz": list(rates_flu_to_frd(_vec3(state, "omega_body_rad_s"))),
+            "xyz_derivative": list(rates_flu_to_frd(omega_dot_flu))}
+
+
 def sensor_combined(sensors: Mapping[str, Any], specific_force_flu: Vec3) -> dict[str, Any]:
     """``sensor_combined`` fields: measured rates and the accelerometer, body FRD."""
     return {"timestamp": _us(sensors),
@@ -198,13 +209,14 @@ class _Status:
         return {**v, "timestamp": t}
 
 
-def _accelerations(states: list[dict[str, Any]]) -> list[Vec3]:
-    """Acceleration [m/s^2, NWU] at each state: central difference of the velocity."""
+def _derivatives(states: list[dict[str, Any]], name: str) -> list[Vec3]:
+    """Time derivative of the 3-vector ``name`` at each state [its unit/s]: central
+    difference (one-sided at the ends; zero where no time passes)."""
     out: list[Vec3] = []
     for i in range(len(states)):
         a, b = states[max(i - 1, 0)], states[min(i + 1, len(states) - 1)]
         dt = (_us(b) - _us(a)) * 1e-6
-        va, vb = _vec3(a, "vel_m_s"), _vec3(b, "vel_m_s")
+        va, vb = _vec3(a, name), _vec3(b, name)
         out.append(as_vec3((q - p) / dt for p, q in zip(va, vb, strict=True)) if dt > 0
                    else (0.0, 0.0, 0.0))
     return out
@@ -215,13 +227,17 @@ def _records(samples: Mapping[str, list[dict[str, Any]]], info: VehicleInfo, sys
     """(timestamp µs, ULog topic or ``"log"``, fields) of every sample, in time order."""
     out: list[tuple[int, str, Any]] = []
     states = [s for s in samples.get("state", []) if isinstance(s, dict)]
-    accel = _accelerations(states)
-    for state, acc in zip(states, accel, strict=True):
+    accel = _derivatives(states, "vel_m_s")
+    omega_dot = _derivatives(states, "omega_body_rad_s")
+    for state, acc, wdot in zip(states, accel, omega_dot, strict=True):
         pos = local_position(state, acc)
         att = attitude(state)
+        rates = angular_velocity(state, wdot)
         t = pos["timestamp"]
         out += [(t, "vehicle_local_position", pos), (t, "vehicle_local_position_groundtruth", pos),
-                (t, "vehicle_attitude", att), (t, "vehicle_attitude_groundtruth", att)]
+                (t, "vehicle_attitude", att), (t, "vehicle_attitude_groundtruth", att),
+                (t, "vehicle_angular_velocity", rates),
+                (t, "vehicle_angular_velocity_groundtruth", rates)]
     # specific force of the nearest earlier state, for the accelerometer
     times = [_us(s) for s in states]
     j = 0
@@ -259,6 +275,7 @@ def write_ulog(fh: BinaryIO, samples: Mapping[str, list[dict[str, Any]]], info: 
     writer.info("ver_hw", "SITL")
     writer.info("ver_sw", "qfsitl")
     writer.info("sys_uuid", vehicle or "qfsitl")
+    writer.parameter("MAV_TYPE", px4.MAV_TYPE_QUADROTOR)
     for name, value in info.parameters.items():
         writer.parameter(name, value)
     for topic, message in px4.TOPIC_MESSAGES.items():
