@@ -1,4 +1,5 @@
-"""Recordings that survive a crash: a recorder SIGKILLed mid-flight, unreadable files.
+"""Recordings that survive a crash: a recorder SIGKILLed mid-flight (report, recover and
+``export --ulog`` read it as far as it goes), unreadable files.
 
 The flight is real (vehicle + offboard in lockstep, recorder on explicit tcp/127.0.0.1
 ports); every process is stopped by its pid at the end, also when the test fails.
@@ -14,6 +15,7 @@ import time
 
 import pytest
 from mcap.reader import make_reader
+from pyulog import ULog
 
 from qfsitl import cli
 from qfsitl.runtime.ports import free_tcp_ports
@@ -128,6 +130,15 @@ def test_a_recorder_killed_mid_flight_leaves_all_but_the_last_second(tmp_path,
         assert summary is not None and summary.statistics is not None
         assert summary.statistics.message_count == len(found.messages)
     assert recording_file.scan(str(fixed)).complete
+    # export --ulog writes every state the file holds, and says that the file was cut short
+    ulg = tmp_path / "killed.ulg"
+    exported = subprocess.run(qfsitl("export", str(mcap), "--ulog", str(ulg)),
+                              capture_output=True, text=True, timeout=120)
+    assert exported.returncode == 0, exported.stderr
+    assert "incomplete" in exported.stderr and "exported what it holds" in exported.stderr
+    t_us = ULog(str(ulg)).get_dataset("vehicle_local_position").data["timestamp"]
+    assert len(t_us) == len(samples["state"])
+    assert t_us.max() == round(max(s["t_sim_s"] for s in samples["state"]) * 1e6)
 
 
 MCAP_HEADER_ONLY = recording_file.MAGIC + b"\x01\x05\x00\x00\x00\x00\x00\x00\x00"
