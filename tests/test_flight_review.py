@@ -3,9 +3,9 @@
 page, and the plots it draws for a multicopter from the exported topics hold data.
 
 Flight Review is not on PyPI and its code is not part of qfsitl: the test runs a checkout of
-github.com/PX4/flight_review named by ``$QFSITL_FLIGHT_REVIEW``,
-under the Python named by ``$QFSITL_FLIGHT_REVIEW_PYTHON`` (default: this one) that has its
-``app/requirements.txt`` installed; it skips, saying which, when either is missing.
+github.com/PX4/flight_review named by ``$QFSITL_FLIGHT_REVIEW``, under the Python named by
+``$QFSITL_FLIGHT_REVIEW_PYTHON`` (default: this one) that has its ``app/requirements.txt``
+installed; it skips, saying which, when either is missing.
 """
 
 from __future__ import annotations
