@@ -46,8 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fly through the vehicle and offboard processes (qfsitl run, lockstep)")
     p.add_argument("--stack", choices=("px4", "ardupilot"), default=None,
                    help="fly through a real flight stack (qfsitl run --stack; implies --sitl)")
-    p.add_argument("--stack-speed", type=float, default=1.0, metavar="F",
-                   help="--stack: the stack's speed-up (default 1)")
+    p.add_argument("--stack-speed", type=float, default=None, metavar="F",
+                   help="--stack: cap the stack's speed at F x real time (default: as fast "
+                        "as the machine allows)")
     p.add_argument("--figures", default="2,3,4,5", metavar="LIST",
                    help="figures to fly, comma-separated (default 2,3,4,5)")
     p.add_argument("--missions", default=str(DEFAULT_MISSIONS), metavar="DIR",
@@ -79,7 +80,9 @@ def fly_process(mission_file: Path, run_dir: Path, args: argparse.Namespace,
     cmd = [sys.executable, "-m", "qfsitl", "run", "--mission", str(mission_file),
            "--out", str(run_dir), "--quiet", "--no-telemetry"]
     if args.stack:
-        cmd += ["--stack", args.stack, "--stack-speed", str(args.stack_speed)]
+        cmd += ["--stack", args.stack]
+        if args.stack_speed is not None:
+            cmd += ["--stack-speed", str(args.stack_speed)]
     run_dir.mkdir(parents=True, exist_ok=True)
     with open(run_dir / "run.log", "w", encoding="utf-8") as log:
         rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, check=False).returncode
@@ -139,7 +142,9 @@ def _versions(args: argparse.Namespace) -> dict[str, str]:
     except (OSError, subprocess.SubprocessError):
         out["git commit"] = "unknown"
     if args.stack:
-        out["flight stack"] = f"{args.stack} (speed-up {args.stack_speed:g})"
+        speed = "as fast as the machine allows" if args.stack_speed is None else \
+            f"speed-up {args.stack_speed:g}"
+        out["flight stack"] = f"{args.stack} ({speed})"
     return out
 
 

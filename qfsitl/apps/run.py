@@ -78,9 +78,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"also serve the flight live to Foxglove on ws://{LOOPBACK}:PORT "
                         f"(qfsitl foxglove, default port {FOXGLOVE_PORT}; its output in "
                         "<out>/foxglove.log)")
-    p.add_argument("--stack-speed", type=float, default=1.0, metavar="F",
-                   help="--stack: the stack's speed-up (ArduPilot --speedup, "
-                        "PX4_SIM_SPEED_FACTOR; default 1)")
+    p.add_argument("--stack-speed", type=float, default=None, metavar="F",
+                   help="--stack: cap the flight at F x real time (ArduPilot --speedup, PX4 "
+                        "the bridge's lockstep pace); default: as fast as the slowest of stack, "
+                        "bridge and companion goes; 1 for a person watching")
     p.set_defaults(func=run_both)
 
 
@@ -124,9 +125,12 @@ def vehicle_command(args: argparse.Namespace) -> list[str]:
     cmd = [sys.executable, "-m", "qfsitl", "vehicle", "--mission", args.mission,
            "--instance", str(args.instance)]
     if args.stack != "qfsitl":
-        pace = ["--lockstep-speed", str(args.stack_speed)] if args.stack == "px4" else []
-        return [*cmd, "--bridge", args.stack, "--speed", str(args.stack_speed), *pace,
-                *_telemetry_args(args), *args.vehicle_arg]
+        capped = args.stack_speed is not None
+        pace = ["--lockstep-speed", str(args.stack_speed)] if capped and args.stack == "px4" \
+            else []
+        speed = ["--speed", str(args.stack_speed)] if capped else []
+        return [*cmd, "--bridge", args.stack, *speed, *pace, *_telemetry_args(args),
+                *args.vehicle_arg]
     cmd += ["--offboard-port", str(args.vehicle_port), "--offboard-peer-port", str(args.port),
             *_sysid_args(args), *_signing_args(args)]
     cmd += ["--speed", str(args.speed)] if args.realtime else ["--lockstep"]
@@ -203,7 +207,8 @@ def _start_stack(args: argparse.Namespace, out_dir: Path) -> subprocess.Popen:
         if args.sysid is not None:
             params["MAV_SYS_ID"] = str(args.sysid)
         cmd = flightstacks.px4_command(workdir, args.instance, params,
-                                       speed=args.stack_speed, px4=args.px4_dir)
+                                       speed=flightstacks.px4_speed_factor(args.stack_speed),
+                                       px4=args.px4_dir)
         where = (f"UDP {LOOPBACK}:{gcs_port()} (PX4 sends its GCS link there from "
                  f"{vehicle_gcs_port(args.instance)})")
     else:
@@ -211,7 +216,8 @@ def _start_stack(args: argparse.Namespace, out_dir: Path) -> subprocess.Popen:
         if args.sysid is not None:
             defaults.append(flightstacks.ardupilot_sysid_file(workdir, args.sysid))
         cmd = flightstacks.ardupilot_command(workdir, args.instance, defaults,
-                                             speedup=args.stack_speed,
+                                             speedup=flightstacks.ardupilot_speedup(
+                                                 args.stack_speed),
                                              ardupilot=args.ardupilot_bin)
         where = f"TCP {LOOPBACK}:{ardupilot_mavlink_port(args.instance, serial=1)} (SERIAL1)"
     proc = cmd.start()

@@ -63,7 +63,12 @@ class Layout:
         self.crc_extra: int = cls.crc_extra
         self.struct: struct.Struct = cls.unpacker
         self.wire_fields: tuple[str, ...] = tuple(cls.ordered_fieldnames)
-        self.array_lengths: tuple[int, ...] = tuple(cls.array_lengths)
+        types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+        #: per wire field, its array length (0: a scalar; a char array, e.g. STATUSTEXT's
+        #: ``text``, is one ``bytes`` value of the struct, so 0 too)
+        self.array_lengths: tuple[int, ...] = tuple(
+            0 if types[name] == "char" else n
+            for name, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
         self.size: int = cls.unpacker.size
         self.crc_extra_byte: bytes = bytes((cls.crc_extra,))
 

@@ -99,6 +99,30 @@ def reexec_in_netns(argv: list[str]) -> None:
     os.execvpe(prefix[0], [*prefix, *argv], env)
 
 
+#: ArduCopter's ``--speedup`` when no cap is asked for: its SITL sleeps only to hold the
+#: simulated time to speed-up × wall time (SIM_Aircraft ``sync_frame_time``), so a speed-up
+#: no run on this kind of machine reaches means "as fast as stack and bridge go" (the stack
+#: alone on the bridge: 5.8-6x on 2 cores, docs/benchmarks.md)
+ARDUPILOT_UNCAPPED_SPEEDUP = 100.0
+#: PX4_SIM_SPEED_FACTOR when the lockstep is not capped. PX4's link-loss timeouts
+#: (COM_OF_LOSS_T, COM_DL_LOSS_T, ...: rcS multiplies them by the factor) run on its lockstep
+#: clock, while the companion on the other end of the link lives on the wall clock: at 10x
+#: a 0.1 s stall of the companion on a loaded machine would be PX4's whole 1 s offboard-loss
+#: timeout. The factor scales them to the speed the uncapped lockstep reaches (PX4 alone on
+#: the bridge: 11-11.7x), so they mean in wall time what they mean in a real-time run.
+PX4_UNCAPPED_SPEED_FACTOR = 10.0
+
+
+def ardupilot_speedup(cap: float | None) -> float:
+    """ArduCopter's ``--speedup`` for a speed cap (None: as fast as it goes)."""
+    return ARDUPILOT_UNCAPPED_SPEEDUP if cap is None else cap
+
+
+def px4_speed_factor(cap: float | None) -> float:
+    """PX4_SIM_SPEED_FACTOR for a speed cap of the lockstep (None: uncapped)."""
+    return PX4_UNCAPPED_SPEED_FACTOR if cap is None else cap
+
+
 @dataclass
 class StackCommand:
     """How to start a stack: argv, environment additions, working directory, log file."""

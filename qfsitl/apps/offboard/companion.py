@@ -2,9 +2,11 @@
 computer flying a real flight stack, which closes attitude (as on the real vehicle).
 
 Per control period, on the stack's own clock: the stack's estimate (LOCAL_POSITION_NED +
-ATTITUDE_QUATERNION, requested at the control rate with MAV_CMD_SET_MESSAGE_INTERVAL) goes
-through the flatness position loop and yaw compensator (eqs. 8-9, 12-13), and the attitude
-reference and thrust go back as SET_ATTITUDE_TARGET (quaternion NED <- FRD, rates ignored,
+ATTITUDE_QUATERNION, requested at the control rate with MAV_CMD_SET_MESSAGE_INTERVAL; the
+newest of whatever has arrived, the older ones skipped and counted, so that the companion never
+falls behind a stack running faster than it can take every sample) goes through the flatness
+position loop and yaw compensator (eqs. 8-9, 12-13), and the attitude reference and thrust
+go back as SET_ATTITUDE_TARGET (quaternion NED <- FRD, rates ignored,
 ``thrust = U1 / (4 b Ω_max²)``, the normalized thrust of the stack's thrust model — see
 ``sim_vehicle/data/{px4,ardupilot}``, where the stacks' thrust curves are set to the
 vehicle's quadratic one).
@@ -25,6 +27,19 @@ stack leaves the companion's mode or disarms (a ground station switching mode, a
 stops commanding, warns naming the mode, records the event (telemetry ``warning``), leaves the
 vehicle to whoever took it and exits EXIT_MODE_LOST (4), as ``qfsitl offboard`` does.
 
+The link (:mod:`qfsitl.apps.offboard.stack_link`) decodes only the five ids the companion
+reads (HEARTBEAT, COMMAND_ACK, STATUSTEXT, and the two estimate messages), with the lean
+codec; the stack is asked to stop streaming every other id it sends (MAV_CMD_SET_MESSAGE_INTERVAL
+with interval -1: "stop the stream" in PX4's ``MavlinkReceiver::set_message_interval`` and
+"stop sending" in ArduPilot's ``GCS_MAVLINK::set_message_interval``), at most
+``QUIET_ATTEMPTS`` times per id (an id that is no stream keeps coming and stays skipped).
+The companion's GCS heartbeat goes out every second of the stack's time or of wall time,
+whichever comes first (in lockstep the stack's link timeouts run on its own clock).
+
+The phases (boot, ekf_ready, takeoff, settle, mission, handover) are recorded with wall
+time, stack time and the companion's CPU time in ``metrics.json`` (``phases``):
+``bench/bridge.py`` reads them.
+
 Before the mission's t = 0 the vehicle takes off and settles at the reference's start pose
 under the same loop. The run log takes the stack's estimate as the vehicle's state (the
 bridged vehicle's truth is in its telemetry); rotor columns are NaN (the stack mixes).
@@ -39,13 +54,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.apps.offboard.approach import SettleRule
+from qfsitl.apps.offboard.stack_link import StackLink
 from qfsitl.compose import blocks as setup
 from qfsitl.math.rotations import Quat, quat_to_euler
-from qfsitl.mavlink import ports
+from qfsitl.mavlink import lean
 from qfsitl.mavlink.ardupilot_modes import GUID_OPTIONS_THRUST_AS_THRUST, CopterMode
 from qfsitl.mavlink.frames import (
     pos_ned_to_nwu,
@@ -54,13 +69,7 @@ from qfsitl.mavlink.frames import (
     rates_frd_to_flu,
     vel_ned_to_nwu,
 )
-from qfsitl.mavlink.ids import (
-    ARDUPILOT_SYSID,
-    GCS_COMPID,
-    GCS_SYSID,
-    sysid_for_instance,
-    valid_sysid,
-)
+from qfsitl.mavlink.ids import ARDUPILOT_SYSID, sysid_for_instance, valid_sysid
 from qfsitl.mavlink.px4_modes import (
     AutoSubMode,
     MainMode,
@@ -102,6 +111,19 @@ IGNORE_RATES = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                 | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
                 | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
 
+#: the ids the companion reads; every other id is skipped by its header
+LPN = lean.Layout(M.MAVLink_local_position_ned_message)
+ATT = lean.Layout(M.MAVLink_attitude_quaternion_message)
+READ_LAYOUTS = (lean.Layout(M.MAVLink_heartbeat_message),
+                lean.Layout(M.MAVLink_command_ack_message),
+                lean.Layout(M.MAVLink_statustext_message), LPN, ATT)
+#: the streams the companion asks for, at the control rate
+ESTIMATE_IDS = (LPN.msgid, ATT.msgid)
+#: times a stream is asked to stop (1 s of wall time apart) before it is left alone
+QUIET_ATTEMPTS = 3
+#: the companion's phases, in order (``metrics.json`` ``phases``; ``bench/bridge.py``)
+PHASES = ("boot", "ekf_ready", "takeoff", "settle", "mission", "handover")
+
 
 @dataclass(frozen=True)
 class StackProfile:
@@ -116,12 +138,6 @@ class StackProfile:
     stream_before_mode_s: float  # setpoints streamed before the mode switch
     default_sysid: Callable[[int], int]  # the stack's system id for an instance
     name_mode: Callable[[int], str]  # custom_mode -> the stack's name for it
-
-    def url(self, instance: int) -> str:
-        """Where the companion connects."""
-        if self.name == "px4":
-            return ports.udp_url(ports.offboard_port(instance))
-        return ports.tcp_url(ports.ardupilot_mavlink_port(instance))
 
 
 PROFILES = {
@@ -145,21 +161,15 @@ def mode_text(profile: StackProfile, custom_mode: int | None, armed: bool) -> st
 
 class SystemFilter:
     """Which messages are the flown stack's: those of system ``sysid``; any other system's
-    are counted per system id and dropped, and so are the messages pymavlink could not decode
-    (BAD_DATA, and UNKNOWN_n: ids outside its dialect such as PX4's ESC_STATUS, which its
-    parser hands out without their header: no system to tell)."""
+    are counted per system id and dropped (frames the link could not decode are counted by
+    its reader: ``undecoded_messages``)."""
 
     def __init__(self, sysid: int) -> None:
         self.sysid = sysid
         self.foreign: Counter[int] = Counter()  # system id -> messages ignored
-        self.undecoded = 0  # BAD_DATA, UNKNOWN_n
 
     def accept(self, msg: Any) -> bool:
         """True for a message of the flown system; False (and counted) for any other."""
-        kind = msg.get_type()
-        if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):
-            self.undecoded += 1
-            return False
         src = msg.get_srcSystem()
         if src == self.sysid:
             return True
@@ -199,7 +209,7 @@ class StackCompanion:
         setup.warm_up(self.side)  # compiled code loaded while the stack boots: the stack
         run_log.warm_up()  # does not wait for a companion compiling in its first periods
         self.thrust_scale = 1.0 / self.side.controller.estimates.u1_max_n
-        self.conn: Any = None
+        self.link = StackLink(opts.stack, opts.instance, READ_LAYOUTS)
         sysid = self.profile.default_sysid(opts.instance) if opts.sysid is None else opts.sysid
         if not valid_sysid(sysid):
             raise ValueError(f"system id {sysid} is not a vehicle's (--sysid)")
@@ -212,6 +222,17 @@ class StackCompanion:
         self._att: Any = None
         self._stop = False
         self._hb_next = 0.0
+        self._hb_next_stack_ms = 0
+        self.t_stack_ms: int | None = None  # the newest stack time heard [ms since boot]
+        self.estimates_skipped = 0  # LOCAL_POSITION_NED superseded before being flown
+        self.estimates_skipped_mission = 0  # of those, in the mission
+        self._in_mission = False
+        self.periods_flown = 0  # mission periods flown (the rest skipped: newest first)
+        self._heard_autopilot: tuple[int, int] | None = None  # its HEARTBEAT's (sys, comp)
+        self._quiet: Counter[int] = Counter()  # message id -> stop requests sent
+        self._quiet_seen: dict[int, int] = {}  # message id -> frames skipped at the last look
+        self._quiet_next = 0.0
+        self.phases: list[dict[str, float | str | None]] = []
         self.log = RunLog(opts.out_dir, opts.log_format)  # streamed as the flight goes
 
     def set_stop(self, *_args: Any) -> None:
@@ -220,35 +241,79 @@ class StackCompanion:
 
     # --- link ----------------------------------------------------------------------------
 
-    def _heartbeat(self) -> None:
-        now = time.monotonic()
-        if now >= self._hb_next:
-            self._hb_next = now + 1.0
-            self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    def _mark(self, phase: str) -> None:
+        """Note that ``phase`` ended now: wall time (``time.time``), stack time, our CPU."""
+        t = None if self.t_stack_ms is None else self.t_stack_ms * 1e-3
+        self.phases.append({"phase": phase, "wall_s": time.time(), "stack_s": t,
+                            "cpu_s": time.process_time()})
 
-    def _recv(self, timeout_s: float) -> Any:
-        """The next message from the stack (notes acks, texts, mode), or None."""
+    def _heartbeat(self) -> None:
+        """The GCS heartbeat, every second of wall time or of the stack's time."""
+        now = time.monotonic()
+        t_ms = self.t_stack_ms or 0
+        if now >= self._hb_next or t_ms >= self._hb_next_stack_ms:
+            self._hb_next = now + 1.0
+            self._hb_next_stack_ms = t_ms + 1000
+            self.link.send_message(self.link.mav.heartbeat_encode(
+                M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+
+    def _quiet_streams(self) -> None:
+        """Ask the stack to stop each stream we skip (once a wall second, per id at most
+        ``QUIET_ATTEMPTS`` times; only ids that came again since the last look)."""
+        now = time.monotonic()
+        if now < self._quiet_next or self.mode is None:
+            return
+        self._quiet_next = now + 1.0
+        for mid, n in self.link.reader.skipped_ids.items():
+            if n != self._quiet_seen.get(mid) and self._quiet[mid] < QUIET_ATTEMPTS:
+                self._quiet[mid] += 1
+                self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1.0)
+            self._quiet_seen[mid] = n
+
+    def _poll(self, timeout_s: float) -> Any:
+        """Everything that arrives within ``timeout_s`` and all that is waiting (acks, texts,
+        mode and the attitude noted); the newest LOCAL_POSITION_NED of it, or None. Older ones
+        of the same batch are skipped and counted: the companion flies the newest sample."""
         self._heartbeat()
-        msg = self.conn.recv_match(blocking=True, timeout=timeout_s)
-        if msg is None or not self.systems.accept(msg):
-            return None
+        self._quiet_streams()
+        newest: Any = None
+        accept = self.systems.accept
+        for msg in self.link.poll(timeout_s):
+            if not accept(msg):
+                continue
+            mid = msg.get_msgId()
+            if mid == LPN.msgid:
+                if newest is not None:
+                    self.estimates_skipped += 1
+                    self.estimates_skipped_mission += self._in_mission
+                newest = msg
+                self.t_stack_ms = msg.time_boot_ms
+            elif mid == ATT.msgid:
+                self._att = msg
+                self.t_stack_ms = msg.time_boot_ms
+            else:
+                self._note(msg)
+        return newest
+
+    def _note(self, msg: Any) -> None:
+        """Bookkeeping of a HEARTBEAT, COMMAND_ACK or STATUSTEXT."""
         t = msg.get_type()
-        if t == "HEARTBEAT" and msg.autopilot == self.profile.autopilot:
-            self.mode = msg.custom_mode
-            self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        if t == "HEARTBEAT":
+            if msg.autopilot == self.profile.autopilot:
+                self.mode = msg.custom_mode
+                self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+                self._heard_autopilot = (msg.get_srcSystem(), msg.get_srcComponent())
         elif t == "COMMAND_ACK":
             self.acks[msg.command] = msg.result
         elif t == "STATUSTEXT":
-            self.statustexts.append(msg.text)
-            print(f"{self.profile.name}: {msg.text}", flush=True)
-        elif t == "ATTITUDE_QUATERNION":
-            self._att = msg
-        return msg
+            text = msg.text.split(b"\0", 1)[0].decode(errors="replace")
+            self.statustexts.append(text)
+            print(f"{self.profile.name}: {text}", flush=True)
 
     def _command(self, command: int, *params: float) -> None:
         p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
         self.acks.pop(command, None)
-        self.conn.mav.command_long_send(*self.target, command, 0, *p)
+        self.link.send_message(self.link.mav.command_long_encode(*self.target, command, 0, *p))
 
     def _set_mode(self, custom_mode: int) -> None:
         if self.profile.name == "px4":
@@ -260,14 +325,15 @@ class StackCompanion:
 
     def _request_streams(self) -> None:
         interval_us = 1e6 / self.opts.rate_hz
-        for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
+        for mid in ESTIMATE_IDS:
             self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, interval_us)
 
     def _send_target(self, q_nwu_flu: Quat, u1_n: float, t_ms: int) -> None:
         thrust = min(max(u1_n * self.thrust_scale, 0.0), 1.0)
-        q = list(quat_nwu_flu_to_ned_frd(q_nwu_flu))
-        self.conn.mav.set_attitude_target_send(t_ms & 0xFFFFFFFF, *self.target, IGNORE_RATES,
-                                               q, 0.0, 0.0, 0.0, thrust)
+        qw, qx, qy, qz = quat_nwu_flu_to_ned_frd(q_nwu_flu)
+        self.link.send(lean.pack(self.link.mav, lean.SET_ATTITUDE_TARGET, t_ms & 0xFFFFFFFF,
+                                 qw, qx, qy, qz, 0.0, 0.0, 0.0, thrust, *self.target,
+                                 IGNORE_RATES))
 
     def _state(self, lpn: Any) -> tuple[Any, ...] | None:
         """(t [s], pos NWU, vel NWU, euler NWU/FLU, rates FLU) from the stack's estimate."""
@@ -283,27 +349,30 @@ class StackCompanion:
 
     def _connect(self) -> bool:
         limit = time.monotonic() + self.opts.ready_timeout_s
+        self._heard_autopilot = None
         while not self._stop and time.monotonic() < limit:
-            msg = self._recv(0.5)
-            if msg is not None and msg.get_type() == "HEARTBEAT" and \
-                    msg.autopilot == self.profile.autopilot:  # of system ``sysid`` (_recv)
-                self.target = (msg.get_srcSystem(), msg.get_srcComponent())
+            self._poll(0.5)
+            if self._heard_autopilot is not None:  # of system ``sysid`` (_poll)
+                self.target = self._heard_autopilot
                 return True
         return False
 
     def _prepare(self) -> str | None:
         """Parameters, streams, and the estimate flowing; why not, or None when ready."""
         for name, value in self.profile.params:
-            self.conn.mav.param_set_send(*self.target, name.encode(), value,
-                                         M.MAV_PARAM_TYPE_REAL32)
+            self.link.send_message(self.link.mav.param_set_encode(
+                *self.target, name.encode(), value, M.MAV_PARAM_TYPE_REAL32))
         limit = time.monotonic() + self.opts.ready_timeout_s
         next_request = 0.0
         while not self._stop and time.monotonic() < limit:
             if time.monotonic() >= next_request:
                 self._request_streams()
                 next_request = time.monotonic() + 2.0
-            msg = self._recv(0.5)
-            if msg is not None and msg.get_type() == "LOCAL_POSITION_NED" and self._att:
+            msg = self._poll(0.5)
+            if self.t_stack_ms is not None and len(self.phases) == 1:  # after "start"
+                self._mark("boot")
+            if msg is not None and self._att:
+                self._mark("ekf_ready")
                 return None
         return "no local position estimate from the stack"
 
@@ -318,10 +387,11 @@ class StackCompanion:
         next_try = 0.0
         settle = SettleRule()
         t_first_armed: float | None = None
+        reached = False
         side.controller.reset()
         while not self._stop and time.monotonic() < limit:
-            msg = self._recv(0.5)
-            if msg is None or msg.get_type() != "LOCAL_POSITION_NED":
+            msg = self._poll(0.5)
+            if msg is None:
                 continue
             st = self._state(msg)
             if st is None:
@@ -336,7 +406,12 @@ class StackCompanion:
             now = time.monotonic()
             if self.armed and self.mode == prof.fly_mode:
                 t_first_armed = t if t_first_armed is None else t_first_armed
-                if settle.update(t, pos, vel, pos0):
+                done = settle.update(t, pos, vel, pos0)
+                if not reached and settle.error_m < settle.pos_m:
+                    reached = True
+                    self._mark("takeoff")
+                if done:
+                    self._mark("settle")
                     return msg
                 if t - t_first_armed > self.opts.settle_timeout_s:
                     off = ", ".join(f"{a - b:+.3f}" for a, b in zip(pos, pos0, strict=True))
@@ -362,21 +437,20 @@ class StackCompanion:
         self.telemetry.event(t0_ms * 1e-3, "mission_start", self.mission.name)
         side.controller.reset()
         k_done = -1
+        flown = 0
         last_rx = time.monotonic()
         status = EXIT_OK
         msg: Any = first
         nan4 = setup.NAN4
+        self._in_mission = True
         while not self._stop:
             if msg is None:
-                msg = self._recv(0.25)
+                msg = self._poll(0.25)
                 if msg is None:
                     if time.monotonic() - last_rx > self.opts.lost_timeout_s:
                         status = EXIT_VEHICLE_LOST
                         break
                     continue
-            if msg.get_type() != "LOCAL_POSITION_NED":
-                msg = None
-                continue
             last_rx = time.monotonic()
             if self.mode != prof.fly_mode or not self.armed:
                 status = EXIT_MODE_LOST  # not one more target: the stack is someone else's
@@ -393,12 +467,16 @@ class StackCompanion:
             tgt = out.target
             self._send_target(tgt.q_ref_wxyz, tgt.position.u1_n, t0_ms + round(k * dt * 1e3))
             k_done = k
+            flown += 1
             y = (*pos, *vel, 1.0, 0.0, 0.0, 0.0, *rates, *nan4)
             self.log.append_row(setup.log_row(k * dt, y, euler, ref, ideal, out))
             side.publish(publish, t0_ms * 1e-3 + k * dt, k, ideal, out)
             if k % side.periods_per_s == 0:  # once a simulated second
                 bar.update(k * dt)
         bar.close()
+        self._in_mission = False
+        self.periods_flown = flown
+        self._mark("mission")
         t_end = t0_ms * 1e-3 + max(k_done, 0) * dt
         if status == EXIT_MODE_LOST:
             text = (f"offboard control lost at t = {max(k_done, 0) * dt:.2f} s: {prof.name} "
@@ -416,8 +494,9 @@ class StackCompanion:
             self._set_mode(mode)
             limit = time.monotonic() + 0.5
             while time.monotonic() < limit:
-                self._recv(0.1)
+                self._poll(0.1)
                 if M.MAV_CMD_DO_SET_MODE in self.acks:
+                    self._mark("handover")
                     return
 
     # --- main ----------------------------------------------------------------------------
@@ -425,9 +504,10 @@ class StackCompanion:
     def run(self) -> int:
         """Connect, fly, write results; the exit status."""
         prof = self.profile
-        url = prof.url(self.opts.instance)
-        self.conn = mavutil.mavlink_connection(url, source_system=GCS_SYSID,
-                                               source_component=GCS_COMPID, autoreconnect=True)
+        url = self.link.url
+        self.phases.append({"phase": "start", "wall_s": time.time(), "stack_s": 0.0,
+                            "cpu_s": time.process_time()})
+        self.link.open()
         if not self._connect():
             heard = sorted(self.systems.foreign)
             print(f"error: no {prof.name} heartbeat of system {self.systems.sysid} on {url} "
@@ -450,7 +530,14 @@ class StackCompanion:
             "mode": f"companion-{prof.name}", "complete": status == EXIT_OK,
             "rate_hz": self.opts.rate_hz, "sysid": self.systems.sysid,
             "foreign_messages": {str(k): v for k, v in sorted(self.systems.foreign.items())},
-            "undecoded_messages": self.systems.undecoded,
+            "undecoded_messages": self.link.reader.counters["bad_crc"]
+            + self.link.reader.counters["mavlink1"],
+            "estimates_skipped": self.estimates_skipped,
+            "estimates_skipped_mission": self.estimates_skipped_mission,
+            "periods_flown": self.periods_flown,
+            "streams_stopped": sorted(self._quiet),
+            "link": dict(self.link.reader.counters, socket_errors=self.link.errors),
+            "phases": self.phases,
             "stack_mode_at_end": mode_text(prof, self.mode, self.armed)})
         if failures is None:
             print("error: no state received in flight")
@@ -461,5 +548,4 @@ class StackCompanion:
 
     def close(self) -> None:
         """Release the connection."""
-        if self.conn is not None:
-            self.conn.close()
+        self.link.close()
