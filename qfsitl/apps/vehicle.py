@@ -24,7 +24,7 @@ from qfsitl.mavlink.ports import (
     VEHICLE_OFFBOARD_PORT_BASE,
 )
 from qfsitl.mission import MissionError, load_mission
-from qfsitl.runtime import phases, placement
+from qfsitl.runtime import flightstacks, phases, placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK
 from qfsitl.runtime.options import (
     add_gcs_arg,
@@ -43,8 +43,11 @@ from sim_vehicle.process import VehicleOptions, install_signal_handlers
 from sim_vehicle.sensors import NO_NOISE
 
 BRIDGES = ("px4", "ardupilot")
-#: ArduPilot sends servo frames at SIM_RATE_HZ (1200 by default): one physics step each.
-ARDUPILOT_PHYSICS_RATE_HZ = 1200.0
+#: ArduPilot sends servo frames at its SIM_RATE_HZ and adapts that rate to the time each
+#: reply reports (SIM_JSON ``adjust_frame_time``): one physics step per frame, at the frame
+#: rate ``qfsitl run`` gives ArduCopter (``flightstacks.ARDUPILOT_FRAME_RATE_HZ``, its main
+#: loop's rate). RK4 steps of 2.5 ms on the 5 ms motor lag: h/τ = 0.5, inside RK4's 2.79.
+ARDUPILOT_PHYSICS_RATE_HZ = float(flightstacks.ARDUPILOT_FRAME_RATE_HZ)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

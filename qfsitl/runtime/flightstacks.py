@@ -168,12 +168,24 @@ def px4_command(workdir: Path, instance: int, params: dict[str, str], *, model: 
 ARDUPILOT_HOME = f"{DEFAULT_HOME.lat_deg},{DEFAULT_HOME.lon_deg},0,0"
 
 
+#: ArduCopter's physics frame rate on the bridge (``--rate``: SIM_RATE_HZ, SITL_cmdline.cpp;
+#: the rate of its servo packets, each answered with one JSON state): its main loop's rate
+#: (SCHED_LOOP_RATE, 400 Hz by default), so every loop sees a new state. SITL's default,
+#: 1200 Hz, is three packets per loop: in lockstep the stack and the bridge take turns per
+#: packet, and their CPU per packet, not the flight, set the pace (measured on 2 cores:
+#: 0.08-0.09 CPU s each per simulated second at 1200 Hz, a 5.8x ceiling; bench/bridge.py).
+ARDUPILOT_FRAME_RATE_HZ = 800
+
+
 def ardupilot_command(workdir: Path, instance: int, defaults: list[Path], *, speedup: float = 1.0,
-                      ardupilot: str | None = None, home: str = ARDUPILOT_HOME) -> StackCommand:
+                      ardupilot: str | None = None, home: str = ARDUPILOT_HOME,
+                      frame_rate_hz: int = ARDUPILOT_FRAME_RATE_HZ) -> StackCommand:
     """ArduCopter SITL on the JSON physics backend, parameters from ``defaults`` (in order,
-    later files win), fresh EEPROM in ``workdir``, ``home`` "LAT,LON,ALT,HEADING"."""
+    later files win), fresh EEPROM in ``workdir``, ``home`` "LAT,LON,ALT,HEADING",
+    ``frame_rate_hz`` physics frames per simulated second."""
     argv = [str(ardupilot_bin(ardupilot)), "-w", "--model", f"JSON:{LOOPBACK}",
-            "--speedup", f"{speedup:g}", "--instance", str(instance), "--home", home,
+            "--speedup", f"{speedup:g}", "--rate", str(frame_rate_hz),
+            "--instance", str(instance), "--home", home,
             "--defaults", ",".join(str(p.resolve()) for p in defaults)]
     return StackCommand(argv, {}, workdir, workdir / "arducopter.log")
 
