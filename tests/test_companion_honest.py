@@ -22,6 +22,7 @@ from qfsitl.apps.offboard.companion import (
     mode_text,
 )
 from qfsitl.mavlink.ardupilot_modes import CopterMode
+from qfsitl.mavlink.lean_stream import FrameReader
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, encode_custom_mode
 from qfsitl.mission import load_mission
 from qfsitl.runtime.exit_codes import EXIT_MODE_LOST, EXIT_OK
@@ -53,20 +54,34 @@ def heartbeat(stack: str, custom_mode: int, armed: bool, sysid: int) -> Any:
 
 
 class Link:
-    """A scripted connection: hands out ``script`` in order, counts the targets sent."""
+    """A scripted link (``StackLink``'s interface): each ``poll`` hands out the next batch of
+    ``script`` (a message, or a list: what arrived together), decodes the frames sent and keeps
+    the time_boot_ms of each SET_ATTITUDE_TARGET."""
 
     def __init__(self, script: list[Any]) -> None:
         self.script = deque(script)
         self.targets: list[int] = []  # time_boot_ms of each SET_ATTITUDE_TARGET
-        self.mav = self
+        self.mav = M.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.rx = M.MAVLink(None)
+        self.reader = FrameReader(())
+        self.url = "scripted"
+        self.errors = 0
 
-    def recv_match(self, blocking: bool = True, timeout: float = 0.0) -> Any:
-        return self.script.popleft() if self.script else None
+    def poll(self, timeout_s: float) -> list[Any]:
+        if not self.script:
+            return []
+        batch = self.script.popleft()
+        return batch if isinstance(batch, list) else [batch]
 
-    def set_attitude_target_send(self, t_ms: int, *_args: Any) -> None:
-        self.targets.append(t_ms)
+    def send(self, frame: bytes) -> None:
+        for msg in self.rx.parse_buffer(frame) or []:
+            if msg.get_type() == "SET_ATTITUDE_TARGET":
+                self.targets.append(msg.time_boot_ms)
 
-    def heartbeat_send(self, *_args: Any) -> None:
+    def send_message(self, msg: Any) -> None:
+        self.send(msg.pack(self.mav))
+
+    def close(self) -> None:
         pass
 
 
@@ -99,8 +114,9 @@ def companion(stack: str, tmp_path: Path, sysid: int | None = None,
 
 def fly(c: StackCompanion, script: list[Any]) -> tuple[int, Link]:
     """``_fly`` from a first estimate at t = 1 s on the scripted link."""
-    c.conn = Link(script)
-    return c._fly(lpn(1000, c.systems.sysid)), c.conn
+    link = Link(script)
+    c.link = link  # type: ignore[assignment]
+    return c._fly(lpn(1000, c.systems.sysid)), link
 
 
 def test_default_system_ids() -> None:
@@ -113,9 +129,6 @@ def test_the_filter_counts_other_systems() -> None:
     got = [f.accept(lpn(0, s)) for s in (2, 1, 3, 2, 1, 255)]
     assert got == [True, False, False, True, False, False]
     assert dict(f.foreign) == {1: 2, 3: 1, 255: 1}
-    assert not f.accept(M.MAVLink_bad_data(b"\xfd\x00", "bad")) and f.undecoded == 1
-    assert not f.accept(M.MAVLink_unknown(291, b"")) and f.undecoded == 2  # PX4's ESC_STATUS
-    assert sum(f.foreign.values()) == 4
 
 
 def test_other_systems_change_nothing(tmp_path: Path) -> None:

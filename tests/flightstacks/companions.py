@@ -39,15 +39,14 @@ M = mavutil.mavlink
 SWITCH = {"px4": ((MainMode.AUTO, AutoSubMode.LOITER),
                   encode_custom_mode(MainMode.AUTO, AutoSubMode.LOITER)),
           "ardupilot": ((CopterMode.LAND, 0), CopterMode.LAND)}
-SPEED = {"px4": "1", "ardupilot": "4"}  # as tests/flightstacks/test_companion.py
 
 
 def run_command(stack: str, instance: int, out: Path, sysid: int | None = None) -> list[str]:
     """``qfsitl run --stack`` of the short Fig. 2 steps, its files in ``out``."""
     extra = [] if sysid is None else ["--sysid", str(sysid)]
-    return qfsitl("run", "--stack", stack, "--instance", str(instance), "--stack-speed",
-                  SPEED[stack], "--mission", str(MISSIONS / "steps_short.yaml"), "--out",
-                  str(out), "--name", f"{stack}-{instance}", "--quiet", *extra)
+    return qfsitl("run", "--stack", stack, "--instance", str(instance), "--mission",
+                  str(MISSIONS / "steps_short.yaml"), "--out", str(out), "--name",
+                  f"{stack}-{instance}", "--quiet", *extra)
 
 
 def start(cmd: list[str], out: Path) -> subprocess.Popen:

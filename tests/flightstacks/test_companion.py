@@ -33,10 +33,10 @@ from tests.sitl import MISSIONS, qfsitl
 #: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds
 pytestmark = pytest.mark.stack
 
-#: stack speed-up per stack: ArduCopter's --speedup; PX4's lockstep pace. PX4's onboard link
-#: streams many messages besides the two the companion needs, which it decodes with
-#: pymavlink: at 4x real time it fell behind (periods skipped, 35-51 % overshoot), at 1x not.
-SPEEDUP = {"ardupilot": "4", "px4": "1"}
+#: Flown at the default speed, as fast as stack, bridge and companion go (no --stack-speed):
+#: the companion reads only the ids it needs, has every other stream stopped, and flies the
+#: newest estimate of whatever arrived (tests/test_companion_drain.py), so it keeps up with
+#: an uncapped stack (before: pymavlink on every message, PX4 had to be paced at 1x).
 WALL_LIMIT_S = 420.0
 #: per stack: (RMS, max) of actual - ideal as fractions of the 1 m step per axis; y in m
 BOUNDS = {
@@ -61,7 +61,7 @@ def test_fig2_steps_through_a_real_stack(stack: str, tmp_path: Path) -> None:
     mcap = out / "run.mcap"
     r = subprocess.run(
         qfsitl("run", "--stack", stack, "--instance", str(free_instance(stack, first=3)),
-               "--stack-speed", SPEEDUP[stack], "--mission",
+               "--mission",
                str(MISSIONS / "steps_short.yaml"), "--out", str(out), "--record", str(mcap),
                "--name", f"companion-{stack}", "--quiet"),
         capture_output=True, text=True, timeout=WALL_LIMIT_S, check=False)
