@@ -192,6 +192,11 @@ def phase_table(stack: str, r: dict[str, Any]) -> tuple[list[list[str]], list[st
              f"Fig. 2 complete: {m.get('complete')}; estimates skipped in the mission "
              f"{m.get('estimates_skipped_mission')} (periods flown {m.get('periods_flown')}), "
              f"streams stopped {m.get('streams_stopped')}"]
+    axes = m.get("axes") or {}
+    if axes:
+        notes.append(f"{stack}: actual - ideal, RMS / max of the step: " + ", ".join(
+            f"{a} {100 * axes[a]['rms_fraction']:.1f} / {100 * axes[a]['max_fraction']:.1f} %"
+            for a in "xyz" if a in axes and axes[a].get("rms_fraction") is not None))
     mis = per_sim.get("mission")
     if mis and mis["stack"] > 0:
         own = 1.0 / mis["stack"]

@@ -278,7 +278,8 @@ class StackCompanion:
         self._quiet_streams()
         newest: Any = None
         accept = self.systems.accept
-        for msg in self.link.poll(timeout_s):
+        batch: list[Any] = self.link.poll(timeout_s)  # LeanMessage: fields by name
+        for msg in batch:
             if not accept(msg):
                 continue
             mid = msg.get_msgId()
