@@ -83,8 +83,10 @@ def role_of(argv: list[str]) -> str | None:
 class CpuSampler:
     """CPU time per role of every descendant of ``root``, sampled every ``SAMPLE_S``."""
 
-    def __init__(self, root: int) -> None:
+    def __init__(self, root: int, log: Path | None = None) -> None:
         self.root = root
+        self.log = log  # the companion's streamed timeseries: when its rows were written
+        self.log_rows: list[tuple[float, float]] = []  # (wall, mission time of the last row)
         self.samples: dict[int, list[tuple[float, float]]] = {}  # pid -> (wall, cpu s)
         self.roles: dict[int, str] = {}
         self._done = threading.Event()
@@ -97,8 +99,15 @@ class CpuSampler:
             self._done.wait(SAMPLE_S)
 
     def sample(self) -> None:
-        """One look at the process tree."""
+        """One look at the process tree (and at the log's last row)."""
         now = time.time()
+        if self.log is not None and self.log.exists():
+            with contextlib.suppress(OSError, ValueError, IndexError), \
+                    open(self.log, "rb") as fh:
+                fh.seek(max(0, fh.seek(0, os.SEEK_END) - 4096))  # the tail only
+                rows = fh.read().rstrip(b"\n").rsplit(b"\n", 2)
+                if len(rows) > 2:  # the last complete row, not the header
+                    self.log_rows.append((now, float(rows[-2].split(b",", 1)[0])))
         parent: dict[int, int] = {}
         cpu: dict[int, float] = {}
         for d in os.listdir("/proc"):
@@ -152,7 +161,7 @@ def fly(stack: str, mission: Path, out: Path, cap: float | None, timeout_s: floa
         cmd += ["--stack-speed", f"{cap:g}"]
     t0 = time.time()
     proc = spawn(cmd, out.with_suffix(".log"))
-    sampler = CpuSampler(proc.pid)
+    sampler = CpuSampler(proc.pid, out / "timeseries.csv")
     try:
         proc.wait(timeout_s)
     except subprocess.TimeoutExpired:
@@ -172,6 +181,10 @@ def phase_table(stack: str, r: dict[str, Any]) -> tuple[list[list[str]], list[st
     marks = {p["phase"]: p for p in m.get("phases", []) if p.get("stack_s") is not None}
     bounds = [("", r["t0"], 0.0)] + [(n, marks[n]["wall_s"], marks[n]["stack_s"])
                                     for n in PHASES if n in marks]
+    if not marks and cpu.log_rows:  # a companion that records no phases (an older one):
+        (w0, s0), (w1, s1) = cpu.log_rows[0], cpu.log_rows[-1]  # the mission from its log
+        w1 = min(w for w, t in cpu.log_rows if t == s1)
+        bounds = [("", w0, s0), ("mission", w1, s1)]
     rows: list[list[str]] = []
     per_sim: dict[str, dict[str, float]] = {}
 
@@ -186,7 +199,7 @@ def phase_table(stack: str, r: dict[str, Any]) -> tuple[list[list[str]], list[st
 
     for (_, w0, s0), (name, w1, s1) in itertools.pairwise(bounds):
         add(name, w0, s0, w1, s1)
-    if len(bounds) > 1:
+    if marks:
         add("whole command", r["t0"], 0.0, r["t1"], bounds[-1][2])
     notes = [f"{stack}: whole command {r['t1'] - r['t0']:.1f} s wall, exit {r['rc']}, "
              f"Fig. 2 complete: {m.get('complete')}; estimates skipped in the mission "
