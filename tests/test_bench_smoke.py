@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BENCHES = sorted(p.name for p in (ROOT / "bench").glob("*.py"))
 #: a line of each bench's figures (a bench not listed must print some number)
 FIGURES = {
-    "bridge.py": "RTF all",
+    "bridge.py": "companion cpu/sim s",
     "campaign.py": "throughput ratio:",
     "closed_loop.py": "simulate steps.yaml, x real time",
     "codec.py": "HIL_ACTUATOR_CONTROLS",
