@@ -118,7 +118,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "stack")
     p.add_argument("--lockstep-speed", type=float, default=None, metavar="F",
                    help="--bridge px4: hold the lockstep to F x real time (default: as fast "
-                        "as PX4 answers); a companion that flies PX4 wants a pace")
+                        "as PX4 answers; qfsitl run --stack-speed F sets it)")
     add_signing_arg(p)
     add_telemetry_args(p)
     p.set_defaults(func=run_vehicle)
