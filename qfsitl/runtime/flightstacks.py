@@ -99,6 +99,30 @@ def reexec_in_netns(argv: list[str]) -> None:
     os.execvpe(prefix[0], [*prefix, *argv], env)
 
 
+#: ArduCopter's ``--speedup`` when no cap is asked for: its SITL sleeps only to hold the
+#: simulated time to speed-up × wall time (SIM_Aircraft ``sync_frame_time``), so a speed-up
+#: no run on this kind of machine reaches means "as fast as stack and bridge go" (the stack
+#: alone on the bridge: 5.8-6x on 2 cores, docs/benchmarks.md)
+ARDUPILOT_UNCAPPED_SPEEDUP = 100.0
+#: PX4_SIM_SPEED_FACTOR when the lockstep is not capped. PX4's link-loss timeouts
+#: (COM_OF_LOSS_T, COM_DL_LOSS_T, ...: rcS multiplies them by the factor) run on its lockstep
+#: clock, while the companion on the other end of the link lives on the wall clock: at 10x
+#: a 0.1 s stall of the companion on a loaded machine would be PX4's whole 1 s offboard-loss
+#: timeout. The factor scales them to the speed the uncapped lockstep reaches (PX4 alone on
+#: the bridge: 11-11.7x), so they mean in wall time what they mean in a real-time run.
+PX4_UNCAPPED_SPEED_FACTOR = 10.0
+
+
+def ardupilot_speedup(cap: float | None) -> float:
+    """ArduCopter's ``--speedup`` for a speed cap (None: as fast as it goes)."""
+    return ARDUPILOT_UNCAPPED_SPEEDUP if cap is None else cap
+
+
+def px4_speed_factor(cap: float | None) -> float:
+    """PX4_SIM_SPEED_FACTOR for a speed cap of the lockstep (None: uncapped)."""
+    return PX4_UNCAPPED_SPEED_FACTOR if cap is None else cap
+
+
 @dataclass
 class StackCommand:
     """How to start a stack: argv, environment additions, working directory, log file."""
@@ -144,12 +168,24 @@ def px4_command(workdir: Path, instance: int, params: dict[str, str], *, model: 
 ARDUPILOT_HOME = f"{DEFAULT_HOME.lat_deg},{DEFAULT_HOME.lon_deg},0,0"
 
 
+#: ArduCopter's physics frame rate on the bridge (``--rate``: SIM_RATE_HZ, SITL_cmdline.cpp;
+#: the rate of its servo packets, each answered with one JSON state): its main loop's rate
+#: (SCHED_LOOP_RATE, 400 Hz by default), so every loop sees a new state. SITL's default,
+#: 1200 Hz, is three packets per loop: in lockstep the stack and the bridge take turns per
+#: packet, and their CPU per packet, not the flight, set the pace (measured on 2 cores:
+#: 0.08-0.09 CPU s each per simulated second at 1200 Hz, a 5.8x ceiling; bench/bridge.py).
+ARDUPILOT_FRAME_RATE_HZ = 800
+
+
 def ardupilot_command(workdir: Path, instance: int, defaults: list[Path], *, speedup: float = 1.0,
-                      ardupilot: str | None = None, home: str = ARDUPILOT_HOME) -> StackCommand:
+                      ardupilot: str | None = None, home: str = ARDUPILOT_HOME,
+                      frame_rate_hz: int = ARDUPILOT_FRAME_RATE_HZ) -> StackCommand:
     """ArduCopter SITL on the JSON physics backend, parameters from ``defaults`` (in order,
-    later files win), fresh EEPROM in ``workdir``, ``home`` "LAT,LON,ALT,HEADING"."""
+    later files win), fresh EEPROM in ``workdir``, ``home`` "LAT,LON,ALT,HEADING",
+    ``frame_rate_hz`` physics frames per simulated second."""
     argv = [str(ardupilot_bin(ardupilot)), "-w", "--model", f"JSON:{LOOPBACK}",
-            "--speedup", f"{speedup:g}", "--instance", str(instance), "--home", home,
+            "--speedup", f"{speedup:g}", "--rate", str(frame_rate_hz),
+            "--instance", str(instance), "--home", home,
             "--defaults", ",".join(str(p.resolve()) for p in defaults)]
     return StackCommand(argv, {}, workdir, workdir / "arducopter.log")
 
