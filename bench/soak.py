@@ -15,6 +15,12 @@ after the first 10 % of the flight), and the time the files took after the fligh
 ``files complete`` line the apps print), the wall time end to end and the CPU time; beside
 each figure the issue's target and the ratio to it. Nothing here fails on a figure.
 
+``qfsitl run`` flies in a private loopback-only network namespace where the machine allows
+one (``--shared-network`` to fly it in this one): on a shared machine another run's zenoh
+router or tools would otherwise join its sessions at any moment, and each join stepped the
+processes' memory up once by 10–15 MB (seen on the development machine), which a one-hour
+slope reads as growth.
+
 Every process started here is stopped by its pid (its session) at the end.
 
 Run: .venv/bin/python bench/soak.py [--hours 1] [--smoke] [--interval 10] [--keep DIR]
@@ -39,6 +45,7 @@ import numpy as np
 import yaml
 
 from qfsitl.runtime import ports
+from qfsitl.runtime.flightstacks import netns_prefix
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE_S = 20.0
@@ -239,6 +246,11 @@ def main() -> int:
     ap.add_argument("--no-telemetry", action="store_true", help="qfsitl run without telemetry")
     ap.add_argument("--only", choices=("simulate", "run"), default=None)
     ap.add_argument("--keep", default=None, help="keep the outputs in this directory")
+    ap.add_argument("--shared-network", action="store_true",
+                    help="fly qfsitl run in this network namespace (default: a private "
+                         "loopback-only one where the machine allows it, so that no other "
+                         "zenoh peer on the machine — another run's router or tools — joins "
+                         "its sessions mid-flight and steps its memory)")
     args = ap.parse_args()
     duration = SMOKE_S if args.smoke else args.hours * 3600.0
     interval = 1.0 if args.smoke else args.interval
@@ -259,8 +271,13 @@ def main() -> int:
         out = folder / "run"
         instance = ports.free_instance(itertools.count(40 + os.getpid() % 40))
         tel = ["--no-telemetry"] if args.no_telemetry else []
-        flights.append(fly("run", [*base, "run", "--mission", str(mission), "--out", str(out),
-                                   "--quiet", "--instance", str(instance), *tel],
+        netns = None if args.shared_network else netns_prefix()
+        print("qfsitl run flies in " + ("a private loopback-only network namespace"
+                                        if netns else "this machine's network namespace"),
+              flush=True)
+        flights.append(fly("run", [*(netns or []), *base, "run", "--mission", str(mission),
+                                   "--out", str(out), "--quiet", "--instance", str(instance),
+                                   *tel],
                            out / "timeseries.csv", duration, interval, 0.25))
     for f in flights:
         if f.returncode != 0:
