@@ -15,15 +15,29 @@ check that the files agree with it (one source of truth: change the vehicle, re-
   not output): m g / (4 b Ω_max²). Table I: 0.5·9.81 / (4·7.2e-5·300²) = 0.189; the hover
   command is its square root, Ω_hover / Ω_max = 130.5 / 300 = 0.435.
 - **Yaw moment ratio** (PX4 ``CA_ROTORn_KM``, torque = KM × thrust): d / b = 0.153 m.
-- **Rate gains**: the stacks' rate loops output a normalized torque; the angular
-  acceleration that one unit of it produces (``*_authority_rad_s2``) follows from the
-  geometry, the maximum rotor thrust b Ω_max², the allocation's normalization (PX4:
-  ``ControlAllocationPseudoInverse::updateControlAllocationMatrixScale``; ArduPilot:
-  ``AP_MotorsMatrix::normalise_rpy_factors``, factors ±0.5) and Table I's inertias. The P gain
-  is chosen for a rate-loop crossover ω_c = P × authority (``RATE_CROSSOVER_RAD_S``); I and
-  D keep the ratio to P of each stack's defaults (PX4 ``mc_rate_control_params.yaml``:
-  P 0.15 / I 0.2 / D 0.003 roll-pitch, 0.2 / 0.1 yaw; ArduPilot
-  ``AC_AttitudeControl_Multi.h``: 0.135 / 0.135 / 0.0036, yaw 0.18 / 0.018).
+- **The paper's attitude loop in each stack** (``AttitudeDesign``, §V: ωn = 4.24 Hz, ζ = 1).
+  The paper's law, linearized (σ = θ/4, σ̇ = ω/4, J ω̇ = u, u = −Kp σ − Kd σ̇), is
+  θ̈ = −ωn² θ − 2ζωn θ̇ per axis. Both stacks close attitude as a cascade: an angle P loop
+  (rate setpoint ω° = K_att·θ_err, rad/s per rad) around a rate loop whose output is a
+  normalized torque (one unit gives ``*_authority_rad_s2`` of angular acceleration). With a
+  P-only rate loop of gain K_rate: θ̈ = A K_rate (K_att θ_err − θ̇), i.e. exactly the paper's
+  loop for A K_rate = 2ζωn and K_att = ωn / (2ζ) (= Kp / Kd of the paper's gains: the 1/4 of
+  the MRPs cancels in the ratio). No integral, no derivative, no feedforward: the paper's PD
+  has none (PX4 ``MC_*RATE_I/D/FF`` 0; ArduCopter ``ATC_RAT_*_I/D/FF`` 0).
+- **Shaping and limits that are not the paper's, off**, each named in the stack's source:
+  PX4 (``mc_att_control``: ``AttitudeControl::propagateReferenceModel`` smooths the setpoint
+  by a critically damped model at ``MC_REF_W_N`` (50 rad/s) — set far above every setpoint
+  rate so the reference equals the setpoint after one step; ``MC_YAW_WEIGHT`` 1 (no
+  tilt-before-yaw priority); ``MC_*RATE_MAX`` at their maximum; ``mc_rate_control``:
+  ``MC_YAW_TQ_CUTOFF`` 0 (the 2 Hz yaw torque low-pass off); ``sensors``:
+  ``IMU_GYRO_CUTOFF`` 0 (the 40 Hz gyro low-pass on the controllers' rates off).
+  ArduCopter (``AC_AttitudeControl::input_quaternion``: ``ATC_RATE_FF_ENAB`` 0 puts the
+  setpoint straight into the target, no command model; ``ATC_ACCEL_{R,P,Y}_MAX`` 0: no
+  acceleration limit and a linear angle P instead of the square-root controller
+  (``update_ang_vel_target_from_att_error``); ``ATC_RATE_{R,P,Y}_MAX`` 0: no rate limit;
+  ``AC_PID`` filters ``ATC_RAT_*_FLTT/FLTE/FLTD`` 0 (0 Hz = pass-through,
+  ``calc_lowpass_alpha_dt``; yaw's error filter is 2.5 Hz by default);
+  ``INS_GYRO_FILTER`` 0 (20 Hz gyro low-pass off, ``DigitalBiquadFilter``: 0 = pass-thru)).
 """
 
 from __future__ import annotations
@@ -36,15 +50,37 @@ import numpy as np
 from sim_vehicle.bridge.geometry import AP_PLUSREV, PX4_PLUS_QFSITL, RotorGeometry
 from sim_vehicle.params import VehicleParams
 
-#: Rate-loop crossover targets [rad/s]: roll/pitch, yaw. Well inside the motor lag
-#: (1/τ = 200 rad/s) and the stacks' loop rates; about 4× the attitude loops' P (6.5, 4.5).
-RATE_CROSSOVER_RAD_S: tuple[float, float] = (25.0, 5.0)
+#: PX4 ``MC_REF_W_N`` [rad/s]: the reference model's ω_n·T ≥ 20 for every setpoint period
+#: T ≥ 2 ms (≤ 500 Hz): after one setpoint period (1 + ω_n T) e^(−ω_n T) < 1e-7 of a step is
+#: left, so the reference is the setpoint (exact ZOH discretisation, stable for any ω_n T).
+PX4_REF_MODEL_PASS_THROUGH_RAD_S = 1.0e4
+#: PX4 ``MC_*RATE_MAX`` [deg/s]: the largest the parameters allow (mc_att_control_params.yaml).
+PX4_RATE_MAX_DEG_S = 1800.0
 
-# the stacks' default rate gains (P, I, D), sources in the module docstring
-PX4_DEFAULT_RP = (0.15, 0.2, 0.003)
-PX4_DEFAULT_YAW = (0.2, 0.1, 0.0)
-AP_DEFAULT_RP = (0.135, 0.135, 0.0036)
-AP_DEFAULT_YAW = (0.18, 0.018, 0.0)
+
+@dataclass(frozen=True)
+class AttitudeDesign:
+    """The attitude loop to realise in a stack: natural frequency [Hz] and damping ratio
+    (the mission's ``controller.attitude``; the paper's §V: 4.24 Hz, 1)."""
+
+    natural_frequency_hz: float
+    damping: float
+
+    @property
+    def omega_n_rad_s(self) -> float:
+        """ωn [rad/s]."""
+        return 2.0 * math.pi * self.natural_frequency_hz
+
+    @property
+    def angle_p(self) -> float:
+        """The cascade's angle gain K_att = ωn / (2ζ) [rad/s per rad] (every axis)."""
+        return self.omega_n_rad_s / (2.0 * self.damping)
+
+    @property
+    def rate_bandwidth_rad_s(self) -> float:
+        """The rate loop's A·K_rate = 2ζωn [1/s]: its crossover, the inverse time constant of
+        the rate response."""
+        return 2.0 * self.damping * self.omega_n_rad_s
 
 
 def max_rotor_thrust_n(p: VehicleParams) -> float:
@@ -137,30 +173,28 @@ class RateGains:
     d: float
 
 
-def _gains(authority: float, crossover: float, defaults: tuple[float, float, float]
-           ) -> RateGains:
-    kp = crossover / authority
-    return RateGains(kp, kp * defaults[1] / defaults[0], kp * defaults[2] / defaults[0])
+def _rate_gains(authority: tuple[float, float, float], design: AttitudeDesign
+                ) -> tuple[RateGains, RateGains, RateGains]:
+    """P-only rate gains K_rate = 2ζωn / authority per axis (roll, pitch, yaw)."""
+    k = design.rate_bandwidth_rad_s
+    return (RateGains(k / authority[0], 0.0, 0.0), RateGains(k / authority[1], 0.0, 0.0),
+            RateGains(k / authority[2], 0.0, 0.0))
 
 
-def px4_rate_gains(p: VehicleParams) -> dict[str, RateGains]:
+def px4_rate_gains(p: VehicleParams, design: AttitudeDesign) -> dict[str, RateGains]:
     """MC_{ROLL,PITCH,YAW}RATE_{P,I,D} for the vehicle (see the module docstring)."""
-    a = px4_authority_rad_s2(p)
-    rp, yw = RATE_CROSSOVER_RAD_S
-    return {"ROLL": _gains(a[0], rp, PX4_DEFAULT_RP), "PITCH": _gains(a[1], rp, PX4_DEFAULT_RP),
-            "YAW": _gains(a[2], yw, PX4_DEFAULT_YAW)}
+    r, q, y = _rate_gains(px4_authority_rad_s2(p), design)
+    return {"ROLL": r, "PITCH": q, "YAW": y}
 
 
-def ardupilot_rate_gains(p: VehicleParams) -> dict[str, RateGains]:
+def ardupilot_rate_gains(p: VehicleParams, design: AttitudeDesign) -> dict[str, RateGains]:
     """ATC_RAT_{RLL,PIT,YAW}_{P,I,D} for the vehicle (see the module docstring)."""
-    a = ardupilot_authority_rad_s2(p)
-    rp, yw = RATE_CROSSOVER_RAD_S
-    return {"RLL": _gains(a[0], rp, AP_DEFAULT_RP), "PIT": _gains(a[1], rp, AP_DEFAULT_RP),
-            "YAW": _gains(a[2], yw, AP_DEFAULT_YAW)}
+    r, q, y = _rate_gains(ardupilot_authority_rad_s2(p), design)
+    return {"RLL": r, "PIT": q, "YAW": y}
 
 
-def px4_expected_params(p: VehicleParams) -> dict[str, float]:
-    """The values ``qfsitl_plus.params`` must hold for the vehicle ``p``."""
+def px4_expected_params(p: VehicleParams, design: AttitudeDesign) -> dict[str, float]:
+    """The values ``qfsitl_plus.params`` must hold for the vehicle ``p`` flying ``design``."""
     g = PX4_PLUS_QFSITL.scaled(p.arm_length_m)
     km = moment_ratio_m(p)
     out: dict[str, float] = {"CA_ROTOR_COUNT": 4, "THR_MDL_FAC": 1.0,
@@ -171,20 +205,34 @@ def px4_expected_params(p: VehicleParams) -> dict[str, float]:
         out[f"CA_ROTOR{i}_KM"] = r.spin * km
         out[f"PWM_MAIN_FUNC{i + 1}"] = 101 + i
     short = {"ROLL": "ROLLRATE", "PITCH": "PITCHRATE", "YAW": "YAWRATE"}
-    for axis, gains in px4_rate_gains(p).items():
+    for axis, gains in px4_rate_gains(p, design).items():
+        out[f"MC_{axis}_P"] = design.angle_p
         out[f"MC_{short[axis]}_P"] = gains.p
         out[f"MC_{short[axis]}_I"] = gains.i
         out[f"MC_{short[axis]}_D"] = gains.d
+        out[f"MC_{short[axis]}_FF"] = 0.0
+        out[f"MC_{short[axis]}_K"] = 1.0
+        out[f"MC_{short[axis]}_MAX"] = PX4_RATE_MAX_DEG_S
+    out.update({"MC_YAW_WEIGHT": 1.0, "MC_REF_W_N": PX4_REF_MODEL_PASS_THROUGH_RAD_S,
+                "MC_REF_FF": 0.0, "MC_YAW_TQ_CUTOFF": 0.0, "IMU_GYRO_CUTOFF": 0.0})
     return out
 
 
-def ardupilot_expected_params(p: VehicleParams) -> dict[str, float]:
-    """The values ``qfsitl_plus.parm`` must hold for the vehicle ``p``."""
+def ardupilot_expected_params(p: VehicleParams, design: AttitudeDesign) -> dict[str, float]:
+    """The values ``qfsitl_plus.parm`` must hold for the vehicle ``p`` flying ``design``."""
     out: dict[str, float] = {"FRAME_CLASS": 1, "FRAME_TYPE": 6, "MOT_THST_EXPO": 1.0,
                              "MOT_THST_HOVER": hover_thrust(p), "MOT_SPIN_MIN": 0.0,
                              "MOT_SPIN_ARM": 0.0, "MOT_SPIN_MAX": 1.0}
-    for axis, gains in ardupilot_rate_gains(p).items():
+    for axis, gains in ardupilot_rate_gains(p, design).items():
+        out[f"ATC_ANG_{axis}_P"] = design.angle_p
         out[f"ATC_RAT_{axis}_P"] = gains.p
         out[f"ATC_RAT_{axis}_I"] = gains.i
         out[f"ATC_RAT_{axis}_D"] = gains.d
+        out[f"ATC_RAT_{axis}_FF"] = 0.0
+        for f in ("FLTT", "FLTE", "FLTD"):
+            out[f"ATC_RAT_{axis}_{f}"] = 0.0
+    for a in ("R", "P", "Y"):
+        out[f"ATC_ACCEL_{a}_MAX"] = 0.0
+        out[f"ATC_RATE_{a}_MAX"] = 0.0
+    out.update({"ATC_RATE_FF_ENAB": 0.0, "INS_GYRO_FILTER": 0.0})
     return out
