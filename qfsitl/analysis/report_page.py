@@ -66,7 +66,7 @@ def _check_rows(checks: Sequence[Mapping[str, Any]], escape: bool) -> list[list[
     esc = html.escape if escape else str
     rows = []
     for c in checks:
-        v = verdict(c["passed"])
+        v = verdict(c["passed"]) if c.get("applicable", True) else "not applicable"
         mark = f'<span class="{_cls(c["passed"])}">{v}</span>' if escape else f"**{v}**"
         rows.append([esc(c["name"]), esc(c["measured"]), esc(c["required"]), mark])
     return rows

@@ -23,7 +23,14 @@ from qfsitl.analysis.plots import plot_normalised, plot_run
 from qfsitl.analysis.report_page import verdict, write_report
 from qfsitl.analysis.timeseries import read_csv, write_csv
 from qfsitl.compose.closed_loop import simulate
-from qfsitl.compose.paper import FIGURES, Flight, PaperFigure, PaperResult, evaluate
+from qfsitl.compose.paper import (
+    FIGURES,
+    NOT_THROUGH_A_STACK,
+    Flight,
+    PaperFigure,
+    PaperResult,
+    evaluate,
+)
 from qfsitl.mission import Mission, MissionError, load_mission
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_CHECK_FAILED, EXIT_OK
 from qfsitl.runtime.flightstacks import missing
@@ -31,11 +38,9 @@ from qfsitl.runtime.progress import Progress
 
 #: The missions shipped with qfsitl (beside the package in a checkout).
 DEFAULT_MISSIONS = Path(__file__).resolve().parents[2] / "missions"
-STACK_NOTES = {
-    4: "Through a flight stack the stack's own attitude loop replaces the paper's, so the "
-       "inertia estimate has no effect on this flight; the attitude step experiment below is "
-       "the paper's loop in-process.",
-}
+#: Through a flight stack: the flight of Fig. 2 also carries the attitude step experiment
+#: (``qfsitl run --attitude-steps``), which identifies the stack's attitude loop.
+STEP_EXPERIMENT_RUN = "steps"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -80,6 +85,8 @@ def fly_process(mission_file: Path, run_dir: Path, args: argparse.Namespace,
            "--out", str(run_dir), "--quiet", "--no-telemetry"]
     if args.stack:
         cmd += ["--stack", args.stack, "--stack-speed", str(args.stack_speed)]
+        if run_dir.name == STEP_EXPERIMENT_RUN:
+            cmd.append("--attitude-steps")
     run_dir.mkdir(parents=True, exist_ok=True)
     with open(run_dir / "run.log", "w", encoding="utf-8") as log:
         rc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, check=False).returncode
@@ -104,7 +111,8 @@ def _plots(figures: tuple[PaperFigure, ...], flights: dict[str, Flight],
            out: Path) -> dict[int, list[Path]]:
     images: dict[int, list[Path]] = {}
     for fig in figures:
-        fl = [(r, flights[r.key]) for r in fig.runs if flights[r.key].complete]
+        fl = [(r, flights[r.key]) for r in fig.runs
+              if r.key in flights and flights[r.key].complete]
         if not fl:
             continue
         d = out / "figures" / f"fig{fig.number}"
@@ -148,16 +156,17 @@ def build_summary(args: argparse.Namespace, figures: tuple[PaperFigure, ...],
     """The JSON-able content of summary.json (and of both report pages)."""
     checks = [c.as_dict() for c in result.checks]
     loops = [lp.as_dict() for lp in result.loops]
-    judged = checks + [lp for lp in loops if lp["passed"] is not None]
+    judged = ([c for c in checks if c["applicable"]]
+              + [lp for lp in loops if lp["passed"] is not None])
     figs = []
     for fig in figures:
         figs.append({"number": fig.number, "caption": fig.caption, "shows": fig.shows,
-                     "note": STACK_NOTES.get(fig.number, "") if args.stack else "",
+                     "note": NOT_THROUGH_A_STACK.get(fig.number, "") if args.stack else "",
                      "runs": {r.key: {"mission": flights[r.key].mission.name,
                                       "label": r.label,
                                       "complete": flights[r.key].complete,
                                       "axes": flights[r.key].metrics.get("axes", {})}
-                              for r in fig.runs},
+                              for r in fig.runs if r.key in flights},
                      "checks": [c for c in checks if c["figure"] == str(fig.number)]})
     return {
         "title": "qfsitl — reproduction of the paper's Figs. "
@@ -188,7 +197,8 @@ def run_paper(args: argparse.Namespace) -> int:
         if why:
             print(f"error: {why}")
             return EXIT_BAD_INPUT
-    runs = [r for f in figures for r in f.runs]
+    runs = [r for f in figures for r in f.runs
+            if not (args.stack and f.number in NOT_THROUGH_A_STACK)]
     missions: dict[str, tuple[Path, Mission]] = {}
     for r in runs:
         path = Path(args.missions) / r.mission_file
@@ -209,12 +219,13 @@ def run_paper(args: argparse.Namespace) -> int:
                           if args.sitl or args.stack else fly_in_process(mission, run_dir))
     bar.label = "paper: checks"
     bar.close(len(runs))
-    result = evaluate(flights, figures)
+    result = evaluate(flights, figures, stack=args.stack)
     images = _plots(figures, flights, out)
     summary = build_summary(args, figures, flights, result)
     paths = write_report(out, summary, images)
     for c in result.checks:
-        print(f"Fig. {c.figure}  {verdict(c.passed):<11} {c.name}: {c.measured} "
+        mark = verdict(c.passed) if c.applicable else "n/a"
+        print(f"Fig. {c.figure}  {mark:<11} {c.name}: {c.measured} "
               f"(required {c.required})")
     for lp in result.loops:
         print(f"loop    {verdict(lp.passed) if lp.passed is not None else 'shown':<11} "

@@ -153,6 +153,7 @@ def offboard_command(args: argparse.Namespace) -> list[str]:
         cmd.append("--quiet")
     if args.stack != "qfsitl":
         cmd += ["--stack", args.stack] + (["--rate", str(args.rate)] if args.rate else [])
+        cmd += ["--attitude-steps"] if args.attitude_steps else []
         return cmd + _telemetry_args(args)
     lockstep = [] if args.realtime else ["--lockstep"]
     return cmd + lockstep + link_impairment_args(args) + _cpu_args(args, 1) + _telemetry_args(args)

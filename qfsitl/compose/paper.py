@@ -30,7 +30,11 @@ from typing import Any
 
 import numpy as np
 
-from qfsitl.analysis.identify import fit_second_order_to_input
+from qfsitl.analysis.identify import (
+    fit_second_order,
+    fit_second_order_to_input,
+    unit_step_response,
+)
 from qfsitl.analysis.metrics import check_tolerances
 from qfsitl.compose.blocks import controller_config, vehicle_params
 from qfsitl.compose.identification import EULER_AXES, identify_attitude_loop
@@ -45,6 +49,17 @@ STABLE_TILT_RAD = 0.5
 OFFSET_REL_TOL = 0.05
 INTEGRAL_OFFSET_TOL_M = 1e-3
 IDENTIFICATION_REL_TOL = 0.05
+#: Through a flight stack the attitude step is held this long [s] (the experiment of
+#: ``qfsitl.apps.offboard.attitude_steps``): a 4.24 Hz, ζ 1 loop has (1 + ωn t) e^(−ωn t)
+#: < 2e-6 of the step left after 0.6 s; a 0.1 rad tilt held that long drifts ~0.2 m.
+STACK_STEP_HOLD_S = 0.6
+#: Figures that test the paper's own attitude loop: not applicable through a stack.
+NOT_THROUGH_A_STACK = {
+    4: "Fig. 4 tests the paper's attitude loop with inertia estimates 3× the true ones; "
+       "through a flight stack the stack closes attitude with gains derived from the true "
+       "inertias (sim_vehicle/bridge/tuning.py), so the mission's inertia estimate acts on "
+       "nothing",
+}
 ATTITUDE_STEP_RAD = (0.1, 0.1, 0.02)  # roll, pitch, yaw steps of the attitude experiment
 
 
@@ -122,11 +137,13 @@ class Check:
     measured: str
     required: str
     passed: bool | None
+    applicable: bool = True  # False: the claim does not apply here (``measured`` says why)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON form."""
         return {"figure": self.figure, "name": self.name, "measured": self.measured,
-                "required": self.required, "passed": self.passed}
+                "required": self.required, "passed": self.passed,
+                "applicable": self.applicable}
 
 
 @dataclass
@@ -169,7 +186,7 @@ class PaperResult:
     @property
     def all_passed(self) -> bool:
         """True when every check and checked loop holds (not-checked counts as failed)."""
-        return (all(c.passed is True for c in self.checks)
+        return (all(c.passed is True for c in self.checks if c.applicable)
                 and all(loop.passed is not False for loop in self.loops))
 
 
@@ -286,9 +303,15 @@ FIGURE_CHECKS: dict[int, Callable[[Mapping[str, Flight]], list[Check]]] = {
 }
 
 
-def figure_checks(figure: PaperFigure, flights: Mapping[str, Flight]) -> list[Check]:
+def figure_checks(figure: PaperFigure, flights: Mapping[str, Flight], *,
+                  stack: str | None = None) -> list[Check]:
     """The figure's checks; all "not checked" when one of its flights is missing or did not
-    complete."""
+    complete; one "not applicable" with the reason when the figure does not apply through
+    ``stack``."""
+    if stack and figure.number in NOT_THROUGH_A_STACK:
+        return [Check(str(figure.number), f"through {stack}",
+                      f"not applicable: {NOT_THROUGH_A_STACK[figure.number]}", "—", None,
+                      applicable=False)]
     broken = [r.key for r in figure.runs if r.key not in flights or not flights[r.key].complete]
     if broken:
         return [Check(str(figure.number), f"flight {k} did not complete", "incomplete",
@@ -325,20 +348,70 @@ def attitude_loops(mission: Mission, *, inertia_scale: float = 1.0,
     return out
 
 
+def _fit_delayed_design(hz: float, zeta: float, delay_s: float, period_s: float
+                        ) -> tuple[float, float]:
+    """The design's step response seen ``delay_s`` late, sampled every ``period_s`` over the
+    hold, identified as the experiment identifies it (no dead time in the model)."""
+    t = np.arange(0.0, STACK_STEP_HOLD_S, period_s)
+    y = unit_step_response(np.clip(t - delay_s, 0.0, None), 2.0 * np.pi * hz, zeta)
+    return fit_second_order(t, y, 0.0, 1.0, guess=(hz * 0.7, 0.7))
+
+
+def stack_attitude_prediction(hz: float, zeta: float, rate_hz: float
+                              ) -> tuple[float, float, float]:
+    """(ωn in Hz, ζ, relative tolerance) the step experiment through a stack identifies when
+    the stack realises the design (``sim_vehicle.bridge.tuning``) exactly.
+
+    The experiment times the step from the state message it answers (the stack's clock)
+    and samples the stack's attitude once a companion period T = 1/``rate_hz``; the stack
+    applies the setpoint when it arrives, between 0 and T later (the companion answers each
+    state within its period), T/2 on average. A second-order fit without dead time reads a
+    delay as a slower, less damped loop: the prediction is the design delayed by T/2 and
+    identified the same way; the tolerance is the larger relative change of ωn or ζ when
+    the delay is 0 or T instead."""
+    period = 1.0 / rate_hz
+    mid = _fit_delayed_design(hz, zeta, period / 2.0, period)
+    tol = max(_rel(x[i], mid[i]) for x in (_fit_delayed_design(hz, zeta, 0.0, period),
+                                             _fit_delayed_design(hz, zeta, period, period))
+              for i in (0, 1))
+    return mid[0], mid[1], tol
+
+
+def stack_attitude_loops(flight: Flight, stack: str) -> list[LoopId]:
+    """The attitude loop identified by the step experiment through ``stack`` (the flight's
+    ``metrics["attitude_steps"]``) beside what the design predicts through it
+    (``stack_attitude_prediction``)."""
+    d = flight.mission.controller.attitude
+    rate = float(flight.metrics.get("rate_hz", flight.mission.controller.rate_hz))
+    hz, zeta, tol = stack_attitude_prediction(d.natural_frequency_hz, d.damping, rate)
+    source = (f"step experiment through {stack} (design {d.natural_frequency_hz:g} Hz / ζ "
+              f"{d.damping:g}, setpoint latency half a {rate:g} Hz period)")
+    return [LoopId(f"attitude {r['axis']}", source, hz, zeta, float(r["identified_hz"]),
+                   float(r["identified_zeta"]), tolerance=tol)
+            for r in flight.metrics.get("attitude_steps", ())]
+
+
 def evaluate(flights: Mapping[str, Flight], figures: tuple[PaperFigure, ...] = FIGURES, *,
-             attitude_experiments: bool = True) -> PaperResult:
+             attitude_experiments: bool = True, stack: str | None = None) -> PaperResult:
     """Every check of ``figures`` on ``flights``, the identified loops and the theory's
-    figures."""
+    figures. Through a ``stack`` the attitude loop is the stack's, identified by the step
+    experiment flown with the Fig. 2 flight."""
     result = PaperResult()
     for fig in figures:
-        result.checks += figure_checks(fig, flights)
+        result.checks += figure_checks(fig, flights, stack=stack)
     steps = flights.get("steps")
     if steps is not None and steps.complete:
         result.loops += position_loops(steps)
-    if attitude_experiments and steps is not None:
+    if stack and steps is not None:
+        result.loops += stack_attitude_loops(steps, stack)
+        if not result.loops or not any(lp.loop.startswith("attitude") for lp in result.loops):
+            result.checks.append(Check("loops", f"attitude loop through {stack}",
+                                       "no step experiment in the flight", "identified",
+                                       None))
+    elif attitude_experiments and steps is not None:
         result.loops += attitude_loops(steps.mission)
     x3 = flights.get("inertia_x3")
-    if attitude_experiments and x3 is not None:
+    if attitude_experiments and not stack and x3 is not None:
         scale = x3.mission.controller.estimates.inertia_scale
         if isinstance(scale, (int, float)):  # roll and pitch: the √k prediction holds there
             result.loops += attitude_loops(x3.mission, inertia_scale=float(scale), axes=(0, 1))

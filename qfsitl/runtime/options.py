@@ -66,6 +66,10 @@ def add_offboard_args(p: argparse.ArgumentParser) -> None:
                         "companion, the stack closes attitude)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
                    help=f"control rate against a real stack (default {STACK_RATE_HZ:g} Hz)")
+    p.add_argument("--attitude-steps", action="store_true",
+                   help="--stack: before the mission, step the stack's attitude setpoint in "
+                        "roll, pitch and yaw and identify its attitude loop (metrics.json "
+                        "attitude_steps)")
     add_signing_arg(p)
     add_telemetry_args(p)
 

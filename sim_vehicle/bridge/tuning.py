@@ -23,7 +23,8 @@ check that the files agree with it (one source of truth: change the vehicle, re-
   P-only rate loop of gain K_rate: θ̈ = A K_rate (K_att θ_err − θ̇), i.e. exactly the paper's
   loop for A K_rate = 2ζωn and K_att = ωn / (2ζ) (= Kp / Kd of the paper's gains: the 1/4 of
   the MRPs cancels in the ratio). No integral, no derivative, no feedforward: the paper's PD
-  has none (PX4 ``MC_*RATE_I/D/FF`` 0; ArduCopter ``ATC_RAT_*_I/D/FF`` 0).
+  has none (PX4 ``MC_*RATE_I/D/FF`` 0; ArduCopter ``ATC_RAT_*_D/FF`` 0 and an I whose zero
+  sits at ωn/100, because ArduCopter does not arm with I = 0: ``ardupilot_integral_zero_rad_s``).
 - **Shaping and limits that are not the paper's, off**, each named in the stack's source:
   PX4 (``mc_att_control``: ``AttitudeControl::propagateReferenceModel`` smooths the setpoint
   by a critically damped model at ``MC_REF_W_N`` (50 rad/s) — set far above every setpoint
@@ -54,6 +55,8 @@ from sim_vehicle.params import VehicleParams
 #: T ≥ 2 ms (≤ 500 Hz): after one setpoint period (1 + ω_n T) e^(−ω_n T) < 1e-7 of a step is
 #: left, so the reference is the setpoint (exact ZOH discretisation, stable for any ω_n T).
 PX4_REF_MODEL_PASS_THROUGH_RAD_S = 1.0e4
+#: ArduCopter's rate PI zero as a fraction of ωn (``ardupilot_integral_zero_rad_s``).
+ARDUPILOT_RATE_I_ZERO_FRACTION = 0.01
 #: PX4 ``MC_*RATE_MAX`` [deg/s]: the largest the parameters allow (mc_att_control_params.yaml).
 PX4_RATE_MAX_DEG_S = 1800.0
 
@@ -173,12 +176,23 @@ class RateGains:
     d: float
 
 
-def _rate_gains(authority: tuple[float, float, float], design: AttitudeDesign
-                ) -> tuple[RateGains, RateGains, RateGains]:
-    """P-only rate gains K_rate = 2ζωn / authority per axis (roll, pitch, yaw)."""
+def _rate_gains(authority: tuple[float, float, float], design: AttitudeDesign,
+                integral_zero_rad_s: float = 0.0) -> tuple[RateGains, RateGains, RateGains]:
+    """Rate gains K_rate = 2ζωn / authority per axis (roll, pitch, yaw); I = K_rate ×
+    ``integral_zero_rad_s`` (the PI's zero), none by default."""
     k = design.rate_bandwidth_rad_s
-    return (RateGains(k / authority[0], 0.0, 0.0), RateGains(k / authority[1], 0.0, 0.0),
-            RateGains(k / authority[2], 0.0, 0.0))
+    return tuple(RateGains(k / a, k / a * integral_zero_rad_s, 0.0)  # type: ignore[return-value]
+                 for a in authority)
+
+
+def ardupilot_integral_zero_rad_s(design: AttitudeDesign) -> float:
+    """The zero of ArduCopter's rate PI [rad/s]: ``ARDUPILOT_RATE_I_ZERO_FRACTION`` × ωn.
+
+    ArduCopter refuses to arm with a rate I of 0 and no FF (``AC_AttitudeControl::
+    pre_arm_checks``: "ATC_RAT_RLL_I must be > 0"). A PI zero at ω_i adds at most
+    atan(ω_i/ω) of phase lag above it: 0.6° at the loop's ωn for ω_i = ωn/100, and its slow
+    pole-zero pair leaves a step response within ω_i/(2ζωn) of the PD's."""
+    return ARDUPILOT_RATE_I_ZERO_FRACTION * design.omega_n_rad_s
 
 
 def px4_rate_gains(p: VehicleParams, design: AttitudeDesign) -> dict[str, RateGains]:
@@ -189,7 +203,8 @@ def px4_rate_gains(p: VehicleParams, design: AttitudeDesign) -> dict[str, RateGa
 
 def ardupilot_rate_gains(p: VehicleParams, design: AttitudeDesign) -> dict[str, RateGains]:
     """ATC_RAT_{RLL,PIT,YAW}_{P,I,D} for the vehicle (see the module docstring)."""
-    r, q, y = _rate_gains(ardupilot_authority_rad_s2(p), design)
+    r, q, y = _rate_gains(ardupilot_authority_rad_s2(p), design,
+                          ardupilot_integral_zero_rad_s(design))
     return {"RLL": r, "PIT": q, "YAW": y}
 
 

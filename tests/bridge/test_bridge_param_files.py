@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
+from qfsitl.control.gains import PoleSpec, attitude_gains
+from qfsitl.mission import load_mission
 from sim_vehicle.bridge import ardupilot_json, tuning
 from sim_vehicle.bridge.geometry import AP_FRAME_TYPE, PX4_PLUS_QFSITL, rotor_map
 from sim_vehicle.bridge.paramfiles import (
@@ -13,8 +16,12 @@ from sim_vehicle.bridge.paramfiles import (
     read_param_file,
 )
 from sim_vehicle.params import load_params
+from tests.sitl import MISSIONS
 
 P = load_params()
+#: the paper's attitude design (§V), as the Fig. 2 mission states it (missions/steps.yaml)
+_ATT = load_mission(MISSIONS / "steps.yaml").controller.attitude
+DESIGN = tuning.AttitudeDesign(_ATT.natural_frequency_hz, _ATT.damping)
 
 
 @pytest.mark.parametrize(("path", "expected"), [
@@ -23,7 +30,7 @@ P = load_params()
 ])
 def test_file_values_follow_from_the_vehicle(path, expected):
     values = read_param_file(path)
-    for name, want in expected(P).items():
+    for name, want in expected(P, DESIGN).items():
         assert name in values, f"{path.name}: {name} missing"
         assert values[name] == pytest.approx(want, rel=2e-3, abs=1e-6), name
 
@@ -66,9 +73,57 @@ def test_px4_param_args():
 
 def test_authority_and_gains_scale_with_inertia():
     heavy = P.replace(ixx_kg_m2=3 * P.ixx_kg_m2, iyy_kg_m2=3 * P.iyy_kg_m2)
-    a, b = tuning.px4_rate_gains(P), tuning.px4_rate_gains(heavy)
+    a, b = tuning.px4_rate_gains(P, DESIGN), tuning.px4_rate_gains(heavy, DESIGN)
     assert b["ROLL"].p == pytest.approx(3 * a["ROLL"].p)
     assert b["YAW"].p == pytest.approx(a["YAW"].p)
     # "+" roll authority: two rotors at ±0.707 of b Ω_max² on the arm l (PX4 normalization)
     expect = 2 * 0.5**0.5 * P.thrust_factor_n_s2 * P.omega_max_rad_s**2 * P.arm_length_m
     assert tuning.px4_authority_rad_s2(P)[0] == pytest.approx(expect / P.ixx_kg_m2, rel=1e-6)
+
+
+def _paper_gains() -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The paper's own MRP PD gains (Kp, Kd per axis) for Table I, continuous time."""
+    return attitude_gains(PoleSpec(_ATT.natural_frequency_hz, _ATT.damping),
+                          (P.ixx_kg_m2, P.iyy_kg_m2, P.izz_kg_m2))
+
+
+@pytest.mark.parametrize(("authority", "gains", "axes", "integral_zero"), [
+    (tuning.px4_authority_rad_s2, tuning.px4_rate_gains, ("ROLL", "PITCH", "YAW"), 0.0),
+    (tuning.ardupilot_authority_rad_s2, tuning.ardupilot_rate_gains, ("RLL", "PIT", "YAW"),
+     2 * np.pi * _ATT.natural_frequency_hz / 100),
+])
+def test_stack_cascade_is_the_paper_s_pd(authority, gains, axes, integral_zero):
+    """Linearized, the paper's u = -Kp σ - Kd σ̇ (σ = θ/4) is J θ̈ = -(Kp/4) θ - (Kd/4) θ̇;
+    the stack's cascade J θ̈ = J A K_rate (K_att (θ° - θ) - θ̇): the same loop when
+    J A K_rate = Kd/4 and K_att = Kp/Kd, axis by axis, with the paper's own gains."""
+    kp, kd = _paper_gains()
+    a = authority(P)
+    inertia = (P.ixx_kg_m2, P.iyy_kg_m2, P.izz_kg_m2)
+    g = gains(P, DESIGN)
+    for i, name in enumerate(axes):
+        assert DESIGN.angle_p == pytest.approx(kp[i] / kd[i], rel=1e-9)
+        assert inertia[i] * a[i] * g[name].p == pytest.approx(kd[i] / 4.0, rel=1e-9)
+        assert g[name].d == 0.0  # the paper's law is a PD: no I (PX4), or its zero at
+        assert g[name].i == pytest.approx(g[name].p * integral_zero)  # ωn/100 (ArduCopter)
+        # the closed loop's poles: s² + A K_rate s + A K_rate K_att = s² + 2ζωn s + ωn²
+        wn, zeta = 2 * np.pi * _ATT.natural_frequency_hz, _ATT.damping
+        assert a[i] * g[name].p == pytest.approx(2 * zeta * wn, rel=1e-9)
+        assert a[i] * g[name].p * DESIGN.angle_p == pytest.approx(wn * wn, rel=1e-9)
+
+
+def test_shaping_that_is_not_the_paper_s_is_off_in_the_files():
+    """Each stack's own input shaping, filters and limits, by the names in its source."""
+    px4 = read_param_file(PX4_PARAMS_FILE)
+    ap = read_param_file(ARDUPILOT_PARM_FILE)
+    # PX4: reference model a pass-through at every setpoint rate up to 500 Hz
+    w_dt = px4["MC_REF_W_N"] * 2e-3
+    assert (1 + w_dt) * np.exp(-w_dt) < 1e-6 and px4["MC_REF_FF"] == 0
+    assert px4["MC_YAW_WEIGHT"] == 1 and px4["MC_YAW_TQ_CUTOFF"] == 0
+    assert px4["IMU_GYRO_CUTOFF"] == 0
+    # rate limits at the largest the parameters allow (mc_att_control_params.yaml)
+    assert min(px4[f"MC_{a}RATE_MAX"] for a in ("ROLL", "PITCH", "YAW")) >= 1800
+    assert ap["ATC_RATE_FF_ENAB"] == 0 and ap["INS_GYRO_FILTER"] == 0
+    for a in ("R", "P", "Y"):
+        assert ap[f"ATC_ACCEL_{a}_MAX"] == 0 and ap[f"ATC_RATE_{a}_MAX"] == 0
+    for axis in ("RLL", "PIT", "YAW"):
+        assert all(ap[f"ATC_RAT_{axis}_{f}"] == 0 for f in ("FLTT", "FLTE", "FLTD", "FF"))

@@ -47,7 +47,7 @@ def run_companion(args: argparse.Namespace, mission: Mission, out: Path) -> int:
                             instance=args.instance, sysid=args.sysid, check=args.check,
                             rate_hz=args.rate or STACK_RATE_HZ,
                             lost_timeout_s=args.lost_timeout, progress=not args.quiet,
-                            log_format=args.format)
+                            log_format=args.format, attitude_steps=args.attitude_steps)
     telemetry = open_telemetry(args, role="offboard", source="offboard")
     try:
         app = StackCompanion(opts, telemetry)

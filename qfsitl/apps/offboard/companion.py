@@ -43,6 +43,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.apps.offboard.approach import SettleRule
+from qfsitl.apps.offboard.attitude_steps import run_attitude_steps
 from qfsitl.compose import blocks as setup
 from qfsitl.math.rotations import Quat, quat_to_euler
 from qfsitl.mavlink import ports
@@ -183,6 +184,7 @@ class CompanionOptions:
     settle_timeout_s: float = 30.0  # stack time to settle at the start pose
     progress: bool = True
     log_format: str = "csv"  # the timeseries file, streamed: "csv" or "parquet"
+    attitude_steps: bool = False  # the attitude step experiment before the mission
 
 
 class StackCompanion:
@@ -435,6 +437,7 @@ class StackCompanion:
                   + (f" (heard systems {heard}: --sysid)" if heard else ""))
             return EXIT_INTERRUPTED if self._stop else EXIT_VEHICLE_LOST
         why = self._prepare()
+        steps = run_attitude_steps(self) if self.opts.attitude_steps and not why else None
         first = None if why else self._arm_and_settle()
         if first is None:
             last = f" (last status: {self.statustexts[-1]})" if self.statustexts else ""
@@ -451,7 +454,8 @@ class StackCompanion:
             "rate_hz": self.opts.rate_hz, "sysid": self.systems.sysid,
             "foreign_messages": {str(k): v for k, v in sorted(self.systems.foreign.items())},
             "undecoded_messages": self.systems.undecoded,
-            "stack_mode_at_end": mode_text(prof, self.mode, self.armed)})
+            "stack_mode_at_end": mode_text(prof, self.mode, self.armed),
+            **({"attitude_steps": steps} if steps is not None else {})})
         if failures is None:
             print("error: no state received in flight")
             return status if status != EXIT_OK else EXIT_VEHICLE_LOST
