@@ -1,0 +1,87 @@
+"""``qfsitl paper --stack``'s checks, in process: Fig. 4 is not applicable through a stack
+(with its reason, and not counted as a failure), and the stack's attitude loop is judged
+against the design seen through the companion's setpoint latency."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from qfsitl.analysis.identify import fit_second_order, unit_step_response
+from qfsitl.compose.paper import (
+    FIGURES,
+    IDENTIFICATION_REL_TOL,
+    NOT_THROUGH_A_STACK,
+    STACK_STEP_HOLD_S,
+    Flight,
+    evaluate,
+    stack_attitude_prediction,
+)
+from qfsitl.mission import load_mission
+from tests.sitl import MISSIONS
+
+STEPS = load_mission(MISSIONS / "steps.yaml")
+DESIGN = STEPS.controller.attitude
+FIG4 = next(f for f in FIGURES if f.number == 4)
+
+
+def _steps_flight(attitude_steps: list[dict] | None) -> Flight:
+    metrics: dict = {"complete": False, "rate_hz": 50.0}
+    if attitude_steps is not None:
+        metrics["attitude_steps"] = attitude_steps
+    return Flight(STEPS, {}, metrics)
+
+
+def _delayed_step(delay_s: float, period_s: float) -> list[dict]:
+    """What a stack realising the design exactly, ``delay_s`` late, reports per axis."""
+    t = np.arange(0.0, STACK_STEP_HOLD_S, period_s)
+    y = unit_step_response(np.clip(t - delay_s, 0.0, None), DESIGN.natural_frequency_rad_s,
+                           DESIGN.damping)
+    hz, zeta = fit_second_order(t, y, 0.0, 1.0, guess=(3.0, 0.7))
+    return [{"axis": a, "identified_hz": hz, "identified_zeta": zeta} for a in
+            ("phi", "theta", "psi")]
+
+
+def test_fig4_is_not_applicable_through_a_stack_and_says_why():
+    result = evaluate({}, (FIG4,), stack="px4")
+    (check,) = result.checks
+    assert check.applicable is False and check.passed is None
+    assert NOT_THROUGH_A_STACK[4] in check.measured and "inertia" in check.measured
+    assert result.all_passed  # not applicable is not a failure
+    # without a stack the same figure with no flights is "not checked": a failure
+    assert not evaluate({}, (FIG4,)).all_passed
+
+
+def test_prediction_is_the_design_when_the_latency_vanishes():
+    hz, zeta, tol = stack_attitude_prediction(DESIGN.natural_frequency_hz, DESIGN.damping,
+                                              1e5)
+    assert hz == pytest.approx(DESIGN.natural_frequency_hz, rel=IDENTIFICATION_REL_TOL)
+    assert zeta == pytest.approx(DESIGN.damping, rel=IDENTIFICATION_REL_TOL)
+    assert tol < IDENTIFICATION_REL_TOL
+
+
+@pytest.mark.parametrize("delay_fraction", [0.0, 0.5, 1.0])
+def test_stack_loop_passes_for_any_latency_within_a_period(delay_fraction):
+    period = 1.0 / 50.0
+    flights = {"steps": _steps_flight(_delayed_step(delay_fraction * period, period))}
+    result = evaluate(flights, (), stack="ardupilot")
+    loops = [lp for lp in result.loops if lp.loop.startswith("attitude")]
+    assert [lp.loop for lp in loops] == ["attitude phi", "attitude theta", "attitude psi"]
+    assert all(lp.passed for lp in loops), [lp.as_dict() for lp in loops]
+    assert "through ardupilot" in loops[0].source
+
+
+def test_stack_loop_fails_for_the_stocks_slow_loop():
+    """PX4's stock cascade (angle P 4 rad/s per rad, rate loop 0.15 × 458 = 69 1/s) is a
+    second-order loop of ωn = √(4·69) = 16.6 rad/s (2.6 Hz) and ζ = 69 / (2·16.6) = 2.1."""
+    flights = {"steps": _steps_flight([{"axis": "phi", "identified_hz": 2.6,
+                                        "identified_zeta": 2.1}])}
+    (loop,) = evaluate(flights, (), stack="px4").loops
+    assert loop.passed is False
+
+
+def test_a_stack_flight_without_the_experiment_is_not_checked():
+    result = evaluate({"steps": _steps_flight(None)}, (), stack="px4")
+    assert not result.all_passed
+    assert any("attitude loop through px4" in c.name and c.passed is None
+               for c in result.checks)
