@@ -28,7 +28,6 @@ from qfsitl.runtime import flightstacks as fs
 from qfsitl.runtime.exit_codes import EXIT_MODE_LOST, EXIT_OK
 from tests.flightstacks.companions import RESULT_PREFIX
 from tests.flightstacks.runner import free_instance, skip_reason
-from tests.flightstacks.test_companion import BOUNDS, Y_MAX_M
 from tests.sitl import ROOT
 
 #: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds
@@ -38,6 +37,15 @@ SWITCH_AT_S = 6.0  # mission time of the mode switch: after the x step started (
 MISSION_S = 20.0  # steps_short.yaml
 MODE_NAME = {"px4": "AUTO.LOITER", "ardupilot": "LAND"}
 DRIVE_TIMEOUT_S = 420.0
+#: a single flight's bounds on steps_short.yaml (per stack: RMS, max of actual - ideal as
+#: fractions of the 1 m step; y in m), measured with the stacks' stock attitude tuning and
+#: kept for two flights sharing the 2 cores (the stacks now fly the paper's attitude loop,
+#: tests/flightstacks/test_companion.py: a single Fig. 2 meets the paper's own tolerances)
+BOUNDS = {
+    "ardupilot": {"x": (0.06, 0.28), "z": (0.013, 0.026)},
+    "px4": {"x": (0.053, 0.24), "z": (0.013, 0.045)},
+}
+Y_MAX_M = {"ardupilot": 0.06, "px4": 0.03}
 
 
 def stack_sysid(stack: str, instance: int) -> int:
