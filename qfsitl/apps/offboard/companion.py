@@ -42,9 +42,10 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.apps.offboard.approach import SettleRule
+from qfsitl.apps.offboard.approach import SettleRule, approach_config
 from qfsitl.apps.offboard.attitude_steps import run_attitude_steps
 from qfsitl.compose import blocks as setup
+from qfsitl.control.controller import FlatnessController
 from qfsitl.math.rotations import Quat, quat_to_euler
 from qfsitl.mavlink import ports
 from qfsitl.mavlink.ardupilot_modes import GUID_OPTIONS_THRUST_AS_THRUST, CopterMode
@@ -201,6 +202,10 @@ class StackCompanion:
         setup.warm_up(self.side)  # compiled code loaded while the stack boots: the stack
         run_log.warm_up()  # does not wait for a companion compiling in its first periods
         self.thrust_scale = 1.0 / self.side.controller.estimates.u1_max_n
+        # take-off and settle with integral action (approach_config), as the offboard does:
+        # under a PD with a mass estimate 20 % low (Fig. 5) it would hang 0.85 m below
+        self.approach = FlatnessController(approach_config(self.side.config),
+                                           self.side.controller.estimates)
         self.conn: Any = None
         sysid = self.profile.default_sysid(opts.instance) if opts.sysid is None else opts.sysid
         if not valid_sysid(sysid):
@@ -320,7 +325,7 @@ class StackCompanion:
         next_try = 0.0
         settle = SettleRule()
         t_first_armed: float | None = None
-        side.controller.reset()
+        self.approach.reset()
         while not self._stop and time.monotonic() < limit:
             msg = self._recv(0.5)
             if msg is None or msg.get_type() != "LOCAL_POSITION_NED":
@@ -329,10 +334,10 @@ class StackCompanion:
             if st is None:
                 continue
             t, pos, vel, euler, _ = st
-            tgt = side.controller.attitude_target(pos0, vel0, acc0, psi0, pos, vel, euler[2])
+            tgt = self.approach.attitude_target(pos0, vel0, acc0, psi0, pos, vel, euler[2])
             u1 = tgt.position.u1_n if self.armed and self.mode == prof.fly_mode else 0.0
             if not self.armed:
-                side.controller.reset()
+                self.approach.reset()
             self._send_target(tgt.q_ref_wxyz, u1, msg.time_boot_ms)
             stream_t0 = t if stream_t0 is None else stream_t0
             now = time.monotonic()
