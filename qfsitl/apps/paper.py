@@ -53,6 +53,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fly through a real flight stack (qfsitl run --stack; implies --sitl)")
     p.add_argument("--stack-speed", type=float, default=1.0, metavar="F",
                    help="--stack: the stack's speed-up (default 1)")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="--stack: the companion's control rate (qfsitl run --rate)")
     p.add_argument("--figures", default="2,3,4,5", metavar="LIST",
                    help="figures to fly, comma-separated (default 2,3,4,5)")
     p.add_argument("--missions", default=str(DEFAULT_MISSIONS), metavar="DIR",
@@ -85,6 +87,7 @@ def fly_process(mission_file: Path, run_dir: Path, args: argparse.Namespace,
            "--out", str(run_dir), "--quiet", "--no-telemetry"]
     if args.stack:
         cmd += ["--stack", args.stack, "--stack-speed", str(args.stack_speed)]
+        cmd += ["--rate", str(args.rate)] if args.rate else []
         if run_dir.name == STEP_EXPERIMENT_RUN:
             cmd.append("--attitude-steps")
     run_dir.mkdir(parents=True, exist_ok=True)

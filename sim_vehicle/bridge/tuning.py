@@ -38,7 +38,9 @@ check that the files agree with it (one source of truth: change the vehicle, re-
   (``update_ang_vel_target_from_att_error``); ``ATC_RATE_{R,P,Y}_MAX`` 0: no rate limit;
   ``AC_PID`` filters ``ATC_RAT_*_FLTT/FLTE/FLTD`` 0 (0 Hz = pass-through,
   ``calc_lowpass_alpha_dt``; yaw's error filter is 2.5 Hz by default);
-  ``INS_GYRO_FILTER`` 0 (20 Hz gyro low-pass off, ``DigitalBiquadFilter``: 0 = pass-thru)).
+  ``INS_GYRO_FILTER`` 0 (20 Hz gyro low-pass off, ``DigitalBiquadFilter``: 0 = pass-thru);
+  SITL's gyro drift ``SIM_DRIFT_SPEED`` 0 (``AP_InertialSensor_SITL::gyro_drift``: 0.05°/s
+  per minute on every axis by default; the paper's sensors have white noise only)).
 """
 
 from __future__ import annotations
@@ -249,5 +251,5 @@ def ardupilot_expected_params(p: VehicleParams, design: AttitudeDesign) -> dict[
     for a in ("R", "P", "Y"):
         out[f"ATC_ACCEL_{a}_MAX"] = 0.0
         out[f"ATC_RATE_{a}_MAX"] = 0.0
-    out.update({"ATC_RATE_FF_ENAB": 0.0, "INS_GYRO_FILTER": 0.0})
+    out.update({"ATC_RATE_FF_ENAB": 0.0, "INS_GYRO_FILTER": 0.0, "SIM_DRIFT_SPEED": 0.0})
     return out

@@ -123,6 +123,7 @@ def test_shaping_that_is_not_the_paper_s_is_off_in_the_files():
     # rate limits at the largest the parameters allow (mc_att_control_params.yaml)
     assert min(px4[f"MC_{a}RATE_MAX"] for a in ("ROLL", "PITCH", "YAW")) >= 1800
     assert ap["ATC_RATE_FF_ENAB"] == 0 and ap["INS_GYRO_FILTER"] == 0
+    assert ap["SIM_DRIFT_SPEED"] == 0  # SITL's gyro drift: the paper's gyro has none
     for a in ("R", "P", "Y"):
         assert ap[f"ATC_ACCEL_{a}_MAX"] == 0 and ap[f"ATC_RATE_{a}_MAX"] == 0
     for axis in ("RLL", "PIT", "YAW"):
