@@ -7,7 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from qfsitl.analysis.identify import fit_second_order, unit_step_response
+from qfsitl.analysis.identify import (
+    fit_second_order,
+    second_order_response,
+    unit_step_response,
+)
 from qfsitl.compose.paper import (
     FIGURES,
     IDENTIFICATION_REL_TOL,
@@ -15,6 +19,7 @@ from qfsitl.compose.paper import (
     STACK_STEP_HOLD_S,
     Flight,
     evaluate,
+    position_loops,
     stack_attitude_prediction,
 )
 from qfsitl.mission import load_mission
@@ -85,3 +90,21 @@ def test_a_stack_flight_without_the_experiment_is_not_checked():
     assert not result.all_passed
     assert any("attitude loop through px4" in c.name and c.passed is None
                for c in result.checks)
+
+
+def test_position_loops_identify_a_log_with_skipped_periods():
+    """A companion that skipped periods leaves rows missing (100 Hz through PX4: 151 of
+    6000); the identification holds the reference over the gap and still finds the loop."""
+    design = STEPS.controller.position
+    t = np.arange(0.0, 30.0, 0.01)
+    cols = {"t": t}
+    for axis, t_step in (("x", 2.0), ("y", 10.0), ("z", 18.0)):
+        ref = np.where(t >= t_step, 1.0, 0.0)
+        cols[f"{axis}_ref"] = ref
+        cols[axis] = second_order_response(t, ref, design.natural_frequency_rad_s,
+                                           design.damping)
+    keep = np.ones(t.size, bool)
+    keep[np.random.default_rng(0).choice(t.size - 2, 80, replace=False) + 1] = False
+    flight = Flight(STEPS, {k: v[keep] for k, v in cols.items()}, {"complete": True})
+    for lp in position_loops(flight):
+        assert lp.passed, lp.as_dict()

@@ -319,13 +319,28 @@ def figure_checks(figure: PaperFigure, flights: Mapping[str, Flight], *,
     return FIGURE_CHECKS[figure.number](flights)
 
 
+def _uniform(t: np.ndarray, *series: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``series`` on a uniform grid of the log's median period: a companion that skipped a
+    period (its row missing) leaves a gap the identification's simulation cannot take; the
+    reference holds its value over the gap (zero-order hold, as it was sent), the output is
+    interpolated."""
+    dt = float(np.median(np.diff(t)))
+    if np.allclose(np.diff(t), dt, rtol=1e-6, atol=1e-9):
+        return (t, *series)
+    grid = t[0] + dt * np.arange(round((t[-1] - t[0]) / dt) + 1)
+    held = np.clip(np.searchsorted(t, grid + 1e-9, side="right") - 1, 0, t.size - 1)
+    ref, *rest = series
+    return (grid, ref[held], *(np.interp(grid, t, s) for s in rest))
+
+
 def position_loops(flight: Flight) -> list[LoopId]:
     """x, y, z identified from a whole flight: logged reference → logged output."""
     design = flight.mission.controller.position
     out = []
     for axis in ("x", "y", "z"):
         cols = flight.columns
-        hz, zeta = fit_second_order_to_input(cols["t"], cols[f"{axis}_ref"], cols[axis],
+        t, ref, y = _uniform(cols["t"], cols[f"{axis}_ref"], cols[axis])
+        hz, zeta = fit_second_order_to_input(t, ref, y,
                                              guess=(design.natural_frequency_hz * 0.8, 0.7))
         out.append(LoopId(f"position {axis}", f"flight {flight.mission.name}",
                           design.natural_frequency_hz, design.damping, hz, zeta))
