@@ -56,9 +56,11 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.apps.offboard.approach import SettleRule
+from qfsitl.apps.offboard.approach import SettleRule, approach_config
+from qfsitl.apps.offboard.attitude_steps import run_attitude_steps
 from qfsitl.apps.offboard.stack_link import StackLink
 from qfsitl.compose import blocks as setup
+from qfsitl.control.controller import FlatnessController
 from qfsitl.math.rotations import Quat, quat_to_euler
 from qfsitl.mavlink import lean
 from qfsitl.mavlink.ardupilot_modes import GUID_OPTIONS_THRUST_AS_THRUST, CopterMode
@@ -193,6 +195,7 @@ class CompanionOptions:
     settle_timeout_s: float = 30.0  # stack time to settle at the start pose
     progress: bool = True
     log_format: str = "csv"  # the timeseries file, streamed: "csv" or "parquet"
+    attitude_steps: bool = False  # the attitude step experiment before the mission
 
 
 class StackCompanion:
@@ -210,6 +213,13 @@ class StackCompanion:
         run_log.warm_up()  # does not wait for a companion compiling in its first periods
         self.thrust_scale = 1.0 / self.side.controller.estimates.u1_max_n
         self.link = StackLink(opts.stack, opts.instance, READ_LAYOUTS)
+        # take-off and settle with integral action (approach_config), as the offboard does:
+        # under a PD with a mass estimate 20 % low (Fig. 5) it would hang 0.85 m below
+        self.approach = FlatnessController(approach_config(self.side.config),
+                                           self.side.controller.estimates)
+        #: every ATTITUDE_QUATERNION polled goes here too while a list is set (the
+        #: attitude step experiment fits all of them, not only the newest)
+        self.attitude_sink: list[Any] | None = None
         sysid = self.profile.default_sysid(opts.instance) if opts.sysid is None else opts.sysid
         if not valid_sysid(sysid):
             raise ValueError(f"system id {sysid} is not a vehicle's (--sysid)")
@@ -292,6 +302,8 @@ class StackCompanion:
             elif mid == ATT.msgid:
                 self._att = msg
                 self.t_stack_ms = msg.time_boot_ms
+                if self.attitude_sink is not None:
+                    self.attitude_sink.append(msg)
             else:
                 self._note(msg)
         return newest
@@ -389,7 +401,7 @@ class StackCompanion:
         settle = SettleRule()
         t_first_armed: float | None = None
         reached = False
-        side.controller.reset()
+        self.approach.reset()
         while not self._stop and time.monotonic() < limit:
             msg = self._poll(0.5)
             if msg is None:
@@ -398,10 +410,10 @@ class StackCompanion:
             if st is None:
                 continue
             t, pos, vel, euler, _ = st
-            tgt = side.controller.attitude_target(pos0, vel0, acc0, psi0, pos, vel, euler[2])
+            tgt = self.approach.attitude_target(pos0, vel0, acc0, psi0, pos, vel, euler[2])
             u1 = tgt.position.u1_n if self.armed and self.mode == prof.fly_mode else 0.0
             if not self.armed:
-                side.controller.reset()
+                self.approach.reset()
             self._send_target(tgt.q_ref_wxyz, u1, msg.time_boot_ms)
             stream_t0 = t if stream_t0 is None else stream_t0
             now = time.monotonic()
@@ -516,6 +528,7 @@ class StackCompanion:
                   + (f" (heard systems {heard}: --sysid)" if heard else ""))
             return EXIT_INTERRUPTED if self._stop else EXIT_VEHICLE_LOST
         why = self._prepare()
+        steps = run_attitude_steps(self) if self.opts.attitude_steps and not why else None
         first = None if why else self._arm_and_settle()
         if first is None:
             last = f" (last status: {self.statustexts[-1]})" if self.statustexts else ""
@@ -539,7 +552,8 @@ class StackCompanion:
             "streams_stopped": sorted(self._quiet),
             "link": dict(self.link.reader.counters, socket_errors=self.link.errors),
             "phases": self.phases,
-            "stack_mode_at_end": mode_text(prof, self.mode, self.armed)})
+            "stack_mode_at_end": mode_text(prof, self.mode, self.armed),
+            **({"attitude_steps": steps} if steps is not None else {})})
         if failures is None:
             print("error: no state received in flight")
             return status if status != EXIT_OK else EXIT_VEHICLE_LOST
