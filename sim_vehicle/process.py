@@ -67,7 +67,14 @@ from sim_vehicle.flightstack.commander import FlightEvent
 from sim_vehicle.flightstack.stack import OnboardFlightStack
 from sim_vehicle.intake import Verdict, take_setpoint
 from sim_vehicle.links import offboard
-from sim_vehicle.links.contract import Command, Link, MAVLinkMessage, Reply, SigningCommand
+from sim_vehicle.links.contract import (
+    Command,
+    Link,
+    MAVLinkMessage,
+    Partner,
+    Reply,
+    SigningCommand,
+)
 from sim_vehicle.links.gcs import GcsLink
 from sim_vehicle.links.offboard import OffboardLink
 from sim_vehicle.lockstep import SPIN_S, VEHICLE_RESEND_S, VEHICLE_TIMEOUT_S, Lockstep
@@ -117,45 +124,65 @@ class VehicleProcess:
     (``sim_vehicle.links.contract``): they hand it checked commands, and only it touches the
     pilot, the commander and the counters."""
 
-    def __init__(self, opts: VehicleOptions, vehicle: Vehicle, flight: OnboardFlightStack,
-                 control_rate_hz: float, telemetry: Any) -> None:
+    #: the onboard flight stack (a bridged process has none: the real stack is its partner)
+    flight: OnboardFlightStack
+
+    def __init__(self, opts: VehicleOptions, vehicle: Vehicle, flight: OnboardFlightStack | None,
+                 control_rate_hz: float, telemetry: Any, bridge: Partner | None = None) -> None:
+        """The onboard flight stack ``flight`` with its offboard and ground-station links as
+        the partner; or, with ``flight`` None, the ``bridge`` (a real flight stack's link,
+        ``sim_vehicle.bridge``) as the partner, and no MAVLink link of its own (the stack
+        has its own, on the ports ours would take)."""
         self.opts = opts
         self.vehicle = vehicle
-        self.flight = flight
         self.telemetry = telemetry  # publish(topic, t_s, **fields), event(), publish_status()
-        self.sysid = flight.sysid
         self.home = opts.home
         self.dt_s = 1.0 / control_rate_hz
         self.n_sub = round(1.0 / (control_rate_hz * vehicle.dt_s))
         self._start = (vehicle.state().pos_m, vehicle.state().euler_rad[2])
+        self.counters = {"periods": 0, "refused_commands": 0, "lockstep_timeouts": 0,
+                         "emergencies": 0, "lockstep_resends": 0, "stale_commands": 0}
+        self.links: list[Link] = []
+        self._egress: list[Any] = []
+        self._stop = False
+        self.t_s = 0.0
+        self._k = 0
+        self.partner: Partner
+        if flight is None:
+            if bridge is None:
+                raise ValueError("a vehicle process needs a flight stack or a bridge")
+            self.partner = bridge
+            self.sysid = 0  # no MAVLink of its own
+            return
+        self.flight = flight
+        self.sysid = flight.sysid
         self.builder = GcsMessageBuilder(opts.home, self.sysid)
         self.offboard = OffboardLink(self, opts.port(opts.offboard_listen_port),
                                      opts.port(opts.offboard_peer_port), opts.home,
                                      opts.link_impairment)
         self.gcs = GcsLink(self, opts.port(opts.gcs_listen_port), opts.ground_stations(),
                            opts.link_impairment)
-        self.links: list[Link] = [self.offboard, self.gcs]
+        self.links = [self.offboard, self.gcs]
         self.signing_streams = signing.SigningStreams()  # shared by the links (replays)
         if opts.signing_key is not None:
             self.set_signing(opts.signing_key)
         # built once: the lockstep's busy-poll selects on them thousands of times a second
         self._socks = [link.sock for link in self.links]
         self._link_of = {link.sock: link for link in self.links}
-        self.counters = {"periods": 0, "refused_commands": 0, "lockstep_timeouts": 0,
-                         "emergencies": 0, "lockstep_resends": 0, "stale_commands": 0}
         self._egress = [link.egress for link in self.links if link.egress is not None]
         if self._egress:  # impaired: every wait also sends what is due (else as always)
             self._poll = self._poll_impaired  # type: ignore[method-assign]  # chosen once per run
         self._peer_alive = False
         self._held = self._start[0][2] > 0.0  # waiting "on the rail" until first armed
         self._last_refusal_note = -math.inf
-        self._stop = False
-        self.t_s = 0.0
         self.sent_us = -1  # time stamp of the last state sent: what an answer must echo
         #: the previous period's and this period's state, for a resend
         self._periods: tuple[offboard.PeriodState | None, offboard.PeriodState | None] = (
             None, None)
-        self._k = 0
+        self._meas: Any = None  # what the controller saw this period
+        self._hb_next = 0.0
+        self._gcs_next = 0.0
+        self.partner = OnboardPartner(self)
 
     # --- the links' port (sim_vehicle.links.contract.VehiclePort) ---------------------------
 
@@ -339,126 +366,193 @@ class VehicleProcess:
         self.vehicle.reset(pos, psi)
         self.announce(events)
 
+    # --- the onboard partner (the flight stack and its offboard link) ------------------
+
+    def _send_state(self) -> None:
+        """(1) The estimate out (the offboard's critical path), (2) the truth and everything
+        that can wait (flight-stack update, telemetry) while the offboard computes."""
+        veh, flight, link, t = self.vehicle, self.flight, self.offboard, self.t_s
+        if self._held and flight.commander.armed:
+            self._held = False  # first armed period: the mission's t = 0
+        y = veh.y
+        if not math.isfinite(y[0] + y[1] + y[2] + y[6]):
+            self._emergency()
+            y = veh.y
+        meas = self._meas = veh.measure_truth(y) if self._held else veh.measure(y)
+        self.sent_us = round(t * 1e6)
+        est = StateSample(meas.pos_m, meas.vel_m_s, euler_to_quat(*meas.euler_rad),
+                          meas.omega_body_rad_s)
+        link.send_estimate(t, est)
+        q = (y[6], y[7], y[8], y[9])
+        truth = StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q, (y[10], y[11], y[12]))
+        force = specific_force_body(q, veh.accel_m_s2, veh.params.gravity_m_s2)
+        link.send_truth(t, truth, force)
+        self._periods = (self._periods[1], (t, est, truth, force))  # for a resend
+        if self.opts.hil_sensor:
+            link.send(self.build([mavlink.MAVLINK_MSG_ID_HIL_SENSOR]))
+        events = flight.update(t, veh.on_ground)
+        if events:
+            self.announce(events)
+        if flight.reboot_requested:
+            self._reboot()
+        publish = self.telemetry.publish
+        publish("state", t, pos_m=truth.pos_m, vel_m_s=truth.vel_m_s, quat_wxyz=q,
+                euler_rad=quat_to_euler(q), omega_body_rad_s=truth.omega_body_rad_s,
+                rotor_rad_s=(y[13], y[14], y[15], y[16]), on_ground=veh.on_ground)
+        publish("sensors", t, pos_m=meas.pos_m, vel_m_s=meas.vel_m_s,
+                euler_rad=meas.euler_rad, omega_body_rad_s=meas.omega_body_rad_s)
+
+    def _wall_duties(self, now: float, wall_s: float) -> None:
+        """The offboard's 1 Hz heartbeat and the ground-station streams (100 Hz), on the
+        wall clock."""
+        if now >= self._hb_next:
+            self._hb_next = now + 1.0
+            self.offboard.send(self.build([mavlink.MAVLINK_MSG_ID_HEARTBEAT]))
+        if now >= self._gcs_next:
+            self._gcs_next = now + 0.01
+            self.gcs_streams(wall_s)
+
+    def _paced(self) -> None:
+        """After a wall-clock period: an offboard answers again: back to lockstep."""
+        if self.opts.lockstep and self._answered_last():
+            self._peer_alive = True
+
+    def _command(self) -> tuple[tuple[float, float, float, float], int] | None:
+        """(4) The command in force drives the physics to t_{k+1} (none on the rail)."""
+        if self._held:
+            return None
+        return self.flight.command(self._meas, self.t_s), self.n_sub
+
     # --- the loop ------------------------------------------------------------------------
 
     def run(self) -> int:
         """Loop until stopped (signal, ``duration_s``); returns the exit status.
 
-        One iteration is one control period k: (1) the estimate goes out (the offboard's
-        critical path), (2) the truth and everything that can wait (flight-stack update,
-        telemetry, ground-station streams) is done while the offboard computes, (3) the
-        answer is awaited (lockstep) or the wall clock (real time), (4) the command in force
+        One iteration is one control period k, whoever the partner is
+        (``sim_vehicle.links.contract.Partner``: the onboard flight stack and its offboard,
+        or a flight-stack bridge): (1) the state goes out (the partner's critical path) and
+        what can wait is done while the other side computes, (2) the status and the
+        partner's wall-clock duties, (3) the answer is awaited by the one lockstep rule
+        (its timeout counted here, ``lockstep_timeouts``, and answered by the partner's
+        fallback) or the wall clock is (one ``wall_period_s``), (4) the command in force
         drives the physics to t_{k+1}.
         """
         opts = self.opts
         veh = self.vehicle
-        flight = self.flight
-        link = self.offboard
-        dt = self.dt_s
-        period_wall = dt / max(opts.speed, 1e-6)
-        hb_next = 0.0
-        gcs_next = 0.0
+        partner = self.partner
+        rule = partner.rule
+        counters = self.counters
+        duration_s = opts.duration_s
+        status_next = 0.0
         wall0 = time.monotonic()
         deadline = wall0
-        publish = self.telemetry.publish
-        isfinite = math.isfinite
-        resend_s = opts.lockstep_resend_s if opts.lockstep_resend_s > 0.0 else math.inf
-        rule = Lockstep(opts.lockstep_timeout_s, resend_s, SPIN_S)
-        period: offboard.PeriodState | None = None  # what went out this period, the last
         gc.freeze()  # what exists now (numba, scipy, zenoh…) leaves the collector's scans
         while not self._stop:
-            t = self.t_s = self._k * dt
-            if opts.duration_s is not None and t >= opts.duration_s:
+            t = self.t_s = partner.time_s(self._k)
+            if duration_s is not None and t >= duration_s:
                 break
-            if self._held and flight.commander.armed:
-                self._held = False  # first armed period: the mission's t = 0
-            # (1) what the controller sees, on the critical path
-            y = veh.y
-            if not isfinite(y[0] + y[1] + y[2] + y[6]):
-                self._emergency()
-                y = veh.y
-            meas = veh.measure_truth(y) if self._held else veh.measure(y)
-            t_us = self.sent_us = round(t * 1e6)
-            est = StateSample(meas.pos_m, meas.vel_m_s, euler_to_quat(*meas.euler_rad),
-                              meas.omega_body_rad_s)
-            link.send_estimate(t, est)
-            # (2) the truth and the bookkeeping, while the offboard computes
-            q = (y[6], y[7], y[8], y[9])
-            truth = StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q, (y[10], y[11], y[12]))
-            force = specific_force_body(q, veh.accel_m_s2, veh.params.gravity_m_s2)
-            link.send_truth(t, truth, force)
-            previous, period = period, (t, est, truth, force)  # for a resend
-            if opts.hil_sensor:
-                link.send(self.build([mavlink.MAVLINK_MSG_ID_HIL_SENSOR]))
-            events = flight.update(t, veh.on_ground)
-            if events:
-                self.announce(events)
-            if flight.reboot_requested:
-                self._reboot()
-            publish("state", t, pos_m=truth.pos_m, vel_m_s=truth.vel_m_s, quat_wxyz=q,
-                    euler_rad=quat_to_euler(q), omega_body_rad_s=truth.omega_body_rad_s,
-                    rotor_rad_s=(y[13], y[14], y[15], y[16]), on_ground=veh.on_ground)
-            publish("sensors", t, pos_m=meas.pos_m, vel_m_s=meas.vel_m_s,
-                    euler_rad=meas.euler_rad, omega_body_rad_s=meas.omega_body_rad_s)
-            now = time.monotonic()
-            if now >= hb_next:  # heartbeat and status on the wall clock
-                hb_next = now + 1.0
-                link.send(self.build([mavlink.MAVLINK_MSG_ID_HEARTBEAT]))
-                self.telemetry.publish_status(
-                    t, counters=dict(self.counters),
-                    link={"offboard": dict(link.codec.counters),
-                          "gcs": dict(self.gcs.codec.counters), "lockstep": self._peer_alive})
-            if now >= gcs_next:  # ground-station streams on the wall clock
-                gcs_next = now + 0.01
-                self.gcs_streams(now - wall0)
-            # (3) the answer (lockstep) or the next wall-clock period
-            if opts.lockstep and self._peer_alive:
-                self._periods = (previous, period)  # for a resend
-                if not rule.wait(self._answered_last, self._poll, self._stopped, self._resend):
-                    self._peer_alive = False  # run on in real time until answers resume
-                    self.counters["lockstep_timeouts"] += 1
+            partner.send_state()  # (1)
+            now = time.monotonic()  # (2)
+            if now >= status_next:  # the status on the wall clock
+                status_next = now + 1.0
+                self.telemetry.publish_status(t, counters=dict(counters),
+                                              link=partner.status())
+            partner.wall_duties(now, now - wall0)
+            if partner.lockstep:  # (3) the answer, by the one lockstep rule
+                if not rule.wait(partner.answered, partner.poll, self._stopped,
+                                 partner.resend):
+                    counters["lockstep_timeouts"] += 1
+                    partner.timed_out()
                 deadline = time.monotonic()
-            else:
-                deadline += period_wall
+            else:  # or the next wall-clock period
+                deadline += partner.wall_period_s
                 now = time.monotonic()
                 if deadline < now - 0.1:  # far behind: do not try to catch up
                     deadline = now
-                self._poll(max(deadline - now, 0.0))
-                while not self._stop:  # input came early: keep handling it until the deadline
-                    left = deadline - time.monotonic()
+                partner.poll(max(deadline - now, 0.0))
+                while not self._stop and not partner.lockstep:  # input came early: keep
+                    left = deadline - time.monotonic()  # handling it until the deadline
                     if left <= 0.0:
                         break
-                    self._poll(left)
-                if opts.lockstep and self._answered(t_us):
-                    self._peer_alive = True  # an offboard answers again: back to lockstep
-            # (4) the command in force drives the physics to t_{k+1}
-            if not self._held:
-                veh.advance(flight.command(meas, t), self.n_sub)
+                    partner.poll(left)
+                partner.paced()
+            step = partner.command()  # (4)
+            if step is not None:
+                veh.advance(*step)
             self._k += 1
-            self.counters["periods"] += 1
+            counters["periods"] += 1
         self.close()
         return 0
 
     def counters_report(self) -> dict[str, Any]:
-        """The process's counters and each link's (``close`` prints them)."""
+        """The process's counters and its partner's (``close`` prints them)."""
         report: dict[str, Any] = dict(self.counters)
-        report["commands"] = self.offboard.commands + self.gcs.commands
-        report["ignored_messages"] = self.offboard.ignored + self.gcs.ignored
-        report["handler_errors"] = self.offboard.handler_errors + self.gcs.handler_errors
-        report["offboard_link"] = self.offboard.counters()
-        report["gcs_link"] = {**self.gcs.counters(), **self.flight.missions.counters}
-        if self._egress:
-            report["impairment"] = {link.name: link.egress.counters()
-                                    for link in self.links if link.egress is not None}
+        report.update(self.partner.counters())
         return report
 
     def close(self) -> None:
-        """Print the counters as one JSON line, release the links and the telemetry."""
+        """Print the counters as one JSON line, release the partner and the telemetry."""
         print(f"qfsitl vehicle {self.opts.instance} counters: "
               f"{json.dumps(self.counters_report())}", file=sys.stderr, flush=True)
-        for link in self.links:
-            link.close()
+        self.partner.close()
         self.telemetry.close()
+
+
+class OnboardPartner:
+    """The onboard flight stack and its links as the process's partner
+    (``sim_vehicle.links.contract.Partner``): the offboard answers each state (lockstep)
+    or the wall clock paces the periods; a lockstep timeout runs on in real time (and fails
+    safe) until answers resume."""
+
+    def __init__(self, proc: VehicleProcess) -> None:
+        opts = proc.opts
+        self.proc = proc
+        resend_s = opts.lockstep_resend_s if opts.lockstep_resend_s > 0.0 else math.inf
+        self.rule = Lockstep(opts.lockstep_timeout_s, resend_s, SPIN_S)
+        self.wall_period_s = proc.dt_s / max(opts.speed, 1e-6)
+        self.time_s = proc.dt_s.__mul__  # period k starts at k·dt
+        self.send_state = proc._send_state
+        self.wall_duties = proc._wall_duties
+        self.answered = proc._answered_last
+        self.poll = proc._poll
+        self.resend = proc._resend
+        self.paced = proc._paced
+        self.command = proc._command
+
+    @property
+    def lockstep(self) -> bool:
+        """In lockstep while the offboard answers (``--lockstep``)."""
+        return self.proc.opts.lockstep and self.proc._peer_alive
+
+    def timed_out(self) -> None:
+        """The offboard stopped answering: run on in real time until answers resume."""
+        self.proc._peer_alive = False
+
+    def status(self) -> dict[str, object]:
+        """Each link's codec counters and whether the lockstep holds."""
+        proc = self.proc
+        return {"offboard": dict(proc.offboard.codec.counters),
+                "gcs": dict(proc.gcs.codec.counters), "lockstep": proc._peer_alive}
+
+    def counters(self) -> dict[str, object]:
+        """The links' counters (and the impairment's, when impaired)."""
+        proc = self.proc
+        off, gcs = proc.offboard, proc.gcs
+        report: dict[str, object] = {
+            "commands": off.commands + gcs.commands,
+            "ignored_messages": off.ignored + gcs.ignored,
+            "handler_errors": off.handler_errors + gcs.handler_errors,
+            "offboard_link": off.counters(),
+            "gcs_link": {**gcs.counters(), **proc.flight.missions.counters}}
+        if proc._egress:
+            report["impairment"] = {link.name: link.egress.counters()
+                                    for link in proc.links if link.egress is not None}
+        return report
+
+    def close(self) -> None:
+        """Release the links."""
+        for link in self.proc.links:
+            link.close()
 
 
 def install_signal_handlers(proc: VehicleProcess) -> None:

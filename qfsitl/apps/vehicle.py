@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import signal
 import sys
-import threading
+from typing import Any
 
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
@@ -22,10 +21,12 @@ from qfsitl.mavlink.ports import (
     PX4_SIM_PORT_BASE,
     VEHICLE_GCS_PORT_BASE,
     VEHICLE_OFFBOARD_PORT_BASE,
+    ardupilot_json_port,
+    px4_sim_port,
 )
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime import phases, placement
-from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK
+from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED
 from qfsitl.runtime.options import (
     add_gcs_arg,
     add_link_impairment_args,
@@ -34,12 +35,10 @@ from qfsitl.runtime.options import (
     signing_key,
 )
 from qfsitl.runtime.telemetry import add_telemetry_args, open_telemetry
-from sim_vehicle.bridge import ardupilot_json, px4_hil
-from sim_vehicle.bridge.environment import Environment, NoiseConfig
 from sim_vehicle.flightstack.commander import CommanderConfig
 from sim_vehicle.flightstack.qgc_plan import load_plan
 from sim_vehicle.params import load_params
-from sim_vehicle.process import VehicleOptions, install_signal_handlers
+from sim_vehicle.process import VehicleOptions, VehicleProcess, install_signal_handlers
 from sim_vehicle.sensors import NO_NOISE
 
 BRIDGES = ("px4", "ardupilot")
@@ -164,47 +163,32 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, Vehicle
     return opts, setup
 
 
-def bridge_environment(opts: VehicleOptions, setup: VehicleSetup) -> Environment:
-    """The flight stack's sensors around ``opts.home``: the noise of the mission's ``sensors``
-    (the truth with ``--no-noise``), seeded with the mission's seed (``--seed``)."""
-    return Environment(opts.home, noise=NoiseConfig.from_sensors(setup.sensors), seed=setup.seed,
-                       gravity_m_s2=setup.params.gravity_m_s2)
-
-
-def run_bridge(args: argparse.Namespace, opts: VehicleOptions, setup: VehicleSetup) -> int:
-    """The vehicle as a flight stack's physics until SIGINT/SIGTERM."""
+def build_process(args: argparse.Namespace, opts: VehicleOptions, setup: VehicleSetup,
+                  telemetry: Any) -> VehicleProcess:
+    """The vehicle process: the onboard flight stack and its links, or with ``--bridge`` a
+    real flight stack's bridge as its partner (one loop either way)."""
+    if not args.bridge:
+        return setup.build_process(opts, telemetry)
     if args.bridge == "ardupilot" and not args.physics_rate:
         setup.physics_rate_hz = ARDUPILOT_PHYSICS_RATE_HZ  # one step per servo frame
-    x, y, _ = setup.start_pos_m
-    setup.start_pos_m = (x, y, 0.0)  # a flight stack boots on the ground and takes off
-    vehicle = setup.build_vehicle()
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    telemetry = open_telemetry(args, role="vehicle", source="vehicle")
-    try:
-        if args.bridge == "px4":
-            cfg = px4_hil.Px4HilConfig(instance=opts.instance, home=opts.home)
-            env = bridge_environment(opts, setup)
-            print(f"qfsitl vehicle {opts.instance}: PX4 bridge, simulator_mavlink on tcp "
-                  f"{LOOPBACK}:{cfg.port} (PX4 connects)", flush=True)
-            counters = px4_hil.serve(vehicle, config=cfg, environment=env, stop=stop,
-                                     telemetry=telemetry, speed=opts.speed,
-                                     lockstep_speed=args.lockstep_speed)
-        else:
-            acfg = ardupilot_json.ArduPilotJsonConfig(instance=opts.instance)
-            print(f"qfsitl vehicle {opts.instance}: ArduPilot bridge, JSON physics on udp "
-                  f"{LOOPBACK}:{acfg.port}", flush=True)
-            counters = ardupilot_json.serve(vehicle, config=acfg, stop=stop,
-                                            telemetry=telemetry)
-    except OSError as exc:
-        print(f"error: cannot open the bridge's port: {exc}")
-        return EXIT_BAD_INPUT
-    finally:
-        telemetry.close()
-    print(f"qfsitl vehicle {opts.instance} counters: {json.dumps(counters)}", file=sys.stderr,
-          flush=True)
-    return EXIT_OK
+    return setup.build_bridge_process(opts, telemetry, args.bridge,
+                                      lockstep_speed=args.lockstep_speed)
+
+
+def banner(args: argparse.Namespace, opts: VehicleOptions, proc: VehicleProcess) -> str:
+    """The line that says what the process listens on."""
+    if args.bridge == "px4":
+        return (f"qfsitl vehicle {opts.instance}: PX4 bridge, simulator_mavlink on tcp "
+                f"{LOOPBACK}:{px4_sim_port(opts.instance)} (PX4 connects)")
+    if args.bridge == "ardupilot":
+        return (f"qfsitl vehicle {opts.instance}: ArduPilot bridge, JSON physics on udp "
+                f"{LOOPBACK}:{ardupilot_json_port(opts.instance)}")
+    return (f"qfsitl vehicle {opts.instance} (system {proc.sysid}): offboard link udp "
+            f"{LOOPBACK}:{opts.port(opts.offboard_listen_port)} -> "
+            f"{opts.port(opts.offboard_peer_port)}, ground station udp {LOOPBACK}:"
+            f"{opts.port(opts.gcs_listen_port)} -> "
+            f"{', '.join(str(port) for _, port in opts.ground_stations())}, "
+            f"{'lockstep' if opts.lockstep else 'real time'}")
 
 
 def run_vehicle(args: argparse.Namespace) -> int:
@@ -221,29 +205,23 @@ def run_vehicle(args: argparse.Namespace) -> int:
     except (MissionError, ValueError) as exc:
         print(f"error: {exc}")
         return EXIT_BAD_INPUT
-    if args.bridge:
-        return run_bridge(args, opts, setup)
     phases.mark("vehicle", "imports")
     telemetry = open_telemetry(args, role="vehicle", source="vehicle")
     phases.mark("vehicle", "zenoh")
     try:
-        proc = setup.build_process(opts, telemetry)
+        proc = build_process(args, opts, setup, telemetry)
     except OSError as exc:
         telemetry.close()
-        print(f"error: cannot open the vehicle's UDP ports: {exc}")
+        print(f"error: cannot open the {'bridge' if args.bridge else 'vehicle'}'s ports: "
+              f"{exc}")
         return EXIT_BAD_INPUT
-    if plans is not None:
+    if plans is not None and not args.bridge:
         proc.flight.missions.load(plans)
     install_signal_handlers(proc)
     if early:
         proc.close()
         print("qfsitl vehicle: interrupted while starting", file=sys.stderr)
         return EXIT_INTERRUPTED
-    print(f"qfsitl vehicle {opts.instance} (system {proc.sysid}): offboard link udp "
-          f"{LOOPBACK}:{opts.port(opts.offboard_listen_port)} -> "
-          f"{opts.port(opts.offboard_peer_port)}, ground station udp {LOOPBACK}:"
-          f"{opts.port(opts.gcs_listen_port)} -> "
-          f"{', '.join(str(port) for _, port in opts.ground_stations())}, "
-          f"{'lockstep' if opts.lockstep else 'real time'}", flush=True)
+    print(banner(args, opts, proc), flush=True)
     phases.mark("vehicle", "sockets")
     return proc.run()

@@ -3,6 +3,7 @@ its flight stack (with onboard loops built from the paper's blocks) and its proc
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -12,9 +13,13 @@ from qfsitl.control.onboard import OnboardAutopilot
 from qfsitl.math.rotations import as_vec3
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mission import Mission, schema
+from sim_vehicle.bridge import ardupilot_json, px4_hil
+from sim_vehicle.bridge.environment import Environment, NoiseConfig
 from sim_vehicle.flightstack.commander import CommanderConfig
 from sim_vehicle.flightstack.pilot import OnboardFactory
 from sim_vehicle.flightstack.stack import OnboardFlightStack
+from sim_vehicle.links.contract import Partner
+from sim_vehicle.lockstep import PX4_TIMEOUT_S
 from sim_vehicle.params import VehicleParams
 from sim_vehicle.process import VehicleOptions, VehicleProcess
 from sim_vehicle.sensors import SensorConfig
@@ -101,6 +106,40 @@ class VehicleSetup:
         vehicle = self.build_vehicle()
         return VehicleProcess(opts, vehicle, self.build_flight_stack(vehicle, opts.home),
                               self.control_rate_hz, telemetry)
+
+    def bridge_environment(self, home: Home) -> Environment:
+        """A flight stack's sensors around ``home``: the noise of the mission's ``sensors``
+        (the truth with ``NO_NOISE``), seeded with the mission's seed."""
+        return Environment(home, noise=NoiseConfig.from_sensors(self.sensors), seed=self.seed,
+                           gravity_m_s2=self.params.gravity_m_s2)
+
+    def build_bridge_process(self, opts: VehicleOptions, telemetry: Any, stack: str, *,
+                             port: int | None = None, lockstep_speed: float | None = None,
+                             px4_timeout_s: float = PX4_TIMEOUT_S) -> VehicleProcess:
+        """The vehicle process with a real flight stack as its partner: ``stack`` "px4"
+        (simulator_mavlink, TCP ``px4_sim_port(N)``) or "ardupilot" (SIM_JSON, UDP
+        ``ardupilot_json_port(N)``); ``port`` another port (0: any free one, tests).
+        ``opts.speed`` paces PX4's freewheel (capped at real time), ``lockstep_speed``
+        caps PX4's lockstep (None: as fast as it answers); ArduPilot paces itself. The
+        vehicle starts on the ground below the start pose (a stack boots there)."""
+        x, y, _ = self.start_pos_m
+        vehicle = dataclasses.replace(self, start_pos_m=(x, y, 0.0)).build_vehicle()
+        bridge: Partner
+        if stack == "px4":
+            cfg = px4_hil.Px4HilConfig(instance=opts.instance, home=opts.home,
+                                       lockstep_timeout_s=px4_timeout_s)
+            clock = px4_hil.Px4HilClock(vehicle, cfg, self.bridge_environment(opts.home),
+                                        telemetry)
+            bridge = px4_hil.Px4HilBridge(clock, port=port, speed=opts.speed,
+                                          lockstep_speed=lockstep_speed)
+        elif stack == "ardupilot":
+            aclock = ardupilot_json.ArduPilotJsonClock(
+                vehicle, ardupilot_json.ArduPilotJsonConfig(instance=opts.instance), telemetry)
+            bridge = ardupilot_json.ArduPilotJsonBridge(aclock, port=port)
+        else:
+            raise ValueError(f"no bridge for {stack!r} (px4 or ardupilot)")
+        return VehicleProcess(opts, vehicle, None, self.control_rate_hz, telemetry,
+                              bridge=bridge)
 
 
 def build_vehicle(mission: Mission) -> Vehicle:

@@ -10,12 +10,14 @@
 - ``tuning`` / ``paramfiles``: the shipped stack parameter files and how their numbers
   follow from the vehicle parameters.
 
-Each bridge has three parts and calls go one way: a thin transport (``*Server``: the
-socket, one turn per ``serve_once``, run by ``_common.serve_bridge``, the one serving loop)
-calls the **clock** (``Px4HilClock``, ``ArduPilotJsonClock``: the process's side, no
-sockets: it steps the physics, synthesizes the sensors, keeps the stack's clock rule and its
-fallback), which calls the **link** (``Px4HilLink``, ``ArduPilotJsonLink``: the wire only,
-no physics: it decodes the stack's outputs into typed commands — ``RotorCommand`` of
-``sim_vehicle.links.contract``, ``ServoFrame`` — and encodes the state). ``serve(vehicle,
-*, stop=..., telemetry=...)`` builds the three and runs them.
+Each bridge has three parts and calls go one way: a thin transport that is the vehicle
+process's partner (``Px4HilBridge``, ``ArduPilotJsonBridge``: the socket, and the
+``sim_vehicle.links.contract.Partner`` that ``VehicleProcess.run``, the one loop, drives with
+the one lockstep rule, its counters, signals and telemetry) calls the **clock**
+(``Px4HilClock``, ``ArduPilotJsonClock``: the process's side, no sockets: the step to take,
+the sensors, the stack's clock rule and its fallback), which calls the **link**
+(``Px4HilLink``, ``ArduPilotJsonLink``: the wire only, no physics: it decodes the stack's
+outputs into typed commands — ``RotorCommand`` of ``sim_vehicle.links.contract``,
+``ServoFrame`` — and encodes the state). The process advances the physics;
+``qfsitl.compose.vehicle.VehicleSetup.build_bridge_process`` builds the process for a stack.
 """

@@ -1,16 +1,12 @@
-"""Small pieces both links share: the stop flag, optional telemetry, the state sample, and
-the one serving loop (``serve_bridge``)."""
+"""Small pieces both bridges share: optional telemetry and the state sample."""
 
 from __future__ import annotations
 
-import threading
-from collections.abc import Callable
 from typing import Any, Protocol
 
 from qfsitl.math.rotations import quat_to_euler
 
-__all__ = ["BridgeServer", "NullTelemetry", "StopFlag", "TelemetryLike",
-           "serve_bridge", "state_fields", "stop_requested", "telemetry_enabled"]
+__all__ = ["NullTelemetry", "TelemetryLike", "state_fields", "telemetry_enabled"]
 
 
 class TelemetryLike(Protocol):
@@ -36,18 +32,6 @@ def telemetry_enabled(tm: object) -> bool:
     return not isinstance(tm, NullTelemetry) and getattr(tm, "session", True) is not None
 
 
-StopFlag = threading.Event | Callable[[], bool] | None
-
-
-def stop_requested(stop: StopFlag) -> bool:
-    """True once ``stop`` (an Event, a callable returning bool, or None = never) says so."""
-    if stop is None:
-        return False
-    if isinstance(stop, threading.Event):
-        return stop.is_set()
-    return bool(stop())
-
-
 def state_fields(y: list[float], on_ground: bool) -> dict[str, Any]:
     """The ``state`` topic's fields from a state list (NWU / FLU, layout of dynamics.py)."""
     q = (y[6], y[7], y[8], y[9])
@@ -60,39 +44,3 @@ def state_fields(y: list[float], on_ground: bool) -> dict[str, Any]:
         "rotor_rad_s": [y[13], y[14], y[15], y[16]],
         "on_ground": bool(on_ground),
     }
-
-
-class BridgeServer(Protocol):
-    """A bridge's transport, as ``serve_bridge`` runs it."""
-
-    @property
-    def address(self) -> tuple[str, int]:
-        """Where it listens (host, port)."""
-        ...
-
-    def serve_once(self, stop: StopFlag) -> None:
-        """One turn: handle what comes, seeing ``stop`` within about 0.1 s of wall time."""
-        ...
-
-    def counters(self) -> dict[str, int]:
-        """The link's counters."""
-        ...
-
-    def close(self) -> None:
-        """Stop listening."""
-        ...
-
-
-def serve_bridge(server: BridgeServer, stop: StopFlag,
-                 on_listening: Callable[[tuple[str, int]], None] | None = None
-                 ) -> dict[str, int]:
-    """The bridges' one serving loop: ``server.serve_once`` until ``stop``; returns the
-    counters. ``on_listening(address)`` is called first (tests listen on port 0)."""
-    if on_listening is not None:
-        on_listening(server.address)
-    try:
-        while not stop_requested(stop):
-            server.serve_once(stop)
-    finally:
-        server.close()
-    return server.counters()

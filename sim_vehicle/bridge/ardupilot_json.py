@@ -32,15 +32,16 @@ Checked against ArduPilot master ``46ae78597c`` ``libraries/SITL/SIM_JSON.{h,cpp
   prints "Detected physics reset"). Equal ⇒ SITL resent the packet (no reply reached it):
   the last reply is sent again without stepping. (The lockstep rule of ``sim_vehicle.lockstep``
   from the other side: SITL is the clock and resends what was lost; the bridge never steps
-  on its own.) Wrong size, magic or a zero frame rate ⇒
-  counted and dropped, never an exception.
+  on its own: the rule's wait has no timeout, only the receive's 0.1 s to see a stop.)
+  Wrong size, magic or a zero frame rate ⇒ counted and dropped, never an exception.
 - SITL synthesizes GPS, baro and compass from this state itself, and adds its own sensor
   noise (``SIM_*`` parameters): the reply is the true state.
 
-Three parts, calls one way: ``ArduPilotJsonServer`` (the UDP transport) calls
-``ArduPilotJsonClock`` (the process's side: frame counts, the physics step, telemetry),
-which calls ``ArduPilotJsonLink`` (the wire only: servo packet -> typed ``ServoFrame``,
-state -> reply line).
+Three parts, calls one way: ``ArduPilotJsonBridge`` (the UDP transport and the vehicle
+process's ``Partner``: ``VehicleProcess.run`` is the loop) calls ``ArduPilotJsonClock`` (the
+process's side, no sockets: frame counts, the step to take, the reply, telemetry), which calls
+``ArduPilotJsonLink`` (the wire only: servo packet -> typed ``ServoFrame``, state -> reply
+line).
 """
 
 from __future__ import annotations
@@ -48,7 +49,6 @@ from __future__ import annotations
 import math
 import socket
 import struct
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import orjson
@@ -63,9 +63,7 @@ from qfsitl.mavlink.frames import (
 from qfsitl.mavlink.ports import LOOPBACK, ardupilot_json_port
 from sim_vehicle.bridge._common import (
     NullTelemetry,
-    StopFlag,
     TelemetryLike,
-    serve_bridge,
     state_fields,
     telemetry_enabled,
 )
@@ -75,6 +73,8 @@ from sim_vehicle.bridge.geometry import (
     RotorGeometry,
     rotor_map,
 )
+from sim_vehicle.links.contract import Step
+from sim_vehicle.lockstep import Lockstep
 from sim_vehicle.vehicle import Vehicle
 
 SERVO16 = struct.Struct("<HHI16H")
@@ -87,6 +87,8 @@ MAGIC32 = 29569
 PWM_MIN_US = 1000
 PWM_MAX_US = 2000
 
+#: the longest wait for a servo packet: the process sees a stop within it
+_RECV_TIMEOUT_S = 0.1
 #: the link's counters (``ArduPilotJsonLink``): datagrams decoded and refused
 LINK_COUNTER_NAMES: tuple[str, ...] = ("packets", "malformed")
 #: the clock's counters (``ArduPilotJsonClock``): steps, replies and SITL's clock events
@@ -242,8 +244,11 @@ class ArduPilotJsonLink:
 @dataclass
 class ArduPilotJsonClock:
     """ArduPilot as the vehicle's clock partner (the process's side of the JSON link): SITL
-    drives; each new servo frame steps the physics and the state goes back after the step.
-    No sockets: ``handle(datagram)`` returns the reply (None: nothing to send)."""
+    drives; each new servo frame releases one step, and the state goes back after it. No
+    sockets, and it never advances the physics itself (the vehicle process does, with the
+    ``Step`` it gives): ``take(datagram)`` a packet (``pending``: a new frame to step for;
+    its return value: a reply to send again now, for a repeated frame), ``step()`` the step
+    the process takes, ``state()`` the reply after it."""
 
     vehicle: Vehicle
     config: ArduPilotJsonConfig = field(default_factory=ArduPilotJsonConfig)
@@ -259,6 +264,7 @@ class ArduPilotJsonClock:
         self.last_frame_count: int | None = None
         self.last_reply: bytes | None = None
         self.omega_cmd_rad_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+        self.pending: Step | None = None  # the step a new frame released
         self._tm: TelemetryLike = self.telemetry or NullTelemetry()
         self._publish = telemetry_enabled(self._tm)
         self._steps_per_frame: dict[int, int] = {}
@@ -268,10 +274,10 @@ class ArduPilotJsonClock:
         """The clock's and the link's counters, one dict (a new one each call)."""
         return {**self.link.counters, **self.clock_counters}
 
-    def handle(self, data: bytes) -> bytes | None:
-        """One datagram from SITL -> the reply to send back (None: dropped). A repeated
-        frame count is answered with the reply sent last (no step); a lower one is SITL
-        restarting (the vehicle back at its start pose)."""
+    def take(self, data: bytes) -> bytes | None:
+        """One datagram from SITL: a new frame sets ``pending`` (its step); a repeated frame
+        count returns the reply sent last, to send again (no step); a lower one is SITL
+        restarting (the vehicle back at its start pose). None: nothing to send now."""
         frame = self.link.decode(data)
         if frame is None:
             return None
@@ -290,14 +296,25 @@ class ArduPilotJsonClock:
             elif frame_count > last + 1:
                 c["frames_skipped"] += frame_count - last - 1
         self.last_frame_count = frame_count
-        v = self.vehicle
-        k = v.params.omega_max_rad_s
+        k = self.vehicle.params.omega_max_rad_s
         self.omega_cmd_rad_s = cmd = (u[0] * k, u[1] * k, u[2] * k, u[3] * k)
         n = self._steps_per_frame.get(rate_hz)
         if n is None:
-            n = self._steps_per_frame[rate_hz] = max(1, round(1.0 / (rate_hz * v.dt_s)))
-        v.advance(cmd, n)
-        c["steps"] += 1
+            n = self._steps_per_frame[rate_hz] = max(1, round(1.0 / (rate_hz * self.vehicle.dt_s)))
+        self.pending = (cmd, n)
+        return None
+
+    def step(self) -> Step | None:
+        """The step the newest frame released (None: none pending)."""
+        step, self.pending = self.pending, None
+        if step is not None:
+            self.clock_counters["steps"] += 1
+        return step
+
+    def state(self) -> bytes:
+        """The reply after the step: the state line (kept to answer a repeated frame)."""
+        v = self.vehicle
+        c = self.clock_counters
         y = v.y
         t_s = v.t_s
         self.last_reply = reply = self.link.encode_state(t_s, y, v.accel_m_s2,
@@ -308,8 +325,13 @@ class ArduPilotJsonClock:
         return reply
 
 
-class ArduPilotJsonServer:
-    """The thin UDP transport: bind 127.0.0.1:9002+10N, reply to each packet's sender."""
+class ArduPilotJsonBridge:
+    """ArduPilot SITL as the vehicle process's ``Partner`` (``sim_vehicle.links.contract``),
+    over the thin UDP transport: bind 127.0.0.1:9002+10N, reply to each packet's sender.
+
+    Always in lockstep with SITL, which is the clock: the wait of the one lockstep rule has
+    no timeout (SITL resends a lost frame), its poll is one blocking receive that times out
+    in the kernel after 0.1 s (a stop is seen within it)."""
 
     def __init__(self, clock: ArduPilotJsonClock, host: str = LOOPBACK,
                  port: int | None = None) -> None:
@@ -317,57 +339,84 @@ class ArduPilotJsonServer:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, clock.config.port if port is None else port))
         # a blocking socket whose receive times out in the kernel (SO_RCVTIMEO): a Python
-        # socket timeout costs a poll() before every recvfrom and sendto
+        # socket timeout costs a poll() before every recvfrom and sendto, a select() per
+        # packet halves the round trips a second
         try:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
-                                 struct.pack("ll", 0, 100_000))
+                                 struct.pack("ll", 0, round(_RECV_TIMEOUT_S * 1e6)))
         except (OSError, struct.error):
-            self.sock.settimeout(0.1)
+            self.sock.settimeout(_RECV_TIMEOUT_S)
         self.address: tuple[str, int] = self.sock.getsockname()
+        self.rule = Lockstep(math.inf, max_poll_s=_RECV_TIMEOUT_S)
+        self.wall_period_s = _RECV_TIMEOUT_S  # never used: always in lockstep
+        self.lockstep = True
+        self._peer: tuple[str, int] | None = None  # the sender of the newest packet
+        self._fresh = False  # a step was taken: its reply goes out next
+        self.time_s = self._time_s
+        self.answered = self._answered
 
-    def close(self) -> None:
-        """Close the socket."""
-        self.sock.close()
+    def _time_s(self, k: int) -> float:
+        """The physics' time [s] (SITL's clock; ``k`` unused)."""
+        return self.clock.vehicle.t_s
+
+    def _answered(self) -> bool:
+        """A new servo frame has come."""
+        return self.clock.pending is not None
+
+    def send_state(self) -> None:
+        """The reply to the frame just stepped for."""
+        if self._fresh:
+            self._fresh = False
+            self._send(self.clock.state())
+
+    def wall_duties(self, now: float, wall_s: float) -> None:
+        """None: ArduPilot talks to the ground stations itself."""
+
+    def poll(self, timeout_s: float) -> bool:
+        """Handle one datagram if one arrives within 0.1 s (the kernel's timeout, whatever
+        ``timeout_s``); True if one was handled."""
+        try:
+            data, self._peer = self.sock.recvfrom(2048)
+        except OSError:  # BlockingIOError (SO_RCVTIMEO), TimeoutError, closed
+            return False
+        again = self.clock.take(data)
+        if again is not None:
+            self._send(again)
+        return True
+
+    def _send(self, reply: bytes) -> None:
+        if self._peer is not None:
+            try:
+                self.sock.sendto(reply, self._peer)
+            except OSError:
+                pass
+
+    def resend(self) -> None:
+        """Never asked: SITL resends a lost frame."""
+
+    def timed_out(self) -> None:
+        """Never: the wait has no timeout."""
+
+    def paced(self) -> None:
+        """Never: always in lockstep."""
+
+    def command(self) -> Step | None:
+        """The step the new frame released."""
+        step = self.clock.step()
+        self._fresh = step is not None
+        return step
+
+    def status(self) -> dict[str, object]:
+        """Always in lockstep with SITL."""
+        return {"lockstep": True}
 
     def counters(self) -> dict[str, int]:
         """The link's and the clock's counters (a copy)."""
         return self.clock.counters
 
-    def serve_once(self, stop: StopFlag) -> None:
-        """One datagram, if one arrives within 0.1 s (``poll``)."""
-        self.poll()
-
-    def poll(self) -> bool:
-        """Handle one datagram if one arrives within 0.1 s; True if one was handled."""
-        try:
-            data, addr = self.sock.recvfrom(2048)
-        except OSError:  # BlockingIOError (SO_RCVTIMEO), TimeoutError, closed
-            return False
-        reply = self.clock.handle(data)
-        if reply is not None:
-            try:
-                self.sock.sendto(reply, addr)
-            except OSError:
-                pass
-        return True
-
-
-def serve(
-    vehicle: Vehicle,
-    *,
-    config: ArduPilotJsonConfig | None = None,
-    stop: StopFlag = None,
-    telemetry: TelemetryLike | None = None,
-    host: str = LOOPBACK,
-    port: int | None = None,
-    on_listening: Callable[[tuple[str, int]], None] | None = None,
-) -> dict[str, int]:
-    """Serve ArduPilot SITL on UDP ``host``:9002+10·instance until ``stop``; returns counters.
-
-    ``on_listening(address)`` is called once the socket is bound (tests pass ``port=0``).
-    """
-    clock = ArduPilotJsonClock(vehicle, config or ArduPilotJsonConfig(), telemetry)
-    return serve_bridge(ArduPilotJsonServer(clock, host, port), stop, on_listening)
+    def close(self) -> None:
+        """Close the socket."""
+        self.sock.close()
 
 
 __all__ = [
@@ -377,16 +426,15 @@ __all__ = [
     "PWM_MIN_US",
     "SERVO16",
     "SERVO32",
+    "ArduPilotJsonBridge",
     "ArduPilotJsonClock",
     "ArduPilotJsonConfig",
     "ArduPilotJsonLink",
-    "ArduPilotJsonServer",
     "ServoFrame",
     "ServoPacket",
     "decode_servo_packet",
     "encode_servo_packet",
     "pwm_to_command",
-    "serve",
     "state_json",
     "state_json_bytes",
 ]

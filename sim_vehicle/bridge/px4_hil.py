@@ -17,14 +17,14 @@ SimulatorMavlink.cpp``:
   (motors 0..1, PWMSim.cpp), all zero and no ``mode`` bit 128 while disarmed;
   ``time_usec`` = PX4's clock = the newest HIL_SENSOR time it has processed.
 
-Clock: **freewheel** until the first HIL_ACTUATOR_CONTROLS (the transport calls
-``freewheel_step`` paced by the wall clock, never faster than real time: PX4 boots
-meanwhile and a flood of sensor data spoils its estimator; rotors stopped), then
-**lockstep**: exactly one physics advance of one IMU period per HIL_ACTUATOR_CONTROLS
-that answers the newest HIL_SENSOR, so no sensor message is ever sent ahead of its answer.
-Answers to older sensor messages (the freewheel backlog at the hand-over) update the
-command without stepping (counted ``stale_answers``). If PX4 does not answer within
-``lockstep_timeout_s`` of wall time the transport steps once anyway (``lockstep_timeouts``),
+Clock: **freewheel** until the first HIL_ACTUATOR_CONTROLS (one step per wall-clock period
+of the vehicle process's loop, never faster than real time: PX4 boots meanwhile and a flood
+of sensor data spoils its estimator; rotors stopped), then **lockstep**: exactly one physics
+advance of one IMU period per HIL_ACTUATOR_CONTROLS that answers the newest HIL_SENSOR, so
+no sensor message is ever sent ahead of its answer. Answers to older sensor messages (the
+freewheel backlog at the hand-over) update the command without stepping (counted
+``stale_answers``). If PX4 does not answer within ``lockstep_timeout_s`` of wall time the
+process steps once anyway (its ``lockstep_timeouts``, the step counted ``timeout_steps``),
 so a lost answer never deadlocks both sides: the vehicle process's lockstep rule
 (``sim_vehicle.lockstep.Lockstep``), with stepping as its fallback.
 
@@ -32,10 +32,11 @@ Commands: ``controls[i]`` of stack output i drives the vehicle rotor ``rotor_map
 at Ω = c Ω_max; not armed ⇒ all rotors commanded 0. Non-finite or out-of-range ([-1, 1])
 controls are refused (the last command holds) and counted; nothing raises on bad input.
 
-Three parts, calls one way: ``Px4HilServer`` (the TCP transport, one turn per
-``serve_once``) calls ``Px4HilClock`` (the process's side: the physics step, the sensor
-synthesis, the lockstep and freewheel), which calls ``Px4HilLink`` (the wire only: it
-decodes PX4's answers into typed ``RotorCommand``s and encodes the sensor data).
+Three parts, calls one way: ``Px4HilBridge`` (the TCP transport and the vehicle process's
+``Partner``: ``VehicleProcess.run`` is the loop) calls ``Px4HilClock`` (the process's side,
+no sockets: the step to take, the sensor synthesis, the lockstep and freewheel), which calls
+``Px4HilLink`` (the wire only: it decodes PX4's answers into typed ``RotorCommand``s and
+encodes the sensor data).
 """
 
 from __future__ import annotations
@@ -44,7 +45,6 @@ import math
 import select
 import socket
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -63,11 +63,8 @@ from qfsitl.mavlink.ports import LOOPBACK, px4_sim_port
 from qfsitl.mavlink.routing import sender_of
 from sim_vehicle.bridge._common import (
     NullTelemetry,
-    StopFlag,
     TelemetryLike,
-    serve_bridge,
     state_fields,
-    stop_requested,
     telemetry_enabled,
 )
 from sim_vehicle.bridge.environment import Environment, GpsFix, ImuFrd
@@ -79,7 +76,7 @@ from sim_vehicle.bridge.geometry import (
     rotor_map,
 )
 from sim_vehicle.flightstack.commander import HeartbeatFields
-from sim_vehicle.links.contract import RotorCommand
+from sim_vehicle.links.contract import RotorCommand, Step
 from sim_vehicle.lockstep import PX4_TIMEOUT_S, Lockstep
 from sim_vehicle.vehicle import Vehicle
 
@@ -96,9 +93,10 @@ HIL_SENSOR_FIELDS = 0b111 | 0b111000 | 0b111000000 | 0b1101000000000  # = 7167
 #: HIL_ACTUATOR_CONTROLS.mode bit: armed (MAV_MODE_FLAG_SAFETY_ARMED; PX4's mode_flag_armed).
 ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
-#: the clock's counters (``Px4HilClock``): steps and how each came about, answers, connections
+#: the clock's counters (``Px4HilClock``): steps and how each came about (a timeout step is
+#: also the process's ``lockstep_timeouts``), answers, connections
 CLOCK_COUNTER_NAMES: tuple[str, ...] = (
-    "steps", "freewheel_steps", "lockstep_steps", "lockstep_timeouts", "stale_answers",
+    "steps", "freewheel_steps", "lockstep_steps", "timeout_steps", "stale_answers",
     "connections",
 )
 #: the link's counters (``Px4HilLink``): what was decoded, refused and sent
@@ -280,12 +278,13 @@ class Px4HilLink:
 
 @dataclass
 class Px4HilClock:
-    """PX4 as the vehicle's clock partner (the process's side of the PX4 link): it steps
-    the physics, synthesizes the sensors and keeps the lockstep. No sockets.
+    """PX4 as the vehicle's clock partner (the process's side of the PX4 link): the step to
+    take, the sensor synthesis and the lockstep. No sockets, and it never advances the
+    physics itself (the vehicle process does, with the ``Step`` it gives).
 
-    ``feed(data)`` hands the link a chunk of PX4's stream and returns the bytes to send back
-    (acks, and the sensor data at the new time when an answer released a step);
-    ``freewheel_step()`` and ``timeout_step()`` are the transport's wall-clock turns.
+    ``feed(data)`` hands the link a chunk of PX4's stream, takes its answers (``released``:
+    one released the next step) and returns the bytes to send back (acks); ``step(kind)``
+    is the step the process takes now, ``state()`` the sensor data after it.
     """
 
     vehicle: Vehicle
@@ -311,10 +310,10 @@ class Px4HilClock:
         self.lockstep = False
         self.first_sensor_usec: int | None = None
         self.last_sensor_usec: int | None = None
+        self.released = False  # an answer released the next step
         self._tm: TelemetryLike = self.telemetry or NullTelemetry()
         self._publish = telemetry_enabled(self._tm)
         self._last_refusal_event_usec = -(10**12)
-        self._next_status_usec = 0
 
     @property
     def counters(self) -> dict[str, int]:
@@ -330,6 +329,7 @@ class Px4HilClock:
         self.armed = False
         self.omega_cmd_rad_s = (0.0, 0.0, 0.0, 0.0)
         self.link.restart()
+        self.released = False
         self.first_sensor_usec = self.last_sensor_usec = None
         self._tm.event(self.t_s, "info", "PX4 connected: freewheel until its first actuators")
 
@@ -344,13 +344,12 @@ class Px4HilClock:
 
     def feed(self, data: bytes) -> bytes:
         """A chunk of the stream from PX4: its answers taken (an answer to the newest sensor
-        data steps once); returns what to send back (maybe b"")."""
+        data sets ``released``); returns what to send back (acks, maybe b"")."""
         answers, reply = self.link.decode(data)
-        out = [reply] if reply else []
         for a in answers:
             if self.accept(a):
-                out.append(self._step("lockstep_steps"))
-        return b"".join(out)
+                self.released = True
+        return reply
 
     def accept(self, answer: Answer) -> bool:
         """PX4's answer: the command in force (a refused one holds the last); True if it
@@ -397,24 +396,19 @@ class Px4HilClock:
         """Simulated time of the newest sensor sample [s]."""
         return self.time_usec * 1e-6
 
-    def freewheel_step(self) -> bytes:
-        """One IMU period before lockstep (wall-clock paced by the transport)."""
-        return self._step("freewheel_steps")
-
-    def timeout_step(self) -> bytes:
-        """One IMU period in lockstep when PX4 did not answer in time: the fallback."""
-        return self._step("lockstep_timeouts")
-
-    def _step(self, kind: str) -> bytes:
-        """One IMU period of physics with the command in force; the sensor data at its end."""
+    def step(self, kind: str) -> Step:
+        """The step of one IMU period with the command in force, counted as ``kind``
+        (``freewheel_steps``: before lockstep, wall-clock paced; ``lockstep_steps``: an
+        answer released it; ``timeout_steps``: PX4 did not answer in time, the fallback);
+        the sensor data at its end is ``state()``, once the process has taken it."""
         c = self.clock_counters
         c[kind] += 1
         c["steps"] += 1
-        self.vehicle.advance(self.omega_cmd_rad_s, self.physics_steps)
+        self.released = False
         self.time_usec += self._step_usec
-        return self._state()
+        return self.omega_cmd_rad_s, self.physics_steps
 
-    def _state(self) -> bytes:
+    def state(self) -> bytes:
         """The sensors at ``time_usec`` (synthesized here, encoded by the link), telemetry."""
         v, env, link, t = self.vehicle, self.environment, self.link, self.time_usec
         assert env is not None
@@ -434,10 +428,6 @@ class Px4HilClock:
         c = self.clock_counters
         if self._publish and c["steps"] % self.config.telemetry_every == 0:
             self._tm.publish("state", t * 1e-6, **state_fields(y, v.on_ground))
-        if t >= self._next_status_usec:
-            self._next_status_usec = t + 1_000_000
-            self._tm.publish("status", t * 1e-6, rates_hz={}, counters=self.counters,
-                             link={"lockstep": self.lockstep, "armed": self.armed})
         return out
 
 
@@ -457,13 +447,15 @@ def hil_gps(time_usec: int, fix: GpsFix) -> mavlink.MAVLink_hil_gps_message:
         i16(vn * 100.0), i16(ve * 100.0), i16(vd * 100.0), cog, fix.satellites, 0, 0)
 
 
-class Px4HilServer:
-    """The thin TCP transport: listen on 127.0.0.1:4560+N, one PX4 at a time.
+class Px4HilBridge:
+    """PX4 as the vehicle process's ``Partner`` (``sim_vehicle.links.contract``), over the
+    thin TCP transport: listen on 127.0.0.1:4560+N, one PX4 at a time.
 
-    One turn per ``serve_once`` (``serve_bridge`` is the loop): without a connection, wait
-    for PX4 to connect; before PX4's first answer, one freewheel step on the wall clock; in
-    lockstep, the lockstep rule (``sim_vehicle.lockstep``): wait for the answer to the sensor
-    data sent last, a timeout steps once anyway."""
+    The process's loop (``VehicleProcess.run``) is the loop: without a connection its
+    wall-clock periods wait for PX4 to connect (no step: time stands still); before PX4's
+    first answer, one freewheel step per wall-clock period; in lockstep, the one lockstep
+    rule (``sim_vehicle.lockstep``): wait for the answer to the sensor data sent last, a
+    timeout steps once anyway."""
 
     def __init__(self, clock: Px4HilClock, host: str = LOOPBACK, port: int | None = None,
                  speed: float = 1.0, lockstep_speed: float | None = None) -> None:
@@ -486,52 +478,99 @@ class Px4HilServer:
         self.sock.setblocking(False)  # accept after select: a connection reset meanwhile
         self.address: tuple[str, int] = self.sock.getsockname()
         self.conn: socket.socket | None = None
-        self._rule = Lockstep(clock.config.lockstep_timeout_s, max_poll_s=_MAX_POLL_S)
-        self._period_s = clock.period_usec * 1e-6 / self.freewheel_speed
-        self._next_wall = 0.0
-        self._closed = False  # PX4 closed the connection
-        self._steps_sent = 0  # the step count when the sensor data awaiting an answer went out
-        self._stop: StopFlag = None
+        self.rule = Lockstep(clock.config.lockstep_timeout_s, max_poll_s=_MAX_POLL_S)
+        self.wall_period_s = clock.period_usec * 1e-6 / self.freewheel_speed
+        self._fresh = False  # a step was taken: its sensor data goes out next
+
+    # --- the process's partner ----------------------------------------------------------
+
+    @property
+    def lockstep(self) -> bool:
+        """Connected and PX4 has answered (else the wall clock paces the freewheel)."""
+        return self.conn is not None and self.clock.lockstep
+
+    def time_s(self, k: int) -> float:
+        """The time of the newest sensor data [s] (PX4's clock; ``k`` unused)."""
+        return self.clock.t_s
+
+    def send_state(self) -> None:
+        """The sensor data after the step just taken, held to ``lockstep_speed``."""
+        if not self._fresh or self.conn is None:
+            return
+        self._fresh = False
+        out = self.clock.state()
+        if self.clock.lockstep:
+            self._pace()
+        self._send(out)
+
+    def wall_duties(self, now: float, wall_s: float) -> None:
+        """None: PX4 talks to the ground stations itself."""
+
+    def answered(self) -> bool:
+        """PX4 answered the newest sensor data, or went away (nothing to wait for)."""
+        return self.clock.released or self.conn is None
+
+    def poll(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` (at most ``_MAX_POLL_S``) for PX4 to connect, or for its
+        bytes: feed them, send what they ask."""
+        conn = self.conn
+        if conn is None:
+            self._accept(min(timeout_s, _MAX_POLL_S))
+            return
+        try:
+            r, _, _ = select.select([conn], [], [], timeout_s)
+            if not r:
+                return
+            data = conn.recv(65536)
+        except (OSError, ValueError):
+            self._hang_up()
+            return
+        if not data:
+            self._hang_up()
+            return
+        out = self.clock.feed(data)
+        if out:
+            self._send(out)
+
+    def resend(self) -> None:
+        """Never asked (no resend: PX4's answer to lost sensor data is the timeout step)."""
+
+    def timed_out(self) -> None:
+        """No answer in time: the step is taken anyway (``command``)."""
+
+    def paced(self) -> None:
+        """Nothing: the freewheel goes on until PX4's first answer."""
+
+    def command(self) -> Step | None:
+        """No step without PX4; a freewheel step before its first answer; in lockstep the
+        step its answer released, or the timeout's."""
+        clock = self.clock
+        if self.conn is None:
+            return None
+        self._fresh = True
+        if not clock.lockstep:
+            return clock.step("freewheel_steps")
+        return clock.step("lockstep_steps" if clock.released else "timeout_steps")
+
+    def status(self) -> dict[str, object]:
+        """Lockstep and armed, for the status topic."""
+        return {"lockstep": self.clock.lockstep, "armed": self.clock.armed}
+
+    def counters(self) -> dict[str, int]:
+        """The clock's and the link's counters (a copy)."""
+        return self.clock.counters
 
     def close(self) -> None:
         """Drop PX4's connection, stop listening."""
         self._hang_up()
         self.sock.close()
 
-    def counters(self) -> dict[str, int]:
-        """The clock's and the link's counters (a copy)."""
-        return self.clock.counters
+    # --- the transport ------------------------------------------------------------------
 
-    def serve_once(self, stop: StopFlag) -> None:
-        """One turn: accept PX4 if it connects within ``_MAX_POLL_S``; a freewheel step or a
-        wait for it; a lockstep wait for PX4's answer (its timeout steps once)."""
-        self._stop = stop
-        if self.conn is None:
-            self._accept()
-            return
-        clock = self.clock
+    def _accept(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for PX4 to connect: a new connection freewheels."""
         try:
-            if clock.lockstep:
-                self._steps_sent = clock.clock_counters["steps"]
-                if not self._rule.wait(self._answered, self._poll, self._stopped):
-                    self.conn.sendall(clock.timeout_step())
-            else:
-                now = time.monotonic()
-                if now >= self._next_wall:
-                    self.conn.sendall(clock.freewheel_step())
-                    self._next_wall = max(self._next_wall + self._period_s,
-                                          now - 10 * self._period_s)
-                else:
-                    self._poll(min(self._next_wall - now, _MAX_POLL_S))
-        except OSError:
-            self._closed = True
-        if self._closed:
-            self._hang_up()
-
-    def _accept(self) -> None:
-        """Wait up to ``_MAX_POLL_S`` for PX4 to connect: a new connection freewheels."""
-        try:
-            ready, _, _ = select.select([self.sock], [], [], _MAX_POLL_S)
+            ready, _, _ = select.select([self.sock], [], [], timeout_s)
             if not ready:
                 return
             conn, _ = self.sock.accept()
@@ -540,37 +579,22 @@ class Px4HilServer:
         conn.setblocking(True)
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.conn = conn
-        self._closed = False
-        self._next_wall = time.monotonic()
+        self._fresh = False
         self.clock.connected()
+
+    def _send(self, data: bytes) -> None:
+        conn = self.conn
+        assert conn is not None
+        try:
+            conn.sendall(data)
+        except OSError:
+            self._hang_up()
 
     def _hang_up(self) -> None:
         if self.conn is not None:
             self.conn.close()
             self.conn = None
             self.clock.disconnected()
-
-    def _stopped(self) -> bool:
-        return self._closed or stop_requested(self._stop)
-
-    def _answered(self) -> bool:
-        return self.clock.clock_counters["steps"] != self._steps_sent
-
-    def _poll(self, timeout_s: float) -> None:
-        """Wait up to ``timeout_s`` for PX4's bytes; feed them, send what they ask."""
-        conn = self.conn
-        assert conn is not None
-        r, _, _ = select.select([conn], [], [], timeout_s)
-        if not r:
-            return
-        data = conn.recv(65536)
-        if not data:
-            self._closed = True
-            return
-        out = self.clock.feed(data)
-        if out:
-            self._pace()
-            conn.sendall(out)
 
     def _pace(self) -> None:
         """In lockstep, hold the simulated time to at most ``lockstep_speed`` × the wall
@@ -593,40 +617,14 @@ class Px4HilServer:
             self._pace_origin = (now, sim_s)
 
 
-def serve(
-    vehicle: Vehicle,
-    *,
-    config: Px4HilConfig | None = None,
-    environment: Environment | None = None,
-    stop: StopFlag = None,
-    telemetry: TelemetryLike | None = None,
-    host: str = LOOPBACK,
-    port: int | None = None,
-    speed: float = 1.0,
-    lockstep_speed: float | None = None,
-    on_listening: Callable[[tuple[str, int]], None] | None = None,
-) -> dict[str, int]:
-    """Serve PX4 on TCP ``host``:4560+instance until ``stop``; reconnects; returns counters.
-
-    ``speed`` scales the freewheel pacing (1 = real time), capped at real time
-    (``MAX_FREEWHEEL_SPEED``); in lockstep PX4 is the pace, held to ``lockstep_speed`` ×
-    real time when given (a companion flies it on the wall clock). ``on_listening(address)`` is
-    called once the socket listens (tests pass ``port=0`` and read the port from it).
-    """
-    clock = Px4HilClock(vehicle, config or Px4HilConfig(), environment, telemetry)
-    return serve_bridge(Px4HilServer(clock, host, port, speed, lockstep_speed), stop,
-                        on_listening)
-
-
 __all__ = [
     "ARMED_FLAG",
     "HIL_SENSOR_FIELDS",
     "MAX_FREEWHEEL_SPEED",
+    "Px4HilBridge",
     "Px4HilClock",
     "Px4HilConfig",
     "Px4HilLink",
-    "Px4HilServer",
     "RefusedControls",
     "hil_gps",
-    "serve",
 ]

@@ -10,6 +10,11 @@ touches the pilot, the commander and the counters; a link never sees the process
 - ``Link``: what the process needs of a link (its socket, ``receive``, ``send``, counters);
 - ``VehiclePort``: what a link may ask of the process (``accept`` a command, ``refuse``
   bad input, ``service`` a command/parameter/mission message);
+- ``Partner``: who the process keeps time with, one per process: the onboard flight stack
+  with its offboard link, or a flight-stack bridge (``sim_vehicle.bridge``), where a real
+  PX4 or ArduPilot is the flight stack. The process's one loop sends it the state, waits for
+  its answer by the one lockstep rule (``sim_vehicle.lockstep``) or the wall clock, and
+  steps the physics with the command it gives;
 - the commands: ``RotorCommand`` (HIL_ACTUATOR_CONTROLS), ``AttitudeCommand``
   (SET_ATTITUDE_TARGET), ``SigningCommand`` (SETUP_SIGNING), each with its values checked
   (finite, in range) and converted to the paper's frames (NWU/FLU); the process applies the
@@ -26,6 +31,7 @@ from typing import Protocol
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.egress import ImpairedSender
 from qfsitl.mavlink.message import MAVLinkMessage
+from sim_vehicle.lockstep import Lockstep
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -128,4 +134,77 @@ class VehiclePort(Protocol):
         go to ``reply`` (who asked), its flight events to every link but ``origin``, which
         heard them in the reply. False if no service takes the message. May raise on a field
         value nobody foresaw: the link counts that and answers FAILED."""
+        ...
+
+
+#: rotor speeds [rad/s] and the physics steps of ``Vehicle.dt_s`` to hold them for
+Step = tuple[tuple[float, float, float, float], int]
+
+
+class Partner(Protocol):
+    """Who the vehicle process keeps time with (``VehicleProcess.run``, one period a turn):
+
+    (1) ``send_state()``: the state at the period's start goes out (and what the partner
+    does while the other side computes); (2) the process's wall-clock duties (status,
+    ``wall_duties``); (3) the wait: in ``lockstep`` the one rule, ``rule.wait(answered,
+    poll, stopped, resend)``, whose timeout the process counts (``lockstep_timeouts``) and
+    the partner answers (``timed_out``: its fallback); otherwise the wall clock, one
+    ``wall_period_s`` per period (``poll`` until then, or until ``lockstep`` begins), then
+    ``paced()``; (4) ``command()``: the physics step to take (None: time stands still)."""
+
+    rule: Lockstep
+    #: wall s of a period when not in lockstep (the pace of real time × speed)
+    wall_period_s: float
+
+    @property
+    def lockstep(self) -> bool:
+        """Waiting for answers now (else the wall clock)."""
+        ...
+
+    def time_s(self, k: int) -> float:
+        """Simulated time [s] at the start of period ``k``."""
+        ...
+
+    def send_state(self) -> None:
+        """(1) The state out, and the partner's work while the other side computes."""
+        ...
+
+    def wall_duties(self, now: float, wall_s: float) -> None:
+        """Wall-clock work due at ``now`` (``time.monotonic``), ``wall_s`` since the start."""
+        ...
+
+    def answered(self) -> bool:
+        """The answer to the state sent last has come (or there is none to wait for)."""
+        ...
+
+    def poll(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for input and handle all of it."""
+        ...
+
+    def resend(self) -> None:
+        """No answer yet: ask again."""
+        ...
+
+    def timed_out(self) -> None:
+        """The lockstep rule gave up waiting: the partner's fallback."""
+        ...
+
+    def paced(self) -> None:
+        """A wall-clock period ended (the partner may go back to lockstep)."""
+        ...
+
+    def command(self) -> Step | None:
+        """(4) The physics step to take now, or None (no step: time stands still)."""
+        ...
+
+    def status(self) -> dict[str, object]:
+        """The link part of the status topic."""
+        ...
+
+    def counters(self) -> dict[str, object]:
+        """The partner's counters (the process adds its own)."""
+        ...
+
+    def close(self) -> None:
+        """Release the partner's transports."""
         ...
