@@ -8,9 +8,11 @@ against a fake peer over loopback, round trips per wall second.
   HIL_ACTUATOR_CONTROLS carrying its ``time_usec`` (disarmed), as PX4's simulator_mavlink
   does in lockstep.
 
-The figure is the bridge's loop and the peer together (the peer runs here, in Python); the
-same peer before and after a change of the bridge compares the bridge. Nothing fails on
-time; the bridge process is stopped by its pid.
+Two figures: round trips per wall second (the bridge's loop and the peer together: the peer
+runs here, in Python) and the bridge process's CPU µs per round trip (its user + system time
+over the round trips, from /proc: on a loaded machine the steadier of the two). The same
+peer before and after a change of the bridge compares the bridge. Nothing fails on time;
+the bridge process is stopped by its pid.
 
 Run: .venv/bin/python bench/bridge_peer.py [--seconds 5] [--stack px4] [--smoke]
 """
@@ -18,6 +20,7 @@ Run: .venv/bin/python bench/bridge_peer.py [--seconds 5] [--stack px4] [--smoke]
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import socket
 import subprocess
@@ -44,6 +47,12 @@ def start_bridge(stack: str) -> subprocess.Popen:
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (/proc/PID/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def stop_bridge(proc: subprocess.Popen) -> str:
     """SIGINT by pid, then its last stderr line (the counters)."""
     proc.send_signal(signal.SIGINT)
@@ -56,8 +65,8 @@ def stop_bridge(proc: subprocess.Popen) -> str:
     return lines[-1] if lines else ""
 
 
-def ardupilot_peer(seconds: float) -> float:
-    """Round trips per second of servo packet -> reply."""
+def ardupilot_peer(seconds: float, pid: int) -> tuple[float, float]:
+    """Round trips per second of servo packet -> reply, and the bridge's CPU µs each."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.settimeout(0.2)
     addr = (LOOPBACK, ardupilot_json_port(INSTANCE))
@@ -73,6 +82,7 @@ def ardupilot_peer(seconds: float) -> float:
             if time.monotonic() > deadline:
                 raise RuntimeError("the bridge never answered") from None
     n = 0
+    cpu0 = cpu_s(pid)
     t0 = time.perf_counter()
     end = t0 + seconds
     while time.perf_counter() < end:
@@ -83,12 +93,15 @@ def ardupilot_peer(seconds: float) -> float:
             n += 1
         except OSError:
             frame -= 1  # lost: SITL sends the same frame again
+    rate = n / (time.perf_counter() - t0)
+    cpu = (cpu_s(pid) - cpu0) / max(n, 1) * 1e6
     sock.close()
-    return n / (time.perf_counter() - t0)
+    return rate, cpu
 
 
-def px4_peer(seconds: float) -> float:
-    """Round trips per second of HIL_SENSOR -> HIL_ACTUATOR_CONTROLS."""
+def px4_peer(seconds: float, pid: int) -> tuple[float, float]:
+    """Round trips per second of HIL_SENSOR -> HIL_ACTUATOR_CONTROLS, and the bridge's CPU
+    µs each."""
     deadline = time.monotonic() + BIND_TIMEOUT_S
     while True:
         try:
@@ -105,6 +118,7 @@ def px4_peer(seconds: float) -> float:
     tx = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     zeros = [0.0] * 16
     n = 0
+    cpu0 = 0.0
     t0 = end = None
     while end is None or time.perf_counter() < end:
         data = sock.recv(65536)
@@ -118,12 +132,17 @@ def px4_peer(seconds: float) -> float:
         if out:
             sock.sendall(b"".join(out))
             if t0 is None:  # lockstep from the first answer on
+                cpu0 = cpu_s(pid)
                 t0 = time.perf_counter()
                 end = t0 + seconds
             else:
                 n += len(out)
+    if t0 is None:
+        return 0.0, 0.0
+    rate = n / (time.perf_counter() - t0)
+    cpu = (cpu_s(pid) - cpu0) / max(n, 1) * 1e6
     sock.close()
-    return n / (time.perf_counter() - t0) if t0 is not None else 0.0
+    return rate, cpu
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -138,10 +157,11 @@ def main(argv: list[str] | None = None) -> int:
     for stack in args.stack or STACKS:
         proc = start_bridge(stack)
         try:
-            rate = peers[stack](seconds)
+            rate, cpu = peers[stack](seconds, proc.pid)
         finally:
             counters = stop_bridge(proc)
-        print(f"{stack}: {rate:.0f} round trips/s with a fake peer ({seconds:g} s)")
+        print(f"{stack}: {rate:.0f} round trips/s with a fake peer ({seconds:g} s), "
+              f"bridge CPU {cpu:.1f} us per round trip")
         print(f"  {counters[:300]}")
     return 0
 

@@ -25,6 +25,12 @@ class NullTelemetry:
     def event(self, t_s: float, kind: str, text: str) -> None:
         """Drop an event."""
 
+    def publish_status(self, t_sim_s: float, counters: Any = None, link: Any = None) -> None:
+        """Drop a status sample."""
+
+    def close(self) -> None:
+        """Nothing to release."""
+
 
 def telemetry_enabled(tm: object) -> bool:
     """False for telemetry that drops everything (``NullTelemetry``, or an app's publisher

@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 import socket
 import struct
-import threading
 
 import pytest
 
@@ -15,6 +14,7 @@ from sim_vehicle.bridge import ardupilot_json as apj
 from sim_vehicle.bridge.paramfiles import ARDUPILOT_PARM_FILE, read_param_file
 from sim_vehicle.params import load_params
 from sim_vehicle.vehicle import Vehicle
+from tests.bridge.bridged import Recorder, ap_turn, bridged
 
 PARAMS = load_params()
 
@@ -130,7 +130,7 @@ def test_servo_packet_sizes_and_magics():
 
 def test_reply_parses_by_sitl_rules_at_rest():
     link, sitl = make_link(), SitlBuffer()
-    reply = link.handle(apj.encode_servo_packet(1200, 0, [1000] * 4))
+    reply = ap_turn(link, apj.encode_servo_packet(1200, 0, [1000] * 4))
     assert reply.startswith(b"\n") and reply.endswith(b"\n") and reply.count(b"\n") == 2
     assert b": " not in reply and b", " not in reply  # compact: `": true` would parse false
     s = sitl.receive(reply)  # the very first reply is parsed (leading newline)
@@ -147,14 +147,14 @@ def test_reply_parses_by_sitl_rules_at_rest():
 
 def test_trailing_newline_only_would_lose_the_first_reply():
     sitl = SitlBuffer()
-    line = make_link().handle(apj.encode_servo_packet(1200, 0, [1000] * 4)).strip(b"\n")
+    line = ap_turn(make_link(), apj.encode_servo_packet(1200, 0, [1000] * 4)).strip(b"\n")
     assert sitl.receive(line + b"\n") is None  # why the bridge also sends a leading "\n"
 
 
 def test_keys_are_found_where_we_wrote_them():
     link = make_link()
     link.vehicle.reset((1.0, 2.0, 3.0), 0.3)
-    line = link.handle(apj.encode_servo_packet(1200, 0, [1000] * 4)).decode().strip()
+    line = ap_turn(link, apj.encode_servo_packet(1200, 0, [1000] * 4)).decode().strip()
     for section, key, _, _ in KEYTABLE:
         start = line.find(section) + len(section) + 1 if section else 1
         q = line.find(key, start)
@@ -172,7 +172,7 @@ def test_motor_order_and_pwm_mapping():
     assert apj.pwm_to_command(1500) == pytest.approx(0.5)
     assert apj.pwm_to_command(2300) == 1.0
     link = make_link()
-    link.handle(apj.encode_servo_packet(1200, 0, [1000, 1000, 1800, 0]))  # M3 only
+    ap_turn(link, apj.encode_servo_packet(1200, 0, [1000, 1000, 1800, 0]))  # M3 only
     # PLUSREV M3 = front CCW = the paper's rotor 1 (index 0)
     assert link.omega_cmd_rad_s == pytest.approx((0.8 * 300.0, 0.0, 0.0, 0.0))
 
@@ -180,19 +180,19 @@ def test_motor_order_and_pwm_mapping():
 def test_frame_count_reset_duplicate_and_skips():
     link, sitl = make_link(), SitlBuffer()
     for fc in range(600):  # 0.5 s at full thrust: climbs
-        last = link.handle(apj.encode_servo_packet(1200, fc, [2000] * 4))
+        last = ap_turn(link, apj.encode_servo_packet(1200, fc, [2000] * 4))
     s = sitl.receive(last)
     assert s["position"][2] < -1.0
     # duplicate frame_count: the same reply again, no step
     steps = link.counters["steps"]
-    assert link.handle(apj.encode_servo_packet(1200, 599, [1000] * 4)) == last
+    assert ap_turn(link, apj.encode_servo_packet(1200, 599, [1000] * 4)) == last
     assert link.counters["steps"] == steps and link.counters["duplicates"] == 1
     # SITL restarted: frame_count back to 0 -> the vehicle is back at its start pose
-    s = sitl.receive(link.handle(apj.encode_servo_packet(1200, 0, [1000] * 4)))
+    s = sitl.receive(ap_turn(link, apj.encode_servo_packet(1200, 0, [1000] * 4)))
     assert link.counters["resets"] == 1
     assert s["timestamp"] == pytest.approx(1 / 1200)  # backwards: SITL's "physics reset"
     assert s["position"] == pytest.approx([0.0, 0.0, 0.0]) and s["velocity"] == [0.0] * 3
-    link.handle(apj.encode_servo_packet(1200, 5, [1000] * 4))
+    ap_turn(link, apj.encode_servo_packet(1200, 5, [1000] * 4))
     assert link.counters["frames_skipped"] == 4
 
 
@@ -206,15 +206,15 @@ def test_malformed_packets_are_counted_and_dropped():
         apj.encode_servo_packet(0, 0, [1500] * 4),  # zero frame rate
     ]
     for b in bad:
-        assert link.handle(b) is None
+        assert ap_turn(link, b) is None
     assert link.counters["malformed"] == len(bad)
     assert link.counters["steps"] == 0
-    assert link.handle(good) is not None
+    assert ap_turn(link, good) is not None
 
 
 def test_step_length_follows_frame_rate():
     link = make_link(rate_hz=1200.0)
-    link.handle(apj.encode_servo_packet(400, 0, [1000] * 4))  # 3 physics steps
+    ap_turn(link, apj.encode_servo_packet(400, 0, [1000] * 4))  # 3 physics steps
     assert link.vehicle.t_s == pytest.approx(3 / 1200)
 
 
@@ -228,7 +228,7 @@ def test_hover_pwm_from_the_parm_file_holds_altitude():
         link.vehicle.reset((0.0, 0.0, 2.0), 0.0)
         link.start_pos_m = (0.0, 0.0, 2.0)
         for fc in range(2400):  # 2 s
-            link.handle(apj.encode_servo_packet(1200, fc, [pwm_for(cmd)] * 4))
+            ap_turn(link, apj.encode_servo_packet(1200, fc, [pwm_for(cmd)] * 4))
         return link.vehicle.y[2]
 
     assert fly(c) == pytest.approx(2.0, abs=0.15)  # 1 µs PWM resolution: < 0.5 % thrust
@@ -236,34 +236,71 @@ def test_hover_pwm_from_the_parm_file_holds_altitude():
     assert fly(c * 0.95) < 1.0
 
 
-def test_over_udp():
-    vehicle = Vehicle(PARAMS, physics_rate_hz=1200.0)
-    stop, ready, addr, out = threading.Event(), threading.Event(), [], {}
-
-    def run():
-        out["c"] = apj.serve(vehicle, port=0, stop=stop,
-                             on_listening=lambda a: (addr.append(a), ready.set()))
-
-    th = threading.Thread(target=run, daemon=True)
-    th.start()
-    assert ready.wait(5.0)
+def _sitl_socket() -> socket.socket:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind((LOOPBACK, 0))
     sock.settimeout(2.0)
-    sitl = SitlBuffer()
-    for fc in range(10):
-        sock.sendto(apj.encode_servo_packet(1200, fc, [1000] * 4), addr[0])
-        s = sitl.receive(sock.recvfrom(4096)[0])
-        assert s["timestamp"] == pytest.approx((fc + 1) / 1200)
-    sock.sendto(b"junk", addr[0])
-    sock.sendto(apj.encode_servo_packet(1200, 10, [1000] * 4), addr[0])
-    assert sitl.receive(sock.recvfrom(4096)[0]) is not None
-    stop.set()
-    th.join(5.0)
+    return sock
+
+
+def test_over_udp():
+    """SITL over loopback, the vehicle process the loop: one reply per new frame, junk
+    counted, the counters the process's and the bridge's together."""
+    vehicle = Vehicle(PARAMS, physics_rate_hz=1200.0)
+    bridge = apj.ArduPilotJsonBridge(apj.ArduPilotJsonClock(vehicle), port=0)
+    sock, sitl = _sitl_socket(), SitlBuffer()
+    with bridged(vehicle, bridge) as proc:
+        for fc in range(10):
+            sock.sendto(apj.encode_servo_packet(1200, fc, [1000] * 4), bridge.address)
+            s = sitl.receive(sock.recvfrom(4096)[0])
+            assert s["timestamp"] == pytest.approx((fc + 1) / 1200)
+        sock.sendto(b"junk", bridge.address)
+        sock.sendto(apj.encode_servo_packet(1200, 10, [1000] * 4), bridge.address)
+        assert sitl.receive(sock.recvfrom(4096)[0]) is not None
     sock.close()
-    assert out["c"]["malformed"] == 1 and out["c"]["replies"] == 11
+    c = proc.counters_report()
+    assert c["malformed"] == 1 and c["replies"] == 11 and c["steps"] == 11
+    assert c["lockstep_timeouts"] == 0  # SITL is the clock: the wait has no timeout
     assert apj.ArduPilotJsonConfig(instance=2).port == (ARDUPILOT_JSON_PORT_BASE
                                                        + 2 * ARDUPILOT_INSTANCE_STEP)
+
+
+def test_a_lost_reply_is_sent_again_for_the_repeated_frame_without_a_step():
+    """SITL resends a frame whose reply it did not get: the process answers it with the
+    reply sent last, and its period count (one per step) does not move."""
+    vehicle = Vehicle(PARAMS, physics_rate_hz=1200.0)
+    bridge = apj.ArduPilotJsonBridge(apj.ArduPilotJsonClock(vehicle), port=0)
+    sock = _sitl_socket()
+    with bridged(vehicle, bridge) as proc:
+        sock.sendto(apj.encode_servo_packet(1200, 0, [1000] * 4), bridge.address)
+        first = sock.recvfrom(4096)[0]
+        sock.sendto(apj.encode_servo_packet(1200, 0, [2000] * 4), bridge.address)
+        assert sock.recvfrom(4096)[0] == first
+        sock.sendto(apj.encode_servo_packet(1200, 1, [1000] * 4), bridge.address)
+        assert sock.recvfrom(4096)[0] != first
+    sock.close()
+    c = proc.counters_report()
+    assert c["duplicates"] == 1 and c["steps"] == 2
+    # the process's loop took the two steps, one period each (+ the one the stop ended)
+    assert c["periods"] in (2, 3)
+
+
+def test_the_bridged_process_publishes_its_status_and_state():
+    """The status topic comes from the process's loop (its counters, the partner's link
+    status), the state from the bridge's clock."""
+    vehicle = Vehicle(PARAMS, physics_rate_hz=1200.0)
+    tm = Recorder()
+    bridge = apj.ArduPilotJsonBridge(apj.ArduPilotJsonClock(vehicle, telemetry=tm), port=0)
+    sock = _sitl_socket()
+    with bridged(vehicle, bridge, tm):
+        for fc in range(8):
+            sock.sendto(apj.encode_servo_packet(1200, fc, [1000] * 4), bridge.address)
+            sock.recvfrom(4096)
+    sock.close()
+    status = [f for topic, _, f in tm.samples if topic == "status"]
+    assert status and status[0]["link"] == {"lockstep": True}
+    assert set(status[0]["counters"]) >= {"periods", "lockstep_timeouts"}
+    assert [t for t, _, _ in tm.samples].count("state") == 8 // bridge.clock.config.telemetry_every
 
 
 def test_reply_is_json_and_the_same_as_json_dumps():
@@ -274,7 +311,7 @@ def test_reply_is_json_and_the_same_as_json_dumps():
     link = make_link()
     link.vehicle.reset((1.0, -2.0, 3.0), 0.7)
     for fc in range(50):
-        reply = link.handle(apj.encode_servo_packet(1200, fc, [1400, 1500, 1450, 1550]))
+        reply = ap_turn(link, apj.encode_servo_packet(1200, fc, [1400, 1500, 1450, 1550]))
     doc = json.loads(reply)
     y = link.vehicle.y
     assert doc["timestamp"] == link.vehicle.t_s
@@ -305,34 +342,34 @@ def test_state_telemetry_every_n_packets_and_none_when_disabled():
     on = _Recorder()
     link = apj.ArduPilotJsonClock(Vehicle(PARAMS, physics_rate_hz=1200.0), telemetry=on)
     for fc in range(60):
-        link.handle(apj.encode_servo_packet(1200, fc, [1000] * 4))
+        ap_turn(link, apj.encode_servo_packet(1200, fc, [1000] * 4))
     assert [t for t, _ in on.samples] == ["state"] * (60 // link.config.telemetry_every)
     spacing_us = link.config.telemetry_every / 1200 * 1e6
     assert spacing_us / 2 + 500 <= NEAREST_STATE_US  # recordings still join (ms stamps)
     off = _Recorder(session=None)  # an app publisher with --no-telemetry
     link = apj.ArduPilotJsonClock(Vehicle(PARAMS, physics_rate_hz=1200.0), telemetry=off)
     for fc in range(60):
-        link.handle(apj.encode_servo_packet(1200, fc, [1000] * 4))
+        ap_turn(link, apj.encode_servo_packet(1200, fc, [1000] * 4))
     assert off.samples == []
 
 
 def test_udp_receive_times_out_without_a_python_socket_timeout():
-    """The server's socket blocks in the kernel (SO_RCVTIMEO) instead of a Python timeout,
+    """The bridge's socket blocks in the kernel (SO_RCVTIMEO) instead of a Python timeout,
     which polls before every call; poll() still returns after about 0.1 s."""
     import time
 
-    server = apj.ArduPilotJsonServer(make_link(), port=0)
+    server = apj.ArduPilotJsonBridge(make_link(), port=0)
     try:
         assert server.sock.gettimeout() in (None, 0.1)
         t0 = time.monotonic()
-        assert server.poll() is False
+        assert server.poll(10.0) is False  # the kernel's timeout, whatever the argument
         assert 0.05 < time.monotonic() - t0 < 1.0
     finally:
         server.close()
 
 
 def test_hot_path_commands_equal_the_reference_mapping():
-    """handle() maps PWM inline; it agrees with pwm_to_command + outputs_to_rotor_commands."""
+    """The link maps PWM inline; it agrees with pwm_to_command + outputs_to_rotor_commands."""
     import random
 
     from sim_vehicle.bridge.geometry import outputs_to_rotor_commands
@@ -341,7 +378,7 @@ def test_hot_path_commands_equal_the_reference_mapping():
     link = make_link()
     for fc in range(300):
         pwm = [rng.choice([0, 900, 1000, 2000, 2100, rng.randint(0, 2200)]) for _ in range(4)]
-        link.handle(apj.encode_servo_packet(1200, fc, pwm + [1500] * 10))
+        ap_turn(link, apj.encode_servo_packet(1200, fc, pwm + [1500] * 10))
         want = outputs_to_rotor_commands([apj.pwm_to_command(p) for p in pwm], link.mapping,
                                          PARAMS.omega_max_rad_s)
         assert link.omega_cmd_rad_s == pytest.approx(want, abs=1e-12)

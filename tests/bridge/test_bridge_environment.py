@@ -159,7 +159,7 @@ def _bridge(*argv: str) -> env.Environment:
     parser = argparse.ArgumentParser()
     vehicle_app.register(parser.add_subparsers())
     opts, setup = vehicle_app.options_from_args(parser.parse_args(["vehicle", *argv]))
-    return vehicle_app.bridge_environment(opts, setup)
+    return setup.bridge_environment(opts.home)
 
 
 def test_vehicle_bridge_gets_the_missions_sensor_noise(tmp_path):

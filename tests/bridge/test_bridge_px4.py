@@ -6,7 +6,6 @@ import itertools
 import math
 import select
 import socket
-import threading
 import time
 
 import pytest
@@ -26,6 +25,7 @@ from sim_vehicle.bridge.paramfiles import PX4_PARAMS_FILE, read_param_file
 from sim_vehicle.bridge.tuning import hover_command
 from sim_vehicle.params import load_params
 from sim_vehicle.vehicle import Vehicle
+from tests.bridge.bridged import Recorder, bridged, px4_freewheel, px4_turn
 
 PARAMS = load_params()
 PHYSICS_RATE_HZ = VehicleSetup.physics_rate_hz  # the mission's default
@@ -67,7 +67,7 @@ def of_type(msgs, name):
 
 def test_hil_sensor_fields_units_and_flags():
     link, px4 = make_link(), Px4Side()
-    msgs = px4.parse(link.freewheel_step()) + px4.parse(link.freewheel_step())
+    msgs = px4.parse(px4_freewheel(link)) + px4.parse(px4_freewheel(link))
     s = of_type(msgs, "HIL_SENSOR")
     assert [m.time_usec for m in s] == [4000, 8000]  # 250 Hz of simulated time
     m = s[1]
@@ -93,7 +93,7 @@ def test_hil_gps_heartbeat_rates_and_fields():
     link, px4 = make_link(z_m=10.0), Px4Side()
     msgs = []
     for _ in range(250):  # one simulated second
-        msgs += px4.parse(link.freewheel_step())
+        msgs += px4.parse(px4_freewheel(link))
     gps = of_type(msgs, "HIL_GPS")
     assert len(gps) == 10
     assert [g.time_usec for g in gps[:2]] == [4000, 104000]
@@ -111,35 +111,35 @@ def test_hil_gps_heartbeat_rates_and_fields():
 
 def test_hil_state_quaternion_honours_set_message_interval():
     link, px4 = make_link(), Px4Side()
-    reply = px4.parse(link.feed(px4.set_interval(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+    reply = px4.parse(px4_turn(link, px4.set_interval(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
                                                   5000)))
     assert reply[0].get_type() == "COMMAND_ACK" and reply[0].result == mavlink.MAV_RESULT_ACCEPTED
     msgs = []
     for _ in range(250):
-        msgs += px4.parse(link.freewheel_step())
+        msgs += px4.parse(px4_freewheel(link))
     hsq = of_type(msgs, "HIL_STATE_QUATERNION")
     assert len(hsq) == 125  # 5000 us asked, 4000 us steps: every second step (>= interval)
     assert hsq[0].attitude_quaternion[0] == pytest.approx(1.0)
-    link.feed(px4.set_interval(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, -1))
-    assert not of_type(px4.parse(link.freewheel_step()), "HIL_STATE_QUATERNION")
+    px4_turn(link, px4.set_interval(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, -1))
+    assert not of_type(px4.parse(px4_freewheel(link)), "HIL_STATE_QUATERNION")
 
 
 def test_hand_over_in_process_and_stale_answers():
     link, px4 = make_link(), Px4Side()
     sent = []
     for _ in range(5):
-        sent += of_type(px4.parse(link.freewheel_step()), "HIL_SENSOR")
+        sent += of_type(px4.parse(px4_freewheel(link)), "HIL_SENSOR")
     assert not link.lockstep
     hover = [hover_command(PARAMS)] * 4
     # PX4 answers the first freewheel sample: lockstep starts, one step
-    out = of_type(px4.parse(link.feed(px4.actuators(sent[0].time_usec, hover))), "HIL_SENSOR")
+    out = of_type(px4.parse(px4_turn(link, px4.actuators(sent[0].time_usec, hover))), "HIL_SENSOR")
     assert link.lockstep and [m.time_usec for m in out] == [24000]
     # answers to the older samples update the command but do not step
     for m in sent[1:]:
-        assert link.feed(px4.actuators(m.time_usec, hover)) == b""
+        assert px4_turn(link, px4.actuators(m.time_usec, hover)) == b""
     assert link.counters["stale_answers"] == 4
     # an answer to the newest one steps exactly once
-    out = of_type(px4.parse(link.feed(px4.actuators(24000, hover))), "HIL_SENSOR")
+    out = of_type(px4.parse(px4_turn(link, px4.actuators(24000, hover))), "HIL_SENSOR")
     assert [m.time_usec for m in out] == [28000]
 
 
@@ -147,11 +147,11 @@ def test_disarm_stops_the_rotors():
     link, px4 = make_link(z_m=5.0), Px4Side()
     t = 0
     for _ in range(50):
-        out = of_type(px4.parse(link.feed(px4.actuators(t, [0.6] * 4))), "HIL_SENSOR")
+        out = of_type(px4.parse(px4_turn(link, px4.actuators(t, [0.6] * 4))), "HIL_SENSOR")
         t = out[0].time_usec
     assert link.vehicle.y[13:17] == pytest.approx([0.6 * 300.0] * 4, rel=1e-3)
     for _ in range(25):  # disarmed: nonzero controls are ignored too
-        out = of_type(px4.parse(link.feed(px4.actuators(t, [0.6] * 4, armed=False))),
+        out = of_type(px4.parse(px4_turn(link, px4.actuators(t, [0.6] * 4, armed=False))),
                       "HIL_SENSOR")
         t = out[0].time_usec
     assert link.omega_cmd_rad_s == (0.0, 0.0, 0.0, 0.0)
@@ -161,25 +161,25 @@ def test_disarm_stops_the_rotors():
 
 def test_bad_controls_and_garbage_are_refused_and_counted():
     link, px4 = make_link(z_m=5.0), Px4Side()
-    link.feed(px4.actuators(0, [0.5] * 4))
+    px4_turn(link, px4.actuators(0, [0.5] * 4))
     before = link.omega_cmd_rad_s
     t = link.last_sensor_usec
-    out = px4.parse(link.feed(px4.actuators(t, [math.nan, 0.5, 0.5, 0.5])))
+    out = px4.parse(px4_turn(link, px4.actuators(t, [math.nan, 0.5, 0.5, 0.5])))
     assert of_type(out, "HIL_SENSOR")  # still an answer: lockstep goes on
-    out = px4.parse(link.feed(px4.actuators(link.last_sensor_usec, [5.0, 0.5, 0.5, 0.5])))
+    out = px4.parse(px4_turn(link, px4.actuators(link.last_sensor_usec, [5.0, 0.5, 0.5, 0.5])))
     assert of_type(out, "HIL_SENSOR")
     assert link.omega_cmd_rad_s == before
     assert link.counters["refused_controls"] == 2
-    assert link.feed(b"\xfd\x05garbage\x00\x01\x02" * 5) == b""
-    assert link.feed(bytes(range(256))) == b""
+    assert px4_turn(link, b"\xfd\x05garbage\x00\x01\x02" * 5) == b""
+    assert px4_turn(link, bytes(range(256))) == b""
     assert link.counters["bad_frames"] >= 1
 
 
 def test_split_frames_are_reassembled():
     link, px4 = make_link(), Px4Side()
     frame = px4.actuators(0, [0.1] * 4)
-    assert link.feed(frame[:7]) == b""
-    assert of_type(px4.parse(link.feed(frame[7:])), "HIL_SENSOR")
+    assert px4_turn(link, frame[:7]) == b""
+    assert of_type(px4.parse(px4_turn(link, frame[7:])), "HIL_SENSOR")
 
 
 def test_hover_command_from_the_param_file_holds_altitude():
@@ -192,7 +192,7 @@ def test_hover_command_from_the_param_file_holds_altitude():
         link, px4 = make_link(z_m=2.0), Px4Side()
         t = 0
         for _ in range(500):  # 2 s
-            out = of_type(px4.parse(link.feed(px4.actuators(t, [cmd] * 4))), "HIL_SENSOR")
+            out = of_type(px4.parse(px4_turn(link, px4.actuators(t, [cmd] * 4))), "HIL_SENSOR")
             t = out[0].time_usec
         return link.vehicle.y[2]
 
@@ -206,26 +206,17 @@ def test_hover_command_from_the_param_file_holds_altitude():
 
 @pytest.fixture
 def served():
+    """The vehicle process with the PX4 bridge as its partner (lockstep timeout 0.5 s); at
+    the end, its counters: two connections, and the timeouts counted by the process."""
     vehicle = Vehicle(PARAMS, physics_rate_hz=PHYSICS_RATE_HZ)
-    stop = threading.Event()
-    addr = []
-    ready = threading.Event()
-    result = {}
-
-    def run():
-        result["counters"] = px4_hil.serve(
-            vehicle, config=px4_hil.Px4HilConfig(lockstep_timeout_s=0.5), port=0, stop=stop,
-            on_listening=lambda a: (addr.append(a), ready.set()))
-
-    th = threading.Thread(target=run, daemon=True)
-    th.start()
-    assert ready.wait(5.0)
-    yield vehicle, addr[0], result
-    stop.set()
-    th.join(5.0)
-    assert not th.is_alive()
-    c = result["counters"]
+    clock = px4_hil.Px4HilClock(vehicle, px4_hil.Px4HilConfig(lockstep_timeout_s=0.5))
+    bridge = px4_hil.Px4HilBridge(clock, port=0)
+    with bridged(vehicle, bridge) as proc:
+        yield vehicle, bridge.address, proc
+    c = proc.counters_report()
     assert c["connections"] == 2 and c["lockstep_timeouts"] >= 1
+    # a timeout is the process's lockstep timeout, and the partner's fallback step
+    assert proc.counters["lockstep_timeouts"] == c["timeout_steps"]
 
 
 def read_sensors(sock, px4, wait_s):
@@ -284,18 +275,10 @@ def test_freewheel_never_outruns_real_time():
     its estimator wrong (home 0.4-1 m off, "High Accelerometer Bias"). Lockstep then runs
     as fast as PX4 answers."""
     vehicle = Vehicle(PARAMS, physics_rate_hz=PHYSICS_RATE_HZ)
-    stop, ready, addr, result = threading.Event(), threading.Event(), [], {}
-
-    def run():
-        result["c"] = px4_hil.serve(vehicle, port=0, stop=stop, speed=8.0,
-                                    on_listening=lambda a: (addr.append(a), ready.set()))
-
-    th = threading.Thread(target=run, daemon=True)
-    th.start()
-    try:
-        assert ready.wait(5.0)
+    bridge = px4_hil.Px4HilBridge(px4_hil.Px4HilClock(vehicle), port=0, speed=8.0)
+    with bridged(vehicle, bridge):
         px4 = Px4Side()
-        sock = socket.create_connection(addr[0], timeout=5.0)
+        sock = socket.create_connection(bridge.address, timeout=5.0)
         t0 = time.monotonic()
         free = read_sensors(sock, px4, 0.4)
         wall = time.monotonic() - t0
@@ -318,9 +301,6 @@ def test_freewheel_never_outruns_real_time():
             steps += len(got)
         assert steps * 0.004 > 0.5  # lockstep: faster than real time (not freewheel-paced)
         sock.close()
-    finally:
-        stop.set()
-        th.join(5.0)
 
 
 @pytest.mark.parametrize(("msg_id", "interval"), [
@@ -328,10 +308,10 @@ def test_freewheel_never_outruns_real_time():
     (mavlink.MAVLINK_MSG_ID_HIL_GPS, math.inf), (1e12, -1e12)])
 def test_set_message_interval_with_any_value_is_acked_not_fatal(msg_id, interval):
     link, px4 = make_link(), Px4Side()
-    reply = px4.parse(link.feed(px4.set_interval(msg_id, interval)))
+    reply = px4.parse(px4_turn(link, px4.set_interval(msg_id, interval)))
     assert reply and reply[0].get_type() == "COMMAND_ACK"
     assert reply[0].result == mavlink.MAV_RESULT_UNSUPPORTED
-    assert px4.parse(link.freewheel_step())  # still stepping
+    assert px4.parse(px4_freewheel(link))  # still stepping
 
 
 def test_link_decodes_answers_into_typed_rotor_commands_and_never_steps():
@@ -361,32 +341,53 @@ def test_link_decodes_answers_into_typed_rotor_commands_and_never_steps():
     assert set(link.counters) == set(px4_hil.LINK_COUNTER_NAMES)
 
 
-def test_transport_serves_one_turn_at_a_time_and_accepts_in_its_poll():
-    """``serve_once`` is one turn, also while PX4 is connected (the serving loop, not the
-    transport, loops): a turn accepts PX4, the next one sends one freewheel step, and a turn
-    after PX4 left hangs up and goes back to accepting."""
+def test_the_partner_accepts_in_its_poll_and_steps_only_when_connected():
+    """The bridge is the process's partner, not a loop: without PX4 its poll accepts and
+    no step is taken (time stands still); connected, a freewheel period gives one step
+    (the process advances the physics, then the sensor data goes out); after PX4 left, a
+    poll hangs up and the partner is back to accepting."""
     clock = make_link()
-    server = px4_hil.Px4HilServer(clock, port=0)
+    bridge = px4_hil.Px4HilBridge(clock, port=0)
     px4 = Px4Side()
-
-    def turn():
-        th = threading.Thread(target=server.serve_once, args=(None,), daemon=True)
-        th.start()
-        th.join(5.0)  # a transport that looped inside would never come back
-        assert not th.is_alive()
-
     try:
-        sock = socket.create_connection(server.address, timeout=5.0)
-        turn()
-        assert server.conn is not None and clock.counters["connections"] == 1
-        turn()
-        assert clock.counters["freewheel_steps"] == 1
+        assert bridge.command() is None and not bridge.lockstep
+        sock = socket.create_connection(bridge.address, timeout=5.0)
+        bridge.poll(1.0)
+        assert bridge.conn is not None and clock.counters["connections"] == 1
+        step = bridge.command()
+        assert step == (clock.omega_cmd_rad_s, clock.physics_steps)
+        assert clock.counters["freewheel_steps"] == 1 and clock.vehicle.t_s == 0.0
+        clock.vehicle.advance(*step)
+        bridge.send_state()
+        bridge.send_state()  # once per step
         assert [m.time_usec for m in read_sensors(sock, px4, 0.1)] == [4000]
         sock.close()
-        for _ in range(100):  # a freewheel step or two may still go out before EOF is read
-            if server.conn is None:
-                break
-            turn()
-        assert server.conn is None and not clock.lockstep
+        bridge.poll(1.0)  # EOF: hung up
+        assert bridge.conn is None and not clock.lockstep and bridge.answered()
+        assert bridge.command() is None
     finally:
-        server.close()
+        bridge.close()
+
+
+def test_the_bridged_process_publishes_status_through_its_loop():
+    """The process's status topic (its counters, the partner's lockstep) while PX4 is in
+    lockstep: the same path as the onboard flight stack's."""
+    vehicle = Vehicle(PARAMS, physics_rate_hz=PHYSICS_RATE_HZ)
+    tm = Recorder()
+    bridge = px4_hil.Px4HilBridge(px4_hil.Px4HilClock(vehicle, telemetry=tm), port=0)
+    with bridged(vehicle, bridge, tm):
+        px4 = Px4Side()
+        sock = socket.create_connection(bridge.address, timeout=5.0)
+        newest = read_sensors(sock, px4, 0.1)[-1].time_usec
+        end = time.monotonic() + 1.5  # the status is due once a wall second
+        while time.monotonic() < end:
+            sock.sendall(px4.actuators(newest, [0.0] * 4, armed=False))
+            got = read_sensors(sock, px4, 0.01)
+            newest = got[-1].time_usec if got else newest
+        sock.close()
+    status = [f for topic, _, f in tm.samples if topic == "status"]
+    assert len(status) >= 2
+    assert status[0]["link"] == {"lockstep": False, "armed": False}  # before PX4 came
+    assert status[-1]["link"]["lockstep"] is True
+    assert status[-1]["counters"]["periods"] > 0
+    assert "lockstep_timeouts" in status[-1]["counters"]
