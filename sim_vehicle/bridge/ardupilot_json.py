@@ -352,14 +352,12 @@ class ArduPilotJsonBridge:
         self.lockstep = True
         self._peer: tuple[str, int] | None = None  # the sender of the newest packet
         self._fresh = False  # a step was taken: its reply goes out next
-        self.time_s = self._time_s
-        self.answered = self._answered
 
-    def _time_s(self, k: int) -> float:
+    def time_s(self, k: int) -> float:
         """The physics' time [s] (SITL's clock; ``k`` unused)."""
         return self.clock.vehicle.t_s
 
-    def _answered(self) -> bool:
+    def answered(self) -> bool:
         """A new servo frame has come."""
         return self.clock.pending is not None
 
@@ -372,17 +370,16 @@ class ArduPilotJsonBridge:
     def wall_duties(self, now: float, wall_s: float) -> None:
         """None: ArduPilot talks to the ground stations itself."""
 
-    def poll(self, timeout_s: float) -> bool:
+    def poll(self, timeout_s: float) -> None:
         """Handle one datagram if one arrives within 0.1 s (the kernel's timeout, whatever
-        ``timeout_s``); True if one was handled."""
+        ``timeout_s``)."""
         try:
             data, self._peer = self.sock.recvfrom(2048)
         except OSError:  # BlockingIOError (SO_RCVTIMEO), TimeoutError, closed
-            return False
+            return
         again = self.clock.take(data)
         if again is not None:
             self._send(again)
-        return True
 
     def _send(self, reply: bytes) -> None:
         if self._peer is not None:

@@ -24,7 +24,7 @@ touches the pilot, the commander and the counters; a link never sees the process
 from __future__ import annotations
 
 import socket
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -197,11 +197,11 @@ class Partner(Protocol):
         """(4) The physics step to take now, or None (no step: time stands still)."""
         ...
 
-    def status(self) -> dict[str, object]:
+    def status(self) -> Mapping[str, object]:
         """The link part of the status topic."""
         ...
 
-    def counters(self) -> dict[str, object]:
+    def counters(self) -> Mapping[str, object]:
         """The partner's counters (the process adds its own)."""
         ...
 

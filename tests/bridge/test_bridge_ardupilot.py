@@ -362,7 +362,8 @@ def test_udp_receive_times_out_without_a_python_socket_timeout():
     try:
         assert server.sock.gettimeout() in (None, 0.1)
         t0 = time.monotonic()
-        assert server.poll(10.0) is False  # the kernel's timeout, whatever the argument
+        server.poll(10.0)  # the kernel's timeout, whatever the argument
+        assert not server.answered()
         assert 0.05 < time.monotonic() - t0 < 1.0
     finally:
         server.close()
