@@ -1,20 +1,23 @@
-"""The one lockstep rule of every loop that has a partner: the vehicle process with its
-offboard, the PX4 bridge with PX4 (``sim_vehicle.bridge.px4_hil``: its transport waits,
-``Px4HilClock.timeout_step`` is the fallback).
+"""The one lockstep rule of the vehicle process's one loop (``VehicleProcess.run``), whoever
+its partner is (``sim_vehicle.links.contract.Partner``): the onboard flight stack's
+offboard, PX4 (``sim_vehicle.bridge.px4_hil``) or ArduPilot SITL
+(``sim_vehicle.bridge.ardupilot_json``). Each partner gives its settings (``Lockstep``); the
+process waits by them and counts a timeout (``lockstep_timeouts``); the partner's fallback
+answers it.
 
 A state goes out; simulated time advances only when the partner's answer to it has come.
 The wait polls the partner's link (busy-polling ``spin_s`` first: the answer usually comes
 within it, and a sleeping CPU of a virtual machine wakes slowly), asks again every
 ``resend_s`` (a lost state or answer costs a resend, not the lockstep), and gives up after
-``timeout_s`` of wall time: a *lockstep timeout*, which the caller counts and answers with
-its fallback — the vehicle runs on in real time (and fails safe) until answers resume; the
-PX4 bridge steps once and waits again (PX4 stalls, it never deadlocks both sides).
+``timeout_s`` of wall time: a *lockstep timeout*. The fallbacks: the offboard's vehicle runs
+on in real time (and fails safe) until answers resume; the PX4 bridge steps once and waits
+again (PX4 stalls, it never deadlocks both sides).
 
-ArduPilot's JSON backend (``sim_vehicle.bridge.ardupilot_json``, ``ArduPilotJsonClock``)
-has the same rule from the other side: SITL is the clock, each servo packet answers the
-state sent last, and a lost one is SITL's to resend (a repeated ``frame_count``, answered
-with the reply sent last), so the bridge never steps on its own: its wait is the blocking
-receive of the next packet.
+ArduPilot's JSON backend has the same rule from the other side: SITL is the clock, each
+servo packet answers the state sent last, and a lost one is SITL's to resend (a repeated
+``frame_count``, answered with the reply sent last), so the bridge never steps on its own:
+its rule has no timeout, and its poll is the blocking receive of the next packet (0.1 s at
+most, so a stop is seen).
 
 Wall times in s (``time.monotonic``); the timeouts' defaults are here, one place each.
 """

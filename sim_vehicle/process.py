@@ -1,6 +1,15 @@
-"""The vehicle process: the vehicle block + its flight stack + its links, and the clock.
+"""The vehicle process: the vehicle block + its partner + its links, and the clock.
 
-``qfsitl vehicle`` builds one (``qfsitl.compose``) and runs it. Links (one module each in
+``qfsitl vehicle`` builds one (``qfsitl.compose``) and runs it. One loop, whoever the partner
+(``sim_vehicle.links.contract.Partner``) is: the onboard flight stack with its links
+(``OnboardPartner``), or with ``--bridge`` a real flight stack through its bridge
+(``sim_vehicle.bridge``: PX4's simulator_mavlink, ArduPilot's JSON backend), which then has
+no MAVLink link of the process's own (the stack speaks to the ground stations, on the ports
+ours would take). Either way the process waits by the one lockstep rule
+(``sim_vehicle.lockstep``), advances the physics, counts, publishes the status and ends on
+a signal or ``duration_s``, printing its counters and the partner's.
+
+Links of the onboard partner (one module each in
 ``sim_vehicle.links``): the offboard link (listens on ``vehicle_offboard_port(N)``, sends to
 ``offboard_port(N)``) and the ground-station link (listens on ``vehicle_gcs_port(N)``, sends
 to ``GCS_PORT`` whatever the instance, as PX4 SITL does:

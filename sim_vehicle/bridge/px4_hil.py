@@ -85,7 +85,7 @@ _SIMULATOR_HEARTBEAT = HeartbeatFields(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUT
                                        0, 0, mavlink.MAV_STATE_ACTIVE)
 
 #: The freewheel (before PX4's first answer) never runs faster than real time (see
-#: ``Px4HilServer.freewheel_speed``); lockstep then runs as fast as PX4 answers.
+#: ``Px4HilBridge.freewheel_speed``); lockstep then runs as fast as PX4 answers.
 MAX_FREEWHEEL_SPEED = 1.0
 _MAX_POLL_S = 0.1  # the longest wait for PX4's bytes: ``stop`` is seen within it
 #: HIL_SENSOR.fields_updated: accel | gyro | mag | baro (SensorSource of SimulatorMavlink.hpp).

@@ -7,7 +7,8 @@ commands through a ``VehiclePort`` (both in ``sim_vehicle.links.contract``):
   attitude commands in, services), the lockstep partner;
 - ``gcs``: MAVLink to ground stations (streams at their rates, services);
 - ``sim_vehicle.bridge``: the flight-stack bridges (PX4 simulator_mavlink, ArduPilot JSON),
-  where a real flight stack is the clock.
+  where a real flight stack is the clock: not MAVLink links but the process's ``Partner``
+  in place of the onboard flight stack (``contract.Partner``).
 
 Calls go one way: the process calls its links, a link calls only its ``VehiclePort``; no link
 imports ``sim_vehicle.process`` (an import-linter contract, ``pyproject.toml``).
