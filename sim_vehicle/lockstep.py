@@ -55,6 +55,15 @@ class Lockstep:
         """Poll (``poll(timeout_s)`` waits for input and handles it) until ``answered()``:
         True; or ``stopped()``: True; or ``timeout_s`` has passed: False (a lockstep timeout).
         ``resend()`` is called every ``resend_s`` meanwhile."""
+        if self.timeout_s == math.inf and self.resend_s == math.inf and self.spin_s <= 0.0:
+            # no timeout, no resend (ArduPilot: SITL is the clock): wait, seeing a stop
+            # within ``max_poll_s``, and spare the clock reads of the general case (this
+            # wait turns SIM_RATE_HZ × speed-up times a second)
+            while not answered():
+                if stopped():
+                    return True
+                poll(self.max_poll_s)
+            return True
         now = time.monotonic()
         limit = now + self.timeout_s
         resend_s = self.resend_s if resend is not None else math.inf

@@ -411,15 +411,16 @@ class VehicleProcess:
         publish("sensors", t, pos_m=meas.pos_m, vel_m_s=meas.vel_m_s,
                 euler_rad=meas.euler_rad, omega_body_rad_s=meas.omega_body_rad_s)
 
-    def _wall_duties(self, now: float, wall_s: float) -> None:
+    def _wall_duties(self, now: float, wall_s: float) -> float:
         """The offboard's 1 Hz heartbeat and the ground-station streams (100 Hz), on the
-        wall clock."""
+        wall clock; returns when the next is due."""
         if now >= self._hb_next:
             self._hb_next = now + 1.0
             self.offboard.send(self.build([mavlink.MAVLINK_MSG_ID_HEARTBEAT]))
         if now >= self._gcs_next:
             self._gcs_next = now + 0.01
             self.gcs_streams(wall_s)
+        return min(self._hb_next, self._gcs_next)
 
     def _paced(self) -> None:
         """After a wall-clock period: an offboard answers again: back to lockstep."""
@@ -446,48 +447,54 @@ class VehicleProcess:
         fallback) or the wall clock is (one ``wall_period_s``), (4) the command in force
         drives the physics to t_{k+1}.
         """
-        opts = self.opts
         veh = self.vehicle
         partner = self.partner
-        rule = partner.rule
         counters = self.counters
-        duration_s = opts.duration_s
-        status_next = 0.0
+        duration_s = self.opts.duration_s
+        # bound once: a bridge's loop turns SIM_RATE_HZ × speed-up times a second
+        wait = partner.rule.wait
+        time_s, send_state, wall_duties = partner.time_s, partner.send_state, partner.wall_duties
+        answered, poll, resend, command = (partner.answered, partner.poll, partner.resend,
+                                           partner.command)
+        stopped = self._stopped
+        advance = veh.advance
+        monotonic = time.monotonic
+        status_next = duties_next = 0.0
         wall0 = time.monotonic()
         deadline = wall0
         gc.freeze()  # what exists now (numba, scipy, zenoh…) leaves the collector's scans
         while not self._stop:
-            t = self.t_s = partner.time_s(self._k)
+            t = self.t_s = time_s(self._k)
             if duration_s is not None and t >= duration_s:
                 break
-            partner.send_state()  # (1)
-            now = time.monotonic()  # (2)
+            send_state()  # (1)
+            now = monotonic()  # (2)
             if now >= status_next:  # the status on the wall clock
                 status_next = now + 1.0
                 self.telemetry.publish_status(t, counters=dict(counters),
                                               link=partner.status())
-            partner.wall_duties(now, now - wall0)
+            if now >= duties_next:
+                duties_next = wall_duties(now, now - wall0)
             if partner.lockstep:  # (3) the answer, by the one lockstep rule
-                if not rule.wait(partner.answered, partner.poll, self._stopped,
-                                 partner.resend):
+                if not wait(answered, poll, stopped, resend):
                     counters["lockstep_timeouts"] += 1
                     partner.timed_out()
-                deadline = time.monotonic()
+                deadline = monotonic()
             else:  # or the next wall-clock period
                 deadline += partner.wall_period_s
-                now = time.monotonic()
+                now = monotonic()
                 if deadline < now - 0.1:  # far behind: do not try to catch up
                     deadline = now
-                partner.poll(max(deadline - now, 0.0))
+                poll(max(deadline - now, 0.0))
                 while not self._stop and not partner.lockstep:  # input came early: keep
-                    left = deadline - time.monotonic()  # handling it until the deadline
+                    left = deadline - monotonic()  # handling it until the deadline
                     if left <= 0.0:
                         break
-                    partner.poll(left)
+                    poll(left)
                 partner.paced()
-            step = partner.command()  # (4)
+            step = command()  # (4)
             if step is not None:
-                veh.advance(*step)
+                advance(*step)
             self._k += 1
             counters["periods"] += 1
         self.close()

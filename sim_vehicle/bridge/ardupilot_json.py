@@ -265,6 +265,7 @@ class ArduPilotJsonClock:
         self.last_reply: bytes | None = None
         self.omega_cmd_rad_s: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self.pending: Step | None = None  # the step a new frame released
+        self.stepped = False  # a step was taken: its reply is due
         self._tm: TelemetryLike = self.telemetry or NullTelemetry()
         self._publish = telemetry_enabled(self._tm)
         self._steps_per_frame: dict[int, int] = {}
@@ -305,16 +306,19 @@ class ArduPilotJsonClock:
         return None
 
     def step(self) -> Step | None:
-        """The step the newest frame released (None: none pending)."""
+        """The step the newest frame released (None: none pending); ``stepped``: its reply
+        (``state()``) is due."""
         step, self.pending = self.pending, None
         if step is not None:
             self.clock_counters["steps"] += 1
+            self.stepped = True
         return step
 
     def state(self) -> bytes:
         """The reply after the step: the state line (kept to answer a repeated frame)."""
         v = self.vehicle
         c = self.clock_counters
+        self.stepped = False
         y = v.y
         t_s = v.t_s
         self.last_reply = reply = self.link.encode_state(t_s, y, v.accel_m_s2,
@@ -350,8 +354,8 @@ class ArduPilotJsonBridge:
         self.rule = Lockstep(math.inf, max_poll_s=_RECV_TIMEOUT_S)
         self.wall_period_s = _RECV_TIMEOUT_S  # never used: always in lockstep
         self.lockstep = True
-        self._peer: tuple[str, int] | None = None  # the sender of the newest packet
-        self._fresh = False  # a step was taken: its reply goes out next
+        self._peer: tuple[str, int] = (host, 0)  # the sender of the newest packet
+        self.command = clock.step  # the step the new frame released (bound: the hot path)
 
     def time_s(self, k: int) -> float:
         """The physics' time [s] (SITL's clock; ``k`` unused)."""
@@ -363,12 +367,12 @@ class ArduPilotJsonBridge:
 
     def send_state(self) -> None:
         """The reply to the frame just stepped for."""
-        if self._fresh:
-            self._fresh = False
+        if self.clock.stepped:
             self._send(self.clock.state())
 
-    def wall_duties(self, now: float, wall_s: float) -> None:
-        """None: ArduPilot talks to the ground stations itself."""
+    def wall_duties(self, now: float, wall_s: float) -> float:
+        """None, ever (ArduPilot talks to the ground stations itself)."""
+        return math.inf
 
     def poll(self, timeout_s: float) -> None:
         """Handle one datagram if one arrives within 0.1 s (the kernel's timeout, whatever
@@ -382,11 +386,10 @@ class ArduPilotJsonBridge:
             self._send(again)
 
     def _send(self, reply: bytes) -> None:
-        if self._peer is not None:
-            try:
-                self.sock.sendto(reply, self._peer)
-            except OSError:
-                pass
+        try:
+            self.sock.sendto(reply, self._peer)
+        except OSError:
+            pass
 
     def resend(self) -> None:
         """Never asked: SITL resends a lost frame."""
@@ -396,12 +399,6 @@ class ArduPilotJsonBridge:
 
     def paced(self) -> None:
         """Never: always in lockstep."""
-
-    def command(self) -> Step | None:
-        """The step the new frame released."""
-        step = self.clock.step()
-        self._fresh = step is not None
-        return step
 
     def status(self) -> dict[str, object]:
         """Always in lockstep with SITL."""

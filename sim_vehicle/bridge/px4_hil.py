@@ -503,8 +503,9 @@ class Px4HilBridge:
             self._pace()
         self._send(out)
 
-    def wall_duties(self, now: float, wall_s: float) -> None:
-        """None: PX4 talks to the ground stations itself."""
+    def wall_duties(self, now: float, wall_s: float) -> float:
+        """None, ever (PX4 talks to the ground stations itself)."""
+        return math.inf
 
     def answered(self) -> bool:
         """PX4 answered the newest sensor data, or went away (nothing to wait for)."""

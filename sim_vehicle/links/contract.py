@@ -146,7 +146,7 @@ class Partner(Protocol):
 
     (1) ``send_state()``: the state at the period's start goes out (and what the partner
     does while the other side computes); (2) the process's wall-clock duties (status,
-    ``wall_duties``); (3) the wait: in ``lockstep`` the one rule, ``rule.wait(answered,
+    ``wall_duties`` when due); (3) the wait: in ``lockstep`` the one rule, ``rule.wait(answered,
     poll, stopped, resend)``, whose timeout the process counts (``lockstep_timeouts``) and
     the partner answers (``timed_out``: its fallback); otherwise the wall clock, one
     ``wall_period_s`` per period (``poll`` until then, or until ``lockstep`` begins), then
@@ -169,8 +169,9 @@ class Partner(Protocol):
         """(1) The state out, and the partner's work while the other side computes."""
         ...
 
-    def wall_duties(self, now: float, wall_s: float) -> None:
-        """Wall-clock work due at ``now`` (``time.monotonic``), ``wall_s`` since the start."""
+    def wall_duties(self, now: float, wall_s: float) -> float:
+        """Wall-clock work due at ``now`` (``time.monotonic``), ``wall_s`` since the start;
+        returns when it is next due (``time.monotonic``; inf: never)."""
         ...
 
     def answered(self) -> bool:
