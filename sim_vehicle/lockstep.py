@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 #: the vehicle process: wall s without an offboard answer before it runs on in real time
 VEHICLE_TIMEOUT_S = 0.5
@@ -49,13 +49,18 @@ class Lockstep:
     resend_s: float = math.inf
     spin_s: float = 0.0
     max_poll_s: float = math.inf
+    _blocking: bool = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_blocking", self.timeout_s == math.inf
+                           and self.resend_s == math.inf and self.spin_s <= 0.0)
 
     def wait(self, answered: Callable[[], bool], poll: Callable[[float], None],
              stopped: Callable[[], bool], resend: Callable[[], None] | None = None) -> bool:
         """Poll (``poll(timeout_s)`` waits for input and handles it) until ``answered()``:
         True; or ``stopped()``: True; or ``timeout_s`` has passed: False (a lockstep timeout).
         ``resend()`` is called every ``resend_s`` meanwhile."""
-        if self.timeout_s == math.inf and self.resend_s == math.inf and self.spin_s <= 0.0:
+        if self._blocking:
             # no timeout, no resend (ArduPilot: SITL is the clock): wait, seeing a stop
             # within ``max_poll_s``, and spare the clock reads of the general case (this
             # wait turns SIM_RATE_HZ × speed-up times a second)

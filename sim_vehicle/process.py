@@ -463,8 +463,9 @@ class VehicleProcess:
         wall0 = time.monotonic()
         deadline = wall0
         gc.freeze()  # what exists now (numba, scipy, zenoh…) leaves the collector's scans
+        k = self._k
         while not self._stop:
-            t = self.t_s = time_s(self._k)
+            t = self.t_s = time_s(k)
             if duration_s is not None and t >= duration_s:
                 break
             send_state()  # (1)
@@ -479,7 +480,7 @@ class VehicleProcess:
                 if not wait(answered, poll, stopped, resend):
                     counters["lockstep_timeouts"] += 1
                     partner.timed_out()
-                deadline = monotonic()
+                deadline = now  # a wall-clock period from now on counts from here
             else:  # or the next wall-clock period
                 deadline += partner.wall_period_s
                 now = monotonic()
@@ -495,8 +496,9 @@ class VehicleProcess:
             step = command()  # (4)
             if step is not None:
                 advance(*step)
-            self._k += 1
+            k += 1
             counters["periods"] += 1
+        self._k = k
         self.close()
         return 0
 

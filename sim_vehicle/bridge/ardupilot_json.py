@@ -368,7 +368,10 @@ class ArduPilotJsonBridge:
     def send_state(self) -> None:
         """The reply to the frame just stepped for."""
         if self.clock.stepped:
-            self._send(self.clock.state())
+            try:
+                self.sock.sendto(self.clock.state(), self._peer)
+            except OSError:
+                pass
 
     def wall_duties(self, now: float, wall_s: float) -> float:
         """None, ever (ArduPilot talks to the ground stations itself)."""
