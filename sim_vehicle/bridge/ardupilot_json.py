@@ -404,8 +404,8 @@ class ArduPilotJsonBridge:
         """Never: always in lockstep."""
 
     def status(self) -> dict[str, object]:
-        """Always in lockstep with SITL."""
-        return {"lockstep": True}
+        """Always in lockstep with SITL; the bridge's counters."""
+        return {"lockstep": True, "bridge": self.clock.counters}
 
     def counters(self) -> dict[str, int]:
         """The link's and the clock's counters (a copy)."""

@@ -554,8 +554,9 @@ class Px4HilBridge:
         return clock.step("lockstep_steps" if clock.released else "timeout_steps")
 
     def status(self) -> dict[str, object]:
-        """Lockstep and armed, for the status topic."""
-        return {"lockstep": self.clock.lockstep, "armed": self.clock.armed}
+        """Lockstep, armed and the bridge's counters, for the status topic."""
+        clock = self.clock
+        return {"lockstep": clock.lockstep, "armed": clock.armed, "bridge": clock.counters}
 
     def counters(self) -> dict[str, int]:
         """The clock's and the link's counters (a copy)."""

@@ -298,7 +298,8 @@ def test_the_bridged_process_publishes_its_status_and_state():
             sock.recvfrom(4096)
     sock.close()
     status = [f for topic, _, f in tm.samples if topic == "status"]
-    assert status and status[0]["link"] == {"lockstep": True}
+    assert status and status[0]["link"]["lockstep"] is True
+    assert set(status[0]["link"]["bridge"]) == set(apj.COUNTER_NAMES)
     assert set(status[0]["counters"]) >= {"periods", "lockstep_timeouts"}
     assert [t for t, _, _ in tm.samples].count("state") == 8 // bridge.clock.config.telemetry_every
 

@@ -387,7 +387,9 @@ def test_the_bridged_process_publishes_status_through_its_loop():
         sock.close()
     status = [f for topic, _, f in tm.samples if topic == "status"]
     assert len(status) >= 2
-    assert status[0]["link"] == {"lockstep": False, "armed": False}  # before PX4 came
-    assert status[-1]["link"]["lockstep"] is True
+    first, last = status[0]["link"], status[-1]["link"]
+    assert (first["lockstep"], first["armed"]) == (False, False)  # before PX4 came
+    assert first["bridge"]["connections"] == 0
+    assert last["lockstep"] is True and last["bridge"]["lockstep_steps"] > 0
     assert status[-1]["counters"]["periods"] > 0
     assert "lockstep_timeouts" in status[-1]["counters"]
