@@ -124,8 +124,8 @@ class Vehicle:
     @property
     def accel_m_s2(self) -> Vec3:
         """Mean acceleration over the last ``advance`` (world frame)."""
-        a = self._accel_buf
-        return (float(a[0]), float(a[1]), float(a[2]))
+        x, y, z = self._accel_buf.tolist()  # one call: 3 indexings cost 0.4 µs more
+        return (x, y, z)
 
     @property
     def on_ground(self) -> bool:
