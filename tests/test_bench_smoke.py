@@ -19,6 +19,7 @@ BENCHES = sorted(p.name for p in (ROOT / "bench").glob("*.py"))
 #: a line of each bench's figures (a bench not listed must print some number)
 FIGURES = {
     "bridge.py": "RTF all",
+    "bridge_peer.py": "round trips/s with a fake peer",
     "campaign.py": "throughput ratio:",
     "closed_loop.py": "simulate steps.yaml, x real time",
     "codec.py": "HIL_ACTUATOR_CONTROLS",
