@@ -81,6 +81,11 @@ _SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
 _FENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
 
 
+def _always(_topic: str) -> bool:
+    """``wants`` of a telemetry without one: every sample is built."""
+    return True
+
+
 @dataclass
 class VehicleOptions:
     """How the process runs (listen and offboard ports before adding the instance; the
@@ -122,7 +127,9 @@ class VehicleProcess:
         self.opts = opts
         self.vehicle = vehicle
         self.flight = flight
-        self.telemetry = telemetry  # publish(topic, t_s, **fields), event(), publish_status()
+        #: publish(topic, t_s, **fields), event(), publish_status(); optionally wants(topic):
+        #: False when a sample of topic would not go out (then its fields are not built)
+        self.telemetry = telemetry
         self.sysid = flight.sysid
         self.home = opts.home
         self.dt_s = 1.0 / control_rate_hz
@@ -361,6 +368,7 @@ class VehicleProcess:
         wall0 = time.monotonic()
         deadline = wall0
         publish = self.telemetry.publish
+        wants = getattr(self.telemetry, "wants", _always)
         isfinite = math.isfinite
         resend_s = opts.lockstep_resend_s if opts.lockstep_resend_s > 0.0 else math.inf
         rule = Lockstep(opts.lockstep_timeout_s, resend_s, SPIN_S)
@@ -395,11 +403,13 @@ class VehicleProcess:
                 self.announce(events)
             if flight.reboot_requested:
                 self._reboot()
-            publish("state", t, pos_m=truth.pos_m, vel_m_s=truth.vel_m_s, quat_wxyz=q,
-                    euler_rad=quat_to_euler(q), omega_body_rad_s=truth.omega_body_rad_s,
-                    rotor_rad_s=(y[13], y[14], y[15], y[16]), on_ground=veh.on_ground)
-            publish("sensors", t, pos_m=meas.pos_m, vel_m_s=meas.vel_m_s,
-                    euler_rad=meas.euler_rad, omega_body_rad_s=meas.omega_body_rad_s)
+            if wants("state"):  # built only for a subscriber (telemetry off: never)
+                publish("state", t, pos_m=truth.pos_m, vel_m_s=truth.vel_m_s, quat_wxyz=q,
+                        euler_rad=quat_to_euler(q), omega_body_rad_s=truth.omega_body_rad_s,
+                        rotor_rad_s=(y[13], y[14], y[15], y[16]), on_ground=veh.on_ground)
+            if wants("sensors"):
+                publish("sensors", t, pos_m=meas.pos_m, vel_m_s=meas.vel_m_s,
+                        euler_rad=meas.euler_rad, omega_body_rad_s=meas.omega_body_rad_s)
             now = time.monotonic()
             if now >= hb_next:  # heartbeat and status on the wall clock
                 hb_next = now + 1.0

@@ -173,6 +173,45 @@ def test_publish_never_blocks_and_counts_drops() -> None:
     assert seqs == list(range(10))  # dropped samples consumed seq 10..49: subscribers see it
 
 
+def _wait_until(cond: Any, timeout_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not cond() and time.monotonic() < deadline:
+        time.sleep(0.005)
+    return bool(cond())
+
+
+def test_stream_samples_nobody_subscribes_to_are_not_built(
+        session_pair: tuple[zenoh.Session, zenoh.Session]) -> None:
+    """Without a matching subscriber a stream topic is not wanted, its samples are neither
+    queued nor counted nor given a seq; events go out regardless; once a subscriber matches,
+    the matching listener makes the topic wanted and its samples arrive from seq 0."""
+    a, b = session_pair
+    pub = TelemetryPublisher(b, "v", "test")
+    got: list[dict[str, Any]] = []
+    try:
+        assert not pub.wants("state") and pub.wants("events")
+        assert pub.publish("state", 0.0, **synthetic_fields("state", 0.0)) is False
+        assert pub.event(0.0, "arm") is True
+        assert pub.flush(10)
+        assert pub.counts()["state"] == 0 and pub.counts()["events"] == 1
+        sub = a.declare_subscriber(
+            "qfsitl/v/state", lambda s: got.extend(codec.decode_samples(s.payload.to_bytes())))
+        assert _wait_until(lambda: pub.wants("state"))  # the listener, not a poll
+        assert not pub.wants("sensors")  # only the topic subscribed to
+        for i in range(3):
+            assert pub.publish("state", i * 0.01, **synthetic_fields("state", i * 0.01))
+        assert pub.flush(10)
+        assert _wait_until(lambda: len(got) == 3)
+        sub.undeclare()
+        assert _wait_until(lambda: not pub.wants("state"))
+    finally:
+        pub.close()
+    assert [s["seq"] for s in got] == [0, 1, 2]
+    assert pub.counts()["state"] == 3
+    with pytest.raises(KeyError):
+        pub.wants("no_such_topic")
+
+
 def test_decimate_numpy_and_nan(session_pair: tuple[zenoh.Session, zenoh.Session]) -> None:
     a, b = session_pair
     got: list[dict[str, Any]] = []

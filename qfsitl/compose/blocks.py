@@ -189,18 +189,23 @@ class ControlSide:
         return self.ideal.trajectory(s.pos_m, s.vel_m_s, s.acc_m_s2, self._ideal0.copy())
 
     def publish(self, publish: Callable[..., object], t_s: float, k: int, ideal: Vec3,
-                out: ControlOutput) -> None:
+                out: ControlOutput, wants: Callable[[str], bool] | None = None) -> None:
         """Period k's ``reference``, ``ideal`` and ``control`` telemetry (``publish`` is a
-        telemetry publisher's ``publish(topic, t_s, **fields)``), stamped ``t_s``."""
-        w = self.window_at(k)
-        pos, vel, acc, psi = w.rows[k - w.k0]
-        publish("reference", t_s, pos_m=pos, vel_m_s=vel, acc_m_s2=acc, psi_rad=psi,
-                psi_rate_rad_s=w.psi_rate[k - w.k0], psi_acc_rad_s2=w.psi_acc[k - w.k0])
-        publish("ideal", t_s, pos_m=ideal)
-        tgt = out.target
-        publish("control", t_s, v_m_s2=tgt.position.v_m_s2, u=out.u,
-                omega_cmd_rad_s=out.omega_cmd_rad_s, attitude_target_euler_rad=tgt.euler_ref_rad,
-                thrust_n=tgt.position.u1_n)
+        telemetry publisher's ``publish(topic, t_s, **fields)``), stamped ``t_s``; with
+        ``wants`` (the publisher's ``wants(topic)``) only the topics a subscriber takes are
+        built."""
+        if wants is None or wants("reference"):
+            w = self.window_at(k)
+            pos, vel, acc, psi = w.rows[k - w.k0]
+            publish("reference", t_s, pos_m=pos, vel_m_s=vel, acc_m_s2=acc, psi_rad=psi,
+                    psi_rate_rad_s=w.psi_rate[k - w.k0], psi_acc_rad_s2=w.psi_acc[k - w.k0])
+        if wants is None or wants("ideal"):
+            publish("ideal", t_s, pos_m=ideal)
+        if wants is None or wants("control"):
+            tgt = out.target
+            publish("control", t_s, v_m_s2=tgt.position.v_m_s2, u=out.u,
+                    omega_cmd_rad_s=out.omega_cmd_rad_s,
+                    attitude_target_euler_rad=tgt.euler_ref_rad, thrust_n=tgt.position.u1_n)
 
     @property
     def dt_s(self) -> float:

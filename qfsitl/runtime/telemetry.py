@@ -40,6 +40,7 @@ class AppTelemetry:
         self.source = source
         self.publisher = TelemetryPublisher(session, name, source)
         self.publish = self.publisher.publish
+        self.wants = self.publisher.wants  # ask before building a sample's fields
         self.event = self.publisher.event
         self.publish_status = self.publisher.publish_status
 

@@ -15,6 +15,13 @@ threads (and each subscriber's) wake: measured on two cores, a recorder attached
 lockstep run cost 15–20 % of its real-time factor with 20–100 ms flushes, and −4…8 % (noise
 included) with 250 ms (``bench/telemetry.py``).
 
+Nobody listening, nothing built: a sample of a stream topic (every topic but ``events`` and
+``status``) is published only while zenoh reports a matching subscriber for its key (a
+matching listener per topic keeps :meth:`TelemetryPublisher.wants` current); the callers ask
+``wants(topic)`` before they build a sample's fields. A sample skipped that way consumes no
+``seq`` and is not counted as published: what zenoh would have dropped for want of a route is
+not made. Events and status are always published (rare; recordings align on events).
+
 If ``queue_size`` samples are pending or in flight the sample is dropped and counted (its
 ``seq`` is consumed, so subscribers see the gap). ``publish()`` may be called from several
 threads (a lock keeps ``seq`` and order consistent). Fields are encoded when ``publish()`` is
@@ -57,6 +64,10 @@ def _to_jsonable(value: Any) -> Any:
 def _matching(publisher: Any) -> bool:
     status = publisher.matching_status
     return bool(getattr(status, "matching", status))
+
+
+#: topics published whether or not a subscriber matches (rare, and recordings align on them)
+ALWAYS_PUBLISHED = frozenset({"events", "status"})
 
 
 class TelemetryPublisher:
@@ -117,6 +128,9 @@ class TelemetryPublisher:
         self._lock = threading.Lock()
         self._closed = session is None
         self._thread: threading.Thread | None = None
+        #: topic -> a subscriber matches it now (kept by matching listeners; see ``wants``)
+        self._wanted: dict[str, bool] = dict.fromkeys(topics.TOPICS, session is not None)
+        self._listeners: list[Any] = []
         if session is not None:
             self._publishers = {
                 t: session.declare_publisher(
@@ -127,6 +141,7 @@ class TelemetryPublisher:
                 )
                 for t, k in self._keys.items()
             }
+            self._listeners = [self._watch(t) for t in self._keys if t not in ALWAYS_PUBLISHED]
             self._thread = threading.Thread(
                 target=self._run, name=f"telemetry-{source}", daemon=True
             )
@@ -137,13 +152,34 @@ class TelemetryPublisher:
         """True when samples go out (a session was given and close() not called)."""
         return not self._closed
 
+    def _watch(self, topic: str) -> Any:
+        """Keep ``_wanted[topic]`` current with a matching listener; its handle (None when the
+        publisher has none, e.g. a test's stand-in: then the topic is always wanted)."""
+        pub = self._publishers[topic]
+        declare = getattr(pub, "declare_matching_listener", None)
+        if declare is None:
+            return None
+
+        def changed(status: Any) -> None:
+            self._wanted[topic] = bool(status.matching)
+
+        listener = declare(changed)
+        self._wanted[topic] = _matching(pub)  # after the listener: no change is missed
+        return listener
+
+    def wants(self, topic: str) -> bool:
+        """True if a sample of ``topic`` published now would go out: the publisher is open
+        and, for a stream topic, a subscriber matches (callers skip building the fields
+        otherwise). Raises KeyError for an unknown topic."""
+        return self._wanted[topic] and not self._closed
+
     def publish(self, topic: str, t_sim_s: float, **fields: Any) -> bool:
         """Queue one sample of ``topic`` at simulated time ``t_sim_s`` [s]; never blocks.
 
-        Returns True if queued; False if disabled, decimated away or dropped (queue full).
-        Raises KeyError for an unknown topic.
+        Returns True if queued; False if disabled, nobody subscribes (``wants``), decimated
+        away or dropped (queue full). Raises KeyError for an unknown topic.
         """
-        if self._closed:
+        if self._closed or not self._wanted[topic]:
             if topic not in self._calls:
                 raise KeyError(topic)
             return False
@@ -249,6 +285,8 @@ class TelemetryPublisher:
         while True:
             # The stub says bool, but zenoh 1.10 returns a MatchingStatus (always truthy).
             if all(_matching(self._publishers[t]) for t in names):
+                for t in names:  # seen now: a listener's note may still be on its way
+                    self._wanted[t] = True
                 return True
             if time.monotonic() >= deadline:
                 return False
@@ -278,6 +316,10 @@ class TelemetryPublisher:
         self._stopping = True
         self._wake.set()
         self._thread.join(timeout_s)
+        for handle in self._listeners:
+            if handle is not None:
+                with contextlib.suppress(zenoh.ZError):
+                    handle.undeclare()
         for pub in self._publishers.values():
             with contextlib.suppress(zenoh.ZError):
                 pub.undeclare()

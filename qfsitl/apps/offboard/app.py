@@ -531,6 +531,7 @@ class OffboardApp:
         bar = Progress(self.opts.mission.duration_s, f"offboard {self.opts.mission.name}",
                        enabled=self.opts.progress)
         publish = self.telemetry.publish
+        wants = getattr(self.telemetry, "wants", None)  # None: every sample built
         lockstep = self.opts.lockstep
         side.controller.reset()
         t0_us = self._classify(first)[0].time_usec
@@ -573,7 +574,7 @@ class OffboardApp:
                 self._log(pending, early)
                 pending = None
             t = t_us * 1e-6  # telemetry carries the vehicle's clock
-            side.publish(publish, t, k, ideal, out)
+            side.publish(publish, t, k, ideal, out, wants)
             if k % side.periods_per_s == 0:  # once a simulated second: progress, link
                 bar.update(k * dt)
                 self.telemetry.publish_status(t, counters={"periods": k + 1},
