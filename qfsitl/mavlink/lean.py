@@ -25,6 +25,7 @@ and parses the wire format directly:
 from __future__ import annotations
 
 import hashlib
+import operator
 import struct
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -66,18 +67,26 @@ class Layout:
         self.array_lengths: tuple[int, ...] = tuple(cls.array_lengths)
         self.size: int = cls.unpacker.size
         self.crc_extra_byte: bytes = bytes((cls.crc_extra,))
-
-    def fields(self, values: Sequence[Any]) -> dict[str, Any]:
-        """Field name → value (arrays as lists) of an unpacked wire tuple."""
-        out: dict[str, Any] = {}
+        # where each field sits in the unpacked wire tuple: scalars by index, arrays by slice
+        scalars: list[tuple[str, int]] = []
+        arrays: list[tuple[str, int, int]] = []
         i = 0
         for name, n in zip(self.wire_fields, self.array_lengths, strict=True):
             if n:
-                out[name] = list(values[i:i + n])
+                arrays.append((name, i, i + n))
                 i += n
             else:
-                out[name] = values[i]
+                scalars.append((name, i))
                 i += 1
+        self._scalar_names = tuple(name for name, _ in scalars)
+        self._scalars = operator.itemgetter(*(j for _, j in scalars), 0)  # >= 2 indices: a tuple
+        self._arrays = tuple(arrays)
+
+    def fields(self, values: Sequence[Any]) -> dict[str, Any]:
+        """Field name → value (arrays as lists) of an unpacked wire tuple."""
+        out = dict(zip(self._scalar_names, self._scalars(values), strict=False))
+        for name, start, end in self._arrays:
+            out[name] = list(values[start:end])
         return out
 
 
