@@ -32,7 +32,6 @@ in ``metrics.json``).
 from __future__ import annotations
 
 import gc
-import select
 import signal
 import socket
 import time
@@ -139,6 +138,10 @@ class OffboardApp:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind((LOOPBACK, opts.listen_port + opts.instance))
+        # the same socket, never waiting: the busy-poll reads with it (one system call a try,
+        # where a select and the timed socket's poll before its read are three)
+        self._sock_now = self.sock.dup()
+        self._sock_now.setblocking(False)
         self.vehicle_addr = (LOOPBACK, opts.vehicle_port + opts.instance)
         self._sendto, self.egress = ImpairedSender.for_socket(self.sock, opts.link_impairment,
                                                               "offboard")
@@ -185,11 +188,16 @@ class OffboardApp:
     def _recv(self, timeout_s: float) -> list[Any]:
         """The messages of the next datagram, or [] if none arrives within ``timeout_s``."""
         sock = self.sock
+        now = self._sock_now
         end = time.perf_counter() + SPIN_S  # busy-poll a moment: see sim_vehicle.lockstep
-        rlist = [sock]
-        while time.perf_counter() < end:
-            if select.select(rlist, [], [], 0.0)[0]:
+        while True:
+            try:
+                data, addr = now.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                if time.perf_counter() < end:
+                    continue
                 break
+            return self._accept(data, addr)
         if timeout_s != self._timeout_s:
             sock.settimeout(timeout_s)
             self._timeout_s = timeout_s
@@ -666,6 +674,7 @@ class OffboardApp:
 
     def close(self) -> None:
         """Release the socket."""
+        self._sock_now.close()
         self.sock.close()
 
 
