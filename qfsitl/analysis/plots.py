@@ -10,14 +10,26 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
 from qfsitl.analysis.timeseries import Columns, columns_of
+
+if TYPE_CHECKING:
+    import matplotlib.pyplot as plt
+
+
+def _pyplot() -> Any:
+    """matplotlib's pyplot on the Agg backend, imported when the first plot is drawn: a run
+    that flies does not wait for it at start-up, and the plots' forked child and the parent
+    import it side by side (``qfsitl.runtime.output.write_results``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot
+
+    return matplotlib.pyplot
 
 OUTPUTS = (("x", "x [m]", 1.0), ("y", "y [m]", 1.0), ("z", "z [m]", 1.0),
            ("psi", "ψ [deg]", 180.0 / np.pi))
@@ -85,6 +97,7 @@ def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
              per_axis: bool = True, overview: bool = True) -> list[Path]:
     """Write x.png, y.png, z.png, psi.png (unless not ``per_axis``) and overview.png (unless
     not ``overview``) into ``out_dir``."""
+    plt = _pyplot()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     others = others or {}
@@ -139,6 +152,7 @@ def plot_normalised(runs: Mapping[str, tuple[Columns, Mapping[str, float]]], pat
     """Fig. 3's test of linearity: x, y, z of each run as (value − start) ÷ the axis's
     amplitude (``runs``: label → (columns, amplitude in m per axis)); a linearised loop
     draws one curve whatever the amplitude."""
+    plt = _pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     styles = ("-", (0, (4, 2)), "-.")
     for ax, name in zip(axes, ("x", "y", "z"), strict=True):

@@ -11,7 +11,6 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-from scipy.linalg import expm
 
 from qfsitl.control.gains import AxisGains
 from qfsitl.math.jit import kernel
@@ -27,6 +26,8 @@ def _discretize(g: AxisGains, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     b = np.array([[0.0, 0.0, 0.0], [g.kp, g.kd, 1.0], [1.0, 0.0, 0.0]])
     m = np.zeros((6, 6))
     m[:3, :3], m[:3, 3:] = a * dt_s, b * dt_s
+    from scipy.linalg import expm  # here: the vehicle process never needs scipy
+
     e = expm(m)
     return e[:3, :3], e[:3, 3:]
 
