@@ -144,14 +144,30 @@ def pack_message(mav: mavlink.MAVLink, layout: Layout, msg: Any) -> bytes:
 
 class LeanMessage:
     """A decoded lean frame: the pymavlink message's fields as attributes (arrays as lists)
-    and the accessors the handlers use (``get_type``, ``get_srcSystem``, …)."""
+    and the accessors the handlers use (``get_type``, ``get_srcSystem``, …).
 
-    def __init__(self, layout: Layout, values: Sequence[Any], src: tuple[int, int],
+    The fields are unpacked from ``payload`` (the full wire payload, zero bytes restored) when
+    the first one is read: a frame whose receiver only looks at its id (the offboard skips
+    the truth's HIL_STATE_QUATERNION) costs no unpacking."""
+
+    def __init__(self, layout: Layout, payload: bytes, src: tuple[int, int],
                  seq: int) -> None:
         self._layout = layout
+        self._payload = payload
         self._src = src
         self._seq = seq
-        self.__dict__.update(layout.fields(values))
+
+    def __getattr__(self, name: str) -> Any:
+        """A field, the first time one is read (every field then lives in ``__dict__``)."""
+        d = self.__dict__
+        if name.startswith("_") or "_payload" not in d:
+            raise AttributeError(name)
+        layout = d["_layout"]
+        d.update(layout.fields(layout.struct.unpack(d.pop("_payload"))))
+        try:
+            return d[name]
+        except KeyError:
+            raise AttributeError(name) from None
 
     def get_type(self) -> str:
         """The message name, as pymavlink's."""
@@ -211,6 +227,6 @@ def parse_frames(datagram: bytes, fallback: Callable[[bytes], list[Any]], *,
         payload = datagram[i + HEADER_LEN:body_end]
         if plen < layout.size:
             payload += bytes(layout.size - plen)
-        out.append(LeanMessage(layout, layout.struct.unpack(payload), (sysid, compid), seq))
+        out.append(LeanMessage(layout, payload, (sysid, compid), seq))
         i = end
     return out
