@@ -191,3 +191,33 @@ def test_state_link_encoders_equal_pymavlink_messages():
     ref = mavlink.MAVLink_set_attitude_target_message(
         1234, 3, 1, mask, list(frames.quat_nwu_flu_to_ned_frd(s.quat_wxyz)), 0.0, 0.0, 0.0, 0.5)
     assert att == ref.pack(theirs)
+
+
+def test_the_truths_hil_state_quaternion_is_pymavlinks_pack_of_the_filled_message():
+    """The lockstep packs HIL_STATE_QUATERNION from its wire values; byte for byte what
+    pymavlink packs from a message filled by ``fill_hil_state_quaternion`` (random states,
+    the int16 fields saturated too)."""
+    from qfsitl.mavlink.frames import DEFAULT_HOME
+    from qfsitl.mavlink.gcs_messages import (
+        empty_hil_state_quaternion,
+        fill_hil_state_quaternion,
+        hil_state_quaternion_values,
+    )
+
+    rng = random.Random(3)
+    for _ in range(500):
+        pos = tuple(rng.uniform(-500.0, 500.0) for _ in range(3))
+        vel = tuple(rng.uniform(-400.0, 400.0) for _ in range(3))  # beyond ±327 m/s: saturated
+        q = [rng.gauss(0.0, 1.0) for _ in range(4)]
+        n = math.sqrt(sum(c * c for c in q))
+        quat = tuple(c / n for c in q)
+        omega = tuple(rng.uniform(-10.0, 10.0) for _ in range(3))
+        force = tuple(rng.uniform(-400.0, 400.0) for _ in range(3))
+        t_us = rng.randrange(0, 2**40)
+        msg = empty_hil_state_quaternion()
+        fill_hil_state_quaternion(msg, t_us, pos, vel, quat, omega, force, DEFAULT_HOME)
+        theirs = msg.pack(mavlink.MAVLink(None, 1, 1))
+        ours = lean.pack(mavlink.MAVLink(None, 1, 1), lean.HIL_STATE_QUATERNION,
+                         *hil_state_quaternion_values(t_us, pos, vel, quat, omega, force,
+                                                      DEFAULT_HOME))
+        assert ours == theirs

@@ -324,29 +324,41 @@ def autopilot_version(
     )  # fmt: skip
 
 
-def fill_hil_state_quaternion(
-    msg: mavlink.MAVLink_hil_state_quaternion_message, t_us: int, pos_nwu_m: Vec3,
-    vel_nwu_m_s: Vec3, quat_nwu_flu_wxyz: Quat, omega_flu_rad_s: Vec3,
-    specific_force_flu_m_s2: Vec3, home: Home = DEFAULT_HOME,
-) -> None:
-    """Fill HIL_STATE_QUATERNION in place (the one encoder, used per period on the hot path
-    and by ``hil_state_quaternion``).
+def hil_state_quaternion_values(
+    t_us: int, pos_nwu_m: Vec3, vel_nwu_m_s: Vec3, quat_nwu_flu_wxyz: Quat,
+    omega_flu_rad_s: Vec3, specific_force_flu_m_s2: Vec3, home: Home = DEFAULT_HOME,
+) -> tuple[float, ...]:
+    """HIL_STATE_QUATERNION's fields in wire order, the quaternion expanded (the one
+    encoder: ``fill_hil_state_quaternion`` and the lockstep's lean frame both take these).
 
     time_usec = simulated time [us]; q FRD -> NED; FRD rates [rad/s]; degE7 and alt AMSL [mm];
     NED velocity [cm/s]; airspeeds = ground speed (no wind) [cm/s]; specific force in body
     FRD [mG] (what PX4 reads as the accelerometer: about -1000 on z at rest).
     """
-    msg.time_usec = t_us
-    msg.attitude_quaternion = list(quat_nwu_flu_to_ned_frd(quat_nwu_flu_wxyz))
-    msg.rollspeed, msg.pitchspeed, msg.yawspeed = vec_flu_to_frd(omega_flu_rad_s)
+    qw, qx, qy, qz = quat_nwu_flu_to_ned_frd(quat_nwu_flu_wxyz)
+    p, q, r = vec_flu_to_frd(omega_flu_rad_s)
     lat, lon, alt = nwu_to_geodetic(pos_nwu_m, home)
-    msg.lat, msg.lon, msg.alt = _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000.0)
     vn, ve, vd = vec_nwu_to_ned(vel_nwu_m_s)
-    msg.vx, msg.vy, msg.vz = clamp_i16(vn * 100.0), clamp_i16(ve * 100.0), clamp_i16(vd * 100.0)
-    msg.ind_airspeed = msg.true_airspeed = _u16(math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0)
+    speed = _u16(math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0)
     fx, fy, fz = vec_flu_to_frd(specific_force_flu_m_s2)
     k = 1000.0 / ONE_G_M_S2
-    msg.xacc, msg.yacc, msg.zacc = clamp_i16(fx * k), clamp_i16(fy * k), clamp_i16(fz * k)
+    return (t_us, qw, qx, qy, qz, p, q, r, _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000.0),
+            clamp_i16(vn * 100.0), clamp_i16(ve * 100.0), clamp_i16(vd * 100.0), speed, speed,
+            clamp_i16(fx * k), clamp_i16(fy * k), clamp_i16(fz * k))
+
+
+def fill_hil_state_quaternion(
+    msg: mavlink.MAVLink_hil_state_quaternion_message, t_us: int, pos_nwu_m: Vec3,
+    vel_nwu_m_s: Vec3, quat_nwu_flu_wxyz: Quat, omega_flu_rad_s: Vec3,
+    specific_force_flu_m_s2: Vec3, home: Home = DEFAULT_HOME,
+) -> None:
+    """Fill HIL_STATE_QUATERNION in place with ``hil_state_quaternion_values``."""
+    v = hil_state_quaternion_values(t_us, pos_nwu_m, vel_nwu_m_s, quat_nwu_flu_wxyz,
+                                    omega_flu_rad_s, specific_force_flu_m_s2, home)
+    msg.time_usec = v[0]
+    msg.attitude_quaternion = list(v[1:5])
+    (msg.rollspeed, msg.pitchspeed, msg.yawspeed, msg.lat, msg.lon, msg.alt, msg.vx, msg.vy,
+     msg.vz, msg.ind_airspeed, msg.true_airspeed, msg.xacc, msg.yacc, msg.zacc) = v[5:]
 
 
 def empty_hil_state_quaternion() -> mavlink.MAVLink_hil_state_quaternion_message:

@@ -47,7 +47,7 @@ from qfsitl.mavlink.frames import (
     vel_ned_to_nwu,
     vel_nwu_to_ned,
 )
-from qfsitl.mavlink.gcs_messages import empty_hil_state_quaternion, fill_hil_state_quaternion
+from qfsitl.mavlink.gcs_messages import hil_state_quaternion_values
 
 _UNKNOWN_COV = [math.nan] + [0.0] * 20  # MAVLink: NaN first element = unknown
 _UNUSED_CONTROLS = (0.0,) * 12  # HIL_ACTUATOR_CONTROLS.controls[4:16]
@@ -86,7 +86,6 @@ class StateEncoder:
     def __init__(self, mav: mavlink.MAVLink, home: Home = DEFAULT_HOME) -> None:
         self.mav = mav
         self.home = home
-        self._hil = empty_hil_state_quaternion()
 
     def _odometry_frame(self, t_us: int, s: StateSample, estimator_type: int) -> bytes:
         """ODOMETRY in wire order: time, x y z, q, vx vy vz, rates, covariances, frame ids,
@@ -107,10 +106,9 @@ class StateEncoder:
                      specific_force_flu_m_s2: tuple[float, float, float]) -> bytes:
         """Datagram 2: the true state at simulated time ``t_s``."""
         t_us = round(t_s * 1e6)
-        h = self._hil
-        fill_hil_state_quaternion(h, t_us, truth.pos_m, truth.vel_m_s, truth.quat_wxyz,
-                                  truth.omega_body_rad_s, specific_force_flu_m_s2, self.home)
-        return (lean.pack_message(self.mav, lean.HIL_STATE_QUATERNION, h)
+        return (lean.pack(self.mav, lean.HIL_STATE_QUATERNION, *hil_state_quaternion_values(
+                    t_us, truth.pos_m, truth.vel_m_s, truth.quat_wxyz, truth.omega_body_rad_s,
+                    specific_force_flu_m_s2, self.home))
                 + self._odometry_frame(t_us, truth, MOCAP))
 
 
