@@ -17,7 +17,7 @@ list; it never takes another's place.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 Address = tuple[str, int]
 
@@ -30,9 +30,9 @@ GCS_TIMEOUT_S = 5.0
 MAX_HEARD_GCS = 8  # ground stations heard at once (a flood of senders cannot grow the list)
 
 
-@dataclass(frozen=True)
-class Peer:
-    """A sender: MAVLink system and component id, and the UDP address it wrote from."""
+class Peer(NamedTuple):
+    """A sender: MAVLink system and component id, and the UDP address it wrote from (a
+    tuple: built and compared for every message of the offboard link, twice per period)."""
 
     sysid: int
     compid: int
