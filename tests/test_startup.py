@@ -173,3 +173,52 @@ def test_results_print_the_metrics_before_the_files(tmp_path, monkeypatch, capsy
     names = {p.name for p in tmp_path.iterdir()}
     assert {"timeseries.csv", "metrics.json", "x.png", "y.png", "z.png", "psi.png",
             "overview.png"} <= names
+
+
+def test_plot_workers_draw_every_plot_and_a_dead_one_is_replaced_here(tmp_path, monkeypatch):
+    """Workers forked before the flight draw every figure (this process draws none); when
+    they died meanwhile the figures are drawn here; not handed any, they exit and are reaped."""
+    import os
+    import signal
+
+    from qfsitl.analysis.plots import plot_files
+    from qfsitl.compose.closed_loop import fly
+    from qfsitl.mission import load_mission
+    from qfsitl.runtime import output
+    from qfsitl.runtime.plot_workers import PlotWorkers
+    from qfsitl.runtime.run_log import RunLog
+
+    log = RunLog(None)
+    fly(load_mission(ROOT / "missions" / "steps_short.yaml"), log.append, progress=False)
+    cols = log.plot_columns()
+    here: list[str] = []
+    real = output.plot_run
+
+    def spy(*args, **kwargs):
+        here.append(str(os.getpid()))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(output, "plot_run", spy)
+    me = str(os.getpid())
+    ts = tmp_path / "timeseries.csv"
+
+    workers = PlotWorkers()
+    assert workers.started
+    paths = output.write_results(tmp_path / "a", ts, cols, {}, title="t", workers=workers)
+    assert all(p.stat().st_size > 0 for p in plot_files(tmp_path / "a"))
+    assert paths[2:] == plot_files(tmp_path / "a")
+    assert me not in here  # drawn by the workers only
+
+    dead = PlotWorkers()
+    assert dead.pid is not None
+    os.kill(dead.pid, signal.SIGKILL)
+    output.write_results(tmp_path / "b", ts, cols, {}, title="t", workers=dead)
+    assert all(p.stat().st_size > 0 for p in plot_files(tmp_path / "b"))
+    assert me in here  # the per-axis figures drawn here, the overview by a child forked now
+
+    idle = PlotWorkers()
+    pid = idle.pid
+    assert pid is not None
+    idle.close()
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)  # reaped

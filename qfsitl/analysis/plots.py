@@ -92,6 +92,17 @@ def _draw_error(ax: plt.Axes, cols: Columns, name: str, others: Mapping[str, Col
     ax.grid(True, alpha=0.3)
 
 
+def plot_file(out_dir: str | Path, name: str) -> Path:
+    """Where ``plot_run`` writes the figure ``name`` (an output's, or ``overview``)."""
+    return Path(out_dir) / f"{name}.png"
+
+
+def plot_files(out_dir: str | Path) -> list[Path]:
+    """Every figure ``plot_run`` writes, in its order: per axis, then the overview."""
+    return [plot_file(out_dir, name) for name, _, _ in OUTPUTS] + [
+        plot_file(out_dir, "overview")]
+
+
 def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
              others: Mapping[str, Columns] | None = None, label: str = "actual",
              per_axis: bool = True, overview: bool = True) -> list[Path]:
@@ -116,7 +127,7 @@ def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
         ax.set_title(f"{title} — {name}" if title else name)
         ax.legend(loc="best", fontsize=8)
         _fixed_margins(fig)
-        p = out / f"{name}.png"
+        p = plot_file(out, name)
         fig.savefig(p, dpi=110)
         plt.close(fig)
         paths.append(p)
@@ -140,7 +151,7 @@ def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
     if title:
         fig.suptitle(title)
     _fixed_margins(fig, top_in=0.6 if title else 0.3, hspace=0.25)
-    p = out / "overview.png"
+    p = plot_file(out, "overview")
     fig.savefig(p, dpi=100)
     plt.close(fig)
     paths.append(p)

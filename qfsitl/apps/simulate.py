@@ -11,6 +11,7 @@ from qfsitl.compose.closed_loop import fly, run_extra
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime import phases
 from qfsitl.runtime.output import report_log
+from qfsitl.runtime.plot_workers import PlotWorkers
 from qfsitl.runtime.run_log import RunLog
 
 
@@ -42,15 +43,20 @@ def run_simulate(args: argparse.Namespace) -> int:
     if args.seed is not None:
         mission = mission.model_copy(update={"seed": args.seed})
     out = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
-    log = RunLog(out, args.format, background=True)  # written while the next rows fly
-    wall = fly(mission, log.append, progress=not args.quiet)
-    flight_end = time.monotonic()
-    others = {}
-    if other is not None:  # only drawn: its rows kept for the plots, no file
-        other_log = RunLog(None)
-        fly(other, other_log.append, progress=not args.quiet)
-        others[other.name] = other_log.plot_columns()
-    failures = report_log(mission, log, out, wall_time_s=wall, extra=run_extra(mission),
-                          others=others, flight_end_s=flight_end)
+    # forked before any thread: they import matplotlib while the kernels load and the run flies
+    workers = PlotWorkers()
+    try:
+        log = RunLog(out, args.format, background=True)  # written while the next rows fly
+        wall = fly(mission, log.append, progress=not args.quiet)
+        flight_end = time.monotonic()
+        others = {}
+        if other is not None:  # only drawn: its rows kept for the plots, no file
+            other_log = RunLog(None)
+            fly(other, other_log.append, progress=not args.quiet)
+            others[other.name] = other_log.plot_columns()
+        failures = report_log(mission, log, out, wall_time_s=wall, extra=run_extra(mission),
+                              others=others, flight_end_s=flight_end, workers=workers)
+    finally:
+        workers.close()  # not handed any plots (an error, no row): they exit
     phases.mark("simulate", "files")
     return 1 if (args.check and failures) else 0

@@ -96,16 +96,20 @@ class Forked:
 
     @staticmethod
     def _wait(pid: int, timeout_s: float) -> bool:
-        """True when child ``pid`` ended with status 0 within ``timeout_s`` (else it is
-        killed)."""
-        limit = time.monotonic() + timeout_s
-        while True:
-            done, status = os.waitpid(pid, os.WNOHANG)
-            if done:
-                return os.waitstatus_to_exitcode(status) == 0
-            if time.monotonic() > limit:
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(pid, signal.SIGKILL)
-                os.waitpid(pid, 0)
-                return False
-            time.sleep(0.005)
+        return wait_child(pid, timeout_s)
+
+
+def wait_child(pid: int, timeout_s: float) -> bool:
+    """True when child ``pid`` ended with status 0 within ``timeout_s`` (else it is
+    killed)."""
+    limit = time.monotonic() + timeout_s
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            return os.waitstatus_to_exitcode(status) == 0
+        if time.monotonic() > limit:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+            return False
+        time.sleep(0.005)

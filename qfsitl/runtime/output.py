@@ -16,8 +16,9 @@ from typing import Any
 import numpy as np
 
 from qfsitl.analysis.metrics import check_tolerances, summary
-from qfsitl.analysis.plots import plot_run
+from qfsitl.analysis.plots import plot_files, plot_run
 from qfsitl.runtime.background import Forked
+from qfsitl.runtime.plot_workers import PlotWorkers
 from qfsitl.runtime.run_log import RunLog
 
 #: The line that says how long after the flight the files were complete (benches read it).
@@ -29,18 +30,24 @@ CHECK_NOT_CHECKED = "not checked"
 
 def write_results(out_dir: str | Path, timeseries: Path, plot_columns: Mapping[str, np.ndarray],
                   metrics: Mapping[str, Any], *, title: str,
-                  others: Mapping[str, Mapping[str, np.ndarray]] | None = None) -> list[Path]:
+                  others: Mapping[str, Mapping[str, np.ndarray]] | None = None,
+                  workers: PlotWorkers | None = None) -> list[Path]:
     """Write the rest of a run's files beside its streamed ``timeseries``: metrics.json and
-    the plots (of ``plot_columns``); returns every path. The overview plot is drawn by a
-    forked child while this process draws the rest (two cores, half the wait)."""
+    the plots (of ``plot_columns``); returns every path. ``workers`` (forked before the
+    flight, matplotlib imported meanwhile) draw them; without them, or if they fail, the
+    overview plot is drawn by a child forked now while this process draws the rest (two
+    cores, half the wait)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    overview = Forked(lambda: plot_run(plot_columns, out, title=title, others=others,
-                                       per_axis=False))
+    handed = workers is not None and workers.draw(plot_columns, out, title=title,
+                                                  others=others)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
-    plots = plot_run(plot_columns, out, title=title, others=others, overview=False)
-    overview.join()
-    return [timeseries, out / "metrics.json", *plots, out / "overview.png"]
+    if not (handed and workers is not None and workers.join()):
+        overview = Forked(lambda: plot_run(plot_columns, out, title=title, others=others,
+                                           per_axis=False))
+        plot_run(plot_columns, out, title=title, others=others, overview=False)
+        overview.join()
+    return [timeseries, out / "metrics.json", *plot_files(out)]
 
 
 def print_outcome(metrics: Mapping[str, Any], paths: list[Path], failures: list[str]) -> None:
@@ -55,7 +62,8 @@ def print_outcome(metrics: Mapping[str, Any], paths: list[Path], failures: list[
 
 
 def report_run(mission: Any, log: RunLog, metrics: dict[str, Any], out_dir: str | Path, *,
-               others: Mapping[str, Mapping[str, np.ndarray]] | None = None) -> list[str]:
+               others: Mapping[str, Mapping[str, np.ndarray]] | None = None,
+               workers: PlotWorkers | None = None) -> list[str]:
     """Close the run's ``log`` (streamed into ``out_dir``), check the mission's tolerances
     into ``metrics`` (``log.result``), write the other files, print the summary;
     returns the failures (empty when all hold). An incomplete flight (``complete`` false) is
@@ -73,7 +81,7 @@ def report_run(mission: Any, log: RunLog, metrics: dict[str, Any], out_dir: str 
     timeseries = log.close()
     assert timeseries is not None, "a reported run's log is written to a directory"
     paths = write_results(out_dir, timeseries, log.plot_columns(), metrics, title=mission.name,
-                          others=others)
+                          others=others, workers=workers)
     print_outcome(metrics, paths, failures)
     return failures
 
@@ -81,7 +89,8 @@ def report_run(mission: Any, log: RunLog, metrics: dict[str, Any], out_dir: str 
 def report_log(mission: Any, log: RunLog, out_dir: str | Path, *,
                wall_time_s: float | None = None, extra: dict[str, Any] | None = None,
                others: Mapping[str, Mapping[str, np.ndarray]] | None = None,
-               flight_end_s: float | None = None) -> list[str] | None:
+               flight_end_s: float | None = None,
+               workers: PlotWorkers | None = None) -> list[str] | None:
     """``report_run`` of a streamed ``log``: closed, its metrics (``extra`` fields), every
     file; None (nothing written, nothing printed) when it holds no row. With
     ``flight_end_s`` (``time.monotonic()`` when the flight ended) it prints how long after
@@ -90,7 +99,7 @@ def report_log(mission: Any, log: RunLog, out_dir: str | Path, *,
     if not log.rows:
         return None
     metrics = log.result(wall_time_s=wall_time_s, extra=extra)
-    failures = report_run(mission, log, metrics, out_dir, others=others)
+    failures = report_run(mission, log, metrics, out_dir, others=others, workers=workers)
     if flight_end_s is not None:
         print(f"{FINISHED_TEXT} {time.monotonic() - flight_end_s:.2f} s after the flight")
     return failures
