@@ -33,7 +33,12 @@ from qfsitl.runtime.options import (
     link_impairment,
     signing_key,
 )
-from qfsitl.runtime.telemetry import add_telemetry_args, open_telemetry
+from qfsitl.runtime.telemetry import (
+    OpeningTelemetry,
+    add_telemetry_args,
+    disabled,
+    open_telemetry,
+)
 from sim_vehicle.bridge import ardupilot_json, px4_hil
 from sim_vehicle.bridge.environment import Environment, NoiseConfig
 from sim_vehicle.flightstack.commander import CommanderConfig
@@ -224,14 +229,15 @@ def run_vehicle(args: argparse.Namespace) -> int:
     if args.bridge:
         return run_bridge(args, opts, setup)
     phases.mark("vehicle", "imports")
-    telemetry = open_telemetry(args, role="vehicle", source="vehicle")
-    phases.mark("vehicle", "zenoh")
+    opening = OpeningTelemetry(args, role="vehicle", source="vehicle")  # while it is built
     try:
-        proc = setup.build_process(opts, telemetry)
+        proc = setup.build_process(opts, disabled("vehicle"))
     except OSError as exc:
-        telemetry.close()
+        opening.result().close()
         print(f"error: cannot open the vehicle's UDP ports: {exc}")
         return EXIT_BAD_INPUT
+    proc.telemetry = opening.result()
+    phases.mark("vehicle", "zenoh")  # what is left of its wait
     if plans is not None:
         proc.flight.missions.load(plans)
     install_signal_handlers(proc)

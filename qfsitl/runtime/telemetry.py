@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import threading
 from typing import Any
 
 from qfsitl.telemetry.session import add_zenoh_args, session_from_args
@@ -70,3 +71,31 @@ def open_telemetry(args: argparse.Namespace, role: str, source: str) -> AppTelem
         return disabled(source)
     session = session_from_args(args, role, getattr(args, "instance", 0))
     return AppTelemetry(session, name, source)
+
+
+class OpeningTelemetry:
+    """``open_telemetry`` in a thread of its own: zenoh's open waits for its peers (up to
+    half a second, the GIL released) while the caller loads its kernels and opens its
+    sockets; ``result()`` joins it and gives the telemetry, or raises what the open raised."""
+
+    def __init__(self, args: argparse.Namespace, role: str, source: str) -> None:
+        self._result: AppTelemetry | None = None
+        self._error: BaseException | None = None
+
+        def opening() -> None:
+            try:
+                self._result = open_telemetry(args, role, source)
+            except BaseException as exc:  # handed to the caller's thread by result()
+                self._error = exc
+
+        self._thread = threading.Thread(target=opening, name=f"zenoh-open-{source}",
+                                        daemon=True)
+        self._thread.start()
+
+    def result(self) -> AppTelemetry:
+        """The telemetry, once open (waits for the thread)."""
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        assert self._result is not None
+        return self._result

@@ -20,7 +20,7 @@ from qfsitl.runtime.options import (
     signing_key,
     stack_instance_error,
 )
-from qfsitl.runtime.telemetry import open_telemetry
+from qfsitl.runtime.telemetry import OpeningTelemetry, open_telemetry
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -90,13 +90,14 @@ def run_offboard(args: argparse.Namespace) -> int:
                            target_system=args.sysid, lockstep=args.lockstep,
                            link_impairment=impairment, signing_key=key,
                            log_format=args.format)
-    telemetry = open_telemetry(args, role="offboard", source="offboard")
-    phases.mark("offboard", "zenoh")
+    opening = OpeningTelemetry(args, role="offboard", source="offboard")  # while kernels load
     try:
-        app = OffboardApp(opts, telemetry)
+        app = OffboardApp(opts)
     except OSError as exc:
-        telemetry.close()
+        opening.result().close()
         print(f"error: cannot open udp {LOOPBACK}:{args.port + args.instance}: {exc}")
         return EXIT_BAD_INPUT
     phases.mark("offboard", "sockets")
+    telemetry = app.telemetry = opening.result()
+    phases.mark("offboard", "zenoh")  # what is left of its wait
     return _fly(app, telemetry)
