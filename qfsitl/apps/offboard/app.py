@@ -79,6 +79,7 @@ from qfsitl.runtime.exit_codes import (
     EXIT_VEHICLE_LOST,
 )
 from qfsitl.runtime.output import report_log
+from qfsitl.runtime.plot_workers import PlotWorkers
 from qfsitl.runtime.progress import Progress
 from qfsitl.runtime.run_log import RunLog
 
@@ -119,8 +120,10 @@ class OffboardOptions:
 class OffboardApp:
     """Connect, arm, fly, report. ``run()`` returns the exit status."""
 
-    def __init__(self, opts: OffboardOptions, telemetry: Any = None) -> None:
+    def __init__(self, opts: OffboardOptions, telemetry: Any = None,
+                 plot_workers: PlotWorkers | None = None) -> None:
         self.opts = opts
+        self.plot_workers = plot_workers  # forked before the flight (else plots forked after)
         self.telemetry = telemetry if telemetry is not None else app_telemetry.disabled("offboard")
         m = opts.mission
         self.params = setup.vehicle_params(m)
@@ -652,7 +655,8 @@ class OffboardApp:
             "unusable_states": self.unusable_states, "approach": self.approach,
             **self._link_counters()}
         failures = report_log(mission, self.log, self.opts.out_dir, wall_time_s=self.wall_fly_s,
-                              extra=extra, flight_end_s=self.flight_end_s)
+                              extra=extra, flight_end_s=self.flight_end_s,
+                              workers=self.plot_workers)
         phases.mark("offboard", "files")
         if failures is None:
             print("error: no state received in flight")
@@ -673,7 +677,9 @@ class OffboardApp:
         return out
 
     def close(self) -> None:
-        """Release the socket."""
+        """Release the socket (and plot workers never handed the plots: they exit)."""
+        if self.plot_workers is not None:
+            self.plot_workers.close()
         self._sock_now.close()
         self.sock.close()
 

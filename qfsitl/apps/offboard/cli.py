@@ -20,6 +20,7 @@ from qfsitl.runtime.options import (
     signing_key,
     stack_instance_error,
 )
+from qfsitl.runtime.plot_workers import PlotWorkers
 from qfsitl.runtime.telemetry import OpeningTelemetry, open_telemetry
 
 
@@ -90,10 +91,14 @@ def run_offboard(args: argparse.Namespace) -> int:
                            target_system=args.sysid, lockstep=args.lockstep,
                            link_impairment=impairment, signing_key=key,
                            log_format=args.format)
+    # forked before any thread: matplotlib is imported while the kernels load (qfsitl run:
+    # before the flight, which needs both cores), the plots drawn by them after it
+    workers = PlotWorkers()
     opening = OpeningTelemetry(args, role="offboard", source="offboard")  # while kernels load
     try:
-        app = OffboardApp(opts)
+        app = OffboardApp(opts, plot_workers=workers)
     except OSError as exc:
+        workers.close()
         opening.result().close()
         print(f"error: cannot open udp {LOOPBACK}:{args.port + args.instance}: {exc}")
         return EXIT_BAD_INPUT
