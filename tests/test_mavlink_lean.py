@@ -71,8 +71,11 @@ def test_pack_is_byte_identical_to_pymavlink(layout, sign):
         assert ours.signing.timestamp == theirs.signing.timestamp
 
 
+@pytest.mark.parametrize("lazy", [False, True], ids=["eager", "lazy"])
 @pytest.mark.parametrize("layout", list(lean.LAYOUTS.values()), ids=lambda lay: lay.name)
-def test_parse_gives_pymavlink_fields(layout):
+def test_parse_gives_pymavlink_fields(layout, lazy):
+    """Every field as pymavlink decodes it; a lazy id (``parse_frames``' ``lazy``) comes
+    unpacked when its first field is read, with the same values."""
     rng = random.Random(1000 + layout.msgid)
     sender = link(False)
     frames = []
@@ -83,10 +86,13 @@ def test_parse_gives_pymavlink_fields(layout):
     datagram = b"".join(frames)
     reference = mavlink.MAVLink(None)
     theirs = reference.parse_buffer(datagram)
-    ours = lean.parse_frames(datagram, lambda chunk: pytest.fail("fallback used"))
+    ours = lean.parse_frames(datagram, lambda chunk: pytest.fail("fallback used"),
+                             lazy=frozenset({layout.msgid}) if lazy else frozenset())
     assert len(ours) == len(theirs) == 30
     for a, b in zip(ours, theirs, strict=True):
         assert isinstance(a, lean.LeanMessage)
+        assert isinstance(a, lean.LazyLeanMessage) == lazy
+        assert ("_payload" in vars(a)) == lazy  # not unpacked until a field is read
         assert a.get_type() == b.get_type() and a.get_msgId() == b.get_msgId()
         assert (a.get_srcSystem(), a.get_srcComponent(), a.get_seq()) == (
             b.get_srcSystem(), b.get_srcComponent(), b.get_seq())

@@ -55,7 +55,10 @@ _INITIAL_EXPECTED_LENGTH = mavlink.HEADER_LEN_V1 + 2
 class MavCodec:
     """Pack and decode MAVLink 2 frames for one local system/component id."""
 
-    def __init__(self, sysid: int = DEFAULT_SYSID, compid: int = DEFAULT_COMPID) -> None:
+    def __init__(self, sysid: int = DEFAULT_SYSID, compid: int = DEFAULT_COMPID, *,
+                 lazy_ids: frozenset[int] = frozenset()) -> None:
+        #: lean ids decoded as ``lean.LazyLeanMessage`` (fields unpacked when first read)
+        self.lazy_ids = lazy_ids
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self._rx = mavlink.MAVLink(None)
         self._rx.robust_parsing = True
@@ -125,7 +128,7 @@ class MavCodec:
             return []
         check = self.check
         out = parse_frames(datagram, self._decode_pymavlink,
-                           check=None if check is None else check.accept)
+                           check=None if check is None else check.accept, lazy=self.lazy_ids)
         c["decoded"] += len(out)
         return out
 

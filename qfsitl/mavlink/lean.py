@@ -144,30 +144,15 @@ def pack_message(mav: mavlink.MAVLink, layout: Layout, msg: Any) -> bytes:
 
 class LeanMessage:
     """A decoded lean frame: the pymavlink message's fields as attributes (arrays as lists)
-    and the accessors the handlers use (``get_type``, ``get_srcSystem``, …).
-
-    The fields are unpacked from ``payload`` (the full wire payload, zero bytes restored) when
-    the first one is read: a frame whose receiver only looks at its id (the offboard skips
-    the truth's HIL_STATE_QUATERNION) costs no unpacking."""
+    and the accessors the handlers use (``get_type``, ``get_srcSystem``, …). ``payload`` is
+    the full wire payload (zero bytes restored)."""
 
     def __init__(self, layout: Layout, payload: bytes, src: tuple[int, int],
                  seq: int) -> None:
         self._layout = layout
-        self._payload = payload
         self._src = src
         self._seq = seq
-
-    def __getattr__(self, name: str) -> Any:
-        """A field, the first time one is read (every field then lives in ``__dict__``)."""
-        d = self.__dict__
-        if name.startswith("_") or "_payload" not in d:
-            raise AttributeError(name)
-        layout = d["_layout"]
-        d.update(layout.fields(layout.struct.unpack(d.pop("_payload"))))
-        try:
-            return d[name]
-        except KeyError:
-            raise AttributeError(name) from None
+        self.__dict__.update(layout.fields(layout.struct.unpack(payload)))
 
     def get_type(self) -> str:
         """The message name, as pymavlink's."""
@@ -190,14 +175,42 @@ class LeanMessage:
         return self._seq
 
 
+class LazyLeanMessage(LeanMessage):
+    """A ``LeanMessage`` whose fields are unpacked when the first is read: for the ids a
+    receiver mostly skips (``parse_frames``' ``lazy``; the offboard never reads the truth's
+    HIL_STATE_QUATERNION). A read field costs a ``__getattr__`` the first time, which is
+    why the frames that are read stay eager."""
+
+    def __init__(self, layout: Layout, payload: bytes, src: tuple[int, int],
+                 seq: int) -> None:
+        self._layout = layout
+        self._payload = payload
+        self._src = src
+        self._seq = seq
+
+    def __getattr__(self, name: str) -> Any:
+        """A field, the first time one is read (every field then lives in ``__dict__``)."""
+        d = self.__dict__
+        if name.startswith("_") or "_payload" not in d:
+            raise AttributeError(name)
+        layout = d["_layout"]
+        d.update(layout.fields(layout.struct.unpack(d.pop("_payload"))))
+        try:
+            return d[name]
+        except KeyError:
+            raise AttributeError(name) from None
+
+
 def parse_frames(datagram: bytes, fallback: Callable[[bytes], list[Any]], *,
-                 check: Callable[[bytes], bool] | None = None) -> list[Any]:
+                 check: Callable[[bytes], bool] | None = None,
+                 lazy: frozenset[int] = frozenset()) -> list[Any]:
     """Messages of one datagram: lean ids decoded here, every other frame (and anything not
     plainly valid) passed to ``fallback`` — e.g. ``MavCodec.decode`` — as its own bytes.
 
     ``check`` (a receiver that checks signatures: :class:`qfsitl.mavlink.signing.SignatureCheck`
     ``.accept``) sees every lean frame whose CRC is good, signed or not, and a frame it
     refuses is dropped (it counts why); ``fallback`` applies the same policy to its frames.
+    Frames of the ids in ``lazy`` come as :class:`LazyLeanMessage`.
     """
     out: list[Any] = []
     n = len(datagram)
@@ -227,6 +240,7 @@ def parse_frames(datagram: bytes, fallback: Callable[[bytes], list[Any]], *,
         payload = datagram[i + HEADER_LEN:body_end]
         if plen < layout.size:
             payload += bytes(layout.size - plen)
-        out.append(LeanMessage(layout, payload, (sysid, compid), seq))
+        kind = LazyLeanMessage if layout.msgid in lazy else LeanMessage
+        out.append(kind(layout, payload, (sysid, compid), seq))
         i = end
     return out

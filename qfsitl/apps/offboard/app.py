@@ -132,7 +132,8 @@ class OffboardApp:
         run_log.warm_up()  # nor at the first flush of the log (real time cannot wait)
         phases.mark("offboard", "kernels")
         est = self.side.controller.estimates
-        self.codec = MavCodec(DEFAULT_SYSID, OFFBOARD_COMPID)
+        # the truth's HIL_STATE_QUATERNION is never read here: not unpacked
+        self.codec = MavCodec(DEFAULT_SYSID, OFFBOARD_COMPID, lazy_ids=frozenset({MSG_HIL_STATE}))
         if opts.signing_key is not None:
             self.codec.enable_signing(opts.signing_key, SIGNING_LINK_ID, SigningStreams())
         self.actuators = ActuatorEncoder(self.codec.mav, est.omega_max_rad_s)
