@@ -97,6 +97,11 @@ _SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
 _FENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
 
 
+def _always(_topic: str) -> bool:
+    """``wants`` of a telemetry without one: every sample is built."""
+    return True
+
+
 @dataclass
 class VehicleOptions:
     """How the process runs (listen and offboard ports before adding the instance; the
@@ -144,7 +149,9 @@ class VehicleProcess:
         has its own, on the ports ours would take)."""
         self.opts = opts
         self.vehicle = vehicle
-        self.telemetry = telemetry  # publish(topic, t_s, **fields), event(), publish_status()
+        #: publish(topic, t_s, **fields), event(), publish_status(); optionally wants(topic):
+        #: False when a sample of topic would not go out (then its fields are not built)
+        self.telemetry = telemetry
         self.home = opts.home
         self.dt_s = 1.0 / control_rate_hz
         self.n_sub = round(1.0 / (control_rate_hz * vehicle.dt_s))
@@ -404,12 +411,15 @@ class VehicleProcess:
             self.announce(events)
         if flight.reboot_requested:
             self._reboot()
-        publish = self.telemetry.publish
-        publish("state", t, pos_m=truth.pos_m, vel_m_s=truth.vel_m_s, quat_wxyz=q,
-                euler_rad=quat_to_euler(q), omega_body_rad_s=truth.omega_body_rad_s,
-                rotor_rad_s=(y[13], y[14], y[15], y[16]), on_ground=veh.on_ground)
-        publish("sensors", t, pos_m=meas.pos_m, vel_m_s=meas.vel_m_s,
-                euler_rad=meas.euler_rad, omega_body_rad_s=meas.omega_body_rad_s)
+        tm = self.telemetry
+        publish, wants = tm.publish, getattr(tm, "wants", _always)
+        if wants("state"):  # built only for a subscriber (telemetry off: never)
+            publish("state", t, pos_m=truth.pos_m, vel_m_s=truth.vel_m_s, quat_wxyz=q,
+                    euler_rad=quat_to_euler(q), omega_body_rad_s=truth.omega_body_rad_s,
+                    rotor_rad_s=(y[13], y[14], y[15], y[16]), on_ground=veh.on_ground)
+        if wants("sensors"):
+            publish("sensors", t, pos_m=meas.pos_m, vel_m_s=meas.vel_m_s,
+                    euler_rad=meas.euler_rad, omega_body_rad_s=meas.omega_body_rad_s)
 
     def _wall_duties(self, now: float, wall_s: float) -> float:
         """The offboard's 1 Hz heartbeat and the ground-station streams (100 Hz), on the

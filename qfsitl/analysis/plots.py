@@ -10,14 +10,26 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
 from qfsitl.analysis.timeseries import Columns, columns_of
+
+if TYPE_CHECKING:
+    import matplotlib.pyplot as plt
+
+
+def _pyplot() -> Any:
+    """matplotlib's pyplot on the Agg backend, imported when the first plot is drawn: a run
+    that flies does not wait for it at start-up, and the plots' forked child and the parent
+    import it side by side (``qfsitl.runtime.output.write_results``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot
+
+    return matplotlib.pyplot
 
 OUTPUTS = (("x", "x [m]", 1.0), ("y", "y [m]", 1.0), ("z", "z [m]", 1.0),
            ("psi", "ψ [deg]", 180.0 / np.pi))
@@ -80,11 +92,23 @@ def _draw_error(ax: plt.Axes, cols: Columns, name: str, others: Mapping[str, Col
     ax.grid(True, alpha=0.3)
 
 
+def plot_file(out_dir: str | Path, name: str) -> Path:
+    """Where ``plot_run`` writes the figure ``name`` (an output's, or ``overview``)."""
+    return Path(out_dir) / f"{name}.png"
+
+
+def plot_files(out_dir: str | Path) -> list[Path]:
+    """Every figure ``plot_run`` writes, in its order: per axis, then the overview."""
+    return [plot_file(out_dir, name) for name, _, _ in OUTPUTS] + [
+        plot_file(out_dir, "overview")]
+
+
 def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
              others: Mapping[str, Columns] | None = None, label: str = "actual",
              per_axis: bool = True, overview: bool = True) -> list[Path]:
     """Write x.png, y.png, z.png, psi.png (unless not ``per_axis``) and overview.png (unless
     not ``overview``) into ``out_dir``."""
+    plt = _pyplot()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     others = others or {}
@@ -103,7 +127,7 @@ def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
         ax.set_title(f"{title} — {name}" if title else name)
         ax.legend(loc="best", fontsize=8)
         _fixed_margins(fig)
-        p = out / f"{name}.png"
+        p = plot_file(out, name)
         fig.savefig(p, dpi=110)
         plt.close(fig)
         paths.append(p)
@@ -127,7 +151,7 @@ def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
     if title:
         fig.suptitle(title)
     _fixed_margins(fig, top_in=0.6 if title else 0.3, hspace=0.25)
-    p = out / "overview.png"
+    p = plot_file(out, "overview")
     fig.savefig(p, dpi=100)
     plt.close(fig)
     paths.append(p)
@@ -139,6 +163,7 @@ def plot_normalised(runs: Mapping[str, tuple[Columns, Mapping[str, float]]], pat
     """Fig. 3's test of linearity: x, y, z of each run as (value − start) ÷ the axis's
     amplitude (``runs``: label → (columns, amplitude in m per axis)); a linearised loop
     draws one curve whatever the amplitude."""
+    plt = _pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     styles = ("-", (0, (4, 2)), "-.")
     for ax, name in zip(axes, ("x", "y", "z"), strict=True):

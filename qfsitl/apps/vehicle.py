@@ -7,7 +7,6 @@ import dataclasses
 import math
 import signal
 import sys
-from typing import Any
 
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
@@ -34,7 +33,7 @@ from qfsitl.runtime.options import (
     link_impairment,
     signing_key,
 )
-from qfsitl.runtime.telemetry import add_telemetry_args, open_telemetry
+from qfsitl.runtime.telemetry import OpeningTelemetry, add_telemetry_args, disabled
 from sim_vehicle.flightstack.commander import CommanderConfig
 from sim_vehicle.flightstack.qgc_plan import load_plan
 from sim_vehicle.params import load_params
@@ -167,14 +166,17 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, Vehicle
 
 
 def build_process(args: argparse.Namespace, opts: VehicleOptions, setup: VehicleSetup,
-                  telemetry: Any) -> VehicleProcess:
+                  opening: OpeningTelemetry) -> VehicleProcess:
     """The vehicle process: the onboard flight stack and its links, or with ``--bridge`` a
-    real flight stack's bridge as its partner (one loop either way)."""
+    real flight stack's bridge as its partner (one loop either way). The onboard process is
+    built while ``opening`` opens its zenoh session, and gets it after."""
     if not args.bridge:
-        return setup.build_process(opts, telemetry)
+        proc = setup.build_process(opts, disabled("vehicle"))
+        proc.telemetry = opening.result()
+        return proc
     if args.bridge == "ardupilot" and not args.physics_rate:
         setup.physics_rate_hz = ARDUPILOT_PHYSICS_RATE_HZ  # one step per servo frame
-    return setup.build_bridge_process(opts, telemetry, args.bridge,
+    return setup.build_bridge_process(opts, opening.result(), args.bridge,
                                       lockstep_speed=args.lockstep_speed)
 
 
@@ -209,15 +211,15 @@ def run_vehicle(args: argparse.Namespace) -> int:
         print(f"error: {exc}")
         return EXIT_BAD_INPUT
     phases.mark("vehicle", "imports")
-    telemetry = open_telemetry(args, role="vehicle", source="vehicle")
-    phases.mark("vehicle", "zenoh")
+    opening = OpeningTelemetry(args, role="vehicle", source="vehicle")  # while it is built
     try:
-        proc = build_process(args, opts, setup, telemetry)
+        proc = build_process(args, opts, setup, opening)
     except OSError as exc:
-        telemetry.close()
+        opening.result().close()
         print(f"error: cannot open the {'bridge' if args.bridge else 'vehicle'}'s ports: "
               f"{exc}")
         return EXIT_BAD_INPUT
+    phases.mark("vehicle", "zenoh")  # what is left of its wait
     if plans is not None and not args.bridge:
         proc.flight.missions.load(plans)
     install_signal_handlers(proc)

@@ -25,6 +25,7 @@ and parses the wire format directly:
 from __future__ import annotations
 
 import hashlib
+import operator
 import struct
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -71,18 +72,26 @@ class Layout:
             for name, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
         self.size: int = cls.unpacker.size
         self.crc_extra_byte: bytes = bytes((cls.crc_extra,))
-
-    def fields(self, values: Sequence[Any]) -> dict[str, Any]:
-        """Field name → value (arrays as lists) of an unpacked wire tuple."""
-        out: dict[str, Any] = {}
+        # where each field sits in the unpacked wire tuple: scalars by index, arrays by slice
+        scalars: list[tuple[str, int]] = []
+        arrays: list[tuple[str, int, int]] = []
         i = 0
         for name, n in zip(self.wire_fields, self.array_lengths, strict=True):
             if n:
-                out[name] = list(values[i:i + n])
+                arrays.append((name, i, i + n))
                 i += n
             else:
-                out[name] = values[i]
+                scalars.append((name, i))
                 i += 1
+        self._scalar_names = tuple(name for name, _ in scalars)
+        self._scalars = operator.itemgetter(*(j for _, j in scalars), 0)  # >= 2 indices: a tuple
+        self._arrays = tuple(arrays)
+
+    def fields(self, values: Sequence[Any]) -> dict[str, Any]:
+        """Field name → value (arrays as lists) of an unpacked wire tuple."""
+        out = dict(zip(self._scalar_names, self._scalars(values), strict=False))
+        for name, start, end in self._arrays:
+            out[name] = list(values[start:end])
         return out
 
 
@@ -140,14 +149,15 @@ def pack_message(mav: mavlink.MAVLink, layout: Layout, msg: Any) -> bytes:
 
 class LeanMessage:
     """A decoded lean frame: the pymavlink message's fields as attributes (arrays as lists)
-    and the accessors the handlers use (``get_type``, ``get_srcSystem``, …)."""
+    and the accessors the handlers use (``get_type``, ``get_srcSystem``, …). ``payload`` is
+    the full wire payload (zero bytes restored)."""
 
-    def __init__(self, layout: Layout, values: Sequence[Any], src: tuple[int, int],
+    def __init__(self, layout: Layout, payload: bytes, src: tuple[int, int],
                  seq: int) -> None:
         self._layout = layout
         self._src = src
         self._seq = seq
-        self.__dict__.update(layout.fields(values))
+        self.__dict__.update(layout.fields(layout.struct.unpack(payload)))
 
     def get_type(self) -> str:
         """The message name, as pymavlink's."""
@@ -170,14 +180,42 @@ class LeanMessage:
         return self._seq
 
 
+class LazyLeanMessage(LeanMessage):
+    """A ``LeanMessage`` whose fields are unpacked when the first is read: for the ids a
+    receiver mostly skips (``parse_frames``' ``lazy``; the offboard never reads the truth's
+    HIL_STATE_QUATERNION). A read field costs a ``__getattr__`` the first time, which is
+    why the frames that are read stay eager."""
+
+    def __init__(self, layout: Layout, payload: bytes, src: tuple[int, int],
+                 seq: int) -> None:
+        self._layout = layout
+        self._payload = payload
+        self._src = src
+        self._seq = seq
+
+    def __getattr__(self, name: str) -> Any:
+        """A field, the first time one is read (every field then lives in ``__dict__``)."""
+        d = self.__dict__
+        if name.startswith("_") or "_payload" not in d:
+            raise AttributeError(name)
+        layout = d["_layout"]
+        d.update(layout.fields(layout.struct.unpack(d.pop("_payload"))))
+        try:
+            return d[name]
+        except KeyError:
+            raise AttributeError(name) from None
+
+
 def parse_frames(datagram: bytes, fallback: Callable[[bytes], list[Any]], *,
-                 check: Callable[[bytes], bool] | None = None) -> list[Any]:
+                 check: Callable[[bytes], bool] | None = None,
+                 lazy: frozenset[int] = frozenset()) -> list[Any]:
     """Messages of one datagram: lean ids decoded here, every other frame (and anything not
     plainly valid) passed to ``fallback`` — e.g. ``MavCodec.decode`` — as its own bytes.
 
     ``check`` (a receiver that checks signatures: :class:`qfsitl.mavlink.signing.SignatureCheck`
     ``.accept``) sees every lean frame whose CRC is good, signed or not, and a frame it
     refuses is dropped (it counts why); ``fallback`` applies the same policy to its frames.
+    Frames of the ids in ``lazy`` come as :class:`LazyLeanMessage`.
     """
     out: list[Any] = []
     n = len(datagram)
@@ -207,6 +245,7 @@ def parse_frames(datagram: bytes, fallback: Callable[[bytes], list[Any]], *,
         payload = datagram[i + HEADER_LEN:body_end]
         if plen < layout.size:
             payload += bytes(layout.size - plen)
-        out.append(LeanMessage(layout, layout.struct.unpack(payload), (sysid, compid), seq))
+        kind = LazyLeanMessage if layout.msgid in lazy else LeanMessage
+        out.append(kind(layout, payload, (sysid, compid), seq))
         i = end
     return out

@@ -107,7 +107,7 @@ class FrameReader:
             payload = bytes(buf[i + HEADER_LEN:body_end])
             if plen < layout.size:
                 payload += bytes(layout.size - plen)
-            out.append(LeanMessage(layout, layout.struct.unpack(payload), (sysid, compid), seq))
+            out.append(LeanMessage(layout, payload, (sysid, compid), seq))
             c["decoded"] += 1
             i = end
         del buf[:i]

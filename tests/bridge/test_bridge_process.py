@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from qfsitl.mavlink.ports import LOOPBACK, ardupilot_json_port, px4_sim_port
+from qfsitl.runtime.flightstacks import ARDUPILOT_FRAME_RATE_HZ
 from sim_vehicle.bridge import ardupilot_json as apj
 from sim_vehicle.lockstep import PX4_TIMEOUT_S
 from tests.bridge.test_bridge_px4 import Px4Side, read_sensors
@@ -24,7 +25,8 @@ from tests.sitl import free_instance, process, qfsitl, spawn, wait_for_text
 pytestmark = pytest.mark.sitl
 
 READY_S = 60.0
-FRAME_RATE_HZ = 1200  # SITL's default SIM_RATE_HZ: one physics step of 1/1200 s a frame
+#: the frame rate qfsitl run gives SITL (--rate) and the bridge's physics rate: one step a frame
+FRAME_RATE_HZ = ARDUPILOT_FRAME_RATE_HZ
 
 
 def counters_of(log: Path) -> dict:
@@ -64,7 +66,7 @@ def test_ardupilot_bridge_ends_at_its_duration(tmp_path: Path) -> None:
             proc.wait()
     c = counters_of(log)
     steps = math.ceil(duration_s * FRAME_RATE_HZ)
-    # the sum of 1/1200 s steps may fall a rounding short of the duration: one more
+    # the sum of 1/FRAME_RATE_HZ steps may fall a rounding short of the duration: one more
     assert steps <= c["steps"] <= steps + 1
     assert c["replies"] == c["steps"] - 1  # no state goes out at the duration (the loop ends)
     assert c["periods"] == c["steps"] and c["lockstep_timeouts"] == 0

@@ -32,7 +32,6 @@ in ``metrics.json``).
 from __future__ import annotations
 
 import gc
-import select
 import signal
 import socket
 import time
@@ -80,6 +79,7 @@ from qfsitl.runtime.exit_codes import (
     EXIT_VEHICLE_LOST,
 )
 from qfsitl.runtime.output import report_log
+from qfsitl.runtime.plot_workers import PlotWorkers
 from qfsitl.runtime.progress import Progress
 from qfsitl.runtime.run_log import RunLog
 
@@ -120,8 +120,10 @@ class OffboardOptions:
 class OffboardApp:
     """Connect, arm, fly, report. ``run()`` returns the exit status."""
 
-    def __init__(self, opts: OffboardOptions, telemetry: Any = None) -> None:
+    def __init__(self, opts: OffboardOptions, telemetry: Any = None,
+                 plot_workers: PlotWorkers | None = None) -> None:
         self.opts = opts
+        self.plot_workers = plot_workers  # forked before the flight (else plots forked after)
         self.telemetry = telemetry if telemetry is not None else app_telemetry.disabled("offboard")
         m = opts.mission
         self.params = setup.vehicle_params(m)
@@ -130,7 +132,8 @@ class OffboardApp:
         run_log.warm_up()  # nor at the first flush of the log (real time cannot wait)
         phases.mark("offboard", "kernels")
         est = self.side.controller.estimates
-        self.codec = MavCodec(DEFAULT_SYSID, OFFBOARD_COMPID)
+        # the truth's HIL_STATE_QUATERNION is never read here: not unpacked
+        self.codec = MavCodec(DEFAULT_SYSID, OFFBOARD_COMPID, lazy_ids=frozenset({MSG_HIL_STATE}))
         if opts.signing_key is not None:
             self.codec.enable_signing(opts.signing_key, SIGNING_LINK_ID, SigningStreams())
         self.actuators = ActuatorEncoder(self.codec.mav, est.omega_max_rad_s)
@@ -139,6 +142,10 @@ class OffboardApp:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind((LOOPBACK, opts.listen_port + opts.instance))
+        # the same socket, never waiting: the busy-poll reads with it (one system call a try,
+        # where a select and the timed socket's poll before its read are three)
+        self._sock_now = self.sock.dup()
+        self._sock_now.setblocking(False)
         self.vehicle_addr = (LOOPBACK, opts.vehicle_port + opts.instance)
         self._sendto, self.egress = ImpairedSender.for_socket(self.sock, opts.link_impairment,
                                                               "offboard")
@@ -185,11 +192,16 @@ class OffboardApp:
     def _recv(self, timeout_s: float) -> list[Any]:
         """The messages of the next datagram, or [] if none arrives within ``timeout_s``."""
         sock = self.sock
+        now = self._sock_now
         end = time.perf_counter() + SPIN_S  # busy-poll a moment: see sim_vehicle.lockstep
-        rlist = [sock]
-        while time.perf_counter() < end:
-            if select.select(rlist, [], [], 0.0)[0]:
+        while True:
+            try:
+                data, addr = now.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                if time.perf_counter() < end:
+                    continue
                 break
+            return self._accept(data, addr)
         if timeout_s != self._timeout_s:
             sock.settimeout(timeout_s)
             self._timeout_s = timeout_s
@@ -531,6 +543,7 @@ class OffboardApp:
         bar = Progress(self.opts.mission.duration_s, f"offboard {self.opts.mission.name}",
                        enabled=self.opts.progress)
         publish = self.telemetry.publish
+        wants = getattr(self.telemetry, "wants", None)  # None: every sample built
         lockstep = self.opts.lockstep
         side.controller.reset()
         t0_us = self._classify(first)[0].time_usec
@@ -573,7 +586,7 @@ class OffboardApp:
                 self._log(pending, early)
                 pending = None
             t = t_us * 1e-6  # telemetry carries the vehicle's clock
-            side.publish(publish, t, k, ideal, out)
+            side.publish(publish, t, k, ideal, out, wants)
             if k % side.periods_per_s == 0:  # once a simulated second: progress, link
                 bar.update(k * dt)
                 self.telemetry.publish_status(t, counters={"periods": k + 1},
@@ -643,7 +656,8 @@ class OffboardApp:
             "unusable_states": self.unusable_states, "approach": self.approach,
             **self._link_counters()}
         failures = report_log(mission, self.log, self.opts.out_dir, wall_time_s=self.wall_fly_s,
-                              extra=extra, flight_end_s=self.flight_end_s)
+                              extra=extra, flight_end_s=self.flight_end_s,
+                              workers=self.plot_workers)
         phases.mark("offboard", "files")
         if failures is None:
             print("error: no state received in flight")
@@ -664,7 +678,10 @@ class OffboardApp:
         return out
 
     def close(self) -> None:
-        """Release the socket."""
+        """Release the socket (and plot workers never handed the plots: they exit)."""
+        if self.plot_workers is not None:
+            self.plot_workers.close()
+        self._sock_now.close()
         self.sock.close()
 
 

@@ -20,7 +20,8 @@ from qfsitl.runtime.options import (
     signing_key,
     stack_instance_error,
 )
-from qfsitl.runtime.telemetry import open_telemetry
+from qfsitl.runtime.plot_workers import PlotWorkers
+from qfsitl.runtime.telemetry import OpeningTelemetry, open_telemetry
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -90,13 +91,18 @@ def run_offboard(args: argparse.Namespace) -> int:
                            target_system=args.sysid, lockstep=args.lockstep,
                            link_impairment=impairment, signing_key=key,
                            log_format=args.format)
-    telemetry = open_telemetry(args, role="offboard", source="offboard")
-    phases.mark("offboard", "zenoh")
+    # forked before any thread: matplotlib is imported while the kernels load (qfsitl run:
+    # before the flight, which needs both cores), the plots drawn by them after it
+    workers = PlotWorkers()
+    opening = OpeningTelemetry(args, role="offboard", source="offboard")  # while kernels load
     try:
-        app = OffboardApp(opts, telemetry)
+        app = OffboardApp(opts, plot_workers=workers)
     except OSError as exc:
-        telemetry.close()
+        workers.close()
+        opening.result().close()
         print(f"error: cannot open udp {LOOPBACK}:{args.port + args.instance}: {exc}")
         return EXIT_BAD_INPUT
     phases.mark("offboard", "sockets")
+    telemetry = app.telemetry = opening.result()
+    phases.mark("offboard", "zenoh")  # what is left of its wait
     return _fly(app, telemetry)
