@@ -41,9 +41,12 @@ SWITCH = {"px4": ((MainMode.AUTO, AutoSubMode.LOITER),
           "ardupilot": ((CopterMode.LAND, 0), CopterMode.LAND)}
 
 
-def run_command(stack: str, instance: int, out: Path, sysid: int | None = None) -> list[str]:
-    """``qfsitl run --stack`` of the short Fig. 2 steps, its files in ``out``."""
+def run_command(stack: str, instance: int, out: Path, sysid: int | None = None,
+                speed: float | None = None) -> list[str]:
+    """``qfsitl run --stack`` of the short Fig. 2 steps, its files in ``out``; ``speed``
+    caps the stack's speed (``--stack-speed``; None: as fast as it goes)."""
     extra = [] if sysid is None else ["--sysid", str(sysid)]
+    extra += [] if speed is None else ["--stack-speed", f"{speed:g}"]
     return qfsitl("run", "--stack", stack, "--instance", str(instance), "--mission",
                   str(MISSIONS / "steps_short.yaml"), "--out", str(out), "--name",
                   f"{stack}-{instance}", "--quiet", *extra)
@@ -121,7 +124,10 @@ def lost(args: argparse.Namespace) -> dict[str, Any]:
     """One flight; its stack's mode switched mid-mission by a ground station."""
     out = Path(args.workdir) / "lost"
     deadline = time.monotonic() + args.timeout
-    proc = start(run_command(args.stack, args.instance, out), out)
+    # paced at real time: the ground station is a wall-clock operator (its DO_SET_MODE
+    # repeated every 0.5 s until the stack's 1 Hz HEARTBEAT shows the mode); uncapped, the
+    # 20 s mission could end within the seconds that takes
+    proc = start(run_command(args.stack, args.instance, out, speed=1.0), out)
     result: dict[str, Any] = {"switched": False}
     while proc.poll() is None and time.monotonic() < deadline:
         t = last_mission_time(out)
