@@ -1,7 +1,7 @@
 """The one ground-station client of the tests, and a background offboard.
 
-``GroundStation`` is pymavlink's ``mavutil`` on udp 127.0.0.1:14550+N (system 255, component
-190, as QGroundControl), sending its HEARTBEAT at 1 Hz while it listens, like QGC does
+``GroundStation`` is pymavlink's ``mavutil`` on udp ``gcs_port(N)`` on the loopback (system
+255, component 190, as QGroundControl), sending its HEARTBEAT at 1 Hz while it listens, like QGC does
 (``heartbeat_hz=None``: a silent listener). It keeps every message of the vehicle (system 1;
 ``vehicle_sysid=None``: of any system) with its wall-clock arrival time; with a signing key it
 signs what it sends and checks what it receives (``mavutil.setup_signing``). ``listening()``
@@ -47,7 +47,7 @@ class GroundStation:
     def __init__(self, instance: int | None = None, heartbeat_hz: float | None = 1.0,
                  signing_key: bytes | None = None, *, vehicle_sysid: int | None = VEHICLE_SYSID,
                  conn: Any = None) -> None:
-        """Listen on ``gcs_port(instance)`` (14550 + N), or speak on ``conn``."""
+        """Listen on ``gcs_port(instance)`` (GCS_PORT + N), or speak on ``conn``."""
         if conn is None:
             assert instance is not None, "an instance or a connection"
             conn = mavutil.mavlink_connection(

@@ -156,8 +156,8 @@ def process(args: list[str], log: Path, ready: str | None = None, ready_timeout_
 
 
 #: What ``vehicle`` pins unless told otherwise: system 1 (the single-vehicle tests address
-#: it so) and a ground-station port of the test's own, ``gcs_port(instance)`` = 14550 +
-#: instance (by default every vehicle sends to 14550, where tests running side by side would
+#: it so) and a ground-station port of the test's own, ``gcs_port(instance)`` = GCS_PORT +
+#: instance (by default every vehicle sends to GCS_PORT, where tests running side by side would
 #: hear each other).
 TEST_SYSID = DEFAULT_SYSID
 
@@ -168,7 +168,7 @@ def vehicle(tmp_path: Path, instance: int, *extra: str, mission: str | None = "s
             gcs_peer_port: int | None = None) -> Iterator[subprocess.Popen]:
     """``qfsitl vehicle`` on ``instance`` (telemetry off), ready when its banner is out;
     ``sysid`` None leaves the vehicle's default (instance + 1); ``gcs_peer_port`` defaults to
-    ``gcs_port(instance)``, 14550 + instance."""
+    ``gcs_port(instance)``, GCS_PORT + instance."""
     peer = gcs_port(instance) if gcs_peer_port is None else gcs_peer_port
     args = ["vehicle", "--instance", str(instance), "--no-telemetry", "--gcs-peer-port", str(peer)]
     if sysid is not None:

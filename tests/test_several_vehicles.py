@@ -59,7 +59,7 @@ def proc():
 def test_system_id_is_instance_plus_one_and_the_gcs_port_is_shared(instance) -> None:
     opts, setup = vehicle_app.options_from_args(_vehicle_args("--instance", str(instance)))
     assert setup.commander.sysid == instance + 1  # PX4 rcS: MAV_SYS_ID = px4_instance + 1
-    assert opts.gcs_peer_port == GCS_PORT  # every instance streams to 14550
+    assert opts.gcs_peer_port == GCS_PORT  # every instance streams to the one GCS port
     assert opts.port(opts.gcs_listen_port) == vehicle_gcs_port(instance)  # its own
 
 

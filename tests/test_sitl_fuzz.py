@@ -2,7 +2,8 @@
 
 ``qfsitl vehicle --lockstep`` flies missions/steps.yaml with ``qfsitl offboard --check``;
 meanwhile this test sends seeded junk (``tests.fuzzing.fuzz_plan``) to the vehicle's offboard
-port (14580+N), its ground-station port (18570+N) and the offboard's own port (14540+N):
+port (``vehicle_offboard_port(N)``), its ground-station port (``vehicle_gcs_port(N)``) and
+the offboard's own port (``offboard_port(N)``):
 random bytes, valid frames with flipped bits, truncated
 frames, valid frames of unknown message ids, MAVLink 1 and 2 HIL_ACTUATOR_CONTROLS with NaN,
 infinite or out-of-range controls and plausible time stamps, SET_ATTITUDE_TARGET with a NaN
@@ -13,7 +14,7 @@ No fuzz datagram carries a command the vehicle should fly: every decodable messa
 classified before it is sent (``_classify``), so a valid in-range command can never slip in
 (not even by a CRC collision of a mutation): it would be flown, and the flight would differ.
 
-Two sockets send: A is bound at the ground station's port 14550+N and so receives the
+Two sockets send: A is bound at the ground station's port ``gcs_port(N)`` and so receives the
 vehicle's ground-station link (STATUSTEXT "Refused ...", SYS_STATUS); B, an ephemeral port,
 sends only undecodable junk to the ground-station port and must never hear from the vehicle
 (junk does not redirect the ground-station link).

@@ -3,7 +3,7 @@ download and set, mission list, arm, takeoff, go to ("guided"), return to launch
 
 Three parties on 127.0.0.1: ``qfsitl vehicle`` (real time), ``mavproxy.py`` (PyPI
 ``MAVProxy``, its default modules, commands written to its stdin as typed, no state saved)
-as the ground station on 14550+N, and this test listening on MAVProxy's ``--out`` (a
+as the ground station on ``gcs_port(N)``, and this test listening on MAVProxy's ``--out`` (a
 pymavlink socket on a free port) for the numbers. Both processes are stopped by their pids at
 the end, whatever happens (tests/sitl.py).
 

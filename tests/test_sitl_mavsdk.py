@@ -3,7 +3,7 @@ parameters, mission list, arm, takeoff, hold, go to, return to launch, land, dis
 
 Two real parties on 127.0.0.1: ``qfsitl vehicle`` (a process, stopped by its pid at the end
 whatever happens) and MAVSDK (PyPI ``mavsdk`` >= 4: the native library in this process, no
-mavsdk_server; its asyncio API), listening on the vehicle's ground-station port 14550+N.
+mavsdk_server; its asyncio API), listening on the vehicle's ground-station port ``gcs_port(N)``.
 MAVSDK works on the wall clock, so the vehicle runs in real time (``--speed`` 1) and each
 test flies tens of seconds. Every wait has a wall-clock limit that only fails a hung test;
 the numbers asserted are the flight's (tolerances: ``tests/flight_tolerances.py``).
@@ -102,8 +102,8 @@ class Drone:
 
 @contextlib.asynccontextmanager
 async def connected(instance: int) -> AsyncIterator[Drone]:
-    """MAVSDK as a ground station on udp 127.0.0.1:14550+N, with the vehicle found and its
-    position known; destroyed at the end."""
+    """MAVSDK as a ground station on udp ``gcs_port(N)`` on the loopback, with the vehicle
+    found and its position known; destroyed at the end."""
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(cfg) as sdk:
         await sdk.add_any_connection(f"udpin://{LOOPBACK}:{gcs_port(instance)}")

@@ -11,7 +11,7 @@
 - ``qfsitl vehicle`` ends cleanly on SIGINT (exit 0, counters printed);
 - the offboard flies a vehicle whose system id is not 1, and waits in vain for a wrong one.
 
-Each vehicle streams to the test's own ground-station port (``14550 + instance`` of the first
+Each vehicle streams to the test's own ground-station port (``gcs_port(instance)`` of the first
 vehicle): tests running side by side never hear each other.
 """
 

@@ -105,7 +105,7 @@ class Gcs(GroundStation):
 def connect(stack: str, instance: int, deadline_wall: float) -> Any:
     """The pymavlink connection to the stack's ground-station port, ardupilotmega dialect
     (a superset of common; importing ``qfsitl.mavlink`` pins common for the whole process,
-    which would drop ArduPilot's EKF_STATUS_REPORT): PX4 streams to UDP 14550, ArduCopter
+    which would drop ArduPilot's EKF_STATUS_REPORT): PX4 streams to UDP ``gcs_port()``, ArduCopter
     serves TCP 5760 + 10·N (waited for until ``deadline_wall``, monotonic s)."""
     if stack == "px4":
         return mavutil.mavlink_connection(f"udpin:{LOOPBACK}:{gcs_port()}",
