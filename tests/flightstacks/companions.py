@@ -6,8 +6,8 @@ in that same namespace, where this module's ground station reaches the stack too
 - ``lost``: one ``qfsitl run --stack S``; once the companion's log reaches mission time
   ``--switch-at``, a ground station (PX4: UDP ``ports.gcs_port()``, where PX4's GCS link of every
   instance streams, answering on ``ports.vehicle_gcs_port(N)``; ArduCopter: its SERIAL1,
-  TCP 5762 + 10·N) switches the stack's mode (PX4 AUTO.LOITER, ArduCopter LAND) with MAV_CMD_DO_SET_MODE until the stack's
-  HEARTBEAT shows it.
+  TCP 5762 + 10·N) switches the stack's mode (PX4 AUTO.LOITER, ArduCopter LAND) with
+  MAV_CMD_DO_SET_MODE until the stack's HEARTBEAT shows it.
 - ``pair``: two ``qfsitl run --stack S`` at once, instances N and N + 1 (the second with
   ``--sysid`` when ``--second-sysid`` is given).
 

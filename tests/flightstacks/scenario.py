@@ -16,8 +16,8 @@ What it does (``--stack ardupilot`` or ``px4``):
    pace is the bridge's and PX4's round trip);
 3. connects with pymavlink (ArduPilot TCP 5760+10N, which it waits for before it starts;
    PX4's ground-station link, UDP ``gcs_port()`` from ``vehicle_gcs_port(N)``), sends a GCS
-   HEARTBEAT every simulated second (and at least every wall second), asks for the streams it needs with
-   SET_MESSAGE_INTERVAL;
+   HEARTBEAT every simulated second (and at least every wall second), asks for the streams
+   it needs with SET_MESSAGE_INTERVAL;
 4. waits for the stack to be ready (pre-arm checks passed, EKF with an absolute horizontal
    position), arms, takes off to ``--alt`` (ArduCopter: MAV_CMD_NAV_TAKEOFF in GUIDED;
    PX4: MAV_CMD_NAV_TAKEOFF with MIS_TAKEOFF_ALT, then its AUTO.LOITER), holds ``--hold``
