@@ -1,13 +1,13 @@
 """The one ground-station client of the tests, and a background offboard.
 
-``GroundStation`` is pymavlink's ``mavutil`` on udp ``gcs_port(N)`` on the loopback (system
-255, component 190, as QGroundControl), sending its HEARTBEAT at 1 Hz while it listens, like
-QGC does (``heartbeat_hz=None``: a silent listener). It keeps every message of the vehicle (system 1;
-``vehicle_sysid=None``: of any system) with its wall-clock arrival time; with a signing key it
-signs what it sends and checks what it receives (``mavutil.setup_signing``). ``listening()``
-receives in a background thread (while the test waits on a process instead). Given a
-connection of its own (``conn``), it speaks on that one: ``tests.flightstacks.stack_gcs``
-builds the flight stacks' ground station on it.
+``GroundStation`` is pymavlink's ``mavutil`` on udp ``gcs_port(N)`` on the loopback (system 255,
+component 190, as QGroundControl), sending its HEARTBEAT at 1 Hz while it listens, like QGC does
+(``heartbeat_hz=None``: a silent listener). It keeps every message of the vehicle (system 1;
+``vehicle_sysid=None``: of any system) with its wall-clock arrival time; with a signing key it signs
+what it sends and checks what it receives (``mavutil.setup_signing``). ``listening()`` receives in a
+background thread (while the test waits on a process instead). Given a connection of its own
+(``conn``), it speaks on that one: ``tests.flightstacks.stack_gcs`` builds the flight stacks' ground
+station on it.
 
 ``offboard`` runs ``qfsitl offboard`` in the background (``tests.sitl.process``: stopped by
 its pid at the end, whatever happens).
