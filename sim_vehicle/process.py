@@ -83,6 +83,7 @@ from sim_vehicle.links.contract import (
     Partner,
     Reply,
     SigningCommand,
+    wants_of,
 )
 from sim_vehicle.links.gcs import GcsLink
 from sim_vehicle.links.offboard import OffboardLink
@@ -95,11 +96,6 @@ EVENT_KIND = {"armed": "arm", "disarmed": "disarm", "mode": "mode", "rejected": 
               "failsafe_cleared": "info", "emergency": "error"}
 _SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
 _FENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
-
-
-def _always(_topic: str) -> bool:
-    """``wants`` of a telemetry without one: every sample is built."""
-    return True
 
 
 @dataclass
@@ -149,8 +145,6 @@ class VehicleProcess:
         has its own, on the ports ours would take)."""
         self.opts = opts
         self.vehicle = vehicle
-        #: publish(topic, t_s, **fields), event(), publish_status(); optionally wants(topic):
-        #: False when a sample of topic would not go out (then its fields are not built)
         self.telemetry = telemetry
         self.home = opts.home
         self.dt_s = 1.0 / control_rate_hz
@@ -382,6 +376,20 @@ class VehicleProcess:
         self.vehicle.reset(pos, psi)
         self.announce(events)
 
+    @property
+    def telemetry(self) -> Any:
+        """publish(topic, t_s, **fields), event(), publish_status(); optionally wants(topic):
+        False when a sample of topic would not go out (then its fields are not built).
+        Settable (an app opens its session while the process is built): the per-period
+        path keeps ``publish`` and ``wants`` bound, looked up once here."""
+        return self._telemetry
+
+    @telemetry.setter
+    def telemetry(self, tm: Any) -> None:
+        self._telemetry = tm
+        self._publish = tm.publish
+        self._wants = wants_of(tm)
+
     # --- the onboard partner (the flight stack and its offboard link) ------------------
 
     def _send_state(self) -> None:
@@ -411,8 +419,7 @@ class VehicleProcess:
             self.announce(events)
         if flight.reboot_requested:
             self._reboot()
-        tm = self.telemetry
-        publish, wants = tm.publish, getattr(tm, "wants", _always)
+        publish, wants = self._publish, self._wants
         if wants("state"):  # built only for a subscriber (telemetry off: never)
             publish("state", t, pos_m=truth.pos_m, vel_m_s=truth.vel_m_s, quat_wxyz=q,
                     euler_rad=quat_to_euler(q), omega_body_rad_s=truth.omega_body_rad_s,

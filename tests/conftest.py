@@ -3,16 +3,15 @@
 from __future__ import annotations
 
 import functools
-from pathlib import Path
 
 import pytest
 
 from qfsitl.compose.closed_loop import RunResult, simulate
 from qfsitl.mission import load_mission
+from tests.sitl import MISSIONS, ROOT
 from tests.tiers import TIERS, refuse_processes_unless_tiered, tier_of
 
-ROOT = Path(__file__).resolve().parents[1]
-MISSIONS = ROOT / "missions"
+__all__ = ["MISSIONS", "ROOT", "flown"]
 
 
 @functools.cache

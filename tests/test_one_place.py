@@ -174,3 +174,28 @@ def test_the_port_list_reaches_every_base() -> None:
     bases = {value for key, value in vars(ports).items()
              if key.isupper() and isinstance(value, int) and key.endswith(("_PORT", "_BASE"))}
     assert bases and bases <= PORTS
+
+
+DOCKER = ROOT / "docker"
+_ADDRESS = re.compile(r"\b\d{1,3}(?:\.\d{1,3}){3}\b")
+
+
+def test_the_docker_files_spell_the_ports_modules_numbers() -> None:
+    """The compose files and zenoh configs cannot import ``ports.py``, so their numbers are
+    checked against it: every address is loopback, every port one of the module's (the
+    router's, and instance 0's ground-station port), and the zenoh endpoints are written
+    as ``zenoh_endpoint`` writes them."""
+    allowed = {ports.ZENOH_ROUTER_PORT, ports.gcs_port(0)}
+    router = ports.zenoh_endpoint(ports.ZENOH_ROUTER_PORT)
+    files = sorted(p for p in DOCKER.iterdir() if p.suffix in (".yaml", ".json5"))
+    assert files
+    for path in files:
+        text = path.read_text()
+        for n, line in enumerate(text.splitlines(), 1):
+            assert set(_ADDRESS.findall(line)) <= {ports.LOOPBACK}, f"{path.name}:{n}: {line}"
+            if "_ms:" in line:  # zenoh's timings in ms, not ports
+                continue
+            numbers = {int(m) for m in _NUMBER.findall(line)}
+            assert numbers <= allowed, f"{path.name}:{n}: {sorted(numbers - allowed)}"
+        if path.suffix == ".json5":
+            assert f'"{router}"' in text, f"{path.name}: no endpoint {router}"

@@ -6,7 +6,7 @@ from typing import Any, Protocol
 
 from qfsitl.math.rotations import quat_to_euler
 
-__all__ = ["NullTelemetry", "TelemetryLike", "state_fields", "telemetry_enabled"]
+__all__ = ["NullTelemetry", "TelemetryLike", "state_fields"]
 
 
 class TelemetryLike(Protocol):
@@ -25,17 +25,15 @@ class NullTelemetry:
     def event(self, t_s: float, kind: str, text: str) -> None:
         """Drop an event."""
 
+    def wants(self, topic: str) -> bool:
+        """Nothing goes out: no sample is built."""
+        return False
+
     def publish_status(self, t_sim_s: float, counters: Any = None, link: Any = None) -> None:
         """Drop a status sample."""
 
     def close(self) -> None:
         """Nothing to release."""
-
-
-def telemetry_enabled(tm: object) -> bool:
-    """False for telemetry that drops everything (``NullTelemetry``, or an app's publisher
-    without a session, ``--no-telemetry``): the links then skip building samples."""
-    return not isinstance(tm, NullTelemetry) and getattr(tm, "session", True) is not None
 
 
 def state_fields(y: list[float], on_ground: bool) -> dict[str, Any]:

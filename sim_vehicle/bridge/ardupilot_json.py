@@ -65,7 +65,6 @@ from sim_vehicle.bridge._common import (
     NullTelemetry,
     TelemetryLike,
     state_fields,
-    telemetry_enabled,
 )
 from sim_vehicle.bridge.geometry import (
     AP_PLUSREV,
@@ -73,7 +72,7 @@ from sim_vehicle.bridge.geometry import (
     RotorGeometry,
     rotor_map,
 )
-from sim_vehicle.links.contract import Step
+from sim_vehicle.links.contract import Step, wants_of
 from sim_vehicle.lockstep import Lockstep
 from sim_vehicle.vehicle import Vehicle
 
@@ -267,7 +266,7 @@ class ArduPilotJsonClock:
         self.pending: Step | None = None  # the step a new frame released
         self.stepped = False  # a step was taken: its reply is due
         self._tm: TelemetryLike = self.telemetry or NullTelemetry()
-        self._publish = telemetry_enabled(self._tm)
+        self._wants = wants_of(self._tm)
         self._steps_per_frame: dict[int, int] = {}
 
     @property
@@ -324,7 +323,7 @@ class ArduPilotJsonClock:
         self.last_reply = reply = self.link.encode_state(t_s, y, v.accel_m_s2,
                                                          v.params.gravity_m_s2)
         c["replies"] += 1
-        if self._publish and c["steps"] % self.config.telemetry_every == 0:
+        if c["steps"] % self.config.telemetry_every == 0 and self._wants("state"):
             self._tm.publish("state", t_s, **state_fields(y, v.on_ground))
         return reply
 

@@ -65,7 +65,6 @@ from sim_vehicle.bridge._common import (
     NullTelemetry,
     TelemetryLike,
     state_fields,
-    telemetry_enabled,
 )
 from sim_vehicle.bridge.environment import Environment, GpsFix, ImuFrd
 from sim_vehicle.bridge.geometry import (
@@ -76,7 +75,7 @@ from sim_vehicle.bridge.geometry import (
     rotor_map,
 )
 from sim_vehicle.flightstack.commander import HeartbeatFields
-from sim_vehicle.links.contract import RotorCommand, Step
+from sim_vehicle.links.contract import RotorCommand, Step, wants_of
 from sim_vehicle.lockstep import PX4_TIMEOUT_S, Lockstep
 from sim_vehicle.vehicle import Vehicle
 
@@ -312,7 +311,7 @@ class Px4HilClock:
         self.last_sensor_usec: int | None = None
         self.released = False  # an answer released the next step
         self._tm: TelemetryLike = self.telemetry or NullTelemetry()
-        self._publish = telemetry_enabled(self._tm)
+        self._wants = wants_of(self._tm)
         self._last_refusal_event_usec = -(10**12)
 
     @property
@@ -426,7 +425,7 @@ class Px4HilClock:
             self.first_sensor_usec = t
         self.last_sensor_usec = t
         c = self.clock_counters
-        if self._publish and c["steps"] % self.config.telemetry_every == 0:
+        if c["steps"] % self.config.telemetry_every == 0 and self._wants("state"):
             self._tm.publish("state", t * 1e-6, **state_fields(y, v.on_ground))
         return out
 

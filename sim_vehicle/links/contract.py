@@ -209,3 +209,14 @@ class Partner(Protocol):
     def close(self) -> None:
         """Release the partner's transports."""
         ...
+
+
+def _every_topic(_topic: str) -> bool:
+    return True
+
+
+def wants_of(telemetry: object) -> Callable[[str], bool]:
+    """``telemetry.wants``: False when a sample of that topic would not go out now (telemetry
+    off, or nobody subscribed), so the caller skips building its fields; every topic for a
+    telemetry without one. Bound once, outside the per-period path."""
+    return getattr(telemetry, "wants", _every_topic)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import socket
 import struct
@@ -10,6 +11,7 @@ import pytest
 
 from qfsitl.analysis.recording import NEAREST_STATE_US
 from qfsitl.mavlink.ports import ARDUPILOT_INSTANCE_STEP, ARDUPILOT_JSON_PORT_BASE, LOOPBACK
+from qfsitl.telemetry.publisher import TelemetryPublisher
 from sim_vehicle.bridge import ardupilot_json as apj
 from sim_vehicle.bridge.paramfiles import ARDUPILOT_PARM_FILE, read_param_file
 from sim_vehicle.params import load_params
@@ -328,9 +330,12 @@ def test_reply_is_json_and_the_same_as_json_dumps():
 
 
 class _Recorder:
-    def __init__(self, session=True):
-        self.session = session
+    def __init__(self, subscribed=True):
+        self.subscribed = subscribed
         self.samples = []
+
+    def wants(self, topic):
+        return self.subscribed
 
     def publish(self, topic, t_s, **fields):
         self.samples.append((topic, t_s))
@@ -339,7 +344,11 @@ class _Recorder:
         pass
 
 
-def test_state_telemetry_every_n_packets_and_none_when_disabled():
+def _sent_to(sent: list[str], topic: str, t_s: float, **fields: object) -> None:
+    sent.append(topic)
+
+
+def test_state_telemetry_every_n_packets_and_none_when_disabled_or_unwanted():
     on = _Recorder()
     link = apj.ArduPilotJsonClock(Vehicle(PARAMS, physics_rate_hz=1200.0), telemetry=on)
     for fc in range(60):
@@ -347,11 +356,14 @@ def test_state_telemetry_every_n_packets_and_none_when_disabled():
     assert [t for t, _ in on.samples] == ["state"] * (60 // link.config.telemetry_every)
     spacing_us = link.config.telemetry_every / 1200 * 1e6
     assert spacing_us / 2 + 500 <= NEAREST_STATE_US  # recordings still join (ms stamps)
-    off = _Recorder(session=None)  # an app publisher with --no-telemetry
-    link = apj.ArduPilotJsonClock(Vehicle(PARAMS, physics_rate_hz=1200.0), telemetry=off)
-    for fc in range(60):
-        ap_turn(link, apj.encode_servo_packet(1200, fc, [1000] * 4))
-    assert off.samples == []
+    for off in (_Recorder(subscribed=False),  # telemetry on, nobody subscribed to state
+                TelemetryPublisher(None, "v", "test")):  # an app's --no-telemetry
+        sent: list[str] = []
+        off.publish = functools.partial(_sent_to, sent)  # type: ignore[method-assign]
+        link = apj.ArduPilotJsonClock(Vehicle(PARAMS, physics_rate_hz=1200.0), telemetry=off)
+        for fc in range(60):
+            ap_turn(link, apj.encode_servo_packet(1200, fc, [1000] * 4))
+        assert sent == []  # not even built
 
 
 def test_udp_receive_times_out_without_a_python_socket_timeout():
