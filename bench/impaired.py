@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.sitl_lockstep import fly_sitl
+from bench.sitl_lockstep import MISSION, SMOKE_MISSION, fly_sitl
 from tests.gcs import vehicle_counters
 
 
@@ -35,12 +35,13 @@ def expected_resends(p: float) -> float:
     return (1.0 - s) / q2
 
 
-def fly(loss: float) -> tuple[dict, dict]:
-    """(the offboard's metrics, the vehicle's counters) of one flight at ``loss``."""
+def fly(loss: float, mission: Path = MISSION) -> tuple[dict, dict]:
+    """(the offboard's metrics, the vehicle's counters) of one flight of ``mission`` at
+    ``loss``."""
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         both = ("--link-loss", str(loss)) if loss > 0 else ()
-        metrics = fly_sitl(tmp, telemetry=False, both=both)
+        metrics = fly_sitl(tmp, telemetry=False, both=both, mission=mission)
         return metrics, vehicle_counters(tmp / "vehicle.log")
 
 
@@ -49,16 +50,17 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--losses", default="0,0.05,0.2")
     ap.add_argument("--smoke", action="store_true",
-                    help="tiny size: one flight at no loss and one at 20 %% (checks the bench "
-                         "runs)")
+                    help="tiny size: one flight of steps_short.yaml at no loss and one at "
+                         "5 %% (checks the bench runs)")
     args = ap.parse_args()
+    mission = MISSION
     if args.smoke:
-        args.repeat, args.losses = 1, "0,0.2"
+        args.repeat, args.losses, mission = 1, "0,0.05", SMOKE_MISSION
     losses = [float(x) for x in args.losses.split(",")]
     best: dict[float, tuple[dict, dict]] = {}
     for _ in range(args.repeat):  # interleaved: a load change hits every case alike
         for p in losses:
-            m, c = fly(p)
+            m, c = fly(p, mission)
             if p not in best or m["real_time_factor"] > best[p][0]["real_time_factor"]:
                 best[p] = (m, c)
     clean = best[losses[0]][0]

@@ -48,6 +48,7 @@ from qfsitl.runtime import placement, ports
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "missions" / "steps.yaml"
+SMOKE_MISSION = ROOT / "missions" / "steps_short.yaml"  # --smoke: the same steps, 20 s
 TARGET_RTF = 20.0
 SPIN_S = 300e-6  # the apps' busy-poll before a blocking wait (sim_vehicle/process.py, offboard)
 TCP_BASES = ZENOH_INSTANCE_BASES  # telemetry: vehicle and offboard zenoh listeners, + N
@@ -82,20 +83,21 @@ def _wait_text(log: Path, text: str, proc: subprocess.Popen) -> None:
     raise RuntimeError(f"{text!r} not seen in {log}")
 
 
-def fly_sitl(tmp: Path, telemetry: bool, both: tuple[str, ...] = ()) -> dict:
-    """One lockstep flight of steps.yaml by two processes, ``both`` options given to each
-    (``--link-*``: the offboard is then told ``--lockstep``); the offboard's metrics.json
-    (the vehicle's counters are in ``tmp/vehicle.log``)."""
+def fly_sitl(tmp: Path, telemetry: bool, both: tuple[str, ...] = (),
+             mission: Path = MISSION) -> dict:
+    """One lockstep flight of ``mission`` (steps.yaml) by two processes, ``both`` options
+    given to each (``--link-*``: the offboard is then told ``--lockstep``); the offboard's
+    metrics.json (the vehicle's counters are in ``tmp/vehicle.log``)."""
     n = free_instance()
     tele = [] if telemetry else ["--no-telemetry"]
     veh_cpu, off_cpu = placement.cpu_options(n)  # a CPU each, as qfsitl run places them
     qfsitl = [sys.executable, "-m", "qfsitl"]
     vlog, olog, out = tmp / "vehicle.log", tmp / "offboard.log", tmp / "out"
-    veh = _popen([*qfsitl, "vehicle", "--mission", str(MISSION), "--instance", str(n),
+    veh = _popen([*qfsitl, "vehicle", "--mission", str(mission), "--instance", str(n),
                   "--lockstep", *veh_cpu, *tele, *both], vlog)
     try:
         _wait_text(vlog, "qfsitl vehicle", veh)
-        off = _popen([*qfsitl, "offboard", "--mission", str(MISSION), "--instance", str(n),
+        off = _popen([*qfsitl, "offboard", "--mission", str(mission), "--instance", str(n),
                       "--out", str(out), "--quiet", *off_cpu, *tele, *both,
                       *(["--lockstep"] if both else [])], olog)
         try:
@@ -196,7 +198,7 @@ def ping_pong(n_pings: int) -> float:
 # --- work per period, timed in this process ---------------------------------------------
 
 
-def work_split() -> dict[str, float]:
+def work_split(mission_path: Path = MISSION) -> dict[str, float]:
     """Work per period (s) of each side, on the lockstep's critical path and alongside it:
     the apps' code without sockets, closed in one process (the vehicle's frames decoded by
     the offboard's code and its command decoded back)."""
@@ -214,7 +216,7 @@ def work_split() -> dict[str, float]:
     )
     from qfsitl.mission import load_mission
 
-    mission = load_mission(MISSION)
+    mission = load_mission(mission_path)
     veh = build_vehicle(mission)
     side = setup.build_control_side(mission, veh.params)
     n_sub = mission.physics_steps_per_control
@@ -273,14 +275,16 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=2, help="SITL flights per setting (best)")
     ap.add_argument("--pings", type=int, default=5000, help="round trips per ping-pong run")
     ap.add_argument("--smoke", action="store_true",
-                    help="tiny size: one flight each, 200 pings (checks the bench runs)")
+                    help="tiny size: one flight each of steps_short.yaml, 200 pings (checks "
+                         "the bench runs)")
     args = ap.parse_args()
+    path = MISSION
     if args.smoke:
-        args.repeat, args.pings = 1, 200
+        args.repeat, args.pings, path = 1, 200, SMOKE_MISSION
     from qfsitl.compose.closed_loop import simulate
     from qfsitl.mission import load_mission
 
-    mission = load_mission(MISSION)
+    mission = load_mission(path)
     rate = mission.controller.rate_hz
     print(f"in-process simulate, {mission.name} ...", flush=True)
     simulate(mission, progress=False)  # warm-up: numba cache, imports
@@ -294,11 +298,11 @@ def main() -> None:
                 run_dir.mkdir()
                 print(f"SITL lockstep, telemetry {name}, flight {i + 1}/{args.repeat} ...",
                       flush=True)
-                results[name].append(fly_sitl(run_dir, tele))
+                results[name].append(fly_sitl(run_dir, tele, mission=path))
     print("UDP ping-pong of the same datagrams ...", flush=True)
     rtt = ping_pong(args.pings)
     print("vehicle and offboard work, timed in process ...", flush=True)
-    work = work_split()
+    work = work_split(path)
     print()
     print(f"SITL lockstep, {mission.name}: vehicle + offboard processes over UDP, "
           f"{rate:.0f} Hz control, {mission.vehicle.physics_rate_hz:.0f} Hz physics")
