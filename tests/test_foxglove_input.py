@@ -1,39 +1,50 @@
-"""Bad input to ``qfsitl foxglove``: what foxglove-sdk's server does with a misbehaving viewer,
-alone, while another viewer keeps receiving every message. Bad zenoh payloads are counted,
-never relayed, never fatal.
+"""Bad input to ``qfsitl foxglove``: a misbehaving viewer gets the protocol's error ``status``
+and is disconnected, alone, while another viewer (Foxglove's own client) keeps receiving every
+message; bad zenoh payloads are counted, never relayed, never fatal.
 
-The SDK (foxglove-sdk 0.30.3, the newest release; its Rust server, read in the sdist's
-``rust/foxglove/src/websocket/connected_client.rs`` ``handle_message`` and
-``connected_client/poller.rs`` ``Poller::run``) answers a message it cannot parse, or a
-subscription to an unknown channel, with an error ``status`` on that connection and keeps the
-connection open: it disconnects a client only when the client closes, the server stops, its
-backlog overflows, or the WebSocket layer fails (a message over tungstenite's 16 MiB limit).
-Neither Rust nor Python exposes a way to close one client. So a garbage viewer gets the
-protocol's error status but is not dropped (docs/telemetry.md, "Bad input from a viewer"); the
-test pins that, so that an SDK that starts dropping such viewers shows up here.
+foxglove-sdk 0.30.3 (the newest release) answers garbage with an error status and keeps the
+connection, ignores an unsubscribe of an unknown subscription, and cannot close one client
+(its Rust server: ``rust/foxglove/src/websocket/connected_client.rs``, ``handle_message``,
+``on_subscribe``, ``on_unsubscribe``); the guard in front of it
+(:mod:`qfsitl.telemetry.foxglove_guard`) drops such viewers. Without the guard every case
+below stays connected (and an unknown unsubscribe gets no status), so this test fails.
 """
 
 from __future__ import annotations
 
+import asyncio
 import json
+import signal
 import subprocess
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
+from websockets.asyncio.client import connect
+from websockets.exceptions import InvalidStatus
 
 from qfsitl.mavlink.ports import ws_url
 from qfsitl.runtime.ports import free_tcp_ports
+from qfsitl.telemetry.foxglove_guard import ERROR, REFUSALS
 from qfsitl.telemetry.foxglove_server import FoxgloveRelay
 from qfsitl.telemetry.session import loopback_config
 from tests.node_tools import install_node_packages, node_command
-from tests.sitl import process, wait_for_text
+from tests.sitl import process
 
 #: tier (see pyproject.toml): the Foxglove server and bad viewers as processes
 pytestmark = pytest.mark.sitl
 
-ERROR = 2  # the protocol's status level "error"
-
+POLICY_VIOLATION, MESSAGE_TOO_BIG = 1008, 1009  # RFC 6455 close codes
+#: each case of tests/node/bad_viewer.cjs -> the guard's refusal and the close code it sends
+CASES = {"garbage_text": ("not_json", POLICY_VIOLATION),
+         "garbage_binary": ("binary", POLICY_VIOLATION),
+         "unknown_channel": ("unknown_channel", POLICY_VIOLATION),
+         "huge_frame": ("too_big", MESSAGE_TOO_BIG),
+         "unknown_op": ("unknown_op", POLICY_VIOLATION),
+         "unknown_subscription": ("unknown_subscription", POLICY_VIOLATION)}
+PER_CASE = 20  # samples published after each bad viewer
+LIVENESS_S = 60.0  # how long a stuck viewer is waited for before the test fails (no timing)
 
 
 def state(i: int) -> bytes:
@@ -54,41 +65,75 @@ def relay():
         zs.close()
 
 
-def test_bad_viewers_get_error_statuses_and_the_good_viewer_is_untouched(relay, tmp_path,
-                                                                         monkeypatch):
+def state_samples(viewer: subprocess.Popen, seen: Path) -> list[dict]:
+    """The good viewer's ``state`` samples so far (it writes them on SIGUSR1)."""
+    before = seen.stat().st_mtime_ns if seen.exists() else None
+    viewer.send_signal(signal.SIGUSR1)
+    limit = time.monotonic() + LIVENESS_S
+    while (not seen.exists() or seen.stat().st_mtime_ns == before) and time.monotonic() < limit:
+        time.sleep(0.05)
+    messages = json.loads(seen.read_text())["messages"]
+    return messages.get("qfsitl/q/state", {"samples": []})["samples"]
+
+
+def wait_for_samples(viewer: subprocess.Popen, seen: Path, n: int) -> list[dict]:
+    """The good viewer's samples once it holds ``n`` (or what it holds when it stops growing)."""
+    limit = time.monotonic() + LIVENESS_S
+    got = state_samples(viewer, seen)
+    while len(got) < n and time.monotonic() < limit:
+        time.sleep(0.1)
+        got = state_samples(viewer, seen)
+    return got
+
+
+def test_each_bad_viewer_gets_an_error_status_and_is_dropped_alone(relay, tmp_path,
+                                                                   monkeypatch):
     monkeypatch.setenv("NODE_PATH", install_node_packages())
     url = ws_url(relay.port)
     relay.relay("qfsitl/q/state", state(0))  # the vehicle's channels are advertised
     seen = tmp_path / "good.json"
+    sent = 0
     with process(node_command("foxglove_viewer.cjs", url, str(seen)), tmp_path / "good.log",
                  ready="viewer ready") as good:
-        limit = time.monotonic() + 10
+        limit = time.monotonic() + LIVENESS_S
         raw = relay._raw["qfsitl/q/state"]
         while not raw.has_sinks() and time.monotonic() < limit:
             time.sleep(0.05)
         assert raw.has_sinks()
-        bad = subprocess.run(node_command("bad_viewer.cjs", url), capture_output=True,
-                             text=True, timeout=120, check=True)
-        for i in range(1, 101):
-            relay.relay("qfsitl/q/state", state(i))
+        for case, (_, code) in CASES.items():
+            bad = subprocess.run(node_command("bad_viewer.cjs", url, case), capture_output=True,
+                                 text=True, timeout=120, check=True)
+            result = json.loads(bad.stdout)[case]
+            assert [s["level"] for s in result["statuses"]] == [ERROR], (case, result)
+            assert result["byServer"] and result["closed"] == code, (case, result)
+            for _ in range(PER_CASE):
+                sent += 1
+                relay.relay("qfsitl/q/state", state(sent))
+            got = wait_for_samples(good, seen, sent)
+            assert len(got) == sent, (case, len(got), sent)  # kept receiving, missed none
+            assert good.poll() is None
         relay.relay("qfsitl/q/state", b"\xff not json")  # bad payloads: counted only
         relay.relay("not-qfsitl/x", state(0))
         relay.relay("qfsitl/q/state", b"[1, 2, 3]")
-        time.sleep(1.0)
-        assert good.poll() is None
-    wait_for_text(tmp_path / "good.log", "viewer ready", 1)
-    result = json.loads(bad.stdout)
-    for case in ("garbage_text", "unknown_op", "unknown_channel", "garbage_binary"):
-        statuses = result[case]["statuses"]
-        assert [s["level"] for s in statuses] == [ERROR], (case, result[case])
-        assert not result[case]["byServer"], (case, result[case])  # kept: the SDK's limit
-    assert "987654" in result["unknown_channel"]["statuses"][0]["message"]
-    assert "Invalid message" in result["garbage_text"]["statuses"][0]["message"]
-    # an unsubscribe of a subscription id never made: ignored, without a status
-    assert result["unknown_subscription"] == {**result["unknown_subscription"],
-                                              "statuses": [], "byServer": False}
-    huge = result["huge_frame"]  # over the WebSocket layer's limit: dropped, without a status
-    assert huge["byServer"] and huge["statuses"] == [], huge  # before the viewer gave up
-    got = json.loads(seen.read_text())["messages"]["qfsitl/q/state"]["samples"]
-    assert [s["pos_m"][0] for s in got] == [float(i) for i in range(1, 101)]
+        got = wait_for_samples(good, seen, sent)
+    assert [s["pos_m"][0] for s in got] == [float(i) for i in range(1, sent + 1)]
     assert relay.invalid == 5  # an undecodable payload, a bad key, three non-objects
+    assert dict(relay.guard.refused) == {reason: 1 for reason, _ in CASES.values()}
+    assert set(relay.guard.refused) <= set(REFUSALS)
+
+
+def test_the_subprotocol_passes_through_unchanged(relay):
+    """The guard offers the SDK what the viewer offered: ``foxglove.sdk.v1`` is selected,
+    and ``foxglove.websocket.v1``, which the SDK refuses, gets the SDK's HTTP 400."""
+    async def selected(protocol: str) -> str | int | None:
+        try:
+            async with connect(ws_url(relay.port), subprotocols=[protocol]) as ws:
+                info = json.loads(await ws.recv())
+                assert info["op"] == "serverInfo"
+                return ws.subprotocol
+        except InvalidStatus as exc:
+            return exc.response.status_code
+
+    assert asyncio.run(selected("foxglove.sdk.v1")) == "foxglove.sdk.v1"
+    assert asyncio.run(selected("foxglove.websocket.v1")) == 400
+    assert relay.guard.refused == {}

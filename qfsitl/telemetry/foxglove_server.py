@@ -12,9 +12,10 @@ schema and sends a channel's messages only to the viewers subscribed to it. Chan
 The flight never waits for a viewer: the zenoh callback only appends the payload to a
 bounded queue (the oldest payloads go first when the relay falls behind; counted), and the
 SDK keeps a bounded backlog per viewer (``message_backlog_size``), dropping for a slow viewer
-only. A viewer that sends garbage or subscribes to unknown channels gets the SDK's error
-``status`` on its connection, which stays open (the SDK has no way to close one client); one
-that sends a message over 16 MiB is disconnected. Other viewers are not affected.
+only. Viewers reach the SDK's server (on an internal loopback port) through
+:mod:`qfsitl.telemetry.foxglove_guard` on the public port: a viewer that sends garbage, an
+unknown op, subscribes to unknown channels or sends a huge frame gets the protocol's error
+``status`` and is disconnected, alone (the SDK can close no single client itself).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from foxglove import channels as fox_channels
 from qfsitl.mavlink.ports import FOXGLOVE_PORT, LOOPBACK, ws_url
 from qfsitl.telemetry import lifecycle, session, topics
 from qfsitl.telemetry.codec import decode_samples, encode
+from qfsitl.telemetry.foxglove_guard import REFUSALS, FoxgloveGuard
 from qfsitl.telemetry.foxglove_scene import KINDS, Scenes, topic_of
 
 QUEUE_PAYLOADS = 20000  # zenoh payloads held for the relay thread at most
@@ -59,10 +61,15 @@ class FoxgloveRelay:
     def __init__(self, zsession: zenoh.Session, port: int = FOXGLOVE_PORT, *,
                  arm_length_m: float, name: str = "qfsitl") -> None:
         self._context = foxglove.Context()
-        self._server = foxglove.start_server(
-            name=name, host=LOOPBACK, port=port, context=self._context,
+        self._server = foxglove.start_server(  # internal: viewers come through the guard
+            name=name, host=LOOPBACK, port=0, context=self._context,
             message_backlog_size=BACKLOG_MESSAGES)
-        self.port = self._server.port
+        try:
+            self.guard = FoxgloveGuard(self._server.port, port)
+        except RuntimeError:
+            self._server.stop()
+            raise
+        self.port = self.guard.port
         self._scenes = Scenes(arm_length_m, SCENE_WALL_PERIOD_S)
         self._raw: dict[str, foxglove.Channel] = {}
         self._typed: dict[str, Any] = {}
@@ -92,6 +99,7 @@ class FoxgloveRelay:
         self._stop = True
         self._wake.set()
         self._thread.join(10.0)
+        self.guard.close()
         self._server.stop()
 
     def _raw_channel(self, key: str, topic: str) -> foxglove.Channel:
@@ -193,6 +201,8 @@ def serve(args: argparse.Namespace, arm_length_m: float) -> int:
         print(f"qfsitl foxglove: relayed {relay.received} payloads, {relay.dropped} dropped "
               f"(relay behind), {relay.invalid} invalid; samples "
               + json.dumps(dict(sorted(relay.samples.items()))), flush=True)
+        print(f"qfsitl foxglove: {relay.guard.viewers} viewers, dropped for bad input "
+              + json.dumps({r: relay.guard.refused[r] for r in REFUSALS}), flush=True)
     finally:
         with contextlib.suppress(Exception):
             zsession.close()

@@ -1,10 +1,12 @@
-// A misbehaving Foxglove viewer: for each case a fresh connection (subprotocol
-// foxglove.sdk.v1) that sends one bad thing, then records for 2 s the server's status
-// messages and whether/how it closed the connection. Prints one JSON object.
-//   node bad_viewer.cjs ws://127.0.0.1:PORT
+// A misbehaving Foxglove viewer: for each case (all, or those named) a fresh connection
+// (subprotocol foxglove.sdk.v1) that sends one bad thing, then records for 2 s the server's
+// status messages and whether/how it closed the connection. Prints one JSON object.
+//   node bad_viewer.cjs ws://127.0.0.1:PORT [CASE...]
+const crypto = require("crypto");
 const WebSocket = require("ws");
 const url = process.argv[2];
-const HUGE = 64 * 1024 * 1024;
+const only = process.argv.slice(3);
+const HUGE = 10 * 1000 * 1000;
 const cases = {
   garbage_text: (ws) => ws.send("this is not JSON {"),
   unknown_op: (ws) => ws.send(JSON.stringify({ op: "frobnicate", x: 1 })),
@@ -12,7 +14,7 @@ const cases = {
     { op: "subscribe", subscriptions: [{ id: 7, channelId: 987654 }] })),
   unknown_subscription: (ws) => ws.send(JSON.stringify(
     { op: "unsubscribe", subscriptionIds: [424242] })),
-  garbage_binary: (ws) => ws.send(Buffer.from([0xff, 1, 2, 3, 4, 5])),
+  garbage_binary: (ws) => ws.send(crypto.randomBytes(64)),
   huge_frame: (ws) => ws.send(Buffer.alloc(HUGE, 0x41)),
 };
 function run(name, send) {
@@ -46,6 +48,7 @@ function run(name, send) {
 (async () => {
   const out = {};
   for (const [name, send] of Object.entries(cases)) {
+    if (only.length && !only.includes(name)) continue;
     const [n, r] = await run(name, send);
     out[n] = r;
   }

@@ -1,7 +1,8 @@
 // A Foxglove viewer for the tests: Foxglove's own protocol client (@foxglove/ws-protocol)
 // connects, subscribes to every channel advertised, decodes each message with the schema the
 // server advertised (JSON, or protobuf via protobufjs from the FileDescriptorSet), and on
-// SIGTERM (or when the server closes the connection) writes what it saw as JSON.
+// SIGTERM (or when the server closes the connection) writes what it saw as JSON; on SIGUSR1
+// it writes what it saw so far and goes on.
 //   node foxglove_viewer.cjs ws://127.0.0.1:PORT OUT.json
 const fs = require("fs");
 const { FoxgloveClient } = require("@foxglove/ws-protocol");
@@ -53,7 +54,7 @@ client.on("message", ({ subscriptionId, data }) => {
   if (KEEP.has(kind) || entry.samples.length < 2) entry.samples.push(decode(bytes));
   else entry.samples[2] = decode(bytes); // and the latest
 });
-function finish() {
+function write() {
   const out = {
     channels: [...channels.values()].map(({ channel }) => ({
       topic: channel.topic, encoding: channel.encoding, schemaName: channel.schemaName,
@@ -62,9 +63,14 @@ function finish() {
     messages: seen,
     statuses,
   };
-  fs.writeFileSync(outPath, JSON.stringify(out));
+  fs.writeFileSync(outPath + ".tmp", JSON.stringify(out));
+  fs.renameSync(outPath + ".tmp", outPath);
+}
+function finish() {
+  write();
   process.exit(0);
 }
+process.on("SIGUSR1", write);
 client.on("close", finish); // the server went away: what was seen so far
 process.on("SIGTERM", finish);
 process.on("SIGINT", finish);

@@ -1,0 +1,277 @@
+"""The edge of ``qfsitl foxglove``: drops a misbehaving viewer, alone, with the protocol's error.
+
+foxglove-sdk's server answers a viewer's garbage with an error ``status`` and keeps reading it,
+and cannot close one client (docs/telemetry.md, "Bad input from a viewer"). This guard listens
+on the public port and relays each viewer to the SDK's server on an internal loopback port,
+frame by frame and unchanged (the subprotocol the viewer offers goes to the SDK, the one the
+SDK selects back to the viewer). It reads what the SDK tells each viewer (``serverInfo``'s
+capabilities, ``advertise``'s channel ids) and checks each frame the viewer sends against the
+Foxglove WebSocket protocol v1 (foxglove/ws-protocol ``docs/spec.md``; the SDK's
+``rust/foxglove/src/protocol/v1/client.rs``):
+
+- a text frame must be a JSON object whose ``op`` is a client operation of the protocol;
+- ``subscribe`` must name channels the SDK advertised to that viewer, ``unsubscribe`` the
+  subscriptions it made;
+- a binary frame must start with an opcode whose capability the SDK offered (qfsitl's server
+  offers none of them);
+- a message must be at most :data:`MAX_VIEWER_MESSAGE_BYTES`; a frame the WebSocket layer
+  refuses (invalid UTF-8, a protocol error) is refused the same way.
+
+A refused viewer gets a ``status`` of level 2 (error) saying why, then a close frame (1008,
+or 1009 for a message too big, 1007/1002 for a bad frame); the refusal is counted per reason
+(:attr:`FoxgloveGuard.refused`). The SDK sees only frames that passed. Other viewers and the
+flight are not affected: each viewer has its own two relay tasks, and a viewer that reads
+slowly stalls only its own relay, so the SDK drops for it alone (its per-viewer backlog).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import json
+import threading
+from dataclasses import dataclass, field
+from http import HTTPStatus
+from typing import Any
+
+from websockets.asyncio.client import ClientConnection, connect
+from websockets.asyncio.server import ServerConnection, serve
+from websockets.datastructures import Headers
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.frames import CloseCode
+from websockets.http11 import Request, Response
+from websockets.typing import Subprotocol
+
+from qfsitl.mavlink.ports import LOOPBACK, ws_url
+
+MAX_VIEWER_MESSAGE_BYTES = 1 << 20
+"""The largest message a viewer may send [bytes]: a ``subscribe`` to a thousand channels is
+about 40 kB; anything larger from a viewer of a server that takes no client data is garbage."""
+ERROR = 2  # the protocol's status level "error" (spec.md, "Status": 0 info, 1 warning, 2 error)
+CLIENT_OPS = frozenset({
+    "subscribe", "unsubscribe", "advertise", "unadvertise", "getParameters", "setParameters",
+    "subscribeParameterUpdates", "unsubscribeParameterUpdates", "subscribeConnectionGraph",
+    "unsubscribeConnectionGraph", "fetchAsset"})
+"""The JSON operations a client may send (spec.md, "Sent by client"; the SDK's ``JsonMessage``)."""
+BINARY_CAPABILITY = {1: "clientPublish", 2: "services", 3: "playbackControl"}
+"""A client binary opcode -> the server capability that allows it (the SDK's ``BinaryOpcode``)."""
+REFUSALS = ("too_big", "bad_frame", "not_json", "unknown_op", "malformed", "unknown_channel",
+            "unknown_subscription", "binary")
+"""The reasons a viewer is refused, the keys of :attr:`FoxgloveGuard.refused`."""
+_FRAME_ERRORS: dict[int, str] = {CloseCode.MESSAGE_TOO_BIG: "too_big",
+                                 CloseCode.INVALID_DATA: "bad_frame",
+                                 CloseCode.PROTOCOL_ERROR: "bad_frame"}
+
+
+class ViewerError(Exception):
+    """A viewer's frame that ends its connection: ``reason`` (one of :data:`REFUSALS`), why."""
+
+    def __init__(self, reason: str, why: str) -> None:
+        super().__init__(why)
+        self.reason = reason
+
+
+def status_error(why: str) -> str:
+    """The protocol's ``status`` message of level error, as sent to a refused viewer."""
+    return json.dumps({"op": "status", "level": ERROR,
+                       "message": f"qfsitl foxglove: {why}; closing this connection"})
+
+
+@dataclass
+class Viewer:
+    """What the server told one viewer, and the check of that viewer's frames against it."""
+
+    capabilities: frozenset[str] = frozenset()
+    channels: set[int] = field(default_factory=set)  # ever advertised: a late subscribe passes
+    subscriptions: set[int] = field(default_factory=set)
+
+    def heard(self, text: str) -> None:
+        """Note a text frame of the server (``serverInfo``, ``advertise``; others ignored)."""
+        with contextlib.suppress(ValueError, TypeError, AttributeError, KeyError):
+            msg = json.loads(text)
+            if msg["op"] == "advertise":
+                self.channels.update(int(ch["id"]) for ch in msg["channels"])
+            elif msg["op"] == "serverInfo":
+                self.capabilities = frozenset(msg.get("capabilities") or ())
+
+    def check(self, frame: str | bytes) -> None:
+        """Pass a viewer's frame, or raise :class:`ViewerError`."""
+        if isinstance(frame, bytes):
+            capability = BINARY_CAPABILITY.get(frame[0]) if frame else None
+            if capability not in self.capabilities:
+                raise ViewerError("binary", f"binary frame of opcode "
+                              f"{frame[0] if frame else None} not offered by this server")
+            return
+        try:
+            msg: Any = json.loads(frame)
+        except ValueError:
+            raise ViewerError("not_json", "text frame that is not JSON") from None
+        op = msg.get("op") if isinstance(msg, dict) else None
+        if not isinstance(op, str):
+            raise ViewerError("not_json", "text frame that is not a JSON object with an op")
+        if op not in CLIENT_OPS:
+            raise ViewerError("unknown_op", f"unknown op {op[:40]!r}")
+        if op == "subscribe":
+            self._subscribe(msg.get("subscriptions"))
+        elif op == "unsubscribe":
+            self._unsubscribe(msg.get("subscriptionIds"))
+
+    def _subscribe(self, subs: Any) -> None:
+        if not isinstance(subs, list) or not all(
+                isinstance(s, dict) and _is_id(s.get("id")) and _is_id(s.get("channelId"))
+                for s in subs):
+            raise ViewerError("malformed", "subscribe without a list of {id, channelId}")
+        for s in subs:
+            if s["channelId"] not in self.channels:
+                raise ViewerError("unknown_channel",
+                                  f"subscribe to unknown channel {s['channelId']}")
+        self.subscriptions.update(s["id"] for s in subs)
+
+    def _unsubscribe(self, ids: Any) -> None:
+        if not isinstance(ids, list) or not all(_is_id(i) for i in ids):
+            raise ViewerError("malformed", "unsubscribe without a list of subscription ids")
+        for i in ids:
+            if i not in self.subscriptions:
+                raise ViewerError("unknown_subscription",
+                                  f"unsubscribe of unknown subscription {i}")
+        self.subscriptions.difference_update(ids)
+
+
+def _is_id(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and 0 <= x < 1 << 32
+
+
+class _GuardedConnection(ServerConnection):
+    """A viewer's connection whose WebSocket-layer failures (a message over the limit,
+    invalid UTF-8, a protocol error) send the error status before the close frame."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.refusal: str | None = None
+        fail = self.protocol.fail
+
+        def fail_with_status(code: CloseCode | int, reason: str = "") -> None:
+            kind = _FRAME_ERRORS.get(code)
+            if kind is not None and self.refusal is None and self.protocol.close_sent is None:
+                self.refusal = kind
+                with contextlib.suppress(Exception):
+                    self.protocol.send_text(status_error(reason or kind).encode())
+            fail(code, reason)
+
+        self.protocol.fail = fail_with_status  # type: ignore[method-assign]
+
+
+class FoxgloveGuard:
+    """The public Foxglove port, relaying each viewer to ``ws://127.0.0.1:upstream_port``.
+
+    :param upstream_port: the SDK server's port on 127.0.0.1.
+    :param port: the public port on 127.0.0.1 (0: any free one; see :attr:`port`).
+    :raises RuntimeError: if the port cannot be bound.
+    """
+
+    def __init__(self, upstream_port: int, port: int) -> None:
+        self._upstream = ws_url(upstream_port)
+        self.refused: collections.Counter[str] = collections.Counter()  # viewers, per reason
+        self.viewers = 0  # viewers relayed
+        self.port = 0
+        self._pending: dict[Any, ClientConnection] = {}
+        self._loop = asyncio.new_event_loop()
+        self._stop: asyncio.Future[None] = self._loop.create_future()
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._loop.run_until_complete,
+                                        args=(self._serve(port),), name="foxglove-guard",
+                                        daemon=True)
+        self._thread.start()
+        self._ready.wait(30.0)
+        if self._error is not None or not self.port:
+            self._thread.join(5.0)
+            raise RuntimeError(f"guard on {LOOPBACK}:{port}: {self._error or 'no start'}")
+
+    def close(self) -> None:
+        """Close every viewer's connection and the port."""
+        if self._thread.is_alive():
+            self._loop.call_soon_threadsafe(self._stop.set_result, None)
+            self._thread.join(10.0)
+
+    async def _serve(self, port: int) -> None:
+        try:
+            server = await serve(
+                self._relay, LOOPBACK, port, process_request=self._open_upstream,
+                select_subprotocol=self._select, process_response=self._handshake_done,
+                create_connection=_GuardedConnection,
+                compression=None, max_size=MAX_VIEWER_MESSAGE_BYTES, ping_interval=None)
+        except OSError as exc:
+            self._error = exc
+            self._ready.set()
+            return
+        self.port = server.sockets[0].getsockname()[1]
+        self._ready.set()
+        async with server:
+            await self._stop
+            server.close()
+
+    async def _open_upstream(self, conn: ServerConnection, request: Request) -> Response | None:
+        """Open the viewer's connection to the SDK with the subprotocols the viewer offered;
+        the SDK's refusal is the viewer's."""
+        offered = [Subprotocol(p.strip()) for h in request.headers.get_all(
+            "Sec-WebSocket-Protocol") for p in h.split(",") if p.strip()]
+        try:
+            self._pending[conn] = await connect(
+                self._upstream, subprotocols=offered or None, compression=None,
+                max_size=None, ping_interval=None, open_timeout=10)
+        except InvalidStatus as exc:
+            r = exc.response
+            return Response(r.status_code, r.reason_phrase, Headers(), r.body)
+        except (OSError, TimeoutError) as exc:
+            return conn.respond(HTTPStatus.SERVICE_UNAVAILABLE, f"Foxglove server: {exc}\n")
+        return None
+
+    async def _handshake_done(self, conn: ServerConnection, _request: Request,
+                              response: Response) -> None:
+        """A handshake that did not open the viewer's connection closes its upstream."""
+        if response.status_code != HTTPStatus.SWITCHING_PROTOCOLS:
+            upstream = self._pending.pop(conn, None)
+            if upstream is not None:
+                await upstream.close()
+
+    def _select(self, conn: ServerConnection, _offered: Any) -> Subprotocol | None:
+        upstream = self._pending.get(conn)
+        return None if upstream is None else upstream.subprotocol
+
+    async def _relay(self, conn: ServerConnection) -> None:
+        upstream = self._pending.pop(conn)
+        self.viewers += 1
+        viewer = Viewer()
+        down = asyncio.create_task(self._down(upstream, conn, viewer))
+        try:
+            async for frame in conn:
+                viewer.check(frame)
+                await upstream.send(frame)
+        except ViewerError as exc:
+            self.refused[exc.reason] += 1
+            with contextlib.suppress(ConnectionClosed):
+                await conn.send(status_error(str(exc)))
+            await conn.close(CloseCode.POLICY_VIOLATION, exc.reason)
+        except ConnectionClosed:
+            pass
+        finally:
+            refusal = getattr(conn, "refusal", None)
+            if refusal is not None:
+                self.refused[refusal] += 1
+            down.cancel()
+            await upstream.close()
+
+    @staticmethod
+    async def _down(upstream: ClientConnection, conn: ServerConnection, viewer: Viewer) -> None:
+        """The SDK's frames to the viewer, unchanged."""
+        try:
+            async for frame in upstream:
+                if isinstance(frame, str):
+                    viewer.heard(frame)
+                await conn.send(frame)
+        except ConnectionClosed:
+            pass
+        finally:
+            await conn.close()
