@@ -17,7 +17,9 @@ on a core each (``--cpu``, what ``qfsitl run`` does), then placed by the OS. Mod
 recorder's crash-safe path for a lockstep burst, taken all the time. Modes ``foxglove`` (a
 ``qfsitl foxglove`` server attached, no viewer) and ``viewer`` (the server and Foxglove's own
 protocol client, @foxglove/ws-protocol under Node, subscribed to every channel; needs the npm
-packages of tests/node_tools.py in .node/) measure what watching a flight live costs it.
+packages of tests/node_tools.py in .node/) measure what watching a flight live costs it;
+viewers go through the server's guard, as users' do, and the guard's own CPU per message
+(bench/foxglove_guard.py) is printed beside the server's CPU and the frames it relayed.
 Every process is stopped by pid, with timeouts.
 """
 
@@ -42,6 +44,7 @@ sys.path.insert(0, str(ROOT))
 
 from mcap.reader import make_reader  # noqa: E402
 
+from bench.foxglove_guard import guard_cost, guard_line  # noqa: E402
 from qfsitl.mavlink.ports import ws_url  # noqa: E402
 from qfsitl.mission import load_mission  # noqa: E402
 from qfsitl.runtime import placement, ports  # noqa: E402
@@ -164,9 +167,9 @@ def lockstep_rtf(
     veh_cpu, off_cpu = placement.cpu_options(n) if pinned else ([], [])
     with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
         out = Path(tmp) / "run.mcap"
-        rec = None
+        rec = fox = None
         if mode in WATCHED:
-            _watch(stack, mode, Path(tmp))
+            fox = _watch(stack, mode, Path(tmp))
         if mode in RECORDED:
             defer = ["--defer-above", "0"] if mode == "journal" else []
             rec = _start("qfsitl", "record", "--out", str(out), "--vehicle", f"quad{n}", *defer)
@@ -184,13 +187,14 @@ def lockstep_rtf(
                     raise RuntimeError("vehicle exited early")
             off = _start("qfsitl", "offboard", "--mission", mission, "--instance", str(n),
                          "--out", str(Path(tmp) / "out"), "--quiet", *off_cpu, *tel)
-            rec_cpu0, wall0 = _cpu_s(rec), time.perf_counter()
+            rec_cpu0, fox_cpu0, wall0 = _cpu_s(rec), _cpu_s(fox), time.perf_counter()
             try:
                 off_out, off_err = off.communicate(timeout=TIMEOUT_S)
             finally:
                 _stop(off)
             flight_s = time.perf_counter() - wall0
             rec_cpu_s = _cpu_s(rec) - rec_cpu0
+            fox_cpu_s = _cpu_s(fox) - fox_cpu0
             veh.send_signal(signal.SIGTERM)
             veh_out, veh_err = veh.communicate(timeout=30)
         finally:
@@ -199,6 +203,9 @@ def lockstep_rtf(
         if m is None:
             raise RuntimeError(f"offboard failed: {off_out}{off_err}")
         result: dict[str, Any] = {"rtf": float(m.group(1)), "flight_s": flight_s}
+        if fox is not None:
+            result["server_cpu_s"] = fox_cpu_s
+            result["guard_frames"] = _guard_frames(fox)
         if rec is not None:
             result["recorder_cpu_s"] = rec_cpu_s
             time.sleep(0.5)
@@ -220,8 +227,9 @@ def lockstep_rtf(
     return result
 
 
-def _watch(stack: contextlib.ExitStack, mode: str, tmp: Path) -> None:
-    """A Foxglove server (and, for ``viewer``, a Node viewer subscribed to everything)."""
+def _watch(stack: contextlib.ExitStack, mode: str, tmp: Path) -> subprocess.Popen[str]:
+    """A Foxglove server (and, for ``viewer``, a Node viewer subscribed to everything);
+    viewers reach it through its guard (qfsitl/telemetry/foxglove_guard.py), as users do."""
     (port,) = ports.free_tcp_ports(1)
     fox = _start("qfsitl", "foxglove", "--port", str(port))
     stack.callback(_stop, fox)
@@ -230,7 +238,7 @@ def _watch(stack: contextlib.ExitStack, mode: str, tmp: Path) -> None:
         if fox.poll() is not None:
             raise RuntimeError("foxglove server exited early")
     if mode != "viewer":
-        return
+        return fox
     from tests.node_tools import install_node_packages, node_command
 
     env = dict(os.environ, NODE_PATH=install_node_packages())
@@ -242,6 +250,18 @@ def _watch(stack: contextlib.ExitStack, mode: str, tmp: Path) -> None:
     while "viewer ready" not in viewer.stdout.readline():
         if viewer.poll() is not None:
             raise RuntimeError("viewer exited early")
+    return fox
+
+
+GUARD_RE = re.compile(r"(\d+) viewers, (\d+) frames relayed")
+
+
+def _guard_frames(fox: subprocess.Popen[str]) -> int:
+    """Stop the Foxglove server (SIGINT); the frames its guard relayed to the viewers."""
+    fox.send_signal(signal.SIGINT)
+    out, _ = fox.communicate(timeout=60)
+    m = GUARD_RE.search(out)
+    return int(m.group(2)) if m else 0
 
 
 def journal_cost(batches: int = 40, per_batch: int = 250) -> tuple[float, float]:
@@ -384,6 +404,21 @@ def _print_lockstep(runs: dict[str, list[dict[str, Any]]]) -> None:
               f"{cost_best * 100:.0f} % (best) of the lockstep real-time factor (target <= "
               f"10 %); samples recorded {recorded}, lost {sum(lost.values())} {lost}",
               flush=True)
+    watched = [m for m in WATCHED if m in runs]
+    if watched:
+        direct_us, guarded_us = guard_cost()
+        print(f"  {guard_line(direct_us, guarded_us)} (in process)")
+    for mode in watched:
+        cpu = sum(r["server_cpu_s"] for r in runs[mode])
+        flight = sum(r["flight_s"] for r in runs[mode])
+        frames = sum(r["guard_frames"] for r in runs[mode])
+        guard_s = frames * (guarded_us - direct_us) * 1e-6
+        print(f"  {mode}: foxglove server process CPU during the flights: {cpu:.2f} s in "
+              f"{flight:.1f} s ({cpu / flight * 100:.0f} % of one core); its guard relayed "
+              f"{frames} frames to the viewer ({frames / flight:.0f}/s), ~{guard_s:.2f} s of "
+              f"that CPU ({guard_s / flight * 100:.0f} % of one core); watching cost "
+              f"{(1.0 - med[mode] / med['on']) * 100:.0f} % of the telemetry-on real-time "
+              "factor (medians)", flush=True)
 
 if __name__ == "__main__":
     sys.exit(main())

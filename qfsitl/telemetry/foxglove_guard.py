@@ -38,8 +38,8 @@ from typing import Any
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.asyncio.server import ServerConnection, serve
 from websockets.datastructures import Headers
-from websockets.exceptions import ConnectionClosed, InvalidStatus
-from websockets.frames import CloseCode
+from websockets.exceptions import ConnectionClosed, InvalidState, InvalidStatus
+from websockets.frames import DATA_OPCODES, CloseCode, Frame, Opcode
 from websockets.http11 import Request, Response
 from websockets.typing import Subprotocol
 
@@ -149,6 +149,7 @@ class _GuardedConnection(ServerConnection):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.refusal: str | None = None
+        self.upstream: _Upstream | None = None
         fail = self.protocol.fail
 
         def fail_with_status(code: CloseCode | int, reason: str = "") -> None:
@@ -160,6 +161,75 @@ class _GuardedConnection(ServerConnection):
             fail(code, reason)
 
         self.protocol.fail = fail_with_status  # type: ignore[method-assign]
+
+    def resume_writing(self) -> None:
+        """The viewer's socket drained: read the SDK again."""
+        super().resume_writing()
+        if self.upstream is not None:
+            self.upstream.transport.resume_reading()
+
+
+class _Upstream(ClientConnection):
+    """The guard's connection to the SDK for one viewer. Each data frame the SDK sends is
+    written to the viewer as it is parsed, unchanged (no message queue, no task switch); while
+    the viewer's socket buffer is full, reading from the SDK pauses, so the SDK's backlog for
+    this viewer fills and the SDK drops for it alone."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.viewer: _GuardedConnection | None = None
+        self.heard: Viewer | None = None
+        self.frames = 0  # data frames relayed to the viewer
+        self._early: list[Frame] = []  # frames of the SDK before the viewer's handshake ended
+
+    def attach(self, viewer: _GuardedConnection, heard: Viewer) -> None:
+        """Relay to ``viewer`` from now on (and what came before), noting text in ``heard``."""
+        self.viewer, self.heard = viewer, heard
+        viewer.upstream = self
+        for frame in self._early:
+            self._forward(frame)
+        self._early.clear()
+        self._flush()
+
+    def process_event(self, event: Any) -> None:
+        if isinstance(event, Frame) and event.opcode in DATA_OPCODES:
+            if self.viewer is None:
+                self._early.append(event)
+            else:
+                self._forward(event)
+        else:
+            super().process_event(event)
+
+    def data_received(self, data: bytes) -> None:
+        super().data_received(data)
+        self._flush()
+
+    def _forward(self, frame: Frame) -> None:
+        assert self.viewer is not None and self.heard is not None
+        out = self.viewer.protocol
+        try:
+            if frame.opcode is Opcode.TEXT:
+                if frame.fin:  # the SDK sends whole text messages
+                    self.heard.heard(bytes(frame.data).decode(errors="replace"))
+                out.send_text(bytes(frame.data), fin=frame.fin)
+            elif frame.opcode is Opcode.BINARY:
+                out.send_binary(bytes(frame.data), fin=frame.fin)
+            else:
+                out.send_continuation(bytes(frame.data), fin=frame.fin)
+        except InvalidState:  # the viewer is closing
+            return
+        self.frames += 1
+
+    def _flush(self) -> None:
+        viewer = self.viewer
+        if viewer is None:
+            return
+        try:
+            viewer.send_data()
+        except Exception:  # the viewer's socket failed: its connection ends on its own
+            return
+        if viewer.paused:
+            self.transport.pause_reading()
 
 
 class FoxgloveGuard:
@@ -174,8 +244,9 @@ class FoxgloveGuard:
         self._upstream = ws_url(upstream_port)
         self.refused: collections.Counter[str] = collections.Counter()  # viewers, per reason
         self.viewers = 0  # viewers relayed
+        self.frames = 0  # frames relayed from the SDK to the viewers
         self.port = 0
-        self._pending: dict[Any, ClientConnection] = {}
+        self._pending: dict[Any, _Upstream] = {}
         self._loop = asyncio.new_event_loop()
         self._stop: asyncio.Future[None] = self._loop.create_future()
         self._ready = threading.Event()
@@ -218,14 +289,17 @@ class FoxgloveGuard:
         offered = [Subprotocol(p.strip()) for h in request.headers.get_all(
             "Sec-WebSocket-Protocol") for p in h.split(",") if p.strip()]
         try:
-            self._pending[conn] = await connect(
+            upstream = await connect(
                 self._upstream, subprotocols=offered or None, compression=None,
-                max_size=None, ping_interval=None, open_timeout=10)
+                max_size=None, ping_interval=None, open_timeout=10,
+                create_connection=_Upstream)
         except InvalidStatus as exc:
             r = exc.response
             return Response(r.status_code, r.reason_phrase, Headers(), r.body)
         except (OSError, TimeoutError) as exc:
             return conn.respond(HTTPStatus.SERVICE_UNAVAILABLE, f"Foxglove server: {exc}\n")
+        assert isinstance(upstream, _Upstream)
+        self._pending[conn] = upstream
         return None
 
     async def _handshake_done(self, conn: ServerConnection, _request: Request,
@@ -241,10 +315,12 @@ class FoxgloveGuard:
         return None if upstream is None else upstream.subprotocol
 
     async def _relay(self, conn: ServerConnection) -> None:
+        assert isinstance(conn, _GuardedConnection)
         upstream = self._pending.pop(conn)
         self.viewers += 1
         viewer = Viewer()
-        down = asyncio.create_task(self._down(upstream, conn, viewer))
+        upstream.attach(conn, viewer)
+        down = asyncio.create_task(self._close_with(upstream, conn))
         try:
             async for frame in conn:
                 viewer.check(frame)
@@ -262,16 +338,10 @@ class FoxgloveGuard:
                 self.refused[refusal] += 1
             down.cancel()
             await upstream.close()
+            self.frames += upstream.frames
 
     @staticmethod
-    async def _down(upstream: ClientConnection, conn: ServerConnection, viewer: Viewer) -> None:
-        """The SDK's frames to the viewer, unchanged."""
-        try:
-            async for frame in upstream:
-                if isinstance(frame, str):
-                    viewer.heard(frame)
-                await conn.send(frame)
-        except ConnectionClosed:
-            pass
-        finally:
-            await conn.close()
+    async def _close_with(upstream: ClientConnection, conn: ServerConnection) -> None:
+        """The SDK closed the viewer's connection: close it to the viewer."""
+        await upstream.wait_closed()
+        await conn.close()

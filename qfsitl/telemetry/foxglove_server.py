@@ -201,7 +201,8 @@ def serve(args: argparse.Namespace, arm_length_m: float) -> int:
         print(f"qfsitl foxglove: relayed {relay.received} payloads, {relay.dropped} dropped "
               f"(relay behind), {relay.invalid} invalid; samples "
               + json.dumps(dict(sorted(relay.samples.items()))), flush=True)
-        print(f"qfsitl foxglove: {relay.guard.viewers} viewers, dropped for bad input "
+        print(f"qfsitl foxglove: {relay.guard.viewers} viewers, {relay.guard.frames} frames "
+              "relayed to them, dropped for bad input "
               + json.dumps({r: relay.guard.refused[r] for r in REFUSALS}), flush=True)
     finally:
         with contextlib.suppress(Exception):
