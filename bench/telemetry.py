@@ -205,7 +205,7 @@ def lockstep_rtf(
         result: dict[str, Any] = {"rtf": float(m.group(1)), "flight_s": flight_s}
         if fox is not None:
             result["server_cpu_s"] = fox_cpu_s
-            result["guard_frames"] = _guard_frames(fox)
+            result["guard_frames"], result["relay_behind"] = _server_report(fox)
         if rec is not None:
             result["recorder_cpu_s"] = rec_cpu_s
             time.sleep(0.5)
@@ -254,14 +254,16 @@ def _watch(stack: contextlib.ExitStack, mode: str, tmp: Path) -> subprocess.Pope
 
 
 GUARD_RE = re.compile(r"(\d+) viewers, (\d+) frames relayed")
+BEHIND_RE = re.compile(r"(\d+) dropped \(relay behind\)")
 
 
-def _guard_frames(fox: subprocess.Popen[str]) -> int:
-    """Stop the Foxglove server (SIGINT); the frames its guard relayed to the viewers."""
+def _server_report(fox: subprocess.Popen[str]) -> tuple[int, int]:
+    """Stop the Foxglove server (SIGINT); the frames its guard relayed to the viewers and the
+    zenoh payloads its relay fell behind on."""
     fox.send_signal(signal.SIGINT)
     out, _ = fox.communicate(timeout=60)
-    m = GUARD_RE.search(out)
-    return int(m.group(2)) if m else 0
+    frames, behind = GUARD_RE.search(out), BEHIND_RE.search(out)
+    return (int(frames.group(2)) if frames else 0), (int(behind.group(1)) if behind else 0)
 
 
 def journal_cost(batches: int = 40, per_batch: int = 250) -> tuple[float, float]:
@@ -412,11 +414,13 @@ def _print_lockstep(runs: dict[str, list[dict[str, Any]]]) -> None:
         cpu = sum(r["server_cpu_s"] for r in runs[mode])
         flight = sum(r["flight_s"] for r in runs[mode])
         frames = sum(r["guard_frames"] for r in runs[mode])
+        behind = sum(r["relay_behind"] for r in runs[mode])
         guard_s = frames * (guarded_us - direct_us) * 1e-6
         print(f"  {mode}: foxglove server process CPU during the flights: {cpu:.2f} s in "
               f"{flight:.1f} s ({cpu / flight * 100:.0f} % of one core); its guard relayed "
               f"{frames} frames to the viewer ({frames / flight:.0f}/s), ~{guard_s:.2f} s of "
-              f"that CPU ({guard_s / flight * 100:.0f} % of one core); watching cost "
+              f"that CPU ({guard_s / flight * 100:.0f} % of one core); {behind} payloads "
+              f"dropped (relay behind); watching cost "
               f"{(1.0 - med[mode] / med['on']) * 100:.0f} % of the telemetry-on real-time "
               "factor (medians)", flush=True)
 

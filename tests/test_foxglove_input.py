@@ -35,14 +35,15 @@ from tests.sitl import process
 #: tier (see pyproject.toml): the Foxglove server and bad viewers as processes
 pytestmark = pytest.mark.sitl
 
-POLICY_VIOLATION, MESSAGE_TOO_BIG = 1008, 1009  # RFC 6455 close codes
+INVALID_DATA, POLICY_VIOLATION, MESSAGE_TOO_BIG = 1007, 1008, 1009  # RFC 6455 close codes
 #: each case of tests/node/bad_viewer.cjs -> the guard's refusal and the close code it sends
 CASES = {"garbage_text": ("not_json", POLICY_VIOLATION),
          "garbage_binary": ("binary", POLICY_VIOLATION),
          "unknown_channel": ("unknown_channel", POLICY_VIOLATION),
          "huge_frame": ("too_big", MESSAGE_TOO_BIG),
          "unknown_op": ("unknown_op", POLICY_VIOLATION),
-         "unknown_subscription": ("unknown_subscription", POLICY_VIOLATION)}
+         "unknown_subscription": ("unknown_subscription", POLICY_VIOLATION),
+         "invalid_utf8": ("bad_frame", INVALID_DATA)}
 PER_CASE = 20  # samples published after each bad viewer
 LIVENESS_S = 60.0  # how long a stuck viewer is waited for before the test fails (no timing)
 
@@ -118,7 +119,9 @@ def test_each_bad_viewer_gets_an_error_status_and_is_dropped_alone(relay, tmp_pa
         got = wait_for_samples(good, seen, sent)
     assert [s["pos_m"][0] for s in got] == [float(i) for i in range(1, sent + 1)]
     assert relay.invalid == 5  # an undecodable payload, a bad key, three non-objects
-    assert dict(relay.guard.refused) == {reason: 1 for reason, _ in CASES.values()}
+    assert dict(relay.guard.refused) == {"too_big": 1, "bad_frame": 1, "not_json": 1,
+                                         "unknown_op": 1, "unknown_channel": 1,
+                                         "unknown_subscription": 1, "binary": 1}
     assert set(relay.guard.refused) <= set(REFUSALS)
 
 

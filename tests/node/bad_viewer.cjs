@@ -16,6 +16,7 @@ const cases = {
     { op: "unsubscribe", subscriptionIds: [424242] })),
   garbage_binary: (ws) => ws.send(crypto.randomBytes(64)),
   huge_frame: (ws) => ws.send(Buffer.alloc(HUGE, 0x41)),
+  invalid_utf8: (ws) => ws.send(Buffer.from([0x7b, 0xff, 0xfe, 0x7d]), { binary: false }),
 };
 function run(name, send) {
   return new Promise((resolve) => {
