@@ -5,14 +5,17 @@ guard as a server, with Foxglove's own client and bad viewers: tests/test_foxglo
 from __future__ import annotations
 
 import json
+import socket
 
 import pytest
 
+from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.telemetry.foxglove_guard import (
     BINARY_CAPABILITY,
     CLIENT_OPS,
     ERROR,
     REFUSALS,
+    FoxgloveGuard,
     Viewer,
     ViewerError,
     status_error,
@@ -108,3 +111,12 @@ def test_the_refusal_is_the_protocols_error_status():
     msg = json.loads(status_error("unknown op 'x'"))
     assert msg["op"] == "status" and msg["level"] == ERROR == 2
     assert "unknown op 'x'" in msg["message"]
+
+
+def test_a_taken_port_is_refused_with_the_reason():
+    with socket.socket() as taken:
+        taken.bind((LOOPBACK, 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        with pytest.raises(RuntimeError, match=f"{LOOPBACK}:{port}"):
+            FoxgloveGuard(port + 1, port)

@@ -1,7 +1,7 @@
 """The edge of ``qfsitl foxglove``: drops a misbehaving viewer, alone, with the protocol's error.
 
 foxglove-sdk's server answers a viewer's garbage with an error ``status`` and keeps reading it,
-and cannot close one client (docs/telemetry.md, "Bad input from a viewer"). This guard listens
+and cannot close one client (docs/telemetry.md, "Live in Foxglove"). This guard listens
 on the public port and relays each viewer to the SDK's server on an internal loopback port,
 frame by frame and unchanged (the subprotocol the viewer offers goes to the SDK, the one the
 SDK selects back to the viewer). It reads what the SDK tells each viewer (``serverInfo``'s
@@ -20,8 +20,11 @@ Foxglove WebSocket protocol v1 (foxglove/ws-protocol ``docs/spec.md``; the SDK's
 A refused viewer gets a ``status`` of level 2 (error) saying why, then a close frame (1008,
 or 1009 for a message too big, 1007/1002 for a bad frame); the refusal is counted per reason
 (:attr:`FoxgloveGuard.refused`). The SDK sees only frames that passed. Other viewers and the
-flight are not affected: each viewer has its own two relay tasks, and a viewer that reads
-slowly stalls only its own relay, so the SDK drops for it alone (its per-viewer backlog).
+flight are not affected: each viewer has its own connection to the SDK, whose frames are
+written to the viewer as they are parsed; while a slow viewer's socket is full, reading from
+the SDK for it pauses, so the SDK drops for it alone (its per-viewer backlog). Written against
+websockets 17 (its sans-I/O ``Protocol.fail`` and ``send_*``, its connections'
+``process_event``/``data_received``/``resume_writing``).
 """
 
 from __future__ import annotations
@@ -257,7 +260,7 @@ class FoxgloveGuard:
         self._thread.start()
         self._ready.wait(30.0)
         if self._error is not None or not self.port:
-            self._thread.join(5.0)
+            self.close()
             raise RuntimeError(f"guard on {LOOPBACK}:{port}: {self._error or 'no start'}")
 
     def close(self) -> None:
@@ -265,6 +268,8 @@ class FoxgloveGuard:
         if self._thread.is_alive():
             self._loop.call_soon_threadsafe(self._stop.set_result, None)
             self._thread.join(10.0)
+        if not self._thread.is_alive() and not self._loop.is_closed():
+            self._loop.close()
 
     async def _serve(self, port: int) -> None:
         try:
