@@ -1,7 +1,7 @@
 """What the Foxglove guard costs per message: one viewer receiving state samples from
 foxglove-sdk's server directly, then through the guard (qfsitl/telemetry/foxglove_guard.py).
 
-    python bench/foxglove_guard.py [--messages 20000] [--repeat 3]
+    python bench/foxglove_guard.py [--messages 20000] [--repeat 3] [--smoke]
 
 In one process (the SDK's server, the guard and a websockets viewer), CPU time of the whole
 process per message received [µs], best of ``--repeat``; the difference is the guard's. Used by
@@ -86,7 +86,11 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--messages", type=int, default=20000, help="state samples per run")
     p.add_argument("--repeat", type=int, default=3, help="runs of each (best reported)")
+    p.add_argument("--smoke", action="store_true",
+                   help="tiny size: 500 messages, one run (checks the bench runs)")
     args = p.parse_args(argv)
+    if args.smoke:
+        args.messages, args.repeat = 500, 1
     print(guard_line(*guard_cost(args.messages, args.repeat)))
     return 0
 

@@ -23,6 +23,7 @@ FIGURES = {
     "campaign.py": "throughput ratio:",
     "closed_loop.py": "simulate steps.yaml, x real time",
     "codec.py": "HIL_ACTUATOR_CONTROLS",
+    "foxglove_guard.py": "through the guard",
     "fuzz.py": "vehicle survived:",
     "impaired.py": "same metrics",
     "sitl_lockstep.py": "telemetry off",
