@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from qfsitl.campaign.table import RUN, T
 
@@ -37,9 +39,12 @@ class CampaignDirError(ValueError):
     """The output directory holds another campaign."""
 
 
-def _write_parquet(frame: pd.DataFrame, path: Path) -> None:
+def _write_parquet(frame: pd.DataFrame | pa.Table, path: Path) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    frame.to_parquet(tmp, index=False)
+    if isinstance(frame, pa.Table):
+        pq.write_table(frame, tmp)
+    else:
+        frame.to_parquet(tmp, index=False)
     os.replace(tmp, path)
 
 
@@ -74,14 +79,14 @@ class CampaignStore:
         return done
 
     def write_batch(self, rows: Sequence[Mapping[str, Any]],
-                    trajectories: Sequence[Mapping[str, np.ndarray]]) -> None:
-        """Record one finished batch (its runs and their trajectories)."""
+                    trajectories: Mapping[str, np.ndarray]) -> None:
+        """Record one finished batch: its runs (``table.run_row``'s rows) and their
+        trajectories (``table.trajectory_table``'s columns), one Parquet file each, written
+        from the columns as they are (no DataFrame)."""
         first = min(int(r[RUN]) for r in rows)
-        traj = [pd.DataFrame(t) for t in trajectories if len(t[RUN])]
-        if traj:
-            _write_parquet(pd.concat(traj, ignore_index=True),
-                           self.parts / f"traj-{first:07d}.parquet")
-        _write_parquet(pd.DataFrame(list(rows)), self.parts / f"runs-{first:07d}.parquet")
+        if len(trajectories[RUN]):
+            _write_parquet(pa.table(dict(trajectories)), self.parts / f"traj-{first:07d}.parquet")
+        _write_parquet(pa.Table.from_pylist(list(rows)), self.parts / f"runs-{first:07d}.parquet")
 
     def finalize(self) -> tuple[pd.DataFrame, pd.DataFrame]:
         """Join the parts into ``runs.parquet`` and ``trajectories.parquet``; returns both."""

@@ -79,3 +79,12 @@ def sample_trajectory(index: int, columns: Mapping[str, np.ndarray]) -> dict[str
     for c in TRAJECTORY_COLUMNS:
         out[c] = np.asarray(columns[c])[idx].astype(np.float32)
     return out
+
+
+def trajectory_table(trajectories: Sequence[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The ``trajectories.parquet`` columns of several runs (``sample_trajectory``'s), one
+    array per column, the runs in the order given."""
+    names = (RUN, T, *TRAJECTORY_COLUMNS)
+    if not trajectories:
+        return sample_trajectory(0, {"t": np.zeros(0)})
+    return {c: np.concatenate([t[c] for t in trajectories]) for c in names}

@@ -1,17 +1,19 @@
 """A campaign's runs: the spec from the mission and ``--vary``, every run's mission checked
-before any flies, and the batch of runs one worker flies (``run_batch``, what Dask ships)."""
+before any flies, and the batch of runs one worker flies (``run_batch``, what Dask ships:
+the batch in one compiled call, ``qfsitl.compose.batch``)."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
-from qfsitl.analysis.metrics import check_tolerances
+from qfsitl.analysis.metrics import check_tolerances, compute_metrics
 from qfsitl.campaign.distributions import Vary, VaryError, parse_distribution, parse_vary
 from qfsitl.campaign.plan import CampaignSpec, RunPlan
-from qfsitl.campaign.table import run_row, sample_trajectory
+from qfsitl.campaign.table import run_row, sample_trajectory, trajectory_table
+from qfsitl.compose.batch import Flight, fly_batch, prepare
 from qfsitl.compose.closed_loop import simulate
 from qfsitl.mission import FieldPathError, Mission, parse_path, with_fields
 
@@ -83,8 +85,23 @@ def check_plans(base: Mission, plans: Sequence[RunPlan]) -> None:
                                 ) from None
 
 
-def fly(base: Mission, plan: RunPlan) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Fly one run: its ``runs.parquet`` row and its sampled trajectory.
+def _failed(plan: RunPlan, exc: Exception) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The row of a run that raised (``ok`` false, the error) and its empty trajectory."""
+    row = run_row(plan.index, plan.values, None, f"{type(exc).__name__}: {exc}", ())
+    return row, sample_trajectory(plan.index, {"t": np.zeros(0)})
+
+
+def _flown(plan: RunPlan, mission: Mission, columns: Mapping[str, np.ndarray],
+           metrics: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The row and sampled trajectory of a run flown to its log ``columns`` and ``metrics``."""
+    c = mission.check
+    failures = check_tolerances(metrics, c.axes, c.rms_fraction, c.max_fraction)
+    return (run_row(plan.index, plan.values, metrics, "", failures),
+            sample_trajectory(plan.index, columns))
+
+
+def fly(base: Mission, plan: RunPlan) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Fly one run through ``simulate``: its ``runs.parquet`` row and its sampled trajectory.
 
     Nothing it meets ends the campaign: a run that raises is a row with ``ok`` false and the
     error, and no trajectory.
@@ -92,21 +109,39 @@ def fly(base: Mission, plan: RunPlan) -> tuple[dict[str, Any], dict[str, Any]]:
     try:
         mission = run_mission(base, plan)
         result = simulate(mission, progress=False)
+        return _flown(plan, mission, result.columns, result.metrics)
     except Exception as exc:  # a lost run is data, not the end of the campaign
-        row = run_row(plan.index, plan.values, None, f"{type(exc).__name__}: {exc}", ())
-        return row, sample_trajectory(plan.index, {"t": np.zeros(0)})
-    c = mission.check
-    failures = check_tolerances(result.metrics, c.axes, c.rms_fraction, c.max_fraction)
-    row = run_row(plan.index, plan.values, result.metrics, "", failures)
-    return row, sample_trajectory(plan.index, result.columns)
+        return _failed(plan, exc)
 
 
-def run_batch(base: Mission, plans: Sequence[RunPlan]) -> dict[str, list[dict[str, Any]]]:
-    """Fly a batch of runs (one Dask task): ``{"rows": [...], "trajectories": [...]}``."""
-    rows, trajectories = [], []
+def run_batch(base: Mission, plans: Sequence[RunPlan]) -> dict[str, Any]:
+    """Fly a batch of runs (one Dask task): ``{"rows": [...], "trajectories": {...}}``, a
+    ``runs.parquet`` row per run and the batch's ``trajectories.parquet`` columns.
+
+    The runs ``batch.prepare`` takes fly a few to a compiled call (``batch.fly_batch``; each
+    run's ``wall_time_s`` is its share of its call), the others one by one through
+    ``simulate`` (``fly``): the same rows either way. A run that raises is a row with ``ok``
+    false and its error, as in ``fly``.
+    """
+    out: dict[int, tuple[dict[str, Any], dict[str, np.ndarray]]] = {}
+    batched: list[tuple[RunPlan, Flight]] = []
     for plan in plans:
-        row, traj = fly(base, plan)
-        rows.append(row)
-        trajectories.append(traj)
-    return {"rows": rows, "trajectories": trajectories}
-
+        try:
+            flight = prepare(run_mission(base, plan))
+        except Exception as exc:  # a lost run is data, not the end of the campaign
+            out[plan.index] = _failed(plan, exc)
+            continue
+        if flight is None:
+            out[plan.index] = fly(base, plan)
+        else:
+            batched.append((plan, flight))
+    for i, cols, wall in fly_batch([f for _, f in batched]):
+        plan, flight = batched[i]
+        try:
+            metrics = compute_metrics(cols, wall_time_s=wall)
+            out[plan.index] = _flown(plan, flight.mission, cols, metrics)
+        except Exception as exc:  # a lost run is data, not the end of the campaign
+            out[plan.index] = _failed(plan, exc)
+    done = [out[plan.index] for plan in plans]
+    return {"rows": [row for row, _ in done],
+            "trajectories": trajectory_table([traj for _, traj in done])}

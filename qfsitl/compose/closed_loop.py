@@ -3,8 +3,8 @@
 Per control period k (t_k = k/rate): sensors sample the vehicle, the controller computes rotor
 commands, the vehicle holds them for ``physics_rate/rate`` RK4 steps.
 
-The loop is compiled (``_fly``): it calls the blocks' own kernels — the sensors' noise
-(``sim_vehicle.sensors.noisy_state``), one controller period
+The loop is compiled (``fly_periods``): it calls the blocks' own kernels — the sensors'
+noise (``sim_vehicle.sensors.noisy_state``), one controller period
 (``qfsitl.control.controller.flatness_period``), the vehicle's RK4 (``dynamics.advance``) —
 and writes the run log into an array laid out as ``COLUMNS``; the reference and the ideal
 response come from the control side a window at a time. A mission with
@@ -65,9 +65,9 @@ class RunResult:
 
 
 @kernel(nogil=True)  # touches its arguments only: a RunLog thread works meanwhile
-def _fly(k0, k1, base, log, noise, ref_pos, ref_vel, ref_acc, ref_psi, ideal,  # noqa: ANN001
-         law, integ, dt_s, kp_att, kd_att, b, bl, d, w2_min, w2_max,  # noqa: ANN001
-         y, cmd, accel, p, wind, lo, hi, dt_phys_s, steps0, n_sub):  # noqa: ANN001
+def fly_periods(k0, k1, base, log, noise, ref_pos, ref_vel, ref_acc, ref_psi,  # noqa: ANN001, ANN201
+                ideal, law, integ, dt_s, kp_att, kd_att, b, bl, d, w2_min, w2_max,  # noqa: ANN001
+                y, cmd, accel, p, wind, lo, hi, dt_phys_s, steps0, n_sub):  # noqa: ANN001
     """Periods k0..k1-1 of a block starting at period ``base``: rows ``log[k - base]``
     from reference and ideal rows ``[k - base]``, noise row ``noise[k - k0]``; the vehicle arrays
     (``Vehicle.arrays``, at physics step ``steps0`` when period k0 begins) and the
@@ -111,7 +111,7 @@ _Refs = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
 class _CompiledLoop:
-    """``_fly`` over all periods, ``PERIODS_PER_CALL`` at a time, into a block of
+    """``fly_periods`` over all periods, ``PERIODS_PER_CALL`` at a time, into a block of
     ``BLOCK_PERIODS`` rows handed to the sink when full."""
 
     def __init__(self, side: setup.ControlSide, vehicle: Vehicle, n_sub: int) -> None:
@@ -130,9 +130,10 @@ class _CompiledLoop:
 
     def _call(self, k0: int, k1: int, base: int) -> None:
         va, v = self.vehicle.arrays(), self.vehicle
-        touched = _fly(k0, k1, base, self.log, v.noise_rows(k1 - k0), *self.refs, self.ideal,
-                       *self.ctrl, va.y, va.cmd, va.accel, va.p, va.wind, va.omega_min_rad_s,
-                       va.omega_max_rad_s, va.dt_s, va.steps, self.n_sub)
+        touched = fly_periods(k0, k1, base, self.log, v.noise_rows(k1 - k0), *self.refs,
+                              self.ideal, *self.ctrl, va.y, va.cmd, va.accel, va.p, va.wind,
+                              va.omega_min_rad_s, va.omega_max_rad_s, va.dt_s, va.steps,
+                              self.n_sub)
         if k1 > k0:
             v.stepped((k1 - k0) * self.n_sub, touched != 0)
 
