@@ -9,7 +9,11 @@ Prints, side by side:
 - the scaling: ``--scaling-runs`` runs on a local cluster of 1 worker and of 2 workers, and
   through a loopback cluster of ``dask scheduler`` + 2 ``dask worker`` processes
   (``--scheduler``), each as runs/s and as a ratio to the 1-worker case;
-- the serial baseline: the same runs flown one after the other in this process, no Dask.
+- the serial baseline: the same runs flown one after the other in this process, no Dask,
+  each through the single-run ``simulate`` path.
+Each case also prints the CPU time a run cost the workers (Dask's own threads included)
+and this process (client and, locally, scheduler): on a machine shared with other work the
+wall-time rates follow the load, the CPU per run much less.
 Cluster start-up (spawning workers, their imports) is timed apart from the flying; each
 case flies a warm-up batch per worker first (imports, numba cache loads). Nothing here
 fails on time.
@@ -98,37 +102,47 @@ def timed_case(label: str, scheduler: str | None, workers: int, runs: int, base,
     with dask_client(scheduler, None if scheduler else workers) as client:
         wait_for_workers(client, workers)
         started = time.perf_counter() - t0
-        warm = plan_runs(campaign_spec(base, VARY, workers, seed=99))
-        client.gather([client.submit(run_batch, base, [p], pure=False) for p in warm])
+        names = list(client.scheduler_info()["workers"])
+        warm = plan_runs(campaign_spec(base, VARY, len(names), seed=99))
+        client.gather([client.submit(run_batch, base, [p], workers=[w], pure=False)
+                       for p, w in zip(warm, names, strict=True)])
         with tempfile.TemporaryDirectory() as tmp:
             store = CampaignStore(keep or tmp)
             store.open(spec.fingerprint(base.model_dump_json()), {})
+            cpu0, mine0 = client.run(time.process_time), time.process_time()
             t1 = time.perf_counter()
             fly_runs(client, base, plans, store, progress=True)
             wall = time.perf_counter() - t1
+            cpu1, mine = client.run(time.process_time), time.process_time() - mine0
             n = worker_count(client)
             if keep is not None:
                 runs_frame, traj = store.finalize()
                 write_report(keep, runs_frame, traj, [v.path for v in spec.varies],
                              f"{base.name}, {base.duration_s:g} s")
     rate = runs / wall
+    worker_cpu = sum(cpu1[w] - cpu0[w] for w in cpu0 if w in cpu1)
     print(f"{label:<38} {n} workers  start {started:6.1f} s  fly {wall:7.1f} s  "
-          f"{rate:6.2f} runs/s  {rate * base.duration_s:7.0f} sim s/s", flush=True)
-    return {"label": label, "rate": rate, "wall": wall, "start": started, "workers": n}
+          f"{rate:6.2f} runs/s  {rate * base.duration_s:7.0f} sim s/s  CPU a run: workers "
+          f"{worker_cpu / runs * 1e3:5.1f} ms, this process {mine / runs * 1e3:4.1f} ms; "
+          f"load {os.getloadavg()[0]:.1f}", flush=True)
+    return {"label": label, "rate": rate, "wall": wall, "start": started, "workers": n,
+            "cpu": worker_cpu / runs}
 
 
-def serial(runs: int, base) -> float:
-    """Runs/s flown one after the other in this process (no Dask)."""
+def serial(runs: int, base) -> tuple[float, float]:
+    """Runs/s of the single-run ``simulate`` path (``compose.campaign.fly``: simulate, its
+    metrics, the run's row), one after the other in this process, no Dask."""
     plans = plan_runs(campaign_spec(base, VARY, runs, seed=0))
     fly(base, plans[0])  # warm up
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     for p in plans:
         fly(base, p)
     rate = runs / (time.perf_counter() - t0)
-    print(f"{'serial, this process, no Dask':<38} 1 process  {'':<14}  fly "
-          f"{runs / rate:7.1f} s  {rate:6.2f} runs/s  {rate * base.duration_s:7.0f} sim s/s",
-          flush=True)
-    return rate
+    cpu = (time.process_time() - cpu0) / runs
+    print(f"{'serial simulate, this process, no Dask':<38} 1 process  {'':<14}  fly "
+          f"{runs / rate:7.1f} s  {rate:6.2f} runs/s  {rate * base.duration_s:7.0f} sim s/s  "
+          f"CPU a run: {cpu * 1e3:5.1f} ms; load {os.getloadavg()[0]:.1f}", flush=True)
+    return rate, cpu
 
 
 def main() -> None:
@@ -148,7 +162,7 @@ def main() -> None:
     cpus = default_workers()
     print(f"{base.duration_s:g} s runs of {MISSION.name}, varying {', '.join(VARY)}; "
           f"{cpus} CPUs, load average {os.getloadavg()[0]:.1f}", flush=True)
-    base_rate = serial(max(2, args.scaling_runs // 4), base)
+    base_rate, base_cpu = serial(max(2, args.scaling_runs // 2), base)
     if not args.skip_headline:
         head = timed_case(f"headline: {args.runs} runs, local cluster", None, cpus,
                           args.runs, base, keep=args.out)
@@ -163,8 +177,9 @@ def main() -> None:
         print(f"throughput ratio: {head['rate']:.2f} runs/s / ({head['workers']} workers x "
               f"{base_rate:.2f} runs/s single-run) = {ratio:.2f} (target >= {TARGET_RATIO:g}: "
               f"{'met' if ratio >= TARGET_RATIO else 'NOT met'}); with the start-up: "
-              f"{args.runs / total / (head['workers'] * base_rate):.2f}; load average now "
-              f"{os.getloadavg()[0]:.1f}", flush=True)
+              f"{args.runs / total / (head['workers'] * base_rate):.2f}; CPU a run "
+              f"{head['cpu'] * 1e3:.1f} ms in the workers against {base_cpu * 1e3:.1f} ms "
+              f"serial; load average now {os.getloadavg()[0]:.1f}", flush=True)
     one = timed_case("local cluster, 1 worker", None, 1, args.scaling_runs, base)
     two = timed_case("local cluster, 2 workers", None, 2, args.scaling_runs, base)
     remote = None

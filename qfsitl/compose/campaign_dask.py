@@ -15,6 +15,7 @@ import os
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 
+import dask
 from dask.distributed import Client, LocalCluster, as_completed
 
 from qfsitl.campaign.plan import RunPlan, batches
@@ -27,6 +28,11 @@ from qfsitl.runtime.progress import Progress
 BATCH_SIM_S = 2000.0  # simulated seconds per task: ~2-4 s of a worker at 500-1000x real time
 BATCHES_PER_WORKER = 4  # at least this many batches per worker, for balance at the end
 CONNECT_TIMEOUT_S = 30
+#: The local cluster's workers without the ``MALLOC_TRIM_THRESHOLD_`` Dask's nanny sets
+#: (64 KiB: memory handed back to the OS at once, so every array of a run is fresh pages
+#: again): a run cost ≈ 30 % more CPU with it (docs/benchmarks.md, campaigns). None unsets
+#: a variable of ``distributed.nanny.pre-spawn-environ``.
+LOCAL_WORKER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
 
 
 def default_workers() -> int:
@@ -56,10 +62,11 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Client]:
             yield client
         return
     # no dashboard; the scheduler's HTTP server (health, metrics) on a free loopback port
-    with LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                      processes=True, host=LOOPBACK, dashboard_address=None,
-                      scheduler_kwargs={"dashboard_address": f"{LOOPBACK}:0"},
-                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+    with dask.config.set(LOCAL_WORKER_CONFIG), LocalCluster(
+            n_workers=workers or default_workers(), threads_per_worker=1, processes=True,
+            host=LOOPBACK, dashboard_address=None,
+            scheduler_kwargs={"dashboard_address": f"{LOOPBACK}:0"},
+            silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         yield client
 
 
