@@ -4,7 +4,8 @@
 ``seed``), ``ok`` (the run flew to its end with finite metrics), ``error`` (why not, else
 empty), ``check_passed`` (the mission's ``check`` tolerances held), ``failed`` (not ok or
 check failed), then the metrics of ``metrics.json`` flattened as ``<axis>.<metric>``
-(``x.rms_fraction``, ``z.steady_state_error_m``, ``yaw.max_rad``, ``wall_time_s``).
+(``x.rms_fraction``, ``z.steady_state_error_m``, ``yaw.max_rad``, ``wall_time_s``: the
+run's flight, s; for a run flown in a batch, its share of the batch's compiled call).
 
 ``trajectories.parquet``: ``run``, ``t_s`` every :data:`TRAJECTORY_PERIOD_S` and the columns
 of :data:`TRAJECTORY_COLUMNS` (float32), for the percentile bands.

@@ -1,11 +1,13 @@
 """A campaign's runs: the spec from the mission and ``--vary``, every run's mission checked
 before any flies, and the batch of runs one worker flies (``run_batch``, what Dask ships:
-the batch in one compiled call, ``qfsitl.compose.batch``)."""
+the batch a few runs to a compiled call, ``qfsitl.compose.batch``). The flight's modules
+(numba and the kernels) are imported by the functions that fly, so that the campaign's
+client, which only plans, checks and gathers, does not load them."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -13,9 +15,10 @@ from qfsitl.analysis.metrics import check_tolerances, compute_metrics
 from qfsitl.campaign.distributions import Vary, VaryError, parse_distribution, parse_vary
 from qfsitl.campaign.plan import CampaignSpec, RunPlan
 from qfsitl.campaign.table import run_row, sample_trajectory, trajectory_table
-from qfsitl.compose.batch import Flight, fly_batch, prepare
-from qfsitl.compose.closed_loop import simulate
 from qfsitl.mission import FieldPathError, Mission, parse_path, with_fields
+
+if TYPE_CHECKING:
+    from qfsitl.compose.batch import Flight
 
 DEFAULT_RUNS = 100  # without --runs nor a campaign section (Campaign's own default)
 MAX_RUNS = 1_000_000  # every run is planned and checked up front: beyond this, refused
@@ -106,6 +109,8 @@ def fly(base: Mission, plan: RunPlan) -> tuple[dict[str, Any], dict[str, np.ndar
     Nothing it meets ends the campaign: a run that raises is a row with ``ok`` false and the
     error, and no trajectory.
     """
+    from qfsitl.compose.closed_loop import simulate  # the flight's modules: workers only
+
     try:
         mission = run_mission(base, plan)
         result = simulate(mission, progress=False)
@@ -123,6 +128,8 @@ def run_batch(base: Mission, plans: Sequence[RunPlan]) -> dict[str, Any]:
     ``simulate`` (``fly``): the same rows either way. A run that raises is a row with ``ok``
     false and its error, as in ``fly``.
     """
+    from qfsitl.compose.batch import fly_batch, prepare  # the flight's modules: workers only
+
     out: dict[int, tuple[dict[str, Any], dict[str, np.ndarray]]] = {}
     batched: list[tuple[RunPlan, Flight]] = []
     for plan in plans:
