@@ -38,6 +38,7 @@ from qfsitl.campaign.report import write_report
 from qfsitl.campaign.store import CampaignStore
 from qfsitl.compose.campaign import base_mission, campaign_spec, fly, run_batch
 from qfsitl.compose.campaign_dask import (
+    WORKER_ENV,
     dask_client,
     default_workers,
     fly_runs,
@@ -63,8 +64,8 @@ def mission():
 
 @contextlib.contextmanager
 def loopback_cluster(n_workers: int) -> Iterator[str]:
-    """``dask scheduler`` and ``n_workers`` ``dask worker`` processes on 127.0.0.1, stopped by
-    their pids at the end."""
+    """``dask scheduler`` and ``n_workers`` ``dask worker`` processes on 127.0.0.1 (with the
+    environment docs/campaigns.md advises), stopped by their pids at the end."""
     port = free_tcp_port()
     address = f"tcp://{LOOPBACK}:{port}"
     procs: list[subprocess.Popen] = []
@@ -76,7 +77,8 @@ def loopback_cluster(n_workers: int) -> Iterator[str]:
             procs.append(subprocess.Popen(
                 [sys.executable, "-m", "dask", "worker", address, "--host", LOOPBACK,
                  *NO_DASHBOARD, "--nthreads", "1", "--name", f"bench{i}"],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                env={**os.environ, **WORKER_ENV}))
         yield address
     finally:
         for p in reversed(procs):

@@ -13,7 +13,13 @@ from qfsitl.campaign.report import write_report
 from qfsitl.campaign.store import RUNS_FILE, TRAJECTORIES_FILE, CampaignDirError, CampaignStore
 from qfsitl.campaign.summary import summary_text
 from qfsitl.compose.campaign import CampaignError, base_mission, campaign_spec, check_plans
-from qfsitl.compose.campaign_dask import dask_client, fly_runs, worker_count
+from qfsitl.compose.campaign_dask import (
+    BATCH_SIM_S,
+    BATCHES_PER_WORKER,
+    dask_client,
+    fly_runs,
+    worker_count,
+)
 from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime.exit_codes import (
@@ -67,7 +73,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=_positive, default=None,
                    help="worker processes of the local cluster (default: one per CPU)")
     p.add_argument("--batch-size", type=_positive, default=None,
-                   help="runs per Dask task (default: ~200 s of simulated time)")
+                   help=f"runs per Dask task (default: ~{BATCH_SIM_S:g} s of simulated time, "
+                        f"at least {BATCHES_PER_WORKER} tasks per worker)")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=run_campaign)
 

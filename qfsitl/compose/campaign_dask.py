@@ -28,11 +28,15 @@ from qfsitl.runtime.progress import Progress
 BATCH_SIM_S = 2000.0  # simulated seconds per task: ~2-4 s of a worker at 500-1000x real time
 BATCHES_PER_WORKER = 4  # at least this many batches per worker, for balance at the end
 CONNECT_TIMEOUT_S = 30
-#: The local cluster's workers without the ``MALLOC_TRIM_THRESHOLD_`` Dask's nanny sets
-#: (64 KiB: memory handed back to the OS at once, so every array of a run is fresh pages
-#: again): a run cost ≈ 30 % more CPU with it (docs/benchmarks.md, campaigns). None unsets
-#: a variable of ``distributed.nanny.pre-spawn-environ``.
-LOCAL_WORKER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+#: The variable Dask's nanny sets in its worker that the campaign's workers go without
+#: (64 KiB: memory handed back to the OS at once, and glibc's adaptive mmap threshold off,
+#: so that every array of a run is fresh pages again): a run cost ≈ 30 % more CPU with it
+#: (docs/benchmarks.md, campaigns).
+UNSET_WORKER_VARIABLE = "MALLOC_TRIM_THRESHOLD_"
+#: The local cluster's Dask configuration (None unsets a ``pre-spawn-environ`` variable).
+LOCAL_WORKER_CONFIG = {f"distributed.nanny.pre-spawn-environ.{UNSET_WORKER_VARIABLE}": None}
+#: The same for ``dask worker`` processes started by hand: their environment.
+WORKER_ENV = {"DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON": repr({UNSET_WORKER_VARIABLE: None})}
 
 
 def default_workers() -> int:
