@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from numba.core.registry import CPUDispatcher
 
+from qfsitl.compose import batch, closed_loop
 from qfsitl.compose import blocks as setup
-from qfsitl.compose import closed_loop
 from qfsitl.compose.closed_loop import simulate
 from qfsitl.compose.vehicle import build_vehicle
 from qfsitl.mission import Mission, load_mission
@@ -31,7 +31,7 @@ PLAIN = """
 import sys, numba, numpy as np
 from qfsitl.compose import closed_loop
 from qfsitl.mission import load_mission
-assert numba.config.DISABLE_JIT and not hasattr(closed_loop._fly, "py_func")
+assert numba.config.DISABLE_JIT and not hasattr(closed_loop.fly_periods, "py_func")
 m = load_mission(sys.argv[1])
 m = m.model_copy(update={"duration_s": float(sys.argv[2])})
 np.savez(sys.argv[3], **closed_loop.simulate(m, progress=False).columns)
@@ -49,7 +49,8 @@ def _max_diff(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> float:
 
 
 def test_the_loop_and_blocks_are_compiled():
-    assert isinstance(closed_loop._fly, CPUDispatcher)
+    assert isinstance(closed_loop.fly_periods, CPUDispatcher)
+    assert isinstance(batch._fly_runs, CPUDispatcher)  # a campaign's batch
     from qfsitl.control import controller, ideal, mixer, position
     for fn in (controller.flatness_period, position.position_law, mixer.mix,
                ideal.ideal_trajectory):
@@ -59,11 +60,13 @@ def test_the_loop_and_blocks_are_compiled():
 def test_a_kernel_cache_goes_stale_with_its_callees_files():
     """numba stamps a cache with the kernel's own file only; ours carry every kernel file,
     so an edited mixer or position loop is not served from the simulate loop's old cache."""
-    stamp = closed_loop._fly._cache._cache_file._source_stamp
-    files = {path for path, _, _ in stamp}
-    for f in ("qfsitl/control/mixer.py", "qfsitl/control/position.py",
-              "qfsitl/math/rotations.py", "sim_vehicle/dynamics.py", "sim_vehicle/sensors.py"):
-        assert f in files, f
+    for compiled in (closed_loop.fly_periods, batch._fly_runs):
+        stamp = compiled._cache._cache_file._source_stamp
+        files = {path for path, _, _ in stamp}
+        for f in ("qfsitl/control/mixer.py", "qfsitl/control/position.py",
+                  "qfsitl/math/rotations.py", "sim_vehicle/dynamics.py",
+                  "sim_vehicle/sensors.py", "qfsitl/compose/closed_loop.py"):
+            assert f in files, (compiled, f)
 
 
 @pytest.mark.slow
