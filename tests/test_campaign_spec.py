@@ -223,3 +223,18 @@ def test_a_directory_holds_one_campaign(tmp_path: Path) -> None:
     CampaignStore(tmp_path).open("aaaa", {})  # the same one again: resumes
     with pytest.raises(CampaignDirError, match="holds another campaign"):
         CampaignStore(tmp_path).open("bbbb", {})
+
+
+# --------------------------------------------------------------------------- the plots
+
+
+@pytest.mark.parametrize("q", [5, 25, 75, 95, None])
+def test_the_bands_are_numpys_nan_percentiles_with_or_without_a_nan(q: float | None) -> None:
+    """plots._percentile takes numpy's fast path without NaN: the same numbers as
+    nanpercentile / nanmedian (None) over the runs, per time, either way."""
+    from qfsitl.campaign.plots import _percentile
+    m = np.random.default_rng(1).normal(size=(301, 40))
+    for matrix in (m, np.where(np.arange(m.size).reshape(m.shape) % 97 == 0, np.nan, m)):
+        want = (np.nanmedian(matrix, axis=0) if q is None
+                else np.nanpercentile(matrix, q, axis=0))
+        np.testing.assert_array_equal(_percentile(matrix, q), want)

@@ -29,6 +29,17 @@ def _matrix(traj: pd.DataFrame, column: str) -> tuple[np.ndarray, np.ndarray]:
     return wide.columns.to_numpy(dtype=float), wide.to_numpy(dtype=float)
 
 
+def _percentile(m: np.ndarray, q: float | None) -> np.ndarray:
+    """Per column (time) the ``q`` % percentile of ``m`` over the runs (None: the median),
+    NaN ignored. numpy's ``nanpercentile`` and ``nanmedian`` go column by column in Python
+    (2 s of a 1000-run campaign's plot), and give what ``percentile`` and ``median`` give
+    when there is no NaN: only a matrix with NaN takes them."""
+    nan = bool(np.isnan(m).any())
+    if q is None:
+        return np.nanmedian(m, axis=0) if nan else np.median(m, axis=0)
+    return np.nanpercentile(m, q, axis=0) if nan else np.percentile(m, q, axis=0)
+
+
 def plot_bands(traj: pd.DataFrame, runs: pd.DataFrame, out: Path, title: str) -> Path:
     """x, y, z of the runs that flew: median and 5–95 / 25–75 % bands, with the ideal."""
     flown = traj[traj[RUN].isin(runs.loc[runs[OK], RUN])]
@@ -40,11 +51,10 @@ def plot_bands(traj: pd.DataFrame, runs: pd.DataFrame, out: Path, title: str) ->
         t, actual = _matrix(flown, axis)
         _, ideal = _matrix(flown, f"{axis}_ideal")
         for low, high, alpha in BANDS:
-            ax.fill_between(t, np.nanpercentile(actual, low, axis=0),
-                            np.nanpercentile(actual, high, axis=0), color="tab:red",
-                            alpha=alpha, lw=0, label=f"{low}–{high} %")
-        ax.plot(t, np.nanmedian(actual, axis=0), "-", color="tab:red", lw=1.0, label="median")
-        ax.plot(t, np.nanmedian(ideal, axis=0), "--", color="tab:blue", lw=1.2, label="ideal")
+            ax.fill_between(t, _percentile(actual, low), _percentile(actual, high),
+                            color="tab:red", alpha=alpha, lw=0, label=f"{low}–{high} %")
+        ax.plot(t, _percentile(actual, None), "-", color="tab:red", lw=1.0, label="median")
+        ax.plot(t, _percentile(ideal, None), "--", color="tab:blue", lw=1.2, label="ideal")
         ax.set_ylabel(f"{axis} [m]")
         ax.grid(True, alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
