@@ -4,7 +4,8 @@
 ``seed``), ``ok`` (the run flew to its end with finite metrics), ``error`` (why not, else
 empty), ``check_passed`` (the mission's ``check`` tolerances held), ``failed`` (not ok or
 check failed), then the metrics of ``metrics.json`` flattened as ``<axis>.<metric>``
-(``x.rms_fraction``, ``z.steady_state_error_m``, ``yaw.max_rad``, ``wall_time_s``).
+(``x.rms_fraction``, ``z.steady_state_error_m``, ``yaw.max_rad``, ``wall_time_s``: the
+run's flight, s; for a run flown in a batch, its share of the batch's compiled call).
 
 ``trajectories.parquet``: ``run``, ``t_s`` every :data:`TRAJECTORY_PERIOD_S` and the columns
 of :data:`TRAJECTORY_COLUMNS` (float32), for the percentile bands.
@@ -79,3 +80,12 @@ def sample_trajectory(index: int, columns: Mapping[str, np.ndarray]) -> dict[str
     for c in TRAJECTORY_COLUMNS:
         out[c] = np.asarray(columns[c])[idx].astype(np.float32)
     return out
+
+
+def trajectory_table(trajectories: Sequence[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The ``trajectories.parquet`` columns of several runs (``sample_trajectory``'s), one
+    array per column, the runs in the order given."""
+    names = (RUN, T, *TRAJECTORY_COLUMNS)
+    if not trajectories:
+        return sample_trajectory(0, {"t": np.zeros(0)})
+    return {c: np.concatenate([t[c] for t in trajectories]) for c in names}
