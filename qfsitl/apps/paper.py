@@ -56,6 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "as the machine allows)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
                    help="--stack: the companion's control rate (qfsitl run --rate)")
+    p.add_argument("--instance", type=int, default=None, metavar="N",
+                   help="--sitl/--stack: the instance the flights use (qfsitl run --instance; "
+                        "default 0)")
     p.add_argument("--figures", default="2,3,4,5", metavar="LIST",
                    help="figures to fly, comma-separated (default 2,3,4,5)")
     p.add_argument("--missions", default=str(DEFAULT_MISSIONS), metavar="DIR",
@@ -86,6 +89,8 @@ def fly_process(mission_file: Path, run_dir: Path, args: argparse.Namespace,
     """One flight through ``qfsitl run`` (its output in ``run_dir/run.log``)."""
     cmd = [sys.executable, "-m", "qfsitl", "run", "--mission", str(mission_file),
            "--out", str(run_dir), "--quiet", "--no-telemetry"]
+    if args.instance is not None:
+        cmd += ["--instance", str(args.instance)]
     if args.stack:
         cmd += ["--stack", args.stack]
         if args.stack_speed is not None:

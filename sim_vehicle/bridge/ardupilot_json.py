@@ -9,10 +9,14 @@ Checked against ArduPilot master ``46ae78597c`` ``libraries/SITL/SIM_JSON.{h,cpp
   18458, or with 32 channels ``<HHI32H`` 72 B magic 29569: magic, ``frame_rate`` (Hz,
   SIM_RATE_HZ, 1200 by default), ``frame_count``, ``pwm[]`` µs. ``pwm[n]`` is SERVO(n+1),
   which defaults to motor n+1 (``AP_Motors::add_motor_num`` → ``set_aux_channel_default``).
-  PWM 0 = channel not driven (rotor command 0); otherwise command c = (pwm − PWM_MIN) /
-  (PWM_MAX − PWM_MIN) clamped to [0, 1], with ``PWM_MIN_US``/``PWM_MAX_US`` = the
-  ``MOT_PWM_MIN``/``MOT_PWM_MAX`` shipped in ``sim_vehicle/data/ardupilot/qfsitl_plus.parm``
-  (a test keeps them equal).
+  PWM 0 = channel not driven (rotor command 0), PWM_MIN or below = stopped (0); otherwise
+  command c = (pwm + ½ − PWM_MIN) / (PWM_MAX − PWM_MIN) clamped to [0, 1]: ArduCopter's
+  ``AP_MotorsMulticopter::output_to_pwm`` truncates PWM_MIN + (PWM_MAX − PWM_MIN)·actuator
+  to an ``int16_t``, so a PWM p stands for every actuator in [p, p + 1) µs, whose middle is
+  p + ½ (read as p, the output is half a step low on average). ``PWM_MIN_US``/``PWM_MAX_US``
+  are the ``MOT_PWM_MIN``/``MOT_PWM_MAX`` shipped in
+  ``sim_vehicle/data/ardupilot/qfsitl_plus.parm`` (derived in ``sim_vehicle.bridge.tuning``:
+  the widest range ``int16_t`` holds; a test keeps the file equal).
 - **step**: ``round(1 / (frame_rate · dt))`` ≥ 1 physics steps of the vehicle's ``dt_s`` per
   packet (exactly 1/frame_rate when the physics rate is a multiple of it, e.g. 1200 Hz for
   the default SIM_RATE_HZ); ``timestamp`` reports the time actually simulated, and SITL
@@ -73,6 +77,7 @@ from sim_vehicle.bridge.geometry import (
     RotorGeometry,
     rotor_map,
 )
+from sim_vehicle.bridge.tuning import ARDUPILOT_PWM_MAX_US, ARDUPILOT_PWM_MIN_US
 from sim_vehicle.links.contract import Step
 from sim_vehicle.lockstep import Lockstep
 from sim_vehicle.vehicle import Vehicle
@@ -84,8 +89,10 @@ MAGIC16 = 18458
 MAGIC32 = 29569
 
 #: PWM range of a motor output [µs]: MOT_PWM_MIN / MOT_PWM_MAX of the shipped .parm file.
-PWM_MIN_US = 1000
-PWM_MAX_US = 2000
+PWM_MIN_US = ARDUPILOT_PWM_MIN_US
+PWM_MAX_US = ARDUPILOT_PWM_MAX_US
+#: A PWM stands for the middle of the actuator interval ``output_to_pwm`` truncates to it.
+PWM_TRUNCATION_OFFSET_US = 0.5
 
 #: the longest wait for a servo packet: the process sees a stop within it
 _RECV_TIMEOUT_S = 0.1
@@ -135,11 +142,13 @@ def encode_servo_packet(frame_rate_hz: int, frame_count: int, pwm_us: list[int] 
 
 def pwm_to_command(pwm_us: int, pwm_min_us: int = PWM_MIN_US, pwm_max_us: int = PWM_MAX_US
                    ) -> float:
-    """Motor command in [0, 1] from a PWM [µs]; 0 µs (not driven) gives 0."""
-    if pwm_us <= 0:
+    """Motor command in [0, 1] from a PWM [µs]: 0 (not driven) and ``pwm_min_us`` or below
+    (stopped) give 0; above, the middle of the interval ArduCopter truncated to ``pwm_us``
+    (see the module docstring), at most 1."""
+    if pwm_us <= pwm_min_us:
         return 0.0
-    c = (pwm_us - pwm_min_us) / (pwm_max_us - pwm_min_us)
-    return 0.0 if c < 0.0 else 1.0 if c > 1.0 else c
+    c = (pwm_us + PWM_TRUNCATION_OFFSET_US - pwm_min_us) / (pwm_max_us - pwm_min_us)
+    return 1.0 if c > 1.0 else c
 
 
 @dataclass(frozen=True)
@@ -209,6 +218,7 @@ class ArduPilotJsonLink:
         self.counters: dict[str, int] = dict.fromkeys(LINK_COUNTER_NAMES, 0)
         self._motor_pwm = struct.Struct(f"<{len(self.mapping)}H")
         self._pwm_min = config.pwm_min_us
+        self._pwm_offset = config.pwm_min_us - PWM_TRUNCATION_OFFSET_US
         self._pwm_scale = 1.0 / (config.pwm_max_us - config.pwm_min_us)
 
     def decode(self, data: bytes) -> ServoFrame | None:
@@ -226,12 +236,12 @@ class ArduPilotJsonLink:
             c["malformed"] += 1
             return None
         pwm = self._motor_pwm.unpack_from(data, _HEADER.size)
-        pmin, scale = self._pwm_min, self._pwm_scale
+        pmin, offset, scale = self._pwm_min, self._pwm_offset, self._pwm_scale
         u = [0.0, 0.0, 0.0, 0.0]
         for i, j in enumerate(self.mapping):
             p = pwm[i]
-            x = 0.0 if p <= 0 else (p - pmin) * scale
-            u[j] = 0.0 if x < 0.0 else 1.0 if x > 1.0 else x
+            x = 0.0 if p <= pmin else (p - offset) * scale
+            u[j] = 1.0 if x > 1.0 else x
         return (rate_hz, frame_count, (u[0], u[1], u[2], u[3]))
 
     @staticmethod

@@ -11,6 +11,26 @@ check that the files agree with it (one source of truth: change the vehicle, re-
   scaling off (``thrust_to_actuator = spin_min + (spin_max − spin_min)·curve⁻¹(thrust)``,
   ``AP_Motors_Thrust_Linearization.cpp``): the stacks' thrust-to-output maps are then
   exactly the inverse of the physics.
+- **ArduCopter's output resolution** (``ardupilot_pwm_step_thrust_fraction``): its motor
+  output is an integer µs, ``AP_MotorsMulticopter::output_to_pwm`` = ``MOT_PWM_MIN +
+  (MOT_PWM_MAX − MOT_PWM_MIN)·actuator`` converted to ``int16_t`` (truncated). With thrust
+  ∝ c² one step of one motor at hover changes the collective thrust by 2 / (4 c_h N)
+  (N = MOT_PWM_MAX − MOT_PWM_MIN steps, c_h = 0.435 the hover output); under the paper's PD
+  on z (kp = ωn² of the position design) that moves the equilibrium by g·2/(4 c_h N)/kp.
+  With the stock 1000–2000 µs (N = 1000): 1.15e-3 of the thrust, 3.9 mm per motor step and
+  a 15.7 mm band when all four sit on one step; the truncation alone (half a step low on
+  average) is −0.23 % of the thrust, 7.8 mm of sag under the PD. Fig. 3 judges 0.5 m steps
+  to 3 % (15 mm) and Fig. 5 the PID's offset to 1 mm, so ``MOT_PWM_MAX`` is the largest the
+  ``int16_t`` holds (32767: N = 31767, 0.12 mm per motor step, a 0.5 mm band), and the
+  bridge reads a PWM as the middle of the actuator interval that truncates to it
+  (``ardupilot_json.pwm_to_command``), which removes the half-step bias.
+- **PX4's GPS delay**: ``VehicleGPSPosition`` dates every GPS sample without its own
+  ``timestamp_sample`` ``SENS_GPS0_DELAY`` (110 ms by default) before its arrival, and EKF2
+  fuses it against its state of that time. The bridge's HIL_GPS is the state at the
+  HIL_SENSOR it goes out with (lockstep: arrival = sample time), so the delay is 0; at
+  110 ms EKF2 fused every fix against its state 110 ms late (0.03 m off at 0.3 m/s), and
+  its corrections of velocity, tilt and accelerometer bias left the estimate wandering
+  by 1–2 cm after each step (Fig. 3's 0.5 m steps read that as 2–4 %).
 - **Hover thrust** in thrust space (both stacks' hover parameters are normalized thrust,
   not output): m g / (4 b Ω_max²). Table I: 0.5·9.81 / (4·7.2e-5·300²) = 0.189; the hover
   command is its square root, Ω_hover / Ω_max = 130.5 / 300 = 0.435.
@@ -61,6 +81,13 @@ PX4_REF_MODEL_PASS_THROUGH_RAD_S = 1.0e4
 ARDUPILOT_RATE_I_ZERO_FRACTION = 0.01
 #: PX4 ``MC_*RATE_MAX`` [deg/s]: the largest the parameters allow (mc_att_control_params.yaml).
 PX4_RATE_MAX_DEG_S = 1800.0
+#: ArduCopter ``MOT_PWM_MIN`` [µs]: SITL's servo range starts at 1000 (0 = not driven).
+ARDUPILOT_PWM_MIN_US = 1000
+#: ArduCopter ``MOT_PWM_MAX`` [µs]: the largest ``output_to_pwm``'s ``int16_t`` holds
+#: (see the module docstring, ArduCopter's output resolution).
+ARDUPILOT_PWM_MAX_US = 32767
+#: PX4 ``SENS_GPS0_DELAY`` [ms]: the bridge's HIL_GPS is the state of its own time.
+PX4_GPS_DELAY_MS = 0
 
 
 @dataclass(frozen=True)
@@ -103,6 +130,17 @@ def hover_thrust(p: VehicleParams) -> float:
 def hover_command(p: VehicleParams) -> float:
     """Rotor command (output 0..1) that hovers: Ω_hover / Ω_max = sqrt(hover_thrust)."""
     return p.hover_omega_rad_s / p.omega_max_rad_s
+
+
+def ardupilot_pwm_step_thrust_fraction(p: VehicleParams,
+                                       pwm_min_us: int = ARDUPILOT_PWM_MIN_US,
+                                       pwm_max_us: int = ARDUPILOT_PWM_MAX_US) -> float:
+    """Relative change of the collective thrust at hover when one motor's PWM moves by one
+    µs: 2 / (4 c_h N), c_h = ``hover_command``, N = ``pwm_max_us − pwm_min_us``.
+
+    Thrust b (c Ω_max)² per rotor: one step Δc = 1/N changes that rotor's thrust by 2 Δc / c_h
+    (relative), the collective (four rotors at hover) by a quarter of it."""
+    return 2.0 / (4.0 * hover_command(p) * (pwm_max_us - pwm_min_us))
 
 
 def moment_ratio_m(p: VehicleParams) -> float:
@@ -231,7 +269,8 @@ def px4_expected_params(p: VehicleParams, design: AttitudeDesign) -> dict[str, f
         out[f"MC_{short[axis]}_K"] = 1.0
         out[f"MC_{short[axis]}_MAX"] = PX4_RATE_MAX_DEG_S
     out.update({"MC_YAW_WEIGHT": 1.0, "MC_REF_W_N": PX4_REF_MODEL_PASS_THROUGH_RAD_S,
-                "MC_REF_FF": 0.0, "MC_YAW_TQ_CUTOFF": 0.0, "IMU_GYRO_CUTOFF": 0.0})
+                "MC_REF_FF": 0.0, "MC_YAW_TQ_CUTOFF": 0.0, "IMU_GYRO_CUTOFF": 0.0,
+                "SENS_GPS0_DELAY": PX4_GPS_DELAY_MS})
     return out
 
 
@@ -239,7 +278,9 @@ def ardupilot_expected_params(p: VehicleParams, design: AttitudeDesign) -> dict[
     """The values ``qfsitl_plus.parm`` must hold for the vehicle ``p`` flying ``design``."""
     out: dict[str, float] = {"FRAME_CLASS": 1, "FRAME_TYPE": 6, "MOT_THST_EXPO": 1.0,
                              "MOT_THST_HOVER": hover_thrust(p), "MOT_SPIN_MIN": 0.0,
-                             "MOT_SPIN_ARM": 0.0, "MOT_SPIN_MAX": 1.0}
+                             "MOT_SPIN_ARM": 0.0, "MOT_SPIN_MAX": 1.0,
+                             "MOT_PWM_MIN": ARDUPILOT_PWM_MIN_US,
+                             "MOT_PWM_MAX": ARDUPILOT_PWM_MAX_US}
     for axis, gains in ardupilot_rate_gains(p, design).items():
         out[f"ATC_ANG_{axis}_P"] = design.angle_p
         out[f"ATC_RAT_{axis}_P"] = gains.p

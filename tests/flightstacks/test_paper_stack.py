@@ -1,0 +1,87 @@
+"""``qfsitl paper --stack STACK --figures 2,3,5`` as a user runs it, through each real flight
+stack: every check of Figs. 2, 3 and 5 at the paper's own tolerances (those of
+``qfsitl.compose.paper`` and of each mission's ``check``, unchanged), and the loops it
+identifies (position from the Fig. 2 flight, attitude by the step experiment through the
+stack) as designed.
+
+What made Figs. 3 and 5 fail through the stacks, and what these flights hold against it
+(``sim_vehicle/bridge/tuning.py``, docs/flight-stacks.md):
+
+- ArduCopter's motor output is an integer µs, truncated: over 1000–2000 µs the paper's PD
+  sagged 8–10 mm below the reference (Fig. 3 z: responses ÷ amplitude differed by 4.8 %
+  against 3 %) and the PID hunted by ±2 mm across the steps (Fig. 5: 2.56 mm offset against
+  1 mm). Now ``MOT_PWM_MAX`` 32767 and the bridge reads the middle of each step.
+- PX4 dated every HIL_GPS fix 110 ms before its arrival (``SENS_GPS0_DELAY``); the bridge's
+  fix has no delay. Fig. 3 z: 4.2 % against 3 %.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+import pytest
+
+from tests.flightstacks.runner import free_instance, skip_reason
+from tests.sitl import qfsitl
+
+#: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds
+pytestmark = pytest.mark.stack
+
+#: the figures a stack can fly (Fig. 4 tests the paper's own attitude loop: not applicable)
+FIGURES = ("2", "3", "5")
+#: six flights (Fig. 2 with and without the yaw compensator, Fig. 3 small and large, Fig. 5
+#: PD and PID), each boot + take-off + settle + 40-60 s of mission: 2-3 min of wall time per
+#: flight on the loaded 2-core machine; this bounds a hung stack, not the speed
+WALL_LIMIT_S = 6 * 360.0
+
+
+@pytest.fixture(scope="module", params=["ardupilot", "px4"])
+def report(request, tmp_path_factory) -> tuple[str, dict, subprocess.CompletedProcess]:
+    """``qfsitl paper --stack`` of Figs. 2, 3 and 5: the stack, summary.json, the process."""
+    stack = request.param
+    reason = skip_reason(stack)
+    if reason:
+        pytest.skip(reason)
+    out = tmp_path_factory.mktemp(f"paper-{stack}")
+    r = subprocess.run(
+        qfsitl("paper", "--stack", stack, "--figures", ",".join(FIGURES),
+               "--instance", str(free_instance(stack, first=5)), "--out", str(out),
+               "--quiet"),
+        capture_output=True, text=True, timeout=WALL_LIMIT_S, check=False)
+    summary_file = out / "summary.json"
+    assert summary_file.exists(), r.stdout[-3000:] + r.stderr[-2000:]
+    return stack, json.loads(summary_file.read_text()), r
+
+
+def _log(r: subprocess.CompletedProcess) -> str:
+    return r.stdout[-4000:] + r.stderr[-1000:]
+
+
+@pytest.mark.parametrize("figure", FIGURES)
+def test_every_check_of_the_figure_passes_through_the_stack(report, figure) -> None:
+    stack, summary, r = report
+    (fig,) = [f for f in summary["figures"] if str(f["number"]) == figure]
+    assert all(run["complete"] for run in fig["runs"].values()), (stack, fig["runs"], _log(r))
+    checks = fig["checks"]
+    assert checks and all(c["applicable"] for c in checks), (stack, checks)
+    failed = [c for c in checks if c["passed"] is not True]
+    assert not failed, (stack, failed, _log(r))
+    names = " | ".join(c["name"] for c in checks)
+    if figure == "3":  # the scaling check on every axis, not only the missions' own checks
+        assert all(f"{a}: responses ÷ amplitude" in names for a in "xyz"), names
+    if figure == "5":
+        assert "PD: z offset" in names and "PID: z offset" in names, names
+
+
+def test_the_identified_loops_are_the_design_through_the_stack(report) -> None:
+    """Position x, y, z from the Fig. 2 flight, attitude φ, θ, ψ by the step experiment,
+    each within its tolerance (``qfsitl.compose.paper``); and the command's exit status says
+    that every check and loop held."""
+    stack, summary, r = report
+    loops = summary["loops"]
+    assert sorted(lp["loop"] for lp in loops) == sorted(
+        [f"position {a}" for a in "xyz"] + [f"attitude {a}" for a in ("phi", "theta", "psi")])
+    assert all(lp["passed"] is True for lp in loops), (stack, loops)
+    assert summary["all_passed"] and r.returncode == 0, _log(r)
+    assert summary["versions"]["flight stack"].startswith(stack)
