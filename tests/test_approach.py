@@ -22,6 +22,7 @@ from qfsitl.apps.offboard.approach import (
     approach_config,
     approach_limits,
     at_start,
+    start_rule,
 )
 from qfsitl.compose import blocks
 from qfsitl.compose.vehicle import VehicleSetup
@@ -43,10 +44,27 @@ def _feed(rule: SettleRule, t0_s: float, t1_s: float, pos_m: tuple, vel_m_s: tup
 
 
 def test_the_rule_is_the_companions_one_definition() -> None:
-    assert companion.SettleRule is approach.SettleRule is app.SettleRule
+    assert companion.start_rule is approach.start_rule and app.SettleRule is approach.SettleRule
     rule = SettleRule()
     assert (rule.pos_m, rule.vel_m_s, rule.hold_s) == (0.1, 0.1, 2.0)
     assert not hasattr(companion, "SETTLE_S")  # no second copy of the figures
+
+
+def test_a_stack_companion_starts_the_mission_within_its_finest_bounds() -> None:
+    """The companion's start rule: a residual that would not fit Fig. 3's 0.5 m steps (the
+    missions' RMS bound, 2 % = 10 mm) does not start the mission, nor a speed whose
+    transient (≈ v / ωn of the position loop) would be more; the 47 mm a PX4 flight once
+    started with inside the 0.1 m rule is refused."""
+    small = load_mission(MISSIONS / "steps_small.yaml")
+    amplitude = 0.5
+    bound_m = small.check.rms_fraction * amplitude
+    rule = start_rule()
+    assert rule.pos_m <= bound_m and rule.hold_s == SETTLE_S
+    wn = 2 * math.pi * small.controller.position.natural_frequency_hz
+    assert rule.vel_m_s / wn <= 1.5 * bound_m
+    assert not any(_feed(rule, 0.0, 2 * SETTLE_S, (0.0, 0.0, 1.047)))
+    assert any(_feed(SettleRule(), 0.0, 2 * SETTLE_S, (0.0, 0.0, 1.047)))  # the loose rule
+    assert _feed(start_rule(), 0.0, 2 * SETTLE_S, (0.003, -0.004, 1.005))[-1]
 
 
 def test_settled_after_two_unbroken_seconds_within_the_bounds() -> None:

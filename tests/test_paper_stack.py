@@ -19,6 +19,7 @@ from qfsitl.compose.paper import (
     STACK_STEP_HOLD_S,
     Flight,
     evaluate,
+    normalised_mismatch,
     position_loops,
     stack_attitude_prediction,
 )
@@ -108,3 +109,26 @@ def test_position_loops_identify_a_log_with_skipped_periods():
     flight = Flight(STEPS, {k: v[keep] for k, v in cols.items()}, {"complete": True})
     for lp in position_loops(flight):
         assert lp.passed, lp.as_dict()
+
+
+def test_fig3_measures_each_response_from_the_reference_s_start():
+    """The large flight departs from the small one by 2.5 % of its step at t = 12 s (what
+    Fig. 3 measures); the small one started 10 mm off its start pose (a companion's settle
+    residual, decaying as the loop's free response). Measured from the reference's start the
+    mismatch is that 2.5 % (the residual, 2 % at t = 0, is gone by then); measured from each
+    flight's own first sample the residual would stay in every later sample: 4.5 %."""
+    design = STEPS.controller.position
+    t = np.arange(0.0, 30.0, 0.01)
+    wn, zeta = design.natural_frequency_rad_s, design.damping
+    step = np.where(t >= 10.0, 1.0, 0.0)
+    shape = second_order_response(t, step, wn, zeta)
+    free = 1.0 - unit_step_response(t, wn, zeta)  # from 1 at t = 0 to 0, the loop's own
+    residual, departure = 0.010, 0.025
+    bump = np.exp(-0.5 * ((t - 12.0) / 0.3) ** 2)
+    small = {"t": t, "z_ref": 1.0 + 0.5 * step, "z": 1.0 + 0.5 * shape + residual * free}
+    large = {"t": t, "z_ref": 1.0 + 5.0 * step,
+             "z": 1.0 + 5.0 * (shape + departure * bump)}
+    assert normalised_mismatch(small, 0.5, large, 5.0, "z") == pytest.approx(departure,
+                                                                           rel=1e-3)
+    own_start = (small["z"] - small["z"][0]) / 0.5 - (large["z"] - large["z"][0]) / 5.0
+    assert np.max(np.abs(own_start)) == pytest.approx(departure + residual / 0.5, rel=1e-2)

@@ -160,16 +160,17 @@ def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
 
 def plot_normalised(runs: Mapping[str, tuple[Columns, Mapping[str, float]]], path: str | Path,
                     *, title: str = "") -> Path:
-    """Fig. 3's test of linearity: x, y, z of each run as (value − start) ÷ the axis's
-    amplitude (``runs``: label → (columns, amplitude in m per axis)); a linearised loop
-    draws one curve whatever the amplitude."""
+    """Fig. 3's test of linearity: x, y, z of each run as (value − the reference's start) ÷
+    the axis's amplitude, as ``qfsitl.compose.paper.normalised_mismatch`` measures them
+    (``runs``: label → (columns, amplitude in m per axis)); a linearised loop draws one curve
+    whatever the amplitude."""
     plt = _pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     styles = ("-", (0, (4, 2)), "-.")
     for ax, name in zip(axes, ("x", "y", "z"), strict=True):
         for i, (label, (cols, amps)) in enumerate(runs.items()):
             a = amps[name] or 1.0
-            start = cols[name][0]
+            start = cols[f"{name}_ref"][0]
             if i == 0:
                 ax.plot(cols["t"], (cols[f"{name}_ref"] - start) / a, ":", color="k", lw=1.2,
                         label="reference")

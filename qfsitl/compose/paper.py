@@ -235,9 +235,16 @@ def yaw_settled_error_rad(cols: Mapping[str, np.ndarray]) -> float:
 def normalised_mismatch(small: Mapping[str, np.ndarray], a_small: float,
                         large: Mapping[str, np.ndarray], a_large: float, axis: str) -> float:
     """Largest difference of the two responses normalised by their amplitudes (``large``
-    interpolated onto ``small``'s times)."""
-    ns = (small[axis] - small[axis][0]) / a_small
-    nl = np.interp(small["t"], large["t"], (large[axis] - large[axis][0]) / a_large)
+    interpolated onto ``small``'s times).
+
+    A response is measured from the reference's start (the operating point both flights
+    start from, where the ideal response starts): (y − y°(0)) / A. The flight's own first
+    sample would carry where it happened to start into every later sample; through a flight
+    stack that is wherever the companion's settle left it (``qfsitl.apps.offboard.approach``),
+    a free response that the loop removes, not a part of the response to the reference."""
+    ref = f"{axis}_ref"
+    ns = (small[axis] - small[ref][0]) / a_small
+    nl = np.interp(small["t"], large["t"], (large[axis] - large[ref][0]) / a_large)
     return float(np.max(np.abs(ns - nl)))
 
 

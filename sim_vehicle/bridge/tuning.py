@@ -88,6 +88,9 @@ ARDUPILOT_PWM_MIN_US = 1000
 ARDUPILOT_PWM_MAX_US = 32767
 #: PX4 ``SENS_GPS0_DELAY`` [ms]: the bridge's HIL_GPS is the state of its own time.
 PX4_GPS_DELAY_MS = 0
+#: PX4 ``EKF2_GPS_P_NOISE`` [m]: its floor; EKF2 takes the larger of it and the fix's stated
+#: accuracy, which the bridge states as its own (``environment.GpsConfig``).
+PX4_GPS_POS_NOISE_M = 0.01
 
 
 @dataclass(frozen=True)
@@ -270,7 +273,7 @@ def px4_expected_params(p: VehicleParams, design: AttitudeDesign) -> dict[str, f
         out[f"MC_{short[axis]}_MAX"] = PX4_RATE_MAX_DEG_S
     out.update({"MC_YAW_WEIGHT": 1.0, "MC_REF_W_N": PX4_REF_MODEL_PASS_THROUGH_RAD_S,
                 "MC_REF_FF": 0.0, "MC_YAW_TQ_CUTOFF": 0.0, "IMU_GYRO_CUTOFF": 0.0,
-                "SENS_GPS0_DELAY": PX4_GPS_DELAY_MS})
+                "SENS_GPS0_DELAY": PX4_GPS_DELAY_MS, "EKF2_GPS_P_NOISE": PX4_GPS_POS_NOISE_M})
     return out
 
 

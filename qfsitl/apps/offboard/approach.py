@@ -36,6 +36,14 @@ from sim_vehicle.flightstack.trajectory import Limits, Segment
 
 #: The settle rule: within 0.1 m of the pose, below 0.1 m/s, for 2 s.
 SETTLE_POS_M, SETTLE_VEL_M_S, SETTLE_S = 0.1, 0.1, 2.0
+#: The stack companion's start rule (``START_RULE``): within 1 cm and below 2 cm/s, for 2 s.
+#: The mission's t = 0 is its start pose: a residual r there is a free response of the loop
+#: on top of the flight, r / A of a step A at first (the missions' finest bound is 2 % RMS,
+#: 8 % max of the 0.5 m steps of Fig. 3: 10 mm and 40 mm), and a speed v gives a transient of
+#: about v / ωn (0.27 Hz: 12 mm at 2 cm/s). The offboard's own vehicle settles on its
+#: reference to the millimetre anyway; a flight stack, through its estimate, 10-50 mm
+#: inside the 0.1 m rule.
+START_POS_M, START_VEL_M_S = 0.01, 0.02
 #: A vehicle settled at the start position is at the start pose when its yaw is this close
 #: (the settle rule's 0.1 in radians, 5.7 deg: the attitude loop, 4.24 Hz, removes it in a
 #: fraction of a second); farther, the approach turns it.
@@ -84,6 +92,12 @@ class SettleRule:
         """The rule in words, for messages."""
         return (f"within {self.pos_m:g} m and below {self.vel_m_s:g} m/s for "
                 f"{self.hold_s:g} s")
+
+
+def start_rule() -> SettleRule:
+    """The rule a stack companion settles at the mission's start pose by (``START_POS_M``,
+    ``START_VEL_M_S``, ``SETTLE_S``)."""
+    return SettleRule(pos_m=START_POS_M, vel_m_s=START_VEL_M_S)
 
 
 def approach_limits() -> Limits:

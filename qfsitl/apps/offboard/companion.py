@@ -56,7 +56,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.apps.offboard.approach import SettleRule, approach_config
+from qfsitl.apps.offboard.approach import approach_config, start_rule
 from qfsitl.apps.offboard.attitude_steps import run_attitude_steps
 from qfsitl.apps.offboard.stack_link import StackLink
 from qfsitl.compose import blocks as setup
@@ -398,7 +398,7 @@ class StackCompanion:
         limit = start + self.opts.ready_timeout_s
         stream_t0: float | None = None
         next_try = 0.0
-        settle = SettleRule()
+        settle = start_rule()
         t_first_armed: float | None = None
         reached = False
         self.approach.reset()
