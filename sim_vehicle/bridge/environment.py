@@ -120,21 +120,13 @@ class NoiseConfig:
                    gps_vel_std_m_s=sensors.velocity_std_m_s)
 
 
-#: HIL_GPS states its accuracies eph / epv in whole cm: the finest it can state [m].
-GPS_ACCURACY_FLOOR_M = 0.01
-
-
 @dataclass(frozen=True)
 class GpsConfig:
-    """What the simulated receiver reports besides its fix. Accuracies [m] None: the fix's
-    own, its noise's standard deviation (``NoiseConfig.gps_pos_std_m``/``gps_alt_std_m``),
-    at least ``GPS_ACCURACY_FLOOR_M``. PX4's EKF2 weighs a fix by the larger of its stated
-    accuracy and ``EKF2_GPS_P_NOISE`` (``gps_control.cpp``): a receiver that said 1 m of a fix
-    good to 2 mm had EKF2 follow its IMU instead, and its estimate wandered by 1-2 cm."""
+    """What the simulated receiver reports besides its fix."""
 
     satellites: int = 12
-    eph_m: float | None = None  # horizontal accuracy
-    epv_m: float | None = None  # vertical accuracy
+    eph_m: float = 1.0  # horizontal accuracy (HIL_GPS.eph = 100 cm)
+    epv_m: float = 1.0
     fix_type: int = 3  # 3D fix
 
 
@@ -216,10 +208,6 @@ class Environment:
         self.home = home
         self.noise = noise or NoiseConfig(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self.gps_config = gps
-        self._eph_m = (max(self.noise.gps_pos_std_m, GPS_ACCURACY_FLOOR_M) if gps.eph_m is None
-                       else gps.eph_m)
-        self._epv_m = (max(self.noise.gps_alt_std_m, GPS_ACCURACY_FLOOR_M) if gps.epv_m is None
-                       else gps.epv_m)
         self.gravity_m_s2 = gravity_m_s2
         self.mag_ned_gauss: Vec3 = earth_field_ned_gauss(home.lat_deg, home.lon_deg,
                                                          home.alt_amsl_m, decimal_year)
@@ -281,13 +269,12 @@ class Environment:
             lat, lon, alt,
             (vn + c.gps_vel_std_m_s * n[15], ve + c.gps_vel_std_m_s * n[16],
              vd + c.gps_vel_std_m_s * n[17]),
-            self._eph_m, self._epv_m, g.satellites, g.fix_type,
+            g.eph_m, g.epv_m, g.satellites, g.fix_type,
         )
 
 
 __all__ = [
     "DEFAULT_DECIMAL_YEAR",
-    "GPS_ACCURACY_FLOOR_M",
     "Environment",
     "GpsConfig",
     "GpsFix",

@@ -28,9 +28,8 @@ check that the files agree with it (one source of truth: change the vehicle, re-
   ``timestamp_sample`` ``SENS_GPS0_DELAY`` (110 ms by default) before its arrival, and EKF2
   fuses it against its state of that time. The bridge's HIL_GPS is the state at the
   HIL_SENSOR it goes out with (lockstep: arrival = sample time), so the delay is 0; at
-  110 ms EKF2 fused every fix against its state 110 ms late (0.03 m off at 0.3 m/s), and
-  its corrections of velocity, tilt and accelerometer bias left the estimate wandering
-  by 1–2 cm after each step (Fig. 3's 0.5 m steps read that as 2–4 %).
+  110 ms EKF2 fused every fix against its state 110 ms before the fix (0.03 m off at
+  0.3 m/s).
 - **Hover thrust** in thrust space (both stacks' hover parameters are normalized thrust,
   not output): m g / (4 b Ω_max²). Table I: 0.5·9.81 / (4·7.2e-5·300²) = 0.189; the hover
   command is its square root, Ω_hover / Ω_max = 130.5 / 300 = 0.435.
@@ -88,9 +87,6 @@ ARDUPILOT_PWM_MIN_US = 1000
 ARDUPILOT_PWM_MAX_US = 32767
 #: PX4 ``SENS_GPS0_DELAY`` [ms]: the bridge's HIL_GPS is the state of its own time.
 PX4_GPS_DELAY_MS = 0
-#: PX4 ``EKF2_GPS_P_NOISE`` [m]: its floor; EKF2 takes the larger of it and the fix's stated
-#: accuracy, which the bridge states as its own (``environment.GpsConfig``).
-PX4_GPS_POS_NOISE_M = 0.01
 
 
 @dataclass(frozen=True)
@@ -273,7 +269,7 @@ def px4_expected_params(p: VehicleParams, design: AttitudeDesign) -> dict[str, f
         out[f"MC_{short[axis]}_MAX"] = PX4_RATE_MAX_DEG_S
     out.update({"MC_YAW_WEIGHT": 1.0, "MC_REF_W_N": PX4_REF_MODEL_PASS_THROUGH_RAD_S,
                 "MC_REF_FF": 0.0, "MC_YAW_TQ_CUTOFF": 0.0, "IMU_GYRO_CUTOFF": 0.0,
-                "SENS_GPS0_DELAY": PX4_GPS_DELAY_MS, "EKF2_GPS_P_NOISE": PX4_GPS_POS_NOISE_M})
+                "SENS_GPS0_DELAY": PX4_GPS_DELAY_MS})
     return out
 
 

@@ -15,7 +15,6 @@ from qfsitl.compose.vehicle import VehicleSetup, sensor_config
 from qfsitl.mission import Sensors
 from sim_vehicle.bridge import px4_hil
 from sim_vehicle.bridge.environment import (
-    GPS_ACCURACY_FLOOR_M,
     PA_PER_HPA,
     Environment,
     NoiseConfig,
@@ -100,11 +99,7 @@ def test_hil_gps_heartbeat_rates_and_fields():
     assert [g.time_usec for g in gps[:2]] == [4000, 104000]
     g = gps[0]
     assert g.fix_type == 3 and g.satellites_visible >= 10
-    # the fix's own accuracy (noise std 2 mm, no finer than HIL_GPS's 1 cm): EKF2 weighs
-    # it by that, not by a stated 1 m
-    noise = link.environment.noise
-    assert g.eph == round(100 * max(noise.gps_pos_std_m, GPS_ACCURACY_FLOOR_M)) == 1
-    assert g.epv == round(100 * max(noise.gps_alt_std_m, GPS_ACCURACY_FLOOR_M)) == 1
+    assert g.eph == 100 and g.epv == 100
     assert g.lat == pytest.approx(473977420, abs=20) and g.lon == pytest.approx(85455940, abs=30)
     assert len(of_type(msgs, "HEARTBEAT")) == 1
     assert not of_type(msgs, "HIL_STATE_QUATERNION")  # not requested yet
