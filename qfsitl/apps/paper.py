@@ -41,19 +41,17 @@ DEFAULT_MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 #: Through a flight stack: the flight of Fig. 2 also carries the attitude step experiment
 #: (``qfsitl run --attitude-steps``), which identifies the stack's attitude loop.
 STEP_EXPERIMENT_RUN = "steps"
-#: Through a flight stack the figures are flown at real time with the companion at 100 Hz
-#: unless asked otherwise (``--stack-speed``, ``--rate``). The companion is not in lockstep
-#: with the stack: a setpoint reaches it half a control period late on average, plus the
-#: companion's own computing time times the stack's speed-up (``qfsitl run --stack`` flies
-#: as fast as the machine allows: 5-10x, 10-20 ms of the stack's time). The figures are
-#: the paper's closed loop, and a delay δ in the attitude path is a slower attitude loop
-#: (identified 2.7 Hz instead of 3.4-4 Hz uncapped at 50 Hz). Fig. 3's 5 m steps, which
-#: command 55° of tilt and 1.8 m g of thrust at once, turn every ms of it into vertical
-#: speed: (U1/m)(1 − cos 55°)·δ = 7.4 m/s² · δ, about 2 mm of the z excursion per ms (19 mm
-#: more at 10 ms: 0.4 % of the 5 m step, where the ideal loop already uses 2.7 of the 3 %).
-#: At 1x and 100 Hz δ is 5 ms plus the companion's ~1 ms.
+#: Through a flight stack the figures are flown at real time, the companion at the mission's
+#: own control rate (the paper's 250 Hz), unless asked otherwise (``--stack-speed``,
+#: ``--rate``). The companion is not in lockstep with the stack: a setpoint reaches it half
+#: a control period late on average (10 ms at ``qfsitl run --stack``'s 50 Hz), plus the
+#: companion's own computing time times the stack's speed-up (``run --stack`` flies as fast
+#: as the machine allows, 5-10x). A delay δ in the attitude path is a slower attitude loop
+#: than the paper's, and Fig. 3's 5 m steps, which command 55° of tilt and 1.8 m g of thrust
+#: at once, turn it into vertical speed: (U1/m)(1 − cos 55°)·δ = 7.4 m/s² · δ, about 2 mm
+#: of the z excursion per ms (19 mm measured at 50 Hz: 0.4 % of the 5 m step, where the
+#: ideal loop already takes 2.7 of Fig. 3's 3 %).
 PAPER_STACK_SPEED = 1.0
-PAPER_STACK_RATE_HZ = 100.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -68,9 +66,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="--stack: cap the stack's speed at F x real time, 0 for as fast as "
                         f"the machine allows (default {PAPER_STACK_SPEED:g}: the companion's "
                         "setpoint latency grows with the speed-up)")
-    p.add_argument("--rate", type=float, default=PAPER_STACK_RATE_HZ, metavar="HZ",
-                   help="--stack: the companion's control rate (qfsitl run --rate; default "
-                        f"{PAPER_STACK_RATE_HZ:g})")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="--stack: the companion's control rate (qfsitl run --rate; default: "
+                        "each mission's own, the paper's 250 Hz)")
     p.add_argument("--instance", type=int, default=None, metavar="N",
                    help="--sitl/--stack: the instance the flights use (qfsitl run --instance; "
                         "default 0)")
@@ -110,7 +108,7 @@ def fly_process(mission_file: Path, run_dir: Path, args: argparse.Namespace,
         cmd += ["--stack", args.stack]
         if args.stack_speed:
             cmd += ["--stack-speed", str(args.stack_speed)]
-        cmd += ["--rate", str(args.rate)] if args.rate else []
+        cmd += ["--rate", str(args.rate or mission.controller.rate_hz)]
         if run_dir.name == STEP_EXPERIMENT_RUN:
             cmd.append("--attitude-steps")
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -174,7 +172,9 @@ def _versions(args: argparse.Namespace) -> dict[str, str]:
         out["git commit"] = "unknown"
     if args.stack:
         speed = "as fast as the machine allows" if not args.stack_speed else \
-            f"speed-up {args.stack_speed:g}, companion at {args.rate:g} Hz"
+            f"speed-up {args.stack_speed:g}"
+        rate = "each mission's own rate" if args.rate is None else f"{args.rate:g} Hz"
+        speed += f", companion at {rate}"
         out["flight stack"] = f"{args.stack} ({speed})"
     return out
 
