@@ -11,8 +11,14 @@ What made Figs. 3 and 5 fail through the stacks, and what these flights hold aga
   sagged 8–10 mm below the reference (Fig. 3 z: responses ÷ amplitude differed by 4.8 %
   against 3 %) and the PID hunted by ±2 mm across the steps (Fig. 5: 2.56 mm offset against
   1 mm). Now ``MOT_PWM_MAX`` 32767 and the bridge reads the middle of each step.
+- Fig. 3's 5 m steps turn the companion's setpoint latency into z (about 2 mm per ms):
+  ``paper --stack`` flies at real time with the companion at the missions' 250 Hz by default
+  (``run --stack``: as fast as the machine allows at 50 Hz).
+- The companion started the mission anywhere within 0.1 m of its start pose (47 mm once, on
+  a 0.5 m step), and Fig. 3 measured each response from its first sample: now within 1 cm,
+  and from the reference's start.
 - PX4 dated every HIL_GPS fix 110 ms before its arrival (``SENS_GPS0_DELAY``); the bridge's
-  fix has no delay. Fig. 3 z: 4.2 % against 3 %.
+  fix has no delay.
 """
 
 from __future__ import annotations
