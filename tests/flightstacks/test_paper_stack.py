@@ -31,15 +31,16 @@ import pytest
 from tests.flightstacks.runner import free_instance, skip_reason
 from tests.sitl import qfsitl
 
-#: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds
-pytestmark = pytest.mark.stack
-
 #: the figures a stack can fly (Fig. 4 tests the paper's own attitude loop: not applicable)
 FIGURES = ("2", "3", "5")
 #: six flights (Fig. 2 with and without the yaw compensator, Fig. 3 small and large, Fig. 5
-#: PD and PID), each boot + take-off + settle + 40-60 s of mission: 2-3 min of wall time per
-#: flight on the loaded 2-core machine; this bounds a hung stack, not the speed
+#: PD and PID) at real time, each boot + take-off + settle + 40-60 s of mission: 2-3 min of
+#: wall time per flight on the loaded 2-core machine; this bounds a hung stack, not the speed
 WALL_LIMIT_S = 6 * 360.0
+
+#: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds; the module's one command
+#: takes longer than pytest-timeout's default 600 s
+pytestmark = [pytest.mark.stack, pytest.mark.timeout(WALL_LIMIT_S + 300.0)]
 
 
 @pytest.fixture(scope="module", params=["ardupilot", "px4"])
