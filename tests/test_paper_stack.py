@@ -132,3 +132,34 @@ def test_fig3_measures_each_response_from_the_reference_s_start():
                                                                            rel=1e-3)
     own_start = (small["z"] - small["z"][0]) / 0.5 - (large["z"] - large["z"][0]) / 5.0
     assert np.max(np.abs(own_start)) == pytest.approx(departure + residual / 0.5, rel=1e-2)
+
+
+def test_paper_flies_a_stack_at_real_time_and_the_mission_s_rate(tmp_path, monkeypatch):
+    """``paper --stack`` gives each ``qfsitl run --stack`` flight ``--stack-speed 1`` and
+    the mission's own control rate (the paper's 250 Hz), not run's as-fast-as-possible at
+    50 Hz (``qfsitl.apps.paper``: the setpoint latency); ``--stack-speed 0`` uncaps it."""
+    import argparse
+
+    from qfsitl.apps import paper as app
+
+    seen: list[list[str]] = []
+
+    class _Done:
+        returncode = 0
+
+    def fake_run(cmd, **_kw):
+        seen.append(list(cmd))
+        return _Done()
+
+    monkeypatch.setattr(app.subprocess, "run", fake_run)
+    parser = argparse.ArgumentParser()
+    app.register(parser.add_subparsers())
+    for extra, speed in (([], "1.0"), (["--stack-speed", "0"], None)):
+        args = parser.parse_args(["paper", "--stack", "px4", "--out", str(tmp_path), *extra])
+        app.fly_process(MISSIONS / "steps_small.yaml", tmp_path / "run", args, STEPS)
+        cmd = seen[-1]
+        assert float(cmd[cmd.index("--rate") + 1]) == STEPS.controller.rate_hz == 250.0
+        if speed is None:
+            assert "--stack-speed" not in cmd
+        else:
+            assert cmd[cmd.index("--stack-speed") + 1] == speed

@@ -43,8 +43,8 @@ DEFAULT_MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 STEP_EXPERIMENT_RUN = "steps"
 #: Through a flight stack the figures are flown at real time, the companion at the mission's
 #: own control rate (the paper's 250 Hz), unless asked otherwise (``--stack-speed``,
-#: ``--rate``). The companion is not in lockstep with the stack: a setpoint reaches it half
-#: a control period late on average (10 ms at ``qfsitl run --stack``'s 50 Hz), plus the
+#: ``--rate``). The companion is not in lockstep with the stack: a setpoint reaches the stack
+#: half a control period late on average (10 ms at ``qfsitl run --stack``'s 50 Hz), plus the
 #: companion's own computing time times the stack's speed-up (``run --stack`` flies as fast
 #: as the machine allows, 5-10x). A delay δ in the attitude path is a slower attitude loop
 #: than the paper's, and Fig. 3's 5 m steps, which command 55° of tilt and 1.8 m g of thrust
