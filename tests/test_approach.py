@@ -2,9 +2,10 @@
 rule, the navigator's leg as its reference, the decision "at the start already", and the
 approach's loop flown in process against the simulated vehicle from the ground.
 
-Figures: the settle rule is the companion's (0.1 m, 0.1 m/s, 2 s); the leg's timing follows
-from the navigator's takeoff limits (a trapezoid: d/v + v/a, or the yaw turn at its rate
-limit, whichever is longer); Fig. 5's PD offset is g (m/m̂ - 1)/kp (missions/mass_low_pd.yaml).
+Figures: the settle rule is the offboard's (0.1 m, 0.1 m/s, 2 s), the stack companion's start
+rule 1 cm, 2 cm/s; the leg's timing follows from the navigator's takeoff limits (a
+trapezoid: d/v + v/a, or the yaw turn at its rate limit, whichever is longer); Fig. 5's PD
+offset is g (m/m̂ - 1)/kp (missions/mass_low_pd.yaml).
 """
 
 from __future__ import annotations

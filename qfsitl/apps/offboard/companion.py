@@ -390,7 +390,7 @@ class StackCompanion:
         return "no local position estimate from the stack"
 
     def _arm_and_settle(self) -> Any:
-        """Mode, arm, take off to the start pose and settle (``SettleRule``); the
+        """Mode, arm, take off to the start pose and settle (``start_rule``); the
         LOCAL_POSITION_NED that is the mission's t = 0, or None."""
         side, prof = self.side, self.profile
         pos0, vel0, acc0, psi0 = side.rows[0]
