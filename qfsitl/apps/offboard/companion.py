@@ -56,7 +56,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.apps.offboard.approach import SettleRule, approach_config
+from qfsitl.apps.offboard.approach import approach_config, start_rule
 from qfsitl.apps.offboard.attitude_steps import run_attitude_steps
 from qfsitl.apps.offboard.stack_link import StackLink
 from qfsitl.compose import blocks as setup
@@ -390,7 +390,7 @@ class StackCompanion:
         return "no local position estimate from the stack"
 
     def _arm_and_settle(self) -> Any:
-        """Mode, arm, take off to the start pose and settle (``SettleRule``); the
+        """Mode, arm, take off to the start pose and settle (``start_rule``); the
         LOCAL_POSITION_NED that is the mission's t = 0, or None."""
         side, prof = self.side, self.profile
         pos0, vel0, acc0, psi0 = side.rows[0]
@@ -398,7 +398,7 @@ class StackCompanion:
         limit = start + self.opts.ready_timeout_s
         stream_t0: float | None = None
         next_try = 0.0
-        settle = SettleRule()
+        settle = start_rule()
         t_first_armed: float | None = None
         reached = False
         self.approach.reset()
