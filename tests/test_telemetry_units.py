@@ -332,6 +332,44 @@ def test_codec_round_trip(fast: bool, monkeypatch: pytest.MonkeyPatch) -> None:
         codec.decode(b"not json")
 
 
+def _malloc_in_use() -> int | None:
+    """Bytes the C allocator has handed out (glibc's ``mallinfo2``), or None without it."""
+    import ctypes
+
+    class MallInfo2(ctypes.Structure):
+        _fields_ = [(name, ctypes.c_size_t) for name in (
+            "arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks",
+            "fordblks", "keepcost")]
+
+    libc = ctypes.CDLL(None)  # this process's symbols: the C library's among them
+    mallinfo2 = getattr(libc, "mallinfo2", None)
+    if mallinfo2 is None:
+        return None
+    mallinfo2.restype = MallInfo2
+    info = mallinfo2()
+    return int(info.uordblks + info.hblkhd)
+
+
+def test_encoded_samples_hold_no_more_memory_than_their_bytes() -> None:
+    """A publisher's queue holds encoded samples: each must cost about its length. orjson's
+    result keeps the 4 kB block its writer started with (held 20 000 at a time: 80 MB, and a
+    heap that keeps its peak, the step of issue 23's soaks); ``encode`` hands a copy."""
+    if codec.orjson is None:
+        pytest.skip("orjson not installed")
+    before = _malloc_in_use()
+    if before is None:
+        pytest.skip("no mallinfo2 (not glibc)")
+    n = 20_000
+    held = [codec.encode({"seq": i, **synthetic_fields("state", i * 1e-3)}) for i in range(n)]
+    grown = (_malloc_in_use() or 0) - before
+    size = sum(len(b) for b in held)
+    # each bytes object: its length, a 33-byte header, a malloc chunk's 16 bytes and
+    # rounding to 16; the list 8 bytes per item; 1 MB for other threads' allocations
+    bound = size + n * (33 + 16 + 16 + 8) + 2**20
+    assert grown <= bound, (grown, bound)
+    assert codec.decode(held[-1])["seq"] == n - 1
+
+
 # --- session ------------------------------------------------------------------------------
 
 

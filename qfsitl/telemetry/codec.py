@@ -40,9 +40,16 @@ def _default(value: Any) -> Any:
 
 
 def encode(payload: Mapping[str, Any]) -> bytes:
-    """Serialize a payload to compact JSON bytes; NaN and infinities become ``null``."""
+    """Serialize a payload to compact JSON bytes; NaN and infinities become ``null``.
+
+    With orjson the bytes are a copy of exactly their length: the object ``orjson.dumps``
+    returns keeps the 4 kB block its writer started with (glibc's ``malloc_usable_size`` of a
+    226-byte result: 4104), so every sample a publisher's queue held cost 4 kB of heap,
+    and the heap kept the peak once freed (a queue's largest backlog ever, seen as a step
+    in a soak's RSS, issue 23). The copy (small: Python's own allocator) costs ~0.1 µs.
+    """
     if orjson is not None:
-        return orjson.dumps(payload, option=_ORJSON_OPTIONS)
+        return bytes(memoryview(orjson.dumps(payload, option=_ORJSON_OPTIONS)))
     try:
         return json.dumps(
             payload, separators=(",", ":"), allow_nan=False, default=_default
