@@ -151,9 +151,45 @@ class Flight:
     output: str
 
 
+def join_netns(pid: int) -> list[str]:
+    """The command prefix that runs a command in the network namespace of process ``pid``
+    (its user namespace too when not root: a namespace ``unshare -rn`` made)."""
+    user = [] if os.geteuid() == 0 else ["-U", "--preserve-credentials"]
+    return ["nsenter", "-t", str(pid), "-n", *user, "--"]
+
+
+@dataclass
+class Joiner:
+    """A command started ``after_s`` wall seconds into a flight (in its network namespace
+    with ``in_netns``) and stopped (SIGINT, then SIGKILL) when the flight ends."""
+
+    argv: list[str]
+    after_s: float
+    in_netns: bool
+    proc: subprocess.Popen[bytes] | None = None
+
+    def start(self, pid: int) -> None:
+        """Start the command; ``pid``: a process of the flight (its namespace)."""
+        prefix = join_netns(pid) if self.in_netns else []
+        self.proc = subprocess.Popen([*prefix, *self.argv], cwd=ROOT, start_new_session=True,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def stop(self) -> None:
+        """Stop the command if it was started (by its pid, its session on a timeout)."""
+        if self.proc is None or self.proc.poll() is not None:
+            return
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            self.proc.wait(30)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(10)
+
+
 def fly(name: str, argv: list[str], csv: Path, duration_s: float, interval_s: float,
-        sample_s: float) -> Flight:
-    """Run ``argv`` (its own session), sampling its processes until it exits."""
+        sample_s: float, joiner: Joiner | None = None) -> Flight:
+    """Run ``argv`` (its own session), sampling its processes until it exits; start
+    ``joiner`` when its time comes."""
     t0 = time.monotonic()
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             cwd=ROOT, start_new_session=True)
@@ -175,6 +211,11 @@ def fly(name: str, argv: list[str], csv: Path, duration_s: float, interval_s: fl
                 if r is not None:
                     pids.setdefault(r, c)
             t_sim = sim_time_s(csv)
+            if joiner is not None and joiner.proc is None and \
+                    time.monotonic() - t0 >= joiner.after_s:
+                joiner.start(proc.pid)
+                print(f"  [{name}] wall {time.monotonic() - t0:7.1f} s  sim {t_sim:8.1f} s  "
+                      f"started: qfsitl {joiner.argv[3]}", flush=True)
             for r, pid in pids.items():
                 got = rss_mb(pid)
                 if got is not None:
@@ -190,6 +231,8 @@ def fly(name: str, argv: list[str], csv: Path, duration_s: float, interval_s: fl
                 next_print = now + interval_s
             time.sleep(sample_s)
     finally:
+        if joiner is not None:
+            joiner.stop()
         if proc.returncode is None:
             os.killpg(proc.pid, signal.SIGTERM)
             proc.wait(10)
@@ -245,6 +288,9 @@ def main() -> int:
                     help="wall seconds between printed samples (default 10)")
     ap.add_argument("--no-telemetry", action="store_true", help="qfsitl run without telemetry")
     ap.add_argument("--only", choices=("simulate", "run"), default=None)
+    ap.add_argument("--record-after", type=float, default=None, metavar="S",
+                    help="start a qfsitl record S wall seconds into the run's flight (in its "
+                         "network namespace), stopped when the flight ends")
     ap.add_argument("--keep", default=None, help="keep the outputs in this directory")
     ap.add_argument("--shared-network", action="store_true",
                     help="fly qfsitl run in this network namespace (default: a private "
@@ -275,10 +321,13 @@ def main() -> int:
         print("qfsitl run flies in " + ("a private loopback-only network namespace"
                                         if netns else "this machine's network namespace"),
               flush=True)
+        joiner = None if args.record_after is None else Joiner(
+            [*base, "record", "--out", str(folder / "record.mcap")], args.record_after,
+            netns is not None)
         flights.append(fly("run", [*(netns or []), *base, "run", "--mission", str(mission),
                                    "--out", str(out), "--quiet", "--instance", str(instance),
                                    *tel],
-                           out / "timeseries.csv", duration, interval, 0.25))
+                           out / "timeseries.csv", duration, interval, 0.25, joiner))
     for f in flights:
         if f.returncode != 0:
             print(f"{f.name} exited {f.returncode}:\n{f.output[-3000:]}")
