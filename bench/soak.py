@@ -21,9 +21,14 @@ router or tools would otherwise join its sessions at any moment, and each join s
 processes' memory up once by 10–15 MB (seen on the development machine), which a one-hour
 slope reads as growth.
 
+``--record-after S`` starts a ``qfsitl record`` S wall seconds into that flight, in its
+namespace, as a user who looks in mid-flight would: from then on the vehicle and the
+offboard publish their telemetry (they build only what a subscriber takes).
+
 Every process started here is stopped by its pid (its session) at the end.
 
 Run: .venv/bin/python bench/soak.py [--hours 1] [--smoke] [--interval 10] [--keep DIR]
+[--record-after S]
 """
 
 from __future__ import annotations
@@ -298,6 +303,8 @@ def main() -> int:
                          "zenoh peer on the machine — another run's router or tools — joins "
                          "its sessions mid-flight and steps its memory)")
     args = ap.parse_args()
+    # a SIGTERM ends this process through its finally blocks: the flights it started stop
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
     duration = SMOKE_S if args.smoke else args.hours * 3600.0
     interval = 1.0 if args.smoke else args.interval
     tmp = None if args.keep else tempfile.TemporaryDirectory(prefix="qfsitl-soak-")
