@@ -46,7 +46,7 @@ def encode(payload: Mapping[str, Any]) -> bytes:
     returns keeps the 4 kB block its writer started with (glibc's ``malloc_usable_size`` of a
     226-byte result: 4104), so every sample a publisher's queue held cost 4 kB of heap,
     and the heap kept the peak once freed (a queue's largest backlog ever, seen as a step
-    in a soak's RSS, issue 23). The copy (small: Python's own allocator) costs ~0.1 µs.
+    in a soak's RSS, issue 23). The copy (small: Python's own allocator) costs < 1 µs.
     """
     if orjson is not None:
         return bytes(memoryview(orjson.dumps(payload, option=_ORJSON_OPTIONS)))
