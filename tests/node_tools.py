@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
+from collections.abc import Mapping
 from pathlib import Path
 
 import pytest
@@ -15,29 +16,33 @@ NODE_DIR = ROOT / ".node"
 SCRIPTS = ROOT / "tests" / "node"
 PACKAGES = {"@foxglove/ws-protocol": "0.8.0", "@foxglove/schemas": "2.1.0",
             "protobufjs": "7.6.6", "ws": "8.23.4"}
+#: the browser driver of tests/node/lichtblick_watch.cjs (drives the system's Chromium: this
+#: package downloads no browser)
+BROWSER_PACKAGES = {"puppeteer-core": "24.43.1"}
 
 
-def _installed() -> bool:
-    for name, version in PACKAGES.items():
+def _installed(packages: Mapping[str, str]) -> bool:
+    for name, version in packages.items():
         manifest = NODE_DIR / "node_modules" / name / "package.json"
         if not manifest.exists() or json.loads(manifest.read_text())["version"] != version:
             return False
     return True
 
 
-def install_node_packages() -> str:
-    """Install the packages if needed; the NODE_PATH that lets node find them."""
+def install_node_packages(packages: Mapping[str, str] = PACKAGES) -> str:
+    """Install ``packages`` (name: exact version) if needed; the NODE_PATH that lets node
+    find them."""
     node, npm = shutil.which("node"), shutil.which("npm")
     if node is None or npm is None:
         pytest.skip("node and npm are needed to run Foxglove's own protocol client "
                     "(@foxglove/ws-protocol); install nodejs and npm")
-    if not _installed():
+    if not _installed(packages):
         NODE_DIR.mkdir(exist_ok=True)
         manifest = NODE_DIR / "package.json"
         if not manifest.exists():
             manifest.write_text('{"name": "qfsitl-test-node", "private": true}\n')
         subprocess.run([npm, "install", "--no-audit", "--no-fund", "--save-exact",
-                        *(f"{n}@{v}" for n, v in PACKAGES.items())],
+                        *(f"{n}@{v}" for n, v in packages.items())],
                        cwd=NODE_DIR, check=True, capture_output=True, timeout=600)
     return str(NODE_DIR / "node_modules")
 

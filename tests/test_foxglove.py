@@ -82,7 +82,7 @@ def test_the_viewer_is_advertised_every_channel_with_its_schema(watched):
         c = channels[f"qfsitl/{flight.name}/{topic}"]
         assert (c["encoding"], c["schemaName"], c["schemaEncoding"]) == (
             "json", f"qfsitl.{topic}", "jsonschema")
-        assert json.loads(c["schema"]) == topics.json_schema(topic)
+        assert json.loads(c["schema"]) == topics.viewer_json_schema(topic)
     for kind, schema in (("tf", "foxglove.FrameTransform"), ("pose", "foxglove.PoseInFrame"),
                          ("scene", "foxglove.SceneUpdate"), ("log", "foxglove.Log")):
         c = channels[f"qfsitl/{flight.name}/foxglove/{kind}"]

@@ -71,6 +71,22 @@ def test_schema_is_valid_and_accepts_synthetic_payload(topic: str) -> None:
     assert topics.validate(payload(topic)) == []
 
 
+@pytest.mark.parametrize("topic", list(topics.TOPICS))
+def test_the_viewer_schema_has_one_type_per_field(topic: str) -> None:
+    """What Foxglove's and Lichtblick's reader needs (``parseJsonSchema`` refuses a list of
+    types), and otherwise the topic's own schema: a synthetic payload still validates."""
+    schema = topics.viewer_json_schema(topic)
+    for name, field in schema["properties"].items():
+        assert isinstance(field["type"], str), name
+        items = field.get("items", {})
+        assert isinstance(items.get("type", ""), str), name
+        strict = topics.json_schema(topic)["properties"][name]
+        assert {k: v for k, v in field.items() if k not in ("type", "items")} == \
+            {k: v for k, v in strict.items() if k not in ("type", "items")}, name
+    jsonschema.Draft202012Validator.check_schema(schema)
+    jsonschema.validate(payload(topic), schema)
+
+
 def test_schema_rejects_bad_payloads() -> None:
     schema = topics.json_schema("state")
     bad = payload("state")

@@ -105,7 +105,7 @@ class FoxgloveRelay:
     def _raw_channel(self, key: str, topic: str) -> foxglove.Channel:
         ch = self._raw.get(key)
         if ch is None:
-            schema = topics.json_schema(topic) if topic in topics.TOPICS else None
+            schema = topics.viewer_json_schema(topic) if topic in topics.TOPICS else None
             ch = self._raw[key] = foxglove.Channel(key, schema=schema, message_encoding="json",
                                                    context=self._context)
         return ch

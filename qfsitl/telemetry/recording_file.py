@@ -88,7 +88,7 @@ def channel_schema(key: str) -> tuple[str, bytes] | None:
         return None
     if topic not in topics.TOPICS:
         return None
-    return topics.TOPICS[topic].schema, json.dumps(topics.json_schema(topic)).encode()
+    return topics.TOPICS[topic].schema, json.dumps(topics.viewer_json_schema(topic)).encode()
 
 
 def payload_messages(key: str, data: bytes, recv_ns: int

@@ -230,6 +230,28 @@ def json_schema(topic: str) -> dict[str, Any]:
     }
 
 
+def viewer_json_schema(topic: str) -> dict[str, Any]:
+    """:func:`json_schema` as Foxglove's and Lichtblick's apps read it: each field with one
+    type name (a nullable number, ``["number", "null"]``, becomes ``"number"``).
+
+    Their JSON Schema reader (``parseJsonSchema`` in Lichtblick's ``packages/mcap-support``,
+    from Foxglove's ``@foxglove/mcap-support``) takes ``type`` as a single name and refuses a
+    channel whose schema has a list ("Failed to parse channel schema": no plot, no topic); a
+    null value (a NaN sample) still decodes, the plots leave a gap."""
+
+    def one_type(node: Any) -> Any:
+        if isinstance(node, dict):
+            out = {k: one_type(v) for k, v in node.items()}
+            kind = out.get("type")
+            if isinstance(kind, list):
+                names = [k for k in kind if k != "null"]
+                out["type"] = names[0] if len(names) == 1 else kind
+            return out
+        return [one_type(v) for v in node] if isinstance(node, list) else node
+
+    return one_type(json_schema(topic))
+
+
 def csv_columns(topic: str) -> list[str]:
     """Flat CSV column names of a topic: arrays become ``name_label`` columns."""
     cols = []
