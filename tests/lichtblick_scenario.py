@@ -12,7 +12,7 @@ appURLState.ts``; the layout is fetched and imported as the layout menu's import
 the WebSocket every 3 s until the server is there), ``qfsitl run --mission M --realtime
 --foxglove`` flies; the page is read and photographed while it flies.
 
-    python -m tests.lichtblick_scenario --app DIR --workdir DIR [--watch-s S]
+    python -m tests.lichtblick_scenario --app DIR --workdir DIR [--watch-s S] [--speed F]
 
 prints ``RESULT_PREFIX`` + a JSON object: ``ok``, ``error``, ``url``, ``page`` (what the page
 showed: its text, panel ids, titles, console lines), ``png``, ``run_returncode``.
