@@ -9,13 +9,14 @@ The built web app and the shipped layout are served by ``python -m http.server``
 (Lichtblick's own URL parameters: ``parseAppURLState`` in ``suite-base/src/util/
 appURLState.ts``; the layout is fetched and imported as the layout menu's import does,
 ``Workspace.tsx``'s ``fetchLayoutFromUrl``). Once the layout's panels are up (the app retries
-the WebSocket every 3 s until the server is there), ``qfsitl run --mission M --realtime
---foxglove`` flies; the page is read and photographed while it flies.
+the WebSocket every 3 s until the server is there), ``qfsitl run --mission M --realtime --speed F
+--foxglove`` flies; ``--watch-s`` after the mission started, the browser (told by a file) takes
+the screenshot, then the page is read (its Topics list counts what came, up to then).
 
     python -m tests.lichtblick_scenario --app DIR --workdir DIR [--watch-s S] [--speed F]
 
 prints ``RESULT_PREFIX`` + a JSON object: ``ok``, ``error``, ``url``, ``page`` (what the page
-showed: its text, panel ids, titles, console lines), ``png``, ``run_returncode``.
+showed: its text, panel ids, the Alerts tab's text, console lines), ``png``, ``run_returncode``.
 """
 
 from __future__ import annotations
