@@ -1,6 +1,6 @@
 # Override: every service on the host's network (Linux), so 127.0.0.1 is the host's loopback
-# and a ground station on the host hears the vehicle on UDP 14550 (QGroundControl connects
-# by itself; MAVProxy: mavproxy.py --master=udpin:127.0.0.1:14550).
+# and a ground station on the host hears the vehicle on its ground-station UDP port
+# (README, "Ports and frames"; QGroundControl connects by itself, MAVProxy with --master=udpin:).
 #   docker compose -f docker/compose.yaml -f docker/compose.host.yaml up --build
 services:
   router:

@@ -3,7 +3,7 @@
 #   docker compose -f docker/compose.yaml stop   # SIGTERM: the recorder finalizes the MCAP
 # The recording lands in docker/data/run.mcap.
 # A ground station on the host: add the host-network override, which puts every service on
-# the host's loopback (Linux), so the vehicle's UDP 14550 stream reaches QGroundControl:
+# the host's loopback (Linux), so the vehicle's ground-station stream reaches QGroundControl:
 #   docker compose -f docker/compose.yaml -f docker/compose.host.yaml up --build
 #
 # Network: loopback only. vehicle, offboard and recorder join the router's network

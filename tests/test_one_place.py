@@ -182,10 +182,10 @@ _ADDRESS = re.compile(r"\b\d{1,3}(?:\.\d{1,3}){3}\b")
 
 def test_the_docker_files_spell_the_ports_modules_numbers() -> None:
     """The compose files and zenoh configs cannot import ``ports.py``, so their numbers are
-    checked against it: every address is loopback, every port one of the module's (the
-    router's, and instance 0's ground-station port), and the zenoh endpoints are written
-    as ``zenoh_endpoint`` writes them."""
-    allowed = {ports.ZENOH_ROUTER_PORT, ports.gcs_port(0)}
+    checked against it: every address is loopback, the only port written is the zenoh
+    router's (their comments name the others by role: README, "Ports and frames"), and
+    the zenoh endpoints are written as ``zenoh_endpoint`` writes them."""
+    allowed = {ports.ZENOH_ROUTER_PORT}
     router = ports.zenoh_endpoint(ports.ZENOH_ROUTER_PORT)
     files = sorted(p for p in DOCKER.iterdir() if p.suffix in (".yaml", ".json5"))
     assert files
