@@ -31,7 +31,7 @@ from qfsitl.mavlink.ports import (
     ws_url,
 )
 from qfsitl.mission import MissionError, load_mission
-from qfsitl.runtime import flightstacks, placement
+from qfsitl.runtime import flightstacks, phases, placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_VEHICLE_LOST
 from qfsitl.runtime.options import (
     add_gcs_arg,
@@ -266,11 +266,11 @@ def run_both(args: argparse.Namespace) -> int:
             return EXIT_BAD_INPUT
         if foxglove is not None:
             print(f"foxglove: {ws_url(args.foxglove)} (layout docs/foxglove-layout.json)")
-        return _run_vehicle_and_offboard(args)
+        return _run_vehicle_and_offboard(args, stack)
     finally:
         if foxglove is not None:
             stop(foxglove, signal.SIGINT, 10.0)
-        if stack is not None:
+        if stack is not None:  # stopped already, unless the vehicle never started
             stop(stack, group=True)
         if recorder is not None:
             stop(recorder, signal.SIGINT, 30.0)
@@ -316,7 +316,14 @@ def _wait_for(proc: subprocess.Popen, log: Path, text: str,
     return False
 
 
-def _run_vehicle_and_offboard(args: argparse.Namespace) -> int:
+def _run_vehicle_and_offboard(args: argparse.Namespace,
+                              stack: subprocess.Popen | None = None) -> int:
+    """The vehicle and the offboard (beside ``stack``, started already); the offboard's
+    exit status. They stop in order: the offboard, the stack, the vehicle. The stack goes
+    before its physics: ArduCopter's SITL notes a SIGTERM in its main loop
+    (``HAL_SITL::exit_signal_handler`` sets ``Scheduler::_should_exit``), which does not run
+    while ``SIM_JSON::recv_fdm`` waits for a physics frame that a stopped bridge never sends:
+    it would sit out ``stop``'s timeout and be killed."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     vehicle = subprocess.Popen(vehicle_command(args), stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True, env=env,
@@ -360,7 +367,11 @@ def _run_vehicle_and_offboard(args: argparse.Namespace) -> int:
     finally:
         for p in offboard_box:
             stop(p, signal.SIGINT, 15.0)
+        phases.mark("run", "flight")  # the offboard's files written, it ended
+        if stack is not None:
+            stop(stack, group=True)
         stop(vehicle)
+        phases.mark("run", "shutdown")
         if pump is not None:
             pump.join(5.0)
             print(f"vehicle output: {vehicle_log}")

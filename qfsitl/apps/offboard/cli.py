@@ -49,10 +49,14 @@ def run_companion(args: argparse.Namespace, mission: Mission, out: Path) -> int:
                             rate_hz=args.rate or STACK_RATE_HZ,
                             lost_timeout_s=args.lost_timeout, progress=not args.quiet,
                             log_format=args.format, attitude_steps=args.attitude_steps)
+    # forked before any thread (zenoh's): matplotlib is imported while the stack boots, the
+    # plots drawn side by side after the flight
+    workers = PlotWorkers()
     telemetry = open_telemetry(args, role="offboard", source="offboard")
     try:
-        app = StackCompanion(opts, telemetry)
+        app = StackCompanion(opts, telemetry, plot_workers=workers)
     except ValueError as exc:
+        workers.close()
         telemetry.close()
         print(f"error: {exc}")
         return EXIT_BAD_INPUT

@@ -80,7 +80,7 @@ from qfsitl.mavlink.px4_modes import (
     mode_name,
 )
 from qfsitl.mission import Mission
-from qfsitl.runtime import run_log
+from qfsitl.runtime import phases, run_log
 from qfsitl.runtime.exit_codes import (
     EXIT_CHECK_FAILED,
     EXIT_INTERRUPTED,
@@ -90,6 +90,7 @@ from qfsitl.runtime.exit_codes import (
 )
 from qfsitl.runtime.options import STACK_RATE_HZ
 from qfsitl.runtime.output import report_log
+from qfsitl.runtime.plot_workers import PlotWorkers
 from qfsitl.runtime.progress import Progress
 from qfsitl.runtime.run_log import RunLog
 
@@ -201,8 +202,10 @@ class CompanionOptions:
 class StackCompanion:
     """Connect, prepare, arm, settle, fly, report. ``run()`` returns the exit status."""
 
-    def __init__(self, opts: CompanionOptions, telemetry: Any) -> None:
+    def __init__(self, opts: CompanionOptions, telemetry: Any,
+                 plot_workers: PlotWorkers | None = None) -> None:
         self.opts = opts
+        self.plot_workers = plot_workers  # forked before the flight (else plots drawn here)
         self.profile = PROFILES[opts.stack]
         self.telemetry = telemetry
         mission = opts.mission.model_copy(deep=True)
@@ -537,8 +540,10 @@ class StackCompanion:
             self._leave(land=True)
             return EXIT_INTERRUPTED if self._stop else EXIT_VEHICLE_LOST
         status = self._fly(first)
+        phases.mark("offboard", "flight")
         if status != EXIT_MODE_LOST:  # else whoever took the vehicle over keeps it
             self._leave(land=status != EXIT_OK)
+        phases.mark("offboard", "handover")
         failures = report_log(self.mission, self.log, self.opts.out_dir, extra={
             "mission": self.mission.name, "seed": self.mission.seed,
             "mode": f"companion-{prof.name}", "complete": status == EXIT_OK,
@@ -553,7 +558,9 @@ class StackCompanion:
             "link": dict(self.link.reader.counters, socket_errors=self.link.errors),
             "phases": self.phases,
             "stack_mode_at_end": mode_text(prof, self.mode, self.armed),
-            **({"attitude_steps": steps} if steps is not None else {})})
+            **({"attitude_steps": steps} if steps is not None else {})},
+            workers=self.plot_workers)
+        phases.mark("offboard", "files")
         if failures is None:
             print("error: no state received in flight")
             return status if status != EXIT_OK else EXIT_VEHICLE_LOST
@@ -562,5 +569,7 @@ class StackCompanion:
         return status
 
     def close(self) -> None:
-        """Release the connection."""
+        """Release the connection (and plot workers never handed the plots: they exit)."""
+        if self.plot_workers is not None:
+            self.plot_workers.close()
         self.link.close()
