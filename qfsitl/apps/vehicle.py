@@ -44,7 +44,7 @@ BRIDGES = ("px4", "ardupilot")
 #: ArduPilot sends servo frames at its SIM_RATE_HZ and adapts that rate to the time each
 #: reply reports (SIM_JSON ``adjust_frame_time``): one physics step per frame, at the frame
 #: rate ``qfsitl run`` gives ArduCopter (``flightstacks.ARDUPILOT_FRAME_RATE_HZ``, its main
-#: loop's rate). RK4 steps of 2.5 ms on the 5 ms motor lag: h/τ = 0.5, inside RK4's 2.79.
+#: loop's rate twice). RK4 steps of 1.25 ms on the 5 ms motor lag: h/τ = 0.25, inside RK4's 2.79.
 ARDUPILOT_PHYSICS_RATE_HZ = float(flightstacks.ARDUPILOT_FRAME_RATE_HZ)
 
 

@@ -169,11 +169,15 @@ ARDUPILOT_HOME = f"{DEFAULT_HOME.lat_deg},{DEFAULT_HOME.lon_deg},0,0"
 
 
 #: ArduCopter's physics frame rate on the bridge (``--rate``: SIM_RATE_HZ, SITL_cmdline.cpp;
-#: the rate of its servo packets, each answered with one JSON state): its main loop's rate
-#: (SCHED_LOOP_RATE, 400 Hz by default), so every loop sees a new state. SITL's default,
-#: 1200 Hz, is three packets per loop: in lockstep the stack and the bridge take turns per
-#: packet, and their CPU per packet, not the flight, set the pace (measured on 2 cores:
-#: 0.08-0.09 CPU s each per simulated second at 1200 Hz, a 5.8x ceiling; bench/bridge.py).
+#: the rate of its servo packets, each answered with one JSON state): twice its main loop's
+#: rate (SCHED_LOOP_RATE, 400 Hz by default). SITL's default, 1200 Hz, is three packets per
+#: loop: in lockstep the stack and the bridge take turns per packet, and their CPU per packet,
+#: not the flight, set the pace (measured on 2 cores: 0.08-0.09 CPU s each per simulated
+#: second at 1200 Hz, a 5.8x ceiling; bench/bridge.py). 800 is the lowest that arms: SITL's
+#: IMU makes one sample per frame, and ArduCopter refuses to arm below 1.8 samples per loop
+#: (``AP_InertialSensor::pre_arm_check_gyro_backend_rate_hz``: at 400 Hz "PreArm: Gyro 0
+#: rate 400Hz < loop rate*1.8 720Hz"); its period, 1250 µs, is whole µs, which SITL's clock
+#: keeps exactly (``sim_vehicle.bridge.ardupilot_json.TIMESTAMP_SCALE``).
 ARDUPILOT_FRAME_RATE_HZ = 800
 
 

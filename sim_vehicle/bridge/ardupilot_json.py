@@ -20,7 +20,15 @@ Checked against ArduPilot master ``46ae78597c`` ``libraries/SITL/SIM_JSON.{h,cpp
 - **step**: ``round(1 / (frame_rate · dt))`` ≥ 1 physics steps of the vehicle's ``dt_s`` per
   packet (exactly 1/frame_rate when the physics rate is a multiple of it, e.g. 1200 Hz for
   the default SIM_RATE_HZ); ``timestamp`` reports the time actually simulated, and SITL
-  adapts its frame time to it (``adjust_frame_time(1.0 / deltat)``).
+  adapts its frame time to it (``adjust_frame_time(1.0 / deltat)``). SITL's clock is whole
+  µs: ``recv_fdm`` adds ``deltat * 1.0e6`` to the ``uint64_t`` ``time_now_us``, truncating,
+  and the difference of two stamps k·h and (k − 1)·h comes out a hair under h as often as
+  over: 7 % of 400 or 800 Hz frames were 1 µs short (2499 of 2500 µs), and a 400 Hz main
+  loop that needs 2500 µs then waits a second frame ("Main loop slow"). The stamp is sent
+  scaled by ``TIMESTAMP_SCALE`` (``sitl_timestamp``): each difference is then
+  h·(1 + 10⁻⁸), above h by more than the rounding (≤ 10⁻⁶ µs within an hour), and
+  truncates to h's µs exactly; the stamp runs 36 µs ahead after an hour, which SITL, using
+  differences only, never sees.
 - **reply**: one compact JSON line per packet (``parse_sensors``): ``timestamp`` s,
   ``imu.gyro`` rad/s body FRD, ``imu.accel_body`` specific force m/s² body FRD (≈ [0, 0,
   −9.81] at rest), ``position`` m NED from the origin, ``velocity`` m/s NED,
@@ -191,6 +199,16 @@ def state_json_bytes(t_s: float, y: list[float], accel_nwu_m_s2: tuple[float, fl
                          "position": pos, "velocity": vel, "quaternion": quat})
 
 
+#: the ``timestamp`` SITL gets is the simulated time times this (see the module docstring)
+TIMESTAMP_SCALE = 1.0 + 1e-8
+
+
+def sitl_timestamp(t_s: float) -> float:
+    """The ``timestamp`` [s] that makes SITL's whole-µs clock advance by exactly each frame's
+    µs for the simulated time ``t_s`` [s] (``TIMESTAMP_SCALE``)."""
+    return t_s * TIMESTAMP_SCALE
+
+
 def _finite(v: tuple[float, ...]) -> tuple[float, ...]:
     return tuple(x if math.isfinite(x) else 0.0 for x in v)
 
@@ -330,7 +348,7 @@ class ArduPilotJsonClock:
         self.stepped = False
         y = v.y
         t_s = v.t_s
-        self.last_reply = reply = self.link.encode_state(t_s, y, v.accel_m_s2,
+        self.last_reply = reply = self.link.encode_state(sitl_timestamp(t_s), y, v.accel_m_s2,
                                                          v.params.gravity_m_s2)
         c["replies"] += 1
         if c["steps"] % self.config.telemetry_every == 0 and self._wants("state"):

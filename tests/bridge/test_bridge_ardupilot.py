@@ -373,7 +373,7 @@ def test_reply_is_json_and_the_same_as_json_dumps():
                                                                  (0.4, 0.5, 0.45, 0.55)]))
     doc = json.loads(reply)
     y = link.vehicle.y
-    assert doc["timestamp"] == link.vehicle.t_s
+    assert doc["timestamp"] == apj.sitl_timestamp(link.vehicle.t_s)
     assert doc["position"] == [y[0], -y[1], -y[2]] and doc["velocity"] == [y[3], -y[4], -y[5]]
     assert doc["imu"]["gyro"] == [y[10], -y[11], -y[12]]
     assert doc["quaternion"] == [y[6], y[7], -y[8], -y[9]]
@@ -476,3 +476,28 @@ def test_link_decodes_servo_packets_into_typed_frames_and_never_steps():
     reply = link.encode_state(0.5, y, (0.0, 0.0, 0.0), 9.81)
     assert reply.startswith(b"\n") and reply.endswith(b"\n")
     assert SitlBuffer().receive(reply)["timestamp"] == 0.5
+
+
+@pytest.mark.parametrize("rate_hz", [800, 400])
+def test_sitl_clock_advances_whole_frames(rate_hz):
+    """SITL's clock is whole µs, advanced by the truncated difference of two stamps
+    (SIM_JSON.cpp ``recv_fdm``: ``time_now_us += deltat * 1.0e6``, a ``uint64_t``): every
+    frame of a µs-whole period (800 Hz: 1250 µs, the rate ``run --stack`` gives ArduCopter;
+    400 Hz: its main loop's 2500 µs) must advance it by exactly that period, and the stamp
+    stays within 10⁻⁷ of the simulated time. The plain time k·h came out 1 µs short on 7 %
+    of the frames, which the 400 Hz main loop saw as a late sample."""
+    link = make_link(rate_hz=float(rate_hz))
+    sitl = SitlBuffer()
+    period_us = 10**6 // rate_hz
+    pwm = [pwm_for(0.4)] * 4
+    now_us, last_s, short, long_ = 0, 0.0, 0, 0
+    for fc in range(20 * rate_hz):  # 20 simulated seconds
+        stamp = sitl.receive(ap_turn(link, apj.encode_servo_packet(rate_hz, fc, pwm)))
+        t_s = stamp["timestamp"]
+        step_us = int(now_us + (t_s - last_s) * 1.0e6) - now_us  # C: double, truncated
+        short += step_us < period_us
+        long_ += step_us > period_us
+        now_us, last_s = now_us + step_us, t_s
+        assert t_s == pytest.approx(link.vehicle.t_s, rel=1e-7)
+    assert (short, long_) == (0, 0)
+    assert now_us == 20 * rate_hz * period_us
