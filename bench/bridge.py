@@ -11,7 +11,10 @@ short-lived ``px4-*`` command clients are shown apart as ``helpers``), **compani
 (``qfsitl offboard --stack``) and the ``qfsitl run`` launcher. The companion records its
 phases (``metrics.json`` ``phases``: wall time, stack time): boot (command start to the
 stack's first estimate message), EKF ready (a local position estimate), takeoff (within
-0.1 m of the start pose), settle (the settle rule), mission (Fig. 2's 60 s) and hand-over.
+0.1 m of the start pose), settle (the settle rule), mission (Fig. 2's 60 s) and hand-over;
+the processes' ``QFSITL_PHASES`` marks (``qfsitl.runtime.phases``) the rest of the command:
+files (the companion's CSV, metrics and plots), stop (the launcher stopping the stack, then
+the bridge) and exit.
 
 Printed per stack and phase: wall s, simulated s, real-time factor (simulated / wall) and
 each role's CPU seconds per simulated second; then the whole command's wall time, and for
@@ -45,6 +48,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from qfsitl.runtime import flightstacks as fs
+from qfsitl.runtime import phases
 from tests.flightstacks.runner import free_instance, run_scenario, skip_reason
 from tests.sitl import MISSIONS, qfsitl, spawn
 
@@ -159,8 +163,9 @@ def fly(stack: str, mission: Path, out: Path, cap: float | None, timeout_s: floa
                             "--mission", str(mission), "--out", str(out), "--quiet")]
     if cap is not None:
         cmd += ["--stack-speed", f"{cap:g}"]
+    marks = out.with_suffix(".phases")  # QFSITL_PHASES: the end of the command, per process
     t0 = time.time()
-    proc = spawn(cmd, out.with_suffix(".log"))
+    proc = spawn(cmd, out.with_suffix(".log"), env={phases.ENV: str(marks)})
     sampler = CpuSampler(proc.pid, out / "timeseries.csv")
     try:
         proc.wait(timeout_s)
@@ -172,7 +177,26 @@ def fly(stack: str, mission: Path, out: Path, cap: float | None, timeout_s: floa
     sampler.stop()
     metrics_file = out / "metrics.json"
     metrics = json.loads(metrics_file.read_text()) if metrics_file.exists() else {}
-    return {"t0": t0, "t1": t1, "rc": proc.returncode, "metrics": metrics, "cpu": sampler}
+    return {"t0": t0, "t1": t1, "rc": proc.returncode, "metrics": metrics, "cpu": sampler,
+            "marks": read_marks(marks)}
+
+
+#: the end of the command after the companion's hand-over: (row, process, phase mark that ends
+#: it; qfsitl.runtime.phases): its files (CSV, metrics, plots), then the launcher stopping
+#: the stack and the bridge; "exit" runs to the command's end (the namespace's shell)
+END_PHASES = (("files", "offboard", "files"), ("stop", "run", "shutdown"), ("exit", "", ""))
+
+
+def read_marks(path: Path) -> dict[tuple[str, str], float]:
+    """(process, phase) -> the wall time (time.time) of its first QFSITL_PHASES mark."""
+    got: dict[tuple[str, str], float] = {}
+    with contextlib.suppress(OSError):
+        for line in path.read_text().splitlines():
+            f = line.split(maxsplit=3)
+            if len(f) == 4:
+                with contextlib.suppress(ValueError):
+                    got.setdefault((f[2], f[3]), float(f[0]))
+    return got
 
 
 def phase_table(stack: str, r: dict[str, Any]) -> tuple[list[list[str]], list[str]]:
@@ -199,6 +223,13 @@ def phase_table(stack: str, r: dict[str, Any]) -> tuple[list[list[str]], list[st
 
     for (_, w0, s0), (name, w1, s1) in itertools.pairwise(bounds):
         add(name, w0, s0, w1, s1)
+    if marks:  # after the hand-over no simulated time passes: wall s only
+        w0 = bounds[-1][1]
+        for name, process, phase in END_PHASES:
+            w1 = r["marks"].get((process, phase), r["t1"]) if process else r["t1"]
+            if w1 >= w0:
+                rows.append([stack, name, f"{w1 - w0:.1f}", "0.0", "-", *("-" for _ in ROLES)])
+                w0 = w1
     if marks:
         add("whole command", r["t0"], 0.0, r["t1"], bounds[-1][2])
     notes = [f"{stack}: whole command {r['t1'] - r['t0']:.1f} s wall, exit {r['rc']}, "
