@@ -13,8 +13,8 @@ phases (``metrics.json`` ``phases``: wall time, stack time): boot (command start
 stack's first estimate message), EKF ready (a local position estimate), takeoff (within
 0.1 m of the start pose), settle (the settle rule), mission (Fig. 2's 60 s) and hand-over;
 the processes' ``QFSITL_PHASES`` marks (``qfsitl.runtime.phases``) the rest of the command:
-files (the companion's CSV, metrics and plots), stop (the launcher stopping the stack, then
-the bridge) and exit.
+files (the companion's CSV, metrics and plots), stop (the companion's exit, the launcher
+stopping the stack, then the bridge) and exit.
 
 Printed per stack and phase: wall s, simulated s, real-time factor (simulated / wall) and
 each role's CPU seconds per simulated second; then the whole command's wall time, and for
@@ -182,8 +182,8 @@ def fly(stack: str, mission: Path, out: Path, cap: float | None, timeout_s: floa
 
 
 #: the end of the command after the companion's hand-over: (row, process, phase mark that ends
-#: it; qfsitl.runtime.phases): its files (CSV, metrics, plots), then the launcher stopping
-#: the stack and the bridge; "exit" runs to the command's end (the namespace's shell)
+#: it; qfsitl.runtime.phases): its files (CSV, metrics, plots), then the companion's exit and
+#: the launcher stopping the stack and the bridge; "exit" runs to the command's end
 END_PHASES = (("files", "offboard", "files"), ("stop", "run", "shutdown"), ("exit", "", ""))
 
 

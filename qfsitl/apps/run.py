@@ -367,11 +367,10 @@ def _run_vehicle_and_offboard(args: argparse.Namespace,
     finally:
         for p in offboard_box:
             stop(p, signal.SIGINT, 15.0)
-        phases.mark("run", "flight")  # the offboard's files written, it ended
         if stack is not None:
             stop(stack, group=True)
         stop(vehicle)
-        phases.mark("run", "shutdown")
+        phases.mark("run", "shutdown")  # the offboard, the stack and the vehicle ended
         if pump is not None:
             pump.join(5.0)
             print(f"vehicle output: {vehicle_log}")
