@@ -28,6 +28,7 @@ from qfsitl.apps.offboard.approach import (
 from qfsitl.compose import blocks
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.control.controller import FlatnessController
+from qfsitl.control.gains import PoleSpec, position_gains
 from qfsitl.mission import load_mission
 from sim_vehicle.flightstack.navigator import NavigatorConfig
 from tests.conftest import MISSIONS
@@ -168,24 +169,34 @@ def _fly_from_the_ground(mission_name: str, *, approach_loop: bool, duration_s: 
     return None, errors
 
 
+def _position_spec(mission_name: str) -> PoleSpec:
+    """The mission's position-loop design (ωn, ζ)."""
+    pos = load_mission(MISSIONS / f"{mission_name}.yaml").controller.position
+    return PoleSpec(pos.natural_frequency_hz, pos.damping)
+
+
 def test_nominal_approach_settles_as_the_reference_arrives() -> None:
     """Nominal estimates: feedforward linearization makes the tracking error zero but for
     noise and motor lag, so the rule's clock starts at the arrival: settled after the leg
-    (1.17 s) + 2 s, within four time constants 1/(ζ ωn) of the position loop."""
-    wn = 2 * math.pi * 0.27
+    (1.17 s) + 2 s, within four time constants 1/(ζ ωn) of the mission's position loop, and
+    then (truth, not the estimate) within the rule's radius."""
+    spec = _position_spec("steps_short")
     leg = Approach.plan(0.0, ZERO, 0.0, START_M, 0.0).duration_s
     t, errors = _fly_from_the_ground("steps_short", approach_loop=True, duration_s=20.0)
     assert t is not None
-    assert leg + SETTLE_S <= t <= leg + SETTLE_S + 4.0 / (0.86 * wn)
-    assert errors[-1] < 0.1
+    assert leg + SETTLE_S <= t <= leg + SETTLE_S + 4.0 / (spec.damping * spec.omega_n_rad_s)
+    assert errors[-1] < SettleRule().pos_m
 
 
 def test_approach_settles_with_fig5s_mass_estimate_where_pd_hangs_low() -> None:
     """missions/mass_low_pd.yaml: m̂ = 0.8 m, PD. Its own loop hangs g (m/m̂ - 1)/kp = 0.85 m
     below the start and never settles; the approach's loop (integral on every axis) settles
-    there before the offboard's timeout."""
-    kp = (2 * math.pi * 0.27) ** 2
-    offset_m = 9.81 * (1 / 0.8 - 1) / kp
+    there before the offboard's timeout. After 20 s (≈ 30 time constants 1/(ζ ωn)) the PD's
+    transient is gone; the 5 % is the position sensor's noise on the last sample."""
+    mission = load_mission(MISSIONS / "mass_low_pd.yaml")
+    kp = position_gains(_position_spec("mass_low_pd"), integral=False).kp
+    g_m_s2 = VehicleSetup().params.gravity_m_s2
+    offset_m = g_m_s2 * (1 / mission.controller.estimates.mass_scale - 1) / kp
     t_pd, errors_pd = _fly_from_the_ground("mass_low_pd", approach_loop=False, duration_s=20.0)
     assert t_pd is None
     assert errors_pd[-1] == pytest.approx(offset_m, rel=0.05)
@@ -193,4 +204,4 @@ def test_approach_settles_with_fig5s_mass_estimate_where_pd_hangs_low() -> None:
     t, errors = _fly_from_the_ground("mass_low_pd", approach_loop=True,
                                      duration_s=leg + SETTLE_TIMEOUT_S)
     assert t is not None, min(errors)
-    assert errors[-1] < 0.1
+    assert errors[-1] < SettleRule().pos_m
