@@ -1,6 +1,6 @@
 """``qfsitl paper --stack``'s checks, in process: Fig. 4 is not applicable through a stack
 (with its reason, and not counted as a failure), and the stack's attitude loop is judged
-against the design seen through the companion's setpoint latency."""
+against the design seen through the stack's cascade and the setpoint's way into it."""
 
 from __future__ import annotations
 
@@ -12,12 +12,15 @@ from qfsitl.analysis.identify import (
     second_order_response,
     unit_step_response,
 )
+from qfsitl.compose.blocks import vehicle_params
 from qfsitl.compose.paper import (
     FIGURES,
-    IDENTIFICATION_REL_TOL,
     NOT_THROUGH_A_STACK,
-    STACK_STEP_HOLD_S,
+    STACK_LOOPS,
     Flight,
+    StackLoop,
+    answer_late_loops,
+    cascade_step_response,
     evaluate,
     normalised_mismatch,
     position_loops,
@@ -28,24 +31,32 @@ from tests.sitl import MISSIONS
 
 STEPS = load_mission(MISSIONS / "steps.yaml")
 DESIGN = STEPS.controller.attitude
+MOTOR_TAU_S = vehicle_params(STEPS).motor_time_constant_s
 FIG4 = next(f for f in FIGURES if f.number == 4)
 
 
-def _steps_flight(attitude_steps: list[dict] | None) -> Flight:
-    metrics: dict = {"complete": False, "rate_hz": 50.0}
+def _steps_flight(attitude_steps: list[dict] | None, rate_hz: float = 250.0) -> Flight:
+    metrics: dict = {"complete": False, "rate_hz": rate_hz}
     if attitude_steps is not None:
         metrics["attitude_steps"] = attitude_steps
     return Flight(STEPS, {}, metrics)
 
 
-def _delayed_step(delay_s: float, period_s: float) -> list[dict]:
-    """What a stack realising the design exactly, ``delay_s`` late, reports per axis."""
-    t = np.arange(0.0, STACK_STEP_HOLD_S, period_s)
-    y = unit_step_response(np.clip(t - delay_s, 0.0, None), DESIGN.natural_frequency_rad_s,
-                           DESIGN.damping)
-    hz, zeta = fit_second_order(t, y, 0.0, 1.0, guess=(3.0, 0.7))
+def _reported(hz: float, zeta: float) -> list[dict]:
     return [{"axis": a, "identified_hz": hz, "identified_zeta": zeta} for a in
             ("phi", "theta", "psi")]
+
+
+def _cascade_step(stack: str, setpoint_loop: int, rate_hz: float) -> list[dict]:
+    """What a stack realising the design exactly reports per axis when its angle controller
+    reads the setpoint ``setpoint_loop`` loops after the estimate it answers, the attitude
+    streamed at ``rate_hz``."""
+    loop = STACK_LOOPS[stack]
+    t, y = cascade_step_response(DESIGN.natural_frequency_hz, DESIGN.damping, MOTOR_TAU_S,
+                                 loop, setpoint_loop)
+    every = max(1, round(loop.loop_hz / rate_hz))
+    guess = (DESIGN.natural_frequency_hz * 0.7, 0.7)  # as the prediction fits
+    return _reported(*fit_second_order(t[::every], y[::every], 0.0, 1.0, guess=guess))
 
 
 def test_fig4_is_not_applicable_through_a_stack_and_says_why():
@@ -58,23 +69,64 @@ def test_fig4_is_not_applicable_through_a_stack_and_says_why():
     assert not evaluate({}, (FIG4,)).all_passed
 
 
-def test_prediction_is_the_design_when_the_latency_vanishes():
-    hz, zeta, tol = stack_attitude_prediction(DESIGN.natural_frequency_hz, DESIGN.damping,
-                                              1e5)
-    assert hz == pytest.approx(DESIGN.natural_frequency_hz, rel=IDENTIFICATION_REL_TOL)
-    assert zeta == pytest.approx(DESIGN.damping, rel=IDENTIFICATION_REL_TOL)
-    assert tol < IDENTIFICATION_REL_TOL
+def test_the_cascade_is_the_design_without_the_stack_s_delays():
+    """A cascade run so fast that its loop is continuous, with the setpoint read at once,
+    no loop between angle and rate controller and no rotor lag, is the paper's loop:
+    angle P ωn/2ζ around a rate P of bandwidth 2ζωn is θ̈ = −ωn² θ − 2ζωn θ̇ exactly."""
+    t, y = cascade_step_response(DESIGN.natural_frequency_hz, DESIGN.damping, 0.0,
+                                 StackLoop(1e4, first_loop=0, cascade_loops=0), 0)
+    hz, zeta = fit_second_order(t, y, 0.0, 1.0, guess=(3.0, 0.7))
+    assert hz == pytest.approx(DESIGN.natural_frequency_hz, rel=2e-3)
+    assert zeta == pytest.approx(DESIGN.damping, rel=2e-3)
+    expected = unit_step_response(t, DESIGN.natural_frequency_rad_s, DESIGN.damping)
+    assert np.max(np.abs(y - expected)) < 2e-3
 
 
-@pytest.mark.parametrize("delay_fraction", [0.0, 0.5, 1.0])
-def test_stack_loop_passes_for_any_latency_within_a_period(delay_fraction):
-    period = 1.0 / 50.0
-    flights = {"steps": _steps_flight(_delayed_step(delay_fraction * period, period))}
-    result = evaluate(flights, (), stack="ardupilot")
-    loops = [lp for lp in result.loops if lp.loop.startswith("attitude")]
+def _latest(stack: str, rate_hz: float) -> int:
+    loop = STACK_LOOPS[stack]
+    return loop.first_loop + loop.send_jitter_loops + answer_late_loops(loop, rate_hz)
+
+
+@pytest.mark.parametrize("rate_hz", [250.0, 50.0])
+@pytest.mark.parametrize("stack", ["px4", "ardupilot"])
+@pytest.mark.parametrize("case", ["first", "latest"])
+def test_stack_loop_passes_whichever_loop_reads_the_setpoint(stack, case, rate_hz):
+    """The setpoint read as early as the stack's loop allows, or as late as the stack's
+    sending and a companion answering within its own period make it: the two extremes
+    that define the tolerance, so each sits on its edge (to rounding)."""
+    loop = STACK_LOOPS[stack]
+    read = loop.first_loop if case == "first" else _latest(stack, rate_hz)
+    flights = {"steps": _steps_flight(_cascade_step(stack, read, rate_hz), rate_hz)}
+    loops = [lp for lp in evaluate(flights, (), stack=stack).loops
+             if lp.loop.startswith("attitude")]
     assert [lp.loop for lp in loops] == ["attitude phi", "attitude theta", "attitude psi"]
-    assert all(lp.passed for lp in loops), [lp.as_dict() for lp in loops]
-    assert "through ardupilot" in loops[0].source
+    for lp in loops:
+        for got, want in ((lp.identified_hz, lp.design_hz),
+                          (lp.identified_zeta, lp.design_zeta)):
+            assert abs(got - want) <= lp.tolerance * want * (1 + 1e-6), lp.as_dict()
+    assert f"through {stack}" in loops[0].source
+
+
+@pytest.mark.parametrize("stack", ["px4", "ardupilot"])
+def test_stack_loop_fails_for_a_setpoint_later_still_or_the_bare_design(stack):
+    """The tolerance holds the stack's delays and no more: a setpoint read two loops after
+    the latest case fails, and so does the design itself (a stack without its cascade's and
+    its setpoint's loops, which no stack is)."""
+    late = _cascade_step(stack, _latest(stack, 250.0) + 2, 250.0)
+    for reported in (late, _reported(DESIGN.natural_frequency_hz, DESIGN.damping)):
+        loops = evaluate({"steps": _steps_flight(reported)}, (), stack=stack).loops
+        assert not any(lp.passed for lp in loops), [lp.as_dict() for lp in loops]
+
+
+def test_prediction_is_between_its_extremes():
+    for stack, loop in STACK_LOOPS.items():
+        hz, zeta, tol = stack_attitude_prediction(DESIGN.natural_frequency_hz, DESIGN.damping,
+                                                  250.0, stack, MOTOR_TAU_S)
+        early = _cascade_step(stack, loop.first_loop, 250.0)[0]
+        late = _cascade_step(stack, _latest(stack, 250.0), 250.0)[0]
+        assert late["identified_hz"] < hz <= early["identified_hz"], stack
+        assert late["identified_zeta"] < zeta <= early["identified_zeta"], stack
+        assert 0.0 < tol < 0.15, stack
 
 
 def test_stack_loop_fails_for_the_stocks_slow_loop():

@@ -23,6 +23,7 @@ Tolerances (one place):
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -33,13 +34,14 @@ import numpy as np
 from qfsitl.analysis.identify import (
     fit_second_order,
     fit_second_order_to_input,
-    unit_step_response,
 )
 from qfsitl.analysis.metrics import check_tolerances
 from qfsitl.compose.blocks import controller_config, vehicle_params
 from qfsitl.compose.identification import EULER_AXES, identify_attitude_loop
 from qfsitl.control.gains import position_gains
 from qfsitl.mission import Mission
+from sim_vehicle.bridge.px4_hil import PX4_IMU_RATE_HZ
+from sim_vehicle.bridge.tuning import ARDUPILOT_LOOP_RATE_HZ
 
 NO_COMPENSATOR_FACTOR = 10.0
 YAW_SETTLED_TOL_RAD = 0.01
@@ -370,32 +372,114 @@ def attitude_loops(mission: Mission, *, inertia_scale: float = 1.0,
     return out
 
 
-def _fit_delayed_design(hz: float, zeta: float, delay_s: float, period_s: float
-                        ) -> tuple[float, float]:
-    """The design's step response seen ``delay_s`` late, sampled every ``period_s`` over the
-    hold, identified as the experiment identifies it (no dead time in the model)."""
-    t = np.arange(0.0, STACK_STEP_HOLD_S, period_s)
-    y = unit_step_response(np.clip(t - delay_s, 0.0, None), 2.0 * np.pi * hz, zeta)
-    return fit_second_order(t, y, 0.0, 1.0, guess=(hz * 0.7, 0.7))
+@dataclass(frozen=True)
+class StackLoop:
+    """When a flight stack's attitude cascade acts on the companion's setpoint, from the
+    stack's source (the facts behind ``stack_attitude_prediction``).
+
+    Both stacks run an angle P and a rate P once per loop, the rate controller first: it
+    uses the rate setpoint the angle controller made one loop before (``cascade_loops``).
+    A setpoint that answers the estimate of loop j is read by the angle controller
+    ``first_loop`` loops later when the companion answers at once; ``send_jitter_loops``
+    more when the stack sends its estimate that much later than it made it."""
+
+    loop_hz: float
+    first_loop: int
+    send_jitter_loops: int = 0
+    cascade_loops: int = 1
+
+    @property
+    def period_s(self) -> float:
+        """One loop [s]."""
+        return 1.0 / self.loop_hz
 
 
-def stack_attitude_prediction(hz: float, zeta: float, rate_hz: float
-                              ) -> tuple[float, float, float]:
-    """(ωn in Hz, ζ, relative tolerance) the step experiment through a stack identifies when
-    the stack realises the design (``sim_vehicle.bridge.tuning``) exactly.
+#: - PX4 (lockstep, one loop per HIL_SENSOR of the bridge, ``PX4_IMU_RATE_HZ``):
+#:   ``mc_rate_control`` runs on ``vehicle_angular_velocity`` (the gyro, published by
+#:   ``sensors`` before EKF2's ``vehicle_attitude`` of the same sample) with the newest
+#:   ``vehicle_rates_setpoint``, the one ``mc_att_control`` made on the sample before;
+#:   ``mc_att_control`` runs on ``vehicle_attitude``. The estimate of sample j (EKF2's
+#:   ``vehicle_local_position``; LOCAL_POSITION_NED ``time_boot_ms`` is its timestamp) is
+#:   sent by MAVLink's own thread, which sleeps ``_main_loop_delay`` (≥ 1 ms) on the
+#:   lockstep clock between passes (``Mavlink::task_main``), so in sample j or j + 1, after
+#:   that sample's ``mc_att_control`` has run; the answer, published at once as
+#:   ``vehicle_attitude_setpoint`` by the MAVLink receiver, is read on the next sample.
+#: - ArduCopter (``SCHED_LOOP_RATE``, 400 Hz, one thread): ``Copter.cpp``'s fast tasks run
+#:   ``run_rate_controller_main`` before ``update_flight_mode`` (the mode's angle
+#:   controller, which sets the rate target for the next loop); then the scheduler's
+#:   ``GCS::update_receive`` (priority 102) before ``GCS::update_send`` (105). The estimate
+#:   sent in loop j is answered at the earliest in loop j + 1's ``update_receive``, and the
+#:   mode's angle controller reads it in loop j + 2.
+STACK_LOOPS: dict[str, StackLoop] = {
+    "px4": StackLoop(PX4_IMU_RATE_HZ, first_loop=1, send_jitter_loops=1),
+    "ardupilot": StackLoop(ARDUPILOT_LOOP_RATE_HZ, first_loop=2),
+}
 
-    The experiment times the step from the state message it answers (the stack's clock)
-    and samples the stack's attitude once a companion period T = 1/``rate_hz``; the stack
-    applies the setpoint when it arrives, between 0 and T later (the companion answers each
-    state within its period), T/2 on average. A second-order fit without dead time reads a
-    delay as a slower, less damped loop: the prediction is the design delayed by T/2 and
-    identified the same way; the tolerance is the larger relative change of ωn or ζ when
-    the delay is 0 or T instead."""
-    period = 1.0 / rate_hz
-    mid = _fit_delayed_design(hz, zeta, period / 2.0, period)
-    tol = max(_rel(x[i], mid[i]) for x in (_fit_delayed_design(hz, zeta, 0.0, period),
-                                             _fit_delayed_design(hz, zeta, period, period))
-              for i in (0, 1))
+
+def cascade_step_response(hz: float, zeta: float, motor_tau_s: float, loop: StackLoop,
+                          setpoint_loop: int, duration_s: float = STACK_STEP_HOLD_S,
+                          substeps: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """(t [s] of each loop, angle) of a unit setpoint step read by the angle controller at
+    loop ``setpoint_loop`` (t = 0: the estimate the setpoint answers), through the stack's
+    cascade realising the design (``sim_vehicle.bridge.tuning``: angle P ωn/2ζ, rate P with
+    A·K_rate = 2ζωn), its output held over the loop and lagged by the rotors' first-order
+    ``motor_tau_s`` (the bridge's physics), on the rigid body (θ̈ = torque / J)."""
+    wn = 2.0 * math.pi * hz
+    k_rate, k_angle = 2.0 * zeta * wn, wn / (2.0 * zeta)
+    dt = loop.period_s / substeps
+    lag = 1.0 - math.exp(-dt / motor_tau_s) if motor_tau_s > 0 else 1.0
+    theta = rate = accel = 0.0
+    rate_sp = [0.0] * (loop.cascade_loops + 1)  # the angle controller's outputs, newest last
+    n = round(duration_s / loop.period_s) + 1
+    t, y = np.arange(n) * loop.period_s, np.empty(n)
+    for k in range(n):
+        y[k] = theta
+        ref = 1.0 if k >= setpoint_loop else 0.0
+        rate_sp.append(k_angle * (ref - theta))
+        command = k_rate * (rate_sp[-1 - loop.cascade_loops] - rate)
+        rate_sp.pop(0)
+        for _ in range(substeps):
+            accel += (command - accel) * lag
+            rate += accel * dt
+            theta += rate * dt
+    return t, y
+
+
+def answer_late_loops(loop: StackLoop, rate_hz: float) -> int:
+    """Loops a companion at ``rate_hz`` may take to answer: within its own period (it flies
+    the newest estimate; an older one that waited a period is skipped), at least one."""
+    return max(1, round(loop.loop_hz / rate_hz))
+
+
+@functools.lru_cache(maxsize=32)
+def stack_attitude_prediction(hz: float, zeta: float, rate_hz: float, stack: str,
+                              motor_tau_s: float) -> tuple[float, float, float]:
+    """(ωn in Hz, ζ, relative tolerance) the step experiment through ``stack`` identifies
+    when the stack realises the design exactly (``sim_vehicle.bridge.tuning``).
+
+    The experiment times the step from the estimate it answers and samples the stack's
+    attitude as the stack streams it at the companion's rate (every loop at most). With a
+    companion that answers at once, the stack's angle controller reads the setpoint
+    ``first_loop`` to ``first_loop + send_jitter_loops`` loops after that estimate
+    (``StackLoop``), each as likely: the prediction is their mean response, identified as
+    the experiment identifies it (no dead time in the model). The companion's answer may
+    take up to ``answer_late_loops`` more: the tolerance is the larger relative change of
+    ωn or ζ between the prediction and the earliest or the latest case."""
+    loop = STACK_LOOPS[stack]
+    every = max(1, round(loop.loop_hz / rate_hz))
+
+    def response(setpoint_loop: int) -> tuple[np.ndarray, np.ndarray]:
+        return cascade_step_response(hz, zeta, motor_tau_s, loop, setpoint_loop)
+
+    def fit(t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+        return fit_second_order(t[::every], y[::every], 0.0, 1.0, guess=(hz * 0.7, 0.7))
+
+    t, _ = response(0)
+    first, last_sent = loop.first_loop, loop.first_loop + loop.send_jitter_loops
+    mid = fit(t, np.mean([response(k)[1] for k in range(first, last_sent + 1)], axis=0))
+    extremes = (fit(*response(first)),
+                fit(*response(last_sent + answer_late_loops(loop, rate_hz))))
+    tol = max(_rel(x[i], mid[i]) for x in extremes for i in (0, 1))
     return mid[0], mid[1], tol
 
 
@@ -405,9 +489,13 @@ def stack_attitude_loops(flight: Flight, stack: str) -> list[LoopId]:
     (``stack_attitude_prediction``)."""
     d = flight.mission.controller.attitude
     rate = float(flight.metrics.get("rate_hz", flight.mission.controller.rate_hz))
-    hz, zeta, tol = stack_attitude_prediction(d.natural_frequency_hz, d.damping, rate)
+    loop = STACK_LOOPS[stack]
+    hz, zeta, tol = stack_attitude_prediction(d.natural_frequency_hz, d.damping, rate, stack,
+                                              vehicle_params(flight.mission).motor_time_constant_s)
+    last = loop.first_loop + loop.send_jitter_loops + answer_late_loops(loop, rate)
     source = (f"step experiment through {stack} (design {d.natural_frequency_hz:g} Hz / ζ "
-              f"{d.damping:g}, setpoint latency half a {rate:g} Hz period)")
+              f"{d.damping:g} as {stack}'s {loop.loop_hz:g} Hz cascade, the setpoint read "
+              f"{loop.first_loop}-{last} loops after its estimate; {rate:g} Hz companion)")
     return [LoopId(f"attitude {r['axis']}", source, hz, zeta, float(r["identified_hz"]),
                    float(r["identified_zeta"]), tolerance=tol)
             for r in flight.metrics.get("attitude_steps", ())]

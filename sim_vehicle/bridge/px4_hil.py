@@ -105,13 +105,18 @@ LINK_COUNTER_NAMES: tuple[str, ...] = (
 )
 COUNTER_NAMES: tuple[str, ...] = CLOCK_COUNTER_NAMES + LINK_COUNTER_NAMES
 
+#: HIL_SENSOR rate [Hz of simulated time]: PX4's IMU rate and its lockstep tick (one
+#: physics advance per answered sensor message); ``sim_vehicle.bridge.tuning`` derives
+#: PX4's estimator period from it.
+PX4_IMU_RATE_HZ = 250.0
+
 
 @dataclass(frozen=True)
 class Px4HilConfig:
     """Rates, timeouts and geometry of the PX4 link (rates in simulated time)."""
 
     instance: int = 0
-    imu_rate_hz: float = 250.0
+    imu_rate_hz: float = PX4_IMU_RATE_HZ
     gps_rate_hz: float = 10.0
     heartbeat_rate_hz: float = 1.0
     lockstep_timeout_s: float = PX4_TIMEOUT_S  # wall s without an answer: step anyway

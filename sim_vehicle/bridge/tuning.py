@@ -30,6 +30,13 @@ check that the files agree with it (one source of truth: change the vehicle, re-
   HIL_SENSOR it goes out with (lockstep: arrival = sample time), so the delay is 0; at
   110 ms EKF2 fused every fix against its state 110 ms before the fix (0.03 m off at
   0.3 m/s).
+- **PX4's estimator period**: EKF2 publishes ``vehicle_local_position`` (the companion's
+  LOCAL_POSITION_NED) only when its filter updates (``EKF2.cpp``: ``PublishLocalPosition``
+  inside ``if (_ekf.update())``; the attitude, from the output predictor, goes out every IMU
+  sample), every ``EKF2_PREDICT_US`` (10 ms by default) taken as a whole number of IMU
+  samples: 8 ms with the bridge's 4 ms HIL_SENSOR (measured in PX4's log), so the companion
+  answered at 125 Hz of the paper's 250. ``EKF2_PREDICT_US`` = one HIL_SENSOR period
+  (``px4_hil.PX4_IMU_RATE_HZ``): an estimate, and an answer, every PX4 tick.
 - **Hover thrust** in thrust space (both stacks' hover parameters are normalized thrust,
   not output): m g / (4 b Ω_max²). Table I: 0.5·9.81 / (4·7.2e-5·300²) = 0.189; the hover
   command is its square root, Ω_hover / Ω_max = 130.5 / 300 = 0.435.
@@ -70,6 +77,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim_vehicle.bridge.geometry import AP_PLUSREV, PX4_PLUS_QFSITL, RotorGeometry
+from sim_vehicle.bridge.px4_hil import PX4_IMU_RATE_HZ
 from sim_vehicle.params import VehicleParams
 
 #: PX4 ``MC_REF_W_N`` [rad/s]: the reference model's ω_n·T ≥ 20 for every setpoint period
@@ -85,8 +93,18 @@ ARDUPILOT_PWM_MIN_US = 1000
 #: ArduCopter ``MOT_PWM_MAX`` [µs]: the largest ``output_to_pwm``'s ``int16_t`` holds
 #: (see the module docstring, ArduCopter's output resolution).
 ARDUPILOT_PWM_MAX_US = 32767
+#: ArduCopter's main loop [Hz]: ``SCHED_LOOP_RATE``, not set by the shipped file, so the
+#: default ``SCHEDULER_DEFAULT_LOOP_RATE`` (AP_Scheduler.cpp: 400 for copters); its angle
+#: and rate controllers run once per loop.
+ARDUPILOT_LOOP_RATE_HZ = 400.0
 #: PX4 ``SENS_GPS0_DELAY`` [ms]: the bridge's HIL_GPS is the state of its own time.
 PX4_GPS_DELAY_MS = 0
+
+
+def px4_ekf_predict_us(imu_rate_hz: float = PX4_IMU_RATE_HZ) -> int:
+    """PX4 ``EKF2_PREDICT_US`` [µs]: one HIL_SENSOR period of the bridge (module docstring,
+    PX4's estimator period)."""
+    return round(1e6 / imu_rate_hz)
 
 
 @dataclass(frozen=True)
@@ -269,7 +287,7 @@ def px4_expected_params(p: VehicleParams, design: AttitudeDesign) -> dict[str, f
         out[f"MC_{short[axis]}_MAX"] = PX4_RATE_MAX_DEG_S
     out.update({"MC_YAW_WEIGHT": 1.0, "MC_REF_W_N": PX4_REF_MODEL_PASS_THROUGH_RAD_S,
                 "MC_REF_FF": 0.0, "MC_YAW_TQ_CUTOFF": 0.0, "IMU_GYRO_CUTOFF": 0.0,
-                "SENS_GPS0_DELAY": PX4_GPS_DELAY_MS})
+                "SENS_GPS0_DELAY": PX4_GPS_DELAY_MS, "EKF2_PREDICT_US": px4_ekf_predict_us()})
     return out
 
 

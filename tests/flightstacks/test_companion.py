@@ -10,8 +10,9 @@ One flight per stack (a module fixture) holds three claims:
   the step on x, y and z). The ideal response assumes the paper's attitude loop (4.24 Hz,
   ζ 1); the stacks now realise it, so the paper's bounds apply unchanged.
 - The stack's attitude loop, identified by the step experiment through the stack, is the
-  design seen through the companion's setpoint latency, within the tolerance that latency
-  implies (``qfsitl.compose.paper.stack_attitude_prediction``, derived there).
+  design seen through the stack's cascade and the loops its setpoint takes to reach it,
+  within the tolerance the companion's answer time implies
+  (``qfsitl.compose.paper.stack_attitude_prediction``, derived there).
 - The recording of the bridged vehicle's truth, joined with the companion's reference by
   time, reports the same flight as the companion's own log (the stack's estimate) up to the
   stack's estimation error.
@@ -26,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from qfsitl.compose.blocks import vehicle_params
 from qfsitl.compose.paper import stack_attitude_prediction
 from qfsitl.mission import load_mission
 from tests.flightstacks.runner import free_instance, skip_reason
@@ -109,7 +111,7 @@ def test_fig2_through_a_real_stack_within_the_paper_s_tolerances(flight) -> None
 
 def test_attitude_loop_through_a_real_stack_is_the_design(flight) -> None:
     """Roll, pitch and yaw steps through the stack identify as the paper's design seen
-    through the companion's setpoint latency (prediction and tolerance derived in
+    through the stack's cascade and setpoint path (prediction and tolerance derived in
     ``stack_attitude_prediction``); the stacks' stock tuning (PX4 angle P 4 behind a 50 rad/s
     reference model, ArduCopter's 0.15 s input shaping) identifies far outside it."""
     stack, _, _ = flight
@@ -117,7 +119,8 @@ def test_attitude_loop_through_a_real_stack_is_the_design(flight) -> None:
     steps = m.get("attitude_steps", [])
     assert [s["axis"] for s in steps] == ["phi", "theta", "psi"], steps
     d = PAPER.controller.attitude
-    hz, zeta, tol = stack_attitude_prediction(d.natural_frequency_hz, d.damping, m["rate_hz"])
+    hz, zeta, tol = stack_attitude_prediction(d.natural_frequency_hz, d.damping, m["rate_hz"],
+                                              stack, vehicle_params(PAPER).motor_time_constant_s)
     for s in steps:
         assert abs(s["identified_hz"] - hz) <= tol * hz, (stack, s["axis"], s["identified_hz"])
         assert abs(s["identified_zeta"] - zeta) <= tol * zeta, (stack, s["axis"],
