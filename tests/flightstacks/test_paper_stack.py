@@ -19,6 +19,13 @@ What made Figs. 3 and 5 fail through the stacks, and what these flights hold aga
   and from the reference's start.
 - PX4 dated every HIL_GPS fix 110 ms before its arrival (``SENS_GPS0_DELAY``); the bridge's
   fix has no delay.
+- PX4's estimate (and the companion answering it) came at 125 Hz, EKF2's filter period
+  (``EKF2_PREDICT_US`` 10 ms in whole 4 ms samples): now one HIL_SENSOR period.
+
+The attitude loop through each stack is judged against the design as the stack's cascade
+runs it: the rate controller one loop behind the angle controller, the setpoint read one
+or two loops after its estimate (``qfsitl.compose.paper.STACK_LOOPS``, from the stacks'
+source); not against the design half a companion period late, which no stack can reach.
 """
 
 from __future__ import annotations
@@ -54,7 +61,7 @@ def report(request, tmp_path_factory) -> tuple[str, dict, subprocess.CompletedPr
     stack = request.param
     if os.environ.get(OPT_IN) != "1":
         pytest.skip(f"six real-time flights through {stack} (≈ 12 min): set {OPT_IN}=1 to fly "
-                    "them (known unmet: Fig. 3 at its 3 % and the attitude loops at 250 Hz, "
+                    "them (known unmet: Fig. 3 at its 3 % on one axis per stack, "
                     "docs/flight-stacks.md)")
     reason = skip_reason(stack)
     if reason:
