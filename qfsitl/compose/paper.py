@@ -18,7 +18,11 @@ Tolerances (one place):
 - the loops identify as designed (§V: attitude 4.24 Hz / ζ 1, position 0.27 Hz / ζ 0.86)
   within ``IDENTIFICATION_REL_TOL``; the √k-shifted attitude loop within
   ``IDENTIFICATION_REL_TOL`` · √k (the nominal loop's error comes from motor lag and
-  sampling, both relative to ωn, which is √k larger there).
+  sampling, both relative to ωn, which is √k larger there);
+- through a flight stack, the attitude loop as the stack's cascade runs the design
+  (``stack_attitude_prediction``: its loop rate, the rate controller one loop behind, the
+  loops the setpoint takes, ``STACK_LOOPS``), within how far the fit moves when the
+  companion's answer takes from none to one of its periods.
 """
 
 from __future__ import annotations
