@@ -47,6 +47,7 @@ bridged vehicle's truth is in its telemetry); rotor columns are NaN (the stack m
 
 from __future__ import annotations
 
+import gc
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -159,6 +160,18 @@ def mode_text(profile: StackProfile, custom_mode: int | None, armed: bool) -> st
     """The stack's mode as a person reads it: ``AUTO.LOITER (armed)``, ``LAND (disarmed)``."""
     name = "no mode heard" if custom_mode is None else profile.name_mode(custom_mode)
     return f"{name} ({'armed' if armed else 'disarmed'})"
+
+
+def hold_collector() -> None:
+    """Collect now and freeze every object alive (``gc.freeze``): later collections scan only
+    what the flight makes. Without it a full collection over everything loaded (pymavlink,
+    numpy, the compiled loops: 1.2e5 objects) fell into a control period, typically where a
+    window of the reference and ideal response is built (``ControlSide.window_at``, every
+    2500 periods, 10 s at 250 Hz): 133 ms instead of 5 ms in process, and 44-300 ms
+    without an answer through the stacks on the loaded machine, the stack holding the old
+    setpoint, e.g. through the first 76 ms of Fig. 3's 5 m step at t = 10 s."""
+    gc.collect()
+    gc.freeze()
 
 
 class SystemFilter:
@@ -528,6 +541,7 @@ class StackCompanion:
                   + (f" (heard systems {heard}: --sysid)" if heard else ""))
             return EXIT_INTERRUPTED if self._stop else EXIT_VEHICLE_LOST
         why = self._prepare()
+        hold_collector()  # before the steps and the flight, whose periods it must not stall
         steps = run_attitude_steps(self) if self.opts.attitude_steps and not why else None
         first = None if why else self._arm_and_settle()
         if first is None:
@@ -536,6 +550,7 @@ class StackCompanion:
                   f"{why or 'not armed and settled in time'}{last}")
             self._leave(land=True)
             return EXIT_INTERRUPTED if self._stop else EXIT_VEHICLE_LOST
+        hold_collector()  # what the settle made, too
         status = self._fly(first)
         if status != EXIT_MODE_LOST:  # else whoever took the vehicle over keeps it
             self._leave(land=status != EXIT_OK)
