@@ -27,6 +27,7 @@ from qfsitl.compose.paper import (
     stack_attitude_prediction,
 )
 from qfsitl.mission import load_mission
+from sim_vehicle.bridge.tuning import PAPER_STACK_RATES
 from tests.sitl import MISSIONS
 
 STEPS = load_mission(MISSIONS / "steps.yaml")
@@ -187,9 +188,10 @@ def test_fig3_measures_each_response_from_the_reference_s_start():
 
 
 def test_paper_flies_a_stack_at_real_time_and_the_mission_s_rate(tmp_path, monkeypatch):
-    """``paper --stack`` gives each ``qfsitl run --stack`` flight ``--stack-speed 1`` and
-    the mission's own control rate (the paper's 250 Hz), not run's as-fast-as-possible at
-    50 Hz (``qfsitl.apps.paper``: the setpoint latency); ``--stack-speed 0`` uncaps it."""
+    """``paper --stack`` gives each ``qfsitl run --stack`` flight ``--stack-speed 1``, the
+    mission's own control rate (the paper's 250 Hz) and the paper profile of the stack's loop
+    rates, not run's as-fast-as-possible at 50 Hz and fast rates (``qfsitl.apps.paper``: the
+    setpoint latency); ``--stack-speed 0`` uncaps it."""
     import argparse
 
     from qfsitl.apps import paper as app
@@ -211,6 +213,7 @@ def test_paper_flies_a_stack_at_real_time_and_the_mission_s_rate(tmp_path, monke
         app.fly_process(MISSIONS / "steps_small.yaml", tmp_path / "run", args, STEPS)
         cmd = seen[-1]
         assert float(cmd[cmd.index("--rate") + 1]) == STEPS.controller.rate_hz == 250.0
+        assert cmd[cmd.index("--stack-rates") + 1] == PAPER_STACK_RATES
         if speed is None:
             assert "--stack-speed" not in cmd
         else:

@@ -35,6 +35,7 @@ from qfsitl.mission import Mission, MissionError, load_mission
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_CHECK_FAILED, EXIT_OK
 from qfsitl.runtime.flightstacks import missing
 from qfsitl.runtime.progress import Progress
+from sim_vehicle.bridge.tuning import PAPER_STACK_RATES
 
 #: The missions shipped with qfsitl (beside the package in a checkout).
 DEFAULT_MISSIONS = Path(__file__).resolve().parents[2] / "missions"
@@ -105,7 +106,7 @@ def fly_process(mission_file: Path, run_dir: Path, args: argparse.Namespace,
     if args.instance is not None:
         cmd += ["--instance", str(args.instance)]
     if args.stack:
-        cmd += ["--stack", args.stack]
+        cmd += ["--stack", args.stack, "--stack-rates", PAPER_STACK_RATES]
         if args.stack_speed:
             cmd += ["--stack-speed", str(args.stack_speed)]
         cmd += ["--rate", str(args.rate or mission.controller.rate_hz)]

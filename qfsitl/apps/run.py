@@ -44,6 +44,7 @@ from qfsitl.runtime.options import (
     stack_instance_error,
 )
 from qfsitl.runtime.telemetry import vehicle_name
+from sim_vehicle.bridge.tuning import DEFAULT_STACK_RATES, STACK_RATE_PROFILES
 
 READY_TIMEOUT_S = 60.0
 
@@ -82,6 +83,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="--stack: cap the flight at F x real time (ArduPilot --speedup, PX4 "
                         "the bridge's lockstep pace); default: as fast as the slowest of stack, "
                         "bridge and companion goes; 1 for a person watching")
+    p.add_argument("--stack-rates", choices=tuple(STACK_RATE_PROFILES),
+                   default=DEFAULT_STACK_RATES,
+                   help="--stack: the stack's loop rates (sim_vehicle.bridge.tuning."
+                        f"STACK_RATE_PROFILES; default {DEFAULT_STACK_RATES}: the least CPU; "
+                        "paper: twice the loop rates, as qfsitl paper --stack flies)")
     p.set_defaults(func=run_both)
 
 
@@ -129,8 +135,8 @@ def vehicle_command(args: argparse.Namespace) -> list[str]:
         pace = ["--lockstep-speed", str(args.stack_speed)] if capped and args.stack == "px4" \
             else []
         speed = ["--speed", str(args.stack_speed)] if capped else []
-        return [*cmd, "--bridge", args.stack, *speed, *pace, *_telemetry_args(args),
-                *args.vehicle_arg]
+        return [*cmd, "--bridge", args.stack, "--stack-rates", args.stack_rates, *speed, *pace,
+                *_telemetry_args(args), *args.vehicle_arg]
     cmd += ["--offboard-port", str(args.vehicle_port), "--offboard-peer-port", str(args.port),
             *_sysid_args(args), *_signing_args(args)]
     cmd += ["--speed", str(args.speed)] if args.realtime else ["--lockstep"]
@@ -203,8 +209,10 @@ def _start_stack(args: argparse.Namespace, out_dir: Path) -> subprocess.Popen:
     """The real flight stack of ``--stack``, its files in ``<out>/<stack>/``."""
     workdir = (out_dir / args.stack).resolve()
     workdir.mkdir(parents=True, exist_ok=True)
+    rates = STACK_RATE_PROFILES[args.stack_rates]
     if args.stack == "px4":
         params = flightstacks.px4_params()
+        params.update(flightstacks.px4_rates_params(rates))
         if args.sysid is not None:
             params["MAV_SYS_ID"] = str(args.sysid)
         cmd = flightstacks.px4_command(workdir, args.instance, params,
@@ -214,12 +222,14 @@ def _start_stack(args: argparse.Namespace, out_dir: Path) -> subprocess.Popen:
                  f"{vehicle_gcs_port(args.instance)})")
     else:
         defaults = flightstacks.ardupilot_defaults(args.ardupilot_bin)
+        defaults.append(flightstacks.ardupilot_rates_file(workdir, rates))
         if args.sysid is not None:
             defaults.append(flightstacks.ardupilot_sysid_file(workdir, args.sysid))
         cmd = flightstacks.ardupilot_command(workdir, args.instance, defaults,
                                              speedup=flightstacks.ardupilot_speedup(
                                                  args.stack_speed),
-                                             ardupilot=args.ardupilot_bin)
+                                             ardupilot=args.ardupilot_bin,
+                                             frame_rate_hz=rates.ardupilot_frame_rate_hz)
         where = f"TCP {LOOPBACK}:{ardupilot_mavlink_port(args.instance, serial=1)} (SERIAL1)"
     proc = cmd.start()
     print(f"{args.stack} started (pid {proc.pid}, log {cmd.log}); a ground station connects "

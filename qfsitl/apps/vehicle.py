@@ -24,7 +24,7 @@ from qfsitl.mavlink.ports import (
     px4_sim_port,
 )
 from qfsitl.mission import MissionError, load_mission
-from qfsitl.runtime import flightstacks, phases, placement
+from qfsitl.runtime import phases, placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED
 from qfsitl.runtime.options import (
     add_gcs_arg,
@@ -34,6 +34,7 @@ from qfsitl.runtime.options import (
     signing_key,
 )
 from qfsitl.runtime.telemetry import OpeningTelemetry, add_telemetry_args, disabled
+from sim_vehicle.bridge.tuning import DEFAULT_STACK_RATES, STACK_RATE_PROFILES
 from sim_vehicle.flightstack.commander import CommanderConfig
 from sim_vehicle.flightstack.qgc_plan import load_plan
 from sim_vehicle.params import load_params
@@ -43,9 +44,9 @@ from sim_vehicle.sensors import NO_NOISE
 BRIDGES = ("px4", "ardupilot")
 #: ArduPilot sends servo frames at its SIM_RATE_HZ and adapts that rate to the time each
 #: reply reports (SIM_JSON ``adjust_frame_time``): one physics step per frame, at the frame
-#: rate ``qfsitl run`` gives ArduCopter (``flightstacks.ARDUPILOT_FRAME_RATE_HZ``, its main
-#: loop's rate twice). RK4 steps of 1.25 ms on the 5 ms motor lag: h/τ = 0.25, inside RK4's 2.79.
-ARDUPILOT_PHYSICS_RATE_HZ = float(flightstacks.ARDUPILOT_FRAME_RATE_HZ)
+#: rate ``qfsitl run`` gives ArduCopter (``StackRates.ardupilot_frame_rate_hz`` of
+#: ``--stack-rates``, its main loop's rate twice). RK4 steps of 1.25 ms (0.625 ms) on the
+#: 5 ms motor lag: h/τ = 0.25, inside RK4's 2.79.
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -117,6 +118,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lockstep-speed", type=float, default=None, metavar="F",
                    help="--bridge px4: hold the lockstep to F x real time (default: as fast "
                         "as PX4 answers; qfsitl run --stack-speed F sets it)")
+    p.add_argument("--stack-rates", choices=tuple(STACK_RATE_PROFILES),
+                   default=DEFAULT_STACK_RATES,
+                   help="--bridge: the stack's loop rates the bridge runs at (PX4's HIL_SENSOR, "
+                        "ArduCopter's frames; qfsitl run --stack-rates sets it; default "
+                        f"{DEFAULT_STACK_RATES})")
     add_signing_arg(p)
     add_telemetry_args(p)
     p.set_defaults(func=run_vehicle)
@@ -174,10 +180,12 @@ def build_process(args: argparse.Namespace, opts: VehicleOptions, setup: Vehicle
         proc = setup.build_process(opts, disabled("vehicle"))
         proc.telemetry = opening.result()
         return proc
-    if args.bridge == "ardupilot" and not args.physics_rate:
-        setup.physics_rate_hz = ARDUPILOT_PHYSICS_RATE_HZ  # one step per servo frame
+    rates = STACK_RATE_PROFILES[args.stack_rates]
+    if args.bridge == "ardupilot" and not args.physics_rate:  # one step per servo frame
+        setup.physics_rate_hz = float(rates.ardupilot_frame_rate_hz)
     return setup.build_bridge_process(opts, opening.result(), args.bridge,
-                                      lockstep_speed=args.lockstep_speed)
+                                      lockstep_speed=args.lockstep_speed,
+                                      px4_imu_rate_hz=rates.px4_imu_rate_hz)
 
 
 def banner(args: argparse.Namespace, opts: VehicleOptions, proc: VehicleProcess) -> str:

@@ -44,8 +44,7 @@ from qfsitl.compose.blocks import controller_config, vehicle_params
 from qfsitl.compose.identification import EULER_AXES, identify_attitude_loop
 from qfsitl.control.gains import position_gains
 from qfsitl.mission import Mission
-from sim_vehicle.bridge.px4_hil import PX4_IMU_RATE_HZ
-from sim_vehicle.bridge.tuning import ARDUPILOT_LOOP_RATE_HZ
+from sim_vehicle.bridge.tuning import PAPER_STACK_RATES, STACK_RATE_PROFILES
 
 NO_COMPENSATOR_FACTOR = 10.0
 YAW_SETTLED_TOL_RAD = 0.01
@@ -398,7 +397,7 @@ class StackLoop:
         return 1.0 / self.loop_hz
 
 
-#: - PX4 (lockstep, one loop per HIL_SENSOR of the bridge, ``PX4_IMU_RATE_HZ``):
+#: - PX4 (lockstep, one loop per HIL_SENSOR of the bridge, ``px4_imu_rate_hz``):
 #:   ``mc_rate_control`` runs on ``vehicle_angular_velocity`` (the gyro, published by
 #:   ``sensors`` before EKF2's ``vehicle_attitude`` of the same sample) with the newest
 #:   ``vehicle_rates_setpoint``, the one ``mc_att_control`` made on the sample before;
@@ -408,15 +407,18 @@ class StackLoop:
 #:   lockstep clock between passes (``Mavlink::task_main``), so in sample j or j + 1, after
 #:   that sample's ``mc_att_control`` has run; the answer, published at once as
 #:   ``vehicle_attitude_setpoint`` by the MAVLink receiver, is read on the next sample.
-#: - ArduCopter (``SCHED_LOOP_RATE``, 400 Hz, one thread): ``Copter.cpp``'s fast tasks run
+#: - ArduCopter (``SCHED_LOOP_RATE``, one thread): ``Copter.cpp``'s fast tasks run
 #:   ``run_rate_controller_main`` before ``update_flight_mode`` (the mode's angle
 #:   controller, which sets the rate target for the next loop); then the scheduler's
 #:   ``GCS::update_receive`` (priority 102) before ``GCS::update_send`` (105). The estimate
 #:   sent in loop j is answered at the earliest in loop j + 1's ``update_receive``, and the
 #:   mode's angle controller reads it in loop j + 2.
+#:
+#: The loop rates are those ``qfsitl paper --stack`` flies (``tuning.PAPER_STACK_RATES``).
+_RATES = STACK_RATE_PROFILES[PAPER_STACK_RATES]
 STACK_LOOPS: dict[str, StackLoop] = {
-    "px4": StackLoop(PX4_IMU_RATE_HZ, first_loop=1, send_jitter_loops=1),
-    "ardupilot": StackLoop(ARDUPILOT_LOOP_RATE_HZ, first_loop=2),
+    "px4": StackLoop(_RATES.px4_imu_rate_hz, first_loop=1, send_jitter_loops=1),
+    "ardupilot": StackLoop(_RATES.ardupilot_loop_rate_hz, first_loop=2),
 }
 
 

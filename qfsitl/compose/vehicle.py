@@ -115,19 +115,22 @@ class VehicleSetup:
 
     def build_bridge_process(self, opts: VehicleOptions, telemetry: Any, stack: str, *,
                              port: int | None = None, lockstep_speed: float | None = None,
-                             px4_timeout_s: float = PX4_TIMEOUT_S) -> VehicleProcess:
+                             px4_timeout_s: float = PX4_TIMEOUT_S,
+                             px4_imu_rate_hz: float = px4_hil.PX4_IMU_RATE_HZ) -> VehicleProcess:
         """The vehicle process with a real flight stack as its partner: ``stack`` "px4"
         (simulator_mavlink, TCP ``px4_sim_port(N)``) or "ardupilot" (SIM_JSON, UDP
         ``ardupilot_json_port(N)``); ``port`` another port (0: any free one, tests).
         ``opts.speed`` paces PX4's freewheel (capped at real time), ``lockstep_speed``
-        caps PX4's lockstep (None: as fast as it answers); ArduPilot paces itself. The
+        caps PX4's lockstep (None: as fast as it answers), ``px4_imu_rate_hz`` is its
+        HIL_SENSOR rate (its lockstep tick); ArduPilot paces itself. The
         vehicle starts on the ground below the start pose (a stack boots there)."""
         x, y, _ = self.start_pos_m
         vehicle = dataclasses.replace(self, start_pos_m=(x, y, 0.0)).build_vehicle()
         bridge: Partner
         if stack == "px4":
             cfg = px4_hil.Px4HilConfig(instance=opts.instance, home=opts.home,
-                                       lockstep_timeout_s=px4_timeout_s)
+                                       lockstep_timeout_s=px4_timeout_s,
+                                       imu_rate_hz=px4_imu_rate_hz)
             clock = px4_hil.Px4HilClock(vehicle, cfg, self.bridge_environment(opts.home),
                                         telemetry)
             bridge = px4_hil.Px4HilBridge(clock, port=port, speed=opts.speed,

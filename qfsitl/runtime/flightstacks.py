@@ -22,6 +22,7 @@ from pathlib import Path
 from qfsitl.mavlink.frames import DEFAULT_HOME
 from qfsitl.mavlink.ports import LOOPBACK
 from sim_vehicle.bridge.paramfiles import ARDUPILOT_PARM_FILE, PX4_PARAMS_FILE, read_param_file
+from sim_vehicle.bridge.tuning import StackRates, ardupilot_frame_rate_hz
 
 DEFAULT_ROOT = Path("/opt/flightstacks")
 NETNS_ENV = "QFSITL_IN_NETNS"
@@ -170,15 +171,17 @@ ARDUPILOT_HOME = f"{DEFAULT_HOME.lat_deg},{DEFAULT_HOME.lon_deg},0,0"
 
 #: ArduCopter's physics frame rate on the bridge (``--rate``: SIM_RATE_HZ, SITL_cmdline.cpp;
 #: the rate of its servo packets, each answered with one JSON state): twice its main loop's
-#: rate (SCHED_LOOP_RATE, 400 Hz by default). SITL's default, 1200 Hz, is three packets per
-#: loop: in lockstep the stack and the bridge take turns per packet, and their CPU per packet,
-#: not the flight, set the pace (measured on 2 cores: 0.08-0.09 CPU s each per simulated
-#: second at 1200 Hz, a 5.8x ceiling; bench/bridge.py). 800 is the lowest that arms: SITL's
-#: IMU makes one sample per frame, and ArduCopter refuses to arm below 1.8 samples per loop
-#: (``AP_InertialSensor::pre_arm_check_gyro_backend_rate_hz``: at 400 Hz "PreArm: Gyro 0
-#: rate 400Hz < loop rate*1.8 720Hz"); its period, 1250 µs, is whole µs, which SITL's clock
-#: keeps exactly (``sim_vehicle.bridge.ardupilot_json.TIMESTAMP_SCALE``).
-ARDUPILOT_FRAME_RATE_HZ = 800
+#: rate (SCHED_LOOP_RATE, 400 Hz by default; ``tuning.ardupilot_frame_rate_hz``, which
+#: ``ardupilot_rates_file`` follows for another loop rate). SITL's default, 1200 Hz, is
+#: three packets per loop: in lockstep the stack and the bridge take turns per packet, and
+#: their CPU per packet, not the flight, set the pace (measured on 2 cores: 0.08-0.09 CPU s
+#: each per simulated second at 1200 Hz, a 5.8x ceiling; bench/bridge.py). 800 is the lowest
+#: that arms: SITL's IMU makes one sample per frame, and ArduCopter refuses to arm below 1.8
+#: samples per loop (``AP_InertialSensor::pre_arm_check_gyro_backend_rate_hz``: at 400 Hz
+#: "PreArm: Gyro 0 rate 400Hz < loop rate*1.8 720Hz"); its period, 1250 µs (625 µs at 1600),
+#: is whole µs, which SITL's clock keeps exactly
+#: (``sim_vehicle.bridge.ardupilot_json.TIMESTAMP_SCALE``).
+ARDUPILOT_FRAME_RATE_HZ = ardupilot_frame_rate_hz()
 
 
 def ardupilot_command(workdir: Path, instance: int, defaults: list[Path], *, speedup: float = 1.0,
@@ -201,6 +204,19 @@ def ardupilot_sysid_file(workdir: Path, sysid: int) -> Path:
     path = workdir / "sysid.parm"
     path.write_text(f"MAV_SYSID {sysid}\n")
     return path
+
+
+def ardupilot_rates_file(workdir: Path, rates: StackRates) -> Path:
+    """A defaults file setting ArduCopter's main loop to ``rates`` (``SCHED_LOOP_RATE``), in
+    ``workdir``; start it with ``frame_rate_hz=rates.ardupilot_frame_rate_hz``."""
+    path = workdir / "loop_rate.parm"
+    path.write_text(f"SCHED_LOOP_RATE {rates.ardupilot_loop_rate_hz:g}\n")
+    return path
+
+
+def px4_rates_params(rates: StackRates) -> dict[str, str]:
+    """PX4 parameters that follow the bridge's IMU rate (``EKF2_PREDICT_US``: one sample)."""
+    return {"EKF2_PREDICT_US": str(rates.px4_ekf_predict_us)}
 
 
 def px4_params(path: Path = PX4_PARAMS_FILE) -> dict[str, str]:

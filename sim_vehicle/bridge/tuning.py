@@ -107,6 +107,74 @@ def px4_ekf_predict_us(imu_rate_hz: float = PX4_IMU_RATE_HZ) -> int:
     return round(1e6 / imu_rate_hz)
 
 
+#: ArduCopter arms only with at least this many gyro samples per main loop
+#: (``AP_InertialSensor::pre_arm_check_gyro_backend_rate_hz``: "Gyro 0 rate 400Hz < loop
+#: rate*1.8"); SITL's IMU makes at most one sample per physics frame.
+ARDUPILOT_GYRO_SAMPLES_PER_LOOP_MIN = 1.8
+#: SITL's gyro rate [Hz] at most, whatever the frame rate (``AP_InertialSensor_SITL.h``,
+#: ``INS_SITL_SENSOR_A``: 1000 Hz, "matches a pixhawk1"): the loop arms up to 1000 / 1.8 =
+#: 556 Hz ("PreArm: Gyro 0 rate 1000Hz < loop rate*1.8 1440Hz" at 800, measured).
+ARDUPILOT_SITL_GYRO_RATE_HZ = 1000.0
+#: ArduCopter's main loop in the ``paper`` profile [Hz]: the fastest round rate that arms
+#: (1.8 × 500 = 900 ≤ ``ARDUPILOT_SITL_GYRO_RATE_HZ``), at 1000 frames/s (1 ms).
+ARDUPILOT_PAPER_LOOP_RATE_HZ = 500.0
+
+
+def ardupilot_loop_arms(loop_rate_hz: float) -> bool:
+    """Whether ArduCopter SITL arms at main loop ``loop_rate_hz`` [Hz] with the frame rate
+    ``ardupilot_frame_rate_hz`` gives it: its gyro rate, the lesser of the frame rate and
+    SITL's own, is at least 1.8 samples per loop."""
+    gyro_hz = min(ardupilot_frame_rate_hz(loop_rate_hz), ARDUPILOT_SITL_GYRO_RATE_HZ)
+    return gyro_hz >= ARDUPILOT_GYRO_SAMPLES_PER_LOOP_MIN * loop_rate_hz
+
+
+def ardupilot_frame_rate_hz(loop_rate_hz: float = ARDUPILOT_LOOP_RATE_HZ) -> int:
+    """ArduCopter's physics frame rate [Hz] (SITL ``--rate``, the bridge's step rate): the
+    smallest whole number of frames per main loop that arms
+    (``ARDUPILOT_GYRO_SAMPLES_PER_LOOP_MIN``), 2 per loop."""
+    return round(math.ceil(ARDUPILOT_GYRO_SAMPLES_PER_LOOP_MIN) * loop_rate_hz)
+
+
+@dataclass(frozen=True)
+class StackRates:
+    """The loop rates a flight stack runs at [Hz of simulated time], and what follows from
+    them: PX4's IMU (its lockstep tick and its controllers' loop, ``px4_hil.Px4HilConfig``)
+    and ArduCopter's main loop (``SCHED_LOOP_RATE``)."""
+
+    px4_imu_rate_hz: float
+    ardupilot_loop_rate_hz: float
+
+    @property
+    def px4_ekf_predict_us(self) -> int:
+        """PX4 ``EKF2_PREDICT_US`` [µs] at this IMU rate (``px4_ekf_predict_us``)."""
+        return px4_ekf_predict_us(self.px4_imu_rate_hz)
+
+    @property
+    def ardupilot_frame_rate_hz(self) -> int:
+        """ArduCopter's physics frames per simulated second (``ardupilot_frame_rate_hz``)."""
+        return ardupilot_frame_rate_hz(self.ardupilot_loop_rate_hz)
+
+
+#: The stacks' loop rates, by profile:
+#:
+#: - ``fast`` (``qfsitl run --stack``'s default): PX4's 250 Hz HIL_SENSOR, ArduCopter's
+#:   default 400 Hz loop; the least CPU per simulated second, for the speed target.
+#: - ``paper`` (``qfsitl paper --stack``, which flies at real time, so CPU per simulated
+#:   second does not set its pace): PX4's HIL_SENSOR twice as fast (500 Hz; PX4's multicopter
+#:   defaults allow an 800 Hz gyro, ``rc.mc_defaults`` ``IMU_GYRO_RATEMAX``), ArduCopter's
+#:   loop as fast as SITL arms (``ARDUPILOT_PAPER_LOOP_RATE_HZ``): each loop of lag the
+#:   cascade adds to the paper's attitude loop is shorter
+#:   (``qfsitl.compose.paper.STACK_LOOPS``).
+STACK_RATE_PROFILES: dict[str, StackRates] = {
+    "fast": StackRates(PX4_IMU_RATE_HZ, ARDUPILOT_LOOP_RATE_HZ),
+    "paper": StackRates(2.0 * PX4_IMU_RATE_HZ, ARDUPILOT_PAPER_LOOP_RATE_HZ),
+}
+#: The profile ``qfsitl run --stack`` uses unless told otherwise.
+DEFAULT_STACK_RATES = "fast"
+#: The profile ``qfsitl paper --stack`` flies.
+PAPER_STACK_RATES = "paper"
+
+
 @dataclass(frozen=True)
 class AttitudeDesign:
     """The attitude loop to realise in a stack: natural frequency [Hz] and damping ratio

@@ -1,0 +1,86 @@
+"""The stacks' loop-rate profiles (``sim_vehicle.bridge.tuning.STACK_RATE_PROFILES``): what
+each stack and the bridge are given follows from one profile, ``run --stack`` keeps the fast
+one and ``paper --stack`` flies the paper one, whose rates the attitude prediction uses."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from qfsitl.apps import run as run_app
+from qfsitl.apps import vehicle as vehicle_app
+from qfsitl.compose.paper import STACK_LOOPS
+from qfsitl.runtime import flightstacks
+from sim_vehicle.bridge import tuning
+from sim_vehicle.bridge.px4_hil import PX4_IMU_RATE_HZ
+from sim_vehicle.bridge.tuning import (
+    DEFAULT_STACK_RATES,
+    PAPER_STACK_RATES,
+    STACK_RATE_PROFILES,
+)
+
+
+@pytest.mark.parametrize("name", sorted(STACK_RATE_PROFILES))
+def test_each_profile_arms_and_keeps_whole_microseconds(name):
+    """ArduCopter arms with ≥ 1.8 gyro samples per loop (one per frame), a whole number of
+    frames per loop, and SITL's clock keeps whole-µs frame periods; PX4's EKF2 updates on
+    every HIL_SENSOR (``EKF2_PREDICT_US`` one period)."""
+    r = STACK_RATE_PROFILES[name]
+    frames_per_loop = r.ardupilot_frame_rate_hz / r.ardupilot_loop_rate_hz
+    assert frames_per_loop >= tuning.ARDUPILOT_GYRO_SAMPLES_PER_LOOP_MIN
+    assert tuning.ardupilot_loop_arms(r.ardupilot_loop_rate_hz)
+    assert frames_per_loop == int(frames_per_loop)
+    assert (1e6 / r.ardupilot_frame_rate_hz).is_integer()
+    assert r.px4_ekf_predict_us * 1e-6 == pytest.approx(1.0 / r.px4_imu_rate_hz)
+    assert flightstacks.px4_rates_params(r) == {"EKF2_PREDICT_US": str(r.px4_ekf_predict_us)}
+
+
+def test_fast_profile_is_run_s_defaults_and_the_shipped_file():
+    """``run --stack`` without options flies the rates it always did: the bridge's 250 Hz
+    HIL_SENSOR, ArduCopter's 400 Hz loop at 800 frames/s, the shipped EKF2_PREDICT_US."""
+    fast = STACK_RATE_PROFILES[DEFAULT_STACK_RATES]
+    assert fast.px4_imu_rate_hz == PX4_IMU_RATE_HZ
+    assert fast.ardupilot_frame_rate_hz == flightstacks.ARDUPILOT_FRAME_RATE_HZ
+    assert fast.px4_ekf_predict_us == tuning.px4_ekf_predict_us()
+    shipped = flightstacks.px4_params()
+    assert float(shipped["EKF2_PREDICT_US"]) == fast.px4_ekf_predict_us
+
+
+def test_ardupilot_arms_up_to_sitl_s_gyro_rate_over_1_8():
+    """SCHED_LOOP_RATE 800 at 1600 frames/s did not arm ("Gyro 0 rate 1000Hz < loop
+    rate*1.8 1440Hz"): SITL's gyro stays at 1000 Hz."""
+    assert not tuning.ardupilot_loop_arms(800.0)
+    assert tuning.ardupilot_loop_arms(500.0) and not tuning.ardupilot_loop_arms(560.0)
+
+
+def test_paper_profile_runs_faster_loops_and_the_prediction_follows():
+    paper = STACK_RATE_PROFILES[PAPER_STACK_RATES]
+    fast = STACK_RATE_PROFILES[DEFAULT_STACK_RATES]
+    assert paper.px4_imu_rate_hz == 2 * fast.px4_imu_rate_hz
+    assert paper.ardupilot_loop_rate_hz > fast.ardupilot_loop_rate_hz
+    assert STACK_LOOPS["px4"].loop_hz == paper.px4_imu_rate_hz
+    assert STACK_LOOPS["ardupilot"].loop_hz == paper.ardupilot_loop_rate_hz
+
+
+def test_ardupilot_rates_file_sets_the_loop_rate(tmp_path):
+    r = STACK_RATE_PROFILES[PAPER_STACK_RATES]
+    path = flightstacks.ardupilot_rates_file(tmp_path, r)
+    assert path.read_text().split() == ["SCHED_LOOP_RATE", f"{r.ardupilot_loop_rate_hz:g}"]
+
+
+@pytest.mark.parametrize("extra, want", [([], DEFAULT_STACK_RATES),
+                                         (["--stack-rates", PAPER_STACK_RATES],
+                                          PAPER_STACK_RATES)])
+def test_run_gives_the_bridge_the_stack_s_profile(extra, want):
+    """The bridge (``qfsitl vehicle --bridge``) runs at the rates the stack was given."""
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers()
+    run_app.register(sub)
+    vehicle_app.register(sub)
+    args = parser.parse_args(["run", "--mission", "m.yaml", "--stack", "ardupilot", *extra])
+    assert args.stack_rates == want
+    cmd = run_app.vehicle_command(args)
+    assert cmd[cmd.index("--stack-rates") + 1] == want
+    vargs = parser.parse_args(cmd[cmd.index("vehicle"):])
+    assert vargs.stack_rates == want
