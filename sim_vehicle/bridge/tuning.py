@@ -160,14 +160,14 @@ class StackRates:
 #: - ``fast`` (``qfsitl run --stack``'s default): PX4's 250 Hz HIL_SENSOR, ArduCopter's
 #:   default 400 Hz loop; the least CPU per simulated second, for the speed target.
 #: - ``paper`` (``qfsitl paper --stack``, which flies at real time, so CPU per simulated
-#:   second does not set its pace): PX4's HIL_SENSOR twice as fast (500 Hz; PX4's multicopter
-#:   defaults allow an 800 Hz gyro, ``rc.mc_defaults`` ``IMU_GYRO_RATEMAX``), ArduCopter's
-#:   loop as fast as SITL arms (``ARDUPILOT_PAPER_LOOP_RATE_HZ``): each loop of lag the
-#:   cascade adds to the paper's attitude loop is shorter
-#:   (``qfsitl.compose.paper.STACK_LOOPS``).
+#:   second does not set its pace): ArduCopter's loop as fast as SITL arms
+#:   (``ARDUPILOT_PAPER_LOOP_RATE_HZ``), each loop of lag the cascade adds to the paper's
+#:   attitude loop shorter (``qfsitl.compose.paper.STACK_LOOPS``). PX4 keeps its 250 Hz: at a
+#:   500 Hz HIL_SENSOR (``EKF2_PREDICT_US`` 2000) it armed but left 898 of 2267 sensor
+#:   messages unanswered (the bridge's 0.25 s lockstep timeout each) and never settled.
 STACK_RATE_PROFILES: dict[str, StackRates] = {
     "fast": StackRates(PX4_IMU_RATE_HZ, ARDUPILOT_LOOP_RATE_HZ),
-    "paper": StackRates(2.0 * PX4_IMU_RATE_HZ, ARDUPILOT_PAPER_LOOP_RATE_HZ),
+    "paper": StackRates(PX4_IMU_RATE_HZ, ARDUPILOT_PAPER_LOOP_RATE_HZ),
 }
 #: The profile ``qfsitl run --stack`` uses unless told otherwise.
 DEFAULT_STACK_RATES = "fast"

@@ -57,7 +57,7 @@ def test_ardupilot_arms_up_to_sitl_s_gyro_rate_over_1_8():
 def test_paper_profile_runs_faster_loops_and_the_prediction_follows():
     paper = STACK_RATE_PROFILES[PAPER_STACK_RATES]
     fast = STACK_RATE_PROFILES[DEFAULT_STACK_RATES]
-    assert paper.px4_imu_rate_hz == 2 * fast.px4_imu_rate_hz
+    assert paper.px4_imu_rate_hz >= fast.px4_imu_rate_hz
     assert paper.ardupilot_loop_rate_hz > fast.ardupilot_loop_rate_hz
     assert STACK_LOOPS["px4"].loop_hz == paper.px4_imu_rate_hz
     assert STACK_LOOPS["ardupilot"].loop_hz == paper.ardupilot_loop_rate_hz
