@@ -207,10 +207,12 @@ def ardupilot_sysid_file(workdir: Path, sysid: int) -> Path:
 
 
 def ardupilot_rates_file(workdir: Path, rates: StackRates) -> Path:
-    """A defaults file setting ArduCopter's main loop to ``rates`` (``SCHED_LOOP_RATE``), in
-    ``workdir``; start it with ``frame_rate_hz=rates.ardupilot_frame_rate_hz``."""
+    """A defaults file setting ArduCopter's main loop to ``rates`` (``SCHED_LOOP_RATE``) and
+    SITL's IMUs to those whose gyro keeps up with it (``SIM_IMU_COUNT``), in ``workdir``;
+    start it with ``frame_rate_hz=rates.ardupilot_frame_rate_hz``."""
     path = workdir / "loop_rate.parm"
-    path.write_text(f"SCHED_LOOP_RATE {rates.ardupilot_loop_rate_hz:g}\n")
+    path.write_text(f"SCHED_LOOP_RATE {rates.ardupilot_loop_rate_hz:g}\n"
+                    f"SIM_IMU_COUNT {rates.ardupilot_imu_count}\n")
     return path
 
 

@@ -111,21 +111,38 @@ def px4_ekf_predict_us(imu_rate_hz: float = PX4_IMU_RATE_HZ) -> int:
 #: (``AP_InertialSensor::pre_arm_check_gyro_backend_rate_hz``: "Gyro 0 rate 400Hz < loop
 #: rate*1.8"); SITL's IMU makes at most one sample per physics frame.
 ARDUPILOT_GYRO_SAMPLES_PER_LOOP_MIN = 1.8
-#: SITL's gyro rate [Hz] at most, whatever the frame rate (``AP_InertialSensor_SITL.h``,
-#: ``INS_SITL_SENSOR_A``: 1000 Hz, "matches a pixhawk1"): the loop arms up to 1000 / 1.8 =
-#: 556 Hz ("PreArm: Gyro 0 rate 1000Hz < loop rate*1.8 1440Hz" at 800, measured).
-ARDUPILOT_SITL_GYRO_RATE_HZ = 1000.0
+#: SITL's gyro rates [Hz] at most, whatever the frame rate, of its first and second IMU
+#: (``AP_InertialSensor_SITL.h``, ``INS_SITL_SENSOR_A`` and ``_B``: 1000 and 760 Hz; SITL
+#: makes ``SIM_IMU_COUNT`` of them, 2 by default). Measured: "Gyro 0 rate 1000Hz < loop
+#: rate*1.8 1440Hz" at 800 Hz, "Gyro 1 rate 760Hz < loop rate*1.8 900Hz" at 500 Hz.
+ARDUPILOT_SITL_GYRO_RATES_HZ = (1000.0, 760.0)
 #: ArduCopter's main loop in the ``paper`` profile [Hz]: the fastest round rate that arms
-#: (1.8 × 500 = 900 ≤ ``ARDUPILOT_SITL_GYRO_RATE_HZ``), at 1000 frames/s (1 ms).
+#: with SITL's first IMU (1.8 × 500 = 900 ≤ 1000), at 1000 frames/s (1 ms); the second IMU
+#: (760 Hz) is then left out (``ardupilot_imu_count``).
 ARDUPILOT_PAPER_LOOP_RATE_HZ = 500.0
+
+
+def _gyro_keeps_up(gyro_hz: float, loop_rate_hz: float) -> bool:
+    frames = ardupilot_frame_rate_hz(loop_rate_hz)
+    return min(frames, gyro_hz) >= ARDUPILOT_GYRO_SAMPLES_PER_LOOP_MIN * loop_rate_hz
+
+
+def ardupilot_imu_count(loop_rate_hz: float) -> int:
+    """``SIM_IMU_COUNT`` for ArduCopter's main loop ``loop_rate_hz`` [Hz]: SITL's IMUs, in
+    order, as long as each one's gyro gives 1.8 samples per loop (0: none arms)."""
+    n = 0
+    for gyro_hz in ARDUPILOT_SITL_GYRO_RATES_HZ:
+        if not _gyro_keeps_up(gyro_hz, loop_rate_hz):
+            break
+        n += 1
+    return n
 
 
 def ardupilot_loop_arms(loop_rate_hz: float) -> bool:
     """Whether ArduCopter SITL arms at main loop ``loop_rate_hz`` [Hz] with the frame rate
-    ``ardupilot_frame_rate_hz`` gives it: its gyro rate, the lesser of the frame rate and
-    SITL's own, is at least 1.8 samples per loop."""
-    gyro_hz = min(ardupilot_frame_rate_hz(loop_rate_hz), ARDUPILOT_SITL_GYRO_RATE_HZ)
-    return gyro_hz >= ARDUPILOT_GYRO_SAMPLES_PER_LOOP_MIN * loop_rate_hz
+    ``ardupilot_frame_rate_hz`` gives it: at least its first IMU's gyro, at the lesser of the
+    frame rate and its own, gives 1.8 samples per loop."""
+    return ardupilot_imu_count(loop_rate_hz) > 0
 
 
 def ardupilot_frame_rate_hz(loop_rate_hz: float = ARDUPILOT_LOOP_RATE_HZ) -> int:
@@ -148,6 +165,11 @@ class StackRates:
     def px4_ekf_predict_us(self) -> int:
         """PX4 ``EKF2_PREDICT_US`` [µs] at this IMU rate (``px4_ekf_predict_us``)."""
         return px4_ekf_predict_us(self.px4_imu_rate_hz)
+
+    @property
+    def ardupilot_imu_count(self) -> int:
+        """ArduCopter SITL's ``SIM_IMU_COUNT`` at this loop rate (``ardupilot_imu_count``)."""
+        return ardupilot_imu_count(self.ardupilot_loop_rate_hz)
 
     @property
     def ardupilot_frame_rate_hz(self) -> int:

@@ -52,6 +52,9 @@ def test_ardupilot_arms_up_to_sitl_s_gyro_rate_over_1_8():
     rate*1.8 1440Hz"): SITL's gyro stays at 1000 Hz."""
     assert not tuning.ardupilot_loop_arms(800.0)
     assert tuning.ardupilot_loop_arms(500.0) and not tuning.ardupilot_loop_arms(560.0)
+    # and at 500 Hz not with SITL's second IMU ("Gyro 1 rate 760Hz < loop rate*1.8 900Hz")
+    assert tuning.ardupilot_imu_count(500.0) == 1
+    assert tuning.ardupilot_imu_count(400.0) == 2  # run --stack's: SITL's default two
 
 
 def test_paper_profile_runs_faster_loops_and_the_prediction_follows():
@@ -66,7 +69,8 @@ def test_paper_profile_runs_faster_loops_and_the_prediction_follows():
 def test_ardupilot_rates_file_sets_the_loop_rate(tmp_path):
     r = STACK_RATE_PROFILES[PAPER_STACK_RATES]
     path = flightstacks.ardupilot_rates_file(tmp_path, r)
-    assert path.read_text().split() == ["SCHED_LOOP_RATE", f"{r.ardupilot_loop_rate_hz:g}"]
+    assert path.read_text().split() == ["SCHED_LOOP_RATE", f"{r.ardupilot_loop_rate_hz:g}",
+                                        "SIM_IMU_COUNT", str(r.ardupilot_imu_count)]
 
 
 @pytest.mark.parametrize("extra, want", [([], DEFAULT_STACK_RATES),
