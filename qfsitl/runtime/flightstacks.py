@@ -22,7 +22,11 @@ from pathlib import Path
 from qfsitl.mavlink.frames import DEFAULT_HOME
 from qfsitl.mavlink.ports import LOOPBACK
 from sim_vehicle.bridge.paramfiles import ARDUPILOT_PARM_FILE, PX4_PARAMS_FILE, read_param_file
-from sim_vehicle.bridge.tuning import StackRates, ardupilot_frame_rate_hz
+from sim_vehicle.bridge.tuning import (
+    ARDUPILOT_SITL_GYRO_RATES_HZ,
+    StackRates,
+    ardupilot_frame_rate_hz,
+)
 
 DEFAULT_ROOT = Path("/opt/flightstacks")
 NETNS_ENV = "QFSITL_IN_NETNS"
@@ -209,10 +213,17 @@ def ardupilot_sysid_file(workdir: Path, sysid: int) -> Path:
 def ardupilot_rates_file(workdir: Path, rates: StackRates) -> Path:
     """A defaults file setting ArduCopter's main loop to ``rates`` (``SCHED_LOOP_RATE``) and
     SITL's IMUs to those whose gyro keeps up with it (``SIM_IMU_COUNT``), in ``workdir``;
-    start it with ``frame_rate_hz=rates.ardupilot_frame_rate_hz``."""
+    start it with ``frame_rate_hz=rates.ardupilot_frame_rate_hz``. An IMU left out has no
+    accelerometer calibration: ``copter.parm`` gives the second one offsets and scales, and
+    ArduCopter refuses to arm when an absent accelerometer has them
+    (``AP_InertialSensor::accel_calibrated_ok_all``: "3D Accel calibration needed")."""
+    n = rates.ardupilot_imu_count
+    lines = [f"SCHED_LOOP_RATE {rates.ardupilot_loop_rate_hz:g}", f"SIM_IMU_COUNT {n}"]
+    for imu in range(n + 1, len(ARDUPILOT_SITL_GYRO_RATES_HZ) + 1):
+        lines += [f"INS_ACC{imu}{what}_{axis} 0" for what in ("OFFS", "SCAL")
+                  for axis in "XYZ"]
     path = workdir / "loop_rate.parm"
-    path.write_text(f"SCHED_LOOP_RATE {rates.ardupilot_loop_rate_hz:g}\n"
-                    f"SIM_IMU_COUNT {rates.ardupilot_imu_count}\n")
+    path.write_text("\n".join(lines) + "\n")
     return path
 
 

@@ -69,8 +69,15 @@ def test_paper_profile_runs_faster_loops_and_the_prediction_follows():
 def test_ardupilot_rates_file_sets_the_loop_rate(tmp_path):
     r = STACK_RATE_PROFILES[PAPER_STACK_RATES]
     path = flightstacks.ardupilot_rates_file(tmp_path, r)
-    assert path.read_text().split() == ["SCHED_LOOP_RATE", f"{r.ardupilot_loop_rate_hz:g}",
-                                        "SIM_IMU_COUNT", str(r.ardupilot_imu_count)]
+    assert r.ardupilot_imu_count == 1
+    words = path.read_text().split()
+    assert words[:4] == ["SCHED_LOOP_RATE", f"{r.ardupilot_loop_rate_hz:g}",
+                         "SIM_IMU_COUNT", "1"]
+    # the second IMU's calibration from copter.parm is cleared, or ArduCopter does not arm
+    cleared = dict(zip(words[4::2], words[5::2], strict=True))
+    assert cleared == {f"INS_ACC2{w}_{a}": "0" for w in ("OFFS", "SCAL") for a in "XYZ"}
+    fast = flightstacks.ardupilot_rates_file(tmp_path, STACK_RATE_PROFILES[DEFAULT_STACK_RATES])
+    assert fast.read_text().split()[2:] == ["SIM_IMU_COUNT", "2"]
 
 
 @pytest.mark.parametrize("extra, want", [([], DEFAULT_STACK_RATES),
