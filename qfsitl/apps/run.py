@@ -87,7 +87,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    default=DEFAULT_STACK_RATES,
                    help="--stack: the stack's loop rates (sim_vehicle.bridge.tuning."
                         f"STACK_RATE_PROFILES; default {DEFAULT_STACK_RATES}: the least CPU; "
-                        "paper: twice the loop rates, as qfsitl paper --stack flies)")
+                        "paper: faster loops, as qfsitl paper --stack flies)")
     p.set_defaults(func=run_both)
 
 
