@@ -27,7 +27,7 @@ from qfsitl.compose.paper import (
     stack_attitude_prediction,
 )
 from qfsitl.mission import load_mission
-from sim_vehicle.bridge.tuning import PAPER_STACK_RATES
+from sim_vehicle.bridge.rates import PAPER_STACK_RATES
 from tests.sitl import MISSIONS
 
 STEPS = load_mission(MISSIONS / "steps.yaml")

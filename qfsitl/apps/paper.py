@@ -35,7 +35,7 @@ from qfsitl.mission import Mission, MissionError, load_mission
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_CHECK_FAILED, EXIT_OK
 from qfsitl.runtime.flightstacks import missing
 from qfsitl.runtime.progress import Progress
-from sim_vehicle.bridge.tuning import PAPER_STACK_RATES
+from sim_vehicle.bridge.rates import PAPER_STACK_RATES
 
 #: The missions shipped with qfsitl (beside the package in a checkout).
 DEFAULT_MISSIONS = Path(__file__).resolve().parents[2] / "missions"

@@ -44,7 +44,7 @@ from qfsitl.runtime.options import (
     stack_instance_error,
 )
 from qfsitl.runtime.telemetry import vehicle_name
-from sim_vehicle.bridge.tuning import DEFAULT_STACK_RATES, STACK_RATE_PROFILES
+from sim_vehicle.bridge.rates import DEFAULT_STACK_RATES, STACK_RATE_PROFILES
 
 READY_TIMEOUT_S = 60.0
 

@@ -34,7 +34,7 @@ from qfsitl.runtime.options import (
     signing_key,
 )
 from qfsitl.runtime.telemetry import OpeningTelemetry, add_telemetry_args, disabled
-from sim_vehicle.bridge.tuning import DEFAULT_STACK_RATES, STACK_RATE_PROFILES
+from sim_vehicle.bridge.rates import DEFAULT_STACK_RATES, STACK_RATE_PROFILES
 from sim_vehicle.flightstack.commander import CommanderConfig
 from sim_vehicle.flightstack.qgc_plan import load_plan
 from sim_vehicle.params import load_params

@@ -44,7 +44,7 @@ from qfsitl.compose.blocks import controller_config, vehicle_params
 from qfsitl.compose.identification import EULER_AXES, identify_attitude_loop
 from qfsitl.control.gains import position_gains
 from qfsitl.mission import Mission
-from sim_vehicle.bridge.tuning import PAPER_STACK_RATES, STACK_RATE_PROFILES
+from sim_vehicle.bridge.rates import PAPER_STACK_RATES, STACK_RATE_PROFILES
 
 NO_COMPENSATOR_FACTOR = 10.0
 YAW_SETTLED_TOL_RAD = 0.01
@@ -414,7 +414,8 @@ class StackLoop:
 #:   sent in loop j is answered at the earliest in loop j + 1's ``update_receive``, and the
 #:   mode's angle controller reads it in loop j + 2.
 #:
-#: The loop rates are those ``qfsitl paper --stack`` flies (``tuning.PAPER_STACK_RATES``).
+#: The loop rates are those ``qfsitl paper --stack`` flies
+#: (``sim_vehicle.bridge.rates.PAPER_STACK_RATES``).
 _RATES = STACK_RATE_PROFILES[PAPER_STACK_RATES]
 STACK_LOOPS: dict[str, StackLoop] = {
     "px4": StackLoop(_RATES.px4_imu_rate_hz, first_loop=1, send_jitter_loops=1),

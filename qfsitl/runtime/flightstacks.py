@@ -22,7 +22,7 @@ from pathlib import Path
 from qfsitl.mavlink.frames import DEFAULT_HOME
 from qfsitl.mavlink.ports import LOOPBACK
 from sim_vehicle.bridge.paramfiles import ARDUPILOT_PARM_FILE, PX4_PARAMS_FILE, read_param_file
-from sim_vehicle.bridge.tuning import (
+from sim_vehicle.bridge.rates import (
     ARDUPILOT_SITL_GYRO_RATES_HZ,
     StackRates,
     ardupilot_frame_rate_hz,
@@ -175,7 +175,7 @@ ARDUPILOT_HOME = f"{DEFAULT_HOME.lat_deg},{DEFAULT_HOME.lon_deg},0,0"
 
 #: ArduCopter's physics frame rate on the bridge (``--rate``: SIM_RATE_HZ, SITL_cmdline.cpp;
 #: the rate of its servo packets, each answered with one JSON state): twice its main loop's
-#: rate (SCHED_LOOP_RATE, 400 Hz by default; ``tuning.ardupilot_frame_rate_hz``, which
+#: rate (SCHED_LOOP_RATE, 400 Hz by default; ``rates.ardupilot_frame_rate_hz``, which
 #: ``ardupilot_rates_file`` follows for another loop rate). SITL's default, 1200 Hz, is
 #: three packets per loop: in lockstep the stack and the bridge take turns per packet, and
 #: their CPU per packet, not the flight, set the pace (measured on 2 cores: 0.08-0.09 CPU s

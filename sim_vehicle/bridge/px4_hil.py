@@ -74,6 +74,7 @@ from sim_vehicle.bridge.geometry import (
     outputs_to_rotor_commands,
     rotor_map,
 )
+from sim_vehicle.bridge.rates import PX4_IMU_RATE_HZ as PX4_IMU_RATE_HZ  # re-exported
 from sim_vehicle.flightstack.commander import HeartbeatFields
 from sim_vehicle.links.contract import RotorCommand, Step, wants_of
 from sim_vehicle.lockstep import PX4_TIMEOUT_S, Lockstep
@@ -105,10 +106,6 @@ LINK_COUNTER_NAMES: tuple[str, ...] = (
 )
 COUNTER_NAMES: tuple[str, ...] = CLOCK_COUNTER_NAMES + LINK_COUNTER_NAMES
 
-#: HIL_SENSOR rate [Hz of simulated time]: PX4's IMU rate and its lockstep tick (one
-#: physics advance per answered sensor message); ``sim_vehicle.bridge.tuning`` derives
-#: PX4's estimator period from it.
-PX4_IMU_RATE_HZ = 250.0
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""The stacks' loop-rate profiles (``sim_vehicle.bridge.tuning.STACK_RATE_PROFILES``): what
+"""The stacks' loop-rate profiles (``sim_vehicle.bridge.rates.STACK_RATE_PROFILES``): what
 each stack and the bridge are given follows from one profile, ``run --stack`` keeps the fast
 one and ``paper --stack`` flies the paper one, whose rates the attitude prediction uses."""
 
@@ -12,9 +12,9 @@ from qfsitl.apps import run as run_app
 from qfsitl.apps import vehicle as vehicle_app
 from qfsitl.compose.paper import STACK_LOOPS
 from qfsitl.runtime import flightstacks
-from sim_vehicle.bridge import tuning
+from sim_vehicle.bridge import rates
 from sim_vehicle.bridge.px4_hil import PX4_IMU_RATE_HZ
-from sim_vehicle.bridge.tuning import (
+from sim_vehicle.bridge.rates import (
     DEFAULT_STACK_RATES,
     PAPER_STACK_RATES,
     STACK_RATE_PROFILES,
@@ -28,8 +28,8 @@ def test_each_profile_arms_and_keeps_whole_microseconds(name):
     every HIL_SENSOR (``EKF2_PREDICT_US`` one period)."""
     r = STACK_RATE_PROFILES[name]
     frames_per_loop = r.ardupilot_frame_rate_hz / r.ardupilot_loop_rate_hz
-    assert frames_per_loop >= tuning.ARDUPILOT_GYRO_SAMPLES_PER_LOOP_MIN
-    assert tuning.ardupilot_loop_arms(r.ardupilot_loop_rate_hz)
+    assert frames_per_loop >= rates.ARDUPILOT_GYRO_SAMPLES_PER_LOOP_MIN
+    assert rates.ardupilot_loop_arms(r.ardupilot_loop_rate_hz)
     assert frames_per_loop == int(frames_per_loop)
     assert (1e6 / r.ardupilot_frame_rate_hz).is_integer()
     assert r.px4_ekf_predict_us * 1e-6 == pytest.approx(1.0 / r.px4_imu_rate_hz)
@@ -42,7 +42,7 @@ def test_fast_profile_is_run_s_defaults_and_the_shipped_file():
     fast = STACK_RATE_PROFILES[DEFAULT_STACK_RATES]
     assert fast.px4_imu_rate_hz == PX4_IMU_RATE_HZ
     assert fast.ardupilot_frame_rate_hz == flightstacks.ARDUPILOT_FRAME_RATE_HZ
-    assert fast.px4_ekf_predict_us == tuning.px4_ekf_predict_us()
+    assert fast.px4_ekf_predict_us == rates.px4_ekf_predict_us()
     shipped = flightstacks.px4_params()
     assert float(shipped["EKF2_PREDICT_US"]) == fast.px4_ekf_predict_us
 
@@ -50,11 +50,11 @@ def test_fast_profile_is_run_s_defaults_and_the_shipped_file():
 def test_ardupilot_arms_up_to_sitl_s_gyro_rate_over_1_8():
     """SCHED_LOOP_RATE 800 at 1600 frames/s did not arm ("Gyro 0 rate 1000Hz < loop
     rate*1.8 1440Hz"): SITL's gyro stays at 1000 Hz."""
-    assert not tuning.ardupilot_loop_arms(800.0)
-    assert tuning.ardupilot_loop_arms(500.0) and not tuning.ardupilot_loop_arms(560.0)
+    assert not rates.ardupilot_loop_arms(800.0)
+    assert rates.ardupilot_loop_arms(500.0) and not rates.ardupilot_loop_arms(560.0)
     # and at 500 Hz not with SITL's second IMU ("Gyro 1 rate 760Hz < loop rate*1.8 900Hz")
-    assert tuning.ardupilot_imu_count(500.0) == 1
-    assert tuning.ardupilot_imu_count(400.0) == 2  # run --stack's: SITL's default two
+    assert rates.ardupilot_imu_count(500.0) == 1
+    assert rates.ardupilot_imu_count(400.0) == 2  # run --stack's: SITL's default two
 
 
 def test_paper_profile_runs_faster_loops_and_the_prediction_follows():

@@ -1,0 +1,113 @@
+"""The loop rates of the flight stacks and of the bridge (Hz of simulated time), and what
+follows from them; no imports beyond the standard library, so a launcher can read them
+(``sim_vehicle.bridge.tuning``'s module docstring, PX4's estimator period, says why
+``EKF2_PREDICT_US`` is one HIL_SENSOR period)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+#: HIL_SENSOR rate [Hz of simulated time]: PX4's IMU rate and its lockstep tick (one
+#: physics advance per answered sensor message); ``px4_ekf_predict_us`` derives PX4's
+#: estimator period from it (``sim_vehicle.bridge.px4_hil`` uses it).
+PX4_IMU_RATE_HZ = 250.0
+#: ArduCopter's main loop [Hz]: ``SCHED_LOOP_RATE``, not set by the shipped file, so the
+#: default ``SCHEDULER_DEFAULT_LOOP_RATE`` (AP_Scheduler.cpp: 400 for copters); its angle
+#: and rate controllers run once per loop.
+ARDUPILOT_LOOP_RATE_HZ = 400.0
+
+def px4_ekf_predict_us(imu_rate_hz: float = PX4_IMU_RATE_HZ) -> int:
+    """PX4 ``EKF2_PREDICT_US`` [µs]: one HIL_SENSOR period of the bridge (module docstring,
+    PX4's estimator period)."""
+    return round(1e6 / imu_rate_hz)
+
+
+#: ArduCopter arms only with at least this many gyro samples per main loop
+#: (``AP_InertialSensor::pre_arm_check_gyro_backend_rate_hz``: "Gyro 0 rate 400Hz < loop
+#: rate*1.8"); SITL's IMU makes at most one sample per physics frame.
+ARDUPILOT_GYRO_SAMPLES_PER_LOOP_MIN = 1.8
+#: SITL's gyro rates [Hz] at most, whatever the frame rate, of its first and second IMU
+#: (``AP_InertialSensor_SITL.h``, ``INS_SITL_SENSOR_A`` and ``_B``: 1000 and 760 Hz; SITL
+#: makes ``SIM_IMU_COUNT`` of them, 2 by default). Measured: "Gyro 0 rate 1000Hz < loop
+#: rate*1.8 1440Hz" at 800 Hz, "Gyro 1 rate 760Hz < loop rate*1.8 900Hz" at 500 Hz.
+ARDUPILOT_SITL_GYRO_RATES_HZ = (1000.0, 760.0)
+#: ArduCopter's main loop in the ``paper`` profile [Hz]: the fastest round rate that arms
+#: with SITL's first IMU (1.8 × 500 = 900 ≤ 1000), at 1000 frames/s (1 ms); the second IMU
+#: (760 Hz) is then left out (``ardupilot_imu_count``).
+ARDUPILOT_PAPER_LOOP_RATE_HZ = 500.0
+
+
+def _gyro_keeps_up(gyro_hz: float, loop_rate_hz: float) -> bool:
+    frames = ardupilot_frame_rate_hz(loop_rate_hz)
+    return min(frames, gyro_hz) >= ARDUPILOT_GYRO_SAMPLES_PER_LOOP_MIN * loop_rate_hz
+
+
+def ardupilot_imu_count(loop_rate_hz: float) -> int:
+    """``SIM_IMU_COUNT`` for ArduCopter's main loop ``loop_rate_hz`` [Hz]: SITL's IMUs, in
+    order, as long as each one's gyro gives 1.8 samples per loop (0: none arms)."""
+    n = 0
+    for gyro_hz in ARDUPILOT_SITL_GYRO_RATES_HZ:
+        if not _gyro_keeps_up(gyro_hz, loop_rate_hz):
+            break
+        n += 1
+    return n
+
+
+def ardupilot_loop_arms(loop_rate_hz: float) -> bool:
+    """Whether ArduCopter SITL arms at main loop ``loop_rate_hz`` [Hz] with the frame rate
+    ``ardupilot_frame_rate_hz`` gives it: at least its first IMU's gyro, at the lesser of the
+    frame rate and its own, gives 1.8 samples per loop."""
+    return ardupilot_imu_count(loop_rate_hz) > 0
+
+
+def ardupilot_frame_rate_hz(loop_rate_hz: float = ARDUPILOT_LOOP_RATE_HZ) -> int:
+    """ArduCopter's physics frame rate [Hz] (SITL ``--rate``, the bridge's step rate): the
+    smallest whole number of frames per main loop that arms
+    (``ARDUPILOT_GYRO_SAMPLES_PER_LOOP_MIN``), 2 per loop."""
+    return round(math.ceil(ARDUPILOT_GYRO_SAMPLES_PER_LOOP_MIN) * loop_rate_hz)
+
+
+@dataclass(frozen=True)
+class StackRates:
+    """The loop rates a flight stack runs at [Hz of simulated time], and what follows from
+    them: PX4's IMU (its lockstep tick and its controllers' loop, ``px4_hil.Px4HilConfig``)
+    and ArduCopter's main loop (``SCHED_LOOP_RATE``)."""
+
+    px4_imu_rate_hz: float
+    ardupilot_loop_rate_hz: float
+
+    @property
+    def px4_ekf_predict_us(self) -> int:
+        """PX4 ``EKF2_PREDICT_US`` [µs] at this IMU rate (``px4_ekf_predict_us``)."""
+        return px4_ekf_predict_us(self.px4_imu_rate_hz)
+
+    @property
+    def ardupilot_imu_count(self) -> int:
+        """ArduCopter SITL's ``SIM_IMU_COUNT`` at this loop rate (``ardupilot_imu_count``)."""
+        return ardupilot_imu_count(self.ardupilot_loop_rate_hz)
+
+    @property
+    def ardupilot_frame_rate_hz(self) -> int:
+        """ArduCopter's physics frames per simulated second (``ardupilot_frame_rate_hz``)."""
+        return ardupilot_frame_rate_hz(self.ardupilot_loop_rate_hz)
+
+
+#: The stacks' loop rates, by profile:
+#:
+#: - ``fast`` (``qfsitl run --stack``'s default): PX4's 250 Hz HIL_SENSOR, ArduCopter's
+#:   default 400 Hz loop; the least CPU per simulated second, for the speed target.
+#: - ``paper`` (``qfsitl paper --stack``, which flies at real time, so CPU per simulated
+#:   second does not set its pace): ArduCopter's loop as fast as SITL arms
+#:   (``ARDUPILOT_PAPER_LOOP_RATE_HZ``), each loop of lag the cascade adds to the paper's
+#:   attitude loop shorter (``qfsitl.compose.paper.STACK_LOOPS``). PX4 keeps its 250 Hz: at a
+#:   500 Hz HIL_SENSOR (``EKF2_PREDICT_US`` 2000) it armed but left 898 of 2267 sensor
+#:   messages unanswered (the bridge's 0.25 s lockstep timeout each) and never settled.
+STACK_RATE_PROFILES: dict[str, StackRates] = {
+    "fast": StackRates(PX4_IMU_RATE_HZ, ARDUPILOT_LOOP_RATE_HZ),
+    "paper": StackRates(PX4_IMU_RATE_HZ, ARDUPILOT_PAPER_LOOP_RATE_HZ),
+}
+#: The profile ``qfsitl run --stack`` uses unless told otherwise.
+DEFAULT_STACK_RATES = "fast"
+#: The profile ``qfsitl paper --stack`` flies.
+PAPER_STACK_RATES = "paper"
