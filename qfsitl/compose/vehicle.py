@@ -6,25 +6,25 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from qfsitl.compose.blocks import controller_config, nominal_estimates, vehicle_params
-from qfsitl.control.onboard import OnboardAutopilot
 from qfsitl.math.rotations import as_vec3
 from qfsitl.mavlink.frames import DEFAULT_HOME, Home
 from qfsitl.mission import Mission, schema
-from sim_vehicle.bridge import ardupilot_json, px4_hil
-from sim_vehicle.bridge.environment import Environment, NoiseConfig
-from sim_vehicle.flightstack.commander import CommanderConfig
-from sim_vehicle.flightstack.pilot import OnboardFactory
-from sim_vehicle.flightstack.stack import OnboardFlightStack
-from sim_vehicle.links.contract import Partner
-from sim_vehicle.lockstep import PX4_TIMEOUT_S
 from sim_vehicle.params import VehicleParams
-from sim_vehicle.process import VehicleOptions, VehicleProcess
 from sim_vehicle.sensors import SensorConfig
 from sim_vehicle.vehicle import Vehicle
 from sim_vehicle.wind import WindConfig
+
+if TYPE_CHECKING:  # the flight stack, its links and the bridges: imported where they are built
+    from qfsitl.control.onboard import OnboardAutopilot
+    from sim_vehicle.bridge.environment import Environment
+    from sim_vehicle.flightstack.commander import CommanderConfig
+    from sim_vehicle.flightstack.pilot import OnboardFactory
+    from sim_vehicle.flightstack.stack import OnboardFlightStack
+    from sim_vehicle.links.contract import Partner
+    from sim_vehicle.process import VehicleOptions, VehicleProcess
 
 Vec3 = tuple[float, float, float]
 
@@ -54,12 +54,22 @@ def start_pose(mission: Mission) -> tuple[Vec3, float]:
 def onboard_factory(controller: schema.Controller) -> OnboardFactory:
     """The vehicle's onboard loops for given vehicle parameters: the mission's controller
     design (attitude and position poles, rate) on the nominal parameters."""
+    from qfsitl.control.onboard import OnboardAutopilot
+
     cfg = controller_config(controller)
 
     def build(params: VehicleParams) -> OnboardAutopilot:
         return OnboardAutopilot(nominal_estimates(params), cfg)
 
     return build
+
+
+def _commander_config() -> CommanderConfig:
+    """The flight stack's default commander settings (imported only when a setup is made:
+    ``simulate`` builds a bare vehicle and never imports the flight stack)."""
+    from sim_vehicle.flightstack.commander import CommanderConfig
+
+    return CommanderConfig()
 
 
 @dataclass
@@ -75,7 +85,7 @@ class VehicleSetup:
     start_pos_m: Vec3 = (0.0, 0.0, 0.0)
     start_psi_rad: float = 0.0
     controller: schema.Controller = field(default_factory=schema.Controller)
-    commander: CommanderConfig = field(default_factory=CommanderConfig)
+    commander: CommanderConfig = field(default_factory=lambda: _commander_config())
 
     @classmethod
     def from_mission(cls, mission: Mission) -> VehicleSetup:
@@ -98,11 +108,15 @@ class VehicleSetup:
                            ) -> OnboardFlightStack:
         """The vehicle's flight stack with the mission's onboard loops, its local frame's
         origin at ``home``."""
+        from sim_vehicle.flightstack.stack import OnboardFlightStack
+
         return OnboardFlightStack(vehicle, onboard_factory(self.controller), self.commander,
                                   home=home)
 
     def build_process(self, opts: VehicleOptions, telemetry: Any) -> VehicleProcess:
         """The vehicle process: vehicle + flight stack + links."""
+        from sim_vehicle.process import VehicleProcess
+
         vehicle = self.build_vehicle()
         return VehicleProcess(opts, vehicle, self.build_flight_stack(vehicle, opts.home),
                               self.control_rate_hz, telemetry)
@@ -110,18 +124,27 @@ class VehicleSetup:
     def bridge_environment(self, home: Home) -> Environment:
         """A flight stack's sensors around ``home``: the noise of the mission's ``sensors``
         (the truth with ``NO_NOISE``), seeded with the mission's seed."""
+        from sim_vehicle.bridge.environment import Environment, NoiseConfig
+
         return Environment(home, noise=NoiseConfig.from_sensors(self.sensors), seed=self.seed,
                            gravity_m_s2=self.params.gravity_m_s2)
 
     def build_bridge_process(self, opts: VehicleOptions, telemetry: Any, stack: str, *,
                              port: int | None = None, lockstep_speed: float | None = None,
-                             px4_timeout_s: float = PX4_TIMEOUT_S) -> VehicleProcess:
+                             px4_timeout_s: float | None = None) -> VehicleProcess:
         """The vehicle process with a real flight stack as its partner: ``stack`` "px4"
         (simulator_mavlink, TCP ``px4_sim_port(N)``) or "ardupilot" (SIM_JSON, UDP
         ``ardupilot_json_port(N)``); ``port`` another port (0: any free one, tests).
         ``opts.speed`` paces PX4's freewheel (capped at real time), ``lockstep_speed``
         caps PX4's lockstep (None: as fast as it answers); ArduPilot paces itself. The
-        vehicle starts on the ground below the start pose (a stack boots there)."""
+        vehicle starts on the ground below the start pose (a stack boots there).
+        ``px4_timeout_s``: PX4's lockstep timeout (None: ``sim_vehicle.lockstep.PX4_TIMEOUT_S``)."""
+        from sim_vehicle.bridge import ardupilot_json, px4_hil
+        from sim_vehicle.lockstep import PX4_TIMEOUT_S
+        from sim_vehicle.process import VehicleProcess
+
+        if px4_timeout_s is None:
+            px4_timeout_s = PX4_TIMEOUT_S
         x, y, _ = self.start_pos_m
         vehicle = dataclasses.replace(self, start_pos_m=(x, y, 0.0)).build_vehicle()
         bridge: Partner

@@ -13,6 +13,7 @@ import functools
 import numpy as np
 
 from qfsitl.control.gains import AxisGains
+from qfsitl.math.expm_cache import expm
 from qfsitl.math.jit import kernel
 
 Vec3 = tuple[float, float, float]
@@ -26,9 +27,7 @@ def _discretize(g: AxisGains, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     b = np.array([[0.0, 0.0, 0.0], [g.kp, g.kd, 1.0], [1.0, 0.0, 0.0]])
     m = np.zeros((6, 6))
     m[:3, :3], m[:3, 3:] = a * dt_s, b * dt_s
-    from scipy.linalg import expm  # here: the vehicle process never needs scipy
-
-    e = expm(m)
+    e = expm(m)  # scipy's, read back from disk after the first run (no scipy import)
     return e[:3, :3], e[:3, 3:]
 
 

@@ -14,12 +14,22 @@ numba's cache checks only the stamp of the kernel's own file, so a cached caller
 the old code of a callee edited in another file. ``kernel`` therefore stamps each cache with
 every file of ``KERNEL_SOURCES`` (their kernels call each other): an edit to any of them
 recompiles the kernels once.
+
+numba loads every implementation of its CPU target before the first kernel is loaded from
+the cache, and one of them (``numba.np.arraymath``) checks for BLAS by importing
+``scipy.linalg.cython_blas``: that runs ``scipy.linalg``'s package, ≈ 0.3 s of imports
+(scipy's array-API layer clones numpy, loading ``numpy.f2py`` and ``numpy.testing``) for
+kernels that call no BLAS. ``_blas_without_scipy_linalg`` loads that one extension module
+alone first, so numba's check finds it (issue 17).
 """
 
 from __future__ import annotations
 
 import functools
+import importlib
+import importlib.util
 import os
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal, TypeVar, cast
@@ -27,6 +37,29 @@ from typing import Any, Literal, TypeVar, cast
 from numba import njit
 
 from qfsitl.math import rotations
+
+
+def _blas_without_scipy_linalg() -> None:
+    """Import ``scipy.linalg.cython_blas`` without running ``scipy.linalg/__init__.py``
+    (its package held in ``sys.modules`` unexecuted for that one import, then removed, so
+    a later ``import scipy.linalg`` runs it as always). Nothing if ``scipy.linalg`` is
+    already imported, or if this fails: numba then imports it as it would."""
+    if "scipy.linalg" in sys.modules or "scipy.linalg.cython_blas" in sys.modules:
+        return
+    try:
+        spec = importlib.util.find_spec("scipy.linalg")
+        if spec is None or spec.loader is None:
+            return
+        sys.modules["scipy.linalg"] = importlib.util.module_from_spec(spec)
+        try:
+            importlib.import_module("scipy.linalg.cython_blas")
+        finally:
+            del sys.modules["scipy.linalg"]
+    except Exception:
+        sys.modules.pop("scipy.linalg.cython_blas", None)
+
+
+_blas_without_scipy_linalg()  # before any kernel is loaded
 
 F = TypeVar("F", bound=Callable[..., Any])
 
