@@ -8,8 +8,8 @@ import signal
 from collections.abc import Iterator
 from pathlib import Path
 
-from qfsitl.campaign.plan import plan_runs
-from qfsitl.campaign.report import write_report
+from qfsitl.campaign.plan import CampaignSpec, RunPlan, plan_runs
+from qfsitl.campaign.report import report_workers, write_report
 from qfsitl.campaign.store import RUNS_FILE, TRAJECTORIES_FILE, CampaignDirError, CampaignStore
 from qfsitl.campaign.summary import summary_text
 from qfsitl.compose.campaign import CampaignError, base_mission, campaign_spec, check_plans
@@ -21,7 +21,7 @@ from qfsitl.compose.campaign_dask import (
     worker_count,
 )
 from qfsitl.mavlink.ports import LOOPBACK
-from qfsitl.mission import MissionError, load_mission
+from qfsitl.mission import Mission, MissionError, load_mission
 from qfsitl.runtime.exit_codes import (
     EXIT_BAD_INPUT,
     EXIT_CLUSTER_FAILED,
@@ -109,13 +109,35 @@ def run_campaign(args: argparse.Namespace) -> int:
     print(f"campaign {mission.name}: {spec.total_runs} runs of {mission.duration_s:g} s, "
           f"varying {', '.join(varied) or 'nothing but the seed'}; "
           f"{len(done)} already in {out}, {len(pending)} to fly", flush=True)
+    # forked before the cluster's threads: they import matplotlib while the runs fly
+    workers = report_workers()
+    try:
+        failed = _fly_pending(args, base, spec, store, out, pending, len(done))
+        if failed is not None:
+            return failed
+        runs, trajectories = store.finalize()
+        summary, paths = write_report(out, runs, trajectories, varied, mission.name,
+                                      workers=workers)
+        print(summary_text(summary))
+        print(f"wrote {out}/: {RUNS_FILE}, {TRAJECTORIES_FILE}, "
+              + ", ".join(p.name for p in paths))
+        return EXIT_OK
+    finally:
+        workers.close()  # not handed the tables (an error, an interrupt): they exit
+
+
+def _fly_pending(args: argparse.Namespace, base: Mission, spec: CampaignSpec,
+                 store: CampaignStore, out: Path, pending: list[RunPlan], done: int
+                 ) -> int | None:
+    """Fly the ``pending`` runs on the cluster; None when all are in ``store``, else the
+    exit status (interrupted, unreachable scheduler, failed cluster) after saying so."""
     try:
         if pending:
             with _sigterm_as_interrupt(), dask_client(args.scheduler, args.workers) as client:
                 where = args.scheduler or f"a local cluster on {LOOPBACK}"
                 print(f"on {where} with {worker_count(client)} workers", flush=True)
                 fly_runs(client, base, pending, store, size=args.batch_size,
-                         total=spec.total_runs, done=len(done), progress=not args.quiet)
+                         total=spec.total_runs, done=done, progress=not args.quiet)
     except KeyboardInterrupt:
         print(f"interrupted: {len(store.done_runs())} of {spec.total_runs} runs are in {out}; "
               "the same command resumes")
@@ -128,8 +150,4 @@ def run_campaign(args: argparse.Namespace) -> int:
               f"{len(store.done_runs())} of {spec.total_runs} runs are in {out}; "
               "the same command resumes")
         return EXIT_CLUSTER_FAILED
-    runs, trajectories = store.finalize()
-    summary, paths = write_report(out, runs, trajectories, varied, mission.name)
-    print(summary_text(summary))
-    print(f"wrote {out}/: {RUNS_FILE}, {TRAJECTORIES_FILE}, " + ", ".join(p.name for p in paths))
-    return EXIT_OK
+    return None

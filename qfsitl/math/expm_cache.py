@@ -28,7 +28,8 @@ CACHE_DIR = Path(__file__).resolve().parent / "__pycache__" / "expm"
 def cache_key(m: np.ndarray) -> str:
     """The name of ``m``'s entry: its dtype, shape and bytes, the scipy and numpy
     versions, the host CPU."""
-    import llvmlite.binding  # loaded with numba already: its name of the host CPU
+    # loaded with numba already: its name of the host CPU (llvmlite ships no types)
+    import llvmlite.binding  # type: ignore[import-untyped]
     import scipy  # the package alone (not scipy.linalg): its version
 
     h = hashlib.sha256()

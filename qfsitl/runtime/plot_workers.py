@@ -8,6 +8,10 @@ to both pipes): the first child draws the overview, the second the per-axis figu
 side. ``join()`` says whether both succeeded; ``close()`` without ``draw`` lets them exit
 without drawing. Where there is no ``fork``, or it fails, ``started`` is False and the
 caller draws as it would without them (``qfsitl.runtime.output.write_results``).
+
+``PlotWorkers(drawers, prepare)`` does the same for other figures (a campaign's bands and
+sensitivity, ``qfsitl.campaign.report``): ``prepare`` runs once in the first child, one
+child per drawer, each called with what ``hand`` gave; fork before any thread is started.
 """
 
 from __future__ import annotations
@@ -16,11 +20,14 @@ import contextlib
 import os
 import pickle
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from qfsitl.runtime.background import JOIN_TIMEOUT_S, wait_child
+
+#: One figure (or several) drawn from what ``PlotWorkers.hand`` gave.
+Drawer = Callable[[Any], object]
 
 
 def _read_all(fd: int) -> bytes:
@@ -45,70 +52,103 @@ def _write_all(fd: int, data: bytes) -> bool:
             os.close(fd)
 
 
-def _draw(fd: int, overview: bool) -> int:
-    """The plots asked for on ``fd`` (nothing if it closes empty): exit status 0 if drawn."""
-    from qfsitl.analysis.plots import plot_run
-
+def _draw(fd: int, drawer: Drawer) -> int:
+    """``drawer`` of what is asked for on ``fd`` (nothing if it closes empty): exit status 0
+    if drawn."""
     data = _read_all(fd)
     if not data:
         return 0
-    cols, out, title, others = pickle.loads(data)
-    plot_run(cols, out, title=title, others=others, per_axis=not overview, overview=overview)
+    drawer(pickle.loads(data))
     return 0
 
 
-def _serve(overview_fd: int, per_axis_fd: int) -> int:
-    """The first child: import matplotlib, fork the second, draw the overview, wait for it."""
+def _run_plots(payload: Any, overview: bool) -> None:
+    from qfsitl.analysis.plots import plot_run
+
+    cols, out, title, others = payload
+    plot_run(cols, out, title=title, others=others, per_axis=not overview, overview=overview)
+
+
+def draw_overview(payload: Any) -> None:
+    """A run's overview figure (``PlotWorkers.draw``'s payload)."""
+    _run_plots(payload, True)
+
+
+def draw_per_axis(payload: Any) -> None:
+    """A run's per-axis figures (``PlotWorkers.draw``'s payload)."""
+    _run_plots(payload, False)
+
+
+def import_pyplot() -> None:
+    """matplotlib's pyplot on the Agg backend, imported (the run plots' ``prepare``)."""
     from qfsitl.analysis.plots import _pyplot
 
     _pyplot()
-    try:
-        pid = os.fork()
-    except OSError:  # draw both here, one after the other
-        return _draw(overview_fd, True) or _draw(per_axis_fd, False)
-    if pid == 0:
-        code = 1
+
+
+def _serve(fds: Sequence[int], drawers: Sequence[Drawer], prepare: Callable[[], object]
+           ) -> int:
+    """The first child: ``prepare``, fork one child per further drawer, draw the first,
+    wait for the others."""
+    prepare()
+    children: dict[int, int] = {}  # drawer index -> pid
+    for i in range(1, len(fds)):
         try:
-            os.close(overview_fd)
-            code = _draw(per_axis_fd, False)
-        finally:
-            os._exit(code)
-    os.close(per_axis_fd)
-    code = _draw(overview_fd, True)
-    _, status = os.waitpid(pid, 0)
-    return code or int(os.waitstatus_to_exitcode(status) != 0)
+            pid = os.fork()
+        except OSError:  # drawn here, after the first
+            continue
+        if pid == 0:
+            code = 1
+            try:
+                for j, fd in enumerate(fds):
+                    if j != i:
+                        os.close(fd)
+                code = _draw(fds[i], drawers[i])
+            finally:
+                os._exit(code)
+        children[i] = pid
+        os.close(fds[i])
+    code = 0
+    for i, fd in enumerate(fds):
+        if i not in children:
+            code = _draw(fd, drawers[i]) or code
+    for pid in children.values():
+        _, status = os.waitpid(pid, 0)
+        code = code or int(os.waitstatus_to_exitcode(status) != 0)
+    return code
 
 
 class PlotWorkers:
-    """Two forked plot drawers, ready before the flight (see the module docstring)."""
+    """Forked plot drawers, ready before the flight (see the module docstring): by default
+    a run's overview and its per-axis figures."""
 
-    def __init__(self) -> None:
+    def __init__(self, drawers: Sequence[Drawer] = (draw_overview, draw_per_axis),
+                 prepare: Callable[[], object] = import_pyplot) -> None:
         self.pid: int | None = None
-        self._fds: tuple[int, int] | None = None
-        if not hasattr(os, "fork"):
+        self._fds: tuple[int, ...] | None = None
+        if not hasattr(os, "fork") or not drawers:
             return
-        overview_r, overview_w = os.pipe()
-        per_axis_r, per_axis_w = os.pipe()
+        pipes = [os.pipe() for _ in drawers]
         sys.stdout.flush()
         sys.stderr.flush()
         try:
             pid = os.fork()
         except OSError:
-            for fd in (overview_r, overview_w, per_axis_r, per_axis_w):
+            for fd in (fd for pair in pipes for fd in pair):
                 os.close(fd)
             return
         if pid == 0:  # the child: never returns into the caller
             code = 1
             try:
-                os.close(overview_w)
-                os.close(per_axis_w)
-                code = _serve(overview_r, per_axis_r)
+                for _, w in pipes:
+                    os.close(w)
+                code = _serve([r for r, _ in pipes], drawers, prepare)
             finally:
                 os._exit(code)
-        os.close(overview_r)
-        os.close(per_axis_r)
+        for r, _ in pipes:
+            os.close(r)
         self.pid = pid
-        self._fds = (overview_w, per_axis_w)
+        self._fds = tuple(w for _, w in pipes)
 
     @property
     def started(self) -> bool:
@@ -119,10 +159,14 @@ class PlotWorkers:
              others: Mapping[str, Mapping[str, Any]] | None = None) -> bool:
         """Hand the plot columns to the workers (``plot_run``'s arguments); False if they
         cannot take them (then ``join`` is False too)."""
+        return self.hand((dict(cols), str(out_dir), title, dict(others or {})))
+
+    def hand(self, payload: Any) -> bool:
+        """Give ``payload`` (picklable) to every drawer; False if they cannot take it
+        (then ``join`` is False too)."""
         if self._fds is None:
             return False
-        data = pickle.dumps((dict(cols), str(out_dir), title, dict(others or {})),
-                            protocol=pickle.HIGHEST_PROTOCOL)
+        data = pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
         fds, self._fds = self._fds, None
         return all([_write_all(fd, data) for fd in fds])
 
