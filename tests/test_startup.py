@@ -72,6 +72,34 @@ def test_simulate_imports_its_app_only() -> None:
                               "qfsitl.apps.offboard", "qfsitl.apps.vehicle")) == []
 
 
+def test_simulate_flies_without_scipy_linalg_the_bridges_or_pymavlink(tmp_path) -> None:
+    """What ``simulate`` does not call it does not import: the flight stack, its links and
+    the bridges (pymavlink with them), and, once its loop's exponential is on disk (the
+    first flight), ``scipy.linalg``, which numba's BLAS check and ``expm`` imported."""
+    argv = ["simulate", "--mission", "missions/steps_short.yaml", "--out", str(tmp_path),
+            "--quiet"]
+    loaded_after(argv, call_main=True)  # the exponential stored (if it was not)
+    loaded = loaded_after(argv, call_main=True)
+    assert (tmp_path / "overview.png").exists()  # flown and plotted
+    assert "numba.np.arraymath" in loaded and "scipy.linalg.cython_blas" in loaded
+    assert _matching(loaded, ("scipy.linalg", "pymavlink", "sim_vehicle.bridge",
+                              "sim_vehicle.flightstack", "sim_vehicle.links",
+                              "sim_vehicle.process")) == ["scipy.linalg.cython_blas"]
+
+
+def test_numba_finds_blas_and_scipy_linalg_imports_whole_after_the_shortcut() -> None:
+    code = ("import qfsitl.math.jit, sys\n"
+            "from numba.np import arraymath\n"  # what numba loads before a cached kernel
+            "assert 'scipy.linalg' not in sys.modules\n"
+            "import scipy.linalg, numpy\n"
+            "assert arraymath._HAVE_BLAS\n"
+            "assert scipy.linalg.expm(numpy.zeros((2, 2)))[0, 0] == 1.0\n"
+            "print('ok')\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120, check=True).stdout
+    assert out.strip() == "ok"
+
+
 def test_help_lists_every_subcommand_the_modules_register() -> None:
     full = cli.build_parser()  # every module imported, as before issue 17
     sub = next(a for a in full._actions if isinstance(a, cli._Subcommands))

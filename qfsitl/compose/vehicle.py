@@ -64,6 +64,14 @@ def onboard_factory(controller: schema.Controller) -> OnboardFactory:
     return build
 
 
+def _placed_vehicle(params: VehicleParams, physics_rate_hz: float, sensors: SensorConfig,
+                    wind: WindConfig | None, seed: int, pos_m: Vec3, psi_rad: float) -> Vehicle:
+    """A simulated vehicle reset to ``pos_m`` (m) and yaw ``psi_rad`` (rad)."""
+    v = Vehicle(params, physics_rate_hz=physics_rate_hz, sensors=sensors, wind=wind, seed=seed)
+    v.reset(pos_m, psi_rad)
+    return v
+
+
 def _commander_config() -> CommanderConfig:
     """The flight stack's default commander settings (imported only when a setup is made:
     ``simulate`` builds a bare vehicle and never imports the flight stack)."""
@@ -99,10 +107,8 @@ class VehicleSetup:
 
     def build_vehicle(self) -> Vehicle:
         """The simulated vehicle at its start pose."""
-        v = Vehicle(self.params, physics_rate_hz=self.physics_rate_hz, sensors=self.sensors,
-                    wind=self.wind, seed=self.seed)
-        v.reset(self.start_pos_m, self.start_psi_rad)
-        return v
+        return _placed_vehicle(self.params, self.physics_rate_hz, self.sensors, self.wind,
+                               self.seed, self.start_pos_m, self.start_psi_rad)
 
     def build_flight_stack(self, vehicle: Vehicle, home: Home = DEFAULT_HOME
                            ) -> OnboardFlightStack:
@@ -166,5 +172,9 @@ class VehicleSetup:
 
 
 def build_vehicle(mission: Mission) -> Vehicle:
-    """The mission's vehicle, placed at its start pose."""
-    return VehicleSetup.from_mission(mission).build_vehicle()
+    """The mission's vehicle, placed at its start pose (as ``VehicleSetup.from_mission``'s,
+    without making the flight stack's settings: ``simulate`` imports no flight stack)."""
+    pos, psi = start_pose(mission)
+    return _placed_vehicle(vehicle_params(mission), mission.vehicle.physics_rate_hz,
+                           sensor_config(mission.sensors), wind_config(mission.wind),
+                           mission.seed, pos, psi)
