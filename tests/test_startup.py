@@ -87,6 +87,15 @@ def test_simulate_flies_without_scipy_linalg_the_bridges_or_pymavlink(tmp_path) 
                               "sim_vehicle.process")) == ["scipy.linalg.cython_blas"]
 
 
+def test_campaign_parses_without_dask_or_matplotlib() -> None:
+    """The campaign's client imports Dask after it forked its plot workers (they import
+    matplotlib meanwhile) and matplotlib never: its parser loads neither."""
+    loaded = loaded_after(["campaign", "--mission", "missions/mass_low_pd.yaml"],
+                          call_main=False)
+    assert "qfsitl.apps.campaign" in loaded
+    assert _matching(loaded, ("dask", "distributed", "matplotlib", "numba")) == []
+
+
 def test_numba_finds_blas_and_scipy_linalg_imports_whole_after_the_shortcut() -> None:
     code = ("import qfsitl.math.jit, sys\n"
             "from numba.np import arraymath\n"  # what numba loads before a cached kernel

@@ -8,18 +8,17 @@ import signal
 from collections.abc import Iterator
 from pathlib import Path
 
-from qfsitl.campaign.plan import CampaignSpec, RunPlan, plan_runs
+from qfsitl.campaign.plan import (
+    BATCH_SIM_S,
+    BATCHES_PER_WORKER,
+    CampaignSpec,
+    RunPlan,
+    plan_runs,
+)
 from qfsitl.campaign.report import report_workers, write_report
 from qfsitl.campaign.store import RUNS_FILE, TRAJECTORIES_FILE, CampaignDirError, CampaignStore
 from qfsitl.campaign.summary import summary_text
 from qfsitl.compose.campaign import CampaignError, base_mission, campaign_spec, check_plans
-from qfsitl.compose.campaign_dask import (
-    BATCH_SIM_S,
-    BATCHES_PER_WORKER,
-    dask_client,
-    fly_runs,
-    worker_count,
-)
 from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mission import Mission, MissionError, load_mission
 from qfsitl.runtime.exit_codes import (
@@ -130,7 +129,11 @@ def _fly_pending(args: argparse.Namespace, base: Mission, spec: CampaignSpec,
                  store: CampaignStore, out: Path, pending: list[RunPlan], done: int
                  ) -> int | None:
     """Fly the ``pending`` runs on the cluster; None when all are in ``store``, else the
-    exit status (interrupted, unreachable scheduler, failed cluster) after saying so."""
+    exit status (interrupted, unreachable scheduler, failed cluster) after saying so. Dask
+    is imported here, after the report's workers were forked: they import matplotlib
+    meanwhile."""
+    from qfsitl.compose.campaign_dask import dask_client, fly_runs, worker_count
+
     try:
         if pending:
             with _sigterm_as_interrupt(), dask_client(args.scheduler, args.workers) as client:

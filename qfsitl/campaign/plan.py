@@ -86,6 +86,10 @@ def plan_runs(spec: CampaignSpec, indices: Sequence[int] | None = None) -> list[
     return [plan_run(spec, i) for i in todo]
 
 
+BATCH_SIM_S = 2000.0  # simulated seconds per task: ~2-4 s of a worker at 500-1000x real time
+BATCHES_PER_WORKER = 4  # at least this many batches per worker, for balance at the end
+
+
 def batches(items: Sequence[RunPlan], size: int) -> list[list[RunPlan]]:
     """``items`` cut into consecutive batches of ``size`` (the last may be shorter)."""
     return [list(items[i:i + size]) for i in range(0, len(items), max(1, size))]

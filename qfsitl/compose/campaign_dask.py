@@ -1,10 +1,11 @@
 """Fly a campaign's runs on Dask: a local cluster on 127.0.0.1 sized to the machine, or the
 cluster of ``--scheduler tcp://HOST:8786`` (dask scheduler / dask worker, Kubernetes, HPC).
 
-Runs go in batches (one task each) of about :data:`BATCH_SIM_S` of simulated time, so a task
-takes seconds and scheduling it milliseconds, but never so few batches that a worker idles.
-Each finished batch is written to the store at once; a worker lost mid-campaign has its tasks
-flown again by the scheduler on the others, so no run is lost.
+Runs go in batches (one task each) of about ``BATCH_SIM_S`` (``qfsitl.campaign.plan``) of
+simulated time, so a task takes seconds and scheduling it milliseconds, but never so few
+batches that a worker idles. Each finished batch is written to the store at once; a worker
+lost mid-campaign has its tasks flown again by the scheduler on the others, so no run is
+lost.
 """
 
 from __future__ import annotations
@@ -18,15 +19,13 @@ from contextlib import contextmanager
 import dask
 from dask.distributed import Client, LocalCluster, as_completed
 
-from qfsitl.campaign.plan import RunPlan, batches
+from qfsitl.campaign.plan import BATCH_SIM_S, BATCHES_PER_WORKER, RunPlan, batches
 from qfsitl.campaign.store import CampaignStore
 from qfsitl.compose.campaign import run_batch
 from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mission import Mission
 from qfsitl.runtime.progress import Progress
 
-BATCH_SIM_S = 2000.0  # simulated seconds per task: ~2-4 s of a worker at 500-1000x real time
-BATCHES_PER_WORKER = 4  # at least this many batches per worker, for balance at the end
 CONNECT_TIMEOUT_S = 30
 #: The variable Dask's nanny sets in its worker that the campaign's workers go without
 #: (64 KiB: memory handed back to the OS at once, and glibc's adaptive mmap threshold off,
