@@ -97,6 +97,10 @@ ARDUPILOT_PWM_MAX_US = 32767
 #: default ``SCHEDULER_DEFAULT_LOOP_RATE`` (AP_Scheduler.cpp: 400 for copters); its angle
 #: and rate controllers run once per loop.
 ARDUPILOT_LOOP_RATE_HZ = 400.0
+#: ArduCopter ``SERIALn_PROTOCOL`` of SITL's serial ports nobody connects to: SERIAL2 (TCP
+#: 5763 + 10·N), None (-1), so its GCS channel does not poll an idle listener every loop.
+#: SERIAL0 (the companion) and SERIAL1 (a ground station) keep MAVLink.
+ARDUPILOT_UNUSED_SERIAL_PROTOCOLS: dict[str, float] = {"SERIAL2_PROTOCOL": -1}
 #: PX4 ``SENS_GPS0_DELAY`` [ms]: the bridge's HIL_GPS is the state of its own time.
 PX4_GPS_DELAY_MS = 0
 
@@ -310,4 +314,5 @@ def ardupilot_expected_params(p: VehicleParams, design: AttitudeDesign) -> dict[
         out[f"ATC_ACCEL_{a}_MAX"] = 0.0
         out[f"ATC_RATE_{a}_MAX"] = 0.0
     out.update({"ATC_RATE_FF_ENAB": 0.0, "INS_GYRO_FILTER": 0.0, "SIM_DRIFT_SPEED": 0.0})
+    out.update(ARDUPILOT_UNUSED_SERIAL_PROTOCOLS)
     return out
