@@ -85,7 +85,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "bridge and companion goes; 1 for a person watching")
     p.add_argument("--stack-rates", choices=tuple(STACK_RATE_PROFILES),
                    default=DEFAULT_STACK_RATES,
-                   help="--stack: the stack's loop rates (sim_vehicle.bridge.tuning."
+                   help="--stack: the stack's loop rates (sim_vehicle.bridge.rates."
                         f"STACK_RATE_PROFILES; default {DEFAULT_STACK_RATES}: the least CPU; "
                         "paper: faster loops, as qfsitl paper --stack flies)")
     p.set_defaults(func=run_both)

@@ -42,11 +42,6 @@ from sim_vehicle.process import VehicleOptions, VehicleProcess, install_signal_h
 from sim_vehicle.sensors import NO_NOISE
 
 BRIDGES = ("px4", "ardupilot")
-#: ArduPilot sends servo frames at its SIM_RATE_HZ and adapts that rate to the time each
-#: reply reports (SIM_JSON ``adjust_frame_time``): one physics step per frame, at the frame
-#: rate ``qfsitl run`` gives ArduCopter (``StackRates.ardupilot_frame_rate_hz`` of
-#: ``--stack-rates``, its main loop's rate twice). RK4 steps of 1.25 ms (0.625 ms) on the
-#: 5 ms motor lag: h/τ = 0.25, inside RK4's 2.79.
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -181,6 +176,11 @@ def build_process(args: argparse.Namespace, opts: VehicleOptions, setup: Vehicle
         proc.telemetry = opening.result()
         return proc
     rates = STACK_RATE_PROFILES[args.stack_rates]
+    # ArduPilot sends servo frames at its SIM_RATE_HZ and adapts that rate to the time each
+    # reply reports (SIM_JSON ``adjust_frame_time``): one physics step per frame, at the frame
+    # rate ``qfsitl run`` gives ArduCopter (``StackRates.ardupilot_frame_rate_hz`` of
+    # ``--stack-rates``). RK4 steps of 1.25 ms (1 ms) on the 5 ms motor lag: h/τ ≤ 0.25,
+    # inside RK4's 2.79.
     if args.bridge == "ardupilot" and not args.physics_rate:  # one step per servo frame
         setup.physics_rate_hz = float(rates.ardupilot_frame_rate_hz)
     return setup.build_bridge_process(opts, opening.result(), args.bridge,

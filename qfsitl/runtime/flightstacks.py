@@ -182,8 +182,8 @@ ARDUPILOT_HOME = f"{DEFAULT_HOME.lat_deg},{DEFAULT_HOME.lon_deg},0,0"
 #: each per simulated second at 1200 Hz, a 5.8x ceiling; bench/bridge.py). 800 is the lowest
 #: that arms: SITL's IMU makes one sample per frame, and ArduCopter refuses to arm below 1.8
 #: samples per loop (``AP_InertialSensor::pre_arm_check_gyro_backend_rate_hz``: at 400 Hz
-#: "PreArm: Gyro 0 rate 400Hz < loop rate*1.8 720Hz"); its period, 1250 µs (625 µs at 1600),
-#: is whole µs, which SITL's clock keeps exactly
+#: "PreArm: Gyro 0 rate 400Hz < loop rate*1.8 720Hz"); its period, 1250 µs (1000 µs in the
+#: ``paper`` profile), is whole µs, which SITL's clock keeps exactly
 #: (``sim_vehicle.bridge.ardupilot_json.TIMESTAMP_SCALE``).
 ARDUPILOT_FRAME_RATE_HZ = ardupilot_frame_rate_hz()
 

@@ -17,6 +17,7 @@ PX4_IMU_RATE_HZ = 250.0
 #: and rate controllers run once per loop.
 ARDUPILOT_LOOP_RATE_HZ = 400.0
 
+
 def px4_ekf_predict_us(imu_rate_hz: float = PX4_IMU_RATE_HZ) -> int:
     """PX4 ``EKF2_PREDICT_US`` [µs]: one HIL_SENSOR period of the bridge (module docstring,
     PX4's estimator period)."""
