@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import contextlib
 import importlib
 import os
 import signal
@@ -18,6 +19,7 @@ from typing import Any, NoReturn
 
 from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.runtime import phases
+from qfsitl.runtime.collector import collector_paused
 from qfsitl.runtime.exit_codes import EXIT_INTERRUPTED
 
 #: subcommand -> (the module with its ``register(subparsers)``, its line in --help), in the
@@ -94,14 +96,19 @@ def _interrupt_at_start(signum: int, _frame: object) -> None:
     raise KeyboardInterrupt
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, freeze_imports: bool = False) -> int:
     """Entry point of the console script. Ctrl-C while it starts up (importing an app takes
     a second) ends it with EXIT_INTERRUPTED and no traceback, even when a library swallowed
-    the KeyboardInterrupt; after that each app handles its signals itself."""
+    the KeyboardInterrupt; after that each app handles its signals itself.
+    ``freeze_imports`` (the console script: a process of its own) imports the app with the
+    cyclic collector paused and keeps what it loaded out of every later collection
+    (``qfsitl.runtime.collector``); a caller in a process with a life of its own (a test)
+    leaves it off."""
     signal.signal(signal.SIGINT, _interrupt_at_start)
     argv = sys.argv[1:] if argv is None else argv
     try:
-        args = build_parser(_commands(argv)).parse_args(argv)
+        with collector_paused() if freeze_imports else contextlib.nullcontext():
+            args = build_parser(_commands(argv)).parse_args(argv)
         if _interrupts:
             raise KeyboardInterrupt
         phases.mark(args.command, "imports")
@@ -128,7 +135,7 @@ def console() -> NoReturn:
     are not daemons are joined, the atexit handlers run (Dask, multiprocessing, logging),
     the standard streams are flushed."""
     try:
-        code = _exit_code(main())
+        code = _exit_code(main(freeze_imports=True))
     except SystemExit as exc:
         code = _exit_code(exc.code)
     for t in threading.enumerate():

@@ -8,9 +8,9 @@ import gc
 
 import pytest
 
-from qfsitl.apps.offboard.companion import hold_collector
 from qfsitl.compose import blocks as setup
 from qfsitl.mission import load_mission
+from qfsitl.runtime.collector import hold_collector
 from tests.sitl import MISSIONS
 
 

@@ -157,7 +157,7 @@ atexit.register(lambda: Path({str(flag)!r}).write_text("ran"))
 def late():
     time.sleep(0.3)
     sys.stdout.write("thread done")
-cli.main = lambda argv=None: (threading.Thread(target=late).start(), 7)[1]
+cli.main = lambda argv=None, **_: (threading.Thread(target=late).start(), 7)[1]
 cli.console()
 """
     p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,

@@ -17,6 +17,7 @@ child per drawer, each called with what ``hand`` gave; fork before any thread is
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
 import pickle
 import sys
@@ -89,7 +90,9 @@ def import_pyplot() -> None:
 def _serve(fds: Sequence[int], drawers: Sequence[Drawer], prepare: Callable[[], object]
            ) -> int:
     """The first child: ``prepare``, fork one child per further drawer, draw the first,
-    wait for the others."""
+    wait for the others. The children draw once and exit: no cyclic collection in them
+    (their full collections walked matplotlib's 1e5 objects, 130-280 ms each)."""
+    gc.disable()
     prepare()
     children: dict[int, int] = {}  # drawer index -> pid
     for i in range(1, len(fds)):

@@ -71,6 +71,7 @@ from qfsitl.mavlink.state_link import (
 from qfsitl.mission import Mission
 from qfsitl.runtime import phases, run_log
 from qfsitl.runtime import telemetry as app_telemetry
+from qfsitl.runtime.collector import hold_collector
 from qfsitl.runtime.exit_codes import (
     EXIT_CHECK_FAILED,
     EXIT_INTERRUPTED,
@@ -644,6 +645,7 @@ class OffboardApp:
             if status != EXIT_MODE_LOST:
                 self._leave_safe(land=True)
             return status
+        hold_collector()  # what start-up loaded and built: no period of the flight walks it
         status = self._fly(first)
         phases.mark("offboard", "flight")
         if status != EXIT_MODE_LOST:  # else whoever took the vehicle over keeps it

@@ -47,7 +47,6 @@ bridged vehicle's truth is in its telemetry); rotor columns are NaN (the stack m
 
 from __future__ import annotations
 
-import gc
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -82,6 +81,7 @@ from qfsitl.mavlink.px4_modes import (
 )
 from qfsitl.mission import Mission
 from qfsitl.runtime import phases, run_log
+from qfsitl.runtime.collector import hold_collector
 from qfsitl.runtime.exit_codes import (
     EXIT_CHECK_FAILED,
     EXIT_INTERRUPTED,
@@ -161,18 +161,6 @@ def mode_text(profile: StackProfile, custom_mode: int | None, armed: bool) -> st
     """The stack's mode as a person reads it: ``AUTO.LOITER (armed)``, ``LAND (disarmed)``."""
     name = "no mode heard" if custom_mode is None else profile.name_mode(custom_mode)
     return f"{name} ({'armed' if armed else 'disarmed'})"
-
-
-def hold_collector() -> None:
-    """Collect now and freeze every object alive (``gc.freeze``): later collections scan only
-    what the flight makes. Without it a full collection over everything loaded (pymavlink,
-    numpy, the compiled loops: 1.2e5 objects) fell into a control period, typically where a
-    window of the reference and ideal response is built (``ControlSide.window_at``, every
-    2500 periods, 10 s at 250 Hz): 133 ms instead of 5 ms in process, and 44-300 ms
-    without an answer through the stacks on the loaded machine, the stack holding the old
-    setpoint, e.g. through the first 76 ms of Fig. 3's 5 m step at t = 10 s."""
-    gc.collect()
-    gc.freeze()
 
 
 class SystemFilter:
