@@ -31,7 +31,8 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.ports import LOOPBACK, ardupilot_json_port, px4_sim_port
-from sim_vehicle.bridge.ardupilot_json import PWM_MIN_US, encode_servo_packet
+from sim_vehicle.bridge.ardupilot_json import encode_servo_packet
+from sim_vehicle.bridge.tuning import ARDUPILOT_PWM_MIN_US
 
 ROOT = Path(__file__).resolve().parents[1]
 STACKS = ("ardupilot", "px4")
@@ -70,7 +71,7 @@ def ardupilot_peer(seconds: float, pid: int) -> tuple[float, float]:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.settimeout(0.2)
     addr = (LOOPBACK, ardupilot_json_port(INSTANCE))
-    pwm = [PWM_MIN_US] * 4
+    pwm = [ARDUPILOT_PWM_MIN_US] * 4
     frame = 1
     deadline = time.monotonic() + BIND_TIMEOUT_S
     while True:  # until the bridge answers

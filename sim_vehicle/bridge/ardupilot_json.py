@@ -13,8 +13,8 @@ Checked against ArduPilot master ``46ae78597c`` ``libraries/SITL/SIM_JSON.{h,cpp
   command c = (pwm + ½ − PWM_MIN) / (PWM_MAX − PWM_MIN) clamped to [0, 1]: ArduCopter's
   ``AP_MotorsMulticopter::output_to_pwm`` truncates PWM_MIN + (PWM_MAX − PWM_MIN)·actuator
   to an ``int16_t``, so a PWM p stands for every actuator in [p, p + 1) µs, whose middle is
-  p + ½ (read as p, the output is half a step low on average). ``PWM_MIN_US``/``PWM_MAX_US``
-  are the ``MOT_PWM_MIN``/``MOT_PWM_MAX`` shipped in
+  p + ½ (read as p, the output is half a step low on average). ``tuning.ARDUPILOT_PWM_MIN_US``/
+  ``ARDUPILOT_PWM_MAX_US`` are the ``MOT_PWM_MIN``/``MOT_PWM_MAX`` shipped in
   ``sim_vehicle/data/ardupilot/qfsitl_plus.parm`` (derived in ``sim_vehicle.bridge.tuning``:
   the widest range ``int16_t`` holds; a test keeps the file equal).
 - **step**: ``round(1 / (frame_rate · dt))`` ≥ 1 physics steps of the vehicle's ``dt_s`` per
@@ -96,8 +96,6 @@ MAGIC16 = 18458
 MAGIC32 = 29569
 
 #: PWM range of a motor output [µs]: MOT_PWM_MIN / MOT_PWM_MAX of the shipped .parm file.
-PWM_MIN_US = ARDUPILOT_PWM_MIN_US
-PWM_MAX_US = ARDUPILOT_PWM_MAX_US
 #: A PWM stands for the middle of the actuator interval ``output_to_pwm`` truncates to it.
 PWM_TRUNCATION_OFFSET_US = 0.5
 
@@ -147,8 +145,8 @@ def encode_servo_packet(frame_rate_hz: int, frame_count: int, pwm_us: list[int] 
                         *(list(pwm_us) + [0] * (32 - len(pwm_us))))
 
 
-def pwm_to_command(pwm_us: int, pwm_min_us: int = PWM_MIN_US, pwm_max_us: int = PWM_MAX_US
-                   ) -> float:
+def pwm_to_command(pwm_us: int, pwm_min_us: int = ARDUPILOT_PWM_MIN_US,
+                   pwm_max_us: int = ARDUPILOT_PWM_MAX_US) -> float:
     """Motor command in [0, 1] from a PWM [µs]: 0 (not driven) and ``pwm_min_us`` or below
     (stopped) give 0; above, the middle of the interval ArduCopter truncated to ``pwm_us``
     (see the module docstring), at most 1."""
@@ -164,8 +162,8 @@ class ArduPilotJsonConfig:
 
     instance: int = 0
     geometry: RotorGeometry = AP_PLUSREV
-    pwm_min_us: int = PWM_MIN_US
-    pwm_max_us: int = PWM_MAX_US
+    pwm_min_us: int = ARDUPILOT_PWM_MIN_US
+    pwm_max_us: int = ARDUPILOT_PWM_MAX_US
     # publish the state topic every N packets: 4 at SIM_RATE_HZ 1200 = 300 Hz, so a state
     # sample lies within 1.7 ms of any instant (qfsitl.analysis.recording joins a stack's
     # periods to the nearest state within 3 ms); every packet cost 15 % of the link's time
@@ -446,8 +444,6 @@ class ArduPilotJsonBridge:
 __all__ = [
     "MAGIC16",
     "MAGIC32",
-    "PWM_MAX_US",
-    "PWM_MIN_US",
     "SERVO16",
     "SERVO32",
     "ArduPilotJsonBridge",

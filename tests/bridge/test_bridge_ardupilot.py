@@ -20,6 +20,7 @@ from qfsitl.telemetry.publisher import TelemetryPublisher
 from sim_vehicle.bridge import ardupilot_json as apj
 from sim_vehicle.bridge import tuning
 from sim_vehicle.bridge.paramfiles import ARDUPILOT_PARM_FILE, read_param_file
+from sim_vehicle.bridge.tuning import ARDUPILOT_PWM_MAX_US, ARDUPILOT_PWM_MIN_US
 from sim_vehicle.params import load_params
 from sim_vehicle.vehicle import Vehicle
 from tests.bridge.bridged import Recorder, ap_turn, bridged
@@ -123,11 +124,11 @@ def make_link(rate_hz=1200.0):
 
 
 #: steps of the shipped PWM range
-RANGE_US = apj.PWM_MAX_US - apj.PWM_MIN_US
+RANGE_US = ARDUPILOT_PWM_MAX_US - ARDUPILOT_PWM_MIN_US
 
 
 def pwm_for(c):
-    return round(apj.PWM_MIN_US + c * RANGE_US)
+    return round(ARDUPILOT_PWM_MIN_US + c * RANGE_US)
 
 
 def test_servo_packet_sizes_and_magics():
@@ -182,12 +183,12 @@ def test_keys_are_found_where_we_wrote_them():
 def test_motor_order_and_pwm_mapping():
     assert apj.pwm_to_command(0) == 0.0  # not driven
     assert apj.pwm_to_command(900) == 0.0
-    assert apj.pwm_to_command(apj.PWM_MIN_US) == 0.0  # stopped (spool down, ground idle)
+    assert apj.pwm_to_command(ARDUPILOT_PWM_MIN_US) == 0.0  # stopped (spool down, idle)
     assert apj.pwm_to_command(pwm_for(0.5)) == pytest.approx(0.5, abs=1 / RANGE_US)
-    assert apj.pwm_to_command(apj.PWM_MAX_US) == 1.0
-    assert apj.pwm_to_command(apj.PWM_MAX_US + 300) == 1.0
+    assert apj.pwm_to_command(ARDUPILOT_PWM_MAX_US) == 1.0
+    assert apj.pwm_to_command(ARDUPILOT_PWM_MAX_US + 300) == 1.0
     link = make_link()
-    ap_turn(link, apj.encode_servo_packet(1200, 0, [apj.PWM_MIN_US, apj.PWM_MIN_US,
+    ap_turn(link, apj.encode_servo_packet(1200, 0, [ARDUPILOT_PWM_MIN_US, ARDUPILOT_PWM_MIN_US,
                                                     pwm_for(0.8), 0]))  # M3 only
     # PLUSREV M3 = front CCW = the paper's rotor 1 (index 0)
     assert link.omega_cmd_rad_s == pytest.approx((0.8 * 300.0, 0.0, 0.0, 0.0),
@@ -197,23 +198,24 @@ def test_motor_order_and_pwm_mapping():
 def _output_to_pwm(actuator: float) -> int:
     """ArduCopter's AP_MotorsMulticopter::output_to_pwm: PWM_MIN + range·actuator, to an
     int16_t (C++ truncates toward zero)."""
-    return int(apj.PWM_MIN_US + (apj.PWM_MAX_US - apj.PWM_MIN_US) * actuator)
+    return int(ARDUPILOT_PWM_MIN_US + RANGE_US * actuator)
 
 
-@pytest.mark.parametrize("pwm_max_us", [2000, apj.PWM_MAX_US])
+@pytest.mark.parametrize("pwm_max_us", [2000, ARDUPILOT_PWM_MAX_US])
 def test_pwm_reads_the_truncated_interval_without_bias(pwm_max_us):
     """Actuators spread over many PWM steps, truncated as ArduCopter does, read back as
     the middle of each step: no bias (reading p as the interval's lower end would be half
     a step low on average), every error within half a step."""
     rng = np.random.default_rng(1)
     a = rng.uniform(0.3, 0.6, 20_000)
-    n = pwm_max_us - apj.PWM_MIN_US
-    pwm = (apj.PWM_MIN_US + n * a).astype(int)
-    back = np.array([apj.pwm_to_command(int(p), apj.PWM_MIN_US, pwm_max_us) for p in pwm])
+    n = pwm_max_us - ARDUPILOT_PWM_MIN_US
+    pwm = (ARDUPILOT_PWM_MIN_US + n * a).astype(int)
+    back = np.array([apj.pwm_to_command(int(p), ARDUPILOT_PWM_MIN_US, pwm_max_us)
+                     for p in pwm])
     err = back - a
     assert np.max(np.abs(err)) <= 0.5 / n + 1e-12
     assert abs(float(np.mean(err))) < 0.02 / n  # unbiased (≈ 1/√N of a step)
-    lower_end = (pwm - apj.PWM_MIN_US) / n - a
+    lower_end = (pwm - ARDUPILOT_PWM_MIN_US) / n - a
     assert float(np.mean(lower_end)) == pytest.approx(-0.5 / n, rel=0.05)
 
 
@@ -227,17 +229,17 @@ def test_pwm_range_resolves_the_paper_s_tolerances():
 
     def z_shift_m(pwm_max_us: int) -> float:
         return (PARAMS.gravity_m_s2 * tuning.ardupilot_pwm_step_thrust_fraction(
-            PARAMS, apj.PWM_MIN_US, pwm_max_us) / kp)
-    assert 4 * z_shift_m(apj.PWM_MAX_US) <= 0.5 * INTEGRAL_OFFSET_TOL_M
+            PARAMS, ARDUPILOT_PWM_MIN_US, pwm_max_us) / kp)
+    assert 4 * z_shift_m(ARDUPILOT_PWM_MAX_US) <= 0.5 * INTEGRAL_OFFSET_TOL_M
     assert z_shift_m(2000) > 3 * INTEGRAL_OFFSET_TOL_M
-    assert apj.PWM_MAX_US == 2**15 - 1  # the largest output_to_pwm's int16_t holds
-    assert _output_to_pwm(1.0) == apj.PWM_MAX_US
+    assert ARDUPILOT_PWM_MAX_US == 2**15 - 1  # the largest output_to_pwm's int16_t holds
+    assert _output_to_pwm(1.0) == ARDUPILOT_PWM_MAX_US
 
 
 def test_frame_count_reset_duplicate_and_skips():
     link, sitl = make_link(), SitlBuffer()
     for fc in range(600):  # 0.5 s at full thrust: climbs
-        last = ap_turn(link, apj.encode_servo_packet(1200, fc, [apj.PWM_MAX_US] * 4))
+        last = ap_turn(link, apj.encode_servo_packet(1200, fc, [ARDUPILOT_PWM_MAX_US] * 4))
     s = sitl.receive(last)
     assert s["position"][2] < -1.0
     # duplicate frame_count: the same reply again, no step
@@ -331,7 +333,8 @@ def test_a_lost_reply_is_sent_again_for_the_repeated_frame_without_a_step():
     with bridged(vehicle, bridge) as proc:
         sock.sendto(apj.encode_servo_packet(1200, 0, [1000] * 4), bridge.address)
         first = sock.recvfrom(4096)[0]
-        sock.sendto(apj.encode_servo_packet(1200, 0, [apj.PWM_MAX_US] * 4), bridge.address)
+        sock.sendto(apj.encode_servo_packet(1200, 0, [ARDUPILOT_PWM_MAX_US] * 4),
+                    bridge.address)
         assert sock.recvfrom(4096)[0] == first
         sock.sendto(apj.encode_servo_packet(1200, 1, [1000] * 4), bridge.address)
         assert sock.recvfrom(4096)[0] != first
@@ -447,7 +450,7 @@ def test_hot_path_commands_equal_the_reference_mapping():
     rng = random.Random(3)
     link = make_link()
     for fc in range(300):
-        top = apj.PWM_MAX_US
+        top = ARDUPILOT_PWM_MAX_US
         pwm = [rng.choice([0, 900, 1000, 1001, top, top + 100, rng.randint(0, top + 200)])
                for _ in range(4)]
         ap_turn(link, apj.encode_servo_packet(1200, fc, pwm + [1500] * 10))
@@ -461,7 +464,7 @@ def test_link_decodes_servo_packets_into_typed_frames_and_never_steps():
     count, Ω_i/Ω_max in the paper's rotor order); a malformed one None, counted. It holds no
     vehicle: the clock steps."""
     link = apj.ArduPilotJsonLink(apj.ArduPilotJsonConfig())
-    sent = [apj.PWM_MIN_US, pwm_for(0.25), pwm_for(0.8), 0]
+    sent = [ARDUPILOT_PWM_MIN_US, pwm_for(0.25), pwm_for(0.8), 0]
     frame = link.decode(apj.encode_servo_packet(400, 7, sent))
     assert frame is not None
     rate_hz, frame_count, controls = frame

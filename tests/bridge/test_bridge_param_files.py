@@ -7,7 +7,7 @@ import pytest
 
 from qfsitl.control.gains import PoleSpec, attitude_gains
 from qfsitl.mission import load_mission
-from sim_vehicle.bridge import ardupilot_json, tuning
+from sim_vehicle.bridge import tuning
 from sim_vehicle.bridge.geometry import AP_FRAME_TYPE, PX4_PLUS_QFSITL, rotor_map
 from sim_vehicle.bridge.paramfiles import (
     ARDUPILOT_PARM_FILE,
@@ -59,8 +59,8 @@ def test_px4_geometry_in_the_file_is_the_bridge_geometry():
 def test_ardupilot_frame_and_pwm_range_are_the_bridge_s():
     ap = read_param_file(ARDUPILOT_PARM_FILE)
     assert (ap["FRAME_CLASS"], ap["FRAME_TYPE"]) == (1, AP_FRAME_TYPE["ap_plusrev"])
-    assert ap["MOT_PWM_MIN"] == ardupilot_json.PWM_MIN_US
-    assert ap["MOT_PWM_MAX"] == ardupilot_json.PWM_MAX_US
+    assert ap["MOT_PWM_MIN"] == tuning.ARDUPILOT_PWM_MIN_US
+    assert ap["MOT_PWM_MAX"] == tuning.ARDUPILOT_PWM_MAX_US
     assert ap["MOT_SPIN_ARM"] <= ap["MOT_SPIN_MIN"] <= 0.3  # AP_MotorsMulticopter arming check
 
 
