@@ -28,8 +28,10 @@ class Flight:
 
 
 def fly(tmp_path: Path, *, foxglove_port: int | None = None,
-        viewer: Callable[[], contextlib.AbstractContextManager] | None = None) -> Flight:
-    """Recorder (and Foxglove server, then ``viewer()``) first, then vehicle and offboard."""
+        viewer: Callable[[], contextlib.AbstractContextManager] | None = None,
+        after: Callable[[], None] | None = None) -> Flight:
+    """Recorder (and Foxglove server, then ``viewer()``) first, then vehicle and offboard;
+    ``after()`` once the flight is over, while the server and the viewer still run."""
     n = free_instance()
     rec_port, veh_port, off_port, fox_port = free_tcp_ports(4)
     name = f"f{n}"
@@ -59,6 +61,8 @@ def fly(tmp_path: Path, *, foxglove_port: int | None = None,
             with process(offboard_args, tmp_path / "offboard.log") as off:
                 assert off.wait(120) == 0, (tmp_path / "offboard.log").read_text()
             stop(veh)
+        if after is not None:
+            after()
         stop(rec, signal.SIGINT, 30)
         assert rec.returncode == 0, (tmp_path / "record.log").read_text()
     return flight

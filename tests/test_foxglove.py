@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import signal
 import time
 
 import numpy as np
@@ -48,17 +49,49 @@ def node_path():
 SDK_SUBSCRIBE_RACE = "Unknown channel ID"
 
 
+#: how long a viewer that opens after the flight waits for the events it missed [s] (the
+#: guard sends them 0.2 s after its subscribe: ``foxglove_guard.REPLAY_DELAY_S``); it stops
+#: waiting once its count of them has held for QUIET_S
+LATE_WAIT_S, QUIET_S = 30.0, 1.0
+
+
+def _events_seen(path, proc) -> int:
+    """The events a running viewer has seen so far (it writes them on SIGUSR1)."""
+    proc.send_signal(signal.SIGUSR1)
+    time.sleep(0.2)
+    try:
+        msgs = json.loads(path.read_text())["messages"]
+    except (OSError, ValueError):
+        return 0
+    return sum(entry["count"] for topic, entry in msgs.items()
+               if topic.endswith(("/events", "/foxglove/log")))
+
+
 def _watch_once(tmp_path_factory) -> tuple[Flight, dict]:
+    """The flight watched by a viewer from before take-off, and (``seen["late"]``) by one
+    that opens after the flight, while the server still runs."""
     tmp = tmp_path_factory.mktemp("foxglove")
     (port,) = free_tcp_ports(1)
-    seen = tmp / "viewer.json"
+    seen, late_seen = tmp / "viewer.json", tmp / "late.json"
 
-    def viewer():
-        return process(node_command("foxglove_viewer.cjs", f"ws://{LOOPBACK}:{port}", str(seen)),
-                       tmp / "viewer.log", ready="viewer ready")
+    def viewer(path=seen, log="viewer.log"):
+        return process(node_command("foxglove_viewer.cjs", f"ws://{LOOPBACK}:{port}", str(path)),
+                       tmp / log, ready="viewer ready")
 
-    flight = fly(tmp, foxglove_port=port, viewer=viewer)
-    return flight, json.loads(seen.read_text())
+    def late() -> None:
+        with viewer(late_seen, "late.log") as proc:
+            limit, last, held = time.monotonic() + LATE_WAIT_S, -1, time.monotonic()
+            while time.monotonic() < limit:
+                n = _events_seen(late_seen, proc)
+                if n != last:
+                    last, held = n, time.monotonic()
+                elif n > 0 and time.monotonic() - held >= QUIET_S:
+                    break
+
+    flight = fly(tmp, foxglove_port=port, viewer=viewer, after=late)
+    out = json.loads(seen.read_text())
+    out["late"] = json.loads(late_seen.read_text())
+    return flight, out
 
 
 @pytest.fixture(scope="module")
@@ -150,6 +183,21 @@ def test_the_scene_draws_the_vehicle_and_its_paths_and_the_events_are_logs(watch
     events = [f"[{e['kind']}] {e['text']}" for e in msgs[f"qfsitl/{flight.name}/events"]["samples"]]
     assert logs == events, (logs, events)
     assert "[mission_start] fig2-steps-short" in logs and "[mission_end] complete" in logs, logs
+
+
+def test_a_viewer_that_opens_after_the_flight_gets_every_event_once_in_order(watched):
+    """The protocol sends a message only to the viewers subscribed then: without the guard's
+    kept events, a viewer opened after the flight would see none of them."""
+    flight, seen = watched
+    for kind in ("events", "foxglove/log"):
+        topic = f"qfsitl/{flight.name}/{kind}"
+        early = seen["messages"][topic]["samples"]
+        late = seen["late"]["messages"][topic]["samples"]
+        assert late == early, (kind, late, early)  # every one, once, as decoded live
+    assert len(early) >= 4  # arming, take-off, the mission's start and end at least
+    text = (flight.tmp / "foxglove.log").read_text()
+    kept = int(re.search(r"(\d+) kept events sent to late viewers", text).group(1))
+    assert kept == 2 * len(early)  # the raw events and the logs, to the late viewer only
 
 
 def test_a_recordings_foxglove_channels_validate_against_foxglove_schemas(watched, tmp_path):

@@ -25,6 +25,12 @@ written to the viewer as they are parsed; while a slow viewer's socket is full, 
 the SDK for it pauses, so the SDK drops for it alone (its per-viewer backlog). Written against
 websockets 17 (its sans-I/O ``Protocol.fail`` and ``send_*``, its connections'
 ``process_event``/``data_received``/``resume_writing``).
+
+A viewer that subscribes to a channel whose messages are kept for late viewers (the events:
+:mod:`qfsitl.telemetry.foxglove_history`) is sent, :data:`REPLAY_DELAY_S` after its
+``subscribe``, every kept message the SDK did not send it on that subscription (told apart by
+log time), as the protocol's Message Data (spec.md: opcode 0x01, uint32 subscription id,
+uint64 log time [ns], the payload; little-endian).
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ import asyncio
 import collections
 import contextlib
 import json
+import struct
 import threading
 from dataclasses import dataclass, field
 from http import HTTPStatus
@@ -47,6 +54,7 @@ from websockets.http11 import Request, Response
 from websockets.typing import Subprotocol
 
 from qfsitl.mavlink.ports import LOOPBACK, ws_url
+from qfsitl.telemetry.foxglove_history import EventHistory
 
 MAX_VIEWER_MESSAGE_BYTES = 1 << 20
 """The largest message a viewer may send [bytes]: a ``subscribe`` to a thousand channels is
@@ -59,6 +67,12 @@ CLIENT_OPS = frozenset({
 """The JSON operations a client may send (spec.md, "Sent by client"; the SDK's ``JsonMessage``)."""
 BINARY_CAPABILITY = {1: "clientPublish", 2: "services", 3: "playbackControl"}
 """A client binary opcode -> the server capability that allows it (the SDK's ``BinaryOpcode``)."""
+REPLAY_DELAY_S = 0.2
+"""How long after a viewer's ``subscribe`` its kept messages are sent [s]: the SDK applies a
+subscription within milliseconds on loopback; a message logged before it did is then kept
+and not sent by the SDK, one logged after it is sent by the SDK and not again."""
+MESSAGE_DATA = 0x01  # the server's binary opcode of a message (spec.md, "Message Data")
+_MESSAGE_HEADER = struct.Struct("<BIQ")  # opcode, subscription id, log time [ns]
 REFUSALS = ("too_big", "bad_frame", "not_json", "unknown_op", "malformed", "unknown_channel",
             "unknown_subscription", "binary")
 """The reasons a viewer is refused, the keys of :attr:`FoxgloveGuard.refused`."""
@@ -88,13 +102,18 @@ class Viewer:
     capabilities: frozenset[str] = frozenset()
     channels: set[int] = field(default_factory=set)  # ever advertised: a late subscribe passes
     subscriptions: set[int] = field(default_factory=set)
+    topics: dict[int, str] = field(default_factory=dict)  # channel id -> its topic
+    subscribed: list[tuple[int, str]] = field(default_factory=list)  # (id, topic): not yet
+    # taken by ``take_subscribed``
 
     def heard(self, text: str) -> None:
         """Note a text frame of the server (``serverInfo``, ``advertise``; others ignored)."""
         with contextlib.suppress(ValueError, TypeError, AttributeError, KeyError):
             msg = json.loads(text)
             if msg["op"] == "advertise":
-                self.channels.update(int(ch["id"]) for ch in msg["channels"])
+                for ch in msg["channels"]:
+                    self.channels.add(int(ch["id"]))
+                    self.topics[int(ch["id"])] = str(ch.get("topic", ""))
             elif msg["op"] == "serverInfo":
                 self.capabilities = frozenset(msg.get("capabilities") or ())
 
@@ -130,6 +149,12 @@ class Viewer:
                 raise ViewerError("unknown_channel",
                                   f"subscribe to unknown channel {s['channelId']}")
         self.subscriptions.update(s["id"] for s in subs)
+        self.subscribed += [(s["id"], self.topics.get(s["channelId"], "")) for s in subs]
+
+    def take_subscribed(self) -> list[tuple[int, str]]:
+        """The subscriptions (id, channel topic) made since the last call."""
+        out, self.subscribed = self.subscribed, []
+        return out
 
     def _unsubscribe(self, ids: Any) -> None:
         if not isinstance(ids, list) or not all(_is_id(i) for i in ids):
@@ -183,7 +208,10 @@ class _Upstream(ClientConnection):
         self.viewer: _GuardedConnection | None = None
         self.heard: Viewer | None = None
         self.frames = 0  # data frames relayed to the viewer
+        self.replayed = 0  # kept messages sent to the viewer
         self._early: list[Frame] = []  # frames of the SDK before the viewer's handshake ended
+        # subscription id -> log times the SDK sent on it [ns], until its kept messages went
+        self._sent_on: dict[int, set[int]] = {}
 
     def attach(self, viewer: _GuardedConnection, heard: Viewer) -> None:
         """Relay to ``viewer`` from now on (and what came before), noting text in ``heard``."""
@@ -216,12 +244,43 @@ class _Upstream(ClientConnection):
                     self.heard.heard(bytes(frame.data).decode(errors="replace"))
                 out.send_text(bytes(frame.data), fin=frame.fin)
             elif frame.opcode is Opcode.BINARY:
+                if self._sent_on and frame.fin:
+                    self._note_sent(frame.data)
                 out.send_binary(bytes(frame.data), fin=frame.fin)
             else:
                 out.send_continuation(bytes(frame.data), fin=frame.fin)
         except InvalidState:  # the viewer is closing
             return
         self.frames += 1
+
+    def _note_sent(self, data: bytes | bytearray | memoryview) -> None:
+        if len(data) >= _MESSAGE_HEADER.size and data[0] == MESSAGE_DATA:
+            _, sub, log_time_ns = _MESSAGE_HEADER.unpack_from(data)
+            sent = self._sent_on.get(sub)
+            if sent is not None:
+                sent.add(log_time_ns)
+
+    def watch(self, subscription: int) -> None:
+        """Note the log times the SDK sends on ``subscription`` until ``replay``."""
+        self._sent_on[subscription] = set()
+
+    def replay(self, subscription: int, topic: str, history: EventHistory) -> None:
+        """Send the viewer the kept messages of ``topic`` the SDK did not send it on
+        ``subscription`` (nothing if the viewer unsubscribed or left meanwhile)."""
+        sent = self._sent_on.pop(subscription, None)
+        if sent is None or self.viewer is None or self.heard is None \
+                or subscription not in self.heard.subscriptions:
+            return
+        out = self.viewer.protocol
+        try:
+            for log_time_ns, payload in history.kept(topic):
+                if log_time_ns not in sent:
+                    out.send_binary(_MESSAGE_HEADER.pack(MESSAGE_DATA, subscription,
+                                                         log_time_ns) + payload)
+                    self.replayed += 1
+        except InvalidState:  # the viewer is closing
+            return
+        self._flush()
 
     def _flush(self) -> None:
         viewer = self.viewer
@@ -240,11 +299,15 @@ class FoxgloveGuard:
 
     :param upstream_port: the SDK server's port on 127.0.0.1.
     :param port: the public port on 127.0.0.1 (0: any free one; see :attr:`port`).
+    :param history: the messages kept for late viewers (None: none).
     :raises RuntimeError: if the port cannot be bound.
     """
 
-    def __init__(self, upstream_port: int, port: int) -> None:
+    def __init__(self, upstream_port: int, port: int,
+                 history: EventHistory | None = None) -> None:
         self._upstream = ws_url(upstream_port)
+        self._history = history
+        self.replayed = 0  # kept messages sent to late viewers
         self.refused: collections.Counter[str] = collections.Counter()  # viewers, per reason
         self.viewers = 0  # viewers relayed
         self.frames = 0  # frames relayed from the SDK to the viewers
@@ -330,6 +393,7 @@ class FoxgloveGuard:
             async for frame in conn:
                 viewer.check(frame)
                 await upstream.send(frame)
+                self._replay_later(upstream, viewer)
         except ViewerError as exc:
             self.refused[exc.reason] += 1
             with contextlib.suppress(ConnectionClosed):
@@ -344,6 +408,16 @@ class FoxgloveGuard:
             down.cancel()
             await upstream.close()
             self.frames += upstream.frames
+            self.replayed += upstream.replayed
+
+    def _replay_later(self, upstream: _Upstream, viewer: Viewer) -> None:
+        """For each new subscription to a kept channel, its kept messages in
+        REPLAY_DELAY_S."""
+        for sub, topic in viewer.take_subscribed():
+            if self._history is not None and topic in self._history:
+                upstream.watch(sub)
+                asyncio.get_running_loop().call_later(
+                    REPLAY_DELAY_S, upstream.replay, sub, topic, self._history)
 
     @staticmethod
     async def _close_with(upstream: ClientConnection, conn: ServerConnection) -> None:

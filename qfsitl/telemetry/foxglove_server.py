@@ -16,6 +16,9 @@ only. Viewers reach the SDK's server (on an internal loopback port) through
 :mod:`qfsitl.telemetry.foxglove_guard` on the public port: a viewer that sends garbage, an
 unknown op, subscribes to unknown channels or sends a huge frame gets the protocol's error
 ``status`` and is disconnected, alone (the SDK can close no single client itself).
+A viewer that subscribes after the flight began gets the events it missed (the raw
+``events`` and the typed ``log`` channel: :mod:`qfsitl.telemetry.foxglove_history`) from the
+guard, once, then the live ones.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import contextlib
 import json
 import sys
 import threading
+import time
 from typing import Any
 
 import foxglove
@@ -36,7 +40,12 @@ from qfsitl.mavlink.ports import FOXGLOVE_PORT, LOOPBACK, ws_url
 from qfsitl.telemetry import lifecycle, session, topics
 from qfsitl.telemetry.codec import decode_samples, encode
 from qfsitl.telemetry.foxglove_guard import REFUSALS, FoxgloveGuard
+from qfsitl.telemetry.foxglove_history import EventHistory
 from qfsitl.telemetry.foxglove_scene import KINDS, Scenes, topic_of
+
+#: the telemetry topic of the events, and its typed Foxglove channel's kind (kept for late
+#: viewers: ``qfsitl.telemetry.foxglove_history``)
+EVENTS_TOPIC, EVENTS_KIND = "events", "log"
 
 QUEUE_PAYLOADS = 20000  # zenoh payloads held for the relay thread at most
 BACKLOG_MESSAGES = 200_000  # messages held per viewer by the SDK at most (a lockstep burst)
@@ -64,8 +73,9 @@ class FoxgloveRelay:
         self._server = foxglove.start_server(  # internal: viewers come through the guard
             name=name, host=LOOPBACK, port=0, context=self._context,
             message_backlog_size=BACKLOG_MESSAGES)
+        self.history = EventHistory()
         try:
-            self.guard = FoxgloveGuard(self._server.port, port)
+            self.guard = FoxgloveGuard(self._server.port, port, history=self.history)
         except RuntimeError:
             self._server.stop()
             raise
@@ -139,17 +149,28 @@ class FoxgloveRelay:
         if vehicle not in self._vehicles:
             self._advertise_vehicle(vehicle)
         raw = self._raw_channel(key, topic)
-        watched = raw.has_sinks()
+        kept = topic == EVENTS_TOPIC  # for late viewers, watched or not
+        watched = kept or raw.has_sinks()
+        wanted = self._wanted_or_kept if kept else self._wanted
         single = len(samples) == 1
         for payload in samples:
             if not isinstance(payload, dict):
                 self.invalid += 1
                 continue
+            now_ns = time.time_ns()
             if watched:  # a payload of one sample is relayed as it came, not re-encoded
-                raw.log(data if single else encode(payload))
+                out = data if single else encode(payload)
+                if kept:  # the guard tells a kept message from a live one by its log time
+                    self.history.add(key, now_ns, out)
+                raw.log(out, log_time=now_ns)
             self.samples[key] += 1
-            for fox_topic, message in self._scenes.add(vehicle, topic, payload, self._wanted):
-                self._typed_channel(fox_topic).log(message)
+            for fox_topic, message in self._scenes.add(vehicle, topic, payload, wanted):
+                if kept:
+                    self.history.add(fox_topic, now_ns, message.encode())
+                self._typed_channel(fox_topic).log(message, log_time=now_ns)
+
+    def _wanted_or_kept(self, fox_topic: str) -> bool:
+        return fox_topic.rsplit("/", 1)[1] == EVENTS_KIND or self._wanted(fox_topic)
 
     def _wanted(self, fox_topic: str) -> bool:
         """Whether a viewer subscribed to ``fox_topic`` (else its message is not built)."""
@@ -202,7 +223,8 @@ def serve(args: argparse.Namespace, arm_length_m: float) -> int:
               f"(relay behind), {relay.invalid} invalid; samples "
               + json.dumps(dict(sorted(relay.samples.items()))), flush=True)
         print(f"qfsitl foxglove: {relay.guard.viewers} viewers, {relay.guard.frames} frames "
-              "relayed to them, dropped for bad input "
+              f"relayed to them, {relay.guard.replayed} kept events sent to late viewers, "
+              "dropped for bad input "
               + json.dumps({r: relay.guard.refused[r] for r in REFUSALS}), flush=True)
     finally:
         with contextlib.suppress(Exception):
