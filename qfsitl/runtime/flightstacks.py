@@ -228,8 +228,10 @@ def ardupilot_rates_file(workdir: Path, rates: StackRates) -> Path:
 
 
 def px4_rates_params(rates: StackRates) -> dict[str, str]:
-    """PX4 parameters that follow the bridge's IMU rate (``EKF2_PREDICT_US``: one sample)."""
-    return {"EKF2_PREDICT_US": str(rates.px4_ekf_predict_us)}
+    """PX4 parameters that follow the bridge's IMU rate (``sim_vehicle.bridge.rates.
+    px4_rate_params``: ``EKF2_PREDICT_US`` one sample; ``IMU_INTEG_RATE`` and
+    ``IMU_GYRO_RATEMAX`` the rate, so PX4 answers every HIL_SENSOR)."""
+    return {k: str(v) for k, v in rates.px4_params.items()}
 
 
 def px4_params(path: Path = PX4_PARAMS_FILE) -> dict[str, str]:

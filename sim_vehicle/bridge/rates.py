@@ -12,6 +12,10 @@ from dataclasses import dataclass
 #: physics advance per answered sensor message); ``px4_ekf_predict_us`` derives PX4's
 #: estimator period from it (``sim_vehicle.bridge.px4_hil`` uses it).
 PX4_IMU_RATE_HZ = 250.0
+#: HIL_SENSOR rate of the ``paper`` profile [Hz of simulated time]: PX4's loop at
+#: ArduCopter's ``ARDUPILOT_PAPER_LOOP_RATE_HZ``, each of the cascade's loops of lag half
+#: the 250 Hz one's (``qfsitl.compose.paper.STACK_LOOPS``); it needs ``px4_rate_params``.
+PX4_PAPER_IMU_RATE_HZ = 500.0
 #: ArduCopter's main loop [Hz]: ``SCHED_LOOP_RATE``, not set by the shipped file, so the
 #: default ``SCHEDULER_DEFAULT_LOOP_RATE`` (AP_Scheduler.cpp: 400 for copters); its angle
 #: and rate controllers run once per loop.
@@ -22,6 +26,62 @@ def px4_ekf_predict_us(imu_rate_hz: float = PX4_IMU_RATE_HZ) -> int:
     """PX4 ``EKF2_PREDICT_US`` [µs]: one HIL_SENSOR period of the bridge (module docstring,
     PX4's estimator period)."""
     return round(1e6 / imu_rate_hz)
+
+
+#: PX4's ``IMU_INTEG_RATE`` range [Hz]: ``VehicleIMU::ParametersUpdate`` constrains it to
+#: 50..1000 (VehicleIMU.cpp), so PX4 answers every HIL_SENSOR up to 1000 Hz
+#: (``px4_rate_params``).
+PX4_IMU_INTEG_RATE_RANGE_HZ = (50.0, 1000.0)
+
+
+def px4_rate_params(imu_rate_hz: float = PX4_IMU_RATE_HZ) -> dict[str, int]:
+    """The PX4 parameters that follow the bridge's HIL_SENSOR rate ``imu_rate_hz`` [Hz], so
+    that PX4 answers every HIL_SENSOR with a HIL_ACTUATOR_CONTROLS (the bridge's lockstep
+    never times out) and its estimate and controllers run on every sample:
+
+    - ``IMU_INTEG_RATE`` [Hz] = the HIL_SENSOR rate. ``simulator_mavlink``'s sender sends
+      HIL_ACTUATOR_CONTROLS only after ``px4_lockstep_wait_for_components``
+      (SimulatorMavlink.cpp, ``SimulatorMavlink::send``), and one of those components is
+      the logger, which makes progress once per pass of its loop (logger.cpp,
+      ``px4_lockstep_progress`` before ``px4_poll``) and passes once per ``ekf2_timestamps``
+      (rcS: ``logger ... -p ekf2_timestamps``), which EKF2 publishes once per
+      ``vehicle_imu``: one per ``IMU_INTEG_RATE`` integration interval of whole gyro samples
+      (``VehicleIMU::UpdateIntegratorConfiguration``). PX4's simulator default
+      (px4-rc.simulator: 250) at a 500 Hz HIL_SENSOR integrates 2 samples, and the sample
+      between is not answered until the next one arrives: measured, 825 of 2403 HIL_SENSORs
+      waited out the bridge's lockstep timeout; 0 with the logger off (``SDLOG_BACKEND``
+      0) or with ``IMU_INTEG_RATE`` 500. EKF2 then also runs on every sample.
+    - ``IMU_GYRO_RATEMAX`` [Hz] = the HIL_SENSOR rate: ``VehicleAngularVelocity::
+      UpdateSampleRate`` publishes ``vehicle_angular_velocity`` (what ``mc_rate_control``
+      → ``control_allocator`` → ``pwm_out_sim`` → ``actuator_outputs_sim`` run on) every
+      round(rate / ``IMU_GYRO_RATEMAX``) samples: every sample (the SITL default, 800 from
+      rc.mc_defaults, would skip samples above 1200 Hz).
+    - ``EKF2_PREDICT_US`` [µs]: one HIL_SENSOR period (``px4_ekf_predict_us``).
+    """
+    hz = round(imu_rate_hz)
+    return {"EKF2_PREDICT_US": px4_ekf_predict_us(imu_rate_hz), "IMU_INTEG_RATE": hz,
+            "IMU_GYRO_RATEMAX": hz}
+
+
+def px4_gyro_samples_per_integration(integ_rate_hz: float, imu_rate_hz: float) -> int:
+    """Gyro samples PX4 integrates into one ``vehicle_imu`` (so one EKF2 update, one
+    ``ekf2_timestamps``, one logger pass) at ``IMU_INTEG_RATE`` ``integ_rate_hz`` and
+    ``imu_rate_hz`` [Hz]: ``VehicleIMU::UpdateIntegratorConfiguration``,
+    max(1, round(interval / gyro interval)), the rate constrained to
+    ``PX4_IMU_INTEG_RATE_RANGE_HZ`` first (``ParametersUpdate``)."""
+    lo, hi = PX4_IMU_INTEG_RATE_RANGE_HZ
+    integ = min(max(integ_rate_hz, lo), hi)
+    return max(1, round((1e6 / integ) / (1e6 / imu_rate_hz)))
+
+
+def px4_gyro_samples_per_rate_loop(gyro_ratemax_hz: float, imu_rate_hz: float) -> int:
+    """Gyro samples per ``vehicle_angular_velocity`` (one rate-controller pass, one
+    actuator output) at ``IMU_GYRO_RATEMAX`` ``gyro_ratemax_hz`` and ``imu_rate_hz`` [Hz]:
+    ``VehicleAngularVelocity::UpdateSampleRate``, round(configured / sample interval) (at
+    least 1; 0 = every sample)."""
+    if gyro_ratemax_hz <= 0:
+        return 1
+    return max(1, round((1e6 / gyro_ratemax_hz) / (1e6 / imu_rate_hz)))
 
 
 #: ArduCopter arms only with at least this many gyro samples per main loop
@@ -84,6 +144,11 @@ class StackRates:
         return px4_ekf_predict_us(self.px4_imu_rate_hz)
 
     @property
+    def px4_params(self) -> dict[str, int]:
+        """The PX4 parameters that follow this IMU rate (``px4_rate_params``)."""
+        return px4_rate_params(self.px4_imu_rate_hz)
+
+    @property
     def ardupilot_imu_count(self) -> int:
         """ArduCopter SITL's ``SIM_IMU_COUNT`` at this loop rate (``ardupilot_imu_count``)."""
         return ardupilot_imu_count(self.ardupilot_loop_rate_hz)
@@ -100,13 +165,12 @@ class StackRates:
 #:   default 400 Hz loop; the least CPU per simulated second, for the speed target.
 #: - ``paper`` (``qfsitl paper --stack``, which flies at real time, so CPU per simulated
 #:   second does not set its pace): ArduCopter's loop as fast as SITL arms
-#:   (``ARDUPILOT_PAPER_LOOP_RATE_HZ``), each loop of lag the cascade adds to the paper's
-#:   attitude loop shorter (``qfsitl.compose.paper.STACK_LOOPS``). PX4 keeps its 250 Hz: at a
-#:   500 Hz HIL_SENSOR (``EKF2_PREDICT_US`` 2000) it armed but left 898 of 2267 sensor
-#:   messages unanswered (the bridge's 0.25 s lockstep timeout each) and never settled.
+#:   (``ARDUPILOT_PAPER_LOOP_RATE_HZ``) and PX4's HIL_SENSOR at the same rate
+#:   (``PX4_PAPER_IMU_RATE_HZ``), each loop of lag the cascade adds to the paper's attitude
+#:   loop shorter (``qfsitl.compose.paper.STACK_LOOPS``).
 STACK_RATE_PROFILES: dict[str, StackRates] = {
     "fast": StackRates(PX4_IMU_RATE_HZ, ARDUPILOT_LOOP_RATE_HZ),
-    "paper": StackRates(PX4_IMU_RATE_HZ, ARDUPILOT_PAPER_LOOP_RATE_HZ),
+    "paper": StackRates(PX4_PAPER_IMU_RATE_HZ, ARDUPILOT_PAPER_LOOP_RATE_HZ),
 }
 #: The profile ``qfsitl run --stack`` uses unless told otherwise.
 DEFAULT_STACK_RATES = "fast"

@@ -36,7 +36,9 @@ check that the files agree with it (one source of truth: change the vehicle, re-
   sample), every ``EKF2_PREDICT_US`` (10 ms by default) taken as a whole number of IMU
   samples: 8 ms with the bridge's 4 ms HIL_SENSOR (measured in PX4's log), so the companion
   answered at 125 Hz of the paper's 250. ``EKF2_PREDICT_US`` = one HIL_SENSOR period
-  (``px4_hil.PX4_IMU_RATE_HZ``): an estimate, and an answer, every PX4 tick.
+  (``px4_hil.PX4_IMU_RATE_HZ``): an estimate, and an answer, every PX4 tick; with it
+  ``IMU_INTEG_RATE`` and ``IMU_GYRO_RATEMAX`` = the HIL_SENSOR rate, so that PX4 answers
+  every HIL_SENSOR at all (``sim_vehicle.bridge.rates.px4_rate_params`` says why).
 - **Hover thrust** in thrust space (both stacks' hover parameters are normalized thrust,
   not output): m g / (4 b Ω_max²). Table I: 0.5·9.81 / (4·7.2e-5·300²) = 0.189; the hover
   command is its square root, Ω_hover / Ω_max = 130.5 / 300 = 0.435.
@@ -80,7 +82,7 @@ from sim_vehicle.bridge.geometry import AP_PLUSREV, PX4_PLUS_QFSITL, RotorGeomet
 from sim_vehicle.bridge.rates import (  # re-exported: the rates' one place is rates.py
     ARDUPILOT_LOOP_RATE_HZ as ARDUPILOT_LOOP_RATE_HZ,
 )
-from sim_vehicle.bridge.rates import px4_ekf_predict_us
+from sim_vehicle.bridge.rates import px4_rate_params
 from sim_vehicle.params import VehicleParams
 
 #: PX4 ``MC_REF_W_N`` [rad/s]: the reference model's ω_n·T ≥ 20 for every setpoint period
@@ -286,7 +288,8 @@ def px4_expected_params(p: VehicleParams, design: AttitudeDesign) -> dict[str, f
         out[f"MC_{short[axis]}_MAX"] = PX4_RATE_MAX_DEG_S
     out.update({"MC_YAW_WEIGHT": 1.0, "MC_REF_W_N": PX4_REF_MODEL_PASS_THROUGH_RAD_S,
                 "MC_REF_FF": 0.0, "MC_YAW_TQ_CUTOFF": 0.0, "IMU_GYRO_CUTOFF": 0.0,
-                "SENS_GPS0_DELAY": PX4_GPS_DELAY_MS, "EKF2_PREDICT_US": px4_ekf_predict_us()})
+                "SENS_GPS0_DELAY": PX4_GPS_DELAY_MS})
+    out.update(px4_rate_params())
     return out
 
 

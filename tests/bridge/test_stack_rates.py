@@ -33,7 +33,43 @@ def test_each_profile_arms_and_keeps_whole_microseconds(name):
     assert frames_per_loop == int(frames_per_loop)
     assert (1e6 / r.ardupilot_frame_rate_hz).is_integer()
     assert r.px4_ekf_predict_us * 1e-6 == pytest.approx(1.0 / r.px4_imu_rate_hz)
-    assert flightstacks.px4_rates_params(r) == {"EKF2_PREDICT_US": str(r.px4_ekf_predict_us)}
+    assert flightstacks.px4_rates_params(r)["EKF2_PREDICT_US"] == str(r.px4_ekf_predict_us)
+
+
+def _px4_launch_params(r: rates.StackRates) -> dict[str, float]:
+    """What PX4 is started with for profile ``r`` (``qfsitl run``'s ``_start_stack``): the
+    shipped file, then the profile's rate parameters."""
+    params = {**flightstacks.px4_params(), **flightstacks.px4_rates_params(r)}
+    return {k: float(v) for k, v in params.items()}
+
+
+@pytest.mark.parametrize("name", sorted(STACK_RATE_PROFILES))
+def test_px4_answers_every_hil_sensor_of_each_profile(name):
+    """PX4's logger (a lockstep component that simulator_mavlink's sender waits for) passes
+    once per EKF2 update, one per IMU integration, and the rate controller (whose output is
+    the answer) once per ``vehicle_angular_velocity``: both must come on every HIL_SENSOR,
+    or the samples between wait out the bridge's lockstep timeout (825 of 2403 at 500 Hz
+    with PX4's ``IMU_INTEG_RATE`` 250)."""
+    r = STACK_RATE_PROFILES[name]
+    params = _px4_launch_params(r)
+    hz = r.px4_imu_rate_hz
+    assert rates.px4_gyro_samples_per_integration(params["IMU_INTEG_RATE"], hz) == 1
+    assert rates.px4_gyro_samples_per_rate_loop(params["IMU_GYRO_RATEMAX"], hz) == 1
+    lo, hi = rates.PX4_IMU_INTEG_RATE_RANGE_HZ
+    assert lo <= params["IMU_INTEG_RATE"] <= hi  # PX4 does not constrain it to another
+    assert params["EKF2_PREDICT_US"] == pytest.approx(1e6 / hz)
+
+
+def test_px4_s_own_simulator_defaults_skip_samples_at_500_hz():
+    """The measured failure, from PX4's source: its SITL defaults (px4-rc.simulator's
+    ``IMU_INTEG_RATE`` 250, rc.mc_defaults' ``IMU_GYRO_RATEMAX`` 800) integrate two 2 ms
+    samples into one EKF2 update (so one logger pass per two HIL_SENSORs) while the rate
+    loop still runs on each; at 250 Hz one each."""
+    assert rates.px4_gyro_samples_per_integration(250.0, 500.0) == 2
+    assert rates.px4_gyro_samples_per_rate_loop(800.0, 500.0) == 1
+    assert rates.px4_gyro_samples_per_integration(250.0, 250.0) == 1
+    assert rates.px4_gyro_samples_per_rate_loop(800.0, 2000.0) == 2  # why RATEMAX follows
+    assert rates.px4_gyro_samples_per_integration(2000.0, 2000.0) == 2  # PX4's 1000 Hz cap
 
 
 def test_fast_profile_is_run_s_defaults_and_the_shipped_file():
@@ -60,7 +96,7 @@ def test_ardupilot_arms_up_to_sitl_s_gyro_rate_over_1_8():
 def test_paper_profile_runs_faster_loops_and_the_prediction_follows():
     paper = STACK_RATE_PROFILES[PAPER_STACK_RATES]
     fast = STACK_RATE_PROFILES[DEFAULT_STACK_RATES]
-    assert paper.px4_imu_rate_hz >= fast.px4_imu_rate_hz
+    assert paper.px4_imu_rate_hz > fast.px4_imu_rate_hz
     assert paper.ardupilot_loop_rate_hz > fast.ardupilot_loop_rate_hz
     assert STACK_LOOPS["px4"].loop_hz == paper.px4_imu_rate_hz
     assert STACK_LOOPS["ardupilot"].loop_hz == paper.ardupilot_loop_rate_hz
