@@ -185,7 +185,8 @@ def build_process(args: argparse.Namespace, opts: VehicleOptions, setup: Vehicle
         setup.physics_rate_hz = float(rates.ardupilot_frame_rate_hz)
     return setup.build_bridge_process(opts, opening.result(), args.bridge,
                                       lockstep_speed=args.lockstep_speed,
-                                      px4_imu_rate_hz=rates.px4_imu_rate_hz)
+                                      px4_imu_rate_hz=rates.px4_imu_rate_hz,
+                                      px4_position_rate_hz=rates.px4_position_rate_hz)
 
 
 def banner(args: argparse.Namespace, opts: VehicleOptions, proc: VehicleProcess) -> str:

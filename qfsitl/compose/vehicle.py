@@ -138,7 +138,8 @@ class VehicleSetup:
     def build_bridge_process(self, opts: VehicleOptions, telemetry: Any, stack: str, *,
                              port: int | None = None, lockstep_speed: float | None = None,
                              px4_timeout_s: float | None = None,
-                             px4_imu_rate_hz: float | None = None) -> VehicleProcess:
+                             px4_imu_rate_hz: float | None = None,
+                             px4_position_rate_hz: float | None = None) -> VehicleProcess:
         """The vehicle process with a real flight stack as its partner: ``stack`` "px4"
         (simulator_mavlink, TCP ``px4_sim_port(N)``) or "ardupilot" (SIM_JSON, UDP
         ``ardupilot_json_port(N)``); ``port`` another port (0: any free one, tests).
@@ -147,7 +148,8 @@ class VehicleSetup:
         vehicle starts on the ground below the start pose (a stack boots there).
         ``px4_timeout_s``: PX4's lockstep timeout (None: ``sim_vehicle.lockstep.PX4_TIMEOUT_S``);
         ``px4_imu_rate_hz``: its HIL_SENSOR rate, its lockstep tick (None:
-        ``sim_vehicle.bridge.rates.PX4_IMU_RATE_HZ``)."""
+        ``sim_vehicle.bridge.rates.PX4_IMU_RATE_HZ``); ``px4_position_rate_hz``: the rate of
+        its ODOMETRY, the position sensor as external vision (None: none, GPS only)."""
         from sim_vehicle.bridge import ardupilot_json, px4_hil
         from sim_vehicle.lockstep import PX4_TIMEOUT_S
         from sim_vehicle.process import VehicleProcess
@@ -162,7 +164,8 @@ class VehicleSetup:
         if stack == "px4":
             cfg = px4_hil.Px4HilConfig(instance=opts.instance, home=opts.home,
                                        lockstep_timeout_s=px4_timeout_s,
-                                       imu_rate_hz=px4_imu_rate_hz)
+                                       imu_rate_hz=px4_imu_rate_hz,
+                                       position_rate_hz=px4_position_rate_hz)
             clock = px4_hil.Px4HilClock(vehicle, cfg, self.bridge_environment(opts.home),
                                         telemetry)
             bridge = px4_hil.Px4HilBridge(clock, port=port, speed=opts.speed,

@@ -154,6 +154,16 @@ class GpsFix(NamedTuple):
     fix_type: int
 
 
+class PositionFix(NamedTuple):
+    """One sample of the paper's position sensor (a motion-capture system): NED position
+    [m] and velocity [m/s] from home, each with its noise's standard deviation."""
+
+    pos_ned_m: Vec3
+    vel_ned_m_s: Vec3
+    pos_std_m: float
+    vel_std_m_s: float
+
+
 def _f32(x: float) -> float:
     return struct.unpack("<f", struct.pack("<f", x))[0]
 
@@ -272,6 +282,20 @@ class Environment:
             g.eph_m, g.epv_m, g.satellites, g.fix_type,
         )
 
+    def position(self, y: list[float]) -> PositionFix:
+        """The paper's position sensor: the true NED position and velocity plus the
+        mission's position and velocity noise (the GPS's, ``NoiseConfig.from_sensors``)."""
+        c = self.noise
+        n = self._normals()
+        pn, pe, pd = vec_nwu_to_ned((y[0], y[1], y[2]))
+        vn, ve, vd = vec_nwu_to_ned((y[3], y[4], y[5]))
+        return PositionFix(
+            (pn + c.gps_pos_std_m * n[12], pe + c.gps_pos_std_m * n[13],
+             pd + c.gps_alt_std_m * n[14]),
+            (vn + c.gps_vel_std_m_s * n[15], ve + c.gps_vel_std_m_s * n[16],
+             vd + c.gps_vel_std_m_s * n[17]),
+            c.gps_pos_std_m, c.gps_vel_std_m_s)
+
 
 __all__ = [
     "DEFAULT_DECIMAL_YEAR",
@@ -280,6 +304,7 @@ __all__ = [
     "GpsFix",
     "ImuFrd",
     "NoiseConfig",
+    "PositionFix",
     "earth_field_ned_gauss",
     "isa_altitude_m",
     "isa_pressure_pa",

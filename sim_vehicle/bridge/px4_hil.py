@@ -66,7 +66,7 @@ from sim_vehicle.bridge._common import (
     TelemetryLike,
     state_fields,
 )
-from sim_vehicle.bridge.environment import Environment, GpsFix, ImuFrd
+from sim_vehicle.bridge.environment import Environment, GpsFix, ImuFrd, PositionFix
 from sim_vehicle.bridge.geometry import (
     PAPER_PLUS,
     PX4_PLUS_QFSITL,
@@ -102,7 +102,8 @@ CLOCK_COUNTER_NAMES: tuple[str, ...] = (
 #: the link's counters (``Px4HilLink``): what was decoded, refused and sent
 LINK_COUNTER_NAMES: tuple[str, ...] = (
     "actuator_msgs", "refused_controls", "disarmed_msgs", "hil_sensor_sent", "hil_gps_sent",
-    "hil_state_quaternion_sent", "heartbeat_sent", "commands", "messages_in", "bad_frames",
+    "hil_state_quaternion_sent", "odometry_sent", "heartbeat_sent", "commands", "messages_in",
+    "bad_frames",
 )
 COUNTER_NAMES: tuple[str, ...] = CLOCK_COUNTER_NAMES + LINK_COUNTER_NAMES
 
@@ -115,6 +116,9 @@ class Px4HilConfig:
     instance: int = 0
     imu_rate_hz: float = PX4_IMU_RATE_HZ
     gps_rate_hz: float = 10.0
+    #: ODOMETRY (the paper's position sensor as an external-vision source of EKF2,
+    #: ``odometry_ned``) at this rate [Hz of simulated time]; None: not sent (GPS only)
+    position_rate_hz: float | None = None
     heartbeat_rate_hz: float = 1.0
     lockstep_timeout_s: float = PX4_TIMEOUT_S  # wall s without an answer: step anyway
     geometry: RotorGeometry = PX4_PLUS_QFSITL
@@ -138,6 +142,8 @@ class _Schedule:
     next_hsq_usec: int = 0
     hsq_interval_usec: int | None = None  # None: not requested (not sent)
     gps_interval_usec: int = 100_000
+    next_pos_usec: int = 0
+    pos_interval_usec: int | None = None  # None: no ODOMETRY
 
 
 @dataclass(frozen=True, slots=True)
@@ -171,7 +177,9 @@ class Px4HilLink:
         self.codec = MavCodec(config.sysid, config.compid)
         self._rx = self._parser()
         self.counters: dict[str, int] = dict.fromkeys(LINK_COUNTER_NAMES, 0)
-        self._sched = _Schedule(gps_interval_usec=round(1e6 / config.gps_rate_hz))
+        self._sched = _Schedule(gps_interval_usec=round(1e6 / config.gps_rate_hz),
+                                pos_interval_usec=None if config.position_rate_hz is None
+                                else round(1e6 / config.position_rate_hz))
         self._hb_interval_usec = round(1e6 / config.heartbeat_rate_hz)
 
     @staticmethod
@@ -247,15 +255,23 @@ class Px4HilLink:
         """HIL_GPS goes out with the sensor data at ``t_usec``."""
         return t_usec >= self._sched.next_gps_usec
 
+    def position_due(self, t_usec: int) -> bool:
+        """ODOMETRY (``Px4HilConfig.position_rate_hz``) goes out with the sensor data at
+        ``t_usec``."""
+        s = self._sched
+        return s.pos_interval_usec is not None and t_usec >= s.next_pos_usec
+
     def truth_due(self, t_usec: int) -> bool:
         """HIL_STATE_QUATERNION (asked for by PX4) goes out with the sensor data at ``t_usec``."""
         s = self._sched
         return s.hsq_interval_usec is not None and t_usec >= s.next_hsq_usec
 
     def encode_state(self, t_usec: int, imu: ImuFrd, gps: GpsFix | None,
-                     truth: VehicleSnapshot | None) -> bytes:
-        """HIL_SENSOR at ``t_usec`` [µs], with HIL_GPS and HIL_STATE_QUATERNION when given
-        (``gps_due``, ``truth_due``) and the HEARTBEAT when due."""
+                     truth: VehicleSnapshot | None, position: PositionFix | None = None) -> bytes:
+        """HIL_SENSOR at ``t_usec`` [µs], with HIL_GPS, HIL_STATE_QUATERNION and ODOMETRY
+        when given (``gps_due``, ``truth_due``, ``position_due``) and the HEARTBEAT when due.
+        ODOMETRY goes after HIL_SENSOR: simulator_mavlink stamps it with the clock that
+        HIL_SENSOR has just set (``handle_message_odometry``: ``hrt_absolute_time()``)."""
         c, s = self.counters, self._sched
         pack = self.codec.pack
         frames = [pack(hil_sensor_frd(t_usec, imu.accel_frd_m_s2, imu.gyro_frd_rad_s,
@@ -266,6 +282,10 @@ class Px4HilLink:
             s.next_gps_usec = t_usec + s.gps_interval_usec
             frames.append(pack(hil_gps(t_usec, gps)))
             c["hil_gps_sent"] += 1
+        if position is not None and s.pos_interval_usec is not None:
+            s.next_pos_usec = t_usec + s.pos_interval_usec
+            frames.append(pack(odometry_ned(t_usec, position)))
+            c["odometry_sent"] += 1
         if truth is not None and s.hsq_interval_usec is not None:
             s.next_hsq_usec = t_usec + s.hsq_interval_usec
             frames.append(pack(hil_state_quaternion(truth, self.config.home)))
@@ -417,12 +437,13 @@ class Px4HilClock:
         accel = v.accel_m_s2
         imu = env.imu(y, accel)  # before the GPS: the noise is drawn in this order
         gps = env.gps(y) if link.gps_due(t) else None
+        position = env.position(y) if link.position_due(t) else None
         truth = VehicleSnapshot(
             t_s=t * 1e-6, pos_nwu_m=(y[0], y[1], y[2]), vel_nwu_m_s=(y[3], y[4], y[5]),
             quat_nwu_flu_wxyz=(y[6], y[7], y[8], y[9]), omega_flu_rad_s=(y[10], y[11], y[12]),
             accel_nwu_m_s2=accel, on_ground=v.on_ground, gravity_m_s2=v.params.gravity_m_s2,
         ) if link.truth_due(t) else None
-        out = link.encode_state(t, imu, gps, truth)
+        out = link.encode_state(t, imu, gps, truth, position)
         if self.first_sensor_usec is None:
             self.first_sensor_usec = t
         self.last_sensor_usec = t
@@ -446,6 +467,35 @@ def hil_gps(time_usec: int, fix: GpsFix) -> mavlink.MAVLink_hil_gps_message:
         round(fix.alt_amsl_m * 1000.0), min(65535, round(fix.eph_m * 100.0)),
         min(65535, round(fix.epv_m * 100.0)), min(65535, round(ground * 100.0)),
         i16(vn * 100.0), i16(ve * 100.0), i16(vd * 100.0), cog, fix.satellites, 0, 0)
+
+
+#: ODOMETRY's upper-triangular 6 x 6 covariance: the indices of the diagonal (x, y, z, then
+#: the three angles or angular rates), as simulator_mavlink reads them (``[0]``, ``[6]``,
+#: ``[11]``; ``[15]``, ``[18]``, ``[20]``)
+_COVARIANCE_DIAGONAL = (0, 6, 11, 15, 18, 20)
+
+
+def _covariance(var3: float) -> list[float]:
+    """x, y, z variance ``var3`` and no angular part (NaN: not measured), others 0."""
+    cov = [0.0] * 21
+    for k, i in enumerate(_COVARIANCE_DIAGONAL):
+        cov[i] = var3 if k < 3 else math.nan
+    return cov
+
+
+def odometry_ned(time_usec: int, fix: PositionFix) -> mavlink.MAVLink_odometry_message:
+    """ODOMETRY from a ``PositionFix``: position and velocity in MAV_FRAME_LOCAL_NED (from
+    home, m, m/s) with their variances, no orientation or rates (NaN), estimator type
+    VISION, which simulator_mavlink publishes as ``vehicle_visual_odometry``
+    (``handle_message_odometry``; MOCAP would go to ``vehicle_mocap_odometry``, which EKF2
+    does not read)."""
+    nan = math.nan
+    pn, pe, pd = fix.pos_ned_m
+    vn, ve, vd = fix.vel_ned_m_s
+    return mavlink.MAVLink_odometry_message(
+        time_usec, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED, pn, pe, pd,
+        [nan, nan, nan, nan], vn, ve, vd, nan, nan, nan, _covariance(fix.pos_std_m**2),
+        _covariance(fix.vel_std_m_s**2), 0, mavlink.MAV_ESTIMATOR_TYPE_VISION, 100)
 
 
 class Px4HilBridge:
@@ -630,4 +680,5 @@ __all__ = [
     "Px4HilLink",
     "RefusedControls",
     "hil_gps",
+    "odometry_ned",
 ]

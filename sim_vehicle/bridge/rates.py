@@ -16,6 +16,10 @@ PX4_IMU_RATE_HZ = 250.0
 #: ArduCopter's ``ARDUPILOT_PAPER_LOOP_RATE_HZ``, each of the cascade's loops of lag half
 #: the 250 Hz one's (``qfsitl.compose.paper.STACK_LOOPS``); it needs ``px4_rate_params``.
 PX4_PAPER_IMU_RATE_HZ = 500.0
+#: The ``paper`` profile's position sensor to PX4 [Hz of simulated time]: the bridge's
+#: ODOMETRY (``PX4_VISION_POSITION_PARAMS``) at the paper's control rate, the rate at which
+#: its own loop samples the same sensor (the missions' ``controller.rate_hz``, 250 Hz).
+PX4_PAPER_POSITION_RATE_HZ = 250.0
 #: ArduCopter's main loop [Hz]: ``SCHED_LOOP_RATE``, not set by the shipped file, so the
 #: default ``SCHEDULER_DEFAULT_LOOP_RATE`` (AP_Scheduler.cpp: 400 for copters); its angle
 #: and rate controllers run once per loop.
@@ -34,7 +38,24 @@ def px4_ekf_predict_us(imu_rate_hz: float = PX4_IMU_RATE_HZ) -> int:
 PX4_IMU_INTEG_RATE_RANGE_HZ = (50.0, 1000.0)
 
 
-def px4_rate_params(imu_rate_hz: float = PX4_IMU_RATE_HZ) -> dict[str, int]:
+#: PX4 parameters that make EKF2 estimate position and velocity from the paper's position
+#: sensor, sent by the bridge as ODOMETRY (``px4_hil.odometry_ned``: external vision, the
+#: way PX4 flies with a motion-capture system) instead of GPS, whose HIL_GPS velocity
+#: simulator_mavlink always states as 0.25 m/s accurate (``s_variance_m_s``), against the
+#: paper's 5 mm/s: EKF2 fuses horizontal and vertical position and velocity from it
+#: (``EKF2_EV_CTRL`` bits 0-2; no yaw: the magnetometer keeps the heading), with its stated
+#: variance (``EKF2_EV_NOISE_MD`` 0) floored at ``EKF2_EVP_NOISE`` / ``EKF2_EVV_NOISE``
+#: (their minimum, 1 cm and 1 cm/s; ev_pos_control.cpp floors at 1 cm too), without delay,
+#: as the height reference (``EKF2_HGT_REF`` 3); GPS and baro not fused (a GNSS position
+#: would raise the vision variance to ``EKF2_GPS_P_NOISE``, ev_pos_control.cpp).
+PX4_VISION_POSITION_PARAMS: dict[str, float] = {
+    "EKF2_EV_CTRL": 7, "EKF2_EV_NOISE_MD": 0, "EKF2_EVP_NOISE": 0.01, "EKF2_EVV_NOISE": 0.01,
+    "EKF2_EV_DELAY": 0, "EKF2_HGT_REF": 3, "EKF2_GPS_CTRL": 0, "EKF2_BARO_CTRL": 0,
+}
+
+
+def px4_rate_params(imu_rate_hz: float = PX4_IMU_RATE_HZ,
+                    position_rate_hz: float | None = None) -> dict[str, float]:
     """The PX4 parameters that follow the bridge's HIL_SENSOR rate ``imu_rate_hz`` [Hz], so
     that PX4 answers every HIL_SENSOR with a HIL_ACTUATOR_CONTROLS (the bridge's lockstep
     never times out) and its estimate and controllers run on every sample:
@@ -57,10 +78,15 @@ def px4_rate_params(imu_rate_hz: float = PX4_IMU_RATE_HZ) -> dict[str, int]:
       round(rate / ``IMU_GYRO_RATEMAX``) samples: every sample (the SITL default, 800 from
       rc.mc_defaults, would skip samples above 1200 Hz).
     - ``EKF2_PREDICT_US`` [µs]: one HIL_SENSOR period (``px4_ekf_predict_us``).
+
+    With ``position_rate_hz`` (the bridge's ODOMETRY), ``PX4_VISION_POSITION_PARAMS`` too.
     """
     hz = round(imu_rate_hz)
-    return {"EKF2_PREDICT_US": px4_ekf_predict_us(imu_rate_hz), "IMU_INTEG_RATE": hz,
-            "IMU_GYRO_RATEMAX": hz}
+    out: dict[str, float] = {"EKF2_PREDICT_US": px4_ekf_predict_us(imu_rate_hz),
+                             "IMU_INTEG_RATE": hz, "IMU_GYRO_RATEMAX": hz}
+    if position_rate_hz is not None:
+        out.update(PX4_VISION_POSITION_PARAMS)
+    return out
 
 
 def px4_gyro_samples_per_integration(integ_rate_hz: float, imu_rate_hz: float) -> int:
@@ -137,6 +163,8 @@ class StackRates:
 
     px4_imu_rate_hz: float
     ardupilot_loop_rate_hz: float
+    #: the bridge's ODOMETRY to PX4 [Hz] (the position sensor as external vision); None: GPS
+    px4_position_rate_hz: float | None = None
 
     @property
     def px4_ekf_predict_us(self) -> int:
@@ -144,9 +172,10 @@ class StackRates:
         return px4_ekf_predict_us(self.px4_imu_rate_hz)
 
     @property
-    def px4_params(self) -> dict[str, int]:
-        """The PX4 parameters that follow this IMU rate (``px4_rate_params``)."""
-        return px4_rate_params(self.px4_imu_rate_hz)
+    def px4_params(self) -> dict[str, float]:
+        """The PX4 parameters that follow this IMU rate and position source
+        (``px4_rate_params``)."""
+        return px4_rate_params(self.px4_imu_rate_hz, self.px4_position_rate_hz)
 
     @property
     def ardupilot_imu_count(self) -> int:
@@ -170,7 +199,8 @@ class StackRates:
 #:   loop shorter (``qfsitl.compose.paper.STACK_LOOPS``).
 STACK_RATE_PROFILES: dict[str, StackRates] = {
     "fast": StackRates(PX4_IMU_RATE_HZ, ARDUPILOT_LOOP_RATE_HZ),
-    "paper": StackRates(PX4_PAPER_IMU_RATE_HZ, ARDUPILOT_PAPER_LOOP_RATE_HZ),
+    "paper": StackRates(PX4_PAPER_IMU_RATE_HZ, ARDUPILOT_PAPER_LOOP_RATE_HZ,
+                        PX4_PAPER_POSITION_RATE_HZ),
 }
 #: The profile ``qfsitl run --stack`` uses unless told otherwise.
 DEFAULT_STACK_RATES = "fast"

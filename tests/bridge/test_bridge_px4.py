@@ -24,8 +24,10 @@ from sim_vehicle.bridge.environment import (
 from sim_vehicle.bridge.paramfiles import PX4_PARAMS_FILE, read_param_file
 from sim_vehicle.bridge.tuning import hover_command
 from sim_vehicle.params import load_params
+from sim_vehicle.process import VehicleOptions
 from sim_vehicle.vehicle import Vehicle
 from tests.bridge.bridged import Recorder, bridged, px4_freewheel, px4_turn
+from tests.sitl import QuietTelemetry, free_instance
 
 PARAMS = load_params()
 PHYSICS_RATE_HZ = VehicleSetup.physics_rate_hz  # the mission's default
@@ -107,6 +109,34 @@ def test_hil_gps_heartbeat_rates_and_fields():
     last = gps[-1]
     assert last.alt < 498000 - 1000
     assert last.vd > 500
+
+
+def test_odometry_is_the_position_sensor_at_its_rate_after_each_hil_sensor():
+    """``position_rate_hz``: ODOMETRY (the paper's position sensor for EKF2's external
+    vision) at that rate, local NED from home with the mission's noise as its variance, no
+    orientation, type VISION (simulator_mavlink's ``vehicle_visual_odometry``), each after
+    the HIL_SENSOR whose clock stamps it; none without it."""
+    link, px4 = make_link(z_m=10.0, position_rate_hz=50.0), Px4Side()
+    msgs = []
+    for _ in range(250):  # one simulated second of 4 ms samples
+        msgs += px4.parse(px4_freewheel(link))
+    odo = of_type(msgs, "ODOMETRY")
+    assert len(odo) == 50 == link.counters["odometry_sent"]
+    assert [o.time_usec for o in odo[:2]] == [4000, 24000]
+    for o in odo:
+        before = of_type(msgs[:msgs.index(o)], "HIL_SENSOR")
+        assert before[-1].time_usec == o.time_usec
+    o, noise, k = odo[0], MISSION_NOISE, 5.0
+    assert o.frame_id == o.child_frame_id == mavlink.MAV_FRAME_LOCAL_NED
+    assert o.estimator_type == mavlink.MAV_ESTIMATOR_TYPE_VISION
+    assert (o.x, o.y, o.z) == pytest.approx((0.0, 0.0, -10.0), abs=k * noise.gps_pos_std_m)
+    assert all(math.isnan(q) for q in o.q)
+    var_p, var_v = noise.gps_pos_std_m ** 2, noise.gps_vel_std_m_s ** 2
+    assert [o.pose_covariance[i] for i in (0, 6, 11)] == pytest.approx([var_p] * 3)
+    assert [o.velocity_covariance[i] for i in (0, 6, 11)] == pytest.approx([var_v] * 3)
+    assert odo[-1].vz > 1.0  # falling in freewheel: NED velocity down
+    plain, px4b = make_link(), Px4Side()
+    assert not of_type(px4b.parse(px4_freewheel(plain)), "ODOMETRY")
 
 
 def test_hil_state_quaternion_honours_set_message_interval():
@@ -393,3 +423,16 @@ def test_the_bridged_process_publishes_status_through_its_loop():
     assert last["lockstep"] is True and last["bridge"]["lockstep_steps"] > 0
     assert status[-1]["counters"]["periods"] > 0
     assert "lockstep_timeouts" in status[-1]["counters"]
+
+
+@pytest.mark.parametrize("rate_hz", [None, 250.0])
+def test_the_bridge_process_sends_odometry_at_the_rate_it_is_given(rate_hz):
+    """``VehicleSetup.build_bridge_process(..., px4_position_rate_hz=)`` reaches the link."""
+    proc = VehicleSetup().build_bridge_process(
+        VehicleOptions(instance=free_instance()), QuietTelemetry(), "px4", port=0,
+        px4_imu_rate_hz=500.0, px4_position_rate_hz=rate_hz)
+    try:
+        cfg = proc.partner.clock.config
+        assert cfg.position_rate_hz == rate_hz and cfg.imu_rate_hz == 500.0
+    finally:
+        proc.partner.close()

@@ -131,3 +131,39 @@ def test_run_gives_the_bridge_the_stack_s_profile(extra, want):
     assert cmd[cmd.index("--stack-rates") + 1] == want
     vargs = parser.parse_args(cmd[cmd.index("vehicle"):])
     assert vargs.stack_rates == want
+
+
+def test_paper_profile_flies_px4_on_the_position_sensor_and_fast_on_gps():
+    """``paper --stack px4``: EKF2 estimates from the paper's position sensor (the bridge's
+    ODOMETRY at the paper's control rate, external vision); ``run --stack px4`` keeps GPS."""
+    paper = STACK_RATE_PROFILES[PAPER_STACK_RATES]
+    fast = STACK_RATE_PROFILES[DEFAULT_STACK_RATES]
+    assert paper.px4_position_rate_hz == rates.PX4_PAPER_POSITION_RATE_HZ
+    given = {k: float(v) for k, v in flightstacks.px4_rates_params(paper).items()}
+    assert given.items() >= {k: float(v) for k, v in
+                             rates.PX4_VISION_POSITION_PARAMS.items()}.items()
+    assert fast.px4_position_rate_hz is None
+    assert not set(flightstacks.px4_rates_params(fast)) & set(rates.PX4_VISION_POSITION_PARAMS)
+
+
+class _Opening:
+    def result(self) -> None:
+        return None
+
+
+@pytest.mark.parametrize("name", sorted(STACK_RATE_PROFILES))
+def test_the_px4_bridge_gets_the_profile_s_sensor_rates(monkeypatch, name):
+    """``qfsitl vehicle --bridge px4 --stack-rates NAME`` builds its bridge with the
+    profile's HIL_SENSOR and ODOMETRY rates (those PX4 is configured for)."""
+    parser = argparse.ArgumentParser()
+    vehicle_app.register(parser.add_subparsers())
+    args = parser.parse_args(["vehicle", "--bridge", "px4", "--stack-rates", name])
+    opts, setup = vehicle_app.options_from_args(args)
+    seen: dict = {}
+    monkeypatch.setattr(type(setup), "build_bridge_process",
+                        lambda self, o, tm, stack, **kw: seen.update(kw, stack=stack))
+    vehicle_app.build_process(args, opts, setup, _Opening())
+    r = STACK_RATE_PROFILES[name]
+    assert seen["stack"] == "px4"
+    assert seen["px4_imu_rate_hz"] == r.px4_imu_rate_hz
+    assert seen["px4_position_rate_hz"] == r.px4_position_rate_hz
