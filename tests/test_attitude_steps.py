@@ -70,6 +70,7 @@ class ScriptedCompanion:
     _stop: bool = False
     foreign_every: int = 3  # an empty poll every few
     attitude_sink: list[Msg] | None = None
+    hover_tilt: tuple[float, float] = (0.0, 0.0)  # roll, pitch the stack settles at [rad]
 
     def __post_init__(self) -> None:
         self.side = SimpleNamespace(controller=SimpleNamespace(
@@ -77,9 +78,12 @@ class ScriptedCompanion:
         self._att = _att(self.t0_ms, [0.0, 0.0, PSI0])
         self._reads = 0
 
+    def _hover(self) -> list[float]:
+        return [*self.hover_tilt, PSI0]
+
     def _arm_and_settle(self) -> Msg:
         self.t0_ms += 5_000
-        self._att = _att(self.t0_ms, [0.0, 0.0, PSI0])
+        self._att = _att(self.t0_ms, self._hover())
         self.queue = []
         return Msg("LOCAL_POSITION_NED", self.t0_ms)
 
@@ -91,7 +95,7 @@ class ScriptedCompanion:
             for k in range(1, round(2 * STACK_STEP_HOLD_S * RATE_HZ)):
                 t = k * period
                 s = float(unit_step_response(np.array([t * 1e-3]), 2 * math.pi * HZ, ZETA)[0])
-                euler = [0.0, 0.0, PSI0]
+                euler = self._hover()
                 for i in range(3):
                     euler[i] += (target[i] - euler[i]) * s
                 self.queue += [_att(self.t0_ms + t, euler),
@@ -129,6 +133,20 @@ def test_step_is_sent_held_and_identified(axis: int) -> None:
     held = (comp.sent[-1][2] - t_ms) * 1e-3
     assert STACK_STEP_HOLD_S - 0.05 <= held < STACK_STEP_HOLD_S
     assert r["t_s"][0] == 0.0 and max(r["t_s"]) <= STACK_STEP_HOLD_S + 0.05
+    assert r["identified_hz"] == pytest.approx(HZ, rel=0.01)
+    assert r["identified_zeta"] == pytest.approx(ZETA, rel=0.01)
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+@pytest.mark.parametrize("tilt", [-0.002, 0.002])
+def test_a_stack_hovering_off_level_is_identified_from_where_it_starts(axis: int,
+                                                                       tilt: float) -> None:
+    """The step goes to level + the amplitude: from a hover ``tilt`` off level the response
+    spans amplitude − tilt (PX4 hovered at −1.5 mrad: read as 1.5 % overshoot, ζ 0.81)."""
+    comp = ScriptedCompanion(hover_tilt=(tilt, tilt))
+    r = step_axis(comp, axis, ATTITUDE_STEP_RAD[axis])  # type: ignore[arg-type]
+    assert r is not None
+    assert quat_to_euler(comp.sent[0][0])[axis] == pytest.approx(ATTITUDE_STEP_RAD[axis])
     assert r["identified_hz"] == pytest.approx(HZ, rel=0.01)
     assert r["identified_zeta"] == pytest.approx(ZETA, rel=0.01)
 

@@ -12,7 +12,8 @@ SimulatorMavlink.cpp``:
   ``abs_pressure`` hPa, ``pressure_alt`` m, ``temperature`` °C. ``HIL_GPS`` at 10 Hz (fix 3,
   eph/epv cm, vn/ve/vd cm/s, cog cdeg, alt mm MSL). ``HIL_STATE_QUATERNION`` (ground truth)
   only at the interval PX4 asks for with ``MAV_CMD_SET_MESSAGE_INTERVAL`` (it asks 5000 µs on
-  connect). ``HEARTBEAT`` at 1 Hz.
+  connect). ``ODOMETRY`` (the paper's position sensor, for EKF2's external vision) at
+  ``Px4HilConfig.position_rate_hz`` if given (``odometry_ned``). ``HEARTBEAT`` at 1 Hz.
 - **in**: ``HIL_ACTUATOR_CONTROLS``: ``controls[i]`` = ``actuator_outputs_sim.output[i]``
   (motors 0..1, PWMSim.cpp), all zero and no ``mode`` bit 128 while disarmed;
   ``time_usec`` = PX4's clock = the newest HIL_SENSOR time it has processed.

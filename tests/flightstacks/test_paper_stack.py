@@ -21,6 +21,14 @@ What made Figs. 3 and 5 fail through the stacks, and what these flights hold aga
   fix has no delay.
 - PX4's estimate (and the companion answering it) came at 125 Hz, EKF2's filter period
   (``EKF2_PREDICT_US`` 10 ms in whole 4 ms samples): now one HIL_SENSOR period.
+- PX4's loop was the bridge's 250 Hz HIL_SENSOR: at 500 Hz PX4 left a third of them
+  unanswered (its logger, a lockstep component, passed once per EKF2 update, one per two
+  samples at ``IMU_INTEG_RATE`` 250). Now ``IMU_INTEG_RATE`` and ``IMU_GYRO_RATEMAX`` follow
+  the HIL_SENSOR rate, and ``paper --stack`` flies PX4 at 500 Hz.
+- PX4's EKF2 fused HIL_GPS, whose velocity simulator_mavlink states as 0.25 m/s accurate
+  (the paper's sensor: 5 mm/s): its velocity wandered by 1-2 cm/s over seconds, 1-2 cm of
+  position under the PD, on Fig. 3's 0.5 m steps. Now ``paper --stack`` gives EKF2 the
+  paper's position sensor as external vision (the bridge's ODOMETRY).
 
 The attitude loop through each stack is judged against the design as the stack's cascade
 runs it: the rate controller one loop behind the angle controller, the setpoint read one

@@ -75,7 +75,10 @@ def step_axis(comp: StackCompanion, axis: int, amplitude_rad: float) -> dict[str
     if len(t) < 5:
         return None
     design = comp.mission.controller.attitude
-    hz, zeta = fit_second_order(np.array(t), np.array(y), y0, amplitude_rad,
+    # the step goes from the settled angle y0 to the target: level + the amplitude in roll and
+    # pitch (a stack hovers a few mrad off level: taking the amplitude alone read a hover at
+    # -1.5 mrad, 1.5 % of a 0.1 rad step, as overshoot, ζ 0.81 for 0.91), yaw y0 + it
+    hz, zeta = fit_second_order(np.array(t), np.array(y), y0, euler[axis] - y0,
                                 guess=(design.natural_frequency_hz * 0.7, 0.7))
     return {"axis": EULER_AXES[axis], "amplitude_rad": amplitude_rad, "identified_hz": hz,
             "identified_zeta": zeta, "samples": len(t), "t_s": t, "angle_rad": y}
