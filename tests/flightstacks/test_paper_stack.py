@@ -69,7 +69,7 @@ def report(request, tmp_path_factory) -> tuple[str, dict, subprocess.CompletedPr
     stack = request.param
     if os.environ.get(OPT_IN) != "1":
         pytest.skip(f"six real-time flights through {stack} (≈ 12 min): set {OPT_IN}=1 to fly "
-                    "them (Fig. 3 passes with little margin: 2.5-2.9 % of its 3 %, "
+                    "them (Fig. 3 passes with little margin of its 3 %, "
                     "docs/flight-stacks.md)")
     reason = skip_reason(stack)
     if reason:
