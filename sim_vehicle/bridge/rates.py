@@ -159,7 +159,8 @@ def ardupilot_frame_rate_hz(loop_rate_hz: float = ARDUPILOT_LOOP_RATE_HZ) -> int
 class StackRates:
     """The loop rates a flight stack runs at [Hz of simulated time], and what follows from
     them: PX4's IMU (its lockstep tick and its controllers' loop, ``px4_hil.Px4HilConfig``)
-    and ArduCopter's main loop (``SCHED_LOOP_RATE``)."""
+    and position sensor (GPS, or the bridge's ODOMETRY at ``px4_position_rate_hz``), and
+    ArduCopter's main loop (``SCHED_LOOP_RATE``)."""
 
     px4_imu_rate_hz: float
     ardupilot_loop_rate_hz: float
@@ -196,7 +197,9 @@ class StackRates:
 #:   second does not set its pace): ArduCopter's loop as fast as SITL arms
 #:   (``ARDUPILOT_PAPER_LOOP_RATE_HZ``) and PX4's HIL_SENSOR at the same rate
 #:   (``PX4_PAPER_IMU_RATE_HZ``), each loop of lag the cascade adds to the paper's attitude
-#:   loop shorter (``qfsitl.compose.paper.STACK_LOOPS``).
+#:   loop shorter (``qfsitl.compose.paper.STACK_LOOPS``); and PX4's EKF2 on the paper's
+#:   position sensor (``PX4_PAPER_POSITION_RATE_HZ``, ``PX4_VISION_POSITION_PARAMS``), not
+#:   HIL_GPS: its velocity error of 1-2 cm/s held Fig. 3's 0.5 m steps 1-2 cm off.
 STACK_RATE_PROFILES: dict[str, StackRates] = {
     "fast": StackRates(PX4_IMU_RATE_HZ, ARDUPILOT_LOOP_RATE_HZ),
     "paper": StackRates(PX4_PAPER_IMU_RATE_HZ, ARDUPILOT_PAPER_LOOP_RATE_HZ,
