@@ -12,6 +12,14 @@ from dataclasses import dataclass
 #: physics advance per answered sensor message); ``px4_ekf_predict_us`` derives PX4's
 #: estimator period from it (``sim_vehicle.bridge.px4_hil`` uses it).
 PX4_IMU_RATE_HZ = 250.0
+#: HIL_SENSOR rate of the ``paper`` profile [Hz of simulated time]: PX4's loop at
+#: ArduCopter's ``ARDUPILOT_PAPER_LOOP_RATE_HZ``, each of the cascade's loops of lag half
+#: the 250 Hz one's (``qfsitl.compose.paper.STACK_LOOPS``); it needs ``px4_rate_params``.
+PX4_PAPER_IMU_RATE_HZ = 500.0
+#: The ``paper`` profile's position sensor to PX4 [Hz of simulated time]: the bridge's
+#: ODOMETRY (``PX4_VISION_POSITION_PARAMS``) at the paper's control rate, the rate at which
+#: its own loop samples the same sensor (the missions' ``controller.rate_hz``, 250 Hz).
+PX4_PAPER_POSITION_RATE_HZ = 250.0
 #: ArduCopter's main loop [Hz]: ``SCHED_LOOP_RATE``, not set by the shipped file, so the
 #: default ``SCHEDULER_DEFAULT_LOOP_RATE`` (AP_Scheduler.cpp: 400 for copters); its angle
 #: and rate controllers run once per loop.
@@ -22,6 +30,84 @@ def px4_ekf_predict_us(imu_rate_hz: float = PX4_IMU_RATE_HZ) -> int:
     """PX4 ``EKF2_PREDICT_US`` [µs]: one HIL_SENSOR period of the bridge (module docstring,
     PX4's estimator period)."""
     return round(1e6 / imu_rate_hz)
+
+
+#: PX4's ``IMU_INTEG_RATE`` range [Hz]: ``VehicleIMU::ParametersUpdate`` constrains it to
+#: 50..1000 (VehicleIMU.cpp), so PX4 answers every HIL_SENSOR up to 1000 Hz
+#: (``px4_rate_params``).
+PX4_IMU_INTEG_RATE_RANGE_HZ = (50.0, 1000.0)
+
+
+#: PX4 parameters that make EKF2 estimate position and velocity from the paper's position
+#: sensor, sent by the bridge as ODOMETRY (``px4_hil.odometry_ned``: external vision, the
+#: way PX4 flies with a motion-capture system) instead of GPS, whose HIL_GPS velocity
+#: simulator_mavlink always states as 0.25 m/s accurate (``s_variance_m_s``), against the
+#: paper's 5 mm/s: EKF2 fuses horizontal and vertical position and velocity from it
+#: (``EKF2_EV_CTRL`` bits 0-2; no yaw: the magnetometer keeps the heading), with its stated
+#: variance (``EKF2_EV_NOISE_MD`` 0) floored at ``EKF2_EVP_NOISE`` / ``EKF2_EVV_NOISE``
+#: (their minimum, 1 cm and 1 cm/s; ev_pos_control.cpp floors at 1 cm too), without delay,
+#: as the height reference (``EKF2_HGT_REF`` 3); GPS and baro not fused (a GNSS position
+#: would raise the vision variance to ``EKF2_GPS_P_NOISE``, ev_pos_control.cpp).
+PX4_VISION_POSITION_PARAMS: dict[str, float] = {
+    "EKF2_EV_CTRL": 7, "EKF2_EV_NOISE_MD": 0, "EKF2_EVP_NOISE": 0.01, "EKF2_EVV_NOISE": 0.01,
+    "EKF2_EV_DELAY": 0, "EKF2_HGT_REF": 3, "EKF2_GPS_CTRL": 0, "EKF2_BARO_CTRL": 0,
+}
+
+
+def px4_rate_params(imu_rate_hz: float = PX4_IMU_RATE_HZ,
+                    position_rate_hz: float | None = None) -> dict[str, float]:
+    """The PX4 parameters that follow the bridge's HIL_SENSOR rate ``imu_rate_hz`` [Hz], so
+    that PX4 answers every HIL_SENSOR with a HIL_ACTUATOR_CONTROLS (the bridge's lockstep
+    never times out) and its estimate and controllers run on every sample:
+
+    - ``IMU_INTEG_RATE`` [Hz] = the HIL_SENSOR rate. ``simulator_mavlink``'s sender sends
+      HIL_ACTUATOR_CONTROLS only after ``px4_lockstep_wait_for_components``
+      (SimulatorMavlink.cpp, ``SimulatorMavlink::send``), and one of those components is
+      the logger, which makes progress once per pass of its loop (logger.cpp,
+      ``px4_lockstep_progress`` before ``px4_poll``) and passes once per ``ekf2_timestamps``
+      (rcS: ``logger ... -p ekf2_timestamps``), which EKF2 publishes once per
+      ``vehicle_imu``: one per ``IMU_INTEG_RATE`` integration interval of whole gyro samples
+      (``VehicleIMU::UpdateIntegratorConfiguration``). PX4's simulator default
+      (px4-rc.simulator: 250) at a 500 Hz HIL_SENSOR integrates 2 samples, and the sample
+      between is not answered until the next one arrives: measured, 825 of 2403 HIL_SENSORs
+      waited out the bridge's lockstep timeout; 0 with the logger off (``SDLOG_BACKEND``
+      0) or with ``IMU_INTEG_RATE`` 500. EKF2 then also runs on every sample.
+    - ``IMU_GYRO_RATEMAX`` [Hz] = the HIL_SENSOR rate: ``VehicleAngularVelocity::
+      UpdateSampleRate`` publishes ``vehicle_angular_velocity`` (what ``mc_rate_control``
+      → ``control_allocator`` → ``pwm_out_sim`` → ``actuator_outputs_sim`` run on) every
+      round(rate / ``IMU_GYRO_RATEMAX``) samples: every sample (the SITL default, 800 from
+      rc.mc_defaults, would skip samples above 1200 Hz).
+    - ``EKF2_PREDICT_US`` [µs]: one HIL_SENSOR period (``px4_ekf_predict_us``).
+
+    With ``position_rate_hz`` (the bridge's ODOMETRY), ``PX4_VISION_POSITION_PARAMS`` too.
+    """
+    hz = round(imu_rate_hz)
+    out: dict[str, float] = {"EKF2_PREDICT_US": px4_ekf_predict_us(imu_rate_hz),
+                             "IMU_INTEG_RATE": hz, "IMU_GYRO_RATEMAX": hz}
+    if position_rate_hz is not None:
+        out.update(PX4_VISION_POSITION_PARAMS)
+    return out
+
+
+def px4_gyro_samples_per_integration(integ_rate_hz: float, imu_rate_hz: float) -> int:
+    """Gyro samples PX4 integrates into one ``vehicle_imu`` (so one EKF2 update, one
+    ``ekf2_timestamps``, one logger pass) at ``IMU_INTEG_RATE`` ``integ_rate_hz`` and
+    ``imu_rate_hz`` [Hz]: ``VehicleIMU::UpdateIntegratorConfiguration``,
+    max(1, round(interval / gyro interval)), the rate constrained to
+    ``PX4_IMU_INTEG_RATE_RANGE_HZ`` first (``ParametersUpdate``)."""
+    lo, hi = PX4_IMU_INTEG_RATE_RANGE_HZ
+    integ = min(max(integ_rate_hz, lo), hi)
+    return max(1, round((1e6 / integ) / (1e6 / imu_rate_hz)))
+
+
+def px4_gyro_samples_per_rate_loop(gyro_ratemax_hz: float, imu_rate_hz: float) -> int:
+    """Gyro samples per ``vehicle_angular_velocity`` (one rate-controller pass, one
+    actuator output) at ``IMU_GYRO_RATEMAX`` ``gyro_ratemax_hz`` and ``imu_rate_hz`` [Hz]:
+    ``VehicleAngularVelocity::UpdateSampleRate``, round(configured / sample interval) (at
+    least 1; 0 = every sample)."""
+    if gyro_ratemax_hz <= 0:
+        return 1
+    return max(1, round((1e6 / gyro_ratemax_hz) / (1e6 / imu_rate_hz)))
 
 
 #: ArduCopter arms only with at least this many gyro samples per main loop
@@ -73,15 +159,24 @@ def ardupilot_frame_rate_hz(loop_rate_hz: float = ARDUPILOT_LOOP_RATE_HZ) -> int
 class StackRates:
     """The loop rates a flight stack runs at [Hz of simulated time], and what follows from
     them: PX4's IMU (its lockstep tick and its controllers' loop, ``px4_hil.Px4HilConfig``)
-    and ArduCopter's main loop (``SCHED_LOOP_RATE``)."""
+    and position sensor (GPS, or the bridge's ODOMETRY at ``px4_position_rate_hz``), and
+    ArduCopter's main loop (``SCHED_LOOP_RATE``)."""
 
     px4_imu_rate_hz: float
     ardupilot_loop_rate_hz: float
+    #: the bridge's ODOMETRY to PX4 [Hz] (the position sensor as external vision); None: GPS
+    px4_position_rate_hz: float | None = None
 
     @property
     def px4_ekf_predict_us(self) -> int:
         """PX4 ``EKF2_PREDICT_US`` [µs] at this IMU rate (``px4_ekf_predict_us``)."""
         return px4_ekf_predict_us(self.px4_imu_rate_hz)
+
+    @property
+    def px4_params(self) -> dict[str, float]:
+        """The PX4 parameters that follow this IMU rate and position source
+        (``px4_rate_params``)."""
+        return px4_rate_params(self.px4_imu_rate_hz, self.px4_position_rate_hz)
 
     @property
     def ardupilot_imu_count(self) -> int:
@@ -100,13 +195,15 @@ class StackRates:
 #:   default 400 Hz loop; the least CPU per simulated second, for the speed target.
 #: - ``paper`` (``qfsitl paper --stack``, which flies at real time, so CPU per simulated
 #:   second does not set its pace): ArduCopter's loop as fast as SITL arms
-#:   (``ARDUPILOT_PAPER_LOOP_RATE_HZ``), each loop of lag the cascade adds to the paper's
-#:   attitude loop shorter (``qfsitl.compose.paper.STACK_LOOPS``). PX4 keeps its 250 Hz: at a
-#:   500 Hz HIL_SENSOR (``EKF2_PREDICT_US`` 2000) it armed but left 898 of 2267 sensor
-#:   messages unanswered (the bridge's 0.25 s lockstep timeout each) and never settled.
+#:   (``ARDUPILOT_PAPER_LOOP_RATE_HZ``) and PX4's HIL_SENSOR at the same rate
+#:   (``PX4_PAPER_IMU_RATE_HZ``), each loop of lag the cascade adds to the paper's attitude
+#:   loop shorter (``qfsitl.compose.paper.STACK_LOOPS``); and PX4's EKF2 on the paper's
+#:   position sensor (``PX4_PAPER_POSITION_RATE_HZ``, ``PX4_VISION_POSITION_PARAMS``), not
+#:   HIL_GPS: its velocity error of 1-2 cm/s held Fig. 3's 0.5 m steps 1-2 cm off.
 STACK_RATE_PROFILES: dict[str, StackRates] = {
     "fast": StackRates(PX4_IMU_RATE_HZ, ARDUPILOT_LOOP_RATE_HZ),
-    "paper": StackRates(PX4_IMU_RATE_HZ, ARDUPILOT_PAPER_LOOP_RATE_HZ),
+    "paper": StackRates(PX4_PAPER_IMU_RATE_HZ, ARDUPILOT_PAPER_LOOP_RATE_HZ,
+                        PX4_PAPER_POSITION_RATE_HZ),
 }
 #: The profile ``qfsitl run --stack`` uses unless told otherwise.
 DEFAULT_STACK_RATES = "fast"

@@ -33,7 +33,43 @@ def test_each_profile_arms_and_keeps_whole_microseconds(name):
     assert frames_per_loop == int(frames_per_loop)
     assert (1e6 / r.ardupilot_frame_rate_hz).is_integer()
     assert r.px4_ekf_predict_us * 1e-6 == pytest.approx(1.0 / r.px4_imu_rate_hz)
-    assert flightstacks.px4_rates_params(r) == {"EKF2_PREDICT_US": str(r.px4_ekf_predict_us)}
+    assert flightstacks.px4_rates_params(r)["EKF2_PREDICT_US"] == str(r.px4_ekf_predict_us)
+
+
+def _px4_launch_params(r: rates.StackRates) -> dict[str, float]:
+    """What PX4 is started with for profile ``r`` (``qfsitl run``'s ``_start_stack``): the
+    shipped file, then the profile's rate parameters."""
+    params = {**flightstacks.px4_params(), **flightstacks.px4_rates_params(r)}
+    return {k: float(v) for k, v in params.items()}
+
+
+@pytest.mark.parametrize("name", sorted(STACK_RATE_PROFILES))
+def test_px4_answers_every_hil_sensor_of_each_profile(name):
+    """PX4's logger (a lockstep component that simulator_mavlink's sender waits for) passes
+    once per EKF2 update, one per IMU integration, and the rate controller (whose output is
+    the answer) once per ``vehicle_angular_velocity``: both must come on every HIL_SENSOR,
+    or the samples between wait out the bridge's lockstep timeout (825 of 2403 at 500 Hz
+    with PX4's ``IMU_INTEG_RATE`` 250)."""
+    r = STACK_RATE_PROFILES[name]
+    params = _px4_launch_params(r)
+    hz = r.px4_imu_rate_hz
+    assert rates.px4_gyro_samples_per_integration(params["IMU_INTEG_RATE"], hz) == 1
+    assert rates.px4_gyro_samples_per_rate_loop(params["IMU_GYRO_RATEMAX"], hz) == 1
+    lo, hi = rates.PX4_IMU_INTEG_RATE_RANGE_HZ
+    assert lo <= params["IMU_INTEG_RATE"] <= hi  # PX4 does not constrain it to another
+    assert params["EKF2_PREDICT_US"] == pytest.approx(1e6 / hz)
+
+
+def test_px4_s_own_simulator_defaults_skip_samples_at_500_hz():
+    """The measured failure, from PX4's source: its SITL defaults (px4-rc.simulator's
+    ``IMU_INTEG_RATE`` 250, rc.mc_defaults' ``IMU_GYRO_RATEMAX`` 800) integrate two 2 ms
+    samples into one EKF2 update (so one logger pass per two HIL_SENSORs) while the rate
+    loop still runs on each; at 250 Hz one each."""
+    assert rates.px4_gyro_samples_per_integration(250.0, 500.0) == 2
+    assert rates.px4_gyro_samples_per_rate_loop(800.0, 500.0) == 1
+    assert rates.px4_gyro_samples_per_integration(250.0, 250.0) == 1
+    assert rates.px4_gyro_samples_per_rate_loop(800.0, 2000.0) == 2  # why RATEMAX follows
+    assert rates.px4_gyro_samples_per_integration(2000.0, 2000.0) == 2  # PX4's 1000 Hz cap
 
 
 def test_fast_profile_is_run_s_defaults_and_the_shipped_file():
@@ -60,7 +96,7 @@ def test_ardupilot_arms_up_to_sitl_s_gyro_rate_over_1_8():
 def test_paper_profile_runs_faster_loops_and_the_prediction_follows():
     paper = STACK_RATE_PROFILES[PAPER_STACK_RATES]
     fast = STACK_RATE_PROFILES[DEFAULT_STACK_RATES]
-    assert paper.px4_imu_rate_hz >= fast.px4_imu_rate_hz
+    assert paper.px4_imu_rate_hz > fast.px4_imu_rate_hz
     assert paper.ardupilot_loop_rate_hz > fast.ardupilot_loop_rate_hz
     assert STACK_LOOPS["px4"].loop_hz == paper.px4_imu_rate_hz
     assert STACK_LOOPS["ardupilot"].loop_hz == paper.ardupilot_loop_rate_hz
@@ -95,3 +131,39 @@ def test_run_gives_the_bridge_the_stack_s_profile(extra, want):
     assert cmd[cmd.index("--stack-rates") + 1] == want
     vargs = parser.parse_args(cmd[cmd.index("vehicle"):])
     assert vargs.stack_rates == want
+
+
+def test_paper_profile_flies_px4_on_the_position_sensor_and_fast_on_gps():
+    """``paper --stack px4``: EKF2 estimates from the paper's position sensor (the bridge's
+    ODOMETRY at the paper's control rate, external vision); ``run --stack px4`` keeps GPS."""
+    paper = STACK_RATE_PROFILES[PAPER_STACK_RATES]
+    fast = STACK_RATE_PROFILES[DEFAULT_STACK_RATES]
+    assert paper.px4_position_rate_hz == rates.PX4_PAPER_POSITION_RATE_HZ
+    given = {k: float(v) for k, v in flightstacks.px4_rates_params(paper).items()}
+    assert given.items() >= {k: float(v) for k, v in
+                             rates.PX4_VISION_POSITION_PARAMS.items()}.items()
+    assert fast.px4_position_rate_hz is None
+    assert not set(flightstacks.px4_rates_params(fast)) & set(rates.PX4_VISION_POSITION_PARAMS)
+
+
+class _Opening:
+    def result(self) -> None:
+        return None
+
+
+@pytest.mark.parametrize("name", sorted(STACK_RATE_PROFILES))
+def test_the_px4_bridge_gets_the_profile_s_sensor_rates(monkeypatch, name):
+    """``qfsitl vehicle --bridge px4 --stack-rates NAME`` builds its bridge with the
+    profile's HIL_SENSOR and ODOMETRY rates (those PX4 is configured for)."""
+    parser = argparse.ArgumentParser()
+    vehicle_app.register(parser.add_subparsers())
+    args = parser.parse_args(["vehicle", "--bridge", "px4", "--stack-rates", name])
+    opts, setup = vehicle_app.options_from_args(args)
+    seen: dict = {}
+    monkeypatch.setattr(type(setup), "build_bridge_process",
+                        lambda self, o, tm, stack, **kw: seen.update(kw, stack=stack))
+    vehicle_app.build_process(args, opts, setup, _Opening())
+    r = STACK_RATE_PROFILES[name]
+    assert seen["stack"] == "px4"
+    assert seen["px4_imu_rate_hz"] == r.px4_imu_rate_hz
+    assert seen["px4_position_rate_hz"] == r.px4_position_rate_hz
