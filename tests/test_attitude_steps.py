@@ -67,7 +67,7 @@ class ScriptedCompanion:
     queue: list[Msg] = field(default_factory=list)
     mission: Any = field(default_factory=lambda: MISSION)
     opts: Any = field(default_factory=lambda: SimpleNamespace(lost_timeout_s=5.0))
-    _stop: bool = False
+    stopping: bool = False
     foreign_every: int = 3  # an empty poll every few
     attitude_sink: list[Msg] | None = None
     hover_tilt: tuple[float, float] = (0.0, 0.0)  # roll, pitch the stack settles at [rad]
@@ -75,19 +75,19 @@ class ScriptedCompanion:
     def __post_init__(self) -> None:
         self.side = SimpleNamespace(controller=SimpleNamespace(
             estimates=SimpleNamespace(mass_kg=0.5, gravity_m_s2=9.81)))
-        self._att = _att(self.t0_ms, [0.0, 0.0, PSI0])
+        self.attitude = _att(self.t0_ms, [0.0, 0.0, PSI0])
         self._reads = 0
 
     def _hover(self) -> list[float]:
         return [*self.hover_tilt, PSI0]
 
-    def _arm_and_settle(self) -> Msg:
+    def arm_and_settle(self) -> Msg:
         self.t0_ms += 5_000
-        self._att = _att(self.t0_ms, self._hover())
+        self.attitude = _att(self.t0_ms, self._hover())
         self.queue = []
         return Msg("LOCAL_POSITION_NED", self.t0_ms)
 
-    def _send_target(self, q: tuple[float, ...], u1_n: float, t_ms: int) -> None:
+    def send_target(self, q: tuple[float, ...], u1_n: float, t_ms: int) -> None:
         self.sent.append((q, u1_n, t_ms))
         if len(self.sent) == 1 or self.sent[-2][2] < self.t0_ms:  # the step: script it
             target = quat_to_euler(q)
@@ -101,9 +101,9 @@ class ScriptedCompanion:
                 self.queue += [_att(self.t0_ms + t, euler),
                                Msg("LOCAL_POSITION_NED", self.t0_ms + t)]
 
-    def _poll(self, _timeout_s: float) -> Msg | None:
+    def poll(self, _timeout_s: float) -> Msg | None:
         """One batch, as the companion's poll hands it: the attitudes up to the next state
-        go to ``attitude_sink`` (and ``_att``), the state is returned; every few polls
+        go to ``attitude_sink`` (and ``attitude``), the state is returned; every few polls
         nothing came (None)."""
         self._reads += 1
         if self._reads % self.foreign_every == 0:
@@ -112,7 +112,7 @@ class ScriptedCompanion:
             m = self.queue.pop(0)
             if m.kind == "LOCAL_POSITION_NED":
                 return m
-            self._att = m
+            self.attitude = m
             if self.attitude_sink is not None:
                 self.attitude_sink.append(m)
         return None

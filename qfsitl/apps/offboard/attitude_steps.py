@@ -39,24 +39,24 @@ def _angle(msg: Any, axis: int) -> float:
 def step_axis(comp: StackCompanion, axis: int, amplitude_rad: float) -> dict[str, Any] | None:
     """Settle, step ``axis`` by ``amplitude_rad``, hold; the samples and the fit (None when
     the stack did not settle or the step could not be flown)."""
-    first = comp._arm_and_settle()
-    if first is None or comp._att is None:
+    first = comp.arm_and_settle()
+    if first is None or comp.attitude is None:
         return None
     t0_ms = first.time_boot_ms
-    y0 = _angle(comp._att, axis)
-    psi0 = _angle(comp._att, 2)
+    y0 = _angle(comp.attitude, axis)
+    psi0 = _angle(comp.attitude, 2)
     euler = [0.0, 0.0, psi0]
     euler[axis] += amplitude_rad
     q_step = euler_to_quat(*euler)
     weight_n = comp.side.controller.estimates.mass_kg * comp.side.controller.estimates.gravity_m_s2
-    comp._send_target(q_step, weight_n, t0_ms)
+    comp.send_target(q_step, weight_n, t0_ms)
     t, y = [0.0], [y0]
     seen: list[Any] = []
     comp.attitude_sink = seen  # every ATTITUDE_QUATERNION polled, in order
     last_rx = time.monotonic()
     try:
-        while not comp._stop:
-            msg = comp._poll(0.25)  # the newest LOCAL_POSITION_NED, or None
+        while not comp.stopping:
+            msg = comp.poll(0.25)  # the newest LOCAL_POSITION_NED, or None
             for att in seen:
                 if att.time_boot_ms > t0_ms:
                     t.append((att.time_boot_ms - t0_ms) * 1e-3)
@@ -69,7 +69,7 @@ def step_axis(comp: StackCompanion, axis: int, amplitude_rad: float) -> dict[str
             last_rx = time.monotonic()
             if (msg.time_boot_ms - t0_ms) * 1e-3 >= STACK_STEP_HOLD_S:
                 break
-            comp._send_target(q_step, weight_n, msg.time_boot_ms)
+            comp.send_target(q_step, weight_n, msg.time_boot_ms)
     finally:
         comp.attitude_sink = None
     if len(t) < 5:

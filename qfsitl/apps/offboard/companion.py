@@ -253,6 +253,16 @@ class StackCompanion:
         """Ask the flight to end (signal handler)."""
         self._stop = True
 
+    @property
+    def stopping(self) -> bool:
+        """True once SIGINT/SIGTERM asked the companion to stop (``set_stop``)."""
+        return self._stop
+
+    @property
+    def attitude(self) -> Any:
+        """The stack's newest ATTITUDE_QUATERNION (None before the first; NED/FRD)."""
+        return self._att
+
     # --- link ----------------------------------------------------------------------------
 
     def _mark(self, phase: str) -> None:
@@ -284,7 +294,7 @@ class StackCompanion:
                 self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1.0)
             self._quiet_seen[mid] = n
 
-    def _poll(self, timeout_s: float) -> Any:
+    def poll(self, timeout_s: float) -> Any:
         """Everything that arrives within ``timeout_s`` and all that is waiting (acks, texts,
         mode and the attitude noted); the newest LOCAL_POSITION_NED of it, or None. Older ones
         of the same batch are skipped and counted: the companion flies the newest sample."""
@@ -345,7 +355,9 @@ class StackCompanion:
         for mid in ESTIMATE_IDS:
             self._command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, interval_us)
 
-    def _send_target(self, q_nwu_flu: Quat, u1_n: float, t_ms: int) -> None:
+    def send_target(self, q_nwu_flu: Quat, u1_n: float, t_ms: int) -> None:
+        """SET_ATTITUDE_TARGET of attitude ``q_nwu_flu`` (NWU/FLU) and thrust ``u1_n`` [N]
+        (normalised by the stack's hover thrust), stamped ``t_ms`` on the stack's clock."""
         thrust = min(max(u1_n * self.thrust_scale, 0.0), 1.0)
         qw, qx, qy, qz = quat_nwu_flu_to_ned_frd(q_nwu_flu)
         self.link.send(lean.pack(self.link.mav, lean.SET_ATTITUDE_TARGET, t_ms & 0xFFFFFFFF,
@@ -368,7 +380,7 @@ class StackCompanion:
         limit = time.monotonic() + self.opts.ready_timeout_s
         self._heard_autopilot = None
         while not self._stop and time.monotonic() < limit:
-            self._poll(0.5)
+            self.poll(0.5)
             if self._heard_autopilot is not None:  # of system ``sysid`` (_poll)
                 self.target = self._heard_autopilot
                 return True
@@ -385,7 +397,7 @@ class StackCompanion:
             if time.monotonic() >= next_request:
                 self._request_streams()
                 next_request = time.monotonic() + 2.0
-            msg = self._poll(0.5)
+            msg = self.poll(0.5)
             if self.t_stack_ms is not None and len(self.phases) == 1:  # after "start"
                 self._mark("boot")
             if msg is not None and self._att:
@@ -393,7 +405,7 @@ class StackCompanion:
                 return None
         return "no local position estimate from the stack"
 
-    def _arm_and_settle(self) -> Any:
+    def arm_and_settle(self) -> Any:
         """Mode, arm, take off to the start pose and settle (``start_rule``); the
         LOCAL_POSITION_NED that is the mission's t = 0, or None."""
         side, prof = self.side, self.profile
@@ -407,7 +419,7 @@ class StackCompanion:
         reached = False
         self.approach.reset()
         while not self._stop and time.monotonic() < limit:
-            msg = self._poll(0.5)
+            msg = self.poll(0.5)
             if msg is None:
                 continue
             st = self._state(msg)
@@ -418,7 +430,7 @@ class StackCompanion:
             u1 = tgt.position.u1_n if self.armed and self.mode == prof.fly_mode else 0.0
             if not self.armed:
                 self.approach.reset()
-            self._send_target(tgt.q_ref_wxyz, u1, msg.time_boot_ms)
+            self.send_target(tgt.q_ref_wxyz, u1, msg.time_boot_ms)
             stream_t0 = t if stream_t0 is None else stream_t0
             now = time.monotonic()
             if self.armed and self.mode == prof.fly_mode:
@@ -462,7 +474,7 @@ class StackCompanion:
         self._in_mission = True
         while not self._stop:
             if msg is None:
-                msg = self._poll(0.25)
+                msg = self.poll(0.25)
                 if msg is None:
                     if time.monotonic() - last_rx > self.opts.lost_timeout_s:
                         status = EXIT_VEHICLE_LOST
@@ -482,7 +494,7 @@ class StackCompanion:
             _, pos, vel, euler, rates = st
             out, ref, ideal = setup.attitude_step(side, k, pos, vel, euler[2])
             tgt = out.target
-            self._send_target(tgt.q_ref_wxyz, tgt.position.u1_n, t0_ms + round(k * dt * 1e3))
+            self.send_target(tgt.q_ref_wxyz, tgt.position.u1_n, t0_ms + round(k * dt * 1e3))
             k_done = k
             flown += 1
             y = (*pos, *vel, 1.0, 0.0, 0.0, 0.0, *rates, *nan4)
@@ -511,7 +523,7 @@ class StackCompanion:
             self._set_mode(mode)
             limit = time.monotonic() + 0.5
             while time.monotonic() < limit:
-                self._poll(0.1)
+                self.poll(0.1)
                 if M.MAV_CMD_DO_SET_MODE in self.acks:
                     self._mark("handover")
                     return
@@ -534,7 +546,7 @@ class StackCompanion:
         why = self._prepare()
         hold_collector()  # before the steps and the flight, whose periods it must not stall
         steps = run_attitude_steps(self) if self.opts.attitude_steps and not why else None
-        first = None if why else self._arm_and_settle()
+        first = None if why else self.arm_and_settle()
         if first is None:
             last = f" (last status: {self.statustexts[-1]})" if self.statustexts else ""
             print(f"error: {prof.name} never got ready to fly the mission: "
