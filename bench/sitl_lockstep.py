@@ -114,29 +114,43 @@ def fly_sitl(tmp: Path, telemetry: bool, both: tuple[str, ...] = (),
 # --- transport: a UDP ping-pong of the same datagrams -----------------------------------
 
 
-def _wait_readable(sock: socket.socket, timeout_s: float) -> bool:
-    """The apps' wait: busy-poll ``SPIN_S``, then block up to ``timeout_s``."""
+def _receive(sock: socket.socket, timeout_s: float) -> bytes | None:
+    """The apps' wait for a datagram on the non-blocking ``sock``: busy-poll ``SPIN_S`` with
+    reads (one system call a try), then block up to ``timeout_s``; None if none came."""
     end = time.perf_counter() + SPIN_S
-    rlist = [sock]
-    while time.perf_counter() < end:
-        if select.select(rlist, [], [], 0.0)[0]:
-            return True
-    return bool(select.select(rlist, [], [], timeout_s)[0])
+    recv = sock.recv
+    while True:
+        try:
+            return recv(65535)
+        except BlockingIOError:
+            if time.perf_counter() >= end:
+                break
+    if not select.select([sock], [], [], timeout_s)[0]:
+        return None
+    try:
+        return recv(65535)
+    except BlockingIOError:
+        return None
+
+
+def _bound(port: int) -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind((LOOPBACK, port))
+    sock.setblocking(False)
+    return sock
 
 
 def echo(listen_port: int, peer_port: int, reply_hex: str) -> None:
-    """The offboard's side of the ping-pong: answer every estimate datagram at once."""
+    """The offboard's side of the ping-pong: answer every estimate datagram at once (a
+    datagram holding the estimate: the first of a period's, which may hold the truth too)."""
     reply = bytes.fromhex(reply_hex)
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind((LOOPBACK, listen_port))
+    sock = _bound(listen_port)
     peer = (LOOPBACK, peer_port)
     n_est = 0
     while True:
-        if not _wait_readable(sock, 5.0):
-            return  # the bench is gone
-        data = sock.recv(65535)
-        if data == b"quit":
-            return
+        data = _receive(sock, 5.0)
+        if data is None or data == b"quit":
+            return  # the bench is gone, or done
         if len(data) != n_est and n_est:  # the truth datagram: read, not answered
             continue
         n_est = len(data)
@@ -157,13 +171,21 @@ def frames() -> tuple[bytes, bytes, bytes]:
     return est, truth, cmd
 
 
+def datagrams() -> list[bytes]:
+    """What the vehicle sends the offboard in one period, datagram by datagram: the
+    estimate, then the truth."""
+    est, truth, _ = frames()
+    return [est, truth]
+
+
 def ping_pong(n_pings: int) -> float:
-    """Mean round trip (s) of estimate + truth out, command back, between two processes."""
-    est, truth, cmd = frames()
+    """Mean round trip (s) of a period's datagrams out (``datagrams()``), the command back,
+    between two processes."""
+    out = datagrams()
+    cmd = frames()[2]
     n = free_instance()
     vehicle_port, companion_port = vehicle_offboard_port(n), offboard_port(n)
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind((LOOPBACK, vehicle_port))
+    sock = _bound(vehicle_port)
     peer = (LOOPBACK, companion_port)
     code = ("import sys; sys.path.insert(0, sys.argv[1]); from bench.sitl_lockstep import echo; "
             "echo(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])")
@@ -172,9 +194,8 @@ def ping_pong(n_pings: int) -> float:
     try:
         limit = time.monotonic() + READY_TIMEOUT_S
         while True:  # until the echo answers
-            sock.sendto(est, peer)
-            if _wait_readable(sock, 0.1):
-                sock.recv(65535)
+            sock.sendto(out[0], peer)
+            if _receive(sock, 0.1) is not None:
                 break
             if time.monotonic() > limit or proc.poll() is not None:
                 raise RuntimeError("the echo process did not answer")
@@ -182,11 +203,10 @@ def ping_pong(n_pings: int) -> float:
         for _ in range(3):
             t0 = time.perf_counter()
             for _ in range(n_pings):
-                sock.sendto(est, peer)
-                sock.sendto(truth, peer)
-                if not _wait_readable(sock, 1.0):
+                for data in out:
+                    sock.sendto(data, peer)
+                if _receive(sock, 1.0) is None:
                     raise RuntimeError("ping lost")
-                sock.recv(65535)
             best = min(best, (time.perf_counter() - t0) / n_pings)
         sock.sendto(b"quit", peer)
         return best

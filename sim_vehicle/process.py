@@ -178,6 +178,7 @@ class VehicleProcess:
             self.set_signing(opts.signing_key)
         # built once: the lockstep's busy-poll selects on them thousands of times a second
         self._socks = [link.sock for link in self.links]
+        self._offboard_one = self.offboard.receive_one
         self._link_of = {link.sock: link for link in self.links}
         self._egress = [link.egress for link in self.links if link.egress is not None]
         if self._egress:  # impaired: every wait also sends what is due (else as always)
@@ -323,7 +324,14 @@ class VehicleProcess:
     # --- waiting -------------------------------------------------------------------------
 
     def _poll(self, timeout_s: float) -> None:
-        """Wait up to ``timeout_s`` for input on any link and handle all of it."""
+        """Wait up to ``timeout_s`` for input on any link and handle all of it; with no
+        time to wait (the lockstep's busy-poll), read the next datagram of the offboard
+        link, if one is waiting: one system call a try, where a ``select`` and the reads
+        after it are three (the ground-station link is read by every wait that blocks and
+        by the wall-clock duties, 100 times a second)."""
+        if timeout_s <= 0.0:
+            self._offboard_one()
+            return
         try:
             ready, _, _ = select.select(self._socks, [], [], timeout_s)
         except (InterruptedError, ValueError, OSError):
@@ -429,13 +437,14 @@ class VehicleProcess:
                     euler_rad=meas.euler_rad, omega_body_rad_s=meas.omega_body_rad_s)
 
     def _wall_duties(self, now: float, wall_s: float) -> float:
-        """The offboard's 1 Hz heartbeat and the ground-station streams (100 Hz), on the
-        wall clock; returns when the next is due."""
+        """The offboard's 1 Hz heartbeat, the ground-station link's input and streams
+        (100 Hz), on the wall clock; returns when the next is due."""
         if now >= self._hb_next:
             self._hb_next = now + 1.0
             self.offboard.send(self.build([mavlink.MAVLINK_MSG_ID_HEARTBEAT]))
         if now >= self._gcs_next:
             self._gcs_next = now + 0.01
+            self.gcs.receive()  # what came meanwhile (the busy-poll reads the offboard only)
             self.gcs_streams(wall_s)
         return min(self._hb_next, self._gcs_next)
 

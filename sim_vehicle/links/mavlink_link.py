@@ -95,6 +95,15 @@ class MavlinkLink:
         for data, addr in self.endpoint.datagrams():
             take(data, addr)
 
+    def receive_one(self) -> bool:
+        """The next waiting datagram, if any (one system call, no wait; never raises on
+        bad input): True if one was read."""
+        got = self.endpoint.datagram()
+        if got is None:
+            return False
+        self.take(*got)
+        return True
+
     def take(self, data: bytes, addr: Address) -> None:
         """One datagram from ``addr``: decode it, handle each message (the entry point of
         every received byte; the tests feed it directly)."""

@@ -45,6 +45,13 @@ class UdpEndpoint:
         except OSError:
             pass
 
+    def datagram(self) -> tuple[bytes, tuple[str, int]] | None:
+        """The next waiting datagram with its sender, or None (one system call, no wait)."""
+        try:
+            return self.sock.recvfrom(65535)
+        except OSError:  # BlockingIOError when none is waiting, or a transient error
+            return None
+
     def datagrams(self) -> Iterator[tuple[bytes, tuple[str, int]]]:
         """Every datagram waiting now, with its sender."""
         while True:
