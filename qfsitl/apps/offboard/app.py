@@ -319,12 +319,17 @@ class OffboardApp:
         armed state (the mission's t = 0), or None if the vehicle went quiet or we stopped.
 
         Armed is known from the ack or from a heartbeat armed in OFFBOARD; the first armed
-        state is the first estimate after the one the arm command followed (the vehicle
-        leaves its start pose the period after it armed). In lockstep the arm command goes
-        out in place of the answer to its estimate, which waits for the outcome: the vehicle
-        arms within that very period whatever is lost, and every copy of that estimate it
-        sends while the outcome is unknown (the command or its ack was lost) brings the
-        command again.
+        state is the first estimate newer than the one the arm command followed and than
+        every estimate that came before armed was known (the vehicle leaves its start pose
+        the period after it armed). The vehicle may take the command in a later period than
+        the one it followed (it came after that period's answer, which had released the
+        period): it then arms while it waits in that later period, after its estimate went
+        out, so that estimate came before the ack; a copy of it that the vehicle resends
+        after the ack is still a state before arming, not the mission's t = 0. In lockstep
+        the arm command goes out in place of the answer to its estimate, which waits for the
+        outcome: the vehicle arms within that very period whatever is lost, and every copy of
+        that estimate it sends while the outcome is unknown (the command or its ack was lost)
+        brings the command again.
 
         Every estimate goes through the settle rule at the mission's start pose; the arm
         command waits until the rule says settled or not there, and ``at_start`` keeps which
@@ -334,6 +339,7 @@ class OffboardApp:
         stream_t0_us: int | None = None
         mode_sent = arm_sent = False
         arm_t_us = -1  # the estimate the arm command followed
+        unarmed_us = -1  # the newest estimate that came before armed was known
         last_rx = time.monotonic()
         resend = 0.0
         self.side.controller.reset()
@@ -351,8 +357,10 @@ class OffboardApp:
                 continue
             t_us = est.time_usec
             armed = self.acks.get(arm) == 0 or self.vehicle_flying_offboard
-            if arm_sent and armed and t_us > arm_t_us:
+            if arm_sent and armed and t_us > max(arm_t_us, unarmed_us):
                 return msgs
+            if not armed:
+                unarmed_us = max(unarmed_us, t_us)
             psi = self._observe_start(est)
             if self.opts.lockstep and arm_sent and t_us == arm_t_us and not (
                     armed or arm in self.acks):
