@@ -325,7 +325,8 @@ class OffboardApp:
         the one it followed (it came after that period's answer, which had released the
         period): it then arms while it waits in that later period, after its estimate went
         out, so that estimate came before the ack; a copy of it that the vehicle resends
-        after the ack is still a state before arming, not the mission's t = 0. In lockstep
+        after the ack is still a state before arming, not the mission's t = 0. An ack later
+        than the one-second retry still starts the mission (the retry had begun). In lockstep
         the arm command goes out in place of the answer to its estimate, which waits for the
         outcome: the vehicle arms within that very period whatever is lost, and every copy of
         that estimate it sends while the outcome is unknown (the command or its ack was lost)
@@ -357,8 +358,8 @@ class OffboardApp:
                 continue
             t_us = est.time_usec
             armed = self.acks.get(arm) == 0 or self.vehicle_flying_offboard
-            if arm_sent and armed and t_us > max(arm_t_us, unarmed_us):
-                return msgs
+            if arm_t_us >= 0 and armed and t_us > max(arm_t_us, unarmed_us):
+                return msgs  # (armed by an arm command sent before a retry began, too)
             if not armed:
                 unarmed_us = max(unarmed_us, t_us)
             psi = self._observe_start(est)
