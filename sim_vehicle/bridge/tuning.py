@@ -67,6 +67,18 @@ check that the files agree with it (one source of truth: change the vehicle, re-
   ``INS_GYRO_FILTER`` 0 (20 Hz gyro low-pass off, ``DigitalBiquadFilter``: 0 = pass-thru);
   SITL's gyro drift ``SIM_DRIFT_SPEED`` 0 (``AP_InertialSensor_SITL::gyro_drift``: 0.05°/s
   per minute on every axis by default; the paper's sensors have white noise only)).
+- **ArduCopter's sensor delays** (as PX4's GPS delay above): EKF3 fuses each measurement
+  against its state of the time the measurement is *assumed* to be from, and SITL's sensors
+  (fed by the bridge's state) have their own lags, which ArduCopter's defaults do not
+  assume. The barometer: ``EK3_HGT_DELAY`` is 60 ms by default (``AP_NavEKF3.cpp``), but
+  SITL's baro has ``SIM_BARO_DELAY`` 0 and samples every 10 ms (``AP_Baro_SITL::_timer``,
+  "100Hz"), a mean age of half that: ``EK3_HGT_DELAY`` 5 ms. Fused 60 ms late, every rise
+  left the height estimate above the vehicle (Fig. 3's 5 m steps: 8–9 mm on the 140 mm that
+  the 55° tilts lift the vehicle, 63 mm after the 5 m z step). The GPS: SITL delays every
+  fix by ``SIM_GPS1_LAG_MS`` (100 ms, ``SIM_GPS.cpp``), while ``AP_GPS::get_lag`` takes the
+  driver's figure when ``GPS1_DELAY_MS`` is 0: SITL's u-blox reports an M8
+  (``SIM_GPS_UBLOX.cpp``, ``globalFlags`` 4), 120 ms (``AP_GPS_UBLOX::get_lag``). So
+  ``GPS1_DELAY_MS`` is SITL's 100 ms.
 """
 
 from __future__ import annotations
@@ -102,6 +114,13 @@ ARDUPILOT_PWM_MAX_US = 32767
 ARDUPILOT_UNUSED_SERIAL_PROTOCOLS: dict[str, float] = {"SERIAL2_PROTOCOL": -1}
 #: PX4 ``SENS_GPS0_DELAY`` [ms]: the bridge's HIL_GPS is the state of its own time.
 PX4_GPS_DELAY_MS = 0
+#: ArduCopter ``EK3_HGT_DELAY`` [ms]: SITL's baro (``SIM_BARO_DELAY`` 0) sampled every
+#: ``ARDUPILOT_SITL_BARO_PERIOD_MS``, half a period old on average (module docstring).
+ARDUPILOT_SITL_BARO_PERIOD_MS = 10
+ARDUPILOT_HGT_DELAY_MS = ARDUPILOT_SITL_BARO_PERIOD_MS / 2
+#: ArduCopter ``GPS1_DELAY_MS`` [ms]: SITL's GPS lag, ``SIM_GPS1_LAG_MS`` (its default; the
+#: u-blox driver would assume 120 ms, module docstring).
+ARDUPILOT_SITL_GPS_LAG_MS = 100
 
 
 
@@ -309,5 +328,8 @@ def ardupilot_expected_params(p: VehicleParams, design: AttitudeDesign) -> dict[
         out[f"ATC_ACCEL_{a}_MAX"] = 0.0
         out[f"ATC_RATE_{a}_MAX"] = 0.0
     out.update({"ATC_RATE_FF_ENAB": 0.0, "INS_GYRO_FILTER": 0.0, "SIM_DRIFT_SPEED": 0.0})
+    out.update({"EK3_HGT_DELAY": ARDUPILOT_HGT_DELAY_MS, "SIM_BARO_DELAY": 0.0,
+                "GPS1_DELAY_MS": ARDUPILOT_SITL_GPS_LAG_MS,
+                "SIM_GPS1_LAG_MS": ARDUPILOT_SITL_GPS_LAG_MS})
     out.update(ARDUPILOT_UNUSED_SERIAL_PROTOCOLS)
     return out

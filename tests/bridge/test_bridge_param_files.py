@@ -128,3 +128,13 @@ def test_shaping_that_is_not_the_paper_s_is_off_in_the_files():
         assert ap[f"ATC_ACCEL_{a}_MAX"] == 0 and ap[f"ATC_RATE_{a}_MAX"] == 0
     for axis in ("RLL", "PIT", "YAW"):
         assert all(ap[f"ATC_RAT_{axis}_{f}"] == 0 for f in ("FLTT", "FLTE", "FLTD", "FF"))
+
+
+def test_ardupilot_ekf_assumes_the_delays_sitl_s_sensors_have():
+    """EKF3 fuses each measurement against its state of the time it assumes the measurement is
+    from: the GPS lag is SITL's own (``GPS1_DELAY_MS`` 0 would be the u-blox driver's 120 ms),
+    the baro's at most one of SITL's 10 ms sampling periods (its default assumes 60 ms)."""
+    ap = read_param_file(ARDUPILOT_PARM_FILE)
+    assert ap["GPS1_DELAY_MS"] == ap["SIM_GPS1_LAG_MS"] > 0
+    assert ap["SIM_BARO_DELAY"] == 0
+    assert 0 <= ap["EK3_HGT_DELAY"] <= tuning.ARDUPILOT_SITL_BARO_PERIOD_MS
