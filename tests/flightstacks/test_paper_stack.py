@@ -21,6 +21,9 @@ What made Figs. 3 and 5 fail through the stacks, and what these flights hold aga
   fix has no delay.
 - PX4's estimate (and the companion answering it) came at 125 Hz, EKF2's filter period
   (``EKF2_PREDICT_US`` 10 ms in whole 4 ms samples): now one HIL_SENSOR period.
+- ArduCopter's EKF3 fused the baro as 60 ms old and the GPS as 120 ms old (its defaults),
+  where SITL's baro has no delay and its GPS lags 100 ms: the height estimate rose above
+  the vehicle on every climb. Now the delays SITL's sensors have.
 
 The attitude loop through each stack is judged against the design as the stack's cascade
 runs it: the rate controller one loop behind the angle controller, the setpoint read one
@@ -49,6 +52,12 @@ WALL_LIMIT_S = 6 * 360.0
 #: opt-in: the two stacks' twelve real-time flights take ≈ 25 min, more than the whole rest
 #: of the suite: ``QFSITL_PAPER_STACK=1 scripts/test tests/flightstacks/test_paper_stack.py``
 OPT_IN = "QFSITL_PAPER_STACK"
+#: what these flights did not meet when last flown, by stack (the skip message says it)
+KNOWN_UNMET = {
+    "ardupilot": "Fig. 3 y above its 3 % in 2 of 6 flights at the paper profile (3.50, 3.20 %), "
+                 "z within 0.1 % of it; Figs. 2 and 5 and the attitude loop met in all",
+    "px4": "Fig. 3 at its 3 % on every axis",
+}
 
 #: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds; the module's one command
 #: takes longer than pytest-timeout's default 600 s
@@ -61,8 +70,7 @@ def report(request, tmp_path_factory) -> tuple[str, dict, subprocess.CompletedPr
     stack = request.param
     if os.environ.get(OPT_IN) != "1":
         pytest.skip(f"six real-time flights through {stack} (≈ 12 min): set {OPT_IN}=1 to fly "
-                    "them (known unmet: Fig. 3 at its 3 %, PX4 on every axis, "
-                    "docs/flight-stacks.md)")
+                    f"them (known unmet: {KNOWN_UNMET[stack]}, docs/flight-stacks.md)")
     reason = skip_reason(stack)
     if reason:
         pytest.skip(reason)
