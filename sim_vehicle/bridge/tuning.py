@@ -72,9 +72,9 @@ check that the files agree with it (one source of truth: change the vehicle, re-
   (fed by the bridge's state) have their own lags, which ArduCopter's defaults do not
   assume. The barometer: ``EK3_HGT_DELAY`` is 60 ms by default (``AP_NavEKF3.cpp``), but
   SITL's baro has ``SIM_BARO_DELAY`` 0 and samples every 10 ms (``AP_Baro_SITL::_timer``,
-  "100Hz"), a mean age of half that: ``EK3_HGT_DELAY`` 5 ms. Fused 60 ms late, every rise
-  left the height estimate above the vehicle (Fig. 3's 5 m steps: 8–9 mm on the 140 mm that
-  the 55° tilts lift the vehicle, 63 mm after the 5 m z step). The GPS: SITL delays every
+  "100Hz"), a mean age of half that: ``EK3_HGT_DELAY`` 5 ms. Fused 60 ms late, a climb
+  left the height estimate above the vehicle (61–63 mm after Fig. 3's 5 m z step; 15–21 mm
+  with the delays matched). The GPS: SITL delays every
   fix by ``SIM_GPS1_LAG_MS`` (100 ms, ``SIM_GPS.cpp``), while ``AP_GPS::get_lag`` takes the
   driver's figure when ``GPS1_DELAY_MS`` is 0: SITL's u-blox reports an M8
   (``SIM_GPS_UBLOX.cpp``, ``globalFlags`` 4), 120 ms (``AP_GPS_UBLOX::get_lag``). So
