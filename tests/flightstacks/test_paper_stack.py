@@ -54,8 +54,8 @@ WALL_LIMIT_S = 6 * 360.0
 OPT_IN = "QFSITL_PAPER_STACK"
 #: what these flights did not meet when last flown, by stack (the skip message says it)
 KNOWN_UNMET = {
-    "ardupilot": "Fig. 3 y above its 3 % in 2 of 7 flights at the paper profile (3.50, 3.20 %), "
-                 "z within 0.1 % of it; Figs. 2 and 5 and the attitude loop met in all",
+    "ardupilot": "Fig. 3 y above its 3 % in 2 of 8 flights at the paper profile (3.50, 3.20 %), "
+                 "z up to 3.00 % of it; Figs. 2 and 5 and the attitude loop met in all",
     "px4": "Fig. 3 at its 3 % on every axis",
 }
 
