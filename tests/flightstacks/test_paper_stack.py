@@ -29,6 +29,9 @@ What made Figs. 3 and 5 fail through the stacks, and what these flights hold aga
   (the paper's sensor: 5 mm/s): its velocity wandered by 1-2 cm/s over seconds, 1-2 cm of
   position under the PD, on Fig. 3's 0.5 m steps. Now ``paper --stack`` gives EKF2 the
   paper's position sensor as external vision (the bridge's ODOMETRY).
+- ArduCopter's EKF3 fused the baro as 60 ms old and the GPS as 120 ms old (its defaults),
+  where SITL's baro has no delay and its GPS lags 100 ms: the height estimate rose above
+  the vehicle on every climb. Now the delays SITL's sensors have.
 
 The attitude loop through each stack is judged against the design as the stack's cascade
 runs it: the rate controller one loop behind the angle controller, the setpoint read one
@@ -57,6 +60,13 @@ WALL_LIMIT_S = 6 * 360.0
 #: opt-in: the two stacks' twelve real-time flights take ≈ 25 min, more than the whole rest
 #: of the suite: ``QFSITL_PAPER_STACK=1 scripts/test tests/flightstacks/test_paper_stack.py``
 OPT_IN = "QFSITL_PAPER_STACK"
+#: what these flights did not meet when last flown, by stack (the skip message says it)
+KNOWN_UNMET = {
+    "ardupilot": "Fig. 3 y above its 3 % in 2 of 8 flights at the paper profile (3.50, 3.20 %), "
+                 "z up to 3.00 % of it; Figs. 2 and 5 and the attitude loop met in all",
+    "px4": "Fig. 3 passed in both flights at the paper profile (500 Hz, EKF2 on the paper's "
+           "position sensor) with little margin, 2.5-2.9 % of its 3 %",
+}
 
 #: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds; the module's one command
 #: takes longer than pytest-timeout's default 600 s
@@ -69,8 +79,7 @@ def report(request, tmp_path_factory) -> tuple[str, dict, subprocess.CompletedPr
     stack = request.param
     if os.environ.get(OPT_IN) != "1":
         pytest.skip(f"six real-time flights through {stack} (≈ 12 min): set {OPT_IN}=1 to fly "
-                    "them (Fig. 3 passes with little margin of its 3 %, "
-                    "docs/flight-stacks.md)")
+                    f"them (known unmet: {KNOWN_UNMET[stack]}, docs/flight-stacks.md)")
     reason = skip_reason(stack)
     if reason:
         pytest.skip(reason)
