@@ -8,6 +8,7 @@ import pytest
 
 from qfsitl.compose.closed_loop import RunResult, simulate
 from qfsitl.mission import load_mission
+from tests.parallel import honour_groups, isolate_worker, order_for_workers, tell_worker
 from tests.sitl import MISSIONS, ROOT
 from tests.tiers import TIERS, refuse_processes_unless_tiered, tier_of
 
@@ -32,10 +33,24 @@ def pytest_addoption(parser: pytest.Parser) -> None:
                      help="only the fast tier: tests marked none of " + ", ".join(TIERS))
 
 
+# --- The suite in parallel (tests/parallel.py): a network per worker, the groups ----------
+def pytest_configure(config: pytest.Config) -> None:
+    honour_groups(config)
+    isolate_worker(config)
+
+
+@pytest.hookimpl(optionalhook=True)  # pytest-xdist's hook: in the controller, per worker
+def pytest_configure_node(node: object) -> None:
+    tell_worker(node)
+
+
+# first: the groups are marked before pytest-xdist reads them
+@pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     if config.getoption("--fast"):
         config.hook.pytest_deselected(items=[item for item in items if tier_of(item)])
         items[:] = [item for item in items if not tier_of(item)]
+    order_for_workers(config, items)
 
 
 # module- and session-scoped fixtures are set up in the setup phase of the first test that

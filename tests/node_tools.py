@@ -1,8 +1,12 @@
 """Foxglove's npm packages for the tests, installed into the repository's gitignored
-``.node/`` folder (skips with the reason when npm or node is absent)."""
+``.node/`` folder (skips with the reason when npm or node is absent). The install holds a
+lock on ``.node/.install.lock``: tests on parallel workers (tests/parallel.py) install one
+after the other into the one folder, and the later ones find the packages there; npm runs in
+the host's network (a worker's own has no way out)."""
 
 from __future__ import annotations
 
+import fcntl
 import json
 import shutil
 import subprocess
@@ -10,6 +14,8 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import pytest
+
+from tests.parallel import in_host_network
 
 ROOT = Path(__file__).resolve().parents[1]
 NODE_DIR = ROOT / ".node"
@@ -38,12 +44,17 @@ def install_node_packages(packages: Mapping[str, str] = PACKAGES) -> str:
                     "(@foxglove/ws-protocol); install nodejs and npm")
     if not _installed(packages):
         NODE_DIR.mkdir(exist_ok=True)
-        manifest = NODE_DIR / "package.json"
-        if not manifest.exists():
-            manifest.write_text('{"name": "qfsitl-test-node", "private": true}\n')
-        subprocess.run([npm, "install", "--no-audit", "--no-fund", "--save-exact",
-                        *(f"{n}@{v}" for n, v in packages.items())],
-                       cwd=NODE_DIR, check=True, capture_output=True, timeout=600)
+        with open(NODE_DIR / ".install.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+            if not _installed(packages):  # not installed meanwhile by another worker
+                manifest = NODE_DIR / "package.json"
+                if not manifest.exists():
+                    manifest.write_text('{"name": "qfsitl-test-node", "private": true}\n')
+                argv, fds = in_host_network(
+                    [npm, "install", "--no-audit", "--no-fund", "--save-exact",
+                     *(f"{n}@{v}" for n, v in packages.items())])
+                subprocess.run(argv, pass_fds=fds, cwd=NODE_DIR, check=True,
+                               capture_output=True, timeout=600)
     return str(NODE_DIR / "node_modules")
 
 

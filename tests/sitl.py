@@ -42,6 +42,10 @@ METRIC_KEYS = ("rms_m", "max_m", "steady_state_error_m")
 #: loaded machine's stall does not turn a flight into a real-time one (whose numbers differ
 #: from ``simulate``'s)
 PATIENT = ("--lockstep-timeout", "5")
+#: how long a test lets a stopped app end before SIGKILL when it asserts the exit status: an
+#: offboard writes its CSV, JSON and plots first, seconds on a loaded machine (the suite runs
+#: in parallel, tests/parallel.py); only a hung process waits this long
+STOP_TIMEOUT_S = 30.0
 
 
 def assert_same_metrics(metrics: dict, reference: dict,

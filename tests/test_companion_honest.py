@@ -31,6 +31,10 @@ from tests.sitl import MISSIONS
 M = mavlink
 ARMED = M.MAV_MODE_FLAG_SAFETY_ARMED | M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 PX4_LOITER = encode_custom_mode(MainMode.AUTO, AutoSubMode.LOITER)
+#: the companion's vehicle-lost timeout (wall clock): no test here loses the vehicle, so it
+#: only ends a flight whose script ran out; long, so that a stall of a loaded machine (the
+#: suite runs in parallel, tests/parallel.py) is not taken for a lost vehicle
+LOST_TIMEOUT_S = 30.0
 
 
 def from_system(msg: Any, sysid: int, compid: int = 1) -> Any:
@@ -104,7 +108,7 @@ def companion(stack: str, tmp_path: Path, sysid: int | None = None,
     tel = Telemetry()
     opts = CompanionOptions(mission=load_mission(MISSIONS / "steps_short.yaml"),
                             out_dir=tmp_path, stack=stack, instance=instance, sysid=sysid,
-                            progress=False, lost_timeout_s=2.0)
+                            progress=False, lost_timeout_s=LOST_TIMEOUT_S)
     c = StackCompanion(opts, tel)
     c.mode, c.armed = c.profile.fly_mode, True
     c._att = from_system(M.MAVLink_attitude_quaternion_message(0, 1, 0, 0, 0, 0, 0, 0),

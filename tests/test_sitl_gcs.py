@@ -40,7 +40,7 @@ from tests.gcs import (
     offboard,
     vehicle_counters,
 )
-from tests.sitl import free_instance, stop, vehicle
+from tests.sitl import STOP_TIMEOUT_S, free_instance, stop, vehicle
 
 #: tier (see pyproject.toml): real processes on loopback
 pytestmark = pytest.mark.sitl
@@ -297,8 +297,8 @@ def ended(flight: Flight) -> Flight:
     """The flight ended: the offboard interrupted (checked flying first), then the
     vehicle; the tests that read the flight itself come before these."""
     assert flight.offb.poll() is None, flight.offb_log.read_text()
-    stop(flight.offb)
-    stop(flight.veh)
+    stop(flight.offb, timeout_s=STOP_TIMEOUT_S)
+    stop(flight.veh, timeout_s=STOP_TIMEOUT_S)
     return flight
 
 
