@@ -1,7 +1,8 @@
 """The suite in parallel (pytest-xdist): every worker on a network of its own, and the groups.
 
-``scripts/test`` runs pytest with ``-n WORKERS --dist loadgroup`` (docs/testing.md). Two
-things keep that as reliable as the serial run:
+``QFSITL_TEST_WORKERS=N scripts/test`` runs pytest with ``-n N --dist loadgroup`` (opt-in:
+docs/testing.md says which tests still fail under the workers' load). Two things keep the
+parallel run as close to the serial one as they can:
 
 - **A private network per worker.** Each xdist worker, before it collects, moves into a new
   network namespace (``unshare(CLONE_NEWNET)``: root, or CAP_SYS_ADMIN) with its loopback
