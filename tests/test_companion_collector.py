@@ -23,6 +23,7 @@ def frozen():
 def test_everything_alive_is_frozen_and_a_full_collection_scans_none_of_it(frozen):
     side = setup.build_control_side(load_mission(MISSIONS / "steps_large.yaml"))
     setup.warm_up(side)
+    gc.collect()  # what is alive, not what a long test process has left for the collector
     alive = len(gc.get_objects())
     hold_collector()
     assert gc.get_freeze_count() >= alive * 0.9  # the collector's own bookkeeping aside
