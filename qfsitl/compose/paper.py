@@ -44,7 +44,7 @@ from qfsitl.compose.blocks import controller_config, vehicle_params
 from qfsitl.compose.identification import EULER_AXES, identify_attitude_loop
 from qfsitl.control.gains import position_gains
 from qfsitl.mission import Mission
-from sim_vehicle.bridge.rates import PAPER_STACK_RATES, STACK_RATE_PROFILES
+from sim_vehicle.bridge.rates import PAPER_STACK_RATES, STACK_RATE_PROFILES, StackRates
 
 NO_COMPENSATOR_FACTOR = 10.0
 YAW_SETTLED_TOL_RAD = 0.01
@@ -414,13 +414,24 @@ class StackLoop:
 #:   sent in loop j is answered at the earliest in loop j + 1's ``update_receive``, and the
 #:   mode's angle controller reads it in loop j + 2.
 #:
-#: The loop rates are those ``qfsitl paper --stack`` flies
-#: (``sim_vehicle.bridge.rates.PAPER_STACK_RATES``).
-_RATES = STACK_RATE_PROFILES[PAPER_STACK_RATES]
-STACK_LOOPS: dict[str, StackLoop] = {
-    "px4": StackLoop(_RATES.px4_imu_rate_hz, first_loop=1, send_jitter_loops=1),
-    "ardupilot": StackLoop(_RATES.ardupilot_loop_rate_hz, first_loop=2),
+#: The loop rates are a profile's (``sim_vehicle.bridge.rates``): ``stack_loop``.
+_STACK_LOOP_FACTS: dict[str, dict[str, int]] = {
+    "px4": {"first_loop": 1, "send_jitter_loops": 1},
+    "ardupilot": {"first_loop": 2},
 }
+
+
+def stack_loop(stack: str, rates: StackRates = STACK_RATE_PROFILES[PAPER_STACK_RATES]
+               ) -> StackLoop:
+    """``stack``'s loop (the facts above) at the loop rates of ``rates`` (by default the
+    profile ``qfsitl paper --stack`` flies, ``PAPER_STACK_RATES``; ``qfsitl run --stack``
+    flies ``DEFAULT_STACK_RATES`` unless told)."""
+    hz = rates.px4_imu_rate_hz if stack == "px4" else rates.ardupilot_loop_rate_hz
+    return StackLoop(hz, **_STACK_LOOP_FACTS[stack])
+
+
+#: Each stack's loop as ``qfsitl paper --stack`` flies it.
+STACK_LOOPS: dict[str, StackLoop] = {stack: stack_loop(stack) for stack in _STACK_LOOP_FACTS}
 
 
 def cascade_step_response(hz: float, zeta: float, motor_tau_s: float, loop: StackLoop,
@@ -460,7 +471,8 @@ def answer_late_loops(loop: StackLoop, rate_hz: float) -> int:
 
 @functools.lru_cache(maxsize=32)
 def stack_attitude_prediction(hz: float, zeta: float, rate_hz: float, stack: str,
-                              motor_tau_s: float) -> tuple[float, float, float]:
+                              motor_tau_s: float, rates: StackRates | None = None
+                              ) -> tuple[float, float, float]:
     """(ωn in Hz, ζ, relative tolerance) the step experiment through ``stack`` identifies
     when the stack realises the design exactly (``sim_vehicle.bridge.tuning``).
 
@@ -471,8 +483,9 @@ def stack_attitude_prediction(hz: float, zeta: float, rate_hz: float, stack: str
     (``StackLoop``), each as likely: the prediction is their mean response, identified as
     the experiment identifies it (no dead time in the model). The companion's answer may
     take up to ``answer_late_loops`` more: the tolerance is the larger relative change of
-    ωn or ζ between the prediction and the earliest or the latest case."""
-    loop = STACK_LOOPS[stack]
+    ωn or ζ between the prediction and the earliest or the latest case. ``rates``: the
+    profile the stack flew (default: ``paper --stack``'s, ``STACK_LOOPS``)."""
+    loop = STACK_LOOPS[stack] if rates is None else stack_loop(stack, rates)
     every = max(1, round(loop.loop_hz / rate_hz))
 
     def response(setpoint_loop: int) -> tuple[np.ndarray, np.ndarray]:

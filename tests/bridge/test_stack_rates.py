@@ -10,7 +10,7 @@ import pytest
 
 from qfsitl.apps import run as run_app
 from qfsitl.apps import vehicle as vehicle_app
-from qfsitl.compose.paper import STACK_LOOPS
+from qfsitl.compose.paper import STACK_LOOPS, stack_attitude_prediction, stack_loop
 from qfsitl.runtime import flightstacks
 from sim_vehicle.bridge import rates
 from sim_vehicle.bridge.px4_hil import PX4_IMU_RATE_HZ
@@ -100,6 +100,19 @@ def test_paper_profile_runs_faster_loops_and_the_prediction_follows():
     assert paper.ardupilot_loop_rate_hz > fast.ardupilot_loop_rate_hz
     assert STACK_LOOPS["px4"].loop_hz == paper.px4_imu_rate_hz
     assert STACK_LOOPS["ardupilot"].loop_hz == paper.ardupilot_loop_rate_hz
+
+
+def test_the_prediction_of_a_run_stack_flight_is_that_of_the_rates_it_flew():
+    """``run --stack`` flies the default profile: its attitude loop is predicted from those
+    loops, not ``paper --stack``'s (PX4 at 250 Hz is 3.58 Hz where 500 Hz is 3.86 Hz)."""
+    fast = STACK_RATE_PROFILES[DEFAULT_STACK_RATES]
+    for stack, hz in (("px4", fast.px4_imu_rate_hz), ("ardupilot", fast.ardupilot_loop_rate_hz)):
+        assert stack_loop(stack, fast).loop_hz == hz
+        assert stack_loop(stack, fast).first_loop == STACK_LOOPS[stack].first_loop
+    args = (4.24, 1.0, 50.0, "px4", 0.005)
+    slow, _, _ = stack_attitude_prediction(*args, fast)
+    quick, _, _ = stack_attitude_prediction(*args)
+    assert slow < quick  # a longer loop: more lag
 
 
 def test_ardupilot_rates_file_sets_the_loop_rate(tmp_path):

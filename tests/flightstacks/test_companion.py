@@ -30,6 +30,7 @@ import pytest
 from qfsitl.compose.blocks import vehicle_params
 from qfsitl.compose.paper import stack_attitude_prediction
 from qfsitl.mission import load_mission
+from sim_vehicle.bridge.rates import DEFAULT_STACK_RATES, STACK_RATE_PROFILES
 from tests.flightstacks.runner import free_instance, skip_reason
 from tests.sitl import MISSIONS, qfsitl
 
@@ -119,8 +120,9 @@ def test_attitude_loop_through_a_real_stack_is_the_design(flight) -> None:
     steps = m.get("attitude_steps", [])
     assert [s["axis"] for s in steps] == ["phi", "theta", "psi"], steps
     d = PAPER.controller.attitude
-    hz, zeta, tol = stack_attitude_prediction(d.natural_frequency_hz, d.damping, m["rate_hz"],
-                                              stack, vehicle_params(PAPER).motor_time_constant_s)
+    hz, zeta, tol = stack_attitude_prediction(  # run --stack flies the default loop rates
+        d.natural_frequency_hz, d.damping, m["rate_hz"], stack,
+        vehicle_params(PAPER).motor_time_constant_s, STACK_RATE_PROFILES[DEFAULT_STACK_RATES])
     for s in steps:
         assert abs(s["identified_hz"] - hz) <= tol * hz, (stack, s["axis"], s["identified_hz"])
         assert abs(s["identified_zeta"] - zeta) <= tol * zeta, (stack, s["axis"],
