@@ -7,7 +7,8 @@ parallel run as close to the serial one as they can:
 - **A private network per worker.** Each xdist worker, before it collects, moves into a new
   network namespace (``unshare(CLONE_NEWNET)``: root, or CAP_SYS_ADMIN) with its loopback
   up and one placeholder interface (down, no address). Every port a test binds — the fixed
-  ones too: the ground station's 14550, zenoh's router and tool ports, Foxglove's 8765,
+  ones too: the ground station's ``GCS_PORT``, zenoh's router and tool ports, Foxglove's
+  ``FOXGLOVE_PORT`` (``qfsitl.mavlink.ports``),
   MAVSDK's gRPC port — is then private to the worker: two tests running side by side can
   neither collide nor hear each other (a vehicle of one joining the other's recorder), as
   if each worker had a machine of its own. The worker still sees the host's file system

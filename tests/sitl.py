@@ -227,3 +227,19 @@ def one_line_error(capsys: pytest.CaptureFixture[str], *args: str) -> str:
     assert rc == 2, text
     assert len(text.splitlines()) == 1, text
     return text
+
+
+def spy_on_vehicle_select(monkeypatch: pytest.MonkeyPatch) -> list[float]:
+    """From now on, every ``select`` the vehicle process makes goes through and its timeout
+    [s] is appended to the list returned (``monkeypatch.undo()`` ends it)."""
+    import sim_vehicle.process as process_module
+
+    timeouts: list[float] = []
+    real_select = process_module.select.select
+
+    def select(r: Any, w: Any, x: Any, timeout: float) -> Any:
+        timeouts.append(timeout)
+        return real_select(r, w, x, timeout)
+
+    monkeypatch.setattr(process_module.select, "select", select)
+    return timeouts

@@ -9,14 +9,13 @@ import socket
 
 import pytest
 
-import sim_vehicle.process as process_module
 from qfsitl.apps.offboard.app import OffboardApp, OffboardOptions
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink.impairment import ImpairmentConfig
 from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mission import load_mission
 from sim_vehicle.process import VehicleOptions
-from tests.sitl import MISSIONS, QuietTelemetry, free_instance
+from tests.sitl import MISSIONS, QuietTelemetry, free_instance, spy_on_vehicle_select
 
 DELAY_MS = 30.0
 DELAYED = ImpairmentConfig(delay_ms=DELAY_MS)
@@ -39,18 +38,11 @@ def _vehicle(impairment: ImpairmentConfig):
 def test_the_vehicle_wakes_for_a_delayed_datagram_and_sends_it(monkeypatch) -> None:
     proc = _vehicle(DELAYED)
     peer = _listener(proc.offboard.endpoint.peer[1])
-    waits: list[float] = []
-    real_select = process_module.select.select
-
-    def select(r, w, x, timeout):
-        waits.append(timeout)
-        return real_select(r, w, x, timeout)
-
     try:
         proc.offboard.endpoint.send(b"late")
         with pytest.raises(BlockingIOError):
             peer.recv(100)  # not yet: it is due DELAY_MS from now
-        monkeypatch.setattr(process_module.select, "select", select)
+        waits = spy_on_vehicle_select(monkeypatch)
         while proc.offboard.endpoint.egress.impairment.pending():
             proc._poll(LONG_S)
         monkeypatch.undo()

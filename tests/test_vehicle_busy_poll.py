@@ -9,13 +9,12 @@ import socket
 
 from pymavlink.dialects.v20 import common as mavlink
 
-import sim_vehicle.process as process_module
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from qfsitl.mavlink.ports import LOOPBACK
 from sim_vehicle.process import VehicleOptions
-from tests.sitl import QuietTelemetry, free_instance
+from tests.sitl import QuietTelemetry, free_instance, spy_on_vehicle_select
 
 WAIT_S = 2.0  # a blocking wait, far longer than loopback needs
 
@@ -46,15 +45,8 @@ def test_the_busy_poll_reads_the_offboard_link_without_select_and_the_gcs_is_ser
                                                        lockstep=True), QuietTelemetry())
     offb = _bound(proc.offboard.endpoint.peer[1])
     gcs = _bound(proc.gcs.endpoint.peer[1])
-    selects: list[float] = []
-    real_select = process_module.select.select
-
-    def select(r, w, x, timeout):
-        selects.append(timeout)
-        return real_select(r, w, x, timeout)
-
     try:
-        monkeypatch.setattr(process_module.select, "select", select)
+        selects = spy_on_vehicle_select(monkeypatch)
         codec = MavCodec(GCS_SYSID, GCS_COMPID)
         gcs.sendto(_ping(codec, proc.sysid), proc.gcs.sock.getsockname())
         offb.sendto(_ping(codec, proc.sysid), proc.offboard.sock.getsockname())
