@@ -87,6 +87,18 @@ def test_simulate_flies_without_scipy_linalg_the_bridges_or_pymavlink(tmp_path) 
                               "sim_vehicle.process")) == ["scipy.linalg.cython_blas"]
 
 
+def test_offboard_of_the_simulated_stack_leaves_the_companion_out() -> None:
+    """``qfsitl offboard`` flying qfsitl's own vehicle imports neither the real-stack
+    companion nor the attitude-step identification's ``scipy.signal`` (a second of its
+    start-up, on the lockstep's critical path in ``qfsitl run``); ``--stack px4`` does."""
+    loaded = loaded_after(["offboard", "--mission", "missions/steps.yaml"], call_main=False)
+    assert "qfsitl.apps.offboard.app" in loaded  # the probe parsed the subcommand
+    assert _matching(loaded, ("qfsitl.apps.offboard.companion", "scipy.signal",
+                              "qfsitl.analysis.identify")) == []
+    from qfsitl.apps.offboard import cli as offboard_cli
+    assert "StackCompanion" in offboard_cli.run_companion.__code__.co_names  # imported there
+
+
 def test_campaign_parses_without_dask_or_matplotlib() -> None:
     """The campaign's client imports Dask after it forked its plot workers (they import
     matplotlib meanwhile) and matplotlib never: its parser loads neither."""

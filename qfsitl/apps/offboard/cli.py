@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from qfsitl.apps.offboard.app import OffboardApp, OffboardOptions, install_signal_handlers
-from qfsitl.apps.offboard.companion import CompanionOptions, StackCompanion
 from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mission import Mission, MissionError, load_mission
 from qfsitl.runtime import phases, placement
@@ -22,6 +21,9 @@ from qfsitl.runtime.options import (
 )
 from qfsitl.runtime.plot_workers import PlotWorkers
 from qfsitl.runtime.telemetry import OpeningTelemetry, open_telemetry
+
+if TYPE_CHECKING:  # the companion (and its scipy.signal) is imported by --stack only
+    from qfsitl.apps.offboard.companion import StackCompanion
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -39,7 +41,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_companion(args: argparse.Namespace, mission: Mission, out: Path) -> int:
-    """Fly a real flight stack as its companion computer."""
+    """Fly a real flight stack as its companion computer (its module imported here: the
+    attitude-step identification's scipy.signal is a second of ``qfsitl offboard``'s
+    start-up that a flight of the simulated stack does not need)."""
+    from qfsitl.apps.offboard.companion import CompanionOptions, StackCompanion
+
     why = stack_instance_error(args.stack, args.instance)
     if why:
         print(f"error: {why}")
