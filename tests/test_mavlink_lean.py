@@ -227,3 +227,87 @@ def test_the_truths_hil_state_quaternion_is_pymavlinks_pack_of_the_filled_messag
                          *hil_state_quaternion_values(t_us, pos, vel, quat, omega, force,
                                                       DEFAULT_HOME))
         assert ours == theirs
+
+
+@pytest.mark.parametrize("layout", list(lean.LAYOUTS.values()), ids=lambda lay: lay.name)
+def test_a_whole_frame_reads_as_parse_frames_decodes_it(layout):
+    """``whole_frame_values`` (the lockstep datagram's fast read) gives the wire values that
+    ``parse_frames`` decodes for every whole unsigned frame, and None for everything it does
+    not take: a truncated payload, a signature, a bad CRC, two frames, another id, a cut."""
+    rng = random.Random(2000 + layout.msgid)
+    sender, signer = link(False), link(True)
+    taken = 0
+    for _ in range(60):
+        msg, values = random_message(layout, rng)
+        frame = msg.pack(sender)
+        sender.seq = (sender.seq + 1) & 0xFF
+        got = lean.whole_frame_values(layout, frame)
+        if frame[1] < layout.size:  # MAVLink 2 truncated the trailing zeros: not whole
+            assert got is None
+            continue
+        taken += 1
+        decoded = lean.parse_frames(frame, lambda chunk: pytest.fail("fallback used"))[0]
+        assert repr(list(got)) == repr(lean.message_values(layout, decoded))
+        assert repr(list(got)) == repr(list(layout.struct.unpack(layout.struct.pack(*values))))
+        bad = bytearray(frame)
+        bad[-1] ^= 0x01
+        assert lean.whole_frame_values(layout, bytes(bad)) is None  # CRC
+        bad = bytearray(frame)
+        bad[lean.HEADER_LEN + 3] ^= 0x10
+        assert lean.whole_frame_values(layout, bytes(bad)) is None  # payload changed
+        assert lean.whole_frame_values(layout, frame + frame) is None
+        assert lean.whole_frame_values(layout, frame[:-1]) is None
+        assert lean.whole_frame_values(layout, msg.pack(signer)) is None
+        signer.seq = (signer.seq + 1) & 0xFF
+        others = [lay for lay in lean.LAYOUTS.values() if lay is not layout]
+        assert all(lean.whole_frame_values(other, frame) is None for other in others)
+    assert taken >= 20  # the random messages did give whole frames to read
+
+
+def test_codec_reads_a_whole_frame_counted_and_never_past_a_signature_check():
+    from qfsitl.mavlink.signing import SigningStreams
+
+    msg = mavlink.MAVLink_hil_actuator_controls_message(5, [0.25] * 16, 128, 0)
+    frame = msg.pack(link(False))
+    codec = MavCodec()
+    values = codec.decode_whole(lean.HIL_ACTUATOR_CONTROLS, frame)
+    assert values is not None and values[0] == 5
+    general = MavCodec()
+    general.decode(frame)
+    assert codec.counters == general.counters  # counted as decode counts it
+    assert codec.decode_whole(lean.ODOMETRY, frame) is None  # another id: decode decides
+    checking = MavCodec()
+    checking.enable_signing(KEY, 0, SigningStreams(), timestamp=0)
+    assert checking.decode_whole(lean.HIL_ACTUATOR_CONTROLS, frame) is None
+    assert checking.decode_whole(lean.HIL_ACTUATOR_CONTROLS, msg.pack(link(True))) is None
+
+
+def test_odometry_read_from_values_equals_the_message_read():
+    """The offboard's fast read of an ODOMETRY equals its read of the decoded message:
+    stamp, estimator type, the usable check and the paper-frame state, NaN and all."""
+    from qfsitl.mavlink.state_link import odometry_of, odometry_of_values
+
+    rng = random.Random(7)
+    sender = link(False)
+    layout = lean.ODOMETRY
+    usable = unusable = 0
+    for _ in range(300):
+        msg, _ = random_message(layout, rng)
+        if rng.random() < 0.5:  # finite, a unit quaternion: usable
+            msg.q = [0.5, -0.5, 0.5, 0.5]
+            for name in ("x", "y", "z", "vx", "vy", "vz", "rollspeed", "pitchspeed",
+                         "yawspeed"):
+                setattr(msg, name, rng.uniform(-50.0, 50.0))
+        frame = msg.pack(sender)
+        sender.seq = (sender.seq + 1) & 0xFF
+        decoded = lean.parse_frames(frame, lambda chunk: [])
+        if not decoded:
+            continue
+        a = odometry_of(decoded[0])
+        b = odometry_of_values(lean.message_values(layout, decoded[0]),
+                               frame[lean.SRC_SYSTEM_AT])
+        assert b.get_srcSystem() == decoded[0].get_srcSystem() == 7
+        assert repr(a) == repr(b)
+        usable += a.usable
+        unusable += not a.usable
+    assert usable > 10 and unusable > 10  # both kinds were read

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -16,10 +16,12 @@ import numpy as np
 
 from qfsitl.analysis.timeseries import log_row as _log_row
 from qfsitl.control.controller import (
+    R_OMEGA_CMD,
     AttitudeTarget,
     ControllerConfig,
     ControlOutput,
     FlatnessController,
+    control_output,
 )
 from qfsitl.control.estimates import Estimates
 from qfsitl.control.gains import PoleSpec
@@ -232,12 +234,25 @@ def build_control_side(mission: Mission, params: VehicleParams | None = None) ->
 
 
 def control_step(side: ControlSide, k: int, meas_pos_m: Vec3, meas_vel_m_s: Vec3,
-                 meas_euler_rad: Vec3, meas_omega_rad_s: Vec3
+                 meas_euler_rad: Vec3, meas_omega_rad_s: Vec3,
+                 answer: Callable[[Sequence[float]], object] | None = None
                  ) -> tuple[ControlOutput, tuple[float, ...], Vec3]:
-    """Control period k, full loop: controller output, reference row (x, y, z, ψ), ideal."""
+    """Control period k, full loop: controller output, reference row (x, y, z, ψ), ideal.
+    ``answer``, if given, gets the four rotor commands [rad/s] as soon as they are known,
+    before the output's objects are built (the lockstep's critical path ends there)."""
     pos, vel, acc, psi = side.rows[k]
-    out = side.controller.update(pos, vel, acc, psi, meas_pos_m, meas_vel_m_s,
-                                 meas_euler_rad, meas_omega_rad_s)
+    ctrl = side.controller
+    r = ctrl.period(pos, vel, acc, psi, meas_pos_m, meas_vel_m_s, meas_euler_rad,
+                    meas_omega_rad_s)
+    if r is None:  # not compiled
+        out = ctrl.update(pos, vel, acc, psi, meas_pos_m, meas_vel_m_s, meas_euler_rad,
+                          meas_omega_rad_s)
+        if answer is not None:
+            answer(out.omega_cmd_rad_s)
+    else:
+        if answer is not None:
+            answer(r[R_OMEGA_CMD:R_OMEGA_CMD + 4])
+        out = control_output(r, psi)
     return out, (*pos, psi), side.ideal_rows[k]
 
 

@@ -209,9 +209,22 @@ class FlatnessController:
         else:
             return control_output(flatness_period(
                 *self.kernel_args(), pos_ref_m, vel_ref_m_s, acc_ref_m_s2, psi_ref_rad,
-                pos_m, vel_m_s, euler_rad, omega_body_rad_s), psi_ref_rad)
+                pos_m, vel_m_s, euler_rad, omega_body_rad_s), psi_ref_rad)  # = period's
         m = self.mixer.mix(tgt.position.u1_n, u2, u3, u4)
         return ControlOutput((m[0], m[1], m[2], m[3]), (m[4], m[5], m[6], m[7]), tgt)
+
+    def period(self, pos_ref_m: Vec3, vel_ref_m_s: Vec3, acc_ref_m_s2: Vec3,
+               psi_ref_rad: float, pos_m: Vec3, vel_m_s: Vec3, euler_rad: Vec3,
+               omega_body_rad_s: Vec3) -> tuple[float, ...] | None:
+        """``update``'s period as the compiled loop's raw result (``flatness_period``; its
+        rotor commands [rad/s] at ``R_OMEGA_CMD``, and ``control_output`` of it is what
+        ``update`` returns), so that a command can go out before the output's objects are
+        built; None with ``config.attitude_feedforward``, which is not compiled (then call
+        ``update``)."""
+        if self.config.attitude_feedforward:
+            return None
+        return flatness_period(*self.kernel_args(), pos_ref_m, vel_ref_m_s, acc_ref_m_s2,
+                               psi_ref_rad, pos_m, vel_m_s, euler_rad, omega_body_rad_s)
 
     def feedforward(self, tgt: AttitudeTarget, pos_ref_m: Vec3, vel_ref_m_s: Vec3,
                     acc_ref_m_s2: Vec3, higher: HigherDerivatives, pos_m: Vec3, vel_m_s: Vec3,

@@ -25,12 +25,13 @@ few ids accepted unsigned).
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink import signing
 from qfsitl.mavlink.ids import DEFAULT_COMPID, DEFAULT_SYSID
-from qfsitl.mavlink.lean import parse_frames
+from qfsitl.mavlink.lean import Layout, parse_frames, whole_frame_values
 from qfsitl.mavlink.message import MAVLinkMessage
 
 COUNTER_NAMES: tuple[str, ...] = (
@@ -131,6 +132,20 @@ class MavCodec:
                            check=None if check is None else check.accept, lazy=self.lazy_ids)
         c["decoded"] += len(out)
         return out
+
+    def decode_whole(self, layout: Layout, datagram: bytes) -> tuple[Any, ...] | None:
+        """``layout``'s wire values when ``datagram`` is exactly one whole unsigned frame of
+        it (``lean.whole_frame_values``), counted as ``decode`` counts it; None otherwise,
+        and always while this link checks signatures: then ``decode`` decides."""
+        if self.check is not None:
+            return None
+        values = whole_frame_values(layout, datagram)
+        if values is not None:
+            c = self.counters
+            c["received"] += 1
+            c["bytes"] += len(datagram)
+            c["decoded"] += 1
+        return values
 
     def _decode_pymavlink(self, chunk: bytes) -> list[MAVLinkMessage]:
         """pymavlink's parse of ``chunk`` (frames of one datagram), outcomes counted."""

@@ -38,6 +38,11 @@ try:  # the same CRC pymavlink uses when fastcrc is installed
     def crc_mcrf4xx(data: bytes) -> int:
         """CRC-16/MCRF4XX (MAVLink's X.25) of ``data``."""
         return _crc16.mcrf4xx(data)
+
+    def crc_with_extra(body: bytes | memoryview, extra: bytes) -> int:
+        """The frame CRC: CRC-16/MCRF4XX of ``body`` then the CRC-extra byte, without
+        joining them (the register carries over: no final XOR)."""
+        return _crc16.mcrf4xx(extra, _crc16.mcrf4xx(body))
 except ImportError:  # pragma: no cover - fastcrc is a dependency
     from pymavlink.generator.mavcrc import x25crc
 
@@ -45,11 +50,17 @@ except ImportError:  # pragma: no cover - fastcrc is a dependency
         """CRC-16/MCRF4XX (MAVLink's X.25) of ``data``."""
         return x25crc(data).crc
 
+    def crc_with_extra(body: bytes | memoryview, extra: bytes) -> int:
+        """The frame CRC: CRC-16/MCRF4XX of ``body`` then the CRC-extra byte."""
+        return x25crc(bytes(body) + extra).crc
+
 MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
 HEADER_LEN = 10
 SIGNATURE_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
 IFLAG_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
 _HEADER = struct.Struct("<BBBBBBBHB")
+#: the sender's system id in a MAVLink 2 frame: magic, length, flags ×2, sequence, then it
+SRC_SYSTEM_AT = 5
 _CRC = struct.Struct("<H")
 _SIGN_STAMP = struct.Struct("<BQ")
 
@@ -83,6 +94,10 @@ class Layout:
             else:
                 scalars.append((name, i))
                 i += 1
+        #: where each wire field starts in the unpacked wire tuple (an array: its first value)
+        self.index: dict[str, int] = {**dict(scalars), **{n: a for n, a, _ in arrays}}
+        #: the length of a whole frame, unsigned and not truncated
+        self.frame_len: int = HEADER_LEN + self.size + 2
         self._scalar_names = tuple(name for name, _ in scalars)
         self._scalars = operator.itemgetter(*(j for _, j in scalars), 0)  # >= 2 indices: a tuple
         self._arrays = tuple(arrays)
@@ -204,6 +219,25 @@ class LazyLeanMessage(LeanMessage):
             return d[name]
         except KeyError:
             raise AttributeError(name) from None
+
+
+def whole_frame_values(layout: Layout, datagram: bytes) -> tuple[Any, ...] | None:
+    """The wire values (``layout.struct``'s unpacked tuple) of ``datagram`` if it is exactly
+    one whole frame of ``layout`` — MAVLink 2, unsigned, its payload not truncated, its CRC
+    good: the lockstep's per-period datagram, read without :func:`parse_frames`' walk, which
+    decodes such a frame to the same values (``tests/test_mavlink_lean.py``). Anything else
+    (another id, a truncated payload, a signature, a bad CRC, two frames): None, and the
+    caller decodes it the general way."""
+    n = layout.size
+    if (len(datagram) != layout.frame_len or datagram[0] != MAGIC_V2 or datagram[1] != n
+            or datagram[2] != 0
+            or datagram[7] | datagram[8] << 8 | datagram[9] << 16 != layout.msgid):
+        return None
+    end = HEADER_LEN + n
+    crc = crc_with_extra(memoryview(datagram)[1:end], layout.crc_extra_byte)
+    if crc != datagram[end] | datagram[end + 1] << 8:
+        return None
+    return layout.struct.unpack_from(datagram, HEADER_LEN)
 
 
 def parse_frames(datagram: bytes, fallback: Callable[[bytes], list[Any]], *,

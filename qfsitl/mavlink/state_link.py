@@ -30,7 +30,8 @@ pymavlink's, tested against it), values given in the wire order pymavlink define
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -112,23 +113,71 @@ class StateEncoder:
                 + self._odometry_frame(t_us, truth, MOCAP))
 
 
+def _usable(pos: Sequence[float], q: Sequence[float], vel: Sequence[float],
+            rates: Sequence[float]) -> bool:
+    """Every value finite and a unit quaternion (±10 %): what can be flown on."""
+    n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
+    total = (pos[0] + pos[1] + pos[2] + vel[0] + vel[1] + vel[2] + rates[0] + rates[1]
+             + rates[2] + n2)  # NaN or inf anywhere: not finite
+    return math.isfinite(total) and 0.81 <= n2 <= 1.21
+
+
 def odometry_usable(msg: mavlink.MAVLink_odometry_message) -> bool:
     """True if an ODOMETRY can be flown on: every field finite, a unit quaternion (±10 %)."""
-    q = msg.q
-    n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
-    total = (msg.x + msg.y + msg.z + msg.vx + msg.vy + msg.vz + msg.rollspeed
-             + msg.pitchspeed + msg.yawspeed + n2)  # NaN or inf anywhere: not finite
-    return math.isfinite(total) and 0.81 <= n2 <= 1.21
+    return _usable((msg.x, msg.y, msg.z), msg.q, (msg.vx, msg.vy, msg.vz),
+                   (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+
+
+def _state(pos_ned: Sequence[float], q_ned_frd: Sequence[float], vel_ned: Sequence[float],
+           rates_frd: Sequence[float]) -> StateSample:
+    """The paper-frame state (NWU/FLU) of ODOMETRY's NED/FRD values."""
+    return StateSample(pos_ned_to_nwu((pos_ned[0], pos_ned[1], pos_ned[2])),
+                       vel_ned_to_nwu((vel_ned[0], vel_ned[1], vel_ned[2])),
+                       quat_ned_frd_to_nwu_flu((q_ned_frd[0], q_ned_frd[1], q_ned_frd[2],
+                                                q_ned_frd[3])),
+                       rates_frd_to_flu((rates_frd[0], rates_frd[1], rates_frd[2])))
 
 
 def state_from_odometry(msg: mavlink.MAVLink_odometry_message) -> StateSample:
     """The paper-frame state of an ODOMETRY message (NED/FRD -> NWU/FLU)."""
-    q = msg.q
-    return StateSample(
-        pos_ned_to_nwu((msg.x, msg.y, msg.z)), vel_ned_to_nwu((msg.vx, msg.vy, msg.vz)),
-        quat_ned_frd_to_nwu_flu((q[0], q[1], q[2], q[3])),
-        rates_frd_to_flu((msg.rollspeed, msg.pitchspeed, msg.yawspeed)),
-    )
+    return _state((msg.x, msg.y, msg.z), msg.q, (msg.vx, msg.vy, msg.vz),
+                  (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+
+
+class Odometry(NamedTuple):
+    """What the offboard reads of an ODOMETRY: its stamp, whose it is (``estimator_type``:
+    the estimate, or MOCAP for the truth), whether it can be flown on (``odometry_usable``)
+    and the state in the paper's frames."""
+
+    time_usec: int
+    estimator_type: int
+    usable: bool
+    state: StateSample
+    src_system: int  # the sender's system id
+
+    def get_srcSystem(self) -> int:  # the name of a message object's accessor
+        """The sender's system id, as a decoded message says it."""
+        return self.src_system
+
+
+def odometry_of(msg: mavlink.MAVLink_odometry_message) -> Odometry:
+    """A decoded ODOMETRY message as the offboard reads it."""
+    return Odometry(msg.time_usec, msg.estimator_type, odometry_usable(msg),
+                    state_from_odometry(msg), msg.get_srcSystem())
+
+
+_ODO = lean.ODOMETRY.index
+_T, _X, _Q, _VX, _RATES, _TYPE = (_ODO["time_usec"], _ODO["x"], _ODO["q"], _ODO["vx"],
+                                  _ODO["rollspeed"], _ODO["estimator_type"])
+
+
+def odometry_of_values(v: Sequence[Any], src_system: int) -> Odometry:
+    """``odometry_of`` of an ODOMETRY's wire values (``lean.whole_frame_values``: the
+    lockstep's datagram read without a message object) from system ``src_system``; the same
+    fields, the same checks."""
+    pos, q, vel, rates = v[_X:_X + 3], v[_Q:_Q + 4], v[_VX:_VX + 3], v[_RATES:_RATES + 3]
+    return Odometry(v[_T], v[_TYPE], _usable(pos, q, vel, rates), _state(pos, q, vel, rates),
+                    src_system)
 
 
 class ActuatorEncoder:
@@ -138,7 +187,7 @@ class ActuatorEncoder:
         self.mav = mav
         self.scale = 1.0 / omega_max_rad_s
 
-    def encode(self, t_us: int, omega_cmd_rad_s: tuple[float, ...], armed: bool) -> bytes:
+    def encode(self, t_us: int, omega_cmd_rad_s: Sequence[float], armed: bool) -> bytes:
         """The command answering the state stamped ``t_us``."""
         k = self.scale
         # wire order: time_usec, flags, controls[16], mode

@@ -56,6 +56,7 @@ from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.egress import ImpairedSender
 from qfsitl.mavlink.ids import DEFAULT_COMPID, DEFAULT_SYSID, OFFBOARD_COMPID
 from qfsitl.mavlink.impairment import ImpairmentConfig
+from qfsitl.mavlink.lean import ODOMETRY, SRC_SYSTEM_AT
 from qfsitl.mavlink.ports import LOOPBACK, OFFBOARD_PORT_BASE, VEHICLE_OFFBOARD_PORT_BASE
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, decode_custom_mode, mode_name
 from qfsitl.mavlink.signing import SigningStreams
@@ -65,8 +66,9 @@ from qfsitl.mavlink.state_link import (
     MSG_ODOMETRY,
     ActuatorEncoder,
     AttitudeTargetEncoder,
-    odometry_usable,
-    state_from_odometry,
+    Odometry,
+    odometry_of,
+    odometry_of_values,
 )
 from qfsitl.mission import Mission
 from qfsitl.runtime import phases, run_log
@@ -228,6 +230,9 @@ class OffboardApp:
         if addr != self.vehicle_addr:
             self.foreign_datagrams += 1
             return []
+        values = self.codec.decode_whole(ODOMETRY, data)  # the estimate's datagram, or
+        if values is not None:  # another lone ODOMETRY: read without a message object
+            return [odometry_of_values(values, data[SRC_SYSTEM_AT])]
         return self.codec.decode(data)
 
     def take(self, data: bytes, addr: tuple[str, int], k: int) -> None:
@@ -241,10 +246,12 @@ class OffboardApp:
             out, _, _ = self._control(k, est)
             self._answer(est.time_usec, out, armed=True)
         for truth in truths:
-            quat_to_euler(state_from_odometry(truth).quat_wxyz)
+            quat_to_euler(truth.state.quat_wxyz)
 
     def _note(self, msgs: list[Any]) -> None:
         for m in msgs:
+            if type(m) is Odometry:
+                continue
             t = m.get_type()
             if t == "COMMAND_ACK":
                 self.acks[m.command] = m.result
@@ -259,25 +266,35 @@ class OffboardApp:
 
     # --- state handling ------------------------------------------------------------------
 
-    def _classify(self, msgs: list[Any]) -> tuple[Any, list[Any], bool]:
-        """(estimate ODOMETRY or None, truth ODOMETRYs in order, any other message?). A state
-        with a NaN, an infinity or no unit quaternion is dropped and counted: it cannot be
-        flown on, and it would poison the controller's integrators. A resend holds two truths
-        (the period before and the estimate's)."""
+    def _classify(self, msgs: list[Any]) -> tuple[Odometry | None, list[Odometry], bool]:
+        """(the estimate or None, the truths in order, any message but state?), ODOMETRYs as
+        ``Odometry``. A state with a NaN, an infinity or no unit quaternion is dropped and
+        counted: it cannot be flown on, and it would poison the controller's integrators. A
+        resend holds two truths (the period before and the estimate's)."""
         est = None
         truths = []
         other = False
         for m in msgs:
-            if m.get_msgId() == MSG_ODOMETRY:
-                if not odometry_usable(m):
-                    self.unusable_states += 1
-                elif m.estimator_type == MOCAP:
-                    truths.append(m)
-                else:
-                    est = m
-            elif m.get_msgId() != MSG_HIL_STATE:
-                other = True
+            if type(m) is not Odometry:  # a message object (the estimate comes read already)
+                mid = m.get_msgId()
+                if mid != MSG_ODOMETRY:
+                    other = other or mid != MSG_HIL_STATE
+                    continue
+                m = odometry_of(m)
+            if not m.usable:
+                self.unusable_states += 1
+            elif m.estimator_type == MOCAP:
+                truths.append(m)
+            else:
+                est = m
         return est, truths, other
+
+    def _estimate_in(self, msgs: list[Any]) -> Odometry:
+        """The estimate of a batch that holds one (the phases hand such batches on)."""
+        est = self._classify(msgs)[0]
+        if est is None:
+            raise ValueError("no estimate in the batch")  # a phase handed on a wrong batch
+        return est
 
     def _answer(self, t_us: int, out: ControlOutput, armed: bool) -> None:
         if self.opts.output == "attitude":
@@ -286,12 +303,26 @@ class OffboardApp:
             buf = self.actuators.encode(t_us, out.omega_cmd_rad_s, armed)
         self._sendto(buf, self.vehicle_addr)
 
-    def _control(self, k: int, est: Any) -> tuple[ControlOutput, tuple, tuple]:
-        s = state_from_odometry(est)
+    def _control(self, k: int, est: Odometry) -> tuple[ControlOutput, tuple, tuple]:
+        s = est.state
         euler = quat_to_euler(s.quat_wxyz)
         if self.opts.output == "attitude":
             return setup.attitude_step(self.side, k, s.pos_m, s.vel_m_s, euler[2])
         return setup.control_step(self.side, k, s.pos_m, s.vel_m_s, euler, s.omega_body_rad_s)
+
+    def _control_answered(self, k: int, est: Odometry) -> tuple[ControlOutput, tuple, tuple]:
+        """``_control`` of an armed period, its answer sent the moment the command is known
+        (the lockstep's critical path ends there; the output's objects are built after)."""
+        if self.opts.output == "attitude":
+            out, ref, ideal = self._control(k, est)
+            self._answer(est.time_usec, out, armed=True)
+            return out, ref, ideal
+        s = est.state
+        t_us, encode, sendto, addr = est.time_usec, self.actuators.encode, self._sendto, \
+            self.vehicle_addr
+        return setup.control_step(self.side, k, s.pos_m, s.vel_m_s, quat_to_euler(s.quat_wxyz),
+                                  s.omega_body_rad_s,
+                                  lambda omega: sendto(encode(t_us, omega, True), addr))
 
     # --- phases --------------------------------------------------------------------------
 
@@ -405,9 +436,9 @@ class OffboardApp:
         pos, _, _, psi = self.side.rows[0]
         return pos, psi
 
-    def _observe_start(self, est: Any) -> float:
+    def _observe_start(self, est: Odometry) -> float:
         """Feed the estimate to the settle rule at the start pose; its yaw."""
-        s = state_from_odometry(est)
+        s = est.state
         self.settle.update(est.time_usec * 1e-6, s.pos_m, s.vel_m_s, self._start_pose()[0])
         return quat_to_euler(s.quat_wxyz)[2]
 
@@ -419,8 +450,8 @@ class OffboardApp:
     def _to_start(self, first: list[Any]) -> tuple[list[Any] | None, int]:
         """At the start pose, or flown there (``_approach``): (the messages holding the
         estimate that is the mission's t = 0, EXIT_OK), or (None, why not)."""
-        est = self._classify(first)[0]
-        s = state_from_odometry(est)
+        est = self._estimate_in(first)
+        s = est.state
         t_s = est.time_usec * 1e-6
         psi = quat_to_euler(s.quat_wxyz)[2]
         start_m, start_psi = self._start_pose()
@@ -435,7 +466,7 @@ class OffboardApp:
         self._say(t_s, f"approach: {plan.describe()}")
         settled, status, t_end_s = self._approach(plan, first)
         if settled is not None:
-            s0 = state_from_odometry(self._classify(settled)[0])
+            s0 = self._estimate_in(settled).state
             self.approach = approach_metrics(plan, s.pos_m, psi, t_end_s - t_s, s0.pos_m,
                                              s0.vel_m_s, start_m, self.settle)
             self._say(t_end_s, f"settled at the start pose {t_end_s - t_s:.2f} s after the "
@@ -472,7 +503,7 @@ class OffboardApp:
                     self.repeated_answers += 1
                 continue
             t_s = t_us * 1e-6
-            s = state_from_odometry(est)
+            s = est.state
             if plan.settled(self.settle, t_s, s.pos_m, s.vel_m_s):
                 return got, EXIT_OK, t_s
             if plan.timed_out(t_s):
@@ -521,7 +552,7 @@ class OffboardApp:
 
     def _control_on(self, ctrl: FlatnessController, ref: tuple, s: Any) -> ControlOutput:
         """One period of ``ctrl`` on the reference row ``ref`` (pos, vel, acc, ψ) and the
-        state ``s`` (``state_from_odometry``), in the output this offboard sends."""
+        state ``s`` (an ``Odometry``'s), in the output this offboard sends."""
         pos, vel, acc, psi = ref
         euler = quat_to_euler(s.quat_wxyz)
         if self.opts.output == "attitude":
@@ -529,10 +560,10 @@ class OffboardApp:
                                                               s.vel_m_s, euler[2]))
         return ctrl.update(pos, vel, acc, psi, s.pos_m, s.vel_m_s, euler, s.omega_body_rad_s)
 
-    def _log(self, pending: tuple, truth: Any) -> None:
+    def _log(self, pending: tuple, truth: Odometry) -> None:
         """The row of the period ``pending`` (t_us, k, out, ref, ideal) with its truth."""
         _, k, out, ref, ideal = pending
-        tr = state_from_odometry(truth)
+        tr = truth.state
         y = (*tr.pos_m, *tr.vel_m_s, *tr.quat_wxyz, *tr.omega_body_rad_s, *setup.NAN4)
         self.log.append_row(setup.log_row(k * self.side.dt_s, y, quat_to_euler(tr.quat_wxyz),
                                           ref, ideal, out))
@@ -556,7 +587,7 @@ class OffboardApp:
         wants = getattr(self.telemetry, "wants", None)  # None: every sample built
         lockstep = self.opts.lockstep
         side.controller.reset()
-        t0_us = self._classify(first)[0].time_usec
+        t0_us = self._estimate_in(first).time_usec
         # the mission's t = 0 on the vehicle's clock: recordings are aligned on this event
         self.telemetry.event(t0_us * 1e-6, "mission_start", self.opts.mission.name)
         pending: tuple | None = None  # (t_us, k, out, ref, ideal) waiting for its truth
@@ -588,8 +619,7 @@ class OffboardApp:
                 continue
             if k >= n:
                 break
-            out, ref, ideal = self._control(k, est)
-            self._answer(t_us, out, armed=True)  # critical path ends here
+            out, ref, ideal = self._control_answered(k, est)  # critical path ends in it
             k_done, last_out = k, out
             pending = (t_us, k, out, ref, ideal)
             if early is not None and early.time_usec == t_us:
