@@ -201,3 +201,47 @@ def test_the_wait_gives_up_only_after_its_timeout_and_a_stop_ends_it() -> None:
     Lockstep(timeout_s=math.inf, max_poll_s=0.1).wait(
         lambda: bool(capped), capped.append, lambda: False)
     assert capped == [0.1]  # one poll, no longer than max_poll_s (a stop flag is seen)
+
+
+def test_the_answers_fast_read_hands_the_port_what_the_decoded_message_would():
+    """The offboard link reads the lockstep's answer (a whole unsigned HIL_ACTUATOR_CONTROLS
+    frame) without a message object; fed the same datagrams — good, NaN, out of range,
+    unarmed (a truncated frame), a stranger's — its port gets what the general decode and
+    dispatch (``MavlinkLink.take``) hand a twin link's, counters included."""
+    from qfsitl.mavlink import lean
+    from sim_vehicle.links.mavlink_link import MavlinkLink
+
+    stranger = MavCodec(DEFAULT_SYSID + 5, OFFBOARD_COMPID)
+    datagrams = [
+        (_frame(M.MAVLink_hil_actuator_controls_message(4000, [0.5, 0.25, 1.0, 0.0] + [0.0] * 12,
+                                                        ARMED, 0)), ADDR),
+        (_frame(M.MAVLink_hil_actuator_controls_message(8000, [math.nan] + [0.5] * 15, ARMED,
+                                                        0)), ADDR),
+        (_frame(M.MAVLink_hil_actuator_controls_message(8000, [1.5, 0.5, 0.5, 0.5] + [0.0] * 12,
+                                                        ARMED, 0)), ADDR),
+        (_frame(M.MAVLink_hil_actuator_controls_message(12000, [0.3] * 4 + [0.0] * 12, 0, 0)),
+         ADDR),
+        (stranger.pack(M.MAVLink_hil_actuator_controls_message(16000, [0.7] * 16, ARMED, 0)),
+         (LOOPBACK, 40012)),
+        (_frame(M.MAVLink_hil_actuator_controls_message(20000, [-0.0, 0.1, 0.2, 0.3]
+                                                        + [0.0] * 12, ARMED, 0)), ADDR),
+    ]
+    fast, general = RecordingPort(), RecordingPort()
+    n, m = free_instance(), free_instance() + 1
+    a = OffboardLink(fast, vehicle_offboard_port(n), offboard_port(n), DEFAULT_HOME)
+    b = OffboardLink(general, vehicle_offboard_port(m), offboard_port(m), DEFAULT_HOME)
+    try:
+        read_whole = 0
+        for data, addr in datagrams:
+            whole = lean.whole_frame_values(lean.HIL_ACTUATOR_CONTROLS, data) is not None
+            read_whole += whole
+            a.take(data, addr)
+            MavlinkLink.take(b, data, addr)
+        assert read_whole == 5  # every armed frame was whole (the unarmed one truncated)
+        assert repr(fast.accepted) == repr(general.accepted) and len(fast.accepted) == 3
+        assert fast.refused == general.refused and len(fast.refused) == 3
+        assert a.counters() == b.counters()
+        assert a.codec.counters == b.codec.counters
+    finally:
+        a.close()
+        b.close()

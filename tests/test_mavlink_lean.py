@@ -311,3 +311,30 @@ def test_odometry_read_from_values_equals_the_message_read():
         usable += a.usable
         unusable += not a.usable
     assert usable > 10 and unusable > 10  # both kinds were read
+
+
+@pytest.mark.parametrize("sign", [False, True])
+def test_a_fixed_tail_frame_is_packs_frame(sign):
+    """``FixedTail.pack`` (the per-period frames: the estimate's and the truth's ODOMETRY,
+    the armed HIL_ACTUATOR_CONTROLS) gives ``pack``'s bytes, sequence and signing state."""
+    from qfsitl.mavlink.state_link import _ARMED_TAIL, _ODOMETRY_TAILS
+
+    rng = random.Random(11)
+    for fixed in (*_ODOMETRY_TAILS.values(), _ARMED_TAIL):
+        ours, theirs = link(sign), link(sign)
+        ours.seq = theirs.seq = 254  # the sequence wraps inside the loop
+        n_head = len(fixed.layout.value_codes) - len(fixed.tail)
+        for i in range(20):
+            _, values = random_message(fixed.layout, rng)
+            head = values[:n_head]
+            if i % 5 == 0:
+                ours.srcSystem = theirs.srcSystem = rng.randint(1, 254)  # a reboot's new id
+            assert fixed.pack(ours, *head) == lean.pack(theirs, fixed.layout, *head,
+                                                         *fixed.tail)
+            assert ours.seq == theirs.seq
+            assert ours.signing.timestamp == theirs.signing.timestamp
+
+
+def test_a_fixed_tail_ending_in_zero_is_refused():
+    with pytest.raises(ValueError, match="truncated"):
+        lean.FixedTail(lean.HIL_ACTUATOR_CONTROLS, (0.0,) * 12 + (0,))

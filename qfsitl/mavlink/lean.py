@@ -59,10 +59,25 @@ HEADER_LEN = 10
 SIGNATURE_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
 IFLAG_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
 _HEADER = struct.Struct("<BBBBBBBHB")
-#: the sender's system id in a MAVLink 2 frame: magic, length, flags ×2, sequence, then it
-SRC_SYSTEM_AT = 5
+#: where a MAVLink 2 frame holds (magic, length, two flag bytes, then) the sequence number,
+#: the sender's system and component ids
+SEQ_AT, SRC_SYSTEM_AT, SRC_COMPONENT_AT = 4, 5, 6
 _CRC = struct.Struct("<H")
 _SIGN_STAMP = struct.Struct("<BQ")
+
+
+def _value_codes(fmt: str) -> list[str]:
+    """One struct code per value of a little-endian struct format ("<Q3f" -> Q f f f; a
+    char array "50s" is one value)."""
+    codes: list[str] = []
+    digits = ""
+    for ch in fmt.lstrip("<"):
+        if ch.isdigit():
+            digits += ch
+            continue
+        codes += [f"{digits}{ch}"] if ch == "s" else [ch] * int(digits or 1)
+        digits = ""
+    return codes
 
 
 class Layout:
@@ -98,6 +113,8 @@ class Layout:
         self.index: dict[str, int] = {**dict(scalars), **{n: a for n, a, _ in arrays}}
         #: the length of a whole frame, unsigned and not truncated
         self.frame_len: int = HEADER_LEN + self.size + 2
+        #: the struct code of each wire value in order (arrays expanded: "4f" is four "f")
+        self.value_codes: tuple[str, ...] = tuple(_value_codes(cls.unpacker.format))
         self._scalar_names = tuple(name for name, _ in scalars)
         self._scalars = operator.itemgetter(*(j for _, j in scalars), 0)  # >= 2 indices: a tuple
         self._arrays = tuple(arrays)
@@ -144,6 +161,44 @@ def frame(mav: mavlink.MAVLink, layout: Layout, payload: bytes) -> bytes:
 def pack(mav: mavlink.MAVLink, layout: Layout, *wire_values: Any) -> bytes:
     """Frame of ``layout`` with its fields given flat, in wire order (arrays expanded)."""
     return frame(mav, layout, layout.struct.pack(*wire_values))
+
+
+class FixedTail:
+    """Frames of ``layout`` whose wire values after the first few never change (``tail``,
+    in wire order, arrays expanded): the whole payload packed once, then per frame only the
+    varying head (``struct.pack_into``), the sequence number, the sender's ids and the CRC —
+    the bytes ``pack`` gives (``tests/test_mavlink_lean.py``) at a fraction of its work, for
+    the lockstep's per-period frames. A link that signs gets ``pack``'s frame. The tail must
+    end in a non-zero byte, so that the payload is never truncated."""
+
+    def __init__(self, layout: Layout, tail: Sequence[Any]) -> None:
+        n_head = len(layout.value_codes) - len(tail)
+        self.layout = layout
+        self.tail = tuple(tail)
+        self.head = struct.Struct("<" + "".join(layout.value_codes[:n_head]))
+        head_zero = [b"" if code.endswith("s") else 0 for code in layout.value_codes[:n_head]]
+        payload = layout.struct.pack(*head_zero, *self.tail)
+        if payload[-1] == 0:
+            raise ValueError(f"{layout.name}: a tail ending in a zero byte is truncated")
+        self._end = HEADER_LEN + layout.size
+        self._buf = bytearray(_HEADER.pack(MAGIC_V2, layout.size, 0, 0, 0, 0, 0,
+                                           layout.msgid & 0xFFFF, layout.msgid >> 16)
+                              + payload + b"\0\0")
+
+    def pack(self, mav: mavlink.MAVLink, *head: Any) -> bytes:
+        """The frame of these head values (the tail's after them) from the link ``mav``."""
+        if mav.signing.sign_outgoing:
+            return pack(mav, self.layout, *head, *self.tail)
+        buf, end = self._buf, self._end
+        self.head.pack_into(buf, HEADER_LEN, *head)
+        buf[SEQ_AT] = mav.seq
+        buf[SRC_SYSTEM_AT] = mav.srcSystem
+        buf[SRC_COMPONENT_AT] = mav.srcComponent
+        crc = crc_with_extra(memoryview(buf)[1:end], self.layout.crc_extra_byte)
+        buf[end] = crc & 0xFF
+        buf[end + 1] = crc >> 8
+        mav.seq = (mav.seq + 1) & 0xFF
+        return bytes(buf)
 
 
 def message_values(layout: Layout, msg: Any) -> list[Any]:

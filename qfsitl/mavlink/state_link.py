@@ -81,6 +81,13 @@ _NED = mavlink.MAV_FRAME_LOCAL_NED
 _QUALITY = 100  # ODOMETRY.quality: 0 = invalid, 100 = best
 
 
+#: ODOMETRY's fixed tail per estimator type: covariances unknown, frames NED, reset counter
+#: 0, the estimator type and the quality
+_ODOMETRY_TAILS = {kind: lean.FixedTail(lean.ODOMETRY, (*_UNKNOWN_COV, *_UNKNOWN_COV, _NED,
+                                                        _NED, 0, kind, _QUALITY))
+                   for kind in (AUTOPILOT, MOCAP)}
+
+
 class StateEncoder:
     """Packs the state datagrams (estimate; truth as two frames) for one link."""
 
@@ -89,15 +96,14 @@ class StateEncoder:
         self.home = home
 
     def _odometry_frame(self, t_us: int, s: StateSample, estimator_type: int) -> bytes:
-        """ODOMETRY in wire order: time, x y z, q, vx vy vz, rates, covariances, frame ids,
-        reset counter, estimator type, quality."""
+        """ODOMETRY in wire order: time, x y z, q, vx vy vz, rates, then the fixed tail
+        (``_ODOMETRY_TAILS``)."""
         x, y, z = pos_nwu_to_ned(s.pos_m)
         q = quat_nwu_flu_to_ned_frd(s.quat_wxyz)
         vx, vy, vz = vel_nwu_to_ned(s.vel_m_s)
         p, qr, r = rates_flu_to_frd(s.omega_body_rad_s)
-        return lean.pack(self.mav, lean.ODOMETRY, t_us, x, y, z, q[0], q[1], q[2], q[3],
-                         vx, vy, vz, p, qr, r, *_UNKNOWN_COV, *_UNKNOWN_COV, _NED, _NED, 0,
-                         estimator_type, _QUALITY)
+        return _ODOMETRY_TAILS[estimator_type].pack(self.mav, t_us, x, y, z, q[0], q[1], q[2],
+                                                    q[3], vx, vy, vz, p, qr, r)
 
     def encode_estimate(self, t_s: float, estimate: StateSample) -> bytes:
         """Datagram 1: what the controller sees at simulated time ``t_s``."""
@@ -180,6 +186,10 @@ def odometry_of_values(v: Sequence[Any], src_system: int) -> Odometry:
                     src_system)
 
 
+#: HIL_ACTUATOR_CONTROLS after the four rotors' controls, armed: unused controls, the mode
+_ARMED_TAIL = lean.FixedTail(lean.HIL_ACTUATOR_CONTROLS, (*_UNUSED_CONTROLS, ARMED_FLAG))
+
+
 class ActuatorEncoder:
     """Packs HIL_ACTUATOR_CONTROLS for rotor speed commands."""
 
@@ -191,10 +201,11 @@ class ActuatorEncoder:
         """The command answering the state stamped ``t_us``."""
         k = self.scale
         # wire order: time_usec, flags, controls[16], mode
-        return lean.pack(self.mav, lean.HIL_ACTUATOR_CONTROLS, t_us, 0,
-                         omega_cmd_rad_s[0] * k, omega_cmd_rad_s[1] * k,
-                         omega_cmd_rad_s[2] * k, omega_cmd_rad_s[3] * k, *_UNUSED_CONTROLS,
-                         ARMED_FLAG if armed else 0)
+        c = (omega_cmd_rad_s[0] * k, omega_cmd_rad_s[1] * k, omega_cmd_rad_s[2] * k,
+             omega_cmd_rad_s[3] * k)
+        if armed:  # the flight's every period: the fixed tail's frame
+            return _ARMED_TAIL.pack(self.mav, t_us, 0, *c)
+        return lean.pack(self.mav, lean.HIL_ACTUATOR_CONTROLS, t_us, 0, *c, *_UNUSED_CONTROLS, 0)
 
 
 class AttitudeTargetEncoder:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import socket
 import sys
+from collections.abc import Sequence
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -143,14 +144,18 @@ class MavlinkLink:
 
     def _take_actuators(self, m: Any) -> None:
         """HIL_ACTUATOR_CONTROLS: four controls in ``ACTUATOR_RANGE`` (NaN refused)."""
-        c = m.controls
+        self._take_actuator_values(m.time_usec, m.controls, m.mode)
+
+    def _take_actuator_values(self, time_usec: int, c: Sequence[float], mode: int) -> None:
+        """``_take_actuators`` of the message's values (``c``: its controls, the first four
+        the rotors')."""
         lo, hi = ACTUATOR_RANGE
         for i in range(4):
             if not (lo <= c[i] <= hi):  # NaN fails both comparisons
                 self.port.refuse("actuators NaN/out of range")
                 return
-        cmd = RotorCommand(m.time_usec, 1, (max(c[0], 0.0), max(c[1], 0.0), max(c[2], 0.0),
-                                             max(c[3], 0.0)), bool(m.mode & ARMED_FLAG))
+        cmd = RotorCommand(time_usec, 1, (max(c[0], 0.0), max(c[1], 0.0), max(c[2], 0.0),
+                                           max(c[3], 0.0)), bool(mode & ARMED_FLAG))
         if self.port.accept(cmd):
             self.commands += 1
 

@@ -25,6 +25,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from qfsitl.mavlink.frames import Home
 from qfsitl.mavlink.gcs_messages import command_ack
 from qfsitl.mavlink.impairment import ImpairmentConfig
+from qfsitl.mavlink.lean import HIL_ACTUATOR_CONTROLS, SRC_COMPONENT_AT, SRC_SYSTEM_AT
 from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.mavlink.state_link import StateEncoder, StateSample
 from sim_vehicle.links.contract import VehiclePort
@@ -37,6 +38,8 @@ PeriodState = tuple[float, StateSample, StateSample, tuple[float, float, float]]
 STRANGER = "stranger on offboard link"  # the refusal's reason (STATUSTEXT, <= 26 characters)
 _COMMANDS = (mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT)
 _HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+_ACTUATORS = HIL_ACTUATOR_CONTROLS
+_TIME, _CONTROLS, _MODE = (_ACTUATORS.index[name] for name in ("time_usec", "controls", "mode"))
 
 
 class OffboardLink(MavlinkLink):
@@ -75,6 +78,21 @@ class OffboardLink(MavlinkLink):
         self.endpoint.send(data)
 
     # --- in ------------------------------------------------------------------------------
+
+    def take(self, data: bytes, addr: Address) -> None:
+        """One datagram. The lockstep's answer, one whole unsigned HIL_ACTUATOR_CONTROLS
+        frame, is read without a message object (``MavCodec.decode_whole``: the same values,
+        counters and signing policy) and goes where ``dispatch`` sends the decoded message:
+        to the owner's command, or refused from a stranger. Anything else is decoded and
+        dispatched (``MavlinkLink.take``)."""
+        v = self.codec.decode_whole(_ACTUATORS, data)
+        if v is None:
+            super().take(data, addr)
+        elif self.owner.admit(Peer(data[SRC_SYSTEM_AT], data[SRC_COMPONENT_AT], addr),
+                              time.monotonic()):
+            self._take_actuator_values(v[_TIME], v[_CONTROLS:_CONTROLS + 4], v[_MODE])
+        else:
+            self.port.refuse(STRANGER)
 
     def dispatch(self, m: Any, addr: Address) -> None:
         """The owner's message is handled; a stranger's refused (heartbeats only counted)."""
