@@ -8,16 +8,16 @@ Prints, side by side in one run:
   tcp/127.0.0.1), best of ``--repeat`` runs each;
 - the wall time per control period (one lockstep round trip: state out, command back,
   physics), and the in-process ``simulate`` figure with the ratio of the two;
-- a split of the period: the vehicle's work (sensors and estimate frame; command decode and
-  physics) and the offboard's work (decode, controller, command frame), both timed in this
-  process on the same code and frames, each on the lockstep's critical path and alongside
-  it (the vehicle's truth frames while the offboard computes; the offboard's truth decode
-  and log row while the vehicle integrates), and the transport: a UDP ping-pong of the same
-  datagrams between two processes, waiting the way the apps do (300 us busy-poll, then a
-  blocking wait). The rest of the period is the flight stack, streams and the waits.
+- the period split into its segments as the two processes noted them in one more flight
+  (telemetry off, ``QFSITL_PERIOD_TRACE``: ``sim_vehicle/period_trace.py``): the vehicle's
+  sensors and estimate frame, the UDP hop, the offboard's decode, controller and answer,
+  the hop back, the vehicle's intake of the answer, and its physics, flight stack, truth and
+  telemetry up to the next period — the whole period is one critical path, the processes
+  taking turns; beside it, a UDP ping-pong of the same datagrams between two processes
+  that do nothing else, waiting the way the apps do (300 us busy-poll, then a blocking wait).
 
-Target: >= 20x real time for the two processes. Nothing here fails on time. Every process
-started here is stopped by its pid.
+Targets (issue 17): >= 70x real time with telemetry off, >= 60x with it on. Nothing here
+fails on time. Every process started here is stopped by its pid.
 
 Run: .venv/bin/python bench/sitl_lockstep.py [--repeat 2] [--pings 5000] [--smoke]
 """
@@ -30,6 +30,7 @@ import os
 import select
 import signal
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -45,11 +46,12 @@ from qfsitl.mavlink.ports import (
     vehicle_offboard_port,
 )
 from qfsitl.runtime import placement, ports
+from sim_vehicle import period_trace
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSION = ROOT / "missions" / "steps.yaml"
 SMOKE_MISSION = ROOT / "missions" / "steps_short.yaml"  # --smoke: the same steps, 20 s
-TARGET_RTF = 20.0
+TARGET_RTF = {"off": 70.0, "on": 60.0}  # issue 17: telemetry off / on
 SPIN_S = 300e-6  # the apps' busy-poll before a blocking wait (sim_vehicle/process.py, offboard)
 TCP_BASES = ZENOH_INSTANCE_BASES  # telemetry: vehicle and offboard zenoh listeners, + N
 INSTANCES = range(1, 10)  # below 10: vehicle N+10 and offboard N share a telemetry port
@@ -65,8 +67,9 @@ def free_instance() -> int:
     return ports.free_instance(INSTANCES, TCP_BASES)
 
 
-def _popen(args: list[str], log: Path) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+def _popen(args: list[str], log: Path, extra: dict[str, str] | None = None
+           ) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **(extra or {}))
     with open(log, "w") as fh:  # the child keeps its own descriptor
         return subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT, env=env,
                                 start_new_session=True)
@@ -84,22 +87,23 @@ def _wait_text(log: Path, text: str, proc: subprocess.Popen) -> None:
 
 
 def fly_sitl(tmp: Path, telemetry: bool, both: tuple[str, ...] = (),
-             mission: Path = MISSION) -> dict:
+             mission: Path = MISSION, env: dict[str, str] | None = None) -> dict:
     """One lockstep flight of ``mission`` (steps.yaml) by two processes, ``both`` options
-    given to each (``--link-*``: the offboard is then told ``--lockstep``); the offboard's
-    metrics.json (the vehicle's counters are in ``tmp/vehicle.log``)."""
+    given to each (``--link-*``: the offboard is then told ``--lockstep``), ``env`` added to
+    their environment; the offboard's metrics.json (the vehicle's counters are in
+    ``tmp/vehicle.log``)."""
     n = free_instance()
     tele = [] if telemetry else ["--no-telemetry"]
     veh_cpu, off_cpu = placement.cpu_options(n)  # a CPU each, as qfsitl run places them
     qfsitl = [sys.executable, "-m", "qfsitl"]
     vlog, olog, out = tmp / "vehicle.log", tmp / "offboard.log", tmp / "out"
     veh = _popen([*qfsitl, "vehicle", "--mission", str(mission), "--instance", str(n),
-                  "--lockstep", *veh_cpu, *tele, *both], vlog)
+                  "--lockstep", *veh_cpu, *tele, *both], vlog, env)
     try:
         _wait_text(vlog, "qfsitl vehicle", veh)
         off = _popen([*qfsitl, "offboard", "--mission", str(mission), "--instance", str(n),
                       "--out", str(out), "--quiet", *off_cpu, *tele, *both,
-                      *(["--lockstep"] if both else [])], olog)
+                      *(["--lockstep"] if both else [])], olog, env)
         try:
             rc = off.wait(RUN_TIMEOUT_S)
         finally:
@@ -215,76 +219,22 @@ def ping_pong(n_pings: int) -> float:
         sock.close()
 
 
-# --- work per period, timed in this process ---------------------------------------------
+# --- the period, split in the real processes --------------------------------------------
 
 
-def work_split(mission_path: Path = MISSION) -> dict[str, float]:
-    """Work per period (s) of each side, on the lockstep's critical path and alongside it:
-    the apps' code without sockets, closed in one process (the vehicle's frames decoded by
-    the offboard's code and its command decoded back)."""
-    from qfsitl.compose import blocks as setup
-    from qfsitl.compose.closed_loop import build_vehicle
-    from qfsitl.math.rotations import euler_to_quat, quat_conj, quat_rotate, quat_to_euler
-    from qfsitl.mavlink.codec import MavCodec
-    from qfsitl.mavlink.state_link import (
-        MOCAP,
-        MSG_ODOMETRY,
-        ActuatorEncoder,
-        StateEncoder,
-        StateSample,
-        state_from_odometry,
-    )
-    from qfsitl.mission import load_mission
-
-    mission = load_mission(mission_path)
-    veh = build_vehicle(mission)
-    side = setup.build_control_side(mission, veh.params)
-    n_sub = mission.physics_steps_per_control
-    vcodec, ocodec = MavCodec(1), MavCodec(DEFAULT_SYSID, OFFBOARD_COMPID)
-    enc = StateEncoder(vcodec.mav)
-    act = ActuatorEncoder(ocodec.mav, side.controller.estimates.omega_max_rad_s)
-    omega_max = veh.params.omega_max_rad_s
-    g = veh.params.gravity_m_s2
-    dt = side.dt_s
-    clock = time.perf_counter
-    acc = dict.fromkeys(("veh_path", "veh_side", "off_path", "off_side"), 0.0)
-    rows = []
-    for k in range(side.n_steps):
-        t0 = clock()  # vehicle, critical: the estimate out
-        t = k * dt
-        y = veh.y
-        meas = veh.measure()
-        b_est = enc.encode_estimate(t, StateSample(meas.pos_m, meas.vel_m_s,
-                                                   euler_to_quat(*meas.euler_rad),
-                                                   meas.omega_body_rad_s))
-        t1 = clock()  # offboard, critical: estimate in, command out
-        est = ocodec.decode(b_est)[0]
-        s = state_from_odometry(est)
-        out, ref, ideal = setup.control_step(side, k, s.pos_m, s.vel_m_s,
-                                             quat_to_euler(s.quat_wxyz), s.omega_body_rad_s)
-        b_cmd = act.encode(est.time_usec, out.omega_cmd_rad_s, True)
-        t2 = clock()  # vehicle, alongside the offboard's work: the truth frames
-        q = (y[6], y[7], y[8], y[9])
-        a = veh.accel_m_s2
-        b_truth = enc.encode_truth(t, StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q,
-                                                  (y[10], y[11], y[12])),
-                                   quat_rotate(quat_conj(q), (a[0], a[1], a[2] + g)))
-        t3 = clock()  # vehicle, critical: command in, physics to t_{k+1}
-        c = vcodec.decode(b_cmd)[0].controls
-        veh.advance((c[0] * omega_max, c[1] * omega_max, c[2] * omega_max, c[3] * omega_max),
-                    n_sub)
-        t4 = clock()  # offboard, alongside the vehicle's physics: truth in, log row
-        for m in ocodec.decode(b_truth):
-            if m.get_msgId() == MSG_ODOMETRY and m.estimator_type == MOCAP:
-                tr = state_from_odometry(m)
-                yl = [*tr.pos_m, *tr.vel_m_s, *tr.quat_wxyz, *tr.omega_body_rad_s, 0, 0, 0, 0]
-                rows.append(setup.log_row(t, yl, quat_to_euler(tr.quat_wxyz), ref, ideal, out))
-        t5 = clock()
-        acc["veh_path"] += (t1 - t0) + (t4 - t3)
-        acc["off_path"] += t2 - t1
-        acc["veh_side"] += t3 - t2
-        acc["off_side"] += t5 - t4
-    return {key: v / side.n_steps for key, v in acc.items()}
+def traced_split(tmp: Path, mission: Path = MISSION) -> tuple[dict[str, float], int]:
+    """One more lockstep flight (telemetry off) with ``QFSITL_PERIOD_TRACE``: the median
+    duration (s) of each segment of the period (``period_trace.SEGMENTS``) and of the period,
+    over the whole periods both processes noted; and how many periods that was."""
+    trace = str(tmp / "trace")
+    fly_sitl(tmp, False, mission=mission, env={period_trace.ENV: trace})
+    notes = period_trace.read(trace, "vehicle") + period_trace.read(trace, "offboard")
+    whole = period_trace.periods(notes)
+    points = [*period_trace.POINTS, "A+"]
+    split = {seg: statistics.median((p[points[i + 1]] - p[points[i]]) * 1e-9 for p in whole)
+             for i, seg in enumerate(period_trace.SEGMENTS)}
+    split["period"] = statistics.median((p["A+"] - p["A"]) * 1e-9 for p in whole)
+    return split, len(whole)
 
 
 # --- main ------------------------------------------------------------------------------
@@ -319,10 +269,10 @@ def main() -> None:
                 print(f"SITL lockstep, telemetry {name}, flight {i + 1}/{args.repeat} ...",
                       flush=True)
                 results[name].append(fly_sitl(run_dir, tele, mission=path))
+        print("the period, traced in the two processes ...", flush=True)
+        split, n_traced = traced_split(Path(tmp), path)
     print("UDP ping-pong of the same datagrams ...", flush=True)
     rtt = ping_pong(args.pings)
-    print("vehicle and offboard work, timed in process ...", flush=True)
-    work = work_split(path)
     print()
     print(f"SITL lockstep, {mission.name}: vehicle + offboard processes over UDP, "
           f"{rate:.0f} Hz control, {mission.vehicle.physics_rate_hz:.0f} Hz physics")
@@ -332,23 +282,25 @@ def main() -> None:
     period = {k: m["wall_time_s"] / (m["sim_time_s"] * rate) for k, m in best.items()}
     runs = {k: ", ".join(f"{m['real_time_factor']:.0f}" for m in v) for k, v in results.items()}
     print(f"{'real-time factor':24}{rtf['off']:>15.1f}x{rtf['on']:>15.1f}x"
-          f"   (target {TARGET_RTF:.0f}x; runs {runs['off']} / {runs['on']})")
+          f"   (targets {TARGET_RTF['off']:.0f}x / {TARGET_RTF['on']:.0f}x; runs {runs['off']}"
+          f" / {runs['on']})")
     us = {k: v * 1e6 for k, v in period.items()}
+    budget = {k: 1e6 / (rate * v) for k, v in TARGET_RTF.items()}
     print(f"{'wall time per period':24}{us['off']:>13.0f} us{us['on']:>13.0f} us"
-          f"   (budget at {TARGET_RTF:.0f}x: {1e6 / (rate * TARGET_RTF):.0f} us)")
+          f"   (budgets at the targets: {budget['off']:.0f} / {budget['on']:.0f} us)")
     print(f"{'simulate / SITL':24}{sim_rtf / rtf['off']:>15.1f}x{sim_rtf / rtf['on']:>15.1f}x"
           f"   (in-process simulate: {sim_rtf:.0f}x real time)")
-    p = period["off"]
-    path = work["veh_path"] + work["off_path"] + rtt
-    print("one period (telemetry off), split:")
-    print(f"  {'':28}{'critical path':>14}{'alongside':>12}")
-    for label, a, b in (("vehicle work", work["veh_path"], work["veh_side"]),
-                        ("offboard work", work["off_path"], work["off_side"]),
-                        ("transport (UDP ping-pong)", rtt, 0.0)):
-        print(f"  {label:28}{a * 1e6:>8.0f} us{a / p:>5.0%}{b * 1e6:>8.0f} us")
-    print(f"  {'sum on the critical path':28}{path * 1e6:>8.0f} us{path / p:>5.0%}   rest "
-          f"(flight stack, streams, waits): {(p - path) * 1e6:.0f} us")
-    print(f"  telemetry on adds {(period['on'] - p) * 1e6:.0f} us per period")
+    p = split["period"]
+    print(f"one period (telemetry off), as the two processes noted it (median of {n_traced} "
+          f"periods; sim_vehicle/period_trace.py):")
+    for seg, label in period_trace.SEGMENTS.items():
+        print(f"  {label:52}{split[seg] * 1e6:>7.1f} us{split[seg] / p:>5.0%}")
+    print(f"  {'the period':52}{p * 1e6:>7.1f} us")
+    print(f"  UDP ping-pong of the same datagrams, no work: {rtt * 1e6:.1f} us a round trip "
+          f"(the period's two UDP segments: {(split['SR'] + split['EQ']) * 1e6:.1f} us, and "
+          f"two sends inside the work)")
+    print(f"  telemetry on adds {(period['on'] - period['off']) * 1e6:.0f} us per period")
+
 
 if __name__ == "__main__":
     main()

@@ -88,7 +88,10 @@ from sim_vehicle.links.contract import (
 from sim_vehicle.links.gcs import GcsLink
 from sim_vehicle.links.offboard import OffboardLink
 from sim_vehicle.lockstep import SPIN_S, VEHICLE_RESEND_S, VEHICLE_TIMEOUT_S, Lockstep
+from sim_vehicle.period_trace import tracer
 from sim_vehicle.vehicle import Vehicle
+
+_stamp = tracer("vehicle")  # the lockstep's period, for bench/sitl_lockstep.py (opt-in)
 
 #: flight-stack event kinds -> telemetry event kinds (qfsitl.telemetry.topics.EVENT_KINDS)
 EVENT_KIND = {"armed": "arm", "disarmed": "disarm", "mode": "mode", "rejected": "warning",
@@ -415,6 +418,7 @@ class VehicleProcess:
         est = StateSample(meas.pos_m, meas.vel_m_s, euler_to_quat(*meas.euler_rad),
                           meas.omega_body_rad_s)
         link.send_estimate(t, est)
+        _stamp("S")
         q = (y[6], y[7], y[8], y[9])
         truth = StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q, (y[10], y[11], y[12]))
         force = specific_force_body(q, veh.accel_m_s2, veh.params.gravity_m_s2)
@@ -484,6 +488,7 @@ class VehicleProcess:
                                            partner.command)
         stopped = self._stopped
         advance = veh.advance
+        stamp = _stamp
         monotonic = time.monotonic
         status_next = duties_next = 0.0
         wall0 = time.monotonic()
@@ -494,6 +499,7 @@ class VehicleProcess:
             t = self.t_s = time_s(k)
             if duration_s is not None and t >= duration_s:
                 break
+            stamp("A")
             send_state()  # (1)
             now = monotonic()  # (2)
             if now >= status_next:  # the status on the wall clock
@@ -503,7 +509,9 @@ class VehicleProcess:
             if now >= duties_next:
                 duties_next = wall_duties(now, now - wall0)
             if partner.lockstep:  # (3) the answer, by the one lockstep rule
-                if not wait(answered, poll, stopped, resend):
+                answered_in_time = wait(answered, poll, stopped, resend)
+                stamp("B")
+                if not answered_in_time:
                     counters["lockstep_timeouts"] += 1
                     partner.timed_out()
                 deadline = now  # a wall-clock period from now on counts from here

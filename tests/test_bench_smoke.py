@@ -26,7 +26,7 @@ FIGURES = {
     "foxglove_guard.py": "through the guard",
     "fuzz.py": "vehicle survived:",
     "impaired.py": "same metrics",
-    "sitl_lockstep.py": "telemetry off",
+    "sitl_lockstep.py": "as the two processes noted it",
     "startup.py": "total / target",
     "telemetry.py": "recorder CPU per sample",
 }

@@ -31,6 +31,7 @@ from qfsitl.mavlink.state_link import StateEncoder, StateSample
 from sim_vehicle.links.contract import VehiclePort
 from sim_vehicle.links.mavlink_link import MavlinkLink
 from sim_vehicle.links.owner import Address, LinkOwner, Peer
+from sim_vehicle.period_trace import tracer
 
 #: what went out in one period: (t [s], estimate, truth, specific force FLU [m/s²])
 PeriodState = tuple[float, StateSample, StateSample, tuple[float, float, float]]
@@ -38,6 +39,7 @@ PeriodState = tuple[float, StateSample, StateSample, tuple[float, float, float]]
 STRANGER = "stranger on offboard link"  # the refusal's reason (STATUSTEXT, <= 26 characters)
 _COMMANDS = (mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT)
 _HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+_stamp = tracer("vehicle")  # the lockstep's period (sim_vehicle.period_trace)
 _ACTUATORS = HIL_ACTUATOR_CONTROLS
 _TIME, _CONTROLS, _MODE = (_ACTUATORS.index[name] for name in ("time_usec", "controls", "mode"))
 
@@ -85,6 +87,7 @@ class OffboardLink(MavlinkLink):
         counters and signing policy) and goes where ``dispatch`` sends the decoded message:
         to the owner's command, or refused from a stranger. Anything else is decoded and
         dispatched (``MavlinkLink.take``)."""
+        _stamp("Q")
         v = self.codec.decode_whole(_ACTUATORS, data)
         if v is None:
             super().take(data, addr)

@@ -35,7 +35,7 @@ import gc
 import signal
 import socket
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -85,8 +85,10 @@ from qfsitl.runtime.output import report_log
 from qfsitl.runtime.plot_workers import PlotWorkers
 from qfsitl.runtime.progress import Progress
 from qfsitl.runtime.run_log import RunLog
+from sim_vehicle.period_trace import tracer
 
 SPIN_S = 300e-6
+_stamp = tracer("offboard")  # the lockstep's period (sim_vehicle.period_trace), opt-in
 SIGNING_LINK_ID = 0  # the offboard's one link
 
 
@@ -227,6 +229,7 @@ class OffboardApp:
     def _accept(self, data: bytes, addr: tuple[str, int]) -> list[Any]:
         """The messages of one datagram from the vehicle's port; anyone else's are dropped
         unread and counted (a forged state must not steer, or end, the flight)."""
+        _stamp("R")
         if addr != self.vehicle_addr:
             self.foreign_datagrams += 1
             return []
@@ -320,9 +323,13 @@ class OffboardApp:
         s = est.state
         t_us, encode, sendto, addr = est.time_usec, self.actuators.encode, self._sendto, \
             self.vehicle_addr
+
+        def answer(omega: Sequence[float]) -> None:
+            sendto(encode(t_us, omega, True), addr)
+            _stamp("E")
+
         return setup.control_step(self.side, k, s.pos_m, s.vel_m_s, quat_to_euler(s.quat_wxyz),
-                                  s.omega_body_rad_s,
-                                  lambda omega: sendto(encode(t_us, omega, True), addr))
+                                  s.omega_body_rad_s, answer)
 
     # --- phases --------------------------------------------------------------------------
 
