@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -15,6 +17,7 @@ from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT
 
 #: tier (see pyproject.toml): real processes pinned to CPUs
 pytestmark = pytest.mark.sitl
+ROOT = Path(__file__).resolve().parents[1]
 
 linux_only = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux only")
 
@@ -99,3 +102,35 @@ def test_cpu_option_refuses_a_cpu_that_is_not_there(command: str) -> None:
     )
     assert proc.returncode == EXIT_BAD_INPUT, proc.stdout + proc.stderr  # 2 for both
     assert "error: --cpu 4096: this process may run on CPUs" in proc.stdout
+
+
+_PINNED_WORKERS = """
+import json, os, sys
+from qfsitl.runtime import placement
+from qfsitl.runtime.plot_workers import PlotWorkers
+out = sys.argv[1]
+
+def where(tag):
+    def draw(payload):
+        with open(f"{out}.{tag}", "w") as f:
+            json.dump(sorted(os.sched_getaffinity(0)), f)
+    return draw
+
+placement.pin_process(placement.available_cpus()[-1])
+w = PlotWorkers(drawers=(where("first"), where("second")), prepare=lambda: None)
+assert w.hand(None) and w.join()
+print(json.dumps(sorted(os.sched_getaffinity(0))))
+"""
+
+
+@pytest.mark.skipif(len(placement.available_cpus()) < 2, reason="one CPU: nothing to pin apart")
+def test_the_plot_workers_of_a_pinned_process_draw_on_every_cpu_it_had(tmp_path) -> None:
+    """``qfsitl run`` pins the offboard to one core; its two plot workers, forked after,
+    draw side by side on the CPUs it had before (on its one core they took turns)."""
+    base = tmp_path / "cpus"
+    out = subprocess.run([sys.executable, "-c", _PINNED_WORKERS, str(base)], cwd=ROOT,
+                         capture_output=True, text=True, timeout=60, check=True).stdout
+    cpus = placement.available_cpus()
+    assert json.loads(out) == [cpus[-1]]  # the parent stays pinned
+    for tag in ("first", "second"):
+        assert json.loads((tmp_path / f"cpus.{tag}").read_text()) == cpus

@@ -42,17 +42,24 @@ def cpu_options(instance: int) -> tuple[list[str], list[str]]:
     return ["--cpu", str(cpus[0])], ["--cpu", str(cpus[1])]
 
 
+#: the CPUs this process could use before ``pin_process`` (None: never pinned)
+_before_pin: list[int] | None = None
+
+
 def pin_process(cpu: int) -> None:
     """Run this process, every thread it has and every thread it starts, on ``cpu`` only.
 
     Raises ValueError if ``cpu`` is not one this process may use (naming the ones it may).
     """
+    global _before_pin
     cpus = available_cpus()
     setter = getattr(os, "sched_setaffinity", None)
     if setter is None:
         return
     if cpu not in cpus:
         raise ValueError(f"--cpu {cpu}: this process may run on CPUs {cpus}")
+    if _before_pin is None:
+        _before_pin = cpus
     try:
         tids = [int(t) for t in os.listdir("/proc/self/task")]
     except OSError:
@@ -60,3 +67,13 @@ def pin_process(cpu: int) -> None:
     for tid in tids:
         with contextlib.suppress(ProcessLookupError):  # a thread that just ended
             setter(tid, {cpu})
+
+
+def unpin_child() -> None:
+    """In a child forked from a pinned process (a plot worker): run on the CPUs the process
+    could use before it was pinned, not on its parent's one core (the two plot workers of a
+    pinned offboard drew one after the other: 0.5 s more of ``qfsitl run``'s files)."""
+    setter = getattr(os, "sched_setaffinity", None)
+    if _before_pin is not None and setter is not None:
+        with contextlib.suppress(OSError):
+            setter(0, set(_before_pin))

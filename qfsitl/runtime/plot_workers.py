@@ -25,6 +25,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from qfsitl.runtime import placement
 from qfsitl.runtime.background import JOIN_TIMEOUT_S, wait_child
 
 #: One figure (or several) drawn from what ``PlotWorkers.hand`` gave.
@@ -93,6 +94,7 @@ def _serve(fds: Sequence[int], drawers: Sequence[Drawer], prepare: Callable[[], 
     wait for the others. The children draw once and exit: no cyclic collection in them
     (their full collections walked matplotlib's 1e5 objects, 130-280 ms each)."""
     gc.disable()
+    placement.unpin_child()  # the drawers run side by side, not on a pinned parent's core
     prepare()
     children: dict[int, int] = {}  # drawer index -> pid
     for i in range(1, len(fds)):
