@@ -23,6 +23,7 @@ from qfsitl.apps import telemetry_tools as cli
 from qfsitl.mavlink import ports
 from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.runtime.ports import free_tcp_port as free_port
+from qfsitl.runtime.ports import free_tcp_ports
 from qfsitl.telemetry import codec, monitor, recorder, session, topics
 from qfsitl.telemetry.publisher import TelemetryPublisher
 from qfsitl.telemetry.synthetic import synthetic_fields
@@ -401,11 +402,37 @@ def test_loopback_config_keys() -> None:
     assert get("connect/endpoints") == [f"tcp/{LOOPBACK}:{peer}", f"tcp/{LOOPBACK}:{router}"]
     assert get("connect/exit_on_failure") is False
     assert get("transport/shared_memory/enabled") is False
+    assert get("scouting/delay") == session.SCOUTING_DELAY_MS
     assert json.loads(session.loopback_config(None, []).get_json("listen/endpoints")) == []
     with pytest.raises(ValueError):
         session.endpoint(0)
     with pytest.raises(ValueError):
         session.loopback_config(None, [], mode="bogus")
+
+
+def test_a_listening_tool_gets_the_first_sample_of_a_session_just_opened() -> None:
+    """What the open's wait (``SCOUTING_DELAY_MS``, not zenoh's half second) is for: a
+    tool listening before an app starts sees the app's very first sample, published the
+    moment its session is open, though the app also connects to ports where nobody listens;
+    at no wait it mostly did not (1 of 15)."""
+    tool_port, nobody = free_tcp_ports(2)
+    tool = zenoh.open(session.loopback_config(tool_port, []))
+    got: list[bytes] = []
+    sub = tool.declare_subscriber("qfsitl/test/first", lambda s: got.append(s.payload.to_bytes()))
+    try:
+        for i in range(5):
+            app = zenoh.open(session.loopback_config(None, [tool_port, nobody]))
+            try:
+                app.declare_publisher("qfsitl/test/first").put(b"%d" % i)
+                limit = time.monotonic() + 5.0
+                while len(got) <= i and time.monotonic() < limit:
+                    time.sleep(0.01)
+            finally:
+                app.close()
+        assert got == [b"%d" % i for i in range(5)]
+    finally:
+        sub.undeclare()
+        tool.close()
 
 
 def _zenoh_segments() -> list[str]:

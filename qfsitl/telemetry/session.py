@@ -62,6 +62,13 @@ TOOL_INSTANCES = 4
 RETRY_PERIOD_MAX_MS = 1000
 """Upper bound of the background reconnect period, in ms (zenoh's default is 4000)."""
 
+SCOUTING_DELAY_MS = 100
+"""How long a peer's open waits for its connections (zenoh's ``scouting/delay``, 500 ms by
+default): with an endpoint where nobody listens (a tool not running: the usual case) the
+open waits it out whole, half a second of every start-up. A listening tool is connected
+within it: its first sample was seen 15 of 15 times at 10 ms, on the 2-core machine with
+three busy processes beside (at 0 ms, 1 of 15); 100 ms leaves ten times that."""
+
 ROLES = ("vehicle", "offboard", "tool", "router")
 _MODES = ("peer", "client", "router")
 
@@ -136,6 +143,7 @@ def loopback_config(
     _insert(config, "listen/endpoints", [] if listen_port is None else [endpoint(listen_port)])
     _insert(config, "connect/endpoints", [endpoint(p) for p in connect_ports])
     _insert(config, "connect/exit_on_failure", False)
+    _insert(config, "scouting/delay", SCOUTING_DELAY_MS)
     # No shared memory: zenoh maps a 16 MB pool in /dev/shm (and 12 kB segments per session)
     # the first time a sample of 3 kB or more goes to a peer on this host, so a process's
     # memory stepped up mid-flight when a tool joined (issue 23), and a killed process
