@@ -36,20 +36,24 @@ LOSS_BOUND_S = 1.0
 #: disk within FLUSH_INTERVAL_S plus one writer poll. The rest of LOSS_BOUND_S is transport.
 WORST_CASE_S = (DEFAULT_BUSY_BATCH_PERIOD_S + recording_file.FLUSH_INTERVAL_S
                 + recorder._POLL_S)
-#: Kill this long [s of wall time] after the mission started: well inside the 120 s hold
-#: mission even at lockstep speed (~30x real time, ~4 s of wall time for the whole flight).
-KILL_AFTER_START_S = 1.5
+#: Kill once the recording holds this much of the mission [s of simulated time]: a sixth of
+#: the 120 s hold, so that the flight is still on however fast the lockstep runs (a wall-time
+#: wait of 1.5 s left 1.3 s of a 40x flight; at 80x it would have come after the end).
+KILL_AT_SIM_S = 20.0
 CONTINUOUS = ("state", "sensors", "reference", "ideal", "control")
 
 
-def _mission_started(path) -> bool:
-    """Whether the recording on disk already holds the offboard's mission_start event."""
+def _mission_time_recorded_s(path, vehicle: str) -> float | None:
+    """How far into the mission [s, simulated] the recording on disk goes (the newest state
+    sample's time after the offboard's mission_start event); None before that event."""
     try:
-        found = recording_file.scan(str(path))
-    except recording_file.RecordingError:
-        return False
-    return any(m.key.endswith("/events") and b"mission_start" in m.data
-               for m in found.messages)
+        samples = read_recording(str(path), vehicle)
+    except (recording_file.RecordingError, ValueError):
+        return None
+    starts = [e["t_sim_s"] for e in samples.get("events", []) if e["kind"] == "mission_start"]
+    if not starts or not samples.get("state"):
+        return None
+    return max(s["t_sim_s"] for s in samples["state"]) - starts[0]
 
 
 def test_worst_case_delay_is_within_the_bound():
@@ -59,7 +63,7 @@ def test_worst_case_delay_is_within_the_bound():
 @pytest.mark.parametrize("defer_above_mb_s", [None, 0.0], ids=["default", "journal"])
 def test_a_recorder_killed_mid_flight_leaves_all_but_the_last_second(tmp_path,
                                                                     defer_above_mb_s):
-    """Killed 1.5 s into a real flight; ``journal`` holds every payload back (as a
+    """Killed 20 s (simulated) into a real flight; ``journal`` holds every payload back (as a
     lockstep burst on a fast machine does), so the journal path is the one crossed."""
     n = free_instance()
     rec_port, veh_port, off_port = free_tcp_ports(3)
@@ -81,11 +85,10 @@ def test_a_recorder_killed_mid_flight_leaves_all_but_the_last_second(tmp_path,
         with process(vehicle_args, tmp_path / "vehicle.log", ready="qfsitl vehicle") as veh:
             with process(offboard_args, tmp_path / "offboard.log") as off:
                 deadline = time.monotonic() + 120
-                while not _mission_started(mcap):
+                while (_mission_time_recorded_s(mcap, name) or -1.0) < KILL_AT_SIM_S:
                     assert off.poll() is None, "the flight ended before the kill"
-                    assert time.monotonic() < deadline, "no mission_start in the recording"
+                    assert time.monotonic() < deadline, "the mission not recorded that far"
                     time.sleep(0.2)
-                time.sleep(KILL_AFTER_START_S)
                 t_kill = time.time()
                 os.kill(rec.pid, signal.SIGKILL)
                 assert rec.wait(10) == -signal.SIGKILL
