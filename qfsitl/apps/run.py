@@ -34,6 +34,7 @@ from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime import flightstacks, phases, placement
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_VEHICLE_LOST
 from qfsitl.runtime.options import (
+    STACK_RATE_HZ,
     add_gcs_arg,
     add_link_impairment_args,
     add_offboard_args,
@@ -47,6 +48,8 @@ from qfsitl.runtime.telemetry import vehicle_name
 from sim_vehicle.bridge.rates import DEFAULT_STACK_RATES, STACK_RATE_PROFILES
 
 READY_TIMEOUT_S = 60.0
+#: ``--companion-gate``: the gate holds the clock, only watches, or is not there
+GATE_MODES = ("hold", "watch", "off")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -88,6 +91,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="--stack: the stack's loop rates (sim_vehicle.bridge.rates."
                         f"STACK_RATE_PROFILES; default {DEFAULT_STACK_RATES}: the least CPU; "
                         "paper: faster loops, as qfsitl paper --stack flies)")
+    p.add_argument("--companion-gate", choices=GATE_MODES, default="hold",
+                   help="--stack: the companion in the lockstep (sim_vehicle.bridge."
+                        "companion_gate): hold (default: the clock waits for the companion, "
+                        "never more than 1.5 control periods ahead of its newest answer), watch "
+                        "(only count its lags: the companion on the wall clock) or off")
     p.set_defaults(func=run_both)
 
 
@@ -119,6 +127,15 @@ def _signing_args(args: argparse.Namespace) -> list[str]:
     return [] if args.signing_key is None else ["--signing-key", args.signing_key]
 
 
+def _gate_args(args: argparse.Namespace) -> list[str]:
+    """The vehicle's ``--companion-gate HZ`` (the companion's control rate) for
+    ``--companion-gate hold|watch``."""
+    if args.companion_gate == "off":
+        return []
+    rate = ["--companion-gate", str(args.rate or STACK_RATE_HZ)]
+    return rate + (["--companion-gate-watch"] if args.companion_gate == "watch" else [])
+
+
 def _cpu_args(args: argparse.Namespace, which: int) -> list[str]:
     """``--cpu N`` for the vehicle (``which`` 0) or the offboard (1) in lockstep."""
     if args.realtime or args.no_pin:
@@ -136,7 +153,7 @@ def vehicle_command(args: argparse.Namespace) -> list[str]:
             else []
         speed = ["--speed", str(args.stack_speed)] if capped else []
         return [*cmd, "--bridge", args.stack, "--stack-rates", args.stack_rates, *speed, *pace,
-                *_telemetry_args(args), *args.vehicle_arg]
+                *_gate_args(args), *_telemetry_args(args), *args.vehicle_arg]
     cmd += ["--offboard-port", str(args.vehicle_port), "--offboard-peer-port", str(args.port),
             *_sysid_args(args), *_signing_args(args)]
     cmd += ["--speed", str(args.speed)] if args.realtime else ["--lockstep"]
@@ -164,6 +181,7 @@ def offboard_command(args: argparse.Namespace) -> list[str]:
     if args.stack != "qfsitl":
         cmd += ["--stack", args.stack] + (["--rate", str(args.rate)] if args.rate else [])
         cmd += ["--attitude-steps"] if args.attitude_steps else []
+        cmd += [] if args.companion_gate == "off" else ["--companion-gate"]
         return cmd + _telemetry_args(args)
     lockstep = [] if args.realtime else ["--lockstep"]
     return cmd + lockstep + link_impairment_args(args) + _cpu_args(args, 1) + _telemetry_args(args)

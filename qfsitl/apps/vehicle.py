@@ -18,10 +18,12 @@ from qfsitl.mavlink.ports import (
     LOOPBACK,
     OFFBOARD_PORT_BASE,
     PX4_SIM_PORT_BASE,
+    VEHICLE_GATE_PORT_BASE,
     VEHICLE_GCS_PORT_BASE,
     VEHICLE_OFFBOARD_PORT_BASE,
     ardupilot_json_port,
     px4_sim_port,
+    vehicle_gate_port,
 )
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime import phases, placement
@@ -118,6 +120,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="--bridge: the stack's loop rates the bridge runs at (PX4's HIL_SENSOR, "
                         "ArduCopter's frames; qfsitl run --stack-rates sets it; default "
                         f"{DEFAULT_STACK_RATES})")
+    p.add_argument("--companion-gate", type=float, default=None, metavar="HZ",
+                   help="--bridge: a companion at HZ (its control rate) gates the clock: the "
+                        "stack is never more than 1.5 periods ahead of the newest estimate the "
+                        f"companion answered (it reports on udp {LOOPBACK}:"
+                        f"{VEHICLE_GATE_PORT_BASE}+N; qfsitl run --stack sets it)")
+    p.add_argument("--companion-gate-watch", action="store_true",
+                   help="--companion-gate: only watch (count the companion's lags), never hold")
     add_signing_arg(p)
     add_telemetry_args(p)
     p.set_defaults(func=run_vehicle)
@@ -186,17 +195,30 @@ def build_process(args: argparse.Namespace, opts: VehicleOptions, setup: Vehicle
     return setup.build_bridge_process(opts, opening.result(), args.bridge,
                                       lockstep_speed=args.lockstep_speed,
                                       px4_imu_rate_hz=rates.px4_imu_rate_hz,
-                                      px4_position_rate_hz=rates.px4_position_rate_hz)
+                                      px4_position_rate_hz=rates.px4_position_rate_hz,
+                                      companion_gate_hz=_gate_rate(args),
+                                      gate_hold=not args.companion_gate_watch)
+
+
+def _gate_rate(args: argparse.Namespace) -> float | None:
+    """``--companion-gate HZ``: finite and > 0 (else a ValueError), or None."""
+    hz = args.companion_gate
+    if hz is not None and not (math.isfinite(hz) and hz > 0.0):
+        raise ValueError(f"--companion-gate {hz}: must be a rate > 0 Hz")
+    return hz
 
 
 def banner(args: argparse.Namespace, opts: VehicleOptions, proc: VehicleProcess) -> str:
     """The line that says what the process listens on."""
+    gate = "" if args.companion_gate is None else (
+        f", companion gate on udp {LOOPBACK}:{vehicle_gate_port(opts.instance)}"
+        + (" (watch only)" if args.companion_gate_watch else ""))
     if args.bridge == "px4":
         return (f"qfsitl vehicle {opts.instance}: PX4 bridge, simulator_mavlink on tcp "
-                f"{LOOPBACK}:{px4_sim_port(opts.instance)} (PX4 connects)")
+                f"{LOOPBACK}:{px4_sim_port(opts.instance)} (PX4 connects){gate}")
     if args.bridge == "ardupilot":
         return (f"qfsitl vehicle {opts.instance}: ArduPilot bridge, JSON physics on udp "
-                f"{LOOPBACK}:{ardupilot_json_port(opts.instance)}")
+                f"{LOOPBACK}:{ardupilot_json_port(opts.instance)}{gate}")
     return (f"qfsitl vehicle {opts.instance} (system {proc.sysid}): offboard link udp "
             f"{LOOPBACK}:{opts.port(opts.offboard_listen_port)} -> "
             f"{opts.port(opts.offboard_peer_port)}, ground station udp {LOOPBACK}:"
@@ -214,6 +236,7 @@ def run_vehicle(args: argparse.Namespace) -> int:
     try:
         opts, setup = options_from_args(args)
         plans = load_plan(args.plan, opts.home) if args.plan else None
+        _gate_rate(args)
         if args.cpu is not None:
             placement.pin_process(args.cpu)
     except (MissionError, ValueError) as exc:

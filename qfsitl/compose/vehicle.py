@@ -139,7 +139,9 @@ class VehicleSetup:
                              port: int | None = None, lockstep_speed: float | None = None,
                              px4_timeout_s: float | None = None,
                              px4_imu_rate_hz: float | None = None,
-                             px4_position_rate_hz: float | None = None) -> VehicleProcess:
+                             px4_position_rate_hz: float | None = None,
+                             companion_gate_hz: float | None = None,
+                             gate_hold: bool = True) -> VehicleProcess:
         """The vehicle process with a real flight stack as its partner: ``stack`` "px4"
         (simulator_mavlink, TCP ``px4_sim_port(N)``) or "ardupilot" (SIM_JSON, UDP
         ``ardupilot_json_port(N)``); ``port`` another port (0: any free one, tests).
@@ -149,7 +151,10 @@ class VehicleSetup:
         ``px4_timeout_s``: PX4's lockstep timeout (None: ``sim_vehicle.lockstep.PX4_TIMEOUT_S``);
         ``px4_imu_rate_hz``: its HIL_SENSOR rate, its lockstep tick (None:
         ``sim_vehicle.bridge.rates.PX4_IMU_RATE_HZ``); ``px4_position_rate_hz``: the rate of
-        its ODOMETRY, the position sensor as external vision (None: none, GPS only)."""
+        its ODOMETRY, the position sensor as external vision (None: none, GPS only).
+        ``companion_gate_hz``: a companion at this control rate [Hz] gates the clock
+        (``sim_vehicle.bridge.companion_gate``, ``qfsitl run --stack``; None: no gate);
+        ``gate_hold`` False: the gate only watches (counts the companion's lags)."""
         from sim_vehicle.bridge import ardupilot_json, px4_hil
         from sim_vehicle.lockstep import PX4_TIMEOUT_S
         from sim_vehicle.process import VehicleProcess
@@ -176,8 +181,17 @@ class VehicleSetup:
             bridge = ardupilot_json.ArduPilotJsonBridge(aclock, port=port)
         else:
             raise ValueError(f"no bridge for {stack!r} (px4 or ardupilot)")
-        return VehicleProcess(opts, vehicle, None, self.control_rate_hz, telemetry,
-                              bridge=bridge)
+        if companion_gate_hz is None:
+            return VehicleProcess(opts, vehicle, None, self.control_rate_hz, telemetry,
+                                  bridge=bridge)
+        from sim_vehicle.bridge.companion_gate import CompanionGate, GatedPartner, GateRule
+
+        gate = CompanionGate(GateRule.for_rate(companion_gate_hz), opts.instance,
+                             hold=gate_hold)
+        proc = VehicleProcess(opts, vehicle, None, self.control_rate_hz, telemetry,
+                              bridge=GatedPartner(bridge, gate))
+        gate.stopped = proc._stopped
+        return proc
 
 
 def build_vehicle(mission: Mission) -> Vehicle:

@@ -12,6 +12,7 @@ who listens                          base       note
 offboard / companion (API link)      14540 + N  PX4 sends its API link from 14580 + N here
 vehicle's offboard link              14580 + N  the offboard sends here
 vehicle's ground-station link        18570 + N  ground stations send here
+vehicle's companion gate             14600 + N  a bridged vehicle: the companion's progress
 ground station                       14550      every instance streams here (one GCS sees all);
                                                 tests give instance N its own 14550 + N
 ===================================  =========  ===========================================
@@ -36,6 +37,10 @@ VEHICLE_GCS_PORT_BASE = 18570
 """The vehicle's ground-station link listens on 18570 + N (PX4 SITL's GCS link)."""
 GCS_PORT = 14550
 """Where ground stations listen; every instance streams here by default (PX4 SITL)."""
+VEHICLE_GATE_PORT_BASE = 14600
+"""A bridged vehicle's companion gate listens on 14600 + N (``qfsitl run --stack``: the
+companion says how far it has answered, ``sim_vehicle.bridge.companion_gate``); clear of
+PX4 SITL's own UDP ports (14540/14580/18570/14280/14030/13030/13280 + N)."""
 SITL_UDP_BASES = (OFFBOARD_PORT_BASE, VEHICLE_OFFBOARD_PORT_BASE, VEHICLE_GCS_PORT_BASE,
                   GCS_PORT)
 """The UDP bases one SITL instance occupies (the GCS port as 14550 + N in the tests)."""
@@ -86,6 +91,12 @@ def vehicle_offboard_port(instance: int = 0) -> int:
 def vehicle_gcs_port(instance: int = 0) -> int:
     """UDP port the vehicle's ground-station link of ``instance`` listens on (18570 + N)."""
     return VEHICLE_GCS_PORT_BASE + instance
+
+
+def vehicle_gate_port(instance: int = 0) -> int:
+    """UDP port a bridged vehicle of ``instance`` hears its companion's progress on
+    (14600 + N)."""
+    return VEHICLE_GATE_PORT_BASE + instance
 
 
 def gcs_port(instance: int | None = None) -> int:

@@ -34,6 +34,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the vehicle runs in lockstep: an answer waits for the truth of the "
                         "period before, which the vehicle's resend brings when it was lost "
                         "(qfsitl run says so unless --realtime)")
+    p.add_argument("--companion-gate", action="store_true",
+                   help="--stack: report each estimate done to the bridged vehicle's companion "
+                        "gate (qfsitl vehicle --companion-gate), which holds the simulated clock "
+                        "for the companion (qfsitl run --stack sets it)")
     add_link_impairment_args(p)
     p.set_defaults(func=run_offboard)
 
@@ -48,7 +52,8 @@ def run_companion(args: argparse.Namespace, mission: Mission, out: Path) -> int:
                             instance=args.instance, sysid=args.sysid, check=args.check,
                             rate_hz=args.rate or STACK_RATE_HZ,
                             lost_timeout_s=args.lost_timeout, progress=not args.quiet,
-                            log_format=args.format, attitude_steps=args.attitude_steps)
+                            log_format=args.format, attitude_steps=args.attitude_steps,
+                            companion_gate=args.companion_gate)
     # forked before any thread (zenoh's): matplotlib is imported while the stack boots, the
     # plots drawn side by side after the flight
     workers = PlotWorkers()

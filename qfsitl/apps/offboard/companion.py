@@ -58,6 +58,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.apps.offboard.approach import approach_config, start_rule
 from qfsitl.apps.offboard.attitude_steps import run_attitude_steps
+from qfsitl.apps.offboard.gate_report import GateReport
 from qfsitl.apps.offboard.stack_link import StackLink
 from qfsitl.compose import blocks as setup
 from qfsitl.control.controller import FlatnessController
@@ -198,6 +199,8 @@ class CompanionOptions:
     progress: bool = True
     log_format: str = "csv"  # the timeseries file, streamed: "csv" or "parquet"
     attitude_steps: bool = False  # the attitude step experiment before the mission
+    #: report each estimate done to the bridged vehicle's companion gate (qfsitl run --stack)
+    companion_gate: bool = False
 
 
 class StackCompanion:
@@ -248,6 +251,9 @@ class StackCompanion:
         self._quiet_next = 0.0
         self.phases: list[dict[str, float | str | None]] = []
         self.log = RunLog(opts.out_dir, opts.log_format)  # streamed as the flight goes
+        #: the companion gate: each estimate done is reported (from the take-off on)
+        self.gate = GateReport(opts.instance if opts.companion_gate else None)
+        self._taken_ms: int | None = None  # stack time of the estimate poll returned last
 
     def set_stop(self, *_args: Any) -> None:
         """Ask the flight to end (signal handler)."""
@@ -298,6 +304,7 @@ class StackCompanion:
         """Everything that arrives within ``timeout_s`` and all that is waiting (acks, texts,
         mode and the attitude noted); the newest LOCAL_POSITION_NED of it, or None. Older ones
         of the same batch are skipped and counted: the companion flies the newest sample."""
+        self.gate.done(self._taken_ms)  # whatever came of it, the companion is done with it
         self._heartbeat()
         self._quiet_streams()
         newest: Any = None
@@ -320,6 +327,8 @@ class StackCompanion:
                     self.attitude_sink.append(msg)
             else:
                 self._note(msg)
+        if newest is not None:
+            self._taken_ms = newest.time_boot_ms
         return newest
 
     def _note(self, msg: Any) -> None:
@@ -363,6 +372,7 @@ class StackCompanion:
         self.link.send(lean.pack(self.link.mav, lean.SET_ATTITUDE_TARGET, t_ms & 0xFFFFFFFF,
                                  qw, qx, qy, qz, 0.0, 0.0, 0.0, thrust, *self.target,
                                  IGNORE_RATES))
+        self.gate.done(self._taken_ms)  # the answer to it is out
 
     def _state(self, lpn: Any) -> tuple[Any, ...] | None:
         """(t [s], pos NWU, vel NWU, euler NWU/FLU, rates FLU) from the stack's estimate."""
@@ -418,6 +428,7 @@ class StackCompanion:
         t_first_armed: float | None = None
         reached = False
         self.approach.reset()
+        self.gate.start()  # the estimates come at the control rate now
         while not self._stop and time.monotonic() < limit:
             msg = self.poll(0.5)
             if msg is None:
@@ -503,6 +514,7 @@ class StackCompanion:
             if k % side.periods_per_s == 0:  # once a simulated second
                 bar.update(k * dt)
         bar.close()
+        self.gate.release()  # no more answers: the clock runs free again
         self._in_mission = False
         self.periods_flown = flown
         self._mark("mission")
@@ -571,6 +583,7 @@ class StackCompanion:
             "periods_flown": self.periods_flown,
             "streams_stopped": sorted(self._quiet),
             "link": dict(self.link.reader.counters, socket_errors=self.link.errors),
+            "gate": self.gate.counters(),
             "phases": self.phases,
             "stack_mode_at_end": mode_text(prof, self.mode, self.armed),
             **({"attitude_steps": steps} if steps is not None else {})},
@@ -587,4 +600,5 @@ class StackCompanion:
         """Release the connection (and plot workers never handed the plots: they exit)."""
         if self.plot_workers is not None:
             self.plot_workers.close()
+        self.gate.close()
         self.link.close()

@@ -1,0 +1,86 @@
+"""The companion's side of the companion gate (``sim_vehicle.bridge.companion_gate``).
+
+With ``--companion-gate`` (``qfsitl run --stack`` sets it) the companion tells the bridged
+vehicle how far it has got, so that the simulated clock waits for it: after each estimate it
+is done with, ``SYSTEM_TIME`` with ``time_boot_ms`` = that estimate's stack time (the
+companion's clock in the lockstep is the stack's) to ``vehicle_gate_port(N)`` on loopback;
+when it leaves the loop, a ``HEARTBEAT`` with ``system_status`` MAV_STATE_STANDBY. It reports
+only between ``start`` (the estimates come at the control rate: from the take-off on) and
+``release``. A send error is counted, never raised.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from qfsitl.mavlink import lean
+from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
+from qfsitl.mavlink.ports import LOOPBACK, vehicle_gate_port
+
+SYSTEM_TIME = lean.Layout(mavlink.MAVLink_system_time_message)
+_UINT32 = 0xFFFFFFFF
+
+
+class GateReport:
+    """The companion's progress to the vehicle's gate of ``instance`` (None: no gate, every
+    call does nothing)."""
+
+    def __init__(self, instance: int | None) -> None:
+        self.enabled = instance is not None
+        self.address = (LOOPBACK, vehicle_gate_port(instance or 0))
+        self.mav = mavlink.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
+        self.sock: socket.socket | None = None
+        if self.enabled:
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.setblocking(False)
+        self.active = False
+        self.sent_ms = -1  # the newest time reported
+        self.reports = 0
+        self.errors = 0
+
+    def start(self) -> None:
+        """From now on every estimate done is reported."""
+        self.active = self.enabled
+
+    def done(self, t_ms: int | None) -> None:
+        """The companion is done with the estimate of stack time ``t_ms`` [ms] (answered or
+        dropped): reported once, if newer than the last."""
+        if not self.active or t_ms is None or t_ms <= self.sent_ms:
+            return
+        self.sent_ms = t_ms
+        self.reports += 1
+        self._send(lean.pack(self.mav, SYSTEM_TIME, 0, t_ms & _UINT32))
+
+    def release(self) -> None:
+        """The companion leaves the loop: the gate stands down."""
+        if not self.active:
+            return
+        self.active = False
+        msg = self.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                        mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                        mavlink.MAV_STATE_STANDBY)
+        self._send(msg.pack(self.mav))
+
+    def _send(self, frame: bytes) -> None:
+        sock = self.sock
+        if sock is None:
+            return
+        try:
+            sock.sendto(frame, self.address)
+        except OSError:
+            self.errors += 1
+
+    def counters(self) -> dict[str, int]:
+        """Reports sent and send errors (``metrics.json`` ``gate``)."""
+        return {"reports": self.reports, "errors": self.errors}
+
+    def close(self) -> None:
+        """Release (if still reporting) and close the socket."""
+        self.release()
+        if self.sock is not None:
+            with contextlib.suppress(OSError):
+                self.sock.close()
+            self.sock = None

@@ -1,0 +1,295 @@
+"""The companion in the lockstep: the bridged stack's clock waits for the companion.
+
+``qfsitl run --stack`` flies a real flight stack in lockstep with the bridge (the stack's
+clock is the simulator's, as fast as both go) and a companion (``qfsitl offboard --stack``)
+that answers the stack's estimates on the wall clock. Without a gate, a loaded machine
+delays the companion in wall time while the stack runs on: its answers come periods late
+in simulated time and the closed loop changes with the machine's load. The gate puts the
+companion in the lockstep: the simulated clock may not run more than ``limit_s`` ahead of
+the newest estimate the companion has answered.
+
+**The bound.** The design has the companion answer each estimate within one control period
+``dt``: the answer to estimate k (stack time T_k) is due when estimate k + 1 (T_k + dt) is.
+The gate holds the clock at most ``GATE_AHEAD_PERIODS`` = 1.5 periods ahead of the newest
+answered estimate T_k-1: the stack may run on while the companion computes answer k, up to
+T_k + dt/2, and never reaches T_k + dt, where it would send estimate k + 1 before answer k
+is in. So the companion has one estimate to answer at a time (it skips none, whatever the
+load), and each answer comes at most half a period after its estimate — the slack: more
+than the stamps' jitter (ms stamps, the stack's stream scheduling: a few ms), less than a
+period (no estimate is ever skipped). Slower companions cost wall time, not simulated time.
+
+**The wire.** After each estimate it is done with (answered, or dropped as a duplicate), the
+companion sends ``SYSTEM_TIME`` to ``vehicle_gate_port(N)``: the companion's clock in the
+lockstep is the stack's, so ``time_boot_ms`` is the stack time of that estimate (the estimate's
+own ``time_boot_ms``) and ``time_unix_usec`` 0 (not known). When it leaves the loop (mission
+over, mode lost, stopped) it sends a ``HEARTBEAT`` with ``system_status`` MAV_STATE_STANDBY:
+the gate stands down until the next ``SYSTEM_TIME``. Stack time is the bridge's simulated time
+for both stacks (PX4: ``time_boot_ms`` = hrt time = the HIL_SENSOR ``time_usec`` that set it;
+ArduPilot: ``AP_HAL::millis`` = the JSON ``timestamp`` sum): ``t_s = time_boot_ms / 1000``.
+
+**The rule** (``GateRule``, no sockets): idle until the first ``SYSTEM_TIME`` (a bridged
+vehicle with no companion, and the stack's boot, run as before); then, before the stack is
+given the state at ``t_s``, hold while ``t_s - answered_s > limit_s``: busy-poll the gate's
+socket ``spin_s``, then block on it. A hold that sees no progress for ``timeout_s`` of wall
+time gives up (``gate_timeouts``: a dead companion never freezes the vehicle) and the gate
+idles until a ``SYSTEM_TIME`` newer than the one it had. A time that goes back, or lies
+more than ``limit_s`` after the clock (the companion cannot have answered an estimate the
+stack has not made), is refused and counted; nothing raises.
+
+Counters (in the vehicle's counters line): ``gate_messages``, ``gate_refused``,
+``gate_releases``, ``gate_waits``, ``gate_timeouts``, ``gate_wait_ms`` (wall ms held),
+``gate_late`` (answers that came more than a control period after their estimate: later
+than the design allows) and
+``gate_max_lag_ms`` (the latest answer's lag, simulated ms after its estimate: measured to a
+physics step once an answer is half a period old).
+
+``GatedPartner`` wraps a bridge (``sim_vehicle.links.contract.Partner``): the process's loop
+is unchanged, the gate holds in ``send_state`` before the bridge hands the stack the state.
+With ``hold`` False the gate only watches (counts lags, never holds): the comparison figure.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from qfsitl.mavlink.lean import Layout
+from qfsitl.mavlink.lean_stream import FrameReader
+from qfsitl.mavlink.ports import LOOPBACK, vehicle_gate_port
+from sim_vehicle.links.contract import Partner, Step
+from sim_vehicle.lockstep import SPIN_S
+
+#: the clock runs at most this many control periods ahead of the newest answered estimate
+GATE_AHEAD_PERIODS = 1.5
+#: wall s a hold waits without progress before the vehicle runs on (and counts it)
+GATE_TIMEOUT_S = 1.0
+#: the longest single blocking wait of a hold (a stop is seen within it)
+_MAX_POLL_S = 0.1
+_READ = 4096
+#: an idle gate looks at its socket this often [wall s]: a companion's first answer is
+#: heard within it
+LOOK_S = 0.01
+SYSTEM_TIME = Layout(mavlink.MAVLink_system_time_message)
+HEARTBEAT = Layout(mavlink.MAVLink_heartbeat_message)
+#: the gate's counters, in the vehicle's counters line
+GATE_COUNTER_NAMES: tuple[str, ...] = (
+    "gate_messages", "gate_refused", "gate_releases", "gate_waits", "gate_timeouts",
+    "gate_wait_ms", "gate_late", "gate_max_lag_ms",
+)
+
+
+@dataclass
+class GateRule:
+    """The gate's rule, no sockets: simulated times in s, the stack's clock = the bridge's.
+
+    ``limit_s``: how far the clock may run ahead of the newest answered estimate;
+    ``period_s``: the companion's control period, the design's bound on an answer's lag
+    (a later answer counts ``gate_late``)."""
+
+    limit_s: float
+    period_s: float
+    answered_s: float = -math.inf  # the newest answered estimate's stack time
+    engaged: bool = False  # a companion is gating (else the clock runs free)
+    counters: dict[str, int] = field(
+        default_factory=lambda: dict.fromkeys(GATE_COUNTER_NAMES, 0))
+
+    @classmethod
+    def for_rate(cls, control_rate_hz: float,
+                 ahead_periods: float = GATE_AHEAD_PERIODS) -> GateRule:
+        """The rule of a companion at ``control_rate_hz`` [Hz]."""
+        dt = 1.0 / control_rate_hz
+        return cls(ahead_periods * dt, dt)
+
+    def holds(self, t_s: float) -> bool:
+        """The stack may not be given the state at ``t_s`` [s] yet."""
+        return self.engaged and t_s - self.answered_s > self.limit_s
+
+    def answered(self, t_answer_s: float, t_s: float) -> bool:
+        """The companion is done with the estimate of stack time ``t_answer_s`` [s], heard
+        when the clock is at ``t_s`` [s]; False if refused (not finite, back in time, or
+        beyond the clock by more than ``limit_s``)."""
+        c = self.counters
+        c["gate_messages"] += 1
+        if not (math.isfinite(t_answer_s) and t_answer_s <= t_s + self.limit_s):
+            c["gate_refused"] += 1
+            return False
+        if t_answer_s < self.answered_s:
+            c["gate_refused"] += 1
+            return False
+        if t_answer_s > self.answered_s:
+            if self.engaged:  # (an idle gate heard it late: its lag is not the companion's)
+                lag_s = t_s - t_answer_s
+                c["gate_max_lag_ms"] = max(c["gate_max_lag_ms"], round(lag_s * 1e3))
+                if lag_s > self.period_s + 1e-9:
+                    c["gate_late"] += 1
+            self.engaged = True  # (again, after a release or a timeout)
+        self.answered_s = t_answer_s
+        return True
+
+    def released(self) -> None:
+        """The companion left the loop: idle until its next answer."""
+        self.counters["gate_releases"] += 1
+        self.engaged = False
+
+    def timed_out(self) -> None:
+        """A hold saw no progress for the timeout: idle until the next answer."""
+        self.counters["gate_timeouts"] += 1
+        self.engaged = False
+
+
+class CompanionGate:
+    """The rule on a UDP socket (``vehicle_gate_port(instance)``, loopback): ``hold(t_s)``
+    before the stack is given the state at ``t_s``; ``hold`` False: watch only."""
+
+    def __init__(self, rule: GateRule, instance: int = 0, port: int | None = None,
+                 hold: bool = True, timeout_s: float = GATE_TIMEOUT_S,
+                 spin_s: float = SPIN_S) -> None:
+        self.rule = rule
+        self.hold_enabled = hold
+        self.timeout_s = timeout_s
+        self.spin_s = spin_s
+        #: look for answers once the newest answered estimate is this old [simulated s]: a
+        #: period less the slack, half a period before the next estimate is due (so a lag
+        #: is measured to a step from then on, and no syscall is made before)
+        self.look_s = max(2.0 * rule.period_s - rule.limit_s, 0.0)
+        self.stopped: Callable[[], bool] = lambda: False
+        self.reader = FrameReader((SYSTEM_TIME, HEARTBEAT))
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((LOOPBACK, vehicle_gate_port(instance) if port is None else port))
+        self.sock.setblocking(False)
+        self.address: tuple[str, int] = self.sock.getsockname()
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """The rule's counters (the live dict)."""
+        return self.rule.counters
+
+    def drain(self, t_s: float) -> bool:
+        """Read every waiting datagram, the clock at ``t_s`` [s]; True if one answered."""
+        progress = False
+        rule = self.rule
+        while True:
+            try:
+                data = self.sock.recv(_READ)
+            except OSError:  # BlockingIOError: nothing (more) waiting
+                return progress
+            msg: Any
+            for msg in self.reader.feed(data):
+                if msg.get_msgId() == SYSTEM_TIME.msgid:
+                    before = rule.answered_s
+                    if rule.answered(msg.time_boot_ms * 1e-3, t_s) and rule.answered_s > before:
+                        progress = True
+                elif msg.system_status != mavlink.MAV_STATE_ACTIVE:
+                    rule.released()
+
+    def hold(self, t_s: float, given_s: float) -> None:
+        """Before the state at ``t_s`` [s] goes to the stack, whose clock is at ``given_s``
+        [s] (the state given last; an answer's lag is measured on it): wait while the rule
+        holds (watch only: just take the answers), giving up after ``timeout_s`` without
+        progress."""
+        rule = self.rule
+        if not rule.engaged:
+            return
+        if t_s - rule.answered_s <= self.look_s:  # the fast path: nothing due yet
+            return
+        self.drain(given_s)
+        if not self.hold_enabled or not rule.holds(t_s):
+            return
+        c = rule.counters
+        c["gate_waits"] += 1
+        start = time.monotonic()
+        spin_end = time.perf_counter() + self.spin_s
+        while time.perf_counter() < spin_end:
+            self.drain(given_s)
+            if not rule.holds(t_s):
+                c["gate_wait_ms"] += round((time.monotonic() - start) * 1e3)
+                return
+        limit = time.monotonic() + self.timeout_s
+        while rule.holds(t_s) and not self.stopped():
+            left = limit - time.monotonic()
+            if left <= 0.0:
+                rule.timed_out()
+                break
+            try:
+                select.select([self.sock], [], [], min(left, _MAX_POLL_S))
+            except (OSError, ValueError):
+                break
+            if self.drain(given_s):
+                limit = time.monotonic() + self.timeout_s  # progress: the timeout anew
+        c["gate_wait_ms"] += round((time.monotonic() - start) * 1e3)
+
+    def close(self) -> None:
+        """Close the socket."""
+        self.sock.close()
+
+
+class GatedPartner:
+    """A bridge (``Partner``) with the companion gate: everything is the bridge's but
+    ``send_state``, which holds first, and the counters, which add the gate's."""
+
+    def __init__(self, inner: Partner, gate: CompanionGate) -> None:
+        self.inner = inner
+        self.gate = gate
+        self.rule = inner.rule
+        self.wall_period_s = inner.wall_period_s
+        self.time_s = inner.time_s
+        self._wall_duties = inner.wall_duties
+        self.answered = inner.answered
+        self.poll = inner.poll
+        self.resend = inner.resend
+        self.timed_out = inner.timed_out
+        self.paced = inner.paced
+        self.command: Callable[[], Step | None] = inner.command
+        self._send_state = inner.send_state
+        self._hold = gate.hold
+        self._given_s = -math.inf  # the time of the state the stack got last
+
+    @property
+    def lockstep(self) -> bool:
+        """The bridge's lockstep."""
+        return self.inner.lockstep
+
+    def wall_duties(self, now: float, wall_s: float) -> float:
+        """The bridge's, and the gate's look at its socket every ``LOOK_S`` of wall time
+        while it idles (how it hears the companion's first answer)."""
+        gate = self.gate
+        if not gate.rule.engaged:
+            gate.drain(self._given_s)
+        return min(self._wall_duties(now, wall_s), now + LOOK_S)
+
+    def send_state(self) -> None:
+        """Hold while the companion is behind, then the bridge sends the state."""
+        t = self.time_s(0)
+        self._hold(t, self._given_s)
+        self._send_state()
+        self._given_s = t
+
+    def status(self) -> dict[str, object]:
+        """The bridge's status and the gate's counters."""
+        return {**self.inner.status(), "gate": dict(self.gate.counters)}
+
+    def counters(self) -> dict[str, object]:
+        """The bridge's counters and the gate's."""
+        return {**self.inner.counters(), **self.gate.counters}
+
+    def close(self) -> None:
+        """Close the bridge and the gate."""
+        self.inner.close()
+        self.gate.close()
+
+
+__all__ = [
+    "GATE_AHEAD_PERIODS",
+    "GATE_COUNTER_NAMES",
+    "GATE_TIMEOUT_S",
+    "CompanionGate",
+    "GateRule",
+    "GatedPartner",
+]
