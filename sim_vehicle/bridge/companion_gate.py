@@ -111,10 +111,11 @@ class GateRule:
         """The stack may not be given the state at ``t_s`` [s] yet."""
         return self.engaged and t_s - self.answered_s > self.limit_s
 
-    def answered(self, t_answer_s: float, t_s: float) -> bool:
+    def answered(self, t_answer_s: float, t_s: float, timed: bool = True) -> bool:
         """The companion is done with the estimate of stack time ``t_answer_s`` [s], heard
         when the clock is at ``t_s`` [s]; False if refused (not finite, back in time, or
-        beyond the clock by more than ``limit_s``)."""
+        beyond the clock by more than ``limit_s``). ``timed`` False: heard by an idle gate's
+        look, later than it came (its lag is not counted)."""
         c = self.counters
         c["gate_messages"] += 1
         if not (math.isfinite(t_answer_s) and t_answer_s <= t_s + self.limit_s):
@@ -124,7 +125,7 @@ class GateRule:
             c["gate_refused"] += 1
             return False
         if t_answer_s > self.answered_s:
-            if self.engaged:  # (an idle gate heard it late: its lag is not the companion's)
+            if self.engaged and timed:
                 lag_s = t_s - t_answer_s
                 c["gate_max_lag_ms"] = max(c["gate_max_lag_ms"], round(lag_s * 1e3))
                 if lag_s > self.period_s + 1e-9:
@@ -175,6 +176,7 @@ class CompanionGate:
         """Read every waiting datagram, the clock at ``t_s`` [s]; True if one answered."""
         progress = False
         rule = self.rule
+        timed = rule.engaged  # an idle gate hears answers late: their lags are not measured
         while True:
             try:
                 data = self.sock.recv(_READ)
@@ -184,7 +186,8 @@ class CompanionGate:
             for msg in self.reader.feed(data):
                 if msg.get_msgId() == SYSTEM_TIME.msgid:
                     before = rule.answered_s
-                    if rule.answered(msg.time_boot_ms * 1e-3, t_s) and rule.answered_s > before:
+                    if (rule.answered(msg.time_boot_ms * 1e-3, t_s, timed)
+                            and rule.answered_s > before):
                         progress = True
                 elif msg.system_status != mavlink.MAV_STATE_ACTIVE:
                     rule.released()

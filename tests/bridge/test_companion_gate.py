@@ -1,0 +1,260 @@
+"""The companion gate's rule, in process (``sim_vehicle.bridge.companion_gate``): the simulated
+clock is held while the companion is behind, released when it catches up, a dead companion
+costs one counted timeout, bad times are refused and counted; and the wire between the
+companion's ``GateReport`` and the vehicle's ``CompanionGate`` (loopback UDP, any free port).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import pytest
+
+from qfsitl.apps.offboard.gate_report import GateReport
+from sim_vehicle.bridge.companion_gate import (
+    GATE_AHEAD_PERIODS,
+    CompanionGate,
+    GatedPartner,
+    GateRule,
+)
+from sim_vehicle.lockstep import Lockstep
+
+RATE_HZ = 50.0
+DT = 1.0 / RATE_HZ
+LIMIT = GATE_AHEAD_PERIODS * DT
+
+
+def test_the_bound_lets_the_stack_run_on_but_never_reach_the_next_estimate() -> None:
+    """1.5 periods past the newest answered estimate k-1: beyond estimate k (the companion
+    works while the stack runs) and short of estimate k + 1 (sent before answer k)."""
+    rule = GateRule.for_rate(RATE_HZ)
+    assert rule.limit_s == pytest.approx(LIMIT) and rule.period_s == pytest.approx(DT)
+    assert DT < rule.limit_s < 2 * DT
+
+
+def test_idle_until_the_first_answer() -> None:
+    """No companion has answered: the clock runs free (a bridged vehicle alone, the boot)."""
+    rule = GateRule.for_rate(RATE_HZ)
+    assert not rule.holds(1e6)
+    assert rule.answered(10.0, 10.5)
+    assert rule.engaged
+
+
+def test_held_while_behind_released_when_caught_up() -> None:
+    rule = GateRule.for_rate(RATE_HZ)
+    rule.answered(10.0, 10.0)
+    assert not rule.holds(10.0 + LIMIT)  # up to the bound: runs on
+    assert rule.holds(10.0 + LIMIT + 0.004)  # one step beyond it: held
+    assert rule.answered(10.0 + DT, 10.0 + LIMIT)  # the next answer comes
+    assert not rule.holds(10.0 + LIMIT + 0.004)
+    assert rule.holds(10.0 + DT + LIMIT + 0.001)
+    assert rule.counters["gate_refused"] == 0 and rule.counters["gate_late"] == 0
+
+
+def test_an_answer_later_than_a_period_is_counted_late_with_its_lag() -> None:
+    rule = GateRule.for_rate(RATE_HZ)
+    rule.answered(10.0, 10.0)
+    rule.answered(10.0 + DT, 10.0 + DT + 0.010)  # within the period: on time
+    assert rule.counters["gate_late"] == 0 and rule.counters["gate_max_lag_ms"] == 10
+    rule.answered(10.0 + 2 * DT, 10.0 + 4 * DT)  # two periods after its estimate
+    assert rule.counters["gate_late"] == 1 and rule.counters["gate_max_lag_ms"] == 40
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 9.0, 10.0 + 2 * LIMIT])
+def test_bad_times_are_refused_and_counted(bad: float) -> None:
+    """NaN, infinite, back in time, or beyond the clock by more than the bound (an estimate
+    the stack has not made): refused, the newest answer holds."""
+    rule = GateRule.for_rate(RATE_HZ)
+    rule.answered(9.5, 10.0)
+    rule.answered(10.0, 10.0)
+    assert not rule.answered(bad, 10.0)
+    assert rule.counters["gate_refused"] == 1
+    assert rule.answered_s == 10.0 and rule.holds(10.0 + LIMIT + 0.001)
+
+
+def test_a_timeout_idles_the_gate_until_a_newer_answer() -> None:
+    rule = GateRule.for_rate(RATE_HZ)
+    rule.answered(10.0, 10.0)
+    rule.timed_out()
+    assert rule.counters["gate_timeouts"] == 1 and not rule.holds(100.0)
+    rule.answered(10.0, 100.0)  # the same answer again: still idle
+    assert not rule.holds(100.0)
+    rule.answered(99.99, 100.0)  # progress: gating again
+    assert rule.engaged and rule.holds(99.99 + LIMIT + 0.001)
+    assert rule.counters["gate_late"] == 0  # an idle gate's first answer has no lag
+
+
+def test_answers_an_idle_gate_heard_late_have_no_lag() -> None:
+    """An idle gate looks at its socket on the wall clock: what it finds there came earlier
+    than it is heard, its lag is not the companion's."""
+    rule = GateRule.for_rate(RATE_HZ)
+    rule.answered(10.0, 10.5, timed=False)
+    rule.answered(10.02, 10.5, timed=False)
+    assert rule.engaged and rule.counters["gate_late"] == 0
+    assert rule.counters["gate_max_lag_ms"] == 0
+
+
+def test_a_release_idles_the_gate() -> None:
+    rule = GateRule.for_rate(RATE_HZ)
+    rule.answered(10.0, 10.0)
+    rule.released()
+    assert not rule.holds(50.0) and rule.counters["gate_releases"] == 1
+
+
+# --- the wire: GateReport (the companion) -> CompanionGate (the vehicle) ------------------
+
+@pytest.fixture
+def wire():
+    """A vehicle's gate on a free loopback port and a companion's report aimed at it."""
+    gate = CompanionGate(GateRule.for_rate(RATE_HZ), port=0, timeout_s=5.0)
+    report = GateReport(0)
+    report.address = gate.address
+    yield gate, report
+    report.close()
+    gate.close()
+
+
+def _settle(gate: CompanionGate, t_s: float) -> None:
+    """Wait for what was sent to arrive (loopback: within the select)."""
+    import select
+    select.select([gate.sock], [], [], 1.0)
+    gate.drain(t_s)
+
+
+def test_reports_only_between_start_and_release_and_each_time_once(wire) -> None:
+    gate, report = wire
+    report.done(1000)  # before start: nothing
+    report.start()
+    report.done(2000)
+    report.done(2000)  # again: nothing
+    report.done(1990)  # older: nothing
+    _settle(gate, 2.0)
+    assert gate.counters["gate_messages"] == 1 and gate.rule.answered_s == pytest.approx(2.0)
+    report.release()
+    report.done(3000)  # after release: nothing
+    _settle(gate, 2.0)
+    assert gate.counters["gate_releases"] == 1 and not gate.rule.engaged
+    assert report.counters() == {"reports": 1, "errors": 0}
+
+
+def test_hold_waits_for_the_companion_s_answer(wire) -> None:
+    """The clock is held at 2.0 s + the bound + a step until the companion reports 2.02 s."""
+    gate, report = wire
+    report.start()
+    report.done(2000)
+    _settle(gate, 2.0)
+    t_next = 2.0 + LIMIT + 0.004
+    timer = threading.Timer(0.02, report.done, args=(2020,))
+    timer.start()
+    gate.hold(t_next, t_next - 0.004)
+    timer.join()
+    c = gate.counters
+    assert c["gate_waits"] == 1 and c["gate_timeouts"] == 0
+    assert gate.rule.answered_s == pytest.approx(2.02) and not gate.rule.holds(t_next)
+
+
+def test_a_dead_companion_costs_one_counted_timeout(wire) -> None:
+    gate, report = wire
+    gate.timeout_s = 0.05
+    report.start()
+    report.done(2000)
+    _settle(gate, 2.0)
+    gate.hold(3.0, 2.996)  # nobody answers
+    gate.hold(3.004, 3.0)  # idle now: no second wait
+    assert gate.counters["gate_waits"] == 1 and gate.counters["gate_timeouts"] == 1
+
+
+def test_watch_only_never_holds_but_counts_the_lag(wire) -> None:
+    """``--companion-gate watch``: the clock runs on; the answer to 2.1 s, heard with the
+    stack at 2.15 s, lagged 50 ms (more than a period: late)."""
+    gate, report = wire
+    gate.hold_enabled = False
+    report.start()
+    report.done(2000)
+    _settle(gate, 2.0)
+    gate.hold(2.5, 2.496)  # far ahead, nothing new: no wait
+    report.done(2100)
+    import select
+    select.select([gate.sock], [], [], 1.0)
+    gate.hold(2.154, 2.15)
+    c = gate.counters
+    assert c["gate_waits"] == 0 and c["gate_max_lag_ms"] == 50 and c["gate_late"] == 1
+
+
+def test_garbage_on_the_gate_port_is_dropped_never_raised(wire) -> None:
+    gate, report = wire
+    assert report.sock is not None
+    for junk in (b"", b"\xfd", b"\xfd" * 300, bytes(range(256))):
+        report.sock.sendto(junk, gate.address)
+    _settle(gate, 1.0)
+    assert not gate.rule.engaged and gate.counters["gate_messages"] == 0
+
+
+class _Bridge:
+    """The least of a bridge (``Partner``): counts what the process asks of it."""
+
+    rule = Lockstep(math.inf)
+    wall_period_s = 0.004
+    lockstep = True
+
+    def __init__(self) -> None:
+        self.t_s = 0.0
+        self.calls: list[str] = []
+
+    def time_s(self, k: int) -> float:
+        return self.t_s
+
+    def send_state(self) -> None:
+        self.calls.append("send")
+
+    def wall_duties(self, now: float, wall_s: float) -> float:
+        return math.inf
+
+    def answered(self) -> bool:
+        return True
+
+    def poll(self, timeout_s: float) -> None:
+        pass
+
+    def resend(self) -> None:
+        pass
+
+    def timed_out(self) -> None:
+        pass
+
+    def paced(self) -> None:
+        pass
+
+    def command(self) -> None:
+        return None
+
+    def status(self) -> dict[str, object]:
+        return {"lockstep": True}
+
+    def counters(self) -> dict[str, int]:
+        return {"steps": 0}
+
+    def close(self) -> None:
+        self.calls.append("close")
+
+
+def test_the_gated_bridge_holds_before_the_stack_gets_the_state(wire) -> None:
+    gate, report = wire
+    bridge = _Bridge()
+    partner = GatedPartner(bridge, gate)
+    holds: list[tuple[float, float]] = []
+    partner._hold = lambda t_s, given_s: holds.append((t_s, given_s))
+    bridge.t_s = 1.0
+    partner.send_state()
+    bridge.t_s = 1.004
+    partner.send_state()
+    assert holds == [(1.0, -math.inf), (1.004, 1.0)] and bridge.calls == ["send", "send"]
+    report.start()
+    report.done(1000)
+    _settle(gate, 1.0)  # what the idle gate's wall-clock look would hear
+    assert partner.wall_duties(0.0, 0.0) == pytest.approx(0.01)
+    counters = partner.counters()
+    assert counters["steps"] == 0 and "gate_waits" in counters
+    partner.close()
+    assert bridge.calls[-1] == "close"
