@@ -37,7 +37,7 @@ def port_literals() -> frozenset[int]:
     """Every port number qfsitl uses, from ``qfsitl.mavlink.ports`` (bases and instances)."""
     per_instance = (ports.offboard_port, ports.vehicle_offboard_port, ports.vehicle_gcs_port,
                     ports.gcs_port, ports.px4_sim_port, ports.ardupilot_json_port,
-                    ports.zenoh_vehicle_port, ports.zenoh_offboard_port)
+                    ports.zenoh_vehicle_port, ports.zenoh_offboard_port, ports.vehicle_gate_port)
     found = {f(n) for f in per_instance for n in INSTANCES}
     found |= {ports.ardupilot_mavlink_port(n, serial)
               for n in INSTANCES for serial in range(len(ports.ARDUPILOT_SERIAL_OFFSETS))}

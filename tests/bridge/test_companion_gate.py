@@ -12,6 +12,7 @@ import threading
 import pytest
 
 from qfsitl.apps.offboard.gate_report import GateReport
+from qfsitl.mavlink import ports
 from sim_vehicle.bridge.companion_gate import (
     GATE_AHEAD_PERIODS,
     CompanionGate,
@@ -31,6 +32,16 @@ def test_the_bound_lets_the_stack_run_on_but_never_reach_the_next_estimate() -> 
     rule = GateRule.for_rate(RATE_HZ)
     assert rule.limit_s == pytest.approx(LIMIT) and rule.period_s == pytest.approx(DT)
     assert DT < rule.limit_s < 2 * DT
+
+
+def test_the_gate_port_of_instances_0_and_1_is_their_own() -> None:
+    """UDP 14600 + N: no other UDP port of instance 0 or 1 (qfsitl's, PX4's API and GCS
+    links) is it."""
+    gate = {ports.vehicle_gate_port(n) for n in (0, 1)}
+    others = {f(n) for n in (0, 1) for f in (ports.offboard_port, ports.vehicle_offboard_port,
+                                             ports.vehicle_gcs_port, ports.gcs_port,
+                                             ports.ardupilot_json_port)}
+    assert len(gate) == 2 and not gate & others
 
 
 def test_idle_until_the_first_answer() -> None:
