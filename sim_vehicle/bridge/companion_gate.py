@@ -30,11 +30,13 @@ ArduPilot: ``AP_HAL::millis`` = the JSON ``timestamp`` sum): ``t_s = time_boot_m
 **The rule** (``GateRule``, no sockets): idle until the first ``SYSTEM_TIME`` (a bridged
 vehicle with no companion, and the stack's boot, run as before); then, before the stack is
 given the state at ``t_s``, hold while ``t_s - answered_s > limit_s``: busy-poll the gate's
-socket ``spin_s``, then block on it. A hold that sees no progress for ``timeout_s`` of wall
-time gives up (``gate_timeouts``: a dead companion never freezes the vehicle) and the gate
-idles until a ``SYSTEM_TIME`` newer than the one it had. A time that goes back, or lies
-more than ``limit_s`` after the clock (the companion cannot have answered an estimate the
-stack has not made), is refused and counted; nothing raises.
+socket ``spin_s``, then block on it. The period is the companion's control period or, if
+longer, the median interval between its last answered estimates: a stack that streams its
+estimate slower than asked is not held short of its next one. A hold that sees no progress
+for ``timeout_s`` of wall time gives up (``gate_timeouts``: a dead companion never freezes
+the vehicle) and the gate idles until a ``SYSTEM_TIME`` newer than the one it had. A time
+that goes back, or lies more than ``limit_s`` after the clock (the companion cannot have
+answered an estimate the stack has not made), is refused and counted; nothing raises.
 
 Counters (in the vehicle's counters line): ``gate_messages``, ``gate_refused``,
 ``gate_releases``, ``gate_waits``, ``gate_timeouts``, ``gate_wait_ms`` (wall ms held),
@@ -54,6 +56,7 @@ import math
 import select
 import socket
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -81,31 +84,48 @@ HEARTBEAT = Layout(mavlink.MAVLink_heartbeat_message)
 #: the gate's counters, in the vehicle's counters line
 GATE_COUNTER_NAMES: tuple[str, ...] = (
     "gate_messages", "gate_refused", "gate_releases", "gate_waits", "gate_timeouts",
-    "gate_wait_ms", "gate_late", "gate_max_lag_ms",
+    "gate_wait_ms", "gate_late", "gate_max_lag_ms", "gate_period_us",
 )
+#: intervals between answered estimates the period is the median of
+INTERVALS = 9
 
 
 @dataclass
 class GateRule:
     """The gate's rule, no sockets: simulated times in s, the stack's clock = the bridge's.
 
-    ``limit_s``: how far the clock may run ahead of the newest answered estimate;
-    ``period_s``: the companion's control period, the design's bound on an answer's lag
-    (a later answer counts ``gate_late``)."""
+    ``nominal_period_s``: the companion's control period. The period the rule uses,
+    ``period_s``, is that or, if longer, the median of the last ``INTERVALS`` intervals
+    between answered estimates (a stack that streams its estimate slower than the companion
+    asked would otherwise be held short of its next one until the timeout). ``limit_s`` =
+    ``ahead_periods`` × ``period_s``: how far the clock may run ahead of the newest answered
+    estimate; an answer later than ``period_s`` after its estimate counts ``gate_late``."""
 
-    limit_s: float
-    period_s: float
+    nominal_period_s: float
+    ahead_periods: float = GATE_AHEAD_PERIODS
     answered_s: float = -math.inf  # the newest answered estimate's stack time
     engaged: bool = False  # a companion is gating (else the clock runs free)
     counters: dict[str, int] = field(
         default_factory=lambda: dict.fromkeys(GATE_COUNTER_NAMES, 0))
+    intervals: deque[float] = field(default_factory=lambda: deque(maxlen=INTERVALS))
+
+    def __post_init__(self) -> None:
+        self._set_period(self.nominal_period_s)
 
     @classmethod
     def for_rate(cls, control_rate_hz: float,
                  ahead_periods: float = GATE_AHEAD_PERIODS) -> GateRule:
         """The rule of a companion at ``control_rate_hz`` [Hz]."""
-        dt = 1.0 / control_rate_hz
-        return cls(ahead_periods * dt, dt)
+        return cls(1.0 / control_rate_hz, ahead_periods)
+
+    def _set_period(self, period_s: float) -> None:
+        self.period_s = period_s
+        self.limit_s = self.ahead_periods * period_s
+        #: an answer is looked for once the newest answered estimate is this old: half a
+        #: period before the next estimate is due (2 periods less the limit), so its lag is
+        #: measured to a step from then on
+        self.look_s = max(2.0 * period_s - self.limit_s, 0.0)
+        self.counters["gate_period_us"] = round(period_s * 1e6)
 
     def holds(self, t_s: float) -> bool:
         """The stack may not be given the state at ``t_s`` [s] yet."""
@@ -125,14 +145,27 @@ class GateRule:
             c["gate_refused"] += 1
             return False
         if t_answer_s > self.answered_s:
-            if self.engaged and timed:
-                lag_s = t_s - t_answer_s
-                c["gate_max_lag_ms"] = max(c["gate_max_lag_ms"], round(lag_s * 1e3))
-                if lag_s > self.period_s + 1e-9:
-                    c["gate_late"] += 1
+            if self.engaged:
+                self._interval(t_answer_s - self.answered_s)
+                if timed:
+                    lag_s = t_s - t_answer_s
+                    c["gate_max_lag_ms"] = max(c["gate_max_lag_ms"], round(lag_s * 1e3))
+                    if lag_s > self.period_s + 1e-9:
+                        c["gate_late"] += 1
             self.engaged = True  # (again, after a release or a timeout)
         self.answered_s = t_answer_s
         return True
+
+    def _interval(self, interval_s: float) -> None:
+        """One more interval between answered estimates: the period anew."""
+        ivs = self.intervals
+        ivs.append(interval_s)
+        if len(ivs) < INTERVALS:  # a median of a few is not the stream's period yet
+            return
+        median = sorted(ivs)[INTERVALS // 2]
+        period = max(self.nominal_period_s, median)
+        if period != self.period_s:
+            self._set_period(period)
 
     def released(self) -> None:
         """The companion left the loop: idle until its next answer."""
@@ -156,10 +189,6 @@ class CompanionGate:
         self.hold_enabled = hold
         self.timeout_s = timeout_s
         self.spin_s = spin_s
-        #: look for answers once the newest answered estimate is this old [simulated s]: a
-        #: period less the slack, half a period before the next estimate is due (so a lag
-        #: is measured to a step from then on, and no syscall is made before)
-        self.look_s = max(2.0 * rule.period_s - rule.limit_s, 0.0)
         self.stopped: Callable[[], bool] = lambda: False
         self.reader = FrameReader((SYSTEM_TIME, HEARTBEAT))
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -200,7 +229,7 @@ class CompanionGate:
         rule = self.rule
         if not rule.engaged:
             return
-        if t_s - rule.answered_s <= self.look_s:  # the fast path: nothing due yet
+        if t_s - rule.answered_s <= rule.look_s:  # the fast path: nothing due yet
             return
         self.drain(given_s)
         if not self.hold_enabled or not rule.holds(t_s):
@@ -292,6 +321,7 @@ __all__ = [
     "GATE_AHEAD_PERIODS",
     "GATE_COUNTER_NAMES",
     "GATE_TIMEOUT_S",
+    "INTERVALS",
     "CompanionGate",
     "GateRule",
     "GatedPartner",

@@ -15,6 +15,7 @@ from qfsitl.apps.offboard.gate_report import GateReport
 from qfsitl.mavlink import ports
 from sim_vehicle.bridge.companion_gate import (
     GATE_AHEAD_PERIODS,
+    INTERVALS,
     CompanionGate,
     GatedPartner,
     GateRule,
@@ -61,6 +62,27 @@ def test_held_while_behind_released_when_caught_up() -> None:
     assert not rule.holds(10.0 + LIMIT + 0.004)
     assert rule.holds(10.0 + DT + LIMIT + 0.001)
     assert rule.counters["gate_refused"] == 0 and rule.counters["gate_late"] == 0
+
+
+def test_a_stack_streaming_slower_than_asked_is_not_held_short_of_its_next_estimate() -> None:
+    """The companion asked for 50 Hz, the stack sends 25 Hz: after a few intervals the
+    period is the stack's (the median interval), and the clock reaches the next estimate."""
+    rule = GateRule.for_rate(RATE_HZ)
+    t = 10.0
+    for _ in range(INTERVALS + 1):  # the first engages the gate: no interval yet
+        rule.answered(t, t)
+        t += 2 * DT
+    assert rule.period_s == pytest.approx(2 * DT) and rule.limit_s == pytest.approx(3 * DT)
+    assert not rule.holds(t - 2 * DT + 2 * DT)  # the next estimate's time: not held
+    assert rule.counters["gate_period_us"] == round(2 * DT * 1e6)
+
+
+def test_one_long_interval_does_not_move_the_period() -> None:
+    rule = GateRule.for_rate(RATE_HZ)
+    for k in range(8):
+        rule.answered(10.0 + k * DT, 10.0 + k * DT)
+    rule.answered(10.0 + 12 * DT, 10.0 + 12 * DT)  # a gap (a timeout, a lost estimate)
+    assert rule.period_s == pytest.approx(DT)
 
 
 def test_an_answer_later_than_a_period_is_counted_late_with_its_lag() -> None:
