@@ -23,7 +23,11 @@ companion sends ``SYSTEM_TIME`` to ``vehicle_gate_port(N)``: the companion's clo
 lockstep is the stack's, so ``time_boot_ms`` is the stack time of that estimate (the estimate's
 own ``time_boot_ms``) and ``time_unix_usec`` 0 (not known). When it leaves the loop (mission
 over, mode lost, stopped) it sends a ``HEARTBEAT`` with ``system_status`` MAV_STATE_STANDBY:
-the gate stands down until the next ``SYSTEM_TIME``. Stack time is the bridge's simulated time
+the gate stands down until the next ``SYSTEM_TIME``. While it waits with nothing new (2 ms
+of wall time), it sends the newest time again: heard while the gate holds the stack, that
+says the stack's next estimate lies beyond the bound (its stream came late), and the clock
+gets one period more (``gate_waiting``) instead of sitting out the timeout; heard at any
+other time it says nothing. Stack time is the bridge's simulated time
 for both stacks (PX4: ``time_boot_ms`` = hrt time = the HIL_SENSOR ``time_usec`` that set it;
 ArduPilot: ``AP_HAL::millis`` = the JSON ``timestamp`` sum): ``t_s = time_boot_ms / 1000``.
 
@@ -84,7 +88,7 @@ HEARTBEAT = Layout(mavlink.MAVLink_heartbeat_message)
 #: the gate's counters, in the vehicle's counters line
 GATE_COUNTER_NAMES: tuple[str, ...] = (
     "gate_messages", "gate_refused", "gate_releases", "gate_waits", "gate_timeouts",
-    "gate_wait_ms", "gate_late", "gate_max_lag_ms", "gate_period_us",
+    "gate_wait_ms", "gate_waiting", "gate_late", "gate_max_lag_ms", "gate_period_us",
 )
 #: intervals between answered estimates the period is the median of
 INTERVALS = 9
@@ -104,6 +108,7 @@ class GateRule:
     nominal_period_s: float
     ahead_periods: float = GATE_AHEAD_PERIODS
     answered_s: float = -math.inf  # the newest answered estimate's stack time
+    extra_s: float = 0.0  # periods the waiting companion gave the clock beyond the bound
     engaged: bool = False  # a companion is gating (else the clock runs free)
     counters: dict[str, int] = field(
         default_factory=lambda: dict.fromkeys(GATE_COUNTER_NAMES, 0))
@@ -129,7 +134,14 @@ class GateRule:
 
     def holds(self, t_s: float) -> bool:
         """The stack may not be given the state at ``t_s`` [s] yet."""
-        return self.engaged and t_s - self.answered_s > self.limit_s
+        return self.engaged and t_s - self.answered_s > self.limit_s + self.extra_s
+
+    def waiting(self) -> None:
+        """The companion, held, says it is done with the newest estimate and waits for the
+        next: the stack has not sent it within the bound (its stream came late). One more
+        period for the clock (``extra_s``, until the next answer), counted ``gate_waiting``."""
+        self.counters["gate_waiting"] += 1
+        self.extra_s += self.period_s
 
     def answered(self, t_answer_s: float, t_s: float, timed: bool = True) -> bool:
         """The companion is done with the estimate of stack time ``t_answer_s`` [s], heard
@@ -153,6 +165,7 @@ class GateRule:
                     if lag_s > self.period_s + 1e-9:
                         c["gate_late"] += 1
             self.engaged = True  # (again, after a release or a timeout)
+            self.extra_s = 0.0
         self.answered_s = t_answer_s
         return True
 
@@ -201,8 +214,9 @@ class CompanionGate:
         """The rule's counters (the live dict)."""
         return self.rule.counters
 
-    def drain(self, t_s: float) -> bool:
-        """Read every waiting datagram, the clock at ``t_s`` [s]; True if one answered."""
+    def drain(self, t_s: float, holding: bool = False) -> bool:
+        """Read every waiting datagram, the clock at ``t_s`` [s]; True if one answered or
+        (``holding``: heard during a hold) said it waits."""
         progress = False
         rule = self.rule
         timed = rule.engaged  # an idle gate hears answers late: their lags are not measured
@@ -214,9 +228,13 @@ class CompanionGate:
             msg: Any
             for msg in self.reader.feed(data):
                 if msg.get_msgId() == SYSTEM_TIME.msgid:
+                    t_answer = msg.time_boot_ms * 1e-3
+                    if holding and rule.engaged and t_answer == rule.answered_s:
+                        rule.waiting()  # the same again, while held: it waits for the stack
+                        progress = True
+                        continue
                     before = rule.answered_s
-                    if (rule.answered(msg.time_boot_ms * 1e-3, t_s, timed)
-                            and rule.answered_s > before):
+                    if rule.answered(t_answer, t_s, timed) and rule.answered_s > before:
                         progress = True
                 elif msg.system_status != mavlink.MAV_STATE_ACTIVE:
                     rule.released()
@@ -253,7 +271,7 @@ class CompanionGate:
                 select.select([self.sock], [], [], min(left, _MAX_POLL_S))
             except (OSError, ValueError):
                 break
-            if self.drain(given_s):
+            if self.drain(given_s, holding=True):
                 limit = time.monotonic() + self.timeout_s  # progress: the timeout anew
         c["gate_wait_ms"] += round((time.monotonic() - start) * 1e3)
 

@@ -168,7 +168,7 @@ def test_reports_only_between_start_and_release_and_each_time_once(wire) -> None
     report.done(3000)  # after release: nothing
     _settle(gate, 2.0)
     assert gate.counters["gate_releases"] == 1 and not gate.rule.engaged
-    assert report.counters() == {"reports": 1, "errors": 0}
+    assert report.counters() == {"reports": 1, "waits": 0, "errors": 0}
 
 
 def test_hold_waits_for_the_companion_s_answer(wire) -> None:
@@ -196,6 +196,29 @@ def test_a_dead_companion_costs_one_counted_timeout(wire) -> None:
     gate.hold(3.0, 2.996)  # nobody answers
     gate.hold(3.004, 3.0)  # idle now: no second wait
     assert gate.counters["gate_waits"] == 1 and gate.counters["gate_timeouts"] == 1
+
+
+def test_a_companion_waiting_while_held_gives_the_clock_one_period(wire) -> None:
+    """The stack's next estimate lies beyond the bound (its stream came late): the
+    companion, done and waiting, says so again, and the held clock gets a period more."""
+    gate, report = wire
+    report.start()
+    report.done(2000)
+    _settle(gate, 2.0)
+    report.waiting()  # before the hold: only a repeat, no period more
+    _settle(gate, 2.0)
+    assert gate.rule.extra_s == 0.0
+    t_next = 2.0 + LIMIT + 0.004
+    timer = threading.Timer(0.02, report.waiting)
+    timer.start()
+    gate.hold(t_next, t_next - 0.004)
+    timer.join()
+    c = gate.counters
+    assert c["gate_waiting"] == 1 and c["gate_timeouts"] == 0 and c["gate_waits"] == 1
+    assert not gate.rule.holds(2.0 + LIMIT + DT) and gate.rule.holds(2.0 + LIMIT + DT + 0.001)
+    report.done(2040)  # the next answer: the bound is the plain one again
+    _settle(gate, 2.05)
+    assert gate.rule.extra_s == 0.0 and gate.rule.holds(2.04 + LIMIT + 0.001)
 
 
 def test_watch_only_never_holds_but_counts_the_lag(wire) -> None:

@@ -58,7 +58,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.apps.offboard.approach import approach_config, start_rule
 from qfsitl.apps.offboard.attitude_steps import run_attitude_steps
-from qfsitl.apps.offboard.gate_report import GateReport
+from qfsitl.apps.offboard.gate_report import WAITING_S, GateReport
 from qfsitl.apps.offboard.stack_link import StackLink
 from qfsitl.compose import blocks as setup
 from qfsitl.control.controller import FlatnessController
@@ -309,7 +309,7 @@ class StackCompanion:
         self._quiet_streams()
         newest: Any = None
         accept = self.systems.accept
-        batch: list[Any] = self.link.poll(timeout_s)  # LeanMessage: fields by name
+        batch: list[Any] = self._receive(timeout_s)  # LeanMessage: fields by name
         for msg in batch:
             if not accept(msg):
                 continue
@@ -330,6 +330,20 @@ class StackCompanion:
         if newest is not None:
             self._taken_ms = newest.time_boot_ms
         return newest
+
+    def _receive(self, timeout_s: float) -> list[Any]:
+        """The link's next batch within ``timeout_s`` [wall s]; while the gate is on, the
+        wait says every ``WAITING_S`` that the companion waits (``GateReport.waiting``)."""
+        gate = self.gate
+        if not gate.active:
+            return self.link.poll(timeout_s)
+        limit = time.monotonic() + timeout_s
+        while True:
+            left = limit - time.monotonic()
+            batch = self.link.poll(max(min(WAITING_S, left), 0.0))
+            if batch or left <= WAITING_S or self._stop:
+                return batch
+            gate.waiting()
 
     def _note(self, msg: Any) -> None:
         """Bookkeeping of a HEARTBEAT, COMMAND_ACK or STATUSTEXT."""

@@ -4,9 +4,11 @@ With ``--companion-gate`` (``qfsitl run --stack`` sets it) the companion tells t
 vehicle how far it has got, so that the simulated clock waits for it: after each estimate it
 is done with, ``SYSTEM_TIME`` with ``time_boot_ms`` = that estimate's stack time (the
 companion's clock in the lockstep is the stack's) to ``vehicle_gate_port(N)`` on loopback;
-when it leaves the loop, a ``HEARTBEAT`` with ``system_status`` MAV_STATE_STANDBY. It reports
-only between ``start`` (the estimates come at the control rate: from the take-off on) and
-``release``. A send error is counted, never raised.
+when it leaves the loop, a ``HEARTBEAT`` with ``system_status`` MAV_STATE_STANDBY; while it
+waits for the stack with nothing new for ``WAITING_S`` of wall time, the newest time again
+(the gate, holding the stack, then gives it a period more: the stack's estimate came later
+than the bound). It reports only between ``start`` (the estimates come at the control rate:
+from the take-off on) and ``release``. A send error is counted, never raised.
 """
 
 from __future__ import annotations
@@ -21,6 +23,10 @@ from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from qfsitl.mavlink.ports import LOOPBACK, vehicle_gate_port
 
 SYSTEM_TIME = lean.Layout(mavlink.MAVLink_system_time_message)
+#: wall s without input after which a waiting companion says so again (``waiting``): a
+#: stack held at the gate's bound whose next estimate lies beyond it costs this, not the
+#: gate's timeout
+WAITING_S = 0.002
 _UINT32 = 0xFFFFFFFF
 
 
@@ -39,6 +45,7 @@ class GateReport:
         self.active = False
         self.sent_ms = -1  # the newest time reported
         self.reports = 0
+        self.waits = 0
         self.errors = 0
 
     def start(self) -> None:
@@ -53,6 +60,13 @@ class GateReport:
         self.sent_ms = t_ms
         self.reports += 1
         self._send(lean.pack(self.mav, SYSTEM_TIME, 0, t_ms & _UINT32))
+
+    def waiting(self) -> None:
+        """Nothing new has come for ``WAITING_S``: the newest time again, which tells a gate
+        that holds the stack that the companion waits for it (its stream came late)."""
+        if self.active and self.sent_ms >= 0:
+            self.waits += 1
+            self._send(lean.pack(self.mav, SYSTEM_TIME, 0, self.sent_ms & _UINT32))
 
     def release(self) -> None:
         """The companion leaves the loop: the gate stands down."""
@@ -74,8 +88,8 @@ class GateReport:
             self.errors += 1
 
     def counters(self) -> dict[str, int]:
-        """Reports sent and send errors (``metrics.json`` ``gate``)."""
-        return {"reports": self.reports, "errors": self.errors}
+        """Reports, waits and send errors (``metrics.json`` ``gate``)."""
+        return {"reports": self.reports, "waits": self.waits, "errors": self.errors}
 
     def close(self) -> None:
         """Release (if still reporting) and close the socket."""
