@@ -23,7 +23,7 @@ companion sends ``SYSTEM_TIME`` to ``vehicle_gate_port(N)``: the companion's clo
 lockstep is the stack's, so ``time_boot_ms`` is the stack time of that estimate (the estimate's
 own ``time_boot_ms``) and ``time_unix_usec`` 0 (not known). When it leaves the loop (mission
 over, mode lost, stopped) it sends a ``HEARTBEAT`` with ``system_status`` MAV_STATE_STANDBY:
-the gate stands down until the next ``SYSTEM_TIME``. While it waits with nothing new (2 ms
+the gate stands down until the next ``SYSTEM_TIME``. While it waits with nothing new (0.1 s
 of wall time), it sends the newest time again: heard while the gate holds the stack, that
 says the stack's next estimate lies beyond the bound (its stream came late), and the clock
 gets one period more (``gate_waiting``) instead of sitting out the timeout; heard at any
@@ -35,12 +35,13 @@ ArduPilot: ``AP_HAL::millis`` = the JSON ``timestamp`` sum): ``t_s = time_boot_m
 vehicle with no companion, and the stack's boot, run as before); then, before the stack is
 given the state at ``t_s``, hold while ``t_s - answered_s > limit_s``: busy-poll the gate's
 socket ``spin_s``, then block on it. The period is the companion's control period or, if
-longer, the median interval between its last answered estimates: a stack that streams its
-estimate slower than asked is not held short of its next one. A hold that sees no progress
-for ``timeout_s`` of wall time gives up (``gate_timeouts``: a dead companion never freezes
-the vehicle) and the gate idles until a ``SYSTEM_TIME`` newer than the one it had. A time
-that goes back, or lies more than ``limit_s`` after the clock (the companion cannot have
-answered an estimate the stack has not made), is refused and counted; nothing raises.
+longer, the upper quartile of the intervals between its last answered estimates: a stack
+that streams its estimate slower than asked is not held short of its next one. A hold that
+sees no progress for ``timeout_s`` of wall time gives up (``gate_timeouts``: a dead
+companion never freezes the vehicle) and the gate idles until a ``SYSTEM_TIME`` newer than
+the one it had. A time that goes back, or lies more than ``limit_s`` after the clock (the
+companion cannot have answered an estimate the stack has not made), is refused and counted;
+nothing raises.
 
 Counters (in the vehicle's counters line): ``gate_messages``, ``gate_refused``,
 ``gate_releases``, ``gate_waits``, ``gate_timeouts``, ``gate_wait_ms`` (wall ms held),
@@ -90,8 +91,11 @@ GATE_COUNTER_NAMES: tuple[str, ...] = (
     "gate_messages", "gate_refused", "gate_releases", "gate_waits", "gate_timeouts",
     "gate_wait_ms", "gate_waiting", "gate_late", "gate_max_lag_ms", "gate_period_us",
 )
-#: intervals between answered estimates the period is the median of
+#: the period is the ``INTERVAL_RANK``-th shortest of the last ``INTERVALS`` intervals
+#: between answered estimates (their upper quartile: a stream that alternates two intervals,
+#: PX4's at 250 Hz 4 and 8 ms, is held to the longer; one gap moves nothing)
 INTERVALS = 9
+INTERVAL_RANK = 6
 
 
 @dataclass
@@ -99,9 +103,9 @@ class GateRule:
     """The gate's rule, no sockets: simulated times in s, the stack's clock = the bridge's.
 
     ``nominal_period_s``: the companion's control period. The period the rule uses,
-    ``period_s``, is that or, if longer, the median of the last ``INTERVALS`` intervals
-    between answered estimates (a stack that streams its estimate slower than the companion
-    asked would otherwise be held short of its next one until the timeout). ``limit_s`` =
+    ``period_s``, is that or, if longer, the upper quartile of the last ``INTERVALS``
+    intervals between answered estimates (a stack that streams its estimate slower than the
+    companion asked would otherwise be held short of its next one until the timeout). ``limit_s`` =
     ``ahead_periods`` × ``period_s``: how far the clock may run ahead of the newest answered
     estimate; an answer later than ``period_s`` after its estimate counts ``gate_late``."""
 
@@ -173,10 +177,9 @@ class GateRule:
         """One more interval between answered estimates: the period anew."""
         ivs = self.intervals
         ivs.append(interval_s)
-        if len(ivs) < INTERVALS:  # a median of a few is not the stream's period yet
+        if len(ivs) < INTERVALS:  # a few are not the stream's period yet
             return
-        median = sorted(ivs)[INTERVALS // 2]
-        period = max(self.nominal_period_s, median)
+        period = max(self.nominal_period_s, sorted(ivs)[INTERVAL_RANK])
         if period != self.period_s:
             self._set_period(period)
 
@@ -340,6 +343,7 @@ __all__ = [
     "GATE_COUNTER_NAMES",
     "GATE_TIMEOUT_S",
     "INTERVALS",
+    "INTERVAL_RANK",
     "CompanionGate",
     "GateRule",
     "GatedPartner",

@@ -66,7 +66,8 @@ def test_held_while_behind_released_when_caught_up() -> None:
 
 def test_a_stack_streaming_slower_than_asked_is_not_held_short_of_its_next_estimate() -> None:
     """The companion asked for 50 Hz, the stack sends 25 Hz: after a few intervals the
-    period is the stack's (the median interval), and the clock reaches the next estimate."""
+    period is the stack's (the upper quartile of the intervals), and the clock reaches the
+    next estimate."""
     rule = GateRule.for_rate(RATE_HZ)
     t = 10.0
     for _ in range(INTERVALS + 1):  # the first engages the gate: no interval yet

@@ -26,7 +26,7 @@ SYSTEM_TIME = lean.Layout(mavlink.MAVLink_system_time_message)
 #: wall s without input after which a waiting companion says so again (``waiting``): a
 #: stack held at the gate's bound whose next estimate lies beyond it costs this, not the
 #: gate's timeout
-WAITING_S = 0.002
+WAITING_S = 0.1
 _UINT32 = 0xFFFFFFFF
 
 
