@@ -24,10 +24,11 @@ lockstep is the stack's, so ``time_boot_ms`` is the stack time of that estimate 
 own ``time_boot_ms``) and ``time_unix_usec`` 0 (not known). When it leaves the loop (mission
 over, mode lost, stopped) it sends a ``HEARTBEAT`` with ``system_status`` MAV_STATE_STANDBY:
 the gate stands down until the next ``SYSTEM_TIME``. While it waits with nothing new (0.1 s
-of wall time), it sends the newest time again: heard while the gate holds the stack, that
-says the stack's next estimate lies beyond the bound (its stream came late), and the clock
-gets one period more (``gate_waiting``) instead of sitting out the timeout; heard at any
-other time it says nothing. Stack time is the bridge's simulated time
+of wall time), it sends the newest time again: heard while the gate has held the stack for
+``GATE_WAITING_AFTER_S`` (0.25 s), that says the stack's next estimate lies beyond the bound
+(its stream came late), and the clock gets one period more (``gate_waiting``) instead of
+sitting out the timeout; heard earlier (a loaded stack can be that slow to send an estimate
+that is due) or at any other time it says nothing. Stack time is the bridge's simulated time
 for both stacks (PX4: ``time_boot_ms`` = hrt time = the HIL_SENSOR ``time_usec`` that set it;
 ArduPilot: ``AP_HAL::millis`` = the JSON ``timestamp`` sum): ``t_s = time_boot_ms / 1000``.
 
@@ -78,6 +79,8 @@ from sim_vehicle.lockstep import SPIN_S
 GATE_AHEAD_PERIODS = 1.5
 #: wall s a hold waits without progress before the vehicle runs on (and counts it)
 GATE_TIMEOUT_S = 1.0
+#: wall s a hold lasts before the companion's "waiting" gives the clock a period more
+GATE_WAITING_AFTER_S = 0.25
 #: the longest single blocking wait of a hold (a stop is seen within it)
 _MAX_POLL_S = 0.1
 _READ = 4096
@@ -204,6 +207,10 @@ class CompanionGate:
         self.rule = rule
         self.hold_enabled = hold
         self.timeout_s = timeout_s
+        #: a waiting companion is believed once a hold has lasted this long [wall s]: a
+        #: loaded stack can be slow to send an estimate that is due (then a period more
+        #: would let the next one out before the answer)
+        self.waiting_after_s = GATE_WAITING_AFTER_S
         self.spin_s = spin_s
         self.stopped: Callable[[], bool] = lambda: False
         self.reader = FrameReader((SYSTEM_TIME, HEARTBEAT))
@@ -274,7 +281,8 @@ class CompanionGate:
                 select.select([self.sock], [], [], min(left, _MAX_POLL_S))
             except (OSError, ValueError):
                 break
-            if self.drain(given_s, holding=True):
+            held_s = time.monotonic() - start
+            if self.drain(given_s, holding=held_s >= self.waiting_after_s):
                 limit = time.monotonic() + self.timeout_s  # progress: the timeout anew
         c["gate_wait_ms"] += round((time.monotonic() - start) * 1e3)
 

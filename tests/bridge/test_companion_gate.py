@@ -210,6 +210,7 @@ def test_a_companion_waiting_while_held_gives_the_clock_one_period(wire) -> None
     _settle(gate, 2.0)
     assert gate.rule.extra_s == 0.0
     t_next = 2.0 + LIMIT + 0.004
+    gate.waiting_after_s = 0.0  # (believed at once here)
     timer = threading.Timer(0.02, report.waiting)
     timer.start()
     gate.hold(t_next, t_next - 0.004)
