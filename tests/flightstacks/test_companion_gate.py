@@ -18,8 +18,9 @@ load avg 4-8, against ≈ 2 % idle). With it, the simulated clock never runs mor
   still leaves the lag within one period. No gate timeout (a timeout is the gate letting go).
 
 ``--companion-gate watch`` (the gate counts the lags, never holds) fails the lag claims on
-this loaded machine: seen PX4 339-550 mission estimates skipped, 23-52 answers later than a
-period (up to 76 ms) with 2-4 burners.
+this loaded machine: seen PX4 105-550 mission estimates skipped and up to 52 answers later
+than a period (up to 76 ms), ArduCopter 11-18 skipped and up to 20 late (up to 43 ms), with
+2-4 burners; the tolerances alone held there (PX4 max 6.0 % at worst).
 """
 
 from __future__ import annotations
