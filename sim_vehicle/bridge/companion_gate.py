@@ -20,17 +20,20 @@ period (no estimate is ever skipped). Slower companions cost wall time, not simu
 
 **The wire.** After each estimate it is done with (answered, or dropped as a duplicate), the
 companion sends ``SYSTEM_TIME`` to ``vehicle_gate_port(N)``: the companion's clock in the
-lockstep is the stack's, so ``time_boot_ms`` is the stack time of that estimate (the estimate's
-own ``time_boot_ms``) and ``time_unix_usec`` 0 (not known). When it leaves the loop (mission
-over, mode lost, stopped) it sends a ``HEARTBEAT`` with ``system_status`` MAV_STATE_STANDBY:
-the gate stands down until the next ``SYSTEM_TIME``. While it waits with nothing new (0.1 s
-of wall time), it sends the newest time again: heard while the gate has held the stack for
-``GATE_WAITING_AFTER_S`` (0.25 s), that says the stack's next estimate lies beyond the bound
-(its stream came late), and the clock gets one period more (``gate_waiting``) instead of
-sitting out the timeout; heard earlier (a loaded stack can be that slow to send an estimate
-that is due) or at any other time it says nothing. Stack time is the bridge's simulated time
-for both stacks (PX4: ``time_boot_ms`` = hrt time = the HIL_SENSOR ``time_usec`` that set it;
-ArduPilot: ``AP_HAL::millis`` = the JSON ``timestamp`` sum): ``t_s = time_boot_ms / 1000``.
+lockstep is the stack's, so ``time_boot_ms`` is the stack time of that estimate (the
+estimate's own ``time_boot_ms``) and ``time_unix_usec`` 0 (not known). When it leaves the
+loop (mission over, mode lost, stopped) it sends a ``HEARTBEAT`` with ``system_status``
+MAV_STATE_STANDBY: the gate stands down until the next ``SYSTEM_TIME``. While it waits with
+nothing new (20 ms of wall time), it sends the newest time again: heard while the gate holds
+the stack, that says the stack's next estimate may lie beyond the bound (its stream came
+late: PX4's at 250 Hz), and the clock gets one step more (``gate_waiting``), up to a quarter
+period in all, instead of sitting out the timeout. A step, not a period: a loaded PX4 can
+also be slow to send an estimate that is due (seen 0.1-0.25 s), and a period more then let
+the next one out before the answer; a quarter period is less than the shortest interval
+between estimates, so each answer still comes within the bound of the one before. Stack time
+is the bridge's simulated time for both stacks (PX4: ``time_boot_ms`` = hrt time = the
+HIL_SENSOR ``time_usec`` that set it; ArduPilot: ``AP_HAL::millis`` = the JSON ``timestamp``
+sum): ``t_s = time_boot_ms / 1000``.
 
 **The rule** (``GateRule``, no sockets): idle until the first ``SYSTEM_TIME`` (a bridged
 vehicle with no companion, and the stack's boot, run as before); then, before the stack is
@@ -79,8 +82,10 @@ from sim_vehicle.lockstep import SPIN_S
 GATE_AHEAD_PERIODS = 1.5
 #: wall s a hold waits without progress before the vehicle runs on (and counts it)
 GATE_TIMEOUT_S = 1.0
-#: wall s a hold lasts before the companion's "waiting" gives the clock a period more
-GATE_WAITING_AFTER_S = 0.25
+#: the most a waiting companion gives the clock beyond the bound, in periods: less than the
+#: shortest interval between estimates (half a period and more), so that an answer still
+#: comes within the bound of the one before (and the next estimate but one stays held)
+WAITING_CAP_PERIODS = 0.25
 #: the longest single blocking wait of a hold (a stop is seen within it)
 _MAX_POLL_S = 0.1
 _READ = 4096
@@ -143,12 +148,13 @@ class GateRule:
         """The stack may not be given the state at ``t_s`` [s] yet."""
         return self.engaged and t_s - self.answered_s > self.limit_s + self.extra_s
 
-    def waiting(self) -> None:
+    def waiting(self, step_s: float) -> None:
         """The companion, held, says it is done with the newest estimate and waits for the
-        next: the stack has not sent it within the bound (its stream came late). One more
-        period for the clock (``extra_s``, until the next answer), counted ``gate_waiting``."""
+        next: the stack may not have sent it within the bound (its stream came late). One
+        more step of ``step_s`` [s] for the clock (``extra_s``, until the next answer; at
+        most ``WAITING_CAP_PERIODS``), counted ``gate_waiting``."""
         self.counters["gate_waiting"] += 1
-        self.extra_s += self.period_s
+        self.extra_s = min(self.extra_s + step_s, WAITING_CAP_PERIODS * self.period_s)
 
     def answered(self, t_answer_s: float, t_s: float, timed: bool = True) -> bool:
         """The companion is done with the estimate of stack time ``t_answer_s`` [s], heard
@@ -207,10 +213,6 @@ class CompanionGate:
         self.rule = rule
         self.hold_enabled = hold
         self.timeout_s = timeout_s
-        #: a waiting companion is believed once a hold has lasted this long [wall s]: a
-        #: loaded stack can be slow to send an estimate that is due (then a period more
-        #: would let the next one out before the answer)
-        self.waiting_after_s = GATE_WAITING_AFTER_S
         self.spin_s = spin_s
         self.stopped: Callable[[], bool] = lambda: False
         self.reader = FrameReader((SYSTEM_TIME, HEARTBEAT))
@@ -224,7 +226,7 @@ class CompanionGate:
         """The rule's counters (the live dict)."""
         return self.rule.counters
 
-    def drain(self, t_s: float, holding: bool = False) -> bool:
+    def drain(self, t_s: float, holding: bool = False, step_s: float = 0.0) -> bool:
         """Read every waiting datagram, the clock at ``t_s`` [s]; True if one answered or
         (``holding``: heard during a hold) said it waits."""
         progress = False
@@ -240,7 +242,7 @@ class CompanionGate:
                 if msg.get_msgId() == SYSTEM_TIME.msgid:
                     t_answer = msg.time_boot_ms * 1e-3
                     if holding and rule.engaged and t_answer == rule.answered_s:
-                        rule.waiting()  # the same again, while held: it waits for the stack
+                        rule.waiting(step_s)  # the same again, while held: it waits
                         progress = True
                         continue
                     before = rule.answered_s
@@ -264,6 +266,7 @@ class CompanionGate:
             return
         c = rule.counters
         c["gate_waits"] += 1
+        step_s = t_s - given_s if t_s - given_s < rule.period_s else rule.period_s
         start = time.monotonic()
         spin_end = time.perf_counter() + self.spin_s
         while time.perf_counter() < spin_end:
@@ -281,8 +284,7 @@ class CompanionGate:
                 select.select([self.sock], [], [], min(left, _MAX_POLL_S))
             except (OSError, ValueError):
                 break
-            held_s = time.monotonic() - start
-            if self.drain(given_s, holding=held_s >= self.waiting_after_s):
+            if self.drain(given_s, True, step_s):
                 limit = time.monotonic() + self.timeout_s  # progress: the timeout anew
         c["gate_wait_ms"] += round((time.monotonic() - start) * 1e3)
 

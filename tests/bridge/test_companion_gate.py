@@ -199,9 +199,9 @@ def test_a_dead_companion_costs_one_counted_timeout(wire) -> None:
     assert gate.counters["gate_waits"] == 1 and gate.counters["gate_timeouts"] == 1
 
 
-def test_a_companion_waiting_while_held_gives_the_clock_one_period(wire) -> None:
+def test_a_companion_waiting_while_held_gives_the_clock_one_step(wire) -> None:
     """The stack's next estimate lies beyond the bound (its stream came late): the
-    companion, done and waiting, says so again, and the held clock gets a period more."""
+    companion, done and waiting, says so again, and the held clock gets a step more."""
     gate, report = wire
     report.start()
     report.done(2000)
@@ -210,17 +210,25 @@ def test_a_companion_waiting_while_held_gives_the_clock_one_period(wire) -> None
     _settle(gate, 2.0)
     assert gate.rule.extra_s == 0.0
     t_next = 2.0 + LIMIT + 0.004
-    gate.waiting_after_s = 0.0  # (believed at once here)
     timer = threading.Timer(0.02, report.waiting)
     timer.start()
     gate.hold(t_next, t_next - 0.004)
     timer.join()
     c = gate.counters
     assert c["gate_waiting"] == 1 and c["gate_timeouts"] == 0 and c["gate_waits"] == 1
-    assert not gate.rule.holds(2.0 + LIMIT + DT) and gate.rule.holds(2.0 + LIMIT + DT + 0.001)
+    assert not gate.rule.holds(t_next) and gate.rule.holds(t_next + 0.001)  # one step more
     report.done(2040)  # the next answer: the bound is the plain one again
     _settle(gate, 2.05)
     assert gate.rule.extra_s == 0.0 and gate.rule.holds(2.04 + LIMIT + 0.001)
+
+
+def test_waiting_gives_at_most_a_quarter_period() -> None:
+    rule = GateRule.for_rate(RATE_HZ)
+    rule.answered(10.0, 10.0)
+    for _ in range(20):
+        rule.waiting(0.004)
+    assert rule.extra_s == pytest.approx(0.25 * DT)
+    assert rule.holds(10.0 + LIMIT + 0.25 * DT + 0.001)
 
 
 def test_watch_only_never_holds_but_counts_the_lag(wire) -> None:

@@ -6,8 +6,8 @@ is done with, ``SYSTEM_TIME`` with ``time_boot_ms`` = that estimate's stack time
 companion's clock in the lockstep is the stack's) to ``vehicle_gate_port(N)`` on loopback;
 when it leaves the loop, a ``HEARTBEAT`` with ``system_status`` MAV_STATE_STANDBY; while it
 waits for the stack with nothing new for ``WAITING_S`` of wall time, the newest time again
-(the gate, holding the stack, then gives it a period more: the stack's estimate came later
-than the bound). It reports only between ``start`` (the estimates come at the control rate:
+(the gate, holding the stack, then gives it a step more: the stack's estimate may have come
+later than the bound). It reports only between ``start`` (the estimates come at the control rate:
 from the take-off on) and ``release``. A send error is counted, never raised.
 """
 
@@ -26,7 +26,7 @@ SYSTEM_TIME = lean.Layout(mavlink.MAVLink_system_time_message)
 #: wall s without input after which a waiting companion says so again (``waiting``): a
 #: stack held at the gate's bound whose next estimate lies beyond it costs this, not the
 #: gate's timeout
-WAITING_S = 0.1
+WAITING_S = 0.02
 _UINT32 = 0xFFFFFFFF
 
 
