@@ -14,9 +14,10 @@ The gate holds the clock at most ``GATE_AHEAD_PERIODS`` = 1.5 periods ahead of t
 answered estimate T_k-1: the stack may run on while the companion computes answer k, up to
 T_k + dt/2, and never reaches T_k + dt, where it would send estimate k + 1 before answer k
 is in. So the companion has one estimate to answer at a time (it skips none, whatever the
-load), and each answer comes at most half a period after its estimate — the slack: more
-than the stamps' jitter (ms stamps, the stack's stream scheduling: a few ms), less than a
-period (no estimate is ever skipped). Slower companions cost wall time, not simulated time.
+load), and each answer comes about half a period after its estimate at the latest, plus the
+stamps' jitter (seen ≤ 21 ms at 50 Hz) — the slack: more than that jitter (ms stamps, the
+stack's stream scheduling), less than a period (no estimate is ever skipped). Slower
+companions cost wall time, not simulated time.
 
 **The wire.** After each estimate it is done with (answered, or dropped as a duplicate), the
 companion sends ``SYSTEM_TIME`` to ``vehicle_gate_port(N)``: the companion's clock in the
@@ -49,10 +50,10 @@ nothing raises.
 
 Counters (in the vehicle's counters line): ``gate_messages``, ``gate_refused``,
 ``gate_releases``, ``gate_waits``, ``gate_timeouts``, ``gate_wait_ms`` (wall ms held),
-``gate_late`` (answers that came more than a control period after their estimate: later
-than the design allows) and
-``gate_max_lag_ms`` (the latest answer's lag, simulated ms after its estimate: measured to a
-physics step once an answer is half a period old).
+``gate_waiting`` (steps a waiting companion gave), ``gate_late`` (answers that came more
+than a period after their estimate), ``gate_max_lag_ms`` (the largest lag of an answer,
+simulated ms after its estimate, measured to a physics step once an answer is half a period
+old) and ``gate_period_us`` (the period in force at the end).
 
 ``GatedPartner`` wraps a bridge (``sim_vehicle.links.contract.Partner``): the process's loop
 is unchanged, the gate holds in ``send_state`` before the bridge hands the stack the state.
