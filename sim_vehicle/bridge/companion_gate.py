@@ -50,7 +50,8 @@ nothing raises.
 
 Counters (in the vehicle's counters line): ``gate_messages``, ``gate_refused``,
 ``gate_releases``, ``gate_waits``, ``gate_timeouts``, ``gate_wait_ms`` (wall ms held),
-``gate_waiting`` (steps a waiting companion gave), ``gate_late`` (answers that came more
+``gate_waiting`` (steps a waiting companion gave), ``gate_grown`` (periods doubled for a
+stream slower than the period: ``WAIT_GROW_S``), ``gate_late`` (answers that came more
 than a period after their estimate), ``gate_max_lag_ms`` (the largest lag of an answer,
 simulated ms after its estimate, measured to a physics step once an answer is half a period
 old) and ``gate_period_us`` (the period in force at the end).
@@ -87,6 +88,15 @@ GATE_TIMEOUT_S = 1.0
 #: shortest interval between estimates (half a period and more), so that an answer still
 #: comes within the bound of the one before (and the next estimate but one stays held)
 WAITING_CAP_PERIODS = 0.25
+#: a hold that has given a waiting companion its quarter period and still waits this long
+#: [wall s] takes the stream for slower than the period and doubles the period (up to
+#: ``MAX_PERIOD_S``; the intervals of the answers that follow set it again): ArduCopter at
+#: ``paper --stack``'s 250 Hz streamed its estimate at ≈ 30 Hz now and then, and a clock
+#: held 1.75 periods past each answer never let the next one out (it crawled at 1 ms of
+#: stack time per 20 ms of wall time). Long: a loaded PX4 takes 0.1-1 s to send an estimate
+#: already due, and a period grown then let the stack run ahead of the companion
+WAIT_GROW_S = 3.0
+MAX_PERIOD_S = 1.0
 #: the longest single blocking wait of a hold (a stop is seen within it)
 _MAX_POLL_S = 0.1
 _READ = 4096
@@ -98,7 +108,8 @@ HEARTBEAT = Layout(mavlink.MAVLink_heartbeat_message)
 #: the gate's counters, in the vehicle's counters line
 GATE_COUNTER_NAMES: tuple[str, ...] = (
     "gate_messages", "gate_refused", "gate_releases", "gate_waits", "gate_timeouts",
-    "gate_wait_ms", "gate_waiting", "gate_late", "gate_max_lag_ms", "gate_period_us",
+    "gate_wait_ms", "gate_waiting", "gate_grown", "gate_late", "gate_max_lag_ms",
+    "gate_period_us",
 )
 #: the period is the ``INTERVAL_RANK``-th shortest of the last ``INTERVALS`` intervals
 #: between answered estimates (their upper quartile: a stream that alternates two intervals,
@@ -149,13 +160,20 @@ class GateRule:
         """The stack may not be given the state at ``t_s`` [s] yet."""
         return self.engaged and t_s - self.answered_s > self.limit_s + self.extra_s
 
-    def waiting(self, step_s: float) -> None:
+    def waiting(self, step_s: float, waited_s: float = 0.0) -> None:
         """The companion, held, says it is done with the newest estimate and waits for the
         next: the stack may not have sent it within the bound (its stream came late). One
         more step of ``step_s`` [s] for the clock (``extra_s``, until the next answer; at
-        most ``WAITING_CAP_PERIODS``), counted ``gate_waiting``."""
+        most ``WAITING_CAP_PERIODS``), counted ``gate_waiting``; once that is given and the
+        hold has lasted ``waited_s`` > ``WAIT_GROW_S`` of wall time, the period doubles
+        (``gate_grown``): the stream is slower than it."""
         self.counters["gate_waiting"] += 1
-        self.extra_s = min(self.extra_s + step_s, WAITING_CAP_PERIODS * self.period_s)
+        cap = WAITING_CAP_PERIODS * self.period_s
+        if self.extra_s >= cap and waited_s > WAIT_GROW_S and self.period_s < MAX_PERIOD_S:
+            self.counters["gate_grown"] += 1
+            self._set_period(min(2.0 * self.period_s, MAX_PERIOD_S))
+            return
+        self.extra_s = min(self.extra_s + step_s, cap)
 
     def answered(self, t_answer_s: float, t_s: float, timed: bool = True) -> bool:
         """The companion is done with the estimate of stack time ``t_answer_s`` [s], heard
@@ -227,9 +245,11 @@ class CompanionGate:
         """The rule's counters (the live dict)."""
         return self.rule.counters
 
-    def drain(self, t_s: float, holding: bool = False, step_s: float = 0.0) -> bool:
+    def drain(self, t_s: float, holding: bool = False, step_s: float = 0.0,
+              waited_s: float = 0.0) -> bool:
         """Read every waiting datagram, the clock at ``t_s`` [s]; True if one answered or
-        (``holding``: heard during a hold) said it waits."""
+        (``holding``: heard during a hold, which has lasted ``waited_s`` of wall time) said
+        it waits."""
         progress = False
         rule = self.rule
         timed = rule.engaged  # an idle gate hears answers late: their lags are not measured
@@ -243,7 +263,7 @@ class CompanionGate:
                 if msg.get_msgId() == SYSTEM_TIME.msgid:
                     t_answer = msg.time_boot_ms * 1e-3
                     if holding and rule.engaged and t_answer == rule.answered_s:
-                        rule.waiting(step_s)  # the same again, while held: it waits
+                        rule.waiting(step_s, waited_s)  # the same again, held: it waits
                         progress = True
                         continue
                     before = rule.answered_s
@@ -285,7 +305,7 @@ class CompanionGate:
                 select.select([self.sock], [], [], min(left, _MAX_POLL_S))
             except (OSError, ValueError):
                 break
-            if self.drain(given_s, True, step_s):
+            if self.drain(given_s, True, step_s, time.monotonic() - start):
                 limit = time.monotonic() + self.timeout_s  # progress: the timeout anew
         c["gate_wait_ms"] += round((time.monotonic() - start) * 1e3)
 

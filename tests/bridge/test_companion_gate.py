@@ -142,7 +142,7 @@ def test_a_release_idles_the_gate() -> None:
 def wire():
     """A vehicle's gate on a free loopback port and a companion's report aimed at it."""
     gate = CompanionGate(GateRule.for_rate(RATE_HZ), port=0, timeout_s=5.0)
-    report = GateReport(0)
+    report = GateReport(0, at_rate=0)  # reporting from start() on
     report.address = gate.address
     yield gate, report
     report.close()
@@ -170,6 +170,34 @@ def test_reports_only_between_start_and_release_and_each_time_once(wire) -> None
     _settle(gate, 2.0)
     assert gate.counters["gate_releases"] == 1 and not gate.rule.engaged
     assert report.counters() == {"reports": 1, "waits": 0, "errors": 0}
+
+
+def test_reports_begin_once_the_estimates_come_at_the_control_rate() -> None:
+    """ArduCopter, asked at the take-off for a 250 Hz stream, sent ≈ 30 Hz for a while: the
+    companion starts reporting only after AT_RATE intervals in a row at its rate (a gate
+    engaged on the slow stream never let the next estimate out)."""
+    from qfsitl.apps.offboard.gate_report import AT_RATE
+
+    gate = CompanionGate(GateRule.for_rate(250.0), port=0, timeout_s=5.0)
+    report = GateReport(0, period_ms=4.0)
+    report.address = gate.address
+    try:
+        report.start()
+        t = 10_000
+        for _ in range(20):  # the slow stream: nothing reported
+            t += 33
+            report.done(t)
+        _settle(gate, t * 1e-3)
+        assert gate.counters["gate_messages"] == 0 and not report.active
+        for _ in range(AT_RATE):  # at the rate: reported from the AT_RATE-th interval on
+            t += 4
+            report.done(t)
+        _settle(gate, t * 1e-3)
+        assert report.active and gate.counters["gate_messages"] == 1
+        assert gate.rule.answered_s == pytest.approx(t * 1e-3)
+    finally:
+        report.close()
+        gate.close()
 
 
 def test_hold_waits_for_the_companion_s_answer(wire) -> None:
@@ -229,6 +257,32 @@ def test_waiting_gives_at_most_a_quarter_period() -> None:
         rule.waiting(0.004)
     assert rule.extra_s == pytest.approx(0.25 * DT)
     assert rule.holds(10.0 + LIMIT + 0.25 * DT + 0.001)
+
+
+def test_a_stream_slower_than_the_period_grows_the_period_not_a_crawl() -> None:
+    """ArduCopter at 250 Hz streamed ≈ 30 Hz now and then: a clock held 1.75 periods past
+    each answer never reached the next estimate. A waiting companion's quarter period given,
+    a hold past WAIT_GROW_S doubles the period until the next estimate is in reach; the
+    answers' intervals then set it again. A shorter wait (a loaded PX4's) gives no more."""
+    from sim_vehicle.bridge.companion_gate import WAIT_GROW_S
+
+    rule = GateRule.for_rate(250.0)
+    t = 10.0
+    rule.answered(t, t)
+    for waited in (0.02, 0.25, 0.9):
+        rule.waiting(0.001, waited)
+    assert rule.counters["gate_grown"] == 0 and rule.period_s == pytest.approx(0.004)
+    next_estimate = t + 0.032
+    for _ in range(10):
+        if not rule.holds(next_estimate):
+            break
+        for waited in (0.02, 0.04, WAIT_GROW_S + 0.01):
+            rule.waiting(0.001, waited)
+    assert not rule.holds(next_estimate)  # in reach
+    assert rule.counters["gate_grown"] == 3 and rule.period_s == pytest.approx(0.032)
+    for k in range(1, 12):  # the stream at its rate again: the period back to 4 ms
+        rule.answered(t + 0.032 + 0.004 * k, t + 0.032 + 0.004 * k)
+    assert rule.period_s == pytest.approx(0.004)
 
 
 def test_watch_only_never_holds_but_counts_the_lag(wire) -> None:

@@ -251,8 +251,10 @@ class StackCompanion:
         self._quiet_next = 0.0
         self.phases: list[dict[str, float | str | None]] = []
         self.log = RunLog(opts.out_dir, opts.log_format)  # streamed as the flight goes
-        #: the companion gate: each estimate done is reported (from the take-off on)
-        self.gate = GateReport(opts.instance if opts.companion_gate else None)
+        #: the companion gate: each estimate done is reported (from the take-off on, once
+        #: the estimates come at the control rate)
+        self.gate = GateReport(opts.instance if opts.companion_gate else None,
+                               1e3 / opts.rate_hz)
         self._taken_ms: int | None = None  # stack time of the estimate poll returned last
 
     def set_stop(self, *_args: Any) -> None:
@@ -442,7 +444,7 @@ class StackCompanion:
         t_first_armed: float | None = None
         reached = False
         self.approach.reset()
-        self.gate.start()  # the estimates come at the control rate now
+        self.gate.start()  # reported once the estimates come at the control rate
         while not self._stop and time.monotonic() < limit:
             msg = self.poll(0.5)
             if msg is None:

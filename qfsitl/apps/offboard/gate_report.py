@@ -7,8 +7,11 @@ companion's clock in the lockstep is the stack's) to ``vehicle_gate_port(N)`` on
 when it leaves the loop, a ``HEARTBEAT`` with ``system_status`` MAV_STATE_STANDBY; while it
 waits for the stack with nothing new for ``WAITING_S`` of wall time, the newest time again
 (the gate, holding the stack, then gives it a step more: the stack's estimate may have come
-later than the bound). It reports only between ``start`` (the estimates come at the control rate:
-from the take-off on) and ``release``. A send error is counted, never raised.
+later than the bound). It reports from ``start`` (the take-off) on, once the estimates come at the
+control rate (``AT_RATE`` intervals in a row within ``AT_RATE_SLACK`` periods), until
+``release``: ArduCopter, asked at the take-off for ``paper --stack``'s 250 Hz, streamed at
+≈ 30 Hz for a while, and a gate held 1.75 periods past each answer never let its next
+estimate out (the take-off crawled until it timed out). A send error is counted, never raised.
 """
 
 from __future__ import annotations
@@ -27,6 +30,10 @@ SYSTEM_TIME = lean.Layout(mavlink.MAVLink_system_time_message)
 #: stack held at the gate's bound whose next estimate lies beyond it costs this, not the
 #: gate's timeout
 WAITING_S = 0.02
+#: the estimates come at the control rate once this many intervals in a row were at most
+#: ``AT_RATE_SLACK`` control periods (PX4 at 250 Hz alternates 4 and 8 ms)
+AT_RATE = 9
+AT_RATE_SLACK = 2.0
 _UINT32 = 0xFFFFFFFF
 
 
@@ -34,8 +41,14 @@ class GateReport:
     """The companion's progress to the vehicle's gate of ``instance`` (None: no gate, every
     call does nothing)."""
 
-    def __init__(self, instance: int | None) -> None:
+    def __init__(self, instance: int | None, period_ms: float = 20.0,
+                 at_rate: int = AT_RATE) -> None:
         self.enabled = instance is not None
+        self.period_ms = period_ms  # the companion's control period
+        self.at_rate = at_rate  # intervals in a row at the control rate before reporting
+        self.started = False  # start() called: reporting once the estimates are at rate
+        self._last_ms = -1  # the newest estimate seen since start()
+        self._at_rate = 0  # intervals in a row at the control rate
         self.address = (LOOPBACK, vehicle_gate_port(instance or 0))
         self.mav = mavlink.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
         self.sock: socket.socket | None = None
@@ -49,13 +62,22 @@ class GateReport:
         self.errors = 0
 
     def start(self) -> None:
-        """From now on every estimate done is reported."""
-        self.active = self.enabled
+        """From now on every estimate done is reported, once they come at the control rate."""
+        self.started = self.enabled
 
     def done(self, t_ms: int | None) -> None:
         """The companion is done with the estimate of stack time ``t_ms`` [ms] (answered or
         dropped): reported once, if newer than the last."""
-        if not self.active or t_ms is None or t_ms <= self.sent_ms:
+        if not self.active:
+            if not self.started or t_ms is None or t_ms <= self._last_ms:
+                return
+            at_rate = self._last_ms >= 0 and t_ms - self._last_ms <= AT_RATE_SLACK * self.period_ms
+            self._last_ms = t_ms
+            self._at_rate = self._at_rate + 1 if at_rate else 0
+            if self._at_rate < self.at_rate:
+                return
+            self.active = True
+        if t_ms is None or t_ms <= self.sent_ms:
             return
         self.sent_ms = t_ms
         self.reports += 1
@@ -70,6 +92,7 @@ class GateReport:
 
     def release(self) -> None:
         """The companion leaves the loop: the gate stands down."""
+        self.started = False
         if not self.active:
             return
         self.active = False
