@@ -62,8 +62,9 @@ WALL_LIMIT_S = 6 * 360.0
 OPT_IN = "QFSITL_PAPER_STACK"
 #: what these flights did not meet when last flown, by stack (the skip message says it)
 KNOWN_UNMET = {
-    "ardupilot": "Fig. 3 y above its 3 % in 2 of 8 flights at the paper profile (3.50, 3.20 %), "
-                 "z up to 3.00 % of it; Figs. 2 and 5 and the attitude loop met in all",
+    "ardupilot": "Fig. 3 passed twice uncapped with the companion gate (y 2.81-2.94 %, z "
+                 "2.57-2.99 % of its 3 %: little margin); ungated at 1x y was above in 2 of 8 "
+                 "flights; Figs. 2 and 5 and the attitude loop met in all",
     "px4": "Fig. 3 passed in both flights at the paper profile (500 Hz, EKF2 on the paper's "
            "position sensor) with little margin, 2.5-2.9 % of its 3 %",
 }
