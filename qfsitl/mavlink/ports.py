@@ -40,7 +40,8 @@ GCS_PORT = 14550
 VEHICLE_GATE_PORT_BASE = 14600
 """A bridged vehicle's companion gate listens on 14600 + N (``qfsitl run --stack``: the
 companion says how far it has answered, ``sim_vehicle.bridge.companion_gate``); clear of
-PX4 SITL's own UDP ports (14540/14580/18570/14280/14030/13030/13280 + N)."""
+the offboard, vehicle and ground-station bases above and of PX4 SITL's other UDP ports
+(``tests/bridge/test_companion_gate.py`` checks instances 0 and 1)."""
 SITL_UDP_BASES = (OFFBOARD_PORT_BASE, VEHICLE_OFFBOARD_PORT_BASE, VEHICLE_GCS_PORT_BASE,
                   GCS_PORT)
 """The UDP bases one SITL instance occupies (the GCS port as 14550 + N in the tests)."""

@@ -36,8 +36,8 @@ def test_the_bound_lets_the_stack_run_on_but_never_reach_the_next_estimate() -> 
 
 
 def test_the_gate_port_of_instances_0_and_1_is_their_own() -> None:
-    """UDP 14600 + N: no other UDP port of instance 0 or 1 (qfsitl's, PX4's API and GCS
-    links) is it."""
+    """``vehicle_gate_port(N)``: no other UDP port of instance 0 or 1 (qfsitl's, PX4's API
+    and GCS links) is it."""
     gate = {ports.vehicle_gate_port(n) for n in (0, 1)}
     others = {f(n) for n in (0, 1) for f in (ports.offboard_port, ports.vehicle_offboard_port,
                                              ports.vehicle_gcs_port, ports.gcs_port,
