@@ -8,6 +8,7 @@ import pytest
 
 from qfsitl.compose.closed_loop import RunResult, simulate
 from qfsitl.mission import load_mission
+from tests.cpu_use import measured
 from tests.parallel import honour_groups, isolate_worker, order_for_workers, tell_worker
 from tests.sitl import MISSIONS, ROOT
 from tests.tiers import TIERS, refuse_processes_unless_tiered, tier_of
@@ -51,6 +52,13 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         config.hook.pytest_deselected(items=[item for item in items if tier_of(item)])
         items[:] = [item for item in items if not tier_of(item)]
     order_for_workers(config, items)
+
+
+# --- Where the suite's CPU goes (tests/cpu_use.py, opt-in QFSITL_TEST_CPU) ----------------
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> object:
+    with measured(item.nodeid):
+        return (yield)
 
 
 # module- and session-scoped fixtures are set up in the setup phase of the first test that

@@ -24,7 +24,10 @@ companion sends ``SYSTEM_TIME`` to ``vehicle_gate_port(N)``: the companion's clo
 lockstep is the stack's, so ``time_boot_ms`` is the stack time of that estimate (the
 estimate's own ``time_boot_ms``) and ``time_unix_usec`` 0 (not known). When it leaves the
 loop (mission over, mode lost, stopped) it sends a ``HEARTBEAT`` with ``system_status``
-MAV_STATE_STANDBY: the gate stands down until the next ``SYSTEM_TIME``. While it waits with
+MAV_STATE_STANDBY: the gate stands down until the next ``SYSTEM_TIME``, and until then holds
+the clock to real time (``gate_paced_ms``): nothing flies the stack faster any more, and a
+stack running on as fast as it can would take the two cores from the companion writing its
+files (PX4's files took 2.8 s so, against ArduCopter's 1.0 s). While it waits with
 nothing new (20 ms of wall time), it sends the newest time again: heard while the gate holds
 the stack, that says the stack's next estimate may lie beyond the bound (its stream came
 late: PX4's at 250 Hz), and the clock gets one step more (``gate_waiting``), up to a quarter
@@ -50,7 +53,8 @@ nothing raises.
 
 Counters (in the vehicle's counters line): ``gate_messages``, ``gate_refused``,
 ``gate_releases``, ``gate_waits``, ``gate_timeouts``, ``gate_wait_ms`` (wall ms held),
-``gate_waiting`` (steps a waiting companion gave), ``gate_grown`` (periods doubled for a
+``gate_waiting`` (steps a waiting companion gave), ``gate_paced_ms`` (wall ms held to
+real time after a stand-down), ``gate_grown`` (periods doubled for a
 stream slower than the period: ``WAIT_GROW_S``), ``gate_late`` (answers that came more
 than a period after their estimate), ``gate_max_lag_ms`` (the largest lag of an answer,
 simulated ms after its estimate, measured to a physics step once an answer is half a period
@@ -108,7 +112,7 @@ HEARTBEAT = Layout(mavlink.MAVLink_heartbeat_message)
 #: the gate's counters, in the vehicle's counters line
 GATE_COUNTER_NAMES: tuple[str, ...] = (
     "gate_messages", "gate_refused", "gate_releases", "gate_waits", "gate_timeouts",
-    "gate_wait_ms", "gate_waiting", "gate_grown", "gate_late", "gate_max_lag_ms",
+    "gate_wait_ms", "gate_waiting", "gate_paced_ms", "gate_grown", "gate_late", "gate_max_lag_ms",
     "gate_period_us",
 )
 #: the period is the ``INTERVAL_RANK``-th shortest of the last ``INTERVALS`` intervals
@@ -134,6 +138,7 @@ class GateRule:
     answered_s: float = -math.inf  # the newest answered estimate's stack time
     extra_s: float = 0.0  # periods the waiting companion gave the clock beyond the bound
     engaged: bool = False  # a companion is gating (else the clock runs free)
+    stood_down: bool = False  # the companion gating last left the loop: real time
     counters: dict[str, int] = field(
         default_factory=lambda: dict.fromkeys(GATE_COUNTER_NAMES, 0))
     intervals: deque[float] = field(default_factory=lambda: deque(maxlen=INTERVALS))
@@ -197,6 +202,7 @@ class GateRule:
                     if lag_s > self.period_s + 1e-9:
                         c["gate_late"] += 1
             self.engaged = True  # (again, after a release or a timeout)
+            self.stood_down = False
             self.extra_s = 0.0
         self.answered_s = t_answer_s
         return True
@@ -212,8 +218,11 @@ class GateRule:
             self._set_period(period)
 
     def released(self) -> None:
-        """The companion left the loop: idle until its next answer."""
+        """The companion left the loop: idle until its next answer, the clock held to real
+        time until then (``stood_down``; not after a timeout, whose companion may be slow,
+        not gone)."""
         self.counters["gate_releases"] += 1
+        self.stood_down = self.stood_down or self.engaged
         self.engaged = False
 
     def timed_out(self) -> None:
@@ -239,6 +248,9 @@ class CompanionGate:
         self.sock.bind((LOOPBACK, vehicle_gate_port(instance) if port is None else port))
         self.sock.setblocking(False)
         self.address: tuple[str, int] = self.sock.getsockname()
+        #: (wall s, stack s) the real-time pace after a stand-down counts from (None: anew)
+        self._pace_origin: tuple[float, float] | None = None
+        self._paced_s = 0.0
 
     @property
     def counters(self) -> dict[str, int]:
@@ -279,7 +291,10 @@ class CompanionGate:
         progress."""
         rule = self.rule
         if not rule.engaged:
+            if rule.stood_down and self.hold_enabled:
+                self._pace(t_s)
             return
+        self._pace_origin = None
         if t_s - rule.answered_s <= rule.look_s:  # the fast path: nothing due yet
             return
         self.drain(given_s)
@@ -308,6 +323,24 @@ class CompanionGate:
             if self.drain(given_s, True, step_s, time.monotonic() - start):
                 limit = time.monotonic() + self.timeout_s  # progress: the timeout anew
         c["gate_wait_ms"] += round((time.monotonic() - start) * 1e3)
+
+    def _pace(self, t_s: float) -> None:
+        """After a stand-down: the stack's clock at ``t_s`` [s] no faster than the wall
+        clock (a sleep of at most ``_MAX_POLL_S``; a clock behind real time, on a loaded
+        machine, is not made to catch up)."""
+        now = time.monotonic()
+        if self._pace_origin is None:
+            self._pace_origin = (now, t_s)
+            return
+        wall0, sim0 = self._pace_origin
+        ahead_s = (t_s - sim0) - (now - wall0)
+        if ahead_s > 0.0:
+            sleep_s = min(ahead_s, _MAX_POLL_S)
+            time.sleep(sleep_s)
+            self._paced_s += sleep_s
+            self.rule.counters["gate_paced_ms"] = round(self._paced_s * 1e3)
+        elif ahead_s < -_MAX_POLL_S:
+            self._pace_origin = (now, t_s)
 
     def close(self) -> None:
         """Close the socket."""

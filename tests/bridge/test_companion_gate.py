@@ -200,6 +200,41 @@ def test_reports_begin_once_the_estimates_come_at_the_control_rate() -> None:
         gate.close()
 
 
+def test_after_a_stand_down_the_clock_is_held_to_real_time(wire) -> None:
+    """The companion left the loop (mission over): the stack's clock runs on no faster than
+    the wall clock, so a stack that could run ten times faster leaves the companion the CPU
+    for its files; a dead companion's timeout is not a stand-down (the clock runs free)."""
+    import time
+
+    gate, report = wire
+    report.start()
+    report.done(2000)
+    _settle(gate, 2.0)
+    report.release()
+    _settle(gate, 2.0)
+    assert gate.rule.stood_down and not gate.rule.engaged
+    start = time.monotonic()
+    t = 2.0
+    while t < 2.2:  # 0.2 s of stack time in 4 ms steps
+        t += 0.004
+        gate.hold(t, t - 0.004)
+    waited = time.monotonic() - start
+    assert waited >= 0.2 - 0.004 - 0.002  # the first step only sets the pace's origin
+    assert gate.counters["gate_paced_ms"] >= 150 and gate.counters["gate_waits"] == 0
+    report.start()  # a companion back in the loop: lockstep again, unpaced
+    report.done(2200)
+    _settle(gate, 2.2)
+    assert gate.rule.engaged and not gate.rule.stood_down
+
+
+def test_a_timeout_is_no_stand_down_the_clock_runs_free() -> None:
+    rule = GateRule.for_rate(RATE_HZ)
+    rule.answered(10.0, 10.0)
+    rule.timed_out()
+    rule.released()  # a release heard after the timeout: the companion was not gating
+    assert not rule.stood_down
+
+
 def test_hold_waits_for_the_companion_s_answer(wire) -> None:
     """The clock is held at 2.0 s + the bound + a step until the companion reports 2.02 s."""
     gate, report = wire
