@@ -187,11 +187,11 @@ def test_fig3_measures_each_response_from_the_reference_s_start():
     assert np.max(np.abs(own_start)) == pytest.approx(departure + residual / 0.5, rel=1e-2)
 
 
-def test_paper_flies_a_stack_at_real_time_and_the_mission_s_rate(tmp_path, monkeypatch):
-    """``paper --stack`` gives each ``qfsitl run --stack`` flight ``--stack-speed 1``, the
-    mission's own control rate (the paper's 250 Hz) and the paper profile of the stack's loop
-    rates, not run's as-fast-as-possible at 50 Hz and fast rates (``qfsitl.apps.paper``: the
-    setpoint latency); ``--stack-speed 0`` uncaps it."""
+def test_paper_flies_a_stack_uncapped_at_the_mission_s_rate(tmp_path, monkeypatch):
+    """``paper --stack`` gives each ``qfsitl run --stack`` flight no speed cap (as fast as the
+    machine allows: the companion is in the lockstep), the mission's own control rate (the
+    paper's 250 Hz) and the paper profile of the stack's loop rates, not run's 50 Hz and fast
+    rates; ``--stack-speed 1`` caps it at real time."""
     import argparse
 
     from qfsitl.apps import paper as app
@@ -208,7 +208,7 @@ def test_paper_flies_a_stack_at_real_time_and_the_mission_s_rate(tmp_path, monke
     monkeypatch.setattr(app.subprocess, "run", fake_run)
     parser = argparse.ArgumentParser()
     app.register(parser.add_subparsers())
-    for extra, speed in (([], "1.0"), (["--stack-speed", "0"], None)):
+    for extra, speed in (([], None), (["--stack-speed", "1"], "1.0")):
         args = parser.parse_args(["paper", "--stack", "px4", "--out", str(tmp_path), *extra])
         app.fly_process(MISSIONS / "steps_small.yaml", tmp_path / "run", args, STEPS)
         cmd = seen[-1]

@@ -42,17 +42,18 @@ DEFAULT_MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 #: Through a flight stack: the flight of Fig. 2 also carries the attitude step experiment
 #: (``qfsitl run --attitude-steps``), which identifies the stack's attitude loop.
 STEP_EXPERIMENT_RUN = "steps"
-#: Through a flight stack the figures are flown at real time, the companion at the mission's
-#: own control rate (the paper's 250 Hz), unless asked otherwise (``--stack-speed``,
-#: ``--rate``). The companion is not in lockstep with the stack: a setpoint reaches the stack
-#: half a control period late on average (10 ms at ``qfsitl run --stack``'s 50 Hz), plus the
-#: companion's own computing time times the stack's speed-up (``run --stack`` flies as fast
-#: as the machine allows, 5-10x). A delay δ in the attitude path is a slower attitude loop
-#: than the paper's, and Fig. 3's 5 m steps, which command 55° of tilt and 1.8 m g of thrust
-#: at once, turn it into vertical speed: (U1/m)(1 − cos 55°)·δ = 7.4 m/s² · δ, about 2 mm
-#: of the z excursion per ms (19 mm measured at 50 Hz: 0.4 % of the 5 m step, where the
-#: ideal loop already takes 2.7 of Fig. 3's 3 %).
-PAPER_STACK_SPEED = 1.0
+#: Through a flight stack the figures are flown as fast as the machine allows (0; a speed-up
+#: F caps it, ``--stack-speed``), the companion at the mission's own control rate (the
+#: paper's 250 Hz; ``--rate``). The speed-up does not change the closed loop: the companion
+#: is in the lockstep (``run --stack``'s companion gate, ``sim_vehicle.bridge.companion_gate``),
+#: so each setpoint reaches the stack within half a control period of stack time of its
+#: estimate, however slow the companion is in wall time. Before the gate, an uncapped stack
+#: multiplied the companion's computing time by its speed-up, and Fig. 3's 5 m steps, which
+#: command 55° of tilt and 1.8 m g of thrust at once, turn a delay δ in the attitude path into
+#: vertical speed: (U1/m)(1 − cos 55°)·δ = 7.4 m/s² · δ, about 2 mm of the z excursion per ms
+#: (19 mm measured at 50 Hz: 0.4 % of the 5 m step, where the ideal loop already takes 2.7 of
+#: Fig. 3's 3 %); so the figures were flown at real time (12 min a stack, 2 min now).
+PAPER_STACK_SPEED = 0.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -65,8 +66,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fly through a real flight stack (qfsitl run --stack; implies --sitl)")
     p.add_argument("--stack-speed", type=float, default=PAPER_STACK_SPEED, metavar="F",
                    help="--stack: cap the stack's speed at F x real time, 0 for as fast as "
-                        f"the machine allows (default {PAPER_STACK_SPEED:g}: the companion's "
-                        "setpoint latency grows with the speed-up)")
+                        f"the machine allows (default {PAPER_STACK_SPEED:g}: the companion is in "
+                        "the lockstep, so the speed-up leaves the closed loop as it is)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
                    help="--stack: the companion's control rate (qfsitl run --rate; default: "
                         "each mission's own, the paper's 250 Hz)")

@@ -12,8 +12,9 @@ What made Figs. 3 and 5 fail through the stacks, and what these flights hold aga
   against 3 %) and the PID hunted by ±2 mm across the steps (Fig. 5: 2.56 mm offset against
   1 mm). Now ``MOT_PWM_MAX`` 32767 and the bridge reads the middle of each step.
 - Fig. 3's 5 m steps turn the companion's setpoint latency into z (about 2 mm per ms):
-  ``paper --stack`` flies at real time with the companion at the missions' 250 Hz by default
-  (``run --stack``: as fast as the machine allows at 50 Hz).
+  ``paper --stack`` flies with the companion at the missions' 250 Hz (``run --stack``: 50 Hz)
+  and in the lockstep (the companion gate), so that the speed-up, as fast as the machine
+  allows, adds no latency in stack time.
 - The companion started the mission anywhere within 0.1 m of its start pose (47 mm once, on
   a 0.5 m step), and Fig. 3 measured each response from its first sample: now within 1 cm,
   and from the reference's start.
@@ -53,20 +54,21 @@ from tests.sitl import qfsitl
 #: the figures a stack can fly (Fig. 4 tests the paper's own attitude loop: not applicable)
 FIGURES = ("2", "3", "5")
 #: six flights (Fig. 2 with and without the yaw compensator, Fig. 3 small and large, Fig. 5
-#: PD and PID) at real time, each boot + take-off + settle + 40-60 s of mission: 2-3 min of
-#: wall time per flight on the loaded 2-core machine; this bounds a hung stack, not the speed
+#: PD and PID), each boot + take-off + settle + 40-60 s of mission, as fast as the machine
+#: allows: ≈ 2 min of wall time for the six on the idle 2-core machine (2026-12-24, both
+#: stacks); this bounds a hung stack (at real time they took 12 min), not the speed
 WALL_LIMIT_S = 6 * 360.0
 
-#: opt-in: the two stacks' twelve real-time flights take ≈ 25 min, more than the whole rest
-#: of the suite: ``QFSITL_PAPER_STACK=1 scripts/test tests/flightstacks/test_paper_stack.py``
+#: opt-in: the two stacks' twelve flights take ≈ 4 min, a quarter of the rest of the suite:
+#: ``QFSITL_PAPER_STACK=1 scripts/test tests/flightstacks/test_paper_stack.py``
 OPT_IN = "QFSITL_PAPER_STACK"
-#: what these flights did not meet when last flown, by stack (the skip message says it)
-KNOWN_UNMET = {
-    "ardupilot": "Fig. 3 passed twice uncapped with the companion gate (y 2.81-2.94 %, z "
-                 "2.57-2.99 % of its 3 %: little margin); ungated at 1x y was above in 2 of 8 "
-                 "flights; Figs. 2 and 5 and the attitude loop met in all",
-    "px4": "Fig. 3 passed in both flights at the paper profile (500 Hz, EKF2 on the paper's "
-           "position sensor) with little margin, 2.5-2.9 % of its 3 %",
+#: what these flights gave when last flown, by stack (the skip message says it)
+LAST_FLOWN = {
+    "ardupilot": "23 of 23 as fast as the machine allows (2026-12-24), Fig. 3 with "
+                 "little margin (x, y, z 2.57-2.63 % of its 3 %; 9 of 9 in two earlier Fig. 3 "
+                 "runs, y 2.81-2.94 %, z 2.57-2.99 %)",
+    "px4": "23 of 23 as fast as the machine allows (2026-12-24), Fig. 3 with little "
+           "margin (y 2.71 %, z 2.80 % of its 3 %)",
 }
 
 #: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds; the module's one command
@@ -79,8 +81,8 @@ def report(request, tmp_path_factory) -> tuple[str, dict, subprocess.CompletedPr
     """``qfsitl paper --stack`` of Figs. 2, 3 and 5: the stack, summary.json, the process."""
     stack = request.param
     if os.environ.get(OPT_IN) != "1":
-        pytest.skip(f"six real-time flights through {stack} (≈ 12 min): set {OPT_IN}=1 to fly "
-                    f"them (known unmet: {KNOWN_UNMET[stack]}, docs/flight-stacks.md)")
+        pytest.skip(f"six flights through {stack} (≈ 2 min): set {OPT_IN}=1 to fly "
+                    f"them (last flown: {LAST_FLOWN[stack]}, docs/flight-stacks.md)")
     reason = skip_reason(stack)
     if reason:
         pytest.skip(reason)
