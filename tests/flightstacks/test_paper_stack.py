@@ -64,11 +64,11 @@ WALL_LIMIT_S = 6 * 360.0
 OPT_IN = "QFSITL_PAPER_STACK"
 #: what these flights gave when last flown, by stack (the skip message says it)
 LAST_FLOWN = {
-    "ardupilot": "23 of 23 as fast as the machine allows (2026-12-24), Fig. 3 with "
-                 "little margin (x, y, z 2.57-2.63 % of its 3 %; 9 of 9 in two earlier Fig. 3 "
-                 "runs, y 2.81-2.94 %, z 2.57-2.99 %)",
-    "px4": "23 of 23 as fast as the machine allows (2026-12-24), Fig. 3 with little "
-           "margin (y 2.71 %, z 2.80 % of its 3 %)",
+    "ardupilot": "23 of 23 as fast as the machine allows (2026-12-24, idle), but Fig. 3 z "
+                 "scatters about its 3 %: 2.57, 2.99, 2.57 % idle and 3.07 % (FAIL) beside the "
+                 "parallel suite",
+    "px4": "23 of 23 as fast as the machine allows (2026-12-24), idle and beside the parallel "
+           "suite; Fig. 3 with little margin (y 2.71 %, z 2.80 % of its 3 %)",
 }
 
 #: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds; the module's one command
