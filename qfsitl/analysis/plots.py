@@ -92,6 +92,21 @@ def _draw_error(ax: plt.Axes, cols: Columns, name: str, others: Mapping[str, Col
     ax.grid(True, alpha=0.3)
 
 
+def _clear_curves(*axes: plt.Axes) -> None:
+    """Remove the curves and the legend of ``axes``, their limits to follow the next curves:
+    x, y and z are drawn on one figure in turn, whose ticks (a quarter of a figure's
+    drawing time) are made once, not once a figure; the PNGs are the same, pixel for pixel
+    (``tests/test_plots.py``)."""
+    for ax in axes:
+        for line in list(ax.lines):
+            line.remove()
+        legend = ax.get_legend()
+        if legend is not None:
+            legend.remove()
+        ax.relim()
+        ax.set_autoscale_on(True)
+
+
 def plot_file(out_dir: str | Path, name: str) -> Path:
     """Where ``plot_run`` writes the figure ``name`` (an output's, or ``overview``)."""
     return Path(out_dir) / f"{name}.png"
@@ -113,24 +128,34 @@ def plot_run(cols: Columns, out_dir: str | Path, *, title: str = "",
     out.mkdir(parents=True, exist_ok=True)
     others = others or {}
     paths = []
+    panels: tuple[Any, Any, Any] | None = None  # the figure x, y and z are drawn on in turn
     for name, ylabel, scale in OUTPUTS if per_axis else ():
         if _has_error(cols, name):
-            fig, (ax, eax) = plt.subplots(2, 1, figsize=(8, 4.2), sharex=True,
-                                          gridspec_kw={"height_ratios": [3, 1.2]})
+            if panels is None:
+                fig, (ax, eax) = plt.subplots(2, 1, figsize=(8, 4.2), sharex=True,
+                                              gridspec_kw={"height_ratios": [3, 1.2]})
+                eax.set_xlabel("t [s]")
+                _fixed_margins(fig)
+                panels = fig, ax, eax
+            else:
+                fig, ax, eax = panels
+                _clear_curves(ax, eax)
             _draw_error(eax, cols, name, others, label)
-            eax.set_xlabel("t [s]")
         else:
             fig, ax = plt.subplots(figsize=(8, 3.2))
             ax.set_xlabel("t [s]")
+            _fixed_margins(fig)
         _draw(ax, cols, name, scale, others, label)
         ax.set_ylabel(ylabel)
         ax.set_title(f"{title} — {name}" if title else name)
         ax.legend(loc="best", fontsize=8)
-        _fixed_margins(fig)
         p = plot_file(out, name)
         fig.savefig(p, dpi=110)
-        plt.close(fig)
+        if panels is None or fig is not panels[0]:
+            plt.close(fig)
         paths.append(p)
+    if panels is not None:
+        plt.close(panels[0])
     if not overview:
         return paths
     ratios: list[float] = []
