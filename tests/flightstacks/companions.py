@@ -34,6 +34,13 @@ from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, encode_custom_mode
 from tests.sitl import MISSIONS, qfsitl
 
 RESULT_PREFIX = "RESULT "
+#: ``lost``'s speed cap: the test wants the switch seen before mission time 15 s, switched
+#: from 6 s on: 9 s of stack time, 4.5 s of wall time at 2x for a poll of the log (0.2 s), a
+#: DO_SET_MODE (every 0.5 s) and a HEARTBEAT (1 Hz of stack time). At 3x PX4's companion
+#: stopped at 9.1 s (1 s of wall time after the switch began, beside another session's
+#: flights), ArduCopter's at 6.4 s; at real time the ArduCopter test took 62 s (39 s of it
+#: its boot), 25 s at 3x
+LOST_SPEED = 2.0
 M = mavutil.mavlink
 #: the mode the ground station switches to: (DO_SET_MODE params 2, 3; HEARTBEAT custom_mode)
 SWITCH = {"px4": ((MainMode.AUTO, AutoSubMode.LOITER),
@@ -124,10 +131,10 @@ def lost(args: argparse.Namespace) -> dict[str, Any]:
     """One flight; its stack's mode switched mid-mission by a ground station."""
     out = Path(args.workdir) / "lost"
     deadline = time.monotonic() + args.timeout
-    # paced at real time: the ground station is a wall-clock operator (its DO_SET_MODE
-    # repeated every 0.5 s until the stack's 1 Hz HEARTBEAT shows the mode); uncapped, the
-    # 20 s mission could end within the seconds that takes
-    proc = start(run_command(args.stack, args.instance, out, speed=1.0), out)
+    # capped: the ground station is a wall-clock operator (its DO_SET_MODE repeated every
+    # 0.5 s until the stack's 1 Hz HEARTBEAT shows the mode; it polls the companion's log
+    # every 0.2 s); uncapped, the 20 s mission could end within the seconds that takes
+    proc = start(run_command(args.stack, args.instance, out, speed=LOST_SPEED), out)
     result: dict[str, Any] = {"switched": False}
     while proc.poll() is None and time.monotonic() < deadline:
         t = last_mission_time(out)
