@@ -68,7 +68,8 @@ LAST_FLOWN = {
                  "scatters about its 3 %: 2.57, 2.99, 2.57 % idle and 3.07 % (FAIL) beside the "
                  "parallel suite",
     "px4": "23 of 23 as fast as the machine allows (2026-12-24), idle and beside the parallel "
-           "suite; Fig. 3 with little margin (y 2.71 %, z 2.80 % of its 3 %)",
+           "suite, but Fig. 3 y scatters about its 3 %: 2.71 % idle, 3.16 % (FAIL) in a "
+           "third flight beside another session's work",
 }
 
 #: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds; the module's one command
