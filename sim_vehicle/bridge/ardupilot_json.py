@@ -46,8 +46,21 @@ Checked against ArduPilot master ``46ae78597c`` ``libraries/SITL/SIM_JSON.{h,cpp
   from the other side: SITL is the clock and resends what was lost; the bridge never steps
   on its own: the rule's wait has no timeout, only the receive's 0.1 s to see a stop.)
   Wrong size, magic or a zero frame rate ⇒ counted and dropped, never an exception.
+- **when the reply is**: ``JSON::update`` sends the servo packet of the loop just run, blocks
+  in ``recv_fdm`` for the reply, adds its ``deltat`` to ``time_now_us``, and ``fill_fdm``
+  hands the fields to the sensors (``AP_InertialSensor_SITL`` reads ``accel_body`` and
+  ``gyro`` as they are: body FRD, m/s² and rad/s) on the advanced clock: the reply is the
+  state *after* the step the packet drove, stamped with that time, as here. ``accel_body``
+  is what ``SIM_Aircraft::update_dynamics`` makes for SITL's own models: the acceleration
+  that moved the velocity over the step, minus gravity (``accel_earth + (0, 0, −g)``), in
+  the body frame of the attitude after the step; the bridge sends the vehicle's mean
+  acceleration over the step (Δv/Δt) the same way. ``velocity`` (float32, ``strtof``) and
+  ``position`` (double) are the end of the step; ``quaternion`` [w, x, y, z] gives SITL's
+  ``dcm`` (body → earth, ``Quaternion::rotation_matrix``).
 - SITL synthesizes GPS, baro and compass from this state itself, and adds its own sensor
-  noise (``SIM_*`` parameters): the reply is the true state.
+  noise (``SIM_*`` parameters): the reply is the true state. Its accelerometer model is
+  set in the shipped ``.parm`` (``sim_vehicle.bridge.tuning``: the accelerometer
+  calibration).
 
 Three parts, calls one way: ``ArduPilotJsonBridge`` (the UDP transport and the vehicle
 process's ``Partner``: ``VehicleProcess.run`` is the loop) calls ``ArduPilotJsonClock`` (the

@@ -81,6 +81,17 @@ check that the files agree with it (one source of truth: change the vehicle, re-
   driver's figure when ``GPS1_DELAY_MS`` is 0: SITL's u-blox reports an M8
   (``SIM_GPS_UBLOX.cpp``, ``globalFlags`` 4), 120 ms (``AP_GPS_UBLOX::get_lag``). So
   ``GPS1_DELAY_MS`` is SITL's 100 ms.
+- **ArduCopter's accelerometer calibration**: SITL's parameter defaults (``SIM_JSON.cpp``
+  ``sim_defaults``, ``copter.parm``) state a calibration of offset 0.001 m/s² and scale 1.001
+  on every axis (``INS_ACCOFFS_*``, ``INS_ACCSCAL_*``, "so INS is recognised as being
+  calibrated"), which ``AP_InertialSensor_Backend::_rotate_and_correct_accel`` applies as
+  (raw − offset)·scale to a simulated accelerometer that has neither: the specific force it
+  sees is 0.1 % + 1 mm/s² high. EKF3 learns the hover value of that as a body-z bias
+  (``XKF2.AZ`` −0.01), which is wrong at another thrust: at 55° of tilt it leaves 4 mm/s² of
+  vertical acceleration. SITL's own accelerometer model takes ``SIM_ACC1_SCAL`` (divides)
+  and ``SIM_ACC1_BIAS`` (adds, ``AP_InertialSensor_SITL::generate_accel``): set to the
+  calibration's scale and offset, the calibrated reading is the bridge's specific force
+  exactly (``ardupilot_calibrated_accel``; ``XKF2.AZ`` 0).
 """
 
 from __future__ import annotations
@@ -123,6 +134,12 @@ ARDUPILOT_HGT_DELAY_MS = ARDUPILOT_SITL_BARO_PERIOD_MS / 2
 #: ArduCopter ``GPS1_DELAY_MS`` [ms]: SITL's GPS lag, ``SIM_GPS1_LAG_MS`` (its default; the
 #: u-blox driver would assume 120 ms, module docstring).
 ARDUPILOT_SITL_GPS_LAG_MS = 100
+#: ArduCopter's accelerometer calibration in SITL (``INS_ACCOFFS_*`` [m/s²], ``INS_ACCSCAL_*``
+#: on every axis: ``SIM_JSON.cpp`` ``sim_defaults`` and ``copter.parm``), which the shipped
+#: file states again and SITL's accelerometer model inverts (``SIM_ACC1_BIAS_*``,
+#: ``SIM_ACC1_SCAL_*``; module docstring).
+ARDUPILOT_INS_ACC_OFFSET_M_S2 = 0.001
+ARDUPILOT_INS_ACC_SCALE = 1.001
 
 
 
@@ -334,5 +351,23 @@ def ardupilot_expected_params(p: VehicleParams, design: AttitudeDesign) -> dict[
     out.update({"EK3_HGT_DELAY": ARDUPILOT_HGT_DELAY_MS, "SIM_BARO_DELAY": 0.0,
                 "GPS1_DELAY_MS": ARDUPILOT_SITL_GPS_LAG_MS,
                 "SIM_GPS1_LAG_MS": ARDUPILOT_SITL_GPS_LAG_MS})
+    for a in ("X", "Y", "Z"):
+        out.update({f"INS_ACCOFFS_{a}": ARDUPILOT_INS_ACC_OFFSET_M_S2,
+                    f"INS_ACCSCAL_{a}": ARDUPILOT_INS_ACC_SCALE,
+                    f"SIM_ACC1_BIAS_{a}": ARDUPILOT_INS_ACC_OFFSET_M_S2,
+                    f"SIM_ACC1_SCAL_{a}": ARDUPILOT_INS_ACC_SCALE})
     out.update(ARDUPILOT_UNUSED_SERIAL_PROTOCOLS)
     return out
+
+
+def ardupilot_calibrated_accel(specific_force_m_s2: float, sim_bias_m_s2: float,
+                               sim_scale: float,
+                               ins_offset_m_s2: float = ARDUPILOT_INS_ACC_OFFSET_M_S2,
+                               ins_scale: float = ARDUPILOT_INS_ACC_SCALE) -> float:
+    """The accelerometer reading [m/s²] ArduCopter's EKF gets for one axis's specific force:
+    SITL's model ``f / SIM_ACC1_SCAL + SIM_ACC1_BIAS`` (a scale of 0 is none,
+    ``AP_InertialSensor_SITL::generate_accel``), then the calibration ``(raw − INS_ACCOFFS)
+    · INS_ACCSCAL`` (``AP_InertialSensor_Backend::_rotate_and_correct_accel``); noise aside."""
+    f = specific_force_m_s2
+    raw = (f / sim_scale if sim_scale != 0 else f) + sim_bias_m_s2
+    return (raw - ins_offset_m_s2) * ins_scale

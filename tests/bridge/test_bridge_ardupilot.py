@@ -504,3 +504,46 @@ def test_sitl_clock_advances_whole_frames(rate_hz):
         assert t_s == pytest.approx(link.vehicle.t_s, rel=1e-7)
     assert (short, long_) == (0, 0)
     assert now_us == 20 * rate_hz * period_us
+
+
+def _sitl_dcm(q):
+    """``Quaternion::rotation_matrix`` (AP_Math/quaternion.cpp): q1..q4 = w, x, y, z -> the
+    body -> earth matrix SIM_JSON puts in ``dcm``."""
+    q1, q2, q3, q4 = q
+    return np.array([
+        [1 - 2 * (q3 * q3 + q4 * q4), 2 * (q2 * q3 - q1 * q4), 2 * (q2 * q4 + q1 * q3)],
+        [2 * (q2 * q3 + q1 * q4), 1 - 2 * (q2 * q2 + q4 * q4), 2 * (q3 * q4 - q1 * q2)],
+        [2 * (q2 * q4 - q1 * q3), 2 * (q3 * q4 + q1 * q2), 1 - 2 * (q2 * q2 + q3 * q3)],
+    ])
+
+
+def test_reply_fields_follow_sim_json_s_conventions_tilted_and_accelerating():
+    """The reply of a rolled, pitched, yawed, rotating and accelerating vehicle, read the way
+    SITL reads it: ``dcm`` from ``quaternion`` maps body FRD to NED, its Euler angles
+    (``Matrix3::to_euler``) are the vehicle's (roll right-wing-down, pitch nose-up, yaw from
+    north to east: the NWU/FLU roll, −pitch, −yaw); ``accel_body``
+    is the specific force, so ``dcm · accel_body + (0, 0, g)`` is the vehicle's acceleration in
+    NED (``SIM_Aircraft::update_dynamics``: ``accel_body = dcmᵀ (accel_earth − g_down)``);
+    ``gyro`` is the body rate in FRD; ``position`` and ``velocity`` are NED."""
+    from qfsitl.math.rotations import euler_to_quat
+    g = PARAMS.gravity_m_s2
+    q_nwu = euler_to_quat(0.4, -0.3, 1.2)
+    y = [1.0, 2.0, 3.0, 0.5, -0.7, 0.9, *q_nwu, 0.5, -0.2, 0.3, 0.0, 0.0, 0.0, 0.0]
+    a_nwu = (1.0, -2.0, 3.0)
+    s = parse_sensors(apj.state_json(0.01, y, a_nwu, g))
+    flip = np.diag([1.0, -1.0, -1.0])  # NWU <-> NED and FLU <-> FRD
+    dcm = _sitl_dcm(s["quaternion"])
+    roll, pitch, yaw = (math.atan2(dcm[2, 1], dcm[2, 2]), -math.asin(dcm[2, 0]),
+                        math.atan2(dcm[1, 0], dcm[0, 0]))
+    assert (roll, pitch, yaw) == pytest.approx((0.4, 0.3, -1.2), abs=1e-6)
+    a_ned = dcm @ np.array(s["accel_body"]) + np.array([0.0, 0.0, g])
+    assert a_ned == pytest.approx(flip @ np.array(a_nwu), abs=1e-5)  # float32 on the wire
+    assert s["gyro"] == pytest.approx([0.5, 0.2, -0.3], abs=1e-6)
+    assert s["position"] == pytest.approx([1.0, -2.0, -3.0])
+    assert s["velocity"] == pytest.approx([0.5, 0.7, -0.9], abs=1e-6)
+    # a physical reading of the same: yawed 90° to the west (NWU yaw +90°), the nose is at
+    # NED (0, −1, 0)
+    nose = _sitl_dcm(parse_sensors(apj.state_json(
+        0.0, [0.0] * 6 + list(euler_to_quat(0.0, 0.0, math.pi / 2)) + [0.0] * 7, (0, 0, 0), g
+    ))["quaternion"])[:, 0]
+    assert nose == pytest.approx([0.0, -1.0, 0.0], abs=1e-9)

@@ -138,3 +138,36 @@ def test_ardupilot_ekf_assumes_the_delays_sitl_s_sensors_have():
     assert ap["GPS1_DELAY_MS"] == ap["SIM_GPS1_LAG_MS"] > 0
     assert ap["SIM_BARO_DELAY"] == 0
     assert 0 <= ap["EK3_HGT_DELAY"] <= tuning.ARDUPILOT_SITL_BARO_PERIOD_MS
+
+
+#: SITL's values of what the shipped file may leave out (``SITL.cpp``: ``ACC1_BIAS``,
+#: ``ACC1_SCAL`` 0; ``copter.parm`` and ``SIM_JSON.cpp``'s ``sim_defaults``: the
+#: accelerometer calibration 0.001 / 1.001)
+SITL_DEFAULTS: dict[str, float] = {
+    **{f"SIM_ACC1_BIAS_{a}": 0.0 for a in "XYZ"}, **{f"SIM_ACC1_SCAL_{a}": 0.0 for a in "XYZ"},
+    **{f"INS_ACCOFFS_{a}": 0.001 for a in "XYZ"}, **{f"INS_ACCSCAL_{a}": 1.001 for a in "XYZ"},
+}
+
+
+def _ardupilot_params() -> dict[str, float]:
+    """The shipped file over SITL's defaults: what ArduCopter runs with."""
+    return {**SITL_DEFAULTS, **read_param_file(ARDUPILOT_PARM_FILE)}
+
+
+@pytest.mark.parametrize("force_m_s2", [-9.80665, -17.1, 3.0, 0.0])
+def test_ardupilot_accelerometer_reading_is_the_bridge_s_specific_force(force_m_s2):
+    """ArduPilot corrects every accelerometer reading by the stated calibration ``INS_ACCOFFS``
+    / ``INS_ACCSCAL`` (SITL's defaults: 0.001, 1.001); SITL's model, ``SIM_ACC1_BIAS`` /
+    ``SIM_ACC1_SCAL``, is its inverse in the shipped file, so the EKF reads the specific force
+    the bridge sends (without it: 0.1 % + 1 mm/s² high, a bias EKF3 learns at hover and that is
+    wrong at any other thrust)."""
+    ap = _ardupilot_params()
+    for a in ("X", "Y", "Z"):
+        got = tuning.ardupilot_calibrated_accel(
+            force_m_s2, ap[f"SIM_ACC1_BIAS_{a}"], ap[f"SIM_ACC1_SCAL_{a}"],
+            ap[f"INS_ACCOFFS_{a}"], ap[f"INS_ACCSCAL_{a}"])
+        assert got == pytest.approx(force_m_s2, abs=1e-9)
+    # the calibration is not the identity: without the model's inverse the reading is off by
+    # f·(scale − 1) − offset·scale, at least 1 mm/s² for these forces
+    uncorrected = tuning.ardupilot_calibrated_accel(force_m_s2, 0.0, 0.0)
+    assert abs(uncorrected - force_m_s2) >= 1e-3
