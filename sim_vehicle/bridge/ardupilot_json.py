@@ -58,9 +58,9 @@ Checked against ArduPilot master ``46ae78597c`` ``libraries/SITL/SIM_JSON.{h,cpp
   ``position`` (double) are the end of the step; ``quaternion`` [w, x, y, z] gives SITL's
   ``dcm`` (body → earth, ``Quaternion::rotation_matrix``).
 - SITL synthesizes GPS, baro and compass from this state itself, and adds its own sensor
-  noise (``SIM_*`` parameters): the reply is the true state. Its accelerometer model and
-  GPS fix rate are set in the shipped ``.parm`` (``sim_vehicle.bridge.tuning``: the
-  accelerometer calibration, the GPS fixes).
+  noise (``SIM_*`` parameters): the reply is the true state. Its accelerometer model is
+  set in the shipped ``.parm`` (``sim_vehicle.bridge.tuning``: the accelerometer
+  calibration).
 
 Three parts, calls one way: ``ArduPilotJsonBridge`` (the UDP transport and the vehicle
 process's ``Partner``: ``VehicleProcess.run`` is the loop) calls ``ArduPilotJsonClock`` (the

@@ -80,16 +80,7 @@ check that the files agree with it (one source of truth: change the vehicle, re-
   fix by ``SIM_GPS1_LAG_MS`` (100 ms, ``SIM_GPS.cpp``), while ``AP_GPS::get_lag`` takes the
   driver's figure when ``GPS1_DELAY_MS`` is 0: SITL's u-blox reports an M8
   (``SIM_GPS_UBLOX.cpp``, ``globalFlags`` 4), 120 ms (``AP_GPS_UBLOX::get_lag``). So
-  ``GPS1_DELAY_MS`` is SITL's 100 ms. SITL makes the lagged fix by linear interpolation
-  between its own fixes (``SIM_GPS::interpolate_data``), taken every 1/``SIM_GPS1_HZ``: at the
-  default 5 Hz the fix of 100 ms ago is the mean of the fixes of now and of 200 ms ago,
-  0.07 m/s RMS and 0.28 m/s at most off the true velocity in Fig. 3's 5 m steps (EKF3's
-  velocity innovations 0.2–0.3 m/s), and through the tilted vehicle's covariances the
-  height estimate fell 15–20 mm below the vehicle after each tilt, recovering over ~10 s.
-  At ``SIM_GPS1_HZ`` 10 the lag is one fix period, the lagged fix is a fix (0.006 m/s RMS
-  left, the sampling of the truth) and the height error after a tilt is 3–4 mm
-  (``ardupilot_sitl_gps_fix``). ``GPS1_RATE_MS`` states the same period to the driver;
-  EKF3 takes a fix at most every ``sensorIntervalMin_ms`` (50 ms, ``AP_NavEKF3.h``).
+  ``GPS1_DELAY_MS`` is SITL's 100 ms.
 - **ArduCopter's accelerometer calibration**: SITL's parameter defaults (``SIM_JSON.cpp``
   ``sim_defaults``, ``copter.parm``) state a calibration of offset 0.001 m/s² and scale 1.001
   on every axis (``INS_ACCOFFS_*``, ``INS_ACCSCAL_*``, "so INS is recognised as being
@@ -105,7 +96,6 @@ check that the files agree with it (one source of truth: change the vehicle, re-
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 
@@ -144,9 +134,6 @@ ARDUPILOT_HGT_DELAY_MS = ARDUPILOT_SITL_BARO_PERIOD_MS / 2
 #: ArduCopter ``GPS1_DELAY_MS`` [ms]: SITL's GPS lag, ``SIM_GPS1_LAG_MS`` (its default; the
 #: u-blox driver would assume 120 ms, module docstring).
 ARDUPILOT_SITL_GPS_LAG_MS = 100
-#: SITL's GPS fix rate ``SIM_GPS1_HZ`` [Hz]: one fix period is the lag, so the lagged fix
-#: SITL interpolates is one of its fixes (module docstring); ``GPS1_RATE_MS`` its period.
-ARDUPILOT_SITL_GPS_HZ = 10
 #: ArduCopter's accelerometer calibration in SITL (``INS_ACCOFFS_*`` [m/s²], ``INS_ACCSCAL_*``
 #: on every axis: ``SIM_JSON.cpp`` ``sim_defaults`` and ``copter.parm``), which the shipped
 #: file states again and SITL's accelerometer model inverts (``SIM_ACC1_BIAS_*``,
@@ -364,8 +351,6 @@ def ardupilot_expected_params(p: VehicleParams, design: AttitudeDesign) -> dict[
     out.update({"EK3_HGT_DELAY": ARDUPILOT_HGT_DELAY_MS, "SIM_BARO_DELAY": 0.0,
                 "GPS1_DELAY_MS": ARDUPILOT_SITL_GPS_LAG_MS,
                 "SIM_GPS1_LAG_MS": ARDUPILOT_SITL_GPS_LAG_MS})
-    out.update({"SIM_GPS1_HZ": ARDUPILOT_SITL_GPS_HZ,
-                "GPS1_RATE_MS": 1000 / ARDUPILOT_SITL_GPS_HZ})
     for a in ("X", "Y", "Z"):
         out.update({f"INS_ACCOFFS_{a}": ARDUPILOT_INS_ACC_OFFSET_M_S2,
                     f"INS_ACCSCAL_{a}": ARDUPILOT_INS_ACC_SCALE,
@@ -373,17 +358,6 @@ def ardupilot_expected_params(p: VehicleParams, design: AttitudeDesign) -> dict[
                     f"SIM_ACC1_SCAL_{a}": ARDUPILOT_INS_ACC_SCALE})
     out.update(ARDUPILOT_UNUSED_SERIAL_PROTOCOLS)
     return out
-
-
-def ardupilot_sitl_gps_fix(fixes: list[tuple[float, float]], lag_ms: float) -> float:
-    """The value SITL's GPS reports as the one of ``lag_ms`` ago, from its fixes
-    ``(age [ms], value)`` newest first: the linear interpolation between the two fixes
-    around that age (``SIM_GPS::interpolate_data``), the oldest fix past them."""
-    for (a1, v1), (a2, v2) in itertools.pairwise(fixes):
-        if a1 <= lag_ms <= a2:
-            p = (a2 - lag_ms) / max(1.0, a2 - a1)
-            return v2 + p * (v1 - v2)
-    return fixes[-1][1]
 
 
 def ardupilot_calibrated_accel(specific_force_m_s2: float, sim_bias_m_s2: float,

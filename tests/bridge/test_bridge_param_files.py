@@ -140,11 +140,10 @@ def test_ardupilot_ekf_assumes_the_delays_sitl_s_sensors_have():
     assert 0 <= ap["EK3_HGT_DELAY"] <= tuning.ARDUPILOT_SITL_BARO_PERIOD_MS
 
 
-#: SITL's values of what the shipped file may leave out (``SIM_GPS.cpp``: ``HZ`` 5;
-#: ``AP_GPS``: ``GPS1_RATE_MS`` 200; ``SITL.cpp``: ``ACC1_BIAS``, ``ACC1_SCAL`` 0; ``copter.parm``
-#: and ``SIM_JSON.cpp``'s ``sim_defaults``: the accelerometer calibration 0.001 / 1.001)
+#: SITL's values of what the shipped file may leave out (``SITL.cpp``: ``ACC1_BIAS``,
+#: ``ACC1_SCAL`` 0; ``copter.parm`` and ``SIM_JSON.cpp``'s ``sim_defaults``: the
+#: accelerometer calibration 0.001 / 1.001)
 SITL_DEFAULTS: dict[str, float] = {
-    "SIM_GPS1_HZ": 5, "GPS1_RATE_MS": 200,
     **{f"SIM_ACC1_BIAS_{a}": 0.0 for a in "XYZ"}, **{f"SIM_ACC1_SCAL_{a}": 0.0 for a in "XYZ"},
     **{f"INS_ACCOFFS_{a}": 0.001 for a in "XYZ"}, **{f"INS_ACCSCAL_{a}": 1.001 for a in "XYZ"},
 }
@@ -153,31 +152,6 @@ SITL_DEFAULTS: dict[str, float] = {
 def _ardupilot_params() -> dict[str, float]:
     """The shipped file over SITL's defaults: what ArduCopter runs with."""
     return {**SITL_DEFAULTS, **read_param_file(ARDUPILOT_PARM_FILE)}
-
-
-def test_ardupilot_gps_lag_is_a_whole_number_of_sitl_fix_periods():
-    """SITL's lagged GPS fix is the linear interpolation between its own fixes (``SIM_GPS::
-    interpolate_data``): exact only when the lag is a whole number of fix periods. A velocity
-    ramping up and down (a step of Fig. 3, v = sin² over 1 s) sampled as SITL does, lagged
-    ``SIM_GPS1_LAG_MS``: the fix is the true velocity of that time (at the old 5 Hz it was the
-    mean of two fixes 200 ms apart, 5 % of the peak off). The period is what the driver is
-    told, and EKF3 takes a fix at most every 50 ms (``sensorIntervalMin_ms``)."""
-    ap = _ardupilot_params()
-    period_ms = 1000.0 / ap["SIM_GPS1_HZ"]
-    lag_ms = ap["SIM_GPS1_LAG_MS"]
-    assert ap["GPS1_RATE_MS"] == period_ms > 50.0
-
-    def v(t_ms: float) -> float:
-        return float(np.sin(np.pi * t_ms / 1000.0) ** 2)
-
-    for now_ms in np.arange(1000.0, 2000.0, period_ms):
-        fixes = [(k * period_ms, v(now_ms - k * period_ms)) for k in range(20)]
-        got = tuning.ardupilot_sitl_gps_fix(fixes, lag_ms)
-        assert got == pytest.approx(v(now_ms - lag_ms), abs=1e-12)
-    # the model is SITL's: between two fixes it interpolates (the old 5 Hz, 100 ms lag)
-    old = tuning.ardupilot_sitl_gps_fix([(0.0, v(1500.0)), (200.0, v(1300.0))], 100.0)
-    assert old == pytest.approx((v(1500.0) + v(1300.0)) / 2)
-    assert abs(old - v(1400.0)) > 0.04
 
 
 @pytest.mark.parametrize("force_m_s2", [-9.80665, -17.1, 3.0, 0.0])
