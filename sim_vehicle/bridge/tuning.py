@@ -91,7 +91,11 @@ check that the files agree with it (one source of truth: change the vehicle, re-
   vertical acceleration. SITL's own accelerometer model takes ``SIM_ACC1_SCAL`` (divides)
   and ``SIM_ACC1_BIAS`` (adds, ``AP_InertialSensor_SITL::generate_accel``): set to the
   calibration's scale and offset, the calibrated reading is the bridge's specific force
-  exactly (``ardupilot_calibrated_accel``; ``XKF2.AZ`` 0).
+  exactly (``ardupilot_calibrated_accel``; ``XKF2.AZ`` 0). The GPS is left at SITL's 5 Hz,
+  although its lagged fix is the mean of two fixes 200 ms apart (``SIM_GPS::
+  interpolate_data``; 0.07 m/s RMS off in Fig. 3's 5 m steps): at ``SIM_GPS1_HZ`` 10 (the
+  lag one period, the fix exact) Fig. 2's flight without the yaw compensator ended in an
+  EKF3 emergency yaw reset (docs/flight-stacks.md).
 """
 
 from __future__ import annotations
