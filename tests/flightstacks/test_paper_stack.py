@@ -64,9 +64,10 @@ WALL_LIMIT_S = 6 * 360.0
 OPT_IN = "QFSITL_PAPER_STACK"
 #: what these flights gave when last flown, by stack (the skip message says it)
 LAST_FLOWN = {
-    "ardupilot": "23 of 23 as fast as the machine allows (2026-12-24, idle), but Fig. 3 z "
-                 "scatters about its 3 %: 2.57, 2.99, 2.57 % idle and 3.07 % (FAIL) beside the "
-                 "parallel suite",
+    "ardupilot": "23 of 23 as fast as the machine allows (2026-12-24, idle), but Fig. 3 "
+                 "scatters about its 3 %: with the accelerometer calibration inverted, 5 "
+                 "flights gave z 2.56-3.07 %, y 2.41-3.24 % (2 of 5 above); read from the "
+                 "truth the vehicle itself is at 2.8-3.4 %",
     "px4": "23 of 23 as fast as the machine allows (2026-12-24), idle and beside the parallel "
            "suite, but Fig. 3 y scatters about its 3 %: 2.71 % idle, 3.16 % (FAIL) in a "
            "third flight beside another session's work",
