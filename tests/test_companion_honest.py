@@ -175,3 +175,21 @@ def test_leaving_the_mode_ends_the_flight(stack: str, mode: int, armed: bool, na
 def test_mode_text_of_an_unknown_mode() -> None:
     assert mode_text(PROFILES["ardupilot"], 99, True) == "MODE(99) (armed)"
     assert mode_text(PROFILES["px4"], None, False) == "no mode heard (disarmed)"
+
+
+@pytest.mark.parametrize("stack", ["px4", "ardupilot"])
+def test_the_settled_estimate_is_left_for_the_caller_to_answer(stack: str,
+                                                               tmp_path: Path) -> None:
+    """``arm_and_settle`` returns the estimate that is the mission's t = 0 (or an attitude
+    step's) unanswered: the caller's target is its only answer. Answered with the approach's
+    target as well, the stack (let run half a period past it by the gate) read the caller's a
+    period later whenever it had taken the first: the step identified 3.40 for 3.81 Hz."""
+    c, _ = companion(stack, tmp_path)
+    sysid = c.systems.sysid
+    link = Link([lpn(1000 + 20 * k, sysid) for k in range(400)])
+    c.link = link  # type: ignore[assignment]
+    first = c.arm_and_settle()
+    assert first is not None
+    assert link.targets and link.targets[-1] < first.time_boot_ms  # the approach answered
+    assert first.time_boot_ms not in link.targets  # all but the settled one
+    assert len(link.targets) == (first.time_boot_ms - 1000) // 20

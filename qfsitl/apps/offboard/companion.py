@@ -433,7 +433,12 @@ class StackCompanion:
 
     def arm_and_settle(self) -> Any:
         """Mode, arm, take off to the start pose and settle (``start_rule``); the
-        LOCAL_POSITION_NED that is the mission's t = 0, or None."""
+        LOCAL_POSITION_NED that is the mission's t = 0, or None. That estimate is returned
+        unanswered: its answer is the caller's (the mission's first period, an attitude
+        step). Answered here with the approach's target, the caller's would be a second
+        answer to it, which the stack, let run half a period past it by the companion gate,
+        read a period later whenever it had taken the first already: the attitude step read
+        3.40 instead of 3.81 Hz through ArduCopter in some flights, the same value each time."""
         side, prof = self.side, self.profile
         pos0, vel0, acc0, psi0 = side.rows[0]
         start = time.monotonic()
@@ -453,22 +458,24 @@ class StackCompanion:
             if st is None:
                 continue
             t, pos, vel, euler, _ = st
+            flying = self.armed and self.mode == prof.fly_mode
+            if flying and settle.update(t, pos, vel, pos0):
+                if not reached:
+                    self._mark("takeoff")
+                self._mark("settle")
+                return msg  # unanswered: the caller's to answer (see the docstring)
             tgt = self.approach.attitude_target(pos0, vel0, acc0, psi0, pos, vel, euler[2])
-            u1 = tgt.position.u1_n if self.armed and self.mode == prof.fly_mode else 0.0
+            u1 = tgt.position.u1_n if flying else 0.0
             if not self.armed:
                 self.approach.reset()
             self.send_target(tgt.q_ref_wxyz, u1, msg.time_boot_ms)
             stream_t0 = t if stream_t0 is None else stream_t0
             now = time.monotonic()
-            if self.armed and self.mode == prof.fly_mode:
+            if flying:
                 t_first_armed = t if t_first_armed is None else t_first_armed
-                done = settle.update(t, pos, vel, pos0)
                 if not reached and settle.error_m < settle.pos_m:
                     reached = True
                     self._mark("takeoff")
-                if done:
-                    self._mark("settle")
-                    return msg
                 if t - t_first_armed > self.opts.settle_timeout_s:
                     off = ", ".join(f"{a - b:+.3f}" for a, b in zip(pos, pos0, strict=True))
                     print(f"error: did not settle at the start pose within "
