@@ -25,6 +25,9 @@ def thawed():
 
 
 def test_the_block_runs_without_collections_and_what_it_made_is_frozen(thawed):
+    # what earlier tests on this worker froze (the vehicle loop freezes, and not all thaw)
+    # may be freed while this runs, which lowers the count: count from none frozen
+    gc.unfreeze()
     before = gc.get_freeze_count()
     with collector_paused():
         assert not gc.isenabled()
