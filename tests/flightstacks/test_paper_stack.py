@@ -64,13 +64,12 @@ WALL_LIMIT_S = 6 * 360.0
 OPT_IN = "QFSITL_PAPER_STACK"
 #: what these flights gave when last flown, by stack (the skip message says it)
 LAST_FLOWN = {
-    "ardupilot": "23 of 23 as fast as the machine allows (2026-12-24, idle), but Fig. 3 "
-                 "scatters about its 3 %: with the accelerometer calibration inverted, 5 "
-                 "flights gave z 2.56-3.07 %, y 2.41-3.24 % (2 of 5 above); read from the "
-                 "truth the vehicle itself is at 2.8-3.4 %",
-    "px4": "23 of 23 as fast as the machine allows (2026-12-24), idle and beside the parallel "
-           "suite, but Fig. 3 y scatters about its 3 %: 2.71 % idle, 3.16 % (FAIL) in a "
-           "third flight beside another session's work",
+    "ardupilot": "23 of 23 in this test, idle, after the settled estimate was left to the "
+                 "caller (2026-12-24; Fig. 3 x / y / z 1.17 / 2.59 / 2.49 %), but Fig. 3 "
+                 "scatters about its 3 %: z 2.56-3.07 %, y 2.41-3.24 % over earlier flights",
+    "px4": "23 of 23 in this test, idle, after the settled estimate was left to the caller "
+           "(2026-12-24; Fig. 3 2.79 / 2.60 / 2.77 %), but Fig. 3 y scattered to 3.16 % "
+           "(FAIL) in an earlier flight",
 }
 
 #: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds; the module's one command
