@@ -66,10 +66,10 @@ OPT_IN = "QFSITL_PAPER_STACK"
 LAST_FLOWN = {
     "ardupilot": "23 of 23 in this test, idle, after the settled estimate was left to the "
                  "caller (2026-12-24; Fig. 3 x / y / z 1.17 / 2.59 / 2.49 %), but Fig. 3 "
-                 "scatters about its 3 %: z 2.56-3.07 %, y 2.41-3.24 % over earlier flights",
+                 "scatters about its 3 %: y 3.31 % (FAIL) in 1 of 4 Fig. 3 flights after it",
     "px4": "23 of 23 in this test, idle, after the settled estimate was left to the caller "
-           "(2026-12-24; Fig. 3 2.79 / 2.60 / 2.77 %), but Fig. 3 y scattered to 3.16 % "
-           "(FAIL) in an earlier flight",
+           "(2026-12-24; Fig. 3 2.79 / 2.60 / 2.77 %), but Fig. 3 y scatters about its 3 %: "
+           "3.04 % (FAIL) in 1 of 4 Fig. 3 flights after it",
 }
 
 #: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds; the module's one command
