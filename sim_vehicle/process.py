@@ -70,6 +70,7 @@ from qfsitl.mavlink.ports import (
     OFFBOARD_PORT_BASE,
     VEHICLE_GCS_PORT_BASE,
     VEHICLE_OFFBOARD_PORT_BASE,
+    with_instance,
 )
 from qfsitl.mavlink.state_link import StateSample
 from sim_vehicle.flightstack.commander import FlightEvent
@@ -124,7 +125,7 @@ class VehicleOptions:
 
     def port(self, base: int) -> int:
         """A port with the instance offset."""
-        return base + self.instance
+        return with_instance(base, self.instance)
 
     def ground_stations(self) -> list[tuple[str, int]]:
         """The configured ground stations: ``gcs_addrs``, or 127.0.0.1:``gcs_peer_port``

@@ -180,6 +180,28 @@ DOCKER = ROOT / "docker"
 _ADDRESS = re.compile(r"\b\d{1,3}(?:\.\d{1,3}){3}\b")
 
 
+def test_both_processes_offset_their_ports_by_the_ports_module_s_rule(tmp_path) -> None:
+    """The vehicle's and the offboard's options resolve a base port (the default or one
+    given on the command line) for an instance by ``ports.with_instance``: the same ports
+    as the module's own functions for the defaults, and a given base moved the same way."""
+    from qfsitl.apps.offboard.app import OffboardOptions
+    from qfsitl.mission import load_mission
+    from sim_vehicle.process import VehicleOptions
+    from tests.sitl import MISSIONS
+
+    off = OffboardOptions(mission=load_mission(MISSIONS / "steps_short.yaml"),
+                          out_dir=tmp_path, instance=3)
+    assert (off.listen_port_n, off.vehicle_port_n) == (ports.offboard_port(3),
+                                                        ports.vehicle_offboard_port(3))
+    veh = VehicleOptions(instance=3)
+    assert veh.port(veh.offboard_listen_port) == ports.vehicle_offboard_port(3)
+    assert veh.port(veh.offboard_peer_port) == ports.offboard_port(3)
+    assert veh.port(veh.gcs_listen_port) == ports.vehicle_gcs_port(3)
+    given = OffboardOptions(mission=off.mission, out_dir=tmp_path, instance=3,
+                            listen_port=20000)
+    assert given.listen_port_n == ports.with_instance(20000, 3) == 20003
+
+
 def test_the_docker_files_spell_the_ports_modules_numbers() -> None:
     """The compose files and zenoh configs cannot import ``ports.py``, so their numbers are
     checked against it: every address is loopback, the only port written is the zenoh

@@ -79,35 +79,41 @@ FOXGLOVE_PORT = 8765
 """Foxglove WebSocket server (``ws://127.0.0.1:8765``)."""
 
 
+def with_instance(base: int, instance: int) -> int:
+    """A UDP/TCP ``base`` port (the default or one given on the command line) for
+    ``instance``: + N, as PX4 SITL steps its ports."""
+    return base + instance
+
+
 def offboard_port(instance: int = 0) -> int:
     """UDP port the offboard of ``instance`` listens on (14540 + N)."""
-    return OFFBOARD_PORT_BASE + instance
+    return with_instance(OFFBOARD_PORT_BASE, instance)
 
 
 def vehicle_offboard_port(instance: int = 0) -> int:
     """UDP port the vehicle's offboard link of ``instance`` listens on (14580 + N)."""
-    return VEHICLE_OFFBOARD_PORT_BASE + instance
+    return with_instance(VEHICLE_OFFBOARD_PORT_BASE, instance)
 
 
 def vehicle_gcs_port(instance: int = 0) -> int:
     """UDP port the vehicle's ground-station link of ``instance`` listens on (18570 + N)."""
-    return VEHICLE_GCS_PORT_BASE + instance
+    return with_instance(VEHICLE_GCS_PORT_BASE, instance)
 
 
 def vehicle_gate_port(instance: int = 0) -> int:
     """UDP port a bridged vehicle of ``instance`` hears its companion's progress on
     (14600 + N)."""
-    return VEHICLE_GATE_PORT_BASE + instance
+    return with_instance(VEHICLE_GATE_PORT_BASE, instance)
 
 
 def gcs_port(instance: int | None = None) -> int:
     """The ground station's UDP port: 14550, or 14550 + N for a test's own instance N."""
-    return GCS_PORT if instance is None else GCS_PORT + instance
+    return GCS_PORT if instance is None else with_instance(GCS_PORT, instance)
 
 
 def px4_sim_port(instance: int = 0) -> int:
     """TCP port PX4's simulator_mavlink of ``instance`` connects to (4560 + N)."""
-    return PX4_SIM_PORT_BASE + instance
+    return with_instance(PX4_SIM_PORT_BASE, instance)
 
 
 def ardupilot_json_port(instance: int = 0) -> int:
@@ -124,12 +130,12 @@ def ardupilot_mavlink_port(instance: int = 0, serial: int = 0) -> int:
 
 def zenoh_vehicle_port(instance: int = 0) -> int:
     """TCP port the vehicle of ``instance`` listens on for zenoh (7450 + N)."""
-    return ZENOH_VEHICLE_PORT_BASE + instance
+    return with_instance(ZENOH_VEHICLE_PORT_BASE, instance)
 
 
 def zenoh_offboard_port(instance: int = 0) -> int:
     """TCP port the offboard of ``instance`` listens on for zenoh (7460 + N)."""
-    return ZENOH_OFFBOARD_PORT_BASE + instance
+    return with_instance(ZENOH_OFFBOARD_PORT_BASE, instance)
 
 
 def zenoh_tool_ports() -> list[int]:

@@ -57,7 +57,12 @@ from qfsitl.mavlink.egress import ImpairedSender
 from qfsitl.mavlink.ids import DEFAULT_COMPID, DEFAULT_SYSID, OFFBOARD_COMPID
 from qfsitl.mavlink.impairment import ImpairmentConfig
 from qfsitl.mavlink.lean import ODOMETRY, SRC_SYSTEM_AT
-from qfsitl.mavlink.ports import LOOPBACK, OFFBOARD_PORT_BASE, VEHICLE_OFFBOARD_PORT_BASE
+from qfsitl.mavlink.ports import (
+    LOOPBACK,
+    OFFBOARD_PORT_BASE,
+    VEHICLE_OFFBOARD_PORT_BASE,
+    with_instance,
+)
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, decode_custom_mode, mode_name
 from qfsitl.mavlink.signing import SigningStreams
 from qfsitl.mavlink.state_link import (
@@ -121,6 +126,16 @@ class OffboardOptions:
     log_format: str = "csv"  # the timeseries file, streamed: "csv" or "parquet"
     link_impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)  # egress
 
+    @property
+    def listen_port_n(self) -> int:
+        """The port the offboard listens on: ``listen_port`` + the instance."""
+        return with_instance(self.listen_port, self.instance)
+
+    @property
+    def vehicle_port_n(self) -> int:
+        """The vehicle's port the offboard sends to: ``vehicle_port`` + the instance."""
+        return with_instance(self.vehicle_port, self.instance)
+
 
 class OffboardApp:
     """Connect, arm, fly, report. ``run()`` returns the exit status."""
@@ -146,12 +161,12 @@ class OffboardApp:
         self.target_system = opts.target_system  # learnt in _connect when not given
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        self.sock.bind((LOOPBACK, opts.listen_port + opts.instance))
+        self.sock.bind((LOOPBACK, opts.listen_port_n))
         # the same socket, never waiting: the busy-poll reads with it (one system call a try,
         # where a select and the timed socket's poll before its read are three)
         self._sock_now = self.sock.dup()
         self._sock_now.setblocking(False)
-        self.vehicle_addr = (LOOPBACK, opts.vehicle_port + opts.instance)
+        self.vehicle_addr = (LOOPBACK, opts.vehicle_port_n)
         self._sendto, self.egress = ImpairedSender.for_socket(self.sock, opts.link_impairment,
                                                               "offboard")
         if self.egress is not None:  # impaired: every wait also sends what is due

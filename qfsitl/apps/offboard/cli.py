@@ -115,7 +115,7 @@ def run_offboard(args: argparse.Namespace) -> int:
     except OSError as exc:
         workers.close()
         opening.result().close()
-        print(f"error: cannot open udp {LOOPBACK}:{args.port + args.instance}: {exc}")
+        print(f"error: cannot open udp {LOOPBACK}:{opts.listen_port_n}: {exc}")
         return EXIT_BAD_INPUT
     phases.mark("offboard", "sockets")
     telemetry = app.telemetry = opening.result()
