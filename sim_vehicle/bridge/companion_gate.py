@@ -81,6 +81,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from qfsitl.mavlink.lean import Layout
 from qfsitl.mavlink.lean_stream import FrameReader
 from qfsitl.mavlink.ports import LOOPBACK, vehicle_gate_port
+from sim_vehicle.bridge.pace import Pace
 from sim_vehicle.links.contract import Partner, Step
 from sim_vehicle.lockstep import SPIN_S
 
@@ -248,9 +249,8 @@ class CompanionGate:
         self.sock.bind((LOOPBACK, vehicle_gate_port(instance) if port is None else port))
         self.sock.setblocking(False)
         self.address: tuple[str, int] = self.sock.getsockname()
-        #: (wall s, stack s) the real-time pace after a stand-down counts from (None: anew)
-        self._pace_origin: tuple[float, float] | None = None
-        self._paced_s = 0.0
+        #: the real-time pace after a stand-down (restarted whenever the gate engages)
+        self._pace = Pace(1.0)
 
     @property
     def counters(self) -> dict[str, int]:
@@ -292,9 +292,10 @@ class CompanionGate:
         rule = self.rule
         if not rule.engaged:
             if rule.stood_down and self.hold_enabled:
-                self._pace(t_s)
+                self._pace.hold(t_s)
+                rule.counters["gate_paced_ms"] = round(self._pace.slept_s * 1e3)
             return
-        self._pace_origin = None
+        self._pace.restart()
         if t_s - rule.answered_s <= rule.look_s:  # the fast path: nothing due yet
             return
         self.drain(given_s)
@@ -323,24 +324,6 @@ class CompanionGate:
             if self.drain(given_s, True, step_s, time.monotonic() - start):
                 limit = time.monotonic() + self.timeout_s  # progress: the timeout anew
         c["gate_wait_ms"] += round((time.monotonic() - start) * 1e3)
-
-    def _pace(self, t_s: float) -> None:
-        """After a stand-down: the stack's clock at ``t_s`` [s] no faster than the wall
-        clock (a sleep of at most ``_MAX_POLL_S``; a clock behind real time, on a loaded
-        machine, is not made to catch up)."""
-        now = time.monotonic()
-        if self._pace_origin is None:
-            self._pace_origin = (now, t_s)
-            return
-        wall0, sim0 = self._pace_origin
-        ahead_s = (t_s - sim0) - (now - wall0)
-        if ahead_s > 0.0:
-            sleep_s = min(ahead_s, _MAX_POLL_S)
-            time.sleep(sleep_s)
-            self._paced_s += sleep_s
-            self.rule.counters["gate_paced_ms"] = round(self._paced_s * 1e3)
-        elif ahead_s < -_MAX_POLL_S:
-            self._pace_origin = (now, t_s)
 
     def close(self) -> None:
         """Close the socket."""

@@ -45,7 +45,6 @@ from __future__ import annotations
 import math
 import select
 import socket
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -75,6 +74,7 @@ from sim_vehicle.bridge.geometry import (
     outputs_to_rotor_commands,
     rotor_map,
 )
+from sim_vehicle.bridge.pace import Pace
 from sim_vehicle.bridge.rates import PX4_IMU_RATE_HZ as PX4_IMU_RATE_HZ  # re-exported
 from sim_vehicle.flightstack.commander import HeartbeatFields
 from sim_vehicle.links.contract import RotorCommand, Step, wants_of
@@ -522,7 +522,7 @@ class Px4HilBridge:
         #: freewheel steps, no stale answer, home within 3 cm.
         self.freewheel_speed = min(speed, MAX_FREEWHEEL_SPEED)
         self.lockstep_speed = lockstep_speed
-        self._pace_origin: tuple[float, float] | None = None
+        self._pace = None if lockstep_speed is None else Pace(lockstep_speed)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.bind((host, clock.config.port if port is None else port))
@@ -551,8 +551,11 @@ class Px4HilBridge:
             return
         self._fresh = False
         out = self.clock.state()
-        if self.clock.lockstep:
-            self._pace()
+        if self.clock.lockstep and self._pace is not None:
+            # held to ``lockstep_speed``: a companion that flies PX4 on the wall clock
+            # reacts later the faster PX4 runs (seen: 35 % instead of 16 % overshoot on
+            # Fig. 2's x step, uncapped)
+            self._pace.hold(self.clock.vehicle.t_s)
         self._send(out)
 
     def wall_duties(self, now: float, wall_s: float) -> float:
@@ -649,26 +652,6 @@ class Px4HilBridge:
             self.conn.close()
             self.conn = None
             self.clock.disconnected()
-
-    def _pace(self) -> None:
-        """In lockstep, hold the simulated time to at most ``lockstep_speed`` × the wall
-        clock (None: as fast as PX4 answers). A companion that flies PX4 reacts on the wall
-        clock: unpaced, its latency grows with the speed-up (seen: 35 % instead of 16 %
-        overshoot on Fig. 2's x step)."""
-        speed = self.lockstep_speed
-        if speed is None:
-            return
-        sim_s = self.clock.vehicle.t_s
-        now = time.monotonic()
-        if self._pace_origin is None:
-            self._pace_origin = (now, sim_s)
-            return
-        wall0, sim0 = self._pace_origin
-        ahead_s = (sim_s - sim0) / speed - (now - wall0)
-        if ahead_s > 0.0:
-            time.sleep(ahead_s)
-        elif ahead_s < -0.5:  # far behind (a slow moment): do not try to catch up
-            self._pace_origin = (now, sim_s)
 
 
 __all__ = [
