@@ -249,7 +249,7 @@ class CompanionGate:
         self.sock.bind((LOOPBACK, vehicle_gate_port(instance) if port is None else port))
         self.sock.setblocking(False)
         self.address: tuple[str, int] = self.sock.getsockname()
-        #: the real-time pace after a stand-down (restarted whenever the gate engages)
+        #: the real-time pace after a stand-down (restarted at each stand-down)
         self._pace = Pace(1.0)
 
     @property
@@ -283,6 +283,7 @@ class CompanionGate:
                         progress = True
                 elif msg.system_status != mavlink.MAV_STATE_ACTIVE:
                     rule.released()
+                    self._pace.restart()  # real time from the stand-down on
 
     def hold(self, t_s: float, given_s: float) -> None:
         """Before the state at ``t_s`` [s] goes to the stack, whose clock is at ``given_s``
@@ -295,7 +296,6 @@ class CompanionGate:
                 self._pace.hold(t_s)
                 rule.counters["gate_paced_ms"] = round(self._pace.slept_s * 1e3)
             return
-        self._pace.restart()
         if t_s - rule.answered_s <= rule.look_s:  # the fast path: nothing due yet
             return
         self.drain(given_s)
