@@ -33,21 +33,42 @@ def mission_info(samples: dict[str, list[dict[str, Any]]]) -> tuple[str, float |
     return name, start
 
 
-#: A state sample stands for a control period whose time it is within this of [µs]: the
+#: A control period is joined to the state samples within this of its time [µs]: the
 #: offboard of a real flight stack stamps its periods on the stack's clock (ms resolution,
 #: its own scheduling), the bridged vehicle its states on the physics clock.
 NEAREST_STATE_US = 3000
+#: The state's vector fields, interpolated linearly between two samples (``_state_at``).
+STATE_FIELDS = ("pos_m", "vel_m_s", "euler_rad", "omega_body_rad_s", "rotor_rad_s")
 
 
-def _nearest(states: dict[int, dict[str, Any]], times: np.ndarray, t_us: int
-             ) -> dict[str, Any] | None:
+def _blend(a: dict[str, Any], b: dict[str, Any], w: float) -> dict[str, Any]:
+    """The state a fraction ``w`` of the way from sample ``a`` to sample ``b``: each field
+    linearly, the Euler angles along the shorter way round (ψ across ±π)."""
+    out = dict(a if w < 0.5 else b)
+    for k in STATE_FIELDS:
+        if a.get(k) is None or b.get(k) is None:  # not in both: the nearer one's
+            continue
+        va, vb = np.asarray(a[k], dtype=float), np.asarray(b[k], dtype=float)
+        d = vb - va
+        if k == "euler_rad":
+            d = (d + math.pi) % (2.0 * math.pi) - math.pi
+        out[k] = tuple(float(x) for x in va + w * d)
+    return out
+
+
+def _state_at(states: dict[int, dict[str, Any]], times: np.ndarray, t_us: int
+              ) -> dict[str, Any] | None:
+    """The state at ``t_us`` from the samples around it: interpolated between the two
+    neighbours when both are within ``NEAREST_STATE_US`` (a stack's period stamped up to
+    2 ms from the bridge's samples is up to 0.5° of attitude off in a fast tilt if the
+    nearest were taken), else the nearer one within it, else None."""
     i = int(np.searchsorted(times, t_us))
-    best = None
-    for j in (i - 1, i):
-        if 0 <= j < len(times) and abs(int(times[j]) - t_us) <= NEAREST_STATE_US and (
-                best is None or abs(int(times[j]) - t_us) < abs(best - t_us)):
-            best = int(times[j])
-    return None if best is None else states[best]
+    near = [int(times[j]) for j in (i - 1, i) if 0 <= j < len(times)
+            and abs(int(times[j]) - t_us) <= NEAREST_STATE_US]
+    if len(near) == 2 and near[0] < t_us < near[1]:
+        return _blend(states[near[0]], states[near[1]],
+                      (t_us - near[0]) / (near[1] - near[0]))
+    return states[min(near, key=lambda t: abs(t - t_us))] if near else None
 
 
 def columns_from_samples(samples: dict[str, list[dict[str, Any]]]
@@ -67,8 +88,8 @@ def columns_from_samples(samples: dict[str, list[dict[str, Any]]]
     rows = []
     for t_us in sorted(k for k in refs if k >= t0):
         st = states.get(t_us)
-        if st is None:  # a stack's clock ticks apart from the bridge's: nearest, if close
-            st = _nearest(states, state_times, t_us)
+        if st is None:  # a stack's clock ticks apart from the bridge's: between samples
+            st = _state_at(states, state_times, t_us)
             if st is None:
                 continue
         r, i, c = refs[t_us], ideals.get(t_us), controls.get(t_us)
