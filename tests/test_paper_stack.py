@@ -22,6 +22,8 @@ from qfsitl.compose.paper import (
     answer_late_loops,
     cascade_step_response,
     evaluate,
+    figure_checks,
+    hover_noise_m,
     normalised_mismatch,
     position_loops,
     stack_attitude_prediction,
@@ -34,6 +36,7 @@ STEPS = load_mission(MISSIONS / "steps.yaml")
 DESIGN = STEPS.controller.attitude
 MOTOR_TAU_S = vehicle_params(STEPS).motor_time_constant_s
 FIG4 = next(f for f in FIGURES if f.number == 4)
+FIG3 = next(f for f in FIGURES if f.number == 3)
 
 
 def _steps_flight(attitude_steps: list[dict] | None, rate_hz: float = 250.0) -> Flight:
@@ -185,6 +188,62 @@ def test_fig3_measures_each_response_from_the_reference_s_start():
                                                                            rel=1e-3)
     own_start = (small["z"] - small["z"][0]) / 0.5 - (large["z"] - large["z"][0]) / 5.0
     assert np.max(np.abs(own_start)) == pytest.approx(departure + residual / 0.5, rel=1e-2)
+
+
+def _bump(t: np.ndarray, at_s: float, width_s: float = 0.3) -> np.ndarray:
+    return np.exp(-0.5 * ((t - at_s) / width_s) ** 2)
+
+
+def _fig3_columns(amplitude_m: float, wobble_m: dict[float, float]) -> dict[str, np.ndarray]:
+    """Fig. 3's reference shape (yaw at 2 s, then x at 10 s) with the designed loop's
+    response as ideal and actual, plus ``wobble_m`` (time [s] → metres) on actual x."""
+    design = STEPS.controller.position
+    t = np.arange(0.0, 30.0, 0.004)
+    step = np.where(t >= 10.0, 1.0, 0.0)
+    shape = second_order_response(t, step, design.natural_frequency_rad_s, design.damping)
+    x = amplitude_m * shape + sum((m * _bump(t, at) for at, m in wobble_m.items()),
+                                  np.zeros_like(t))
+    zero = np.zeros_like(t)
+    return {"t": t, "x": x, "x_ref": amplitude_m * step, "x_ideal": amplitude_m * shape,
+            "y": zero, "y_ref": zero, "y_ideal": zero, "z": zero + 1.0, "z_ref": zero + 1.0,
+            "z_ideal": zero + 1.0, "psi_ref": np.where(t >= 2.0, np.pi / 3, 0.0)}
+
+
+def test_hover_noise_is_read_only_where_the_vehicle_hovers():
+    """Between the yaw step's settling (2 s + YAW_SETTLE_S) and the first position step
+    (10 s): the yaw transient before it and the step after it are responses, not noise."""
+    cols = _fig3_columns(0.5, {3.0: 0.008, 7.0: 0.003, 12.0: 0.020})
+    assert hover_noise_m(cols, "x") == pytest.approx(0.003, rel=1e-3)
+    assert hover_noise_m(cols, "y") == 0.0
+    no_yaw = {**cols, "psi_ref": np.zeros_like(cols["t"])}  # from the start + YAW_SETTLE_S
+    assert hover_noise_m(no_yaw, "x") == pytest.approx(0.008, rel=1e-2)
+
+
+def _fig3_flights(departure: float, small_hover_noise_m: float) -> dict[str, Flight]:
+    """Fig. 3's two flights: the 5 m one departs from the ideal by ``departure`` of its step
+    at 12 s; the 0.5 m one wobbles by ``small_hover_noise_m`` while hovering at 7 s."""
+    flights = {}
+    for run, amp, wobble in (("steps_small", 0.5, {7.0: small_hover_noise_m}),
+                             ("steps_large", 5.0, {12.0: departure * 5.0})):
+        metrics = {"complete": True, "axes": {a: {"amplitude_m": amp,
+                                                  "rms_fraction": 0.0, "max_fraction": 0.0}
+                                              for a in "xyz"}}
+        flights[run] = Flight(load_mission(MISSIONS / f"{run}.yaml"),
+                              _fig3_columns(amp, wobble), metrics)
+    return flights
+
+
+def _fig3_x(flights: dict[str, Flight]) -> bool | None:
+    return next(c.passed for c in figure_checks(FIG3, flights) if c.name.startswith("x:"))
+
+
+def test_fig3_allows_for_each_flight_s_hover_noise_at_its_amplitude():
+    """2 mm of hover noise on the 0.5 m flight reads 0.4 % of its step whatever the loop
+    does: a 3.3 % mismatch passes with it (limit 3.4 %) and fails without it; 3.6 % fails
+    with it."""
+    assert _fig3_x(_fig3_flights(0.033, 0.002)) is True
+    assert _fig3_x(_fig3_flights(0.033, 0.0)) is False
+    assert _fig3_x(_fig3_flights(0.036, 0.002)) is False
 
 
 def test_paper_flies_a_stack_uncapped_at_the_mission_s_rate(tmp_path, monkeypatch):

@@ -10,7 +10,9 @@ Tolerances (one place):
 - each mission's own ``check`` section (RMS and max of actual − ideal, fractions of a step);
 - Fig. 2 without the yaw compensator: horizontal RMS ≥ ``NO_COMPENSATOR_FACTOR`` × with it;
   the yaw settles on its reference within ``YAW_SETTLED_TOL_RAD``;
-- Fig. 3: responses normalised by their amplitude coincide within ``SCALING_TOL``;
+- Fig. 3: responses normalised by their amplitude coincide within ``SCALING_TOL`` plus each
+  flight's hover noise divided by its amplitude (``scaling_limit``: the small flight's noise
+  is magnified by its small amplitude, and is no part of the response to the reference);
 - Fig. 4: stable (tilt below ``STABLE_TILT_RAD``); with inertia estimates k × the true ones
   the PD gains (∝ Ĵ) act on J, so the attitude loop's ωn and ζ both grow by √k;
 - Fig. 5: PD settles g(m/m̂ − 1)/kp below the reference (§V's error equation), within
@@ -223,11 +225,16 @@ def horizontal_rms_m(cols: Mapping[str, np.ndarray]) -> float:
                                  + (cols["y"] - cols["y_ideal"]) ** 2)))
 
 
+def _changes_s(cols: Mapping[str, np.ndarray], name: str) -> np.ndarray:
+    """The times [s] at which the reference column ``name`` changes value."""
+    return cols["t"][1:][np.abs(np.diff(cols[name])) > 1e-9]
+
+
 def yaw_settled_error_rad(cols: Mapping[str, np.ndarray]) -> float:
     """Largest |ψ − ψ_ref| (wrapped) once ``YAW_SETTLE_S`` has passed since the last change
     of the yaw reference."""
     t, ref = cols["t"], cols["psi_ref"]
-    changes = t[1:][np.abs(np.diff(ref)) > 1e-9]
+    changes = _changes_s(cols, "psi_ref")
     last_change = np.full(t.size, -np.inf)
     if changes.size:
         idx = np.searchsorted(changes, t, side="right") - 1
@@ -235,6 +242,25 @@ def yaw_settled_error_rad(cols: Mapping[str, np.ndarray]) -> float:
     settled = t - np.maximum(last_change, t[0]) >= YAW_SETTLE_S
     err = np.angle(np.exp(1j * (cols["psi"] - ref)))
     return float(np.max(np.abs(err[settled]))) if settled.any() else float("nan")
+
+
+def hover_noise_m(cols: Mapping[str, np.ndarray], axis: str) -> float:
+    """Largest |actual − ideal| [m] of ``axis`` while the vehicle only hovers: from
+    ``YAW_SETTLE_S`` after the last change of the yaw reference (or the flight's start)
+    before the first position step, to that step. There the loop responds to nothing, so
+    what the flight shows is its noise (through a flight stack, mostly the estimate's: the
+    stack's EKF on GPS, accelerometers and barometer). 0 when the flight has no such window
+    (no allowance)."""
+    t = cols["t"]
+    steps = [c for c in (_changes_s(cols, f"{a}_ref") for a in "xyz") if c.size]
+    first_step = min(float(c[0]) for c in steps) if steps else float(t[-1])
+    yaw = _changes_s(cols, "psi_ref")
+    yaw = yaw[yaw < first_step]
+    start = (float(yaw[-1]) if yaw.size else float(t[0])) + YAW_SETTLE_S
+    hover = (t >= start) & (t < first_step)
+    if not hover.any():
+        return 0.0
+    return float(np.max(np.abs(cols[axis][hover] - cols[f"{axis}_ideal"][hover])))
 
 
 def normalised_mismatch(small: Mapping[str, np.ndarray], a_small: float,
@@ -251,6 +277,19 @@ def normalised_mismatch(small: Mapping[str, np.ndarray], a_small: float,
     ns = (small[axis] - small[ref][0]) / a_small
     nl = np.interp(small["t"], large["t"], (large[axis] - large[ref][0]) / a_large)
     return float(np.max(np.abs(ns - nl)))
+
+
+def scaling_limit(small: Mapping[str, np.ndarray], a_small: float,
+                  large: Mapping[str, np.ndarray], a_large: float, axis: str) -> float:
+    """The largest ``normalised_mismatch`` that still shows the loop linearised:
+    ``SCALING_TOL`` (what the linearisation leaves) plus each flight's hover noise
+    (``hover_noise_m``) divided by its amplitude. Noise n on a flight of amplitude A reads
+    n / A in its normalised response whatever the loop does, and the two flights' noises
+    are independent, so in the worst case they add: 0.5 mm of noise in process is 0.1 % of
+    the 0.5 m step; through a flight stack its EKF's 2-6 mm are 0.4-1.2 %, as large as the
+    margin the paper's own loop leaves under ``SCALING_TOL`` (2.2-2.7 % used)."""
+    return (SCALING_TOL + hover_noise_m(small, axis) / a_small
+            + hover_noise_m(large, axis) / a_large)
 
 
 def pd_offset_theory_m(mission: Mission) -> float:
@@ -281,8 +320,10 @@ def _fig3(f: Mapping[str, Flight]) -> list[Check]:
         a_s = small.metrics["axes"][axis]["amplitude_m"]
         a_l = large.metrics["axes"][axis]["amplitude_m"]
         d = normalised_mismatch(small.columns, a_s, large.columns, a_l, axis)
+        limit = scaling_limit(small.columns, a_s, large.columns, a_l, axis)
         out.append(Check("3", f"{axis}: responses ÷ amplitude ({a_s:g} m vs {a_l:g} m) differ",
-                         f"{_pct(d)}", f"≤ {_pct(SCALING_TOL)}", d <= SCALING_TOL))
+                         f"{_pct(d)}", f"≤ {_pct(SCALING_TOL)} + {_pct(limit - SCALING_TOL)} "
+                         "(hover noise ÷ amplitude)", d <= limit))
     return out + _mission_checks("3", "steps_small", small) + _mission_checks("3", "steps_large",
                                                                               large)
 

@@ -33,6 +33,11 @@ What made Figs. 3 and 5 fail through the stacks, and what these flights hold aga
 - ArduCopter's EKF3 fused the baro as 60 ms old and the GPS as 120 ms old (its defaults),
   where SITL's baro has no delay and its GPS lags 100 ms: the height estimate rose above
   the vehicle on every climb. Now the delays SITL's sensors have.
+- Fig. 3 judged the 0.5 m flight's noise as if it were its response: through a stack its
+  estimate wanders by 2-6 mm while it only hovers, 0.4-1.2 % of the step, as large as the
+  margin the paper's own loop leaves under its 3 %; about one flight in five failed on it.
+  Now each flight's hover noise, divided by its amplitude, is allowed for
+  (``qfsitl.compose.paper.scaling_limit``).
 
 The attitude loop through each stack is judged against the design as the stack's cascade
 runs it: the rate controller one loop behind the angle controller, the setpoint read one
@@ -43,7 +48,6 @@ source); not against the design half a companion period late, which no stack can
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 
 import pytest
@@ -59,19 +63,6 @@ FIGURES = ("2", "3", "5")
 #: stacks); this bounds a hung stack (at real time they took 12 min), not the speed
 WALL_LIMIT_S = 6 * 360.0
 
-#: opt-in: the two stacks' twelve flights take ≈ 4 min, a quarter of the rest of the suite:
-#: ``QFSITL_PAPER_STACK=1 scripts/test tests/flightstacks/test_paper_stack.py``
-OPT_IN = "QFSITL_PAPER_STACK"
-#: what these flights gave when last flown, by stack (the skip message says it)
-LAST_FLOWN = {
-    "ardupilot": "23 of 23 in this test, idle, after the settled estimate was left to the "
-                 "caller (2026-12-24; Fig. 3 x / y / z 1.17 / 2.59 / 2.49 %), but Fig. 3 "
-                 "scatters about its 3 %: y 3.31 % (FAIL) in 1 of 4 Fig. 3 flights after it",
-    "px4": "23 of 23 in this test, idle, after the settled estimate was left to the caller "
-           "(2026-12-24; Fig. 3 2.79 / 2.60 / 2.77 %), but Fig. 3 y scatters about its 3 %: "
-           "3.04 % (FAIL) in 1 of 4 Fig. 3 flights after it",
-}
-
 #: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds; the module's one command
 #: takes longer than pytest-timeout's default 600 s
 pytestmark = [pytest.mark.stack, pytest.mark.timeout(WALL_LIMIT_S + 300.0)]
@@ -81,9 +72,6 @@ pytestmark = [pytest.mark.stack, pytest.mark.timeout(WALL_LIMIT_S + 300.0)]
 def report(request, tmp_path_factory) -> tuple[str, dict, subprocess.CompletedProcess]:
     """``qfsitl paper --stack`` of Figs. 2, 3 and 5: the stack, summary.json, the process."""
     stack = request.param
-    if os.environ.get(OPT_IN) != "1":
-        pytest.skip(f"six flights through {stack} (≈ 2 min): set {OPT_IN}=1 to fly "
-                    f"them (last flown: {LAST_FLOWN[stack]}, docs/flight-stacks.md)")
     reason = skip_reason(stack)
     if reason:
         pytest.skip(reason)
