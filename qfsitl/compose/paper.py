@@ -287,7 +287,9 @@ def scaling_limit(small: Mapping[str, np.ndarray], a_small: float,
     n / A in its normalised response whatever the loop does, and the two flights' noises
     are independent, so in the worst case they add: 0.5 mm of noise in process is 0.1 % of
     the 0.5 m step; through a flight stack its EKF's 2-6 mm are 0.4-1.2 %, as large as the
-    margin the paper's own loop leaves under ``SCALING_TOL`` (2.2-2.7 % used)."""
+    margin the paper's own loop leaves under ``SCALING_TOL`` (2.2-2.7 % used). A flight noisy
+    enough to widen it much fails its own mission check first (max ``check.max_fraction`` of
+    the step from the ideal, 8 %), and both flights' responses are still compared whole."""
     return (SCALING_TOL + hover_noise_m(small, axis) / a_small
             + hover_noise_m(large, axis) / a_large)
 
