@@ -89,6 +89,7 @@ from sim_vehicle.links.contract import (
 from sim_vehicle.links.gcs import GcsLink
 from sim_vehicle.links.offboard import OffboardLink
 from sim_vehicle.lockstep import SPIN_S, VEHICLE_RESEND_S, VEHICLE_TIMEOUT_S, Lockstep
+from sim_vehicle.lockstep_period import CompiledAnswer
 from sim_vehicle.period_trace import tracer
 from sim_vehicle.vehicle import Vehicle
 
@@ -122,6 +123,9 @@ class VehicleOptions:
     gcs_addrs: tuple[tuple[str, int], ...] = ()  # ground stations (none: 127.0.0.1:peer+N)
     signing_key: bytes | None = None  # MAVLink 2 signing on every link (None: off)
     link_impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)  # egress
+    #: the lockstep's answer -> next estimate in one compiled call
+    #: (``sim_vehicle.lockstep_period``; False: the Python path, the same flight)
+    compiled_period: bool = True
 
     def port(self, base: int) -> int:
         """A port with the instance offset."""
@@ -183,7 +187,12 @@ class VehicleProcess:
         # built once: the lockstep's busy-poll selects on them thousands of times a second
         self._socks = [link.sock for link in self.links]
         self._offboard_one = self.offboard.receive_one
-        self._link_of = {link.sock: link for link in self.links}
+        self.compiled: CompiledAnswer | None = None
+        if opts.lockstep and opts.compiled_period and self.offboard.egress is None:
+            self.compiled = CompiledAnswer(self, self.offboard, vehicle)
+            self._offboard_one = self.compiled.poll_one
+        #: what a wait that blocks calls for each socket with input: every waiting datagram
+        self._receive_of = {link.sock: link.receive for link in self.links}
         self._egress = [link.egress for link in self.links if link.egress is not None]
         if self._egress:  # impaired: every wait also sends what is due (else as always)
             self._poll = self._poll_impaired  # type: ignore[method-assign]  # chosen once per run
@@ -195,6 +204,12 @@ class VehicleProcess:
         self._periods: tuple[offboard.PeriodState | None, offboard.PeriodState | None] = (
             None, None)
         self._meas: Any = None  # what the controller saw this period
+        #: the compiled period (``CompiledAnswer``) flew this period's answer already
+        self._advanced = False
+        #: ... and sent the next period's estimate: (its measurement, the estimate)
+        self._ahead: tuple[Any, StateSample] | None = None
+        if self.compiled is not None:  # the answer read in a wait that blocks, compiled too
+            self._receive_of[self.offboard.sock] = self.compiled.drain
         self._hb_next = 0.0
         self._gcs_next = 0.0
         self.partner = OnboardPartner(self)
@@ -341,7 +356,7 @@ class VehicleProcess:
         except (InterruptedError, ValueError, OSError):
             return
         for sock in ready:
-            self._link_of[sock].receive()
+            self._receive_of[sock]()
 
     def _poll_impaired(self, timeout_s: float) -> None:
         """``_poll``, waking when a delayed datagram is due; sends what is due."""
@@ -408,18 +423,27 @@ class VehicleProcess:
         """(1) The estimate out (the offboard's critical path), (2) the truth and everything
         that can wait (flight-stack update, telemetry) while the offboard computes."""
         veh, flight, link, t = self.vehicle, self.flight, self.offboard, self.t_s
-        if self._held and flight.commander.armed:
-            self._held = False  # first armed period: the mission's t = 0
-        y = veh.y
-        if not math.isfinite(y[0] + y[1] + y[2] + y[6]):
-            self._emergency()
+        ahead = self._ahead
+        if ahead is None:
+            _stamp("A")
+            if self._held and flight.commander.armed:
+                self._held = False  # first armed period: the mission's t = 0
             y = veh.y
-        meas = self._meas = veh.measure_truth(y) if self._held else veh.measure(y)
-        self.sent_us = round(t * 1e6)
-        est = StateSample(meas.pos_m, meas.vel_m_s, euler_to_quat(*meas.euler_rad),
-                          meas.omega_body_rad_s)
-        link.send_estimate(t, est)
-        _stamp("S")
+            if not math.isfinite(y[0] + y[1] + y[2] + y[6]):
+                self._emergency()
+                y = veh.y
+            meas = self._meas = veh.measure_truth(y) if self._held else veh.measure(y)
+            self.sent_us = round(t * 1e6)
+            est = StateSample(meas.pos_m, meas.vel_m_s, euler_to_quat(*meas.euler_rad),
+                              meas.omega_body_rad_s)
+            link.send_estimate(t, est)
+            _stamp("S")
+        else:  # the compiled period measured and sent it (``CompiledAnswer``)
+            self._ahead = None
+            meas, est = ahead
+            self._meas = meas
+            self.sent_us = round(t * 1e6)
+            y = veh.y
         q = (y[6], y[7], y[8], y[9])
         truth = StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q, (y[10], y[11], y[12]))
         force = specific_force_body(q, veh.accel_m_s2, veh.params.gravity_m_s2)
@@ -459,10 +483,18 @@ class VehicleProcess:
             self._peer_alive = True
 
     def _command(self) -> tuple[tuple[float, float, float, float], int] | None:
-        """(4) The command in force drives the physics to t_{k+1} (none on the rail)."""
-        if self._held:
+        """(4) The command in force drives the physics to t_{k+1} (none on the rail, nor
+        when the compiled period flew it already)."""
+        if self._held or self._advanced:
+            self._advanced = False
             return None
         return self.flight.command(self._meas, self.t_s), self.n_sub
+
+    def _answer_flown(self, ahead: tuple[Any, StateSample] | None) -> None:
+        """The compiled period (``CompiledAnswer``) flew the answer to t_{k+1}; ``ahead``:
+        the next period's measurement and estimate, sent already (None: not built)."""
+        self._advanced = True
+        self._ahead = ahead
 
     # --- the loop ------------------------------------------------------------------------
 
@@ -500,7 +532,7 @@ class VehicleProcess:
             t = self.t_s = time_s(k)
             if duration_s is not None and t >= duration_s:
                 break
-            stamp("A")
+            self._k = k
             send_state()  # (1)
             now = monotonic()  # (2)
             if now >= status_next:  # the status on the wall clock
@@ -596,6 +628,7 @@ class OnboardPartner:
             "ignored_messages": off.ignored + gcs.ignored,
             "handler_errors": off.handler_errors + gcs.handler_errors,
             "offboard_link": off.counters(),
+            "compiled_answers": 0 if proc.compiled is None else proc.compiled.taken,
             "gcs_link": {**gcs.counters(), **proc.flight.missions.counters}}
         if proc._egress:
             report["impairment"] = {link.name: link.egress.counters()

@@ -139,6 +139,20 @@ class SensorModel:
             done += take
         return out
 
+    def next_noise(self) -> tuple[np.ndarray, int] | None:
+        """Where the noise row of the next ``measure`` is: (block, row index), or None
+        without noise; a compiled caller that applies ``block[row]`` (``noisy_state``) then
+        calls ``skip_noise``, so the rows go as ``measure`` would take them."""
+        if not self._noisy:
+            return None
+        if self._i >= len(self._draw):
+            self._refill()
+        return self._draw, self._i
+
+    def skip_noise(self) -> None:
+        """The row ``next_noise`` gave was applied by its caller."""
+        self._i += 1
+
     @staticmethod
     def truth(t_s: float, y: list[float]) -> Measurement:
         """The state itself as a measurement (draws no noise)."""

@@ -141,6 +141,15 @@ class Vehicle:
         applies them with ``sim_vehicle.sensors.noisy_state`` instead of calling ``measure``."""
         return self._sensors.noise_rows(n)
 
+    def next_noise(self) -> tuple[np.ndarray, int] | None:
+        """The next measurement's noise row, for a compiled caller
+        (``sim_vehicle.sensors.SensorModel.next_noise``; then ``skip_noise``)."""
+        return self._sensors.next_noise()
+
+    def skip_noise(self) -> None:
+        """A compiled caller applied the row ``next_noise`` gave."""
+        self._sensors.skip_noise()
+
     def measure_truth(self, y: list[float] | None = None) -> Measurement:
         """The true state in the measurement's form (no noise drawn)."""
         return self._sensors.truth(self.t_s, self._y.tolist() if y is None else y)

@@ -1,4 +1,5 @@
-"""Lockstep through two processes gives the in-process result (Fig. 2 through MAVLink)."""
+"""Lockstep through two processes gives the in-process result (Fig. 2 through MAVLink),
+the vehicle's period compiled (``sim_vehicle.lockstep_period``)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import json
 import pytest
 
 from tests.conftest import flown
+from tests.gcs import vehicle_counters
 from tests.sitl import assert_same_metrics, free_instance, run_offboard, vehicle
 
 #: tier (see pyproject.toml): real processes on loopback
@@ -18,6 +20,10 @@ def test_lockstep_steps_equals_simulate(tmp_path):
     with vehicle(tmp_path, n):
         rc, output, out = run_offboard(tmp_path, n, "steps.yaml", "--check")
     assert rc == 0, output
+    # the answers were flown by the compiled period (sim_vehicle/lockstep_period.py), the
+    # rest (preflight, a late answer the Python path takes as before) the Python way
+    counters = vehicle_counters(tmp_path / "vehicle.log")
+    assert counters["compiled_answers"] >= counters["periods"] // 2, counters
     sitl = json.loads((out / "metrics.json").read_text())
     ref = flown("steps").metrics
     assert_same_metrics(sitl, ref)

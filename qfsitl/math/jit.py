@@ -66,8 +66,9 @@ F = TypeVar("F", bound=Callable[..., Any])
 _ROOT = Path(__file__).resolve().parents[2]
 #: The files whose kernels call one another (directories: every ``.py`` in them).
 KERNEL_SOURCES = ("qfsitl/math", "qfsitl/control", "qfsitl/compose/closed_loop.py",
-                  "qfsitl/analysis/decimate.py",
-                  "sim_vehicle/dynamics.py", "sim_vehicle/sensors.py")
+                  "qfsitl/analysis/decimate.py", "qfsitl/mavlink/frames.py",
+                  "qfsitl/mavlink/lean_jit.py", "sim_vehicle/dynamics.py",
+                  "sim_vehicle/sensors.py", "sim_vehicle/lockstep_period.py")
 
 
 @functools.cache

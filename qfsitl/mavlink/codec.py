@@ -141,11 +141,16 @@ class MavCodec:
             return None
         values = whole_frame_values(layout, datagram)
         if values is not None:
-            c = self.counters
-            c["received"] += 1
-            c["bytes"] += len(datagram)
-            c["decoded"] += 1
+            self.count_whole(len(datagram))
         return values
+
+    def count_whole(self, n_bytes: int) -> None:
+        """Count a datagram of ``n_bytes`` that was one whole frame, decoded
+        (``decode_whole``'s, or a compiled reader's of the same test)."""
+        c = self.counters
+        c["received"] += 1
+        c["bytes"] += n_bytes
+        c["decoded"] += 1
 
     def _decode_pymavlink(self, chunk: bytes) -> list[MAVLinkMessage]:
         """pymavlink's parse of ``chunk`` (frames of one datagram), outcomes counted."""

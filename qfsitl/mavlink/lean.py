@@ -185,6 +185,13 @@ class FixedTail:
                                            layout.msgid & 0xFFFF, layout.msgid >> 16)
                               + payload + b"\0\0")
 
+    @property
+    def template(self) -> bytes:
+        """The whole unsigned frame with the tail in place (header with the layout's id and
+        untruncated length; the head values, sequence, ids and CRC as the last ``pack``
+        left them): what a compiled packer fills in (``qfsitl.mavlink.lean_jit``)."""
+        return bytes(self._buf)
+
     def pack(self, mav: mavlink.MAVLink, *head: Any) -> bytes:
         """The frame of these head values (the tail's after them) from the link ``mav``."""
         if mav.signing.sign_outgoing:

@@ -86,6 +86,8 @@ _QUALITY = 100  # ODOMETRY.quality: 0 = invalid, 100 = best
 _ODOMETRY_TAILS = {kind: lean.FixedTail(lean.ODOMETRY, (*_UNKNOWN_COV, *_UNKNOWN_COV, _NED,
                                                         _NED, 0, kind, _QUALITY))
                    for kind in (AUTOPILOT, MOCAP)}
+#: the estimate's ODOMETRY tail (a compiled packer fills its head: ``sim_vehicle.lockstep_period``)
+ESTIMATE_TAIL = _ODOMETRY_TAILS[AUTOPILOT]
 
 
 class StateEncoder:

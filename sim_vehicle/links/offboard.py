@@ -97,6 +97,18 @@ class OffboardLink(MavlinkLink):
         else:
             self.port.refuse(STRANGER)
 
+    def take_answer(self, v: tuple[Any, ...], sysid: int, compid: int, addr: Address,
+                    n_bytes: int, now_s: float) -> None:
+        """What ``take`` does with a whole unsigned HIL_ACTUATOR_CONTROLS frame of ``n_bytes``
+        from ``sysid``/``compid`` at ``addr`` (its wire values ``v``) whose checks were
+        made compiled (``sim_vehicle.lockstep_period``): counted as ``decode_whole`` counts
+        it, the owner's (``now_s``: wall s), the command taken."""
+        self.codec.count_whole(n_bytes)
+        if self.owner.admit(Peer(sysid, compid, addr), now_s):
+            self._take_actuator_values(v[_TIME], v[_CONTROLS:_CONTROLS + 4], v[_MODE])
+        else:  # pragma: no cover - the compiled check compared the owner's ids and address
+            self.port.refuse(STRANGER)
+
     def dispatch(self, m: Any, addr: Address) -> None:
         """The owner's message is handled; a stranger's refused (heartbeats only counted)."""
         peer = Peer(m.get_srcSystem(), m.get_srcComponent(), addr)
