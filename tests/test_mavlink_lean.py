@@ -317,10 +317,10 @@ def test_odometry_read_from_values_equals_the_message_read():
 def test_a_fixed_tail_frame_is_packs_frame(sign):
     """``FixedTail.pack`` (the per-period frames: the estimate's and the truth's ODOMETRY,
     the armed HIL_ACTUATOR_CONTROLS) gives ``pack``'s bytes, sequence and signing state."""
-    from qfsitl.mavlink.state_link import _ARMED_TAIL, _ODOMETRY_TAILS
+    from qfsitl.mavlink.state_link import _ODOMETRY_TAILS, ARMED_ACTUATOR_TAIL
 
     rng = random.Random(11)
-    for fixed in (*_ODOMETRY_TAILS.values(), _ARMED_TAIL):
+    for fixed in (*_ODOMETRY_TAILS.values(), ARMED_ACTUATOR_TAIL):
         ours, theirs = link(sign), link(sign)
         ours.seq = theirs.seq = 254  # the sequence wraps inside the loop
         n_head = len(fixed.layout.value_codes) - len(fixed.tail)

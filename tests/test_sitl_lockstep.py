@@ -1,5 +1,6 @@
 """Lockstep through two processes gives the in-process result (Fig. 2 through MAVLink),
-the vehicle's period compiled (``sim_vehicle.lockstep_period``)."""
+the vehicle's and the offboard's periods compiled (``sim_vehicle.lockstep_period``,
+``qfsitl.apps.offboard.compiled_period``)."""
 
 from __future__ import annotations
 
@@ -25,6 +26,8 @@ def test_lockstep_steps_equals_simulate(tmp_path):
     counters = vehicle_counters(tmp_path / "vehicle.log")
     assert counters["compiled_answers"] >= counters["periods"] // 2, counters
     sitl = json.loads((out / "metrics.json").read_text())
+    # ... and the offboard's (qfsitl/apps/offboard/compiled_period.py)
+    assert sitl["compiled_answers"] >= counters["periods"] // 2, sitl
     ref = flown("steps").metrics
     assert_same_metrics(sitl, ref)
     for axis in "xyz":

@@ -68,7 +68,8 @@ _ROOT = Path(__file__).resolve().parents[2]
 KERNEL_SOURCES = ("qfsitl/math", "qfsitl/control", "qfsitl/compose/closed_loop.py",
                   "qfsitl/analysis/decimate.py", "qfsitl/mavlink/frames.py",
                   "qfsitl/mavlink/lean_jit.py", "sim_vehicle/dynamics.py",
-                  "sim_vehicle/sensors.py", "sim_vehicle/lockstep_period.py")
+                  "sim_vehicle/sensors.py", "sim_vehicle/lockstep_period.py",
+                  "qfsitl/apps/offboard/compiled_period.py")
 
 
 @functools.cache

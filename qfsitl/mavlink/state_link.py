@@ -189,7 +189,7 @@ def odometry_of_values(v: Sequence[Any], src_system: int) -> Odometry:
 
 
 #: HIL_ACTUATOR_CONTROLS after the four rotors' controls, armed: unused controls, the mode
-_ARMED_TAIL = lean.FixedTail(lean.HIL_ACTUATOR_CONTROLS, (*_UNUSED_CONTROLS, ARMED_FLAG))
+ARMED_ACTUATOR_TAIL = lean.FixedTail(lean.HIL_ACTUATOR_CONTROLS, (*_UNUSED_CONTROLS, ARMED_FLAG))
 
 
 class ActuatorEncoder:
@@ -206,7 +206,7 @@ class ActuatorEncoder:
         c = (omega_cmd_rad_s[0] * k, omega_cmd_rad_s[1] * k, omega_cmd_rad_s[2] * k,
              omega_cmd_rad_s[3] * k)
         if armed:  # the flight's every period: the fixed tail's frame
-            return _ARMED_TAIL.pack(self.mav, t_us, 0, *c)
+            return ARMED_ACTUATOR_TAIL.pack(self.mav, t_us, 0, *c)
         return lean.pack(self.mav, lean.HIL_ACTUATOR_CONTROLS, t_us, 0, *c, *_UNUSED_CONTROLS, 0)
 
 

@@ -49,6 +49,7 @@ from qfsitl.apps.offboard.approach import (
     approach_metrics,
     at_start,
 )
+from qfsitl.apps.offboard.compiled_period import CompiledEstimate
 from qfsitl.compose import blocks as setup
 from qfsitl.control.controller import ControlOutput, FlatnessController
 from qfsitl.math.rotations import quat_to_euler
@@ -123,6 +124,9 @@ class OffboardOptions:
     target_system: int | None = None  # the vehicle's system id; None: the first one heard
     signing_key: bytes | None = None  # MAVLink 2 signing (None: off)
     lockstep: bool = False  # the vehicle runs in lockstep (and resends late states)
+    #: an estimate in -> the answer out in one compiled call (``compiled_period``; False: the
+    #: Python path, the same flight)
+    compiled_period: bool = True
     log_format: str = "csv"  # the timeseries file, streamed: "csv" or "parquet"
     link_impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)  # egress
 
@@ -171,6 +175,12 @@ class OffboardApp:
                                                               "offboard")
         if self.egress is not None:  # impaired: every wait also sends what is due
             self._recv = self._recv_impaired  # type: ignore[method-assign]  # chosen once per run
+        #: the mission's periods compiled (``compiled_period``), for rotor commands
+        self.compiled: CompiledEstimate | None = None
+        if (opts.output != "attitude" and opts.compiled_period and self.egress is None
+                and CompiledEstimate.usable_for(self.side.controller)):
+            self.compiled = CompiledEstimate(self.side, self.codec, est.omega_max_rad_s,
+                                             self._sendto, self.vehicle_addr)
         self.withheld_answers = 0  # lockstep: answers held back until a truth came
         self.repeated_answers = 0  # estimates answered again (the vehicle's resends)
         self.log = RunLog(opts.out_dir, opts.log_format)  # streamed as the flight goes
@@ -248,6 +258,11 @@ class OffboardApp:
         if addr != self.vehicle_addr:
             self.foreign_datagrams += 1
             return []
+        if self.compiled is not None:  # the mission's estimate, answered compiled
+            answered = self.compiled.take(data)
+            if answered is not None:
+                _stamp("E")
+                return answered
         values = self.codec.decode_whole(ODOMETRY, data)  # the estimate's datagram, or
         if values is not None:  # another lone ODOMETRY: read without a message object
             return [odometry_of_values(values, data[SRC_SYSTEM_AT])]
@@ -335,6 +350,11 @@ class OffboardApp:
             out, ref, ideal = self._control(k, est)
             self._answer(est.time_usec, out, armed=True)
             return out, ref, ideal
+        compiled = self.compiled
+        if compiled is not None and compiled.answered is not None and (
+                compiled.answered.est is est):  # answered as it was read (``_accept``)
+            done, compiled.answered = compiled.answered, None
+            return done.out, done.ref, self.side.ideal_rows[k]
         s = est.state
         t_us, encode, sendto, addr = est.time_usec, self.actuators.encode, self._sendto, \
             self.vehicle_addr
@@ -617,6 +637,14 @@ class OffboardApp:
         last_out: ControlOutput | None = None  # the answer to k_done
         self.vehicle_flying_offboard = True  # armed in OFFBOARD (acked); heartbeats may say not
         k_done = -1
+
+        def answerable(k: int) -> bool:
+            """Period k's estimate is answered now (the rules below, read when it comes)."""
+            return k_done < k < n and not (lockstep and pending is not None
+                                           and k == k_done + 1)
+
+        if self.compiled is not None:
+            self.compiled.start(t0_us, answerable)
         gc.freeze()  # what exists now (numba, scipy, zenoh…) leaves the collector's scans
         wall0 = time.perf_counter()
         ending = _Ending(EXIT_OK)  # the mission flown to its end, unless the batches end
@@ -653,6 +681,8 @@ class OffboardApp:
                 bar.update(k * dt)
                 self.telemetry.publish_status(t, counters={"periods": k + 1},
                                               link={"mavlink": dict(self.codec.counters)})
+        if self.compiled is not None:
+            self.compiled.stop()
         status = ending.status
         self.wall_fly_s = time.perf_counter() - wall0
         self.flight_end_s = time.monotonic()
@@ -733,9 +763,12 @@ class OffboardApp:
         return status
 
     def _link_counters(self) -> dict[str, Any]:
-        """What lossy links cost: answers withheld and repeated, what the impairment did."""
+        """What lossy links cost: answers withheld and repeated, what the impairment did;
+        and how many answers the compiled period gave (``compiled_period``)."""
         out: dict[str, Any] = {"withheld_answers": self.withheld_answers,
-                               "repeated_answers": self.repeated_answers}
+                               "repeated_answers": self.repeated_answers,
+                               "compiled_answers": 0 if self.compiled is None
+                               else self.compiled.taken}
         if self.egress is not None:
             out["impairment"] = self.egress.counters()
         return out

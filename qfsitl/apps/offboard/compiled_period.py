@@ -1,0 +1,222 @@
+"""The offboard's lockstep period in one compiled call: the estimate's datagram in, the
+answer's datagram out.
+
+The offboard's share of the lockstep's critical path runs from the vehicle's estimate
+(ODOMETRY) to its answer (HIL_ACTUATOR_CONTROLS). In Python that was ≈ 35 µs a period
+(docs/benchmarks.md, "Fifth pass"); here it is one compiled call, ``estimate_period``,
+between the read and the ``sendto``:
+
+1. the estimate's checks: one whole unsigned MAVLink 2 frame of ODOMETRY with a good CRC
+   (``lean.whole_frame_values``' test), ``estimator_type`` AUTOPILOT (the estimate, not the
+   truth), ``time_usec`` the one the period was chosen for, and usable (``state_link``'s
+   ``_usable``: every value finite, the quaternion's norm² in [0.81, 1.21]). Anything else:
+   nothing done, and the app decodes the datagram the Python way (``OffboardApp._accept``);
+2. the state in the paper's frames (NED/FRD → NWU/FLU, ``qfsitl.mavlink.frames``) and its
+   Euler angles ZYX (``quat_to_euler``);
+3. the controller's period (``flatness_period``: Fig. 1's position loop, attitude reference,
+   MRP PD and mixer, eqs. 4–11; its integrators stepped in place) on period k's reference row;
+4. the answer, ``controls[i] = Ω_i / Ω_max`` with ``time_usec`` echoed and armed
+   (``ActuatorEncoder``'s frame), packed on HIL_ACTUATOR_CONTROLS' fixed tail with the
+   link's sequence number, ids and CRC (``qfsitl.mavlink.lean_jit``).
+
+Which period k a datagram is, and whether the flight answers it now (``OffboardApp._fly``'s
+rules: not answered yet, not withheld for a missing truth, within the mission), is decided in
+Python before the call from the stamp's bytes (``answerable``); the compiled call checks the
+frame itself. After the ``sendto``, off the critical path, the datagram is read as the
+Python path reads it (the same ``Odometry``, the same codec counters), and the period's
+``control_output`` is built from the call's result, as ``control_step`` builds it.
+
+``tests/test_offboard_compiled_period.py`` checks it against the Python path bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from qfsitl.compose import blocks as setup
+from qfsitl.control.controller import (
+    ControlOutput,
+    FlatnessController,
+    control_output,
+    flatness_period,
+)
+from qfsitl.math.jit import kernel, quat_to_euler
+from qfsitl.mavlink import frames, lean, lean_jit
+from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.state_link import (
+    ARMED_ACTUATOR_TAIL,
+    AUTOPILOT,
+    Odometry,
+    odometry_of_values,
+)
+
+_pos_ned_to_nwu = kernel(frames.pos_ned_to_nwu)
+_quat_ned_frd_to_nwu_flu = kernel(frames.quat_ned_frd_to_nwu_flu)
+_rates_frd_to_flu = kernel(frames.rates_frd_to_flu)
+
+_ODO = lean_jit.FrameSpec.of(lean.ODOMETRY)
+_ACT = lean_jit.FrameSpec.of(lean.HIL_ACTUATOR_CONTROLS)
+_T_AT = lean.HEADER_LEN + _ODO.offsets["time_usec"]  # the estimate's stamp in the datagram
+#: the answer's head: HIL_ACTUATOR_CONTROLS' first wire values (time_usec, flags, then the
+#: four rotors' controls: ``ActuatorEncoder.encode``'s order, the layout's)
+_N_HEAD = len(_ACT.value_codes) - len(ARMED_ACTUATOR_TAIL.tail)
+if _ACT.value_codes[:_N_HEAD] != ("Q", "Q", "f", "f", "f", "f"):  # pragma: no cover
+    raise RuntimeError("HIL_ACTUATOR_CONTROLS' head is no longer time, flags, 4 controls")
+
+# iv: the call's integers (in: the datagram, the stamp, the link; the frames' constants)
+(I_N, I_T_US, I_SEQ, I_SYS, I_COMP, I_ODO_MSGID, I_ODO_SIZE, I_ODO_CRC, I_ODO_TYPE,
+ I_AUTOPILOT, I_ODO_VALUES, I_ACT_SIZE, I_ACT_CRC, I_ACT_TIME, I_ACT_FLAGS,
+ I_ACT_CONTROLS) = (*range(10), 10, 23, 24, 25, 26, 27)
+N_IV = I_ACT_CONTROLS + 4
+# fv: the call's floats (in: the controller's constants, the reference row; out: the result)
+(F_DT, F_KP, F_KD, F_B, F_BL, F_D, F_W2_MIN, F_W2_MAX, F_SCALE, F_REF, F_OUT) = (
+    0, 1, 4, 7, 8, 9, 10, 11, 12, 13, 23)
+N_OUT = 21  # flatness_period's result (``R_*``)
+N_FV = F_OUT + N_OUT
+
+#: ``estimate_period``'s outcomes
+NOT_TAKEN, STEPPED, ANSWER_PACKED = 0, 1, 2
+
+
+@kernel
+def estimate_period(rx, tx, iv, fv, law, integ):  # noqa: ANN001, ANN201 - numba kernel
+    """One offboard period from the estimate's datagram ``rx[:iv[I_N]]`` to the answer's
+    frame in ``tx`` (the module's steps 1–4), the controller's ``law`` and integrators
+    ``integ`` (``FlatnessController.kernel_args``). Returns ``NOT_TAKEN`` (nothing changed),
+    ``STEPPED`` (the controller stepped; a control a float32 cannot hold, so no frame: the
+    Python encoder decides) or ``ANSWER_PACKED``; the result at ``fv[F_OUT:]``."""
+    if not lean_jit.whole_frame(rx, iv[I_N], iv[I_ODO_MSGID], iv[I_ODO_SIZE], iv[I_ODO_CRC]):
+        return NOT_TAKEN
+    at = lean_jit.HEADER_LEN
+    if rx[at + iv[I_ODO_TYPE]] != iv[I_AUTOPILOT] or lean_jit.get_u64(rx, at) != iv[I_T_US]:
+        return NOT_TAKEN
+    scratch = np.zeros(1, np.uint32)
+    v = np.empty(13)
+    for i in range(13):  # x y z, q, vx vy vz, rates (NED/FRD)
+        v[i] = lean_jit.get_f32(rx, at + iv[I_ODO_VALUES + i], scratch)
+    n2 = v[3] * v[3] + v[4] * v[4] + v[5] * v[5] + v[6] * v[6]
+    total = v[0] + v[1] + v[2] + v[7] + v[8] + v[9] + v[10] + v[11] + v[12] + n2
+    if not (math.isfinite(total) and 0.81 <= n2 <= 1.21):  # state_link._usable
+        return NOT_TAKEN
+    pos = _pos_ned_to_nwu((v[0], v[1], v[2]))
+    vel = _pos_ned_to_nwu((v[7], v[8], v[9]))
+    q = _quat_ned_frd_to_nwu_flu((v[3], v[4], v[5], v[6]))
+    om = _rates_frd_to_flu((v[10], v[11], v[12]))
+    ref = fv[F_REF:F_REF + 10]
+    r = flatness_period(law, integ, fv[F_DT], (fv[F_KP], fv[F_KP + 1], fv[F_KP + 2]),
+                        (fv[F_KD], fv[F_KD + 1], fv[F_KD + 2]), fv[F_B], fv[F_BL], fv[F_D],
+                        fv[F_W2_MIN], fv[F_W2_MAX], (ref[0], ref[1], ref[2]),
+                        (ref[3], ref[4], ref[5]), (ref[6], ref[7], ref[8]), ref[9], pos, vel,
+                        quat_to_euler(q), om)
+    for i in range(N_OUT):
+        fv[F_OUT + i] = r[i]
+    k = fv[F_SCALE]
+    for i in range(4):  # ActuatorEncoder: controls[i] = Ω_i · (1 / Ω_max)
+        if not lean_jit.put_f32(tx, at + iv[I_ACT_CONTROLS + i], r[i] * k, scratch):
+            return STEPPED
+    lean_jit.put_u64(tx, at + iv[I_ACT_TIME], iv[I_T_US])
+    lean_jit.put_u64(tx, at + iv[I_ACT_FLAGS], 0)
+    lean_jit.seal(tx, iv[I_ACT_SIZE], iv[I_SEQ], iv[I_SYS], iv[I_COMP], iv[I_ACT_CRC])
+    return ANSWER_PACKED
+
+
+def _layout_ints() -> np.ndarray:
+    """``iv`` with the frames' constants (from ``lean``'s layouts) in place."""
+    iv = np.zeros(N_IV, np.int64)
+    iv[I_ODO_MSGID], iv[I_ODO_SIZE], iv[I_ODO_CRC] = _ODO.msgid, _ODO.size, _ODO.crc_extra
+    iv[I_ODO_TYPE], iv[I_AUTOPILOT] = _ODO.offsets["estimator_type"], AUTOPILOT
+    iv[I_ODO_VALUES:I_ODO_VALUES + 13] = _ODO.value_offsets[1:14]
+    iv[I_ACT_SIZE], iv[I_ACT_CRC] = _ACT.size, _ACT.crc_extra
+    iv[I_ACT_TIME], iv[I_ACT_FLAGS] = _ACT.value_offsets[0], _ACT.value_offsets[1]
+    iv[I_ACT_CONTROLS:I_ACT_CONTROLS + 4] = _ACT.value_offsets[2:_N_HEAD]
+    return iv
+
+
+class Answered(NamedTuple):
+    """A period the compiled call answered: its estimate and what ``control_step`` gives."""
+
+    est: Odometry
+    k: int
+    out: ControlOutput
+    ref: tuple[float, ...]  # (x, y, z, ψ) of the reference row
+
+
+class CompiledEstimate:
+    """The offboard's reads during the mission with the period compiled: ``take`` answers
+    the estimate ``answerable`` picks, or leaves the datagram to the Python path."""
+
+    def __init__(self, side: setup.ControlSide, codec: MavCodec, omega_max_rad_s: float,
+                 sendto: Callable[[Any, tuple[str, int]], object], addr: tuple[str, int]
+                 ) -> None:
+        ctrl: FlatnessController = side.controller
+        self._side, self._codec, self._sendto, self._addr = side, codec, sendto, addr
+        law, integ, dt, kp, kd, b, bl, d, w2_min, w2_max = ctrl.kernel_args()
+        self._law, self._integ = law, integ
+        self._iv = _layout_ints()
+        fv = self._fv = np.zeros(N_FV)
+        fv[F_DT], fv[F_KP:F_KP + 3], fv[F_KD:F_KD + 3] = dt, kp, kd
+        fv[F_B], fv[F_BL], fv[F_D], fv[F_W2_MIN], fv[F_W2_MAX] = b, bl, d, w2_min, w2_max
+        fv[F_SCALE] = 1.0 / omega_max_rad_s  # ActuatorEncoder's scale
+        self._tx = lean_jit.template(ARMED_ACTUATOR_TAIL)
+        self._tx_view = memoryview(self._tx.data)
+        self._t0_us = 0
+        self._answerable: Callable[[int], bool] | None = None
+        self.answered: Answered | None = None  # the last period answered here
+        self.taken = 0  # estimates answered compiled (the rest: the Python path)
+        # compile (or load the cached kernel) now: an empty datagram
+        estimate_period(np.frombuffer(b"", np.uint8), self._tx, self._iv, fv, law, integ)
+
+    @staticmethod
+    def usable_for(ctrl: FlatnessController) -> bool:
+        """The controller's period is the compiled one (no attitude feedforward)."""
+        return not ctrl.config.attitude_feedforward
+
+    def start(self, t0_us: int, answerable: Callable[[int], bool]) -> None:
+        """The mission's t = 0 [µs on the vehicle's clock] and the flight's rule: whether
+        period k would be answered now."""
+        self._t0_us, self._answerable = t0_us, answerable
+
+    def stop(self) -> None:
+        """The flight is over: every datagram the Python way again."""
+        self._answerable = None
+
+    def take(self, data: bytes) -> list[Odometry] | None:
+        """The estimate of ``data`` answered (the messages ``_accept`` gives for it), or
+        None: nothing done (not the estimate of a period to answer now, or not a valid one),
+        the Python path decides. ``data`` came from the vehicle's address."""
+        answerable = self._answerable
+        if answerable is None or self._codec.check is not None or len(data) != _ODO.frame_len:
+            return None
+        t_us = int.from_bytes(data[_T_AT:_T_AT + 8], "little")
+        side = self._side
+        k = round((t_us - self._t0_us) * 1e-6 / side.dt_s)  # OffboardApp._fly's k
+        if not answerable(k):
+            return None
+        pos, vel, acc, psi = side.rows[k]
+        iv, fv = self._iv, self._fv
+        fv[F_REF:F_REF + 10] = (*pos, *vel, *acc, psi)
+        mav = self._codec.mav
+        iv[I_N], iv[I_T_US], iv[I_SEQ], iv[I_SYS], iv[I_COMP] = (
+            len(data), t_us, mav.seq, mav.srcSystem, mav.srcComponent)
+        code = estimate_period(np.frombuffer(data, np.uint8), self._tx, iv, fv, self._law,
+                               self._integ)
+        if code == NOT_TAKEN:
+            return None
+        r = tuple(fv[F_OUT:].tolist())
+        if code == ANSWER_PACKED:
+            self._sendto(self._tx_view, self._addr)
+            mav.seq = (mav.seq + 1) & 0xFF
+        self._codec.count_whole(len(data))
+        est = odometry_of_values(lean.ODOMETRY.struct.unpack_from(data, lean.HEADER_LEN),
+                                 data[lean.SRC_SYSTEM_AT])
+        self.answered = Answered(est, k, control_output(r, psi), (*pos, psi))
+        self.taken += 1
+        if code == STEPPED:  # the Python path's frame (its encoder raises on such a control)
+            scale = fv[F_SCALE]
+            self._sendto(ARMED_ACTUATOR_TAIL.pack(mav, t_us, 0, r[0] * scale, r[1] * scale,
+                                                  r[2] * scale, r[3] * scale), self._addr)
+        return [est]

@@ -1,0 +1,131 @@
+"""The offboard's compiled lockstep period (``qfsitl.apps.offboard.compiled_period``) against
+the Python path it replaces: for the same estimate datagrams, the same answer frames, the same
+controller outputs and integrators (``control_step`` and ``ActuatorEncoder``), the same
+``Odometry`` and codec counters; what is not the estimate to answer is left to the Python
+path, nothing changed. In process, no sockets, nothing timed."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from qfsitl.apps.offboard.compiled_period import CompiledEstimate
+from qfsitl.compose import blocks as setup
+from qfsitl.math.rotations import euler_to_quat, quat_to_euler
+from qfsitl.mavlink import lean
+from qfsitl.mavlink.codec import MavCodec
+from qfsitl.mavlink.ids import DEFAULT_SYSID, OFFBOARD_COMPID
+from qfsitl.mavlink.state_link import (
+    ActuatorEncoder,
+    StateEncoder,
+    StateSample,
+    odometry_of_values,
+)
+from qfsitl.mission.loader import load_mission
+from tests.sitl import MISSIONS
+from tests.test_mavlink_lean import link, random_message
+
+VEHICLE = (1, 1)
+ADDR = ("127.0.0.1", 14580)
+DT_US = 4000
+
+
+def _side():
+    side = setup.build_control_side(load_mission(MISSIONS / "steps.yaml"))
+    side.controller.reset()
+    return side
+
+
+def _estimate(rng: random.Random, k: int, side) -> StateSample:
+    """A state near period k's reference (the flight's estimates), in the paper's frames."""
+    pos, vel, _, psi = side.rows[k]
+    e = (rng.gauss(0, 0.05), rng.gauss(0, 0.05), psi + rng.gauss(0, 0.05))
+    return StateSample(tuple(p + rng.gauss(0, 0.1) for p in pos),
+                       tuple(v + rng.gauss(0, 0.1) for v in vel), euler_to_quat(*e),
+                       tuple(rng.gauss(0, 0.3) for _ in range(3)))
+
+
+class _Lane:
+    """A ``CompiledEstimate`` on its own side, codec and captured sends."""
+
+    def __init__(self, answerable=lambda k: True) -> None:
+        self.side = _side()
+        self.codec = MavCodec(DEFAULT_SYSID, OFFBOARD_COMPID)
+        self.sent: list[bytes] = []
+        est = self.side.controller.estimates
+        self.lane = CompiledEstimate(self.side, self.codec, est.omega_max_rad_s,
+                                     lambda data, addr: self.sent.append(bytes(data)), ADDR)
+        self.lane.start(0, answerable)
+
+
+def test_the_compiled_period_answers_as_the_python_path_bit_for_bit():
+    """2 500 periods of Fig. 2 on noisy estimates: the answer's frame (sequence wrapping),
+    the controller's output and integrators, the ``Odometry`` read and the counters."""
+    rng = random.Random(2)
+    py_side, jit = _side(), _Lane()
+    py_codec = MavCodec(DEFAULT_SYSID, OFFBOARD_COMPID)
+    py_codec.mav.seq = jit.codec.mav.seq = 250
+    omega_max = py_side.controller.estimates.omega_max_rad_s
+    answers = ActuatorEncoder(py_codec.mav, omega_max)
+    vehicle = StateEncoder(mavlink.MAVLink(None, srcSystem=VEHICLE[0], srcComponent=VEHICLE[1]))
+    for k in range(2500):
+        data = vehicle.encode_estimate(k * DT_US * 1e-6, _estimate(rng, k, py_side))
+        values = py_codec.decode_whole(lean.ODOMETRY, data)  # the Python path's read
+        odo = odometry_of_values(values, data[lean.SRC_SYSTEM_AT])
+        s = odo.state
+        sent: list[bytes] = []
+
+        def answer(omega, sent=sent, t_us=odo.time_usec) -> None:
+            sent.append(answers.encode(t_us, omega, True))
+
+        out, ref, _ = setup.control_step(py_side, k, s.pos_m, s.vel_m_s,
+                                         quat_to_euler(s.quat_wxyz), s.omega_body_rad_s, answer)
+        got = jit.lane.take(data)
+        assert got == [odo]
+        assert jit.sent[-1:] == sent
+        done = jit.lane.answered
+        assert (done.est, done.k, done.out, done.ref) == (got[0], k, out, ref)
+        assert jit.codec.counters == py_codec.counters and jit.codec.mav.seq == py_codec.mav.seq
+    c_py, c_jit = py_side.controller, jit.side.controller
+    assert c_py.position.integrators.tolist() == c_jit.position.integrators.tolist()
+
+
+def test_what_is_not_the_estimate_to_answer_is_left_to_the_python_path_untouched():
+    """Damaged frames, the truth (MOCAP), another stamp's period, a state that cannot be
+    flown on (NaN, inf, no unit quaternion), other ids, signed frames, a period the flight
+    does not answer now: None, nothing sent, the controller and counters unchanged."""
+    rng = random.Random(4)
+    jit = _Lane(answerable=lambda k: k == 0)
+    side = jit.side
+    mav = mavlink.MAVLink(None, srcSystem=VEHICLE[0], srcComponent=VEHICLE[1])
+    vehicle = StateEncoder(mav)
+    good_state = _estimate(rng, 0, side)
+    good = vehicle.encode_estimate(0.0, good_state)
+    bad_crc = bytearray(good)
+    bad_crc[-2] ^= 0x10
+    truth = vehicle.encode_truth(0.0, good_state, (0.0, 0.0, 9.81))
+    mocap = truth[-len(good):]  # the truth's ODOMETRY alone
+    signed = link(True)
+    signed.srcSystem = VEHICLE[0]
+    refused = [bytes(bad_crc), good[:-1], good + b"\0", good + good, b"", mocap, truth,
+               vehicle.encode_estimate(DT_US * 1e-6, good_state),  # period 1: not now
+               StateEncoder(signed).encode_estimate(0.0, good_state),
+               random_message(lean.HIL_ACTUATOR_CONTROLS, rng)[0].pack(link(False))]
+    for bad in (math.nan, math.inf, -math.inf):
+        refused.append(vehicle.encode_estimate(0.0, good_state._replace(
+            vel_m_s=(0.0, bad, 0.0))))
+    refused.append(vehicle.encode_estimate(0.0, good_state._replace(
+        quat_wxyz=(1.2, 0.0, 0.0, 0.0))))
+    integ = side.controller.position.integrators.copy()
+    counters = dict(jit.codec.counters)
+    for data in refused:
+        assert jit.lane.take(data) is None, data.hex()
+        assert jit.sent == [] and jit.lane.answered is None
+        assert np.array_equal(side.controller.position.integrators, integ)
+        assert jit.codec.counters == counters
+    assert jit.lane.take(good) is not None and len(jit.sent) == 1
+    jit.lane.stop()
+    assert jit.lane.take(good) is None  # after the flight: the Python path
