@@ -49,9 +49,9 @@ from typing import Any
 
 import numpy as np
 
-from qfsitl.math.jit import euler_to_quat, kernel, quat_to_euler
-from qfsitl.mavlink import frames, lean, lean_jit
-from qfsitl.mavlink.state_link import ARMED_FLAG, ESTIMATE_TAIL, StateSample
+from qfsitl.math.jit import euler_to_quat, kernel, kernel_with, quat_to_euler
+from qfsitl.mavlink import frames, gcs_messages, lean, lean_jit
+from qfsitl.mavlink.state_link import ARMED_FLAG, ESTIMATE_TAIL, TRUTH_TAIL, StateSample
 from sim_vehicle import dynamics
 from sim_vehicle.flightstack.commander import Motion
 from sim_vehicle.links.mavlink_link import ACTUATOR_RANGE
@@ -62,9 +62,16 @@ from sim_vehicle.vehicle import Vehicle
 
 _stamp = tracer("vehicle")
 
-_pos_nwu_to_ned = kernel(frames.pos_nwu_to_ned)
+_pos_nwu_to_ned = kernel(frames.pos_nwu_to_ned)  # = vec_nwu_to_ned
 _quat_nwu_flu_to_ned_frd = kernel(frames.quat_nwu_flu_to_ned_frd)
-_rates_flu_to_frd = kernel(frames.rates_flu_to_frd)
+_rates_flu_to_frd = kernel(frames.rates_flu_to_frd)  # = vec_flu_to_frd
+#: ``hil_state_quaternion_wire``'s own body, its callees compiled
+_hil_wire = kernel_with(gcs_messages.hil_state_quaternion_wire,
+                        quat_nwu_flu_to_ned_frd=_quat_nwu_flu_to_ned_frd,
+                        vec_flu_to_frd=_rates_flu_to_frd, vec_nwu_to_ned=_pos_nwu_to_ned,
+                        ned_to_geodetic_at=kernel(frames.ned_to_geodetic_at),
+                        clamp_i16=kernel(gcs_messages.clamp_i16),
+                        _u16=kernel(gcs_messages._u16), _i32=kernel(gcs_messages._i32))
 
 _ACT = lean_jit.FrameSpec.of(lean.HIL_ACTUATOR_CONTROLS)
 _ODO = lean_jit.FrameSpec.of(lean.ODOMETRY)
@@ -86,6 +93,73 @@ N_FV = F_MEAS + 16  # measurement: pos, vel, Euler angles, rates, then the estim
 
 #: ``answer_period``'s outcomes
 NOT_TAKEN, ADVANCED, ESTIMATE_PACKED = 0, 1, 2
+
+_HIL = lean_jit.FrameSpec.of(lean.HIL_STATE_QUATERNION)
+if _HIL.value_codes != ("Q",) + ("f",) * 7 + ("i",) * 3 + ("h",) * 3 + ("H",) * 2 + (
+        "h",) * 3:  # pragma: no cover - pymavlink's layout
+    raise RuntimeError("HIL_STATE_QUATERNION's wire values are no longer as packed here")
+# tv, tf: ``truth_frames``' integers and floats
+(T_US, T_SEQ, T_SYS, T_COMP, T_HIL_SIZE, T_HIL_MSGID, T_HIL_CRC, T_ODO_SIZE,
+ T_ODO_CRC) = range(9)
+T_HIL = 9  # the 19 offsets of HIL_STATE_QUATERNION's values
+T_ODO = T_HIL + 19  # ODOMETRY's time and 13 head values' offsets
+N_TV = T_ODO + 14
+TF_FORCE, TF_LAT0, TF_LON0, TF_ALT0 = 0, 3, 4, 5  # specific force FLU [m/s²], home
+N_TF = 6
+
+
+@kernel
+def truth_frames(tx, mocap, tv, tf, y):  # noqa: ANN001, ANN201 - numba kernel
+    """The truth's datagram of the state ``y`` (``StateEncoder.encode_truth``, unsigned):
+    HIL_STATE_QUATERNION (``hil_state_quaternion_wire``'s values, truncated as
+    ``lean.frame`` truncates) then ODOMETRY MOCAP (``mocap``: its fixed tail's frame) into
+    ``tx``. Returns its length, or 0 where the Python path is to decide (a value not finite,
+    or one a float32 cannot hold: ``round``/``struct`` raise there)."""
+    for i in range(13):
+        if not math.isfinite(y[i]):
+            return 0
+    force = (tf[TF_FORCE], tf[TF_FORCE + 1], tf[TF_FORCE + 2])
+    if not math.isfinite(force[0] + force[1] + force[2]):
+        return 0
+    pos, vel = (y[0], y[1], y[2]), (y[3], y[4], y[5])
+    q, om = (y[6], y[7], y[8], y[9]), (y[10], y[11], y[12])
+    v = _hil_wire(tv[T_US], pos, vel, q, om, force, tf[TF_LAT0], tf[TF_LON0], tf[TF_ALT0])
+    scratch = np.zeros(1, np.uint32)
+    at = lean_jit.HEADER_LEN
+    o = tv[T_HIL:T_HIL + 19]
+    lean_jit.put_u64(tx, at + o[0], v[0])
+    fl = (v[1], v[2], v[3], v[4], v[5], v[6], v[7])
+    for i in range(7):
+        if not lean_jit.put_f32(tx, at + o[1 + i], fl[i], scratch):
+            return 0
+    ints = (v[8], v[9], v[10], v[11], v[12], v[13], v[14], v[15], v[16], v[17], v[18])
+    for i in range(11):
+        lean_jit.put_int(tx, at + o[8 + i], ints[i], 4 if i < 3 else 2)
+    seq = tv[T_SEQ]
+    end = lean_jit.frame_at(tx, 0, tv[T_HIL_SIZE], seq, tv[T_SYS], tv[T_COMP], tv[T_HIL_MSGID],
+                            tv[T_HIL_CRC])
+    tx[end:end + mocap.size] = mocap
+    pn, qn = _pos_nwu_to_ned(pos), _quat_nwu_flu_to_ned_frd(q)
+    vn, rn = _pos_nwu_to_ned(vel), _rates_flu_to_frd(om)
+    head = (pn[0], pn[1], pn[2], qn[0], qn[1], qn[2], qn[3], vn[0], vn[1], vn[2], rn[0], rn[1],
+            rn[2])
+    od = tv[T_ODO:T_ODO + 14]
+    for i in range(13):
+        if not lean_jit.put_f32(tx, end + at + od[1 + i], head[i], scratch):
+            return 0
+    lean_jit.put_u64(tx, end + at + od[0], tv[T_US])
+    return lean_jit.seal(tx, end, tv[T_ODO_SIZE], (seq + 1) & 0xFF, tv[T_SYS], tv[T_COMP],
+                         tv[T_ODO_CRC])
+
+
+def _truth_ints() -> np.ndarray:
+    """``tv`` with the frames' constants (from ``lean``'s layouts) in place."""
+    tv = np.zeros(N_TV, np.int64)
+    tv[T_HIL:T_HIL + 19] = _HIL.value_offsets
+    tv[T_HIL_SIZE], tv[T_HIL_MSGID], tv[T_HIL_CRC] = _HIL.size, _HIL.msgid, _HIL.crc_extra
+    tv[T_ODO:T_ODO + 14] = _ODO.value_offsets[:_N_HEAD]
+    tv[T_ODO_SIZE], tv[T_ODO_CRC] = _ODO.size, _ODO.crc_extra
+    return tv
 
 
 @kernel
@@ -144,7 +218,7 @@ def answer_period(rx, tx, iv, fv, noise, y, cmd, accel, p, wind):  # noqa: ANN00
         if not lean_jit.put_f32(tx, at + iv[I_ODO_FLOATS + i], values[i], scratch):
             return ADVANCED  # struct would raise: the Python path decides
     lean_jit.put_u64(tx, at + iv[I_ODO_TIME], iv[I_NEXT_US])
-    lean_jit.seal(tx, iv[I_ODO_SIZE], iv[I_SEQ], iv[I_SYS], iv[I_COMP], iv[I_ODO_CRC])
+    lean_jit.seal(tx, 0, iv[I_ODO_SIZE], iv[I_SEQ], iv[I_SYS], iv[I_COMP], iv[I_ODO_CRC])
     return ESTIMATE_PACKED
 
 
@@ -190,6 +264,17 @@ class CompiledAnswer:
         arr = vehicle.arrays()  # compile (or load the cached kernel) now: an empty datagram
         answer_period(self._rx_arr, self._tx_arr, self._iv, self._fv, _NO_NOISE, arr.y,
                       arr.cmd, arr.accel, arr.p, arr.wind)
+        # the truth's datagram
+        self._y = arr.y  # the state array, stepped in place
+        self._truth_tx = np.zeros(2 * (lean.HEADER_LEN + 2) + _HIL.size + _ODO.size, np.uint8)
+        self._truth_view = memoryview(self._truth_tx.data)
+        self._mocap = lean_jit.template(TRUTH_TAIL)
+        self._tv = _truth_ints()
+        self._tf = np.zeros(N_TF)
+        home = proc.home
+        self._tf[TF_LAT0], self._tf[TF_LON0], self._tf[TF_ALT0] = (
+            home.lat_deg, home.lon_deg, home.alt_amsl_m)
+        truth_frames(self._truth_tx, self._mocap, self._tv, self._tf, self._y)  # compile now
 
     def drain(self) -> None:
         """Every waiting datagram (``OffboardLink.receive``), until one is flown compiled
@@ -261,6 +346,29 @@ class CompiledAnswer:
             ahead = (meas, StateSample(meas.pos_m, meas.vel_m_s, (v[12], v[13], v[14], v[15]),
                                        meas.omega_body_rad_s))
         proc._answer_flown(ahead)
+        return True
+
+    def send_truth(self, t_s: float, specific_force_flu_m_s2: tuple[float, float, float]
+                   ) -> bool:
+        """The truth's datagram at simulated time ``t_s`` [s] (the vehicle's state now and
+        its specific force, body FLU [m/s²]) packed compiled and sent: what
+        ``OffboardLink.send_truth`` sends. False, nothing sent, where the Python path is to
+        (a link that signs; a value ``truth_frames`` leaves to it)."""
+        codec = self._codec
+        if codec.check is not None:
+            return False
+        mav, tv, tf = codec.mav, self._tv, self._tf
+        tv[T_US], tv[T_SEQ], tv[T_SYS], tv[T_COMP] = (round(t_s * 1e6), mav.seq, mav.srcSystem,
+                                                      mav.srcComponent)
+        tf[TF_FORCE], tf[TF_FORCE + 1], tf[TF_FORCE + 2] = specific_force_flu_m_s2
+        n = truth_frames(self._truth_tx, self._mocap, tv, tf, self._y)
+        if n == 0:
+            return False
+        try:
+            self._sock.sendto(self._truth_view[:n], self._peer)
+        except OSError:
+            pass
+        mav.seq = (mav.seq + 2) & 0xFF
         return True
 
     def flown(self) -> tuple[float, float, float, float]:

@@ -447,7 +447,9 @@ class VehicleProcess:
         q = (y[6], y[7], y[8], y[9])
         truth = StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q, (y[10], y[11], y[12]))
         force = specific_force_body(q, veh.accel_m_s2, veh.params.gravity_m_s2)
-        link.send_truth(t, truth, force)
+        compiled = self.compiled
+        if compiled is None or not compiled.send_truth(t, force):  # packed compiled, or:
+            link.send_truth(t, truth, force)
         self._periods = (self._periods[1], (t, est, truth, force))  # for a resend
         if self.opts.hil_sensor:
             link.send(self.build([mavlink.MAVLINK_MSG_ID_HIL_SENSOR]))

@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from qfsitl.compose.vehicle import VehicleSetup
 from qfsitl.math.rotations import euler_to_quat
 from qfsitl.mavlink import lean, lean_jit
+from qfsitl.mavlink.frames import Home
 from qfsitl.mavlink.state_link import ActuatorEncoder, StateEncoder, StateSample
 from qfsitl.mission.loader import load_mission
 from sim_vehicle import lockstep_period as lp
@@ -247,3 +248,61 @@ def test_what_is_not_the_answer_to_fly_is_left_to_the_python_path_untouched():
         assert call(data, 4000, 0.008) == lp.NOT_TAKEN, data.hex()
         assert veh.y == y and bytes(call.tx) == tx and veh.next_noise()[1] == noise[1]
     assert call(frame, 4000, 0.008) == lp.ESTIMATE_PACKED  # the same call takes the answer
+
+
+def _random_truth(rng: random.Random) -> tuple[np.ndarray, tuple[float, float, float]]:
+    """A state array and specific force [m/s²] as the flight gives them, with the edges of
+    the integer fields: halves of a cm/s or mG (rounded to even), speeds that saturate, a
+    force and velocity of zero (HIL_STATE_QUATERNION's payload then truncated)."""
+    kind = rng.randrange(4)
+    y = np.zeros(17)
+    y[0:3] = [rng.uniform(-1e3, 1e3) for _ in range(3)]
+    if kind == 0:
+        y[3:6] = [(rng.randrange(-4000, 4000) + 0.5) / 100.0 for _ in range(3)]
+    elif kind == 1:
+        y[3:6] = [rng.uniform(-500.0, 500.0) for _ in range(3)]  # beyond int16 cm/s
+    elif kind == 2:
+        y[3:6] = [rng.uniform(-5.0, 5.0) for _ in range(3)]
+    q = np.array([rng.gauss(0, 1) for _ in range(4)])
+    y[6:10] = q / np.linalg.norm(q)
+    y[10:13] = [rng.uniform(-3.0, 3.0) for _ in range(3)]
+    g = 9.80665 / 1000.0  # one mG [m/s²]
+    force = ((0.0, 0.0, 0.0) if kind == 3 else
+             ((rng.randrange(-2000, 2000) + 0.5) * g, rng.uniform(-20, 20), rng.uniform(-20, 20)))
+    return y, force
+
+
+def test_the_truths_datagram_is_state_encoders_bit_for_bit():
+    """``truth_frames`` against ``StateEncoder.encode_truth`` (HIL_STATE_QUATERNION's
+    quantization and truncation, ODOMETRY MOCAP), 3 000 states at two homes, the sequence
+    wrapping; a state with NaN or inf is left to the Python path (0)."""
+    rng = random.Random(21)
+    tx = np.zeros(600, np.uint8)
+    mocap = lean_jit.template(lp.TRUTH_TAIL)
+    tv, tf = lp._truth_ints(), np.zeros(lp.N_TF)
+    for home in (Home(), Home(-33.9, 151.2, 12.5)):
+        mav_py = mavlink.MAVLink(None, srcSystem=SYSID, srcComponent=1)
+        mav_py.seq = seq = 254
+        encoder = StateEncoder(mav_py, home)
+        tf[lp.TF_LAT0], tf[lp.TF_LON0], tf[lp.TF_ALT0] = (home.lat_deg, home.lon_deg,
+                                                          home.alt_amsl_m)
+        for k in range(1500):
+            y, force = _random_truth(rng)
+            s = y.tolist()
+            truth = StateSample((s[0], s[1], s[2]), (s[3], s[4], s[5]), (s[6], s[7], s[8], s[9]),
+                                (s[10], s[11], s[12]))
+            t = k * 0.004
+            want = encoder.encode_truth(t, truth, force)
+            tv[lp.T_US], tv[lp.T_SEQ], tv[lp.T_SYS], tv[lp.T_COMP] = round(t * 1e6), seq, SYSID, 1
+            tf[lp.TF_FORCE:lp.TF_FORCE + 3] = force
+            n = lp.truth_frames(tx, mocap, tv, tf, y)
+            assert bytes(tx[:n]) == want, k
+            seq = (seq + 2) & 0xFF
+            assert seq == mav_py.seq
+    for bad in (math.nan, math.inf):
+        y, force = _random_truth(rng)
+        y[4] = bad
+        assert lp.truth_frames(tx, mocap, tv, tf, y) == 0
+        y[4] = 0.0
+        tf[lp.TF_FORCE] = bad
+        assert lp.truth_frames(tx, mocap, tv, tf, y) == 0

@@ -30,6 +30,7 @@ import importlib
 import importlib.util
 import os
 import sys
+import types
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal, TypeVar, cast
@@ -67,6 +68,7 @@ _ROOT = Path(__file__).resolve().parents[2]
 #: The files whose kernels call one another (directories: every ``.py`` in them).
 KERNEL_SOURCES = ("qfsitl/math", "qfsitl/control", "qfsitl/compose/closed_loop.py",
                   "qfsitl/analysis/decimate.py", "qfsitl/mavlink/frames.py",
+                  "qfsitl/mavlink/gcs_messages.py",
                   "qfsitl/mavlink/lean_jit.py", "sim_vehicle/dynamics.py",
                   "sim_vehicle/sensors.py", "sim_vehicle/lockstep_period.py",
                   "qfsitl/apps/offboard/compiled_period.py")
@@ -100,6 +102,17 @@ def kernel(fn: F | None = None, *, nogil: bool = False,
         cache_file._source_stamp = sources_stamp()
     # numba's Dispatcher is called as ``fn`` is (under NUMBA_DISABLE_JIT it is ``fn``)
     return cast(F, compiled)
+
+
+def kernel_with(fn: F, **callees: Any) -> Any:
+    """``fn``'s own body compiled (``kernel``) with the functions it calls by these global
+    names replaced by their compiled twins: one source for a function whose callees are
+    plain Python for Python callers (numba calls no plain function)."""
+    scope = dict(fn.__globals__)
+    scope.update(callees)
+    twin = types.FunctionType(fn.__code__, scope, fn.__name__, fn.__defaults__, fn.__closure__)
+    twin.__qualname__, twin.__module__, twin.__doc__ = fn.__qualname__, fn.__module__, fn.__doc__
+    return kernel(twin)
 
 
 euler_to_quat = kernel(rotations.euler_to_quat)

@@ -142,11 +142,18 @@ def rotate_world_to_body(q_wxyz: Quat, v_world: Vec3) -> Vec3:
 
 def ned_to_geodetic(pos_ned_m: Vec3, home: Home = DEFAULT_HOME) -> tuple[float, float, float]:
     """Local NED [m] -> (lat [deg], lon [deg], alt AMSL [m]), equirectangular around home."""
+    return ned_to_geodetic_at(pos_ned_m, home.lat_deg, home.lon_deg, home.alt_amsl_m)
+
+
+def ned_to_geodetic_at(pos_ned_m: Vec3, lat0_deg: float, lon0_deg: float,
+                       alt0_amsl_m: float) -> tuple[float, float, float]:
+    """``ned_to_geodetic`` around the home (lat0 [deg], lon0 [deg], alt0 AMSL [m]) given as
+    numbers (compiled callers have no ``Home``)."""
     n, e, d = pos_ned_m
-    lat0 = math.radians(home.lat_deg)
-    lat_deg = home.lat_deg + math.degrees(n / EARTH_RADIUS_M)
-    lon_deg = home.lon_deg + math.degrees(e / (EARTH_RADIUS_M * math.cos(lat0)))
-    return (lat_deg, lon_deg, home.alt_amsl_m - d)
+    lat0 = math.radians(lat0_deg)
+    lat_deg = lat0_deg + math.degrees(n / EARTH_RADIUS_M)
+    lon_deg = lon0_deg + math.degrees(e / (EARTH_RADIUS_M * math.cos(lat0)))
+    return (lat_deg, lon_deg, alt0_amsl_m - d)
 
 
 def geodetic_to_ned(

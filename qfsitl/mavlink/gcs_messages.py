@@ -23,6 +23,7 @@ from qfsitl.mavlink.frames import (
     Home,
     Quat,
     Vec3,
+    ned_to_geodetic_at,
     nwu_to_geodetic,
     quat_nwu_flu_to_ned_frd,
     quat_to_euler_zyx,
@@ -335,9 +336,22 @@ def hil_state_quaternion_values(
     NED velocity [cm/s]; airspeeds = ground speed (no wind) [cm/s]; specific force in body
     FRD [mG] (what PX4 reads as the accelerometer: about -1000 on z at rest).
     """
+    return hil_state_quaternion_wire(t_us, pos_nwu_m, vel_nwu_m_s, quat_nwu_flu_wxyz,
+                                     omega_flu_rad_s, specific_force_flu_m_s2, home.lat_deg,
+                                     home.lon_deg, home.alt_amsl_m)
+
+
+def hil_state_quaternion_wire(
+    t_us: int, pos_nwu_m: Vec3, vel_nwu_m_s: Vec3, quat_nwu_flu_wxyz: Quat,
+    omega_flu_rad_s: Vec3, specific_force_flu_m_s2: Vec3, lat0_deg: float, lon0_deg: float,
+    alt0_amsl_m: float,
+) -> tuple[float, ...]:
+    """``hil_state_quaternion_values`` with the home as numbers (lat0, lon0 [deg], alt0 AMSL
+    [m]): the one body, also compiled (``sim_vehicle.lockstep_period``, ``kernel_with``)."""
     qw, qx, qy, qz = quat_nwu_flu_to_ned_frd(quat_nwu_flu_wxyz)
     p, q, r = vec_flu_to_frd(omega_flu_rad_s)
-    lat, lon, alt = nwu_to_geodetic(pos_nwu_m, home)
+    lat, lon, alt = ned_to_geodetic_at(vec_nwu_to_ned(pos_nwu_m), lat0_deg, lon0_deg,
+                                       alt0_amsl_m)
     vn, ve, vd = vec_nwu_to_ned(vel_nwu_m_s)
     speed = _u16(math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0)
     fx, fy, fz = vec_flu_to_frd(specific_force_flu_m_s2)

@@ -14,8 +14,11 @@ pymavlink's classes, written down nowhere else):
 - :func:`put_u64`, :func:`put_f32`: a wire value written; ``put_f32`` refuses (False) a
   finite value too large for a float32, where ``struct.pack`` raises ``OverflowError``;
   NaN and ±inf are written as ``struct`` writes them (IEEE conversion, round to nearest);
+- :func:`put_int`: an integer wire value (``<b h i B H I``) written;
 - :func:`seal`: a frame's sequence number, sender's ids and CRC-16/MCRF4XX (with the CRC
-  extra) written into a ``lean.FixedTail`` template, as ``FixedTail.pack`` does.
+  extra) written into a ``lean.FixedTail`` template, as ``FixedTail.pack`` does;
+- :func:`frame_at`: a whole frame around a payload written in place, truncated as
+  ``lean.frame`` truncates it.
 
 Signing is not here: a link that signs keeps the Python path. ``tests/test_lean_jit.py``
 checks these against ``lean``/pymavlink frame by frame.
@@ -126,16 +129,47 @@ def put_f32(buf, at, x, scratch):  # noqa: ANN001, ANN201 - numba kernel
 
 
 @kernel
-def seal(buf, size, seq, sysid, compid, crc_extra):  # noqa: ANN001, ANN201 - numba kernel
-    """Finish a whole unsigned frame of a ``size``-byte payload in ``buf``: the sequence
-    number, the sender's ids, then the CRC over header and payload and ``crc_extra``."""
-    buf[SEQ_AT] = seq
-    buf[SRC_SYSTEM_AT] = sysid
-    buf[SRC_COMPONENT_AT] = compid
-    end = HEADER_LEN + size
-    crc = crc_x25(buf, 1, end, crc_extra)
+def put_int(buf, at, v, n):  # noqa: ANN001, ANN201 - numba kernel
+    """Write the integer ``v`` as ``n`` little-endian bytes (two's complement: ``struct``'s
+    ``<b h i``, ``<B H I``, for a ``v`` in the code's range) at ``buf[at:at + n]``."""
+    u = np.int64(v)
+    for i in range(n):
+        buf[at + i] = np.uint8(u & 0xFF)
+        u >>= 8
+
+
+@kernel
+def seal(buf, start, size, seq, sysid, compid, crc_extra):  # noqa: ANN001, ANN201
+    """Finish a whole unsigned frame of a ``size``-byte payload at ``buf[start:]``: the
+    sequence number, the sender's ids, then the CRC over header and payload and
+    ``crc_extra``. Returns where the frame ends."""
+    buf[start + SEQ_AT] = seq
+    buf[start + SRC_SYSTEM_AT] = sysid
+    buf[start + SRC_COMPONENT_AT] = compid
+    end = start + HEADER_LEN + size
+    crc = crc_x25(buf, start + 1, end, crc_extra)
     buf[end] = crc & 0xFF
     buf[end + 1] = crc >> 8
+    return end + 2
+
+
+@kernel
+def frame_at(buf, start, size, seq, sysid, compid, msgid, crc_extra):  # noqa: ANN001, ANN201
+    """``lean.frame`` of the ``size``-byte payload written at ``buf[start + HEADER_LEN:]``,
+    unsigned: the header, the payload's trailing zero bytes truncated (at least one kept),
+    the CRC. Returns where the frame ends."""
+    body = start + HEADER_LEN
+    plen = size
+    while plen > 1 and buf[body + plen - 1] == 0:
+        plen -= 1
+    buf[start] = MAGIC_V2
+    buf[start + 1] = plen
+    buf[start + 2] = 0
+    buf[start + 3] = 0
+    buf[start + 7] = msgid & 0xFF
+    buf[start + 8] = (msgid >> 8) & 0xFF
+    buf[start + 9] = (msgid >> 16) & 0xFF
+    return seal(buf, start, plen, seq, sysid, compid, crc_extra)
 
 
 def template(tail: lean.FixedTail) -> np.ndarray:

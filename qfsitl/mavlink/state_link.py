@@ -88,6 +88,8 @@ _ODOMETRY_TAILS = {kind: lean.FixedTail(lean.ODOMETRY, (*_UNKNOWN_COV, *_UNKNOWN
                    for kind in (AUTOPILOT, MOCAP)}
 #: the estimate's ODOMETRY tail (a compiled packer fills its head: ``sim_vehicle.lockstep_period``)
 ESTIMATE_TAIL = _ODOMETRY_TAILS[AUTOPILOT]
+#: the truth's ODOMETRY tail (MOCAP; likewise)
+TRUTH_TAIL = _ODOMETRY_TAILS[MOCAP]
 
 
 class StateEncoder:

@@ -120,7 +120,7 @@ def estimate_period(rx, tx, iv, fv, law, integ):  # noqa: ANN001, ANN201 - numba
             return STEPPED
     lean_jit.put_u64(tx, at + iv[I_ACT_TIME], iv[I_T_US])
     lean_jit.put_u64(tx, at + iv[I_ACT_FLAGS], 0)
-    lean_jit.seal(tx, iv[I_ACT_SIZE], iv[I_SEQ], iv[I_SYS], iv[I_COMP], iv[I_ACT_CRC])
+    lean_jit.seal(tx, 0, iv[I_ACT_SIZE], iv[I_SEQ], iv[I_SYS], iv[I_COMP], iv[I_ACT_CRC])
     return ANSWER_PACKED
 
 
