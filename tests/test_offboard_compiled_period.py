@@ -18,6 +18,7 @@ from qfsitl.math.rotations import euler_to_quat, quat_to_euler
 from qfsitl.mavlink import lean
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.ids import DEFAULT_SYSID, OFFBOARD_COMPID
+from qfsitl.mavlink.ports import LOOPBACK, vehicle_offboard_port
 from qfsitl.mavlink.state_link import (
     ActuatorEncoder,
     StateEncoder,
@@ -29,7 +30,7 @@ from tests.sitl import MISSIONS
 from tests.test_mavlink_lean import link, random_message
 
 VEHICLE = (1, 1)
-ADDR = ("127.0.0.1", 14580)
+ADDR = (LOOPBACK, vehicle_offboard_port(0))  # the vehicle's, as the offboard sends
 DT_US = 4000
 
 
