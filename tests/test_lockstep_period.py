@@ -77,9 +77,9 @@ def test_the_compiled_frame_test_and_values_are_leans(layout):
                 continue
             n_accepted += 1
             for value, code, at in zip(want, spec.value_codes, spec.value_offsets, strict=True):
-                if code == "f":
-                    assert repr(lean_jit.get_f32(buf, lean.HEADER_LEN + at, scratch)) == repr(
-                        value)
+                if code == "f":  # the same float64, bit for bit (NaN and -0.0 too)
+                    got_f = lean_jit.get_f32(buf, lean.HEADER_LEN + at, scratch)
+                    assert struct.pack("<d", got_f) == struct.pack("<d", value)
                 elif code == "Q" and value < 2**63:
                     assert lean_jit.get_u64(buf, lean.HEADER_LEN + at) == value
     assert n_accepted >= 10  # the undamaged frames whose last payload byte is not zero

@@ -67,7 +67,7 @@ def crc_x25(buf, start, end, extra):  # noqa: ANN001, ANN201 - numba kernel
     and then the byte ``extra``."""
     crc = 0xFFFF
     for i in range(start, end + 1):
-        b = buf[i] if i < end else extra
+        b = int(buf[i]) if i < end else extra  # int: plain Python (NUMBA_DISABLE_JIT) too
         tmp = (b ^ crc) & 0xFF
         tmp = (tmp ^ (tmp << 4)) & 0xFF
         crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
@@ -80,10 +80,10 @@ def whole_frame(buf, n, msgid, size, crc_extra):  # noqa: ANN001, ANN201 - numba
     ``msgid`` with its ``size``-byte payload not truncated and its CRC good (the test of
     ``lean.whole_frame_values``)."""
     if (n != HEADER_LEN + size + 2 or buf[0] != MAGIC_V2 or buf[1] != size or buf[2] != 0
-            or (buf[7] | (buf[8] << 8) | (buf[9] << 16)) != msgid):
+            or (int(buf[7]) | (int(buf[8]) << 8) | (int(buf[9]) << 16)) != msgid):
         return False
     end = HEADER_LEN + size
-    return crc_x25(buf, 1, end, crc_extra) == (buf[end] | (buf[end + 1] << 8))
+    return crc_x25(buf, 1, end, crc_extra) == (int(buf[end]) | (int(buf[end + 1]) << 8))
 
 
 @kernel
