@@ -25,7 +25,10 @@ answer that has not come within ``lockstep_resend_s`` (wall time) is asked for a
 datagram holding the previous period's truth, the estimate and the truth, each frame packed
 anew (a new sequence number: with signing a byte-identical copy would be a replay), every
 ``lockstep_resend_s`` until answered, so a lost estimate, truth or answer costs a resend,
-not the lockstep (``lockstep_resends``).
+not the lockstep (``lockstep_resends``). The lockstep's answer is flown by one compiled call
+from its datagram to the next estimate's (``sim_vehicle.lockstep_period``: the same flight,
+the rest done after the estimate is out; whatever is not plainly the answer to fly goes the
+Python way), and the truth's datagram is packed compiled.
 Real time (no lockstep): wall-clock paced at ``speed`` × real time, the last command held.
 
 Before the first arming an airborne start pose is held (the vehicle waits "on the rail" at
