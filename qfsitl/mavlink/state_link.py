@@ -86,6 +86,10 @@ _QUALITY = 100  # ODOMETRY.quality: 0 = invalid, 100 = best
 _ODOMETRY_TAILS = {kind: lean.FixedTail(lean.ODOMETRY, (*_UNKNOWN_COV, *_UNKNOWN_COV, _NED,
                                                         _NED, 0, kind, _QUALITY))
                    for kind in (AUTOPILOT, MOCAP)}
+#: the estimate's ODOMETRY tail (a compiled packer fills its head: ``sim_vehicle.lockstep_period``)
+ESTIMATE_TAIL = _ODOMETRY_TAILS[AUTOPILOT]
+#: the truth's ODOMETRY tail (MOCAP; likewise)
+TRUTH_TAIL = _ODOMETRY_TAILS[MOCAP]
 
 
 class StateEncoder:
@@ -187,7 +191,7 @@ def odometry_of_values(v: Sequence[Any], src_system: int) -> Odometry:
 
 
 #: HIL_ACTUATOR_CONTROLS after the four rotors' controls, armed: unused controls, the mode
-_ARMED_TAIL = lean.FixedTail(lean.HIL_ACTUATOR_CONTROLS, (*_UNUSED_CONTROLS, ARMED_FLAG))
+ARMED_ACTUATOR_TAIL = lean.FixedTail(lean.HIL_ACTUATOR_CONTROLS, (*_UNUSED_CONTROLS, ARMED_FLAG))
 
 
 class ActuatorEncoder:
@@ -204,7 +208,7 @@ class ActuatorEncoder:
         c = (omega_cmd_rad_s[0] * k, omega_cmd_rad_s[1] * k, omega_cmd_rad_s[2] * k,
              omega_cmd_rad_s[3] * k)
         if armed:  # the flight's every period: the fixed tail's frame
-            return _ARMED_TAIL.pack(self.mav, t_us, 0, *c)
+            return ARMED_ACTUATOR_TAIL.pack(self.mav, t_us, 0, *c)
         return lean.pack(self.mav, lean.HIL_ACTUATOR_CONTROLS, t_us, 0, *c, *_UNUSED_CONTROLS, 0)
 
 
