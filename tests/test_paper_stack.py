@@ -217,6 +217,9 @@ def test_hover_noise_is_read_only_where_the_vehicle_hovers():
     assert hover_noise_m(cols, "y") == 0.0
     no_yaw = {**cols, "psi_ref": np.zeros_like(cols["t"])}  # from the start + YAW_SETTLE_S
     assert hover_noise_m(no_yaw, "x") == pytest.approx(0.008, rel=1e-2)
+    gap = {**cols, "x": cols["x"].copy()}
+    gap["x"][(cols["t"] > 6.0) & (cols["t"] < 6.1)] = np.nan  # periods without a sample
+    assert hover_noise_m(gap, "x") == pytest.approx(0.003, rel=1e-3)
 
 
 def _fig3_flights(departure: float, small_hover_noise_m: float) -> dict[str, Flight]:

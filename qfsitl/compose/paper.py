@@ -258,9 +258,9 @@ def hover_noise_m(cols: Mapping[str, np.ndarray], axis: str) -> float:
     yaw = yaw[yaw < first_step]
     start = (float(yaw[-1]) if yaw.size else float(t[0])) + YAW_SETTLE_S
     hover = (t >= start) & (t < first_step)
-    if not hover.any():
-        return 0.0
-    return float(np.max(np.abs(cols[axis][hover] - cols[f"{axis}_ideal"][hover])))
+    err = np.abs(cols[axis][hover] - cols[f"{axis}_ideal"][hover])
+    err = err[np.isfinite(err)]  # a period without a sample: none of the noise
+    return float(np.max(err)) if err.size else 0.0
 
 
 def normalised_mismatch(small: Mapping[str, np.ndarray], a_small: float,
@@ -286,7 +286,7 @@ def scaling_limit(small: Mapping[str, np.ndarray], a_small: float,
     (``hover_noise_m``) divided by its amplitude. Noise n on a flight of amplitude A reads
     n / A in its normalised response whatever the loop does, and the two flights' noises
     are independent, so in the worst case they add: 0.5 mm of noise in process is 0.1 % of
-    the 0.5 m step; through a flight stack its EKF's 2-6 mm are 0.4-1.2 %, as large as the
+    the 0.5 m step; through a flight stack its EKF's 1-7 mm are 0.2-1.5 %, as large as the
     margin the paper's own loop leaves under ``SCALING_TOL`` (2.2-2.7 % used). A flight noisy
     enough to widen it much fails its own mission check first (max ``check.max_fraction`` of
     the step from the ideal, 8 %), and both flights' responses are still compared whole."""
