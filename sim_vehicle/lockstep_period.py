@@ -109,6 +109,21 @@ N_TF = 6
 
 
 @kernel
+def _put_odometry_state(tx, at, offsets, pos, q, vel, om, scratch):  # noqa: ANN001
+    """ODOMETRY's 13 state floats at ``tx[at + offsets[i]]``: the state (position, quaternion,
+    velocity NWU/FLU, body rates FLU) turned into MAVLink's NED/FRD, in the layout's order.
+    False where a float32 cannot hold one (``struct`` would raise: the Python path decides)."""
+    pn, qn = _pos_nwu_to_ned(pos), _quat_nwu_flu_to_ned_frd(q)
+    vn, rn = _pos_nwu_to_ned(vel), _rates_flu_to_frd(om)
+    values = (pn[0], pn[1], pn[2], qn[0], qn[1], qn[2], qn[3], vn[0], vn[1], vn[2], rn[0],
+              rn[1], rn[2])
+    for i in range(13):
+        if not lean_jit.put_f32(tx, at + offsets[i], values[i], scratch):
+            return False
+    return True
+
+
+@kernel
 def truth_frames(tx, mocap, tv, tf, y):  # noqa: ANN001, ANN201 - numba kernel
     """The truth's datagram of the state ``y`` (``StateEncoder.encode_truth``, unsigned):
     HIL_STATE_QUATERNION (``hil_state_quaternion_wire``'s values, truncated as
@@ -139,14 +154,9 @@ def truth_frames(tx, mocap, tv, tf, y):  # noqa: ANN001, ANN201 - numba kernel
     end = lean_jit.frame_at(tx, 0, tv[T_HIL_SIZE], seq, tv[T_SYS], tv[T_COMP], tv[T_HIL_MSGID],
                             tv[T_HIL_CRC])
     tx[end:end + mocap.size] = mocap
-    pn, qn = _pos_nwu_to_ned(pos), _quat_nwu_flu_to_ned_frd(q)
-    vn, rn = _pos_nwu_to_ned(vel), _rates_flu_to_frd(om)
-    head = (pn[0], pn[1], pn[2], qn[0], qn[1], qn[2], qn[3], vn[0], vn[1], vn[2], rn[0], rn[1],
-            rn[2])
     od = tv[T_ODO:T_ODO + 14]
-    for i in range(13):
-        if not lean_jit.put_f32(tx, end + at + od[1 + i], head[i], scratch):
-            return 0
+    if not _put_odometry_state(tx, end + at, od[1:], pos, q, vel, om, scratch):
+        return 0
     lean_jit.put_u64(tx, end + at + od[0], tv[T_US])
     return lean_jit.seal(tx, end, tv[T_ODO_SIZE], (seq + 1) & 0xFF, tv[T_SYS], tv[T_COMP],
                          tv[T_ODO_CRC])
@@ -208,15 +218,9 @@ def answer_period(rx, tx, iv, fv, noise, y, cmd, accel, p, wind):  # noqa: ANN00
     m[0], m[1], m[2], m[3], m[4], m[5] = pos[0], pos[1], pos[2], vel[0], vel[1], vel[2]
     m[6], m[7], m[8], m[9], m[10], m[11] = eul[0], eul[1], eul[2], om[0], om[1], om[2]
     m[12], m[13], m[14], m[15] = q[0], q[1], q[2], q[3]
-    pn = _pos_nwu_to_ned(pos)
-    qn = _quat_nwu_flu_to_ned_frd(q)
-    vn = _pos_nwu_to_ned(vel)
-    rn = _rates_flu_to_frd(om)
-    values = (pn[0], pn[1], pn[2], qn[0], qn[1], qn[2], qn[3], vn[0], vn[1], vn[2],
-              rn[0], rn[1], rn[2])
-    for i in range(13):
-        if not lean_jit.put_f32(tx, at + iv[I_ODO_FLOATS + i], values[i], scratch):
-            return ADVANCED  # struct would raise: the Python path decides
+    if not _put_odometry_state(tx, at, iv[I_ODO_FLOATS:I_ODO_FLOATS + 13], pos, q, vel, om,
+                               scratch):
+        return ADVANCED
     lean_jit.put_u64(tx, at + iv[I_ODO_TIME], iv[I_NEXT_US])
     lean_jit.seal(tx, 0, iv[I_ODO_SIZE], iv[I_SEQ], iv[I_SYS], iv[I_COMP], iv[I_ODO_CRC])
     return ESTIMATE_PACKED

@@ -436,7 +436,6 @@ class VehicleProcess:
                 self._emergency()
                 y = veh.y
             meas = self._meas = veh.measure_truth(y) if self._held else veh.measure(y)
-            self.sent_us = round(t * 1e6)
             est = StateSample(meas.pos_m, meas.vel_m_s, euler_to_quat(*meas.euler_rad),
                               meas.omega_body_rad_s)
             link.send_estimate(t, est)
@@ -445,8 +444,8 @@ class VehicleProcess:
             self._ahead = None
             meas, est = ahead
             self._meas = meas
-            self.sent_us = round(t * 1e6)
             y = veh.y
+        self.sent_us = round(t * 1e6)  # what the answer must echo
         q = (y[6], y[7], y[8], y[9])
         truth = StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q, (y[10], y[11], y[12]))
         force = specific_force_body(q, veh.accel_m_s2, veh.params.gravity_m_s2)

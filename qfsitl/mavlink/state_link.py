@@ -123,13 +123,17 @@ class StateEncoder:
                 + self._odometry_frame(t_us, truth, MOCAP))
 
 
+#: An estimate's quaternion counts as a unit one when |q|² is within these (|q| ± 10 %).
+QUAT_NORM2_MIN, QUAT_NORM2_MAX = 0.81, 1.21
+
+
 def _usable(pos: Sequence[float], q: Sequence[float], vel: Sequence[float],
             rates: Sequence[float]) -> bool:
     """Every value finite and a unit quaternion (±10 %): what can be flown on."""
     n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
     total = (pos[0] + pos[1] + pos[2] + vel[0] + vel[1] + vel[2] + rates[0] + rates[1]
              + rates[2] + n2)  # NaN or inf anywhere: not finite
-    return math.isfinite(total) and 0.81 <= n2 <= 1.21
+    return math.isfinite(total) and QUAT_NORM2_MIN <= n2 <= QUAT_NORM2_MAX
 
 
 def odometry_usable(msg: mavlink.MAVLink_odometry_message) -> bool:

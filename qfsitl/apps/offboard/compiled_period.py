@@ -50,6 +50,8 @@ from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.state_link import (
     ARMED_ACTUATOR_TAIL,
     AUTOPILOT,
+    QUAT_NORM2_MAX,
+    QUAT_NORM2_MIN,
     Odometry,
     odometry_of_values,
 )
@@ -100,7 +102,7 @@ def estimate_period(rx, tx, iv, fv, law, integ):  # noqa: ANN001, ANN201 - numba
         v[i] = lean_jit.get_f32(rx, at + iv[I_ODO_VALUES + i], scratch)
     n2 = v[3] * v[3] + v[4] * v[4] + v[5] * v[5] + v[6] * v[6]
     total = v[0] + v[1] + v[2] + v[7] + v[8] + v[9] + v[10] + v[11] + v[12] + n2
-    if not (math.isfinite(total) and 0.81 <= n2 <= 1.21):  # state_link._usable
+    if not (math.isfinite(total) and QUAT_NORM2_MIN <= n2 <= QUAT_NORM2_MAX):  # _usable's
         return NOT_TAKEN
     pos = _pos_ned_to_nwu((v[0], v[1], v[2]))
     vel = _pos_ned_to_nwu((v[7], v[8], v[9]))
