@@ -214,6 +214,11 @@ class ControlSide:
         """Control period, s."""
         return self.controller.dt_s
 
+    def period_of(self, t_us: int, t0_us: int) -> int:
+        """The period k of a state stamped ``t_us`` [µs] when period 0 was stamped ``t0_us``
+        (the vehicle's clock; the nearest period)."""
+        return round((t_us - t0_us) * 1e-6 / self.dt_s)
+
     @property
     def periods_per_s(self) -> int:
         """Control periods in one simulated second (the control rate, rounded; at least 1):

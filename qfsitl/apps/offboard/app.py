@@ -95,6 +95,9 @@ from sim_vehicle.period_trace import tracer
 
 SPIN_S = 300e-6
 _stamp = tracer("offboard")  # the lockstep's period (sim_vehicle.period_trace), opt-in
+#: ``OffboardApp._fly``'s verdicts on a period's estimate: answered already, withheld (its
+#: truth before it is missing), past the mission's end, or to be answered now
+_OLD, _WITHHELD, _END, _ANSWER = range(4)
 SIGNING_LINK_ID = 0  # the offboard's one link
 
 
@@ -638,13 +641,18 @@ class OffboardApp:
         self.vehicle_flying_offboard = True  # armed in OFFBOARD (acked); heartbeats may say not
         k_done = -1
 
-        def answerable(k: int) -> bool:
-            """Period k's estimate is answered now (the rules below, read when it comes)."""
-            return k_done < k < n and not (lockstep and pending is not None
-                                           and k == k_done + 1)
+        def verdict(k: int) -> int:
+            """What period k's estimate gets now (the rules of the docstring, read when it
+            comes): ``_OLD`` answered already, ``_WITHHELD``, ``_END`` past the mission, or
+            ``_ANSWER``."""
+            if k <= k_done:
+                return _OLD
+            if lockstep and pending is not None and k == k_done + 1:
+                return _WITHHELD
+            return _END if k >= n else _ANSWER
 
         if self.compiled is not None:
-            self.compiled.start(t0_us, answerable)
+            self.compiled.start(t0_us, lambda k: verdict(k) == _ANSWER)
         gc.freeze()  # what exists now (numba, scipy, zenoh…) leaves the collector's scans
         wall0 = time.perf_counter()
         ending = _Ending(EXIT_OK)  # the mission flown to its end, unless the batches end
@@ -658,16 +666,17 @@ class OffboardApp:
             if est is None:
                 continue
             t_us = est.time_usec
-            k = round((t_us - t0_us) * 1e-6 / dt)
-            if k <= k_done:  # answered already: asked again (a resend), or a late copy
+            k = side.period_of(t_us, t0_us)
+            v = verdict(k)
+            if v == _OLD:  # answered already: asked again (a resend), or a late copy
                 if k == k_done and last_out is not None:
                     self._answer(t_us, last_out, armed=True)
                     self.repeated_answers += 1
                 continue
-            if lockstep and pending is not None and k == k_done + 1:
-                self.withheld_answers += 1  # until the truth of k_done comes (a resend)
+            if v == _WITHHELD:  # until the truth of k_done comes (a resend)
+                self.withheld_answers += 1
                 continue
-            if k >= n:
+            if v == _END:
                 break
             out, ref, ideal = self._control_answered(k, est)  # critical path ends in it
             k_done, last_out = k, out

@@ -195,7 +195,7 @@ class CompiledEstimate:
             return None
         t_us = int.from_bytes(data[_T_AT:_T_AT + 8], "little")
         side = self._side
-        k = round((t_us - self._t0_us) * 1e-6 / side.dt_s)  # OffboardApp._fly's k
+        k = side.period_of(t_us, self._t0_us)
         if not answerable(k):
             return None
         pos, vel, acc, psi = side.rows[k]
