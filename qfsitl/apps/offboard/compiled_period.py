@@ -44,6 +44,7 @@ from qfsitl.control.controller import (
     control_output,
     flatness_period,
 )
+from qfsitl.control.reference import FlatSamples
 from qfsitl.math.jit import kernel, quat_to_euler
 from qfsitl.mavlink import frames, lean, lean_jit
 from qfsitl.mavlink.codec import MavCodec
@@ -72,11 +73,13 @@ if _ACT.value_codes[:_N_HEAD] != ("Q", "Q", "f", "f", "f", "f"):  # pragma: no c
 # iv: the call's integers (in: the datagram, the stamp, the link; the frames' constants)
 (I_N, I_T_US, I_SEQ, I_SYS, I_COMP, I_ODO_MSGID, I_ODO_SIZE, I_ODO_CRC, I_ODO_TYPE,
  I_AUTOPILOT, I_ODO_VALUES, I_ACT_SIZE, I_ACT_CRC, I_ACT_TIME, I_ACT_FLAGS,
- I_ACT_CONTROLS) = (*range(10), 10, 23, 24, 25, 26, 27)
-N_IV = I_ACT_CONTROLS + 4
-# fv: the call's floats (in: the controller's constants, the reference row; out: the result)
-(F_DT, F_KP, F_KD, F_B, F_BL, F_D, F_W2_MIN, F_W2_MAX, F_SCALE, F_REF, F_OUT) = (
-    0, 1, 4, 7, 8, 9, 10, 11, 12, 13, 23)
+ I_ACT_CONTROLS, I_ROW) = (*range(10), 10, 23, 24, 25, 26, 27, 31)
+N_IV = I_ROW + 1
+# fv: the call's floats (in: the controller's constants; out: the result)
+(F_DT, F_KP, F_KD, F_B, F_BL, F_D, F_W2_MIN, F_W2_MAX, F_SCALE, F_OUT) = (
+    0, 1, 4, 7, 8, 9, 10, 11, 12, 13)
+#: a reference row in ``ref_rows`` (``reference_rows``): x y z, vx vy vz, ax ay az, ψ
+N_REF = 10
 N_OUT = 21  # flatness_period's result (``R_*``)
 N_FV = F_OUT + N_OUT
 
@@ -85,10 +88,11 @@ NOT_TAKEN, STEPPED, ANSWER_PACKED = 0, 1, 2
 
 
 @kernel
-def estimate_period(rx, tx, iv, fv, law, integ):  # noqa: ANN001, ANN201 - numba kernel
+def estimate_period(rx, tx, iv, fv, ref_rows, law, integ):  # noqa: ANN001, ANN201 - numba
     """One offboard period from the estimate's datagram ``rx[:iv[I_N]]`` to the answer's
-    frame in ``tx`` (the module's steps 1–4), the controller's ``law`` and integrators
-    ``integ`` (``FlatnessController.kernel_args``). Returns ``NOT_TAKEN`` (nothing changed),
+    frame in ``tx`` (the module's steps 1–4) on the reference row ``ref_rows[iv[I_ROW]]``
+    (``reference_rows``), the controller's ``law`` and integrators ``integ``
+    (``FlatnessController.kernel_args``). Returns ``NOT_TAKEN`` (nothing changed),
     ``STEPPED`` (the controller stepped; a control a float32 cannot hold, so no frame: the
     Python encoder decides) or ``ANSWER_PACKED``; the result at ``fv[F_OUT:]``."""
     if not lean_jit.whole_frame(rx, iv[I_N], iv[I_ODO_MSGID], iv[I_ODO_SIZE], iv[I_ODO_CRC]):
@@ -108,7 +112,7 @@ def estimate_period(rx, tx, iv, fv, law, integ):  # noqa: ANN001, ANN201 - numba
     vel = _pos_ned_to_nwu((v[7], v[8], v[9]))
     q = _quat_ned_frd_to_nwu_flu((v[3], v[4], v[5], v[6]))
     om = _rates_frd_to_flu((v[10], v[11], v[12]))
-    ref = fv[F_REF:F_REF + 10]
+    ref = ref_rows[iv[I_ROW]]
     r = flatness_period(law, integ, fv[F_DT], (fv[F_KP], fv[F_KP + 1], fv[F_KP + 2]),
                         (fv[F_KD], fv[F_KD + 1], fv[F_KD + 2]), fv[F_B], fv[F_BL], fv[F_D],
                         fv[F_W2_MIN], fv[F_W2_MAX], (ref[0], ref[1], ref[2]),
@@ -124,6 +128,13 @@ def estimate_period(rx, tx, iv, fv, law, integ):  # noqa: ANN001, ANN201 - numba
     lean_jit.put_u64(tx, at + iv[I_ACT_FLAGS], 0)
     lean_jit.seal(tx, 0, iv[I_ACT_SIZE], iv[I_SEQ], iv[I_SYS], iv[I_COMP], iv[I_ACT_CRC])
     return ANSWER_PACKED
+
+
+def reference_rows(samples: FlatSamples) -> np.ndarray:
+    """The reference of a window as one array (a row a period: x y z, vx vy vz, ax ay az, ψ;
+    ``N_REF``), the values of ``FlatSamples.rows`` (the Python path's rows) unchanged."""
+    return np.column_stack((samples.pos_m, samples.vel_m_s, samples.acc_m_s2,
+                            samples.psi_rad))
 
 
 def _layout_ints() -> np.ndarray:
@@ -170,7 +181,9 @@ class CompiledEstimate:
         self.answered: Answered | None = None  # the last period answered here
         self.taken = 0  # estimates answered compiled (the rest: the Python path)
         # compile (or load the cached kernel) now: an empty datagram
-        estimate_period(np.frombuffer(b"", np.uint8), self._tx, self._iv, fv, law, integ)
+        self._window: tuple[int, int, np.ndarray] = (0, 0, np.zeros((1, N_REF)))
+        estimate_period(np.frombuffer(b"", np.uint8), self._tx, self._iv, fv,
+                        self._window[2], law, integ)
 
     @staticmethod
     def usable_for(ctrl: FlatnessController) -> bool:
@@ -198,24 +211,28 @@ class CompiledEstimate:
         k = side.period_of(t_us, self._t0_us)
         if not answerable(k):
             return None
-        pos, vel, acc, psi = side.rows[k]
         iv, fv = self._iv, self._fv
-        fv[F_REF:F_REF + 10] = (*pos, *vel, *acc, psi)
         mav = self._codec.mav
         iv[I_N], iv[I_T_US], iv[I_SEQ], iv[I_SYS], iv[I_COMP] = (
             len(data), t_us, mav.seq, mav.srcSystem, mav.srcComponent)
-        code = estimate_period(np.frombuffer(data, np.uint8), self._tx, iv, fv, self._law,
-                               self._integ)
+        k0, k1, ref_rows = self._window
+        if not k0 <= k < k1:  # the next window of the reference (every WINDOW_PERIODS)
+            w = side.window_at(k)
+            k0, k1, ref_rows = self._window = (w.k0, w.k1, reference_rows(w.samples))
+        iv[I_ROW] = k - k0
+        code = estimate_period(np.frombuffer(data, np.uint8), self._tx, iv, fv, ref_rows,
+                               self._law, self._integ)
         if code == NOT_TAKEN:
             return None
-        r = tuple(fv[F_OUT:].tolist())
         if code == ANSWER_PACKED:
             self._sendto(self._tx_view, self._addr)
             mav.seq = (mav.seq + 1) & 0xFF
+        r = tuple(fv[F_OUT:].tolist())
+        x, y, z, *_, psi = ref_rows[k - k0].tolist()
         self._codec.count_whole(len(data))
         est = odometry_of_values(lean.ODOMETRY.struct.unpack_from(data, lean.HEADER_LEN),
                                  data[lean.SRC_SYSTEM_AT])
-        self.answered = Answered(est, k, control_output(r, psi), (*pos, psi))
+        self.answered = Answered(est, k, control_output(r, psi), (x, y, z, psi))
         self.taken += 1
         if code == STEPPED:  # the Python path's frame (its encoder raises on such a control)
             scale = fv[F_SCALE]
