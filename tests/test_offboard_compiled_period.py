@@ -12,8 +12,9 @@ import random
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.apps.offboard.compiled_period import CompiledEstimate
+from qfsitl.apps.offboard.compiled_period import N_REF, CompiledEstimate, reference_rows
 from qfsitl.compose import blocks as setup
+from qfsitl.compose.blocks import WINDOW_PERIODS
 from qfsitl.math.rotations import euler_to_quat, quat_to_euler
 from qfsitl.mavlink import lean
 from qfsitl.mavlink.codec import MavCodec
@@ -130,3 +131,15 @@ def test_what_is_not_the_estimate_to_answer_is_left_to_the_python_path_untouched
     assert jit.lane.take(good) is not None and len(jit.sent) == 1
     jit.lane.stop()
     assert jit.lane.take(good) is None  # after the flight: the Python path
+
+
+def test_reference_rows_hold_the_python_paths_rows_exactly():
+    """The compiled call's reference (one array a window) is ``FlatSamples.rows``, value for
+    value, in every window of the mission (the last one shorter)."""
+    side = _side()
+    for k in range(0, side.n_steps, WINDOW_PERIODS):
+        w = side.window_at(k)
+        arr = reference_rows(w.samples)
+        assert arr.shape == (w.k1 - w.k0, N_REF) and arr.flags.c_contiguous
+        for i, (pos, vel, acc, psi) in enumerate(w.rows):
+            assert tuple(arr[i].tolist()) == (*pos, *vel, *acc, psi)
