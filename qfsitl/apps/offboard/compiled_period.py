@@ -180,8 +180,9 @@ class CompiledEstimate:
         self._answerable: Callable[[int], bool] | None = None
         self.answered: Answered | None = None  # the last period answered here
         self.taken = 0  # estimates answered compiled (the rest: the Python path)
-        # compile (or load the cached kernel) now: an empty datagram
+        #: the reference window in use: (k0, k1, ``reference_rows``); none yet
         self._window: tuple[int, int, np.ndarray] = (0, 0, np.zeros((1, N_REF)))
+        # compile (or load the cached kernel) now: an empty datagram
         estimate_period(np.frombuffer(b"", np.uint8), self._tx, self._iv, fv,
                         self._window[2], law, integ)
 
