@@ -280,3 +280,51 @@ def test_paper_flies_a_stack_uncapped_at_the_mission_s_rate(tmp_path, monkeypatc
             assert "--stack-speed" not in cmd
         else:
             assert cmd[cmd.index("--stack-speed") + 1] == speed
+
+
+FIG2 = next(f for f in FIGURES if f.number == 2)
+
+
+def _fig2_flight(run: str, t_end_s: float, error_m, complete: bool) -> Flight:
+    """A Fig. 2 flight to ``t_end_s`` whose x departs from the ideal by ``error_m(t)``."""
+    t = np.arange(0.0, t_end_s, 0.004)
+    zero = np.zeros_like(t)
+    psi_ref = np.where(t >= 2.0, np.pi / 3, 0.0)
+    cols = {"t": t, "x": error_m(t), "x_ideal": zero, "y": zero, "y_ideal": zero,
+            "psi": psi_ref, "psi_ref": psi_ref}
+    axes = {a: {"amplitude_m": 1.0, "rms_fraction": 0.001, "max_fraction": 0.002}
+            for a in "xyz"}
+    return Flight(load_mission(MISSIONS / f"{run}.yaml"), cols,
+                  {"complete": complete, "axes": axes})
+
+
+def _fig2_checks(without: Flight, with_complete: bool = True) -> list:
+    flights = {"steps": _fig2_flight("steps", 60.0, lambda t: 0.01 + 0 * t, with_complete),
+               "steps_no_yaw_compensation": without}
+    return figure_checks(FIG2, flights, stack="ardupilot")
+
+
+def test_fig2_judges_a_flight_without_the_compensator_to_where_the_vehicle_was_lost():
+    """The design says that flight can lose the vehicle (its mode at 60° grows): ended by the
+    stack at 45 s after its error grew to metres, it is judged on what it flew and says where
+    it was lost; one that ended before its error grew fails the check; a flight that must run
+    to the end (with the compensator) and did not, or one never flown, is not checked."""
+    (run,) = [r for r in FIG2.runs if r.key == "steps_no_yaw_compensation"]
+    assert run.may_lose and all(r.may_lose is None for f in FIGURES for r in f.runs
+                                if r is not run)
+    grew = _fig2_flight("steps_no_yaw_compensation", 45.0,
+                        lambda t: 0.01 * np.exp(np.maximum(t - 10.0, 0.0) / 5.0), False)
+    assert grew.lost_at_s == pytest.approx(45.0, abs=0.004)
+    (ratio,) = [c for c in _fig2_checks(grew) if c.name.startswith("without compensator")]
+    assert ratio.passed is True and "lost at t = 45.00 s" in ratio.name
+    early = _fig2_flight("steps_no_yaw_compensation", 1.0, lambda t: 0.01 + 0 * t, False)
+    (ratio,) = [c for c in _fig2_checks(early) if c.name.startswith("without compensator")]
+    assert ratio.passed is False
+    complete = _fig2_flight("steps_no_yaw_compensation", 60.0, lambda t: 0.5 + 0 * t, True)
+    (ratio,) = [c for c in _fig2_checks(complete) if c.name.startswith("without compensator")]
+    assert ratio.passed is True and "lost" not in ratio.name and complete.lost_at_s is None
+    assert all(c.passed is None and "steps did not complete" in c.name
+               for c in _fig2_checks(grew, with_complete=False))
+    never = Flight(load_mission(MISSIONS / "steps_no_yaw_compensation.yaml"), {},
+                   {"complete": False})
+    assert [c.passed for c in _fig2_checks(never)] == [None]

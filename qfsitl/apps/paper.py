@@ -30,6 +30,7 @@ from qfsitl.compose.paper import (
     PaperFigure,
     PaperResult,
     evaluate,
+    judged,
 )
 from qfsitl.mission import Mission, MissionError, load_mission
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_CHECK_FAILED, EXIT_OK
@@ -137,8 +138,7 @@ def _plots(figures: tuple[PaperFigure, ...], flights: dict[str, Flight],
            out: Path) -> dict[int, list[Path]]:
     images: dict[int, list[Path]] = {}
     for fig in figures:
-        fl = [(r, flights[r.key]) for r in fig.runs
-              if r.key in flights and flights[r.key].complete]
+        fl = [(r, flights[r.key]) for r in fig.runs if judged(r, flights)]
         if not fl:
             continue
         d = out / "figures" / f"fig{fig.number}"
@@ -195,6 +195,7 @@ def build_summary(args: argparse.Namespace, figures: tuple[PaperFigure, ...],
                      "runs": {r.key: {"mission": flights[r.key].mission.name,
                                       "label": r.label,
                                       "complete": flights[r.key].complete,
+                                      "lost_at_s": flights[r.key].lost_at_s,
                                       "axes": flights[r.key].metrics.get("axes", {})}
                               for r in fig.runs if r.key in flights},
                      "checks": [c for c in checks if c["figure"] == str(fig.number)]})

@@ -49,6 +49,14 @@ from qfsitl.mission import Mission
 from sim_vehicle.bridge.rates import PAPER_STACK_RATES, STACK_RATE_PROFILES, StackRates
 
 NO_COMPENSATOR_FACTOR = 10.0
+#: Why Fig. 2's flight without the compensator may lose the vehicle
+#: (missions/steps_no_yaw_compensation.yaml): at yaw 60° one mode of the linear PD loop has
+#: ζ ≈ 0.18 and the attitude loop's lag takes the rest, so the horizontal error grows as a
+#: ≈ 0.4 Hz oscillation until the vehicle is lost. In process the vehicle flies on to the
+#: mission's end whatever it hits; through a stack, the stack ends it (ArduCopter's EKF3
+#: gave up its position in the tumble, and the companion, without estimates, landed it).
+NO_COMPENSATOR_LOSS = ("without the compensator at yaw 60° the loop's error grows until the "
+                       "vehicle is lost (missions/steps_no_yaw_compensation.yaml)")
 YAW_SETTLED_TOL_RAD = 0.01
 YAW_SETTLE_S = 3.0  # the attitude loop (4.24 Hz, ζ 1) settles a yaw step well within this
 SCALING_TOL = 0.03
@@ -72,11 +80,14 @@ ATTITUDE_STEP_RAD = (0.1, 0.1, 0.02)  # roll, pitch, yaw steps of the attitude e
 
 @dataclass(frozen=True)
 class PaperRun:
-    """One flight of a figure: a key, its mission file (in ``missions/``) and its label."""
+    """One flight of a figure: a key, its mission file (in ``missions/``) and its label;
+    ``may_lose``: why the design says this flight can lose the vehicle (a flight that
+    ended with it lost is then judged on what it flew; None: it must run to the end)."""
 
     key: str
     mission_file: str
     label: str
+    may_lose: str | None = None
 
 
 @dataclass(frozen=True)
@@ -97,7 +108,7 @@ FIGURES: tuple[PaperFigure, ...] = (
                 "the axes couple and the error is far larger",
                 (PaperRun("steps", "steps.yaml", "with yaw compensator"),
                  PaperRun("steps_no_yaw_compensation", "steps_no_yaw_compensation.yaml",
-                          "without yaw compensator"))),
+                          "without yaw compensator", may_lose=NO_COMPENSATOR_LOSS))),
     PaperFigure(3, "Step response of positioning control loop for small and large reference "
                    "variations: reference signal (dotted line), ideal response (dashed line, "
                    "overlapped) and actual output (solid line).",
@@ -131,7 +142,17 @@ class Flight:
     @property
     def complete(self) -> bool:
         """True when the flight ran to the end of the mission."""
-        return bool(self.metrics.get("complete", True)) and len(self.columns.get("t", ())) > 1
+        return bool(self.metrics.get("complete", True)) and self.flown
+
+    @property
+    def flown(self) -> bool:
+        """The flight has a log of the mission (at least two periods), complete or not."""
+        return len(self.columns.get("t", ())) > 1
+
+    @property
+    def lost_at_s(self) -> float | None:
+        """Mission time [s] of the last period flown when the flight did not complete."""
+        return None if self.complete or not self.flown else float(self.columns["t"][-1])
 
 
 @dataclass
@@ -309,7 +330,10 @@ def _fig2(f: Mapping[str, Flight]) -> list[Check]:
     out.append(Check("2", "steps: ψ settles on its reference (60°)", f"{math.degrees(yaw):.2f}°",
                      f"≤ {math.degrees(YAW_SETTLED_TOL_RAD):.2f}°", yaw <= YAW_SETTLED_TOL_RAD))
     ratio = horizontal_rms_m(wo.columns) / max(horizontal_rms_m(w.columns), 1e-12)
-    out.append(Check("2", "without compensator: horizontal RMS error ÷ with it",
+    lost = ("" if wo.lost_at_s is None else
+            f" (the vehicle lost at t = {wo.lost_at_s:.2f} s, as the design predicts: "
+            f"{NO_COMPENSATOR_LOSS})")
+    out.append(Check("2", "without compensator: horizontal RMS error ÷ with it" + lost,
                      f"{ratio:.1f}×", f"≥ {NO_COMPENSATOR_FACTOR:.0f}×",
                      ratio >= NO_COMPENSATOR_FACTOR))
     return out
@@ -358,6 +382,13 @@ FIGURE_CHECKS: dict[int, Callable[[Mapping[str, Flight]], list[Check]]] = {
 }
 
 
+def judged(run: PaperRun, flights: Mapping[str, Flight]) -> bool:
+    """``run`` was flown so that its figure can judge it: to the end, or, if the design
+    says it may lose the vehicle (``PaperRun.may_lose``), to wherever it was lost."""
+    f = flights.get(run.key)
+    return f is not None and (f.complete or (run.may_lose is not None and f.flown))
+
+
 def figure_checks(figure: PaperFigure, flights: Mapping[str, Flight], *,
                   stack: str | None = None) -> list[Check]:
     """The figure's checks; all "not checked" when one of its flights is missing or did not
@@ -367,7 +398,7 @@ def figure_checks(figure: PaperFigure, flights: Mapping[str, Flight], *,
         return [Check(str(figure.number), f"through {stack}",
                       f"not applicable: {NOT_THROUGH_A_STACK[figure.number]}", "—", None,
                       applicable=False)]
-    broken = [r.key for r in figure.runs if r.key not in flights or not flights[r.key].complete]
+    broken = [r.key for r in figure.runs if not judged(r, flights)]
     if broken:
         return [Check(str(figure.number), f"flight {k} did not complete", "incomplete",
                       "a complete flight", None) for k in broken]
