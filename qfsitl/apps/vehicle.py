@@ -196,6 +196,7 @@ def build_process(args: argparse.Namespace, opts: VehicleOptions, setup: Vehicle
                                       lockstep_speed=args.lockstep_speed,
                                       px4_imu_rate_hz=rates.px4_imu_rate_hz,
                                       px4_position_rate_hz=rates.px4_position_rate_hz,
+                                      ardupilot_extnav_rate_hz=rates.ardupilot_extnav_rate_hz,
                                       companion_gate_hz=_gate_rate(args),
                                       gate_hold=not args.companion_gate_watch)
 

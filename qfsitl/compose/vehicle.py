@@ -140,6 +140,7 @@ class VehicleSetup:
                              px4_timeout_s: float | None = None,
                              px4_imu_rate_hz: float | None = None,
                              px4_position_rate_hz: float | None = None,
+                             ardupilot_extnav_rate_hz: float | None = None,
                              companion_gate_hz: float | None = None,
                              gate_hold: bool = True) -> VehicleProcess:
         """The vehicle process with a real flight stack as its partner: ``stack`` "px4"
@@ -178,7 +179,13 @@ class VehicleSetup:
         elif stack == "ardupilot":
             aclock = ardupilot_json.ArduPilotJsonClock(
                 vehicle, ardupilot_json.ArduPilotJsonConfig(instance=opts.instance), telemetry)
-            bridge = ardupilot_json.ArduPilotJsonBridge(aclock, port=port)
+            extnav = None
+            if ardupilot_extnav_rate_hz is not None:
+                from sim_vehicle.bridge.ardupilot_extnav import ExtNavLink, ExtNavSender
+
+                extnav = ExtNavSender(ExtNavLink(self.bridge_environment(opts.home),
+                                                 ardupilot_extnav_rate_hz), opts.instance)
+            bridge = ardupilot_json.ArduPilotJsonBridge(aclock, port=port, extnav=extnav)
         else:
             raise ValueError(f"no bridge for {stack!r} (px4 or ardupilot)")
         if companion_gate_hz is None:

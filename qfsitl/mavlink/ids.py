@@ -5,6 +5,9 @@ who                      system     component
 =======================  =========  ==========================================================
 vehicle (instance N)     N + 1      1 (MAV_COMP_ID_AUTOPILOT1), as PX4 SITL (``rcS``)
 ArduCopter SITL          1          1 on every instance (``MAV_SYSID``)
+its external navigation  1          197 (MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY): the bridge's
+                                    position sensor (a component of the vehicle, not 1:
+                                    ArduPilot drops its own sysid/compid as a loop)
 offboard / companion     vehicle's  191 (MAV_COMP_ID_ONBOARD_COMPUTER)
 stack companion          255        190: a ground station to the stack it flies
 ground station           255        190 (MAV_COMP_ID_MISSIONPLANNER), as QGroundControl
@@ -26,6 +29,9 @@ SYSID_RANGE = (1, 250)
 """Valid system ids of a vehicle, both ends included (PX4's MAV_SYS_ID; 0 is broadcast)."""
 ARDUPILOT_SYSID = 1
 """ArduCopter SITL's system id on every instance (``MAV_SYSID`` 1 unless set)."""
+EXTNAV_COMPID = mavlink.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
+"""The bridge's position sensor as ArduCopter's external navigation (197), in ArduCopter's
+system (``sim_vehicle.bridge.ardupilot_extnav``)."""
 GCS_SYSID = 255
 """A ground station's system id (QGroundControl's, MAVProxy's default)."""
 GCS_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER

@@ -23,6 +23,7 @@ from qfsitl.mavlink.frames import DEFAULT_HOME
 from qfsitl.mavlink.ports import LOOPBACK
 from sim_vehicle.bridge.paramfiles import ARDUPILOT_PARM_FILE, PX4_PARAMS_FILE, read_param_file
 from sim_vehicle.bridge.rates import (
+    ARDUPILOT_EXTNAV_PARAMS,
     ARDUPILOT_SITL_GYRO_RATES_HZ,
     StackRates,
     ardupilot_frame_rate_hz,
@@ -222,6 +223,8 @@ def ardupilot_rates_file(workdir: Path, rates: StackRates) -> Path:
     for imu in range(n + 1, len(ARDUPILOT_SITL_GYRO_RATES_HZ) + 1):
         lines += [f"INS_ACC{imu}{what}_{axis} 0" for what in ("OFFS", "SCAL")
                   for axis in "XYZ"]
+    if rates.ardupilot_extnav_rate_hz is not None:
+        lines += [f"{k} {v:g}" for k, v in ARDUPILOT_EXTNAV_PARAMS.items()]
     path = workdir / "loop_rate.parm"
     path.write_text("\n".join(lines) + "\n")
     return path

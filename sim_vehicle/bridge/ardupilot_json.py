@@ -91,6 +91,7 @@ from sim_vehicle.bridge._common import (
     TelemetryLike,
     state_fields,
 )
+from sim_vehicle.bridge.ardupilot_extnav import ExtNavSender
 from sim_vehicle.bridge.geometry import (
     AP_PLUSREV,
     PAPER_PLUS,
@@ -376,8 +377,10 @@ class ArduPilotJsonBridge:
     in the kernel after 0.1 s (a stop is seen within it)."""
 
     def __init__(self, clock: ArduPilotJsonClock, host: str = LOOPBACK,
-                 port: int | None = None) -> None:
+                 port: int | None = None, extnav: ExtNavSender | None = None) -> None:
         self.clock = clock
+        #: the position sensor as ArduCopter's external navigation (None: SITL's GPS only)
+        self.extnav = extnav
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, clock.config.port if port is None else port))
         # a blocking socket whose receive times out in the kernel (SO_RCVTIMEO): a Python
@@ -406,6 +409,9 @@ class ArduPilotJsonBridge:
     def send_state(self) -> None:
         """The reply to the frame just stepped for."""
         if self.clock.stepped:
+            if self.extnav is not None:  # before the reply: SITL reads it in that loop
+                v = self.clock.vehicle
+                self.extnav.after_step(v.t_s, v.y)
             try:
                 self.sock.sendto(self.clock.state(), self._peer)
             except OSError:
@@ -443,7 +449,8 @@ class ArduPilotJsonBridge:
 
     def status(self) -> dict[str, object]:
         """Always in lockstep with SITL; the bridge's counters."""
-        return {"lockstep": True, "bridge": self.clock.counters}
+        extra = {} if self.extnav is None else self.extnav.counters
+        return {"lockstep": True, "bridge": {**self.clock.counters, **extra}}
 
     def counters(self) -> dict[str, int]:
         """The link's and the clock's counters (a copy)."""
@@ -452,6 +459,8 @@ class ArduPilotJsonBridge:
     def close(self) -> None:
         """Close the socket."""
         self.sock.close()
+        if self.extnav is not None:
+            self.extnav.close()
 
 
 __all__ = [

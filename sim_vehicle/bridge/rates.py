@@ -54,6 +54,30 @@ PX4_VISION_POSITION_PARAMS: dict[str, float] = {
 }
 
 
+#: ArduCopter's external navigation from the bridge [Hz of simulated time]
+#: (``sim_vehicle.bridge.ardupilot_extnav``): EKF3 takes one fix per 20 ms at most
+#: (``extNavIntervalMin_ms``), so 50 Hz.
+ARDUPILOT_EXTNAV_RATE_HZ = 50.0
+#: ArduCopter parameters that make EKF3 estimate position and velocity from the paper's
+#: position sensor, sent by the bridge as ODOMETRY on SITL's SERIAL2
+#: (``ardupilot_extnav``), instead of SITL's GPS, which EKF3 weights less the harder the
+#: vehicle accelerates: SERIAL2 speaks MAVLink 2 (``SERIAL2_PROTOCOL`` 2) at a baud whose
+#: transport time SITL reckons as 0 µs a byte (``UARTDriver::receive_time_constraint_us``
+#: takes (10⁷ / baud) µs a byte, integer division, off each fix's stamp: 40 ms at the
+#: default 57 600 baud, which put EKF3's estimate 0.2 m ahead of the vehicle on Fig. 3's
+#: 5 m steps), the fixes are
+#: MAVLink visual odometry (``VISO_TYPE`` 1) without delay (the bridge stamps each with
+#: the simulated time of its state, and sends it before SITL's loop at that time),
+#: with EKF3's floors as their noise (0.01 m; 0.05 m/s, ``VISO_VEL_M_NSE``'s least) — the
+#: paper's sensor is 2 mm; EKF3's source 1 takes horizontal and vertical position and
+#: velocity from it (``EK3_SRC1_*`` 6), the heading from the compass (1).
+ARDUPILOT_EXTNAV_PARAMS: dict[str, float] = {
+    "SERIAL2_PROTOCOL": 2, "SERIAL2_BAUD": 20_000_000, "VISO_TYPE": 1, "VISO_DELAY_MS": 0,
+    "VISO_POS_M_NSE": 0.01, "VISO_VEL_M_NSE": 0.05, "EK3_SRC1_POSXY": 6, "EK3_SRC1_VELXY": 6,
+    "EK3_SRC1_POSZ": 6, "EK3_SRC1_VELZ": 6, "EK3_SRC1_YAW": 1,
+}
+
+
 def px4_rate_params(imu_rate_hz: float = PX4_IMU_RATE_HZ,
                     position_rate_hz: float | None = None) -> dict[str, float]:
     """The PX4 parameters that follow the bridge's HIL_SENSOR rate ``imu_rate_hz`` [Hz], so
@@ -166,6 +190,9 @@ class StackRates:
     ardupilot_loop_rate_hz: float
     #: the bridge's ODOMETRY to PX4 [Hz] (the position sensor as external vision); None: GPS
     px4_position_rate_hz: float | None = None
+    #: the bridge's ODOMETRY to ArduCopter [Hz] (the position sensor as EKF3's external
+    #: navigation, ``ARDUPILOT_EXTNAV_PARAMS``); None: SITL's GPS
+    ardupilot_extnav_rate_hz: float | None = None
 
     @property
     def px4_ekf_predict_us(self) -> int:
@@ -203,7 +230,7 @@ class StackRates:
 STACK_RATE_PROFILES: dict[str, StackRates] = {
     "fast": StackRates(PX4_IMU_RATE_HZ, ARDUPILOT_LOOP_RATE_HZ),
     "paper": StackRates(PX4_PAPER_IMU_RATE_HZ, ARDUPILOT_PAPER_LOOP_RATE_HZ,
-                        PX4_PAPER_POSITION_RATE_HZ),
+                        PX4_PAPER_POSITION_RATE_HZ, ARDUPILOT_EXTNAV_RATE_HZ),
 }
 #: The profile ``qfsitl run --stack`` uses unless told otherwise.
 DEFAULT_STACK_RATES = "fast"

@@ -123,7 +123,8 @@ def test_ardupilot_rates_file_sets_the_loop_rate(tmp_path):
     assert words[:4] == ["SCHED_LOOP_RATE", f"{r.ardupilot_loop_rate_hz:g}",
                          "SIM_IMU_COUNT", "1"]
     # the second IMU's calibration from copter.parm is cleared, or ArduCopter does not arm
-    cleared = dict(zip(words[4::2], words[5::2], strict=True))
+    given = dict(zip(words[4::2], words[5::2], strict=True))
+    cleared = {k: v for k, v in given.items() if k not in rates.ARDUPILOT_EXTNAV_PARAMS}
     assert cleared == {f"INS_ACC2{w}_{a}": "0" for w in ("OFFS", "SCAL") for a in "XYZ"}
     fast = flightstacks.ardupilot_rates_file(tmp_path, STACK_RATE_PROFILES[DEFAULT_STACK_RATES])
     assert fast.read_text().split()[2:] == ["SIM_IMU_COUNT", "2"]

@@ -37,7 +37,16 @@ What made Figs. 3 and 5 fail through the stacks, and what these flights hold aga
   estimate wanders by 2-6 mm while it only hovers, 0.4-1.2 % of the step, as large as the
   margin the paper's own loop leaves under its 3 %; about one flight in five failed on it.
   Now each flight's hover noise, divided by its amplitude, is allowed for
-  (``qfsitl.compose.paper.scaling_limit``); what is left is ArduCopter's (``OPT_IN``).
+  (``qfsitl.compose.paper.scaling_limit``).
+- ArduCopter's EKF3 trusts a GPS fix less the harder the vehicle accelerates, and came out of
+  each 55° tilt 45-95 mm behind the vehicle: one Fig. 3 flight in eight failed. Now
+  ``paper --stack`` gives EKF3 the paper's position sensor as external navigation (the
+  bridge's ODOMETRY on SITL's SERIAL2), as PX4's EKF2 has it as external vision; the
+  estimate is checked against the vehicle in the stack's own log
+  (``test_the_stacks_estimate_is_the_vehicle_along_the_5_m_steps``).
+- Fig. 2's flight without the compensator diverges by design and may lose the vehicle
+  through a stack before the mission's end: it is judged on what it flew
+  (``qfsitl.compose.paper.PaperRun.may_lose``).
 
 The attitude loop through each stack is judged against the design as the stack's cascade
 runs it: the rate controller one loop behind the angle controller, the setpoint read one
@@ -48,11 +57,13 @@ source); not against the design half a companion period late, which no stack can
 from __future__ import annotations
 
 import json
-import os
 import subprocess
+from pathlib import Path
 
 import pytest
 
+from qfsitl.compose.paper import FIGURES as FIGURE_RUNS
+from tests.flightstacks.estimates import ardupilot_error_m, px4_error_m
 from tests.flightstacks.runner import free_instance, skip_reason
 from tests.sitl import qfsitl
 
@@ -64,30 +75,16 @@ FIGURES = ("2", "3", "5")
 #: stacks); this bounds a hung stack (at real time they took 12 min), not the speed
 WALL_LIMIT_S = 6 * 360.0
 
-#: ArduCopter's six flights are opt-in (``QFSITL_PAPER_STACK=1 scripts/test
-#: tests/flightstacks/test_paper_stack.py``): its Fig. 3 fails about one flight in eight on
-#: the 5 m return y step, where the stack flies the 55° tilt further from the ideal than
-#: the paper's loop (docs/flight-stacks.md); a check that fails by chance would stop a
-#: landing. PX4's run in the suite (its Fig. 3 margins 0.5-1.8 points in nine flights).
-OPT_IN = "QFSITL_PAPER_STACK"
-OPT_IN_STACKS = {
-    "ardupilot": "2 of 17 Fig. 3 flights failed after the hover-noise allowance "
-                 "(2026-12-24: y 3.31 % against 3.27 %, z 3.18 % against 3.13 %, both on the "
-                 "return y step at t = 42.7 s); this test passed the one time it was flown since",
-}
-
 #: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds; the module's one command
 #: takes longer than pytest-timeout's default 600 s
 pytestmark = [pytest.mark.stack, pytest.mark.timeout(WALL_LIMIT_S + 300.0)]
 
 
 @pytest.fixture(scope="module", params=["ardupilot", "px4"])
-def report(request, tmp_path_factory) -> tuple[str, dict, subprocess.CompletedProcess]:
-    """``qfsitl paper --stack`` of Figs. 2, 3 and 5: the stack, summary.json, the process."""
+def report(request, tmp_path_factory) -> tuple[str, dict, subprocess.CompletedProcess, Path]:
+    """``qfsitl paper --stack`` of Figs. 2, 3 and 5: the stack, summary.json, the process,
+    the output directory."""
     stack = request.param
-    if stack in OPT_IN_STACKS and os.environ.get(OPT_IN) != "1":
-        pytest.skip(f"six flights through {stack} (≈ 2 min), opt-in: set {OPT_IN}=1 "
-                    f"(last flown: {OPT_IN_STACKS[stack]}; docs/flight-stacks.md)")
     reason = skip_reason(stack)
     if reason:
         pytest.skip(reason)
@@ -99,7 +96,7 @@ def report(request, tmp_path_factory) -> tuple[str, dict, subprocess.CompletedPr
         capture_output=True, text=True, timeout=WALL_LIMIT_S, check=False)
     summary_file = out / "summary.json"
     assert summary_file.exists(), r.stdout[-3000:] + r.stderr[-2000:]
-    return stack, json.loads(summary_file.read_text()), r
+    return stack, json.loads(summary_file.read_text()), r, out
 
 
 def _log(r: subprocess.CompletedProcess) -> str:
@@ -108,9 +105,11 @@ def _log(r: subprocess.CompletedProcess) -> str:
 
 @pytest.mark.parametrize("figure", FIGURES)
 def test_every_check_of_the_figure_passes_through_the_stack(report, figure) -> None:
-    stack, summary, r = report
+    stack, summary, r, _ = report
     (fig,) = [f for f in summary["figures"] if str(f["number"]) == figure]
-    assert all(run["complete"] for run in fig["runs"].values()), (stack, fig["runs"], _log(r))
+    may_lose = {run.key for f in FIGURE_RUNS for run in f.runs if run.may_lose}
+    assert all(run["complete"] or (key in may_lose and run["lost_at_s"] is not None)
+               for key, run in fig["runs"].items()), (stack, fig["runs"], _log(r))
     checks = fig["checks"]
     assert checks and all(c["applicable"] for c in checks), (stack, checks)
     failed = [c for c in checks if c["passed"] is not True]
@@ -126,10 +125,41 @@ def test_the_identified_loops_are_the_design_through_the_stack(report) -> None:
     """Position x, y, z from the Fig. 2 flight, attitude φ, θ, ψ by the step experiment,
     each within its tolerance (``qfsitl.compose.paper``); and the command's exit status says
     that every check and loop held."""
-    stack, summary, r = report
+    stack, summary, r, _ = report
     loops = summary["loops"]
     assert sorted(lp["loop"] for lp in loops) == sorted(
         [f"position {a}" for a in "xyz"] + [f"attitude {a}" for a in ("phi", "theta", "psi")])
     assert all(lp["passed"] is True for lp in loops), (stack, loops)
     assert summary["all_passed"] and r.returncode == 0, _log(r)
     assert summary["versions"]["flight stack"].startswith(stack)
+
+
+#: Both stacks fuse the paper's position sensor in the ``paper`` profile with a stated
+#: noise of 1 cm (EKF3's and EKF2's floors: ``ARDUPILOT_EXTNAV_PARAMS``,
+#: ``PX4_VISION_POSITION_PARAMS``; the sensor itself is 2 mm): the estimate stays within
+#: 3 σ of the vehicle. Fusing SITL's GPS, EKF3 was 45-95 mm behind after each 55° tilt;
+#: with its external fixes dated 40 ms old (SERIAL2 at the default 57 600 baud), 0.22 m ahead.
+ESTIMATE_BOUND_M = 3 * 0.01
+#: Stacks whose estimate the bound does not hold for yet, and why.
+ESTIMATE_NOT_BOUND = {
+    "px4": "EKF2 on the same sensor (external vision, 250 Hz) was 25-56 mm off the vehicle "
+           "along the 5 m steps in the one flight measured (2026-12-24), where EKF3 is 7-8 mm; "
+           "not explained yet (docs/flight-stacks.md)",
+}
+
+
+def test_the_stacks_estimate_is_the_vehicle_along_the_5_m_steps(report) -> None:
+    """Fig. 3's 5 m flight, read from the stack's own log (dataflash / ULog) as a user reads
+    it: the stack's estimate against the bridge's truth, horizontally and vertically, the
+    whole time the vehicle is airborne (55° tilts included)."""
+    stack, _, r, out = report
+    if stack in ESTIMATE_NOT_BOUND:
+        pytest.skip(ESTIMATE_NOT_BOUND[stack])
+    run = out / "runs" / "steps_large"
+    pattern, error_m = {"ardupilot": ("*.BIN", ardupilot_error_m),
+                        "px4": ("*.ulg", px4_error_m)}[stack]
+    logs = sorted(run.rglob(pattern), key=lambda p: p.stat().st_size)
+    assert logs, (stack, sorted(p.name for p in run.rglob("*")), _log(r))
+    horizontal_m, vertical_m = error_m(logs[-1])
+    assert horizontal_m < ESTIMATE_BOUND_M and vertical_m < ESTIMATE_BOUND_M, (
+        stack, horizontal_m, vertical_m)
