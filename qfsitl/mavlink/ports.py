@@ -20,8 +20,8 @@ ground station                       14550      every instance streams here (one
 Flight-stack bridges: PX4's ``simulator_mavlink`` connects to TCP 4560 + N (we listen);
 ArduPilot's SIM_JSON sends servo packets to UDP 9002 + 10·N; ArduCopter serves MAVLink on
 TCP 5760 + 10·N (SERIAL0: the companion; SERIAL1, 5762: a ground station; SERIAL2, 5763: the
-bridge's external navigation in the ``paper`` profile). Zenoh (TCP): router 7447, vehicle 7450 + N, offboard 7460 + N, tools the
-first free of 7440..7443. Foxglove WebSocket: 8765.
+bridge's external navigation in the ``paper`` profile). Zenoh (TCP): router 7447, vehicle
+7450 + N, offboard 7460 + N, tools the first free of 7440..7443. Foxglove WebSocket: 8765.
 """
 
 from __future__ import annotations

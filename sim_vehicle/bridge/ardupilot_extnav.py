@@ -42,10 +42,8 @@ from qfsitl.mavlink.ids import ARDUPILOT_SYSID, EXTNAV_COMPID
 from qfsitl.mavlink.ports import LOOPBACK, ardupilot_mavlink_port
 from sim_vehicle.bridge.environment import Environment
 from sim_vehicle.bridge.rates import ARDUPILOT_EXTNAV_RATE_HZ
+from sim_vehicle.bridge.rates import ARDUPILOT_EXTNAV_SERIAL as EXTNAV_SERIAL
 
-#: SITL's serial port the fixes go to: SERIAL2, TCP 5763 + 10·N (SERIAL0 is the
-#: companion's, SERIAL1 a ground station's).
-EXTNAV_SERIAL = 2
 #: wall seconds between connection attempts while SITL's port is not up yet
 RECONNECT_S = 0.5
 COUNTER_NAMES: tuple[str, ...] = ("extnav_sent", "extnav_connects", "extnav_send_errors",

@@ -58,6 +58,9 @@ PX4_VISION_POSITION_PARAMS: dict[str, float] = {
 #: (``sim_vehicle.bridge.ardupilot_extnav``): EKF3 takes one fix per 20 ms at most
 #: (``extNavIntervalMin_ms``), so 50 Hz.
 ARDUPILOT_EXTNAV_RATE_HZ = 50.0
+#: SITL's serial port the external navigation comes in on: SERIAL2, TCP 5763 + 10·N
+#: (SERIAL0 is the companion's, SERIAL1 a ground station's).
+ARDUPILOT_EXTNAV_SERIAL = 2
 #: ArduCopter parameters that make EKF3 estimate position and velocity from the paper's
 #: position sensor, sent by the bridge as ODOMETRY on SITL's SERIAL2
 #: (``ardupilot_extnav``), instead of SITL's GPS, which EKF3 weights less the harder the
@@ -72,7 +75,8 @@ ARDUPILOT_EXTNAV_RATE_HZ = 50.0
 #: paper's sensor is 2 mm; EKF3's source 1 takes horizontal and vertical position and
 #: velocity from it (``EK3_SRC1_*`` 6), the heading from the compass (1).
 ARDUPILOT_EXTNAV_PARAMS: dict[str, float] = {
-    "SERIAL2_PROTOCOL": 2, "SERIAL2_BAUD": 20_000_000, "VISO_TYPE": 1, "VISO_DELAY_MS": 0,
+    f"SERIAL{ARDUPILOT_EXTNAV_SERIAL}_PROTOCOL": 2,
+    f"SERIAL{ARDUPILOT_EXTNAV_SERIAL}_BAUD": 20_000_000, "VISO_TYPE": 1, "VISO_DELAY_MS": 0,
     "VISO_POS_M_NSE": 0.01, "VISO_VEL_M_NSE": 0.05, "EK3_SRC1_POSXY": 6, "EK3_SRC1_VELXY": 6,
     "EK3_SRC1_POSZ": 6, "EK3_SRC1_VELZ": 6, "EK3_SRC1_YAW": 1,
 }

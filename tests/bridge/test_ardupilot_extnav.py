@@ -158,7 +158,7 @@ def test_the_paper_profile_flies_ardupilot_on_the_position_sensor_and_fast_on_gp
     given = dict(line.split() for line in text.splitlines())
     p = rates.ARDUPILOT_EXTNAV_PARAMS
     assert {k: float(v) for k, v in given.items() if k in p} == {k: float(v) for k, v in p.items()}
-    baud = int(float(given["SERIAL2_BAUD"]))
+    baud = int(float(given[f"SERIAL{EXTNAV_SERIAL}_BAUD"]))
     assert 1_000_000 * 10 // baud == 0  # receive_time_constraint_us's µs per byte
     assert 1_000_000 * 10 // 57_600 * 230 > 39_000  # the default's: 40 ms per fix
     assert given["EK3_SRC1_POSXY"] == given["EK3_SRC1_VELXY"] == "6"
