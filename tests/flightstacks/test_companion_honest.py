@@ -27,6 +27,7 @@ from qfsitl.mavlink.ids import ARDUPILOT_SYSID, sysid_for_instance
 from qfsitl.runtime import flightstacks as fs
 from qfsitl.runtime.exit_codes import EXIT_MODE_LOST, EXIT_OK
 from tests.flightstacks.companions import RESULT_PREFIX
+from tests.flightstacks.imu_merges import imu_report
 from tests.flightstacks.runner import free_instance, skip_reason
 from tests.sitl import ROOT
 
@@ -75,6 +76,12 @@ def metrics(run: dict[str, Any]) -> dict[str, Any]:
     return dict(json.loads(path.read_text()))
 
 
+def imu(run: dict[str, Any]) -> list[dict[str, Any]]:
+    """PX4's merged IMU samples and vertical-velocity error in the run's ULogs (none for
+    ArduCopter): what a start that does not settle is looked at for first."""
+    return [imu_report(p) for p in sorted(Path(run["out"]).rglob("*.ulg"))]
+
+
 @pytest.mark.parametrize("stack", ["px4", "ardupilot"])
 def test_a_mode_switch_mid_mission_ends_the_companion(stack: str, tmp_path: Path) -> None:
     reason = skip_reason(stack)
@@ -107,7 +114,7 @@ def test_two_instances_side_by_side(stack: str, tmp_path: Path) -> None:
     assert len(r["runs"]) == 2
     for run, sysid in zip(r["runs"], want, strict=True):
         m = metrics(run)
-        assert run["returncode"] == EXIT_OK and m["complete"], run["output"]
+        assert run["returncode"] == EXIT_OK and m["complete"], (run["output"], imu(run))
         assert m["check"]["status"] != "not checked", m["check"]
         for axis, (rms, mx) in BOUNDS[stack].items():
             a = m["axes"][axis]
