@@ -32,6 +32,10 @@ counted, and reported; the flight is the in-process one: Fig. 2 tolerances hold 
 metrics equal ``qfsitl simulate``'s to float32 rounding (as tests/test_sitl_lockstep.py), so
 no bad command released a lockstep period or changed a rotor speed.
 
+The datagrams to the offboard's own port go first (each port's in the plan's order): the
+offboard counts what reaches it only while it flies, and the test checks that its share was
+all sent while the vehicle still flew.
+
 The fuzzed flight is one module-scoped fixture (``fuzzed``; ``predicted`` decodes the same
 datagrams here); each test checks one of those behaviours on it.
 """
@@ -80,8 +84,9 @@ FUZZ_TIME_LIMIT_S = 300.0  # the sending is bounded in time too (it takes ~10-30
 CHUNK = 20  # datagrams between looks at the receive queues
 MAX_RX_QUEUE_BYTES = 256 * 1024  # of the vehicle's 2 MB and the offboard's 1 MB buffers
 #: the ports fuzzed: the vehicle's offboard and ground-station links, the offboard's own
+COMPANION = "companion"  # the offboard's own port
 PORTS = {"offboard": VEHICLE_OFFBOARD_PORT_BASE, "gcs": VEHICLE_GCS_PORT_BASE,
-         "companion": OFFBOARD_PORT_BASE}
+         COMPANION: OFFBOARD_PORT_BASE}
 ERROR_COUNTERS = ("bad_crc", "malformed", "unknown", "truncated", "empty")
 REPORT = re.compile(r"Refused [^()]+ \(\d+ so far\)")  # the vehicle's refusal STATUSTEXT
 
@@ -178,6 +183,7 @@ class Fuzzed:
     offboard_rc: int | None
     offboard_output: str
     in_flight: int  # datagrams sent while the offboard still flew
+    companion_while_flying: bool  # the offboard's share all sent while the vehicle flew
     attitude_after_junk: int  # ATTITUDE messages A got in the 1 s after B's junk
     b_answered: bool  # B heard from the vehicle
     table: dict[int, tuple[int, int]]  # receive queues: port -> (bytes queued, drops)
@@ -191,7 +197,13 @@ def fuzzed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fuzzed]:
     """steps.yaml flown in lockstep with ``--check`` while the fuzz plan goes to every port,
     then B's junk to the ground-station port; the vehicle stopped at the end."""
     tmp_path = tmp_path_factory.mktemp("fuzz")
-    plan = list(fuzz_plan(SEED, N_DATAGRAMS, tuple(PORTS)))
+    # the offboard's port first (each port's datagrams in the plan's order): the offboard
+    # counts what reaches it only while it flies, so its share goes out early in the flight,
+    # which the fuzz itself slows (a slow sender on a busy machine once let the flight end
+    # with the last 0.7 % of them unsent to a reader)
+    drawn = list(fuzz_plan(SEED, N_DATAGRAMS, tuple(PORTS)))
+    plan = ([d for d in drawn if d[0] == COMPANION] + [d for d in drawn if d[0] != COMPANION])
+    n_companion = sum(d[0] == COMPANION for d in plan)
     n = free_instance()
     ports = {name: base + n for name, base in PORTS.items()}
     sock_a = _udp_socket(gcs_port(n))  # the ground station's port: A hears the GCS link
@@ -213,6 +225,7 @@ def fuzzed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fuzzed]:
                 # --- fuzz, while it flies ------------------------------------------------
                 limit = time.monotonic() + FUZZ_TIME_LIMIT_S
                 in_flight = 0
+                companion_while_flying = False
                 queues = tuple(ports.values())
                 for i, (port, sender, data) in enumerate(plan):
                     if i % CHUNK == 0:
@@ -224,6 +237,10 @@ def fuzzed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fuzzed]:
                         alive = alive and veh.poll() is None
                     (sock_a if sender == "A" else sock_b).sendto(data, (LOOPBACK, ports[port]))
                     in_flight += offb.poll() is None
+                    if i + 1 == n_companion:  # the offboard's share is out: still flying?
+                        a.pump()
+                        companion_while_flying = (offb.poll() is None
+                                                  and flying(a.heartbeats[-1]))
                 limit = time.monotonic() + 120.0
                 while offb.poll() is None and time.monotonic() < limit:
                     a.pump(0.05)
@@ -250,7 +267,7 @@ def fuzzed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fuzzed]:
         sock_a.close()
         sock_b.close()
     yield Fuzzed(plan, sent, junk, alive, veh.returncode, offboard_rc, offboard_output,
-                 in_flight, attitude_after_junk, b_answered, table, a,
+                 in_flight, companion_while_flying, attitude_after_junk, b_answered, table, a,
                  vehicle_counters(tmp_path / "vehicle.log"), out)
 
 
@@ -347,8 +364,9 @@ def test_no_bad_command_released_a_lockstep_period(fuzzed: Fuzzed) -> None:
 
 
 def test_the_offboard_reads_none_of_the_datagrams_to_its_port(fuzzed: Fuzzed) -> None:
+    assert fuzzed.companion_while_flying, "the flight ended before the fuzz to its port"
     sitl = json.loads((fuzzed.out / "metrics.json").read_text())
-    assert sitl["foreign_datagrams"] == sum(p == "companion" for p, _, _ in fuzzed.plan)
+    assert sitl["foreign_datagrams"] == sum(p == COMPANION for p, _, _ in fuzzed.plan)
 
 
 def test_the_fuzzed_flight_is_the_in_process_one(fuzzed: Fuzzed) -> None:
