@@ -67,7 +67,7 @@ from qfsitl.mavlink.ports import (
 )
 from qfsitl.mavlink.state_link import IGNORE_ATTITUDE, IGNORE_THRUST
 from qfsitl.runtime.ports import udp_queues
-from sim_vehicle.links.mavlink_link import ACTUATOR_RANGE
+from sim_vehicle.links.mavlink_link import ACTUATOR_RANGE, BAD_QUATERNION
 from sim_vehicle.links.offboard import STRANGER
 from tests.conftest import flown
 from tests.fuzzing import FUZZ_SYSID, fuzz_plan
@@ -408,8 +408,11 @@ def test_nan_commands_are_refused_reported_and_the_flight_goes_on(tmp_path: Path
                     stranger.sendto(codec.pack(msg), (LOOPBACK, vehicle_offboard_port(n)))
                 gcs.mav.set_attitude_target_send(pos.time_boot_ms, 1, 1, 0, [math.nan] * 4,
                                                  0.0, 0.0, 0.0, 0.5)
-                text = f"Refused {STRANGER} (1 so far)"  # a stranger: refused unread
-                gcs.wait_for("STATUSTEXT", lambda m: m.text == text, timeout_s=10.0)
+                # the first refusal is reported at once, whichever socket the vehicle read
+                # first (a loaded ci39 read the ground station's before the stranger's);
+                # the next ones within the second are counted, not reported again
+                firsts = {f"Refused {why} (1 so far)" for why in (STRANGER, BAD_QUATERNION)}
+                gcs.wait_for("STATUSTEXT", lambda m: m.text in firsts, timeout_s=10.0)
                 gcs.wait_for("SYS_STATUS", lambda m: m.errors_count1 == 4, timeout_s=10.0)
                 hb = gcs.wait_for("HEARTBEAT", timeout_s=5.0)
                 assert offb.poll() is None, "the flight ended before the checks"

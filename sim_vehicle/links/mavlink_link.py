@@ -46,6 +46,7 @@ from sim_vehicle.links.owner import Address
 from sim_vehicle.links.udp import UdpEndpoint
 
 ACTUATOR_RANGE = (-1e-3, 1.0 + 1e-3)  # accepted normalized command range
+BAD_QUATERNION = "attitude: bad quaternion"  # a refusal's reason (STATUSTEXT, <= 26 chars)
 MAX_BODY_RATE_RAD_S = 50.0  # attitude targets with faster body rates are refused
 
 _ACTUATORS = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
@@ -168,7 +169,7 @@ class MavlinkLink:
             q = m.q
             n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
             if not (0.9 <= n <= 1.1):  # NaN fails too
-                self.port.refuse("attitude: bad quaternion")
+                self.port.refuse(BAD_QUATERNION)
                 return
             q_ref = quat_ned_frd_to_nwu_flu((q[0] / n, q[1] / n, q[2] / n, q[3] / n))
         rates = rates_frd_to_flu((m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate))
