@@ -15,6 +15,7 @@ from qfsitl.analysis.identify import (
 from qfsitl.compose.blocks import vehicle_params
 from qfsitl.compose.paper import (
     FIGURES,
+    LOSS_EXITS,
     NOT_THROUGH_A_STACK,
     STACK_LOOPS,
     Flight,
@@ -29,6 +30,13 @@ from qfsitl.compose.paper import (
     stack_attitude_prediction,
 )
 from qfsitl.mission import load_mission
+from qfsitl.runtime.exit_codes import (
+    EXIT_BAD_INPUT,
+    EXIT_CHECK_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_VEHICLE_LOST,
+)
 from sim_vehicle.bridge.rates import PAPER_STACK_RATES
 from tests.sitl import MISSIONS
 
@@ -285,8 +293,9 @@ def test_paper_flies_a_stack_uncapped_at_the_mission_s_rate(tmp_path, monkeypatc
 FIG2 = next(f for f in FIGURES if f.number == 2)
 
 
-def _fig2_flight(run: str, t_end_s: float, error_m, complete: bool) -> Flight:
-    """A Fig. 2 flight to ``t_end_s`` whose x departs from the ideal by ``error_m(t)``."""
+def _fig2_flight(run: str, t_end_s: float, error_m, exit_status: int) -> Flight:
+    """A Fig. 2 flight to ``t_end_s`` whose x departs from the ideal by ``error_m(t)``,
+    ended with ``exit_status`` (complete when 0)."""
     t = np.arange(0.0, t_end_s, 0.004)
     zero = np.zeros_like(t)
     psi_ref = np.where(t >= 2.0, np.pi / 3, 0.0)
@@ -295,36 +304,60 @@ def _fig2_flight(run: str, t_end_s: float, error_m, complete: bool) -> Flight:
     axes = {a: {"amplitude_m": 1.0, "rms_fraction": 0.001, "max_fraction": 0.002}
             for a in "xyz"}
     return Flight(load_mission(MISSIONS / f"{run}.yaml"), cols,
-                  {"complete": complete, "axes": axes})
+                  {"complete": exit_status == EXIT_OK, "exit_status": exit_status, "axes": axes})
 
 
-def _fig2_checks(without: Flight, with_complete: bool = True) -> list:
-    flights = {"steps": _fig2_flight("steps", 60.0, lambda t: 0.01 + 0 * t, with_complete),
+def _with(t_s: np.ndarray) -> np.ndarray:
+    """The compensated flight's error: 1 cm until 20 s, then 10 cm (late steps gone wrong)."""
+    return np.where(t_s < 20.0, 0.01, 0.10)
+
+
+def _ratio_check(without: Flight, with_exit: int = EXIT_OK):
+    flights = {"steps": _fig2_flight("steps", 60.0, _with, with_exit),
                "steps_no_yaw_compensation": without}
-    return figure_checks(FIG2, flights, stack="ardupilot")
+    checks = figure_checks(FIG2, flights, stack="ardupilot")
+    return [c for c in checks if c.name.startswith("without compensator")], checks
 
 
 def test_fig2_judges_a_flight_without_the_compensator_to_where_the_vehicle_was_lost():
-    """The design says that flight can lose the vehicle (its mode at 60° grows): ended by the
-    stack at 45 s after its error grew to metres, it is judged on what it flew and says where
-    it was lost; one that ended before its error grew fails the check; a flight that must run
-    to the end (with the compensator) and did not, or one never flown, is not checked."""
+    """The design says that flight can lose the vehicle (its mode at 60° grows). Ended with
+    the vehicle lost (exit 3: no estimate; exit 4: the stack's failsafe took its mode) after
+    its error grew, it is judged on what it flew, against the other flight over the same
+    time; one that ended before its error grew fails; one that ended any other way
+    (interrupted, a crash of ours), one never flown, and a flight that must run to its end
+    (with the compensator) and did not, are not judged."""
     (run,) = [r for r in FIG2.runs if r.key == "steps_no_yaw_compensation"]
     assert run.may_lose and all(r.may_lose is None for f in FIGURES for r in f.runs
                                 if r is not run)
-    grew = _fig2_flight("steps_no_yaw_compensation", 45.0,
-                        lambda t: 0.01 * np.exp(np.maximum(t - 10.0, 0.0) / 5.0), False)
-    assert grew.lost_at_s == pytest.approx(45.0, abs=0.004)
-    (ratio,) = [c for c in _fig2_checks(grew) if c.name.startswith("without compensator")]
-    assert ratio.passed is True and "lost at t = 45.00 s" in ratio.name
-    early = _fig2_flight("steps_no_yaw_compensation", 1.0, lambda t: 0.01 + 0 * t, False)
-    (ratio,) = [c for c in _fig2_checks(early) if c.name.startswith("without compensator")]
-    assert ratio.passed is False
-    complete = _fig2_flight("steps_no_yaw_compensation", 60.0, lambda t: 0.5 + 0 * t, True)
-    (ratio,) = [c for c in _fig2_checks(complete) if c.name.startswith("without compensator")]
+    grows = lambda t: 0.01 * np.exp(np.maximum(t - 10.0, 0.0) / 5.0)  # noqa: E731
+    for code in sorted(LOSS_EXITS):
+        lost = _fig2_flight("steps_no_yaw_compensation", 45.0, grows, code)
+        assert lost.lost_at_s == pytest.approx(45.0, abs=0.004)
+        (ratio,), _ = _ratio_check(lost)
+        assert ratio.passed is True, ratio
+        assert f"over t ≤ 45.00 s, where that flight ended with the vehicle lost (exit {code})" \
+            in ratio.name
+    # over the same time: lost at 19 s 0.5 m off, against the other flight's 1 cm until then
+    # (50x), not against its whole flight's RMS, 8 cm with its 10 cm after 20 s (6x)
+    windowed = _fig2_flight("steps_no_yaw_compensation", 19.0, lambda t: 0.5 + 0 * t,
+                            EXIT_VEHICLE_LOST)
+    (ratio,), _ = _ratio_check(windowed)
+    assert ratio.passed is True and ratio.measured == "50.0×", ratio
+    before = _fig2_flight("steps_no_yaw_compensation", 9.0, lambda t: 0.01 + 0 * t,
+                          EXIT_VEHICLE_LOST)  # lost before its error could grow
+    (ratio,), _ = _ratio_check(before)
+    assert ratio.passed is False, ratio
+    complete = _fig2_flight("steps_no_yaw_compensation", 60.0, lambda t: 1.0 + 0 * t, EXIT_OK)
+    (ratio,), _ = _ratio_check(complete)
     assert ratio.passed is True and "lost" not in ratio.name and complete.lost_at_s is None
-    assert all(c.passed is None and "steps did not complete" in c.name
-               for c in _fig2_checks(grew, with_complete=False))
+    for other in (EXIT_INTERRUPTED, EXIT_CHECK_FAILED, EXIT_BAD_INPUT):
+        cut = _fig2_flight("steps_no_yaw_compensation", 45.0, grows, other)
+        assert cut.lost_at_s is None
+        assert _ratio_check(cut)[1] == [c for c in _ratio_check(cut)[1] if c.passed is None]
+        assert "steps_no_yaw_compensation did not complete" in _ratio_check(cut)[1][0].name
+    grew = _fig2_flight("steps_no_yaw_compensation", 45.0, grows, EXIT_VEHICLE_LOST)
+    _, checks = _ratio_check(grew, with_exit=EXIT_VEHICLE_LOST)
+    assert all(c.passed is None and "steps did not complete" in c.name for c in checks)
     never = Flight(load_mission(MISSIONS / "steps_no_yaw_compensation.yaml"), {},
-                   {"complete": False})
-    assert [c.passed for c in _fig2_checks(never)] == [None]
+                   {"complete": False, "exit_status": EXIT_VEHICLE_LOST})
+    assert [c.passed for c in _ratio_check(never)[1]] == [None]

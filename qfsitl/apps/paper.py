@@ -186,8 +186,8 @@ def build_summary(args: argparse.Namespace, figures: tuple[PaperFigure, ...],
     """The JSON-able content of summary.json (and of both report pages)."""
     checks = [c.as_dict() for c in result.checks]
     loops = [lp.as_dict() for lp in result.loops]
-    judged = ([c for c in checks if c["applicable"]]
-              + [lp for lp in loops if lp["passed"] is not None])
+    counted = ([c for c in checks if c["applicable"]]
+               + [lp for lp in loops if lp["passed"] is not None])
     figs = []
     for fig in figures:
         figs.append({"number": fig.number, "caption": fig.caption, "shows": fig.shows,
@@ -208,8 +208,8 @@ def build_summary(args: argparse.Namespace, figures: tuple[PaperFigure, ...],
                  "each axis) and every tolerance with its result. The ideal response is the "
                  "designed linear closed loop's response to the reference.",
         "all_passed": result.all_passed,
-        "passed": sum(1 for c in judged if c["passed"] is True),
-        "total": len(judged),
+        "passed": sum(1 for c in counted if c["passed"] is True),
+        "total": len(counted),
         "figures": figs, "loops": loops, "theory": result.theory,
         "versions": _versions(args),
         "seeds": {k: f.mission.seed for k, f in flights.items()},

@@ -46,6 +46,7 @@ from qfsitl.compose.blocks import controller_config, vehicle_params
 from qfsitl.compose.identification import EULER_AXES, identify_attitude_loop
 from qfsitl.control.gains import position_gains
 from qfsitl.mission import Mission
+from qfsitl.runtime.exit_codes import EXIT_MODE_LOST, EXIT_VEHICLE_LOST
 from sim_vehicle.bridge.rates import PAPER_STACK_RATES, STACK_RATE_PROFILES, StackRates
 
 NO_COMPENSATOR_FACTOR = 10.0
@@ -57,6 +58,11 @@ NO_COMPENSATOR_FACTOR = 10.0
 #: gave up its position in the tumble, and the companion, without estimates, landed it).
 NO_COMPENSATOR_LOSS = ("without the compensator at yaw 60° the loop's error grows until the "
                        "vehicle is lost (missions/steps_no_yaw_compensation.yaml)")
+#: The exit statuses of a flight that ended with the vehicle lost: no estimate any more
+#: (``EXIT_VEHICLE_LOST``) or the stack took it out of the companion's mode (a failsafe,
+#: ``EXIT_MODE_LOST``). Any other end of a flight that may lose the vehicle (interrupted,
+#: bad input, a check) is not a loss and leaves it not judged.
+LOSS_EXITS = frozenset({EXIT_VEHICLE_LOST, EXIT_MODE_LOST})
 YAW_SETTLED_TOL_RAD = 0.01
 YAW_SETTLE_S = 3.0  # the attitude loop (4.24 Hz, ζ 1) settles a yaw step well within this
 SCALING_TOL = 0.03
@@ -151,8 +157,11 @@ class Flight:
 
     @property
     def lost_at_s(self) -> float | None:
-        """Mission time [s] of the last period flown when the flight did not complete."""
-        return None if self.complete or not self.flown else float(self.columns["t"][-1])
+        """Mission time [s] of the last period flown when the flight ended with the vehicle
+        lost (its exit status one of ``LOSS_EXITS``); None otherwise."""
+        if self.complete or not self.flown or self.metrics.get("exit_status") not in LOSS_EXITS:
+            return None
+        return float(self.columns["t"][-1])
 
 
 @dataclass
@@ -246,6 +255,12 @@ def horizontal_rms_m(cols: Mapping[str, np.ndarray]) -> float:
                                  + (cols["y"] - cols["y_ideal"]) ** 2)))
 
 
+def _until(cols: Mapping[str, np.ndarray], t_end_s: float) -> dict[str, np.ndarray]:
+    """The log's rows up to ``t_end_s`` [s] (all of them for inf)."""
+    keep = cols["t"] <= t_end_s
+    return {k: v[keep] for k, v in cols.items()}
+
+
 def _changes_s(cols: Mapping[str, np.ndarray], name: str) -> np.ndarray:
     """The times [s] at which the reference column ``name`` changes value."""
     return cols["t"][1:][np.abs(np.diff(cols[name])) > 1e-9]
@@ -329,11 +344,14 @@ def _fig2(f: Mapping[str, Flight]) -> list[Check]:
     yaw = yaw_settled_error_rad(w.columns)
     out.append(Check("2", "steps: ψ settles on its reference (60°)", f"{math.degrees(yaw):.2f}°",
                      f"≤ {math.degrees(YAW_SETTLED_TOL_RAD):.2f}°", yaw <= YAW_SETTLED_TOL_RAD))
-    ratio = horizontal_rms_m(wo.columns) / max(horizontal_rms_m(w.columns), 1e-12)
-    lost = ("" if wo.lost_at_s is None else
-            f" (the vehicle lost at t = {wo.lost_at_s:.2f} s, as the design predicts: "
-            f"{NO_COMPENSATOR_LOSS})")
-    out.append(Check("2", "without compensator: horizontal RMS error ÷ with it" + lost,
+    lost = wo.lost_at_s
+    t_end = math.inf if lost is None else lost
+    ratio = (horizontal_rms_m(_until(wo.columns, t_end))
+             / max(horizontal_rms_m(_until(w.columns, t_end)), 1e-12))
+    ended = ("" if lost is None else
+             f" over t ≤ {lost:.2f} s, where that flight ended with the vehicle lost (exit "
+             f"{wo.metrics['exit_status']})")
+    out.append(Check("2", "without compensator: horizontal RMS error ÷ with it" + ended,
                      f"{ratio:.1f}×", f"≥ {NO_COMPENSATOR_FACTOR:.0f}×",
                      ratio >= NO_COMPENSATOR_FACTOR))
     return out
@@ -384,9 +402,11 @@ FIGURE_CHECKS: dict[int, Callable[[Mapping[str, Flight]], list[Check]]] = {
 
 def judged(run: PaperRun, flights: Mapping[str, Flight]) -> bool:
     """``run`` was flown so that its figure can judge it: to the end, or, if the design
-    says it may lose the vehicle (``PaperRun.may_lose``), to wherever it was lost."""
+    says it may lose the vehicle (``PaperRun.may_lose``), to where it ended with the vehicle
+    lost (``Flight.lost_at_s``)."""
     f = flights.get(run.key)
-    return f is not None and (f.complete or (run.may_lose is not None and f.flown))
+    return f is not None and (f.complete or (run.may_lose is not None
+                                             and f.lost_at_s is not None))
 
 
 def figure_checks(figure: PaperFigure, flights: Mapping[str, Flight], *,

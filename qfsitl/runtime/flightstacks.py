@@ -224,10 +224,17 @@ def ardupilot_rates_file(workdir: Path, rates: StackRates) -> Path:
         lines += [f"INS_ACC{imu}{what}_{axis} 0" for what in ("OFFS", "SCAL")
                   for axis in "XYZ"]
     if rates.ardupilot_extnav_rate_hz is not None:
-        lines += [f"{k} {v:g}" for k, v in ARDUPILOT_EXTNAV_PARAMS.items()]
+        lines += [f"{k} {param_text(v)}" for k, v in ARDUPILOT_EXTNAV_PARAMS.items()]
     path = workdir / "loop_rate.parm"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def param_text(value: float) -> str:
+    """A parameter's value as a defaults file gets it: a whole number as an integer (the
+    shortest float text, ``:g``, would write 20 000 000 as ``2e+07``, and round a seventh
+    digit away), else the shortest text that reads back as the same float."""
+    return str(int(value)) if float(value).is_integer() else repr(float(value))
 
 
 def px4_rates_params(rates: StackRates) -> dict[str, str]:

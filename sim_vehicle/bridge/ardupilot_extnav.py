@@ -115,18 +115,22 @@ class ExtNavSender:
             return
         try:
             sock.sendall(data)
-            self.counters["extnav_sent"] += 1
-            self._drain(sock)
-        except OSError:
+        except OSError:  # SITL gone, or its port not read (a full buffer): connect again
             self.counters["extnav_send_errors"] += 1
             self.close()
+            return
+        self.counters["extnav_sent"] += 1
+        self._drain(sock)
 
     def _connect(self) -> socket.socket | None:
         now = time.monotonic()
         if now < self._next_try:
             return None
         self._next_try = now + RECONNECT_S
-        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        except OSError:  # no descriptor left: try again later
+            return None
         try:
             s.settimeout(0.05)
             s.connect(self.address)
@@ -140,11 +144,14 @@ class ExtNavSender:
         return s
 
     def _drain(self, sock: socket.socket) -> None:
+        """Read and drop what SITL sent; its end of the connection closed or reset: close."""
         while True:
             try:
                 got = sock.recv(65536)
             except (BlockingIOError, InterruptedError):
                 return
+            except OSError:
+                got = b""
             if not got:
                 self.close()
                 return

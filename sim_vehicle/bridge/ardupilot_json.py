@@ -449,12 +449,12 @@ class ArduPilotJsonBridge:
 
     def status(self) -> dict[str, object]:
         """Always in lockstep with SITL; the bridge's counters."""
-        extra = {} if self.extnav is None else self.extnav.counters
-        return {"lockstep": True, "bridge": {**self.clock.counters, **extra}}
+        return {"lockstep": True, "bridge": self.counters()}
 
     def counters(self) -> dict[str, int]:
-        """The link's and the clock's counters (a copy)."""
-        return self.clock.counters
+        """The link's and the clock's counters, and the external navigation's (a copy)."""
+        extra = {} if self.extnav is None else self.extnav.counters
+        return {**self.clock.counters, **extra}
 
     def close(self) -> None:
         """Close the socket."""

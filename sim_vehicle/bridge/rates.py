@@ -55,8 +55,13 @@ PX4_VISION_POSITION_PARAMS: dict[str, float] = {
 
 
 #: ArduCopter's external navigation from the bridge [Hz of simulated time]
-#: (``sim_vehicle.bridge.ardupilot_extnav``): EKF3 takes one fix per 20 ms at most
-#: (``extNavIntervalMin_ms``), so 50 Hz.
+#: (``sim_vehicle.bridge.ardupilot_extnav``): as fast as EKF3 takes fixes, one per 20 ms
+#: (``extNavIntervalMin_ms``: a fix stamped less than 20 ms after the one before is
+#: dropped). The link's jitter correction (``JitterCorrection``: each stamp plus the least
+#: receive lag of a window, re-taken every window) can move a stamp earlier by the receive
+#: time's granularity when it re-takes that lag, and then one fix is dropped; at 40 Hz, where
+#: none can be, EKF3 was 12.4-12.5 mm off the vehicle along Fig. 3's 5 m steps (two
+#: flights) against 7.1-8.4 mm at 50 Hz (seven): a rare drop costs less than the lower rate.
 ARDUPILOT_EXTNAV_RATE_HZ = 50.0
 #: SITL's serial port the external navigation comes in on: SERIAL2, TCP 5763 + 10·N
 #: (SERIAL0 is the companion's, SERIAL1 a ground station's).
@@ -67,7 +72,7 @@ ARDUPILOT_EXTNAV_SERIAL = 2
 #: vehicle accelerates: SERIAL2 speaks MAVLink 2 (``SERIAL2_PROTOCOL`` 2) at a baud whose
 #: transport time SITL reckons as 0 µs a byte (``UARTDriver::receive_time_constraint_us``
 #: takes (10⁷ / baud) µs a byte, integer division, off each fix's stamp: 40 ms at the
-#: default 57 600 baud, which put EKF3's estimate 0.2 m ahead of the vehicle on Fig. 3's
+#: default 57 600 baud, which put EKF3's estimate 0.22 m ahead of the vehicle on Fig. 3's
 #: 5 m steps), the fixes are
 #: MAVLink visual odometry (``VISO_TYPE`` 1) without delay (the bridge stamps each with
 #: the simulated time of its state, and sends it before SITL's loop at that time),

@@ -7,7 +7,7 @@ Figures (ArduPilot 46ae78597c): EKF3 drops a fix closer than 20 ms to the one be
 (``extNavIntervalMin_ms``); SITL's serial port takes (10⁷ / baud) µs per byte, in integer
 arithmetic, off each stamp (``UARTDriver::receive_time_constraint_us``): at the 57 600 baud
 of a default SERIAL2 that is 173 µs × ≈ 230 bytes ≈ 40 ms, which EKF3 fused as the fix's age
-(its estimate ran 0.2 m ahead of the vehicle on Fig. 3's 5 m steps, seen).
+(its estimate ran 0.22 m ahead of the vehicle on Fig. 3's 5 m steps, seen).
 """
 
 from __future__ import annotations
@@ -34,6 +34,8 @@ from sim_vehicle.bridge.rates import (
 
 #: EKF3's ``extNavIntervalMin_ms`` [s]
 EKF3_INTERVAL_MIN_S = 0.020
+#: the fixes' period [s of simulated time]
+PERIOD_S = 1.0 / rates.ARDUPILOT_EXTNAV_RATE_HZ
 
 
 def _state(t_s: float = 0.0) -> list[float]:
@@ -69,16 +71,16 @@ def test_the_fix_is_what_handle_odometry_reads() -> None:
     assert m.estimator_type == mavlink.MAV_ESTIMATOR_TYPE_VISION
 
 
-def test_one_fix_per_ekf3_interval_at_the_physics_frame_rate() -> None:
-    """Asked every 1 ms frame (the ``paper`` profile's), a fix goes out every 20 ms of
-    simulated time: as fast as EKF3 takes them, none it would drop."""
+def test_one_fix_per_period_as_fast_as_ekf3_takes_them() -> None:
+    """Asked every 1 ms frame (the ``paper`` profile's), a fix goes out every period of
+    simulated time, none less than 20 ms (EKF3's least interval) after the one before."""
     link = ExtNavLink(Environment(DEFAULT_HOME, noise=None))
     frame_s = 1.0 / STACK_RATE_PROFILES[PAPER_STACK_RATES].ardupilot_frame_rate_hz
     sent = [k * frame_s for k in range(1, 1001) if link.frame(k * frame_s, _state()) is not None]
     assert len(sent) == round(1.0 * rates.ARDUPILOT_EXTNAV_RATE_HZ)
     gaps = [b - a for a, b in itertools.pairwise(sent)]
     assert min(gaps) >= EKF3_INTERVAL_MIN_S - 1e-9
-    assert max(gaps) == pytest.approx(EKF3_INTERVAL_MIN_S, abs=frame_s)
+    assert max(gaps) == pytest.approx(1.0 / rates.ARDUPILOT_EXTNAV_RATE_HZ, abs=1e-9)
     assert link.frame(0.0, _state()) is not None  # SITL's physics reset: time back to 0
     assert link.frame(0.001, _state()) is None
 
@@ -92,7 +94,7 @@ def test_the_sensor_noise_is_the_missions_position_sensor() -> None:
     y = _state()
     errs = []
     for k in range(2000):
-        data = link.frame(k * 0.02, y)
+        data = link.frame(k / rates.ARDUPILOT_EXTNAV_RATE_HZ, y)
         m = _decode(data)
         errs.append(m.x - y[0])
     rms = math.sqrt(sum(e * e for e in errs) / len(errs))
@@ -115,24 +117,30 @@ def test_the_sender_connects_sends_and_drains_and_never_raises() -> None:
     server.listen(1)
     try:
         sender._next_try = 0.0  # the next attempt now, not RECONNECT_S later
-        sender.after_step(0.02, _state(0.02))
+        sender.after_step(PERIOD_S, _state(PERIOD_S))
         peer, _ = server.accept()
         peer.settimeout(2.0)
         peer.sendall(b"\xfd" * 100)  # SITL's heartbeats, read and dropped
         for k in range(2, 6):
-            sender.after_step(k * 0.02, _state(k * 0.02))
+            sender.after_step(k * PERIOD_S, _state(k * PERIOD_S))
         got = b""
         while len(got) < 5 * len(ExtNavLink(Environment(noise=None)).frame(0.0, _state())):
             got += peer.recv(65536)
         msgs = mavlink.MAVLink(None).parse_buffer(got)
-        assert [m.time_usec for m in msgs] == [20_000 * k for k in range(1, 6)]
+        assert [m.time_usec for m in msgs] == [round(k * PERIOD_S * 1e6) for k in range(1, 6)]
         assert sender.counters["extnav_connects"] == 1
         assert sender.counters["extnav_sent"] == 5
         assert sender.counters["extnav_bytes_in"] == 100
         peer.close()
+        sender._next_try = math.inf  # no new attempt within this part
         for k in range(6, 40):  # SITL gone: a send fails or the drain sees the close
-            sender.after_step(k * 0.02, _state())
+            sender.after_step(k * PERIOD_S, _state())
         assert sender.sock is None
+        sender._next_try = 0.0  # the next due fix connects again
+        sender.after_step(40 * PERIOD_S, _state())
+        again, _ = server.accept()
+        again.close()
+        assert sender.counters["extnav_connects"] == 2
     finally:
         server.close()
         sender.close()
@@ -158,9 +166,14 @@ def test_the_paper_profile_flies_ardupilot_on_the_position_sensor_and_fast_on_gp
     given = dict(line.split() for line in text.splitlines())
     p = rates.ARDUPILOT_EXTNAV_PARAMS
     assert {k: float(v) for k, v in given.items() if k in p} == {k: float(v) for k, v in p.items()}
-    baud = int(float(given[f"SERIAL{EXTNAV_SERIAL}_BAUD"]))
-    assert 1_000_000 * 10 // baud == 0  # receive_time_constraint_us's µs per byte
-    assert 1_000_000 * 10 // 57_600 * 230 > 39_000  # the default's: 40 ms per fix
+    baud = int(given[f"SERIAL{EXTNAV_SERIAL}_BAUD"])
+    frame = ExtNavLink(Environment(DEFAULT_HOME, noise=None)).frame(0.0, _state())
+
+    def transport_us(baud: int) -> int:  # receive_time_constraint_us, 10 bits a byte
+        return (1_000_000 * 10 // baud) * len(frame)
+
+    assert transport_us(baud) == 0
+    assert transport_us(57_600) > 0.75 * 1e6 / rates.ARDUPILOT_EXTNAV_RATE_HZ  # the default
     assert given["EK3_SRC1_POSXY"] == given["EK3_SRC1_VELXY"] == "6"
     fast_text = flightstacks.ardupilot_rates_file(tmp_path, fast).read_text()
     assert not set(dict(line.split() for line in fast_text.splitlines())) & set(p)

@@ -17,6 +17,7 @@ def _error_m(t_est: np.ndarray, est: np.ndarray, t_true: np.ndarray, true: np.nd
     ``airborne_m`` above its start (the truth interpolated to the estimate's stamps)."""
     at = np.column_stack([np.interp(t_est, t_true, true[:, i]) for i in range(3)])
     up = (true[0, 2] - at[:, 2]) > airborne_m
+    assert up.any(), f"the vehicle never flew {airborne_m} m above its start"
     err = est[up] - at[up]
     return float(np.hypot(err[:, 0], err[:, 1]).max()), float(np.abs(err[:, 2]).max())
 

@@ -63,6 +63,7 @@ from pathlib import Path
 import pytest
 
 from qfsitl.compose.paper import FIGURES as FIGURE_RUNS
+from sim_vehicle.bridge.rates import ARDUPILOT_EXTNAV_PARAMS, PX4_VISION_POSITION_PARAMS
 from tests.flightstacks.estimates import ardupilot_error_m, px4_error_m
 from tests.flightstacks.runner import free_instance, skip_reason
 from tests.sitl import qfsitl
@@ -139,7 +140,8 @@ def test_the_identified_loops_are_the_design_through_the_stack(report) -> None:
 #: ``PX4_VISION_POSITION_PARAMS``; the sensor itself is 2 mm): the estimate stays within
 #: 3 σ of the vehicle. Fusing SITL's GPS, EKF3 was 45-95 mm behind after each 55° tilt;
 #: with its external fixes dated 40 ms old (SERIAL2 at the default 57 600 baud), 0.22 m ahead.
-ESTIMATE_BOUND_M = 3 * 0.01
+ESTIMATE_BOUND_M = 3 * max(ARDUPILOT_EXTNAV_PARAMS["VISO_POS_M_NSE"],
+                           PX4_VISION_POSITION_PARAMS["EKF2_EVP_NOISE"])
 #: Stacks whose estimate the bound does not hold for yet, and why.
 ESTIMATE_NOT_BOUND = {
     "px4": "EKF2 on the same sensor (external vision, 250 Hz) was 25-56 mm off the vehicle "
