@@ -21,7 +21,12 @@ from pathlib import Path
 
 from qfsitl.mavlink.frames import DEFAULT_HOME
 from qfsitl.mavlink.ports import LOOPBACK
-from sim_vehicle.bridge.paramfiles import ARDUPILOT_PARM_FILE, PX4_PARAMS_FILE, read_param_file
+from sim_vehicle.bridge.paramfiles import (
+    ARDUPILOT_PARM_FILE,
+    PX4_PARAMS_FILE,
+    param_text,
+    read_param_file,
+)
 from sim_vehicle.bridge.rates import (
     ARDUPILOT_EXTNAV_PARAMS,
     ARDUPILOT_SITL_GYRO_RATES_HZ,
@@ -213,13 +218,16 @@ def ardupilot_sysid_file(workdir: Path, sysid: int) -> Path:
 
 def ardupilot_rates_file(workdir: Path, rates: StackRates) -> Path:
     """A defaults file setting ArduCopter's main loop to ``rates`` (``SCHED_LOOP_RATE``) and
-    SITL's IMUs to those whose gyro keeps up with it (``SIM_IMU_COUNT``), in ``workdir``;
-    start it with ``frame_rate_hz=rates.ardupilot_frame_rate_hz``. An IMU left out has no
+    SITL's IMUs to those whose gyro keeps up with it (``SIM_IMU_COUNT``), in ``workdir``,
+    and, where ``rates`` has the bridge's external navigation, EKF3 on it
+    (``ARDUPILOT_EXTNAV_PARAMS``); start it with
+    ``frame_rate_hz=rates.ardupilot_frame_rate_hz``. An IMU left out has no
     accelerometer calibration: ``copter.parm`` gives the second one offsets and scales, and
     ArduCopter refuses to arm when an absent accelerometer has them
     (``AP_InertialSensor::accel_calibrated_ok_all``: "3D Accel calibration needed")."""
     n = rates.ardupilot_imu_count
-    lines = [f"SCHED_LOOP_RATE {rates.ardupilot_loop_rate_hz:g}", f"SIM_IMU_COUNT {n}"]
+    lines = [f"SCHED_LOOP_RATE {param_text(rates.ardupilot_loop_rate_hz)}",
+             f"SIM_IMU_COUNT {n}"]
     for imu in range(n + 1, len(ARDUPILOT_SITL_GYRO_RATES_HZ) + 1):
         lines += [f"INS_ACC{imu}{what}_{axis} 0" for what in ("OFFS", "SCAL")
                   for axis in "XYZ"]
@@ -230,23 +238,16 @@ def ardupilot_rates_file(workdir: Path, rates: StackRates) -> Path:
     return path
 
 
-def param_text(value: float) -> str:
-    """A parameter's value as a defaults file gets it: a whole number as an integer (the
-    shortest float text, ``:g``, would write 20 000 000 as ``2e+07``, and round a seventh
-    digit away), else the shortest text that reads back as the same float."""
-    return str(int(value)) if float(value).is_integer() else repr(float(value))
-
-
 def px4_rates_params(rates: StackRates) -> dict[str, str]:
     """PX4 parameters that follow the bridge's IMU rate (``sim_vehicle.bridge.rates.
     px4_rate_params``: ``EKF2_PREDICT_US`` one sample; ``IMU_INTEG_RATE`` and
     ``IMU_GYRO_RATEMAX`` the rate, so PX4 answers every HIL_SENSOR)."""
-    return {k: str(v) for k, v in rates.px4_params.items()}
+    return {k: param_text(v) for k, v in rates.px4_params.items()}
 
 
 def px4_params(path: Path = PX4_PARAMS_FILE) -> dict[str, str]:
     """The shipped PX4 parameters for the paper's vehicle (``NAME -> value`` as written)."""
-    return {k: f"{v:g}" for k, v in read_param_file(path).items()}
+    return {k: param_text(v) for k, v in read_param_file(path).items()}
 
 
 def ardupilot_defaults(ardupilot: str | None = None) -> list[Path]:

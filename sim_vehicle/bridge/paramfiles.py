@@ -1,4 +1,5 @@
-"""The stack parameter files shipped in ``sim_vehicle/data/{px4,ardupilot}/``: paths, reading."""
+"""The stack parameter files shipped in ``sim_vehicle/data/{px4,ardupilot}/``: paths,
+reading, and how a value is written for a stack (``param_text``)."""
 
 from __future__ import annotations
 
@@ -23,6 +24,14 @@ def read_param_file(path: str | Path) -> dict[str, float]:
             raise ValueError(f"{path}:{n}: expected 'NAME VALUE', got {raw!r}")
         out[parts[0]] = float(parts[1])
     return out
+
+
+def param_text(value: float) -> str:
+    """A parameter's value as a stack gets it (a defaults file, ``param set``): a whole
+    number as an integer (the shortest float text, ``:g``, would write 20 000 000 as
+    ``2e+07`` and round a seventh digit away), else the shortest text that reads back as the
+    same float."""
+    return str(int(value)) if float(value).is_integer() else repr(float(value))
 
 
 def px4_param_args(path: str | Path = PX4_PARAMS_FILE) -> list[str]:

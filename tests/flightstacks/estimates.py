@@ -7,8 +7,17 @@ NED metres from home, on the stack's clock."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+
+
+def ulog_topic(log: Any, name: str) -> dict[str, np.ndarray]:
+    """The first instance of topic ``name`` in a pyulog ``ULog`` (a KeyError if none)."""
+    for d in log.data_list:
+        if d.name == name and d.multi_id == 0:
+            return d.data
+    raise KeyError(f"no {name} in the ULog")
 
 
 def _error_m(t_est: np.ndarray, est: np.ndarray, t_true: np.ndarray, true: np.ndarray,
@@ -43,10 +52,9 @@ def px4_error_m(ulog_path: Path, airborne_m: float = 0.5) -> tuple[float, float]
     from pyulog import ULog
 
     u = ULog(str(ulog_path), ["vehicle_local_position", "vehicle_local_position_groundtruth"])
-    d = {x.name: x.data for x in u.data_list if x.multi_id == 0}
 
     def xyz(name: str) -> tuple[np.ndarray, np.ndarray]:
-        v = d[name]
+        v = ulog_topic(u, name)
         return v["timestamp"] * 1e-6, np.column_stack([v["x"], v["y"], v["z"]])
 
     (te, e), (tt, t) = xyz("vehicle_local_position"), xyz("vehicle_local_position_groundtruth")

@@ -28,20 +28,13 @@ import numpy as np
 from pyulog import ULog
 
 from sim_vehicle.bridge.rates import PX4_IMU_RATE_HZ
+from tests.flightstacks.estimates import ulog_topic
 
 #: a vertical-velocity error above this [m/s] counts as an excursion: the companion's start
 #: rule wants the estimate below 2 cm/s (an unmerged flight's error on the ground ≤ 0.017)
 EXCURSION_M_S = 0.02
 _TOPICS = ("sensor_combined", "vehicle_local_position", "vehicle_local_position_groundtruth",
            "vehicle_land_detected")
-
-
-def _topic(log: ULog, name: str) -> dict[str, np.ndarray]:
-    """The first instance of topic ``name`` (a KeyError if the log has none)."""
-    for d in log.data_list:
-        if d.name == name and d.multi_id == 0:
-            return d.data
-    raise KeyError(f"no {name} in the ULog")
 
 
 def imu_report(path: Path, period_us: int = round(1e6 / PX4_IMU_RATE_HZ)) -> dict[str, Any]:
@@ -58,13 +51,13 @@ def imu_report(path: Path, period_us: int = round(1e6 / PX4_IMU_RATE_HZ)) -> dic
     - ``estimate_hz``: EKF2's ``vehicle_local_position`` rate [Hz] (its samples over the log's
       span: one per filter update)."""
     log = ULog(str(path), list(_TOPICS))
-    sc = _topic(log, "sensor_combined")
+    sc = ulog_topic(log, "sensor_combined")
     t_us, dt_us = sc["timestamp"][1:], sc["accelerometer_integral_dt"][1:]
     merged = np.nonzero(dt_us != period_us)[0]
-    lp = _topic(log, "vehicle_local_position")
-    truth = _topic(log, "vehicle_local_position_groundtruth")
+    lp = ulog_topic(log, "vehicle_local_position")
+    truth = ulog_topic(log, "vehicle_local_position_groundtruth")
     err = np.abs(lp["vz"] - np.interp(lp["timestamp"], truth["timestamp"], truth["vz"]))
-    land = _topic(log, "vehicle_land_detected")
+    land = ulog_topic(log, "vehicle_land_detected")
     flying = np.nonzero(land["landed"] == 0)[0]
     t_air_us = land["timestamp"][flying[0]] if len(flying) else lp["timestamp"][-1] + 1
     landed = lp["timestamp"] < t_air_us
