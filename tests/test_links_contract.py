@@ -11,6 +11,7 @@ import math
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from qfsitl.mavlink import signing
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.frames import DEFAULT_HOME, quat_ned_frd_to_nwu_flu, rates_frd_to_flu
 from qfsitl.mavlink.ids import DEFAULT_SYSID, OFFBOARD_COMPID
@@ -112,6 +113,10 @@ def test_an_ignored_field_is_none_the_command_in_force_keeps_it(port_and_link) -
     M.MAVLink_set_attitude_target_message(0, 1, 1, 0, [2.0, 0, 0, 0], 0, 0, 0, 0.5),
     M.MAVLink_set_attitude_target_message(0, 1, 1, 0, [1.0, 0, 0, 0], math.inf, 0, 0, 0.5),
     M.MAVLink_set_attitude_target_message(0, 1, 1, 0, [1.0, 0, 0, 0], 0, 0, 0, 1.5),
+    # a start no signer can go on from: its six bytes would wrap (a fuzz found it: the
+    # vehicle's own stamp passed 2**48 - 1 after a SETUP_SIGNING at the top)
+    M.MAVLink_setup_signing_message(1, 1, list(range(32)), signing.MAX_TIMESTAMP),
+    M.MAVLink_setup_signing_message(1, 1, list(range(32)), signing.MAX_START_TIMESTAMP + 1),
 ])
 def test_bad_values_are_refused_by_the_link_and_never_reach_the_process(
         port_and_link, msg) -> None:

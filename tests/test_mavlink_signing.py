@@ -250,3 +250,14 @@ def test_a_lockstep_resend_is_signed_anew_and_none_of_its_frames_is_a_replay():
         peer.close()
         for link in p.links:
             link.close()
+
+
+def test_signing_cannot_start_where_its_six_bytes_would_wrap():
+    """A signer adds one to its stamp per frame: started at ``MAX_TIMESTAMP`` its next frame
+    would carry 0 (pymavlink packs the low 48 bits), a replay to every peer; the latest
+    start leaves a year of ticks."""
+    mav = M.MAVLink(None)
+    with pytest.raises(ValueError):
+        signing.enable(mav.signing, KEY, 1, signing.MAX_TIMESTAMP)
+    signing.enable(mav.signing, KEY, 1, signing.MAX_START_TIMESTAMP)
+    assert signing.MAX_TIMESTAMP - mav.signing.timestamp == 365 * 24 * 3600 * signing.TICKS_PER_S

@@ -50,6 +50,10 @@ EPOCH_2015_S = 1_420_070_400  # 2015-01-01 00:00 UTC, the signing epoch
 TICKS_PER_S = 100_000  # the time stamp counts 10 µs
 NEW_STREAM_WINDOW = 60 * TICKS_PER_S  # a new stream may be this far behind our time stamp
 MAX_TIMESTAMP = (1 << 48) - 1  # six bytes on the wire
+#: The latest time stamp signing may start from: a signer adds one per frame sent (and
+#: follows the wall clock), and the six bytes wrap past ``MAX_TIMESTAMP`` (pymavlink packs
+#: the low 48 bits: every peer then sees a replay); a year of ticks is left to sign in.
+MAX_START_TIMESTAMP = MAX_TIMESTAMP - 365 * 24 * 3600 * TICKS_PER_S
 MAX_STREAMS = 16  # the C library's MAVLINK_MAX_SIGNING_STREAMS: more are refused
 #: accepted unsigned, as PX4 does (a radio modem's or traffic receiver's own messages)
 ACCEPT_UNSIGNED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS,
@@ -189,8 +193,8 @@ def enable(signing: mavlink.MAVLinkSigning, key: bytes, link_id: int,
     as ``mavutil.setup_signing`` does: key, link id, time stamp (default: now)."""
     if len(key) != KEY_LEN:
         raise ValueError(f"a signing key has {KEY_LEN} bytes, not {len(key)}")
-    if timestamp is not None and not 0 <= timestamp <= MAX_TIMESTAMP:
-        raise ValueError(f"signing time stamp {timestamp} outside 0..{MAX_TIMESTAMP}")
+    if timestamp is not None and not 0 <= timestamp <= MAX_START_TIMESTAMP:
+        raise ValueError(f"signing time stamp {timestamp} outside 0..{MAX_START_TIMESTAMP}")
     signing.secret_key = bytes(key)
     signing.link_id = link_id
     signing.sign_outgoing = True

@@ -137,7 +137,7 @@ class MavlinkLink:
             return
         key = bytes(m.secret_key)
         ts = int(m.initial_timestamp)
-        if len(key) != signing.KEY_LEN or not 0 <= ts <= signing.MAX_TIMESTAMP:
+        if len(key) != signing.KEY_LEN or not 0 <= ts <= signing.MAX_START_TIMESTAMP:
             port.refuse("SETUP_SIGNING bad value")
             return
         port.accept(SigningCommand(None) if ts == 0 and not any(key) else
