@@ -21,7 +21,10 @@ between a ``recvfrom_into`` and a ``sendto``:
    Euler angles ZYX of the body → NWU quaternion), the estimate's quaternion
    (``euler_to_quat``), both turned into MAVLink's frames (NWU/FLU → NED/FRD,
    ``qfsitl.mavlink.frames``), packed on ODOMETRY's fixed tail (``state_link``'s, filled by
-   ``qfsitl.mavlink.lean_jit``) with the link's sequence number, ids and CRC.
+   ``qfsitl.mavlink.lean_jit``) with the link's sequence number, ids and CRC; behind it in
+   the same datagram the truth's frames (``truth_frames``: the state and its specific force,
+   ``specific_force_body`` of the period's mean acceleration), as
+   ``StateEncoder.encode_period`` packs the period's datagram.
 
 Python does, before the call, the checks that are Python state (in lockstep, the period
 not flown yet, not held on the rail; the commander's motion ``EXTERNAL``; the link unsigned
@@ -29,11 +32,12 @@ and with an owner at the datagram's address), and after the ``sendto``, off the 
 path, what the Python path would have done with the same datagram: the link's intake of its
 values (codec counters, owner, the command, the commander's setpoint time), the flight
 stack's command call (navigator and pilot state; it returns the speeds flown) and the
-vehicle's step count. The next period's ``_send_state`` then sends the truth and the rest,
-as always. In a wait that blocks (the answer later than the busy-poll), the offboard link's
-datagrams are read the same way until one is flown; the rest wait for the next period's
-reads (the Python path read them all first: a command of the same instant then counted one
-period earlier; only timing decides which happens, either way).
+vehicle's step count. The next period's ``_send_state`` then does the rest (the flight
+stack's update, telemetry) as always. In a wait that blocks (the answer later than the
+busy-poll), the offboard link's datagrams are read the same way until one is flown; the
+rest wait for the next period's reads (the Python path read them all first: a command of
+the same instant then counted one period earlier; only timing decides which happens,
+either way).
 
 The flight is the Python path's, bit for bit (``tests/test_lockstep_period.py``: the frames
 against ``StateEncoder``'s, the flown commands and states against ``Vehicle.advance`` and
@@ -49,8 +53,15 @@ from typing import Any
 
 import numpy as np
 
-from qfsitl.math.jit import euler_to_quat, kernel, kernel_with, quat_to_euler
+from qfsitl.math.jit import (
+    euler_to_quat,
+    kernel,
+    kernel_with,
+    quat_to_euler,
+    specific_force_body,
+)
 from qfsitl.mavlink import frames, gcs_messages, lean, lean_jit
+from qfsitl.mavlink.frames import Home
 from qfsitl.mavlink.state_link import ARMED_FLAG, ESTIMATE_TAIL, TRUTH_TAIL, StateSample
 from sim_vehicle import dynamics
 from sim_vehicle.flightstack.commander import Motion
@@ -84,7 +95,8 @@ if _ODO.value_codes[:_N_HEAD] != ("Q",) + ("f",) * 13:  # pragma: no cover - pym
 # iv: the call's integers (in: the datagram and the link; out: the ground contact)
 (I_N, I_OWNER_SYS, I_OWNER_COMP, I_SENT_US, I_N_SUB, I_NEXT, I_NEXT_US, I_NOISE_ROW, I_SEQ,
  I_SYS, I_COMP, I_TOUCHED, I_ACT_MSGID, I_ACT_SIZE, I_ACT_CRC, I_ACT_TIME, I_ACT_CONTROLS,
- I_ACT_MODE, I_ARMED_FLAG, I_ODO_SIZE, I_ODO_CRC, I_ODO_TIME, I_ODO_FLOATS) = range(23)
+ I_ACT_MODE, I_ARMED_FLAG, I_ODO_SIZE, I_ODO_CRC, I_ODO_TIME, I_TX_LEN, I_ODO_FLOATS
+ ) = range(24)
 N_IV = I_ODO_FLOATS + 13
 # fv: the call's floats (in: scales, clamps, times; out: the command flown, the measurement)
 F_OMEGA_MAX, F_ACT_LO, F_ACT_HI, F_LO, F_HI, F_T0, F_DT, F_CMD, F_MEAS = (
@@ -104,8 +116,11 @@ if _HIL.value_codes != ("Q",) + ("f",) * 7 + ("i",) * 3 + ("h",) * 3 + ("H",) * 
 T_HIL = 9  # the 19 offsets of HIL_STATE_QUATERNION's values
 T_ODO = T_HIL + 19  # ODOMETRY's time and 13 head values' offsets
 N_TV = T_ODO + 14
-TF_FORCE, TF_LAT0, TF_LON0, TF_ALT0 = 0, 3, 4, 5  # specific force FLU [m/s²], home
-N_TF = 6
+#: specific force FLU [m/s²] (``answer_period``: out), home, gravity [m/s²] (``answer_period``)
+TF_FORCE, TF_LAT0, TF_LON0, TF_ALT0, TF_G = 0, 3, 4, 5, 6
+N_TF = 7
+#: the truth's frames at most (HIL_STATE_QUATERNION and ODOMETRY, neither truncated) [bytes]
+TRUTH_MAX_LEN = 2 * (lean.HEADER_LEN + 2) + _HIL.size + _ODO.size
 
 
 @kernel
@@ -173,12 +188,15 @@ def _truth_ints() -> np.ndarray:
 
 
 @kernel
-def answer_period(rx, tx, iv, fv, noise, y, cmd, accel, p, wind):  # noqa: ANN001, ANN201
+def answer_period(rx, tx, iv, fv, noise, y, cmd, accel, p, wind, mocap, tv,  # noqa: ANN001, ANN201
+                  tf):  # noqa: ANN001 - numba kernel
     """One period of the vehicle from the answer's datagram ``rx[:iv[I_N]]`` to the next
-    estimate's frame in ``tx`` (the module's steps 1–4). Returns ``NOT_TAKEN`` (nothing
-    changed), ``ADVANCED`` (answer taken, physics advanced; no estimate packed) or
-    ``ESTIMATE_PACKED``. ``noise[iv[I_NOISE_ROW]]``: the next measurement's noise row
-    (a row index < 0: no noise, the truth)."""
+    period's datagram in ``tx[:iv[I_TX_LEN]]`` (the module's steps 1–4: the estimate's frame,
+    then the truth's, ``truth_frames`` with ``mocap``, ``tv`` and ``tf``, its time stamp and
+    sequence number following the estimate's). Returns ``NOT_TAKEN`` (nothing changed),
+    ``ADVANCED`` (answer taken, physics advanced; no datagram packed: the Python path sends
+    it) or ``ESTIMATE_PACKED``. ``noise[iv[I_NOISE_ROW]]``: the next measurement's noise
+    row (a row index < 0: no noise, the truth)."""
     n = iv[I_N]
     if not lean_jit.whole_frame(rx, n, iv[I_ACT_MSGID], iv[I_ACT_SIZE], iv[I_ACT_CRC]):
         return NOT_TAKEN
@@ -222,7 +240,17 @@ def answer_period(rx, tx, iv, fv, noise, y, cmd, accel, p, wind):  # noqa: ANN00
                                scratch):
         return ADVANCED
     lean_jit.put_u64(tx, at + iv[I_ODO_TIME], iv[I_NEXT_US])
-    lean_jit.seal(tx, 0, iv[I_ODO_SIZE], iv[I_SEQ], iv[I_SYS], iv[I_COMP], iv[I_ODO_CRC])
+    n_est = lean_jit.seal(tx, 0, iv[I_ODO_SIZE], iv[I_SEQ], iv[I_SYS], iv[I_COMP],
+                          iv[I_ODO_CRC])
+    force = specific_force_body((y[6], y[7], y[8], y[9]), (accel[0], accel[1], accel[2]),
+                                tf[TF_G])
+    tf[TF_FORCE], tf[TF_FORCE + 1], tf[TF_FORCE + 2] = force[0], force[1], force[2]
+    tv[T_US], tv[T_SEQ] = iv[I_NEXT_US], (iv[I_SEQ] + 1) & 0xFF
+    tv[T_SYS], tv[T_COMP] = iv[I_SYS], iv[I_COMP]
+    n_truth = truth_frames(tx[n_est:], mocap, tv, tf, y)
+    if n_truth == 0:
+        return ADVANCED
+    iv[I_TX_LEN] = n_est + n_truth
     return ESTIMATE_PACKED
 
 
@@ -240,7 +268,28 @@ def _layout_ints() -> np.ndarray:
     return iv
 
 
+def period_buffer() -> np.ndarray:
+    """``answer_period``'s ``tx``: the period's datagram, the estimate's fixed tail in place
+    (``ESTIMATE_TAIL``), room behind it for the truth's frames."""
+    estimate = lean_jit.template(ESTIMATE_TAIL)
+    tx = np.zeros(estimate.size + TRUTH_MAX_LEN, np.uint8)
+    tx[:estimate.size] = estimate
+    return tx
+
+
+def truth_arrays(home: Home, gravity_m_s2: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``answer_period``'s ``mocap``, ``tv`` and ``tf`` for a vehicle at ``home`` under
+    ``gravity_m_s2`` [m/s²]: ODOMETRY MOCAP's fixed tail, the truth's frames' constants."""
+    tf = np.zeros(N_TF)
+    tf[TF_LAT0], tf[TF_LON0], tf[TF_ALT0] = home.lat_deg, home.lon_deg, home.alt_amsl_m
+    tf[TF_G] = gravity_m_s2
+    return lean_jit.template(TRUTH_TAIL), _truth_ints(), tf
+
+
 _NO_NOISE = np.zeros((1, 12))
+#: the next period, sent already: its measurement, its estimate and the truth's specific
+#: force FLU [m/s²] (``VehicleProcess._answer_flown``)
+Ahead = tuple[Measurement, StateSample, tuple[float, float, float]]
 
 
 class CompiledAnswer:
@@ -259,26 +308,17 @@ class CompiledAnswer:
         self._rx = bytearray(65535)  # recvfrom's size: a longer datagram is cut the same
         self._rx_arr = np.frombuffer(self._rx, np.uint8)
         self._rx_view = memoryview(self._rx)
-        self._tx_arr = lean_jit.template(ESTIMATE_TAIL)
+        self._tx_arr = period_buffer()
         self._tx_view = memoryview(self._tx_arr.data)
         self._iv = _layout_ints()
         self._fv = np.zeros(N_FV)
         self._fv[F_ACT_LO], self._fv[F_ACT_HI] = ACTUATOR_RANGE
         self.taken = 0  # answers taken compiled (the rest: the Python path)
+        self._mocap, self._tv, self._tf = truth_arrays(proc.home,
+                                                       vehicle.params.gravity_m_s2)
         arr = vehicle.arrays()  # compile (or load the cached kernel) now: an empty datagram
         answer_period(self._rx_arr, self._tx_arr, self._iv, self._fv, _NO_NOISE, arr.y,
-                      arr.cmd, arr.accel, arr.p, arr.wind)
-        # the truth's datagram
-        self._y = arr.y  # the state array, stepped in place
-        self._truth_tx = np.zeros(2 * (lean.HEADER_LEN + 2) + _HIL.size + _ODO.size, np.uint8)
-        self._truth_view = memoryview(self._truth_tx.data)
-        self._mocap = lean_jit.template(TRUTH_TAIL)
-        self._tv = _truth_ints()
-        self._tf = np.zeros(N_TF)
-        home = proc.home
-        self._tf[TF_LAT0], self._tf[TF_LON0], self._tf[TF_ALT0] = (
-            home.lat_deg, home.lon_deg, home.alt_amsl_m)
-        truth_frames(self._truth_tx, self._mocap, self._tv, self._tf, self._y)  # compile now
+                      arr.cmd, arr.accel, arr.p, arr.wind, self._mocap, self._tv, self._tf)
 
     def drain(self) -> None:
         """Every waiting datagram (``OffboardLink.receive``), until one is flown compiled
@@ -320,16 +360,16 @@ class CompiledAnswer:
                                                   veh.t_s, arr.dt_s)
         code = answer_period(self._rx_arr, self._tx_arr, iv, fv,
                              _NO_NOISE if nz is None else nz[0], arr.y, arr.cmd, arr.accel,
-                             arr.p, arr.wind)
+                             arr.p, arr.wind, self._mocap, self._tv, self._tf)
         if code == NOT_TAKEN:
             link.take(self._rx_view[:n].tobytes(), addr)
             return True
         if code == ESTIMATE_PACKED:
             try:
-                self._sock.sendto(self._tx_view, self._peer)
+                self._sock.sendto(self._tx_view[:iv[I_TX_LEN]], self._peer)
             except OSError:
                 pass
-            mav.seq = (mav.seq + 1) & 0xFF
+            mav.seq = (mav.seq + 3) & 0xFF  # the estimate's frame and the truth's two
             _stamp("B")
             _stamp("A")
             _stamp("S")
@@ -347,32 +387,10 @@ class CompiledAnswer:
             v = fv[F_MEAS:].tolist()
             meas = Measurement(veh.t_s, (v[0], v[1], v[2]), (v[3], v[4], v[5]),
                                (v[6], v[7], v[8]), (v[9], v[10], v[11]))
+            f = self._tf[TF_FORCE:TF_FORCE + 3].tolist()
             ahead = (meas, StateSample(meas.pos_m, meas.vel_m_s, (v[12], v[13], v[14], v[15]),
-                                       meas.omega_body_rad_s))
+                                       meas.omega_body_rad_s), (f[0], f[1], f[2]))
         proc._answer_flown(ahead)
-        return True
-
-    def send_truth(self, t_s: float, specific_force_flu_m_s2: tuple[float, float, float]
-                   ) -> bool:
-        """The truth's datagram at simulated time ``t_s`` [s] (the vehicle's state now and
-        its specific force, body FLU [m/s²]) packed compiled and sent: what
-        ``OffboardLink.send_truth`` sends. False, nothing sent, where the Python path is to
-        (a link that signs; a value ``truth_frames`` leaves to it)."""
-        codec = self._codec
-        if codec.check is not None:
-            return False
-        mav, tv, tf = codec.mav, self._tv, self._tf
-        tv[T_US], tv[T_SEQ], tv[T_SYS], tv[T_COMP] = (round(t_s * 1e6), mav.seq, mav.srcSystem,
-                                                      mav.srcComponent)
-        tf[TF_FORCE], tf[TF_FORCE + 1], tf[TF_FORCE + 2] = specific_force_flu_m_s2
-        n = truth_frames(self._truth_tx, self._mocap, tv, tf, self._y)
-        if n == 0:
-            return False
-        try:
-            self._sock.sendto(self._truth_view[:n], self._peer)
-        except OSError:
-            pass
-        mav.seq = (mav.seq + 2) & 0xFF
         return True
 
     def flown(self) -> tuple[float, float, float, float]:

@@ -92,7 +92,7 @@ from sim_vehicle.links.contract import (
 from sim_vehicle.links.gcs import GcsLink
 from sim_vehicle.links.offboard import OffboardLink
 from sim_vehicle.lockstep import SPIN_S, VEHICLE_RESEND_S, VEHICLE_TIMEOUT_S, Lockstep
-from sim_vehicle.lockstep_period import CompiledAnswer
+from sim_vehicle.lockstep_period import Ahead, CompiledAnswer
 from sim_vehicle.period_trace import tracer
 from sim_vehicle.vehicle import Vehicle
 
@@ -209,8 +209,8 @@ class VehicleProcess:
         self._meas: Any = None  # what the controller saw this period
         #: the compiled period (``CompiledAnswer``) flew this period's answer already
         self._advanced = False
-        #: ... and sent the next period's estimate: (its measurement, the estimate)
-        self._ahead: tuple[Any, StateSample] | None = None
+        #: ... and sent the next period's datagram: (its measurement, estimate, force)
+        self._ahead: Ahead | None = None
         if self.compiled is not None:  # the answer read in a wait that blocks, compiled too
             self._receive_of[self.offboard.sock] = self.compiled.drain
         self._hb_next = 0.0
@@ -423,8 +423,9 @@ class VehicleProcess:
     # --- the onboard partner (the flight stack and its offboard link) ------------------
 
     def _send_state(self) -> None:
-        """(1) The estimate out (the offboard's critical path), (2) the truth and everything
-        that can wait (flight-stack update, telemetry) while the offboard computes."""
+        """(1) The period's datagram out, the estimate first (the offboard's critical path),
+        then the truth, (2) everything that can wait (flight-stack update, telemetry) while
+        the offboard computes."""
         veh, flight, link, t = self.vehicle, self.flight, self.offboard, self.t_s
         ahead = self._ahead
         if ahead is None:
@@ -438,20 +439,21 @@ class VehicleProcess:
             meas = self._meas = veh.measure_truth(y) if self._held else veh.measure(y)
             est = StateSample(meas.pos_m, meas.vel_m_s, euler_to_quat(*meas.euler_rad),
                               meas.omega_body_rad_s)
-            link.send_estimate(t, est)
+            q = (y[6], y[7], y[8], y[9])
+            force = specific_force_body(q, veh.accel_m_s2, veh.params.gravity_m_s2)
+            truth = StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q,
+                                (y[10], y[11], y[12]))
+            link.send_period(t, est, truth, force)
             _stamp("S")
         else:  # the compiled period measured and sent it (``CompiledAnswer``)
             self._ahead = None
-            meas, est = ahead
+            meas, est, force = ahead
             self._meas = meas
             y = veh.y
+            q = (y[6], y[7], y[8], y[9])
+            truth = StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q,
+                                (y[10], y[11], y[12]))
         self.sent_us = round(t * 1e6)  # what the answer must echo
-        q = (y[6], y[7], y[8], y[9])
-        truth = StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q, (y[10], y[11], y[12]))
-        force = specific_force_body(q, veh.accel_m_s2, veh.params.gravity_m_s2)
-        compiled = self.compiled
-        if compiled is None or not compiled.send_truth(t, force):  # packed compiled, or:
-            link.send_truth(t, truth, force)
         self._periods = (self._periods[1], (t, est, truth, force))  # for a resend
         if self.opts.hil_sensor:
             link.send(self.build([mavlink.MAVLINK_MSG_ID_HIL_SENSOR]))
@@ -494,9 +496,10 @@ class VehicleProcess:
             return None
         return self.flight.command(self._meas, self.t_s), self.n_sub
 
-    def _answer_flown(self, ahead: tuple[Any, StateSample] | None) -> None:
+    def _answer_flown(self, ahead: Ahead | None) -> None:
         """The compiled period (``CompiledAnswer``) flew the answer to t_{k+1}; ``ahead``:
-        the next period's measurement and estimate, sent already (None: not built)."""
+        the next period's measurement, estimate and specific force, sent already with its
+        truth (None: not built)."""
         self._advanced = True
         self._ahead = ahead
 

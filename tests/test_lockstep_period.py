@@ -17,7 +17,7 @@ from pymavlink.dialects.v10 import common as mavlink_v1
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.compose.vehicle import VehicleSetup
-from qfsitl.math.rotations import euler_to_quat
+from qfsitl.math.rotations import euler_to_quat, specific_force_body
 from qfsitl.mavlink import lean, lean_jit
 from qfsitl.mavlink.frames import Home
 from qfsitl.mavlink.state_link import ActuatorEncoder, StateEncoder, StateSample
@@ -122,7 +122,8 @@ class _Call:
     def __init__(self, vehicle, mav) -> None:
         self.veh, self.mav = vehicle, mav
         self.rx = np.zeros(65535, np.uint8)
-        self.tx = lean_jit.template(lp.ESTIMATE_TAIL)
+        self.tx = lp.period_buffer()
+        self.mocap, self.tv, self.tf = lp.truth_arrays(Home(), vehicle.params.gravity_m_s2)
         self.iv = lp._layout_ints()
         self.fv = np.zeros(lp.N_FV)
         self.fv[lp.F_ACT_LO], self.fv[lp.F_ACT_HI] = ACTUATOR_RANGE
@@ -142,11 +143,12 @@ class _Call:
         fv[lp.F_LO], fv[lp.F_HI], fv[lp.F_T0], fv[lp.F_DT] = (
             arr.omega_min_rad_s, arr.omega_max_rad_s, veh.t_s, arr.dt_s)
         code = lp.answer_period(self.rx, self.tx, iv, fv, lp._NO_NOISE if nz is None else nz[0],
-                                arr.y, arr.cmd, arr.accel, arr.p, arr.wind)
+                                arr.y, arr.cmd, arr.accel, arr.p, arr.wind, self.mocap,
+                                self.tv, self.tf)
         if code != lp.NOT_TAKEN:
             veh.stepped(N_SUB, iv[lp.I_TOUCHED] != 0)
         if code == lp.ESTIMATE_PACKED:
-            self.mav.seq = (self.mav.seq + 1) & 0xFF
+            self.mav.seq = (self.mav.seq + 3) & 0xFF
             if nz is not None:
                 veh.skip_noise()
         return code
@@ -154,14 +156,19 @@ class _Call:
 
 def _python_period(veh, controls, estimator: StateEncoder, t_next_s: float):
     """The Python path of the same period: the link's and ``take_setpoint``'s speeds,
-    ``Vehicle.advance``, ``measure``, ``StateEncoder.encode_estimate``."""
+    ``Vehicle.advance``, ``measure``, the truth and its specific force as
+    ``VehicleProcess._send_state`` builds them, ``StateEncoder.encode_period``."""
     k = veh.params.omega_max_rad_s
     omega = tuple(max(c, 0.0) * k for c in controls)
     veh.advance(omega, N_SUB)
-    meas = veh.measure(veh.y)
+    y = veh.y
+    meas = veh.measure(y)
     est = StateSample(meas.pos_m, meas.vel_m_s, euler_to_quat(*meas.euler_rad),
                       meas.omega_body_rad_s)
-    return omega, meas, est, estimator.encode_estimate(t_next_s, est)
+    q = (y[6], y[7], y[8], y[9])
+    force = specific_force_body(q, veh.accel_m_s2, veh.params.gravity_m_s2)
+    truth = StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q, (y[10], y[11], y[12]))
+    return omega, meas, est, force, estimator.encode_period(t_next_s, est, truth, force)
 
 
 def test_one_compiled_period_is_the_python_paths_bit_for_bit():
@@ -188,7 +195,7 @@ def test_one_compiled_period_is_the_python_paths_bit_for_bit():
         frame = answers.encode(sent_us, [c * py.params.omega_max_rad_s for c in controls],
                                True)
         wire = lean.whole_frame_values(lean.HIL_ACTUATOR_CONTROLS, frame)[2:6]  # as read
-        omega, meas, _, want = _python_period(py, wire, encoder, t_next)
+        omega, meas, _, force, want = _python_period(py, wire, encoder, t_next)
         assert call(frame, sent_us, t_next) == lp.ESTIMATE_PACKED
         assert tuple(call.fv[lp.F_CMD:lp.F_CMD + 4].tolist()) == omega
         assert jit.y == py.y and jit.arrays().cmd.tolist() == py.arrays().cmd.tolist()
@@ -198,7 +205,8 @@ def test_one_compiled_period_is_the_python_paths_bit_for_bit():
         assert tuple(v[:12]) == (*meas.pos_m, *meas.vel_m_s, *meas.euler_rad,
                                  *meas.omega_body_rad_s)
         assert tuple(v[12:]) == euler_to_quat(*meas.euler_rad)
-        assert bytes(call.tx) == want
+        assert tuple(call.tf[lp.TF_FORCE:lp.TF_FORCE + 3].tolist()) == force
+        assert bytes(call.tx[:call.iv[lp.I_TX_LEN]]) == want
         assert mav_jit.seq == mav_py.seq
 
 

@@ -237,11 +237,10 @@ def test_a_lockstep_resend_is_signed_anew_and_none_of_its_frames_is_a_replay():
         s = StateSample((1.0, 2.0, 3.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0,) * 3)
         force = (0.0, 0.0, 9.81)
         previous, current = (0.0, s, s, force), (0.004, s, s, force)
-        p.offboard.send_estimate(0.004, s)
-        p.offboard.send_truth(0.004, s, force)
+        p.offboard.send_period(0.004, s, s, force)
         p.offboard.resend(previous, current)  # the answer is late: ask again
         rx = receiver()
-        got = [m for _ in range(3) for m in rx.decode(peer.recv(65535))]
+        got = [m for _ in range(2) for m in rx.decode(peer.recv(65535))]
         assert [m.get_type() for m in got] == ["ODOMETRY", "HIL_STATE_QUATERNION", "ODOMETRY",
                                                "HIL_STATE_QUATERNION", "ODOMETRY", "ODOMETRY",
                                                "HIL_STATE_QUATERNION", "ODOMETRY"]

@@ -21,9 +21,11 @@ from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.ids import DEFAULT_SYSID, OFFBOARD_COMPID
 from qfsitl.mavlink.ports import LOOPBACK, vehicle_offboard_port
 from qfsitl.mavlink.state_link import (
+    MOCAP,
     ActuatorEncoder,
     StateEncoder,
     StateSample,
+    odometry_of,
     odometry_of_values,
 )
 from qfsitl.mission.loader import load_mission
@@ -74,9 +76,16 @@ def test_the_compiled_period_answers_as_the_python_path_bit_for_bit():
     answers = ActuatorEncoder(py_codec.mav, omega_max)
     vehicle = StateEncoder(mavlink.MAVLink(None, srcSystem=VEHICLE[0], srcComponent=VEHICLE[1]))
     for k in range(2500):
-        data = vehicle.encode_estimate(k * DT_US * 1e-6, _estimate(rng, k, py_side))
-        values = py_codec.decode_whole(lean.ODOMETRY, data)  # the Python path's read
-        odo = odometry_of_values(values, data[lean.SRC_SYSTEM_AT])
+        t_s, est = k * DT_US * 1e-6, _estimate(rng, k, py_side)
+        if k % 2:  # the period's datagram, as the vehicle sends it: the truth behind
+            data = vehicle.encode_period(t_s, est, _estimate(rng, k, py_side), (0.1, 0.2, 9.8))
+            msgs = py_codec.decode(data)  # the Python path's read (``OffboardApp._accept``)
+            odo, rest = odometry_of(msgs[0]), msgs[1:]
+        else:  # a lone estimate
+            data = vehicle.encode_estimate(t_s, est)
+            odo = odometry_of_values(py_codec.decode_whole(lean.ODOMETRY, data),
+                                     data[lean.SRC_SYSTEM_AT])
+            rest = []
         s = odo.state
         sent: list[bytes] = []
 
@@ -86,7 +95,12 @@ def test_the_compiled_period_answers_as_the_python_path_bit_for_bit():
         out, ref, _ = setup.control_step(py_side, k, s.pos_m, s.vel_m_s,
                                          quat_to_euler(s.quat_wxyz), s.omega_body_rad_s, answer)
         got = jit.lane.take(data)
-        assert got == [odo]
+        assert got[0] == odo and len(got) == 1 + len(rest)
+        for m_jit, m_py in zip(got[1:], rest, strict=True):  # the truth's frames, as read
+            layout = lean.LAYOUTS[m_py.get_msgId()]
+            assert type(m_jit) is type(m_py) and m_jit.get_seq() == m_py.get_seq()
+            assert repr(lean.message_values(layout, m_jit)) == repr(  # NaN fields alike
+                lean.message_values(layout, m_py))
         assert jit.sent[-1:] == sent
         done = jit.lane.answered
         assert (done.est, done.k, done.out, done.ref) == (got[0], k, out, ref)
@@ -112,7 +126,13 @@ def test_what_is_not_the_estimate_to_answer_is_left_to_the_python_path_untouched
     mocap = truth[-len(good):]  # the truth's ODOMETRY alone
     signed = link(True)
     signed.srcSystem = VEHICLE[0]
+    period = vehicle.encode_period(0.0, good_state, good_state, (0.0, 0.0, 9.81))
+    hil_end = len(good) + len(truth) - len(mocap)
+    second_estimate = bytearray(period)  # behind the estimate: the truth's, then an estimate
+    second_estimate[hil_end:] = good
     refused = [bytes(bad_crc), good[:-1], good + b"\0", good + good, b"", mocap, truth,
+               period[:-1], period + b"\0", good + mocap, good + truth[:hil_end - len(good)],
+               bytes(second_estimate), good + truth + mocap,
                vehicle.encode_estimate(DT_US * 1e-6, good_state),  # period 1: not now
                StateEncoder(signed).encode_estimate(0.0, good_state),
                random_message(lean.HIL_ACTUATOR_CONTROLS, rng)[0].pack(link(False))]
@@ -129,6 +149,10 @@ def test_what_is_not_the_estimate_to_answer_is_left_to_the_python_path_untouched
         assert np.array_equal(side.controller.position.integrators, integ)
         assert jit.codec.counters == counters
     assert jit.lane.take(good) is not None and len(jit.sent) == 1
+    jit.lane.start(0, lambda k: True)
+    got = jit.lane.take(period)  # the period's datagram: answered, its truth read behind
+    assert [m.get_type() for m in got[1:]] == ["HIL_STATE_QUATERNION", "ODOMETRY"]
+    assert odometry_of(got[2]).estimator_type == MOCAP and len(jit.sent) == 2
     jit.lane.stop()
     assert jit.lane.take(good) is None  # after the flight: the Python path
 

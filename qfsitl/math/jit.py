@@ -121,4 +121,7 @@ quat_mul = kernel(rotations.quat_mul)
 quat_conj = kernel(rotations.quat_conj)
 quat_rotate = kernel(rotations.quat_rotate)
 quat_to_mrp = kernel(rotations.quat_to_mrp)
+#: ``rotations.specific_force_body``'s own body, its callees compiled
+specific_force_body = kernel_with(rotations.specific_force_body, quat_rotate=quat_rotate,
+                                  quat_conj=quat_conj)
 mrp_rate = kernel(rotations.mrp_rate)

@@ -144,6 +144,18 @@ class MavCodec:
             self.count_whole(len(datagram))
         return values
 
+    def decode_after(self, datagram: bytes, first_len: int) -> list[MAVLinkMessage]:
+        """The messages of ``datagram`` after its first ``first_len`` bytes, one whole
+        unsigned frame read already (a compiled reader's, the test of ``decode_whole``); the
+        datagram counted as ``decode`` counts it. Only where this link checks no
+        signatures (else ``decode`` decides)."""
+        c = self.counters
+        c["received"] += 1
+        c["bytes"] += len(datagram)
+        out = parse_frames(datagram[first_len:], self._decode_pymavlink, lazy=self.lazy_ids)
+        c["decoded"] += 1 + len(out)
+        return out
+
     def count_whole(self, n_bytes: int) -> None:
         """Count a datagram of ``n_bytes`` that was one whole frame, decoded
         (``decode_whole``'s, or a compiled reader's of the same test)."""

@@ -110,17 +110,24 @@ class StateEncoder:
                                                     q[3], vx, vy, vz, p, qr, r)
 
     def encode_estimate(self, t_s: float, estimate: StateSample) -> bytes:
-        """Datagram 1: what the controller sees at simulated time ``t_s``."""
+        """The estimate's frame: what the controller sees at simulated time ``t_s``."""
         return self._odometry_frame(round(t_s * 1e6), estimate, AUTOPILOT)
 
     def encode_truth(self, t_s: float, truth: StateSample,
                      specific_force_flu_m_s2: tuple[float, float, float]) -> bytes:
-        """Datagram 2: the true state at simulated time ``t_s``."""
+        """The truth's frames: the true state at simulated time ``t_s``."""
         t_us = round(t_s * 1e6)
         return (lean.pack(self.mav, lean.HIL_STATE_QUATERNION, *hil_state_quaternion_values(
                     t_us, truth.pos_m, truth.vel_m_s, truth.quat_wxyz, truth.omega_body_rad_s,
                     specific_force_flu_m_s2, self.home))
                 + self._odometry_frame(t_us, truth, MOCAP))
+
+    def encode_period(self, t_s: float, estimate: StateSample, truth: StateSample,
+                      specific_force_flu_m_s2: tuple[float, float, float]) -> bytes:
+        """The period's datagram at simulated time ``t_s``: the estimate's frame first (the
+        controller answers it as soon as it is read), then the truth's."""
+        return (self.encode_estimate(t_s, estimate)
+                + self.encode_truth(t_s, truth, specific_force_flu_m_s2))
 
 
 #: An estimate's quaternion counts as a unit one when |q|² is within these (|q| ± 10 %).

@@ -1,10 +1,12 @@
 """The offboard link: native MAVLink 2 between the vehicle and its offboard controller.
 
 Listens on ``vehicle_offboard_port(N)``, sends to ``offboard_port(N)`` (PX4 SITL's ports,
-``qfsitl/mavlink/ports.py``). Out every control period:
-the estimate (ODOMETRY, what the controller sees; the lockstep's critical path), then the
-truth (HIL_STATE_QUATERNION + ODOMETRY MOCAP), layouts in ``qfsitl.mavlink.state_link``;
-when the lockstep's answer is late, one datagram asking for it again (``resend``). In:
+``qfsitl/mavlink/ports.py``). Out every control period, one datagram: the estimate (ODOMETRY,
+what the controller sees; the lockstep's critical path: its frame first, so the controller
+answers it as soon as it is read), then the truth (HIL_STATE_QUATERNION + ODOMETRY MOCAP),
+layouts in ``qfsitl.mavlink.state_link`` (one system call a period, not two: each costs the
+vehicle ≈ 7 µs and the offboard a read); when the lockstep's answer is late, one datagram
+asking for it again (``resend``). In:
 HIL_ACTUATOR_CONTROLS (rotor speeds, ``controls[i] = Ω_i/Ω_max``) or SET_ATTITUDE_TARGET
 (closed on board), and services. A command that is NaN, infinite or out of range is refused
 and counted; the last good one holds.
@@ -57,14 +59,12 @@ class OffboardLink(MavlinkLink):
 
     # --- out, every period ---------------------------------------------------------------
 
-    def send_estimate(self, t_s: float, estimate: StateSample) -> None:
-        """Datagram 1: what the controller sees (the lockstep's critical path)."""
-        self.endpoint.send(self.encoder.encode_estimate(t_s, estimate))
-
-    def send_truth(self, t_s: float, truth: StateSample,
-                   specific_force_flu_m_s2: tuple[float, float, float]) -> None:
-        """Datagram 2: the true state, for logs and metrics."""
-        self.endpoint.send(self.encoder.encode_truth(t_s, truth, specific_force_flu_m_s2))
+    def send_period(self, t_s: float, estimate: StateSample, truth: StateSample,
+                    specific_force_flu_m_s2: tuple[float, float, float]) -> None:
+        """The period's datagram: what the controller sees (the lockstep's critical path),
+        then the true state, for logs and metrics (``StateEncoder.encode_period``)."""
+        self.endpoint.send(self.encoder.encode_period(t_s, estimate, truth,
+                                                      specific_force_flu_m_s2))
 
     def resend(self, previous: PeriodState | None, current: PeriodState) -> None:
         """The lockstep's answer is late: one datagram holding the previous period's truth

@@ -6,11 +6,15 @@ The offboard's share of the lockstep's critical path runs from the vehicle's est
 (docs/benchmarks.md, "Fifth pass"); here it is one compiled call, ``estimate_period``,
 between the read and the ``sendto``:
 
-1. the estimate's checks: one whole unsigned MAVLink 2 frame of ODOMETRY with a good CRC
-   (``lean.whole_frame_values``' test), ``estimator_type`` AUTOPILOT (the estimate, not the
-   truth), ``time_usec`` the one the period was chosen for, and usable (``state_link``'s
-   ``_usable``: every value finite, the quaternion's norm² in [0.81, 1.21]). Anything else:
-   nothing done, and the app decodes the datagram the Python way (``OffboardApp._accept``);
+1. the estimate's checks: the datagram's first frame (the period's datagram holds the
+   estimate, then the truth: ``StateEncoder.encode_period``) one whole unsigned MAVLink 2
+   frame of ODOMETRY with a good CRC (``lean.whole_frame_values``' test), behind it nothing
+   or the truth's two unsigned frames (HIL_STATE_QUATERNION, then an untruncated ODOMETRY
+   MOCAP: no second estimate, which the Python path would read and answer instead),
+   ``estimator_type`` AUTOPILOT (the estimate, not the truth), ``time_usec`` the one the
+   period was chosen for, and usable (``state_link``'s ``_usable``: every value finite, the
+   quaternion's norm² in [0.81, 1.21]). Anything else: nothing done, and the app decodes
+   the datagram the Python way (``OffboardApp._accept``);
 2. the state in the paper's frames (NED/FRD → NWU/FLU, ``qfsitl.mavlink.frames``) and its
    Euler angles ZYX (``quat_to_euler``);
 3. the controller's period (``flatness_period``: Fig. 1's position loop, attitude reference,
@@ -23,7 +27,8 @@ Which period k a datagram is, and whether the flight answers it now (``OffboardA
 rules: not answered yet, not withheld for a missing truth, within the mission), is decided in
 Python before the call from the stamp's bytes (``answerable``); the compiled call checks the
 frame itself. After the ``sendto``, off the critical path, the datagram is read as the
-Python path reads it (the same ``Odometry``, the same codec counters), and the period's
+Python path reads it (the same ``Odometry``, the truth's frames behind it decoded, the same
+codec counters: ``MavCodec.decode_after``), and the period's
 ``control_output`` is built from the call's result, as ``control_step`` builds it.
 
 ``tests/test_offboard_compiled_period.py`` checks it against the Python path bit for bit.
@@ -51,6 +56,7 @@ from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.state_link import (
     ARMED_ACTUATOR_TAIL,
     AUTOPILOT,
+    MOCAP,
     QUAT_NORM2_MAX,
     QUAT_NORM2_MIN,
     Odometry,
@@ -63,6 +69,7 @@ _rates_frd_to_flu = kernel(frames.rates_frd_to_flu)
 
 _ODO = lean_jit.FrameSpec.of(lean.ODOMETRY)
 _ACT = lean_jit.FrameSpec.of(lean.HIL_ACTUATOR_CONTROLS)
+_HIL = lean_jit.FrameSpec.of(lean.HIL_STATE_QUATERNION)
 _T_AT = lean.HEADER_LEN + _ODO.offsets["time_usec"]  # the estimate's stamp in the datagram
 #: the answer's head: HIL_ACTUATOR_CONTROLS' first wire values (time_usec, flags, then the
 #: four rotors' controls: ``ActuatorEncoder.encode``'s order, the layout's)
@@ -73,8 +80,9 @@ if _ACT.value_codes[:_N_HEAD] != ("Q", "Q", "f", "f", "f", "f"):  # pragma: no c
 # iv: the call's integers (in: the datagram, the stamp, the link; the frames' constants)
 (I_N, I_T_US, I_SEQ, I_SYS, I_COMP, I_ODO_MSGID, I_ODO_SIZE, I_ODO_CRC, I_ODO_TYPE,
  I_AUTOPILOT, I_ODO_VALUES, I_ACT_SIZE, I_ACT_CRC, I_ACT_TIME, I_ACT_FLAGS,
- I_ACT_CONTROLS, I_ROW) = (*range(10), 10, 23, 24, 25, 26, 27, 31)
-N_IV = I_ROW + 1
+ I_ACT_CONTROLS, I_ROW, I_ODO_LEN, I_HIL_MSGID, I_HIL_SIZE, I_MOCAP) = (
+    *range(10), 10, 23, 24, 25, 26, 27, 31, 32, 33, 34, 35)
+N_IV = I_MOCAP + 1
 # fv: the call's floats (in: the controller's constants; out: the result)
 (F_DT, F_KP, F_KD, F_B, F_BL, F_D, F_W2_MIN, F_W2_MAX, F_SCALE, F_OUT) = (
     0, 1, 4, 7, 8, 9, 10, 11, 12, 13)
@@ -95,8 +103,17 @@ def estimate_period(rx, tx, iv, fv, ref_rows, law, integ):  # noqa: ANN001, ANN2
     (``FlatnessController.kernel_args``). Returns ``NOT_TAKEN`` (nothing changed),
     ``STEPPED`` (the controller stepped; a control a float32 cannot hold, so no frame: the
     Python encoder decides) or ``ANSWER_PACKED``; the result at ``fv[F_OUT:]``."""
-    if not lean_jit.whole_frame(rx, iv[I_N], iv[I_ODO_MSGID], iv[I_ODO_SIZE], iv[I_ODO_CRC]):
+    n0, n = iv[I_ODO_LEN], iv[I_N]
+    if not lean_jit.whole_frame(rx, n0, iv[I_ODO_MSGID], iv[I_ODO_SIZE], iv[I_ODO_CRC]):
         return NOT_TAKEN
+    if n != n0:  # behind it the truth's frames and nothing else (no second estimate)
+        e = lean_jit.unsigned_frame_end(rx, n0, n, iv[I_HIL_MSGID], iv[I_HIL_SIZE])
+        if e < 0 or lean_jit.unsigned_frame_end(rx, e, n, iv[I_ODO_MSGID],
+                                                 iv[I_ODO_SIZE]) != n:
+            return NOT_TAKEN
+        if rx[e + 1] != iv[I_ODO_SIZE] or rx[e + lean_jit.HEADER_LEN + iv[I_ODO_TYPE]] != (
+                iv[I_MOCAP]):
+            return NOT_TAKEN
     at = lean_jit.HEADER_LEN
     if rx[at + iv[I_ODO_TYPE]] != iv[I_AUTOPILOT] or lean_jit.get_u64(rx, at) != iv[I_T_US]:
         return NOT_TAKEN
@@ -142,6 +159,8 @@ def _layout_ints() -> np.ndarray:
     iv = np.zeros(N_IV, np.int64)
     iv[I_ODO_MSGID], iv[I_ODO_SIZE], iv[I_ODO_CRC] = _ODO.msgid, _ODO.size, _ODO.crc_extra
     iv[I_ODO_TYPE], iv[I_AUTOPILOT] = _ODO.offsets["estimator_type"], AUTOPILOT
+    iv[I_ODO_LEN], iv[I_HIL_MSGID], iv[I_HIL_SIZE] = _ODO.frame_len, _HIL.msgid, _HIL.size
+    iv[I_MOCAP] = MOCAP
     iv[I_ODO_VALUES:I_ODO_VALUES + 13] = _ODO.value_offsets[1:14]
     iv[I_ACT_SIZE], iv[I_ACT_CRC] = _ACT.size, _ACT.crc_extra
     iv[I_ACT_TIME], iv[I_ACT_FLAGS] = _ACT.value_offsets[0], _ACT.value_offsets[1]
@@ -200,12 +219,12 @@ class CompiledEstimate:
         """The flight is over: every datagram the Python way again."""
         self._answerable = None
 
-    def take(self, data: bytes) -> list[Odometry] | None:
+    def take(self, data: bytes) -> list[Any] | None:
         """The estimate of ``data`` answered (the messages ``_accept`` gives for it), or
         None: nothing done (not the estimate of a period to answer now, or not a valid one),
         the Python path decides. ``data`` came from the vehicle's address."""
         answerable = self._answerable
-        if answerable is None or self._codec.check is not None or len(data) != _ODO.frame_len:
+        if answerable is None or self._codec.check is not None or len(data) < _ODO.frame_len:
             return None
         t_us = int.from_bytes(data[_T_AT:_T_AT + 8], "little")
         side = self._side
@@ -230,13 +249,17 @@ class CompiledEstimate:
             mav.seq = (mav.seq + 1) & 0xFF
         r = tuple(fv[F_OUT:].tolist())
         x, y, z, *_, psi = ref_rows[k - k0].tolist()
-        self._codec.count_whole(len(data))
         est = odometry_of_values(lean.ODOMETRY.struct.unpack_from(data, lean.HEADER_LEN),
                                  data[lean.SRC_SYSTEM_AT])
+        rest: list[Any] = []
+        if len(data) == _ODO.frame_len:
+            self._codec.count_whole(len(data))
+        else:  # the period's truth behind it (``StateEncoder.encode_period``)
+            rest = self._codec.decode_after(data, _ODO.frame_len)
         self.answered = Answered(est, k, control_output(r, psi), (x, y, z, psi))
         self.taken += 1
         if code == STEPPED:  # the Python path's frame (its encoder raises on such a control)
             scale = fv[F_SCALE]
             self._sendto(ARMED_ACTUATOR_TAIL.pack(mav, t_us, 0, r[0] * scale, r[1] * scale,
                                                   r[2] * scale, r[3] * scale), self._addr)
-        return [est]
+        return [est, *rest]
