@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from enum import Enum
 
-from sim_vehicle.flightstack.pilot import ExternalCommand
+from sim_vehicle.flightstack.pilot import ExternalCommand, Omega4
 from sim_vehicle.links.contract import RotorCommand, Setpoint
 from sim_vehicle.params import VehicleParams
 
@@ -47,9 +47,7 @@ def take_setpoint(ext: ExternalCommand, cmd: Setpoint, sent_us: int,
     if isinstance(cmd, RotorCommand):
         k = params.omega_max_rad_s
         c = cmd.controls
-        ext.omega_rad_s = (c[0] * k, c[1] * k, c[2] * k, c[3] * k)
-        ext.armed = cmd.armed
-        ext.kind = "actuators"
+        _rotors(ext, (c[0] * k, c[1] * k, c[2] * k, c[3] * k), cmd.armed)
     else:
         if cmd.thrust is not None:
             ext.u1_n = cmd.thrust * params.u1_max_n
@@ -61,3 +59,20 @@ def take_setpoint(ext: ExternalCommand, cmd: Setpoint, sent_us: int,
     if cmd.stamp == sent:
         ext.answered_us = sent_us
     return Verdict.TAKEN
+
+
+def _rotors(ext: ExternalCommand, omega_rad_s: Omega4, armed: bool) -> None:
+    """Rotor speeds [rad/s] as the command in force."""
+    ext.omega_rad_s = omega_rad_s
+    ext.armed = armed
+    ext.kind = "actuators"
+
+
+def take_answer(ext: ExternalCommand, omega_rad_s: Omega4, sent_us: int) -> None:
+    """What ``take_setpoint`` does with an armed ``RotorCommand`` stamped ``sent_us``, the
+    state sent last (the lockstep's answer: never future, never stale, taken), its rotor
+    speeds ``omega_rad_s`` [rad/s] (``Ω_i = c_i · Ω_max``) known already (the compiled
+    period's checks and speeds, ``sim_vehicle.lockstep_period``)."""
+    _rotors(ext, omega_rad_s, True)
+    ext.stamp_us = sent_us
+    ext.answered_us = sent_us

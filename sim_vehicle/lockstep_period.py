@@ -375,9 +375,9 @@ class CompiledAnswer:
             _stamp("S")
         self.taken += 1
         # --- off the critical path: what the Python path does with the same datagram
-        link.take_answer(lean.HIL_ACTUATOR_CONTROLS.struct.unpack_from(self._rx,
-                                                                       lean.HEADER_LEN),
-                         owner.sysid, owner.compid, addr, n, time.monotonic())
+        c = fv[F_CMD:F_CMD + 4].tolist()  # the speeds flown: take_setpoint's
+        proc.accept_answer((c[0], c[1], c[2], c[3]))
+        link.answer_taken(n, time.monotonic())
         proc.flight.command(proc._meas, proc.t_s)  # navigator, pilot: the speeds flown
         veh.stepped(proc.n_sub, iv[I_TOUCHED] != 0)
         ahead = None

@@ -78,7 +78,7 @@ from qfsitl.mavlink.ports import (
 from qfsitl.mavlink.state_link import StateSample
 from sim_vehicle.flightstack.commander import FlightEvent
 from sim_vehicle.flightstack.stack import OnboardFlightStack
-from sim_vehicle.intake import Verdict, take_setpoint
+from sim_vehicle.intake import Verdict, take_answer, take_setpoint
 from sim_vehicle.links import offboard
 from sim_vehicle.links.contract import (
     Command,
@@ -236,6 +236,13 @@ class VehicleProcess:
         else:
             self.counters["stale_commands"] += 1
         return False
+
+    def accept_answer(self, omega_rad_s: tuple[float, float, float, float]) -> None:
+        """``accept`` of the lockstep's answer to the state sent last, checked by the
+        compiled period (``sim_vehicle.lockstep_period``), its rotor speeds ``omega_rad_s``
+        [rad/s] (``intake.take_answer``)."""
+        take_answer(self.flight.pilot.external, omega_rad_s, self.sent_us)
+        self.flight.commander.note_setpoint(self.t_s)
 
     def service(self, msg: MAVLinkMessage, reply: Reply, origin: Link) -> bool:
         """A service message for the flight stack: its replies (and the messages it asks

@@ -23,7 +23,7 @@ from qfsitl.mavlink.ports import (
     vehicle_offboard_port,
 )
 from sim_vehicle.flightstack.pilot import ExternalCommand
-from sim_vehicle.intake import Verdict, take_setpoint
+from sim_vehicle.intake import Verdict, take_answer, take_setpoint
 from sim_vehicle.links.contract import (
     AttitudeCommand,
     Command,
@@ -168,6 +168,50 @@ def test_a_setpoint_from_the_future_or_older_than_the_one_in_force_is_not_taken(
     assert ext.answered_us == 8000 and ext.stamp_us == 8000
     assert take_setpoint(ext, _rotor(4000, 0.9), 8000, PARAMS) is Verdict.STALE
     assert ext.omega_rad_s == (0.6 * PARAMS.omega_max_rad_s,) * 4
+
+
+def test_the_compiled_answers_intake_is_what_take_setpoint_does_with_the_answer() -> None:
+    """``take_answer`` (the compiled period's answer, its speeds known) leaves the command in
+    force as ``take_setpoint`` leaves it for the same armed answer to the state sent last,
+    after no command, a late one, an attitude target or an answer of the period before."""
+    k = PARAMS.omega_max_rad_s
+    before: list[tuple[RotorCommand | AttitudeCommand, int]] = [
+        (_rotor(4000, 0.2), 4000), (_rotor(0, 0.3), 4000),
+        (AttitudeCommand(4, 1000, (1.0, 0.0, 0.0, 0.0), (0.1, 0.0, 0.0), 0.4), 4000)]
+    for earlier in [None, *before]:
+        for controls in [(0.5, 0.25, 1.0, 0.0), (-0.0, 0.1, 0.2, 0.3)]:
+            a, b = ExternalCommand(u1_n=1.5), ExternalCommand(u1_n=1.5)
+            if earlier is not None:
+                for ext in (a, b):
+                    assert take_setpoint(ext, earlier[0], earlier[1], PARAMS) is Verdict.TAKEN
+            sent_us = 8000
+            take_answer(a, (controls[0] * k, controls[1] * k, controls[2] * k,
+                            controls[3] * k), sent_us)
+            answer = RotorCommand(sent_us, 1, controls, True)
+            assert take_setpoint(b, answer, sent_us, PARAMS) is Verdict.TAKEN
+            assert repr(vars(a)) == repr(vars(b)) and a.answered_us == sent_us
+
+
+def test_the_compiled_answers_count_is_the_links_read_of_it() -> None:
+    """``OffboardLink.answer_taken`` counts the lockstep's answer (whose checks and intake
+    were compiled) as ``take`` counts and hears the same frame from the link's owner."""
+    frame = _frame(M.MAVLink_hil_actuator_controls_message(4000, [0.5] * 16, ARMED, 0))
+    a_port, b_port = RecordingPort(), RecordingPort()
+    n, m = free_instance(), free_instance() + 1
+    a = OffboardLink(a_port, vehicle_offboard_port(n), offboard_port(n), DEFAULT_HOME)
+    b = OffboardLink(b_port, vehicle_offboard_port(m), offboard_port(m), DEFAULT_HOME)
+    try:
+        for link in (a, b):
+            link.take(frame, ADDR)  # the owner claims the link
+        a.answer_taken(len(frame), 12.5)
+        b.owner._last_heard_s = -1.0
+        b.take(frame, ADDR)
+        assert len(b_port.accepted) == 2 and a.owner.owner == b.owner.owner
+        assert a.counters() == b.counters() and a.codec.counters == b.codec.counters
+        assert a.owner._last_heard_s == 12.5 and b.owner._last_heard_s > 0.0
+    finally:
+        a.close()
+        b.close()
 
 
 def test_an_attitude_setpoint_keeps_what_it_leaves_out_and_scales_thrust() -> None:

@@ -97,17 +97,15 @@ class OffboardLink(MavlinkLink):
         else:
             self.port.refuse(STRANGER)
 
-    def take_answer(self, v: tuple[Any, ...], sysid: int, compid: int, addr: Address,
-                    n_bytes: int, now_s: float) -> None:
-        """What ``take`` does with a whole unsigned HIL_ACTUATOR_CONTROLS frame of ``n_bytes``
-        from ``sysid``/``compid`` at ``addr`` (its wire values ``v``) whose checks were
-        made compiled (``sim_vehicle.lockstep_period``): counted as ``decode_whole`` counts
-        it, the owner's (``now_s``: wall s), the command taken."""
+    def answer_taken(self, n_bytes: int, now_s: float) -> None:
+        """What ``take`` does with the lockstep's answer, a whole unsigned
+        HIL_ACTUATOR_CONTROLS frame of ``n_bytes`` from the owner whose checks were made
+        compiled and whose command the process took (``sim_vehicle.lockstep_period``):
+        counted as ``decode_whole`` counts it, the owner heard (``now_s``: wall s), one more
+        command."""
         self.codec.count_whole(n_bytes)
-        if self.owner.admit(Peer(sysid, compid, addr), now_s):
-            self._take_actuator_values(v[_TIME], v[_CONTROLS:_CONTROLS + 4], v[_MODE])
-        else:  # pragma: no cover - the compiled check compared the owner's ids and address
-            self.port.refuse(STRANGER)
+        self.owner.heard(now_s)
+        self.commands += 1
 
     def dispatch(self, m: Any, addr: Address) -> None:
         """The owner's message is handled; a stranger's refused (heartbeats only counted)."""

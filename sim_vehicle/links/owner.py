@@ -49,6 +49,11 @@ class LinkOwner:
         self.claims = 0  # times the link was taken (first owner, or after a release)
         self.strangers = 0  # messages from anyone but the owner
 
+    def heard(self, now_s: float) -> None:
+        """The owner was heard at wall time ``now_s`` [s] (its ids and address compared
+        already: ``admit``, or the compiled period's checks)."""
+        self._last_heard_s = now_s
+
     def admit(self, peer: Peer, now_s: float) -> bool:
         """True if ``peer`` owns the link (claiming it if free); counts strangers."""
         if self.owner != peer and (self.owner is None
@@ -56,7 +61,7 @@ class LinkOwner:
             self.owner = peer
             self.claims += 1
         if self.owner == peer:
-            self._last_heard_s = now_s
+            self.heard(now_s)
             return True
         self.strangers += 1
         return False
