@@ -446,22 +446,17 @@ class VehicleProcess:
             meas = self._meas = veh.measure_truth(y) if self._held else veh.measure(y)
             est = StateSample(meas.pos_m, meas.vel_m_s, euler_to_quat(*meas.euler_rad),
                               meas.omega_body_rad_s)
-            q = (y[6], y[7], y[8], y[9])
-            force = specific_force_body(q, veh.accel_m_s2, veh.params.gravity_m_s2)
-            truth = StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q,
-                                (y[10], y[11], y[12]))
-            link.send_period(t, est, truth, force)
+            force = specific_force_body((y[6], y[7], y[8], y[9]), veh.accel_m_s2,
+                                        veh.params.gravity_m_s2)
+            link.send_period(t, est, offboard.truth_sample(y), force)
             _stamp("S")
         else:  # the compiled period measured and sent it (``CompiledAnswer``)
             self._ahead = None
             meas, est, force = ahead
             self._meas = meas
             y = veh.y
-            q = (y[6], y[7], y[8], y[9])
-            truth = StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), q,
-                                (y[10], y[11], y[12]))
         self.sent_us = round(t * 1e6)  # what the answer must echo
-        self._periods = (self._periods[1], (t, est, truth, force))  # for a resend
+        self._periods = (self._periods[1], (t, est, y, force))  # for a resend
         if self.opts.hil_sensor:
             link.send(self.build([mavlink.MAVLINK_MSG_ID_HIL_SENSOR]))
         events = flight.update(t, veh.on_ground)
@@ -471,8 +466,10 @@ class VehicleProcess:
             self._reboot()
         publish, wants = self._publish, self._wants
         if wants("state"):  # built only for a subscriber (telemetry off: never)
-            publish("state", t, pos_m=truth.pos_m, vel_m_s=truth.vel_m_s, quat_wxyz=q,
-                    euler_rad=quat_to_euler(q), omega_body_rad_s=truth.omega_body_rad_s,
+            q = (y[6], y[7], y[8], y[9])
+            publish("state", t, pos_m=(y[0], y[1], y[2]), vel_m_s=(y[3], y[4], y[5]),
+                    quat_wxyz=q, euler_rad=quat_to_euler(q),
+                    omega_body_rad_s=(y[10], y[11], y[12]),
                     rotor_rad_s=(y[13], y[14], y[15], y[16]), on_ground=veh.on_ground)
         if wants("sensors"):
             publish("sensors", t, pos_m=meas.pos_m, vel_m_s=meas.vel_m_s,

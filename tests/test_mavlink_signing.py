@@ -236,7 +236,8 @@ def test_a_lockstep_resend_is_signed_anew_and_none_of_its_frames_is_a_replay():
     try:
         s = StateSample((1.0, 2.0, 3.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0,) * 3)
         force = (0.0, 0.0, 9.81)
-        previous, current = (0.0, s, s, force), (0.004, s, s, force)
+        y = [*s.pos_m, *s.vel_m_s, *s.quat_wxyz, *s.omega_body_rad_s]
+        previous, current = (0.0, s, y, force), (0.004, s, y, force)
         p.offboard.send_period(0.004, s, s, force)
         p.offboard.resend(previous, current)  # the answer is late: ask again
         rx = receiver()

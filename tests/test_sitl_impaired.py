@@ -93,7 +93,10 @@ def test_lockstep_at_20_percent_loss_flies_every_row_of_the_clean_flight(tmp_pat
     offboard = metrics["impairment"]
     for c in (sent, offboard):  # each side dropped its share of what it sent
         assert _binomial_ok(c["dropped"], c["submitted"], LOSS), c
-    assert metrics["withheld_answers"] > 0 and metrics["repeated_answers"] > 0, metrics
+    assert metrics["repeated_answers"] > 0, metrics  # lost answers, asked for again
+    # the truth travels in its estimate's datagram: a loss cannot part them, so no answer
+    # waits for a truth (two datagrams a period withheld hundreds at this loss)
+    assert metrics["withheld_answers"] == 0, metrics
     assert metrics["complete"] and metrics["check"]["failures"] == []
 
 

@@ -132,6 +132,8 @@ class Geofence:
         if c.max_ver_dist_m > 0 and z > c.max_ver_dist_m:
             return f"{z:.0f} m above home (max {c.max_ver_dist_m:g})"
         areas = self.areas()
+        if not areas:  # no fence plan (the usual case: this runs every period)
+            return None
         inclusions = [a for a in areas if a.inclusion]
         if inclusions and not any(a.contains(x, y) for a in inclusions):
             return "outside the inclusion area"

@@ -35,8 +35,9 @@ from sim_vehicle.links.mavlink_link import MavlinkLink
 from sim_vehicle.links.owner import Address, LinkOwner, Peer
 from sim_vehicle.period_trace import tracer
 
-#: what went out in one period: (t [s], estimate, truth, specific force FLU [m/s²])
-PeriodState = tuple[float, StateSample, StateSample, tuple[float, float, float]]
+#: what went out in one period: (t [s], estimate, the true state as a list (layout in
+#: ``sim_vehicle.dynamics``: ``truth_sample`` of it), specific force FLU [m/s²])
+PeriodState = tuple[float, StateSample, list[float], tuple[float, float, float]]
 
 STRANGER = "stranger on offboard link"  # the refusal's reason (STATUSTEXT, <= 26 characters)
 _COMMANDS = (mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT)
@@ -44,6 +45,13 @@ _HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 _stamp = tracer("vehicle")  # the lockstep's period (sim_vehicle.period_trace)
 _ACTUATORS = HIL_ACTUATOR_CONTROLS
 _TIME, _CONTROLS, _MODE = (_ACTUATORS.index[name] for name in ("time_usec", "controls", "mode"))
+
+
+def truth_sample(y: list[float]) -> StateSample:
+    """The true state ``y`` (``sim_vehicle.dynamics``' layout: position, velocity, the
+    body-to-world quaternion, body rates) as the truth's frames carry it."""
+    return StateSample((y[0], y[1], y[2]), (y[3], y[4], y[5]), (y[6], y[7], y[8], y[9]),
+                       (y[10], y[11], y[12]))
 
 
 class OffboardLink(MavlinkLink):
@@ -71,12 +79,11 @@ class OffboardLink(MavlinkLink):
         (its row may be what the offboard waits for), the estimate and the truth, every frame
         packed anew (new sequence numbers: a byte-identical copy would be a signed replay)."""
         enc = self.encoder
-        t, est, truth, force = current
+        t, est, y, force = current
         # packed in the order sent: signed time stamps must rise frame by frame
-        data = b"" if previous is None else enc.encode_truth(previous[0], previous[2],
-                                                             previous[3])
-        data += enc.encode_estimate(t, est)
-        data += enc.encode_truth(t, truth, force)
+        data = b"" if previous is None else enc.encode_truth(
+            previous[0], truth_sample(previous[2]), previous[3])
+        data += enc.encode_period(t, est, truth_sample(y), force)
         self.endpoint.send(data)
 
     # --- in ------------------------------------------------------------------------------
