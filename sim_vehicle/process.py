@@ -27,8 +27,9 @@ anew (a new sequence number: with signing a byte-identical copy would be a repla
 ``lockstep_resend_s`` until answered, so a lost estimate, truth or answer costs a resend,
 not the lockstep (``lockstep_resends``). The lockstep's answer is flown by one compiled call
 from its datagram to the next estimate's (``sim_vehicle.lockstep_period``: the same flight,
-the rest done after the estimate is out; whatever is not plainly the answer to fly goes the
-Python way), and the truth's datagram is packed compiled.
+the rest done after the period's datagram is out, the truth's frames packed behind the
+estimate's in the same call; whatever is not plainly the answer to fly goes the Python
+way).
 Real time (no lockstep): wall-clock paced at ``speed`` × real time, the last command held.
 
 Before the first arming an airborne start pose is held (the vehicle waits "on the rail" at

@@ -1,7 +1,7 @@
 """The vehicle <-> offboard hot path: one datagram of state out, one command back, per period.
 
-State (vehicle -> offboard), two datagrams per period, all stamped ``time_usec`` =
-simulated time:
+State (vehicle -> offboard), one datagram per period (``StateEncoder.encode_period``), its
+frames all stamped ``time_usec`` = simulated time, in this order:
 
 1. ``ODOMETRY`` with ``estimator_type = MAV_ESTIMATOR_TYPE_AUTOPILOT``: the vehicle's
    estimate, i.e. what the controller sees (sensor model output), float precision. The
@@ -9,8 +9,9 @@ simulated time:
 2. ``HIL_STATE_QUATERNION``, the true state as PX4's simulators send it (quantized by its
    integer fields: degE7, mm, cm/s), and ``ODOMETRY`` with ``estimator_type =
    MAV_ESTIMATOR_TYPE_MOCAP``: the true state at float precision (a lab's motion-capture
-   ground truth), for logs and metrics. Sent right after the first; both sides handle it
-   while the other one works.
+   ground truth), for logs and metrics. Behind the first in the same datagram (one system
+   call a period each side, not two); the offboard answers the first before it reads
+   these, and handles them while the vehicle works.
 
 ODOMETRY frames: position and velocity in ``MAV_FRAME_LOCAL_NED`` (both ``frame_id`` and
 ``child_frame_id``), quaternion NED <- FRD, rates FRD. Covariances unknown (NaN).

@@ -617,7 +617,8 @@ class OffboardApp:
         """The mission, one answer per estimate, from the one in ``first``.
 
         The answer goes out as soon as the estimate is in (the lockstep's critical path);
-        logging, telemetry and the truth datagram are handled while the vehicle computes.
+        logging, telemetry and the truth (behind the estimate in its datagram) are handled
+        while the vehicle computes.
         An estimate answered already is answered again (the same command) if it is the last
         one answered, else ignored; in lockstep one is withheld while the truth of the
         period before is missing (the vehicle's resend brings it). A truth is logged when it
