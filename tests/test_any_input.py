@@ -229,3 +229,31 @@ def test_a_nan_estimate_is_dropped_not_answered_with_motors_off(app) -> None:
     with pytest.raises(BlockingIOError):
         app.vehicle.recv(65535)
     assert app.foreign_datagrams == foreign + 1
+
+
+def test_the_truth_datagram_is_read_as_decode_reads_it(app, monkeypatch) -> None:
+    """The truth's datagram (HIL_STATE_QUATERNION + ODOMETRY MOCAP, as the vehicle packs it)
+    is read without ``decode`` (``state_link.TRUTH_FRAMES``) to the ``Odometry`` and the
+    counters ``decode`` gives; a damaged one still goes to ``decode``: its ODOMETRY refused,
+    counted as a bad CRC, nothing else read."""
+    from qfsitl.mavlink.state_link import StateEncoder, StateSample, odometry_of
+
+    vehicle = StateEncoder(mavlink.MAVLink(None, srcSystem=1, srcComponent=1))
+    s = StateSample((0.1, -0.2, 1.0), (0.01, 0.02, -0.03), (0.6, 0.0, 0.0, 0.8), (0.1, 0.0, 0.2))
+    truth = vehicle.encode_truth(1.0, s, (0.0, 0.0, 9.81))
+    reference = MavCodec()
+    want = [odometry_of(m) for m in reference.decode(truth) if m.get_type() == "ODOMETRY"]
+    decoded: list[bytes] = []
+    decode = app.codec.decode
+    monkeypatch.setattr(app.codec, "decode", lambda data: decoded.append(data) or decode(data))
+    before = dict(app.codec.counters)
+    got = app._accept(truth, app.vehicle_addr)
+    assert decoded == [] and repr(got) == repr(want)
+    assert {k: app.codec.counters[k] - before[k] for k in before} == reference.counters
+    bad = bytearray(truth)
+    bad[-3] ^= 0x01  # in the ODOMETRY's payload
+    before = dict(app.codec.counters)
+    got = app._accept(bytes(bad), app.vehicle_addr)
+    assert decoded == [bytes(bad)]
+    assert app._classify(got) == (None, [], False)  # no truth, nothing else
+    assert app.codec.counters["bad_crc"] == before["bad_crc"] + 1

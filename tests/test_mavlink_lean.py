@@ -282,6 +282,77 @@ def test_codec_reads_a_whole_frame_counted_and_never_past_a_signature_check():
     assert checking.decode_whole(lean.HIL_ACTUATOR_CONTROLS, msg.pack(link(True))) is None
 
 
+def _truths(rng: random.Random) -> list[tuple[str, bytes]]:
+    """Truth-shaped datagrams (HIL_STATE_QUATERNION then ODOMETRY) and their damaged kin,
+    each with what it is."""
+    sender, signer = link(False), link(True)
+    other = mavlink.MAVLink(None, srcSystem=8, srcComponent=42)
+    hil, _ = random_message(lean.HIL_STATE_QUATERNION, rng)
+    odo, _ = random_message(lean.ODOMETRY, rng)
+    odo.estimator_type = rng.choice((mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 0))
+    a, b = hil.pack(sender), odo.pack(sender)
+    good = a + b
+    flipped = bytearray(good)
+    flipped[rng.randrange(len(good))] ^= 1 << rng.randrange(8)
+    return [("whole", good), ("bit flipped", bytes(flipped)),
+            ("cut", good[:rng.randrange(len(good))]), ("a byte more", good + b"\0"),
+            ("reordered", b + a), ("one frame", a), ("three frames", good + b),
+            ("signed", hil.pack(signer) + odo.pack(signer)), ("half signed", a + odo.pack(signer)),
+            ("two senders", a + odo.pack(other)), ("the ODOMETRY twice", b + b)]
+
+
+def test_whole_frames_read_as_decode_reads_and_counts_them():
+    """``MavCodec.decode_whole_frames`` (the truth's datagram read without message objects)
+    on the same bytes as ``decode``: exactly the two whole unsigned frames from one sender,
+    in order, good CRCs, give the ODOMETRY's values ``decode`` gives, counted as ``decode``
+    counts them; everything else (damaged, cut, reordered, signed, a MAVLink 2 payload
+    truncated of its trailing zeros, another sender) None and nothing counted, so that
+    ``decode`` decides; and always None on a link that checks signatures."""
+    from qfsitl.mavlink.signing import SigningStreams
+    from qfsitl.mavlink.state_link import TRUTH_FRAMES, TRUTH_ODOMETRY
+
+    rng = random.Random(17)
+    taken: dict[str, int] = {}
+    for _ in range(200):
+        for kind, data in _truths(rng):
+            fast, general = MavCodec(), MavCodec()
+            got = fast.decode_whole_frames(TRUTH_FRAMES, data, TRUTH_ODOMETRY)
+            msgs = general.decode(data)
+            if got is None:
+                assert fast.counters == MavCodec().counters, kind  # untouched
+                continue
+            taken[kind] = taken.get(kind, 0) + 1
+            assert fast.counters == general.counters, kind
+            assert [m.get_type() for m in msgs] == ["HIL_STATE_QUATERNION", "ODOMETRY"]
+            assert len({(m.get_srcSystem(), m.get_srcComponent()) for m in msgs}) == 1
+            assert repr(list(got)) == repr(lean.message_values(lean.ODOMETRY, msgs[1]))
+            checking = MavCodec()
+            checking.enable_signing(KEY, 0, SigningStreams(), timestamp=0)
+            assert checking.decode_whole_frames(TRUTH_FRAMES, data, TRUTH_ODOMETRY) is None
+    assert set(taken) == {"whole"}  # ... and nothing else
+    assert 50 < taken["whole"] < 200  # some whole ones truncated trailing zeros: decode's
+
+
+def test_the_truth_datagram_is_whole_frames():
+    """The truth's datagram as the vehicle packs it (``StateEncoder.encode_truth``) is what
+    ``TRUTH_FRAMES`` reads: its ODOMETRY's values, the frames' lengths and order."""
+    from qfsitl.mavlink.state_link import (
+        MOCAP,
+        TRUTH_FRAMES,
+        TRUTH_ODOMETRY,
+        StateEncoder,
+        StateSample,
+    )
+
+    s = StateSample((0.1, 0.2, 1.0), (0.01, 0.02, 0.03), (1.0, 0.0, 0.0, 0.0), (0.1, 0.0, 0.0))
+    data = StateEncoder(link(False)).encode_truth(2.5, s, (0.0, 0.0, 9.81))
+    got = TRUTH_FRAMES.values(data, TRUTH_ODOMETRY)
+    assert got is not None
+    assert got[lean.ODOMETRY.index["time_usec"]] == 2_500_000
+    assert got[lean.ODOMETRY.index["estimator_type"]] == MOCAP
+    assert TRUTH_FRAMES.length == len(data)
+
+
 def test_odometry_read_from_values_equals_the_message_read():
     """The offboard's fast read of an ODOMETRY equals its read of the decoded message:
     stamp, estimator type, the usable check and the paper-frame state, NaN and all."""

@@ -83,13 +83,14 @@ def test_the_compiled_period_answers_as_the_python_path_bit_for_bit():
         def answer(omega, sent=sent, t_us=odo.time_usec) -> None:
             sent.append(answers.encode(t_us, omega, True))
 
-        out, ref, _ = setup.control_step(py_side, k, s.pos_m, s.vel_m_s,
-                                         quat_to_euler(s.quat_wxyz), s.omega_body_rad_s, answer)
+        out, ref, ideal = setup.control_step(py_side, k, s.pos_m, s.vel_m_s,
+                                             quat_to_euler(s.quat_wxyz), s.omega_body_rad_s,
+                                             answer)
         got = jit.lane.take(data)
-        assert got == [odo]
+        assert repr(got) == repr([odo])  # the state as the compiled call read it (-0.0 too)
         assert jit.sent[-1:] == sent
         done = jit.lane.answered
-        assert (done.est, done.k, done.out, done.ref) == (got[0], k, out, ref)
+        assert (done.est, done.k, done.out, done.ref, done.ideal) == (got[0], k, out, ref, ideal)
         assert jit.codec.counters == py_codec.counters and jit.codec.mav.seq == py_codec.mav.seq
     c_py, c_jit = py_side.controller, jit.side.controller
     assert c_py.position.integrators.tolist() == c_jit.position.integrators.tolist()

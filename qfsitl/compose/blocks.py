@@ -10,10 +10,11 @@ import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from qfsitl.analysis.timeseries import Vec
 from qfsitl.analysis.timeseries import log_row as _log_row
 from qfsitl.control.controller import (
     R_OMEGA_CMD,
@@ -33,9 +34,12 @@ from qfsitl.control.reference import (
     SplineReference,
     StepReference,
 )
-from qfsitl.math.rotations import Vec3, as_vec3
+from qfsitl.math.rotations import Vec3, as_vec3, quat_to_euler
 from qfsitl.mission import Mission, schema
 from sim_vehicle.params import VehicleParams, load_params
+
+if TYPE_CHECKING:
+    from qfsitl.mavlink.state_link import StateSample
 
 
 def build_reference(mission: Mission) -> FlatReference:
@@ -295,7 +299,22 @@ def log_row(t_s: float, y: list[float] | tuple[float, ...], euler_rad: Vec3,
             ref: tuple[float, ...], ideal: Vec3, out: ControlOutput) -> tuple[float, ...]:
     """One run-log row (``qfsitl.analysis.timeseries.COLUMNS``) from the true state list
     ``y`` (layout of ``sim_vehicle.dynamics``) and the period's controller output."""
+    return _row(t_s, y[0:3], y[3:6], euler_rad, y[10:13], y[13:17], ref, ideal, out)
+
+
+def log_row_of_state(t_s: float, truth: StateSample, ref: tuple[float, ...], ideal: Vec3,
+                     out: ControlOutput) -> tuple[float, ...]:
+    """``log_row`` of a true state in the paper's frames (NWU/FLU; an offboard's truth,
+    whose rotor speeds are not known: NaN), its Euler angles ZYX [rad] from its quaternion."""
+    return _row(t_s, truth.pos_m, truth.vel_m_s, quat_to_euler(truth.quat_wxyz),
+                truth.omega_body_rad_s, NAN4, ref, ideal, out)
+
+
+def _row(t_s: float, pos_m: Vec, vel_m_s: Vec, euler_rad: Vec3, omega_rad_s: Vec,
+         rotor_rad_s: Vec, ref: tuple[float, ...],
+         ideal: Vec3, out: ControlOutput) -> tuple[float, ...]:
+    """The row of a true state's groups and the period's controller output."""
     tgt = out.target
-    return _log_row(t_s, y[0:3], y[3:6], euler_rad, y[10:13], ref, ideal,
-                    tgt.euler_ref_rad[:2], tgt.position.v_m_s2, out.u, y[13:17],
+    return _log_row(t_s, pos_m, vel_m_s, euler_rad, omega_rad_s, ref, ideal,
+                    tgt.euler_ref_rad[:2], tgt.position.v_m_s2, out.u, rotor_rad_s,
                     out.omega_cmd_rad_s)

@@ -31,7 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink import signing
 from qfsitl.mavlink.ids import DEFAULT_COMPID, DEFAULT_SYSID
-from qfsitl.mavlink.lean import Layout, parse_frames, whole_frame_values
+from qfsitl.mavlink.lean import Layout, WholeFrames, parse_frames, whole_frame_values
 from qfsitl.mavlink.message import MAVLinkMessage
 
 COUNTER_NAMES: tuple[str, ...] = (
@@ -144,13 +144,27 @@ class MavCodec:
             self.count_whole(len(datagram))
         return values
 
-    def count_whole(self, n_bytes: int) -> None:
-        """Count a datagram of ``n_bytes`` that was one whole frame, decoded
-        (``decode_whole``'s, or a compiled reader's of the same test)."""
+    def decode_whole_frames(self, frames: WholeFrames, datagram: bytes, j: int
+                            ) -> tuple[Any, ...] | None:
+        """Frame ``j``'s wire values when ``datagram`` is exactly ``frames``' whole unsigned
+        frames (``lean.WholeFrames.values``), counted as ``decode`` counts it (one message a
+        frame); None otherwise, and always while this link checks signatures: then
+        ``decode`` decides."""
+        if self.check is not None:
+            return None
+        values = frames.values(datagram, j)
+        if values is not None:
+            self.count_whole(len(datagram), len(frames.layouts))
+        return values
+
+    def count_whole(self, n_bytes: int, n_frames: int = 1) -> None:
+        """Count a datagram of ``n_bytes`` that was ``n_frames`` whole frames, decoded
+        (``decode_whole``'s, ``decode_whole_frames``', or a compiled reader's of the same
+        test)."""
         c = self.counters
         c["received"] += 1
         c["bytes"] += n_bytes
-        c["decoded"] += 1
+        c["decoded"] += n_frames
 
     def _decode_pymavlink(self, chunk: bytes) -> list[MAVLinkMessage]:
         """pymavlink's parse of ``chunk`` (frames of one datagram), outcomes counted."""

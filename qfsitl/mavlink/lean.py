@@ -283,6 +283,20 @@ class LazyLeanMessage(LeanMessage):
             raise AttributeError(name) from None
 
 
+def _whole_at(layout: Layout, datagram: bytes, at: int) -> bool:
+    """``datagram`` holds one whole frame of ``layout`` at byte ``at`` (``layout.frame_len``
+    bytes from there, which the caller has checked are there): MAVLink 2, unsigned, its
+    payload not truncated, its CRC good."""
+    n = layout.size
+    if (datagram[at] != MAGIC_V2 or datagram[at + 1] != n or datagram[at + 2] != 0
+            or datagram[at + 7] | datagram[at + 8] << 8 | datagram[at + 9] << 16
+            != layout.msgid):
+        return False
+    end = at + HEADER_LEN + n
+    crc = crc_with_extra(memoryview(datagram)[at + 1:end], layout.crc_extra_byte)
+    return crc == datagram[end] | datagram[end + 1] << 8
+
+
 def whole_frame_values(layout: Layout, datagram: bytes) -> tuple[Any, ...] | None:
     """The wire values (``layout.struct``'s unpacked tuple) of ``datagram`` if it is exactly
     one whole frame of ``layout`` — MAVLink 2, unsigned, its payload not truncated, its CRC
@@ -290,16 +304,39 @@ def whole_frame_values(layout: Layout, datagram: bytes) -> tuple[Any, ...] | Non
     decodes such a frame to the same values (``tests/test_mavlink_lean.py``). Anything else
     (another id, a truncated payload, a signature, a bad CRC, two frames): None, and the
     caller decodes it the general way."""
-    n = layout.size
-    if (len(datagram) != layout.frame_len or datagram[0] != MAGIC_V2 or datagram[1] != n
-            or datagram[2] != 0
-            or datagram[7] | datagram[8] << 8 | datagram[9] << 16 != layout.msgid):
-        return None
-    end = HEADER_LEN + n
-    crc = crc_with_extra(memoryview(datagram)[1:end], layout.crc_extra_byte)
-    if crc != datagram[end] | datagram[end + 1] << 8:
+    if len(datagram) != layout.frame_len or not _whole_at(layout, datagram, 0):
         return None
     return layout.struct.unpack_from(datagram, HEADER_LEN)
+
+
+class WholeFrames:
+    """Datagrams of exactly one whole frame of each of ``layouts``, back to back in that
+    order, from one sender (the same system and component ids): ``whole_frame_values``' test
+    for each frame, e.g. the lockstep's truth datagram (HIL_STATE_QUATERNION, then ODOMETRY).
+    :func:`parse_frames` decodes such a datagram to one message a frame, the values ``values``
+    reads (``tests/test_mavlink_lean.py``); anything else is the general way's."""
+
+    def __init__(self, *layouts: Layout) -> None:
+        self.layouts = layouts
+        starts = [0]
+        for layout in layouts:
+            starts.append(starts[-1] + layout.frame_len)
+        #: where each frame begins in the datagram, and the datagram's whole length
+        self.starts: tuple[int, ...] = tuple(starts[:-1])
+        self.length: int = starts[-1]
+        self._checks = tuple(zip(layouts, self.starts, strict=True))
+
+    def values(self, datagram: bytes, j: int) -> tuple[Any, ...] | None:
+        """The wire values of frame ``j`` (``layouts[j]``'s unpacked tuple) if ``datagram`` is
+        such a datagram, else None."""
+        if len(datagram) != self.length:
+            return None
+        system, component = datagram[SRC_SYSTEM_AT], datagram[SRC_COMPONENT_AT]
+        for layout, at in self._checks:
+            if (not _whole_at(layout, datagram, at) or datagram[at + SRC_SYSTEM_AT] != system
+                    or datagram[at + SRC_COMPONENT_AT] != component):
+                return None
+        return self.layouts[j].struct.unpack_from(datagram, self.starts[j] + HEADER_LEN)
 
 
 def parse_frames(datagram: bytes, fallback: Callable[[bytes], list[Any]], *,

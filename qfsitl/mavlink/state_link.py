@@ -123,6 +123,13 @@ class StateEncoder:
                 + self._odometry_frame(t_us, truth, MOCAP))
 
 
+#: The truth's datagram as ``StateEncoder.encode_truth`` packs it (and the vehicle's compiled
+#: packer): HIL_STATE_QUATERNION, then ODOMETRY (MOCAP), each whole, from one sender; frame
+#: ``TRUTH_ODOMETRY`` is the ODOMETRY
+TRUTH_FRAMES = lean.WholeFrames(lean.HIL_STATE_QUATERNION, lean.ODOMETRY)
+TRUTH_ODOMETRY = 1
+
+
 #: An estimate's quaternion counts as a unit one when |q|² is within these (|q| ± 10 %).
 QUAT_NORM2_MIN, QUAT_NORM2_MAX = 0.81, 1.21
 

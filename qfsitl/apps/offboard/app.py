@@ -70,6 +70,8 @@ from qfsitl.mavlink.state_link import (
     MOCAP,
     MSG_HIL_STATE,
     MSG_ODOMETRY,
+    TRUTH_FRAMES,
+    TRUTH_ODOMETRY,
     ActuatorEncoder,
     AttitudeTargetEncoder,
     Odometry,
@@ -266,10 +268,14 @@ class OffboardApp:
             if answered is not None:
                 _stamp("E")
                 return answered
-        values = self.codec.decode_whole(ODOMETRY, data)  # the estimate's datagram, or
+        codec = self.codec
+        values = codec.decode_whole_frames(TRUTH_FRAMES, data, TRUTH_ODOMETRY)
+        if values is not None:  # the truth's datagram: its ODOMETRY read without a message
+            return [odometry_of_values(values, data[SRC_SYSTEM_AT])]  # (HIL_STATE unread)
+        values = codec.decode_whole(ODOMETRY, data)  # the estimate's datagram, or
         if values is not None:  # another lone ODOMETRY: read without a message object
             return [odometry_of_values(values, data[SRC_SYSTEM_AT])]
-        return self.codec.decode(data)
+        return codec.decode(data)
 
     def take(self, data: bytes, addr: tuple[str, int], k: int) -> None:
         """One datagram as the flight takes it (the steps of ``_fly``): accept, classify,
@@ -357,7 +363,7 @@ class OffboardApp:
         if compiled is not None and compiled.answered is not None and (
                 compiled.answered.est is est):  # answered as it was read (``_accept``)
             done, compiled.answered = compiled.answered, None
-            return done.out, done.ref, self.side.ideal_rows[k]
+            return done.out, done.ref, done.ideal
         s = est.state
         t_us, encode, sendto, addr = est.time_usec, self.actuators.encode, self._sendto, \
             self.vehicle_addr
@@ -608,10 +614,8 @@ class OffboardApp:
     def _log(self, pending: tuple, truth: Odometry) -> None:
         """The row of the period ``pending`` (t_us, k, out, ref, ideal) with its truth."""
         _, k, out, ref, ideal = pending
-        tr = truth.state
-        y = (*tr.pos_m, *tr.vel_m_s, *tr.quat_wxyz, *tr.omega_body_rad_s, *setup.NAN4)
-        self.log.append_row(setup.log_row(k * self.side.dt_s, y, quat_to_euler(tr.quat_wxyz),
-                                          ref, ideal, out))
+        self.log.append_row(setup.log_row_of_state(k * self.side.dt_s, truth.state, ref, ideal,
+                                                   out))
 
     def _fly(self, first: list[Any]) -> int:
         """The mission, one answer per estimate, from the one in ``first``.

@@ -22,9 +22,11 @@ between the read and the ``sendto``:
 Which period k a datagram is, and whether the flight answers it now (``OffboardApp._fly``'s
 rules: not answered yet, not withheld for a missing truth, within the mission), is decided in
 Python before the call from the stamp's bytes (``answerable``); the compiled call checks the
-frame itself. After the ``sendto``, off the critical path, the datagram is read as the
-Python path reads it (the same ``Odometry``, the same codec counters), and the period's
-``control_output`` is built from the call's result, as ``control_step`` builds it.
+frame itself. After the ``sendto``, off the critical path, the ``Odometry`` the Python path
+would read is made of the state the call computed (``odometry_of_values``' values: the same
+frame conversions, compiled; the checks passed), the codec counts the datagram as
+``decode_whole`` counts it, and the period's ``control_output`` is built from the call's
+result, as ``control_step`` builds it.
 
 ``tests/test_offboard_compiled_period.py`` checks it against the Python path bit for bit.
 """
@@ -54,7 +56,7 @@ from qfsitl.mavlink.state_link import (
     QUAT_NORM2_MAX,
     QUAT_NORM2_MIN,
     Odometry,
-    odometry_of_values,
+    StateSample,
 )
 
 _pos_ned_to_nwu = kernel(frames.pos_ned_to_nwu)
@@ -81,7 +83,11 @@ N_IV = I_ROW + 1
 #: a reference row in ``ref_rows`` (``reference_rows``): x y z, vx vy vz, ax ay az, ψ
 N_REF = 10
 N_OUT = 21  # flatness_period's result (``R_*``)
-N_FV = F_OUT + N_OUT
+#: then the estimate's state in the paper's frames, ``StateSample``'s order: x y z, vx vy vz
+#: (NWU), q (w x y z, FLU -> NWU), p q r (FLU)
+F_STATE = F_OUT + N_OUT
+N_STATE = 13
+N_FV = F_STATE + N_STATE
 
 #: ``estimate_period``'s outcomes
 NOT_TAKEN, STEPPED, ANSWER_PACKED = 0, 1, 2
@@ -94,7 +100,8 @@ def estimate_period(rx, tx, iv, fv, ref_rows, law, integ):  # noqa: ANN001, ANN2
     (``reference_rows``), the controller's ``law`` and integrators ``integ``
     (``FlatnessController.kernel_args``). Returns ``NOT_TAKEN`` (nothing changed),
     ``STEPPED`` (the controller stepped; a control a float32 cannot hold, so no frame: the
-    Python encoder decides) or ``ANSWER_PACKED``; the result at ``fv[F_OUT:]``."""
+    Python encoder decides) or ``ANSWER_PACKED``; the result at ``fv[F_OUT:]``, the state
+    it was computed on at ``fv[F_STATE:]``."""
     if not lean_jit.whole_frame(rx, iv[I_N], iv[I_ODO_MSGID], iv[I_ODO_SIZE], iv[I_ODO_CRC]):
         return NOT_TAKEN
     at = lean_jit.HEADER_LEN
@@ -112,6 +119,10 @@ def estimate_period(rx, tx, iv, fv, ref_rows, law, integ):  # noqa: ANN001, ANN2
     vel = _pos_ned_to_nwu((v[7], v[8], v[9]))
     q = _quat_ned_frd_to_nwu_flu((v[3], v[4], v[5], v[6]))
     om = _rates_frd_to_flu((v[10], v[11], v[12]))
+    for i in range(3):
+        fv[F_STATE + i], fv[F_STATE + 3 + i], fv[F_STATE + 10 + i] = pos[i], vel[i], om[i]
+    for i in range(4):
+        fv[F_STATE + 6 + i] = q[i]
     ref = ref_rows[iv[I_ROW]]
     r = flatness_period(law, integ, fv[F_DT], (fv[F_KP], fv[F_KP + 1], fv[F_KP + 2]),
                         (fv[F_KD], fv[F_KD + 1], fv[F_KD + 2]), fv[F_B], fv[F_BL], fv[F_D],
@@ -156,6 +167,7 @@ class Answered(NamedTuple):
     k: int
     out: ControlOutput
     ref: tuple[float, ...]  # (x, y, z, ψ) of the reference row
+    ideal: tuple[float, ...]  # the ideal position [m] (``side.ideal_rows[k]``)
 
 
 class CompiledEstimate:
@@ -180,8 +192,9 @@ class CompiledEstimate:
         self._answerable: Callable[[int], bool] | None = None
         self.answered: Answered | None = None  # the last period answered here
         self.taken = 0  # estimates answered compiled (the rest: the Python path)
-        #: the reference window in use: (k0, k1, ``reference_rows``); none yet
-        self._window: tuple[int, int, np.ndarray] = (0, 0, np.zeros((1, N_REF)))
+        #: the reference window in use: (k0, k1, ``reference_rows``, its ideal rows); none yet
+        self._window: tuple[int, int, np.ndarray, list[tuple[float, ...]]] = (
+            0, 0, np.zeros((1, N_REF)), [])
         # compile (or load the cached kernel) now: an empty datagram
         estimate_period(np.frombuffer(b"", np.uint8), self._tx, self._iv, fv,
                         self._window[2], law, integ)
@@ -216,10 +229,11 @@ class CompiledEstimate:
         mav = self._codec.mav
         iv[I_N], iv[I_T_US], iv[I_SEQ], iv[I_SYS], iv[I_COMP] = (
             len(data), t_us, mav.seq, mav.srcSystem, mav.srcComponent)
-        k0, k1, ref_rows = self._window
+        k0, k1, ref_rows, ideal_rows = self._window
         if not k0 <= k < k1:  # the next window of the reference (every WINDOW_PERIODS)
             w = side.window_at(k)
-            k0, k1, ref_rows = self._window = (w.k0, w.k1, reference_rows(w.samples))
+            k0, k1, ref_rows, ideal_rows = self._window = (
+                w.k0, w.k1, reference_rows(w.samples), w.ideal_rows)
         iv[I_ROW] = k - k0
         code = estimate_period(np.frombuffer(data, np.uint8), self._tx, iv, fv, ref_rows,
                                self._law, self._integ)
@@ -228,12 +242,16 @@ class CompiledEstimate:
         if code == ANSWER_PACKED:
             self._sendto(self._tx_view, self._addr)
             mav.seq = (mav.seq + 1) & 0xFF
-        r = tuple(fv[F_OUT:].tolist())
+        got = fv[F_OUT:].tolist()
+        r = tuple(got[:N_OUT])
         x, y, z, *_, psi = ref_rows[k - k0].tolist()
         self._codec.count_whole(len(data))
-        est = odometry_of_values(lean.ODOMETRY.struct.unpack_from(data, lean.HEADER_LEN),
-                                 data[lean.SRC_SYSTEM_AT])
-        self.answered = Answered(est, k, control_output(r, psi), (x, y, z, psi))
+        s = got[N_OUT:]  # odometry_of_values' state: the frames' same conversions, compiled
+        est = Odometry(t_us, AUTOPILOT, True, StateSample(
+            (s[0], s[1], s[2]), (s[3], s[4], s[5]), (s[6], s[7], s[8], s[9]),
+            (s[10], s[11], s[12])), data[lean.SRC_SYSTEM_AT])
+        self.answered = Answered(est, k, control_output(r, psi), (x, y, z, psi),
+                                 ideal_rows[k - k0])
         self.taken += 1
         if code == STEPPED:  # the Python path's frame (its encoder raises on such a control)
             scale = fv[F_SCALE]
