@@ -144,3 +144,33 @@ def test_reference_rows_hold_the_python_paths_rows_exactly():
         assert arr.shape == (w.k1 - w.k0, N_REF) and arr.flags.c_contiguous
         for i, (pos, vel, acc, psi) in enumerate(w.rows):
             assert tuple(arr[i].tolist()) == (*pos, *vel, *acc, psi)
+
+
+def test_the_truth_is_read_compiled_as_the_python_path_reads_it():
+    """``take_truth`` on the same bytes as the Python path (``decode`` then ``odometry_of``):
+    the vehicle's truth datagrams read to the same ``Odometry`` and counters; damaged, cut,
+    reordered, signed, two senders, random values (NaN, no unit quaternion: unusable), the
+    estimate's type: None and nothing counted, or, when taken, the Python path's read."""
+    from qfsitl.mavlink.state_link import odometry_of
+    from tests.test_mavlink_lean import _truths
+
+    rng = random.Random(5)
+    jit = _Lane()
+    vehicle = StateEncoder(mavlink.MAVLink(None, srcSystem=VEHICLE[0], srcComponent=VEHICLE[1]))
+    side = jit.side
+    flown = [vehicle.encode_truth(k * DT_US * 1e-6, _estimate(rng, k, side), (0.1, -0.2, 9.8))
+             for k in range(300)]
+    others = [data for _ in range(100) for _, data in _truths(rng)]
+    for i, data in enumerate(flown + others):
+        py_codec = MavCodec(DEFAULT_SYSID, OFFBOARD_COMPID)
+        want = [odometry_of(m) for m in py_codec.decode(data) if m.get_type() == "ODOMETRY"]
+        jit.codec.counters = dict.fromkeys(jit.codec.counters, 0)
+        got = jit.lane.take_truth(data)
+        if got is None:
+            assert i >= len(flown), i  # every flown truth is read compiled
+            assert not any(jit.codec.counters.values())  # nothing counted: decode's
+            continue
+        assert repr(got) == repr(want) and got[0].usable
+        assert got[0].estimator_type == mavlink.MAV_ESTIMATOR_TYPE_MOCAP
+        assert jit.codec.counters == py_codec.counters
+    assert jit.sent == [] and jit.lane.answered is None

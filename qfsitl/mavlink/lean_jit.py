@@ -8,7 +8,8 @@ pymavlink's classes, written down nowhere else):
 - :class:`FrameSpec`: per layout, where each wire value sits in the payload [bytes] (from
   the layout's struct codes), its id, payload size, whole-frame length and CRC extra;
 - :func:`whole_frame`: ``lean.whole_frame_values``' test (one whole unsigned MAVLink 2 frame
-  of the layout, payload not truncated, CRC good), compiled;
+  of the layout, payload not truncated, CRC good), compiled; :func:`whole_frame_at` the same
+  test of one frame among others (``lean.WholeFrames``');
 - :func:`get_u64`, :func:`get_f32`: a wire value (little-endian, as ``struct`` reads
   ``<Q`` and ``<f``; a float32 widened to float64 exactly);
 - :func:`put_u64`, :func:`put_f32`: a wire value written; ``put_f32`` refuses (False) a
@@ -79,11 +80,20 @@ def whole_frame(buf, n, msgid, size, crc_extra):  # noqa: ANN001, ANN201 - numba
     """True if ``buf[:n]`` is exactly one whole unsigned MAVLink 2 frame of the message
     ``msgid`` with its ``size``-byte payload not truncated and its CRC good (the test of
     ``lean.whole_frame_values``)."""
-    if (n != HEADER_LEN + size + 2 or buf[0] != MAGIC_V2 or buf[1] != size or buf[2] != 0
-            or (int(buf[7]) | (int(buf[8]) << 8) | (int(buf[9]) << 16)) != msgid):
+    return n == HEADER_LEN + size + 2 and whole_frame_at(buf, 0, msgid, size, crc_extra)
+
+
+@kernel
+def whole_frame_at(buf, at, msgid, size, crc_extra):  # noqa: ANN001, ANN201 - numba kernel
+    """True if ``buf`` holds one whole unsigned MAVLink 2 frame of the message ``msgid`` at
+    byte ``at`` (its ``HEADER_LEN + size + 2`` bytes, which the caller has checked are
+    there), its payload not truncated and its CRC good (``lean``'s test of each frame)."""
+    if (buf[at] != MAGIC_V2 or buf[at + 1] != size or buf[at + 2] != 0
+            or (int(buf[at + 7]) | (int(buf[at + 8]) << 8) | (int(buf[at + 9]) << 16))
+            != msgid):
         return False
-    end = HEADER_LEN + size
-    return crc_x25(buf, 1, end, crc_extra) == (int(buf[end]) | (int(buf[end + 1]) << 8))
+    end = at + HEADER_LEN + size
+    return crc_x25(buf, at + 1, end, crc_extra) == (int(buf[end]) | (int(buf[end + 1]) << 8))
 
 
 @kernel

@@ -228,12 +228,15 @@ class OffboardApp:
         """The messages of the next datagram, or [] if none arrives within ``timeout_s``."""
         sock = self.sock
         now = self._sock_now
-        end = time.perf_counter() + SPIN_S  # busy-poll a moment: see sim_vehicle.lockstep
+        end = 0.0  # busy-poll a moment (see sim_vehicle.lockstep): SPIN_S from the first miss
         while True:
             try:
                 data, addr = now.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
-                if time.perf_counter() < end:
+                t = time.perf_counter()
+                if not end:
+                    end = t + SPIN_S
+                if t < end:
                     continue
                 break
             return self._accept(data, addr)
@@ -268,6 +271,9 @@ class OffboardApp:
             if answered is not None:
                 _stamp("E")
                 return answered
+            truth = self.compiled.take_truth(data)  # the truth's datagram, compiled
+            if truth is not None:
+                return truth
         codec = self.codec
         values = codec.decode_whole_frames(TRUTH_FRAMES, data, TRUTH_ODOMETRY)
         if values is not None:  # the truth's datagram: its ODOMETRY read without a message
@@ -354,16 +360,12 @@ class OffboardApp:
 
     def _control_answered(self, k: int, est: Odometry) -> tuple[ControlOutput, tuple, tuple]:
         """``_control`` of an armed period, its answer sent the moment the command is known
-        (the lockstep's critical path ends there; the output's objects are built after)."""
+        (the lockstep's critical path ends there; the output's objects are built after).
+        Not for an estimate the compiled period answered (``CompiledEstimate.answered_of``)."""
         if self.opts.output == "attitude":
             out, ref, ideal = self._control(k, est)
             self._answer(est.time_usec, out, armed=True)
             return out, ref, ideal
-        compiled = self.compiled
-        if compiled is not None and compiled.answered is not None and (
-                compiled.answered.est is est):  # answered as it was read (``_accept``)
-            done, compiled.answered = compiled.answered, None
-            return done.out, done.ref, done.ideal
         s = est.state
         t_us, encode, sendto, addr = est.time_usec, self.actuators.encode, self._sendto, \
             self.vehicle_addr
@@ -655,8 +657,9 @@ class OffboardApp:
                 return _WITHHELD
             return _END if k >= n else _ANSWER
 
-        if self.compiled is not None:
-            self.compiled.start(t0_us, lambda k: verdict(k) == _ANSWER)
+        compiled = self.compiled
+        if compiled is not None:
+            compiled.start(t0_us, lambda k: verdict(k) == _ANSWER)
         gc.freeze()  # what exists now (numba, scipy, zenoh…) leaves the collector's scans
         wall0 = time.perf_counter()
         ending = _Ending(EXIT_OK)  # the mission flown to its end, unless the batches end
@@ -670,19 +673,23 @@ class OffboardApp:
             if est is None:
                 continue
             t_us = est.time_usec
-            k = side.period_of(t_us, t0_us)
-            v = verdict(k)
-            if v == _OLD:  # answered already: asked again (a resend), or a late copy
-                if k == k_done and last_out is not None:
-                    self._answer(t_us, last_out, armed=True)
-                    self.repeated_answers += 1
-                continue
-            if v == _WITHHELD:  # until the truth of k_done comes (a resend)
-                self.withheld_answers += 1
-                continue
-            if v == _END:
-                break
-            out, ref, ideal = self._control_answered(k, est)  # critical path ends in it
+            taken = None if compiled is None else compiled.answered_of(est)
+            if taken is not None:  # answered as it was read (``_accept``): its verdict _ANSWER
+                k, out, ref, ideal = taken.k, taken.out, taken.ref, taken.ideal
+            else:
+                k = side.period_of(t_us, t0_us)
+                v = verdict(k)
+                if v == _OLD:  # answered already: asked again (a resend), or a late copy
+                    if k == k_done and last_out is not None:
+                        self._answer(t_us, last_out, armed=True)
+                        self.repeated_answers += 1
+                    continue
+                if v == _WITHHELD:  # until the truth of k_done comes (a resend)
+                    self.withheld_answers += 1
+                    continue
+                if v == _END:
+                    break
+                out, ref, ideal = self._control_answered(k, est)  # critical path ends in it
             k_done, last_out = k, out
             pending = (t_us, k, out, ref, ideal)
             if early is not None and early.time_usec == t_us:
@@ -694,8 +701,8 @@ class OffboardApp:
                 bar.update(k * dt)
                 self.telemetry.publish_status(t, counters={"periods": k + 1},
                                               link={"mavlink": dict(self.codec.counters)})
-        if self.compiled is not None:
-            self.compiled.stop()
+        if compiled is not None:
+            compiled.stop()
         status = ending.status
         self.wall_fly_s = time.perf_counter() - wall0
         self.flight_end_s = time.monotonic()

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 
@@ -48,13 +48,17 @@ from qfsitl.control.controller import (
 )
 from qfsitl.control.reference import FlatSamples
 from qfsitl.math.jit import kernel, quat_to_euler
+from qfsitl.math.rotations import Vec3
 from qfsitl.mavlink import frames, lean, lean_jit
 from qfsitl.mavlink.codec import MavCodec
 from qfsitl.mavlink.state_link import (
     ARMED_ACTUATOR_TAIL,
     AUTOPILOT,
+    MOCAP,
     QUAT_NORM2_MAX,
     QUAT_NORM2_MIN,
+    TRUTH_FRAMES,
+    TRUTH_ODOMETRY,
     Odometry,
     StateSample,
 )
@@ -72,11 +76,18 @@ _N_HEAD = len(_ACT.value_codes) - len(ARMED_ACTUATOR_TAIL.tail)
 if _ACT.value_codes[:_N_HEAD] != ("Q", "Q", "f", "f", "f", "f"):  # pragma: no cover
     raise RuntimeError("HIL_ACTUATOR_CONTROLS' head is no longer time, flags, 4 controls")
 
-# iv: the call's integers (in: the datagram, the stamp, the link; the frames' constants)
+#: the truth's datagram (``state_link.TRUTH_FRAMES``): HIL_STATE_QUATERNION, then ODOMETRY
+_HIL = lean_jit.FrameSpec.of(TRUTH_FRAMES.layouts[0])
+if TRUTH_FRAMES.layouts[1:] != (lean.ODOMETRY,) or TRUTH_ODOMETRY != 1:  # pragma: no cover
+    raise RuntimeError("the truth's datagram is no longer one frame, then ODOMETRY")
+
+# iv: the calls' integers (in: the datagram, the stamp, the link; the frames' constants; out:
+# the truth's stamp)
 (I_N, I_T_US, I_SEQ, I_SYS, I_COMP, I_ODO_MSGID, I_ODO_SIZE, I_ODO_CRC, I_ODO_TYPE,
  I_AUTOPILOT, I_ODO_VALUES, I_ACT_SIZE, I_ACT_CRC, I_ACT_TIME, I_ACT_FLAGS,
- I_ACT_CONTROLS, I_ROW) = (*range(10), 10, 23, 24, 25, 26, 27, 31)
-N_IV = I_ROW + 1
+ I_ACT_CONTROLS, I_ROW, I_HIL_MSGID, I_HIL_SIZE, I_HIL_CRC, I_TRUTH_ODO, I_TRUTH_LEN,
+ I_MOCAP, I_TRUTH_T) = (*range(10), 10, 23, 24, 25, 26, 27, 31, 32, 33, 34, 35, 36, 37, 38)
+N_IV = I_TRUTH_T + 1
 # fv: the call's floats (in: the controller's constants; out: the result)
 (F_DT, F_KP, F_KD, F_B, F_BL, F_D, F_W2_MIN, F_W2_MAX, F_SCALE, F_OUT) = (
     0, 1, 4, 7, 8, 9, 10, 11, 12, 13)
@@ -94,6 +105,52 @@ NOT_TAKEN, STEPPED, ANSWER_PACKED = 0, 1, 2
 
 
 @kernel
+def _read_state(rx, at, iv, fv):  # noqa: ANN001 - numba kernel
+    """The ODOMETRY payload at ``rx[at:]`` (its state's 13 values at ``iv[I_ODO_VALUES:]``):
+    True if it can be flown on (``state_link._usable``' test: every value finite, the
+    quaternion's norm² in [0.81, 1.21]), its state then in the paper's frames at
+    ``fv[F_STATE:]`` (``odometry_of_values``' conversions, ``StateSample``'s order)."""
+    scratch = np.zeros(1, np.uint32)
+    v = np.empty(13)
+    for i in range(13):  # x y z, q, vx vy vz, rates (NED/FRD)
+        v[i] = lean_jit.get_f32(rx, at + iv[I_ODO_VALUES + i], scratch)
+    n2 = v[3] * v[3] + v[4] * v[4] + v[5] * v[5] + v[6] * v[6]
+    total = v[0] + v[1] + v[2] + v[7] + v[8] + v[9] + v[10] + v[11] + v[12] + n2
+    if not (math.isfinite(total) and QUAT_NORM2_MIN <= n2 <= QUAT_NORM2_MAX):  # _usable's
+        return False
+    pos = _pos_ned_to_nwu((v[0], v[1], v[2]))
+    vel = _pos_ned_to_nwu((v[7], v[8], v[9]))
+    q = _quat_ned_frd_to_nwu_flu((v[3], v[4], v[5], v[6]))
+    om = _rates_frd_to_flu((v[10], v[11], v[12]))
+    for i in range(3):
+        fv[F_STATE + i], fv[F_STATE + 3 + i], fv[F_STATE + 10 + i] = pos[i], vel[i], om[i]
+    for i in range(4):
+        fv[F_STATE + 6 + i] = q[i]
+    return True
+
+
+@kernel
+def truth_read(rx, iv, fv):  # noqa: ANN001, ANN201 - numba kernel
+    """The truth's datagram ``rx[:iv[I_N]]`` read: True if it is ``TRUTH_FRAMES``' (the two
+    whole unsigned frames in order, one sender: ``lean.WholeFrames.values``' test) with an
+    ODOMETRY of ``estimator_type`` MOCAP that can be flown on, its ``time_usec`` then at
+    ``iv[I_TRUTH_T]`` and its state at ``fv[F_STATE:]``; else False (the Python path's)."""
+    odo = iv[I_TRUTH_ODO]
+    if (iv[I_N] != iv[I_TRUTH_LEN]
+            or not lean_jit.whole_frame_at(rx, 0, iv[I_HIL_MSGID], iv[I_HIL_SIZE], iv[I_HIL_CRC])
+            or not lean_jit.whole_frame_at(rx, odo, iv[I_ODO_MSGID], iv[I_ODO_SIZE],
+                                           iv[I_ODO_CRC])
+            or rx[odo + lean_jit.SRC_SYSTEM_AT] != rx[lean_jit.SRC_SYSTEM_AT]
+            or rx[odo + lean_jit.SRC_COMPONENT_AT] != rx[lean_jit.SRC_COMPONENT_AT]):
+        return False
+    at = odo + lean_jit.HEADER_LEN
+    if rx[at + iv[I_ODO_TYPE]] != iv[I_MOCAP] or not _read_state(rx, at, iv, fv):
+        return False
+    iv[I_TRUTH_T] = lean_jit.get_u64(rx, at)
+    return True
+
+
+@kernel
 def estimate_period(rx, tx, iv, fv, ref_rows, law, integ):  # noqa: ANN001, ANN201 - numba
     """One offboard period from the estimate's datagram ``rx[:iv[I_N]]`` to the answer's
     frame in ``tx`` (the module's steps 1–4) on the reference row ``ref_rows[iv[I_ROW]]``
@@ -105,24 +162,12 @@ def estimate_period(rx, tx, iv, fv, ref_rows, law, integ):  # noqa: ANN001, ANN2
     if not lean_jit.whole_frame(rx, iv[I_N], iv[I_ODO_MSGID], iv[I_ODO_SIZE], iv[I_ODO_CRC]):
         return NOT_TAKEN
     at = lean_jit.HEADER_LEN
-    if rx[at + iv[I_ODO_TYPE]] != iv[I_AUTOPILOT] or lean_jit.get_u64(rx, at) != iv[I_T_US]:
+    if (rx[at + iv[I_ODO_TYPE]] != iv[I_AUTOPILOT] or lean_jit.get_u64(rx, at) != iv[I_T_US]
+            or not _read_state(rx, at, iv, fv)):
         return NOT_TAKEN
-    scratch = np.zeros(1, np.uint32)
-    v = np.empty(13)
-    for i in range(13):  # x y z, q, vx vy vz, rates (NED/FRD)
-        v[i] = lean_jit.get_f32(rx, at + iv[I_ODO_VALUES + i], scratch)
-    n2 = v[3] * v[3] + v[4] * v[4] + v[5] * v[5] + v[6] * v[6]
-    total = v[0] + v[1] + v[2] + v[7] + v[8] + v[9] + v[10] + v[11] + v[12] + n2
-    if not (math.isfinite(total) and QUAT_NORM2_MIN <= n2 <= QUAT_NORM2_MAX):  # _usable's
-        return NOT_TAKEN
-    pos = _pos_ned_to_nwu((v[0], v[1], v[2]))
-    vel = _pos_ned_to_nwu((v[7], v[8], v[9]))
-    q = _quat_ned_frd_to_nwu_flu((v[3], v[4], v[5], v[6]))
-    om = _rates_frd_to_flu((v[10], v[11], v[12]))
-    for i in range(3):
-        fv[F_STATE + i], fv[F_STATE + 3 + i], fv[F_STATE + 10 + i] = pos[i], vel[i], om[i]
-    for i in range(4):
-        fv[F_STATE + 6 + i] = q[i]
+    s = F_STATE
+    pos, vel = (fv[s], fv[s + 1], fv[s + 2]), (fv[s + 3], fv[s + 4], fv[s + 5])
+    q, om = (fv[s + 6], fv[s + 7], fv[s + 8], fv[s + 9]), (fv[s + 10], fv[s + 11], fv[s + 12])
     ref = ref_rows[iv[I_ROW]]
     r = flatness_period(law, integ, fv[F_DT], (fv[F_KP], fv[F_KP + 1], fv[F_KP + 2]),
                         (fv[F_KD], fv[F_KD + 1], fv[F_KD + 2]), fv[F_B], fv[F_BL], fv[F_D],
@@ -132,6 +177,7 @@ def estimate_period(rx, tx, iv, fv, ref_rows, law, integ):  # noqa: ANN001, ANN2
     for i in range(N_OUT):
         fv[F_OUT + i] = r[i]
     k = fv[F_SCALE]
+    scratch = np.zeros(1, np.uint32)
     for i in range(4):  # ActuatorEncoder: controls[i] = Ω_i · (1 / Ω_max)
         if not lean_jit.put_f32(tx, at + iv[I_ACT_CONTROLS + i], r[i] * k, scratch):
             return STEPPED
@@ -157,7 +203,16 @@ def _layout_ints() -> np.ndarray:
     iv[I_ACT_SIZE], iv[I_ACT_CRC] = _ACT.size, _ACT.crc_extra
     iv[I_ACT_TIME], iv[I_ACT_FLAGS] = _ACT.value_offsets[0], _ACT.value_offsets[1]
     iv[I_ACT_CONTROLS:I_ACT_CONTROLS + 4] = _ACT.value_offsets[2:_N_HEAD]
+    iv[I_HIL_MSGID], iv[I_HIL_SIZE], iv[I_HIL_CRC] = _HIL.msgid, _HIL.size, _HIL.crc_extra
+    iv[I_TRUTH_ODO], iv[I_TRUTH_LEN] = TRUTH_FRAMES.starts[TRUTH_ODOMETRY], TRUTH_FRAMES.length
+    iv[I_MOCAP] = MOCAP
     return iv
+
+
+def _state_sample(s: list[float]) -> StateSample:
+    """The ``StateSample`` of the 13 values ``_read_state`` wrote (``fv[F_STATE:]``)."""
+    return StateSample((s[0], s[1], s[2]), (s[3], s[4], s[5]), (s[6], s[7], s[8], s[9]),
+                       (s[10], s[11], s[12]))
 
 
 class Answered(NamedTuple):
@@ -167,7 +222,7 @@ class Answered(NamedTuple):
     k: int
     out: ControlOutput
     ref: tuple[float, ...]  # (x, y, z, ψ) of the reference row
-    ideal: tuple[float, ...]  # the ideal position [m] (``side.ideal_rows[k]``)
+    ideal: Vec3  # the ideal position [m] (``side.ideal_rows[k]``)
 
 
 class CompiledEstimate:
@@ -192,12 +247,14 @@ class CompiledEstimate:
         self._answerable: Callable[[int], bool] | None = None
         self.answered: Answered | None = None  # the last period answered here
         self.taken = 0  # estimates answered compiled (the rest: the Python path)
-        #: the reference window in use: (k0, k1, ``reference_rows``, its ideal rows); none yet
-        self._window: tuple[int, int, np.ndarray, list[tuple[float, ...]]] = (
-            0, 0, np.zeros((1, N_REF)), [])
+        #: the reference window in use: (k0, k1, ``reference_rows``, its plain rows and ideal
+        #: rows: ``side.rows``', ``side.ideal_rows``'); none yet
+        self._window: tuple[int, int, np.ndarray, list[Any], list[Vec3]] = (
+            0, 0, np.zeros((1, N_REF)), [], [])
         # compile (or load the cached kernel) now: an empty datagram
         estimate_period(np.frombuffer(b"", np.uint8), self._tx, self._iv, fv,
                         self._window[2], law, integ)
+        truth_read(np.frombuffer(b"", np.uint8), self._iv, fv)
 
     @staticmethod
     def usable_for(ctrl: FlatnessController) -> bool:
@@ -229,11 +286,11 @@ class CompiledEstimate:
         mav = self._codec.mav
         iv[I_N], iv[I_T_US], iv[I_SEQ], iv[I_SYS], iv[I_COMP] = (
             len(data), t_us, mav.seq, mav.srcSystem, mav.srcComponent)
-        k0, k1, ref_rows, ideal_rows = self._window
+        k0, k1, ref_rows, rows, ideal_rows = self._window
         if not k0 <= k < k1:  # the next window of the reference (every WINDOW_PERIODS)
             w = side.window_at(k)
-            k0, k1, ref_rows, ideal_rows = self._window = (
-                w.k0, w.k1, reference_rows(w.samples), w.ideal_rows)
+            k0, k1, ref_rows, rows, ideal_rows = self._window = (
+                w.k0, w.k1, reference_rows(w.samples), w.rows, cast("list[Vec3]", w.ideal_rows))
         iv[I_ROW] = k - k0
         code = estimate_period(np.frombuffer(data, np.uint8), self._tx, iv, fv, ref_rows,
                                self._law, self._integ)
@@ -244,13 +301,11 @@ class CompiledEstimate:
             mav.seq = (mav.seq + 1) & 0xFF
         got = fv[F_OUT:].tolist()
         r = tuple(got[:N_OUT])
-        x, y, z, *_, psi = ref_rows[k - k0].tolist()
+        pos, _, _, psi = rows[k - k0]  # control_step's reference row (x, y, z, ψ)
         self._codec.count_whole(len(data))
-        s = got[N_OUT:]  # odometry_of_values' state: the frames' same conversions, compiled
-        est = Odometry(t_us, AUTOPILOT, True, StateSample(
-            (s[0], s[1], s[2]), (s[3], s[4], s[5]), (s[6], s[7], s[8], s[9]),
-            (s[10], s[11], s[12])), data[lean.SRC_SYSTEM_AT])
-        self.answered = Answered(est, k, control_output(r, psi), (x, y, z, psi),
+        est = Odometry(t_us, AUTOPILOT, True, _state_sample(got[N_OUT:]),
+                       data[lean.SRC_SYSTEM_AT])
+        self.answered = Answered(est, k, control_output(r, psi), (*pos, psi),
                                  ideal_rows[k - k0])
         self.taken += 1
         if code == STEPPED:  # the Python path's frame (its encoder raises on such a control)
@@ -258,3 +313,28 @@ class CompiledEstimate:
             self._sendto(ARMED_ACTUATOR_TAIL.pack(mav, t_us, 0, r[0] * scale, r[1] * scale,
                                                   r[2] * scale, r[3] * scale), self._addr)
         return [est]
+
+    def answered_of(self, est: Odometry) -> Answered | None:
+        """What ``take`` gave for the estimate ``est`` it returned (then forgotten), or None
+        (``est`` was read otherwise: the Python path controls it)."""
+        done = self.answered
+        if done is None or done.est is not est:
+            return None
+        self.answered = None
+        return done
+
+    def take_truth(self, data: bytes) -> list[Odometry] | None:
+        """The truth of ``data`` (the messages ``_accept`` gives for it: its ODOMETRY, read as
+        ``odometry_of_values`` reads it, counted as ``decode_whole_frames`` counts it) when it
+        is the truth's whole datagram with a MOCAP state that can be flown on (``truth_read``),
+        or None: nothing done, the Python path decides. ``data`` came from the vehicle's
+        address."""
+        if self._codec.check is not None or len(data) != TRUTH_FRAMES.length:
+            return None
+        iv = self._iv
+        iv[I_N] = len(data)
+        if not truth_read(np.frombuffer(data, np.uint8), iv, self._fv):
+            return None
+        self._codec.count_whole(len(data), len(TRUTH_FRAMES.layouts))
+        return [Odometry(int(iv[I_TRUTH_T]), MOCAP, True,
+                         _state_sample(self._fv[F_STATE:].tolist()), data[lean.SRC_SYSTEM_AT])]
