@@ -81,12 +81,12 @@ _HIL = lean_jit.FrameSpec.of(TRUTH_FRAMES.layouts[0])
 if TRUTH_FRAMES.layouts[1:] != (lean.ODOMETRY,) or TRUTH_ODOMETRY != 1:  # pragma: no cover
     raise RuntimeError("the truth's datagram is no longer one frame, then ODOMETRY")
 
-# iv: the calls' integers (in: the datagram, the stamp, the link; the frames' constants; out:
-# the truth's stamp)
-(I_N, I_T_US, I_SEQ, I_SYS, I_COMP, I_ODO_MSGID, I_ODO_SIZE, I_ODO_CRC, I_ODO_TYPE,
- I_AUTOPILOT, I_ODO_VALUES, I_ACT_SIZE, I_ACT_CRC, I_ACT_TIME, I_ACT_FLAGS,
- I_ACT_CONTROLS, I_ROW, I_HIL_MSGID, I_HIL_SIZE, I_HIL_CRC, I_TRUTH_ODO, I_TRUTH_LEN,
- I_MOCAP, I_TRUTH_T) = (*range(10), 10, 23, 24, 25, 26, 27, 31, 32, 33, 34, 35, 36, 37, 38)
+# iv: the calls' integers (in: the frames' constants; out: the truth's stamp); what changes
+# every period (the datagram's length, the stamp, the link, the row) are scalar arguments
+(I_ODO_MSGID, I_ODO_SIZE, I_ODO_CRC, I_ODO_TYPE, I_AUTOPILOT, I_ODO_VALUES, I_ACT_SIZE,
+ I_ACT_CRC, I_ACT_TIME, I_ACT_FLAGS, I_ACT_CONTROLS, I_HIL_MSGID, I_HIL_SIZE, I_HIL_CRC,
+ I_TRUTH_ODO, I_TRUTH_LEN, I_MOCAP, I_TRUTH_T) = (*range(6), 18, 19, 20, 21, 22, 26, 27, 28,
+                                                  29, 30, 31, 32)
 N_IV = I_TRUTH_T + 1
 # fv: the call's floats (in: the controller's constants; out: the result)
 (F_DT, F_KP, F_KD, F_B, F_BL, F_D, F_W2_MIN, F_W2_MAX, F_SCALE, F_OUT) = (
@@ -130,13 +130,13 @@ def _read_state(rx, at, iv, fv):  # noqa: ANN001 - numba kernel
 
 
 @kernel
-def truth_read(rx, iv, fv):  # noqa: ANN001, ANN201 - numba kernel
-    """The truth's datagram ``rx[:iv[I_N]]`` read: True if it is ``TRUTH_FRAMES``' (the two
+def truth_read(rx, n, iv, fv):  # noqa: ANN001, ANN201 - numba kernel
+    """The truth's datagram ``rx[:n]`` read: True if it is ``TRUTH_FRAMES``' (the two
     whole unsigned frames in order, one sender: ``lean.WholeFrames.values``' test) with an
     ODOMETRY of ``estimator_type`` MOCAP that can be flown on, its ``time_usec`` then at
     ``iv[I_TRUTH_T]`` and its state at ``fv[F_STATE:]``; else False (the Python path's)."""
     odo = iv[I_TRUTH_ODO]
-    if (iv[I_N] != iv[I_TRUTH_LEN]
+    if (n != iv[I_TRUTH_LEN]
             or not lean_jit.whole_frame_at(rx, 0, iv[I_HIL_MSGID], iv[I_HIL_SIZE], iv[I_HIL_CRC])
             or not lean_jit.whole_frame_at(rx, odo, iv[I_ODO_MSGID], iv[I_ODO_SIZE],
                                            iv[I_ODO_CRC])
@@ -151,24 +151,25 @@ def truth_read(rx, iv, fv):  # noqa: ANN001, ANN201 - numba kernel
 
 
 @kernel
-def estimate_period(rx, tx, iv, fv, ref_rows, law, integ):  # noqa: ANN001, ANN201 - numba
-    """One offboard period from the estimate's datagram ``rx[:iv[I_N]]`` to the answer's
-    frame in ``tx`` (the module's steps 1–4) on the reference row ``ref_rows[iv[I_ROW]]``
-    (``reference_rows``), the controller's ``law`` and integrators ``integ``
-    (``FlatnessController.kernel_args``). Returns ``NOT_TAKEN`` (nothing changed),
-    ``STEPPED`` (the controller stepped; a control a float32 cannot hold, so no frame: the
-    Python encoder decides) or ``ANSWER_PACKED``; the result at ``fv[F_OUT:]``, the state
-    it was computed on at ``fv[F_STATE:]``."""
-    if not lean_jit.whole_frame(rx, iv[I_N], iv[I_ODO_MSGID], iv[I_ODO_SIZE], iv[I_ODO_CRC]):
+def estimate_period(rx, tx, iv, fv, ref_rows, law, integ, n, t_us, seq, sysid, compid,  # noqa: ANN001, ANN201
+                    row):  # noqa: ANN001 - numba kernel
+    """One offboard period from the estimate's datagram ``rx[:n]``, stamped ``t_us`` [µs], to
+    the answer's frame in ``tx`` (the module's steps 1–4; sequence number ``seq``, our ids
+    ``sysid``, ``compid``) on the reference row ``ref_rows[row]`` (``reference_rows``), the
+    controller's ``law`` and integrators ``integ`` (``FlatnessController.kernel_args``).
+    Returns ``NOT_TAKEN`` (nothing changed), ``STEPPED`` (the controller stepped; a control a
+    float32 cannot hold, so no frame: the Python encoder decides) or ``ANSWER_PACKED``; the
+    result at ``fv[F_OUT:]``, the state it was computed on at ``fv[F_STATE:]``."""
+    if not lean_jit.whole_frame(rx, n, iv[I_ODO_MSGID], iv[I_ODO_SIZE], iv[I_ODO_CRC]):
         return NOT_TAKEN
     at = lean_jit.HEADER_LEN
-    if (rx[at + iv[I_ODO_TYPE]] != iv[I_AUTOPILOT] or lean_jit.get_u64(rx, at) != iv[I_T_US]
+    if (rx[at + iv[I_ODO_TYPE]] != iv[I_AUTOPILOT] or lean_jit.get_u64(rx, at) != t_us
             or not _read_state(rx, at, iv, fv)):
         return NOT_TAKEN
     s = F_STATE
     pos, vel = (fv[s], fv[s + 1], fv[s + 2]), (fv[s + 3], fv[s + 4], fv[s + 5])
     q, om = (fv[s + 6], fv[s + 7], fv[s + 8], fv[s + 9]), (fv[s + 10], fv[s + 11], fv[s + 12])
-    ref = ref_rows[iv[I_ROW]]
+    ref = ref_rows[row]
     r = flatness_period(law, integ, fv[F_DT], (fv[F_KP], fv[F_KP + 1], fv[F_KP + 2]),
                         (fv[F_KD], fv[F_KD + 1], fv[F_KD + 2]), fv[F_B], fv[F_BL], fv[F_D],
                         fv[F_W2_MIN], fv[F_W2_MAX], (ref[0], ref[1], ref[2]),
@@ -181,9 +182,9 @@ def estimate_period(rx, tx, iv, fv, ref_rows, law, integ):  # noqa: ANN001, ANN2
     for i in range(4):  # ActuatorEncoder: controls[i] = Ω_i · (1 / Ω_max)
         if not lean_jit.put_f32(tx, at + iv[I_ACT_CONTROLS + i], r[i] * k, scratch):
             return STEPPED
-    lean_jit.put_u64(tx, at + iv[I_ACT_TIME], iv[I_T_US])
+    lean_jit.put_u64(tx, at + iv[I_ACT_TIME], t_us)
     lean_jit.put_u64(tx, at + iv[I_ACT_FLAGS], 0)
-    lean_jit.seal(tx, 0, iv[I_ACT_SIZE], iv[I_SEQ], iv[I_SYS], iv[I_COMP], iv[I_ACT_CRC])
+    lean_jit.seal(tx, 0, iv[I_ACT_SIZE], seq, sysid, compid, iv[I_ACT_CRC])
     return ANSWER_PACKED
 
 
@@ -253,8 +254,8 @@ class CompiledEstimate:
             0, 0, np.zeros((1, N_REF)), [], [])
         # compile (or load the cached kernel) now: an empty datagram
         estimate_period(np.frombuffer(b"", np.uint8), self._tx, self._iv, fv,
-                        self._window[2], law, integ)
-        truth_read(np.frombuffer(b"", np.uint8), self._iv, fv)
+                        self._window[2], law, integ, 0, 0, 0, 0, 0, 0)
+        truth_read(np.frombuffer(b"", np.uint8), 0, self._iv, fv)
 
     @staticmethod
     def usable_for(ctrl: FlatnessController) -> bool:
@@ -282,18 +283,16 @@ class CompiledEstimate:
         k = side.period_of(t_us, self._t0_us)
         if not answerable(k):
             return None
-        iv, fv = self._iv, self._fv
+        fv = self._fv
         mav = self._codec.mav
-        iv[I_N], iv[I_T_US], iv[I_SEQ], iv[I_SYS], iv[I_COMP] = (
-            len(data), t_us, mav.seq, mav.srcSystem, mav.srcComponent)
         k0, k1, ref_rows, rows, ideal_rows = self._window
         if not k0 <= k < k1:  # the next window of the reference (every WINDOW_PERIODS)
             w = side.window_at(k)
             k0, k1, ref_rows, rows, ideal_rows = self._window = (
                 w.k0, w.k1, reference_rows(w.samples), w.rows, cast("list[Vec3]", w.ideal_rows))
-        iv[I_ROW] = k - k0
-        code = estimate_period(np.frombuffer(data, np.uint8), self._tx, iv, fv, ref_rows,
-                               self._law, self._integ)
+        code = estimate_period(np.frombuffer(data, np.uint8), self._tx, self._iv, fv, ref_rows,
+                               self._law, self._integ, len(data), t_us, mav.seq,
+                               mav.srcSystem, mav.srcComponent, k - k0)
         if code == NOT_TAKEN:
             return None
         if code == ANSWER_PACKED:
@@ -332,8 +331,7 @@ class CompiledEstimate:
         if self._codec.check is not None or len(data) != TRUTH_FRAMES.length:
             return None
         iv = self._iv
-        iv[I_N] = len(data)
-        if not truth_read(np.frombuffer(data, np.uint8), iv, self._fv):
+        if not truth_read(np.frombuffer(data, np.uint8), len(data), iv, self._fv):
             return None
         self._codec.count_whole(len(data), len(TRUTH_FRAMES.layouts))
         return [Odometry(int(iv[I_TRUTH_T]), MOCAP, True,
