@@ -87,10 +87,22 @@ def test_the_compiled_period_answers_as_the_python_path_bit_for_bit():
                                              quat_to_euler(s.quat_wxyz), s.omega_body_rad_s,
                                              answer)
         got = jit.lane.take(data)
-        assert repr(got) == repr([odo])  # the state as the compiled call read it (-0.0 too)
+        assert got is not None and len(got) == 1
         assert jit.sent[-1:] == sent
-        done = jit.lane.answered
-        assert (done.est, done.k, done.out, done.ref, done.ideal) == (got[0], k, out, ref, ideal)
+        done = got[0]
+        assert (done.time_usec, done.k, done.ref, done.ideal) == (odo.time_usec, k, ref, ideal)
+        assert repr(done.out()) == repr(out)  # built from the call's result (-0.0 and all)
+        truth = _estimate(rng, k, py_side)  # the period's log row, from r as from out
+        row = setup.log_row_of_state(k * DT_US * 1e-6, truth, ref, ideal, out)
+        assert repr(done.row(k * DT_US * 1e-6, truth)) == repr(row)
+        if k % 250 == 0:  # its telemetry (every topic wanted), the output built for it
+            samples: list[list] = []
+            for given in (out, done.out):
+                got_samples: list = []
+                samples.append(got_samples)
+                py_side.publish(lambda *a, into=got_samples, **f: into.append((a, f)), 1.0, k,
+                                ideal, given)
+            assert len(samples[0]) == 3 and repr(samples[0]) == repr(samples[1])
         assert jit.codec.counters == py_codec.counters and jit.codec.mav.seq == py_codec.mav.seq
     c_py, c_jit = py_side.controller, jit.side.controller
     assert c_py.position.integrators.tolist() == c_jit.position.integrators.tolist()
@@ -126,7 +138,7 @@ def test_what_is_not_the_estimate_to_answer_is_left_to_the_python_path_untouched
     counters = dict(jit.codec.counters)
     for data in refused:
         assert jit.lane.take(data) is None, data.hex()
-        assert jit.sent == [] and jit.lane.answered is None
+        assert jit.sent == [] and jit.lane.taken == 0
         assert np.array_equal(side.controller.position.integrators, integ)
         assert jit.codec.counters == counters
     assert jit.lane.take(good) is not None and len(jit.sent) == 1
@@ -173,4 +185,4 @@ def test_the_truth_is_read_compiled_as_the_python_path_reads_it():
         assert repr(got) == repr(want) and got[0].usable
         assert got[0].estimator_type == mavlink.MAV_ESTIMATOR_TYPE_MOCAP
         assert jit.codec.counters == py_codec.counters
-    assert jit.sent == [] and jit.lane.answered is None
+    assert jit.sent == [] and jit.lane.taken == 0

@@ -17,7 +17,11 @@ import numpy as np
 from qfsitl.analysis.timeseries import Vec
 from qfsitl.analysis.timeseries import log_row as _log_row
 from qfsitl.control.controller import (
+    R_ATTITUDE_REF,
     R_OMEGA_CMD,
+    R_OMEGA_CMD4,
+    R_U4,
+    R_V,
     AttitudeTarget,
     ControllerConfig,
     ControlOutput,
@@ -195,11 +199,12 @@ class ControlSide:
         return self.ideal.trajectory(s.pos_m, s.vel_m_s, s.acc_m_s2, self._ideal0.copy())
 
     def publish(self, publish: Callable[..., object], t_s: float, k: int, ideal: Vec3,
-                out: ControlOutput, wants: Callable[[str], bool] | None = None) -> None:
+                out: ControlOutput | Callable[[], ControlOutput],
+                wants: Callable[[str], bool] | None = None) -> None:
         """Period k's ``reference``, ``ideal`` and ``control`` telemetry (``publish`` is a
         telemetry publisher's ``publish(topic, t_s, **fields)``), stamped ``t_s``; with
         ``wants`` (the publisher's ``wants(topic)``) only the topics a subscriber takes are
-        built."""
+        built. ``out``: the period's output, or what builds it (called only for ``control``)."""
         if wants is None or wants("reference"):
             w = self.window_at(k)
             pos, vel, acc, psi = w.rows[k - w.k0]
@@ -208,6 +213,8 @@ class ControlSide:
         if wants is None or wants("ideal"):
             publish("ideal", t_s, pos_m=ideal)
         if wants is None or wants("control"):
+            if callable(out):
+                out = out()
             tgt = out.target
             publish("control", t_s, v_m_s2=tgt.position.v_m_s2, u=out.u,
                     omega_cmd_rad_s=out.omega_cmd_rad_s,
@@ -308,6 +315,15 @@ def log_row_of_state(t_s: float, truth: StateSample, ref: tuple[float, ...], ide
     whose rotor speeds are not known: NaN), its Euler angles ZYX [rad] from its quaternion."""
     return _row(t_s, truth.pos_m, truth.vel_m_s, quat_to_euler(truth.quat_wxyz),
                 truth.omega_body_rad_s, NAN4, ref, ideal, out)
+
+
+def log_row_of_result(t_s: float, truth: StateSample, ref: tuple[float, ...], ideal: Vec3,
+                      r: tuple[float, ...]) -> tuple[float, ...]:
+    """``log_row_of_state`` of the period whose controller gave the ``flatness_period``
+    result ``r`` (``control_output(r, ·)``'s values, read from ``r`` where it holds them)."""
+    return _log_row(t_s, truth.pos_m, truth.vel_m_s, quat_to_euler(truth.quat_wxyz),
+                    truth.omega_body_rad_s, ref, ideal, r[R_ATTITUDE_REF], r[R_V], r[R_U4],
+                    NAN4, r[R_OMEGA_CMD4])
 
 
 def _row(t_s: float, pos_m: Vec, vel_m_s: Vec, euler_rad: Vec3, omega_rad_s: Vec,

@@ -86,6 +86,10 @@ _ZERO = (0.0, 0.0, 0.0)
 
 # layout of ``flatness_period``'s result: Ω commands, achieved U, then ``target_period``'s
 R_OMEGA_CMD, R_U, R_POSITION = 0, 4, 8
+#: where it holds what ``control_output`` makes of it (``attitude_target``'s layout): the
+#: four Ω commands [rad/s], U1..U4, the roll and pitch references [rad], v [m/s²]
+R_OMEGA_CMD4, R_U4 = slice(R_OMEGA_CMD, R_OMEGA_CMD + 4), slice(R_U, R_U + 4)
+R_ATTITUDE_REF, R_V = slice(R_POSITION + 1, R_POSITION + 3), slice(R_POSITION + 3, R_POSITION + 6)
 #: ``flatness_period``'s first ten arguments (``FlatnessController.kernel_args``): position
 #: law constants, its integrators, dt [s], attitude kp, kd, then the mixer's b, b·l, d,
 #: Ω²_min, Ω²_max.

@@ -49,7 +49,7 @@ from qfsitl.apps.offboard.approach import (
     approach_metrics,
     at_start,
 )
-from qfsitl.apps.offboard.compiled_period import CompiledEstimate
+from qfsitl.apps.offboard.compiled_period import Answered, CompiledEstimate
 from qfsitl.compose import blocks as setup
 from qfsitl.control.controller import ControlOutput, FlatnessController
 from qfsitl.math.rotations import quat_to_euler
@@ -290,7 +290,7 @@ class OffboardApp:
         est, truths, other = self._classify(msgs)
         if other:
             self._note(msgs)
-        if est is not None:
+        if type(est) is Odometry:
             out, _, _ = self._control(k, est)
             self._answer(est.time_usec, out, armed=True)
         for truth in truths:
@@ -314,15 +314,20 @@ class OffboardApp:
 
     # --- state handling ------------------------------------------------------------------
 
-    def _classify(self, msgs: list[Any]) -> tuple[Odometry | None, list[Odometry], bool]:
+    def _classify(self, msgs: list[Any]
+                  ) -> tuple[Odometry | Answered | None, list[Odometry], bool]:
         """(the estimate or None, the truths in order, any message but state?), ODOMETRYs as
-        ``Odometry``. A state with a NaN, an infinity or no unit quaternion is dropped and
+        ``Odometry``, an estimate the compiled period answered as it was read as its
+        ``Answered``. A state with a NaN, an infinity or no unit quaternion is dropped and
         counted: it cannot be flown on, and it would poison the controller's integrators. A
         resend holds two truths (the period before and the estimate's)."""
-        est = None
+        est: Odometry | Answered | None = None
         truths = []
         other = False
         for m in msgs:
+            if type(m) is Answered:  # the estimate, answered compiled as it was read
+                est = m
+                continue
             if type(m) is not Odometry:  # a message object (the estimate comes read already)
                 mid = m.get_msgId()
                 if mid != MSG_ODOMETRY:
@@ -340,7 +345,7 @@ class OffboardApp:
     def _estimate_in(self, msgs: list[Any]) -> Odometry:
         """The estimate of a batch that holds one (the phases hand such batches on)."""
         est = self._classify(msgs)[0]
-        if est is None:
+        if type(est) is not Odometry:
             raise ValueError("no estimate in the batch")  # a phase handed on a wrong batch
         return est
 
@@ -361,7 +366,7 @@ class OffboardApp:
     def _control_answered(self, k: int, est: Odometry) -> tuple[ControlOutput, tuple, tuple]:
         """``_control`` of an armed period, its answer sent the moment the command is known
         (the lockstep's critical path ends there; the output's objects are built after).
-        Not for an estimate the compiled period answered (``CompiledEstimate.answered_of``)."""
+        Not for an estimate the compiled period answered (``CompiledEstimate.take``)."""
         if self.opts.output == "attitude":
             out, ref, ideal = self._control(k, est)
             self._answer(est.time_usec, out, armed=True)
@@ -439,7 +444,7 @@ class OffboardApp:
             last_rx = now
             self._note(msgs)
             est = self._classify(msgs)[0]
-            if est is None:
+            if type(est) is not Odometry:  # none (the compiled period answers none here)
                 continue
             t_us = est.time_usec
             armed = self.acks.get(arm) == 0 or self.vehicle_flying_offboard
@@ -613,11 +618,9 @@ class OffboardApp:
                                                               s.vel_m_s, euler[2]))
         return ctrl.update(pos, vel, acc, psi, s.pos_m, s.vel_m_s, euler, s.omega_body_rad_s)
 
-    def _log(self, pending: tuple, truth: Odometry) -> None:
-        """The row of the period ``pending`` (t_us, k, out, ref, ideal) with its truth."""
-        _, k, out, ref, ideal = pending
-        self.log.append_row(setup.log_row_of_state(k * self.side.dt_s, truth.state, ref, ideal,
-                                                   out))
+    def _log(self, period: Answered, truth: Odometry) -> None:
+        """The row of ``period`` with its truth."""
+        self.log.append_row(period.row(period.k * self.side.dt_s, truth.state))
 
     def _fly(self, first: list[Any]) -> int:
         """The mission, one answer per estimate, from the one in ``first``.
@@ -641,9 +644,9 @@ class OffboardApp:
         t0_us = self._estimate_in(first).time_usec
         # the mission's t = 0 on the vehicle's clock: recordings are aligned on this event
         self.telemetry.event(t0_us * 1e-6, "mission_start", self.opts.mission.name)
-        pending: tuple | None = None  # (t_us, k, out, ref, ideal) waiting for its truth
+        pending: Answered | None = None  # the period waiting for its truth
         early: Any = None  # the last truth that came before its estimate
-        last_out: ControlOutput | None = None  # the answer to k_done
+        last: Answered | None = None  # the period answered last, k_done
         self.vehicle_flying_offboard = True  # armed in OFFBOARD (acked); heartbeats may say not
         k_done = -1
 
@@ -665,7 +668,7 @@ class OffboardApp:
         ending = _Ending(EXIT_OK)  # the mission flown to its end, unless the batches end
         for _, est, truths in self._batches(first, ending):
             for truth in truths:  # a resend holds the truth before the estimate's
-                if pending is not None and truth.time_usec == pending[0]:
+                if pending is not None and truth.time_usec == pending.time_usec:
                     self._log(pending, truth)
                     pending = None
                 else:
@@ -673,15 +676,15 @@ class OffboardApp:
             if est is None:
                 continue
             t_us = est.time_usec
-            taken = None if compiled is None else compiled.answered_of(est)
-            if taken is not None:  # answered as it was read (``_accept``): its verdict _ANSWER
-                k, out, ref, ideal = taken.k, taken.out, taken.ref, taken.ideal
+            if type(est) is Answered:  # answered compiled as it was read: verdict _ANSWER
+                period = est
+                k = period.k
             else:
                 k = side.period_of(t_us, t0_us)
                 v = verdict(k)
                 if v == _OLD:  # answered already: asked again (a resend), or a late copy
-                    if k == k_done and last_out is not None:
-                        self._answer(t_us, last_out, armed=True)
+                    if k == k_done and last is not None:
+                        self._answer(t_us, last.out(), armed=True)
                         self.repeated_answers += 1
                     continue
                 if v == _WITHHELD:  # until the truth of k_done comes (a resend)
@@ -690,13 +693,14 @@ class OffboardApp:
                 if v == _END:
                     break
                 out, ref, ideal = self._control_answered(k, est)  # critical path ends in it
-            k_done, last_out = k, out
-            pending = (t_us, k, out, ref, ideal)
+                period = Answered(t_us, k, None, ref, ideal, out)
+            k_done, last = k, period
+            pending = period
             if early is not None and early.time_usec == t_us:
-                self._log(pending, early)
+                self._log(period, early)
                 pending = None
             t = t_us * 1e-6  # telemetry carries the vehicle's clock
-            side.publish(publish, t, k, ideal, out, wants)
+            side.publish(publish, t, k, period.ideal, period.out, wants)
             if k % side.periods_per_s == 0:  # once a simulated second: progress, link
                 bar.update(k * dt)
                 self.telemetry.publish_status(t, counters={"periods": k + 1},

@@ -22,11 +22,13 @@ between the read and the ``sendto``:
 Which period k a datagram is, and whether the flight answers it now (``OffboardApp._fly``'s
 rules: not answered yet, not withheld for a missing truth, within the mission), is decided in
 Python before the call from the stamp's bytes (``answerable``); the compiled call checks the
-frame itself. After the ``sendto``, off the critical path, the ``Odometry`` the Python path
-would read is made of the state the call computed (``odometry_of_values``' values: the same
-frame conversions, compiled; the checks passed), the codec counts the datagram as
-``decode_whole`` counts it, and the period's ``control_output`` is built from the call's
-result, as ``control_step`` builds it.
+frame itself. After the ``sendto``, off the critical path, the codec counts the datagram as
+``decode_whole`` counts it, and the period goes on as an ``Answered`` holding the call's
+result (in the batch in place of the estimate's ``Odometry``, which nothing reads): its
+``control_output`` is built, as ``control_step`` builds it, only when something asks for it
+(a subscriber, a repeated answer), and its log row is read from the result
+(``blocks.log_row_of_result``). The truth's datagram that follows is read by one more call,
+``truth_read`` (``CompiledEstimate.take_truth``).
 
 ``tests/test_offboard_compiled_period.py`` checks it against the Python path bit for bit.
 """
@@ -35,7 +37,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any, NamedTuple, cast
+from typing import Any, cast
 
 import numpy as np
 
@@ -216,14 +218,37 @@ def _state_sample(s: list[float]) -> StateSample:
                        (s[10], s[11], s[12]))
 
 
-class Answered(NamedTuple):
-    """A period the compiled call answered: its estimate and what ``control_step`` gives."""
+class Answered:
+    """A period the offboard answered: the estimate's stamp ``time_usec`` [µs], the period
+    ``k``, the reference row ``ref`` (x, y, z [m], ψ [rad]) and the ideal position ``ideal``
+    [m] (NWU) — ``control_step``'s — and the controller's output: ``out`` given (the Python
+    path), or ``flatness_period``'s result ``r`` (the compiled call's; in the batch
+    ``_accept`` gives, in place of its estimate), whose ``out()`` is built only when asked
+    for (a subscriber, a repeated answer) and whose log row is read from ``r`` (``row``)."""
 
-    est: Odometry
-    k: int
-    out: ControlOutput
-    ref: tuple[float, ...]  # (x, y, z, ψ) of the reference row
-    ideal: Vec3  # the ideal position [m] (``side.ideal_rows[k]``)
+    __slots__ = ("_out", "ideal", "k", "r", "ref", "time_usec")
+
+    def __init__(self, time_usec: int, k: int, r: tuple[float, ...] | None,
+                 ref: tuple[float, ...], ideal: Vec3, out: ControlOutput | None = None) -> None:
+        if (r is None) == (out is None):
+            raise ValueError("an answered period has r or out")
+        self.time_usec, self.k, self.r, self.ref, self.ideal = time_usec, k, r, ref, ideal
+        self._out = out
+
+    def out(self) -> ControlOutput:
+        """``control_step``'s output of the period (given, or ``control_output`` of ``r``)."""
+        out = self._out
+        if out is None:
+            assert self.r is not None  # (one of them is: __init__)
+            out = self._out = control_output(self.r, self.ref[3])
+        return out
+
+    def row(self, t_s: float, truth: StateSample) -> tuple[float, ...]:
+        """The period's log row at ``t_s`` [s] with its true state ``truth``
+        (``log_row_of_state`` of ``out()``; from ``r`` without it)."""
+        if self.r is None:
+            return setup.log_row_of_state(t_s, truth, self.ref, self.ideal, self.out())
+        return setup.log_row_of_result(t_s, truth, self.ref, self.ideal, self.r)
 
 
 class CompiledEstimate:
@@ -246,7 +271,6 @@ class CompiledEstimate:
         self._tx_view = memoryview(self._tx.data)
         self._t0_us = 0
         self._answerable: Callable[[int], bool] | None = None
-        self.answered: Answered | None = None  # the last period answered here
         self.taken = 0  # estimates answered compiled (the rest: the Python path)
         #: the reference window in use: (k0, k1, ``reference_rows``, its plain rows and ideal
         #: rows: ``side.rows``', ``side.ideal_rows``'); none yet
@@ -271,10 +295,10 @@ class CompiledEstimate:
         """The flight is over: every datagram the Python way again."""
         self._answerable = None
 
-    def take(self, data: bytes) -> list[Odometry] | None:
-        """The estimate of ``data`` answered (the messages ``_accept`` gives for it), or
-        None: nothing done (not the estimate of a period to answer now, or not a valid one),
-        the Python path decides. ``data`` came from the vehicle's address."""
+    def take(self, data: bytes) -> list[Answered] | None:
+        """The estimate of ``data`` answered (``[the period]``, what ``_accept`` gives for
+        it), or None: nothing done (not the estimate of a period to answer now, or not a valid
+        one), the Python path decides. ``data`` came from the vehicle's address."""
         answerable = self._answerable
         if answerable is None or self._codec.check is not None or len(data) != _ODO.frame_len:
             return None
@@ -298,29 +322,16 @@ class CompiledEstimate:
         if code == ANSWER_PACKED:
             self._sendto(self._tx_view, self._addr)
             mav.seq = (mav.seq + 1) & 0xFF
-        got = fv[F_OUT:].tolist()
-        r = tuple(got[:N_OUT])
+        r = tuple(fv[F_OUT:F_STATE].tolist())
         pos, _, _, psi = rows[k - k0]  # control_step's reference row (x, y, z, ψ)
         self._codec.count_whole(len(data))
-        est = Odometry(t_us, AUTOPILOT, True, _state_sample(got[N_OUT:]),
-                       data[lean.SRC_SYSTEM_AT])
-        self.answered = Answered(est, k, control_output(r, psi), (*pos, psi),
-                                 ideal_rows[k - k0])
+        done = Answered(t_us, k, r, (*pos, psi), ideal_rows[k - k0])
         self.taken += 1
         if code == STEPPED:  # the Python path's frame (its encoder raises on such a control)
             scale = fv[F_SCALE]
             self._sendto(ARMED_ACTUATOR_TAIL.pack(mav, t_us, 0, r[0] * scale, r[1] * scale,
                                                   r[2] * scale, r[3] * scale), self._addr)
-        return [est]
-
-    def answered_of(self, est: Odometry) -> Answered | None:
-        """What ``take`` gave for the estimate ``est`` it returned (then forgotten), or None
-        (``est`` was read otherwise: the Python path controls it)."""
-        done = self.answered
-        if done is None or done.est is not est:
-            return None
-        self.answered = None
-        return done
+        return [done]
 
     def take_truth(self, data: bytes) -> list[Odometry] | None:
         """The truth of ``data`` (the messages ``_accept`` gives for it: its ODOMETRY, read as
