@@ -635,6 +635,7 @@ class OffboardApp:
         side = self.side
         n = side.n_steps
         dt = side.dt_s
+        per_s = side.periods_per_s
         bar = Progress(self.opts.mission.duration_s, f"offboard {self.opts.mission.name}",
                        enabled=self.opts.progress)
         publish = self.telemetry.publish
@@ -701,7 +702,7 @@ class OffboardApp:
                 pending = None
             t = t_us * 1e-6  # telemetry carries the vehicle's clock
             side.publish(publish, t, k, period.ideal, period.out, wants)
-            if k % side.periods_per_s == 0:  # once a simulated second: progress, link
+            if k % per_s == 0:  # once a simulated second: progress, link
                 bar.update(k * dt)
                 self.telemetry.publish_status(t, counters={"periods": k + 1},
                                               link={"mavlink": dict(self.codec.counters)})
