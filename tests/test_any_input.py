@@ -231,12 +231,18 @@ def test_a_nan_estimate_is_dropped_not_answered_with_motors_off(app) -> None:
     assert app.foreign_datagrams == foreign + 1
 
 
-def test_the_truth_datagram_is_read_as_decode_reads_it(app, monkeypatch) -> None:
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "python"])
+def test_the_truth_datagram_is_read_as_decode_reads_it(app, monkeypatch, compiled) -> None:
     """The truth's datagram (HIL_STATE_QUATERNION + ODOMETRY MOCAP, as the vehicle packs it)
-    is read without ``decode`` (``state_link.TRUTH_FRAMES``) to the ``Odometry`` and the
-    counters ``decode`` gives; a damaged one still goes to ``decode``: its ODOMETRY refused,
-    counted as a bad CRC, nothing else read."""
+    is read without ``decode`` — compiled (``CompiledEstimate.take_truth``) or not
+    (``state_link.TRUTH_FRAMES``) — to the ``Odometry`` and the counters ``decode`` gives; a
+    damaged one still goes to ``decode``: its ODOMETRY refused, counted as a bad CRC,
+    nothing else read."""
     from qfsitl.mavlink.state_link import StateEncoder, StateSample, odometry_of
+
+    assert app.compiled is not None
+    if not compiled:  # the Python path's (no compiled period: attitude setpoints, impaired)
+        monkeypatch.setattr(app, "compiled", None)
 
     vehicle = StateEncoder(mavlink.MAVLink(None, srcSystem=1, srcComponent=1))
     s = StateSample((0.1, -0.2, 1.0), (0.01, 0.02, -0.03), (0.6, 0.0, 0.0, 0.8), (0.1, 0.0, 0.2))
@@ -246,9 +252,14 @@ def test_the_truth_datagram_is_read_as_decode_reads_it(app, monkeypatch) -> None
     decoded: list[bytes] = []
     decode = app.codec.decode
     monkeypatch.setattr(app.codec, "decode", lambda data: decoded.append(data) or decode(data))
+    read_whole: list[bytes] = []
+    whole = app.codec.decode_whole_frames
+    monkeypatch.setattr(app.codec, "decode_whole_frames",
+                        lambda frames, data, j: read_whole.append(data) or whole(frames, data, j))
     before = dict(app.codec.counters)
     got = app._accept(truth, app.vehicle_addr)
     assert decoded == [] and repr(got) == repr(want)
+    assert read_whole == ([] if compiled else [truth])  # compiled: one call, no Python read
     assert {k: app.codec.counters[k] - before[k] for k in before} == reference.counters
     bad = bytearray(truth)
     bad[-3] ^= 0x01  # in the ODOMETRY's payload
