@@ -229,3 +229,52 @@ def test_a_nan_estimate_is_dropped_not_answered_with_motors_off(app) -> None:
     with pytest.raises(BlockingIOError):
         app.vehicle.recv(65535)
     assert app.foreign_datagrams == foreign + 1
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "python"])
+def test_the_period_datagram_is_read_as_decode_reads_it(app, monkeypatch, compiled) -> None:
+    """The period's datagram (the estimate's ODOMETRY, then HIL_STATE_QUATERNION + ODOMETRY
+    MOCAP, as the vehicle packs it) is read without ``decode`` — compiled (the estimate
+    answered, the truth behind it read by ``truth_read``) or not
+    (``state_link.PERIOD_FRAMES``) — to the ``Odometry``s and the counters ``decode`` gives;
+    a damaged truth still goes the general way: its ODOMETRY refused, counted as a bad CRC,
+    nothing else read."""
+    from qfsitl.apps.offboard.compiled_period import Answered
+    from qfsitl.mavlink.state_link import StateEncoder, StateSample, odometry_of
+
+    assert app.compiled is not None
+    if compiled:  # in flight: the period of t = 1 s answered compiled
+        app.compiled.start(1_000_000, lambda k: True)
+    else:  # the Python path's (no compiled period: attitude setpoints, impaired)
+        monkeypatch.setattr(app, "compiled", None)
+
+    vehicle = StateEncoder(mavlink.MAVLink(None, srcSystem=1, srcComponent=1))
+    s = StateSample((0.1, -0.2, 1.0), (0.01, 0.02, -0.03), (0.6, 0.0, 0.0, 0.8), (0.1, 0.0, 0.2))
+    truth = StateSample((0.2, -0.1, 1.1), (0.0, 0.02, -0.03), (0.8, 0.0, 0.0, 0.6), (0.0,) * 3)
+    data = vehicle.encode_period(1.0, s, truth, (0.0, 0.0, 9.81))
+    reference = MavCodec()
+    want = [odometry_of(m) for m in reference.decode(data) if m.get_type() == "ODOMETRY"]
+    decoded: list[bytes] = []
+    decode = app.codec.decode
+    monkeypatch.setattr(app.codec, "decode", lambda data: decoded.append(data) or decode(data))
+    read_whole: list[bytes] = []
+    whole = app.codec.decode_whole_frames
+    monkeypatch.setattr(app.codec, "decode_whole_frames",
+                        lambda frames, data, j: read_whole.append(data) or whole(frames, data, j))
+    before = dict(app.codec.counters)
+    got = app._accept(data, app.vehicle_addr)
+    assert decoded == []
+    if compiled:  # the estimate answered as it was read, its truth read behind it
+        assert type(got[0]) is Answered and got[0].time_usec == 1_000_000
+        assert repr(got[1:]) == repr(want[1:]) and read_whole == []
+    else:
+        assert repr(got) == repr(want) and read_whole == [data]
+    assert {k: app.codec.counters[k] - before[k] for k in before} == reference.counters
+    bad = bytearray(data)
+    bad[-3] ^= 0x01  # in the truth's ODOMETRY's payload
+    before = dict(app.codec.counters)
+    got = app._accept(bytes(bad), app.vehicle_addr)
+    assert decoded == ([] if compiled else [bytes(bad)])
+    est, truths, other = app._classify(got)
+    assert est is not None and truths == [] and not other  # the estimate, no truth
+    assert app.codec.counters["bad_crc"] == before["bad_crc"] + 1

@@ -282,6 +282,91 @@ def test_codec_reads_a_whole_frame_counted_and_never_past_a_signature_check():
     assert checking.decode_whole(lean.HIL_ACTUATOR_CONTROLS, msg.pack(link(True))) is None
 
 
+def _truths(rng: random.Random) -> list[tuple[str, bytes]]:
+    """Truth-shaped datagrams (HIL_STATE_QUATERNION then ODOMETRY) and their damaged kin,
+    each with what it is."""
+    sender, signer = link(False), link(True)
+    other = mavlink.MAVLink(None, srcSystem=8, srcComponent=42)
+    hil, _ = random_message(lean.HIL_STATE_QUATERNION, rng)
+    odo, _ = random_message(lean.ODOMETRY, rng)
+    odo.estimator_type = rng.choice((mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 0))
+    a, b = hil.pack(sender), odo.pack(sender)
+    good = a + b
+    flipped = bytearray(good)
+    flipped[rng.randrange(len(good))] ^= 1 << rng.randrange(8)
+    return [("whole", good), ("bit flipped", bytes(flipped)),
+            ("cut", good[:rng.randrange(len(good))]), ("a byte more", good + b"\0"),
+            ("reordered", b + a), ("one frame", a), ("three frames", good + b),
+            ("signed", hil.pack(signer) + odo.pack(signer)), ("half signed", a + odo.pack(signer)),
+            ("two senders", a + odo.pack(other)), ("the ODOMETRY twice", b + b)]
+
+
+def _periods(rng: random.Random) -> list[tuple[str, bytes]]:
+    """Period-shaped datagrams (an estimate's ODOMETRY, then ``_truths``' frames, the
+    estimate from the truths' first sender), each with what it is."""
+    est, _ = random_message(lean.ODOMETRY, rng)
+    est.estimator_type = mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT
+    first = est.pack(link(False))
+    return [(kind, first + data) for kind, data in _truths(rng)]
+
+
+def test_whole_frames_read_as_decode_reads_and_counts_them():
+    """``MavCodec.decode_whole_frames`` (the period's datagram read without message objects)
+    on the same bytes as ``decode``: exactly the three whole unsigned frames from one sender,
+    in order, good CRCs, give the ODOMETRYs' values ``decode`` gives, counted as ``decode``
+    counts them; everything else (damaged, cut, reordered, signed, a MAVLink 2 payload
+    truncated of its trailing zeros, another sender) None and nothing counted, so that
+    ``decode`` decides; and always None on a link that checks signatures."""
+    from qfsitl.mavlink.signing import SigningStreams
+    from qfsitl.mavlink.state_link import PERIOD_ESTIMATE, PERIOD_FRAMES, PERIOD_TRUTH
+
+    rng = random.Random(17)
+    taken: dict[str, int] = {}
+    both = (PERIOD_ESTIMATE, PERIOD_TRUTH)
+    for _ in range(200):
+        for kind, data in _periods(rng):
+            fast, general = MavCodec(), MavCodec()
+            got = fast.decode_whole_frames(PERIOD_FRAMES, data, both)
+            msgs = general.decode(data)
+            if got is None:
+                assert fast.counters == MavCodec().counters, kind  # untouched
+                continue
+            taken[kind] = taken.get(kind, 0) + 1
+            assert fast.counters == general.counters, kind
+            assert [m.get_type() for m in msgs] == ["ODOMETRY", "HIL_STATE_QUATERNION",
+                                                    "ODOMETRY"]
+            assert len({(m.get_srcSystem(), m.get_srcComponent()) for m in msgs}) == 1
+            assert repr([list(v) for v in got]) == repr(
+                [lean.message_values(lean.ODOMETRY, m) for m in (msgs[0], msgs[2])])
+            checking = MavCodec()
+            checking.enable_signing(KEY, 0, SigningStreams(), timestamp=0)
+            assert checking.decode_whole_frames(PERIOD_FRAMES, data, both) is None
+    assert set(taken) == {"whole"}  # ... and nothing else
+    assert 50 < taken["whole"] < 200  # some whole ones truncated trailing zeros: decode's
+
+
+def test_the_period_datagram_is_whole_frames():
+    """The period's datagram as the vehicle packs it (``StateEncoder.encode_period``) is what
+    ``PERIOD_FRAMES`` reads: its ODOMETRYs' values, the frames' lengths and order."""
+    from qfsitl.mavlink.state_link import (
+        AUTOPILOT,
+        MOCAP,
+        PERIOD_ESTIMATE,
+        PERIOD_FRAMES,
+        PERIOD_TRUTH,
+        StateEncoder,
+        StateSample,
+    )
+
+    s = StateSample((0.1, 0.2, 1.0), (0.01, 0.02, 0.03), (1.0, 0.0, 0.0, 0.0), (0.1, 0.0, 0.0))
+    data = StateEncoder(link(False)).encode_period(2.5, s, s, (0.0, 0.0, 9.81))
+    got = PERIOD_FRAMES.values(data, (PERIOD_ESTIMATE, PERIOD_TRUTH))
+    assert got is not None
+    t, kind = lean.ODOMETRY.index["time_usec"], lean.ODOMETRY.index["estimator_type"]
+    assert [(v[t], v[kind]) for v in got] == [(2_500_000, AUTOPILOT), (2_500_000, MOCAP)]
+    assert PERIOD_FRAMES.length == len(data)
+
+
 def test_odometry_read_from_values_equals_the_message_read():
     """The offboard's fast read of an ODOMETRY equals its read of the decoded message:
     stamp, estimator type, the usable check and the paper-frame state, NaN and all."""

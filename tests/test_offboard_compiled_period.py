@@ -23,6 +23,7 @@ from qfsitl.mavlink.ports import LOOPBACK, vehicle_offboard_port
 from qfsitl.mavlink.state_link import (
     MOCAP,
     ActuatorEncoder,
+    Odometry,
     StateEncoder,
     StateSample,
     odometry_of,
@@ -78,32 +79,41 @@ def test_the_compiled_period_answers_as_the_python_path_bit_for_bit():
     for k in range(2500):
         t_s, est = k * DT_US * 1e-6, _estimate(rng, k, py_side)
         if k % 2:  # the period's datagram, as the vehicle sends it: the truth behind
-            data = vehicle.encode_period(t_s, est, _estimate(rng, k, py_side), (0.1, 0.2, 9.8))
-            msgs = py_codec.decode(data)  # the Python path's read (``OffboardApp._accept``)
-            odo, rest = odometry_of(msgs[0]), msgs[1:]
+            truth_state = _estimate(rng, k, py_side)
+            data = vehicle.encode_period(t_s, est, truth_state, (0.1, 0.2, 9.8))
+            msgs = py_codec.decode(data)  # the Python path's read of every frame
+            odo, want_rest = odometry_of(msgs[0]), [odometry_of(msgs[2])]
         else:  # a lone estimate
             data = vehicle.encode_estimate(t_s, est)
             odo = odometry_of_values(py_codec.decode_whole(lean.ODOMETRY, data),
                                      data[lean.SRC_SYSTEM_AT])
-            rest = []
+            want_rest = []
         s = odo.state
         sent: list[bytes] = []
 
         def answer(omega, sent=sent, t_us=odo.time_usec) -> None:
             sent.append(answers.encode(t_us, omega, True))
 
-        out, ref, _ = setup.control_step(py_side, k, s.pos_m, s.vel_m_s,
-                                         quat_to_euler(s.quat_wxyz), s.omega_body_rad_s, answer)
+        out, ref, ideal = setup.control_step(py_side, k, s.pos_m, s.vel_m_s,
+                                             quat_to_euler(s.quat_wxyz), s.omega_body_rad_s,
+                                             answer)
         got = jit.lane.take(data)
-        assert got[0] == odo and len(got) == 1 + len(rest)
-        for m_jit, m_py in zip(got[1:], rest, strict=True):  # the truth's frames, as read
-            layout = lean.LAYOUTS[m_py.get_msgId()]
-            assert type(m_jit) is type(m_py) and m_jit.get_seq() == m_py.get_seq()
-            assert repr(lean.message_values(layout, m_jit)) == repr(  # NaN fields alike
-                lean.message_values(layout, m_py))
+        assert got is not None and repr(got[1:]) == repr(want_rest)  # the truth, as read
         assert jit.sent[-1:] == sent
-        done = jit.lane.answered
-        assert (done.est, done.k, done.out, done.ref) == (got[0], k, out, ref)
+        done = got[0]
+        assert (done.time_usec, done.k, done.ref, done.ideal) == (odo.time_usec, k, ref, ideal)
+        assert repr(done.out()) == repr(out)  # built from the call's result (-0.0 and all)
+        truth = _estimate(rng, k, py_side)  # the period's log row, from r as from out
+        row = setup.log_row_of_state(k * DT_US * 1e-6, truth, ref, ideal, out)
+        assert repr(done.row(k * DT_US * 1e-6, truth)) == repr(row)
+        if k % 250 == 0:  # its telemetry (every topic wanted), the output built for it
+            samples: list[list] = []
+            for given in (out, done.out):
+                got_samples: list = []
+                samples.append(got_samples)
+                py_side.publish(lambda *a, into=got_samples, **f: into.append((a, f)), 1.0, k,
+                                ideal, given)
+            assert len(samples[0]) == 3 and repr(samples[0]) == repr(samples[1])
         assert jit.codec.counters == py_codec.counters and jit.codec.mav.seq == py_codec.mav.seq
     c_py, c_jit = py_side.controller, jit.side.controller
     assert c_py.position.integrators.tolist() == c_jit.position.integrators.tolist()
@@ -128,10 +138,10 @@ def test_what_is_not_the_estimate_to_answer_is_left_to_the_python_path_untouched
     signed.srcSystem = VEHICLE[0]
     period = vehicle.encode_period(0.0, good_state, good_state, (0.0, 0.0, 9.81))
     hil_end = len(good) + len(truth) - len(mocap)
-    second_estimate = bytearray(period)  # behind the estimate: the truth's, then an estimate
+    second_estimate = bytearray(period)  # behind the estimate: the truth's HIL, an estimate
     second_estimate[hil_end:] = good
     refused = [bytes(bad_crc), good[:-1], good + b"\0", good + good, b"", mocap, truth,
-               period[:-1], period + b"\0", good + mocap, good + truth[:hil_end - len(good)],
+               period[:-1], period + b"\0", good + mocap + truth[:hil_end - len(good)],
                bytes(second_estimate), good + truth + mocap,
                vehicle.encode_estimate(DT_US * 1e-6, good_state),  # period 1: not now
                StateEncoder(signed).encode_estimate(0.0, good_state),
@@ -145,14 +155,13 @@ def test_what_is_not_the_estimate_to_answer_is_left_to_the_python_path_untouched
     counters = dict(jit.codec.counters)
     for data in refused:
         assert jit.lane.take(data) is None, data.hex()
-        assert jit.sent == [] and jit.lane.answered is None
+        assert jit.sent == [] and jit.lane.taken == 0
         assert np.array_equal(side.controller.position.integrators, integ)
         assert jit.codec.counters == counters
     assert jit.lane.take(good) is not None and len(jit.sent) == 1
-    jit.lane.start(0, lambda k: True)
     got = jit.lane.take(period)  # the period's datagram: answered, its truth read behind
-    assert [m.get_type() for m in got[1:]] == ["HIL_STATE_QUATERNION", "ODOMETRY"]
-    assert odometry_of(got[2]).estimator_type == MOCAP and len(jit.sent) == 2
+    assert got is not None and len(jit.sent) == 2 and len(got) == 2
+    assert got[1].estimator_type == MOCAP and got[1].usable
     jit.lane.stop()
     assert jit.lane.take(good) is None  # after the flight: the Python path
 
@@ -167,3 +176,47 @@ def test_reference_rows_hold_the_python_paths_rows_exactly():
         assert arr.shape == (w.k1 - w.k0, N_REF) and arr.flags.c_contiguous
         for i, (pos, vel, acc, psi) in enumerate(w.rows):
             assert tuple(arr[i].tolist()) == (*pos, *vel, *acc, psi)
+
+
+def test_the_truth_is_read_compiled_as_the_python_path_reads_it():
+    """The truth behind an estimate the compiled call answers, on the same bytes as the
+    Python path (``decode`` then ``odometry_of``): the vehicle's period datagrams read to the
+    same ``Odometry`` and counters; behind the estimate damaged, cut, reordered, signed,
+    two senders, random values (NaN, no unit quaternion: unusable), the estimate's type:
+    the datagram refused (None: nothing answered, nothing counted) or, when answered, its
+    truth read as the Python path reads it, compiled (``truth_read``) or not
+    (``MavCodec.decode_after``: a damaged or unusable truth)."""
+    from tests.test_mavlink_lean import _truths
+
+    rng = random.Random(5)
+    jit = _Lane()
+    vehicle = StateEncoder(mavlink.MAVLink(None, srcSystem=VEHICLE[0], srcComponent=VEHICLE[1]))
+    side = jit.side
+    flown = [vehicle.encode_period(k * DT_US * 1e-6, _estimate(rng, k, side),
+                                   _estimate(rng, k, side), (0.1, -0.2, 9.8))
+             for k in range(300)]
+    lone = len(vehicle.encode_estimate(0.0, _estimate(rng, 0, side)))
+    others = [flown[k][:lone] + data for k in range(100) for _, data in _truths(rng)]
+    read_compiled = answered = 0
+    for i, data in enumerate(flown + others):
+        py_codec = MavCodec(DEFAULT_SYSID, OFFBOARD_COMPID)
+        msgs = py_codec.decode(data)
+        want = [m if type(m) is Odometry else odometry_of(m) for m in msgs[1:]
+                if m.get_type() == "ODOMETRY"]
+        jit.codec.counters = dict.fromkeys(jit.codec.counters, 0)
+        sent = len(jit.sent)
+        got = jit.lane.take(data)
+        if got is None:
+            assert i >= len(flown), i  # every flown period is answered compiled
+            assert not any(jit.codec.counters.values()) and len(jit.sent) == sent
+            continue
+        answered += 1
+        rest = [m if type(m) is Odometry else odometry_of(m) for m in got[1:]
+                if type(m) is Odometry or m.get_type() == "ODOMETRY"]
+        read_compiled += any(type(m) is Odometry for m in got[1:])
+        assert repr(rest) == repr(want), i
+        assert jit.codec.counters == py_codec.counters, i
+        if i < len(flown):
+            assert type(got[1]) is Odometry and got[1].usable  # read compiled
+            assert got[1].estimator_type == mavlink.MAV_ESTIMATOR_TYPE_MOCAP
+    assert read_compiled >= len(flown) and answered > len(flown)  # some others too

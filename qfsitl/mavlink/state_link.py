@@ -131,6 +131,14 @@ class StateEncoder:
                 + self.encode_truth(t_s, truth, specific_force_flu_m_s2))
 
 
+#: The period's datagram as ``StateEncoder.encode_period`` packs it (and the vehicle's
+#: compiled period): the estimate's ODOMETRY (AUTOPILOT), then the truth's
+#: HIL_STATE_QUATERNION and ODOMETRY (MOCAP), each whole, from one sender; frames
+#: ``PERIOD_ESTIMATE`` and ``PERIOD_TRUTH`` are the ODOMETRYs
+PERIOD_FRAMES = lean.WholeFrames(lean.ODOMETRY, lean.HIL_STATE_QUATERNION, lean.ODOMETRY)
+PERIOD_ESTIMATE, PERIOD_TRUTH = 0, 2
+
+
 #: An estimate's quaternion counts as a unit one when |q|² is within these (|q| ± 10 %).
 QUAT_NORM2_MIN, QUAT_NORM2_MAX = 0.81, 1.21
 

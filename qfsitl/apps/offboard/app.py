@@ -49,7 +49,7 @@ from qfsitl.apps.offboard.approach import (
     approach_metrics,
     at_start,
 )
-from qfsitl.apps.offboard.compiled_period import CompiledEstimate
+from qfsitl.apps.offboard.compiled_period import Answered, CompiledEstimate
 from qfsitl.compose import blocks as setup
 from qfsitl.control.controller import ControlOutput, FlatnessController
 from qfsitl.math.rotations import quat_to_euler
@@ -70,6 +70,9 @@ from qfsitl.mavlink.state_link import (
     MOCAP,
     MSG_HIL_STATE,
     MSG_ODOMETRY,
+    PERIOD_ESTIMATE,
+    PERIOD_FRAMES,
+    PERIOD_TRUTH,
     ActuatorEncoder,
     AttitudeTargetEncoder,
     Odometry,
@@ -226,12 +229,15 @@ class OffboardApp:
         """The messages of the next datagram, or [] if none arrives within ``timeout_s``."""
         sock = self.sock
         now = self._sock_now
-        end = time.perf_counter() + SPIN_S  # busy-poll a moment: see sim_vehicle.lockstep
+        end = 0.0  # busy-poll a moment (see sim_vehicle.lockstep): SPIN_S from the first miss
         while True:
             try:
                 data, addr = now.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
-                if time.perf_counter() < end:
+                t = time.perf_counter()
+                if not end:
+                    end = t + SPIN_S
+                if t < end:
                     continue
                 break
             return self._accept(data, addr)
@@ -262,14 +268,18 @@ class OffboardApp:
             self.foreign_datagrams += 1
             return []
         if self.compiled is not None:  # the mission's estimate, answered compiled
-            answered = self.compiled.take(data)
+            answered = self.compiled.take(data)  # (its answer's send noted "E" there)
             if answered is not None:
-                _stamp("E")
                 return answered
-        values = self.codec.decode_whole(ODOMETRY, data)  # the estimate's datagram, or
+        codec = self.codec
+        both = codec.decode_whole_frames(PERIOD_FRAMES, data, (PERIOD_ESTIMATE, PERIOD_TRUTH))
+        if both is not None:  # the period's datagram: its ODOMETRYs read without a message
+            src = data[SRC_SYSTEM_AT]  # object (HIL_STATE_QUATERNION unread)
+            return [odometry_of_values(both[0], src), odometry_of_values(both[1], src)]
+        values = codec.decode_whole(ODOMETRY, data)  # the estimate's datagram, or
         if values is not None:  # another lone ODOMETRY: read without a message object
             return [odometry_of_values(values, data[SRC_SYSTEM_AT])]
-        return self.codec.decode(data)
+        return codec.decode(data)
 
     def take(self, data: bytes, addr: tuple[str, int], k: int) -> None:
         """One datagram as the flight takes it (the steps of ``_fly``): accept, classify,
@@ -278,7 +288,7 @@ class OffboardApp:
         est, truths, other = self._classify(msgs)
         if other:
             self._note(msgs)
-        if est is not None:
+        if type(est) is Odometry:
             out, _, _ = self._control(k, est)
             self._answer(est.time_usec, out, armed=True)
         for truth in truths:
@@ -302,15 +312,20 @@ class OffboardApp:
 
     # --- state handling ------------------------------------------------------------------
 
-    def _classify(self, msgs: list[Any]) -> tuple[Odometry | None, list[Odometry], bool]:
+    def _classify(self, msgs: list[Any]
+                  ) -> tuple[Odometry | Answered | None, list[Odometry], bool]:
         """(the estimate or None, the truths in order, any message but state?), ODOMETRYs as
-        ``Odometry``. A state with a NaN, an infinity or no unit quaternion is dropped and
+        ``Odometry``, an estimate the compiled period answered as it was read as its
+        ``Answered``. A state with a NaN, an infinity or no unit quaternion is dropped and
         counted: it cannot be flown on, and it would poison the controller's integrators. A
         resend holds two truths (the period before and the estimate's)."""
-        est = None
+        est: Odometry | Answered | None = None
         truths = []
         other = False
         for m in msgs:
+            if type(m) is Answered:  # the estimate, answered compiled as it was read
+                est = m
+                continue
             if type(m) is not Odometry:  # a message object (the estimate comes read already)
                 mid = m.get_msgId()
                 if mid != MSG_ODOMETRY:
@@ -328,7 +343,7 @@ class OffboardApp:
     def _estimate_in(self, msgs: list[Any]) -> Odometry:
         """The estimate of a batch that holds one (the phases hand such batches on)."""
         est = self._classify(msgs)[0]
-        if est is None:
+        if type(est) is not Odometry:
             raise ValueError("no estimate in the batch")  # a phase handed on a wrong batch
         return est
 
@@ -348,16 +363,12 @@ class OffboardApp:
 
     def _control_answered(self, k: int, est: Odometry) -> tuple[ControlOutput, tuple, tuple]:
         """``_control`` of an armed period, its answer sent the moment the command is known
-        (the lockstep's critical path ends there; the output's objects are built after)."""
+        (the lockstep's critical path ends there; the output's objects are built after).
+        Not for an estimate the compiled period answered (``CompiledEstimate.take``)."""
         if self.opts.output == "attitude":
             out, ref, ideal = self._control(k, est)
             self._answer(est.time_usec, out, armed=True)
             return out, ref, ideal
-        compiled = self.compiled
-        if compiled is not None and compiled.answered is not None and (
-                compiled.answered.est is est):  # answered as it was read (``_accept``)
-            done, compiled.answered = compiled.answered, None
-            return done.out, done.ref, self.side.ideal_rows[k]
         s = est.state
         t_us, encode, sendto, addr = est.time_usec, self.actuators.encode, self._sendto, \
             self.vehicle_addr
@@ -431,7 +442,7 @@ class OffboardApp:
             last_rx = now
             self._note(msgs)
             est = self._classify(msgs)[0]
-            if est is None:
+            if type(est) is not Odometry:  # none (the compiled period answers none here)
                 continue
             t_us = est.time_usec
             armed = self.acks.get(arm) == 0 or self.vehicle_flying_offboard
@@ -605,13 +616,9 @@ class OffboardApp:
                                                               s.vel_m_s, euler[2]))
         return ctrl.update(pos, vel, acc, psi, s.pos_m, s.vel_m_s, euler, s.omega_body_rad_s)
 
-    def _log(self, pending: tuple, truth: Odometry) -> None:
-        """The row of the period ``pending`` (t_us, k, out, ref, ideal) with its truth."""
-        _, k, out, ref, ideal = pending
-        tr = truth.state
-        y = (*tr.pos_m, *tr.vel_m_s, *tr.quat_wxyz, *tr.omega_body_rad_s, *setup.NAN4)
-        self.log.append_row(setup.log_row(k * self.side.dt_s, y, quat_to_euler(tr.quat_wxyz),
-                                          ref, ideal, out))
+    def _log(self, period: Answered, truth: Odometry) -> None:
+        """The row of ``period`` with its truth."""
+        self.log.append_row(period.row(period.k * self.side.dt_s, truth.state))
 
     def _fly(self, first: list[Any]) -> int:
         """The mission, one answer per estimate, from the one in ``first``.
@@ -627,6 +634,7 @@ class OffboardApp:
         side = self.side
         n = side.n_steps
         dt = side.dt_s
+        per_s = side.periods_per_s
         bar = Progress(self.opts.mission.duration_s, f"offboard {self.opts.mission.name}",
                        enabled=self.opts.progress)
         publish = self.telemetry.publish
@@ -636,9 +644,9 @@ class OffboardApp:
         t0_us = self._estimate_in(first).time_usec
         # the mission's t = 0 on the vehicle's clock: recordings are aligned on this event
         self.telemetry.event(t0_us * 1e-6, "mission_start", self.opts.mission.name)
-        pending: tuple | None = None  # (t_us, k, out, ref, ideal) waiting for its truth
+        pending: Answered | None = None  # the period waiting for its truth
         early: Any = None  # the last truth that came before its estimate
-        last_out: ControlOutput | None = None  # the answer to k_done
+        last: Answered | None = None  # the period answered last, k_done
         self.vehicle_flying_offboard = True  # armed in OFFBOARD (acked); heartbeats may say not
         k_done = -1
 
@@ -652,14 +660,15 @@ class OffboardApp:
                 return _WITHHELD
             return _END if k >= n else _ANSWER
 
-        if self.compiled is not None:
-            self.compiled.start(t0_us, lambda k: verdict(k) == _ANSWER)
+        compiled = self.compiled
+        if compiled is not None:
+            compiled.start(t0_us, lambda k: verdict(k) == _ANSWER)
         gc.freeze()  # what exists now (numba, scipy, zenoh…) leaves the collector's scans
         wall0 = time.perf_counter()
         ending = _Ending(EXIT_OK)  # the mission flown to its end, unless the batches end
         for _, est, truths in self._batches(first, ending):
             for truth in truths:  # a resend holds the truth before the estimate's
-                if pending is not None and truth.time_usec == pending[0]:
+                if pending is not None and truth.time_usec == pending.time_usec:
                     self._log(pending, truth)
                     pending = None
                 else:
@@ -667,32 +676,37 @@ class OffboardApp:
             if est is None:
                 continue
             t_us = est.time_usec
-            k = side.period_of(t_us, t0_us)
-            v = verdict(k)
-            if v == _OLD:  # answered already: asked again (a resend), or a late copy
-                if k == k_done and last_out is not None:
-                    self._answer(t_us, last_out, armed=True)
-                    self.repeated_answers += 1
-                continue
-            if v == _WITHHELD:  # until the truth of k_done comes (a resend)
-                self.withheld_answers += 1
-                continue
-            if v == _END:
-                break
-            out, ref, ideal = self._control_answered(k, est)  # critical path ends in it
-            k_done, last_out = k, out
-            pending = (t_us, k, out, ref, ideal)
+            if type(est) is Answered:  # answered compiled as it was read: verdict _ANSWER
+                period = est
+                k = period.k
+            else:
+                k = side.period_of(t_us, t0_us)
+                v = verdict(k)
+                if v == _OLD:  # answered already: asked again (a resend), or a late copy
+                    if k == k_done and last is not None:
+                        self._answer(t_us, last.out(), armed=True)
+                        self.repeated_answers += 1
+                    continue
+                if v == _WITHHELD:  # until the truth of k_done comes (a resend)
+                    self.withheld_answers += 1
+                    continue
+                if v == _END:
+                    break
+                out, ref, ideal = self._control_answered(k, est)  # critical path ends in it
+                period = Answered(t_us, k, None, ref, ideal, out)
+            k_done, last = k, period
+            pending = period
             if early is not None and early.time_usec == t_us:
-                self._log(pending, early)
+                self._log(period, early)
                 pending = None
             t = t_us * 1e-6  # telemetry carries the vehicle's clock
-            side.publish(publish, t, k, ideal, out, wants)
-            if k % side.periods_per_s == 0:  # once a simulated second: progress, link
+            side.publish(publish, t, k, period.ideal, period.out, wants)
+            if k % per_s == 0:  # once a simulated second: progress, link
                 bar.update(k * dt)
                 self.telemetry.publish_status(t, counters={"periods": k + 1},
                                               link={"mavlink": dict(self.codec.counters)})
-        if self.compiled is not None:
-            self.compiled.stop()
+        if compiled is not None:
+            compiled.stop()
         status = ending.status
         self.wall_fly_s = time.perf_counter() - wall0
         self.flight_end_s = time.monotonic()
