@@ -145,24 +145,20 @@ def _bound(port: int) -> socket.socket:
 
 
 def echo(listen_port: int, peer_port: int, reply_hex: str) -> None:
-    """The offboard's side of the ping-pong: answer every estimate datagram at once (a
-    datagram holding the estimate: the first of a period's, which may hold the truth too)."""
+    """The offboard's side of the ping-pong: answer every datagram (the period's: the
+    estimate, the truth behind it) at once."""
     reply = bytes.fromhex(reply_hex)
     sock = _bound(listen_port)
     peer = (LOOPBACK, peer_port)
-    n_est = 0
     while True:
         data = _receive(sock, 5.0)
         if data is None or data == b"quit":
             return  # the bench is gone, or done
-        if len(data) != n_est and n_est:  # the truth datagram: read, not answered
-            continue
-        n_est = len(data)
         sock.sendto(reply, peer)
 
 
 def frames() -> tuple[bytes, bytes, bytes]:
-    """The period's datagrams as the apps pack them: estimate, truth, actuator command."""
+    """The period's frames as the apps pack them: estimate, truth, actuator command."""
     from qfsitl.mavlink.codec import MavCodec
     from qfsitl.mavlink.state_link import ActuatorEncoder, StateEncoder, StateSample
 
@@ -176,10 +172,10 @@ def frames() -> tuple[bytes, bytes, bytes]:
 
 
 def datagrams() -> list[bytes]:
-    """What the vehicle sends the offboard in one period, datagram by datagram: the
-    estimate, then the truth."""
+    """What the vehicle sends the offboard in one period, datagram by datagram: one, the
+    estimate's frame then the truth's (``StateEncoder.encode_period``)."""
     est, truth, _ = frames()
-    return [est, truth]
+    return [est + truth]
 
 
 def ping_pong(n_pings: int) -> float:
