@@ -25,14 +25,11 @@ from tests.gcs import vehicle_counters
 
 def expected_resends(p: float) -> float:
     """Resends per period at loss ``p`` each way. A period goes through at the first try if
-    its estimate and answer get through (q² with q = 1 - p) and the truth of the period
-    before is in; that truth is missing with probability r = p·s, s the probability that
-    its own period needed no resend (a resend that was answered carried it), so
-    s = q²(1 - r) = q² / (1 + p q²); a resend and its answer get through with q², so a
-    period needs (1 - s) / q² of them."""
+    its datagram (the estimate and its truth, one datagram) and the answer get through, q²
+    with q = 1 - p; a resend and its answer get through with q² too, so a period needs
+    (1 - q²) / q² of them."""
     q2 = (1.0 - p) ** 2
-    s = q2 / (1.0 + p * q2)
-    return (1.0 - s) / q2
+    return (1.0 - q2) / q2
 
 
 def fly(loss: float, mission: Path = MISSION) -> tuple[dict, dict]:

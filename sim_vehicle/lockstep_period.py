@@ -62,7 +62,13 @@ from qfsitl.math.jit import (
 )
 from qfsitl.mavlink import frames, gcs_messages, lean, lean_jit
 from qfsitl.mavlink.frames import Home
-from qfsitl.mavlink.state_link import ARMED_FLAG, ESTIMATE_TAIL, TRUTH_TAIL, StateSample
+from qfsitl.mavlink.state_link import (
+    ARMED_FLAG,
+    ESTIMATE_TAIL,
+    PERIOD_FRAMES,
+    TRUTH_TAIL,
+    StateSample,
+)
 from sim_vehicle import dynamics
 from sim_vehicle.flightstack.commander import Motion
 from sim_vehicle.links.mavlink_link import ACTUATOR_RANGE
@@ -119,6 +125,9 @@ N_TV = T_ODO + 14
 #: specific force FLU [m/s²] (``answer_period``: out), home, gravity [m/s²] (``answer_period``)
 TF_FORCE, TF_LAT0, TF_LON0, TF_ALT0, TF_G = 0, 3, 4, 5, 6
 N_TF = 7
+#: the frames of the period's datagram (the estimate's, the truth's two): the sequence
+#: numbers it takes
+FRAMES_A_PERIOD = len(PERIOD_FRAMES.layouts)
 #: the truth's frames at most (HIL_STATE_QUATERNION and ODOMETRY, neither truncated) [bytes]
 TRUTH_MAX_LEN = 2 * (lean.HEADER_LEN + 2) + _HIL.size + _ODO.size
 
@@ -140,7 +149,8 @@ def _put_odometry_state(tx, at, offsets, pos, q, vel, om, scratch):  # noqa: ANN
 
 @kernel
 def truth_frames(tx, mocap, tv, tf, y):  # noqa: ANN001, ANN201 - numba kernel
-    """The truth's datagram of the state ``y`` (``StateEncoder.encode_truth``, unsigned):
+    """The truth's frames of the state ``y`` (``StateEncoder.encode_truth``, unsigned; in the
+    period's datagram behind the estimate's, ``answer_period`` passes ``tx[n_est:]``):
     HIL_STATE_QUATERNION (``hil_state_quaternion_wire``'s values, truncated as
     ``lean.frame`` truncates) then ODOMETRY MOCAP (``mocap``: its fixed tail's frame) into
     ``tx``. Returns its length, or 0 where the Python path is to decide (a value not finite,
@@ -369,7 +379,7 @@ class CompiledAnswer:
                 self._sock.sendto(self._tx_view[:iv[I_TX_LEN]], self._peer)
             except OSError:
                 pass
-            mav.seq = (mav.seq + 3) & 0xFF  # the estimate's frame and the truth's two
+            mav.seq = (mav.seq + FRAMES_A_PERIOD) & 0xFF  # the estimate's, the truth's two
             _stamp("B")
             _stamp("A")
             _stamp("S")

@@ -24,7 +24,7 @@ of wall time the vehicle runs on in real time (and fails safe), until answers re
 answer that has not come within ``lockstep_resend_s`` (wall time) is asked for again: one
 datagram holding the previous period's truth, the estimate and the truth, each frame packed
 anew (a new sequence number: with signing a byte-identical copy would be a replay), every
-``lockstep_resend_s`` until answered, so a lost estimate, truth or answer costs a resend,
+``lockstep_resend_s`` until answered, so a lost period's datagram or answer costs a resend,
 not the lockstep (``lockstep_resends``). The lockstep's answer is flown by one compiled call
 from its datagram to the next estimate's (``sim_vehicle.lockstep_period``: the same flight,
 the rest done after the period's datagram is out, the truth's frames packed behind the
@@ -441,7 +441,7 @@ class VehicleProcess:
             if self._held and flight.commander.armed:
                 self._held = False  # first armed period: the mission's t = 0
             y = veh.y
-            if not math.isfinite(y[0] + y[1] + y[2] + y[6]):
+            if not math.isfinite(sum(y[0:13])):  # every value the period's frames carry
                 self._emergency()
                 y = veh.y
             meas = self._meas = veh.measure_truth(y) if self._held else veh.measure(y)

@@ -147,6 +147,23 @@ def test_the_vehicle_still_runs_and_flies_after_the_fuzz(fuzzed_proc) -> None:
     assert all(math.isfinite(x) for x in proc.vehicle.y)
 
 
+@pytest.mark.parametrize("at", [0, 3, 9, 12], ids=["x", "vx", "qz", "r"])
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_a_state_not_finite_anywhere_is_an_emergency_not_the_end(at: int, bad: float) -> None:
+    """A state value that is not finite, whichever (position, velocity, attitude, rates:
+    every one the period's frames carry), is the physics diverged: the vehicle is reset
+    and counts an emergency; the period's datagram goes out, nothing raises."""
+    p = VehicleSetup().build_process(VehicleOptions(instance=free_instance()), _Quiet())
+    try:
+        p.vehicle._y[at] = bad
+        p._send_state()
+        assert p.counters["emergencies"] == 1
+        assert all(math.isfinite(x) for x in p.vehicle.y)
+    finally:
+        for link in p.links:
+            link.close()
+
+
 # --- the offboard app's receive path ------------------------------------------------------------
 
 

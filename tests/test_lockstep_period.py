@@ -148,7 +148,7 @@ class _Call:
         if code != lp.NOT_TAKEN:
             veh.stepped(N_SUB, iv[lp.I_TOUCHED] != 0)
         if code == lp.ESTIMATE_PACKED:
-            self.mav.seq = (self.mav.seq + 3) & 0xFF
+            self.mav.seq = (self.mav.seq + lp.FRAMES_A_PERIOD) & 0xFF
             if nz is not None:
                 veh.skip_noise()
         return code

@@ -166,6 +166,23 @@ def test_what_is_not_the_estimate_to_answer_is_left_to_the_python_path_untouched
     assert jit.lane.take(good) is None  # after the flight: the Python path
 
 
+def test_a_datagram_shorter_than_an_estimate_is_refused_before_any_read():
+    """``estimate_period`` as plain Python (its ``py_func``: what ``NUMBA_DISABLE_JIT=1``
+    runs, where a read past the buffer raises): an empty datagram (the constructor's warm-up
+    call) and every cut of an estimate's frame are NOT_TAKEN, nothing read past them."""
+    from qfsitl.apps.offboard import compiled_period as cp
+
+    rng = random.Random(6)
+    good = StateEncoder(mavlink.MAVLink(None, srcSystem=VEHICLE[0])).encode_estimate(
+        0.0, _estimate(rng, 0, _side()))
+    iv, fv = cp._layout_ints(), np.zeros(cp.N_FV)
+    for n in range(len(good)):
+        rx = np.frombuffer(good[:n], np.uint8)
+        assert cp.estimate_period.py_func(rx, np.zeros(64, np.uint8), iv, fv,
+                                          np.zeros((1, N_REF)), None, None, n, 0, 0, 0, 0,
+                                          0) == cp.NOT_TAKEN
+
+
 def test_reference_rows_hold_the_python_paths_rows_exactly():
     """The compiled call's reference (one array a window) is ``FlatSamples.rows``, value for
     value, in every window of the mission (the last one shorter)."""

@@ -21,7 +21,7 @@ def test_whole_periods_only_in_the_order_of_the_critical_path() -> None:
         return [(t0 + 10 * i, p) for i, p in enumerate(order)]
 
     notes = (period(0) + period(100, "ASRQB")  # the offboard's answer not noted: left out
-             + period(200) + [(205, "R")]  # the truth datagram's read: no new point
+             + period(200) + [(205, "R")]  # another datagram's read: no new point
              + period(300, "ASERQB")  # out of order
              + period(400) + [(500, "A")])
     whole = period_trace.periods(list(reversed(notes)))  # merged files: sorted by time

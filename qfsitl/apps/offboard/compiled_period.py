@@ -9,8 +9,10 @@ between the read and the ``sendto``:
 1. the estimate's checks: the datagram's first frame (the period's datagram holds the
    estimate, then the truth: ``state_link.PERIOD_FRAMES``) one whole unsigned MAVLink 2
    frame of ODOMETRY with a good CRC (``lean.whole_frame_values``' test), behind it nothing
-   or the truth's two unsigned frames (HIL_STATE_QUATERNION, then an untruncated ODOMETRY
-   MOCAP: no second estimate, which the Python path would read and answer instead),
+   (a lone estimate: a vehicle of another make may send no truth) or the truth's two
+   unsigned frames, neither truncated (HIL_STATE_QUATERNION, then ODOMETRY MOCAP: no second
+   estimate, which the Python path would read and answer instead; a truncated HIL frame
+   goes the Python way),
    ``estimator_type`` AUTOPILOT (the estimate, not the truth), ``time_usec`` the one the
    period was chosen for, and usable (``state_link``'s ``_usable``: every value finite, the
    quaternion's norm² in [0.81, 1.21]). Anything else: nothing done, and the app decodes
@@ -180,7 +182,8 @@ def estimate_period(rx, tx, iv, fv, ref_rows, law, integ, n, t_us, seq, sysid, c
     float32 cannot hold, so no frame: the Python encoder decides) or ``ANSWER_PACKED``; the
     result at ``fv[F_OUT:]``, the state it was computed on at ``fv[F_STATE:]``."""
     n0 = iv[I_TRUTH_HIL]  # the estimate's frame's length
-    if not lean_jit.whole_frame(rx, n0, iv[I_ODO_MSGID], iv[I_ODO_SIZE], iv[I_ODO_CRC]):
+    if n < n0 or not lean_jit.whole_frame(rx, n0, iv[I_ODO_MSGID], iv[I_ODO_SIZE],
+                                          iv[I_ODO_CRC]):
         return NOT_TAKEN
     if n != n0:  # behind it the truth's frames and nothing else (no second estimate)
         odo = iv[I_TRUTH_ODO]
