@@ -128,8 +128,6 @@ N_TF = 7
 #: the frames of the period's datagram (the estimate's, the truth's two): the sequence
 #: numbers it takes
 FRAMES_A_PERIOD = len(PERIOD_FRAMES.layouts)
-#: the truth's frames at most (HIL_STATE_QUATERNION and ODOMETRY, neither truncated) [bytes]
-TRUTH_MAX_LEN = 2 * (lean.HEADER_LEN + 2) + _HIL.size + _ODO.size
 
 
 @kernel
@@ -282,7 +280,7 @@ def period_buffer() -> np.ndarray:
     """``answer_period``'s ``tx``: the period's datagram, the estimate's fixed tail in place
     (``ESTIMATE_TAIL``), room behind it for the truth's frames."""
     estimate = lean_jit.template(ESTIMATE_TAIL)
-    tx = np.zeros(estimate.size + TRUTH_MAX_LEN, np.uint8)
+    tx = np.zeros(PERIOD_FRAMES.length, np.uint8)  # the truth's frames untruncated at most
     tx[:estimate.size] = estimate
     return tx
 

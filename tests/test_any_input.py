@@ -254,8 +254,8 @@ def test_the_period_datagram_is_read_as_decode_reads_it(app, monkeypatch, compil
     MOCAP, as the vehicle packs it) is read without ``decode`` — compiled (the estimate
     answered, the truth behind it read by ``truth_read``) or not
     (``state_link.PERIOD_FRAMES``) — to the ``Odometry``s and the counters ``decode`` gives;
-    a damaged truth still goes the general way: its ODOMETRY refused, counted as a bad CRC,
-    nothing else read."""
+    a damaged truth takes the whole datagram the general way (``decode``): its ODOMETRY
+    refused, counted as a bad CRC, the estimate read, nothing else."""
     from qfsitl.apps.offboard.compiled_period import Answered
     from qfsitl.mavlink.state_link import StateEncoder, StateSample, odometry_of
 
@@ -291,7 +291,7 @@ def test_the_period_datagram_is_read_as_decode_reads_it(app, monkeypatch, compil
     bad[-3] ^= 0x01  # in the truth's ODOMETRY's payload
     before = dict(app.codec.counters)
     got = app._accept(bytes(bad), app.vehicle_addr)
-    assert decoded == ([] if compiled else [bytes(bad)])
+    assert decoded == [bytes(bad)]  # compiled too: a damaged truth is the general way's
     est, truths, other = app._classify(got)
     assert est is not None and truths == [] and not other  # the estimate, no truth
     assert app.codec.counters["bad_crc"] == before["bad_crc"] + 1

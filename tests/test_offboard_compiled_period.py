@@ -202,7 +202,7 @@ def test_the_truth_is_read_compiled_as_the_python_path_reads_it():
     two senders, random values (NaN, no unit quaternion: unusable), the estimate's type:
     the datagram refused (None: nothing answered, nothing counted) or, when answered, its
     truth read as the Python path reads it, compiled (``truth_read``) or not
-    (``MavCodec.decode_after``: a damaged or unusable truth)."""
+    (``MavCodec.decode_after``: a truth that cannot be flown on)."""
     from tests.test_mavlink_lean import _truths
 
     rng = random.Random(5)
@@ -214,6 +214,13 @@ def test_the_truth_is_read_compiled_as_the_python_path_reads_it():
              for k in range(300)]
     lone = len(vehicle.encode_estimate(0.0, _estimate(rng, 0, side)))
     others = [flown[k][:lone] + data for k in range(100) for _, data in _truths(rng)]
+    for k in range(20):  # whole frames, the truth not usable (NaN, no unit quaternion)
+        s = _estimate(rng, k, side)
+        bad = s._replace(vel_m_s=(0.0, math.nan, 0.0)) if k % 2 else s._replace(
+            quat_wxyz=(1.2, 0.0, 0.0, 0.0))
+        t_us = k * DT_US
+        others.append(flown[k][:lone] + flown[k][lone:-lone]
+                      + vehicle._odometry_frame(t_us, bad, MOCAP))
     read_compiled = answered = 0
     for i, data in enumerate(flown + others):
         py_codec = MavCodec(DEFAULT_SYSID, OFFBOARD_COMPID)
@@ -236,4 +243,5 @@ def test_the_truth_is_read_compiled_as_the_python_path_reads_it():
         if i < len(flown):
             assert type(got[1]) is Odometry and got[1].usable  # read compiled
             assert got[1].estimator_type == mavlink.MAV_ESTIMATOR_TYPE_MOCAP
-    assert read_compiled >= len(flown) and answered > len(flown)  # some others too
+    assert read_compiled >= len(flown)  # and the unusable truths the Python way:
+    assert answered - read_compiled >= 20

@@ -86,10 +86,14 @@ _ZERO = (0.0, 0.0, 0.0)
 
 # layout of ``flatness_period``'s result: Ω commands, achieved U, then ``target_period``'s
 R_OMEGA_CMD, R_U, R_POSITION = 0, 4, 8
-#: where it holds what ``control_output`` makes of it (``attitude_target``'s layout): the
-#: four Ω commands [rad/s], U1..U4, the roll and pitch references [rad], v [m/s²]
+# layout of ``target_period``'s result (``attitude_target`` reads it): U1 [N], the roll and
+# pitch references [rad], v [m/s²] (eq. 13), w [m/s²] (eq. 12), the attitude reference q
+T_U1, T_ATTITUDE_REF, T_V, T_W, T_Q = 0, 1, 3, 6, 9
+#: where ``flatness_period``'s result holds what ``control_output`` makes of it: the four Ω
+#: commands [rad/s], U1..U4, the roll and pitch references [rad], v [m/s²]
 R_OMEGA_CMD4, R_U4 = slice(R_OMEGA_CMD, R_OMEGA_CMD + 4), slice(R_U, R_U + 4)
-R_ATTITUDE_REF, R_V = slice(R_POSITION + 1, R_POSITION + 3), slice(R_POSITION + 3, R_POSITION + 6)
+R_ATTITUDE_REF = slice(R_POSITION + T_ATTITUDE_REF, R_POSITION + T_ATTITUDE_REF + 2)
+R_V = slice(R_POSITION + T_V, R_POSITION + T_V + 3)
 #: ``flatness_period``'s first ten arguments (``FlatnessController.kernel_args``): position
 #: law constants, its integrators, dt [s], attitude kp, kd, then the mixer's b, b·l, d,
 #: Ω²_min, Ω²_max.
@@ -278,11 +282,10 @@ class FlatnessController:
 
 def attitude_target(r: tuple[float, ...], psi_ref_rad: float, p: int = 0) -> AttitudeTarget:
     """``AttitudeTarget`` of a ``target_period`` result ``r`` (starting at ``r[p]``)."""
-    pos = PositionOutput(r[p], r[p + 1], r[p + 2], (r[p + 3], r[p + 4], r[p + 5]),
-                         (r[p + 6], r[p + 7], r[p + 8]))
-    q = p + 9
-    return AttitudeTarget(pos, (r[q], r[q + 1], r[q + 2], r[q + 3]),
-                          (r[p + 1], r[p + 2], psi_ref_rad))
+    a, v, w, q = p + T_ATTITUDE_REF, p + T_V, p + T_W, p + T_Q
+    pos = PositionOutput(r[p + T_U1], r[a], r[a + 1], (r[v], r[v + 1], r[v + 2]),
+                         (r[w], r[w + 1], r[w + 2]))
+    return AttitudeTarget(pos, (r[q], r[q + 1], r[q + 2], r[q + 3]), (r[a], r[a + 1], psi_ref_rad))
 
 
 def control_output(r: tuple[float, ...], psi_ref_rad: float) -> ControlOutput:

@@ -97,19 +97,6 @@ def whole_frame_at(buf, at, msgid, size, crc_extra):  # noqa: ANN001, ANN201 - n
 
 
 @kernel
-def unsigned_frame_end(buf, at, n, msgid, size):  # noqa: ANN001, ANN201 - numba kernel
-    """Where the unsigned MAVLink 2 frame of the message ``msgid`` at ``buf[at:n]`` ends (its
-    payload at most ``size`` bytes, truncated or not; its CRC not checked here), or -1 where
-    no such frame is there."""
-    if (n - at < HEADER_LEN + 2 or buf[at] != MAGIC_V2 or buf[at + 2] != 0 or buf[at + 1] > size
-            or (int(buf[at + 7]) | (int(buf[at + 8]) << 8) | (int(buf[at + 9]) << 16))
-            != msgid):
-        return -1
-    end = at + HEADER_LEN + int(buf[at + 1]) + 2
-    return end if end <= n else -1
-
-
-@kernel
 def get_u64(buf, at):  # noqa: ANN001, ANN201 - numba kernel
     """The little-endian uint64 at ``buf[at:at + 8]`` (as int64: the stamps are < 2**63)."""
     v = np.uint64(0)

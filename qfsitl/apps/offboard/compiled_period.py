@@ -10,9 +10,9 @@ between the read and the ``sendto``:
    estimate, then the truth: ``state_link.PERIOD_FRAMES``) one whole unsigned MAVLink 2
    frame of ODOMETRY with a good CRC (``lean.whole_frame_values``' test), behind it nothing
    (a lone estimate: a vehicle of another make may send no truth) or the truth's two
-   unsigned frames, neither truncated (HIL_STATE_QUATERNION, then ODOMETRY MOCAP: no second
-   estimate, which the Python path would read and answer instead; a truncated HIL frame
-   goes the Python way),
+   unsigned frames, whole, good CRCs, from the same sender (HIL_STATE_QUATERNION, then
+   ODOMETRY MOCAP: no second estimate, which the Python path would read and answer instead;
+   a truncated or damaged truth takes the whole datagram the Python way),
    ``estimator_type`` AUTOPILOT (the estimate, not the truth), ``time_usec`` the one the
    period was chosen for, and usable (``state_link``'s ``_usable``: every value finite, the
    quaternion's norm² in [0.81, 1.21]). Anything else: nothing done, and the app decodes
@@ -34,9 +34,9 @@ result (in the batch in place of the estimate's ``Odometry``, which nothing read
 ``control_output`` is built, as ``control_step`` builds it, only when something asks for it
 (a subscriber, a repeated answer), and its log row is read from the result
 (``blocks.log_row_of_result``). The truth behind the estimate is read by one more call,
-``truth_read``, or where that call refuses it (a damaged frame, a state that cannot be flown
-on) decoded the Python way (``MavCodec.decode_after``), counted as ``decode`` counts the
-datagram either way.
+``truth_read``, or where its state cannot be flown on (NaN, no unit quaternion) decoded the
+Python way (``MavCodec.decode_after``: the app counts it unusable), counted as ``decode``
+counts the datagram either way.
 
 ``tests/test_offboard_compiled_period.py`` checks it against the Python path bit for bit.
 """
@@ -146,26 +146,34 @@ def _read_state(rx, at, iv, fv):  # noqa: ANN001 - numba kernel
 
 
 @kernel
-def truth_read(rx, n, iv, fv):  # noqa: ANN001, ANN201 - numba kernel
-    """The truth behind the estimate in the period's datagram ``rx[:n]`` (its first frame
-    checked by ``estimate_period``) read: True if the datagram is ``PERIOD_FRAMES``' (whole
-    unsigned frames in order, one sender: ``lean.WholeFrames.values``' test for the truth's
-    two) with an ODOMETRY of ``estimator_type`` MOCAP that can be flown on, its ``time_usec``
-    then at ``iv[I_TRUTH_T]`` and its state at ``fv[F_STATE:]``; else False (the Python
-    path's)."""
+def _truth_behind(rx, n, iv):  # noqa: ANN001 - numba kernel
+    """True if the datagram ``rx[:n]`` is ``PERIOD_FRAMES``' behind its first frame (checked by
+    the caller): the truth's two frames, whole, unsigned, good CRCs, from the estimate's
+    sender (``lean.WholeFrames.values``' test), the ODOMETRY of ``estimator_type`` MOCAP
+    (not a second estimate, which the Python path would read and answer instead)."""
     hil, odo = iv[I_TRUTH_HIL], iv[I_TRUTH_ODO]
     if (n != iv[I_PERIOD_LEN]
             or not lean_jit.whole_frame_at(rx, hil, iv[I_HIL_MSGID], iv[I_HIL_SIZE],
                                            iv[I_HIL_CRC])
             or not lean_jit.whole_frame_at(rx, odo, iv[I_ODO_MSGID], iv[I_ODO_SIZE],
-                                           iv[I_ODO_CRC])):
+                                           iv[I_ODO_CRC])
+            or rx[odo + lean_jit.HEADER_LEN + iv[I_ODO_TYPE]] != iv[I_MOCAP]):
         return False
     for at in (hil, odo):  # one sender: the estimate's
         if (rx[at + lean_jit.SRC_SYSTEM_AT] != rx[lean_jit.SRC_SYSTEM_AT]
                 or rx[at + lean_jit.SRC_COMPONENT_AT] != rx[lean_jit.SRC_COMPONENT_AT]):
             return False
-    at = odo + lean_jit.HEADER_LEN
-    if rx[at + iv[I_ODO_TYPE]] != iv[I_MOCAP] or not _read_state(rx, at, iv, fv):
+    return True
+
+
+@kernel
+def truth_read(rx, iv, fv):  # noqa: ANN001, ANN201 - numba kernel
+    """The truth behind the estimate in the period's datagram ``rx`` (its frames checked by
+    ``estimate_period``: ``_truth_behind``) read: True if its state can be flown on, its
+    ``time_usec`` then at ``iv[I_TRUTH_T]`` and its state at ``fv[F_STATE:]``; else False
+    (the Python path's read: ``MavCodec.decode_after``)."""
+    at = iv[I_TRUTH_ODO] + lean_jit.HEADER_LEN
+    if not _read_state(rx, at, iv, fv):
         return False
     iv[I_TRUTH_T] = lean_jit.get_u64(rx, at)
     return True
@@ -185,12 +193,8 @@ def estimate_period(rx, tx, iv, fv, ref_rows, law, integ, n, t_us, seq, sysid, c
     if n < n0 or not lean_jit.whole_frame(rx, n0, iv[I_ODO_MSGID], iv[I_ODO_SIZE],
                                           iv[I_ODO_CRC]):
         return NOT_TAKEN
-    if n != n0:  # behind it the truth's frames and nothing else (no second estimate)
-        odo = iv[I_TRUTH_ODO]
-        if (lean_jit.unsigned_frame_end(rx, n0, n, iv[I_HIL_MSGID], iv[I_HIL_SIZE]) != odo
-                or lean_jit.unsigned_frame_end(rx, odo, n, iv[I_ODO_MSGID], iv[I_ODO_SIZE])
-                != n or rx[odo + lean_jit.HEADER_LEN + iv[I_ODO_TYPE]] != iv[I_MOCAP]):
-            return NOT_TAKEN
+    if n != n0 and not _truth_behind(rx, n, iv):  # the truth's frames, and nothing else
+        return NOT_TAKEN
     at = lean_jit.HEADER_LEN
     if (rx[at + iv[I_ODO_TYPE]] != iv[I_AUTOPILOT] or lean_jit.get_u64(rx, at) != t_us
             or not _read_state(rx, at, iv, fv)):
@@ -307,7 +311,7 @@ class CompiledEstimate:
         # compile (or load the cached kernel) now: an empty datagram
         estimate_period(np.frombuffer(b"", np.uint8), self._tx, self._iv, fv,
                         self._window[2], law, integ, 0, 0, 0, 0, 0, 0)
-        truth_read(np.frombuffer(b"", np.uint8), 0, self._iv, fv)
+        truth_read(np.zeros(PERIOD_FRAMES.length, np.uint8), self._iv, fv)
 
     @staticmethod
     def usable_for(ctrl: FlatnessController) -> bool:
@@ -368,9 +372,9 @@ class CompiledEstimate:
             codec.count_whole(n)
             return [done]
         iv = self._iv
-        if truth_read(rx, n, iv, fv):  # the truth behind it
+        if truth_read(rx, iv, fv):  # the truth behind it
             codec.count_whole(n, len(PERIOD_FRAMES.layouts))
             return [done, Odometry(int(iv[I_TRUTH_T]), MOCAP, True,
                                    _state_sample(fv[F_STATE:].tolist()),
                                    data[lean.SRC_SYSTEM_AT])]
-        return [done, *codec.decode_after(data, _ODO.frame_len)]  # a damaged or bad truth
+        return [done, *codec.decode_after(data, _ODO.frame_len)]  # a truth not usable
