@@ -13,6 +13,7 @@ from qfsitl.analysis.identify import (
     fit_second_order,
     fit_second_order_to_input,
     second_order_response,
+    second_order_response_lsim,
     unit_step_response,
 )
 from qfsitl.compose.identification import identify_attitude_loop
@@ -69,3 +70,24 @@ def test_fit_to_input_recovers_a_known_loop_from_any_excitation():
     step = second_order_response(t, (t > 0).astype(float), 2 * np.pi * 0.27, 0.86)
     assert np.allclose(step[1:], unit_step_response(t[1:] - t[1], 2 * np.pi * 0.27, 0.86),
                        atol=2e-3)
+
+
+@pytest.mark.parametrize("hz, zeta", [(0.27, 0.86), (1e-3, 0.05), (1e-3, 5.0), (3.9, 0.91),
+                                       (60.0, 0.05), (1e3, 5.0), (1e3, 0.05)])
+def test_the_filtered_response_is_lsims_over_the_fits_bounds(hz, zeta):
+    """The fit's fast response (``lfilter`` of the discretised loop) against its definition
+    (SciPy's ``lsim``, the input held), on a flight-like reference: steps and a sine, offset
+    from zero, at the logs' 250 Hz."""
+    t = 3.0 + np.arange(0.0, 60.0, 0.004)
+    u = 1.5 + (t > 8) - 0.5 * (t > 15) + 0.3 * np.sin(0.7 * t) * (t > 23)
+    fast = second_order_response(t, u, 2 * np.pi * hz, zeta)
+    ref = second_order_response_lsim(t, u, 2 * np.pi * hz, zeta)
+    assert np.max(np.abs(fast - ref)) <= 1e-7 * np.ptp(ref)
+
+
+def test_the_filtered_response_refuses_uneven_samples_as_lsim_does():
+    t = np.cumsum(np.full(100, 0.004)) * np.linspace(1.0, 1.1, 100)
+    u = np.ones(100)
+    for response in (second_order_response, second_order_response_lsim):
+        with pytest.raises(ValueError):
+            response(t, u, 2 * np.pi, 0.9)

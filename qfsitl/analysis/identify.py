@@ -8,8 +8,11 @@ several points around the guess.
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal
 from scipy.optimize import least_squares
+
+# SciPy's signal is imported where a response to an input is computed (below), not here: its
+# import is about a second, which a step fit (``fit_second_order``: the attitude step
+# experiment of ``qfsitl offboard --stack``) never needs
 
 
 def unit_step_response(t_s: np.ndarray, omega_n_rad_s: float, zeta: float) -> np.ndarray:
@@ -49,16 +52,43 @@ def fit_second_order(t_s: np.ndarray, y: np.ndarray, y0: float, amplitude: float
 
 
 
+def _loop(omega_n_rad_s: float, zeta: float) -> tuple[list[float], list[float]]:
+    """ωn²/(s² + 2ζωn s + ωn²): (numerator, denominator)."""
+    wn = omega_n_rad_s
+    return [wn * wn], [1.0, 2.0 * zeta * wn, wn * wn]
+
+
+def second_order_response_lsim(t_s: np.ndarray, u: np.ndarray, omega_n_rad_s: float,
+                               zeta: float) -> np.ndarray:
+    """``second_order_response`` by its definition: SciPy's ``lsim`` of the loop, ``u``
+    held between the samples (``interp=False``); uniform ``t_s`` (``lsim`` refuses others).
+    Its recursion is a Python loop over the samples, 50 ms for a 60 s flight's 15 000."""
+    from scipy import signal
+
+    t = np.asarray(t_s, dtype=float)
+    x = np.asarray(u, dtype=float) - float(u[0])
+    _, y, _ = signal.lsim(signal.lti(*_loop(omega_n_rad_s, zeta)), x, t - t[0], interp=False)
+    return np.asarray(y) + float(u[0])
+
+
 def second_order_response(t_s: np.ndarray, u: np.ndarray, omega_n_rad_s: float,
                           zeta: float) -> np.ndarray:
     """Output of ωn²/(s² + 2ζωn s + ωn²) driven by ``u`` (held between samples), at rest
-    at t[0] on u[0]."""
+    at t[0] on u[0]; uniform ``t_s``. The same recursion as ``second_order_response_lsim``
+    (the loop discretised with the input held, ``cont2discrete`` ``zoh``), run as a digital
+    filter (``lfilter``, compiled): equal to it within 1e-7 of the output's range over the
+    fit's bounds (tests/test_identification.py), 50× faster."""
     t = np.asarray(t_s, dtype=float)
     x = np.asarray(u, dtype=float) - float(u[0])
-    wn, z = omega_n_rad_s, zeta
-    system = signal.lti([wn * wn], [1.0, 2.0 * z * wn, wn * wn])
-    _, y, _ = signal.lsim(system, x, t - t[0], interp=False)
-    return np.asarray(y) + float(u[0])
+    if t.size < 2:
+        return np.full(t.shape, float(u[0]))
+    dt = np.diff(t)
+    if not np.allclose(dt, dt[0]):
+        raise ValueError("second_order_response needs equally spaced samples")
+    from scipy import signal
+
+    b, a, _ = signal.cont2discrete(_loop(omega_n_rad_s, zeta), float(dt[0]), method="zoh")
+    return np.asarray(signal.lfilter(np.ravel(b), a, x)) + float(u[0])
 
 
 def fit_second_order_to_input(t_s: np.ndarray, u: np.ndarray, y: np.ndarray,

@@ -130,7 +130,10 @@ def test_the_identified_loops_are_the_design_through_the_stack(report) -> None:
     loops = summary["loops"]
     assert sorted(lp["loop"] for lp in loops) == sorted(
         [f"position {a}" for a in "xyz"] + [f"attitude {a}" for a in ("phi", "theta", "psi")])
-    assert all(lp["passed"] is True for lp in loops), (stack, loops)
+    failed = [f"{lp['loop']}: {lp['identified_hz']:.3f} Hz / ζ {lp['identified_zeta']:.3f} "
+              f"against {lp['design_hz']:.3f} Hz / ζ {lp['design_zeta']:.3f} ± "
+              f"{lp['tolerance']:.1%}" for lp in loops if lp["passed"] is not True]
+    assert not failed, (stack, failed, _log(r))
     assert summary["all_passed"] and r.returncode == 0, _log(r)
     assert summary["versions"]["flight stack"].startswith(stack)
 
