@@ -5,7 +5,9 @@ the page rendered in a real browser (Debian's headless Chromium, installed by sc
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import signal
 import subprocess
 from pathlib import Path
 
@@ -14,6 +16,7 @@ import numpy as np
 import pytest
 import yaml
 
+from qfsitl.apps import paper as paper_app
 from qfsitl.cli import main
 from qfsitl.compose.paper import FIGURES
 from tests.conftest import MISSIONS
@@ -112,6 +115,46 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
 
 
 @pytest.mark.sitl
+def _images(out: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(out)): p.read_bytes()
+            for p in sorted((out / "figures").rglob("*.png"))}
+
+
+def test_the_reports_figures_are_drawn_by_its_workers_or_here_when_they_die(
+        tmp_path, capsys, monkeypatch):
+    """``qfsitl paper`` hands its drawings to two forked workers (every other one each) while
+    it computes the checks; with its workers dead it draws them itself: the same files."""
+    here: list[int] = []
+    real = paper_app._DRAWERS["run"]
+
+    def spy(*args, **kwargs):
+        here.append(os.getpid())
+        return real(*args, **kwargs)
+
+    monkeypatch.setitem(paper_app._DRAWERS, "run", spy)  # forked after: the workers' too
+    rc, out = paper_here(tmp_path / "workers", "--figures", "2,3", capsys=capsys)
+    assert rc == 0, out
+    assert here == []  # not one drawn here
+    drawn = _images(tmp_path / "workers")
+    assert set(drawn) == {"figures/fig2/overview.png", "figures/fig3/normalised.png",
+                          "figures/fig3/steps_small/overview.png",
+                          "figures/fig3/steps_large/overview.png"}
+
+    started = paper_app.plot_workers
+
+    def dead() -> paper_app.PlotWorkers:
+        workers = started()
+        assert workers.pid is not None
+        os.kill(workers.pid, signal.SIGKILL)
+        return workers
+
+    monkeypatch.setattr(paper_app, "plot_workers", dead)
+    rc, out = paper_here(tmp_path / "dead", "--figures", "2,3", capsys=capsys)
+    assert rc == 0, out
+    assert here == [os.getpid()] * 3  # Fig. 2's overview and Fig. 3's two, drawn here
+    assert _images(tmp_path / "dead") == drawn
+
+
 def test_a_failing_tolerance_fails_the_report(tmp_path, capsys):
     missions = tmp_path / "missions"
     shutil.copytree(MISSIONS, missions)

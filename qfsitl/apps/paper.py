@@ -15,6 +15,7 @@ import json
 import platform
 import subprocess
 import sys
+from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -35,6 +36,7 @@ from qfsitl.compose.paper import (
 from qfsitl.mission import Mission, MissionError, load_mission
 from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_CHECK_FAILED, EXIT_OK
 from qfsitl.runtime.flightstacks import missing
+from qfsitl.runtime.plot_workers import PlotWorkers, import_pyplot
 from qfsitl.runtime.progress import Progress
 from sim_vehicle.bridge.rates import PAPER_STACK_RATES
 
@@ -134,8 +136,17 @@ def fly_in_process(mission: Mission, run_dir: Path) -> Flight:
     return Flight(mission, result.columns, result.metrics)
 
 
-def _plots(figures: tuple[PaperFigure, ...], flights: dict[str, Flight],
-           out: Path) -> dict[int, list[Path]]:
+#: One drawing of the report: ``plot_run`` or ``plot_normalised`` ("run" / "normalised"),
+#: its positional and keyword arguments (picklable: a plot worker draws it).
+PlotJob = tuple[str, tuple[Any, ...], dict[str, Any]]
+
+_DRAWERS: dict[str, Callable[..., object]] = {"run": plot_run, "normalised": plot_normalised}
+
+
+def plot_jobs(figures: tuple[PaperFigure, ...], flights: dict[str, Flight],
+              out: Path) -> tuple[list[PlotJob], dict[int, list[Path]]]:
+    """The report's drawings of ``figures`` and, per figure, the images they write."""
+    jobs: list[PlotJob] = []
     images: dict[int, list[Path]] = {}
     for fig in figures:
         fl = [(r, flights[r.key]) for r in fig.runs if judged(r, flights)]
@@ -145,17 +156,41 @@ def _plots(figures: tuple[PaperFigure, ...], flights: dict[str, Flight],
         if fig.number == 3:
             runs = {r.label: (f.columns, {a: f.metrics["axes"][a]["amplitude_m"]
                                           for a in ("x", "y", "z")}) for r, f in fl}
-            images[3] = [plot_normalised(runs, d / "normalised.png",
-                                         title="Fig. 3 — responses ÷ step amplitude")]
+            jobs.append(("normalised", (runs, d / "normalised.png"),
+                         {"title": "Fig. 3 — responses ÷ step amplitude"}))
+            images[3] = [d / "normalised.png"]
             for r, f in fl:
-                plot_run(f.columns, d / r.key, title=f"Fig. 3 — {r.label}", per_axis=False)
+                jobs.append(("run", (f.columns, d / r.key),
+                             {"title": f"Fig. 3 — {r.label}", "per_axis": False}))
                 images[3].append(d / r.key / "overview.png")
             continue
         (r0, f0), rest = fl[0], fl[1:]
-        plot_run(f0.columns, d, title=f"Fig. {fig.number} — {f0.mission.name}",
-                 others={r.label: f.columns for r, f in rest}, label=r0.label, per_axis=False)
+        jobs.append(("run", (f0.columns, d),
+                     {"title": f"Fig. {fig.number} — {f0.mission.name}",
+                      "others": {r.label: f.columns for r, f in rest}, "label": r0.label,
+                      "per_axis": False}))
         images[fig.number] = [d / "overview.png"]
-    return images
+    return jobs, images
+
+
+def draw(jobs: list[PlotJob]) -> None:
+    """Draw ``jobs`` here, in order."""
+    for kind, args, kwargs in jobs:
+        _DRAWERS[kind](*args, **kwargs)
+
+
+def _draw_even(jobs: list[PlotJob]) -> None:
+    draw(jobs[0::2])
+
+
+def _draw_odd(jobs: list[PlotJob]) -> None:
+    draw(jobs[1::2])
+
+
+def plot_workers() -> PlotWorkers:
+    """Two forked drawers for the report's figures, every other drawing each (matplotlib
+    imported in them while the flights fly): fork before any thread."""
+    return PlotWorkers(drawers=(_draw_even, _draw_odd), prepare=import_pyplot)
 
 
 def _versions(args: argparse.Namespace) -> dict[str, str]:
@@ -239,6 +274,18 @@ def run_paper(args: argparse.Namespace) -> int:
             print(f"error: {exc}")
             return EXIT_BAD_INPUT
     out = Path(args.out)
+    workers = plot_workers()  # before any flight (and any thread)
+    try:
+        return _fly_and_report(args, figures, runs, missions, out, workers)
+    finally:
+        workers.close()  # reaped whatever happened (nothing drawn if never handed)
+
+
+def _fly_and_report(args: argparse.Namespace, figures: tuple[PaperFigure, ...],
+                    runs: list[Any], missions: dict[str, tuple[Path, Mission]], out: Path,
+                    workers: PlotWorkers) -> int:
+    """Fly ``runs``, check, plot (``workers`` drawing while the checks are computed), write
+    the report; the exit status."""
     bar = Progress(len(runs), "paper", unit="flights", enabled=not args.quiet, period_s=0.0)
     flights: dict[str, Flight] = {}
     for i, r in enumerate(runs):
@@ -250,8 +297,11 @@ def run_paper(args: argparse.Namespace) -> int:
                           if args.sitl or args.stack else fly_in_process(mission, run_dir))
     bar.label = "paper: checks"
     bar.close(len(runs))
+    jobs, images = plot_jobs(figures, flights, out)
+    handed = workers.hand(jobs)
     result = evaluate(flights, figures, stack=args.stack)
-    images = _plots(figures, flights, out)
+    if not (handed and workers.join()):  # no fork here, or a worker failed: drawn here
+        draw(jobs)
     summary = build_summary(args, figures, flights, result)
     paths = write_report(out, summary, images)
     for c in result.checks:
