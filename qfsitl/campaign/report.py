@@ -23,16 +23,10 @@ from qfsitl.campaign.plots import (
 )
 from qfsitl.campaign.store import SUMMARY_FILE
 from qfsitl.campaign.summary import summarize
-from qfsitl.runtime.plot_workers import PlotWorkers
+from qfsitl.runtime.plot_workers import PlotWorkers, import_pyplot
 
 #: What ``write_report`` hands its workers: runs, trajectories, varied fields, out, title.
 _Payload = tuple[pd.DataFrame, pd.DataFrame, Sequence[str], str, str]
-
-
-def _prepare() -> None:
-    from qfsitl.analysis.plots import _pyplot
-
-    _pyplot()
 
 
 def _bands(payload: _Payload) -> None:
@@ -47,7 +41,7 @@ def _sensitivity(payload: _Payload) -> None:
 
 def report_workers() -> PlotWorkers:
     """The campaign's two plot drawers, forked now (before any thread: the Dask client)."""
-    return PlotWorkers(drawers=(_bands, _sensitivity), prepare=_prepare)
+    return PlotWorkers(drawers=(_bands, _sensitivity), prepare=import_pyplot)
 
 
 def write_report(out: Path, runs: pd.DataFrame, trajectories: pd.DataFrame,
