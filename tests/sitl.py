@@ -12,7 +12,6 @@ SITL the developer has running (instance 0).
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import itertools
 import os
 import signal
@@ -29,6 +28,7 @@ from qfsitl.apps.run import stop
 from qfsitl.mavlink.ids import DEFAULT_SYSID
 from qfsitl.mavlink.ports import gcs_port
 from qfsitl.runtime import ports
+from qfsitl.runtime.background import die_with_parent as _die_with_parent
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
@@ -90,12 +90,6 @@ def wait_for_text(log: Path, text: str, timeout_s: float, proc: subprocess.Popen
         time.sleep(0.05)
     raise AssertionError(f"{text!r} not seen in {log} within {timeout_s} s:\n"
                          + (log.read_text(errors="replace") if log.exists() else ""))
-
-
-def _die_with_parent() -> None:
-    """In the child before exec: SIGKILL when this (the parent) process dies."""
-    with contextlib.suppress(Exception):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
 def spawn(args: list[str], log: Path | None, *, cwd: Path | None = ROOT,

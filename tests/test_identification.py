@@ -72,17 +72,22 @@ def test_fit_to_input_recovers_a_known_loop_from_any_excitation():
                        atol=2e-3)
 
 
-@pytest.mark.parametrize("hz, zeta", [(0.27, 0.86), (1e-3, 0.05), (1e-3, 5.0), (3.9, 0.91),
-                                       (60.0, 0.05), (1e3, 5.0), (1e3, 0.05)])
-def test_the_filtered_response_is_lsims_over_the_fits_bounds(hz, zeta):
+@pytest.mark.parametrize("dt_s", [0.004, 0.001])
+@pytest.mark.parametrize("hz, zeta", [(0.27, 0.86), (1e-3, 0.05), (1e-3, 1.0), (1e-3, 5.0),
+                                       (3.9, 0.91), (60.0, 0.05), (1e3, 5.0), (1e3, 0.05)])
+def test_the_filtered_response_is_lsims_over_the_fits_bounds(hz, zeta, dt_s):
     """The fit's fast response (``lfilter`` of the discretised loop) against its definition
-    (SciPy's ``lsim``, the input held), on a flight-like reference: steps and a sine, offset
-    from zero, at the logs' 250 Hz."""
-    t = 3.0 + np.arange(0.0, 60.0, 0.004)
+    (SciPy's ``lsim``, the input held), on a flight-like reference (steps and a sine, offset
+    from zero) sampled at the logs' 250 Hz and at 1 kHz, over the fit's bounds (ωn 1e-3 to
+    1e3 Hz, ζ 0.05 to 5, critical damping included). The filter's coefficients are rounded
+    near z = 1: an error of about eps / (ωn·dt)² of the response's range (10× allowed)."""
+    t = 3.0 + np.arange(0.0, 60.0, dt_s)
     u = 1.5 + (t > 8) - 0.5 * (t > 15) + 0.3 * np.sin(0.7 * t) * (t > 23)
-    fast = second_order_response(t, u, 2 * np.pi * hz, zeta)
-    ref = second_order_response_lsim(t, u, 2 * np.pi * hz, zeta)
-    assert np.max(np.abs(fast - ref)) <= 1e-7 * np.ptp(ref)
+    wn = 2 * np.pi * hz
+    fast = second_order_response(t, u, wn, zeta)
+    ref = second_order_response_lsim(t, u, wn, zeta)
+    bound = max(1e-9, 10 * np.finfo(float).eps / (wn * dt_s) ** 2)
+    assert np.max(np.abs(fast - ref)) <= bound * np.ptp(ref)
 
 
 def test_the_filtered_response_refuses_uneven_samples_as_lsim_does():

@@ -114,7 +114,6 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
     assert np.std(img) > 0.05
 
 
-@pytest.mark.sitl
 def _images(out: Path) -> dict[str, bytes]:
     return {str(p.relative_to(out)): p.read_bytes()
             for p in sorted((out / "figures").rglob("*.png"))}
@@ -155,6 +154,7 @@ def test_the_reports_figures_are_drawn_by_its_workers_or_here_when_they_die(
     assert _images(tmp_path / "dead") == drawn
 
 
+@pytest.mark.sitl
 def test_a_failing_tolerance_fails_the_report(tmp_path, capsys):
     missions = tmp_path / "missions"
     shutil.copytree(MISSIONS, missions)

@@ -48,6 +48,8 @@ class SequenceTap:
         self.last: dict[tuple[int, int], int] = {}
         self.frames: Counter[str] = Counter()
         self.breaks: list[tuple[str, int, int]] = []  # (message, expected seq, seq seen)
+        self.order: list[str] = []  # every frame's message, as it came
+        self.error: BaseException | None = None  # what ended the relay, if anything did
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._relay, daemon=True)
 
@@ -65,8 +67,15 @@ class SequenceTap:
                 self.breaks.append((msg.get_type(), expected, seq))
             self.last[src] = seq
             self.frames[msg.get_type()] += 1
+            self.order.append(msg.get_type())
 
     def _relay(self) -> None:
+        try:
+            self._forward()
+        except BaseException as exc:  # raised again in the test's thread (``running``)
+            self.error = exc
+
+    def _forward(self) -> None:
         socks = [self.vehicle_side, self.offboard_side]
         while not self._stop.is_set():
             ready, _, _ = select.select(socks, [], [], 0.1)
@@ -88,6 +97,8 @@ class SequenceTap:
             self._thread.join(5.0)
             for s in (self.vehicle_side, self.offboard_side):
                 s.close()
+        if self.error is not None:
+            raise AssertionError("the relay stopped") from self.error
 
 
 def test_the_vehicles_sequence_runs_on_through_compiled_and_python_periods(tmp_path):
@@ -110,3 +121,9 @@ def test_the_vehicles_sequence_runs_on_through_compiled_and_python_periods(tmp_p
     assert len(tap.last) == 1, tap.last
     assert sum(tap.frames.values()) > 3 * 256
     assert tap.breaks == [], tap.breaks[:10]
+    # the Python path's frames (heartbeats, on the simulated clock) come between the
+    # compiled periods, in the middle of the flight, not only before and after them
+    count = len(tap.order)
+    mid = [i for i, m in enumerate(tap.order)
+           if m == "HEARTBEAT" and count // 4 < i < 3 * count // 4]
+    assert len(mid) >= 2, (count, mid)

@@ -62,7 +62,7 @@ def second_order_response_lsim(t_s: np.ndarray, u: np.ndarray, omega_n_rad_s: fl
                                zeta: float) -> np.ndarray:
     """``second_order_response`` by its definition: SciPy's ``lsim`` of the loop, ``u``
     held between the samples (``interp=False``); uniform ``t_s`` (``lsim`` refuses others).
-    Its recursion is a Python loop over the samples, 50 ms for a 60 s flight's 15 000."""
+    Its recursion is a Python loop over the samples (docs/benchmarks.md, "Eighth pass")."""
     from scipy import signal
 
     t = np.asarray(t_s, dtype=float)
@@ -76,12 +76,14 @@ def second_order_response(t_s: np.ndarray, u: np.ndarray, omega_n_rad_s: float,
     """Output of ωn²/(s² + 2ζωn s + ωn²) driven by ``u`` (held between samples), at rest
     at t[0] on u[0]; uniform ``t_s``. The same recursion as ``second_order_response_lsim``
     (the loop discretised with the input held, ``cont2discrete`` ``zoh``), run as a digital
-    filter (``lfilter``, compiled): equal to it within 1e-7 of the output's range over the
-    fit's bounds (tests/test_identification.py), 50× faster."""
+    filter (``lfilter``, compiled). Its polynomial form rounds its coefficients near z = 1:
+    relative to the output's range it differs from ``lsim`` by about eps / (ωn·dt)², 1e-7
+    for the fit's slowest loop (1e-3 Hz) at the logs' 250 Hz, far less for the loops flown
+    (tests/test_identification.py)."""
     t = np.asarray(t_s, dtype=float)
-    x = np.asarray(u, dtype=float) - float(u[0])
     if t.size < 2:
-        return np.full(t.shape, float(u[0]))
+        return np.asarray(u, dtype=float)[:t.size].copy()
+    x = np.asarray(u, dtype=float) - float(u[0])
     dt = np.diff(t)
     if not np.allclose(dt, dt[0]):
         raise ValueError("second_order_response needs equally spaced samples")

@@ -300,7 +300,8 @@ def _fly_and_report(args: argparse.Namespace, figures: tuple[PaperFigure, ...],
     jobs, images = plot_jobs(figures, flights, out)
     handed = workers.hand(jobs)
     result = evaluate(flights, figures, stack=args.stack)
-    if not (handed and workers.join()):  # no fork here, or a worker failed: drawn here
+    drawn = workers.join()  # first, whatever ``hand`` said: none is drawing after it
+    if not (handed and drawn):  # no fork here, or a worker failed: drawn here
         draw(jobs)
     summary = build_summary(args, figures, flights, result)
     paths = write_report(out, summary, images)

@@ -11,6 +11,7 @@ can be.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
 import queue
 import signal
@@ -97,6 +98,18 @@ class Forked:
     @staticmethod
     def _wait(pid: int, timeout_s: float) -> bool:
         return wait_child(pid, timeout_s)
+
+
+#: Linux's ``prctl`` option: the signal a process gets when its parent dies
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent() -> None:
+    """In a child: SIGKILL when its parent (the thread that forked it) dies (Linux
+    ``prctl(PR_SET_PDEATHSIG)``; elsewhere nothing): a child that its parent's killer could
+    not reach ends with it."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
 def wait_child(pid: int, timeout_s: float) -> bool:

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from qfsitl.runtime import placement
-from qfsitl.runtime.background import JOIN_TIMEOUT_S, wait_child
+from qfsitl.runtime.background import JOIN_TIMEOUT_S, die_with_parent, wait_child
 
 #: One figure (or several) drawn from what ``PlotWorkers.hand`` gave.
 Drawer = Callable[[Any], object]
@@ -105,6 +105,7 @@ def _serve(fds: Sequence[int], drawers: Sequence[Drawer], prepare: Callable[[], 
         if pid == 0:
             code = 1
             try:
+                die_with_parent()  # killed with the first child (``join``'s timeout)
                 for j, fd in enumerate(fds):
                     if j != i:
                         os.close(fd)
@@ -114,12 +115,14 @@ def _serve(fds: Sequence[int], drawers: Sequence[Drawer], prepare: Callable[[], 
         children[i] = pid
         os.close(fds[i])
     code = 0
-    for i, fd in enumerate(fds):
-        if i not in children:
-            code = _draw(fd, drawers[i]) or code
-    for pid in children.values():
-        _, status = os.waitpid(pid, 0)
-        code = code or int(os.waitstatus_to_exitcode(status) != 0)
+    try:
+        for i, fd in enumerate(fds):
+            if i not in children:
+                code = _draw(fd, drawers[i]) or code
+    finally:  # a drawer of this child that raised: the others still reaped before it ends
+        for pid in children.values():
+            _, status = os.waitpid(pid, 0)
+            code = code or int(os.waitstatus_to_exitcode(status) != 0)
     return code
 
 
@@ -184,6 +187,8 @@ class PlotWorkers:
         self.join()
 
     def join(self, timeout_s: float = JOIN_TIMEOUT_S) -> bool:
-        """Wait for the workers: True if both drew what ``draw`` gave them."""
+        """Wait for the workers: True if both drew what ``draw`` gave them. After a False
+        none is left drawing (the first is killed at the timeout, the others die with it),
+        so the caller may draw the same files itself."""
         pid, self.pid = self.pid, None
         return pid is not None and wait_child(pid, timeout_s)
