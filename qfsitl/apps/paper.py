@@ -30,6 +30,7 @@ from qfsitl.compose.paper import (
     Flight,
     PaperFigure,
     PaperResult,
+    PaperRun,
     evaluate,
     judged,
 )
@@ -282,7 +283,7 @@ def run_paper(args: argparse.Namespace) -> int:
 
 
 def _fly_and_report(args: argparse.Namespace, figures: tuple[PaperFigure, ...],
-                    runs: list[Any], missions: dict[str, tuple[Path, Mission]], out: Path,
+                    runs: list[PaperRun], missions: dict[str, tuple[Path, Mission]], out: Path,
                     workers: PlotWorkers) -> int:
     """Fly ``runs``, check, plot (``workers`` drawing while the checks are computed), write
     the report; the exit status."""
