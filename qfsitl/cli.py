@@ -20,7 +20,8 @@ from typing import Any, NoReturn
 from qfsitl.mavlink.ports import LOOPBACK
 from qfsitl.runtime import phases
 from qfsitl.runtime.collector import collector_paused
-from qfsitl.runtime.exit_codes import EXIT_INTERRUPTED
+from qfsitl.runtime.exit_codes import EXIT_BAD_INPUT, EXIT_INTERRUPTED
+from qfsitl.telemetry.session import TelemetryOpenError
 
 #: subcommand -> (the module with its ``register(subparsers)``, its line in --help), in the
 #: order shown by --help
@@ -116,6 +117,9 @@ def main(argv: list[str] | None = None, *, freeze_imports: bool = False) -> int:
     except KeyboardInterrupt:
         print("qfsitl: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except TelemetryOpenError as exc:
+        print(f"error: {exc}", flush=True)
+        return EXIT_BAD_INPUT
 
 
 def _exit_code(code: object) -> int:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from qfsitl.analysis.identify import unit_step_response
-from qfsitl.apps.offboard.attitude_steps import run_attitude_steps, step_axis
+from qfsitl.apps.offboard.attitude_steps import GATE_SETTLES, run_attitude_steps, step_axis
 from qfsitl.compose.paper import ATTITUDE_STEP_RAD, STACK_STEP_HOLD_S
 from qfsitl.math.rotations import euler_to_quat, quat_to_euler
 from qfsitl.mavlink.frames import quat_nwu_flu_to_ned_frd
@@ -71,17 +71,23 @@ class ScriptedCompanion:
     foreign_every: int = 3  # an empty poll every few
     attitude_sink: list[Msg] | None = None
     hover_tilt: tuple[float, float] = (0.0, 0.0)  # roll, pitch the stack settles at [rad]
+    gate_engages_after: int | None = None  # settles before the companion gate engages
+    settles: int = 0
 
     def __post_init__(self) -> None:
         self.side = SimpleNamespace(controller=SimpleNamespace(
             estimates=SimpleNamespace(mass_kg=0.5, gravity_m_s2=9.81)))
         self.attitude = _att(self.t0_ms, [0.0, 0.0, PSI0])
         self._reads = 0
+        self.gate = SimpleNamespace(enabled=self.gate_engages_after is not None, active=False)
 
     def _hover(self) -> list[float]:
         return [*self.hover_tilt, PSI0]
 
     def arm_and_settle(self) -> Msg:
+        self.settles += 1
+        self.gate.active = (self.gate.enabled
+                            and self.settles > (self.gate_engages_after or 0))
         self.t0_ms += 5_000
         self.attitude = _att(self.t0_ms, self._hover())
         self.queue = []
@@ -160,3 +166,20 @@ def test_every_axis_in_turn() -> None:
 def test_a_silent_stack_ends_the_step_unflown() -> None:
     comp = ScriptedCompanion(opts=SimpleNamespace(lost_timeout_s=0.05), foreign_every=1)
     assert step_axis(comp, 0, 0.1) is None  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("engages_after, settles, gated", [
+    (None, 1, None),  # no gate: stepped at once
+    (0, 1, True),  # engaged in the take-off's settle
+    (2, 3, True),  # two more settles until the estimates came at the control rate
+    (GATE_SETTLES + 5, GATE_SETTLES + 1, False),  # never: stepped anyway, and said so
+])
+def test_a_step_waits_for_the_companion_gate(engages_after, settles, gated) -> None:
+    """With the companion gate on, the step is flown in the lockstep: settled again until the
+    gate has engaged, ``GATE_SETTLES`` times at most (ungated, a loaded companion lets the
+    stack run ahead and read the step late in its own time)."""
+    comp = ScriptedCompanion(gate_engages_after=engages_after)
+    result = step_axis(comp, 0, ATTITUDE_STEP_RAD[0])
+    assert result is not None and comp.settles == settles
+    assert result["gated"] is gated and result["t0_ms"] == comp.t0_ms
+    assert abs(result["identified_hz"] - HZ) < 0.02 * HZ

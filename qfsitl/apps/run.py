@@ -256,6 +256,22 @@ def _start_stack(args: argparse.Namespace, out_dir: Path) -> subprocess.Popen:
     return proc
 
 
+def _out_dir(args: argparse.Namespace) -> Path:
+    """The run's output directory (``--out``, else ``out/<mission>``)."""
+    return Path(args.out) if args.out else Path("out") / Path(args.mission).stem
+
+
+def _place_px4_steps(args: argparse.Namespace) -> None:
+    """The attitude steps' path through PX4 (``qfsitl.compose.px4_cascade``) from its ULog,
+    into metrics.json, once PX4 has closed the log."""
+    from qfsitl.compose.px4_cascade import annotate_metrics
+
+    out_dir = _out_dir(args)
+    loop_hz = STACK_RATE_PROFILES[args.stack_rates].px4_imu_rate_hz
+    for line in annotate_metrics(out_dir / "metrics.json", out_dir / args.stack, loop_hz):
+        print(line, flush=True)
+
+
 def run_both(args: argparse.Namespace) -> int:
     """Start both (and the flight stack of ``--stack``), wait for the offboard, stop them
     all; the offboard's exit status."""
@@ -279,7 +295,7 @@ def run_both(args: argparse.Namespace) -> int:
             except (RuntimeError, OSError) as exc:
                 print(f"error: {exc}")
                 return EXIT_BAD_INPUT
-        out_dir = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
+        out_dir = _out_dir(args)
         stack = _start_stack(args, out_dir)
     recorder = _start_recorder(args) if args.record else None
     foxglove = _start_foxglove(args) if args.foxglove is not None else None
@@ -294,7 +310,10 @@ def run_both(args: argparse.Namespace) -> int:
             return EXIT_BAD_INPUT
         if foxglove is not None:
             print(f"foxglove: {ws_url(args.foxglove)} (layout docs/foxglove-layout.json)")
-        return _run_vehicle_and_offboard(args, stack)
+        rc = _run_vehicle_and_offboard(args, stack)
+        if stack is not None and args.stack == "px4" and args.attitude_steps:
+            _place_px4_steps(args)
+        return rc
     finally:
         if foxglove is not None:
             stop(foxglove, signal.SIGINT, 10.0)
@@ -317,7 +336,7 @@ def _start_recorder(args: argparse.Namespace) -> subprocess.Popen:
 
 
 def _foxglove_log(args: argparse.Namespace) -> Path:
-    out_dir = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
+    out_dir = _out_dir(args)
     return out_dir / "foxglove.log"
 
 
@@ -342,6 +361,28 @@ def _wait_for(proc: subprocess.Popen, log: Path, text: str,
             return True
         time.sleep(0.1)
     return False
+
+
+#: wall s between looks at the flight stack while the offboard flies
+STACK_WATCH_S = 0.5
+
+
+def wait_offboard(offboard: subprocess.Popen, stack: subprocess.Popen | None,
+                  stack_dir: Path) -> int:
+    """The offboard's exit status; a ``stack`` that ends first (it did not start, e.g. a
+    PX4 of the same instance running already, or it died) leaves nothing to fly: the
+    offboard is stopped at once, not left waiting out its timeouts, and the vehicle is
+    reported lost."""
+    while True:
+        try:
+            return offboard.wait(STACK_WATCH_S)
+        except subprocess.TimeoutExpired:
+            if stack is None or stack.poll() is None:
+                continue
+        print(f"error: the flight stack exited (status {stack.returncode}) while the offboard "
+              f"was flying or waiting for it; its log is in {stack_dir}", flush=True)
+        stop(offboard, signal.SIGINT, 15.0)
+        return EXIT_VEHICLE_LOST
 
 
 def _run_vehicle_and_offboard(args: argparse.Namespace,
@@ -378,20 +419,14 @@ def _run_vehicle_and_offboard(args: argparse.Namespace,
             if not ready:
                 print("error: the vehicle did not start" + (" (interrupted)" if received else ""))
                 return EXIT_INTERRUPTED if received else EXIT_VEHICLE_LOST
-            out_dir = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
+            out_dir = _out_dir(args)
             out_dir.mkdir(parents=True, exist_ok=True)
             vehicle_log = out_dir / "vehicle.log"
             vehicle_log.write_text(line)
             pump = threading.Thread(target=_pump, args=(vehicle.stdout, vehicle_log),
                                     daemon=True)
             pump.start()
-            while True:
-                try:
-                    rc = offboard.wait()
-                    break
-                except InterruptedError:
-                    continue
-            return rc
+            return wait_offboard(offboard, stack, _out_dir(args) / args.stack)
     finally:
         for p in offboard_box:
             stop(p, signal.SIGINT, 15.0)

@@ -29,6 +29,7 @@ Tolerances (one place):
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Callable, Mapping
@@ -563,9 +564,10 @@ def answer_late_loops(loop: StackLoop, rate_hz: float) -> int:
     return max(1, round(loop.loop_hz / rate_hz))
 
 
-@functools.lru_cache(maxsize=32)
+@functools.lru_cache(maxsize=64)
 def stack_attitude_prediction(hz: float, zeta: float, rate_hz: float, stack: str,
-                              motor_tau_s: float, rates: StackRates | None = None
+                              motor_tau_s: float, rates: StackRates | None = None,
+                              path: tuple[int, int, int] | None = None
                               ) -> tuple[float, float, float]:
     """(ωn in Hz, ζ, relative tolerance) the step experiment through ``stack`` identifies
     when the stack realises the design exactly (``sim_vehicle.bridge.tuning``).
@@ -578,12 +580,22 @@ def stack_attitude_prediction(hz: float, zeta: float, rate_hz: float, stack: str
     the experiment identifies it (no dead time in the model). The companion's answer may
     take up to ``answer_late_loops`` more: the tolerance is the larger relative change of
     ωn or ζ between the prediction and the earliest or the latest case. ``rates``: the
-    profile the stack flew (default: ``paper --stack``'s, ``STACK_LOOPS``)."""
+    profile the stack flew (default: ``paper --stack``'s, ``STACK_LOOPS``).
+
+    ``path``: where the stack's log placed the step (``qfsitl.compose.px4_cascade``): the
+    angle controller read it ``read`` loops after the estimate and the rate controller used
+    the stepped rate setpoints ``cascade`` (smallest, largest over the step) loops after
+    they were made. A loaded machine moves both (PX4's EKF2 running a loop behind, its
+    threads answering a loop late); the prediction is then the design through that path
+    (the mean response over the cascades), the tolerance still the one above: the log
+    places the read, but what the model leaves out of the stack's loops (PX4's rate D term
+    and filters, EKF2's attitude) was measured 2-4 % below it, which one loop of read
+    (≈ 7 % at 250 Hz, ≈ 4 % at 500 Hz) would not safely cover."""
     loop = STACK_LOOPS[stack] if rates is None else stack_loop(stack, rates)
     every = max(1, round(loop.loop_hz / rate_hz))
 
-    def response(setpoint_loop: int) -> tuple[np.ndarray, np.ndarray]:
-        return cascade_step_response(hz, zeta, motor_tau_s, loop, setpoint_loop)
+    def response(setpoint_loop: int, cascade: StackLoop = loop) -> tuple[np.ndarray, np.ndarray]:
+        return cascade_step_response(hz, zeta, motor_tau_s, cascade, setpoint_loop)
 
     def fit(t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
         return fit_second_order(t[::every], y[::every], 0.0, 1.0, guess=(hz * 0.7, 0.7))
@@ -594,6 +606,11 @@ def stack_attitude_prediction(hz: float, zeta: float, rate_hz: float, stack: str
     extremes = (fit(*response(first)),
                 fit(*response(last_sent + answer_late_loops(loop, rate_hz))))
     tol = max(_rel(x[i], mid[i]) for x in extremes for i in (0, 1))
+    if path is not None:
+        read, lowest, highest = path
+        cascades = [dataclasses.replace(loop, cascade_loops=c)
+                    for c in range(lowest, highest + 1)]
+        mid = fit(t, np.mean([response(read, c)[1] for c in cascades], axis=0))
     return mid[0], mid[1], tol
 
 
@@ -604,15 +621,40 @@ def stack_attitude_loops(flight: Flight, stack: str) -> list[LoopId]:
     d = flight.mission.controller.attitude
     rate = float(flight.metrics.get("rate_hz", flight.mission.controller.rate_hz))
     loop = STACK_LOOPS[stack]
-    hz, zeta, tol = stack_attitude_prediction(d.natural_frequency_hz, d.damping, rate, stack,
-                                              vehicle_params(flight.mission).motor_time_constant_s)
-    last = loop.first_loop + loop.send_jitter_loops + answer_late_loops(loop, rate)
-    source = (f"step experiment through {stack} (design {d.natural_frequency_hz:g} Hz / ζ "
-              f"{d.damping:g} as {stack}'s {loop.loop_hz:g} Hz cascade, the setpoint read "
-              f"{loop.first_loop}-{last} loops after its estimate; {rate:g} Hz companion)")
-    return [LoopId(f"attitude {r['axis']}", source, hz, zeta, float(r["identified_hz"]),
-                   float(r["identified_zeta"]), tolerance=tol)
-            for r in flight.metrics.get("attitude_steps", ())]
+    out = []
+    for r in flight.metrics.get("attitude_steps", ()):
+        path = step_path_of(r)
+        hz, zeta, tol = stack_attitude_prediction(
+            d.natural_frequency_hz, d.damping, rate, stack,
+            vehicle_params(flight.mission).motor_time_constant_s, None, path)
+        if path is None:
+            last = loop.first_loop + loop.send_jitter_loops + answer_late_loops(loop, rate)
+            read = f"the setpoint read {loop.first_loop}-{last} loops after its estimate"
+        else:
+            cascade = f"{path[1]}" if path[1] == path[2] else f"{path[1]}-{path[2]}"
+            read = (f"{stack}'s log: the setpoint read {path[0]} loops after its estimate, "
+                    f"the rate controller {cascade} after that")
+        source = (f"step experiment through {stack} (design {d.natural_frequency_hz:g} Hz / ζ "
+                  f"{d.damping:g} as {stack}'s {loop.loop_hz:g} Hz cascade, {read}; "
+                  f"{rate:g} Hz companion)")
+        out.append(LoopId(f"attitude {r['axis']}", source, hz, zeta, float(r["identified_hz"]),
+                          float(r["identified_zeta"]), tolerance=tol))
+    return out
+
+
+def step_path_of(step: Mapping[str, Any]) -> tuple[int, int, int] | None:
+    """(read, smallest cascade, largest cascade) loops of a step experiment's entry in
+    metrics.json where the stack's log placed it (``px4_path``,
+    ``qfsitl.compose.px4_cascade``), else None (no path, or not one the model can fly)."""
+    path = step.get("px4_path")
+    if not isinstance(path, Mapping):
+        return None
+    try:
+        read = int(path["read_loops"])
+        lowest, highest = (int(x) for x in path["cascade_loops"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    return (read, lowest, highest) if read >= 0 and 1 <= lowest <= highest else None
 
 
 def evaluate(flights: Mapping[str, Flight], figures: tuple[PaperFigure, ...] = FIGURES, *,

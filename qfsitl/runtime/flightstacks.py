@@ -152,6 +152,37 @@ class StackCommand:
                                     stdin=subprocess.DEVNULL, start_new_session=True)
 
 
+#: Topics PX4's logger writes beside its profile's (``SDLOG_PROFILE``), name → interval
+#: [ms] (0: every message): the logger reads ``etc/logging/logger_topics.txt`` under its
+#: storage dir, the working directory in SITL (logged_topics.cpp,
+#: ``LoggedTopics::add_topics_from_file``; a topic already in the profile takes the file's
+#: interval). ``vehicle_attitude_setpoint``, the companion's SET_ATTITUDE_TARGET as the
+#: MAVLink receiver published it (the profile logs it every 50 ms), at every message: its
+#: ``timestamp`` is the stack time the stack took each setpoint
+#: (``qfsitl.compose.px4_cascade``). ``vehicle_attitude`` is in the profile already at
+#: every message (estimator replay), with the IMU sample it answers.
+PX4_LOGGED_TOPICS: dict[str, int] = {"vehicle_attitude_setpoint": 0, "actuator_motors": 0}
+
+
+def px4_rootfs_etc(workdir: Path, etc: Path) -> Path:
+    """``workdir/etc`` as a directory of links to the build's ``etc`` entries plus
+    ``logging/logger_topics.txt`` (``PX4_LOGGED_TOPICS``). PX4 links its working
+    directory's ``etc`` to the build's only where no directory is there
+    (``create_symlinks_if_needed``, posix main.cpp), so the build stays untouched."""
+    here = workdir / "etc"
+    if here.is_symlink() or here.is_file():
+        here.unlink()
+    elif here.is_dir():
+        shutil.rmtree(here)
+    (here / "logging").mkdir(parents=True)
+    for entry in etc.iterdir() if etc.is_dir() else ():
+        if entry.name != "logging":
+            (here / entry.name).symlink_to(entry.resolve())
+    (here / "logging" / "logger_topics.txt").write_text(
+        "".join(f"{name} {interval_ms}\n" for name, interval_ms in PX4_LOGGED_TOPICS.items()))
+    return here
+
+
 def px4_command(workdir: Path, instance: int, params: dict[str, str], *, model: str = "none_iris",
                 speed: float = 1.0, px4: str | None = None) -> StackCommand:
     """PX4 SITL with airframe ``model`` (an external simulator's: ``none_iris``), parameters
@@ -163,6 +194,7 @@ def px4_command(workdir: Path, instance: int, params: dict[str, str], *, model: 
             shutil.rmtree(target, ignore_errors=True)
         elif target.exists():
             target.unlink()
+    px4_rootfs_etc(workdir, d / "etc")
     env = {"PX4_SIM_MODEL": model, "PX4_SIM_SPEED_FACTOR": f"{speed:g}"}
     env.update({f"PX4_PARAM_{k}": v for k, v in params.items()})
     argv = [str(d / "bin" / "px4"), "-i", str(instance), "-d", "-s", "etc/init.d-posix/rcS",

@@ -180,6 +180,11 @@ def load_config(config_file: str) -> zenoh.Config:
     return sanitize_config(zenoh.Config.from_file(config_file))
 
 
+class TelemetryOpenError(RuntimeError):
+    """zenoh could not open a session (its listening port in use, a bad config): the app
+    says so in one line and exits (``qfsitl.cli.main``), without a traceback."""
+
+
 def open_session(
     config_file: str | None = None,
     *,
@@ -196,10 +201,18 @@ def open_session(
     """
     import zenoh
 
-    if config_file is not None:
-        return zenoh.open(load_config(config_file))
-    ports = tool_connect_ports() if connect_ports is None else list(connect_ports)
-    return zenoh.open(loopback_config(listen_port, ports, mode))
+    try:
+        if config_file is not None:
+            return zenoh.open(load_config(config_file))
+        ports = tool_connect_ports() if connect_ports is None else list(connect_ports)
+        return zenoh.open(loopback_config(listen_port, ports, mode))
+    except zenoh.ZError as exc:
+        where = (f"--zenoh-config {config_file}" if config_file is not None else
+                 f"tcp/{LOOPBACK}:{listen_port}" if listen_port is not None else "its peers")
+        raise TelemetryOpenError(
+            f"telemetry: zenoh cannot open its session on {where} "
+            f"({str(exc).split(' at ')[0].split(': [')[-1].rstrip(']')}); another process "
+            "of this instance may hold it: another --instance, or --no-telemetry") from None
 
 
 def _port_list(text: str) -> list[int]:

@@ -12,7 +12,10 @@ One flight per stack (a module fixture) holds three claims:
 - The stack's attitude loop, identified by the step experiment through the stack, is the
   design seen through the stack's cascade and the loops its setpoint takes to reach it,
   within the tolerance the companion's answer time implies
-  (``qfsitl.compose.paper.stack_attitude_prediction``, derived there).
+  (``qfsitl.compose.paper.stack_attitude_prediction``, derived there). Through PX4 the
+  cascade is the one its own log shows for each step (``qfsitl.compose.px4_cascade``: on a
+  loaded machine EKF2 runs a loop behind and the read comes a loop late, and the loop
+  identified moves with them, 3.59 → 3.15 Hz).
 - The recording of the bridged vehicle's truth, joined with the companion's reference by
   time, reports the same flight as the companion's own log (the stack's estimate) up to the
   stack's estimation error.
@@ -28,7 +31,7 @@ import numpy as np
 import pytest
 
 from qfsitl.compose.blocks import vehicle_params
-from qfsitl.compose.paper import stack_attitude_prediction
+from qfsitl.compose.paper import stack_attitude_prediction, step_path_of
 from qfsitl.mission import load_mission
 from sim_vehicle.bridge.rates import DEFAULT_STACK_RATES, STACK_RATE_PROFILES
 from tests.flightstacks.runner import free_instance, skip_reason
@@ -120,10 +123,15 @@ def test_attitude_loop_through_a_real_stack_is_the_design(flight) -> None:
     steps = m.get("attitude_steps", [])
     assert [s["axis"] for s in steps] == ["phi", "theta", "psi"], steps
     d = PAPER.controller.attitude
-    hz, zeta, tol = stack_attitude_prediction(  # run --stack flies the default loop rates
-        d.natural_frequency_hz, d.damping, m["rate_hz"], stack,
-        vehicle_params(PAPER).motor_time_constant_s, STACK_RATE_PROFILES[DEFAULT_STACK_RATES])
     for s in steps:
-        assert abs(s["identified_hz"] - hz) <= tol * hz, (stack, s["axis"], s["identified_hz"])
-        assert abs(s["identified_zeta"] - zeta) <= tol * zeta, (stack, s["axis"],
-                                                                s["identified_zeta"])
+        # through PX4 its log places each step (read, cascade), which a loaded machine moves
+        path = step_path_of(s)
+        assert (path is None) == (stack != "px4"), (stack, s.get("px4_path"))
+        hz, zeta, tol = stack_attitude_prediction(  # run --stack flies the default loop rates
+            d.natural_frequency_hz, d.damping, m["rate_hz"], stack,
+            vehicle_params(PAPER).motor_time_constant_s, STACK_RATE_PROFILES[DEFAULT_STACK_RATES],
+            path)
+        seen = (stack, s["axis"], s["identified_hz"], s["identified_zeta"], s.get("px4_path"),
+                "predicted", hz, zeta, tol)
+        assert abs(s["identified_hz"] - hz) <= tol * hz, seen
+        assert abs(s["identified_zeta"] - zeta) <= tol * zeta, seen

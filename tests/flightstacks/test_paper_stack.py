@@ -52,6 +52,9 @@ The attitude loop through each stack is judged against the design as the stack's
 runs it: the rate controller one loop behind the angle controller, the setpoint read one
 or two loops after its estimate (``qfsitl.compose.paper.STACK_LOOPS``, from the stacks'
 source); not against the design half a companion period late, which no stack can reach.
+Through PX4, whose lockstep lets EKF2 fall a loop or two behind on a loaded machine (one CI
+flight in about ten identified φ at 3.58 Hz / ζ 0.82 against 3.87 / 0.91 ± 9.4 %), the
+cascade is the one PX4's own log shows for each step (``qfsitl.compose.px4_cascade``).
 """
 
 from __future__ import annotations
@@ -134,6 +137,9 @@ def test_the_identified_loops_are_the_design_through_the_stack(report) -> None:
               f"against {lp['design_hz']:.3f} Hz / ζ {lp['design_zeta']:.3f} ± "
               f"{lp['tolerance']:.1%}" for lp in loops if lp["passed"] is not True]
     assert not failed, (stack, failed, _log(r))
+    if stack == "px4":  # each step placed by PX4's log, the prediction through that path
+        placed = [lp["loop"] for lp in loops if "px4's log" in lp.get("source", "")]
+        assert len(placed) == 3, (loops, _log(r))
     assert summary["all_passed"] and r.returncode == 0, _log(r)
     assert summary["versions"]["flight stack"].startswith(stack)
 

@@ -9,8 +9,11 @@ Euler angles), timed on the stack's clock from the LOCAL_POSITION_NED the step a
 loop identified is the one the companion's position loop flies through — setpoint latency,
 the stack's attitude and rate loops, its estimator, the bridged motors and rigid body.
 
-Per axis: settle at the start pose under the position loop, hold the stepped attitude for
+Per axis: settle at the start pose under the position loop (with the companion gate on,
+until it has engaged, ``GATE_SETTLES`` settles at most), hold the stepped attitude for
 ``STACK_STEP_HOLD_S``, fit (``qfsitl.analysis.identify.fit_second_order``), settle again.
+Each result carries ``t0_ms``, the estimate's stack time, which ``qfsitl run --stack px4``
+places in PX4's log after the flight (``qfsitl.compose.px4_cascade``).
 """
 
 from __future__ import annotations
@@ -29,6 +32,10 @@ from qfsitl.mavlink.frames import quat_ned_frd_to_nwu_flu
 if TYPE_CHECKING:
     from qfsitl.apps.offboard.companion import StackCompanion
 
+#: settles more a step waits for at most while the companion gate has not engaged (the
+#: estimates not yet at the control rate): ungated, the stack runs ahead of a loaded
+#: companion and reads the step late in its own time
+GATE_SETTLES = 3
 
 
 def _angle(msg: Any, axis: int) -> float:
@@ -40,6 +47,10 @@ def step_axis(comp: StackCompanion, axis: int, amplitude_rad: float) -> dict[str
     """Settle, step ``axis`` by ``amplitude_rad``, hold; the samples and the fit (None when
     the stack did not settle or the step could not be flown)."""
     first = comp.arm_and_settle()
+    for _ in range(GATE_SETTLES):  # the step in the lockstep, not with the stack running free
+        if first is None or comp.gate.active or not comp.gate.enabled:
+            break
+        first = comp.arm_and_settle()
     if first is None or comp.attitude is None:
         return None
     t0_ms = first.time_boot_ms
@@ -81,7 +92,8 @@ def step_axis(comp: StackCompanion, axis: int, amplitude_rad: float) -> dict[str
     hz, zeta = fit_second_order(np.array(t), np.array(y), y0, euler[axis] - y0,
                                 guess=(design.natural_frequency_hz * 0.7, 0.7))
     return {"axis": EULER_AXES[axis], "amplitude_rad": amplitude_rad, "identified_hz": hz,
-            "identified_zeta": zeta, "samples": len(t), "t_s": t, "angle_rad": y}
+            "identified_zeta": zeta, "samples": len(t), "t0_ms": t0_ms,
+            "gated": comp.gate.active if comp.gate.enabled else None, "t_s": t, "angle_rad": y}
 
 
 def run_attitude_steps(comp: StackCompanion) -> list[dict[str, Any]]:

@@ -1,0 +1,251 @@
+"""Where PX4's cascade read each attitude step of the step experiment, read from PX4's own
+ULog (pyulog) after the flight.
+
+The step experiment through PX4 (``qfsitl run --stack px4 --attitude-steps``) times each
+step from the estimate it answers (LOCAL_POSITION_NED ``time_boot_ms``: EKF2's publication
+of sample j on the lockstep clock). What the stack did with the step shows in its topics,
+all stamped on that clock and logged at every message (``PX4_LOGGED_TOPICS``, and
+``vehicle_attitude`` in the estimator-replay profile):
+
+- ``vehicle_attitude``: ``timestamp`` − ``timestamp_sample`` is how many loops after its
+  IMU sample EKF2 published it (``lag_loops``). 0 when EKF2 keeps up; 1 and more when PX4's
+  lockstep let the next sample in before EKF2 ran (``LockstepComponents::
+  unregister_component`` posts the components' semaphore uncapped: docs/flight-stacks.md,
+  "PX4 on a loaded machine"). ``mc_att_control`` runs on it, so its rate setpoints reach
+  ``mc_rate_control``, which runs on the gyro first, ``CASCADE_LOOPS`` + that lag samples
+  after the sample they were made from (``cascade_loops``).
+- ``actuator_motors``: ``mc_rate_control``'s output (through the allocator) for gyro
+  sample ``timestamp_sample``: the first that jumped is the rate controller's first use of
+  a stepped rate setpoint, ``read_loops`` + ``cascade_loops`` samples after sample j; so the
+  angle controller read the step ``read_loops`` samples after j (the model's
+  ``setpoint_loop``).
+- ``vehicle_attitude_setpoint``: the companion's SET_ATTITUDE_TARGET as PX4's MAVLink
+  receiver published it: the first with the step is when PX4 took it (``taken_ms``, for
+  the reader: a setpoint taken in a sample may be read in it or the next, as the threads
+  fall).
+
+The rate setpoints themselves (``vehicle_rates_setpoint``) would place the read directly,
+but the logger copies a topic's newest message when it runs and was seen to miss one at
+the step; the motor outputs and the lag place it through the mechanism.
+
+On an idle machine ``read_loops`` is 1 and ``cascade_loops`` 1, as PX4's source orders its
+modules (``qfsitl.compose.paper.StackLoop``); loaded, 1-2 and 1-2 were seen.
+``qfsitl.compose.paper.stack_attitude_prediction`` takes them: the design through the
+cascade PX4 actually ran in that step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from qfsitl.compose.identification import EULER_AXES
+from qfsitl.compose.paper import STACK_LOOPS
+
+#: the window of the step whose estimator lag counts [s] after its estimate: the rise
+#: (the design's 4.24 Hz loop is at 90 % in ≈ 0.15 s), with margin
+LAG_WINDOW_S = 0.3
+#: The rate controller's first output on a stepped rate setpoint is its largest change in
+#: the step's rise (the rate error is largest then: the design's rate setpoint jumps to
+#: ωn/2ζ · step, the rate's peak later is ωn/e · step, 0.74 of it at ζ 1), so the first
+#: output within ``LAG_WINDOW_S`` to change by half the largest change is it; the largest
+#: must stand ``ONSET_OVER_NOISE`` times above the motors' changes over the
+#: ``NOISE_LOOPS`` samples before the estimate (the hover's), or the log shows no answer.
+ONSET_OVER_NOISE = 5.0
+NOISE_LOOPS = 20
+#: PX4's cascade with EKF2 keeping up: ``mc_rate_control`` runs on the gyro before EKF2's
+#: attitude of the same sample, so it uses the rate setpoint made one sample before
+CASCADE_LOOPS = STACK_LOOPS["px4"].cascade_loops
+
+
+@dataclass(frozen=True)
+class StepPath:
+    """What PX4's log says of one attitude step (module docstring): the angle controller
+    read it ``read_loops`` samples after the estimate's, the rate controller used its rate
+    setpoints ``cascade_loops`` (smallest, largest over ``LAG_WINDOW_S``) samples after
+    they were made, as EKF2 published its attitude ``lag_loops`` loops after its samples;
+    the receiver took the setpoint ``taken_ms`` after the estimate's publication."""
+
+    axis: str
+    read_loops: int
+    cascade_loops: tuple[int, int]
+    lag_loops: tuple[int, int]
+    taken_ms: float
+
+    def as_dict(self) -> dict[str, Any]:
+        """The path as metrics.json carries it (``attitude_steps[i]["px4_path"]``)."""
+        return {**asdict(self), "cascade_loops": list(self.cascade_loops),
+                "lag_loops": list(self.lag_loops)}
+
+
+def euler_axis_rad(q_wxyz: np.ndarray, axis: int) -> np.ndarray:
+    """One ZYX Euler angle [rad] of quaternions (rows w, x, y, z), as PX4's
+    ``matrix::Eulerf`` reads them (roll, pitch, yaw of FRD in NED)."""
+    w, x, y, z = q_wxyz
+    if axis == 0:
+        return np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    if axis == 1:
+        return np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+@dataclass(frozen=True)
+class CascadeLog:
+    """The three topics of one flight, as arrays (µs stamps on the lockstep clock)."""
+
+    attitude_t_us: np.ndarray
+    attitude_sample_us: np.ndarray
+    setpoint_t_us: np.ndarray
+    setpoint_q_wxyz: np.ndarray  # rows w, x, y, z
+    motors_sample_us: np.ndarray
+    motors: np.ndarray  # rows: one per motor
+
+
+def _first_jump(values: np.ndarray, before: np.ndarray | float) -> int | None:
+    """Index of the first of ``values`` that differs from ``before`` by more than half the
+    largest such difference (None when nothing differs)."""
+    change = np.abs(values - before)
+    if change.ndim > 1:
+        change = change.max(axis=0)
+    if change.size == 0 or not np.isfinite(change).any() or np.nanmax(change) <= 0.0:
+        return None
+    return int(np.flatnonzero(change > 0.5 * np.nanmax(change))[0])
+
+
+def _sample_published_at(log: CascadeLog, t_us: int) -> int | None:
+    """The IMU sample [µs] of the newest attitude EKF2 published at or before ``t_us``."""
+    i = np.searchsorted(log.attitude_t_us, t_us, side="right") - 1
+    return None if i < 0 else int(log.attitude_sample_us[i])
+
+
+def step_path(log: CascadeLog, axis: int, amplitude_rad: float, t0_us: int,
+              loop_us: float) -> StepPath | None:
+    """The path of the step on ``axis`` answering the estimate published at ``t0_us``
+    (module docstring); None when the log cannot place it: no attitude published by then,
+    no motor output that answered the step, or one missing just before it (the logger
+    copies a topic's newest message when it runs, and may miss one)."""
+    j_us = _sample_published_at(log, t0_us)
+    if j_us is None:
+        return None
+    in_window = ((log.attitude_sample_us >= j_us)
+                 & (log.attitude_sample_us <= j_us + LAG_WINDOW_S * 1e6))
+    if not in_window.any():
+        return None
+    lag = np.rint((log.attitude_t_us[in_window] - log.attitude_sample_us[in_window])
+                  / loop_us).astype(int)
+    lag_j = int(lag[0])
+    # the rate controller's first output on the step: the first motor output after sample j
+    m_idx = np.flatnonzero((log.motors_sample_us > j_us)
+                           & (log.motors_sample_us <= j_us + LAG_WINDOW_S * 1e6))
+    if m_idx.size == 0 or m_idx[0] < NOISE_LOOPS + 1:
+        return None
+    before = log.motors[:, m_idx[0] - 1:m_idx[0]]
+    hover = np.abs(log.motors[:, m_idx[0] - 1 - NOISE_LOOPS:m_idx[0] - 1] - before).max()
+    if np.abs(log.motors[:, m_idx] - before).max() <= ONSET_OVER_NOISE * hover:
+        return None
+    onset = _first_jump(log.motors[:, m_idx], before)
+    if onset is None:
+        return None
+    onset_us = int(log.motors_sample_us[m_idx[onset]])
+    previous_us = int(log.motors_sample_us[m_idx[onset] - 1])
+    if round((onset_us - previous_us) / loop_us) != 1:
+        return None  # the sample before is not in the log: the onset may be earlier
+    delay = round((onset_us - j_us) / loop_us)
+    # the receiver's taking of the setpoint: the first that moved the axis by half the step
+    taken_ms = math.nan
+    s_idx = np.flatnonzero(log.setpoint_t_us >= t0_us)
+    if s_idx.size and s_idx[0] > 0:
+        angle = euler_axis_rad(log.setpoint_q_wxyz, axis)
+        moved = np.abs(np.angle(np.exp(1j * (angle[s_idx] - angle[s_idx[0] - 1]))))
+        hit = s_idx[moved > 0.5 * abs(amplitude_rad)]
+        taken_ms = float(log.setpoint_t_us[hit[0]] - t0_us) * 1e-3 if hit.size else math.nan
+    return StepPath(EULER_AXES[axis], delay - CASCADE_LOOPS - lag_j,
+                    (CASCADE_LOOPS + int(lag.min()), CASCADE_LOOPS + int(lag.max())),
+                    (int(lag.min()), int(lag.max())), taken_ms)
+
+
+def _topic(log: Any, name: str) -> dict[str, np.ndarray] | None:
+    for d in log.data_list:
+        if d.name == name and d.multi_id == 0:
+            return d.data
+    return None
+
+
+def newest_ulog(px4_workdir: Path) -> Path | None:
+    """The newest ``.ulg`` under PX4's working directory (``log/<date>/<time>.ulg``)."""
+    logs = sorted(px4_workdir.glob("log/*/*.ulg"), key=lambda p: p.stat().st_mtime)
+    return logs[-1] if logs else None
+
+
+def read_cascade_log(ulog_path: Path) -> CascadeLog | None:
+    """The three topics of PX4's ULog at ``ulog_path`` (None when one is missing)."""
+    from pyulog import ULog
+
+    names = ["vehicle_attitude", "vehicle_attitude_setpoint", "actuator_motors"]
+    log = ULog(str(ulog_path), names)
+    att, sp, motors = (_topic(log, n) for n in names)
+    if att is None or sp is None or motors is None:
+        return None
+    n_motors = sum(1 for i in range(16) if f"control[{i}]" in motors
+                   and np.isfinite(motors[f"control[{i}]"]).any())
+    return CascadeLog(att["timestamp"].astype(np.int64), att["timestamp_sample"].astype(np.int64),
+                      sp["timestamp"].astype(np.int64),
+                      np.array([sp[f"q_d[{i}]"] for i in range(4)], dtype=float),
+                      motors["timestamp_sample"].astype(np.int64),
+                      np.array([motors[f"control[{i}]"] for i in range(n_motors)], dtype=float))
+
+
+def px4_step_paths(ulog_path: Path, steps: Sequence[dict[str, Any]],
+                   loop_hz: float) -> list[StepPath | None]:
+    """The path of each of the step experiment's ``steps`` (metrics.json's
+    ``attitude_steps``: ``axis``, ``amplitude_rad``, ``t0_ms``) in PX4's ULog, whose
+    loop runs at ``loop_hz`` (the bridge's HIL_SENSOR rate); None for a step the log cannot
+    place (no ``t0_ms``, or the topics missing)."""
+    log = read_cascade_log(ulog_path)
+    out: list[StepPath | None] = []
+    for s in steps:
+        t0_ms, amplitude = s.get("t0_ms"), float(s.get("amplitude_rad", math.nan))
+        if log is None or t0_ms is None or s.get("axis") not in EULER_AXES \
+                or not math.isfinite(amplitude):
+            out.append(None)
+            continue
+        out.append(step_path(log, EULER_AXES.index(s["axis"]), amplitude, int(t0_ms) * 1000,
+                             1e6 / loop_hz))
+    return out
+
+
+def annotate_metrics(metrics_path: Path, px4_workdir: Path, loop_hz: float) -> list[str]:
+    """Add each attitude step's path (``px4_path``, ``StepPath.as_dict``) to the flight's
+    metrics.json, read from the newest ULog of PX4 in ``px4_workdir``; one line per step
+    placed, for the user (none when there are no steps, no log or it cannot be read)."""
+    import json
+
+    try:
+        metrics = json.loads(metrics_path.read_text())
+    except (OSError, ValueError):
+        return []
+    steps = metrics.get("attitude_steps") if isinstance(metrics, dict) else None
+    ulog = newest_ulog(px4_workdir)
+    if not steps or ulog is None:
+        return []
+    try:
+        paths = px4_step_paths(ulog, steps, loop_hz)
+    except Exception as exc:  # a truncated or foreign log: the steps stay as flown
+        return [f"warning: PX4's log {ulog} not read ({type(exc).__name__}: {exc})"]
+    lines = []
+    for step, path in zip(steps, paths, strict=True):
+        if path is None:
+            continue
+        step["px4_path"] = path.as_dict()
+        lines.append(f"attitude step {path.axis} through PX4: read {path.read_loops} loops "
+                     f"after its estimate, used {path.cascade_loops[0]}-"
+                     f"{path.cascade_loops[1]} after that (EKF2 {path.lag_loops[0]}-"
+                     f"{path.lag_loops[1]} loops behind its IMU; the setpoint taken "
+                     f"{path.taken_ms:g} ms after the estimate)")
+    metrics_path.write_text(json.dumps(metrics, indent=2) + "\n")
+    return lines
