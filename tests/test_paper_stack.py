@@ -20,13 +20,13 @@ from qfsitl.compose.paper import (
     STACK_LOOPS,
     Flight,
     StackLoop,
-    answer_late_loops,
     cascade_step_response,
     evaluate,
     figure_checks,
     hover_noise_m,
     normalised_mismatch,
     position_loops,
+    read_window,
     stack_attitude_prediction,
 )
 from qfsitl.mission import load_mission
@@ -95,8 +95,7 @@ def test_the_cascade_is_the_design_without_the_stack_s_delays():
 
 
 def _latest(stack: str, rate_hz: float) -> int:
-    loop = STACK_LOOPS[stack]
-    return loop.first_loop + loop.send_jitter_loops + answer_late_loops(loop, rate_hz)
+    return read_window(STACK_LOOPS[stack], rate_hz)[1]
 
 
 @pytest.mark.parametrize("rate_hz", [250.0, 50.0])

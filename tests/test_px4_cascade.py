@@ -42,11 +42,12 @@ MOTOR_TAU_S = vehicle_params(STEPS).motor_time_constant_s
 
 
 def _log(lag: list[int] | int, onset: int, *, taken: int = 0, drop_motor: int | None = None,
-         n: int = 400, jump: float = 0.11) -> CascadeLog:
+         drop_attitude: int | None = None, n: int = 400, jump: float = 0.11) -> CascadeLog:
     """A log of ``n`` loops around a roll step answering the estimate published at
     ``T0_US``: EKF2 publishes sample k at k + lag[k] loops, the setpoint taken ``taken``
     loops after ``T0_US``, the motors jump ``onset`` samples after the estimate's sample
-    (motor ``drop_motor``'s sample missing from the log)."""
+    (motor ``drop_motor``'s sample, the attitude published ``drop_attitude`` loops after
+    ``T0_US``, missing from the log)."""
     lags = np.full(n, lag) if isinstance(lag, int) else np.asarray(lag)
     first = T0_US - 100 * LOOP_US
     sample = first + np.arange(n) * LOOP_US
@@ -63,7 +64,9 @@ def _log(lag: list[int] | int, onset: int, *, taken: int = 0, drop_motor: int | 
     keep = np.ones(n, bool)
     if drop_motor is not None:
         keep[np.searchsorted(sample, j + drop_motor * LOOP_US)] = False
-    return CascadeLog(published.astype(np.int64), sample.astype(np.int64),
+    seen = (np.ones(n, bool) if drop_attitude is None
+            else published != T0_US + drop_attitude * LOOP_US)
+    return CascadeLog(published[seen].astype(np.int64), sample[seen].astype(np.int64),
                       sp_t.astype(np.int64), sp_q, sample[keep].astype(np.int64),
                       motors[:, keep])
 
@@ -114,6 +117,23 @@ def test_a_read_far_late_is_placed_where_it_was():
     for the hover's noise before it."""
     path = _place(_log(0, onset=40))
     assert path is not None and (path.read_loops, path.cascade_loops) == (39, (1, 1))
+
+
+def test_an_attitude_the_logger_missed_is_implied_by_a_steady_lag_only():
+    """The attitude the stepped rate setpoint was made from (published the loop before the
+    jump) missing from the log: with EKF2's lag steady it is implied, else not placed; the
+    estimate's own attitude missing, nothing is placed (the read could not be counted)."""
+    path = _place(_log(0, onset=2, drop_attitude=1))
+    assert path is not None and (path.read_loops, path.cascade_loops) == (1, (1, 1))
+    lags = [0] * 102 + [1] * 298  # EKF2 falls behind right at the step: ambiguous
+    assert _place(_log(lags, onset=2, drop_attitude=1)) is None
+    assert _place(_log(0, onset=2, drop_attitude=0)) is None  # no estimate of t0 logged
+
+
+def test_a_jump_before_the_stack_could_read_is_not_placed():
+    """Motors that jumped in the sample right after the estimate's (read 0: before the angle
+    controller could read the step) are not the step's answer."""
+    assert _place(_log(0, onset=1)) is None
 
 
 def test_a_log_without_the_step_places_nothing():
@@ -177,19 +197,73 @@ def test_a_placed_path_round_trips_through_metrics_json():
     assert step_path_of(entry) == (2, 1, 2)
 
 
+def _write_ulog(path, log: CascadeLog) -> None:
+    """``log`` as PX4's logger writes it (the project's ULog writer, PX4's field layouts)."""
+    from qfsitl.telemetry.ulog import ULogWriter
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as fh:
+        w = ULogWriter(fh)
+        w.add_format("vehicle_attitude", "VehicleAttitude")
+        w.add_format("vehicle_attitude_setpoint", "VehicleAttitudeSetpoint")
+        w.add_format("actuator_motors", "ActuatorMotors")
+        rows = [(int(t), "vehicle_attitude", {"timestamp": int(t), "timestamp_sample": int(ts),
+                                              "q": [1.0, 0.0, 0.0, 0.0]})
+                for t, ts in zip(log.attitude_t_us, log.attitude_sample_us, strict=True)]
+        rows += [(int(t), "vehicle_attitude_setpoint",
+                  {"timestamp": int(t), "q_d": [float(x) for x in log.setpoint_q_wxyz[:, i]]})
+                 for i, t in enumerate(log.setpoint_t_us)]
+        rows += [(int(t), "actuator_motors",
+                  {"timestamp": int(t), "timestamp_sample": int(t),
+                   "control": [float(x) for x in log.motors[:, i]] + [math.nan] * 8})
+                 for i, t in enumerate(log.motors_sample_us)]
+        for _, topic, values in sorted(rows, key=lambda r: r[0]):
+            w.data(topic, values)
+
+
+def _flown(t0_ms: float = T0_US / 1000) -> dict:
+    return {"mission": "steps", "attitude_steps": [
+        {"axis": "phi", "amplitude_rad": STEP_RAD, "t0_ms": t0_ms, "identified_hz": 3.9},
+        {"axis": "theta", "amplitude_rad": STEP_RAD, "t0_ms": math.inf},
+        "not a step", {"axis": "yaw?", "t0_ms": 1}, {"axis": "psi", "amplitude_rad": None}]}
+
+
+def test_a_flight_s_ulog_places_its_steps_into_metrics_json(tmp_path):
+    """The whole way: a ULog as PX4 writes it, read with pyulog; the roll step placed,
+    every malformed entry left as it was (not placed, no error), metrics.json rewritten
+    whole, a line per step."""
+    _write_ulog(tmp_path / "px4" / "log" / "2026-12-25" / "00_00_00.ulg", _log(1, onset=3))
+    metrics = tmp_path / "metrics.json"
+    metrics.write_text(json.dumps(_flown()))
+    lines = annotate_metrics(metrics, tmp_path / "px4", 1e6 / LOOP_US)
+    after = json.loads(metrics.read_text())
+    assert after["attitude_steps"][0]["px4_path"] == {
+        "axis": "phi", "read_loops": 1, "cascade_loops": [2, 2], "lag_loops": [1, 1],
+        "taken_ms": 0.0}
+    assert after["attitude_steps"][1:] == _flown()["attitude_steps"][1:]
+    assert after["mission"] == "steps" and len(lines) == 5
+    assert lines[0].startswith("attitude step phi through PX4: read 1 loops")
+    assert all("not placed" in line for line in lines[1:])
+    assert step_path_of(after["attitude_steps"][0]) == (1, 2, 2)
+
+
 def test_annotating_without_a_readable_log_leaves_the_metrics_as_flown(tmp_path):
     metrics = tmp_path / "metrics.json"
-    flown = {"attitude_steps": [{"axis": "phi", "amplitude_rad": 0.1, "t0_ms": 1000}]}
+    flown = _flown()
     metrics.write_text(json.dumps(flown))
     px4 = tmp_path / "px4"
-    assert annotate_metrics(metrics, px4, 500.0) == []  # no log at all
+    (lines,) = annotate_metrics(metrics, px4, 500.0)  # no log at all
+    assert lines.startswith("warning: no PX4 log in")
     (px4 / "log" / "2026-12-25").mkdir(parents=True)
     (px4 / "log" / "2026-12-25" / "00_00_00.ulg").write_bytes(b"ULog\x01\x12\x35garbage")
     lines = annotate_metrics(metrics, px4, 500.0)
-    assert json.loads(metrics.read_text()) == flown
-    assert len(lines) <= 1 and all("not read" in line or "no" in line for line in lines)
-    metrics.write_text("{not json")
-    assert annotate_metrics(metrics, px4, 500.0) == []
+    assert json.loads(metrics.read_text()) == json.loads(json.dumps(flown))
+    assert lines and (lines[0].startswith("warning: PX4's log") or
+                      all("not placed" in line for line in lines)), lines
+    for broken in ("{not json", "[1, 2]", '{"attitude_steps": "x"}'):
+        metrics.write_text(broken)
+        assert annotate_metrics(metrics, px4, 500.0) == []
+        assert metrics.read_text() == broken
 
 
 def test_px4_s_working_directory_gets_the_logged_topics_and_the_build_s_etc(tmp_path):

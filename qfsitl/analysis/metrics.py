@@ -8,8 +8,11 @@ sequence has amplitude 1 m); tolerances are fractions of it.
 
 from __future__ import annotations
 
+import json
 import math
+import os
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -175,3 +178,11 @@ def summary(metrics: Mapping[str, Any]) -> str:
                  f"({metrics['real_time_factor']:.1f}x real time)")
     lines.append(tail)
     return "\n".join(lines)
+
+
+def write_metrics_json(path: Path, metrics: Mapping[str, Any]) -> None:
+    """A run's ``metrics.json``: indented, keys sorted, written whole or not at all (a
+    temporary file beside it, then renamed: a reader, or a crash, never sees half)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)

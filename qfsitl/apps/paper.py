@@ -20,6 +20,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from qfsitl.analysis.metrics import write_metrics_json
 from qfsitl.analysis.plots import plot_normalised, plot_run
 from qfsitl.analysis.report_page import verdict, write_report
 from qfsitl.analysis.timeseries import read_csv, write_csv
@@ -133,7 +134,7 @@ def fly_in_process(mission: Mission, run_dir: Path) -> Flight:
     result = simulate(mission, progress=False)
     run_dir.mkdir(parents=True, exist_ok=True)
     write_csv(result.columns, run_dir / "timeseries.csv")
-    (run_dir / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
+    write_metrics_json(run_dir / "metrics.json", result.metrics)
     return Flight(mission, result.columns, result.metrics)
 
 

@@ -263,12 +263,17 @@ def _out_dir(args: argparse.Namespace) -> Path:
 
 def _place_px4_steps(args: argparse.Namespace) -> None:
     """The attitude steps' path through PX4 (``qfsitl.compose.px4_cascade``) from its ULog,
-    into metrics.json, once PX4 has closed the log."""
-    from qfsitl.compose.px4_cascade import annotate_metrics
+    into metrics.json, once PX4 has stopped (its logger writes as it goes; a SIGTERM may cut
+    the log's last buffer, long after the steps at the flight's start)."""
+    try:  # an afterword to a flight already written: it never costs the run its status
+        from qfsitl.compose.px4_cascade import annotate_metrics
 
-    out_dir = _out_dir(args)
-    loop_hz = STACK_RATE_PROFILES[args.stack_rates].px4_imu_rate_hz
-    for line in annotate_metrics(out_dir / "metrics.json", out_dir / args.stack, loop_hz):
+        out_dir = _out_dir(args)
+        loop_hz = STACK_RATE_PROFILES[args.stack_rates].px4_imu_rate_hz
+        lines = annotate_metrics(out_dir / "metrics.json", out_dir / args.stack, loop_hz)
+    except Exception as exc:  # reported: the flight's files stand
+        lines = [f"warning: the attitude steps not placed in PX4's log ({exc!r})"]
+    for line in lines:
         print(line, flush=True)
 
 
@@ -377,8 +382,8 @@ def wait_offboard(offboard: subprocess.Popen, stack: subprocess.Popen | None,
         try:
             return offboard.wait(STACK_WATCH_S)
         except subprocess.TimeoutExpired:
-            if stack is None or stack.poll() is None:
-                continue
+            if stack is None or stack.poll() is None or offboard.poll() is not None:
+                continue  # (an offboard that ended meanwhile gives its own status)
         print(f"error: the flight stack exited (status {stack.returncode}) while the offboard "
               f"was flying or waiting for it; its log is in {stack_dir}", flush=True)
         stop(offboard, signal.SIGINT, 15.0)

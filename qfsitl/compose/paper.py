@@ -564,6 +564,14 @@ def answer_late_loops(loop: StackLoop, rate_hz: float) -> int:
     return max(1, round(loop.loop_hz / rate_hz))
 
 
+def read_window(loop: StackLoop, rate_hz: float) -> tuple[int, int]:
+    """(earliest, latest) loop after its estimate at which ``loop``'s angle controller reads
+    the answer of a companion at ``rate_hz``: at once, or as late as the stack's sending and
+    a companion answering within its own period make it."""
+    return (loop.first_loop,
+            loop.first_loop + loop.send_jitter_loops + answer_late_loops(loop, rate_hz))
+
+
 @functools.lru_cache(maxsize=64)
 def stack_attitude_prediction(hz: float, zeta: float, rate_hz: float, stack: str,
                               motor_tau_s: float, rates: StackRates | None = None,
@@ -589,7 +597,7 @@ def stack_attitude_prediction(hz: float, zeta: float, rate_hz: float, stack: str
     threads answering a loop late); the prediction is then the design through that path
     (the mean response over the cascades), the tolerance still the one above: the log
     places the read, but what the model leaves out of the stack's loops (PX4's rate D term
-    and filters, EKF2's attitude) was measured 2-4 % below it, which one loop of read
+    and filters, EKF2's attitude) was measured 2-5 % below it, which one loop of read
     (≈ 7 % at 250 Hz, ≈ 4 % at 500 Hz) would not safely cover."""
     loop = STACK_LOOPS[stack] if rates is None else stack_loop(stack, rates)
     every = max(1, round(loop.loop_hz / rate_hz))
@@ -601,10 +609,10 @@ def stack_attitude_prediction(hz: float, zeta: float, rate_hz: float, stack: str
         return fit_second_order(t[::every], y[::every], 0.0, 1.0, guess=(hz * 0.7, 0.7))
 
     t, _ = response(0)
-    first, last_sent = loop.first_loop, loop.first_loop + loop.send_jitter_loops
-    mid = fit(t, np.mean([response(k)[1] for k in range(first, last_sent + 1)], axis=0))
-    extremes = (fit(*response(first)),
-                fit(*response(last_sent + answer_late_loops(loop, rate_hz))))
+    first, latest = read_window(loop, rate_hz)
+    mid = fit(t, np.mean([response(k)[1] for k in
+                          range(first, first + loop.send_jitter_loops + 1)], axis=0))
+    extremes = (fit(*response(first)), fit(*response(latest)))
     tol = max(_rel(x[i], mid[i]) for x in extremes for i in (0, 1))
     if path is not None:
         read, lowest, highest = path
@@ -628,8 +636,8 @@ def stack_attitude_loops(flight: Flight, stack: str) -> list[LoopId]:
             d.natural_frequency_hz, d.damping, rate, stack,
             vehicle_params(flight.mission).motor_time_constant_s, None, path)
         if path is None:
-            last = loop.first_loop + loop.send_jitter_loops + answer_late_loops(loop, rate)
-            read = f"the setpoint read {loop.first_loop}-{last} loops after its estimate"
+            first, last = read_window(loop, rate)
+            read = f"the setpoint read {first}-{last} loops after its estimate"
         else:
             cascade = f"{path[1]}" if path[1] == path[2] else f"{path[1]}-{path[2]}"
             read = (f"{stack}'s log: the setpoint read {path[0]} loops after its estimate, "
@@ -654,7 +662,7 @@ def step_path_of(step: Mapping[str, Any]) -> tuple[int, int, int] | None:
         lowest, highest = (int(x) for x in path["cascade_loops"])
     except (KeyError, TypeError, ValueError):
         return None
-    return (read, lowest, highest) if read >= 0 and 1 <= lowest <= highest else None
+    return (read, lowest, highest) if read >= 1 and 1 <= lowest <= highest else None
 
 
 def evaluate(flights: Mapping[str, Flight], figures: tuple[PaperFigure, ...] = FIGURES, *,

@@ -157,11 +157,12 @@ class StackCommand:
 #: storage dir, the working directory in SITL (logged_topics.cpp,
 #: ``LoggedTopics::add_topics_from_file``; a topic already in the profile takes the file's
 #: interval). ``vehicle_attitude_setpoint``, the companion's SET_ATTITUDE_TARGET as the
-#: MAVLink receiver published it (the profile logs it every 50 ms), at every message: its
-#: ``timestamp`` is the stack time the stack took each setpoint
-#: (``qfsitl.compose.px4_cascade``). ``vehicle_attitude`` is in the profile already at
-#: every message (estimator replay), with the IMU sample it answers.
-PX4_LOGGED_TOPICS: dict[str, int] = {"vehicle_attitude_setpoint": 0, "actuator_motors": 0}
+#: MAVLink receiver published it (the profile logs it every 50 ms), ``actuator_motors`` (every
+#: 100 ms) and ``vehicle_attitude`` (the default profile logs it at every message in SITL
+#: only), each at every message: when the stack took each setpoint, when its rate
+#: controller answered it, and EKF2's lag behind its IMU (``qfsitl.compose.px4_cascade``).
+PX4_LOGGED_TOPICS: dict[str, int] = {"vehicle_attitude_setpoint": 0, "actuator_motors": 0,
+                                     "vehicle_attitude": 0}
 
 
 def px4_rootfs_etc(workdir: Path, etc: Path) -> Path:
@@ -186,9 +187,10 @@ def px4_rootfs_etc(workdir: Path, etc: Path) -> Path:
 def px4_command(workdir: Path, instance: int, params: dict[str, str], *, model: str = "none_iris",
                 speed: float = 1.0, px4: str | None = None) -> StackCommand:
     """PX4 SITL with airframe ``model`` (an external simulator's: ``none_iris``), parameters
-    set at boot (``PX4_PARAM_<NAME>``), its state in ``workdir`` (wiped first)."""
+    set at boot (``PX4_PARAM_<NAME>``), its state in ``workdir`` (wiped first, its ULogs
+    too: the one there after the flight is this flight's)."""
     d = px4_dir(px4)
-    for stale in ("parameters.bson", "parameters_backup.bson", "dataman", "eeprom"):
+    for stale in ("parameters.bson", "parameters_backup.bson", "dataman", "eeprom", "log"):
         target = workdir / stale
         if target.is_dir():
             shutil.rmtree(target, ignore_errors=True)

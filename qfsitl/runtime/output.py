@@ -7,7 +7,6 @@ metrics (from the running sums) and the plots (from the decimated rows).
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -15,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from qfsitl.analysis.metrics import check_tolerances, summary
+from qfsitl.analysis.metrics import check_tolerances, summary, write_metrics_json
 from qfsitl.analysis.plots import plot_files, plot_run
 from qfsitl.runtime.background import Forked
 from qfsitl.runtime.plot_workers import PlotWorkers
@@ -41,7 +40,7 @@ def write_results(out_dir: str | Path, timeseries: Path, plot_columns: Mapping[s
     out.mkdir(parents=True, exist_ok=True)
     handed = workers is not None and workers.draw(plot_columns, out, title=title,
                                                   others=others)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    write_metrics_json(out / "metrics.json", metrics)
     if not (handed and workers is not None and workers.join()):
         overview = Forked(lambda: plot_run(plot_columns, out, title=title, others=others,
                                            per_axis=False))

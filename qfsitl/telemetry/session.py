@@ -207,12 +207,16 @@ def open_session(
         ports = tool_connect_ports() if connect_ports is None else list(connect_ports)
         return zenoh.open(loopback_config(listen_port, ports, mode))
     except zenoh.ZError as exc:
-        where = (f"--zenoh-config {config_file}" if config_file is not None else
-                 f"tcp/{LOOPBACK}:{listen_port}" if listen_port is not None else "its peers")
-        raise TelemetryOpenError(
-            f"telemetry: zenoh cannot open its session on {where} "
-            f"({str(exc).split(' at ')[0].split(': [')[-1].rstrip(']')}); another process "
-            "of this instance may hold it: another --instance, or --no-telemetry") from None
+        text = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+        if config_file is not None:
+            raise TelemetryOpenError(f"telemetry: zenoh cannot open a session from "
+                                     f"--zenoh-config {config_file}: {text}") from None
+        if listen_port is not None and "in use" in text:
+            raise TelemetryOpenError(
+                f"telemetry: zenoh cannot listen on tcp/{LOOPBACK}:{listen_port}, which "
+                "another process holds (one of the same --instance?): another --instance, "
+                "--zenoh-listen PORT or --no-telemetry") from None
+        raise TelemetryOpenError(f"telemetry: zenoh cannot open its session: {text}") from None
 
 
 def _port_list(text: str) -> list[int]:

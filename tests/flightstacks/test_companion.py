@@ -31,7 +31,12 @@ import numpy as np
 import pytest
 
 from qfsitl.compose.blocks import vehicle_params
-from qfsitl.compose.paper import stack_attitude_prediction, step_path_of
+from qfsitl.compose.paper import (
+    read_window,
+    stack_attitude_prediction,
+    stack_loop,
+    step_path_of,
+)
 from qfsitl.mission import load_mission
 from sim_vehicle.bridge.rates import DEFAULT_STACK_RATES, STACK_RATE_PROFILES
 from tests.flightstacks.runner import free_instance, skip_reason
@@ -123,14 +128,20 @@ def test_attitude_loop_through_a_real_stack_is_the_design(flight) -> None:
     steps = m.get("attitude_steps", [])
     assert [s["axis"] for s in steps] == ["phi", "theta", "psi"], steps
     d = PAPER.controller.attitude
-    for s in steps:
-        # through PX4 its log places each step (read, cascade), which a loaded machine moves
-        path = step_path_of(s)
-        assert (path is None) == (stack != "px4"), (stack, s.get("px4_path"))
-        hz, zeta, tol = stack_attitude_prediction(  # run --stack flies the default loop rates
+    rates = STACK_RATE_PROFILES[DEFAULT_STACK_RATES]  # run --stack flies the default rates
+    paths = [step_path_of(s) for s in steps]
+    # through PX4 its log places the steps (read, cascade), which a loaded machine moves; a
+    # step may go unplaced (the logger missed a sample at its jump), not two of the three
+    placed = sum(p is not None for p in paths)
+    assert placed >= 2 if stack == "px4" else placed == 0, (stack, steps)
+    window = read_window(stack_loop(stack, rates), m["rate_hz"])
+    for s, path in zip(steps, paths, strict=True):
+        # the read within what the stack's sending and the companion's period allow: later,
+        # the host held a thread of the stack (the experiment disturbed, not the design)
+        assert path is None or window[0] <= path[0] <= window[1], (s["px4_path"], window)
+        hz, zeta, tol = stack_attitude_prediction(
             d.natural_frequency_hz, d.damping, m["rate_hz"], stack,
-            vehicle_params(PAPER).motor_time_constant_s, STACK_RATE_PROFILES[DEFAULT_STACK_RATES],
-            path)
+            vehicle_params(PAPER).motor_time_constant_s, rates, path)
         seen = (stack, s["axis"], s["identified_hz"], s["identified_zeta"], s.get("px4_path"),
                 "predicted", hz, zeta, tol)
         assert abs(s["identified_hz"] - hz) <= tol * hz, seen

@@ -59,6 +59,7 @@ def step_axis(comp: StackCompanion, axis: int, amplitude_rad: float) -> dict[str
     euler = [0.0, 0.0, psi0]
     euler[axis] += amplitude_rad
     q_step = euler_to_quat(*euler)
+    gated = comp.gate.active if comp.gate.enabled else None  # as the step begins
     weight_n = comp.side.controller.estimates.mass_kg * comp.side.controller.estimates.gravity_m_s2
     comp.send_target(q_step, weight_n, t0_ms)
     t, y = [0.0], [y0]
@@ -93,7 +94,7 @@ def step_axis(comp: StackCompanion, axis: int, amplitude_rad: float) -> dict[str
                                 guess=(design.natural_frequency_hz * 0.7, 0.7))
     return {"axis": EULER_AXES[axis], "amplitude_rad": amplitude_rad, "identified_hz": hz,
             "identified_zeta": zeta, "samples": len(t), "t0_ms": t0_ms,
-            "gated": comp.gate.active if comp.gate.enabled else None, "t_s": t, "angle_rad": y}
+            "gated": gated, "t_s": t, "angle_rad": y}
 
 
 def run_attitude_steps(comp: StackCompanion) -> list[dict[str, Any]]:
