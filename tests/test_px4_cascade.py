@@ -121,13 +121,16 @@ def test_a_read_far_late_is_placed_where_it_was():
 
 def test_an_attitude_the_logger_missed_is_implied_by_a_steady_lag_only():
     """The attitude the stepped rate setpoint was made from (published the loop before the
-    jump) missing from the log: with EKF2's lag steady it is implied, else not placed; the
-    estimate's own attitude missing, nothing is placed (the read could not be counted)."""
-    path = _place(_log(0, onset=2, drop_attitude=1))
-    assert path is not None and (path.read_loops, path.cascade_loops) == (1, (1, 1))
-    lags = [0] * 102 + [1] * 298  # EKF2 falls behind right at the step: ambiguous
+    jump), or the estimate's own, missing from the log: implied where the loops either
+    side have the same lag (seen: the estimate's attitude missed under load), else the step
+    is not placed (EKF2 falling behind right there: which sample it was is unknown)."""
+    for missing in (1, 0):
+        path = _place(_log(0, onset=2, drop_attitude=missing))
+        assert path is not None and (path.read_loops, path.cascade_loops) == (1, (1, 1))
+        path = _place(_log(1, onset=3, drop_attitude=missing))
+        assert path is not None and (path.read_loops, path.cascade_loops) == (1, (2, 2))
+    lags = [0] * 101 + [1] * 299  # EKF2 falls behind right at the step
     assert _place(_log(lags, onset=2, drop_attitude=1)) is None
-    assert _place(_log(0, onset=2, drop_attitude=0)) is None  # no estimate of t0 logged
 
 
 def test_a_jump_before_the_stack_could_read_is_not_placed():

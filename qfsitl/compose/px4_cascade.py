@@ -25,8 +25,8 @@ topics, stamped on that clock and logged at every message (``PX4_LOGGED_TOPICS``
 
 The rate setpoints themselves (``vehicle_rates_setpoint``) would place the read directly,
 but the logger copies a topic's newest message when it runs and was seen to miss one at
-the step: a step whose answer or whose attitude is not in the log (and not implied by a
-steady lag) is not placed, never placed wrong.
+the step: a step whose answer or whose attitude is not in the log (and not implied by the
+loops either side, EKF2's lag steady there) is not placed, never placed wrong.
 
 On an idle machine ``read_loops`` is 1 and ``cascade_loops`` 1, as PX4's source orders its
 modules (``qfsitl.compose.paper.StackLoop``); loaded, 1-2 and 1-2 were seen.
@@ -127,18 +127,40 @@ def _published_in(log: CascadeLog, t_us: int, loop_us: float) -> int | None:
     return None if inside.size == 0 else int(inside[np.argmax(log.attitude_sample_us[inside])])
 
 
+def _lag_of(log: CascadeLog, i: int, loop_us: float) -> int:
+    return round(float(log.attitude_t_us[i] - log.attitude_sample_us[i]) / loop_us)
+
+
+def sample_published_in(log: CascadeLog, t_us: int, loop_us: float) -> tuple[int, int] | None:
+    """(IMU sample [µs], EKF2's lag [loops]) of the attitude published in the loop that
+    starts at ``t_us``: from the log, or, where the logger missed it, from the loops either
+    side when both are logged with the same lag (EKF2 steady); else None."""
+    i = _published_in(log, t_us, loop_us)
+    if i is not None:
+        return int(log.attitude_sample_us[i]), _lag_of(log, i, loop_us)
+    sides = [_published_in(log, round(t_us + d * loop_us), loop_us) for d in (-1, 1)]
+    if sides[0] is None or sides[1] is None:
+        return None
+    lags = {_lag_of(log, k, loop_us) for k in sides}
+    if len(lags) != 1:
+        return None
+    lag = lags.pop()
+    return round(t_us - lag * loop_us), lag
+
+
 def step_path(log: CascadeLog, axis: int, amplitude_rad: float, t0_us: int,
               loop_us: float) -> StepPath | None:
     """The path of the step on ``axis`` answering the estimate published at ``t0_us``
-    (module docstring); None when the log cannot place it: no attitude published in that
-    loop, no motor output that answered the step (above the hover's noise), a motor output
-    missing just before the jump (the logger copies a topic's newest message when it runs
-    and may miss one), the attitude the stepped rate setpoint was made from neither in the
-    log nor implied by a steady lag, or a read before the stack's first possible loop."""
-    j = _published_in(log, t0_us, loop_us)
-    if j is None:
+    (module docstring); None when the log cannot place it: the estimate's attitude, or the
+    one the stepped rate setpoint was made from, neither in the log nor implied by the
+    loops either side (``sample_published_in``; the logger copies a topic's newest message
+    when it runs and may miss one), no motor output that answered the step (above the
+    hover's noise), a motor output missing just before the jump, or a read before the
+    stack's first possible loop."""
+    estimate = sample_published_in(log, t0_us, loop_us)
+    if estimate is None:
         return None
-    j_us = int(log.attitude_sample_us[j])
+    j_us = estimate[0]
     rise = (log.attitude_sample_us >= j_us) & (log.attitude_sample_us <= j_us + LAG_WINDOW_S * 1e6)
     lag = np.rint((log.attitude_t_us[rise] - log.attitude_sample_us[rise]) / loop_us).astype(int)
     # the rate controller's first output on the step: the first motor output after sample j
@@ -158,15 +180,10 @@ def step_path(log: CascadeLog, axis: int, amplitude_rad: float, t0_us: int,
         return None  # the sample before is not in the log: the onset may be earlier
     # the stepped rate setpoint it used: made from the attitude EKF2 published in the loop
     # before (mc_rate_control runs on the gyro before anything else of its loop)
-    used = _published_in(log, onset_us - round(loop_us), loop_us)
-    if used is not None:
-        used_us = int(log.attitude_sample_us[used])
-        used_lag = round((int(log.attitude_t_us[used]) - used_us) / loop_us)
-    elif lag.size and lag.min() == lag.max():  # not logged: implied by the steady lag
-        used_lag = int(lag[0])
-        used_us = onset_us - round(loop_us) * (1 + used_lag)
-    else:
+    used = sample_published_in(log, onset_us - round(loop_us), loop_us)
+    if used is None:
         return None
+    used_us, used_lag = used
     read = round((used_us - j_us) / loop_us)
     cascade = round((onset_us - used_us) / loop_us)
     if read < STACK_LOOPS["px4"].first_loop or cascade < CASCADE_LOOPS:
