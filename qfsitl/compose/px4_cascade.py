@@ -138,10 +138,10 @@ def sample_published_in(log: CascadeLog, t_us: int, loop_us: float) -> tuple[int
     i = _published_in(log, t_us, loop_us)
     if i is not None:
         return int(log.attitude_sample_us[i]), _lag_of(log, i, loop_us)
-    sides = [_published_in(log, round(t_us + d * loop_us), loop_us) for d in (-1, 1)]
-    if sides[0] is None or sides[1] is None:
+    before, after = (_published_in(log, round(t_us + d * loop_us), loop_us) for d in (-1, 1))
+    if before is None or after is None:
         return None
-    lags = {_lag_of(log, k, loop_us) for k in sides}
+    lags = {_lag_of(log, before, loop_us), _lag_of(log, after, loop_us)}
     if len(lags) != 1:
         return None
     lag = lags.pop()
