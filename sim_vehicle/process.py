@@ -25,7 +25,10 @@ answer that has not come within ``lockstep_resend_s`` (wall time) is asked for a
 datagram holding the previous period's truth, the estimate and the truth, each frame packed
 anew (a new sequence number: with signing a byte-identical copy would be a replay), every
 ``lockstep_resend_s`` until answered, so a lost period's datagram or answer costs a resend,
-not the lockstep (``lockstep_resends``). The lockstep's answer is flown by one compiled call
+not the lockstep (``lockstep_resends``). ``lockstep_speed`` F holds the lockstep to at most
+F × real time (``sim_vehicle.pace``: each period's state waits until its time; a person
+watching in a ground station, a test that must act mid-flight); None: as fast as the
+offboard answers. The lockstep's answer is flown by one compiled call
 from its datagram to the next estimate's (``sim_vehicle.lockstep_period``: the same flight,
 the rest done after the period's datagram is out, the truth's frames packed behind the
 estimate's in the same call; whatever is not plainly the answer to fly goes the Python
@@ -94,6 +97,7 @@ from sim_vehicle.links.gcs import GcsLink
 from sim_vehicle.links.offboard import OffboardLink
 from sim_vehicle.lockstep import SPIN_S, VEHICLE_RESEND_S, VEHICLE_TIMEOUT_S, Lockstep
 from sim_vehicle.lockstep_period import Ahead, CompiledAnswer
+from sim_vehicle.pace import Pace
 from sim_vehicle.period_trace import tracer
 from sim_vehicle.vehicle import Vehicle
 
@@ -122,6 +126,8 @@ class VehicleOptions:
     lockstep_timeout_s: float = VEHICLE_TIMEOUT_S  # wall s without an answer: run on
     lockstep_resend_s: float = VEHICLE_RESEND_S  # wall s without an answer: ask again (0: never)
     speed: float = 1.0  # real-time factor when not in lockstep
+    #: lockstep: at most this × real time (None: as fast as the offboard answers)
+    lockstep_speed: float | None = None
     duration_s: float | None = None  # stop after this much simulated time (None: run on)
     hil_sensor: bool = False  # also send HIL_SENSOR every period on the offboard link
     gcs_addrs: tuple[tuple[str, int], ...] = ()  # ground stations (none: 127.0.0.1:peer+N)
@@ -192,7 +198,11 @@ class VehicleProcess:
         self._socks = [link.sock for link in self.links]
         self._offboard_one = self.offboard.receive_one
         self.compiled: CompiledAnswer | None = None
-        if opts.lockstep and opts.compiled_period and self.offboard.egress is None:
+        #: the lockstep held to ``opts.lockstep_speed`` (the Python path: the compiled
+        #: period sends the next state inside the answer's call, before any hold)
+        self._pace = Pace(opts.lockstep_speed) if opts.lockstep_speed is not None else None
+        if (opts.lockstep and opts.compiled_period and self.offboard.egress is None
+                and self._pace is None):
             self.compiled = CompiledAnswer(self, self.offboard, vehicle)
             self._offboard_one = self.compiled.poll_one
         #: what a wait that blocks calls for each socket with input: every waiting datagram
@@ -449,6 +459,12 @@ class VehicleProcess:
                               meas.omega_body_rad_s)
             force = specific_force_body((y[6], y[7], y[8], y[9]), veh.accel_m_s2,
                                         veh.params.gravity_m_s2)
+            pace = self._pace
+            if pace is not None:  # held to lockstep_speed; after a timeout, anew on resuming
+                if self.partner.lockstep:
+                    pace.hold(t)
+                else:
+                    pace.restart()
             link.send_period(t, est, offboard.truth_sample(y), force)
             _stamp("S")
         else:  # the compiled period measured and sent it (``CompiledAnswer``)
@@ -641,6 +657,7 @@ class OnboardPartner:
             "handler_errors": off.handler_errors + gcs.handler_errors,
             "offboard_link": off.counters(),
             "compiled_answers": 0 if proc.compiled is None else proc.compiled.taken,
+            "lockstep_paced_ms": 0 if proc._pace is None else round(proc._pace.slept_s * 1e3),
             "gcs_link": {**gcs.counters(), **proc.flight.missions.counters}}
         if proc._egress:
             report["impairment"] = {link.name: link.egress.counters()

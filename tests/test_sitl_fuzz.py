@@ -81,6 +81,11 @@ M = mavlink
 SEED = 20240611
 N_DATAGRAMS = 100_000
 FUZZ_TIME_LIMIT_S = 300.0  # the sending is bounded in time too (it takes ~10-30 s)
+#: the fuzzed flight's lockstep held to at most this × real time (``--lockstep-speed``): Fig. 2's
+#: 60 s last >= 15 wall s, so a sender starved on a loaded machine is not overtaken by the end
+FUZZ_LOCKSTEP_SPEED = 4.0
+#: the NaN test's: hold_1m.yaml's 120 s last >= 12 wall s, longer than its checks take
+NAN_LOCKSTEP_SPEED = 10.0
 CHUNK = 20  # datagrams between looks at the receive queues
 MAX_RX_QUEUE_BYTES = 256 * 1024  # of the vehicle's 2 MB and the offboard's 1 MB buffers
 #: the ports fuzzed: the vehicle's offboard and ground-station links, the offboard's own
@@ -212,7 +217,8 @@ def fuzzed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fuzzed]:
     gcs_codec = MavCodec(GCS_SYSID, GCS_COMPID)
     alive = True
     try:
-        with vehicle(tmp_path, n, mission="steps.yaml") as veh:
+        with vehicle(tmp_path, n, "--lockstep-speed", f"{FUZZ_LOCKSTEP_SPEED:g}",
+                     mission="steps.yaml") as veh:
             # heartbeats at 50 Hz: lockstep flies Fig. 2 in a couple of wall seconds
             sent = _command(sock_a, ports["gcs"], gcs_codec, M.MAV_CMD_SET_MESSAGE_INTERVAL,
                             M.MAVLINK_MSG_ID_HEARTBEAT, 20_000)
@@ -393,10 +399,11 @@ def test_nan_commands_are_refused_reported_and_the_flight_goes_on(tmp_path: Path
     stranger = _udp_socket()
     codec = MavCodec(FUZZ_SYSID, 1)
     try:
-        with (vehicle(tmp_path, n, *PATIENT, mission=mission_path("hold_1m.yaml")) as veh,
+        with (vehicle(tmp_path, n, *PATIENT, "--lockstep-speed", f"{NAN_LOCKSTEP_SPEED:g}",
+                      mission=mission_path("hold_1m.yaml")) as veh,
               GroundStation(n) as gcs):
             gcs.wait_for("HEARTBEAT", timeout_s=30.0)
-            gcs.set_rate(M.MAVLINK_MSG_ID_HEARTBEAT, 20.0)  # lockstep: a few wall seconds
+            gcs.set_rate(M.MAVLINK_MSG_ID_HEARTBEAT, 20.0)  # lockstep: 12 wall s or more
             gcs.set_rate(M.MAVLINK_MSG_ID_SYS_STATUS, 20.0)
             with offboard(tmp_path, n, "hold_1m.yaml", "--check") as (offb, out, offb_log):
                 gcs.wait_for("HEARTBEAT", flying, timeout_s=60.0)

@@ -41,6 +41,7 @@ from qfsitl.runtime.options import (
     gcs_args,
     link_impairment,
     link_impairment_args,
+    real_time_factor,
     signing_key,
     stack_instance_error,
 )
@@ -58,8 +59,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_offboard_args(p)
     p.add_argument("--realtime", action="store_true",
                    help="vehicle in real time instead of lockstep")
-    p.add_argument("--speed", type=float, default=1.0,
-                   help="real-time factor with --realtime (default 1)")
+    p.add_argument("--speed", type=float, default=None, metavar="F",
+                   help="real-time factor: with --realtime the vehicle's pace (default 1); "
+                        "in lockstep at most F x real time (default: as fast as both go; "
+                        "qfsitl vehicle --lockstep-speed)")
     p.add_argument("--no-pin", action="store_true",
                    help="lockstep: let the OS place vehicle and offboard (default: a core "
                         "each, see qfsitl.runtime.placement)")
@@ -156,7 +159,11 @@ def vehicle_command(args: argparse.Namespace) -> list[str]:
                 *_gate_args(args), *_telemetry_args(args), *args.vehicle_arg]
     cmd += ["--offboard-port", str(args.vehicle_port), "--offboard-peer-port", str(args.port),
             *_sysid_args(args), *_signing_args(args)]
-    cmd += ["--speed", str(args.speed)] if args.realtime else ["--lockstep"]
+    if args.realtime:
+        cmd += ["--speed", str(1.0 if args.speed is None else args.speed)]
+    else:
+        cmd += ["--lockstep"] + ([] if args.speed is None else
+                                 ["--lockstep-speed", str(args.speed)])
     return (cmd + gcs_args(args.gcs) + link_impairment_args(args) + _cpu_args(args, 0)
             + _telemetry_args(args) + list(args.vehicle_arg))
 
@@ -284,6 +291,8 @@ def run_both(args: argparse.Namespace) -> int:
         load_mission(args.mission)
         link_impairment(args)
         signing_key(args)
+        real_time_factor("--speed", args.speed)
+        real_time_factor("--stack-speed", args.stack_speed)
     except (MissionError, ValueError) as exc:
         print(f"error: {exc}")
         return EXIT_BAD_INPUT

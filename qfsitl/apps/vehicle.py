@@ -33,6 +33,7 @@ from qfsitl.runtime.options import (
     add_link_impairment_args,
     add_signing_arg,
     link_impairment,
+    real_time_factor,
     signing_key,
 )
 from qfsitl.runtime.telemetry import OpeningTelemetry, add_telemetry_args, disabled
@@ -113,8 +114,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         f"{ARDUPILOT_INSTANCE_STEP}N); the stack is the clock and the flight "
                         "stack")
     p.add_argument("--lockstep-speed", type=float, default=None, metavar="F",
-                   help="--bridge px4: hold the lockstep to F x real time (default: as fast "
-                        "as PX4 answers; qfsitl run --stack-speed F sets it)")
+                   help="--lockstep (or --bridge px4): hold the lockstep to at most F x real "
+                        "time (default: as fast as the offboard or PX4 answers; qfsitl run "
+                        "--speed F, --stack-speed F set it)")
     p.add_argument("--stack-rates", choices=tuple(STACK_RATE_PROFILES),
                    default=DEFAULT_STACK_RATES,
                    help="--bridge: the stack's loop rates the bridge runs at (PX4's HIL_SENSOR, "
@@ -143,6 +145,7 @@ def _resend_s(args: argparse.Namespace) -> float:
 
 def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, VehicleSetup]:
     """Process options and the vehicle's setup (a mission supplies the defaults)."""
+    real_time_factor("--speed", args.speed)
     opts = VehicleOptions(
         instance=args.instance, offboard_listen_port=args.offboard_port,
         offboard_peer_port=args.offboard_peer_port, gcs_listen_port=args.gcs_port,
@@ -150,6 +153,7 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, Vehicle
         lockstep_timeout_s=args.lockstep_timeout, speed=args.speed, duration_s=args.duration,
         hil_sensor=args.hil_sensor, gcs_addrs=tuple(args.gcs), signing_key=signing_key(args),
         lockstep_resend_s=_resend_s(args), link_impairment=link_impairment(args),
+        lockstep_speed=real_time_factor("--lockstep-speed", args.lockstep_speed),
     )
     setup = VehicleSetup.from_mission(load_mission(args.mission)) if args.mission else \
         VehicleSetup()
@@ -193,7 +197,7 @@ def build_process(args: argparse.Namespace, opts: VehicleOptions, setup: Vehicle
     if args.bridge == "ardupilot" and not args.physics_rate:  # one step per servo frame
         setup.physics_rate_hz = float(rates.ardupilot_frame_rate_hz)
     return setup.build_bridge_process(opts, opening.result(), args.bridge,
-                                      lockstep_speed=args.lockstep_speed,
+                                      lockstep_speed=opts.lockstep_speed,
                                       px4_imu_rate_hz=rates.px4_imu_rate_hz,
                                       px4_position_rate_hz=rates.px4_position_rate_hz,
                                       ardupilot_extnav_rate_hz=rates.ardupilot_extnav_rate_hz,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from dataclasses import fields
 
 from qfsitl.analysis.log_formats import LOG_FORMATS
@@ -91,6 +92,14 @@ def gcs_address(text: str) -> tuple[str, int]:
     if not 1 <= port <= 65535:
         raise argparse.ArgumentTypeError(f"{text!r}: port must be 1..65535")
     return GCS_HOST, port
+
+
+def real_time_factor(flag: str, value: float | None) -> float | None:
+    """A real-time factor option (``--speed``, ``--lockstep-speed``, ``--stack-speed``): finite
+    and > 0 (else a ValueError naming ``flag``), or None."""
+    if value is not None and not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f"{flag} {value}: must be a real-time factor > 0")
+    return value
 
 
 def add_gcs_arg(p: argparse.ArgumentParser) -> None:

@@ -81,9 +81,9 @@ from pymavlink.dialects.v20 import common as mavlink
 from qfsitl.mavlink.lean import Layout
 from qfsitl.mavlink.lean_stream import FrameReader
 from qfsitl.mavlink.ports import LOOPBACK, vehicle_gate_port
-from sim_vehicle.bridge.pace import Pace
 from sim_vehicle.links.contract import Partner, Step
 from sim_vehicle.lockstep import SPIN_S
+from sim_vehicle.pace import Pace
 
 #: the clock runs at most this many control periods ahead of the newest answered estimate
 GATE_AHEAD_PERIODS = 1.5

@@ -74,11 +74,11 @@ from sim_vehicle.bridge.geometry import (
     outputs_to_rotor_commands,
     rotor_map,
 )
-from sim_vehicle.bridge.pace import Pace
 from sim_vehicle.bridge.rates import PX4_IMU_RATE_HZ as PX4_IMU_RATE_HZ  # re-exported
 from sim_vehicle.flightstack.commander import HeartbeatFields
 from sim_vehicle.links.contract import RotorCommand, Step, wants_of
 from sim_vehicle.lockstep import PX4_TIMEOUT_S, Lockstep
+from sim_vehicle.pace import Pace
 from sim_vehicle.vehicle import Vehicle
 
 #: The simulator's 1 Hz HEARTBEAT (PX4's simulator_mavlink does not need one; sent for tools).
