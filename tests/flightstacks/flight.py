@@ -18,6 +18,7 @@ from typing import Any
 
 from pymavlink import mavutil
 
+from qfsitl.apps.offboard.approach import START_VEL_M_S
 from qfsitl.mavlink.ardupilot_modes import CopterMode
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, decode_custom_mode
 from qfsitl.runtime import flightstacks as fs
@@ -152,8 +153,17 @@ def wait_streaming(f: Flight, request_streams: Any) -> None:
     f.phase("streaming")
 
 
+#: simulated s PX4's estimate may take to come to rest after its pre-arm checks pass (the
+#: transient seen works off within seconds)
+REST_TIMEOUT_S = 60.0
+
+
 def wait_ready(f: Flight, request_streams: Any) -> None:
-    """Pre-arm checks passed and the EKF has an absolute position."""
+    """Pre-arm checks passed and the EKF has an absolute position; PX4's estimate also at
+    rest, as the companion starts only on (``START_VEL_M_S``): a loaded machine can leave
+    EKF2 booting with a vertical velocity the vehicle does not have (docs/flight-stacks.md,
+    PX4's EKF2 and merged IMU samples; ci53 armed on −0.14 m/s and held 0.34 m high), which
+    PX4's pre-arm checks let through and it works off on the ground within seconds."""
     seen = f.seen
 
     def ready() -> bool:  # (PX4: from ESTIMATOR_STATUS, GLOBAL_POSITION_INT only where
@@ -169,6 +179,14 @@ def wait_ready(f: Flight, request_streams: Any) -> None:
     f.gcs.wait("pre-arm checks and EKF position", ready, sim_s=f.args.ready_timeout,
                every=request_streams, every_sim_s=3.0)
     f.result["t_ready_s"] = round(seen.t_s, 3)
+    f.result["est_speed_at_ready_m_s"] = seen.est_speed_m_s
+    if f.stack == "px4":
+        def at_rest() -> bool:
+            return seen.est_speed_m_s is not None and seen.est_speed_m_s < START_VEL_M_S
+
+        f.gcs.wait("EKF2's estimate at rest", at_rest, sim_s=REST_TIMEOUT_S,
+                   every=request_streams, every_sim_s=3.0)
+        f.result["t_at_rest_s"] = round(seen.t_s, 3)
     f.phase("ready")
     f.mark("ready")
     if f.stack == "px4":

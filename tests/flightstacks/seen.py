@@ -37,6 +37,7 @@ class Seen:
     truth: tuple[float, float, float] | None = None  # (north, east, up) m from the origin
     truth_origin: tuple[float, float, float] | None = None  # lat deg, lon deg, alt m
     est: tuple[float, float, float] | None = None  # LOCAL_POSITION_NED as (north, east, up)
+    est_speed_m_s: float | None = None  # LOCAL_POSITION_NED: |(vx, vy, vz)|
     att: tuple[float, ...] | None = None  # ATTITUDE: roll, pitch, yaw, rates (rad, rad/s)
     gpos: tuple[float, float, float] | None = None  # GLOBAL_POSITION_INT lat, lon deg, alt m
     texts: list[tuple[float, int, str]] = field(default_factory=list)
@@ -104,6 +105,7 @@ def observe(seen: Seen, m: Any, stack: str) -> None:
         seen.att = (m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
     elif kind == "LOCAL_POSITION_NED":
         seen.est = (m.x, m.y, -m.z)
+        seen.est_speed_m_s = math.sqrt(m.vx * m.vx + m.vy * m.vy + m.vz * m.vz)
     elif kind == "HIL_STATE_QUATERNION":
         seen.t_s = max(seen.t_s, m.time_usec * 1e-6)
         seen.set_truth(m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3)
