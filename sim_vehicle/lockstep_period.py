@@ -373,6 +373,8 @@ class CompiledAnswer:
             link.take(self._rx_view[:n].tobytes(), addr)
             return True
         if code == ESTIMATE_PACKED:
+            if proc._pace is not None:  # held to --lockstep-speed, as the Python path is
+                proc._pace.hold(t_next)
             try:
                 self._sock.sendto(self._tx_view[:iv[I_TX_LEN]], self._peer)
             except OSError:

@@ -198,11 +198,11 @@ class VehicleProcess:
         self._socks = [link.sock for link in self.links]
         self._offboard_one = self.offboard.receive_one
         self.compiled: CompiledAnswer | None = None
-        #: the lockstep held to ``opts.lockstep_speed`` (the Python path: the compiled
-        #: period sends the next state inside the answer's call, before any hold)
-        self._pace = Pace(opts.lockstep_speed) if opts.lockstep_speed is not None else None
-        if (opts.lockstep and opts.compiled_period and self.offboard.egress is None
-                and self._pace is None):
+        #: the lockstep held to ``opts.lockstep_speed``: each period's state waits until it
+        #: is due, on either path (``_send_state``, ``CompiledAnswer.poll_one``)
+        self._pace = (None if opts.lockstep_speed is None
+                      else Pace(opts.lockstep_speed, stopped=self._stopped))
+        if opts.lockstep and opts.compiled_period and self.offboard.egress is None:
             self.compiled = CompiledAnswer(self, self.offboard, vehicle)
             self._offboard_one = self.compiled.poll_one
         #: what a wait that blocks calls for each socket with input: every waiting datagram

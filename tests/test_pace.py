@@ -30,7 +30,11 @@ def test_a_clock_far_behind_does_not_catch_up(monkeypatch) -> None:
     now = [100.0]
     slept: list[float] = []
     monkeypatch.setattr(pace_mod.time, "monotonic", lambda: now[0])
-    monkeypatch.setattr(pace_mod.time, "sleep", slept.append)
+    def sleep(s: float) -> None:
+        slept.append(s)
+        now[0] += s
+
+    monkeypatch.setattr(pace_mod.time, "sleep", sleep)
     p = Pace(1.0)
     p.hold(0.0)
     now[0] += 2.0  # the clock stalled: 2 s of wall time for 0.1 s of simulated time
@@ -40,3 +44,32 @@ def test_a_clock_far_behind_does_not_catch_up(monkeypatch) -> None:
     p.restart()
     p.hold(5.0)  # a restart: a new origin, nothing slept
     assert len(slept) == 1
+
+
+def test_a_hold_longer_than_one_sleep_is_slept_whole_and_a_stop_ends_it(monkeypatch) -> None:
+    """A low speed (a period's hold above MAX_SLEEP_S) is held in full, in pieces; a stop
+    (``stopped()``) ends the hold at the next piece."""
+    now = [0.0]
+    slept: list[float] = []
+
+    def sleep(s: float) -> None:
+        slept.append(s)
+        now[0] += s
+
+    monkeypatch.setattr(pace_mod.time, "monotonic", lambda: now[0])
+    monkeypatch.setattr(pace_mod.time, "sleep", sleep)
+    p = Pace(0.01)  # 4 ms of simulated time: 0.4 s of wall time
+    p.hold(0.0)
+    p.hold(0.004)
+    assert now[0] == pytest.approx(0.4) and max(slept) <= pace_mod.MAX_SLEEP_S
+    stop = [False]
+
+    def stopped() -> bool:
+        if len(slept) >= 6:
+            stop[0] = True
+        return stop[0]
+
+    q = Pace(0.01, stopped=stopped)
+    q.hold(0.0)
+    q.hold(0.004)
+    assert stop[0] and len(slept) == 6  # two pieces of this hold, then the stop

@@ -219,7 +219,7 @@ def fuzzed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fuzzed]:
     try:
         with vehicle(tmp_path, n, "--lockstep-speed", f"{FUZZ_LOCKSTEP_SPEED:g}",
                      mission="steps.yaml") as veh:
-            # heartbeats at 50 Hz: lockstep flies Fig. 2 in a couple of wall seconds
+            # heartbeats at 50 Hz: held to FUZZ_LOCKSTEP_SPEED, Fig. 2 lasts 15 wall s or more
             sent = _command(sock_a, ports["gcs"], gcs_codec, M.MAV_CMD_SET_MESSAGE_INTERVAL,
                             M.MAVLINK_MSG_ID_HEARTBEAT, 20_000)
             with offboard(tmp_path, n, "steps.yaml", "--check") as (offb, out, offb_log):
@@ -380,6 +380,9 @@ def test_the_fuzzed_flight_is_the_in_process_one(fuzzed: Fuzzed) -> None:
     ref = flown("steps").metrics
     assert_same_metrics(sitl, ref)
     assert sitl["complete"] and sitl["check"]["failures"] == []
+    # ... its answers flown by the compiled period, the fuzz beside them (held to the pace)
+    assert fuzzed.counters["compiled_answers"] >= fuzzed.counters["periods"] // 2, \
+        fuzzed.counters
 
 
 # --- a few bad commands, each accounted for ----------------------------------------------------
@@ -432,6 +435,7 @@ def test_nan_commands_are_refused_reported_and_the_flight_goes_on(tmp_path: Path
         stranger.close()
     counters = vehicle_counters(tmp_path / "vehicle.log")
     assert counters["refused_commands"] == 4, counters
+    assert counters["compiled_answers"] >= counters["periods"] // 2, counters  # beside them
     # none in flight (the flight equals simulate, below); the one after the mission's end
     # needs PATIENT's 5 s, which the vehicle may not have waited before it was stopped
     assert counters["lockstep_timeouts"] <= 1, counters

@@ -4,19 +4,16 @@ the vehicle's and the offboard's periods compiled (``sim_vehicle.lockstep_period
 
 from __future__ import annotations
 
-import argparse
 import json
 
 import pytest
 
-from qfsitl.apps import run as launcher
 from sim_vehicle.pace import BEHIND_S
 from tests.conftest import flown
 from tests.gcs import vehicle_counters
 from tests.sitl import (
     assert_same_metrics,
     free_instance,
-    one_line_error,
     run_offboard,
     vehicle,
 )
@@ -53,50 +50,21 @@ LOCKSTEP_SPEED = 5.0
 
 def test_a_lockstep_held_to_a_speed_runs_no_faster_and_flies_the_same(tmp_path):
     """``--lockstep-speed F``: no faster than F x real time (a person watching in a ground
-    station), and the same flight, answered the Python way (the hold comes before each
-    state goes out, which the compiled period's call would send at once)."""
+    station), and the same flight, the answers still flown by the compiled period (which
+    holds each state until it is due before it sends it)."""
     n = free_instance()
     with vehicle(tmp_path, n, "--lockstep-speed", f"{LOCKSTEP_SPEED:g}",
                  mission="steps_short.yaml"):
         rc, output, out = run_offboard(tmp_path, n, "steps_short.yaml", "--check")
     assert rc == 0, output
     counters = vehicle_counters(tmp_path / "vehicle.log")
-    assert counters["compiled_answers"] == 0, counters
+    assert counters["compiled_answers"] >= counters["periods"] // 2, counters  # held too
     assert counters["lockstep_paced_ms"] > 0, counters
     sitl = json.loads((out / "metrics.json").read_text())
-    # the pace's origin is the vehicle's first period, before the offboard's window; a clock
+    # the pace's origin is the first lockstep period, before the offboard's window; a clock
     # behind the pace by less than BEHIND_S may catch that up, so the window can be that much
     # shorter than its simulated time / F, never more
     sim_s = sitl["sim_time_s"]
     assert sitl["real_time_factor"] <= sim_s / (sim_s / LOCKSTEP_SPEED - BEHIND_S), sitl
     assert_same_metrics(sitl, flown("steps_short").metrics)
 
-
-def _run_args(*argv: str) -> argparse.Namespace:
-    parser = argparse.ArgumentParser()
-    launcher.register(parser.add_subparsers())
-    return parser.parse_args(["run", "--mission", "missions/steps_short.yaml", *argv])
-
-
-def test_run_speed_caps_the_lockstep_or_paces_real_time() -> None:
-    def vehicle_of(*argv: str) -> list[str]:
-        return launcher.vehicle_command(_run_args(*argv))
-
-    assert "--lockstep-speed" not in vehicle_of() and "--speed" not in vehicle_of()
-    cmd = vehicle_of("--speed", "5")
-    assert "--lockstep" in cmd and cmd[cmd.index("--lockstep-speed") + 1] == "5.0"
-    for argv, speed in ((["--realtime"], "1.0"), (["--realtime", "--speed", "2"], "2.0")):
-        cmd = vehicle_of(*argv)
-        assert "--lockstep" not in cmd and "--lockstep-speed" not in cmd
-        assert cmd[cmd.index("--speed") + 1] == speed
-
-
-@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf"])
-def test_a_bad_speed_is_exit_2_with_one_line_naming_it(capsys, value: str) -> None:
-    n = str(free_instance())
-    mission = "missions/steps_short.yaml"
-    for args, flag in ((("vehicle", "--lockstep", "--lockstep-speed", value), "--lockstep-speed"),
-                       (("vehicle", "--speed", value), "--speed"),
-                       (("run", "--mission", mission, "--speed", value), "--speed")):
-        line = one_line_error(capsys, *args, "--instance", n, "--no-telemetry")
-        assert f"{flag} {float(value)}" in line, line

@@ -159,8 +159,8 @@ def vehicle_command(args: argparse.Namespace) -> list[str]:
                 *_gate_args(args), *_telemetry_args(args), *args.vehicle_arg]
     cmd += ["--offboard-port", str(args.vehicle_port), "--offboard-peer-port", str(args.port),
             *_sysid_args(args), *_signing_args(args)]
-    if args.realtime:
-        cmd += ["--speed", str(1.0 if args.speed is None else args.speed)]
+    if args.realtime:  # without --speed the vehicle's own default (real time)
+        cmd += [] if args.speed is None else ["--speed", str(args.speed)]
     else:
         cmd += ["--lockstep"] + ([] if args.speed is None else
                                  ["--lockstep-speed", str(args.speed)])
@@ -293,6 +293,9 @@ def run_both(args: argparse.Namespace) -> int:
         signing_key(args)
         real_time_factor("--speed", args.speed)
         real_time_factor("--stack-speed", args.stack_speed)
+        if args.stack != "qfsitl" and args.speed is not None:
+            raise ValueError(f"--speed {args.speed}: for qfsitl's own vehicle; with --stack "
+                             "the flight's cap is --stack-speed")
     except (MissionError, ValueError) as exc:
         print(f"error: {exc}")
         return EXIT_BAD_INPUT

@@ -143,6 +143,18 @@ def _resend_s(args: argparse.Namespace) -> float:
     return ms * 1e-3
 
 
+def _lockstep_speed(args: argparse.Namespace) -> float | None:
+    """``--lockstep-speed``: a real-time factor, for a lockstep that takes one: the onboard
+    vehicle's (``--lockstep``) or PX4's (``--bridge px4``); else a ValueError (ArduPilot
+    paces itself, ``--speedup``; a real-time vehicle has ``--speed``)."""
+    speed = real_time_factor("--lockstep-speed", args.lockstep_speed)
+    if speed is not None and not (args.bridge == "px4"
+                                  or (args.bridge is None and args.lockstep)):
+        raise ValueError(f"--lockstep-speed {speed}: only with --lockstep or --bridge px4 "
+                         "(ArduPilot paces itself: its --speedup; in real time: --speed)")
+    return speed
+
+
 def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, VehicleSetup]:
     """Process options and the vehicle's setup (a mission supplies the defaults)."""
     real_time_factor("--speed", args.speed)
@@ -153,7 +165,7 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, Vehicle
         lockstep_timeout_s=args.lockstep_timeout, speed=args.speed, duration_s=args.duration,
         hil_sensor=args.hil_sensor, gcs_addrs=tuple(args.gcs), signing_key=signing_key(args),
         lockstep_resend_s=_resend_s(args), link_impairment=link_impairment(args),
-        lockstep_speed=real_time_factor("--lockstep-speed", args.lockstep_speed),
+        lockstep_speed=_lockstep_speed(args),
     )
     setup = VehicleSetup.from_mission(load_mission(args.mission)) if args.mission else \
         VehicleSetup()
@@ -197,7 +209,6 @@ def build_process(args: argparse.Namespace, opts: VehicleOptions, setup: Vehicle
     if args.bridge == "ardupilot" and not args.physics_rate:  # one step per servo frame
         setup.physics_rate_hz = float(rates.ardupilot_frame_rate_hz)
     return setup.build_bridge_process(opts, opening.result(), args.bridge,
-                                      lockstep_speed=opts.lockstep_speed,
                                       px4_imu_rate_hz=rates.px4_imu_rate_hz,
                                       px4_position_rate_hz=rates.px4_position_rate_hz,
                                       ardupilot_extnav_rate_hz=rates.ardupilot_extnav_rate_hz,

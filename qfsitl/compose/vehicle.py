@@ -136,7 +136,7 @@ class VehicleSetup:
                            gravity_m_s2=self.params.gravity_m_s2)
 
     def build_bridge_process(self, opts: VehicleOptions, telemetry: Any, stack: str, *,
-                             port: int | None = None, lockstep_speed: float | None = None,
+                             port: int | None = None,
                              px4_timeout_s: float | None = None,
                              px4_imu_rate_hz: float | None = None,
                              px4_position_rate_hz: float | None = None,
@@ -146,7 +146,7 @@ class VehicleSetup:
         """The vehicle process with a real flight stack as its partner: ``stack`` "px4"
         (simulator_mavlink, TCP ``px4_sim_port(N)``) or "ardupilot" (SIM_JSON, UDP
         ``ardupilot_json_port(N)``); ``port`` another port (0: any free one, tests).
-        ``opts.speed`` paces PX4's freewheel (capped at real time), ``lockstep_speed``
+        ``opts.speed`` paces PX4's freewheel (capped at real time), ``opts.lockstep_speed``
         caps PX4's lockstep (None: as fast as it answers); ArduPilot paces itself. The
         vehicle starts on the ground below the start pose (a stack boots there).
         ``px4_timeout_s``: PX4's lockstep timeout (None: ``sim_vehicle.lockstep.PX4_TIMEOUT_S``);
@@ -175,7 +175,7 @@ class VehicleSetup:
             clock = px4_hil.Px4HilClock(vehicle, cfg, self.bridge_environment(opts.home),
                                         telemetry)
             bridge = px4_hil.Px4HilBridge(clock, port=port, speed=opts.speed,
-                                          lockstep_speed=lockstep_speed)
+                                          lockstep_speed=opts.lockstep_speed)
         elif stack == "ardupilot":
             aclock = ardupilot_json.ArduPilotJsonClock(
                 vehicle, ardupilot_json.ArduPilotJsonConfig(instance=opts.instance), telemetry)

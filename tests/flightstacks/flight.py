@@ -18,7 +18,7 @@ from typing import Any
 
 from pymavlink import mavutil
 
-from qfsitl.apps.offboard.approach import START_VEL_M_S
+from qfsitl.apps.offboard.approach import SETTLE_S, START_VEL_M_S
 from qfsitl.mavlink.ardupilot_modes import CopterMode
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, decode_custom_mode
 from qfsitl.runtime import flightstacks as fs
@@ -160,10 +160,11 @@ REST_TIMEOUT_S = 60.0
 
 def wait_ready(f: Flight, request_streams: Any) -> None:
     """Pre-arm checks passed and the EKF has an absolute position; PX4's estimate also at
-    rest, as the companion starts only on (``START_VEL_M_S``): a loaded machine can leave
-    EKF2 booting with a vertical velocity the vehicle does not have (docs/flight-stacks.md,
-    PX4's EKF2 and merged IMU samples; ci53 armed on −0.14 m/s and held 0.34 m high), which
-    PX4's pre-arm checks let through and it works off on the ground within seconds."""
+    rest, as the companion starts only on (below ``START_VEL_M_S`` for ``SETTLE_S``): a
+    loaded machine can leave EKF2 booting with a vertical velocity the vehicle does not
+    have (docs/flight-stacks.md, PX4's EKF2 and merged IMU samples; ci53 armed on −0.14 m/s
+    and held 0.34 m high), which PX4's pre-arm checks let through and it works off on the
+    ground within seconds."""
     seen = f.seen
 
     def ready() -> bool:  # (PX4: from ESTIMATOR_STATUS, GLOBAL_POSITION_INT only where
@@ -181,11 +182,27 @@ def wait_ready(f: Flight, request_streams: Any) -> None:
     f.result["t_ready_s"] = round(seen.t_s, 3)
     f.result["est_speed_at_ready_m_s"] = seen.est_speed_m_s
     if f.stack == "px4":
-        def at_rest() -> bool:
-            return seen.est_speed_m_s is not None and seen.est_speed_m_s < START_VEL_M_S
+        rest_since: list[float | None] = [None]  # since when every estimate was below
 
-        f.gcs.wait("EKF2's estimate at rest", at_rest, sim_s=REST_TIMEOUT_S,
-                   every=request_streams, every_sim_s=3.0)
+        def sample(s: Seen, kind: str) -> None:
+            if kind != "LOCAL_POSITION_NED":
+                return
+            if s.est_speed_m_s is not None and s.est_speed_m_s < START_VEL_M_S:
+                if rest_since[0] is None:
+                    rest_since[0] = s.t_s
+            else:
+                rest_since[0] = None
+
+        def at_rest() -> bool:
+            since = rest_since[0]
+            return since is not None and seen.t_s - since >= SETTLE_S
+
+        seen.watchers.append(sample)
+        try:
+            f.gcs.wait("EKF2's estimate at rest", at_rest, sim_s=REST_TIMEOUT_S,
+                       every=request_streams, every_sim_s=3.0)
+        finally:
+            seen.watchers.remove(sample)
         f.result["t_at_rest_s"] = round(seen.t_s, 3)
     f.phase("ready")
     f.mark("ready")
