@@ -28,6 +28,7 @@ from qfsitl.mavlink.ports import (
     ardupilot_mavlink_port,
     gcs_port,
     vehicle_gcs_port,
+    with_instance,
     ws_url,
 )
 from qfsitl.mission import MissionError, load_mission
@@ -45,6 +46,7 @@ from qfsitl.runtime.options import (
     signing_key,
     stack_instance_error,
 )
+from qfsitl.runtime.ports import port_free
 from qfsitl.runtime.telemetry import vehicle_name
 from sim_vehicle.bridge.rates import DEFAULT_STACK_RATES, STACK_RATE_PROFILES
 
@@ -284,6 +286,19 @@ def _place_px4_steps(args: argparse.Namespace) -> None:
         print(line, flush=True)
 
 
+def _port_in_use(args: argparse.Namespace) -> str | None:
+    """The first of the ports the vehicle and the offboard of ``qfsitl run`` will bind that
+    another process holds now (checked before either starts, so a second run on an instance
+    in use says so in one line; the processes' own binds stay the authority), or None."""
+    n = args.instance
+    for what, port in (("the vehicle's offboard link", with_instance(args.vehicle_port, n)),
+                       ("the vehicle's ground-station link", vehicle_gcs_port(n)),
+                       ("the offboard's port", with_instance(args.port, n))):
+        if not port_free(port):
+            return f"udp {LOOPBACK}:{port} ({what})"
+    return None
+
+
 def run_both(args: argparse.Namespace) -> int:
     """Start both (and the flight stack of ``--stack``), wait for the offboard, stop them
     all; the offboard's exit status."""
@@ -298,6 +313,10 @@ def run_both(args: argparse.Namespace) -> int:
                              "the flight's cap is --stack-speed")
     except (MissionError, ValueError) as exc:
         print(f"error: {exc}")
+        return EXIT_BAD_INPUT
+    if args.stack == "qfsitl" and (busy := _port_in_use(args)):
+        print(f"error: instance {args.instance} is in use: {busy} is bound by another process "
+              "(another qfsitl vehicle or run? a free --instance)")
         return EXIT_BAD_INPUT
     stack: subprocess.Popen | None = None
     if args.stack != "qfsitl":
