@@ -224,6 +224,18 @@ def _gate_rate(args: argparse.Namespace) -> float | None:
     return hz
 
 
+def listen_ports(args: argparse.Namespace, opts: VehicleOptions) -> list[str]:
+    """The ports the process binds, as ``udp 127.0.0.1:P`` / ``tcp 127.0.0.1:P``."""
+    gate = [] if args.companion_gate is None else [
+        f"udp {LOOPBACK}:{vehicle_gate_port(opts.instance)}"]
+    if args.bridge == "px4":
+        return [f"tcp {LOOPBACK}:{px4_sim_port(opts.instance)}", *gate]
+    if args.bridge == "ardupilot":
+        return [f"udp {LOOPBACK}:{ardupilot_json_port(opts.instance)}", *gate]
+    return [f"udp {LOOPBACK}:{opts.port(opts.offboard_listen_port)}",
+            f"udp {LOOPBACK}:{opts.port(opts.gcs_listen_port)}"]
+
+
 def banner(args: argparse.Namespace, opts: VehicleOptions, proc: VehicleProcess) -> str:
     """The line that says what the process listens on."""
     gate = "" if args.companion_gate is None else (
@@ -264,8 +276,8 @@ def run_vehicle(args: argparse.Namespace) -> int:
         proc = build_process(args, opts, setup, opening)
     except OSError as exc:
         opening.result().close()
-        print(f"error: cannot open the {'bridge' if args.bridge else 'vehicle'}'s ports: "
-              f"{exc}")
+        print(f"error: cannot open the {'bridge' if args.bridge else 'vehicle'}'s ports "
+              f"({', '.join(listen_ports(args, opts))}): {exc}")
         return EXIT_BAD_INPUT
     phases.mark("vehicle", "zenoh")  # what is left of its wait
     if plans is not None and not args.bridge:

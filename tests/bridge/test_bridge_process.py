@@ -114,3 +114,4 @@ def test_a_bridge_whose_port_is_taken_exits_with_bad_input(tmp_path: Path) -> No
         holder.close()
     assert r.returncode == 2, r.stdout + r.stderr
     assert "cannot open the bridge's ports" in r.stdout and "Traceback" not in r.stderr
+    assert f"udp {LOOPBACK}:{ardupilot_json_port(n)}" in r.stdout, r.stdout  # which one
