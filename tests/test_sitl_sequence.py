@@ -30,6 +30,11 @@ from tests.sitl import free_instance, run_offboard, vehicle
 
 #: tier (see pyproject.toml): real processes on loopback
 pytestmark = pytest.mark.sitl
+#: the flight held to this × real time: the vehicle's heartbeat is on the wall clock (1 Hz),
+#: and unheld steps_short's 20 s flew in 0.2-0.3 wall s on a fast machine (ci56: one heartbeat
+#: in the middle half of the frames); held, the lockstep lasts >= 5 wall s, its middle half
+#: (the frames before it, in real time, are ~5 % of them) >= 2.5 s: two heartbeats or more
+LOCKSTEP_SPEED = 4.0
 
 
 class SequenceTap:
@@ -107,7 +112,7 @@ def test_the_vehicles_sequence_runs_on_through_compiled_and_python_periods(tmp_p
     with tap.running():
         # both apps' port options are bases, + the instance
         with vehicle(tmp_path, n, "--offboard-peer-port", str(tap.port(tap.vehicle_side) - n),
-                     mission="steps_short.yaml"):
+                     "--lockstep-speed", f"{LOCKSTEP_SPEED:g}", mission="steps_short.yaml"):
             rc, output, _ = run_offboard(tmp_path, n, "steps_short.yaml", "--vehicle-port",
                                          str(tap.port(tap.offboard_side) - n))
     assert rc == 0, output
@@ -121,7 +126,7 @@ def test_the_vehicles_sequence_runs_on_through_compiled_and_python_periods(tmp_p
     assert len(tap.last) == 1, tap.last
     assert sum(tap.frames.values()) > 3 * 256
     assert tap.breaks == [], tap.breaks[:10]
-    # the Python path's frames (heartbeats, on the simulated clock) come between the
+    # the Python path's frames (heartbeats, on the wall clock) come between the
     # compiled periods, in the middle of the flight, not only before and after them
     count = len(tap.order)
     mid = [i for i, m in enumerate(tap.order)
