@@ -19,12 +19,16 @@ MAX_SLEEP_S = 0.1
 BEHIND_S = 0.5
 
 
+def _never() -> bool:
+    return False
+
+
 class Pace:
     """``speed`` × real time at most; ``slept_s`` is the wall time held in all."""
 
     def __init__(self, speed: float = 1.0, stopped: Callable[[], bool] | None = None) -> None:
         self.speed = speed
-        self._stopped = stopped
+        self._stopped = _never if stopped is None else stopped
         self.slept_s = 0.0
         self._origin: tuple[float, float] | None = None  # (wall s, simulated s)
 
@@ -45,7 +49,7 @@ class Pace:
             self._origin = (now, t_s)
             return
         stopped = self._stopped
-        while ahead_s > 0.0 and not (stopped is not None and stopped()):
+        while ahead_s > 0.0 and not stopped():
             sleep_s = min(ahead_s, MAX_SLEEP_S)
             time.sleep(sleep_s)
             self.slept_s += sleep_s

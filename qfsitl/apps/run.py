@@ -462,7 +462,7 @@ def _run_vehicle_and_offboard(args: argparse.Namespace,
             pump = threading.Thread(target=_pump, args=(vehicle.stdout, vehicle_log),
                                     daemon=True)
             pump.start()
-            return wait_offboard(offboard, stack, _out_dir(args) / args.stack)
+            return wait_offboard(offboard, stack, out_dir / args.stack)
     finally:
         for p in offboard_box:
             stop(p, signal.SIGINT, 15.0)

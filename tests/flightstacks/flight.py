@@ -182,20 +182,17 @@ def wait_ready(f: Flight, request_streams: Any) -> None:
     f.result["t_ready_s"] = round(seen.t_s, 3)
     f.result["est_speed_at_ready_m_s"] = seen.est_speed_m_s
     if f.stack == "px4":
-        rest_since: list[float | None] = [None]  # since when every estimate was below
+        rest_since: float | None = None  # since when every estimate was below
 
         def sample(s: Seen, kind: str) -> None:
+            nonlocal rest_since
             if kind != "LOCAL_POSITION_NED":
                 return
-            if s.est_speed_m_s is not None and s.est_speed_m_s < START_VEL_M_S:
-                if rest_since[0] is None:
-                    rest_since[0] = s.t_s
-            else:
-                rest_since[0] = None
+            still = s.est_speed_m_s is not None and s.est_speed_m_s < START_VEL_M_S
+            rest_since = (s.t_s if rest_since is None else rest_since) if still else None
 
         def at_rest() -> bool:
-            since = rest_since[0]
-            return since is not None and seen.t_s - since >= SETTLE_S
+            return rest_since is not None and seen.t_s - rest_since >= SETTLE_S
 
         seen.watchers.append(sample)
         try:
