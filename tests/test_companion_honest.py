@@ -65,6 +65,7 @@ class Link:
     def __init__(self, script: list[Any]) -> None:
         self.script = deque(script)
         self.targets: list[int] = []  # time_boot_ms of each SET_ATTITUDE_TARGET
+        self.commands: list[tuple[int, float]] = []  # (command, param1) of each COMMAND_LONG
         self.mav = M.MAVLink(None, srcSystem=255, srcComponent=190)
         self.rx = M.MAVLink(None)
         self.reader = FrameReader(())
@@ -81,6 +82,8 @@ class Link:
         for msg in self.rx.parse_buffer(frame) or []:
             if msg.get_type() == "SET_ATTITUDE_TARGET":
                 self.targets.append(msg.time_boot_ms)
+            elif msg.get_type() == "COMMAND_LONG":
+                self.commands.append((msg.command, msg.param1))
 
     def send_message(self, msg: Any) -> None:
         self.send(msg.pack(self.mav))
@@ -193,3 +196,56 @@ def test_the_settled_estimate_is_left_for_the_caller_to_answer(stack: str,
     assert link.targets and link.targets[-1] < first.time_boot_ms  # the approach answered
     assert first.time_boot_ms not in link.targets  # all but the settled one
     assert len(link.targets) == (first.time_boot_ms - 1000) // 20
+
+
+def estimate(t_ms: int, sysid: int) -> list[Any]:
+    """What the stack streams each period: LOCAL_POSITION_NED and ATTITUDE_QUATERNION."""
+    return [lpn(t_ms, sysid), from_system(M.MAVLink_attitude_quaternion_message(
+        t_ms, 1, 0, 0, 0, 0, 0, 0), sysid)]
+
+
+def origin(sysid: int) -> Any:
+    """GPS_GLOBAL_ORIGIN at PX4's default home (ArduCopter sends it once its EKF has one)."""
+    return from_system(M.MAVLink_gps_global_origin_message(473977418, 85455938, 0), sysid)
+
+
+def prepared(stack: str, script: list[Any], tmp_path: Path,
+             ready_timeout_s: float) -> tuple[str | None, StackCompanion, Link]:
+    """``_prepare`` (parameters, streams, estimate, origin) of a fresh companion of ``stack``
+    on the scripted link: why not ready (None: ready), the companion, the link."""
+    opts = CompanionOptions(mission=load_mission(MISSIONS / "steps_short.yaml"),
+                            out_dir=tmp_path, stack=stack, progress=False,
+                            ready_timeout_s=ready_timeout_s)
+    c = StackCompanion(opts, Telemetry())
+    link = Link(script)
+    c.link = link  # type: ignore[assignment]
+    return c._prepare(), c, link
+
+
+def test_ardupilot_is_ready_only_once_it_has_sent_its_ekf_origin(tmp_path: Path) -> None:
+    """ArduCopter's estimate flows before its EKF origin is set (external navigation from
+    boot; the origin from SITL's GPS about 10 s later), and an origin set in flight put its
+    estimate 5 cm off the vehicle (docs/flight-stacks.md): the companion asks for
+    GPS_GLOBAL_ORIGIN and is ready when it comes (the estimate flowing), not before."""
+    sysid = PROFILES["ardupilot"].default_sysid(0)
+    script = [estimate(1000 + 20 * k, sysid) for k in range(5)]
+    script += [origin(sysid), *[estimate(1100 + 20 * k, sysid) for k in range(3)]]
+    why, c, link = prepared("ardupilot", script, tmp_path, ready_timeout_s=30.0)
+    assert why is None and c.origin_heard
+    assert (M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN) in link.commands
+    assert len(link.script) == 3  # ready at the origin: the estimates after it are left
+    # without the origin it never is, and says why
+    why, c, _ = prepared("ardupilot", [estimate(1000 + 20 * k, sysid) for k in range(5)],
+                         tmp_path / "none", ready_timeout_s=1.0)
+    assert why is not None and "origin" in why and not c.origin_heard
+
+
+def test_px4_is_ready_on_its_estimate_alone(tmp_path: Path) -> None:
+    """PX4's ``paper`` profile fuses no GPS and has no global origin: the first estimate
+    with an attitude makes it ready, and no origin is asked for."""
+    sysid = PROFILES["px4"].default_sysid(0)
+    why, _, link = prepared("px4", [estimate(1000 + 20 * k, sysid) for k in range(3)],
+                            tmp_path, ready_timeout_s=30.0)
+    assert why is None
+    assert len(link.script) == 2  # the first estimate was enough
+    assert not [c for c in link.commands if c[0] == M.MAV_CMD_REQUEST_MESSAGE]

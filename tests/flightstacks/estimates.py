@@ -47,6 +47,23 @@ def ardupilot_error_m(bin_path: Path, airborne_m: float = 0.5) -> tuple[float, f
     return _error_m(e[:, 0], e[:, 1:], t[:, 0], t[:, 1:], airborne_m)
 
 
+def ardupilot_arming_and_origin_s(bin_path: Path) -> tuple[float | None, float | None]:
+    """When ArduCopter armed ("Arming motors") and when its dataflash log first has the EKF
+    origin (``ORGN``; written at the log's start when it is known by then, ArduCopter logging
+    from arming on) [s of its clock]; None for what the log does not have."""
+    from pymavlink import DFReader
+
+    log = DFReader.DFReader_binary(str(bin_path))
+    armed = origin = None
+    while (armed is None or origin is None) and (
+            m := log.recv_match(type=["MSG", "ORGN"])) is not None:
+        if m.get_type() == "ORGN":
+            origin = m.TimeUS * 1e-6 if origin is None else origin
+        elif armed is None and m.Message.startswith("Arming motors"):
+            armed = m.TimeUS * 1e-6
+    return armed, origin
+
+
 def px4_error_m(ulog_path: Path, airborne_m: float = 0.5) -> tuple[float, float]:
     """EKF2's largest horizontal and vertical error [m] in a PX4 ULog."""
     from pyulog import ULog

@@ -67,7 +67,11 @@ import pytest
 
 from qfsitl.compose.paper import FIGURES as FIGURE_RUNS
 from sim_vehicle.bridge.rates import ARDUPILOT_EXTNAV_PARAMS, PX4_VISION_POSITION_PARAMS
-from tests.flightstacks.estimates import ardupilot_error_m, px4_error_m
+from tests.flightstacks.estimates import (
+    ardupilot_arming_and_origin_s,
+    ardupilot_error_m,
+    px4_error_m,
+)
 from tests.flightstacks.runner import free_instance, skip_reason
 from tests.sitl import qfsitl
 
@@ -175,3 +179,24 @@ def test_the_stacks_estimate_is_the_vehicle_along_the_5_m_steps(report) -> None:
     horizontal_m, vertical_m = error_m(logs[-1])
     assert horizontal_m < ESTIMATE_BOUND_M and vertical_m < ESTIMATE_BOUND_M, (
         stack, horizontal_m, vertical_m)
+
+
+def test_the_ekf_origin_was_set_before_arming(report) -> None:
+    """Each flight through ArduCopter, read from its dataflash log: its EKF origin was set
+    before it armed. Set in flight (the companion used to arm on the estimate alone, 4-10 s
+    before SITL's GPS gave the origin), EKF3's reported height moved by as much as 52 mm
+    for the rest of the flight (docs/flight-stacks.md); ``StackCompanion._prepare`` now
+    waits for GPS_GLOBAL_ORIGIN."""
+    stack, _, r, out = report
+    if stack != "ardupilot":
+        pytest.skip("PX4's paper profile fuses no GPS: it has no global origin to wait for")
+    logs = sorted((out / "runs").glob("*/ardupilot/logs/*.BIN"))
+    flown = {run.key for f in FIGURE_RUNS if str(f.number) in FIGURES for run in f.runs}
+    assert {p.parts[-4] for p in logs} == flown, ([str(p) for p in logs], _log(r))
+    late = {}
+    for log in logs:
+        armed, origin = ardupilot_arming_and_origin_s(log)
+        assert armed is not None and origin is not None, (log, armed, origin)
+        if origin > armed:
+            late[log.parts[-4]] = (armed, origin)
+    assert not late, late

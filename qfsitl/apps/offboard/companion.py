@@ -27,8 +27,9 @@ stack leaves the companion's mode or disarms (a ground station switching mode, a
 stops commanding, warns naming the mode, records the event (telemetry ``warning``), leaves the
 vehicle to whoever took it and exits EXIT_MODE_LOST (4), as ``qfsitl offboard`` does.
 
-The link (:mod:`qfsitl.apps.offboard.stack_link`) decodes only the five ids the companion
-reads (HEARTBEAT, COMMAND_ACK, STATUSTEXT, and the two estimate messages), with the lean
+The link (:mod:`qfsitl.apps.offboard.stack_link`) decodes only the six ids the companion
+reads (HEARTBEAT, COMMAND_ACK, STATUSTEXT, the two estimate messages and GPS_GLOBAL_ORIGIN,
+which ArduCopter must have sent before it is armed: ``StackCompanion._prepare``), with the lean
 codec; the stack is asked to stop streaming every other id it sends (MAV_CMD_SET_MESSAGE_INTERVAL
 with interval -1: "stop the stream" in PX4's ``MavlinkReceiver::set_message_interval`` and
 "stop sending" in ArduPilot's ``GCS_MAVLINK::set_message_interval``), at most
@@ -119,11 +120,14 @@ IGNORE_RATES = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
 #: the ids the companion reads; every other id is skipped by its header
 LPN = lean.Layout(M.MAVLink_local_position_ned_message)
 ATT = lean.Layout(M.MAVLink_attitude_quaternion_message)
+ORIGIN = lean.Layout(M.MAVLink_gps_global_origin_message)
 READ_LAYOUTS = (lean.Layout(M.MAVLink_heartbeat_message),
                 lean.Layout(M.MAVLink_command_ack_message),
-                lean.Layout(M.MAVLink_statustext_message), LPN, ATT)
+                lean.Layout(M.MAVLink_statustext_message), LPN, ATT, ORIGIN)
 #: the streams the companion asks for, at the control rate
 ESTIMATE_IDS = (LPN.msgid, ATT.msgid)
+#: wall seconds between requests of the streams (and of the EKF origin) while not ready
+REQUEST_S = 2.0
 #: times a stream is asked to stop (1 s of wall time apart) before it is left alone
 QUIET_ATTEMPTS = 3
 #: the companion's phases, in order (``metrics.json`` ``phases``; ``bench/bridge.py``)
@@ -143,6 +147,9 @@ class StackProfile:
     stream_before_mode_s: float  # setpoints streamed before the mode switch
     default_sysid: Callable[[int], int]  # the stack's system id for an instance
     name_mode: Callable[[int], str]  # custom_mode -> the stack's name for it
+    #: ready to arm only once the stack says where its EKF origin is (GPS_GLOBAL_ORIGIN):
+    #: see ``StackCompanion._prepare``
+    needs_origin: bool = False
 
 
 PROFILES = {
@@ -154,7 +161,8 @@ PROFILES = {
                               CopterMode.GUIDED_NOGPS, CopterMode.GUIDED, CopterMode.LAND,
                               (("GUID_OPTIONS", GUID_OPTIONS_THRUST_AS_THRUST),
                                ("ATC_ANGLE_BOOST", 0.0)), 0.0,
-                              lambda _instance: ARDUPILOT_SYSID, copter_mode_name),
+                              lambda _instance: ARDUPILOT_SYSID, copter_mode_name,
+                              needs_origin=True),
 }
 
 
@@ -237,6 +245,7 @@ class StackCompanion:
         self.mode: int | None = None
         self.armed = False
         self._att: Any = None
+        self.origin_heard = False  # a GPS_GLOBAL_ORIGIN of the stack came (``_prepare``)
         self._stop = False
         self._hb_next = 0.0
         self._hb_next_stack_ms = 0
@@ -357,6 +366,8 @@ class StackCompanion:
                 self._heard_autopilot = (msg.get_srcSystem(), msg.get_srcComponent())
         elif t == "COMMAND_ACK":
             self.acks[msg.command] = msg.result
+        elif t == "GPS_GLOBAL_ORIGIN":
+            self.origin_heard = True
         elif t == "STATUSTEXT":
             text = msg.text.split(b"\0", 1)[0].decode(errors="replace")
             self.statustexts.append(text)
@@ -413,23 +424,41 @@ class StackCompanion:
         return False
 
     def _prepare(self) -> str | None:
-        """Parameters, streams, and the estimate flowing; why not, or None when ready."""
-        for name, value in self.profile.params:
+        """Parameters, streams, the estimate flowing and (``needs_origin``) the EKF origin
+        set; why not, or None when ready.
+
+        ArduCopter's estimate flows before its EKF origin is set when EKF3 navigates on
+        external fixes (the ``paper`` profile): the origin comes from SITL's GPS once it has
+        passed EKF3's checks for 10 s, about 19.5 s after boot, and GUIDED_NOGPS arms
+        without it. Set in flight, the origin is the GPS height less the height estimate
+        (``NavEKF3_core::readGpsData``), and each EKF core takes its own; the estimate
+        reported (``getPosD``: plus public origin − own origin) was then 5 cm off the
+        vehicle for the rest of a flight whose origin came in the climb. So ArduCopter is
+        armed only once it has sent GPS_GLOBAL_ORIGIN: to every link when its origin is set
+        (``AP_AHRS::update``), and on MAV_CMD_REQUEST_MESSAGE only with an origin
+        (``GCS_MAVLINK::send_gps_global_origin``), asked for in case it came before."""
+        prof = self.profile
+        for name, value in prof.params:
             self.link.send_message(self.link.mav.param_set_encode(
                 *self.target, name.encode(), value, M.MAV_PARAM_TYPE_REAL32))
         limit = time.monotonic() + self.opts.ready_timeout_s
         next_request = 0.0
+        estimate = False
         while not self._stop and time.monotonic() < limit:
             if time.monotonic() >= next_request:
                 self._request_streams()
-                next_request = time.monotonic() + 2.0
+                if prof.needs_origin and not self.origin_heard:
+                    self._command(M.MAV_CMD_REQUEST_MESSAGE, ORIGIN.msgid)
+                next_request = time.monotonic() + REQUEST_S
             msg = self.poll(0.5)
             if self.t_stack_ms is not None and len(self.phases) == 1:  # after "start"
                 self._mark("boot")
-            if msg is not None and self._att:
+            estimate = estimate or (msg is not None and self._att is not None)
+            if estimate and (self.origin_heard or not prof.needs_origin):
                 self._mark("ekf_ready")
                 return None
-        return "no local position estimate from the stack"
+        return ("no EKF origin from the stack (GPS_GLOBAL_ORIGIN)" if estimate
+                else "no local position estimate from the stack")
 
     def arm_and_settle(self) -> Any:
         """Mode, arm, take off to the start pose and settle (``start_rule``); the
