@@ -14,6 +14,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from qfsitl.apps.offboard.approach import SETTLE_S, START_VEL_M_S
 from qfsitl.apps.offboard.companion import (
     PROFILES,
     CompanionOptions,
@@ -43,10 +44,10 @@ def from_system(msg: Any, sysid: int, compid: int = 1) -> Any:
     return msg
 
 
-def lpn(t_ms: int, sysid: int) -> Any:
+def lpn(t_ms: int, sysid: int, vz_m_s: float = 0.0) -> Any:
     """LOCAL_POSITION_NED at the start pose (1 m up) of system ``sysid``."""
-    return from_system(M.MAVLink_local_position_ned_message(t_ms, 0.0, 0.0, -1.0, 0, 0, 0),
-                       sysid)
+    return from_system(M.MAVLink_local_position_ned_message(t_ms, 0.0, 0.0, -1.0, 0, 0,
+                                                            vz_m_s), sysid)
 
 
 def heartbeat(stack: str, custom_mode: int, armed: bool, sysid: int) -> Any:
@@ -249,3 +250,61 @@ def test_px4_is_ready_on_its_estimate_alone(tmp_path: Path) -> None:
     assert why is None
     assert len(link.script) == 2  # the first estimate was enough
     assert not [c for c in link.commands if c[0] == M.MAV_CMD_REQUEST_MESSAGE]
+
+
+@pytest.mark.parametrize("stack", ["px4", "ardupilot"])
+def test_arming_follows_the_accepted_mode_switch_at_once(stack: str, tmp_path: Path) -> None:
+    """The switch to the companion's mode acked as accepted, the arm command goes out with
+    the next estimate, not a retry's wall second later (both stacks ack a switch once it is
+    made): through PX4 that second was about 14 s of its time before the take-off, at the
+    speed-up of ``run --stack``."""
+    opts = CompanionOptions(mission=load_mission(MISSIONS / "steps_short.yaml"),
+                            out_dir=tmp_path, stack=stack, progress=False,
+                            ready_timeout_s=0.5)
+    c = StackCompanion(opts, Telemetry())
+    sysid, prof = c.systems.sysid, c.profile
+    c._att = estimate(0, sysid)[1]
+    c.mode, c.armed = prof.hold_mode, False
+    # the stream before the switch, the estimate at rest (``rest_rule``) as long
+    before = int(max(prof.stream_before_mode_s, SETTLE_S) * 1000) + 20
+    script: list[Any] = [lpn(t, sysid) for t in range(1000, 1000 + before + 1, 20)]
+    ack = from_system(M.MAVLink_command_ack_message(M.MAV_CMD_DO_SET_MODE,
+                                                    M.MAV_RESULT_ACCEPTED), sysid)
+    t_ack = 1000 + before + 20
+    script += [[ack, lpn(t_ack, sysid)], lpn(t_ack + 20, sysid), lpn(t_ack + 40, sysid)]
+    link = Link(script)
+    c.link = link  # type: ignore[assignment]
+    assert c.arm_and_settle() is None  # never armed (no heartbeat says so): timed out
+    commands = [cmd for cmd, _ in link.commands]
+    assert commands.count(M.MAV_CMD_DO_SET_MODE) == 1, commands
+    assert (M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) in link.commands, commands
+    assert commands.index(M.MAV_CMD_COMPONENT_ARM_DISARM) > commands.index(
+        M.MAV_CMD_DO_SET_MODE)
+
+
+@pytest.mark.parametrize("stack", ["px4", "ardupilot"])
+def test_the_stack_is_armed_only_once_its_estimate_is_at_rest(stack: str,
+                                                              tmp_path: Path) -> None:
+    """On the ground, disarmed, the estimate moving (EKF2 swung by 0.36 m/s after boot on a
+    loaded machine, the vehicle at rest): no mode switch and no arming however long it
+    goes on; at rest (below ``START_VEL_M_S``) for ``SETTLE_S``, the switch goes out."""
+    def attempts(moving_s: float, rest_s: float) -> list[int]:
+        opts = CompanionOptions(mission=load_mission(MISSIONS / "steps_short.yaml"),
+                                out_dir=tmp_path / f"{moving_s:g}-{rest_s:g}", stack=stack,
+                                progress=False, ready_timeout_s=0.5)
+        c = StackCompanion(opts, Telemetry())
+        sysid = c.systems.sysid
+        c._att = estimate(0, sysid)[1]
+        c.mode, c.armed = c.profile.hold_mode, False
+        n_moving, n_rest = int(moving_s * 50), int(rest_s * 50)
+        script = [lpn(1000 + 20 * k, sysid, 2 * START_VEL_M_S) for k in range(n_moving)]
+        script += [lpn(1000 + 20 * (n_moving + k), sysid) for k in range(n_rest)]
+        link = Link(script)
+        c.link = link  # type: ignore[assignment]
+        c.arm_and_settle()
+        return [cmd for cmd, _ in link.commands if cmd in (M.MAV_CMD_DO_SET_MODE,
+                                                            M.MAV_CMD_COMPONENT_ARM_DISARM)]
+
+    assert attempts(moving_s=10.0, rest_s=0.0) == []
+    assert attempts(moving_s=10.0, rest_s=SETTLE_S - 0.1) == []
+    assert attempts(moving_s=10.0, rest_s=SETTLE_S + 0.1) == [M.MAV_CMD_DO_SET_MODE]

@@ -94,6 +94,14 @@ class SettleRule:
                 f"{self.hold_s:g} s")
 
 
+def rest_rule() -> SettleRule:
+    """The rule a stack's estimate is at rest by before the companion arms it: below
+    ``START_VEL_M_S`` for ``SETTLE_S``, wherever it is. EKF2 has been seen to swing by up to
+    0.3 m and 0.36 m/s on the ground after boot, the vehicle at rest (a loaded machine): armed
+    inside that, the hold carries the error and the start pose is never reached."""
+    return SettleRule(pos_m=math.inf, vel_m_s=START_VEL_M_S)
+
+
 def start_rule() -> SettleRule:
     """The rule a stack companion settles at the mission's start pose by (``START_POS_M``,
     ``START_VEL_M_S``, ``SETTLE_S``)."""

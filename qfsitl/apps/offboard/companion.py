@@ -13,7 +13,8 @@ vehicle's quadratic one).
 
 - PX4: the API link (PX4 sends from ``vehicle_offboard_port(N)`` to ``offboard_port(N)``,
   where we listen); a GCS heartbeat at 1 Hz (PX4 wants a data link to arm); the setpoint
-  stream for a second before the switch to OFFBOARD, then arming; at the end AUTO.LOITER,
+  stream for a second before the switch to OFFBOARD, then arming (as soon as the switch is
+  acked as accepted, on either stack); at the end AUTO.LOITER,
   on Ctrl-C AUTO.LAND.
 - ArduCopter: MAVLink on TCP 5760+10N; GUIDED_NOGPS with ``GUID_OPTIONS`` bit 3 (thrust is
   thrust) and ``ATC_ANGLE_BOOST`` 0 (the loop's U1 is the whole thrust already), both set
@@ -57,7 +58,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from qfsitl.apps.offboard.approach import approach_config, start_rule
+from qfsitl.apps.offboard.approach import approach_config, rest_rule, start_rule
 from qfsitl.apps.offboard.attitude_steps import run_attitude_steps
 from qfsitl.apps.offboard.gate_report import WAITING_S, GateReport
 from qfsitl.apps.offboard.stack_link import StackLink
@@ -474,8 +475,9 @@ class StackCompanion:
         limit = start + self.opts.ready_timeout_s
         stream_t0: float | None = None
         next_try = 0.0
-        settle = start_rule()
+        settle, rest = start_rule(), rest_rule()
         t_first_armed: float | None = None
+        mode_tried = False  # a mode switch is out, its ack not yet seen
         reached = False
         self.approach.reset()
         self.gate.start()  # reported once the estimates come at the control rate
@@ -511,10 +513,16 @@ class StackCompanion:
                           f"{self.opts.settle_timeout_s:g} s (position - start: {off} m, "
                           f"speed {settle.speed_m_s:.2f} m/s)")
                     return None
-            elif now >= next_try and t - stream_t0 >= prof.stream_before_mode_s:
+            elif mode_tried and self.acks.get(M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED:
+                mode_tried = False  # switched (both stacks ack a switch once it is made):
+                next_try = now + 1.0  # arm now, not a wall second later (a retry's pace)
+                self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+            elif (rest.update(t, pos, vel, pos)  # the estimate at rest before arming
+                  and now >= next_try and t - stream_t0 >= prof.stream_before_mode_s):
                 next_try = now + 1.0
                 if self.mode != prof.fly_mode:
                     self._set_mode(prof.fly_mode)
+                    mode_tried = True
                 else:
                     self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
         return None
