@@ -283,8 +283,8 @@ def test_arming_follows_the_accepted_mode_switch_at_once(stack: str, tmp_path: P
 
 
 @pytest.mark.parametrize("stack", ["px4", "ardupilot"])
-def test_the_stack_is_armed_only_once_its_estimate_is_at_rest(stack: str,
-                                                              tmp_path: Path) -> None:
+def test_the_stack_is_armed_only_once_its_estimate_is_at_rest(
+        stack: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """On the ground, disarmed, the estimate moving (EKF2 swung by 0.36 m/s after boot on a
     loaded machine, the vehicle at rest): no mode switch and no arming however long it
     goes on; at rest (below ``START_VEL_M_S``) for ``SETTLE_S``, the switch goes out."""
@@ -306,5 +306,6 @@ def test_the_stack_is_armed_only_once_its_estimate_is_at_rest(stack: str,
                                                             M.MAV_CMD_COMPONENT_ARM_DISARM)]
 
     assert attempts(moving_s=10.0, rest_s=0.0) == []
+    assert "estimate never came to rest" in capsys.readouterr().out  # and says so
     assert attempts(moving_s=10.0, rest_s=SETTLE_S - 0.1) == []
     assert attempts(moving_s=10.0, rest_s=SETTLE_S + 0.1) == [M.MAV_CMD_DO_SET_MODE]

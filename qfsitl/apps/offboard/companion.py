@@ -462,7 +462,8 @@ class StackCompanion:
                 else "no local position estimate from the stack")
 
     def arm_and_settle(self) -> Any:
-        """Mode, arm, take off to the start pose and settle (``start_rule``); the
+        """Once the estimate is at rest (``rest_rule``): mode, arm (at the mode switch's
+        ack), take off to the start pose and settle (``start_rule``); the
         LOCAL_POSITION_NED that is the mission's t = 0, or None. That estimate is returned
         unanswered: its answer is the caller's (the mission's first period, an attitude
         step). Answered here with the approach's target, the caller's would be a second
@@ -525,6 +526,10 @@ class StackCompanion:
                     mode_tried = True
                 else:
                     self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        if not self.armed and not rest.settled and not self._stop:
+            print(f"error: {prof.name}'s estimate never came to rest on the ground, so it "
+                  f"was not armed (below {rest.vel_m_s:g} m/s for {rest.hold_s:g} s; last "
+                  f"speed {rest.speed_m_s:.3f} m/s)")
         return None
 
     def _fly(self, first: Any) -> int:
