@@ -4,11 +4,13 @@ deterministic by (seed, run index), and the refusals that come before anything r
 from __future__ import annotations
 
 import math
+import signal
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from qfsitl.apps.campaign import _stop_on_signals
 from qfsitl.campaign.distributions import VaryError, parse_distribution, parse_vary
 from qfsitl.campaign.plan import CampaignSpec, plan_run, plan_runs
 from qfsitl.campaign.store import CampaignDirError, CampaignStore
@@ -238,3 +240,19 @@ def test_the_bands_are_numpys_nan_percentiles_with_or_without_a_nan(q: float | N
         want = (np.nanmedian(matrix, axis=0) if q is None
                 else np.nanpercentile(matrix, q, axis=0))
         np.testing.assert_array_equal(_percentile(matrix, q), want)
+
+
+def test_a_campaigns_first_signal_asks_it_to_stop_the_second_interrupts() -> None:
+    """``qfsitl campaign``'s SIGINT/SIGTERM while it flies: the first only sets the flag
+    ``fly_runs`` looks at between batches (an exception raised inside Dask's client hung an
+    interrupted campaign once), a second raises KeyboardInterrupt at once; the handlers
+    before are back afterwards."""
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with _stop_on_signals() as stopping:
+            assert not stopping()
+            signal.raise_signal(sig)
+            assert stopping()
+            with pytest.raises(KeyboardInterrupt):
+                signal.raise_signal(sig)
+    assert {sig: signal.getsignal(sig) for sig in before} == before

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import signal
-from collections.abc import Iterator
+import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from qfsitl.campaign.plan import (
@@ -30,16 +31,25 @@ from qfsitl.runtime.exit_codes import (
 
 
 @contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """While inside, SIGTERM stops the campaign as Ctrl-C does (finished batches kept)."""
-    def handler(_signum: int, _frame: object) -> None:
-        raise KeyboardInterrupt
+def _stop_on_signals() -> Iterator[Callable[[], bool]]:
+    """While inside, SIGINT (Ctrl-C) and SIGTERM ask the campaign to stop (finished batches
+    kept): the flag this yields, which ``fly_runs`` looks at between batches. Not an
+    exception raised wherever the main thread is, which inside Dask's client can leave a
+    lock held and the process hung. A second signal raises KeyboardInterrupt at once (a
+    cluster that does not start, say)."""
+    stop = threading.Event()
 
-    previous = signal.signal(signal.SIGTERM, handler)
+    def handler(_signum: int, _frame: object) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        yield
+        yield stop.is_set
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, old in previous.items():
+            signal.signal(sig, old)
 
 
 def _positive(text: str) -> int:
@@ -136,21 +146,23 @@ def _fly_pending(args: argparse.Namespace, base: Mission, spec: CampaignSpec,
 
     try:
         if pending:
-            with _sigterm_as_interrupt(), dask_client(args.scheduler, args.workers) as client:
+            with _stop_on_signals() as stopping, \
+                    dask_client(args.scheduler, args.workers) as client:
                 where = args.scheduler or f"a local cluster on {LOOPBACK}"
                 print(f"on {where} with {worker_count(client)} workers", flush=True)
                 fly_runs(client, base, pending, store, size=args.batch_size,
-                         total=spec.total_runs, done=done, progress=not args.quiet)
+                         total=spec.total_runs, done=done, progress=not args.quiet,
+                         stop=stopping)
     except KeyboardInterrupt:
         print(f"interrupted: {len(store.done_runs())} of {spec.total_runs} runs are in {out}; "
-              "the same command resumes")
+              "the same command resumes", flush=True)
         return EXIT_INTERRUPTED
     except (OSError, TimeoutError) as exc:
-        print(f"error: cannot reach the Dask scheduler {args.scheduler}: {exc}")
+        print(f"error: cannot reach the Dask scheduler {args.scheduler}: {exc}", flush=True)
         return EXIT_BAD_INPUT
     except Exception as exc:  # the cluster's failure (e.g. KilledWorker), not a run's
         print(f"error: the cluster failed: {type(exc).__name__}: {exc}; "
               f"{len(store.done_runs())} of {spec.total_runs} runs are in {out}; "
-              "the same command resumes")
+              "the same command resumes", flush=True)
         return EXIT_CLUSTER_FAILED
     return None

@@ -13,7 +13,8 @@ from __future__ import annotations
 import logging
 import math
 import os
-from collections.abc import Iterator, Sequence
+import time
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 
 import dask
@@ -27,6 +28,8 @@ from qfsitl.mission import Mission
 from qfsitl.runtime.progress import Progress
 
 CONNECT_TIMEOUT_S = 30
+#: wall s between looks at a campaign's stop flag while its batches fly (``fly_runs``)
+STOP_POLL_S = 0.02
 #: The variable Dask's nanny sets in its worker that the campaign's workers go without
 #: (64 KiB: memory handed back to the OS at once, and glibc's adaptive mmap threshold off,
 #: so that every array of a run is fresh pages again): a run cost ≈ 30 % more CPU with it
@@ -80,9 +83,15 @@ def worker_count(client: Client) -> int:
 
 def fly_runs(client: Client, base: Mission, plans: Sequence[RunPlan], store: CampaignStore, *,
              size: int | None = None, total: int | None = None, done: int = 0,
-             progress: bool = True) -> int:
+             progress: bool = True, stop: Callable[[], bool] = lambda: False) -> int:
     """Fly ``plans`` on ``client``'s cluster in batches, writing each finished batch to
-    ``store``; returns the runs flown. ``total``/``done`` are for the progress display."""
+    ``store``; returns the runs flown. ``total``/``done`` are for the progress display.
+
+    ``stop`` is looked at every ``STOP_POLL_S`` of wall time and before each finished batch
+    is written: True raises KeyboardInterrupt here (the batches written are kept, the rest
+    cancelled), so that a signal never raises inside Dask's client (``qfsitl campaign``'s
+    SIGINT/SIGTERM only set a flag: an exception raised wherever the main thread was hung an
+    interrupted campaign once, for the test's 300 s)."""
     if not plans:
         return 0
     size = size or batch_size(len(plans), base.duration_s, worker_count(client))
@@ -90,11 +99,21 @@ def fly_runs(client: Client, base: Mission, plans: Sequence[RunPlan], store: Cam
                for batch in batches(plans, size)]
     bar = Progress(float(total or len(plans)), "campaign", unit="runs", enabled=progress)
     flown = 0
+    finished = as_completed(futures)
     try:
-        for _future, result in as_completed(futures, with_results=True):
-            store.write_batch(result["rows"], result["trajectories"])
-            flown += len(result["rows"])
-            bar.update(float(done + flown))
+        while finished.count():  # batches not yet taken, finished or not
+            if stop():
+                raise KeyboardInterrupt
+            ready = finished.next_batch(block=False)
+            if not ready:
+                time.sleep(STOP_POLL_S)
+            for future in ready:
+                if stop():  # before each batch is kept too: many may finish at once
+                    raise KeyboardInterrupt
+                result = future.result()  # a failed batch raises its error (the cluster's)
+                store.write_batch(result["rows"], result["trajectories"])
+                flown += len(result["rows"])
+                bar.update(float(done + flown))
     finally:
         client.cancel([f for f in futures if not f.done()])
     bar.close(float(done + flown))
