@@ -253,36 +253,6 @@ def test_px4_is_ready_on_its_estimate_alone(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("stack", ["px4", "ardupilot"])
-def test_arming_follows_the_accepted_mode_switch_at_once(stack: str, tmp_path: Path) -> None:
-    """The switch to the companion's mode acked as accepted, the arm command goes out with
-    the next estimate, not a retry's wall second later (both stacks ack a switch once it is
-    made): through PX4 that second was about 14 s of its time before the take-off, at the
-    speed-up of ``run --stack``."""
-    opts = CompanionOptions(mission=load_mission(MISSIONS / "steps_short.yaml"),
-                            out_dir=tmp_path, stack=stack, progress=False,
-                            ready_timeout_s=0.5)
-    c = StackCompanion(opts, Telemetry())
-    sysid, prof = c.systems.sysid, c.profile
-    c._att = estimate(0, sysid)[1]
-    c.mode, c.armed = prof.hold_mode, False
-    # the stream before the switch, the estimate at rest (``rest_rule``) as long
-    before = int(max(prof.stream_before_mode_s, SETTLE_S) * 1000) + 20
-    script: list[Any] = [lpn(t, sysid) for t in range(1000, 1000 + before + 1, 20)]
-    ack = from_system(M.MAVLink_command_ack_message(M.MAV_CMD_DO_SET_MODE,
-                                                    M.MAV_RESULT_ACCEPTED), sysid)
-    t_ack = 1000 + before + 20
-    script += [[ack, lpn(t_ack, sysid)], lpn(t_ack + 20, sysid), lpn(t_ack + 40, sysid)]
-    link = Link(script)
-    c.link = link  # type: ignore[assignment]
-    assert c.arm_and_settle() is None  # never armed (no heartbeat says so): timed out
-    commands = [cmd for cmd, _ in link.commands]
-    assert commands.count(M.MAV_CMD_DO_SET_MODE) == 1, commands
-    assert (M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) in link.commands, commands
-    assert commands.index(M.MAV_CMD_COMPONENT_ARM_DISARM) > commands.index(
-        M.MAV_CMD_DO_SET_MODE)
-
-
-@pytest.mark.parametrize("stack", ["px4", "ardupilot"])
 def test_the_stack_is_armed_only_once_its_estimate_is_at_rest(
         stack: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """On the ground, disarmed, the estimate moving (EKF2 swung by 0.36 m/s after boot on a

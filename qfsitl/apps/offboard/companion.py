@@ -13,8 +13,7 @@ vehicle's quadratic one).
 
 - PX4: the API link (PX4 sends from ``vehicle_offboard_port(N)`` to ``offboard_port(N)``,
   where we listen); a GCS heartbeat at 1 Hz (PX4 wants a data link to arm); the setpoint
-  stream for a second before the switch to OFFBOARD, then arming (as soon as the switch is
-  acked as accepted, on either stack); at the end AUTO.LOITER,
+  stream for a second before the switch to OFFBOARD, then arming; at the end AUTO.LOITER,
   on Ctrl-C AUTO.LAND.
 - ArduCopter: MAVLink on TCP 5760+10N; GUIDED_NOGPS with ``GUID_OPTIONS`` bit 3 (thrust is
   thrust) and ``ATC_ANGLE_BOOST`` 0 (the loop's U1 is the whole thrust already), both set
@@ -462,8 +461,8 @@ class StackCompanion:
                 else "no local position estimate from the stack")
 
     def arm_and_settle(self) -> Any:
-        """Once the estimate is at rest (``rest_rule``): mode, arm (at the mode switch's
-        ack), take off to the start pose and settle (``start_rule``); the
+        """Once the estimate is at rest (``rest_rule``): mode, arm, take off to the start
+        pose and settle (``start_rule``); the
         LOCAL_POSITION_NED that is the mission's t = 0, or None. That estimate is returned
         unanswered: its answer is the caller's (the mission's first period, an attitude
         step). Answered here with the approach's target, the caller's would be a second
@@ -478,7 +477,6 @@ class StackCompanion:
         next_try = 0.0
         settle, rest = start_rule(), rest_rule()
         t_first_armed: float | None = None
-        mode_tried = False  # a mode switch is out, its ack not yet seen
         reached = False
         self.approach.reset()
         self.gate.start()  # reported once the estimates come at the control rate
@@ -514,16 +512,14 @@ class StackCompanion:
                           f"{self.opts.settle_timeout_s:g} s (position - start: {off} m, "
                           f"speed {settle.speed_m_s:.2f} m/s)")
                     return None
-            elif mode_tried and self.acks.get(M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED:
-                mode_tried = False  # switched (both stacks ack a switch once it is made):
-                next_try = now + 1.0  # arm now, not a wall second later (a retry's pace)
-                self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
             elif (rest.update(t, pos, vel, pos)  # the estimate at rest before arming
                   and now >= next_try and t - stream_t0 >= prof.stream_before_mode_s):
+                # a wall second between the switch and the arming: armed at the switch's ack
+                # instead, PX4 was armed 2.7 s after EKF2 started and its first attitude
+                # step identified 0.55 Hz (docs/flight-stacks.md)
                 next_try = now + 1.0
                 if self.mode != prof.fly_mode:
                     self._set_mode(prof.fly_mode)
-                    mode_tried = True
                 else:
                     self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
         if not self.armed and not rest.settled and not self._stop:
