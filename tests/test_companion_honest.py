@@ -106,14 +106,19 @@ class Telemetry:
         self.events.append((kind, text))
 
 
+def fresh(stack: str, out_dir: Path, **opts: Any) -> tuple[StackCompanion, Telemetry]:
+    """A companion of ``stack`` on steps_short, not connected (``opts``: CompanionOptions)."""
+    tel = Telemetry()
+    return StackCompanion(CompanionOptions(
+        mission=load_mission(MISSIONS / "steps_short.yaml"), out_dir=out_dir, stack=stack,
+        progress=False, **opts), tel), tel
+
+
 def companion(stack: str, tmp_path: Path, sysid: int | None = None,
               instance: int = 0) -> tuple[StackCompanion, Telemetry]:
     """A companion of ``stack``, flying (armed in its mode, the attitude known)."""
-    tel = Telemetry()
-    opts = CompanionOptions(mission=load_mission(MISSIONS / "steps_short.yaml"),
-                            out_dir=tmp_path, stack=stack, instance=instance, sysid=sysid,
-                            progress=False, lost_timeout_s=LOST_TIMEOUT_S)
-    c = StackCompanion(opts, tel)
+    c, tel = fresh(stack, tmp_path, instance=instance, sysid=sysid,
+                   lost_timeout_s=LOST_TIMEOUT_S)
     c.mode, c.armed = c.profile.fly_mode, True
     c._att = from_system(M.MAVLink_attitude_quaternion_message(0, 1, 0, 0, 0, 0, 0, 0),
                          c.systems.sysid)
@@ -214,10 +219,7 @@ def prepared(stack: str, script: list[Any], tmp_path: Path,
              ready_timeout_s: float) -> tuple[str | None, StackCompanion, Link]:
     """``_prepare`` (parameters, streams, estimate, origin) of a fresh companion of ``stack``
     on the scripted link: why not ready (None: ready), the companion, the link."""
-    opts = CompanionOptions(mission=load_mission(MISSIONS / "steps_short.yaml"),
-                            out_dir=tmp_path, stack=stack, progress=False,
-                            ready_timeout_s=ready_timeout_s)
-    c = StackCompanion(opts, Telemetry())
+    c, _ = fresh(stack, tmp_path, ready_timeout_s=ready_timeout_s)
     link = Link(script)
     c.link = link  # type: ignore[assignment]
     return c._prepare(), c, link
@@ -259,10 +261,7 @@ def test_the_stack_is_armed_only_once_its_estimate_is_at_rest(
     loaded machine, the vehicle at rest): no mode switch and no arming however long it
     goes on; at rest (below ``START_VEL_M_S``) for ``SETTLE_S``, the switch goes out."""
     def attempts(moving_s: float, rest_s: float) -> list[int]:
-        opts = CompanionOptions(mission=load_mission(MISSIONS / "steps_short.yaml"),
-                                out_dir=tmp_path / f"{moving_s:g}-{rest_s:g}", stack=stack,
-                                progress=False, ready_timeout_s=0.5)
-        c = StackCompanion(opts, Telemetry())
+        c, _ = fresh(stack, tmp_path / f"{moving_s:g}-{rest_s:g}", ready_timeout_s=0.5)
         sysid = c.systems.sysid
         c._att = estimate(0, sysid)[1]
         c.mode, c.armed = c.profile.hold_mode, False
@@ -277,5 +276,7 @@ def test_the_stack_is_armed_only_once_its_estimate_is_at_rest(
 
     assert attempts(moving_s=10.0, rest_s=0.0) == []
     assert "estimate never came to rest" in capsys.readouterr().out  # and says so
+    assert attempts(moving_s=0.0, rest_s=0.0) == []  # no estimate at all: not that error
+    assert "estimate never came to rest" not in capsys.readouterr().out
     assert attempts(moving_s=10.0, rest_s=SETTLE_S - 0.1) == []
     assert attempts(moving_s=10.0, rest_s=SETTLE_S + 0.1) == [M.MAV_CMD_DO_SET_MODE]

@@ -522,7 +522,7 @@ class StackCompanion:
                     self._set_mode(prof.fly_mode)
                 else:
                     self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-        if not self.armed and not rest.settled and not self._stop:
+        if stream_t0 is not None and not self.armed and not rest.settled and not self._stop:
             print(f"error: {prof.name}'s estimate never came to rest on the ground, so it "
                   f"was not armed (below {rest.vel_m_s:g} m/s for {rest.hold_s:g} s; last "
                   f"speed {rest.speed_m_s:.3f} m/s)")
