@@ -9,6 +9,7 @@ import pytest
 from qfsitl.compose.closed_loop import RunResult, simulate
 from qfsitl.mission import load_mission
 from tests.cpu_use import measured
+from tests.lanes import make_scheduler, nice_compute_worker
 from tests.parallel import honour_groups, isolate_worker, order_for_workers, tell_worker
 from tests.sitl import MISSIONS, ROOT
 from tests.tiers import TIERS, refuse_processes_unless_tiered, tier_of
@@ -38,11 +39,17 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 def pytest_configure(config: pytest.Config) -> None:
     honour_groups(config)
     isolate_worker(config)
+    nice_compute_worker(config)
 
 
 @pytest.hookimpl(optionalhook=True)  # pytest-xdist's hook: in the controller, per worker
 def pytest_configure_node(node: object) -> None:
     tell_worker(node)
+
+
+@pytest.hookimpl(optionalhook=True)  # pytest-xdist's hook: the lanes (tests/lanes.py)
+def pytest_xdist_make_scheduler(config: pytest.Config, log: object) -> object:
+    return make_scheduler(config, log)
 
 
 # first: the groups are marked before pytest-xdist reads them
