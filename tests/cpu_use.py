@@ -1,9 +1,11 @@
 """Where the suite's CPU goes: ``QFSITL_TEST_CPU=FILE scripts/test`` appends, for every test,
 its node id, the CPU seconds of the pytest process (user + system) and of the processes it
 started and reaped (``RUSAGE_CHILDREN``: every descendant waited for, a launcher's children
-included), and the wall seconds, tab-separated, setup and teardown included (a module's
-fixture is counted to the test that set it up or tore it down). Each worker appends its own
-lines. Off (nothing measured) without the variable."""
+included), the wall seconds, setup and teardown included (a module's fixture is counted to
+the test that set it up or tore it down), the xdist worker (``gw0`` ..., ``main`` in a
+serial run) and the Unix time the test ended (so each lane's timeline can be drawn),
+tab-separated. Each worker appends its own lines. Off (nothing measured) without the
+variable."""
 
 from __future__ import annotations
 
@@ -35,6 +37,7 @@ def measured(nodeid: str) -> Iterator[None]:
     finally:
         line = (f"{nodeid}\t{_cpu_s(resource.RUSAGE_SELF) - own:.3f}\t"
                 f"{_cpu_s(resource.RUSAGE_CHILDREN) - children:.3f}\t"
-                f"{time.monotonic() - wall:.3f}\n")
+                f"{time.monotonic() - wall:.3f}\t"
+                f"{os.environ.get('PYTEST_XDIST_WORKER', 'main')}\t{time.time():.3f}\n")
         with open(path, "a", encoding="utf-8") as f:
             f.write(line)

@@ -22,10 +22,17 @@ def test_a_test_s_own_and_its_children_s_cpu_are_written(tmp_path, monkeypatch) 
         subprocess.run([sys.executable, "-c",
                         "import time\nend = time.process_time() + 0.05\n"
                         "while time.process_time() < end: pass"], check=True)
-    name, own, children, wall = out.read_text().rstrip("\n").split("\t")
+    monkeypatch.setenv("PYTEST_XDIST_WORKER", "gw7")
+    before = time.time()
+    with measured("t::second"):
+        pass
+    first, second = out.read_text().rstrip("\n").split("\n")
+    name, own, children, wall, _worker, _ended = first.split("\t")
     assert name == "t::busy"
     assert float(own) >= 0.05 and float(children) >= 0.05
     assert float(wall) >= float(own)
+    *_, worker, ended = second.split("\t")
+    assert worker == "gw7" and before - 1e-3 <= float(ended) <= time.time() + 1e-3  # ms printed
 
 
 def test_off_without_the_variable(tmp_path, monkeypatch) -> None:

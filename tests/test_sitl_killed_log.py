@@ -25,6 +25,10 @@ pytestmark = pytest.mark.sitl
 MISSION = ROOT / "tests" / "missions" / "hold_1m.yaml"  # 120 s: tens of wall seconds
 DT_S = 1.0 / load_mission(MISSION).controller.rate_hz  # its control period
 KILL_AT_S = 3.0  # simulated seconds on disk before the kill
+#: the lockstep held to at most this × real time (``--lockstep-speed``): the 120 s flight
+#: lasts ≥ 12 wall s, long after the kill (as fast as it goes, 60× and more, it flew whole
+#: between two looks at the log on a loaded machine: ci68, Parquet)
+LOCKSTEP_SPEED = 10.0
 
 
 def _rows(path) -> int:
@@ -41,7 +45,8 @@ def test_a_killed_offboard_leaves_its_log_readable_up_to_where_it_got(tmp_path, 
     log = timeseries_path(out, fmt)
     args = qfsitl("offboard", "--mission", str(MISSION), "--instance", str(n), "--out",
                   str(out), "--no-telemetry", "--quiet", "--lockstep", "--format", fmt)
-    with vehicle(tmp_path, n, *PATIENT, mission=str(MISSION)) as veh:
+    with vehicle(tmp_path, n, *PATIENT, "--lockstep-speed", f"{LOCKSTEP_SPEED:g}",
+                 mission=str(MISSION)) as veh:
         with process(args, tmp_path / "offboard.log") as off:
             deadline = time.monotonic() + 180
             while _rows(log) * DT_S < KILL_AT_S:  # streamed: on disk while it flies

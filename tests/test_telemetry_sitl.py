@@ -34,6 +34,10 @@ pytestmark = pytest.mark.sitl
 
 # the recording carries the truth as float64 JSON, the offboard's log as float32 ODOMETRY
 RECORDING_METRIC_TOLERANCE_M = 1e-5
+#: how long the vehicle may take to end once stopped: its telemetry flushes for up to 5 s
+#: (``AppTelemetry.close``) before it closes its session and prints what it published
+#: (ci68: killed at 5 s beside a stalled subscriber, it had printed nothing)
+VEHICLE_STOP_S = 30.0
 
 
 
@@ -71,7 +75,7 @@ def fly_recorded(tmp_path, extra_subscriber: list[str] | None = None):
             with process(vehicle_args, tmp_path / "vehicle.log", ready="qfsitl vehicle") as veh:
                 with process(offboard_args, tmp_path / "offboard.log") as off:
                     assert off.wait(120) == 0, (tmp_path / "offboard.log").read_text()
-                stop(veh)
+                stop(veh, timeout_s=VEHICLE_STOP_S)
         finally:
             if extra:
                 extra.__exit__(None, None, None)

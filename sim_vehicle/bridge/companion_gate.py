@@ -58,7 +58,10 @@ real time after a stand-down), ``gate_grown`` (periods doubled for a
 stream slower than the period: ``WAIT_GROW_S``), ``gate_late`` (answers that came more
 than a period after their estimate), ``gate_max_lag_ms`` (the largest lag of an answer,
 simulated ms after its estimate, measured to a physics step once an answer is half a period
-old) and ``gate_period_us`` (the period in force at the end).
+old) and ``gate_max_lag_at_ms`` (that estimate's stack time), ``gate_untimed`` (answers
+whose lag is not the gate's: their estimates were stamped before the clock the gate
+engaged at, sent while the stack ran free — ci67: a lag of 37 ms against the 30 ms bound,
+once in a flight) and ``gate_period_us`` (the period in force at the end).
 
 ``GatedPartner`` wraps a bridge (``sim_vehicle.links.contract.Partner``): the process's loop
 is unchanged, the gate holds in ``send_state`` before the bridge hands the stack the state.
@@ -114,7 +117,7 @@ HEARTBEAT = Layout(mavlink.MAVLink_heartbeat_message)
 GATE_COUNTER_NAMES: tuple[str, ...] = (
     "gate_messages", "gate_refused", "gate_releases", "gate_waits", "gate_timeouts",
     "gate_wait_ms", "gate_waiting", "gate_paced_ms", "gate_grown", "gate_late", "gate_max_lag_ms",
-    "gate_period_us",
+    "gate_max_lag_at_ms", "gate_untimed", "gate_period_us",
 )
 #: the period is the ``INTERVAL_RANK``-th shortest of the last ``INTERVALS`` intervals
 #: between answered estimates (their upper quartile: a stream that alternates two intervals,
@@ -137,6 +140,7 @@ class GateRule:
     nominal_period_s: float
     ahead_periods: float = GATE_AHEAD_PERIODS
     answered_s: float = -math.inf  # the newest answered estimate's stack time
+    engaged_at_s: float = -math.inf  # the clock when the gate engaged last
     extra_s: float = 0.0  # periods the waiting companion gave the clock beyond the bound
     engaged: bool = False  # a companion is gating (else the clock runs free)
     stood_down: bool = False  # the companion gating last left the loop: real time
@@ -197,11 +201,18 @@ class GateRule:
         if t_answer_s > self.answered_s:
             if self.engaged:
                 self._interval(t_answer_s - self.answered_s)
-                if timed:
+                if timed and t_answer_s <= self.engaged_at_s:
+                    c["gate_untimed"] += 1  # its estimate came while the clock ran free
+                elif timed:
                     lag_s = t_s - t_answer_s
-                    c["gate_max_lag_ms"] = max(c["gate_max_lag_ms"], round(lag_s * 1e3))
+                    lag_ms = round(lag_s * 1e3)
+                    if lag_ms > c["gate_max_lag_ms"]:
+                        c["gate_max_lag_ms"] = lag_ms
+                        c["gate_max_lag_at_ms"] = round(t_answer_s * 1e3)
                     if lag_s > self.period_s + 1e-9:
                         c["gate_late"] += 1
+            else:
+                self.engaged_at_s = t_s  # estimates stamped up to here were not held
             self.engaged = True  # (again, after a release or a timeout)
             self.stood_down = False
             self.extra_s = 0.0

@@ -129,6 +129,22 @@ def test_answers_an_idle_gate_heard_late_have_no_lag() -> None:
     assert rule.counters["gate_max_lag_ms"] == 0
 
 
+def test_answers_to_estimates_sent_before_the_gate_engaged_have_no_lag_of_the_gate_s() -> None:
+    """The gate engages at its first answer with the clock wherever the free-running stack
+    got (10.1 s here); the estimates stamped up to there were sent unheld, and the
+    companion may answer one of them next (10.06 s, 40 ms before the clock: more than the
+    bound, but not the gate's): counted ``gate_untimed``, not as a lag. The first estimate
+    sent under the gate has its lag, and the stamp of the largest is kept."""
+    rule = GateRule.for_rate(RATE_HZ)
+    rule.answered(10.0, 10.1, timed=False)  # the idle gate's look: it engages at 10.1
+    assert rule.answered(10.06, 10.1)
+    c = rule.counters
+    assert c["gate_untimed"] == 1 and c["gate_max_lag_ms"] == 0 and c["gate_late"] == 0
+    assert rule.answered(10.12, 10.13)  # sent after the engagement, held by the gate
+    assert c["gate_max_lag_ms"] == 10 and c["gate_max_lag_at_ms"] == 10120
+    assert c["gate_untimed"] == 1
+
+
 def test_a_release_idles_the_gate() -> None:
     rule = GateRule.for_rate(RATE_HZ)
     rule.answered(10.0, 10.0)
