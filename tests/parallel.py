@@ -61,6 +61,11 @@ GROUPS: dict[str, tuple[str, ...]] = {
         "tests/test_sitl_two_terminals.py::test_realtime_",
         "tests/test_sitl_gcs.py",
         "tests/test_foxglove_app.py",
+        # waiting on wall-clock expiries and viewers, hardly computing (ci67: 36 s of wall
+        # time for 3.6 CPU-s): the wall lane's (tests/lanes.py)
+        "tests/test_foxglove_input.py::test_each_bad_viewer_",
+        "tests/test_sitl_links.py::test_ground_stations_each_keep_the_stream_",
+        "tests/test_sitl_plans_protocol.py",
     ),
     # ground-station programs (MAVProxy, MAVSDK) flying the vehicle on the wall clock
     "ground-stations": (
