@@ -57,3 +57,24 @@ def test_a_period_beyond_the_last_sample_takes_the_nearest_within_the_bound():
     assert cols["t"].size == 2  # the last period has no state within the bound: left out
     assert cols["x"][0] == pytest.approx(0.002)
     assert cols["x"][1] == pytest.approx(0.004)  # only one neighbour: the nearest
+
+
+def test_a_recording_cut_between_a_period_s_topics_ends_at_the_last_whole_period():
+    """A recorder killed mid-flight can have a period's reference but not yet its ideal and
+    control (ci69: the last 4 periods, and ``qfsitl report`` gave a z RMS of NaN): those
+    periods are left out, not NaN-filled; one missing inside the run stays (a real loss)."""
+    states = np.arange(0.0, 0.1, 0.004)
+    periods = states.copy()
+    samples = _samples(states, periods)
+    ideal = [{"t_sim_s": float(t), "pos_m": (0.0, 0.0, 1.0)} for t in periods]
+    control = [{"t_sim_s": float(t), "attitude_target_euler_rad": (0.0, 0.0, 0.0),
+                "v_m_s2": (0.0, 0.0, 0.0), "u": (1.0, 0.0, 0.0, 0.0),
+                "omega_cmd_rad_s": (400.0,) * 4} for t in periods]
+    samples["ideal"] = ideal[:-4] + ideal[-3:-2]  # the 3rd-last's ideal came, not its control
+    samples["control"] = control[:5] + control[6:-4]  # one lost inside the run
+    cols, _ = columns_from_samples(samples)
+    assert cols["t"].size == len(periods) - 4
+    assert np.isfinite(cols["z_ideal"]).all()
+    assert np.isnan(cols["U1"]).sum() == 1  # the loss inside the run shows
+    samples.pop("ideal"), samples.pop("control")  # an offboard that publishes neither
+    assert columns_from_samples(samples)[0]["t"].size == len(periods)

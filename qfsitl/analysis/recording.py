@@ -71,6 +71,16 @@ def _state_at(states: dict[int, dict[str, Any]], times: np.ndarray, t_us: int
     return states[min(near, key=lambda t: abs(t - t_us))] if near else None
 
 
+def _last_whole_period_us(refs: dict[int, Any], *others: dict[int, Any]) -> float:
+    """The newest period [µs] whose offboard samples all came (each of its topics that the
+    recording holds at all): a recording cut short (its recorder killed) can end between the
+    topics of one period, and the periods after that one are left out, not NaN-filled; inf
+    when nothing needs cutting."""
+    held = [o for o in others if o]
+    whole = [t for t in refs if all(t in o for o in held)]
+    return max(whole) if held and whole else math.inf
+
+
 def columns_from_samples(samples: dict[str, list[dict[str, Any]]]
                          ) -> tuple[dict[str, np.ndarray], str]:
     """Run-log columns of one vehicle's samples; (columns, mission name)."""
@@ -84,9 +94,9 @@ def columns_from_samples(samples: dict[str, list[dict[str, Any]]]
     controls = {_us(s["t_sim_s"]): s for s in samples.get("control", [])}
     states = {_us(s["t_sim_s"]): s for s in samples.get("state", [])}
     state_times = np.array(sorted(states), dtype=np.int64)
-    t0 = _us(start)
+    t0, t_end = _us(start), _last_whole_period_us(refs, ideals, controls)
     rows = []
-    for t_us in sorted(k for k in refs if k >= t0):
+    for t_us in sorted(k for k in refs if t0 <= k <= t_end):
         st = states.get(t_us)
         if st is None:  # a stack's clock ticks apart from the bridge's: between samples
             st = _state_at(states, state_times, t_us)
