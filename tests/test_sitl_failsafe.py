@@ -46,6 +46,7 @@ from qfsitl.mavlink.ids import GCS_SYSID
 from qfsitl.mavlink.ports import LOOPBACK, offboard_port
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, encode_custom_mode
 from qfsitl.mission import load_mission
+from sim_vehicle.lockstep import VEHICLE_TIMEOUT_S
 from tests.gcs import GroundStation, flying, mission_path, offboard, vehicle_counters
 from tests.sitl import free_instance, stop, vehicle
 
@@ -100,6 +101,8 @@ def open_loop_tilt_bound() -> tuple[float, float]:
         rate2 += r**2
     return float(np.sqrt(tilt2.max())), float(np.sqrt(rate2.max()))
 AUTO_LAND_MODE = encode_custom_mode(MainMode.AUTO, AutoSubMode.LAND)  # PX4's AUTO.LAND
+#: wall s beyond the lockstep's timeout that the vehicle is given to count an offboard gone
+GONE_MARGIN_S = 1.5
 FAILSAFE_TEXTS = ("Failsafe: offboard signal lost, landing", "Failsafe: descending",
                   "Failsafe: landed", "Landing detected: disarmed")
 
@@ -224,6 +227,7 @@ def killed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Killed]:
         gcs.set_rate(M.MAVLINK_MSG_ID_HEARTBEAT, 20.0)
         gcs.set_rate(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 20.0)
         gcs.set_rate(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50.0)
+        gcs.set_rate(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 50.0)
 
         with offboard(tmp_path, n, "hold_1m.yaml") as (offb, _, _):
             gcs.wait_for("HEARTBEAT", flying, timeout_s=60.0)
@@ -380,6 +384,10 @@ def reflown(killed: Killed) -> Reflown:
         while offb2.poll() is None and time.monotonic() < limit:
             gcs.recv(0.1)
         rc = offb2.poll()
+    # the vehicle sees this offboard gone too before it is stopped: its lockstep waits
+    # VEHICLE_TIMEOUT_S of wall time for the answer that no longer comes, then counts the
+    # timeout (stopped at once, it sometimes had not yet: one timeout counted, not two)
+    gcs.collect(VEHICLE_TIMEOUT_S + GONE_MARGIN_S)
     again = [m for _, m in gcs.received[reacquired_from:]]
     stop(killed.veh)
     return Reflown(again, rc, log2, out2, killed.veh.returncode)
@@ -390,7 +398,12 @@ def test_a_new_offboard_arms_and_flies_the_landed_vehicle(reflown: Reflown) -> N
     again = reflown.again
     assert any(m.get_type() == "HEARTBEAT" and flying(m)
                and m.system_status == M.MAV_STATE_ACTIVE for m in again)
-    assert max(m.relative_alt for m in again if m.get_type() == "GLOBAL_POSITION_INT") >= 900
+    # the height as the ground station saw it, from both position messages at 50 Hz of wall
+    # time: the 12 s take-off flies in about 0.15 s (ci70: no GLOBAL_POSITION_INT at the
+    # default rate came while it was up)
+    heights_m = [m.relative_alt * 1e-3 for m in again if m.get_type() == "GLOBAL_POSITION_INT"]
+    heights_m += [-m.z for m in again if m.get_type() == "LOCAL_POSITION_NED"]
+    assert max(heights_m) >= 0.9, max(heights_m)
 
 
 def test_the_vehicle_exits_0_when_stopped(reflown: Reflown) -> None:
