@@ -6,8 +6,8 @@ driven by ``tests.flightstacks.companions`` inside one loopback-only network nam
   complete, and no target sent after the switch (the companion log has a row per target: it
   ends within the time the stack took to report the new mode, well before the mission's end);
 - instances N and N + 1 of one stack, each with its bridge and companion, fly at once: both
-  complete within the bounds of a single flight (``test_companion``: the mission's own check,
-  Fig. 2's doubled, is tighter than what the stacks' attitude loops give), each flew its own
+  complete within the bounds of a single flight (``test_companion``'s: the paper's Fig. 2
+  tolerances), each flew its own
   stack's system and heard no other (the stacks' links and ports do not cross). The second
   ArduCopter is given system id 2 (``run --sysid``: its MAV_SYSID), since ArduCopter is
   system 1 on every instance.
@@ -24,6 +24,7 @@ from typing import Any
 import pytest
 
 from qfsitl.mavlink.ids import ARDUPILOT_SYSID, sysid_for_instance
+from qfsitl.mission import load_mission
 from qfsitl.runtime import flightstacks as fs
 from qfsitl.runtime.exit_codes import EXIT_MODE_LOST, EXIT_OK
 from tests.flightstacks.companions import RESULT_PREFIX
@@ -38,14 +39,12 @@ SWITCH_AT_S = 6.0  # mission time of the mode switch: after the x step started (
 MISSION_S = 20.0  # steps_short.yaml
 MODE_NAME = {"px4": "AUTO.LOITER", "ardupilot": "LAND"}
 DRIVE_TIMEOUT_S = 420.0
-#: a single flight's bounds on steps_short.yaml (per stack: RMS, max of actual - ideal as
-#: fractions of the 1 m step; y in m), measured with the stacks' stock attitude tuning and
-#: kept for two flights sharing the 2 cores (the stacks now fly the paper's attitude loop,
-#: tests/flightstacks/test_companion.py: a single Fig. 2 meets the paper's own tolerances)
-BOUNDS = {
-    "ardupilot": {"x": (0.06, 0.28), "z": (0.013, 0.026)},
-    "px4": {"x": (0.053, 0.24), "z": (0.013, 0.045)},
-}
+#: a single flight's bounds: the paper's own Fig. 2 tolerances (``missions/steps.yaml``'s
+#: check, RMS ≤ 2 %, max ≤ 8 % of the step), the ones ``test_companion`` holds a single
+#: Fig. 2 through each stack to (the stacks fly the paper's attitude loop). Until ci71 these
+#: were per-stack figures measured with the stacks' stock attitude tuning (PX4 z RMS
+#: ≤ 1.3 %), which a side-by-side PX4 flight at 1.37 % then failed while within the paper's.
+PAPER_CHECK = load_mission(ROOT / "missions" / "steps.yaml").check
 Y_MAX_M = {"ardupilot": 0.06, "px4": 0.03}
 
 
@@ -116,9 +115,10 @@ def test_two_instances_side_by_side(stack: str, tmp_path: Path) -> None:
         m = metrics(run)
         assert run["returncode"] == EXIT_OK and m["complete"], (run["output"], imu(run))
         assert m["check"]["status"] != "not checked", m["check"]
-        for axis, (rms, mx) in BOUNDS[stack].items():
+        for axis in ("x", "z"):  # the steps (y has none: its max in m, below)
             a = m["axes"][axis]
-            assert a["rms_fraction"] <= rms and a["max_fraction"] <= mx, (axis, a)
+            assert a["rms_fraction"] <= PAPER_CHECK.rms_fraction, (axis, a)
+            assert a["max_fraction"] <= PAPER_CHECK.max_fraction, (axis, a)
         assert m["axes"]["y"]["max_m"] <= Y_MAX_M[stack], m["axes"]["y"]
         assert m["sysid"] == sysid, m
         # no other vehicle's message on its link (a ground station's would be 255)
