@@ -575,9 +575,9 @@ class VehicleProcess:
                 if not answered_in_time:
                     counters["lockstep_timeouts"] += 1
                     partner.timed_out()
-                elif self._stop and not answered():
-                    break  # stopped while it waited: no step without its answer (PX4's
-                    # bridge took one and counted it a timeout step: ci72)
+                elif self._stop:
+                    break  # stopped while it waited: no step after the stop (without an
+                    # answer PX4's bridge counted it a timeout step: ci72)
                 deadline = now  # a wall-clock period from now on counts from here
             else:  # or the next wall-clock period
                 deadline += partner.wall_period_s

@@ -42,6 +42,11 @@ METRIC_KEYS = ("rms_m", "max_m", "steady_state_error_m")
 #: loaded machine's stall does not turn a flight into a real-time one (whose numbers differ
 #: from ``simulate``'s)
 PATIENT = ("--lockstep-timeout", "5")
+#: vehicle options for a lockstep flight a test interrupts mid-way (kills its offboard or its
+#: recorder once the log on disk holds some seconds): held to at most 10× real time, so that
+#: tests/missions/hold_1m.yaml's 120 s last ≥ 12 wall s. As fast as it goes (60× and more)
+#: it flew whole between two looks at its log on a loaded machine (ci68, ci73)
+INTERRUPTIBLE = ("--lockstep-speed", "10")
 #: how long a test lets a stopped app end before SIGKILL when it asserts the exit status: an
 #: offboard writes its CSV, JSON and plots first, seconds on a loaded machine (the suite runs
 #: in parallel, tests/parallel.py); only a hung process waits this long

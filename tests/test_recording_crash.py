@@ -23,7 +23,7 @@ from qfsitl.telemetry import codec, recorder, recording_file
 from qfsitl.telemetry.publisher import DEFAULT_BUSY_BATCH_PERIOD_S
 from qfsitl.telemetry.recorder import read_recording
 from tests.fake_zenoh import CaptureSession, Sample
-from tests.sitl import ROOT, free_instance, process, qfsitl, stop
+from tests.sitl import INTERRUPTIBLE, ROOT, free_instance, process, qfsitl, stop
 
 #: tier (see pyproject.toml): real recorder, vehicle and offboard processes
 pytestmark = pytest.mark.sitl
@@ -40,10 +40,6 @@ WORST_CASE_S = (DEFAULT_BUSY_BATCH_PERIOD_S + recording_file.FLUSH_INTERVAL_S
 #: the 120 s hold, so that the flight is still on however fast the lockstep runs (a wall-time
 #: wait of 1.5 s left 1.3 s of a 40x flight; at 80x it would have come after the end).
 KILL_AT_SIM_S = 20.0
-#: the lockstep held to at most this × real time (``--lockstep-speed``): the 120 s hold lasts
-#: ≥ 12 wall s, long past the kill (as fast as it went, a loaded machine's looks at the
-#: growing recording let it fly to 54 s, ci69, and to its end before the kill, ci73)
-LOCKSTEP_SPEED = 10.0
 CONTINUOUS = ("state", "sensors", "reference", "ideal", "control")
 
 
@@ -79,7 +75,7 @@ def test_a_recorder_killed_mid_flight_leaves_all_but_the_last_second(tmp_path,
     record_args = qfsitl("record", "--out", str(mcap), "--vehicle", name, *defer,
                          "--zenoh-listen", str(rec_port), "--zenoh-connect", "")
     vehicle_args = qfsitl("vehicle", "--instance", str(n), "--lockstep", "--mission", mission,
-                          "--lockstep-speed", f"{LOCKSTEP_SPEED:g}",
+                          *INTERRUPTIBLE,
                           *z, "--zenoh-listen", str(veh_port),
                           "--zenoh-connect", f"{rec_port},{off_port}")
     offboard_args = qfsitl("offboard", "--instance", str(n), "--mission", mission,

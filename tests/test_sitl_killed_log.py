@@ -17,7 +17,7 @@ import pytest
 from qfsitl.analysis.log_file import read_timeseries, timeseries_path
 from qfsitl.analysis.timeseries import COLUMNS
 from qfsitl.mission import load_mission
-from tests.sitl import PATIENT, ROOT, free_instance, process, qfsitl, stop, vehicle
+from tests.sitl import INTERRUPTIBLE, PATIENT, ROOT, free_instance, process, qfsitl, stop, vehicle
 
 #: tier (see pyproject.toml): real processes on loopback
 pytestmark = pytest.mark.sitl
@@ -25,10 +25,6 @@ pytestmark = pytest.mark.sitl
 MISSION = ROOT / "tests" / "missions" / "hold_1m.yaml"  # 120 s: tens of wall seconds
 DT_S = 1.0 / load_mission(MISSION).controller.rate_hz  # its control period
 KILL_AT_S = 3.0  # simulated seconds on disk before the kill
-#: the lockstep held to at most this × real time (``--lockstep-speed``): the 120 s flight
-#: lasts ≥ 12 wall s, long after the kill (as fast as it goes, 60× and more, it flew whole
-#: between two looks at the log on a loaded machine: ci68, Parquet)
-LOCKSTEP_SPEED = 10.0
 
 
 def _rows(path) -> int:
@@ -45,8 +41,7 @@ def test_a_killed_offboard_leaves_its_log_readable_up_to_where_it_got(tmp_path, 
     log = timeseries_path(out, fmt)
     args = qfsitl("offboard", "--mission", str(MISSION), "--instance", str(n), "--out",
                   str(out), "--no-telemetry", "--quiet", "--lockstep", "--format", fmt)
-    with vehicle(tmp_path, n, *PATIENT, "--lockstep-speed", f"{LOCKSTEP_SPEED:g}",
-                 mission=str(MISSION)) as veh:
+    with vehicle(tmp_path, n, *PATIENT, *INTERRUPTIBLE, mission=str(MISSION)) as veh:
         with process(args, tmp_path / "offboard.log") as off:
             deadline = time.monotonic() + 180
             while _rows(log) * DT_S < KILL_AT_S:  # streamed: on disk while it flies

@@ -60,8 +60,7 @@ than a period after their estimate), ``gate_max_lag_ms`` (the largest lag of an 
 simulated ms after its estimate, measured to a physics step once an answer is half a period
 old) and ``gate_max_lag_at_ms`` (that estimate's stack time), ``gate_untimed`` (answers
 whose lag is not the gate's: their estimates were stamped before the clock the gate
-engaged at, sent while the stack ran free — ci67: a lag of 37 ms against the 30 ms bound,
-once in a flight) and ``gate_period_us`` (the period in force at the end).
+engaged at, sent while the stack ran free) and ``gate_period_us`` (the period in force at the end).
 
 ``GatedPartner`` wraps a bridge (``sim_vehicle.links.contract.Partner``): the process's loop
 is unchanged, the gate holds in ``send_state`` before the bridge hands the stack the state.

@@ -30,7 +30,7 @@ from qfsitl.runtime.exit_codes import EXIT_MODE_LOST, EXIT_OK
 from tests.flightstacks.companions import RESULT_PREFIX
 from tests.flightstacks.imu_merges import imu_report
 from tests.flightstacks.runner import free_instance, skip_reason
-from tests.sitl import ROOT
+from tests.sitl import MISSIONS, ROOT
 
 #: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds
 pytestmark = pytest.mark.stack
@@ -44,7 +44,7 @@ DRIVE_TIMEOUT_S = 420.0
 #: Fig. 2 through each stack to (the stacks fly the paper's attitude loop). Until ci71 these
 #: were per-stack figures measured with the stacks' stock attitude tuning (PX4 z RMS
 #: ≤ 1.3 %), which a side-by-side PX4 flight at 1.37 % then failed while within the paper's.
-PAPER_CHECK = load_mission(ROOT / "missions" / "steps.yaml").check
+PAPER_CHECK = load_mission(MISSIONS / "steps.yaml").check
 Y_MAX_M = {"ardupilot": 0.06, "px4": 0.03}
 
 
