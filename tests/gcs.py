@@ -31,7 +31,7 @@ import qfsitl.mavlink  # sets MAVLINK20=1, read by mavutil when a connection set
 from qfsitl.mavlink.ids import DEFAULT_COMPID, GCS_COMPID, GCS_SYSID
 from qfsitl.mavlink.ports import LOOPBACK, gcs_port
 from qfsitl.mavlink.px4_modes import MainMode, encode_custom_mode
-from tests.sitl import MISSIONS, TEST_SYSID, process, qfsitl
+from tests.sitl import MISSIONS, NO_PLOTS, TEST_SYSID, process, qfsitl
 
 VEHICLE_SYSID = TEST_SYSID  # the system tests.sitl.vehicle pins
 VEHICLE_COMPID = DEFAULT_COMPID
@@ -208,7 +208,7 @@ def offboard(tmp_path: Path, instance: int, mission: str, *extra: str, name: str
     out = tmp_path / f"{name}_out"
     log = tmp_path / f"{name}.log"
     args = qfsitl("offboard", "--mission", mission_path(mission), "--instance", str(instance),
-                  "--out", str(out), "--no-telemetry", "--quiet", *extra)
+                  "--out", str(out), "--no-telemetry", "--quiet", *NO_PLOTS, *extra)
     with process(args, log) as p:
         yield p, out, log
 

@@ -47,6 +47,11 @@ PATIENT = ("--lockstep-timeout", "5")
 #: tests/missions/hold_1m.yaml's 120 s last ≥ 12 wall s. As fast as it goes (60× and more)
 #: it flew whole between two looks at its log on a loaded machine (ci68, ci73)
 INTERRUPTIBLE = ("--lockstep-speed", "10")
+#: offboard / run / simulate options for a flight whose claims are not its PNG plots: no
+#: plots drawn (matplotlib's import and five figures, about 1.5 CPU s a flight, a tenth of
+#: the suite's CPU when every flight drew them). The plots are tested where they are
+#: claimed: tests/test_plots.py, test_sitl_lockstep, test_sitl_run, test_startup, test_paper.
+NO_PLOTS = ("--no-plots",)
 #: how long a test lets a stopped app end before SIGKILL when it asserts the exit status: an
 #: offboard writes its CSV, JSON and plots first, seconds on a loaded machine (the suite runs
 #: in parallel, tests/parallel.py); only a hung process waits this long
@@ -195,11 +200,14 @@ def long_mission(tmp_path: Path) -> Path:
 
 
 def run_offboard(tmp_path: Path, instance: int, mission: str, *extra: str,
-                 timeout_s: float = 300.0, name: str = "offboard") -> tuple[int, str, Path]:
-    """Run ``qfsitl offboard`` to its end; (exit status, output, out dir)."""
+                 timeout_s: float = 300.0, name: str = "offboard",
+                 plots: bool = False) -> tuple[int, str, Path]:
+    """Run ``qfsitl offboard`` to its end (its plots drawn only if ``plots``); (exit status,
+    output, out dir)."""
     out = tmp_path / f"{name}_out"
     args = qfsitl("offboard", "--mission", str(MISSIONS / mission), "--instance", str(instance),
-                  "--out", str(out), "--no-telemetry", "--quiet", *extra)
+                  "--out", str(out), "--no-telemetry", "--quiet",
+                  *(() if plots else NO_PLOTS), *extra)
     log = tmp_path / f"{name}.log"
     with process(args, log) as p:
         try:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from qfsitl.runtime.ports import free_tcp_ports
-from tests.sitl import MISSIONS, free_instance, process, qfsitl, stop
+from tests.sitl import MISSIONS, NO_PLOTS, free_instance, process, qfsitl, stop
 
 MISSION = MISSIONS / "steps_short.yaml"
 
@@ -42,7 +42,7 @@ def fly(tmp_path: Path, *, foxglove_port: int | None = None,
                           str(MISSION), *z, "--zenoh-listen", str(veh_port),
                           "--zenoh-connect", f"{peers},{off_port}")
     offboard_args = qfsitl("offboard", "--instance", str(n), "--mission", str(MISSION),
-                           "--out", str(flight.out), "--quiet", *z, "--zenoh-listen",
+                           "--out", str(flight.out), "--quiet", *NO_PLOTS, *z, "--zenoh-listen",
                            str(off_port), "--zenoh-connect", f"{peers},{veh_port}")
     record_args = qfsitl("record", "--out", str(flight.mcap), "--vehicle", name, "--csv",
                          str(flight.csv_dir), "--zenoh-listen", str(rec_port),

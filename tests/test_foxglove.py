@@ -19,7 +19,7 @@ from qfsitl.telemetry import topics
 from qfsitl.telemetry.foxglove_scene import ROTOR_POSITIONS
 from qfsitl.telemetry.recorder import read_recording
 from tests.node_tools import install_node_packages, node_command
-from tests.sitl import process
+from tests.sitl import NO_PLOTS, process
 from tests.telemetry_flight import Flight, fly
 
 #: tier (see pyproject.toml): a lockstep flight watched by Foxglove's client under Node
@@ -254,7 +254,7 @@ def test_run_with_foxglove_serves_the_flight(tmp_path, node_path):
     seen = tmp_path / "viewer.json"
     log = tmp_path / "run.log"
     with process(qfsitl("run", "--mission", str(MISSIONS / "steps_short.yaml"), "--instance",
-                        str(n), "--out", str(tmp_path / "out"), "--quiet", "--foxglove",
+                        str(n), "--out", str(tmp_path / "out"), "--quiet", *NO_PLOTS, "--foxglove",
                         str(port)), log, group=True) as run:
         deadline = time.monotonic() + 60
         while True:  # the run starts its server first

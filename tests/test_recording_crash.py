@@ -23,7 +23,7 @@ from qfsitl.telemetry import codec, recorder, recording_file
 from qfsitl.telemetry.publisher import DEFAULT_BUSY_BATCH_PERIOD_S
 from qfsitl.telemetry.recorder import read_recording
 from tests.fake_zenoh import CaptureSession, Sample
-from tests.sitl import INTERRUPTIBLE, ROOT, free_instance, process, qfsitl, stop
+from tests.sitl import INTERRUPTIBLE, NO_PLOTS, ROOT, free_instance, process, qfsitl, stop
 
 #: tier (see pyproject.toml): real recorder, vehicle and offboard processes
 pytestmark = pytest.mark.sitl
@@ -79,7 +79,7 @@ def test_a_recorder_killed_mid_flight_leaves_all_but_the_last_second(tmp_path,
                           *z, "--zenoh-listen", str(veh_port),
                           "--zenoh-connect", f"{rec_port},{off_port}")
     offboard_args = qfsitl("offboard", "--instance", str(n), "--mission", mission,
-                           "--out", str(tmp_path / "out"), "--quiet", *z,
+                           "--out", str(tmp_path / "out"), "--quiet", *NO_PLOTS, *z,
                            "--zenoh-listen", str(off_port),
                            "--zenoh-connect", f"{rec_port},{veh_port}")
     with process(record_args, tmp_path / "record.log", ready="recording") as rec:

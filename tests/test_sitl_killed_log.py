@@ -17,7 +17,17 @@ import pytest
 from qfsitl.analysis.log_file import read_timeseries, timeseries_path
 from qfsitl.analysis.timeseries import COLUMNS
 from qfsitl.mission import load_mission
-from tests.sitl import INTERRUPTIBLE, PATIENT, ROOT, free_instance, process, qfsitl, stop, vehicle
+from tests.sitl import (
+    INTERRUPTIBLE,
+    NO_PLOTS,
+    PATIENT,
+    ROOT,
+    free_instance,
+    process,
+    qfsitl,
+    stop,
+    vehicle,
+)
 
 #: tier (see pyproject.toml): real processes on loopback
 pytestmark = pytest.mark.sitl
@@ -40,7 +50,8 @@ def test_a_killed_offboard_leaves_its_log_readable_up_to_where_it_got(tmp_path, 
     out = tmp_path / "out"
     log = timeseries_path(out, fmt)
     args = qfsitl("offboard", "--mission", str(MISSION), "--instance", str(n), "--out",
-                  str(out), "--no-telemetry", "--quiet", "--lockstep", "--format", fmt)
+                  str(out), "--no-telemetry", "--quiet", *NO_PLOTS, "--lockstep", "--format",
+                  fmt)
     with vehicle(tmp_path, n, *PATIENT, *INTERRUPTIBLE, mission=str(MISSION)) as veh:
         with process(args, tmp_path / "offboard.log") as off:
             deadline = time.monotonic() + 180

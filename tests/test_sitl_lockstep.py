@@ -25,7 +25,7 @@ pytestmark = pytest.mark.sitl
 def test_lockstep_steps_equals_simulate(tmp_path):
     n = free_instance()
     with vehicle(tmp_path, n):
-        rc, output, out = run_offboard(tmp_path, n, "steps.yaml", "--check")
+        rc, output, out = run_offboard(tmp_path, n, "steps.yaml", "--check", plots=True)
     assert rc == 0, output
     # the answers were flown by the compiled period (sim_vehicle/lockstep_period.py), the
     # rest (preflight, a late answer the Python path takes as before) the Python way

@@ -31,6 +31,7 @@ from qfsitl.mavlink.ports import LOOPBACK, gcs_port
 from qfsitl.mission import load_mission
 from tests.sitl import (
     MISSIONS,
+    NO_PLOTS,
     PATIENT,
     free_instance,
     process,
@@ -54,7 +55,7 @@ def _qfsitl_run(tmp_path: Path, mission: str) -> Path:
     out = tmp_path / "run_out"
     log = tmp_path / "run.log"
     args = qfsitl("run", "--mission", str(MISSIONS / mission), "--instance", str(n), "--out",
-                  str(out), "--no-telemetry", "--quiet", "--gcs",
+                  str(out), "--no-telemetry", "--quiet", *NO_PLOTS, "--gcs",
                   f"udp:{LOOPBACK}:{gcs_port(n)}")
     with process(args, log) as p:
         try:

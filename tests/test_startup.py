@@ -224,6 +224,29 @@ def test_results_print_the_metrics_before_the_files(tmp_path, monkeypatch, capsy
             "overview.png"} <= names
 
 
+def test_no_plots_writes_the_numbers_only_and_forks_no_plot_worker(tmp_path, monkeypatch):
+    """``simulate --no-plots``: the timeseries and metrics.json, no PNG, and no plot worker
+    forked (matplotlib not imported for it); ``offboard`` takes it, and ``run`` hands it to
+    its offboard."""
+    from qfsitl.apps import run as run_app
+    from qfsitl.apps import simulate as simulate_app
+
+    def no_workers(*_a, **_k):
+        raise AssertionError("a plot worker was forked for --no-plots")
+
+    monkeypatch.setattr(simulate_app, "PlotWorkers", no_workers)
+    assert cli.main(["simulate", "--mission", "missions/steps_short.yaml", "--out",
+                     str(tmp_path), "--quiet", "--no-plots"]) == 0
+    assert {p.name for p in tmp_path.iterdir()} == {"timeseries.csv", "metrics.json"}
+    assert json.loads((tmp_path / "metrics.json").read_text())["check"]["status"] == "passed"
+    parse = cli.build_parser(("offboard", "run")).parse_args
+    assert parse(["offboard", "--mission", "m.yaml", "--no-plots"]).plots is False
+    assert parse(["offboard", "--mission", "m.yaml"]).plots is True
+    for argv, forwarded in ((["--no-plots"], True), ([], False)):
+        args = parse(["run", "--mission", "m.yaml", *argv])
+        assert ("--no-plots" in run_app.offboard_command(args)) is forwarded
+
+
 def test_plot_workers_draw_every_plot_and_a_dead_one_is_replaced_here(tmp_path, monkeypatch):
     """Workers forked before the flight draw every figure (this process draws none); when
     they died meanwhile the figures are drawn here; not handed any, they exit and are reaped."""

@@ -22,6 +22,7 @@ from qfsitl.telemetry.recorder import read_recording
 from tests.sitl import (
     METRIC_KEYS,
     MISSIONS,
+    NO_PLOTS,
     assert_same_metrics,
     free_instance,
     process,
@@ -62,7 +63,7 @@ def fly_recorded(tmp_path, extra_subscriber: list[str] | None = None):
                           "--zenoh-connect", f"{rec_port},{off_port},{sub_port}")
     offboard_args = qfsitl("offboard", "--instance", str(n), "--mission",
                            str(MISSIONS / "steps.yaml"), "--out", str(tmp_path / "out"),
-                           "--quiet", *z, "--zenoh-listen", str(off_port),
+                           "--quiet", *NO_PLOTS, *z, "--zenoh-listen", str(off_port),
                            "--zenoh-connect", f"{rec_port},{veh_port},{sub_port}")
     record_args = qfsitl("record", "--out", str(mcap), "--vehicle", name,
                          "--zenoh-listen", str(rec_port), "--zenoh-connect", "")

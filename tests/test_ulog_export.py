@@ -14,7 +14,7 @@ from qfsitl.analysis.timeseries import read_csv
 from qfsitl.runtime import flightstacks
 from qfsitl.telemetry import px4_msgs
 from qfsitl.telemetry.recorder import read_recording
-from tests.sitl import MISSIONS, qfsitl
+from tests.sitl import MISSIONS, NO_PLOTS, qfsitl
 from tests.telemetry_flight import Flight, fly
 
 #: tier (see pyproject.toml): a recorded flight of real processes, exported
@@ -131,7 +131,7 @@ def test_exported_topics_carry_the_fields_of_px4s_own_log(tmp_path):
     mcap = tmp_path / "px4.mcap"
     run = subprocess.run(qfsitl("run", "--stack", "px4", "--mission",
                                 str(MISSIONS / "steps_short.yaml"), "--out", str(out),
-                                "--record", str(mcap)),
+                                *NO_PLOTS, "--record", str(mcap)),
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stdout + run.stderr
     px4_logs = sorted(out.glob("px4/**/*.ulg"))

@@ -106,9 +106,10 @@ def _mode(args: argparse.Namespace) -> str:
 
 def fly_process(mission_file: Path, run_dir: Path, args: argparse.Namespace,
                 mission: Mission) -> Flight:
-    """One flight through ``qfsitl run`` (its output in ``run_dir/run.log``)."""
+    """One flight through ``qfsitl run`` (its output in ``run_dir/run.log``): its timeseries
+    and metrics, not its own plots (``--no-plots``: the report draws the figures)."""
     cmd = [sys.executable, "-m", "qfsitl", "run", "--mission", str(mission_file),
-           "--out", str(run_dir), "--quiet", "--no-telemetry"]
+           "--out", str(run_dir), "--quiet", "--no-telemetry", "--no-plots"]
     if args.instance is not None:
         cmd += ["--instance", str(args.instance)]
     if args.stack:

@@ -180,6 +180,7 @@ def offboard_command(args: argparse.Namespace) -> list[str]:
     if args.out:
         cmd += ["--out", args.out]
     cmd += ["--format", args.format]
+    cmd += [] if args.plots else ["--no-plots"]
     cmd += _sysid_args(args)  # the vehicle's, or the stack's (a companion flies that one)
     if args.stack == "qfsitl":
         cmd += _signing_args(args)

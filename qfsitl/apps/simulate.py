@@ -6,7 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
-from qfsitl.analysis.log_formats import LOG_FORMATS
+from qfsitl.analysis.log_formats import LOG_FORMATS, add_plots_arg
 from qfsitl.compose.closed_loop import fly, run_extra
 from qfsitl.mission import MissionError, load_mission
 from qfsitl.runtime import phases
@@ -28,6 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="exit 1 when the mission's tolerances fail")
     p.add_argument("--format", choices=LOG_FORMATS, default="csv",
                    help="the timeseries file, written as the flight goes (default csv)")
+    add_plots_arg(p)
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=run_simulate)
 
@@ -44,7 +45,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         mission = mission.model_copy(update={"seed": args.seed})
     out = Path(args.out) if args.out else Path("out") / Path(args.mission).stem
     # forked before any thread: they import matplotlib while the kernels load and the run flies
-    workers = PlotWorkers()
+    workers = PlotWorkers() if args.plots else None
     try:
         log = RunLog(out, args.format, background=True)  # written while the next rows fly
         wall = fly(mission, log.append, progress=not args.quiet)
@@ -55,8 +56,10 @@ def run_simulate(args: argparse.Namespace) -> int:
             fly(other, other_log.append, progress=not args.quiet)
             others[other.name] = other_log.plot_columns()
         failures = report_log(mission, log, out, wall_time_s=wall, extra=run_extra(mission),
-                              others=others, flight_end_s=flight_end, workers=workers)
+                              others=others, flight_end_s=flight_end, workers=workers,
+                              plots=args.plots)
     finally:
-        workers.close()  # not handed any plots (an error, no row): they exit
+        if workers is not None:
+            workers.close()  # not handed any plots (an error, no row): they exit
     phases.mark("simulate", "files")
     return 1 if (args.check and failures) else 0

@@ -6,7 +6,7 @@ import argparse
 import math
 from dataclasses import fields
 
-from qfsitl.analysis.log_formats import LOG_FORMATS
+from qfsitl.analysis.log_formats import LOG_FORMATS, add_plots_arg
 from qfsitl.mavlink.impairment import PROBABILITIES, ImpairmentConfig, ImpairmentError
 from qfsitl.mavlink.ports import (
     GCS_PORT,
@@ -61,6 +61,7 @@ def add_offboard_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.add_argument("--format", choices=LOG_FORMATS, default="csv",
                    help="the timeseries file, written as the flight goes (default csv)")
+    add_plots_arg(p)
     p.add_argument("--stack", choices=STACKS, default="qfsitl",
                    help="what flies the vehicle: qfsitl (the simulated vehicle's own MAVLink, "
                         "default), px4 or ardupilot (a real flight stack: the offboard is its "

@@ -30,14 +30,17 @@ CHECK_NOT_CHECKED = "not checked"
 def write_results(out_dir: str | Path, timeseries: Path, plot_columns: Mapping[str, np.ndarray],
                   metrics: Mapping[str, Any], *, title: str,
                   others: Mapping[str, Mapping[str, np.ndarray]] | None = None,
-                  workers: PlotWorkers | None = None) -> list[Path]:
+                  workers: PlotWorkers | None = None, plots: bool = True) -> list[Path]:
     """Write the rest of a run's files beside its streamed ``timeseries``: metrics.json and
-    the plots (of ``plot_columns``); returns every path. ``workers`` (forked before the
-    flight, matplotlib imported meanwhile) draw them; without them, or if they fail, the
+    (``plots``) the plots of ``plot_columns``; returns every path. ``workers`` (forked before
+    the flight, matplotlib imported meanwhile) draw them; without them, or if they fail, the
     overview plot is drawn by a child forked now while this process draws the rest (two
     cores, half the wait)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if not plots:
+        write_metrics_json(out / "metrics.json", metrics)
+        return [timeseries, out / "metrics.json"]
     handed = workers is not None and workers.draw(plot_columns, out, title=title,
                                                   others=others)
     write_metrics_json(out / "metrics.json", metrics)
@@ -62,9 +65,10 @@ def print_outcome(metrics: Mapping[str, Any], paths: list[Path], failures: list[
 
 def report_run(mission: Any, log: RunLog, metrics: dict[str, Any], out_dir: str | Path, *,
                others: Mapping[str, Mapping[str, np.ndarray]] | None = None,
-               workers: PlotWorkers | None = None) -> list[str]:
+               workers: PlotWorkers | None = None, plots: bool = True) -> list[str]:
     """Close the run's ``log`` (streamed into ``out_dir``), check the mission's tolerances
-    into ``metrics`` (``log.result``), write the other files, print the summary;
+    into ``metrics`` (``log.result``), write the other files (the plots if ``plots``), print
+    the summary;
     returns the failures (empty when all hold). An incomplete flight (``complete`` false) is
     not checked: ``check.status`` says "not checked" and ``failures`` is null, never an empty
     list that would read as a pass."""
@@ -80,7 +84,7 @@ def report_run(mission: Any, log: RunLog, metrics: dict[str, Any], out_dir: str 
     timeseries = log.close()
     assert timeseries is not None, "a reported run's log is written to a directory"
     paths = write_results(out_dir, timeseries, log.plot_columns(), metrics, title=mission.name,
-                          others=others, workers=workers)
+                          others=others, workers=workers, plots=plots)
     print_outcome(metrics, paths, failures)
     return failures
 
@@ -89,7 +93,7 @@ def report_log(mission: Any, log: RunLog, out_dir: str | Path, *,
                wall_time_s: float | None = None, extra: dict[str, Any] | None = None,
                others: Mapping[str, Mapping[str, np.ndarray]] | None = None,
                flight_end_s: float | None = None,
-               workers: PlotWorkers | None = None) -> list[str] | None:
+               workers: PlotWorkers | None = None, plots: bool = True) -> list[str] | None:
     """``report_run`` of a streamed ``log``: closed, its metrics (``extra`` fields), every
     file; None (nothing written, nothing printed) when it holds no row. With
     ``flight_end_s`` (``time.monotonic()`` when the flight ended) it prints how long after
@@ -98,7 +102,8 @@ def report_log(mission: Any, log: RunLog, out_dir: str | Path, *,
     if not log.rows:
         return None
     metrics = log.result(wall_time_s=wall_time_s, extra=extra)
-    failures = report_run(mission, log, metrics, out_dir, others=others, workers=workers)
+    failures = report_run(mission, log, metrics, out_dir, others=others, workers=workers,
+                          plots=plots)
     if flight_end_s is not None:
         print(f"{FINISHED_TEXT} {time.monotonic() - flight_end_s:.2f} s after the flight")
     return failures

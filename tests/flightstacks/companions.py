@@ -31,7 +31,7 @@ from qfsitl.mavlink.ardupilot_modes import CopterMode
 from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
 from qfsitl.mavlink.ports import LOOPBACK, ardupilot_mavlink_port, gcs_port
 from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode, encode_custom_mode
-from tests.sitl import MISSIONS, qfsitl
+from tests.sitl import MISSIONS, NO_PLOTS, qfsitl
 
 RESULT_PREFIX = "RESULT "
 #: ``lost``'s speed cap: the test wants the switch seen before mission time 15 s, switched
@@ -56,7 +56,7 @@ def run_command(stack: str, instance: int, out: Path, sysid: int | None = None,
     extra += [] if speed is None else ["--stack-speed", f"{speed:g}"]
     return qfsitl("run", "--stack", stack, "--instance", str(instance), "--mission",
                   str(MISSIONS / "steps_short.yaml"), "--out", str(out), "--name",
-                  f"{stack}-{instance}", "--quiet", *extra)
+                  f"{stack}-{instance}", "--quiet", *NO_PLOTS, *extra)
 
 
 def start(cmd: list[str], out: Path) -> subprocess.Popen:

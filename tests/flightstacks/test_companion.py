@@ -40,7 +40,7 @@ from qfsitl.compose.paper import (
 from qfsitl.mission import load_mission
 from sim_vehicle.bridge.rates import DEFAULT_STACK_RATES, STACK_RATE_PROFILES
 from tests.flightstacks.runner import free_instance, skip_reason
-from tests.sitl import MISSIONS, qfsitl
+from tests.sitl import MISSIONS, NO_PLOTS, qfsitl
 
 #: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds
 pytestmark = pytest.mark.stack
@@ -74,7 +74,7 @@ def flight(request, tmp_path_factory) -> tuple[str, Path, subprocess.CompletedPr
         qfsitl("run", "--stack", stack, "--instance", str(free_instance(stack, first=3)),
                "--mission", str(MISSIONS / "steps.yaml"),
                "--attitude-steps", "--out", str(out), "--record", str(out / "run.mcap"),
-               "--name", f"companion-{stack}", "--quiet"),
+               "--name", f"companion-{stack}", "--quiet", *NO_PLOTS),
         capture_output=True, text=True, timeout=WALL_LIMIT_S, check=False)
     return stack, out, r
 

@@ -40,7 +40,7 @@ from qfsitl.runtime.options import STACK_RATE_HZ
 from sim_vehicle.bridge.companion_gate import GATE_AHEAD_PERIODS
 from tests.flightstacks.launch import bridge_counters
 from tests.flightstacks.runner import free_instance, skip_reason
-from tests.sitl import MISSIONS, qfsitl
+from tests.sitl import MISSIONS, NO_PLOTS, qfsitl
 
 #: tier (see pyproject.toml): real PX4 / ArduCopter SITL builds
 pytestmark = pytest.mark.stack
@@ -77,7 +77,7 @@ def flight(request, load, tmp_path_factory) -> tuple[str, Path, subprocess.Compl
     r = subprocess.run(
         qfsitl("run", "--stack", stack, "--instance", str(free_instance(stack, first=4)),
                "--mission", str(MISSIONS / "steps.yaml"), "--out", str(out),
-               "--no-telemetry", "--quiet"),
+               "--no-telemetry", "--quiet", *NO_PLOTS),
         capture_output=True, text=True, timeout=WALL_LIMIT_S, check=False)
     assert all(p.poll() is None for p in load), "a burner died: the machine was not loaded"
     return stack, out, r

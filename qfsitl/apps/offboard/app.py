@@ -134,6 +134,7 @@ class OffboardOptions:
     #: Python path, the same flight)
     compiled_period: bool = True
     log_format: str = "csv"  # the timeseries file, streamed: "csv" or "parquet"
+    plots: bool = True  # the PNG plots beside it (``--no-plots``: none)
     link_impairment: ImpairmentConfig = field(default_factory=ImpairmentConfig)  # egress
 
     @property
@@ -774,7 +775,7 @@ class OffboardApp:
             **self._link_counters()}
         failures = report_log(mission, self.log, self.opts.out_dir, wall_time_s=self.wall_fly_s,
                               extra=extra, flight_end_s=self.flight_end_s,
-                              workers=self.plot_workers)
+                              workers=self.plot_workers, plots=self.opts.plots)
         phases.mark("offboard", "files")
         if failures is None:
             print("error: no state received in flight")

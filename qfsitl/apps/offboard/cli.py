@@ -59,15 +59,16 @@ def run_companion(args: argparse.Namespace, mission: Mission, out: Path) -> int:
                             rate_hz=args.rate or STACK_RATE_HZ,
                             lost_timeout_s=args.lost_timeout, progress=not args.quiet,
                             log_format=args.format, attitude_steps=args.attitude_steps,
-                            companion_gate=args.companion_gate)
+                            companion_gate=args.companion_gate, plots=args.plots)
     # forked before any thread (zenoh's): matplotlib is imported while the stack boots, the
     # plots drawn side by side after the flight
-    workers = PlotWorkers()
+    workers = PlotWorkers() if args.plots else None
     telemetry = open_telemetry(args, role="offboard", source="offboard")
     try:
         app = StackCompanion(opts, telemetry, plot_workers=workers)
     except ValueError as exc:
-        workers.close()
+        if workers is not None:
+            workers.close()
         telemetry.close()
         print(f"error: {exc}")
         return EXIT_BAD_INPUT
@@ -105,15 +106,16 @@ def run_offboard(args: argparse.Namespace) -> int:
                            lost_timeout_s=args.lost_timeout, progress=not args.quiet,
                            target_system=args.sysid, lockstep=args.lockstep,
                            link_impairment=impairment, signing_key=key,
-                           log_format=args.format)
+                           log_format=args.format, plots=args.plots)
     # forked before any thread: matplotlib is imported while the kernels load (qfsitl run:
     # before the flight, which needs both cores), the plots drawn by them after it
-    workers = PlotWorkers()
+    workers = PlotWorkers() if args.plots else None
     opening = OpeningTelemetry(args, role="offboard", source="offboard")  # while kernels load
     try:
         app = OffboardApp(opts, plot_workers=workers)
     except OSError as exc:
-        workers.close()
+        if workers is not None:
+            workers.close()
         opening.result().close()
         print(f"error: cannot open udp {LOOPBACK}:{opts.listen_port_n}: {exc}")
         return EXIT_BAD_INPUT

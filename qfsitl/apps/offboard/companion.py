@@ -206,6 +206,7 @@ class CompanionOptions:
     settle_timeout_s: float = 30.0  # stack time to settle at the start pose
     progress: bool = True
     log_format: str = "csv"  # the timeseries file, streamed: "csv" or "parquet"
+    plots: bool = True  # the PNG plots beside it (``--no-plots``: none)
     attitude_steps: bool = False  # the attitude step experiment before the mission
     #: report each estimate done to the bridged vehicle's companion gate (qfsitl run --stack)
     companion_gate: bool = False
@@ -648,7 +649,7 @@ class StackCompanion:
             "phases": self.phases,
             "stack_mode_at_end": mode_text(prof, self.mode, self.armed),
             **({"attitude_steps": steps} if steps is not None else {})},
-            workers=self.plot_workers)
+            workers=self.plot_workers, plots=self.opts.plots)
         phases.mark("offboard", "files")
         if failures is None:
             print("error: no state received in flight")
