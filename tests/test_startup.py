@@ -99,6 +99,19 @@ def test_offboard_of_the_simulated_stack_leaves_the_companion_out() -> None:
     assert "StackCompanion" in offboard_cli.run_companion.__code__.co_names  # imported there
 
 
+def test_the_companion_imports_the_attitude_fit_only_for_the_step_experiment() -> None:
+    """``qfsitl offboard --stack`` without ``--attitude-steps`` loads neither the step
+    experiment nor its fit (``scipy.optimize``, 0.3-0.4 CPU s of the companion's start)."""
+    code = ("import json, sys; import qfsitl.apps.offboard.companion; "
+            "print(json.dumps(sorted(sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120, check=True).stdout
+    loaded = set(json.loads(out.strip().splitlines()[-1]))
+    assert "qfsitl.apps.offboard.companion" in loaded
+    assert _matching(loaded, ("qfsitl.apps.offboard.attitude_steps", "qfsitl.analysis.identify",
+                              "scipy.optimize")) == []
+
+
 def test_campaign_parses_without_dask_or_matplotlib() -> None:
     """The campaign's client imports Dask after it forked its plot workers (they import
     matplotlib meanwhile) and matplotlib never: its parser loads neither."""

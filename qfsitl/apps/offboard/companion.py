@@ -58,7 +58,6 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.apps.offboard.approach import approach_config, rest_rule, start_rule
-from qfsitl.apps.offboard.attitude_steps import run_attitude_steps
 from qfsitl.apps.offboard.gate_report import WAITING_S, GateReport
 from qfsitl.apps.offboard.stack_link import StackLink
 from qfsitl.compose import blocks as setup
@@ -220,6 +219,11 @@ class StackCompanion:
         self.opts = opts
         self.plot_workers = plot_workers  # forked before the flight (else plots drawn here)
         self.profile = PROFILES[opts.stack]
+        self._attitude_steps: Callable[[StackCompanion], list[dict[str, Any]]] | None = None
+        if opts.attitude_steps:  # imported here, while the stack boots, and only for it: the
+            # fit's scipy.optimize is a third of the companion's imports (0.3-0.4 CPU s)
+            from qfsitl.apps.offboard.attitude_steps import run_attitude_steps
+            self._attitude_steps = run_attitude_steps
         self.telemetry = telemetry
         mission = opts.mission.model_copy(deep=True)
         mission.controller.rate_hz = opts.rate_hz
@@ -619,7 +623,7 @@ class StackCompanion:
             return EXIT_INTERRUPTED if self._stop else EXIT_VEHICLE_LOST
         why = self._prepare()
         hold_collector()  # before the steps and the flight, whose periods it must not stall
-        steps = run_attitude_steps(self) if self.opts.attitude_steps and not why else None
+        steps = self._attitude_steps(self) if self._attitude_steps and not why else None
         first = None if why else self.arm_and_settle()
         if first is None:
             last = f" (last status: {self.statustexts[-1]})" if self.statustexts else ""
