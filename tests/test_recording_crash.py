@@ -19,7 +19,7 @@ from pyulog import ULog
 
 from qfsitl import cli
 from qfsitl.runtime.ports import free_tcp_ports
-from qfsitl.telemetry import codec, recorder, recording_file
+from qfsitl.telemetry import codec, recorder, recording_file, topics
 from qfsitl.telemetry.publisher import DEFAULT_BUSY_BATCH_PERIOD_S
 from qfsitl.telemetry.recorder import read_recording
 from tests.fake_zenoh import CaptureSession, Sample
@@ -40,20 +40,28 @@ WORST_CASE_S = (DEFAULT_BUSY_BATCH_PERIOD_S + recording_file.FLUSH_INTERVAL_S
 #: the 120 s hold, so that the flight is still on however fast the lockstep runs (a wall-time
 #: wait of 1.5 s left 1.3 s of a 40x flight; at 80x it would have come after the end).
 KILL_AT_SIM_S = 20.0
+#: Wall seconds between looks at the growing recording (each scans the whole file): at most
+#: 5 s of the mission at 10x (``INTERRUPTIBLE``) past ``KILL_AT_SIM_S``, far from its end.
+LOOK_EVERY_S = 0.5
 CONTINUOUS = ("state", "sensors", "reference", "ideal", "control")
 
 
 def _mission_time_recorded_s(path, vehicle: str) -> float | None:
     """How far into the mission [s, simulated] the recording on disk goes (the newest state
-    sample's time after the offboard's mission_start event); None before that event."""
+    sample's time after the offboard's mission_start event); None before that event. Only
+    the events and the newest state sample are decoded: the whole growing file decoded every
+    look cost the test 10-14 CPU s of a 20-40 s flight on a loaded machine (ci78)."""
     try:
-        samples = read_recording(str(path), vehicle)
+        found = recording_file.scan(str(path))
     except (recording_file.RecordingError, ValueError):
         return None
-    starts = [e["t_sim_s"] for e in samples.get("events", []) if e["kind"] == "mission_start"]
-    if not starts or not samples.get("state"):
+    events, state = topics.key(vehicle, "events"), topics.key(vehicle, "state")
+    starts = [e["t_sim_s"] for m in found.messages if m.key == events
+              for e in [codec.decode(m.data)] if e.get("kind") == "mission_start"]
+    newest = next((m for m in reversed(found.messages) if m.key == state), None)
+    if not starts or newest is None:
         return None
-    return max(s["t_sim_s"] for s in samples["state"]) - starts[0]
+    return codec.decode(newest.data)["t_sim_s"] - starts[0]
 
 
 def test_worst_case_delay_is_within_the_bound():
@@ -89,7 +97,7 @@ def test_a_recorder_killed_mid_flight_leaves_all_but_the_last_second(tmp_path,
                 while (_mission_time_recorded_s(mcap, name) or -1.0) < KILL_AT_SIM_S:
                     assert off.poll() is None, "the flight ended before the kill"
                     assert time.monotonic() < deadline, "the mission not recorded that far"
-                    time.sleep(0.2)
+                    time.sleep(LOOK_EVERY_S)
                 t_kill = time.time()
                 os.kill(rec.pid, signal.SIGKILL)
                 assert rec.wait(10) == -signal.SIGKILL
