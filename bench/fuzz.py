@@ -90,7 +90,8 @@ def fuzz(tmp: Path, n_datagrams: int, seed: int) -> dict:
     try:
         _wait_text(vlog, "qfsitl vehicle", veh)
         off = _popen([*qfsitl, "offboard", "--mission", str(MISSION), "--instance", str(n),
-                      "--out", str(tmp / "out"), "--quiet", "--no-telemetry"], olog)
+                      "--out", str(tmp / "out"), "--quiet", "--no-telemetry", "--no-plots"],
+                     olog)
         _wait_flying(n, off)  # the offboard owns its link before the fuzz starts
         plan = fuzz_plan(seed, n_datagrams, tuple(TARGETS))
         queues = tuple(p for _, p in addr.values())

@@ -91,7 +91,8 @@ def fly_sitl(tmp: Path, telemetry: bool, both: tuple[str, ...] = (),
     """One lockstep flight of ``mission`` (steps.yaml) by two processes, ``both`` options
     given to each (``--link-*``: the offboard is then told ``--lockstep``), ``env`` added to
     their environment; the offboard's metrics.json (the vehicle's counters are in
-    ``tmp/vehicle.log``)."""
+    ``tmp/vehicle.log``). No plots (``--no-plots``): the figures are the flight's, and plot
+    workers drawing after one flight would share the cores with the next."""
     n = free_instance()
     tele = [] if telemetry else ["--no-telemetry"]
     veh_cpu, off_cpu = placement.cpu_options(n)  # a CPU each, as qfsitl run places them
@@ -102,7 +103,7 @@ def fly_sitl(tmp: Path, telemetry: bool, both: tuple[str, ...] = (),
     try:
         _wait_text(vlog, "qfsitl vehicle", veh)
         off = _popen([*qfsitl, "offboard", "--mission", str(mission), "--instance", str(n),
-                      "--out", str(out), "--quiet", *off_cpu, *tele, *both,
+                      "--out", str(out), "--quiet", "--no-plots", *off_cpu, *tele, *both,
                       *(["--lockstep"] if both else [])], olog, env)
         try:
             rc = off.wait(RUN_TIMEOUT_S)

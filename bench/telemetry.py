@@ -186,7 +186,8 @@ def lockstep_rtf(
                 if veh.poll() is not None:
                     raise RuntimeError("vehicle exited early")
             off = _start("qfsitl", "offboard", "--mission", mission, "--instance", str(n),
-                         "--out", str(Path(tmp) / "out"), "--quiet", *off_cpu, *tel)
+                         "--out", str(Path(tmp) / "out"), "--quiet", "--no-plots", *off_cpu,
+                         *tel)
             rec_cpu0, fox_cpu0, wall0 = _cpu_s(rec), _cpu_s(fox), time.perf_counter()
             try:
                 off_out, off_err = off.communicate(timeout=TIMEOUT_S)
