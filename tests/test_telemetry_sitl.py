@@ -11,7 +11,7 @@ import re
 import signal
 import subprocess
 
-import jsonschema
+import jsonschema_rs
 import pytest
 
 from qfsitl.analysis.metrics import compute_metrics
@@ -123,12 +123,15 @@ def test_recorded_lockstep_flight_loses_nothing_and_reports_the_same_metrics(rec
 
 def test_the_apps_real_payloads_validate_against_their_topic_schemas(recorded_flight):
     """What the vehicle and offboard processes really publish, every sample of every topic,
-    against the JSON Schema of ``qfsitl.telemetry.topics`` (the one the recording carries)."""
+    against the JSON Schema of ``qfsitl.telemetry.topics`` (the one the recording carries),
+    by jsonschema-rs (draft 2020-12, as ``jsonschema`` in tests/test_telemetry_units.py:
+    ≈ 50 000 samples, 14 s of jsonschema's CPU)."""
     _, mcap, _, name = recorded_flight
     samples = read_recording(str(mcap), name)
     assert set(samples) == set(topics.TOPICS)  # every topic was published and recorded
     for topic, payloads in samples.items():
-        validator = jsonschema.Draft202012Validator(topics.json_schema(topic))
+        validator = jsonschema_rs.Draft202012Validator(topics.json_schema(topic))
+        assert not validator.is_valid({**payloads[0], "seq": "not a number"})  # it judges
         sources = set()
         for p in payloads:
             errors = [e.message for e in validator.iter_errors(p)]
