@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import jsonschema
+import jsonschema_rs
 import pytest
 import zenoh
 from mcap.reader import make_reader
@@ -155,6 +156,9 @@ def test_recording_loses_no_sample(tmp_path: Path) -> None:
         assert [s["seq"] for s in samples] == list(range(n)), topic
     # Payloads validate against the JSON Schema stored in the file itself; the Foxglove scene
     # channels the recorder derives are protobuf (validated in tests/test_foxglove.py).
+    # (jsonschema-rs, one validator per stored schema: jsonschema.validate checked the schema
+    # again for every message, 10 s of CPU)
+    validators: dict[int, Any] = {}
     with open(out, "rb") as fh:
         for schema, channel, message in make_reader(fh).iter_messages():
             assert schema is not None
@@ -162,7 +166,13 @@ def test_recording_loses_no_sample(tmp_path: Path) -> None:
                 assert channel.message_encoding == "protobuf", channel.topic
                 continue
             assert channel.message_encoding == "json", channel.topic
-            jsonschema.validate(json.loads(message.data), json.loads(schema.data))
+            if schema.id not in validators:
+                stored = json.loads(schema.data)
+                jsonschema.Draft202012Validator.check_schema(stored)
+                validators[schema.id] = jsonschema_rs.validator_for(stored)
+            errors = [e.message for e in validators[schema.id].iter_errors(
+                json.loads(message.data))]
+            assert not errors, (channel.topic, errors[:3])
     state_csv = (csv_dir / "qfsitl_v0_state.csv").read_text().splitlines()
     assert len(state_csv) == n + 1 and "pos_m_x" in state_csv[0]
 
