@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 import socket
 import struct
 
@@ -44,15 +45,17 @@ KEYTABLE = [
 ]
 
 
+#: the start of a number as C's strtod reads it (leading white space, sign, decimal digits with
+#: an optional point and exponent, or inf / infinity / nan; SIM_JSON's replies hold no hex)
+_C_FLOAT = re.compile(r"\s*[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|(?i:inf(?:inity)?|nan))")
+
+
 def strtod(s):
-    """C strtod on the start of ``s`` (0.0 when nothing parses)."""
-    best = 0.0
-    for n in range(1, min(len(s), 40) + 1):
-        try:
-            best = float(s[:n])
-        except ValueError:
-            continue
-    return best
+    """C strtod on the start of ``s`` (0.0 when nothing parses), within its first 40
+    characters. (Trying every prefix with ``float`` cost 29 µs a number: 10 s of the suite's
+    CPU in ``test_sitl_clock_advances_whole_frames``; it also took ``1_0`` for 10.)"""
+    m = _C_FLOAT.match(s[:40])
+    return float(m.group()) if m else 0.0
 
 
 def parse_array(p, count):
