@@ -1,11 +1,11 @@
 """Lanes: with three workers or more, the last one flies only the wall-clock groups.
 
 Most of the suite is CPU-bound (lockstep flights, the real stacks, the benches): two cores,
-two workers busy. The real-time and ground-station flights (``WALL_GROUPS``) are the other
-kind: they fly on the wall clock and use a fifth of a core for minutes (MAVProxy's flights
-48 s of wall time for 9 CPU-s, MAVSDK's 41 for 8). On one of the two workers they held it
-for a quarter of the run while the CPU-bound tests waited. So ``scripts/test`` runs three
-workers, in two lanes:
+two workers busy. The real-time and ground-station flights and the failsafe module's link
+timeouts (``WALL_GROUPS``) are the other kind: they fly on the wall clock and use a fifth
+of a core for minutes (MAVProxy's flights 48 s of wall time for 9 CPU-s, MAVSDK's 41 for
+8). On one of the two workers they held it for a quarter of the run while the CPU-bound
+tests waited. So ``scripts/test`` runs three workers, in two lanes:
 
 - **the wall lane**, the last worker (``gw<N-1>``): it takes only the wall-clock groups,
   in ``GROUPS`` order, and shuts down when none is left; its processes keep the ordinary
@@ -30,7 +30,7 @@ from xdist.scheduler import LoadGroupScheduling
 
 from tests.parallel import GROUPS
 
-WALL_GROUPS: tuple[str, ...] = ("ground-stations", "realtime")
+WALL_GROUPS: tuple[str, ...] = ("ground-stations", "realtime", "failsafe")
 """The groups flown on the wall clock (``tests/parallel.py``'s ``GROUPS``): the wall lane's."""
 COMPUTE_NICE = 10
 """The niceness of the compute lanes' workers (and so of every process their tests start)."""

@@ -73,8 +73,15 @@ GROUPS: dict[str, tuple[str, ...]] = {
         "tests/test_sitl_mavsdk.py",
         "tests/test_sitl_plans_mavproxy.py",
         "tests/test_sitl_plans_mavsdk.py",
+        # and beside the offboard's flights (ci79: 24 s of wall time for 9 CPU-s)
+        "tests/test_sitl_signing.py::test_mavproxy_is_obeyed_only_with_the_key_",
+        "tests/test_sitl_several_vehicles.py::test_mavsdk_hears_two_vehicles_",
+        "tests/test_sitl_several_vehicles.py::test_mavproxy_connects_without_a_fence_",
+        "tests/test_sitl_several_vehicles.py::test_mav_sys_id_is_applied_at_reboot_",
     ),
     # one flight (or cluster, or report) for the whole module: the module stays together
+    # (failsafe: the wall lane's too, waiting on the vehicle's wall-clock link timeouts, ci79:
+    # 19 s of wall time for 8 CPU-s)
     "failsafe": ("tests/test_sitl_failsafe.py",),
     "fuzz": ("tests/test_sitl_fuzz.py",),
     "telemetry-sitl": ("tests/test_telemetry_sitl.py",),

@@ -21,6 +21,7 @@ COLLECTION = [
     "tests/test_gs.py::test_mavproxy@ground-stations",
     "tests/test_gs.py::test_mavsdk@ground-stations",
     "tests/test_rt.py::test_offboard@realtime",
+    "tests/test_fs.py::test_timeout@failsafe",
     "tests/test_b.py::test_1",
     "tests/test_b.py::test_2",
     "tests/test_b.py::test_3",
