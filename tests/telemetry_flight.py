@@ -6,14 +6,22 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 from qfsitl.runtime.ports import free_tcp_ports
+from qfsitl.telemetry.foxglove_server import SCENE_WALL_PERIOD_S
 from tests.sitl import MISSIONS, NO_PLOTS, free_instance, process, qfsitl, stop
 
 MISSION = MISSIONS / "steps_short.yaml"
+#: Wall seconds the vehicle stays up after the offboard's end, publishing on: the live scene
+#: goes out at most every ``SCENE_WALL_PERIOD_S``, so a lockstep flight's last seconds (6 s of
+#: it at 60x) may fall between two scenes and be drawn only in the next. Before ``--no-plots``
+#: the offboard's own plots gave it that time (ci80: the last scene 0.5 m short of the 2 m
+#: step).
+LAST_SCENE_S = 5 * SCENE_WALL_PERIOD_S
 
 
 @dataclass
@@ -60,6 +68,7 @@ def fly(tmp_path: Path, *, foxglove_port: int | None = None,
         with process(vehicle_args, tmp_path / "vehicle.log", ready="qfsitl vehicle") as veh:
             with process(offboard_args, tmp_path / "offboard.log") as off:
                 assert off.wait(120) == 0, (tmp_path / "offboard.log").read_text()
+            time.sleep(LAST_SCENE_S)
             stop(veh)
         if after is not None:
             after()

@@ -25,7 +25,7 @@ from qfsitl.mavlink.px4_modes import AutoSubMode, MainMode
 from sim_vehicle.links.offboard import STRANGER
 from sim_vehicle.links.owner import GCS_TIMEOUT_S
 from tests.gcs import GroundStation, flying, mission_path, offboard, vehicle_counters
-from tests.sitl import PATIENT, assert_same_metrics, free_instance, stop, vehicle
+from tests.sitl import INTERRUPTIBLE, PATIENT, assert_same_metrics, free_instance, stop, vehicle
 
 #: tier (see pyproject.toml): real processes on loopback
 pytestmark = pytest.mark.sitl
@@ -71,7 +71,10 @@ def test_a_strangers_valid_commands_are_refused_and_the_flight_is_unchanged(tmp_
                 (M.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 21196.0)),  # forced disarm
                 (M.MAV_CMD_DO_SET_MODE, (1.0, float(MainMode.AUTO), float(AutoSubMode.LOITER)))]
     try:
-        with (vehicle(tmp_path, n, *PATIENT, mission=mission_path("hold_1m.yaml")) as veh,
+        # held to 10x (INTERRUPTIBLE): the 120 s hold lasts >= 12 wall s, past the checks
+        # below (ci80: flown whole before them once its offboard drew no plots meanwhile)
+        with (vehicle(tmp_path, n, *PATIENT, *INTERRUPTIBLE,
+                      mission=mission_path("hold_1m.yaml")) as veh,
               GroundStation(n) as gcs):
             gcs.wait_for("HEARTBEAT", timeout_s=30.0)
             gcs.set_rate(M.MAVLINK_MSG_ID_HEARTBEAT, 20.0)  # lockstep: a few wall seconds

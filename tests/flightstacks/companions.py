@@ -100,15 +100,20 @@ def ground_station(stack: str, instance: int) -> Any:
                                       source_component=GCS_COMPID, autoreconnect=True)
 
 
-def switch_mode(stack: str, instance: int, sysid: int, deadline: float) -> dict[str, Any]:
-    """DO_SET_MODE until the stack's HEARTBEAT (system ``sysid``) shows the new mode."""
+def switch_mode(stack: str, instance: int, sysid: int, deadline: float,
+                run: subprocess.Popen) -> dict[str, Any]:
+    """DO_SET_MODE until the stack's HEARTBEAT (system ``sysid``) shows the new mode, or the
+    ``run`` has ended (its companion saw the mode first and left, and ``run`` stopped the
+    stack before its next heartbeat on this link: ci80, where the companion drew no plots
+    before it exited); the stack's COMMAND_ACK of the switch is kept too."""
     (p2, p3), want = SWITCH[stack]
     gcs = ground_station(stack, instance)
     sent = 0
     seen: int | None = None
+    ack: int | None = None
     next_send = 0.0
     try:
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and run.poll() is None:
             if time.monotonic() >= next_send:
                 gcs.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
                 gcs.mav.command_long_send(sysid, 1, M.MAV_CMD_DO_SET_MODE, 0,
@@ -116,15 +121,19 @@ def switch_mode(stack: str, instance: int, sysid: int, deadline: float) -> dict[
                                           0, 0, 0, 0)
                 sent += 1
                 next_send = time.monotonic() + 0.5
-            m = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.1)
-            if m is not None and m.get_srcSystem() == sysid and \
-                    m.autopilot != M.MAV_AUTOPILOT_INVALID:
+            m = gcs.recv_match(type=["HEARTBEAT", "COMMAND_ACK"], blocking=True, timeout=0.1)
+            if m is None or m.get_srcSystem() != sysid:
+                continue
+            if m.get_type() == "COMMAND_ACK":
+                if m.command == M.MAV_CMD_DO_SET_MODE:
+                    ack = m.result
+            elif m.autopilot != M.MAV_AUTOPILOT_INVALID:
                 seen = m.custom_mode
                 if seen == want:
                     break
     finally:
         gcs.close()
-    return {"commands_sent": sent, "mode_seen": seen, "mode_wanted": int(want)}
+    return {"commands_sent": sent, "mode_seen": seen, "mode_wanted": int(want), "ack": ack}
 
 
 def lost(args: argparse.Namespace) -> dict[str, Any]:
@@ -139,7 +148,7 @@ def lost(args: argparse.Namespace) -> dict[str, Any]:
     while proc.poll() is None and time.monotonic() < deadline:
         t = last_mission_time(out)
         if t >= args.switch_at:
-            result.update(switch_mode(args.stack, args.instance, args.sysid, deadline),
+            result.update(switch_mode(args.stack, args.instance, args.sysid, deadline, proc),
                           switched=True, t_switch_s=last_mission_time(out))
             break
         time.sleep(0.2)

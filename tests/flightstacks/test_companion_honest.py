@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from pymavlink.dialects.v20.common import MAV_RESULT_ACCEPTED
 
 from qfsitl.mavlink.ids import ARDUPILOT_SYSID, sysid_for_instance
 from qfsitl.mission import load_mission
@@ -90,7 +91,11 @@ def test_a_mode_switch_mid_mission_ends_the_companion(stack: str, tmp_path: Path
     r = drive("lost", stack, n, tmp_path, "--sysid", str(stack_sysid(stack, n)),
               "--switch-at", f"{SWITCH_AT_S:g}")
     log = r["output"]
-    assert r["switched"] and r["mode_seen"] == r["mode_wanted"], (r, log)
+    # the ground station's switch taken: the stack's HEARTBEAT showed it to the ground
+    # station, or (the run over before the next one on its link) the stack acknowledged it;
+    # either way the stack's HEARTBEAT named the mode to the companion (its warning)
+    assert r["switched"] and (r["mode_seen"] == r["mode_wanted"]
+                              or r["ack"] == MAV_RESULT_ACCEPTED), (r, log)
     assert r["returncode"] == EXIT_MODE_LOST, log
     assert f"is in {MODE_NAME[stack]} (armed)" in log and "not commanding it" in log, log
     m = metrics(r)
