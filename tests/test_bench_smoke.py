@@ -15,7 +15,9 @@ import pytest
 pytestmark = pytest.mark.sitl
 
 ROOT = Path(__file__).resolve().parents[1]
-BENCHES = sorted(p.name for p in (ROOT / "bench").glob("*.py"))
+#: benches whose smoke run a test of their own makes and judges more closely (run once)
+OWN_TEST = {"soak.py": "tests/test_soak_bench.py"}
+BENCHES = sorted(p.name for p in (ROOT / "bench").glob("*.py") if p.name not in OWN_TEST)
 #: a line of each bench's figures (a bench not listed must print some number)
 FIGURES = {
     "bridge.py": "companion cpu/sim s",
@@ -35,6 +37,9 @@ SMOKE_TIMEOUT_S = 900.0
 
 def test_every_bench_is_listed() -> None:
     assert set(FIGURES) <= set(BENCHES)  # a bench renamed or gone: update the list
+    for bench, test in OWN_TEST.items():  # and each left out here runs in its own test
+        assert (ROOT / "bench" / bench).exists() and f"bench\" / \"{bench}\"" in (
+            ROOT / test).read_text(), (bench, test)
 
 
 @pytest.mark.parametrize("bench", BENCHES)
