@@ -238,9 +238,9 @@ def test_results_print_the_metrics_before_the_files(tmp_path, monkeypatch, capsy
 
 
 def test_no_plots_writes_the_numbers_only_and_forks_no_plot_worker(tmp_path, monkeypatch):
-    """``simulate --no-plots``: the timeseries and metrics.json, no PNG, and no plot worker
-    forked (matplotlib not imported for it); ``offboard`` takes it, and ``run`` hands it to
-    its offboard."""
+    """``simulate --no-plots``: the timeseries and metrics.json, no PNG, no plot worker forked
+    (matplotlib not imported for it) and no ``--compare`` flight (only drawn); ``offboard``
+    takes it, and ``run`` hands it to its offboard."""
     from qfsitl.apps import run as run_app
     from qfsitl.apps import simulate as simulate_app
 
@@ -248,8 +248,18 @@ def test_no_plots_writes_the_numbers_only_and_forks_no_plot_worker(tmp_path, mon
         raise AssertionError("a plot worker was forked for --no-plots")
 
     monkeypatch.setattr(simulate_app, "PlotWorkers", no_workers)
+    flown: list[str] = []
+    real_fly = simulate_app.fly
+
+    def fly(mission, *args, **kwargs):
+        flown.append(mission.name)
+        return real_fly(mission, *args, **kwargs)
+
+    monkeypatch.setattr(simulate_app, "fly", fly)
     assert cli.main(["simulate", "--mission", "missions/steps_short.yaml", "--out",
-                     str(tmp_path), "--quiet", "--no-plots"]) == 0
+                     str(tmp_path), "--quiet", "--no-plots", "--compare",
+                     "missions/steps_no_yaw_compensation.yaml"]) == 0
+    assert len(flown) == 1  # --compare's mission is only drawn: not flown without plots
     assert {p.name for p in tmp_path.iterdir()} == {"timeseries.csv", "metrics.json"}
     assert json.loads((tmp_path / "metrics.json").read_text())["check"]["status"] == "passed"
     parse = cli.build_parser(("offboard", "run")).parse_args

@@ -51,7 +51,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         wall = fly(mission, log.append, progress=not args.quiet)
         flight_end = time.monotonic()
         others = {}
-        if other is not None:  # only drawn: its rows kept for the plots, no file
+        if other is not None and args.plots:  # only drawn: its rows kept for the plots
             other_log = RunLog(None)
             fly(other, other_log.append, progress=not args.quiet)
             others[other.name] = other_log.plot_columns()
