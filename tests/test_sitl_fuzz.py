@@ -57,20 +57,13 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from qfsitl.mavlink.codec import COUNTER_NAMES, MavCodec
 from qfsitl.mavlink.ids import GCS_COMPID, GCS_SYSID
-from qfsitl.mavlink.ports import (
-    LOOPBACK,
-    OFFBOARD_PORT_BASE,
-    VEHICLE_GCS_PORT_BASE,
-    VEHICLE_OFFBOARD_PORT_BASE,
-    gcs_port,
-    vehicle_offboard_port,
-)
+from qfsitl.mavlink.ports import LOOPBACK, gcs_port, vehicle_offboard_port
 from qfsitl.mavlink.state_link import IGNORE_ATTITUDE, IGNORE_THRUST
 from qfsitl.runtime.ports import udp_queues
 from sim_vehicle.links.mavlink_link import ACTUATOR_RANGE, BAD_QUATERNION
 from sim_vehicle.links.offboard import STRANGER
 from tests.conftest import flown
-from tests.fuzzing import FUZZ_SYSID, fuzz_plan
+from tests.fuzzing import FUZZ_SYSID, TARGETS, fuzz_plan, target_ports
 from tests.gcs import flying, offboard, vehicle_counters
 from tests.sitl import PATIENT, assert_same_metrics, free_instance, stop, vehicle
 
@@ -88,10 +81,10 @@ FUZZ_LOCKSTEP_SPEED = 4.0
 NAN_LOCKSTEP_SPEED = 10.0
 CHUNK = 20  # datagrams between looks at the receive queues
 MAX_RX_QUEUE_BYTES = 256 * 1024  # of the vehicle's 2 MB and the offboard's 1 MB buffers
-#: the ports fuzzed: the vehicle's offboard and ground-station links, the offboard's own
-COMPANION = "companion"  # the offboard's own port
-PORTS = {"offboard": VEHICLE_OFFBOARD_PORT_BASE, "gcs": VEHICLE_GCS_PORT_BASE,
-         COMPANION: OFFBOARD_PORT_BASE}
+#: the ports fuzzed are ``tests.fuzzing.TARGETS``' (the vehicle's offboard and ground-station
+#: links, the offboard's own); the offboard's own by its name there
+COMPANION = "companion"
+assert COMPANION in TARGETS
 ERROR_COUNTERS = ("bad_crc", "malformed", "unknown", "truncated", "empty")
 REPORT = re.compile(r"Refused [^()]+ \(\d+ so far\)")  # the vehicle's refusal STATUSTEXT
 
@@ -206,11 +199,11 @@ def fuzzed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Fuzzed]:
     # counts what reaches it only while it flies, so its share goes out early in the flight,
     # which the fuzz itself slows (a slow sender on a busy machine once let the flight end
     # with the last 0.7 % of them unsent to a reader)
-    drawn = list(fuzz_plan(SEED, N_DATAGRAMS, tuple(PORTS)))
+    drawn = list(fuzz_plan(SEED, N_DATAGRAMS, tuple(TARGETS)))
     plan = ([d for d in drawn if d[0] == COMPANION] + [d for d in drawn if d[0] != COMPANION])
     n_companion = sum(d[0] == COMPANION for d in plan)
     n = free_instance()
-    ports = {name: base + n for name, base in PORTS.items()}
+    ports = target_ports(n)
     sock_a = _udp_socket(gcs_port(n))  # the ground station's port: A hears the GCS link
     sock_b = _udp_socket()
     a = Listener(sock_a)
